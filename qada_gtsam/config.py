@@ -1,0 +1,320 @@
+"""Receiver spec and LED map, and their YAML files (DESIGN section 4).
+
+The YAML keys of DESIGN section 4 are the interface; optional keys documented here may follow.
+Loading checks every value and names the file and key that is wrong.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+from numpy.typing import NDArray
+
+from qada_gtsam._validation import as_finite_array, check_positive
+from qada_gtsam.intrinsics import Intrinsics
+
+FORMAT_VERSION = 1
+
+
+class ConfigError(ValueError):
+    """A LED map or receiver file is missing a key or holds a bad value."""
+
+
+@dataclass(frozen=True)
+class ReceiverSpec:
+    """Construction and noise of a QADA receiver.
+
+    Attributes
+    ----------
+    aperture_radius : float
+        Radius ``l`` of the circular aperture and of the light spot, m.
+    qpd_radius : float
+        Radius of the circular QPD, m.
+    responsivity : float
+        ``Rp``, A/W.
+    noise_correlation : float
+        ``rho``, correlation of the noise between quadrants, in (-1/3, 1).
+    intrinsics : Intrinsics
+        Design or calibrated intrinsics.
+    intrinsics_covariance : ndarray, shape (3, 3), optional
+        Covariance of ``intrinsics`` (m^2), e.g. from a calibration.
+    noise_std : float, optional
+        Per-quadrant noise standard deviation ``sigma_eta`` in the unit of the RSS. When absent the
+        noise level is taken from the residuals (a-posteriori variance factor).
+    rss_threshold : float, optional
+        Absolute minimum quadrant RSS (unit of the RSS) for an observation to be usable.
+    min_relative_rss : float
+        Minimum RSS sum of an LED relative to the strongest LED of the same epoch (0 disables it).
+    fov_half_angle : float
+        Receiver field-of-view half angle, rad (LEDs farther off boresight are not seen).
+    """
+
+    aperture_radius: float
+    qpd_radius: float
+    responsivity: float = 0.4
+    noise_correlation: float = 0.7
+    intrinsics: Intrinsics = field(default_factory=lambda: Intrinsics(0.0, 0.0, 3.0e-3))
+    intrinsics_covariance: NDArray[np.float64] | None = None
+    noise_std: float | None = None
+    rss_threshold: float | None = None
+    min_relative_rss: float = 0.0
+    fov_half_angle: float = float(np.pi / 2)
+
+    def __post_init__(self) -> None:
+        check_positive(self.aperture_radius, "aperture_radius")
+        check_positive(self.qpd_radius, "qpd_radius")
+        check_positive(self.responsivity, "responsivity")
+        if self.qpd_radius < self.aperture_radius:
+            raise ConfigError(
+                f"qpd_radius ({self.qpd_radius} m) is smaller than aperture_radius "
+                f"({self.aperture_radius} m): the light spot could never lie on the QPD")
+        if not -1.0 / 3.0 < float(self.noise_correlation) < 1.0:
+            raise ConfigError(
+                f"noise_correlation must lie in (-1/3, 1) for a valid 4x4 correlation matrix, "
+                f"got {self.noise_correlation}")
+        if self.intrinsics_covariance is not None:
+            cov = as_finite_array(self.intrinsics_covariance, "intrinsics_covariance", ndim=2)
+            if cov.shape != (3, 3) or not np.allclose(cov, cov.T):
+                raise ConfigError("intrinsics_covariance must be a symmetric 3x3 matrix (m^2)")
+            object.__setattr__(self, "intrinsics_covariance", cov)
+        if self.noise_std is not None:
+            check_positive(self.noise_std, "noise_std")
+        if not 0.0 <= float(self.min_relative_rss) < 1.0:
+            raise ConfigError(f"min_relative_rss must lie in [0, 1), got {self.min_relative_rss}")
+        if not 0.0 < float(self.fov_half_angle) <= np.pi / 2:
+            raise ConfigError(f"fov_half_angle must lie in (0, pi/2] rad, got {self.fov_half_angle}")
+
+    def with_intrinsics(self, intrinsics: Intrinsics,
+                        covariance: NDArray[np.float64] | None = None) -> ReceiverSpec:
+        """Return a copy with other intrinsics (and their covariance)."""
+        values = {name: getattr(self, name) for name in self.__dataclass_fields__}
+        values.update(intrinsics=intrinsics, intrinsics_covariance=covariance)
+        return ReceiverSpec(**values)
+
+    def to_dict(self) -> dict[str, Any]:
+        """The ``receiver:`` mapping of the YAML format (optional keys only when set)."""
+        body: dict[str, Any] = {
+            "aperture_radius": float(self.aperture_radius),
+            "qpd_radius": float(self.qpd_radius),
+            "responsivity": float(self.responsivity),
+            "noise_correlation": float(self.noise_correlation),
+            "intrinsics": self.intrinsics.to_dict(),
+        }
+        if self.intrinsics_covariance is not None:
+            body["intrinsics_covariance"] = np.asarray(self.intrinsics_covariance).tolist()
+        for key in ("noise_std", "rss_threshold"):
+            if getattr(self, key) is not None:
+                body[key] = float(getattr(self, key))
+        if self.min_relative_rss:
+            body["min_relative_rss"] = float(self.min_relative_rss)
+        if self.fov_half_angle < np.pi / 2:
+            body["fov_half_angle_deg"] = float(np.degrees(self.fov_half_angle))
+        return {"version": FORMAT_VERSION, "receiver": body}
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any], source: str = "receiver") -> ReceiverSpec:
+        """Parse the YAML mapping; ``source`` names the file in error messages."""
+        body = _require_mapping(data, "receiver", source)
+        try:
+            k = _require_mapping(body, "intrinsics", source)
+            intrinsics = Intrinsics(float(k["um"]), float(k["vm"]), float(k["h"]))
+            fov = body.get("fov_half_angle_deg")
+            return cls(
+                aperture_radius=float(body["aperture_radius"]),
+                qpd_radius=float(body["qpd_radius"]),
+                responsivity=float(body.get("responsivity", 0.4)),
+                noise_correlation=float(body.get("noise_correlation", 0.7)),
+                intrinsics=intrinsics,
+                intrinsics_covariance=(None if body.get("intrinsics_covariance") is None
+                                       else np.asarray(body["intrinsics_covariance"], float)),
+                noise_std=_optional_float(body.get("noise_std")),
+                rss_threshold=_optional_float(body.get("rss_threshold")),
+                min_relative_rss=float(body.get("min_relative_rss", 0.0)),
+                fov_half_angle=float(np.radians(fov)) if fov is not None else float(np.pi / 2),
+            )
+        except KeyError as exc:
+            raise ConfigError(f"{source}: missing key {exc.args[0]!r} under 'receiver'") from None
+        except (TypeError, ValueError) as exc:
+            raise ConfigError(f"{source}: {exc}") from None
+
+
+@dataclass(frozen=True)
+class LedMap:
+    """Known LEDs in the world frame.
+
+    Attributes
+    ----------
+    ids : ndarray of int, shape (N,)
+        Identifiers, unique; they match ``led_ids`` in the bags.
+    positions : ndarray, shape (N, 3)
+        Positions in the world frame, m.
+    normals : ndarray, shape (N, 3)
+        Unit emission directions in the world frame.
+    lambertian_orders : ndarray, shape (N,)
+        Lambertian order ``gamma`` of each LED.
+    powers_w : ndarray, shape (N,)
+        Optical power, W; NaN where unknown.
+    frame : str
+        Name of the world frame.
+    """
+
+    ids: NDArray[np.int64]
+    positions: NDArray[np.float64]
+    normals: NDArray[np.float64]
+    lambertian_orders: NDArray[np.float64]
+    powers_w: NDArray[np.float64]
+    frame: str = "world"
+
+    def __post_init__(self) -> None:
+        ids = np.asarray(self.ids, dtype=np.int64).reshape(-1)
+        count = ids.size
+        if count == 0:
+            raise ConfigError("the LED map holds no LED")
+        if np.unique(ids).size != count:
+            values, counts = np.unique(ids, return_counts=True)
+            raise ConfigError(f"duplicate LED ids in the map: {values[counts > 1].tolist()}")
+        positions = as_finite_array(self.positions, "LED positions", ndim=2, last_dim=3)
+        normals = as_finite_array(self.normals, "LED normals", ndim=2, last_dim=3)
+        orders = as_finite_array(self.lambertian_orders, "Lambertian orders", ndim=1)
+        powers = np.asarray(self.powers_w, dtype=np.float64).reshape(-1)
+        for name, array in (("positions", positions), ("normals", normals),
+                            ("lambertian_orders", orders), ("powers_w", powers)):
+            if array.shape[0] != count:
+                raise ConfigError(f"LED map: {count} ids but {array.shape[0]} {name}")
+        lengths = np.linalg.norm(normals, axis=1)
+        if np.any(lengths < 1e-9):
+            raise ConfigError("LED map: a normal has zero length")
+        if np.any(orders < 0):
+            raise ConfigError("LED map: Lambertian orders must be >= 0")
+        if np.any(np.isinf(powers)) or np.any(powers[np.isfinite(powers)] <= 0):
+            raise ConfigError("LED map: power_w must be positive (or absent when unknown)")
+        object.__setattr__(self, "ids", ids)
+        object.__setattr__(self, "positions", positions)
+        object.__setattr__(self, "normals", normals / lengths[:, None])
+        object.__setattr__(self, "lambertian_orders", orders)
+        object.__setattr__(self, "powers_w", powers)
+
+    def __len__(self) -> int:
+        return int(self.ids.size)
+
+    def indices_of(self, led_ids: NDArray[np.int64]) -> NDArray[np.int64]:
+        """Row indices of ``led_ids`` in this map; raises ``ValueError`` naming unknown ids."""
+        lookup = {int(led): row for row, led in enumerate(self.ids)}
+        unknown = sorted({int(led) for led in np.asarray(led_ids).reshape(-1)} - lookup.keys())
+        if unknown:
+            raise ValueError(f"LED ids {unknown} are not in the LED map (known: "
+                             f"{self.ids.min()}..{self.ids.max()}, {len(self)} LEDs)")
+        return np.array([lookup[int(led)] for led in np.asarray(led_ids).reshape(-1)], np.int64)
+
+    def subset(self, rows: NDArray[np.int64]) -> LedMap:
+        """The LEDs at the given row indices."""
+        return LedMap(self.ids[rows], self.positions[rows], self.normals[rows],
+                      self.lambertian_orders[rows], self.powers_w[rows], self.frame)
+
+    def with_powers(self, powers_w: NDArray[np.float64] | float) -> LedMap:
+        """A copy with other optical powers (W)."""
+        powers = np.broadcast_to(np.asarray(powers_w, dtype=np.float64), self.ids.shape).copy()
+        return LedMap(self.ids, self.positions, self.normals, self.lambertian_orders, powers,
+                      self.frame)
+
+    def to_dict(self) -> dict[str, Any]:
+        """The YAML mapping of DESIGN section 4."""
+        leds = []
+        for row in range(len(self)):
+            entry: dict[str, Any] = {
+                "id": int(self.ids[row]),
+                "position": [float(v) for v in self.positions[row]],
+                "normal": [float(v) for v in self.normals[row]],
+                "lambertian_order": float(self.lambertian_orders[row]),
+            }
+            if np.isfinite(self.powers_w[row]):
+                entry["power_w"] = float(self.powers_w[row])
+            leds.append(entry)
+        return {"version": FORMAT_VERSION, "frame": self.frame, "leds": leds}
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any], source: str = "LED map") -> LedMap:
+        """Parse the YAML mapping; ``source`` names the file in error messages."""
+        if not isinstance(data, Mapping) or not isinstance(data.get("leds"), list):
+            raise ConfigError(f"{source}: expected a mapping with a list under 'leds'")
+        rows = []
+        for number, led in enumerate(data["leds"]):
+            try:
+                rows.append((int(led["id"]), [float(v) for v in led["position"]],
+                             [float(v) for v in led.get("normal", [0.0, 0.0, -1.0])],
+                             float(led.get("lambertian_order", 1.0)),
+                             _optional_float(led.get("power_w"))))
+            except KeyError as exc:
+                raise ConfigError(f"{source}: LED #{number} has no {exc.args[0]!r}") from None
+            except (TypeError, ValueError) as exc:
+                raise ConfigError(f"{source}: LED #{number}: {exc}") from None
+        try:
+            return cls(
+                ids=np.array([r[0] for r in rows]),
+                positions=np.array([r[1] for r in rows]),
+                normals=np.array([r[2] for r in rows]),
+                lambertian_orders=np.array([r[3] for r in rows]),
+                powers_w=np.array([np.nan if r[4] is None else r[4] for r in rows]),
+                frame=str(data.get("frame", "world")),
+            )
+        except ValueError as exc:
+            raise ConfigError(f"{source}: {exc}") from None
+
+
+def _require_mapping(data: Any, key: str, source: str) -> Mapping[str, Any]:
+    value = data.get(key) if isinstance(data, Mapping) else None
+    if not isinstance(value, Mapping):
+        raise ConfigError(f"{source}: expected a mapping under {key!r}")
+    return value
+
+
+def _optional_float(value: Any) -> float | None:
+    return None if value is None else float(value)
+
+
+def read_yaml(path: str | Path) -> Any:
+    """Read a YAML file; raise ``ConfigError`` with the path when it is missing or malformed."""
+    file = Path(path)
+    try:
+        with file.open("r", encoding="utf-8") as stream:
+            return yaml.safe_load(stream)
+    except FileNotFoundError:
+        raise ConfigError(f"{file}: no such file") from None
+    except yaml.YAMLError as exc:
+        raise ConfigError(f"{file}: not valid YAML ({exc})") from None
+
+
+def write_yaml(data: Mapping[str, Any], path: str | Path, *, overwrite: bool = False) -> Path:
+    """Write ``data`` as YAML; refuse to replace an existing file unless ``overwrite``."""
+    file = Path(path)
+    if file.exists() and not overwrite:
+        raise FileExistsError(f"{file} exists; choose another path or allow overwriting (--force)")
+    file.parent.mkdir(parents=True, exist_ok=True)
+    with file.open("w", encoding="utf-8") as stream:
+        yaml.safe_dump(dict(data), stream, sort_keys=False, default_flow_style=None)
+    return file
+
+
+def load_led_map(path: str | Path) -> LedMap:
+    """Read a LED map YAML file (DESIGN section 4)."""
+    return LedMap.from_dict(read_yaml(path), source=str(path))
+
+
+def save_led_map(led_map: LedMap, path: str | Path, *, overwrite: bool = False) -> Path:
+    """Write a LED map YAML file; refuses to overwrite unless ``overwrite``."""
+    return write_yaml(led_map.to_dict(), path, overwrite=overwrite)
+
+
+def load_receiver(path: str | Path) -> ReceiverSpec:
+    """Read a receiver YAML file (DESIGN section 4)."""
+    return ReceiverSpec.from_dict(read_yaml(path), source=str(path))
+
+
+def save_receiver(receiver: ReceiverSpec, path: str | Path, *, overwrite: bool = False) -> Path:
+    """Write a receiver YAML file (intrinsics with their covariance when known)."""
+    return write_yaml(receiver.to_dict(), path, overwrite=overwrite)

@@ -1,0 +1,1 @@
+"""The QADA measurement model (numpy only): projection, aperture, channel, noise, usability."""

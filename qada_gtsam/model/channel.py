@@ -1,0 +1,114 @@
+"""Optical channel and RSS generation (paper eq. 11-15).
+
+Per quadrant ``h_i = Gamma(phi) cos(theta) / (2 pi d^2) A_i`` inside the field of view, with the
+Lambertian pattern ``Gamma(phi) = (gamma + 1) cos^gamma(phi)``, ``phi`` the emission angle at the LED,
+``theta`` the incidence angle at the receiver and ``d`` the LED-aperture distance (the paper measures
+``d`` to the spot, ``h`` ~ mm further: a relative difference below ``h / d``). The RSS is
+``y = Rp Pt h + eta`` with ``eta ~ N(0, sigma_eta^2 C)``, ``C = (1 - rho) I + rho 1 1^T``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from qada_gtsam.config import LedMap, ReceiverSpec
+from qada_gtsam.model.aperture import overlap_areas
+from qada_gtsam.model.projection import points_in_receiver, project
+
+
+@dataclass(frozen=True)
+class ChannelGeometry:
+    """Geometry of every (pose, LED) link, arrays of shape (..., N) unless stated.
+
+    Attributes
+    ----------
+    p_rx : ndarray, shape (..., N, 3)
+        LED positions in the receiver frame, m.
+    spots : ndarray, shape (..., N, 2)
+        Spot centres, m (NaN where the LED is behind the receiver).
+    distance : ndarray
+        LED-aperture distance ``d``, m.
+    cos_incidence : ndarray
+        ``cos(theta)`` at the receiver.
+    cos_emission : ndarray
+        ``cos(phi)`` at the LED.
+    """
+
+    p_rx: NDArray[np.float64]
+    spots: NDArray[np.float64]
+    distance: NDArray[np.float64]
+    cos_incidence: NDArray[np.float64]
+    cos_emission: NDArray[np.float64]
+
+
+def channel_geometry(world_R_rx: NDArray[np.float64], world_t_rx: NDArray[np.float64],
+                     led_map: LedMap, k: NDArray[np.float64]) -> ChannelGeometry:
+    """Receiver-frame LEDs, spots and link angles for pose(s) of shape (..., 3, 3) / (..., 3)."""
+    p_rx = points_in_receiver(world_R_rx, world_t_rx, led_map.positions)
+    distance = np.linalg.norm(p_rx, axis=-1)
+    in_front = p_rx[..., 2] > 0.0
+    safe = np.where(in_front[..., None], p_rx, np.array([0.0, 0.0, 1.0]))
+    spots = np.where(in_front[..., None], project(safe, k), np.nan)
+    led_to_rx = world_t_rx[..., None, :] - led_map.positions
+    cos_emission = np.einsum("...nj,nj->...n", led_to_rx, led_map.normals) / distance
+    return ChannelGeometry(p_rx, spots, distance, p_rx[..., 2] / distance, cos_emission)
+
+
+def channel_gains(geometry: ChannelGeometry, led_map: LedMap,
+                  receiver: ReceiverSpec) -> NDArray[np.float64]:
+    """Quadrant channel gains ``h_i`` (eq. 13-14), dimensionless, shape (..., N, 4).
+
+    Zero for LEDs behind the receiver, outside its field of view or not emitting toward it.
+    """
+    order = led_map.lambertian_orders
+    cos_phi = np.clip(geometry.cos_emission, 0.0, 1.0)
+    pattern = (order + 1.0) * cos_phi**order
+    seen = (geometry.cos_incidence > np.cos(receiver.fov_half_angle)) & (geometry.cos_emission > 0)
+    scale = np.where(seen, pattern * geometry.cos_incidence / (2.0 * np.pi * geometry.distance**2),
+                     0.0)
+    spots = np.where(seen[..., None], geometry.spots, 0.0)
+    return scale[..., None] * overlap_areas(spots, receiver.aperture_radius)
+
+
+def expected_rss(gains: NDArray[np.float64], led_map: LedMap,
+                 receiver: ReceiverSpec) -> NDArray[np.float64]:
+    """Noiseless RSS ``g = Rp Pt h`` (eq. 15), A, shape (..., N, 4); needs every LED's power."""
+    if np.any(~np.isfinite(led_map.powers_w)):
+        raise ValueError("the LED map lacks power_w for some LEDs: the RSS cannot be simulated")
+    return receiver.responsivity * led_map.powers_w[:, None] * gains
+
+
+def quadrant_noise_cholesky(noise_correlation: float) -> NDArray[np.float64]:
+    """Lower Cholesky factor of ``C`` (ones on the diagonal, ``rho`` elsewhere), shape (4, 4)."""
+    correlation = np.full((4, 4), noise_correlation) + (1.0 - noise_correlation) * np.eye(4)
+    return np.linalg.cholesky(correlation)
+
+
+def add_rss_noise(mean_rss: NDArray[np.float64], noise_std: float, noise_correlation: float,
+                  rng: np.random.Generator, *, power_sigma: float = 0.0) -> NDArray[np.float64]:
+    """Noisy RSS draws ``y = kappa g + eta`` (eq. 15) for mean RSS of shape (..., N, 4).
+
+    Parameters
+    ----------
+    mean_rss : ndarray, shape (..., N, 4)
+        Noiseless RSS ``g``.
+    noise_std : float
+        ``sigma_eta`` per quadrant, same unit as ``g``.
+    noise_correlation : float
+        ``rho``.
+    rng : numpy.random.Generator
+        Source of randomness.
+    power_sigma : float
+        ``sigma_kappa`` of the LED power fluctuation ``Pt = kappa Pt_m``, ``kappa ~ N(1, s^2)``,
+        drawn per LED and epoch (0 disables it). The quadrant noise is drawn first, so runs with
+        and without fluctuation share it for the same generator state.
+    """
+    white = rng.standard_normal(mean_rss.shape)
+    noise = noise_std * white @ quadrant_noise_cholesky(noise_correlation).T
+    if power_sigma <= 0.0:
+        return mean_rss + noise
+    kappa = 1.0 + power_sigma * rng.standard_normal(mean_rss.shape[:-1])
+    return kappa[..., None] * mean_rss + noise

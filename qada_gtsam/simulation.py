@@ -1,0 +1,78 @@
+"""Simulated QADA observations: RSS quad-tuples per (pose, LED) with the usability of each."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from qada_gtsam.config import LedMap, ReceiverSpec
+from qada_gtsam.intrinsics import Intrinsics
+from qada_gtsam.model.channel import add_rss_noise, channel_gains, channel_geometry, expected_rss
+from qada_gtsam.model.observation import received_snr
+from qada_gtsam.model.usability import Usability, combine, geometric_usability, rss_usability
+
+
+@dataclass(frozen=True)
+class SimulatedObservations:
+    """Observations of ``P`` poses of ``N`` LEDs.
+
+    Attributes
+    ----------
+    rss : ndarray, shape (P, N, 4)
+        Noisy quadrant RSS, A.
+    mean_rss : ndarray, shape (P, N, 4)
+        Noiseless RSS ``g``, A.
+    spots : ndarray, shape (P, N, 2)
+        True spot centres, m (NaN behind the receiver).
+    reasons : ndarray of int8, shape (P, N)
+        :class:`~qada_gtsam.model.usability.Usability` code per observation (geometry of the true
+        pose first, then the RSS rules on the noisy RSS).
+    snr : ndarray, shape (P, N)
+        Received SNR ``xi`` of each link (linear, from the noiseless RSS sum).
+    """
+
+    rss: NDArray[np.float64]
+    mean_rss: NDArray[np.float64]
+    spots: NDArray[np.float64]
+    reasons: NDArray[np.int8]
+    snr: NDArray[np.float64]
+
+    @property
+    def usable(self) -> NDArray[np.bool_]:
+        """Mask of usable observations, shape (P, N)."""
+        return self.reasons == Usability.USABLE
+
+
+def simulate_observations(world_R_rx: NDArray[np.float64], world_t_rx: NDArray[np.float64],
+                          led_map: LedMap, receiver: ReceiverSpec, true_intrinsics: Intrinsics,
+                          noise_std: float, rng: np.random.Generator, *,
+                          power_sigma: float = 0.0) -> SimulatedObservations:
+    """Simulate RSS of every LED at every pose (paper eq. 15).
+
+    Parameters
+    ----------
+    world_R_rx : ndarray, shape (P, 3, 3)
+    world_t_rx : ndarray, shape (P, 3)
+        True poses, m.
+    led_map : LedMap
+        LEDs with known powers.
+    receiver : ReceiverSpec
+        Aperture, QPD, responsivity, noise correlation and thresholds (its intrinsics are ignored).
+    true_intrinsics : Intrinsics
+        Intrinsics of the simulated receiver.
+    noise_std : float
+        Per-quadrant noise std ``sigma_eta``, A.
+    rng : numpy.random.Generator
+    power_sigma : float
+        LED power fluctuation ``sigma_kappa`` (0: none).
+    """
+    world_R_rx = np.asarray(world_R_rx, dtype=np.float64).reshape(-1, 3, 3)
+    world_t_rx = np.asarray(world_t_rx, dtype=np.float64).reshape(-1, 3)
+    geometry = channel_geometry(world_R_rx, world_t_rx, led_map, true_intrinsics.as_vector())
+    mean = expected_rss(channel_gains(geometry, led_map, receiver), led_map, receiver)
+    rss = add_rss_noise(mean, noise_std, receiver.noise_correlation, rng, power_sigma=power_sigma)
+    reasons = combine(geometric_usability(geometry, receiver), rss_usability(rss, receiver))
+    snr = received_snr(mean.sum(axis=-1), noise_std, receiver.noise_correlation)
+    return SimulatedObservations(rss, mean, geometry.spots, reasons, snr)

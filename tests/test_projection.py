@@ -1,0 +1,112 @@
+"""Spot centres (eq. 4-7) and the analytic Jacobians of mu (Appendix A)."""
+
+from __future__ import annotations
+
+import gtsam
+import numpy as np
+import pytest
+
+from qada_gtsam import Intrinsics, predict_mu, spot_centers
+from qada_gtsam.model.poses import pose_arrays
+
+L = 2.5e-3
+K = np.array([4e-4, -2e-4, 2.9e-3])
+
+
+def random_setup(seed: int):
+    rng = np.random.default_rng(seed)
+    pose = gtsam.Pose3(gtsam.Rot3.Expmap(rng.normal(0, 0.15, 3)),
+                       gtsam.Point3(*rng.uniform(-0.3, 0.3, 3)))
+    leds = np.column_stack([rng.uniform(-0.5, 0.5, (8, 2)), rng.uniform(1.5, 2.5, 8)])
+    leds = np.asarray(pose.transformFrom(leds.T)).T  # in front of the receiver
+    return pose, leds
+
+
+def test_reference_spot_centres(reference):
+    for case in reference["projection"]:
+        k = case["intrinsics"]
+        pose = (np.array(case["world_R_rx"]), np.array(case["world_t_rx_m"]))
+        spots = spot_centers(pose, case["led_positions_m"],
+                             Intrinsics(k["um_m"], k["vm_m"], k["h_m"]))
+        np.testing.assert_allclose(spots, case["spot_m"], atol=1e-15)
+        rotation, translation = pose
+        p_rx = (np.array(case["led_positions_m"]) - translation) @ rotation
+        np.testing.assert_allclose(p_rx, case["led_in_rx_m"], atol=1e-12)
+
+
+def test_spot_centres_accept_a_pose3_and_match_arrays():
+    pose, leds = random_setup(0)
+    spots = spot_centers(pose, leds, Intrinsics.from_vector(K))
+    rotation, translation = pose_arrays(pose)
+    np.testing.assert_allclose(spots, spot_centers((rotation, translation), leds,
+                                                   Intrinsics.from_vector(K)))
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_pose_jacobian_matches_central_differences_through_retract(seed):
+    pose, leds = random_setup(seed)
+    rotation, translation = pose_arrays(pose)
+    prediction = predict_mu(rotation, translation, leds, K, L, jacobians=True)
+    assert prediction.d_mu_d_pose.shape == (len(leds), 2, 6)
+    step = 1e-7
+    numeric = np.zeros((len(leds), 2, 6))
+    for axis in range(6):
+        delta = np.zeros(6)
+        delta[axis] = step
+        plus = pose_arrays(pose.retract(delta))
+        minus = pose_arrays(pose.retract(-delta))
+        numeric[:, :, axis] = (predict_mu(*plus, leds, K, L).mu
+                               - predict_mu(*minus, leds, K, L).mu) / (2 * step)
+    scale = np.abs(numeric).max()
+    np.testing.assert_allclose(prediction.d_mu_d_pose, numeric, atol=1e-6 * scale)
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_intrinsics_jacobian_matches_central_differences(seed):
+    pose, leds = random_setup(seed)
+    rotation, translation = pose_arrays(pose)
+    prediction = predict_mu(rotation, translation, leds, K, L, jacobians=True)
+    assert prediction.d_mu_d_intrinsics.shape == (len(leds), 2, 3)
+    step = 1e-9
+    numeric = np.stack([
+        (predict_mu(rotation, translation, leds, K + step * e, L).mu
+         - predict_mu(rotation, translation, leds, K - step * e, L).mu) / (2 * step)
+        for e in np.eye(3)], axis=-1)
+    np.testing.assert_allclose(prediction.d_mu_d_intrinsics, numeric,
+                               atol=1e-6 * np.abs(numeric).max())
+
+
+def test_jacobians_are_only_computed_when_asked_for():
+    pose, leds = random_setup(1)
+    prediction = predict_mu(*pose_arrays(pose), leds, K, L)
+    assert prediction.d_mu_d_pose is None and prediction.d_mu_d_intrinsics is None
+
+
+def test_batched_prediction_equals_per_pose_prediction():
+    poses = [random_setup(seed)[0] for seed in range(4)]
+    _, leds = random_setup(0)
+    rotation, translation = pose_arrays(poses)
+    batch = predict_mu(rotation, translation, leds, K, L, jacobians=True)
+    for index, pose in enumerate(poses):
+        single = predict_mu(*pose_arrays(pose), leds, K, L, jacobians=True)
+        np.testing.assert_allclose(batch.mu[index], single.mu)
+        np.testing.assert_allclose(batch.d_mu_d_pose[index], single.d_mu_d_pose)
+
+
+def test_errors_for_bad_input():
+    pose, leds = random_setup(2)
+    k = Intrinsics.from_vector(K)
+    with pytest.raises(ValueError, match="behind the receiver"):
+        spot_centers(pose, np.vstack([leds, pose.transformFrom(np.array([0.0, 0.0, -1.0]))]), k)
+    with pytest.raises(ValueError, match="non-finite"):
+        spot_centers(pose, np.array([[0.0, np.nan, 2.0]]), k)
+    with pytest.raises(ValueError, match=r"\(\.\.\., 3\)"):
+        spot_centers(pose, np.array([[0.0, 2.0]]), k)
+    with pytest.raises(ValueError, match="aperture height"):
+        Intrinsics(0.0, 0.0, 0.0)
+    with pytest.raises(ValueError, match="aperture height"):
+        Intrinsics(0.0, 0.0, -1e-3)
+    with pytest.raises(ValueError, match="non-finite"):
+        Intrinsics(np.inf, 0.0, 1e-3)
+    with pytest.raises(ValueError, match="Pose3"):
+        spot_centers("pose", leds, k)
