@@ -1,0 +1,156 @@
+"""GTSAM factors on the normalized differences of one epoch (all usable LEDs in one factor).
+
+The residual is ``W_j (mu_j(k, world_T_rx) - t_j)`` stacked over the LEDs ``j`` of the epoch, with
+``W_j`` the weighting (identity for the paper's least squares, eq. 26; ``Sigma_j^-1/2`` of eq. 20
+evaluated from the observation for ``sigma``) and optional per-LED robust weights (Huber, Cauchy).
+The robust weight of an LED is GTSAM's m-estimator weight of its Mahalanobis distance
+``|Sigma_j^-1/2 (mu_j - t_j)|`` (whatever the weighting, so one threshold serves both), held fixed
+within a linearization (iteratively reweighted least squares). With an unknown noise level the SNR
+is relative (``sigma_eta = 1`` RSS unit) and so is that distance: state ``noise_std`` in the
+receiver file or set the threshold accordingly. The factors' own noise model is unit: whitening
+happens inside.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from enum import StrEnum
+
+import gtsam
+import numpy as np
+from numpy.typing import NDArray
+
+from qada_gtsam.epoch import EpochObservation
+from qada_gtsam.model.measurement import predict_mu
+from qada_gtsam.model.observation import normdiff_whitener
+
+#: Residual of an LED that is behind the receiver in the current estimate (mu saturates at +-1).
+_BEHIND_RESIDUAL = 2.0
+
+
+class Weighting(StrEnum):
+    """How the LEDs of an epoch are weighted."""
+
+    UNWEIGHTED = "unweighted"
+    SIGMA = "sigma"
+
+
+class Robust(StrEnum):
+    """Per-LED robust loss on the whitened 2-vector residual."""
+
+    NONE = "none"
+    HUBER = "huber"
+    CAUCHY = "cauchy"
+
+
+#: Default thresholds on the 2-D Mahalanobis distance: the 95% radius of a chi-square with 2 degrees
+#: of freedom, so that 95% of clean LEDs keep their full weight under Huber.
+ROBUST_THRESHOLDS = {Robust.HUBER: 2.4477, Robust.CAUCHY: 2.4477}
+
+
+@dataclass(frozen=True)
+class NormDiffModel:
+    """What a factor needs besides its keys: the epoch, the aperture and the weighting."""
+
+    epoch: EpochObservation
+    aperture_radius: float
+    noise_correlation: float
+    weighting: Weighting = Weighting.SIGMA
+    robust: Robust = Robust.NONE
+    robust_threshold: float | None = None
+
+    def whiteners(self) -> NDArray[np.float64]:
+        """``W_j`` of every LED, shape (N, 2, 2)."""
+        if self.weighting is Weighting.UNWEIGHTED:
+            return np.broadcast_to(np.eye(2), (len(self.epoch), 2, 2))
+        return normdiff_whitener(self.epoch.t, self.epoch.snr, self.noise_correlation)
+
+    def robust_estimator(self) -> gtsam.noiseModel.mEstimator.Base | None:
+        """GTSAM's m-estimator for the chosen loss, or ``None``."""
+        if self.robust is Robust.NONE:
+            return None
+        threshold = self.robust_threshold or ROBUST_THRESHOLDS[self.robust]
+        if self.robust is Robust.HUBER:
+            return gtsam.noiseModel.mEstimator.Huber.Create(threshold)
+        return gtsam.noiseModel.mEstimator.Cauchy.Create(threshold)
+
+
+class _Residual:
+    """Callable building the stacked whitened residual and its Jacobians for ``CustomFactor``."""
+
+    def __init__(self, model: NormDiffModel, intrinsics: NDArray[np.float64] | None) -> None:
+        self.model = model
+        self.fixed_intrinsics = intrinsics
+        self.whiteners = np.ascontiguousarray(model.whiteners())
+        self.estimator = model.robust_estimator()
+        self.distance_whiteners = (normdiff_whitener(model.epoch.t, model.epoch.snr,
+                                                     model.noise_correlation)
+                                   if self.estimator is not None else None)
+
+    def evaluate(self, pose: gtsam.Pose3, k: NDArray[np.float64], want_jacobians: bool
+                 ) -> tuple[NDArray[np.float64], NDArray[np.float64] | None,
+                            NDArray[np.float64] | None]:
+        """Whitened residual (2N,) and, when asked, Jacobians (2N, 6) and (2N, 3)."""
+        epoch = self.model.epoch
+        prediction = predict_mu(pose.rotation().matrix(), np.asarray(pose.translation()),
+                                epoch.led_positions, k, self.model.aperture_radius,
+                                jacobians=want_jacobians)
+        behind = prediction.p_rx[:, 2] <= 0.0
+        difference = prediction.mu - epoch.t
+        error = np.einsum("nij,nj->ni", self.whiteners, difference)
+        error[behind] = _BEHIND_RESIDUAL
+        scale = self._robust_scale(difference, behind)
+        error *= scale[:, None]
+        if not want_jacobians:
+            return error.reshape(-1), None, None
+        rows = self.whiteners * scale[:, None, None]
+        d_pose = rows @ prediction.d_mu_d_pose
+        d_k = rows @ prediction.d_mu_d_intrinsics
+        d_pose[behind] = 0.0
+        d_k[behind] = 0.0
+        return error.reshape(-1), d_pose.reshape(-1, 6), d_k.reshape(-1, 3)
+
+    def _robust_scale(self, difference: NDArray[np.float64],
+                      behind: NDArray[np.bool_]) -> NDArray[np.float64]:
+        """``sqrt(w(d_j))`` per LED for the Mahalanobis distance ``d_j``, shape (N,)."""
+        if self.estimator is None:
+            return np.ones(difference.shape[0])
+        distance = np.linalg.norm(np.einsum("nij,nj->ni", self.distance_whiteners, difference),
+                                  axis=1)
+        distance[behind] = np.inf
+        return np.sqrt([self.estimator.weight(float(value)) for value in distance])
+
+    def pose_only(self, factor: gtsam.CustomFactor, values: gtsam.Values,
+                  jacobians: list[NDArray[np.float64]] | None) -> NDArray[np.float64]:
+        pose = values.atPose3(factor.keys()[0])
+        error, d_pose, _ = self.evaluate(pose, self.fixed_intrinsics, jacobians is not None)
+        if jacobians is not None:
+            jacobians[0] = d_pose
+        return error
+
+    def pose_and_intrinsics(self, factor: gtsam.CustomFactor, values: gtsam.Values,
+                            jacobians: list[NDArray[np.float64]] | None) -> NDArray[np.float64]:
+        keys = factor.keys()
+        pose = values.atPose3(keys[0])
+        k = values.atVector(keys[1])
+        error, d_pose, d_k = self.evaluate(pose, k, jacobians is not None)
+        if jacobians is not None:
+            jacobians[0] = d_pose
+            jacobians[1] = d_k
+        return error
+
+
+def pose_factor(pose_key: int, model: NormDiffModel,
+                intrinsics: NDArray[np.float64]) -> gtsam.CustomFactor:
+    """Factor on one ``Pose3`` with the intrinsics ``[um, vm, h]`` (m) fixed."""
+    residual = _Residual(model, np.asarray(intrinsics, dtype=np.float64))
+    noise = gtsam.noiseModel.Unit.Create(2 * len(model.epoch))
+    return gtsam.CustomFactor(noise, [pose_key], residual.pose_only)
+
+
+def pose_intrinsics_factor(pose_key: int, intrinsics_key: int,
+                           model: NormDiffModel) -> gtsam.CustomFactor:
+    """Factor on one ``Pose3`` and the shared intrinsics 3-vector variable ``[um, vm, h]`` (m)."""
+    residual = _Residual(model, None)
+    noise = gtsam.noiseModel.Unit.Create(2 * len(model.epoch))
+    return gtsam.CustomFactor(noise, [pose_key, intrinsics_key], residual.pose_and_intrinsics)

@@ -1,0 +1,93 @@
+"""One epoch of observations in the form the estimators use: usable LEDs, t and relative SNR."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from qada_gtsam.config import LedMap, ReceiverSpec
+from qada_gtsam.model.observation import DIFFERENCE_MATRIX, rss_sum_noise_variance
+from qada_gtsam.model.usability import Usability, combine, rss_usability
+
+
+@dataclass(frozen=True)
+class EpochObservation:
+    """Usable observations of one epoch.
+
+    Attributes
+    ----------
+    led_ids : ndarray of int, shape (N,)
+        LED identifiers.
+    led_positions : ndarray, shape (N, 3)
+        Their world positions, m.
+    t : ndarray, shape (N, 2)
+        Normalized differences (eq. 16).
+    snr : ndarray, shape (N,)
+        Received SNR ``xi`` (eq. 20) from the measured RSS sums. Absolute when the noise level is
+        known (``noise_known``), else relative: computed with ``sigma_eta = 1`` in the RSS unit, so
+        only ratios between LEDs mean anything and covariances use the a-posteriori variance factor.
+    noise_known : bool
+        Whether ``snr`` is absolute.
+    """
+
+    led_ids: NDArray[np.int64]
+    led_positions: NDArray[np.float64]
+    t: NDArray[np.float64]
+    snr: NDArray[np.float64]
+    noise_known: bool
+
+    def __len__(self) -> int:
+        return int(self.led_ids.size)
+
+    def subset(self, rows: NDArray[np.int64] | NDArray[np.bool_]) -> EpochObservation:
+        """The observations at ``rows``."""
+        return EpochObservation(self.led_ids[rows], self.led_positions[rows], self.t[rows],
+                                self.snr[rows], self.noise_known)
+
+
+def epoch_from_rss(led_map: LedMap, rss: NDArray[np.float64], receiver: ReceiverSpec, *,
+                   led_rows: NDArray[np.int64] | None = None,
+                   extra_reasons: NDArray[np.int8] | None = None,
+                   noise_std: float | None = None) -> tuple[EpochObservation, NDArray[np.int8]]:
+    """Build an :class:`EpochObservation` from the RSS of one epoch.
+
+    Parameters
+    ----------
+    led_map : LedMap
+        The LEDs.
+    rss : ndarray, shape (N, 4)
+        Quadrant RSS of the LEDs at ``led_rows`` (default: every LED of the map, in order).
+    receiver : ReceiverSpec
+        Noise correlation, thresholds, and ``noise_std`` when the receiver file states it.
+    led_rows : ndarray of int, shape (N,), optional
+        Rows of ``led_map`` the RSS belong to.
+    extra_reasons : ndarray of int8, shape (N,), optional
+        Reasons found elsewhere (e.g. a simulator's geometry); merged before the RSS rules.
+    noise_std : float, optional
+        Per-quadrant noise std (RSS unit); overrides the receiver's.
+
+    Returns
+    -------
+    epoch : EpochObservation
+        The usable observations.
+    reasons : ndarray of int8, shape (N,)
+        :class:`~qada_gtsam.model.usability.Usability` code of every input row.
+    """
+    rss = np.asarray(rss, dtype=np.float64)
+    rows = np.arange(len(led_map)) if led_rows is None else np.asarray(led_rows, np.int64)
+    if rss.shape != (rows.size, 4):
+        raise ValueError(f"rss must have shape ({rows.size}, 4), got {rss.shape}")
+    reasons = rss_usability(rss, receiver)
+    if extra_reasons is not None:
+        reasons = combine(np.asarray(extra_reasons, np.int8), reasons)
+    usable = reasons == Usability.USABLE
+    y = rss[usable]
+    m = y @ DIFFERENCE_MATRIX.T
+    sigma = noise_std if noise_std is not None else receiver.noise_std
+    variance = rss_sum_noise_variance(1.0 if sigma is None else sigma, receiver.noise_correlation)
+    epoch = EpochObservation(
+        led_ids=led_map.ids[rows[usable]], led_positions=led_map.positions[rows[usable]],
+        t=m[:, :2] / m[:, 2:3], snr=m[:, 2] ** 2 / variance, noise_known=sigma is not None)
+    return epoch, reasons

@@ -1,0 +1,1 @@
+"""Estimators on the QADA factors: single pose, self-calibration."""

@@ -1,0 +1,220 @@
+"""Self-calibration of the intrinsics with unknown poses (paper section 3.1, eq. 26-28).
+
+One ``Pose3`` per epoch and one shared intrinsics 3-vector ``k = [um, vm, h]``; the LED map fixes
+the gauge. Poses start from the closed-form solution with the design intrinsics, ``k`` from the
+design values. Feasibility (section 3.2): at least 2 poses with at least 4 usable LEDs each.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import gtsam
+import numpy as np
+from numpy.typing import NDArray
+
+from qada_gtsam.config import ReceiverSpec
+from qada_gtsam.epoch import EpochObservation
+from qada_gtsam.estimation.covariance import information_inverse, sandwich, variance_factor
+from qada_gtsam.estimation.initialization import initial_pose
+from qada_gtsam.estimation.solver import levenberg_marquardt
+from qada_gtsam.factors.normdiff import NormDiffModel, Robust, Weighting, pose_intrinsics_factor
+from qada_gtsam.intrinsics import Intrinsics
+from qada_gtsam.model.measurement import predict_mu
+from qada_gtsam.model.observation import normdiff_whitener
+
+INTRINSICS_KEY = gtsam.symbol("k", 0)
+MIN_POSES = 2
+MIN_LEDS_PER_POSE = 4
+#: Relative standard deviation above which an intrinsic is reported as poorly observable
+#: (km relative to the aperture radius, h relative to its estimate).
+POORLY_OBSERVABLE_RELATIVE_STD = 0.05
+
+
+def pose_key(index: int) -> int:
+    """Key of the pose of epoch ``index``."""
+    return gtsam.symbol("x", index)
+
+
+@dataclass(frozen=True)
+class Observability:
+    """How well the data determine the intrinsics.
+
+    Attributes
+    ----------
+    std : ndarray, shape (3,)
+        Marginal standard deviations of ``[um, vm, h]``, m.
+    correlation : ndarray, shape (3, 3)
+        Their correlation matrix.
+    condition_number : float
+        Of the intrinsics' marginal information after scaling ``km`` by ``l`` and ``h`` by itself.
+    poorly_observable : list of str
+        Names whose relative std exceeds ``POORLY_OBSERVABLE_RELATIVE_STD``.
+    """
+
+    std: NDArray[np.float64]
+    correlation: NDArray[np.float64]
+    condition_number: float
+    poorly_observable: list[str] = field(default_factory=list)
+
+    def to_dict(self) -> dict:
+        return {"std_m": self.std.tolist(), "correlation": self.correlation.tolist(),
+                "condition_number": self.condition_number,
+                "poorly_observable": list(self.poorly_observable)}
+
+
+@dataclass(frozen=True)
+class CalibrationResult:
+    """Result of :func:`calibrate`.
+
+    Attributes
+    ----------
+    intrinsics : Intrinsics
+    covariance : ndarray, shape (3, 3)
+        Of ``[um, vm, h]``, m^2.
+    poses : list of gtsam.Pose3
+        ``world_T_rx`` of every used epoch.
+    used_epochs : list of int
+        Indices (into the input) of the epochs used; the others had too few usable LEDs.
+    iterations : int
+    final_cost : float
+    converged : bool
+    reason : str
+    residual_rms : float
+        RMS of the ``sigma``-whitened residual (about 1 when the noise level is right).
+    variance_factor : float
+        Applied to ``covariance`` when the noise level is unknown.
+    observability : Observability
+    """
+
+    intrinsics: Intrinsics
+    covariance: NDArray[np.float64]
+    poses: list[gtsam.Pose3]
+    used_epochs: list[int]
+    iterations: int
+    final_cost: float
+    converged: bool
+    reason: str
+    residual_rms: float
+    variance_factor: float
+    observability: Observability
+
+    def to_dict(self) -> dict:
+        """Plain data for YAML/JSON (poses as translation and quaternion ``[x, y, z, w]``)."""
+        poses = []
+        for pose in self.poses:
+            q = pose.rotation().toQuaternion()
+            poses.append({"translation_m": [float(v) for v in pose.translation()],
+                          "quaternion_xyzw": [q.x(), q.y(), q.z(), q.w()]})
+        return {"intrinsics": self.intrinsics.to_dict(), "covariance": self.covariance.tolist(),
+                "poses": poses, "used_epochs": self.used_epochs, "iterations": self.iterations,
+                "final_cost": self.final_cost, "converged": self.converged, "reason": self.reason,
+                "residual_rms": self.residual_rms, "variance_factor": self.variance_factor,
+                "observability": self.observability.to_dict()}
+
+
+def calibrate(epochs: Sequence[EpochObservation], receiver: ReceiverSpec, *,
+              initial_intrinsics: Intrinsics | None = None,
+              weighting: Weighting | str = Weighting.SIGMA, robust: Robust | str = Robust.NONE,
+              initial_poses: Sequence[gtsam.Pose3] | None = None,
+              max_iterations: int = 100) -> CalibrationResult:
+    """Jointly estimate the intrinsics and every epoch's pose from normalized differences.
+
+    Parameters
+    ----------
+    epochs : sequence of EpochObservation
+        One per pose; epochs with fewer than 4 usable LEDs are skipped (listed in the result).
+    receiver : ReceiverSpec
+        Aperture and noise correlation; its intrinsics are the design values unless
+        ``initial_intrinsics`` is given.
+    initial_intrinsics : Intrinsics, optional
+        Start of ``k``.
+    weighting : {"sigma", "unweighted"}
+        ``unweighted`` is the paper's eq. 26.
+    robust : {"none", "huber", "cauchy"}
+    initial_poses : sequence of gtsam.Pose3, optional
+        One per epoch; default: closed form with the initial intrinsics.
+    max_iterations : int
+
+    Raises
+    ------
+    ValueError
+        With fewer than 2 epochs of at least 4 usable LEDs, or when no epoch can be initialized.
+    """
+    start = initial_intrinsics or receiver.intrinsics
+    used = [index for index, epoch in enumerate(epochs) if len(epoch) >= MIN_LEDS_PER_POSE]
+    if len(used) < MIN_POSES:
+        counts = [len(epoch) for epoch in epochs]
+        raise ValueError(f"self-calibration needs at least {MIN_POSES} poses with at least "
+                         f"{MIN_LEDS_PER_POSE} usable LEDs each (paper section 3.2); usable LEDs "
+                         f"per epoch: {counts}. Record more poses or bring more LEDs into view.")
+    graph = gtsam.NonlinearFactorGraph()
+    values = gtsam.Values()
+    values.insert(INTRINSICS_KEY, start.as_vector())
+    models = []
+    for slot, index in enumerate(used):
+        epoch = epochs[index]
+        if initial_poses is not None:
+            pose = initial_poses[index]
+        else:
+            pose, why = initial_pose(epoch, start.as_vector(), receiver.aperture_radius)
+            if pose is None:
+                raise ValueError(f"epoch {index}: cannot initialize its pose ({why})")
+        values.insert(pose_key(slot), pose)
+        model = NormDiffModel(epoch, receiver.aperture_radius, receiver.noise_correlation,
+                              Weighting(weighting), Robust(robust))
+        models.append(model)
+        graph.add(pose_intrinsics_factor(pose_key(slot), INTRINSICS_KEY, model))
+    report = levenberg_marquardt(graph, values, max_iterations=max_iterations)
+    k = report.values.atVector(INTRINSICS_KEY)
+    poses = [report.values.atPose3(pose_key(slot)) for slot in range(len(used))]
+    covariance, factor, rms = _intrinsics_covariance(graph, report.values, models, poses, k)
+    converged, reason = report.converged, report.reason
+    if k[2] <= 0:
+        converged, reason = False, "diverged: the aperture height became non-positive"
+    intrinsics = Intrinsics(float(k[0]), float(k[1]), float(abs(k[2])) or 1e-12)
+    return CalibrationResult(intrinsics, covariance, poses, used, report.iterations,
+                             report.final_cost, converged, reason, rms, factor,
+                             _observability(covariance, intrinsics, receiver.aperture_radius))
+
+
+def _intrinsics_covariance(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values,
+                           models: list[NormDiffModel], poses: list[gtsam.Pose3],
+                           k: NDArray[np.float64]) -> tuple[NDArray[np.float64], float, float]:
+    """Intrinsics block of the weighted or sandwich covariance, the variance factor, and the RMS
+    of the sigma-whitened residual. The intrinsics key sorts first (``k`` < ``x``)."""
+    jacobian, _ = graph.linearize(values).jacobian()
+    whiteners, residuals = [], []
+    for model, pose in zip(models, poses, strict=True):
+        epoch = model.epoch
+        mu = predict_mu(pose.rotation().matrix(), np.asarray(pose.translation()),
+                        epoch.led_positions, k, model.aperture_radius).mu
+        w = normdiff_whitener(epoch.t, epoch.snr, model.noise_correlation)
+        whiteners.append(w)
+        residuals.append(np.einsum("nij,nj->ni", w, mu - epoch.t).reshape(-1))
+    residual = np.concatenate(residuals)
+    noise_known = all(model.epoch.noise_known for model in models)
+    factor = 1.0 if noise_known else variance_factor(residual, jacobian.shape[1])
+    if models[0].weighting is Weighting.SIGMA:
+        full = information_inverse(jacobian)
+    else:
+        full = sandwich(jacobian, np.concatenate(whiteners))
+    rms = float(np.sqrt(np.mean(residual**2)))
+    return factor * full[:3, :3], factor, rms
+
+
+def _observability(covariance: NDArray[np.float64], intrinsics: Intrinsics,
+                   aperture_radius: float) -> Observability:
+    std = np.sqrt(np.clip(np.diag(covariance), 0.0, None))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        correlation = covariance / np.outer(std, std)
+    scale = np.array([aperture_radius, aperture_radius, intrinsics.h])
+    scaled = covariance / np.outer(scale, scale)
+    eigenvalues = np.linalg.eigvalsh(scaled)
+    condition = float(eigenvalues[-1] / max(eigenvalues[0], 1e-300))
+    relative = std / scale
+    names = ["um", "vm", "h"]
+    poor = [name for name, value in zip(names, relative, strict=True)
+            if not value <= POORLY_OBSERVABLE_RELATIVE_STD]
+    return Observability(std, np.nan_to_num(correlation), condition, poor)

@@ -1,0 +1,90 @@
+"""Closed-form initial poses without ground truth (paper section 3.1, eq. 29).
+
+Spot centres come from ``t`` by :func:`~qada_gtsam.model.aperture.mu_to_spot`; the pinhole model
+``s = km - h (x/z, y/z)`` turns them into normalized image coordinates ``(km - s) / h = (x/z, y/z)``
+in the receiver frame, which is then an OpenCV camera frame with an identity camera matrix (z
+forward). Candidates come from SQPnP (a non-minimal, globally optimal solver that takes the place of
+the DLT; 3 LEDs suffice) and, for 4 or more coplanar LEDs (a ceiling, a bench), from the planar
+homography solution IPPE; the candidate with the smallest reprojection error that sees every LED in
+front wins. (OpenCV's IPPE alone was seen to return two wrong candidates on noise-free 2x2 LED
+patches of the office ceiling, so it is never trusted alone.)
+"""
+
+from __future__ import annotations
+
+import cv2
+import gtsam
+import numpy as np
+from numpy.typing import NDArray
+
+from qada_gtsam.epoch import EpochObservation
+from qada_gtsam.model.aperture import mu_to_spot
+from qada_gtsam.model.projection import points_in_receiver
+
+_COPLANAR_RATIO = 1e-6
+
+
+def normalized_image_points(epoch: EpochObservation, k: NDArray[np.float64],
+                            aperture_radius: float) -> NDArray[np.float64]:
+    """``(x/z, y/z)`` of each LED from its ``t`` (eq. 29 and the pinhole model), shape (N, 2)."""
+    spots = mu_to_spot(epoch.t, aperture_radius, clip=True)
+    return (k[:2] - spots) / k[2]
+
+
+def is_coplanar(points: NDArray[np.float64]) -> bool:
+    """Whether points of shape (N, 3) lie on one plane (relative to their spread)."""
+    centred = points - points.mean(axis=0)
+    singular = np.linalg.svd(centred, compute_uv=False)
+    return bool(singular[-1] <= _COPLANAR_RATIO * max(singular[0], 1e-300))
+
+
+def pose_from_camera(rvec: NDArray[np.float64], tvec: NDArray[np.float64]) -> gtsam.Pose3:
+    """``world_T_rx`` from OpenCV's ``p_rx = R p_W + t`` (``rvec``, ``tvec``)."""
+    rx_R_world, _ = cv2.Rodrigues(np.asarray(rvec, dtype=np.float64))
+    world_R_rx = rx_R_world.T
+    return gtsam.Pose3(gtsam.Rot3(world_R_rx), gtsam.Point3(*(-world_R_rx @ np.ravel(tvec))))
+
+
+def solve_pnp_candidates(world_points: NDArray[np.float64], image_points: NDArray[np.float64],
+                         flag: int) -> list[gtsam.Pose3]:
+    """All solutions of ``cv2.solvePnPGeneric`` for normalized image points, as poses."""
+    try:
+        count, rvecs, tvecs, _ = cv2.solvePnPGeneric(
+            np.ascontiguousarray(world_points, dtype=np.float64),
+            np.ascontiguousarray(image_points, dtype=np.float64), np.eye(3), None, flags=flag)
+    except cv2.error:
+        return []
+    return [pose_from_camera(rvecs[i], tvecs[i]) for i in range(int(count))]
+
+
+def initial_pose(epoch: EpochObservation, k: NDArray[np.float64],
+                 aperture_radius: float) -> tuple[gtsam.Pose3 | None, str]:
+    """Closed-form pose from the epoch's normalized differences and intrinsics ``k`` (m).
+
+    Returns
+    -------
+    pose : gtsam.Pose3 or None
+        The candidate with the smallest reprojection error that sees every LED in front.
+    reason : str
+        Which solver gave it, or why none did.
+    """
+    if len(epoch) < 3:
+        return None, f"{len(epoch)} usable LED(s); a pose needs at least 3"
+    image = normalized_image_points(epoch, k, aperture_radius)
+    solvers = {"sqpnp": cv2.SOLVEPNP_SQPNP}
+    if len(epoch) >= 4 and is_coplanar(epoch.led_positions):
+        solvers["ippe"] = cv2.SOLVEPNP_IPPE
+    best, best_error, best_name = None, np.inf, ""
+    candidates = [(name, pose) for name, flag in solvers.items()
+                  for pose in solve_pnp_candidates(epoch.led_positions, image, flag)]
+    for name, pose in candidates:
+        p_rx = points_in_receiver(pose.rotation().matrix(), np.asarray(pose.translation()),
+                                  epoch.led_positions)
+        if np.any(p_rx[:, 2] <= 0):
+            continue
+        error = float(np.sum((p_rx[:, :2] / p_rx[:, 2:3] - image) ** 2))
+        if error < best_error:
+            best, best_error, best_name = pose, error, name
+    if best is None:
+        return None, "no closed-form solution with every LED in front of the receiver"
+    return best, best_name

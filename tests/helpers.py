@@ -1,0 +1,39 @@
+"""Simulation helpers shared by the estimator tests."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from qada_gtsam.epoch import EpochObservation, epoch_from_rss
+from qada_gtsam.scenarios import load_scenario
+from qada_gtsam.simulation import simulate_observations
+
+NOISE_FREE = 1e-30
+
+
+def bench_epochs(seed: int, snr_db: float | None = None, poses: int | None = None
+                 ) -> tuple[list[EpochObservation], np.ndarray, np.ndarray]:
+    """Epochs of the paper's bench, with the true rotations and positions."""
+    bench = load_scenario("paper_bench")
+    rng = np.random.default_rng(seed)
+    rotation, translation = bench.sample_poses(rng, count=poses)
+    noise = NOISE_FREE if snr_db is None else bench.noise_std(snr_db)
+    leds = bench.led_map()
+    sim = simulate_observations(rotation, translation, leds, bench.receiver,
+                                bench.receiver.intrinsics, noise, rng)
+    epochs = [epoch_from_rss(leds, sim.rss[i], bench.receiver, extra_reasons=sim.reasons[i],
+                             noise_std=noise)[0] for i in range(len(rotation))]
+    return epochs, rotation, translation
+
+
+def office_epochs(samples: int, seed: int = 0, noise_free: bool = False):
+    """Epochs along the office path with exact intrinsics, with the true poses."""
+    office = load_scenario("paper_office")
+    _, rotation, translation = office.path_poses(samples=samples)
+    leds = office.led_map()
+    noise = NOISE_FREE if noise_free else office.noise_std()
+    sim = simulate_observations(rotation, translation, leds, office.receiver,
+                                office.receiver.intrinsics, noise, np.random.default_rng(seed))
+    epochs = [epoch_from_rss(leds, sim.rss[i], office.receiver, extra_reasons=sim.reasons[i],
+                             noise_std=noise)[0] for i in range(samples)]
+    return office, epochs, rotation, translation
