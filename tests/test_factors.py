@@ -5,10 +5,10 @@ from __future__ import annotations
 import gtsam
 import numpy as np
 import pytest
-from qada_gtsam.factors import NormDiffModel, Robust, Weighting, pose_factor, pose_intrinsics_factor
-from qada_gtsam.factors.normdiff import ROBUST_THRESHOLDS
 
 from qada_gtsam.epoch import EpochObservation
+from qada_gtsam.factors import NormDiffModel, Robust, Weighting, pose_factor, pose_intrinsics_factor
+from qada_gtsam.factors.normdiff import ROBUST_THRESHOLDS
 from tests.helpers import bench_epochs
 
 L = 2.5e-3
