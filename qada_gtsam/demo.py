@@ -12,14 +12,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from qada_gtsam.epoch import epoch_from_rss
 from qada_gtsam.estimation.calibration import CalibrationResult, calibrate
 from qada_gtsam.estimation.pose import estimate_pose
 from qada_gtsam.evaluation import ErrorSummary, pose_errors
 from qada_gtsam.factors.normdiff import Weighting
 from qada_gtsam.intrinsics import Intrinsics
 from qada_gtsam.scenarios import load_scenario
-from qada_gtsam.simulation import simulate_observations
+from qada_gtsam.simulation import simulate_observations, simulated_epochs
 
 
 @dataclass(frozen=True)
@@ -76,8 +75,7 @@ def run_demo(seed: int = 0, *, bench_poses: int = 8, bench_snr_db: float = 55.0,
     rotation, translation = bench.sample_poses(rng, count=bench_poses)
     noise = bench.noise_std(bench_snr_db)
     sim = simulate_observations(rotation, translation, leds, bench.receiver, truth, noise, rng)
-    epochs = [epoch_from_rss(leds, sim.rss[i], design, extra_reasons=sim.reasons[i],
-                             noise_std=noise)[0] for i in range(bench_poses)]
+    epochs = simulated_epochs(sim, leds, design, noise)
     calibration = calibrate(epochs, design, weighting=weighting)
 
     office_leds = office.led_map(office_power_w)
@@ -85,9 +83,7 @@ def run_demo(seed: int = 0, *, bench_poses: int = 8, bench_snr_db: float = 55.0,
     office_noise = office.noise_std()
     path = simulate_observations(path_rotation, path_translation, office_leds, bench.receiver,
                                  truth, office_noise, rng)
-    path_epochs = [epoch_from_rss(office_leds, path.rss[i], bench.receiver,
-                                  extra_reasons=path.reasons[i], noise_std=office_noise)[0]
-                   for i in range(path_samples)]
+    path_epochs = simulated_epochs(path, office_leds, bench.receiver, office_noise)
     tracking = {}
     for name, intrinsics in (("design", bench.design_intrinsics),
                              ("self_calibrated", calibration.intrinsics), ("exact", truth)):

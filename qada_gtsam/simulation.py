@@ -8,6 +8,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from qada_gtsam.config import LedMap, ReceiverSpec
+from qada_gtsam.epoch import EpochObservation, epoch_from_rss
 from qada_gtsam.intrinsics import Intrinsics
 from qada_gtsam.model.channel import add_rss_noise, channel_gains, channel_geometry, expected_rss
 from qada_gtsam.model.observation import received_snr
@@ -76,3 +77,15 @@ def simulate_observations(world_R_rx: NDArray[np.float64], world_t_rx: NDArray[n
     reasons = combine(geometric_usability(geometry, receiver), rss_usability(rss, receiver))
     snr = received_snr(mean.sum(axis=-1), noise_std, receiver.noise_correlation)
     return SimulatedObservations(rss, mean, geometry.spots, reasons, snr)
+
+
+def simulated_epochs(observations: SimulatedObservations, led_map: LedMap, receiver: ReceiverSpec,
+                     noise_std: float | None) -> list[EpochObservation]:
+    """One :class:`~qada_gtsam.epoch.EpochObservation` per simulated pose.
+
+    The simulator's reasons (geometry of the true pose and RSS rules) decide usability;
+    ``noise_std`` makes the SNR absolute (``None``: relative, as for a log of unknown noise level).
+    """
+    return [epoch_from_rss(led_map, observations.rss[index], receiver,
+                           extra_reasons=observations.reasons[index], noise_std=noise_std)[0]
+            for index in range(observations.rss.shape[0])]

@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from qada_gtsam.epoch import EpochObservation, epoch_from_rss
+from qada_gtsam.epoch import EpochObservation
 from qada_gtsam.scenarios import load_scenario
-from qada_gtsam.simulation import simulate_observations
+from qada_gtsam.simulation import simulate_observations, simulated_epochs
 
 NOISE_FREE = 1e-30
 
@@ -21,9 +21,7 @@ def bench_epochs(seed: int, snr_db: float | None = None, poses: int | None = Non
     leds = bench.led_map()
     sim = simulate_observations(rotation, translation, leds, bench.receiver,
                                 bench.receiver.intrinsics, noise, rng)
-    epochs = [epoch_from_rss(leds, sim.rss[i], bench.receiver, extra_reasons=sim.reasons[i],
-                             noise_std=noise)[0] for i in range(len(rotation))]
-    return epochs, rotation, translation
+    return simulated_epochs(sim, leds, bench.receiver, noise), rotation, translation
 
 
 def office_epochs(samples: int, seed: int = 0, noise_free: bool = False):
@@ -34,6 +32,4 @@ def office_epochs(samples: int, seed: int = 0, noise_free: bool = False):
     noise = NOISE_FREE if noise_free else office.noise_std()
     sim = simulate_observations(rotation, translation, leds, office.receiver,
                                 office.receiver.intrinsics, noise, np.random.default_rng(seed))
-    epochs = [epoch_from_rss(leds, sim.rss[i], office.receiver, extra_reasons=sim.reasons[i],
-                             noise_std=noise)[0] for i in range(samples)]
-    return office, epochs, rotation, translation
+    return office, simulated_epochs(sim, leds, office.receiver, noise), rotation, translation
