@@ -118,3 +118,40 @@ def test_geometric_usability_reasons(bench):
     reasons = geometric_usability(geometry, receiver)[0]
     assert [Usability(r) for r in reasons] == [Usability.USABLE, Usability.BEHIND,
                                                Usability.QUADRANT_UNLIT, Usability.OFF_QPD]
+
+
+def test_area_jacobian_matches_central_differences():
+    from qada_gtsam import overlap_areas
+    from qada_gtsam.model.aperture import overlap_area_jacobian
+    spots = np.random.default_rng(8).uniform(-1.5 * L, 1.5 * L, size=(300, 2))
+    analytic = overlap_area_jacobian(spots, L)
+    step = 1e-10
+    numeric = np.stack([(overlap_areas(spots + step * e, L) - overlap_areas(spots - step * e, L))
+                        / (2 * step) for e in np.eye(2)], axis=-1)
+    np.testing.assert_allclose(analytic, numeric, atol=1e-6 * L)
+
+
+@pytest.mark.parametrize("order", [1.0, 2.7])
+def test_rss_jacobians_match_central_differences_through_retract(bench, order):
+    import gtsam
+
+    from qada_gtsam.model.channel import expected_rss_jacobians
+    base = bench.led_map()
+    leds = LedMap(base.ids, base.positions, base.normals, np.full(len(base), order), base.powers_w)
+    rotation, translation = bench.sample_poses(np.random.default_rng(9), count=1, tilt_rad=0.4)
+    k = bench.receiver.intrinsics.as_vector()
+    g, d_pose, d_k = expected_rss_jacobians(rotation, translation, leds, k, bench.receiver)
+    assert d_pose.shape == (1, 25, 4, 6) and d_k.shape == (1, 25, 4, 3)
+    pose = gtsam.Pose3(gtsam.Rot3(rotation[0]), gtsam.Point3(*translation[0]))
+
+    def rss(p, kk):
+        return expected_rss_jacobians(p.rotation().matrix()[None], np.asarray(p.translation())[None],
+                                      leds, kk, bench.receiver)[0][0]
+    step = 1e-7
+    numeric_pose = np.stack([(rss(pose.retract(step * e), k) - rss(pose.retract(-step * e), k))
+                             / (2 * step) for e in np.eye(6)], axis=-1)
+    numeric_k = np.stack([(rss(pose, k + 1e-10 * e) - rss(pose, k - 1e-10 * e)) / 2e-10
+                          for e in np.eye(3)], axis=-1)
+    np.testing.assert_allclose(d_pose[0], numeric_pose, atol=1e-6 * np.abs(numeric_pose).max())
+    np.testing.assert_allclose(d_k[0], numeric_k, atol=1e-5 * np.abs(numeric_k).max())
+    np.testing.assert_allclose(g[0], rss(pose, k))

@@ -69,6 +69,27 @@ def overlap_areas(spots: ArrayLike, aperture_radius: float) -> NDArray[np.float6
     ], axis=-1)
 
 
+def _corner_area_gradient(a: NDArray[np.float64], b: NDArray[np.float64], radius: float
+                          ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """``(dK/da, dK/db)`` of :func:`_corner_area`: minus the length of the region's cut at
+    ``u = a`` (resp. ``w = b``) inside the disc; exact in every case of the corner."""
+    y_a = np.sqrt(np.clip(radius**2 - a * a, 0.0, None))
+    x_b = np.sqrt(np.clip(radius**2 - b * b, 0.0, None))
+    d_a = -np.clip(y_a - np.maximum(b, -y_a), 0.0, None)
+    d_b = -np.clip(x_b - np.maximum(a, -x_b), 0.0, None)
+    return d_a, d_b
+
+
+def overlap_area_jacobian(spots: NDArray[np.float64], aperture_radius: float) -> NDArray[np.float64]:
+    """``d A_i / d s`` of :func:`overlap_areas` (kernel, no checks), shape (..., 4, 2), m."""
+    sx, sy = spots[..., 0], spots[..., 1]
+    rows = []
+    for sign_x, sign_y in ((-1, -1), (1, -1), (1, 1), (-1, 1)):  # A_i = K(sign_x sx, sign_y sy)
+        d_a, d_b = _corner_area_gradient(sign_x * sx, sign_y * sy, aperture_radius)
+        rows.append(np.stack([sign_x * d_a, sign_y * d_b], axis=-1))
+    return np.stack(rows, axis=-2)
+
+
 def mu_of_spot(spots: NDArray[np.float64], aperture_radius: float, *, derivative: bool = False
                ) -> tuple[NDArray[np.float64], NDArray[np.float64] | None]:
     """Kernel of :func:`spot_to_mu` without input checks; optionally ``d mu_j / d s_j``.

@@ -15,8 +15,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from qada_gtsam.config import LedMap, ReceiverSpec
-from qada_gtsam.model.aperture import overlap_areas
-from qada_gtsam.model.projection import points_in_receiver, project
+from qada_gtsam.model.aperture import overlap_area_jacobian, overlap_areas
+from qada_gtsam.model.projection import points_in_receiver, project, projection_jacobians
 
 
 @dataclass(frozen=True)
@@ -112,3 +112,47 @@ def add_rss_noise(mean_rss: NDArray[np.float64], noise_std: float, noise_correla
         return mean_rss + noise
     kappa = 1.0 + power_sigma * rng.standard_normal(mean_rss.shape[:-1])
     return kappa[..., None] * mean_rss + noise
+
+
+def expected_rss_jacobians(world_R_rx: NDArray[np.float64], world_t_rx: NDArray[np.float64],
+                           led_map: LedMap, k: NDArray[np.float64], receiver: ReceiverSpec
+                           ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    """Noiseless RSS ``g = Rp Pt lambda(T) A(s(T, k))`` and its Jacobians (for the CRB, eq. 36).
+
+    With ``p = (x, y, z)`` the LED in the receiver frame, ``d = |p|`` and ``m = R^T n_L``,
+    ``lambda = (gamma + 1) (-(m.p))^gamma z / (2 pi d^(gamma + 3))``. Under ``T * Exp([omega, v])``,
+    ``d p = [p]x omega - v`` and ``d m = [m]x omega``, so ``m.p`` and ``d`` do not change with
+    ``omega``: ``d ln(lambda) / d omega = (-y, x, 0) / z`` and
+    ``d ln(lambda) / d v = -gamma m / (m.p) - e3 / z + (gamma + 3) p / d^2``.
+    Valid inside the field of view, where the LED is usable.
+
+    Returns
+    -------
+    g : ndarray, shape (..., N, 4)
+        A.
+    d_g_d_pose : ndarray, shape (..., N, 4, 6)
+        ``d g / d [omega, v]``.
+    d_g_d_intrinsics : ndarray, shape (..., N, 4, 3)
+        ``d g / d [um, vm, h]``.
+    """
+    geometry = channel_geometry(world_R_rx, world_t_rx, led_map, k)
+    g = expected_rss(channel_gains(geometry, led_map, receiver), led_map, receiver)
+    p = geometry.p_rx
+    x, y, z = p[..., 0], p[..., 1], p[..., 2]
+    m = np.einsum("...ji,nj->...ni", world_R_rx, led_map.normals)  # R^T n per LED
+    m_dot_p = np.sum(m * p, axis=-1)
+    order = led_map.lambertian_orders
+    d_ln_omega = np.stack([-y / z, x / z, np.zeros_like(z)], axis=-1)
+    d_ln_v = (-order[:, None] * m / m_dot_p[..., None]
+              - np.stack([np.zeros_like(z), np.zeros_like(z), 1.0 / z], axis=-1)
+              + (order[:, None] + 3.0) * p / (geometry.distance**2)[..., None])
+    d_ln_pose = np.concatenate([d_ln_omega, d_ln_v], axis=-1)
+    d_spot_d_pose, d_spot_d_k = projection_jacobians(p, k)
+    d_area_d_spot = overlap_area_jacobian(geometry.spots, receiver.aperture_radius)
+    areas = overlap_areas(geometry.spots, receiver.aperture_radius)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        scale = np.where(areas.sum(-1) > 0, g.sum(-1) / areas.sum(-1), 0.0)  # Rp Pt lambda
+    d_g_d_pose = scale[..., None, None] * (areas[..., :, None] * d_ln_pose[..., None, :]
+                                           + d_area_d_spot @ d_spot_d_pose)
+    d_g_d_k = scale[..., None, None] * (d_area_d_spot @ d_spot_d_k)
+    return g, d_g_d_pose, d_g_d_k

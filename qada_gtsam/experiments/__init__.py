@@ -1,0 +1,1 @@
+"""Monte Carlo studies of the paper's section 4: estimators beside their bounds on the same draws."""

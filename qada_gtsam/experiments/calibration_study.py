@@ -1,0 +1,116 @@
+"""``qada montecarlo calibration`` and ``qada bound calibration`` on the paper's bench (section 4.1)."""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+from qada_gtsam.bounds import BoundProblem, compute_bounds
+from qada_gtsam.estimation.calibration import calibrate
+from qada_gtsam.experiments.summary import ErrorAndBounds, Failures
+from qada_gtsam.model.observation import snr_db
+from qada_gtsam.scenarios import load_scenario
+from qada_gtsam.simulation import simulate_observations, simulated_epochs
+
+METHODS = {"lsm": "unweighted", "lsm-weighted": "sigma"}
+NOISE_FREE_STD = 1e-30
+
+
+@dataclass(frozen=True)
+class CalibrationStudy:
+    """Settings (paper section 4.1 defaults: NL = 25, NT = 4, theta_beta = pi/9)."""
+
+    snr_db: float = 55.0
+    leds_per_side: int = 5
+    poses: int = 4
+    tilt_deg: float = 20.0
+    trials: int = 100
+    seed: int = 0
+    method: str = "lsm-weighted"
+    moment_draws: int = 4000
+    exact_bounds: bool = True
+    noise_free: bool = False
+
+    def __post_init__(self) -> None:
+        if self.method not in METHODS:
+            raise ValueError(f"method must be one of {sorted(METHODS)}, got {self.method!r}")
+        if self.trials < 1 or self.poses < 2 or self.leds_per_side < 2:
+            raise ValueError("need trials >= 1, poses >= 2 and leds_per_side >= 2")
+        if not 0.0 <= self.tilt_deg < 90.0:
+            raise ValueError(f"tilt must lie in [0, 90) degrees, got {self.tilt_deg}")
+
+
+def trial_generators(seed: int, trial: int) -> tuple[np.random.Generator, np.random.Generator]:
+    """Independent streams for the simulation and the bounds' moments of one trial: the same
+    draws whatever the method, the order or the process that runs the trial."""
+    return np.random.default_rng([seed, trial, 0]), np.random.default_rng([seed, trial, 1])
+
+
+def run_calibration_study(study: CalibrationStudy, *, estimate: bool = True,
+                          progress: Callable[[int], None] | None = None) -> dict:
+    """Calibrate on ``trials`` random draws and compute the bounds for the same draws.
+
+    Returns the JSON layout of issue 3: ``{"km": {"rmse", "rmcrb", "rcrb", ...}, "h": {...}}``
+    (``km`` = norm of the 2-vector error; ``rmse`` only with ``estimate``), plus ``trials``,
+    ``failures`` (counted by reason, never averaged in), the mean received SNR and timings.
+    """
+    bench = load_scenario("paper_bench")
+    leds = bench.led_map(study.leds_per_side)
+    truth = bench.receiver.intrinsics
+    design = bench.receiver.with_intrinsics(bench.design_intrinsics)
+    noise = NOISE_FREE_STD if study.noise_free else bench.noise_std(study.snr_db)
+    km, h = ErrorAndBounds(), ErrorAndBounds()
+    failures = Failures()
+    snrs, relative_errors = [], []
+    timings = {"estimate_s": 0.0, "bounds_s": 0.0}
+    for trial in range(study.trials):
+        rng, bound_rng = trial_generators(study.seed, trial)
+        rotation, translation = bench.sample_poses(rng, count=study.poses,
+                                                   tilt_rad=np.radians(study.tilt_deg))
+        sim = simulate_observations(rotation, translation, leds, bench.receiver, truth, noise, rng)
+        epochs = simulated_epochs(sim, leds, design, noise)
+        used = list(range(study.poses))
+        if estimate:
+            start = time.perf_counter()
+            try:
+                result = calibrate(epochs, design, weighting=METHODS[study.method])
+            except ValueError as exc:
+                failures.add(f"infeasible: {str(exc).split(';')[0]}")
+                continue
+            finally:
+                timings["estimate_s"] += time.perf_counter() - start
+            if not result.converged:
+                failures.add(result.reason)
+                continue
+            error = result.intrinsics.as_vector() - truth.as_vector()
+            km.squared_errors.append(float(error[:2] @ error[:2]))
+            h.squared_errors.append(float(error[2] ** 2))
+            relative_errors.append(float(np.max(np.abs(error) / truth.h)))
+            used = result.used_epochs
+        if study.noise_free:
+            continue
+        start = time.perf_counter()
+        problem = BoundProblem(rotation[used], translation[used], truth.as_vector(), leds,
+                               bench.receiver, sim.usable[used], True)
+        bounds = compute_bounds(problem, noise, bound_rng, draws=study.moment_draws,
+                                exact=study.exact_bounds)
+        timings["bounds_s"] += time.perf_counter() - start
+        snrs.append(bounds.mean_snr)
+        named = {"crb": bounds.crb, "mcrb_high_snr": bounds.mcrb_high_snr,
+                 "sandwich": bounds.sandwich, "mcrb": bounds.mcrb, "mcrb_lsm": bounds.mcrb_lsm}
+        for name, matrix in named.items():
+            if matrix is not None:
+                km.add_bound(name, matrix[0, 0] + matrix[1, 1])
+                h.add_bound(name, matrix[2, 2])
+        if progress:
+            progress(trial + 1)
+    out = {"km": km.to_dict(estimate), "h": h.to_dict(estimate), "settings": asdict(study),
+           "trials": study.trials, "failures": failures.to_dict(),
+           "mean_received_snr_db": float(snr_db(np.mean(snrs))) if snrs else None,
+           "timings": timings}
+    if estimate:
+        out["max_relative_error"] = max(relative_errors) if relative_errors else None
+    return out

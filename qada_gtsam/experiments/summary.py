@@ -1,0 +1,49 @@
+"""Accumulators for Monte Carlo studies: errors, bound variances and counted failures."""
+
+from __future__ import annotations
+
+from collections import Counter
+from dataclasses import dataclass, field
+
+import numpy as np
+
+
+@dataclass
+class ErrorAndBounds:
+    """Squared errors of successful trials and bound variances of the same draws for one quantity.
+
+    RMSE is the root of the mean squared error; each bound is reported as the root of the mean
+    variance over the draws (``rmcrb``, ``rcrb``, ...).
+    """
+
+    squared_errors: list[float] = field(default_factory=list)
+    variances: dict[str, list[float]] = field(default_factory=dict)
+
+    def add_bound(self, name: str, variance: float) -> None:
+        self.variances.setdefault(name, []).append(float(variance))
+
+    def to_dict(self, with_rmse: bool = True) -> dict[str, float]:
+        out: dict[str, float] = {}
+        if with_rmse:
+            out["rmse"] = (float(np.sqrt(np.mean(self.squared_errors)))
+                           if self.squared_errors else float("nan"))
+        for name, values in self.variances.items():
+            out[f"r{name}"] = float(np.sqrt(np.mean(values)))
+        return out
+
+
+@dataclass
+class Failures:
+    """Trials or samples without a usable estimate, counted by reason."""
+
+    reasons: Counter = field(default_factory=Counter)
+
+    def add(self, reason: str) -> None:
+        self.reasons[reason] += 1
+
+    @property
+    def count(self) -> int:
+        return int(sum(self.reasons.values()))
+
+    def to_dict(self) -> dict:
+        return {"count": self.count, "reasons": dict(self.reasons)}
