@@ -71,6 +71,148 @@ def demo(
     console.print(track)
 
 
+bound_app = typer.Typer(no_args_is_help=True, help="Lower bounds (CRB, MCRB) on random draws.")
+montecarlo_app = typer.Typer(no_args_is_help=True,
+                             help="Estimators beside their bounds on seeded Monte Carlo draws.")
+app.add_typer(bound_app, name="bound")
+app.add_typer(montecarlo_app, name="montecarlo")
+
+SnrOption = Annotated[float, typer.Option(help="Effective SNR of the paper (dB), set through the noise.")]
+LedsOption = Annotated[int, typer.Option(min=2, help="LEDs per side of the bench grid (NL = n^2).")]
+PosesOption = Annotated[int, typer.Option(min=2, help="Calibration poses NT.")]
+TiltOption = Annotated[float, typer.Option(min=0.0, max=89.9, help="Tilt theta_beta, degrees.")]
+TrialsOption = Annotated[int, typer.Option(min=1, help="Monte Carlo trials (random draws).")]
+SeedOption = Annotated[int, typer.Option(help="Seed; every trial has its own stream.")]
+MethodOption = Annotated[str, typer.Option(
+    help="lsm (the paper's unweighted least squares) or lsm-weighted (Sigma of eq. 20).")]
+JsonOption = Annotated[bool, typer.Option("--json", help="Print the results as JSON.")]
+DrawsOption = Annotated[int, typer.Option(min=100, help="Noise draws per observation for the "
+                                          "Monte Carlo moments of the exact MCRB.")]
+PowerOption = Annotated[float, typer.Option(help="LED power Pt, W (> 0).")]
+TiltMaxOption = Annotated[float, typer.Option(min=0.0, max=89.9,
+                                              help="Maximum random tilt of the receiver, degrees.")]
+SamplesOption = Annotated[int, typer.Option(min=1, help="Samples on the office path.")]
+NoiseFreeOption = Annotated[bool, typer.Option("--noise-free", help="Noiseless observations: "
+                                               "report the largest error instead of bounds.")]
+
+
+def _run_with_progress(label: str, total: int, job):
+    """Run ``job(progress_callback)`` under a progress bar with ETA (on stderr)."""
+    from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
+
+    with Progress(TextColumn(label), BarColumn(), TextColumn("{task.completed}/{task.total}"),
+                  TimeRemainingColumn(), console=Console(stderr=True), transient=True) as bar:
+        task = bar.add_task(label, total=total)
+        return job(lambda done: bar.update(task, completed=done))
+
+
+_STATISTICS = {"rmse": "RMSE (estimator)", "rmcrb": "rMCRB, lsm-weighted (eq. 30-34)",
+               "rmcrb_lsm": "rMCRB, lsm (eq. 30-34)", "rsandwich": "sandwich, lsm (high SNR)",
+               "rmcrb_high_snr": "rMCRB high SNR (eq. 35)", "rcrb": "rCRB raw RSS (eq. 36)"}
+
+
+def _print_study(title: str, result: dict, quantities: dict[str, str]) -> None:
+    table = Table(title=title)
+    table.add_column("")
+    for quantity, unit in quantities.items():
+        table.add_column(f"{quantity} ({unit})", justify="right")
+    for key, label in _STATISTICS.items():
+        if key in result[next(iter(quantities))]:
+            table.add_row(label, *(f"{result[quantity][key]:.4g}" for quantity in quantities))
+    console.print(table)
+    failures = result["failures"]
+    snr = result["mean_received_snr_db"]
+    console.print(f"trials: {result['trials']}, failures: {failures['count']} {failures['reasons']}"
+                  + (f", mean received SNR: {snr:.2f} dB" if snr is not None else ""))
+    if result["settings"]["noise_free"]:
+        for key, label in (("max_relative_error", "largest relative error of the intrinsics"),
+                           ("max_abs_tangent_error", "largest pose tangent error (rad, m)")):
+            if result.get(key) is not None:
+                console.print(f"noise-free: {label}: {result[key]:.3g}")
+
+
+def _calibration(snr_db, leds_per_side, poses, tilt_deg, trials, seed, method, draws, noise_free,
+                 as_json, estimate):
+    from qada_gtsam.experiments.calibration_study import CalibrationStudy, run_calibration_study
+
+    study = CalibrationStudy(snr_db=snr_db, leds_per_side=leds_per_side, poses=poses,
+                             tilt_deg=tilt_deg, trials=trials, seed=seed, method=method,
+                             moment_draws=draws, noise_free=noise_free)
+    result = _run_with_progress("calibration trials", trials,
+                                lambda tick: run_calibration_study(study, estimate=estimate,
+                                                                   progress=tick))
+    if as_json:
+        print(json.dumps(result, indent=2))
+    else:
+        _print_study(f"Calibration on the bench: NL = {leds_per_side**2}, NT = {poses}, "
+                     f"tilt {tilt_deg:g} deg, {snr_db:g} dB"
+                     + (f", {method}" if estimate else ""), result, {"km": "m", "h": "m"})
+
+
+@bound_app.command("calibration")
+def bound_calibration(snr_db: SnrOption = 55.0, leds_per_side: LedsOption = 5,
+                      poses: PosesOption = 4, tilt_deg: TiltOption = 20.0,
+                      trials: TrialsOption = 100, seed: SeedOption = 0,
+                      draws: DrawsOption = 4000, as_json: JsonOption = False) -> None:
+    """Bounds on the intrinsics (m) over random bench pose draws: rCRB (raw RSS, eq. 36), rMCRB
+    (exact, eq. 30-34, for lsm-weighted; rmcrb_lsm for lsm), eq. 35 and the sandwich. Each is the
+    root of the mean variance over the draws; km is the norm of the misalignment."""
+    _calibration(snr_db, leds_per_side, poses, tilt_deg, trials, seed, "lsm-weighted", draws,
+                 False, as_json, estimate=False)
+
+
+@montecarlo_app.command("calibration")
+def montecarlo_calibration(snr_db: SnrOption = 55.0, leds_per_side: LedsOption = 5,
+                           poses: PosesOption = 4, tilt_deg: TiltOption = 20.0,
+                           trials: TrialsOption = 100, seed: SeedOption = 0,
+                           method: MethodOption = "lsm-weighted", draws: DrawsOption = 4000,
+                           noise_free: NoiseFreeOption = False, as_json: JsonOption = False) -> None:
+    """Self-calibrate on --trials noisy bench draws (no pose knowledge) and report the RMSE of
+    the intrinsics (m) beside the bounds for the same draws; failures are counted by reason."""
+    _calibration(snr_db, leds_per_side, poses, tilt_deg, trials, seed, method, draws, noise_free,
+                 as_json, estimate=True)
+
+
+def _pose(power_w, tilt_max_deg, samples, trials, seed, intrinsics, method, draws, noise_free,
+          as_json, estimate):
+    from qada_gtsam.experiments.pose_study import PoseStudy, run_pose_study
+
+    study = PoseStudy(power_w=power_w, tilt_max_deg=tilt_max_deg, samples=samples, trials=trials,
+                      seed=seed, intrinsics=intrinsics, method=method, moment_draws=draws,
+                      noise_free=noise_free)
+    result = _run_with_progress("path trials", trials,
+                                lambda tick: run_pose_study(study, estimate=estimate, progress=tick))
+    if as_json:
+        print(json.dumps(result, indent=2))
+    else:
+        _print_study(f"Office path: {samples} samples x {trials} trials at Pt = {power_w:g} W"
+                     + (f", {method}, {intrinsics} intrinsics" if estimate else ""), result,
+                     {"position": "m", "orientation": "rad"})
+
+
+@bound_app.command("pose")
+def bound_pose(power_w: PowerOption = 5.0, tilt_max_deg: TiltMaxOption = 0.0,
+               samples: SamplesOption = 100, trials: TrialsOption = 20, seed: SeedOption = 0,
+               draws: DrawsOption = 2000, as_json: JsonOption = False) -> None:
+    """Bounds on the pose along the office path with known intrinsics: position (m) and
+    orientation (rad), root of the mean variance over samples and trials."""
+    _pose(power_w, tilt_max_deg, samples, trials, seed, "exact", "lsm-weighted", draws, False,
+          as_json, estimate=False)
+
+
+@montecarlo_app.command("pose")
+def montecarlo_pose(power_w: PowerOption = 5.0, tilt_max_deg: TiltMaxOption = 0.0,
+                    samples: SamplesOption = 100, trials: TrialsOption = 20, seed: SeedOption = 0,
+                    intrinsics: Annotated[str, typer.Option(
+                        help="exact (LSM-K), calibrated (LSM) or design (LSM-X).")] = "exact",
+                    method: MethodOption = "lsm-weighted", draws: DrawsOption = 2000,
+                    noise_free: NoiseFreeOption = False, as_json: JsonOption = False) -> None:
+    """Estimate every office path sample per epoch over --trials noise draws and report the
+    RMSE (m, rad) beside the bounds for the same draws; failures are counted by reason."""
+    _pose(power_w, tilt_max_deg, samples, trials, seed, intrinsics, method, draws, noise_free,
+          as_json, estimate=True)
+
+
 def main() -> None:
     """Entry point: bad input ends with a one-line message and exit code 2, not a traceback."""
     try:
