@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import gtsam
 import numpy as np
 import pytest
@@ -9,6 +11,7 @@ import pytest
 from qada_gtsam.estimation.calibration import calibrate
 from qada_gtsam.estimation.pose import estimate_pose
 from qada_gtsam.scenarios import load_scenario
+from qada_gtsam.simulation import simulate_observations, simulated_epochs
 from tests.helpers import bench_epochs, office_epochs
 
 
@@ -93,3 +96,26 @@ def test_calibration_reports_observability():
     assert 0.5 < result.residual_rms < 1.5  # known noise level: whitened residual ~ unit
     data = result.to_dict()
     assert set(data["intrinsics"]) == {"um", "vm", "h"}
+
+
+def test_unknown_noise_level_gives_the_same_estimate_and_a_scaled_covariance():
+    """Logs rarely state their noise: weights need only relative SNR, the covariance scale comes
+    from the residuals (a-posteriori variance factor)."""
+    bench = load_scenario("paper_bench")
+    leds = bench.led_map()
+    rng = np.random.default_rng(21)
+    rotation, translation = bench.sample_poses(rng, count=8)
+    noise = bench.noise_std(50.0)
+    sim = simulate_observations(rotation, translation, leds, bench.receiver,
+                                bench.receiver.intrinsics, noise, rng)
+    design = bench.receiver.with_intrinsics(bench.design_intrinsics)
+    assert design.noise_std is not None
+    unknown = replace(design, noise_std=None)
+    known_result = calibrate(simulated_epochs(sim, leds, design, noise), design)
+    unknown_result = calibrate(simulated_epochs(sim, leds, unknown, None), unknown)
+    np.testing.assert_allclose(unknown_result.intrinsics.as_vector(),
+                               known_result.intrinsics.as_vector(), rtol=1e-9)
+    assert known_result.variance_factor == 1.0
+    assert abs(unknown_result.variance_factor / (noise**2) - 1.0) < 0.25
+    np.testing.assert_allclose(np.sqrt(np.diag(unknown_result.covariance)),
+                               np.sqrt(np.diag(known_result.covariance)), rtol=0.15)

@@ -124,6 +124,9 @@ def _print_study(title: str, result: dict, quantities: dict[str, str]) -> None:
     snr = result["mean_received_snr_db"]
     console.print(f"trials: {result['trials']}, failures: {failures['count']} {failures['reasons']}"
                   + (f", mean received SNR: {snr:.2f} dB" if snr is not None else ""))
+    if result.get("poorly_observable_trials"):
+        console.print(f"converged but flagged poorly observable: {result['poorly_observable_trials']} "
+                      "trial(s) (averaged in)")
     if result["settings"]["noise_free"]:
         for key, label in (("max_relative_error", "largest relative error of the intrinsics"),
                            ("max_abs_tangent_error", "largest pose tangent error (rad, m)")):

@@ -118,7 +118,7 @@ def calibrate(epochs: Sequence[EpochObservation], receiver: ReceiverSpec, *,
               initial_intrinsics: Intrinsics | None = None,
               weighting: Weighting | str = Weighting.SIGMA, robust: Robust | str = Robust.NONE,
               initial_poses: Sequence[gtsam.Pose3] | None = None,
-              max_iterations: int = 100) -> CalibrationResult:
+              max_iterations: int = 300) -> CalibrationResult:
     """Jointly estimate the intrinsics and every epoch's pose from normalized differences.
 
     Parameters
@@ -136,6 +136,8 @@ def calibrate(epochs: Sequence[EpochObservation], receiver: ReceiverSpec, *,
     initial_poses : sequence of gtsam.Pose3, optional
         One per epoch; default: closed form with the initial intrinsics.
     max_iterations : int
+        Weakly observable draws (flagged by the observability diagnostic) converge slowly along
+        their flat direction: 100 iterations were seen not to suffice on the paper's bench at 45 dB.
 
     Raises
     ------

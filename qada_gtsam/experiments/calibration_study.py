@@ -55,7 +55,9 @@ def run_calibration_study(study: CalibrationStudy, *, estimate: bool = True,
 
     Returns the JSON layout of issue 3: ``{"km": {"rmse", "rmcrb", "rcrb", ...}, "h": {...}}``
     (``km`` = norm of the 2-vector error; ``rmse`` only with ``estimate``), plus ``trials``,
-    ``failures`` (counted by reason, never averaged in), the mean received SNR and timings.
+    ``failures`` (counted by reason, never averaged in), ``poorly_observable_trials`` (converged
+    estimates that the observability diagnostic flags; they are averaged in), the mean received
+    SNR and timings.
     """
     bench = load_scenario("paper_bench")
     leds = bench.led_map(study.leds_per_side)
@@ -65,6 +67,7 @@ def run_calibration_study(study: CalibrationStudy, *, estimate: bool = True,
     km, h = ErrorAndBounds(), ErrorAndBounds()
     failures = Failures()
     snrs, relative_errors = [], []
+    poorly_observable = 0
     timings = {"estimate_s": 0.0, "bounds_s": 0.0}
     for trial in range(study.trials):
         rng, bound_rng = trial_generators(study.seed, trial)
@@ -89,6 +92,7 @@ def run_calibration_study(study: CalibrationStudy, *, estimate: bool = True,
             km.squared_errors.append(float(error[:2] @ error[:2]))
             h.squared_errors.append(float(error[2] ** 2))
             relative_errors.append(float(np.max(np.abs(error) / truth.h)))
+            poorly_observable += bool(result.observability.poorly_observable)
             used = result.used_epochs
         if study.noise_free:
             continue
@@ -113,4 +117,5 @@ def run_calibration_study(study: CalibrationStudy, *, estimate: bool = True,
            "timings": timings}
     if estimate:
         out["max_relative_error"] = max(relative_errors) if relative_errors else None
+        out["poorly_observable_trials"] = poorly_observable
     return out
