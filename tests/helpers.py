@@ -33,3 +33,13 @@ def office_epochs(samples: int, seed: int = 0, noise_free: bool = False):
     sim = simulate_observations(rotation, translation, leds, office.receiver,
                                 office.receiver.intrinsics, noise, np.random.default_rng(seed))
     return office, simulated_epochs(sim, leds, office.receiver, noise), rotation, translation
+
+
+def central_difference(function, dim: int, step: float) -> np.ndarray:
+    """Numerical Jacobian of ``function(delta)`` at ``delta = 0``: shape (*output, dim)."""
+    columns = []
+    for axis in range(dim):
+        delta = np.zeros(dim)
+        delta[axis] = step
+        columns.append((function(delta) - function(-delta)) / (2 * step))
+    return np.stack(columns, axis=-1)

@@ -18,6 +18,7 @@ from qada_gtsam.model.measurement import predict_mu
 from qada_gtsam.model.observation import normdiff_whitener
 from qada_gtsam.model.usability import Usability, geometric_usability
 from qada_gtsam.scenarios import load_scenario
+from tests.helpers import central_difference
 
 L = 2.5e-3
 
@@ -125,9 +126,7 @@ def test_area_jacobian_matches_central_differences():
     from qada_gtsam.model.aperture import overlap_area_jacobian
     spots = np.random.default_rng(8).uniform(-1.5 * L, 1.5 * L, size=(300, 2))
     analytic = overlap_area_jacobian(spots, L)
-    step = 1e-10
-    numeric = np.stack([(overlap_areas(spots + step * e, L) - overlap_areas(spots - step * e, L))
-                        / (2 * step) for e in np.eye(2)], axis=-1)
+    numeric = central_difference(lambda delta: overlap_areas(spots + delta, L), 2, 1e-10)
     np.testing.assert_allclose(analytic, numeric, atol=1e-6 * L)
 
 
@@ -147,11 +146,8 @@ def test_rss_jacobians_match_central_differences_through_retract(bench, order):
     def rss(p, kk):
         return expected_rss_jacobians(p.rotation().matrix()[None], np.asarray(p.translation())[None],
                                       leds, kk, bench.receiver)[0][0]
-    step = 1e-7
-    numeric_pose = np.stack([(rss(pose.retract(step * e), k) - rss(pose.retract(-step * e), k))
-                             / (2 * step) for e in np.eye(6)], axis=-1)
-    numeric_k = np.stack([(rss(pose, k + 1e-10 * e) - rss(pose, k - 1e-10 * e)) / 2e-10
-                          for e in np.eye(3)], axis=-1)
+    numeric_pose = central_difference(lambda delta: rss(pose.retract(delta), k), 6, 1e-7)
+    numeric_k = central_difference(lambda delta: rss(pose, k + delta), 3, 1e-10)
     np.testing.assert_allclose(d_pose[0], numeric_pose, atol=1e-6 * np.abs(numeric_pose).max())
     np.testing.assert_allclose(d_k[0], numeric_k, atol=1e-5 * np.abs(numeric_k).max())
     np.testing.assert_allclose(g[0], rss(pose, k))

@@ -8,6 +8,7 @@ import pytest
 
 from qada_gtsam import Intrinsics, predict_mu, spot_centers
 from qada_gtsam.model.poses import pose_arrays
+from tests.helpers import central_difference
 
 L = 2.5e-3
 K = np.array([4e-4, -2e-4, 2.9e-3])
@@ -43,37 +44,20 @@ def test_spot_centres_accept_a_pose3_and_match_arrays():
 
 
 @pytest.mark.parametrize("seed", range(5))
-def test_pose_jacobian_matches_central_differences_through_retract(seed):
+def test_jacobians_match_central_differences(seed):
+    """Pose through ``Pose3.retract`` (GTSAM's right perturbation), intrinsics by addition."""
     pose, leds = random_setup(seed)
     rotation, translation = pose_arrays(pose)
     prediction = predict_mu(rotation, translation, leds, K, L, jacobians=True)
     assert prediction.d_mu_d_pose.shape == (len(leds), 2, 6)
-    step = 1e-7
-    numeric = np.zeros((len(leds), 2, 6))
-    for axis in range(6):
-        delta = np.zeros(6)
-        delta[axis] = step
-        plus = pose_arrays(pose.retract(delta))
-        minus = pose_arrays(pose.retract(-delta))
-        numeric[:, :, axis] = (predict_mu(*plus, leds, K, L).mu
-                               - predict_mu(*minus, leds, K, L).mu) / (2 * step)
-    scale = np.abs(numeric).max()
-    np.testing.assert_allclose(prediction.d_mu_d_pose, numeric, atol=1e-6 * scale)
-
-
-@pytest.mark.parametrize("seed", range(5))
-def test_intrinsics_jacobian_matches_central_differences(seed):
-    pose, leds = random_setup(seed)
-    rotation, translation = pose_arrays(pose)
-    prediction = predict_mu(rotation, translation, leds, K, L, jacobians=True)
     assert prediction.d_mu_d_intrinsics.shape == (len(leds), 2, 3)
-    step = 1e-9
-    numeric = np.stack([
-        (predict_mu(rotation, translation, leds, K + step * e, L).mu
-         - predict_mu(rotation, translation, leds, K - step * e, L).mu) / (2 * step)
-        for e in np.eye(3)], axis=-1)
-    np.testing.assert_allclose(prediction.d_mu_d_intrinsics, numeric,
-                               atol=1e-6 * np.abs(numeric).max())
+    numeric_pose = central_difference(
+        lambda delta: predict_mu(*pose_arrays(pose.retract(delta)), leds, K, L).mu, 6, 1e-7)
+    numeric_k = central_difference(
+        lambda delta: predict_mu(rotation, translation, leds, K + delta, L).mu, 3, 1e-9)
+    for analytic, numeric in ((prediction.d_mu_d_pose, numeric_pose),
+                              (prediction.d_mu_d_intrinsics, numeric_k)):
+        np.testing.assert_allclose(analytic, numeric, atol=1e-6 * np.abs(numeric).max())
 
 
 def test_jacobians_are_only_computed_when_asked_for():

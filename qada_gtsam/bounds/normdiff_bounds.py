@@ -54,6 +54,12 @@ class Bounds:
     mcrb_lsm: NDArray[np.float64] | None
     mean_snr: float
 
+    def named(self) -> dict[str, NDArray[np.float64]]:
+        """The computed bounds by their report names (``crb``, ``mcrb``, ``mcrb_lsm``, ...)."""
+        matrices = {"crb": self.crb, "mcrb_high_snr": self.mcrb_high_snr,
+                    "sandwich": self.sandwich, "mcrb": self.mcrb, "mcrb_lsm": self.mcrb_lsm}
+        return {name: matrix for name, matrix in matrices.items() if matrix is not None}
+
 
 @dataclass(frozen=True)
 class Moments:

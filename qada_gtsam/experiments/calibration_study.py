@@ -10,35 +10,27 @@ import numpy as np
 
 from qada_gtsam.bounds import BoundProblem, compute_bounds
 from qada_gtsam.estimation.calibration import calibrate
-from qada_gtsam.experiments.summary import ErrorAndBounds, Failures
+from qada_gtsam.experiments.summary import METHODS, ErrorAndBounds, Failures, StudySettings
 from qada_gtsam.model.observation import snr_db
 from qada_gtsam.scenarios import load_scenario
 from qada_gtsam.simulation import simulate_observations, simulated_epochs
 
-METHODS = {"lsm": "unweighted", "lsm-weighted": "sigma"}
 NOISE_FREE_STD = 1e-30
 
 
 @dataclass(frozen=True)
-class CalibrationStudy:
+class CalibrationStudy(StudySettings):
     """Settings (paper section 4.1 defaults: NL = 25, NT = 4, theta_beta = pi/9)."""
 
     snr_db: float = 55.0
     leds_per_side: int = 5
     poses: int = 4
     tilt_deg: float = 20.0
-    trials: int = 100
-    seed: int = 0
-    method: str = "lsm-weighted"
-    moment_draws: int = 4000
-    exact_bounds: bool = True
-    noise_free: bool = False
 
     def __post_init__(self) -> None:
-        if self.method not in METHODS:
-            raise ValueError(f"method must be one of {sorted(METHODS)}, got {self.method!r}")
-        if self.trials < 1 or self.poses < 2 or self.leds_per_side < 2:
-            raise ValueError("need trials >= 1, poses >= 2 and leds_per_side >= 2")
+        super().__post_init__()
+        if self.poses < 2 or self.leds_per_side < 2:
+            raise ValueError("need poses >= 2 and leds_per_side >= 2")
         if not 0.0 <= self.tilt_deg < 90.0:
             raise ValueError(f"tilt must lie in [0, 90) degrees, got {self.tilt_deg}")
 
@@ -103,12 +95,9 @@ def run_calibration_study(study: CalibrationStudy, *, estimate: bool = True,
                                 exact=study.exact_bounds)
         timings["bounds_s"] += time.perf_counter() - start
         snrs.append(bounds.mean_snr)
-        named = {"crb": bounds.crb, "mcrb_high_snr": bounds.mcrb_high_snr,
-                 "sandwich": bounds.sandwich, "mcrb": bounds.mcrb, "mcrb_lsm": bounds.mcrb_lsm}
-        for name, matrix in named.items():
-            if matrix is not None:
-                km.add_bound(name, matrix[0, 0] + matrix[1, 1])
-                h.add_bound(name, matrix[2, 2])
+        for name, matrix in bounds.named().items():
+            km.add_bound(name, matrix[0, 0] + matrix[1, 1])
+            h.add_bound(name, matrix[2, 2])
         if progress:
             progress(trial + 1)
     out = {"km": km.to_dict(estimate), "h": h.to_dict(estimate), "settings": asdict(study),

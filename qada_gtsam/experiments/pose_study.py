@@ -11,8 +11,8 @@ import numpy as np
 
 from qada_gtsam.bounds import BoundProblem, compute_bounds
 from qada_gtsam.estimation.pose import MIN_LEDS_FOR_POSE, estimate_pose
-from qada_gtsam.experiments.calibration_study import METHODS, NOISE_FREE_STD, trial_generators
-from qada_gtsam.experiments.summary import ErrorAndBounds, Failures
+from qada_gtsam.experiments.calibration_study import NOISE_FREE_STD, trial_generators
+from qada_gtsam.experiments.summary import METHODS, ErrorAndBounds, Failures, StudySettings
 from qada_gtsam.intrinsics import Intrinsics
 from qada_gtsam.model.observation import snr_db
 from qada_gtsam.scenarios import load_scenario
@@ -22,7 +22,7 @@ INTRINSICS_MODES = ("exact", "calibrated", "design")
 
 
 @dataclass(frozen=True)
-class PoseStudy:
+class PoseStudy(StudySettings):
     """Settings (paper section 4.2 defaults: 25 LEDs at 5 W, receiver pointing up).
 
     ``trials`` noise draws of the whole path; per trial the true intrinsics are drawn around the
@@ -31,24 +31,19 @@ class PoseStudy:
     values (``design``, LSM-X).
     """
 
+    trials: int = 20
+    moment_draws: int = 2000
     power_w: float = 5.0
     tilt_max_deg: float = 0.0
     samples: int = 100
-    trials: int = 20
-    seed: int = 0
     intrinsics: str = "exact"
-    method: str = "lsm-weighted"
-    moment_draws: int = 2000
-    exact_bounds: bool = True
-    noise_free: bool = False
 
     def __post_init__(self) -> None:
-        if self.method not in METHODS:
-            raise ValueError(f"method must be one of {sorted(METHODS)}, got {self.method!r}")
+        super().__post_init__()
         if self.intrinsics not in INTRINSICS_MODES:
             raise ValueError(f"intrinsics must be one of {INTRINSICS_MODES}, got {self.intrinsics!r}")
-        if not self.power_w > 0 or self.samples < 1 or self.trials < 1:
-            raise ValueError("need power_w > 0, samples >= 1 and trials >= 1")
+        if not self.power_w > 0 or self.samples < 1:
+            raise ValueError("need power_w > 0 and samples >= 1")
         if not 0.0 <= self.tilt_max_deg < 90.0:
             raise ValueError(f"tilt_max_deg must lie in [0, 90), got {self.tilt_max_deg}")
 
@@ -106,12 +101,9 @@ def run_pose_study(study: PoseStudy, *, estimate: bool = True,
                                     exact=study.exact_bounds)
             timings["bounds_s"] += time.perf_counter() - start
             snrs.append(bounds.mean_snr)
-            named = {"crb": bounds.crb, "mcrb_high_snr": bounds.mcrb_high_snr,
-                     "sandwich": bounds.sandwich, "mcrb": bounds.mcrb, "mcrb_lsm": bounds.mcrb_lsm}
-            for name, matrix in named.items():
-                if matrix is not None:
-                    orientation.add_bound(name, np.trace(matrix[:3, :3]))
-                    position.add_bound(name, np.trace(matrix[3:, 3:]))
+            for name, matrix in bounds.named().items():
+                orientation.add_bound(name, np.trace(matrix[:3, :3]))
+                position.add_bound(name, np.trace(matrix[3:, 3:]))
         if progress:
             progress(trial + 1)
     out = {"position": position.to_dict(estimate), "orientation": orientation.to_dict(estimate),

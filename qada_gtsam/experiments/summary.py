@@ -7,6 +7,44 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+METHODS = {"lsm": "unweighted", "lsm-weighted": "sigma"}
+
+
+@dataclass(frozen=True)
+class StudySettings:
+    """Settings every Monte Carlo study shares.
+
+    Attributes
+    ----------
+    trials : int
+        Random draws.
+    seed : int
+        Every trial draws from its own streams ``[seed, trial, ...]``.
+    method : str
+        ``lsm`` (the paper's unweighted least squares) or ``lsm-weighted`` (eq. 20 whitening).
+    moment_draws : int
+        Noise draws per observation for the Monte Carlo moments of the exact MCRB.
+    exact_bounds : bool
+        Compute the exact MCRBs (the costly part) besides the closed-form bounds.
+    noise_free : bool
+        Noiseless observations: check recovery of the truth instead of computing bounds.
+    """
+
+    trials: int = 100
+    seed: int = 0
+    method: str = "lsm-weighted"
+    moment_draws: int = 4000
+    exact_bounds: bool = True
+    noise_free: bool = False
+
+    def __post_init__(self) -> None:
+        if self.method not in METHODS:
+            raise ValueError(f"method must be one of {sorted(METHODS)}, got {self.method!r}")
+        if self.trials < 1:
+            raise ValueError(f"trials must be >= 1, got {self.trials}")
+        if self.moment_draws < 2:
+            raise ValueError(f"moment_draws must be >= 2, got {self.moment_draws}")
+
 
 @dataclass
 class ErrorAndBounds:
