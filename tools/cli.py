@@ -148,7 +148,7 @@ def _calibration(snr_db, leds_per_side, poses, tilt_deg, trials, seed, method, d
         print(json.dumps(result, indent=2))
     else:
         _print_study(f"Calibration on the bench: NL = {leds_per_side**2}, NT = {poses}, "
-                     f"tilt {tilt_deg:g} deg, {snr_db:g} dB"
+                     f"tilt {tilt_deg:g} deg, " + ("noise-free" if noise_free else f"{snr_db:g} dB")
                      + (f", {method}" if estimate else ""), result, {"km": "m", "h": "m"})
 
 
@@ -189,6 +189,7 @@ def _pose(power_w, tilt_max_deg, samples, trials, seed, intrinsics, method, draw
         print(json.dumps(result, indent=2))
     else:
         _print_study(f"Office path: {samples} samples x {trials} trials at Pt = {power_w:g} W"
+                     + (", noise-free" if noise_free else "")
                      + (f", {method}, {intrinsics} intrinsics" if estimate else ""), result,
                      {"position": "m", "orientation": "rad"})
 
