@@ -119,3 +119,19 @@ def test_unknown_noise_level_gives_the_same_estimate_and_a_scaled_covariance():
     assert abs(unknown_result.variance_factor / (noise**2) - 1.0) < 0.25
     np.testing.assert_allclose(np.sqrt(np.diag(unknown_result.covariance)),
                                np.sqrt(np.diag(known_result.covariance)), rtol=0.15)
+
+
+def test_ippe_candidates_are_right_for_ceiling_leds_off_the_z0_plane():
+    """OpenCV's IPPE assumes object points at z = 0; the office ceiling is at z = 3 m."""
+    import cv2
+
+    from qada_gtsam.estimation.initialization import normalized_image_points, solve_pnp_candidates
+
+    office, epochs, rotation, translation = office_epochs(30, noise_free=True)
+    k = office.receiver.intrinsics.as_vector()
+    for epoch, r, t in zip(epochs, rotation, translation, strict=True):
+        image = normalized_image_points(epoch, k, office.receiver.aperture_radius)
+        candidates = solve_pnp_candidates(epoch.led_positions, image, cv2.SOLVEPNP_IPPE)
+        assert candidates
+        best = min(np.abs(pose_of(r, t).localCoordinates(pose)).max() for pose in candidates)
+        assert best < 1e-6

@@ -6,8 +6,9 @@ in the receiver frame, which is then an OpenCV camera frame with an identity cam
 forward). Candidates come from SQPnP (a non-minimal, globally optimal solver that takes the place of
 the DLT; 3 LEDs suffice) and, for 4 or more coplanar LEDs (a ceiling, a bench), from the planar
 homography solution IPPE; the candidate with the smallest reprojection error that sees every LED in
-front wins. (OpenCV's IPPE alone was seen to return two wrong candidates on noise-free 2x2 LED
-patches of the office ceiling, so it is never trusted alone.)
+front wins. OpenCV's IPPE silently assumes object points in the plane z = 0 (given ceiling LEDs at
+z = 3 m it returns two wrong candidates): coplanar LEDs are mapped to their own plane frame for it
+and the pose mapped back.
 """
 
 from __future__ import annotations
@@ -45,16 +46,35 @@ def pose_from_camera(rvec: NDArray[np.float64], tvec: NDArray[np.float64]) -> gt
     return gtsam.Pose3(gtsam.Rot3(world_R_rx), gtsam.Point3(*(-world_R_rx @ np.ravel(tvec))))
 
 
+def plane_frame(points: NDArray[np.float64]) -> gtsam.Pose3:
+    """``world_T_plane`` of coplanar points (N, 3): origin at their centroid, z along the normal."""
+    centroid = points.mean(axis=0)
+    _, _, rows = np.linalg.svd(points - centroid)
+    axes = rows.T.copy()
+    if np.linalg.det(axes) < 0:
+        axes[:, 2] *= -1.0
+    return gtsam.Pose3(gtsam.Rot3(axes), gtsam.Point3(*centroid))
+
+
 def solve_pnp_candidates(world_points: NDArray[np.float64], image_points: NDArray[np.float64],
-                         flag: int) -> list[gtsam.Pose3]:
-    """All solutions of ``cv2.solvePnPGeneric`` for normalized image points, as poses."""
+                         flag: int, camera_matrix: NDArray[np.float64] | None = None
+                         ) -> list[gtsam.Pose3]:
+    """All solutions of ``cv2.solvePnPGeneric`` as ``world_T_rx`` poses.
+
+    ``image_points`` (N, 2) are normalized coordinates unless ``camera_matrix`` (3, 3) is given.
+    For ``cv2.SOLVEPNP_IPPE`` the (coplanar) points are solved in their plane frame.
+    """
+    world_T_object = (plane_frame(world_points) if flag == cv2.SOLVEPNP_IPPE
+                      else gtsam.Pose3())
+    object_points = np.asarray(world_T_object.transformTo(np.asarray(world_points).T)).T
     try:
         count, rvecs, tvecs, _ = cv2.solvePnPGeneric(
-            np.ascontiguousarray(world_points, dtype=np.float64),
-            np.ascontiguousarray(image_points, dtype=np.float64), np.eye(3), None, flags=flag)
+            np.ascontiguousarray(object_points, dtype=np.float64),
+            np.ascontiguousarray(image_points, dtype=np.float64),
+            np.eye(3) if camera_matrix is None else camera_matrix, None, flags=flag)
     except cv2.error:
         return []
-    return [pose_from_camera(rvecs[i], tvecs[i]) for i in range(int(count))]
+    return [world_T_object.compose(pose_from_camera(rvecs[i], tvecs[i])) for i in range(int(count))]
 
 
 def initial_pose(epoch: EpochObservation, k: NDArray[np.float64],
