@@ -27,9 +27,30 @@ from qada_gtsam.model.observation import normdiff_whitener
 INTRINSICS_KEY = gtsam.symbol("k", 0)
 MIN_POSES = 2
 MIN_LEDS_PER_POSE = 4
+#: Plausible aperture heights relative to the design value: outside, a calibration has diverged.
+PLAUSIBLE_HEIGHT_RATIO = (0.5, 2.0)
 #: Relative standard deviation above which an intrinsic is reported as poorly observable
 #: (km relative to the aperture radius, h relative to its estimate).
 POORLY_OBSERVABLE_RELATIVE_STD = 0.05
+
+
+def implausible_intrinsics(k: NDArray[np.float64], receiver: ReceiverSpec,
+                           design: Intrinsics) -> str | None:
+    """Why calibrated intrinsics ``[um, vm, h]`` cannot describe the receiver, or ``None``.
+
+    The aperture must lie over the QPD with room for a whole spot (``|km| < r_qpd - l``) and the
+    height within ``PLAUSIBLE_HEIGHT_RATIO`` of the design value; an estimate outside has wandered
+    along a weakly determined direction (seen at low SNR) and is reported as a failure.
+    """
+    limit = receiver.qpd_radius - receiver.aperture_radius
+    if np.hypot(k[0], k[1]) >= limit:
+        return (f"diverged: implausible misalignment |km| = {np.hypot(k[0], k[1]) * 1e3:.2f} mm "
+                f">= r_qpd - l = {limit * 1e3:.2f} mm")
+    low, high = PLAUSIBLE_HEIGHT_RATIO
+    if not low * design.h <= k[2] <= high * design.h:
+        return (f"diverged: implausible aperture height {k[2] * 1e3:.3f} mm (design "
+                f"{design.h * 1e3:.3f} mm)")
+    return None
 
 
 def pose_key(index: int) -> int:
@@ -173,8 +194,9 @@ def calibrate(epochs: Sequence[EpochObservation], receiver: ReceiverSpec, *,
     poses = [report.values.atPose3(pose_key(slot)) for slot in range(len(used))]
     covariance, factor, rms = _intrinsics_covariance(graph, report.values, models, poses, k)
     converged, reason = report.converged, report.reason
-    if k[2] <= 0:
-        converged, reason = False, "diverged: the aperture height became non-positive"
+    implausible = implausible_intrinsics(k, receiver, start)
+    if implausible:
+        converged, reason = False, implausible
     intrinsics = Intrinsics(float(k[0]), float(k[1]), float(abs(k[2])) or 1e-12)
     return CalibrationResult(intrinsics, covariance, poses, used, report.iterations,
                              report.final_cost, converged, reason, rms, factor,

@@ -91,6 +91,8 @@ def levenberg_marquardt(graph: gtsam.NonlinearFactorGraph, initial: gtsam.Values
         Stop when the cost is below this (noise-free data).
     step_tolerance : float
         Stop when no tangent component of an accepted step exceeds this (rad, m).
+
+    A damped system that GTSAM finds indeterminate counts as a rejected step (more damping).
     """
     values = gtsam.Values(initial)
     keys = sorted(int(key) for key in values.keys())
@@ -107,11 +109,15 @@ def levenberg_marquardt(graph: gtsam.NonlinearFactorGraph, initial: gtsam.Values
         linear = graph.linearize(values)
         diagonal = _hessian_diagonal(linear, dims)
         while True:
-            delta = _damped(linear, diagonal, damping).optimize()
-            candidate = values.retract(delta)
-            new_cost = graph.error(candidate)
-            if np.isfinite(new_cost) and new_cost <= cost:
-                break
+            try:
+                delta = _damped(linear, diagonal, damping).optimize()
+            except RuntimeError:  # gtsam.IndeterminateSystemException: damp more
+                delta = None
+            if delta is not None:
+                candidate = values.retract(delta)
+                new_cost = graph.error(candidate)
+                if np.isfinite(new_cost) and new_cost <= cost:
+                    break
             damping *= 10.0
             if damping > _LAMBDA_MAX:
                 return SolveReport(values, iteration, start, cost, True,

@@ -5,9 +5,11 @@ from __future__ import annotations
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
+from typing import ClassVar
 
 import numpy as np
 
+from qada_gtsam.baselines.bas_calibration import bas_calibrate
 from qada_gtsam.bounds import BoundProblem, compute_bounds
 from qada_gtsam.estimation.calibration import calibrate
 from qada_gtsam.experiments.summary import METHODS, ErrorAndBounds, Failures, StudySettings
@@ -21,6 +23,8 @@ NOISE_FREE_STD = 1e-30
 @dataclass(frozen=True)
 class CalibrationStudy(StudySettings):
     """Settings (paper section 4.1 defaults: NL = 25, NT = 4, theta_beta = pi/9)."""
+
+    allowed_methods: ClassVar[tuple[str, ...]] = (*METHODS, "bas")
 
     snr_db: float = 55.0
     leds_per_side: int = 5
@@ -39,6 +43,23 @@ def trial_generators(seed: int, trial: int) -> tuple[np.random.Generator, np.ran
     """Independent streams for the simulation and the bounds' moments of one trial: the same
     draws whatever the method, the order or the process that runs the trial."""
     return np.random.default_rng([seed, trial, 0]), np.random.default_rng([seed, trial, 1])
+
+
+def _estimate_intrinsics(method: str, epochs: list, design) -> tuple[np.ndarray, list[int], bool] | str:
+    """Intrinsics, used epochs and the weak-observability flag, or the reason of a failure."""
+    if method == "bas":
+        baseline = bas_calibrate(epochs, design)
+        if not baseline.ok:
+            return baseline.reason
+        return baseline.intrinsics.as_vector(), baseline.used_epochs, False
+    try:
+        result = calibrate(epochs, design, weighting=METHODS[method])
+    except ValueError as exc:
+        return f"infeasible: {str(exc).split(';')[0]}"
+    if not result.converged:
+        return result.reason
+    return (result.intrinsics.as_vector(), result.used_epochs,
+            bool(result.observability.poorly_observable))
 
 
 def run_calibration_study(study: CalibrationStudy, *, estimate: bool = True,
@@ -70,22 +91,17 @@ def run_calibration_study(study: CalibrationStudy, *, estimate: bool = True,
         used = list(range(study.poses))
         if estimate:
             start = time.perf_counter()
-            try:
-                result = calibrate(epochs, design, weighting=METHODS[study.method])
-            except ValueError as exc:
-                failures.add(f"infeasible: {str(exc).split(';')[0]}")
+            outcome = _estimate_intrinsics(study.method, epochs, design)
+            timings["estimate_s"] += time.perf_counter() - start
+            if isinstance(outcome, str):
+                failures.add(outcome)
                 continue
-            finally:
-                timings["estimate_s"] += time.perf_counter() - start
-            if not result.converged:
-                failures.add(result.reason)
-                continue
-            error = result.intrinsics.as_vector() - truth.as_vector()
+            estimate_k, used, weak = outcome
+            error = estimate_k - truth.as_vector()
             km.squared_errors.append(float(error[:2] @ error[:2]))
             h.squared_errors.append(float(error[2] ** 2))
             relative_errors.append(float(np.max(np.abs(error) / truth.h)))
-            poorly_observable += bool(result.observability.poorly_observable)
-            used = result.used_epochs
+            poorly_observable += weak
         if study.noise_free:
             continue
         start = time.perf_counter()

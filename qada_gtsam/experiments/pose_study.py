@@ -5,10 +5,12 @@ from __future__ import annotations
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
+from typing import ClassVar
 
 import gtsam
 import numpy as np
 
+from qada_gtsam.baselines.pnp import PNP_SOLVERS, camera_pose
 from qada_gtsam.bounds import BoundProblem, compute_bounds
 from qada_gtsam.estimation.pose import MIN_LEDS_FOR_POSE, estimate_pose
 from qada_gtsam.experiments.calibration_study import NOISE_FREE_STD, trial_generators
@@ -31,21 +33,36 @@ class PoseStudy(StudySettings):
     values (``design``, LSM-X).
     """
 
+    allowed_methods: ClassVar[tuple[str, ...]] = (*METHODS, "bas", "pnp")
+
     trials: int = 20
     moment_draws: int = 2000
     power_w: float = 5.0
     tilt_max_deg: float = 0.0
     samples: int = 100
     intrinsics: str = "exact"
+    pnp_solver: str = "sqpnp"
 
     def __post_init__(self) -> None:
         super().__post_init__()
+        if self.pnp_solver not in PNP_SOLVERS:
+            raise ValueError(f"pnp_solver must be one of {sorted(PNP_SOLVERS)}, "
+                             f"got {self.pnp_solver!r}")
         if self.intrinsics not in INTRINSICS_MODES:
             raise ValueError(f"intrinsics must be one of {INTRINSICS_MODES}, got {self.intrinsics!r}")
         if not self.power_w > 0 or self.samples < 1:
             raise ValueError("need power_w > 0 and samples >= 1")
         if not 0.0 <= self.tilt_max_deg < 90.0:
             raise ValueError(f"tilt_max_deg must lie in [0, 90), got {self.tilt_max_deg}")
+
+
+def _estimate(study: PoseStudy, epoch, receiver, intrinsics: Intrinsics):
+    """One epoch's pose by the study's method; the result has ``ok``, ``reason``, ``world_T_rx``."""
+    if study.method == "pnp":
+        return camera_pose(epoch, intrinsics, receiver.aperture_radius, solver=study.pnp_solver)
+    if study.method == "bas":
+        return camera_pose(epoch, intrinsics, receiver.aperture_radius, solver="sqpnp", refine=True)
+    return estimate_pose(epoch, receiver, intrinsics=intrinsics, weighting=METHODS[study.method])
 
 
 def run_pose_study(study: PoseStudy, *, estimate: bool = True,
@@ -81,8 +98,7 @@ def run_pose_study(study: PoseStudy, *, estimate: bool = True,
             true_pose = gtsam.Pose3(gtsam.Rot3(rotation[index]), gtsam.Point3(*translation[index]))
             if estimate:
                 start = time.perf_counter()
-                result = estimate_pose(epoch, receiver, intrinsics=used,
-                                       weighting=METHODS[study.method])
+                result = _estimate(study, epoch, receiver, used)
                 timings["estimate_s"] += time.perf_counter() - start
                 if not result.ok:
                     failures.add(result.reason)

@@ -4,9 +4,11 @@ from __future__ import annotations
 
 from collections import Counter
 from dataclasses import dataclass, field
+from typing import ClassVar
 
 import numpy as np
 
+#: The proposed estimators and their factor weighting.
 METHODS = {"lsm": "unweighted", "lsm-weighted": "sigma"}
 
 
@@ -21,7 +23,8 @@ class StudySettings:
     seed : int
         Every trial draws from its own streams ``[seed, trial, ...]``.
     method : str
-        ``lsm`` (the paper's unweighted least squares) or ``lsm-weighted`` (eq. 20 whitening).
+        ``lsm`` (the paper's unweighted least squares), ``lsm-weighted`` (eq. 20 whitening) or a
+        baseline the study allows (``bas``, ``pnp``).
     moment_draws : int
         Noise draws per observation for the Monte Carlo moments of the exact MCRB.
     exact_bounds : bool
@@ -29,6 +32,8 @@ class StudySettings:
     noise_free : bool
         Noiseless observations: check recovery of the truth instead of computing bounds.
     """
+
+    allowed_methods: ClassVar[tuple[str, ...]] = tuple(METHODS)
 
     trials: int = 100
     seed: int = 0
@@ -38,8 +43,9 @@ class StudySettings:
     noise_free: bool = False
 
     def __post_init__(self) -> None:
-        if self.method not in METHODS:
-            raise ValueError(f"method must be one of {sorted(METHODS)}, got {self.method!r}")
+        if self.method not in self.allowed_methods:
+            raise ValueError(f"method must be one of {list(self.allowed_methods)}, "
+                             f"got {self.method!r}")
         if self.trials < 1:
             raise ValueError(f"trials must be >= 1, got {self.trials}")
         if self.moment_draws < 2:
