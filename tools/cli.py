@@ -217,6 +217,98 @@ def montecarlo_pose(power_w: PowerOption = 5.0, tilt_max_deg: TiltMaxOption = 0.
           as_json, estimate=True)
 
 
+def _print_comparison(result: dict, quantities: dict[str, str], wide: Console) -> None:
+    rows = result["rows"]
+    first = next(iter(rows.values()))
+    methods = list(first["methods"])
+    bound_names = [b for b in ("rmcrb_high_snr", "rcrb") if b in first["bounds"][next(iter(quantities))]]
+    for quantity, unit in quantities.items():
+        table = Table(title=f"{result['setting']}: {quantity} RMSE ({unit}) over the draws where "
+                            "every method succeeded; (n) = failures of the method")
+        table.add_column(result["row_key"], justify="right")
+        for method in methods:
+            table.add_column(method, justify="right")
+        for name in bound_names:
+            table.add_column(_STATISTICS[name].split(" (")[0], justify="right")
+        table.add_column("draws", justify="right")
+        for key, row in rows.items():
+            cells = [f"{row['methods'][m][quantity]['rmse_common']:.3g} "
+                     f"({row['methods'][m]['failures']['count']})" for m in methods]
+            cells += [f"{row['bounds'][quantity][name]:.3g}" for name in bound_names]
+            table.add_row(key, *cells, f"{row['common_draws']}/{row['draws']}")
+        wide.print(table)
+    ratios = Table(title=f"{result['setting']}: RMSE ratios proposed / baseline (below 1: proposed "
+                         "better), common draws")
+    ratios.add_column(result["row_key"], justify="right")
+    pairs = list(first["ratios"])
+    for pair in pairs:
+        for quantity in quantities:
+            ratios.add_column(f"{pair} {quantity}", justify="right")
+    for key, row in rows.items():
+        ratios.add_row(key, *(f"{row['ratios'][pair][q]:.3f}" for pair in pairs for q in quantities))
+    wide.print(ratios)
+
+
+@app.command()
+def compare(
+    trials: Annotated[int, typer.Option(min=1, help="Calibration draws per SNR (Fig. 5a).")] = 100,
+    path_trials: Annotated[int, typer.Option(min=1, help="Path draws per power (Fig. 7).")] = 5,
+    samples: SamplesOption = 100,
+    seed: SeedOption = 0,
+    only: Annotated[str, typer.Option(help="fig5a, fig7 or both.")] = "both",
+    quick: Annotated[bool, typer.Option("--quick", help="Few draws (10, 1 x 30 samples).")] = False,
+    as_json: JsonOption = False,
+) -> None:
+    """Proposed estimators against PnP and BAS in the settings of Fig. 5a and Fig. 7.
+
+    Fig. 5a: calibration on the bench (NL = 25, NT = 4, tilt pi/9) at 25-65 dB, methods lsm (the
+    paper's CAL), lsm-weighted and bas. Fig. 7: pose on the office path at 1-90 W with LSM
+    (calibrated intrinsics), LSM-weighted, LSM-K (exact), LSM-X (design), BAS and PnP (SQPnP).
+    Every method sees the same draws; lengths in m, angles in rad.
+    """
+    from qada_gtsam.experiments.comparison import (
+        FIG5A_SNR_DB,
+        FIG7_POWERS_W,
+        compare_calibration,
+        compare_pose,
+    )
+
+    if only not in ("fig5a", "fig7", "both"):
+        raise typer.BadParameter("only must be fig5a, fig7 or both", param_hint="--only")
+    if quick:
+        trials, path_trials, samples = 10, 1, 30
+    results = {}
+    jobs = []
+    if only in ("fig5a", "both"):
+        jobs.append(("fig5a", len(FIG5A_SNR_DB) * trials,
+                     lambda tick: compare_calibration(trials=trials, seed=seed, progress=tick)))
+    if only in ("fig7", "both"):
+        jobs.append(("fig7", len(FIG7_POWERS_W) * path_trials,
+                     lambda tick: compare_pose(trials=path_trials, samples=samples, seed=seed,
+                                               progress=tick)))
+    for name, total, job in jobs:
+        results[name] = _run_with_progress(name, total, lambda update, job=job: job(
+            _counter(update)))
+    if as_json:
+        print(json.dumps(results, indent=2))
+        return
+    wide = Console(width=max(console.width, 150))
+    if "fig5a" in results:
+        _print_comparison(results["fig5a"], {"km": "m", "h": "m"}, wide)
+    if "fig7" in results:
+        _print_comparison(results["fig7"], {"position": "m", "orientation": "rad"}, wide)
+
+
+def _counter(update):
+    """A no-argument tick that counts calls into a progress callback."""
+    state = {"done": 0}
+
+    def tick() -> None:
+        state["done"] += 1
+        update(state["done"])
+    return tick
+
+
 def main() -> None:
     """Entry point: bad input ends with a one-line message and exit code 2, not a traceback."""
     try:

@@ -83,7 +83,7 @@ def bas_calibrate(epochs: Sequence[EpochObservation], receiver: ReceiverSpec, *,
     objects, images = [], []
     for index in used:
         epoch = epochs[index]
-        points = np.asarray(world_T_plane.transformTo(epoch.led_positions.T)).T
+        points = np.asarray(world_T_plane.transformTo(np.ascontiguousarray(epoch.led_positions.T))).T
         points[:, 2] = 0.0
         objects.append(np.ascontiguousarray(points, dtype=np.float64))
         spots = mu_to_spot(epoch.t, receiver.aperture_radius, clip=True)

@@ -2,8 +2,12 @@
 
 Both see only spot centres recovered from ``t`` by eq. 29 (:func:`~qada_gtsam.mu_to_spot`), mapped to
 an image by :mod:`qada_gtsam.baselines.camera`. A solution is a failure when an LED lands behind the
-receiver or the RMS reprojection error exceeds ``max_reprojection_rms`` (EPnP, for one, breaks down
-on fronto-parallel planar targets such as a ceiling seen by an upward-looking receiver).
+receiver or the RMS reprojection error fails the reprojection check: with a known noise level it
+must stay below ``REPROJECTION_NOISE_FACTOR`` times the RMS spot noise predicted from eq. 20
+(``sqrt(Sigma_jj) / (d mu_j / d s_j)`` per axis, floored at ``1e-4 l``); with an unknown one below
+``0.2 l``. EPnP breaks down on planar targets: on a fronto-parallel ceiling grossly, on the tilted
+bench by returning the mirror solution of the planar ambiguity, tens of micrometres of reprojection
+error away, which only the noise-scaled check catches.
 """
 
 from __future__ import annotations
@@ -19,13 +23,17 @@ from qada_gtsam.baselines.camera import IMAGE_UNIT_M, camera_matrix, spots_to_im
 from qada_gtsam.epoch import EpochObservation
 from qada_gtsam.estimation.initialization import pose_from_camera, solve_pnp_candidates
 from qada_gtsam.intrinsics import Intrinsics
-from qada_gtsam.model.aperture import mu_to_spot
+from qada_gtsam.model.aperture import mu_of_spot, mu_to_spot
+from qada_gtsam.model.observation import normdiff_covariance
 from qada_gtsam.model.projection import points_in_receiver
 
 PNP_SOLVERS = {"sqpnp": cv2.SOLVEPNP_SQPNP, "ippe": cv2.SOLVEPNP_IPPE, "epnp": cv2.SOLVEPNP_EPNP,
                "iterative": cv2.SOLVEPNP_ITERATIVE}
-#: Default failure threshold on the RMS reprojection error, as a fraction of the aperture radius.
+#: Failure threshold on the RMS reprojection error without a noise level, fraction of ``l``.
 MAX_REPROJECTION_RMS_OF_RADIUS = 0.2
+#: With a noise level: multiple of the predicted RMS spot noise, and the floor as a fraction of ``l``.
+REPROJECTION_NOISE_FACTOR = 5.0
+REPROJECTION_FLOOR_OF_RADIUS = 1e-4
 
 
 @dataclass(frozen=True)
@@ -58,6 +66,19 @@ def reprojection_rms(pose: gtsam.Pose3, led_positions: NDArray[np.float64],
     return float(np.sqrt(np.mean(np.sum((projected - image) ** 2, axis=1)))) * IMAGE_UNIT_M
 
 
+def reprojection_threshold(epoch: EpochObservation, aperture_radius: float) -> float:
+    """RMS reprojection error (m) above which a camera solution is a failure (module docstring)."""
+    if not epoch.noise_known:
+        return MAX_REPROJECTION_RMS_OF_RADIUS * aperture_radius
+    spots = mu_to_spot(epoch.t, aperture_radius, clip=True)
+    _, slope = mu_of_spot(spots, aperture_radius, derivative=True)
+    variance = np.diagonal(normdiff_covariance(epoch.t, epoch.snr, 0.0), axis1=-2, axis2=-1)
+    with np.errstate(divide="ignore"):
+        spot_variance = variance / np.maximum(slope, 1e-12) ** 2
+    predicted = float(np.sqrt(np.mean(np.sum(spot_variance, axis=1))))
+    return max(REPROJECTION_NOISE_FACTOR * predicted, REPROJECTION_FLOOR_OF_RADIUS * aperture_radius)
+
+
 def camera_pose(epoch: EpochObservation, intrinsics: Intrinsics, aperture_radius: float, *,
                 solver: str = "sqpnp", refine: bool = False,
                 max_reprojection_rms: float | None = None) -> BaselinePose:
@@ -75,11 +96,11 @@ def camera_pose(epoch: EpochObservation, intrinsics: Intrinsics, aperture_radius
     refine : bool
         Refine the best candidate with Levenberg-Marquardt on the reprojection error.
     max_reprojection_rms : float, optional
-        Failure threshold, m; default ``0.2 l``.
+        Failure threshold, m; default :func:`reprojection_threshold`.
     """
     if solver not in PNP_SOLVERS:
         raise ValueError(f"solver must be one of {sorted(PNP_SOLVERS)}, got {solver!r}")
-    threshold = max_reprojection_rms or MAX_REPROJECTION_RMS_OF_RADIUS * aperture_radius
+    threshold = max_reprojection_rms or reprojection_threshold(epoch, aperture_radius)
     minimum = 3 if solver == "sqpnp" else 4
     if len(epoch) < minimum:
         return BaselinePose(None, False, f"{len(epoch)} usable LED(s); {solver} needs {minimum}",

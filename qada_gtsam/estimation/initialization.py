@@ -61,17 +61,23 @@ def solve_pnp_candidates(world_points: NDArray[np.float64], image_points: NDArra
                          ) -> list[gtsam.Pose3]:
     """All solutions of ``cv2.solvePnPGeneric`` as ``world_T_rx`` poses.
 
-    ``image_points`` (N, 2) are normalized coordinates unless ``camera_matrix`` (3, 3) is given.
+    ``image_points`` (N, 2) are normalized coordinates unless ``camera_matrix`` (3, 3) is given;
+    they are normalized here in any case (OpenCV's IPPE was seen to return NaN poses for a
+    symmetric LED patch with a pixel camera matrix, and exact ones with normalized coordinates).
     For ``cv2.SOLVEPNP_IPPE`` the (coplanar) points are solved in their plane frame.
     """
+    image = np.asarray(image_points, dtype=np.float64)
+    if camera_matrix is not None:
+        homogeneous = np.column_stack([image, np.ones(len(image))]) @ np.linalg.inv(camera_matrix).T
+        image = homogeneous[:, :2] / homogeneous[:, 2:3]
     world_T_object = (plane_frame(world_points) if flag == cv2.SOLVEPNP_IPPE
                       else gtsam.Pose3())
-    object_points = np.asarray(world_T_object.transformTo(np.asarray(world_points).T)).T
+    object_points = np.asarray(world_T_object.transformTo(
+        np.ascontiguousarray(np.asarray(world_points, dtype=np.float64).T))).T
     try:
         count, rvecs, tvecs, _ = cv2.solvePnPGeneric(
-            np.ascontiguousarray(object_points, dtype=np.float64),
-            np.ascontiguousarray(image_points, dtype=np.float64),
-            np.eye(3) if camera_matrix is None else camera_matrix, None, flags=flag)
+            np.ascontiguousarray(object_points), np.ascontiguousarray(image), np.eye(3), None,
+            flags=flag)
     except cv2.error:
         return []
     return [world_T_object.compose(pose_from_camera(rvecs[i], tvecs[i])) for i in range(int(count))]

@@ -3,15 +3,18 @@
 from __future__ import annotations
 
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import asdict, dataclass
 from typing import ClassVar
 
 import gtsam
 import numpy as np
+from numpy.typing import NDArray
 
 from qada_gtsam.baselines.pnp import PNP_SOLVERS, camera_pose
-from qada_gtsam.bounds import BoundProblem, compute_bounds
+from qada_gtsam.bounds import BoundProblem, Bounds, compute_bounds
+from qada_gtsam.config import ReceiverSpec
+from qada_gtsam.epoch import EpochObservation
 from qada_gtsam.estimation.pose import MIN_LEDS_FOR_POSE, estimate_pose
 from qada_gtsam.experiments.calibration_study import NOISE_FREE_STD, trial_generators
 from qada_gtsam.experiments.summary import METHODS, ErrorAndBounds, Failures, StudySettings
@@ -56,13 +59,80 @@ class PoseStudy(StudySettings):
             raise ValueError(f"tilt_max_deg must lie in [0, 90), got {self.tilt_max_deg}")
 
 
-def _estimate(study: PoseStudy, epoch, receiver, intrinsics: Intrinsics):
-    """One epoch's pose by the study's method; the result has ``ok``, ``reason``, ``world_T_rx``."""
-    if study.method == "pnp":
-        return camera_pose(epoch, intrinsics, receiver.aperture_radius, solver=study.pnp_solver)
-    if study.method == "bas":
+#: A method run in a study: (method, intrinsics mode, PnP solver).
+Variant = tuple[str, str, str]
+
+
+@dataclass(frozen=True)
+class PoseSample:
+    """One path sample of one draw: per variant the tangent error ``[omega, v]`` of the estimate
+    (in the tangent of the true pose: rad, m) or the reason it failed, and the sample's bounds."""
+
+    errors: dict[str, NDArray[np.float64] | str]
+    bounds: Bounds | None
+
+
+def _estimate(method: str, solver: str, epoch: EpochObservation, receiver: ReceiverSpec,
+              intrinsics: Intrinsics):
+    """One epoch's pose; the result has ``ok``, ``reason`` and ``world_T_rx``."""
+    if method == "pnp":
+        return camera_pose(epoch, intrinsics, receiver.aperture_radius, solver=solver)
+    if method == "bas":
         return camera_pose(epoch, intrinsics, receiver.aperture_radius, solver="sqpnp", refine=True)
-    return estimate_pose(epoch, receiver, intrinsics=intrinsics, weighting=METHODS[study.method])
+    return estimate_pose(epoch, receiver, intrinsics=intrinsics, weighting=METHODS[method])
+
+
+def pose_trials(study: PoseStudy, variants: dict[str, Variant], *, estimate: bool = True,
+                bounds: bool = True) -> Iterator[tuple[list[PoseSample], float, float]]:
+    """Per draw of the path: its samples, and the seconds spent estimating and bounding."""
+    office = load_scenario("paper_office")
+    leds = office.led_map(study.power_w)
+    receiver = office.receiver
+    noise = NOISE_FREE_STD if study.noise_free else office.noise_std()
+    for trial in range(study.trials):
+        rng, bound_rng = trial_generators(study.seed, trial)
+        truth = office.sample_true_intrinsics(rng)
+        intrinsics = {"exact": truth, "design": receiver.intrinsics,
+                      "calibrated": Intrinsics.from_vector(rng.multivariate_normal(
+                          truth.as_vector(), office.intrinsics_covariance()))}
+        _, rotation, translation = office.path_poses(study.samples,
+                                                     np.radians(study.tilt_max_deg), rng)
+        sim = simulate_observations(rotation, translation, leds, receiver, truth, noise, rng)
+        samples, estimate_seconds, bound_seconds = [], 0.0, 0.0
+        for index, epoch in enumerate(simulated_epochs(sim, leds, receiver, noise)):
+            if len(epoch) < MIN_LEDS_FOR_POSE:
+                reason = f"fewer than {MIN_LEDS_FOR_POSE} usable LEDs"
+                samples.append(PoseSample({label: reason for label in variants}, None))
+                continue
+            true_pose = gtsam.Pose3(gtsam.Rot3(rotation[index]), gtsam.Point3(*translation[index]))
+            errors = {}
+            start = time.perf_counter()
+            for label, (method, mode, solver) in variants.items() if estimate else ():
+                result = _estimate(method, solver, epoch, receiver, intrinsics[mode])
+                errors[label] = (true_pose.localCoordinates(result.world_T_rx) if result.ok
+                                 else result.reason)
+            middle = time.perf_counter()
+            result_bounds = None
+            if bounds and not study.noise_free:
+                problem = BoundProblem(rotation[index:index + 1], translation[index:index + 1],
+                                       truth.as_vector(), leds, receiver,
+                                       sim.usable[index:index + 1], False)
+                result_bounds = compute_bounds(problem, noise, bound_rng, draws=study.moment_draws,
+                                               exact=study.exact_bounds)
+            estimate_seconds += middle - start
+            bound_seconds += time.perf_counter() - middle
+            samples.append(PoseSample(errors, result_bounds))
+        yield samples, estimate_seconds, bound_seconds
+
+
+def add_pose_bounds(position: ErrorAndBounds, orientation: ErrorAndBounds,
+                    bounds: Bounds | None) -> None:
+    """Add the traces of the orientation (rad^2) and position (m^2) blocks of every bound."""
+    if bounds is None:
+        return
+    for name, matrix in bounds.named().items():
+        orientation.add_bound(name, np.trace(matrix[:3, :3]))
+        position.add_bound(name, np.trace(matrix[3:, 3:]))
 
 
 def run_pose_study(study: PoseStudy, *, estimate: bool = True,
@@ -70,58 +140,33 @@ def run_pose_study(study: PoseStudy, *, estimate: bool = True,
     """Estimate every path sample in ``trials`` noise draws and compute its bounds.
 
     Returns ``{"position": {"rmse", "rmcrb", "rcrb", ...}, "orientation": {...}}`` (m, rad; the
-    bounds as the root of the mean variance over samples and trials), failures by reason,
-    the mean received SNR and timings.
+    bounds as the root of the mean variance over the samples the method succeeded on), failures
+    by reason, the mean received SNR and timings.
     """
-    office = load_scenario("paper_office")
-    leds = office.led_map(study.power_w)
-    receiver = office.receiver
-    noise = NOISE_FREE_STD if study.noise_free else office.noise_std()
+    label = study.method
+    variants = {label: (study.method, study.intrinsics, study.pnp_solver)}
     position, orientation = ErrorAndBounds(), ErrorAndBounds()
     failures = Failures()
     snrs, worst = [], 0.0
     timings = {"estimate_s": 0.0, "bounds_s": 0.0}
-    for trial in range(study.trials):
-        rng, bound_rng = trial_generators(study.seed, trial)
-        truth = office.sample_true_intrinsics(rng)
-        used = {"exact": truth, "design": receiver.intrinsics,
-                "calibrated": Intrinsics.from_vector(rng.multivariate_normal(
-                    truth.as_vector(), office.intrinsics_covariance()))}[study.intrinsics]
-        _, rotation, translation = office.path_poses(study.samples,
-                                                     np.radians(study.tilt_max_deg), rng)
-        sim = simulate_observations(rotation, translation, leds, receiver, truth, noise, rng)
-        epochs = simulated_epochs(sim, leds, receiver, noise)
-        for index, epoch in enumerate(epochs):
-            if len(epoch) < MIN_LEDS_FOR_POSE:
-                failures.add(f"fewer than {MIN_LEDS_FOR_POSE} usable LEDs")
+    for index, (samples, estimate_seconds, bound_seconds) in enumerate(
+            pose_trials(study, variants, estimate=estimate)):
+        timings["estimate_s"] += estimate_seconds
+        timings["bounds_s"] += bound_seconds
+        for sample in samples:
+            error = sample.errors.get(label)
+            if isinstance(error, str):
+                failures.add(error)
                 continue
-            true_pose = gtsam.Pose3(gtsam.Rot3(rotation[index]), gtsam.Point3(*translation[index]))
-            if estimate:
-                start = time.perf_counter()
-                result = _estimate(study, epoch, receiver, used)
-                timings["estimate_s"] += time.perf_counter() - start
-                if not result.ok:
-                    failures.add(result.reason)
-                else:
-                    error = true_pose.localCoordinates(result.world_T_rx)
-                    orientation.squared_errors.append(float(error[:3] @ error[:3]))
-                    position.squared_errors.append(float(error[3:] @ error[3:]))
-                    worst = max(worst, float(np.abs(error).max()))
-            if study.noise_free:
-                continue
-            start = time.perf_counter()
-            problem = BoundProblem(rotation[index:index + 1], translation[index:index + 1],
-                                   truth.as_vector(), leds, receiver, sim.usable[index:index + 1],
-                                   False)
-            bounds = compute_bounds(problem, noise, bound_rng, draws=study.moment_draws,
-                                    exact=study.exact_bounds)
-            timings["bounds_s"] += time.perf_counter() - start
-            snrs.append(bounds.mean_snr)
-            for name, matrix in bounds.named().items():
-                orientation.add_bound(name, np.trace(matrix[:3, :3]))
-                position.add_bound(name, np.trace(matrix[3:, 3:]))
+            if error is not None:
+                orientation.squared_errors.append(float(error[:3] @ error[:3]))
+                position.squared_errors.append(float(error[3:] @ error[3:]))
+                worst = max(worst, float(np.abs(error).max()))
+            add_pose_bounds(position, orientation, sample.bounds)
+            if sample.bounds is not None:
+                snrs.append(sample.bounds.mean_snr)
         if progress:
-            progress(trial + 1)
+            progress(index + 1)
     out = {"position": position.to_dict(estimate), "orientation": orientation.to_dict(estimate),
            "settings": asdict(study), "trials": study.trials,
            "estimates_attempted": study.trials * study.samples, "failures": failures.to_dict(),
