@@ -102,3 +102,31 @@ def test_bas_calibration_failures_have_reasons():
     lifted = [EpochObservation(e.led_ids, e.led_positions + np.column_stack(
         [np.zeros((len(e), 2)), rng.uniform(0, 0.1, len(e))]), e.t, e.snr, True) for e in epochs]
     assert "coplanar" in bas_calibrate(lifted, bench.receiver).reason
+
+
+def test_quick_comparison_runs_every_method_on_the_same_draws():
+    from qada_gtsam.experiments.comparison import compare_calibration, compare_pose
+
+    calibration = compare_calibration(snrs=(55.0,), trials=4)
+    row = calibration["rows"]["55"]
+    assert set(row["methods"]) == {"lsm", "lsm-weighted", "bas"}
+    assert row["common_draws"] == row["draws"] == 4
+    assert set(row["ratios"]) == {"lsm/bas", "lsm-weighted/bas"}
+    pose = compare_pose(powers=(5.0,), trials=1, samples=20)
+    row = pose["rows"]["5"]
+    assert set(row["methods"]) == {"LSM", "LSM-weighted", "LSM-K", "LSM-X", "BAS", "PnP"}
+    # the proposed estimator beats PnP on the office path at 5 W (issue 4)
+    assert row["ratios"]["LSM/PnP"]["position"] < 1.0
+    assert row["ratios"]["LSM/PnP"]["orientation"] < 1.0
+
+
+def test_study_methods_are_checked_per_study():
+    from qada_gtsam.experiments.calibration_study import CalibrationStudy
+    from qada_gtsam.experiments.pose_study import PoseStudy
+
+    assert CalibrationStudy(method="bas").method == "bas"
+    with pytest.raises(ValueError, match="method must be one of"):
+        CalibrationStudy(method="pnp")
+    assert PoseStudy(method="pnp", pnp_solver="epnp").pnp_solver == "epnp"
+    with pytest.raises(ValueError, match="pnp_solver"):
+        PoseStudy(method="pnp", pnp_solver="dlt")

@@ -84,7 +84,10 @@ TiltOption = Annotated[float, typer.Option(min=0.0, max=89.9, help="Tilt theta_b
 TrialsOption = Annotated[int, typer.Option(min=1, help="Monte Carlo trials (random draws).")]
 SeedOption = Annotated[int, typer.Option(help="Seed; every trial has its own stream.")]
 MethodOption = Annotated[str, typer.Option(
-    help="lsm (the paper's unweighted least squares) or lsm-weighted (Sigma of eq. 20).")]
+    help="lsm (the paper's unweighted least squares), lsm-weighted (Sigma of eq. 20), or a "
+         "baseline: bas (Zhang calibration / iterative camera pose), pnp (pose only).")]
+PnpSolverOption = Annotated[str, typer.Option(help="OpenCV solver of --method pnp: sqpnp, ippe, "
+                                              "epnp or iterative.")]
 JsonOption = Annotated[bool, typer.Option("--json", help="Print the results as JSON.")]
 DrawsOption = Annotated[int, typer.Option(min=100, help="Noise draws per observation for the "
                                           "Monte Carlo moments of the exact MCRB.")]
@@ -177,12 +180,12 @@ def montecarlo_calibration(snr_db: SnrOption = 55.0, leds_per_side: LedsOption =
 
 
 def _pose(power_w, tilt_max_deg, samples, trials, seed, intrinsics, method, draws, noise_free,
-          as_json, estimate):
+          as_json, estimate, pnp_solver="sqpnp"):
     from qada_gtsam.experiments.pose_study import PoseStudy, run_pose_study
 
     study = PoseStudy(power_w=power_w, tilt_max_deg=tilt_max_deg, samples=samples, trials=trials,
                       seed=seed, intrinsics=intrinsics, method=method, moment_draws=draws,
-                      noise_free=noise_free)
+                      noise_free=noise_free, pnp_solver=pnp_solver)
     result = _run_with_progress("path trials", trials,
                                 lambda tick: run_pose_study(study, estimate=estimate, progress=tick))
     if as_json:
@@ -190,7 +193,8 @@ def _pose(power_w, tilt_max_deg, samples, trials, seed, intrinsics, method, draw
     else:
         _print_study(f"Office path: {samples} samples x {trials} trials at Pt = {power_w:g} W"
                      + (", noise-free" if noise_free else "")
-                     + (f", {method}, {intrinsics} intrinsics" if estimate else ""), result,
+                     + (f", {method}{' ' + pnp_solver if method == 'pnp' else ''}, "
+                        f"{intrinsics} intrinsics" if estimate else ""), result,
                      {"position": "m", "orientation": "rad"})
 
 
@@ -209,12 +213,13 @@ def montecarlo_pose(power_w: PowerOption = 5.0, tilt_max_deg: TiltMaxOption = 0.
                     samples: SamplesOption = 100, trials: TrialsOption = 20, seed: SeedOption = 0,
                     intrinsics: Annotated[str, typer.Option(
                         help="exact (LSM-K), calibrated (LSM) or design (LSM-X).")] = "exact",
-                    method: MethodOption = "lsm-weighted", draws: DrawsOption = 2000,
-                    noise_free: NoiseFreeOption = False, as_json: JsonOption = False) -> None:
+                    method: MethodOption = "lsm-weighted", pnp_solver: PnpSolverOption = "sqpnp",
+                    draws: DrawsOption = 2000, noise_free: NoiseFreeOption = False,
+                    as_json: JsonOption = False) -> None:
     """Estimate every office path sample per epoch over --trials noise draws and report the
     RMSE (m, rad) beside the bounds for the same draws; failures are counted by reason."""
     _pose(power_w, tilt_max_deg, samples, trials, seed, intrinsics, method, draws, noise_free,
-          as_json, estimate=True)
+          as_json, estimate=True, pnp_solver=pnp_solver)
 
 
 def _print_comparison(result: dict, quantities: dict[str, str], wide: Console) -> None:

@@ -35,6 +35,9 @@ class CalibrationStudy(StudySettings):
     tilt_deg: float = 20.0
 
     def __post_init__(self) -> None:
+        if self.method == "pnp":
+            raise ValueError("pnp estimates poses, not intrinsics: the camera-calibration baseline "
+                             "is --method bas")
         super().__post_init__()
         if self.poses < 2 or self.leds_per_side < 2:
             raise ValueError("need poses >= 2 and leds_per_side >= 2")
