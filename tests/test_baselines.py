@@ -125,8 +125,10 @@ def test_study_methods_are_checked_per_study():
     from qada_gtsam.experiments.pose_study import PoseStudy
 
     assert CalibrationStudy(method="bas").method == "bas"
-    with pytest.raises(ValueError, match="method must be one of"):
+    with pytest.raises(ValueError, match="pnp estimates poses, not intrinsics"):
         CalibrationStudy(method="pnp")
+    with pytest.raises(ValueError, match="method must be one of"):
+        CalibrationStudy(method="zhang")
     assert PoseStudy(method="pnp", pnp_solver="epnp").pnp_solver == "epnp"
     with pytest.raises(ValueError, match="pnp_solver"):
         PoseStudy(method="pnp", pnp_solver="dlt")
