@@ -79,9 +79,13 @@ def _ratios(row: dict, quantities: Sequence[str], pairs: Sequence[tuple[str, str
 
 def compare_calibration(snrs: Sequence[float] = FIG5A_SNR_DB,
                         methods: Sequence[str] = FIG5A_METHODS, *, trials: int = 100,
-                        seed: int = 0, progress: Callable[[], None] | None = None) -> dict:
-    """Fig. 5a setting (NL = 25, NT = 4, theta_beta = pi/9): one row per effective SNR (dB)."""
+                        seed: int = 0, progress: Callable[[int], None] | None = None) -> dict:
+    """Fig. 5a setting (NL = 25, NT = 4, theta_beta = pi/9): one row per effective SNR (dB).
+
+    ``progress`` is called with the number of draws done (of ``len(snrs) * trials``).
+    """
     rows = {}
+    done = 0
     for snr in snrs:
         study = CalibrationStudy(snr_db=snr, trials=trials, seed=seed, exact_bounds=False)
         errors: dict[str, list] = {method: [] for method in methods}
@@ -90,8 +94,9 @@ def compare_calibration(snrs: Sequence[float] = FIG5A_SNR_DB,
             for method in methods:
                 errors[method].append(trial.errors[method])
             bounds.append(trial.bounds)
+            done += 1
             if progress:
-                progress()
+                progress(done)
         row = _row(errors, bounds, {"km": slice(0, 2), "h": slice(2, 3)}, add_intrinsics_bounds)
         _ratios(row, ("km", "h"), [("lsm", "bas"), ("lsm-weighted", "bas")])
         rows[f"{snr:g}"] = row
@@ -102,10 +107,14 @@ def compare_calibration(snrs: Sequence[float] = FIG5A_SNR_DB,
 def compare_pose(powers: Sequence[float] = FIG7_POWERS_W,
                  variants: dict[str, Variant] | None = None, *, trials: int = 5,
                  samples: int = 100, seed: int = 0,
-                 progress: Callable[[], None] | None = None) -> dict:
-    """Fig. 7 setting (office path, receiver up): one row per LED power (W)."""
+                 progress: Callable[[int], None] | None = None) -> dict:
+    """Fig. 7 setting (office path, receiver up): one row per LED power (W).
+
+    ``progress`` is called with the number of path draws done (of ``len(powers) * trials``).
+    """
     variants = variants or FIG7_VARIANTS
     rows = {}
+    done = 0
     for power in powers:
         study = PoseStudy(power_w=power, trials=trials, samples=samples, seed=seed,
                           exact_bounds=False)
@@ -119,8 +128,9 @@ def compare_pose(powers: Sequence[float] = FIG7_POWERS_W,
                 bounds.append(sample.bounds)
                 if sample.bounds is not None:
                     snrs.append(sample.bounds.mean_snr)
+            done += 1
             if progress:
-                progress()
+                progress(done)
         row = _row(errors, bounds, {"position": slice(3, 6), "orientation": slice(0, 3)},
                    add_pose_bounds)
         row["mean_received_snr_db"] = float(10 * np.log10(np.mean(snrs))) if snrs else None

@@ -1,0 +1,243 @@
+"""Study commands: ``qada bound ...``, ``qada montecarlo ...`` and ``qada compare``.
+
+They parse options, run :mod:`qada_gtsam.experiments` and print tables or JSON.
+"""
+
+from __future__ import annotations
+
+import json
+from typing import Annotated
+
+import typer
+from rich.console import Console
+from rich.table import Table
+
+console = Console()
+
+bound_app = typer.Typer(no_args_is_help=True, help="Lower bounds (CRB, MCRB) on random draws.")
+montecarlo_app = typer.Typer(no_args_is_help=True,
+                             help="Estimators beside their bounds on seeded Monte Carlo draws.")
+
+SnrOption = Annotated[float, typer.Option(help="Effective SNR of the paper (dB), set through the noise.")]
+LedsOption = Annotated[int, typer.Option(min=2, help="LEDs per side of the bench grid (NL = n^2).")]
+PosesOption = Annotated[int, typer.Option(min=2, help="Calibration poses NT.")]
+TiltOption = Annotated[float, typer.Option(min=0.0, max=89.9, help="Tilt theta_beta, degrees.")]
+TrialsOption = Annotated[int, typer.Option(min=1, help="Monte Carlo trials (random draws).")]
+SeedOption = Annotated[int, typer.Option(help="Seed; every trial has its own stream.")]
+MethodOption = Annotated[str, typer.Option(
+    help="lsm (the paper's unweighted least squares), lsm-weighted (Sigma of eq. 20), or a "
+         "baseline: bas (Zhang calibration / iterative camera pose), pnp (pose only).")]
+PnpSolverOption = Annotated[str, typer.Option(help="OpenCV solver of --method pnp: sqpnp, ippe, "
+                                              "epnp or iterative.")]
+JsonOption = Annotated[bool, typer.Option("--json", help="Print the results as JSON.")]
+DrawsOption = Annotated[int, typer.Option(min=100, help="Noise draws per observation for the "
+                                          "Monte Carlo moments of the exact MCRB.")]
+PowerOption = Annotated[float, typer.Option(help="LED power Pt, W (> 0).")]
+TiltMaxOption = Annotated[float, typer.Option(min=0.0, max=89.9,
+                                              help="Maximum random tilt of the receiver, degrees.")]
+SamplesOption = Annotated[int, typer.Option(min=1, help="Samples on the office path.")]
+NoiseFreeOption = Annotated[bool, typer.Option("--noise-free", help="Noiseless observations: "
+                                               "report the largest error instead of bounds.")]
+
+
+def run_with_progress(label: str, total: int, job):
+    """Run ``job(progress_callback)`` under a progress bar with ETA (on stderr)."""
+    from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
+
+    with Progress(TextColumn(label), BarColumn(), TextColumn("{task.completed}/{task.total}"),
+                  TimeRemainingColumn(), console=Console(stderr=True), transient=True) as bar:
+        task = bar.add_task(label, total=total)
+        return job(lambda done: bar.update(task, completed=done))
+
+
+_STATISTICS = {"rmse": "RMSE (estimator)", "rmcrb": "rMCRB, lsm-weighted (eq. 30-34)",
+               "rmcrb_lsm": "rMCRB, lsm (eq. 30-34)", "rsandwich": "sandwich, lsm (high SNR)",
+               "rmcrb_high_snr": "rMCRB high SNR (eq. 35)", "rcrb": "rCRB raw RSS (eq. 36)"}
+
+
+def _print_study(title: str, result: dict, quantities: dict[str, str]) -> None:
+    table = Table(title=title)
+    table.add_column("")
+    for quantity, unit in quantities.items():
+        table.add_column(f"{quantity} ({unit})", justify="right")
+    for key, label in _STATISTICS.items():
+        if key in result[next(iter(quantities))]:
+            table.add_row(label, *(f"{result[quantity][key]:.4g}" for quantity in quantities))
+    console.print(table)
+    failures = result["failures"]
+    snr = result["mean_received_snr_db"]
+    console.print(f"trials: {result['trials']}, failures: {failures['count']} {failures['reasons']}"
+                  + (f", mean received SNR: {snr:.2f} dB" if snr is not None else ""))
+    if result.get("poorly_observable_trials"):
+        console.print(f"converged but flagged poorly observable: {result['poorly_observable_trials']} "
+                      "trial(s) (averaged in)")
+    if result["settings"]["noise_free"]:
+        for key, label in (("max_relative_error", "largest relative error of the intrinsics"),
+                           ("max_abs_tangent_error", "largest pose tangent error (rad, m)")):
+            if result.get(key) is not None:
+                console.print(f"noise-free: {label}: {result[key]:.3g}")
+
+
+def _calibration(snr_db, leds_per_side, poses, tilt_deg, trials, seed, method, draws, noise_free,
+                 as_json, estimate):
+    from qada_gtsam.experiments.calibration_study import CalibrationStudy, run_calibration_study
+
+    study = CalibrationStudy(snr_db=snr_db, leds_per_side=leds_per_side, poses=poses,
+                             tilt_deg=tilt_deg, trials=trials, seed=seed, method=method,
+                             moment_draws=draws, noise_free=noise_free)
+    result = run_with_progress("calibration trials", trials,
+                                lambda tick: run_calibration_study(study, estimate=estimate,
+                                                                   progress=tick))
+    if as_json:
+        print(json.dumps(result, indent=2))
+    else:
+        _print_study(f"Calibration on the bench: NL = {leds_per_side**2}, NT = {poses}, "
+                     f"tilt {tilt_deg:g} deg, " + ("noise-free" if noise_free else f"{snr_db:g} dB")
+                     + (f", {method}" if estimate else ""), result, {"km": "m", "h": "m"})
+
+
+@bound_app.command("calibration")
+def bound_calibration(snr_db: SnrOption = 55.0, leds_per_side: LedsOption = 5,
+                      poses: PosesOption = 4, tilt_deg: TiltOption = 20.0,
+                      trials: TrialsOption = 100, seed: SeedOption = 0,
+                      draws: DrawsOption = 4000, as_json: JsonOption = False) -> None:
+    """Bounds on the intrinsics (m) over random bench pose draws: rCRB (raw RSS, eq. 36), rMCRB
+    (exact, eq. 30-34, for lsm-weighted; rmcrb_lsm for lsm), eq. 35 and the sandwich. Each is the
+    root of the mean variance over the draws; km is the norm of the misalignment."""
+    _calibration(snr_db, leds_per_side, poses, tilt_deg, trials, seed, "lsm-weighted", draws,
+                 False, as_json, estimate=False)
+
+
+@montecarlo_app.command("calibration")
+def montecarlo_calibration(snr_db: SnrOption = 55.0, leds_per_side: LedsOption = 5,
+                           poses: PosesOption = 4, tilt_deg: TiltOption = 20.0,
+                           trials: TrialsOption = 100, seed: SeedOption = 0,
+                           method: MethodOption = "lsm-weighted", draws: DrawsOption = 4000,
+                           noise_free: NoiseFreeOption = False, as_json: JsonOption = False) -> None:
+    """Self-calibrate on --trials noisy bench draws (no pose knowledge) and report the RMSE of
+    the intrinsics (m) beside the bounds for the same draws; failures are counted by reason."""
+    _calibration(snr_db, leds_per_side, poses, tilt_deg, trials, seed, method, draws, noise_free,
+                 as_json, estimate=True)
+
+
+def _pose(power_w, tilt_max_deg, samples, trials, seed, intrinsics, method, draws, noise_free,
+          as_json, estimate, pnp_solver="sqpnp"):
+    from qada_gtsam.experiments.pose_study import PoseStudy, run_pose_study
+
+    study = PoseStudy(power_w=power_w, tilt_max_deg=tilt_max_deg, samples=samples, trials=trials,
+                      seed=seed, intrinsics=intrinsics, method=method, moment_draws=draws,
+                      noise_free=noise_free, pnp_solver=pnp_solver)
+    result = run_with_progress("path trials", trials,
+                                lambda tick: run_pose_study(study, estimate=estimate, progress=tick))
+    if as_json:
+        print(json.dumps(result, indent=2))
+    else:
+        _print_study(f"Office path: {samples} samples x {trials} trials at Pt = {power_w:g} W"
+                     + (", noise-free" if noise_free else "")
+                     + (f", {method}{' ' + pnp_solver if method == 'pnp' else ''}, "
+                        f"{intrinsics} intrinsics" if estimate else ""), result,
+                     {"position": "m", "orientation": "rad"})
+
+
+@bound_app.command("pose")
+def bound_pose(power_w: PowerOption = 5.0, tilt_max_deg: TiltMaxOption = 0.0,
+               samples: SamplesOption = 100, trials: TrialsOption = 20, seed: SeedOption = 0,
+               draws: DrawsOption = 2000, as_json: JsonOption = False) -> None:
+    """Bounds on the pose along the office path with known intrinsics: position (m) and
+    orientation (rad), root of the mean variance over samples and trials."""
+    _pose(power_w, tilt_max_deg, samples, trials, seed, "exact", "lsm-weighted", draws, False,
+          as_json, estimate=False)
+
+
+@montecarlo_app.command("pose")
+def montecarlo_pose(power_w: PowerOption = 5.0, tilt_max_deg: TiltMaxOption = 0.0,
+                    samples: SamplesOption = 100, trials: TrialsOption = 20, seed: SeedOption = 0,
+                    intrinsics: Annotated[str, typer.Option(
+                        help="exact (LSM-K), calibrated (LSM) or design (LSM-X).")] = "exact",
+                    method: MethodOption = "lsm-weighted", pnp_solver: PnpSolverOption = "sqpnp",
+                    draws: DrawsOption = 2000, noise_free: NoiseFreeOption = False,
+                    as_json: JsonOption = False) -> None:
+    """Estimate every office path sample per epoch over --trials noise draws and report the
+    RMSE (m, rad) beside the bounds for the same draws; failures are counted by reason."""
+    _pose(power_w, tilt_max_deg, samples, trials, seed, intrinsics, method, draws, noise_free,
+          as_json, estimate=True, pnp_solver=pnp_solver)
+
+
+def _print_comparison(result: dict, quantities: dict[str, str], wide: Console) -> None:
+    rows = result["rows"]
+    first = next(iter(rows.values()))
+    methods = list(first["methods"])
+    bound_names = [b for b in ("rmcrb_high_snr", "rcrb") if b in first["bounds"][next(iter(quantities))]]
+    for quantity, unit in quantities.items():
+        table = Table(title=f"{result['setting']}: {quantity} RMSE ({unit}) over the draws where "
+                            "every method succeeded; (n) = failures of the method")
+        table.add_column(result["row_key"], justify="right")
+        for method in methods:
+            table.add_column(method, justify="right")
+        for name in bound_names:
+            table.add_column(_STATISTICS[name].split(" (")[0], justify="right")
+        table.add_column("draws", justify="right")
+        for key, row in rows.items():
+            cells = [f"{row['methods'][m][quantity]['rmse_common']:.3g} "
+                     f"({row['methods'][m]['failures']['count']})" for m in methods]
+            cells += [f"{row['bounds'][quantity][name]:.3g}" for name in bound_names]
+            table.add_row(key, *cells, f"{row['common_draws']}/{row['draws']}")
+        wide.print(table)
+    ratios = Table(title=f"{result['setting']}: RMSE ratios proposed / baseline (below 1: proposed "
+                         "better), common draws")
+    ratios.add_column(result["row_key"], justify="right")
+    pairs = list(first["ratios"])
+    for pair in pairs:
+        for quantity in quantities:
+            ratios.add_column(f"{pair} {quantity}", justify="right")
+    for key, row in rows.items():
+        ratios.add_row(key, *(f"{row['ratios'][pair][q]:.3f}" for pair in pairs for q in quantities))
+    wide.print(ratios)
+
+
+def compare(
+    trials: Annotated[int, typer.Option(min=1, help="Calibration draws per SNR (Fig. 5a).")] = 100,
+    path_trials: Annotated[int, typer.Option(min=1, help="Path draws per power (Fig. 7).")] = 5,
+    samples: SamplesOption = 100,
+    seed: SeedOption = 0,
+    only: Annotated[str, typer.Option(help="fig5a, fig7 or both.")] = "both",
+    quick: Annotated[bool, typer.Option("--quick", help="Few draws (10, 1 x 30 samples).")] = False,
+    as_json: JsonOption = False,
+) -> None:
+    """Proposed estimators against PnP and BAS in the settings of Fig. 5a and Fig. 7.
+
+    Fig. 5a: calibration on the bench (NL = 25, NT = 4, tilt pi/9) at 25-65 dB, methods lsm (the
+    paper's CAL), lsm-weighted and bas. Fig. 7: pose on the office path at 1-90 W with LSM
+    (calibrated intrinsics), LSM-weighted, LSM-K (exact), LSM-X (design), BAS and PnP (SQPnP).
+    Every method sees the same draws; lengths in m, angles in rad.
+    """
+    from qada_gtsam.experiments.comparison import (
+        FIG5A_SNR_DB,
+        FIG7_POWERS_W,
+        compare_calibration,
+        compare_pose,
+    )
+
+    if only not in ("fig5a", "fig7", "both"):
+        raise typer.BadParameter("only must be fig5a, fig7 or both", param_hint="--only")
+    if quick:
+        trials, path_trials, samples = 10, 1, 30
+    results = {}
+    jobs = []
+    if only in ("fig5a", "both"):
+        jobs.append(("fig5a", len(FIG5A_SNR_DB) * trials,
+                     lambda tick: compare_calibration(trials=trials, seed=seed, progress=tick)))
+    if only in ("fig7", "both"):
+        jobs.append(("fig7", len(FIG7_POWERS_W) * path_trials,
+                     lambda tick: compare_pose(trials=path_trials, samples=samples, seed=seed,
+                                               progress=tick)))
+    for name, total, job in jobs:
+        results[name] = run_with_progress(name, total, job)
+    if as_json:
+        print(json.dumps(results, indent=2))
+        return
+    wide = Console(width=max(console.width, 150))
+    if "fig5a" in results:
+        _print_comparison(results["fig5a"], {"km": "m", "h": "m"}, wide)
+    if "fig7" in results:
+        _print_comparison(results["fig7"], {"position": "m", "orientation": "rad"}, wide)
