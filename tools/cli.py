@@ -11,7 +11,7 @@ from rich.console import Console
 from rich.table import Table
 
 from qada_gtsam.config import ConfigError
-from qada_gtsam.tools.study_commands import bound_app, compare, montecarlo_app
+from qada_gtsam.tools.study_commands import bound_app, compare, montecarlo_app, reproduce
 
 app = typer.Typer(add_completion=False, no_args_is_help=True,
                   help="Pose estimation and self-calibration of QADA visible-light receivers.")
@@ -75,6 +75,7 @@ def demo(
 app.add_typer(bound_app, name="bound")
 app.add_typer(montecarlo_app, name="montecarlo")
 app.command()(compare)
+app.command()(reproduce)
 
 
 def main() -> None:

@@ -241,3 +241,41 @@ def compare(
         _print_comparison(results["fig5a"], {"km": "m", "h": "m"}, wide)
     if "fig7" in results:
         _print_comparison(results["fig7"], {"position": "m", "orientation": "rad"}, wide)
+
+
+def reproduce(
+    figure: Annotated[str, typer.Argument(help="fig5a fig5b fig5c fig5d fig7 fig8 fig9, or all.")],
+    out: Annotated[str, typer.Option("--out", help="Output folder for CSV, PNG and JSON.")] = "out",
+    trials: Annotated[int | None, typer.Option(min=1, help="Draws per point (default: the "
+                                                "figure's, 300 for Fig. 5, 20 path draws for "
+                                                "Fig. 7-9).")] = None,
+    seed: SeedOption = 0,
+    jobs: Annotated[int, typer.Option(min=1, help="Processes; results do not depend on it.")] = 1,
+    quick: Annotated[bool, typer.Option("--quick", help="Few draws, for CI.")] = False,
+    force: Annotated[bool, typer.Option("--force", help="Replace existing outputs.")] = False,
+) -> None:
+    """Regenerate a figure of the paper's section 4: a CSV with every curve's points, a PNG
+    (legend names as in the paper, '-W' for the Sigma-weighted estimator) and a JSON summary."""
+    from pathlib import Path
+
+    from qada_gtsam.experiments.figures import FIGURES, compute_figure, figure_work
+    from qada_gtsam.tools.figure_output import check_writable, write_figure
+
+    names = list(FIGURES) if figure == "all" else [figure]
+    unknown = [name for name in names if name not in FIGURES]
+    if unknown:
+        raise typer.BadParameter(f"unknown figure {unknown[0]!r}; choose from "
+                                 f"{', '.join(FIGURES)} or all", param_hint="FIGURE")
+    out_dir = Path(out)
+    for name in names:
+        check_writable(out_dir, name, force)
+    import time
+
+    for name in names:
+        start = time.perf_counter()
+        total = figure_work(name, trials=trials, quick=quick)
+        data = run_with_progress(name, total, lambda tick, name=name: compute_figure(
+            name, trials=trials, seed=seed, jobs=jobs, quick=quick, progress=tick))
+        paths = write_figure(data, out_dir)
+        console.print(f"{name}: {time.perf_counter() - start:.1f} s -> "
+                      + ", ".join(str(p) for p in paths.values()))

@@ -78,14 +78,19 @@ def _estimate_intrinsics(method: str, epochs: list[EpochObservation], design: Re
 
 
 def calibration_trials(study: CalibrationStudy, methods: Sequence[str], *, estimate: bool = True,
-                       bounds: bool = True) -> Iterator[CalibrationTrial]:
-    """Simulate the study's draws and run every method on each (same draws for all)."""
+                       bounds: bool = True, trials: range | None = None
+                       ) -> Iterator[CalibrationTrial]:
+    """Simulate the study's draws and run every method on each (same draws for all).
+
+    ``trials`` selects a range of the study's trials (default: all); each trial has its own
+    random streams, so any split gives the same trials.
+    """
     bench = load_scenario("paper_bench")
     leds = bench.led_map(study.leds_per_side)
     truth = bench.receiver.intrinsics
     design = bench.receiver.with_intrinsics(bench.design_intrinsics)
     noise = NOISE_FREE_STD if study.noise_free else bench.noise_std(study.snr_db)
-    for trial in range(study.trials):
+    for trial in trials if trials is not None else range(study.trials):
         rng, bound_rng = trial_generators(study.seed, trial)
         rotation, translation = bench.sample_poses(rng, count=study.poses,
                                                    tilt_rad=np.radians(study.tilt_deg))

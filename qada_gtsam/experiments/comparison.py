@@ -15,10 +15,18 @@ import numpy as np
 
 from qada_gtsam.experiments.calibration_study import (
     CalibrationStudy,
+    CalibrationTrial,
     add_intrinsics_bounds,
     calibration_trials,
 )
-from qada_gtsam.experiments.pose_study import PoseStudy, Variant, add_pose_bounds, pose_trials
+from qada_gtsam.experiments.parallel import run_chunks, trial_chunks
+from qada_gtsam.experiments.pose_study import (
+    PoseSample,
+    PoseStudy,
+    Variant,
+    add_pose_bounds,
+    pose_trials,
+)
 from qada_gtsam.experiments.summary import ErrorAndBounds, Failures
 
 FIG5A_SNR_DB = (25.0, 35.0, 45.0, 55.0, 65.0)
@@ -77,65 +85,98 @@ def _ratios(row: dict, quantities: Sequence[str], pairs: Sequence[tuple[str, str
         for a, b in pairs if a in methods and b in methods}
 
 
+def _calibration_chunk(study: CalibrationStudy, methods: tuple[str, ...],
+                       trials: range) -> list[CalibrationTrial]:
+    return list(calibration_trials(study, methods, trials=trials))
+
+
+def _pose_chunk(study: PoseStudy, variants: dict[str, Variant],
+                trials: range) -> list[list[PoseSample]]:
+    return [samples for samples, _, _ in pose_trials(study, variants, trials=trials)]
+
+
+def _tasks(studies: dict, extra: tuple) -> tuple[list[tuple], list[int], list[int]]:
+    """Chunked tasks of every study, their trial counts, and the number of chunks per study."""
+    tasks, weights, counts = [], [], []
+    for study in studies.values():
+        chunks = trial_chunks(study.trials)
+        tasks += [(study, *extra, chunk) for chunk in chunks]
+        weights += [len(chunk) for chunk in chunks]
+        counts.append(len(chunks))
+    return tasks, weights, counts
+
+
+def sweep_calibration(studies: dict[str, CalibrationStudy], methods: Sequence[str] = FIG5A_METHODS,
+                      *, jobs: int = 1, progress: Callable[[int], None] | None = None) -> dict:
+    """One row (see the module docstring) per calibration study; ``progress`` gets trials done."""
+    methods = tuple(methods)
+    tasks, weights, counts = _tasks(studies, (methods,))
+    results = run_chunks(_calibration_chunk, tasks, jobs=jobs, weights=weights, progress=progress)
+    rows, start = {}, 0
+    for (key, _), count in zip(studies.items(), counts, strict=True):
+        trials = [trial for chunk in results[start:start + count] for trial in chunk]
+        start += count
+        errors = {method: [trial.errors[method] for trial in trials] for method in methods}
+        bounds = [trial.bounds for trial in trials]
+        row = _row(errors, bounds, {"km": slice(0, 2), "h": slice(2, 3)}, add_intrinsics_bounds)
+        row["mean_received_snr_db"] = _mean_snr_db(bounds)
+        _ratios(row, ("km", "h"), [("lsm", "bas"), ("lsm-weighted", "bas")])
+        rows[key] = row
+    return rows
+
+
+def sweep_pose(studies: dict[str, PoseStudy], variants: dict[str, Variant] | None = None, *,
+               jobs: int = 1, progress: Callable[[int], None] | None = None) -> dict:
+    """One row per pose study (all samples of all draws); ``progress`` gets path draws done."""
+    variants = variants or FIG7_VARIANTS
+    tasks, weights, counts = _tasks(studies, (variants,))
+    results = run_chunks(_pose_chunk, tasks, jobs=jobs, weights=weights, progress=progress)
+    rows, start = {}, 0
+    for (key, _), count in zip(studies.items(), counts, strict=True):
+        samples = [sample for chunk in results[start:start + count] for draw in chunk
+                   for sample in draw]
+        start += count
+        errors = {label: [sample.errors[label] for sample in samples] for label in variants}
+        bounds = [sample.bounds for sample in samples]
+        row = _row(errors, bounds, {"position": slice(3, 6), "orientation": slice(0, 3)},
+                   add_pose_bounds)
+        row["mean_received_snr_db"] = _mean_snr_db(bounds)
+        pairs = [(a, b) for a in ("LSM", "LSM-weighted") for b in ("PnP", "BAS")]
+        _ratios(row, ("position", "orientation"), pairs)
+        rows[key] = row
+    return rows
+
+
+def _mean_snr_db(bounds: list) -> float | None:
+    snrs = [b.mean_snr for b in bounds if b is not None]
+    return float(10 * np.log10(np.mean(snrs))) if snrs else None
+
+
 def compare_calibration(snrs: Sequence[float] = FIG5A_SNR_DB,
                         methods: Sequence[str] = FIG5A_METHODS, *, trials: int = 100,
-                        seed: int = 0, progress: Callable[[int], None] | None = None) -> dict:
+                        seed: int = 0, jobs: int = 1,
+                        progress: Callable[[int], None] | None = None) -> dict:
     """Fig. 5a setting (NL = 25, NT = 4, theta_beta = pi/9): one row per effective SNR (dB).
 
     ``progress`` is called with the number of draws done (of ``len(snrs) * trials``).
     """
-    rows = {}
-    done = 0
-    for snr in snrs:
-        study = CalibrationStudy(snr_db=snr, trials=trials, seed=seed, exact_bounds=False)
-        errors: dict[str, list] = {method: [] for method in methods}
-        bounds = []
-        for trial in calibration_trials(study, methods):
-            for method in methods:
-                errors[method].append(trial.errors[method])
-            bounds.append(trial.bounds)
-            done += 1
-            if progress:
-                progress(done)
-        row = _row(errors, bounds, {"km": slice(0, 2), "h": slice(2, 3)}, add_intrinsics_bounds)
-        _ratios(row, ("km", "h"), [("lsm", "bas"), ("lsm-weighted", "bas")])
-        rows[f"{snr:g}"] = row
-    return {"setting": "fig5a", "trials": trials, "seed": seed, "rows": rows,
+    studies = {f"{snr:g}": CalibrationStudy(snr_db=snr, trials=trials, seed=seed,
+                                            exact_bounds=False) for snr in snrs}
+    return {"setting": "fig5a", "trials": trials, "seed": seed,
+            "rows": sweep_calibration(studies, methods, jobs=jobs, progress=progress),
             "units": "m", "row_key": "effective SNR, dB"}
 
 
 def compare_pose(powers: Sequence[float] = FIG7_POWERS_W,
                  variants: dict[str, Variant] | None = None, *, trials: int = 5,
-                 samples: int = 100, seed: int = 0,
+                 samples: int = 100, seed: int = 0, jobs: int = 1,
                  progress: Callable[[int], None] | None = None) -> dict:
     """Fig. 7 setting (office path, receiver up): one row per LED power (W).
 
     ``progress`` is called with the number of path draws done (of ``len(powers) * trials``).
     """
-    variants = variants or FIG7_VARIANTS
-    rows = {}
-    done = 0
-    for power in powers:
-        study = PoseStudy(power_w=power, trials=trials, samples=samples, seed=seed,
-                          exact_bounds=False)
-        errors: dict[str, list] = {label: [] for label in variants}
-        bounds = []
-        snrs = []
-        for draw, _, _ in pose_trials(study, variants):
-            for sample in draw:
-                for label in variants:
-                    errors[label].append(sample.errors[label])
-                bounds.append(sample.bounds)
-                if sample.bounds is not None:
-                    snrs.append(sample.bounds.mean_snr)
-            done += 1
-            if progress:
-                progress(done)
-        row = _row(errors, bounds, {"position": slice(3, 6), "orientation": slice(0, 3)},
-                   add_pose_bounds)
-        row["mean_received_snr_db"] = float(10 * np.log10(np.mean(snrs))) if snrs else None
-        _ratios(row, ("position", "orientation"),
-                [("LSM", "PnP"), ("LSM-weighted", "PnP"), ("LSM", "BAS"), ("LSM-weighted", "BAS")])
-        rows[f"{power:g}"] = row
+    studies = {f"{power:g}": PoseStudy(power_w=power, trials=trials, samples=samples, seed=seed,
+                                       exact_bounds=False) for power in powers}
     return {"setting": "fig7", "trials": trials, "samples": samples, "seed": seed,
-            "rows": rows, "units": "m, rad", "row_key": "LED power, W"}
+            "rows": sweep_pose(studies, variants, jobs=jobs, progress=progress),
+            "units": "m, rad", "row_key": "LED power, W"}

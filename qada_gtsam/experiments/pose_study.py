@@ -33,7 +33,8 @@ class PoseStudy(StudySettings):
     ``trials`` noise draws of the whole path; per trial the true intrinsics are drawn around the
     design values with the calibration uncertainty of Fig. 7, and the estimator uses them
     (``exact``, LSM-K), a calibrated estimate drawn around them (``calibrated``, LSM) or the design
-    values (``design``, LSM-X).
+    values (``design``, LSM-X). ``power_sigma`` is the LED power fluctuation ``sigma_kappa`` of
+    Fig. 8; ``calibration_sigma_scale`` scales the calibrated estimate's uncertainty (Fig. 9).
     """
 
     allowed_methods: ClassVar[tuple[str, ...]] = (*METHODS, "bas", "pnp")
@@ -45,6 +46,8 @@ class PoseStudy(StudySettings):
     samples: int = 100
     intrinsics: str = "exact"
     pnp_solver: str = "sqpnp"
+    power_sigma: float = 0.0
+    calibration_sigma_scale: float = 1.0
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -57,6 +60,8 @@ class PoseStudy(StudySettings):
             raise ValueError("need power_w > 0 and samples >= 1")
         if not 0.0 <= self.tilt_max_deg < 90.0:
             raise ValueError(f"tilt_max_deg must lie in [0, 90), got {self.tilt_max_deg}")
+        if self.power_sigma < 0 or self.calibration_sigma_scale < 0:
+            raise ValueError("power_sigma and calibration_sigma_scale must be >= 0")
 
 
 #: A method run in a study: (method, intrinsics mode, PnP solver).
@@ -83,21 +88,27 @@ def _estimate(method: str, solver: str, epoch: EpochObservation, receiver: Recei
 
 
 def pose_trials(study: PoseStudy, variants: dict[str, Variant], *, estimate: bool = True,
-                bounds: bool = True) -> Iterator[tuple[list[PoseSample], float, float]]:
-    """Per draw of the path: its samples, and the seconds spent estimating and bounding."""
+                bounds: bool = True, trials: range | None = None
+                ) -> Iterator[tuple[list[PoseSample], float, float]]:
+    """Per draw of the path: its samples, and the seconds spent estimating and bounding.
+
+    ``trials`` selects a range of the study's draws (default: all), as for the calibration.
+    """
     office = load_scenario("paper_office")
     leds = office.led_map(study.power_w)
     receiver = office.receiver
     noise = NOISE_FREE_STD if study.noise_free else office.noise_std()
-    for trial in range(study.trials):
+    for trial in trials if trials is not None else range(study.trials):
         rng, bound_rng = trial_generators(study.seed, trial)
         truth = office.sample_true_intrinsics(rng)
+        calibration_covariance = study.calibration_sigma_scale**2 * office.intrinsics_covariance()
         intrinsics = {"exact": truth, "design": receiver.intrinsics,
                       "calibrated": Intrinsics.from_vector(rng.multivariate_normal(
-                          truth.as_vector(), office.intrinsics_covariance()))}
+                          truth.as_vector(), calibration_covariance))}
         _, rotation, translation = office.path_poses(study.samples,
                                                      np.radians(study.tilt_max_deg), rng)
-        sim = simulate_observations(rotation, translation, leds, receiver, truth, noise, rng)
+        sim = simulate_observations(rotation, translation, leds, receiver, truth, noise, rng,
+                                    power_sigma=study.power_sigma)
         samples, estimate_seconds, bound_seconds = [], 0.0, 0.0
         for index, epoch in enumerate(simulated_epochs(sim, leds, receiver, noise)):
             if len(epoch) < MIN_LEDS_FOR_POSE:

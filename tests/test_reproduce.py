@@ -1,0 +1,50 @@
+"""``qada reproduce``: every figure in quick mode, identical results whatever the job count."""
+
+from __future__ import annotations
+
+import csv
+import json
+
+import pytest
+from typer.testing import CliRunner
+
+from qada_gtsam.experiments.figures import FIGURES, SPECS, compute_figure
+from qada_gtsam.tools.cli import app
+from qada_gtsam.tools.figure_output import write_figure
+
+EXPECTED_CURVES = {
+    "fig5a": {"CAL", "CAL-W", "BAS", "rMCRB", "rCRB"},
+    "fig7": {"LSM", "LSM-K", "LSM-X", "BAS", "PnP", "rMCRB", "rCRB"},
+    "fig8": {"LSM", "LSM-K", "rMCRB"},
+    "fig9": {"LSM", "LSM-K", "BAS", "rMCRB"},
+}
+
+
+@pytest.mark.parametrize("name", FIGURES)
+def test_every_figure_runs_quickly_and_writes_csv_png_json(name, tmp_path):
+    data = compute_figure(name, quick=True)
+    paths = write_figure(data, tmp_path)
+    with paths["csv"].open() as stream:
+        rows = list(csv.DictReader(stream))
+    curves = {row["curve"] for row in rows}
+    assert EXPECTED_CURVES.get(name, {"CAL", "BAS", "rMCRB"}) <= curves
+    assert {row["panel"] for row in rows} == set(SPECS[name].panels)
+    assert paths["png"].stat().st_size > 10_000
+    summary = json.loads(paths["json"].read_text())
+    assert summary["figure"] == name and summary["settings"]["quick"]
+
+
+def test_results_do_not_depend_on_the_number_of_processes():
+    one = compute_figure("fig5b", quick=True, jobs=1)
+    two = compute_figure("fig5b", quick=True, jobs=2)
+    assert json.dumps(one.curves) == json.dumps(two.curves)
+
+
+def test_reproduce_refuses_unknown_figures_and_existing_outputs(tmp_path):
+    runner = CliRunner()
+    result = runner.invoke(app, ["reproduce", "fig6", "--out", str(tmp_path)])
+    assert result.exit_code == 2 and "unknown figure" in result.output
+    (tmp_path / "fig8.csv").write_text("keep me")
+    result = runner.invoke(app, ["reproduce", "fig8", "--quick", "--out", str(tmp_path)])
+    assert result.exit_code != 0
+    assert (tmp_path / "fig8.csv").read_text() == "keep me"
