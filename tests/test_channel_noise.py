@@ -151,3 +151,12 @@ def test_rss_jacobians_match_central_differences_through_retract(bench, order):
     np.testing.assert_allclose(d_pose[0], numeric_pose, atol=1e-6 * np.abs(numeric_pose).max())
     np.testing.assert_allclose(d_k[0], numeric_k, atol=1e-5 * np.abs(numeric_k).max())
     np.testing.assert_allclose(g[0], rss(pose, k))
+
+
+def test_rss_jacobians_tolerate_leds_behind_the_receiver(bench):
+    from qada_gtsam.model.channel import expected_rss_jacobians
+    leds = bench.led_map()
+    upside_down = np.diag([1.0, -1.0, -1.0])[None]  # boresight down: every LED is behind
+    g, d_pose, d_k = expected_rss_jacobians(upside_down, np.zeros((1, 3)), leds,
+                                            bench.receiver.intrinsics.as_vector(), bench.receiver)
+    assert np.all(g == 0) and np.all(np.isfinite(d_pose)) and np.all(np.isfinite(d_k))

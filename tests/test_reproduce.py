@@ -17,6 +17,8 @@ EXPECTED_CURVES = {
     "fig7": {"LSM", "LSM-K", "LSM-X", "BAS", "PnP", "rMCRB", "rCRB"},
     "fig8": {"LSM", "LSM-K", "rMCRB"},
     "fig9": {"LSM", "LSM-K", "BAS", "rMCRB"},
+    "fig10": {"LSM (up)", "LSM (tilted)", "BAS (up)", "PnP (tilted)"},
+    "fig11": {"LSM (up)", "LSM (tilted)", "BAS (up)", "PnP (tilted)"},
 }
 
 
@@ -48,3 +50,17 @@ def test_reproduce_refuses_unknown_figures_and_existing_outputs(tmp_path):
     result = runner.invoke(app, ["reproduce", "fig8", "--quick", "--out", str(tmp_path)])
     assert result.exit_code != 0
     assert (tmp_path / "fig8.csv").read_text() == "keep me"
+
+
+def test_a_dask_local_cluster_gives_the_same_figure():
+    distributed = pytest.importorskip("dask.distributed")
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                                  dashboard_address=None) as cluster:
+        on_cluster = compute_figure("fig5b", quick=True, scheduler=cluster.scheduler_address)
+    local = compute_figure("fig5b", quick=True)
+    assert json.dumps(on_cluster.curves) == json.dumps(local.curves)
+
+
+def test_an_unreachable_scheduler_is_a_clear_error():
+    with pytest.raises(ValueError, match="cannot reach the Dask scheduler"):
+        compute_figure("fig5b", quick=True, scheduler="tcp://127.0.0.1:9")

@@ -62,18 +62,20 @@ def _plot(data: FigureData, path: Path) -> None:
     figure, axes = plt.subplots(1, len(spec.panels), figsize=(5.5 * len(spec.panels), 4.2))
     for axis, panel in zip(axes, spec.panels, strict=True):
         for curve, points in data.curves[panel].items():
-            finite = [(x, y) for x, y in points if math.isfinite(x) and math.isfinite(y) and y > 0]
+            finite = [(x, y) for x, y in points if math.isfinite(x) and math.isfinite(y)
+                      and (y > 0 or not spec.y_log)]
             if not finite:
                 continue
             xs, ys = zip(*finite, strict=True)
-            style = _STYLES.get(curve, "o:" if curve.endswith("-W") else "o-")
+            dotted = "-W" in curve or "weighted" in curve or "(tilted)" in curve
+            style = _STYLES.get(curve, "o:" if dotted else "o-")
             axis.plot(xs, ys, style, label=curve, markersize=4)
         if spec.y_log:
             axis.set_yscale("log")
         if spec.x_log:
             axis.set_xscale("log")
         axis.set_xlabel(spec.x_label)
-        axis.set_ylabel(f"RMSE {panel} ({spec.units[panel]})")
+        axis.set_ylabel(spec.y_label.format(panel=panel, unit=spec.units[panel]))
         axis.grid(True, which="both", alpha=0.3)
         axis.legend(fontsize=8)
     figure.suptitle(spec.title, fontsize=10)

@@ -33,6 +33,10 @@ JsonOption = Annotated[bool, typer.Option("--json", help="Print the results as J
 DrawsOption = Annotated[int, typer.Option(min=100, help="Noise draws per observation for the "
                                           "Monte Carlo moments of the exact MCRB.")]
 PowerOption = Annotated[float, typer.Option(help="LED power Pt, W (> 0).")]
+JobsOption = Annotated[int, typer.Option(min=1, help="Local processes for the trials; the results "
+                                         "do not depend on it.")]
+SchedulerOption = Annotated[str | None, typer.Option(
+    help="Address of a Dask distributed scheduler (tcp://host:8786) to run the trials on.")]
 TiltMaxOption = Annotated[float, typer.Option(min=0.0, max=89.9,
                                               help="Maximum random tilt of the receiver, degrees.")]
 SamplesOption = Annotated[int, typer.Option(min=1, help="Samples on the office path.")]
@@ -202,6 +206,8 @@ def compare(
     seed: SeedOption = 0,
     only: Annotated[str, typer.Option(help="fig5a, fig7 or both.")] = "both",
     quick: Annotated[bool, typer.Option("--quick", help="Few draws (10, 1 x 30 samples).")] = False,
+    jobs: JobsOption = 1,
+    scheduler: SchedulerOption = None,
     as_json: JsonOption = False,
 ) -> None:
     """Proposed estimators against PnP and BAS in the settings of Fig. 5a and Fig. 7.
@@ -226,11 +232,12 @@ def compare(
     jobs = []
     if only in ("fig5a", "both"):
         jobs.append(("fig5a", len(FIG5A_SNR_DB) * trials,
-                     lambda tick: compare_calibration(trials=trials, seed=seed, progress=tick)))
+                     lambda tick: compare_calibration(trials=trials, seed=seed, progress=tick,
+                                                      jobs=jobs, scheduler=scheduler)))
     if only in ("fig7", "both"):
         jobs.append(("fig7", len(FIG7_POWERS_W) * path_trials,
                      lambda tick: compare_pose(trials=path_trials, samples=samples, seed=seed,
-                                               progress=tick)))
+                                               progress=tick, jobs=jobs, scheduler=scheduler)))
     for name, total, job in jobs:
         results[name] = run_with_progress(name, total, job)
     if as_json:
@@ -244,18 +251,23 @@ def compare(
 
 
 def reproduce(
-    figure: Annotated[str, typer.Argument(help="fig5a fig5b fig5c fig5d fig7 fig8 fig9, or all.")],
+    figure: Annotated[str, typer.Argument(help="fig5a fig5b fig5c fig5d fig7 fig8 fig9 fig10 "
+                                                "fig11, or all.")],
     out: Annotated[str, typer.Option("--out", help="Output folder for CSV, PNG and JSON.")] = "out",
     trials: Annotated[int | None, typer.Option(min=1, help="Draws per point (default: the "
-                                                "figure's, 300 for Fig. 5, 20 path draws for "
-                                                "Fig. 7-9).")] = None,
+                                                "figure's: 300 for Fig. 5, 20 path draws for "
+                                                "Fig. 7-9, 4 and 2 grid draws for Fig. 10, 11).")] = None,
     seed: SeedOption = 0,
-    jobs: Annotated[int, typer.Option(min=1, help="Processes; results do not depend on it.")] = 1,
+    jobs: JobsOption = 1,
+    scheduler: SchedulerOption = None,
     quick: Annotated[bool, typer.Option("--quick", help="Few draws, for CI.")] = False,
     force: Annotated[bool, typer.Option("--force", help="Replace existing outputs.")] = False,
 ) -> None:
     """Regenerate a figure of the paper's section 4: a CSV with every curve's points, a PNG
-    (legend names as in the paper, '-W' for the Sigma-weighted estimator) and a JSON summary."""
+    (legend names as in the paper, '-W' for the Sigma-weighted estimator) and a JSON summary.
+
+    Each figure is written as soon as it is done; Ctrl-C keeps the figures already written.
+    """
     from pathlib import Path
 
     from qada_gtsam.experiments.figures import FIGURES, compute_figure, figure_work
@@ -271,11 +283,19 @@ def reproduce(
         check_writable(out_dir, name, force)
     import time
 
-    for name in names:
-        start = time.perf_counter()
-        total = figure_work(name, trials=trials, quick=quick)
-        data = run_with_progress(name, total, lambda tick, name=name: compute_figure(
-            name, trials=trials, seed=seed, jobs=jobs, quick=quick, progress=tick))
-        paths = write_figure(data, out_dir)
-        console.print(f"{name}: {time.perf_counter() - start:.1f} s -> "
-                      + ", ".join(str(p) for p in paths.values()))
+    written = []
+    try:
+        for name in names:
+            start = time.perf_counter()
+            total = figure_work(name, trials=trials, quick=quick)
+            data = run_with_progress(name, total, lambda tick, name=name: compute_figure(
+                name, trials=trials, seed=seed, jobs=jobs, quick=quick, progress=tick,
+                scheduler=scheduler))
+            paths = write_figure(data, out_dir)
+            written.append(name)
+            console.print(f"{name}: {time.perf_counter() - start:.1f} s -> "
+                          + ", ".join(str(p) for p in paths.values()))
+    except KeyboardInterrupt:
+        kept = ", ".join(written) or "none"
+        Console(stderr=True).print(f"interrupted: figures written before it are kept ({kept})")
+        raise typer.Exit(130) from None

@@ -121,6 +121,9 @@ def camera_pose(epoch: EpochObservation, intrinsics: Intrinsics, aperture_radius
                                           None, rvec, tvec.reshape(3, 1))
         pose = pose_from_camera(rvec, tvec)
         error = reprojection_rms(pose, epoch.led_positions, image, matrix)
+    if not np.isfinite(error):
+        return BaselinePose(pose, False, f"{solver}: every solution puts an LED behind the receiver",
+                            error)
     if not error <= threshold:
         return BaselinePose(pose, False, f"reprojection check failed: RMS {error * 1e6:.0f} um > "
                             f"{threshold * 1e6:.0f} um", error)

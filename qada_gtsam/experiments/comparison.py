@@ -90,9 +90,11 @@ def _calibration_chunk(study: CalibrationStudy, methods: tuple[str, ...],
     return list(calibration_trials(study, methods, trials=trials))
 
 
-def _pose_chunk(study: PoseStudy, variants: dict[str, Variant],
-                trials: range) -> list[list[PoseSample]]:
-    return [samples for samples, _, _ in pose_trials(study, variants, trials=trials)]
+def pose_chunk(study: PoseStudy, variants: dict[str, Variant], trials: range,
+               bounds: bool = True) -> list[list[PoseSample]]:
+    """The samples of the draws ``trials`` (a task for :func:`run_chunks`)."""
+    return [samples for samples, _, _ in pose_trials(study, variants, trials=trials,
+                                                     bounds=bounds)]
 
 
 def _tasks(studies: dict, extra: tuple) -> tuple[list[tuple], list[int], list[int]]:
@@ -107,11 +109,14 @@ def _tasks(studies: dict, extra: tuple) -> tuple[list[tuple], list[int], list[in
 
 
 def sweep_calibration(studies: dict[str, CalibrationStudy], methods: Sequence[str] = FIG5A_METHODS,
-                      *, jobs: int = 1, progress: Callable[[int], None] | None = None) -> dict:
-    """One row (see the module docstring) per calibration study; ``progress`` gets trials done."""
+                      *, jobs: int = 1, progress: Callable[[int], None] | None = None,
+                      scheduler: str | None = None) -> dict:
+    """One row (see the module docstring) per calibration study; ``progress`` gets trials done;
+    ``jobs`` processes or a Dask ``scheduler`` address (:func:`run_chunks`)."""
     methods = tuple(methods)
     tasks, weights, counts = _tasks(studies, (methods,))
-    results = run_chunks(_calibration_chunk, tasks, jobs=jobs, weights=weights, progress=progress)
+    results = run_chunks(_calibration_chunk, tasks, jobs=jobs, weights=weights, progress=progress,
+                         scheduler=scheduler)
     rows, start = {}, 0
     for (key, _), count in zip(studies.items(), counts, strict=True):
         trials = [trial for chunk in results[start:start + count] for trial in chunk]
@@ -126,11 +131,13 @@ def sweep_calibration(studies: dict[str, CalibrationStudy], methods: Sequence[st
 
 
 def sweep_pose(studies: dict[str, PoseStudy], variants: dict[str, Variant] | None = None, *,
-               jobs: int = 1, progress: Callable[[int], None] | None = None) -> dict:
+               jobs: int = 1, progress: Callable[[int], None] | None = None,
+               scheduler: str | None = None) -> dict:
     """One row per pose study (all samples of all draws); ``progress`` gets path draws done."""
     variants = variants or FIG7_VARIANTS
     tasks, weights, counts = _tasks(studies, (variants,))
-    results = run_chunks(_pose_chunk, tasks, jobs=jobs, weights=weights, progress=progress)
+    results = run_chunks(pose_chunk, tasks, jobs=jobs, weights=weights, progress=progress,
+                         scheduler=scheduler)
     rows, start = {}, 0
     for (key, _), count in zip(studies.items(), counts, strict=True):
         samples = [sample for chunk in results[start:start + count] for draw in chunk
@@ -155,7 +162,8 @@ def _mean_snr_db(bounds: list) -> float | None:
 def compare_calibration(snrs: Sequence[float] = FIG5A_SNR_DB,
                         methods: Sequence[str] = FIG5A_METHODS, *, trials: int = 100,
                         seed: int = 0, jobs: int = 1,
-                        progress: Callable[[int], None] | None = None) -> dict:
+                        progress: Callable[[int], None] | None = None,
+                        scheduler: str | None = None) -> dict:
     """Fig. 5a setting (NL = 25, NT = 4, theta_beta = pi/9): one row per effective SNR (dB).
 
     ``progress`` is called with the number of draws done (of ``len(snrs) * trials``).
@@ -163,14 +171,16 @@ def compare_calibration(snrs: Sequence[float] = FIG5A_SNR_DB,
     studies = {f"{snr:g}": CalibrationStudy(snr_db=snr, trials=trials, seed=seed,
                                             exact_bounds=False) for snr in snrs}
     return {"setting": "fig5a", "trials": trials, "seed": seed,
-            "rows": sweep_calibration(studies, methods, jobs=jobs, progress=progress),
+            "rows": sweep_calibration(studies, methods, jobs=jobs, progress=progress,
+                                      scheduler=scheduler),
             "units": "m", "row_key": "effective SNR, dB"}
 
 
 def compare_pose(powers: Sequence[float] = FIG7_POWERS_W,
                  variants: dict[str, Variant] | None = None, *, trials: int = 5,
                  samples: int = 100, seed: int = 0, jobs: int = 1,
-                 progress: Callable[[int], None] | None = None) -> dict:
+                 progress: Callable[[int], None] | None = None,
+                 scheduler: str | None = None) -> dict:
     """Fig. 7 setting (office path, receiver up): one row per LED power (W).
 
     ``progress`` is called with the number of path draws done (of ``len(powers) * trials``).
@@ -178,5 +188,6 @@ def compare_pose(powers: Sequence[float] = FIG7_POWERS_W,
     studies = {f"{power:g}": PoseStudy(power_w=power, trials=trials, samples=samples, seed=seed,
                                        exact_bounds=False) for power in powers}
     return {"setting": "fig7", "trials": trials, "samples": samples, "seed": seed,
-            "rows": sweep_pose(studies, variants, jobs=jobs, progress=progress),
+            "rows": sweep_pose(studies, variants, jobs=jobs, progress=progress,
+                               scheduler=scheduler),
             "units": "m, rad", "row_key": "LED power, W"}

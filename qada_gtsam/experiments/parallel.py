@@ -1,4 +1,5 @@
-"""Running Monte Carlo trials in chunks, serially or on a process pool, with identical results.
+"""Running Monte Carlo trials in chunks: serially, on a process pool, or on a Dask cluster, with
+identical results.
 
 Every trial draws from its own random streams (``[seed, trial, ...]``), so a study split into
 chunks of trials gives the same trials whatever the chunking or the number of processes; results
@@ -23,13 +24,18 @@ def trial_chunks(trials: int, chunk: int = CHUNK_TRIALS) -> list[range]:
 
 def run_chunks(function: Callable[..., Any], tasks: Sequence[tuple], *, jobs: int = 1,
                weights: Sequence[int] | None = None,
-               progress: Callable[[int], None] | None = None) -> list[Any]:
-    """``[function(*task) for task in tasks]``, on ``jobs`` processes when ``jobs > 1``.
+               progress: Callable[[int], None] | None = None,
+               scheduler: str | None = None) -> list[Any]:
+    """``[function(*task) for task in tasks]``, on ``jobs`` processes when ``jobs > 1``, or on the
+    Dask distributed cluster whose scheduler listens at ``scheduler`` (e.g. ``tcp://host:8786``).
 
     ``function`` must be a module-level function (it is pickled by name). ``progress`` is called
-    with the summed ``weights`` (default 1 per task, e.g. trials per chunk) of the tasks done.
+    with the summed ``weights`` (default 1 per task, e.g. trials per chunk) of the tasks done. On
+    Ctrl-C the pool's pending tasks are cancelled before ``KeyboardInterrupt`` propagates.
     """
     weights = list(weights) if weights is not None else [1] * len(tasks)
+    if scheduler is not None:
+        return _run_on_dask(function, tasks, weights, progress, scheduler)
     results: list[Any] = [None] * len(tasks)
     done = 0
     if jobs <= 1:
@@ -39,7 +45,8 @@ def run_chunks(function: Callable[..., Any], tasks: Sequence[tuple], *, jobs: in
             if progress:
                 progress(done)
         return results
-    with ProcessPoolExecutor(max_workers=jobs) as pool:
+    pool = ProcessPoolExecutor(max_workers=jobs)
+    try:
         futures = {pool.submit(function, *task): index for index, task in enumerate(tasks)}
         for future in as_completed(futures):
             index = futures[future]
@@ -47,4 +54,38 @@ def run_chunks(function: Callable[..., Any], tasks: Sequence[tuple], *, jobs: in
             done += weights[index]
             if progress:
                 progress(done)
+    except KeyboardInterrupt:
+        pool.shutdown(wait=False, cancel_futures=True)
+        raise
+    pool.shutdown()
     return results
+
+
+def _run_on_dask(function: Callable[..., Any], tasks: Sequence[tuple], weights: list[int],
+                 progress: Callable[[int], None] | None, scheduler: str) -> list[Any]:
+    try:
+        from dask.distributed import Client
+        from dask.distributed import as_completed as dask_as_completed
+    except ImportError:
+        raise ValueError("--scheduler needs dask.distributed: pip install 'qada-gtsam[cluster]'") from None
+    try:
+        client = Client(scheduler, timeout=10)
+    except OSError as exc:
+        raise ValueError(f"cannot reach the Dask scheduler at {scheduler}: {exc}") from None
+    try:
+        futures = [client.submit(function, *task, pure=False) for task in tasks]
+        index_of = {future.key: index for index, future in enumerate(futures)}
+        results: list[Any] = [None] * len(tasks)
+        done = 0
+        for future in dask_as_completed(futures):
+            index = index_of[future.key]
+            results[index] = future.result()
+            done += weights[index]
+            if progress:
+                progress(done)
+        return results
+    except KeyboardInterrupt:
+        client.cancel(futures)
+        raise
+    finally:
+        client.close()

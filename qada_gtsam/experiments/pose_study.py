@@ -21,6 +21,7 @@ from qada_gtsam.experiments.summary import METHODS, ErrorAndBounds, Failures, St
 from qada_gtsam.intrinsics import Intrinsics
 from qada_gtsam.model.observation import snr_db
 from qada_gtsam.scenarios import load_scenario
+from qada_gtsam.scenarios.office import office_grid
 from qada_gtsam.simulation import simulate_observations, simulated_epochs
 
 INTRINSICS_MODES = ("exact", "calibrated", "design")
@@ -35,6 +36,9 @@ class PoseStudy(StudySettings):
     (``exact``, LSM-K), a calibrated estimate drawn around them (``calibrated``, LSM) or the design
     values (``design``, LSM-X). ``power_sigma`` is the LED power fluctuation ``sigma_kappa`` of
     Fig. 8; ``calibration_sigma_scale`` scales the calibrated estimate's uncertainty (Fig. 9).
+    ``geometry`` is ``path`` (the circle of Fig. 6, ``samples`` points) or ``grid`` (the horizontal
+    grid of Fig. 10/11, ``grid_spacing_m`` apart, ``vertical_distance_m`` below the LEDs, orientations
+    ``Rz(a) Rx(b) Rz(g)`` with ``b ~ U[0, tilt_max]``; ``samples`` is then ignored).
     """
 
     allowed_methods: ClassVar[tuple[str, ...]] = (*METHODS, "bas", "pnp")
@@ -48,6 +52,9 @@ class PoseStudy(StudySettings):
     pnp_solver: str = "sqpnp"
     power_sigma: float = 0.0
     calibration_sigma_scale: float = 1.0
+    geometry: str = "path"
+    vertical_distance_m: float = 2.0
+    grid_spacing_m: float = 0.2
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -62,6 +69,10 @@ class PoseStudy(StudySettings):
             raise ValueError(f"tilt_max_deg must lie in [0, 90), got {self.tilt_max_deg}")
         if self.power_sigma < 0 or self.calibration_sigma_scale < 0:
             raise ValueError("power_sigma and calibration_sigma_scale must be >= 0")
+        if self.geometry not in ("path", "grid"):
+            raise ValueError(f"geometry must be path or grid, got {self.geometry!r}")
+        if not 0.0 < self.vertical_distance_m <= 3.0:
+            raise ValueError(f"vertical_distance_m must lie in (0, 3] m, got {self.vertical_distance_m}")
 
 
 #: A method run in a study: (method, intrinsics mode, PnP solver).
@@ -105,8 +116,14 @@ def pose_trials(study: PoseStudy, variants: dict[str, Variant], *, estimate: boo
         intrinsics = {"exact": truth, "design": receiver.intrinsics,
                       "calibrated": Intrinsics.from_vector(rng.multivariate_normal(
                           truth.as_vector(), calibration_covariance))}
-        _, rotation, translation = office.path_poses(study.samples,
-                                                     np.radians(study.tilt_max_deg), rng)
+        if study.geometry == "grid":
+            rotation, translation = office_grid(study.vertical_distance_m,
+                                                spacing_m=study.grid_spacing_m,
+                                                tilt_max_rad=np.radians(study.tilt_max_deg),
+                                                room_m=office.room_m, rng=rng)
+        else:
+            _, rotation, translation = office.path_poses(study.samples,
+                                                         np.radians(study.tilt_max_deg), rng)
         sim = simulate_observations(rotation, translation, leds, receiver, truth, noise, rng,
                                     power_sigma=study.power_sigma)
         samples, estimate_seconds, bound_seconds = [], 0.0, 0.0
@@ -180,7 +197,8 @@ def run_pose_study(study: PoseStudy, *, estimate: bool = True,
             progress(index + 1)
     out = {"position": position.to_dict(estimate), "orientation": orientation.to_dict(estimate),
            "settings": asdict(study), "trials": study.trials,
-           "estimates_attempted": study.trials * study.samples, "failures": failures.to_dict(),
+           "estimates_attempted": len(position.squared_errors) + failures.count,
+           "failures": failures.to_dict(),
            "mean_received_snr_db": float(snr_db(np.mean(snrs))) if snrs else None,
            "timings": timings}
     if estimate:

@@ -148,8 +148,9 @@ def expected_rss_jacobians(world_R_rx: NDArray[np.float64], world_t_rx: NDArray[
               + (order[:, None] + 3.0) * p / (geometry.distance**2)[..., None])
     d_ln_pose = np.concatenate([d_ln_omega, d_ln_v], axis=-1)
     d_spot_d_pose, d_spot_d_k = projection_jacobians(p, k)
-    d_area_d_spot = overlap_area_jacobian(geometry.spots, receiver.aperture_radius)
-    areas = overlap_areas(geometry.spots, receiver.aperture_radius)
+    spots = np.nan_to_num(geometry.spots)  # LEDs behind the receiver: zero gain, rows unused
+    d_area_d_spot = overlap_area_jacobian(spots, receiver.aperture_radius)
+    areas = overlap_areas(spots, receiver.aperture_radius)
     with np.errstate(invalid="ignore", divide="ignore"):
         scale = np.where(areas.sum(-1) > 0, g.sum(-1) / areas.sum(-1), 0.0)  # Rp Pt lambda
     d_g_d_pose = scale[..., None, None] * (areas[..., :, None] * d_ln_pose[..., None, :]
