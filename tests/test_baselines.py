@@ -75,7 +75,9 @@ def test_gross_pnp_failures_are_reported_not_returned_as_good():
     epoch = epochs[0]
     scrambled = EpochObservation(epoch.led_ids, epoch.led_positions[::-1], epoch.t, epoch.snr, True)
     result = camera_pose(scrambled, office.receiver.intrinsics, office.receiver.aperture_radius)
-    assert not result.ok and "reprojection check failed" in result.reason
+    assert not result.ok
+    assert ("reprojection check failed" in result.reason
+            or "puts an LED behind the receiver" in result.reason)
     few = camera_pose(epoch.subset(np.arange(2)), office.receiver.intrinsics,
                       office.receiver.aperture_radius)
     assert not few.ok and "needs 3" in few.reason
