@@ -22,6 +22,14 @@ def rot_x(angle: NDArray[np.float64] | float) -> NDArray[np.float64]:
                      np.stack([zero, s, c], -1)], -2)
 
 
+def rot_y(angle: NDArray[np.float64] | float) -> NDArray[np.float64]:
+    """Rotations about y, shape (..., 3, 3)."""
+    c, s = np.cos(angle), np.sin(angle)
+    zero, one = np.zeros_like(c), np.ones_like(c)
+    return np.stack([np.stack([c, zero, s], -1), np.stack([zero, one, zero], -1),
+                     np.stack([-s, zero, c], -1)], -2)
+
+
 def zxz_rotation(azimuth: NDArray[np.float64] | float, tilt: NDArray[np.float64] | float,
                  roll: NDArray[np.float64] | float) -> NDArray[np.float64]:
     """``world_R_rx = Rz(azimuth) Rx(tilt) Rz(roll)``: the boresight ``R e3`` is tilted by ``tilt``

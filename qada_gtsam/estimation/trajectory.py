@@ -1,0 +1,137 @@
+"""Batch smoothing of a whole log: one ``Pose3`` per epoch, the QADA factors and a motion prior.
+
+Motion prior (random walk on SE(3)): between consecutive epochs ``k-1, k`` a
+``BetweenFactorPose3`` with zero relative motion and covariance
+``dt * diag(q_rot^2 I3, q_pos^2 I3)`` in GTSAM's tangent ``[omega, v]`` (the frame of pose
+``k-1``); ``q_rot`` (rad/sqrt(s)) and ``q_pos`` (m/sqrt(s)) are the noise densities. It bridges
+epochs with fewer than 3 usable LEDs (or none), which still get poses. The LED map fixes the gauge.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import gtsam
+import numpy as np
+from numpy.typing import NDArray
+
+from qada_gtsam.config import ReceiverSpec
+from qada_gtsam.epoch import EpochObservation
+from qada_gtsam.estimation.initialization import initial_pose
+from qada_gtsam.estimation.solver import levenberg_marquardt
+from qada_gtsam.factors.normdiff import NormDiffModel, Robust, Weighting, pose_factor
+from qada_gtsam.intrinsics import Intrinsics
+
+
+@dataclass(frozen=True)
+class RandomWalkPrior:
+    """Noise densities of the SE(3) random walk (module docstring)."""
+
+    rotation_density: float = 0.1
+    position_density: float = 0.1
+
+    def noise(self, dt_s: float) -> gtsam.noiseModel.Base:
+        """Noise model of a between factor spanning ``dt_s`` seconds."""
+        root = np.sqrt(max(dt_s, 1e-9))
+        sigmas = np.r_[np.full(3, self.rotation_density * root),
+                       np.full(3, self.position_density * root)]
+        return gtsam.noiseModel.Diagonal.Sigmas(sigmas)
+
+
+@dataclass(frozen=True)
+class TrajectoryEstimate:
+    """Result of :func:`smooth_trajectory`.
+
+    Attributes
+    ----------
+    stamps_ns : ndarray of int64, shape (K,)
+    poses : list of gtsam.Pose3
+        ``world_T_rx`` of every epoch (also those without usable LEDs).
+    measured : ndarray of bool, shape (K,)
+        Epochs with at least one usable LED (a QADA factor).
+    iterations : int
+    final_cost : float
+    converged : bool
+    reason : str
+    """
+
+    stamps_ns: NDArray[np.int64]
+    poses: list[gtsam.Pose3]
+    measured: NDArray[np.bool_]
+    iterations: int
+    final_cost: float
+    converged: bool
+    reason: str
+
+
+def pose_key(index: int) -> int:
+    """Key of epoch ``index``'s pose."""
+    return gtsam.symbol("x", index)
+
+
+def _initial_poses(epochs: Sequence[EpochObservation], k: NDArray[np.float64],
+                   aperture_radius: float) -> list[gtsam.Pose3]:
+    """Closed-form poses where an epoch allows one, held from the nearest earlier (or later) one
+    elsewhere."""
+    found = [initial_pose(epoch, k, aperture_radius)[0] for epoch in epochs]
+    if all(pose is None for pose in found):
+        raise ValueError("no epoch of the log has a closed-form pose (3 or more usable LEDs): "
+                         "nothing to start the smoother from")
+    first = next(pose for pose in found if pose is not None)
+    held, last = [], first
+    for pose in found:
+        last = pose if pose is not None else last
+        held.append(last)
+    return held
+
+
+def smooth_trajectory(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64],
+                      receiver: ReceiverSpec, *, intrinsics: Intrinsics | None = None,
+                      prior: RandomWalkPrior | None = None,
+                      weighting: Weighting | str = Weighting.SIGMA,
+                      robust: Robust | str = Robust.NONE,
+                      max_iterations: int = 50) -> TrajectoryEstimate:
+    """Jointly estimate every epoch's pose of a log with known intrinsics.
+
+    Parameters
+    ----------
+    epochs : sequence of EpochObservation
+        One per timestamp, in time order (empty epochs allowed).
+    stamps_ns : ndarray of int64, shape (K,)
+        Strictly increasing sample times, ns.
+    receiver : ReceiverSpec
+    intrinsics : Intrinsics, optional
+        Default: the receiver's.
+    prior : RandomWalkPrior, optional
+        Motion prior (default densities 0.1 rad/sqrt(s) and 0.1 m/sqrt(s)).
+    weighting, robust
+        As for :func:`~qada_gtsam.estimation.pose.estimate_pose`.
+    """
+    stamps = np.asarray(stamps_ns, dtype=np.int64)
+    if stamps.size != len(epochs):
+        raise ValueError(f"{len(epochs)} epochs but {stamps.size} timestamps")
+    if stamps.size < 2 or np.any(np.diff(stamps) <= 0):
+        raise ValueError("timestamps must be at least two and strictly increasing")
+    k = (intrinsics or receiver.intrinsics).as_vector()
+    prior = prior or RandomWalkPrior()
+    graph = gtsam.NonlinearFactorGraph()
+    values = gtsam.Values()
+    measured = np.zeros(len(epochs), dtype=bool)
+    for index, (epoch, pose) in enumerate(zip(epochs, _initial_poses(epochs, k,
+                                                                     receiver.aperture_radius),
+                                              strict=True)):
+        values.insert(pose_key(index), pose)
+        if len(epoch) > 0:
+            model = NormDiffModel(epoch, receiver.aperture_radius, receiver.noise_correlation,
+                                  Weighting(weighting), Robust(robust))
+            graph.add(pose_factor(pose_key(index), model, k))
+            measured[index] = True
+        if index > 0:
+            dt = (stamps[index] - stamps[index - 1]) * 1e-9
+            graph.add(gtsam.BetweenFactorPose3(pose_key(index - 1), pose_key(index),
+                                               gtsam.Pose3(), prior.noise(dt)))
+    report = levenberg_marquardt(graph, values, max_iterations=max_iterations)
+    poses = [report.values.atPose3(pose_key(index)) for index in range(len(epochs))]
+    return TrajectoryEstimate(stamps, poses, measured, report.iterations, report.final_cost,
+                              report.converged, report.reason)

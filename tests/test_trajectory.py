@@ -1,0 +1,76 @@
+"""Timed trajectories and the batch smoother with a random-walk motion prior (issue 6, part)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from qada_gtsam.epoch import EpochObservation
+from qada_gtsam.estimation.pose import estimate_pose
+from qada_gtsam.estimation.trajectory import smooth_trajectory
+from qada_gtsam.evaluation import pose_errors
+from qada_gtsam.scenarios import load_scenario
+from qada_gtsam.scenarios.trajectory import office_circle_trajectory
+from qada_gtsam.simulation import simulate_observations, simulated_epochs
+
+
+def simulate(power_w: float, duration_s: float, seed: int = 0, noise_free: bool = False):
+    office = load_scenario("paper_office")
+    rng = np.random.default_rng(seed)
+    trajectory = office_circle_trajectory(duration_s=duration_s, rng=rng)
+    leds = office.led_map(power_w)
+    noise = 1e-30 if noise_free else office.noise_std()
+    sim = simulate_observations(trajectory.world_R_rx, trajectory.world_t_rx, leds,
+                                office.receiver, office.receiver.intrinsics, noise, rng)
+    return office, trajectory, simulated_epochs(sim, leds, office.receiver, noise)
+
+
+def test_trajectory_has_the_requested_speed_rate_and_wobble():
+    trajectory = office_circle_trajectory(duration_s=10.0, rng=np.random.default_rng(1))
+    assert len(trajectory) == 501
+    np.testing.assert_array_equal(np.diff(trajectory.stamps_ns), 20_000_000)
+    step = np.linalg.norm(np.diff(trajectory.world_t_rx[:, :2], axis=0), axis=1)
+    np.testing.assert_allclose(step * 50.0, 0.5, rtol=1e-3)
+    tilt = np.degrees(np.arccos(trajectory.world_R_rx[:, 2, 2]))
+    assert 7.0 < tilt.max() <= 10.0 * np.sqrt(2) + 1e-9
+
+
+def test_noise_free_log_is_recovered():
+    office, trajectory, epochs = simulate(5.0, 2.0, noise_free=True)
+    result = smooth_trajectory(epochs, trajectory.stamps_ns, office.receiver)
+    assert result.converged, result.reason
+    position, orientation = pose_errors(result.poses, trajectory.world_R_rx, trajectory.world_t_rx)
+    assert position.max() < 1e-9 and orientation.max() < 1e-9
+
+
+def test_smoothing_halves_the_per_epoch_error_at_1_w():
+    office, trajectory, epochs = simulate(1.0, 6.0, seed=2)
+    per_epoch = [estimate_pose(epoch, office.receiver) for epoch in epochs]
+    single, _ = pose_errors([e.world_T_rx if e.ok else None for e in per_epoch],
+                            trajectory.world_R_rx, trajectory.world_t_rx)
+    smoothed, _ = pose_errors(smooth_trajectory(epochs, trajectory.stamps_ns,
+                                                office.receiver).poses,
+                              trajectory.world_R_rx, trajectory.world_t_rx)
+    assert np.sqrt(np.mean(smoothed**2)) <= 0.5 * np.sqrt(np.nanmean(single**2))
+
+
+def test_epochs_without_leds_still_get_poses():
+    office, trajectory, epochs = simulate(5.0, 2.0, seed=3)
+    blind = [epoch if not 40 <= index < 60 else epoch.subset(np.arange(0))
+             for index, epoch in enumerate(epochs)]
+    result = smooth_trajectory(blind, trajectory.stamps_ns, office.receiver)
+    assert result.converged and not result.measured[40:60].any()
+    position, _ = pose_errors(result.poses, trajectory.world_R_rx, trajectory.world_t_rx)
+    assert np.all(np.isfinite(position)) and position[40:60].max() < 0.2
+
+
+def test_bad_logs_are_clear_errors():
+    office, trajectory, epochs = simulate(5.0, 1.0)
+    with pytest.raises(ValueError, match="strictly increasing"):
+        smooth_trajectory(epochs, trajectory.stamps_ns[::-1], office.receiver)
+    with pytest.raises(ValueError, match="timestamps"):
+        smooth_trajectory(epochs, trajectory.stamps_ns[:-1], office.receiver)
+    empty = [EpochObservation(e.led_ids[:0], e.led_positions[:0], e.t[:0], e.snr[:0], True)
+             for e in epochs]
+    with pytest.raises(ValueError, match="no epoch of the log has a closed-form pose"):
+        smooth_trajectory(empty, trajectory.stamps_ns, office.receiver)
