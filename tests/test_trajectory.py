@@ -74,3 +74,47 @@ def test_bad_logs_are_clear_errors():
              for e in epochs]
     with pytest.raises(ValueError, match="no epoch of the log has a closed-form pose"):
         smooth_trajectory(empty, trajectory.stamps_ns, office.receiver)
+
+
+def simulate_misaligned(wobble_deg: float, duration_s: float, noise_free: bool):
+    from qada_gtsam.intrinsics import Intrinsics
+
+    office = load_scenario("paper_office")
+    truth = Intrinsics(0.5e-3, -0.3e-3, 2.9e-3)
+    rng = np.random.default_rng(4)
+    trajectory = office_circle_trajectory(duration_s=duration_s, wobble_deg=wobble_deg, rng=rng)
+    leds = office.led_map(5.0)
+    noise = 1e-30 if noise_free else office.noise_std()
+    sim = simulate_observations(trajectory.world_R_rx, trajectory.world_t_rx, leds,
+                                office.receiver, truth, noise, rng)
+    return office, truth, trajectory, simulated_epochs(sim, leds, office.receiver, noise)
+
+
+def test_self_calibration_from_a_moving_noise_free_log_recovers_the_intrinsics():
+    office, truth, trajectory, epochs = simulate_misaligned(10.0, 4.0, noise_free=True)
+    result = smooth_trajectory(epochs, trajectory.stamps_ns, office.receiver,
+                               intrinsics_mode="free")
+    assert result.converged, result.reason
+    np.testing.assert_allclose(result.intrinsics.as_vector(), truth.as_vector(),
+                               atol=1e-9 * truth.h)
+
+
+def test_without_orientation_change_h_is_reported_poorly_observable():
+    from qada_gtsam.estimation.trajectory import RandomWalkPrior
+
+    office, _, trajectory, epochs = simulate_misaligned(0.0, 4.0, noise_free=False)
+    result = smooth_trajectory(epochs, trajectory.stamps_ns, office.receiver,
+                               intrinsics_mode="free", prior=RandomWalkPrior(1.0, 1.0),
+                               max_iterations=30)
+    assert "h" in result.observability.poorly_observable
+
+
+def test_an_intrinsics_prior_needs_a_covariance():
+    office, trajectory, epochs = simulate(5.0, 1.0)
+    with pytest.raises(ValueError, match="intrinsics_covariance"):
+        smooth_trajectory(epochs, trajectory.stamps_ns, office.receiver, intrinsics_mode="prior")
+    with_covariance = office.receiver.with_intrinsics(office.receiver.intrinsics,
+                                                      office.intrinsics_covariance())
+    result = smooth_trajectory(epochs, trajectory.stamps_ns, with_covariance,
+                               intrinsics_mode="prior")
+    assert result.converged and result.intrinsics_covariance.shape == (3, 3)

@@ -200,7 +200,7 @@ def calibrate(epochs: Sequence[EpochObservation], receiver: ReceiverSpec, *,
     intrinsics = Intrinsics(float(k[0]), float(k[1]), float(abs(k[2])) or 1e-12)
     return CalibrationResult(intrinsics, covariance, poses, used, report.iterations,
                              report.final_cost, converged, reason, rms, factor,
-                             _observability(covariance, intrinsics, receiver.aperture_radius))
+                             observability_of(covariance, intrinsics, receiver.aperture_radius))
 
 
 def _intrinsics_covariance(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values,
@@ -228,8 +228,16 @@ def _intrinsics_covariance(graph: gtsam.NonlinearFactorGraph, values: gtsam.Valu
     return factor * full[:3, :3], factor, rms
 
 
-def _observability(covariance: NDArray[np.float64], intrinsics: Intrinsics,
-                   aperture_radius: float) -> Observability:
+def observability_of(covariance: NDArray[np.float64], intrinsics: Intrinsics,
+                     aperture_radius: float) -> Observability:
+    """The diagnostic of intrinsics with covariance (3, 3), m^2 (see :class:`Observability`).
+
+    A non-finite covariance (an elimination that found the system indeterminate) flags every
+    intrinsic as poorly observable.
+    """
+    names = ["um", "vm", "h"]
+    if not np.all(np.isfinite(covariance)):
+        return Observability(np.full(3, np.inf), np.eye(3), float("inf"), names)
     std = np.sqrt(np.clip(np.diag(covariance), 0.0, None))
     with np.errstate(invalid="ignore", divide="ignore"):
         correlation = covariance / np.outer(std, std)
@@ -238,7 +246,6 @@ def _observability(covariance: NDArray[np.float64], intrinsics: Intrinsics,
     eigenvalues = np.linalg.eigvalsh(scaled)
     condition = float(eigenvalues[-1] / max(eigenvalues[0], 1e-300))
     relative = std / scale
-    names = ["um", "vm", "h"]
     poor = [name for name, value in zip(names, relative, strict=True)
             if not value <= POORLY_OBSERVABLE_RELATIVE_STD]
     return Observability(std, np.nan_to_num(correlation), condition, poor)

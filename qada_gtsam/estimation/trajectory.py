@@ -5,6 +5,12 @@ Motion prior (random walk on SE(3)): between consecutive epochs ``k-1, k`` a
 ``dt * diag(q_rot^2 I3, q_pos^2 I3)`` in GTSAM's tangent ``[omega, v]`` (the frame of pose
 ``k-1``); ``q_rot`` (rad/sqrt(s)) and ``q_pos`` (m/sqrt(s)) are the noise densities. It bridges
 epochs with fewer than 3 usable LEDs (or none), which still get poses. The LED map fixes the gauge.
+
+Intrinsics (``intrinsics_mode``): ``fixed`` at the given values; ``prior``, a shared 3-vector
+variable with a Gaussian prior from the receiver's calibrated values and covariance; ``free``, a
+shared variable without prior: self-calibration from a moving receiver, no bench, no ground truth.
+With a variable, the result holds its estimate, its marginal covariance and the observability
+diagnostic (h is poorly observable without orientation change, and the diagnostic says so).
 """
 
 from __future__ import annotations
@@ -18,9 +24,16 @@ from numpy.typing import NDArray
 
 from qada_gtsam.config import ReceiverSpec
 from qada_gtsam.epoch import EpochObservation
+from qada_gtsam.estimation.calibration import Observability, observability_of
 from qada_gtsam.estimation.initialization import initial_pose
 from qada_gtsam.estimation.solver import levenberg_marquardt
-from qada_gtsam.factors.normdiff import NormDiffModel, Robust, Weighting, pose_factor
+from qada_gtsam.factors.normdiff import (
+    NormDiffModel,
+    Robust,
+    Weighting,
+    pose_factor,
+    pose_intrinsics_factor,
+)
 from qada_gtsam.intrinsics import Intrinsics
 
 
@@ -54,6 +67,12 @@ class TrajectoryEstimate:
     final_cost : float
     converged : bool
     reason : str
+    intrinsics : Intrinsics
+        The fixed, or the estimated, intrinsics.
+    intrinsics_covariance : ndarray, shape (3, 3), optional
+        Marginal covariance of the estimated intrinsics, m^2 (None when fixed).
+    observability : Observability, optional
+        Diagnostic of the estimated intrinsics (None when fixed).
     """
 
     stamps_ns: NDArray[np.int64]
@@ -63,6 +82,13 @@ class TrajectoryEstimate:
     final_cost: float
     converged: bool
     reason: str
+    intrinsics: Intrinsics
+    intrinsics_covariance: NDArray[np.float64] | None = None
+    observability: Observability | None = None
+
+
+INTRINSICS_KEY = gtsam.symbol("k", 0)
+INTRINSICS_MODES = ("fixed", "prior", "free")
 
 
 def pose_key(index: int) -> int:
@@ -90,7 +116,7 @@ def smooth_trajectory(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.
                       receiver: ReceiverSpec, *, intrinsics: Intrinsics | None = None,
                       prior: RandomWalkPrior | None = None,
                       weighting: Weighting | str = Weighting.SIGMA,
-                      robust: Robust | str = Robust.NONE,
+                      robust: Robust | str = Robust.NONE, intrinsics_mode: str = "fixed",
                       max_iterations: int = 50) -> TrajectoryEstimate:
     """Jointly estimate every epoch's pose of a log with known intrinsics.
 
@@ -102,12 +128,19 @@ def smooth_trajectory(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.
         Strictly increasing sample times, ns.
     receiver : ReceiverSpec
     intrinsics : Intrinsics, optional
-        Default: the receiver's.
+        Fixed values, or the start of the variable; default: the receiver's.
     prior : RandomWalkPrior, optional
         Motion prior (default densities 0.1 rad/sqrt(s) and 0.1 m/sqrt(s)).
     weighting, robust
         As for :func:`~qada_gtsam.estimation.pose.estimate_pose`.
+    intrinsics_mode : {"fixed", "prior", "free"}
+        See the module docstring; ``prior`` needs ``receiver.intrinsics_covariance``.
     """
+    if intrinsics_mode not in INTRINSICS_MODES:
+        raise ValueError(f"intrinsics_mode must be one of {INTRINSICS_MODES}, got {intrinsics_mode!r}")
+    if intrinsics_mode == "prior" and receiver.intrinsics_covariance is None:
+        raise ValueError("intrinsics_mode 'prior' needs an intrinsics_covariance in the receiver "
+                         "file (a calibration result); use 'free' to self-calibrate")
     stamps = np.asarray(stamps_ns, dtype=np.int64)
     if stamps.size != len(epochs):
         raise ValueError(f"{len(epochs)} epochs but {stamps.size} timestamps")
@@ -117,6 +150,13 @@ def smooth_trajectory(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.
     prior = prior or RandomWalkPrior()
     graph = gtsam.NonlinearFactorGraph()
     values = gtsam.Values()
+    variable = intrinsics_mode != "fixed"
+    if variable:
+        values.insert(INTRINSICS_KEY, k)
+    if intrinsics_mode == "prior":
+        graph.add(gtsam.PriorFactorVector(INTRINSICS_KEY, receiver.intrinsics.as_vector(),
+                                          gtsam.noiseModel.Gaussian.Covariance(
+                                              receiver.intrinsics_covariance)))
     measured = np.zeros(len(epochs), dtype=bool)
     for index, (epoch, pose) in enumerate(zip(epochs, _initial_poses(epochs, k,
                                                                      receiver.aperture_radius),
@@ -125,7 +165,8 @@ def smooth_trajectory(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.
         if len(epoch) > 0:
             model = NormDiffModel(epoch, receiver.aperture_radius, receiver.noise_correlation,
                                   Weighting(weighting), Robust(robust))
-            graph.add(pose_factor(pose_key(index), model, k))
+            graph.add(pose_intrinsics_factor(pose_key(index), INTRINSICS_KEY, model) if variable
+                      else pose_factor(pose_key(index), model, k))
             measured[index] = True
         if index > 0:
             dt = (stamps[index] - stamps[index - 1]) * 1e-9
@@ -133,5 +174,36 @@ def smooth_trajectory(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.
                                                gtsam.Pose3(), prior.noise(dt)))
     report = levenberg_marquardt(graph, values, max_iterations=max_iterations)
     poses = [report.values.atPose3(pose_key(index)) for index in range(len(epochs))]
+    if not variable:
+        return TrajectoryEstimate(stamps, poses, measured, report.iterations, report.final_cost,
+                                  report.converged, report.reason, Intrinsics.from_vector(k))
+    vector = report.values.atVector(INTRINSICS_KEY)
+    converged, reason = report.converged, report.reason
+    if vector[2] <= 0:
+        converged, reason = False, "diverged: the aperture height became non-positive"
+    estimate = Intrinsics(float(vector[0]), float(vector[1]), float(abs(vector[2])) or 1e-12)
+    covariance = _intrinsics_marginal(graph, report.values)
     return TrajectoryEstimate(stamps, poses, measured, report.iterations, report.final_cost,
-                              report.converged, report.reason)
+                              converged, reason, estimate, covariance,
+                              observability_of(covariance, estimate, receiver.aperture_radius))
+
+
+#: Standard deviation (m) of the weak prior that keeps the marginal of an unobservable intrinsic
+#: computable: it shows as about this value (a third of h: flagged), while an observable h with a
+#: std of 15 um moves by less than 0.03%. GTSAM's elimination rejected 0.1 m as indeterminate.
+_MARGINAL_REGULARIZER_M = 1e-3
+
+
+def _intrinsics_marginal(graph: gtsam.NonlinearFactorGraph,
+                         values: gtsam.Values) -> NDArray[np.float64]:
+    """Marginal covariance of the intrinsics. An unobservable direction (h without orientation
+    change) would make GTSAM's elimination indeterminate; a weak prior keeps it finite, and the
+    diagnostic then reports that intrinsic as poorly observable (infinite if even that fails)."""
+    regularized = gtsam.NonlinearFactorGraph(graph)
+    regularized.add(gtsam.PriorFactorVector(INTRINSICS_KEY, values.atVector(INTRINSICS_KEY),
+                                            gtsam.noiseModel.Isotropic.Sigma(
+                                                3, _MARGINAL_REGULARIZER_M)))
+    try:
+        return gtsam.Marginals(regularized, values).marginalCovariance(INTRINSICS_KEY)
+    except RuntimeError:  # gtsam.IndeterminateSystemException
+        return np.diag(np.full(3, np.inf))
