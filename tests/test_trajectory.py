@@ -118,3 +118,37 @@ def test_an_intrinsics_prior_needs_a_covariance():
     result = smooth_trajectory(epochs, trajectory.stamps_ns, with_covariance,
                                intrinsics_mode="prior")
     assert result.converged and result.intrinsics_covariance.shape == (3, 3)
+
+
+@pytest.mark.parametrize("mode", ["isam2", "fixed-lag"])
+def test_online_trackers_agree_with_the_batch_solution_at_the_final_epoch(mode):
+    from qada_gtsam.estimation.online import track_online
+
+    office, trajectory, epochs = simulate(1.0, 4.0, seed=5)
+    batch = smooth_trajectory(epochs, trajectory.stamps_ns, office.receiver)
+    online = track_online(epochs, trajectory.stamps_ns, office.receiver, mode=mode,
+                          lag_s=0.5, covariances=True)
+    assert online.coverage == 1.0
+    last = len(epochs) - 1
+    difference = batch.poses[last].localCoordinates(online.online_poses[last])
+    assert np.all(np.abs(difference) <= 3 * np.sqrt(np.diag(online.online_covariances[last])))
+    causal, _ = pose_errors(online.online_poses, trajectory.world_R_rx, trajectory.world_t_rx)
+    per_epoch = [estimate_pose(epoch, office.receiver) for epoch in epochs]
+    single, _ = pose_errors([e.world_T_rx if e.ok else None for e in per_epoch],
+                            trajectory.world_R_rx, trajectory.world_t_rx)
+    assert np.sqrt(np.mean(causal**2)) < np.sqrt(np.nanmean(single**2))
+    if mode == "isam2":
+        final, _ = pose_errors(online.final_poses, trajectory.world_R_rx, trajectory.world_t_rx)
+        batch_error, _ = pose_errors(batch.poses, trajectory.world_R_rx, trajectory.world_t_rx)
+        np.testing.assert_allclose(np.sqrt(np.mean(final**2)), np.sqrt(np.mean(batch_error**2)),
+                                   rtol=0.05)
+
+
+def test_online_tracking_rejects_bad_settings():
+    from qada_gtsam.estimation.online import track_online
+
+    office, trajectory, epochs = simulate(5.0, 1.0)
+    with pytest.raises(ValueError, match="mode"):
+        track_online(epochs, trajectory.stamps_ns, office.receiver, mode="kalman")
+    with pytest.raises(ValueError, match="lag"):
+        track_online(epochs, trajectory.stamps_ns, office.receiver, mode="fixed-lag", lag_s=0)

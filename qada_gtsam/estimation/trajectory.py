@@ -39,7 +39,14 @@ from qada_gtsam.intrinsics import Intrinsics
 
 @dataclass(frozen=True)
 class RandomWalkPrior:
-    """Noise densities of the SE(3) random walk (module docstring)."""
+    """Noise densities of the SE(3) random walk (module docstring).
+
+    The random walk is not minimized by the true motion (a moving, wobbling receiver), so it pulls
+    every pose a little; a shared intrinsics variable absorbs that pull coherently. Measured on a
+    noise-free 10 s log with 10 degrees of wobble, the bias of self-calibrated h is 6.5 um at the
+    default 0.1, 0.07 um at 1.0 and 0.001 um at 10 (it scales as 1/q^2, against a std of 15 um):
+    self-calibrate with densities of 1 or more.
+    """
 
     rotation_density: float = 0.1
     position_density: float = 0.1
@@ -94,6 +101,35 @@ INTRINSICS_MODES = ("fixed", "prior", "free")
 def pose_key(index: int) -> int:
     """Key of epoch ``index``'s pose."""
     return gtsam.symbol("x", index)
+
+
+@dataclass(frozen=True)
+class EpochFactors:
+    """Builds the factors one epoch adds to a trajectory graph (shared by the batch smoother and
+    the online trackers): its QADA factor, when it has usable LEDs, and the motion prior to the
+    previous epoch."""
+
+    receiver: ReceiverSpec
+    intrinsics: NDArray[np.float64]
+    prior: RandomWalkPrior
+    weighting: Weighting = Weighting.SIGMA
+    robust: Robust = Robust.NONE
+    intrinsics_variable: bool = False
+
+    def factors(self, index: int, epoch: EpochObservation,
+                dt_s: float | None) -> gtsam.NonlinearFactorGraph:
+        """Factors of epoch ``index``; ``dt_s`` since the previous epoch (None for the first)."""
+        graph = gtsam.NonlinearFactorGraph()
+        if len(epoch) > 0:
+            model = NormDiffModel(epoch, self.receiver.aperture_radius,
+                                  self.receiver.noise_correlation, self.weighting, self.robust)
+            graph.add(pose_intrinsics_factor(pose_key(index), INTRINSICS_KEY, model)
+                      if self.intrinsics_variable
+                      else pose_factor(pose_key(index), model, self.intrinsics))
+        if dt_s is not None:
+            graph.add(gtsam.BetweenFactorPose3(pose_key(index - 1), pose_key(index),
+                                               gtsam.Pose3(), self.prior.noise(dt_s)))
+        return graph
 
 
 def _initial_poses(epochs: Sequence[EpochObservation], k: NDArray[np.float64],
@@ -151,6 +187,7 @@ def smooth_trajectory(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.
     graph = gtsam.NonlinearFactorGraph()
     values = gtsam.Values()
     variable = intrinsics_mode != "fixed"
+    factory = EpochFactors(receiver, k, prior, Weighting(weighting), Robust(robust), variable)
     if variable:
         values.insert(INTRINSICS_KEY, k)
     if intrinsics_mode == "prior":
@@ -162,16 +199,9 @@ def smooth_trajectory(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.
                                                                      receiver.aperture_radius),
                                               strict=True)):
         values.insert(pose_key(index), pose)
-        if len(epoch) > 0:
-            model = NormDiffModel(epoch, receiver.aperture_radius, receiver.noise_correlation,
-                                  Weighting(weighting), Robust(robust))
-            graph.add(pose_intrinsics_factor(pose_key(index), INTRINSICS_KEY, model) if variable
-                      else pose_factor(pose_key(index), model, k))
-            measured[index] = True
-        if index > 0:
-            dt = (stamps[index] - stamps[index - 1]) * 1e-9
-            graph.add(gtsam.BetweenFactorPose3(pose_key(index - 1), pose_key(index),
-                                               gtsam.Pose3(), prior.noise(dt)))
+        dt = (stamps[index] - stamps[index - 1]) * 1e-9 if index > 0 else None
+        graph.push_back(factory.factors(index, epoch, dt))
+        measured[index] = len(epoch) > 0
     report = levenberg_marquardt(graph, values, max_iterations=max_iterations)
     poses = [report.values.atPose3(pose_key(index)) for index in range(len(epochs))]
     if not variable:

@@ -1,0 +1,112 @@
+"""Online tracking of a log, one update per epoch: ISAM2 over the whole history, or GTSAM's
+``IncrementalFixedLagSmoother`` keeping ``lag_s`` seconds (older poses are marginalized).
+
+Both use the factors of :class:`~qada_gtsam.estimation.trajectory.EpochFactors` (QADA factor and
+random-walk prior). The pose reported for epoch ``k`` is the estimate right after its update (what a
+robot would use); ISAM2 also gives the final smoothed trajectory. Tracking starts at the first epoch
+with a closed-form pose; earlier epochs have none (counted in ``coverage``). Each new pose starts
+from its closed-form solution when the epoch allows one, else from the previous estimate.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import gtsam
+import numpy as np
+from numpy.typing import NDArray
+
+from qada_gtsam.config import ReceiverSpec
+from qada_gtsam.epoch import EpochObservation
+from qada_gtsam.estimation.initialization import initial_pose
+from qada_gtsam.estimation.trajectory import EpochFactors, RandomWalkPrior, pose_key
+from qada_gtsam.factors.normdiff import Robust, Weighting
+from qada_gtsam.intrinsics import Intrinsics
+
+ONLINE_MODES = ("isam2", "fixed-lag")
+
+
+@dataclass(frozen=True)
+class OnlineEstimate:
+    """Result of :func:`track_online`.
+
+    Attributes
+    ----------
+    mode : str
+    stamps_ns : ndarray of int64, shape (K,)
+    online_poses : list of gtsam.Pose3 or None
+        Estimate of each epoch right after its update (None before tracking started).
+    online_covariances : list of ndarray (6, 6) or None
+        Their marginal covariances, when asked for.
+    final_poses : list of gtsam.Pose3 or None
+        ISAM2's smoothed trajectory after the last update (None for fixed-lag).
+    ms_per_epoch : ndarray, shape (K,)
+        Wall time of each update, ms (NaN before tracking started).
+    """
+
+    mode: str
+    stamps_ns: NDArray[np.int64]
+    online_poses: list[gtsam.Pose3 | None]
+    online_covariances: list[NDArray[np.float64] | None]
+    final_poses: list[gtsam.Pose3 | None] | None
+    ms_per_epoch: NDArray[np.float64]
+
+    @property
+    def coverage(self) -> float:
+        """Fraction of epochs with a pose."""
+        return float(np.mean([pose is not None for pose in self.online_poses]))
+
+
+def track_online(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64],
+                 receiver: ReceiverSpec, *, mode: str = "isam2", lag_s: float = 1.0,
+                 intrinsics: Intrinsics | None = None, prior: RandomWalkPrior | None = None,
+                 weighting: Weighting | str = Weighting.SIGMA,
+                 robust: Robust | str = Robust.NONE,
+                 covariances: bool = False) -> OnlineEstimate:
+    """Track a log epoch by epoch with ISAM2 or the fixed-lag smoother (module docstring)."""
+    if mode not in ONLINE_MODES:
+        raise ValueError(f"mode must be one of {ONLINE_MODES}, got {mode!r}")
+    stamps = np.asarray(stamps_ns, dtype=np.int64)
+    if stamps.size != len(epochs) or stamps.size < 1 or np.any(np.diff(stamps) <= 0):
+        raise ValueError("need one strictly increasing timestamp per epoch")
+    if mode == "fixed-lag" and not lag_s > 0:
+        raise ValueError(f"the lag must be positive, got {lag_s} s")
+    k = (intrinsics or receiver.intrinsics).as_vector()
+    factory = EpochFactors(receiver, k, prior or RandomWalkPrior(), Weighting(weighting),
+                           Robust(robust))
+    if mode == "isam2":
+        solver = gtsam.ISAM2()
+    else:
+        solver = gtsam.IncrementalFixedLagSmoother(lag_s)
+    online: list[gtsam.Pose3 | None] = [None] * len(epochs)
+    online_cov: list[NDArray[np.float64] | None] = [None] * len(epochs)
+    elapsed = np.full(len(epochs), np.nan)
+    started, last = None, None
+    for index, epoch in enumerate(epochs):
+        start = time.perf_counter()
+        closed_form, _ = initial_pose(epoch, k, receiver.aperture_radius)
+        if started is None:
+            if closed_form is None:
+                continue
+            started = index
+        values = gtsam.Values()
+        values.insert(pose_key(index), closed_form if closed_form is not None else last)
+        dt = (stamps[index] - stamps[index - 1]) * 1e-9 if index > started else None
+        graph = factory.factors(index, epoch, dt)
+        if mode == "isam2":
+            solver.update(graph, values)
+        else:
+            solver.update(graph, values, {pose_key(index): stamps[index] * 1e-9})
+        last = solver.calculateEstimatePose3(pose_key(index))
+        online[index] = last
+        if covariances:
+            online_cov[index] = solver.marginalCovariance(pose_key(index))
+        elapsed[index] = (time.perf_counter() - start) * 1e3
+    final = None
+    if mode == "isam2" and started is not None:
+        estimate = solver.calculateEstimate()
+        final = [estimate.atPose3(pose_key(i)) if i >= started else None
+                 for i in range(len(epochs))]
+    return OnlineEstimate(mode, stamps, online, online_cov, final, elapsed)
