@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import gtsam
 import numpy as np
 import pytest
 
@@ -152,3 +153,28 @@ def test_online_tracking_rejects_bad_settings():
         track_online(epochs, trajectory.stamps_ns, office.receiver, mode="kalman")
     with pytest.raises(ValueError, match="lag"):
         track_online(epochs, trajectory.stamps_ns, office.receiver, mode="fixed-lag", lag_s=0)
+
+
+def test_ekf_is_consistent_by_nees_and_beats_per_epoch_estimation():
+    from scipy.stats import chi2
+
+    from qada_gtsam.estimation.ekf import run_ekf
+
+    office, trajectory, epochs = simulate(5.0, 10.0, seed=6)
+    result = run_ekf(epochs, trajectory.stamps_ns, office.receiver)
+    assert result.coverage == 1.0
+    nees = []
+    for pose, covariance, rotation, translation in zip(
+            result.poses, result.covariances, trajectory.world_R_rx, trajectory.world_t_rx,
+            strict=True):
+        error = pose.localCoordinates(gtsam.Pose3(gtsam.Rot3(rotation),
+                                                  gtsam.Point3(*translation)))
+        nees.append(error @ np.linalg.solve(covariance, error))
+    nees = np.array(nees[25:])  # after the initial transient
+    inside = (nees > chi2.ppf(0.025, 6)) & (nees < chi2.ppf(0.975, 6))
+    assert inside.mean() >= 0.9
+    filtered, _ = pose_errors(result.poses, trajectory.world_R_rx, trajectory.world_t_rx)
+    per_epoch = [estimate_pose(epoch, office.receiver) for epoch in epochs]
+    single, _ = pose_errors([e.world_T_rx if e.ok else None for e in per_epoch],
+                            trajectory.world_R_rx, trajectory.world_t_rx)
+    assert np.sqrt(np.mean(filtered**2)) < 0.7 * np.sqrt(np.nanmean(single**2))

@@ -1,0 +1,135 @@
+"""Streaming error-state EKF on SE(3) plus velocity, on filterpy's ``ExtendedKalmanFilter``.
+
+Nominal state: ``world_T_rx`` (a ``gtsam.Pose3``) and the world velocity ``v`` (m/s). Error state
+(9): ``[theta, rho, dv]`` with ``T_true = T * Exp([theta, rho])`` (GTSAM's right perturbation, so
+``rho`` is in the receiver frame) and ``v_true = v + dv``.
+
+Motion model: constant velocity with white acceleration of density ``q_acc`` (m/s^2/sqrt(Hz)) and a
+rotation random walk of density ``q_rot`` (rad/sqrt(s)). Nominal prediction ``r += v dt``; error
+dynamics ``rho' = rho + R^T dv dt``, i.e. ``F = [[I, 0, 0], [0, I, R^T dt], [0, 0, I]]``, with the
+matching discrete noise (``q_acc^2 dt^3/3``, ``dt^2/2`` and ``dt`` blocks).
+
+Measurement: the epoch's stacked ``t`` with ``h = mu(k, T)`` and ``H = [d mu / d xi, 0]``: the same
+:func:`~qada_gtsam.model.measurement.predict_mu` and Jacobians as the factors; ``R`` is eq. 20
+evaluated from the observation. After each update the error is retracted into the nominal state,
+reset to zero, and the covariance transported by ``G = blockdiag(I - [theta/2]x, I, I)`` (the
+first-order reset Jacobian of a right-perturbed rotation).
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import gtsam
+import numpy as np
+from filterpy.kalman import ExtendedKalmanFilter
+from numpy.typing import NDArray
+
+from qada_gtsam.config import ReceiverSpec
+from qada_gtsam.epoch import EpochObservation
+from qada_gtsam.estimation.initialization import initial_pose
+from qada_gtsam.intrinsics import Intrinsics
+from qada_gtsam.model.measurement import predict_mu
+from qada_gtsam.model.observation import normdiff_covariance
+
+#: Initial standard deviations of the error state: rad, m, m/s.
+_INITIAL_STD = (0.05, 0.05, 1.0)
+
+
+@dataclass(frozen=True)
+class EkfSettings:
+    """Noise densities of the motion model (module docstring)."""
+
+    acceleration_density: float = 0.5
+    rotation_density: float = 0.5
+
+
+@dataclass(frozen=True)
+class EkfEstimate:
+    """Per-epoch filtered poses, their 6x6 covariances (``[theta, rho]``) and update times (ms)."""
+
+    stamps_ns: NDArray[np.int64]
+    poses: list[gtsam.Pose3 | None]
+    covariances: list[NDArray[np.float64] | None]
+    ms_per_epoch: NDArray[np.float64]
+
+    @property
+    def coverage(self) -> float:
+        """Fraction of epochs with a pose."""
+        return float(np.mean([pose is not None for pose in self.poses]))
+
+
+def _skew(vector: NDArray[np.float64]) -> NDArray[np.float64]:
+    x, y, z = vector
+    return np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
+
+
+def _process(rotation: NDArray[np.float64], dt: float,
+             settings: EkfSettings) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """``F`` and ``Q`` of one prediction over ``dt`` seconds (9 x 9)."""
+    transition = np.eye(9)
+    transition[3:6, 6:9] = rotation.T * dt
+    qa2 = settings.acceleration_density**2
+    noise = np.zeros((9, 9))
+    noise[0:3, 0:3] = settings.rotation_density**2 * dt * np.eye(3)
+    noise[3:6, 3:6] = qa2 * dt**3 / 3.0 * np.eye(3)
+    noise[3:6, 6:9] = qa2 * dt**2 / 2.0 * rotation.T
+    noise[6:9, 3:6] = noise[3:6, 6:9].T
+    noise[6:9, 6:9] = qa2 * dt * np.eye(3)
+    return transition, noise
+
+
+def run_ekf(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64],
+            receiver: ReceiverSpec, *, intrinsics: Intrinsics | None = None,
+            settings: EkfSettings | None = None) -> EkfEstimate:
+    """Filter a log epoch by epoch; it starts at the first epoch with a closed-form pose."""
+    stamps = np.asarray(stamps_ns, dtype=np.int64)
+    if stamps.size != len(epochs) or np.any(np.diff(stamps) <= 0):
+        raise ValueError("need one strictly increasing timestamp per epoch")
+    settings = settings or EkfSettings()
+    k = (intrinsics or receiver.intrinsics).as_vector()
+    ekf = ExtendedKalmanFilter(dim_x=9, dim_z=2)
+    pose, velocity = None, np.zeros(3)
+    poses: list[gtsam.Pose3 | None] = [None] * len(epochs)
+    covariances: list[NDArray[np.float64] | None] = [None] * len(epochs)
+    elapsed = np.full(len(epochs), np.nan)
+    for index, epoch in enumerate(epochs):
+        start = time.perf_counter()
+        if pose is None:
+            pose, _ = initial_pose(epoch, k, receiver.aperture_radius)
+            if pose is None:
+                continue
+            ekf.x = np.zeros((9, 1))
+            ekf.P = np.diag(np.repeat(np.square(_INITIAL_STD), 3))
+        else:
+            dt = (stamps[index] - stamps[index - 1]) * 1e-9
+            rotation = pose.rotation().matrix()
+            ekf.F, ekf.Q = _process(rotation, dt, settings)
+            ekf.predict()
+            pose = gtsam.Pose3(pose.rotation(), gtsam.Point3(*(np.asarray(pose.translation())
+                                                               + velocity * dt)))
+        if len(epoch) > 0:
+            prediction = predict_mu(pose.rotation().matrix(), np.asarray(pose.translation()),
+                                    epoch.led_positions, k, receiver.aperture_radius,
+                                    jacobians=True)
+            jacobian = np.zeros((2 * len(epoch), 9))
+            jacobian[:, :6] = prediction.d_mu_d_pose.reshape(-1, 6)
+            blocks = normdiff_covariance(epoch.t, epoch.snr, receiver.noise_correlation)
+            noise = np.zeros((2 * len(epoch), 2 * len(epoch)))
+            for row, block in enumerate(blocks):
+                noise[2 * row:2 * row + 2, 2 * row:2 * row + 2] = block
+            ekf.update(epoch.t.reshape(-1, 1), lambda _x, H=jacobian: H,
+                       lambda _x, mu=prediction.mu: mu.reshape(-1, 1), R=noise)
+            delta = ekf.x.ravel()
+            pose = pose.retract(delta[:6])
+            velocity = velocity + delta[6:]
+            reset = np.eye(9)
+            reset[0:3, 0:3] -= 0.5 * _skew(delta[:3])
+            ekf.P = reset @ ekf.P @ reset.T
+            ekf.x = np.zeros((9, 1))
+        poses[index] = pose
+        covariances[index] = ekf.P[:6, :6].copy()
+        elapsed[index] = (time.perf_counter() - start) * 1e3
+    return EkfEstimate(stamps, poses, covariances, elapsed)
