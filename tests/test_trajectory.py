@@ -178,3 +178,16 @@ def test_ekf_is_consistent_by_nees_and_beats_per_epoch_estimation():
     single, _ = pose_errors([e.world_T_rx if e.ok else None for e in per_epoch],
                             trajectory.world_R_rx, trajectory.world_t_rx)
     assert np.sqrt(np.mean(filtered**2)) < 0.7 * np.sqrt(np.nanmean(single**2))
+
+
+def test_trajectory_study_reports_every_mode_and_self_calibration():
+    from qada_gtsam.experiments.trajectory_study import MODES, TrajectoryStudy, run_trajectory_study
+
+    result = run_trajectory_study(TrajectoryStudy(trials=1, duration_s=3.0, power_w=5.0,
+                                                  calibrate=True))
+    for mode in MODES:
+        assert set(result[mode]) == {"position", "orientation", "coverage", "ms_per_epoch"}
+        assert result[mode]["coverage"] == 1.0
+        assert result[mode]["position"]["rmse"] < 0.2
+    assert result["smooth"]["position"]["rmse"] < result["epoch"]["position"]["rmse"]
+    assert {"km", "h"} <= set(result["intrinsics"])

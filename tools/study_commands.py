@@ -299,3 +299,47 @@ def reproduce(
         kept = ", ".join(written) or "none"
         Console(stderr=True).print(f"interrupted: figures written before it are kept ({kept})")
         raise typer.Exit(130) from None
+
+
+@montecarlo_app.command("trajectory")
+def montecarlo_trajectory(
+    power_w: Annotated[float, typer.Option(help="LED power Pt, W (> 0).")] = 1.0,
+    speed: Annotated[float, typer.Option(help="Speed along the circle, m/s.")] = 0.5,
+    rate_hz: Annotated[float, typer.Option(help="Sample rate, Hz.")] = 50.0,
+    wobble_deg: Annotated[float, typer.Option(help="Roll/pitch wobble amplitude, degrees.")] = 10.0,
+    duration_s: Annotated[float, typer.Option(help="Log duration, s.")] = 60.0,
+    lag_s: Annotated[float, typer.Option("--lag", help="Fixed-lag window, s.")] = 1.0,
+    trials: TrialsOption = 20,
+    calibrate: Annotated[bool, typer.Option("--calibrate", help="Self-calibrate a misaligned "
+                                            "receiver from the log first (no bench, no truth).")] = False,
+    seed: SeedOption = 0,
+    method: Annotated[str, typer.Option(help="lsm or lsm-weighted (factor weighting).")] = "lsm-weighted",
+    as_json: JsonOption = False,
+) -> None:
+    """Track simulated logs of the office circle with every mode: per-epoch (epoch), batch
+    smoothing (smooth), ISAM2 (isam2), fixed-lag smoothing (fixed-lag) and the EKF (ekf).
+    Reports position (m) and orientation (rad) RMSE, coverage and ms per epoch."""
+    from qada_gtsam.experiments.trajectory_study import MODES, TrajectoryStudy, run_trajectory_study
+
+    study = TrajectoryStudy(power_w=power_w, speed_m_s=speed, rate_hz=rate_hz,
+                            wobble_deg=wobble_deg, duration_s=duration_s, lag_s=lag_s,
+                            trials=trials, calibrate=calibrate, seed=seed, method=method)
+    result = run_with_progress("trajectory trials", trials,
+                               lambda tick: run_trajectory_study(study, progress=tick))
+    if as_json:
+        print(json.dumps(result, indent=2))
+        return
+    table = Table(title=f"Office circle, {trials} x {duration_s:g} s at {rate_hz:g} Hz, "
+                        f"Pt = {power_w:g} W, wobble {wobble_deg:g} deg")
+    for column in ("mode", "position RMSE (m)", "orientation RMSE (rad)", "coverage", "ms/epoch"):
+        table.add_column(column, justify="right")
+    for mode in MODES:
+        row = result[mode]
+        table.add_row(mode, f"{row['position']['rmse']:.4f}", f"{row['orientation']['rmse']:.4f}",
+                      f"{row['coverage']:.3f}", f"{row['ms_per_epoch']:.2f}")
+    console.print(table)
+    if calibrate:
+        cal = result["intrinsics"]
+        console.print(f"self-calibration: km RMSE {cal['km']['rmse'] * 1e6:.2f} um, h RMSE "
+                      f"{cal['h']['rmse'] * 1e6:.2f} um, poorly observable in "
+                      f"{cal['poorly_observable_trials']} trial(s)")

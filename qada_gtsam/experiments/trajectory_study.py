@@ -1,0 +1,127 @@
+"""``qada montecarlo trajectory``: every tracking mode on simulated logs of the office circle."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+from qada_gtsam.estimation.ekf import run_ekf
+from qada_gtsam.estimation.online import track_online
+from qada_gtsam.estimation.pose import estimate_pose
+from qada_gtsam.estimation.trajectory import RandomWalkPrior, smooth_trajectory
+from qada_gtsam.evaluation import pose_errors
+from qada_gtsam.experiments.calibration_study import trial_generators
+from qada_gtsam.experiments.summary import METHODS, StudySettings
+from qada_gtsam.intrinsics import Intrinsics
+from qada_gtsam.scenarios import load_scenario
+from qada_gtsam.scenarios.trajectory import office_circle_trajectory
+from qada_gtsam.simulation import simulate_observations, simulated_epochs
+
+MODES = ("epoch", "smooth", "isam2", "fixed-lag", "ekf")
+#: The misaligned receiver of ``--calibrate`` (the design is km = 0, h = 2.8 mm).
+MISALIGNED = Intrinsics(0.5e-3, -0.3e-3, 2.9e-3)
+#: Random-walk densities for self-calibration (a weak prior: see RandomWalkPrior).
+SELF_CALIBRATION_PRIOR = RandomWalkPrior(1.0, 1.0)
+
+
+@dataclass(frozen=True)
+class TrajectoryStudy(StudySettings):
+    """Settings: the office circle at ``speed_m_s``, ``rate_hz``, ``wobble_deg``, ``duration_s``."""
+
+    trials: int = 20
+    power_w: float = 1.0
+    speed_m_s: float = 0.5
+    rate_hz: float = 50.0
+    wobble_deg: float = 10.0
+    duration_s: float = 60.0
+    lag_s: float = 1.0
+    calibrate: bool = False
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if not (self.power_w > 0 and self.speed_m_s > 0 and self.rate_hz > 0
+                and self.duration_s > 0 and self.lag_s > 0):
+            raise ValueError("power, speed, rate, duration and lag must be positive")
+
+
+def run_trajectory_study(study: TrajectoryStudy,
+                         progress: Callable[[int], None] | None = None) -> dict:
+    """Per mode ``{"position": {"rmse"}, "orientation": {"rmse"}, "coverage", "ms_per_epoch"}``
+    over all epochs of all trials (m, rad, ms; coverage = fraction of epochs with a pose), and with
+    ``calibrate`` the self-calibrated intrinsics' errors under ``"intrinsics"``."""
+    office = load_scenario("paper_office")
+    receiver = office.receiver
+    leds = office.led_map(study.power_w)
+    noise = office.noise_std()
+    weighting = METHODS[study.method]
+    squared = {mode: {"position": [], "orientation": []} for mode in MODES}
+    covered = {mode: [] for mode in MODES}
+    times = {mode: [] for mode in MODES}
+    intrinsics_errors, weak = [], 0
+    for trial in range(study.trials):
+        rng, _ = trial_generators(study.seed, trial)
+        truth = MISALIGNED if study.calibrate else receiver.intrinsics
+        trajectory = office_circle_trajectory(speed_m_s=study.speed_m_s, rate_hz=study.rate_hz,
+                                              duration_s=study.duration_s,
+                                              wobble_deg=study.wobble_deg, rng=rng)
+        sim = simulate_observations(trajectory.world_R_rx, trajectory.world_t_rx, leds,
+                                    receiver, truth, noise, rng)
+        epochs = simulated_epochs(sim, leds, receiver, noise)
+        used = truth
+        if study.calibrate:
+            calibration = smooth_trajectory(epochs, trajectory.stamps_ns, receiver,
+                                            intrinsics_mode="free",
+                                            prior=SELF_CALIBRATION_PRIOR, weighting=weighting)
+            used = calibration.intrinsics
+            intrinsics_errors.append(used.as_vector() - truth.as_vector())
+            weak += bool(calibration.observability.poorly_observable)
+        estimates = {}
+        start = _now()
+        per_epoch = [estimate_pose(e, receiver, intrinsics=used, weighting=weighting)
+                     for e in epochs]
+        estimates["epoch"] = ([e.world_T_rx if e.ok else None for e in per_epoch],
+                              (_now() - start) / len(epochs))
+        start = _now()
+        smoothed = smooth_trajectory(epochs, trajectory.stamps_ns, receiver, intrinsics=used,
+                                     weighting=weighting)
+        estimates["smooth"] = (smoothed.poses, (_now() - start) / len(epochs))
+        for mode in ("isam2", "fixed-lag"):
+            online = track_online(epochs, trajectory.stamps_ns, receiver, mode=mode,
+                                  lag_s=study.lag_s, intrinsics=used, weighting=weighting)
+            estimates[mode] = (online.online_poses, float(np.nanmedian(online.ms_per_epoch)))
+        filtered = run_ekf(epochs, trajectory.stamps_ns, receiver, intrinsics=used)
+        estimates["ekf"] = (filtered.poses, float(np.nanmedian(filtered.ms_per_epoch)))
+        for mode, (poses, ms) in estimates.items():
+            position, orientation = pose_errors(poses, trajectory.world_R_rx,
+                                                trajectory.world_t_rx)
+            finite = np.isfinite(position)
+            squared[mode]["position"] += list(position[finite] ** 2)
+            squared[mode]["orientation"] += list(orientation[finite] ** 2)
+            covered[mode].append(float(finite.mean()))
+            times[mode].append(ms)
+        if progress:
+            progress(trial + 1)
+    out = {mode: {"position": {"rmse": float(np.sqrt(np.mean(squared[mode]["position"])))},
+                  "orientation": {"rmse": float(np.sqrt(np.mean(squared[mode]["orientation"])))},
+                  "coverage": float(np.mean(covered[mode])),
+                  "ms_per_epoch": float(np.median(times[mode]))}
+           for mode in MODES}
+    out["timing_note"] = ("ms_per_epoch: median update time for isam2, fixed-lag and ekf; "
+                          "total time / epochs for epoch and smooth")
+    out["settings"] = asdict(study)
+    if study.calibrate:
+        errors = np.array(intrinsics_errors)
+        out["intrinsics"] = {
+            "km": {"rmse": float(np.sqrt(np.mean(np.sum(errors[:, :2] ** 2, axis=1))))},
+            "h": {"rmse": float(np.sqrt(np.mean(errors[:, 2] ** 2)))},
+            "poorly_observable_trials": weak,
+            "truth": MISALIGNED.to_dict(), "start": receiver.intrinsics.to_dict()}
+    return out
+
+
+def _now() -> float:
+    import time
+
+    return time.perf_counter() * 1e3
