@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
 
@@ -122,6 +123,5 @@ def run_trajectory_study(study: TrajectoryStudy,
 
 
 def _now() -> float:
-    import time
-
+    """Wall clock, ms."""
     return time.perf_counter() * 1e3
