@@ -89,3 +89,44 @@ def simulated_epochs(observations: SimulatedObservations, led_map: LedMap, recei
     return [epoch_from_rss(led_map, observations.rss[index], receiver,
                            extra_reasons=observations.reasons[index], noise_std=noise_std)[0]
             for index in range(observations.rss.shape[0])]
+
+
+def apply_outages(epochs: list[EpochObservation], stamps_ns: NDArray[np.int64],
+                  rng: np.random.Generator, *, dropout_fraction: float = 0.0,
+                  blackout_s: tuple[float, float] | None = None,
+                  blackout_keep: int = 2) -> tuple[list[EpochObservation], dict[str, int]]:
+    """Remove observations as a real log loses them, and count what was removed.
+
+    Parameters
+    ----------
+    epochs : list of EpochObservation
+    stamps_ns : ndarray of int64, shape (K,)
+    rng : numpy.random.Generator
+    dropout_fraction : float
+        Probability that any (epoch, LED) observation is lost, independently.
+    blackout_s : (start, end), optional
+        Seconds from the first stamp during which at most ``blackout_keep`` LEDs remain (the
+        strongest by SNR): a stretch with fewer than 3 usable LEDs.
+    blackout_keep : int
+
+    Returns
+    -------
+    epochs : list of EpochObservation
+    removed : dict
+        ``{"dropout": n, "blackout": n}`` observations removed.
+    """
+    if not 0.0 <= dropout_fraction < 1.0:
+        raise ValueError(f"dropout_fraction must lie in [0, 1), got {dropout_fraction}")
+    seconds = (np.asarray(stamps_ns) - stamps_ns[0]) * 1e-9
+    removed = {"dropout": 0, "blackout": 0}
+    out = []
+    for epoch, second in zip(epochs, seconds, strict=True):
+        keep = rng.uniform(size=len(epoch)) >= dropout_fraction
+        removed["dropout"] += int(np.count_nonzero(~keep))
+        epoch = epoch.subset(np.flatnonzero(keep))
+        if blackout_s is not None and blackout_s[0] <= second < blackout_s[1]:
+            strongest = np.argsort(epoch.snr)[::-1][:blackout_keep]
+            removed["blackout"] += len(epoch) - strongest.size
+            epoch = epoch.subset(np.sort(strongest))
+        out.append(epoch)
+    return out, removed

@@ -191,3 +191,35 @@ def test_trajectory_study_reports_every_mode_and_self_calibration():
         assert result[mode]["position"]["rmse"] < 0.2
     assert result["smooth"]["position"]["rmse"] < result["epoch"]["position"]["rmse"]
     assert {"km", "h"} <= set(result["intrinsics"])
+
+
+def test_ekf_covariance_grows_honestly_through_a_blackout():
+    from scipy.stats import chi2
+
+    from qada_gtsam.estimation.ekf import run_ekf
+    from qada_gtsam.simulation import apply_outages
+
+    office, trajectory, epochs = simulate(5.0, 10.0, seed=7)
+    epochs, removed = apply_outages(epochs, trajectory.stamps_ns, np.random.default_rng(8),
+                                    dropout_fraction=0.1, blackout_s=(4.0, 5.0))
+    assert removed["dropout"] > 0 and removed["blackout"] > 0
+    seconds = (trajectory.stamps_ns - trajectory.stamps_ns[0]) * 1e-9
+    blind = np.flatnonzero((seconds >= 4.0) & (seconds < 5.0))
+    assert all(len(epochs[index]) < 3 for index in blind)
+    result = run_ekf(epochs, trajectory.stamps_ns, office.receiver)
+    assert result.coverage == 1.0  # epochs with fewer than 3 LEDs still get poses
+    before = np.trace(result.covariances[blind[0] - 1])
+    during = np.trace(result.covariances[blind[-1]])
+    assert during > 10 * before
+    nees = []
+    for pose, covariance, rotation, translation in zip(
+            result.poses, result.covariances, trajectory.world_R_rx, trajectory.world_t_rx,
+            strict=True):
+        error = pose.localCoordinates(gtsam.Pose3(gtsam.Rot3(rotation),
+                                                  gtsam.Point3(*translation)))
+        nees.append(error @ np.linalg.solve(covariance, error))
+    nees = np.array(nees[25:])
+    inside = (nees > chi2.ppf(0.025, 6)) & (nees < chi2.ppf(0.975, 6))
+    assert inside.mean() >= 0.9
+    in_blackout = nees[blind - 25]
+    assert np.mean(in_blackout < chi2.ppf(0.975, 6)) >= 0.9  # not overconfident while blind

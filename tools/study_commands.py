@@ -312,6 +312,10 @@ def montecarlo_trajectory(
     trials: TrialsOption = 20,
     calibrate: Annotated[bool, typer.Option("--calibrate", help="Self-calibrate a misaligned "
                                             "receiver from the log first (no bench, no truth).")] = False,
+    dropout: Annotated[float, typer.Option(help="Fraction of (epoch, LED) observations lost at "
+                                           "random, in [0, 1).")] = 0.0,
+    blackout: Annotated[tuple[float, float] | None, typer.Option(
+        help="START END (s): a stretch in which at most 2 LEDs are seen.")] = None,
     seed: SeedOption = 0,
     method: Annotated[str, typer.Option(help="lsm or lsm-weighted (factor weighting).")] = "lsm-weighted",
     as_json: JsonOption = False,
@@ -323,7 +327,8 @@ def montecarlo_trajectory(
 
     study = TrajectoryStudy(power_w=power_w, speed_m_s=speed, rate_hz=rate_hz,
                             wobble_deg=wobble_deg, duration_s=duration_s, lag_s=lag_s,
-                            trials=trials, calibrate=calibrate, seed=seed, method=method)
+                            trials=trials, calibrate=calibrate, seed=seed, method=method,
+                            dropout_fraction=dropout, blackout_s=blackout)
     result = run_with_progress("trajectory trials", trials,
                                lambda tick: run_trajectory_study(study, progress=tick))
     if as_json:
@@ -338,6 +343,10 @@ def montecarlo_trajectory(
         table.add_row(mode, f"{row['position']['rmse']:.4f}", f"{row['orientation']['rmse']:.4f}",
                       f"{row['coverage']:.3f}", f"{row['ms_per_epoch']:.2f}")
     console.print(table)
+    lost = result["removed_observations"]
+    if lost["dropout"] or lost["blackout"]:
+        console.print(f"observations removed: {lost['dropout']} by dropout, {lost['blackout']} "
+                      "in the blackout")
     if calibrate:
         cal = result["intrinsics"]
         console.print(f"self-calibration: km RMSE {cal['km']['rmse'] * 1e6:.2f} um, h RMSE "

@@ -18,7 +18,7 @@ from qada_gtsam.experiments.summary import METHODS, StudySettings
 from qada_gtsam.intrinsics import Intrinsics
 from qada_gtsam.scenarios import load_scenario
 from qada_gtsam.scenarios.trajectory import office_circle_trajectory
-from qada_gtsam.simulation import simulate_observations, simulated_epochs
+from qada_gtsam.simulation import apply_outages, simulate_observations, simulated_epochs
 
 MODES = ("epoch", "smooth", "isam2", "fixed-lag", "ekf")
 #: The misaligned receiver of ``--calibrate`` (the design is km = 0, h = 2.8 mm).
@@ -29,7 +29,9 @@ SELF_CALIBRATION_PRIOR = RandomWalkPrior(1.0, 1.0)
 
 @dataclass(frozen=True)
 class TrajectoryStudy(StudySettings):
-    """Settings: the office circle at ``speed_m_s``, ``rate_hz``, ``wobble_deg``, ``duration_s``."""
+    """Settings: the office circle at ``speed_m_s``, ``rate_hz``, ``wobble_deg``, ``duration_s``;
+    ``dropout_fraction`` of the (epoch, LED) observations lost at random and, within
+    ``blackout_s`` (start, end seconds), at most 2 LEDs per epoch (see ``apply_outages``)."""
 
     trials: int = 20
     power_w: float = 1.0
@@ -39,12 +41,19 @@ class TrajectoryStudy(StudySettings):
     duration_s: float = 60.0
     lag_s: float = 1.0
     calibrate: bool = False
+    dropout_fraction: float = 0.0
+    blackout_s: tuple[float, float] | None = None
 
     def __post_init__(self) -> None:
         super().__post_init__()
         if not (self.power_w > 0 and self.speed_m_s > 0 and self.rate_hz > 0
                 and self.duration_s > 0 and self.lag_s > 0):
             raise ValueError("power, speed, rate, duration and lag must be positive")
+        if not 0.0 <= self.dropout_fraction < 1.0:
+            raise ValueError(f"dropout must lie in [0, 1), got {self.dropout_fraction}")
+        if self.blackout_s is not None and not 0.0 <= self.blackout_s[0] < self.blackout_s[1]:
+            raise ValueError(f"blackout must be START END with 0 <= START < END, got "
+                             f"{self.blackout_s}")
 
 
 def run_trajectory_study(study: TrajectoryStudy,
@@ -61,6 +70,7 @@ def run_trajectory_study(study: TrajectoryStudy,
     covered = {mode: [] for mode in MODES}
     times = {mode: [] for mode in MODES}
     intrinsics_errors, weak = [], 0
+    removed = {"dropout": 0, "blackout": 0}
     for trial in range(study.trials):
         rng, _ = trial_generators(study.seed, trial)
         truth = MISALIGNED if study.calibrate else receiver.intrinsics
@@ -70,6 +80,11 @@ def run_trajectory_study(study: TrajectoryStudy,
         sim = simulate_observations(trajectory.world_R_rx, trajectory.world_t_rx, leds,
                                     receiver, truth, noise, rng)
         epochs = simulated_epochs(sim, leds, receiver, noise)
+        if study.dropout_fraction or study.blackout_s:
+            epochs, lost = apply_outages(epochs, trajectory.stamps_ns, rng,
+                                         dropout_fraction=study.dropout_fraction,
+                                         blackout_s=study.blackout_s)
+            removed = {key: removed[key] + lost[key] for key in removed}
         used = truth
         if study.calibrate:
             calibration = smooth_trajectory(epochs, trajectory.stamps_ns, receiver,
@@ -112,6 +127,7 @@ def run_trajectory_study(study: TrajectoryStudy,
     out["timing_note"] = ("ms_per_epoch: median update time for isam2, fixed-lag and ekf; "
                           "total time / epochs for epoch and smooth")
     out["settings"] = asdict(study)
+    out["removed_observations"] = removed
     if study.calibrate:
         errors = np.array(intrinsics_errors)
         out["intrinsics"] = {
