@@ -16,13 +16,12 @@ from numpy.typing import NDArray
 
 from qada_gtsam.config import ReceiverSpec
 from qada_gtsam.epoch import EpochObservation
-from qada_gtsam.estimation.covariance import information_inverse, sandwich, variance_factor
+from qada_gtsam.estimation.covariance import estimator_covariance
 from qada_gtsam.estimation.initialization import initial_pose
 from qada_gtsam.estimation.solver import levenberg_marquardt
 from qada_gtsam.factors.normdiff import NormDiffModel, Robust, Weighting, pose_intrinsics_factor
 from qada_gtsam.intrinsics import Intrinsics
 from qada_gtsam.model.measurement import predict_mu
-from qada_gtsam.model.observation import normdiff_whitener
 
 INTRINSICS_KEY = gtsam.symbol("k", 0)
 MIN_POSES = 2
@@ -209,23 +208,11 @@ def _intrinsics_covariance(graph: gtsam.NonlinearFactorGraph, values: gtsam.Valu
     """Intrinsics block of the weighted or sandwich covariance, the variance factor, and the RMS
     of the sigma-whitened residual. The intrinsics key sorts first (``k`` < ``x``)."""
     jacobian, _ = graph.linearize(values).jacobian()
-    whiteners, residuals = [], []
-    for model, pose in zip(models, poses, strict=True):
-        epoch = model.epoch
-        mu = predict_mu(pose.rotation().matrix(), np.asarray(pose.translation()),
-                        epoch.led_positions, k, model.aperture_radius).mu
-        w = normdiff_whitener(epoch.t, epoch.snr, model.noise_correlation)
-        whiteners.append(w)
-        residuals.append(np.einsum("nij,nj->ni", w, mu - epoch.t).reshape(-1))
-    residual = np.concatenate(residuals)
-    noise_known = all(model.epoch.noise_known for model in models)
-    factor = 1.0 if noise_known else variance_factor(residual, jacobian.shape[1])
-    if models[0].weighting is Weighting.SIGMA:
-        full = information_inverse(jacobian)
-    else:
-        full = sandwich(jacobian, np.concatenate(whiteners))
-    rms = float(np.sqrt(np.mean(residual**2)))
-    return factor * full[:3, :3], factor, rms
+    mus = [predict_mu(pose.rotation().matrix(), np.asarray(pose.translation()),
+                      model.epoch.led_positions, k, model.aperture_radius).mu
+           for model, pose in zip(models, poses, strict=True)]
+    full, factor, residual = estimator_covariance(jacobian, models, mus)
+    return full[:3, :3], factor, float(np.sqrt(np.mean(residual**2)))
 
 
 def observability_of(covariance: NDArray[np.float64], intrinsics: Intrinsics,

@@ -10,13 +10,12 @@ from numpy.typing import NDArray
 
 from qada_gtsam.config import ReceiverSpec
 from qada_gtsam.epoch import EpochObservation
-from qada_gtsam.estimation.covariance import information_inverse, sandwich, variance_factor
+from qada_gtsam.estimation.covariance import estimator_covariance
 from qada_gtsam.estimation.initialization import initial_pose
 from qada_gtsam.estimation.solver import levenberg_marquardt
 from qada_gtsam.factors.normdiff import NormDiffModel, Robust, Weighting, pose_factor
 from qada_gtsam.intrinsics import Intrinsics
 from qada_gtsam.model.measurement import predict_mu
-from qada_gtsam.model.observation import normdiff_whitener
 
 POSE_KEY = gtsam.symbol("x", 0)
 MIN_LEDS_FOR_POSE = 3
@@ -143,13 +142,7 @@ def estimate_pose(epoch: EpochObservation, receiver: ReceiverSpec, *,
 def _pose_covariance(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values,
                      model: NormDiffModel, mu: NDArray[np.float64]
                      ) -> tuple[NDArray[np.float64], float]:
-    """Covariance of the pose estimate for the factor's weighting (module docstring of
-    :mod:`qada_gtsam.estimation.covariance`) and the variance factor applied to it."""
+    """Covariance of the pose estimate for the factor's weighting and the variance factor."""
     jacobian, _ = graph.linearize(values).jacobian()
-    epoch = model.epoch
-    sigma_whiteners = normdiff_whitener(epoch.t, epoch.snr, model.noise_correlation)
-    residual = np.einsum("nij,nj->ni", sigma_whiteners, mu - epoch.t).reshape(-1)
-    factor = 1.0 if epoch.noise_known else variance_factor(residual, 6)
-    if model.weighting is Weighting.SIGMA:
-        return factor * information_inverse(jacobian), factor
-    return factor * sandwich(jacobian, sigma_whiteners), factor
+    covariance, factor, _ = estimator_covariance(jacobian, [model], [mu])
+    return covariance, factor
