@@ -12,7 +12,7 @@ from qada_gtsam.estimation.calibration import calibrate
 from qada_gtsam.estimation.pose import estimate_pose
 from qada_gtsam.scenarios import load_scenario
 from qada_gtsam.simulation import simulate_observations, simulated_epochs
-from tests.helpers import bench_epochs, office_epochs
+from tests.helpers import bench_epochs, office_epochs, pose_nees
 
 
 def pose_of(rotation, translation):
@@ -65,11 +65,10 @@ def test_pose_covariance_is_consistent_over_a_seeded_monte_carlo():
     nees = []
     for seed in range(3):
         office, epochs, rotation, translation = office_epochs(40, seed=seed)
-        for epoch, r, t in zip(epochs, rotation, translation, strict=True):
-            estimate = estimate_pose(epoch, office.receiver)
-            assert estimate.converged, estimate.reason
-            error = pose_of(r, t).localCoordinates(estimate.world_T_rx)
-            nees.append(error @ np.linalg.solve(estimate.covariance, error))
+        estimates = [estimate_pose(epoch, office.receiver) for epoch in epochs]
+        assert all(estimate.converged for estimate in estimates)
+        nees.extend(pose_nees([e.world_T_rx for e in estimates], [e.covariance for e in estimates],
+                              rotation, translation))
     mean = np.mean(nees)
     # chi2(6) has mean 6 and variance 12; the mean of n draws has std sqrt(12/n)
     assert abs(mean - 6.0) < 2.58 * np.sqrt(12.0 / len(nees)) + 0.3, mean

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import gtsam
 import numpy as np
 import pytest
 
@@ -13,6 +12,7 @@ from qada_gtsam.evaluation import pose_errors
 from qada_gtsam.scenarios import load_scenario
 from qada_gtsam.scenarios.trajectory import office_circle_trajectory
 from qada_gtsam.simulation import simulate_observations, simulated_epochs
+from tests.helpers import pose_nees
 
 
 def simulate(power_w: float, duration_s: float, seed: int = 0, noise_free: bool = False):
@@ -163,14 +163,9 @@ def test_ekf_is_consistent_by_nees_and_beats_per_epoch_estimation():
     office, trajectory, epochs = simulate(5.0, 10.0, seed=6)
     result = run_ekf(epochs, trajectory.stamps_ns, office.receiver)
     assert result.coverage == 1.0
-    nees = []
-    for pose, covariance, rotation, translation in zip(
-            result.poses, result.covariances, trajectory.world_R_rx, trajectory.world_t_rx,
-            strict=True):
-        error = pose.localCoordinates(gtsam.Pose3(gtsam.Rot3(rotation),
-                                                  gtsam.Point3(*translation)))
-        nees.append(error @ np.linalg.solve(covariance, error))
-    nees = np.array(nees[25:])  # after the initial transient
+    nees = pose_nees(result.poses, result.covariances, trajectory.world_R_rx,
+                     trajectory.world_t_rx)
+    nees = nees[25:]  # after the initial transient
     inside = (nees > chi2.ppf(0.025, 6)) & (nees < chi2.ppf(0.975, 6))
     assert inside.mean() >= 0.9
     filtered, _ = pose_errors(result.poses, trajectory.world_R_rx, trajectory.world_t_rx)
@@ -211,14 +206,9 @@ def test_ekf_covariance_grows_honestly_through_a_blackout():
     before = np.trace(result.covariances[blind[0] - 1])
     during = np.trace(result.covariances[blind[-1]])
     assert during > 10 * before
-    nees = []
-    for pose, covariance, rotation, translation in zip(
-            result.poses, result.covariances, trajectory.world_R_rx, trajectory.world_t_rx,
-            strict=True):
-        error = pose.localCoordinates(gtsam.Pose3(gtsam.Rot3(rotation),
-                                                  gtsam.Point3(*translation)))
-        nees.append(error @ np.linalg.solve(covariance, error))
-    nees = np.array(nees[25:])
+    nees = pose_nees(result.poses, result.covariances, trajectory.world_R_rx,
+                     trajectory.world_t_rx)
+    nees = nees[25:]
     inside = (nees > chi2.ppf(0.025, 6)) & (nees < chi2.ppf(0.975, 6))
     assert inside.mean() >= 0.9
     in_blackout = nees[blind - 25]
