@@ -24,7 +24,9 @@ def output_paths(out_dir: Path, name: str) -> dict[str, Path]:
 
 
 def check_writable(out_dir: Path, name: str, force: bool) -> None:
-    """Refuse to replace existing outputs unless ``force``."""
+    """Refuse to replace existing outputs unless ``force``, and an ``out_dir`` that is a file."""
+    if out_dir.exists() and not out_dir.is_dir():
+        raise FileExistsError(f"--out {out_dir} is a file, not a folder; choose a folder")
     existing = [str(path) for path in output_paths(out_dir, name).values() if path.exists()]
     if existing and not force:
         raise FileExistsError(f"{', '.join(existing)} exist; choose another --out or pass --force")
