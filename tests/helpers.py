@@ -43,15 +43,3 @@ def central_difference(function, dim: int, step: float) -> np.ndarray:
         delta[axis] = step
         columns.append((function(delta) - function(-delta)) / (2 * step))
     return np.stack(columns, axis=-1)
-
-
-def pose_nees(estimates, covariances, world_R_rx: np.ndarray, world_t_rx: np.ndarray) -> np.ndarray:
-    """NEES of pose estimates (6x6 covariances in GTSAM's tangent at the estimate), shape (K,)."""
-    import gtsam
-
-    values = []
-    for pose, covariance, rotation, translation in zip(estimates, covariances, world_R_rx,
-                                                       world_t_rx, strict=True):
-        error = pose.localCoordinates(gtsam.Pose3(gtsam.Rot3(rotation), gtsam.Point3(*translation)))
-        values.append(error @ np.linalg.solve(covariance, error))
-    return np.array(values)

@@ -10,9 +10,10 @@ import pytest
 
 from qada_gtsam.estimation.calibration import calibrate
 from qada_gtsam.estimation.pose import estimate_pose
+from qada_gtsam.evaluation import pose_nees
 from qada_gtsam.scenarios import load_scenario
 from qada_gtsam.simulation import simulate_observations, simulated_epochs
-from tests.helpers import bench_epochs, office_epochs, pose_nees
+from tests.helpers import bench_epochs, office_epochs
 
 
 def pose_of(rotation, translation):

@@ -8,11 +8,10 @@ import pytest
 from qada_gtsam.epoch import EpochObservation
 from qada_gtsam.estimation.pose import estimate_pose
 from qada_gtsam.estimation.trajectory import smooth_trajectory
-from qada_gtsam.evaluation import pose_errors
+from qada_gtsam.evaluation import pose_errors, pose_nees
 from qada_gtsam.scenarios import load_scenario
 from qada_gtsam.scenarios.trajectory import office_circle_trajectory
 from qada_gtsam.simulation import simulate_observations, simulated_epochs
-from tests.helpers import pose_nees
 
 
 def simulate(power_w: float, duration_s: float, seed: int = 0, noise_free: bool = False):
@@ -101,7 +100,7 @@ def test_self_calibration_from_a_moving_noise_free_log_recovers_the_intrinsics()
 
 
 def test_without_orientation_change_h_is_reported_poorly_observable():
-    from qada_gtsam.estimation.trajectory import RandomWalkPrior
+    from qada_gtsam.factors.motion import RandomWalkPrior
 
     office, _, trajectory, epochs = simulate_misaligned(0.0, 4.0, noise_free=False)
     result = smooth_trajectory(epochs, trajectory.stamps_ns, office.receiver,
@@ -181,7 +180,8 @@ def test_trajectory_study_reports_every_mode_and_self_calibration():
     result = run_trajectory_study(TrajectoryStudy(trials=1, duration_s=3.0, power_w=5.0,
                                                   calibrate=True))
     for mode in MODES:
-        assert set(result[mode]) == {"position", "orientation", "coverage", "ms_per_epoch"}
+        keys = {"position", "orientation", "coverage", "ms_per_epoch"}
+        assert set(result[mode]) == (keys if mode == "epoch" else keys | {"consistency"})
         assert result[mode]["coverage"] == 1.0
         assert result[mode]["position"]["rmse"] < 0.2
     assert result["smooth"]["position"]["rmse"] < result["epoch"]["position"]["rmse"]

@@ -316,6 +316,8 @@ def montecarlo_trajectory(
                                            "random, in [0, 1).")] = 0.0,
     blackout: Annotated[tuple[float, float] | None, typer.Option(
         help="START END (s): a stretch in which at most 2 LEDs are seen.")] = None,
+    motion: Annotated[str, typer.Option(help="Motion prior of smooth, isam2 and fixed-lag: "
+                                        "constant-velocity or random-walk.")] = "constant-velocity",
     seed: SeedOption = 0,
     method: Annotated[str, typer.Option(help="lsm or lsm-weighted (factor weighting).")] = "lsm-weighted",
     as_json: JsonOption = False,
@@ -328,7 +330,7 @@ def montecarlo_trajectory(
     study = TrajectoryStudy(power_w=power_w, speed_m_s=speed, rate_hz=rate_hz,
                             wobble_deg=wobble_deg, duration_s=duration_s, lag_s=lag_s,
                             trials=trials, calibrate=calibrate, seed=seed, method=method,
-                            dropout_fraction=dropout, blackout_s=blackout)
+                            dropout_fraction=dropout, blackout_s=blackout, motion=motion)
     result = run_with_progress("trajectory trials", trials,
                                lambda tick: run_trajectory_study(study, progress=tick))
     if as_json:
@@ -336,12 +338,16 @@ def montecarlo_trajectory(
         return
     table = Table(title=f"Office circle, {trials} x {duration_s:g} s at {rate_hz:g} Hz, "
                         f"Pt = {power_w:g} W, wobble {wobble_deg:g} deg")
-    for column in ("mode", "position RMSE (m)", "orientation RMSE (rad)", "coverage", "ms/epoch"):
+    for column in ("mode", "position RMSE (m)", "orientation RMSE (rad)", "coverage", "ms/epoch",
+                   "NEES in band", "same, < 3 LEDs"):
         table.add_column(column, justify="right")
     for mode in MODES:
         row = result[mode]
+        consistency = row.get("consistency", {})
         table.add_row(mode, f"{row['position']['rmse']:.4f}", f"{row['orientation']['rmse']:.4f}",
-                      f"{row['coverage']:.3f}", f"{row['ms_per_epoch']:.2f}")
+                      f"{row['coverage']:.3f}", f"{row['ms_per_epoch']:.2f}",
+                      f"{consistency.get('nees_in_band', float('nan')):.3f}",
+                      f"{consistency.get('nees_in_band_sparse', float('nan')):.3f}")
     console.print(table)
     lost = result["removed_observations"]
     if lost["dropout"] or lost["blackout"]:

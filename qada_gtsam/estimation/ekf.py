@@ -4,10 +4,12 @@ Nominal state: ``world_T_rx`` (a ``gtsam.Pose3``) and the world velocity ``v`` (
 (9): ``[theta, rho, dv]`` with ``T_true = T * Exp([theta, rho])`` (GTSAM's right perturbation, so
 ``rho`` is in the receiver frame) and ``v_true = v + dv``.
 
-Motion model: constant velocity with white acceleration of density ``q_acc`` (m/s^2/sqrt(Hz)) and a
-rotation random walk of density ``q_rot`` (rad/sqrt(s)). Nominal prediction ``r += v dt``; error
-dynamics ``rho' = rho + R^T dv dt``, i.e. ``F = [[I, 0, 0], [0, I, R^T dt], [0, 0, I]]``, with the
-matching discrete noise (``q_acc^2 dt^3/3``, ``dt^2/2`` and ``dt`` blocks).
+Motion model: the factor graph's constant-velocity prior
+(:class:`~qada_gtsam.factors.motion.ConstantVelocityPrior`: white acceleration of density ``q_acc``
+(m/s^2/sqrt(Hz)) and a rotation random walk of density ``q_rot`` (rad/sqrt(s))). Nominal
+prediction ``r += v dt``; error dynamics ``rho' = rho + R^T dv dt``, i.e.
+``F = [[I, 0, 0], [0, I, R^T dt], [0, 0, I]]``, and the prior's discrete noise with its position
+rows expressed in the receiver frame (``Q = G Q_world G^T``, ``G = blockdiag(I, R^T, I)``).
 
 Measurement: the epoch's stacked ``t`` with ``h = mu(k, T)`` and ``H = [d mu / d xi, 0]``: the same
 :func:`~qada_gtsam.model.measurement.predict_mu` and Jacobians as the factors; ``R`` is eq. 20
@@ -30,20 +32,14 @@ from numpy.typing import NDArray
 from qada_gtsam.config import ReceiverSpec
 from qada_gtsam.epoch import EpochObservation
 from qada_gtsam.estimation.initialization import initial_pose
+from qada_gtsam.factors.motion import ConstantVelocityPrior
 from qada_gtsam.intrinsics import Intrinsics
 from qada_gtsam.model.measurement import predict_mu
 from qada_gtsam.model.observation import normdiff_covariance
 
-#: Initial standard deviations of the error state: rad, m, m/s.
-_INITIAL_STD = (0.05, 0.05, 1.0)
-
-
-@dataclass(frozen=True)
-class EkfSettings:
-    """Noise densities of the motion model (module docstring)."""
-
-    acceleration_density: float = 0.5
-    rotation_density: float = 0.5
+#: Initial standard deviations of the attitude and position errors: rad, m (the velocity's is the
+#: motion prior's ``initial_speed_std``).
+_INITIAL_STD = (0.05, 0.05)
 
 
 @dataclass(frozen=True)
@@ -67,28 +63,26 @@ def _skew(vector: NDArray[np.float64]) -> NDArray[np.float64]:
 
 
 def _process(rotation: NDArray[np.float64], dt: float,
-             settings: EkfSettings) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+             motion: ConstantVelocityPrior) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """``F`` and ``Q`` of one prediction over ``dt`` seconds (9 x 9)."""
     transition = np.eye(9)
     transition[3:6, 6:9] = rotation.T * dt
-    qa2 = settings.acceleration_density**2
-    noise = np.zeros((9, 9))
-    noise[0:3, 0:3] = settings.rotation_density**2 * dt * np.eye(3)
-    noise[3:6, 3:6] = qa2 * dt**3 / 3.0 * np.eye(3)
-    noise[3:6, 6:9] = qa2 * dt**2 / 2.0 * rotation.T
-    noise[6:9, 3:6] = noise[3:6, 6:9].T
-    noise[6:9, 6:9] = qa2 * dt * np.eye(3)
-    return transition, noise
+    to_error_state = np.eye(9)
+    to_error_state[3:6, 3:6] = rotation.T
+    return transition, to_error_state @ motion.covariance(dt) @ to_error_state.T
 
 
 def run_ekf(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64],
             receiver: ReceiverSpec, *, intrinsics: Intrinsics | None = None,
-            settings: EkfSettings | None = None) -> EkfEstimate:
-    """Filter a log epoch by epoch; it starts at the first epoch with a closed-form pose."""
+            motion: ConstantVelocityPrior | None = None) -> EkfEstimate:
+    """Filter a log epoch by epoch; it starts at the first epoch with a closed-form pose.
+
+    ``motion`` holds the noise densities (default: those of :class:`ConstantVelocityPrior`).
+    """
     stamps = np.asarray(stamps_ns, dtype=np.int64)
     if stamps.size != len(epochs) or np.any(np.diff(stamps) <= 0):
         raise ValueError("need one strictly increasing timestamp per epoch")
-    settings = settings or EkfSettings()
+    motion = motion or ConstantVelocityPrior()
     k = (intrinsics or receiver.intrinsics).as_vector()
     ekf = ExtendedKalmanFilter(dim_x=9, dim_z=2)
     pose, velocity = None, np.zeros(3)
@@ -102,11 +96,11 @@ def run_ekf(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64],
             if pose is None:
                 continue
             ekf.x = np.zeros((9, 1))
-            ekf.P = np.diag(np.repeat(np.square(_INITIAL_STD), 3))
+            ekf.P = np.diag(np.repeat(np.square([*_INITIAL_STD, motion.initial_speed_std]), 3))
         else:
             dt = (stamps[index] - stamps[index - 1]) * 1e-9
             rotation = pose.rotation().matrix()
-            ekf.F, ekf.Q = _process(rotation, dt, settings)
+            ekf.F, ekf.Q = _process(rotation, dt, motion)
             ekf.predict()
             pose = gtsam.Pose3(pose.rotation(), gtsam.Point3(*(np.asarray(pose.translation())
                                                                + velocity * dt)))

@@ -2,10 +2,17 @@
 ``IncrementalFixedLagSmoother`` keeping ``lag_s`` seconds (older poses are marginalized).
 
 Both use the factors of :class:`~qada_gtsam.estimation.trajectory.EpochFactors` (QADA factor and
-random-walk prior). The pose reported for epoch ``k`` is the estimate right after its update (what a
-robot would use); ISAM2 also gives the final smoothed trajectory. Tracking starts at the first epoch
-with a closed-form pose; earlier epochs have none (counted in ``coverage``). Each new pose starts
-from its closed-form solution when the epoch allows one, else from the previous estimate.
+motion prior: constant velocity with a velocity variable per epoch, or a random walk). The pose
+reported for epoch ``k`` is the estimate right after its update (what a robot would use); ISAM2
+also gives the final smoothed trajectory. Tracking starts at the first epoch with a closed-form
+pose; earlier epochs have none (counted in ``coverage``).
+
+The first pose starts from its closed-form solution, each later one from the previous estimate
+(moved by its velocity under the constant-velocity prior), and a new velocity from the previous
+one. Starting from the prediction rather than the epoch's own closed-form pose matters: at 1 W a
+closed-form pose is off by decimetres, and ISAM2's single Gauss-Newton step per update did not
+recover from it (online position RMSE 18 cm against 9 cm from the prediction, random walk, on a
+10 s log with a blackout).
 """
 
 from __future__ import annotations
@@ -21,7 +28,13 @@ from numpy.typing import NDArray
 from qada_gtsam.config import ReceiverSpec
 from qada_gtsam.epoch import EpochObservation
 from qada_gtsam.estimation.initialization import initial_pose
-from qada_gtsam.estimation.trajectory import EpochFactors, RandomWalkPrior, pose_key
+from qada_gtsam.estimation.trajectory import EpochFactors
+from qada_gtsam.factors.motion import (
+    ConstantVelocityPrior,
+    MotionPrior,
+    pose_key,
+    velocity_key,
+)
 from qada_gtsam.factors.normdiff import Robust, Weighting
 from qada_gtsam.intrinsics import Intrinsics
 
@@ -43,7 +56,7 @@ class OnlineEstimate:
     final_poses : list of gtsam.Pose3 or None
         ISAM2's smoothed trajectory after the last update (None for fixed-lag).
     ms_per_epoch : ndarray, shape (K,)
-        Wall time of each update, ms (NaN before tracking started).
+        Wall time of each update, ms (NaN before tracking started), without the covariance query.
     """
 
     mode: str
@@ -59,9 +72,18 @@ class OnlineEstimate:
         return float(np.mean([pose is not None for pose in self.online_poses]))
 
 
+def _predicted(pose: gtsam.Pose3, velocity: NDArray[np.float64] | None,
+               dt_s: float) -> gtsam.Pose3:
+    """``pose`` moved by ``velocity`` (world frame, m/s) over ``dt_s``; unmoved without one."""
+    if velocity is None:
+        return pose
+    return gtsam.Pose3(pose.rotation(),
+                       gtsam.Point3(*(np.asarray(pose.translation()) + velocity * dt_s)))
+
+
 def track_online(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64],
                  receiver: ReceiverSpec, *, mode: str = "isam2", lag_s: float = 1.0,
-                 intrinsics: Intrinsics | None = None, prior: RandomWalkPrior | None = None,
+                 intrinsics: Intrinsics | None = None, prior: MotionPrior | None = None,
                  weighting: Weighting | str = Weighting.SIGMA,
                  robust: Robust | str = Robust.NONE,
                  covariances: bool = False) -> OnlineEstimate:
@@ -74,7 +96,7 @@ def track_online(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64
     if mode == "fixed-lag" and not lag_s > 0:
         raise ValueError(f"the lag must be positive, got {lag_s} s")
     k = (intrinsics or receiver.intrinsics).as_vector()
-    factory = EpochFactors(receiver, k, prior or RandomWalkPrior(), Weighting(weighting),
+    factory = EpochFactors(receiver, k, prior or ConstantVelocityPrior(), Weighting(weighting),
                            Robust(robust))
     if mode == "isam2":
         solver = gtsam.ISAM2()
@@ -83,27 +105,33 @@ def track_online(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64
     online: list[gtsam.Pose3 | None] = [None] * len(epochs)
     online_cov: list[NDArray[np.float64] | None] = [None] * len(epochs)
     elapsed = np.full(len(epochs), np.nan)
-    started, last = None, None
+    started, last, velocity = None, None, None
     for index, epoch in enumerate(epochs):
         start = time.perf_counter()
-        closed_form, _ = initial_pose(epoch, k, receiver.aperture_radius)
         if started is None:
-            if closed_form is None:
+            start_pose, _ = initial_pose(epoch, k, receiver.aperture_radius)
+            if start_pose is None:
                 continue
-            started = index
-        values = gtsam.Values()
-        values.insert(pose_key(index), closed_form if closed_form is not None else last)
-        dt = (stamps[index] - stamps[index - 1]) * 1e-9 if index > started else None
+            started, dt = index, None
+        else:
+            dt = (stamps[index] - stamps[index - 1]) * 1e-9
+            start_pose = _predicted(last, velocity, dt)
+        values = factory.initial_values(index, start_pose)
+        if velocity is not None:  # constant velocity: start from the last estimate
+            values.update(velocity_key(index), velocity)
         graph = factory.factors(index, epoch, dt)
         if mode == "isam2":
             solver.update(graph, values)
         else:
-            solver.update(graph, values, {pose_key(index): stamps[index] * 1e-9})
+            solver.update(graph, values, {key: stamps[index] * 1e-9
+                                          for key in factory.prior.keys(index)})
         last = solver.calculateEstimatePose3(pose_key(index))
+        if isinstance(factory.prior, ConstantVelocityPrior):
+            velocity = solver.calculateEstimateVector(velocity_key(index))
         online[index] = last
-        if covariances:
-            online_cov[index] = solver.marginalCovariance(pose_key(index))
         elapsed[index] = (time.perf_counter() - start) * 1e3
+        if covariances:  # not timed: a robot that wants them pays this on top
+            online_cov[index] = solver.marginalCovariance(pose_key(index))
     final = None
     if mode == "isam2" and started is not None:
         estimate = solver.calculateEstimate()

@@ -1,9 +1,7 @@
 """Batch smoothing of a whole log: one ``Pose3`` per epoch, the QADA factors and a motion prior.
 
-Motion prior (random walk on SE(3)): between consecutive epochs ``k-1, k`` a
-``BetweenFactorPose3`` with zero relative motion and covariance
-``dt * diag(q_rot^2 I3, q_pos^2 I3)`` in GTSAM's tangent ``[omega, v]`` (the frame of pose
-``k-1``); ``q_rot`` (rad/sqrt(s)) and ``q_pos`` (m/sqrt(s)) are the noise densities. It bridges
+Motion prior (:mod:`qada_gtsam.factors.motion`): a random walk on SE(3) (pose variables only) or
+constant velocity (pose and world-velocity variables, white-noise acceleration). Either bridges
 epochs with fewer than 3 usable LEDs (or none), which still get poses. The LED map fixes the gauge.
 
 Intrinsics (``intrinsics_mode``): ``fixed`` at the given values; ``prior``, a shared 3-vector
@@ -27,6 +25,12 @@ from qada_gtsam.epoch import EpochObservation
 from qada_gtsam.estimation.calibration import Observability, observability_of
 from qada_gtsam.estimation.initialization import initial_pose
 from qada_gtsam.estimation.solver import levenberg_marquardt
+from qada_gtsam.factors.motion import (
+    ConstantVelocityPrior,
+    MotionPrior,
+    pose_key,
+    velocity_key,
+)
 from qada_gtsam.factors.normdiff import (
     NormDiffModel,
     Robust,
@@ -35,28 +39,6 @@ from qada_gtsam.factors.normdiff import (
     pose_intrinsics_factor,
 )
 from qada_gtsam.intrinsics import Intrinsics
-
-
-@dataclass(frozen=True)
-class RandomWalkPrior:
-    """Noise densities of the SE(3) random walk (module docstring).
-
-    The random walk is not minimized by the true motion (a moving, wobbling receiver), so it pulls
-    every pose a little; a shared intrinsics variable absorbs that pull coherently. Measured on a
-    noise-free 10 s log with 10 degrees of wobble, the bias of self-calibrated h is 6.5 um at the
-    default 0.1, 0.07 um at 1.0 and 0.001 um at 10 (it scales as 1/q^2, against a std of 15 um):
-    self-calibrate with densities of 1 or more.
-    """
-
-    rotation_density: float = 0.1
-    position_density: float = 0.1
-
-    def noise(self, dt_s: float) -> gtsam.noiseModel.Base:
-        """Noise model of a between factor spanning ``dt_s`` seconds."""
-        root = np.sqrt(max(dt_s, 1e-9))
-        sigmas = np.r_[np.full(3, self.rotation_density * root),
-                       np.full(3, self.position_density * root)]
-        return gtsam.noiseModel.Diagonal.Sigmas(sigmas)
 
 
 @dataclass(frozen=True)
@@ -80,6 +62,11 @@ class TrajectoryEstimate:
         Marginal covariance of the estimated intrinsics, m^2 (None when fixed).
     observability : Observability, optional
         Diagnostic of the estimated intrinsics (None when fixed).
+    velocities : ndarray, shape (K, 3), optional
+        World-frame velocities, m/s (constant-velocity prior only).
+    pose_covariances : list of ndarray (6, 6), optional
+        Marginal covariances of the poses, when asked for (None entries if GTSAM could not
+        compute them).
     """
 
     stamps_ns: NDArray[np.int64]
@@ -92,15 +79,12 @@ class TrajectoryEstimate:
     intrinsics: Intrinsics
     intrinsics_covariance: NDArray[np.float64] | None = None
     observability: Observability | None = None
+    velocities: NDArray[np.float64] | None = None
+    pose_covariances: list[NDArray[np.float64] | None] | None = None
 
 
 INTRINSICS_KEY = gtsam.symbol("k", 0)
 INTRINSICS_MODES = ("fixed", "prior", "free")
-
-
-def pose_key(index: int) -> int:
-    """Key of epoch ``index``'s pose."""
-    return gtsam.symbol("x", index)
 
 
 @dataclass(frozen=True)
@@ -111,7 +95,7 @@ class EpochFactors:
 
     receiver: ReceiverSpec
     intrinsics: NDArray[np.float64]
-    prior: RandomWalkPrior
+    prior: MotionPrior
     weighting: Weighting = Weighting.SIGMA
     robust: Robust = Robust.NONE
     intrinsics_variable: bool = False
@@ -126,10 +110,15 @@ class EpochFactors:
             graph.add(pose_intrinsics_factor(pose_key(index), INTRINSICS_KEY, model)
                       if self.intrinsics_variable
                       else pose_factor(pose_key(index), model, self.intrinsics))
-        if dt_s is not None:
-            graph.add(gtsam.BetweenFactorPose3(pose_key(index - 1), pose_key(index),
-                                               gtsam.Pose3(), self.prior.noise(dt_s)))
+        graph.push_back(self.prior.factors(index, dt_s))
         return graph
+
+    def initial_values(self, index: int, pose: gtsam.Pose3) -> gtsam.Values:
+        """Epoch ``index``'s new variables: its pose, started at ``pose``, and whatever the motion
+        prior adds (a velocity)."""
+        values = self.prior.initial_values(index)
+        values.insert(pose_key(index), pose)
+        return values
 
 
 def _initial_poses(epochs: Sequence[EpochObservation], k: NDArray[np.float64],
@@ -150,10 +139,11 @@ def _initial_poses(epochs: Sequence[EpochObservation], k: NDArray[np.float64],
 
 def smooth_trajectory(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64],
                       receiver: ReceiverSpec, *, intrinsics: Intrinsics | None = None,
-                      prior: RandomWalkPrior | None = None,
+                      prior: MotionPrior | None = None,
                       weighting: Weighting | str = Weighting.SIGMA,
                       robust: Robust | str = Robust.NONE, intrinsics_mode: str = "fixed",
-                      max_iterations: int = 50) -> TrajectoryEstimate:
+                      max_iterations: int = 50,
+                      pose_covariances: bool = False) -> TrajectoryEstimate:
     """Jointly estimate every epoch's pose of a log with known intrinsics.
 
     Parameters
@@ -165,12 +155,15 @@ def smooth_trajectory(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.
     receiver : ReceiverSpec
     intrinsics : Intrinsics, optional
         Fixed values, or the start of the variable; default: the receiver's.
-    prior : RandomWalkPrior, optional
-        Motion prior (default densities 0.1 rad/sqrt(s) and 0.1 m/sqrt(s)).
+    prior : RandomWalkPrior or ConstantVelocityPrior, optional
+        Motion prior (default: constant velocity with its default densities).
     weighting, robust
         As for :func:`~qada_gtsam.estimation.pose.estimate_pose`.
     intrinsics_mode : {"fixed", "prior", "free"}
         See the module docstring; ``prior`` needs ``receiver.intrinsics_covariance``.
+    max_iterations : int
+    pose_covariances : bool
+        Also return every pose's marginal covariance (6x6, GTSAM's tangent ``[omega, v]``).
     """
     if intrinsics_mode not in INTRINSICS_MODES:
         raise ValueError(f"intrinsics_mode must be one of {INTRINSICS_MODES}, got {intrinsics_mode!r}")
@@ -183,7 +176,7 @@ def smooth_trajectory(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.
     if stamps.size < 2 or np.any(np.diff(stamps) <= 0):
         raise ValueError("timestamps must be at least two and strictly increasing")
     k = (intrinsics or receiver.intrinsics).as_vector()
-    prior = prior or RandomWalkPrior()
+    prior = prior or ConstantVelocityPrior()
     graph = gtsam.NonlinearFactorGraph()
     values = gtsam.Values()
     variable = intrinsics_mode != "fixed"
@@ -198,24 +191,37 @@ def smooth_trajectory(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.
     for index, (epoch, pose) in enumerate(zip(epochs, _initial_poses(epochs, k,
                                                                      receiver.aperture_radius),
                                               strict=True)):
-        values.insert(pose_key(index), pose)
+        values.insert(factory.initial_values(index, pose))
         dt = (stamps[index] - stamps[index - 1]) * 1e-9 if index > 0 else None
         graph.push_back(factory.factors(index, epoch, dt))
         measured[index] = len(epoch) > 0
     report = levenberg_marquardt(graph, values, max_iterations=max_iterations)
     poses = [report.values.atPose3(pose_key(index)) for index in range(len(epochs))]
+    velocities = None
+    if isinstance(prior, ConstantVelocityPrior):
+        velocities = np.array([report.values.atVector(velocity_key(index))
+                               for index in range(len(epochs))])
+    marginals = (_marginals(graph, report.values, variable)
+                 if variable or pose_covariances else None)
+    covariances = None
+    if pose_covariances:
+        covariances = [None if marginals is None else marginals.marginalCovariance(pose_key(index))
+                       for index in range(len(epochs))]
     if not variable:
         return TrajectoryEstimate(stamps, poses, measured, report.iterations, report.final_cost,
-                                  report.converged, report.reason, Intrinsics.from_vector(k))
+                                  report.converged, report.reason, Intrinsics.from_vector(k),
+                                  velocities=velocities, pose_covariances=covariances)
     vector = report.values.atVector(INTRINSICS_KEY)
     converged, reason = report.converged, report.reason
     if vector[2] <= 0:
         converged, reason = False, "diverged: the aperture height became non-positive"
     estimate = Intrinsics(float(vector[0]), float(vector[1]), float(abs(vector[2])) or 1e-12)
-    covariance = _intrinsics_marginal(graph, report.values)
+    covariance = (np.diag(np.full(3, np.inf)) if marginals is None
+                  else marginals.marginalCovariance(INTRINSICS_KEY))
     return TrajectoryEstimate(stamps, poses, measured, report.iterations, report.final_cost,
                               converged, reason, estimate, covariance,
-                              observability_of(covariance, estimate, receiver.aperture_radius))
+                              observability_of(covariance, estimate, receiver.aperture_radius),
+                              velocities, covariances)
 
 
 #: Standard deviation (m) of the weak prior that keeps the marginal of an unobservable intrinsic
@@ -224,16 +230,21 @@ def smooth_trajectory(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.
 _MARGINAL_REGULARIZER_M = 1e-3
 
 
-def _intrinsics_marginal(graph: gtsam.NonlinearFactorGraph,
-                         values: gtsam.Values) -> NDArray[np.float64]:
-    """Marginal covariance of the intrinsics. An unobservable direction (h without orientation
-    change) would make GTSAM's elimination indeterminate; a weak prior keeps it finite, and the
-    diagnostic then reports that intrinsic as poorly observable (infinite if even that fails)."""
+def _marginals(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values,
+               intrinsics_variable: bool) -> gtsam.Marginals | None:
+    """Marginals at the solution (None if GTSAM finds the system indeterminate).
+
+    An unobservable intrinsic (h without orientation change) would make the elimination
+    indeterminate; a weak prior on the intrinsics keeps it finite, and the diagnostic then reports
+    that intrinsic as poorly observable. The graph is linearized here, once: GTSAM's own
+    ``Marginals(NonlinearFactorGraph, ...)`` would hand each Python factor a copy of all values.
+    """
     regularized = gtsam.NonlinearFactorGraph(graph)
-    regularized.add(gtsam.PriorFactorVector(INTRINSICS_KEY, values.atVector(INTRINSICS_KEY),
-                                            gtsam.noiseModel.Isotropic.Sigma(
-                                                3, _MARGINAL_REGULARIZER_M)))
+    if intrinsics_variable:
+        regularized.add(gtsam.PriorFactorVector(INTRINSICS_KEY, values.atVector(INTRINSICS_KEY),
+                                                gtsam.noiseModel.Isotropic.Sigma(
+                                                    3, _MARGINAL_REGULARIZER_M)))
     try:
-        return gtsam.Marginals(regularized, values).marginalCovariance(INTRINSICS_KEY)
+        return gtsam.Marginals(regularized.linearize(values), values)
     except RuntimeError:  # gtsam.IndeterminateSystemException
-        return np.diag(np.full(3, np.inf))
+        return None

@@ -11,10 +11,11 @@ import numpy as np
 from qada_gtsam.estimation.ekf import run_ekf
 from qada_gtsam.estimation.online import track_online
 from qada_gtsam.estimation.pose import estimate_pose
-from qada_gtsam.estimation.trajectory import RandomWalkPrior, smooth_trajectory
-from qada_gtsam.evaluation import pose_errors
+from qada_gtsam.estimation.trajectory import smooth_trajectory
+from qada_gtsam.evaluation import nees_in_band, pose_errors, pose_nees
 from qada_gtsam.experiments.calibration_study import trial_generators
 from qada_gtsam.experiments.summary import METHODS, StudySettings
+from qada_gtsam.factors.motion import MOTION_MODELS, ConstantVelocityPrior, motion_prior
 from qada_gtsam.intrinsics import Intrinsics
 from qada_gtsam.scenarios import load_scenario
 from qada_gtsam.scenarios.trajectory import office_circle_trajectory
@@ -23,15 +24,18 @@ from qada_gtsam.simulation import apply_outages, simulate_observations, simulate
 MODES = ("epoch", "smooth", "isam2", "fixed-lag", "ekf")
 #: The misaligned receiver of ``--calibrate`` (the design is km = 0, h = 2.8 mm).
 MISALIGNED = Intrinsics(0.5e-3, -0.3e-3, 2.9e-3)
-#: Random-walk densities for self-calibration (a weak prior: see RandomWalkPrior).
-SELF_CALIBRATION_PRIOR = RandomWalkPrior(1.0, 1.0)
+#: Motion prior of self-calibration: loose densities, so that the prior's pull on the poses does not
+#: bias h (measured on a noise-free 10 s log at 5 W: 0.08 um with these, 1.1 um with the default
+#: densities, against a std of 15 um; see RandomWalkPrior).
+SELF_CALIBRATION_PRIOR = ConstantVelocityPrior(1.0, 1.0)
 
 
 @dataclass(frozen=True)
 class TrajectoryStudy(StudySettings):
     """Settings: the office circle at ``speed_m_s``, ``rate_hz``, ``wobble_deg``, ``duration_s``;
     ``dropout_fraction`` of the (epoch, LED) observations lost at random and, within
-    ``blackout_s`` (start, end seconds), at most 2 LEDs per epoch (see ``apply_outages``)."""
+    ``blackout_s`` (start, end seconds), at most 2 LEDs per epoch (see ``apply_outages``);
+    ``motion``, the motion prior of smooth, isam2 and fixed-lag (the EKF is constant velocity)."""
 
     trials: int = 20
     power_w: float = 1.0
@@ -43,9 +47,12 @@ class TrajectoryStudy(StudySettings):
     calibrate: bool = False
     dropout_fraction: float = 0.0
     blackout_s: tuple[float, float] | None = None
+    motion: str = "constant-velocity"
 
     def __post_init__(self) -> None:
         super().__post_init__()
+        if self.motion not in MOTION_MODELS:
+            raise ValueError(f"motion must be one of {MOTION_MODELS}, got {self.motion!r}")
         if not (self.power_w > 0 and self.speed_m_s > 0 and self.rate_hz > 0
                 and self.duration_s > 0 and self.lag_s > 0):
             raise ValueError("power, speed, rate, duration and lag must be positive")
@@ -66,7 +73,9 @@ def run_trajectory_study(study: TrajectoryStudy,
     leds = office.led_map(study.power_w)
     noise = office.noise_std()
     weighting = METHODS[study.method]
+    prior = motion_prior(study.motion)
     squared = {mode: {"position": [], "orientation": []} for mode in MODES}
+    nees = {mode: {"all": [], "sparse": []} for mode in MODES if mode != "epoch"}
     covered = {mode: [] for mode in MODES}
     times = {mode: [] for mode in MODES}
     intrinsics_errors, weak = [], 0
@@ -101,14 +110,26 @@ def run_trajectory_study(study: TrajectoryStudy,
                               (_now() - start) / len(epochs))
         start = _now()
         smoothed = smooth_trajectory(epochs, trajectory.stamps_ns, receiver, intrinsics=used,
-                                     weighting=weighting)
+                                     prior=prior, weighting=weighting)
         estimates["smooth"] = (smoothed.poses, (_now() - start) / len(epochs))
+        covariances = {"smooth": smooth_trajectory(  # again, untimed, with the marginals
+            epochs, trajectory.stamps_ns, receiver, intrinsics=used, prior=prior,
+            weighting=weighting, pose_covariances=True).pose_covariances}
         for mode in ("isam2", "fixed-lag"):
             online = track_online(epochs, trajectory.stamps_ns, receiver, mode=mode,
-                                  lag_s=study.lag_s, intrinsics=used, weighting=weighting)
+                                  lag_s=study.lag_s, intrinsics=used, prior=prior,
+                                  weighting=weighting, covariances=True)
             estimates[mode] = (online.online_poses, float(np.nanmedian(online.ms_per_epoch)))
+            covariances[mode] = online.online_covariances
         filtered = run_ekf(epochs, trajectory.stamps_ns, receiver, intrinsics=used)
         estimates["ekf"] = (filtered.poses, float(np.nanmedian(filtered.ms_per_epoch)))
+        covariances["ekf"] = filtered.covariances
+        sparse = np.array([len(epoch) < 3 for epoch in epochs])
+        for mode, mode_covariances in covariances.items():
+            values = pose_nees(estimates[mode][0], mode_covariances, trajectory.world_R_rx,
+                               trajectory.world_t_rx)
+            nees[mode]["all"] += list(values)
+            nees[mode]["sparse"] += list(values[sparse])
         for mode, (poses, ms) in estimates.items():
             position, orientation = pose_errors(poses, trajectory.world_R_rx,
                                                 trajectory.world_t_rx)
@@ -124,6 +145,13 @@ def run_trajectory_study(study: TrajectoryStudy,
                   "coverage": float(np.mean(covered[mode])),
                   "ms_per_epoch": float(np.median(times[mode]))}
            for mode in MODES}
+    for mode, values in nees.items():
+        out[mode]["consistency"] = {
+            "nees_in_band": nees_in_band(np.array(values["all"])),
+            "nees_in_band_sparse": nees_in_band(np.array(values["sparse"])),
+            "sparse_epochs": len(values["sparse"])}
+    out["consistency_note"] = ("fraction of epochs whose pose NEES lies in the 95% chi-square(6) "
+                               "band; _sparse: epochs with fewer than 3 usable LEDs")
     out["timing_note"] = ("ms_per_epoch: median update time for isam2, fixed-lag and ekf; "
                           "total time / epochs for epoch and smooth")
     out["settings"] = asdict(study)
