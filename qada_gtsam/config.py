@@ -315,6 +315,8 @@ def load_receiver(path: str | Path) -> ReceiverSpec:
     return ReceiverSpec.from_dict(read_yaml(path), source=str(path))
 
 
-def save_receiver(receiver: ReceiverSpec, path: str | Path, *, overwrite: bool = False) -> Path:
-    """Write a receiver YAML file (intrinsics with their covariance when known)."""
-    return write_yaml(receiver.to_dict(), path, overwrite=overwrite)
+def save_receiver(receiver: ReceiverSpec, path: str | Path, *, overwrite: bool = False,
+                  extra: Mapping[str, Any] | None = None) -> Path:
+    """Write a receiver YAML file (intrinsics with their covariance when known); ``extra`` adds
+    top-level keys (e.g. how the intrinsics were calibrated), which readers ignore."""
+    return write_yaml({**receiver.to_dict(), **(extra or {})}, path, overwrite=overwrite)

@@ -83,6 +83,12 @@ class TrajectoryEstimate:
     pose_covariances: list[NDArray[np.float64] | None] | None = None
 
 
+#: Motion prior of self-calibration: loose densities, so that the prior's pull on the poses does not
+#: bias h (measured on a noise-free 10 s log at 5 W: 0.08 um with these, 1.1 um with the default
+#: densities, against a std of 15 um; see RandomWalkPrior).
+SELF_CALIBRATION_PRIOR = ConstantVelocityPrior(1.0, 1.0)
+
+
 INTRINSICS_KEY = gtsam.symbol("k", 0)
 INTRINSICS_MODES = ("fixed", "prior", "free")
 

@@ -11,11 +11,11 @@ import numpy as np
 from qada_gtsam.estimation.ekf import run_ekf
 from qada_gtsam.estimation.online import track_online
 from qada_gtsam.estimation.pose import estimate_pose
-from qada_gtsam.estimation.trajectory import smooth_trajectory
+from qada_gtsam.estimation.trajectory import SELF_CALIBRATION_PRIOR, smooth_trajectory
 from qada_gtsam.evaluation import nees_in_band, pose_errors, pose_nees
 from qada_gtsam.experiments.calibration_study import trial_generators
 from qada_gtsam.experiments.summary import METHODS, StudySettings
-from qada_gtsam.factors.motion import MOTION_MODELS, ConstantVelocityPrior, motion_prior
+from qada_gtsam.factors.motion import MOTION_MODELS, motion_prior
 from qada_gtsam.intrinsics import Intrinsics
 from qada_gtsam.scenarios import load_scenario
 from qada_gtsam.scenarios.trajectory import office_circle_trajectory
@@ -24,10 +24,6 @@ from qada_gtsam.simulation import apply_outages, simulate_observations, simulate
 MODES = ("epoch", "smooth", "isam2", "fixed-lag", "ekf")
 #: The misaligned receiver of ``--calibrate`` (the design is km = 0, h = 2.8 mm).
 MISALIGNED = Intrinsics(0.5e-3, -0.3e-3, 2.9e-3)
-#: Motion prior of self-calibration: loose densities, so that the prior's pull on the poses does not
-#: bias h (measured on a noise-free 10 s log at 5 W: 0.08 um with these, 1.1 um with the default
-#: densities, against a std of 15 um; see RandomWalkPrior).
-SELF_CALIBRATION_PRIOR = ConstantVelocityPrior(1.0, 1.0)
 
 
 @dataclass(frozen=True)

@@ -59,7 +59,7 @@ def rss_usability(rss: NDArray[np.float64], receiver: ReceiverSpec) -> NDArray[n
     finite = np.all(np.isfinite(rss), axis=-1)
     clean = np.where(finite[..., None], rss, 0.0)
     sums = clean.sum(axis=-1)
-    strongest = np.max(np.where(finite, sums, 0.0), axis=-1, keepdims=True)
+    strongest = np.max(np.where(finite, sums, 0.0), axis=-1, keepdims=True, initial=0.0)
     reasons[sums < receiver.min_relative_rss * strongest] = Usability.WEAK_RELATIVE
     if receiver.rss_threshold is not None:
         reasons[np.any(clean < receiver.rss_threshold, axis=-1)] = Usability.BELOW_THRESHOLD

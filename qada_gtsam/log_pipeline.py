@@ -1,0 +1,193 @@
+"""Calibrate from, and track, a logged receiver: the library side of ``qada calibrate`` and
+``qada track`` (the commands only read files, call these and write).
+
+Calibration of a log: ``bench`` treats every epoch as an unknown pose and estimates them with
+the intrinsics (:func:`~qada_gtsam.estimation.calibration.calibrate`, the paper's method, weighted);
+``moving`` smooths the whole log with a shared intrinsics variable and a motion prior
+(:func:`~qada_gtsam.estimation.trajectory.smooth_trajectory`, ``intrinsics_mode="free"``).
+``auto`` picks ``moving`` for a log of at least :data:`MOVING_MIN_EPOCHS` epochs sampled faster
+than 1 Hz, else ``bench``.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import gtsam
+import numpy as np
+from numpy.typing import NDArray
+
+from qada_gtsam.config import ReceiverSpec
+from qada_gtsam.estimation.calibration import Observability, calibrate
+from qada_gtsam.estimation.ekf import run_ekf
+from qada_gtsam.estimation.online import track_online
+from qada_gtsam.estimation.pose import estimate_pose
+from qada_gtsam.estimation.trajectory import SELF_CALIBRATION_PRIOR, smooth_trajectory
+from qada_gtsam.factors.motion import MotionPrior
+from qada_gtsam.intrinsics import Intrinsics
+from qada_gtsam.model.measurement import predict_mu
+from qada_gtsam.model.observation import normdiff_whitener
+from qada_gtsam.rss_log import LogEpochs, PoseTrack
+
+TRACK_MODES = ("epoch", "smooth", "isam2", "fixed-lag", "ekf")
+CALIBRATION_KINDS = ("auto", "bench", "moving")
+MOVING_MIN_EPOCHS = 50
+
+
+@dataclass(frozen=True)
+class CalibrationResiduals:
+    """Whitened residuals ``W_j (t_j - mu_j)`` of every used observation at the solution.
+
+    Attributes
+    ----------
+    stamps_ns : ndarray of int64, shape (M,)
+    led_ids : ndarray of int64, shape (M,)
+    whitened : ndarray, shape (M, 2)
+        Unitless; about standard normal when the noise level is right.
+    """
+
+    stamps_ns: NDArray[np.int64]
+    led_ids: NDArray[np.int64]
+    whitened: NDArray[np.float64]
+
+
+def calibration_residuals(data: LogEpochs, indices: list[int], poses: list[gtsam.Pose3],
+                          intrinsics: Intrinsics, receiver: ReceiverSpec) -> CalibrationResiduals:
+    """Residuals of the epochs ``indices`` at ``poses`` (one per index) and ``intrinsics``."""
+    stamps, ids, rows = [], [], []
+    for index, pose in zip(indices, poses, strict=True):
+        epoch = data.epochs[index]
+        if len(epoch) == 0:
+            continue
+        mu = predict_mu(pose.rotation().matrix(), np.asarray(pose.translation()),
+                        epoch.led_positions, intrinsics.as_vector(), receiver.aperture_radius).mu
+        whitener = normdiff_whitener(epoch.t, epoch.snr, receiver.noise_correlation)
+        rows.append(np.einsum("nij,nj->ni", whitener, epoch.t - mu))
+        ids.append(epoch.led_ids)
+        stamps.append(np.full(len(epoch), data.stamps_ns[index], dtype=np.int64))
+    if not rows:
+        return CalibrationResiduals(np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros((0, 2)))
+    return CalibrationResiduals(np.concatenate(stamps), np.concatenate(ids), np.vstack(rows))
+
+
+@dataclass(frozen=True)
+class LogCalibration:
+    """Intrinsics estimated from a log, with their covariance and diagnostic."""
+
+    kind: str
+    intrinsics: Intrinsics
+    covariance: NDArray[np.float64]
+    observability: Observability
+    converged: bool
+    reason: str
+    iterations: int
+    epochs_used: int
+    residuals: CalibrationResiduals
+
+    def to_dict(self) -> dict:
+        return {"kind": self.kind, "intrinsics": self.intrinsics.to_dict(),
+                "covariance_m2": self.covariance.tolist(),
+                "observability": self.observability.to_dict(), "converged": self.converged,
+                "reason": self.reason, "iterations": self.iterations,
+                "epochs_used": self.epochs_used,
+                "whitened_residual_rms": float(np.sqrt(np.mean(self.residuals.whitened**2)))
+                if self.residuals.whitened.size else None}
+
+
+def calibration_kind(data: LogEpochs, kind: str = "auto") -> str:
+    """The calibration a log gets (module docstring)."""
+    if kind not in CALIBRATION_KINDS:
+        raise ValueError(f"kind must be one of {CALIBRATION_KINDS}, got {kind!r}")
+    if kind != "auto":
+        return kind
+    steady = data.stamps_ns.size >= MOVING_MIN_EPOCHS and np.median(np.diff(data.stamps_ns)) < 1e9
+    return "moving" if steady else "bench"
+
+
+def calibrate_log(data: LogEpochs, receiver: ReceiverSpec, *, kind: str = "auto",
+                  weighting: str = "sigma") -> LogCalibration:
+    """Estimate the intrinsics from a log; ``receiver`` holds the design values they start from."""
+    kind = calibration_kind(data, kind)
+    if kind == "bench":
+        result = calibrate(data.epochs, receiver, weighting=weighting)
+        residuals = calibration_residuals(data, result.used_epochs, result.poses,
+                                          result.intrinsics, receiver)
+        return LogCalibration(kind, result.intrinsics, result.covariance, result.observability,
+                              result.converged, result.reason, result.iterations,
+                              len(result.used_epochs), residuals)
+    result = smooth_trajectory(data.epochs, data.stamps_ns, receiver, intrinsics_mode="free",
+                               prior=SELF_CALIBRATION_PRIOR, weighting=weighting)
+    residuals = calibration_residuals(data, list(range(len(data.epochs))), result.poses,
+                                      result.intrinsics, receiver)
+    return LogCalibration(kind, result.intrinsics, result.intrinsics_covariance,
+                          result.observability, result.converged, result.reason,
+                          result.iterations, int(result.measured.sum()), residuals)
+
+
+@dataclass(frozen=True)
+class LogTrack:
+    """Poses of a log's epochs from one tracking mode.
+
+    Attributes
+    ----------
+    mode : str
+    stamps_ns : ndarray of int64, shape (K,)
+        Every epoch of the log.
+    poses : list of gtsam.Pose3 or None
+        ``None`` where the mode gives no pose (per-epoch failures, before the trackers start).
+    covariances : list of ndarray (6, 6) or None
+        In GTSAM's tangent ``[omega, v]`` at each pose.
+    seconds : float
+        Wall time of the estimation.
+    """
+
+    mode: str
+    stamps_ns: NDArray[np.int64]
+    poses: list[gtsam.Pose3 | None]
+    covariances: list[NDArray[np.float64] | None]
+    seconds: float
+
+    @property
+    def coverage(self) -> float:
+        """Fraction of epochs with a pose."""
+        return float(np.mean([pose is not None for pose in self.poses]))
+
+    def track(self) -> PoseTrack:
+        """The epochs with a pose as a :class:`PoseTrack`."""
+        kept = [index for index, pose in enumerate(self.poses) if pose is not None]
+        return PoseTrack(self.stamps_ns[kept],
+                         np.array([self.poses[i].rotation().matrix() for i in kept]).reshape(-1, 3, 3),
+                         np.array([np.asarray(self.poses[i].translation()) for i in kept]).reshape(-1, 3))
+
+    def kept_covariances(self) -> list[NDArray[np.float64] | None]:
+        """Covariances of the epochs with a pose (aligned with :meth:`track`)."""
+        return [c for pose, c in zip(self.poses, self.covariances, strict=True) if pose is not None]
+
+
+def track_log(data: LogEpochs, receiver: ReceiverSpec, *, mode: str = "smooth",
+              intrinsics: Intrinsics | None = None, weighting: str = "sigma",
+              prior: MotionPrior | None = None, lag_s: float = 1.0) -> LogTrack:
+    """Poses of every epoch of a log with ``mode`` (one of :data:`TRACK_MODES`)."""
+    if mode not in TRACK_MODES:
+        raise ValueError(f"mode must be one of {TRACK_MODES}, got {mode!r}")
+    stamps = data.stamps_ns
+    start = time.perf_counter()
+    if mode == "epoch":
+        results = [estimate_pose(epoch, receiver, intrinsics=intrinsics, weighting=weighting)
+                   for epoch in data.epochs]
+        poses = [r.world_T_rx if r.ok else None for r in results]
+        covariances = [r.covariance if r.ok else None for r in results]
+    elif mode == "smooth":
+        result = smooth_trajectory(data.epochs, stamps, receiver, intrinsics=intrinsics,
+                                   prior=prior, weighting=weighting, pose_covariances=True)
+        poses, covariances = list(result.poses), list(result.pose_covariances)
+    elif mode == "ekf":
+        result = run_ekf(data.epochs, stamps, receiver, intrinsics=intrinsics)
+        poses, covariances = list(result.poses), list(result.covariances)
+    else:
+        result = track_online(data.epochs, stamps, receiver, mode=mode, lag_s=lag_s,
+                              intrinsics=intrinsics, prior=prior, weighting=weighting,
+                              covariances=True)
+        poses, covariances = list(result.online_poses), list(result.online_covariances)
+    return LogTrack(mode, stamps, poses, covariances, time.perf_counter() - start)

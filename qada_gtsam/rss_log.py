@@ -1,0 +1,216 @@
+"""Logged quadrant RSS, as a bag holds it, and its conversion into estimator epochs.
+
+A log is a time-ordered list of :class:`RssEpoch` (stamp, LED ids, RSS quad-tuples) with optional
+ground truth and IMU. :func:`log_epochs` validates it against an LED map and turns it into
+:class:`~qada_gtsam.epoch.EpochObservation` objects. Nothing is dropped silently: every skipped
+epoch or LED row is counted under a :class:`Skip` reason, and the usability rules of the receiver
+(a dark quadrant, too weak) are counted as well.
+
+A quadrant the light spot misses reads noise around zero. With the noise level known (the
+receiver's ``noise_std``), a quadrant below :data:`DARK_QUADRANT_NOISE_STDS` noise std is dark (a
+usability reason, like the simulator's geometric "quadrant unlit"), and one below
+-:data:`NEGATIVE_NOISE_STDS` noise std is a fault (a skip reason). With the noise level unknown, a
+quadrant at or below zero (or the receiver's ``rss_threshold``) is dark, and any negative reading
+is a fault.
+"""
+
+from __future__ import annotations
+
+from collections import Counter
+from dataclasses import dataclass, field
+from enum import StrEnum
+
+import numpy as np
+from numpy.typing import NDArray
+
+from qada_gtsam.config import LedMap, ReceiverSpec
+from qada_gtsam.epoch import EpochObservation, epoch_from_rss
+from qada_gtsam.model.usability import Usability, count_reasons
+
+#: A quadrant reading below ``-NEGATIVE_NOISE_STDS`` noise std is a fault, not noise on a dark
+#: quadrant (with the noise level unknown, any negative reading is).
+NEGATIVE_NOISE_STDS = 5.0
+
+
+#: A quadrant below this many noise std is taken as dark (a dark one passes with probability 0.13%).
+DARK_QUADRANT_NOISE_STDS = 3.0
+
+
+class Skip(StrEnum):
+    """Why a logged sample was not used (counted, never dropped silently)."""
+
+    UNKNOWN_LED = "unknown_led"  # LED id not in the LED map (row skipped)
+    DUPLICATE_LED = "duplicate_led"  # the same LED twice in one epoch (later row skipped)
+    NON_FINITE = "non_finite_rss"  # NaN or inf in a quad-tuple (row skipped)
+    NEGATIVE = "negative_rss"  # a quadrant below -5 noise std, or any below 0 (row skipped)
+    DUPLICATE_STAMP = "duplicate_stamp"  # an epoch with the stamp of an earlier one (skipped)
+    NON_MONOTONIC = "non_monotonic_stamp"  # an epoch older than the one before (skipped)
+    MALFORMED = "malformed_message"  # rss length is not 4 x the LED count (message skipped)
+
+
+@dataclass(frozen=True)
+class RssEpoch:
+    """Quadrant RSS of the LEDs seen at one sample time.
+
+    Attributes
+    ----------
+    stamp_ns : int
+        Sample time, ns.
+    led_ids : ndarray of int64, shape (N,)
+    rss : ndarray, shape (N, 4)
+        ``[q1 q2 q3 q4]`` per LED, A (or any linear unit).
+    """
+
+    stamp_ns: int
+    led_ids: NDArray[np.int64]
+    rss: NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class PoseTrack:
+    """Timed poses ``world_T_rx`` (ground truth).
+
+    Attributes
+    ----------
+    stamps_ns : ndarray of int64, shape (K,)
+    world_R_rx : ndarray, shape (K, 3, 3)
+    world_t_rx : ndarray, shape (K, 3), m
+    """
+
+    stamps_ns: NDArray[np.int64]
+    world_R_rx: NDArray[np.float64]
+    world_t_rx: NDArray[np.float64]
+
+    def __len__(self) -> int:
+        return int(self.stamps_ns.size)
+
+
+@dataclass(frozen=True)
+class ImuTrack:
+    """Timed IMU samples in the receiver frame.
+
+    Attributes
+    ----------
+    stamps_ns : ndarray of int64, shape (K,)
+    angular_velocity : ndarray, shape (K, 3), rad/s
+    linear_acceleration : ndarray, shape (K, 3), m/s^2
+    """
+
+    stamps_ns: NDArray[np.int64]
+    angular_velocity: NDArray[np.float64]
+    linear_acceleration: NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class RssLog:
+    """A log: RSS epochs in time order, optional ground truth and IMU, and what reading skipped."""
+
+    epochs: list[RssEpoch]
+    ground_truth: PoseTrack | None = None
+    imu: ImuTrack | None = None
+    skipped: dict[str, int] = field(default_factory=dict)
+
+    def __len__(self) -> int:
+        return len(self.epochs)
+
+
+@dataclass(frozen=True)
+class LogEpochs:
+    """What the estimators consume from a log.
+
+    Attributes
+    ----------
+    epochs : list of EpochObservation
+        Usable observations per kept epoch (possibly empty).
+    stamps_ns : ndarray of int64, shape (K,)
+        Their strictly increasing stamps.
+    skipped : dict
+        Count per :class:`Skip` reason (reading and validation).
+    unusable : dict
+        Count per usability reason (``dark_quadrant``, ``weak_relative``, ...).
+    unknown_led_ids : list of int
+        The LED ids that are not in the map.
+    """
+
+    epochs: list[EpochObservation]
+    stamps_ns: NDArray[np.int64]
+    skipped: dict[str, int]
+    unusable: dict[str, int]
+    unknown_led_ids: list[int]
+
+    def summary(self) -> str:
+        """One line: epochs kept and every count that is not zero."""
+        parts = [f"{len(self.epochs)} epochs"]
+        parts += [f"{count} {reason.replace('_', ' ')}" for reason, count in
+                  sorted({**self.skipped, **self.unusable}.items()) if count]
+        if self.unknown_led_ids:
+            parts.append(f"unknown LED ids {self.unknown_led_ids[:10]}")
+        return ", ".join(parts)
+
+
+def log_epochs(log: RssLog, led_map: LedMap, receiver: ReceiverSpec) -> LogEpochs:
+    """Validate a log against an LED map and build the estimators' epochs (module docstring).
+
+    Raises
+    ------
+    ValueError
+        If no epoch survives, or none of the logged LED ids is in the map.
+    """
+    skipped: Counter[str] = Counter(log.skipped)
+    negative_limit = -NEGATIVE_NOISE_STDS * (receiver.noise_std or 0.0)
+    dark_limit = DARK_QUADRANT_NOISE_STDS * (receiver.noise_std or 0.0)
+    unusable: Counter[str] = Counter()
+    row_of = {int(led_id): row for row, led_id in enumerate(led_map.ids)}
+    unknown: set[int] = set()
+    epochs, stamps = [], []
+    for logged in log.epochs:
+        if stamps and logged.stamp_ns == stamps[-1]:
+            skipped[Skip.DUPLICATE_STAMP] += 1
+            continue
+        if stamps and logged.stamp_ns < stamps[-1]:
+            skipped[Skip.NON_MONOTONIC] += 1
+            continue
+        rows, keep = _valid_rows(logged, row_of, skipped, unknown, negative_limit)
+        rss = logged.rss[keep]
+        dark = np.where(np.any(rss < dark_limit, axis=-1), Usability.DARK_QUADRANT,
+                        Usability.USABLE).astype(np.int8)
+        epoch, reasons = epoch_from_rss(led_map, rss, receiver, led_rows=rows, extra_reasons=dark)
+        unusable.update(_nonzero(count_reasons(reasons)))
+        epochs.append(epoch)
+        stamps.append(logged.stamp_ns)
+    if not epochs:
+        raise ValueError("the log has no RSS epochs to use")
+    known = {int(led_id) for e in log.epochs for led_id in e.led_ids} - unknown
+    if not known:
+        raise ValueError(f"none of the logged LED ids {sorted(unknown)[:10]} is in the LED map "
+                         f"(ids {led_map.ids.tolist()[:10]}...): check --leds")
+    unusable.pop("usable", None)
+    return LogEpochs(epochs, np.asarray(stamps, dtype=np.int64), dict(skipped), dict(unusable),
+                     sorted(unknown))
+
+
+def _valid_rows(logged: RssEpoch, row_of: dict[int, int], skipped: Counter[str],
+                unknown: set[int], negative_limit: float
+                ) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+    """Map rows of an epoch to LED map rows; count and skip the rows that cannot be used."""
+    rows, keep, seen = [], [], set()
+    for index, led_id in enumerate(logged.led_ids.tolist()):
+        quad = logged.rss[index]
+        if led_id not in row_of:
+            skipped[Skip.UNKNOWN_LED] += 1
+            unknown.add(led_id)
+        elif led_id in seen:
+            skipped[Skip.DUPLICATE_LED] += 1
+        elif not np.all(np.isfinite(quad)):
+            skipped[Skip.NON_FINITE] += 1
+        elif np.any(quad < negative_limit):
+            skipped[Skip.NEGATIVE] += 1
+        else:
+            seen.add(led_id)
+            rows.append(row_of[led_id])
+            keep.append(index)
+    return np.asarray(rows, dtype=np.int64), np.asarray(keep, dtype=np.int64)
+
+
+def _nonzero(counts: dict[str, int]) -> dict[str, int]:
+    return {key: value for key, value in counts.items() if value}

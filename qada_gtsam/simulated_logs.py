@@ -1,0 +1,112 @@
+"""Simulated logs in the form a bag holds them (:class:`~qada_gtsam.rss_log.RssLog`), with ground
+truth: a bench calibration log and the office circle.
+
+The simulated receiver reports the LEDs its demodulator detects: light reaching the aperture from
+the front, inside the field of view, with a received SNR of at least :data:`DETECTION_SNR_DB`.
+A partly lit QPD still reports all four quadrants, and the importer's usability rules then decide
+(a quadrant that receives only noise can read zero or slightly negative). The RSS are the
+simulator's, noise and all.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+import numpy as np
+from numpy.typing import NDArray
+
+from qada_gtsam.config import LedMap, ReceiverSpec
+from qada_gtsam.intrinsics import Intrinsics
+from qada_gtsam.model.usability import Usability
+from qada_gtsam.rss_log import PoseTrack, RssEpoch, RssLog
+from qada_gtsam.scenarios import load_scenario
+from qada_gtsam.scenarios.trajectory import office_circle_trajectory
+from qada_gtsam.simulation import simulate_observations
+
+#: Geometric reasons under which the receiver does not report an LED at all.
+_NOT_DETECTED = (Usability.BEHIND, Usability.OUTSIDE_FOV)
+#: Received SNR (eq. 20, dB) below which the simulated receiver does not detect an LED.
+DETECTION_SNR_DB = 14.0
+
+
+@dataclass(frozen=True)
+class SimulatedLog:
+    """A simulated log and what a user of it needs: the LED map, the receiver as the user knows it
+    (design intrinsics and the noise level) and the true intrinsics of the simulated receiver."""
+
+    log: RssLog
+    led_map: LedMap
+    receiver: ReceiverSpec
+    true_intrinsics: Intrinsics
+
+
+def rss_log_from_poses(stamps_ns: NDArray[np.int64], world_R_rx: NDArray[np.float64],
+                       world_t_rx: NDArray[np.float64], led_map: LedMap, receiver: ReceiverSpec,
+                       true_intrinsics: Intrinsics, noise_std: float,
+                       rng: np.random.Generator) -> RssLog:
+    """Simulate the RSS at each timed pose; ground truth is the poses themselves.
+
+    Parameters
+    ----------
+    stamps_ns : ndarray of int64, shape (K,)
+    world_R_rx : ndarray, shape (K, 3, 3)
+    world_t_rx : ndarray, shape (K, 3), m
+    led_map, receiver, true_intrinsics
+        The scene and the simulated receiver.
+    noise_std : float
+        Per-quadrant noise std, A.
+    rng : numpy.random.Generator
+    """
+    sim = simulate_observations(world_R_rx, world_t_rx, led_map, receiver, true_intrinsics,
+                                noise_std, rng)
+    detected = ~np.isin(sim.reasons, _NOT_DETECTED) & (sim.snr >= 10 ** (DETECTION_SNR_DB / 10))
+    epochs = [RssEpoch(int(stamp), led_map.ids[detected[index]].astype(np.int64),
+                       sim.rss[index, detected[index]])
+              for index, stamp in enumerate(np.asarray(stamps_ns, dtype=np.int64))]
+    truth = PoseTrack(np.asarray(stamps_ns, dtype=np.int64), np.asarray(world_R_rx, float),
+                      np.asarray(world_t_rx, float))
+    return RssLog(epochs, ground_truth=truth)
+
+
+def office_circle_log(rng: np.random.Generator, *, power_w: float = 5.0, duration_s: float = 60.0,
+                      speed_m_s: float = 0.5, rate_hz: float = 50.0, wobble_deg: float = 10.0,
+                      receiver: ReceiverSpec | None = None,
+                      true_intrinsics: Intrinsics | None = None,
+                      start_ns: int = 1_700_000_000_000_000_000) -> SimulatedLog:
+    """The office circle (:func:`~qada_gtsam.scenarios.trajectory.office_circle_trajectory`) as a
+    log.
+
+    ``receiver`` is the receiver as its user knows it (default: the office scenario's, with design
+    intrinsics); the simulated one has ``true_intrinsics`` (default: the same values). The noise is
+    the receiver's ``noise_std`` (default: the office scenario's).
+    """
+    office = load_scenario("paper_office")
+    leds = office.led_map(power_w)
+    receiver = receiver or office.receiver
+    if receiver.noise_std is None:
+        receiver = replace(receiver, noise_std=office.noise_std())
+    truth = true_intrinsics or receiver.intrinsics
+    trajectory = office_circle_trajectory(speed_m_s=speed_m_s, rate_hz=rate_hz,
+                                          duration_s=duration_s, wobble_deg=wobble_deg, rng=rng)
+    log = rss_log_from_poses(trajectory.stamps_ns + start_ns, trajectory.world_R_rx,
+                             trajectory.world_t_rx, leds, receiver, truth, receiver.noise_std, rng)
+    return SimulatedLog(log, leds, receiver, truth)
+
+
+def bench_log(rng: np.random.Generator, *, poses: int = 8, epochs_per_pose: int = 5,
+              snr_db: float = 55.0, rate_hz: float = 10.0,
+              start_ns: int = 1_700_000_000_000_000_000) -> SimulatedLog:
+    """A bench calibration log: the paper's bench (section 4.1) with ``poses`` random receiver
+    poses, each held for ``epochs_per_pose`` samples at ``rate_hz``, at effective SNR ``snr_db``.
+    The receiver as the user knows it has the design intrinsics; the simulated one is misaligned."""
+    bench = load_scenario("paper_bench")
+    leds = bench.led_map()
+    noise = bench.noise_std(snr_db)
+    truth = bench.receiver.intrinsics
+    rotation, translation = bench.sample_poses(rng, count=poses)
+    rotation = np.repeat(rotation, epochs_per_pose, axis=0)
+    translation = np.repeat(translation, epochs_per_pose, axis=0)
+    stamps = start_ns + np.round(np.arange(rotation.shape[0]) * 1e9 / rate_hz).astype(np.int64)
+    log = rss_log_from_poses(stamps, rotation, translation, leds, bench.receiver, truth, noise, rng)
+    user_receiver = replace(bench.receiver, intrinsics=bench.design_intrinsics, noise_std=noise)
+    return SimulatedLog(log, leds, user_receiver, truth)

@@ -1,0 +1,192 @@
+"""Read a ROS 1 ``.bag``, a ROS 2 bag (folder, ``.db3`` or ``.mcap``) into an
+:class:`~qada_gtsam.rss_log.RssLog`.
+
+rosbags' ``AnyReader`` opens every format. A bag without embedded message definitions (ROS 2
+before Iron) is decoded with the standard types plus ``qada_msgs``; so is a bag in which only some
+types are embedded. ``QuadRssArray`` messages are one epoch each; single-LED ``QuadRss`` messages
+are grouped into epochs by header stamp. Epochs keep the bag's order, so that the validation in
+:func:`~qada_gtsam.rss_log.log_epochs` sees (and counts) duplicate or non-monotonic stamps.
+"""
+
+from __future__ import annotations
+
+import sqlite3
+import struct
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+from rosbags.highlevel import AnyReader, AnyReaderError
+from rosbags.interfaces import Connection
+from rosbags.rosbag1 import ReaderError as Ros1ReaderError
+from rosbags.rosbag2 import ReaderError as Ros2ReaderError
+from rosbags.typesys import TypesysError
+from scipy.spatial.transform import Rotation
+
+from qada_gtsam.rss_log import ImuTrack, PoseTrack, RssEpoch, RssLog, Skip
+from qada_gtsam.tools.bags.topics import (
+    DEFAULT_TOPICS,
+    IMU_TYPE,
+    POSE_TYPE,
+    RSS_ARRAY_TYPE,
+    RSS_SINGLE_TYPE,
+    Topics,
+    typestore,
+)
+
+#: What a truncated or corrupt bag raises inside rosbags and its storage back-ends.
+_READ_ERRORS = (AnyReaderError, Ros1ReaderError, Ros2ReaderError, TypesysError, sqlite3.Error,
+                struct.error, EOFError, KeyError, IndexError, AssertionError, UnicodeDecodeError)
+
+
+class BagError(Exception):
+    """A bag that cannot be used as asked; the message says what is wrong and what to do."""
+
+
+def read_bag(path: str | Path, topics: Topics = DEFAULT_TOPICS,
+             progress: Callable[[int, int], None] | None = None) -> RssLog:
+    """Read the RSS (and ground truth and IMU, when present) of a bag.
+
+    Parameters
+    ----------
+    path : str or Path
+        A ROS 1 ``.bag`` file, a ROS 2 bag folder, or a single ``.db3`` / ``.mcap`` file.
+    topics : Topics
+        Topic names (defaults ``/qada/rss``, ``/ground_truth/pose``, ``/imu``).
+    progress : callable, optional
+        Called as ``progress(messages_read, messages_total)``.
+
+    Raises
+    ------
+    FileNotFoundError
+        If ``path`` does not exist.
+    BagError
+        A missing RSS topic (the message lists the bag's topics), a topic of the wrong type, or a
+        truncated or corrupt bag.
+    """
+    path = Path(path)
+    if not path.exists():
+        raise FileNotFoundError(f"no bag at {path}")
+    ros_version = 1 if path.suffix == ".bag" else 2
+    try:
+        with AnyReader([path], default_typestore=typestore(ros_version)) as reader:
+            _register_missing_types(reader, ros_version)
+            return _read(reader, path, topics, progress)
+    except BagError:
+        raise
+    except _READ_ERRORS as error:
+        raise BagError(f"cannot read the bag {path}: {error or type(error).__name__}. It may be "
+                       "truncated or corrupt (a recording that was cut off): re-index or "
+                       "re-record it, or check that it is a ROS 1 .bag, a ROS 2 folder, .db3 or "
+                       ".mcap") from None
+
+
+def _register_missing_types(reader: AnyReader, ros_version: int) -> None:
+    """Add the standard and ``qada_msgs`` types (with their dependencies) a bag did not embed."""
+    lacking = {name: fields for name, fields in typestore(ros_version).fielddefs.items()
+               if name not in reader.typestore.fielddefs}
+    if any(connection.msgtype in lacking for connection in reader.connections):
+        reader.typestore.register(lacking)
+
+
+def _read(reader: AnyReader, path: Path, topics: Topics,
+          progress: Callable[[int, int], None] | None) -> RssLog:
+    by_topic: dict[str, Connection] = {}
+    for connection in reader.connections:
+        by_topic.setdefault(connection.topic, connection)
+    if topics.rss not in by_topic:
+        listing = ", ".join(f"{topic} ({c.msgtype})" for topic, c in sorted(by_topic.items()))
+        raise BagError(f"the bag {path} has no topic {topics.rss!r}; its topics are: "
+                       f"{listing or 'none'}. Name the RSS topic with --rss-topic.")
+    rss_type = by_topic[topics.rss].msgtype
+    if rss_type not in (RSS_ARRAY_TYPE, RSS_SINGLE_TYPE):
+        raise BagError(f"topic {topics.rss!r} carries {rss_type}, not {RSS_ARRAY_TYPE} or "
+                       f"{RSS_SINGLE_TYPE}")
+    for topic, wanted in ((topics.ground_truth, POSE_TYPE), (topics.imu, IMU_TYPE)):
+        if topic in by_topic and by_topic[topic].msgtype != wanted:
+            raise BagError(f"topic {topic!r} carries {by_topic[topic].msgtype}, not {wanted}")
+    selected = [c for c in reader.connections
+                if c.topic in (topics.rss, topics.ground_truth, topics.imu)]
+    if any(c.msgtype not in reader.typestore.fielddefs for c in selected):
+        unknown = sorted({c.msgtype for c in selected} - set(reader.typestore.fielddefs))
+        raise BagError(f"the bag {path} has no definition of {unknown} and they are not standard "
+                       "types: record with message definitions")
+    total = sum(c.msgcount for c in selected)
+    collector = _Collector()
+    for count, (connection, _, raw) in enumerate(reader.messages(connections=selected), 1):
+        message = reader.deserialize(raw, connection.msgtype)
+        if connection.topic == topics.rss:
+            collector.add_rss(message, connection.msgtype == RSS_SINGLE_TYPE)
+        elif connection.topic == topics.ground_truth:
+            collector.add_pose(message)
+        else:
+            collector.add_imu(message)
+        if progress and (count % 500 == 0 or count == total):
+            progress(count, total)
+    return collector.log()
+
+
+def _stamp_ns(message) -> int:
+    stamp = message.header.stamp
+    return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
+
+
+class _Collector:
+    """Accumulates decoded messages into the arrays of an :class:`RssLog`."""
+
+    def __init__(self) -> None:
+        self.epochs: list[tuple[int, list[int], list[np.ndarray]]] = []
+        self.single_index: dict[int, int] = {}
+        self.malformed = 0
+        self.poses: list[tuple[int, np.ndarray, np.ndarray]] = []
+        self.imu: list[tuple[int, np.ndarray, np.ndarray]] = []
+
+    def add_rss(self, message, single: bool) -> None:
+        stamp = _stamp_ns(message)
+        if single:
+            values = np.asarray(message.rss, dtype=np.float64)
+            if values.size != 4:
+                self.malformed += 1
+                return
+            if stamp not in self.single_index:
+                self.single_index[stamp] = len(self.epochs)
+                self.epochs.append((stamp, [], []))
+            _, ids, rss = self.epochs[self.single_index[stamp]]
+            ids.append(int(message.led_id))
+            rss.append(values)
+            return
+        ids = np.asarray(message.led_ids, dtype=np.int64)
+        values = np.asarray(message.rss, dtype=np.float64)
+        if values.size != 4 * ids.size:
+            self.malformed += 1
+            return
+        self.epochs.append((stamp, ids.tolist(), list(values.reshape(-1, 4))))
+
+    def add_pose(self, message) -> None:
+        position, orientation = message.pose.position, message.pose.orientation
+        self.poses.append((_stamp_ns(message), np.array([position.x, position.y, position.z]),
+                           np.array([orientation.x, orientation.y, orientation.z, orientation.w])))
+
+    def add_imu(self, message) -> None:
+        rate, accel = message.angular_velocity, message.linear_acceleration
+        self.imu.append((_stamp_ns(message), np.array([rate.x, rate.y, rate.z]),
+                         np.array([accel.x, accel.y, accel.z])))
+
+    def log(self) -> RssLog:
+        epochs = [RssEpoch(stamp, np.asarray(ids, dtype=np.int64),
+                           np.asarray(rss, dtype=np.float64).reshape(-1, 4))
+                  for stamp, ids, rss in self.epochs]
+        truth = None
+        if self.poses:
+            stamps, positions, quaternions = zip(*sorted(self.poses, key=lambda p: p[0]),
+                                                 strict=True)
+            truth = PoseTrack(np.asarray(stamps, dtype=np.int64),
+                              Rotation.from_quat(np.asarray(quaternions)).as_matrix(),
+                              np.asarray(positions))
+        imu = None
+        if self.imu:
+            stamps, rates, accels = zip(*sorted(self.imu, key=lambda p: p[0]), strict=True)
+            imu = ImuTrack(np.asarray(stamps, dtype=np.int64), np.asarray(rates),
+                           np.asarray(accels))
+        skipped = {Skip.MALFORMED.value: self.malformed} if self.malformed else {}
+        return RssLog(epochs, truth, imu, skipped)

@@ -1,0 +1,309 @@
+"""Commands on logged data: ``qada simulate``, ``calibrate``, ``track``, ``evaluate``, ``report``.
+
+Each parses its options, reads files, calls the library (:mod:`qada_gtsam.log_pipeline`,
+:mod:`qada_gtsam.trajectory_metrics`) and writes; none overwrites a file without ``--force``.
+"""
+
+from __future__ import annotations
+
+import json
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Annotated
+
+import numpy as np
+import typer
+from rich.console import Console
+from rich.table import Table
+
+from qada_gtsam.config import (
+    load_led_map,
+    load_receiver,
+    read_yaml,
+    save_led_map,
+    save_receiver,
+    write_yaml,
+)
+from qada_gtsam.rss_log import LogEpochs, PoseTrack, log_epochs
+from qada_gtsam.tools.bags import BAG_FORMATS, Topics, read_bag, write_bag
+
+console = Console()
+err_console = Console(stderr=True)
+
+BagArgument = Annotated[Path, typer.Argument(help="A ROS 1 .bag, a ROS 2 bag folder, or a .db3 / "
+                                             ".mcap file.")]
+LedsOption = Annotated[Path, typer.Option("--leds", help="LED map YAML (positions in m, world "
+                                          "frame).")]
+ReceiverOption = Annotated[Path, typer.Option("--receiver", help="Receiver YAML (lengths in m).")]
+ForceOption = Annotated[bool, typer.Option("--force", help="Replace existing output files.")]
+JsonOption = Annotated[bool, typer.Option("--json", help="Print the results as JSON.")]
+RssTopicOption = Annotated[str, typer.Option("--rss-topic", help="qada_msgs/QuadRssArray or "
+                                             "QuadRss topic.")]
+TruthTopicOption = Annotated[str, typer.Option("--gt-topic", help="geometry_msgs/PoseStamped "
+                                               "ground-truth topic.")]
+ImuTopicOption = Annotated[str, typer.Option("--imu-topic", help="sensor_msgs/Imu topic.")]
+
+
+def sidecar(bag: Path, kind: str) -> Path:
+    """``<bag>.<kind>.yaml`` next to a bag (``office.bag`` and ``office/`` both give ``office``)."""
+    stem = bag.name[:-len(".bag")] if bag.name.endswith(".bag") else bag.name
+    return bag.parent / f"{stem}.{kind}.yaml"
+
+
+@contextmanager
+def _progress(label: str):
+    """A progress bar on stderr; yields ``callback(done, total)``."""
+    from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
+
+    with Progress(TextColumn(label), BarColumn(), TextColumn("{task.completed}/{task.total}"),
+                  TimeRemainingColumn(), console=err_console, transient=True) as bar:
+        task = bar.add_task(label, total=None)
+        yield lambda done, total: bar.update(task, completed=done, total=total)
+
+
+def load_log(bag: Path, leds: Path, receiver: Path, topics: Topics) -> tuple[LogEpochs, object]:
+    """Read a bag, validate it against the LED map and report what was skipped (stderr)."""
+    led_map, spec = load_led_map(leds), load_receiver(receiver)
+    with _progress(f"reading {bag.name}") as tick:
+        log = read_bag(bag, topics, progress=tick)
+    data = log_epochs(log, led_map, spec)
+    err_console.print(f"{bag}: {data.summary()}")
+    return data, (log, spec)
+
+
+def simulate(
+    scenario: Annotated[str, typer.Argument(help="paper_office (the office circle) or paper_bench "
+                                            "(a bench calibration log).")],
+    output: Annotated[Path, typer.Option("-o", "--output", help="Bag to write (a folder for mcap "
+                                         "and sqlite3, a .bag file for ros1).")],
+    storage: Annotated[str, typer.Option("--format", help=f"One of {', '.join(BAG_FORMATS)}.")] = "mcap",
+    power_w: Annotated[float, typer.Option(help="Office LED power Pt, W.")] = 5.0,
+    duration_s: Annotated[float, typer.Option(help="Office log duration, s.")] = 60.0,
+    speed: Annotated[float, typer.Option(help="Speed along the circle, m/s.")] = 0.5,
+    rate_hz: Annotated[float, typer.Option(help="Office sample rate, Hz.")] = 50.0,
+    wobble_deg: Annotated[float, typer.Option(help="Roll/pitch wobble amplitude, degrees.")] = 10.0,
+    receiver: Annotated[Path | None, typer.Option(
+        "--receiver", help="Office: the receiver as its user knows it (design intrinsics); "
+        "default the scenario's.")] = None,
+    true_intrinsics: Annotated[tuple[float, float, float] | None, typer.Option(
+        help="Office: UM VM H (m) of the simulated receiver; default the receiver's.")] = None,
+    poses: Annotated[int, typer.Option(min=2, help="Bench: receiver poses.")] = 8,
+    epochs_per_pose: Annotated[int, typer.Option(min=1, help="Bench: samples per pose.")] = 5,
+    snr_db: Annotated[float, typer.Option(help="Bench: effective SNR, dB.")] = 55.0,
+    per_led: Annotated[bool, typer.Option("--per-led", help="One qada_msgs/QuadRss per LED "
+                                          "instead of one QuadRssArray per epoch.")] = False,
+    seed: Annotated[int, typer.Option(help="Seed of the random generator.")] = 0,
+    force: ForceOption = False,
+) -> None:
+    """Simulate a scenario into a bag with ground truth (/ground_truth/pose).
+
+    Next to the bag it writes <name>.leds.yaml (the LED map), <name>.receiver.yaml (the receiver
+    as its user knows it: design intrinsics, noise level) and <name>.truth.yaml (the simulated
+    receiver's true intrinsics, m).
+    """
+    from qada_gtsam.intrinsics import Intrinsics
+    from qada_gtsam.simulated_logs import bench_log, office_circle_log
+
+    rng = np.random.default_rng(seed)
+    targets = [output] + [sidecar(output, kind) for kind in ("leds", "receiver", "truth")]
+    existing = [str(t) for t in targets if t.exists()]
+    if existing and not force:
+        raise FileExistsError(f"{', '.join(existing)} exist(s); choose another output or pass --force")
+    if scenario == "paper_office":
+        simulated = office_circle_log(
+            rng, power_w=power_w, duration_s=duration_s, speed_m_s=speed, rate_hz=rate_hz,
+            wobble_deg=wobble_deg, receiver=load_receiver(receiver) if receiver else None,
+            true_intrinsics=Intrinsics(*true_intrinsics) if true_intrinsics else None)
+    elif scenario == "paper_bench":
+        simulated = bench_log(rng, poses=poses, epochs_per_pose=epochs_per_pose, snr_db=snr_db)
+    else:
+        raise ValueError(f"unknown scenario {scenario!r}: use paper_office or paper_bench")
+    with _progress(f"writing {output.name}") as tick:
+        write_bag(output, simulated.log, storage=storage, per_led=per_led, overwrite=force,
+                  progress=tick)
+    save_led_map(simulated.led_map, targets[1], overwrite=force)
+    save_receiver(simulated.receiver, targets[2], overwrite=force)
+    write_yaml({"version": 1, "true_intrinsics": simulated.true_intrinsics.to_dict(),
+                "scenario": scenario, "seed": seed}, targets[3], overwrite=force)
+    console.print(f"wrote {output} ({len(simulated.log)} epochs, {storage}) and "
+                  f"{', '.join(str(t) for t in targets[1:])}")
+
+
+def calibrate(
+    bag: BagArgument,
+    leds: LedsOption,
+    receiver: ReceiverOption,
+    output: Annotated[Path, typer.Option("-o", "--output", help="Receiver YAML to write with the "
+                                         "calibrated intrinsics and their covariance.")],
+    kind: Annotated[str, typer.Option(help="bench (static poses, each epoch its own unknown "
+                                      "pose), moving (a trajectory, with a motion prior) or auto."
+                                      )] = "auto",
+    weighting: Annotated[str, typer.Option(help="sigma (eq. 20) or unweighted (the paper's "
+                                           "eq. 26).")] = "sigma",
+    rss_topic: RssTopicOption = "/qada/rss",
+    force: ForceOption = False,
+    as_json: JsonOption = False,
+) -> None:
+    """Estimate the intrinsics (um, vm, h in m) of the receiver that recorded BAG, with no pose
+    knowledge: from a bench log or from a moving log. The receiver file gives the design values
+    the estimate starts from; the output is a receiver file for `qada track`, with the whitened
+    residuals in <output>.residuals.csv."""
+    from qada_gtsam.log_pipeline import calibrate_log
+    from qada_gtsam.tools.calibration_files import residuals_path, save_calibration
+
+    for target in (output, residuals_path(output)):
+        if target.exists() and not force:
+            raise FileExistsError(f"{target} exists; choose another output or pass --force")
+    data, (_, spec) = load_log(bag, leds, receiver, Topics(rss=rss_topic))
+    with console.status("calibrating ...", spinner="dots"):
+        result = calibrate_log(data, spec, kind=kind, weighting=weighting)
+    summary = {**result.to_dict(), "bag": str(bag), "skipped": data.skipped,
+               "unusable": data.unusable}
+    if not result.converged:
+        raise typer.Exit(_fail(f"calibration did not converge ({result.reason}); nothing written"))
+    written = save_calibration(spec, result, output, str(bag), overwrite=force)
+    if as_json:
+        print(json.dumps(summary, indent=2))
+        return
+    k, std = result.intrinsics, result.observability.std
+    table = Table(title=f"Intrinsics from {bag.name} ({result.kind}, {result.epochs_used} epochs)")
+    for column in ("", "um (mm)", "vm (mm)", "h (mm)"):
+        table.add_column(column, justify="right")
+    table.add_row("estimate", *(f"{v * 1e3:.4f}" for v in (k.um, k.vm, k.h)))
+    table.add_row("1-sigma", *(f"{v * 1e3:.4f}" for v in std))
+    console.print(table)
+    if result.observability.poorly_observable:
+        err_console.print(f"[yellow]warning:[/] poorly observable: "
+                          f"{', '.join(result.observability.poorly_observable)} (the log lacks "
+                          "orientation change); do not rely on these values")
+    console.print(f"wrote {written[0]} and {written[1]}")
+
+
+def track(
+    bag: BagArgument,
+    leds: LedsOption,
+    receiver: ReceiverOption,
+    output: Annotated[Path, typer.Option("-o", "--output", help="TUM trajectory to write (t x y z "
+                                         "qx qy qz qw; s, m); covariances go to <name>.cov.csv.")],
+    mode: Annotated[str, typer.Option(help="epoch, smooth, isam2, fixed-lag or ekf.")] = "smooth",
+    motion: Annotated[str, typer.Option(help="Motion prior of smooth, isam2, fixed-lag: "
+                                        "constant-velocity or random-walk.")] = "constant-velocity",
+    lag_s: Annotated[float, typer.Option("--lag", help="Fixed-lag window, s.")] = 1.0,
+    weighting: Annotated[str, typer.Option(help="sigma or unweighted.")] = "sigma",
+    rss_topic: RssTopicOption = "/qada/rss",
+    force: ForceOption = False,
+    as_json: JsonOption = False,
+) -> None:
+    """Estimate the receiver's poses (world_T_rx) over BAG and write them in the TUM format."""
+    from qada_gtsam.factors.motion import motion_prior
+    from qada_gtsam.log_pipeline import track_log
+    from qada_gtsam.tools.trajectory_files import covariance_path, write_tum
+
+    for target in (output, covariance_path(output)):
+        if target.exists() and not force:
+            raise FileExistsError(f"{target} exists; choose another output or pass --force")
+    data, (_, spec) = load_log(bag, leds, receiver, Topics(rss=rss_topic))
+    with console.status(f"tracking ({mode}) ...", spinner="dots"):
+        result = track_log(data, spec, mode=mode, weighting=weighting, prior=motion_prior(motion),
+                           lag_s=lag_s)
+    if result.coverage == 0:
+        raise typer.Exit(_fail("no epoch got a pose (fewer than 3 usable LEDs everywhere?): "
+                               "nothing written"))
+    written = write_tum(output, result.track(), covariances=result.kept_covariances(),
+                        overwrite=force)
+    summary = {"mode": mode, "epochs": int(data.stamps_ns.size), "coverage": result.coverage,
+               "seconds": result.seconds, "ms_per_epoch": 1e3 * result.seconds / data.stamps_ns.size,
+               "skipped": data.skipped, "unusable": data.unusable,
+               "written": [str(path) for path in written]}
+    if as_json:
+        print(json.dumps(summary, indent=2))
+        return
+    console.print(f"{mode}: {summary['epochs']} epochs, coverage {result.coverage:.3f}, "
+                  f"{result.seconds:.1f} s ({summary['ms_per_epoch']:.2f} ms/epoch); wrote "
+                  + ", ".join(summary["written"]))
+
+
+def ground_truth_of(source: Path, truth_topic: str = "/ground_truth/pose") -> PoseTrack:
+    """Ground truth from a TUM file or from a bag's PoseStamped topic."""
+    from qada_gtsam.tools.trajectory_files import read_tum
+
+    if source.is_file() and source.suffix in (".tum", ".txt"):
+        return read_tum(source)
+    log = read_bag(source, Topics(ground_truth=truth_topic))
+    if log.ground_truth is None:
+        raise ValueError(f"{source} has no ground truth on {truth_topic!r} (name it with "
+                         "--gt-topic)")
+    return log.ground_truth
+
+
+def evaluate(
+    trajectory: Annotated[Path, typer.Argument(help="Estimated trajectory, TUM.")],
+    ground_truth: Annotated[Path, typer.Option("--ground-truth", help="A bag with ground truth, or "
+                                               "a TUM file.")],
+    align: Annotated[bool, typer.Option("--align", help="Umeyama SE(3) alignment first (evo's "
+                                        "--align).")] = False,
+    max_diff_s: Annotated[float, typer.Option("--max-diff", help="Largest stamp difference to "
+                                              "associate poses, s.")] = 0.01,
+    gt_topic: TruthTopicOption = "/ground_truth/pose",
+    as_json: JsonOption = False,
+) -> None:
+    """APE and RPE of a trajectory against ground truth, as evo computes them (positions in m,
+    angles in rad; RPE between consecutive poses)."""
+    from qada_gtsam.tools.trajectory_files import read_tum
+    from qada_gtsam.trajectory_metrics import evaluate_trajectory
+
+    result = evaluate_trajectory(read_tum(trajectory), ground_truth_of(ground_truth, gt_topic),
+                                 align=align, max_difference_s=max_diff_s)
+    if as_json:
+        print(json.dumps(result.to_dict(), indent=2))
+        return
+    table = Table(title=f"{trajectory.name} against {ground_truth.name} ({result.associated} poses"
+                        f"{', aligned' if align else ''})")
+    for column in ("", "rmse", "mean", "median", "std", "max"):
+        table.add_column(column, justify="right")
+    for label, stats in (("APE position (m)", result.ape_position),
+                         ("APE orientation (rad)", result.ape_orientation),
+                         ("RPE position (m)", result.rpe_position),
+                         ("RPE orientation (rad)", result.rpe_orientation)):
+        table.add_row(label, *(f"{getattr(stats, key):.5f}"
+                               for key in ("rmse", "mean", "median", "std", "max")))
+    console.print(table)
+    if result.unmatched:
+        err_console.print(f"{result.unmatched} estimated poses had no ground truth within "
+                          f"{max_diff_s} s and were not evaluated")
+
+
+def report(
+    trajectory: Annotated[Path, typer.Argument(help="Estimated trajectory, TUM.")],
+    bag: Annotated[Path, typer.Option("--bag", help="The bag it was estimated from (RSS, and ground "
+                                      "truth when present).")],
+    leds: LedsOption,
+    receiver: ReceiverOption,
+    output: Annotated[Path, typer.Option("-o", "--output", help="Folder for the PNG plots and "
+                                         "report.md.")],
+    calibration: Annotated[Path | None, typer.Option(
+        help="Calibrated receiver YAML written by `qada calibrate` (its residual CSV is read "
+        "from beside it).")] = None,
+    rss_topic: RssTopicOption = "/qada/rss",
+    gt_topic: TruthTopicOption = "/ground_truth/pose",
+    force: ForceOption = False,
+) -> None:
+    """Plots (trajectory against ground truth, errors over time, RSS and SNR per LED, calibration
+    residuals) and a Markdown summary of a tracking run."""
+    from qada_gtsam.tools.report import write_report
+
+    data, (log, spec) = load_log(bag, leds, receiver, Topics(rss=rss_topic, ground_truth=gt_topic))
+    from qada_gtsam.tools.calibration_files import residuals_path
+
+    calibration_data = None
+    if calibration is not None:
+        residual_csv = residuals_path(calibration)
+        calibration_data = (read_yaml(calibration), residual_csv if residual_csv.exists() else None)
+    paths = write_report(output, trajectory, log, data, load_led_map(leds), spec,
+                         calibration=calibration_data, overwrite=force)
+    console.print(f"wrote {len(paths)} files to {output}: " + ", ".join(p.name for p in paths))
+
+
+def _fail(message: str) -> int:
+    err_console.print(f"[bold red]error:[/] {message}")
+    return 1

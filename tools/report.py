@@ -1,0 +1,192 @@
+"""``qada report``: PNG plots and a Markdown summary of a tracking run on a log.
+
+Plots: ``trajectory.png`` (top view and height against ground truth), ``errors.png`` (position and
+orientation error over time with the reported 3-sigma, when the bag has ground truth),
+``rss_snr.png`` (RSS sum and received SNR per LED over time), ``calibration_residuals.png``
+(whitened calibration residuals against the standard normal, and their RMS per LED).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt
+import numpy as np
+
+from qada_gtsam.config import LedMap, ReceiverSpec
+from qada_gtsam.rss_log import LogEpochs, PoseTrack, RssLog
+from qada_gtsam.tools.trajectory_files import covariance_path, read_covariances, read_tum
+from qada_gtsam.trajectory_metrics import associate, evaluate_trajectory
+
+REPORT_FILES = ("report.md", "trajectory.png", "errors.png", "rss_snr.png",
+                "calibration_residuals.png")
+
+
+def write_report(out_dir: Path, trajectory_path: Path, log: RssLog, data: LogEpochs,
+                 led_map: LedMap, receiver: ReceiverSpec, *,
+                 calibration: tuple[dict, Path | None] | None = None,
+                 overwrite: bool = False) -> list[Path]:
+    """Write the report files into ``out_dir`` (refusing to replace any unless ``overwrite``)."""
+    if out_dir.exists() and not out_dir.is_dir():
+        raise FileExistsError(f"{out_dir} is a file, not a folder; choose a folder")
+    existing = [str(out_dir / name) for name in REPORT_FILES if (out_dir / name).exists()]
+    if existing and not overwrite:
+        raise FileExistsError(f"{', '.join(existing)} exist; choose another output or pass --force")
+    out_dir.mkdir(parents=True, exist_ok=True)
+    estimate = read_tum(trajectory_path)
+    sidecar = covariance_path(trajectory_path)
+    covariances = read_covariances(sidecar) if sidecar.exists() else None
+    truth = log.ground_truth
+    written = [_plot_trajectory(out_dir / "trajectory.png", estimate, truth)]
+    lines = [f"# Tracking report: {trajectory_path.name}", "",
+             f"Log: {data.summary()}.", "",
+             f"Estimated poses: {len(estimate)} of {data.stamps_ns.size} epochs "
+             f"(coverage {len(estimate) / data.stamps_ns.size:.3f}).", ""]
+    if truth is not None:
+        evaluation = evaluate_trajectory(estimate, truth)
+        written.append(_plot_errors(out_dir / "errors.png", estimate, truth, covariances))
+        lines += ["## Errors against ground truth (evo's APE and RPE, not aligned)", "",
+                  "| | RMSE | mean | median | max |", "|---|---|---|---|---|"]
+        for label, stats in (("APE position (m)", evaluation.ape_position),
+                             ("APE orientation (rad)", evaluation.ape_orientation),
+                             ("RPE position (m)", evaluation.rpe_position),
+                             ("RPE orientation (rad)", evaluation.rpe_orientation)):
+            lines.append(f"| {label} | {stats.rmse:.5f} | {stats.mean:.5f} | {stats.median:.5f} "
+                         f"| {stats.max:.5f} |")
+        lines += ["", "![errors](errors.png)", ""]
+    else:
+        lines += ["The bag has no ground truth: no errors.", ""]
+    lines += ["![trajectory](trajectory.png)", ""]
+    written.append(_plot_rss(out_dir / "rss_snr.png", log, data))
+    lines += ["## RSS and SNR per LED", "", "![rss](rss_snr.png)", ""]
+    if calibration is not None:
+        receiver_yaml, residual_csv = calibration
+        lines += _calibration_lines(receiver_yaml)
+        if residual_csv is not None:
+            written.append(_plot_residuals(out_dir / "calibration_residuals.png", residual_csv))
+            lines += ["![residuals](calibration_residuals.png)", ""]
+    report = out_dir / "report.md"
+    report.write_text("\n".join(lines))
+    return [report, *written]
+
+
+def _seconds(stamps_ns: np.ndarray, origin_ns: int) -> np.ndarray:
+    return (np.asarray(stamps_ns) - origin_ns) * 1e-9
+
+
+def _plot_trajectory(path: Path, estimate: PoseTrack, truth: PoseTrack | None) -> Path:
+    figure, (top, height) = plt.subplots(1, 2, figsize=(11, 4.5))
+    origin = int(estimate.stamps_ns[0])
+    if truth is not None:
+        top.plot(truth.world_t_rx[:, 0], truth.world_t_rx[:, 1], "k-", lw=1, label="ground truth")
+        height.plot(_seconds(truth.stamps_ns, origin), truth.world_t_rx[:, 2], "k-", lw=1,
+                    label="ground truth")
+    top.plot(estimate.world_t_rx[:, 0], estimate.world_t_rx[:, 1], ".", ms=2, label="estimate")
+    height.plot(_seconds(estimate.stamps_ns, origin), estimate.world_t_rx[:, 2], ".", ms=2,
+                label="estimate")
+    top.set(xlabel="x (m)", ylabel="y (m)", title="top view", aspect="equal")
+    height.set(xlabel="time (s)", ylabel="z (m)", title="height")
+    top.legend()
+    figure.tight_layout()
+    figure.savefig(path, dpi=120)
+    plt.close(figure)
+    return path
+
+
+def _plot_errors(path: Path, estimate: PoseTrack, truth: PoseTrack,
+                 covariances: list | None) -> Path:
+    est_index, true_index = associate(estimate.stamps_ns, truth.stamps_ns)
+    seconds = _seconds(estimate.stamps_ns[est_index], int(estimate.stamps_ns[0]))
+    position = np.linalg.norm(estimate.world_t_rx[est_index] - truth.world_t_rx[true_index], axis=1)
+    relative = np.swapaxes(truth.world_R_rx[true_index], -1, -2) @ estimate.world_R_rx[est_index]
+    angle = np.arccos(np.clip((np.trace(relative, axis1=1, axis2=2) - 1) / 2, -1, 1))
+    figure, (upper, lower) = plt.subplots(2, 1, figsize=(10, 6), sharex=True)
+    upper.plot(seconds, position * 100, lw=0.8, label="position error")
+    lower.plot(seconds, np.degrees(angle), lw=0.8, label="orientation error")
+    if covariances is not None:
+        chosen = [covariances[i] for i in est_index]
+        ok = np.array([c is not None for c in chosen])
+        sigma_pos = np.array([np.sqrt(np.trace(c[3:, 3:])) if c is not None else np.nan
+                              for c in chosen])
+        sigma_rot = np.array([np.sqrt(np.trace(c[:3, :3])) if c is not None else np.nan
+                              for c in chosen])
+        if ok.any():
+            upper.plot(seconds, 3 * sigma_pos * 100, "k:", lw=0.8, label="3 sigma (reported)")
+            lower.plot(seconds, np.degrees(3 * sigma_rot), "k:", lw=0.8, label="3 sigma (reported)")
+    upper.set(ylabel="cm", title="error against ground truth")
+    lower.set(xlabel="time (s)", ylabel="degrees")
+    upper.legend(loc="upper right")
+    lower.legend(loc="upper right")
+    figure.tight_layout()
+    figure.savefig(path, dpi=120)
+    plt.close(figure)
+    return path
+
+
+def _plot_rss(path: Path, log: RssLog, data: LogEpochs) -> Path:
+    origin = int(data.stamps_ns[0])
+    figure, (upper, lower) = plt.subplots(2, 1, figsize=(10, 6), sharex=True)
+    series: dict[int, list[tuple[float, float]]] = {}
+    for epoch in log.epochs:
+        for led_id, quad in zip(epoch.led_ids.tolist(), epoch.rss, strict=True):
+            series.setdefault(led_id, []).append(((epoch.stamp_ns - origin) * 1e-9,
+                                                  float(np.sum(quad))))
+    for led_id, points in sorted(series.items()):
+        t, value = np.array(points).T
+        upper.semilogy(t, np.clip(value, 1e-15, None), lw=0.6, label=str(led_id))
+    snr: dict[int, list[tuple[float, float]]] = {}
+    for stamp, epoch in zip(data.stamps_ns, data.epochs, strict=True):
+        for led_id, value in zip(epoch.led_ids.tolist(), epoch.snr, strict=True):
+            snr.setdefault(led_id, []).append(((stamp - origin) * 1e-9, 10 * np.log10(value)))
+    for led_id, points in sorted(snr.items()):
+        t, value = np.array(points).T
+        lower.plot(t, value, ".", ms=1.5, label=str(led_id))
+    upper.set(ylabel="RSS sum (A)", title="RSS sum per LED (every logged LED)")
+    lower.set(xlabel="time (s)", ylabel="received SNR (dB)" if data.epochs[0].noise_known
+              else "relative SNR (dB)", title="received SNR per usable LED (eq. 20)")
+    if len(series) <= 30:
+        upper.legend(ncol=10, fontsize=6, loc="lower left")
+    figure.tight_layout()
+    figure.savefig(path, dpi=120)
+    plt.close(figure)
+    return path
+
+
+def _plot_residuals(path: Path, residual_csv: Path) -> Path:
+    table = np.loadtxt(residual_csv, delimiter=",", skiprows=1, ndmin=2)
+    led_ids, whitened = table[:, 1].astype(int), table[:, 2:4]
+    figure, (histogram, per_led) = plt.subplots(1, 2, figsize=(11, 4))
+    edges = np.linspace(-4, 4, 41)
+    histogram.hist(whitened.ravel(), bins=edges, density=True, alpha=0.7, label="whitened residual")
+    grid = np.linspace(-4, 4, 200)
+    histogram.plot(grid, np.exp(-grid**2 / 2) / np.sqrt(2 * np.pi), "k-", label="N(0, 1)")
+    histogram.set(xlabel="whitened residual", ylabel="density", title="calibration residuals")
+    histogram.legend()
+    ids = np.unique(led_ids)
+    rms = [np.sqrt(np.mean(whitened[led_ids == led_id] ** 2)) for led_id in ids]
+    per_led.bar([str(i) for i in ids], rms)
+    per_led.axhline(1.0, color="k", ls=":")
+    per_led.set(xlabel="LED id", ylabel="RMS", title="RMS per LED (1 when the noise is right)")
+    per_led.tick_params(axis="x", labelsize=6)
+    figure.tight_layout()
+    figure.savefig(path, dpi=120)
+    plt.close(figure)
+    return path
+
+
+def _calibration_lines(receiver_yaml: dict) -> list[str]:
+    k = receiver_yaml.get("receiver", {}).get("intrinsics", {})
+    info = receiver_yaml.get("calibration", {})
+    std = info.get("observability", {}).get("std_m", [float("nan")] * 3)
+    weak = info.get("observability", {}).get("poorly_observable", [])
+    lines = ["## Calibration", "", "| | um (mm) | vm (mm) | h (mm) |", "|---|---|---|---|",
+             "| estimate | " + " | ".join(f"{k.get(n, float('nan')) * 1e3:.4f}"
+                                         for n in ("um", "vm", "h")) + " |",
+             "| 1-sigma | " + " | ".join(f"{s * 1e3:.4f}" for s in std) + " |", "",
+             f"From {info.get('bag', '?')} ({info.get('kind', '?')}, "
+             f"{info.get('epochs_used', '?')} epochs)."
+             + (f" Poorly observable: {', '.join(weak)}." if weak else ""), ""]
+    return lines

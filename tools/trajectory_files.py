@@ -1,0 +1,96 @@
+"""Trajectories in the TUM format (``t x y z qx qy qz qw``; t in s, positions in m, world frame),
+which evo and most SLAM tools read, with an optional sidecar of per-epoch covariances.
+
+Sidecar ``<name>.cov.csv`` (next to ``<name>.tum``): a header line, then per pose the stamp (s) and
+the 21 upper-triangle entries (row-major) of the 6x6 covariance in GTSAM's tangent
+``[omega, v]`` at the estimate (right perturbation: rad, then m in the receiver frame).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy.spatial.transform import Rotation
+
+from qada_gtsam.rss_log import PoseTrack
+
+_UPPER = np.triu_indices(6)
+_COVARIANCE_HEADER = "t," + ",".join(f"c{i}{j}" for i, j in zip(*_UPPER, strict=True))
+
+
+def covariance_path(tum_path: str | Path) -> Path:
+    """The sidecar path of a TUM file."""
+    path = Path(tum_path)
+    return path.with_name(path.stem + ".cov.csv")
+
+
+def _stamps_text(stamps_ns: NDArray[np.int64]) -> list[str]:
+    """Seconds with all nine decimals, exact (no float rounding of large stamps)."""
+    return [f"{int(s) // 1_000_000_000}.{int(s) % 1_000_000_000:09d}" for s in stamps_ns]
+
+
+def write_tum(path: str | Path, track: PoseTrack, *,
+              covariances: list[NDArray[np.float64] | None] | None = None,
+              overwrite: bool = False) -> list[Path]:
+    """Write ``track`` as TUM (and the covariance sidecar when given); refuse to replace existing
+    files unless ``overwrite``. Returns the written paths."""
+    path = Path(path)
+    targets = [path] + ([covariance_path(path)] if covariances is not None else [])
+    for target in targets:
+        if target.exists() and not overwrite:
+            raise FileExistsError(f"{target} exists; choose another output or pass --force")
+    quaternions = Rotation.from_matrix(track.world_R_rx).as_quat()  # x, y, z, w
+    lines = ["# t x y z qx qy qz qw (s, m; world_T_rx)"]
+    lines += [f"{stamp} " + " ".join(f"{value:.9f}" for value in (*position, *quaternion))
+              for stamp, position, quaternion in zip(_stamps_text(track.stamps_ns),
+                                                     track.world_t_rx, quaternions, strict=True)]
+    path.write_text("\n".join(lines) + "\n")
+    if covariances is not None:
+        rows = [_COVARIANCE_HEADER]
+        for stamp, covariance in zip(_stamps_text(track.stamps_ns), covariances, strict=True):
+            values = (np.full(21, np.nan) if covariance is None
+                      else np.asarray(covariance)[_UPPER])
+            rows.append(stamp + "," + ",".join(f"{value:.9e}" for value in values))
+        covariance_path(path).write_text("\n".join(rows) + "\n")
+    return targets
+
+
+def read_tum(path: str | Path) -> PoseTrack:
+    """Read a TUM file (comment lines start with ``#``)."""
+    path = Path(path)
+    stamps, rows = [], []
+    for number, line in enumerate(path.read_text().splitlines(), 1):
+        text = line.strip()
+        if not text or text.startswith("#"):
+            continue
+        fields = text.split()
+        if len(fields) != 8:
+            raise ValueError(f"{path}:{number}: a TUM line has 8 fields (t x y z qx qy qz qw), "
+                             f"got {len(fields)}")
+        whole, _, fraction = fields[0].partition(".")
+        try:
+            stamps.append(int(whole) * 1_000_000_000 + int((fraction + "000000000")[:9]))
+            rows.append([float(value) for value in fields[1:]])
+        except ValueError:
+            raise ValueError(f"{path}:{number}: not a number in {text!r}") from None
+    if not rows:
+        raise ValueError(f"{path} holds no poses")
+    values = np.asarray(rows)
+    return PoseTrack(np.asarray(stamps, dtype=np.int64),
+                     Rotation.from_quat(values[:, 3:]).as_matrix(), values[:, :3])
+
+
+def read_covariances(path: str | Path) -> list[NDArray[np.float64] | None]:
+    """Read a covariance sidecar (``None`` for rows written without a covariance)."""
+    data = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2)
+    out: list[NDArray[np.float64] | None] = []
+    for row in data[:, 1:]:
+        if np.all(np.isnan(row)):
+            out.append(None)
+            continue
+        matrix = np.zeros((6, 6))
+        matrix[_UPPER] = row
+        out.append(matrix + np.triu(matrix, 1).T)
+    return out
