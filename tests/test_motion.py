@@ -136,3 +136,34 @@ def test_online_trackers_stay_consistent_through_a_blackout_like_the_ekf(mode, b
     reference, _ = pose_errors(filtered.poses, trajectory.world_R_rx, trajectory.world_t_rx)
     np.testing.assert_allclose(np.sqrt(np.mean(tracked[blind] ** 2)),
                                np.sqrt(np.mean(reference[blind] ** 2)), rtol=0.2)
+
+
+@pytest.mark.parametrize("tracker", ["ekf", "isam2", "fixed-lag"])
+def test_uncertain_intrinsics_are_estimated_along_and_widen_the_covariance(tracker):
+    """Trackers started from calibrated intrinsics off by their stated uncertainty stay
+    consistent when given that covariance, and are overconfident without it."""
+    from qada_gtsam.intrinsics import Intrinsics
+
+    office, trajectory, epochs = simulate(5.0, 10.0, seed=9)
+    covariance = 9.0 * office.intrinsics_covariance()  # a poor calibration: 35 um and 78 um
+    offset = np.sqrt(np.diag(covariance)) * np.array([1.0, -1.0, 1.0])
+    start = Intrinsics.from_vector(office.receiver.intrinsics.as_vector() + offset)
+
+    def run(with_covariance: bool):
+        given = covariance if with_covariance else None
+        if tracker == "ekf":
+            result = run_ekf(epochs, trajectory.stamps_ns, office.receiver, intrinsics=start,
+                             intrinsics_covariance=given)
+            return result.poses, result.covariances, result.intrinsics
+        result = track_online(epochs, trajectory.stamps_ns, office.receiver, mode=tracker,
+                              intrinsics=start, covariances=True, intrinsics_covariance=given)
+        return result.online_poses, result.online_covariances, result.intrinsics
+
+    poses, covariances, final = run(True)
+    informed = _nees(poses, covariances, trajectory)[25:]
+    assert nees_in_band(informed) >= 0.9
+    error_before = np.abs(offset)
+    error_after = np.abs(final.as_vector() - office.receiver.intrinsics.as_vector())
+    assert error_after[2] < 0.5 * error_before[2]  # h is learnt from the motion
+    poses, covariances, _ = run(False)
+    assert np.mean(_nees(poses, covariances, trajectory)[25:]) > 1.5 * np.mean(informed)

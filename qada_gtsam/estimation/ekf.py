@@ -16,6 +16,11 @@ Measurement: the epoch's stacked ``t`` with ``h = mu(k, T)`` and ``H = [d mu / d
 evaluated from the observation. After each update the error is retracted into the nominal state,
 reset to zero, and the covariance transported by ``G = blockdiag(I - [theta/2]x, I, I)`` (the
 first-order reset Jacobian of a right-perturbed rotation).
+
+Uncertain intrinsics (``intrinsics_covariance``, e.g. a calibration's): the error state gains
+``dk`` (3, m), constant (no process noise), started with that covariance, with
+``H = [d mu / d xi, 0, d mu / d k]``; the intrinsics are then estimated along and their
+uncertainty enters the pose covariance. Without it the intrinsics are taken as exact.
 """
 
 from __future__ import annotations
@@ -44,12 +49,14 @@ _INITIAL_STD = (0.05, 0.05)
 
 @dataclass(frozen=True)
 class EkfEstimate:
-    """Per-epoch filtered poses, their 6x6 covariances (``[theta, rho]``) and update times (ms)."""
+    """Per-epoch filtered poses, their 6x6 covariances (``[theta, rho]``), update times (ms) and
+    the intrinsics at the end (estimated along when they were uncertain)."""
 
     stamps_ns: NDArray[np.int64]
     poses: list[gtsam.Pose3 | None]
     covariances: list[NDArray[np.float64] | None]
     ms_per_epoch: NDArray[np.float64]
+    intrinsics: Intrinsics | None = None
 
     @property
     def coverage(self) -> float:
@@ -62,29 +69,34 @@ def _skew(vector: NDArray[np.float64]) -> NDArray[np.float64]:
     return np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
 
 
-def _process(rotation: NDArray[np.float64], dt: float,
-             motion: ConstantVelocityPrior) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """``F`` and ``Q`` of one prediction over ``dt`` seconds (9 x 9)."""
-    transition = np.eye(9)
+def _process(rotation: NDArray[np.float64], dt: float, motion: ConstantVelocityPrior,
+             dim: int) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """``F`` and ``Q`` of one prediction over ``dt`` seconds (``dim`` x ``dim``, 9 or 12)."""
+    transition = np.eye(dim)
     transition[3:6, 6:9] = rotation.T * dt
     to_error_state = np.eye(9)
     to_error_state[3:6, 3:6] = rotation.T
-    return transition, to_error_state @ motion.covariance(dt) @ to_error_state.T
+    noise = np.zeros((dim, dim))
+    noise[:9, :9] = to_error_state @ motion.covariance(dt) @ to_error_state.T
+    return transition, noise
 
 
 def run_ekf(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64],
             receiver: ReceiverSpec, *, intrinsics: Intrinsics | None = None,
-            motion: ConstantVelocityPrior | None = None) -> EkfEstimate:
+            motion: ConstantVelocityPrior | None = None,
+            intrinsics_covariance: NDArray[np.float64] | None = None) -> EkfEstimate:
     """Filter a log epoch by epoch; it starts at the first epoch with a closed-form pose.
 
-    ``motion`` holds the noise densities (default: those of :class:`ConstantVelocityPrior`).
+    ``motion`` holds the noise densities (default: those of :class:`ConstantVelocityPrior`);
+    ``intrinsics_covariance`` (3x3, m^2) makes the intrinsics uncertain (module docstring).
     """
     stamps = np.asarray(stamps_ns, dtype=np.int64)
     if stamps.size != len(epochs) or np.any(np.diff(stamps) <= 0):
         raise ValueError("need one strictly increasing timestamp per epoch")
     motion = motion or ConstantVelocityPrior()
     k = (intrinsics or receiver.intrinsics).as_vector()
-    ekf = ExtendedKalmanFilter(dim_x=9, dim_z=2)
+    dim = 9 if intrinsics_covariance is None else 12
+    ekf = ExtendedKalmanFilter(dim_x=dim, dim_z=2)
     pose, velocity = None, np.zeros(3)
     poses: list[gtsam.Pose3 | None] = [None] * len(epochs)
     covariances: list[NDArray[np.float64] | None] = [None] * len(epochs)
@@ -95,12 +107,16 @@ def run_ekf(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64],
             pose, _ = initial_pose(epoch, k, receiver.aperture_radius)
             if pose is None:
                 continue
-            ekf.x = np.zeros((9, 1))
-            ekf.P = np.diag(np.repeat(np.square([*_INITIAL_STD, motion.initial_speed_std]), 3))
+            ekf.x = np.zeros((dim, 1))
+            ekf.P = np.zeros((dim, dim))
+            ekf.P[:9, :9] = np.diag(np.repeat(np.square([*_INITIAL_STD,
+                                                         motion.initial_speed_std]), 3))
+            if dim == 12:
+                ekf.P[9:, 9:] = intrinsics_covariance
         else:
             dt = (stamps[index] - stamps[index - 1]) * 1e-9
             rotation = pose.rotation().matrix()
-            ekf.F, ekf.Q = _process(rotation, dt, motion)
+            ekf.F, ekf.Q = _process(rotation, dt, motion, dim)
             ekf.predict()
             pose = gtsam.Pose3(pose.rotation(), gtsam.Point3(*(np.asarray(pose.translation())
                                                                + velocity * dt)))
@@ -108,8 +124,10 @@ def run_ekf(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64],
             prediction = predict_mu(pose.rotation().matrix(), np.asarray(pose.translation()),
                                     epoch.led_positions, k, receiver.aperture_radius,
                                     jacobians=True)
-            jacobian = np.zeros((2 * len(epoch), 9))
+            jacobian = np.zeros((2 * len(epoch), dim))
             jacobian[:, :6] = prediction.d_mu_d_pose.reshape(-1, 6)
+            if dim == 12:
+                jacobian[:, 9:] = prediction.d_mu_d_intrinsics.reshape(-1, 3)
             blocks = normdiff_covariance(epoch.t, epoch.snr, receiver.noise_correlation)
             noise = np.zeros((2 * len(epoch), 2 * len(epoch)))
             for row, block in enumerate(blocks):
@@ -118,12 +136,14 @@ def run_ekf(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64],
                        lambda _x, mu=prediction.mu: mu.reshape(-1, 1), R=noise)
             delta = ekf.x.ravel()
             pose = pose.retract(delta[:6])
-            velocity = velocity + delta[6:]
-            reset = np.eye(9)
+            velocity = velocity + delta[6:9]
+            if dim == 12:
+                k = k + delta[9:]
+            reset = np.eye(dim)
             reset[0:3, 0:3] -= 0.5 * _skew(delta[:3])
             ekf.P = reset @ ekf.P @ reset.T
-            ekf.x = np.zeros((9, 1))
+            ekf.x = np.zeros((dim, 1))
         poses[index] = pose
         covariances[index] = ekf.P[:6, :6].copy()
         elapsed[index] = (time.perf_counter() - start) * 1e3
-    return EkfEstimate(stamps, poses, covariances, elapsed)
+    return EkfEstimate(stamps, poses, covariances, elapsed, Intrinsics.from_vector(k))

@@ -28,7 +28,7 @@ from numpy.typing import NDArray
 from qada_gtsam.config import ReceiverSpec
 from qada_gtsam.epoch import EpochObservation
 from qada_gtsam.estimation.initialization import initial_pose
-from qada_gtsam.estimation.trajectory import EpochFactors
+from qada_gtsam.estimation.trajectory import INTRINSICS_KEY, EpochFactors
 from qada_gtsam.factors.motion import (
     ConstantVelocityPrior,
     MotionPrior,
@@ -57,6 +57,8 @@ class OnlineEstimate:
         ISAM2's smoothed trajectory after the last update (None for fixed-lag).
     ms_per_epoch : ndarray, shape (K,)
         Wall time of each update, ms (NaN before tracking started), without the covariance query.
+    intrinsics : Intrinsics, optional
+        The final estimate of uncertain intrinsics (None when they were fixed).
     """
 
     mode: str
@@ -65,6 +67,7 @@ class OnlineEstimate:
     online_covariances: list[NDArray[np.float64] | None]
     final_poses: list[gtsam.Pose3 | None] | None
     ms_per_epoch: NDArray[np.float64]
+    intrinsics: Intrinsics | None = None
 
     @property
     def coverage(self) -> float:
@@ -85,9 +88,14 @@ def track_online(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64
                  receiver: ReceiverSpec, *, mode: str = "isam2", lag_s: float = 1.0,
                  intrinsics: Intrinsics | None = None, prior: MotionPrior | None = None,
                  weighting: Weighting | str = Weighting.SIGMA,
-                 robust: Robust | str = Robust.NONE,
-                 covariances: bool = False) -> OnlineEstimate:
-    """Track a log epoch by epoch with ISAM2 or the fixed-lag smoother (module docstring)."""
+                 robust: Robust | str = Robust.NONE, covariances: bool = False,
+                 intrinsics_covariance: NDArray[np.float64] | None = None) -> OnlineEstimate:
+    """Track a log epoch by epoch with ISAM2 or the fixed-lag smoother (module docstring).
+
+    With ``intrinsics_covariance`` (3x3, m^2, e.g. a calibration's) the intrinsics are a variable
+    under that Gaussian prior, estimated along (their key's timestamp is refreshed every update, so
+    the fixed-lag smoother never marginalizes them), and their uncertainty enters the poses'.
+    """
     if mode not in ONLINE_MODES:
         raise ValueError(f"mode must be one of {ONLINE_MODES}, got {mode!r}")
     stamps = np.asarray(stamps_ns, dtype=np.int64)
@@ -96,8 +104,9 @@ def track_online(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64
     if mode == "fixed-lag" and not lag_s > 0:
         raise ValueError(f"the lag must be positive, got {lag_s} s")
     k = (intrinsics or receiver.intrinsics).as_vector()
+    variable = intrinsics_covariance is not None
     factory = EpochFactors(receiver, k, prior or ConstantVelocityPrior(), Weighting(weighting),
-                           Robust(robust))
+                           Robust(robust), intrinsics_variable=variable)
     if mode == "isam2":
         solver = gtsam.ISAM2()
     else:
@@ -120,11 +129,17 @@ def track_online(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64
         if velocity is not None:  # constant velocity: start from the last estimate
             values.update(velocity_key(index), velocity)
         graph = factory.factors(index, epoch, dt)
+        keys = factory.prior.keys(index)
+        if variable and dt is None:
+            values.insert(INTRINSICS_KEY, k)
+            graph.add(gtsam.PriorFactorVector(INTRINSICS_KEY, k, gtsam.noiseModel.Gaussian.Covariance(
+                np.asarray(intrinsics_covariance, dtype=np.float64))))
+        if variable:
+            keys = [*keys, INTRINSICS_KEY]
         if mode == "isam2":
             solver.update(graph, values)
         else:
-            solver.update(graph, values, {key: stamps[index] * 1e-9
-                                          for key in factory.prior.keys(index)})
+            solver.update(graph, values, {key: stamps[index] * 1e-9 for key in keys})
         last = solver.calculateEstimatePose3(pose_key(index))
         if isinstance(factory.prior, ConstantVelocityPrior):
             velocity = solver.calculateEstimateVector(velocity_key(index))
@@ -137,4 +152,7 @@ def track_online(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64
         estimate = solver.calculateEstimate()
         final = [estimate.atPose3(pose_key(i)) if i >= started else None
                  for i in range(len(epochs))]
-    return OnlineEstimate(mode, stamps, online, online_cov, final, elapsed)
+    estimated = None
+    if variable and started is not None:
+        estimated = Intrinsics.from_vector(solver.calculateEstimateVector(INTRINSICS_KEY))
+    return OnlineEstimate(mode, stamps, online, online_cov, final, elapsed, estimated)

@@ -31,7 +31,14 @@ class TrajectoryStudy(StudySettings):
     """Settings: the office circle at ``speed_m_s``, ``rate_hz``, ``wobble_deg``, ``duration_s``;
     ``dropout_fraction`` of the (epoch, LED) observations lost at random and, within
     ``blackout_s`` (start, end seconds), at most 2 LEDs per epoch (see ``apply_outages``);
-    ``motion``, the motion prior of smooth, isam2 and fixed-lag (the EKF is constant velocity)."""
+    ``motion``, the motion prior of smooth, isam2 and fixed-lag (the EKF is constant velocity).
+
+    With ``calibrate`` the receiver is misaligned (:data:`MISALIGNED`) and self-calibrated from each
+    log by batch smoothing with free intrinsics (that run is the ``smooth`` mode); the other modes
+    then track the same log with the estimate and its covariance (isam2, fixed-lag and the EKF
+    carry the intrinsics as a variable under that prior, so their covariances include its
+    uncertainty; the per-epoch estimator takes them as exact). Using the log twice makes those
+    covariances a little conservative."""
 
     trials: int = 20
     power_w: float = 1.0
@@ -90,34 +97,42 @@ def run_trajectory_study(study: TrajectoryStudy,
                                          dropout_fraction=study.dropout_fraction,
                                          blackout_s=study.blackout_s)
             removed = {key: removed[key] + lost[key] for key in removed}
-        used = truth
+        used, used_covariance, calibration = truth, None, None
         if study.calibrate:
+            start = _now()
             calibration = smooth_trajectory(epochs, trajectory.stamps_ns, receiver,
-                                            intrinsics_mode="free",
-                                            prior=SELF_CALIBRATION_PRIOR, weighting=weighting)
-            used = calibration.intrinsics
+                                            intrinsics_mode="free", prior=SELF_CALIBRATION_PRIOR,
+                                            weighting=weighting, pose_covariances=True)
+            calibration_ms = (_now() - start) / len(epochs)
+            used, used_covariance = calibration.intrinsics, calibration.intrinsics_covariance
             intrinsics_errors.append(used.as_vector() - truth.as_vector())
             weak += bool(calibration.observability.poorly_observable)
-        estimates = {}
+        estimates, covariances = {}, {}
         start = _now()
         per_epoch = [estimate_pose(e, receiver, intrinsics=used, weighting=weighting)
                      for e in epochs]
         estimates["epoch"] = ([e.world_T_rx if e.ok else None for e in per_epoch],
                               (_now() - start) / len(epochs))
-        start = _now()
-        smoothed = smooth_trajectory(epochs, trajectory.stamps_ns, receiver, intrinsics=used,
-                                     prior=prior, weighting=weighting)
-        estimates["smooth"] = (smoothed.poses, (_now() - start) / len(epochs))
-        covariances = {"smooth": smooth_trajectory(  # again, untimed, with the marginals
-            epochs, trajectory.stamps_ns, receiver, intrinsics=used, prior=prior,
-            weighting=weighting, pose_covariances=True).pose_covariances}
+        if calibration is not None:  # the self-calibrating smoother is the batch solution
+            estimates["smooth"] = (calibration.poses, calibration_ms)
+            covariances["smooth"] = calibration.pose_covariances
+        else:
+            start = _now()
+            smoothed = smooth_trajectory(epochs, trajectory.stamps_ns, receiver, intrinsics=used,
+                                         prior=prior, weighting=weighting)
+            estimates["smooth"] = (smoothed.poses, (_now() - start) / len(epochs))
+            covariances["smooth"] = smooth_trajectory(  # again, untimed, with the marginals
+                epochs, trajectory.stamps_ns, receiver, intrinsics=used, prior=prior,
+                weighting=weighting, pose_covariances=True).pose_covariances
         for mode in ("isam2", "fixed-lag"):
             online = track_online(epochs, trajectory.stamps_ns, receiver, mode=mode,
                                   lag_s=study.lag_s, intrinsics=used, prior=prior,
-                                  weighting=weighting, covariances=True)
+                                  weighting=weighting, covariances=True,
+                                  intrinsics_covariance=used_covariance)
             estimates[mode] = (online.online_poses, float(np.nanmedian(online.ms_per_epoch)))
             covariances[mode] = online.online_covariances
-        filtered = run_ekf(epochs, trajectory.stamps_ns, receiver, intrinsics=used)
+        filtered = run_ekf(epochs, trajectory.stamps_ns, receiver, intrinsics=used,
+                           intrinsics_covariance=used_covariance)
         estimates["ekf"] = (filtered.poses, float(np.nanmedian(filtered.ms_per_epoch)))
         covariances["ekf"] = filtered.covariances
         sparse = np.array([len(epoch) < 3 for epoch in epochs])
