@@ -65,6 +65,49 @@ def demo(
                   f"in {outcome.seconds:.1f} s")
 
 
+@app.command()
+def bench(
+    quick: Annotated[bool, typer.Option("--quick", help="Seconds instead of minutes (NT up to 64, "
+                                        "short logs, few trials).")] = False,
+    dense_max_nt: Annotated[int | None, typer.Option(
+        help="Largest NT the dense reference runs (beyond, its time is extrapolated); default "
+        "256, 16 with --quick.")] = None,
+    seed: Annotated[int, typer.Option(help="Seed of the random draws.")] = 0,
+    as_json: Annotated[bool, typer.Option("--json", help="Print the results as JSON.")] = False,
+) -> None:
+    """Speed and scale, side by side in one process: calibration against the paper's dense
+    Gauss-Newton (s per solve), pose throughput against OpenCV (poses/s), streaming latency (ms per
+    epoch), Monte Carlo on 1 and 2 processes (trials/s). BENCHMARKS.md has a full run."""
+    from qada_gtsam.benchmarks.suite import run_benchmarks
+
+    with console.status("benchmarks ...", spinner="dots") as status:
+        result = run_benchmarks(quick, dense_max_nt=dense_max_nt, seed=seed,
+                                status=lambda text: status.update(text + " ..."))
+    if as_json:
+        print(json.dumps(result, indent=2))
+        return
+    scaling = Table(title="Calibration: GTSAM against dense Gauss-Newton with pinv (eq. 27), s per solve")
+    for column in ("NT", "ours (s)", "dense (s)", "ratio", "max |dk| (m)"):
+        scaling.add_column(column, justify="right")
+    for row in result["calibration_scaling"]["rows"]:
+        dense = row.get("dense_s")
+        scaling.add_row(str(row["nt"]), f"{row['ours_s']:.3f}",
+                        "-" if dense is None else f"{dense:.3f}",
+                        "-" if dense is None else f"{dense / row['ours_s']:.1f}",
+                        "-" if dense is None else f"{row['max_intrinsics_difference_m']:.1e}")
+    console.print(scaling)
+    targets = Table(title="Targets (issue 8)")
+    for column in ("quantity", "value", "target", "met"):
+        targets.add_column(column, justify="right")
+    for target in result["targets"]:
+        targets.add_row(f"{target['section']}.{target['key']}", f"{target['value']:.3g}",
+                        target["target"], "yes" if target["met"] else "NO")
+    console.print(targets)
+    pose = result["pose_throughput"]
+    console.print(f"poses/s: ours {pose['ours_per_s']:.0f}, batched {pose['batched_per_s']:.0f}, "
+                  f"SQPnP {pose['sqpnp_per_s']:.0f}, ITERATIVE {pose['iterative_per_s']:.0f}")
+
+
 app.command()(log_commands.simulate)
 app.command()(log_commands.calibrate)
 app.command()(log_commands.track)

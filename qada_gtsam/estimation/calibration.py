@@ -16,7 +16,7 @@ from numpy.typing import NDArray
 
 from qada_gtsam.config import ReceiverSpec
 from qada_gtsam.epoch import EpochObservation
-from qada_gtsam.estimation.covariance import estimator_covariance
+from qada_gtsam.estimation.covariance import shared_parameter_covariance
 from qada_gtsam.estimation.initialization import initial_pose
 from qada_gtsam.estimation.solver import levenberg_marquardt
 from qada_gtsam.factors.normdiff import NormDiffModel, Robust, Weighting, pose_intrinsics_factor
@@ -206,13 +206,19 @@ def _intrinsics_covariance(graph: gtsam.NonlinearFactorGraph, values: gtsam.Valu
                            models: list[NormDiffModel], poses: list[gtsam.Pose3],
                            k: NDArray[np.float64]) -> tuple[NDArray[np.float64], float, float]:
     """Intrinsics block of the weighted or sandwich covariance, the variance factor, and the RMS
-    of the sigma-whitened residual. The intrinsics key sorts first (``k`` < ``x``)."""
-    jacobian, _ = graph.linearize(values).jacobian()
+    of the sigma-whitened residual: per-epoch Jacobian blocks and a Schur complement, linear in
+    the number of poses (:func:`shared_parameter_covariance`)."""
+    pose_blocks, shared_blocks = [], []
+    for index in range(graph.size()):  # one factor per epoch, keys (pose, intrinsics)
+        matrix, _ = graph.at(index).linearize(values).jacobian()
+        pose_blocks.append(matrix[:, :6])
+        shared_blocks.append(matrix[:, 6:])
     mus = [predict_mu(pose.rotation().matrix(), np.asarray(pose.translation()),
                       model.epoch.led_positions, k, model.aperture_radius).mu
            for model, pose in zip(models, poses, strict=True)]
-    full, factor, residual = estimator_covariance(jacobian, models, mus)
-    return full[:3, :3], factor, float(np.sqrt(np.mean(residual**2)))
+    covariance, factor, residual = shared_parameter_covariance(pose_blocks, shared_blocks,
+                                                               models, mus)
+    return covariance, factor, float(np.sqrt(np.mean(residual**2)))
 
 
 def observability_of(covariance: NDArray[np.float64], intrinsics: Intrinsics,

@@ -79,3 +79,52 @@ def estimator_covariance(jacobian: NDArray[np.float64], models: Sequence[NormDif
     else:
         full = sandwich(jacobian, np.concatenate(whiteners))
     return factor * full, factor, residual
+
+
+def shared_parameter_covariance(pose_blocks: Sequence[NDArray[np.float64]],
+                                shared_blocks: Sequence[NDArray[np.float64]],
+                                models: Sequence[NormDiffModel],
+                                mus: Sequence[NDArray[np.float64]]
+                                ) -> tuple[NDArray[np.float64], float, NDArray[np.float64]]:
+    """The shared parameters' block of :func:`estimator_covariance`, in time linear in the epochs.
+
+    A calibration's Jacobian is block-arrow: epoch ``i`` depends on its own pose and on the shared
+    intrinsics only. Eliminating each pose (the Schur complement) gives the shared block without
+    forming the dense ``(2 J, 3 + 6 NT)`` matrix: with ``P_i`` the projection onto the columns
+    of the pose block ``A_i`` and ``B_i`` the shared block, ``S = sum B_i^T (I - P_i) B_i`` and
+    the weighted covariance is ``S^-1``; the sandwich is ``sum G_i Sigma_i G_i^T`` with
+    ``G_i = S^-1 B_i^T (I - P_i)``.
+
+    Parameters
+    ----------
+    pose_blocks, shared_blocks : sequences of ndarray, shapes (2 N_i, 6) and (2 N_i, p)
+        Whitened Jacobian blocks of each epoch's factor (the factors' weighting).
+    models, mus
+        As for :func:`estimator_covariance`.
+
+    Returns
+    -------
+    covariance : ndarray, shape (p, p)
+    factor : float
+    residual : ndarray, shape (2 J,)
+    """
+    whiteners = [normdiff_whitener(m.epoch.t, m.epoch.snr, m.noise_correlation) for m in models]
+    residual = np.concatenate([np.einsum("nij,nj->ni", w, mu - m.epoch.t).reshape(-1)
+                               for w, mu, m in zip(whiteners, mus, models, strict=True)])
+    parameters = shared_blocks[0].shape[1] + sum(block.shape[1] for block in pose_blocks)
+    noise_known = all(model.epoch.noise_known for model in models)
+    factor = 1.0 if noise_known else variance_factor(residual, parameters)
+    reduced = []  # (I - P_i) B_i
+    for pose_block, shared_block in zip(pose_blocks, shared_blocks, strict=True):
+        projection = pose_block @ information_inverse(pose_block) @ pose_block.T
+        reduced.append(shared_block - projection @ shared_block)
+    schur = sum(block.T @ block for block in reduced)  # B^T (I - P) B, P idempotent
+    schur_inverse = np.linalg.pinv(schur, hermitian=True)
+    if models[0].weighting is Weighting.SIGMA:
+        return factor * schur_inverse, factor, residual
+    meat = np.zeros_like(schur)
+    for block, w in zip(reduced, whiteners, strict=True):
+        # Sigma_i^(1/2) (I - P_i) B_i per LED, with Sigma_j = W_j^-1 W_j^-T
+        rows = np.einsum("nji,njk->nik", np.linalg.inv(w), block.reshape(len(w), 2, -1))
+        meat += np.einsum("nij,nik->jk", rows, rows)
+    return factor * schur_inverse @ meat @ schur_inverse, factor, residual

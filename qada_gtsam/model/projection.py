@@ -35,7 +35,7 @@ def points_in_receiver(world_R_rx: NDArray[np.float64], world_t_rx: NDArray[np.f
         LED positions in the receiver frame, m.
     """
     offsets = led_positions - world_t_rx[..., None, :]
-    return np.einsum("...nj,...jk->...nk", offsets, world_R_rx)
+    return offsets @ world_R_rx  # rows p_W - r times R: R^T (p_W - r) per LED
 
 
 def project(p_rx: NDArray[np.float64], k: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -78,26 +78,30 @@ def projection_jacobians(p_rx: NDArray[np.float64], k: NDArray[np.float64]
     """
     k = np.asarray(k, dtype=np.float64)
     x, y, z = p_rx[..., 0], p_rx[..., 1], p_rx[..., 2]
-    h = np.broadcast_to(k[..., None, 2], x.shape)
-    inv_z = 1.0 / z
-    zeros = np.zeros_like(x)
-    # d s / d p, shape (..., N, 2, 3)
-    d_spot_d_p = np.stack([
-        np.stack([-h * inv_z, zeros, h * x * inv_z**2], axis=-1),
-        np.stack([zeros, -h * inv_z, h * y * inv_z**2], axis=-1),
-    ], axis=-2)
-    # d p / d omega = [p]x ; d p / d v = -I
-    skew_p = np.stack([
-        np.stack([zeros, -z, y], axis=-1),
-        np.stack([z, zeros, -x], axis=-1),
-        np.stack([-y, x, zeros], axis=-1),
-    ], axis=-2)
-    d_spot_d_pose = np.concatenate([d_spot_d_p @ skew_p, -d_spot_d_p], axis=-1)
-    ones = np.ones_like(x)
-    d_spot_d_intrinsics = np.stack([
-        np.stack([ones, zeros, -x * inv_z], axis=-1),
-        np.stack([zeros, ones, -y * inv_z], axis=-1),
-    ], axis=-2)
+    h = k[..., None, 2]
+    u, v = x / z, y / z  # normalized image coordinates
+    hu, hv = h * u, h * v
+    # d s / d p = h / z [[-1, 0, u], [0, -1, v]]; with d p / d omega = [p]x and d p / d v = -I,
+    # written out (the product of the two is expanded by hand: it is the hot loop of every solver)
+    d_spot_d_pose = np.empty((*x.shape, 2, 6))
+    d_spot_d_pose[..., 0, 0] = -hu * v
+    d_spot_d_pose[..., 0, 1] = h + hu * u
+    d_spot_d_pose[..., 0, 2] = -hv
+    d_spot_d_pose[..., 1, 0] = -h - hv * v
+    d_spot_d_pose[..., 1, 1] = hu * v
+    d_spot_d_pose[..., 1, 2] = hu
+    h_over_z = h / z
+    d_spot_d_pose[..., 0, 3] = h_over_z
+    d_spot_d_pose[..., 0, 4] = 0.0
+    d_spot_d_pose[..., 0, 5] = -h_over_z * u
+    d_spot_d_pose[..., 1, 3] = 0.0
+    d_spot_d_pose[..., 1, 4] = h_over_z
+    d_spot_d_pose[..., 1, 5] = -h_over_z * v
+    d_spot_d_intrinsics = np.zeros((*x.shape, 2, 3))
+    d_spot_d_intrinsics[..., 0, 0] = 1.0
+    d_spot_d_intrinsics[..., 1, 1] = 1.0
+    d_spot_d_intrinsics[..., 0, 2] = -u
+    d_spot_d_intrinsics[..., 1, 2] = -v
     return d_spot_d_pose, d_spot_d_intrinsics
 
 

@@ -1,0 +1,29 @@
+"""Small helpers shared by the benchmarks."""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+
+
+def timed(function: Callable[[], Any]) -> tuple[Any, float]:
+    """``(function(), wall seconds)``."""
+    start = time.perf_counter()
+    result = function()
+    return result, time.perf_counter() - start
+
+
+def power_law_exponent(sizes, seconds) -> float:
+    """Slope of ``log(seconds)`` against ``log(size)`` (least squares)."""
+    slope, _ = np.polyfit(np.log(np.asarray(sizes, float)), np.log(np.asarray(seconds, float)), 1)
+    return float(slope)
+
+
+def extrapolate(sizes, seconds, size: float) -> float:
+    """The power law fitted to ``(sizes, seconds)`` evaluated at ``size``."""
+    slope, intercept = np.polyfit(np.log(np.asarray(sizes, float)),
+                                  np.log(np.asarray(seconds, float)), 1)
+    return float(np.exp(intercept + slope * np.log(size)))

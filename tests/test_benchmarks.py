@@ -1,0 +1,97 @@
+"""Benchmark machinery (issue 8): the references give our answers, and `qada bench --quick` runs.
+
+Speed targets are measured by `qada bench` (BENCHMARKS.md), never asserted here."""
+
+from __future__ import annotations
+
+import gtsam
+import numpy as np
+import pytest
+
+from qada_gtsam.baselines.dense_gauss_newton import dense_gauss_newton_calibration
+from qada_gtsam.benchmarks.calibration_scaling import bench_draw
+from qada_gtsam.benchmarks.pose_throughput import office_path_epochs
+from qada_gtsam.estimation.batched_pose import estimate_poses_batched
+from qada_gtsam.estimation.calibration import calibrate, pose_key
+from qada_gtsam.estimation.covariance import estimator_covariance
+from qada_gtsam.estimation.pose import estimate_pose
+from qada_gtsam.model.measurement import predict_mu
+
+
+def test_the_dense_reference_reaches_our_calibration():
+    epochs, design = bench_draw(12, seed=3)
+    ours = calibrate(epochs, design, weighting="unweighted")
+    dense = dense_gauss_newton_calibration(epochs, design)
+    assert ours.converged and dense.converged
+    np.testing.assert_allclose(dense.intrinsics.as_vector(), ours.intrinsics.as_vector(),
+                               atol=1e-11)
+
+
+@pytest.mark.parametrize("weighting", ["sigma", "unweighted"])
+def test_the_linear_time_intrinsics_covariance_equals_the_dense_one(weighting):
+    from qada_gtsam.factors.normdiff import NormDiffModel, Weighting
+
+    epochs, design = bench_draw(8, seed=4)
+    result = calibrate(epochs, design, weighting=weighting)
+    graph, values = gtsam.NonlinearFactorGraph(), gtsam.Values()
+    from qada_gtsam.estimation.calibration import INTRINSICS_KEY
+    from qada_gtsam.factors.normdiff import pose_intrinsics_factor
+
+    values.insert(INTRINSICS_KEY, result.intrinsics.as_vector())
+    models = []
+    for slot, (index, pose) in enumerate(zip(result.used_epochs, result.poses, strict=True)):
+        model = NormDiffModel(epochs[index], design.aperture_radius, design.noise_correlation,
+                              Weighting(weighting))
+        models.append(model)
+        values.insert(pose_key(slot), pose)
+        graph.add(pose_intrinsics_factor(pose_key(slot), INTRINSICS_KEY, model))
+    jacobian, _ = graph.linearize(values).jacobian()
+    mus = [predict_mu(p.rotation().matrix(), np.asarray(p.translation()), m.epoch.led_positions,
+                      result.intrinsics.as_vector(), design.aperture_radius).mu
+           for m, p in zip(models, result.poses, strict=True)]
+    dense, _, _ = estimator_covariance(jacobian, models, mus)
+    np.testing.assert_allclose(result.covariance, dense[:3, :3], rtol=1e-4,
+                               atol=1e-6 * np.max(np.diag(dense[:3, :3])))
+
+
+def test_batched_poses_equal_the_per_epoch_estimates():
+    epochs, receiver = office_path_epochs(60, seed=2)
+    batched = estimate_poses_batched(epochs, receiver)
+    assert batched.ok.all()
+    for index, epoch in enumerate(epochs):
+        single = estimate_pose(epoch, receiver)
+        other = gtsam.Pose3(gtsam.Rot3(batched.world_R_rx[index]),
+                            gtsam.Point3(*batched.world_t_rx[index]))
+        assert np.max(np.abs(single.world_T_rx.localCoordinates(other))) < 1e-6
+
+
+def test_batched_poses_flag_epochs_without_enough_leds():
+    epochs, receiver = office_path_epochs(10, seed=2)
+    epochs = [epochs[0].subset(np.arange(2)), *epochs[1:], epochs[0].subset(np.arange(0))]
+    batched = estimate_poses_batched(epochs, receiver)
+    assert not batched.ok[0] and not batched.ok[-1] and batched.ok[1:-1].all()
+
+
+def test_quick_bench_reports_every_key_and_target(capsys):
+    import json
+
+    from typer.testing import CliRunner
+
+    from qada_gtsam.tools.cli import app
+
+    result = CliRunner().invoke(app, ["bench", "--quick", "--json"])
+    assert result.exit_code == 0, result.output
+    data = json.loads(result.output)
+    for section, key in (("calibration_scaling", "speedup_at_max_nt"),
+                         ("calibration_scaling", "exponent_ours"),
+                         ("calibration_scaling", "exponent_dense"),
+                         ("pose_throughput", "ours_per_s"), ("pose_throughput", "batched_per_s"),
+                         ("pose_throughput", "sqpnp_per_s"), ("streaming", "ekf_ms_median"),
+                         ("streaming", "isam2_ms_median"), ("streaming", "fixed_lag_ms_median"),
+                         ("montecarlo", "speedup_2proc")):
+        assert data[section][key] > 0, (section, key)
+    assert data["pose_throughput"]["batched_vs_ours_max_difference"] < 1e-6
+    assert data["montecarlo"]["same_results"]
+    assert all(row["max_intrinsics_difference_m"] < 1e-10
+               for row in data["calibration_scaling"]["rows"] if "dense_s" in row)
+    assert len(data["targets"]) == 7
