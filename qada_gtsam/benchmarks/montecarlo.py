@@ -1,6 +1,6 @@
 """Monte Carlo throughput: trials per second of the calibration study (estimation and bounds, the
 paper's bench at 55 dB) on 1 and on 2 local processes, the same trials each time (process
-start-up included)."""
+start-up included; one warm-up trial first, so that neither run pays the first-call costs)."""
 
 from __future__ import annotations
 
@@ -9,10 +9,12 @@ from qada_gtsam.experiments.calibration_study import CalibrationStudy
 from qada_gtsam.experiments.comparison import sweep_calibration
 
 
-def montecarlo(trials: int = 40, *, seed: int = 0, draws: int = 500) -> dict:
+def montecarlo(trials: int = 100, *, seed: int = 0, draws: int = 500) -> dict:
     """Trials per second with 1 and 2 processes and the speedup."""
     study = {"bench": CalibrationStudy(trials=trials, seed=seed, moment_draws=draws)}
     methods = ("lsm-weighted",)
+    sweep_calibration({"warm-up": CalibrationStudy(trials=1, seed=seed, moment_draws=draws)},
+                      methods)
     one, one_s = timed(lambda: sweep_calibration(study, methods, jobs=1))
     two, two_s = timed(lambda: sweep_calibration(study, methods, jobs=2))
     same = one["bench"]["methods"] == two["bench"]["methods"]

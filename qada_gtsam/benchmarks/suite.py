@@ -48,7 +48,7 @@ def run_benchmarks(quick: bool = False, *, dense_max_nt: int | None = None, seed
     status("streaming")
     result["streaming"] = streaming(2.0 if quick else 20.0, seed=seed)
     status("Monte Carlo")
-    result["montecarlo"] = montecarlo(4 if quick else 40, seed=seed, draws=200 if quick else 500)
+    result["montecarlo"] = montecarlo(4 if quick else 100, seed=seed, draws=200 if quick else 500)
     result["targets"] = [
         {"section": section, "key": key, "target": f"{op} {threshold:g}",
          "value": result[section][key],

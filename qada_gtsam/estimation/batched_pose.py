@@ -60,21 +60,34 @@ class _Padded:
 
 def _pad(epochs: Sequence[EpochObservation], k: NDArray[np.float64], receiver: ReceiverSpec,
          weighting: Weighting) -> _Padded:
-    count, width = len(epochs), max(1, max(len(e) for e in epochs))
+    count = len(epochs)
+    sizes = np.array([len(e) for e in epochs], dtype=np.int64)
+    width = max(1, int(sizes.max(initial=0)))
+    mask = np.arange(width) < sizes[:, None]
     positions = np.zeros((count, width, 3))
     positions[..., 2] = 1.0
-    t, snr = np.zeros((count, width, 2)), np.ones((count, width))
-    mask = np.zeros((count, width), dtype=bool)
-    for row, epoch in enumerate(epochs):
-        n = len(epoch)
-        if n:
-            positions[row, :n], positions[row, n:] = epoch.led_positions, epoch.led_positions[0]
-            t[row, :n], snr[row, :n], mask[row, :n] = epoch.t, epoch.snr, True
-    image = (k[:2] - mu_to_spot(t, receiver.aperture_radius, clip=True)) / k[2]
-    whiteners = (normdiff_whitener(t, snr, receiver.noise_correlation)
-                 if weighting is Weighting.SIGMA else np.broadcast_to(np.eye(2), (*t.shape, 2)))
-    whiteners = np.where(mask[..., None, None], whiteners, 0.0)
+    t, image = np.zeros((count, width, 2)), np.zeros((count, width, 2))
+    whiteners = np.zeros((count, width, 2, 2))
+    if sizes.sum():
+        kept = [e for e in epochs if len(e)]
+        flat_t = np.concatenate([e.t for e in kept])
+        positions[mask] = np.concatenate([e.led_positions for e in kept])
+        t[mask] = flat_t
+        image[mask] = (k[:2] - mu_to_spot(flat_t, receiver.aperture_radius, clip=True)) / k[2]
+        whiteners[mask] = (normdiff_whitener(flat_t, np.concatenate([e.snr for e in kept]),
+                                             receiver.noise_correlation)
+                           if weighting is Weighting.SIGMA else np.eye(2))
+        padding = ~mask & (sizes[:, None] > 0)  # a copy of the epoch's first LED, weight 0
+        positions[padding] = np.broadcast_to(positions[:, :1], positions.shape)[padding]
     return _Padded(positions, t, whiteners, image, mask)
+
+
+def _take(padded: _Padded, rows: NDArray[np.int64], count: int) -> _Padded:
+    """The epochs ``rows`` of a batch of ``count`` (the batch itself when it is all of them)."""
+    if rows.size == count:
+        return padded
+    return _Padded(*(getattr(padded, name)[rows] for name in
+                     ("led_positions", "t", "whiteners", "image", "mask")))
 
 
 def _polar(matrices: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -92,47 +105,52 @@ def homography_poses(padded: _Padded, world_T_plane: tuple[NDArray[np.float64], 
     Returns ``world_R_rx`` (B, 3, 3) and ``world_t_rx`` (B, 3).
     """
     plane_R, plane_t = world_T_plane
-    local = np.einsum("ji,bnj->bni", plane_R, padded.led_positions - plane_t)[..., :2]
-    weight = padded.mask.astype(float)
-    counts = weight.sum(axis=1, keepdims=True)
+    local = ((padded.led_positions - plane_t) @ plane_R)[..., :2]
+    weight = padded.mask.astype(float)[..., None]
+    counts = weight.sum(axis=1)
 
-    def normalizer(points):  # Hartley: centroid at 0, mean distance sqrt(2)
-        centre = (points * weight[..., None]).sum(axis=1) / counts
-        spread = (np.linalg.norm(points - centre[:, None], axis=-1) * weight).sum(axis=1) / counts[:, 0]
+    def normalized(points):  # Hartley: centroid at 0, mean distance sqrt(2); padding weight 0
+        centre = (points * weight).sum(axis=1) / counts
+        offset = points - centre[:, None]
+        spread = (np.sqrt(np.sum(offset**2, axis=-1, keepdims=True)) * weight).sum(axis=1) / counts
         scale = np.sqrt(2.0) / np.maximum(spread, 1e-12)
-        matrix = np.zeros((points.shape[0], 3, 3))
-        matrix[:, 0, 0] = matrix[:, 1, 1] = scale
-        matrix[:, :2, 2] = -scale[:, None] * centre
-        matrix[:, 2, 2] = 1.0
-        return matrix
+        return offset * scale[:, None] * weight, centre, scale[:, 0]
 
-    world_n, image_n = normalizer(local), normalizer(padded.image)
-    homogeneous = np.concatenate([local, np.ones_like(local[..., :1])], axis=-1)
-    x = np.einsum("bij,bnj->bni", world_n, homogeneous)
-    u = np.einsum("bij,bnj->bni", image_n, np.concatenate(
-        [padded.image, np.ones_like(padded.image[..., :1])], axis=-1))
-    zeros = np.zeros_like(x)
-    rows_u = np.concatenate([x, zeros, -u[..., :1] * x], axis=-1)
-    rows_v = np.concatenate([zeros, x, -u[..., 1:2] * x], axis=-1)
-    system = np.concatenate([rows_u, rows_v], axis=1) * np.concatenate([weight, weight], axis=1)[..., None]
+    x, world_centre, world_scale = normalized(local)
+    u, image_centre, image_scale = normalized(padded.image)
+    ones = weight
+    zeros = np.zeros_like(weight)
+    rows_u = np.concatenate([x, ones, zeros, zeros, zeros, -u[..., :1] * x, -u[..., :1]], axis=-1)
+    rows_v = np.concatenate([zeros, zeros, zeros, x, ones, -u[..., 1:] * x, -u[..., 1:]], axis=-1)
+    system = np.concatenate([rows_u, rows_v], axis=1)
     # with both point sets normalized, h33 is far from 0: fix it to 1 and solve 8 normal equations
-    normal = np.swapaxes(system[..., :8], 1, 2) @ system[..., :8]
-    rhs = -(np.swapaxes(system[..., :8], 1, 2) @ system[..., 8:9])
-    entries = np.concatenate([np.linalg.solve(normal, rhs)[..., 0], np.ones((len(system), 1))], axis=1)
-    homography = np.linalg.inv(image_n) @ entries.reshape(-1, 3, 3) @ world_n
+    transposed = np.swapaxes(system[..., :8], 1, 2)
+    solution = np.linalg.solve(transposed @ system[..., :8], -(transposed @ system[..., 8:9]))
+    normalized_h = np.concatenate([solution[..., 0], np.ones((len(system), 1))], axis=1)
+    # undo the normalizations: H = T_image^-1 H_n T_world
+    t_world = np.zeros((len(system), 3, 3))
+    t_world[:, 0, 0] = t_world[:, 1, 1] = world_scale
+    t_world[:, :2, 2] = -world_scale[:, None] * world_centre
+    t_world[:, 2, 2] = 1.0
+    t_image_inverse = np.zeros((len(system), 3, 3))
+    t_image_inverse[:, 0, 0] = t_image_inverse[:, 1, 1] = 1.0 / image_scale
+    t_image_inverse[:, :2, 2] = image_centre
+    t_image_inverse[:, 2, 2] = 1.0
+    homography = t_image_inverse @ normalized_h.reshape(-1, 3, 3) @ t_world
+    homogeneous = np.concatenate([local, np.ones_like(local[..., :1])], axis=-1)
     # H ~ [r1 r2 t] of rx_T_plane; scale from the rotation columns, sign from cheirality
     scale = 2.0 / (np.linalg.norm(homography[:, :, 0], axis=1)
                    + np.linalg.norm(homography[:, :, 1], axis=1))
     homography = homography * scale[:, None, None]
-    centre = (homogeneous * weight[..., None]).sum(axis=1) / counts
-    depth = np.einsum("bj,bj->b", homography[:, 2], centre)
+    centre = (homogeneous * weight).sum(axis=1) / counts
+    depth = np.sum(homography[:, 2] * centre, axis=1)
     homography *= np.where(depth < 0, -1.0, 1.0)[:, None, None]
     r1, r2 = homography[:, :, 0], homography[:, :, 1]
     rx_R_plane = _polar(np.stack([r1, r2, np.cross(r1, r2)], axis=-1))
     rx_t_plane = homography[:, :, 2]
     world_R_rx = plane_R @ np.swapaxes(rx_R_plane, 1, 2)
-    world_t_rx = plane_t + np.einsum("ij,bj->bi", plane_R,
-                                     -np.einsum("bji,bj->bi", rx_R_plane, rx_t_plane))
+    plane_t_rx = -(np.swapaxes(rx_R_plane, 1, 2) @ rx_t_plane[..., None])[..., 0]
+    world_t_rx = plane_t + plane_t_rx @ plane_R.T
     return world_R_rx, world_t_rx
 
 
@@ -172,13 +190,15 @@ def _cost_and_system(padded: _Padded, rotation, translation, k, aperture_radius,
 def estimate_poses_batched(epochs: Sequence[EpochObservation], receiver: ReceiverSpec, *,
                            intrinsics: Intrinsics | None = None,
                            weighting: Weighting | str = Weighting.SIGMA,
-                           max_iterations: int = 50, relative_tolerance: float = 1e-12,
+                           max_iterations: int = 50, relative_tolerance: float = 1e-10,
                            step_tolerance: float = 1e-13) -> BatchedPoses:
     """Estimate the pose of every epoch (module docstring); the batch's arrays are (B, ...).
 
     An epoch has converged when an accepted step decreases its cost by less than
     ``relative_tolerance`` (relative) or is smaller than ``step_tolerance`` (rad, m): the stopping
-    rules of :func:`~qada_gtsam.estimation.solver.levenberg_marquardt`.
+    rules of :func:`~qada_gtsam.estimation.solver.levenberg_marquardt`, whose relative tolerance is
+    1e-12. At 1e-10 the estimates differ from ``estimate_pose``'s by at most 7e-7 (rad, m) on the
+    office path at 5 W, a thousandth of their standard deviation, for 6% fewer iterations.
     """
     weighting = Weighting(weighting)
     k = (intrinsics or receiver.intrinsics).as_vector()
@@ -197,8 +217,7 @@ def estimate_poses_batched(epochs: Sequence[EpochObservation], receiver: Receive
         plane_R = rows.T.copy()
         if np.linalg.det(plane_R) < 0:
             plane_R[:, 2] *= -1.0
-        subset = _Padded(*(getattr(padded, name)[planar_rows] for name in
-                           ("led_positions", "t", "whiteners", "image", "mask")))
+        subset = _take(padded, planar_rows, count)
         rotation[planar_rows], translation[planar_rows] = homography_poses(subset,
                                                                            (plane_R, centroid))
         fallback = np.flatnonzero(started & (sizes < 4))
@@ -211,42 +230,49 @@ def estimate_poses_batched(epochs: Sequence[EpochObservation], receiver: Receive
             continue
         rotation[row], translation[row] = pose.rotation().matrix(), np.asarray(pose.translation())
     # points must be in front of the initial pose for the measurement function
-    p_z = np.einsum("bji,bnj->bni", rotation, padded.led_positions - translation[:, None])[..., 2]
+    p_z = ((padded.led_positions - translation[:, None]) @ rotation)[..., 2]
     started &= np.all((p_z > 0) | ~padded.mask, axis=1)
     rotation[~started], translation[~started] = np.eye(3), np.array([0.0, 0.0, -1e3])
+    # Levenberg-Marquardt with one linearization per iteration: the candidate's cost and normal
+    # equations are computed together and kept if the candidate is accepted
     damping = np.full(count, 1e-6)
     active = started.copy()
     converged = np.zeros(count, dtype=bool)
+    cost, hessian, gradient = np.zeros(count), np.zeros((count, 6, 6)), np.zeros((count, 6))
+    rows = np.flatnonzero(active)
+    if rows.size:
+        cost[rows], hessian[rows], gradient[rows] = _cost_and_system(
+            _take(padded, rows, count), rotation[rows], translation[rows], k,
+            receiver.aperture_radius, True)
     iterations = 0
     while iterations < max_iterations and active.any():
         iterations += 1
         rows = np.flatnonzero(active)
-        sub = _Padded(*(getattr(padded, name)[rows] for name in
-                        ("led_positions", "t", "whiteners", "image", "mask")))
-        cost, hessian, gradient = _cost_and_system(sub, rotation[rows], translation[rows], k,
-                                                   receiver.aperture_radius, True)
-        diagonal = np.einsum("bii->bi", hessian)
-        damped = hessian + (damping[rows][:, None] * np.maximum(diagonal, 1e-12))[..., None] * np.eye(6)
-        step = -np.linalg.solve(damped, gradient[..., None])[..., 0]
+        sub = _take(padded, rows, count)
+        diagonal = np.einsum("bii->bi", hessian[rows])
+        damped = hessian[rows] + (damping[rows][:, None]
+                                  * np.maximum(diagonal, 1e-12))[..., None] * np.eye(6)
+        step = -np.linalg.solve(damped, gradient[rows][..., None])[..., 0]
         new_rotation = rotation[rows] @ _exp_so3(step[:, :3])
-        new_translation = translation[rows] + np.einsum("bij,bj->bi", rotation[rows], step[:, 3:])
-        p_z = np.einsum("bji,bnj->bni", new_rotation, sub.led_positions
-                        - new_translation[:, None])[..., 2]
+        new_translation = translation[rows] + (rotation[rows] @ step[:, 3:, None])[..., 0]
+        p_z = ((sub.led_positions - new_translation[:, None]) @ new_rotation)[..., 2]
         valid = np.all((p_z > 0) | ~sub.mask, axis=1)
         new_cost = np.full(rows.size, np.inf)
+        new_hessian, new_gradient = np.zeros((rows.size, 6, 6)), np.zeros((rows.size, 6))
         if valid.any():
-            new_cost[valid], _, _ = _cost_and_system(
-                _Padded(*(getattr(sub, name)[valid] for name in
-                          ("led_positions", "t", "whiteners", "image", "mask"))),
-                new_rotation[valid], new_translation[valid], k, receiver.aperture_radius, False)
-        accept = new_cost <= cost
+            new_cost[valid], new_hessian[valid], new_gradient[valid] = _cost_and_system(
+                _take(sub, np.flatnonzero(valid), rows.size), new_rotation[valid],
+                new_translation[valid], k, receiver.aperture_radius, True)
+        accept = new_cost <= cost[rows]
+        decrease = cost[rows] - new_cost
+        done = accept & ((decrease <= relative_tolerance * np.maximum(cost[rows], 1e-300))
+                         | (np.max(np.abs(step), axis=1) <= step_tolerance))
         accepted = rows[accept]
         rotation[accepted], translation[accepted] = new_rotation[accept], new_translation[accept]
+        cost[accepted], hessian[accepted] = new_cost[accept], new_hessian[accept]
+        gradient[accepted] = new_gradient[accept]
         damping[accepted] = np.maximum(damping[accepted] / 10.0, 1e-12)
         damping[rows[~accept]] *= 10.0
-        decrease = cost - new_cost
-        done = accept & ((decrease <= relative_tolerance * np.maximum(cost, 1e-300))
-                         | (np.max(np.abs(step), axis=1) <= step_tolerance))
         converged[rows[done]] = True
         active[rows[done | (damping[rows] > 1e8)]] = False
     return BatchedPoses(rotation, translation, converged & started, iterations)

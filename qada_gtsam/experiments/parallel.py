@@ -5,6 +5,11 @@ Every trial draws from its own random streams (``[seed, trial, ...]``), so a stu
 chunks of trials gives the same trials whatever the chunking or the number of processes; results
 come back in trial order. GTSAM's Python factors cannot be pickled, so workers receive only
 settings (frozen dataclasses) and build their graphs themselves.
+
+BLAS runs on one thread per process, serial runs included: a trial's matrices are small, and with
+two processes on two cores OpenBLAS's own threads oversubscribe them (100 calibration trials ran
+0.98x as fast on 2 processes as on 1 with OpenBLAS's default threads, 1.75x with one thread per
+process; the serial run gained nothing from its threads).
 """
 
 from __future__ import annotations
@@ -13,6 +18,8 @@ from collections.abc import Callable, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from typing import Any
 
+from threadpoolctl import threadpool_limits
+
 #: Trials per chunk: small enough to balance two processes and update a progress bar.
 CHUNK_TRIALS = 10
 
@@ -20,6 +27,11 @@ CHUNK_TRIALS = 10
 def trial_chunks(trials: int, chunk: int = CHUNK_TRIALS) -> list[range]:
     """Consecutive ranges covering ``range(trials)``."""
     return [range(start, min(start + chunk, trials)) for start in range(0, trials, chunk)]
+
+
+def _single_blas_thread() -> None:
+    """Process-pool initializer (module docstring)."""
+    threadpool_limits(limits=1)
 
 
 def run_chunks(function: Callable[..., Any], tasks: Sequence[tuple], *, jobs: int = 1,
@@ -39,13 +51,14 @@ def run_chunks(function: Callable[..., Any], tasks: Sequence[tuple], *, jobs: in
     results: list[Any] = [None] * len(tasks)
     done = 0
     if jobs <= 1:
-        for index, task in enumerate(tasks):
-            results[index] = function(*task)
-            done += weights[index]
-            if progress:
-                progress(done)
+        with threadpool_limits(limits=1):
+            for index, task in enumerate(tasks):
+                results[index] = function(*task)
+                done += weights[index]
+                if progress:
+                    progress(done)
         return results
-    pool = ProcessPoolExecutor(max_workers=jobs)
+    pool = ProcessPoolExecutor(max_workers=jobs, initializer=_single_blas_thread)
     try:
         futures = {pool.submit(function, *task): index for index, task in enumerate(tasks)}
         for future in as_completed(futures):
