@@ -20,7 +20,7 @@ from numpy.typing import NDArray
 
 from qada_gtsam.config import ReceiverSpec
 from qada_gtsam.estimation.calibration import Observability, calibrate
-from qada_gtsam.estimation.ekf import run_ekf
+from qada_gtsam.estimation.ekf import GATE_ALPHA, run_ekf
 from qada_gtsam.estimation.online import track_online
 from qada_gtsam.estimation.pose import estimate_pose
 from qada_gtsam.estimation.trajectory import SELF_CALIBRATION_PRIOR, smooth_trajectory
@@ -167,27 +167,35 @@ class LogTrack:
 
 def track_log(data: LogEpochs, receiver: ReceiverSpec, *, mode: str = "smooth",
               intrinsics: Intrinsics | None = None, weighting: str = "sigma",
-              prior: MotionPrior | None = None, lag_s: float = 1.0) -> LogTrack:
-    """Poses of every epoch of a log with ``mode`` (one of :data:`TRACK_MODES`)."""
+              prior: MotionPrior | None = None, lag_s: float = 1.0,
+              robust: str = "none") -> LogTrack:
+    """Poses of every epoch of a log with ``mode`` (one of :data:`TRACK_MODES`).
+
+    ``robust`` (``huber`` or ``cauchy``) is the per-LED loss of the factors and of the per-epoch
+    estimator, which then runs its outlier test and drops flagged epochs; for the EKF it turns on
+    innovation gating (:data:`~qada_gtsam.estimation.ekf.GATE_ALPHA`).
+    """
     if mode not in TRACK_MODES:
         raise ValueError(f"mode must be one of {TRACK_MODES}, got {mode!r}")
     stamps = data.stamps_ns
     start = time.perf_counter()
     if mode == "epoch":
-        results = [estimate_pose(epoch, receiver, intrinsics=intrinsics, weighting=weighting)
-                   for epoch in data.epochs]
+        results = [estimate_pose(epoch, receiver, intrinsics=intrinsics, weighting=weighting,
+                                 robust=robust) for epoch in data.epochs]
         poses = [r.world_T_rx if r.ok else None for r in results]
         covariances = [r.covariance if r.ok else None for r in results]
     elif mode == "smooth":
         result = smooth_trajectory(data.epochs, stamps, receiver, intrinsics=intrinsics,
-                                   prior=prior, weighting=weighting, pose_covariances=True)
+                                   prior=prior, weighting=weighting, robust=robust,
+                                   pose_covariances=True)
         poses, covariances = list(result.poses), list(result.pose_covariances)
     elif mode == "ekf":
-        result = run_ekf(data.epochs, stamps, receiver, intrinsics=intrinsics)
+        result = run_ekf(data.epochs, stamps, receiver, intrinsics=intrinsics,
+                         gate_alpha=GATE_ALPHA if robust != "none" else None)
         poses, covariances = list(result.poses), list(result.covariances)
     else:
         result = track_online(data.epochs, stamps, receiver, mode=mode, lag_s=lag_s,
                               intrinsics=intrinsics, prior=prior, weighting=weighting,
-                              covariances=True)
+                              robust=robust, covariances=True)
         poses, covariances = list(result.online_poses), list(result.online_covariances)
     return LogTrack(mode, stamps, poses, covariances, time.perf_counter() - start)

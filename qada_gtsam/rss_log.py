@@ -25,15 +25,16 @@ from numpy.typing import NDArray
 
 from qada_gtsam.config import LedMap, ReceiverSpec
 from qada_gtsam.epoch import EpochObservation, epoch_from_rss
-from qada_gtsam.model.usability import Usability, count_reasons
+from qada_gtsam.model.usability import DARK_QUADRANT_NOISE_STDS, Usability, count_reasons
 
 #: A quadrant reading below ``-NEGATIVE_NOISE_STDS`` noise std is a fault, not noise on a dark
 #: quadrant (with the noise level unknown, any negative reading is).
 NEGATIVE_NOISE_STDS = 5.0
 
 
-#: A quadrant below this many noise std is taken as dark (a dark one passes with probability 0.13%).
-DARK_QUADRANT_NOISE_STDS = 3.0
+#: Largest RSS magnitude taken as a reading in any linear unit: beyond it (a corrupt value) its
+#: square, the SNR, would overflow.
+MAX_ABS_RSS = 1e100
 
 
 class Skip(StrEnum):
@@ -41,11 +42,13 @@ class Skip(StrEnum):
 
     UNKNOWN_LED = "unknown_led"  # LED id not in the LED map (row skipped)
     DUPLICATE_LED = "duplicate_led"  # the same LED twice in one epoch (later row skipped)
-    NON_FINITE = "non_finite_rss"  # NaN or inf in a quad-tuple (row skipped)
+    NON_FINITE = "non_finite_rss"  # NaN, inf or beyond MAX_ABS_RSS in a quad-tuple (row skipped)
     NEGATIVE = "negative_rss"  # a quadrant below -5 noise std, or any below 0 (row skipped)
     DUPLICATE_STAMP = "duplicate_stamp"  # an epoch with the stamp of an earlier one (skipped)
     NON_MONOTONIC = "non_monotonic_stamp"  # an epoch older than the one before (skipped)
     MALFORMED = "malformed_message"  # rss length is not 4 x the LED count (message skipped)
+    UNDECODABLE = "undecodable_message"  # a corrupt message the bag's type cannot decode
+    UNREADABLE = "unreadable_messages"  # messages after the point where a corrupt bag broke off
 
 
 @dataclass(frozen=True)
@@ -201,7 +204,7 @@ def _valid_rows(logged: RssEpoch, row_of: dict[int, int], skipped: Counter[str],
             unknown.add(led_id)
         elif led_id in seen:
             skipped[Skip.DUPLICATE_LED] += 1
-        elif not np.all(np.isfinite(quad)):
+        elif not np.all(np.abs(quad) <= MAX_ABS_RSS):  # NaN fails this too
             skipped[Skip.NON_FINITE] += 1
         elif np.any(quad < negative_limit):
             skipped[Skip.NEGATIVE] += 1

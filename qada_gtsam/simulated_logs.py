@@ -16,6 +16,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from qada_gtsam.config import LedMap, ReceiverSpec
+from qada_gtsam.faults import FaultSettings, logged_stamps
 from qada_gtsam.intrinsics import Intrinsics
 from qada_gtsam.model.usability import Usability
 from qada_gtsam.rss_log import PoseTrack, RssEpoch, RssLog
@@ -43,8 +44,14 @@ class SimulatedLog:
 def rss_log_from_poses(stamps_ns: NDArray[np.int64], world_R_rx: NDArray[np.float64],
                        world_t_rx: NDArray[np.float64], led_map: LedMap, receiver: ReceiverSpec,
                        true_intrinsics: Intrinsics, noise_std: float,
-                       rng: np.random.Generator) -> RssLog:
+                       rng: np.random.Generator, *, power_sigma: float = 0.0,
+                       faults: FaultSettings | None = None,
+                       fault_rng: np.random.Generator | None = None) -> RssLog:
     """Simulate the RSS at each timed pose; ground truth is the poses themselves.
+
+    ``power_sigma`` and ``faults`` (:mod:`qada_gtsam.faults`, drawn from ``fault_rng``) make a
+    faulty log: the RSS carry the faults, the RSS stamps the jitter, and gaps hold no RSS message
+    (the ground truth keeps every pose).
 
     Parameters
     ----------
@@ -58,11 +65,16 @@ def rss_log_from_poses(stamps_ns: NDArray[np.int64], world_R_rx: NDArray[np.floa
     rng : numpy.random.Generator
     """
     sim = simulate_observations(world_R_rx, world_t_rx, led_map, receiver, true_intrinsics,
-                                noise_std, rng)
+                                noise_std, rng, power_sigma=power_sigma, faults=faults,
+                                fault_rng=fault_rng)
     detected = ~np.isin(sim.reasons, _NOT_DETECTED) & (sim.snr >= 10 ** (DETECTION_SNR_DB / 10))
-    epochs = [RssEpoch(int(stamp), led_map.ids[detected[index]].astype(np.int64),
-                       sim.rss[index, detected[index]])
-              for index, stamp in enumerate(np.asarray(stamps_ns, dtype=np.int64))]
+    if sim.faults is not None:  # an LED in outage is still reported (the importer must cope)
+        detected |= sim.faults.dark & ~np.isin(sim.reasons, _NOT_DETECTED)
+    stamps, kept = np.asarray(stamps_ns, dtype=np.int64), np.ones(len(stamps_ns), dtype=bool)
+    if faults is not None and (faults.stamp_jitter_ms > 0 or faults.gaps):
+        stamps, kept = logged_stamps(stamps, faults, fault_rng, drop_out_of_order=False)
+    epochs = [RssEpoch(int(stamps[index]), led_map.ids[detected[index]].astype(np.int64),
+                       sim.rss[index, detected[index]]) for index in np.flatnonzero(kept)]
     truth = PoseTrack(np.asarray(stamps_ns, dtype=np.int64), np.asarray(world_R_rx, float),
                       np.asarray(world_t_rx, float))
     return RssLog(epochs, ground_truth=truth)
@@ -72,13 +84,16 @@ def office_circle_log(rng: np.random.Generator, *, power_w: float = 5.0, duratio
                       speed_m_s: float = 0.5, rate_hz: float = 50.0, wobble_deg: float = 10.0,
                       receiver: ReceiverSpec | None = None,
                       true_intrinsics: Intrinsics | None = None,
-                      start_ns: int = 1_700_000_000_000_000_000) -> SimulatedLog:
+                      start_ns: int = 1_700_000_000_000_000_000, power_sigma: float = 0.0,
+                      faults: FaultSettings | None = None,
+                      fault_rng: np.random.Generator | None = None) -> SimulatedLog:
     """The office circle (:func:`~qada_gtsam.scenarios.trajectory.office_circle_trajectory`) as a
     log.
 
     ``receiver`` is the receiver as its user knows it (default: the office scenario's, with design
     intrinsics); the simulated one has ``true_intrinsics`` (default: the same values). The noise is
-    the receiver's ``noise_std`` (default: the office scenario's).
+    the receiver's ``noise_std`` (default: the office scenario's). ``power_sigma``, ``faults``
+    and ``fault_rng`` as in :func:`rss_log_from_poses`.
     """
     office = load_scenario("paper_office")
     leds = office.led_map(power_w)
@@ -89,16 +104,20 @@ def office_circle_log(rng: np.random.Generator, *, power_w: float = 5.0, duratio
     trajectory = office_circle_trajectory(speed_m_s=speed_m_s, rate_hz=rate_hz,
                                           duration_s=duration_s, wobble_deg=wobble_deg, rng=rng)
     log = rss_log_from_poses(trajectory.stamps_ns + start_ns, trajectory.world_R_rx,
-                             trajectory.world_t_rx, leds, receiver, truth, receiver.noise_std, rng)
+                             trajectory.world_t_rx, leds, receiver, truth, receiver.noise_std, rng,
+                             power_sigma=power_sigma, faults=faults, fault_rng=fault_rng)
     return SimulatedLog(log, leds, receiver, truth)
 
 
 def bench_log(rng: np.random.Generator, *, poses: int = 8, epochs_per_pose: int = 5,
               snr_db: float = 55.0, rate_hz: float = 10.0,
-              start_ns: int = 1_700_000_000_000_000_000) -> SimulatedLog:
+              start_ns: int = 1_700_000_000_000_000_000, power_sigma: float = 0.0,
+              faults: FaultSettings | None = None,
+              fault_rng: np.random.Generator | None = None) -> SimulatedLog:
     """A bench calibration log: the paper's bench (section 4.1) with ``poses`` random receiver
     poses, each held for ``epochs_per_pose`` samples at ``rate_hz``, at effective SNR ``snr_db``.
-    The receiver as the user knows it has the design intrinsics; the simulated one is misaligned."""
+    The receiver as the user knows it has the design intrinsics; the simulated one is misaligned.
+    ``power_sigma``, ``faults`` and ``fault_rng`` as in :func:`rss_log_from_poses`."""
     bench = load_scenario("paper_bench")
     leds = bench.led_map()
     noise = bench.noise_std(snr_db)
@@ -107,6 +126,7 @@ def bench_log(rng: np.random.Generator, *, poses: int = 8, epochs_per_pose: int 
     rotation = np.repeat(rotation, epochs_per_pose, axis=0)
     translation = np.repeat(translation, epochs_per_pose, axis=0)
     stamps = start_ns + np.round(np.arange(rotation.shape[0]) * 1e9 / rate_hz).astype(np.int64)
-    log = rss_log_from_poses(stamps, rotation, translation, leds, bench.receiver, truth, noise, rng)
+    log = rss_log_from_poses(stamps, rotation, translation, leds, bench.receiver, truth, noise, rng,
+                             power_sigma=power_sigma, faults=faults, fault_rng=fault_rng)
     user_receiver = replace(bench.receiver, intrinsics=bench.design_intrinsics, noise_std=noise)
     return SimulatedLog(log, leds, user_receiver, truth)

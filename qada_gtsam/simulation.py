@@ -9,10 +9,17 @@ from numpy.typing import NDArray
 
 from qada_gtsam.config import LedMap, ReceiverSpec
 from qada_gtsam.epoch import EpochObservation, epoch_from_rss
+from qada_gtsam.faults import FaultSettings, InjectedFaults, inject_rss_faults
 from qada_gtsam.intrinsics import Intrinsics
 from qada_gtsam.model.channel import add_rss_noise, channel_gains, channel_geometry, expected_rss
 from qada_gtsam.model.observation import received_snr
-from qada_gtsam.model.usability import Usability, combine, geometric_usability, rss_usability
+from qada_gtsam.model.usability import (
+    DARK_QUADRANT_NOISE_STDS,
+    Usability,
+    combine,
+    geometric_usability,
+    rss_usability,
+)
 
 
 @dataclass(frozen=True)
@@ -32,6 +39,8 @@ class SimulatedObservations:
         pose first, then the RSS rules on the noisy RSS).
     snr : ndarray, shape (P, N)
         Received SNR ``xi`` of each link (linear, from the noiseless RSS sum).
+    faults : InjectedFaults or None
+        What was injected (``mean_rss`` is then the fault-free RSS).
     """
 
     rss: NDArray[np.float64]
@@ -39,6 +48,7 @@ class SimulatedObservations:
     spots: NDArray[np.float64]
     reasons: NDArray[np.int8]
     snr: NDArray[np.float64]
+    faults: InjectedFaults | None = None
 
     @property
     def usable(self) -> NDArray[np.bool_]:
@@ -49,7 +59,8 @@ class SimulatedObservations:
 def simulate_observations(world_R_rx: NDArray[np.float64], world_t_rx: NDArray[np.float64],
                           led_map: LedMap, receiver: ReceiverSpec, true_intrinsics: Intrinsics,
                           noise_std: float, rng: np.random.Generator, *,
-                          power_sigma: float = 0.0) -> SimulatedObservations:
+                          power_sigma: float = 0.0, faults: FaultSettings | None = None,
+                          fault_rng: np.random.Generator | None = None) -> SimulatedObservations:
     """Simulate RSS of every LED at every pose (paper eq. 15).
 
     Parameters
@@ -68,15 +79,33 @@ def simulate_observations(world_R_rx: NDArray[np.float64], world_t_rx: NDArray[n
     rng : numpy.random.Generator
     power_sigma : float
         LED power fluctuation ``sigma_kappa`` (0: none).
+    faults : FaultSettings, optional
+        Reflections, outages and aperture blocking (:mod:`qada_gtsam.faults`), drawn from
+        ``fault_rng`` so that the noise draws from ``rng`` are those of the clean run. The
+        geometric usability stays that of the true geometry: a reflection or a blocked aperture is
+        invisible to it; a dark LED is caught by the RSS rules or not at all.
+    fault_rng : numpy.random.Generator, optional
+        Required with ``faults``.
     """
     world_R_rx = np.asarray(world_R_rx, dtype=np.float64).reshape(-1, 3, 3)
     world_t_rx = np.asarray(world_t_rx, dtype=np.float64).reshape(-1, 3)
     geometry = channel_geometry(world_R_rx, world_t_rx, led_map, true_intrinsics.as_vector())
     mean = expected_rss(channel_gains(geometry, led_map, receiver), led_map, receiver)
-    rss = add_rss_noise(mean, noise_std, receiver.noise_correlation, rng, power_sigma=power_sigma)
-    reasons = combine(geometric_usability(geometry, receiver), rss_usability(rss, receiver))
-    snr = received_snr(mean.sum(axis=-1), noise_std, receiver.noise_correlation)
-    return SimulatedObservations(rss, mean, geometry.spots, reasons, snr)
+    geometric = geometric_usability(geometry, receiver)
+    faulty, injected = mean, None
+    if faults is not None and faults.rss_faults().active:
+        if fault_rng is None:
+            raise ValueError("faults need their own generator (fault_rng)")
+        faulty, injected = inject_rss_faults(mean, geometry.spots, geometric == Usability.USABLE,
+                                             receiver.aperture_radius, faults, fault_rng)
+    rss = add_rss_noise(faulty, noise_std, receiver.noise_correlation, rng,
+                        power_sigma=power_sigma)
+    reasons = combine(geometric, rss_usability(rss, receiver))
+    if injected is not None:  # an LED in outage reports noise; the importer's dark-quadrant rule
+        dark = injected.dark & np.any(rss < DARK_QUADRANT_NOISE_STDS * noise_std, axis=-1)
+        reasons[dark & (reasons == Usability.USABLE)] = Usability.DARK_QUADRANT
+    snr = received_snr(faulty.sum(axis=-1), noise_std, receiver.noise_correlation)
+    return SimulatedObservations(rss, mean, geometry.spots, reasons, snr, injected)
 
 
 def simulated_epochs(observations: SimulatedObservations, led_map: LedMap, receiver: ReceiverSpec,

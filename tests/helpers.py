@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import sys
+
 import numpy as np
 
 from qada_gtsam.epoch import EpochObservation
@@ -43,3 +45,41 @@ def central_difference(function, dim: int, step: float) -> np.ndarray:
         delta[axis] = step
         columns.append((function(delta) - function(-delta)) / (2 * step))
     return np.stack(columns, axis=-1)
+
+
+def qada(*args) -> int:
+    """Run the ``qada`` entry point in-process (its error handling included); the exit code."""
+    from qada_gtsam.tools.cli import main
+
+    saved = sys.argv
+    sys.argv = ["qada", *map(str, args)]
+    try:
+        main()
+    except SystemExit as exit_:
+        return int(exit_.code or 0)
+    finally:
+        sys.argv = saved
+    return 0
+
+
+def assert_mu_jacobians_match(pose, leds: np.ndarray, k: np.ndarray, aperture_radius: float,
+                              relative: float = 1e-6) -> None:
+    """``predict_mu``'s analytic Jacobians against central differences: the pose through
+    ``Pose3.retract`` (GTSAM's right perturbation), the intrinsics by addition."""
+    from qada_gtsam.model.measurement import predict_mu
+    from qada_gtsam.model.poses import pose_arrays
+
+    rotation, translation = pose_arrays(pose)
+    prediction = predict_mu(rotation, translation, leds, k, aperture_radius, jacobians=True)
+    assert prediction.d_mu_d_pose.shape == (len(leds), 2, 6)
+    assert prediction.d_mu_d_intrinsics.shape == (len(leds), 2, 3)
+    numeric_pose = central_difference(
+        lambda delta: predict_mu(*pose_arrays(pose.retract(delta)), leds, k,
+                                 aperture_radius).mu, 6, 1e-7)
+    numeric_k = central_difference(
+        lambda delta: predict_mu(rotation, translation, leds, k + delta, aperture_radius).mu,
+        3, 1e-10)
+    for analytic, numeric in ((prediction.d_mu_d_pose, numeric_pose),
+                              (prediction.d_mu_d_intrinsics, numeric_k)):
+        np.testing.assert_allclose(analytic, numeric,
+                                   atol=relative * max(np.abs(numeric).max(), 1e-12))

@@ -4,27 +4,13 @@ demo; evo reads our files and agrees with our APE/RPE; bad input ends with a mes
 from __future__ import annotations
 
 import json
-import sys
 
 import numpy as np
 import pytest
 
-from qada_gtsam.tools.cli import main
 from qada_gtsam.tools.trajectory_files import read_covariances, read_tum, write_tum
 from qada_gtsam.trajectory_metrics import evaluate_trajectory
-
-
-def qada(*args) -> int:
-    """Run the ``qada`` entry point in-process (its error handling included); the exit code."""
-    saved = sys.argv
-    sys.argv = ["qada", *map(str, args)]
-    try:
-        main()
-    except SystemExit as exit_:
-        return int(exit_.code or 0)
-    finally:
-        sys.argv = saved
-    return 0
+from tests.helpers import qada
 
 
 @pytest.fixture(scope="module")

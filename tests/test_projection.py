@@ -8,7 +8,7 @@ import pytest
 
 from qada_gtsam import Intrinsics, predict_mu, spot_centers
 from qada_gtsam.model.poses import pose_arrays
-from tests.helpers import central_difference
+from tests.helpers import assert_mu_jacobians_match
 
 L = 2.5e-3
 K = np.array([4e-4, -2e-4, 2.9e-3])
@@ -47,17 +47,7 @@ def test_spot_centres_accept_a_pose3_and_match_arrays():
 def test_jacobians_match_central_differences(seed):
     """Pose through ``Pose3.retract`` (GTSAM's right perturbation), intrinsics by addition."""
     pose, leds = random_setup(seed)
-    rotation, translation = pose_arrays(pose)
-    prediction = predict_mu(rotation, translation, leds, K, L, jacobians=True)
-    assert prediction.d_mu_d_pose.shape == (len(leds), 2, 6)
-    assert prediction.d_mu_d_intrinsics.shape == (len(leds), 2, 3)
-    numeric_pose = central_difference(
-        lambda delta: predict_mu(*pose_arrays(pose.retract(delta)), leds, K, L).mu, 6, 1e-7)
-    numeric_k = central_difference(
-        lambda delta: predict_mu(rotation, translation, leds, K + delta, L).mu, 3, 1e-9)
-    for analytic, numeric in ((prediction.d_mu_d_pose, numeric_pose),
-                              (prediction.d_mu_d_intrinsics, numeric_k)):
-        np.testing.assert_allclose(analytic, numeric, atol=1e-6 * np.abs(numeric).max())
+    assert_mu_jacobians_match(pose, leds, K, L)
 
 
 def test_jacobians_are_only_computed_when_asked_for():

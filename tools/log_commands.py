@@ -26,6 +26,18 @@ from qada_gtsam.config import (
 )
 from qada_gtsam.rss_log import LogEpochs, PoseTrack, log_epochs
 from qada_gtsam.tools.bags import BAG_FORMATS, Topics, read_bag, write_bag
+from qada_gtsam.tools.fault_options import (
+    ApertureBlockOption,
+    GapLengthOption,
+    GapsOption,
+    OutageOption,
+    OutageStartOption,
+    OutlierFractionOption,
+    PowerSigmaOption,
+    RobustOption,
+    StampJitterOption,
+    fault_settings,
+)
 
 console = Console()
 err_console = Console(stderr=True)
@@ -93,18 +105,31 @@ def simulate(
     per_led: Annotated[bool, typer.Option("--per-led", help="One qada_msgs/QuadRss per LED "
                                           "instead of one QuadRssArray per epoch.")] = False,
     seed: Annotated[int, typer.Option(help="Seed of the random generator.")] = 0,
+    power_sigma: PowerSigmaOption = 0.0,
+    outlier_fraction: OutlierFractionOption = 0.0,
+    outage: OutageOption = 0.0,
+    outage_start: OutageStartOption = 0.5,
+    aperture_block: ApertureBlockOption = 0.0,
+    stamp_jitter_ms: StampJitterOption = 0.0,
+    gaps: GapsOption = 0,
+    gap_s: GapLengthOption = 1.0,
     force: ForceOption = False,
 ) -> None:
-    """Simulate a scenario into a bag with ground truth (/ground_truth/pose).
+    """Simulate a scenario into a bag with ground truth (/ground_truth/pose); the fault options
+    make a faulty log (see ROBUSTNESS.md).
 
     Next to the bag it writes <name>.leds.yaml (the LED map), <name>.receiver.yaml (the receiver
     as its user knows it: design intrinsics, noise level) and <name>.truth.yaml (the simulated
     receiver's true intrinsics, m).
     """
+    from qada_gtsam.faults import fault_generator
     from qada_gtsam.intrinsics import Intrinsics
     from qada_gtsam.simulated_logs import bench_log, office_circle_log
 
     rng = np.random.default_rng(seed)
+    faults = {"power_sigma": power_sigma, "fault_rng": fault_generator(seed, 0),
+              "faults": fault_settings(outage, outage_start, outlier_fraction, aperture_block,
+                                       stamp_jitter_ms, gaps, gap_s)}
     targets = [output] + [sidecar(output, kind) for kind in ("leds", "receiver", "truth")]
     existing = [str(t) for t in targets if t.exists()]
     if existing and not force:
@@ -113,9 +138,10 @@ def simulate(
         simulated = office_circle_log(
             rng, power_w=power_w, duration_s=duration_s, speed_m_s=speed, rate_hz=rate_hz,
             wobble_deg=wobble_deg, receiver=load_receiver(receiver) if receiver else None,
-            true_intrinsics=Intrinsics(*true_intrinsics) if true_intrinsics else None)
+            true_intrinsics=Intrinsics(*true_intrinsics) if true_intrinsics else None, **faults)
     elif scenario == "paper_bench":
-        simulated = bench_log(rng, poses=poses, epochs_per_pose=epochs_per_pose, snr_db=snr_db)
+        simulated = bench_log(rng, poses=poses, epochs_per_pose=epochs_per_pose, snr_db=snr_db,
+                              **faults)
     else:
         raise ValueError(f"unknown scenario {scenario!r}: use paper_office or paper_bench")
     with _progress(f"writing {output.name}") as tick:
@@ -190,6 +216,7 @@ def track(
                                         "constant-velocity or random-walk.")] = "constant-velocity",
     lag_s: Annotated[float, typer.Option("--lag", help="Fixed-lag window, s.")] = 1.0,
     weighting: Annotated[str, typer.Option(help="sigma or unweighted.")] = "sigma",
+    robust: RobustOption = "none",
     rss_topic: RssTopicOption = "/qada/rss",
     force: ForceOption = False,
     as_json: JsonOption = False,
@@ -205,7 +232,7 @@ def track(
     data, (_, spec) = load_log(bag, leds, receiver, Topics(rss=rss_topic))
     with console.status(f"tracking ({mode}) ...", spinner="dots"):
         result = track_log(data, spec, mode=mode, weighting=weighting, prior=motion_prior(motion),
-                           lag_s=lag_s)
+                           lag_s=lag_s, robust=robust)
     if result.coverage == 0:
         raise typer.Exit(_fail("no epoch got a pose (fewer than 3 usable LEDs everywhere?): "
                                "nothing written"))

@@ -12,6 +12,19 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
+from qada_gtsam.tools.fault_options import (
+    ApertureBlockOption,
+    GapLengthOption,
+    GapsOption,
+    OutageOption,
+    OutageStartOption,
+    OutlierFractionOption,
+    PowerSigmaOption,
+    RobustOption,
+    StampJitterOption,
+    fault_settings,
+)
+
 console = Console()
 
 bound_app = typer.Typer(no_args_is_help=True, help="Lower bounds (CRB, MCRB) on random draws.")
@@ -125,22 +138,35 @@ def montecarlo_calibration(snr_db: SnrOption = 55.0, leds_per_side: LedsOption =
 
 
 def _pose(power_w, tilt_max_deg, samples, trials, seed, intrinsics, method, draws, noise_free,
-          as_json, estimate, pnp_solver="sqpnp"):
+          as_json, estimate, pnp_solver="sqpnp", power_sigma=0.0, robust="none", faults=None):
     from qada_gtsam.experiments.pose_study import PoseStudy, run_pose_study
+    from qada_gtsam.faults import FaultSettings
 
     study = PoseStudy(power_w=power_w, tilt_max_deg=tilt_max_deg, samples=samples, trials=trials,
                       seed=seed, intrinsics=intrinsics, method=method, moment_draws=draws,
-                      noise_free=noise_free, pnp_solver=pnp_solver)
+                      noise_free=noise_free, pnp_solver=pnp_solver, power_sigma=power_sigma,
+                      robust=robust, faults=faults or FaultSettings())
     result = run_with_progress("path trials", trials,
                                 lambda tick: run_pose_study(study, estimate=estimate, progress=tick))
     if as_json:
         print(json.dumps(result, indent=2))
-    else:
-        _print_study(f"Office path: {samples} samples x {trials} trials at Pt = {power_w:g} W"
-                     + (", noise-free" if noise_free else "")
-                     + (f", {method}{' ' + pnp_solver if method == 'pnp' else ''}, "
-                        f"{intrinsics} intrinsics" if estimate else ""), result,
-                     {"position": "m", "orientation": "rad"})
+        return
+    _print_study(f"Office path: {samples} samples x {trials} trials at Pt = {power_w:g} W"
+                 + (", noise-free" if noise_free else "")
+                 + (f", {method}{' ' + pnp_solver if method == 'pnp' else ''}, "
+                    f"{intrinsics} intrinsics" if estimate else "")
+                 + (f", robust {robust}" if robust != "none" else ""), result,
+                 {"position": "m", "orientation": "rad"})
+    if "clean" in result:
+        clean = result["clean"]
+        console.print(f"clean reference (same draws, no faults, plain estimator): position RMSE "
+                      f"{clean['position']['rmse']:.4g} m, orientation {clean['orientation']['rmse']:.4g}"
+                      f" rad; degradation x{result['degradation']['position']:.3f} (position), "
+                      f"x{result['degradation']['orientation']:.3f} (orientation)")
+    if "outlier_test" in result:
+        test = result["outlier_test"]
+        console.print(f"outlier test: {test['reflections_excluded']} of {test['reflections']} "
+                      f"reflections excluded, {test['clean_leds_excluded']} clean LEDs excluded")
 
 
 @bound_app.command("pose")
@@ -160,11 +186,18 @@ def montecarlo_pose(power_w: PowerOption = 5.0, tilt_max_deg: TiltMaxOption = 0.
                         help="exact (LSM-K), calibrated (LSM) or design (LSM-X).")] = "exact",
                     method: MethodOption = "lsm-weighted", pnp_solver: PnpSolverOption = "sqpnp",
                     draws: DrawsOption = 2000, noise_free: NoiseFreeOption = False,
+                    power_sigma: PowerSigmaOption = 0.0, robust: RobustOption = "none",
+                    outlier_fraction: OutlierFractionOption = 0.0, outage: OutageOption = 0.0,
+                    outage_start: OutageStartOption = 0.5,
+                    aperture_block: ApertureBlockOption = 0.0,
                     as_json: JsonOption = False) -> None:
     """Estimate every office path sample per epoch over --trials noise draws and report the
-    RMSE (m, rad) beside the bounds for the same draws; failures are counted by reason."""
+    RMSE (m, rad) beside the bounds for the same draws; failures (and flagged estimates) are
+    counted by reason. With a fault (--power-sigma, --outlier-fraction, --outage,
+    --aperture-block) the clean run of the same draws is reported beside it, with the ratio."""
     _pose(power_w, tilt_max_deg, samples, trials, seed, intrinsics, method, draws, noise_free,
-          as_json, estimate=True, pnp_solver=pnp_solver)
+          as_json, estimate=True, pnp_solver=pnp_solver, power_sigma=power_sigma, robust=robust,
+          faults=fault_settings(outage, outage_start, outlier_fraction, aperture_block))
 
 
 def _print_comparison(result: dict, quantities: dict[str, str], wide: Console) -> None:
@@ -320,6 +353,15 @@ def montecarlo_trajectory(
                                         "constant-velocity or random-walk.")] = "constant-velocity",
     seed: SeedOption = 0,
     method: Annotated[str, typer.Option(help="lsm or lsm-weighted (factor weighting).")] = "lsm-weighted",
+    robust: RobustOption = "none",
+    power_sigma: PowerSigmaOption = 0.0,
+    outlier_fraction: OutlierFractionOption = 0.0,
+    outage: OutageOption = 0.0,
+    outage_start: OutageStartOption = 0.5,
+    aperture_block: ApertureBlockOption = 0.0,
+    stamp_jitter_ms: StampJitterOption = 0.0,
+    gaps: GapsOption = 0,
+    gap_s: GapLengthOption = 1.0,
     as_json: JsonOption = False,
 ) -> None:
     """Track simulated logs of the office circle with every mode: per-epoch (epoch), batch
@@ -330,7 +372,10 @@ def montecarlo_trajectory(
     study = TrajectoryStudy(power_w=power_w, speed_m_s=speed, rate_hz=rate_hz,
                             wobble_deg=wobble_deg, duration_s=duration_s, lag_s=lag_s,
                             trials=trials, calibrate=calibrate, seed=seed, method=method,
-                            dropout_fraction=dropout, blackout_s=blackout, motion=motion)
+                            dropout_fraction=dropout, blackout_s=blackout, motion=motion,
+                            robust=robust, power_sigma=power_sigma,
+                            faults=fault_settings(outage, outage_start, outlier_fraction,
+                                                  aperture_block, stamp_jitter_ms, gaps, gap_s))
     result = run_with_progress("trajectory trials", trials,
                                lambda tick: run_trajectory_study(study, progress=tick))
     if as_json:
@@ -353,6 +398,13 @@ def montecarlo_trajectory(
     if lost["dropout"] or lost["blackout"]:
         console.print(f"observations removed: {lost['dropout']} by dropout, {lost['blackout']} "
                       "in the blackout")
+    log = result["log"]
+    if len(log) > 2 or log["not_in_log"]:
+        console.print("faults: " + ", ".join(f"{key} {value}" for key, value in log.items()))
+    if "gating" in result["ekf"]:
+        gating = result["ekf"]["gating"]
+        console.print(f"EKF gating: {gating['gated_leds']} LED observations left out, "
+                      f"{gating['restarts']} restart(s)")
     if calibrate:
         cal = result["intrinsics"]
         console.print(f"self-calibration: km RMSE {cal['km']['rmse'] * 1e6:.2f} um, h RMSE "

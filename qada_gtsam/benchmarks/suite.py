@@ -26,11 +26,10 @@ TARGETS = (("calibration_scaling", "speedup_at_max_nt", ">=", 100.0),
 
 def machine() -> dict:
     """What the numbers were measured on."""
-    import gtsam
+    from importlib.metadata import version
 
     return {"platform": platform.platform(), "python": platform.python_version(),
-            "cpus": os.cpu_count(), "numpy": np.__version__,
-            "gtsam": getattr(gtsam, "__version__", "unknown"),
+            "cpus": os.cpu_count(), "numpy": np.__version__, "gtsam": version("gtsam"),
             "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())}
 
 

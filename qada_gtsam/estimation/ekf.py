@@ -21,6 +21,13 @@ Uncertain intrinsics (``intrinsics_covariance``, e.g. a calibration's): the erro
 ``dk`` (3, m), constant (no process noise), started with that covariance, with
 ``H = [d mu / d xi, 0, d mu / d k]``; the intrinsics are then estimated along and their
 uncertainty enters the pose covariance. Without it the intrinsics are taken as exact.
+
+Innovation gating (``gate_alpha``, robust tracking): an LED whose normalized innovation squared
+``r_j^T S_j^-1 r_j`` (``S_j = H_j P H_j^T + R_j``, 2 degrees of freedom) exceeds the chi-square
+quantile ``1 - gate_alpha`` is left out of the update and counted. When every LED of
+:data:`DIVERGENCE_EPOCHS` consecutive epochs with 3 or more LEDs is gated the filter has lost
+track: it is restarted from that epoch's robust closed-form pose, the restart is counted, and the
+epoch's pose is ``None`` (a diverged filter never reports a pose as good).
 """
 
 from __future__ import annotations
@@ -33,6 +40,7 @@ import gtsam
 import numpy as np
 from filterpy.kalman import ExtendedKalmanFilter
 from numpy.typing import NDArray
+from scipy.stats import chi2
 
 from qada_gtsam.config import ReceiverSpec
 from qada_gtsam.epoch import EpochObservation
@@ -45,6 +53,10 @@ from qada_gtsam.model.observation import normdiff_covariance
 #: Initial standard deviations of the attitude and position errors: rad, m (the velocity's is the
 #: motion prior's ``initial_speed_std``).
 _INITIAL_STD = (0.05, 0.05)
+#: False-alarm probability of the innovation gate in robust tracking.
+GATE_ALPHA = 1e-3
+#: Consecutive fully gated epochs (of 3 or more LEDs) after which the filter is restarted.
+DIVERGENCE_EPOCHS = 5
 
 
 @dataclass(frozen=True)
@@ -57,6 +69,8 @@ class EkfEstimate:
     covariances: list[NDArray[np.float64] | None]
     ms_per_epoch: NDArray[np.float64]
     intrinsics: Intrinsics | None = None
+    gated_leds: int = 0
+    restarts: int = 0
 
     @property
     def coverage(self) -> float:
@@ -84,11 +98,13 @@ def _process(rotation: NDArray[np.float64], dt: float, motion: ConstantVelocityP
 def run_ekf(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64],
             receiver: ReceiverSpec, *, intrinsics: Intrinsics | None = None,
             motion: ConstantVelocityPrior | None = None,
-            intrinsics_covariance: NDArray[np.float64] | None = None) -> EkfEstimate:
+            intrinsics_covariance: NDArray[np.float64] | None = None,
+            gate_alpha: float | None = None) -> EkfEstimate:
     """Filter a log epoch by epoch; it starts at the first epoch with a closed-form pose.
 
     ``motion`` holds the noise densities (default: those of :class:`ConstantVelocityPrior`);
-    ``intrinsics_covariance`` (3x3, m^2) makes the intrinsics uncertain (module docstring).
+    ``intrinsics_covariance`` (3x3, m^2) makes the intrinsics uncertain; ``gate_alpha`` turns on
+    innovation gating and restarts (module docstring).
     """
     stamps = np.asarray(stamps_ns, dtype=np.int64)
     if stamps.size != len(epochs) or np.any(np.diff(stamps) <= 0):
@@ -101,10 +117,12 @@ def run_ekf(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64],
     poses: list[gtsam.Pose3 | None] = [None] * len(epochs)
     covariances: list[NDArray[np.float64] | None] = [None] * len(epochs)
     elapsed = np.full(len(epochs), np.nan)
+    gate = None if gate_alpha is None else float(chi2.ppf(1.0 - gate_alpha, 2))
+    gated, restarts, lost = 0, 0, 0
     for index, epoch in enumerate(epochs):
         start = time.perf_counter()
         if pose is None:
-            pose, _ = initial_pose(epoch, k, receiver.aperture_radius)
+            pose, _ = initial_pose(epoch, k, receiver.aperture_radius, robust=gate is not None)
             if pose is None:
                 continue
             ekf.x = np.zeros((dim, 1))
@@ -129,11 +147,24 @@ def run_ekf(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64],
             if dim == 12:
                 jacobian[:, 9:] = prediction.d_mu_d_intrinsics.reshape(-1, 3)
             blocks = normdiff_covariance(epoch.t, epoch.snr, receiver.noise_correlation)
+            if gate is not None:
+                keep = _innovation_gate(epoch.t - prediction.mu, jacobian, ekf.P, blocks, gate)
+                gated += int(np.count_nonzero(~keep))
+                lost = lost + 1 if (not keep.any() and len(epoch) >= 3) else 0
+                if lost >= DIVERGENCE_EPOCHS:
+                    pose, velocity, lost, restarts = None, np.zeros(3), 0, restarts + 1
+                    continue
+                epoch, blocks = epoch.subset(keep), blocks[keep]
+                jacobian = jacobian.reshape(-1, 2, dim)[keep].reshape(-1, dim)
+                prediction_mu = prediction.mu[keep]
+            else:
+                prediction_mu = prediction.mu
+        if len(epoch) > 0:
             noise = np.zeros((2 * len(epoch), 2 * len(epoch)))
             for row, block in enumerate(blocks):
                 noise[2 * row:2 * row + 2, 2 * row:2 * row + 2] = block
             ekf.update(epoch.t.reshape(-1, 1), lambda _x, H=jacobian: H,
-                       lambda _x, mu=prediction.mu: mu.reshape(-1, 1), R=noise)
+                       lambda _x, mu=prediction_mu: mu.reshape(-1, 1), R=noise)
             delta = ekf.x.ravel()
             pose = pose.retract(delta[:6])
             velocity = velocity + delta[6:9]
@@ -146,4 +177,15 @@ def run_ekf(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64],
         poses[index] = pose
         covariances[index] = ekf.P[:6, :6].copy()
         elapsed[index] = (time.perf_counter() - start) * 1e3
-    return EkfEstimate(stamps, poses, covariances, elapsed, Intrinsics.from_vector(k))
+    return EkfEstimate(stamps, poses, covariances, elapsed, Intrinsics.from_vector(k), gated,
+                       restarts)
+
+
+def _innovation_gate(innovation: NDArray[np.float64], jacobian: NDArray[np.float64],
+                     covariance: NDArray[np.float64], blocks: NDArray[np.float64],
+                     threshold: float) -> NDArray[np.bool_]:
+    """LEDs whose normalized innovation squared is within ``threshold``, shape (N,)."""
+    rows = jacobian.reshape(len(blocks), 2, -1)
+    innovation_covariance = rows @ covariance @ rows.transpose(0, 2, 1) + blocks
+    solved = np.linalg.solve(innovation_covariance, innovation[..., None])[..., 0]
+    return np.einsum("ni,ni->n", innovation, solved) <= threshold

@@ -9,6 +9,12 @@ homography solution IPPE; the candidate with the smallest reprojection error tha
 front wins. OpenCV's IPPE silently assumes object points in the plane z = 0 (given ceiling LEDs at
 z = 3 m it returns two wrong candidates): coplanar LEDs are mapped to their own plane frame for it
 and the pose mapped back.
+
+With ``robust`` (an epoch that may hold reflections) candidates are ranked by a truncated
+reprojection error (each LED's squared error capped at ``ROBUST_REPROJECTION**2``) so that a few
+wrong spots cannot choose the pose, and when the best of them leaves an LED beyond that cap,
+OpenCV's RANSAC (``solvePnPRansac`` on minimal AP3P samples) adds its candidate. A clean epoch
+thus starts where the plain estimator starts.
 """
 
 from __future__ import annotations
@@ -23,6 +29,10 @@ from qada_gtsam.model.aperture import mu_to_spot
 from qada_gtsam.model.projection import points_in_receiver
 
 _COPLANAR_RATIO = 1e-6
+#: Inlier threshold of the robust initialization, in normalized image coordinates (x/z, y/z): a
+#: spot error of 1/20 of the aperture height, several noise std of a weak LED at 5 W, where a
+#: reflection's spot is typically ten times further off.
+ROBUST_REPROJECTION = 0.05
 
 
 def normalized_image_points(epoch: EpochObservation, k: NDArray[np.float64],
@@ -83,14 +93,16 @@ def solve_pnp_candidates(world_points: NDArray[np.float64], image_points: NDArra
     return [world_T_object.compose(pose_from_camera(rvecs[i], tvecs[i])) for i in range(int(count))]
 
 
-def initial_pose(epoch: EpochObservation, k: NDArray[np.float64],
-                 aperture_radius: float) -> tuple[gtsam.Pose3 | None, str]:
+def initial_pose(epoch: EpochObservation, k: NDArray[np.float64], aperture_radius: float, *,
+                 robust: bool = False) -> tuple[gtsam.Pose3 | None, str]:
     """Closed-form pose from the epoch's normalized differences and intrinsics ``k`` (m).
+
+    ``robust`` adds RANSAC candidates and ranks by the truncated error (module docstring).
 
     Returns
     -------
     pose : gtsam.Pose3 or None
-        The candidate with the smallest reprojection error that sees every LED in front.
+        The candidate with the smallest (truncated) reprojection error that sees every LED in front.
     reason : str
         Which solver gave it, or why none did.
     """
@@ -100,17 +112,49 @@ def initial_pose(epoch: EpochObservation, k: NDArray[np.float64],
     solvers = {"sqpnp": cv2.SOLVEPNP_SQPNP}
     if len(epoch) >= 4 and is_coplanar(epoch.led_positions):
         solvers["ippe"] = cv2.SOLVEPNP_IPPE
-    best, best_error, best_name = None, np.inf, ""
     candidates = [(name, pose) for name, flag in solvers.items()
                   for pose in solve_pnp_candidates(epoch.led_positions, image, flag)]
-    for name, pose in candidates:
-        p_rx = points_in_receiver(pose.rotation().matrix(), np.asarray(pose.translation()),
-                                  epoch.led_positions)
-        if np.any(p_rx[:, 2] <= 0):
-            continue
-        error = float(np.sum((p_rx[:, :2] / p_rx[:, 2:3] - image) ** 2))
-        if error < best_error:
-            best, best_error, best_name = pose, error, name
+    cap = ROBUST_REPROJECTION**2 if robust else np.inf
+    best, worst_led, best_name = _best_candidate(candidates, epoch.led_positions, image, cap)
+    if robust and len(epoch) >= 4 and worst_led > cap:
+        candidates += [("ransac", pose) for pose in _ransac_candidates(epoch.led_positions, image)]
+        best, _, best_name = _best_candidate(candidates, epoch.led_positions, image, cap)
     if best is None:
         return None, "no closed-form solution with every LED in front of the receiver"
     return best, best_name
+
+
+def _best_candidate(candidates: list[tuple[str, gtsam.Pose3]], world_points: NDArray[np.float64],
+                    image: NDArray[np.float64], cap: float
+                    ) -> tuple[gtsam.Pose3 | None, float, str]:
+    """The candidate with the smallest capped reprojection error that sees every LED in front,
+    its largest squared LED error, and its solver's name."""
+    best, best_error, worst_led, best_name = None, np.inf, np.inf, ""
+    for name, pose in candidates:
+        p_rx = points_in_receiver(pose.rotation().matrix(), np.asarray(pose.translation()),
+                                  world_points)
+        if np.any(p_rx[:, 2] <= 0):
+            continue
+        squared = np.sum((p_rx[:, :2] / p_rx[:, 2:3] - image) ** 2, axis=1)
+        error = float(np.sum(np.minimum(squared, cap)))
+        if error < best_error:
+            best, best_error, worst_led, best_name = pose, error, float(squared.max()), name
+    return best, worst_led, best_name
+
+
+def _ransac_candidates(world_points: NDArray[np.float64], image_points: NDArray[np.float64]
+                       ) -> list[gtsam.Pose3]:
+    """OpenCV's RANSAC PnP on normalized coordinates (a fixed seed: reproducible; its SQPnP
+    variant was seen to fail where AP3P samples succeed)."""
+    cv2.setRNGSeed(0)
+    try:
+        found, rvec, tvec, inliers = cv2.solvePnPRansac(
+            np.ascontiguousarray(world_points, dtype=np.float64),
+            np.ascontiguousarray(image_points, dtype=np.float64), np.eye(3), None,
+            iterationsCount=200, reprojectionError=ROBUST_REPROJECTION, confidence=0.999,
+            flags=cv2.SOLVEPNP_AP3P)
+    except cv2.error:
+        return []
+    if not found or inliers is None or len(inliers) < 3:
+        return []
+    return [pose_from_camera(rvec, tvec)]

@@ -12,6 +12,7 @@ from qada_gtsam.config import ReceiverSpec
 from qada_gtsam.epoch import EpochObservation
 from qada_gtsam.estimation.covariance import estimator_covariance
 from qada_gtsam.estimation.initialization import initial_pose
+from qada_gtsam.estimation.outliers import OutlierTest, led_distances
 from qada_gtsam.estimation.solver import levenberg_marquardt
 from qada_gtsam.factors.normdiff import NormDiffModel, Robust, Weighting, pose_factor
 from qada_gtsam.intrinsics import Intrinsics
@@ -19,6 +20,13 @@ from qada_gtsam.model.measurement import predict_mu
 
 POSE_KEY = gtsam.symbol("x", 0)
 MIN_LEDS_FOR_POSE = 3
+#: The flag of an estimate that failed the consistency check.
+INCONSISTENT = "flagged inconsistent: no subset of the LEDs passes the outlier test"
+#: The flag of a closed-form start from 3 LEDs: P3P has up to four exact solutions.
+AMBIGUOUS = ("flagged ambiguous: up to four poses explain 3 LEDs exactly (P3P); "
+             "give an initial pose (a tracker) or more LEDs")
+#: The flag of a robust estimate without redundancy (3 LEDs fit any pose exactly).
+UNVERIFIABLE = "flagged unverifiable: 3 LEDs leave no redundancy for the outlier test"
 
 
 @dataclass(frozen=True)
@@ -45,6 +53,12 @@ class PoseEstimate:
     saturated_leds : int
         LEDs whose predicted spot leaves ``|s_j| < l`` at the estimate (their ``mu`` saturates and
         they no longer inform the pose; typically observations at the edge pushed out by noise).
+    excluded_led_ids : tuple of int
+        LEDs the outlier test removed (robust estimation only).
+    flag : str
+        Why a converged estimate is still not a good pose (empty when it is): 3 LEDs and a
+        closed-form start (:data:`AMBIGUOUS`), or, with a robust loss, no subset of the LEDs
+        passed the outlier test (:data:`INCONSISTENT`, :mod:`~qada_gtsam.estimation.outliers`).
     """
 
     world_T_rx: gtsam.Pose3 | None
@@ -57,11 +71,18 @@ class PoseEstimate:
     variance_factor: float = 1.0
     initializer: str = ""
     saturated_leds: int = 0
+    excluded_led_ids: tuple[int, ...] = ()
+    flag: str = ""
 
     @property
     def ok(self) -> bool:
-        """A converged estimate."""
-        return self.converged and self.world_T_rx is not None
+        """A converged estimate that no check flagged."""
+        return self.converged and self.world_T_rx is not None and not self.flag
+
+    @property
+    def status(self) -> str:
+        """``ok``, or why not: the flag, or the solver's reason."""
+        return "ok" if self.ok else (self.flag or self.reason)
 
     def to_dict(self) -> dict:
         """Plain data for JSON/YAML (pose as translation and quaternion ``[x, y, z, w]``)."""
@@ -75,7 +96,8 @@ class PoseEstimate:
                 "iterations": self.iterations, "final_cost": self.final_cost,
                 "converged": self.converged, "reason": self.reason, "leds_used": self.leds_used,
                 "variance_factor": self.variance_factor, "initializer": self.initializer,
-                "saturated_leds": self.saturated_leds}
+                "saturated_leds": self.saturated_leds,
+                "excluded_led_ids": list(self.excluded_led_ids), "flag": self.flag}
 
 
 def _failure(reason: str, leds: int) -> PoseEstimate:
@@ -86,6 +108,7 @@ def estimate_pose(epoch: EpochObservation, receiver: ReceiverSpec, *,
                   intrinsics: Intrinsics | None = None,
                   weighting: Weighting | str = Weighting.SIGMA,
                   robust: Robust | str = Robust.NONE,
+                  outlier_test: OutlierTest | None = None,
                   initial: gtsam.Pose3 | None = None, max_iterations: int = 50) -> PoseEstimate:
     """Estimate ``world_T_rx`` of one epoch from its normalized differences.
 
@@ -100,7 +123,10 @@ def estimate_pose(epoch: EpochObservation, receiver: ReceiverSpec, *,
     weighting : {"sigma", "unweighted"}
         ``sigma`` whitens each LED by eq. 20; ``unweighted`` is the paper's least squares.
     robust : {"none", "huber", "cauchy"}
-        Per-LED robust loss.
+        Per-LED robust loss; with one, the outlier test and the consistency check run too
+        (:mod:`~qada_gtsam.estimation.outliers`).
+    outlier_test : OutlierTest, optional
+        Its probabilities (default :class:`OutlierTest()`); used only with ``robust``.
     initial : gtsam.Pose3, optional
         Initial pose; default: the closed-form solution of :func:`initial_pose`.
     max_iterations : int
@@ -108,35 +134,106 @@ def estimate_pose(epoch: EpochObservation, receiver: ReceiverSpec, *,
     Returns
     -------
     PoseEstimate
-        Never raises for estimation failures: ``converged`` is False and ``reason`` says why.
+        Never raises for estimation failures: ``converged`` is False and ``reason`` says why, or
+        ``flag`` says why a converged estimate is not a good pose.
     """
     k = (intrinsics or receiver.intrinsics).as_vector()
     if len(epoch) < MIN_LEDS_FOR_POSE:
         return _failure(f"{len(epoch)} usable LED(s); a pose needs at least {MIN_LEDS_FOR_POSE}",
                         len(epoch))
+    robust = Robust(robust)
     source = "given"
     if initial is None:
-        initial, source = initial_pose(epoch, k, receiver.aperture_radius)
+        initial, source = initial_pose(epoch, k, receiver.aperture_radius,
+                                       robust=robust is not Robust.NONE)
         if initial is None:
             return _failure(f"initialization failed: {source}", len(epoch))
-    model = NormDiffModel(epoch, receiver.aperture_radius, receiver.noise_correlation,
-                          Weighting(weighting), Robust(robust))
-    graph = gtsam.NonlinearFactorGraph()
-    graph.add(pose_factor(POSE_KEY, model, k))
-    values = gtsam.Values()
-    values.insert(POSE_KEY, initial)
-    report = levenberg_marquardt(graph, values, max_iterations=max_iterations)
+    solve = _Solve(receiver, k, Weighting(weighting), robust, max_iterations)
+    if robust is Robust.NONE:
+        graph, report, prediction = solve(epoch, initial)
+        excluded, flag = (), ""
+    else:
+        graph, report, prediction, epoch, excluded, flag = _exclude_outliers(
+            solve, epoch, initial, outlier_test or OutlierTest())
+    if source != "given" and len(epoch) == MIN_LEDS_FOR_POSE:
+        flag = flag or AMBIGUOUS
     pose = report.values.atPose3(POSE_KEY)
-    prediction = predict_mu(pose.rotation().matrix(), np.asarray(pose.translation()),
-                            epoch.led_positions, k, receiver.aperture_radius)
     converged, reason = report.converged, report.reason
     if np.any(prediction.p_rx[:, 2] <= 0):
         converged, reason = False, "diverged: an LED is behind the receiver at the estimate"
     saturated = int(np.count_nonzero(np.any(np.abs(prediction.spots) >= receiver.aperture_radius,
                                             axis=1)))
-    covariance, factor = _pose_covariance(graph, report.values, model, prediction.mu)
+    covariance, factor = _pose_covariance(graph, report.values, solve.model(epoch), prediction.mu)
     return PoseEstimate(pose, covariance, report.iterations, report.final_cost, converged, reason,
-                        len(epoch), factor, source, saturated)
+                        len(epoch), factor, source, saturated, excluded, flag)
+
+
+@dataclass(frozen=True)
+class _Solve:
+    """One Levenberg-Marquardt solve of an epoch's pose factor from an initial pose."""
+
+    receiver: ReceiverSpec
+    k: NDArray[np.float64]
+    weighting: Weighting
+    robust: Robust
+    max_iterations: int
+
+    def model(self, epoch: EpochObservation) -> NormDiffModel:
+        return NormDiffModel(epoch, self.receiver.aperture_radius,
+                             self.receiver.noise_correlation, self.weighting, self.robust)
+
+    def __call__(self, epoch: EpochObservation, initial: gtsam.Pose3):
+        graph = gtsam.NonlinearFactorGraph()
+        graph.add(pose_factor(POSE_KEY, self.model(epoch), self.k))
+        values = gtsam.Values()
+        values.insert(POSE_KEY, initial)
+        report = levenberg_marquardt(graph, values, max_iterations=self.max_iterations)
+        pose = report.values.atPose3(POSE_KEY)
+        prediction = predict_mu(pose.rotation().matrix(), np.asarray(pose.translation()),
+                                epoch.led_positions, self.k, self.receiver.aperture_radius)
+        return graph, report, prediction
+
+
+def _exclude_outliers(solve: _Solve, epoch: EpochObservation, initial: gtsam.Pose3,
+                      test: OutlierTest):
+    """Fault detection and exclusion (:mod:`~qada_gtsam.estimation.outliers`).
+
+    All LEDs are solved from ``initial``; while they fail the test (and 4 LEDs would remain, up to
+    ``test.max_excluded`` LEDs), each LED left is tried out in turn, solved from ``initial``, and
+    the subset with the smallest sum of ``d^2`` is kept: the first subset that passes wins.
+
+    Returns
+    -------
+    graph, report, prediction, epoch
+        The solve of the chosen subset (of all LEDs when none passes).
+    excluded : tuple of int
+        LED ids left out.
+    flag : str
+        Empty, :data:`INCONSISTENT` or :data:`UNVERIFIABLE`.
+    """
+    def attempt(rows: NDArray[np.int64]):
+        subset = epoch.subset(rows)
+        graph, report, prediction = solve(subset, initial)
+        distances = led_distances(subset, prediction.mu, solve.receiver.noise_correlation)
+        passes = (report.converged and distances.max() <= test.led_threshold
+                  and (not subset.noise_known
+                       or distances.sum() <= test.consistency_threshold(len(subset))))
+        return passes, float(distances.sum()), rows, (graph, report, prediction, subset)
+
+    everything = attempt(np.arange(len(epoch)))
+    if len(epoch) == MIN_LEDS_FOR_POSE:  # nothing to test
+        return (*everything[3], (), UNVERIFIABLE)
+    best = everything
+    for _ in range(test.max_excluded):
+        if best[0] or len(best[2]) <= 4:
+            break
+        trials = [attempt(np.delete(best[2], drop)) for drop in range(len(best[2]))]
+        passing = [trial for trial in trials if trial[0]]
+        best = min(passing or trials, key=lambda trial: trial[1])
+    if not best[0]:
+        return (*everything[3], (), INCONSISTENT)
+    left_out = np.setdiff1d(np.arange(len(epoch)), best[2])
+    return (*best[3], tuple(int(led_id) for led_id in epoch.led_ids[left_out]), "")
 
 
 def _pose_covariance(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values,

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable, Iterator
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field, replace
 from typing import ClassVar
 
 import gtsam
@@ -18,6 +18,8 @@ from qada_gtsam.epoch import EpochObservation
 from qada_gtsam.estimation.pose import MIN_LEDS_FOR_POSE, estimate_pose
 from qada_gtsam.experiments.calibration_study import NOISE_FREE_STD, trial_generators
 from qada_gtsam.experiments.summary import METHODS, ErrorAndBounds, Failures, StudySettings
+from qada_gtsam.factors.normdiff import Robust
+from qada_gtsam.faults import FaultSettings, fault_generator
 from qada_gtsam.intrinsics import Intrinsics
 from qada_gtsam.model.observation import snr_db
 from qada_gtsam.scenarios import load_scenario
@@ -39,6 +41,9 @@ class PoseStudy(StudySettings):
     ``geometry`` is ``path`` (the circle of Fig. 6, ``samples`` points) or ``grid`` (the horizontal
     grid of Fig. 10/11, ``grid_spacing_m`` apart, ``vertical_distance_m`` below the LEDs, orientations
     ``Rz(a) Rx(b) Rz(g)`` with ``b ~ U[0, tilt_max]``; ``samples`` is then ignored).
+    ``faults`` are injected into the RSS (:mod:`qada_gtsam.faults`; outages start at a fraction
+    of the path); ``robust`` is the per-LED loss of lsm and lsm-weighted, which brings the outlier
+    test and the consistency check (:mod:`qada_gtsam.estimation.outliers`).
     """
 
     allowed_methods: ClassVar[tuple[str, ...]] = (*METHODS, "bas", "pnp")
@@ -55,9 +60,14 @@ class PoseStudy(StudySettings):
     geometry: str = "path"
     vertical_distance_m: float = 2.0
     grid_spacing_m: float = 0.2
+    robust: str = "none"
+    faults: FaultSettings = field(default_factory=FaultSettings)
 
     def __post_init__(self) -> None:
         super().__post_init__()
+        if self.robust not in tuple(Robust):
+            raise ValueError(f"robust must be one of {[r.value for r in Robust]}, "
+                             f"got {self.robust!r}")
         if self.pnp_solver not in PNP_SOLVERS:
             raise ValueError(f"pnp_solver must be one of {sorted(PNP_SOLVERS)}, "
                              f"got {self.pnp_solver!r}")
@@ -74,6 +84,15 @@ class PoseStudy(StudySettings):
         if not 0.0 < self.vertical_distance_m <= 3.0:
             raise ValueError(f"vertical_distance_m must lie in (0, 3] m, got {self.vertical_distance_m}")
 
+    @property
+    def faulty(self) -> bool:
+        """Whether the draws carry a fault or the paper's power fluctuation."""
+        return self.faults.rss_faults().active or self.power_sigma > 0.0
+
+    def clean(self) -> PoseStudy:
+        """The same draws without faults, fluctuation or robust loss: the reference run."""
+        return replace(self, faults=FaultSettings(), power_sigma=0.0, robust="none")
+
 
 #: A method run in a study: (method, intrinsics mode, PnP solver).
 Variant = tuple[str, str, str]
@@ -82,20 +101,33 @@ Variant = tuple[str, str, str]
 @dataclass(frozen=True)
 class PoseSample:
     """One path sample of one draw: per variant the tangent error ``[omega, v]`` of the estimate
-    (in the tangent of the true pose: rad, m) or the reason it failed, and the sample's bounds."""
+    (in the tangent of the true pose: rad, m) or the reason it failed, and the sample's bounds;
+    per variant that ran the outlier test, (reflections among the epoch's LEDs, of them excluded,
+    clean LEDs excluded)."""
 
     errors: dict[str, NDArray[np.float64] | str]
     bounds: Bounds | None
+    detections: dict[str, tuple[int, int, int]] = field(default_factory=dict)
 
 
 def _estimate(method: str, solver: str, epoch: EpochObservation, receiver: ReceiverSpec,
-              intrinsics: Intrinsics):
+              intrinsics: Intrinsics, robust: str = "none"):
     """One epoch's pose; the result has ``ok``, ``reason`` and ``world_T_rx``."""
     if method == "pnp":
         return camera_pose(epoch, intrinsics, receiver.aperture_radius, solver=solver)
     if method == "bas":
         return camera_pose(epoch, intrinsics, receiver.aperture_radius, solver="sqpnp", refine=True)
-    return estimate_pose(epoch, receiver, intrinsics=intrinsics, weighting=METHODS[method])
+    return estimate_pose(epoch, receiver, intrinsics=intrinsics, weighting=METHODS[method],
+                         robust=robust)
+
+
+def _detections(result, reflected_ids: NDArray[np.int64]) -> tuple[int, int, int] | None:
+    """(reflections, of them excluded, clean LEDs excluded) of a robust estimate."""
+    excluded = getattr(result, "excluded_led_ids", None)
+    if excluded is None:
+        return None
+    hits = int(np.isin(excluded, reflected_ids).sum())
+    return reflected_ids.size, hits, len(excluded) - hits
 
 
 def pose_trials(study: PoseStudy, variants: dict[str, Variant], *, estimate: bool = True,
@@ -125,20 +157,25 @@ def pose_trials(study: PoseStudy, variants: dict[str, Variant], *, estimate: boo
             _, rotation, translation = office.path_poses(study.samples,
                                                          np.radians(study.tilt_max_deg), rng)
         sim = simulate_observations(rotation, translation, leds, receiver, truth, noise, rng,
-                                    power_sigma=study.power_sigma)
+                                    power_sigma=study.power_sigma, faults=study.faults,
+                                    fault_rng=fault_generator(study.seed, trial))
         samples, estimate_seconds, bound_seconds = [], 0.0, 0.0
         for index, epoch in enumerate(simulated_epochs(sim, leds, receiver, noise)):
+            reflected = (leds.ids[sim.faults.outliers[index] & sim.usable[index]]
+                         if sim.faults is not None else np.zeros(0, np.int64))
             if len(epoch) < MIN_LEDS_FOR_POSE:
                 reason = f"fewer than {MIN_LEDS_FOR_POSE} usable LEDs"
                 samples.append(PoseSample({label: reason for label in variants}, None))
                 continue
             true_pose = gtsam.Pose3(gtsam.Rot3(rotation[index]), gtsam.Point3(*translation[index]))
-            errors = {}
+            errors, detections = {}, {}
             start = time.perf_counter()
             for label, (method, mode, solver) in variants.items() if estimate else ():
-                result = _estimate(method, solver, epoch, receiver, intrinsics[mode])
+                result = _estimate(method, solver, epoch, receiver, intrinsics[mode], study.robust)
                 errors[label] = (true_pose.localCoordinates(result.world_T_rx) if result.ok
-                                 else result.reason)
+                                 else getattr(result, "flag", "") or result.reason)
+                if study.robust != "none" and (found := _detections(result, reflected)):
+                    detections[label] = found
             middle = time.perf_counter()
             result_bounds = None
             if bounds and not study.noise_free:
@@ -149,7 +186,7 @@ def pose_trials(study: PoseStudy, variants: dict[str, Variant], *, estimate: boo
                                                exact=study.exact_bounds)
             estimate_seconds += middle - start
             bound_seconds += time.perf_counter() - middle
-            samples.append(PoseSample(errors, result_bounds))
+            samples.append(PoseSample(errors, result_bounds, detections))
         yield samples, estimate_seconds, bound_seconds
 
 
@@ -169,38 +206,76 @@ def run_pose_study(study: PoseStudy, *, estimate: bool = True,
 
     Returns ``{"position": {"rmse", "rmcrb", "rcrb", ...}, "orientation": {...}}`` (m, rad; the
     bounds as the root of the mean variance over the samples the method succeeded on), failures
-    by reason, the mean received SNR and timings.
+    by reason, the mean received SNR and timings. A faulty study (:attr:`PoseStudy.faulty`) also
+    runs its clean reference on the same draws and reports it under ``"clean"`` with the ratios
+    ``"degradation"`` (faulty RMSE / clean RMSE); with ``robust``, ``"outlier_test"`` counts the
+    reflections among the estimated epochs' LEDs and what the test excluded.
     """
     label = study.method
     variants = {label: (study.method, study.intrinsics, study.pnp_solver)}
-    position, orientation = ErrorAndBounds(), ErrorAndBounds()
-    failures = Failures()
-    snrs, worst = [], 0.0
-    timings = {"estimate_s": 0.0, "bounds_s": 0.0}
+    tally = _Tally()
     for index, (samples, estimate_seconds, bound_seconds) in enumerate(
             pose_trials(study, variants, estimate=estimate)):
-        timings["estimate_s"] += estimate_seconds
-        timings["bounds_s"] += bound_seconds
-        for sample in samples:
-            error = sample.errors.get(label)
-            if isinstance(error, str):
-                failures.add(error)
-                continue
-            if error is not None:
-                orientation.squared_errors.append(float(error[:3] @ error[:3]))
-                position.squared_errors.append(float(error[3:] @ error[3:]))
-                worst = max(worst, float(np.abs(error).max()))
-            add_pose_bounds(position, orientation, sample.bounds)
-            if sample.bounds is not None:
-                snrs.append(sample.bounds.mean_snr)
+        tally.add(samples, label, estimate_seconds, bound_seconds)
         if progress:
             progress(index + 1)
-    out = {"position": position.to_dict(estimate), "orientation": orientation.to_dict(estimate),
+    out = {"position": tally.position.to_dict(estimate),
+           "orientation": tally.orientation.to_dict(estimate),
            "settings": asdict(study), "trials": study.trials,
-           "estimates_attempted": len(position.squared_errors) + failures.count,
-           "failures": failures.to_dict(),
-           "mean_received_snr_db": float(snr_db(np.mean(snrs))) if snrs else None,
-           "timings": timings}
+           "estimates_attempted": len(tally.position.squared_errors) + tally.failures.count,
+           "failures": tally.failures.to_dict(),
+           "mean_received_snr_db": float(snr_db(np.mean(tally.snrs))) if tally.snrs else None,
+           "timings": tally.timings}
     if estimate:
-        out["max_abs_tangent_error"] = worst
+        out["max_abs_tangent_error"] = tally.worst
+    if estimate and study.robust != "none":
+        out["outlier_test"] = tally.detection_summary()
+    if estimate and study.faulty:
+        clean = _Tally()
+        for samples, estimate_seconds, _ in pose_trials(study.clean(), variants, bounds=False):
+            clean.add(samples, label, estimate_seconds, 0.0)
+        out["clean"] = {"position": clean.position.to_dict(), "orientation": clean.orientation.to_dict(),
+                        "failures": clean.failures.to_dict(),
+                        "note": "the same draws without faults, power fluctuation or robust loss"}
+        out["degradation"] = {quantity: out[quantity]["rmse"] / out["clean"][quantity]["rmse"]
+                              for quantity in ("position", "orientation")}
     return out
+
+
+@dataclass
+class _Tally:
+    """Errors, bounds, failures and outlier-test counts of a study's samples."""
+
+    position: ErrorAndBounds = field(default_factory=ErrorAndBounds)
+    orientation: ErrorAndBounds = field(default_factory=ErrorAndBounds)
+    failures: Failures = field(default_factory=Failures)
+    snrs: list[float] = field(default_factory=list)
+    worst: float = 0.0
+    timings: dict[str, float] = field(default_factory=lambda: {"estimate_s": 0.0, "bounds_s": 0.0})
+    detections: NDArray[np.int64] = field(default_factory=lambda: np.zeros(3, np.int64))
+
+    def add(self, samples: list[PoseSample], label: str, estimate_seconds: float,
+            bound_seconds: float) -> None:
+        self.timings["estimate_s"] += estimate_seconds
+        self.timings["bounds_s"] += bound_seconds
+        for sample in samples:
+            error = sample.errors.get(label)
+            if label in sample.detections:
+                self.detections += sample.detections[label]
+            if isinstance(error, str):
+                self.failures.add(error)
+                continue
+            if error is not None:
+                self.orientation.squared_errors.append(float(error[:3] @ error[:3]))
+                self.position.squared_errors.append(float(error[3:] @ error[3:]))
+                self.worst = max(self.worst, float(np.abs(error).max()))
+            add_pose_bounds(self.position, self.orientation, sample.bounds)
+            if sample.bounds is not None:
+                self.snrs.append(sample.bounds.mean_snr)
+
+    def detection_summary(self) -> dict:
+        reflections, excluded, false_alarms = (int(v) for v in self.detections)
+        return {"reflections": reflections, "reflections_excluded": excluded,
+                "clean_leds_excluded": false_alarms,
+                "detection_rate": excluded / reflections if reflections else None,
+                "note": "over the epochs that were estimated (3 or more usable LEDs)"}

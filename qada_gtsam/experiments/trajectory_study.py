@@ -4,11 +4,11 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
-from qada_gtsam.estimation.ekf import run_ekf
+from qada_gtsam.estimation.ekf import GATE_ALPHA, run_ekf
 from qada_gtsam.estimation.online import track_online
 from qada_gtsam.estimation.pose import estimate_pose
 from qada_gtsam.estimation.trajectory import SELF_CALIBRATION_PRIOR, smooth_trajectory
@@ -16,6 +16,8 @@ from qada_gtsam.evaluation import nees_in_band, pose_errors, pose_nees
 from qada_gtsam.experiments.calibration_study import trial_generators
 from qada_gtsam.experiments.summary import METHODS, StudySettings
 from qada_gtsam.factors.motion import MOTION_MODELS, motion_prior
+from qada_gtsam.factors.normdiff import Robust
+from qada_gtsam.faults import FaultSettings, fault_generator, logged_stamps
 from qada_gtsam.intrinsics import Intrinsics
 from qada_gtsam.scenarios import load_scenario
 from qada_gtsam.scenarios.trajectory import office_circle_trajectory
@@ -38,7 +40,12 @@ class TrajectoryStudy(StudySettings):
     then track the same log with the estimate and its covariance (isam2, fixed-lag and the EKF
     carry the intrinsics as a variable under that prior, so their covariances include its
     uncertainty; the per-epoch estimator takes them as exact). Using the log twice makes those
-    covariances a little conservative."""
+    covariances a little conservative.
+
+    ``power_sigma`` is the LED power fluctuation (Fig. 8); ``faults`` (:mod:`qada_gtsam.faults`)
+    are injected into the RSS and the timestamps; ``robust`` is the per-LED loss of every factor
+    graph mode and of the per-epoch estimator (with its outlier test), and turns on the EKF's
+    innovation gating (``GATE_ALPHA``)."""
 
     trials: int = 20
     power_w: float = 1.0
@@ -51,9 +58,15 @@ class TrajectoryStudy(StudySettings):
     dropout_fraction: float = 0.0
     blackout_s: tuple[float, float] | None = None
     motion: str = "constant-velocity"
+    robust: str = "none"
+    power_sigma: float = 0.0
+    faults: FaultSettings = field(default_factory=FaultSettings)
 
     def __post_init__(self) -> None:
         super().__post_init__()
+        if self.robust not in tuple(Robust):
+            raise ValueError(f"robust must be one of {[r.value for r in Robust]}, "
+                             f"got {self.robust!r}")
         if self.motion not in MOTION_MODELS:
             raise ValueError(f"motion must be one of {MOTION_MODELS}, got {self.motion!r}")
         if not (self.power_w > 0 and self.speed_m_s > 0 and self.rate_hz > 0
@@ -83,34 +96,50 @@ def run_trajectory_study(study: TrajectoryStudy,
     times = {mode: [] for mode in MODES}
     intrinsics_errors, weak = [], 0
     removed = {"dropout": 0, "blackout": 0}
+    logged = {"epochs": 0, "not_in_log": 0}
+    ekf_gating = {"gated_leds": 0, "restarts": 0}
+    robust = study.robust
+    gate_alpha = GATE_ALPHA if robust != "none" else None
     for trial in range(study.trials):
         rng, _ = trial_generators(study.seed, trial)
         truth = MISALIGNED if study.calibrate else receiver.intrinsics
         trajectory = office_circle_trajectory(speed_m_s=study.speed_m_s, rate_hz=study.rate_hz,
                                               duration_s=study.duration_s,
                                               wobble_deg=study.wobble_deg, rng=rng)
+        fault_rng = fault_generator(study.seed, trial)
         sim = simulate_observations(trajectory.world_R_rx, trajectory.world_t_rx, leds,
-                                    receiver, truth, noise, rng)
+                                    receiver, truth, noise, rng, power_sigma=study.power_sigma,
+                                    faults=study.faults, fault_rng=fault_rng)
         epochs = simulated_epochs(sim, leds, receiver, noise)
+        stamps, kept = logged_stamps(trajectory.stamps_ns, study.faults, fault_rng)
+        logged["epochs"] += kept.size
+        logged["not_in_log"] += int(np.count_nonzero(~kept))
+        epochs = [epoch for epoch, keep in zip(epochs, kept, strict=True) if keep]
+        stamps = stamps[kept]
+        world_R_rx, world_t_rx = trajectory.world_R_rx[kept], trajectory.world_t_rx[kept]
+        if sim.faults is not None:
+            for key, count in sim.faults.counts().items():
+                logged[key] = logged.get(key, 0) + count
         if study.dropout_fraction or study.blackout_s:
-            epochs, lost = apply_outages(epochs, trajectory.stamps_ns, rng,
+            epochs, lost = apply_outages(epochs, stamps, rng,
                                          dropout_fraction=study.dropout_fraction,
                                          blackout_s=study.blackout_s)
             removed = {key: removed[key] + lost[key] for key in removed}
         used, used_covariance, calibration = truth, None, None
         if study.calibrate:
             start = _now()
-            calibration = smooth_trajectory(epochs, trajectory.stamps_ns, receiver,
+            calibration = smooth_trajectory(epochs, stamps, receiver,
                                             intrinsics_mode="free", prior=SELF_CALIBRATION_PRIOR,
-                                            weighting=weighting, pose_covariances=True)
+                                            weighting=weighting, robust=robust,
+                                            pose_covariances=True)
             calibration_ms = (_now() - start) / len(epochs)
             used, used_covariance = calibration.intrinsics, calibration.intrinsics_covariance
             intrinsics_errors.append(used.as_vector() - truth.as_vector())
             weak += bool(calibration.observability.poorly_observable)
         estimates, covariances = {}, {}
         start = _now()
-        per_epoch = [estimate_pose(e, receiver, intrinsics=used, weighting=weighting)
-                     for e in epochs]
+        per_epoch = [estimate_pose(e, receiver, intrinsics=used, weighting=weighting,
+                                   robust=robust) for e in epochs]
         estimates["epoch"] = ([e.world_T_rx if e.ok else None for e in per_epoch],
                               (_now() - start) / len(epochs))
         if calibration is not None:  # the self-calibrating smoother is the batch solution
@@ -118,32 +147,34 @@ def run_trajectory_study(study: TrajectoryStudy,
             covariances["smooth"] = calibration.pose_covariances
         else:
             start = _now()
-            smoothed = smooth_trajectory(epochs, trajectory.stamps_ns, receiver, intrinsics=used,
-                                         prior=prior, weighting=weighting)
+            smoothed = smooth_trajectory(epochs, stamps, receiver, intrinsics=used,
+                                         prior=prior, weighting=weighting, robust=robust)
             estimates["smooth"] = (smoothed.poses, (_now() - start) / len(epochs))
             covariances["smooth"] = smooth_trajectory(  # again, untimed, with the marginals
-                epochs, trajectory.stamps_ns, receiver, intrinsics=used, prior=prior,
-                weighting=weighting, pose_covariances=True).pose_covariances
+                epochs, stamps, receiver, intrinsics=used, prior=prior,
+                weighting=weighting, robust=robust, pose_covariances=True).pose_covariances
         for mode in ("isam2", "fixed-lag"):
-            online = track_online(epochs, trajectory.stamps_ns, receiver, mode=mode,
+            online = track_online(epochs, stamps, receiver, mode=mode,
                                   lag_s=study.lag_s, intrinsics=used, prior=prior,
-                                  weighting=weighting, covariances=True,
+                                  weighting=weighting, robust=robust, covariances=True,
                                   intrinsics_covariance=used_covariance)
             estimates[mode] = (online.online_poses, float(np.nanmedian(online.ms_per_epoch)))
             covariances[mode] = online.online_covariances
-        filtered = run_ekf(epochs, trajectory.stamps_ns, receiver, intrinsics=used,
-                           intrinsics_covariance=used_covariance)
+        filtered = run_ekf(epochs, stamps, receiver, intrinsics=used,
+                           intrinsics_covariance=used_covariance, gate_alpha=gate_alpha)
+        ekf_gating["gated_leds"] += filtered.gated_leds
+        ekf_gating["restarts"] += filtered.restarts
         estimates["ekf"] = (filtered.poses, float(np.nanmedian(filtered.ms_per_epoch)))
         covariances["ekf"] = filtered.covariances
         sparse = np.array([len(epoch) < 3 for epoch in epochs])
         for mode, mode_covariances in covariances.items():
-            values = pose_nees(estimates[mode][0], mode_covariances, trajectory.world_R_rx,
-                               trajectory.world_t_rx)
+            values = pose_nees(estimates[mode][0], mode_covariances, world_R_rx,
+                               world_t_rx)
             nees[mode]["all"] += list(values)
             nees[mode]["sparse"] += list(values[sparse])
         for mode, (poses, ms) in estimates.items():
-            position, orientation = pose_errors(poses, trajectory.world_R_rx,
-                                                trajectory.world_t_rx)
+            position, orientation = pose_errors(poses, world_R_rx,
+                                                world_t_rx)
             finite = np.isfinite(position)
             squared[mode]["position"] += list(position[finite] ** 2)
             squared[mode]["orientation"] += list(orientation[finite] ** 2)
@@ -167,6 +198,9 @@ def run_trajectory_study(study: TrajectoryStudy,
                           "total time / epochs for epoch and smooth")
     out["settings"] = asdict(study)
     out["removed_observations"] = removed
+    out["log"] = logged
+    if gate_alpha is not None:
+        out["ekf"]["gating"] = ekf_gating
     if study.calibrate:
         errors = np.array(intrinsics_errors)
         out["intrinsics"] = {

@@ -17,6 +17,10 @@ from numpy.typing import NDArray
 from qada_gtsam.config import ReceiverSpec
 from qada_gtsam.model.channel import ChannelGeometry
 
+#: With a known noise level, a quadrant below this many noise std is taken as dark (a dark one
+#: passes with probability 0.13%).
+DARK_QUADRANT_NOISE_STDS = 3.0
+
 
 class Usability(IntEnum):
     """Reason code per observation; 0 means usable, the first failed rule wins."""

@@ -15,6 +15,7 @@ import struct
 from collections.abc import Callable
 from pathlib import Path
 
+import apsw
 import numpy as np
 from rosbags.highlevel import AnyReader, AnyReaderError
 from rosbags.interfaces import Connection
@@ -34,9 +35,12 @@ from qada_gtsam.tools.bags.topics import (
     typestore,
 )
 
-#: What a truncated or corrupt bag raises inside rosbags and its storage back-ends.
+#: What a truncated or corrupt bag raises inside rosbags and its storage back-ends (apsw is the
+#: SQLite binding of rosbags' sqlite3 storage; ``ValueError``, ``OverflowError`` and
+#: ``MemoryError`` come from garbage lengths in a bit-flipped record).
 _READ_ERRORS = (AnyReaderError, Ros1ReaderError, Ros2ReaderError, TypesysError, sqlite3.Error,
-                struct.error, EOFError, KeyError, IndexError, AssertionError, UnicodeDecodeError)
+                apsw.Error, struct.error, EOFError, KeyError, IndexError, AssertionError,
+                UnicodeDecodeError, ValueError, OverflowError, MemoryError, OSError)
 
 
 class BagError(Exception):
@@ -113,16 +117,27 @@ def _read(reader: AnyReader, path: Path, topics: Topics,
                        "types: record with message definitions")
     total = sum(c.msgcount for c in selected)
     collector = _Collector()
-    for count, (connection, _, raw) in enumerate(reader.messages(connections=selected), 1):
-        message = reader.deserialize(raw, connection.msgtype)
-        if connection.topic == topics.rss:
-            collector.add_rss(message, connection.msgtype == RSS_SINGLE_TYPE)
-        elif connection.topic == topics.ground_truth:
-            collector.add_pose(message)
-        else:
-            collector.add_imu(message)
-        if progress and (count % 500 == 0 or count == total):
-            progress(count, total)
+    count = 0
+    try:
+        for count, (connection, _, raw) in enumerate(reader.messages(connections=selected), 1):
+            try:
+                message = reader.deserialize(raw, connection.msgtype)
+            except _READ_ERRORS:
+                collector.undecodable += 1
+                continue
+            if connection.topic == topics.rss:
+                collector.add_rss(message, connection.msgtype == RSS_SINGLE_TYPE)
+            elif connection.topic == topics.ground_truth:
+                collector.add_pose(message)
+            else:
+                collector.add_imu(message)
+            if progress and (count % 500 == 0 or count == total):
+                progress(count, total)
+    except _READ_ERRORS as error:
+        if not collector.epochs:
+            raise
+        collector.unreadable = max(total - count, 1)  # a partial log: the rest is counted
+        collector.break_reason = str(error) or type(error).__name__
     return collector.log()
 
 
@@ -138,6 +153,9 @@ class _Collector:
         self.epochs: list[tuple[int, list[int], list[np.ndarray]]] = []
         self.single_index: dict[int, int] = {}
         self.malformed = 0
+        self.undecodable = 0
+        self.unreadable = 0
+        self.break_reason = ""
         self.poses: list[tuple[int, np.ndarray, np.ndarray]] = []
         self.imu: list[tuple[int, np.ndarray, np.ndarray]] = []
 
@@ -188,5 +206,7 @@ class _Collector:
             stamps, rates, accels = zip(*sorted(self.imu, key=lambda p: p[0]), strict=True)
             imu = ImuTrack(np.asarray(stamps, dtype=np.int64), np.asarray(rates),
                            np.asarray(accels))
-        skipped = {Skip.MALFORMED.value: self.malformed} if self.malformed else {}
+        counts = {Skip.MALFORMED: self.malformed, Skip.UNDECODABLE: self.undecodable,
+                  Skip.UNREADABLE: self.unreadable}
+        skipped = {reason.value: count for reason, count in counts.items() if count}
         return RssLog(epochs, truth, imu, skipped)

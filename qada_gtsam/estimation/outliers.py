@@ -1,0 +1,82 @@
+"""Per-LED outlier test and the consistency check of an epoch (fault detection and exclusion).
+
+The test statistic of LED ``j`` at the estimate is its squared Mahalanobis distance
+``d_j^2 = |Sigma_j^-1/2 (mu_j - t_j)|^2`` with ``Sigma_j`` of eq. 20 (evaluated from the
+observation). For a correct model it is about chi-square with 2 degrees of freedom (a little less:
+the pose absorbs 6 of the ``2N`` residual dimensions), and their sum over the epoch chi-square with
+``2N - 6``. A subset of the epoch's LEDs *passes* when its largest ``d_j^2`` is below the
+chi-square(2) quantile ``1 - alpha`` and the sum below the chi-square(``2N - 6``) quantile
+``1 - consistency_alpha``.
+
+The robust pose estimator (:func:`~qada_gtsam.estimation.pose.estimate_pose` with ``robust``) is a
+fault detection and exclusion in the manner of RAIM:
+
+1. it starts from a robust closed-form pose (RANSAC PnP, truncated ranking);
+2. it solves all LEDs with the per-LED m-estimator (Huber or Cauchy); if they pass, done;
+3. else, up to ``max_excluded`` times, it tries leaving out each remaining LED in turn (solved from
+   the same start) and keeps the subset with the smallest sum of ``d^2``; the first subset that
+   passes wins (a greedy search: ``2N`` solves for two exclusions, where all pairs would cost
+   ``N^2 / 2``). A subset must keep 4 LEDs: 3 fit any pose exactly and can show nothing;
+4. when no subset passes, the estimate is flagged *inconsistent*; an epoch of 3 LEDs is flagged
+   *unverifiable*. A flagged estimate is not a good pose (``ok`` is False), whatever its cost.
+
+A blocked aperture or wrong intrinsics at high SNR fail the test too: the flag means "the model
+does not explain this epoch", not only "a reflection".
+
+With an unknown noise level (relative SNR) the distances are scaled by a robust variance factor,
+``median(d^2) / (2 ln 2)`` (the median of chi-square(2) is ``2 ln 2``), and only the per-LED test
+applies: the scale comes from the same residuals.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy.stats import chi2
+
+from qada_gtsam.epoch import EpochObservation
+from qada_gtsam.model.observation import normdiff_whitener
+
+#: Median of a chi-square with 2 degrees of freedom.
+_CHI2_2_MEDIAN = 2.0 * np.log(2.0)
+
+
+@dataclass(frozen=True)
+class OutlierTest:
+    """False-alarm probabilities of the per-LED test and of the epoch's consistency check, and
+    how many LEDs an epoch may lose to it."""
+
+    alpha: float = 1e-3
+    consistency_alpha: float = 1e-4
+    max_excluded: int = 2
+
+    def __post_init__(self) -> None:
+        if not (0.0 < self.alpha < 1.0 and 0.0 < self.consistency_alpha < 1.0):
+            raise ValueError("outlier test probabilities must lie in (0, 1)")
+        if self.max_excluded < 0:
+            raise ValueError("max_excluded must be >= 0")
+
+    @property
+    def led_threshold(self) -> float:
+        """Largest ``d_j^2`` a clean LED has with probability ``1 - alpha``."""
+        return float(chi2.ppf(1.0 - self.alpha, 2))
+
+    def consistency_threshold(self, leds: int) -> float:
+        """Largest sum of ``d_j^2`` over ``leds`` LEDs (``2 leds - 6`` degrees of freedom)."""
+        return float(chi2.ppf(1.0 - self.consistency_alpha, max(2 * leds - 6, 1)))
+
+
+def led_distances(epoch: EpochObservation, mu: NDArray[np.float64],
+                  noise_correlation: float) -> NDArray[np.float64]:
+    """Squared Mahalanobis distances ``d_j^2`` of the LEDs, shape (N,).
+
+    Scaled by the robust variance factor when ``epoch.noise_known`` is False (module docstring).
+    """
+    whitened = np.einsum("nij,nj->ni", normdiff_whitener(epoch.t, epoch.snr, noise_correlation),
+                         mu - epoch.t)
+    distances = np.sum(whitened**2, axis=1)
+    if not epoch.noise_known and distances.size:
+        distances = distances / max(float(np.median(distances)) / _CHI2_2_MEDIAN, 1e-300)
+    return distances

@@ -1,0 +1,145 @@
+"""Robust estimation (issue 9): outlier test, flags, EKF gating, the fault studies."""
+
+from __future__ import annotations
+
+import gtsam
+import numpy as np
+import pytest
+
+from qada_gtsam.epoch import EpochObservation
+from qada_gtsam.estimation.ekf import run_ekf
+from qada_gtsam.estimation.outliers import OutlierTest, led_distances
+from qada_gtsam.estimation.pose import AMBIGUOUS, INCONSISTENT, estimate_pose
+from qada_gtsam.evaluation import pose_errors
+from qada_gtsam.experiments.pose_study import PoseStudy, run_pose_study
+from qada_gtsam.experiments.trajectory_study import TrajectoryStudy, run_trajectory_study
+from qada_gtsam.faults import FaultSettings, fault_generator
+from qada_gtsam.scenarios import load_scenario
+from qada_gtsam.scenarios.trajectory import office_circle_trajectory
+from qada_gtsam.simulation import simulate_observations, simulated_epochs
+
+
+@pytest.fixture(scope="module")
+def office_path():
+    office = load_scenario("paper_office")
+    leds, receiver, noise = office.led_map(5.0), office.receiver, office.noise_std()
+    _, rotation, translation = office.path_poses(40, 0.0, np.random.default_rng(0))
+    clean = simulate_observations(rotation, translation, leds, receiver, receiver.intrinsics,
+                                  noise, np.random.default_rng(1))
+    faulty = simulate_observations(rotation, translation, leds, receiver, receiver.intrinsics,
+                                   noise, np.random.default_rng(1),
+                                   faults=FaultSettings(outlier_fraction=0.15),
+                                   fault_rng=fault_generator(0, 0))
+    return (receiver, rotation, translation, simulated_epochs(clean, leds, receiver, noise),
+            simulated_epochs(faulty, leds, receiver, noise), faulty, leds)
+
+
+def _position_error(result, rotation, translation):
+    truth = gtsam.Pose3(gtsam.Rot3(rotation), gtsam.Point3(*translation))
+    return float(np.linalg.norm(truth.localCoordinates(result.world_T_rx)[3:]))
+
+
+def test_robust_estimate_of_a_clean_epoch_is_close_to_the_plain_one(office_path):
+    receiver, _, _, clean, _, _, _ = office_path
+    for index in range(0, 40, 4):
+        plain = estimate_pose(clean[index], receiver)
+        robust = estimate_pose(clean[index], receiver, robust="huber")
+        assert robust.ok and robust.excluded_led_ids == ()
+        # Huber down-weights the 5% of clean LEDs beyond its threshold: a small part of a sigma
+        difference = plain.world_T_rx.localCoordinates(robust.world_T_rx)
+        assert difference @ np.linalg.solve(plain.covariance, difference) < 0.5**2
+
+
+def test_reflections_are_excluded_or_flagged_never_reported_as_good(office_path):
+    receiver, rotation, translation, clean, faulty, sim, leds = office_path
+    hits = good = 0
+    for index, epoch in enumerate(faulty):
+        reflected = set(leds.ids[sim.faults.outliers[index] & sim.usable[index]].tolist())
+        if not reflected or len(epoch) < 5:
+            continue
+        robust = estimate_pose(epoch, receiver, robust="huber")
+        hits += reflected <= set(robust.excluded_led_ids)
+        if robust.ok:
+            good += 1
+            reference = estimate_pose(clean[index], receiver)
+            assert _position_error(robust, rotation[index], translation[index]) < 3 * max(
+                _position_error(reference, rotation[index], translation[index]), 0.02)
+        else:
+            assert robust.flag == INCONSISTENT
+    assert good >= 5 and hits >= 0.7 * good
+
+
+def test_three_leds_from_a_closed_form_start_are_ambiguous(office_path):
+    receiver, _, _, clean, _, _, _ = office_path
+    three = clean[0].subset(np.arange(3))
+    result = estimate_pose(three, receiver)
+    assert result.converged and not result.ok and result.flag == AMBIGUOUS
+    given = estimate_pose(three, receiver, initial=result.world_T_rx)
+    assert given.ok  # a tracker's prediction resolves the ambiguity
+
+
+def test_an_epoch_no_subset_can_clear_is_flagged(office_path):
+    receiver, _, _, clean, _, _, _ = office_path
+    epoch = clean[5].subset(np.arange(4))
+    t = epoch.t.copy()
+    t[0] = -t[0] * 0.5 + 0.3  # a gross error in one of 4 LEDs: any 3 fit, so nothing to check
+    broken = EpochObservation(epoch.led_ids, epoch.led_positions, t, epoch.snr, True)
+    result = estimate_pose(broken, receiver, robust="cauchy")
+    assert not result.ok and result.flag == INCONSISTENT
+
+
+def test_the_led_statistic_is_calibrated_on_clean_data(office_path):
+    receiver, _, _, clean, _, _, _ = office_path
+    distances = np.concatenate([
+        led_distances(epoch, _predicted_mu(estimate_pose(epoch, receiver), epoch, receiver),
+                      receiver.noise_correlation) for epoch in clean])
+    # about chi-square(2) less the pose's 6 of 2N dimensions: mean 2 (1 - 3/N), N ~ 7
+    assert 0.9 < distances.mean() < 2.0
+    assert np.mean(distances > OutlierTest(alpha=0.05).led_threshold) < 0.06
+
+
+def _predicted_mu(result, epoch, receiver):
+    from qada_gtsam.model.measurement import predict_mu
+
+    pose = result.world_T_rx
+    return predict_mu(pose.rotation().matrix(), np.asarray(pose.translation()),
+                      epoch.led_positions, receiver.intrinsics.as_vector(),
+                      receiver.aperture_radius).mu
+
+
+def test_ekf_gating_rejects_reflections():
+    office = load_scenario("paper_office")
+    leds, receiver, noise = office.led_map(1.0), office.receiver, office.noise_std()
+    trajectory = office_circle_trajectory(duration_s=8.0, rng=np.random.default_rng(2))
+    sim = simulate_observations(trajectory.world_R_rx, trajectory.world_t_rx, leds, receiver,
+                                receiver.intrinsics, noise, np.random.default_rng(3),
+                                faults=FaultSettings(outlier_fraction=0.1),
+                                fault_rng=fault_generator(0, 1))
+    epochs = simulated_epochs(sim, leds, receiver, noise)
+    errors = {}
+    for label, alpha in (("plain", None), ("gated", 1e-3)):
+        result = run_ekf(epochs, trajectory.stamps_ns, receiver, gate_alpha=alpha)
+        position, _ = pose_errors(result.poses, trajectory.world_R_rx, trajectory.world_t_rx)
+        errors[label] = float(np.sqrt(np.nanmean(position**2)))
+        if alpha:
+            assert result.gated_leds >= 0.8 * sim.faults.outliers[sim.usable].sum()
+    assert errors["gated"] < 0.5 * errors["plain"]
+
+
+def test_quick_fault_studies_report_the_clean_reference():
+    faults = FaultSettings(outlier_fraction=0.1)
+    plain = run_pose_study(PoseStudy(trials=1, samples=30, exact_bounds=False, faults=faults))
+    robust = run_pose_study(PoseStudy(trials=1, samples=30, exact_bounds=False, faults=faults,
+                                      robust="huber"))
+    assert plain["clean"] == robust["clean"]
+    assert robust["degradation"]["position"] < 1.5 < plain["degradation"]["position"]
+    assert robust["outlier_test"]["reflections_excluded"] > 0
+    fluctuating = run_pose_study(PoseStudy(trials=1, samples=30, exact_bounds=False,
+                                           power_sigma=0.0667))
+    assert fluctuating["degradation"]["position"] == pytest.approx(1.0, abs=0.05)
+    trajectory = run_trajectory_study(TrajectoryStudy(
+        trials=1, duration_s=4.0, robust="cauchy",
+        faults=FaultSettings(outlier_fraction=0.1, stamp_jitter_ms=1.0, gaps=1, gap_s=0.5)))
+    assert trajectory["log"]["not_in_log"] >= 20 and trajectory["log"]["reflections"] > 0
+    assert trajectory["ekf"]["gating"]["gated_leds"] > 0
+    assert trajectory["smooth"]["coverage"] == 1.0

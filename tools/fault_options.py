@@ -1,0 +1,40 @@
+"""Command-line options of the injected faults (:mod:`qada_gtsam.faults`) and of robust estimation,
+shared by ``qada simulate`` and ``qada montecarlo pose|trajectory``."""
+
+from __future__ import annotations
+
+from typing import Annotated
+
+import typer
+
+from qada_gtsam.faults import FaultSettings
+
+OutageOption = Annotated[float, typer.Option(
+    "--outage", help="Fraction of the LEDs that go dark mid-run (from --outage-start), in [0, 1].")]
+OutageStartOption = Annotated[float, typer.Option(
+    help="When the outage starts, as a fraction of the run, in [0, 1).")]
+PowerSigmaOption = Annotated[float, typer.Option(
+    help="LED power fluctuation sigma_kappa (relative std per LED and epoch; Fig. 8 goes to "
+         "0.0667).")]
+OutlierFractionOption = Annotated[float, typer.Option(
+    help="Fraction of the lit (epoch, LED) observations replaced by a reflection (a wrong spot, "
+         "same RSS sum), in [0, 1).")]
+ApertureBlockOption = Annotated[float, typer.Option(
+    help="Fraction of the aperture area covered by a straight edge on a random side, in [0, 0.5].")]
+StampJitterOption = Annotated[float, typer.Option(
+    help="Std of the white noise on the logged timestamps, ms.")]
+GapsOption = Annotated[int, typer.Option(min=0, help="Gaps (no messages at all) in the log.")]
+GapLengthOption = Annotated[float, typer.Option(help="Length of each gap, s.")]
+RobustOption = Annotated[str, typer.Option(
+    help="Per-LED robust loss: none, huber or cauchy. With one, the per-epoch estimator runs the "
+         "outlier test and flags epochs it cannot clear (see ROBUSTNESS.md); the EKF gates LEDs "
+         "by their innovation.")]
+
+
+def fault_settings(outage: float = 0.0, outage_start: float = 0.5, outlier_fraction: float = 0.0,
+                   aperture_block: float = 0.0, stamp_jitter_ms: float = 0.0, gaps: int = 0,
+                   gap_s: float = 1.0) -> FaultSettings:
+    """The options as :class:`FaultSettings` (a ``ValueError`` names a bad one)."""
+    return FaultSettings(outage_fraction=outage, outage_start=outage_start,
+                         outlier_fraction=outlier_fraction, aperture_block=aperture_block,
+                         stamp_jitter_ms=stamp_jitter_ms, gaps=gaps, gap_s=gap_s)
