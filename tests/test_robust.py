@@ -143,3 +143,24 @@ def test_quick_fault_studies_report_the_clean_reference():
     assert trajectory["log"]["not_in_log"] >= 20 and trajectory["log"]["reflections"] > 0
     assert trajectory["ekf"]["gating"]["gated_leds"] > 0
     assert trajectory["smooth"]["coverage"] == 1.0
+
+
+def test_a_kidnapped_receiver_is_flagged_by_the_trackers_never_reported_as_good():
+    """After 3 s the observations come from a path 1.5 m away (a kidnapped robot): the robust
+    trackers cannot follow under their motion prior; they must say so."""
+    from qada_gtsam.estimation.online import track_online
+
+    office = load_scenario("paper_office")
+    leds, receiver, noise = office.led_map(5.0), office.receiver, office.noise_std()
+    trajectory = office_circle_trajectory(duration_s=6.0, rng=np.random.default_rng(4))
+    moved = trajectory.world_t_rx.copy()
+    moved[150:, :2] += [1.5, -1.0]
+    sim = simulate_observations(trajectory.world_R_rx, moved, leds, receiver,
+                                receiver.intrinsics, noise, np.random.default_rng(5))
+    epochs = simulated_epochs(sim, leds, receiver, noise)
+    online = track_online(epochs, trajectory.stamps_ns, receiver, mode="isam2", robust="cauchy")
+    assert online.flagged_epochs > 0
+    filtered = run_ekf(epochs, trajectory.stamps_ns, receiver, gate_alpha=1e-3)
+    assert filtered.restarts >= 1
+    position, _ = pose_errors(filtered.poses, trajectory.world_R_rx, moved)
+    assert np.nanmax(position[-50:]) < 0.1  # re-acquired after the restart

@@ -51,10 +51,11 @@ def demo(
     table.add_row("1-sigma", *(f"{value * 1e3:.4f}" for value in cal["std_m"]))
     console.print(table)
     console.print(f"km error {cal['km_error_m'] * 1e6:.2f} um, h error {cal['h_error_m'] * 1e6:.2f} um")
-    track = Table(title="Office log against ground truth (APE, RPE between consecutive poses)")
-    for column in ("mode", "intrinsics", "APE pos (m)", "APE rot (rad)", "RPE pos (m)",
-                   "coverage", "time (s)"):
-        track.add_column(column, justify="right")
+    track = Table(title="Office log against ground truth: APE (position, orientation) and RPE "
+                        "(position, consecutive poses), RMSE")
+    for column in ("mode", "intrinsics", "APE (m)", "APE (rad)", "RPE (m)", "coverage",
+                   "time (s)"):
+        track.add_column(column, justify="right", no_wrap=True)
     for row in outcome.tracking.values():
         track.add_row(row["mode"], row["intrinsics"], f"{row['ape']['position_m']['rmse']:.4f}",
                       f"{row['ape']['orientation_rad']['rmse']:.4f}",

@@ -25,9 +25,10 @@ uncertainty enters the pose covariance. Without it the intrinsics are taken as e
 Innovation gating (``gate_alpha``, robust tracking): an LED whose normalized innovation squared
 ``r_j^T S_j^-1 r_j`` (``S_j = H_j P H_j^T + R_j``, 2 degrees of freedom) exceeds the chi-square
 quantile ``1 - gate_alpha`` is left out of the update and counted. When every LED of
-:data:`DIVERGENCE_EPOCHS` consecutive epochs with 3 or more LEDs is gated the filter has lost
-track: it is restarted from that epoch's robust closed-form pose, the restart is counted, and the
-epoch's pose is ``None`` (a diverged filter never reports a pose as good).
+:data:`~qada_gtsam.estimation.outliers.DIVERGENCE_EPOCHS` consecutive epochs with 3 or more LEDs
+is gated the filter has lost track: it is restarted from that epoch's robust closed-form pose, the
+restart is counted, and the epoch's pose is ``None`` (a diverged filter never reports a pose as
+good).
 """
 
 from __future__ import annotations
@@ -45,6 +46,7 @@ from scipy.stats import chi2
 from qada_gtsam.config import ReceiverSpec
 from qada_gtsam.epoch import EpochObservation
 from qada_gtsam.estimation.initialization import initial_pose
+from qada_gtsam.estimation.outliers import DivergenceMonitor
 from qada_gtsam.factors.motion import ConstantVelocityPrior
 from qada_gtsam.intrinsics import Intrinsics
 from qada_gtsam.model.measurement import predict_mu
@@ -55,8 +57,6 @@ from qada_gtsam.model.observation import normdiff_covariance
 _INITIAL_STD = (0.05, 0.05)
 #: False-alarm probability of the innovation gate in robust tracking.
 GATE_ALPHA = 1e-3
-#: Consecutive fully gated epochs (of 3 or more LEDs) after which the filter is restarted.
-DIVERGENCE_EPOCHS = 5
 
 
 @dataclass(frozen=True)
@@ -118,7 +118,8 @@ def run_ekf(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64],
     covariances: list[NDArray[np.float64] | None] = [None] * len(epochs)
     elapsed = np.full(len(epochs), np.nan)
     gate = None if gate_alpha is None else float(chi2.ppf(1.0 - gate_alpha, 2))
-    gated, restarts, lost = 0, 0, 0
+    monitor = DivergenceMonitor()
+    gated, restarts = 0, 0
     for index, epoch in enumerate(epochs):
         start = time.perf_counter()
         if pose is None:
@@ -150,9 +151,9 @@ def run_ekf(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64],
             if gate is not None:
                 keep = _innovation_gate(epoch.t - prediction.mu, jacobian, ekf.P, blocks, gate)
                 gated += int(np.count_nonzero(~keep))
-                lost = lost + 1 if (not keep.any() and len(epoch) >= 3) else 0
-                if lost >= DIVERGENCE_EPOCHS:
-                    pose, velocity, lost, restarts = None, np.zeros(3), 0, restarts + 1
+                if monitor.update(int(keep.sum()), len(epoch)):
+                    pose, velocity, restarts = None, np.zeros(3), restarts + 1
+                    monitor.lost = 0
                     continue
                 epoch, blocks = epoch.subset(keep), blocks[keep]
                 jacobian = jacobian.reshape(-1, 2, dim)[keep].reshape(-1, dim)

@@ -13,6 +13,12 @@ one. Starting from the prediction rather than the epoch's own closed-form pose m
 closed-form pose is off by decimetres, and ISAM2's single Gauss-Newton step per update did not
 recover from it (online position RMSE 18 cm against 9 cm from the prediction, random walk, on a
 10 s log with a blackout).
+
+With a robust loss the tracker watches itself: when in
+:data:`~qada_gtsam.estimation.outliers.DIVERGENCE_EPOCHS` consecutive epochs of 3 or more LEDs no
+LED passes the per-LED outlier test at the updated estimate, it has lost the receiver, and from
+then on its poses are withheld (``None``, counted in ``flagged_epochs``) until an epoch agrees
+again: a diverged tracker never reports a pose as good.
 """
 
 from __future__ import annotations
@@ -28,6 +34,7 @@ from numpy.typing import NDArray
 from qada_gtsam.config import ReceiverSpec
 from qada_gtsam.epoch import EpochObservation
 from qada_gtsam.estimation.initialization import initial_pose
+from qada_gtsam.estimation.outliers import DivergenceMonitor, OutlierTest, led_distances
 from qada_gtsam.estimation.trajectory import INTRINSICS_KEY, EpochFactors
 from qada_gtsam.factors.motion import (
     ConstantVelocityPrior,
@@ -37,6 +44,7 @@ from qada_gtsam.factors.motion import (
 )
 from qada_gtsam.factors.normdiff import Robust, Weighting
 from qada_gtsam.intrinsics import Intrinsics
+from qada_gtsam.model.measurement import predict_mu
 
 ONLINE_MODES = ("isam2", "fixed-lag")
 
@@ -59,6 +67,8 @@ class OnlineEstimate:
         Wall time of each update, ms (NaN before tracking started), without the covariance query.
     intrinsics : Intrinsics, optional
         The final estimate of uncertain intrinsics (None when they were fixed).
+    flagged_epochs : int
+        Epochs whose pose was withheld because the tracker had diverged (robust tracking only).
     """
 
     mode: str
@@ -68,6 +78,7 @@ class OnlineEstimate:
     final_poses: list[gtsam.Pose3 | None] | None
     ms_per_epoch: NDArray[np.float64]
     intrinsics: Intrinsics | None = None
+    flagged_epochs: int = 0
 
     @property
     def coverage(self) -> float:
@@ -115,6 +126,8 @@ def track_online(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64
     online_cov: list[NDArray[np.float64] | None] = [None] * len(epochs)
     elapsed = np.full(len(epochs), np.nan)
     started, last, velocity = None, None, None
+    watch = Robust(robust) is not Robust.NONE
+    monitor, threshold, flagged = DivergenceMonitor(), OutlierTest().led_threshold, 0
     for index, epoch in enumerate(epochs):
         start = time.perf_counter()
         if started is None:
@@ -144,6 +157,9 @@ def track_online(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64
         if isinstance(factory.prior, ConstantVelocityPrior):
             velocity = solver.calculateEstimateVector(velocity_key(index))
         online[index] = last
+        if watch and len(epoch) and _diverged(monitor, epoch, last, k, receiver, threshold):
+            online[index] = None
+            flagged += 1
         elapsed[index] = (time.perf_counter() - start) * 1e3
         if covariances:  # not timed: a robot that wants them pays this on top
             online_cov[index] = solver.marginalCovariance(pose_key(index))
@@ -155,4 +171,14 @@ def track_online(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64
     estimated = None
     if variable and started is not None:
         estimated = Intrinsics.from_vector(solver.calculateEstimateVector(INTRINSICS_KEY))
-    return OnlineEstimate(mode, stamps, online, online_cov, final, elapsed, estimated)
+    return OnlineEstimate(mode, stamps, online, online_cov, final, elapsed, estimated, flagged)
+
+
+def _diverged(monitor: DivergenceMonitor, epoch: EpochObservation, pose: gtsam.Pose3,
+              k: NDArray[np.float64], receiver: ReceiverSpec, threshold: float) -> bool:
+    """Count the epoch's LEDs that agree with ``pose``; whether the tracker has diverged."""
+    mu = predict_mu(pose.rotation().matrix(), np.asarray(pose.translation()),
+                    epoch.led_positions, k, receiver.aperture_radius).mu
+    agreeing = int(np.count_nonzero(led_distances(epoch, mu, receiver.noise_correlation)
+                                    <= threshold))
+    return monitor.update(agreeing, len(epoch))

@@ -39,6 +39,9 @@ from scipy.stats import chi2
 from qada_gtsam.epoch import EpochObservation
 from qada_gtsam.model.observation import normdiff_whitener
 
+#: Consecutive epochs (of 3 or more LEDs) in which no LED agrees with a tracker's estimate after
+#: which the tracker is taken to have diverged.
+DIVERGENCE_EPOCHS = 5
 #: Median of a chi-square with 2 degrees of freedom.
 _CHI2_2_MEDIAN = 2.0 * np.log(2.0)
 
@@ -80,3 +83,16 @@ def led_distances(epoch: EpochObservation, mu: NDArray[np.float64],
     if not epoch.noise_known and distances.size:
         distances = distances / max(float(np.median(distances)) / _CHI2_2_MEDIAN, 1e-300)
     return distances
+
+
+@dataclass
+class DivergenceMonitor:
+    """Flags a tracker that has lost the receiver: :data:`DIVERGENCE_EPOCHS` consecutive epochs
+    of 3 or more LEDs none of which passes the per-LED test at the tracker's estimate."""
+
+    lost: int = 0
+
+    def update(self, agreeing_leds: int, leds: int) -> bool:
+        """Count an epoch; True once the tracker is taken to have diverged."""
+        self.lost = self.lost + 1 if (leds >= 3 and agreeing_leds == 0) else 0
+        return self.lost >= DIVERGENCE_EPOCHS

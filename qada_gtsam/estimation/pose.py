@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import gtsam
 import numpy as np
@@ -194,6 +195,15 @@ class _Solve:
         return graph, report, prediction
 
 
+class _Attempt(NamedTuple):
+    """One subset's solve and whether it passes the outlier test."""
+
+    passes: bool
+    statistic: float  # sum of d^2
+    rows: NDArray[np.int64]  # the subset's rows in the epoch
+    solved: tuple  # (graph, report, prediction, subset epoch)
+
+
 def _exclude_outliers(solve: _Solve, epoch: EpochObservation, initial: gtsam.Pose3,
                       test: OutlierTest):
     """Fault detection and exclusion (:mod:`~qada_gtsam.estimation.outliers`).
@@ -211,29 +221,29 @@ def _exclude_outliers(solve: _Solve, epoch: EpochObservation, initial: gtsam.Pos
     flag : str
         Empty, :data:`INCONSISTENT` or :data:`UNVERIFIABLE`.
     """
-    def attempt(rows: NDArray[np.int64]):
+    def attempt(rows: NDArray[np.int64]) -> _Attempt:
         subset = epoch.subset(rows)
         graph, report, prediction = solve(subset, initial)
         distances = led_distances(subset, prediction.mu, solve.receiver.noise_correlation)
         passes = (report.converged and distances.max() <= test.led_threshold
                   and (not subset.noise_known
                        or distances.sum() <= test.consistency_threshold(len(subset))))
-        return passes, float(distances.sum()), rows, (graph, report, prediction, subset)
+        return _Attempt(passes, float(distances.sum()), rows, (graph, report, prediction, subset))
 
     everything = attempt(np.arange(len(epoch)))
     if len(epoch) == MIN_LEDS_FOR_POSE:  # nothing to test
-        return (*everything[3], (), UNVERIFIABLE)
+        return (*everything.solved, (), UNVERIFIABLE)
     best = everything
     for _ in range(test.max_excluded):
-        if best[0] or len(best[2]) <= 4:
+        if best.passes or len(best.rows) <= 4:
             break
-        trials = [attempt(np.delete(best[2], drop)) for drop in range(len(best[2]))]
-        passing = [trial for trial in trials if trial[0]]
-        best = min(passing or trials, key=lambda trial: trial[1])
-    if not best[0]:
-        return (*everything[3], (), INCONSISTENT)
-    left_out = np.setdiff1d(np.arange(len(epoch)), best[2])
-    return (*best[3], tuple(int(led_id) for led_id in epoch.led_ids[left_out]), "")
+        trials = [attempt(np.delete(best.rows, drop)) for drop in range(len(best.rows))]
+        passing = [trial for trial in trials if trial.passes]
+        best = min(passing or trials, key=lambda trial: trial.statistic)
+    if not best.passes:
+        return (*everything.solved, (), INCONSISTENT)
+    left_out = np.setdiff1d(np.arange(len(epoch)), best.rows)
+    return (*best.solved, tuple(int(led_id) for led_id in epoch.led_ids[left_out]), "")
 
 
 def _pose_covariance(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values,

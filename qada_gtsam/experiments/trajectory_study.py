@@ -98,6 +98,7 @@ def run_trajectory_study(study: TrajectoryStudy,
     removed = {"dropout": 0, "blackout": 0}
     logged = {"epochs": 0, "not_in_log": 0}
     ekf_gating = {"gated_leds": 0, "restarts": 0}
+    flagged = {"isam2": 0, "fixed-lag": 0}
     robust = study.robust
     gate_alpha = GATE_ALPHA if robust != "none" else None
     for trial in range(study.trials):
@@ -160,6 +161,7 @@ def run_trajectory_study(study: TrajectoryStudy,
                                   intrinsics_covariance=used_covariance)
             estimates[mode] = (online.online_poses, float(np.nanmedian(online.ms_per_epoch)))
             covariances[mode] = online.online_covariances
+            flagged[mode] += online.flagged_epochs
         filtered = run_ekf(epochs, stamps, receiver, intrinsics=used,
                            intrinsics_covariance=used_covariance, gate_alpha=gate_alpha)
         ekf_gating["gated_leds"] += filtered.gated_leds
@@ -201,6 +203,8 @@ def run_trajectory_study(study: TrajectoryStudy,
     out["log"] = logged
     if gate_alpha is not None:
         out["ekf"]["gating"] = ekf_gating
+        for mode, count in flagged.items():
+            out[mode]["flagged_diverged_epochs"] = count
     if study.calibrate:
         errors = np.array(intrinsics_errors)
         out["intrinsics"] = {

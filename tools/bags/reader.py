@@ -80,9 +80,9 @@ def read_bag(path: str | Path, topics: Topics = DEFAULT_TOPICS,
         raise
     except _READ_ERRORS as error:
         raise BagError(f"cannot read the bag {path}: {error or type(error).__name__}. It may be "
-                       "truncated or corrupt (a recording that was cut off): re-index or "
-                       "re-record it, or check that it is a ROS 1 .bag, a ROS 2 folder, .db3 or "
-                       ".mcap") from None
+                       "truncated or corrupt (a recording that was cut off): repair it "
+                       "(`rosbag reindex` for ROS 1, `mcap recover` for mcap) or re-record it, "
+                       "or check that it is a ROS 1 .bag, a ROS 2 folder, .db3 or .mcap") from None
 
 
 def _register_missing_types(reader: AnyReader, ros_version: int) -> None:
