@@ -26,7 +26,7 @@ Innovation gating (``gate_alpha``, robust tracking): an LED whose normalized inn
 ``r_j^T S_j^-1 r_j`` (``S_j = H_j P H_j^T + R_j``, 2 degrees of freedom) exceeds the chi-square
 quantile ``1 - gate_alpha`` is left out of the update and counted. When every LED of
 :data:`~qada_gtsam.estimation.outliers.DIVERGENCE_EPOCHS` consecutive epochs with 3 or more LEDs
-is gated the filter has lost track: it is restarted from that epoch's robust closed-form pose, the
+is gated the filter has lost track: it is restarted from the next robust per-epoch pose, the
 restart is counted, and the epoch's pose is ``None`` (a diverged filter never reports a pose as
 good).
 """
@@ -45,8 +45,8 @@ from scipy.stats import chi2
 
 from qada_gtsam.config import ReceiverSpec
 from qada_gtsam.epoch import EpochObservation
-from qada_gtsam.estimation.initialization import initial_pose
 from qada_gtsam.estimation.outliers import DivergenceMonitor
+from qada_gtsam.estimation.pose import tracking_start
 from qada_gtsam.factors.motion import ConstantVelocityPrior
 from qada_gtsam.intrinsics import Intrinsics
 from qada_gtsam.model.measurement import predict_mu
@@ -123,7 +123,7 @@ def run_ekf(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64],
     for index, epoch in enumerate(epochs):
         start = time.perf_counter()
         if pose is None:
-            pose, _ = initial_pose(epoch, k, receiver.aperture_radius, robust=gate is not None)
+            pose = tracking_start(epoch, receiver, k, "none" if gate is None else "huber")
             if pose is None:
                 continue
             ekf.x = np.zeros((dim, 1))

@@ -5,7 +5,8 @@ Both use the factors of :class:`~qada_gtsam.estimation.trajectory.EpochFactors` 
 motion prior: constant velocity with a velocity variable per epoch, or a random walk). The pose
 reported for epoch ``k`` is the estimate right after its update (what a robot would use); ISAM2
 also gives the final smoothed trajectory. Tracking starts at the first epoch with a closed-form
-pose; earlier epochs have none (counted in ``coverage``).
+pose; earlier epochs have none (counted in ``coverage``). With a robust loss, the start is the
+robust per-epoch estimate (:func:`~qada_gtsam.estimation.pose.tracking_start`).
 
 The first pose starts from its closed-form solution, each later one from the previous estimate
 (moved by its velocity under the constant-velocity prior), and a new velocity from the previous
@@ -33,8 +34,8 @@ from numpy.typing import NDArray
 
 from qada_gtsam.config import ReceiverSpec
 from qada_gtsam.epoch import EpochObservation
-from qada_gtsam.estimation.initialization import initial_pose
 from qada_gtsam.estimation.outliers import DivergenceMonitor, OutlierTest, led_distances
+from qada_gtsam.estimation.pose import tracking_start
 from qada_gtsam.estimation.trajectory import INTRINSICS_KEY, EpochFactors
 from qada_gtsam.factors.motion import (
     ConstantVelocityPrior,
@@ -69,6 +70,9 @@ class OnlineEstimate:
         The final estimate of uncertain intrinsics (None when they were fixed).
     flagged_epochs : int
         Epochs whose pose was withheld because the tracker had diverged (robust tracking only).
+    restarts : int
+        Times GTSAM found the system indeterminate (a tracker lost on bad data): the solver is
+        started afresh at the next epoch with a start pose, the failed epoch has none.
     """
 
     mode: str
@@ -79,6 +83,7 @@ class OnlineEstimate:
     ms_per_epoch: NDArray[np.float64]
     intrinsics: Intrinsics | None = None
     flagged_epochs: int = 0
+    restarts: int = 0
 
     @property
     def coverage(self) -> float:
@@ -118,20 +123,20 @@ def track_online(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64
     variable = intrinsics_covariance is not None
     factory = EpochFactors(receiver, k, prior or ConstantVelocityPrior(), Weighting(weighting),
                            Robust(robust), intrinsics_variable=variable)
-    if mode == "isam2":
-        solver = gtsam.ISAM2()
-    else:
-        solver = gtsam.IncrementalFixedLagSmoother(lag_s)
+    def new_solver():
+        return gtsam.ISAM2() if mode == "isam2" else gtsam.IncrementalFixedLagSmoother(lag_s)
+
+    solver = new_solver()
     online: list[gtsam.Pose3 | None] = [None] * len(epochs)
     online_cov: list[NDArray[np.float64] | None] = [None] * len(epochs)
     elapsed = np.full(len(epochs), np.nan)
     started, last, velocity = None, None, None
     watch = Robust(robust) is not Robust.NONE
-    monitor, threshold, flagged = DivergenceMonitor(), OutlierTest().led_threshold, 0
+    monitor, threshold, flagged, restarts = DivergenceMonitor(), OutlierTest().led_threshold, 0, 0
     for index, epoch in enumerate(epochs):
         start = time.perf_counter()
         if started is None:
-            start_pose, _ = initial_pose(epoch, k, receiver.aperture_radius)
+            start_pose = tracking_start(epoch, receiver, k, robust)
             if start_pose is None:
                 continue
             started, dt = index, None
@@ -149,10 +154,15 @@ def track_online(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64
                 np.asarray(intrinsics_covariance, dtype=np.float64))))
         if variable:
             keys = [*keys, INTRINSICS_KEY]
-        if mode == "isam2":
-            solver.update(graph, values)
-        else:
-            solver.update(graph, values, {key: stamps[index] * 1e-9 for key in keys})
+        try:
+            if mode == "isam2":
+                solver.update(graph, values)
+            else:
+                solver.update(graph, values, {key: stamps[index] * 1e-9 for key in keys})
+        except RuntimeError:  # GTSAM found the system indeterminate: the tracker has lost it
+            solver, started, velocity, restarts = new_solver(), None, None, restarts + 1
+            monitor.lost = 0
+            continue
         last = solver.calculateEstimatePose3(pose_key(index))
         if isinstance(factory.prior, ConstantVelocityPrior):
             velocity = solver.calculateEstimateVector(velocity_key(index))
@@ -171,7 +181,8 @@ def track_online(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64
     estimated = None
     if variable and started is not None:
         estimated = Intrinsics.from_vector(solver.calculateEstimateVector(INTRINSICS_KEY))
-    return OnlineEstimate(mode, stamps, online, online_cov, final, elapsed, estimated, flagged)
+    return OnlineEstimate(mode, stamps, online, online_cov, final, elapsed, estimated, flagged,
+                          restarts)
 
 
 def _diverged(monitor: DivergenceMonitor, epoch: EpochObservation, pose: gtsam.Pose3,

@@ -13,10 +13,12 @@ fault detection and exclusion in the manner of RAIM:
 
 1. it starts from a robust closed-form pose (RANSAC PnP, truncated ranking);
 2. it solves all LEDs with the per-LED m-estimator (Huber or Cauchy); if they pass, done;
-3. else, up to ``max_excluded`` times, it tries leaving out each remaining LED in turn (solved from
-   the same start) and keeps the subset with the smallest sum of ``d^2``; the first subset that
-   passes wins (a greedy search: ``2N`` solves for two exclusions, where all pairs would cost
-   ``N^2 / 2``). A subset must keep 4 LEDs: 3 fit any pose exactly and can show nothing;
+3. else it solves the subsets that leave out one LED, then two (``max_excluded``), each from its
+   own closed-form pose: all of them while there are at most 64 at a level, beyond that greedily
+   (one more LED out of the best subset so far). At the first level where subsets pass, the one
+   with the smallest sum of ``d^2`` wins, unless another passing subset's pose lies outside its
+   99.9% covariance ellipsoid: then the epoch is flagged *ambiguous* (with 4 or 5 LEDs an outlier
+   can fit a wrong pose). A subset must keep 4 LEDs: 3 fit any pose exactly and can show nothing;
 4. when no subset passes, the estimate is flagged *inconsistent*; an epoch of 3 LEDs is flagged
    *unverifiable*. A flagged estimate is not a good pose (``ok`` is False), whatever its cost.
 

@@ -3,11 +3,14 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from itertools import combinations
+from math import comb
 from typing import NamedTuple
 
 import gtsam
 import numpy as np
 from numpy.typing import NDArray
+from scipy.stats import chi2
 
 from qada_gtsam.config import ReceiverSpec
 from qada_gtsam.epoch import EpochObservation
@@ -23,9 +26,14 @@ POSE_KEY = gtsam.symbol("x", 0)
 MIN_LEDS_FOR_POSE = 3
 #: The flag of an estimate that failed the consistency check.
 INCONSISTENT = "flagged inconsistent: no subset of the LEDs passes the outlier test"
+#: Largest number of subsets tried exhaustively at one exclusion level (beyond: greedy).
+EXHAUSTIVE_SUBSETS = 64
 #: The flag of a closed-form start from 3 LEDs: P3P has up to four exact solutions.
 AMBIGUOUS = ("flagged ambiguous: up to four poses explain 3 LEDs exactly (P3P); "
              "give an initial pose (a tracker) or more LEDs")
+#: The flag of a robust estimate where two subsets of the LEDs pass the outlier test with poses
+#: that disagree (an outlier among 4 or 5 LEDs can fit a wrong pose).
+AMBIGUOUS_SUBSETS = "flagged ambiguous: two subsets of the LEDs pass the outlier test with different poses"
 #: The flag of a robust estimate without redundancy (3 LEDs fit any pose exactly).
 UNVERIFIABLE = "flagged unverifiable: 3 LEDs leave no redundancy for the outlier test"
 
@@ -169,6 +177,20 @@ def estimate_pose(epoch: EpochObservation, receiver: ReceiverSpec, *,
                         len(epoch), factor, source, saturated, excluded, flag)
 
 
+def tracking_start(epoch: EpochObservation, receiver: ReceiverSpec, k: NDArray[np.float64],
+                   robust: Robust | str = Robust.NONE) -> gtsam.Pose3 | None:
+    """A pose to start a tracker or smoother from at one epoch, or ``None``.
+
+    Without ``robust`` the closed-form pose (:func:`initial_pose`); with it, the robust per-epoch
+    estimate when it is a good pose (outliers excluded, not flagged): a closed form pulled by a
+    reflection can start a smoother in a wrong basin that its robust loss then cannot leave.
+    """
+    if Robust(robust) is Robust.NONE:
+        return initial_pose(epoch, k, receiver.aperture_radius)[0]
+    result = estimate_pose(epoch, receiver, intrinsics=Intrinsics.from_vector(k), robust=robust)
+    return result.world_T_rx if result.ok else None
+
+
 @dataclass(frozen=True)
 class _Solve:
     """One Levenberg-Marquardt solve of an epoch's pose factor from an initial pose."""
@@ -209,8 +231,11 @@ def _exclude_outliers(solve: _Solve, epoch: EpochObservation, initial: gtsam.Pos
     """Fault detection and exclusion (:mod:`~qada_gtsam.estimation.outliers`).
 
     All LEDs are solved from ``initial``; while they fail the test (and 4 LEDs would remain, up to
-    ``test.max_excluded`` LEDs), each LED left is tried out in turn, solved from ``initial``, and
-    the subset with the smallest sum of ``d^2`` is kept: the first subset that passes wins.
+    ``test.max_excluded`` LEDs), subsets leaving out one more LED are solved, each from its own
+    closed-form pose (the start of all LEDs may carry the outliers' pull): every such subset when
+    there are at most :data:`EXHAUSTIVE_SUBSETS` of them, else those extending the best subset so
+    far. At the first level where some pass, the one with the smallest sum of ``d^2`` wins, unless
+    another passing subset's pose disagrees with it (:data:`AMBIGUOUS_SUBSETS`).
 
     Returns
     -------
@@ -219,11 +244,14 @@ def _exclude_outliers(solve: _Solve, epoch: EpochObservation, initial: gtsam.Pos
     excluded : tuple of int
         LED ids left out.
     flag : str
-        Empty, :data:`INCONSISTENT` or :data:`UNVERIFIABLE`.
+        Empty, :data:`INCONSISTENT`, :data:`AMBIGUOUS_SUBSETS` or :data:`UNVERIFIABLE`.
     """
     def attempt(rows: NDArray[np.int64]) -> _Attempt:
         subset = epoch.subset(rows)
-        graph, report, prediction = solve(subset, initial)
+        start = initial
+        if len(rows) < len(epoch):  # without the suspects, the subset's own closed form
+            start = initial_pose(subset, solve.k, solve.receiver.aperture_radius)[0] or initial
+        graph, report, prediction = solve(subset, start)
         distances = led_distances(subset, prediction.mu, solve.receiver.noise_correlation)
         passes = (report.converged and distances.max() <= test.led_threshold
                   and (not subset.noise_known
@@ -233,17 +261,37 @@ def _exclude_outliers(solve: _Solve, epoch: EpochObservation, initial: gtsam.Pos
     everything = attempt(np.arange(len(epoch)))
     if len(epoch) == MIN_LEDS_FOR_POSE:  # nothing to test
         return (*everything.solved, (), UNVERIFIABLE)
-    best = everything
-    for _ in range(test.max_excluded):
-        if best.passes or len(best.rows) <= 4:
+    best, passing, rows = everything, [], np.arange(len(epoch))
+    for excluded_count in range(1, test.max_excluded + 1):
+        if best.passes or len(epoch) - excluded_count < 4:
             break
-        trials = [attempt(np.delete(best.rows, drop)) for drop in range(len(best.rows))]
+        if comb(len(epoch), excluded_count) <= EXHAUSTIVE_SUBSETS:
+            subsets = [np.delete(rows, list(drop)) for drop in combinations(rows, excluded_count)]
+        else:  # greedy: one more LED out of the best subset so far
+            subsets = [np.delete(best.rows, drop) for drop in range(len(best.rows))]
+        trials = [attempt(subset) for subset in subsets]
         passing = [trial for trial in trials if trial.passes]
         best = min(passing or trials, key=lambda trial: trial.statistic)
     if not best.passes:
         return (*everything.solved, (), INCONSISTENT)
+    if _disagree(best, passing, solve):
+        return (*best.solved, (), AMBIGUOUS_SUBSETS)
     left_out = np.setdiff1d(np.arange(len(epoch)), best.rows)
     return (*best.solved, tuple(int(led_id) for led_id in epoch.led_ids[left_out]), "")
+
+
+def _disagree(best: _Attempt, passing: list[_Attempt], solve: _Solve) -> bool:
+    """Whether another passing subset's pose lies beyond the 99.9% ellipsoid of the best's."""
+    graph, report, prediction, subset = best.solved
+    covariance, _ = _pose_covariance(graph, report.values, solve.model(subset), prediction.mu)
+    pose = report.values.atPose3(POSE_KEY)
+    limit = chi2.ppf(0.999, 6)
+    for other in passing:
+        if other is not best:
+            difference = pose.localCoordinates(other.solved[1].values.atPose3(POSE_KEY))
+            if difference @ np.linalg.solve(covariance, difference) > limit:
+                return True
+    return False
 
 
 def _pose_covariance(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values,

@@ -23,7 +23,7 @@ from numpy.typing import NDArray
 from qada_gtsam.config import ReceiverSpec
 from qada_gtsam.epoch import EpochObservation
 from qada_gtsam.estimation.calibration import Observability, observability_of
-from qada_gtsam.estimation.initialization import initial_pose
+from qada_gtsam.estimation.pose import tracking_start
 from qada_gtsam.estimation.solver import levenberg_marquardt
 from qada_gtsam.factors.motion import (
     ConstantVelocityPrior,
@@ -128,10 +128,10 @@ class EpochFactors:
 
 
 def _initial_poses(epochs: Sequence[EpochObservation], k: NDArray[np.float64],
-                   aperture_radius: float) -> list[gtsam.Pose3]:
-    """Closed-form poses where an epoch allows one, held from the nearest earlier (or later) one
-    elsewhere."""
-    found = [initial_pose(epoch, k, aperture_radius)[0] for epoch in epochs]
+                   receiver: ReceiverSpec, robust: Robust) -> list[gtsam.Pose3]:
+    """Start poses (:func:`~qada_gtsam.estimation.pose.tracking_start`) where an epoch allows
+    one, held from the nearest earlier (or later) one elsewhere."""
+    found = [tracking_start(epoch, receiver, k, robust) for epoch in epochs]
     if all(pose is None for pose in found):
         raise ValueError("no epoch of the log has a closed-form pose (3 or more usable LEDs): "
                          "nothing to start the smoother from")
@@ -194,9 +194,8 @@ def smooth_trajectory(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.
                                           gtsam.noiseModel.Gaussian.Covariance(
                                               receiver.intrinsics_covariance)))
     measured = np.zeros(len(epochs), dtype=bool)
-    for index, (epoch, pose) in enumerate(zip(epochs, _initial_poses(epochs, k,
-                                                                     receiver.aperture_radius),
-                                              strict=True)):
+    starts = _initial_poses(epochs, k, receiver, Robust(robust))
+    for index, (epoch, pose) in enumerate(zip(epochs, starts, strict=True)):
         values.insert(factory.initial_values(index, pose))
         dt = (stamps[index] - stamps[index - 1]) * 1e-9 if index > 0 else None
         graph.push_back(factory.factors(index, epoch, dt))
