@@ -61,7 +61,9 @@ class OnlineEstimate:
     online_poses : list of gtsam.Pose3 or None
         Estimate of each epoch right after its update (None before tracking started).
     online_covariances : list of ndarray (6, 6) or None
-        Their marginal covariances, when asked for.
+        Their marginal covariances, when asked for (None where GTSAM finds the marginal
+        indeterminate: an unbounded uncertainty, e.g. of a pose whose scale hangs on an
+        unobservable h).
     final_poses : list of gtsam.Pose3 or None
         ISAM2's smoothed trajectory after the last update (None for fixed-lag).
     ms_per_epoch : ndarray, shape (K,)
@@ -172,7 +174,10 @@ def track_online(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64
             flagged += 1
         elapsed[index] = (time.perf_counter() - start) * 1e3
         if covariances:  # not timed: a robot that wants them pays this on top
-            online_cov[index] = solver.marginalCovariance(pose_key(index))
+            try:
+                online_cov[index] = solver.marginalCovariance(pose_key(index))
+            except RuntimeError:  # indeterminate: e.g. h unobservable under a loose prior
+                online_cov[index] = None
     final = None
     if mode == "isam2" and started is not None:
         estimate = solver.calculateEstimate()
