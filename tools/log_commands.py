@@ -25,19 +25,8 @@ from qada_gtsam.config import (
     write_yaml,
 )
 from qada_gtsam.rss_log import LogEpochs, PoseTrack, log_epochs
+from qada_gtsam.tools import fault_options as faults_cli
 from qada_gtsam.tools.bags import BAG_FORMATS, Topics, read_bag, write_bag
-from qada_gtsam.tools.fault_options import (
-    ApertureBlockOption,
-    GapLengthOption,
-    GapsOption,
-    OutageOption,
-    OutageStartOption,
-    OutlierFractionOption,
-    PowerSigmaOption,
-    RobustOption,
-    StampJitterOption,
-    fault_settings,
-)
 
 console = Console()
 err_console = Console(stderr=True)
@@ -105,14 +94,14 @@ def simulate(
     per_led: Annotated[bool, typer.Option("--per-led", help="One qada_msgs/QuadRss per LED "
                                           "instead of one QuadRssArray per epoch.")] = False,
     seed: Annotated[int, typer.Option(help="Seed of the random generator.")] = 0,
-    power_sigma: PowerSigmaOption = 0.0,
-    outlier_fraction: OutlierFractionOption = 0.0,
-    outage: OutageOption = 0.0,
-    outage_start: OutageStartOption = 0.5,
-    aperture_block: ApertureBlockOption = 0.0,
-    stamp_jitter_ms: StampJitterOption = 0.0,
-    gaps: GapsOption = 0,
-    gap_s: GapLengthOption = 1.0,
+    power_sigma: faults_cli.PowerSigmaOption = 0.0,
+    outlier_fraction: faults_cli.OutlierFractionOption = 0.0,
+    outage: faults_cli.OutageOption = 0.0,
+    outage_start: faults_cli.OutageStartOption = 0.5,
+    aperture_block: faults_cli.ApertureBlockOption = 0.0,
+    stamp_jitter_ms: faults_cli.StampJitterOption = 0.0,
+    gaps: faults_cli.GapsOption = 0,
+    gap_s: faults_cli.GapLengthOption = 1.0,
     force: ForceOption = False,
 ) -> None:
     """Simulate a scenario into a bag with ground truth (/ground_truth/pose); the fault options
@@ -128,8 +117,8 @@ def simulate(
 
     rng = np.random.default_rng(seed)
     faults = {"power_sigma": power_sigma, "fault_rng": fault_generator(seed, 0),
-              "faults": fault_settings(outage, outage_start, outlier_fraction, aperture_block,
-                                       stamp_jitter_ms, gaps, gap_s)}
+              "faults": faults_cli.fault_settings(outage, outage_start, outlier_fraction,
+                                                  aperture_block, stamp_jitter_ms, gaps, gap_s)}
     targets = [output] + [sidecar(output, kind) for kind in ("leds", "receiver", "truth")]
     existing = [str(t) for t in targets if t.exists()]
     if existing and not force:
@@ -216,7 +205,7 @@ def track(
                                         "constant-velocity or random-walk.")] = "constant-velocity",
     lag_s: Annotated[float, typer.Option("--lag", help="Fixed-lag window, s.")] = 1.0,
     weighting: Annotated[str, typer.Option(help="sigma or unweighted.")] = "sigma",
-    robust: RobustOption = "none",
+    robust: faults_cli.RobustOption = "none",
     rss_topic: RssTopicOption = "/qada/rss",
     force: ForceOption = False,
     as_json: JsonOption = False,

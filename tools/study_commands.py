@@ -12,18 +12,7 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
-from qada_gtsam.tools.fault_options import (
-    ApertureBlockOption,
-    GapLengthOption,
-    GapsOption,
-    OutageOption,
-    OutageStartOption,
-    OutlierFractionOption,
-    PowerSigmaOption,
-    RobustOption,
-    StampJitterOption,
-    fault_settings,
-)
+from qada_gtsam.tools import fault_options as faults_cli
 
 console = Console()
 
@@ -186,10 +175,12 @@ def montecarlo_pose(power_w: PowerOption = 5.0, tilt_max_deg: TiltMaxOption = 0.
                         help="exact (LSM-K), calibrated (LSM) or design (LSM-X).")] = "exact",
                     method: MethodOption = "lsm-weighted", pnp_solver: PnpSolverOption = "sqpnp",
                     draws: DrawsOption = 2000, noise_free: NoiseFreeOption = False,
-                    power_sigma: PowerSigmaOption = 0.0, robust: RobustOption = "none",
-                    outlier_fraction: OutlierFractionOption = 0.0, outage: OutageOption = 0.0,
-                    outage_start: OutageStartOption = 0.5,
-                    aperture_block: ApertureBlockOption = 0.0,
+                    power_sigma: faults_cli.PowerSigmaOption = 0.0,
+                    robust: faults_cli.RobustOption = "none",
+                    outlier_fraction: faults_cli.OutlierFractionOption = 0.0,
+                    outage: faults_cli.OutageOption = 0.0,
+                    outage_start: faults_cli.OutageStartOption = 0.5,
+                    aperture_block: faults_cli.ApertureBlockOption = 0.0,
                     as_json: JsonOption = False) -> None:
     """Estimate every office path sample per epoch over --trials noise draws and report the
     RMSE (m, rad) beside the bounds for the same draws; failures (and flagged estimates) are
@@ -197,7 +188,7 @@ def montecarlo_pose(power_w: PowerOption = 5.0, tilt_max_deg: TiltMaxOption = 0.
     --aperture-block) the clean run of the same draws is reported beside it, with the ratio."""
     _pose(power_w, tilt_max_deg, samples, trials, seed, intrinsics, method, draws, noise_free,
           as_json, estimate=True, pnp_solver=pnp_solver, power_sigma=power_sigma, robust=robust,
-          faults=fault_settings(outage, outage_start, outlier_fraction, aperture_block))
+          faults=faults_cli.fault_settings(outage, outage_start, outlier_fraction, aperture_block))
 
 
 def _print_comparison(result: dict, quantities: dict[str, str], wide: Console) -> None:
@@ -353,15 +344,15 @@ def montecarlo_trajectory(
                                         "constant-velocity or random-walk.")] = "constant-velocity",
     seed: SeedOption = 0,
     method: Annotated[str, typer.Option(help="lsm or lsm-weighted (factor weighting).")] = "lsm-weighted",
-    robust: RobustOption = "none",
-    power_sigma: PowerSigmaOption = 0.0,
-    outlier_fraction: OutlierFractionOption = 0.0,
-    outage: OutageOption = 0.0,
-    outage_start: OutageStartOption = 0.5,
-    aperture_block: ApertureBlockOption = 0.0,
-    stamp_jitter_ms: StampJitterOption = 0.0,
-    gaps: GapsOption = 0,
-    gap_s: GapLengthOption = 1.0,
+    robust: faults_cli.RobustOption = "none",
+    power_sigma: faults_cli.PowerSigmaOption = 0.0,
+    outlier_fraction: faults_cli.OutlierFractionOption = 0.0,
+    outage: faults_cli.OutageOption = 0.0,
+    outage_start: faults_cli.OutageStartOption = 0.5,
+    aperture_block: faults_cli.ApertureBlockOption = 0.0,
+    stamp_jitter_ms: faults_cli.StampJitterOption = 0.0,
+    gaps: faults_cli.GapsOption = 0,
+    gap_s: faults_cli.GapLengthOption = 1.0,
     as_json: JsonOption = False,
 ) -> None:
     """Track simulated logs of the office circle with every mode: per-epoch (epoch), batch
@@ -374,8 +365,9 @@ def montecarlo_trajectory(
                             trials=trials, calibrate=calibrate, seed=seed, method=method,
                             dropout_fraction=dropout, blackout_s=blackout, motion=motion,
                             robust=robust, power_sigma=power_sigma,
-                            faults=fault_settings(outage, outage_start, outlier_fraction,
-                                                  aperture_block, stamp_jitter_ms, gaps, gap_s))
+                            faults=faults_cli.fault_settings(
+                                outage, outage_start, outlier_fraction, aperture_block,
+                                stamp_jitter_ms, gaps, gap_s))
     result = run_with_progress("trajectory trials", trials,
                                lambda tick: run_trajectory_study(study, progress=tick))
     if as_json:
