@@ -184,7 +184,12 @@ def tracking_start(epoch: EpochObservation, receiver: ReceiverSpec, k: NDArray[n
     Without ``robust`` the closed-form pose (:func:`initial_pose`); with it, the robust per-epoch
     estimate when it is a good pose (outliers excluded, not flagged): a closed form pulled by a
     reflection can start a smoother in a wrong basin that its robust loss then cannot leave.
+    None for 3 LEDs: P3P may pick a wrong root (:data:`AMBIGUOUS`), and a smoother started there
+    stayed there (30% of the LEDs dark on the office circle at 1 W: 31.8 cm RMSE against the
+    online trackers' 8.3 cm, which start from their prediction).
     """
+    if len(epoch) <= MIN_LEDS_FOR_POSE:
+        return None
     if Robust(robust) is Robust.NONE:
         return initial_pose(epoch, k, receiver.aperture_radius)[0]
     result = estimate_pose(epoch, receiver, intrinsics=Intrinsics.from_vector(k), robust=robust)
