@@ -83,6 +83,7 @@ def test_outputs_are_never_replaced_without_force(workspace, capsys):
 @pytest.mark.parametrize("args, message", [
     (("--rss-topic", "/nothing"), "its topics are: /ground_truth/pose"),
     (("--leds", "missing.yaml"), "no such file"),
+    (("--robust", "tukey"), "--robust must be one of none, huber, cauchy"),
 ])
 def test_bad_input_is_one_clear_line(workspace, capsys, args, message):
     w = workspace

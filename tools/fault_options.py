@@ -7,6 +7,7 @@ from typing import Annotated
 
 import typer
 
+from qada_gtsam.factors.normdiff import Robust
 from qada_gtsam.faults import FaultSettings
 
 OutageOption = Annotated[float, typer.Option(
@@ -38,3 +39,11 @@ def fault_settings(outage: float = 0.0, outage_start: float = 0.5, outlier_fract
     return FaultSettings(outage_fraction=outage, outage_start=outage_start,
                          outlier_fraction=outlier_fraction, aperture_block=aperture_block,
                          stamp_jitter_ms=stamp_jitter_ms, gaps=gaps, gap_s=gap_s)
+
+
+def check_robust(value: str) -> str:
+    """``value`` if it names a robust loss, else a ``ValueError`` that lists them."""
+    if value not in tuple(Robust):
+        raise ValueError(f"--robust must be one of {', '.join(r.value for r in Robust)}, "
+                         f"got {value!r}")
+    return value

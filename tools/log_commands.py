@@ -215,6 +215,7 @@ def track(
     from qada_gtsam.log_pipeline import track_log
     from qada_gtsam.tools.trajectory_files import covariance_path, write_tum
 
+    faults_cli.check_robust(robust)
     for target in (output, covariance_path(output)):
         if target.exists() and not force:
             raise FileExistsError(f"{target} exists; choose another output or pass --force")
