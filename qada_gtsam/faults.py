@@ -32,7 +32,7 @@ from qada_gtsam.model.aperture import _segment_area, overlap_areas
 
 #: Reflected spots are drawn inside ``|s_x|, |s_y| < REFLECTION_EXTENT * l``.
 REFLECTION_EXTENT = 0.8
-#: Chords of the numerical integral over the blocked segment (area error < 1e-6 of pi l^2).
+#: Chords of the numerical integral over the blocked segment (area errors about 1e-6 of pi l^2).
 _BLOCK_SLICES = 256
 
 
