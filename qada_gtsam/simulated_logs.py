@@ -64,6 +64,8 @@ def rss_log_from_poses(stamps_ns: NDArray[np.int64], world_R_rx: NDArray[np.floa
         Per-quadrant noise std, A.
     rng : numpy.random.Generator
     """
+    if faults is not None and faults.active and fault_rng is None:
+        raise ValueError("faults need their own generator (fault_rng)")
     sim = simulate_observations(world_R_rx, world_t_rx, led_map, receiver, true_intrinsics,
                                 noise_std, rng, power_sigma=power_sigma, faults=faults,
                                 fault_rng=fault_rng)

@@ -114,3 +114,11 @@ def test_a_fault_needs_its_generator():
         simulate_observations(np.eye(3)[None], np.array([[1.0, 1.0, 1.0]]), office.led_map(5.0),
                               office.receiver, office.receiver.intrinsics, 1e-9,
                               np.random.default_rng(0), faults=FaultSettings(outlier_fraction=0.1))
+
+
+def test_a_faulty_log_needs_the_fault_generator_too():
+    from qada_gtsam.simulated_logs import office_circle_log
+
+    with pytest.raises(ValueError, match="own generator"):
+        office_circle_log(np.random.default_rng(0), duration_s=0.2,
+                          faults=FaultSettings(stamp_jitter_ms=1.0))

@@ -100,7 +100,8 @@ def run_ekf(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64],
             motion: ConstantVelocityPrior | None = None,
             intrinsics_covariance: NDArray[np.float64] | None = None,
             gate_alpha: float | None = None) -> EkfEstimate:
-    """Filter a log epoch by epoch; it starts at the first epoch with a closed-form pose.
+    """Filter a log epoch by epoch; it starts at the first epoch with a start pose
+    (:func:`~qada_gtsam.estimation.pose.tracking_start`: 4 or more LEDs).
 
     ``motion`` holds the noise densities (default: those of :class:`ConstantVelocityPrior`);
     ``intrinsics_covariance`` (3x3, m^2) makes the intrinsics uncertain; ``gate_alpha`` turns on

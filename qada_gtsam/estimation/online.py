@@ -5,8 +5,8 @@ Both use the factors of :class:`~qada_gtsam.estimation.trajectory.EpochFactors` 
 motion prior: constant velocity with a velocity variable per epoch, or a random walk). The pose
 reported for epoch ``k`` is the estimate right after its update (what a robot would use); ISAM2
 also gives the final smoothed trajectory. Tracking starts at the first epoch with a closed-form
-pose; earlier epochs have none (counted in ``coverage``). With a robust loss, the start is the
-robust per-epoch estimate (:func:`~qada_gtsam.estimation.pose.tracking_start`).
+pose from 4 or more LEDs; earlier epochs have none (counted in ``coverage``). With a robust loss,
+the start is the robust per-epoch estimate (:func:`~qada_gtsam.estimation.pose.tracking_start`).
 
 The first pose starts from its closed-form solution, each later one from the previous estimate
 (moved by its velocity under the constant-velocity prior), and a new velocity from the previous

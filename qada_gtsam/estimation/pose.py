@@ -287,6 +287,8 @@ def _exclude_outliers(solve: _Solve, epoch: EpochObservation, initial: gtsam.Pos
 
 def _disagree(best: _Attempt, passing: list[_Attempt], solve: _Solve) -> bool:
     """Whether another passing subset's pose lies beyond the 99.9% ellipsoid of the best's."""
+    if len(passing) < 2:
+        return False
     graph, report, prediction, subset = best.solved
     covariance, _ = _pose_covariance(graph, report.values, solve.model(subset), prediction.mu)
     pose = report.values.atPose3(POSE_KEY)
