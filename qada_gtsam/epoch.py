@@ -1,4 +1,5 @@
-"""One epoch of observations in the form the estimators use: usable LEDs, t and relative SNR."""
+"""One epoch of observations in the form the estimators use: usable LEDs, t and relative SNR, and
+the raw quad-tuples with the LEDs' emission geometry for the RSS factors."""
 
 from __future__ import annotations
 
@@ -10,6 +11,33 @@ from numpy.typing import NDArray
 from qada_gtsam.config import LedMap, ReceiverSpec
 from qada_gtsam.model.observation import DIFFERENCE_MATRIX, rss_sum_noise_variance
 from qada_gtsam.model.usability import Usability, combine, rss_usability
+
+
+@dataclass(frozen=True)
+class RawRss:
+    """The raw quadrant RSS of an epoch's usable LEDs and what the RSS model needs of them.
+
+    Attributes
+    ----------
+    rss : ndarray, shape (N, 4)
+        Quadrant RSS ``y`` (eq. 15), in the log's unit (A).
+    normals : ndarray, shape (N, 3)
+        The LEDs' unit emission directions in the world frame.
+    lambertian_orders : ndarray, shape (N,)
+        Their Lambertian orders (the map's, i.e. the assumed ones).
+    noise_std : float or None
+        Per-quadrant noise std ``sigma_eta`` in the RSS unit, ``None`` when unknown.
+    """
+
+    rss: NDArray[np.float64]
+    normals: NDArray[np.float64]
+    lambertian_orders: NDArray[np.float64]
+    noise_std: float | None
+
+    def subset(self, rows: NDArray[np.int64] | NDArray[np.bool_]) -> RawRss:
+        """The LEDs at ``rows``."""
+        return RawRss(self.rss[rows], self.normals[rows], self.lambertian_orders[rows],
+                      self.noise_std)
 
 
 @dataclass(frozen=True)
@@ -30,6 +58,8 @@ class EpochObservation:
         only ratios between LEDs mean anything and covariances use the a-posteriori variance factor.
     noise_known : bool
         Whether ``snr`` is absolute.
+    raw : RawRss or None
+        The raw RSS of the same LEDs (epochs built from RSS have it; the RSS factors need it).
     """
 
     led_ids: NDArray[np.int64]
@@ -37,14 +67,24 @@ class EpochObservation:
     t: NDArray[np.float64]
     snr: NDArray[np.float64]
     noise_known: bool
+    raw: RawRss | None = None
 
     def __len__(self) -> int:
         return int(self.led_ids.size)
 
+    def led_map(self) -> LedMap:
+        """The epoch's LEDs as a map (powers unknown); needs :attr:`raw` and at least one LED."""
+        if self.raw is None:
+            raise ValueError("this epoch carries no raw RSS (it was not built from RSS): the RSS "
+                             "measurement needs the quad-tuples; use --measurement normdiff")
+        return LedMap(self.led_ids, self.led_positions, self.raw.normals,
+                      self.raw.lambertian_orders, np.full(len(self), np.nan))
+
     def subset(self, rows: NDArray[np.int64] | NDArray[np.bool_]) -> EpochObservation:
         """The observations at ``rows``."""
         return EpochObservation(self.led_ids[rows], self.led_positions[rows], self.t[rows],
-                                self.snr[rows], self.noise_known)
+                                self.snr[rows], self.noise_known,
+                                None if self.raw is None else self.raw.subset(rows))
 
 
 def epoch_from_rss(led_map: LedMap, rss: NDArray[np.float64], receiver: ReceiverSpec, *,
@@ -89,5 +129,7 @@ def epoch_from_rss(led_map: LedMap, rss: NDArray[np.float64], receiver: Receiver
     variance = rss_sum_noise_variance(1.0 if sigma is None else sigma, receiver.noise_correlation)
     epoch = EpochObservation(
         led_ids=led_map.ids[rows[usable]], led_positions=led_map.positions[rows[usable]],
-        t=m[:, :2] / m[:, 2:3], snr=m[:, 2] ** 2 / variance, noise_known=sigma is not None)
+        t=m[:, :2] / m[:, 2:3], snr=m[:, 2] ** 2 / variance, noise_known=sigma is not None,
+        raw=RawRss(y, led_map.normals[rows[usable]], led_map.lambertian_orders[rows[usable]],
+                   sigma))
     return epoch, reasons

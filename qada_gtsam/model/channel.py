@@ -57,13 +57,14 @@ def channel_geometry(world_R_rx: NDArray[np.float64], world_t_rx: NDArray[np.flo
     return ChannelGeometry(p_rx, spots, distance, p_rx[..., 2] / distance, cos_emission)
 
 
-def channel_gains(geometry: ChannelGeometry, led_map: LedMap,
-                  receiver: ReceiverSpec) -> NDArray[np.float64]:
+def channel_gains(geometry: ChannelGeometry, led_map: LedMap, receiver: ReceiverSpec, *,
+                  lambertian_orders: NDArray[np.float64] | None = None) -> NDArray[np.float64]:
     """Quadrant channel gains ``h_i`` (eq. 13-14), dimensionless, shape (..., N, 4).
 
     Zero for LEDs behind the receiver, outside its field of view or not emitting toward it.
+    ``lambertian_orders`` (N,) replaces the map's orders (an estimated order variable).
     """
-    order = led_map.lambertian_orders
+    order = led_map.lambertian_orders if lambertian_orders is None else lambertian_orders
     cos_phi = np.clip(geometry.cos_emission, 0.0, 1.0)
     pattern = (order + 1.0) * cos_phi**order
     seen = (geometry.cos_incidence > np.cos(receiver.fov_half_angle)) & (geometry.cos_emission > 0)
@@ -78,7 +79,7 @@ def expected_rss(gains: NDArray[np.float64], led_map: LedMap,
     """Noiseless RSS ``g = Rp Pt h`` (eq. 15), A, shape (..., N, 4); needs every LED's power."""
     if np.any(~np.isfinite(led_map.powers_w)):
         raise ValueError("the LED map lacks power_w for some LEDs: the RSS cannot be simulated")
-    return receiver.responsivity * led_map.powers_w[:, None] * gains
+    return led_gains(led_map, receiver)[:, None] * gains
 
 
 def quadrant_noise_cholesky(noise_correlation: float) -> NDArray[np.float64]:
@@ -114,17 +115,97 @@ def add_rss_noise(mean_rss: NDArray[np.float64], noise_std: float, noise_correla
     return kappa[..., None] * mean_rss + noise
 
 
-def expected_rss_jacobians(world_R_rx: NDArray[np.float64], world_t_rx: NDArray[np.float64],
-                           led_map: LedMap, k: NDArray[np.float64], receiver: ReceiverSpec
-                           ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
-    """Noiseless RSS ``g = Rp Pt lambda(T) A(s(T, k))`` and its Jacobians (for the CRB, eq. 36).
+@dataclass(frozen=True)
+class ChannelGainJacobians:
+    """Quadrant channel gains ``h = lambda(T) A(s(T, k))`` and their Jacobians, ``...`` the poses.
+
+    The RSS of LED ``j`` is ``kappa_j h_j`` with its gain ``kappa_j = Rp Pt_j`` (A).
+
+    Attributes
+    ----------
+    h : ndarray, shape (..., N, 4)
+        Dimensionless (zero where the LED is not seen).
+    d_h_d_pose : ndarray, shape (..., N, 4, 6)
+        ``d h / d [omega, v]`` for ``T * Exp([omega, v])``.
+    d_h_d_intrinsics : ndarray, shape (..., N, 4, 3)
+        ``d h / d [um, vm, h]``, 1/m.
+    d_h_d_order : ndarray, shape (..., N, 4)
+        ``d h / d gamma`` of the LED's own Lambertian order.
+    """
+
+    h: NDArray[np.float64]
+    d_h_d_pose: NDArray[np.float64]
+    d_h_d_intrinsics: NDArray[np.float64]
+    d_h_d_order: NDArray[np.float64]
+
+
+def channel_gain_jacobians(world_R_rx: NDArray[np.float64], world_t_rx: NDArray[np.float64],
+                           led_map: LedMap, k: NDArray[np.float64], receiver: ReceiverSpec, *,
+                           lambertian_orders: NDArray[np.float64] | None = None
+                           ) -> ChannelGainJacobians:
+    """Channel gains ``h = lambda(T) A(s(T, k))`` and their analytic Jacobians.
 
     With ``p = (x, y, z)`` the LED in the receiver frame, ``d = |p|`` and ``m = R^T n_L``,
     ``lambda = (gamma + 1) (-(m.p))^gamma z / (2 pi d^(gamma + 3))``. Under ``T * Exp([omega, v])``,
     ``d p = [p]x omega - v`` and ``d m = [m]x omega``, so ``m.p`` and ``d`` do not change with
     ``omega``: ``d ln(lambda) / d omega = (-y, x, 0) / z`` and
-    ``d ln(lambda) / d v = -gamma m / (m.p) - e3 / z + (gamma + 3) p / d^2``.
-    Valid inside the field of view, where the LED is usable.
+    ``d ln(lambda) / d v = -gamma m / (m.p) - e3 / z + (gamma + 3) p / d^2``;
+    ``d ln(lambda) / d gamma = 1 / (gamma + 1) + ln(cos(phi))``. Valid inside the field of view,
+    where the LED is usable; the Jacobians are zero where ``h`` is.
+
+    Parameters
+    ----------
+    world_R_rx : ndarray, shape (..., 3, 3)
+    world_t_rx : ndarray, shape (..., 3)
+        Pose(s), m.
+    led_map : LedMap
+        The N LEDs (positions, normals, orders).
+    k : ndarray, shape (3,)
+        Intrinsics ``[um, vm, h]``, m.
+    receiver : ReceiverSpec
+        Aperture, field of view.
+    lambertian_orders : ndarray, shape (N,), optional
+        Replace the map's orders.
+    """
+    order = led_map.lambertian_orders if lambertian_orders is None else lambertian_orders
+    geometry = channel_geometry(world_R_rx, world_t_rx, led_map, k)
+    h = channel_gains(geometry, led_map, receiver, lambertian_orders=order)
+    seen = h.sum(-1) > 0
+    p = np.where(seen[..., None], geometry.p_rx, np.array([0.0, 0.0, 1.0]))
+    x, y, z = p[..., 0], p[..., 1], p[..., 2]
+    m = np.einsum("...ji,nj->...ni", world_R_rx, led_map.normals)  # R^T n per LED
+    m_dot_p = np.where(seen, np.sum(m * p, axis=-1), -1.0)
+    d_ln_omega = np.stack([-y / z, x / z, np.zeros_like(z)], axis=-1)
+    d_ln_v = (-order[:, None] * m / m_dot_p[..., None]
+              - np.stack([np.zeros_like(z), np.zeros_like(z), 1.0 / z], axis=-1)
+              + (order[:, None] + 3.0) * p / np.sum(p * p, axis=-1)[..., None])
+    d_ln_pose = np.concatenate([d_ln_omega, d_ln_v], axis=-1)
+    cos_emission = np.where(seen, geometry.cos_emission, 1.0)
+    d_ln_order = 1.0 / (order + 1.0) + np.log(cos_emission)
+    d_spot_d_pose, d_spot_d_k = projection_jacobians(p, k)
+    spots = np.where(seen[..., None], geometry.spots, 0.0)
+    d_area_d_spot = overlap_area_jacobian(spots, receiver.aperture_radius)
+    areas = overlap_areas(spots, receiver.aperture_radius)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        scale = np.where(seen, h.sum(-1) / areas.sum(-1), 0.0)  # lambda
+    d_h_d_pose = scale[..., None, None] * (areas[..., :, None] * d_ln_pose[..., None, :]
+                                           + d_area_d_spot @ d_spot_d_pose)
+    d_h_d_k = scale[..., None, None] * (d_area_d_spot @ d_spot_d_k)
+    return ChannelGainJacobians(h, d_h_d_pose, d_h_d_k, h * d_ln_order[..., None])
+
+
+def led_gains(led_map: LedMap, receiver: ReceiverSpec) -> NDArray[np.float64]:
+    """The gains ``kappa_j = Rp Pt_j`` (A) of a map with known powers, shape (N,)."""
+    if np.any(~np.isfinite(led_map.powers_w)):
+        raise ValueError("the LED map lacks power_w for some LEDs: their gains are unknown")
+    return receiver.responsivity * led_map.powers_w
+
+
+def expected_rss_jacobians(world_R_rx: NDArray[np.float64], world_t_rx: NDArray[np.float64],
+                           led_map: LedMap, k: NDArray[np.float64], receiver: ReceiverSpec
+                           ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    """Noiseless RSS ``g = Rp Pt lambda(T) A(s(T, k))`` and its Jacobians (for the CRB, eq. 36):
+    :func:`channel_gain_jacobians` times the known gains.
 
     Returns
     -------
@@ -135,25 +216,7 @@ def expected_rss_jacobians(world_R_rx: NDArray[np.float64], world_t_rx: NDArray[
     d_g_d_intrinsics : ndarray, shape (..., N, 4, 3)
         ``d g / d [um, vm, h]``.
     """
-    geometry = channel_geometry(world_R_rx, world_t_rx, led_map, k)
-    g = expected_rss(channel_gains(geometry, led_map, receiver), led_map, receiver)
-    p = geometry.p_rx
-    x, y, z = p[..., 0], p[..., 1], p[..., 2]
-    m = np.einsum("...ji,nj->...ni", world_R_rx, led_map.normals)  # R^T n per LED
-    m_dot_p = np.sum(m * p, axis=-1)
-    order = led_map.lambertian_orders
-    d_ln_omega = np.stack([-y / z, x / z, np.zeros_like(z)], axis=-1)
-    d_ln_v = (-order[:, None] * m / m_dot_p[..., None]
-              - np.stack([np.zeros_like(z), np.zeros_like(z), 1.0 / z], axis=-1)
-              + (order[:, None] + 3.0) * p / (geometry.distance**2)[..., None])
-    d_ln_pose = np.concatenate([d_ln_omega, d_ln_v], axis=-1)
-    d_spot_d_pose, d_spot_d_k = projection_jacobians(p, k)
-    spots = np.nan_to_num(geometry.spots)  # LEDs behind the receiver: zero gain, rows unused
-    d_area_d_spot = overlap_area_jacobian(spots, receiver.aperture_radius)
-    areas = overlap_areas(spots, receiver.aperture_radius)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        scale = np.where(areas.sum(-1) > 0, g.sum(-1) / areas.sum(-1), 0.0)  # Rp Pt lambda
-    d_g_d_pose = scale[..., None, None] * (areas[..., :, None] * d_ln_pose[..., None, :]
-                                           + d_area_d_spot @ d_spot_d_pose)
-    d_g_d_k = scale[..., None, None] * (d_area_d_spot @ d_spot_d_k)
-    return g, d_g_d_pose, d_g_d_k
+    channel = channel_gain_jacobians(world_R_rx, world_t_rx, led_map, k, receiver)
+    gains = led_gains(led_map, receiver)
+    return (gains[:, None] * channel.h, gains[:, None, None] * channel.d_h_d_pose,
+            gains[:, None, None] * channel.d_h_d_intrinsics)
