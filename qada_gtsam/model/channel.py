@@ -88,6 +88,19 @@ def quadrant_noise_cholesky(noise_correlation: float) -> NDArray[np.float64]:
     return np.linalg.cholesky(correlation)
 
 
+def rss_covariance(rss: NDArray[np.float64], noise_std: float, noise_correlation: float,
+                   power_sigma: float = 0.0) -> NDArray[np.float64]:
+    """Covariance of a quad-tuple, ``sigma_eta^2 C + sigma_kappa^2 g g^T``, shape (..., 4, 4).
+
+    The second term is the per-epoch power fluctuation ``kappa ~ N(1, sigma_kappa^2)`` of
+    :func:`add_rss_noise` (exactly Gaussian: ``kappa g + eta`` is linear in two Gaussians), for
+    the RSS ``rss`` (..., 4) standing in for ``g``.
+    """
+    correlation = np.full((4, 4), noise_correlation) + (1.0 - noise_correlation) * np.eye(4)
+    outer = np.einsum("...i,...j->...ij", rss, rss)
+    return noise_std**2 * correlation + power_sigma**2 * outer
+
+
 def add_rss_noise(mean_rss: NDArray[np.float64], noise_std: float, noise_correlation: float,
                   rng: np.random.Generator, *, power_sigma: float = 0.0) -> NDArray[np.float64]:
     """Noisy RSS draws ``y = kappa g + eta`` (eq. 15) for mean RSS of shape (..., N, 4).
