@@ -14,10 +14,18 @@ import gtsam
 import numpy as np
 from numpy.typing import NDArray
 
-from qada_gtsam.config import ReceiverSpec
+from qada_gtsam.config import LedMap, ReceiverSpec
 from qada_gtsam.epoch import EpochObservation
 from qada_gtsam.estimation.covariance import shared_parameter_covariance
 from qada_gtsam.estimation.initialization import initial_pose
+from qada_gtsam.estimation.rss_graph import (
+    GainEstimate,
+    Measurement,
+    RssSettings,
+    RssVariables,
+    marginals_of,
+    variance_factor_of,
+)
 from qada_gtsam.estimation.solver import levenberg_marquardt
 from qada_gtsam.factors.normdiff import NormDiffModel, Robust, Weighting, pose_intrinsics_factor
 from qada_gtsam.intrinsics import Intrinsics
@@ -106,6 +114,10 @@ class CalibrationResult:
     variance_factor : float
         Applied to ``covariance`` when the noise level is unknown.
     observability : Observability
+    measurement : str
+        ``normdiff`` or ``rss``.
+    gains : GainEstimate, optional
+        The LED gains (and Lambertian orders) an RSS calibration estimated with the intrinsics.
     """
 
     intrinsics: Intrinsics
@@ -119,6 +131,8 @@ class CalibrationResult:
     residual_rms: float
     variance_factor: float
     observability: Observability
+    measurement: str = "normdiff"
+    gains: GainEstimate | None = None
 
     def to_dict(self) -> dict:
         """Plain data for YAML/JSON (poses as translation and quaternion ``[x, y, z, w]``)."""
@@ -131,15 +145,18 @@ class CalibrationResult:
                 "poses": poses, "used_epochs": self.used_epochs, "iterations": self.iterations,
                 "final_cost": self.final_cost, "converged": self.converged, "reason": self.reason,
                 "residual_rms": self.residual_rms, "variance_factor": self.variance_factor,
-                "observability": self.observability.to_dict()}
+                "observability": self.observability.to_dict(), "measurement": self.measurement,
+                "gains": None if self.gains is None else self.gains.to_dict()}
 
 
 def calibrate(epochs: Sequence[EpochObservation], receiver: ReceiverSpec, *,
               initial_intrinsics: Intrinsics | None = None,
               weighting: Weighting | str = Weighting.SIGMA, robust: Robust | str = Robust.NONE,
               initial_poses: Sequence[gtsam.Pose3] | None = None,
-              max_iterations: int = 300) -> CalibrationResult:
-    """Jointly estimate the intrinsics and every epoch's pose from normalized differences.
+              max_iterations: int = 300, measurement: Measurement | str = Measurement.NORMDIFF,
+              rss: RssSettings | None = None, led_map: LedMap | None = None) -> CalibrationResult:
+    """Jointly estimate the intrinsics and every epoch's pose from normalized differences, or
+    from the raw RSS with the LED gains.
 
     Parameters
     ----------
@@ -158,6 +175,14 @@ def calibrate(epochs: Sequence[EpochObservation], receiver: ReceiverSpec, *,
     max_iterations : int
         Weakly observable draws (flagged by the observability diagnostic) converge slowly along
         their flat direction: 100 iterations were seen not to suffice on the paper's bench at 45 dB.
+    measurement : {"normdiff", "rss"}
+        ``rss``: the raw quad-tuples with one gain variable per LED
+        (:mod:`~qada_gtsam.estimation.rss_graph`), started from the normalized-difference
+        calibration; ``weighting`` then concerns that start only.
+    rss : RssSettings, optional
+        Options of the RSS measurement.
+    led_map : LedMap, optional
+        The map, for a gain prior (``rss.gain_prior``).
 
     Raises
     ------
@@ -197,9 +222,51 @@ def calibrate(epochs: Sequence[EpochObservation], receiver: ReceiverSpec, *,
     if implausible:
         converged, reason = False, implausible
     intrinsics = Intrinsics(float(k[0]), float(k[1]), float(abs(k[2])) or 1e-12)
-    return CalibrationResult(intrinsics, covariance, poses, used, report.iterations,
-                             report.final_cost, converged, reason, rms, factor,
-                             observability_of(covariance, intrinsics, receiver.aperture_radius))
+    result = CalibrationResult(intrinsics, covariance, poses, used, report.iterations,
+                               report.final_cost, converged, reason, rms, factor,
+                               observability_of(covariance, intrinsics, receiver.aperture_radius))
+    if Measurement(measurement) is Measurement.NORMDIFF:
+        return result
+    return _refine_with_rss(result, [epochs[index] for index in used], receiver, start,
+                            rss or RssSettings(), led_map, max_iterations)
+
+
+def _refine_with_rss(start: CalibrationResult, epochs: list[EpochObservation],
+                     receiver: ReceiverSpec, design: Intrinsics, settings: RssSettings,
+                     led_map: LedMap | None, max_iterations: int) -> CalibrationResult:
+    """The RSS calibration from the normalized-difference one: poses, intrinsics, log gains (and
+    orders) jointly, one RSS factor per epoch; covariance from the graph's marginals."""
+    variables = RssVariables(settings, receiver, led_map=led_map)
+    graph = gtsam.NonlinearFactorGraph()
+    values = gtsam.Values()
+    k = start.intrinsics.as_vector()
+    values.insert(INTRINSICS_KEY, k)
+    for slot, (epoch, pose) in enumerate(zip(epochs, start.poses, strict=True)):
+        values.insert(pose_key(slot), pose)
+        graph.add(variables.factor(epoch, pose_key(slot), intrinsics_key=INTRINSICS_KEY))
+    new_values, priors = variables.new_variables(epochs, start.poses, k, values)
+    values.insert(new_values)
+    graph.push_back(priors)
+    report = levenberg_marquardt(graph, values, max_iterations=max_iterations)
+    k = report.values.atVector(INTRINSICS_KEY)
+    noise_known = all(epoch.raw.noise_std is not None for epoch in epochs)
+    factor = variance_factor_of(graph, report.values, noise_known)
+    marginals = marginals_of(graph, report.values)
+    covariance = (np.full((3, 3), np.inf) if marginals is None
+                  else factor * marginals.marginalCovariance(INTRINSICS_KEY))
+    converged, reason = report.converged, report.reason
+    implausible = implausible_intrinsics(k, receiver, design)
+    if implausible:
+        converged, reason = False, implausible
+    intrinsics = Intrinsics(float(k[0]), float(k[1]), float(abs(k[2])) or 1e-12)
+    rows = sum(graph.at(index).dim() for index in range(graph.size()))
+    led_ids = np.concatenate([epoch.led_ids for epoch in epochs])
+    return CalibrationResult(
+        intrinsics, covariance, [report.values.atPose3(pose_key(slot)) for slot in range(len(epochs))],
+        start.used_epochs, start.iterations + report.iterations, report.final_cost, converged,
+        reason, float(np.sqrt(2.0 * report.final_cost / rows)), factor,
+        observability_of(covariance, intrinsics, receiver.aperture_radius), Measurement.RSS.value,
+        variables.read(report.values, led_ids, marginals, factor))
 
 
 def _intrinsics_covariance(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values,
