@@ -53,11 +53,15 @@ class Bounds:
     mcrb: NDArray[np.float64] | None
     mcrb_lsm: NDArray[np.float64] | None
     mean_snr: float
+    crb_rss: NDArray[np.float64] | None = None
+    mcrb_rss: NDArray[np.float64] | None = None
 
     def named(self) -> dict[str, NDArray[np.float64]]:
-        """The computed bounds by their report names (``crb``, ``mcrb``, ``mcrb_lsm``, ...)."""
+        """The computed bounds by their report names (``crb``, ``mcrb``, ``mcrb_lsm``, ...;
+        ``crb_rss`` and ``mcrb_rss`` of :mod:`~qada_gtsam.bounds.rss_bounds` when added)."""
         matrices = {"crb": self.crb, "mcrb_high_snr": self.mcrb_high_snr,
-                    "sandwich": self.sandwich, "mcrb": self.mcrb, "mcrb_lsm": self.mcrb_lsm}
+                    "sandwich": self.sandwich, "mcrb": self.mcrb, "mcrb_lsm": self.mcrb_lsm,
+                    "crb_rss": self.crb_rss, "mcrb_rss": self.mcrb_rss}
         return {name: matrix for name, matrix in matrices.items() if matrix is not None}
 
 
@@ -149,7 +153,7 @@ def _pseudo_true(problem: BoundProblem, moments: Moments, snr: NDArray[np.float6
                         problem.estimate_intrinsics)
 
 
-def _offset(truth: BoundProblem, other: BoundProblem) -> NDArray[np.float64]:
+def tangent_offset(truth: BoundProblem, other: BoundProblem) -> NDArray[np.float64]:
     """``eps`` of eq. 34: ``other (-) truth`` in the tangent at the truth, shape (n,)."""
     eps = np.zeros(truth.size)
     if truth.estimate_intrinsics:
@@ -174,7 +178,7 @@ def exact_mcrb(problem: BoundProblem, moments: Moments, snr: NDArray[np.float64]
     m1_inverse = _inverse(_hessian(pseudo, moments.mean, weights))
     _, rows = pseudo.normdiff()
     m2 = quadratic_sum(rows, weights @ moments.covariance @ weights)
-    eps = _offset(problem, pseudo)
+    eps = tangent_offset(problem, pseudo)
     return m1_inverse @ m2 @ m1_inverse + np.outer(eps, eps)
 
 

@@ -56,8 +56,10 @@ class BoundProblem:
         """Number of parameters ``n``."""
         return self.offset + 6 * self.pose_count
 
-    def _rows(self, d_pose: NDArray[np.float64], d_k: NDArray[np.float64]) -> NDArray[np.float64]:
-        """Dense Jacobian rows of the used observations, shape (J, m, n)."""
+    def jacobian_rows(self, d_pose: NDArray[np.float64],
+                      d_k: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Dense Jacobian rows of the used observations, shape (J, m, n), from per-(pose, LED)
+        derivatives ``d_pose`` (P, N, m, 6) and ``d_k`` (P, N, m, 3)."""
         pose_index, _ = np.nonzero(self.usable)
         used_pose = d_pose[self.usable]
         rows = np.zeros((used_pose.shape[0], used_pose.shape[1], self.size))
@@ -73,13 +75,13 @@ class BoundProblem:
         prediction = predict_mu(self.world_R_rx, self.world_t_rx, self.led_map.positions,
                                 self.intrinsics, self.receiver.aperture_radius, jacobians=True)
         return (prediction.mu[self.usable],
-                self._rows(prediction.d_mu_d_pose, prediction.d_mu_d_intrinsics))
+                self.jacobian_rows(prediction.d_mu_d_pose, prediction.d_mu_d_intrinsics))
 
     def rss(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """Noiseless RSS of the used observations (J, 4) and their Jacobian rows (J, 4, n)."""
         g, d_pose, d_k = expected_rss_jacobians(self.world_R_rx, self.world_t_rx, self.led_map,
                                                 self.intrinsics, self.receiver)
-        return g[self.usable], self._rows(d_pose, d_k)
+        return g[self.usable], self.jacobian_rows(d_pose, d_k)
 
     def retract(self, delta: NDArray[np.float64]) -> BoundProblem:
         """The problem at ``Theta (+) delta`` (poses by ``T * Exp``, intrinsics by addition)."""

@@ -4,19 +4,31 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable, Iterator, Sequence
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from typing import ClassVar
 
+import gtsam
 import numpy as np
 from numpy.typing import NDArray
 
 from qada_gtsam.baselines.bas_calibration import bas_calibrate
 from qada_gtsam.bounds import BoundProblem, Bounds, compute_bounds
-from qada_gtsam.config import ReceiverSpec
-from qada_gtsam.epoch import EpochObservation
+from qada_gtsam.bounds.normdiff_bounds import tangent_offset
+from qada_gtsam.bounds.rss_bounds import rss_crb
+from qada_gtsam.config import LedMap, ReceiverSpec
+from qada_gtsam.epoch import EpochObservation, epoch_from_rss
 from qada_gtsam.estimation.calibration import MIN_LEDS_PER_POSE, calibrate
+from qada_gtsam.estimation.rss_graph import Measurement, OrderMode
+from qada_gtsam.experiments.measurement import (
+    MeasurementSettings,
+    check_measurement_settings,
+    rss_settings,
+    true_led_map,
+)
 from qada_gtsam.experiments.summary import METHODS, ErrorAndBounds, Failures, StudySettings
+from qada_gtsam.intrinsics import Intrinsics
 from qada_gtsam.model.observation import snr_db
+from qada_gtsam.model.usability import Usability
 from qada_gtsam.scenarios import load_scenario
 from qada_gtsam.simulation import simulate_observations, simulated_epochs
 
@@ -24,8 +36,10 @@ NOISE_FREE_STD = 1e-30
 
 
 @dataclass(frozen=True)
-class CalibrationStudy(StudySettings):
-    """Settings (paper section 4.1 defaults: NL = 25, NT = 4, theta_beta = pi/9)."""
+class CalibrationStudy(StudySettings, MeasurementSettings):
+    """Settings (paper section 4.1 defaults: NL = 25, NT = 4, theta_beta = pi/9); the
+    measurement fields are :class:`~qada_gtsam.experiments.measurement.MeasurementSettings`'s,
+    ``power_sigma`` the true LED power fluctuation."""
 
     allowed_methods: ClassVar[tuple[str, ...]] = (*METHODS, "bas")
 
@@ -33,12 +47,14 @@ class CalibrationStudy(StudySettings):
     leds_per_side: int = 5
     poses: int = 4
     tilt_deg: float = 20.0
+    power_sigma: float = 0.0
 
     def __post_init__(self) -> None:
         if self.method == "pnp":
             raise ValueError("pnp estimates poses, not intrinsics: the camera-calibration baseline "
                              "is --method bas")
         super().__post_init__()
+        check_measurement_settings(self)
         if self.poses < 2 or self.leds_per_side < 2:
             raise ValueError("need poses >= 2 and leds_per_side >= 2")
         if not 0.0 <= self.tilt_deg < 90.0:
@@ -62,14 +78,15 @@ def trial_generators(seed: int, trial: int) -> tuple[np.random.Generator, np.ran
     return np.random.default_rng([seed, trial, 0]), np.random.default_rng([seed, trial, 1])
 
 
-def _estimate_intrinsics(method: str, epochs: list[EpochObservation], design: ReceiverSpec
-                         ) -> tuple[NDArray[np.float64], bool] | str:
+def _estimate_intrinsics(method: str, epochs: list[EpochObservation], design: ReceiverSpec,
+                         study: CalibrationStudy) -> tuple[NDArray[np.float64], bool] | str:
     """Intrinsics and the weak-observability flag, or the reason of a failure."""
     if method == "bas":
         baseline = bas_calibrate(epochs, design)
         return (baseline.intrinsics.as_vector(), False) if baseline.ok else baseline.reason
     try:
-        result = calibrate(epochs, design, weighting=METHODS[method])
+        result = calibrate(epochs, design, weighting=METHODS[method],
+                           measurement=study.measurement, rss=rss_settings(study))
     except ValueError as exc:
         return f"infeasible: {str(exc).split(';')[0]}"
     if not result.converged:
@@ -87,6 +104,7 @@ def calibration_trials(study: CalibrationStudy, methods: Sequence[str], *, estim
     """
     bench = load_scenario("paper_bench")
     leds = bench.led_map(study.leds_per_side)
+    simulated_leds = true_led_map(leds, study)
     truth = bench.receiver.intrinsics
     design = bench.receiver.with_intrinsics(bench.design_intrinsics)
     noise = NOISE_FREE_STD if study.noise_free else bench.noise_std(study.snr_db)
@@ -94,12 +112,13 @@ def calibration_trials(study: CalibrationStudy, methods: Sequence[str], *, estim
         rng, bound_rng = trial_generators(study.seed, trial)
         rotation, translation = bench.sample_poses(rng, count=study.poses,
                                                    tilt_rad=np.radians(study.tilt_deg))
-        sim = simulate_observations(rotation, translation, leds, bench.receiver, truth, noise, rng)
+        sim = simulate_observations(rotation, translation, simulated_leds, bench.receiver, truth,
+                                    noise, rng, power_sigma=study.power_sigma)
         epochs = simulated_epochs(sim, leds, design, noise)
         errors, weak = {}, {}
         start = time.perf_counter()
         for method in methods if estimate else ():
-            outcome = _estimate_intrinsics(method, epochs, design)
+            outcome = _estimate_intrinsics(method, epochs, design, study)
             if isinstance(outcome, str):
                 errors[method] = outcome
             else:
@@ -109,11 +128,41 @@ def calibration_trials(study: CalibrationStudy, methods: Sequence[str], *, estim
         used = [index for index, epoch in enumerate(epochs) if len(epoch) >= MIN_LEDS_PER_POSE]
         result = None
         if bounds and not study.noise_free and len(used) >= 2:
-            problem = BoundProblem(rotation[used], translation[used], truth.as_vector(), leds,
-                                   bench.receiver, sim.usable[used], True)
+            problem = BoundProblem(rotation[used], translation[used], truth.as_vector(),
+                                   simulated_leds, bench.receiver, sim.usable[used], True)
             result = compute_bounds(problem, noise, bound_rng, draws=study.moment_draws,
-                                    exact=study.exact_bounds)
+                                    exact=study.exact_bounds, power_sigma=study.power_sigma)
+            result = _with_rss_bounds(result, problem, noise, study, sim.mean_rss[used],
+                                      leds, design)
         yield CalibrationTrial(errors, weak, result, middle - start, time.perf_counter() - middle)
+
+
+def _with_rss_bounds(bounds: Bounds, problem: BoundProblem, noise_std: float,
+                     study: CalibrationStudy, mean_rss: NDArray[np.float64], assumed_leds: LedMap,
+                     design: ReceiverSpec) -> Bounds:
+    """``crb_rss`` (true model, gains as nuisance, orders as the estimator treats them) and, with
+    a misspecified fixed Lambertian order, ``mcrb_rss``: that CRB plus the outer product of the
+    RSS estimator's offset on noiseless data (its pseudo-true parameters; high-SNR MCRB, M1 ~ M2)."""
+    crb = rss_crb(problem, noise_std, power_sigma=study.power_sigma,
+                  lambertian_order=study.lambertian_order)
+    misspecified = (study.true_lambertian_order is not None
+                    and OrderMode(study.lambertian_order) is OrderMode.FIXED
+                    and not np.allclose(assumed_leds.lambertian_orders, study.true_lambertian_order))
+    if not misspecified:
+        return replace(bounds, crb_rss=crb)
+    noiseless = [epoch_from_rss(assumed_leds, rss, design, noise_std=noise_std,
+                                extra_reasons=np.where(usable, 0, Usability.OUTSIDE_FOV))[0]
+                 for rss, usable in zip(mean_rss, problem.usable, strict=True)]
+    poses = [gtsam.Pose3(gtsam.Rot3(rotation), gtsam.Point3(*translation))
+             for rotation, translation in zip(problem.world_R_rx, problem.world_t_rx, strict=True)]
+    fit = calibrate(noiseless, design, initial_intrinsics=Intrinsics.from_vector(problem.intrinsics),
+                    initial_poses=poses, measurement=Measurement.RSS, rss=rss_settings(study))
+    pseudo = BoundProblem(np.stack([p.rotation().matrix() for p in fit.poses]),
+                          np.stack([np.asarray(p.translation()) for p in fit.poses]),
+                          fit.intrinsics.as_vector(), problem.led_map, problem.receiver,
+                          problem.usable, True)
+    eps = tangent_offset(problem, pseudo)
+    return replace(bounds, crb_rss=crb, mcrb_rss=crb + np.outer(eps, eps))
 
 
 def add_intrinsics_bounds(km: ErrorAndBounds, h: ErrorAndBounds, bounds: Bounds | None) -> None:

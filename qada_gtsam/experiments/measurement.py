@@ -1,0 +1,63 @@
+"""Which measurement a Monte Carlo study's estimator uses and how its model may differ from the
+simulated truth (the trade-off of issue 10: the RSS sum against the normalized differences)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from qada_gtsam.config import LedMap
+from qada_gtsam.estimation.rss_graph import Measurement, OrderMode, RssSettings
+
+
+@dataclass(frozen=True)
+class MeasurementSettings:
+    """Measurement fields of a study.
+
+    Attributes
+    ----------
+    measurement : {"normdiff", "rss"}
+        The paper's normalized differences, or the raw quad-tuples with LED gain variables.
+    true_lambertian_order : float, optional
+        Simulate every LED with this order while the estimators assume the map's (default: the
+        map's, no misspecification).
+    lambertian_order : {"fixed", "shared", "per-led"}
+        How the RSS estimator treats the order (fixed at the map's, or estimated).
+    rss_power_sigma : float, optional
+        Power fluctuation ``sigma_kappa`` the RSS estimator assumes (default: the study's true
+        ``power_sigma``; 0 to ignore a fluctuation that is there).
+    """
+
+    measurement: str = "normdiff"
+    true_lambertian_order: float | None = None
+    lambertian_order: str = "fixed"
+    rss_power_sigma: float | None = None
+
+
+def check_measurement_settings(study: MeasurementSettings) -> None:
+    """Validate a study's :class:`MeasurementSettings` and its ``method``, ``power_sigma``."""
+    for value, kind in ((study.measurement, Measurement), (study.lambertian_order, OrderMode)):
+        if value not in {member.value for member in kind}:
+            raise ValueError(f"{value!r} is not one of {[member.value for member in kind]}")
+    if study.measurement == Measurement.RSS and study.method != "lsm-weighted":
+        raise ValueError("--measurement rss has one estimator (ML on the quad-tuples): use it "
+                         f"with the default --method lsm-weighted, not {study.method!r}")
+    if study.power_sigma < 0 or (study.rss_power_sigma or 0.0) < 0:
+        raise ValueError("power fluctuations must be >= 0")
+    if study.true_lambertian_order is not None and not study.true_lambertian_order > 0:
+        raise ValueError(f"the true Lambertian order must be > 0, got {study.true_lambertian_order}")
+
+
+def rss_settings(study: MeasurementSettings) -> RssSettings:
+    """The RSS estimator's options: it assumes ``rss_power_sigma`` (default: the true one)."""
+    assumed = study.power_sigma if study.rss_power_sigma is None else study.rss_power_sigma
+    return RssSettings(power_sigma=assumed, lambertian_order=study.lambertian_order)
+
+
+def true_led_map(leds: LedMap, study: MeasurementSettings) -> LedMap:
+    """The simulated LEDs: the map's, with the study's true Lambertian order when set."""
+    if study.true_lambertian_order is None:
+        return leds
+    return LedMap(leds.ids, leds.positions, leds.normals,
+                  np.full(len(leds), study.true_lambertian_order), leds.powers_w, leds.frame)
