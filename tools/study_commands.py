@@ -13,6 +13,7 @@ from rich.console import Console
 from rich.table import Table
 
 from qada_gtsam.tools import fault_options as faults_cli
+from qada_gtsam.tools import measurement_options as measurement_cli
 
 console = Console()
 
@@ -58,7 +59,9 @@ def run_with_progress(label: str, total: int, job):
 
 _STATISTICS = {"rmse": "RMSE (estimator)", "rmcrb": "rMCRB, lsm-weighted (eq. 30-34)",
                "rmcrb_lsm": "rMCRB, lsm (eq. 30-34)", "rsandwich": "sandwich, lsm (high SNR)",
-               "rmcrb_high_snr": "rMCRB high SNR (eq. 35)", "rcrb": "rCRB raw RSS (eq. 36)"}
+               "rmcrb_high_snr": "rMCRB high SNR (eq. 35)", "rcrb": "rCRB raw RSS (eq. 36)",
+               "rcrb_rss": "rCRB raw RSS, gains unknown",
+               "rmcrb_rss": "rMCRB raw RSS, misspecified order"}
 
 
 def _print_study(title: str, result: dict, quantities: dict[str, str]) -> None:
@@ -85,12 +88,13 @@ def _print_study(title: str, result: dict, quantities: dict[str, str]) -> None:
 
 
 def _calibration(snr_db, leds_per_side, poses, tilt_deg, trials, seed, method, draws, noise_free,
-                 as_json, estimate):
+                 as_json, estimate, power_sigma=0.0, measurement=None):
     from qada_gtsam.experiments.calibration_study import CalibrationStudy, run_calibration_study
 
     study = CalibrationStudy(snr_db=snr_db, leds_per_side=leds_per_side, poses=poses,
                              tilt_deg=tilt_deg, trials=trials, seed=seed, method=method,
-                             moment_draws=draws, noise_free=noise_free)
+                             moment_draws=draws, noise_free=noise_free, power_sigma=power_sigma,
+                             **(measurement or {}))
     result = run_with_progress("calibration trials", trials,
                                 lambda tick: run_calibration_study(study, estimate=estimate,
                                                                    progress=tick))
@@ -99,19 +103,43 @@ def _calibration(snr_db, leds_per_side, poses, tilt_deg, trials, seed, method, d
     else:
         _print_study(f"Calibration on the bench: NL = {leds_per_side**2}, NT = {poses}, "
                      f"tilt {tilt_deg:g} deg, " + ("noise-free" if noise_free else f"{snr_db:g} dB")
-                     + (f", {method}" if estimate else ""), result, {"km": "m", "h": "m"})
+                     + (f", {method}" if estimate else "") + _measurement_title(study),
+                     result, {"km": "m", "h": "m"})
+
+
+def _measurement_title(study) -> str:
+    """What the title says of the measurement, the order and the fluctuation."""
+    parts = [f"measurement {study.measurement}"]
+    if study.measurement == "rss" and study.lambertian_order != "fixed":
+        parts.append(f"order {study.lambertian_order}")
+    if study.true_lambertian_order is not None:
+        parts.append(f"true order {study.true_lambertian_order:g}")
+    if study.power_sigma:
+        parts.append(f"sigma_kappa {study.power_sigma:g}")
+    if study.measurement == "rss" and study.rss_power_sigma is not None:
+        parts.append(f"modelled sigma_kappa {study.rss_power_sigma:g}")
+    return ", " + ", ".join(parts)
 
 
 @bound_app.command("calibration")
 def bound_calibration(snr_db: SnrOption = 55.0, leds_per_side: LedsOption = 5,
                       poses: PosesOption = 4, tilt_deg: TiltOption = 20.0,
                       trials: TrialsOption = 100, seed: SeedOption = 0,
-                      draws: DrawsOption = 4000, as_json: JsonOption = False) -> None:
-    """Bounds on the intrinsics (m) over random bench pose draws: rCRB (raw RSS, eq. 36), rMCRB
-    (exact, eq. 30-34, for lsm-weighted; rmcrb_lsm for lsm), eq. 35 and the sandwich. Each is the
-    root of the mean variance over the draws; km is the norm of the misalignment."""
+                      draws: DrawsOption = 4000,
+                      measurement: measurement_cli.MeasurementOption = "normdiff",
+                      lambertian_order: measurement_cli.LambertianOrderOption = "fixed",
+                      true_lambertian_order: measurement_cli.TrueOrderOption = None,
+                      power_sigma: faults_cli.PowerSigmaOption = 0.0,
+                      as_json: JsonOption = False) -> None:
+    """Bounds on the intrinsics (m) over random bench pose draws: rCRB (raw RSS, known powers,
+    eq. 36), rCRB_rss (raw RSS, LED gains unknown: nuisance), rMCRB (exact, eq. 30-34, for
+    lsm-weighted; rmcrb_lsm for lsm), eq. 35 and the sandwich. Each is the root of the mean
+    variance over the draws; km is the norm of the misalignment. Every bound is printed whatever
+    --measurement; it selects the title and which bound the rss options shape."""
     _calibration(snr_db, leds_per_side, poses, tilt_deg, trials, seed, "lsm-weighted", draws,
-                 False, as_json, estimate=False)
+                 False, as_json, estimate=False, power_sigma=power_sigma,
+                 measurement=measurement_cli.measurement_fields(
+                     measurement, lambertian_order, true_lambertian_order))
 
 
 @montecarlo_app.command("calibration")
@@ -119,22 +147,33 @@ def montecarlo_calibration(snr_db: SnrOption = 55.0, leds_per_side: LedsOption =
                            poses: PosesOption = 4, tilt_deg: TiltOption = 20.0,
                            trials: TrialsOption = 100, seed: SeedOption = 0,
                            method: MethodOption = "lsm-weighted", draws: DrawsOption = 4000,
-                           noise_free: NoiseFreeOption = False, as_json: JsonOption = False) -> None:
+                           noise_free: NoiseFreeOption = False,
+                           measurement: measurement_cli.MeasurementOption = "normdiff",
+                           lambertian_order: measurement_cli.LambertianOrderOption = "fixed",
+                           true_lambertian_order: measurement_cli.TrueOrderOption = None,
+                           power_sigma: faults_cli.PowerSigmaOption = 0.0,
+                           rss_power_sigma: measurement_cli.RssPowerSigmaOption = None,
+                           as_json: JsonOption = False) -> None:
     """Self-calibrate on --trials noisy bench draws (no pose knowledge) and report the RMSE of
-    the intrinsics (m) beside the bounds for the same draws; failures are counted by reason."""
+    the intrinsics (m) beside the bounds for the same draws; failures are counted by reason.
+    --measurement rss estimates the LED gains with the intrinsics (rcrb_rss is its bound;
+    rmcrb_rss adds its bias when --true-lambertian-order misspecifies the LEDs)."""
     _calibration(snr_db, leds_per_side, poses, tilt_deg, trials, seed, method, draws, noise_free,
-                 as_json, estimate=True)
+                 as_json, estimate=True, power_sigma=power_sigma,
+                 measurement=measurement_cli.measurement_fields(
+                     measurement, lambertian_order, true_lambertian_order, rss_power_sigma))
 
 
 def _pose(power_w, tilt_max_deg, samples, trials, seed, intrinsics, method, draws, noise_free,
-          as_json, estimate, pnp_solver="sqpnp", power_sigma=0.0, robust="none", faults=None):
+          as_json, estimate, pnp_solver="sqpnp", power_sigma=0.0, robust="none", faults=None,
+          measurement=None):
     from qada_gtsam.experiments.pose_study import PoseStudy, run_pose_study
     from qada_gtsam.faults import FaultSettings
 
     study = PoseStudy(power_w=power_w, tilt_max_deg=tilt_max_deg, samples=samples, trials=trials,
                       seed=seed, intrinsics=intrinsics, method=method, moment_draws=draws,
                       noise_free=noise_free, pnp_solver=pnp_solver, power_sigma=power_sigma,
-                      robust=robust, faults=faults or FaultSettings())
+                      robust=robust, faults=faults or FaultSettings(), **(measurement or {}))
     result = run_with_progress("path trials", trials,
                                 lambda tick: run_pose_study(study, estimate=estimate, progress=tick))
     if as_json:
@@ -144,8 +183,8 @@ def _pose(power_w, tilt_max_deg, samples, trials, seed, intrinsics, method, draw
                  + (", noise-free" if noise_free else "")
                  + (f", {method}{' ' + pnp_solver if method == 'pnp' else ''}, "
                     f"{intrinsics} intrinsics" if estimate else "")
-                 + (f", robust {robust}" if robust != "none" else ""), result,
-                 {"position": "m", "orientation": "rad"})
+                 + (f", robust {robust}" if robust != "none" else "")
+                 + _measurement_title(study), result, {"position": "m", "orientation": "rad"})
     if "clean" in result:
         clean = result["clean"]
         console.print(f"clean reference (same draws, no faults, plain estimator): position RMSE "
@@ -161,11 +200,20 @@ def _pose(power_w, tilt_max_deg, samples, trials, seed, intrinsics, method, draw
 @bound_app.command("pose")
 def bound_pose(power_w: PowerOption = 5.0, tilt_max_deg: TiltMaxOption = 0.0,
                samples: SamplesOption = 100, trials: TrialsOption = 20, seed: SeedOption = 0,
-               draws: DrawsOption = 2000, as_json: JsonOption = False) -> None:
+               draws: DrawsOption = 2000,
+               measurement: measurement_cli.MeasurementOption = "normdiff",
+               lambertian_order: measurement_cli.LambertianOrderOption = "fixed",
+               true_lambertian_order: measurement_cli.TrueOrderOption = None,
+               gain_prior: measurement_cli.GainPriorOption = None,
+               power_sigma: faults_cli.PowerSigmaOption = 0.0,
+               as_json: JsonOption = False) -> None:
     """Bounds on the pose along the office path with known intrinsics: position (m) and
-    orientation (rad), root of the mean variance over samples and trials."""
+    orientation (rad), root of the mean variance over samples and trials. rcrb_rss is the raw
+    RSS bound with the LED gains unknown per epoch (or under --gain-prior)."""
     _pose(power_w, tilt_max_deg, samples, trials, seed, "exact", "lsm-weighted", draws, False,
-          as_json, estimate=False)
+          as_json, estimate=False, power_sigma=power_sigma,
+          measurement=measurement_cli.measurement_fields(
+              measurement, lambertian_order, true_lambertian_order, gain_prior=gain_prior))
 
 
 @montecarlo_app.command("pose")
@@ -181,14 +229,23 @@ def montecarlo_pose(power_w: PowerOption = 5.0, tilt_max_deg: TiltMaxOption = 0.
                     outage: faults_cli.OutageOption = 0.0,
                     outage_start: faults_cli.OutageStartOption = 0.5,
                     aperture_block: faults_cli.ApertureBlockOption = 0.0,
+                    measurement: measurement_cli.MeasurementOption = "normdiff",
+                    lambertian_order: measurement_cli.LambertianOrderOption = "fixed",
+                    true_lambertian_order: measurement_cli.TrueOrderOption = None,
+                    rss_power_sigma: measurement_cli.RssPowerSigmaOption = None,
+                    gain_prior: measurement_cli.GainPriorOption = None,
                     as_json: JsonOption = False) -> None:
     """Estimate every office path sample per epoch over --trials noise draws and report the
     RMSE (m, rad) beside the bounds for the same draws; failures (and flagged estimates) are
     counted by reason. With a fault (--power-sigma, --outlier-fraction, --outage,
-    --aperture-block) the clean run of the same draws is reported beside it, with the ratio."""
+    --aperture-block) the clean run of the same draws is reported beside it, with the ratio.
+    --measurement rss refines each epoch with the raw RSS (gains free per epoch, or with
+    --gain-prior around the map's powers)."""
     _pose(power_w, tilt_max_deg, samples, trials, seed, intrinsics, method, draws, noise_free,
           as_json, estimate=True, pnp_solver=pnp_solver, power_sigma=power_sigma, robust=robust,
-          faults=faults_cli.fault_settings(outage, outage_start, outlier_fraction, aperture_block))
+          faults=faults_cli.fault_settings(outage, outage_start, outlier_fraction, aperture_block),
+          measurement=measurement_cli.measurement_fields(
+              measurement, lambertian_order, true_lambertian_order, rss_power_sigma, gain_prior))
 
 
 def _print_comparison(result: dict, quantities: dict[str, str], wide: Console) -> None:

@@ -24,13 +24,13 @@ from qada_gtsam.model.channel import channel_gain_jacobians, led_gains, rss_cova
 
 def rss_information(problem: BoundProblem, noise_std: float, *, power_sigma: float = 0.0,
                     gains_known: bool = False,
-                    lambertian_order: OrderMode | str = OrderMode.FIXED
-                    ) -> tuple[NDArray[np.float64], int]:
+                    lambertian_order: OrderMode | str = OrderMode.FIXED,
+                    gain_prior: float | None = None) -> tuple[NDArray[np.float64], int]:
     """Fisher information of ``[Theta, nuisance]`` and the size ``n`` of ``Theta``.
 
     Nuisance columns: one log gain per LED seen (unless ``gains_known``), then one order (shared)
     or one per LED seen (``per-led``). The problem's LED map gives the true gains (``power_w``)
-    and orders.
+    and orders. ``gain_prior`` (relative std) adds its information ``1 / s^2`` to each log gain.
     """
     mode = OrderMode(lambertian_order)
     channel = channel_gain_jacobians(problem.world_R_rx, problem.world_t_rx, problem.led_map,
@@ -66,12 +66,15 @@ def rss_information(problem: BoundProblem, noise_std: float, *, power_sigma: flo
         information += power_sigma**4 * (np.einsum("jn,jm->nm", g_p_rows, g_p_rows)
                                          + np.einsum("j,jan,jab,jbm->nm", g_p_g, rows,
                                                      precision, rows))
+    if gain_prior is not None and not gains_known:
+        columns = problem.size + np.arange(seen.size)
+        information[columns, columns] += 1.0 / gain_prior**2
     return information, problem.size
 
 
 def rss_crb(problem: BoundProblem, noise_std: float, *, power_sigma: float = 0.0,
-            gains_known: bool = False,
-            lambertian_order: OrderMode | str = OrderMode.FIXED) -> NDArray[np.float64]:
+            gains_known: bool = False, lambertian_order: OrderMode | str = OrderMode.FIXED,
+            gain_prior: float | None = None) -> NDArray[np.float64]:
     """CRB of ``Theta`` (n, n) from the raw RSS with the nuisance parameters eliminated.
 
     Parameters
@@ -86,8 +89,11 @@ def rss_crb(problem: BoundProblem, noise_std: float, *, power_sigma: float = 0.0
         Gains known (then this is the CRB of eq. 36, plus the fluctuation and order terms).
     lambertian_order : {"fixed", "shared", "per-led"}
         Orders known, or unknown: one shared or one per LED.
+    gain_prior : float, optional
+        Relative std of a prior on each gain.
     """
     information, size = rss_information(problem, noise_std, power_sigma=power_sigma,
-                                        gains_known=gains_known, lambertian_order=lambertian_order)
+                                        gains_known=gains_known, lambertian_order=lambertian_order,
+                                        gain_prior=gain_prior)
     covariance = np.linalg.pinv(0.5 * (information + information.T), hermitian=True)
     return covariance[:size, :size]

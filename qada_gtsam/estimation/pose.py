@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from itertools import combinations
 from math import comb
 from typing import NamedTuple
@@ -12,11 +12,18 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.stats import chi2
 
-from qada_gtsam.config import ReceiverSpec
+from qada_gtsam.config import LedMap, ReceiverSpec
 from qada_gtsam.epoch import EpochObservation
 from qada_gtsam.estimation.covariance import estimator_covariance
 from qada_gtsam.estimation.initialization import initial_pose
 from qada_gtsam.estimation.outliers import OutlierTest, led_distances
+from qada_gtsam.estimation.rss_graph import (
+    Measurement,
+    RssSettings,
+    RssVariables,
+    marginals_of,
+    variance_factor_of,
+)
 from qada_gtsam.estimation.solver import levenberg_marquardt
 from qada_gtsam.factors.normdiff import NormDiffModel, Robust, Weighting, pose_factor
 from qada_gtsam.intrinsics import Intrinsics
@@ -118,8 +125,10 @@ def estimate_pose(epoch: EpochObservation, receiver: ReceiverSpec, *,
                   weighting: Weighting | str = Weighting.SIGMA,
                   robust: Robust | str = Robust.NONE,
                   outlier_test: OutlierTest | None = None,
-                  initial: gtsam.Pose3 | None = None, max_iterations: int = 50) -> PoseEstimate:
-    """Estimate ``world_T_rx`` of one epoch from its normalized differences.
+                  initial: gtsam.Pose3 | None = None, max_iterations: int = 50,
+                  measurement: Measurement | str = Measurement.NORMDIFF,
+                  rss: RssSettings | None = None, led_map: LedMap | None = None) -> PoseEstimate:
+    """Estimate ``world_T_rx`` of one epoch from its normalized differences, or its raw RSS.
 
     Parameters
     ----------
@@ -139,6 +148,14 @@ def estimate_pose(epoch: EpochObservation, receiver: ReceiverSpec, *,
     initial : gtsam.Pose3, optional
         Initial pose; default: the closed-form solution of :func:`initial_pose`.
     max_iterations : int
+    measurement : {"normdiff", "rss"}
+        ``rss`` refines the normalized-difference estimate (after any outlier exclusion) with the
+        RSS factor and one gain variable per LED (free, or with ``rss.gain_prior`` around the
+        map's); one epoch alone leaves each LED's RSS sum to its gain, so without a prior the gain
+        is the third difference's only gain over the normalized differences.
+    rss : RssSettings, optional
+    led_map : LedMap, optional
+        For a gain prior.
 
     Returns
     -------
@@ -173,8 +190,38 @@ def estimate_pose(epoch: EpochObservation, receiver: ReceiverSpec, *,
     saturated = int(np.count_nonzero(np.any(np.abs(prediction.spots) >= receiver.aperture_radius,
                                             axis=1)))
     covariance, factor = _pose_covariance(graph, report.values, solve.model(epoch), prediction.mu)
-    return PoseEstimate(pose, covariance, report.iterations, report.final_cost, converged, reason,
-                        len(epoch), factor, source, saturated, excluded, flag)
+    estimate = PoseEstimate(pose, covariance, report.iterations, report.final_cost, converged,
+                            reason, len(epoch), factor, source, saturated, excluded, flag)
+    if Measurement(measurement) is Measurement.NORMDIFF or not converged:
+        return estimate
+    return _refine_with_rss(estimate, epoch, receiver, k, RssVariables(
+        rss or RssSettings(), receiver, led_map=led_map), max_iterations)
+
+
+def _refine_with_rss(start: PoseEstimate, epoch: EpochObservation, receiver: ReceiverSpec,
+                     k: NDArray[np.float64], variables: RssVariables,
+                     max_iterations: int) -> PoseEstimate:
+    """The RSS estimate of one epoch from the normalized-difference one (its pose, LEDs, flags)."""
+    graph = gtsam.NonlinearFactorGraph()
+    graph.add(variables.factor(epoch, POSE_KEY, intrinsics=k))
+    values = gtsam.Values()
+    values.insert(POSE_KEY, start.world_T_rx)
+    new_values, priors = variables.new_variables([epoch], [start.world_T_rx], k, values)
+    values.insert(new_values)
+    graph.push_back(priors)
+    report = levenberg_marquardt(graph, values, max_iterations=max_iterations)
+    factor = variance_factor_of(graph, report.values, epoch.raw.noise_std is not None)
+    marginals = marginals_of(graph, report.values)
+    covariance = None if marginals is None else factor * marginals.marginalCovariance(POSE_KEY)
+    pose = report.values.atPose3(POSE_KEY)
+    converged, reason = report.converged, report.reason
+    p_rx = pose.transformTo(epoch.led_positions.T).T
+    if np.any(p_rx[:, 2] <= 0):
+        converged, reason = False, "diverged: an LED is behind the receiver at the estimate"
+    return replace(start, world_T_rx=pose, covariance=covariance,
+                   iterations=start.iterations + report.iterations,
+                   final_cost=report.final_cost, converged=converged, reason=reason,
+                   variance_factor=factor)
 
 
 def tracking_start(epoch: EpochObservation, receiver: ReceiverSpec, k: NDArray[np.float64],

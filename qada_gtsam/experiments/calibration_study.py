@@ -79,14 +79,15 @@ def trial_generators(seed: int, trial: int) -> tuple[np.random.Generator, np.ran
 
 
 def _estimate_intrinsics(method: str, epochs: list[EpochObservation], design: ReceiverSpec,
-                         study: CalibrationStudy) -> tuple[NDArray[np.float64], bool] | str:
+                         study: CalibrationStudy, leds: LedMap
+                         ) -> tuple[NDArray[np.float64], bool] | str:
     """Intrinsics and the weak-observability flag, or the reason of a failure."""
     if method == "bas":
         baseline = bas_calibrate(epochs, design)
         return (baseline.intrinsics.as_vector(), False) if baseline.ok else baseline.reason
     try:
         result = calibrate(epochs, design, weighting=METHODS[method],
-                           measurement=study.measurement, rss=rss_settings(study))
+                           measurement=study.measurement, rss=rss_settings(study), led_map=leds)
     except ValueError as exc:
         return f"infeasible: {str(exc).split(';')[0]}"
     if not result.converged:
@@ -118,7 +119,7 @@ def calibration_trials(study: CalibrationStudy, methods: Sequence[str], *, estim
         errors, weak = {}, {}
         start = time.perf_counter()
         for method in methods if estimate else ():
-            outcome = _estimate_intrinsics(method, epochs, design, study)
+            outcome = _estimate_intrinsics(method, epochs, design, study, leds)
             if isinstance(outcome, str):
                 errors[method] = outcome
             else:
@@ -144,7 +145,7 @@ def _with_rss_bounds(bounds: Bounds, problem: BoundProblem, noise_std: float,
     a misspecified fixed Lambertian order, ``mcrb_rss``: that CRB plus the outer product of the
     RSS estimator's offset on noiseless data (its pseudo-true parameters; high-SNR MCRB, M1 ~ M2)."""
     crb = rss_crb(problem, noise_std, power_sigma=study.power_sigma,
-                  lambertian_order=study.lambertian_order)
+                  lambertian_order=study.lambertian_order, gain_prior=study.gain_prior)
     misspecified = (study.true_lambertian_order is not None
                     and OrderMode(study.lambertian_order) is OrderMode.FIXED
                     and not np.allclose(assumed_leds.lambertian_orders, study.true_lambertian_order))
@@ -156,7 +157,8 @@ def _with_rss_bounds(bounds: Bounds, problem: BoundProblem, noise_std: float,
     poses = [gtsam.Pose3(gtsam.Rot3(rotation), gtsam.Point3(*translation))
              for rotation, translation in zip(problem.world_R_rx, problem.world_t_rx, strict=True)]
     fit = calibrate(noiseless, design, initial_intrinsics=Intrinsics.from_vector(problem.intrinsics),
-                    initial_poses=poses, measurement=Measurement.RSS, rss=rss_settings(study))
+                    initial_poses=poses, measurement=Measurement.RSS, rss=rss_settings(study),
+                    led_map=assumed_leds)
     pseudo = BoundProblem(np.stack([p.rotation().matrix() for p in fit.poses]),
                           np.stack([np.asarray(p.translation()) for p in fit.poses]),
                           fit.intrinsics.as_vector(), problem.led_map, problem.receiver,

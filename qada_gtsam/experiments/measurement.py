@@ -27,12 +27,16 @@ class MeasurementSettings:
     rss_power_sigma : float, optional
         Power fluctuation ``sigma_kappa`` the RSS estimator assumes (default: the study's true
         ``power_sigma``; 0 to ignore a fluctuation that is there).
+    gain_prior : float, optional
+        Relative std of a prior on each LED gain around the map's ``Rp Pt`` (default: gains free,
+        no power knowledge); the RSS bound includes it.
     """
 
     measurement: str = "normdiff"
     true_lambertian_order: float | None = None
     lambertian_order: str = "fixed"
     rss_power_sigma: float | None = None
+    gain_prior: float | None = None
 
 
 def check_measurement_settings(study: MeasurementSettings) -> None:
@@ -45,6 +49,8 @@ def check_measurement_settings(study: MeasurementSettings) -> None:
                          f"with the default --method lsm-weighted, not {study.method!r}")
     if study.power_sigma < 0 or (study.rss_power_sigma or 0.0) < 0:
         raise ValueError("power fluctuations must be >= 0")
+    if study.gain_prior is not None and not study.gain_prior > 0:
+        raise ValueError(f"the gain prior must be a positive relative std, got {study.gain_prior}")
     if study.true_lambertian_order is not None and not study.true_lambertian_order > 0:
         raise ValueError(f"the true Lambertian order must be > 0, got {study.true_lambertian_order}")
 
@@ -52,7 +58,8 @@ def check_measurement_settings(study: MeasurementSettings) -> None:
 def rss_settings(study: MeasurementSettings) -> RssSettings:
     """The RSS estimator's options: it assumes ``rss_power_sigma`` (default: the true one)."""
     assumed = study.power_sigma if study.rss_power_sigma is None else study.rss_power_sigma
-    return RssSettings(power_sigma=assumed, lambertian_order=study.lambertian_order)
+    return RssSettings(power_sigma=assumed, lambertian_order=study.lambertian_order,
+                       gain_prior=study.gain_prior)
 
 
 def true_led_map(leds: LedMap, study: MeasurementSettings) -> LedMap:

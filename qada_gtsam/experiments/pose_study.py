@@ -13,10 +13,17 @@ from numpy.typing import NDArray
 
 from qada_gtsam.baselines.pnp import PNP_SOLVERS, camera_pose
 from qada_gtsam.bounds import BoundProblem, Bounds, compute_bounds
-from qada_gtsam.config import ReceiverSpec
+from qada_gtsam.bounds.rss_bounds import rss_crb
+from qada_gtsam.config import LedMap, ReceiverSpec
 from qada_gtsam.epoch import EpochObservation
 from qada_gtsam.estimation.pose import MIN_LEDS_FOR_POSE, estimate_pose
 from qada_gtsam.experiments.calibration_study import NOISE_FREE_STD, trial_generators
+from qada_gtsam.experiments.measurement import (
+    MeasurementSettings,
+    check_measurement_settings,
+    rss_settings,
+    true_led_map,
+)
 from qada_gtsam.experiments.summary import METHODS, ErrorAndBounds, Failures, StudySettings
 from qada_gtsam.factors.normdiff import Robust
 from qada_gtsam.faults import FaultSettings, fault_generator
@@ -30,7 +37,7 @@ INTRINSICS_MODES = ("exact", "calibrated", "design")
 
 
 @dataclass(frozen=True)
-class PoseStudy(StudySettings):
+class PoseStudy(StudySettings, MeasurementSettings):
     """Settings (paper section 4.2 defaults: 25 LEDs at 5 W, receiver pointing up).
 
     ``trials`` noise draws of the whole path; per trial the true intrinsics are drawn around the
@@ -43,7 +50,8 @@ class PoseStudy(StudySettings):
     ``Rz(a) Rx(b) Rz(g)`` with ``b ~ U[0, tilt_max]``; ``samples`` is then ignored).
     ``faults`` are injected into the RSS (:mod:`qada_gtsam.faults`; outages start at a fraction
     of the path); ``robust`` is the per-LED loss of lsm and lsm-weighted, which brings the outlier
-    test and the consistency check (:mod:`qada_gtsam.estimation.outliers`).
+    test and the consistency check (:mod:`qada_gtsam.estimation.outliers`). The measurement
+    fields are :class:`~qada_gtsam.experiments.measurement.MeasurementSettings`'s.
     """
 
     allowed_methods: ClassVar[tuple[str, ...]] = (*METHODS, "bas", "pnp")
@@ -65,6 +73,7 @@ class PoseStudy(StudySettings):
 
     def __post_init__(self) -> None:
         super().__post_init__()
+        check_measurement_settings(self)
         if self.robust not in tuple(Robust):
             raise ValueError(f"robust must be one of {[r.value for r in Robust]}, "
                              f"got {self.robust!r}")
@@ -111,14 +120,15 @@ class PoseSample:
 
 
 def _estimate(method: str, solver: str, epoch: EpochObservation, receiver: ReceiverSpec,
-              intrinsics: Intrinsics, robust: str = "none"):
+              intrinsics: Intrinsics, study: PoseStudy, leds: LedMap):
     """One epoch's pose; the result has ``ok``, ``reason`` and ``world_T_rx``."""
     if method == "pnp":
         return camera_pose(epoch, intrinsics, receiver.aperture_radius, solver=solver)
     if method == "bas":
         return camera_pose(epoch, intrinsics, receiver.aperture_radius, solver="sqpnp", refine=True)
     return estimate_pose(epoch, receiver, intrinsics=intrinsics, weighting=METHODS[method],
-                         robust=robust)
+                         robust=study.robust, measurement=study.measurement,
+                         rss=rss_settings(study), led_map=leds)
 
 
 def _detections(result, reflected_ids: NDArray[np.int64]) -> tuple[int, int, int] | None:
@@ -139,6 +149,7 @@ def pose_trials(study: PoseStudy, variants: dict[str, Variant], *, estimate: boo
     """
     office = load_scenario("paper_office")
     leds = office.led_map(study.power_w)
+    simulated_leds = true_led_map(leds, study)
     receiver = office.receiver
     noise = NOISE_FREE_STD if study.noise_free else office.noise_std()
     for trial in trials if trials is not None else range(study.trials):
@@ -156,7 +167,8 @@ def pose_trials(study: PoseStudy, variants: dict[str, Variant], *, estimate: boo
         else:
             _, rotation, translation = office.path_poses(study.samples,
                                                          np.radians(study.tilt_max_deg), rng)
-        sim = simulate_observations(rotation, translation, leds, receiver, truth, noise, rng,
+        sim = simulate_observations(rotation, translation, simulated_leds, receiver, truth, noise,
+                                    rng,
                                     power_sigma=study.power_sigma, faults=study.faults,
                                     fault_rng=fault_generator(study.seed, trial))
         samples, estimate_seconds, bound_seconds = [], 0.0, 0.0
@@ -171,7 +183,7 @@ def pose_trials(study: PoseStudy, variants: dict[str, Variant], *, estimate: boo
             errors, detections = {}, {}
             start = time.perf_counter()
             for label, (method, mode, solver) in variants.items() if estimate else ():
-                result = _estimate(method, solver, epoch, receiver, intrinsics[mode], study.robust)
+                result = _estimate(method, solver, epoch, receiver, intrinsics[mode], study, leds)
                 errors[label] = (true_pose.localCoordinates(result.world_T_rx) if result.ok
                                  else getattr(result, "flag", "") or result.reason)
                 if study.robust != "none" and (found := _detections(result, reflected)):
@@ -180,10 +192,14 @@ def pose_trials(study: PoseStudy, variants: dict[str, Variant], *, estimate: boo
             result_bounds = None
             if bounds and not study.noise_free:
                 problem = BoundProblem(rotation[index:index + 1], translation[index:index + 1],
-                                       truth.as_vector(), leds, receiver,
+                                       truth.as_vector(), simulated_leds, receiver,
                                        sim.usable[index:index + 1], False)
                 result_bounds = compute_bounds(problem, noise, bound_rng, draws=study.moment_draws,
-                                               exact=study.exact_bounds)
+                                               exact=study.exact_bounds,
+                                               power_sigma=study.power_sigma)
+                result_bounds = replace(result_bounds, crb_rss=rss_crb(
+                    problem, noise, power_sigma=study.power_sigma,
+                    lambertian_order=study.lambertian_order, gain_prior=study.gain_prior))
             estimate_seconds += middle - start
             bound_seconds += time.perf_counter() - middle
             samples.append(PoseSample(errors, result_bounds, detections))
