@@ -32,10 +32,11 @@ import gtsam
 import numpy as np
 from numpy.typing import NDArray
 
-from qada_gtsam.config import ReceiverSpec
+from qada_gtsam.config import LedMap, ReceiverSpec
 from qada_gtsam.epoch import EpochObservation
 from qada_gtsam.estimation.outliers import DivergenceMonitor, OutlierTest, led_distances
 from qada_gtsam.estimation.pose import tracking_start
+from qada_gtsam.estimation.rss_graph import Measurement, RssSettings, RssVariables
 from qada_gtsam.estimation.trajectory import INTRINSICS_KEY, EpochFactors
 from qada_gtsam.factors.motion import (
     ConstantVelocityPrior,
@@ -107,12 +108,17 @@ def track_online(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64
                  intrinsics: Intrinsics | None = None, prior: MotionPrior | None = None,
                  weighting: Weighting | str = Weighting.SIGMA,
                  robust: Robust | str = Robust.NONE, covariances: bool = False,
-                 intrinsics_covariance: NDArray[np.float64] | None = None) -> OnlineEstimate:
+                 intrinsics_covariance: NDArray[np.float64] | None = None,
+                 measurement: Measurement | str = Measurement.NORMDIFF,
+                 rss: RssSettings | None = None, led_map: LedMap | None = None) -> OnlineEstimate:
     """Track a log epoch by epoch with ISAM2 or the fixed-lag smoother (module docstring).
 
     With ``intrinsics_covariance`` (3x3, m^2, e.g. a calibration's) the intrinsics are a variable
     under that Gaussian prior, estimated along (their key's timestamp is refreshed every update, so
     the fixed-lag smoother never marginalizes them), and their uncertainty enters the poses'.
+    With ``measurement="rss"`` the RSS factors share one gain variable per LED, inserted when the
+    LED is first seen (started from that epoch's fit) and, like the intrinsics, never
+    marginalized by the fixed-lag smoother.
     """
     if mode not in ONLINE_MODES:
         raise ValueError(f"mode must be one of {ONLINE_MODES}, got {mode!r}")
@@ -123,8 +129,11 @@ def track_online(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64
         raise ValueError(f"the lag must be positive, got {lag_s} s")
     k = (intrinsics or receiver.intrinsics).as_vector()
     variable = intrinsics_covariance is not None
+    variables = (RssVariables(rss or RssSettings(), receiver, led_map=led_map)
+                 if Measurement(measurement) is Measurement.RSS else None)
     factory = EpochFactors(receiver, k, prior or ConstantVelocityPrior(), Weighting(weighting),
-                           Robust(robust), intrinsics_variable=variable)
+                           Robust(robust), intrinsics_variable=variable, rss=variables)
+    shared: set[int] = set()  # gain and order keys in the solver
     def new_solver():
         return gtsam.ISAM2() if mode == "isam2" else gtsam.IncrementalFixedLagSmoother(lag_s)
 
@@ -156,6 +165,12 @@ def track_online(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64
                 np.asarray(intrinsics_covariance, dtype=np.float64))))
         if variable:
             keys = [*keys, INTRINSICS_KEY]
+        if variables is not None:
+            new_shared, gain_priors = variables.new_variables([epoch], [start_pose], k, shared)
+            values.insert(new_shared)
+            graph.push_back(gain_priors)
+            shared |= {int(key) for key in new_shared.keys()}
+            keys = [*keys, *shared]
         try:
             if mode == "isam2":
                 solver.update(graph, values)
@@ -164,6 +179,7 @@ def track_online(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64
         except RuntimeError:  # GTSAM found the system indeterminate: the tracker has lost it
             solver, started, velocity, restarts = new_solver(), None, None, restarts + 1
             monitor.lost = 0
+            shared = set()
             continue
         last = solver.calculateEstimatePose3(pose_key(index))
         if isinstance(factory.prior, ConstantVelocityPrior):

@@ -9,7 +9,7 @@ least-squares fit ``kappa_j = sum y.h / sum h.h`` at the start poses.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Collection, Sequence
 from dataclasses import dataclass
 from enum import StrEnum
 
@@ -157,24 +157,26 @@ class RssVariables:
         return rss_factor(model, keys)
 
     def new_variables(self, epochs: Sequence[EpochObservation], poses: Sequence[gtsam.Pose3],
-                      k: NDArray[np.float64], existing: gtsam.Values
+                      k: NDArray[np.float64], existing: gtsam.Values | Collection[int] = ()
                       ) -> tuple[gtsam.Values, gtsam.NonlinearFactorGraph]:
-        """Start values of the gain and order variables ``epochs`` use and ``existing`` lacks,
-        and the gain priors that go with them.
+        """Start values of the gain and order variables ``epochs`` use and ``existing`` (values,
+        or a collection of keys) lacks, and the gain priors that go with them.
 
         Gains start from the linear fit at ``poses`` (one per epoch) with the assumed orders;
         orders from the map's (the mean of the epochs' LEDs for a shared order).
         """
         values, priors = gtsam.Values(), gtsam.NonlinearFactorGraph()
+        known = ({int(key) for key in existing.keys()} if isinstance(existing, gtsam.Values)
+                 else set(existing))
         for key, order in self._order_starts(epochs).items():
-            if not existing.exists(key):
+            if key not in known:
                 values.insert(key, np.array([order]))
         if self.known_gains:
             return values, priors
         fits = initial_gains(epochs, poses, k, self.receiver)
         for led, gain in fits.items():
             key = gain_key(led)
-            if existing.exists(key) or values.exists(key):
+            if key in known:
                 continue
             values.insert(key, np.array([np.log(gain)]))
             if self.settings.gain_prior is not None:
@@ -192,6 +194,11 @@ class RssVariables:
             for key, order in zip(keys, epoch.raw.lambertian_orders, strict=True):
                 starts.setdefault(key, []).append(float(order))
         return {key: float(np.mean(orders)) for key, orders in starts.items()}
+
+    def shared_keys(self, values: gtsam.Values) -> list[int]:
+        """The gain and order keys among ``values`` (variables every epoch shares)."""
+        return [int(key) for key in values.keys()
+                if gtsam.Symbol(key).chr() in (ord("g"), ord("o"), ord("q"))]
 
     def read(self, values: gtsam.Values, led_ids: Sequence[int],
              marginals: gtsam.Marginals | None, variance_factor: float = 1.0) -> GainEstimate:

@@ -20,10 +20,11 @@ import gtsam
 import numpy as np
 from numpy.typing import NDArray
 
-from qada_gtsam.config import ReceiverSpec
+from qada_gtsam.config import LedMap, ReceiverSpec
 from qada_gtsam.epoch import EpochObservation
 from qada_gtsam.estimation.calibration import Observability, observability_of
 from qada_gtsam.estimation.pose import tracking_start
+from qada_gtsam.estimation.rss_graph import GainEstimate, Measurement, RssSettings, RssVariables
 from qada_gtsam.estimation.solver import levenberg_marquardt
 from qada_gtsam.factors.motion import (
     ConstantVelocityPrior,
@@ -67,6 +68,8 @@ class TrajectoryEstimate:
     pose_covariances : list of ndarray (6, 6), optional
         Marginal covariances of the poses, when asked for (None entries if GTSAM could not
         compute them).
+    gains : GainEstimate, optional
+        The LED gains (and orders) of an RSS smoother, estimated along the trajectory.
     """
 
     stamps_ns: NDArray[np.int64]
@@ -81,6 +84,7 @@ class TrajectoryEstimate:
     observability: Observability | None = None
     velocities: NDArray[np.float64] | None = None
     pose_covariances: list[NDArray[np.float64] | None] | None = None
+    gains: GainEstimate | None = None
 
 
 #: Motion prior of self-calibration: loose densities, so that the prior's pull on the poses does not
@@ -105,12 +109,19 @@ class EpochFactors:
     weighting: Weighting = Weighting.SIGMA
     robust: Robust = Robust.NONE
     intrinsics_variable: bool = False
+    rss: RssVariables | None = None
 
     def factors(self, index: int, epoch: EpochObservation,
                 dt_s: float | None) -> gtsam.NonlinearFactorGraph:
-        """Factors of epoch ``index``; ``dt_s`` since the previous epoch (None for the first)."""
+        """Factors of epoch ``index``; ``dt_s`` since the previous epoch (None for the first).
+        With :attr:`rss` the QADA factor is the RSS one on the shared gain variables."""
         graph = gtsam.NonlinearFactorGraph()
-        if len(epoch) > 0:
+        if len(epoch) > 0 and self.rss is not None:
+            graph.add(self.rss.factor(
+                epoch, pose_key(index),
+                intrinsics_key=INTRINSICS_KEY if self.intrinsics_variable else None,
+                intrinsics=None if self.intrinsics_variable else self.intrinsics))
+        elif len(epoch) > 0:
             model = NormDiffModel(epoch, self.receiver.aperture_radius,
                                   self.receiver.noise_correlation, self.weighting, self.robust)
             graph.add(pose_intrinsics_factor(pose_key(index), INTRINSICS_KEY, model)
@@ -148,8 +159,10 @@ def smooth_trajectory(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.
                       prior: MotionPrior | None = None,
                       weighting: Weighting | str = Weighting.SIGMA,
                       robust: Robust | str = Robust.NONE, intrinsics_mode: str = "fixed",
-                      max_iterations: int = 50,
-                      pose_covariances: bool = False) -> TrajectoryEstimate:
+                      max_iterations: int = 50, pose_covariances: bool = False,
+                      measurement: Measurement | str = Measurement.NORMDIFF,
+                      rss: RssSettings | None = None,
+                      led_map: LedMap | None = None) -> TrajectoryEstimate:
     """Jointly estimate every epoch's pose of a log with known intrinsics.
 
     Parameters
@@ -170,6 +183,12 @@ def smooth_trajectory(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.
     max_iterations : int
     pose_covariances : bool
         Also return every pose's marginal covariance (6x6, GTSAM's tangent ``[omega, v]``).
+    measurement : {"normdiff", "rss"}
+        ``rss``: RSS factors with one gain variable per LED shared by the whole log (and order
+        variables, per ``rss``), started from the normalized-difference poses.
+    rss : RssSettings, optional
+    led_map : LedMap, optional
+        For a gain prior.
     """
     if intrinsics_mode not in INTRINSICS_MODES:
         raise ValueError(f"intrinsics_mode must be one of {INTRINSICS_MODES}, got {intrinsics_mode!r}")
@@ -186,7 +205,10 @@ def smooth_trajectory(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.
     graph = gtsam.NonlinearFactorGraph()
     values = gtsam.Values()
     variable = intrinsics_mode != "fixed"
-    factory = EpochFactors(receiver, k, prior, Weighting(weighting), Robust(robust), variable)
+    variables = (RssVariables(rss or RssSettings(), receiver, led_map=led_map)
+                 if Measurement(measurement) is Measurement.RSS else None)
+    factory = EpochFactors(receiver, k, prior, Weighting(weighting), Robust(robust), variable,
+                           variables)
     if variable:
         values.insert(INTRINSICS_KEY, k)
     if intrinsics_mode == "prior":
@@ -200,6 +222,10 @@ def smooth_trajectory(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.
         dt = (stamps[index] - stamps[index - 1]) * 1e-9 if index > 0 else None
         graph.push_back(factory.factors(index, epoch, dt))
         measured[index] = len(epoch) > 0
+    if variables is not None:
+        new_values, priors = variables.new_variables(epochs, starts, k, values)
+        values.insert(new_values)
+        graph.push_back(priors)
     report = levenberg_marquardt(graph, values, max_iterations=max_iterations)
     poses = [report.values.atPose3(pose_key(index)) for index in range(len(epochs))]
     velocities = None
@@ -207,7 +233,11 @@ def smooth_trajectory(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.
         velocities = np.array([report.values.atVector(velocity_key(index))
                                for index in range(len(epochs))])
     marginals = (_marginals(graph, report.values, variable)
-                 if variable or pose_covariances else None)
+                 if variable or pose_covariances or variables is not None else None)
+    gains = None
+    if variables is not None:
+        gains = variables.read(report.values, np.concatenate([e.led_ids for e in epochs]),
+                               marginals)
     covariances = None
     if pose_covariances:
         covariances = [None if marginals is None else marginals.marginalCovariance(pose_key(index))
@@ -215,7 +245,8 @@ def smooth_trajectory(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.
     if not variable:
         return TrajectoryEstimate(stamps, poses, measured, report.iterations, report.final_cost,
                                   report.converged, report.reason, Intrinsics.from_vector(k),
-                                  velocities=velocities, pose_covariances=covariances)
+                                  velocities=velocities, pose_covariances=covariances,
+                                  gains=gains)
     vector = report.values.atVector(INTRINSICS_KEY)
     converged, reason = report.converged, report.reason
     if vector[2] <= 0:
@@ -226,7 +257,7 @@ def smooth_trajectory(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.
     return TrajectoryEstimate(stamps, poses, measured, report.iterations, report.final_cost,
                               converged, reason, estimate, covariance,
                               observability_of(covariance, estimate, receiver.aperture_radius),
-                              velocities, covariances)
+                              velocities, covariances, gains)
 
 
 #: Standard deviation (m) of the weak prior that keeps the marginal of an unobservable intrinsic

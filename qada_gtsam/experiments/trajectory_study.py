@@ -14,6 +14,12 @@ from qada_gtsam.estimation.pose import estimate_pose
 from qada_gtsam.estimation.trajectory import SELF_CALIBRATION_PRIOR, smooth_trajectory
 from qada_gtsam.evaluation import nees_in_band, pose_errors, pose_nees
 from qada_gtsam.experiments.calibration_study import trial_generators
+from qada_gtsam.experiments.measurement import (
+    MeasurementSettings,
+    check_measurement_settings,
+    rss_settings,
+    true_led_map,
+)
 from qada_gtsam.experiments.summary import METHODS, StudySettings
 from qada_gtsam.factors.motion import MOTION_MODELS, motion_prior
 from qada_gtsam.factors.normdiff import Robust
@@ -29,7 +35,7 @@ MISALIGNED = Intrinsics(0.5e-3, -0.3e-3, 2.9e-3)
 
 
 @dataclass(frozen=True)
-class TrajectoryStudy(StudySettings):
+class TrajectoryStudy(StudySettings, MeasurementSettings):
     """Settings: the office circle at ``speed_m_s``, ``rate_hz``, ``wobble_deg``, ``duration_s``;
     ``dropout_fraction`` of the (epoch, LED) observations lost at random and, within
     ``blackout_s`` (start, end seconds), at most 2 LEDs per epoch (see ``apply_outages``);
@@ -45,7 +51,9 @@ class TrajectoryStudy(StudySettings):
     ``power_sigma`` is the LED power fluctuation (Fig. 8); ``faults`` (:mod:`qada_gtsam.faults`)
     are injected into the RSS and the timestamps; ``robust`` is the per-LED loss of every factor
     graph mode and of the per-epoch estimator (with its outlier test), and turns on the EKF's
-    innovation gating (``GATE_ALPHA``)."""
+    innovation gating (``GATE_ALPHA``). The measurement fields
+    (:class:`~qada_gtsam.experiments.measurement.MeasurementSettings`) apply to every mode but the
+    EKF, whose state has no LED gains: it stays on the normalized differences."""
 
     trials: int = 20
     power_w: float = 1.0
@@ -64,6 +72,7 @@ class TrajectoryStudy(StudySettings):
 
     def __post_init__(self) -> None:
         super().__post_init__()
+        check_measurement_settings(self)
         if self.robust not in tuple(Robust):
             raise ValueError(f"robust must be one of {[r.value for r in Robust]}, "
                              f"got {self.robust!r}")
@@ -87,6 +96,8 @@ def run_trajectory_study(study: TrajectoryStudy,
     office = load_scenario("paper_office")
     receiver = office.receiver
     leds = office.led_map(study.power_w)
+    simulated_leds = true_led_map(leds, study)
+    measured = {"measurement": study.measurement, "rss": rss_settings(study), "led_map": leds}
     noise = office.noise_std()
     weighting = METHODS[study.method]
     prior = motion_prior(study.motion)
@@ -108,7 +119,7 @@ def run_trajectory_study(study: TrajectoryStudy,
                                               duration_s=study.duration_s,
                                               wobble_deg=study.wobble_deg, rng=rng)
         fault_rng = fault_generator(study.seed, trial)
-        sim = simulate_observations(trajectory.world_R_rx, trajectory.world_t_rx, leds,
+        sim = simulate_observations(trajectory.world_R_rx, trajectory.world_t_rx, simulated_leds,
                                     receiver, truth, noise, rng, power_sigma=study.power_sigma,
                                     faults=study.faults, fault_rng=fault_rng)
         epochs = simulated_epochs(sim, leds, receiver, noise)
@@ -132,7 +143,7 @@ def run_trajectory_study(study: TrajectoryStudy,
             calibration = smooth_trajectory(epochs, stamps, receiver,
                                             intrinsics_mode="free", prior=SELF_CALIBRATION_PRIOR,
                                             weighting=weighting, robust=robust,
-                                            pose_covariances=True)
+                                            pose_covariances=True, **measured)
             calibration_ms = (_now() - start) / len(epochs)
             used, used_covariance = calibration.intrinsics, calibration.intrinsics_covariance
             intrinsics_errors.append(used.as_vector() - truth.as_vector())
@@ -140,7 +151,7 @@ def run_trajectory_study(study: TrajectoryStudy,
         estimates, covariances = {}, {}
         start = _now()
         per_epoch = [estimate_pose(e, receiver, intrinsics=used, weighting=weighting,
-                                   robust=robust) for e in epochs]
+                                   robust=robust, **measured) for e in epochs]
         estimates["epoch"] = ([e.world_T_rx if e.ok else None for e in per_epoch],
                               (_now() - start) / len(epochs))
         if calibration is not None:  # the self-calibrating smoother is the batch solution
@@ -149,16 +160,18 @@ def run_trajectory_study(study: TrajectoryStudy,
         else:
             start = _now()
             smoothed = smooth_trajectory(epochs, stamps, receiver, intrinsics=used,
-                                         prior=prior, weighting=weighting, robust=robust)
+                                         prior=prior, weighting=weighting, robust=robust,
+                                         **measured)
             estimates["smooth"] = (smoothed.poses, (_now() - start) / len(epochs))
             covariances["smooth"] = smooth_trajectory(  # again, untimed, with the marginals
                 epochs, stamps, receiver, intrinsics=used, prior=prior,
-                weighting=weighting, robust=robust, pose_covariances=True).pose_covariances
+                weighting=weighting, robust=robust, pose_covariances=True,
+                **measured).pose_covariances
         for mode in ("isam2", "fixed-lag"):
             online = track_online(epochs, stamps, receiver, mode=mode,
                                   lag_s=study.lag_s, intrinsics=used, prior=prior,
                                   weighting=weighting, robust=robust, covariances=True,
-                                  intrinsics_covariance=used_covariance)
+                                  intrinsics_covariance=used_covariance, **measured)
             estimates[mode] = (online.online_poses, float(np.nanmedian(online.ms_per_epoch)))
             covariances[mode] = online.online_covariances
             flagged[mode] += online.flagged_epochs
@@ -199,6 +212,7 @@ def run_trajectory_study(study: TrajectoryStudy,
     out["timing_note"] = ("ms_per_epoch: median update time for isam2, fixed-lag and ekf; "
                           "total time / epochs for epoch and smooth")
     out["settings"] = asdict(study)
+    out["ekf"]["measurement"] = "normdiff"  # its state has no LED gains
     out["removed_observations"] = removed
     out["log"] = logged
     if gate_alpha is not None:
