@@ -23,6 +23,7 @@ from qada_gtsam.estimation.calibration import Observability, calibrate
 from qada_gtsam.estimation.ekf import GATE_ALPHA, run_ekf
 from qada_gtsam.estimation.online import track_online
 from qada_gtsam.estimation.pose import estimate_pose
+from qada_gtsam.estimation.rss_graph import GainEstimate, Measurement, RssSettings
 from qada_gtsam.estimation.trajectory import SELF_CALIBRATION_PRIOR, smooth_trajectory
 from qada_gtsam.factors.motion import MotionPrior
 from qada_gtsam.intrinsics import Intrinsics
@@ -84,9 +85,13 @@ class LogCalibration:
     iterations: int
     epochs_used: int
     residuals: CalibrationResiduals
+    measurement: str = "normdiff"
+    gains: GainEstimate | None = None
 
     def to_dict(self) -> dict:
-        return {"kind": self.kind, "intrinsics": self.intrinsics.to_dict(),
+        return {"kind": self.kind, "measurement": self.measurement,
+                "gains": None if self.gains is None else self.gains.to_dict(),
+                "intrinsics": self.intrinsics.to_dict(),
                 "covariance_m2": self.covariance.tolist(),
                 "observability": self.observability.to_dict(), "converged": self.converged,
                 "reason": self.reason, "iterations": self.iterations,
@@ -106,23 +111,33 @@ def calibration_kind(data: LogEpochs, kind: str = "auto") -> str:
 
 
 def calibrate_log(data: LogEpochs, receiver: ReceiverSpec, *, kind: str = "auto",
-                  weighting: str = "sigma") -> LogCalibration:
-    """Estimate the intrinsics from a log; ``receiver`` holds the design values they start from."""
+                  weighting: str = "sigma", measurement: Measurement | str = Measurement.NORMDIFF,
+                  rss: RssSettings | None = None) -> LogCalibration:
+    """Estimate the intrinsics from a log; ``receiver`` holds the design values they start from.
+
+    ``measurement="rss"`` estimates one gain per LED with them (``rss`` its options); the result
+    then holds the gains, and the residuals stay the normalized differences' (a diagnostic).
+    """
     kind = calibration_kind(data, kind)
+    measurement = check_measurement(measurement)
     if kind == "bench":
-        result = calibrate(data.epochs, receiver, weighting=weighting)
+        result = calibrate(data.epochs, receiver, weighting=weighting, measurement=measurement,
+                           rss=rss, led_map=data.led_map)
         residuals = calibration_residuals(data, result.used_epochs, result.poses,
                                           result.intrinsics, receiver)
         return LogCalibration(kind, result.intrinsics, result.covariance, result.observability,
                               result.converged, result.reason, result.iterations,
-                              len(result.used_epochs), residuals)
+                              len(result.used_epochs), residuals, measurement.value,
+                              result.gains)
     result = smooth_trajectory(data.epochs, data.stamps_ns, receiver, intrinsics_mode="free",
-                               prior=SELF_CALIBRATION_PRIOR, weighting=weighting)
+                               prior=SELF_CALIBRATION_PRIOR, weighting=weighting,
+                               measurement=measurement, rss=rss, led_map=data.led_map)
     residuals = calibration_residuals(data, list(range(len(data.epochs))), result.poses,
                                       result.intrinsics, receiver)
     return LogCalibration(kind, result.intrinsics, result.intrinsics_covariance,
                           result.observability, result.converged, result.reason,
-                          result.iterations, int(result.measured.sum()), residuals)
+                          result.iterations, int(result.measured.sum()), residuals,
+                          measurement.value, result.gains)
 
 
 @dataclass(frozen=True)
@@ -165,29 +180,44 @@ class LogTrack:
         return [c for pose, c in zip(self.poses, self.covariances, strict=True) if pose is not None]
 
 
+def check_measurement(measurement: str, mode: str | None = None) -> Measurement:
+    """The measurement, refused when unknown or when ``mode`` (a tracking mode) cannot use it."""
+    if measurement not in {member.value for member in Measurement}:
+        raise ValueError(f"measurement must be normdiff or rss, got {measurement!r}")
+    if mode is not None and mode not in TRACK_MODES:
+        raise ValueError(f"mode must be one of {TRACK_MODES}, got {mode!r}")
+    if measurement == Measurement.RSS and mode == "ekf":
+        raise ValueError("the EKF tracks normalized differences only (its state has no LED "
+                         "gains): use --mode isam2 or fixed-lag to stream the raw RSS")
+    return Measurement(measurement)
+
+
 def track_log(data: LogEpochs, receiver: ReceiverSpec, *, mode: str = "smooth",
               intrinsics: Intrinsics | None = None, weighting: str = "sigma",
               prior: MotionPrior | None = None, lag_s: float = 1.0,
-              robust: str = "none") -> LogTrack:
+              robust: str = "none", measurement: Measurement | str = Measurement.NORMDIFF,
+              rss: RssSettings | None = None) -> LogTrack:
     """Poses of every epoch of a log with ``mode`` (one of :data:`TRACK_MODES`).
 
     ``robust`` (``huber`` or ``cauchy``) is the per-LED loss of the factors and of the per-epoch
     estimator, which then runs its outlier test and drops flagged epochs; for the EKF it turns on
-    innovation gating (:data:`~qada_gtsam.estimation.ekf.GATE_ALPHA`).
+    innovation gating (:data:`~qada_gtsam.estimation.ekf.GATE_ALPHA`). ``measurement="rss"``
+    uses the raw RSS with LED gain variables (shared by the whole log in smooth, isam2 and
+    fixed-lag; per epoch in epoch mode); the EKF has no gains in its state and refuses it.
     """
-    if mode not in TRACK_MODES:
-        raise ValueError(f"mode must be one of {TRACK_MODES}, got {mode!r}")
+    measurement = check_measurement(measurement, mode)
+    measured = {"measurement": measurement, "rss": rss, "led_map": data.led_map}
     stamps = data.stamps_ns
     start = time.perf_counter()
     if mode == "epoch":
         results = [estimate_pose(epoch, receiver, intrinsics=intrinsics, weighting=weighting,
-                                 robust=robust) for epoch in data.epochs]
+                                 robust=robust, **measured) for epoch in data.epochs]
         poses = [r.world_T_rx if r.ok else None for r in results]
         covariances = [r.covariance if r.ok else None for r in results]
     elif mode == "smooth":
         result = smooth_trajectory(data.epochs, stamps, receiver, intrinsics=intrinsics,
                                    prior=prior, weighting=weighting, robust=robust,
-                                   pose_covariances=True)
+                                   pose_covariances=True, **measured)
         poses, covariances = list(result.poses), list(result.pose_covariances)
     elif mode == "ekf":
         result = run_ekf(data.epochs, stamps, receiver, intrinsics=intrinsics,
@@ -196,6 +226,6 @@ def track_log(data: LogEpochs, receiver: ReceiverSpec, *, mode: str = "smooth",
     else:
         result = track_online(data.epochs, stamps, receiver, mode=mode, lag_s=lag_s,
                               intrinsics=intrinsics, prior=prior, weighting=weighting,
-                              robust=robust, covariances=True)
+                              robust=robust, covariances=True, **measured)
         poses, covariances = list(result.online_poses), list(result.online_covariances)
     return LogTrack(mode, stamps, poses, covariances, time.perf_counter() - start)

@@ -133,6 +133,8 @@ class LogEpochs:
         Count per usability reason (``dark_quadrant``, ``weak_relative``, ...).
     unknown_led_ids : list of int
         The LED ids that are not in the map.
+    led_map : LedMap, optional
+        The map the epochs were built with (its powers serve an RSS gain prior).
     """
 
     epochs: list[EpochObservation]
@@ -140,6 +142,7 @@ class LogEpochs:
     skipped: dict[str, int]
     unusable: dict[str, int]
     unknown_led_ids: list[int]
+    led_map: LedMap | None = None
 
     def summary(self) -> str:
         """One line: epochs kept and every count that is not zero."""
@@ -189,7 +192,7 @@ def log_epochs(log: RssLog, led_map: LedMap, receiver: ReceiverSpec) -> LogEpoch
                          f"(ids {led_map.ids.tolist()[:10]}...): check --leds")
     unusable.pop("usable", None)
     return LogEpochs(epochs, np.asarray(stamps, dtype=np.int64), dict(skipped), dict(unusable),
-                     sorted(unknown))
+                     sorted(unknown), led_map)
 
 
 def _valid_rows(logged: RssEpoch, row_of: dict[int, int], skipped: Counter[str],

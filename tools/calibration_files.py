@@ -27,7 +27,10 @@ def save_calibration(design: ReceiverSpec, calibration: LogCalibration, path: st
             raise FileExistsError(f"{target} exists; choose another output or pass --force")
     info = {"bag": source, "kind": calibration.kind, "converged": calibration.converged,
             "iterations": calibration.iterations, "epochs_used": calibration.epochs_used,
-            "observability": calibration.observability.to_dict()}
+            "observability": calibration.observability.to_dict(),
+            "measurement": calibration.measurement}
+    if calibration.gains is not None:
+        info["led_gains"] = calibration.gains.to_dict()
     save_receiver(design.with_intrinsics(calibration.intrinsics, calibration.covariance), path,
                   overwrite=overwrite, extra={"calibration": info})
     residuals = calibration.residuals

@@ -26,6 +26,7 @@ from qada_gtsam.config import (
 )
 from qada_gtsam.rss_log import LogEpochs, PoseTrack, log_epochs
 from qada_gtsam.tools import fault_options as faults_cli
+from qada_gtsam.tools import measurement_options as measurement_cli
 from qada_gtsam.tools.bags import BAG_FORMATS, Topics, read_bag, write_bag
 
 console = Console()
@@ -155,6 +156,10 @@ def calibrate(
                                       )] = "auto",
     weighting: Annotated[str, typer.Option(help="sigma (eq. 20) or unweighted (the paper's "
                                            "eq. 26).")] = "sigma",
+    measurement: measurement_cli.MeasurementOption = "normdiff",
+    lambertian_order: measurement_cli.LambertianOrderOption = "fixed",
+    power_sigma: measurement_cli.ModelPowerSigmaOption = 0.0,
+    gain_prior: measurement_cli.GainPriorOption = None,
     rss_topic: RssTopicOption = "/qada/rss",
     force: ForceOption = False,
     as_json: JsonOption = False,
@@ -162,16 +167,20 @@ def calibrate(
     """Estimate the intrinsics (um, vm, h in m) of the receiver that recorded BAG, with no pose
     knowledge: from a bench log or from a moving log. The receiver file gives the design values
     the estimate starts from; the output is a receiver file for `qada track`, with the whitened
-    residuals in <output>.residuals.csv."""
-    from qada_gtsam.log_pipeline import calibrate_log
+    residuals in <output>.residuals.csv. --measurement rss also estimates every LED's gain
+    (Rp Pt, in the RSS unit), written with the calibration."""
+    from qada_gtsam.log_pipeline import calibrate_log, check_measurement
     from qada_gtsam.tools.calibration_files import residuals_path, save_calibration
 
+    check_measurement(measurement)
+    rss = measurement_cli.rss_options(lambertian_order, power_sigma, gain_prior)
     for target in (output, residuals_path(output)):
         if target.exists() and not force:
             raise FileExistsError(f"{target} exists; choose another output or pass --force")
     data, (_, spec) = load_log(bag, leds, receiver, Topics(rss=rss_topic))
     with console.status("calibrating ...", spinner="dots"):
-        result = calibrate_log(data, spec, kind=kind, weighting=weighting)
+        result = calibrate_log(data, spec, kind=kind, weighting=weighting,
+                               measurement=measurement, rss=rss)
     summary = {**result.to_dict(), "bag": str(bag), "skipped": data.skipped,
                "unusable": data.unusable}
     if not result.converged:
@@ -206,23 +215,31 @@ def track(
     lag_s: Annotated[float, typer.Option("--lag", help="Fixed-lag window, s.")] = 1.0,
     weighting: Annotated[str, typer.Option(help="sigma or unweighted.")] = "sigma",
     robust: faults_cli.RobustOption = "none",
+    measurement: measurement_cli.MeasurementOption = "normdiff",
+    lambertian_order: measurement_cli.LambertianOrderOption = "fixed",
+    power_sigma: measurement_cli.ModelPowerSigmaOption = 0.0,
+    gain_prior: measurement_cli.GainPriorOption = None,
     rss_topic: RssTopicOption = "/qada/rss",
     force: ForceOption = False,
     as_json: JsonOption = False,
 ) -> None:
-    """Estimate the receiver's poses (world_T_rx) over BAG and write them in the TUM format."""
+    """Estimate the receiver's poses (world_T_rx) over BAG and write them in the TUM format.
+    --measurement rss keeps the RSS sums and estimates every LED's gain along (not with --mode
+    ekf)."""
     from qada_gtsam.factors.motion import motion_prior
-    from qada_gtsam.log_pipeline import track_log
+    from qada_gtsam.log_pipeline import check_measurement, track_log
     from qada_gtsam.tools.trajectory_files import covariance_path, write_tum
 
     faults_cli.check_robust(robust)
+    rss = measurement_cli.rss_options(lambertian_order, power_sigma, gain_prior)
+    check_measurement(measurement, mode)
     for target in (output, covariance_path(output)):
         if target.exists() and not force:
             raise FileExistsError(f"{target} exists; choose another output or pass --force")
     data, (_, spec) = load_log(bag, leds, receiver, Topics(rss=rss_topic))
     with console.status(f"tracking ({mode}) ...", spinner="dots"):
         result = track_log(data, spec, mode=mode, weighting=weighting, prior=motion_prior(motion),
-                           lag_s=lag_s, robust=robust)
+                           lag_s=lag_s, robust=robust, measurement=measurement, rss=rss)
     if result.coverage == 0:
         raise typer.Exit(_fail("no epoch got a pose (fewer than 3 usable LEDs everywhere?): "
                                "nothing written"))

@@ -25,6 +25,22 @@ GainPriorOption = Annotated[float | None, typer.Option(
     help="With --measurement rss: relative std of a prior on each LED gain around the map's "
          "Rp Pt (needs power_w); default: gains free.")]
 
+ModelPowerSigmaOption = Annotated[float, typer.Option(
+    help="With --measurement rss: the LED power fluctuation sigma_kappa to model (relative std "
+         "per LED and epoch; needs noise_std in the receiver file).")]
+
+
+def rss_options(lambertian_order: str, power_sigma: float, gain_prior: float | None):
+    """The RSS options of ``qada calibrate`` and ``qada track`` (a ``ValueError`` names a bad
+    one)."""
+    from qada_gtsam.estimation.rss_graph import OrderMode, RssSettings
+
+    if lambertian_order not in {mode.value for mode in OrderMode}:
+        raise ValueError(f"--lambertian-order must be one of {[m.value for m in OrderMode]}, "
+                         f"got {lambertian_order!r}")
+    return RssSettings(power_sigma=power_sigma, lambertian_order=lambertian_order,
+                       gain_prior=gain_prior)
+
 
 def measurement_fields(measurement: str, lambertian_order: str,
                        true_lambertian_order: float | None = None,
