@@ -410,11 +410,17 @@ def montecarlo_trajectory(
     stamp_jitter_ms: faults_cli.StampJitterOption = 0.0,
     gaps: faults_cli.GapsOption = 0,
     gap_s: faults_cli.GapLengthOption = 1.0,
+    measurement: measurement_cli.MeasurementOption = "normdiff",
+    lambertian_order: measurement_cli.LambertianOrderOption = "fixed",
+    true_lambertian_order: measurement_cli.TrueOrderOption = None,
+    rss_power_sigma: measurement_cli.RssPowerSigmaOption = None,
+    gain_prior: measurement_cli.GainPriorOption = None,
     as_json: JsonOption = False,
 ) -> None:
     """Track simulated logs of the office circle with every mode: per-epoch (epoch), batch
     smoothing (smooth), ISAM2 (isam2), fixed-lag smoothing (fixed-lag) and the EKF (ekf).
-    Reports position (m) and orientation (rad) RMSE, coverage and ms per epoch."""
+    Reports position (m) and orientation (rad) RMSE, coverage and ms per epoch. --measurement
+    rss applies to every mode but the EKF (no LED gains in its state), which stays on normdiff."""
     from qada_gtsam.experiments.trajectory_study import MODES, TrajectoryStudy, run_trajectory_study
 
     study = TrajectoryStudy(power_w=power_w, speed_m_s=speed, rate_hz=rate_hz,
@@ -424,14 +430,19 @@ def montecarlo_trajectory(
                             robust=robust, power_sigma=power_sigma,
                             faults=faults_cli.fault_settings(
                                 outage, outage_start, outlier_fraction, aperture_block,
-                                stamp_jitter_ms, gaps, gap_s))
+                                stamp_jitter_ms, gaps, gap_s),
+                            **measurement_cli.measurement_fields(
+                                measurement, lambertian_order, true_lambertian_order,
+                                rss_power_sigma, gain_prior))
     result = run_with_progress("trajectory trials", trials,
                                lambda tick: run_trajectory_study(study, progress=tick))
     if as_json:
         print(json.dumps(result, indent=2))
         return
     table = Table(title=f"Office circle, {trials} x {duration_s:g} s at {rate_hz:g} Hz, "
-                        f"Pt = {power_w:g} W, wobble {wobble_deg:g} deg")
+                        f"Pt = {power_w:g} W, wobble {wobble_deg:g} deg"
+                        + _measurement_title(study) + (" (ekf: normdiff)"
+                                                       if measurement == "rss" else ""))
     for column in ("mode", "position RMSE (m)", "orientation RMSE (rad)", "coverage", "ms/epoch",
                    "NEES in band", "same, < 3 LEDs"):
         table.add_column(column, justify="right")
