@@ -30,7 +30,7 @@ def bench_log(true_order: float | None = None, noise_std: float = NOISE_FREE, se
     """Bench epochs of a misaligned receiver seen from 4 unknown poses, its design receiver."""
     bench = load_scenario("paper_bench")
     leds = bench.led_map(5)
-    simulated = true_led_map(leds, CalibrationStudy(true_lambertian_order=true_order))
+    simulated = true_led_map(leds, CalibrationStudy(true_lambertian_order=true_order), 0, 0)
     rng = np.random.default_rng(seed)
     rotation, translation = bench.sample_poses(rng, count=4, tilt_rad=np.radians(20))
     sim = simulate_observations(rotation, translation, simulated, bench.receiver,

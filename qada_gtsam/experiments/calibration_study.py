@@ -105,12 +105,12 @@ def calibration_trials(study: CalibrationStudy, methods: Sequence[str], *, estim
     """
     bench = load_scenario("paper_bench")
     leds = bench.led_map(study.leds_per_side)
-    simulated_leds = true_led_map(leds, study)
     truth = bench.receiver.intrinsics
     design = bench.receiver.with_intrinsics(bench.design_intrinsics)
     noise = NOISE_FREE_STD if study.noise_free else bench.noise_std(study.snr_db)
     for trial in trials if trials is not None else range(study.trials):
         rng, bound_rng = trial_generators(study.seed, trial)
+        simulated_leds = true_led_map(leds, study, study.seed, trial)
         rotation, translation = bench.sample_poses(rng, count=study.poses,
                                                    tilt_rad=np.radians(study.tilt_deg))
         sim = simulate_observations(rotation, translation, simulated_leds, bench.receiver, truth,

@@ -62,9 +62,20 @@ def rss_settings(study: MeasurementSettings) -> RssSettings:
                        gain_prior=study.gain_prior)
 
 
-def true_led_map(leds: LedMap, study: MeasurementSettings) -> LedMap:
-    """The simulated LEDs: the map's, with the study's true Lambertian order when set."""
-    if study.true_lambertian_order is None:
-        return leds
-    return LedMap(leds.ids, leds.positions, leds.normals,
-                  np.full(len(leds), study.true_lambertian_order), leds.powers_w, leds.frame)
+def gain_generator(seed: int, trial: int) -> np.random.Generator:
+    """The stream of a trial's true LED powers under a gain prior (apart from the noise's)."""
+    return np.random.default_rng([seed, trial, 3])
+
+
+def true_led_map(leds: LedMap, study: MeasurementSettings, seed: int, trial: int) -> LedMap:
+    """The simulated LEDs of one trial: the map's, with the study's true Lambertian order when
+    set, and under a gain prior with powers drawn around the map's, ``Pt exp(s N(0, 1))``: the
+    prior's mean is then as wrong as its std says (a prior centred on the truth would let the
+    estimator beat the bound that counts the prior's information)."""
+    orders = (leds.lambertian_orders if study.true_lambertian_order is None
+              else np.full(len(leds), study.true_lambertian_order))
+    powers = leds.powers_w
+    if study.gain_prior is not None:
+        powers = powers * np.exp(study.gain_prior
+                                 * gain_generator(seed, trial).standard_normal(len(leds)))
+    return LedMap(leds.ids, leds.positions, leds.normals, orders, powers, leds.frame)

@@ -149,11 +149,11 @@ def pose_trials(study: PoseStudy, variants: dict[str, Variant], *, estimate: boo
     """
     office = load_scenario("paper_office")
     leds = office.led_map(study.power_w)
-    simulated_leds = true_led_map(leds, study)
     receiver = office.receiver
     noise = NOISE_FREE_STD if study.noise_free else office.noise_std()
     for trial in trials if trials is not None else range(study.trials):
         rng, bound_rng = trial_generators(study.seed, trial)
+        simulated_leds = true_led_map(leds, study, study.seed, trial)
         truth = office.sample_true_intrinsics(rng)
         calibration_covariance = study.calibration_sigma_scale**2 * office.intrinsics_covariance()
         intrinsics = {"exact": truth, "design": receiver.intrinsics,

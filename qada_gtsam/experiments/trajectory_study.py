@@ -96,7 +96,6 @@ def run_trajectory_study(study: TrajectoryStudy,
     office = load_scenario("paper_office")
     receiver = office.receiver
     leds = office.led_map(study.power_w)
-    simulated_leds = true_led_map(leds, study)
     measured = {"measurement": study.measurement, "rss": rss_settings(study), "led_map": leds}
     noise = office.noise_std()
     weighting = METHODS[study.method]
@@ -114,6 +113,7 @@ def run_trajectory_study(study: TrajectoryStudy,
     gate_alpha = GATE_ALPHA if robust != "none" else None
     for trial in range(study.trials):
         rng, _ = trial_generators(study.seed, trial)
+        simulated_leds = true_led_map(leds, study, study.seed, trial)
         truth = MISALIGNED if study.calibrate else receiver.intrinsics
         trajectory = office_circle_trajectory(speed_m_s=study.speed_m_s, rate_hz=study.rate_hz,
                                               duration_s=study.duration_s,
