@@ -180,7 +180,7 @@ def test_trajectory_study_reports_every_mode_and_self_calibration():
     result = run_trajectory_study(TrajectoryStudy(trials=1, duration_s=3.0, power_w=5.0,
                                                   calibrate=True))
     for mode in MODES:
-        keys = {"position", "orientation", "coverage", "ms_per_epoch"}
+        keys = {"position", "orientation", "coverage", "ms_per_epoch", "measurement"}
         assert set(result[mode]) == (keys if mode == "epoch" else keys | {"consistency"})
         assert result[mode]["coverage"] == 1.0
         assert result[mode]["position"]["rmse"] < 0.2

@@ -212,7 +212,8 @@ def run_trajectory_study(study: TrajectoryStudy,
     out["timing_note"] = ("ms_per_epoch: median update time for isam2, fixed-lag and ekf; "
                           "total time / epochs for epoch and smooth")
     out["settings"] = asdict(study)
-    out["ekf"]["measurement"] = "normdiff"  # its state has no LED gains
+    for mode in MODES:  # the EKF's state has no LED gains: it stays on normdiff
+        out[mode]["measurement"] = "normdiff" if mode == "ekf" else study.measurement
     out["removed_observations"] = removed
     out["log"] = logged
     if gate_alpha is not None:
