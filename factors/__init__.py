@@ -1,4 +1,6 @@
-"""GTSAM factors built on the QADA measurement model (installed as ``qada_gtsam.factors``)."""
+"""GTSAM factors built on the QADA measurement model (installed as ``qada_gtsam.factors``):
+normalized differences (:mod:`~qada_gtsam.factors.normdiff`), raw RSS with LED gain variables
+(:mod:`~qada_gtsam.factors.rss`) and motion priors (:mod:`~qada_gtsam.factors.motion`)."""
 
 from qada_gtsam.factors.normdiff import (
     NormDiffModel,
@@ -7,5 +9,7 @@ from qada_gtsam.factors.normdiff import (
     pose_factor,
     pose_intrinsics_factor,
 )
+from qada_gtsam.factors.rss import RssKeys, RssModel, gain_key, order_key, rss_factor
 
-__all__ = ["NormDiffModel", "Robust", "Weighting", "pose_factor", "pose_intrinsics_factor"]
+__all__ = ["NormDiffModel", "Robust", "RssKeys", "RssModel", "Weighting", "gain_key", "order_key",
+           "pose_factor", "pose_intrinsics_factor", "rss_factor"]
