@@ -12,7 +12,7 @@ than 1 Hz, else ``bench``.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import gtsam
 import numpy as np
@@ -206,6 +206,7 @@ def track_log(data: LogEpochs, receiver: ReceiverSpec, *, mode: str = "smooth",
     fixed-lag; per epoch in epoch mode); the EKF has no gains in its state and refuses it.
     """
     measurement = check_measurement(measurement, mode)
+    rss = replace(rss or RssSettings(), robust=robust) if robust != "none" else rss
     measured = {"measurement": measurement, "rss": rss, "led_map": data.led_map}
     stamps = data.stamps_ns
     start = time.perf_counter()

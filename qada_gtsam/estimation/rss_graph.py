@@ -195,11 +195,6 @@ class RssVariables:
                 starts.setdefault(key, []).append(float(order))
         return {key: float(np.mean(orders)) for key, orders in starts.items()}
 
-    def shared_keys(self, values: gtsam.Values) -> list[int]:
-        """The gain and order keys among ``values`` (variables every epoch shares)."""
-        return [int(key) for key in values.keys()
-                if gtsam.Symbol(key).chr() in (ord("g"), ord("o"), ord("q"))]
-
     def read(self, values: gtsam.Values, led_ids: Sequence[int],
              marginals: gtsam.Marginals | None, variance_factor: float = 1.0) -> GainEstimate:
         """The gains of ``led_ids`` (and orders) at ``values`` with marginal stds when given."""

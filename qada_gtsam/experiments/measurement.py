@@ -56,10 +56,11 @@ def check_measurement_settings(study: MeasurementSettings) -> None:
 
 
 def rss_settings(study: MeasurementSettings) -> RssSettings:
-    """The RSS estimator's options: it assumes ``rss_power_sigma`` (default: the true one)."""
+    """The RSS estimator's options: it assumes ``rss_power_sigma`` (default: the true one); the
+    study's robust loss, if it has one, applies to the RSS factors too."""
     assumed = study.power_sigma if study.rss_power_sigma is None else study.rss_power_sigma
     return RssSettings(power_sigma=assumed, lambertian_order=study.lambertian_order,
-                       gain_prior=study.gain_prior)
+                       gain_prior=study.gain_prior, robust=getattr(study, "robust", "none"))
 
 
 def gain_generator(seed: int, trial: int) -> np.random.Generator:
