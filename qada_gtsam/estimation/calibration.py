@@ -23,8 +23,7 @@ from qada_gtsam.estimation.rss_graph import (
     Measurement,
     RssSettings,
     RssVariables,
-    marginals_of,
-    variance_factor_of,
+    solve_rss_graph,
 )
 from qada_gtsam.estimation.solver import levenberg_marquardt
 from qada_gtsam.factors.normdiff import NormDiffModel, Robust, Weighting, pose_intrinsics_factor
@@ -244,14 +243,9 @@ def _refine_with_rss(start: CalibrationResult, epochs: list[EpochObservation],
     for slot, (epoch, pose) in enumerate(zip(epochs, start.poses, strict=True)):
         values.insert(pose_key(slot), pose)
         graph.add(variables.factor(epoch, pose_key(slot), intrinsics_key=INTRINSICS_KEY))
-    new_values, priors = variables.new_variables(epochs, start.poses, k, values)
-    values.insert(new_values)
-    graph.push_back(priors)
-    report = levenberg_marquardt(graph, values, max_iterations=max_iterations)
+    solution = solve_rss_graph(variables, graph, values, epochs, start.poses, k, max_iterations)
+    report, factor, marginals = solution.report, solution.variance_factor, solution.marginals
     k = report.values.atVector(INTRINSICS_KEY)
-    noise_known = all(epoch.raw.noise_std is not None for epoch in epochs)
-    factor = variance_factor_of(graph, report.values, noise_known)
-    marginals = marginals_of(graph, report.values)
     covariance = (np.full((3, 3), np.inf) if marginals is None
                   else factor * marginals.marginalCovariance(INTRINSICS_KEY))
     converged, reason = report.converged, report.reason
@@ -259,7 +253,7 @@ def _refine_with_rss(start: CalibrationResult, epochs: list[EpochObservation],
     if implausible:
         converged, reason = False, implausible
     intrinsics = Intrinsics(float(k[0]), float(k[1]), float(abs(k[2])) or 1e-12)
-    rows = sum(graph.at(index).dim() for index in range(graph.size()))
+    rows = sum(4 * len(epoch) for epoch in epochs)
     led_ids = np.concatenate([epoch.led_ids for epoch in epochs])
     return CalibrationResult(
         intrinsics, covariance, [report.values.atPose3(pose_key(slot)) for slot in range(len(epochs))],

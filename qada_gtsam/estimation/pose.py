@@ -21,8 +21,7 @@ from qada_gtsam.estimation.rss_graph import (
     Measurement,
     RssSettings,
     RssVariables,
-    marginals_of,
-    variance_factor_of,
+    solve_rss_graph,
 )
 from qada_gtsam.estimation.solver import levenberg_marquardt
 from qada_gtsam.factors.normdiff import NormDiffModel, Robust, Weighting, pose_factor
@@ -206,12 +205,9 @@ def _refine_with_rss(start: PoseEstimate, epoch: EpochObservation, receiver: Rec
     graph.add(variables.factor(epoch, POSE_KEY, intrinsics=k))
     values = gtsam.Values()
     values.insert(POSE_KEY, start.world_T_rx)
-    new_values, priors = variables.new_variables([epoch], [start.world_T_rx], k, values)
-    values.insert(new_values)
-    graph.push_back(priors)
-    report = levenberg_marquardt(graph, values, max_iterations=max_iterations)
-    factor = variance_factor_of(graph, report.values, epoch.raw.noise_std is not None)
-    marginals = marginals_of(graph, report.values)
+    solution = solve_rss_graph(variables, graph, values, [epoch], [start.world_T_rx], k,
+                               max_iterations)
+    report, factor, marginals = solution.report, solution.variance_factor, solution.marginals
     covariance = None if marginals is None else factor * marginals.marginalCovariance(POSE_KEY)
     pose = report.values.atPose3(POSE_KEY)
     converged, reason = report.converged, report.reason

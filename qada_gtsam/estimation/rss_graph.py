@@ -19,6 +19,7 @@ from numpy.typing import NDArray
 
 from qada_gtsam.config import LedMap, ReceiverSpec
 from qada_gtsam.epoch import EpochObservation
+from qada_gtsam.estimation.solver import SolveReport, levenberg_marquardt
 from qada_gtsam.factors.normdiff import Robust
 from qada_gtsam.factors.rss import RssKeys, RssModel, gain_key, order_key, rss_factor
 from qada_gtsam.model.channel import channel_gain_jacobians, led_gains
@@ -243,6 +244,33 @@ def initial_gains(epochs: Sequence[EpochObservation], poses: Sequence[gtsam.Pose
             numerator[led] = numerator.get(led, 0.0) + float(y_led @ h_led)
             denominator[led] = denominator.get(led, 0.0) + float(h_led @ h_led)
     return {led: max(numerator[led] / denominator[led], 1e-300) for led in numerator}
+
+
+@dataclass(frozen=True)
+class RssSolution:
+    """An RSS graph solved: the solver's report, the variance factor, the marginals (None if
+    GTSAM found the system indeterminate)."""
+
+    report: SolveReport
+    variance_factor: float
+    marginals: gtsam.Marginals | None
+
+
+def solve_rss_graph(variables: RssVariables, graph: gtsam.NonlinearFactorGraph,
+                    values: gtsam.Values, epochs: Sequence[EpochObservation],
+                    poses: Sequence[gtsam.Pose3], k: NDArray[np.float64],
+                    max_iterations: int) -> RssSolution:
+    """Add the gain and order variables (started at ``poses``, ``k``) and their priors to a graph
+    of RSS factors, solve it, and compute what the covariances need."""
+    new_values, priors = variables.new_variables(epochs, poses, k, values)
+    values = gtsam.Values(values)
+    values.insert(new_values)
+    graph = gtsam.NonlinearFactorGraph(graph)
+    graph.push_back(priors)
+    report = levenberg_marquardt(graph, values, max_iterations=max_iterations)
+    noise_known = all(epoch.raw.noise_std is not None for epoch in epochs if epoch.raw is not None)
+    return RssSolution(report, variance_factor_of(graph, report.values, noise_known),
+                       marginals_of(graph, report.values))
 
 
 def variance_factor_of(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values,
