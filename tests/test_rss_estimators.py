@@ -129,3 +129,23 @@ def test_rss_commands_on_the_shipped_bags(tmp_path, capsys):
                 "--measurement", "rss", "--json") == 0
     bounds = json.loads(capsys.readouterr().out)
     assert bounds["position"]["rcrb"] < bounds["position"]["rcrb_rss"]
+
+
+def test_measurement_tradeoff_runs_every_cell_on_the_same_draws():
+    from qada_gtsam.experiments.measurement_tradeoff import TradeoffStudy, run_tradeoff
+
+    study = TradeoffStudy(trials=2, moment_draws=200, exact_bounds=False)
+    result = run_tradeoff(study)
+    rows = result["rows"]
+    assert set(rows) == {"matched", "order 1.2, assumed 1", "sigma_kappa 0.0667"}
+    assert "rss, sigma_kappa ignored" in rows["sigma_kappa 0.0667"]
+    assert "rss, sigma_kappa ignored" not in rows["matched"]
+    assert rows["order 1.2, assumed 1"]["rss"]["bound_name"] == "rmcrb_rss"
+    for cells in rows.values():
+        for quantity in ("km", "h"):
+            winner = cells["winner"][quantity]
+            assert all(cells[winner][quantity]["rmse"] <= cell[quantity]["rmse"]
+                       for name, cell in cells.items() if name != "winner")
+    # a wrong, fixed order biases the RSS calibration far beyond the normalized differences
+    order = rows["order 1.2, assumed 1"]
+    assert order["rss"]["h"]["rmse"] > 3 * order["normdiff"]["h"]["rmse"]
