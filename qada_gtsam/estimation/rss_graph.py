@@ -115,23 +115,20 @@ class RssVariables:
     settings : RssSettings
     receiver : ReceiverSpec
     led_map : LedMap, optional
-        Needed for ``gain_prior`` (the map's powers) and for ``known_gains``.
-    known_gains : bool
-        Hold the gains at the map's ``Rp Pt`` instead of estimating them.
+        Needed for ``gain_prior`` (the map's powers). Gains known exactly are a tight prior.
     """
 
     def __init__(self, settings: RssSettings, receiver: ReceiverSpec, *,
-                 led_map: LedMap | None = None, known_gains: bool = False) -> None:
+                 led_map: LedMap | None = None) -> None:
         self.settings = settings
         self.receiver = receiver
         self.map_gains: dict[int, float] = {}
-        if settings.gain_prior is not None or known_gains:
+        if settings.gain_prior is not None:
             if led_map is None or np.any(~np.isfinite(led_map.powers_w)):
-                raise ValueError("known gains or a gain prior need power_w for every LED of the "
-                                 "map; without it leave the gains free")
+                raise ValueError("a gain prior needs power_w for every LED of the map; without "
+                                 "it leave the gains free (no --gain-prior)")
             self.map_gains = dict(zip(led_map.ids.tolist(), led_gains(led_map, receiver),
                                       strict=True))
-        self.known_gains = known_gains
 
     def order_keys(self, epoch: EpochObservation) -> list[int] | None:
         """The order key of each LED of ``epoch`` (``None`` with fixed orders)."""
@@ -146,16 +143,9 @@ class RssVariables:
                intrinsics: NDArray[np.float64] | None = None) -> gtsam.CustomFactor:
         """The RSS factor of ``epoch`` on pose key ``pose`` and the intrinsics key or values."""
         model = RssModel(epoch, self.receiver, self.settings.power_sigma, self.settings.robust)
-        if self.known_gains:
-            keys = RssKeys(pose, intrinsics_key, intrinsics,
-                           gain_values=np.array([self.map_gains[int(led)]
-                                                 for led in epoch.led_ids]),
-                           orders=self.order_keys(epoch))
-        else:
-            keys = RssKeys(pose, intrinsics_key, intrinsics,
-                           gains=[gain_key(led) for led in epoch.led_ids],
-                           orders=self.order_keys(epoch))
-        return rss_factor(model, keys)
+        return rss_factor(model, RssKeys(pose, intrinsics_key, intrinsics,
+                                         gains=[gain_key(led) for led in epoch.led_ids],
+                                         orders=self.order_keys(epoch)))
 
     def new_variables(self, epochs: Sequence[EpochObservation], poses: Sequence[gtsam.Pose3],
                       k: NDArray[np.float64], existing: gtsam.Values | Collection[int] = ()
@@ -172,8 +162,6 @@ class RssVariables:
         for key, order in self._order_starts(epochs).items():
             if key not in known:
                 values.insert(key, np.array([order]))
-        if self.known_gains:
-            return values, priors
         fits = initial_gains(epochs, poses, k, self.receiver)
         for led, gain in fits.items():
             key = gain_key(led)
@@ -206,12 +194,8 @@ class RssVariables:
                 return float("nan")
             return float(np.sqrt(variance_factor * marginals.marginalCovariance(key)[0, 0]))
 
-        if self.known_gains:
-            gains = np.array([self.map_gains[int(led)] for led in ids])
-            relative = np.zeros(ids.size)
-        else:
-            gains = np.array([np.exp(values.atVector(gain_key(led))[0]) for led in ids])
-            relative = np.array([std(gain_key(led)) for led in ids])
+        gains = np.array([np.exp(values.atVector(gain_key(led))[0]) for led in ids])
+        relative = np.array([std(gain_key(led)) for led in ids])
         mode = self.settings.lambertian_order
         if mode is OrderMode.FIXED:
             return GainEstimate(ids, gains, relative)
