@@ -4,6 +4,7 @@ poses in every graph, a quick Monte Carlo against the RSS bound, and the command
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -26,8 +27,10 @@ NOISE_FREE = 1e-30
 BAGS = "datasets/bags"
 
 
-def bench_log(true_order: float | None = None, noise_std: float = NOISE_FREE, seed: int = 3):
-    """Bench epochs of a misaligned receiver seen from 4 unknown poses, its design receiver."""
+def bench_log(true_order: float | None = None, noise_std: float = NOISE_FREE, seed: int = 3,
+              noise_known: bool = True):
+    """Bench epochs of a misaligned receiver seen from 4 unknown poses, its design receiver
+    (``noise_known=False``: the epochs of a log without noise_std)."""
     bench = load_scenario("paper_bench")
     leds = bench.led_map(5)
     simulated = true_led_map(leds, CalibrationStudy(true_lambertian_order=true_order), 0, 0)
@@ -36,7 +39,10 @@ def bench_log(true_order: float | None = None, noise_std: float = NOISE_FREE, se
     sim = simulate_observations(rotation, translation, simulated, bench.receiver,
                                 bench.receiver.intrinsics, noise_std, rng)
     design = bench.receiver.with_intrinsics(bench.design_intrinsics)
-    return bench, leds, simulated_epochs(sim, leds, design, noise_std), design
+    if not noise_known:
+        design = replace(design, noise_std=None)
+    return (bench, leds, simulated_epochs(sim, leds, design, noise_std if noise_known else None),
+            design)
 
 
 def test_noise_free_rss_calibration_recovers_intrinsics_and_gains():
@@ -149,3 +155,35 @@ def test_measurement_tradeoff_runs_every_cell_on_the_same_draws():
     # a wrong, fixed order biases the RSS calibration far beyond the normalized differences
     order = rows["order 1.2, assumed 1"]
     assert order["rss"]["h"]["rmse"] > 3 * order["normdiff"]["h"]["rmse"]
+
+
+def test_an_unknown_noise_level_is_estimated_from_the_normalized_differences():
+    """Without noise_std the RSS factors still weigh right against priors: the calibration with
+    a gain prior and the smoother with its motion prior match the runs that know sigma_eta."""
+    sigma = load_scenario("paper_bench").noise_std(55.0)
+    _, leds, known, design = bench_log(noise_std=sigma)
+    _, _, unknown, _ = bench_log(noise_std=sigma, noise_known=False)
+    assert unknown[0].raw.noise_std is None and not unknown[0].noise_known
+    settings = RssSettings(gain_prior=0.05)
+    with_sigma = calibrate(known, design, measurement="rss", rss=settings, led_map=leds)
+    without = calibrate(unknown, design, measurement="rss", rss=settings, led_map=leds)
+    np.testing.assert_allclose(without.intrinsics.as_vector(), with_sigma.intrinsics.as_vector(),
+                               atol=0.1 * np.sqrt(with_sigma.covariance[2, 2]))
+    np.testing.assert_allclose(np.sqrt(np.diag(without.covariance)),
+                               np.sqrt(np.diag(with_sigma.covariance)), rtol=0.25)
+
+    office = load_scenario("paper_office")
+    rng = np.random.default_rng(2)
+    trajectory = office_circle_trajectory(duration_s=2.0, rng=rng)
+    leds = office.led_map(1.0)
+    sim = simulate_observations(trajectory.world_R_rx, trajectory.world_t_rx, leds,
+                                office.receiver, office.receiver.intrinsics, office.noise_std(),
+                                rng)
+    errors = []
+    assert simulated_epochs(sim, leds, replace(office.receiver, noise_std=None),
+                            None)[0].raw.noise_std is None
+    for run in (simulated_epochs(sim, leds, office.receiver, office.noise_std()),
+                simulated_epochs(sim, leds, replace(office.receiver, noise_std=None), None)):
+        smoothed = smooth_trajectory(run, trajectory.stamps_ns, office.receiver, measurement="rss")
+        errors.append(pose_errors(smoothed.poses, trajectory.world_R_rx, trajectory.world_t_rx)[0])
+    assert np.sqrt(np.mean(errors[1] ** 2)) < 1.2 * np.sqrt(np.mean(errors[0] ** 2))

@@ -23,6 +23,7 @@ from qada_gtsam.estimation.rss_graph import (
     Measurement,
     RssSettings,
     RssVariables,
+    noise_std_estimate,
     solve_rss_graph,
 )
 from qada_gtsam.estimation.solver import levenberg_marquardt
@@ -235,7 +236,8 @@ def _refine_with_rss(start: CalibrationResult, epochs: list[EpochObservation],
                      led_map: LedMap | None, max_iterations: int) -> CalibrationResult:
     """The RSS calibration from the normalized-difference one: poses, intrinsics, log gains (and
     orders) jointly, one RSS factor per epoch; covariance from the graph's marginals."""
-    variables = RssVariables(settings, receiver, led_map=led_map)
+    variables = RssVariables(settings, receiver, led_map=led_map,
+                             noise_std=noise_std_estimate(epochs, start.variance_factor))
     graph = gtsam.NonlinearFactorGraph()
     values = gtsam.Values()
     k = start.intrinsics.as_vector()

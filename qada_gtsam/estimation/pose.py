@@ -21,6 +21,7 @@ from qada_gtsam.estimation.rss_graph import (
     Measurement,
     RssSettings,
     RssVariables,
+    noise_std_estimate,
     solve_rss_graph,
 )
 from qada_gtsam.estimation.solver import levenberg_marquardt
@@ -194,7 +195,8 @@ def estimate_pose(epoch: EpochObservation, receiver: ReceiverSpec, *,
     if Measurement(measurement) is Measurement.NORMDIFF or not converged:
         return estimate
     return _refine_with_rss(estimate, epoch, receiver, k, RssVariables(
-        rss or RssSettings(), receiver, led_map=led_map), max_iterations)
+        rss or RssSettings(), receiver, led_map=led_map,
+        noise_std=noise_std_estimate([epoch], estimate.variance_factor)), max_iterations)
 
 
 def _refine_with_rss(start: PoseEstimate, epoch: EpochObservation, receiver: ReceiverSpec,
