@@ -12,8 +12,9 @@ Variables: the ``Pose3`` ``world_T_rx``; optionally the intrinsics 3-vector ``[u
 one 1-vector per LED holding ``ln(kappa_j)`` (log gains: positive, and a prior on them is a
 relative one) or the gains fixed; optionally Lambertian-order 1-vectors ``gamma`` (one shared by
 all LEDs, or one per LED), else the map's orders. With an unknown noise level ``sigma_eta = 1``
-in the RSS unit unless an estimate is given (``RssModel.assumed_noise_std``, e.g. from the
-normalized-difference residuals), and covariances take the a-posteriori variance factor.
+in the RSS unit (right for a graph of RSS factors alone; the estimators give epochs of unknown
+level an estimated one first, :func:`~qada_gtsam.estimation.noise_level.absolute_epochs`), and
+covariances take the a-posteriori variance factor.
 """
 
 from __future__ import annotations
@@ -63,8 +64,6 @@ class RssModel:
         Per-LED m-estimator on the whitened 4-vector residual (threshold
         :data:`RSS_ROBUST_THRESHOLD` unless given).
     robust_threshold : float, optional
-    assumed_noise_std : float, optional
-        ``sigma_eta`` to use when the epoch's noise level is unknown (an estimate, RSS unit).
     """
 
     epoch: EpochObservation
@@ -72,7 +71,6 @@ class RssModel:
     power_sigma: float = 0.0
     robust: Robust = Robust.NONE
     robust_threshold: float | None = None
-    assumed_noise_std: float | None = None
 
     def __post_init__(self) -> None:
         if self.epoch.raw is None:
@@ -80,8 +78,7 @@ class RssModel:
                              "this epoch has none (use --measurement normdiff)")
         if self.power_sigma < 0:
             raise ValueError(f"power_sigma must be >= 0, got {self.power_sigma}")
-        if (self.power_sigma > 0 and self.epoch.raw.noise_std is None
-                and self.assumed_noise_std is None):
+        if self.power_sigma > 0 and self.epoch.raw.noise_std is None:
             raise ValueError("modelling the power fluctuation needs the absolute noise level: "
                              "state noise_std in the receiver file")
 
@@ -92,11 +89,9 @@ class RssModel:
 
     @property
     def noise_std(self) -> float:
-        """``sigma_eta``: the epoch's, else the assumed one, else 1 in the RSS unit."""
+        """``sigma_eta`` (1 in the RSS unit when unknown)."""
         known = self.epoch.raw.noise_std
-        if known is not None:
-            return float(known)
-        return 1.0 if self.assumed_noise_std is None else float(self.assumed_noise_std)
+        return 1.0 if known is None else float(known)
 
     def whiteners(self) -> NDArray[np.float64]:
         """``W_j`` with ``W_j^T W_j`` the inverse covariance of LED ``j``'s RSS, shape (N, 4, 4)."""

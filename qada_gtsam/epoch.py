@@ -80,6 +80,16 @@ class EpochObservation:
         return LedMap(self.led_ids, self.led_positions, self.raw.normals,
                       self.raw.lambertian_orders, np.full(len(self), np.nan))
 
+    def with_noise_std(self, noise_std: float) -> EpochObservation:
+        """This epoch with an absolute noise level (e.g. estimated from the residuals of a log
+        of unknown level): a relative SNR (computed with ``sigma_eta = 1``) becomes absolute."""
+        if self.noise_known:
+            return self
+        raw = None if self.raw is None else RawRss(self.raw.rss, self.raw.normals,
+                                                   self.raw.lambertian_orders, noise_std)
+        return EpochObservation(self.led_ids, self.led_positions, self.t,
+                                self.snr / noise_std**2, True, raw)
+
     def subset(self, rows: NDArray[np.int64] | NDArray[np.bool_]) -> EpochObservation:
         """The observations at ``rows``."""
         return EpochObservation(self.led_ids[rows], self.led_positions[rows], self.t[rows],

@@ -236,8 +236,10 @@ def _refine_with_rss(start: CalibrationResult, epochs: list[EpochObservation],
                      led_map: LedMap | None, max_iterations: int) -> CalibrationResult:
     """The RSS calibration from the normalized-difference one: poses, intrinsics, log gains (and
     orders) jointly, one RSS factor per epoch; covariance from the graph's marginals."""
-    variables = RssVariables(settings, receiver, led_map=led_map,
-                             noise_std=noise_std_estimate(epochs, start.variance_factor))
+    noise_std = noise_std_estimate(epochs, start.variance_factor)
+    if noise_std is not None:  # the gain priors weigh against the RSS at the absolute scale
+        epochs = [epoch.with_noise_std(noise_std) for epoch in epochs]
+    variables = RssVariables(settings, receiver, led_map=led_map)
     graph = gtsam.NonlinearFactorGraph()
     values = gtsam.Values()
     k = start.intrinsics.as_vector()

@@ -45,6 +45,7 @@ from scipy.stats import chi2
 
 from qada_gtsam.config import ReceiverSpec
 from qada_gtsam.epoch import EpochObservation
+from qada_gtsam.estimation.noise_level import absolute_epochs
 from qada_gtsam.estimation.outliers import DivergenceMonitor
 from qada_gtsam.estimation.pose import tracking_start
 from qada_gtsam.factors.motion import ConstantVelocityPrior
@@ -112,6 +113,7 @@ def run_ekf(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64],
         raise ValueError("need one strictly increasing timestamp per epoch")
     motion = motion or ConstantVelocityPrior()
     k = (intrinsics or receiver.intrinsics).as_vector()
+    epochs = absolute_epochs(epochs, receiver, k, causal=True)  # the motion model has units
     dim = 9 if intrinsics_covariance is None else 12
     ekf = ExtendedKalmanFilter(dim_x=dim, dim_z=2)
     pose, velocity = None, np.zeros(3)

@@ -34,10 +34,11 @@ from numpy.typing import NDArray
 
 from qada_gtsam.config import LedMap, ReceiverSpec
 from qada_gtsam.epoch import EpochObservation
+from qada_gtsam.estimation.noise_level import absolute_epochs
 from qada_gtsam.estimation.outliers import DivergenceMonitor, OutlierTest, led_distances
 from qada_gtsam.estimation.pose import tracking_start
-from qada_gtsam.estimation.rss_graph import Measurement, RssSettings
-from qada_gtsam.estimation.trajectory import INTRINSICS_KEY, EpochFactors, rss_variables
+from qada_gtsam.estimation.rss_graph import Measurement, RssSettings, RssVariables
+from qada_gtsam.estimation.trajectory import INTRINSICS_KEY, EpochFactors
 from qada_gtsam.factors.motion import (
     ConstantVelocityPrior,
     MotionPrior,
@@ -118,8 +119,8 @@ def track_online(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64
     the fixed-lag smoother never marginalizes them), and their uncertainty enters the poses'.
     With ``measurement="rss"`` the RSS factors share one gain variable per LED, inserted when the
     LED is first seen (started from that epoch's fit) and, like the intrinsics, never
-    marginalized by the fixed-lag smoother; an unknown noise level is estimated from the first
-    epochs (:func:`~qada_gtsam.estimation.trajectory.rss_variables`, a warm-up).
+    marginalized by the fixed-lag smoother. An unknown noise level is estimated from the first
+    epochs (:func:`~qada_gtsam.estimation.noise_level.absolute_epochs`, a warm-up).
     """
     if mode not in ONLINE_MODES:
         raise ValueError(f"mode must be one of {ONLINE_MODES}, got {mode!r}")
@@ -130,7 +131,8 @@ def track_online(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64
         raise ValueError(f"the lag must be positive, got {lag_s} s")
     k = (intrinsics or receiver.intrinsics).as_vector()
     variable = intrinsics_covariance is not None
-    variables = (rss_variables(epochs, receiver, k, rss, led_map, causal=True)
+    epochs = absolute_epochs(epochs, receiver, k, causal=True)
+    variables = (RssVariables(rss or RssSettings(), receiver, led_map=led_map)
                  if Measurement(measurement) is Measurement.RSS else None)
     factory = EpochFactors(receiver, k, prior or ConstantVelocityPrior(), Weighting(weighting),
                            Robust(robust), intrinsics_variable=variable, rss=variables)

@@ -194,9 +194,10 @@ def estimate_pose(epoch: EpochObservation, receiver: ReceiverSpec, *,
                             reason, len(epoch), factor, source, saturated, excluded, flag)
     if Measurement(measurement) is Measurement.NORMDIFF or not converged:
         return estimate
-    return _refine_with_rss(estimate, epoch, receiver, k, RssVariables(
-        rss or RssSettings(), receiver, led_map=led_map,
-        noise_std=noise_std_estimate([epoch], estimate.variance_factor)), max_iterations)
+    noise_std = noise_std_estimate([epoch], estimate.variance_factor)
+    return _refine_with_rss(estimate, epoch if noise_std is None else epoch.with_noise_std(noise_std),
+                            receiver, k, RssVariables(rss or RssSettings(), receiver,
+                                                      led_map=led_map), max_iterations)
 
 
 def _refine_with_rss(start: PoseEstimate, epoch: EpochObservation, receiver: ReceiverSpec,

@@ -116,17 +116,12 @@ class RssVariables:
     receiver : ReceiverSpec
     led_map : LedMap, optional
         Needed for ``gain_prior`` (the map's powers). Gains known exactly are a tight prior.
-    noise_std : float, optional
-        ``sigma_eta`` estimate for epochs of unknown noise level (:func:`noise_std_estimate`):
-        without it their RSS factors use 1 in the RSS unit, which is right only for a graph of
-        RSS factors alone (then only the variance factor depends on it).
     """
 
     def __init__(self, settings: RssSettings, receiver: ReceiverSpec, *,
-                 led_map: LedMap | None = None, noise_std: float | None = None) -> None:
+                 led_map: LedMap | None = None) -> None:
         self.settings = settings
         self.receiver = receiver
-        self.noise_std = noise_std
         self.map_gains: dict[int, float] = {}
         if settings.gain_prior is not None:
             if led_map is None or np.any(~np.isfinite(led_map.powers_w)):
@@ -147,8 +142,7 @@ class RssVariables:
     def factor(self, epoch: EpochObservation, pose: int, *, intrinsics_key: int | None = None,
                intrinsics: NDArray[np.float64] | None = None) -> gtsam.CustomFactor:
         """The RSS factor of ``epoch`` on pose key ``pose`` and the intrinsics key or values."""
-        model = RssModel(epoch, self.receiver, self.settings.power_sigma, self.settings.robust,
-                         assumed_noise_std=self.noise_std)
+        model = RssModel(epoch, self.receiver, self.settings.power_sigma, self.settings.robust)
         return rss_factor(model, RssKeys(pose, intrinsics_key, intrinsics,
                                          gains=[gain_key(led) for led in epoch.led_ids],
                                          orders=self.order_keys(epoch)))
@@ -217,9 +211,10 @@ def noise_std_estimate(epochs: Sequence[EpochObservation],
     """``sigma_eta`` for epochs of unknown noise level (``None`` when it is known).
 
     Their relative SNR was computed with ``sigma_eta = 1`` in the RSS unit, so the a-posteriori
-    variance factor of a normalized-difference fit to them estimates ``sigma_eta^2``: the RSS
-    factors then weigh against priors (gains, motion) at the right scale, as DESIGN section 2
-    asks of anything that depends on the absolute scale.
+    variance factor of a normalized-difference fit to them estimates ``sigma_eta^2``; with it
+    (:meth:`~qada_gtsam.epoch.EpochObservation.with_noise_std`) the factors weigh against
+    priors (gains, motion) at the right scale, as DESIGN section 2 asks of anything that depends
+    on the absolute scale.
     """
     if all(epoch.raw is None or epoch.raw.noise_std is not None for epoch in epochs):
         return None

@@ -23,14 +23,9 @@ from numpy.typing import NDArray
 from qada_gtsam.config import LedMap, ReceiverSpec
 from qada_gtsam.epoch import EpochObservation
 from qada_gtsam.estimation.calibration import Observability, observability_of
-from qada_gtsam.estimation.pose import estimate_pose, tracking_start
-from qada_gtsam.estimation.rss_graph import (
-    GainEstimate,
-    Measurement,
-    RssSettings,
-    RssVariables,
-    noise_std_estimate,
-)
+from qada_gtsam.estimation.noise_level import absolute_epochs
+from qada_gtsam.estimation.pose import tracking_start
+from qada_gtsam.estimation.rss_graph import GainEstimate, Measurement, RssSettings, RssVariables
 from qada_gtsam.estimation.solver import levenberg_marquardt
 from qada_gtsam.factors.motion import (
     ConstantVelocityPrior,
@@ -144,29 +139,6 @@ class EpochFactors:
         return values
 
 
-#: Epochs of a log whose normalized-difference fits estimate an unknown noise level.
-NOISE_SAMPLE_EPOCHS = 40
-
-
-def rss_variables(epochs: Sequence[EpochObservation], receiver: ReceiverSpec,
-                  k: NDArray[np.float64], rss: RssSettings | None,
-                  led_map: LedMap | None, *, causal: bool = False) -> RssVariables:
-    """The RSS variables of a log; an unknown noise level is estimated first (the motion prior
-    weighs against the RSS factors at the absolute scale): the median variance factor of
-    per-epoch normalized-difference fits to up to :data:`NOISE_SAMPLE_EPOCHS` epochs with at
-    least 5 LEDs (:func:`~qada_gtsam.estimation.rss_graph.noise_std_estimate`), spread over the
-    log, or with ``causal`` the first ones (a streaming tracker's warm-up)."""
-    noise_std = None
-    if any(epoch.raw is not None and epoch.raw.noise_std is None for epoch in epochs):
-        rich = [epoch for epoch in epochs if len(epoch) >= 5]
-        step = 1 if causal else max(1, len(rich) // NOISE_SAMPLE_EPOCHS)
-        fits = [estimate_pose(epoch, receiver, intrinsics=Intrinsics.from_vector(k))
-                for epoch in rich[::step][:NOISE_SAMPLE_EPOCHS]]
-        factors = [fit.variance_factor for fit in fits if fit.ok]
-        noise_std = noise_std_estimate(epochs, float(np.median(factors)) if factors else np.nan)
-    return RssVariables(rss or RssSettings(), receiver, led_map=led_map, noise_std=noise_std)
-
-
 def _initial_poses(epochs: Sequence[EpochObservation], k: NDArray[np.float64],
                    receiver: ReceiverSpec, robust: Robust) -> list[gtsam.Pose3]:
     """Start poses (:func:`~qada_gtsam.estimation.pose.tracking_start`) where an epoch allows
@@ -234,7 +206,8 @@ def smooth_trajectory(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.
     graph = gtsam.NonlinearFactorGraph()
     values = gtsam.Values()
     variable = intrinsics_mode != "fixed"
-    variables = (rss_variables(epochs, receiver, k, rss, led_map)
+    epochs = absolute_epochs(epochs, receiver, k)
+    variables = (RssVariables(rss or RssSettings(), receiver, led_map=led_map)
                  if Measurement(measurement) is Measurement.RSS else None)
     factory = EpochFactors(receiver, k, prior, Weighting(weighting), Robust(robust), variable,
                            variables)

@@ -1,0 +1,46 @@
+"""An unknown noise level estimated from a log, for the estimators in which priors (motion,
+LED gains) weigh against the observations at the absolute scale.
+
+A log without ``noise_std`` has relative SNRs (computed with ``sigma_eta = 1`` in the RSS unit,
+DESIGN section 2). Per-epoch estimates and the bench calibration are scale-free (their
+covariances take the a-posteriori variance factor), but a motion prior has physical units: the
+smoother, the online trackers and the EKF would follow it and all but ignore the light (seen:
+30 cm against 3.3 cm on the office circle at 1 W). They first give such epochs an estimated level,
+the median variance factor of per-epoch normalized-difference fits
+(:func:`~qada_gtsam.estimation.rss_graph.noise_std_estimate`).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+from numpy.typing import NDArray
+
+from qada_gtsam.config import ReceiverSpec
+from qada_gtsam.epoch import EpochObservation
+from qada_gtsam.estimation.pose import estimate_pose
+from qada_gtsam.estimation.rss_graph import noise_std_estimate
+from qada_gtsam.intrinsics import Intrinsics
+
+#: Epochs whose per-epoch fits estimate the level.
+NOISE_SAMPLE_EPOCHS = 40
+#: Fewest usable LEDs of an epoch that enters the estimate (some redundancy over the pose).
+MIN_SAMPLE_LEDS = 5
+
+
+def absolute_epochs(epochs: Sequence[EpochObservation], receiver: ReceiverSpec,
+                    k: NDArray[np.float64], *, causal: bool = False) -> list[EpochObservation]:
+    """The epochs with an absolute noise level: unchanged when they have one, else rescaled by
+    the level estimated from up to :data:`NOISE_SAMPLE_EPOCHS` epochs with at least
+    :data:`MIN_SAMPLE_LEDS` LEDs, spread over the log, or with ``causal`` the first ones (a
+    streaming tracker's warm-up)."""
+    if all(epoch.noise_known for epoch in epochs):
+        return list(epochs)
+    rich = [epoch for epoch in epochs if len(epoch) >= MIN_SAMPLE_LEDS]
+    step = 1 if causal else max(1, len(rich) // NOISE_SAMPLE_EPOCHS)
+    fits = [estimate_pose(epoch, receiver, intrinsics=Intrinsics.from_vector(k))
+            for epoch in rich[::step][:NOISE_SAMPLE_EPOCHS]]
+    factors = [fit.variance_factor for fit in fits if fit.ok]
+    noise_std = noise_std_estimate(epochs, float(np.median(factors)) if factors else np.nan)
+    return [epoch.with_noise_std(noise_std) for epoch in epochs]
