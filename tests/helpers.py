@@ -37,6 +37,27 @@ def office_epochs(samples: int, seed: int = 0, noise_free: bool = False):
     return office, simulated_epochs(sim, leds, office.receiver, noise), rotation, translation
 
 
+def office_log_with_and_without_noise_level(power_w: float = 1.0, duration_s: float = 2.0,
+                                            seed: int = 2):
+    """A simulated office-circle log as epochs of a receiver file with ``noise_std`` and as
+    those of one without (relative SNRs, no raw noise level), with the trajectory and scenario."""
+    from dataclasses import replace
+
+    from qada_gtsam.scenarios.trajectory import office_circle_trajectory
+
+    office = load_scenario("paper_office")
+    rng = np.random.default_rng(seed)
+    trajectory = office_circle_trajectory(duration_s=duration_s, rng=rng)
+    leds = office.led_map(power_w)
+    sim = simulate_observations(trajectory.world_R_rx, trajectory.world_t_rx, leds,
+                                office.receiver, office.receiver.intrinsics, office.noise_std(),
+                                rng)
+    known = simulated_epochs(sim, leds, office.receiver, office.noise_std())
+    unknown = simulated_epochs(sim, leds, replace(office.receiver, noise_std=None), None)
+    assert not unknown[0].noise_known and unknown[0].raw.noise_std is None
+    return office, trajectory, known, unknown
+
+
 def central_difference(function, dim: int, step: float) -> np.ndarray:
     """Numerical Jacobian of ``function(delta)`` at ``delta = 0``: shape (*output, dim)."""
     columns = []

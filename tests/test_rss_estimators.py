@@ -21,7 +21,7 @@ from qada_gtsam.model.channel import led_gains
 from qada_gtsam.scenarios import load_scenario
 from qada_gtsam.scenarios.trajectory import office_circle_trajectory
 from qada_gtsam.simulation import simulate_observations, simulated_epochs
-from tests.helpers import qada
+from tests.helpers import office_log_with_and_without_noise_level, qada
 
 NOISE_FREE = 1e-30
 BAGS = "datasets/bags"
@@ -172,18 +172,9 @@ def test_an_unknown_noise_level_is_estimated_from_the_normalized_differences():
     np.testing.assert_allclose(np.sqrt(np.diag(without.covariance)),
                                np.sqrt(np.diag(with_sigma.covariance)), rtol=0.25)
 
-    office = load_scenario("paper_office")
-    rng = np.random.default_rng(2)
-    trajectory = office_circle_trajectory(duration_s=2.0, rng=rng)
-    leds = office.led_map(1.0)
-    sim = simulate_observations(trajectory.world_R_rx, trajectory.world_t_rx, leds,
-                                office.receiver, office.receiver.intrinsics, office.noise_std(),
-                                rng)
+    office, trajectory, known, unknown = office_log_with_and_without_noise_level()
     errors = []
-    assert simulated_epochs(sim, leds, replace(office.receiver, noise_std=None),
-                            None)[0].raw.noise_std is None
-    for run in (simulated_epochs(sim, leds, office.receiver, office.noise_std()),
-                simulated_epochs(sim, leds, replace(office.receiver, noise_std=None), None)):
+    for run in (known, unknown):
         smoothed = smooth_trajectory(run, trajectory.stamps_ns, office.receiver, measurement="rss")
         errors.append(pose_errors(smoothed.poses, trajectory.world_R_rx, trajectory.world_t_rx)[0])
     assert np.sqrt(np.mean(errors[1] ** 2)) < 1.2 * np.sqrt(np.mean(errors[0] ** 2))

@@ -218,21 +218,11 @@ def test_ekf_covariance_grows_honestly_through_a_blackout():
 def test_a_log_without_noise_std_is_tracked_as_well_as_one_with_it():
     """The motion prior has units: without an estimated noise level the trackers followed it
     (30 cm against 3.3 cm for the smoother); with it they match the run that knows sigma_eta."""
-    from dataclasses import replace
-
     from qada_gtsam.estimation.ekf import run_ekf
     from qada_gtsam.estimation.online import track_online
+    from tests.helpers import office_log_with_and_without_noise_level
 
-    office = load_scenario("paper_office")
-    rng = np.random.default_rng(2)
-    trajectory = office_circle_trajectory(duration_s=2.0, rng=rng)
-    leds = office.led_map(1.0)
-    sim = simulate_observations(trajectory.world_R_rx, trajectory.world_t_rx, leds,
-                                office.receiver, office.receiver.intrinsics, office.noise_std(),
-                                rng)
-    known = simulated_epochs(sim, leds, office.receiver, office.noise_std())
-    unknown = simulated_epochs(sim, leds, replace(office.receiver, noise_std=None), None)
-    assert not unknown[0].noise_known
+    office, trajectory, known, unknown = office_log_with_and_without_noise_level()
     stamps, receiver = trajectory.stamps_ns, office.receiver
     runs = {"smooth": lambda e: smooth_trajectory(e, stamps, receiver).poses,
             "isam2": lambda e: track_online(e, stamps, receiver).online_poses,
