@@ -9,9 +9,13 @@ epoch or LED row is counted under a :class:`Skip` reason, and the usability rule
 A quadrant the light spot misses reads noise around zero. With the noise level known (the
 receiver's ``noise_std``), a quadrant below :data:`DARK_QUADRANT_NOISE_STDS` noise std is dark (a
 usability reason, like the simulator's geometric "quadrant unlit"), and one below
--:data:`NEGATIVE_NOISE_STDS` noise std is a fault (a skip reason). With the noise level unknown, a
-quadrant at or below zero (or the receiver's ``rss_threshold``) is dark, and any negative reading
-is a fault.
+-:data:`NEGATIVE_NOISE_STDS` noise std is a fault (a skip reason). With the noise level unknown
+the log's own dark quadrants give it: a reading below zero can only be noise (or a fault), so the
+median magnitude of the negative readings, ``0.6745 sigma_eta`` for the half-normal and robust to a
+few faulty values, estimates ``sigma_eta`` (:func:`dark_quadrant_noise_std`, from at least
+:data:`MIN_NEGATIVE_READINGS`) for these two rules; the epochs keep their relative SNR. A log
+without negative readings (clipped at zero) has no such estimate: a quadrant at or below zero (or
+the receiver's ``rss_threshold``) is then dark, and any negative reading is a fault.
 """
 
 from __future__ import annotations
@@ -31,6 +35,11 @@ from qada_gtsam.model.usability import DARK_QUADRANT_NOISE_STDS, Usability, coun
 #: quadrant (with the noise level unknown, any negative reading is).
 NEGATIVE_NOISE_STDS = 5.0
 
+
+#: Fewest negative quadrant readings from which a log's noise level is estimated.
+MIN_NEGATIVE_READINGS = 100
+#: The median magnitude of a zero-mean normal: ``median(|x|) = 0.6745 sigma``.
+_HALF_NORMAL_MEDIAN = 0.6744897501960817
 
 #: Largest RSS magnitude taken as a reading in any linear unit: beyond it (a corrupt value) its
 #: square, the SNR, would overflow.
@@ -163,8 +172,9 @@ def log_epochs(log: RssLog, led_map: LedMap, receiver: ReceiverSpec) -> LogEpoch
         If no epoch survives, or none of the logged LED ids is in the map.
     """
     skipped: Counter[str] = Counter(log.skipped)
-    negative_limit = -NEGATIVE_NOISE_STDS * (receiver.noise_std or 0.0)
-    dark_limit = DARK_QUADRANT_NOISE_STDS * (receiver.noise_std or 0.0)
+    noise_std = receiver.noise_std or dark_quadrant_noise_std(log) or 0.0
+    negative_limit = -NEGATIVE_NOISE_STDS * noise_std
+    dark_limit = DARK_QUADRANT_NOISE_STDS * noise_std
     unusable: Counter[str] = Counter()
     row_of = {int(led_id): row for row, led_id in enumerate(led_map.ids)}
     unknown: set[int] = set()
@@ -193,6 +203,17 @@ def log_epochs(log: RssLog, led_map: LedMap, receiver: ReceiverSpec) -> LogEpoch
     unusable.pop("usable", None)
     return LogEpochs(epochs, np.asarray(stamps, dtype=np.int64), dict(skipped), dict(unusable),
                      sorted(unknown), led_map)
+
+
+def dark_quadrant_noise_std(log: RssLog) -> float | None:
+    """``sigma_eta`` estimated from a log's negative quadrant readings (module docstring), or
+    ``None`` with fewer than :data:`MIN_NEGATIVE_READINGS` of them."""
+    readings = np.concatenate([np.asarray(epoch.rss, dtype=np.float64).reshape(-1)
+                               for epoch in log.epochs]) if log.epochs else np.zeros(0)
+    negative = readings[np.isfinite(readings) & (readings < 0.0)]
+    if negative.size < MIN_NEGATIVE_READINGS:
+        return None
+    return float(np.median(-negative) / _HALF_NORMAL_MEDIAN)
 
 
 def _valid_rows(logged: RssEpoch, row_of: dict[int, int], skipped: Counter[str],

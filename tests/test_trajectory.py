@@ -232,3 +232,33 @@ def test_a_log_without_noise_std_is_tracked_as_well_as_one_with_it():
                                                trajectory.world_t_rx)[0] ** 2))
                 for e in (known, unknown)]
         assert rmse[1] < 1.2 * rmse[0], mode
+
+
+def test_a_logged_receiver_without_noise_std_is_read_and_tracked_as_with_it():
+    """The importer estimates the noise level from the log's negative (dark-quadrant) readings,
+    so its dark-quadrant rule works without noise_std; the trackers then match."""
+    from dataclasses import replace
+
+    from qada_gtsam.estimation.online import track_online
+    from qada_gtsam.rss_log import RssLog, dark_quadrant_noise_std, log_epochs
+    from qada_gtsam.simulated_logs import office_circle_log
+
+    simulated = office_circle_log(np.random.default_rng(4), duration_s=4.0, power_w=5.0)
+    truth_std = simulated.receiver.noise_std
+    assert dark_quadrant_noise_std(simulated.log) == pytest.approx(truth_std, rel=0.05)
+    with_std = log_epochs(simulated.log, simulated.led_map, simulated.receiver)
+    without = log_epochs(simulated.log, simulated.led_map,
+                         replace(simulated.receiver, noise_std=None))
+    assert not without.epochs[0].noise_known
+    dark = with_std.unusable["dark_quadrant"]
+    assert abs(without.unusable["dark_quadrant"] - dark) <= 0.02 * dark
+    assert without.skipped.get("negative", 0) <= 0.01 * dark
+    truth = simulated.log.ground_truth
+    rmse = [np.sqrt(np.nanmean(pose_errors(
+        track_online(data.epochs, data.stamps_ns, simulated.receiver).online_poses,
+        truth.world_R_rx, truth.world_t_rx)[0] ** 2)) for data in (with_std, without)]
+    assert rmse[1] < 1.2 * rmse[0]
+    # a log clipped at zero has no negative readings: no estimate, the old rules
+    clipped = RssLog([replace(epoch, rss=np.clip(epoch.rss, 0.0, None))
+                      for epoch in simulated.log.epochs])
+    assert dark_quadrant_noise_std(clipped) is None
