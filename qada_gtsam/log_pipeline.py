@@ -23,7 +23,7 @@ from qada_gtsam.estimation.calibration import Observability, calibrate
 from qada_gtsam.estimation.ekf import GATE_ALPHA, run_ekf
 from qada_gtsam.estimation.online import track_online
 from qada_gtsam.estimation.pose import estimate_pose
-from qada_gtsam.estimation.rss_graph import GainEstimate, Measurement, RssSettings
+from qada_gtsam.estimation.rss_graph import GainEstimate, Measurement, RssSettings, parse_choice
 from qada_gtsam.estimation.trajectory import SELF_CALIBRATION_PRIOR, smooth_trajectory
 from qada_gtsam.factors.motion import MotionPrior
 from qada_gtsam.intrinsics import Intrinsics
@@ -182,14 +182,13 @@ class LogTrack:
 
 def check_measurement(measurement: str, mode: str | None = None) -> Measurement:
     """The measurement, refused when unknown or when ``mode`` (a tracking mode) cannot use it."""
-    if measurement not in {member.value for member in Measurement}:
-        raise ValueError(f"measurement must be normdiff or rss, got {measurement!r}")
+    parsed = parse_choice(Measurement, measurement, "--measurement")
     if mode is not None and mode not in TRACK_MODES:
         raise ValueError(f"mode must be one of {TRACK_MODES}, got {mode!r}")
-    if measurement == Measurement.RSS and mode == "ekf":
+    if parsed is Measurement.RSS and mode == "ekf":
         raise ValueError("the EKF tracks normalized differences only (its state has no LED "
                          "gains): use --mode isam2 or fixed-lag to stream the raw RSS")
-    return Measurement(measurement)
+    return parsed
 
 
 def track_log(data: LogEpochs, receiver: ReceiverSpec, *, mode: str = "smooth",

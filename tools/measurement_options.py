@@ -33,11 +33,8 @@ ModelPowerSigmaOption = Annotated[float, typer.Option(
 def rss_options(lambertian_order: str, power_sigma: float, gain_prior: float | None):
     """The RSS options of ``qada calibrate`` and ``qada track`` (a ``ValueError`` names a bad
     one)."""
-    from qada_gtsam.estimation.rss_graph import OrderMode, RssSettings
+    from qada_gtsam.estimation.rss_graph import RssSettings
 
-    if lambertian_order not in {mode.value for mode in OrderMode}:
-        raise ValueError(f"--lambertian-order must be one of {[m.value for m in OrderMode]}, "
-                         f"got {lambertian_order!r}")
     return RssSettings(power_sigma=power_sigma, lambertian_order=lambertian_order,
                        gain_prior=gain_prior)
 

@@ -32,6 +32,15 @@ class Measurement(StrEnum):
     RSS = "rss"
 
 
+def parse_choice(kind: type[StrEnum], value: str, option: str) -> StrEnum:
+    """``kind(value)``, or a ``ValueError`` that names the option and its choices."""
+    try:
+        return kind(value)
+    except ValueError:
+        raise ValueError(f"{option} must be one of {[member.value for member in kind]}, "
+                         f"got {value!r}") from None
+
+
 class OrderMode(StrEnum):
     """How the Lambertian order enters an RSS estimate."""
 
@@ -64,12 +73,13 @@ class RssSettings:
     robust: Robust = Robust.NONE
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "lambertian_order", OrderMode(self.lambertian_order))
+        object.__setattr__(self, "lambertian_order",
+                           parse_choice(OrderMode, self.lambertian_order, "--lambertian-order"))
         object.__setattr__(self, "robust", Robust(self.robust))
         if self.power_sigma < 0:
-            raise ValueError(f"power_sigma must be >= 0, got {self.power_sigma}")
+            raise ValueError(f"the modelled power fluctuation must be >= 0, got {self.power_sigma}")
         if self.gain_prior is not None and not self.gain_prior > 0:
-            raise ValueError(f"gain_prior must be a positive relative std, got {self.gain_prior}")
+            raise ValueError(f"--gain-prior must be a positive relative std, got {self.gain_prior}")
 
     def to_dict(self) -> dict:
         return {"power_sigma": self.power_sigma, "lambertian_order": str(self.lambertian_order),

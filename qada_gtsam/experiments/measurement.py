@@ -8,7 +8,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from qada_gtsam.config import LedMap
-from qada_gtsam.estimation.rss_graph import Measurement, OrderMode, RssSettings
+from qada_gtsam.estimation.rss_graph import Measurement, RssSettings, parse_choice
 
 
 @dataclass(frozen=True)
@@ -41,16 +41,13 @@ class MeasurementSettings:
 
 def check_measurement_settings(study: MeasurementSettings) -> None:
     """Validate a study's :class:`MeasurementSettings` and its ``method``, ``power_sigma``."""
-    for value, kind in ((study.measurement, Measurement), (study.lambertian_order, OrderMode)):
-        if value not in {member.value for member in kind}:
-            raise ValueError(f"{value!r} is not one of {[member.value for member in kind]}")
+    parse_choice(Measurement, study.measurement, "--measurement")
+    rss_settings(study)  # the order mode, the modelled fluctuation and the gain prior
     if study.measurement == Measurement.RSS and study.method != "lsm-weighted":
         raise ValueError("--measurement rss has one estimator (ML on the quad-tuples): use it "
                          f"with the default --method lsm-weighted, not {study.method!r}")
-    if study.power_sigma < 0 or (study.rss_power_sigma or 0.0) < 0:
-        raise ValueError("power fluctuations must be >= 0")
-    if study.gain_prior is not None and not study.gain_prior > 0:
-        raise ValueError(f"the gain prior must be a positive relative std, got {study.gain_prior}")
+    if study.power_sigma < 0:
+        raise ValueError(f"the power fluctuation must be >= 0, got {study.power_sigma}")
     if study.true_lambertian_order is not None and not study.true_lambertian_order > 0:
         raise ValueError(f"the true Lambertian order must be > 0, got {study.true_lambertian_order}")
 
