@@ -16,7 +16,8 @@ import yaml
 from numpy.typing import NDArray
 
 from qada_gtsam._validation import as_finite_array, check_positive
-from qada_gtsam.intrinsics import Intrinsics
+from qada_gtsam.intrinsics import AS_BUILT_SIZE, PARAMETER_NAMES, Intrinsics
+from qada_gtsam.model.spot_model import Luminaires, luminaires_or_none
 
 FORMAT_VERSION = 1
 
@@ -40,9 +41,13 @@ class ReceiverSpec:
     noise_correlation : float
         ``rho``, correlation of the noise between quadrants, in (-1/3, 1).
     intrinsics : Intrinsics
-        Design or calibrated intrinsics.
+        Design or calibrated parameters: ``um, vm, h`` and, for a receiver as built, the quadrant
+        gains and the dead cross (YAML ``quadrant_gains``, ``quadrant_gap``).
     intrinsics_covariance : ndarray, shape (3, 3), optional
-        Covariance of ``intrinsics`` (m^2), e.g. from a calibration.
+        Covariance of ``[um, vm, h]`` (m^2), e.g. from a calibration.
+    parameter_covariance : ndarray, shape (7, 7), optional
+        Covariance of the whole parameter vector ``theta`` (YAML ``parameter_covariance`` with
+        ``parameter_names``), from an as-built calibration.
     noise_std : float, optional
         Per-quadrant noise standard deviation ``sigma_eta`` in the unit of the RSS. When absent the
         noise level is taken from the residuals (a-posteriori variance factor).
@@ -60,6 +65,7 @@ class ReceiverSpec:
     noise_correlation: float = 0.7
     intrinsics: Intrinsics = field(default_factory=lambda: Intrinsics(0.0, 0.0, 3.0e-3))
     intrinsics_covariance: NDArray[np.float64] | None = None
+    parameter_covariance: NDArray[np.float64] | None = None
     noise_std: float | None = None
     rss_threshold: float | None = None
     min_relative_rss: float = 0.0
@@ -82,6 +88,12 @@ class ReceiverSpec:
             if cov.shape != (3, 3) or not np.allclose(cov, cov.T):
                 raise ConfigError("intrinsics_covariance must be a symmetric 3x3 matrix (m^2)")
             object.__setattr__(self, "intrinsics_covariance", cov)
+        if self.parameter_covariance is not None:
+            cov = as_finite_array(self.parameter_covariance, "parameter_covariance", ndim=2)
+            if cov.shape != (AS_BUILT_SIZE, AS_BUILT_SIZE) or not np.allclose(cov, cov.T):
+                raise ConfigError(f"parameter_covariance must be a symmetric {AS_BUILT_SIZE}x"
+                                  f"{AS_BUILT_SIZE} matrix over {', '.join(PARAMETER_NAMES)}")
+            object.__setattr__(self, "parameter_covariance", cov)
         if self.noise_std is not None:
             check_positive(self.noise_std, "noise_std")
         if not 0.0 <= float(self.min_relative_rss) < 1.0:
@@ -90,10 +102,16 @@ class ReceiverSpec:
             raise ConfigError(f"fov_half_angle must lie in (0, pi/2] rad, got {self.fov_half_angle}")
 
     def with_intrinsics(self, intrinsics: Intrinsics,
-                        covariance: NDArray[np.float64] | None = None) -> ReceiverSpec:
-        """Return a copy with other intrinsics (and their covariance)."""
+                        covariance: NDArray[np.float64] | None = None,
+                        parameter_covariance: NDArray[np.float64] | None = None) -> ReceiverSpec:
+        """Return a copy with other parameters (and their covariance: ``covariance`` of
+        ``[um, vm, h]``, or ``parameter_covariance`` of ``theta``, whose km/h block then serves as
+        the former)."""
         values = {name: getattr(self, name) for name in self.__dataclass_fields__}
-        values.update(intrinsics=intrinsics, intrinsics_covariance=covariance)
+        if parameter_covariance is not None and covariance is None:
+            covariance = np.asarray(parameter_covariance)[:3, :3]
+        values.update(intrinsics=intrinsics, intrinsics_covariance=covariance,
+                      parameter_covariance=parameter_covariance)
         return ReceiverSpec(**values)
 
     def to_dict(self) -> dict[str, Any]:
@@ -107,6 +125,12 @@ class ReceiverSpec:
         }
         if self.intrinsics_covariance is not None:
             body["intrinsics_covariance"] = np.asarray(self.intrinsics_covariance).tolist()
+        if not self.intrinsics.is_ideal or self.parameter_covariance is not None:
+            body["quadrant_gains"] = [float(g) for g in self.intrinsics.quadrant_gains]
+            body["quadrant_gap"] = float(self.intrinsics.quadrant_gap)
+        if self.parameter_covariance is not None:
+            body["parameter_names"] = list(PARAMETER_NAMES)
+            body["parameter_covariance"] = np.asarray(self.parameter_covariance).tolist()
         for key in ("noise_std", "rss_threshold"):
             if getattr(self, key) is not None:
                 body[key] = float(getattr(self, key))
@@ -122,7 +146,14 @@ class ReceiverSpec:
         body = _require_mapping(data, "receiver", source)
         try:
             k = _require_mapping(body, "intrinsics", source)
-            intrinsics = Intrinsics(float(k["um"]), float(k["vm"]), float(k["h"]))
+            intrinsics = Intrinsics(float(k["um"]), float(k["vm"]), float(k["h"]),
+                                    tuple(float(g) for g in body.get("quadrant_gains",
+                                                                     [1.0, 1.0, 1.0, 1.0])),
+                                    float(body.get("quadrant_gap", 0.0)))
+            names = body.get("parameter_names", list(PARAMETER_NAMES))
+            if list(names) != list(PARAMETER_NAMES):
+                raise ConfigError(f"{source}: parameter_names {names} differ from this version's "
+                                  f"{list(PARAMETER_NAMES)}; recalibrate or reorder the matrix")
             fov = body.get("fov_half_angle_deg")
             return cls(
                 aperture_radius=float(body["aperture_radius"]),
@@ -132,6 +163,8 @@ class ReceiverSpec:
                 intrinsics=intrinsics,
                 intrinsics_covariance=(None if body.get("intrinsics_covariance") is None
                                        else np.asarray(body["intrinsics_covariance"], float)),
+                parameter_covariance=(None if body.get("parameter_covariance") is None
+                                      else np.asarray(body["parameter_covariance"], float)),
                 noise_std=_optional_float(body.get("noise_std")),
                 rss_threshold=_optional_float(body.get("rss_threshold")),
                 min_relative_rss=float(body.get("min_relative_rss", 0.0)),
@@ -161,6 +194,8 @@ class LedMap:
         Optical power, W; NaN where unknown.
     frame : str
         Name of the world frame.
+    radii : ndarray, shape (N,)
+        Radius of each LED's emitting disc in its own plane, m (0: a point source; YAML ``radius``).
     """
 
     ids: NDArray[np.int64]
@@ -169,6 +204,7 @@ class LedMap:
     lambertian_orders: NDArray[np.float64]
     powers_w: NDArray[np.float64]
     frame: str = "world"
+    radii: NDArray[np.float64] | None = None
 
     def __post_init__(self) -> None:
         ids = np.asarray(self.ids, dtype=np.int64).reshape(-1)
@@ -182,6 +218,11 @@ class LedMap:
         normals = as_finite_array(self.normals, "LED normals", ndim=2, last_dim=3)
         orders = as_finite_array(self.lambertian_orders, "Lambertian orders", ndim=1)
         powers = np.asarray(self.powers_w, dtype=np.float64).reshape(-1)
+        radii = (np.zeros(count) if self.radii is None
+                 else np.broadcast_to(as_finite_array(self.radii, "LED radii"), (count,)).copy())
+        if np.any(radii < 0.0):
+            raise ConfigError("LED map: a radius is negative (use 0 or leave it out for a point "
+                              "source)")
         for name, array in (("positions", positions), ("normals", normals),
                             ("lambertian_orders", orders), ("powers_w", powers)):
             if array.shape[0] != count:
@@ -198,6 +239,7 @@ class LedMap:
         object.__setattr__(self, "normals", normals / lengths[:, None])
         object.__setattr__(self, "lambertian_orders", orders)
         object.__setattr__(self, "powers_w", powers)
+        object.__setattr__(self, "radii", radii)
 
     def __len__(self) -> int:
         return int(self.ids.size)
@@ -214,13 +256,24 @@ class LedMap:
     def subset(self, rows: NDArray[np.int64]) -> LedMap:
         """The LEDs at the given row indices."""
         return LedMap(self.ids[rows], self.positions[rows], self.normals[rows],
-                      self.lambertian_orders[rows], self.powers_w[rows], self.frame)
+                      self.lambertian_orders[rows], self.powers_w[rows], self.frame,
+                      self.radii[rows])
 
     def with_powers(self, powers_w: NDArray[np.float64] | float) -> LedMap:
         """A copy with other optical powers (W)."""
         powers = np.broadcast_to(np.asarray(powers_w, dtype=np.float64), self.ids.shape).copy()
         return LedMap(self.ids, self.positions, self.normals, self.lambertian_orders, powers,
-                      self.frame)
+                      self.frame, self.radii)
+
+    def with_radii(self, radii: NDArray[np.float64] | float) -> LedMap:
+        """A copy with other emitting-disc radii (m; 0 for point sources)."""
+        return LedMap(self.ids, self.positions, self.normals, self.lambertian_orders,
+                      self.powers_w, self.frame, radii)
+
+    @property
+    def luminaires(self) -> Luminaires | None:
+        """The emitting discs for the model, or ``None`` when every LED is a point source."""
+        return luminaires_or_none(self.radii, self.normals)
 
     def to_dict(self) -> dict[str, Any]:
         """The YAML mapping of DESIGN section 4."""
@@ -234,6 +287,8 @@ class LedMap:
             }
             if np.isfinite(self.powers_w[row]):
                 entry["power_w"] = float(self.powers_w[row])
+            if self.radii[row] > 0.0:
+                entry["radius"] = float(self.radii[row])
             leds.append(entry)
         return {"version": FORMAT_VERSION, "frame": self.frame, "leds": leds}
 
@@ -248,7 +303,8 @@ class LedMap:
                 rows.append((int(led["id"]), [float(v) for v in led["position"]],
                              [float(v) for v in led.get("normal", [0.0, 0.0, -1.0])],
                              float(led.get("lambertian_order", 1.0)),
-                             _optional_float(led.get("power_w"))))
+                             _optional_float(led.get("power_w")),
+                             float(led.get("radius") or 0.0)))
             except KeyError as exc:
                 raise ConfigError(f"{source}: LED #{number} has no {exc.args[0]!r}") from None
             except (TypeError, ValueError) as exc:
@@ -261,6 +317,7 @@ class LedMap:
                 lambertian_orders=np.array([r[3] for r in rows]),
                 powers_w=np.array([np.nan if r[4] is None else r[4] for r in rows]),
                 frame=str(data.get("frame", "world")),
+                radii=np.array([r[5] for r in rows]),
             )
         except ValueError as exc:
             raise ConfigError(f"{source}: {exc}") from None

@@ -89,7 +89,8 @@ def simulate_observations(world_R_rx: NDArray[np.float64], world_t_rx: NDArray[n
     """
     world_R_rx = np.asarray(world_R_rx, dtype=np.float64).reshape(-1, 3, 3)
     world_t_rx = np.asarray(world_t_rx, dtype=np.float64).reshape(-1, 3)
-    geometry = channel_geometry(world_R_rx, world_t_rx, led_map, true_intrinsics.as_vector())
+    geometry = channel_geometry(world_R_rx, world_t_rx, led_map, true_intrinsics.model_vector(),
+                                receiver.aperture_radius)
     mean = expected_rss(channel_gains(geometry, led_map, receiver), led_map, receiver)
     geometric = geometric_usability(geometry, receiver)
     faulty, injected = mean, None

@@ -18,7 +18,7 @@ def bench_problem(seed: int, estimate_intrinsics: bool = True) -> tuple[BoundPro
     leds, receiver = bench.led_map(), bench.receiver
     k = receiver.intrinsics.as_vector()
     rotation, translation = bench.sample_poses(np.random.default_rng(seed))
-    usable = geometric_usability(channel_geometry(rotation, translation, leds, k),
+    usable = geometric_usability(channel_geometry(rotation, translation, leds, k, receiver.aperture_radius),
                                  receiver) == Usability.USABLE
     return BoundProblem(rotation, translation, k, leds, receiver, usable, estimate_intrinsics), bench
 

@@ -45,7 +45,7 @@ def test_mu_equals_t_of_noiseless_rss_for_any_power_and_order(bench, power_w, or
                   np.full(len(base), power_w))
     rotation, translation = bench.sample_poses(rng, count=6)
     k = bench.receiver.intrinsics.as_vector()
-    geometry = channel_geometry(rotation, translation, leds, k)
+    geometry = channel_geometry(rotation, translation, leds, k, L)
     rss = expected_rss(channel_gains(geometry, leds, bench.receiver), leds, bench.receiver)
     usable = geometric_usability(geometry, bench.receiver) == Usability.USABLE
     assert usable.sum() > 100
@@ -58,7 +58,7 @@ def test_channel_gain_straight_below_the_led_matches_eq_13():
     leds = LedMap(np.array([1]), np.array([[0.0, 0.0, 2.0]]), np.array([[0.0, 0.0, -1.0]]),
                   np.array([1.0]), np.array([1.0]))
     receiver = ReceiverSpec(aperture_radius=L, qpd_radius=5e-3)
-    geometry = channel_geometry(np.eye(3)[None], np.zeros((1, 3)), leds, np.array([0, 0, 3e-3]))
+    geometry = channel_geometry(np.eye(3)[None], np.zeros((1, 3)), leds, np.array([0, 0, 3e-3]), L)
     gains = channel_gains(geometry, leds, receiver)
     # Gamma(0) = gamma + 1 = 2, cos(theta) = 1, d = 2 m, each quadrant a quarter of pi l^2
     np.testing.assert_allclose(gains[0, 0], 2.0 / (2 * np.pi * 4.0) * np.pi * L**2 / 4)
@@ -115,7 +115,7 @@ def test_geometric_usability_reasons(bench):
                                              [2 / 3, 2 / 3, 1.0]]),
                   np.tile([0.0, 0.0, -1.0], (4, 1)), np.ones(4), np.ones(4))
     geometry = channel_geometry(np.eye(3)[None], np.zeros((1, 3)), leds,
-                                Intrinsics(0.0, 0.0, 3e-3).as_vector())
+                                Intrinsics(0.0, 0.0, 3e-3).as_vector(), L)
     reasons = geometric_usability(geometry, receiver)[0]
     assert [Usability(r) for r in reasons] == [Usability.USABLE, Usability.BEHIND,
                                                Usability.QUADRANT_UNLIT, Usability.OFF_QPD]

@@ -52,7 +52,7 @@ def test_t_does_not_depend_on_led_power_or_lambertian_order(scene, power_a, orde
     for power, order in ((power_a, order_a), (power_b, order_b)):
         led_map = LedMap(np.arange(len(leds)), leds, normals, np.full(len(leds), order),
                          np.full(len(leds), power))
-        geometry = channel_geometry(rotation, translation, led_map, k)
+        geometry = channel_geometry(rotation, translation, led_map, k, wide.aperture_radius)
         t.append(normalized_differences(expected_rss(channel_gains(geometry, led_map, wide),
                                                      led_map, wide)))
     np.testing.assert_allclose(t[0], t[1], atol=1e-12)

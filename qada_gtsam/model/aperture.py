@@ -42,8 +42,12 @@ def _corner_area(a: NDArray[np.float64], b: NDArray[np.float64],
     return np.where(inside, corner_in, corner_out)
 
 
-def overlap_areas(spots: ArrayLike, aperture_radius: float) -> NDArray[np.float64]:
+def overlap_areas(spots: ArrayLike, aperture_radius: float, gap: float = 0.0) -> NDArray[np.float64]:
     """Overlap of the light spot with the four quadrants (paper eq. 10, exact everywhere).
+
+    With a dead cross of full width ``gap`` quadrant 1 is ``x > gap/2, y > gap/2`` (and so on by
+    symmetry): its area is the ideal quadrant-1 area of the disc shifted by ``(-gap/2, -gap/2)``
+    (DESIGN section 4).
 
     Parameters
     ----------
@@ -51,22 +55,52 @@ def overlap_areas(spots: ArrayLike, aperture_radius: float) -> NDArray[np.float6
         Spot centres in QPD coordinates, m.
     aperture_radius : float
         Spot (aperture) radius ``l``, m.
+    gap : float
+        Width of the dead cross, m (0: the paper's quadrants).
 
     Returns
     -------
     ndarray, shape (..., 4)
-        Areas ``[A1, A2, A3, A4]``, m^2; they sum to ``pi l^2`` (the QPD's outer rim is not
-        modelled: the usability rules require the spot to lie on the QPD).
+        Areas ``[A1, A2, A3, A4]``, m^2; without a gap they sum to ``pi l^2`` (the QPD's outer rim is
+        not modelled: the usability rules require the spot to lie on the QPD).
     """
     s = as_finite_array(spots, "spots", last_dim=2)
     radius = check_positive(aperture_radius, "aperture_radius")
-    sx, sy = s[..., 0], s[..., 1]
-    return np.stack([
-        _corner_area(-sx, -sy, radius),
-        _corner_area(sx, -sy, radius),
-        _corner_area(sx, sy, radius),
-        _corner_area(-sx, sy, radius),
-    ], axis=-1)
+    return quadrant_areas(s, radius, float(gap))[0]
+
+
+#: ``A_i = K(sign_x s_x + gap/2, sign_y s_y + gap/2)`` with the corner area ``K`` of quadrant 1.
+_QUADRANT_SIGNS = ((-1, -1), (1, -1), (1, 1), (-1, 1))
+
+
+def quadrant_areas(spots: NDArray[np.float64], aperture_radius: float, gap: float = 0.0, *,
+                   jacobians: bool = False
+                   ) -> tuple[NDArray[np.float64], NDArray[np.float64] | None,
+                              NDArray[np.float64] | None]:
+    """Kernel of :func:`overlap_areas` (no checks) with, when asked, its exact Jacobians.
+
+    Returns
+    -------
+    areas : ndarray, shape (..., 4)
+        m^2.
+    d_areas_d_spot : ndarray, shape (..., 4, 2), or None
+        m.
+    d_areas_d_gap : ndarray, shape (..., 4), or None
+        m (``(dK/da + dK/db) / 2``).
+    """
+    sx, sy = spots[..., 0], spots[..., 1]
+    half = 0.5 * gap
+    areas, d_spot, d_gap = [], [], []
+    for sign_x, sign_y in _QUADRANT_SIGNS:
+        a, b = sign_x * sx + half, sign_y * sy + half
+        areas.append(_corner_area(a, b, aperture_radius))
+        if jacobians:
+            d_a, d_b = _corner_area_gradient(a, b, aperture_radius)
+            d_spot.append(np.stack([sign_x * d_a, sign_y * d_b], axis=-1))
+            d_gap.append(0.5 * (d_a + d_b))
+    if not jacobians:
+        return np.stack(areas, axis=-1), None, None
+    return np.stack(areas, axis=-1), np.stack(d_spot, axis=-2), np.stack(d_gap, axis=-1)
 
 
 def _corner_area_gradient(a: NDArray[np.float64], b: NDArray[np.float64], radius: float
@@ -81,13 +115,8 @@ def _corner_area_gradient(a: NDArray[np.float64], b: NDArray[np.float64], radius
 
 
 def overlap_area_jacobian(spots: NDArray[np.float64], aperture_radius: float) -> NDArray[np.float64]:
-    """``d A_i / d s`` of :func:`overlap_areas` (kernel, no checks), shape (..., 4, 2), m."""
-    sx, sy = spots[..., 0], spots[..., 1]
-    rows = []
-    for sign_x, sign_y in ((-1, -1), (1, -1), (1, 1), (-1, 1)):  # A_i = K(sign_x sx, sign_y sy)
-        d_a, d_b = _corner_area_gradient(sign_x * sx, sign_y * sy, aperture_radius)
-        rows.append(np.stack([sign_x * d_a, sign_y * d_b], axis=-1))
-    return np.stack(rows, axis=-2)
+    """``d A_i / d s`` of :func:`overlap_areas` without a gap (kernel, no checks), (..., 4, 2), m."""
+    return quadrant_areas(spots, aperture_radius, jacobians=True)[1]
 
 
 def mu_of_spot(spots: NDArray[np.float64], aperture_radius: float, *, derivative: bool = False

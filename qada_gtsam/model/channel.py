@@ -15,8 +15,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from qada_gtsam.config import LedMap, ReceiverSpec
-from qada_gtsam.model.aperture import overlap_area_jacobian, overlap_areas
-from qada_gtsam.model.projection import points_in_receiver, project, projection_jacobians
+from qada_gtsam.model.spot_model import AreaPrediction, predict_areas
 
 
 @dataclass(frozen=True)
@@ -35,6 +34,9 @@ class ChannelGeometry:
         ``cos(theta)`` at the receiver.
     cos_emission : ndarray
         ``cos(phi)`` at the LED.
+    areas : ndarray, shape (..., N, 4)
+        Effective quadrant areas (:func:`~qada_gtsam.model.spot_model.predict_areas`: quadrant
+        gains, dead cross, luminaire), m^2; meaningless where the LED is behind the receiver.
     """
 
     p_rx: NDArray[np.float64]
@@ -42,19 +44,18 @@ class ChannelGeometry:
     distance: NDArray[np.float64]
     cos_incidence: NDArray[np.float64]
     cos_emission: NDArray[np.float64]
+    areas: NDArray[np.float64]
 
 
 def channel_geometry(world_R_rx: NDArray[np.float64], world_t_rx: NDArray[np.float64],
-                     led_map: LedMap, k: NDArray[np.float64]) -> ChannelGeometry:
-    """Receiver-frame LEDs, spots and link angles for pose(s) of shape (..., 3, 3) / (..., 3)."""
-    p_rx = points_in_receiver(world_R_rx, world_t_rx, led_map.positions)
-    distance = np.linalg.norm(p_rx, axis=-1)
-    in_front = p_rx[..., 2] > 0.0
-    safe = np.where(in_front[..., None], p_rx, np.array([0.0, 0.0, 1.0]))
-    spots = np.where(in_front[..., None], project(safe, k), np.nan)
-    led_to_rx = world_t_rx[..., None, :] - led_map.positions
-    cos_emission = np.einsum("...nj,nj->...n", led_to_rx, led_map.normals) / distance
-    return ChannelGeometry(p_rx, spots, distance, p_rx[..., 2] / distance, cos_emission)
+                     led_map: LedMap, k: NDArray[np.float64], aperture_radius: float
+                     ) -> ChannelGeometry:
+    """Receiver-frame LEDs, spots, link angles and effective areas for pose(s) of shape
+    (..., 3, 3) / (..., 3); ``k`` is the model vector, (3,) or (7,), and ``aperture_radius`` is
+    ``l`` (m)."""
+    return _geometry_of(predict_areas(world_R_rx, world_t_rx, led_map.positions, k,
+                                      aperture_radius, luminaires=led_map.luminaires),
+                        world_t_rx, led_map)
 
 
 def channel_gains(geometry: ChannelGeometry, led_map: LedMap, receiver: ReceiverSpec, *,
@@ -70,8 +71,7 @@ def channel_gains(geometry: ChannelGeometry, led_map: LedMap, receiver: Receiver
     seen = (geometry.cos_incidence > np.cos(receiver.fov_half_angle)) & (geometry.cos_emission > 0)
     scale = np.where(seen, pattern * geometry.cos_incidence / (2.0 * np.pi * geometry.distance**2),
                      0.0)
-    spots = np.where(seen[..., None], geometry.spots, 0.0)
-    return scale[..., None] * overlap_areas(spots, receiver.aperture_radius)
+    return scale[..., None] * np.where(seen[..., None], geometry.areas, 0.0)
 
 
 def expected_rss(gains: NDArray[np.float64], led_map: LedMap,
@@ -140,8 +140,8 @@ class ChannelGainJacobians:
         Dimensionless (zero where the LED is not seen).
     d_h_d_pose : ndarray, shape (..., N, 4, 6)
         ``d h / d [omega, v]`` for ``T * Exp([omega, v])``.
-    d_h_d_intrinsics : ndarray, shape (..., N, 4, 3)
-        ``d h / d [um, vm, h]``, 1/m.
+    d_h_d_intrinsics : ndarray, shape (..., N, 4, P)
+        ``d h / d`` the model vector (P = 3 or 7).
     d_h_d_order : ndarray, shape (..., N, 4)
         ``d h / d gamma`` of the LED's own Lambertian order.
     """
@@ -173,15 +173,18 @@ def channel_gain_jacobians(world_R_rx: NDArray[np.float64], world_t_rx: NDArray[
         Pose(s), m.
     led_map : LedMap
         The N LEDs (positions, normals, orders).
-    k : ndarray, shape (3,)
-        Intrinsics ``[um, vm, h]``, m.
+    k : ndarray, shape (3,) or (7,)
+        The model vector: ``[um, vm, h]`` (m) or the as-built ``theta``.
     receiver : ReceiverSpec
         Aperture, field of view.
     lambertian_orders : ndarray, shape (N,), optional
         Replace the map's orders.
     """
     order = led_map.lambertian_orders if lambertian_orders is None else lambertian_orders
-    geometry = channel_geometry(world_R_rx, world_t_rx, led_map, k)
+    prediction = predict_areas(world_R_rx, world_t_rx, led_map.positions, k,
+                               receiver.aperture_radius, luminaires=led_map.luminaires,
+                               jacobians=True)
+    geometry = _geometry_of(prediction, world_t_rx, led_map)
     h = channel_gains(geometry, led_map, receiver, lambertian_orders=order)
     seen = h.sum(-1) > 0
     p = np.where(seen[..., None], geometry.p_rx, np.array([0.0, 0.0, 1.0]))
@@ -195,16 +198,25 @@ def channel_gain_jacobians(world_R_rx: NDArray[np.float64], world_t_rx: NDArray[
     d_ln_pose = np.concatenate([d_ln_omega, d_ln_v], axis=-1)
     cos_emission = np.where(seen, geometry.cos_emission, 1.0)
     d_ln_order = 1.0 / (order + 1.0) + np.log(cos_emission)
-    d_spot_d_pose, d_spot_d_k = projection_jacobians(p, k)
-    spots = np.where(seen[..., None], geometry.spots, 0.0)
-    d_area_d_spot = overlap_area_jacobian(spots, receiver.aperture_radius)
-    areas = overlap_areas(spots, receiver.aperture_radius)
+    areas = geometry.areas
     with np.errstate(invalid="ignore", divide="ignore"):
         scale = np.where(seen, h.sum(-1) / areas.sum(-1), 0.0)  # lambda
     d_h_d_pose = scale[..., None, None] * (areas[..., :, None] * d_ln_pose[..., None, :]
-                                           + d_area_d_spot @ d_spot_d_pose)
-    d_h_d_k = scale[..., None, None] * (d_area_d_spot @ d_spot_d_k)
+                                           + prediction.d_areas_d_pose)
+    d_h_d_k = scale[..., None, None] * prediction.d_areas_d_params
     return ChannelGainJacobians(h, d_h_d_pose, d_h_d_k, h * d_ln_order[..., None])
+
+
+def _geometry_of(prediction: AreaPrediction, world_t_rx: NDArray[np.float64],
+                 led_map: LedMap) -> ChannelGeometry:
+    """The link geometry of an area prediction (one computation of the areas for both)."""
+    p_rx = prediction.p_rx
+    distance = np.linalg.norm(p_rx, axis=-1)
+    spots = np.where(p_rx[..., 2:3] > 0.0, prediction.spots, np.nan)
+    led_to_rx = world_t_rx[..., None, :] - led_map.positions
+    cos_emission = np.einsum("...nj,nj->...n", led_to_rx, led_map.normals) / distance
+    return ChannelGeometry(p_rx, spots, distance, p_rx[..., 2] / distance, cos_emission,
+                           prediction.areas)
 
 
 def led_gains(led_map: LedMap, receiver: ReceiverSpec) -> NDArray[np.float64]:

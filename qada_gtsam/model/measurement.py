@@ -3,7 +3,9 @@
 Every estimator (GTSAM factors, EKF, bounds, baselines) calls :func:`predict_mu`; nothing else
 re-derives the equations. The chain is ``mu(s(p(T), k))``: ``d mu / d s`` is diagonal
 (``4 sqrt(1 - (s_j/l)^2) / (pi l)``, eq. A1) and ``d s / d (xi, k)`` is the pinhole Jacobian (eq. A2-A3
-in GTSAM's right-perturbation convention, rotation first).
+in GTSAM's right-perturbation convention, rotation first). A receiver as built (the 7-vector
+``theta`` of :mod:`qada_gtsam.intrinsics`) or extended luminaires take the effective areas of
+:mod:`~qada_gtsam.model.spot_model` instead; with the ideal values both give the same ``mu``.
 """
 
 from __future__ import annotations
@@ -15,6 +17,7 @@ from numpy.typing import NDArray
 
 from qada_gtsam.model.aperture import mu_of_spot
 from qada_gtsam.model.projection import points_in_receiver, project, projection_jacobians
+from qada_gtsam.model.spot_model import Luminaires, differences_of_areas, predict_areas
 
 
 @dataclass(frozen=True)
@@ -31,8 +34,8 @@ class MuPrediction:
         LED positions in the receiver frame, m.
     d_mu_d_pose : ndarray, shape (..., N, 2, 6), optional
         ``d mu / d xi`` for ``T * Exp(xi)``, ``xi = [omega, v]`` (1/rad, 1/m).
-    d_mu_d_intrinsics : ndarray, shape (..., N, 2, 3), optional
-        ``d mu / d [um, vm, h]``, 1/m.
+    d_mu_d_intrinsics : ndarray, shape (..., N, 2, P), optional
+        ``d mu / d`` the model vector (P = 3: ``[um, vm, h]``, 1/m; P = 7: ``theta``).
     """
 
     mu: NDArray[np.float64]
@@ -44,7 +47,8 @@ class MuPrediction:
 
 def predict_mu(world_R_rx: NDArray[np.float64], world_t_rx: NDArray[np.float64],
                led_positions: NDArray[np.float64], k: NDArray[np.float64],
-               aperture_radius: float, *, jacobians: bool = False) -> MuPrediction:
+               aperture_radius: float, *, jacobians: bool = False,
+               luminaires: Luminaires | None = None) -> MuPrediction:
     """Noiseless normalized differences and, when asked, their Jacobians.
 
     A numpy kernel without input checks (callers validate once, outside hot loops): every LED
@@ -59,17 +63,27 @@ def predict_mu(world_R_rx: NDArray[np.float64], world_t_rx: NDArray[np.float64],
         Aperture centre(s) in the world frame, m.
     led_positions : ndarray, shape (N, 3) or (..., N, 3)
         LED positions in the world frame, m.
-    k : ndarray, shape (3,) or (..., 3)
-        Intrinsics ``[um, vm, h]``, m.
+    k : ndarray, shape (3,) or (..., 3), or (7,)
+        Intrinsics ``[um, vm, h]``, m, or the as-built ``theta`` (gains and dead cross).
     aperture_radius : float
         ``l``, m.
     jacobians : bool
         Also compute ``d mu / d xi`` and ``d mu / d k``.
+    luminaires : Luminaires, optional
+        Emitting discs of the N LEDs (``None``: point sources).
 
     Returns
     -------
     MuPrediction
     """
+    if luminaires is not None or np.shape(k)[-1] != 3:
+        areas = predict_areas(world_R_rx, world_t_rx, led_positions, k, aperture_radius,
+                              luminaires=luminaires, jacobians=jacobians)
+        if not jacobians:
+            return MuPrediction(differences_of_areas(areas.areas)[0], areas.spots, areas.p_rx)
+        mu, (d_pose, d_k) = differences_of_areas(areas.areas, [areas.d_areas_d_pose,
+                                                               areas.d_areas_d_params])
+        return MuPrediction(mu, areas.spots, areas.p_rx, d_pose, d_k)
     p_rx = points_in_receiver(world_R_rx, world_t_rx, led_positions)
     spots = project(p_rx, k)
     mu, d_mu_d_spot = mu_of_spot(spots, aperture_radius, derivative=jacobians)
