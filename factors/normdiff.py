@@ -21,6 +21,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from qada_gtsam.epoch import EpochObservation
+from qada_gtsam.intrinsics import ParameterSelection
 from qada_gtsam.model.measurement import predict_mu
 from qada_gtsam.model.observation import normdiff_whitener
 
@@ -78,9 +79,11 @@ class NormDiffModel:
 class _Residual:
     """Callable building the stacked whitened residual and its Jacobians for ``CustomFactor``."""
 
-    def __init__(self, model: NormDiffModel, intrinsics: NDArray[np.float64] | None) -> None:
+    def __init__(self, model: NormDiffModel, intrinsics: NDArray[np.float64] | None,
+                 selection: ParameterSelection | None = None) -> None:
         self.model = model
         self.fixed_intrinsics = intrinsics
+        self.selection = selection
         self.whiteners = np.ascontiguousarray(model.whiteners())
         self.estimator = model.robust_estimator()
         self.distance_whiteners = (normdiff_whitener(model.epoch.t, model.epoch.snr,
@@ -90,11 +93,12 @@ class _Residual:
     def evaluate(self, pose: gtsam.Pose3, k: NDArray[np.float64], want_jacobians: bool
                  ) -> tuple[NDArray[np.float64], NDArray[np.float64] | None,
                             NDArray[np.float64] | None]:
-        """Whitened residual (2N,) and, when asked, Jacobians (2N, 6) and (2N, 3)."""
+        """Whitened residual (2N,) and, when asked, Jacobians (2N, 6) and (2N, P) for the model
+        vector ``k`` (P = 3 or 7)."""
         epoch = self.model.epoch
         prediction = predict_mu(pose.rotation().matrix(), np.asarray(pose.translation()),
                                 epoch.led_positions, k, self.model.aperture_radius,
-                                jacobians=want_jacobians)
+                                jacobians=want_jacobians, luminaires=epoch.luminaires)
         behind = prediction.p_rx[:, 2] <= 0.0
         difference = prediction.mu - epoch.t
         error = np.einsum("nij,nj->ni", self.whiteners, difference)
@@ -108,7 +112,7 @@ class _Residual:
         d_k = rows @ prediction.d_mu_d_intrinsics
         d_pose[behind] = 0.0
         d_k[behind] = 0.0
-        return error.reshape(-1), d_pose.reshape(-1, 6), d_k.reshape(-1, 3)
+        return error.reshape(-1), d_pose.reshape(-1, 6), d_k.reshape(-1, d_k.shape[-1])
 
     def _robust_scale(self, difference: NDArray[np.float64],
                       behind: NDArray[np.bool_]) -> NDArray[np.float64]:
@@ -133,24 +137,31 @@ class _Residual:
         keys = factor.keys()
         pose = values.atPose3(keys[0])
         k = values.atVector(keys[1])
+        if self.selection is not None:
+            k = self.selection.full(k)
         error, d_pose, d_k = self.evaluate(pose, k, jacobians is not None)
         if jacobians is not None:
             jacobians[0] = d_pose
-            jacobians[1] = d_k
+            jacobians[1] = d_k if self.selection is None else self.selection.columns(d_k)
         return error
 
 
 def pose_factor(pose_key: int, model: NormDiffModel,
                 intrinsics: NDArray[np.float64]) -> gtsam.CustomFactor:
-    """Factor on one ``Pose3`` with the intrinsics ``[um, vm, h]`` (m) fixed."""
+    """Factor on one ``Pose3`` with the receiver's model vector fixed (``[um, vm, h]`` in m, or
+    the as-built ``theta``)."""
     residual = _Residual(model, np.asarray(intrinsics, dtype=np.float64))
     noise = gtsam.noiseModel.Unit.Create(2 * len(model.epoch))
     return gtsam.CustomFactor(noise, [pose_key], residual.pose_only)
 
 
-def pose_intrinsics_factor(pose_key: int, intrinsics_key: int,
-                           model: NormDiffModel) -> gtsam.CustomFactor:
-    """Factor on one ``Pose3`` and the shared intrinsics 3-vector variable ``[um, vm, h]`` (m)."""
-    residual = _Residual(model, None)
+def pose_intrinsics_factor(pose_key: int, intrinsics_key: int, model: NormDiffModel,
+                           selection: ParameterSelection | None = None) -> gtsam.CustomFactor:
+    """Factor on one ``Pose3`` and the shared intrinsics variable.
+
+    Without ``selection`` the variable is the whole model vector (``[um, vm, h]``, m); with it,
+    the variable holds the estimated entries of ``selection`` and the others stay fixed.
+    """
+    residual = _Residual(model, None, selection)
     noise = gtsam.noiseModel.Unit.Create(2 * len(model.epoch))
     return gtsam.CustomFactor(noise, [pose_key, intrinsics_key], residual.pose_and_intrinsics)

@@ -10,7 +10,27 @@ from numpy.typing import NDArray
 
 from qada_gtsam.config import LedMap, ReceiverSpec
 from qada_gtsam.model.observation import DIFFERENCE_MATRIX, rss_sum_noise_variance
+from qada_gtsam.model.spot_model import Luminaires
 from qada_gtsam.model.usability import Usability, combine, rss_usability
+
+
+@dataclass(frozen=True)
+class NoiseLevel:
+    """An absolute per-quadrant noise level for the fit test.
+
+    Attributes
+    ----------
+    std : float
+        ``sigma_eta`` in the RSS unit.
+    source : str
+        ``receiver file`` or ``dark quadrants``.
+    readings : int or None
+        Readings behind an estimate (``None``: stated, exact).
+    """
+
+    std: float
+    source: str
+    readings: int | None = None
 
 
 @dataclass(frozen=True)
@@ -60,6 +80,8 @@ class EpochObservation:
         Whether ``snr`` is absolute.
     raw : RawRss or None
         The raw RSS of the same LEDs (epochs built from RSS have it; the RSS factors need it).
+    luminaires : Luminaires or None
+        Emitting discs of the same LEDs when the map gives radii (``None``: point sources).
     """
 
     led_ids: NDArray[np.int64]
@@ -68,6 +90,7 @@ class EpochObservation:
     snr: NDArray[np.float64]
     noise_known: bool
     raw: RawRss | None = None
+    luminaires: Luminaires | None = None
 
     def __len__(self) -> int:
         return int(self.led_ids.size)
@@ -78,7 +101,8 @@ class EpochObservation:
             raise ValueError("this epoch carries no raw RSS (it was not built from RSS): the RSS "
                              "measurement needs the quad-tuples; use --measurement normdiff")
         return LedMap(self.led_ids, self.led_positions, self.raw.normals,
-                      self.raw.lambertian_orders, np.full(len(self), np.nan))
+                      self.raw.lambertian_orders, np.full(len(self), np.nan),
+                      radii=None if self.luminaires is None else self.luminaires.radii)
 
     def with_noise_std(self, noise_std: float) -> EpochObservation:
         """This epoch with an absolute noise level (e.g. estimated from the residuals of a log
@@ -88,13 +112,14 @@ class EpochObservation:
         raw = None if self.raw is None else RawRss(self.raw.rss, self.raw.normals,
                                                    self.raw.lambertian_orders, noise_std)
         return EpochObservation(self.led_ids, self.led_positions, self.t,
-                                self.snr / noise_std**2, True, raw)
+                                self.snr / noise_std**2, True, raw, self.luminaires)
 
     def subset(self, rows: NDArray[np.int64] | NDArray[np.bool_]) -> EpochObservation:
         """The observations at ``rows``."""
         return EpochObservation(self.led_ids[rows], self.led_positions[rows], self.t[rows],
                                 self.snr[rows], self.noise_known,
-                                None if self.raw is None else self.raw.subset(rows))
+                                None if self.raw is None else self.raw.subset(rows),
+                                None if self.luminaires is None else self.luminaires.subset(rows))
 
 
 def epoch_from_rss(led_map: LedMap, rss: NDArray[np.float64], receiver: ReceiverSpec, *,
@@ -141,5 +166,6 @@ def epoch_from_rss(led_map: LedMap, rss: NDArray[np.float64], receiver: Receiver
         led_ids=led_map.ids[rows[usable]], led_positions=led_map.positions[rows[usable]],
         t=m[:, :2] / m[:, 2:3], snr=m[:, 2] ** 2 / variance, noise_known=sigma is not None,
         raw=RawRss(y, led_map.normals[rows[usable]], led_map.lambertian_orders[rows[usable]],
-                   sigma))
+                   sigma),
+        luminaires=None if led_map.luminaires is None else led_map.luminaires.subset(rows[usable]))
     return epoch, reasons

@@ -214,3 +214,12 @@ class ParameterSelection:
         vector = self.full(estimated)
         vector[2] = abs(vector[2]) or 1e-12
         return Intrinsics.from_vector(vector)
+
+
+def full_covariance(names: list[str], covariance: NDArray[np.float64]) -> NDArray[np.float64]:
+    """A covariance over the estimated parameters ``names`` embedded in the whole ``theta``
+    (7x7, zero rows and columns for the fixed entries)."""
+    full = np.zeros((AS_BUILT_SIZE, AS_BUILT_SIZE))
+    rows = [PARAMETER_NAMES.index(name) for name in names]
+    full[np.ix_(rows, rows)] = covariance
+    return full

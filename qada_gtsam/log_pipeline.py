@@ -6,7 +6,9 @@ the intrinsics (:func:`~qada_gtsam.estimation.calibration.calibrate`, the paper'
 ``moving`` smooths the whole log with a shared intrinsics variable and a motion prior
 (:func:`~qada_gtsam.estimation.trajectory.smooth_trajectory`, ``intrinsics_mode="free"``).
 ``auto`` picks ``moving`` for a log of at least :data:`MOVING_MIN_EPOCHS` epochs sampled faster
-than 1 Hz, else ``bench``.
+than 1 Hz, else ``bench``. ``model="as-built"`` estimates the quadrant gains and the dead cross
+too (:class:`~qada_gtsam.intrinsics.ReceiverModel`). Both commands report the fit test
+(:mod:`~qada_gtsam.estimation.fit_test`) at the log's noise level.
 """
 
 from __future__ import annotations
@@ -21,14 +23,17 @@ from numpy.typing import NDArray
 from qada_gtsam.config import ReceiverSpec
 from qada_gtsam.estimation.calibration import Observability, calibrate
 from qada_gtsam.estimation.ekf import GATE_ALPHA, run_ekf
+from qada_gtsam.estimation.fit_test import FitTest, residual_fit
 from qada_gtsam.estimation.online import track_online
+from qada_gtsam.estimation.parameter_prior import ParameterPrior
 from qada_gtsam.estimation.pose import estimate_pose
 from qada_gtsam.estimation.rss_graph import GainEstimate, Measurement, RssSettings, parse_choice
 from qada_gtsam.estimation.trajectory import SELF_CALIBRATION_PRIOR, smooth_trajectory
 from qada_gtsam.factors.motion import MotionPrior
-from qada_gtsam.intrinsics import Intrinsics
+from qada_gtsam.intrinsics import Intrinsics, ReceiverModel, full_covariance
 from qada_gtsam.model.measurement import predict_mu
 from qada_gtsam.model.observation import normdiff_whitener
+from qada_gtsam.model.spot_model import predict_areas
 from qada_gtsam.rss_log import LogEpochs, PoseTrack
 
 TRACK_MODES = ("epoch", "smooth", "isam2", "fixed-lag", "ekf")
@@ -46,30 +51,51 @@ class CalibrationResiduals:
     led_ids : ndarray of int64, shape (M,)
     whitened : ndarray, shape (M, 2)
         Unitless; about standard normal when the noise level is right.
+    spots : ndarray, shape (M, 2)
+        Predicted spot centres on the QPD, m.
+    quadrant : ndarray, shape (M, 4)
+        Per-quadrant residual of the RSS shares, ``(y_i / sum y - a_i / sum a) sqrt(xi)``
+        (``a`` the model's effective areas): unit-scale noise; a model error shows as structure
+        against the spot position.
     """
 
     stamps_ns: NDArray[np.int64]
     led_ids: NDArray[np.int64]
     whitened: NDArray[np.float64]
+    spots: NDArray[np.float64] | None = None
+    quadrant: NDArray[np.float64] | None = None
 
 
 def calibration_residuals(data: LogEpochs, indices: list[int], poses: list[gtsam.Pose3],
                           intrinsics: Intrinsics, receiver: ReceiverSpec) -> CalibrationResiduals:
     """Residuals of the epochs ``indices`` at ``poses`` (one per index) and ``intrinsics``."""
-    stamps, ids, rows = [], [], []
+    stamps, ids, rows, spots, shares = [], [], [], [], []
     for index, pose in zip(indices, poses, strict=True):
         epoch = data.epochs[index]
         if len(epoch) == 0:
             continue
-        mu = predict_mu(pose.rotation().matrix(), np.asarray(pose.translation()),
-                        epoch.led_positions, intrinsics.as_vector(), receiver.aperture_radius).mu
+        rotation, translation = pose.rotation().matrix(), np.asarray(pose.translation())
+        k = intrinsics.model_vector()
+        mu = predict_mu(rotation, translation, epoch.led_positions, k, receiver.aperture_radius,
+                        luminaires=epoch.luminaires).mu
         whitener = normdiff_whitener(epoch.t, epoch.snr, receiver.noise_correlation)
         rows.append(np.einsum("nij,nj->ni", whitener, epoch.t - mu))
         ids.append(epoch.led_ids)
         stamps.append(np.full(len(epoch), data.stamps_ns[index], dtype=np.int64))
+        areas = predict_areas(rotation, translation, epoch.led_positions, k,
+                              receiver.aperture_radius, luminaires=epoch.luminaires)
+        spots.append(areas.spots)
+        if epoch.raw is not None:
+            observed = epoch.raw.rss / epoch.raw.rss.sum(axis=1, keepdims=True)
+            predicted = areas.areas / areas.areas.sum(axis=1, keepdims=True)
+            shares.append((observed - predicted) * np.sqrt(epoch.snr)[:, None])
+        else:
+            shares.append(np.full((len(epoch), 4), np.nan))
     if not rows:
-        return CalibrationResiduals(np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros((0, 2)))
-    return CalibrationResiduals(np.concatenate(stamps), np.concatenate(ids), np.vstack(rows))
+        return CalibrationResiduals(np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros((0, 2)),
+                                    np.zeros((0, 2)), np.zeros((0, 4)))
+    return CalibrationResiduals(np.concatenate(stamps), np.concatenate(ids), np.vstack(rows),
+                                np.vstack(spots), np.vstack(shares))
 
 
 @dataclass(frozen=True)
@@ -87,12 +113,26 @@ class LogCalibration:
     residuals: CalibrationResiduals
     measurement: str = "normdiff"
     gains: GainEstimate | None = None
+    model: str = ReceiverModel.PAPER.value
+    fit: FitTest | None = None
+
+    @property
+    def parameter_covariance(self) -> NDArray[np.float64] | None:
+        """Covariance over the whole ``theta`` (7x7, zero where not estimated), or ``None`` for
+        the paper's model."""
+        if self.model == ReceiverModel.PAPER.value:
+            return None
+        return full_covariance(self.observability.names, self.covariance)
 
     def to_dict(self) -> dict:
-        return {"kind": self.kind, "measurement": self.measurement,
+        return {"kind": self.kind, "measurement": self.measurement, "model": self.model,
                 "gains": None if self.gains is None else self.gains.to_dict(),
                 "intrinsics": self.intrinsics.to_dict(),
-                "covariance_m2": self.covariance.tolist(),
+                "parameters": self.intrinsics.parameters_dict(),
+                "parameter_names": list(self.observability.names),
+                "covariance": self.covariance.tolist(),
+                "covariance_m2": self.covariance[:3, :3].tolist(),
+                "fit": None if self.fit is None else self.fit.to_dict(),
                 "observability": self.observability.to_dict(), "converged": self.converged,
                 "reason": self.reason, "iterations": self.iterations,
                 "epochs_used": self.epochs_used,
@@ -112,32 +152,55 @@ def calibration_kind(data: LogEpochs, kind: str = "auto") -> str:
 
 def calibrate_log(data: LogEpochs, receiver: ReceiverSpec, *, kind: str = "auto",
                   weighting: str = "sigma", measurement: Measurement | str = Measurement.NORMDIFF,
-                  rss: RssSettings | None = None) -> LogCalibration:
+                  rss: RssSettings | None = None,
+                  model: ReceiverModel | str = ReceiverModel.PAPER,
+                  parameter_prior: ParameterPrior | None = None) -> LogCalibration:
     """Estimate the intrinsics from a log; ``receiver`` holds the design values they start from.
+
+    ``model`` chooses the parameters (``as-built``: the quadrant gains and the dead cross too,
+    with an optional ``parameter_prior``); the result carries the fit test.
 
     ``measurement="rss"`` estimates one gain per LED with them (``rss`` its options); the result
     then holds the gains, and the residuals stay the normalized differences' (a diagnostic).
     """
     kind = calibration_kind(data, kind)
     measurement = check_measurement(measurement)
+    model = parse_choice(ReceiverModel, model, "--model")
+    if model is ReceiverModel.AS_BUILT and measurement is Measurement.RSS:
+        raise ValueError("--model as-built calibrates from the normalized differences: use "
+                         "--measurement normdiff")
     if kind == "bench":
         result = calibrate(data.epochs, receiver, weighting=weighting, measurement=measurement,
-                           rss=rss, led_map=data.led_map)
+                           rss=rss, led_map=data.led_map, model=model,
+                           parameter_prior=parameter_prior, fit_noise=data.noise_level)
         residuals = calibration_residuals(data, result.used_epochs, result.poses,
                                           result.intrinsics, receiver)
+        fit = result.fit
+        if measurement is Measurement.RSS:  # the RSS solution's normalized-difference fit
+            fit = residual_fit([data.epochs[i] for i in result.used_epochs], result.poses, None,
+                               result.intrinsics, result.observability.names,
+                               receiver.aperture_radius, receiver.noise_correlation,
+                               data.noise_level, parameters=6 * len(result.poses) + 3)
         return LogCalibration(kind, result.intrinsics, result.covariance, result.observability,
                               result.converged, result.reason, result.iterations,
                               len(result.used_epochs), residuals, measurement.value,
-                              result.gains)
+                              result.gains, model.value, fit)
+    if parameter_prior is not None:
+        raise ValueError("parameter priors serve the bench calibration (--kind bench)")
     result = smooth_trajectory(data.epochs, data.stamps_ns, receiver, intrinsics_mode="free",
                                prior=SELF_CALIBRATION_PRIOR, weighting=weighting,
-                               measurement=measurement, rss=rss, led_map=data.led_map)
+                               measurement=measurement, rss=rss, led_map=data.led_map,
+                               model=model, pose_covariances=True)
     residuals = calibration_residuals(data, list(range(len(data.epochs))), result.poses,
                                       result.intrinsics, receiver)
+    fit = residual_fit(data.epochs, result.poses, result.pose_covariances, result.intrinsics,
+                       result.observability.names, receiver.aperture_radius,
+                       receiver.noise_correlation, data.noise_level,
+                       parameters=len(result.observability.names))
     return LogCalibration(kind, result.intrinsics, result.intrinsics_covariance,
                           result.observability, result.converged, result.reason,
                           result.iterations, int(result.measured.sum()), residuals,
-                          measurement.value, result.gains)
+                          measurement.value, result.gains, result.model, fit)
 
 
 @dataclass(frozen=True)
@@ -155,6 +218,8 @@ class LogTrack:
         In GTSAM's tangent ``[omega, v]`` at each pose.
     seconds : float
         Wall time of the estimation.
+    fit : FitTest, optional
+        Goodness of fit of the normalized differences at the poses.
     """
 
     mode: str
@@ -162,6 +227,7 @@ class LogTrack:
     poses: list[gtsam.Pose3 | None]
     covariances: list[NDArray[np.float64] | None]
     seconds: float
+    fit: FitTest | None = None
 
     @property
     def coverage(self) -> float:
@@ -228,4 +294,10 @@ def track_log(data: LogEpochs, receiver: ReceiverSpec, *, mode: str = "smooth",
                               intrinsics=intrinsics, prior=prior, weighting=weighting,
                               robust=robust, covariances=True, **measured)
         poses, covariances = list(result.online_poses), list(result.online_covariances)
-    return LogTrack(mode, stamps, poses, covariances, time.perf_counter() - start)
+    seconds = time.perf_counter() - start
+    used = intrinsics or receiver.intrinsics
+    calibrated = (["gain_2", "gain_3", "gain_4", "gap"]  # an as-built calibration's: not tested
+                  if receiver.parameter_covariance is not None else [])
+    fit = residual_fit(data.epochs, poses, covariances, used, calibrated,
+                       receiver.aperture_radius, receiver.noise_correlation, data.noise_level)
+    return LogTrack(mode, stamps, poses, covariances, seconds, fit)

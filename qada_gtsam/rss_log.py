@@ -28,7 +28,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from qada_gtsam.config import LedMap, ReceiverSpec
-from qada_gtsam.epoch import EpochObservation, epoch_from_rss
+from qada_gtsam.epoch import EpochObservation, NoiseLevel, epoch_from_rss
 from qada_gtsam.model.usability import DARK_QUADRANT_NOISE_STDS, Usability, count_reasons
 
 #: A quadrant reading below ``-NEGATIVE_NOISE_STDS`` noise std is a fault, not noise on a dark
@@ -144,6 +144,9 @@ class LogEpochs:
         The LED ids that are not in the map.
     led_map : LedMap, optional
         The map the epochs were built with (its powers serve an RSS gain prior).
+    noise_level : NoiseLevel, optional
+        The absolute noise level for the fit test: the receiver file's ``noise_std``, else the
+        log's dark-quadrant estimate (``None`` when neither exists).
     """
 
     epochs: list[EpochObservation]
@@ -152,6 +155,7 @@ class LogEpochs:
     unusable: dict[str, int]
     unknown_led_ids: list[int]
     led_map: LedMap | None = None
+    noise_level: NoiseLevel | None = None
 
     def summary(self) -> str:
         """One line: epochs kept and every count that is not zero."""
@@ -172,7 +176,8 @@ def log_epochs(log: RssLog, led_map: LedMap, receiver: ReceiverSpec) -> LogEpoch
         If no epoch survives, or none of the logged LED ids is in the map.
     """
     skipped: Counter[str] = Counter(log.skipped)
-    noise_std = receiver.noise_std or dark_quadrant_noise_std(log) or 0.0
+    level = log_noise_level(log, receiver)
+    noise_std = level.std if level is not None else 0.0
     negative_limit = -NEGATIVE_NOISE_STDS * noise_std
     dark_limit = DARK_QUADRANT_NOISE_STDS * noise_std
     unusable: Counter[str] = Counter()
@@ -202,15 +207,30 @@ def log_epochs(log: RssLog, led_map: LedMap, receiver: ReceiverSpec) -> LogEpoch
                          f"(ids {led_map.ids.tolist()[:10]}...): check --leds")
     unusable.pop("usable", None)
     return LogEpochs(epochs, np.asarray(stamps, dtype=np.int64), dict(skipped), dict(unusable),
-                     sorted(unknown), led_map)
+                     sorted(unknown), led_map, level)
+
+
+def log_noise_level(log: RssLog, receiver: ReceiverSpec) -> NoiseLevel | None:
+    """The receiver file's ``noise_std`` or, without one, the dark-quadrant estimate."""
+    if receiver.noise_std is not None:
+        return NoiseLevel(float(receiver.noise_std), "receiver file")
+    negative = _negative_readings(log)
+    if negative.size < MIN_NEGATIVE_READINGS:
+        return None
+    return NoiseLevel(float(np.median(-negative) / _HALF_NORMAL_MEDIAN), "dark quadrants",
+                      int(negative.size))
+
+
+def _negative_readings(log: RssLog) -> NDArray[np.float64]:
+    readings = np.concatenate([np.asarray(epoch.rss, dtype=np.float64).reshape(-1)
+                               for epoch in log.epochs]) if log.epochs else np.zeros(0)
+    return readings[np.isfinite(readings) & (readings < 0.0)]
 
 
 def dark_quadrant_noise_std(log: RssLog) -> float | None:
     """``sigma_eta`` estimated from a log's negative quadrant readings (module docstring), or
     ``None`` with fewer than :data:`MIN_NEGATIVE_READINGS` of them."""
-    readings = np.concatenate([np.asarray(epoch.rss, dtype=np.float64).reshape(-1)
-                               for epoch in log.epochs]) if log.epochs else np.zeros(0)
-    negative = readings[np.isfinite(readings) & (readings < 0.0)]
+    negative = _negative_readings(log)
     if negative.size < MIN_NEGATIVE_READINGS:
         return None
     return float(np.median(-negative) / _HALF_NORMAL_MEDIAN)

@@ -10,7 +10,7 @@ simulator's, noise and all.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 from numpy.typing import NDArray
@@ -22,7 +22,7 @@ from qada_gtsam.model.usability import Usability
 from qada_gtsam.rss_log import PoseTrack, RssEpoch, RssLog
 from qada_gtsam.scenarios import load_scenario
 from qada_gtsam.scenarios.trajectory import office_circle_trajectory
-from qada_gtsam.simulation import simulate_observations
+from qada_gtsam.simulation import AsBuiltTruth, simulate_observations
 
 #: Geometric reasons under which the receiver does not report an LED at all.
 _NOT_DETECTED = (Usability.BEHIND, Usability.OUTSIDE_FOV)
@@ -39,6 +39,7 @@ class SimulatedLog:
     led_map: LedMap
     receiver: ReceiverSpec
     true_intrinsics: Intrinsics
+    as_built: AsBuiltTruth = field(default_factory=AsBuiltTruth)
 
 
 def rss_log_from_poses(stamps_ns: NDArray[np.int64], world_R_rx: NDArray[np.float64],
@@ -88,42 +89,49 @@ def office_circle_log(rng: np.random.Generator, *, power_w: float = 5.0, duratio
                       true_intrinsics: Intrinsics | None = None,
                       start_ns: int = 1_700_000_000_000_000_000, power_sigma: float = 0.0,
                       faults: FaultSettings | None = None,
-                      fault_rng: np.random.Generator | None = None) -> SimulatedLog:
+                      fault_rng: np.random.Generator | None = None,
+                      as_built: AsBuiltTruth | None = None) -> SimulatedLog:
     """The office circle (:func:`~qada_gtsam.scenarios.trajectory.office_circle_trajectory`) as a
     log.
 
     ``receiver`` is the receiver as its user knows it (default: the office scenario's, with design
     intrinsics); the simulated one has ``true_intrinsics`` (default: the same values). The noise is
     the receiver's ``noise_std`` (default: the office scenario's). ``power_sigma``, ``faults``
-    and ``fault_rng`` as in :func:`rss_log_from_poses`.
+    and ``fault_rng`` as in :func:`rss_log_from_poses`. ``as_built`` gives the simulated receiver
+    quadrant gains and a dead cross and the luminaires a radius; the returned map states that
+    radius (a luminaire's size is measured, not calibrated), the receiver keeps its design values.
     """
+    as_built = as_built or AsBuiltTruth()
     office = load_scenario("paper_office")
-    leds = office.led_map(power_w)
+    leds = as_built.luminaires(office.led_map(power_w))
     receiver = receiver or office.receiver
     if receiver.noise_std is None:
         receiver = replace(receiver, noise_std=office.noise_std())
-    truth = true_intrinsics or receiver.intrinsics
+    truth = as_built.receiver_intrinsics(true_intrinsics or receiver.intrinsics)
     trajectory = office_circle_trajectory(speed_m_s=speed_m_s, rate_hz=rate_hz,
                                           duration_s=duration_s, wobble_deg=wobble_deg, rng=rng)
     log = rss_log_from_poses(trajectory.stamps_ns + start_ns, trajectory.world_R_rx,
                              trajectory.world_t_rx, leds, receiver, truth, receiver.noise_std, rng,
                              power_sigma=power_sigma, faults=faults, fault_rng=fault_rng)
-    return SimulatedLog(log, leds, receiver, truth)
+    return SimulatedLog(log, leds, receiver, truth, as_built)
 
 
 def bench_log(rng: np.random.Generator, *, poses: int = 8, epochs_per_pose: int = 5,
               snr_db: float = 55.0, rate_hz: float = 10.0,
               start_ns: int = 1_700_000_000_000_000_000, power_sigma: float = 0.0,
               faults: FaultSettings | None = None,
-              fault_rng: np.random.Generator | None = None) -> SimulatedLog:
+              fault_rng: np.random.Generator | None = None,
+              as_built: AsBuiltTruth | None = None) -> SimulatedLog:
     """A bench calibration log: the paper's bench (section 4.1) with ``poses`` random receiver
     poses, each held for ``epochs_per_pose`` samples at ``rate_hz``, at effective SNR ``snr_db``.
     The receiver as the user knows it has the design intrinsics; the simulated one is misaligned.
-    ``power_sigma``, ``faults`` and ``fault_rng`` as in :func:`rss_log_from_poses`."""
+    ``power_sigma``, ``faults``, ``fault_rng`` and ``as_built`` as in :func:`rss_log_from_poses`
+    and :func:`office_circle_log`."""
+    as_built = as_built or AsBuiltTruth()
     bench = load_scenario("paper_bench")
-    leds = bench.led_map()
+    leds = as_built.luminaires(bench.led_map())
     noise = bench.noise_std(snr_db)
-    truth = bench.receiver.intrinsics
+    truth = as_built.receiver_intrinsics(bench.receiver.intrinsics)
     rotation, translation = bench.sample_poses(rng, count=poses)
     rotation = np.repeat(rotation, epochs_per_pose, axis=0)
     translation = np.repeat(translation, epochs_per_pose, axis=0)
@@ -131,4 +139,4 @@ def bench_log(rng: np.random.Generator, *, poses: int = 8, epochs_per_pose: int 
     log = rss_log_from_poses(stamps, rotation, translation, leds, bench.receiver, truth, noise, rng,
                              power_sigma=power_sigma, faults=faults, fault_rng=fault_rng)
     user_receiver = replace(bench.receiver, intrinsics=bench.design_intrinsics, noise_std=noise)
-    return SimulatedLog(log, leds, user_receiver, truth)
+    return SimulatedLog(log, leds, user_receiver, truth, as_built)

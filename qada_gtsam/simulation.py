@@ -23,6 +23,47 @@ from qada_gtsam.model.usability import (
 
 
 @dataclass(frozen=True)
+class AsBuiltTruth:
+    """How a simulated receiver and its luminaires differ from the paper's ideal ones.
+
+    Attributes
+    ----------
+    quadrant_gains : tuple of 4 float
+        Relative gains of quadrants 1-4 of the simulated receiver.
+    quadrant_gap : float
+        Full width of its dead cross, m.
+    led_radius : float
+        Radius of every luminaire's emitting disc, m (0: point sources).
+    """
+
+    quadrant_gains: tuple[float, float, float, float] = (1.0, 1.0, 1.0, 1.0)
+    quadrant_gap: float = 0.0
+    led_radius: float = 0.0
+
+    def __post_init__(self) -> None:
+        gains = np.asarray(self.quadrant_gains, dtype=np.float64)
+        if gains.shape != (4,) or not np.all(np.isfinite(gains)) or np.any(gains <= 0.0):
+            raise ValueError(f"--quadrant-gains takes four positive gains, got {gains.tolist()}")
+        if not (np.isfinite(self.quadrant_gap) and self.quadrant_gap >= 0.0):
+            raise ValueError(f"--quadrant-gap must be >= 0 m, got {self.quadrant_gap}")
+        if not (np.isfinite(self.led_radius) and self.led_radius >= 0.0):
+            raise ValueError(f"--led-radius must be >= 0 m, got {self.led_radius}")
+        object.__setattr__(self, "quadrant_gains", tuple(float(g) for g in gains))
+
+    def receiver_intrinsics(self, intrinsics: Intrinsics) -> Intrinsics:
+        """``intrinsics`` (km, h) with this build's gains and dead cross."""
+        return intrinsics.with_build(self.quadrant_gains, self.quadrant_gap)
+
+    def luminaires(self, led_map: LedMap) -> LedMap:
+        """``led_map`` with this build's luminaire radius (unchanged when 0)."""
+        return led_map.with_radii(self.led_radius) if self.led_radius > 0.0 else led_map
+
+    def to_dict(self) -> dict:
+        return {"quadrant_gains": list(self.quadrant_gains), "quadrant_gap": self.quadrant_gap,
+                "led_radius": self.led_radius}
+
+
+@dataclass(frozen=True)
 class SimulatedObservations:
     """Observations of ``P`` poses of ``N`` LEDs.
 

@@ -1,10 +1,13 @@
 """A calibration's files: the receiver YAML with the calibrated intrinsics, their covariance and a
-``calibration:`` block (how they were found), and ``<name>.residuals.csv`` of its whitened
-residuals (``stamp_ns,led_id,r_x,r_y``) for ``qada report``."""
+``calibration:`` block (how they were found, with the fit test), and ``<name>.residuals.csv`` of
+its whitened residuals for ``qada report``: ``stamp_ns,led_id,r_x,r_y`` and, per observation, the
+predicted spot centre ``s_x,s_y`` (m) and the per-quadrant share residuals ``q1..q4``."""
 
 from __future__ import annotations
 
 from pathlib import Path
+
+import numpy as np
 
 from qada_gtsam.config import ReceiverSpec, save_receiver
 from qada_gtsam.log_pipeline import LogCalibration
@@ -28,15 +31,23 @@ def save_calibration(design: ReceiverSpec, calibration: LogCalibration, path: st
     info = {"bag": source, "kind": calibration.kind, "converged": calibration.converged,
             "iterations": calibration.iterations, "epochs_used": calibration.epochs_used,
             "observability": calibration.observability.to_dict(),
-            "measurement": calibration.measurement}
+            "measurement": calibration.measurement, "model": calibration.model,
+            "fit": None if calibration.fit is None else calibration.fit.to_dict()}
     if calibration.gains is not None:
         info["led_gains"] = calibration.gains.to_dict()
-    save_receiver(design.with_intrinsics(calibration.intrinsics, calibration.covariance), path,
-                  overwrite=overwrite, extra={"calibration": info})
+    full = calibration.parameter_covariance
+    calibrated = (design.with_intrinsics(calibration.intrinsics, calibration.covariance)
+                  if full is None else
+                  design.with_intrinsics(calibration.intrinsics, parameter_covariance=full))
+    save_receiver(calibrated, path, overwrite=overwrite, extra={"calibration": info})
     residuals = calibration.residuals
-    rows = ["stamp_ns,led_id,r_x,r_y"] + [
-        f"{stamp},{led_id},{r[0]:.6e},{r[1]:.6e}"
-        for stamp, led_id, r in zip(residuals.stamps_ns, residuals.led_ids, residuals.whitened,
-                                    strict=True)]
+    count = residuals.stamps_ns.size
+    spots = residuals.spots if residuals.spots is not None else np.full((count, 2), np.nan)
+    shares = residuals.quadrant if residuals.quadrant is not None else np.full((count, 4), np.nan)
+    rows = ["stamp_ns,led_id,r_x,r_y,s_x,s_y,q1,q2,q3,q4"] + [
+        f"{stamp},{led_id},{r[0]:.6e},{r[1]:.6e},{s[0]:.6e},{s[1]:.6e},"
+        + ",".join(f"{value:.6e}" for value in q)
+        for stamp, led_id, r, s, q in zip(residuals.stamps_ns, residuals.led_ids,
+                                          residuals.whitened, spots, shares, strict=True)]
     targets[1].write_text("\n".join(rows) + "\n")
     return targets

@@ -27,6 +27,7 @@ from qada_gtsam.config import (
 from qada_gtsam.rss_log import LogEpochs, PoseTrack, log_epochs
 from qada_gtsam.tools import fault_options as faults_cli
 from qada_gtsam.tools import measurement_options as measurement_cli
+from qada_gtsam.tools import receiver_options as receiver_cli
 from qada_gtsam.tools.bags import BAG_FORMATS, Topics, read_bag, write_bag
 
 console = Console()
@@ -103,21 +104,26 @@ def simulate(
     stamp_jitter_ms: faults_cli.StampJitterOption = 0.0,
     gaps: faults_cli.GapsOption = 0,
     gap_s: faults_cli.GapLengthOption = 1.0,
+    quadrant_gains: receiver_cli.QuadrantGainsOption = None,
+    quadrant_gap: receiver_cli.QuadrantGapOption = 0.0,
+    led_radius: receiver_cli.LedRadiusOption = 0.0,
     force: ForceOption = False,
 ) -> None:
     """Simulate a scenario into a bag with ground truth (/ground_truth/pose); the fault options
-    make a faulty log (see ROBUSTNESS.md).
+    make a faulty log (see ROBUSTNESS.md), the as-built options a real receiver (unequal
+    quadrant gains, a dead cross) under extended luminaires.
 
     Next to the bag it writes <name>.leds.yaml (the LED map), <name>.receiver.yaml (the receiver
-    as its user knows it: design intrinsics, noise level) and <name>.truth.yaml (the simulated
-    receiver's true intrinsics, m).
+    as its user knows it: design intrinsics, ideal quadrants, noise level) and <name>.truth.yaml
+    (the simulated receiver's true parameters, m).
     """
     from qada_gtsam.faults import fault_generator
     from qada_gtsam.intrinsics import Intrinsics
     from qada_gtsam.simulated_logs import bench_log, office_circle_log
 
     rng = np.random.default_rng(seed)
-    faults = {"power_sigma": power_sigma, "fault_rng": fault_generator(seed, 0),
+    as_built = receiver_cli.as_built_truth(quadrant_gains, quadrant_gap, led_radius)
+    faults = {"as_built": as_built, "power_sigma": power_sigma, "fault_rng": fault_generator(seed, 0),
               "faults": faults_cli.fault_settings(outage, outage_start, outlier_fraction,
                                                   aperture_block, stamp_jitter_ms, gaps, gap_s)}
     targets = [output] + [sidecar(output, kind) for kind in ("leds", "receiver", "truth")]
@@ -140,6 +146,8 @@ def simulate(
     save_led_map(simulated.led_map, targets[1], overwrite=force)
     save_receiver(simulated.receiver, targets[2], overwrite=force)
     write_yaml({"version": 1, "true_intrinsics": simulated.true_intrinsics.to_dict(),
+                "true_parameters": simulated.true_intrinsics.parameters_dict(),
+                "as_built": simulated.as_built.to_dict(),
                 "scenario": scenario, "seed": seed}, targets[3], overwrite=force)
     console.print(f"wrote {output} ({len(simulated.log)} epochs, {storage}) and "
                   f"{', '.join(str(t) for t in targets[1:])}")
@@ -160,15 +168,19 @@ def calibrate(
     lambertian_order: measurement_cli.LambertianOrderOption = "fixed",
     power_sigma: measurement_cli.ModelPowerSigmaOption = 0.0,
     gain_prior: measurement_cli.GainPriorOption = None,
+    model: receiver_cli.ModelOption = "paper",
+    prior: receiver_cli.ParameterPriorOption = None,
     rss_topic: RssTopicOption = "/qada/rss",
     force: ForceOption = False,
     as_json: JsonOption = False,
 ) -> None:
     """Estimate the intrinsics (um, vm, h in m) of the receiver that recorded BAG, with no pose
-    knowledge: from a bench log or from a moving log. The receiver file gives the design values
-    the estimate starts from; the output is a receiver file for `qada track`, with the whitened
-    residuals in <output>.residuals.csv. --measurement rss also estimates every LED's gain
-    (Rp Pt, in the RSS unit), written with the calibration."""
+    knowledge: from a bench log or from a moving log; --model as-built also its quadrant gains
+    and dead cross. The receiver file gives the design values the estimate starts from; the
+    output is a receiver file for `qada track` (every parameter with its covariance), with the
+    whitened residuals in <output>.residuals.csv. The fit test says whether the model explains
+    the log at its noise level. --measurement rss also estimates every LED's gain (Rp Pt, in the
+    RSS unit), written with the calibration."""
     from qada_gtsam.log_pipeline import calibrate_log, check_measurement
     from qada_gtsam.tools.calibration_files import residuals_path, save_calibration
 
@@ -180,7 +192,8 @@ def calibrate(
     data, (_, spec) = load_log(bag, leds, receiver, Topics(rss=rss_topic))
     with console.status("calibrating ...", spinner="dots"):
         result = calibrate_log(data, spec, kind=kind, weighting=weighting,
-                               measurement=measurement, rss=rss)
+                               measurement=measurement, rss=rss, model=model,
+                               parameter_prior=receiver_cli.parameter_prior(prior))
     summary = {**result.to_dict(), "bag": str(bag), "skipped": data.skipped,
                "unusable": data.unusable}
     if not result.converged:
@@ -189,13 +202,15 @@ def calibrate(
     if as_json:
         print(json.dumps(summary, indent=2))
         return
-    k, std = result.intrinsics, result.observability.std
-    table = Table(title=f"Intrinsics from {bag.name} ({result.kind}, {result.epochs_used} epochs)")
-    for column in ("", "um (mm)", "vm (mm)", "h (mm)"):
-        table.add_column(column, justify="right")
-    table.add_row("estimate", *(f"{v * 1e3:.4f}" for v in (k.um, k.vm, k.h)))
-    table.add_row("1-sigma", *(f"{v * 1e3:.4f}" for v in std))
-    console.print(table)
+    console.print(_parameter_table(result, f"Receiver parameters from {bag.name} ({result.kind}, "
+                                           f"{result.model} model, {result.epochs_used} epochs)"))
+    if result.model == "paper":
+        console.print("aperture radius, quadrant gains and dead cross held at the receiver "
+                      "file's values (--model as-built estimates the gains and the dead cross)")
+    else:
+        console.print("aperture radius held at its design value (it cannot be told apart "
+                      "from h and the dead cross)")
+    _print_fit(result.fit)
     if result.observability.poorly_observable:
         err_console.print(f"[yellow]warning:[/] poorly observable: "
                           f"{', '.join(result.observability.poorly_observable)} (the log lacks "
@@ -248,13 +263,44 @@ def track(
     summary = {"mode": mode, "epochs": int(data.stamps_ns.size), "coverage": result.coverage,
                "seconds": result.seconds, "ms_per_epoch": 1e3 * result.seconds / data.stamps_ns.size,
                "skipped": data.skipped, "unusable": data.unusable,
+               "fit": None if result.fit is None else result.fit.to_dict(),
                "written": [str(path) for path in written]}
     if as_json:
         print(json.dumps(summary, indent=2))
         return
+    _print_fit(result.fit)
     console.print(f"{mode}: {summary['epochs']} epochs, coverage {result.coverage:.3f}, "
                   f"{result.seconds:.1f} s ({summary['ms_per_epoch']:.2f} ms/epoch); wrote "
                   + ", ".join(summary["written"]))
+
+
+#: Display unit of each receiver parameter: (column heading, factor from SI).
+_DISPLAY = {"um": ("um (mm)", 1e3), "vm": ("vm (mm)", 1e3), "h": ("h (mm)", 1e3),
+            "gain_2": ("gain_2", 1.0), "gain_3": ("gain_3", 1.0), "gain_4": ("gain_4", 1.0),
+            "gap": ("gap (um)", 1e6)}
+
+
+def _parameter_table(result, title: str) -> Table:
+    """The estimated parameters and their 1-sigma (gains relative to quadrant 1)."""
+    names, std = result.observability.names, result.observability.std
+    values = result.intrinsics.parameters_dict()
+    table = Table(title=title)
+    table.add_column("")
+    for name in names:
+        table.add_column(_DISPLAY[name][0], justify="right")
+    table.add_row("estimate", *(f"{values[n] * _DISPLAY[n][1]:.4f}" for n in names))
+    table.add_row("1-sigma", *(f"{s * _DISPLAY[n][1]:.4f}" for n, s in zip(names, std, strict=True)))
+    return table
+
+
+def _print_fit(fit) -> None:
+    """The fit test's line: a warning on stderr when it fails, else on stdout."""
+    if fit is None:
+        return
+    if fit.flagged:
+        err_console.print(f"[yellow]{fit.summary()}[/]")
+    else:
+        console.print(fit.summary())
 
 
 def ground_truth_of(source: Path, truth_topic: str = "/ground_truth/pose") -> PoseTrack:

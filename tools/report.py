@@ -3,7 +3,9 @@
 Plots: ``trajectory.png`` (top view and height against ground truth), ``errors.png`` (position and
 orientation error over time with the reported 3-sigma, when the bag has ground truth),
 ``rss_snr.png`` (RSS sum and received SNR per LED over time), ``calibration_residuals.png``
-(whitened calibration residuals against the standard normal, and their RMS per LED).
+(whitened calibration residuals against the standard normal, their RMS per LED and, per quadrant,
+the mean share residual over the spot position: a model error shows there as structure, noise as
+a flat grey).
 """
 
 from __future__ import annotations
@@ -155,10 +157,17 @@ def _plot_rss(path: Path, log: RssLog, data: LogEpochs) -> Path:
     return path
 
 
+#: Bins per axis of the per-quadrant residual maps over the spot position.
+_SPOT_BINS = 12
+
+
 def _plot_residuals(path: Path, residual_csv: Path) -> Path:
     table = np.loadtxt(residual_csv, delimiter=",", skiprows=1, ndmin=2)
     led_ids, whitened = table[:, 1].astype(int), table[:, 2:4]
-    figure, (histogram, per_led) = plt.subplots(1, 2, figsize=(11, 4))
+    maps = table.shape[1] >= 10 and np.any(np.isfinite(table[:, 6:10]))
+    figure = plt.figure(figsize=(11, 8 if maps else 4), layout="constrained")
+    histogram = figure.add_subplot(2 if maps else 1, 2, 1)
+    per_led = figure.add_subplot(2 if maps else 1, 2, 2)
     edges = np.linspace(-4, 4, 41)
     histogram.hist(whitened.ravel(), bins=edges, density=True, alpha=0.7, label="whitened residual")
     grid = np.linspace(-4, 4, 200)
@@ -171,10 +180,45 @@ def _plot_residuals(path: Path, residual_csv: Path) -> Path:
     per_led.axhline(1.0, color="k", ls=":")
     per_led.set(xlabel="LED id", ylabel="RMS", title="RMS per LED (1 when the noise is right)")
     per_led.tick_params(axis="x", labelsize=6)
-    figure.tight_layout()
+    if maps:
+        _plot_quadrant_maps(figure, table[:, 4:6], table[:, 6:10])
     figure.savefig(path, dpi=120)
     plt.close(figure)
     return path
+
+
+def _plot_quadrant_maps(figure: plt.Figure, spots: np.ndarray, shares: np.ndarray) -> None:
+    """Four maps, one per quadrant: the mean share residual in bins of the spot position, in
+    units of its standard error (so that pure noise stays within about +-2 everywhere)."""
+    finite = np.all(np.isfinite(spots), axis=1) & np.all(np.isfinite(shares), axis=1)
+    spots, shares = spots[finite] * 1e3, shares[finite]
+    if not spots.size:
+        return
+    x_edges = np.linspace(spots[:, 0].min(), spots[:, 0].max() + 1e-9, _SPOT_BINS + 1)
+    y_edges = np.linspace(spots[:, 1].min(), spots[:, 1].max() + 1e-9, _SPOT_BINS + 1)
+    counts, _, _ = np.histogram2d(spots[:, 0], spots[:, 1], bins=(x_edges, y_edges))
+    scores = []
+    for quadrant in range(4):
+        sums, _, _ = np.histogram2d(spots[:, 0], spots[:, 1], bins=(x_edges, y_edges),
+                                    weights=shares[:, quadrant])
+        squares, _, _ = np.histogram2d(spots[:, 0], spots[:, 1], bins=(x_edges, y_edges),
+                                       weights=shares[:, quadrant] ** 2)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            mean = sums / counts
+            spread = np.sqrt(np.maximum(squares / counts - mean**2, 0.0) / counts)
+            scores.append(np.where(counts >= 3, mean / spread, np.nan))
+    finite_scores = np.abs(np.concatenate([score[np.isfinite(score)] for score in scores]))
+    limit = max(4.0, float(np.percentile(finite_scores, 98))) if finite_scores.size else 4.0
+    extent = (x_edges[0], x_edges[-1], y_edges[0], y_edges[-1])
+    for quadrant, score in enumerate(scores):
+        axis = figure.add_subplot(2, 4, 5 + quadrant)
+        image = axis.imshow(score.T, origin="lower", extent=extent, aspect="auto",
+                            cmap="coolwarm", vmin=-limit, vmax=limit)
+        axis.set(title=f"q{quadrant + 1} share residual", xlabel="s_x (mm)",
+                 ylabel="s_y (mm)" if quadrant == 0 else None)
+        axis.tick_params(labelsize=6)
+    figure.colorbar(image, ax=figure.axes[-4:], shrink=0.8,
+                    label="mean / standard error (noise: within +-2)")
 
 
 def _calibration_lines(receiver_yaml: dict) -> list[str]:
@@ -187,6 +231,20 @@ def _calibration_lines(receiver_yaml: dict) -> list[str]:
                                          for n in ("um", "vm", "h")) + " |",
              "| 1-sigma | " + " | ".join(f"{s * 1e3:.4f}" for s in std) + " |", "",
              f"From {info.get('bag', '?')} ({info.get('kind', '?')}, "
-             f"{info.get('epochs_used', '?')} epochs)."
+             f"{info.get('epochs_used', '?')} epochs, model {info.get('model', 'paper')})."
              + (f" Poorly observable: {', '.join(weak)}." if weak else ""), ""]
+    body = receiver_yaml.get("receiver", {})
+    if "quadrant_gains" in body:
+        lines += [f"Quadrant gains {body['quadrant_gains']}, dead cross "
+                  f"{float(body.get('quadrant_gap', 0.0)) * 1e6:.1f} um.", ""]
+    fit = info.get("fit")
+    if fit and fit.get("noise_source") != "unknown":
+        verdict = "**fails**" if fit.get("flagged") else "passes"
+        lines += [f"Fit test {verdict}: chi2/dof = {fit['chi2_per_dof']:.3f} over "
+                  f"{fit['dof']:.0f} degrees of freedom, p = {fit['p_value']:.2g} (noise level "
+                  f"from the {fit['noise_source']})"
+                  + (f"; {', '.join(fit['model_test']['parameters'])} held fixed: score "
+                     f"{fit['model_test']['statistic']:.1f} on {fit['model_test']['dof']} dof, "
+                     f"p = {fit['model_test']['p_value']:.2g}" if fit.get("model_test") else "")
+                  + ".", ""]
     return lines

@@ -14,6 +14,7 @@ from rich.table import Table
 
 from qada_gtsam.tools import fault_options as faults_cli
 from qada_gtsam.tools import measurement_options as measurement_cli
+from qada_gtsam.tools import receiver_options as receiver_cli
 
 console = Console()
 
@@ -88,13 +89,13 @@ def _print_study(title: str, result: dict, quantities: dict[str, str]) -> None:
 
 
 def _calibration(snr_db, leds_per_side, poses, tilt_deg, trials, seed, method, draws, noise_free,
-                 as_json, estimate, power_sigma=0.0, measurement=None):
+                 as_json, estimate, power_sigma=0.0, measurement=None, receiver=None):
     from qada_gtsam.experiments.calibration_study import CalibrationStudy, run_calibration_study
 
     study = CalibrationStudy(snr_db=snr_db, leds_per_side=leds_per_side, poses=poses,
                              tilt_deg=tilt_deg, trials=trials, seed=seed, method=method,
                              moment_draws=draws, noise_free=noise_free, power_sigma=power_sigma,
-                             **(measurement or {}))
+                             **(measurement or {}), **(receiver or {}))
     result = run_with_progress("calibration trials", trials,
                                 lambda tick: run_calibration_study(study, estimate=estimate,
                                                                    progress=tick))
@@ -103,8 +104,25 @@ def _calibration(snr_db, leds_per_side, poses, tilt_deg, trials, seed, method, d
     else:
         _print_study(f"Calibration on the bench: NL = {leds_per_side**2}, NT = {poses}, "
                      f"tilt {tilt_deg:g} deg, " + ("noise-free" if noise_free else f"{snr_db:g} dB")
-                     + (f", {method}" if estimate else "") + _measurement_title(study),
-                     result, {"km": "m", "h": "m"})
+                     + (f", {method}" if estimate else "") + _measurement_title(study)
+                     + _receiver_title(study), result,
+                     {"km": "m", "h": "m", **({"gains": "1", "gap": "m"} if "gains" in result
+                                              else {})})
+
+
+def _receiver_title(study) -> str:
+    """What the title says of the simulated receiver and the model, when not the paper's."""
+    build = study.as_built()
+    parts = []
+    if build.quadrant_gains != (1.0, 1.0, 1.0, 1.0):
+        parts.append("gains " + " ".join(f"{g:g}" for g in build.quadrant_gains))
+    if build.quadrant_gap:
+        parts.append(f"dead cross {build.quadrant_gap * 1e6:g} um")
+    if build.led_radius:
+        parts.append(f"luminaires {build.led_radius * 1e2:g} cm")
+    if study.model != "paper":
+        parts.append(f"model {study.model}")
+    return (", " + ", ".join(parts)) if parts else ""
 
 
 def _measurement_title(study) -> str:
@@ -130,16 +148,24 @@ def bound_calibration(snr_db: SnrOption = 55.0, leds_per_side: LedsOption = 5,
                       lambertian_order: measurement_cli.LambertianOrderOption = "fixed",
                       true_lambertian_order: measurement_cli.TrueOrderOption = None,
                       power_sigma: faults_cli.PowerSigmaOption = 0.0,
+                      quadrant_gains: receiver_cli.QuadrantGainsOption = None,
+                      quadrant_gap: receiver_cli.QuadrantGapOption = 0.0,
+                      led_radius: receiver_cli.LedRadiusOption = 0.0,
+                      model: receiver_cli.ModelOption = "paper",
                       as_json: JsonOption = False) -> None:
     """Bounds on the intrinsics (m) over random bench pose draws: rCRB (raw RSS, known powers,
     eq. 36), rCRB_rss (raw RSS, LED gains unknown: nuisance), rMCRB (exact, eq. 30-34, for
     lsm-weighted; rmcrb_lsm for lsm), eq. 35 and the sandwich. Each is the root of the mean
     variance over the draws; km is the norm of the misalignment. Every bound is printed whatever
-    --measurement; it selects the title and which bound the rss options shape."""
+    --measurement; it selects the title and which bound the rss options shape. For a receiver
+    as built (or --model as-built) the bounds are over every parameter of the set: the gains
+    and the dead cross as nuisance, or reported with --model as-built."""
     _calibration(snr_db, leds_per_side, poses, tilt_deg, trials, seed, "lsm-weighted", draws,
                  False, as_json, estimate=False, power_sigma=power_sigma,
                  measurement=measurement_cli.measurement_fields(
-                     measurement, lambertian_order, true_lambertian_order))
+                     measurement, lambertian_order, true_lambertian_order),
+                 receiver=receiver_cli.build_fields(quadrant_gains, quadrant_gap, led_radius,
+                                                    model))
 
 
 @montecarlo_app.command("calibration")
@@ -153,27 +179,36 @@ def montecarlo_calibration(snr_db: SnrOption = 55.0, leds_per_side: LedsOption =
                            true_lambertian_order: measurement_cli.TrueOrderOption = None,
                            power_sigma: faults_cli.PowerSigmaOption = 0.0,
                            rss_power_sigma: measurement_cli.RssPowerSigmaOption = None,
+                           quadrant_gains: receiver_cli.QuadrantGainsOption = None,
+                           quadrant_gap: receiver_cli.QuadrantGapOption = 0.0,
+                           led_radius: receiver_cli.LedRadiusOption = 0.0,
+                           model: receiver_cli.ModelOption = "paper",
                            as_json: JsonOption = False) -> None:
     """Self-calibrate on --trials noisy bench draws (no pose knowledge) and report the RMSE of
     the intrinsics (m) beside the bounds for the same draws; failures are counted by reason.
     --measurement rss estimates the LED gains with the intrinsics (rcrb_rss is its bound;
-    rmcrb_rss adds its bias when --true-lambertian-order misspecifies the LEDs)."""
+    rmcrb_rss adds its bias when --true-lambertian-order misspecifies the LEDs). The as-built
+    options simulate a real receiver; its gains and dead cross are nuisance parameters of the
+    bounds, and --model as-built estimates and reports them too."""
     _calibration(snr_db, leds_per_side, poses, tilt_deg, trials, seed, method, draws, noise_free,
                  as_json, estimate=True, power_sigma=power_sigma,
                  measurement=measurement_cli.measurement_fields(
-                     measurement, lambertian_order, true_lambertian_order, rss_power_sigma))
+                     measurement, lambertian_order, true_lambertian_order, rss_power_sigma),
+                 receiver=receiver_cli.build_fields(quadrant_gains, quadrant_gap, led_radius,
+                                                    model))
 
 
 def _pose(power_w, tilt_max_deg, samples, trials, seed, intrinsics, method, draws, noise_free,
           as_json, estimate, pnp_solver="sqpnp", power_sigma=0.0, robust="none", faults=None,
-          measurement=None):
+          measurement=None, receiver=None):
     from qada_gtsam.experiments.pose_study import PoseStudy, run_pose_study
     from qada_gtsam.faults import FaultSettings
 
     study = PoseStudy(power_w=power_w, tilt_max_deg=tilt_max_deg, samples=samples, trials=trials,
                       seed=seed, intrinsics=intrinsics, method=method, moment_draws=draws,
                       noise_free=noise_free, pnp_solver=pnp_solver, power_sigma=power_sigma,
-                      robust=robust, faults=faults or FaultSettings(), **(measurement or {}))
+                      robust=robust, faults=faults or FaultSettings(), **(measurement or {}),
+                      **(receiver or {}))
     result = run_with_progress("path trials", trials,
                                 lambda tick: run_pose_study(study, estimate=estimate, progress=tick))
     if as_json:
@@ -184,7 +219,8 @@ def _pose(power_w, tilt_max_deg, samples, trials, seed, intrinsics, method, draw
                  + (f", {method}{' ' + pnp_solver if method == 'pnp' else ''}, "
                     f"{intrinsics} intrinsics" if estimate else "")
                  + (f", robust {robust}" if robust != "none" else "")
-                 + _measurement_title(study), result, {"position": "m", "orientation": "rad"})
+                 + _measurement_title(study) + _receiver_title(study), result,
+                 {"position": "m", "orientation": "rad"})
     if "clean" in result:
         clean = result["clean"]
         console.print(f"clean reference (same draws, no faults, plain estimator): position RMSE "
@@ -277,18 +313,23 @@ def montecarlo_pose(power_w: PowerOption = 5.0, tilt_max_deg: TiltMaxOption = 0.
                     true_lambertian_order: measurement_cli.TrueOrderOption = None,
                     rss_power_sigma: measurement_cli.RssPowerSigmaOption = None,
                     gain_prior: measurement_cli.GainPriorOption = None,
+                    quadrant_gains: receiver_cli.QuadrantGainsOption = None,
+                    quadrant_gap: receiver_cli.QuadrantGapOption = 0.0,
+                    led_radius: receiver_cli.LedRadiusOption = 0.0,
                     as_json: JsonOption = False) -> None:
     """Estimate every office path sample per epoch over --trials noise draws and report the
     RMSE (m, rad) beside the bounds for the same draws; failures (and flagged estimates) are
     counted by reason. With a fault (--power-sigma, --outlier-fraction, --outage,
     --aperture-block) the clean run of the same draws is reported beside it, with the ratio.
     --measurement rss refines each epoch with the raw RSS (gains free per epoch, or with
-    --gain-prior around the map's powers)."""
+    --gain-prior around the map's powers). The as-built options simulate a real receiver:
+    exact and calibrated intrinsics then know its gains and dead cross, design does not."""
     _pose(power_w, tilt_max_deg, samples, trials, seed, intrinsics, method, draws, noise_free,
           as_json, estimate=True, pnp_solver=pnp_solver, power_sigma=power_sigma, robust=robust,
           faults=faults_cli.fault_settings(outage, outage_start, outlier_fraction, aperture_block),
           measurement=measurement_cli.measurement_fields(
-              measurement, lambertian_order, true_lambertian_order, rss_power_sigma, gain_prior))
+              measurement, lambertian_order, true_lambertian_order, rss_power_sigma, gain_prior),
+          receiver=receiver_cli.build_fields(quadrant_gains, quadrant_gap, led_radius))
 
 
 def _print_comparison(result: dict, quantities: dict[str, str], wide: Console) -> None:
@@ -458,12 +499,18 @@ def montecarlo_trajectory(
     true_lambertian_order: measurement_cli.TrueOrderOption = None,
     rss_power_sigma: measurement_cli.RssPowerSigmaOption = None,
     gain_prior: measurement_cli.GainPriorOption = None,
+    quadrant_gains: receiver_cli.QuadrantGainsOption = None,
+    quadrant_gap: receiver_cli.QuadrantGapOption = 0.0,
+    led_radius: receiver_cli.LedRadiusOption = 0.0,
+    model: receiver_cli.ModelOption = "paper",
     as_json: JsonOption = False,
 ) -> None:
     """Track simulated logs of the office circle with every mode: per-epoch (epoch), batch
     smoothing (smooth), ISAM2 (isam2), fixed-lag smoothing (fixed-lag) and the EKF (ekf).
     Reports position (m) and orientation (rad) RMSE, coverage and ms per epoch. --measurement
-    rss applies to every mode but the EKF (no LED gains in its state), which stays on normdiff."""
+    rss applies to every mode but the EKF (no LED gains in its state), which stays on normdiff.
+    The as-built options simulate a real receiver (known to the trackers, or with --calibrate
+    self-calibrated with --model)."""
     from qada_gtsam.experiments.trajectory_study import MODES, TrajectoryStudy, run_trajectory_study
 
     study = TrajectoryStudy(power_w=power_w, speed_m_s=speed, rate_hz=rate_hz,
@@ -476,7 +523,9 @@ def montecarlo_trajectory(
                                 stamp_jitter_ms, gaps, gap_s),
                             **measurement_cli.measurement_fields(
                                 measurement, lambertian_order, true_lambertian_order,
-                                rss_power_sigma, gain_prior))
+                                rss_power_sigma, gain_prior),
+                            **receiver_cli.build_fields(quadrant_gains, quadrant_gap, led_radius,
+                                                        model))
     result = run_with_progress("trajectory trials", trials,
                                lambda tick: run_trajectory_study(study, progress=tick))
     if as_json:
@@ -484,7 +533,7 @@ def montecarlo_trajectory(
         return
     table = Table(title=f"Office circle, {trials} x {duration_s:g} s at {rate_hz:g} Hz, "
                         f"Pt = {power_w:g} W, wobble {wobble_deg:g} deg"
-                        + _measurement_title(study) + (" (ekf: normdiff)"
+                        + _measurement_title(study) + _receiver_title(study) + (" (ekf: normdiff)"
                                                        if measurement == "rss" else ""))
     for column in ("mode", "position RMSE (m)", "orientation RMSE (rad)", "coverage", "ms/epoch",
                    "NEES in band", "same, < 3 LEDs"):
@@ -513,3 +562,89 @@ def montecarlo_trajectory(
         console.print(f"self-calibration: km RMSE {cal['km']['rmse'] * 1e6:.2f} um, h RMSE "
                       f"{cal['h']['rmse'] * 1e6:.2f} um, poorly observable in "
                       f"{cal['poorly_observable_trials']} trial(s)")
+
+
+@montecarlo_app.command("as-built")
+def montecarlo_as_built(
+    seeds: Annotated[int, typer.Option(min=0, help="Receivers as built (random quadrant gains, "
+                                       "the dead cross) with a bench log and an office log each."
+                                       )] = 20,
+    ideal_logs: Annotated[int, typer.Option(min=0, help="Bench logs of the ideal receiver (the fit "
+                                            "test's false alarms).")] = 200,
+    ideal_office_logs: Annotated[int, typer.Option(min=0, help="Of those, how many also get an "
+                                                   "office log (the as-built model's price).")] = 20,
+    bench_poses: Annotated[int, typer.Option(min=2, help="Poses of each bench log.")] = 200,
+    snr_db: SnrOption = 55.0,
+    gain_spread: Annotated[float, typer.Option(help="Each quadrant gain drawn uniformly within "
+                                               "1 +- this.")] = 0.015,
+    quadrant_gap: Annotated[float, typer.Option(help="Dead cross of the receivers as built, m."
+                                                )] = 40e-6,
+    led_radius: Annotated[float, typer.Option(help="Office luminaire radius, m.")] = 0.03,
+    power_w: Annotated[float, typer.Option(help="Office LED power, W.")] = 5.0,
+    duration_s: Annotated[float, typer.Option(help="Office log duration, s.")] = 20.0,
+    seed: SeedOption = 0,
+    jobs: JobsOption = 1,
+    as_json: JsonOption = False,
+) -> None:
+    """Calibrate receivers as built on the bench with the paper's model and the as-built one,
+    track the office with each calibration beside the ideal twin (same poses and noise draws),
+    and count what the fit test flags, on them and on ideal receivers (README: Calibrating a
+    real receiver)."""
+    from qada_gtsam.experiments.as_built_study import AsBuiltStudy, run_as_built_study
+
+    study = AsBuiltStudy(seeds=seeds, ideal_logs=ideal_logs, ideal_office_logs=ideal_office_logs,
+                         seed=seed, bench_poses=bench_poses, snr_db=snr_db,
+                         gain_spread=gain_spread, quadrant_gap=quadrant_gap,
+                         led_radius=led_radius, office_power_w=power_w,
+                         office_duration_s=duration_s)
+    result = run_with_progress("as-built logs", seeds + ideal_logs,
+                               lambda tick: run_as_built_study(study, jobs=jobs, progress=tick))
+    if as_json:
+        print(json.dumps(result, indent=2))
+        return
+    _print_as_built(result)
+
+
+def _print_as_built(result: dict) -> None:
+    """Tables of :func:`~qada_gtsam.experiments.as_built_study.summarize`'s result."""
+    built = result.get("as_built")
+    if built:
+        for model, rows in built["parameters"].items():
+            table = Table(title=f"{built['seeds']} receivers as built, bench calibration, {model} "
+                                "model")
+            for column in ("parameter", "RMSE", "reported std", "std / RMSE", "within 3 sigma"):
+                table.add_column(column, justify="right")
+            for name, row in rows.items():
+                table.add_row(name, f"{row['rmse']:.4g}", f"{row['reported_std']:.4g}",
+                              f"{row['std_over_rmse']:.3f}", f"{row['within_3_sigma']:.3f}")
+            console.print(table)
+        table = Table(title="Office smooth APE (m) and fit test")
+        for column in ("calibration", "APE RMSE", "/ ideal twin", "bench fit flagged",
+                       "office fit flagged"):
+            table.add_column(column, justify="right")
+        for name, ape in built["office_ape_rmse_m"].items():
+            ratio = built["office_ape_ratio_to_twin"].get(name)
+            bench = built["fit_bench"].get(name)
+            office = built["fit_office"].get(name)
+            table.add_row(name, f"{ape:.5f}", "" if ratio is None else f"{ratio:.3f}",
+                          "" if bench is None else f"{bench['flagged']}/{bench['logs']}",
+                          "" if office is None else f"{office['flagged']}/{office['logs']}")
+        console.print(table)
+        console.print(f"bench calibration time (median): paper {built['bench_seconds']['paper']:.2f}"
+                      f" s, as-built {built['bench_seconds']['as-built']:.2f} s")
+    ideal = result.get("ideal")
+    if ideal:
+        for key, label in (("false_alarms_receiver_file", "noise_std of the receiver file"),
+                           ("false_alarms_dark_quadrants", "dark-quadrant noise level")):
+            row = ideal[key]
+            console.print(f"ideal receivers, paper model, {label}: {row['flagged']} of "
+                          f"{row['logs']} logs flagged (tested: {row['tested']})")
+        price = ideal.get("price")
+        if price:
+            console.print(
+                f"price on {price['logs']} ideal receivers (paper / as-built): km RMSE "
+                f"{price['km_rmse_m']['paper'] * 1e6:.2f} / {price['km_rmse_m']['as-built'] * 1e6:.2f}"
+                f" um, h RMSE {price['h_rmse_m']['paper'] * 1e6:.2f} / "
+                f"{price['h_rmse_m']['as-built'] * 1e6:.2f} um, office APE "
+                f"{price['office_ape_rmse_m']['paper'] * 1e3:.2f} / "
+                f"{price['office_ape_rmse_m']['as-built'] * 1e3:.2f} mm")

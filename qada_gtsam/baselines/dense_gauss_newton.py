@@ -57,7 +57,7 @@ def dense_gauss_newton_calibration(epochs: Sequence[EpochObservation], receiver:
     """
     import time
 
-    k = receiver.intrinsics.as_vector().copy()
+    k = receiver.intrinsics.model_vector().copy()
     if initial_poses is None:
         initial_poses = [initial_pose(epoch, k, receiver.aperture_radius)[0] for epoch in epochs]
     if any(pose is None for pose in initial_poses):
@@ -75,7 +75,7 @@ def dense_gauss_newton_calibration(epochs: Sequence[EpochObservation], receiver:
         for index, (epoch, pose) in enumerate(zip(epochs, poses, strict=True)):
             prediction = predict_mu(pose.rotation().matrix(), np.asarray(pose.translation()),
                                     epoch.led_positions, k, receiver.aperture_radius,
-                                    jacobians=True)
+                                    jacobians=True, luminaires=epoch.luminaires)
             block = slice(offsets[index], offsets[index + 1])
             residual[block] = (epoch.t - prediction.mu).ravel()
             jacobian[block, :3] = prediction.d_mu_d_intrinsics.reshape(-1, 3)

@@ -38,7 +38,8 @@ from qada_gtsam.model.observation import (
     rss_sum_noise_variance,
 )
 
-#: Central-difference steps of the Hessian: rad and m for poses, m for the intrinsics.
+#: Central-difference steps of the Hessian: rad and m for poses, m (or gain units) for the
+#: receiver's parameters.
 _HESSIAN_STEP_POSE = 1e-6
 _HESSIAN_STEP_INTRINSICS = 1e-9
 
@@ -104,7 +105,7 @@ def _hessian(problem: BoundProblem, target: NDArray[np.float64],
     """Full Hessian (second-order terms included) by central differences of the gradient."""
     steps = np.full(problem.size, _HESSIAN_STEP_POSE)
     if problem.estimate_intrinsics:
-        steps[:3] = _HESSIAN_STEP_INTRINSICS
+        steps[:problem.offset] = _HESSIAN_STEP_INTRINSICS
     columns = []
     for index, step in enumerate(steps):
         delta = np.zeros(problem.size)
@@ -128,20 +129,26 @@ def _pseudo_true(problem: BoundProblem, moments: Moments, snr: NDArray[np.float6
     for index in range(problem.pose_count):
         rows = pose_index == index
         leds = led_index[rows]
+        luminaires = problem.led_map.luminaires
         epochs.append(EpochObservation(problem.led_map.ids[leds], problem.led_map.positions[leds],
-                                       moments.mean[rows], snr[rows], True))
+                                       moments.mean[rows], snr[rows], True,
+                                       luminaires=None if luminaires is None
+                                       else luminaires.subset(leds)))
         poses.append(gtsam.Pose3(gtsam.Rot3(problem.world_R_rx[index]),
                                  gtsam.Point3(*problem.world_t_rx[index])))
     receiver = problem.receiver
-    from qada_gtsam.intrinsics import Intrinsics
+    from qada_gtsam.intrinsics import AS_BUILT_SIZE, Intrinsics
 
     k = Intrinsics.from_vector(problem.intrinsics)
+    as_built = np.size(problem.intrinsics) == AS_BUILT_SIZE
     if problem.estimate_intrinsics:
         result = calibrate(epochs, receiver, initial_intrinsics=k, weighting=weighting,
-                           initial_poses=poses)
+                           initial_poses=poses, model="as-built" if as_built else "paper")
         if result.used_epochs != list(range(problem.pose_count)):
             raise ValueError("every pose of a calibration bound needs at least 4 usable LEDs")
-        solved_poses, solved_k = result.poses, result.intrinsics.as_vector()
+        solved_poses = result.poses
+        solved_k = (result.intrinsics.parameter_vector() if as_built
+                    else result.intrinsics.as_vector())
     else:
         solved_poses = [estimate_pose(epoch, receiver, intrinsics=k, weighting=weighting,
                                       initial=pose).world_T_rx
@@ -157,7 +164,7 @@ def tangent_offset(truth: BoundProblem, other: BoundProblem) -> NDArray[np.float
     """``eps`` of eq. 34: ``other (-) truth`` in the tangent at the truth, shape (n,)."""
     eps = np.zeros(truth.size)
     if truth.estimate_intrinsics:
-        eps[:3] = other.intrinsics - truth.intrinsics
+        eps[:truth.offset] = other.intrinsics - truth.intrinsics
     for index in range(truth.pose_count):
         pose = gtsam.Pose3(gtsam.Rot3(truth.world_R_rx[index]), gtsam.Point3(*truth.world_t_rx[index]))
         moved = gtsam.Pose3(gtsam.Rot3(other.world_R_rx[index]), gtsam.Point3(*other.world_t_rx[index]))

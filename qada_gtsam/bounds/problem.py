@@ -24,8 +24,10 @@ class BoundProblem:
     world_R_rx : ndarray, shape (P, 3, 3)
     world_t_rx : ndarray, shape (P, 3)
         Poses (true or pseudo-true), m.
-    intrinsics : ndarray, shape (3,)
-        ``[um, vm, h]``, m.
+    intrinsics : ndarray, shape (3,) or (7,)
+        The model vector: ``[um, vm, h]`` (m) or the as-built ``theta`` (quadrant gains and dead
+        cross too, :mod:`qada_gtsam.intrinsics`); when estimated, ``Theta`` starts with all of
+        its entries (the gains and the gap as nuisance parameters of km and h, or of interest).
     led_map : LedMap
     receiver : ReceiverSpec
     usable : ndarray of bool, shape (P, N)
@@ -49,7 +51,7 @@ class BoundProblem:
     @property
     def offset(self) -> int:
         """Column of the first pose parameter."""
-        return 3 if self.estimate_intrinsics else 0
+        return int(np.size(self.intrinsics)) if self.estimate_intrinsics else 0
 
     @property
     def size(self) -> int:
@@ -59,12 +61,12 @@ class BoundProblem:
     def jacobian_rows(self, d_pose: NDArray[np.float64],
                       d_k: NDArray[np.float64]) -> NDArray[np.float64]:
         """Dense Jacobian rows of the used observations, shape (J, m, n), from per-(pose, LED)
-        derivatives ``d_pose`` (P, N, m, 6) and ``d_k`` (P, N, m, 3)."""
+        derivatives ``d_pose`` (P, N, m, 6) and ``d_k`` (P, N, m, 3 or 7)."""
         pose_index, _ = np.nonzero(self.usable)
         used_pose = d_pose[self.usable]
         rows = np.zeros((used_pose.shape[0], used_pose.shape[1], self.size))
         if self.estimate_intrinsics:
-            rows[:, :, :3] = d_k[self.usable]
+            rows[:, :, :self.offset] = d_k[self.usable]
         columns = self.offset + 6 * pose_index[:, None] + np.arange(6)
         rows[np.arange(rows.shape[0])[:, None, None], np.arange(rows.shape[1])[None, :, None],
              columns[:, None, :]] = used_pose
@@ -73,7 +75,8 @@ class BoundProblem:
     def normdiff(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """``mu`` of the used observations (J, 2) and their Jacobian rows (J, 2, n)."""
         prediction = predict_mu(self.world_R_rx, self.world_t_rx, self.led_map.positions,
-                                self.intrinsics, self.receiver.aperture_radius, jacobians=True)
+                                self.intrinsics, self.receiver.aperture_radius, jacobians=True,
+                                luminaires=self.led_map.luminaires)
         return (prediction.mu[self.usable],
                 self.jacobian_rows(prediction.d_mu_d_pose, prediction.d_mu_d_intrinsics))
 
@@ -93,7 +96,8 @@ class BoundProblem:
             moved = pose.retract(delta[start:start + 6])
             rotations.append(moved.rotation().matrix())
             translations.append(np.asarray(moved.translation()))
-        k = self.intrinsics + delta[:3] if self.estimate_intrinsics else self.intrinsics
+        k = (self.intrinsics + delta[:self.offset] if self.estimate_intrinsics
+             else self.intrinsics)
         return BoundProblem(np.stack(rotations), np.stack(translations), k, self.led_map,
                             self.receiver, self.usable, self.estimate_intrinsics)
 

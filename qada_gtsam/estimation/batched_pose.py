@@ -201,7 +201,7 @@ def estimate_poses_batched(epochs: Sequence[EpochObservation], receiver: Receive
     office path at 5 W, a thousandth of their standard deviation, for 6% fewer iterations.
     """
     weighting = Weighting(weighting)
-    k = (intrinsics or receiver.intrinsics).as_vector()
+    k = (intrinsics or receiver.intrinsics).model_vector()
     padded = _pad(epochs, k, receiver, weighting)
     count = len(epochs)
     sizes = padded.mask.sum(axis=1)

@@ -1,23 +1,28 @@
-"""Self-calibration of the intrinsics with unknown poses (paper section 3.1, eq. 26-28).
+"""Self-calibration of the receiver's parameters with unknown poses (paper section 3.1, eq. 26-28).
 
-One ``Pose3`` per epoch and one shared intrinsics 3-vector ``k = [um, vm, h]``; the LED map fixes
-the gauge. Poses start from the closed-form solution with the design intrinsics, ``k`` from the
-design values. Feasibility (section 3.2): at least 2 poses with at least 4 usable LEDs each.
+One ``Pose3`` per epoch and one shared intrinsics variable: ``k = [um, vm, h]`` for the paper's
+model, or every parameter of the set for the receiver as built (``model="as-built"``: quadrant
+gains relative to quadrant 1 and the dead cross too; :mod:`qada_gtsam.intrinsics`). The LED map
+fixes the gauge. Poses start from the closed-form solution with the design intrinsics, the
+parameters from the design values. Feasibility (section 3.2): at least 2 poses with at least 4
+usable LEDs each.
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import gtsam
 import numpy as np
 from numpy.typing import NDArray
 
 from qada_gtsam.config import LedMap, ReceiverSpec
-from qada_gtsam.epoch import EpochObservation
+from qada_gtsam.epoch import EpochObservation, NoiseLevel
 from qada_gtsam.estimation.covariance import shared_parameter_covariance
+from qada_gtsam.estimation.fit_test import FitTest, residual_fit
 from qada_gtsam.estimation.initialization import initial_pose
+from qada_gtsam.estimation.parameter_prior import ParameterPrior
 from qada_gtsam.estimation.rss_graph import (
     GainEstimate,
     Measurement,
@@ -28,7 +33,13 @@ from qada_gtsam.estimation.rss_graph import (
 )
 from qada_gtsam.estimation.solver import levenberg_marquardt
 from qada_gtsam.factors.normdiff import NormDiffModel, Robust, Weighting, pose_intrinsics_factor
-from qada_gtsam.intrinsics import Intrinsics
+from qada_gtsam.intrinsics import (
+    PARAMETER_NAMES,
+    Intrinsics,
+    ParameterSelection,
+    ReceiverModel,
+    full_covariance,
+)
 from qada_gtsam.model.measurement import predict_mu
 
 INTRINSICS_KEY = gtsam.symbol("k", 0)
@@ -36,9 +47,12 @@ MIN_POSES = 2
 MIN_LEDS_PER_POSE = 4
 #: Plausible aperture heights relative to the design value: outside, a calibration has diverged.
 PLAUSIBLE_HEIGHT_RATIO = (0.5, 2.0)
-#: Relative standard deviation above which an intrinsic is reported as poorly observable
-#: (km relative to the aperture radius, h relative to its estimate).
+#: Relative standard deviation above which a parameter is reported as poorly observable
+#: (relative to the scales of :func:`parameter_scales`).
 POORLY_OBSERVABLE_RELATIVE_STD = 0.05
+#: Scales of the as-built parameters for the diagnostic, of about the same effect on ``t`` as
+#: ``l`` has for km: a gain of 0.1 (10%) and a dead cross of ``l / 10``.
+_GAIN_SCALE, _GAP_SCALE_OF_RADIUS = 0.1, 0.1
 
 
 def implausible_intrinsics(k: NDArray[np.float64], receiver: ReceiverSpec,
@@ -67,27 +81,31 @@ def pose_key(index: int) -> int:
 
 @dataclass(frozen=True)
 class Observability:
-    """How well the data determine the intrinsics.
+    """How well the data determine the estimated parameters.
 
     Attributes
     ----------
-    std : ndarray, shape (3,)
-        Marginal standard deviations of ``[um, vm, h]``, m.
-    correlation : ndarray, shape (3, 3)
+    std : ndarray, shape (E,)
+        Marginal standard deviations of the estimated parameters (``names``), in their units.
+    correlation : ndarray, shape (E, E)
         Their correlation matrix.
     condition_number : float
-        Of the intrinsics' marginal information after scaling ``km`` by ``l`` and ``h`` by itself.
+        Of their marginal information after scaling each by :func:`parameter_scales`.
     poorly_observable : list of str
         Names whose relative std exceeds ``POORLY_OBSERVABLE_RELATIVE_STD``.
+    names : list of str
+        The estimated parameters, in order (default: ``um, vm, h``).
     """
 
     std: NDArray[np.float64]
     correlation: NDArray[np.float64]
     condition_number: float
     poorly_observable: list[str] = field(default_factory=list)
+    names: list[str] = field(default_factory=lambda: list(PARAMETER_NAMES[:3]))
 
     def to_dict(self) -> dict:
-        return {"std_m": self.std.tolist(), "correlation": self.correlation.tolist(),
+        return {"names": list(self.names), "std": self.std.tolist(),
+                "std_m": self.std[:3].tolist(), "correlation": self.correlation.tolist(),
                 "condition_number": self.condition_number,
                 "poorly_observable": list(self.poorly_observable)}
 
@@ -99,8 +117,10 @@ class CalibrationResult:
     Attributes
     ----------
     intrinsics : Intrinsics
-    covariance : ndarray, shape (3, 3)
-        Of ``[um, vm, h]``, m^2.
+        Every parameter (the ones not estimated at their start values).
+    covariance : ndarray, shape (E, E)
+        Of the estimated parameters (``observability.names``: ``[um, vm, h]`` in m^2 for the
+        paper's model, all seven of ``theta`` for the as-built one).
     poses : list of gtsam.Pose3
         ``world_T_rx`` of every used epoch.
     used_epochs : list of int
@@ -118,6 +138,10 @@ class CalibrationResult:
         ``normdiff`` or ``rss``.
     gains : GainEstimate, optional
         The LED gains (and Lambertian orders) an RSS calibration estimated with the intrinsics.
+    model : str
+        ``paper`` or ``as-built``.
+    fit : FitTest, optional
+        Goodness of fit of the normalized differences (:mod:`~qada_gtsam.estimation.fit_test`).
     """
 
     intrinsics: Intrinsics
@@ -133,6 +157,21 @@ class CalibrationResult:
     observability: Observability
     measurement: str = "normdiff"
     gains: GainEstimate | None = None
+    model: str = ReceiverModel.PAPER.value
+    fit: FitTest | None = None
+
+    @property
+    def parameter_covariance(self) -> NDArray[np.float64] | None:
+        """Covariance over the whole ``theta`` (7x7, zero where not estimated), or ``None`` for
+        the paper's model."""
+        if self.model == ReceiverModel.PAPER.value:
+            return None
+        return full_covariance(self.observability.names, self.covariance)
+
+    @property
+    def km_h_covariance(self) -> NDArray[np.float64]:
+        """Covariance of ``[um, vm, h]``, m^2 (3, 3)."""
+        return self.covariance[:3, :3]
 
     def to_dict(self) -> dict:
         """Plain data for YAML/JSON (poses as translation and quaternion ``[x, y, z, w]``)."""
@@ -141,7 +180,11 @@ class CalibrationResult:
             q = pose.rotation().toQuaternion()
             poses.append({"translation_m": [float(v) for v in pose.translation()],
                           "quaternion_xyzw": [q.x(), q.y(), q.z(), q.w()]})
-        return {"intrinsics": self.intrinsics.to_dict(), "covariance": self.covariance.tolist(),
+        return {"intrinsics": self.intrinsics.to_dict(), "model": self.model,
+                "parameters": self.intrinsics.parameters_dict(),
+                "parameter_names": list(self.observability.names),
+                "covariance": self.covariance.tolist(),
+                "fit": None if self.fit is None else self.fit.to_dict(),
                 "poses": poses, "used_epochs": self.used_epochs, "iterations": self.iterations,
                 "final_cost": self.final_cost, "converged": self.converged, "reason": self.reason,
                 "residual_rms": self.residual_rms, "variance_factor": self.variance_factor,
@@ -154,7 +197,10 @@ def calibrate(epochs: Sequence[EpochObservation], receiver: ReceiverSpec, *,
               weighting: Weighting | str = Weighting.SIGMA, robust: Robust | str = Robust.NONE,
               initial_poses: Sequence[gtsam.Pose3] | None = None,
               max_iterations: int = 300, measurement: Measurement | str = Measurement.NORMDIFF,
-              rss: RssSettings | None = None, led_map: LedMap | None = None) -> CalibrationResult:
+              rss: RssSettings | None = None, led_map: LedMap | None = None,
+              model: ReceiverModel | str = ReceiverModel.PAPER,
+              parameter_prior: ParameterPrior | None = None,
+              fit_noise: NoiseLevel | None = None) -> CalibrationResult:
     """Jointly estimate the intrinsics and every epoch's pose from normalized differences, or
     from the raw RSS with the LED gains.
 
@@ -183,6 +229,14 @@ def calibrate(epochs: Sequence[EpochObservation], receiver: ReceiverSpec, *,
         Options of the RSS measurement.
     led_map : LedMap, optional
         The map, for a gain prior (``rss.gain_prior``).
+    model : {"paper", "as-built"}
+        Which of the receiver's parameters to estimate (:class:`~qada_gtsam.intrinsics.ReceiverModel`);
+        the others stay at the values of ``initial_intrinsics`` (or the receiver's).
+    parameter_prior : ParameterPrior, optional
+        Gaussian priors on estimated parameters (e.g. a datasheet's gain tolerance).
+    fit_noise : NoiseLevel, optional
+        The noise level of the fit test when the epochs' SNRs are relative (a log's dark
+        quadrants); default: the epochs' own level, if absolute.
 
     Raises
     ------
@@ -196,37 +250,63 @@ def calibrate(epochs: Sequence[EpochObservation], receiver: ReceiverSpec, *,
         raise ValueError(f"self-calibration needs at least {MIN_POSES} poses with at least "
                          f"{MIN_LEDS_PER_POSE} usable LEDs each (paper section 3.2); usable LEDs "
                          f"per epoch: {counts}. Record more poses or bring more LEDs into view.")
+    model = ReceiverModel(model)
+    if model is ReceiverModel.AS_BUILT and initial_poses is None:
+        # Start from the paper's solution: from the ideal start LM creeps along a curved valley
+        # (141 iterations seen on a 200-pose bench, against 16 + 7 this way; same minimum).
+        paper = calibrate(epochs, receiver, initial_intrinsics=start, weighting=weighting,
+                          robust=robust, max_iterations=max_iterations, fit_noise=fit_noise)
+        poses_by_epoch: list[gtsam.Pose3 | None] = [None] * len(epochs)
+        for index, pose in zip(paper.used_epochs, paper.poses, strict=True):
+            poses_by_epoch[index] = pose
+        refined = calibrate(epochs, receiver, initial_intrinsics=paper.intrinsics,
+                            weighting=weighting, robust=robust, initial_poses=poses_by_epoch,
+                            max_iterations=max_iterations, model=model,
+                            parameter_prior=parameter_prior, fit_noise=fit_noise)
+        return replace(refined, iterations=paper.iterations + refined.iterations)
+    selection = ParameterSelection.of(start, model)
     graph = gtsam.NonlinearFactorGraph()
     values = gtsam.Values()
-    values.insert(INTRINSICS_KEY, start.as_vector())
+    values.insert(INTRINSICS_KEY, selection.start())
+    if parameter_prior is not None:
+        graph.add(parameter_prior.factor(INTRINSICS_KEY, selection))
     models = []
     for slot, index in enumerate(used):
         epoch = epochs[index]
         if initial_poses is not None:
             pose = initial_poses[index]
         else:
-            pose, why = initial_pose(epoch, start.as_vector(), receiver.aperture_radius)
+            pose, why = initial_pose(epoch, start.model_vector(), receiver.aperture_radius)
             if pose is None:
                 raise ValueError(f"epoch {index}: cannot initialize its pose ({why})")
         values.insert(pose_key(slot), pose)
-        model = NormDiffModel(epoch, receiver.aperture_radius, receiver.noise_correlation,
-                              Weighting(weighting), Robust(robust))
-        models.append(model)
-        graph.add(pose_intrinsics_factor(pose_key(slot), INTRINSICS_KEY, model))
+        factor_model = NormDiffModel(epoch, receiver.aperture_radius, receiver.noise_correlation,
+                                     Weighting(weighting), Robust(robust))
+        models.append(factor_model)
+        graph.add(pose_intrinsics_factor(pose_key(slot), INTRINSICS_KEY, factor_model, selection))
     report = levenberg_marquardt(graph, values, max_iterations=max_iterations)
-    k = report.values.atVector(INTRINSICS_KEY)
+    estimated = report.values.atVector(INTRINSICS_KEY)
+    k = selection.full(estimated)
     poses = [report.values.atPose3(pose_key(slot)) for slot in range(len(used))]
     covariance, factor, rms = _intrinsics_covariance(graph, report.values, models, poses, k)
     converged, reason = report.converged, report.reason
     implausible = implausible_intrinsics(k, receiver, start)
     if implausible:
         converged, reason = False, implausible
-    intrinsics = Intrinsics(float(k[0]), float(k[1]), float(abs(k[2])) or 1e-12)
+    intrinsics = selection.intrinsics(estimated)
+    fit = residual_fit([epochs[index] for index in used], poses, None, intrinsics, selection.names,
+                       receiver.aperture_radius, receiver.noise_correlation, fit_noise,
+                       parameters=6 * len(used) + len(selection.estimated))
     result = CalibrationResult(intrinsics, covariance, poses, used, report.iterations,
                                report.final_cost, converged, reason, rms, factor,
-                               observability_of(covariance, intrinsics, receiver.aperture_radius))
+                               observability_of(covariance, intrinsics, receiver.aperture_radius,
+                                                selection.names),
+                               model=ReceiverModel(model).value, fit=fit)
     if Measurement(measurement) is Measurement.NORMDIFF:
         return result
+    if ReceiverModel(model) is not ReceiverModel.PAPER:
+        raise ValueError("the RSS calibration estimates the paper's parameters only; use "
+                         "--measurement normdiff with --model as-built")
     return _refine_with_rss(result, [epochs[index] for index in used], receiver, start,
                             rss or RssSettings(), led_map, max_iterations)
 
@@ -270,40 +350,57 @@ def _refine_with_rss(start: CalibrationResult, epochs: list[EpochObservation],
 def _intrinsics_covariance(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values,
                            models: list[NormDiffModel], poses: list[gtsam.Pose3],
                            k: NDArray[np.float64]) -> tuple[NDArray[np.float64], float, float]:
-    """Intrinsics block of the weighted or sandwich covariance, the variance factor, and the RMS
+    """Parameter block of the weighted or sandwich covariance, the variance factor and the RMS
     of the sigma-whitened residual: per-epoch Jacobian blocks and a Schur complement, linear in
     the number of poses (:func:`shared_parameter_covariance`)."""
     pose_blocks, shared_blocks = [], []
     for index in range(graph.size()):  # one factor per epoch, keys (pose, intrinsics)
-        matrix, _ = graph.at(index).linearize(values).jacobian()
+        factor = graph.at(index)
+        if factor.size() != 2:  # a parameter prior: its information is the graph's business
+            continue
+        matrix, _ = factor.linearize(values).jacobian()
         pose_blocks.append(matrix[:, :6])
         shared_blocks.append(matrix[:, 6:])
     mus = [predict_mu(pose.rotation().matrix(), np.asarray(pose.translation()),
-                      model.epoch.led_positions, k, model.aperture_radius).mu
+                      model.epoch.led_positions, k, model.aperture_radius,
+                      luminaires=model.epoch.luminaires).mu
            for model, pose in zip(models, poses, strict=True)]
     covariance, factor, residual = shared_parameter_covariance(pose_blocks, shared_blocks,
                                                                models, mus)
     return covariance, factor, float(np.sqrt(np.mean(residual**2)))
 
 
+def parameter_scales(names: Sequence[str], intrinsics: Intrinsics,
+                     aperture_radius: float) -> NDArray[np.float64]:
+    """Scale of each named parameter for the observability diagnostic: ``l`` for km, ``h`` for
+    itself, 0.1 for a gain, ``l / 10`` for the dead cross (a gap std above 5% of that, 12 um for
+    the paper's aperture, is poorly observable next to the 10-100 um of datasheets)."""
+    scale = {"um": aperture_radius, "vm": aperture_radius, "h": intrinsics.h,
+             "gain_2": _GAIN_SCALE, "gain_3": _GAIN_SCALE, "gain_4": _GAIN_SCALE,
+             "gap": _GAP_SCALE_OF_RADIUS * aperture_radius}
+    return np.array([scale[name] for name in names])
+
+
 def observability_of(covariance: NDArray[np.float64], intrinsics: Intrinsics,
-                     aperture_radius: float) -> Observability:
-    """The diagnostic of intrinsics with covariance (3, 3), m^2 (see :class:`Observability`).
+                     aperture_radius: float, names: Sequence[str] | None = None) -> Observability:
+    """The diagnostic of the estimated parameters ``names`` (default ``um, vm, h``) with
+    covariance (E, E) in their units (see :class:`Observability`).
 
     A non-finite covariance (an elimination that found the system indeterminate) flags every
-    intrinsic as poorly observable.
+    parameter as poorly observable.
     """
-    names = ["um", "vm", "h"]
+    names = list(PARAMETER_NAMES[:3] if names is None else names)
+    size = len(names)
     if not np.all(np.isfinite(covariance)):
-        return Observability(np.full(3, np.inf), np.eye(3), float("inf"), names)
+        return Observability(np.full(size, np.inf), np.eye(size), float("inf"), names, names)
     std = np.sqrt(np.clip(np.diag(covariance), 0.0, None))
     with np.errstate(invalid="ignore", divide="ignore"):
         correlation = covariance / np.outer(std, std)
-    scale = np.array([aperture_radius, aperture_radius, intrinsics.h])
+    scale = parameter_scales(names, intrinsics, aperture_radius)
     scaled = covariance / np.outer(scale, scale)
     eigenvalues = np.linalg.eigvalsh(scaled)
     condition = float(eigenvalues[-1] / max(eigenvalues[0], 1e-300))
     relative = std / scale
     poor = [name for name, value in zip(names, relative, strict=True)
             if not value <= POORLY_OBSERVABLE_RELATIVE_STD]
-    return Observability(std, np.nan_to_num(correlation), condition, poor)
+    return Observability(std, np.nan_to_num(correlation), condition, poor, names)

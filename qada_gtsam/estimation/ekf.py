@@ -49,7 +49,7 @@ from qada_gtsam.estimation.noise_level import absolute_epochs
 from qada_gtsam.estimation.outliers import DivergenceMonitor
 from qada_gtsam.estimation.pose import tracking_start
 from qada_gtsam.factors.motion import ConstantVelocityPrior
-from qada_gtsam.intrinsics import Intrinsics
+from qada_gtsam.intrinsics import AS_BUILT_SIZE, Intrinsics, ParameterSelection
 from qada_gtsam.model.measurement import predict_mu
 from qada_gtsam.model.observation import normdiff_covariance
 
@@ -105,16 +105,21 @@ def run_ekf(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64],
     (:func:`~qada_gtsam.estimation.pose.tracking_start`: 4 or more LEDs).
 
     ``motion`` holds the noise densities (default: those of :class:`ConstantVelocityPrior`);
-    ``intrinsics_covariance`` (3x3, m^2) makes the intrinsics uncertain; ``gate_alpha`` turns on
+    ``intrinsics_covariance`` (3x3 over ``[um, vm, h]``, m^2, or 7x7 over the as-built ``theta``)
+    makes the receiver's parameters uncertain and estimated along; ``gate_alpha`` turns on
     innovation gating and restarts (module docstring).
     """
     stamps = np.asarray(stamps_ns, dtype=np.int64)
     if stamps.size != len(epochs) or np.any(np.diff(stamps) <= 0):
         raise ValueError("need one strictly increasing timestamp per epoch")
     motion = motion or ConstantVelocityPrior()
-    k = (intrinsics or receiver.intrinsics).as_vector()
+    estimated = 0 if intrinsics_covariance is None else int(np.shape(intrinsics_covariance)[0])
+    start_intrinsics = intrinsics or receiver.intrinsics
+    k = (start_intrinsics.parameter_vector() if estimated == AS_BUILT_SIZE
+         else start_intrinsics.model_vector())
+    selection = ParameterSelection(k, tuple(range(estimated)))
     epochs = absolute_epochs(epochs, receiver, k, causal=True)  # the motion model has units
-    dim = 9 if intrinsics_covariance is None else 12
+    dim = 9 + estimated
     ekf = ExtendedKalmanFilter(dim_x=dim, dim_z=2)
     pose, velocity = None, np.zeros(3)
     poses: list[gtsam.Pose3 | None] = [None] * len(epochs)
@@ -133,7 +138,7 @@ def run_ekf(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64],
             ekf.P = np.zeros((dim, dim))
             ekf.P[:9, :9] = np.diag(np.repeat(np.square([*_INITIAL_STD,
                                                          motion.initial_speed_std]), 3))
-            if dim == 12:
+            if estimated:
                 ekf.P[9:, 9:] = intrinsics_covariance
         else:
             dt = (stamps[index] - stamps[index - 1]) * 1e-9
@@ -145,11 +150,12 @@ def run_ekf(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64],
         if len(epoch) > 0:
             prediction = predict_mu(pose.rotation().matrix(), np.asarray(pose.translation()),
                                     epoch.led_positions, k, receiver.aperture_radius,
-                                    jacobians=True)
+                                    jacobians=True, luminaires=epoch.luminaires)
             jacobian = np.zeros((2 * len(epoch), dim))
             jacobian[:, :6] = prediction.d_mu_d_pose.reshape(-1, 6)
-            if dim == 12:
-                jacobian[:, 9:] = prediction.d_mu_d_intrinsics.reshape(-1, 3)
+            if estimated:
+                jacobian[:, 9:] = selection.columns(prediction.d_mu_d_intrinsics).reshape(
+                    -1, estimated)
             blocks = normdiff_covariance(epoch.t, epoch.snr, receiver.noise_correlation)
             if gate is not None:
                 keep = _innovation_gate(epoch.t - prediction.mu, jacobian, ekf.P, blocks, gate)
@@ -172,8 +178,9 @@ def run_ekf(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64],
             delta = ekf.x.ravel()
             pose = pose.retract(delta[:6])
             velocity = velocity + delta[6:9]
-            if dim == 12:
-                k = k + delta[9:]
+            if estimated:
+                k = k.copy()
+                k[:estimated] += delta[9:]
             reset = np.eye(dim)
             reset[0:3, 0:3] -= 0.5 * _skew(delta[:3])
             ekf.P = reset @ ekf.P @ reset.T

@@ -46,7 +46,7 @@ from qada_gtsam.factors.motion import (
     velocity_key,
 )
 from qada_gtsam.factors.normdiff import Robust, Weighting
-from qada_gtsam.intrinsics import Intrinsics
+from qada_gtsam.intrinsics import AS_BUILT_SIZE, Intrinsics, ParameterSelection
 from qada_gtsam.model.measurement import predict_mu
 
 ONLINE_MODES = ("isam2", "fixed-lag")
@@ -114,7 +114,8 @@ def track_online(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64
                  rss: RssSettings | None = None, led_map: LedMap | None = None) -> OnlineEstimate:
     """Track a log epoch by epoch with ISAM2 or the fixed-lag smoother (module docstring).
 
-    With ``intrinsics_covariance`` (3x3, m^2, e.g. a calibration's) the intrinsics are a variable
+    With ``intrinsics_covariance`` (3x3 over ``[um, vm, h]`` in m^2, e.g. a calibration's, or
+    7x7 over the as-built ``theta``) the receiver's parameters are a variable
     under that Gaussian prior, estimated along (their key's timestamp is refreshed every update, so
     the fixed-lag smoother never marginalizes them), and their uncertainty enters the poses'.
     With ``measurement="rss"`` the RSS factors share one gain variable per LED, inserted when the
@@ -129,13 +130,19 @@ def track_online(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64
         raise ValueError("need one strictly increasing timestamp per epoch")
     if mode == "fixed-lag" and not lag_s > 0:
         raise ValueError(f"the lag must be positive, got {lag_s} s")
-    k = (intrinsics or receiver.intrinsics).as_vector()
+    start_intrinsics = intrinsics or receiver.intrinsics
+    estimated_count = (0 if intrinsics_covariance is None
+                       else int(np.shape(intrinsics_covariance)[0]))
+    k = (start_intrinsics.parameter_vector() if estimated_count == AS_BUILT_SIZE
+         else start_intrinsics.model_vector())
+    selection = ParameterSelection(k, tuple(range(estimated_count)))
     variable = intrinsics_covariance is not None
     epochs = absolute_epochs(epochs, receiver, k, causal=True)
     variables = (RssVariables(rss or RssSettings(), receiver, led_map=led_map)
                  if Measurement(measurement) is Measurement.RSS else None)
     factory = EpochFactors(receiver, k, prior or ConstantVelocityPrior(), Weighting(weighting),
-                           Robust(robust), intrinsics_variable=variable, rss=variables)
+                           Robust(robust), intrinsics_variable=variable, rss=variables,
+                           selection=selection if variable and variables is None else None)
     shared: set[int] = set()  # gain and order keys in the solver
     def new_solver():
         return gtsam.ISAM2() if mode == "isam2" else gtsam.IncrementalFixedLagSmoother(lag_s)
@@ -163,8 +170,10 @@ def track_online(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64
         graph = factory.factors(index, epoch, dt)
         keys = factory.prior.keys(index)
         if variable and dt is None:
-            values.insert(INTRINSICS_KEY, k)
-            graph.add(gtsam.PriorFactorVector(INTRINSICS_KEY, k, gtsam.noiseModel.Gaussian.Covariance(
+            start_vector = selection.start() if variables is None else k
+            values.insert(INTRINSICS_KEY, start_vector)
+            graph.add(gtsam.PriorFactorVector(INTRINSICS_KEY, start_vector,
+                                              gtsam.noiseModel.Gaussian.Covariance(
                 np.asarray(intrinsics_covariance, dtype=np.float64))))
         if variable:
             keys = [*keys, INTRINSICS_KEY]
@@ -204,7 +213,9 @@ def track_online(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64
                  for i in range(len(epochs))]
     estimated = None
     if variable and started is not None:
-        estimated = Intrinsics.from_vector(solver.calculateEstimateVector(INTRINSICS_KEY))
+        vector = solver.calculateEstimateVector(INTRINSICS_KEY)
+        estimated = (selection.intrinsics(vector) if variables is None
+                     else Intrinsics.from_vector(vector))
     return OnlineEstimate(mode, stamps, online, online_cov, final, elapsed, estimated, flagged,
                           restarts)
 
@@ -213,7 +224,8 @@ def _diverged(monitor: DivergenceMonitor, epoch: EpochObservation, pose: gtsam.P
               k: NDArray[np.float64], receiver: ReceiverSpec, threshold: float) -> bool:
     """Count the epoch's LEDs that agree with ``pose``; whether the tracker has diverged."""
     mu = predict_mu(pose.rotation().matrix(), np.asarray(pose.translation()),
-                    epoch.led_positions, k, receiver.aperture_radius).mu
+                    epoch.led_positions, k, receiver.aperture_radius,
+                    luminaires=epoch.luminaires).mu
     agreeing = int(np.count_nonzero(led_distances(epoch, mu, receiver.noise_correlation)
                                     <= threshold))
     return monitor.update(agreeing, len(epoch))

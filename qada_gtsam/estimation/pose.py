@@ -163,7 +163,7 @@ def estimate_pose(epoch: EpochObservation, receiver: ReceiverSpec, *,
         Never raises for estimation failures: ``converged`` is False and ``reason`` says why, or
         ``flag`` says why a converged estimate is not a good pose.
     """
-    k = (intrinsics or receiver.intrinsics).as_vector()
+    k = (intrinsics or receiver.intrinsics).model_vector()
     if len(epoch) < MIN_LEDS_FOR_POSE:
         return _failure(f"{len(epoch)} usable LED(s); a pose needs at least {MIN_LEDS_FOR_POSE}",
                         len(epoch))
@@ -264,7 +264,8 @@ class _Solve:
         report = levenberg_marquardt(graph, values, max_iterations=self.max_iterations)
         pose = report.values.atPose3(POSE_KEY)
         prediction = predict_mu(pose.rotation().matrix(), np.asarray(pose.translation()),
-                                epoch.led_positions, self.k, self.receiver.aperture_radius)
+                                epoch.led_positions, self.k, self.receiver.aperture_radius,
+                                luminaires=epoch.luminaires)
         return graph, report, prediction
 
 

@@ -14,7 +14,7 @@ diagnostic (h is poorly observable without orientation change, and the diagnosti
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import gtsam
 import numpy as np
@@ -40,7 +40,7 @@ from qada_gtsam.factors.normdiff import (
     pose_factor,
     pose_intrinsics_factor,
 )
-from qada_gtsam.intrinsics import Intrinsics
+from qada_gtsam.intrinsics import PARAMETER_NAMES, Intrinsics, ParameterSelection, ReceiverModel
 
 
 @dataclass(frozen=True)
@@ -60,8 +60,9 @@ class TrajectoryEstimate:
     reason : str
     intrinsics : Intrinsics
         The fixed, or the estimated, intrinsics.
-    intrinsics_covariance : ndarray, shape (3, 3), optional
-        Marginal covariance of the estimated intrinsics, m^2 (None when fixed).
+    intrinsics_covariance : ndarray, shape (E, E), optional
+        Marginal covariance of the estimated parameters (``observability.names``; None when
+        fixed).
     observability : Observability, optional
         Diagnostic of the estimated intrinsics (None when fixed).
     velocities : ndarray, shape (K, 3), optional
@@ -71,6 +72,8 @@ class TrajectoryEstimate:
         compute them).
     gains : GainEstimate, optional
         The LED gains (and orders) of an RSS smoother, estimated along the trajectory.
+    model : str
+        ``paper`` or ``as-built``: which parameters an intrinsics variable held.
     """
 
     stamps_ns: NDArray[np.int64]
@@ -86,6 +89,7 @@ class TrajectoryEstimate:
     velocities: NDArray[np.float64] | None = None
     pose_covariances: list[NDArray[np.float64] | None] | None = None
     gains: GainEstimate | None = None
+    model: str = ReceiverModel.PAPER.value
 
 
 #: Motion prior of self-calibration: loose densities, so that the prior's pull on the poses does not
@@ -111,6 +115,7 @@ class EpochFactors:
     robust: Robust = Robust.NONE
     intrinsics_variable: bool = False
     rss: RssVariables | None = None
+    selection: ParameterSelection | None = None
 
     def factors(self, index: int, epoch: EpochObservation,
                 dt_s: float | None) -> gtsam.NonlinearFactorGraph:
@@ -125,7 +130,8 @@ class EpochFactors:
         elif len(epoch) > 0:
             model = NormDiffModel(epoch, self.receiver.aperture_radius,
                                   self.receiver.noise_correlation, self.weighting, self.robust)
-            graph.add(pose_intrinsics_factor(pose_key(index), INTRINSICS_KEY, model)
+            graph.add(pose_intrinsics_factor(pose_key(index), INTRINSICS_KEY, model,
+                                             self.selection)
                       if self.intrinsics_variable
                       else pose_factor(pose_key(index), model, self.intrinsics))
         graph.push_back(self.prior.factors(index, dt_s))
@@ -163,7 +169,9 @@ def smooth_trajectory(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.
                       max_iterations: int = 50, pose_covariances: bool = False,
                       measurement: Measurement | str = Measurement.NORMDIFF,
                       rss: RssSettings | None = None,
-                      led_map: LedMap | None = None) -> TrajectoryEstimate:
+                      led_map: LedMap | None = None,
+                      model: ReceiverModel | str = ReceiverModel.PAPER,
+                      initial_poses: Sequence[gtsam.Pose3] | None = None) -> TrajectoryEstimate:
     """Jointly estimate every epoch's pose of a log with known intrinsics.
 
     Parameters
@@ -190,18 +198,45 @@ def smooth_trajectory(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.
     rss : RssSettings, optional
     led_map : LedMap, optional
         For a gain prior.
+    model : {"paper", "as-built"}
+        Which receiver parameters a ``prior`` or ``free`` intrinsics variable holds
+        (:class:`~qada_gtsam.intrinsics.ReceiverModel`); ``as-built`` with ``prior`` needs the
+        receiver's ``parameter_covariance``.
+    initial_poses : sequence of gtsam.Pose3, optional
+        One per epoch (default: closed-form starts).
     """
+    model = ReceiverModel(model)
+    if (intrinsics_mode == "free" and model is ReceiverModel.AS_BUILT and initial_poses is None
+            and Measurement(measurement) is Measurement.NORMDIFF):
+        # the paper's solution first, as in calibrate(): from the ideal start LM creeps
+        paper = smooth_trajectory(epochs, stamps_ns, receiver, intrinsics=intrinsics, prior=prior,
+                                  weighting=weighting, robust=robust, intrinsics_mode="free",
+                                  max_iterations=max_iterations)
+        refined = smooth_trajectory(epochs, stamps_ns, receiver, intrinsics=paper.intrinsics,
+                                    prior=prior, weighting=weighting, robust=robust,
+                                    intrinsics_mode="free", max_iterations=max_iterations,
+                                    pose_covariances=pose_covariances, model=model,
+                                    initial_poses=paper.poses)
+        return replace(refined, iterations=paper.iterations + refined.iterations)
     if intrinsics_mode not in INTRINSICS_MODES:
         raise ValueError(f"intrinsics_mode must be one of {INTRINSICS_MODES}, got {intrinsics_mode!r}")
     if intrinsics_mode == "prior" and receiver.intrinsics_covariance is None:
         raise ValueError("intrinsics_mode 'prior' needs an intrinsics_covariance in the receiver "
                          "file (a calibration result); use 'free' to self-calibrate")
+    if (intrinsics_mode == "prior" and model is ReceiverModel.AS_BUILT
+            and receiver.parameter_covariance is None):
+        raise ValueError("an as-built prior needs the parameter_covariance of an as-built "
+                         "calibration (qada calibrate --model as-built) in the receiver file")
+    if Measurement(measurement) is Measurement.RSS and model is ReceiverModel.AS_BUILT:
+        raise ValueError("the RSS smoother estimates the paper's parameters only; use "
+                         "--measurement normdiff with --model as-built")
     stamps = np.asarray(stamps_ns, dtype=np.int64)
     if stamps.size != len(epochs):
         raise ValueError(f"{len(epochs)} epochs but {stamps.size} timestamps")
     if stamps.size < 2 or np.any(np.diff(stamps) <= 0):
         raise ValueError("timestamps must be at least two and strictly increasing")
-    k = (intrinsics or receiver.intrinsics).as_vector()
+    selection = ParameterSelection.of(intrinsics or receiver.intrinsics, model)
+    k = selection.fixed
     prior = prior or ConstantVelocityPrior()
     graph = gtsam.NonlinearFactorGraph()
     values = gtsam.Values()
@@ -210,15 +245,18 @@ def smooth_trajectory(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.
     variables = (RssVariables(rss or RssSettings(), receiver, led_map=led_map)
                  if Measurement(measurement) is Measurement.RSS else None)
     factory = EpochFactors(receiver, k, prior, Weighting(weighting), Robust(robust), variable,
-                           variables)
+                           variables, selection if variable and variables is None else None)
     if variable:
-        values.insert(INTRINSICS_KEY, k)
+        values.insert(INTRINSICS_KEY, selection.start() if variables is None else k)
     if intrinsics_mode == "prior":
-        graph.add(gtsam.PriorFactorVector(INTRINSICS_KEY, receiver.intrinsics.as_vector(),
-                                          gtsam.noiseModel.Gaussian.Covariance(
-                                              receiver.intrinsics_covariance)))
+        covariance = (receiver.parameter_covariance if model is ReceiverModel.AS_BUILT
+                      else receiver.intrinsics_covariance)
+        graph.add(gtsam.PriorFactorVector(
+            INTRINSICS_KEY, ParameterSelection.of(receiver.intrinsics, model).start(),
+            gtsam.noiseModel.Gaussian.Covariance(covariance)))
     measured = np.zeros(len(epochs), dtype=bool)
-    starts = _initial_poses(epochs, k, receiver, Robust(robust))
+    starts = (list(initial_poses) if initial_poses is not None
+              else _initial_poses(epochs, k, receiver, Robust(robust)))
     for index, (epoch, pose) in enumerate(zip(epochs, starts, strict=True)):
         values.insert(factory.initial_values(index, pose))
         dt = (stamps[index] - stamps[index - 1]) * 1e-9 if index > 0 else None
@@ -234,7 +272,7 @@ def smooth_trajectory(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.
     if isinstance(prior, ConstantVelocityPrior):
         velocities = np.array([report.values.atVector(velocity_key(index))
                                for index in range(len(epochs))])
-    marginals = (_marginals(graph, report.values, variable)
+    marginals = (_marginals(graph, report.values, variable, selection.names)
                  if variable or pose_covariances or variables is not None else None)
     gains = None
     if variables is not None:
@@ -253,23 +291,29 @@ def smooth_trajectory(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.
     converged, reason = report.converged, report.reason
     if vector[2] <= 0:
         converged, reason = False, "diverged: the aperture height became non-positive"
-    estimate = Intrinsics(float(vector[0]), float(vector[1]), float(abs(vector[2])) or 1e-12)
-    covariance = (np.diag(np.full(3, np.inf)) if marginals is None
+    names = selection.names if variables is None else list(PARAMETER_NAMES[:vector.size])
+    estimate = (selection.intrinsics(vector) if variables is None
+                else Intrinsics(float(vector[0]), float(vector[1]), float(abs(vector[2])) or 1e-12))
+    covariance = (np.diag(np.full(vector.size, np.inf)) if marginals is None
                   else marginals.marginalCovariance(INTRINSICS_KEY))
     return TrajectoryEstimate(stamps, poses, measured, report.iterations, report.final_cost,
                               converged, reason, estimate, covariance,
-                              observability_of(covariance, estimate, receiver.aperture_radius),
-                              velocities, covariances, gains)
+                              observability_of(covariance, estimate, receiver.aperture_radius,
+                                               names),
+                              velocities, covariances, gains, model.value)
 
 
 #: Standard deviation (m) of the weak prior that keeps the marginal of an unobservable intrinsic
 #: computable: it shows as about this value (a third of h: flagged), while an observable h with a
 #: std of 15 um moves by less than 0.03%. GTSAM's elimination rejected 0.1 m as indeterminate.
 _MARGINAL_REGULARIZER_M = 1e-3
+#: The same for a quadrant gain (unitless): 100%, against the 0.1-0.2% std of a bench calibration.
+_MARGINAL_REGULARIZER_GAIN = 1.0
 
 
 def _marginals(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values,
-               intrinsics_variable: bool) -> gtsam.Marginals | None:
+               intrinsics_variable: bool, names: Sequence[str] = PARAMETER_NAMES[:3]
+               ) -> gtsam.Marginals | None:
     """Marginals at the solution (None if GTSAM finds the system indeterminate).
 
     An unobservable intrinsic (h without orientation change) would make the elimination
@@ -279,9 +323,11 @@ def _marginals(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values,
     """
     regularized = gtsam.NonlinearFactorGraph(graph)
     if intrinsics_variable:
-        regularized.add(gtsam.PriorFactorVector(INTRINSICS_KEY, values.atVector(INTRINSICS_KEY),
-                                                gtsam.noiseModel.Isotropic.Sigma(
-                                                    3, _MARGINAL_REGULARIZER_M)))
+        vector = values.atVector(INTRINSICS_KEY)
+        sigmas = np.array([_MARGINAL_REGULARIZER_GAIN if name.startswith("gain")
+                           else _MARGINAL_REGULARIZER_M for name in names])[:vector.size]
+        regularized.add(gtsam.PriorFactorVector(INTRINSICS_KEY, vector,
+                                                gtsam.noiseModel.Diagonal.Sigmas(sigmas)))
     try:
         return gtsam.Marginals(regularized.linearize(values), values)
     except RuntimeError:  # gtsam.IndeterminateSystemException

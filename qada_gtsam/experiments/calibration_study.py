@@ -25,6 +25,7 @@ from qada_gtsam.experiments.measurement import (
     rss_settings,
     true_led_map,
 )
+from qada_gtsam.experiments.receiver_build import ReceiverBuildSettings, check_receiver_build
 from qada_gtsam.experiments.summary import METHODS, ErrorAndBounds, Failures, StudySettings
 from qada_gtsam.intrinsics import Intrinsics
 from qada_gtsam.model.observation import snr_db
@@ -36,10 +37,12 @@ NOISE_FREE_STD = 1e-30
 
 
 @dataclass(frozen=True)
-class CalibrationStudy(StudySettings, MeasurementSettings):
+class CalibrationStudy(StudySettings, MeasurementSettings, ReceiverBuildSettings):
     """Settings (paper section 4.1 defaults: NL = 25, NT = 4, theta_beta = pi/9); the
     measurement fields are :class:`~qada_gtsam.experiments.measurement.MeasurementSettings`'s,
-    ``power_sigma`` the true LED power fluctuation."""
+    ``power_sigma`` the true LED power fluctuation, the receiver fields
+    :class:`~qada_gtsam.experiments.receiver_build.ReceiverBuildSettings`' (a receiver as built;
+    with ``model="as-built"`` the gains and the dead cross are estimated and reported too)."""
 
     allowed_methods: ClassVar[tuple[str, ...]] = (*METHODS, "bas")
 
@@ -55,6 +58,9 @@ class CalibrationStudy(StudySettings, MeasurementSettings):
                              "is --method bas")
         super().__post_init__()
         check_measurement_settings(self)
+        check_receiver_build(self)
+        if self.model == "as-built" and self.method == "bas":
+            raise ValueError("the camera-calibration baseline (bas) has the paper's model only")
         if self.poses < 2 or self.leds_per_side < 2:
             raise ValueError("need poses >= 2 and leds_per_side >= 2")
         if not 0.0 <= self.tilt_deg < 90.0:
@@ -63,7 +69,8 @@ class CalibrationStudy(StudySettings, MeasurementSettings):
 
 @dataclass(frozen=True)
 class CalibrationTrial:
-    """One draw: per method the intrinsics error ``[um, vm, h]`` (m) or the reason it failed."""
+    """One draw: per method the parameter error (``[um, vm, h]`` in m, then with the as-built
+    model the gains of quadrants 2-4 and the dead cross) or the reason it failed."""
 
     errors: dict[str, NDArray[np.float64] | str]
     weak: dict[str, bool]
@@ -87,12 +94,15 @@ def _estimate_intrinsics(method: str, epochs: list[EpochObservation], design: Re
         return (baseline.intrinsics.as_vector(), False) if baseline.ok else baseline.reason
     try:
         result = calibrate(epochs, design, weighting=METHODS[method],
-                           measurement=study.measurement, rss=rss_settings(study), led_map=leds)
+                           measurement=study.measurement, rss=rss_settings(study), led_map=leds,
+                           model=study.model)
     except ValueError as exc:
         return f"infeasible: {str(exc).split(';')[0]}"
     if not result.converged:
         return result.reason
-    return result.intrinsics.as_vector(), bool(result.observability.poorly_observable)
+    vector = (result.intrinsics.parameter_vector() if study.model == "as-built"
+              else result.intrinsics.as_vector())
+    return vector, bool(result.observability.poorly_observable)
 
 
 def calibration_trials(study: CalibrationStudy, methods: Sequence[str], *, estimate: bool = True,
@@ -104,8 +114,14 @@ def calibration_trials(study: CalibrationStudy, methods: Sequence[str], *, estim
     random streams, so any split gives the same trials.
     """
     bench = load_scenario("paper_bench")
-    leds = bench.led_map(study.leds_per_side)
-    truth = bench.receiver.intrinsics
+    build = study.as_built()
+    leds = build.luminaires(bench.led_map(study.leds_per_side))
+    truth = build.receiver_intrinsics(bench.receiver.intrinsics)
+    # the bounds estimate every parameter of the truth's model: the gains and the dead cross of
+    # a receiver as built are nuisance parameters of km and h (or of interest, --model as-built)
+    bound_vector = (truth.parameter_vector() if study.model == "as-built" or not truth.is_ideal
+                    else truth.as_vector())
+    true_vector = truth.parameter_vector() if study.model == "as-built" else truth.as_vector()
     design = bench.receiver.with_intrinsics(bench.design_intrinsics)
     noise = NOISE_FREE_STD if study.noise_free else bench.noise_std(study.snr_db)
     for trial in trials if trials is not None else range(study.trials):
@@ -123,13 +139,13 @@ def calibration_trials(study: CalibrationStudy, methods: Sequence[str], *, estim
             if isinstance(outcome, str):
                 errors[method] = outcome
             else:
-                errors[method] = outcome[0] - truth.as_vector()
+                errors[method] = outcome[0] - true_vector[:outcome[0].size]
                 weak[method] = outcome[1]
         middle = time.perf_counter()
         used = [index for index, epoch in enumerate(epochs) if len(epoch) >= MIN_LEDS_PER_POSE]
         result = None
         if bounds and not study.noise_free and len(used) >= 2:
-            problem = BoundProblem(rotation[used], translation[used], truth.as_vector(),
+            problem = BoundProblem(rotation[used], translation[used], bound_vector,
                                    simulated_leds, bench.receiver, sim.usable[used], True)
             result = compute_bounds(problem, noise, bound_rng, draws=study.moment_draws,
                                     exact=study.exact_bounds, power_sigma=study.power_sigma)
@@ -167,13 +183,20 @@ def _with_rss_bounds(bounds: Bounds, problem: BoundProblem, noise_std: float,
     return replace(bounds, crb_rss=crb, mcrb_rss=crb + np.outer(eps, eps))
 
 
-def add_intrinsics_bounds(km: ErrorAndBounds, h: ErrorAndBounds, bounds: Bounds | None) -> None:
-    """Add the intrinsics block of every bound: ``um`` and ``vm`` variances summed for ``km``."""
+def add_intrinsics_bounds(km: ErrorAndBounds, h: ErrorAndBounds, bounds: Bounds | None,
+                          gains: ErrorAndBounds | None = None,
+                          gap: ErrorAndBounds | None = None) -> None:
+    """Add the intrinsics block of every bound: ``um`` and ``vm`` variances summed for ``km``,
+    the three gain ratios' for ``gains`` and the dead cross's for ``gap`` (given only for bounds
+    over the as-built ``theta``)."""
     if bounds is None:
         return
     for name, matrix in bounds.named().items():
         km.add_bound(name, matrix[0, 0] + matrix[1, 1])
         h.add_bound(name, matrix[2, 2])
+        if gains is not None:  # the as-built bounds: theta (7) before the poses
+            gains.add_bound(name, float(np.trace(matrix[3:6, 3:6])))
+            gap.add_bound(name, matrix[6, 6])
 
 
 def run_calibration_study(study: CalibrationStudy, *, estimate: bool = True,
@@ -184,9 +207,12 @@ def run_calibration_study(study: CalibrationStudy, *, estimate: bool = True,
     (``km`` = norm of the 2-vector error; ``rmse`` only with ``estimate``; the bounds over the
     draws the method succeeded on), plus ``trials``, ``failures`` (counted by reason, never averaged
     in), ``poorly_observable_trials`` (converged estimates that the observability diagnostic flags;
-    they are averaged in), the mean received SNR and timings.
+    they are averaged in), the mean received SNR and timings. With ``model="as-built"`` also
+    ``gains`` (norm of the error of the three gain ratios) and ``gap`` (m).
     """
     km, h = ErrorAndBounds(), ErrorAndBounds()
+    as_built = study.model == "as-built"
+    gains, gap = (ErrorAndBounds(), ErrorAndBounds()) if as_built else (None, None)
     failures = Failures()
     snrs, relative_errors = [], []
     weak_count = 0
@@ -204,15 +230,20 @@ def run_calibration_study(study: CalibrationStudy, *, estimate: bool = True,
                 continue
             km.squared_errors.append(float(error[:2] @ error[:2]))
             h.squared_errors.append(float(error[2] ** 2))
-            relative_errors.append(float(np.max(np.abs(error)) / truth_h))
+            if as_built:
+                gains.squared_errors.append(float(error[3:6] @ error[3:6]))
+                gap.squared_errors.append(float(error[6] ** 2))
+            relative_errors.append(float(np.max(np.abs(error[:3])) / truth_h))
             weak_count += trial.weak[study.method]
-        add_intrinsics_bounds(km, h, trial.bounds)
+        add_intrinsics_bounds(km, h, trial.bounds, gains, gap)
         if trial.bounds is not None:
             snrs.append(trial.bounds.mean_snr)
     out = {"km": km.to_dict(estimate), "h": h.to_dict(estimate), "settings": asdict(study),
            "trials": study.trials, "failures": failures.to_dict(),
            "mean_received_snr_db": float(snr_db(np.mean(snrs))) if snrs else None,
            "timings": timings}
+    if as_built:
+        out["gains"], out["gap"] = gains.to_dict(estimate), gap.to_dict(estimate)
     if estimate:
         out["max_relative_error"] = max(relative_errors) if relative_errors else None
         out["poorly_observable_trials"] = weak_count

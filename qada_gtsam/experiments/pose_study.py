@@ -24,6 +24,7 @@ from qada_gtsam.experiments.measurement import (
     rss_settings,
     true_led_map,
 )
+from qada_gtsam.experiments.receiver_build import ReceiverBuildSettings, check_receiver_build
 from qada_gtsam.experiments.summary import METHODS, ErrorAndBounds, Failures, StudySettings
 from qada_gtsam.factors.normdiff import Robust
 from qada_gtsam.faults import FaultSettings, fault_generator
@@ -37,7 +38,7 @@ INTRINSICS_MODES = ("exact", "calibrated", "design")
 
 
 @dataclass(frozen=True)
-class PoseStudy(StudySettings, MeasurementSettings):
+class PoseStudy(StudySettings, MeasurementSettings, ReceiverBuildSettings):
     """Settings (paper section 4.2 defaults: 25 LEDs at 5 W, receiver pointing up).
 
     ``trials`` noise draws of the whole path; per trial the true intrinsics are drawn around the
@@ -51,7 +52,10 @@ class PoseStudy(StudySettings, MeasurementSettings):
     ``faults`` are injected into the RSS (:mod:`qada_gtsam.faults`; outages start at a fraction
     of the path); ``robust`` is the per-LED loss of lsm and lsm-weighted, which brings the outlier
     test and the consistency check (:mod:`qada_gtsam.estimation.outliers`). The measurement
-    fields are :class:`~qada_gtsam.experiments.measurement.MeasurementSettings`'s.
+    fields are :class:`~qada_gtsam.experiments.measurement.MeasurementSettings`'s; the receiver
+    fields (:class:`~qada_gtsam.experiments.receiver_build.ReceiverBuildSettings`) build the
+    simulated receiver and luminaires: ``exact`` and ``calibrated`` then know its gains and dead
+    cross (an as-built calibration), ``design`` does not.
     """
 
     allowed_methods: ClassVar[tuple[str, ...]] = (*METHODS, "bas", "pnp")
@@ -74,6 +78,7 @@ class PoseStudy(StudySettings, MeasurementSettings):
     def __post_init__(self) -> None:
         super().__post_init__()
         check_measurement_settings(self)
+        check_receiver_build(self)
         if self.robust not in tuple(Robust):
             raise ValueError(f"robust must be one of {[r.value for r in Robust]}, "
                              f"got {self.robust!r}")
@@ -148,17 +153,19 @@ def pose_trials(study: PoseStudy, variants: dict[str, Variant], *, estimate: boo
     ``trials`` selects a range of the study's draws (default: all), as for the calibration.
     """
     office = load_scenario("paper_office")
-    leds = office.led_map(study.power_w)
+    build = study.as_built()
+    leds = build.luminaires(office.led_map(study.power_w))
     receiver = office.receiver
     noise = NOISE_FREE_STD if study.noise_free else office.noise_std()
     for trial in trials if trials is not None else range(study.trials):
         rng, bound_rng = trial_generators(study.seed, trial)
         simulated_leds = true_led_map(leds, study, study.seed, trial)
-        truth = office.sample_true_intrinsics(rng)
+        truth = build.receiver_intrinsics(office.sample_true_intrinsics(rng))
         calibration_covariance = study.calibration_sigma_scale**2 * office.intrinsics_covariance()
+        calibrated = Intrinsics.from_vector(rng.multivariate_normal(truth.as_vector(),
+                                                                    calibration_covariance))
         intrinsics = {"exact": truth, "design": receiver.intrinsics,
-                      "calibrated": Intrinsics.from_vector(rng.multivariate_normal(
-                          truth.as_vector(), calibration_covariance))}
+                      "calibrated": build.receiver_intrinsics(calibrated)}
         if study.geometry == "grid":
             rotation, translation = office_grid(study.vertical_distance_m,
                                                 spacing_m=study.grid_spacing_m,
@@ -192,7 +199,7 @@ def pose_trials(study: PoseStudy, variants: dict[str, Variant], *, estimate: boo
             result_bounds = None
             if bounds and not study.noise_free:
                 problem = BoundProblem(rotation[index:index + 1], translation[index:index + 1],
-                                       truth.as_vector(), simulated_leds, receiver,
+                                       truth.model_vector(), simulated_leds, receiver,
                                        sim.usable[index:index + 1], False)
                 result_bounds = compute_bounds(problem, noise, bound_rng, draws=study.moment_draws,
                                                exact=study.exact_bounds,

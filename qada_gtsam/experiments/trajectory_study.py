@@ -20,6 +20,7 @@ from qada_gtsam.experiments.measurement import (
     rss_settings,
     true_led_map,
 )
+from qada_gtsam.experiments.receiver_build import ReceiverBuildSettings, check_receiver_build
 from qada_gtsam.experiments.summary import METHODS, StudySettings
 from qada_gtsam.factors.motion import MOTION_MODELS, motion_prior
 from qada_gtsam.factors.normdiff import Robust
@@ -35,7 +36,7 @@ MISALIGNED = Intrinsics(0.5e-3, -0.3e-3, 2.9e-3)
 
 
 @dataclass(frozen=True)
-class TrajectoryStudy(StudySettings, MeasurementSettings):
+class TrajectoryStudy(StudySettings, MeasurementSettings, ReceiverBuildSettings):
     """Settings: the office circle at ``speed_m_s``, ``rate_hz``, ``wobble_deg``, ``duration_s``;
     ``dropout_fraction`` of the (epoch, LED) observations lost at random and, within
     ``blackout_s`` (start, end seconds), at most 2 LEDs per epoch (see ``apply_outages``);
@@ -53,7 +54,10 @@ class TrajectoryStudy(StudySettings, MeasurementSettings):
     graph mode and of the per-epoch estimator (with its outlier test), and turns on the EKF's
     innovation gating (``GATE_ALPHA``). The measurement fields
     (:class:`~qada_gtsam.experiments.measurement.MeasurementSettings`) apply to every mode but the
-    EKF, whose state has no LED gains: it stays on the normalized differences."""
+    EKF, whose state has no LED gains: it stays on the normalized differences. The receiver
+    fields (:class:`~qada_gtsam.experiments.receiver_build.ReceiverBuildSettings`) build the
+    simulated receiver and luminaires; without ``calibrate`` the trackers know its parameters,
+    with it ``model`` says which ones the self-calibration estimates."""
 
     trials: int = 20
     power_w: float = 1.0
@@ -73,6 +77,7 @@ class TrajectoryStudy(StudySettings, MeasurementSettings):
     def __post_init__(self) -> None:
         super().__post_init__()
         check_measurement_settings(self)
+        check_receiver_build(self)
         if self.robust not in tuple(Robust):
             raise ValueError(f"robust must be one of {[r.value for r in Robust]}, "
                              f"got {self.robust!r}")
@@ -95,7 +100,8 @@ def run_trajectory_study(study: TrajectoryStudy,
     ``calibrate`` the self-calibrated intrinsics' errors under ``"intrinsics"``."""
     office = load_scenario("paper_office")
     receiver = office.receiver
-    leds = office.led_map(study.power_w)
+    build = study.as_built()
+    leds = build.luminaires(office.led_map(study.power_w))
     measured = {"measurement": study.measurement, "rss": rss_settings(study), "led_map": leds}
     noise = office.noise_std()
     weighting = METHODS[study.method]
@@ -114,7 +120,7 @@ def run_trajectory_study(study: TrajectoryStudy,
     for trial in range(study.trials):
         rng, _ = trial_generators(study.seed, trial)
         simulated_leds = true_led_map(leds, study, study.seed, trial)
-        truth = MISALIGNED if study.calibrate else receiver.intrinsics
+        truth = build.receiver_intrinsics(MISALIGNED if study.calibrate else receiver.intrinsics)
         trajectory = office_circle_trajectory(speed_m_s=study.speed_m_s, rate_hz=study.rate_hz,
                                               duration_s=study.duration_s,
                                               wobble_deg=study.wobble_deg, rng=rng)
@@ -143,7 +149,7 @@ def run_trajectory_study(study: TrajectoryStudy,
             calibration = smooth_trajectory(epochs, stamps, receiver,
                                             intrinsics_mode="free", prior=SELF_CALIBRATION_PRIOR,
                                             weighting=weighting, robust=robust,
-                                            pose_covariances=True, **measured)
+                                            pose_covariances=True, model=study.model, **measured)
             calibration_ms = (_now() - start) / len(epochs)
             used, used_covariance = calibration.intrinsics, calibration.intrinsics_covariance
             intrinsics_errors.append(used.as_vector() - truth.as_vector())

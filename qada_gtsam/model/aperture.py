@@ -16,7 +16,7 @@ _MAX_INVERSION_STEPS = 60
 
 def _segment_area(offset: NDArray[np.float64], radius: float) -> NDArray[np.float64]:
     """Area of the part ``u > offset`` of a disc of ``radius`` centred at 0 (m^2)."""
-    c = np.clip(offset / radius, -1.0, 1.0)
+    c = np.minimum(np.maximum(offset / radius, -1.0), 1.0)  # np.clip is slow on small arrays
     return radius**2 * (np.arccos(c) - c * np.sqrt(1.0 - c * c))
 
 
@@ -29,8 +29,8 @@ def _corner_area(a: NDArray[np.float64], b: NDArray[np.float64],
     """
     r2 = radius**2
     inside = a * a + b * b < r2
-    x_b = np.sqrt(np.clip(r2 - b * b, 0.0, None))  # arc meets w = b at u = x_b
-    y_a = np.sqrt(np.clip(r2 - a * a, 0.0, None))  # arc meets u = a at w = y_a
+    x_b = np.sqrt(np.maximum(r2 - b * b, 0.0))  # arc meets w = b at u = x_b
+    y_a = np.sqrt(np.maximum(r2 - a * a, 0.0))  # arc meets u = a at w = y_a
     theta_top = np.arctan2(y_a, a)
     theta_right = np.arctan2(b, x_b)
     corner_in = 0.5 * r2 * (theta_top - theta_right) + a * b - 0.5 * (b * x_b + a * y_a)
@@ -70,7 +70,8 @@ def overlap_areas(spots: ArrayLike, aperture_radius: float, gap: float = 0.0) ->
 
 
 #: ``A_i = K(sign_x s_x + gap/2, sign_y s_y + gap/2)`` with the corner area ``K`` of quadrant 1.
-_QUADRANT_SIGNS = ((-1, -1), (1, -1), (1, 1), (-1, 1))
+_SIGNS_X = np.array([-1.0, 1.0, 1.0, -1.0])
+_SIGNS_Y = np.array([-1.0, -1.0, 1.0, 1.0])
 
 
 def quadrant_areas(spots: NDArray[np.float64], aperture_radius: float, gap: float = 0.0, *,
@@ -88,29 +89,25 @@ def quadrant_areas(spots: NDArray[np.float64], aperture_radius: float, gap: floa
     d_areas_d_gap : ndarray, shape (..., 4), or None
         m (``(dK/da + dK/db) / 2``).
     """
-    sx, sy = spots[..., 0], spots[..., 1]
     half = 0.5 * gap
-    areas, d_spot, d_gap = [], [], []
-    for sign_x, sign_y in _QUADRANT_SIGNS:
-        a, b = sign_x * sx + half, sign_y * sy + half
-        areas.append(_corner_area(a, b, aperture_radius))
-        if jacobians:
-            d_a, d_b = _corner_area_gradient(a, b, aperture_radius)
-            d_spot.append(np.stack([sign_x * d_a, sign_y * d_b], axis=-1))
-            d_gap.append(0.5 * (d_a + d_b))
+    a = spots[..., 0:1] * _SIGNS_X + half  # all four quadrants in one call
+    b = spots[..., 1:2] * _SIGNS_Y + half
+    areas = _corner_area(a, b, aperture_radius)
     if not jacobians:
-        return np.stack(areas, axis=-1), None, None
-    return np.stack(areas, axis=-1), np.stack(d_spot, axis=-2), np.stack(d_gap, axis=-1)
+        return areas, None, None
+    d_a, d_b = _corner_area_gradient(a, b, aperture_radius)
+    d_spot = np.stack([_SIGNS_X * d_a, _SIGNS_Y * d_b], axis=-1)
+    return areas, d_spot, 0.5 * (d_a + d_b)
 
 
 def _corner_area_gradient(a: NDArray[np.float64], b: NDArray[np.float64], radius: float
                           ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """``(dK/da, dK/db)`` of :func:`_corner_area`: minus the length of the region's cut at
     ``u = a`` (resp. ``w = b``) inside the disc; exact in every case of the corner."""
-    y_a = np.sqrt(np.clip(radius**2 - a * a, 0.0, None))
-    x_b = np.sqrt(np.clip(radius**2 - b * b, 0.0, None))
-    d_a = -np.clip(y_a - np.maximum(b, -y_a), 0.0, None)
-    d_b = -np.clip(x_b - np.maximum(a, -x_b), 0.0, None)
+    y_a = np.sqrt(np.maximum(radius**2 - a * a, 0.0))
+    x_b = np.sqrt(np.maximum(radius**2 - b * b, 0.0))
+    d_a = -np.maximum(y_a - np.maximum(b, -y_a), 0.0)
+    d_b = -np.maximum(x_b - np.maximum(a, -x_b), 0.0)
     return d_a, d_b
 
 

@@ -1,0 +1,289 @@
+"""Goodness of fit: does the model explain the data at the stated noise level?
+
+The statistic is the normalized residual sum of squares ``chi2 = sum |Sigma_j^-1/2 (t_j - mu_j)|^2``
+over every used observation, with ``Sigma`` of eq. 20 at an absolute noise level, against its
+degrees of freedom ``dof = 2 J - p_eff``. For a calibration ``p_eff`` counts the poses and the
+estimated parameters; for a tracker it is the leverage ``sum_e tr(H_e C_e H_e^T)`` of each
+epoch's whitened Jacobian ``H_e`` and posterior covariance ``C_e`` (a motion prior or a filter's
+prediction takes part of the fit: the leverage counts what the observations had to absorb).
+
+The noise level comes from the receiver file (``noise_std``: ``chi2`` against a chi-square
+distribution) or, when the file has none, from the log's dark quadrants
+(:func:`~qada_gtsam.rss_log.dark_quadrant_noise_std`): an estimate from ``n`` readings, so the
+ratio ``(chi2 / dof)`` is tested against an F distribution with ``(dof, 0.37 n)`` degrees (0.37: the
+efficiency of the median absolute value as a scale estimate).
+
+The chi-square is an omnibus test: over thousands of residuals a systematic misfit of a few
+degrees of freedom is diluted (a 40 um dead cross with small gain differences moved chi2/dof of a
+200-pose bench by 0.4% only). So a second part tests the receiver parameters that the model holds
+at their file's values (the quadrant gains and the dead cross, with km and h as nuisance): the
+score (Lagrange-multiplier) test ``S = g^T N^-1 g`` of the gradient ``g`` and information ``N``
+of those parameters at the solution, every epoch's pose eliminated (:func:`score_test`), against
+a chi-square with as many degrees of freedom as parameters tested. It needs no second solve and
+is the asymptotic equivalent of the likelihood ratio against ``--model as-built``.
+
+The fit fails when either part fails at the 0.1% level (:data:`FIT_ALPHA`): the receiver, the
+map or the outliers are not what the model says.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import gtsam
+import numpy as np
+from numpy.typing import NDArray
+from scipy.stats import chi2 as chi2_distribution
+from scipy.stats import f as f_distribution
+
+from qada_gtsam.epoch import EpochObservation, NoiseLevel
+from qada_gtsam.intrinsics import PARAMETER_NAMES, Intrinsics
+from qada_gtsam.model.measurement import predict_mu
+from qada_gtsam.model.observation import normdiff_whitener
+
+#: Significance level of the fit test.
+FIT_ALPHA = 1e-3
+#: Asymptotic efficiency of the median absolute deviation as a scale estimate (normal data).
+MEDIAN_SCALE_EFFICIENCY = 0.37
+#: What to try when the fit fails, in one line.
+FIT_ADVICE = ("try --model as-built (quadrant gains, dead cross), a survey of the LED map "
+              "(LED radius, positions) or --robust huber (outliers)")
+
+
+@dataclass(frozen=True)
+class ModelTest:
+    """The score test of parameters held fixed (module docstring).
+
+    Attributes
+    ----------
+    parameters : list of str
+        The parameters tested (the set's names).
+    statistic : float
+    dof : int
+    p_value : float
+    """
+
+    parameters: list[str]
+    statistic: float
+    dof: int
+    p_value: float
+
+    def to_dict(self) -> dict:
+        return {"parameters": list(self.parameters), "statistic": self.statistic,
+                "dof": self.dof, "p_value": self.p_value}
+
+
+@dataclass(frozen=True)
+class FitTest:
+    """Result of the fit test (module docstring).
+
+    Attributes
+    ----------
+    chi2 : float
+    dof : float
+    chi2_per_dof : float
+    p_value : float
+        Of the chi-square part: the probability of a fit at least this bad if the model were
+        right (NaN: no noise level).
+    flagged : bool
+        Either part fails at :data:`FIT_ALPHA`.
+    noise_source : str
+        Where the noise level came from (``unknown``: no test).
+    model_test : ModelTest, optional
+        The score test of the parameters held fixed (``None`` when the run estimated all).
+    """
+
+    chi2: float
+    dof: float
+    chi2_per_dof: float
+    p_value: float
+    flagged: bool
+    noise_source: str
+    model_test: ModelTest | None = None
+
+    def to_dict(self) -> dict:
+        return {"chi2": self.chi2, "dof": self.dof, "chi2_per_dof": self.chi2_per_dof,
+                "p_value": self.p_value, "flagged": self.flagged,
+                "noise_source": self.noise_source,
+                "model_test": None if self.model_test is None else self.model_test.to_dict()}
+
+    def summary(self) -> str:
+        """One line for the terminal: the numbers, and what to try when it fails."""
+        if self.noise_source == "unknown":
+            return ("fit test: not done (no noise level: state noise_std in the receiver file; "
+                    "the log has too few dark-quadrant readings to estimate it)")
+        line = (f"fit test: chi2/dof = {self.chi2_per_dof:.3f} ({self.chi2:.0f} / {self.dof:.0f}, "
+                f"noise from the {self.noise_source}), p = {self.p_value:.2g}")
+        if self.model_test is not None:
+            test = self.model_test
+            line += (f"; {', '.join(test.parameters)} as fixed: score {test.statistic:.1f} on "
+                     f"{test.dof} dof, p = {test.p_value:.2g}")
+        if self.flagged:
+            return (f"WARNING: the model does not explain the data ({line}): the covariance is "
+                    f"too optimistic; {FIT_ADVICE}")
+        return line
+
+
+def _p_value(statistic: float, dof: float, level: NoiseLevel) -> float:
+    """Upper tail of ``statistic`` (a chi-square at the true level) at ``level``: chi-square for
+    a stated level, F with the estimate's degrees of freedom for a dark-quadrant one."""
+    if level.readings is None:
+        return float(chi2_distribution.sf(statistic, dof))
+    return float(f_distribution.sf(statistic / dof, dof, MEDIAN_SCALE_EFFICIENCY * level.readings))
+
+
+def fit_test(whitened_residual: NDArray[np.float64], parameters: float, level: NoiseLevel | None,
+             residual_noise_std: float | None, model_test: ModelTest | None = None) -> FitTest:
+    """The fit test of residuals whitened by ``Sigma`` at ``residual_noise_std``.
+
+    Parameters
+    ----------
+    whitened_residual : ndarray, shape (M,)
+        ``Sigma_j^-1/2 (t_j - mu_j)`` stacked, at the level ``residual_noise_std`` (``None``: the
+        relative SNR of ``sigma_eta = 1``).
+    parameters : float
+        Effective number of parameters fitted (``p_eff``).
+    level : NoiseLevel, optional
+        The level to test at; ``None`` uses ``residual_noise_std`` as stated, if any.
+    residual_noise_std : float, optional
+    model_test : ModelTest, optional
+        Its second part (:func:`score_test`), already at ``level``.
+    """
+    residual = np.asarray(whitened_residual, dtype=np.float64).reshape(-1)
+    if level is None and residual_noise_std is not None:
+        level = NoiseLevel(residual_noise_std, "receiver file")
+    dof = float(residual.size - parameters)
+    if level is None or dof <= 0.0:
+        return FitTest(float("nan"), dof, float("nan"), float("nan"), False, "unknown")
+    scale = (1.0 if residual_noise_std is None else residual_noise_std) / level.std
+    chi2 = float(np.sum(residual**2) * scale**2)
+    p_value = _p_value(chi2, dof, level)
+    flagged = p_value < FIT_ALPHA or (model_test is not None and model_test.p_value < FIT_ALPHA)
+    return FitTest(chi2, dof, chi2 / dof, p_value, flagged, level.source, model_test)
+
+
+def epoch_noise_std(epochs: Sequence[EpochObservation]) -> float | None:
+    """The absolute level the epochs' SNRs were computed at, or ``None`` (relative)."""
+    for epoch in epochs:
+        if epoch.noise_known and epoch.raw is not None:
+            return epoch.raw.noise_std
+    return None
+
+
+def score_test(pose_blocks: Sequence[NDArray[np.float64]],
+               parameter_blocks: Sequence[NDArray[np.float64]],
+               residual_blocks: Sequence[NDArray[np.float64]], tested: Sequence[int],
+               names: Sequence[str], level: NoiseLevel) -> ModelTest | None:
+    """The score test of the parameter columns ``tested`` with the others as nuisance.
+
+    Parameters
+    ----------
+    pose_blocks, parameter_blocks, residual_blocks : sequences of ndarray
+        Per epoch the whitened Jacobians, shapes (2 N_e, 6) and (2 N_e, P), and the whitened
+        residual ``t - mu`` (2 N_e,), all at the noise level ``level``. Each epoch's pose is
+        eliminated (projected out); epochs with fewer than 4 LEDs carry nothing once it is.
+    tested : sequence of int
+        Columns of the parameter blocks under test; the other columns are nuisance.
+    names : sequence of str
+        Names of the tested columns.
+    level : NoiseLevel
+    """
+    if not tested or not pose_blocks:
+        return None
+    size = parameter_blocks[0].shape[1]
+    information, gradient = np.zeros((size, size)), np.zeros(size)
+    for pose, parameters, residual in zip(pose_blocks, parameter_blocks, residual_blocks,
+                                          strict=True):
+        if pose.shape[0] <= 6:
+            continue
+        pose_information = pose.T @ pose
+        try:
+            projection = np.linalg.solve(pose_information, pose.T @ np.column_stack(
+                [parameters, residual]))
+        except np.linalg.LinAlgError:
+            continue
+        cross = pose.T @ parameters
+        information += parameters.T @ parameters - cross.T @ projection[:, :size]
+        gradient += parameters.T @ residual - cross.T @ projection[:, size]
+    tested = list(tested)
+    nuisance = [column for column in range(size) if column not in tested]
+    if nuisance:
+        link = np.linalg.solve(information[np.ix_(nuisance, nuisance)],
+                               np.column_stack([information[np.ix_(nuisance, tested)],
+                                                gradient[nuisance]]))
+        reduced = (information[np.ix_(tested, tested)]
+                   - information[np.ix_(tested, nuisance)] @ link[:, :len(tested)])
+        score = gradient[tested] - information[np.ix_(tested, nuisance)] @ link[:, len(tested)]
+    else:
+        reduced, score = information, gradient
+    try:
+        statistic = float(score @ np.linalg.solve(reduced, score))
+    except np.linalg.LinAlgError:
+        return None
+    return ModelTest(list(names), statistic, len(tested),
+                     _p_value(statistic, len(tested), level))
+
+
+def residual_fit(epochs: Sequence[EpochObservation], poses: Sequence[gtsam.Pose3 | None],
+                 covariances: Sequence[NDArray[np.float64] | None] | None,
+                 intrinsics: Intrinsics, estimated: Sequence[str], aperture_radius: float,
+                 noise_correlation: float, level: NoiseLevel | None, *,
+                 parameters: float = 0.0) -> FitTest:
+    """The fit test of poses (one per epoch, ``None`` where there is none) and the receiver's
+    ``intrinsics``, both parts (module docstring).
+
+    Parameters
+    ----------
+    epochs, poses
+        The observations and the estimated poses.
+    covariances : sequence of ndarray (6, 6) or None, optional
+        The poses' posterior covariances: ``p_eff`` adds each epoch's leverage. Without them
+        (a calibration) ``parameters`` counts what was fitted.
+    intrinsics : Intrinsics
+        The receiver's parameters used.
+    estimated : sequence of str
+        The parameters the run estimated: the as-built ones not among them are score-tested,
+        ``um, vm, h`` always as nuisance.
+    aperture_radius, noise_correlation
+    level : NoiseLevel, optional
+        Default: the epochs' own level, if absolute.
+    parameters : float
+        Parameters fitted besides the poses' leverage (a self-calibration's shared ones), or in
+        all when no covariances are given.
+
+    Notes
+    -----
+    The leverage whitens at the fit's level; a tracker that estimated its own level from the
+    residuals (a log without ``noise_std``) shifts it by the ratio of the two levels, by a few
+    percent of 6 per epoch on a receiver that the model describes.
+    """
+    residual_std = epoch_noise_std(epochs)
+    if level is None and residual_std is not None:
+        level = NoiseLevel(residual_std, "receiver file")
+    scale = 1.0 if level is None else (1.0 if residual_std is None else residual_std) / level.std
+    theta = intrinsics.parameter_vector()
+    tested = [index for index, name in enumerate(PARAMETER_NAMES)
+              if index >= 3 and name not in estimated]
+    rows, pose_blocks, parameter_blocks, leverage = [], [], [], float(parameters)
+    covariances = covariances if covariances is not None else [None] * len(epochs)
+    for epoch, pose, covariance in zip(epochs, poses, covariances, strict=True):
+        if pose is None or len(epoch) == 0:
+            continue
+        prediction = predict_mu(pose.rotation().matrix(), np.asarray(pose.translation()),
+                                epoch.led_positions, theta, aperture_radius,
+                                jacobians=True, luminaires=epoch.luminaires)
+        if np.any(prediction.p_rx[:, 2] <= 0.0):
+            continue
+        whitener = scale * normdiff_whitener(epoch.t, epoch.snr, noise_correlation)
+        rows.append(np.einsum("nij,nj->ni", whitener, epoch.t - prediction.mu).reshape(-1))
+        pose_blocks.append((whitener @ prediction.d_mu_d_pose).reshape(-1, 6))
+        parameter_blocks.append((whitener @ prediction.d_mu_d_intrinsics).reshape(-1, 7))
+        if covariance is not None:
+            jacobian = pose_blocks[-1]
+            leverage += float(np.einsum("ij,jk,ik->", jacobian, covariance, jacobian))
+    residual = np.concatenate(rows) if rows else np.zeros(0)
+    model = (None if level is None else
+             score_test(pose_blocks, parameter_blocks, rows, tested,
+                        [PARAMETER_NAMES[index] for index in tested], level))
+    return fit_test(residual, leverage, level, None if level is None else level.std, model)
