@@ -30,7 +30,7 @@ from qada_gtsam.estimation.pose import estimate_pose
 from qada_gtsam.estimation.rss_graph import GainEstimate, Measurement, RssSettings, parse_choice
 from qada_gtsam.estimation.trajectory import SELF_CALIBRATION_PRIOR, smooth_trajectory
 from qada_gtsam.factors.motion import MotionPrior
-from qada_gtsam.intrinsics import Intrinsics, ReceiverModel, full_covariance
+from qada_gtsam.intrinsics import Intrinsics, ReceiverModel
 from qada_gtsam.model.measurement import predict_mu
 from qada_gtsam.model.observation import normdiff_whitener
 from qada_gtsam.model.spot_model import predict_areas
@@ -115,14 +115,6 @@ class LogCalibration:
     gains: GainEstimate | None = None
     model: str = ReceiverModel.PAPER.value
     fit: FitTest | None = None
-
-    @property
-    def parameter_covariance(self) -> NDArray[np.float64] | None:
-        """Covariance over the whole ``theta`` (7x7, zero where not estimated), or ``None`` for
-        the paper's model."""
-        if self.model == ReceiverModel.PAPER.value:
-            return None
-        return full_covariance(self.observability.names, self.covariance)
 
     def to_dict(self) -> dict:
         return {"kind": self.kind, "measurement": self.measurement, "model": self.model,
@@ -295,9 +287,8 @@ def track_log(data: LogEpochs, receiver: ReceiverSpec, *, mode: str = "smooth",
                               robust=robust, covariances=True, **measured)
         poses, covariances = list(result.online_poses), list(result.online_covariances)
     seconds = time.perf_counter() - start
-    used = intrinsics or receiver.intrinsics
-    calibrated = (["gain_2", "gain_3", "gain_4", "gap"]  # an as-built calibration's: not tested
-                  if receiver.parameter_covariance is not None else [])
-    fit = residual_fit(data.epochs, poses, covariances, used, calibrated,
-                       receiver.aperture_radius, receiver.noise_correlation, data.noise_level)
+    fit = residual_fit(data.epochs, poses, covariances, intrinsics or receiver.intrinsics, [],
+                       receiver.aperture_radius, receiver.noise_correlation, data.noise_level,
+                       parameter_covariance=None if intrinsics is not None
+                       else receiver.parameter_covariance)
     return LogTrack(mode, stamps, poses, covariances, seconds, fit)

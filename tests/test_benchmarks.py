@@ -88,10 +88,13 @@ def test_quick_bench_reports_every_key_and_target(capsys):
                          ("pose_throughput", "ours_per_s"), ("pose_throughput", "batched_per_s"),
                          ("pose_throughput", "sqpnp_per_s"), ("streaming", "ekf_ms_median"),
                          ("streaming", "isam2_ms_median"), ("streaming", "fixed_lag_ms_median"),
-                         ("montecarlo", "speedup_2proc")):
+                         ("montecarlo", "speedup_2proc"), ("as_built_calibration", "paper_s"),
+                         ("as_built_calibration", "as_built_s")):
         assert data[section][key] > 0, (section, key)
     assert data["pose_throughput"]["batched_vs_ours_max_difference"] < 1e-5
     assert data["montecarlo"]["same_results"]
     assert all(row["max_intrinsics_difference_m"] < 1e-10
                for row in data["calibration_scaling"]["rows"] if "dense_s" in row)
-    assert len(data["targets"]) == 7
+    assert data["as_built_calibration"]["as_built_max_error_in_std"] < 5
+    assert data["as_built_calibration"]["paper_fit_flagged"]
+    assert len(data["targets"]) == 8

@@ -50,20 +50,28 @@ def demo(
         table.add_row(label, *(f"{values[key] * 1e3:.4f}" for key in ("um", "vm", "h")))
     table.add_row("1-sigma", *(f"{value * 1e3:.4f}" for value in cal["std_m"]))
     console.print(table)
-    console.print(f"km error {cal['km_error_m'] * 1e6:.2f} um, h error {cal['h_error_m'] * 1e6:.2f} um")
+    console.print(f"km error {cal['km_error_m'] * 1e6:.2f} um, h error {cal['h_error_m'] * 1e6:.2f} um"
+                  f"; fit test {_fit_cell(cal['fit'])}")
     track = Table(title="Office log against ground truth: APE (position, orientation) and RPE "
                         "(position, consecutive poses), RMSE")
     for column in ("mode", "intrinsics", "APE (m)", "APE (rad)", "RPE (m)", "coverage",
-                   "time (s)"):
+                   "time (s)", "fit (chi2/dof)"):
         track.add_column(column, justify="right", no_wrap=True)
     for row in outcome.tracking.values():
         track.add_row(row["mode"], row["intrinsics"], f"{row['ape']['position_m']['rmse']:.4f}",
                       f"{row['ape']['orientation_rad']['rmse']:.4f}",
                       f"{row['rpe']['position_m']['rmse']:.4f}", f"{row['coverage']:.3f}",
-                      f"{row['seconds']:.1f}")
+                      f"{row['seconds']:.1f}", _fit_cell(row["fit"]))
     console.print(track)
     console.print(f"wrote {len(outcome.written)} files to {out} (report: {out / 'report' / 'report.md'}) "
                   f"in {outcome.seconds:.1f} s")
+
+
+def _fit_cell(fit: dict) -> str:
+    """``chi2/dof`` and the verdict of a fit test (``FitTest.to_dict``)."""
+    if fit["noise_source"] == "unknown":
+        return "not tested"
+    return f"{fit['chi2_per_dof']:.2f} {'FAILS' if fit['flagged'] else 'passes'}"
 
 
 @app.command()
@@ -107,6 +115,10 @@ def bench(
     pose = result["pose_throughput"]
     console.print(f"poses/s: ours {pose['ours_per_s']:.0f}, batched {pose['batched_per_s']:.0f}, "
                   f"SQPnP {pose['sqpnp_per_s']:.0f}, ITERATIVE {pose['iterative_per_s']:.0f}")
+    built = result["as_built_calibration"]
+    console.print(f"bench calibration, {built['poses']} poses (min of {built['repeats']}): paper "
+                  f"{built['paper_s']:.2f} s, as-built {built['as_built_s']:.2f} s "
+                  f"({built['time_ratio']:.2f}x)")
 
 
 app.command()(log_commands.simulate)

@@ -78,7 +78,7 @@ def run_demo(out_dir: Path, *, overwrite: bool = False, status=lambda message: N
     summary = {"true": truth.to_dict(), "estimate": calibration.intrinsics.to_dict(),
                "std_m": calibration.observability.std.tolist(),
                "km_error_m": float(np.hypot(error[0], error[1])), "h_error_m": float(abs(error[2])),
-               "converged": calibration.converged}
+               "converged": calibration.converged, "fit": calibration.fit.to_dict()}
     bag, leds, _, _ = sample_bag(OFFICE_BAG)
     office_log = read_bag(bag)
     led_map = load_led_map(leds)
@@ -93,7 +93,8 @@ def run_demo(out_dir: Path, *, overwrite: bool = False, status=lambda message: N
                                               overwrite=overwrite)]
         evaluation = evaluate_trajectory(result.track(), office_log.ground_truth)
         tracking[name] = {"mode": mode, "intrinsics": which, "coverage": result.coverage,
-                          "seconds": result.seconds, **evaluation.to_dict()}
+                          "seconds": result.seconds, "fit": result.fit.to_dict(),
+                          **evaluation.to_dict()}
     status("writing the report")
     calibration_yaml = read_yaml(calibrated_path)
     report_paths = write_report(out_dir / "report", targets[1], office_log, data, led_map,

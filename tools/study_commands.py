@@ -569,6 +569,8 @@ def montecarlo_as_built(
     seeds: Annotated[int, typer.Option(min=0, help="Receivers as built (random quadrant gains, "
                                        "the dead cross) with a bench log and an office log each."
                                        )] = 20,
+    office_seeds: Annotated[int | None, typer.Option(min=0, help="Of those, how many also get the "
+                                                     "office logs (default: all).")] = None,
     ideal_logs: Annotated[int, typer.Option(min=0, help="Bench logs of the ideal receiver (the fit "
                                             "test's false alarms).")] = 200,
     ideal_office_logs: Annotated[int, typer.Option(min=0, help="Of those, how many also get an "
@@ -592,7 +594,8 @@ def montecarlo_as_built(
     real receiver)."""
     from qada_gtsam.experiments.as_built_study import AsBuiltStudy, run_as_built_study
 
-    study = AsBuiltStudy(seeds=seeds, ideal_logs=ideal_logs, ideal_office_logs=ideal_office_logs,
+    study = AsBuiltStudy(seeds=seeds, office_seeds=office_seeds, ideal_logs=ideal_logs,
+                         ideal_office_logs=ideal_office_logs,
                          seed=seed, bench_poses=bench_poses, snr_db=snr_db,
                          gain_spread=gain_spread, quadrant_gap=quadrant_gap,
                          led_radius=led_radius, office_power_w=power_w,
@@ -641,6 +644,12 @@ def _print_as_built(result: dict) -> None:
                           f"{row['logs']} logs flagged (tested: {row['tested']})")
         price = ideal.get("price")
         if price:
+            for model, row in price["office_false_alarms"].items():
+                console.print(f"ideal receivers, office track with the {model} calibration: "
+                              f"{row['flagged']} of {row['logs']} flagged")
+            row = price["office_false_alarms_dark_quadrants"]
+            console.print(f"ideal receivers, office track, dark-quadrant noise level: "
+                          f"{row['flagged']} of {row['logs']} flagged (tested: {row['tested']})")
             console.print(
                 f"price on {price['logs']} ideal receivers (paper / as-built): km RMSE "
                 f"{price['km_rmse_m']['paper'] * 1e6:.2f} / {price['km_rmse_m']['as-built'] * 1e6:.2f}"

@@ -168,11 +168,6 @@ class CalibrationResult:
             return None
         return full_covariance(self.observability.names, self.covariance)
 
-    @property
-    def km_h_covariance(self) -> NDArray[np.float64]:
-        """Covariance of ``[um, vm, h]``, m^2 (3, 3)."""
-        return self.covariance[:3, :3]
-
     def to_dict(self) -> dict:
         """Plain data for YAML/JSON (poses as translation and quaternion ``[x, y, z, w]``)."""
         poses = []

@@ -20,7 +20,17 @@ at their file's values (the quadrant gains and the dead cross, with km and h as 
 score (Lagrange-multiplier) test ``S = g^T N^-1 g`` of the gradient ``g`` and information ``N``
 of those parameters at the solution, every epoch's pose eliminated (:func:`score_test`), against
 a chi-square with as many degrees of freedom as parameters tested. It needs no second solve and
-is the asymptotic equivalent of the likelihood ratio against ``--model as-built``.
+is the asymptotic equivalent of the likelihood ratio against ``--model as-built``. Parameters
+that a calibration gave with a covariance ``P`` are tested against it: their error moves the
+score by ``N delta``, so ``S = g^T (N + N P N)^-1 g`` (a long log resolves a bench calibration's
+0.1% gain error, which is no misfit).
+
+Two effects that are no misfit are kept out: the ratio's bias (``t`` is tested against ``E[t] =
+mu (1 + 1/xi)``, :func:`expected_differences`), and the importer's selection: an LED with a quadrant
+below 3 noise std is dropped as dark, so the kept readings of a nearly dark quadrant read high (an
+office log at 5 W gave score statistics of 20-40 on 4 dof from that alone, on an ideal receiver).
+Observations whose weakest quadrant is expected below :data:`FIT_MIN_QUADRANT_NOISE_STDS` noise
+std do not enter the test (about a fifth of an office log, none of a bench log).
 
 The fit fails when either part fails at the 0.1% level (:data:`FIT_ALPHA`): the receiver, the
 map or the outliers are not what the model says.
@@ -39,13 +49,18 @@ from scipy.stats import f as f_distribution
 
 from qada_gtsam.epoch import EpochObservation, NoiseLevel
 from qada_gtsam.intrinsics import PARAMETER_NAMES, Intrinsics
-from qada_gtsam.model.measurement import predict_mu
 from qada_gtsam.model.observation import normdiff_whitener
+from qada_gtsam.model.spot_model import differences_of_areas, predict_areas
+from qada_gtsam.model.usability import DARK_QUADRANT_NOISE_STDS
 
 #: Significance level of the fit test.
 FIT_ALPHA = 1e-3
 #: Asymptotic efficiency of the median absolute deviation as a scale estimate (normal data).
 MEDIAN_SCALE_EFFICIENCY = 0.37
+#: Weakest expected quadrant RSS, in noise std, of an observation the fit test uses: the importer
+#: drops an LED with a quadrant below 3 noise std (``DARK_QUADRANT_NOISE_STDS``), which biases
+#: the kept readings of a nearly dark quadrant; 5 std above that rule the bias is gone.
+FIT_MIN_QUADRANT_NOISE_STDS = DARK_QUADRANT_NOISE_STDS + 5.0
 #: What to try when the fit fails, in one line.
 FIT_ADVICE = ("try --model as-built (quadrant gains, dead cross), a survey of the LED map "
               "(LED radius, positions) or --robust huber (outliers)")
@@ -171,10 +186,34 @@ def epoch_noise_std(epochs: Sequence[EpochObservation]) -> float | None:
     return None
 
 
+def _clear_of_the_dark_rule(epoch: EpochObservation, areas: NDArray[np.float64],
+                            level: NoiseLevel | None) -> NDArray[np.bool_]:
+    """The LEDs whose weakest quadrant is expected at least :data:`FIT_MIN_QUADRANT_NOISE_STDS`
+    noise std above zero (module docstring), shape (N,); all of them without raw RSS or level."""
+    if epoch.raw is None or level is None:
+        return np.ones(len(epoch), dtype=bool)
+    shares = areas / areas.sum(axis=1, keepdims=True)
+    weakest = np.min(shares * epoch.raw.rss.sum(axis=1, keepdims=True), axis=1)
+    return weakest >= FIT_MIN_QUADRANT_NOISE_STDS * level.std
+
+
+def expected_differences(mu: NDArray[np.float64], snr: NDArray[np.float64]) -> NDArray[np.float64]:
+    """``E[t]`` to second order in the noise: ``mu (1 + 1/xi)``, shapes (N, 2) and (N,).
+
+    ``t = D y / sum(y)`` is a ratio: with ``Cov(D y, sum y) = 0`` (every row of ``D`` sums to zero
+    and the noise is exchangeable) and ``Var(sum y) = sigma_w3^2``, its mean is
+    ``mu + mu sigma_w3^2 / m3^2``. The estimators fit ``mu`` (the paper's model; the bias is
+    what its MCRB accounts for), but a fit test over tens of thousands of residuals resolves a
+    bias of ``mu / xi`` at office SNRs: it tests against ``E[t]``.
+    """
+    return mu * (1.0 + 1.0 / snr)[:, None]
+
+
 def score_test(pose_blocks: Sequence[NDArray[np.float64]],
                parameter_blocks: Sequence[NDArray[np.float64]],
                residual_blocks: Sequence[NDArray[np.float64]], tested: Sequence[int],
-               names: Sequence[str], level: NoiseLevel) -> ModelTest | None:
+               names: Sequence[str], level: NoiseLevel,
+               covariance: NDArray[np.float64] | None = None) -> ModelTest | None:
     """The score test of the parameter columns ``tested`` with the others as nuisance.
 
     Parameters
@@ -188,6 +227,8 @@ def score_test(pose_blocks: Sequence[NDArray[np.float64]],
     names : sequence of str
         Names of the tested columns.
     level : NoiseLevel
+    covariance : ndarray, shape (T, T), optional
+        Covariance ``P`` of the tested parameters' values (a calibration's; default: exact).
     """
     if not tested or not pose_blocks:
         return None
@@ -217,6 +258,8 @@ def score_test(pose_blocks: Sequence[NDArray[np.float64]],
         score = gradient[tested] - information[np.ix_(tested, nuisance)] @ link[:, len(tested)]
     else:
         reduced, score = information, gradient
+    if covariance is not None:
+        reduced = reduced + reduced @ covariance @ reduced
     try:
         statistic = float(score @ np.linalg.solve(reduced, score))
     except np.linalg.LinAlgError:
@@ -229,7 +272,8 @@ def residual_fit(epochs: Sequence[EpochObservation], poses: Sequence[gtsam.Pose3
                  covariances: Sequence[NDArray[np.float64] | None] | None,
                  intrinsics: Intrinsics, estimated: Sequence[str], aperture_radius: float,
                  noise_correlation: float, level: NoiseLevel | None, *,
-                 parameters: float = 0.0) -> FitTest:
+                 parameters: float = 0.0,
+                 parameter_covariance: NDArray[np.float64] | None = None) -> FitTest:
     """The fit test of poses (one per epoch, ``None`` where there is none) and the receiver's
     ``intrinsics``, both parts (module docstring).
 
@@ -251,6 +295,9 @@ def residual_fit(epochs: Sequence[EpochObservation], poses: Sequence[gtsam.Pose3
     parameters : float
         Parameters fitted besides the poses' leverage (a self-calibration's shared ones), or in
         all when no covariances are given.
+    parameter_covariance : ndarray, shape (7, 7), optional
+        Covariance of ``intrinsics`` over ``theta`` (a receiver file's, from an as-built
+        calibration): the score test allows for it.
 
     Notes
     -----
@@ -270,20 +317,29 @@ def residual_fit(epochs: Sequence[EpochObservation], poses: Sequence[gtsam.Pose3
     for epoch, pose, covariance in zip(epochs, poses, covariances, strict=True):
         if pose is None or len(epoch) == 0:
             continue
-        prediction = predict_mu(pose.rotation().matrix(), np.asarray(pose.translation()),
-                                epoch.led_positions, theta, aperture_radius,
-                                jacobians=True, luminaires=epoch.luminaires)
-        if np.any(prediction.p_rx[:, 2] <= 0.0):
+        areas = predict_areas(pose.rotation().matrix(), np.asarray(pose.translation()),
+                              epoch.led_positions, theta, aperture_radius,
+                              luminaires=epoch.luminaires, jacobians=True)
+        if np.any(areas.p_rx[:, 2] <= 0.0):
             continue
+        keep = _clear_of_the_dark_rule(epoch, areas.areas, level)
+        if not np.any(keep):
+            continue
+        epoch = epoch.subset(np.flatnonzero(keep))
+        mu, (d_pose, d_theta) = differences_of_areas(
+            areas.areas[keep], [areas.d_areas_d_pose[keep], areas.d_areas_d_params[keep]])
         whitener = scale * normdiff_whitener(epoch.t, epoch.snr, noise_correlation)
-        rows.append(np.einsum("nij,nj->ni", whitener, epoch.t - prediction.mu).reshape(-1))
-        pose_blocks.append((whitener @ prediction.d_mu_d_pose).reshape(-1, 6))
-        parameter_blocks.append((whitener @ prediction.d_mu_d_intrinsics).reshape(-1, 7))
+        expected = expected_differences(mu, epoch.snr * scale**2)
+        rows.append(np.einsum("nij,nj->ni", whitener, epoch.t - expected).reshape(-1))
+        pose_blocks.append((whitener @ d_pose).reshape(-1, 6))
+        parameter_blocks.append((whitener @ d_theta).reshape(-1, 7))
         if covariance is not None:
             jacobian = pose_blocks[-1]
             leverage += float(np.einsum("ij,jk,ik->", jacobian, covariance, jacobian))
     residual = np.concatenate(rows) if rows else np.zeros(0)
     model = (None if level is None else
              score_test(pose_blocks, parameter_blocks, rows, tested,
-                        [PARAMETER_NAMES[index] for index in tested], level))
+                        [PARAMETER_NAMES[index] for index in tested], level,
+                        None if parameter_covariance is None
+                        else np.asarray(parameter_covariance)[np.ix_(tested, tested)]))
     return fit_test(residual, leverage, level, None if level is None else level.std, model)

@@ -23,7 +23,7 @@ import numpy as np
 
 from qada_gtsam.estimation.fit_test import FIT_ALPHA
 from qada_gtsam.experiments.parallel import run_chunks, trial_chunks
-from qada_gtsam.intrinsics import PARAMETER_NAMES
+from qada_gtsam.intrinsics import PARAMETER_NAMES, full_covariance
 from qada_gtsam.log_pipeline import calibrate_log, track_log
 from qada_gtsam.rss_log import log_epochs
 from qada_gtsam.scenarios import load_scenario
@@ -39,6 +39,7 @@ class AsBuiltStudy:
     """Settings of :func:`run_as_built_study` (module docstring); lengths in m."""
 
     seeds: int = 20
+    office_seeds: int | None = None
     ideal_logs: int = 200
     ideal_office_logs: int = 20
     seed: int = 0
@@ -53,6 +54,8 @@ class AsBuiltStudy:
     def __post_init__(self) -> None:
         if self.seeds < 0 or self.ideal_logs < 0 or self.ideal_office_logs < 0:
             raise ValueError("the numbers of logs must be >= 0")
+        if self.office_seeds is not None and not 0 <= self.office_seeds <= self.seeds:
+            raise ValueError("--office-seeds must lie in [0, --seeds]")
         if self.ideal_office_logs > self.ideal_logs:
             raise ValueError("--ideal-office-logs cannot exceed --ideal-logs")
         if self.bench_poses < 2:
@@ -91,8 +94,11 @@ def _bench(study: AsBuiltStudy, stream: list[int], truth: AsBuiltTruth, models: 
 
 
 def _office_ape(study: AsBuiltStudy, stream: list[int], truth: AsBuiltTruth,
-                calibrations: dict, *, map_states_radius: bool = True) -> dict:
-    """Office smooth APE (m) and fit test with each calibrated receiver."""
+                calibrations: dict, *, map_states_radius: bool = True,
+                noise_known: bool = True) -> dict:
+    """Office smooth APE (m) and fit test with each calibrated receiver (as the calibrated
+    receiver file holds it: the as-built one with its parameter covariance). Without
+    ``noise_known`` the receiver states no noise level: the fit takes the dark quadrants'."""
     office = load_scenario("paper_office")
     bench = load_scenario("paper_bench")
     simulated = office_circle_log(np.random.default_rng(stream), power_w=study.office_power_w,
@@ -101,7 +107,12 @@ def _office_ape(study: AsBuiltStudy, stream: list[int], truth: AsBuiltTruth,
     led_map = simulated.led_map if map_states_radius else simulated.led_map.with_radii(0.0)
     out = {}
     for name, calibration in calibrations.items():
-        receiver = office.receiver.with_intrinsics(calibration.intrinsics)
+        receiver = (office.receiver.with_intrinsics(calibration.intrinsics) if name == "paper"
+                    else office.receiver.with_intrinsics(
+                        calibration.intrinsics, parameter_covariance=full_covariance(
+                            calibration.observability.names, calibration.covariance)))
+        if not noise_known:
+            receiver = replace(receiver, noise_std=None)
         data = log_epochs(simulated.log, led_map, receiver)
         track = track_log(data, receiver, mode="smooth")
         evaluation = evaluate_trajectory(track.track(), simulated.log.ground_truth)
@@ -117,13 +128,16 @@ def as_built_trials(study: AsBuiltStudy, seeds: range) -> list[dict]:
         bench_truth = replace(truth, led_radius=0.0)  # the luminaires are the office's
         bench, results = _bench(study, [study.seed, seed, 0], bench_truth, MODELS)
         twin, twin_results = _bench(study, [study.seed, seed, 0], AsBuiltTruth(), ("paper",))
+        entry = {"seed": seed, "truth": truth.to_dict(), "bench": bench,
+                 "twin_bench": twin["paper"]}
+        if study.office_seeds is not None and seed >= study.office_seeds:
+            out.append(entry)
+            continue
         office = _office_ape(study, [study.seed, seed, 1], truth, results)
         office_point_map = _office_ape(study, [study.seed, seed, 1], truth,
                                        {"as-built": results["as-built"]}, map_states_radius=False)
         office_twin = _office_ape(study, [study.seed, seed, 1], AsBuiltTruth(), twin_results)
-        out.append({"seed": seed, "truth": truth.to_dict(), "bench": bench,
-                    "twin_bench": twin["paper"], "office": office,
-                    "office_map_without_radius": office_point_map,
+        out.append({**entry, "office": office, "office_map_without_radius": office_point_map,
                     "office_twin": office_twin["paper"]})
     return out
 
@@ -140,8 +154,11 @@ def ideal_trials(study: AsBuiltStudy, logs: range) -> list[dict]:
         dark, _ = _bench(study, stream, AsBuiltTruth(), ("paper",), noise_known=False)
         entry = {"log": log, "bench": bench, "fit_dark_quadrants": dark["paper"]["fit"]}
         if priced:
-            entry["office"] = _office_ape(study, [study.seed + 1_000_003, log, 1], AsBuiltTruth(),
-                                          results)
+            office_stream = [study.seed + 1_000_003, log, 1]
+            entry["office"] = _office_ape(study, office_stream, AsBuiltTruth(), results)
+            entry["office_dark_quadrants"] = _office_ape(
+                study, office_stream, AsBuiltTruth(), {"paper": results["paper"]},
+                noise_known=False)["paper"]
         out.append(entry)
     return out
 
@@ -184,17 +201,19 @@ def summarize(study: AsBuiltStudy, seeds: list[dict], ideal: list[dict]) -> dict
     """The study's JSON (module docstring)."""
     out: dict = {"settings": asdict(study)}
     if seeds:
-        ape = {name: [row["office"][name]["ape_m"] for row in seeds] for name in MODELS}
-        twin = [row["office_twin"]["ape_m"] for row in seeds]
-        point_map = [row["office_map_without_radius"]["as-built"]["ape_m"] for row in seeds]
+        offices = [row for row in seeds if "office" in row]
+        ape = {name: [row["office"][name]["ape_m"] for row in offices] for name in MODELS}
+        twin = [row["office_twin"]["ape_m"] for row in offices]
+        point_map = [row["office_map_without_radius"]["as-built"]["ape_m"] for row in offices]
         out["as_built"] = {
+            "office_seeds": len(offices),
             "seeds": len(seeds),
             "failures": {model: sum(not row["bench"][model]["converged"] for row in seeds)
                          for model in MODELS},
             "parameters": {model: _parameter_table(seeds, model) for model in MODELS},
             "fit_bench": {model: _flag_rate([row["bench"][model]["fit"] for row in seeds])
                           for model in MODELS},
-            "fit_office": {model: _flag_rate([row["office"][model]["fit"] for row in seeds])
+            "fit_office": {model: _flag_rate([row["office"][model]["fit"] for row in offices])
                            for model in MODELS},
             "office_ape_rmse_m": {"paper": _rmse(ape["paper"]), "as-built": _rmse(ape["as-built"]),
                                   "as-built, map without luminaire radius": _rmse(point_map),
@@ -226,6 +245,11 @@ def summarize(study: AsBuiltStudy, seeds: list[dict], ideal: list[dict]) -> dict
                                                     for row in priced]) for model in MODELS},
                 "as_built_false_alarms": _flag_rate([row["bench"]["as-built"]["fit"]
                                                      for row in priced]),
+                "office_false_alarms": {model: _flag_rate([row["office"][model]["fit"]
+                                                           for row in priced])
+                                        for model in MODELS},
+                "office_false_alarms_dark_quadrants": _flag_rate(
+                    [row["office_dark_quadrants"]["fit"] for row in priced]),
             }
     return out
 
