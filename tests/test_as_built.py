@@ -345,3 +345,33 @@ def test_the_as_built_bounds_match_the_as_built_calibration_covariance():
     bounds = compute_bounds(problem, noise, np.random.default_rng(0), exact=False)
     np.testing.assert_allclose(np.sqrt(np.diag(result.covariance)),
                                np.sqrt(np.diag(bounds.mcrb_high_snr[:7, :7])), rtol=0.1)
+
+
+def test_spots_are_recovered_from_as_built_normalized_differences():
+    from qada_gtsam.model.aperture import quadrant_areas
+    from qada_gtsam.model.spot_model import differences_of_areas, spot_from_differences
+
+    spots = np.random.default_rng(9).uniform(-0.8 * L, 0.8 * L, size=(200, 2))
+    gains = np.array([1.0, *THETA[3:6]])
+    t, _ = differences_of_areas(gains * quadrant_areas(spots, L, THETA[6])[0])
+    np.testing.assert_allclose(spot_from_differences(t, THETA, L), spots, atol=1e-12)
+    # the paper's inverse misplaces them by the gains' and the dead cross's effect
+    assert np.max(np.abs(spot_from_differences(t, THETA[:3], L) - spots)) > 5e-6
+
+
+def test_the_camera_baseline_uses_the_as_built_inverse():
+    """Noise-free: with the receiver's gains and dead cross the PnP pose is exact; with km and h
+    alone (the paper's inverse) it is not."""
+    from qada_gtsam.baselines.pnp import camera_pose
+
+    truth = AsBuiltTruth((1.0, 1.015, 0.985, 1.01), 60e-6)
+    epochs, _, intrinsics = _as_built_bench(10, 3, None, truth)
+    bench = load_scenario("paper_bench")
+    rotation, translation = bench.sample_poses(np.random.default_rng(10), count=3,
+                                               tilt_rad=np.radians(20))
+    index = int(np.argmax([len(epoch) for epoch in epochs]))
+    true_pose = gtsam.Pose3(gtsam.Rot3(rotation[index]), gtsam.Point3(*translation[index]))
+    errors = [np.linalg.norm(true_pose.localCoordinates(
+        camera_pose(epochs[index], known, L, max_reprojection_rms=1.0).world_T_rx))
+        for known in (intrinsics, Intrinsics(intrinsics.um, intrinsics.vm, intrinsics.h))]
+    assert errors[0] < 1e-6 < 1e-4 < errors[1], errors

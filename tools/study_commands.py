@@ -285,14 +285,19 @@ def bound_pose(power_w: PowerOption = 5.0, tilt_max_deg: TiltMaxOption = 0.0,
                true_lambertian_order: measurement_cli.TrueOrderOption = None,
                gain_prior: measurement_cli.GainPriorOption = None,
                power_sigma: faults_cli.PowerSigmaOption = 0.0,
+               quadrant_gains: receiver_cli.QuadrantGainsOption = None,
+               quadrant_gap: receiver_cli.QuadrantGapOption = 0.0,
+               led_radius: receiver_cli.LedRadiusOption = 0.0,
                as_json: JsonOption = False) -> None:
     """Bounds on the pose along the office path with known intrinsics: position (m) and
     orientation (rad), root of the mean variance over samples and trials. rcrb_rss is the raw
-    RSS bound with the LED gains unknown per epoch (or under --gain-prior)."""
+    RSS bound with the LED gains unknown per epoch (or under --gain-prior). The as-built options
+    bound a receiver as built (its parameters known)."""
     _pose(power_w, tilt_max_deg, samples, trials, seed, "exact", "lsm-weighted", draws, False,
           as_json, estimate=False, power_sigma=power_sigma,
           measurement=measurement_cli.measurement_fields(
-              measurement, lambertian_order, true_lambertian_order, gain_prior=gain_prior))
+              measurement, lambertian_order, true_lambertian_order, gain_prior=gain_prior),
+          receiver=receiver_cli.build_fields(quadrant_gains, quadrant_gap, led_radius))
 
 
 @montecarlo_app.command("pose")

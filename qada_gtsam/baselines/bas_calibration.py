@@ -27,7 +27,7 @@ from qada_gtsam.epoch import EpochObservation
 from qada_gtsam.estimation.calibration import implausible_intrinsics
 from qada_gtsam.estimation.initialization import is_coplanar, plane_frame, pose_from_camera
 from qada_gtsam.intrinsics import Intrinsics
-from qada_gtsam.model.aperture import mu_to_spot
+from qada_gtsam.model.spot_model import spot_from_differences
 
 CALIBRATION_FLAGS = (cv2.CALIB_USE_INTRINSIC_GUESS | cv2.CALIB_FIX_ASPECT_RATIO
                      | cv2.CALIB_ZERO_TANGENT_DIST | cv2.CALIB_FIX_K1 | cv2.CALIB_FIX_K2
@@ -86,7 +86,8 @@ def bas_calibrate(epochs: Sequence[EpochObservation], receiver: ReceiverSpec, *,
         points = np.asarray(world_T_plane.transformTo(np.ascontiguousarray(epoch.led_positions.T))).T
         points[:, 2] = 0.0
         objects.append(np.ascontiguousarray(points, dtype=np.float64))
-        spots = mu_to_spot(epoch.t, receiver.aperture_radius, clip=True)
+        spots = spot_from_differences(epoch.t, receiver.intrinsics.model_vector(),
+                                      receiver.aperture_radius)
         images.append(np.ascontiguousarray(spots_to_image(spots), dtype=np.float64))
     criteria = (cv2.TERM_CRITERIA_COUNT + cv2.TERM_CRITERIA_EPS, 200, 1e-15)
     try:

@@ -26,6 +26,7 @@ from qada_gtsam.intrinsics import Intrinsics
 from qada_gtsam.model.aperture import mu_of_spot, mu_to_spot
 from qada_gtsam.model.observation import normdiff_covariance
 from qada_gtsam.model.projection import points_in_receiver
+from qada_gtsam.model.spot_model import spot_from_differences
 
 PNP_SOLVERS = {"sqpnp": cv2.SOLVEPNP_SQPNP, "ippe": cv2.SOLVEPNP_IPPE, "epnp": cv2.SOLVEPNP_EPNP,
                "iterative": cv2.SOLVEPNP_ITERATIVE}
@@ -105,7 +106,8 @@ def camera_pose(epoch: EpochObservation, intrinsics: Intrinsics, aperture_radius
     if len(epoch) < minimum:
         return BaselinePose(None, False, f"{len(epoch)} usable LED(s); {solver} needs {minimum}",
                             float("nan"))
-    image = spots_to_image(mu_to_spot(epoch.t, aperture_radius, clip=True))
+    image = spots_to_image(spot_from_differences(epoch.t, intrinsics.model_vector(),
+                                                 aperture_radius))
     matrix = camera_matrix(intrinsics)
     candidates = solve_pnp_candidates(epoch.led_positions, image, PNP_SOLVERS[solver], matrix)
     scored = [(reprojection_rms(pose, epoch.led_positions, image, matrix), pose)

@@ -22,9 +22,9 @@ from qada_gtsam.epoch import EpochObservation
 from qada_gtsam.estimation.initialization import initial_pose, is_coplanar
 from qada_gtsam.factors.normdiff import Weighting
 from qada_gtsam.intrinsics import Intrinsics
-from qada_gtsam.model.aperture import mu_to_spot
 from qada_gtsam.model.measurement import predict_mu
 from qada_gtsam.model.observation import normdiff_whitener
+from qada_gtsam.model.spot_model import spot_from_differences
 
 
 @dataclass(frozen=True)
@@ -73,7 +73,7 @@ def _pad(epochs: Sequence[EpochObservation], k: NDArray[np.float64], receiver: R
         flat_t = np.concatenate([e.t for e in kept])
         positions[mask] = np.concatenate([e.led_positions for e in kept])
         t[mask] = flat_t
-        image[mask] = (k[:2] - mu_to_spot(flat_t, receiver.aperture_radius, clip=True)) / k[2]
+        image[mask] = (k[:2] - spot_from_differences(flat_t, k, receiver.aperture_radius)) / k[2]
         whiteners[mask] = (normdiff_whitener(flat_t, np.concatenate([e.snr for e in kept]),
                                              receiver.noise_correlation)
                            if weighting is Weighting.SIGMA else np.eye(2))
@@ -199,7 +199,11 @@ def estimate_poses_batched(epochs: Sequence[EpochObservation], receiver: Receive
     rules of :func:`~qada_gtsam.estimation.solver.levenberg_marquardt`, whose relative tolerance is
     1e-12. At 1e-10 the estimates differ from ``estimate_pose``'s by at most 7e-7 (rad, m) on the
     office path at 5 W, a thousandth of their standard deviation, for 6% fewer iterations.
+    Extended luminaires are not batched: such epochs raise (use ``estimate_pose``).
     """
+    if any(epoch.luminaires is not None for epoch in epochs):
+        raise ValueError("the batched estimator models point sources; the map gives luminaire "
+                         "radii: estimate these epochs with estimate_pose")
     weighting = Weighting(weighting)
     k = (intrinsics or receiver.intrinsics).model_vector()
     padded = _pad(epochs, k, receiver, weighting)

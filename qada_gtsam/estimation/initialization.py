@@ -1,6 +1,6 @@
 """Closed-form initial poses without ground truth (paper section 3.1, eq. 29).
 
-Spot centres come from ``t`` by :func:`~qada_gtsam.model.aperture.mu_to_spot`; the pinhole model
+Spot centres come from ``t`` by :func:`~qada_gtsam.model.spot_model.spot_from_differences`; the pinhole model
 ``s = km - h (x/z, y/z)`` turns them into normalized image coordinates ``(km - s) / h = (x/z, y/z)``
 in the receiver frame, which is then an OpenCV camera frame with an identity camera matrix (z
 forward). Candidates come from SQPnP (a non-minimal, globally optimal solver that takes the place of
@@ -25,8 +25,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from qada_gtsam.epoch import EpochObservation
-from qada_gtsam.model.aperture import mu_to_spot
 from qada_gtsam.model.projection import points_in_receiver
+from qada_gtsam.model.spot_model import spot_from_differences
 
 _COPLANAR_RATIO = 1e-6
 #: Inlier threshold of the robust initialization, in normalized image coordinates (x/z, y/z): a
@@ -37,8 +37,9 @@ ROBUST_REPROJECTION = 0.05
 
 def normalized_image_points(epoch: EpochObservation, k: NDArray[np.float64],
                             aperture_radius: float) -> NDArray[np.float64]:
-    """``(x/z, y/z)`` of each LED from its ``t`` (eq. 29 and the pinhole model), shape (N, 2)."""
-    spots = mu_to_spot(epoch.t, aperture_radius, clip=True)
+    """``(x/z, y/z)`` of each LED from its ``t`` (eq. 29, inverted on the as-built areas for a
+    model vector ``theta``, and the pinhole model), shape (N, 2)."""
+    spots = spot_from_differences(epoch.t, k, aperture_radius)
     return (k[:2] - spots) / k[2]
 
 

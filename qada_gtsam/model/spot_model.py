@@ -188,3 +188,36 @@ def differences_of_areas(areas: NDArray[np.float64], d_areas: list[NDArray[np.fl
         return t, []
     d_t_d_y = (DIFFERENCE_MATRIX[:2] - t[..., :, None]) / safe_total[..., None, None]
     return t, [d_t_d_y @ jacobian for jacobian in d_areas]
+
+
+#: Newton steps of :func:`spot_from_differences` (each one squares the error: from eq. 29's start,
+#: a percent-level gain or gap effect is below 1e-12 m after four).
+_INVERSION_STEPS = 6
+
+
+def spot_from_differences(t: NDArray[np.float64], params: NDArray[np.float64],
+                          aperture_radius: float) -> NDArray[np.float64]:
+    """Spot centres that give the normalized differences ``t`` (N, 2): eq. 29 for the paper's
+    model, refined by Newton's method on the as-built areas (point sources) for ``theta``.
+
+    A spot where the Newton system is singular (a quadrant dark) keeps eq. 29's value.
+    """
+    from qada_gtsam.model.aperture import mu_to_spot
+
+    spots = mu_to_spot(t, aperture_radius, clip=True)
+    params = np.asarray(params, dtype=np.float64)
+    if params.shape[-1] == 3:
+        return spots
+    _, gains, gap = split_parameters(params)
+    if gap == 0.0 and np.all(gains == 1.0):
+        return spots
+    limit = aperture_radius * (1.0 - 1e-9)
+    for _ in range(_INVERSION_STEPS):
+        areas, d_spot, _ = quadrant_areas(spots, aperture_radius, gap, jacobians=True)
+        predicted, (jacobian,) = differences_of_areas(gains * areas, [gains[:, None] * d_spot])
+        determinant = np.linalg.det(jacobian)
+        solvable = np.abs(determinant) > 1e-12 * np.max(np.abs(jacobian), axis=(1, 2)) ** 2
+        safe = np.where(solvable[:, None, None], jacobian, np.eye(2))
+        step = np.linalg.solve(safe, (t - predicted)[..., None])[..., 0]
+        spots = np.clip(spots + np.where(solvable[:, None], step, 0.0), -limit, limit)
+    return spots
