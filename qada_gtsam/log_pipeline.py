@@ -182,13 +182,12 @@ def calibrate_log(data: LogEpochs, receiver: ReceiverSpec, *, kind: str = "auto"
     result = smooth_trajectory(data.epochs, data.stamps_ns, receiver, intrinsics_mode="free",
                                prior=SELF_CALIBRATION_PRIOR, weighting=weighting,
                                measurement=measurement, rss=rss, led_map=data.led_map,
-                               model=model, pose_covariances=True)
+                               model=model, joint_covariances=True)
     residuals = calibration_residuals(data, list(range(len(data.epochs))), result.poses,
                                       result.intrinsics, receiver)
-    fit = residual_fit(data.epochs, result.poses, result.pose_covariances, result.intrinsics,
+    fit = residual_fit(data.epochs, result.poses, result.joint_covariances, result.intrinsics,
                        result.observability.names, receiver.aperture_radius,
-                       receiver.noise_correlation, data.noise_level,
-                       parameters=len(result.observability.names))
+                       receiver.noise_correlation, data.noise_level)
     return LogCalibration(kind, result.intrinsics, result.intrinsics_covariance,
                           result.observability, result.converged, result.reason,
                           result.iterations, int(result.measured.sum()), residuals,

@@ -375,3 +375,22 @@ def test_the_camera_baseline_uses_the_as_built_inverse():
         camera_pose(epochs[index], known, L, max_reprojection_rms=1.0).world_T_rx))
         for known in (intrinsics, Intrinsics(intrinsics.um, intrinsics.vm, intrinsics.h))]
     assert errors[0] < 1e-6 < 1e-4 < errors[1], errors
+
+
+def test_a_moving_log_calibrates_the_as_built_model_and_the_fit_test_tells_the_models_apart():
+    from qada_gtsam.log_pipeline import calibrate_log
+    from qada_gtsam.rss_log import log_epochs
+    from qada_gtsam.simulated_logs import office_circle_log
+
+    truth = AsBuiltTruth((1.0, 1.015, 0.985, 1.01), 40e-6)
+    office = load_scenario("paper_office")
+    simulated = office_circle_log(np.random.default_rng(11), duration_s=6.0, power_w=20.0,
+                                  receiver=office.receiver,
+                                  true_intrinsics=Intrinsics(3e-4, -2e-4, 2.9e-3), as_built=truth)
+    data = log_epochs(simulated.log, simulated.led_map, simulated.receiver)
+    paper = calibrate_log(data, simulated.receiver, kind="moving")
+    as_built = calibrate_log(data, simulated.receiver, kind="moving", model="as-built")
+    assert paper.fit.flagged and as_built.converged and not as_built.fit.flagged
+    assert as_built.observability.names[-1] == "gap"
+    error = as_built.intrinsics.parameter_vector() - simulated.true_intrinsics.parameter_vector()
+    assert np.all(np.abs(error) < 4 * as_built.observability.std), (error, as_built.observability.std)

@@ -55,14 +55,17 @@ def demo(
     track = Table(title="Office log against ground truth: APE (position, orientation) and RPE "
                         "(position, consecutive poses), RMSE")
     for column in ("mode", "intrinsics", "APE (m)", "APE (rad)", "RPE (m)", "coverage",
-                   "time (s)", "fit (chi2/dof)"):
+                   "time (s)"):
         track.add_column(column, justify="right", no_wrap=True)
     for row in outcome.tracking.values():
         track.add_row(row["mode"], row["intrinsics"], f"{row['ape']['position_m']['rmse']:.4f}",
                       f"{row['ape']['orientation_rad']['rmse']:.4f}",
                       f"{row['rpe']['position_m']['rmse']:.4f}", f"{row['coverage']:.3f}",
-                      f"{row['seconds']:.1f}", _fit_cell(row["fit"]))
+                      f"{row['seconds']:.1f}")
     console.print(track)
+    console.print("fit test (chi2/dof): " + "; ".join(
+        f"{row['mode']} {row['intrinsics']} {_fit_cell(row['fit'])}"
+        for row in outcome.tracking.values()))
     console.print(f"wrote {len(outcome.written)} files to {out} (report: {out / 'report' / 'report.md'}) "
                   f"in {outcome.seconds:.1f} s")
 

@@ -72,6 +72,9 @@ class TrajectoryEstimate:
         compute them).
     gains : GainEstimate, optional
         The LED gains (and orders) of an RSS smoother, estimated along the trajectory.
+    joint_covariances : list of ndarray (6 + E, 6 + E), optional
+        With free intrinsics and when asked: each pose's joint marginal with the intrinsics
+        variable (pose first), for the fit test's leverage.
     model : str
         ``paper`` or ``as-built``: which parameters an intrinsics variable held.
     """
@@ -90,6 +93,7 @@ class TrajectoryEstimate:
     pose_covariances: list[NDArray[np.float64] | None] | None = None
     gains: GainEstimate | None = None
     model: str = ReceiverModel.PAPER.value
+    joint_covariances: list[NDArray[np.float64] | None] | None = None
 
 
 #: Motion prior of self-calibration: loose densities, so that the prior's pull on the poses does not
@@ -171,7 +175,8 @@ def smooth_trajectory(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.
                       rss: RssSettings | None = None,
                       led_map: LedMap | None = None,
                       model: ReceiverModel | str = ReceiverModel.PAPER,
-                      initial_poses: Sequence[gtsam.Pose3] | None = None) -> TrajectoryEstimate:
+                      initial_poses: Sequence[gtsam.Pose3] | None = None,
+                      joint_covariances: bool = False) -> TrajectoryEstimate:
     """Jointly estimate every epoch's pose of a log with known intrinsics.
 
     Parameters
@@ -204,6 +209,8 @@ def smooth_trajectory(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.
         receiver's ``parameter_covariance``.
     initial_poses : sequence of gtsam.Pose3, optional
         One per epoch (default: closed-form starts).
+    joint_covariances : bool
+        With free intrinsics: also every pose's joint marginal with them.
     """
     model = ReceiverModel(model)
     if (intrinsics_mode == "free" and model is ReceiverModel.AS_BUILT and initial_poses is None
@@ -216,7 +223,8 @@ def smooth_trajectory(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.
                                     prior=prior, weighting=weighting, robust=robust,
                                     intrinsics_mode="free", max_iterations=max_iterations,
                                     pose_covariances=pose_covariances, model=model,
-                                    initial_poses=paper.poses)
+                                    initial_poses=paper.poses,
+                                    joint_covariances=joint_covariances)
         return replace(refined, iterations=paper.iterations + refined.iterations)
     if intrinsics_mode not in INTRINSICS_MODES:
         raise ValueError(f"intrinsics_mode must be one of {INTRINSICS_MODES}, got {intrinsics_mode!r}")
@@ -296,11 +304,16 @@ def smooth_trajectory(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.
                 else Intrinsics(float(vector[0]), float(vector[1]), float(abs(vector[2])) or 1e-12))
     covariance = (np.diag(np.full(vector.size, np.inf)) if marginals is None
                   else marginals.marginalCovariance(INTRINSICS_KEY))
+    joint = None
+    if joint_covariances and marginals is not None:
+        joint = [marginals.jointMarginalCovariance(
+            gtsam.KeyVector([pose_key(index), INTRINSICS_KEY])).fullMatrix()
+            for index in range(len(epochs))]
     return TrajectoryEstimate(stamps, poses, measured, report.iterations, report.final_cost,
                               converged, reason, estimate, covariance,
                               observability_of(covariance, estimate, receiver.aperture_radius,
                                                names),
-                              velocities, covariances, gains, model.value)
+                              velocities, covariances, gains, model.value, joint)
 
 
 #: Standard deviation (m) of the weak prior that keeps the marginal of an unobservable intrinsic
