@@ -132,6 +132,21 @@ class LogCalibration:
                 if self.residuals.whitened.size else None}
 
 
+def with_log_noise_level(data: LogEpochs) -> LogEpochs:
+    """The log's epochs at its dark-quadrant noise level when the receiver file states none.
+
+    The smoother, the online trackers and the EKF need an absolute level (their motion prior has
+    units); without one they estimate it from per-epoch fits, whose variance factor absorbs any
+    model error and which the fit test would not share (its leverage would then be off by the
+    ratio of the two levels: chi2/dof 0.82 was seen on an ideal receiver). The dark quadrants'
+    level, estimated from thousands of readings that no model enters, serves both.
+    """
+    level = data.noise_level
+    if level is None or level.readings is None or all(e.noise_known for e in data.epochs):
+        return data
+    return replace(data, epochs=[epoch.with_noise_std(level.std) for epoch in data.epochs])
+
+
 def calibration_kind(data: LogEpochs, kind: str = "auto") -> str:
     """The calibration a log gets (module docstring)."""
     if kind not in CALIBRATION_KINDS:
@@ -179,6 +194,7 @@ def calibrate_log(data: LogEpochs, receiver: ReceiverSpec, *, kind: str = "auto"
                               result.gains, model.value, fit)
     if parameter_prior is not None:
         raise ValueError("parameter priors serve the bench calibration (--kind bench)")
+    data = with_log_noise_level(data)
     result = smooth_trajectory(data.epochs, data.stamps_ns, receiver, intrinsics_mode="free",
                                prior=SELF_CALIBRATION_PRIOR, weighting=weighting,
                                measurement=measurement, rss=rss, led_map=data.led_map,
@@ -264,6 +280,7 @@ def track_log(data: LogEpochs, receiver: ReceiverSpec, *, mode: str = "smooth",
     measurement = check_measurement(measurement, mode)
     rss = replace(rss or RssSettings(), robust=robust) if robust != "none" else rss
     measured = {"measurement": measurement, "rss": rss, "led_map": data.led_map}
+    data = with_log_noise_level(data)
     stamps = data.stamps_ns
     start = time.perf_counter()
     if mode == "epoch":

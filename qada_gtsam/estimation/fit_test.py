@@ -10,8 +10,10 @@ prediction takes part of the fit: the leverage counts what the observations had 
 The noise level comes from the receiver file (``noise_std``: ``chi2`` against a chi-square
 distribution) or, when the file has none, from the log's dark quadrants
 (:func:`~qada_gtsam.rss_log.dark_quadrant_noise_std`): an estimate from ``n`` readings, so the
-ratio ``(chi2 / dof)`` is tested against an F distribution with ``(dof, 0.37 n)`` degrees (0.37: the
-efficiency of the median absolute value as a scale estimate).
+ratio ``(chi2 / dof)`` is tested against an F distribution with ``(dof, 0.37 n / (1 + 3 rho^2))``
+degrees (0.37: the efficiency of the median absolute value as a scale estimate; ``1 + 3 rho^2``:
+the design effect of the dark quadrants of one LED, whose noise is correlated, on an even
+statistic).
 
 The chi-square is an omnibus test: over thousands of residuals a systematic misfit of a few
 degrees of freedom is diluted (a 40 um dead cross with small gain differences moved chi2/dof of a
@@ -140,16 +142,18 @@ class FitTest:
         return line
 
 
-def _p_value(statistic: float, dof: float, level: NoiseLevel) -> float:
+def _p_value(statistic: float, dof: float, level: NoiseLevel, noise_correlation: float) -> float:
     """Upper tail of ``statistic`` (a chi-square at the true level) at ``level``: chi-square for
     a stated level, F with the estimate's degrees of freedom for a dark-quadrant one."""
     if level.readings is None:
         return float(chi2_distribution.sf(statistic, dof))
-    return float(f_distribution.sf(statistic / dof, dof, MEDIAN_SCALE_EFFICIENCY * level.readings))
+    effective = MEDIAN_SCALE_EFFICIENCY * level.readings / (1.0 + 3.0 * noise_correlation**2)
+    return float(f_distribution.sf(statistic / dof, dof, effective))
 
 
 def fit_test(whitened_residual: NDArray[np.float64], parameters: float, level: NoiseLevel | None,
-             residual_noise_std: float | None, model_test: ModelTest | None = None) -> FitTest:
+             residual_noise_std: float | None, model_test: ModelTest | None = None,
+             noise_correlation: float = 0.0) -> FitTest:
     """The fit test of residuals whitened by ``Sigma`` at ``residual_noise_std``.
 
     Parameters
@@ -164,6 +168,8 @@ def fit_test(whitened_residual: NDArray[np.float64], parameters: float, level: N
     residual_noise_std : float, optional
     model_test : ModelTest, optional
         Its second part (:func:`score_test`), already at ``level``.
+    noise_correlation : float
+        ``rho``, for the uncertainty of a dark-quadrant level.
     """
     residual = np.asarray(whitened_residual, dtype=np.float64).reshape(-1)
     if level is None and residual_noise_std is not None:
@@ -173,7 +179,7 @@ def fit_test(whitened_residual: NDArray[np.float64], parameters: float, level: N
         return FitTest(float("nan"), dof, float("nan"), float("nan"), False, "unknown")
     scale = (1.0 if residual_noise_std is None else residual_noise_std) / level.std
     chi2 = float(np.sum(residual**2) * scale**2)
-    p_value = _p_value(chi2, dof, level)
+    p_value = _p_value(chi2, dof, level, noise_correlation)
     flagged = p_value < FIT_ALPHA or (model_test is not None and model_test.p_value < FIT_ALPHA)
     return FitTest(chi2, dof, chi2 / dof, p_value, flagged, level.source, model_test)
 
@@ -213,7 +219,8 @@ def score_test(pose_blocks: Sequence[NDArray[np.float64]],
                parameter_blocks: Sequence[NDArray[np.float64]],
                residual_blocks: Sequence[NDArray[np.float64]], tested: Sequence[int],
                names: Sequence[str], level: NoiseLevel,
-               covariance: NDArray[np.float64] | None = None) -> ModelTest | None:
+               covariance: NDArray[np.float64] | None = None,
+               noise_correlation: float = 0.0) -> ModelTest | None:
     """The score test of the parameter columns ``tested`` with the others as nuisance.
 
     Parameters
@@ -229,6 +236,8 @@ def score_test(pose_blocks: Sequence[NDArray[np.float64]],
     level : NoiseLevel
     covariance : ndarray, shape (T, T), optional
         Covariance ``P`` of the tested parameters' values (a calibration's; default: exact).
+    noise_correlation : float
+        ``rho``, for the uncertainty of a dark-quadrant level.
     """
     if not tested or not pose_blocks:
         return None
@@ -265,7 +274,7 @@ def score_test(pose_blocks: Sequence[NDArray[np.float64]],
     except np.linalg.LinAlgError:
         return None
     return ModelTest(list(names), statistic, len(tested),
-                     _p_value(statistic, len(tested), level))
+                     _p_value(statistic, len(tested), level, noise_correlation))
 
 
 def residual_fit(epochs: Sequence[EpochObservation], poses: Sequence[gtsam.Pose3 | None],
@@ -346,5 +355,7 @@ def residual_fit(epochs: Sequence[EpochObservation], poses: Sequence[gtsam.Pose3
              score_test(pose_blocks, parameter_blocks, rows, tested,
                         [PARAMETER_NAMES[index] for index in tested], level,
                         None if parameter_covariance is None
-                        else np.asarray(parameter_covariance)[np.ix_(tested, tested)]))
-    return fit_test(residual, leverage, level, None if level is None else level.std, model)
+                        else np.asarray(parameter_covariance)[np.ix_(tested, tested)],
+                        noise_correlation))
+    return fit_test(residual, leverage, level, None if level is None else level.std, model,
+                    noise_correlation)
