@@ -394,3 +394,17 @@ def test_a_moving_log_calibrates_the_as_built_model_and_the_fit_test_tells_the_m
     assert as_built.observability.names[-1] == "gap"
     error = as_built.intrinsics.parameter_vector() - simulated.true_intrinsics.parameter_vector()
     assert np.all(np.abs(error) < 4 * as_built.observability.std), (error, as_built.observability.std)
+
+
+def test_the_as_built_study_command_runs_small(capsys):
+    import json
+
+    from tests.helpers import qada
+
+    assert qada("montecarlo", "as-built", "--seeds", "1", "--office-seeds", "0", "--ideal-logs",
+                "1", "--ideal-office-logs", "0", "--bench-poses", "30", "--json") == 0
+    result = json.loads(capsys.readouterr().out)
+    assert result["as_built"]["fit_bench"]["paper"]["flagged"] == 1
+    assert set(result["as_built"]["parameters"]["as-built"]) == {
+        "um", "vm", "h", "gain_2", "gain_3", "gain_4", "gap"}
+    assert result["ideal"]["false_alarms_receiver_file"]["logs"] == 1

@@ -578,8 +578,9 @@ def montecarlo_as_built(
                                                      "office logs (default: all).")] = None,
     ideal_logs: Annotated[int, typer.Option(min=0, help="Bench logs of the ideal receiver (the fit "
                                             "test's false alarms).")] = 200,
-    ideal_office_logs: Annotated[int, typer.Option(min=0, help="Of those, how many also get an "
-                                                   "office log (the as-built model's price).")] = 20,
+    ideal_office_logs: Annotated[int | None, typer.Option(
+        min=0, help="Of those, how many also get an office log (the as-built model's price); "
+        "default min(20, --ideal-logs).")] = None,
     bench_poses: Annotated[int, typer.Option(min=2, help="Poses of each bench log.")] = 200,
     snr_db: SnrOption = 55.0,
     gain_spread: Annotated[float, typer.Option(help="Each quadrant gain drawn uniformly within "
@@ -626,6 +627,10 @@ def _print_as_built(result: dict) -> None:
                 table.add_row(name, f"{row['rmse']:.4g}", f"{row['reported_std']:.4g}",
                               f"{row['std_over_rmse']:.3f}", f"{row['within_3_sigma']:.3f}")
             console.print(table)
+        console.print("fit test on the bench logs: " + ", ".join(
+            f"{model} model {row['flagged']} of {row['logs']} flagged"
+            for model, row in built["fit_bench"].items()))
+    if built and "office_ape_rmse_m" in built:
         table = Table(title="Office smooth APE (m) and fit test")
         for column in ("calibration", "APE RMSE", "/ ideal twin", "bench fit flagged",
                        "office fit flagged"):
@@ -638,6 +643,7 @@ def _print_as_built(result: dict) -> None:
                           "" if bench is None else f"{bench['flagged']}/{bench['logs']}",
                           "" if office is None else f"{office['flagged']}/{office['logs']}")
         console.print(table)
+    if built:
         console.print(f"bench calibration time (median): paper {built['bench_seconds']['paper']:.2f}"
                       f" s, as-built {built['bench_seconds']['as-built']:.2f} s")
     ideal = result.get("ideal")

@@ -36,12 +36,13 @@ MODELS = ("paper", "as-built")
 
 @dataclass(frozen=True)
 class AsBuiltStudy:
-    """Settings of :func:`run_as_built_study` (module docstring); lengths in m."""
+    """Settings of :func:`run_as_built_study` (module docstring); lengths in m.
+    ``ideal_office_logs`` defaults to ``min(20, ideal_logs)``."""
 
     seeds: int = 20
     office_seeds: int | None = None
     ideal_logs: int = 200
-    ideal_office_logs: int = 20
+    ideal_office_logs: int | None = None
     seed: int = 0
     bench_poses: int = 200
     snr_db: float = 55.0
@@ -52,6 +53,8 @@ class AsBuiltStudy:
     office_duration_s: float = 20.0
 
     def __post_init__(self) -> None:
+        if self.ideal_office_logs is None:
+            object.__setattr__(self, "ideal_office_logs", min(20, self.ideal_logs))
         if self.seeds < 0 or self.ideal_logs < 0 or self.ideal_office_logs < 0:
             raise ValueError("the numbers of logs must be >= 0")
         if self.office_seeds is not None and not 0 <= self.office_seeds <= self.seeds:
@@ -197,35 +200,42 @@ def _flag_rate(fits: list[dict]) -> dict:
                                       for fit in tested)}
 
 
+def _office_summary(offices: list[dict]) -> dict:
+    """The office APE of each calibration against the twin's, and the tracks' fit tests."""
+    ape = {name: [row["office"][name]["ape_m"] for row in offices] for name in MODELS}
+    twin = [row["office_twin"]["ape_m"] for row in offices]
+    point_map = [row["office_map_without_radius"]["as-built"]["ape_m"] for row in offices]
+    return {
+        "fit_office": {model: _flag_rate([row["office"][model]["fit"] for row in offices])
+                       for model in MODELS},
+        "office_ape_rmse_m": {"paper": _rmse(ape["paper"]), "as-built": _rmse(ape["as-built"]),
+                              "as-built, map without luminaire radius": _rmse(point_map),
+                              "ideal twin": _rmse(twin)},
+        "office_ape_ratio_to_twin": {
+            "paper": _rmse(ape["paper"]) / _rmse(twin),
+            "as-built": _rmse(ape["as-built"]) / _rmse(twin),
+            "as-built, map without luminaire radius": _rmse(point_map) / _rmse(twin),
+            "worst seed, as-built": float(np.max(np.array(ape["as-built"]) / np.array(twin)))},
+    }
+
+
 def summarize(study: AsBuiltStudy, seeds: list[dict], ideal: list[dict]) -> dict:
     """The study's JSON (module docstring)."""
     out: dict = {"settings": asdict(study)}
     if seeds:
         offices = [row for row in seeds if "office" in row]
-        ape = {name: [row["office"][name]["ape_m"] for row in offices] for name in MODELS}
-        twin = [row["office_twin"]["ape_m"] for row in offices]
-        point_map = [row["office_map_without_radius"]["as-built"]["ape_m"] for row in offices]
         out["as_built"] = {
-            "office_seeds": len(offices),
-            "seeds": len(seeds),
+            "seeds": len(seeds), "office_seeds": len(offices),
             "failures": {model: sum(not row["bench"][model]["converged"] for row in seeds)
                          for model in MODELS},
             "parameters": {model: _parameter_table(seeds, model) for model in MODELS},
             "fit_bench": {model: _flag_rate([row["bench"][model]["fit"] for row in seeds])
                           for model in MODELS},
-            "fit_office": {model: _flag_rate([row["office"][model]["fit"] for row in offices])
-                           for model in MODELS},
-            "office_ape_rmse_m": {"paper": _rmse(ape["paper"]), "as-built": _rmse(ape["as-built"]),
-                                  "as-built, map without luminaire radius": _rmse(point_map),
-                                  "ideal twin": _rmse(twin)},
-            "office_ape_ratio_to_twin": {
-                "paper": _rmse(ape["paper"]) / _rmse(twin),
-                "as-built": _rmse(ape["as-built"]) / _rmse(twin),
-                "as-built, map without luminaire radius": _rmse(point_map) / _rmse(twin),
-                "worst seed, as-built": float(np.max(np.array(ape["as-built"]) / np.array(twin)))},
             "bench_seconds": {model: float(np.median([row["bench"][model]["seconds"]
                                                       for row in seeds])) for model in MODELS},
         }
+        if offices:
+            out["as_built"].update(_office_summary(offices))
     if ideal:
         priced = [row for row in ideal if "office" in row]
         out["ideal"] = {
