@@ -190,7 +190,8 @@ class _RssResidual:
         jacobians[slot] = (rows @ channel.d_h_d_pose).reshape(-1, 6)
         if keys.intrinsics is not None:
             slot += 1
-            jacobians[slot] = (rows @ channel.d_h_d_intrinsics).reshape(-1, 3)
+            jacobians[slot] = (rows @ channel.d_h_d_intrinsics).reshape(
+                -1, channel.d_h_d_intrinsics.shape[-1])
         if keys.gains is not None:
             d_log_gain = np.einsum("nij,nj->ni", rows, channel.h)  # d / d ln(kappa_j)
             for led in range(count):
