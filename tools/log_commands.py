@@ -186,6 +186,8 @@ def calibrate(
 
     check_measurement(measurement)
     rss = measurement_cli.rss_options(lambertian_order, power_sigma, gain_prior)
+    parameter_prior = receiver_cli.parameter_prior(prior)
+    receiver_cli.check_model(model)
     for target in (output, residuals_path(output)):
         if target.exists() and not force:
             raise FileExistsError(f"{target} exists; choose another output or pass --force")
@@ -193,7 +195,7 @@ def calibrate(
     with console.status("calibrating ...", spinner="dots"):
         result = calibrate_log(data, spec, kind=kind, weighting=weighting,
                                measurement=measurement, rss=rss, model=model,
-                               parameter_prior=receiver_cli.parameter_prior(prior))
+                               parameter_prior=parameter_prior)
     summary = {**result.to_dict(), "bag": str(bag), "skipped": data.skipped,
                "unusable": data.unusable}
     if not result.converged:

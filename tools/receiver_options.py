@@ -63,3 +63,11 @@ def build_fields(quadrant_gains: tuple[float, float, float, float] | None, quadr
     (:class:`~qada_gtsam.experiments.receiver_build.ReceiverBuildSettings`)."""
     return {"quadrant_gains": quadrant_gains, "quadrant_gap": quadrant_gap,
             "led_radius": led_radius, "model": model}
+
+
+def check_model(model: str) -> None:
+    """``--model``, refused with its choices when unknown."""
+    from qada_gtsam.estimation.rss_graph import parse_choice
+    from qada_gtsam.intrinsics import ReceiverModel
+
+    parse_choice(ReceiverModel, model, "--model")
