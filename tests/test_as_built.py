@@ -408,3 +408,31 @@ def test_the_as_built_study_command_runs_small(capsys):
     assert set(result["as_built"]["parameters"]["as-built"]) == {
         "um", "vm", "h", "gain_2", "gain_3", "gain_4", "gap"}
     assert result["ideal"]["false_alarms_receiver_file"]["logs"] == 1
+
+
+@pytest.mark.parametrize("noise_known", [True, False])
+def test_the_track_fit_test_is_quiet_on_an_ideal_receiver_and_fires_on_one_as_built(noise_known):
+    """Guards the office track's fit: without the importer's selection kept out, the score test
+    read 20-40 on 4 dof on an ideal receiver; without the dark-quadrant level shared with the
+    trackers, chi2/dof read 0.82."""
+    from dataclasses import replace
+
+    from qada_gtsam.log_pipeline import track_log
+    from qada_gtsam.rss_log import log_epochs
+    from qada_gtsam.simulated_logs import office_circle_log
+
+    office = load_scenario("paper_office")
+    receiver = office.receiver.with_intrinsics(Intrinsics(5e-4, -3e-4, 3e-3))
+    flagged = {}
+    for name, truth in (("ideal", AsBuiltTruth()),
+                        ("as-built", AsBuiltTruth((1.0, 1.015, 0.985, 1.01), 40e-6))):
+        simulated = office_circle_log(np.random.default_rng(12), duration_s=10.0,
+                                      receiver=receiver, as_built=truth)
+        known = receiver if noise_known else replace(receiver, noise_std=None)
+        data = log_epochs(simulated.log, simulated.led_map, known)
+        fit = track_log(data, known, mode="smooth").fit
+        assert fit.noise_source == ("receiver file" if noise_known else "dark quadrants")
+        flagged[name] = fit.flagged
+        if name == "ideal":
+            assert 0.9 < fit.chi2_per_dof < 1.1 and fit.model_test.statistic < 18.5, fit
+    assert flagged == {"ideal": False, "as-built": True}
