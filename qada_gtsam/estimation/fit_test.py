@@ -290,11 +290,10 @@ def residual_fit(epochs: Sequence[EpochObservation], poses: Sequence[gtsam.Pose3
     ----------
     epochs, poses
         The observations and the estimated poses.
-    covariances : sequence of ndarray (6, 6) or (6 + E, 6 + E) or None, optional
-        The poses' posterior covariances, or their joint covariances with the ``estimated``
-        parameters (a self-calibrating smoother: the cross terms keep the shared parameters from
-        being counted once per epoch): ``p_eff`` adds each epoch's leverage. Without them (a
-        calibration) ``parameters`` counts what was fitted.
+    covariances : sequence of ndarray (6, 6) or None, optional
+        The poses' posterior covariances (for a self-calibrating smoother: with the shared
+        parameters held fixed, and ``parameters`` their number): ``p_eff`` adds each epoch's
+        leverage. Without them (a calibration) ``parameters`` counts what was fitted.
     intrinsics : Intrinsics
         The receiver's parameters used.
     estimated : sequence of str
@@ -323,7 +322,6 @@ def residual_fit(epochs: Sequence[EpochObservation], poses: Sequence[gtsam.Pose3
     theta = intrinsics.parameter_vector()
     tested = [index for index, name in enumerate(PARAMETER_NAMES)
               if index >= 3 and name not in estimated]
-    shared = [PARAMETER_NAMES.index(name) for name in estimated]
     rows, pose_blocks, parameter_blocks, leverage = [], [], [], float(parameters)
     covariances = covariances if covariances is not None else [None] * len(epochs)
     for epoch, pose, covariance in zip(epochs, poses, covariances, strict=True):
@@ -347,8 +345,6 @@ def residual_fit(epochs: Sequence[EpochObservation], poses: Sequence[gtsam.Pose3
         parameter_blocks.append((whitener @ d_theta).reshape(-1, 7))
         if covariance is not None:
             jacobian = pose_blocks[-1]
-            if covariance.shape[0] > 6:
-                jacobian = np.hstack([jacobian, parameter_blocks[-1][:, shared]])
             leverage += float(np.einsum("ij,jk,ik->", jacobian, covariance, jacobian))
     residual = np.concatenate(rows) if rows else np.zeros(0)
     model = (None if level is None else

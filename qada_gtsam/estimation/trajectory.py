@@ -40,7 +40,13 @@ from qada_gtsam.factors.normdiff import (
     pose_factor,
     pose_intrinsics_factor,
 )
-from qada_gtsam.intrinsics import PARAMETER_NAMES, Intrinsics, ParameterSelection, ReceiverModel
+from qada_gtsam.intrinsics import (
+    PARAMETER_NAMES,
+    PARAMETERS_BY_NAME,
+    Intrinsics,
+    ParameterSelection,
+    ReceiverModel,
+)
 
 
 @dataclass(frozen=True)
@@ -72,9 +78,9 @@ class TrajectoryEstimate:
         compute them).
     gains : GainEstimate, optional
         The LED gains (and orders) of an RSS smoother, estimated along the trajectory.
-    joint_covariances : list of ndarray (6 + E, 6 + E), optional
-        With free intrinsics and when asked: each pose's joint marginal with the intrinsics
-        variable (pose first), for the fit test's leverage.
+    conditional_pose_covariances : list of ndarray (6, 6), optional
+        With free intrinsics and when asked: each pose's marginal with the intrinsics held at
+        their estimate, for the fit test's leverage.
     model : str
         ``paper`` or ``as-built``: which parameters an intrinsics variable held.
     """
@@ -93,7 +99,7 @@ class TrajectoryEstimate:
     pose_covariances: list[NDArray[np.float64] | None] | None = None
     gains: GainEstimate | None = None
     model: str = ReceiverModel.PAPER.value
-    joint_covariances: list[NDArray[np.float64] | None] | None = None
+    conditional_pose_covariances: list[NDArray[np.float64] | None] | None = None
 
 
 #: Motion prior of self-calibration: loose densities, so that the prior's pull on the poses does not
@@ -176,7 +182,7 @@ def smooth_trajectory(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.
                       led_map: LedMap | None = None,
                       model: ReceiverModel | str = ReceiverModel.PAPER,
                       initial_poses: Sequence[gtsam.Pose3] | None = None,
-                      joint_covariances: bool = False) -> TrajectoryEstimate:
+                      conditional_covariances: bool = False) -> TrajectoryEstimate:
     """Jointly estimate every epoch's pose of a log with known intrinsics.
 
     Parameters
@@ -209,8 +215,10 @@ def smooth_trajectory(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.
         receiver's ``parameter_covariance``.
     initial_poses : sequence of gtsam.Pose3, optional
         One per epoch (default: closed-form starts).
-    joint_covariances : bool
-        With free intrinsics: also every pose's joint marginal with them.
+    conditional_covariances : bool
+        With free intrinsics: also every pose's marginal with them held at the estimate (one more
+        elimination: per-pose joint marginals with the shared variable cost 12 ms each through
+        GTSAM's ``jointMarginalCovariance``, half the time of a 20 s log's calibration).
     """
     model = ReceiverModel(model)
     if (intrinsics_mode == "free" and model is ReceiverModel.AS_BUILT and initial_poses is None
@@ -224,7 +232,7 @@ def smooth_trajectory(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.
                                     intrinsics_mode="free", max_iterations=max_iterations,
                                     pose_covariances=pose_covariances, model=model,
                                     initial_poses=paper.poses,
-                                    joint_covariances=joint_covariances)
+                                    conditional_covariances=conditional_covariances)
         return replace(refined, iterations=paper.iterations + refined.iterations)
     if intrinsics_mode not in INTRINSICS_MODES:
         raise ValueError(f"intrinsics_mode must be one of {INTRINSICS_MODES}, got {intrinsics_mode!r}")
@@ -304,16 +312,17 @@ def smooth_trajectory(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.
                 else Intrinsics(float(vector[0]), float(vector[1]), float(abs(vector[2])) or 1e-12))
     covariance = (np.diag(np.full(vector.size, np.inf)) if marginals is None
                   else marginals.marginalCovariance(INTRINSICS_KEY))
-    joint = None
-    if joint_covariances and marginals is not None:
-        joint = [marginals.jointMarginalCovariance(
-            gtsam.KeyVector([pose_key(index), INTRINSICS_KEY])).fullMatrix()
-            for index in range(len(epochs))]
+    conditional = None
+    if conditional_covariances and marginals is not None:
+        held = _marginals(graph, report.values, True, names,
+                          sigmas=_HELD_FIXED_RELATIVE_STD * np.sqrt(np.diag(covariance)))
+        conditional = [None if held is None else held.marginalCovariance(pose_key(index))
+                       for index in range(len(epochs))]
     return TrajectoryEstimate(stamps, poses, measured, report.iterations, report.final_cost,
                               converged, reason, estimate, covariance,
                               observability_of(covariance, estimate, receiver.aperture_radius,
                                                names),
-                              velocities, covariances, gains, model.value, joint)
+                              velocities, covariances, gains, model.value, conditional)
 
 
 #: Standard deviation (m) of the weak prior that keeps the marginal of an unobservable intrinsic
@@ -322,11 +331,14 @@ def smooth_trajectory(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.
 _MARGINAL_REGULARIZER_M = 1e-3
 #: The same for a quadrant gain (unitless): 100%, against the 0.1-0.2% std of a bench calibration.
 _MARGINAL_REGULARIZER_GAIN = 1.0
+#: Prior std, relative to their marginal std, that holds the intrinsics at their estimate for the
+#: conditional pose covariances.
+_HELD_FIXED_RELATIVE_STD = 1e-4
 
 
 def _marginals(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values,
-               intrinsics_variable: bool, names: Sequence[str] = PARAMETER_NAMES[:3]
-               ) -> gtsam.Marginals | None:
+               intrinsics_variable: bool, names: Sequence[str] = PARAMETER_NAMES[:3], *,
+               sigmas: NDArray[np.float64] | None = None) -> gtsam.Marginals | None:
     """Marginals at the solution (None if GTSAM finds the system indeterminate).
 
     An unobservable intrinsic (h without orientation change) would make the elimination
@@ -337,8 +349,9 @@ def _marginals(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values,
     regularized = gtsam.NonlinearFactorGraph(graph)
     if intrinsics_variable:
         vector = values.atVector(INTRINSICS_KEY)
-        sigmas = np.array([_MARGINAL_REGULARIZER_GAIN if name.startswith("gain")
-                           else _MARGINAL_REGULARIZER_M for name in names])[:vector.size]
+        if sigmas is None:
+            sigmas = np.array([_MARGINAL_REGULARIZER_M if PARAMETERS_BY_NAME[name].unit == "m"
+                               else _MARGINAL_REGULARIZER_GAIN for name in names])[:vector.size]
         regularized.add(gtsam.PriorFactorVector(INTRINSICS_KEY, vector,
                                                 gtsam.noiseModel.Diagonal.Sigmas(sigmas)))
     try:
