@@ -30,28 +30,46 @@ class ReceiverParameter:
     ----------
     name : str
     unit : str
+        ``m`` or ``1`` (a gain ratio).
     ideal : float or None
         Value of the paper's ideal receiver (``None`` for ``h``: a design value).
     description : str
+    scale : float
+        The observability diagnostic's scale, in units of ``scale_of``: a change of this size
+        has about the effect on ``t`` that a misalignment of ``l`` has.
+    scale_of : str
+        ``aperture`` (times ``l``), ``height`` (times ``h``) or ``unit`` (absolute).
     """
 
     name: str
     unit: str
     ideal: float | None
     description: str
+    scale: float = 1.0
+    scale_of: str = "unit"
+
+    def diagnostic_scale(self, aperture_radius: float, height: float) -> float:
+        """The scale of :attr:`scale` in the parameter's unit."""
+        base = {"aperture": aperture_radius, "height": height, "unit": 1.0}[self.scale_of]
+        return self.scale * base
 
 
-#: The receiver's parameter set, in the order of the parameter vector ``theta``.
+#: The receiver's parameter set, in the order of the parameter vector ``theta``. The diagnostic
+#: scales: km relative to ``l``, h to itself, a gain to 0.1 (10%), the dead cross to ``l / 10``
+#: (a gap std above 5% of that, 12 um for the paper's aperture, is poorly observable next to the
+#: 10-100 um of datasheets).
 RECEIVER_PARAMETERS: tuple[ReceiverParameter, ...] = (
-    ReceiverParameter("um", "m", 0.0, "aperture misalignment along x"),
-    ReceiverParameter("vm", "m", 0.0, "aperture misalignment along y"),
-    ReceiverParameter("h", "m", None, "aperture height over the QPD"),
-    ReceiverParameter("gain_2", "1", 1.0, "gain of quadrant 2 relative to quadrant 1"),
-    ReceiverParameter("gain_3", "1", 1.0, "gain of quadrant 3 relative to quadrant 1"),
-    ReceiverParameter("gain_4", "1", 1.0, "gain of quadrant 4 relative to quadrant 1"),
-    ReceiverParameter("gap", "m", 0.0, "full width of the dead cross between the quadrants"),
+    ReceiverParameter("um", "m", 0.0, "aperture misalignment along x", 1.0, "aperture"),
+    ReceiverParameter("vm", "m", 0.0, "aperture misalignment along y", 1.0, "aperture"),
+    ReceiverParameter("h", "m", None, "aperture height over the QPD", 1.0, "height"),
+    ReceiverParameter("gain_2", "1", 1.0, "gain of quadrant 2 relative to quadrant 1", 0.1),
+    ReceiverParameter("gain_3", "1", 1.0, "gain of quadrant 3 relative to quadrant 1", 0.1),
+    ReceiverParameter("gain_4", "1", 1.0, "gain of quadrant 4 relative to quadrant 1", 0.1),
+    ReceiverParameter("gap", "m", 0.0, "full width of the dead cross between the quadrants",
+                      0.1, "aperture"),
 )
 PARAMETER_NAMES: tuple[str, ...] = tuple(parameter.name for parameter in RECEIVER_PARAMETERS)
+PARAMETERS_BY_NAME: dict[str, ReceiverParameter] = {p.name: p for p in RECEIVER_PARAMETERS}
 PAPER_SIZE = 3
 AS_BUILT_SIZE = len(RECEIVER_PARAMETERS)
 

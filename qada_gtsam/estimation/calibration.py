@@ -11,7 +11,7 @@ usable LEDs each.
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 
 import gtsam
 import numpy as np
@@ -31,10 +31,11 @@ from qada_gtsam.estimation.rss_graph import (
     noise_std_estimate,
     solve_rss_graph,
 )
-from qada_gtsam.estimation.solver import levenberg_marquardt
+from qada_gtsam.estimation.solver import SolveReport, levenberg_marquardt
 from qada_gtsam.factors.normdiff import NormDiffModel, Robust, Weighting, pose_intrinsics_factor
 from qada_gtsam.intrinsics import (
     PARAMETER_NAMES,
+    PARAMETERS_BY_NAME,
     Intrinsics,
     ParameterSelection,
     ReceiverModel,
@@ -50,9 +51,6 @@ PLAUSIBLE_HEIGHT_RATIO = (0.5, 2.0)
 #: Relative standard deviation above which a parameter is reported as poorly observable
 #: (relative to the scales of :func:`parameter_scales`).
 POORLY_OBSERVABLE_RELATIVE_STD = 0.05
-#: Scales of the as-built parameters for the diagnostic, of about the same effect on ``t`` as
-#: ``l`` has for km: a gain of 0.1 (10%) and a dead cross of ``l / 10``.
-_GAIN_SCALE, _GAP_SCALE_OF_RADIUS = 0.1, 0.1
 
 
 def implausible_intrinsics(k: NDArray[np.float64], receiver: ReceiverSpec,
@@ -246,20 +244,73 @@ def calibrate(epochs: Sequence[EpochObservation], receiver: ReceiverSpec, *,
                          f"{MIN_LEDS_PER_POSE} usable LEDs each (paper section 3.2); usable LEDs "
                          f"per epoch: {counts}. Record more poses or bring more LEDs into view.")
     model = ReceiverModel(model)
+    if model is not ReceiverModel.PAPER and Measurement(measurement) is not Measurement.NORMDIFF:
+        raise ValueError("the RSS calibration estimates the paper's parameters only; use "
+                         "--measurement normdiff with --model as-built")
+    solve_start, iterations = start, 0
     if model is ReceiverModel.AS_BUILT and initial_poses is None:
         # Start from the paper's solution: from the ideal start LM creeps along a curved valley
         # (141 iterations seen on a 200-pose bench, against 16 + 7 this way; same minimum).
-        paper = calibrate(epochs, receiver, initial_intrinsics=start, weighting=weighting,
-                          robust=robust, max_iterations=max_iterations, fit_noise=fit_noise)
-        poses_by_epoch: list[gtsam.Pose3 | None] = [None] * len(epochs)
-        for index, pose in zip(paper.used_epochs, paper.poses, strict=True):
-            poses_by_epoch[index] = pose
-        refined = calibrate(epochs, receiver, initial_intrinsics=paper.intrinsics,
-                            weighting=weighting, robust=robust, initial_poses=poses_by_epoch,
-                            max_iterations=max_iterations, model=model,
-                            parameter_prior=parameter_prior, fit_noise=fit_noise)
-        return replace(refined, iterations=paper.iterations + refined.iterations)
-    selection = ParameterSelection.of(start, model)
+        paper = _solve(epochs, used, receiver, ParameterSelection.of(start, ReceiverModel.PAPER),
+                       start, None, Weighting(weighting), Robust(robust), None, max_iterations)
+        initial_poses = [None] * len(epochs)
+        for slot, index in enumerate(used):
+            initial_poses[index] = paper.values.atPose3(pose_key(slot))
+        solve_start = paper.selection.intrinsics(paper.values.atVector(INTRINSICS_KEY))
+        iterations = paper.iterations
+    selection = ParameterSelection.of(solve_start, model)
+    solved = _solve(epochs, used, receiver, selection, start, initial_poses, Weighting(weighting),
+                    Robust(robust), parameter_prior, max_iterations)
+    report = solved.report
+    estimated = report.values.atVector(INTRINSICS_KEY)
+    k = selection.full(estimated)
+    poses = [report.values.atPose3(pose_key(slot)) for slot in range(len(used))]
+    covariance, factor, rms = _intrinsics_covariance(solved.graph, report.values, solved.models,
+                                                     poses, k)
+    converged, reason = report.converged, report.reason
+    implausible = implausible_intrinsics(k, receiver, start)
+    if implausible:
+        converged, reason = False, implausible
+    intrinsics = selection.intrinsics(estimated)
+    fit = residual_fit([epochs[index] for index in used], poses, None, intrinsics, selection.names,
+                       receiver.aperture_radius, receiver.noise_correlation, fit_noise,
+                       parameters=6 * len(used) + len(selection.estimated))
+    result = CalibrationResult(intrinsics, covariance, poses, used,
+                               iterations + report.iterations, report.final_cost, converged,
+                               reason, rms, factor,
+                               observability_of(covariance, intrinsics, receiver.aperture_radius,
+                                                selection.names),
+                               model=model.value, fit=fit)
+    if Measurement(measurement) is Measurement.NORMDIFF:
+        return result
+    return _refine_with_rss(result, [epochs[index] for index in used], receiver, start,
+                            rss or RssSettings(), led_map, max_iterations)
+
+
+@dataclass(frozen=True)
+class _Solved:
+    """A calibration graph and its solution (:func:`_solve`)."""
+
+    graph: gtsam.NonlinearFactorGraph
+    models: list[NormDiffModel]
+    report: SolveReport
+    selection: ParameterSelection
+
+    @property
+    def values(self) -> gtsam.Values:
+        return self.report.values
+
+    @property
+    def iterations(self) -> int:
+        return self.report.iterations
+
+
+def _solve(epochs: Sequence[EpochObservation], used: list[int], receiver: ReceiverSpec,
+           selection: ParameterSelection, design: Intrinsics,
+           initial_poses: Sequence[gtsam.Pose3 | None] | None, weighting: Weighting,
+           robust: Robust, parameter_prior: ParameterPrior | None, max_iterations: int) -> _Solved:
+    """Build the calibration graph of the ``used`` epochs over ``selection`` and solve it; poses
+    start from ``initial_poses`` (one per epoch) or the closed form at ``design``."""
     graph = gtsam.NonlinearFactorGraph()
     values = gtsam.Values()
     values.insert(INTRINSICS_KEY, selection.start())
@@ -271,39 +322,16 @@ def calibrate(epochs: Sequence[EpochObservation], receiver: ReceiverSpec, *,
         if initial_poses is not None:
             pose = initial_poses[index]
         else:
-            pose, why = initial_pose(epoch, start.model_vector(), receiver.aperture_radius)
+            pose, why = initial_pose(epoch, design.model_vector(), receiver.aperture_radius)
             if pose is None:
                 raise ValueError(f"epoch {index}: cannot initialize its pose ({why})")
         values.insert(pose_key(slot), pose)
-        factor_model = NormDiffModel(epoch, receiver.aperture_radius, receiver.noise_correlation,
-                                     Weighting(weighting), Robust(robust))
-        models.append(factor_model)
-        graph.add(pose_intrinsics_factor(pose_key(slot), INTRINSICS_KEY, factor_model, selection))
+        model = NormDiffModel(epoch, receiver.aperture_radius, receiver.noise_correlation,
+                              weighting, robust)
+        models.append(model)
+        graph.add(pose_intrinsics_factor(pose_key(slot), INTRINSICS_KEY, model, selection))
     report = levenberg_marquardt(graph, values, max_iterations=max_iterations)
-    estimated = report.values.atVector(INTRINSICS_KEY)
-    k = selection.full(estimated)
-    poses = [report.values.atPose3(pose_key(slot)) for slot in range(len(used))]
-    covariance, factor, rms = _intrinsics_covariance(graph, report.values, models, poses, k)
-    converged, reason = report.converged, report.reason
-    implausible = implausible_intrinsics(k, receiver, start)
-    if implausible:
-        converged, reason = False, implausible
-    intrinsics = selection.intrinsics(estimated)
-    fit = residual_fit([epochs[index] for index in used], poses, None, intrinsics, selection.names,
-                       receiver.aperture_radius, receiver.noise_correlation, fit_noise,
-                       parameters=6 * len(used) + len(selection.estimated))
-    result = CalibrationResult(intrinsics, covariance, poses, used, report.iterations,
-                               report.final_cost, converged, reason, rms, factor,
-                               observability_of(covariance, intrinsics, receiver.aperture_radius,
-                                                selection.names),
-                               model=ReceiverModel(model).value, fit=fit)
-    if Measurement(measurement) is Measurement.NORMDIFF:
-        return result
-    if ReceiverModel(model) is not ReceiverModel.PAPER:
-        raise ValueError("the RSS calibration estimates the paper's parameters only; use "
-                         "--measurement normdiff with --model as-built")
-    return _refine_with_rss(result, [epochs[index] for index in used], receiver, start,
-                            rss or RssSettings(), led_map, max_iterations)
+    return _Solved(graph, models, report, selection)
 
 
 def _refine_with_rss(start: CalibrationResult, epochs: list[EpochObservation],
@@ -367,13 +395,10 @@ def _intrinsics_covariance(graph: gtsam.NonlinearFactorGraph, values: gtsam.Valu
 
 def parameter_scales(names: Sequence[str], intrinsics: Intrinsics,
                      aperture_radius: float) -> NDArray[np.float64]:
-    """Scale of each named parameter for the observability diagnostic: ``l`` for km, ``h`` for
-    itself, 0.1 for a gain, ``l / 10`` for the dead cross (a gap std above 5% of that, 12 um for
-    the paper's aperture, is poorly observable next to the 10-100 um of datasheets)."""
-    scale = {"um": aperture_radius, "vm": aperture_radius, "h": intrinsics.h,
-             "gain_2": _GAIN_SCALE, "gain_3": _GAIN_SCALE, "gain_4": _GAIN_SCALE,
-             "gap": _GAP_SCALE_OF_RADIUS * aperture_radius}
-    return np.array([scale[name] for name in names])
+    """Scale of each named parameter for the observability diagnostic (the set's
+    :meth:`~qada_gtsam.intrinsics.ReceiverParameter.diagnostic_scale`)."""
+    return np.array([PARAMETERS_BY_NAME[name].diagnostic_scale(aperture_radius, intrinsics.h)
+                     for name in names])
 
 
 def observability_of(covariance: NDArray[np.float64], intrinsics: Intrinsics,
