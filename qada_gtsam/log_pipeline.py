@@ -31,9 +31,8 @@ from qada_gtsam.estimation.rss_graph import GainEstimate, Measurement, RssSettin
 from qada_gtsam.estimation.trajectory import SELF_CALIBRATION_PRIOR, smooth_trajectory
 from qada_gtsam.factors.motion import MotionPrior
 from qada_gtsam.intrinsics import Intrinsics, ReceiverModel
-from qada_gtsam.model.measurement import predict_mu
 from qada_gtsam.model.observation import normdiff_whitener
-from qada_gtsam.model.spot_model import predict_areas
+from qada_gtsam.model.spot_model import differences_of_areas, predict_areas
 from qada_gtsam.rss_log import LogEpochs, PoseTrack
 
 TRACK_MODES = ("epoch", "smooth", "isam2", "fixed-lag", "ekf")
@@ -74,16 +73,14 @@ def calibration_residuals(data: LogEpochs, indices: list[int], poses: list[gtsam
         epoch = data.epochs[index]
         if len(epoch) == 0:
             continue
-        rotation, translation = pose.rotation().matrix(), np.asarray(pose.translation())
-        k = intrinsics.model_vector()
-        mu = predict_mu(rotation, translation, epoch.led_positions, k, receiver.aperture_radius,
-                        luminaires=epoch.luminaires).mu
+        areas = predict_areas(pose.rotation().matrix(), np.asarray(pose.translation()),
+                              epoch.led_positions, intrinsics.model_vector(),
+                              receiver.aperture_radius, luminaires=epoch.luminaires)
+        mu = differences_of_areas(areas.areas)[0]  # the model's mu (eq. 21 for an ideal one)
         whitener = normdiff_whitener(epoch.t, epoch.snr, receiver.noise_correlation)
         rows.append(np.einsum("nij,nj->ni", whitener, epoch.t - mu))
         ids.append(epoch.led_ids)
         stamps.append(np.full(len(epoch), data.stamps_ns[index], dtype=np.int64))
-        areas = predict_areas(rotation, translation, epoch.led_positions, k,
-                              receiver.aperture_radius, luminaires=epoch.luminaires)
         spots.append(areas.spots)
         if epoch.raw is not None:
             observed = epoch.raw.rss / epoch.raw.rss.sum(axis=1, keepdims=True)
@@ -173,9 +170,6 @@ def calibrate_log(data: LogEpochs, receiver: ReceiverSpec, *, kind: str = "auto"
     kind = calibration_kind(data, kind)
     measurement = check_measurement(measurement)
     model = parse_choice(ReceiverModel, model, "--model")
-    if model is ReceiverModel.AS_BUILT and measurement is Measurement.RSS:
-        raise ValueError("--model as-built calibrates from the normalized differences: use "
-                         "--measurement normdiff")
     if kind == "bench":
         result = calibrate(data.epochs, receiver, weighting=weighting, measurement=measurement,
                            rss=rss, led_map=data.led_map, model=model,
@@ -198,12 +192,16 @@ def calibrate_log(data: LogEpochs, receiver: ReceiverSpec, *, kind: str = "auto"
     result = smooth_trajectory(data.epochs, data.stamps_ns, receiver, intrinsics_mode="free",
                                prior=SELF_CALIBRATION_PRIOR, weighting=weighting,
                                measurement=measurement, rss=rss, led_map=data.led_map,
-                               model=model, joint_covariances=True)
+                               model=model, conditional_covariances=True)
     residuals = calibration_residuals(data, list(range(len(data.epochs))), result.poses,
                                       result.intrinsics, receiver)
-    fit = residual_fit(data.epochs, result.poses, result.joint_covariances, result.intrinsics,
-                       result.observability.names, receiver.aperture_radius,
-                       receiver.noise_correlation, data.noise_level)
+    # The leverage with the intrinsics held fixed, plus one per shared parameter: freeing them
+    # adds their number to the trace of the hat matrix (the poses' own marginals carry the shared
+    # parameters' uncertainty and would count them once per epoch).
+    fit = residual_fit(data.epochs, result.poses, result.conditional_pose_covariances,
+                       result.intrinsics, result.observability.names, receiver.aperture_radius,
+                       receiver.noise_correlation, data.noise_level,
+                       parameters=len(result.observability.names))
     return LogCalibration(kind, result.intrinsics, result.intrinsics_covariance,
                           result.observability, result.converged, result.reason,
                           result.iterations, int(result.measured.sum()), residuals,

@@ -214,26 +214,26 @@ def log_noise_level(log: RssLog, receiver: ReceiverSpec) -> NoiseLevel | None:
     """The receiver file's ``noise_std`` or, without one, the dark-quadrant estimate."""
     if receiver.noise_std is not None:
         return NoiseLevel(float(receiver.noise_std), "receiver file")
-    negative = _negative_readings(log)
+    return _dark_quadrant_level(log)
+
+
+def _dark_quadrant_level(log: RssLog) -> NoiseLevel | None:
+    """``sigma_eta`` from the log's negative readings with their count (module docstring), or
+    ``None`` with fewer than :data:`MIN_NEGATIVE_READINGS` of them."""
+    readings = np.concatenate([np.asarray(epoch.rss, dtype=np.float64).reshape(-1)
+                               for epoch in log.epochs]) if log.epochs else np.zeros(0)
+    negative = readings[np.isfinite(readings) & (readings < 0.0)]
     if negative.size < MIN_NEGATIVE_READINGS:
         return None
     return NoiseLevel(float(np.median(-negative) / _HALF_NORMAL_MEDIAN), "dark quadrants",
                       int(negative.size))
 
 
-def _negative_readings(log: RssLog) -> NDArray[np.float64]:
-    readings = np.concatenate([np.asarray(epoch.rss, dtype=np.float64).reshape(-1)
-                               for epoch in log.epochs]) if log.epochs else np.zeros(0)
-    return readings[np.isfinite(readings) & (readings < 0.0)]
-
-
 def dark_quadrant_noise_std(log: RssLog) -> float | None:
     """``sigma_eta`` estimated from a log's negative quadrant readings (module docstring), or
     ``None`` with fewer than :data:`MIN_NEGATIVE_READINGS` of them."""
-    negative = _negative_readings(log)
-    if negative.size < MIN_NEGATIVE_READINGS:
-        return None
-    return float(np.median(-negative) / _HALF_NORMAL_MEDIAN)
+    level = _dark_quadrant_level(log)
+    return None if level is None else level.std
 
 
 def _valid_rows(logged: RssEpoch, row_of: dict[int, int], skipped: Counter[str],

@@ -436,3 +436,9 @@ def test_the_track_fit_test_is_quiet_on_an_ideal_receiver_and_fires_on_one_as_bu
         if name == "ideal":
             assert 0.9 < fit.chi2_per_dof < 1.1 and fit.model_test.statistic < 18.5, fit
     assert flagged == {"ideal": False, "as-built": True}
+
+
+def test_the_estimators_refuse_the_rss_measurement_with_the_as_built_model():
+    epochs, design, _ = _as_built_bench(13, 4, 55.0, AsBuiltTruth())
+    with pytest.raises(ValueError, match="paper's parameters only"):
+        calibrate(epochs, design, model="as-built", measurement="rss")

@@ -20,7 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from qada_gtsam.model.aperture import quadrant_areas
+from qada_gtsam.model.aperture import mu_to_spot, quadrant_areas
 from qada_gtsam.model.observation import DIFFERENCE_MATRIX
 from qada_gtsam.model.projection import points_in_receiver, project, projection_jacobians
 
@@ -145,7 +145,9 @@ def predict_areas(world_R_rx: NDArray[np.float64], world_t_rx: NDArray[np.float6
     spots = project(safe.reshape(*safe.shape[:-3], -1, 3), k).reshape(*safe.shape[:-1], 2)
     raw, d_spot, d_gap = quadrant_areas(spots, aperture_radius, gap, jacobians=jacobians)
     areas = gains * np.einsum("q,...qi->...i", weights, raw)
-    centre_spots = project(np.where(centres[..., 2:3] > 0.0, centres, np.array([0.0, 0.0, 1.0])), k)
+    centre_spots = (spots[..., 0, :] if luminaires is None  # the centre is the only point
+                    else project(np.where(centres[..., 2:3] > 0.0, centres,
+                                          np.array([0.0, 0.0, 1.0])), k))
     if not jacobians:
         return AreaPrediction(areas, centre_spots, centres)
     flat = safe.reshape(*safe.shape[:-3], -1, 3)
@@ -202,8 +204,6 @@ def spot_from_differences(t: NDArray[np.float64], params: NDArray[np.float64],
 
     A spot where the Newton system is singular (a quadrant dark) keeps eq. 29's value.
     """
-    from qada_gtsam.model.aperture import mu_to_spot
-
     spots = mu_to_spot(t, aperture_radius, clip=True)
     params = np.asarray(params, dtype=np.float64)
     if params.shape[-1] == 3:
