@@ -206,6 +206,16 @@ class ParameterSelection:
                   else intrinsics.parameter_vector())
         return cls(vector, model.estimated)
 
+    @classmethod
+    def for_covariance(cls, intrinsics: Intrinsics,
+                       covariance: ArrayLike | None) -> ParameterSelection:
+        """The selection a tracker estimates under a prior ``covariance`` on its leading entries:
+        3x3 over ``[um, vm, h]`` or 7x7 over ``theta`` (``None``: nothing estimated)."""
+        count = 0 if covariance is None else int(np.shape(covariance)[0])
+        vector = (intrinsics.parameter_vector() if count == AS_BUILT_SIZE
+                  else intrinsics.model_vector())
+        return cls(vector, tuple(range(count)))
+
     @property
     def names(self) -> list[str]:
         """Names of the estimated parameters."""

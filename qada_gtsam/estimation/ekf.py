@@ -49,7 +49,7 @@ from qada_gtsam.estimation.noise_level import absolute_epochs
 from qada_gtsam.estimation.outliers import DivergenceMonitor
 from qada_gtsam.estimation.pose import tracking_start
 from qada_gtsam.factors.motion import ConstantVelocityPrior
-from qada_gtsam.intrinsics import AS_BUILT_SIZE, Intrinsics, ParameterSelection
+from qada_gtsam.intrinsics import Intrinsics, ParameterSelection
 from qada_gtsam.model.measurement import predict_mu
 from qada_gtsam.model.observation import normdiff_covariance
 
@@ -113,11 +113,9 @@ def run_ekf(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64],
     if stamps.size != len(epochs) or np.any(np.diff(stamps) <= 0):
         raise ValueError("need one strictly increasing timestamp per epoch")
     motion = motion or ConstantVelocityPrior()
-    estimated = 0 if intrinsics_covariance is None else int(np.shape(intrinsics_covariance)[0])
-    start_intrinsics = intrinsics or receiver.intrinsics
-    k = (start_intrinsics.parameter_vector() if estimated == AS_BUILT_SIZE
-         else start_intrinsics.model_vector())
-    selection = ParameterSelection(k, tuple(range(estimated)))
+    selection = ParameterSelection.for_covariance(intrinsics or receiver.intrinsics,
+                                                  intrinsics_covariance)
+    k, estimated = selection.fixed, len(selection.estimated)
     epochs = absolute_epochs(epochs, receiver, k, causal=True)  # the motion model has units
     dim = 9 + estimated
     ekf = ExtendedKalmanFilter(dim_x=dim, dim_z=2)

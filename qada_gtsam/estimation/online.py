@@ -46,7 +46,7 @@ from qada_gtsam.factors.motion import (
     velocity_key,
 )
 from qada_gtsam.factors.normdiff import Robust, Weighting
-from qada_gtsam.intrinsics import AS_BUILT_SIZE, Intrinsics, ParameterSelection
+from qada_gtsam.intrinsics import Intrinsics, ParameterSelection
 from qada_gtsam.model.measurement import predict_mu
 
 ONLINE_MODES = ("isam2", "fixed-lag")
@@ -130,12 +130,9 @@ def track_online(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64
         raise ValueError("need one strictly increasing timestamp per epoch")
     if mode == "fixed-lag" and not lag_s > 0:
         raise ValueError(f"the lag must be positive, got {lag_s} s")
-    start_intrinsics = intrinsics or receiver.intrinsics
-    estimated_count = (0 if intrinsics_covariance is None
-                       else int(np.shape(intrinsics_covariance)[0]))
-    k = (start_intrinsics.parameter_vector() if estimated_count == AS_BUILT_SIZE
-         else start_intrinsics.model_vector())
-    selection = ParameterSelection(k, tuple(range(estimated_count)))
+    selection = ParameterSelection.for_covariance(intrinsics or receiver.intrinsics,
+                                                  intrinsics_covariance)
+    k = selection.fixed
     variable = intrinsics_covariance is not None
     epochs = absolute_epochs(epochs, receiver, k, causal=True)
     variables = (RssVariables(rss or RssSettings(), receiver, led_map=led_map)
