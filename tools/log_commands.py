@@ -240,9 +240,11 @@ def track(
     force: ForceOption = False,
     as_json: JsonOption = False,
 ) -> None:
-    """Estimate the receiver's poses (world_T_rx) over BAG and write them in the TUM format.
-    --measurement rss keeps the RSS sums and estimates every LED's gain along (not with --mode
-    ekf)."""
+    """Estimate the receiver's poses (world_T_rx) over BAG and write them in the TUM format,
+    with every parameter of the receiver file (quadrant gains and dead cross included) and the
+    LED map's luminaire radii; ends with the fit test (the model against the log at its noise
+    level). --measurement rss keeps the RSS sums and estimates every LED's gain along (not with
+    --mode ekf)."""
     from qada_gtsam.factors.motion import motion_prior
     from qada_gtsam.log_pipeline import check_measurement, track_log
     from qada_gtsam.tools.trajectory_files import covariance_path, write_tum
