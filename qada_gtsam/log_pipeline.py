@@ -14,7 +14,7 @@ too (:class:`~qada_gtsam.intrinsics.ReceiverModel`). Both commands report the fi
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, replace
+from dataclasses import asdict, dataclass, replace
 
 import gtsam
 import numpy as np
@@ -209,6 +209,45 @@ def calibrate_log(data: LogEpochs, receiver: ReceiverSpec, *, kind: str = "auto"
 
 
 @dataclass(frozen=True)
+class Latency:
+    """Per-epoch update time of a streaming tracker (ms), where a long log shows any growth.
+
+    Attributes
+    ----------
+    median, p99 : float
+        Over every tracked epoch.
+    first_minute_median, last_minute_median : float
+        Over the epochs of the log's first and last 60 s (they overlap on a log shorter than
+        2 minutes).
+    """
+
+    median: float
+    p99: float
+    first_minute_median: float
+    last_minute_median: float
+
+    @classmethod
+    def of(cls, stamps_ns: NDArray[np.int64], ms_per_epoch: NDArray[np.float64]) -> Latency | None:
+        """From update times aligned with ``stamps_ns`` (NaN where an epoch had no update)."""
+        tracked = np.isfinite(ms_per_epoch)
+        if not tracked.any():
+            return None
+        seconds = (stamps_ns - stamps_ns[0]) * 1e-9
+        first = tracked & (seconds <= LATENCY_WINDOW_S)
+        last = tracked & (seconds >= seconds[-1] - LATENCY_WINDOW_S)
+        return cls(float(np.median(ms_per_epoch[tracked])),
+                   float(np.percentile(ms_per_epoch[tracked], 99)),
+                   float(np.median(ms_per_epoch[first])), float(np.median(ms_per_epoch[last])))
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+#: Length of the first and last windows of :class:`Latency`, s.
+LATENCY_WINDOW_S = 60.0
+
+
+@dataclass(frozen=True)
 class LogTrack:
     """Poses of a log's epochs from one tracking mode.
 
@@ -225,6 +264,8 @@ class LogTrack:
         Wall time of the estimation.
     fit : FitTest, optional
         Goodness of fit of the normalized differences at the poses.
+    latency : Latency, optional
+        Per-epoch update times of the streaming modes (isam2, fixed-lag, ekf).
     """
 
     mode: str
@@ -233,6 +274,7 @@ class LogTrack:
     covariances: list[NDArray[np.float64] | None]
     seconds: float
     fit: FitTest | None = None
+    latency: Latency | None = None
 
     @property
     def coverage(self) -> float:
@@ -281,6 +323,7 @@ def track_log(data: LogEpochs, receiver: ReceiverSpec, *, mode: str = "smooth",
     data = with_log_noise_level(data)
     stamps = data.stamps_ns
     start = time.perf_counter()
+    latency = None
     if mode == "epoch":
         results = [estimate_pose(epoch, receiver, intrinsics=intrinsics, weighting=weighting,
                                  robust=robust, **measured) for epoch in data.epochs]
@@ -295,14 +338,16 @@ def track_log(data: LogEpochs, receiver: ReceiverSpec, *, mode: str = "smooth",
         result = run_ekf(data.epochs, stamps, receiver, intrinsics=intrinsics,
                          gate_alpha=GATE_ALPHA if robust != "none" else None)
         poses, covariances = list(result.poses), list(result.covariances)
+        latency = Latency.of(stamps, result.ms_per_epoch)
     else:
         result = track_online(data.epochs, stamps, receiver, mode=mode, lag_s=lag_s,
                               intrinsics=intrinsics, prior=prior, weighting=weighting,
                               robust=robust, covariances=True, **measured)
         poses, covariances = list(result.online_poses), list(result.online_covariances)
+        latency = Latency.of(stamps, result.ms_per_epoch)
     seconds = time.perf_counter() - start
     fit = residual_fit(data.epochs, poses, covariances, intrinsics or receiver.intrinsics, [],
                        receiver.aperture_radius, receiver.noise_correlation, data.noise_level,
                        parameter_covariance=None if intrinsics is not None
                        else receiver.parameter_covariance)
-    return LogTrack(mode, stamps, poses, covariances, seconds, fit)
+    return LogTrack(mode, stamps, poses, covariances, seconds, fit, latency)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import gtsam
 import numpy as np
 import pytest
 
@@ -142,6 +143,59 @@ def test_online_trackers_agree_with_the_batch_solution_at_the_final_epoch(mode):
         batch_error, _ = pose_errors(batch.poses, trajectory.world_R_rx, trajectory.world_t_rx)
         np.testing.assert_allclose(np.sqrt(np.mean(final**2)), np.sqrt(np.mean(batch_error**2)),
                                    rtol=0.05)
+
+
+@pytest.mark.parametrize("intrinsics_std", [None, 2e-5])
+def test_a_bounded_isam2_horizon_gives_the_whole_history_online_estimates(intrinsics_std):
+    """Linearized once, the problem is linear: marginalizing the past beyond the horizon changes
+    no online estimate or covariance (also with a shared intrinsics variable)."""
+    from qada_gtsam.estimation.online import track_online
+
+    office, trajectory, epochs = simulate(1.0, 3.0, seed=7)
+    covariance = None if intrinsics_std is None else np.diag(np.full(3, intrinsics_std**2))
+    runs = [track_online(epochs, trajectory.stamps_ns, office.receiver, mode="isam2",
+                         covariances=True, horizon_s=horizon, intrinsics_covariance=covariance)
+            for horizon in (None, 1.5)]
+    whole, bounded = runs
+    for a, b, ca, cb in zip(whole.online_poses, bounded.online_poses, whole.online_covariances,
+                            bounded.online_covariances, strict=True):
+        np.testing.assert_allclose(a.localCoordinates(b), 0.0, atol=1e-9)
+        np.testing.assert_allclose(cb, ca, rtol=1e-6, atol=1e-14)
+    # the smoothed trajectory: poses that left the horizon keep their last estimate, within a
+    # fraction of their (filtered) standard deviation of the whole-history smoothing
+    ratios = [np.max(np.abs(a.localCoordinates(b)) / np.sqrt(np.diag(c)))
+              for a, b, c in zip(whole.final_poses, bounded.final_poses,
+                                 whole.online_covariances, strict=True)]
+    assert max(ratios) < 0.5  # measured 0.24 at 1 W with this 1.5 s horizon
+
+
+def test_a_factor_linearized_at_its_own_variables_matches_the_full_linearization():
+    from qada_gtsam.estimation.linearized import LocalLinearizer
+    from qada_gtsam.estimation.trajectory import EpochFactors
+    from qada_gtsam.factors.motion import ConstantVelocityPrior, pose_key, velocity_key
+
+    office, trajectory, epochs = simulate(5.0, 1.0, seed=2)
+    factory = EpochFactors(office.receiver, office.receiver.intrinsics.as_vector(),
+                           ConstantVelocityPrior())
+    everything = gtsam.Values()
+    for index in range(3):
+        everything.insert(factory.initial_values(index, gtsam.Pose3(
+            gtsam.Rot3(trajectory.world_R_rx[index]), trajectory.world_t_rx[index] + 0.01)))
+        everything.update(velocity_key(index), np.array([0.3, -0.1, 0.02]) * index)
+    graph = factory.factors(2, epochs[2], 0.02)
+    linearizer = LocalLinearizer()
+    linearizer.remember(pose_key(1), everything.atPose3(pose_key(1)))
+    linearizer.remember(velocity_key(1), everything.atVector(velocity_key(1)))
+    new = factory.initial_values(2, everything.atPose3(pose_key(2)))
+    new.update(velocity_key(2), everything.atVector(velocity_key(2)))
+    linear = linearizer.linearized(graph, new)
+    for index in range(graph.size()):
+        expected = graph.at(index).linearize(everything)
+        got = linear.at(index).linearize(everything)
+        np.testing.assert_allclose(got.augmentedInformation(), expected.augmentedInformation(),
+                                   rtol=1e-9, atol=1e-9)
+        assert linear.at(index).error(everything) == pytest.approx(
+            graph.at(index).error(everything), rel=1e-9)
 
 
 def test_online_tracking_rejects_bad_settings():

@@ -268,14 +268,20 @@ def track(
                "seconds": result.seconds, "ms_per_epoch": 1e3 * result.seconds / data.stamps_ns.size,
                "skipped": data.skipped, "unusable": data.unusable,
                "fit": None if result.fit is None else result.fit.to_dict(),
+               "latency_ms": None if result.latency is None else result.latency.to_dict(),
                "written": [str(path) for path in written]}
     if as_json:
         print(json.dumps(summary, indent=2))
         return
     _print_fit(result.fit)
+    latency = result.latency
     console.print(f"{mode}: {summary['epochs']} epochs, coverage {result.coverage:.3f}, "
-                  f"{result.seconds:.1f} s ({summary['ms_per_epoch']:.2f} ms/epoch); wrote "
-                  + ", ".join(summary["written"]))
+                  f"{result.seconds:.1f} s ({summary['ms_per_epoch']:.2f} ms/epoch"
+                  + ("" if latency is None else
+                     f"; update median {latency.median:.2f} ms, p99 {latency.p99:.2f} ms, "
+                     f"first minute {latency.first_minute_median:.2f}, last minute "
+                     f"{latency.last_minute_median:.2f}")
+                  + "); wrote " + ", ".join(summary["written"]))
 
 
 #: Display unit of each receiver parameter: (column heading, factor from SI).

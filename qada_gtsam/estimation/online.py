@@ -1,5 +1,8 @@
-"""Online tracking of a log, one update per epoch: ISAM2 over the whole history, or GTSAM's
-``IncrementalFixedLagSmoother`` keeping ``lag_s`` seconds (older poses are marginalized).
+"""Online tracking of a log, one update per epoch: ISAM2 holding the last
+:data:`~qada_gtsam.estimation.incremental.ISAM2_HORIZON_S` seconds, or the fixed-lag smoother
+holding ``lag_s`` seconds (older poses are marginalized; :mod:`~qada_gtsam.estimation.incremental`
+has why, and why it changes no online estimate). Every factor reaches the solver linearized at
+the prediction, once, at a cost per epoch that stays flat over an hour.
 
 Both use the factors of :class:`~qada_gtsam.estimation.trajectory.EpochFactors` (QADA factor and
 motion prior: constant velocity with a velocity variable per epoch, or a random walk). The pose
@@ -34,6 +37,7 @@ from numpy.typing import NDArray
 
 from qada_gtsam.config import LedMap, ReceiverSpec
 from qada_gtsam.epoch import EpochObservation
+from qada_gtsam.estimation.incremental import ISAM2_HORIZON_S, IncrementalSolver
 from qada_gtsam.estimation.noise_level import absolute_epochs
 from qada_gtsam.estimation.outliers import DivergenceMonitor, OutlierTest, led_distances
 from qada_gtsam.estimation.pose import tracking_start
@@ -111,7 +115,8 @@ def track_online(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64
                  robust: Robust | str = Robust.NONE, covariances: bool = False,
                  intrinsics_covariance: NDArray[np.float64] | None = None,
                  measurement: Measurement | str = Measurement.NORMDIFF,
-                 rss: RssSettings | None = None, led_map: LedMap | None = None) -> OnlineEstimate:
+                 rss: RssSettings | None = None, led_map: LedMap | None = None,
+                 horizon_s: float | None = ISAM2_HORIZON_S) -> OnlineEstimate:
     """Track a log epoch by epoch with ISAM2 or the fixed-lag smoother (module docstring).
 
     With ``intrinsics_covariance`` (3x3 over ``[um, vm, h]`` in m^2, e.g. a calibration's, or
@@ -122,6 +127,8 @@ def track_online(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64
     LED is first seen (started from that epoch's fit) and, like the intrinsics, never
     marginalized by the fixed-lag smoother. An unknown noise level is estimated from the first
     epochs (:func:`~qada_gtsam.estimation.noise_level.absolute_epochs`, a warm-up).
+    ``horizon_s`` is the history ISAM2 holds (``None``: the whole log, at a cost per epoch that
+    grows with it).
     """
     if mode not in ONLINE_MODES:
         raise ValueError(f"mode must be one of {ONLINE_MODES}, got {mode!r}")
@@ -141,8 +148,9 @@ def track_online(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64
                            Robust(robust), intrinsics_variable=variable, rss=variables,
                            selection=selection if variable and variables is None else None)
     shared: set[int] = set()  # gain and order keys in the solver
-    def new_solver():
-        return gtsam.ISAM2() if mode == "isam2" else gtsam.IncrementalFixedLagSmoother(lag_s)
+
+    def new_solver() -> IncrementalSolver:
+        return IncrementalSolver(horizon_s if mode == "isam2" else lag_s)
 
     solver = new_solver()
     online: list[gtsam.Pose3 | None] = [None] * len(epochs)
@@ -165,34 +173,31 @@ def track_online(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64
         if velocity is not None:  # constant velocity: start from the last estimate
             values.update(velocity_key(index), velocity)
         graph = factory.factors(index, epoch, dt)
-        keys = factory.prior.keys(index)
         if variable and dt is None:
             start_vector = selection.start() if variables is None else k
             values.insert(INTRINSICS_KEY, start_vector)
             graph.add(gtsam.PriorFactorVector(INTRINSICS_KEY, start_vector,
                                               gtsam.noiseModel.Gaussian.Covariance(
                 np.asarray(intrinsics_covariance, dtype=np.float64))))
-        if variable:
-            keys = [*keys, INTRINSICS_KEY]
         if variables is not None:
             new_shared, gain_priors = variables.new_variables([epoch], [start_pose], k, shared)
             values.insert(new_shared)
             graph.push_back(gain_priors)
             shared |= {int(key) for key in new_shared.keys()}
-            keys = [*keys, *shared]
         try:
-            if mode == "isam2":
-                solver.update(graph, values)
-            else:
-                solver.update(graph, values, {key: stamps[index] * 1e-9 for key in keys})
+            solver.update(graph, values, index, stamps[index] * 1e-9, factory.prior.keys(index))
         except RuntimeError:  # GTSAM found the system indeterminate: the tracker has lost it
             solver, started, velocity, restarts = new_solver(), None, None, restarts + 1
             monitor.lost = 0
             shared = set()
             continue
-        last = solver.calculateEstimatePose3(pose_key(index))
+        last = solver.pose(pose_key(index))
+        solver.linearizer.remember(pose_key(index), last)
         if isinstance(factory.prior, ConstantVelocityPrior):
-            velocity = solver.calculateEstimateVector(velocity_key(index))
+            velocity = solver.vector(velocity_key(index))
+            solver.linearizer.remember(velocity_key(index), velocity)
+        if index > started:  # no later factor touches the previous epoch's variables
+            solver.linearizer.forget(factory.prior.keys(index - 1))
         online[index] = last
         if watch and len(epoch) and _diverged(monitor, epoch, last, k, receiver, threshold):
             online[index] = None
@@ -200,17 +205,16 @@ def track_online(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64
         elapsed[index] = (time.perf_counter() - start) * 1e3
         if covariances:  # not timed: a robot that wants them pays this on top
             try:
-                online_cov[index] = solver.marginalCovariance(pose_key(index))
+                online_cov[index] = solver.covariance(pose_key(index))
             except RuntimeError:  # indeterminate: e.g. h unobservable under a loose prior
                 online_cov[index] = None
     final = None
     if mode == "isam2" and started is not None:
-        estimate = solver.calculateEstimate()
-        final = [estimate.atPose3(pose_key(i)) if i >= started else None
-                 for i in range(len(epochs))]
+        smoothed = solver.smoothed_poses()
+        final = [smoothed.get(i) if i >= started else None for i in range(len(epochs))]
     estimated = None
     if variable and started is not None:
-        vector = solver.calculateEstimateVector(INTRINSICS_KEY)
+        vector = solver.vector(INTRINSICS_KEY)
         estimated = (selection.intrinsics(vector) if variables is None
                      else Intrinsics.from_vector(vector))
     return OnlineEstimate(mode, stamps, online, online_cov, final, elapsed, estimated, flagged,
