@@ -3,47 +3,38 @@
 Conventions (DESIGN.md): metres and radians; ``world_T_rx`` is a ``gtsam.Pose3`` with the receiver
 z axis along the boresight and the QPD at z = -h; tangent vectors are ``[omega, v]`` with
 ``T.retract(xi) = T * Exp(xi)``.
+
+The names below are imported when first used (``qada --help`` need not load GTSAM or SciPy).
 """
 
-from qada_gtsam.config import (
-    ConfigError,
-    LedMap,
-    ReceiverSpec,
-    load_led_map,
-    load_receiver,
-    save_led_map,
-    save_receiver,
-)
-from qada_gtsam.intrinsics import Intrinsics
-from qada_gtsam.model.aperture import mu_to_spot, overlap_areas, spot_to_mu
-from qada_gtsam.model.measurement import MuPrediction, predict_mu
-from qada_gtsam.model.observation import (
-    effective_snr,
-    normalized_differences,
-    normdiff_covariance,
-    received_snr,
-)
-from qada_gtsam.model.projection import spot_centers
-from qada_gtsam.model.usability import Usability
+from importlib import import_module
 
-__all__ = [
-    "ConfigError",
-    "Intrinsics",
-    "LedMap",
-    "MuPrediction",
-    "ReceiverSpec",
-    "Usability",
-    "effective_snr",
-    "load_led_map",
-    "load_receiver",
-    "mu_to_spot",
-    "normalized_differences",
-    "normdiff_covariance",
-    "overlap_areas",
-    "predict_mu",
-    "received_snr",
-    "save_led_map",
-    "save_receiver",
-    "spot_centers",
-    "spot_to_mu",
-]
+_EXPORTS = {
+    "ConfigError": "config",
+    "LedMap": "config",
+    "ReceiverSpec": "config",
+    "load_led_map": "config",
+    "load_receiver": "config",
+    "save_led_map": "config",
+    "save_receiver": "config",
+    "Intrinsics": "intrinsics",
+    "mu_to_spot": "model.aperture",
+    "overlap_areas": "model.aperture",
+    "spot_to_mu": "model.aperture",
+    "MuPrediction": "model.measurement",
+    "predict_mu": "model.measurement",
+    "effective_snr": "model.observation",
+    "normalized_differences": "model.observation",
+    "normdiff_covariance": "model.observation",
+    "received_snr": "model.observation",
+    "spot_centers": "model.projection",
+    "Usability": "model.usability",
+}
+
+__all__ = sorted(_EXPORTS)
+
+
+def __getattr__(name: str):
+    if name in _EXPORTS:
+        return getattr(import_module(f"qada_gtsam.{_EXPORTS[name]}"), name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

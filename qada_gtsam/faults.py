@@ -26,7 +26,6 @@ from dataclasses import asdict, dataclass, replace
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.optimize import brentq
 
 from qada_gtsam.model.aperture import _segment_area, overlap_areas
 
@@ -99,6 +98,8 @@ def blocking_offset(fraction: float, aperture_radius: float) -> float:
     """Distance from the aperture centre of the edge that blocks ``fraction`` of its area, m."""
     if fraction <= 0.0:
         return aperture_radius
+    from scipy.optimize import brentq  # here: scipy.optimize alone costs 0.3 s to import
+
     area = fraction * np.pi * aperture_radius**2
     return float(brentq(lambda b: _segment_area(np.array(b), aperture_radius) - area,
                         -aperture_radius, aperture_radius, xtol=1e-15))

@@ -180,3 +180,17 @@ def test_demo_runs_on_the_shipped_bags(tmp_path, capsys):
     assert calibrated < 0.1 * tracking["design_smooth"]["ape"]["position_m"]["rmse"]
     assert (tmp_path / "demo" / "report" / "report.md").exists()
     assert qada("demo", "--out", tmp_path / "demo") == 2  # refuses to replace its outputs
+
+
+@pytest.mark.parametrize("command", [["--help"], ["track", "--help"], ["calibrate", "--help"]])
+def test_help_loads_neither_gtsam_nor_scipy_nor_rosbags(command):
+    """Start-up: a command imports the library when it runs, so that help is instant (the time
+    itself is measured in BENCHMARKS.md, not asserted on a shared machine)."""
+    import subprocess
+    import sys
+
+    probe = ("import sys; from qada_gtsam.tools.cli import app\n"
+             "try:\n    app(" + repr(command) + ")\nexcept SystemExit:\n    pass\n"
+             "print(sorted(m for m in ('gtsam', 'scipy', 'rosbags', 'numpy') if m in sys.modules))")
+    out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, check=True)
+    assert out.stdout.strip().splitlines()[-1] == "[]"

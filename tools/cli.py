@@ -11,9 +11,8 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
-from qada_gtsam.config import ConfigError
 from qada_gtsam.tools import log_commands
-from qada_gtsam.tools.bags import BagError
+from qada_gtsam.tools.bags.common import BagError
 from qada_gtsam.tools.study_commands import bound_app, compare, montecarlo_app, reproduce
 
 app = typer.Typer(add_completion=False, no_args_is_help=True,
@@ -139,7 +138,7 @@ def main() -> None:
     """Entry point: bad input ends with a one-line message and exit code 2, not a traceback."""
     try:
         app()
-    except (BagError, ConfigError, FileExistsError, FileNotFoundError, ValueError) as exc:
+    except (BagError, FileExistsError, FileNotFoundError, ValueError) as exc:  # ConfigError too
         Console(stderr=True).print(f"[bold red]error:[/] {exc}")
         sys.exit(2)
 

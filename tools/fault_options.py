@@ -3,12 +3,12 @@ shared by ``qada simulate`` and ``qada montecarlo pose|trajectory``."""
 
 from __future__ import annotations
 
-from typing import Annotated
+from typing import TYPE_CHECKING, Annotated
 
 import typer
 
-from qada_gtsam.factors.normdiff import Robust
-from qada_gtsam.faults import FaultSettings
+if TYPE_CHECKING:
+    from qada_gtsam.faults import FaultSettings
 
 OutageOption = Annotated[float, typer.Option(
     "--outage", help="Fraction of the LEDs that go dark mid-run (from --outage-start), in [0, 1].")]
@@ -36,6 +36,8 @@ def fault_settings(outage: float = 0.0, outage_start: float = 0.5, outlier_fract
                    aperture_block: float = 0.0, stamp_jitter_ms: float = 0.0, gaps: int = 0,
                    gap_s: float = 1.0) -> FaultSettings:
     """The options as :class:`FaultSettings` (a ``ValueError`` names a bad one)."""
+    from qada_gtsam.faults import FaultSettings
+
     return FaultSettings(outage_fraction=outage, outage_start=outage_start,
                          outlier_fraction=outlier_fraction, aperture_block=aperture_block,
                          stamp_jitter_ms=stamp_jitter_ms, gaps=gaps, gap_s=gap_s)
@@ -43,6 +45,8 @@ def fault_settings(outage: float = 0.0, outage_start: float = 0.5, outlier_fract
 
 def check_robust(value: str) -> str:
     """``value`` if it names a robust loss, else a ``ValueError`` that lists them."""
+    from qada_gtsam.factors.normdiff import Robust
+
     if value not in tuple(Robust):
         raise ValueError(f"--robust must be one of {', '.join(r.value for r in Robust)}, "
                          f"got {value!r}")

@@ -9,26 +9,20 @@ from __future__ import annotations
 import json
 from contextlib import contextmanager
 from pathlib import Path
-from typing import Annotated
+from typing import TYPE_CHECKING, Annotated
 
-import numpy as np
 import typer
 from rich.console import Console
 from rich.table import Table
 
-from qada_gtsam.config import (
-    load_led_map,
-    load_receiver,
-    read_yaml,
-    save_led_map,
-    save_receiver,
-    write_yaml,
-)
-from qada_gtsam.rss_log import LogEpochs, PoseTrack, log_epochs
 from qada_gtsam.tools import fault_options as faults_cli
 from qada_gtsam.tools import measurement_options as measurement_cli
 from qada_gtsam.tools import receiver_options as receiver_cli
-from qada_gtsam.tools.bags import BAG_FORMATS, Topics, read_bag, write_bag
+from qada_gtsam.tools.bags import BAG_FORMATS
+
+if TYPE_CHECKING:  # the library is imported by each command, so that --help stays fast
+    from qada_gtsam.rss_log import LogEpochs, PoseTrack
+    from qada_gtsam.tools.bags import Topics
 
 console = Console()
 err_console = Console(stderr=True)
@@ -66,6 +60,9 @@ def _progress(label: str):
 
 def load_log(bag: Path, leds: Path, receiver: Path, topics: Topics) -> tuple[LogEpochs, object]:
     """Read a bag, validate it against the LED map and report what was skipped (stderr)."""
+    from qada_gtsam.config import load_led_map, load_receiver
+    from qada_gtsam.rss_log import log_epochs
+    from qada_gtsam.tools.bags import read_bag
     led_map, spec = load_led_map(leds), load_receiver(receiver)
     with _progress(f"reading {bag.name}") as tick:
         log = read_bag(bag, topics, progress=tick)
@@ -117,9 +114,13 @@ def simulate(
     as its user knows it: design intrinsics, ideal quadrants, noise level) and <name>.truth.yaml
     (the simulated receiver's true parameters, m).
     """
+    import numpy as np
+
+    from qada_gtsam.config import load_receiver, save_led_map, save_receiver, write_yaml
     from qada_gtsam.faults import fault_generator
     from qada_gtsam.intrinsics import Intrinsics
     from qada_gtsam.simulated_logs import bench_log, office_circle_log
+    from qada_gtsam.tools.bags import write_bag
 
     rng = np.random.default_rng(seed)
     as_built = receiver_cli.as_built_truth(quadrant_gains, quadrant_gap, led_radius)
@@ -182,6 +183,7 @@ def calibrate(
     the log at its noise level. --measurement rss also estimates every LED's gain (Rp Pt, in the
     RSS unit), written with the calibration."""
     from qada_gtsam.log_pipeline import calibrate_log, check_measurement
+    from qada_gtsam.tools.bags import Topics
     from qada_gtsam.tools.calibration_files import residuals_path, save_calibration
 
     check_measurement(measurement)
@@ -247,6 +249,7 @@ def track(
     --mode ekf)."""
     from qada_gtsam.factors.motion import motion_prior
     from qada_gtsam.log_pipeline import check_measurement, track_log
+    from qada_gtsam.tools.bags import Topics
     from qada_gtsam.tools.trajectory_files import covariance_path, write_tum
 
     faults_cli.check_robust(robust)
@@ -315,6 +318,7 @@ def _print_fit(fit) -> None:
 
 def ground_truth_of(source: Path, truth_topic: str = "/ground_truth/pose") -> PoseTrack:
     """Ground truth from a TUM file or from a bag's PoseStamped topic."""
+    from qada_gtsam.tools.bags import Topics, read_bag
     from qada_gtsam.tools.trajectory_files import read_tum
 
     if source.is_file() and source.suffix in (".tum", ".txt"):
@@ -380,6 +384,8 @@ def report(
 ) -> None:
     """Plots (trajectory against ground truth, errors over time, RSS and SNR per LED, calibration
     residuals) and a Markdown summary of a tracking run."""
+    from qada_gtsam.config import load_led_map, read_yaml
+    from qada_gtsam.tools.bags import Topics
     from qada_gtsam.tools.report import write_report
 
     data, (log, spec) = load_log(bag, leds, receiver, Topics(rss=rss_topic, ground_truth=gt_topic))

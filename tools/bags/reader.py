@@ -25,6 +25,7 @@ from rosbags.typesys import TypesysError
 from scipy.spatial.transform import Rotation
 
 from qada_gtsam.rss_log import ImuTrack, PoseTrack, RssEpoch, RssLog, Skip
+from qada_gtsam.tools.bags.common import BagError
 from qada_gtsam.tools.bags.topics import (
     DEFAULT_TOPICS,
     IMU_TYPE,
@@ -41,10 +42,6 @@ from qada_gtsam.tools.bags.topics import (
 _READ_ERRORS = (AnyReaderError, Ros1ReaderError, Ros2ReaderError, TypesysError, sqlite3.Error,
                 apsw.Error, struct.error, EOFError, KeyError, IndexError, AssertionError,
                 UnicodeDecodeError, ValueError, OverflowError, MemoryError, OSError)
-
-
-class BagError(Exception):
-    """A bag that cannot be used as asked; the message says what is wrong and what to do."""
 
 
 def read_bag(path: str | Path, topics: Topics = DEFAULT_TOPICS,

@@ -14,6 +14,7 @@ from rosbags.rosbag2 import Writer as Ros2Writer
 from scipy.spatial.transform import Rotation
 
 from qada_gtsam.rss_log import RssLog
+from qada_gtsam.tools.bags.common import BAG_FORMATS
 from qada_gtsam.tools.bags.topics import (
     DEFAULT_TOPICS,
     IMU_TYPE,
@@ -24,7 +25,6 @@ from qada_gtsam.tools.bags.topics import (
     typestore,
 )
 
-BAG_FORMATS = ("mcap", "sqlite3", "ros1")
 #: ``frame_id`` of the RSS and IMU headers, and of the ground truth's parent frame.
 RECEIVER_FRAME, WORLD_FRAME = "qada_rx", "world"
 
