@@ -29,6 +29,8 @@ import gtsam
 import numpy as np
 from numpy.typing import NDArray
 
+from qada_gtsam.model import so3
+
 MOTION_MODELS = ("random-walk", "constant-velocity")
 
 
@@ -138,37 +140,65 @@ class ConstantVelocityPrior:
 MotionPrior = RandomWalkPrior | ConstantVelocityPrior
 
 
+def constant_velocity_errors(previous_R: NDArray[np.float64], previous_t: NDArray[np.float64],
+                             previous_v: NDArray[np.float64], current_R: NDArray[np.float64],
+                             current_t: NDArray[np.float64], current_v: NDArray[np.float64],
+                             dt_s: NDArray[np.float64]) -> NDArray[np.float64]:
+    """The 9-vector errors of the module docstring for B steps at once, shape (B, 9).
+
+    Rotations (B, 3, 3) and positions (B, 3) of the poses ``world_T_rx`` before and after each
+    step, world velocities (B, 3) in m/s, step lengths (B,) in s.
+    """
+    relative = np.swapaxes(previous_R, -1, -2) @ current_R
+    return np.concatenate([so3.log(relative),
+                           current_t - previous_t - previous_v * np.asarray(dt_s)[:, None],
+                           current_v - previous_v], axis=-1)
+
+
+def constant_velocity_jacobians(previous_R: NDArray[np.float64], current_R: NDArray[np.float64],
+                                errors: NDArray[np.float64], dt_s: NDArray[np.float64]
+                                ) -> tuple[NDArray[np.float64], ...]:
+    """Jacobians of :func:`constant_velocity_errors` for right perturbations ``[omega, v]`` of the
+    poses: (B, 9, 6), (B, 9, 3), (B, 9, 6), (B, 9, 3) for the previous pose and velocity and the
+    current pose and velocity."""
+    count = errors.shape[0]
+    right_inverse = so3.log_derivative(errors[:, :3])
+    relative = np.swapaxes(previous_R, -1, -2) @ current_R
+    d_previous, d_current = np.zeros((count, 9, 6)), np.zeros((count, 9, 6))
+    d_previous[:, 0:3, 0:3] = -right_inverse @ np.swapaxes(relative, -1, -2)
+    d_current[:, 0:3, 0:3] = right_inverse
+    d_previous[:, 3:6, 3:6] = -previous_R
+    d_current[:, 3:6, 3:6] = current_R
+    d_previous_velocity, d_current_velocity = np.zeros((count, 9, 3)), np.zeros((count, 9, 3))
+    d_previous_velocity[:, 3:6] = -np.asarray(dt_s)[:, None, None] * np.eye(3)
+    d_previous_velocity[:, 6:9] = -np.eye(3)
+    d_current_velocity[:, 6:9] = np.eye(3)
+    return d_previous, d_previous_velocity, d_current, d_current_velocity
+
+
 @dataclass(frozen=True)
 class ConstantVelocityStep:
-    """Error of one constant-velocity step and its Jacobians (``CustomFactor`` callback)."""
+    """Error of one constant-velocity step and its Jacobians (``CustomFactor`` callback): a batch
+    of one of :func:`constant_velocity_errors` and :func:`constant_velocity_jacobians`."""
 
     dt_s: float
 
     def error(self, previous: gtsam.Pose3, previous_velocity: NDArray[np.float64],
               current: gtsam.Pose3, current_velocity: NDArray[np.float64]) -> NDArray[np.float64]:
         """The 9-vector error of the module docstring."""
-        relative = previous.rotation().between(current.rotation())
-        return np.concatenate([
-            gtsam.Rot3.Logmap(relative),
-            np.asarray(current.translation()) - np.asarray(previous.translation())
-            - previous_velocity * self.dt_s,
-            current_velocity - previous_velocity])
+        return constant_velocity_errors(
+            previous.rotation().matrix()[None], np.asarray(previous.translation())[None],
+            np.asarray(previous_velocity)[None], current.rotation().matrix()[None],
+            np.asarray(current.translation())[None], np.asarray(current_velocity)[None],
+            np.array([self.dt_s]))[0]
 
     def jacobians(self, previous: gtsam.Pose3,
                   current: gtsam.Pose3, error: NDArray[np.float64]) -> list[NDArray[np.float64]]:
         """Jacobians (9x6, 9x3, 9x6, 9x3) for right perturbations ``[omega, v]`` of the poses."""
-        right_inverse = gtsam.Rot3.LogmapDerivative(error[:3])
-        relative = previous.rotation().between(current.rotation()).matrix()
-        d_previous, d_current = np.zeros((9, 6)), np.zeros((9, 6))
-        d_previous[0:3, 0:3] = -right_inverse @ relative.T
-        d_current[0:3, 0:3] = right_inverse
-        d_previous[3:6, 3:6] = -previous.rotation().matrix()
-        d_current[3:6, 3:6] = current.rotation().matrix()
-        d_previous_velocity, d_current_velocity = np.zeros((9, 3)), np.zeros((9, 3))
-        d_previous_velocity[3:6] = -self.dt_s * np.eye(3)
-        d_previous_velocity[6:9] = -np.eye(3)
-        d_current_velocity[6:9] = np.eye(3)
-        return [d_previous, d_previous_velocity, d_current, d_current_velocity]
+        blocks = constant_velocity_jacobians(previous.rotation().matrix()[None],
+                                             current.rotation().matrix()[None], error[None],
+                                             np.array([self.dt_s]))
+        return [block[0] for block in blocks]
 
     def residual(self, factor: gtsam.CustomFactor, values: gtsam.Values,
                  jacobians: list[NDArray[np.float64]] | None) -> NDArray[np.float64]:

@@ -76,6 +76,41 @@ class NormDiffModel:
         return gtsam.noiseModel.mEstimator.Cauchy.Create(threshold)
 
 
+def whitened_residuals(world_R_rx: NDArray[np.float64], world_t_rx: NDArray[np.float64],
+                       led_positions: NDArray[np.float64], t: NDArray[np.float64],
+                       whiteners: NDArray[np.float64], k: NDArray[np.float64],
+                       aperture_radius: float, *, jacobians: bool = False,
+                       luminaires=None) -> tuple[NDArray[np.float64], ...]:
+    """The factors' whitened residuals ``W_j (mu_j - t_j)`` of one epoch or a batch of them.
+
+    Poses (..., 3, 3) and (..., 3); LEDs (..., N, 3); observations ``t`` (..., N, 2) and
+    whiteners (..., N, 2, 2). An LED behind the receiver gets the constant residual
+    :data:`_BEHIND_RESIDUAL` and zero Jacobians.
+
+    Returns
+    -------
+    error : ndarray, shape (..., N, 2)
+    d_pose, d_k : ndarray, shape (..., N, 2, 6) and (..., N, 2, P)
+        With ``jacobians`` (right perturbations ``[omega, v]``; the model vector).
+    difference : ndarray, shape (..., N, 2)
+        ``mu - t`` (for robust weights).
+    behind : ndarray of bool, shape (..., N)
+    """
+    prediction = predict_mu(world_R_rx, world_t_rx, led_positions, k, aperture_radius,
+                            jacobians=jacobians, luminaires=luminaires)
+    behind = prediction.p_rx[..., 2] <= 0.0
+    difference = prediction.mu - t
+    error = np.einsum("...ij,...j->...i", whiteners, difference)
+    error[behind] = _BEHIND_RESIDUAL
+    if not jacobians:
+        return error, None, None, difference, behind
+    d_pose = whiteners @ prediction.d_mu_d_pose
+    d_k = whiteners @ prediction.d_mu_d_intrinsics
+    d_pose[behind] = 0.0
+    d_k[behind] = 0.0
+    return error, d_pose, d_k, difference, behind
+
+
 class _Residual:
     """Callable building the stacked whitened residual and its Jacobians for ``CustomFactor``."""
 
@@ -96,22 +131,16 @@ class _Residual:
         """Whitened residual (2N,) and, when asked, Jacobians (2N, 6) and (2N, P) for the model
         vector ``k`` (P = 3 or 7)."""
         epoch = self.model.epoch
-        prediction = predict_mu(pose.rotation().matrix(), np.asarray(pose.translation()),
-                                epoch.led_positions, k, self.model.aperture_radius,
-                                jacobians=want_jacobians, luminaires=epoch.luminaires)
-        behind = prediction.p_rx[:, 2] <= 0.0
-        difference = prediction.mu - epoch.t
-        error = np.einsum("nij,nj->ni", self.whiteners, difference)
-        error[behind] = _BEHIND_RESIDUAL
+        error, d_pose, d_k, difference, behind = whitened_residuals(
+            pose.rotation().matrix(), np.asarray(pose.translation()), epoch.led_positions,
+            epoch.t, self.whiteners, k, self.model.aperture_radius, jacobians=want_jacobians,
+            luminaires=epoch.luminaires)
         scale = self._robust_scale(difference, behind)
         error *= scale[:, None]
         if not want_jacobians:
             return error.reshape(-1), None, None
-        rows = self.whiteners * scale[:, None, None]
-        d_pose = rows @ prediction.d_mu_d_pose
-        d_k = rows @ prediction.d_mu_d_intrinsics
-        d_pose[behind] = 0.0
-        d_k[behind] = 0.0
+        d_pose *= scale[:, None, None]
+        d_k *= scale[:, None, None]
         return error.reshape(-1), d_pose.reshape(-1, 6), d_k.reshape(-1, d_k.shape[-1])
 
     def _robust_scale(self, difference: NDArray[np.float64],

@@ -154,18 +154,52 @@ def epoch_from_rss(led_map: LedMap, rss: NDArray[np.float64], receiver: Receiver
     rows = np.arange(len(led_map)) if led_rows is None else np.asarray(led_rows, np.int64)
     if rss.shape != (rows.size, 4):
         raise ValueError(f"rss must have shape ({rows.size}, 4), got {rss.shape}")
-    reasons = rss_usability(rss, receiver)
+    epochs, reasons = epochs_from_rss(led_map, rss, receiver, rows, np.array([0, rows.size]),
+                                      extra_reasons=extra_reasons, noise_std=noise_std)
+    return epochs[0], reasons
+
+
+def epochs_from_rss(led_map: LedMap, rss: NDArray[np.float64], receiver: ReceiverSpec,
+                    led_rows: NDArray[np.int64], bounds: NDArray[np.int64], *,
+                    extra_reasons: NDArray[np.int8] | None = None,
+                    noise_std: float | None = None
+                    ) -> tuple[list[EpochObservation], NDArray[np.int8]]:
+    """:func:`epoch_from_rss` for many epochs at once, their rows stacked.
+
+    Parameters
+    ----------
+    rss : ndarray, shape (R, 4)
+        Quadrant RSS of every epoch's LEDs, epoch after epoch.
+    led_rows : ndarray of int, shape (R,)
+        Their rows in ``led_map``.
+    bounds : ndarray of int, shape (E + 1,)
+        Epoch ``e`` holds the rows ``bounds[e]:bounds[e + 1]``.
+    extra_reasons, noise_std
+        As for :func:`epoch_from_rss`.
+
+    Returns
+    -------
+    epochs : list of EpochObservation, length E
+    reasons : ndarray of int8, shape (R,)
+    """
+    reasons = rss_usability(rss, receiver, bounds)
     if extra_reasons is not None:
         reasons = combine(np.asarray(extra_reasons, np.int8), reasons)
     usable = reasons == Usability.USABLE
+    kept_bounds = np.concatenate([[0], np.cumsum(usable)])[bounds]
     y = rss[usable]
+    rows = led_rows[usable]
     m = y @ DIFFERENCE_MATRIX.T
     sigma = noise_std if noise_std is not None else receiver.noise_std
     variance = rss_sum_noise_variance(1.0 if sigma is None else sigma, receiver.noise_correlation)
-    epoch = EpochObservation(
-        led_ids=led_map.ids[rows[usable]], led_positions=led_map.positions[rows[usable]],
-        t=m[:, :2] / m[:, 2:3], snr=m[:, 2] ** 2 / variance, noise_known=sigma is not None,
-        raw=RawRss(y, led_map.normals[rows[usable]], led_map.lambertian_orders[rows[usable]],
-                   sigma),
-        luminaires=None if led_map.luminaires is None else led_map.luminaires.subset(rows[usable]))
-    return epoch, reasons
+    columns = (led_map.ids[rows], led_map.positions[rows], m[:, :2] / m[:, 2:3],
+               m[:, 2] ** 2 / variance, y, led_map.normals[rows], led_map.lambertian_orders[rows])
+    pieces = [np.split(column, kept_bounds[1:-1]) for column in columns]
+    luminaires = (None if led_map.luminaires is None
+                  else [led_map.luminaires.subset(part) for part in np.split(rows, kept_bounds[1:-1])])
+    epochs = [EpochObservation(ids, positions, t, snr, sigma is not None,
+                               RawRss(quads, normals, orders, sigma),
+                               None if luminaires is None else luminaires[index])
+              for index, (ids, positions, t, snr, quads, normals, orders)
+              in enumerate(zip(*pieces, strict=True))]
+    return epochs, reasons

@@ -28,7 +28,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from qada_gtsam.config import LedMap, ReceiverSpec
-from qada_gtsam.epoch import EpochObservation, NoiseLevel, epoch_from_rss
+from qada_gtsam.epoch import EpochObservation, NoiseLevel, epochs_from_rss
 from qada_gtsam.model.usability import DARK_QUADRANT_NOISE_STDS, Usability, count_reasons
 
 #: A quadrant reading below ``-NEGATIVE_NOISE_STDS`` noise std is a fault, not noise on a dark
@@ -170,6 +170,11 @@ class LogEpochs:
 def log_epochs(log: RssLog, led_map: LedMap, receiver: ReceiverSpec) -> LogEpochs:
     """Validate a log against an LED map and build the estimators' epochs (module docstring).
 
+    Vectorized over the whole log (an hour at 50 Hz is 180 000 epochs), with the rules of a
+    sequential reading: an epoch is kept when its stamp is later than every earlier one (the
+    latest kept); in a kept epoch, a row is skipped as an unknown LED, then as a duplicate of an
+    LED already accepted in that epoch, then as non-finite, then as negative.
+
     Raises
     ------
     ValueError
@@ -178,36 +183,90 @@ def log_epochs(log: RssLog, led_map: LedMap, receiver: ReceiverSpec) -> LogEpoch
     skipped: Counter[str] = Counter(log.skipped)
     level = log_noise_level(log, receiver)
     noise_std = level.std if level is not None else 0.0
-    negative_limit = -NEGATIVE_NOISE_STDS * noise_std
-    dark_limit = DARK_QUADRANT_NOISE_STDS * noise_std
-    unusable: Counter[str] = Counter()
-    row_of = {int(led_id): row for row, led_id in enumerate(led_map.ids)}
-    unknown: set[int] = set()
-    epochs, stamps = [], []
-    for logged in log.epochs:
-        if stamps and logged.stamp_ns == stamps[-1]:
-            skipped[Skip.DUPLICATE_STAMP] += 1
-            continue
-        if stamps and logged.stamp_ns < stamps[-1]:
-            skipped[Skip.NON_MONOTONIC] += 1
-            continue
-        rows, keep = _valid_rows(logged, row_of, skipped, unknown, negative_limit)
-        rss = logged.rss[keep]
-        dark = np.where(np.any(rss < dark_limit, axis=-1), Usability.DARK_QUADRANT,
-                        Usability.USABLE).astype(np.int8)
-        epoch, reasons = epoch_from_rss(led_map, rss, receiver, led_rows=rows, extra_reasons=dark)
-        unusable.update(_nonzero(count_reasons(reasons)))
-        epochs.append(epoch)
-        stamps.append(logged.stamp_ns)
-    if not epochs:
+    flat = _flatten(log)
+    if flat.stamps.size == 0:
         raise ValueError("the log has no RSS epochs to use")
-    known = {int(led_id) for e in log.epochs for led_id in e.led_ids} - unknown
-    if not known:
-        raise ValueError(f"none of the logged LED ids {sorted(unknown)[:10]} is in the LED map "
-                         f"(ids {led_map.ids.tolist()[:10]}...): check --leds")
+    latest = np.maximum.accumulate(flat.stamps)
+    before = np.concatenate([[np.iinfo(np.int64).min], latest[:-1]])
+    kept = flat.stamps > before
+    skipped[Skip.DUPLICATE_STAMP] += int(np.count_nonzero(flat.stamps == before))
+    skipped[Skip.NON_MONOTONIC] += int(np.count_nonzero(flat.stamps < before))
+    in_kept = np.repeat(kept, flat.counts)
+    epoch_of_row = np.repeat(np.arange(flat.stamps.size), flat.counts)[in_kept]
+    ids, rss = flat.led_ids[in_kept], flat.rss[in_kept]
+    map_rows, known = _map_rows(ids, led_map.ids)
+    finite = np.all(np.abs(rss) <= MAX_ABS_RSS, axis=1)  # NaN fails this too
+    positive = ~np.any(rss < -NEGATIVE_NOISE_STDS * noise_std, axis=1)
+    duplicate = known & _follows_an_accepted_row(epoch_of_row, ids, known & finite & positive)
+    accepted = known & ~duplicate & finite & positive
+    skipped[Skip.UNKNOWN_LED] += int(np.count_nonzero(~known))
+    skipped[Skip.DUPLICATE_LED] += int(np.count_nonzero(duplicate))
+    skipped[Skip.NON_FINITE] += int(np.count_nonzero(known & ~duplicate & ~finite))
+    skipped[Skip.NEGATIVE] += int(np.count_nonzero(known & ~duplicate & finite & ~positive))
+    kept_index = np.cumsum(kept) - 1  # position of each kept epoch among the kept ones
+    rows_per_epoch = np.bincount(kept_index[epoch_of_row[accepted]],
+                                 minlength=int(kept.sum()))
+    bounds = np.concatenate([[0], np.cumsum(rows_per_epoch)])
+    accepted_rss = rss[accepted]
+    dark = np.where(np.any(accepted_rss < DARK_QUADRANT_NOISE_STDS * noise_std, axis=-1),
+                    Usability.DARK_QUADRANT, Usability.USABLE).astype(np.int8)
+    epochs, reasons = epochs_from_rss(led_map, accepted_rss, receiver, map_rows[accepted], bounds,
+                                      extra_reasons=dark)
+    unusable = _nonzero(count_reasons(reasons))
     unusable.pop("usable", None)
-    return LogEpochs(epochs, np.asarray(stamps, dtype=np.int64), dict(skipped), dict(unusable),
-                     sorted(unknown), led_map, level)
+    unknown = sorted({int(led_id) for led_id in np.unique(ids[~known])})
+    if not np.any(np.isin(flat.led_ids, led_map.ids)):
+        logged = np.unique(flat.led_ids).tolist()
+        raise ValueError(f"none of the logged LED ids {logged[:10]} is in the LED map "
+                         f"(ids {led_map.ids.tolist()[:10]}...): check --leds")
+    counted = {**log.skipped, **_nonzero(dict(skipped))}
+    return LogEpochs(epochs, flat.stamps[kept], counted, unusable, unknown, led_map, level)
+
+
+@dataclass(frozen=True)
+class _FlatLog:
+    """A log's epochs stacked: ``counts[e]`` rows of ``led_ids``/``rss`` per epoch ``e``."""
+
+    stamps: NDArray[np.int64]
+    counts: NDArray[np.int64]
+    led_ids: NDArray[np.int64]
+    rss: NDArray[np.float64]
+
+
+def _flatten(log: RssLog) -> _FlatLog:
+    epochs = log.epochs
+    stamps = np.fromiter((e.stamp_ns for e in epochs), dtype=np.int64, count=len(epochs))
+    counts = np.fromiter((e.led_ids.size for e in epochs), dtype=np.int64, count=len(epochs))
+    if not epochs or counts.sum() == 0:
+        return _FlatLog(stamps, counts, np.zeros(0, np.int64), np.zeros((0, 4)))
+    return _FlatLog(stamps, counts, np.concatenate([e.led_ids for e in epochs]).astype(np.int64),
+                    np.concatenate([np.asarray(e.rss, dtype=np.float64).reshape(-1, 4)
+                                    for e in epochs]))
+
+
+def _map_rows(ids: NDArray[np.int64], map_ids: NDArray[np.int64]
+              ) -> tuple[NDArray[np.int64], NDArray[np.bool_]]:
+    """Row of every id in the map (0 where unknown) and whether it is known."""
+    order = np.argsort(map_ids, kind="stable")
+    position = np.clip(np.searchsorted(map_ids[order], ids), 0, max(map_ids.size - 1, 0))
+    rows = order[position] if map_ids.size else np.zeros(ids.size, np.int64)
+    known = map_ids[rows] == ids if map_ids.size else np.zeros(ids.size, bool)
+    return rows.astype(np.int64), known
+
+
+def _follows_an_accepted_row(epoch_of_row: NDArray[np.int64], ids: NDArray[np.int64],
+                             acceptable: NDArray[np.bool_]) -> NDArray[np.bool_]:
+    """Whether an earlier row of the same epoch and LED id passed every rule (so that this one
+    is the duplicate): a row is accepted only when no earlier acceptable row of its id was."""
+    order = np.lexsort((np.arange(ids.size), ids, epoch_of_row))
+    group_start = np.ones(ids.size, dtype=bool)
+    group_start[1:] = (np.diff(epoch_of_row[order]) != 0) | (np.diff(ids[order]) != 0)
+    count = np.cumsum(acceptable[order])
+    before_group = np.maximum.accumulate(np.where(group_start, count - acceptable[order], 0))
+    earlier = count - acceptable[order] - before_group
+    out = np.empty(ids.size, dtype=bool)
+    out[order] = earlier > 0
+    return out
 
 
 def log_noise_level(log: RssLog, receiver: ReceiverSpec) -> NoiseLevel | None:
@@ -234,29 +293,6 @@ def dark_quadrant_noise_std(log: RssLog) -> float | None:
     ``None`` with fewer than :data:`MIN_NEGATIVE_READINGS` of them."""
     level = _dark_quadrant_level(log)
     return None if level is None else level.std
-
-
-def _valid_rows(logged: RssEpoch, row_of: dict[int, int], skipped: Counter[str],
-                unknown: set[int], negative_limit: float
-                ) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
-    """Map rows of an epoch to LED map rows; count and skip the rows that cannot be used."""
-    rows, keep, seen = [], [], set()
-    for index, led_id in enumerate(logged.led_ids.tolist()):
-        quad = logged.rss[index]
-        if led_id not in row_of:
-            skipped[Skip.UNKNOWN_LED] += 1
-            unknown.add(led_id)
-        elif led_id in seen:
-            skipped[Skip.DUPLICATE_LED] += 1
-        elif not np.all(np.abs(quad) <= MAX_ABS_RSS):  # NaN fails this too
-            skipped[Skip.NON_FINITE] += 1
-        elif np.any(quad < negative_limit):
-            skipped[Skip.NEGATIVE] += 1
-        else:
-            seen.add(led_id)
-            rows.append(row_of[led_id])
-            keep.append(index)
-    return np.asarray(rows, dtype=np.int64), np.asarray(keep, dtype=np.int64)
 
 
 def _nonzero(counts: dict[str, int]) -> dict[str, int]:

@@ -198,6 +198,62 @@ def test_a_factor_linearized_at_its_own_variables_matches_the_full_linearization
             graph.at(index).error(everything), rel=1e-9)
 
 
+@pytest.mark.parametrize("case", ["paper", "as-built", "unweighted", "blackout"])
+def test_the_batched_smoother_gives_the_graph_smoother_answer(case):
+    """The batched smoother is the GTSAM graph's problem solved in numpy batches: the same poses,
+    velocities and covariances (also for a receiver as built, unweighted, and through epochs
+    without LEDs)."""
+    from dataclasses import replace
+
+    office, trajectory, epochs = simulate(5.0, 2.0, seed=11)
+    receiver, weighting = office.receiver, "sigma"
+    if case == "as-built":
+        receiver = replace(receiver, intrinsics=receiver.intrinsics.with_build(
+            (1.0, 1.01, 0.99, 1.005), 30e-6))
+    if case == "unweighted":
+        weighting = "unweighted"
+    if case == "blackout":
+        epochs = [epoch.subset(np.zeros(0, dtype=np.int64)) if 40 <= index < 60 else epoch
+                  for index, epoch in enumerate(epochs)]
+    runs = [smooth_trajectory(epochs, trajectory.stamps_ns, receiver, weighting=weighting,
+                              pose_covariances=True, solver=solver)
+            for solver in ("batched", "graph")]
+    batched, graph = runs
+    assert batched.converged and graph.converged
+    assert batched.final_cost == pytest.approx(graph.final_cost, rel=1e-9)
+    for a, b, ca, cb in zip(batched.poses, graph.poses, batched.pose_covariances,
+                            graph.pose_covariances, strict=True):
+        # both stop within the solver's tolerance: 1e-7 (rad, m), or a thousandth of a std for
+        # the unweighted cost, whose scale makes the relative tolerance stop earlier
+        tolerance = np.maximum(1e-7, 1e-3 * np.sqrt(np.diag(cb)))
+        assert np.all(np.abs(a.localCoordinates(b)) <= tolerance)
+        np.testing.assert_allclose(ca, cb, rtol=1e-4, atol=1e-6 * np.abs(cb).max())
+    np.testing.assert_allclose(batched.velocities, graph.velocities, atol=1e-6)
+
+
+def test_the_block_tridiagonal_marginals_are_the_inverse_diagonal_blocks():
+    from qada_gtsam.estimation.batch_smoother import _System, marginal_blocks
+
+    rng = np.random.default_rng(3)
+    count, size = 6, 9
+    factors = rng.normal(size=(2 * count * size, count * size))
+    for row in range(factors.shape[0]):  # a banded design: each row touches two blocks
+        block = (row // (2 * size)) % count
+        keep = np.zeros(count * size, dtype=bool)
+        keep[block * size:min(block + 2, count) * size] = True
+        factors[row, ~keep] = 0.0
+    dense = factors.T @ factors + np.eye(count * size)
+    blocks = [dense[i * size:(i + 1) * size] for i in range(count)]
+    system = _System(np.array([b[:, i * size:(i + 1) * size] for i, b in enumerate(blocks)]),
+                     np.array([b[:, (i + 1) * size:(i + 2) * size]
+                               for i, b in enumerate(blocks[:-1])]),
+                     np.zeros((count, size)), 0.0)
+    inverse = np.linalg.inv(dense)
+    for index, block in enumerate(marginal_blocks(system)):
+        np.testing.assert_allclose(block, inverse[index * size:(index + 1) * size,
+                                                  index * size:(index + 1) * size], rtol=1e-9)
+
+
 def test_online_tracking_rejects_bad_settings():
     from qada_gtsam.estimation.online import track_online
 

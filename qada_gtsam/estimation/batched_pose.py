@@ -22,6 +22,7 @@ from qada_gtsam.epoch import EpochObservation
 from qada_gtsam.estimation.initialization import initial_pose, is_coplanar
 from qada_gtsam.factors.normdiff import Weighting
 from qada_gtsam.intrinsics import Intrinsics
+from qada_gtsam.model import so3
 from qada_gtsam.model.measurement import predict_mu
 from qada_gtsam.model.observation import normdiff_whitener
 from qada_gtsam.model.spot_model import spot_from_differences
@@ -48,8 +49,8 @@ class BatchedPoses:
 
 
 @dataclass(frozen=True)
-class _Padded:
-    """Epochs padded to the largest LED count; padded rows have zero weight."""
+class PaddedEpochs:
+    """Epochs padded to the largest LED count; padded rows have zero weight (``mask`` false)."""
 
     led_positions: NDArray[np.float64]  # (B, N, 3)
     t: NDArray[np.float64]  # (B, N, 2)
@@ -58,8 +59,8 @@ class _Padded:
     mask: NDArray[np.bool_]  # (B, N)
 
 
-def _pad(epochs: Sequence[EpochObservation], k: NDArray[np.float64], receiver: ReceiverSpec,
-         weighting: Weighting) -> _Padded:
+def pad_epochs(epochs: Sequence[EpochObservation], k: NDArray[np.float64], receiver: ReceiverSpec,
+         weighting: Weighting) -> PaddedEpochs:
     count = len(epochs)
     sizes = np.array([len(e) for e in epochs], dtype=np.int64)
     width = max(1, int(sizes.max(initial=0)))
@@ -79,14 +80,14 @@ def _pad(epochs: Sequence[EpochObservation], k: NDArray[np.float64], receiver: R
                            if weighting is Weighting.SIGMA else np.eye(2))
         padding = ~mask & (sizes[:, None] > 0)  # a copy of the epoch's first LED, weight 0
         positions[padding] = np.broadcast_to(positions[:, :1], positions.shape)[padding]
-    return _Padded(positions, t, whiteners, image, mask)
+    return PaddedEpochs(positions, t, whiteners, image, mask)
 
 
-def _take(padded: _Padded, rows: NDArray[np.int64], count: int) -> _Padded:
+def _take(padded: PaddedEpochs, rows: NDArray[np.int64], count: int) -> PaddedEpochs:
     """The epochs ``rows`` of a batch of ``count`` (the batch itself when it is all of them)."""
     if rows.size == count:
         return padded
-    return _Padded(*(getattr(padded, name)[rows] for name in
+    return PaddedEpochs(*(getattr(padded, name)[rows] for name in
                      ("led_positions", "t", "whiteners", "image", "mask")))
 
 
@@ -98,7 +99,7 @@ def _polar(matrices: NDArray[np.float64]) -> NDArray[np.float64]:
     return (u * sign[..., None, :]) @ vt
 
 
-def homography_poses(padded: _Padded, world_T_plane: tuple[NDArray[np.float64], NDArray[np.float64]]
+def homography_poses(padded: PaddedEpochs, world_T_plane: tuple[NDArray[np.float64], NDArray[np.float64]]
                      ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """Batched planar initialization: normalized DLT of the plane-to-image homography, decomposed.
 
@@ -154,18 +155,7 @@ def homography_poses(padded: _Padded, world_T_plane: tuple[NDArray[np.float64], 
     return world_R_rx, world_t_rx
 
 
-def _exp_so3(omega: NDArray[np.float64]) -> NDArray[np.float64]:
-    """Rodrigues' formula for a stack of rotation vectors (B, 3)."""
-    angle = np.linalg.norm(omega, axis=-1)
-    axis = omega / np.maximum(angle, 1e-300)[:, None]
-    x, y, z = axis.T
-    zero = np.zeros_like(x)
-    skew = np.stack([zero, -z, y, z, zero, -x, -y, x, zero], axis=-1).reshape(-1, 3, 3)
-    s, c = np.sin(angle)[:, None, None], (1.0 - np.cos(angle))[:, None, None]
-    return np.eye(3) + s * skew + c * skew @ skew
-
-
-def _cost_and_system(padded: _Padded, rotation, translation, k, aperture_radius, jacobians):
+def _cost_and_system(padded: PaddedEpochs, rotation, translation, k, aperture_radius, jacobians):
     prediction = predict_mu(rotation, translation, padded.led_positions, k, aperture_radius,
                             jacobians=jacobians)
     w = padded.whiteners
@@ -206,7 +196,7 @@ def estimate_poses_batched(epochs: Sequence[EpochObservation], receiver: Receive
                          "radii: estimate these epochs with estimate_pose")
     weighting = Weighting(weighting)
     k = (intrinsics or receiver.intrinsics).model_vector()
-    padded = _pad(epochs, k, receiver, weighting)
+    padded = pad_epochs(epochs, k, receiver, weighting)
     count = len(epochs)
     sizes = padded.mask.sum(axis=1)
     rotation = np.tile(np.eye(3), (count, 1, 1))
@@ -257,7 +247,7 @@ def estimate_poses_batched(epochs: Sequence[EpochObservation], receiver: Receive
         damped = hessian[rows] + (damping[rows][:, None]
                                   * np.maximum(diagonal, 1e-12))[..., None] * np.eye(6)
         step = -np.linalg.solve(damped, gradient[rows][..., None])[..., 0]
-        new_rotation = rotation[rows] @ _exp_so3(step[:, :3])
+        new_rotation = rotation[rows] @ so3.exp(step[:, :3])
         new_translation = translation[rows] + (rotation[rows] @ step[:, 3:, None])[..., 0]
         p_z = ((sub.led_positions - new_translation[:, None]) @ new_rotation)[..., 2]
         valid = np.all((p_z > 0) | ~sub.mask, axis=1)

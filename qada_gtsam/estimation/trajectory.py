@@ -182,7 +182,8 @@ def smooth_trajectory(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.
                       led_map: LedMap | None = None,
                       model: ReceiverModel | str = ReceiverModel.PAPER,
                       initial_poses: Sequence[gtsam.Pose3] | None = None,
-                      conditional_covariances: bool = False) -> TrajectoryEstimate:
+                      conditional_covariances: bool = False,
+                      solver: str = "auto") -> TrajectoryEstimate:
     """Jointly estimate every epoch's pose of a log with known intrinsics.
 
     Parameters
@@ -219,6 +220,10 @@ def smooth_trajectory(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.
         With free intrinsics: also every pose's marginal with them held at the estimate (one more
         elimination: per-pose joint marginals with the shared variable cost 12 ms each through
         GTSAM's ``jointMarginalCovariance``, half the time of a 20 s log's calibration).
+    solver : {"auto", "batched", "graph"}
+        ``graph`` solves the GTSAM factor graph; ``batched`` the same problem linearized in numpy
+        batches (:mod:`~qada_gtsam.estimation.batch_smoother`, linear in the log, for the cases
+        :func:`batchable` accepts); ``auto`` takes it wherever it applies.
     """
     model = ReceiverModel(model)
     if (intrinsics_mode == "free" and model is ReceiverModel.AS_BUILT and initial_poses is None
@@ -270,14 +275,23 @@ def smooth_trajectory(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.
         graph.add(gtsam.PriorFactorVector(
             INTRINSICS_KEY, ParameterSelection.of(receiver.intrinsics, model).start(),
             gtsam.noiseModel.Gaussian.Covariance(covariance)))
-    measured = np.zeros(len(epochs), dtype=bool)
+    measured = np.array([len(epoch) > 0 for epoch in epochs], dtype=bool)
+    use_batch = batchable(epochs, intrinsics_mode, prior, robust, measurement)
+    if solver not in SOLVERS:
+        raise ValueError(f"solver must be one of {SOLVERS}, got {solver!r}")
+    if solver == "batched" and not use_batch:
+        raise ValueError("the batched smoother serves normalized differences with fixed "
+                         "intrinsics, the constant-velocity prior, no robust loss and point "
+                         "sources; use solver='graph'")
+    if use_batch and solver != "graph":
+        return _smooth_batched(epochs, stamps, receiver, k, prior, Weighting(weighting),
+                               initial_poses, max_iterations, pose_covariances, measured)
     starts = (list(initial_poses) if initial_poses is not None
               else _initial_poses(epochs, k, receiver, Robust(robust)))
     for index, (epoch, pose) in enumerate(zip(epochs, starts, strict=True)):
         values.insert(factory.initial_values(index, pose))
         dt = (stamps[index] - stamps[index - 1]) * 1e-9 if index > 0 else None
         graph.push_back(factory.factors(index, epoch, dt))
-        measured[index] = len(epoch) > 0
     if variables is not None:
         new_values, priors = variables.new_variables(epochs, starts, k, values)
         values.insert(new_values)
@@ -323,6 +337,35 @@ def smooth_trajectory(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.
                               observability_of(covariance, estimate, receiver.aperture_radius,
                                                names),
                               velocities, covariances, gains, model.value, conditional)
+
+
+SOLVERS = ("auto", "batched", "graph")
+
+
+def batchable(epochs: Sequence[EpochObservation], intrinsics_mode: str, prior: MotionPrior,
+              robust: Robust | str, measurement: Measurement | str) -> bool:
+    """Whether the batched smoother solves this problem (its module docstring)."""
+    return (intrinsics_mode == "fixed" and isinstance(prior, ConstantVelocityPrior)
+            and Robust(robust) is Robust.NONE and Measurement(measurement) is Measurement.NORMDIFF
+            and all(epoch.luminaires is None for epoch in epochs))
+
+
+def _smooth_batched(epochs: list[EpochObservation], stamps: NDArray[np.int64],
+                    receiver: ReceiverSpec, k: NDArray[np.float64], prior: ConstantVelocityPrior,
+                    weighting: Weighting, initial_poses: Sequence[gtsam.Pose3] | None,
+                    max_iterations: int, pose_covariances: bool,
+                    measured: NDArray[np.bool_]) -> TrajectoryEstimate:
+    from qada_gtsam.estimation.batch_smoother import BatchProblem, batch_start, solve_batched
+
+    intrinsics = Intrinsics.from_vector(k)
+    starts = (list(initial_poses) if initial_poses is not None
+              else batch_start(epochs, receiver, intrinsics))
+    solution = solve_batched(BatchProblem(epochs, stamps, receiver, k, prior, weighting), starts,
+                             max_iterations=max_iterations, covariances=pose_covariances)
+    return TrajectoryEstimate(stamps, solution.poses, measured, solution.iterations,
+                              solution.final_cost, solution.converged, solution.reason,
+                              intrinsics, velocities=solution.velocities,
+                              pose_covariances=solution.pose_covariances)
 
 
 #: Standard deviation (m) of the weak prior that keeps the marginal of an unobservable intrinsic

@@ -52,9 +52,13 @@ def geometric_usability(geometry: ChannelGeometry, receiver: ReceiverSpec) -> ND
     return reasons
 
 
-def rss_usability(rss: NDArray[np.float64], receiver: ReceiverSpec) -> NDArray[np.int8]:
+def rss_usability(rss: NDArray[np.float64], receiver: ReceiverSpec,
+                  bounds: NDArray[np.int64] | None = None) -> NDArray[np.int8]:
     """Reason codes (:class:`Usability`) from measured RSS of shape (..., N, 4), shape (..., N).
 
+    The relative-strength rule compares each LED with the strongest of its epoch: the last axis
+    but one, or, for the rows of many epochs stacked in ``rss`` of shape (R, 4), the segments
+    ``rss[bounds[e]:bounds[e + 1]]`` (``bounds`` of shape (E + 1,), non-decreasing, from 0 to R).
     Non-finite quadruples are reported as ``DARK_QUADRANT`` too; the bag importer counts them
     separately before they get here.
     """
@@ -63,12 +67,25 @@ def rss_usability(rss: NDArray[np.float64], receiver: ReceiverSpec) -> NDArray[n
     finite = np.all(np.isfinite(rss), axis=-1)
     clean = np.where(finite[..., None], rss, 0.0)
     sums = clean.sum(axis=-1)
-    strongest = np.max(np.where(finite, sums, 0.0), axis=-1, keepdims=True, initial=0.0)
+    if bounds is None:
+        strongest = np.max(np.where(finite, sums, 0.0), axis=-1, keepdims=True, initial=0.0)
+    else:
+        strongest = np.repeat(segment_max(np.where(finite, sums, 0.0), bounds), np.diff(bounds))
     reasons[sums < receiver.min_relative_rss * strongest] = Usability.WEAK_RELATIVE
     if receiver.rss_threshold is not None:
         reasons[np.any(clean < receiver.rss_threshold, axis=-1)] = Usability.BELOW_THRESHOLD
     reasons[np.any(clean <= 0.0, axis=-1) | ~finite] = Usability.DARK_QUADRANT
     return reasons
+
+
+def segment_max(values: NDArray[np.float64], bounds: NDArray[np.int64]) -> NDArray[np.float64]:
+    """Largest of ``values[bounds[e]:bounds[e + 1]]`` and 0 for every segment ``e``, shape (E,)."""
+    bounds = np.asarray(bounds, dtype=np.int64)
+    out = np.zeros(bounds.size - 1)
+    filled = bounds[1:] > bounds[:-1]
+    if filled.any():
+        out[filled] = np.maximum(np.maximum.reduceat(values, bounds[:-1][filled]), 0.0)
+    return out
 
 
 def combine(*reason_arrays: NDArray[np.int8]) -> NDArray[np.int8]:

@@ -1,0 +1,281 @@
+"""The batch smoother linearized in numpy batches: time and memory linear in the log.
+
+The trajectory graph of :func:`~qada_gtsam.estimation.trajectory.smooth_trajectory` (one
+``Pose3`` and one velocity per epoch, the QADA factors and the constant-velocity prior) makes a
+block-tridiagonal normal system: 9 unknowns per epoch (the pose's tangent ``[omega, v]`` and the
+velocity), coupled only to the neighbouring epochs. Through GTSAM, every linearization calls a
+Python factor twice per epoch, and that dominates (9 ms per epoch for a 60 s office log at 50 Hz).
+Here the same factors are evaluated for all epochs at once by the functions the GTSAM factors call
+(:func:`~qada_gtsam.factors.normdiff.whitened_residuals`,
+:func:`~qada_gtsam.factors.motion.constant_velocity_errors` and its Jacobians), the normal
+equations are assembled in LAPACK's banded storage and solved by ``scipy.linalg.solveh_banded``
+(a banded Cholesky: linear in the epochs). The Levenberg-Marquardt loop is that of
+:func:`~qada_gtsam.estimation.solver.levenberg_marquardt` (Marquardt damping, the same stopping
+rules), and the poses' marginal covariances are the diagonal blocks of the inverse, from the
+forward Schur complements and a backward pass (the Rauch-Tung-Striebel recursion), also linear.
+
+The GTSAM graph stays the model and the reference: the tests compare the two on the same log.
+This path serves the common case (normalized differences, fixed intrinsics, constant velocity,
+no robust loss, point sources); :func:`batchable` says when, and everything else goes through
+the graph.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import gtsam
+import numpy as np
+import scipy.linalg
+from numpy.typing import NDArray
+
+from qada_gtsam.config import ReceiverSpec
+from qada_gtsam.epoch import EpochObservation
+from qada_gtsam.estimation.batched_pose import PaddedEpochs, estimate_poses_batched, pad_epochs
+from qada_gtsam.estimation.pose import MIN_LEDS_FOR_POSE
+from qada_gtsam.factors.motion import (
+    ConstantVelocityPrior,
+    constant_velocity_errors,
+    constant_velocity_jacobians,
+)
+from qada_gtsam.factors.normdiff import Weighting, whitened_residuals
+from qada_gtsam.intrinsics import Intrinsics
+from qada_gtsam.model import so3
+
+#: Epochs linearized per numpy batch (bounds the memory of the Jacobians: about 25 MB per 1000
+#: epochs of 25 LEDs).
+CHUNK_EPOCHS = 8192
+#: Unknowns per epoch: the pose's tangent ``[omega, v]`` and the world velocity.
+_BLOCK = 9
+#: Upper bandwidth of the normal matrix (a block and its neighbour).
+_BANDWIDTH = 2 * _BLOCK - 1
+_LAMBDA_START = 1e-4
+_LAMBDA_MAX = 1e12
+_DIAGONAL_FLOOR = 1e-12
+
+
+@dataclass
+class _State:
+    """Poses ``world_T_rx`` and velocities of every epoch: (K, 3, 3), (K, 3) m, (K, 3) m/s."""
+
+    rotations: NDArray[np.float64]
+    positions: NDArray[np.float64]
+    velocities: NDArray[np.float64]
+
+    def retract(self, step: NDArray[np.float64]) -> _State:
+        """``T * Exp([omega, v])`` (first order in ``v``, as the factors' Jacobians) and
+        ``velocity + delta`` for a step of shape (K, 9)."""
+        return _State(self.rotations @ so3.exp(step[:, :3]),
+                      self.positions + (self.rotations @ step[:, 3:6, None])[..., 0],
+                      self.velocities + step[:, 6:9])
+
+
+@dataclass(frozen=True)
+class _System:
+    """The normal equations: diagonal blocks (K, 9, 9), blocks to the next epoch (K-1, 9, 9),
+    gradient (K, 9), and the cost."""
+
+    diagonal: NDArray[np.float64]
+    upper: NDArray[np.float64]
+    gradient: NDArray[np.float64]
+    cost: float
+
+
+class BatchProblem:
+    """The trajectory problem of one log (module docstring)."""
+
+    def __init__(self, epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64],
+                 receiver: ReceiverSpec, k: NDArray[np.float64], prior: ConstantVelocityPrior,
+                 weighting: Weighting) -> None:
+        self.k = k
+        self.aperture_radius = receiver.aperture_radius
+        self.padded: PaddedEpochs = pad_epochs(epochs, k, receiver, weighting)
+        self.dt = np.diff(np.asarray(stamps_ns, dtype=np.int64)) * 1e-9
+        covariances = np.array([prior.covariance(dt) for dt in self.dt]).reshape(-1, 9, 9)
+        # whitening L^-1 with L L^T the step covariance: e' = L^-1 e
+        self.step_whiteners = np.linalg.inv(np.linalg.cholesky(covariances))
+        self.speed_information = 1.0 / prior.initial_speed_std**2
+        self.count = len(epochs)
+
+    def _measurements(self, state: _State, rows: slice, jacobians: bool):
+        padded = self.padded
+        error, d_pose, _, _, _ = whitened_residuals(
+            state.rotations[rows], state.positions[rows], padded.led_positions[rows],
+            padded.t[rows], padded.whiteners[rows], self.k, self.aperture_radius,
+            jacobians=jacobians)
+        mask = padded.mask[rows]
+        error[~mask] = 0.0
+        if d_pose is not None:
+            d_pose[~mask] = 0.0
+        return error, d_pose
+
+    def _steps(self, state: _State, jacobians: bool):
+        previous, current = slice(0, -1), slice(1, None)
+        errors = constant_velocity_errors(
+            state.rotations[previous], state.positions[previous], state.velocities[previous],
+            state.rotations[current], state.positions[current], state.velocities[current],
+            self.dt)
+        whitened = np.einsum("kij,kj->ki", self.step_whiteners, errors)
+        if not jacobians:
+            return whitened, None, None
+        blocks = constant_velocity_jacobians(state.rotations[previous], state.rotations[current],
+                                             errors, self.dt)
+        before = self.step_whiteners @ np.concatenate(blocks[:2], axis=-1)
+        after = self.step_whiteners @ np.concatenate(blocks[2:], axis=-1)
+        return whitened, before, after
+
+    def cost(self, state: _State) -> float:
+        """``0.5 * sum of squared whitened residuals``, as ``graph.error``."""
+        total = 0.0
+        for start in range(0, self.count, CHUNK_EPOCHS):
+            error, _ = self._measurements(state, slice(start, start + CHUNK_EPOCHS), False)
+            total += float(np.sum(error**2))
+        steps, _, _ = self._steps(state, False)
+        total += float(np.sum(steps**2))
+        total += self.speed_information * float(np.sum(state.velocities[0] ** 2))
+        return 0.5 * total
+
+    def linearize(self, state: _State) -> _System:
+        """The normal equations at ``state``."""
+        diagonal = np.zeros((self.count, _BLOCK, _BLOCK))
+        gradient = np.zeros((self.count, _BLOCK))
+        total = 0.0
+        for start in range(0, self.count, CHUNK_EPOCHS):
+            rows = slice(start, start + CHUNK_EPOCHS)
+            error, d_pose = self._measurements(state, rows, True)
+            flat_j = d_pose.reshape(d_pose.shape[0], -1, 6)
+            flat_e = error.reshape(error.shape[0], -1)
+            diagonal[rows, :6, :6] += np.einsum("bri,brj->bij", flat_j, flat_j)
+            gradient[rows, :6] += np.einsum("bri,br->bi", flat_j, flat_e)
+            total += float(np.sum(flat_e**2))
+        steps, before, after = self._steps(state, True)
+        diagonal[:-1] += np.einsum("kri,krj->kij", before, before)
+        diagonal[1:] += np.einsum("kri,krj->kij", after, after)
+        upper = np.einsum("kri,krj->kij", before, after)
+        gradient[:-1] += np.einsum("kri,kr->ki", before, steps)
+        gradient[1:] += np.einsum("kri,kr->ki", after, steps)
+        total += float(np.sum(steps**2))
+        diagonal[0, 6:, 6:] += self.speed_information * np.eye(3)
+        gradient[0, 6:] += self.speed_information * state.velocities[0]
+        total += self.speed_information * float(np.sum(state.velocities[0] ** 2))
+        return _System(diagonal, upper, gradient, 0.5 * total)
+
+
+def _banded(system: _System, damping: float) -> NDArray[np.float64]:
+    """The damped normal matrix in LAPACK's upper banded storage, shape (18, 9K)."""
+    count = system.diagonal.shape[0]
+    band = np.zeros((_BANDWIDTH + 1, _BLOCK * count))
+    offsets = _BLOCK * np.arange(count)
+    for a in range(_BLOCK):
+        for b in range(a, _BLOCK):
+            band[_BANDWIDTH + a - b, offsets + b] = system.diagonal[:, a, b]
+        for b in range(_BLOCK):
+            band[_BANDWIDTH - (_BLOCK + b - a), offsets[1:] + b] = system.upper[:, a, b]
+    diagonal = band[_BANDWIDTH].copy()
+    band[_BANDWIDTH] = diagonal + damping * np.maximum(diagonal, _DIAGONAL_FLOOR)
+    return band
+
+
+def marginal_blocks(system: _System) -> NDArray[np.float64]:
+    """Diagonal blocks of the inverse of the (undamped) normal matrix, shape (K, 9, 9).
+
+    Forward Schur complements ``S_0 = D_0``, ``S_{k+1} = D_{k+1} - C_k^T S_k^-1 C_k``, then
+    backward ``Sigma_K = S_K^-1``, ``Sigma_k = S_k^-1 + G_k Sigma_{k+1} G_k^T`` with
+    ``G_k = S_k^-1 C_k`` (the Rauch-Tung-Striebel recursion).
+    """
+    count = system.diagonal.shape[0]
+    inverses = np.empty_like(system.diagonal)
+    gains = np.empty_like(system.upper)
+    schur = system.diagonal[0]
+    for index in range(count - 1):
+        inverses[index] = np.linalg.inv(schur)
+        gains[index] = inverses[index] @ system.upper[index]
+        schur = system.diagonal[index + 1] - system.upper[index].T @ gains[index]
+    inverses[-1] = np.linalg.inv(schur)
+    marginals = np.empty_like(system.diagonal)
+    marginals[-1] = inverses[-1]
+    for index in range(count - 2, -1, -1):
+        marginals[index] = inverses[index] + gains[index] @ marginals[index + 1] @ gains[index].T
+    return marginals
+
+
+@dataclass(frozen=True)
+class BatchSolution:
+    """Outcome of :func:`solve_batched` (what :class:`TrajectoryEstimate` needs)."""
+
+    poses: list[gtsam.Pose3]
+    velocities: NDArray[np.float64]
+    iterations: int
+    final_cost: float
+    converged: bool
+    reason: str
+    pose_covariances: list[NDArray[np.float64]] | None
+
+
+def batch_start(epochs: Sequence[EpochObservation], receiver: ReceiverSpec,
+                intrinsics: Intrinsics) -> list[gtsam.Pose3]:
+    """Start poses: the batched per-epoch estimate of every epoch with more than
+    :data:`~qada_gtsam.estimation.pose.MIN_LEDS_FOR_POSE` LEDs (as the graph smoother's closed
+    form, whose fewer-LED epochs are ambiguous), held from the nearest earlier (or later) one."""
+    estimate = estimate_poses_batched(epochs, receiver, intrinsics=intrinsics)
+    usable = estimate.ok & (np.array([len(e) for e in epochs]) > MIN_LEDS_FOR_POSE)
+    if not usable.any():
+        raise ValueError("no epoch of the log has a closed-form pose (3 or more usable LEDs): "
+                         "nothing to start the smoother from")
+    indices = np.where(usable, np.arange(len(epochs)), -1)
+    held = np.maximum.accumulate(indices)
+    held[held < 0] = np.flatnonzero(usable)[0]
+    return [gtsam.Pose3(gtsam.Rot3(estimate.world_R_rx[i]), estimate.world_t_rx[i]) for i in held]
+
+
+def solve_batched(problem: BatchProblem, starts: Sequence[gtsam.Pose3], *,
+                  max_iterations: int = 50, relative_tolerance: float = 1e-12,
+                  absolute_tolerance: float = 1e-28, step_tolerance: float = 1e-13,
+                  covariances: bool = False) -> BatchSolution:
+    """Levenberg-Marquardt on the batched problem from ``starts`` (velocities from rest), with
+    the stopping rules of :func:`~qada_gtsam.estimation.solver.levenberg_marquardt`."""
+    state = _State(np.array([pose.rotation().matrix() for pose in starts]),
+                   np.array([np.asarray(pose.translation()) for pose in starts]),
+                   np.zeros((len(starts), 3)))
+    system = problem.linearize(state)
+    cost, damping = system.cost, _LAMBDA_START
+    converged, reason, iterations = False, f"no convergence in {max_iterations} iterations", 0
+    for iterations in range(1, max_iterations + 1):
+        if cost <= absolute_tolerance:
+            converged, reason, iterations = True, "cost at zero", iterations - 1
+            break
+        while True:
+            try:
+                step = scipy.linalg.solveh_banded(_banded(system, damping),
+                                                  -system.gradient.reshape(-1), lower=False,
+                                                  check_finite=False).reshape(-1, _BLOCK)
+            except np.linalg.LinAlgError:  # not positive definite: damp more
+                step = None
+            if step is not None:
+                candidate = state.retract(step)
+                new_cost = problem.cost(candidate)
+                if np.isfinite(new_cost) and new_cost <= cost:
+                    break
+            damping *= 10.0
+            if damping > _LAMBDA_MAX:
+                converged, reason = True, "no step decreases the cost further"
+                break
+        if damping > _LAMBDA_MAX:
+            break
+        decrease = cost - new_cost
+        state, cost = candidate, new_cost
+        damping = max(damping / 10.0, 1e-12)
+        system = problem.linearize(state)
+        if decrease <= relative_tolerance * max(cost + decrease, 1e-300):
+            converged, reason = True, "relative decrease below tolerance"
+            break
+        if float(np.max(np.abs(step))) <= step_tolerance:
+            converged, reason = True, "step below tolerance"
+            break
+    poses = [gtsam.Pose3(gtsam.Rot3(rotation), position)
+             for rotation, position in zip(state.rotations, state.positions, strict=True)]
+    marginals = None
+    if covariances:
+        marginals = [block[:6, :6].copy() for block in marginal_blocks(system)]
+    return BatchSolution(poses, state.velocities, iterations, cost, converged, reason, marginals)
