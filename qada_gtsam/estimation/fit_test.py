@@ -192,17 +192,6 @@ def epoch_noise_std(epochs: Sequence[EpochObservation]) -> float | None:
     return None
 
 
-def _clear_of_the_dark_rule(epoch: EpochObservation, areas: NDArray[np.float64],
-                            level: NoiseLevel | None) -> NDArray[np.bool_]:
-    """The LEDs whose weakest quadrant is expected at least :data:`FIT_MIN_QUADRANT_NOISE_STDS`
-    noise std above zero (module docstring), shape (N,); all of them without raw RSS or level."""
-    if epoch.raw is None or level is None:
-        return np.ones(len(epoch), dtype=bool)
-    shares = areas / areas.sum(axis=1, keepdims=True)
-    weakest = np.min(shares * epoch.raw.rss.sum(axis=1, keepdims=True), axis=1)
-    return weakest >= FIT_MIN_QUADRANT_NOISE_STDS * level.std
-
-
 def expected_differences(mu: NDArray[np.float64], snr: NDArray[np.float64]) -> NDArray[np.float64]:
     """``E[t]`` to second order in the noise: ``mu (1 + 1/xi)``, shapes (N, 2) and (N,).
 
@@ -215,20 +204,21 @@ def expected_differences(mu: NDArray[np.float64], snr: NDArray[np.float64]) -> N
     return mu * (1.0 + 1.0 / snr)[:, None]
 
 
-def score_test(pose_blocks: Sequence[NDArray[np.float64]],
-               parameter_blocks: Sequence[NDArray[np.float64]],
-               residual_blocks: Sequence[NDArray[np.float64]], tested: Sequence[int],
-               names: Sequence[str], level: NoiseLevel,
+def score_test(pose_rows: NDArray[np.float64], parameter_rows: NDArray[np.float64],
+               residual_rows: NDArray[np.float64], bounds: NDArray[np.int64],
+               tested: Sequence[int], names: Sequence[str], level: NoiseLevel,
                covariance: NDArray[np.float64] | None = None,
                noise_correlation: float = 0.0) -> ModelTest | None:
     """The score test of the parameter columns ``tested`` with the others as nuisance.
 
     Parameters
     ----------
-    pose_blocks, parameter_blocks, residual_blocks : sequences of ndarray
-        Per epoch the whitened Jacobians, shapes (2 N_e, 6) and (2 N_e, P), and the whitened
-        residual ``t - mu`` (2 N_e,), all at the noise level ``level``. Each epoch's pose is
-        eliminated (projected out); epochs with fewer than 4 LEDs carry nothing once it is.
+    pose_rows, parameter_rows, residual_rows : ndarray, shapes (M, 6), (M, P), (M,)
+        The whitened Jacobians and the whitened residual ``t - mu`` of every epoch stacked, all
+        at the noise level ``level``; epoch ``e`` holds the rows ``bounds[e]:bounds[e + 1]``.
+        Each epoch's pose is eliminated (projected out); epochs with fewer than 4 LEDs carry
+        nothing once it is.
+    bounds : ndarray of int, shape (E + 1,)
     tested : sequence of int
         Columns of the parameter blocks under test; the other columns are nuisance.
     names : sequence of str
@@ -239,23 +229,28 @@ def score_test(pose_blocks: Sequence[NDArray[np.float64]],
     noise_correlation : float
         ``rho``, for the uncertainty of a dark-quadrant level.
     """
-    if not tested or not pose_blocks:
+    sizes = np.diff(bounds)
+    if not tested or not np.any(sizes > 6):
         return None
-    size = parameter_blocks[0].shape[1]
-    information, gradient = np.zeros((size, size)), np.zeros(size)
-    for pose, parameters, residual in zip(pose_blocks, parameter_blocks, residual_blocks,
-                                          strict=True):
-        if pose.shape[0] <= 6:
-            continue
-        pose_information = pose.T @ pose
-        try:
-            projection = np.linalg.solve(pose_information, pose.T @ np.column_stack(
-                [parameters, residual]))
-        except np.linalg.LinAlgError:
-            continue
-        cross = pose.T @ parameters
-        information += parameters.T @ parameters - cross.T @ projection[:, :size]
-        gradient += parameters.T @ residual - cross.T @ projection[:, size]
+    size = parameter_rows.shape[1]
+    rich = np.repeat(sizes > 6, sizes)
+    starts = np.concatenate([[0], np.cumsum(sizes[sizes > 6])[:-1]])
+    pose, parameters, residual = pose_rows[rich], parameter_rows[rich], residual_rows[rich]
+    combined = np.column_stack([parameters, residual])
+    pose_information = np.add.reduceat(pose[:, :, None] * pose[:, None, :], starts)
+    cross = np.add.reduceat(pose[:, :, None] * combined[:, None, :], starts)  # (E, 6, P + 1)
+    singular = np.linalg.matrix_rank(pose_information) < 6
+    pose_information[singular], cross[singular] = np.eye(6), 0.0
+    projection = np.linalg.solve(pose_information, cross)
+    outer = combined.T @ combined
+    information = (outer[:size, :size]
+                   - np.einsum("eip,eiq->pq", cross[..., :size], projection[..., :size]))
+    gradient = outer[:size, size] - np.einsum("eip,ei->p", cross[..., :size], projection[..., size])
+    if singular.any():  # those epochs carry nothing: take their direct terms out again
+        rows = np.isin(np.repeat(np.arange(starts.size), np.diff(np.r_[starts, len(pose)])),
+                       np.flatnonzero(singular))
+        information -= combined[rows, :size].T @ combined[rows, :size]
+        gradient -= combined[rows, :size].T @ combined[rows, size]
     tested = list(tested)
     nuisance = [column for column in range(size) if column not in tested]
     if nuisance:
@@ -322,36 +317,101 @@ def residual_fit(epochs: Sequence[EpochObservation], poses: Sequence[gtsam.Pose3
     theta = intrinsics.parameter_vector()
     tested = [index for index, name in enumerate(PARAMETER_NAMES)
               if index >= 3 and name not in estimated]
-    rows, pose_blocks, parameter_blocks, leverage = [], [], [], float(parameters)
     covariances = covariances if covariances is not None else [None] * len(epochs)
-    for epoch, pose, covariance in zip(epochs, poses, covariances, strict=True):
-        if pose is None or len(epoch) == 0:
-            continue
-        areas = predict_areas(pose.rotation().matrix(), np.asarray(pose.translation()),
-                              epoch.led_positions, theta, aperture_radius,
-                              luminaires=epoch.luminaires, jacobians=True)
-        if np.any(areas.p_rx[:, 2] <= 0.0):
-            continue
-        keep = _clear_of_the_dark_rule(epoch, areas.areas, level)
-        if not np.any(keep):
-            continue
-        epoch = epoch.subset(np.flatnonzero(keep))
-        mu, (d_pose, d_theta) = differences_of_areas(
-            areas.areas[keep], [areas.d_areas_d_pose[keep], areas.d_areas_d_params[keep]])
-        whitener = scale * normdiff_whitener(epoch.t, epoch.snr, noise_correlation)
-        expected = expected_differences(mu, epoch.snr * scale**2)
-        rows.append(np.einsum("nij,nj->ni", whitener, epoch.t - expected).reshape(-1))
-        pose_blocks.append((whitener @ d_pose).reshape(-1, 6))
-        parameter_blocks.append((whitener @ d_theta).reshape(-1, 7))
-        if covariance is not None:
-            jacobian = pose_blocks[-1]
-            leverage += float(np.einsum("ij,jk,ik->", jacobian, covariance, jacobian))
-    residual = np.concatenate(rows) if rows else np.zeros(0)
+    chosen = [index for index, (epoch, pose) in enumerate(zip(epochs, poses, strict=True))
+              if pose is not None and len(epoch) > 0]
+    rows = _Rows.of([epochs[i] for i in chosen], [poses[i] for i in chosen], theta,
+                    aperture_radius)
+    if rows is None:
+        return fit_test(np.zeros(0), float(parameters), level,
+                        None if level is None else level.std, None, noise_correlation)
+    # an epoch with an LED behind its pose is left out; so are LEDs near the dark rule
+    behind = np.add.reduceat((rows.depth <= 0.0).astype(int), rows.bounds[:-1]) > 0
+    keep = ~np.repeat(behind, np.diff(rows.bounds)) & rows.clear_of_the_dark_rule(level)
+    epoch_of_row = np.repeat(np.arange(len(chosen)), np.diff(rows.bounds))[keep]
+    mu, (d_pose, d_theta) = differences_of_areas(
+        rows.areas[keep], [rows.d_pose[keep], rows.d_params[keep]])
+    t, snr = rows.t[keep], rows.snr[keep]
+    whitener = scale * normdiff_whitener(t, snr, noise_correlation)
+    residual = np.einsum("nij,nj->ni", whitener, t - expected_differences(mu, snr * scale**2))
+    pose_rows = (whitener @ d_pose).reshape(-1, 6)
+    parameter_rows = (whitener @ d_theta).reshape(-1, 7)
+    leverage = float(parameters)
+    with_covariance = np.array([covariances[chosen[e]] is not None for e in epoch_of_row],
+                               dtype=bool)
+    if with_covariance.any():
+        stacked = np.array([covariances[i] if covariances[i] is not None else np.zeros((6, 6))
+                            for i in chosen])
+        per_led = (whitener @ d_pose)[with_covariance]  # (n, 2, 6)
+        leverage += float(np.einsum("nai,nij,naj->", per_led,
+                                    stacked[epoch_of_row[with_covariance]], per_led))
+    counts = np.bincount(epoch_of_row, minlength=len(chosen))
+    bounds = 2 * np.concatenate([[0], np.cumsum(counts)])
     model = (None if level is None else
-             score_test(pose_blocks, parameter_blocks, rows, tested,
+             score_test(pose_rows, parameter_rows, residual.reshape(-1), bounds, tested,
                         [PARAMETER_NAMES[index] for index in tested], level,
                         None if parameter_covariance is None
                         else np.asarray(parameter_covariance)[np.ix_(tested, tested)],
                         noise_correlation))
-    return fit_test(residual, leverage, level, None if level is None else level.std, model,
-                    noise_correlation)
+    return fit_test(residual.reshape(-1), leverage, level, None if level is None else level.std,
+                    model, noise_correlation)
+
+
+@dataclass(frozen=True)
+class _Rows:
+    """The LEDs of many epochs stacked, with their predicted areas at the epochs' poses.
+
+    Epoch ``e`` holds the rows ``bounds[e]:bounds[e + 1]``. Point sources are predicted in one
+    batch; an epoch with luminaires on its own (their quadrature points differ per LED).
+    """
+
+    bounds: NDArray[np.int64]
+    t: NDArray[np.float64]
+    snr: NDArray[np.float64]
+    rss_sums: NDArray[np.float64]  # NaN without raw RSS
+    areas: NDArray[np.float64]
+    d_pose: NDArray[np.float64]
+    d_params: NDArray[np.float64]
+    depth: NDArray[np.float64]
+
+    @classmethod
+    def of(cls, epochs: Sequence[EpochObservation], poses: Sequence[gtsam.Pose3],
+           theta: NDArray[np.float64], aperture_radius: float) -> _Rows | None:
+        if not epochs:
+            return None
+        sizes = np.array([len(epoch) for epoch in epochs])
+        rotations = np.repeat(np.array([p.rotation().matrix() for p in poses]), sizes, axis=0)
+        positions = np.repeat(np.array([np.asarray(p.translation()) for p in poses]), sizes,
+                              axis=0)
+        leds = np.concatenate([epoch.led_positions for epoch in epochs])
+        areas = predict_areas(rotations, positions, leds[:, None, :], theta, aperture_radius,
+                              jacobians=True)
+        columns = [areas.areas[:, 0], areas.d_areas_d_pose[:, 0], areas.d_areas_d_params[:, 0],
+                   areas.p_rx[:, 0, 2]]
+        bounds = np.concatenate([[0], np.cumsum(sizes)])
+        for index, epoch in enumerate(epochs):
+            if epoch.luminaires is None:
+                continue
+            pose = poses[index]
+            extended = predict_areas(pose.rotation().matrix(), np.asarray(pose.translation()),
+                                     epoch.led_positions, theta, aperture_radius,
+                                     luminaires=epoch.luminaires, jacobians=True)
+            rows = slice(bounds[index], bounds[index + 1])
+            for column, value in zip(columns, (extended.areas, extended.d_areas_d_pose,
+                                               extended.d_areas_d_params, extended.p_rx[:, 2]),
+                                     strict=True):
+                column[rows] = value
+        sums = np.concatenate([epoch.raw.rss.sum(axis=1) if epoch.raw is not None
+                               else np.full(len(epoch), np.nan) for epoch in epochs])
+        return cls(bounds, np.concatenate([e.t for e in epochs]),
+                   np.concatenate([e.snr for e in epochs]), sums, *columns)
+
+    def clear_of_the_dark_rule(self, level: NoiseLevel | None) -> NDArray[np.bool_]:
+        """The LEDs whose weakest quadrant is expected at least
+        :data:`FIT_MIN_QUADRANT_NOISE_STDS` noise std above zero (module docstring); all of them
+        without raw RSS or level."""
+        if level is None:
+            return np.ones(self.t.shape[0], dtype=bool)
+        shares = self.areas / self.areas.sum(axis=1, keepdims=True)
+        weakest = np.min(shares * self.rss_sums[:, None], axis=1)
+        return np.isnan(self.rss_sums) | (weakest >= FIT_MIN_QUADRANT_NOISE_STDS * level.std)
