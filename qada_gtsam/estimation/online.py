@@ -37,7 +37,7 @@ from numpy.typing import NDArray
 
 from qada_gtsam.config import LedMap, ReceiverSpec
 from qada_gtsam.epoch import EpochObservation
-from qada_gtsam.estimation.incremental import ISAM2_HORIZON_S, IncrementalSolver
+from qada_gtsam.estimation.incremental import ISAM2_HORIZON_S, AnchoredIsam2, FixedLag
 from qada_gtsam.estimation.noise_level import absolute_epochs
 from qada_gtsam.estimation.outliers import DivergenceMonitor, OutlierTest, led_distances
 from qada_gtsam.estimation.pose import tracking_start
@@ -149,8 +149,8 @@ def track_online(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64
                            selection=selection if variable and variables is None else None)
     shared: set[int] = set()  # gain and order keys in the solver
 
-    def new_solver() -> IncrementalSolver:
-        return IncrementalSolver(horizon_s if mode == "isam2" else lag_s)
+    def new_solver() -> AnchoredIsam2 | FixedLag:
+        return AnchoredIsam2(horizon_s) if mode == "isam2" else FixedLag(lag_s)
 
     solver = new_solver()
     online: list[gtsam.Pose3 | None] = [None] * len(epochs)
