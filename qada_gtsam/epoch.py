@@ -192,14 +192,12 @@ def epochs_from_rss(led_map: LedMap, rss: NDArray[np.float64], receiver: Receive
     m = y @ DIFFERENCE_MATRIX.T
     sigma = noise_std if noise_std is not None else receiver.noise_std
     variance = rss_sum_noise_variance(1.0 if sigma is None else sigma, receiver.noise_correlation)
-    columns = (led_map.ids[rows], led_map.positions[rows], m[:, :2] / m[:, 2:3],
-               m[:, 2] ** 2 / variance, y, led_map.normals[rows], led_map.lambertian_orders[rows])
-    pieces = [np.split(column, kept_bounds[1:-1]) for column in columns]
-    luminaires = (None if led_map.luminaires is None
-                  else [led_map.luminaires.subset(part) for part in np.split(rows, kept_bounds[1:-1])])
-    epochs = [EpochObservation(ids, positions, t, snr, sigma is not None,
-                               RawRss(quads, normals, orders, sigma),
-                               None if luminaires is None else luminaires[index])
-              for index, (ids, positions, t, snr, quads, normals, orders)
-              in enumerate(zip(*pieces, strict=True))]
+    ids, positions, t = led_map.ids[rows], led_map.positions[rows], m[:, :2] / m[:, 2:3]
+    snr, normals, orders = m[:, 2] ** 2 / variance, led_map.normals[rows], led_map.lambertian_orders[rows]
+    spans = list(zip(kept_bounds[:-1].tolist(), kept_bounds[1:].tolist(), strict=True))
+    luminaires = ([None] * len(spans) if led_map.luminaires is None
+                  else [led_map.luminaires.subset(rows[a:b]) for a, b in spans])
+    epochs = [EpochObservation(ids[a:b], positions[a:b], t[a:b], snr[a:b], sigma is not None,
+                               RawRss(y[a:b], normals[a:b], orders[a:b], sigma), luminaire)
+              for (a, b), luminaire in zip(spans, luminaires, strict=True)]
     return epochs, reasons

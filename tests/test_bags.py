@@ -181,3 +181,39 @@ def test_a_log_of_unknown_leds_is_an_error_that_names_the_map():
     foreign = RssLog([RssEpoch(e.stamp_ns, e.led_ids + 1000, e.rss) for e in simulated.log.epochs])
     with pytest.raises(ValueError, match=r"none of the logged LED ids.*--leds"):
         log_epochs(foreign, simulated.led_map, simulated.receiver)
+
+
+@pytest.mark.parametrize("storage", ["mcap", "sqlite3"])
+def test_the_direct_cdr_decoders_read_what_rosbags_deserializes(tmp_path, office, storage,
+                                                                monkeypatch):
+    from qada_gtsam.tools.bags import reader
+
+    path = write_bag(_bag_path(tmp_path, storage), office.log, storage=storage)
+    fast = read_bag(path)
+    monkeypatch.setattr(reader, "_fast_decoders", lambda *args: {})
+    generic = read_bag(path)
+    assert _same_rss(fast, generic) and fast.skipped == generic.skipped
+    np.testing.assert_array_equal(fast.ground_truth.world_t_rx, generic.ground_truth.world_t_rx)
+    np.testing.assert_array_equal(fast.ground_truth.world_R_rx, generic.ground_truth.world_R_rx)
+
+
+def test_the_direct_imu_decoder_and_its_refusals():
+    from qada_gtsam.tools.bags import cdr
+    from qada_gtsam.tools.bags.topics import typestore
+
+    store = typestore(2)
+    Imu = store.types["sensor_msgs/msg/Imu"]
+    Header, Time = store.types["std_msgs/msg/Header"], store.types["builtin_interfaces/msg/Time"]
+    Vector3 = store.types["geometry_msgs/msg/Vector3"]
+    Quaternion = store.types["geometry_msgs/msg/Quaternion"]
+    message = Imu(Header(Time(12, 345), "imu_link"), Quaternion(0.0, 0.0, 0.0, 1.0),
+                  np.arange(9.0), Vector3(0.1, -0.2, 0.3), np.zeros(9), Vector3(1.0, 2.0, 9.8),
+                  np.ones(9))
+    raw = store.serialize_cdr(message, "sensor_msgs/msg/Imu")
+    stamp, rate, accel = cdr.imu(raw)
+    assert stamp == 12_000_000_345
+    np.testing.assert_array_equal(rate, [0.1, -0.2, 0.3])
+    np.testing.assert_array_equal(accel, [1.0, 2.0, 9.8])
+    assert cdr.imu(raw[:-16]) is None  # cut short
+    assert cdr.imu(b"\x01\x00" + bytes(raw[2:])) is None  # big-endian: left to rosbags
+    assert cdr.quad_rss_array(raw) is None  # another type's layout

@@ -25,6 +25,7 @@ from rosbags.typesys import TypesysError
 from scipy.spatial.transform import Rotation
 
 from qada_gtsam.rss_log import ImuTrack, PoseTrack, RssEpoch, RssLog, Skip
+from qada_gtsam.tools.bags import cdr
 from qada_gtsam.tools.bags.common import BagError
 from qada_gtsam.tools.bags.topics import (
     DEFAULT_TOPICS,
@@ -115,19 +116,24 @@ def _read(reader: AnyReader, path: Path, topics: Topics,
     total = sum(c.msgcount for c in selected)
     collector = _Collector()
     count = 0
+    fast = _fast_decoders(reader, topics, rss_type)
     try:
         for count, (connection, _, raw) in enumerate(reader.messages(connections=selected), 1):
-            try:
-                message = reader.deserialize(raw, connection.msgtype)
-            except _READ_ERRORS:
-                collector.undecodable += 1
-                continue
-            if connection.topic == topics.rss:
-                collector.add_rss(message, connection.msgtype == RSS_SINGLE_TYPE)
-            elif connection.topic == topics.ground_truth:
-                collector.add_pose(message)
+            decoded = fast.get(connection.topic)
+            if decoded is not None and decoded(collector, raw):
+                pass
             else:
-                collector.add_imu(message)
+                try:
+                    message = reader.deserialize(raw, connection.msgtype)
+                except _READ_ERRORS:
+                    collector.undecodable += 1
+                    continue
+                if connection.topic == topics.rss:
+                    collector.add_rss(message, connection.msgtype == RSS_SINGLE_TYPE)
+                elif connection.topic == topics.ground_truth:
+                    collector.add_pose(message)
+                else:
+                    collector.add_imu(message)
             if progress and (count % 500 == 0 or count == total):
                 progress(count, total)
     except _READ_ERRORS as error:
@@ -136,6 +142,37 @@ def _read(reader: AnyReader, path: Path, topics: Topics,
         collector.unreadable = max(total - count, 1)  # a partial log: the rest is counted
         collector.break_reason = str(error) or type(error).__name__
     return collector.log()
+
+
+def _fast_decoders(reader: AnyReader, topics: Topics, rss_type: str
+                   ) -> dict[str, Callable[[_Collector, bytes], bool]]:
+    """Direct CDR decoders by topic for a ROS 2 bag (:mod:`~qada_gtsam.tools.bags.cdr`); each
+    returns whether it decoded the message (else the reader deserializes it generically)."""
+    if not reader.is2:
+        return {}
+
+    def rss(collector: _Collector, raw: bytes) -> bool:
+        parsed = cdr.quad_rss_array(raw)
+        if parsed is not None:
+            collector.add_rss_values(*parsed)
+        return parsed is not None
+
+    def pose(collector: _Collector, raw: bytes) -> bool:
+        parsed = cdr.pose_stamped(raw)
+        if parsed is not None:
+            collector.poses.append((parsed[0], parsed[1][:3], parsed[1][3:]))
+        return parsed is not None
+
+    def imu(collector: _Collector, raw: bytes) -> bool:
+        parsed = cdr.imu(raw)
+        if parsed is not None:
+            collector.imu.append(parsed)
+        return parsed is not None
+
+    decoders = {topics.ground_truth: pose, topics.imu: imu}
+    if rss_type == RSS_ARRAY_TYPE:
+        decoders[topics.rss] = rss
+    return decoders
 
 
 def _stamp_ns(message) -> int:
@@ -147,7 +184,8 @@ class _Collector:
     """Accumulates decoded messages into the arrays of an :class:`RssLog`."""
 
     def __init__(self) -> None:
-        self.epochs: list[tuple[int, list[int], list[np.ndarray]]] = []
+        self.epochs: list[tuple[int, list[int], list[np.ndarray]] | None] = []
+        self.arrays: list[tuple[int, int, np.ndarray, np.ndarray]] = []  # (slot, stamp, ids, rss)
         self.single_index: dict[int, int] = {}
         self.malformed = 0
         self.undecodable = 0
@@ -170,12 +208,16 @@ class _Collector:
             ids.append(int(message.led_id))
             rss.append(values)
             return
-        ids = np.asarray(message.led_ids, dtype=np.int64)
-        values = np.asarray(message.rss, dtype=np.float64)
+        self.add_rss_values(stamp, np.asarray(message.led_ids, dtype=np.int64),
+                            np.asarray(message.rss, dtype=np.float64))
+
+    def add_rss_values(self, stamp: int, ids: np.ndarray, values: np.ndarray) -> None:
+        """One ``QuadRssArray``'s LED ids and flat RSS values."""
         if values.size != 4 * ids.size:
             self.malformed += 1
             return
-        self.epochs.append((stamp, ids.tolist(), list(values.reshape(-1, 4))))
+        self.arrays.append((len(self.epochs), stamp, ids, values.reshape(-1, 4)))
+        self.epochs.append(None)
 
     def add_pose(self, message) -> None:
         position, orientation = message.pose.position, message.pose.orientation
@@ -188,9 +230,12 @@ class _Collector:
                          np.array([accel.x, accel.y, accel.z])))
 
     def log(self) -> RssLog:
-        epochs = [RssEpoch(stamp, np.asarray(ids, dtype=np.int64),
-                           np.asarray(rss, dtype=np.float64).reshape(-1, 4))
-                  for stamp, ids, rss in self.epochs]
+        epochs = [None if entry is None else
+                  RssEpoch(entry[0], np.asarray(entry[1], dtype=np.int64),
+                           np.asarray(entry[2], dtype=np.float64).reshape(-1, 4))
+                  for entry in self.epochs]
+        for slot, stamp, ids, rss in self.arrays:
+            epochs[slot] = RssEpoch(stamp, ids, rss)
         truth = None
         if self.poses:
             stamps, positions, quaternions = zip(*sorted(self.poses, key=lambda p: p[0]),
