@@ -21,12 +21,13 @@ import numpy as np
 from numpy.typing import NDArray
 
 from qada_gtsam.config import ReceiverSpec
+from qada_gtsam.estimation.batched_pose import estimate_poses_batched
 from qada_gtsam.estimation.calibration import Observability, calibrate
 from qada_gtsam.estimation.ekf import GATE_ALPHA, run_ekf
 from qada_gtsam.estimation.fit_test import FitTest, residual_fit
 from qada_gtsam.estimation.online import track_online
 from qada_gtsam.estimation.parameter_prior import ParameterPrior
-from qada_gtsam.estimation.pose import estimate_pose
+from qada_gtsam.estimation.pose import MIN_LEDS_FOR_POSE, estimate_pose
 from qada_gtsam.estimation.rss_graph import GainEstimate, Measurement, RssSettings, parse_choice
 from qada_gtsam.estimation.trajectory import SELF_CALIBRATION_PRIOR, smooth_trajectory
 from qada_gtsam.factors.motion import MotionPrior
@@ -304,6 +305,36 @@ def check_measurement(measurement: str, mode: str | None = None) -> Measurement:
     return parsed
 
 
+def per_epoch_batchable(epochs, weighting: str, robust: str,
+                        measurement: Measurement) -> bool:
+    """Whether ``--mode epoch`` can use the batched estimator (the same estimate and covariance
+    as :func:`~qada_gtsam.estimation.pose.estimate_pose`): sigma weighting, no robust loss,
+    normalized differences, point sources."""
+    return (weighting == "sigma" and robust == "none" and measurement is Measurement.NORMDIFF
+            and all(epoch.luminaires is None for epoch in epochs))
+
+
+def _batched_epoch_poses(epochs, receiver: ReceiverSpec, intrinsics: Intrinsics | None
+                         ) -> tuple[list[gtsam.Pose3 | None], list[NDArray[np.float64] | None]]:
+    """Per-epoch poses of :func:`estimate_poses_batched`; epochs of 3 LEDs get none, as
+    ``estimate_pose`` flags them ambiguous, and an epoch of more that the batch did not solve
+    (its planar start failed: 1 in 3000 on an office log) gets ``estimate_pose``'s answer."""
+    batch = estimate_poses_batched(epochs, receiver, intrinsics=intrinsics)
+    rich = np.array([len(epoch) for epoch in epochs]) > MIN_LEDS_FOR_POSE
+    poses: list[gtsam.Pose3 | None] = [None] * len(epochs)
+    covariances: list[NDArray[np.float64] | None] = [None] * len(epochs)
+    for index in np.flatnonzero(rich):
+        if batch.ok[index]:
+            poses[index] = gtsam.Pose3(gtsam.Rot3(batch.world_R_rx[index]),
+                                       batch.world_t_rx[index])
+            covariances[index] = batch.covariances[index]
+            continue
+        single = estimate_pose(epochs[index], receiver, intrinsics=intrinsics)
+        if single.ok:
+            poses[index], covariances[index] = single.world_T_rx, single.covariance
+    return poses, covariances
+
+
 def track_log(data: LogEpochs, receiver: ReceiverSpec, *, mode: str = "smooth",
               intrinsics: Intrinsics | None = None, weighting: str = "sigma",
               prior: MotionPrior | None = None, lag_s: float = 1.0,
@@ -324,7 +355,9 @@ def track_log(data: LogEpochs, receiver: ReceiverSpec, *, mode: str = "smooth",
     stamps = data.stamps_ns
     start = time.perf_counter()
     latency = None
-    if mode == "epoch":
+    if mode == "epoch" and per_epoch_batchable(data.epochs, weighting, robust, measurement):
+        poses, covariances = _batched_epoch_poses(data.epochs, receiver, intrinsics)
+    elif mode == "epoch":
         results = [estimate_pose(epoch, receiver, intrinsics=intrinsics, weighting=weighting,
                                  robust=robust, **measured) for epoch in data.epochs]
         poses = [r.world_T_rx if r.ok else None for r in results]

@@ -40,12 +40,17 @@ class BatchedPoses:
         Converged (epochs with fewer than 3 LEDs, or no initial pose, are not).
     iterations : int
         Iterations of the batch (the slowest epoch's).
+    covariances : ndarray, shape (B, 6, 6), optional
+        ``(J^T J)^-1`` at each estimate in GTSAM's tangent ``[omega, v]``, scaled by the
+        a-posteriori variance factor where the noise level is unknown: what
+        :func:`~qada_gtsam.estimation.pose.estimate_pose` reports (``sigma`` weighting only).
     """
 
     world_R_rx: NDArray[np.float64]
     world_t_rx: NDArray[np.float64]
     ok: NDArray[np.bool_]
     iterations: int
+    covariances: NDArray[np.float64] | None = None
 
 
 @dataclass(frozen=True)
@@ -269,4 +274,12 @@ def estimate_poses_batched(epochs: Sequence[EpochObservation], receiver: Receive
         damping[rows[~accept]] *= 10.0
         converged[rows[done]] = True
         active[rows[done | (damping[rows] > 1e8)]] = False
-    return BatchedPoses(rotation, translation, converged & started, iterations)
+    covariances = None
+    if weighting is Weighting.SIGMA:
+        covariances = np.linalg.pinv(hessian, hermitian=True)
+        unknown = np.array([not epoch.noise_known for epoch in epochs], dtype=bool)
+        redundancy = 2 * sizes - 6
+        if unknown.any():  # variance_factor(): |r|^2 / (m - n), with |r|^2 = 2 cost
+            factor = np.where(redundancy > 0, 2.0 * cost / np.maximum(redundancy, 1), 1.0)
+            covariances[unknown] *= factor[unknown, None, None]
+    return BatchedPoses(rotation, translation, converged & started, iterations, covariances)
