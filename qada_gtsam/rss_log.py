@@ -121,6 +121,7 @@ class RssLog:
     ground_truth: PoseTrack | None = None
     imu: ImuTrack | None = None
     skipped: dict[str, int] = field(default_factory=dict)
+    broken_off: str = ""  # why reading stopped early ("" when the bag was read to its end)
 
     def __len__(self) -> int:
         return len(self.epochs)

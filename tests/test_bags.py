@@ -217,3 +217,19 @@ def test_the_direct_imu_decoder_and_its_refusals():
     assert cdr.imu(raw[:-16]) is None  # cut short
     assert cdr.imu(b"\x01\x00" + bytes(raw[2:])) is None  # big-endian: left to rosbags
     assert cdr.quad_rss_array(raw) is None  # another type's layout
+
+
+def test_a_cut_off_mcap_yields_the_epochs_before_the_cut_with_the_loss_counted(tmp_path):
+    """A recording cut at half its size (no summary, no footer) is read up to the cut."""
+    simulated = office_circle_log(np.random.default_rng(8), duration_s=120.0)  # six chunks
+    path = write_bag(tmp_path / "whole", simulated.log, storage="mcap")
+    data = next(path.glob("*.mcap")).read_bytes()
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(data[:len(data) // 2])
+    log = read_bag(cut)
+    assert 0.4 * len(simulated.log) <= len(log) < len(simulated.log)
+    assert _same_rss(RssLog(simulated.log.epochs[:len(log)]), log)  # what was read is intact
+    assert log.skipped[Skip.UNREADABLE] > 0 and "cut off" in log.broken_off
+    cut.write_bytes(data[:200])  # nothing but the header: still a clear refusal
+    with pytest.raises(BagError, match="truncated or corrupt"):
+        read_bag(cut)

@@ -68,6 +68,9 @@ def load_log(bag: Path, leds: Path, receiver: Path, topics: Topics) -> tuple[Log
         log = read_bag(bag, topics, progress=tick)
     data = log_epochs(log, led_map, spec)
     err_console.print(f"{bag}: {data.summary()}")
+    if log.broken_off:
+        err_console.print(f"[yellow]warning:[/] {bag}: {log.broken_off}; the epochs before it are "
+                          "used")
     return data, (log, spec)
 
 

@@ -21,6 +21,7 @@ from rosbags.highlevel import AnyReader, AnyReaderError
 from rosbags.interfaces import Connection
 from rosbags.rosbag1 import ReaderError as Ros1ReaderError
 from rosbags.rosbag2 import ReaderError as Ros2ReaderError
+from rosbags.serde import SerdeError
 from rosbags.typesys import TypesysError
 from scipy.spatial.transform import Rotation
 
@@ -40,8 +41,8 @@ from qada_gtsam.tools.bags.topics import (
 #: What a truncated or corrupt bag raises inside rosbags and its storage back-ends (apsw is the
 #: SQLite binding of rosbags' sqlite3 storage; ``ValueError``, ``OverflowError`` and
 #: ``MemoryError`` come from garbage lengths in a bit-flipped record).
-_READ_ERRORS = (AnyReaderError, Ros1ReaderError, Ros2ReaderError, TypesysError, sqlite3.Error,
-                apsw.Error, struct.error, EOFError, KeyError, IndexError, AssertionError,
+_READ_ERRORS = (AnyReaderError, Ros1ReaderError, Ros2ReaderError, TypesysError, SerdeError,
+                sqlite3.Error, apsw.Error, struct.error, EOFError, KeyError, IndexError, AssertionError,
                 UnicodeDecodeError, ValueError, OverflowError, MemoryError, OSError)
 
 
@@ -77,6 +78,9 @@ def read_bag(path: str | Path, topics: Topics = DEFAULT_TOPICS,
     except BagError:
         raise
     except _READ_ERRORS as error:
+        recovered = _read_cut_mcap(path, topics)
+        if recovered is not None:
+            return recovered
         raise BagError(f"cannot read the bag {path}: {error or type(error).__name__}. It may be "
                        "truncated or corrupt (a recording that was cut off): repair it "
                        "(`rosbag reindex` for ROS 1, `mcap recover` for mcap) or re-record it, "
@@ -116,39 +120,26 @@ def _read(reader: AnyReader, path: Path, topics: Topics,
     total = sum(c.msgcount for c in selected)
     collector = _Collector()
     count = 0
-    fast = _fast_decoders(reader, topics, rss_type)
+    fast = _fast_decoders(reader.is2, topics, rss_type)
     try:
         for count, (connection, _, raw) in enumerate(reader.messages(connections=selected), 1):
-            decoded = fast.get(connection.topic)
-            if decoded is not None and decoded(collector, raw):
-                pass
-            else:
-                try:
-                    message = reader.deserialize(raw, connection.msgtype)
-                except _READ_ERRORS:
-                    collector.undecodable += 1
-                    continue
-                if connection.topic == topics.rss:
-                    collector.add_rss(message, connection.msgtype == RSS_SINGLE_TYPE)
-                elif connection.topic == topics.ground_truth:
-                    collector.add_pose(message)
-                else:
-                    collector.add_imu(message)
+            _collect(collector, reader, topics, connection.topic, connection.msgtype, raw, fast)
             if progress and (count % 500 == 0 or count == total):
                 progress(count, total)
     except _READ_ERRORS as error:
         if not collector.epochs:
             raise
         collector.unreadable = max(total - count, 1)  # a partial log: the rest is counted
-        collector.break_reason = str(error) or type(error).__name__
+        collector.break_reason = (f"reading broke off ({str(error) or type(error).__name__}): "
+                                  f"{collector.unreadable} messages after it not read")
     return collector.log()
 
 
-def _fast_decoders(reader: AnyReader, topics: Topics, rss_type: str
+def _fast_decoders(ros2: bool, topics: Topics, rss_type: str
                    ) -> dict[str, Callable[[_Collector, bytes], bool]]:
     """Direct CDR decoders by topic for a ROS 2 bag (:mod:`~qada_gtsam.tools.bags.cdr`); each
     returns whether it decoded the message (else the reader deserializes it generically)."""
-    if not reader.is2:
+    if not ros2:
         return {}
 
     def rss(collector: _Collector, raw: bytes) -> bool:
@@ -173,6 +164,89 @@ def _fast_decoders(reader: AnyReader, topics: Topics, rss_type: str
     if rss_type == RSS_ARRAY_TYPE:
         decoders[topics.rss] = rss
     return decoders
+
+
+def _mcap_file(path: Path) -> Path | None:
+    """The one ``.mcap`` file of ``path`` (a file, or a ROS 2 bag folder holding one)."""
+    if path.is_file():
+        return path if path.suffix == ".mcap" else None
+    files = sorted(path.glob("*.mcap"))
+    return files[0] if len(files) == 1 else None
+
+
+def _read_cut_mcap(path: Path, topics: Topics) -> RssLog | None:
+    """What a cut-off mcap (no summary or footer: a recording that ended with a battery or a
+    crash) holds before the cut, read with the ``mcap`` package's streaming reader, or ``None``
+    when it is no mcap or nothing can be read.
+
+    The messages of the chunk at the cut are lost; without the file's index their number is
+    estimated from the complete chunks' (their message indexes) and counted as
+    ``unreadable_messages``.
+    """
+    from mcap.exceptions import McapError
+    from mcap.records import Channel, Message, MessageIndex, Schema
+    from mcap.stream_reader import StreamReader
+
+    file = _mcap_file(path)
+    if file is None:
+        return None
+    schemas: dict[int, str] = {}
+    channels: dict[int, tuple[str, str]] = {}
+    collector, chunk_sizes, in_index = _Collector(), [], False
+    store = typestore(2)
+    wanted = {topics.rss, topics.ground_truth, topics.imu}
+    decoders: dict[str, Callable[[_Collector, bytes], bool]] = {}
+    cut = False
+    try:
+        with open(file, "rb") as stream:
+            for record in StreamReader(stream).records:
+                if isinstance(record, MessageIndex):
+                    if not in_index:
+                        chunk_sizes.append(0)
+                    chunk_sizes[-1] += len(record.records)
+                    in_index = True
+                    continue
+                in_index = False
+                if isinstance(record, Schema):
+                    schemas[record.id] = record.name
+                elif isinstance(record, Channel):
+                    channels[record.id] = (record.topic, schemas.get(record.schema_id, ""))
+                    if record.topic == topics.rss:
+                        decoders = _fast_decoders(True, topics, channels[record.id][1])
+                elif isinstance(record, Message) and record.channel_id in channels:
+                    topic, msgtype = channels[record.channel_id]
+                    if topic in wanted:
+                        _collect(collector, store, topics, topic, msgtype, record.data, decoders)
+    except (McapError, *_READ_ERRORS):
+        cut = True
+    if not cut or not collector.epochs:
+        return None
+    lost = round(float(np.mean(chunk_sizes))) if chunk_sizes else 1
+    collector.unreadable = max(lost, 1)
+    collector.break_reason = (f"the file ends inside a chunk (cut off): read up to the cut, about "
+                              f"{collector.unreadable} messages of the chunk at the cut lost "
+                              "(estimated from the complete chunks: a cut file has no index)")
+    return collector.log()
+
+
+def _collect(collector: _Collector, store, topics: Topics, topic: str, msgtype: str,
+             raw: bytes, decoders: dict[str, Callable[[_Collector, bytes], bool]]) -> None:
+    """Decode one message into ``collector`` (directly, else with the typestore)."""
+    decoded = decoders.get(topic)
+    if decoded is not None and decoded(collector, raw):
+        return
+    try:
+        message = (store.deserialize(raw, msgtype) if isinstance(store, AnyReader)
+                   else store.deserialize_cdr(raw, msgtype))
+    except _READ_ERRORS:
+        collector.undecodable += 1
+        return
+    if topic == topics.rss:
+        collector.add_rss(message, msgtype == RSS_SINGLE_TYPE)
+    elif topic == topics.ground_truth:
+        collector.add_pose(message)
+    else:
+        collector.add_imu(message)
 
 
 def _stamp_ns(message) -> int:
@@ -251,4 +325,4 @@ class _Collector:
         counts = {Skip.MALFORMED: self.malformed, Skip.UNDECODABLE: self.undecodable,
                   Skip.UNREADABLE: self.unreadable}
         skipped = {reason.value: count for reason, count in counts.items() if count}
-        return RssLog(epochs, truth, imu, skipped)
+        return RssLog(epochs, truth, imu, skipped, self.break_reason)
