@@ -339,7 +339,7 @@ def track_log(data: LogEpochs, receiver: ReceiverSpec, *, mode: str = "smooth",
               intrinsics: Intrinsics | None = None, weighting: str = "sigma",
               prior: MotionPrior | None = None, lag_s: float = 1.0,
               robust: str = "none", measurement: Measurement | str = Measurement.NORMDIFF,
-              rss: RssSettings | None = None) -> LogTrack:
+              rss: RssSettings | None = None, solver: str = "auto") -> LogTrack:
     """Poses of every epoch of a log with ``mode`` (one of :data:`TRACK_MODES`).
 
     ``robust`` (``huber`` or ``cauchy``) is the per-LED loss of the factors and of the per-epoch
@@ -347,6 +347,7 @@ def track_log(data: LogEpochs, receiver: ReceiverSpec, *, mode: str = "smooth",
     innovation gating (:data:`~qada_gtsam.estimation.ekf.GATE_ALPHA`). ``measurement="rss"``
     uses the raw RSS with LED gain variables (shared by the whole log in smooth, isam2 and
     fixed-lag; per epoch in epoch mode); the EKF has no gains in its state and refuses it.
+    ``solver`` chooses the smoother of ``smooth`` (:func:`smooth_trajectory`).
     """
     measurement = check_measurement(measurement, mode)
     rss = replace(rss or RssSettings(), robust=robust) if robust != "none" else rss
@@ -365,7 +366,7 @@ def track_log(data: LogEpochs, receiver: ReceiverSpec, *, mode: str = "smooth",
     elif mode == "smooth":
         result = smooth_trajectory(data.epochs, stamps, receiver, intrinsics=intrinsics,
                                    prior=prior, weighting=weighting, robust=robust,
-                                   pose_covariances=True, **measured)
+                                   pose_covariances=True, solver=solver, **measured)
         poses, covariances = list(result.poses), list(result.pose_covariances)
     elif mode == "ekf":
         result = run_ekf(data.epochs, stamps, receiver, intrinsics=intrinsics,

@@ -97,4 +97,12 @@ def test_quick_bench_reports_every_key_and_target(capsys):
                for row in data["calibration_scaling"]["rows"] if "dense_s" in row)
     assert data["as_built_calibration"]["as_built_max_error_in_std"] < 5
     assert data["as_built_calibration"]["paper_fit_flagged"]
-    assert len(data["targets"]) == 8
+    long = data["long_logs"]
+    for row in long["rows"]:
+        assert row["import"]["epochs"] == row["epochs"]
+        assert row["smooth_graph"]["difference"]["max_position_m"] < 1e-6
+        assert row["smooth_graph"]["difference"]["max_rotation_rad"] < 1e-6
+        for mode in ("isam2", "fixed-lag", "ekf"):
+            assert row[mode]["latency_ms"]["median"] > 0
+    assert long["cut_off"]["fraction_read"] >= 0.4 and long["cut_off"]["unreadable_counted"] > 0
+    assert len(data["targets"]) == 17

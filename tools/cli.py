@@ -84,15 +84,27 @@ def bench(
         help="Largest NT the dense reference runs (beyond, its time is extrapolated); default "
         "256, 16 with --quick.")] = None,
     seed: Annotated[int, typer.Option(help="Seed of the random draws.")] = 0,
+    long_durations: Annotated[str | None, typer.Option(
+        help="Lengths of the long logs, s, comma-separated; default 60,300,3600 (4,8 with "
+        "--quick). The hour alone takes about 15 minutes.")] = None,
     as_json: Annotated[bool, typer.Option("--json", help="Print the results as JSON.")] = False,
 ) -> None:
     """Speed and scale, side by side in one process: calibration against the paper's dense
     Gauss-Newton (s per solve), pose throughput against OpenCV (poses/s), streaming latency (ms per
-    epoch), Monte Carlo on 1 and 2 processes (trials/s). BENCHMARKS.md has a full run."""
+    epoch), Monte Carlo on 1 and 2 processes (trials/s), and long logs (an hour at 50 Hz through
+    every tracking mode, each in its own process). BENCHMARKS.md has a full run."""
     from qada_gtsam.benchmarks.suite import run_benchmarks
 
+    durations = None
+    if long_durations:
+        try:
+            durations = [float(value) for value in long_durations.split(",")]
+        except ValueError:
+            raise ValueError(f"--long-durations takes seconds separated by commas, got "
+                             f"{long_durations!r}") from None
     with console.status("benchmarks ...", spinner="dots") as status:
         result = run_benchmarks(quick, dense_max_nt=dense_max_nt, seed=seed,
+                                long_durations=durations,
                                 status=lambda text: status.update(text + " ..."))
     if as_json:
         print(json.dumps(result, indent=2))
@@ -117,6 +129,22 @@ def bench(
     pose = result["pose_throughput"]
     console.print(f"poses/s: ours {pose['ours_per_s']:.0f}, batched {pose['batched_per_s']:.0f}, "
                   f"SQPnP {pose['sqpnp_per_s']:.0f}, ITERATIVE {pose['iterative_per_s']:.0f}")
+    long = Table(title="Long logs (50 Hz office, 5 W): qada track wall time (s), update median "
+                       "first/last minute (ms), peak memory (MB)")
+    for column in ("log", "import (s)", *("smooth", "isam2", "fixed-lag", "ekf"), "graph smooth"):
+        long.add_column(column, justify="right")
+    for row in result["long_logs"]["rows"]:
+        cells = []
+        for mode in ("smooth", "isam2", "fixed-lag", "ekf"):
+            run, latency = row[mode], row[mode]["latency_ms"]
+            cells.append(f"{run['command_s']:.1f}" + ("" if latency is None else
+                         f" ({latency['first_minute_median']:.2f}/"
+                         f"{latency['last_minute_median']:.2f})") + f" {run['peak_mb']:.0f}MB")
+        graph = row.get("smooth_graph")
+        long.add_row(f"{row['duration_s']:g} s", f"{row['import']['seconds']:.1f}", *cells,
+                     "-" if graph is None else f"{graph['command_s']:.1f} "
+                     f"({graph['speedup_batched']:.0f}x slower)")
+    console.print(long)
     built = result["as_built_calibration"]
     console.print(f"bench calibration, {built['poses']} poses (min of {built['repeats']}): paper "
                   f"{built['paper_s']:.2f} s, as-built {built['as_built_s']:.2f} s "

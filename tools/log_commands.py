@@ -242,6 +242,9 @@ def track(
     power_sigma: measurement_cli.ModelPowerSigmaOption = 0.0,
     gain_prior: measurement_cli.GainPriorOption = None,
     rss_topic: RssTopicOption = "/qada/rss",
+    solver: Annotated[str, typer.Option(
+        help="Smoother of --mode smooth: auto (the batched one wherever it applies), batched, "
+             "or graph (the GTSAM factor graph, the reference; 10 ms per epoch and more).")] = "auto",
     force: ForceOption = False,
     as_json: JsonOption = False,
 ) -> None:
@@ -264,7 +267,8 @@ def track(
     data, (_, spec) = load_log(bag, leds, receiver, Topics(rss=rss_topic))
     with console.status(f"tracking ({mode}) ...", spinner="dots"):
         result = track_log(data, spec, mode=mode, weighting=weighting, prior=motion_prior(motion),
-                           lag_s=lag_s, robust=robust, measurement=measurement, rss=rss)
+                           lag_s=lag_s, robust=robust, measurement=measurement, rss=rss,
+                           solver=solver)
     if result.coverage == 0:
         raise typer.Exit(_fail("no epoch got a pose (fewer than 3 usable LEDs everywhere?): "
                                "nothing written"))

@@ -9,11 +9,15 @@ from __future__ import annotations
 import numpy as np
 
 from qada_gtsam.baselines.dense_gauss_newton import dense_gauss_newton_calibration
-from qada_gtsam.benchmarks.timing import extrapolate, power_law_exponent, timed
+from qada_gtsam.benchmarks.timing import extrapolate, power_law_exponent, timed_min
 from qada_gtsam.estimation.calibration import calibrate
 from qada_gtsam.estimation.initialization import initial_pose
 from qada_gtsam.scenarios import load_scenario
 from qada_gtsam.simulation import simulate_observations, simulated_epochs
+
+#: Runs per point, of which the fastest counts: single runs gave a speedup at NT = 1024 of 93x
+#: and of 302x on one day (the dense time is extrapolated from the sizes it ran).
+REPEATS = 3
 
 
 def bench_draw(poses: int, seed: int, snr_db: float = 55.0):
@@ -29,21 +33,22 @@ def bench_draw(poses: int, seed: int, snr_db: float = 55.0):
 
 
 def calibration_scaling(sizes=(4, 16, 64, 256, 1024), *, dense_max_nt: int = 256,
-                        seed: int = 0) -> dict:
-    """Seconds per solve of both solvers at each NT, their exponents and the speedup at the
-    largest NT (module docstring)."""
+                        seed: int = 0, repeats: int = REPEATS) -> dict:
+    """Seconds per solve of both solvers at each NT (the least of ``repeats`` runs), their
+    exponents and the speedup at the largest NT (module docstring)."""
     rows = []
     for poses in sizes:
         epochs, design = bench_draw(poses, seed)
         start = [initial_pose(epoch, design.intrinsics.as_vector(), design.aperture_radius)[0]
                  for epoch in epochs]
-        ours, ours_s = timed(lambda e=epochs, d=design, s=start: calibrate(
-            e, d, weighting="unweighted", initial_poses=s))
+        ours, ours_s = timed_min(lambda e=epochs, d=design, s=start: calibrate(
+            e, d, weighting="unweighted", initial_poses=s), repeats)
         row = {"nt": poses, "ours_s": ours_s, "ours_iterations": ours.iterations,
                "ours_converged": ours.converged}
         if poses <= dense_max_nt:
-            dense, dense_s = timed(lambda e=epochs, d=design, s=start:
-                                   dense_gauss_newton_calibration(e, d, initial_poses=s))
+            dense, dense_s = timed_min(lambda e=epochs, d=design, s=start:
+                                       dense_gauss_newton_calibration(e, d, initial_poses=s),
+                                       repeats)
             row.update(dense_s=dense_s, dense_iterations=dense.iterations,
                        dense_converged=dense.converged,
                        max_intrinsics_difference_m=float(np.max(np.abs(
@@ -56,7 +61,7 @@ def calibration_scaling(sizes=(4, 16, 64, 256, 1024), *, dense_max_nt: int = 256
     if extrapolated:
         dense_at_max = extrapolate([r["nt"] for r in measured], [r["dense_s"] for r in measured],
                                    largest["nt"])
-    return {"rows": rows,
+    return {"rows": rows, "repeats": repeats,
             "exponent_ours": power_law_exponent([r["nt"] for r in rows], [r["ours_s"] for r in rows]),
             "exponent_dense": power_law_exponent([r["nt"] for r in measured],
                                                  [r["dense_s"] for r in measured]),

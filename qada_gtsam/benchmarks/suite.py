@@ -5,17 +5,19 @@ from __future__ import annotations
 import os
 import platform
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 
 import numpy as np
 
 from qada_gtsam.benchmarks.as_built_calibration import as_built_calibration
 from qada_gtsam.benchmarks.calibration_scaling import calibration_scaling
+from qada_gtsam.benchmarks.long_logs import CUT_LOG_S, LONG_LOG_DURATIONS, long_logs
 from qada_gtsam.benchmarks.montecarlo import montecarlo
 from qada_gtsam.benchmarks.pose_throughput import pose_throughput
 from qada_gtsam.benchmarks.streaming import streaming
 
-#: (section, key, comparison, threshold) of issues 8 and 15.
+#: (section, key, comparison, threshold) of issues 8, 15 and 16 (the long-log ones are for the
+#: full run's hour; a shorter --long-durations run states them for its longest log).
 TARGETS = (("calibration_scaling", "speedup_at_max_nt", ">=", 100.0),
            ("calibration_scaling", "exponent_ours", "<=", 1.2),
            ("pose_throughput", "batched_over_sqpnp", ">=", 1.0),
@@ -23,7 +25,16 @@ TARGETS = (("calibration_scaling", "speedup_at_max_nt", ">=", 100.0),
            ("streaming", "isam2_ms_median", "<=", 10.0),
            ("streaming", "fixed_lag_ms_median", "<=", 10.0),
            ("montecarlo", "speedup_2proc", ">=", 1.7),
-           ("as_built_calibration", "time_ratio", "<=", 3.0))
+           ("as_built_calibration", "time_ratio", "<=", 3.0),
+           ("long_logs", "smooth_exponent", "<=", 1.1),
+           ("long_logs", "graph_speedup_min", ">=", 5.0),
+           ("long_logs", "latency_last_over_first_max", "<=", 1.3),
+           ("long_logs", "longest_isam2_median_ms", "<=", 10.0),
+           ("long_logs", "longest_fixed_lag_median_ms", "<=", 10.0),
+           ("long_logs", "longest_import_s", "<=", 15.0),
+           ("long_logs", "longest_smooth_command_s", "<=", 300.0),
+           ("long_logs", "longest_smooth_peak_mb", "<=", 4096.0),
+           ("long_logs", "cut_off_fraction_read", ">=", 0.4))
 
 
 def machine() -> dict:
@@ -36,8 +47,10 @@ def machine() -> dict:
 
 
 def run_benchmarks(quick: bool = False, *, dense_max_nt: int | None = None, seed: int = 0,
+                   long_durations: Sequence[float] | None = None,
                    status: Callable[[str], None] = lambda text: None) -> dict:
-    """Every benchmark; ``quick`` shrinks them to seconds (for tests)."""
+    """Every benchmark; ``quick`` shrinks them to seconds (for tests). ``long_durations`` are the
+    long logs' lengths, s (default :data:`LONG_LOG_DURATIONS`; 4 and 8 s with ``quick``)."""
     sizes = (4, 16, 64) if quick else (4, 16, 64, 256, 1024)
     result = {"quick": quick, "machine": machine()}
     status("calibration scaling")
@@ -53,6 +66,10 @@ def run_benchmarks(quick: bool = False, *, dense_max_nt: int | None = None, seed
     status("as-built calibration")
     result["as_built_calibration"] = (as_built_calibration(40, 1, seed=seed) if quick
                                       else as_built_calibration(seed=seed))
+    status("long logs")
+    result["long_logs"] = long_logs(long_durations or ((4.0, 8.0) if quick else LONG_LOG_DURATIONS),
+                                    seed=seed, cut_log_s=120.0 if quick else CUT_LOG_S,
+                                    status=status)
     result["targets"] = [
         {"section": section, "key": key, "target": f"{op} {threshold:g}",
          "value": result[section][key],

@@ -16,6 +16,16 @@ def timed(function: Callable[[], Any]) -> tuple[Any, float]:
     return result, time.perf_counter() - start
 
 
+def timed_min(function: Callable[[], Any], repeats: int) -> tuple[Any, float]:
+    """``function()`` and the least wall time of ``repeats`` runs, s: the machine's speed
+    without the interruptions of a shared machine (which only ever add time)."""
+    result, best = timed(function)
+    for _ in range(repeats - 1):
+        result, seconds = timed(function)
+        best = min(best, seconds)
+    return result, best
+
+
 def power_law_exponent(sizes, seconds) -> float:
     """Slope of ``log(seconds)`` against ``log(size)`` (least squares)."""
     slope, _ = np.polyfit(np.log(np.asarray(sizes, float)), np.log(np.asarray(seconds, float)), 1)

@@ -1,0 +1,179 @@
+"""Long logs: office logs of a minute to an hour at 50 Hz, imported and tracked by the real
+commands, each in its own process (so that its peak resident memory is its own).
+
+Per log: the import (``read_bag`` and ``log_epochs``, with every skip count), then ``qada track``
+in each mode (wall time of the command, its estimation time, the per-epoch latency of the
+streaming modes at the start and the end, peak memory), the GTSAM-graph smoother on the logs up
+to :data:`GRAPH_MAX_S` (same answer, and the speed-up), and the exponent of each mode's time
+against the log length. Also a cut-off recording: a :data:`CUT_LOG_S` log's mcap cut at half its
+size.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import tempfile
+import time
+from collections.abc import Callable, Sequence
+from pathlib import Path
+
+import numpy as np
+
+from qada_gtsam.benchmarks.timing import power_law_exponent
+
+#: Log lengths of the full run, s (50 Hz office circle at 5 W).
+LONG_LOG_DURATIONS = (60.0, 300.0, 3600.0)
+#: Tracking modes timed on every log.
+MODES = ("smooth", "isam2", "fixed-lag", "ekf")
+#: Length of the log whose mcap is cut at half its size, s (the acceptance's 300 s).
+CUT_LOG_S = 300.0
+#: Longest log the GTSAM-graph smoother is run on (its time is 10 ms per epoch and more).
+GRAPH_MAX_S = 300.0
+
+
+def _child(arguments: Sequence[str]) -> tuple[dict, float]:
+    """Run this module in a child process; its JSON answer and the wall time, s."""
+    start = time.perf_counter()
+    done = subprocess.run([sys.executable, "-m", "qada_gtsam.benchmarks.long_logs", *arguments],
+                          capture_output=True, text=True, check=False)
+    wall = time.perf_counter() - start
+    if done.returncode != 0:
+        raise RuntimeError(f"benchmark child {arguments[:2]} failed: {done.stderr[-2000:]}")
+    return json.loads(done.stdout.strip().splitlines()[-1]), wall
+
+
+def _write_log(folder: Path, duration_s: float, seed: int) -> tuple[Path, Path, Path, int]:
+    from qada_gtsam.config import save_led_map, save_receiver
+    from qada_gtsam.simulated_logs import office_circle_log
+    from qada_gtsam.tools.bags import write_bag
+
+    simulated = office_circle_log(np.random.default_rng([seed, int(duration_s)]),
+                                  duration_s=duration_s)
+    bag = write_bag(folder / f"office_{int(duration_s)}", simulated.log, storage="mcap")
+    leds, receiver = folder / f"office_{int(duration_s)}.leds.yaml", folder / "receiver.yaml"
+    save_led_map(simulated.led_map, leds, overwrite=True)
+    save_receiver(simulated.receiver, receiver, overwrite=True)
+    return bag, leds, receiver, len(simulated.log)
+
+
+def _poses_difference(first: Path, second: Path) -> dict:
+    from qada_gtsam.tools.trajectory_files import read_tum
+
+    a, b = read_tum(first), read_tum(second)
+    rotation = np.einsum("kji,kjl->kil", a.world_R_rx, b.world_R_rx)
+    angle = np.arccos(np.clip((np.trace(rotation, axis1=1, axis2=2) - 1.0) / 2.0, -1.0, 1.0))
+    return {"max_position_m": float(np.max(np.linalg.norm(a.world_t_rx - b.world_t_rx, axis=1))),
+            "max_rotation_rad": float(np.max(angle))}
+
+
+def long_logs(durations: Sequence[float] = LONG_LOG_DURATIONS, *, seed: int = 0,
+              cut_log_s: float = CUT_LOG_S,
+              status: Callable[[str], None] = lambda text: None) -> dict:
+    """The long-log study (module docstring)."""
+    rows = []
+    with tempfile.TemporaryDirectory() as temporary:
+        folder = Path(temporary)
+        for duration in durations:
+            status(f"long logs: writing {duration:g} s")
+            bag, leds, receiver, epochs = _write_log(folder, duration, seed)
+            row: dict = {"duration_s": duration, "epochs": epochs,
+                         "bag_mb": sum(f.stat().st_size for f in bag.iterdir()) / 1e6}
+            status(f"long logs: importing {duration:g} s")
+            row["import"], _ = _child(["import", str(bag), str(leds), str(receiver)])
+            solvers = [(mode, "auto") for mode in MODES]
+            if duration <= GRAPH_MAX_S:
+                solvers.append(("smooth", "graph"))
+            for mode, solver in solvers:
+                name = mode if solver == "auto" else "smooth_graph"
+                status(f"long logs: {name} on {duration:g} s")
+                output = folder / f"{name}_{int(duration)}.tum"
+                answer, wall = _child(["track", str(bag), str(leds), str(receiver), mode, solver,
+                                       str(output)])
+                row[name] = {"command_s": wall, **answer}
+            if "smooth_graph" in row:
+                row["smooth_graph"]["speedup_batched"] = (row["smooth_graph"]["seconds"]
+                                                          / row["smooth"]["seconds"])
+                row["smooth_graph"]["difference"] = _poses_difference(
+                    folder / f"smooth_{int(duration)}.tum",
+                    folder / f"smooth_graph_{int(duration)}.tum")
+            rows.append(row)
+        status("long logs: a cut-off recording")
+        bag, leds, receiver, cut_epochs = _write_log(folder, cut_log_s, seed)
+        data = next(bag.glob("*.mcap")).read_bytes()
+        cut = folder / "cut.mcap"
+        cut.write_bytes(data[:len(data) // 2])
+        recovered, _ = _child(["import", str(cut), str(leds), str(receiver)])
+    epochs = [row["epochs"] for row in rows]
+    exponents = {}
+    if len(rows) >= 2:
+        exponents = {name: power_law_exponent(epochs, [row[name]["command_s"] for row in rows])
+                     for name in MODES}
+        exponents["smooth_estimation"] = power_law_exponent(
+            epochs, [row["smooth"]["seconds"] for row in rows])
+        exponents["import"] = power_law_exponent(epochs, [row["import"]["seconds"] for row in rows])
+    latency_ratios = {mode: max(row[mode]["latency_ms"]["last_minute_median"]
+                                / row[mode]["latency_ms"]["first_minute_median"] for row in rows)
+                      for mode in ("isam2", "fixed-lag", "ekf")}
+    longest = rows[-1]
+    return {"rows": rows, "exponents": exponents,
+            "cut_off": {"duration_s": cut_log_s, "epochs_in_log": cut_epochs,
+                        "epochs_read": recovered["epochs"],
+                        "fraction_read": recovered["epochs"] / cut_epochs,
+                        "unreadable_counted": recovered["skipped"].get("unreadable_messages", 0),
+                        "note": recovered["broken_off"]},
+            "smooth_exponent": exponents.get("smooth", float("nan")),
+            "latency_last_over_first_max": max(latency_ratios.values()),
+            "graph_speedup_min": min(row["smooth_graph"]["speedup_batched"] for row in rows
+                                     if "smooth_graph" in row),
+            "cut_off_fraction_read": recovered["epochs"] / cut_epochs,
+            "latency_last_over_first": latency_ratios,
+            "longest_import_s": longest["import"]["seconds"],
+            "longest_smooth_command_s": longest["smooth"]["command_s"],
+            "longest_smooth_peak_mb": longest["smooth"]["peak_mb"],
+            "longest_isam2_median_ms": longest["isam2"]["latency_ms"]["median"],
+            "longest_fixed_lag_median_ms": longest["fixed-lag"]["latency_ms"]["median"]}
+
+
+def _peak_mb() -> float:
+    import resource
+
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+
+
+def _import_job(bag: str, leds: str, receiver: str) -> dict:
+    from qada_gtsam.config import load_led_map, load_receiver
+    from qada_gtsam.rss_log import log_epochs
+    from qada_gtsam.tools.bags import read_bag
+
+    led_map, spec = load_led_map(leds), load_receiver(receiver)
+    start = time.perf_counter()
+    log = read_bag(bag)
+    read_s = time.perf_counter() - start
+    data = log_epochs(log, led_map, spec)
+    return {"seconds": time.perf_counter() - start, "read_s": read_s, "epochs": len(data.epochs),
+            "skipped": data.skipped, "unusable": data.unusable, "broken_off": log.broken_off,
+            "peak_mb": _peak_mb()}
+
+
+def _track_job(bag: str, leds: str, receiver: str, mode: str, solver: str, output: str) -> dict:
+    """``qada track`` itself, in this process; its JSON summary and the peak memory."""
+    import contextlib
+    import io
+
+    from qada_gtsam.tools.cli import app
+
+    captured = io.StringIO()
+    with contextlib.redirect_stdout(captured), contextlib.suppress(SystemExit):
+        app(["track", bag, "--leds", leds, "--receiver", receiver, "-o", output, "--mode", mode,
+             "--solver", solver, "--force", "--json"], standalone_mode=False)
+    summary = json.loads(captured.getvalue())
+    return {"seconds": summary["seconds"], "ms_per_epoch": summary["ms_per_epoch"],
+            "latency_ms": summary["latency_ms"], "peak_mb": _peak_mb()}
+
+
+if __name__ == "__main__":
+    job, *arguments = sys.argv[1:]
+    answer = _import_job(*arguments) if job == "import" else _track_job(*arguments)
+    print(json.dumps(answer))
