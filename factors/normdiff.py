@@ -111,6 +111,22 @@ def whitened_residuals(world_R_rx: NDArray[np.float64], world_t_rx: NDArray[np.f
     return error, d_pose, d_k, difference, behind
 
 
+def robust_weights(distance: NDArray[np.float64], robust: Robust,
+                   threshold: float | None = None) -> NDArray[np.float64]:
+    """The m-estimator weights ``w(d)`` of Mahalanobis distances ``d`` (any shape; ``inf`` for an
+    LED behind the receiver gives 0): GTSAM's ``mEstimator.Huber`` (``1`` up to the threshold
+    ``k``, then ``k / d``) and ``Cauchy`` (``1 / (1 + (d / k)^2)``), elementwise (tested against
+    GTSAM's ``weight``)."""
+    distance = np.abs(np.asarray(distance, dtype=np.float64))
+    if robust is Robust.NONE:
+        return np.ones_like(distance)
+    k = threshold or ROBUST_THRESHOLDS[robust]
+    if robust is Robust.HUBER:
+        with np.errstate(divide="ignore"):
+            return np.where(distance <= k, 1.0, k / distance)
+    return 1.0 / (1.0 + (distance / k) ** 2)
+
+
 class _Residual:
     """Callable building the stacked whitened residual and its Jacobians for ``CustomFactor``."""
 
@@ -151,7 +167,7 @@ class _Residual:
         distance = np.linalg.norm(np.einsum("nij,nj->ni", self.distance_whiteners, difference),
                                   axis=1)
         distance[behind] = np.inf
-        return np.sqrt([self.estimator.weight(float(value)) for value in distance])
+        return np.sqrt(robust_weights(distance, self.model.robust, self.model.robust_threshold))
 
     def pose_only(self, factor: gtsam.CustomFactor, values: gtsam.Values,
                   jacobians: list[NDArray[np.float64]] | None) -> NDArray[np.float64]:

@@ -26,6 +26,7 @@ from qada_gtsam.estimation.calibration import Observability, calibrate
 from qada_gtsam.estimation.ekf import GATE_ALPHA, run_ekf
 from qada_gtsam.estimation.fit_test import FitTest, residual_fit
 from qada_gtsam.estimation.online import track_online
+from qada_gtsam.estimation.outliers import OutlierTest
 from qada_gtsam.estimation.parameter_prior import ParameterPrior
 from qada_gtsam.estimation.pose import MIN_LEDS_FOR_POSE, estimate_pose
 from qada_gtsam.estimation.rss_graph import GainEstimate, Measurement, RssSettings, parse_choice
@@ -308,28 +309,45 @@ def check_measurement(measurement: str, mode: str | None = None) -> Measurement:
 def per_epoch_batchable(epochs, weighting: str, robust: str,
                         measurement: Measurement) -> bool:
     """Whether ``--mode epoch`` can use the batched estimator (the same estimate and covariance
-    as :func:`~qada_gtsam.estimation.pose.estimate_pose`): sigma weighting, no robust loss,
-    normalized differences, point sources."""
-    return (weighting == "sigma" and robust == "none" and measurement is Measurement.NORMDIFF
+    as :func:`~qada_gtsam.estimation.pose.estimate_pose`): sigma weighting, normalized
+    differences, point sources."""
+    return (weighting == "sigma" and measurement is Measurement.NORMDIFF
             and all(epoch.luminaires is None for epoch in epochs))
 
 
-def _batched_epoch_poses(epochs, receiver: ReceiverSpec, intrinsics: Intrinsics | None
+def _batched_epoch_poses(epochs, receiver: ReceiverSpec, intrinsics: Intrinsics | None,
+                         robust: str = "none"
                          ) -> tuple[list[gtsam.Pose3 | None], list[NDArray[np.float64] | None]]:
     """Per-epoch poses of :func:`estimate_poses_batched`; epochs of 3 LEDs get none, as
     ``estimate_pose`` flags them ambiguous, and an epoch of more that the batch did not solve
-    (its planar start failed: 1 in 3000 on an office log) gets ``estimate_pose``'s answer."""
-    batch = estimate_poses_batched(epochs, receiver, intrinsics=intrinsics)
-    rich = np.array([len(epoch) for epoch in epochs]) > MIN_LEDS_FOR_POSE
+    (its planar start failed: 1 in 3000 on an office log) gets ``estimate_pose``'s answer.
+
+    With a robust loss the batch solves every epoch with it, and an epoch whose LEDs all pass
+    the outlier test there (:class:`~qada_gtsam.estimation.outliers.OutlierTest`, its noise level
+    known) keeps that answer: ``estimate_pose`` would exclude none of them and reach the same
+    estimate. The others (an outlier, an unknown noise level) go through ``estimate_pose`` with
+    its exclusion subsets.
+    """
+    batch = estimate_poses_batched(epochs, receiver, intrinsics=intrinsics, robust=robust)
+    sizes = np.array([len(epoch) for epoch in epochs])
+    rich = sizes > MIN_LEDS_FOR_POSE
+    clean = batch.ok.copy()
+    if robust != "none":
+        test = OutlierTest()
+        squared = np.nan_to_num(batch.squared_distances, nan=0.0)
+        limits = np.array([test.consistency_threshold(int(size)) for size in sizes])
+        known = np.array([epoch.noise_known for epoch in epochs], dtype=bool)
+        clean &= known & np.all(squared <= test.led_threshold, axis=1) & (squared.sum(axis=1)
+                                                                          <= limits)
     poses: list[gtsam.Pose3 | None] = [None] * len(epochs)
     covariances: list[NDArray[np.float64] | None] = [None] * len(epochs)
     for index in np.flatnonzero(rich):
-        if batch.ok[index]:
+        if clean[index]:
             poses[index] = gtsam.Pose3(gtsam.Rot3(batch.world_R_rx[index]),
                                        batch.world_t_rx[index])
             covariances[index] = batch.covariances[index]
             continue
-        single = estimate_pose(epochs[index], receiver, intrinsics=intrinsics)
+        single = estimate_pose(epochs[index], receiver, intrinsics=intrinsics, robust=robust)
         if single.ok:
             poses[index], covariances[index] = single.world_T_rx, single.covariance
     return poses, covariances
@@ -357,7 +375,7 @@ def track_log(data: LogEpochs, receiver: ReceiverSpec, *, mode: str = "smooth",
     start = time.perf_counter()
     latency = None
     if mode == "epoch" and per_epoch_batchable(data.epochs, weighting, robust, measurement):
-        poses, covariances = _batched_epoch_poses(data.epochs, receiver, intrinsics)
+        poses, covariances = _batched_epoch_poses(data.epochs, receiver, intrinsics, robust)
     elif mode == "epoch":
         results = [estimate_pose(epoch, receiver, intrinsics=intrinsics, weighting=weighting,
                                  robust=robust, **measured) for epoch in data.epochs]

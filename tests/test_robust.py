@@ -164,3 +164,27 @@ def test_a_kidnapped_receiver_is_flagged_by_the_trackers_never_reported_as_good(
     assert filtered.restarts >= 1
     position, _ = pose_errors(filtered.poses, trajectory.world_R_rx, moved)
     assert np.nanmax(position[-50:]) < 0.1  # re-acquired after the restart
+
+
+@pytest.mark.parametrize("outliers", [0.0, 0.1])
+def test_robust_per_epoch_tracking_in_a_batch_agrees_with_estimate_pose(outliers):
+    """--mode epoch --robust: the batch solves the robust cost, estimate_pose takes the epochs
+    whose LEDs do not all pass the outlier test there. The same epochs get a pose; the poses agree
+    except where the robust cost has two minima from the two starts (a handful of epochs, below
+    one standard deviation; REPRODUCTION/BENCHMARKS state the measured counts)."""
+    from qada_gtsam.log_pipeline import track_log, with_log_noise_level
+    from qada_gtsam.rss_log import log_epochs
+    from qada_gtsam.simulated_logs import office_circle_log
+
+    faults = FaultSettings(outlier_fraction=outliers)
+    simulated = office_circle_log(np.random.default_rng(5), duration_s=3.0, faults=faults,
+                                  fault_rng=np.random.default_rng(6))
+    data = log_epochs(simulated.log, simulated.led_map, simulated.receiver)
+    fast = track_log(data, simulated.receiver, mode="epoch", robust="huber")
+    reference = [estimate_pose(epoch, simulated.receiver, robust="huber")
+                 for epoch in with_log_noise_level(data).epochs]
+    assert [pose is not None for pose in fast.poses] == [r.ok for r in reference]
+    ratios = [np.max(np.abs(pose.localCoordinates(r.world_T_rx)) / np.sqrt(np.diag(r.covariance)))
+              for pose, r in zip(fast.poses, reference, strict=True) if pose is not None]
+    assert np.median(ratios) < 1e-4 and np.mean(np.asarray(ratios) > 0.1) < 0.02
+    assert max(ratios) < 1.0

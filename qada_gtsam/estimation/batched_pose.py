@@ -20,7 +20,7 @@ from numpy.typing import NDArray
 from qada_gtsam.config import ReceiverSpec
 from qada_gtsam.epoch import EpochObservation
 from qada_gtsam.estimation.initialization import initial_pose, is_coplanar
-from qada_gtsam.factors.normdiff import Weighting
+from qada_gtsam.factors.normdiff import Robust, Weighting, robust_weights
 from qada_gtsam.intrinsics import Intrinsics
 from qada_gtsam.model import so3
 from qada_gtsam.model.measurement import predict_mu
@@ -40,6 +40,9 @@ class BatchedPoses:
         Converged (epochs with fewer than 3 LEDs, or no initial pose, are not).
     iterations : int
         Iterations of the batch (the slowest epoch's).
+    squared_distances : ndarray, shape (B, N), optional
+        Each LED's squared Mahalanobis distance ``d_j^2`` at the estimate (sigma weighting; NaN
+        on padding), for the per-LED outlier test.
     covariances : ndarray, shape (B, 6, 6), optional
         ``(J^T J)^-1`` at each estimate in GTSAM's tangent ``[omega, v]``, scaled by the
         a-posteriori variance factor where the noise level is unknown: what
@@ -51,6 +54,7 @@ class BatchedPoses:
     ok: NDArray[np.bool_]
     iterations: int
     covariances: NDArray[np.float64] | None = None
+    squared_distances: NDArray[np.float64] | None = None
 
 
 @dataclass(frozen=True)
@@ -160,7 +164,8 @@ def homography_poses(padded: PaddedEpochs, world_T_plane: tuple[NDArray[np.float
     return world_R_rx, world_t_rx
 
 
-def _cost_and_system(padded: PaddedEpochs, rotation, translation, k, aperture_radius, jacobians):
+def _cost_and_system(padded: PaddedEpochs, rotation, translation, k, aperture_radius, jacobians,
+                     robust: Robust = Robust.NONE):
     prediction = predict_mu(rotation, translation, padded.led_positions, k, aperture_radius,
                             jacobians=jacobians)
     w = padded.whiteners
@@ -169,6 +174,10 @@ def _cost_and_system(padded: PaddedEpochs, rotation, translation, k, aperture_ra
     residual = np.stack([w[..., 0, 0] * difference[..., 0] + w[..., 0, 1] * difference[..., 1],
                          w[..., 1, 0] * difference[..., 0] + w[..., 1, 1] * difference[..., 1]],
                         axis=-1)
+    if robust is not Robust.NONE:  # the factor's per-LED weights at this estimate (IRLS)
+        scale = np.sqrt(robust_weights(np.linalg.norm(residual, axis=-1), robust))
+        residual = residual * scale[..., None]
+        w = w * scale[..., None, None]
     cost = 0.5 * np.sum(residual**2, axis=(1, 2))
     if not jacobians:
         return cost, None, None
@@ -185,6 +194,7 @@ def _cost_and_system(padded: PaddedEpochs, rotation, translation, k, aperture_ra
 def estimate_poses_batched(epochs: Sequence[EpochObservation], receiver: ReceiverSpec, *,
                            intrinsics: Intrinsics | None = None,
                            weighting: Weighting | str = Weighting.SIGMA,
+                           robust: Robust | str = Robust.NONE,
                            max_iterations: int = 50, relative_tolerance: float = 1e-10,
                            step_tolerance: float = 1e-13) -> BatchedPoses:
     """Estimate the pose of every epoch (module docstring); the batch's arrays are (B, ...).
@@ -194,8 +204,13 @@ def estimate_poses_batched(epochs: Sequence[EpochObservation], receiver: Receive
     rules of :func:`~qada_gtsam.estimation.solver.levenberg_marquardt`, whose relative tolerance is
     1e-12. At 1e-10 the estimates differ from ``estimate_pose``'s by at most 7e-7 (rad, m) on the
     office path at 5 W, a thousandth of their standard deviation, for 6% fewer iterations.
-    Extended luminaires are not batched: such epochs raise (use ``estimate_pose``).
+    Extended luminaires are not batched: such epochs raise (use ``estimate_pose``). ``robust``
+    (sigma weighting only) is the factors' per-LED loss, without the outlier test and exclusion
+    of ``estimate_pose``: :attr:`BatchedPoses.squared_distances` let a caller run that test.
     """
+    robust = Robust(robust)
+    if robust is not Robust.NONE and Weighting(weighting) is not Weighting.SIGMA:
+        raise ValueError("the batched robust loss needs sigma weighting")
     if any(epoch.luminaires is not None for epoch in epochs):
         raise ValueError("the batched estimator models point sources; the map gives luminaire "
                          "radii: estimate these epochs with estimate_pose")
@@ -242,7 +257,7 @@ def estimate_poses_batched(epochs: Sequence[EpochObservation], receiver: Receive
     if rows.size:
         cost[rows], hessian[rows], gradient[rows] = _cost_and_system(
             _take(padded, rows, count), rotation[rows], translation[rows], k,
-            receiver.aperture_radius, True)
+            receiver.aperture_radius, True, robust)
     iterations = 0
     while iterations < max_iterations and active.any():
         iterations += 1
@@ -261,7 +276,7 @@ def estimate_poses_batched(epochs: Sequence[EpochObservation], receiver: Receive
         if valid.any():
             new_cost[valid], new_hessian[valid], new_gradient[valid] = _cost_and_system(
                 _take(sub, np.flatnonzero(valid), rows.size), new_rotation[valid],
-                new_translation[valid], k, receiver.aperture_radius, True)
+                new_translation[valid], k, receiver.aperture_radius, True, robust)
         accept = new_cost <= cost[rows]
         decrease = cost[rows] - new_cost
         done = accept & ((decrease <= relative_tolerance * np.maximum(cost[rows], 1e-300))
@@ -282,4 +297,10 @@ def estimate_poses_batched(epochs: Sequence[EpochObservation], receiver: Receive
         if unknown.any():  # variance_factor(): |r|^2 / (m - n), with |r|^2 = 2 cost
             factor = np.where(redundancy > 0, 2.0 * cost / np.maximum(redundancy, 1), 1.0)
             covariances[unknown] *= factor[unknown, None, None]
+        prediction = predict_mu(rotation, translation, padded.led_positions, k,
+                                receiver.aperture_radius)
+        whitened = np.einsum("bnij,bnj->bni", padded.whiteners, prediction.mu - padded.t)
+        squared = np.where(padded.mask, np.sum(whitened**2, axis=-1), np.nan)
+        return BatchedPoses(rotation, translation, converged & started, iterations, covariances,
+                            squared)
     return BatchedPoses(rotation, translation, converged & started, iterations, covariances)
