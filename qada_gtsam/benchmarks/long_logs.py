@@ -100,7 +100,8 @@ def long_logs(durations: Sequence[float] = LONG_LOG_DURATIONS, *, seed: int = 0,
                     folder / f"smooth_graph_{int(duration)}.tum")
             rows.append(row)
         status("long logs: a cut-off recording")
-        bag, leds, receiver, cut_epochs = _write_log(folder, cut_log_s, seed)
+        (folder / "cut").mkdir()
+        bag, leds, receiver, cut_epochs = _write_log(folder / "cut", cut_log_s, seed)
         data = next(bag.glob("*.mcap")).read_bytes()
         cut = folder / "cut.mcap"
         cut.write_bytes(data[:len(data) // 2])
