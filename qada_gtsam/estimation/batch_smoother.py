@@ -9,9 +9,9 @@ Here the same factors are evaluated for all epochs at once by the functions the 
 (:func:`~qada_gtsam.factors.normdiff.whitened_residuals`,
 :func:`~qada_gtsam.factors.motion.constant_velocity_errors` and its Jacobians), the normal
 equations are assembled in LAPACK's banded storage and solved by ``scipy.linalg.solveh_banded``
-(a banded Cholesky: linear in the epochs). The Levenberg-Marquardt loop is that of
-:func:`~qada_gtsam.estimation.solver.levenberg_marquardt` (Marquardt damping, the same stopping
-rules), and the poses' marginal covariances are the diagonal blocks of the inverse, from the
+(a banded Cholesky: linear in the epochs). The Levenberg-Marquardt loop is the graph's own
+(:func:`~qada_gtsam.estimation.solver.damped_loop`: Marquardt damping, the same stopping rules),
+and the poses' marginal covariances are the diagonal blocks of the inverse, from the
 forward Schur complements and a backward pass (the Rauch-Tung-Striebel recursion), also linear.
 
 The GTSAM graph stays the model and the reference: the tests compare the two on the same log.
@@ -34,6 +34,7 @@ from qada_gtsam.config import ReceiverSpec
 from qada_gtsam.epoch import EpochObservation
 from qada_gtsam.estimation.batched_pose import PaddedEpochs, estimate_poses_batched, pad_epochs
 from qada_gtsam.estimation.pose import MIN_LEDS_FOR_POSE
+from qada_gtsam.estimation.solver import DIAGONAL_FLOOR, damped_loop
 from qada_gtsam.factors.motion import (
     ConstantVelocityPrior,
     constant_velocity_errors,
@@ -50,9 +51,6 @@ CHUNK_EPOCHS = 8192
 _BLOCK = 9
 #: Upper bandwidth of the normal matrix (a block and its neighbour).
 _BANDWIDTH = 2 * _BLOCK - 1
-_LAMBDA_START = 1e-4
-_LAMBDA_MAX = 1e12
-_DIAGONAL_FLOOR = 1e-12
 
 
 @dataclass
@@ -173,7 +171,7 @@ def _banded(system: _System, damping: float) -> NDArray[np.float64]:
         for b in range(_BLOCK):
             band[_BANDWIDTH - (_BLOCK + b - a), offsets[1:] + b] = system.upper[:, a, b]
     diagonal = band[_BANDWIDTH].copy()
-    band[_BANDWIDTH] = diagonal + damping * np.maximum(diagonal, _DIAGONAL_FLOOR)
+    band[_BANDWIDTH] = diagonal + damping * np.maximum(diagonal, DIAGONAL_FLOOR)
     return band
 
 
@@ -238,44 +236,27 @@ def solve_batched(problem: BatchProblem, starts: Sequence[gtsam.Pose3], *,
     state = _State(np.array([pose.rotation().matrix() for pose in starts]),
                    np.array([np.asarray(pose.translation()) for pose in starts]),
                    np.zeros((len(starts), 3)))
-    system = problem.linearize(state)
-    cost, damping = system.cost, _LAMBDA_START
-    converged, reason, iterations = False, f"no convergence in {max_iterations} iterations", 0
-    for iterations in range(1, max_iterations + 1):
-        if cost <= absolute_tolerance:
-            converged, reason, iterations = True, "cost at zero", iterations - 1
-            break
-        while True:
-            try:
-                step = scipy.linalg.solveh_banded(_banded(system, damping),
-                                                  -system.gradient.reshape(-1), lower=False,
-                                                  check_finite=False).reshape(-1, _BLOCK)
-            except np.linalg.LinAlgError:  # not positive definite: damp more
-                step = None
-            if step is not None:
-                candidate = state.retract(step)
-                new_cost = problem.cost(candidate)
-                if np.isfinite(new_cost) and new_cost <= cost:
-                    break
-            damping *= 10.0
-            if damping > _LAMBDA_MAX:
-                converged, reason = True, "no step decreases the cost further"
-                break
-        if damping > _LAMBDA_MAX:
-            break
-        decrease = cost - new_cost
-        state, cost = candidate, new_cost
-        damping = max(damping / 10.0, 1e-12)
-        system = problem.linearize(state)
-        if decrease <= relative_tolerance * max(cost + decrease, 1e-300):
-            converged, reason = True, "relative decrease below tolerance"
-            break
-        if float(np.max(np.abs(step))) <= step_tolerance:
-            converged, reason = True, "step below tolerance"
-            break
+
+    def solve(system: _System, damping: float) -> NDArray[np.float64] | None:
+        try:
+            return scipy.linalg.solveh_banded(_banded(system, damping),
+                                              -system.gradient.reshape(-1), lower=False,
+                                              check_finite=False).reshape(-1, _BLOCK)
+        except np.linalg.LinAlgError:  # not positive definite: damp more
+            return None
+
+    outcome = damped_loop(state, problem.cost(state), linearize=problem.linearize, solve=solve,
+                          retract=lambda current, step: current.retract(step),
+                          evaluate=problem.cost,
+                          largest_step=lambda step: float(np.max(np.abs(step))),
+                          max_iterations=max_iterations, relative_tolerance=relative_tolerance,
+                          absolute_tolerance=absolute_tolerance, step_tolerance=step_tolerance)
+    state = outcome.state
     poses = [gtsam.Pose3(gtsam.Rot3(rotation), position)
              for rotation, position in zip(state.rotations, state.positions, strict=True)]
     marginals = None
     if covariances:
-        marginals = [block[:6, :6].copy() for block in marginal_blocks(system)]
-    return BatchSolution(poses, state.velocities, iterations, cost, converged, reason, marginals)
+        marginals = [block[:6, :6].copy()
+                     for block in marginal_blocks(problem.linearize(state))]
+    return BatchSolution(poses, state.velocities, outcome.iterations, outcome.cost,
+                         outcome.converged, outcome.reason, marginals)

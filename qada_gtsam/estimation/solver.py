@@ -9,14 +9,17 @@ gives the same answer without that. Damping is Marquardt's: ``lambda * diag(A^T 
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 import gtsam
 import numpy as np
 
 _LAMBDA_START = 1e-4
 _LAMBDA_MAX = 1e12
-_DIAGONAL_FLOOR = 1e-12
+#: Floor of the Marquardt damping diagonal (a variable without information).
+DIAGONAL_FLOOR = 1e-12
 
 
 @dataclass(frozen=True)
@@ -68,10 +71,61 @@ def _damped(linear: gtsam.GaussianFactorGraph, diagonal: dict[int, np.ndarray],
     damped = gtsam.GaussianFactorGraph()
     damped.push_back(linear)
     for key, values in diagonal.items():
-        block = np.diag(np.sqrt(damping * np.maximum(values, _DIAGONAL_FLOOR)))
+        block = np.diag(np.sqrt(damping * np.maximum(values, DIAGONAL_FLOOR)))
         damped.add(gtsam.JacobianFactor(key, block, np.zeros(values.size),
                                         gtsam.noiseModel.Unit.Create(values.size)))
     return damped
+
+
+@dataclass(frozen=True)
+class LoopOutcome:
+    """Where :func:`damped_loop` stopped: the state, steps taken, cost, and why."""
+
+    state: Any
+    iterations: int
+    cost: float
+    converged: bool
+    reason: str
+
+
+def damped_loop(state: Any, cost: float, *, linearize: Callable[[Any], Any],
+                solve: Callable[[Any, float], Any | None], retract: Callable[[Any, Any], Any],
+                evaluate: Callable[[Any], float], largest_step: Callable[[Any], float],
+                max_iterations: int = 100, relative_tolerance: float = 1e-12,
+                absolute_tolerance: float = 1e-28, step_tolerance: float = 1e-13) -> LoopOutcome:
+    """Levenberg-Marquardt's loop on any problem representation (module docstring's rules).
+
+    ``linearize(state)`` gives the system at ``state``; ``solve(system, damping)`` the damped
+    step, or ``None`` when the damped system cannot be solved (more damping);
+    ``retract(state, step)`` the candidate; ``evaluate(state)`` its cost; ``largest_step(step)``
+    its largest tangent component (rad, m). A candidate is accepted when its cost does not
+    increase; damping then falls tenfold, else rises tenfold up to :data:`_LAMBDA_MAX`.
+    """
+    damping = _LAMBDA_START
+    for iteration in range(1, max_iterations + 1):
+        if cost <= absolute_tolerance:
+            return LoopOutcome(state, iteration - 1, cost, True, "cost at zero")
+        system = linearize(state)
+        while True:
+            step = solve(system, damping)
+            if step is not None:
+                candidate = retract(state, step)
+                new_cost = evaluate(candidate)
+                if np.isfinite(new_cost) and new_cost <= cost:
+                    break
+            damping *= 10.0
+            if damping > _LAMBDA_MAX:
+                return LoopOutcome(state, iteration, cost, True,
+                                   "no step decreases the cost further")
+        decrease = cost - new_cost
+        state, cost = candidate, new_cost
+        damping = max(damping / 10.0, 1e-12)
+        if decrease <= relative_tolerance * max(cost + decrease, 1e-300):
+            return LoopOutcome(state, iteration, cost, True, "relative decrease below tolerance")
+        if largest_step(step) <= step_tolerance:
+            return LoopOutcome(state, iteration, cost, True, "step below tolerance")
+    return LoopOutcome(state, max_iterations, cost, False,
+                       f"no convergence in {max_iterations} iterations")
 
 
 def levenberg_marquardt(graph: gtsam.NonlinearFactorGraph, initial: gtsam.Values, *,
@@ -99,38 +153,27 @@ def levenberg_marquardt(graph: gtsam.NonlinearFactorGraph, initial: gtsam.Values
     dims = {key: values.atPose3(key).Dim() if _is_pose(values, key) else values.atVector(key).size
             for key in keys}
     cost = graph.error(values)
-    start = cost
     if not np.isfinite(cost):
-        return SolveReport(values, 0, start, cost, False, "non-finite cost at the initial estimate")
-    damping = _LAMBDA_START
-    for iteration in range(1, max_iterations + 1):
-        if cost <= absolute_tolerance:
-            return SolveReport(values, iteration - 1, start, cost, True, "cost at zero")
-        linear = graph.linearize(values)
-        diagonal = _hessian_diagonal(linear, dims)
-        while True:
-            try:
-                delta = _damped(linear, diagonal, damping).optimize()
-            except RuntimeError:  # gtsam.IndeterminateSystemException: damp more
-                delta = None
-            if delta is not None:
-                candidate = values.retract(delta)
-                new_cost = graph.error(candidate)
-                if np.isfinite(new_cost) and new_cost <= cost:
-                    break
-            damping *= 10.0
-            if damping > _LAMBDA_MAX:
-                return SolveReport(values, iteration, start, cost, True,
-                                   "no step decreases the cost further")
-        decrease = cost - new_cost
-        values, cost = candidate, new_cost
-        damping = max(damping / 10.0, 1e-12)
-        if decrease <= relative_tolerance * max(cost + decrease, 1e-300):
-            return SolveReport(values, iteration, start, cost, True, "relative decrease below tolerance")
-        if max(float(np.max(np.abs(delta.at(key)))) for key in keys) <= step_tolerance:
-            return SolveReport(values, iteration, start, cost, True, "step below tolerance")
-    return SolveReport(values, max_iterations, start, cost, False,
-                       f"no convergence in {max_iterations} iterations")
+        return SolveReport(values, 0, cost, cost, False, "non-finite cost at the initial estimate")
+
+    def linearize(state: gtsam.Values):
+        linear = graph.linearize(state)
+        return linear, _hessian_diagonal(linear, dims)
+
+    def solve(system, damping: float) -> gtsam.VectorValues | None:
+        try:
+            return _damped(*system, damping).optimize()
+        except RuntimeError:  # gtsam.IndeterminateSystemException: damp more
+            return None
+
+    outcome = damped_loop(
+        values, cost, linearize=linearize, solve=solve,
+        retract=lambda state, delta: state.retract(delta), evaluate=graph.error,
+        largest_step=lambda delta: max(float(np.max(np.abs(delta.at(key)))) for key in keys),
+        max_iterations=max_iterations, relative_tolerance=relative_tolerance,
+        absolute_tolerance=absolute_tolerance, step_tolerance=step_tolerance)
+    return SolveReport(outcome.state, outcome.iterations, cost, outcome.cost, outcome.converged,
+                       outcome.reason)
 
 
 def _is_pose(values: gtsam.Values, key: int) -> bool:
