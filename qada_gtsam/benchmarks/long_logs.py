@@ -138,6 +138,14 @@ def long_logs(durations: Sequence[float] = LONG_LOG_DURATIONS, *, seed: int = 0,
 
 
 def _peak_mb() -> float:
+    """This process's peak resident memory, MB: Linux's ``VmHWM`` (``ru_maxrss`` survives
+    ``exec`` and would report the parent's peak when it was larger)."""
+    try:
+        for line in Path("/proc/self/status").read_text().splitlines():
+            if line.startswith("VmHWM:"):
+                return float(line.split()[1]) / 1024.0
+    except OSError:
+        pass
     import resource
 
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
