@@ -172,13 +172,22 @@ def fit_test(whitened_residual: NDArray[np.float64], parameters: float, level: N
         ``rho``, for the uncertainty of a dark-quadrant level.
     """
     residual = np.asarray(whitened_residual, dtype=np.float64).reshape(-1)
+    return fit_from_sums(float(np.sum(residual**2)), residual.size, parameters, level,
+                         residual_noise_std, model_test, noise_correlation)
+
+
+def fit_from_sums(sum_squares: float, size: int, parameters: float, level: NoiseLevel | None,
+                  residual_noise_std: float | None, model_test: ModelTest | None = None,
+                  noise_correlation: float = 0.0) -> FitTest:
+    """:func:`fit_test` from the residuals' sum of squares and their number (a log summed in
+    chunks)."""
     if level is None and residual_noise_std is not None:
         level = NoiseLevel(residual_noise_std, "receiver file")
-    dof = float(residual.size - parameters)
+    dof = float(size - parameters)
     if level is None or dof <= 0.0:
         return FitTest(float("nan"), dof, float("nan"), float("nan"), False, "unknown")
     scale = (1.0 if residual_noise_std is None else residual_noise_std) / level.std
-    chi2 = float(np.sum(residual**2) * scale**2)
+    chi2 = float(sum_squares * scale**2)
     p_value = _p_value(chi2, dof, level, noise_correlation)
     flagged = p_value < FIT_ALPHA or (model_test is not None and model_test.p_value < FIT_ALPHA)
     return FitTest(chi2, dof, chi2 / dof, p_value, flagged, level.source, model_test)
@@ -229,8 +238,21 @@ def score_test(pose_rows: NDArray[np.float64], parameter_rows: NDArray[np.float6
     noise_correlation : float
         ``rho``, for the uncertainty of a dark-quadrant level.
     """
+    if not tested:
+        return None
+    sums = score_sums(pose_rows, parameter_rows, residual_rows, bounds)
+    if sums is None:
+        return None
+    return score_statistic(*sums, tested, names, level, covariance, noise_correlation)
+
+
+def score_sums(pose_rows: NDArray[np.float64], parameter_rows: NDArray[np.float64],
+               residual_rows: NDArray[np.float64], bounds: NDArray[np.int64]
+               ) -> tuple[NDArray[np.float64], NDArray[np.float64]] | None:
+    """The information (P, P) and gradient (P,) of the parameters with each epoch's pose
+    eliminated (:func:`score_test`'s arguments); sums over epochs, so chunks of a log add up."""
     sizes = np.diff(bounds)
-    if not tested or not np.any(sizes > 6):
+    if not np.any(sizes > 6):
         return None
     size = parameter_rows.shape[1]
     rich = np.repeat(sizes > 6, sizes)
@@ -251,6 +273,15 @@ def score_test(pose_rows: NDArray[np.float64], parameter_rows: NDArray[np.float6
                        np.flatnonzero(singular))
         information -= combined[rows, :size].T @ combined[rows, :size]
         gradient -= combined[rows, :size].T @ combined[rows, size]
+    return information, gradient
+
+
+def score_statistic(information: NDArray[np.float64], gradient: NDArray[np.float64],
+                    tested: Sequence[int], names: Sequence[str], level: NoiseLevel,
+                    covariance: NDArray[np.float64] | None = None,
+                    noise_correlation: float = 0.0) -> ModelTest | None:
+    """The score test from :func:`score_sums` (its docstring: :func:`score_test`)."""
+    size = information.shape[0]
     tested = list(tested)
     nuisance = [column for column in range(size) if column not in tested]
     if nuisance:
@@ -320,41 +351,75 @@ def residual_fit(epochs: Sequence[EpochObservation], poses: Sequence[gtsam.Pose3
     covariances = covariances if covariances is not None else [None] * len(epochs)
     chosen = [index for index, (epoch, pose) in enumerate(zip(epochs, poses, strict=True))
               if pose is not None and len(epoch) > 0]
-    rows = _Rows.of([epochs[i] for i in chosen], [poses[i] for i in chosen], theta,
-                    aperture_radius)
+    sum_squares, size, leverage = 0.0, 0, float(parameters)
+    information, gradient = np.zeros((7, 7)), np.zeros(7)
+    for start in range(0, len(chosen), FIT_CHUNK_EPOCHS):
+        part = chosen[start:start + FIT_CHUNK_EPOCHS]
+        chunk = _chunk_terms([epochs[i] for i in part], [poses[i] for i in part],
+                             [covariances[i] for i in part], theta, aperture_radius,
+                             noise_correlation, level, scale)
+        sum_squares += chunk.sum_squares
+        size += chunk.size
+        leverage += chunk.leverage
+        if chunk.score is not None:
+            information += chunk.score[0]
+            gradient += chunk.score[1]
+    model = (None if level is None or not tested or size == 0 else
+             score_statistic(information, gradient, tested,
+                             [PARAMETER_NAMES[index] for index in tested], level,
+                             None if parameter_covariance is None
+                             else np.asarray(parameter_covariance)[np.ix_(tested, tested)],
+                             noise_correlation))
+    return fit_from_sums(sum_squares, size, leverage, level,
+                         None if level is None else level.std, model, noise_correlation)
+
+
+#: Epochs whose rows are stacked at once by :func:`residual_fit` (bounds its memory: the rows
+#: of an hour's log held 3 GB).
+FIT_CHUNK_EPOCHS = 8192
+
+
+@dataclass(frozen=True)
+class _ChunkTerms:
+    """What a chunk of epochs adds to the fit test: the residuals' sum of squares and number,
+    the leverage, and the score test's sums (None when no epoch has more than 3 LEDs)."""
+
+    sum_squares: float
+    size: int
+    leverage: float
+    score: tuple[NDArray[np.float64], NDArray[np.float64]] | None
+
+
+def _chunk_terms(epochs: Sequence[EpochObservation], poses: Sequence[gtsam.Pose3],
+                 covariances: Sequence[NDArray[np.float64] | None], theta: NDArray[np.float64],
+                 aperture_radius: float, noise_correlation: float, level: NoiseLevel | None,
+                 scale: float) -> _ChunkTerms:
+    rows = _Rows.of(epochs, poses, theta, aperture_radius)
     if rows is None:
-        return fit_test(np.zeros(0), float(parameters), level,
-                        None if level is None else level.std, None, noise_correlation)
+        return _ChunkTerms(0.0, 0, 0.0, None)
     # an epoch with an LED behind its pose is left out; so are LEDs near the dark rule
     behind = np.add.reduceat((rows.depth <= 0.0).astype(int), rows.bounds[:-1]) > 0
     keep = ~np.repeat(behind, np.diff(rows.bounds)) & rows.clear_of_the_dark_rule(level)
-    epoch_of_row = np.repeat(np.arange(len(chosen)), np.diff(rows.bounds))[keep]
+    epoch_of_row = np.repeat(np.arange(len(epochs)), np.diff(rows.bounds))[keep]
     mu, (d_pose, d_theta) = differences_of_areas(
         rows.areas[keep], [rows.d_pose[keep], rows.d_params[keep]])
     t, snr = rows.t[keep], rows.snr[keep]
     whitener = scale * normdiff_whitener(t, snr, noise_correlation)
     residual = np.einsum("nij,nj->ni", whitener, t - expected_differences(mu, snr * scale**2))
-    pose_rows = (whitener @ d_pose).reshape(-1, 6)
-    parameter_rows = (whitener @ d_theta).reshape(-1, 7)
-    leverage = float(parameters)
-    with_covariance = np.array([covariances[chosen[e]] is not None for e in epoch_of_row],
-                               dtype=bool)
+    per_led = whitener @ d_pose  # (n, 2, 6)
+    leverage = 0.0
+    with_covariance = np.array([covariances[e] is not None for e in epoch_of_row], dtype=bool)
     if with_covariance.any():
-        stacked = np.array([covariances[i] if covariances[i] is not None else np.zeros((6, 6))
-                            for i in chosen])
-        per_led = (whitener @ d_pose)[with_covariance]  # (n, 2, 6)
-        leverage += float(np.einsum("nai,nij,naj->", per_led,
-                                    stacked[epoch_of_row[with_covariance]], per_led))
-    counts = np.bincount(epoch_of_row, minlength=len(chosen))
+        stacked = np.array([c if c is not None else np.zeros((6, 6)) for c in covariances])
+        chosen = per_led[with_covariance]
+        leverage = float(np.einsum("nai,nij,naj->", chosen,
+                                   stacked[epoch_of_row[with_covariance]], chosen))
+    counts = np.bincount(epoch_of_row, minlength=len(epochs))
     bounds = 2 * np.concatenate([[0], np.cumsum(counts)])
-    model = (None if level is None else
-             score_test(pose_rows, parameter_rows, residual.reshape(-1), bounds, tested,
-                        [PARAMETER_NAMES[index] for index in tested], level,
-                        None if parameter_covariance is None
-                        else np.asarray(parameter_covariance)[np.ix_(tested, tested)],
-                        noise_correlation))
-    return fit_test(residual.reshape(-1), leverage, level, None if level is None else level.std,
-                    model, noise_correlation)
+    score = (None if level is None else
+             score_sums(per_led.reshape(-1, 6), (whitener @ d_theta).reshape(-1, 7),
+                        residual.reshape(-1), bounds))
+    return _ChunkTerms(float(np.sum(residual**2)), residual.size, leverage, score)
 
 
 @dataclass(frozen=True)
