@@ -10,8 +10,8 @@ factor's own variables (the start of the new ones, the latest estimate of the ot
 the solver GTSAM's ``LinearContainerFactor`` of the result: a nonlinear factor that GTSAM
 evaluates in C++ without calling Python again. The factor is linearized once, at the prediction,
 as ISAM2 did before with its default relinearization threshold (0.1 rad or m, which the pose of a
-tracked epoch does not move by); :meth:`LocalLinearizer.relinearize` redoes the newest epoch's
-factors at the updated estimate when that moved by more than :data:`RELINEARIZE_THRESHOLD`.
+tracked epoch does not move by; the velocities of the first second did, the only difference from
+the tracks of before, BENCHMARKS section 6).
 """
 
 from __future__ import annotations
@@ -20,10 +20,6 @@ from collections.abc import Iterable
 
 import gtsam
 import numpy as np
-
-#: Largest move (rad or m, any component of the tangent step) of an epoch's estimate from where its
-#: factors were linearized, beyond which they are linearized again at the updated estimate.
-RELINEARIZE_THRESHOLD = 0.01
 
 _POSE_SYMBOL = ord("x")
 
@@ -86,8 +82,3 @@ class LocalLinearizer:
         value = (solver.calculateEstimatePose3(key) if is_pose_key(key)
                  else solver.calculateEstimateVector(key))
         return value
-
-
-def moved(before: gtsam.Pose3, after: gtsam.Pose3) -> float:
-    """Largest component of the tangent step (rad, m) from ``before`` to ``after``."""
-    return float(np.max(np.abs(gtsam.Pose3.Logmap(before.between(after)))))
