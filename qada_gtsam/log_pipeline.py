@@ -328,7 +328,8 @@ def _batched_epoch_poses(epochs, receiver: ReceiverSpec, intrinsics: Intrinsics 
     estimate. The others (an outlier, an unknown noise level) go through ``estimate_pose`` with
     its exclusion subsets.
     """
-    batch = estimate_poses_batched(epochs, receiver, intrinsics=intrinsics, robust=robust)
+    batch = estimate_poses_batched(epochs, receiver, intrinsics=intrinsics, robust=robust,
+                                   covariances=True)
     sizes = np.array([len(epoch) for epoch in epochs])
     rich = sizes > MIN_LEDS_FOR_POSE
     clean = batch.ok.copy()

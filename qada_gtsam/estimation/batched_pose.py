@@ -41,12 +41,12 @@ class BatchedPoses:
     iterations : int
         Iterations of the batch (the slowest epoch's).
     squared_distances : ndarray, shape (B, N), optional
-        Each LED's squared Mahalanobis distance ``d_j^2`` at the estimate (sigma weighting; NaN
-        on padding), for the per-LED outlier test.
+        With a robust loss: each LED's squared Mahalanobis distance ``d_j^2`` at the estimate
+        (NaN on padding), for the per-LED outlier test.
     covariances : ndarray, shape (B, 6, 6), optional
         ``(J^T J)^-1`` at each estimate in GTSAM's tangent ``[omega, v]``, scaled by the
         a-posteriori variance factor where the noise level is unknown: what
-        :func:`~qada_gtsam.estimation.pose.estimate_pose` reports (``sigma`` weighting only).
+        :func:`~qada_gtsam.estimation.pose.estimate_pose` reports (when asked for).
     """
 
     world_R_rx: NDArray[np.float64]
@@ -194,7 +194,7 @@ def _cost_and_system(padded: PaddedEpochs, rotation, translation, k, aperture_ra
 def estimate_poses_batched(epochs: Sequence[EpochObservation], receiver: ReceiverSpec, *,
                            intrinsics: Intrinsics | None = None,
                            weighting: Weighting | str = Weighting.SIGMA,
-                           robust: Robust | str = Robust.NONE,
+                           robust: Robust | str = Robust.NONE, covariances: bool = False,
                            max_iterations: int = 50, relative_tolerance: float = 1e-10,
                            step_tolerance: float = 1e-13) -> BatchedPoses:
     """Estimate the pose of every epoch (module docstring); the batch's arrays are (B, ...).
@@ -207,10 +207,12 @@ def estimate_poses_batched(epochs: Sequence[EpochObservation], receiver: Receive
     Extended luminaires are not batched: such epochs raise (use ``estimate_pose``). ``robust``
     (sigma weighting only) is the factors' per-LED loss, without the outlier test and exclusion
     of ``estimate_pose``: :attr:`BatchedPoses.squared_distances` let a caller run that test.
+    ``covariances`` (sigma weighting) also returns :attr:`BatchedPoses.covariances`.
     """
     robust = Robust(robust)
-    if robust is not Robust.NONE and Weighting(weighting) is not Weighting.SIGMA:
-        raise ValueError("the batched robust loss needs sigma weighting")
+    if (robust is not Robust.NONE or covariances) and Weighting(weighting) is not Weighting.SIGMA:
+        raise ValueError("the batched robust loss and covariances need sigma weighting")
+    covariances_wanted = covariances
     if any(epoch.luminaires is not None for epoch in epochs):
         raise ValueError("the batched estimator models point sources; the map gives luminaire "
                          "radii: estimate these epochs with estimate_pose")
@@ -289,18 +291,18 @@ def estimate_poses_batched(epochs: Sequence[EpochObservation], receiver: Receive
         damping[rows[~accept]] *= 10.0
         converged[rows[done]] = True
         active[rows[done | (damping[rows] > 1e8)]] = False
-    covariances = None
-    if weighting is Weighting.SIGMA:
+    covariances = squared = None
+    if covariances_wanted:
         covariances = np.linalg.pinv(hessian, hermitian=True)
         unknown = np.array([not epoch.noise_known for epoch in epochs], dtype=bool)
         redundancy = 2 * sizes - 6
         if unknown.any():  # variance_factor(): |r|^2 / (m - n), with |r|^2 = 2 cost
             factor = np.where(redundancy > 0, 2.0 * cost / np.maximum(redundancy, 1), 1.0)
             covariances[unknown] *= factor[unknown, None, None]
+    if robust is not Robust.NONE:  # for the caller's outlier test
         prediction = predict_mu(rotation, translation, padded.led_positions, k,
                                 receiver.aperture_radius)
         whitened = np.einsum("bnij,bnj->bni", padded.whiteners, prediction.mu - padded.t)
         squared = np.where(padded.mask, np.sum(whitened**2, axis=-1), np.nan)
-        return BatchedPoses(rotation, translation, converged & started, iterations, covariances,
-                            squared)
-    return BatchedPoses(rotation, translation, converged & started, iterations, covariances)
+    return BatchedPoses(rotation, translation, converged & started, iterations, covariances,
+                        squared)
