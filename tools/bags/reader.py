@@ -123,7 +123,8 @@ def _read(reader: AnyReader, path: Path, topics: Topics,
     fast = _fast_decoders(reader.is2, topics, rss_type)
     try:
         for count, (connection, _, raw) in enumerate(reader.messages(connections=selected), 1):
-            _collect(collector, reader, topics, connection.topic, connection.msgtype, raw, fast)
+            _collect(collector, reader.deserialize, topics, connection.topic, connection.msgtype,
+                     raw, fast)
             if progress and (count % 500 == 0 or count == total):
                 progress(count, total)
     except _READ_ERRORS as error:
@@ -216,7 +217,8 @@ def _read_cut_mcap(path: Path, topics: Topics) -> RssLog | None:
                 elif isinstance(record, Message) and record.channel_id in channels:
                     topic, msgtype = channels[record.channel_id]
                     if topic in wanted:
-                        _collect(collector, store, topics, topic, msgtype, record.data, decoders)
+                        _collect(collector, store.deserialize_cdr, topics, topic, msgtype,
+                                 record.data, decoders)
     except (McapError, *_READ_ERRORS):
         cut = True
     if not cut or not collector.epochs:
@@ -229,15 +231,15 @@ def _read_cut_mcap(path: Path, topics: Topics) -> RssLog | None:
     return collector.log()
 
 
-def _collect(collector: _Collector, store, topics: Topics, topic: str, msgtype: str,
-             raw: bytes, decoders: dict[str, Callable[[_Collector, bytes], bool]]) -> None:
-    """Decode one message into ``collector`` (directly, else with the typestore)."""
+def _collect(collector: _Collector, deserialize: Callable[[bytes, str], object], topics: Topics,
+             topic: str, msgtype: str, raw: bytes,
+             decoders: dict[str, Callable[[_Collector, bytes], bool]]) -> None:
+    """Decode one message into ``collector``: directly, else with ``deserialize`` (rosbags')."""
     decoded = decoders.get(topic)
     if decoded is not None and decoded(collector, raw):
         return
     try:
-        message = (store.deserialize(raw, msgtype) if isinstance(store, AnyReader)
-                   else store.deserialize_cdr(raw, msgtype))
+        message = deserialize(raw, msgtype)
     except _READ_ERRORS:
         collector.undecodable += 1
         return
