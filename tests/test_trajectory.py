@@ -166,7 +166,7 @@ def test_a_bounded_isam2_horizon_gives_the_whole_history_online_estimates(intrin
     ratios = [np.max(np.abs(a.localCoordinates(b)) / np.sqrt(np.diag(c)))
               for a, b, c in zip(whole.final_poses, bounded.final_poses,
                                  whole.online_covariances, strict=True)]
-    assert max(ratios) < 0.5  # measured 0.24 at 1 W with this 1.5 s horizon
+    assert max(ratios) < 0.5  # measured 0.12 (fixed) and 0.27 (shared intrinsics) at 1 W
 
 
 def test_a_factor_linearized_at_its_own_variables_matches_the_full_linearization():
