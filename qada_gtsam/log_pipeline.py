@@ -30,7 +30,7 @@ from qada_gtsam.estimation.outliers import OutlierTest
 from qada_gtsam.estimation.parameter_prior import ParameterPrior
 from qada_gtsam.estimation.pose import MIN_LEDS_FOR_POSE, estimate_pose
 from qada_gtsam.estimation.rss_graph import GainEstimate, Measurement, RssSettings, parse_choice
-from qada_gtsam.estimation.trajectory import SELF_CALIBRATION_PRIOR, smooth_trajectory
+from qada_gtsam.estimation.trajectory import SELF_CALIBRATION_PRIOR, SOLVERS, smooth_trajectory
 from qada_gtsam.factors.motion import MotionPrior
 from qada_gtsam.intrinsics import Intrinsics, ReceiverModel
 from qada_gtsam.model.observation import normdiff_whitener
@@ -304,6 +304,20 @@ def check_measurement(measurement: str, mode: str | None = None) -> Measurement:
         raise ValueError("the EKF tracks normalized differences only (its state has no LED "
                          "gains): use --mode isam2 or fixed-lag to stream the raw RSS")
     return parsed
+
+
+def check_solver(solver: str, mode: str, robust: str = "none",
+                 measurement: str = "normdiff") -> str:
+    """``solver`` if it names a smoother (:data:`~qada_gtsam.estimation.trajectory.SOLVERS`)
+    that can run with these options, else a ``ValueError`` saying so (before any work)."""
+    if solver not in SOLVERS:
+        raise ValueError(f"--solver must be one of {', '.join(SOLVERS)}, got {solver!r}")
+    if solver != "auto" and mode != "smooth":
+        raise ValueError(f"--solver chooses the smoother of --mode smooth, not of {mode}")
+    if solver == "batched" and (robust != "none" or measurement != "normdiff"):
+        raise ValueError("--solver batched takes neither --robust nor --measurement rss: "
+                         "use --solver graph or auto")
+    return solver
 
 
 def per_epoch_batchable(epochs, weighting: str, robust: str,

@@ -84,6 +84,9 @@ def test_outputs_are_never_replaced_without_force(workspace, capsys):
     (("--rss-topic", "/nothing"), "its topics are: /ground_truth/pose"),
     (("--leds", "missing.yaml"), "no such file"),
     (("--robust", "tukey"), "--robust must be one of none, huber, cauchy"),
+    (("--solver", "dense"), "--solver must be one of auto, batched, graph"),
+    (("--solver", "graph", "--mode", "ekf"), "--solver chooses the smoother of --mode smooth"),
+    (("--solver", "batched", "--robust", "huber"), "--solver batched takes neither"),
 ])
 def test_bad_input_is_one_clear_line(workspace, capsys, args, message):
     w = workspace

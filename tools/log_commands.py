@@ -254,13 +254,14 @@ def track(
     level). --measurement rss keeps the RSS sums and estimates every LED's gain along (not with
     --mode ekf)."""
     from qada_gtsam.factors.motion import motion_prior
-    from qada_gtsam.log_pipeline import check_measurement, track_log
+    from qada_gtsam.log_pipeline import check_measurement, check_solver, track_log
     from qada_gtsam.tools.bags import Topics
     from qada_gtsam.tools.trajectory_files import covariance_path, write_tum
 
     faults_cli.check_robust(robust)
     rss = measurement_cli.rss_options(lambertian_order, power_sigma, gain_prior)
     check_measurement(measurement, mode)
+    check_solver(solver, mode, robust, measurement)
     for target in (output, covariance_path(output)):
         if target.exists() and not force:
             raise FileExistsError(f"{target} exists; choose another output or pass --force")

@@ -282,7 +282,7 @@ def smooth_trajectory(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.
     if solver == "batched" and not use_batch:
         raise ValueError("the batched smoother serves normalized differences with fixed "
                          "intrinsics, the constant-velocity prior, no robust loss and point "
-                         "sources; use solver='graph'")
+                         "sources: use the graph smoother (--solver graph or auto)")
     if use_batch and solver != "graph":
         return _smooth_batched(epochs, stamps, receiver, k, prior, Weighting(weighting),
                                initial_poses, max_iterations, pose_covariances, measured)
