@@ -21,12 +21,12 @@ import numpy as np
 from numpy.typing import NDArray
 
 from qada_gtsam.config import ReceiverSpec
+from qada_gtsam.estimation.batched_exclusion import estimate_poses_robust
 from qada_gtsam.estimation.batched_pose import estimate_poses_batched
 from qada_gtsam.estimation.calibration import Observability, calibrate
 from qada_gtsam.estimation.ekf import GATE_ALPHA, run_ekf
 from qada_gtsam.estimation.fit_test import FitTest, residual_fit
 from qada_gtsam.estimation.online import track_online
-from qada_gtsam.estimation.outliers import OutlierTest
 from qada_gtsam.estimation.parameter_prior import ParameterPrior
 from qada_gtsam.estimation.pose import MIN_LEDS_FOR_POSE, estimate_pose
 from qada_gtsam.estimation.rss_graph import GainEstimate, Measurement, RssSettings, parse_choice
@@ -336,33 +336,27 @@ def _batched_epoch_poses(epochs, receiver: ReceiverSpec, intrinsics: Intrinsics 
     ``estimate_pose`` flags them ambiguous, and an epoch of more that the batch did not solve
     (its planar start failed: 1 in 3000 on an office log) gets ``estimate_pose``'s answer.
 
-    With a robust loss the batch solves every epoch with it, and an epoch whose LEDs all pass
-    the outlier test there (:class:`~qada_gtsam.estimation.outliers.OutlierTest`, its noise level
-    known) keeps that answer: ``estimate_pose`` would exclude none of them and reach the same
-    estimate. The others (an outlier, an unknown noise level) go through ``estimate_pose`` with
-    its exclusion subsets.
+    With a robust loss, the batched fault detection and exclusion
+    (:func:`~qada_gtsam.estimation.batched_exclusion.estimate_poses_robust`); its good poses.
     """
-    batch = estimate_poses_batched(epochs, receiver, intrinsics=intrinsics, robust=robust,
-                                   covariances=True)
-    sizes = np.array([len(epoch) for epoch in epochs])
-    rich = sizes > MIN_LEDS_FOR_POSE
-    clean = batch.ok.copy()
-    if robust != "none":
-        test = OutlierTest()
-        squared = np.nan_to_num(batch.squared_distances, nan=0.0)
-        limits = np.array([test.consistency_threshold(int(size)) for size in sizes])
-        known = np.array([epoch.noise_known for epoch in epochs], dtype=bool)
-        clean &= known & np.all(squared <= test.led_threshold, axis=1) & (squared.sum(axis=1)
-                                                                          <= limits)
     poses: list[gtsam.Pose3 | None] = [None] * len(epochs)
     covariances: list[NDArray[np.float64] | None] = [None] * len(epochs)
-    for index in np.flatnonzero(rich):
-        if clean[index]:
+    if robust != "none":
+        for index, result in enumerate(estimate_poses_robust(epochs, receiver,
+                                                             intrinsics=intrinsics,
+                                                             robust=robust)):
+            if result.ok:
+                poses[index], covariances[index] = result.world_T_rx, result.covariance
+        return poses, covariances
+    batch = estimate_poses_batched(epochs, receiver, intrinsics=intrinsics, covariances=True)
+    sizes = np.array([len(epoch) for epoch in epochs])
+    for index in np.flatnonzero(sizes > MIN_LEDS_FOR_POSE):
+        if batch.ok[index]:
             poses[index] = gtsam.Pose3(gtsam.Rot3(batch.world_R_rx[index]),
                                        batch.world_t_rx[index])
             covariances[index] = batch.covariances[index]
             continue
-        single = estimate_pose(epochs[index], receiver, intrinsics=intrinsics, robust=robust)
+        single = estimate_pose(epochs[index], receiver, intrinsics=intrinsics)
         if single.ok:
             poses[index], covariances[index] = single.world_T_rx, single.covariance
     return poses, covariances

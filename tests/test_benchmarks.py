@@ -65,6 +65,38 @@ def test_batched_poses_equal_the_per_epoch_estimates():
         assert np.max(np.abs(single.world_T_rx.localCoordinates(other))) < 1e-5
 
 
+@pytest.mark.parametrize("weighting", ["sigma", "unweighted"])
+def test_batched_covariances_equal_the_per_epoch_ones(weighting):
+    """The information inverse (sigma) and the sandwich (unweighted, eq. 20's Sigma)."""
+    epochs, receiver = office_path_epochs(12, seed=5)
+    batched = estimate_poses_batched(epochs, receiver, weighting=weighting, covariances=True)
+    for index, epoch in enumerate(epochs):
+        single = estimate_pose(epoch, receiver, weighting=weighting)
+        np.testing.assert_allclose(batched.covariances[index], single.covariance, rtol=1e-4,
+                                   atol=1e-8 * np.max(np.diag(single.covariance)))
+
+
+def test_a_singular_homography_falls_back_to_the_closed_form():
+    """4 LEDs of which two coincide (with their observations) leave the plane-to-image
+    homography undetermined (a singular system raised LinAlgError before)."""
+    from qada_gtsam.estimation.batched_pose import PaddedEpochs, homography_poses
+
+    epochs, receiver = office_path_epochs(1, seed=2)
+    epoch = epochs[0].subset(np.arange(4))
+    positions, t = epoch.led_positions.copy(), epoch.t.copy()
+    positions[3], t[3] = positions[0], t[0]
+    degenerate = type(epoch)(epoch.led_ids, positions, t, epoch.snr, epoch.noise_known)
+    from qada_gtsam.estimation.batched_pose import pad_epochs
+    from qada_gtsam.factors.normdiff import Weighting
+
+    padded: PaddedEpochs = pad_epochs([degenerate], receiver.intrinsics.model_vector(), receiver,
+                                      Weighting.SIGMA)
+    plane = (np.eye(3), positions.mean(axis=0))
+    *_, determined = homography_poses(padded, plane)
+    assert not determined[0]
+    estimate_poses_batched([degenerate, *epochs], receiver)  # no LinAlgError
+
+
 def test_batched_poses_flag_epochs_without_enough_leds():
     epochs, receiver = office_path_epochs(10, seed=2)
     epochs = [epochs[0].subset(np.arange(2)), *epochs[1:], epochs[0].subset(np.arange(0))]

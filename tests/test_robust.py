@@ -88,6 +88,51 @@ def test_an_epoch_no_subset_can_clear_is_flagged(office_path):
     assert not result.ok and result.flag == INCONSISTENT
 
 
+def test_the_batched_pass_rule_is_the_scalar_one():
+    test = OutlierTest()
+    rng = np.random.default_rng(3)
+    distances = rng.chisquare(2, size=(200, 9)) * rng.uniform(0.5, 3.0, size=(200, 1))
+    distances[rng.random((200, 9)) < 0.2] = np.nan  # padding
+    known = rng.random(200) < 0.7
+    passes = test.passes(distances, known)
+    for index in range(200):
+        present = distances[index][np.isfinite(distances[index])]
+        expected = (present.max(initial=0.0) <= test.led_threshold
+                    and (not known[index]
+                         or present.sum() <= test.consistency_threshold(present.size)))
+        assert passes[index] == expected
+
+
+def test_exclusion_subsets_are_exhaustive_among_few_leds_and_pruned_among_many():
+    from qada_gtsam.estimation.pose import EXCLUSION_CANDIDATES, exclusion_subsets
+
+    assert len(exclusion_subsets(6, 1, np.arange(6), np.zeros(6))) == 6  # 5 LEDs left: all
+    assert len(exclusion_subsets(7, 2, np.arange(6), np.zeros(6))) == 21
+    distances = np.array([1.0, 30.0, 2.0, 50.0, 0.5, 3.0, 9.0, 1.5])
+    rows = np.arange(10, 18)
+    subsets = exclusion_subsets(12, 1, rows, distances)
+    assert len(subsets) == EXCLUSION_CANDIDATES
+    dropped = [set(rows) - set(subset) for subset in subsets]
+    assert dropped == [{13}, {11}, {16}]  # the largest d^2 first
+
+
+def test_the_batched_exclusion_agrees_with_estimate_pose(office_path):
+    """Same flags and exclusions on the faulty office path; the poses agree where both hold one
+    (up to the two minima of the robust cost, see the batch test below)."""
+    from qada_gtsam.estimation.batched_exclusion import estimate_poses_robust
+
+    receiver, _, _, _, faulty, _, _ = office_path
+    batched = estimate_poses_robust(faulty, receiver, robust="huber")
+    single = [estimate_pose(epoch, receiver, robust="huber") for epoch in faulty]
+    same = [a.ok == b.ok and a.excluded_led_ids == b.excluded_led_ids
+            for a, b in zip(batched, single, strict=True)]
+    assert np.mean(same) >= 0.95
+    for a, b in zip(batched, single, strict=True):
+        if a.ok and b.ok and a.excluded_led_ids == b.excluded_led_ids:
+            difference = b.world_T_rx.localCoordinates(a.world_T_rx)
+            assert difference @ np.linalg.solve(b.covariance, difference) < 1.5**2
+
+
 def test_the_led_statistic_is_calibrated_on_clean_data(office_path):
     receiver, _, _, clean, _, _, _ = office_path
     distances = np.concatenate([
@@ -168,10 +213,12 @@ def test_a_kidnapped_receiver_is_flagged_by_the_trackers_never_reported_as_good(
 
 @pytest.mark.parametrize("outliers", [0.0, 0.1])
 def test_robust_per_epoch_tracking_in_a_batch_agrees_with_estimate_pose(outliers):
-    """--mode epoch --robust: the batch solves the robust cost, estimate_pose takes the epochs
-    whose LEDs do not all pass the outlier test there. The same epochs get a pose; the poses agree
-    except where the robust cost has two minima from the two starts (a handful of epochs, below
-    one standard deviation; REPRODUCTION/BENCHMARKS state the measured counts)."""
+    """--mode epoch --robust runs the batched fault detection and exclusion. The same epochs get
+    a pose as from estimate_pose, and the poses agree except where the robust cost has two
+    minima from the two starts (a handful of epochs; BENCHMARKS states the measured counts): the
+    factor's error is 0.5 w(d) d^2, which beyond the Huber threshold k is k d / 2 while its
+    linearization carries Huber's gradient (k per unit d), so Levenberg-Marquardt can stop at the
+    kink d = k at points that differ by up to about one standard deviation."""
     from qada_gtsam.log_pipeline import track_log, with_log_noise_level
     from qada_gtsam.rss_log import log_epochs
     from qada_gtsam.simulated_logs import office_circle_log
@@ -185,6 +232,6 @@ def test_robust_per_epoch_tracking_in_a_batch_agrees_with_estimate_pose(outliers
                  for epoch in with_log_noise_level(data).epochs]
     assert [pose is not None for pose in fast.poses] == [r.ok for r in reference]
     ratios = [np.max(np.abs(pose.localCoordinates(r.world_T_rx)) / np.sqrt(np.diag(r.covariance)))
-              for pose, r in zip(fast.poses, reference, strict=True) if pose is not None]
+              for pose, r in zip(fast.poses, reference, strict=True) if pose is not None and r.ok]
     assert np.median(ratios) < 1e-4 and np.mean(np.asarray(ratios) > 0.1) < 0.02
-    assert max(ratios) < 1.0
+    assert max(ratios) < 1.5

@@ -27,6 +27,11 @@ from qada_gtsam.model.measurement import predict_mu
 from qada_gtsam.model.observation import normdiff_whitener
 from qada_gtsam.model.spot_model import spot_from_differences
 
+#: Damping beyond which no step decreases an epoch's cost: it has converged (as
+#: :func:`~qada_gtsam.estimation.solver.damped_loop`, whose limit is higher: one batch iteration
+#: tries one damping per epoch).
+_LAMBDA_MAX = 1e8
+
 
 @dataclass(frozen=True)
 class BatchedPoses:
@@ -63,9 +68,15 @@ class PaddedEpochs:
 
     led_positions: NDArray[np.float64]  # (B, N, 3)
     t: NDArray[np.float64]  # (B, N, 2)
-    whiteners: NDArray[np.float64]  # (B, N, 2, 2), zero on padding
+    whiteners: NDArray[np.float64]  # (B, N, 2, 2), the weighting's; zero on padding
     image: NDArray[np.float64]  # (B, N, 2) normalized image points
     mask: NDArray[np.bool_]  # (B, N)
+    sigma_whiteners: NDArray[np.float64]  # (B, N, 2, 2), eq. 20's W_j whatever the weighting
+
+    @property
+    def sizes(self) -> NDArray[np.int64]:
+        """LEDs per epoch, shape (B,)."""
+        return self.mask.sum(axis=1)
 
 
 def pad_epochs(epochs: Sequence[EpochObservation], k: NDArray[np.float64], receiver: ReceiverSpec,
@@ -78,18 +89,19 @@ def pad_epochs(epochs: Sequence[EpochObservation], k: NDArray[np.float64], recei
     positions[..., 2] = 1.0
     t, image = np.zeros((count, width, 2)), np.zeros((count, width, 2))
     whiteners = np.zeros((count, width, 2, 2))
+    sigma_whiteners = np.zeros((count, width, 2, 2))
     if sizes.sum():
         kept = [e for e in epochs if len(e)]
         flat_t = np.concatenate([e.t for e in kept])
         positions[mask] = np.concatenate([e.led_positions for e in kept])
         t[mask] = flat_t
         image[mask] = (k[:2] - spot_from_differences(flat_t, k, receiver.aperture_radius)) / k[2]
-        whiteners[mask] = (normdiff_whitener(flat_t, np.concatenate([e.snr for e in kept]),
-                                             receiver.noise_correlation)
-                           if weighting is Weighting.SIGMA else np.eye(2))
+        sigma_whiteners[mask] = normdiff_whitener(flat_t, np.concatenate([e.snr for e in kept]),
+                                                  receiver.noise_correlation)
+        whiteners[mask] = sigma_whiteners[mask] if weighting is Weighting.SIGMA else np.eye(2)
         padding = ~mask & (sizes[:, None] > 0)  # a copy of the epoch's first LED, weight 0
         positions[padding] = np.broadcast_to(positions[:, :1], positions.shape)[padding]
-    return PaddedEpochs(positions, t, whiteners, image, mask)
+    return PaddedEpochs(positions, t, whiteners, image, mask, sigma_whiteners)
 
 
 def _take(padded: PaddedEpochs, rows: NDArray[np.int64], count: int) -> PaddedEpochs:
@@ -97,7 +109,7 @@ def _take(padded: PaddedEpochs, rows: NDArray[np.int64], count: int) -> PaddedEp
     if rows.size == count:
         return padded
     return PaddedEpochs(*(getattr(padded, name)[rows] for name in
-                     ("led_positions", "t", "whiteners", "image", "mask")))
+                     ("led_positions", "t", "whiteners", "image", "mask", "sigma_whiteners")))
 
 
 def _polar(matrices: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -109,10 +121,11 @@ def _polar(matrices: NDArray[np.float64]) -> NDArray[np.float64]:
 
 
 def homography_poses(padded: PaddedEpochs, world_T_plane: tuple[NDArray[np.float64], NDArray[np.float64]]
-                     ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+                     ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.bool_]]:
     """Batched planar initialization: normalized DLT of the plane-to-image homography, decomposed.
 
-    Returns ``world_R_rx`` (B, 3, 3) and ``world_t_rx`` (B, 3).
+    Returns ``world_R_rx`` (B, 3, 3), ``world_t_rx`` (B, 3) and whether each homography was
+    determined (B,): 4 LEDs of which 3 lie on a line leave it singular.
     """
     plane_R, plane_t = world_T_plane
     local = ((padded.led_positions - plane_t) @ plane_R)[..., :2]
@@ -135,7 +148,11 @@ def homography_poses(padded: PaddedEpochs, world_T_plane: tuple[NDArray[np.float
     system = np.concatenate([rows_u, rows_v], axis=1)
     # with both point sets normalized, h33 is far from 0: fix it to 1 and solve 8 normal equations
     transposed = np.swapaxes(system[..., :8], 1, 2)
-    solution = np.linalg.solve(transposed @ system[..., :8], -(transposed @ system[..., 8:9]))
+    normal = transposed @ system[..., :8]
+    singular_values = np.linalg.svd(normal, compute_uv=False)
+    determined = singular_values[:, -1] > 1e-12 * singular_values[:, 0]
+    normal[~determined] = np.eye(8)
+    solution = np.linalg.solve(normal, -(transposed @ system[..., 8:9]))
     normalized_h = np.concatenate([solution[..., 0], np.ones((len(system), 1))], axis=1)
     # undo the normalizations: H = T_image^-1 H_n T_world
     t_world = np.zeros((len(system), 3, 3))
@@ -161,40 +178,63 @@ def homography_poses(padded: PaddedEpochs, world_T_plane: tuple[NDArray[np.float
     world_R_rx = plane_R @ np.swapaxes(rx_R_plane, 1, 2)
     plane_t_rx = -(np.swapaxes(rx_R_plane, 1, 2) @ rx_t_plane[..., None])[..., 0]
     world_t_rx = plane_t + plane_t_rx @ plane_R.T
-    return world_R_rx, world_t_rx
+    return world_R_rx, world_t_rx, determined & np.all(np.isfinite(world_t_rx), axis=1)
+
+
+def _whiten(w: NDArray[np.float64], x: NDArray[np.float64]) -> NDArray[np.float64]:
+    """``W_j x_j`` per LED for (B, N, 2, 2) and (B, N, 2[, 6]), the 2x2 product written out:
+    numpy's matmul is slow on many tiny matrices."""
+    if x.ndim == w.ndim - 1:
+        return np.stack([w[..., 0, 0] * x[..., 0] + w[..., 0, 1] * x[..., 1],
+                         w[..., 1, 0] * x[..., 0] + w[..., 1, 1] * x[..., 1]], axis=-1)
+    return np.stack([w[..., 0, 0, None] * x[..., 0, :] + w[..., 0, 1, None] * x[..., 1, :],
+                     w[..., 1, 0, None] * x[..., 0, :] + w[..., 1, 1, None] * x[..., 1, :]],
+                    axis=-2)
 
 
 def _cost_and_system(padded: PaddedEpochs, rotation, translation, k, aperture_radius, jacobians,
-                     robust: Robust = Robust.NONE):
+                     robust: Robust = Robust.NONE, blocks: bool = False):
+    """Cost, normal matrix (B, 6, 6) and gradient (B, 6); with ``blocks`` also the factors'
+    per-LED Jacobian blocks (B, N, 2, 6), robust weights included."""
     prediction = predict_mu(rotation, translation, padded.led_positions, k, aperture_radius,
                             jacobians=jacobians)
     w = padded.whiteners
     difference = prediction.mu - padded.t
-    # 2x2 whitening written out: numpy's matmul is slow on many tiny matrices
-    residual = np.stack([w[..., 0, 0] * difference[..., 0] + w[..., 0, 1] * difference[..., 1],
-                         w[..., 1, 0] * difference[..., 0] + w[..., 1, 1] * difference[..., 1]],
-                        axis=-1)
+    residual = _whiten(w, difference)
     if robust is not Robust.NONE:  # the factor's per-LED weights at this estimate (IRLS)
-        scale = np.sqrt(robust_weights(np.linalg.norm(residual, axis=-1), robust))
+        distance = (np.linalg.norm(residual, axis=-1) if w is padded.sigma_whiteners
+                    else np.linalg.norm(_whiten(padded.sigma_whiteners, difference), axis=-1))
+        scale = np.sqrt(robust_weights(distance, robust))
         residual = residual * scale[..., None]
         w = w * scale[..., None, None]
     cost = 0.5 * np.sum(residual**2, axis=(1, 2))
     if not jacobians:
         return cost, None, None
-    d_mu = prediction.d_mu_d_pose
-    whitened = np.stack([w[..., 0, 0, None] * d_mu[..., 0, :] + w[..., 0, 1, None] * d_mu[..., 1, :],
-                         w[..., 1, 0, None] * d_mu[..., 0, :] + w[..., 1, 1, None] * d_mu[..., 1, :]],
-                        axis=-2)
+    whitened = _whiten(w, prediction.d_mu_d_pose)
     flat_j = whitened.reshape(residual.shape[0], -1, 6)
     flat_jt = np.swapaxes(flat_j, 1, 2)
-    return (cost, flat_jt @ flat_j,
-            (flat_jt @ residual.reshape(residual.shape[0], -1, 1))[..., 0])
+    system = (cost, flat_jt @ flat_j,
+              (flat_jt @ residual.reshape(residual.shape[0], -1, 1))[..., 0])
+    return (*system, whitened) if blocks else system
+
+
+def _sandwich(information: NDArray[np.float64], blocks: NDArray[np.float64],
+              sigma_whiteners: NDArray[np.float64], mask: NDArray[np.bool_]) -> NDArray[np.float64]:
+    """``(J^T J)^-1 J^T Sigma J (J^T J)^-1`` per epoch from the unweighted blocks (B, N, 2, 6)
+    (:func:`~qada_gtsam.estimation.covariance.sandwich`, batched)."""
+    bread = np.linalg.pinv(information, hermitian=True)
+    inverse = np.zeros_like(sigma_whiteners)
+    inverse[mask] = np.linalg.inv(sigma_whiteners[mask])  # Sigma_j = W_j^-1 W_j^-T
+    scaled = np.einsum("bnji,bnjk->bnik", inverse, blocks)
+    meat = np.einsum("bnij,bnik->bjk", scaled, scaled)
+    return bread @ meat @ bread
 
 
 def estimate_poses_batched(epochs: Sequence[EpochObservation], receiver: ReceiverSpec, *,
                            intrinsics: Intrinsics | None = None,
                            weighting: Weighting | str = Weighting.SIGMA,
                            robust: Robust | str = Robust.NONE, covariances: bool = False,
+                           initial: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None,
                            max_iterations: int = 50, relative_tolerance: float = 1e-10,
                            step_tolerance: float = 1e-13) -> BatchedPoses:
     """Estimate the pose of every epoch (module docstring); the batch's arrays are (B, ...).
@@ -205,13 +245,13 @@ def estimate_poses_batched(epochs: Sequence[EpochObservation], receiver: Receive
     1e-12. At 1e-10 the estimates differ from ``estimate_pose``'s by at most 7e-7 (rad, m) on the
     office path at 5 W, a thousandth of their standard deviation, for 6% fewer iterations.
     Extended luminaires are not batched: such epochs raise (use ``estimate_pose``). ``robust``
-    (sigma weighting only) is the factors' per-LED loss, without the outlier test and exclusion
-    of ``estimate_pose``: :attr:`BatchedPoses.squared_distances` let a caller run that test.
-    ``covariances`` (sigma weighting) also returns :attr:`BatchedPoses.covariances`.
+    is the factors' per-LED loss, without the outlier test and exclusion of ``estimate_pose``
+    (:func:`~qada_gtsam.estimation.batched_exclusion.estimate_poses_robust` adds them):
+    :attr:`BatchedPoses.squared_distances` let a caller run that test. ``covariances`` also
+    returns :attr:`BatchedPoses.covariances` (the sandwich for ``unweighted``). ``initial``
+    (``world_R_rx`` (B, 3, 3), ``world_t_rx`` (B, 3)) replaces the batched closed form.
     """
     robust = Robust(robust)
-    if (robust is not Robust.NONE or covariances) and Weighting(weighting) is not Weighting.SIGMA:
-        raise ValueError("the batched robust loss and covariances need sigma weighting")
     covariances_wanted = covariances
     if any(epoch.luminaires is not None for epoch in epochs):
         raise ValueError("the batched estimator models point sources; the map gives luminaire "
@@ -224,7 +264,7 @@ def estimate_poses_batched(epochs: Sequence[EpochObservation], receiver: Receive
     rotation = np.tile(np.eye(3), (count, 1, 1))
     translation = np.zeros((count, 3))
     started = sizes >= 3
-    planar_rows = np.flatnonzero(sizes >= 4)
+    planar_rows = np.flatnonzero(sizes >= 4) if initial is None else np.zeros(0, np.int64)
     all_leds = np.concatenate([e.led_positions for e in epochs if len(e)]) if any(
         len(e) for e in epochs) else np.zeros((0, 3))
     if planar_rows.size and all_leds.shape[0] >= 4 and is_coplanar(all_leds):
@@ -234,11 +274,14 @@ def estimate_poses_batched(epochs: Sequence[EpochObservation], receiver: Receive
         if np.linalg.det(plane_R) < 0:
             plane_R[:, 2] *= -1.0
         subset = _take(padded, planar_rows, count)
-        rotation[planar_rows], translation[planar_rows] = homography_poses(subset,
-                                                                           (plane_R, centroid))
-        fallback = np.flatnonzero(started & (sizes < 4))
-    else:
+        rotation[planar_rows], translation[planar_rows], determined = homography_poses(
+            subset, (plane_R, centroid))
+        fallback = np.union1d(np.flatnonzero(started & (sizes < 4)), planar_rows[~determined])
+    elif initial is None:
         fallback = np.flatnonzero(started)
+    else:
+        rotation, translation = np.array(initial[0], dtype=float), np.array(initial[1], dtype=float)
+        fallback = np.zeros(0, np.int64)
     for row in fallback:
         pose, _ = initial_pose(epochs[row], k, receiver.aperture_radius)
         if pose is None:
@@ -289,20 +332,30 @@ def estimate_poses_batched(epochs: Sequence[EpochObservation], receiver: Receive
         gradient[accepted] = new_gradient[accept]
         damping[accepted] = np.maximum(damping[accepted] / 10.0, 1e-12)
         damping[rows[~accept]] *= 10.0
-        converged[rows[done]] = True
-        active[rows[done | (damping[rows] > 1e8)]] = False
+        # as damped_loop: no step decreasing the cost at the largest damping is convergence
+        stuck = damping[rows] > _LAMBDA_MAX
+        converged[rows[done | stuck]] = True
+        active[rows[done | stuck]] = False
     covariances = squared = None
-    if covariances_wanted:
-        covariances = np.linalg.pinv(hessian, hermitian=True)
-        unknown = np.array([not epoch.noise_known for epoch in epochs], dtype=bool)
-        redundancy = 2 * sizes - 6
-        if unknown.any():  # variance_factor(): |r|^2 / (m - n), with |r|^2 = 2 cost
-            factor = np.where(redundancy > 0, 2.0 * cost / np.maximum(redundancy, 1), 1.0)
-            covariances[unknown] *= factor[unknown, None, None]
-    if robust is not Robust.NONE:  # for the caller's outlier test
+    if robust is not Robust.NONE or covariances_wanted:  # d_j^2 at the estimate
         prediction = predict_mu(rotation, translation, padded.led_positions, k,
                                 receiver.aperture_radius)
-        whitened = np.einsum("bnij,bnj->bni", padded.whiteners, prediction.mu - padded.t)
+        whitened = _whiten(padded.sigma_whiteners, prediction.mu - padded.t)
         squared = np.where(padded.mask, np.sum(whitened**2, axis=-1), np.nan)
+    if covariances_wanted:
+        if weighting is Weighting.SIGMA:
+            covariances = np.linalg.pinv(hessian, hermitian=True)
+        else:
+            *_, blocks = _cost_and_system(padded, rotation, translation, k,
+                                          receiver.aperture_radius, True, robust, blocks=True)
+            covariances = _sandwich(hessian, blocks, padded.sigma_whiteners, padded.mask)
+        unknown = np.array([not epoch.noise_known for epoch in epochs], dtype=bool)
+        redundancy = 2 * sizes - 6
+        if unknown.any():  # variance_factor(): |r|^2 / (m - n) of the sigma-whitened residual
+            residual_norm = np.nansum(squared, axis=1)
+            factor = np.where(redundancy > 0, residual_norm / np.maximum(redundancy, 1), 1.0)
+            covariances[unknown] *= factor[unknown, None, None]
+    if robust is Robust.NONE:
+        squared = None
     return BatchedPoses(rotation, translation, converged & started, iterations, covariances,
                         squared)

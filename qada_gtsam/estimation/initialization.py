@@ -95,10 +95,12 @@ def solve_pnp_candidates(world_points: NDArray[np.float64], image_points: NDArra
 
 
 def initial_pose(epoch: EpochObservation, k: NDArray[np.float64], aperture_radius: float, *,
-                 robust: bool = False) -> tuple[gtsam.Pose3 | None, str]:
+                 robust: bool = False, image: NDArray[np.float64] | None = None
+                 ) -> tuple[gtsam.Pose3 | None, str]:
     """Closed-form pose from the epoch's normalized differences and intrinsics ``k`` (m).
 
     ``robust`` adds RANSAC candidates and ranks by the truncated error (module docstring).
+    ``image`` (N, 2) gives :func:`normalized_image_points` when the caller has them.
 
     Returns
     -------
@@ -109,7 +111,8 @@ def initial_pose(epoch: EpochObservation, k: NDArray[np.float64], aperture_radiu
     """
     if len(epoch) < 3:
         return None, f"{len(epoch)} usable LED(s); a pose needs at least 3"
-    image = normalized_image_points(epoch, k, aperture_radius)
+    if image is None:
+        image = normalized_image_points(epoch, k, aperture_radius)
     solvers = {"sqpnp": cv2.SOLVEPNP_SQPNP}
     if len(epoch) >= 4 and is_coplanar(epoch.led_positions):
         solvers["ippe"] = cv2.SOLVEPNP_IPPE

@@ -72,6 +72,23 @@ class OutlierTest:
         """Largest sum of ``d_j^2`` over ``leds`` LEDs (``2 leds - 6`` degrees of freedom)."""
         return float(chi2.ppf(1.0 - self.consistency_alpha, max(2 * leds - 6, 1)))
 
+    def passes(self, distances: NDArray[np.float64],
+               noise_known: bool | NDArray[np.bool_]) -> NDArray[np.bool_]:
+        """Whether each subset passes, from its LEDs' ``d^2`` (B, N), NaN where a row has no LED.
+
+        Every ``d^2`` below :attr:`led_threshold`, and where the noise level is known (a bool, or
+        one per subset) their sum below :meth:`consistency_threshold`.
+        """
+        distances = np.asarray(distances, dtype=float)
+        present = np.isfinite(distances)
+        filled = np.where(present, distances, 0.0)
+        sizes = present.sum(axis=1)
+        degrees = np.maximum(2 * sizes - 6, 1)
+        unique, inverse = np.unique(degrees, return_inverse=True)
+        limits = chi2.ppf(1.0 - self.consistency_alpha, unique)[inverse]
+        consistent = ~np.asarray(noise_known, dtype=bool) | (filled.sum(axis=1) <= limits)
+        return np.all(filled <= self.led_threshold, axis=1) & consistent
+
 
 def led_distances(epoch: EpochObservation, mu: NDArray[np.float64],
                   noise_correlation: float) -> NDArray[np.float64]:
@@ -81,10 +98,21 @@ def led_distances(epoch: EpochObservation, mu: NDArray[np.float64],
     """
     whitened = np.einsum("nij,nj->ni", normdiff_whitener(epoch.t, epoch.snr, noise_correlation),
                          mu - epoch.t)
-    distances = np.sum(whitened**2, axis=1)
-    if not epoch.noise_known and distances.size:
-        distances = distances / max(float(np.median(distances)) / _CHI2_2_MEDIAN, 1e-300)
-    return distances
+    return scale_unknown_noise(np.sum(whitened**2, axis=1)[None], epoch.noise_known)[0]
+
+
+def scale_unknown_noise(distances: NDArray[np.float64],
+                        noise_known: bool | NDArray[np.bool_]) -> NDArray[np.float64]:
+    """``d_j^2`` (B, N; NaN on padding) divided by the robust variance factor
+    ``median(d^2) / (2 ln 2)`` in the rows whose noise level is not known (module docstring)."""
+    distances = np.asarray(distances, dtype=float)
+    unknown = ~np.broadcast_to(np.asarray(noise_known, dtype=bool), distances.shape[:1])
+    if not unknown.any() or distances.shape[1] == 0:
+        return distances
+    scaled = distances.copy()
+    median = np.nanmedian(distances[unknown], axis=1)
+    scaled[unknown] /= np.maximum(median / _CHI2_2_MEDIAN, 1e-300)[:, None]
+    return scaled
 
 
 @dataclass

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 from dataclasses import dataclass, replace
 from itertools import combinations
-from math import comb
 from typing import NamedTuple
 
 import gtsam
@@ -33,8 +32,12 @@ POSE_KEY = gtsam.symbol("x", 0)
 MIN_LEDS_FOR_POSE = 3
 #: The flag of an estimate that failed the consistency check.
 INCONSISTENT = "flagged inconsistent: no subset of the LEDs passes the outlier test"
-#: Largest number of subsets tried exhaustively at one exclusion level (beyond: greedy).
-EXHAUSTIVE_SUBSETS = 64
+#: Subsets of at most this many LEDs are all tried at an exclusion level (beyond: pruned): among
+#: 4 or 5 LEDs an outlier can fit a wrong pose.
+EXHAUSTIVE_LEDS = 5
+#: Beyond :data:`EXHAUSTIVE_LEDS`, the LEDs tried for exclusion at a level: those with the
+#: largest ``d^2`` in the best subset so far.
+EXCLUSION_CANDIDATES = 3
 #: The flag of a closed-form start from 3 LEDs: P3P has up to four exact solutions.
 AMBIGUOUS = ("flagged ambiguous: up to four poses explain 3 LEDs exactly (P3P); "
              "give an initial pose (a tracker) or more LEDs")
@@ -275,7 +278,28 @@ class _Attempt(NamedTuple):
     passes: bool
     statistic: float  # sum of d^2
     rows: NDArray[np.int64]  # the subset's rows in the epoch
+    distances: NDArray[np.float64]  # d^2 of those rows
     solved: tuple  # (graph, report, prediction, subset epoch)
+
+
+def exclusion_subsets(leds: int, excluded_count: int, best_rows: NDArray[np.int64],
+                      best_distances: NDArray[np.float64]) -> list[NDArray[np.int64]]:
+    """The subsets (rows of the epoch's ``leds`` LEDs) tried at one exclusion level.
+
+    Every subset leaving out ``excluded_count`` LEDs when they keep at most
+    :data:`EXHAUSTIVE_LEDS`; beyond, the best subset so far (``best_rows``, with its LEDs' ``d^2``
+    in ``best_distances``) without one of its :data:`EXCLUSION_CANDIDATES` LEDs of largest
+    ``d^2``. Under the robust loss a reflection among many LEDs keeps one of the largest
+    ``d^2``, so 3 subsets are solved where 25 were (25 LEDs; ROBUSTNESS.md has what this changed);
+    among few LEDs an outlier can pull a clean LED's ``d^2`` above its own, and every subset is
+    tried.
+    """
+    if leds - excluded_count <= EXHAUSTIVE_LEDS:
+        everything = np.arange(leds)
+        return [np.delete(everything, list(drop)) for drop in combinations(everything,
+                                                                           excluded_count)]
+    largest = np.argsort(best_distances)[::-1][:EXCLUSION_CANDIDATES]
+    return [np.delete(best_rows, drop) for drop in largest]
 
 
 def _exclude_outliers(solve: _Solve, epoch: EpochObservation, initial: gtsam.Pose3,
@@ -285,9 +309,10 @@ def _exclude_outliers(solve: _Solve, epoch: EpochObservation, initial: gtsam.Pos
     All LEDs are solved from ``initial``; while they fail the test (and 4 LEDs would remain, up to
     ``test.max_excluded`` LEDs), subsets leaving out one more LED are solved, each from its own
     closed-form pose (the start of all LEDs may carry the outliers' pull): every such subset when
-    there are at most :data:`EXHAUSTIVE_SUBSETS` of them, else those extending the best subset so
-    far. At the first level where some pass, the one with the smallest sum of ``d^2`` wins, unless
-    another passing subset's pose disagrees with it (:data:`AMBIGUOUS_SUBSETS`).
+    they keep at most :data:`EXHAUSTIVE_LEDS` LEDs, else the best subset so far without one
+    of its :data:`EXCLUSION_CANDIDATES` LEDs of largest ``d^2`` (:func:`exclusion_subsets`). At
+    the first level where some pass, the one with the smallest sum of ``d^2`` wins, unless another
+    passing subset's pose disagrees with it (:data:`AMBIGUOUS_SUBSETS`).
 
     Returns
     -------
@@ -305,23 +330,19 @@ def _exclude_outliers(solve: _Solve, epoch: EpochObservation, initial: gtsam.Pos
             start = initial_pose(subset, solve.k, solve.receiver.aperture_radius)[0] or initial
         graph, report, prediction = solve(subset, start)
         distances = led_distances(subset, prediction.mu, solve.receiver.noise_correlation)
-        passes = (report.converged and distances.max() <= test.led_threshold
-                  and (not subset.noise_known
-                       or distances.sum() <= test.consistency_threshold(len(subset))))
-        return _Attempt(passes, float(distances.sum()), rows, (graph, report, prediction, subset))
+        passes = report.converged and bool(test.passes(distances[None], subset.noise_known)[0])
+        return _Attempt(passes, float(distances.sum()), rows, distances,
+                        (graph, report, prediction, subset))
 
     everything = attempt(np.arange(len(epoch)))
     if len(epoch) == MIN_LEDS_FOR_POSE:  # nothing to test
         return (*everything.solved, (), UNVERIFIABLE)
-    best, passing, rows = everything, [], np.arange(len(epoch))
+    best, passing = everything, []
     for excluded_count in range(1, test.max_excluded + 1):
         if best.passes or len(epoch) - excluded_count < 4:
             break
-        if comb(len(epoch), excluded_count) <= EXHAUSTIVE_SUBSETS:
-            subsets = [np.delete(rows, list(drop)) for drop in combinations(rows, excluded_count)]
-        else:  # greedy: one more LED out of the best subset so far
-            subsets = [np.delete(best.rows, drop) for drop in range(len(best.rows))]
-        trials = [attempt(subset) for subset in subsets]
+        trials = [attempt(subset) for subset in exclusion_subsets(len(epoch), excluded_count,
+                                                                  best.rows, best.distances)]
         passing = [trial for trial in trials if trial.passes]
         best = min(passing or trials, key=lambda trial: trial.statistic)
     if not best.passes:

@@ -16,6 +16,7 @@ from qada_gtsam.bounds import BoundProblem, Bounds, compute_bounds
 from qada_gtsam.bounds.rss_bounds import rss_crb
 from qada_gtsam.config import LedMap, ReceiverSpec
 from qada_gtsam.epoch import EpochObservation
+from qada_gtsam.estimation.batched_exclusion import estimate_poses_robust
 from qada_gtsam.estimation.pose import MIN_LEDS_FOR_POSE, estimate_pose
 from qada_gtsam.experiments.calibration_study import NOISE_FREE_STD, trial_generators
 from qada_gtsam.experiments.measurement import (
@@ -136,6 +137,14 @@ def _estimate(method: str, solver: str, epoch: EpochObservation, receiver: Recei
                          rss=rss_settings(study), led_map=leds)
 
 
+def _robust_batchable(study: PoseStudy, method: str, epochs: list[EpochObservation]) -> bool:
+    """Whether a method's robust estimates can come from the batched fault detection and
+    exclusion (:func:`~qada_gtsam.estimation.batched_exclusion.estimate_poses_robust`): a robust
+    loss, the normalized differences, point sources."""
+    return (study.robust != "none" and method in METHODS and study.measurement == "normdiff"
+            and all(epoch.luminaires is None for epoch in epochs))
+
+
 def _detections(result, reflected_ids: NDArray[np.int64]) -> tuple[int, int, int] | None:
     """(reflections, of them excluded, clean LEDs excluded) of a robust estimate."""
     excluded = getattr(result, "excluded_led_ids", None)
@@ -179,7 +188,14 @@ def pose_trials(study: PoseStudy, variants: dict[str, Variant], *, estimate: boo
                                     power_sigma=study.power_sigma, faults=study.faults,
                                     fault_rng=fault_generator(study.seed, trial))
         samples, estimate_seconds, bound_seconds = [], 0.0, 0.0
-        for index, epoch in enumerate(simulated_epochs(sim, leds, receiver, noise)):
+        epochs = list(simulated_epochs(sim, leds, receiver, noise))
+        start = time.perf_counter()
+        batched = {label: estimate_poses_robust(epochs, receiver, intrinsics=intrinsics[mode],
+                                                weighting=METHODS[method], robust=study.robust)
+                   for label, (method, mode, _) in variants.items()
+                   if estimate and _robust_batchable(study, method, epochs)}
+        estimate_seconds += time.perf_counter() - start
+        for index, epoch in enumerate(epochs):
             reflected = (leds.ids[sim.faults.outliers[index] & sim.usable[index]]
                          if sim.faults is not None else np.zeros(0, np.int64))
             if len(epoch) < MIN_LEDS_FOR_POSE:
@@ -190,7 +206,8 @@ def pose_trials(study: PoseStudy, variants: dict[str, Variant], *, estimate: boo
             errors, detections = {}, {}
             start = time.perf_counter()
             for label, (method, mode, solver) in variants.items() if estimate else ():
-                result = _estimate(method, solver, epoch, receiver, intrinsics[mode], study, leds)
+                result = (batched[label][index] if label in batched else
+                          _estimate(method, solver, epoch, receiver, intrinsics[mode], study, leds))
                 errors[label] = (true_pose.localCoordinates(result.world_T_rx) if result.ok
                                  else getattr(result, "flag", "") or result.reason)
                 if study.robust != "none" and (found := _detections(result, reflected)):

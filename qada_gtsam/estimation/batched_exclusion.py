@@ -1,0 +1,255 @@
+"""The robust per-epoch estimator for many epochs at once: fault detection and exclusion batched.
+
+The same search as :func:`~qada_gtsam.estimation.pose.estimate_pose` with a robust loss
+(:mod:`~qada_gtsam.estimation.outliers`), level by level over all epochs: every epoch is solved
+with the loss by :func:`~qada_gtsam.estimation.batched_pose.estimate_poses_batched`; the epochs
+that fail the outlier test have their subsets of one LED fewer
+(:func:`~qada_gtsam.estimation.pose.exclusion_subsets`) solved in one more batch, then those of two
+fewer. At the first level where an epoch's subsets pass, the one with the smallest sum of
+``d^2`` wins, unless another passing subset's pose lies outside its 99.9% covariance ellipsoid.
+
+Differences from ``estimate_pose``: every solve starts from the batch's closed form (the planar
+homography of its LEDs; ``estimate_pose`` starts the all-LED solve from RANSAC PnP), and no
+iteration cap per epoch beyond the batch's. Point sources only (as the batched estimator).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+from functools import cache
+
+import gtsam
+import numpy as np
+from numpy.typing import NDArray
+from scipy.stats import chi2
+
+from qada_gtsam.config import ReceiverSpec
+from qada_gtsam.epoch import EpochObservation
+from qada_gtsam.estimation.batched_pose import estimate_poses_batched
+from qada_gtsam.estimation.initialization import initial_pose, normalized_image_points
+from qada_gtsam.estimation.outliers import OutlierTest, scale_unknown_noise
+from qada_gtsam.estimation.pose import (
+    AMBIGUOUS,
+    AMBIGUOUS_SUBSETS,
+    INCONSISTENT,
+    MIN_LEDS_FOR_POSE,
+    UNVERIFIABLE,
+    PoseEstimate,
+    exclusion_subsets,
+)
+from qada_gtsam.factors.normdiff import Robust, Weighting
+from qada_gtsam.intrinsics import Intrinsics
+
+#: Subsets of at most this many LEDs start from the per-epoch closed form.
+SMALL_SUBSET = 6
+#: Probability of the covariance ellipsoid outside which two passing subsets disagree.
+DISAGREEMENT_PROBABILITY = 0.999
+
+
+@dataclass(frozen=True)
+class _Trials:
+    """Solves of subsets: ``epoch`` (T,) the epoch each belongs to, ``rows`` its rows in it."""
+
+    epoch: NDArray[np.int64]
+    rows: list[NDArray[np.int64]]
+    world_R_rx: NDArray[np.float64]
+    world_t_rx: NDArray[np.float64]
+    covariances: NDArray[np.float64]
+    distances: NDArray[np.float64]  # (T, N) d^2, NaN on padding
+    passes: NDArray[np.bool_]
+    converged: NDArray[np.bool_]
+
+    @property
+    def statistic(self) -> NDArray[np.float64]:
+        return np.nansum(self.distances, axis=1)
+
+
+def _solve(epochs: Sequence[EpochObservation], owners: NDArray[np.int64],
+           rows: list[NDArray[np.int64]], receiver: ReceiverSpec, intrinsics: Intrinsics | None,
+           weighting: Weighting, robust: Robust, test: OutlierTest, images, initial=None,
+           small_from_closed_form: bool = True) -> _Trials:
+    subsets = [epochs[owner] if len(subset_rows) == len(epochs[owner])
+               else epochs[owner].subset(subset_rows)
+               for owner, subset_rows in zip(owners, rows, strict=True)]
+    if initial is None and small_from_closed_form:
+        initial = _closed_form_starts(subsets, [images(owner)[subset_rows] for owner, subset_rows
+                                                in zip(owners, rows, strict=True)],
+                                      receiver, intrinsics)
+    batch = estimate_poses_batched(subsets, receiver, intrinsics=intrinsics, weighting=weighting,
+                                   robust=robust, covariances=True, initial=initial)
+    known = np.array([subset.noise_known for subset in subsets], dtype=bool)
+    distances = scale_unknown_noise(batch.squared_distances, known)
+    passes = batch.ok & test.passes(distances, known)
+    return _Trials(owners, rows, batch.world_R_rx, batch.world_t_rx, batch.covariances,
+                   distances, passes, batch.ok)
+
+
+def _closed_form_starts(subsets: Sequence[EpochObservation],
+                        images: list[NDArray[np.float64]], receiver: ReceiverSpec,
+                        intrinsics: Intrinsics | None):
+    """Starts for :func:`estimate_poses_batched`: its batched homography, except for subsets of
+    at most :data:`SMALL_SUBSET` LEDs, which start from ``estimate_pose``'s closed form (the
+    best of the PnP candidates): a homography of 4 or 5 noisy points is a poor start. ``None``
+    when every subset is large."""
+    small = [i for i, subset in enumerate(subsets) if len(subset) <= SMALL_SUBSET]
+    if not small:
+        return None
+    k = (intrinsics or receiver.intrinsics).model_vector()
+    guess = estimate_poses_batched(subsets, receiver, intrinsics=intrinsics, max_iterations=0)
+    rotation, translation = guess.world_R_rx.copy(), guess.world_t_rx.copy()
+    for i in small:
+        start = initial_pose(subsets[i], k, receiver.aperture_radius, image=images[i])[0]
+        if start is not None:
+            rotation[i], translation[i] = start.rotation().matrix(), np.asarray(start.translation())
+    return rotation, translation
+
+
+def _all_leds(solve, epochs, solved: NDArray[np.int64], sizes: NDArray[np.int64],
+              receiver: ReceiverSpec, intrinsics: Intrinsics | None, images
+              ) -> tuple[_Trials, dict[int, str]]:
+    """Every epoch's LEDs solved with the loss; those that fail the test from the batch's start
+    solved again from the robust closed form (RANSAC PnP), as ``estimate_pose`` starts: an
+    outlier can pull the homography of all LEDs into a basin the loss does not leave. An epoch
+    that fails and has no robust closed form is given up, as ``estimate_pose`` gives it up (its
+    subsets of 4 LEDs were seen to fit a wrong pose 1.7 m off): epoch -> why, in the second
+    return."""
+    everything = solve(solved, [np.arange(sizes[i]) for i in solved],
+                       small_from_closed_form=False)
+    again = np.flatnonzero(~everything.passes & (sizes[solved] > MIN_LEDS_FOR_POSE))
+    k = (intrinsics or receiver.intrinsics).model_vector()
+    starts = [initial_pose(epochs[solved[i]], k, receiver.aperture_radius, robust=True,
+                           image=images(solved[i])) for i in again]
+    given_up = {int(solved[i]): f"initialization failed: {reason}"
+                for i, (start, reason) in zip(again, starts, strict=True) if start is None}
+    kept = [(i, start) for i, (start, _) in zip(again, starts, strict=True) if start is not None]
+    if not kept:
+        return everything, given_up
+    again = np.array([i for i, _ in kept], dtype=np.int64)
+    retry = solve(solved[again], [everything.rows[i] for i in again],
+                  (np.array([start.rotation().matrix() for _, start in kept]),
+                   np.array([start.translation() for _, start in kept])))
+    better = retry.passes | (retry.converged & (retry.statistic < everything.statistic[again]))
+    for name in ("world_R_rx", "world_t_rx", "covariances", "passes", "converged"):
+        getattr(everything, name)[again[better]] = getattr(retry, name)[better]
+    width = retry.distances.shape[1]
+    everything.distances[again[better], :width] = retry.distances[better]
+    everything.distances[again[better], width:] = np.nan
+    return everything, given_up
+
+
+def _disagree(trials: _Trials, best: int, others: NDArray[np.int64]) -> bool:
+    """Whether a passing subset's pose lies beyond the ellipsoid of the best's covariance."""
+    limit = chi2.ppf(DISAGREEMENT_PROBABILITY, 6)
+    for other in others:
+        if other == best:
+            continue
+        # GTSAM's Pose3.localCoordinates: [Log(R_b^T R_o), R_b^T (t_o - t_b)] (its chart)
+        best_R = trials.world_R_rx[best]
+        difference = gtsam.Pose3(gtsam.Rot3(best_R), trials.world_t_rx[best]).localCoordinates(
+            gtsam.Pose3(gtsam.Rot3(trials.world_R_rx[other]), trials.world_t_rx[other]))
+        if difference @ np.linalg.lstsq(trials.covariances[best], difference, rcond=None)[0] > limit:
+            return True
+    return False
+
+
+def estimate_poses_robust(epochs: Sequence[EpochObservation], receiver: ReceiverSpec, *,
+                          intrinsics: Intrinsics | None = None,
+                          weighting: Weighting | str = Weighting.SIGMA,
+                          robust: Robust | str = Robust.HUBER,
+                          outlier_test: OutlierTest | None = None) -> list[PoseEstimate]:
+    """The robust per-epoch estimate of every epoch (module docstring).
+
+    Parameters
+    ----------
+    epochs : sequence of EpochObservation
+        Point sources (no luminaire radii).
+    receiver : ReceiverSpec
+    intrinsics : Intrinsics, optional
+    weighting : {"sigma", "unweighted"}
+    robust : {"huber", "cauchy"}
+    outlier_test : OutlierTest, optional
+
+    Returns
+    -------
+    list of PoseEstimate
+        One per epoch, as :func:`~qada_gtsam.estimation.pose.estimate_pose` reports it (the
+        flags, the excluded LEDs, the covariance); ``iterations`` and ``final_cost`` are not
+        tracked per epoch (0 and NaN), ``initializer`` is ``"batched"``.
+    """
+    robust, weighting = Robust(robust), Weighting(weighting)
+    if robust is Robust.NONE:
+        raise ValueError("estimate_poses_robust needs a robust loss (huber or cauchy)")
+    test = outlier_test or OutlierTest()
+    sizes = np.array([len(epoch) for epoch in epochs], dtype=np.int64)
+    solved = np.flatnonzero(sizes >= MIN_LEDS_FOR_POSE)
+    k = (intrinsics or receiver.intrinsics).model_vector()
+
+    @cache
+    def images(epoch: int) -> NDArray[np.float64]:  # an epoch's normalized image points
+        return normalized_image_points(epochs[epoch], k, receiver.aperture_radius)
+
+    def solve(owners, rows, initial=None, small_from_closed_form=True):
+        return _solve(epochs, owners, rows, receiver, intrinsics, weighting, robust, test, images,
+                      initial, small_from_closed_form)
+
+    everything, given_up = _all_leds(solve, epochs, solved, sizes, receiver, intrinsics, images)
+    chosen: dict[int, tuple[_Trials, int]] = {}  # epoch -> (its trials, the chosen one)
+    first = {int(epoch): (everything, trial) for trial, epoch in enumerate(solved)}
+    flags = {int(epoch): UNVERIFIABLE for epoch in solved if sizes[epoch] == MIN_LEDS_FOR_POSE}
+    best = dict(first)
+    for trial, epoch in enumerate(solved):
+        if everything.passes[trial] and epoch not in flags:
+            chosen[int(epoch)] = (everything, trial)
+    for excluded_count in range(1, test.max_excluded + 1):
+        searching = [epoch for epoch in best if epoch not in chosen and epoch not in flags
+                     and epoch not in given_up and sizes[epoch] - excluded_count >= 4]
+        if not searching:
+            break
+        owners, rows = [], []
+        for epoch in searching:
+            trials, index = best[epoch]
+            for subset in exclusion_subsets(int(sizes[epoch]), excluded_count,
+                                            trials.rows[index],
+                                            trials.distances[index][:len(trials.rows[index])]):
+                owners.append(epoch)
+                rows.append(subset)
+        level = solve(np.array(owners, dtype=np.int64), rows)
+        statistic = level.statistic
+        for epoch in searching:
+            mine = np.flatnonzero(level.epoch == epoch)
+            passing = mine[level.passes[mine]]
+            pool = passing if passing.size else mine
+            winner = int(pool[np.argmin(statistic[pool])])
+            best[epoch] = (level, winner)
+            if passing.size:
+                chosen[epoch] = (level, winner)
+                if _disagree(level, winner, passing):
+                    flags[epoch] = AMBIGUOUS_SUBSETS
+    results = [_failure(int(size)) for size in sizes]
+    for epoch in (int(e) for e in solved):
+        if epoch in given_up:
+            results[epoch] = _failure(int(sizes[epoch]), given_up[epoch])
+            continue
+        flag = flags.get(epoch, "")
+        trials, index = chosen.get(epoch, first[epoch])
+        if epoch not in chosen and not flag:
+            flag = INCONSISTENT
+        rows = trials.rows[index]
+        excluded = (tuple(int(i) for i in np.delete(epochs[epoch].led_ids, rows))
+                    if len(rows) < sizes[epoch] and flag != AMBIGUOUS_SUBSETS else ())
+        if len(rows) == MIN_LEDS_FOR_POSE and not flag:
+            flag = AMBIGUOUS
+        pose = gtsam.Pose3(gtsam.Rot3(trials.world_R_rx[index]),
+                           trials.world_t_rx[index])
+        converged = bool(trials.converged[index])
+        results[epoch] = PoseEstimate(pose, trials.covariances[index], 0, float("nan"), converged,
+                                      "converged" if converged else "no convergence",
+                                      len(rows), initializer="batched",
+                                      excluded_led_ids=excluded, flag=flag)
+    return results
+
+
+def _failure(leds: int, reason: str = "") -> PoseEstimate:
+    return PoseEstimate(None, None, 0, float("nan"), False, reason or
+                        f"{leds} usable LED(s); a pose needs at least {MIN_LEDS_FOR_POSE}", leds)
