@@ -22,7 +22,7 @@ from numpy.typing import NDArray
 
 from qada_gtsam.epoch import EpochObservation
 from qada_gtsam.intrinsics import ParameterSelection
-from qada_gtsam.model.measurement import predict_mu
+from qada_gtsam.model.measurement import d_mu_d_led_positions, predict_mu
 from qada_gtsam.model.observation import normdiff_whitener
 
 #: Residual of an LED that is behind the receiver in the current estimate (mu saturates at +-1).
@@ -141,14 +141,16 @@ class _Residual:
                                                      model.noise_correlation)
                                    if self.estimator is not None else None)
 
-    def evaluate(self, pose: gtsam.Pose3, k: NDArray[np.float64], want_jacobians: bool
+    def evaluate(self, pose: gtsam.Pose3, k: NDArray[np.float64], want_jacobians: bool,
+                 led_positions: NDArray[np.float64] | None = None
                  ) -> tuple[NDArray[np.float64], NDArray[np.float64] | None,
                             NDArray[np.float64] | None]:
         """Whitened residual (2N,) and, when asked, Jacobians (2N, 6) and (2N, P) for the model
-        vector ``k`` (P = 3 or 7)."""
+        vector ``k`` (P = 3 or 7); ``led_positions`` (N, 3) replace the epoch's."""
         epoch = self.model.epoch
         error, d_pose, d_k, difference, behind = whitened_residuals(
-            pose.rotation().matrix(), np.asarray(pose.translation()), epoch.led_positions,
+            pose.rotation().matrix(), np.asarray(pose.translation()),
+            epoch.led_positions if led_positions is None else led_positions,
             epoch.t, self.whiteners, k, self.model.aperture_radius, jacobians=want_jacobians,
             luminaires=epoch.luminaires)
         scale = self._robust_scale(difference, behind)
@@ -189,6 +191,43 @@ class _Residual:
             jacobians[0] = d_pose
             jacobians[1] = d_k if self.selection is None else self.selection.columns(d_k)
         return error
+
+
+class _LedResidual(_Residual):
+    """The residual with some of the epoch's LED positions as ``Point3`` variables (a survey)."""
+
+    def __init__(self, model: NormDiffModel, intrinsics: NDArray[np.float64],
+                 led_keys: list[int | None]) -> None:
+        super().__init__(model, intrinsics)
+        self.rows = [row for row, key in enumerate(led_keys) if key is not None]
+
+    def pose_and_leds(self, factor: gtsam.CustomFactor, values: gtsam.Values,
+                      jacobians: list[NDArray[np.float64]] | None) -> NDArray[np.float64]:
+        keys = factor.keys()
+        pose = values.atPose3(keys[0])
+        positions = self.model.epoch.led_positions.copy()
+        for row, key in zip(self.rows, keys[1:], strict=True):
+            positions[row] = values.atPoint3(key)
+        error, d_pose, _ = self.evaluate(pose, self.fixed_intrinsics, jacobians is not None,
+                                         positions)
+        if jacobians is not None:
+            jacobians[0] = d_pose
+            d_led = d_mu_d_led_positions(d_pose.reshape(-1, 2, 6), pose.rotation().matrix())
+            for slot, row in enumerate(self.rows, start=1):
+                block = np.zeros((d_pose.shape[0], 3))
+                block[2 * row:2 * row + 2] = d_led[row]
+                jacobians[slot] = block
+        return error
+
+
+def pose_led_factor(pose_key: int, led_keys: list[int | None], model: NormDiffModel,
+                    intrinsics: NDArray[np.float64]) -> gtsam.CustomFactor:
+    """Factor on one ``Pose3`` and the ``Point3`` world positions of the epoch's LEDs whose entry
+    in ``led_keys`` (one per LED of the epoch) is a key; ``None`` keeps the epoch's position."""
+    residual = _LedResidual(model, np.asarray(intrinsics, dtype=np.float64), led_keys)
+    noise = gtsam.noiseModel.Unit.Create(2 * len(model.epoch))
+    return gtsam.CustomFactor(noise, [pose_key, *(key for key in led_keys if key is not None)],
+                              residual.pose_and_leds)
 
 
 def pose_factor(pose_key: int, model: NormDiffModel,

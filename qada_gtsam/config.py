@@ -7,7 +7,7 @@ Loading checks every value and names the file and key that is wrong.
 from __future__ import annotations
 
 from collections.abc import Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -196,6 +196,10 @@ class LedMap:
         Name of the world frame.
     radii : ndarray, shape (N,)
         Radius of each LED's emitting disc in its own plane, m (0: a point source; YAML ``radius``).
+    position_covariances : ndarray, shape (N, 3, 3), optional
+        Survey uncertainty of each position, m^2 (YAML ``position_covariance``, or
+        ``position_std`` for an isotropic one); NaN for an LED that states none, ``None`` when no
+        LED does.
     """
 
     ids: NDArray[np.int64]
@@ -205,6 +209,7 @@ class LedMap:
     powers_w: NDArray[np.float64]
     frame: str = "world"
     radii: NDArray[np.float64] | None = None
+    position_covariances: NDArray[np.float64] | None = None
 
     def __post_init__(self) -> None:
         ids = np.asarray(self.ids, dtype=np.int64).reshape(-1)
@@ -240,6 +245,9 @@ class LedMap:
         object.__setattr__(self, "lambertian_orders", orders)
         object.__setattr__(self, "powers_w", powers)
         object.__setattr__(self, "radii", radii)
+        if self.position_covariances is not None:
+            object.__setattr__(self, "position_covariances",
+                               _checked_covariances(self.position_covariances, count))
 
     def __len__(self) -> int:
         return int(self.ids.size)
@@ -257,18 +265,37 @@ class LedMap:
         """The LEDs at the given row indices."""
         return LedMap(self.ids[rows], self.positions[rows], self.normals[rows],
                       self.lambertian_orders[rows], self.powers_w[rows], self.frame,
-                      self.radii[rows])
+                      self.radii[rows], None if self.position_covariances is None
+                      else self.position_covariances[rows])
 
     def with_powers(self, powers_w: NDArray[np.float64] | float) -> LedMap:
         """A copy with other optical powers (W)."""
         powers = np.broadcast_to(np.asarray(powers_w, dtype=np.float64), self.ids.shape).copy()
-        return LedMap(self.ids, self.positions, self.normals, self.lambertian_orders, powers,
-                      self.frame, self.radii)
+        return replace(self, powers_w=powers)
 
     def with_radii(self, radii: NDArray[np.float64] | float) -> LedMap:
         """A copy with other emitting-disc radii (m; 0 for point sources)."""
-        return LedMap(self.ids, self.positions, self.normals, self.lambertian_orders,
-                      self.powers_w, self.frame, radii)
+        return replace(self, radii=radii)
+
+    def with_positions(self, positions: NDArray[np.float64],
+                       covariances: NDArray[np.float64] | None = None) -> LedMap:
+        """A copy with other positions (N, 3), m, and survey covariances (N, 3, 3), m^2."""
+        return replace(self, positions=positions, position_covariances=covariances)
+
+    def survey_covariances(self, default_std: float | None = None) -> NDArray[np.float64]:
+        """Each LED's survey covariance (N, 3, 3), m^2; ``default_std`` (m, isotropic) for the
+        LEDs that state none. Raises ``ValueError`` when one states none and no default is
+        given."""
+        covariances = (np.full((len(self), 3, 3), np.nan) if self.position_covariances is None
+                       else self.position_covariances.copy())
+        missing = np.isnan(covariances).any(axis=(1, 2))
+        if missing.any():
+            if default_std is None:
+                raise ValueError(f"the LED map states no position_std for LEDs "
+                                 f"{self.ids[missing].tolist()}: give --position-std M (the "
+                                 "survey's uncertainty per axis)")
+            covariances[missing] = default_std**2 * np.eye(3)
+        return covariances
 
     @property
     def luminaires(self) -> Luminaires | None:
@@ -289,6 +316,10 @@ class LedMap:
                 entry["power_w"] = float(self.powers_w[row])
             if self.radii[row] > 0.0:
                 entry["radius"] = float(self.radii[row])
+            if (self.position_covariances is not None
+                    and np.isfinite(self.position_covariances[row]).all()):
+                entry["position_covariance"] = [[float(v) for v in line]
+                                                for line in self.position_covariances[row]]
             leds.append(entry)
         return {"version": FORMAT_VERSION, "frame": self.frame, "leds": leds}
 
@@ -304,7 +335,8 @@ class LedMap:
                              [float(v) for v in led.get("normal", [0.0, 0.0, -1.0])],
                              float(led.get("lambertian_order", 1.0)),
                              _optional_float(led.get("power_w")),
-                             float(led.get("radius") or 0.0)))
+                             float(led.get("radius") or 0.0),
+                             _survey_covariance(led)))
             except KeyError as exc:
                 raise ConfigError(f"{source}: LED #{number} has no {exc.args[0]!r}") from None
             except (TypeError, ValueError) as exc:
@@ -318,9 +350,43 @@ class LedMap:
                 powers_w=np.array([np.nan if r[4] is None else r[4] for r in rows]),
                 frame=str(data.get("frame", "world")),
                 radii=np.array([r[5] for r in rows]),
+                position_covariances=(np.array([r[6] for r in rows])
+                                      if any(np.isfinite(r[6]).all() for r in rows) else None),
             )
         except ValueError as exc:
             raise ConfigError(f"{source}: {exc}") from None
+
+
+def _survey_covariance(led: Mapping[str, Any]) -> NDArray[np.float64]:
+    """An LED entry's ``position_covariance`` (3x3, m^2) or ``position_std`` (m), NaN if none."""
+    if "position_covariance" in led and "position_std" in led:
+        raise ValueError("give position_std or position_covariance, not both")
+    if "position_covariance" in led:
+        covariance = np.array(led["position_covariance"], dtype=float)
+        if covariance.shape != (3, 3):
+            raise ValueError(f"position_covariance must be 3x3, got shape {covariance.shape}")
+        return covariance
+    if "position_std" in led:
+        std = float(led["position_std"])
+        if not std > 0.0:
+            raise ValueError(f"position_std must be > 0 m, got {std}")
+        return std**2 * np.eye(3)
+    return np.full((3, 3), np.nan)
+
+
+def _checked_covariances(covariances: Any, count: int) -> NDArray[np.float64]:
+    """Survey covariances (N, 3, 3): symmetric positive definite where stated, NaN elsewhere."""
+    array = np.array(covariances, dtype=np.float64).reshape(-1, 3, 3)
+    if array.shape[0] != count:
+        raise ConfigError(f"LED map: {count} ids but {array.shape[0]} position covariances")
+    stated = np.isfinite(array).all(axis=(1, 2))
+    for row in np.flatnonzero(stated):
+        block = array[row]
+        if not np.allclose(block, block.T, atol=1e-15, rtol=1e-9) or np.any(
+                np.linalg.eigvalsh(0.5 * (block + block.T)) <= 0.0):
+            raise ConfigError(f"LED map: the position covariance of LED #{row} is not symmetric "
+                              "positive definite")
+    return array
 
 
 def _require_mapping(data: Any, key: str, source: str) -> Mapping[str, Any]:

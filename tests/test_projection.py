@@ -84,3 +84,32 @@ def test_errors_for_bad_input():
         Intrinsics(np.inf, 0.0, 1e-3)
     with pytest.raises(ValueError, match="Pose3"):
         spot_centers("pose", leds, k)
+
+
+@pytest.mark.parametrize("model", ["paper", "as-built", "luminaires"])
+def test_led_position_jacobians_match_central_differences(model):
+    """``d mu_j / d p_j`` (the survey's LED variables) for point sources, an as-built receiver
+    (theta) and emitting discs; each LED's mu depends on its own position only."""
+    from qada_gtsam.model.measurement import d_mu_d_led_positions
+    from qada_gtsam.model.spot_model import Luminaires
+    from tests.helpers import central_difference
+
+    pose, leds = random_setup(7)
+    rotation, translation = pose_arrays(pose)
+    k = K if model != "as-built" else np.array([*K, 1.05, 0.97, 1.02, 30e-6])
+    luminaires = (Luminaires(np.full(len(leds), 0.03), np.tile([0.0, 0.0, -1.0], (len(leds), 1)))
+                  if model == "luminaires" else None)
+    prediction = predict_mu(rotation, translation, leds, k, L, jacobians=True,
+                            luminaires=luminaires)
+    analytic = d_mu_d_led_positions(prediction.d_mu_d_pose, rotation)
+    assert analytic.shape == (len(leds), 2, 3)
+    for j in range(len(leds)):
+        def mu_of(delta, j=j):
+            moved = leds.copy()
+            moved[j] += delta
+            return predict_mu(rotation, translation, moved, k, L, luminaires=luminaires).mu
+        numeric = central_difference(mu_of, 3, 1e-7)
+        np.testing.assert_allclose(analytic[j], numeric[j],
+                                   atol=1e-6 * max(np.abs(numeric[j]).max(), 1e-12))
+        others = np.delete(numeric, j, axis=0)
+        assert np.abs(others).max() < 1e-9

@@ -96,10 +96,15 @@ class BatchProblem:
         self.speed_information = 1.0 / prior.initial_speed_std**2
         self.count = len(epochs)
 
+    def led_positions(self, state: _State, rows: slice) -> NDArray[np.float64]:
+        """The LEDs' world positions in the epochs ``rows``, (B, N, 3) (the map's; a survey
+        makes them variables)."""
+        return self.padded.led_positions[rows]
+
     def _measurements(self, state: _State, rows: slice, jacobians: bool):
         padded = self.padded
         error, d_pose, _, _, _ = whitened_residuals(
-            state.rotations[rows], state.positions[rows], padded.led_positions[rows],
+            state.rotations[rows], state.positions[rows], self.led_positions(state, rows),
             padded.t[rows], padded.whiteners[rows], self.k, self.aperture_radius,
             jacobians=jacobians)
         mask = padded.mask[rows]
@@ -134,14 +139,17 @@ class BatchProblem:
         total += self.speed_information * float(np.sum(state.velocities[0] ** 2))
         return 0.5 * total
 
-    def linearize(self, state: _State) -> _System:
-        """The normal equations at ``state``."""
+    def linearize(self, state: _State, on_chunk=None) -> _System:
+        """The normal equations at ``state``; ``on_chunk(rows, error, d_pose)`` sees each chunk's
+        whitened measurement residuals (B, N, 2) and pose Jacobians (B, N, 2, 6)."""
         diagonal = np.zeros((self.count, _BLOCK, _BLOCK))
         gradient = np.zeros((self.count, _BLOCK))
         total = 0.0
         for start in range(0, self.count, CHUNK_EPOCHS):
             rows = slice(start, start + CHUNK_EPOCHS)
             error, d_pose = self._measurements(state, rows, True)
+            if on_chunk is not None:
+                on_chunk(rows, error, d_pose)
             flat_j = d_pose.reshape(d_pose.shape[0], -1, 6)
             flat_e = error.reshape(error.shape[0], -1)
             diagonal[rows, :6, :6] += np.einsum("bri,brj->bij", flat_j, flat_j)

@@ -93,3 +93,17 @@ def predict_mu(world_R_rx: NDArray[np.float64], world_t_rx: NDArray[np.float64],
     return MuPrediction(mu, spots, p_rx,
                         d_mu_d_spot[..., :, None] * d_spot_d_pose,
                         d_mu_d_spot[..., :, None] * d_spot_d_k)
+
+
+def d_mu_d_led_positions(d_mu_d_pose: NDArray[np.float64],
+                         world_R_rx: NDArray[np.float64]) -> NDArray[np.float64]:
+    """``d mu_j / d p_j`` for the LEDs' world positions, shape (..., N, 2, 3), 1/m.
+
+    Moving an LED by ``delta`` moves it in the receiver frame as moving the receiver by
+    ``-delta`` does (the luminaires' discs keep their world orientation), and the pose's
+    translation perturbation ``v`` moves the receiver by ``R v``: so
+    ``d mu / d p = -(d mu / d v) R^T``, from the pose Jacobian ``d_mu_d_pose`` (..., N, 2, 6) of
+    :func:`predict_mu` at the pose with rotation ``world_R_rx`` (..., 3, 3).
+    """
+    rotation_t = np.swapaxes(np.asarray(world_R_rx), -1, -2)[..., None, :, :]
+    return -(d_mu_d_pose[..., 3:6] @ rotation_t)

@@ -1,0 +1,395 @@
+"""The LED map as installed: LED positions refined jointly with the trajectory (bundle adjustment).
+
+The batch smoother's problem (:class:`~qada_gtsam.estimation.batch_smoother.BatchProblem`: a pose
+and a velocity per epoch, the QADA factors, the constant-velocity prior) gains one world position
+per LED seen in the log, with a Gaussian prior at its surveyed position (the map's
+``position_std`` or ``position_covariance``, or ``--position-std``); those seen in fewer than
+:data:`MIN_EPOCHS_SEEN` epochs keep their surveyed positions in the refined map. The QADA factors' Jacobian with respect to an LED's
+position comes from the measurement model
+(:func:`~qada_gtsam.model.measurement.d_mu_d_led_positions`). Optional position priors on the
+poses (a motion-capture ground truth) enter per epoch.
+
+The normal matrix is block-arrow: the epochs' banded part ``A`` (9 unknowns each, bandwidth 17),
+the LEDs' block-diagonal part ``C`` (3 per LED) and their coupling ``B``. Each damped step
+eliminates the epochs (banded Cholesky of ``A``, solved for ``B`` and the gradient), solves the
+LEDs' Schur complement ``C - B^T A^-1 B`` (dense, 3 per LED), and substitutes back: linear in the
+epochs. The LEDs' covariance is the inverse of that Schur complement; a pose's marginal is its
+block of ``A^-1`` (the RTS recursion) plus ``X_k S^-1 X_k^T``.
+
+Bearings fix a map only up to a similarity (translation, rotation, scale): without pose priors
+the LED priors hold that gauge, and :class:`GaugeMode` reports how much of it they hold.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import gtsam
+import numpy as np
+import scipy.linalg
+from numpy.typing import NDArray
+
+from qada_gtsam.config import LedMap, ReceiverSpec
+from qada_gtsam.epoch import EpochObservation
+from qada_gtsam.estimation.batch_smoother import (
+    _BLOCK,
+    BatchProblem,
+    _banded,
+    _State,
+    _System,
+    batch_start,
+    marginal_blocks,
+)
+from qada_gtsam.estimation.noise_level import absolute_epochs
+from qada_gtsam.estimation.solver import DIAGONAL_FLOOR, damped_loop
+from qada_gtsam.factors.motion import ConstantVelocityPrior
+from qada_gtsam.factors.normdiff import Weighting
+from qada_gtsam.intrinsics import Intrinsics
+from qada_gtsam.model.measurement import d_mu_d_led_positions
+
+#: An LED seen in fewer epochs keeps its surveyed position (and is named in the report).
+MIN_EPOCHS_SEEN = 50
+
+
+@dataclass
+class _SurveyState(_State):
+    """The trajectory and the free LEDs' world positions (M, 3), m."""
+
+    leds: NDArray[np.float64] = field(default_factory=lambda: np.zeros((0, 3)))
+
+    def retract(self, step) -> _SurveyState:
+        pose_step, led_step = step
+        moved = _State.retract(self, pose_step)
+        return _SurveyState(moved.rotations, moved.positions, moved.velocities,
+                            self.leds + led_step)
+
+
+@dataclass(frozen=True)
+class GaugeMode:
+    """How well one similarity direction of the LED map is fixed: its posterior std against the
+    prior's alone (m; for rotation and scale, the RMS LED displacement of one std)."""
+
+    name: str
+    posterior_std: float
+    prior_std: float
+
+    @property
+    def held_by_priors(self) -> bool:
+        """The data add less than 10% to the priors' information in this direction."""
+        return self.posterior_std > 0.95 * self.prior_std
+
+    def to_dict(self) -> dict:
+        return {"name": self.name, "posterior_std_m": self.posterior_std,
+                "prior_std_m": self.prior_std, "held_by_priors": self.held_by_priors}
+
+
+@dataclass(frozen=True)
+class LedCorrection:
+    """One LED's refinement: ``correction`` (refined - surveyed, m) and its ``std`` per axis (m),
+    the epochs that saw it, and whether it was refined (False: seen too little, kept)."""
+
+    led_id: int
+    correction: NDArray[np.float64]
+    std: NDArray[np.float64]
+    epochs_seen: int
+    refined: bool
+
+    def to_dict(self) -> dict:
+        return {"id": self.led_id, "correction_m": self.correction.tolist(),
+                "std_m": self.std.tolist(), "epochs_seen": self.epochs_seen,
+                "refined": self.refined}
+
+
+@dataclass(frozen=True)
+class SurveyResult:
+    """Outcome of :func:`survey_map`.
+
+    Attributes
+    ----------
+    led_map : LedMap
+        The refined map (the surveyed positions where not refined), with each LED's covariance
+        (refined: the posterior marginal; kept: the survey's).
+    leds : list of LedCorrection
+    gauge : list of GaugeMode
+        The seven similarity directions (empty with pose priors, which fix them).
+    poses : list of gtsam.Pose3
+    pose_covariances : list of ndarray (6, 6), optional
+    iterations, final_cost, converged, reason
+        The solver's.
+    led_covariance : ndarray, shape (3M, 3M)
+        Joint covariance of the LED variables (every LED the log saw, in map order).
+    """
+
+    led_map: LedMap
+    leds: list[LedCorrection]
+    gauge: list[GaugeMode]
+    poses: list[gtsam.Pose3]
+    pose_covariances: list[NDArray[np.float64]] | None
+    iterations: int
+    final_cost: float
+    converged: bool
+    reason: str
+    led_covariance: NDArray[np.float64]
+
+    @property
+    def kept_led_ids(self) -> list[int]:
+        """LEDs seen too little to refine."""
+        return [led.led_id for led in self.leds if not led.refined]
+
+    def to_dict(self) -> dict:
+        return {"leds": [led.to_dict() for led in self.leds],
+                "gauge": [mode.to_dict() for mode in self.gauge],
+                "kept_led_ids": self.kept_led_ids, "iterations": self.iterations,
+                "final_cost": self.final_cost, "converged": self.converged,
+                "reason": self.reason}
+
+
+class SurveyProblem(BatchProblem):
+    """The trajectory problem with the free LEDs' positions as variables (module docstring).
+
+    ``led_rows`` (K, N) is each padded observation's row in ``led_map`` (-1 on padding);
+    ``free`` the map rows refined, with their prior information ``(M, 3, 3)`` around
+    ``surveyed``; ``position_priors`` optional ``(world_t_rx (K, 3), information (K,))`` per
+    epoch (0 information: no prior).
+    """
+
+    def __init__(self, epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64],
+                 receiver: ReceiverSpec, k: NDArray[np.float64], prior: ConstantVelocityPrior,
+                 led_rows: NDArray[np.int64], free: NDArray[np.int64],
+                 surveyed: NDArray[np.float64], prior_information: NDArray[np.float64],
+                 position_priors: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None
+                 ) -> None:
+        super().__init__(epochs, stamps_ns, receiver, k, prior, Weighting.SIGMA)
+        variable = np.full(int(led_rows.max(initial=-1)) + 2, -1, dtype=np.int64)
+        variable[free] = np.arange(free.size)
+        self.variable_of = np.where(self.padded.mask, variable[led_rows], -1)  # (K, N)
+        self.surveyed = surveyed
+        self.prior_information = prior_information
+        self.position_priors = position_priors
+
+    def led_positions(self, state: _SurveyState, rows: slice) -> NDArray[np.float64]:
+        positions = self.padded.led_positions[rows].copy()
+        variable = self.variable_of[rows]
+        free = variable >= 0
+        positions[free] = state.leds[variable[free]]
+        return positions
+
+    def _prior_terms(self, state: _SurveyState):
+        """LED priors: whitened residuals (M, 3) via the information's Cholesky; pose priors."""
+        offset = state.leds - self.surveyed
+        led_cost = float(np.einsum("mi,mij,mj->", offset, self.prior_information, offset))
+        pose_cost = 0.0
+        if self.position_priors is not None:
+            target, information = self.position_priors
+            pose_cost = float(np.sum(information * np.sum((state.positions - target) ** 2, axis=1)))
+        return led_cost + pose_cost
+
+    def cost(self, state: _SurveyState) -> float:
+        return BatchProblem.cost(self, state) + 0.5 * self._prior_terms(state)
+
+    def linearize_survey(self, state: _SurveyState):
+        """The arrow system: the epochs' :class:`_System` (priors included), the coupling ``B``
+        (9K, 3M), the LEDs' diagonal blocks ``C`` (M, 3, 3) and gradient (M, 3)."""
+        count, leds = self.count, state.leds.shape[0]
+        coupling = np.zeros((count, _BLOCK, leds, 3))
+        led_blocks = np.array(self.prior_information, dtype=float, copy=True)
+        offset = state.leds - self.surveyed
+        led_gradient = np.einsum("mij,mj->mi", self.prior_information, offset)
+
+        def on_chunk(rows: slice, error, d_pose):
+            variable = self.variable_of[rows]
+            d_led = d_mu_d_led_positions(d_pose, state.rotations[rows])  # (B, N, 2, 3)
+            free = variable >= 0
+            d_led[~free] = 0.0
+            pose_led = np.einsum("bnri,bnrj->bnij", d_pose, d_led)  # (B, N, 6, 3)
+            epochs = np.arange(rows.start, rows.start + variable.shape[0])
+            b_index, n_index = np.nonzero(free)
+            np.add.at(coupling, (epochs[b_index], slice(0, 6), variable[b_index, n_index]),
+                      pose_led[b_index, n_index])
+            np.add.at(led_blocks, variable[b_index, n_index],
+                      np.einsum("kri,krj->kij", d_led[b_index, n_index], d_led[b_index, n_index]))
+            np.add.at(led_gradient, variable[b_index, n_index],
+                      np.einsum("kri,kr->ki", d_led[b_index, n_index], error[b_index, n_index]))
+
+        system = BatchProblem.linearize(self, state, on_chunk)
+        diagonal, gradient = system.diagonal.copy(), system.gradient.copy()
+        if self.position_priors is not None:  # information * |t - target|^2, d t / d v = R
+            target, information = self.position_priors
+            rotation_t = np.swapaxes(state.rotations, 1, 2)
+            diagonal[:, 3:6, 3:6] += information[:, None, None] * np.eye(3)
+            gradient[:, 3:6] += information[:, None] * np.einsum(
+                "kij,kj->ki", rotation_t, state.positions - target)
+        cost = system.cost + 0.5 * self._prior_terms(state)
+        return (_System(diagonal, system.upper, gradient, cost),
+                coupling.reshape(count * _BLOCK, 3 * leds), led_blocks, led_gradient)
+
+
+def _arrow_solve(system, damping: float):
+    """The damped step of the arrow system (module docstring), or None if not positive definite;
+    with it ``(X = A^-1 B, S)`` for the marginals."""
+    poses, coupling, led_blocks, led_gradient = system
+    try:
+        factor = scipy.linalg.cholesky_banded(_banded(poses, damping), lower=False,
+                                              check_finite=False)
+    except np.linalg.LinAlgError:
+        return None
+    right = np.column_stack([poses.gradient.reshape(-1), coupling])
+    solved = scipy.linalg.cho_solve_banded((factor, False), right, check_finite=False)
+    y, x = solved[:, 0], solved[:, 1:]
+    leds = led_blocks.shape[0]
+    c = scipy.linalg.block_diag(*led_blocks) if leds else np.zeros((0, 0))
+    diagonal = np.diag(c).copy()
+    c[np.diag_indices_from(c)] = diagonal + damping * np.maximum(diagonal, DIAGONAL_FLOOR)
+    schur = c - coupling.T @ x
+    try:
+        led_step = scipy.linalg.solve(schur, -led_gradient.reshape(-1) + coupling.T @ y,
+                                      assume_a="pos") if leds else np.zeros(0)
+    except (np.linalg.LinAlgError, scipy.linalg.LinAlgWarning):
+        return None
+    pose_step = -y - x @ led_step
+    return (pose_step.reshape(-1, _BLOCK), led_step.reshape(-1, 3)), (x, schur)
+
+
+def _gauge_modes(centred: NDArray[np.float64], posterior: NDArray[np.float64],
+                 prior: NDArray[np.float64]) -> list[GaugeMode]:
+    """Posterior and prior std along the seven similarity directions of LEDs ``centred``
+    (M, 3, about their centroid), normalized to an RMS displacement of 1 m per LED."""
+    count = centred.shape[0]
+    modes = []
+    for axis, name in enumerate("xyz"):
+        direction = np.zeros((count, 3))
+        direction[:, axis] = 1.0
+        modes.append((f"translation {name}", direction))
+    for axis, name in enumerate("xyz"):
+        omega = np.zeros(3)
+        omega[axis] = 1.0
+        modes.append((f"rotation about {name}", np.cross(omega, centred)))
+    modes.append(("scale", centred.copy()))
+    result = []
+    for name, direction in modes:
+        g = direction.reshape(-1)
+        norm = np.linalg.norm(g)
+        if norm < 1e-12:
+            continue
+        g = g / norm * np.sqrt(count)  # one unit of the mode moves the LEDs by 1 m RMS
+        result.append(GaugeMode(name, float(np.sqrt(g @ posterior @ g) / count),
+                                float(np.sqrt(g @ prior @ g) / count)))
+    return result
+
+
+def survey_map(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64],
+               receiver: ReceiverSpec, led_map: LedMap, *,
+               intrinsics: Intrinsics | None = None,
+               prior: ConstantVelocityPrior | None = None, position_std: float | None = None,
+               ground_truth: tuple[NDArray[np.float64], float] | None = None,
+               min_epochs_seen: int = MIN_EPOCHS_SEEN, max_iterations: int = 50,
+               covariances: bool = True,
+               initial: tuple[Sequence[gtsam.Pose3], NDArray[np.float64]] | None = None
+               ) -> SurveyResult:
+    """Refine the map's LED positions from a log (module docstring).
+
+    Parameters
+    ----------
+    epochs, stamps_ns
+        The log (its epochs built with the surveyed map; sigma weighting, point sources).
+    receiver : ReceiverSpec
+    led_map : LedMap
+        The surveyed map; its ``position_covariances``, or ``position_std`` for LEDs without.
+    intrinsics : Intrinsics, optional
+        Fixed receiver parameters (default: the receiver file's).
+    prior : ConstantVelocityPrior, optional
+    position_std : float, optional
+        Isotropic survey std (m) for LEDs whose map entry states none.
+    ground_truth : (world_t_rx (K, 3), std), optional
+        Position priors on every epoch's pose (m; NaN rows: none), e.g. motion capture.
+    min_epochs_seen : int
+    max_iterations : int
+    covariances : bool
+        Also the poses' marginals.
+    initial : (poses, LED positions (N_map, 3)), optional
+        Where to start (default: the batched per-epoch poses and the surveyed positions).
+
+    Returns
+    -------
+    SurveyResult
+    """
+    if any(epoch.luminaires is not None for epoch in epochs):
+        raise ValueError("the survey models point sources; the map gives luminaire radii")
+    prior = prior or ConstantVelocityPrior()
+    intrinsics = intrinsics or receiver.intrinsics
+    k = intrinsics.model_vector()
+    survey_covariances = led_map.survey_covariances(position_std)
+    epochs = absolute_epochs(epochs, receiver, k)
+    sizes = np.array([len(epoch) for epoch in epochs])
+    width = max(1, int(sizes.max(initial=0)))
+    led_rows = np.full((len(epochs), width), -1, dtype=np.int64)
+    mask = np.arange(width) < sizes[:, None]
+    if sizes.sum():
+        led_rows[mask] = led_map.indices_of(np.concatenate([e.led_ids for e in epochs if len(e)]))
+    seen = np.bincount(led_rows[mask], minlength=len(led_map))
+    # every LED seen at all is a variable: an LED held at its surveyed position would anchor the
+    # gauge at its survey error as if it were exact (on a 10 s log the refined LEDs' error was
+    # then 2.5 x their reported std); those seen too little are reported at their survey
+    free = np.flatnonzero(seen > 0)
+    reported = seen >= min_epochs_seen
+    information = np.linalg.inv(survey_covariances[free])
+    priors = None
+    if ground_truth is not None:
+        target, std = ground_truth
+        known = np.all(np.isfinite(target), axis=1)
+        priors = (np.where(known[:, None], target, 0.0), np.where(known, 1.0 / std**2, 0.0))
+    problem = SurveyProblem(epochs, stamps_ns, receiver, k, prior, led_rows, free,
+                            led_map.positions[free], information, priors)
+    starts = batch_start(epochs, receiver, intrinsics) if initial is None else initial[0]
+    start_leds = led_map.positions if initial is None else np.asarray(initial[1], dtype=float)
+    state = _SurveyState(np.array([pose.rotation().matrix() for pose in starts]),
+                         np.array([np.asarray(pose.translation()) for pose in starts]),
+                         np.zeros((len(starts), 3)), start_leds[free].copy())
+
+    def solve(system, damping):
+        solved = _arrow_solve(system, damping)
+        return None if solved is None else solved[0]
+
+    outcome = damped_loop(state, problem.cost(state), linearize=problem.linearize_survey,
+                          solve=solve, retract=lambda current, step: current.retract(step),
+                          evaluate=problem.cost,
+                          largest_step=lambda step: float(max(np.max(np.abs(step[0])),
+                                                              np.max(np.abs(step[1]),
+                                                                     initial=0.0))),
+                          max_iterations=max_iterations)
+    state = outcome.state
+    system = problem.linearize_survey(state)
+    _, (x, schur) = _arrow_solve(system, 0.0)
+    led_covariance = np.linalg.inv(schur)
+    pose_covariances = None
+    if covariances:
+        blocks = marginal_blocks(system[0])
+        s_inv_xt = led_covariance @ x.T
+        pose_covariances = []
+        for index, block in enumerate(blocks):
+            rows = slice(_BLOCK * index, _BLOCK * index + 6)
+            pose_covariances.append(block[:6, :6] + x[rows] @ s_inv_xt[:, rows])
+    refined_positions = led_map.positions.copy()
+    refined_covariances = survey_covariances.copy()
+    for slot, row in enumerate(free):
+        if reported[row]:
+            refined_positions[row] = state.leds[slot]
+            refined_covariances[row] = led_covariance[3 * slot:3 * slot + 3,
+                                                      3 * slot:3 * slot + 3]
+    corrections = [LedCorrection(int(led_map.ids[row]),
+                                 refined_positions[row] - led_map.positions[row],
+                                 np.sqrt(np.diag(refined_covariances[row])), int(seen[row]),
+                                 bool(reported[row]))
+                   for row in range(len(led_map))]
+    gauge = []
+    if ground_truth is None and free.size >= 3:
+        centred = state.leds - state.leds.mean(axis=0)
+        gauge = _gauge_modes(centred, led_covariance,
+                             scipy.linalg.block_diag(*survey_covariances[free]))
+    poses = [gtsam.Pose3(gtsam.Rot3(rotation), position)
+             for rotation, position in zip(state.rotations, state.positions, strict=True)]
+    return SurveyResult(led_map.with_positions(refined_positions, refined_covariances),
+                        corrections, gauge, poses, pose_covariances, outcome.iterations,
+                        outcome.cost, outcome.converged, outcome.reason, led_covariance)
+

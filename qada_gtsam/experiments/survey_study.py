@@ -1,0 +1,115 @@
+"""``qada montecarlo survey``: refining a surveyed LED map from simulated office logs (issue 17).
+
+Per trial an office circle log at ``power_w`` (no ground truth used unless asked), a survey drawn
+around the true map with ``map_std`` per axis and stated as each LED's ``position_std``, and:
+the smoother's APE with the exact, the surveyed and the refined map; the refined LEDs' 3-D RMS
+error (LEDs seen in at least :data:`~qada_gtsam.estimation.map_survey.MIN_EPOCHS_SEEN` epochs)
+against the survey's, and the ratio of their actual error to their reported std.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+from qada_gtsam.estimation.trajectory import smooth_trajectory
+from qada_gtsam.rss_log import log_epochs
+from qada_gtsam.simulated_logs import office_circle_log
+from qada_gtsam.survey_pipeline import survey_logs
+
+#: Std of the survey stated for an exact map (``map_std = 0``), m.
+EXACT_MAP_STATED_STD = 0.005
+
+
+@dataclass(frozen=True)
+class SurveyStudy:
+    """Settings: ``trials`` seeds from ``seed``, logs of ``duration_s`` at ``power_w``, survey
+    errors of ``map_std`` (m per axis; 0: the exact map, stated as 5 mm), ground truth as pose
+    priors of ``ground_truth_std`` (m) when ``use_ground_truth``."""
+
+    trials: int = 20
+    seed: int = 0
+    duration_s: float = 20.0
+    power_w: float = 5.0
+    map_std: float = 0.005
+    use_ground_truth: bool = False
+    ground_truth_std: float = 0.001
+
+    def __post_init__(self) -> None:
+        if self.trials < 1 or not self.duration_s > 0 or not self.power_w > 0:
+            raise ValueError("need trials >= 1, duration_s > 0 and power_w > 0")
+        if self.map_std < 0 or not self.ground_truth_std > 0:
+            raise ValueError("map_std must be >= 0 m and ground_truth_std > 0 m")
+
+
+def _ape(poses, truth, stamps_ns) -> float:
+    index = np.searchsorted(truth.stamps_ns, stamps_ns)
+    positions = np.array([np.asarray(pose.translation()) for pose in poses])
+    return float(np.sqrt(np.mean(np.sum((positions - truth.world_t_rx[index]) ** 2, axis=1))))
+
+
+def survey_trial(study: SurveyStudy, trial: int) -> dict:
+    """One trial's numbers (module docstring), lengths in m."""
+    rng = np.random.default_rng([study.seed, trial])
+    simulated = office_circle_log(rng, power_w=study.power_w, duration_s=study.duration_s)
+    true_map = simulated.led_map
+    stated = study.map_std if study.map_std > 0 else EXACT_MAP_STATED_STD
+    offsets = np.random.default_rng([study.seed, trial, 1]).normal(0.0, study.map_std,
+                                                                   true_map.positions.shape)
+    surveyed = true_map.with_positions(true_map.positions + offsets,
+                                       np.tile(stated**2 * np.eye(3), (len(true_map), 1, 1)))
+    truth = simulated.log.ground_truth
+    data = log_epochs(simulated.log, surveyed, simulated.receiver)
+    start = time.perf_counter()
+    result = survey_logs([data], simulated.receiver, surveyed,
+                         ground_truths=[truth] if study.use_ground_truth else None,
+                         ground_truth_std=study.ground_truth_std)
+    survey_s = time.perf_counter() - start
+    apes = {}
+    for name, led_map in (("exact", true_map), ("surveyed", surveyed),
+                          ("refined", result.led_map)):
+        epochs = log_epochs(simulated.log, led_map, simulated.receiver)
+        start = time.perf_counter()
+        smoothed = smooth_trajectory(epochs.epochs, epochs.stamps_ns, simulated.receiver)
+        if name == "surveyed":
+            smooth_s = time.perf_counter() - start
+        apes[name] = _ape(smoothed.poses, truth, epochs.stamps_ns)
+    refined = np.array([led.refined for led in result.leds])
+    before = surveyed.positions[refined] - true_map.positions[refined]
+    after = result.led_map.positions[refined] - true_map.positions[refined]
+    reported = np.sqrt(np.trace(result.led_map.position_covariances[refined], axis1=1, axis2=2))
+    return {"ape_exact": apes["exact"], "ape_surveyed": apes["surveyed"],
+            "ape_refined": apes["refined"],
+            "led_rms_before": float(np.sqrt(np.mean(np.sum(before**2, axis=1)))),
+            "led_rms_after": float(np.sqrt(np.mean(np.sum(after**2, axis=1)))),
+            "led_rms_reported": float(np.sqrt(np.mean(reported**2))),
+            "refined_leds": int(refined.sum()), "survey_s": survey_s, "smooth_s": smooth_s,
+            "gauge_held_by_priors": sum(mode.held_by_priors for mode in result.gauge)}
+
+
+def run_survey_study(study: SurveyStudy,
+                     progress: Callable[[int], None] | None = None) -> dict:
+    """Every trial and the summary over them: RMS over the trials of each length, and the ratios
+    the issue asks for (refined / survey LED error; refined / exact-map APE; actual / reported
+    LED error)."""
+    trials = []
+    for trial in range(study.trials):
+        trials.append(survey_trial(study, trial))
+        if progress is not None:
+            progress(trial + 1)
+
+    def rms(key: str) -> float:
+        return float(np.sqrt(np.mean([t[key] ** 2 for t in trials])))
+
+    summary = {key: rms(key) for key in ("ape_exact", "ape_surveyed", "ape_refined",
+                                         "led_rms_before", "led_rms_after", "led_rms_reported")}
+    summary["led_error_ratio"] = summary["led_rms_after"] / max(summary["led_rms_before"], 1e-300)
+    summary["ape_ratio_to_exact"] = summary["ape_refined"] / summary["ape_exact"]
+    summary["ape_ratio_surveyed_to_exact"] = summary["ape_surveyed"] / summary["ape_exact"]
+    summary["actual_over_reported"] = summary["led_rms_after"] / summary["led_rms_reported"]
+    summary["survey_over_smooth_time"] = (float(np.median([t["survey_s"] for t in trials]))
+                                          / float(np.median([t["smooth_s"] for t in trials])))
+    return {"settings": asdict(study), "summary": summary, "trials": trials}

@@ -1,0 +1,66 @@
+"""Surveying an LED map from logs (the library behind ``qada survey`` and ``--refine-map``)."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+from numpy.typing import NDArray
+
+from qada_gtsam.config import LedMap, ReceiverSpec
+from qada_gtsam.estimation.map_survey import MIN_EPOCHS_SEEN, SurveyResult, survey_map
+from qada_gtsam.rss_log import LogEpochs
+from qada_gtsam.trajectory_metrics import PoseTrack
+
+#: Gap inserted between the logs of one survey, s: the constant-velocity prior's information
+#: across it (``~ 1 / (q dt^3)``) is negligible, so the logs share only the LEDs.
+LOG_GAP_S = 1.0e6
+#: Largest stamp difference for a ground-truth pose to serve an epoch, s.
+GROUND_TRUTH_TOLERANCE_S = 0.01
+
+
+def _truth_positions(stamps_ns: NDArray[np.int64], truth: PoseTrack) -> NDArray[np.float64]:
+    """The ground-truth position at each stamp (nearest within the tolerance; NaN else)."""
+    nearest = np.clip(np.searchsorted(truth.stamps_ns, stamps_ns), 1, len(truth.stamps_ns) - 1)
+    before = nearest - 1
+    closer = np.where(np.abs(truth.stamps_ns[before] - stamps_ns)
+                      <= np.abs(truth.stamps_ns[nearest] - stamps_ns), before, nearest)
+    positions = truth.world_t_rx[closer].astype(float)
+    far = np.abs(truth.stamps_ns[closer] - stamps_ns) > GROUND_TRUTH_TOLERANCE_S * 1e9
+    positions[far] = np.nan
+    return positions
+
+
+def survey_logs(logs: Sequence[LogEpochs], receiver: ReceiverSpec, led_map: LedMap, *,
+                position_std: float | None = None,
+                ground_truths: Sequence[PoseTrack | None] | None = None,
+                ground_truth_std: float = 0.001,
+                min_epochs_seen: int = MIN_EPOCHS_SEEN) -> SurveyResult:
+    """Refine ``led_map`` from one or more logs of one installation (their epochs built with it).
+
+    The logs are smoothed jointly, one trajectory each, sharing the LED positions
+    (:data:`LOG_GAP_S` apart). ``ground_truths`` (one per log, ``None`` for none) add position
+    priors of ``ground_truth_std`` (m) on the epochs they cover; a log without ground truth in a
+    survey with it raises.
+    """
+    if not logs:
+        raise ValueError("no log to survey from")
+    epochs, stamps, truths = [], [], []
+    offset = 0
+    for index, data in enumerate(logs):
+        shifted = data.stamps_ns - data.stamps_ns[0] + offset
+        epochs.extend(data.epochs)
+        stamps.append(shifted)
+        offset = int(shifted[-1] + LOG_GAP_S * 1e9)
+        if ground_truths is not None:
+            truth = ground_truths[index]
+            if truth is None:
+                raise ValueError(f"log {index + 1} holds no ground truth (--use-ground-truth needs "
+                                 "it in every bag)")
+            truths.append(_truth_positions(data.stamps_ns, truth))
+    ground_truth = None
+    if ground_truths is not None:
+        ground_truth = (np.concatenate(truths), ground_truth_std)
+    return survey_map(epochs, np.concatenate(stamps), receiver, led_map,
+                      position_std=position_std, ground_truth=ground_truth,
+                      min_epochs_seen=min_epochs_seen)
