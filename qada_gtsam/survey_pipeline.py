@@ -2,14 +2,17 @@
 
 from __future__ import annotations
 
+import time
 from collections.abc import Sequence
 
 import numpy as np
 from numpy.typing import NDArray
 
 from qada_gtsam.config import LedMap, ReceiverSpec
+from qada_gtsam.estimation.fit_test import residual_fit
 from qada_gtsam.estimation.map_survey import MIN_EPOCHS_SEEN, SurveyResult, survey_map
-from qada_gtsam.rss_log import LogEpochs
+from qada_gtsam.log_pipeline import LogTrack, with_log_noise_level
+from qada_gtsam.rss_log import LogEpochs, RssLog, log_epochs
 from qada_gtsam.trajectory_metrics import PoseTrack
 
 #: Gap inserted between the logs of one survey, s: the constant-velocity prior's information
@@ -64,3 +67,42 @@ def survey_logs(logs: Sequence[LogEpochs], receiver: ReceiverSpec, led_map: LedM
     return survey_map(epochs, np.concatenate(stamps), receiver, led_map,
                       position_std=position_std, ground_truth=ground_truth,
                       min_epochs_seen=min_epochs_seen)
+
+
+def refined_map_document(result: SurveyResult, surveyed: LedMap) -> dict:
+    """The refined map's YAML mapping (DESIGN section 4, each LED's ``position_covariance``),
+    with per LED the ``surveyed_position``, the ``epochs_seen`` and whether it was ``refined``
+    (keys the map readers ignore; ``qada report --leds`` plots them), and the survey's summary
+    under ``survey``."""
+    document = result.led_map.to_dict()
+    for entry, led, position in zip(document["leds"], result.leds, surveyed.positions,
+                                    strict=True):
+        entry["surveyed_position"] = [float(v) for v in position]
+        entry["epochs_seen"] = led.epochs_seen
+        entry["refined"] = led.refined
+    document["survey"] = {"kept_led_ids": result.kept_led_ids,
+                          "gauge": [mode.to_dict() for mode in result.gauge],
+                          "converged": result.converged, "iterations": result.iterations}
+    return document
+
+
+def track_refining_map(data: LogEpochs, log: RssLog, receiver: ReceiverSpec, led_map: LedMap, *,
+                       position_std: float | None = None) -> tuple[LogTrack, SurveyResult]:
+    """``qada track --mode smooth --refine-map``: the log smoothed jointly with its LED positions.
+
+    The poses' covariances include the map's uncertainty; the fit test runs on the epochs rebuilt
+    with the refined map, with the LED variables counted as fitted parameters.
+    """
+    data = with_log_noise_level(data)
+    start = time.perf_counter()
+    result = survey_logs([data], receiver, led_map, position_std=position_std)
+    seconds = time.perf_counter() - start
+    refined = with_log_noise_level(log_epochs(log, result.led_map, receiver))
+    variables = 3 * sum(led.epochs_seen > 0 for led in result.leds)
+    fit = residual_fit(refined.epochs, result.poses, result.conditional_pose_covariances,
+                       receiver.intrinsics, [], receiver.aperture_radius,
+                       receiver.noise_correlation, data.noise_level, parameters=variables,
+                       parameter_covariance=receiver.parameter_covariance)
+    track = LogTrack("smooth", data.stamps_ns, list(result.poses),
+                     list(result.pose_covariances), seconds, fit)
+    return track, result

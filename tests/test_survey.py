@@ -25,7 +25,7 @@ def _surveyed_log(seed: int, duration_s: float, map_std: float):
 
 
 def test_the_led_factor_jacobians_match_central_differences():
-    simulated, surveyed, data = _surveyed_log(1, 1.0, 0.01)
+    simulated, _, data = _surveyed_log(1, 1.0, 0.01)
     epoch = data.epochs[10]
     receiver = simulated.receiver
     model = NormDiffModel(epoch, receiver.aperture_radius, receiver.noise_correlation)
@@ -147,3 +147,64 @@ def test_the_map_states_its_survey_uncertainty(tmp_path):
                 {"position_std": 0.01, "position_covariance": np.eye(3).tolist()}):
         with pytest.raises(ConfigError):
             LedMap.from_dict({"leds": [{"id": 1, "position": [0, 0, 3], **bad}]})
+
+
+def test_qada_survey_track_refine_map_and_report(tmp_path, capsys):
+    import json
+
+    import yaml
+
+    from qada_gtsam.config import load_led_map
+    from tests.helpers import qada
+
+    assert qada("simulate", "paper_office", "-o", tmp_path / "office", "--duration-s", "6",
+                "--seed", "5") == 0
+    document = yaml.safe_load((tmp_path / "office.leds.yaml").read_text())
+    rng = np.random.default_rng(9)
+    for led in document["leds"]:
+        led["position"] = [float(v) for v in np.add(led["position"], rng.normal(0, 0.01, 3))]
+    unstated = tmp_path / "unstated.yaml"
+    unstated.write_text(yaml.safe_dump(document))
+    receiver = tmp_path / "office.receiver.yaml"
+    common = ["--receiver", receiver]
+    # no survey std stated and none given: a message, before any work
+    assert qada("survey", tmp_path / "office", "--leds", unstated, *common, "-o",
+                tmp_path / "refined.yaml") == 2
+    assert "--position-std" in capsys.readouterr().err
+    capsys.readouterr()
+    assert qada("survey", tmp_path / "office", "--leds", unstated, *common, "-o",
+                tmp_path / "refined.yaml", "--position-std", "0.01", "--json") == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert len(summary["leds"]) == 25 and len(summary["gauge"]) == 7
+    refined = load_led_map(tmp_path / "refined.yaml")
+    assert refined.position_covariances is not None
+    assert qada("survey", tmp_path / "office", "--leds", unstated, *common, "-o",
+                tmp_path / "refined.yaml", "--position-std", "0.01") == 2  # never overwritten
+    assert qada("survey", tmp_path / "office", "--leds", unstated, *common, "-o",
+                tmp_path / "other.yaml", "--position-std", "0.01", "--calibrate") == 2
+    assert qada("survey", tmp_path / "office", tmp_path / "office", "--leds", unstated, *common,
+                "-o", tmp_path / "two.yaml", "--position-std", "0.01",
+                "--use-ground-truth") == 0  # two bags of one installation, with motion capture
+    assert qada("track", tmp_path / "office", "--leds", unstated, *common, "--mode", "isam2",
+                "--refine-map", "-o", tmp_path / "t.tum") == 2
+    capsys.readouterr()
+    assert qada("track", tmp_path / "office", "--leds", unstated, *common, "--refine-map",
+                "--position-std", "0.01", "-o", tmp_path / "t.tum", "--json") == 0
+    tracked = json.loads(capsys.readouterr().out)
+    assert tracked["coverage"] == 1.0 and "survey" in tracked
+    assert (tmp_path / "t.refined-leds.yaml").exists()
+    assert qada("report", tmp_path / "t.tum", "--bag", tmp_path / "office", "--leds",
+                tmp_path / "t.refined-leds.yaml", *common, "-o", tmp_path / "report") == 0
+    assert (tmp_path / "report" / "map.png").exists()
+    assert "LED map survey" in (tmp_path / "report" / "report.md").read_text()
+
+
+def test_the_fit_test_catches_a_bad_map_and_names_the_survey():
+    from qada_gtsam.log_pipeline import track_log
+
+    simulated, _, data = _surveyed_log(6, 6.0, 0.01)
+    tracked = track_log(data, simulated.receiver, mode="smooth")
+    assert tracked.fit.flagged and "qada survey" in tracked.fit.summary()
+    exact = track_log(log_epochs(simulated.log, simulated.led_map, simulated.receiver),
+                      simulated.receiver, mode="smooth")
+    assert not exact.fit.flagged

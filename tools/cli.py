@@ -11,7 +11,7 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
-from qada_gtsam.tools import log_commands
+from qada_gtsam.tools import log_commands, survey_commands
 from qada_gtsam.tools.bags.common import BagError
 from qada_gtsam.tools.study_commands import bound_app, compare, montecarlo_app, reproduce
 
@@ -156,14 +156,25 @@ app.command()(log_commands.calibrate)
 app.command()(log_commands.track)
 app.command()(log_commands.evaluate)
 app.command()(log_commands.report)
+app.command()(survey_commands.survey)
 app.add_typer(bound_app, name="bound")
 app.add_typer(montecarlo_app, name="montecarlo")
 app.command()(compare)
 app.command()(reproduce)
 
 
+#: BLAS threads of a command unless the environment sets them: the work is batches of small
+#: matrices and banded solves, where OpenBLAS's threads only contend (on 2 cores with another job
+#: running, the 60 s log's banded smoother took 5.0 s with 2 threads and 1.4 s with 1).
+BLAS_THREADS = "1"
+
+
 def main() -> None:
     """Entry point: bad input ends with a one-line message and exit code 2, not a traceback."""
+    import os
+
+    for variable in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+        os.environ.setdefault(variable, BLAS_THREADS)  # before numpy is imported by a command
     try:
         app()
     except (BagError, FileExistsError, FileNotFoundError, ValueError) as exc:  # ConfigError too

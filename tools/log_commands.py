@@ -245,6 +245,14 @@ def track(
     solver: Annotated[str, typer.Option(
         help="Smoother of --mode smooth: auto (the batched one wherever it applies), batched, "
              "or graph (the GTSAM factor graph, the reference; 10 ms per epoch and more).")] = "auto",
+    refine_map: Annotated[bool, typer.Option(
+        "--refine-map", help="With --mode smooth: estimate the LED positions along (as qada "
+        "survey) and write the refined map to <output>.refined-leds.yaml; the poses' "
+        "covariances include the map's uncertainty. The online modes (isam2, fixed-lag, ekf) "
+        "and epoch keep the map fixed: survey first, then track with the refined map.")] = False,
+    position_std: Annotated[float | None, typer.Option(
+        "--position-std", help="With --refine-map: survey std per axis, m, for LEDs whose map "
+        "entry states none.")] = None,
     force: ForceOption = False,
     as_json: JsonOption = False,
 ) -> None:
@@ -262,14 +270,27 @@ def track(
     rss = measurement_cli.rss_options(lambertian_order, power_sigma, gain_prior)
     check_measurement(measurement, mode)
     check_solver(solver, mode, robust, measurement)
-    for target in (output, covariance_path(output)):
+    refined_path = output.with_name(output.stem + ".refined-leds.yaml")
+    if refine_map:
+        _check_refine_map(mode, motion, weighting, robust, measurement, solver)
+    for target in (output, covariance_path(output), *([refined_path] if refine_map else [])):
         if target.exists() and not force:
             raise FileExistsError(f"{target} exists; choose another output or pass --force")
-    data, (_, spec) = load_log(bag, leds, receiver, Topics(rss=rss_topic))
+    data, (log, spec) = load_log(bag, leds, receiver, Topics(rss=rss_topic))
+    survey = None
     with console.status(f"tracking ({mode}) ...", spinner="dots"):
-        result = track_log(data, spec, mode=mode, weighting=weighting, prior=motion_prior(motion),
-                           lag_s=lag_s, robust=robust, measurement=measurement, rss=rss,
-                           solver=solver)
+        if refine_map:
+            from qada_gtsam.config import write_yaml
+            from qada_gtsam.survey_pipeline import refined_map_document, track_refining_map
+
+            data.led_map.survey_covariances(position_std)  # the stds, before the work
+            result, survey = track_refining_map(data, log, spec, data.led_map,
+                                                position_std=position_std)
+            write_yaml(refined_map_document(survey, data.led_map), refined_path, overwrite=force)
+        else:
+            result = track_log(data, spec, mode=mode, weighting=weighting,
+                               prior=motion_prior(motion), lag_s=lag_s, robust=robust,
+                               measurement=measurement, rss=rss, solver=solver)
     if result.coverage == 0:
         raise typer.Exit(_fail("no epoch got a pose (fewer than 3 usable LEDs everywhere?): "
                                "nothing written"))
@@ -280,10 +301,17 @@ def track(
                "skipped": data.skipped, "unusable": data.unusable,
                "fit": None if result.fit is None else result.fit.to_dict(),
                "latency_ms": None if result.latency is None else result.latency.to_dict(),
-               "written": [str(path) for path in written]}
+               "written": [str(path) for path in written]
+               + ([str(refined_path)] if refine_map else [])}
+    if survey is not None:
+        summary["survey"] = survey.to_dict()
     if as_json:
         print(json.dumps(summary, indent=2))
         return
+    if survey is not None:
+        from qada_gtsam.tools.survey_commands import print_survey
+
+        print_survey(survey, False)
     _print_fit(result.fit)
     latency = result.latency
     console.print(f"{mode}: {summary['epochs']} epochs, coverage {result.coverage:.3f}, "
@@ -293,6 +321,19 @@ def track(
                      f"first minute {latency.first_minute_median:.2f}, last minute "
                      f"{latency.last_minute_median:.2f}")
                   + "); wrote " + ", ".join(summary["written"]))
+
+
+def _check_refine_map(mode: str, motion: str, weighting: str, robust: str, measurement: str,
+                      solver: str) -> None:
+    """--refine-map serves the batch smoother's case; refuse the rest before any work."""
+    if mode != "smooth":
+        raise ValueError(f"--refine-map needs --mode smooth (the {mode} tracker keeps the map "
+                         "fixed): survey with qada survey, then track with the refined map")
+    if (motion, weighting, robust, measurement, solver) != ("constant-velocity", "sigma", "none",
+                                                            "normdiff", "auto"):
+        raise ValueError("--refine-map runs the batch smoother with the constant-velocity "
+                         "prior, sigma weighting and the normalized differences, without "
+                         "--robust or --solver")
 
 
 #: Display unit of each receiver parameter: (column heading, factor from SI).
@@ -391,7 +432,8 @@ def report(
     force: ForceOption = False,
 ) -> None:
     """Plots (trajectory against ground truth, errors over time, RSS and SNR per LED, calibration
-    residuals) and a Markdown summary of a tracking run."""
+    residuals; with a map refined by qada survey, the surveyed against the refined LED
+    positions) and a Markdown summary of a tracking run."""
     from qada_gtsam.config import load_led_map, read_yaml
     from qada_gtsam.tools.bags import Topics
     from qada_gtsam.tools.report import write_report
@@ -404,7 +446,8 @@ def report(
         residual_csv = residuals_path(calibration)
         calibration_data = (read_yaml(calibration), residual_csv if residual_csv.exists() else None)
     paths = write_report(output, trajectory, log, data, load_led_map(leds), spec,
-                         calibration=calibration_data, overwrite=force)
+                         calibration=calibration_data, map_document=read_yaml(leds),
+                         overwrite=force)
     console.print(f"wrote {len(paths)} files to {output}: " + ", ".join(p.name for p in paths))
 
 

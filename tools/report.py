@@ -2,7 +2,9 @@
 
 Plots: ``trajectory.png`` (top view and height against ground truth), ``errors.png`` (position and
 orientation error over time with the reported 3-sigma, when the bag has ground truth),
-``rss_snr.png`` (RSS sum and received SNR per LED over time), ``calibration_residuals.png``
+``rss_snr.png`` (RSS sum and received SNR per LED over time), ``map.png`` (with a map refined by
+``qada survey``: the surveyed and refined LED positions from above, with the refined ones' error
+ellipses, both exaggerated by the same factor), ``calibration_residuals.png``
 (whitened calibration residuals against the standard normal, their RMS per LED and, per quadrant,
 the mean share residual over the spot position: a model error shows there as structure, noise as
 a flat grey).
@@ -23,15 +25,18 @@ from qada_gtsam.rss_log import LogEpochs, PoseTrack, RssLog
 from qada_gtsam.tools.trajectory_files import covariance_path, read_covariances, read_tum
 from qada_gtsam.trajectory_metrics import associate, evaluate_trajectory
 
-REPORT_FILES = ("report.md", "trajectory.png", "errors.png", "rss_snr.png",
+REPORT_FILES = ("report.md", "trajectory.png", "errors.png", "rss_snr.png", "map.png",
                 "calibration_residuals.png")
+#: Probability inside the error ellipses of ``map.png`` (2-D, the refined LEDs' x-y marginals).
+ELLIPSE_PROBABILITY = 0.95
 
 
 def write_report(out_dir: Path, trajectory_path: Path, log: RssLog, data: LogEpochs,
                  led_map: LedMap, receiver: ReceiverSpec, *,
                  calibration: tuple[dict, Path | None] | None = None,
-                 overwrite: bool = False) -> list[Path]:
-    """Write the report files into ``out_dir`` (refusing to replace any unless ``overwrite``)."""
+                 map_document: dict | None = None, overwrite: bool = False) -> list[Path]:
+    """Write the report files into ``out_dir`` (refusing to replace any unless ``overwrite``);
+    ``map_document`` is the LED map file as read (a refined one gains ``map.png``)."""
     if out_dir.exists() and not out_dir.is_dir():
         raise FileExistsError(f"{out_dir} is a file, not a folder; choose a folder")
     existing = [str(out_dir / name) for name in REPORT_FILES if (out_dir / name).exists()]
@@ -64,6 +69,10 @@ def write_report(out_dir: Path, trajectory_path: Path, log: RssLog, data: LogEpo
     lines += ["![trajectory](trajectory.png)", ""]
     written.append(_plot_rss(out_dir / "rss_snr.png", log, data))
     lines += ["## RSS and SNR per LED", "", "![rss](rss_snr.png)", ""]
+    surveyed = _survey_entries(map_document)
+    if surveyed:
+        written.append(_plot_map(out_dir / "map.png", surveyed))
+        lines += _survey_lines(surveyed)
     if calibration is not None:
         receiver_yaml, residual_csv = calibration
         lines += _calibration_lines(receiver_yaml)
@@ -248,3 +257,67 @@ def _calibration_lines(receiver_yaml: dict) -> list[str]:
                      f"p = {fit['model_test']['p_value']:.2g}" if fit.get("model_test") else "")
                   + ".", ""]
     return lines
+
+
+def _survey_entries(document: dict | None) -> list[dict]:
+    """The LEDs of a refined map file that carry their surveyed position (``qada survey``)."""
+    if not isinstance(document, dict) or not isinstance(document.get("leds"), list):
+        return []
+    return [led for led in document["leds"] if isinstance(led, dict)
+            and "surveyed_position" in led and "position" in led]
+
+
+def _plot_map(path: Path, leds: list[dict]) -> Path:
+    """Top view: surveyed (x) and refined (o) LED positions, the correction as an arrow and the
+    refined position's error ellipse, both exaggerated so the largest is visible."""
+    from scipy.stats import chi2
+
+    surveyed = np.array([led["surveyed_position"] for led in leds], dtype=float)
+    refined = np.array([led["position"] for led in leds], dtype=float)
+    corrections = refined - surveyed
+    spread = max(float(np.ptp(surveyed[:, :2], axis=0).max()), 1e-3)
+    largest = max(float(np.abs(corrections[:, :2]).max()), 1e-6)
+    scale = 0.05 * spread / largest
+    radius = np.sqrt(chi2.ppf(ELLIPSE_PROBABILITY, 2))
+    figure, axes = plt.subplots(figsize=(7, 6.5))
+    angles = np.linspace(0.0, 2.0 * np.pi, 60)
+    for led, start, correction in zip(leds, surveyed, corrections, strict=True):
+        axes.plot(*start[:2], "kx", ms=5)
+        end = start[:2] + scale * correction[:2]
+        axes.annotate("", xy=end, xytext=start[:2],
+                      arrowprops={"arrowstyle": "->", "color": "tab:blue", "lw": 1})
+        colour = "tab:blue" if led.get("refined", True) else "tab:grey"
+        axes.plot(*end, "o", color=colour, ms=4)
+        covariance = np.asarray(led.get("position_covariance", np.zeros((3, 3))), float)[:2, :2]
+        values, vectors = np.linalg.eigh(covariance)
+        outline = vectors @ (np.sqrt(np.maximum(values, 0.0))[:, None]
+                             * np.array([np.cos(angles), np.sin(angles)])) * radius * scale
+        axes.plot(end[0] + outline[0], end[1] + outline[1], "-", color=colour, lw=0.8)
+        axes.annotate(str(led.get("id", "")), start[:2], textcoords="offset points",
+                      xytext=(4, 4), fontsize=7)
+    axes.set(xlabel="x (m)", ylabel="y (m)", aspect="equal",
+             title=f"LED map: surveyed (x) and refined (o), corrections and "
+                   f"{ELLIPSE_PROBABILITY:.0%} ellipses x{scale:.0f}")
+    figure.tight_layout()
+    figure.savefig(path, dpi=120)
+    plt.close(figure)
+    return path
+
+
+def _survey_lines(leds: list[dict]) -> list[str]:
+    """The survey's table for report.md: correction and std per LED (mm)."""
+    lines = ["## LED map survey", "",
+             "Corrections (refined - surveyed) and their 1-sigma, mm; kept LEDs were seen in too "
+             "few epochs to refine.", "",
+             "| id | dx | dy | dz | std x | std y | std z | epochs | |",
+             "|---|---|---|---|---|---|---|---|---|"]
+    for led in leds:
+        correction = (np.asarray(led["position"], float)
+                      - np.asarray(led["surveyed_position"], float)) * 1e3
+        std = np.sqrt(np.diag(np.asarray(led.get("position_covariance", np.full((3, 3), np.nan)),
+                                         float))) * 1e3
+        lines.append(f"| {led.get('id')} | " + " | ".join(f"{v:.2f}" for v in correction)
+                     + " | " + " | ".join(f"{v:.2f}" for v in std)
+                     + f" | {led.get('epochs_seen', '')} | "
+                     + ("" if led.get("refined", True) else "kept") + " |")
+    return [*lines, "", "![map](map.png)", ""]

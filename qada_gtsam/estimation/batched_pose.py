@@ -3,7 +3,8 @@ over epochs, no Python loop per epoch.
 
 Same estimate as :func:`~qada_gtsam.estimation.pose.estimate_pose` (the same cost, weighting and
 measurement function), reached by a batched Levenberg-Marquardt on the 6-vector of each pose.
-Initialization is batched as well, for LEDs on one plane (a ceiling, a bench): the normalized image
+Initialization is batched as well, for LEDs on or near one plane (a ceiling, a bench: within
+:data:`NEARLY_COPLANAR`): the normalized image
 points of eq. 29 give each epoch's plane-to-image homography by a normalized DLT (Hartley
 normalization, ``h33 = 1``, batched normal equations), decomposed into a pose. Epochs with fewer
 than 4 usable LEDs, or LEDs off one plane, fall back to the per-epoch closed form.
@@ -27,6 +28,12 @@ from qada_gtsam.model.measurement import predict_mu
 from qada_gtsam.model.observation import normdiff_whitener
 from qada_gtsam.model.spot_model import spot_from_differences
 
+#: LEDs this close to a plane (smallest / largest singular value of the centred positions) start
+#: from the batched homography of their best-fit plane: a surveyed ceiling is never exactly
+#: flat (1 cm of survey error at 2 m spread is 0.003), and the start only has to reach the basin
+#: (Levenberg-Marquardt then solves the exact positions). Before, such a map sent every epoch
+#: to the per-epoch closed form: 4.6 s of a 60 s log's 8.8 s smooth.
+NEARLY_COPLANAR = 0.02
 #: Damping beyond which no step decreases an epoch's cost: it has converged (as
 #: :func:`~qada_gtsam.estimation.solver.damped_loop`, whose limit is higher: one batch iteration
 #: tries one damping per epoch).
@@ -267,7 +274,8 @@ def estimate_poses_batched(epochs: Sequence[EpochObservation], receiver: Receive
     planar_rows = np.flatnonzero(sizes >= 4) if initial is None else np.zeros(0, np.int64)
     all_leds = np.concatenate([e.led_positions for e in epochs if len(e)]) if any(
         len(e) for e in epochs) else np.zeros((0, 3))
-    if planar_rows.size and all_leds.shape[0] >= 4 and is_coplanar(all_leds):
+    if planar_rows.size and all_leds.shape[0] >= 4 and is_coplanar(all_leds,
+                                                                    NEARLY_COPLANAR):
         centroid = all_leds.mean(axis=0)
         _, _, rows = np.linalg.svd(all_leds - centroid, full_matrices=False)
         plane_R = rows.T.copy()

@@ -64,8 +64,9 @@ MEDIAN_SCALE_EFFICIENCY = 0.37
 #: the kept readings of a nearly dark quadrant; 5 std above that rule the bias is gone.
 FIT_MIN_QUADRANT_NOISE_STDS = DARK_QUADRANT_NOISE_STDS + 5.0
 #: What to try when the fit fails, in one line.
-FIT_ADVICE = ("try --model as-built (quadrant gains, dead cross), a survey of the LED map "
-              "(LED radius, positions) or --robust huber (outliers)")
+FIT_ADVICE = ("try --model as-built (quadrant gains, dead cross), refining the LED map's "
+              "positions (qada survey, or --refine-map), its LED radius, or --robust huber "
+              "(outliers)")
 
 
 @dataclass(frozen=True)

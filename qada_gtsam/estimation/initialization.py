@@ -43,11 +43,12 @@ def normalized_image_points(epoch: EpochObservation, k: NDArray[np.float64],
     return (k[:2] - spots) / k[2]
 
 
-def is_coplanar(points: NDArray[np.float64]) -> bool:
-    """Whether points of shape (N, 3) lie on one plane (relative to their spread)."""
+def is_coplanar(points: NDArray[np.float64], ratio: float = _COPLANAR_RATIO) -> bool:
+    """Whether points of shape (N, 3) lie on one plane: the smallest singular value of the
+    centred points at most ``ratio`` times the largest."""
     centred = points - points.mean(axis=0)
     singular = np.linalg.svd(centred, compute_uv=False)
-    return bool(singular[-1] <= _COPLANAR_RATIO * max(singular[0], 1e-300))
+    return bool(singular[-1] <= ratio * max(singular[0], 1e-300))
 
 
 def pose_from_camera(rvec: NDArray[np.float64], tvec: NDArray[np.float64]) -> gtsam.Pose3:

@@ -4,8 +4,8 @@ The batch smoother's problem (:class:`~qada_gtsam.estimation.batch_smoother.Batc
 and a velocity per epoch, the QADA factors, the constant-velocity prior) gains one world position
 per LED seen in the log, with a Gaussian prior at its surveyed position (the map's
 ``position_std`` or ``position_covariance``, or ``--position-std``); those seen in fewer than
-:data:`MIN_EPOCHS_SEEN` epochs keep their surveyed positions in the refined map. The QADA factors' Jacobian with respect to an LED's
-position comes from the measurement model
+:data:`MIN_EPOCHS_SEEN` epochs keep their surveyed positions in the refined map. The QADA
+factors' Jacobian with respect to an LED's position comes from the measurement model
 (:func:`~qada_gtsam.model.measurement.d_mu_d_led_positions`). Optional position priors on the
 poses (a motion-capture ground truth) enter per epoch.
 
@@ -115,6 +115,9 @@ class SurveyResult:
         The seven similarity directions (empty with pose priors, which fix them).
     poses : list of gtsam.Pose3
     pose_covariances : list of ndarray (6, 6), optional
+        Marginals (the LEDs' uncertainty included).
+    conditional_pose_covariances : list of ndarray (6, 6), optional
+        With the LEDs held at the estimate (for the fit test's leverage).
     iterations, final_cost, converged, reason
         The solver's.
     led_covariance : ndarray, shape (3M, 3M)
@@ -131,6 +134,7 @@ class SurveyResult:
     converged: bool
     reason: str
     led_covariance: NDArray[np.float64]
+    conditional_pose_covariances: list[NDArray[np.float64]] | None = None
 
     @property
     def kept_led_ids(self) -> list[int]:
@@ -362,13 +366,14 @@ def survey_map(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64],
     system = problem.linearize_survey(state)
     _, (x, schur) = _arrow_solve(system, 0.0)
     led_covariance = np.linalg.inv(schur)
-    pose_covariances = None
+    pose_covariances = conditional = None
     if covariances:
         blocks = marginal_blocks(system[0])
         s_inv_xt = led_covariance @ x.T
-        pose_covariances = []
+        pose_covariances, conditional = [], []
         for index, block in enumerate(blocks):
             rows = slice(_BLOCK * index, _BLOCK * index + 6)
+            conditional.append(block[:6, :6].copy())
             pose_covariances.append(block[:6, :6] + x[rows] @ s_inv_xt[:, rows])
     refined_positions = led_map.positions.copy()
     refined_covariances = survey_covariances.copy()
@@ -391,5 +396,6 @@ def survey_map(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64],
              for rotation, position in zip(state.rotations, state.positions, strict=True)]
     return SurveyResult(led_map.with_positions(refined_positions, refined_covariances),
                         corrections, gauge, poses, pose_covariances, outcome.iterations,
-                        outcome.cost, outcome.converged, outcome.reason, led_covariance)
+                        outcome.cost, outcome.converged, outcome.reason, led_covariance,
+                        conditional)
 

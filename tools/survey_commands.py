@@ -1,0 +1,112 @@
+"""``qada survey``: refine a surveyed LED map from moving logs (the LED map as installed)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Annotated
+
+import typer
+from rich.table import Table
+
+from qada_gtsam.tools.log_commands import (
+    ForceOption,
+    JsonOption,
+    LedsOption,
+    ReceiverOption,
+    RssTopicOption,
+    TruthTopicOption,
+    console,
+    err_console,
+    load_log,
+)
+
+PositionStdOption = Annotated[float | None, typer.Option(
+    "--position-std", help="Survey std per axis, m, for LEDs whose map entry states no "
+    "position_std or position_covariance.")]
+
+
+def print_survey(result, as_json: bool) -> None:
+    """Per LED the correction, its std and the epochs that saw it; the kept LEDs; the gauge."""
+    if as_json:
+        print(json.dumps(result.to_dict(), indent=2))
+        return
+    table = Table(title="LED map survey (mm)")
+    for column in ("id", "dx", "dy", "dz", "std x", "std y", "std z", "epochs", ""):
+        table.add_column(column, justify="right")
+    for led in result.leds:
+        table.add_row(str(led.led_id), *(f"{v * 1e3:.2f}" for v in led.correction),
+                      *(f"{v * 1e3:.2f}" for v in led.std), str(led.epochs_seen),
+                      "" if led.refined else "kept")
+    console.print(table)
+    if result.kept_led_ids:
+        err_console.print(f"[yellow]kept at their surveyed positions (seen in too few epochs):[/] "
+                          f"LEDs {result.kept_led_ids}")
+    held = [mode.name for mode in result.gauge if mode.held_by_priors]
+    if result.gauge:
+        console.print("gauge (bearings fix the map up to a similarity): "
+                      + ", ".join(f"{mode.name} {mode.posterior_std * 1e3:.2f} mm (priors "
+                                  f"{mode.prior_std * 1e3:.2f})" for mode in result.gauge))
+    if held:
+        console.print(f"{len(held)} of {len(result.gauge)} similarity directions are held by the "
+                      "survey's priors alone: the refined map is as good as the survey there "
+                      "(add ground truth with --use-ground-truth, or control points with a "
+                      "tighter position_std)")
+
+
+def survey(
+    bags: Annotated[list[Path], typer.Argument(help="Bags of one installation (ROS 1 .bag, ROS 2 "
+                                               "folders, .db3 or .mcap).")],
+    leds: LedsOption,
+    receiver: ReceiverOption,
+    output: Annotated[Path, typer.Option("-o", "--output", help="Refined LED map YAML to write "
+                                         "(each LED's position_covariance).")],
+    position_std: PositionStdOption = None,
+    calibrate: Annotated[bool, typer.Option(
+        "--calibrate", help="Also estimate the receiver parameters (not available yet: calibrate "
+        "first with qada calibrate).")] = False,
+    use_ground_truth: Annotated[bool, typer.Option(
+        "--use-ground-truth", help="The bags' ground-truth positions (motion capture) as priors "
+        "on the poses: they fix the map's gauge.")] = False,
+    ground_truth_std: Annotated[float, typer.Option(
+        help="Std of the ground-truth positions, m.")] = 0.001,
+    rss_topic: RssTopicOption = "/qada/rss",
+    gt_topic: TruthTopicOption = "/ground_truth/pose",
+    force: ForceOption = False,
+    as_json: JsonOption = False,
+) -> None:
+    """Smooth the logs jointly with the LED positions (bundle adjustment, each LED with a prior at
+    its surveyed position) and write the refined map. LEDs seen in fewer than 50 epochs keep
+    their surveyed positions and are named. Without ground truth the bearings fix the map only up
+    to a similarity: the priors hold it, and the command says how much."""
+    from qada_gtsam.config import load_led_map, write_yaml
+    from qada_gtsam.survey_pipeline import refined_map_document, survey_logs
+    from qada_gtsam.tools.bags import Topics
+
+    if calibrate:
+        raise ValueError("--calibrate is not available in qada survey yet: calibrate the receiver "
+                         "first (qada calibrate, on a bench log or this log) and survey with "
+                         "the calibrated receiver file")
+    if output.exists() and not force:
+        raise FileExistsError(f"{output} exists; choose another output or pass --force")
+    if not ground_truth_std > 0:
+        raise ValueError(f"--ground-truth-std must be > 0 m, got {ground_truth_std}")
+    surveyed = load_led_map(leds)
+    surveyed.survey_covariances(position_std)  # fail before reading when no std is stated
+    logs, truths, spec = [], [], None
+    for bag in bags:
+        data, (log, spec) = load_log(bag, leds, receiver, Topics(rss=rss_topic,
+                                                                  ground_truth=gt_topic))
+        if use_ground_truth and log.ground_truth is None:
+            raise ValueError(f"{bag} has no ground truth on {gt_topic}: drop --use-ground-truth "
+                             "or give the topic with --gt-topic")
+        logs.append(data)
+        truths.append(log.ground_truth)
+    with console.status("surveying ...", spinner="dots"):
+        result = survey_logs(logs, spec, surveyed, position_std=position_std,
+                             ground_truths=truths if use_ground_truth else None,
+                             ground_truth_std=ground_truth_std)
+    write_yaml(refined_map_document(result, surveyed), output, overwrite=force)
+    print_survey(result, as_json)
+    if not as_json:
+        console.print(f"wrote {output}")
