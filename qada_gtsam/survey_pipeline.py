@@ -37,14 +37,14 @@ def _truth_positions(stamps_ns: NDArray[np.int64], truth: PoseTrack) -> NDArray[
 def survey_logs(logs: Sequence[LogEpochs], receiver: ReceiverSpec, led_map: LedMap, *,
                 position_std: float | None = None,
                 ground_truths: Sequence[PoseTrack | None] | None = None,
-                ground_truth_std: float = 0.001,
+                ground_truth_std: float = 0.001, calibrate: bool = False,
                 min_epochs_seen: int = MIN_EPOCHS_SEEN) -> SurveyResult:
     """Refine ``led_map`` from one or more logs of one installation (their epochs built with it).
 
     The logs are smoothed jointly, one trajectory each, sharing the LED positions
     (:data:`LOG_GAP_S` apart). ``ground_truths`` (one per log, ``None`` for none) add position
     priors of ``ground_truth_std`` (m) on the epochs they cover; a log without ground truth in a
-    survey with it raises.
+    survey with it raises. ``calibrate`` also estimates the receiver's ``[um, vm, h]``.
     """
     if not logs:
         raise ValueError("no log to survey from")
@@ -66,7 +66,7 @@ def survey_logs(logs: Sequence[LogEpochs], receiver: ReceiverSpec, led_map: LedM
         ground_truth = (np.concatenate(truths), ground_truth_std)
     return survey_map(epochs, np.concatenate(stamps), receiver, led_map,
                       position_std=position_std, ground_truth=ground_truth,
-                      min_epochs_seen=min_epochs_seen)
+                      min_epochs_seen=min_epochs_seen, calibrate=calibrate)
 
 
 def refined_map_document(result: SurveyResult, surveyed: LedMap) -> dict:
@@ -81,6 +81,7 @@ def refined_map_document(result: SurveyResult, surveyed: LedMap) -> dict:
         entry["epochs_seen"] = led.epochs_seen
         entry["refined"] = led.refined
     document["survey"] = {"kept_led_ids": result.kept_led_ids,
+                          "calibration": result.to_dict()["calibration"],
                           "gauge": [mode.to_dict() for mode in result.gauge],
                           "converged": result.converged, "iterations": result.iterations}
     return document

@@ -181,7 +181,8 @@ def test_qada_survey_track_refine_map_and_report(tmp_path, capsys):
     assert qada("survey", tmp_path / "office", "--leds", unstated, *common, "-o",
                 tmp_path / "refined.yaml", "--position-std", "0.01") == 2  # never overwritten
     assert qada("survey", tmp_path / "office", "--leds", unstated, *common, "-o",
-                tmp_path / "other.yaml", "--position-std", "0.01", "--calibrate") == 2
+                tmp_path / "other.yaml", "--position-std", "0.01", "--calibrate") == 0
+    assert "receiver, estimated along" in capsys.readouterr().out
     assert qada("survey", tmp_path / "office", tmp_path / "office", "--leds", unstated, *common,
                 "-o", tmp_path / "two.yaml", "--position-std", "0.01",
                 "--use-ground-truth") == 0  # two bags of one installation, with motion capture
@@ -208,3 +209,21 @@ def test_the_fit_test_catches_a_bad_map_and_names_the_survey():
     exact = track_log(log_epochs(simulated.log, simulated.led_map, simulated.receiver),
                       simulated.receiver, mode="smooth")
     assert not exact.fit.flagged
+
+
+def test_the_survey_calibrates_a_misaligned_receiver_along():
+    from qada_gtsam.intrinsics import Intrinsics
+
+    truth = Intrinsics.from_vector(np.array([0.4e-3, -0.3e-3, 2.95e-3]))
+    simulated = office_circle_log(np.random.default_rng(8), duration_s=10.0,
+                                  true_intrinsics=truth)
+    true_map = simulated.led_map
+    offsets = np.random.default_rng(108).normal(0.0, 0.005, true_map.positions.shape)
+    surveyed = true_map.with_positions(true_map.positions + offsets,
+                                       np.tile(0.005**2 * np.eye(3), (len(true_map), 1, 1)))
+    data = log_epochs(simulated.log, surveyed, simulated.receiver)
+    result = survey_map(data.epochs, data.stamps_ns, simulated.receiver, surveyed, calibrate=True)
+    error = result.intrinsics.as_vector() - truth.as_vector()
+    std = np.sqrt(np.diag(result.intrinsics_covariance))
+    assert np.all(np.abs(error) < 4 * std), (error, std)
+    assert np.all(std < 50e-6)

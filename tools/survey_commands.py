@@ -42,6 +42,13 @@ def print_survey(result, as_json: bool) -> None:
     if result.kept_led_ids:
         err_console.print(f"[yellow]kept at their surveyed positions (seen in too few epochs):[/] "
                           f"LEDs {result.kept_led_ids}")
+    if result.intrinsics is not None:
+        import numpy as np
+
+        values, std = result.intrinsics.as_vector(), np.sqrt(np.diag(result.intrinsics_covariance))
+        console.print("receiver, estimated along (mm): " + ", ".join(
+            f"{name} {value * 1e3:.4f} +- {sigma * 1e3:.4f}"
+            for name, value, sigma in zip(("um", "vm", "h"), values, std, strict=True)))
     held = [mode.name for mode in result.gauge if mode.held_by_priors]
     if result.gauge:
         console.print("gauge (bearings fix the map up to a similarity): "
@@ -63,8 +70,8 @@ def survey(
                                          "(each LED's position_covariance).")],
     position_std: PositionStdOption = None,
     calibrate: Annotated[bool, typer.Option(
-        "--calibrate", help="Also estimate the receiver parameters (not available yet: calibrate "
-        "first with qada calibrate).")] = False,
+        "--calibrate", help="Also estimate the receiver's um, vm, h (the paper's parameters, "
+        "free) jointly with the map; an as-built receiver's gains and dead cross stay fixed.")] = False,
     use_ground_truth: Annotated[bool, typer.Option(
         "--use-ground-truth", help="The bags' ground-truth positions (motion capture) as priors "
         "on the poses: they fix the map's gauge.")] = False,
@@ -83,10 +90,6 @@ def survey(
     from qada_gtsam.survey_pipeline import refined_map_document, survey_logs
     from qada_gtsam.tools.bags import Topics
 
-    if calibrate:
-        raise ValueError("--calibrate is not available in qada survey yet: calibrate the receiver "
-                         "first (qada calibrate, on a bench log or this log) and survey with "
-                         "the calibrated receiver file")
     if output.exists() and not force:
         raise FileExistsError(f"{output} exists; choose another output or pass --force")
     if not ground_truth_std > 0:
@@ -105,7 +108,7 @@ def survey(
     with console.status("surveying ...", spinner="dots"):
         result = survey_logs(logs, spec, surveyed, position_std=position_std,
                              ground_truths=truths if use_ground_truth else None,
-                             ground_truth_std=ground_truth_std)
+                             ground_truth_std=ground_truth_std, calibrate=calibrate)
     write_yaml(refined_map_document(result, surveyed), output, overwrite=force)
     print_survey(result, as_json)
     if not as_json:

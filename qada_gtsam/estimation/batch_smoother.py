@@ -101,17 +101,22 @@ class BatchProblem:
         makes them variables)."""
         return self.padded.led_positions[rows]
 
+    def model_vector(self, state: _State) -> NDArray[np.float64]:
+        """The receiver's model vector (fixed here; a self-calibrating survey estimates it)."""
+        return self.k
+
     def _measurements(self, state: _State, rows: slice, jacobians: bool):
         padded = self.padded
-        error, d_pose, _, _, _ = whitened_residuals(
+        error, d_pose, d_k, _, _ = whitened_residuals(
             state.rotations[rows], state.positions[rows], self.led_positions(state, rows),
-            padded.t[rows], padded.whiteners[rows], self.k, self.aperture_radius,
-            jacobians=jacobians)
+            padded.t[rows], padded.whiteners[rows], self.model_vector(state),
+            self.aperture_radius, jacobians=jacobians)
         mask = padded.mask[rows]
         error[~mask] = 0.0
         if d_pose is not None:
             d_pose[~mask] = 0.0
-        return error, d_pose
+            d_k[~mask] = 0.0
+        return error, d_pose, d_k
 
     def _steps(self, state: _State, jacobians: bool):
         previous, current = slice(0, -1), slice(1, None)
@@ -132,7 +137,7 @@ class BatchProblem:
         """``0.5 * sum of squared whitened residuals``, as ``graph.error``."""
         total = 0.0
         for start in range(0, self.count, CHUNK_EPOCHS):
-            error, _ = self._measurements(state, slice(start, start + CHUNK_EPOCHS), False)
+            error, _, _ = self._measurements(state, slice(start, start + CHUNK_EPOCHS), False)
             total += float(np.sum(error**2))
         steps, _, _ = self._steps(state, False)
         total += float(np.sum(steps**2))
@@ -140,16 +145,17 @@ class BatchProblem:
         return 0.5 * total
 
     def linearize(self, state: _State, on_chunk=None) -> _System:
-        """The normal equations at ``state``; ``on_chunk(rows, error, d_pose)`` sees each chunk's
-        whitened measurement residuals (B, N, 2) and pose Jacobians (B, N, 2, 6)."""
+        """The normal equations at ``state``; ``on_chunk(rows, error, d_pose, d_k)`` sees each
+        chunk's whitened measurement residuals (B, N, 2) and their Jacobians for the poses
+        (B, N, 2, 6) and the model vector (B, N, 2, P)."""
         diagonal = np.zeros((self.count, _BLOCK, _BLOCK))
         gradient = np.zeros((self.count, _BLOCK))
         total = 0.0
         for start in range(0, self.count, CHUNK_EPOCHS):
             rows = slice(start, start + CHUNK_EPOCHS)
-            error, d_pose = self._measurements(state, rows, True)
+            error, d_pose, d_k = self._measurements(state, rows, True)
             if on_chunk is not None:
-                on_chunk(rows, error, d_pose)
+                on_chunk(rows, error, d_pose, d_k)
             flat_j = d_pose.reshape(d_pose.shape[0], -1, 6)
             flat_e = error.reshape(error.shape[0], -1)
             diagonal[rows, :6, :6] += np.einsum("bri,brj->bij", flat_j, flat_j)

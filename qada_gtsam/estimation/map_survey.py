@@ -54,15 +54,20 @@ MIN_EPOCHS_SEEN = 50
 
 @dataclass
 class _SurveyState(_State):
-    """The trajectory and the free LEDs' world positions (M, 3), m."""
+    """The trajectory, the LEDs' world positions (M, 3), m, and the receiver's model vector
+    ``k`` (estimated with ``--calibrate``)."""
 
     leds: NDArray[np.float64] = field(default_factory=lambda: np.zeros((0, 3)))
+    k: NDArray[np.float64] = field(default_factory=lambda: np.zeros(3))
 
     def retract(self, step) -> _SurveyState:
-        pose_step, led_step = step
+        """``step`` = (pose step (K, 9), shared step (3M [+ 3],))."""
+        pose_step, shared_step = step
         moved = _State.retract(self, pose_step)
+        count = self.leds.size
+        k = self.k + shared_step[count:] if shared_step.size > count else self.k
         return _SurveyState(moved.rotations, moved.positions, moved.velocities,
-                            self.leds + led_step)
+                            self.leds + shared_step[:count].reshape(-1, 3), k)
 
 
 @dataclass(frozen=True)
@@ -118,6 +123,8 @@ class SurveyResult:
         Marginals (the LEDs' uncertainty included).
     conditional_pose_covariances : list of ndarray (6, 6), optional
         With the LEDs held at the estimate (for the fit test's leverage).
+    intrinsics, intrinsics_covariance : optional
+        With ``calibrate``: the estimated ``[um, vm, h]`` and their covariance (3, 3), m^2.
     iterations, final_cost, converged, reason
         The solver's.
     led_covariance : ndarray, shape (3M, 3M)
@@ -135,6 +142,8 @@ class SurveyResult:
     reason: str
     led_covariance: NDArray[np.float64]
     conditional_pose_covariances: list[NDArray[np.float64]] | None = None
+    intrinsics: Intrinsics | None = None
+    intrinsics_covariance: NDArray[np.float64] | None = None
 
     @property
     def kept_led_ids(self) -> list[int]:
@@ -142,7 +151,11 @@ class SurveyResult:
         return [led.led_id for led in self.leds if not led.refined]
 
     def to_dict(self) -> dict:
-        return {"leds": [led.to_dict() for led in self.leds],
+        calibration = None
+        if self.intrinsics is not None:
+            calibration = {"intrinsics": self.intrinsics.parameters_dict(),
+                           "std_m": np.sqrt(np.diag(self.intrinsics_covariance)).tolist()}
+        return {"leds": [led.to_dict() for led in self.leds], "calibration": calibration,
                 "gauge": [mode.to_dict() for mode in self.gauge],
                 "kept_led_ids": self.kept_led_ids, "iterations": self.iterations,
                 "final_cost": self.final_cost, "converged": self.converged,
@@ -155,22 +168,27 @@ class SurveyProblem(BatchProblem):
     ``led_rows`` (K, N) is each padded observation's row in ``led_map`` (-1 on padding);
     ``free`` the map rows refined, with their prior information ``(M, 3, 3)`` around
     ``surveyed``; ``position_priors`` optional ``(world_t_rx (K, 3), information (K,))`` per
-    epoch (0 information: no prior).
+    epoch (0 information: no prior); ``calibrate`` makes the model vector ``[um, vm, h]`` a
+    variable too (free: no prior).
     """
 
     def __init__(self, epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64],
                  receiver: ReceiverSpec, k: NDArray[np.float64], prior: ConstantVelocityPrior,
                  led_rows: NDArray[np.int64], free: NDArray[np.int64],
                  surveyed: NDArray[np.float64], prior_information: NDArray[np.float64],
-                 position_priors: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None
-                 ) -> None:
+                 position_priors: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None,
+                 calibrate: bool = False) -> None:
         super().__init__(epochs, stamps_ns, receiver, k, prior, Weighting.SIGMA)
+        self.calibrate = calibrate
         variable = np.full(int(led_rows.max(initial=-1)) + 2, -1, dtype=np.int64)
         variable[free] = np.arange(free.size)
         self.variable_of = np.where(self.padded.mask, variable[led_rows], -1)  # (K, N)
         self.surveyed = surveyed
         self.prior_information = prior_information
         self.position_priors = position_priors
+
+    def model_vector(self, state: _SurveyState) -> NDArray[np.float64]:
+        return state.k if self.calibrate else self.k
 
     def led_positions(self, state: _SurveyState, rows: slice) -> NDArray[np.float64]:
         positions = self.padded.led_positions[rows].copy()
@@ -193,28 +211,41 @@ class SurveyProblem(BatchProblem):
         return BatchProblem.cost(self, state) + 0.5 * self._prior_terms(state)
 
     def linearize_survey(self, state: _SurveyState):
-        """The arrow system: the epochs' :class:`_System` (priors included), the coupling ``B``
-        (9K, 3M), the LEDs' diagonal blocks ``C`` (M, 3, 3) and gradient (M, 3)."""
+        """The arrow system: the epochs' :class:`_System` (priors included), their coupling
+        ``B`` (9K, S) to the shared variables (the LEDs' 3M coordinates, then with ``calibrate``
+        the model vector's 3), the shared block ``C`` (S, S) and its gradient (S,)."""
         count, leds = self.count, state.leds.shape[0]
-        coupling = np.zeros((count, _BLOCK, leds, 3))
+        parameters = 3 if self.calibrate else 0
+        coupling_leds = np.zeros((count, _BLOCK, leds, 3))
+        coupling_k = np.zeros((count, _BLOCK, parameters))
         led_blocks = np.array(self.prior_information, dtype=float, copy=True)
+        cross = np.zeros((leds, 3, parameters))
+        k_block, k_gradient = np.zeros((parameters, parameters)), np.zeros(parameters)
         offset = state.leds - self.surveyed
         led_gradient = np.einsum("mij,mj->mi", self.prior_information, offset)
 
-        def on_chunk(rows: slice, error, d_pose):
+        def on_chunk(rows: slice, error, d_pose, d_k):
+            nonlocal k_block, k_gradient
             variable = self.variable_of[rows]
             d_led = d_mu_d_led_positions(d_pose, state.rotations[rows])  # (B, N, 2, 3)
             free = variable >= 0
             d_led[~free] = 0.0
-            pose_led = np.einsum("bnri,bnrj->bnij", d_pose, d_led)  # (B, N, 6, 3)
             epochs = np.arange(rows.start, rows.start + variable.shape[0])
             b_index, n_index = np.nonzero(free)
-            np.add.at(coupling, (epochs[b_index], slice(0, 6), variable[b_index, n_index]),
-                      pose_led[b_index, n_index])
-            np.add.at(led_blocks, variable[b_index, n_index],
+            slots = variable[b_index, n_index]
+            pose_led = np.einsum("kri,krj->kij", d_pose[b_index, n_index], d_led[b_index, n_index])
+            np.add.at(coupling_leds, (epochs[b_index], slice(0, 6), slots), pose_led)
+            np.add.at(led_blocks, slots,
                       np.einsum("kri,krj->kij", d_led[b_index, n_index], d_led[b_index, n_index]))
-            np.add.at(led_gradient, variable[b_index, n_index],
+            np.add.at(led_gradient, slots,
                       np.einsum("kri,kr->ki", d_led[b_index, n_index], error[b_index, n_index]))
+            if parameters:
+                d_k = d_k[..., :parameters]
+                coupling_k[rows, :6] += np.einsum("bnri,bnrj->bij", d_pose, d_k)
+                k_block = k_block + np.einsum("bnri,bnrj->ij", d_k, d_k)
+                k_gradient = k_gradient + np.einsum("bnri,bnr->i", d_k, error)
+                np.add.at(cross, slots, np.einsum("kri,krj->kij", d_led[b_index, n_index],
+                                                  d_k[b_index, n_index]))
 
         system = BatchProblem.linearize(self, state, on_chunk)
         diagonal, gradient = system.diagonal.copy(), system.gradient.copy()
@@ -225,14 +256,22 @@ class SurveyProblem(BatchProblem):
             gradient[:, 3:6] += information[:, None] * np.einsum(
                 "kij,kj->ki", rotation_t, state.positions - target)
         cost = system.cost + 0.5 * self._prior_terms(state)
-        return (_System(diagonal, system.upper, gradient, cost),
-                coupling.reshape(count * _BLOCK, 3 * leds), led_blocks, led_gradient)
+        shared = np.zeros((3 * leds + parameters, 3 * leds + parameters))
+        shared[:3 * leds, :3 * leds] = scipy.linalg.block_diag(*led_blocks) if leds else 0.0
+        if parameters:
+            shared[:3 * leds, 3 * leds:] = cross.reshape(3 * leds, parameters)
+            shared[3 * leds:, :3 * leds] = shared[:3 * leds, 3 * leds:].T
+            shared[3 * leds:, 3 * leds:] = k_block
+        coupling = np.concatenate([coupling_leds.reshape(count * _BLOCK, 3 * leds),
+                                   coupling_k.reshape(count * _BLOCK, parameters)], axis=1)
+        return (_System(diagonal, system.upper, gradient, cost), coupling, shared,
+                np.concatenate([led_gradient.reshape(-1), k_gradient]))
 
 
 def _arrow_solve(system, damping: float):
     """The damped step of the arrow system (module docstring), or None if not positive definite;
     with it ``(X = A^-1 B, S)`` for the marginals."""
-    poses, coupling, led_blocks, led_gradient = system
+    poses, coupling, shared, shared_gradient = system
     try:
         factor = scipy.linalg.cholesky_banded(_banded(poses, damping), lower=False,
                                               check_finite=False)
@@ -241,18 +280,17 @@ def _arrow_solve(system, damping: float):
     right = np.column_stack([poses.gradient.reshape(-1), coupling])
     solved = scipy.linalg.cho_solve_banded((factor, False), right, check_finite=False)
     y, x = solved[:, 0], solved[:, 1:]
-    leds = led_blocks.shape[0]
-    c = scipy.linalg.block_diag(*led_blocks) if leds else np.zeros((0, 0))
+    c = shared.copy()
     diagonal = np.diag(c).copy()
     c[np.diag_indices_from(c)] = diagonal + damping * np.maximum(diagonal, DIAGONAL_FLOOR)
     schur = c - coupling.T @ x
     try:
-        led_step = scipy.linalg.solve(schur, -led_gradient.reshape(-1) + coupling.T @ y,
-                                      assume_a="pos") if leds else np.zeros(0)
+        shared_step = (scipy.linalg.solve(schur, -shared_gradient + coupling.T @ y,
+                                          assume_a="pos") if c.size else np.zeros(0))
     except (np.linalg.LinAlgError, scipy.linalg.LinAlgWarning):
         return None
-    pose_step = -y - x @ led_step
-    return (pose_step.reshape(-1, _BLOCK), led_step.reshape(-1, 3)), (x, schur)
+    pose_step = -y - x @ shared_step
+    return (pose_step.reshape(-1, _BLOCK), shared_step), (x, schur)
 
 
 def _gauge_modes(centred: NDArray[np.float64], posterior: NDArray[np.float64],
@@ -288,7 +326,7 @@ def survey_map(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64],
                prior: ConstantVelocityPrior | None = None, position_std: float | None = None,
                ground_truth: tuple[NDArray[np.float64], float] | None = None,
                min_epochs_seen: int = MIN_EPOCHS_SEEN, max_iterations: int = 50,
-               covariances: bool = True,
+               covariances: bool = True, calibrate: bool = False,
                initial: tuple[Sequence[gtsam.Pose3], NDArray[np.float64]] | None = None
                ) -> SurveyResult:
     """Refine the map's LED positions from a log (module docstring).
@@ -311,6 +349,9 @@ def survey_map(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64],
     max_iterations : int
     covariances : bool
         Also the poses' marginals.
+    calibrate : bool
+        Also estimate the receiver's ``[um, vm, h]`` (free, from ``intrinsics``; the paper's
+        model: an as-built receiver's other parameters stay fixed).
     initial : (poses, LED positions (N_map, 3)), optional
         Where to start (default: the batched per-epoch poses and the surveyed positions).
 
@@ -343,13 +384,16 @@ def survey_map(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64],
         target, std = ground_truth
         known = np.all(np.isfinite(target), axis=1)
         priors = (np.where(known[:, None], target, 0.0), np.where(known, 1.0 / std**2, 0.0))
+    if calibrate and k.size != 3:
+        raise ValueError("--calibrate in the survey estimates the paper's [um, vm, h]; the "
+                         "receiver file is as built: calibrate it with qada calibrate")
     problem = SurveyProblem(epochs, stamps_ns, receiver, k, prior, led_rows, free,
-                            led_map.positions[free], information, priors)
+                            led_map.positions[free], information, priors, calibrate)
     starts = batch_start(epochs, receiver, intrinsics) if initial is None else initial[0]
     start_leds = led_map.positions if initial is None else np.asarray(initial[1], dtype=float)
     state = _SurveyState(np.array([pose.rotation().matrix() for pose in starts]),
                          np.array([np.asarray(pose.translation()) for pose in starts]),
-                         np.zeros((len(starts), 3)), start_leds[free].copy())
+                         np.zeros((len(starts), 3)), start_leds[free].copy(), k.copy())
 
     def solve(system, damping):
         solved = _arrow_solve(system, damping)
@@ -365,11 +409,12 @@ def survey_map(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64],
     state = outcome.state
     system = problem.linearize_survey(state)
     _, (x, schur) = _arrow_solve(system, 0.0)
-    led_covariance = np.linalg.inv(schur)
+    shared_covariance = np.linalg.inv(schur)
+    led_covariance = shared_covariance[:3 * free.size, :3 * free.size]
     pose_covariances = conditional = None
     if covariances:
         blocks = marginal_blocks(system[0])
-        s_inv_xt = led_covariance @ x.T
+        s_inv_xt = shared_covariance @ x.T
         pose_covariances, conditional = [], []
         for index, block in enumerate(blocks):
             rows = slice(_BLOCK * index, _BLOCK * index + 6)
@@ -397,5 +442,7 @@ def survey_map(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64],
     return SurveyResult(led_map.with_positions(refined_positions, refined_covariances),
                         corrections, gauge, poses, pose_covariances, outcome.iterations,
                         outcome.cost, outcome.converged, outcome.reason, led_covariance,
-                        conditional)
+                        conditional,
+                        Intrinsics.from_vector(state.k) if calibrate else None,
+                        shared_covariance[3 * free.size:, 3 * free.size:] if calibrate else None)
 

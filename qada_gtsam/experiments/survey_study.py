@@ -19,6 +19,7 @@ from qada_gtsam.estimation.trajectory import smooth_trajectory
 from qada_gtsam.rss_log import log_epochs
 from qada_gtsam.simulated_logs import office_circle_log
 from qada_gtsam.survey_pipeline import survey_logs
+from qada_gtsam.trajectory_metrics import umeyama_alignment
 
 #: Std of the survey stated for an exact map (``map_std = 0``), m.
 EXACT_MAP_STATED_STD = 0.005
@@ -45,10 +46,27 @@ class SurveyStudy:
             raise ValueError("map_std must be >= 0 m and ground_truth_std > 0 m")
 
 
-def _ape(poses, truth, stamps_ns) -> float:
+def _similarity_part(errors: np.ndarray, positions: np.ndarray) -> np.ndarray:
+    """The part of LED errors (M, 3) that an infinitesimal similarity of the map (translation,
+    rotation, scale about the centroid of ``positions``) explains: what bearings cannot see."""
+    centred = positions - positions.mean(axis=0)
+    modes = [np.tile(np.eye(3)[axis], (len(positions), 1)) for axis in range(3)]
+    modes += [np.cross(np.eye(3)[axis], centred) for axis in range(3)]
+    modes.append(centred)
+    basis = np.stack([mode.reshape(-1) for mode in modes], axis=1)
+    coefficients, *_ = np.linalg.lstsq(basis, errors.reshape(-1), rcond=None)
+    return (basis @ coefficients).reshape(-1, 3)
+
+
+def _ape(poses, truth, stamps_ns, align: bool = False) -> float:
+    """Position APE (m); ``align``: after the rigid alignment of evo's ``--align``."""
     index = np.searchsorted(truth.stamps_ns, stamps_ns)
     positions = np.array([np.asarray(pose.translation()) for pose in poses])
-    return float(np.sqrt(np.mean(np.sum((positions - truth.world_t_rx[index]) ** 2, axis=1))))
+    target = truth.world_t_rx[index]
+    if align:
+        rotation, translation = umeyama_alignment(positions, target)
+        positions = positions @ rotation.T + translation
+    return float(np.sqrt(np.mean(np.sum((positions - target) ** 2, axis=1))))
 
 
 def survey_trial(study: SurveyStudy, trial: int) -> dict:
@@ -77,15 +95,17 @@ def survey_trial(study: SurveyStudy, trial: int) -> dict:
         if name == "surveyed":
             smooth_s = time.perf_counter() - start
         apes[name] = _ape(smoothed.poses, truth, epochs.stamps_ns)
+        apes[name + "_aligned"] = _ape(smoothed.poses, truth, epochs.stamps_ns, align=True)
     refined = np.array([led.refined for led in result.leds])
     before = surveyed.positions[refined] - true_map.positions[refined]
     after = result.led_map.positions[refined] - true_map.positions[refined]
     reported = np.sqrt(np.trace(result.led_map.position_covariances[refined], axis1=1, axis2=2))
-    return {"ape_exact": apes["exact"], "ape_surveyed": apes["surveyed"],
-            "ape_refined": apes["refined"],
+    gauge_part = _similarity_part(after, true_map.positions[refined])
+    return {**{f"ape_{name}": value for name, value in apes.items()},
             "led_rms_before": float(np.sqrt(np.mean(np.sum(before**2, axis=1)))),
             "led_rms_after": float(np.sqrt(np.mean(np.sum(after**2, axis=1)))),
             "led_rms_reported": float(np.sqrt(np.mean(reported**2))),
+            "led_rms_after_similarity": float(np.sqrt(np.mean(np.sum(gauge_part**2, axis=1)))),
             "refined_leds": int(refined.sum()), "survey_s": survey_s, "smooth_s": smooth_s,
             "gauge_held_by_priors": sum(mode.held_by_priors for mode in result.gauge)}
 
@@ -105,10 +125,16 @@ def run_survey_study(study: SurveyStudy,
         return float(np.sqrt(np.mean([t[key] ** 2 for t in trials])))
 
     summary = {key: rms(key) for key in ("ape_exact", "ape_surveyed", "ape_refined",
-                                         "led_rms_before", "led_rms_after", "led_rms_reported")}
+                                         "ape_exact_aligned", "ape_surveyed_aligned",
+                                         "ape_refined_aligned", "led_rms_before",
+                                         "led_rms_after", "led_rms_reported",
+                                         "led_rms_after_similarity")}
     summary["led_error_ratio"] = summary["led_rms_after"] / max(summary["led_rms_before"], 1e-300)
     summary["ape_ratio_to_exact"] = summary["ape_refined"] / summary["ape_exact"]
     summary["ape_ratio_surveyed_to_exact"] = summary["ape_surveyed"] / summary["ape_exact"]
+    summary["aligned_ape_ratio_to_exact"] = (summary["ape_refined_aligned"]
+                                             / summary["ape_exact_aligned"])
+    summary["similarity_share"] = summary["led_rms_after_similarity"] / summary["led_rms_after"]
     summary["actual_over_reported"] = summary["led_rms_after"] / summary["led_rms_reported"]
     summary["survey_over_smooth_time"] = (float(np.median([t["survey_s"] for t in trials]))
                                           / float(np.median([t["smooth_s"] for t in trials])))
