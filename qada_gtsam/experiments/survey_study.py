@@ -15,7 +15,7 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from qada_gtsam.estimation.trajectory import smooth_trajectory
+from qada_gtsam.log_pipeline import track_log
 from qada_gtsam.rss_log import log_epochs
 from qada_gtsam.simulated_logs import office_circle_log
 from qada_gtsam.survey_pipeline import survey_logs
@@ -86,16 +86,16 @@ def survey_trial(study: SurveyStudy, trial: int) -> dict:
                          ground_truths=[truth] if study.use_ground_truth else None,
                          ground_truth_std=study.ground_truth_std)
     survey_s = time.perf_counter() - start
-    apes = {}
+    apes, flagged = {}, {}
     for name, led_map in (("exact", true_map), ("surveyed", surveyed),
                           ("refined", result.led_map)):
         epochs = log_epochs(simulated.log, led_map, simulated.receiver)
-        start = time.perf_counter()
-        smoothed = smooth_trajectory(epochs.epochs, epochs.stamps_ns, simulated.receiver)
+        tracked = track_log(epochs, simulated.receiver, mode="smooth")
         if name == "surveyed":
-            smooth_s = time.perf_counter() - start
-        apes[name] = _ape(smoothed.poses, truth, epochs.stamps_ns)
-        apes[name + "_aligned"] = _ape(smoothed.poses, truth, epochs.stamps_ns, align=True)
+            smooth_s = tracked.seconds
+        apes[name] = _ape(tracked.poses, truth, epochs.stamps_ns)
+        apes[name + "_aligned"] = _ape(tracked.poses, truth, epochs.stamps_ns, align=True)
+        flagged[f"fit_flagged_{name}"] = bool(tracked.fit.flagged)
     refined = np.array([led.refined for led in result.leds])
     before = surveyed.positions[refined] - true_map.positions[refined]
     after = result.led_map.positions[refined] - true_map.positions[refined]
@@ -107,14 +107,14 @@ def survey_trial(study: SurveyStudy, trial: int) -> dict:
             "led_rms_reported": float(np.sqrt(np.mean(reported**2))),
             "led_rms_after_similarity": float(np.sqrt(np.mean(np.sum(gauge_part**2, axis=1)))),
             "refined_leds": int(refined.sum()), "survey_s": survey_s, "smooth_s": smooth_s,
-            "gauge_held_by_priors": sum(mode.held_by_priors for mode in result.gauge)}
+            "gauge_held_by_priors": sum(mode.held_by_priors for mode in result.gauge), **flagged}
 
 
 def run_survey_study(study: SurveyStudy,
                      progress: Callable[[int], None] | None = None) -> dict:
-    """Every trial and the summary over them: RMS over the trials of each length, and the ratios
-    the issue asks for (refined / survey LED error; refined / exact-map APE; actual / reported
-    LED error)."""
+    """Every trial and the summary over them: RMS over the trials of each length, the ratios the
+    issue asks for (refined / survey LED error; refined / exact-map APE; actual / reported LED
+    error), and in how many trials the fit test flagged the smoother with each map."""
     trials = []
     for trial in range(study.trials):
         trials.append(survey_trial(study, trial))
@@ -134,6 +134,8 @@ def run_survey_study(study: SurveyStudy,
     summary["ape_ratio_surveyed_to_exact"] = summary["ape_surveyed"] / summary["ape_exact"]
     summary["aligned_ape_ratio_to_exact"] = (summary["ape_refined_aligned"]
                                              / summary["ape_exact_aligned"])
+    for name in ("exact", "surveyed", "refined"):
+        summary[f"fit_flagged_{name}"] = int(sum(t[f"fit_flagged_{name}"] for t in trials))
     summary["similarity_share"] = summary["led_rms_after_similarity"] / summary["led_rms_after"]
     summary["actual_over_reported"] = summary["led_rms_after"] / summary["led_rms_reported"]
     summary["survey_over_smooth_time"] = (float(np.median([t["survey_s"] for t in trials]))
