@@ -230,6 +230,34 @@ def pose_led_factor(pose_key: int, led_keys: list[int | None], model: NormDiffMo
                               residual.pose_and_leds)
 
 
+class _BodyResidual(_Residual):
+    """The residual of the receiver pose ``world_T_body * body_T_rx`` (an IMU's body frame)."""
+
+    def __init__(self, model: NormDiffModel, intrinsics: NDArray[np.float64],
+                 body_T_rx: gtsam.Pose3) -> None:
+        super().__init__(model, intrinsics)
+        self.body_T_rx = body_T_rx
+        # T Exp(xi) C = T C Exp(Ad_{C^-1} xi): the body Jacobian is the receiver's times this
+        self.adjoint = body_T_rx.inverse().AdjointMap()
+
+    def body_pose(self, factor: gtsam.CustomFactor, values: gtsam.Values,
+                  jacobians: list[NDArray[np.float64]] | None) -> NDArray[np.float64]:
+        world_T_rx = values.atPose3(factor.keys()[0]).compose(self.body_T_rx)
+        error, d_pose, _ = self.evaluate(world_T_rx, self.fixed_intrinsics, jacobians is not None)
+        if jacobians is not None:
+            jacobians[0] = d_pose @ self.adjoint
+        return error
+
+
+def body_pose_factor(body_key: int, model: NormDiffModel, intrinsics: NDArray[np.float64],
+                     body_T_rx: gtsam.Pose3) -> gtsam.CustomFactor:
+    """Factor on a body's ``Pose3`` (``world_T_body``, e.g. an IMU's) whose receiver sits at
+    ``body_T_rx``; the QADA model on ``world_T_rx = world_T_body * body_T_rx``."""
+    residual = _BodyResidual(model, np.asarray(intrinsics, dtype=np.float64), body_T_rx)
+    noise = gtsam.noiseModel.Unit.Create(2 * len(model.epoch))
+    return gtsam.CustomFactor(noise, [body_key], residual.body_pose)
+
+
 def pose_factor(pose_key: int, model: NormDiffModel,
                 intrinsics: NDArray[np.float64]) -> gtsam.CustomFactor:
     """Factor on one ``Pose3`` with the receiver's model vector fixed (``[um, vm, h]`` in m, or

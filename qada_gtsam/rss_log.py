@@ -99,7 +99,7 @@ class PoseTrack:
 
 @dataclass(frozen=True)
 class ImuTrack:
-    """Timed IMU samples in the receiver frame.
+    """Timed IMU samples in the IMU frame (its own clock: ``t_rx = t_imu + time_offset``).
 
     Attributes
     ----------

@@ -17,11 +17,13 @@ from numpy.typing import NDArray
 
 from qada_gtsam.config import LedMap, ReceiverSpec
 from qada_gtsam.faults import FaultSettings, logged_stamps
+from qada_gtsam.imu.simulation import SimulatedImu, simulate_imu
+from qada_gtsam.imu.spec import ImuSpec
 from qada_gtsam.intrinsics import Intrinsics
 from qada_gtsam.model.usability import Usability
 from qada_gtsam.rss_log import PoseTrack, RssEpoch, RssLog
 from qada_gtsam.scenarios import load_scenario
-from qada_gtsam.scenarios.trajectory import office_circle_trajectory
+from qada_gtsam.scenarios.trajectory import office_circle
 from qada_gtsam.simulation import AsBuiltTruth, simulate_observations
 
 #: Geometric reasons under which the receiver does not report an LED at all.
@@ -40,6 +42,7 @@ class SimulatedLog:
     receiver: ReceiverSpec
     true_intrinsics: Intrinsics
     as_built: AsBuiltTruth = field(default_factory=AsBuiltTruth)
+    imu: SimulatedImu | None = None
 
 
 def rss_log_from_poses(stamps_ns: NDArray[np.int64], world_R_rx: NDArray[np.float64],
@@ -90,9 +93,11 @@ def office_circle_log(rng: np.random.Generator, *, power_w: float = 5.0, duratio
                       start_ns: int = 1_700_000_000_000_000_000, power_sigma: float = 0.0,
                       faults: FaultSettings | None = None,
                       fault_rng: np.random.Generator | None = None,
-                      as_built: AsBuiltTruth | None = None) -> SimulatedLog:
+                      as_built: AsBuiltTruth | None = None,
+                      imu: ImuSpec | None = None) -> SimulatedLog:
     """The office circle (:func:`~qada_gtsam.scenarios.trajectory.office_circle_trajectory`) as a
-    log.
+    log; with ``imu``, with an IMU stream (:func:`~qada_gtsam.imu.simulation.simulate_imu`, its
+    noise from a generator drawn from ``rng`` after the RSS, which the IMU leaves unchanged).
 
     ``receiver`` is the receiver as its user knows it (default: the office scenario's, with design
     intrinsics); the simulated one has ``true_intrinsics`` (default: the same values). The noise is
@@ -108,12 +113,17 @@ def office_circle_log(rng: np.random.Generator, *, power_w: float = 5.0, duratio
     if receiver.noise_std is None:
         receiver = replace(receiver, noise_std=office.noise_std())
     truth = as_built.receiver_intrinsics(true_intrinsics or receiver.intrinsics)
-    trajectory = office_circle_trajectory(speed_m_s=speed_m_s, rate_hz=rate_hz,
-                                          duration_s=duration_s, wobble_deg=wobble_deg, rng=rng)
+    trajectory, circle = office_circle(speed_m_s=speed_m_s, rate_hz=rate_hz,
+                                       duration_s=duration_s, wobble_deg=wobble_deg, rng=rng)
     log = rss_log_from_poses(trajectory.stamps_ns + start_ns, trajectory.world_R_rx,
                              trajectory.world_t_rx, leds, receiver, truth, receiver.noise_std, rng,
                              power_sigma=power_sigma, faults=faults, fault_rng=fault_rng)
-    return SimulatedLog(log, leds, receiver, truth, as_built)
+    simulated_imu = None
+    if imu is not None:
+        simulated_imu = simulate_imu(circle.poses, imu, start_ns, duration_s,
+                                     np.random.default_rng(rng.integers(2**63)))
+        log = replace(log, imu=simulated_imu.track)
+    return SimulatedLog(log, leds, receiver, truth, as_built, simulated_imu)
 
 
 def bench_log(rng: np.random.Generator, *, poses: int = 8, epochs_per_pose: int = 5,

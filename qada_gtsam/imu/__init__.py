@@ -1,0 +1,2 @@
+"""The IMU beside the QADA: its file (Kalibr's keys, the extrinsic, the time offset) and its
+simulation."""

@@ -1,0 +1,165 @@
+"""The IMU (issue 18): its file, its simulation, the body-frame QADA factor and the inertial
+smoother."""
+
+from __future__ import annotations
+
+import gtsam
+import numpy as np
+import pytest
+
+from qada_gtsam.config import ConfigError
+from qada_gtsam.imu.simulation import imu_poses, simulate_imu, true_imu_measurements
+from qada_gtsam.imu.spec import ImuSpec, load_imu
+from qada_gtsam.model import so3
+from qada_gtsam.scenarios.trajectory import office_circle
+from tests.helpers import central_difference
+
+
+def _spec(rate: float = 200.0, offset: float = 0.003) -> ImuSpec:
+    rx_T_imu = np.eye(4)
+    rx_T_imu[:3, :3] = so3.exp(np.array([[0.05, -0.1, 1.2]]))[0]
+    rx_T_imu[:3, 3] = [0.03, -0.02, 0.04]
+    return ImuSpec(rate, 2e-4, 2e-3, 2e-5, 3e-4, rx_T_imu, offset, gyroscope_bias_std=0.005,
+                   accelerometer_bias_std=0.05)
+
+
+def test_the_imu_file_reads_kalibr_keys_and_refuses_bad_ones(tmp_path):
+    import yaml
+
+    spec = _spec()
+    path = tmp_path / "imu.yaml"
+    path.write_text(yaml.safe_dump(spec.to_dict()))
+    again = load_imu(path)
+    np.testing.assert_allclose(again.rx_T_imu, spec.rx_T_imu)
+    assert again.time_offset == spec.time_offset
+    for bad in ({"update_rate": -1}, {"T_rx_imu": np.diag([1.0, 1.0, -1.0, 1.0]).tolist()},
+                {"time_offset": 5.0}, {"gyroscope_noise_density": float("nan")}):
+        path.write_text(yaml.safe_dump({**spec.to_dict(), **bad}))
+        with pytest.raises(ConfigError, match=str(path)):
+            load_imu(path)
+    path.write_text(yaml.safe_dump({"update_rate": 200.0}))
+    with pytest.raises(ConfigError, match="missing"):
+        load_imu(path)
+
+
+def _integrate(rate: float, seconds: float = 2.0):
+    """Integrate the noise-free stream (sampled at the middle of each hold) with GTSAM's
+    preintegration from the true state; the error at the end (m, rad)."""
+    _, circle = office_circle(duration_s=10.0, rng=np.random.default_rng(1))
+    spec = _spec(rate)
+    params = gtsam.PreintegrationCombinedParams.MakeSharedU(spec.gravity)
+    for setter in ("setGyroscopeCovariance", "setAccelerometerCovariance",
+                   "setIntegrationCovariance"):
+        getattr(params, setter)(1e-8 * np.eye(3))
+    measurements = gtsam.PreintegratedCombinedMeasurements(params, gtsam.imuBias.ConstantBias())
+    count = int(seconds * rate)
+    start = np.arange(count + 1) / rate + spec.time_offset
+    rotation, position = imu_poses(circle.poses, spec, start)
+    _, ahead = imu_poses(circle.poses, spec, start[:1] + 1e-4)
+    _, behind = imu_poses(circle.poses, spec, start[:1] - 1e-4)
+    state = gtsam.NavState(gtsam.Rot3(rotation[0]), position[0], (ahead[0] - behind[0]) / 2e-4)
+    rate_at, force_at = true_imu_measurements(circle.poses, spec, start[:-1] + 0.5 / rate)
+    for omega, force in zip(rate_at, force_at, strict=True):
+        measurements.integrateMeasurement(force, omega, 1.0 / rate)
+    predicted = measurements.predict(state, gtsam.imuBias.ConstantBias())
+    return (np.linalg.norm(predicted.position() - position[-1]),
+            np.linalg.norm(gtsam.Rot3.Logmap(predicted.attitude().between(
+                gtsam.Rot3(rotation[-1])))))
+
+
+def test_a_noise_free_stream_integrates_back_onto_the_trajectory():
+    """Lever arm, rotation and time offset included: GTSAM's preintegration of the stream lands
+    on the true pose, up to its own first-order hold, which falls with the sample period."""
+    slow, fast = _integrate(200.0), _integrate(1000.0)
+    assert fast[0] < 2.5e-3 and fast[1] < 1e-5
+    assert slow[0] / fast[0] > 4.0 and slow[1] / fast[1] > 4.0  # first order in the period
+
+
+def test_the_simulated_noise_has_the_files_densities():
+    _, circle = office_circle(duration_s=20.0, rng=np.random.default_rng(2))
+    spec = _spec()
+    noisy = simulate_imu(circle.poses, spec, 0, 20.0, np.random.default_rng(3))
+    white = noisy.track.angular_velocity - noisy.angular_velocity - noisy.biases[:, :3]
+    assert np.std(white) == pytest.approx(spec.gyroscope_noise_density * np.sqrt(200.0), rel=0.05)
+    white = noisy.track.linear_acceleration - noisy.specific_force - noisy.biases[:, 3:]
+    assert np.std(white) == pytest.approx(spec.accelerometer_noise_density * np.sqrt(200.0),
+                                          rel=0.05)
+    assert np.diff(noisy.track.stamps_ns).min() == np.diff(noisy.track.stamps_ns).max() == 5_000_000
+
+
+def test_the_body_factor_jacobian_matches_central_differences():
+    from qada_gtsam.factors.motion import pose_key
+    from qada_gtsam.factors.normdiff import NormDiffModel, body_pose_factor
+    from qada_gtsam.rss_log import log_epochs
+    from qada_gtsam.simulated_logs import office_circle_log
+
+    simulated = office_circle_log(np.random.default_rng(4), duration_s=1.0)
+    data = log_epochs(simulated.log, simulated.led_map, simulated.receiver)
+    receiver = simulated.receiver
+    model = NormDiffModel(data.epochs[5], receiver.aperture_radius, receiver.noise_correlation)
+    imu_T_rx = gtsam.Pose3(_spec().rx_T_imu).inverse()
+    factor = body_pose_factor(pose_key(0), model, receiver.intrinsics.model_vector(), imu_T_rx)
+    truth = simulated.log.ground_truth
+    world_T_rx = gtsam.Pose3(gtsam.Rot3(truth.world_R_rx[5]), truth.world_t_rx[5])
+    values = gtsam.Values()
+    values.insert(pose_key(0), world_T_rx.compose(imu_T_rx.inverse()))
+    jacobian, _ = factor.linearize(values).jacobian()
+
+    def moved(delta):
+        shifted = gtsam.Values()
+        shifted.insert(pose_key(0), values.atPose3(pose_key(0)).retract(delta))
+        return factor.whitenedError(shifted)
+
+    numeric = central_difference(moved, 6, 1e-7)
+    np.testing.assert_allclose(jacobian, numeric, atol=1e-6 * np.abs(numeric).max())
+
+
+def test_the_inertial_smoother_carries_a_blackout_and_finds_the_biases():
+    from qada_gtsam.estimation.inertial import smooth_inertial
+    from qada_gtsam.estimation.trajectory import smooth_trajectory
+    from qada_gtsam.rss_log import log_epochs
+    from qada_gtsam.simulated_logs import office_circle_log
+
+    spec = _spec()
+    simulated = office_circle_log(np.random.default_rng(5), duration_s=8.0, imu=spec)
+    data = log_epochs(simulated.log, simulated.led_map, simulated.receiver)
+    seconds = (data.stamps_ns - data.stamps_ns[0]) * 1e-9
+    dark = (seconds >= 4.0) & (seconds < 5.5)
+    epochs = [e.subset(np.arange(0)) if d else e for e, d in zip(data.epochs, dark, strict=True)]
+    truth = simulated.log.ground_truth
+    index = np.searchsorted(truth.stamps_ns, data.stamps_ns)
+
+    def errors(poses):
+        positions = np.array([np.asarray(pose.translation()) for pose in poses])
+        return np.linalg.norm(positions - truth.world_t_rx[index], axis=1)
+
+    plain = errors(smooth_trajectory(epochs, data.stamps_ns, simulated.receiver).poses)
+    inertial = smooth_inertial(epochs, data.stamps_ns, simulated.receiver, simulated.log.imu,
+                               spec)
+    with_imu = errors(inertial.poses)
+    assert inertial.converged and inertial.uncovered_intervals == 0
+    assert np.sqrt(np.mean(with_imu[dark] ** 2)) < 0.5 * np.sqrt(np.mean(plain[dark] ** 2))
+    assert np.sqrt(np.mean(with_imu[~dark] ** 2)) <= np.sqrt(np.mean(plain[~dark] ** 2))
+    gyro_truth = simulated.imu.biases[-1, :3]
+    np.testing.assert_allclose(inertial.biases[-1, 3:], gyro_truth, atol=2e-3)
+
+
+def test_an_imu_stream_that_stops_falls_back_to_the_motion_prior():
+    from dataclasses import replace
+
+    from qada_gtsam.estimation.inertial import smooth_inertial
+    from qada_gtsam.rss_log import ImuTrack, log_epochs
+    from qada_gtsam.simulated_logs import office_circle_log
+
+    spec = _spec()
+    simulated = office_circle_log(np.random.default_rng(6), duration_s=4.0, imu=spec)
+    imu = simulated.log.imu
+    keep = imu.stamps_ns < imu.stamps_ns[0] + 2_000_000_000  # the stream stops after 2 s
+    cut = ImuTrack(imu.stamps_ns[keep], imu.angular_velocity[keep], imu.linear_acceleration[keep])
+    data = log_epochs(replace(simulated.log, imu=cut), simulated.led_map, simulated.receiver)
+    result = smooth_inertial(data.epochs, data.stamps_ns, simulated.receiver, cut, spec)
+    assert 90 <= result.uncovered_intervals <= 101 and result.converged
+    truth = simulated.log.ground_truth
+    index = np.searchsorted(truth.stamps_ns, data.stamps_ns)
+    positions = np.array([np.asarray(pose.translation()) for pose in result.poses])
+    assert np.sqrt(np.mean(np.sum((positions - truth.world_t_rx[index]) ** 2, axis=1))) < 0.02
