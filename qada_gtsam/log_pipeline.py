@@ -32,10 +32,11 @@ from qada_gtsam.estimation.pose import MIN_LEDS_FOR_POSE, estimate_pose
 from qada_gtsam.estimation.rss_graph import GainEstimate, Measurement, RssSettings, parse_choice
 from qada_gtsam.estimation.trajectory import SELF_CALIBRATION_PRIOR, SOLVERS, smooth_trajectory
 from qada_gtsam.factors.motion import MotionPrior
+from qada_gtsam.imu.spec import ImuSpec
 from qada_gtsam.intrinsics import Intrinsics, ReceiverModel
 from qada_gtsam.model.observation import normdiff_whitener
 from qada_gtsam.model.spot_model import differences_of_areas, predict_areas
-from qada_gtsam.rss_log import LogEpochs, PoseTrack
+from qada_gtsam.rss_log import ImuTrack, LogEpochs, PoseTrack
 
 TRACK_MODES = ("epoch", "smooth", "isam2", "fixed-lag", "ekf")
 CALIBRATION_KINDS = ("auto", "bench", "moving")
@@ -268,6 +269,8 @@ class LogTrack:
         Goodness of fit of the normalized differences at the poses.
     latency : Latency, optional
         Per-epoch update times of the streaming modes (isam2, fixed-lag, ekf).
+    warnings : tuple of str
+        What the user should know about the run (one line each).
     """
 
     mode: str
@@ -277,6 +280,7 @@ class LogTrack:
     seconds: float
     fit: FitTest | None = None
     latency: Latency | None = None
+    warnings: tuple[str, ...] = ()
 
     @property
     def coverage(self) -> float:
@@ -412,3 +416,31 @@ def track_log(data: LogEpochs, receiver: ReceiverSpec, *, mode: str = "smooth",
                        parameter_covariance=None if intrinsics is not None
                        else receiver.parameter_covariance)
     return LogTrack(mode, stamps, poses, covariances, seconds, fit, latency)
+
+
+def track_log_inertial(data: LogEpochs, imu: ImuTrack, receiver: ReceiverSpec, spec: ImuSpec, *,
+                       intrinsics: Intrinsics | None = None) -> LogTrack:
+    """``qada track --mode smooth --imu``: the batch smoother with GTSAM's preintegrated IMU
+    factors (:func:`~qada_gtsam.estimation.inertial.smooth_inertial`), and the fit test. Intervals
+    the IMU stream does not cover get the constant-velocity prior, and a warning says how many."""
+    from qada_gtsam.estimation.inertial import smooth_inertial
+
+    data = with_log_noise_level(data)
+    start = time.perf_counter()
+    result = smooth_inertial(data.epochs, data.stamps_ns, receiver, imu, spec,
+                             intrinsics=intrinsics)
+    seconds = time.perf_counter() - start
+    warnings = []
+    if result.uncovered_intervals:
+        warnings.append(f"the IMU stream does not cover {result.uncovered_intervals} of "
+                        f"{len(data.epochs) - 1} intervals between epochs (a gap or the stream "
+                        "stopped): they use the constant-velocity prior")
+    if not result.converged:
+        warnings.append(f"the inertial smoother stopped: {result.reason}")
+    poses, covariances = list(result.poses), list(result.pose_covariances)
+    fit = residual_fit(data.epochs, poses, covariances, intrinsics or receiver.intrinsics, [],
+                       receiver.aperture_radius, receiver.noise_correlation, data.noise_level,
+                       parameter_covariance=None if intrinsics is not None
+                       else receiver.parameter_covariance)
+    return LogTrack("smooth", data.stamps_ns, poses, covariances, seconds, fit,
+                    warnings=tuple(warnings))

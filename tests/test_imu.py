@@ -163,3 +163,29 @@ def test_an_imu_stream_that_stops_falls_back_to_the_motion_prior():
     index = np.searchsorted(truth.stamps_ns, data.stamps_ns)
     positions = np.array([np.asarray(pose.translation()) for pose in result.poses])
     assert np.sqrt(np.mean(np.sum((positions - truth.world_t_rx[index]) ** 2, axis=1))) < 0.02
+
+
+def test_qada_simulate_and_track_with_an_imu(tmp_path, capsys):
+    import json
+    from pathlib import Path
+
+    from tests.helpers import qada
+
+    imu_file = Path(__file__).resolve().parents[1] / "datasets" / "imu" / "mems_200hz.yaml"
+    bag = tmp_path / "office"
+    assert qada("simulate", "paper_office", "-o", bag, "--duration-s", "4", "--seed", "3",
+                "--imu", imu_file) == 0
+    common = ["--leds", tmp_path / "office.leds.yaml", "--receiver",
+              tmp_path / "office.receiver.yaml"]
+    capsys.readouterr()
+    assert qada("track", bag, *common, "--imu", imu_file, "-o", tmp_path / "t.tum",
+                "--json") == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["coverage"] == 1.0 and summary["warnings"] == []
+    assert qada("track", bag, *common, "--imu", imu_file, "--mode", "isam2", "-o",
+                tmp_path / "i.tum") == 2
+    assert qada("simulate", "paper_office", "-o", tmp_path / "plain", "--duration-s", "2") == 0
+    assert qada("track", tmp_path / "plain", "--leds", tmp_path / "plain.leds.yaml",
+                "--receiver", tmp_path / "plain.receiver.yaml", "--imu", imu_file, "-o",
+                tmp_path / "p.tum") == 2
+    assert "no IMU messages" in capsys.readouterr().err

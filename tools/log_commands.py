@@ -39,6 +39,9 @@ RssTopicOption = Annotated[str, typer.Option("--rss-topic", help="qada_msgs/Quad
 TruthTopicOption = Annotated[str, typer.Option("--gt-topic", help="geometry_msgs/PoseStamped "
                                                "ground-truth topic.")]
 ImuTopicOption = Annotated[str, typer.Option("--imu-topic", help="sensor_msgs/Imu topic.")]
+ImuOption = Annotated[Path | None, typer.Option(
+    "--imu", help="IMU YAML (Kalibr's imu.yaml keys, T_rx_imu, time_offset): the IMU replaces the "
+    "motion prior.")]
 
 
 def sidecar(bag: Path, kind: str) -> Path:
@@ -107,6 +110,7 @@ def simulate(
     quadrant_gains: receiver_cli.QuadrantGainsOption = None,
     quadrant_gap: receiver_cli.QuadrantGapOption = 0.0,
     led_radius: receiver_cli.LedRadiusOption = 0.0,
+    imu: ImuOption = None,
     force: ForceOption = False,
 ) -> None:
     """Simulate a scenario into a bag with ground truth (/ground_truth/pose); the fault options
@@ -115,7 +119,9 @@ def simulate(
 
     Next to the bag it writes <name>.leds.yaml (the LED map), <name>.receiver.yaml (the receiver
     as its user knows it: design intrinsics, ideal quadrants, noise level) and <name>.truth.yaml
-    (the simulated receiver's true parameters, m).
+    (the simulated receiver's true parameters, m; with --imu also the IMU's true biases at the
+    start and the end). --imu (office) adds an IMU stream on /imu (its frame, its clock, lever
+    arm, noise and bias random walk at the file's densities, initial biases drawn).
     """
     import numpy as np
 
@@ -134,11 +140,19 @@ def simulate(
     existing = [str(t) for t in targets if t.exists()]
     if existing and not force:
         raise FileExistsError(f"{', '.join(existing)} exist(s); choose another output or pass --force")
+    imu_spec = None
+    if imu is not None:
+        from qada_gtsam.imu.spec import load_imu
+
+        if scenario != "paper_office":
+            raise ValueError("--imu simulates a moving receiver: use it with paper_office")
+        imu_spec = load_imu(imu)
     if scenario == "paper_office":
         simulated = office_circle_log(
             rng, power_w=power_w, duration_s=duration_s, speed_m_s=speed, rate_hz=rate_hz,
             wobble_deg=wobble_deg, receiver=load_receiver(receiver) if receiver else None,
-            true_intrinsics=Intrinsics(*true_intrinsics) if true_intrinsics else None, **faults)
+            true_intrinsics=Intrinsics(*true_intrinsics) if true_intrinsics else None,
+            imu=imu_spec, **faults)
     elif scenario == "paper_bench":
         simulated = bench_log(rng, poses=poses, epochs_per_pose=epochs_per_pose, snr_db=snr_db,
                               **faults)
@@ -152,6 +166,10 @@ def simulate(
     write_yaml({"version": 1, "true_intrinsics": simulated.true_intrinsics.to_dict(),
                 "true_parameters": simulated.true_intrinsics.parameters_dict(),
                 "as_built": simulated.as_built.to_dict(),
+                **({} if simulated.imu is None else {"imu_biases": {
+                    "order": "gyroscope xyz (rad/s), accelerometer xyz (m/s^2)",
+                    "start": simulated.imu.biases[0].tolist(),
+                    "end": simulated.imu.biases[-1].tolist()}}),
                 "scenario": scenario, "seed": seed}, targets[3], overwrite=force)
     console.print(f"wrote {output} ({len(simulated.log)} epochs, {storage}) and "
                   f"{', '.join(str(t) for t in targets[1:])}")
@@ -253,6 +271,8 @@ def track(
     position_std: Annotated[float | None, typer.Option(
         "--position-std", help="With --refine-map: survey std per axis, m, for LEDs whose map "
         "entry states none.")] = None,
+    imu: ImuOption = None,
+    imu_topic: ImuTopicOption = "/imu",
     force: ForceOption = False,
     as_json: JsonOption = False,
 ) -> None:
@@ -271,15 +291,28 @@ def track(
     check_measurement(measurement, mode)
     check_solver(solver, mode, robust, measurement)
     refined_path = output.with_name(output.stem + ".refined-leds.yaml")
+    if imu is not None and (mode != "smooth" or refine_map or robust != "none"
+                            or measurement != "normdiff"):
+        raise ValueError("--imu serves --mode smooth (GTSAM's preintegrated IMU factors in the "
+                         "batch smoother) with the normalized differences, without --robust or "
+                         "--refine-map; the online trackers do not take the IMU yet")
     if refine_map:
         _check_refine_map(mode, motion, weighting, robust, measurement, solver)
     for target in (output, covariance_path(output), *([refined_path] if refine_map else [])):
         if target.exists() and not force:
             raise FileExistsError(f"{target} exists; choose another output or pass --force")
-    data, (log, spec) = load_log(bag, leds, receiver, Topics(rss=rss_topic))
+    data, (log, spec) = load_log(bag, leds, receiver, Topics(rss=rss_topic, imu=imu_topic))
     survey = None
     with console.status(f"tracking ({mode}) ...", spinner="dots"):
-        if refine_map:
+        if imu is not None:
+            from qada_gtsam.imu.spec import load_imu
+            from qada_gtsam.log_pipeline import track_log_inertial
+
+            if log.imu is None:
+                raise ValueError(f"{bag} has no IMU messages on {imu_topic}: give the topic with "
+                                 "--imu-topic, or track without --imu")
+            result = track_log_inertial(data, log.imu, spec, load_imu(imu))
+        elif refine_map:
             from qada_gtsam.config import write_yaml
             from qada_gtsam.survey_pipeline import refined_map_document, track_refining_map
 
@@ -301,6 +334,7 @@ def track(
                "skipped": data.skipped, "unusable": data.unusable,
                "fit": None if result.fit is None else result.fit.to_dict(),
                "latency_ms": None if result.latency is None else result.latency.to_dict(),
+               "warnings": list(result.warnings),
                "written": [str(path) for path in written]
                + ([str(refined_path)] if refine_map else [])}
     if survey is not None:
@@ -312,6 +346,8 @@ def track(
         from qada_gtsam.tools.survey_commands import print_survey
 
         print_survey(survey, False)
+    for warning in result.warnings:
+        err_console.print(f"[yellow]warning:[/] {warning}")
     _print_fit(result.fit)
     latency = result.latency
     console.print(f"{mode}: {summary['epochs']} epochs, coverage {result.coverage:.3f}, "

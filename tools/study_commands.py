@@ -6,6 +6,7 @@ They parse options, run :mod:`qada_gtsam.experiments` and print tables or JSON.
 from __future__ import annotations
 
 import json
+from pathlib import Path
 from typing import Annotated
 
 import typer
@@ -711,4 +712,44 @@ def montecarlo_survey(
                               ("actual_over_reported", "LED actual / reported", 1),
                               ("survey_over_smooth_time", "survey time / smooth time", 1)):
         table.add_row(label, f"{summary[key] * scale:.3g}")
+    console.print(table)
+
+
+@montecarlo_app.command("imu")
+def montecarlo_imu(
+    imu: Annotated[Path, typer.Option("--imu", help="IMU YAML (Kalibr's keys, T_rx_imu, "
+                                      "time_offset).")],
+    trials: TrialsOption = 10,
+    seed: SeedOption = 0,
+    duration_s: Annotated[float, typer.Option(help="Log duration, s (office circle, 50 Hz).")] = 30.0,
+    power_w: Annotated[float, typer.Option(help="LED power Pt, W (> 0).")] = 5.0,
+    blackout: Annotated[tuple[float, float], typer.Option(
+        help="START END (s): every RSS message holds no LED.")] = (12.0, 14.0),
+    as_json: JsonOption = False,
+) -> None:
+    """The constant-velocity smoother against the inertial one (GTSAM's preintegrated IMU
+    factors) on simulated office logs with an IMU and a blackout: position RMSE in the blackout
+    and elsewhere, their ratios, and the NEES."""
+    from qada_gtsam.experiments.imu_study import ImuStudy, run_imu_study
+    from qada_gtsam.imu.spec import load_imu
+
+    study = ImuStudy(load_imu(imu), trials=trials, seed=seed, duration_s=duration_s,
+                     power_w=power_w, blackout_s=tuple(blackout))
+    result = run_with_progress("imu trials", trials, lambda tick: run_imu_study(study, tick))
+    if as_json:
+        print(json.dumps(result, indent=2))
+        return
+    summary = result["summary"]
+    table = Table(title=f"IMU against constant velocity: {trials} logs of {duration_s:g} s at "
+                        f"{power_w:g} W, blackout {blackout[0]:g}-{blackout[1]:g} s")
+    for column in ("", "blackout RMSE (cm)", "elsewhere RMSE (cm)", "mean NEES (6)",
+                   "NEES in 95% band", "s per log"):
+        table.add_column(column, justify="right")
+    for name, label in (("cv", "constant velocity"), ("imu", "IMU")):
+        table.add_row(label, f"{summary[f'{name}_blackout_rmse'] * 100:.3g}",
+                      f"{summary[f'{name}_elsewhere_rmse'] * 100:.3g}",
+                      f"{summary[f'{name}_nees_mean']:.2f}",
+                      f"{summary[f'{name}_nees_in_band']:.3f}", f"{summary[f'{name}_s']:.1f}")
+    table.add_row("IMU / constant velocity", f"{summary['blackout_ratio']:.3f}",
+                  f"{summary['elsewhere_ratio']:.3f}", "", "", "")
     console.print(table)
