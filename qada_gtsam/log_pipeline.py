@@ -430,7 +430,7 @@ def track_log_inertial(data: LogEpochs, imu: ImuTrack, receiver: ReceiverSpec, s
     result = smooth_inertial(data.epochs, data.stamps_ns, receiver, imu, spec,
                              intrinsics=intrinsics)
     seconds = time.perf_counter() - start
-    warnings = []
+    warnings = [line for line in [result.imu.summary()] if line]
     if result.uncovered_intervals:
         warnings.append(f"the IMU stream does not cover {result.uncovered_intervals} of "
                         f"{len(data.epochs) - 1} intervals between epochs (a gap or the stream "

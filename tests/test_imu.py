@@ -189,3 +189,22 @@ def test_qada_simulate_and_track_with_an_imu(tmp_path, capsys):
                 "--receiver", tmp_path / "plain.receiver.yaml", "--imu", imu_file, "-o",
                 tmp_path / "p.tum") == 2
     assert "no IMU messages" in capsys.readouterr().err
+
+
+def test_bad_imu_samples_are_skipped_and_counted():
+    from qada_gtsam.imu.validation import validate_imu
+    from qada_gtsam.rss_log import ImuTrack
+
+    stamps = np.arange(20, dtype=np.int64) * 5_000_000
+    stamps = np.concatenate([stamps[:10], stamps[15:]])  # a gap of 6 periods
+    rates, forces = np.zeros((15, 3)), np.tile([0.0, 0.0, 9.81], (15, 1))
+    rates[3, 1] = np.nan
+    stamps = np.insert(stamps, 5, stamps[4])  # a duplicate
+    stamps = np.insert(stamps, 8, stamps[2])  # out of order
+    rates = np.insert(np.insert(rates, 5, 0.0, axis=0), 8, 0.0, axis=0)
+    forces = np.insert(np.insert(forces, 5, 9.0, axis=0), 8, 9.0, axis=0)
+    checked = validate_imu(ImuTrack(stamps, rates, forces), 200.0)
+    assert checked.skipped == {"non-finite": 1, "duplicate": 1, "out of order": 1}
+    assert checked.gaps == 1 and checked.gap_seconds == pytest.approx(0.025)
+    assert np.all(np.diff(checked.track.stamps_ns) > 0) and len(checked.track.stamps_ns) == 14
+    assert "1 duplicate" in checked.summary() and "1 gap(s)" in checked.summary()

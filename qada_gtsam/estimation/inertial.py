@@ -35,6 +35,7 @@ from qada_gtsam.estimation.noise_level import absolute_epochs
 from qada_gtsam.factors.motion import ConstantVelocityPrior, pose_key, velocity_key
 from qada_gtsam.factors.normdiff import NormDiffModel, body_pose_factor
 from qada_gtsam.imu.spec import ImuSpec
+from qada_gtsam.imu.validation import ImuValidation, validate_imu
 from qada_gtsam.intrinsics import Intrinsics
 from qada_gtsam.rss_log import ImuTrack
 
@@ -101,7 +102,8 @@ def imu_intervals(imu: ImuTrack, spec: ImuSpec, stamps_ns: NDArray[np.int64]) ->
 class InertialTrack:
     """Outcome of :func:`smooth_inertial`: receiver poses ``world_T_rx`` and their covariances
     (6x6, tangent ``[omega, v]``), the IMU's world velocities (K, 3) and biases (K, 6:
-    accelerometer then gyroscope, m/s^2 and rad/s), and the intervals without IMU."""
+    accelerometer then gyroscope, m/s^2 and rad/s), the intervals without IMU, and what the IMU
+    validation skipped (:mod:`~qada_gtsam.imu.validation`)."""
 
     poses: list[gtsam.Pose3]
     pose_covariances: list[NDArray[np.float64]] | None
@@ -111,6 +113,7 @@ class InertialTrack:
     converged: bool
     reason: str
     uncovered_intervals: int
+    imu: ImuValidation | None = None
 
 
 def _start_values(epochs, stamps_ns, receiver, intrinsics, rx_T_imu: gtsam.Pose3,
@@ -141,7 +144,7 @@ def smooth_inertial(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.in
         The QADA epochs (normalized differences) and their receiver-clock stamps (ns).
     receiver : ReceiverSpec
     imu : ImuTrack
-        The IMU samples (IMU clock, IMU frame).
+        The IMU samples (IMU clock, IMU frame), in the bag's order: validated first.
     spec : ImuSpec
         Noise densities, rate, ``T_rx_imu`` and ``time_offset``.
     intrinsics : Intrinsics, optional
@@ -165,6 +168,8 @@ def smooth_inertial(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.in
     rx_T_imu = gtsam.Pose3(spec.rx_T_imu)
     imu_T_rx = rx_T_imu.inverse()
     params = preintegration_parameters(spec)
+    validation = validate_imu(imu, spec.update_rate, MAX_IMU_GAP_SAMPLES)
+    imu = validation.track
     intervals = imu_intervals(imu, spec, stamps)
     graph = gtsam.NonlinearFactorGraph()
     for index, epoch in enumerate(epochs):
@@ -217,4 +222,4 @@ def smooth_inertial(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.in
     velocities = np.array([result.atVector(velocity_key(i)) for i in range(len(epochs))])
     biases = np.array([result.atConstantBias(bias_key(i)).vector() for i in range(len(epochs))])
     return InertialTrack(poses, covariances, velocities, biases, iterations, converged, reason,
-                         intervals.uncovered)
+                         intervals.uncovered, validation)

@@ -320,8 +320,8 @@ class _Collector:
                               Rotation.from_quat(np.asarray(quaternions)).as_matrix(),
                               np.asarray(positions))
         imu = None
-        if self.imu:
-            stamps, rates, accels = zip(*sorted(self.imu, key=lambda p: p[0]), strict=True)
+        if self.imu:  # in the bag's order: the IMU validation counts what is out of order
+            stamps, rates, accels = zip(*self.imu, strict=True)
             imu = ImuTrack(np.asarray(stamps, dtype=np.int64), np.asarray(rates),
                            np.asarray(accels))
         counts = {Skip.MALFORMED: self.malformed, Skip.UNDECODABLE: self.undecodable,
