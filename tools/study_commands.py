@@ -745,11 +745,14 @@ def montecarlo_imu(
     for column in ("", "blackout RMSE (cm)", "elsewhere RMSE (cm)", "mean NEES (6)",
                    "NEES in 95% band", "s per log"):
         table.add_column(column, justify="right")
-    for name, label in (("cv", "constant velocity"), ("imu", "IMU")):
+    for name, label in (("cv", "smooth, constant velocity"), ("imu", "smooth, IMU"),
+                        ("isam2_cv", "ISAM2, constant velocity"), ("isam2_imu", "ISAM2, IMU")):
         table.add_row(label, f"{summary[f'{name}_blackout_rmse'] * 100:.3g}",
                       f"{summary[f'{name}_elsewhere_rmse'] * 100:.3g}",
                       f"{summary[f'{name}_nees_mean']:.2f}",
                       f"{summary[f'{name}_nees_in_band']:.3f}", f"{summary[f'{name}_s']:.1f}")
-    table.add_row("IMU / constant velocity", f"{summary['blackout_ratio']:.3f}",
-                  f"{summary['elsewhere_ratio']:.3f}", "", "", "")
+    for prefix, label in (("", "smooth"), ("isam2_", "ISAM2")):
+        table.add_row(f"{label}: IMU / constant velocity",
+                      f"{summary[f'{prefix}blackout_ratio']:.3f}",
+                      f"{summary[f'{prefix}elsewhere_ratio']:.3f}", "", "", "")
     console.print(table)

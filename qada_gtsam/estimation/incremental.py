@@ -40,7 +40,12 @@ import gtsam
 import numpy as np
 from numpy.typing import NDArray
 
-from qada_gtsam.estimation.linearized import LocalLinearizer, is_pose_key
+from qada_gtsam.estimation.linearized import (
+    LocalLinearizer,
+    dimension_of,
+    estimate_of,
+    value_at,
+)
 from qada_gtsam.factors.motion import pose_key
 
 #: Seconds between the anchored ISAM2's restarts (module docstring).
@@ -81,6 +86,10 @@ class _Solver:
     def vector(self, key: int) -> NDArray[np.float64]:
         """Current estimate of the vector variable ``key``."""
         return self.solver.calculateEstimateVector(key)
+
+    def bias(self, key: int) -> gtsam.imuBias.ConstantBias:
+        """Current estimate of the IMU bias ``key``."""
+        return self.solver.calculateEstimateConstantBias(key)
 
     def covariance(self, key: int) -> NDArray[np.float64]:
         """Marginal covariance of ``key``."""
@@ -172,8 +181,8 @@ class AnchoredIsam2(_Solver):
         covariance = np.block([[marginal.at(a, b) for b in keys] for a in keys])
         values = gtsam.Values()
         for key in keys:
-            values.insert(key, self.pose(key) if is_pose_key(key) else self.vector(key))
-        sizes = [6 if is_pose_key(key) else values.atVector(key).size for key in keys]
+            values.insert(key, estimate_of(self.solver, key))
+        sizes = [dimension_of(value_at(values, key)) for key in keys]
         return _Anchor(index, stamp_s, keys, values, np.linalg.inv(covariance), sizes)
 
     def _restart(self) -> None:

@@ -12,7 +12,8 @@ pose from the IMU. The graph holds GTSAM's own value types (``imuBias.ConstantBi
 solved by GTSAM's ``LevenbergMarquardtOptimizer``.
 
 IMU samples are put on the receiver's clock by the file's ``time_offset`` (``t_rx = t_imu +
-offset``) and held constant until the next sample (GTSAM's zero-order hold). An interval between
+offset``) and interpolated linearly between samples, integrated in :data:`SUBSTEPS` steps per
+sample period. An interval between
 two epochs that the IMU stream does not cover (a gap longer than :data:`MAX_IMU_GAP_SAMPLES`
 sample periods, or after the stream stopped) gets the constant-velocity prior and a bias random
 walk instead, and is counted.
@@ -20,6 +21,7 @@ walk instead, and is counted.
 
 from __future__ import annotations
 
+import time
 from collections.abc import Sequence
 from dataclasses import dataclass
 from itertools import pairwise
@@ -31,7 +33,10 @@ from numpy.typing import NDArray
 from qada_gtsam.config import ReceiverSpec
 from qada_gtsam.epoch import EpochObservation
 from qada_gtsam.estimation.batch_smoother import batch_start
+from qada_gtsam.estimation.incremental import ISAM2_HORIZON_S, AnchoredIsam2, FixedLag
 from qada_gtsam.estimation.noise_level import absolute_epochs
+from qada_gtsam.estimation.online import ONLINE_MODES, OnlineEstimate
+from qada_gtsam.estimation.pose import tracking_start
 from qada_gtsam.factors.motion import ConstantVelocityPrior, pose_key, velocity_key
 from qada_gtsam.factors.normdiff import NormDiffModel, body_pose_factor
 from qada_gtsam.imu.spec import ImuSpec
@@ -41,6 +46,11 @@ from qada_gtsam.rss_log import ImuTrack
 
 #: An interval whose IMU samples are further apart than this many sample periods is not covered.
 MAX_IMU_GAP_SAMPLES = 3.0
+#: Integration steps per stretch between two IMU samples. GTSAM integrates each step to first
+#: order (the specific force rotated by the attitude at the step's start): at 200 Hz, on the
+#: office circle, a noise-free stream drifted 6-9 mm in 2 s, an error above the MEMS noise that
+#: made the trackers overconfident; linear interpolation and 4 steps cut it fourfold.
+SUBSTEPS = 4
 #: Std of the first epoch's velocity prior, m/s (weak: the data fix it).
 INITIAL_SPEED_STD = 1.0
 
@@ -63,38 +73,56 @@ def preintegration_parameters(spec: ImuSpec) -> gtsam.PreintegrationCombinedPara
 
 @dataclass(frozen=True)
 class ImuIntervals:
-    """The IMU samples of every interval between consecutive epochs: per interval the sample
-    indices and their hold durations (s), or ``None`` where the stream does not cover it."""
+    """The IMU samples of every interval between consecutive epochs: per interval the steps to
+    integrate, as (specific forces (S, 3), angular rates (S, 3), durations (S,) s), or ``None``
+    where the stream does not cover it."""
 
-    samples: list[tuple[NDArray[np.int64], NDArray[np.float64]] | None]
+    samples: list[tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]] | None]
 
     @property
     def uncovered(self) -> int:
         return sum(interval is None for interval in self.samples)
 
+    def preintegrate(self, interval: int, params: gtsam.PreintegrationCombinedParams,
+                     bias: gtsam.imuBias.ConstantBias) -> gtsam.PreintegratedCombinedMeasurements:
+        """GTSAM's preintegration of one interval's steps (which must be covered)."""
+        measurements = gtsam.PreintegratedCombinedMeasurements(params, bias)
+        forces, rates, durations = self.samples[interval]
+        for force, rate, duration in zip(forces, rates, durations, strict=True):
+            measurements.integrateMeasurement(force, rate, float(duration))
+        return measurements
 
-def imu_intervals(imu: ImuTrack, spec: ImuSpec, stamps_ns: NDArray[np.int64]) -> ImuIntervals:
-    """Which IMU samples hold over each interval ``[t_i, t_i+1)`` of the epochs (receiver clock),
-    and for how long (module docstring)."""
+
+def imu_intervals(imu: ImuTrack, spec: ImuSpec, stamps_ns: NDArray[np.int64],
+                  substeps: int = SUBSTEPS) -> ImuIntervals:
+    """The integration steps of each interval ``[t_i, t_i+1)`` of the epochs (receiver clock;
+    module docstring): every stretch between two samples (or an epoch) in ``substeps`` equal
+    steps, each at the measurement interpolated linearly to its middle."""
     times = imu.stamps_ns + round(spec.time_offset * 1e9)
     period_ns = 1e9 / spec.update_rate
     limit = MAX_IMU_GAP_SAMPLES * period_ns
-    ends = np.append(times[1:], times[-1] + int(period_ns)) if times.size else times
+    forces, rates = np.asarray(imu.linear_acceleration), np.asarray(imu.angular_velocity)
     intervals = []
     for start, stop in pairwise(stamps_ns):
         first = int(np.searchsorted(times, start, side="right")) - 1
-        last = int(np.searchsorted(times, stop, side="left"))
-        if first < 0 or last > times.size or times.size == 0:
+        last = int(np.searchsorted(times, stop, side="left"))  # first sample at or after stop
+        if first < 0 or last >= times.size:
             intervals.append(None)
             continue
-        index = np.arange(first, last)
-        if index.size == 0 or np.any(ends[index] - times[index] > limit) or (
-                ends[index[-1]] < stop):
+        rows = np.arange(first, last)
+        if np.any(times[rows + 1] - times[rows] > limit):
             intervals.append(None)
             continue
-        begin = np.maximum(times[index], start)
-        end = np.minimum(ends[index], stop)
-        intervals.append((index, (end - begin) * 1e-9))
+        begin = np.maximum(times[rows], start)
+        end = np.minimum(times[rows + 1], stop)
+        fractions = (np.arange(substeps) + 0.5) / substeps
+        middles = begin[:, None] + (end - begin)[:, None] * fractions  # (R, substeps) ns
+        weight = ((middles - times[rows][:, None])
+                  / (times[rows + 1] - times[rows])[:, None]).reshape(-1, 1)
+        rows = np.repeat(rows, substeps)
+        intervals.append((forces[rows] + weight * (forces[rows + 1] - forces[rows]),
+                          rates[rows] + weight * (rates[rows + 1] - rates[rows]),
+                          np.repeat((end - begin) * 1e-9 / substeps, substeps)))
     return ImuIntervals(intervals)
 
 
@@ -192,13 +220,7 @@ def smooth_inertial(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.in
                 bias_key(index), bias_key(index + 1), gtsam.imuBias.ConstantBias(),
                 gtsam.noiseModel.Diagonal.Sigmas(np.maximum(walk, 1e-9))))
             continue
-        rows, durations = interval
-        measurements = gtsam.PreintegratedCombinedMeasurements(params,
-                                                                gtsam.imuBias.ConstantBias())
-        for row, duration in zip(rows, durations, strict=True):
-            if duration > 0:
-                measurements.integrateMeasurement(imu.linear_acceleration[row],
-                                                  imu.angular_velocity[row], float(duration))
+        measurements = intervals.preintegrate(index, params, gtsam.imuBias.ConstantBias())
         graph.add(gtsam.CombinedImuFactor(pose_key(index), velocity_key(index),
                                           pose_key(index + 1), velocity_key(index + 1),
                                           bias_key(index), bias_key(index + 1), measurements))
@@ -223,3 +245,115 @@ def smooth_inertial(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.in
     biases = np.array([result.atConstantBias(bias_key(i)).vector() for i in range(len(epochs))])
     return InertialTrack(poses, covariances, velocities, biases, iterations, converged, reason,
                          intervals.uncovered, validation)
+
+
+def track_online_inertial(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64],
+                          receiver: ReceiverSpec, imu: ImuTrack, spec: ImuSpec, *,
+                          mode: str = "isam2", lag_s: float = 1.0,
+                          intrinsics: Intrinsics | None = None,
+                          motion: ConstantVelocityPrior | None = None,
+                          covariances: bool = False) -> OnlineEstimate:
+    """Track a log epoch by epoch with its IMU: ISAM2 (restarted from an exact anchor, as
+    :func:`~qada_gtsam.estimation.online.track_online`) or the fixed-lag smoother, on the graph of
+    :func:`smooth_inertial`.
+
+    Each epoch adds its QADA factor, the ``CombinedImuFactor`` from the previous epoch and its
+    navigation state and bias, started from the previous estimate propagated by the IMU
+    (``PreintegratedCombinedMeasurements.predict``); every factor is linearized once, there.
+    Tracking starts at the first epoch with a closed-form pose from 4 or more LEDs.
+    """
+    if mode not in ONLINE_MODES:
+        raise ValueError(f"mode must be one of {ONLINE_MODES}, got {mode!r}")
+    stamps = np.asarray(stamps_ns, dtype=np.int64)
+    if stamps.size != len(epochs) or np.any(np.diff(stamps) <= 0):
+        raise ValueError("need one strictly increasing timestamp per epoch")
+    intrinsics = intrinsics or receiver.intrinsics
+    k = intrinsics.model_vector()
+    epochs = absolute_epochs(epochs, receiver, k, causal=True)
+    motion = motion or ConstantVelocityPrior()
+    rx_T_imu = gtsam.Pose3(spec.rx_T_imu)
+    imu_T_rx = rx_T_imu.inverse()
+    adjoint = rx_T_imu.AdjointMap()
+    params = preintegration_parameters(spec)
+    imu = validate_imu(imu, spec.update_rate, MAX_IMU_GAP_SAMPLES).track
+    intervals = imu_intervals(imu, spec, stamps)
+    bias_sigmas = np.concatenate([np.full(3, spec.accelerometer_bias_std),
+                                  np.full(3, spec.gyroscope_bias_std)])
+
+    def new_solver():
+        return AnchoredIsam2(ISAM2_HORIZON_S) if mode == "isam2" else FixedLag(lag_s)
+
+    solver = new_solver()
+    online: list[gtsam.Pose3 | None] = [None] * len(epochs)
+    online_cov: list[NDArray[np.float64] | None] = [None] * len(epochs)
+    elapsed = np.full(len(epochs), np.nan)
+    started, restarts = None, 0
+    state = None  # (world_T_imu, velocity, bias) of the previous epoch
+    for index, epoch in enumerate(epochs):
+        clock = time.perf_counter()
+        graph, values = gtsam.NonlinearFactorGraph(), gtsam.Values()
+        keys = [pose_key(index), velocity_key(index), bias_key(index)]
+        if started is None:
+            start_rx = tracking_start(epoch, receiver, k)
+            if start_rx is None:
+                continue
+            body, velocity = start_rx.compose(rx_T_imu), np.zeros(3)
+            bias = gtsam.imuBias.ConstantBias()
+            graph.add(gtsam.PriorFactorVector(keys[1], velocity, gtsam.noiseModel.Isotropic.Sigma(
+                3, INITIAL_SPEED_STD)))
+            graph.add(gtsam.PriorFactorConstantBias(keys[2], bias,
+                                                    gtsam.noiseModel.Diagonal.Sigmas(bias_sigmas)))
+            started = index
+        else:
+            last_body, last_velocity, last_bias = state
+            interval = intervals.samples[index - 1]
+            dt = (stamps[index] - stamps[index - 1]) * 1e-9
+            if interval is None:
+                graph.push_back(motion.factors(index, dt))
+                walk = np.sqrt(dt) * np.concatenate([np.full(3, spec.accelerometer_random_walk),
+                                                     np.full(3, spec.gyroscope_random_walk)])
+                graph.add(gtsam.BetweenFactorConstantBias(
+                    bias_key(index - 1), keys[2], gtsam.imuBias.ConstantBias(),
+                    gtsam.noiseModel.Diagonal.Sigmas(np.maximum(walk, 1e-9))))
+                body = gtsam.Pose3(last_body.rotation(),
+                                   np.asarray(last_body.translation()) + last_velocity * dt)
+                velocity = last_velocity
+            else:
+                measurements = intervals.preintegrate(index - 1, params, last_bias)
+                predicted = measurements.predict(gtsam.NavState(last_body, last_velocity),
+                                                 last_bias)
+                body, velocity = predicted.pose(), predicted.velocity()
+                graph.add(gtsam.CombinedImuFactor(pose_key(index - 1), velocity_key(index - 1),
+                                                  keys[0], keys[1], bias_key(index - 1),
+                                                  keys[2], measurements))
+            bias = last_bias
+        if len(epoch):
+            model = NormDiffModel(epoch, receiver.aperture_radius, receiver.noise_correlation)
+            graph.add(body_pose_factor(keys[0], model, k, imu_T_rx))
+        values.insert(keys[0], body)
+        values.insert(keys[1], np.asarray(velocity, dtype=float))
+        values.insert(keys[2], bias)
+        try:
+            solver.update(graph, values, index, stamps[index] * 1e-9, keys)
+        except RuntimeError:  # indeterminate: start afresh at the next epoch with a start pose
+            solver, started, state, restarts = new_solver(), None, None, restarts + 1
+            continue
+        state = (solver.pose(keys[0]), solver.vector(keys[1]), solver.bias(keys[2]))
+        for key, value in zip(keys, state, strict=True):
+            solver.linearizer.remember(key, value)
+        if index > started:
+            solver.linearizer.forget([pose_key(index - 1), velocity_key(index - 1),
+                                      bias_key(index - 1)])
+        online[index] = state[0].compose(imu_T_rx)
+        elapsed[index] = (time.perf_counter() - clock) * 1e3
+        if covariances:  # not timed, as for the other trackers
+            try:
+                online_cov[index] = adjoint @ solver.covariance(keys[0]) @ adjoint.T
+            except RuntimeError:
+                online_cov[index] = None
+    final = None
+    if mode == "isam2" and started is not None:
+        smoothed = solver.smoothed_poses()
+        final = [smoothed[i].compose(imu_T_rx) if i in smoothed else None
+                 for i in range(len(epochs))]
+    return OnlineEstimate(mode, stamps, online, online_cov, final, elapsed, None, 0, restarts)

@@ -22,11 +22,43 @@ import gtsam
 import numpy as np
 
 _POSE_SYMBOL = ord("x")
+_BIAS_SYMBOL = ord("b")
 
 
 def is_pose_key(key: int) -> bool:
-    """Whether ``key`` is a pose (``Pose3``) key; every other variable here is a vector."""
+    """Whether ``key`` is a pose (``Pose3``) key."""
     return gtsam.Symbol(key).chr() == _POSE_SYMBOL
+
+
+def is_bias_key(key: int) -> bool:
+    """Whether ``key`` is an IMU bias (``imuBias.ConstantBias``) key; every variable that is
+    neither a pose nor a bias is a vector."""
+    return gtsam.Symbol(key).chr() == _BIAS_SYMBOL
+
+
+def value_at(values: gtsam.Values, key: int):
+    """The value of ``key`` in ``values``, of its kind (pose, bias or vector)."""
+    if is_pose_key(key):
+        return values.atPose3(key)
+    if is_bias_key(key):
+        return values.atConstantBias(key)
+    return values.atVector(key)
+
+
+def estimate_of(solver, key: int):
+    """The solver's (ISAM2's or the fixed-lag smoother's) estimate of ``key``, of its kind."""
+    if is_pose_key(key):
+        return solver.calculateEstimatePose3(key)
+    if is_bias_key(key):
+        return solver.calculateEstimateConstantBias(key)
+    return solver.calculateEstimateVector(key)
+
+
+def dimension_of(value) -> int:
+    """Tangent dimension of a pose (6), a bias (6) or a vector (its size)."""
+    if isinstance(value, gtsam.Pose3 | gtsam.imuBias.ConstantBias):
+        return 6
+    return int(np.asarray(value).size)
 
 
 class LocalLinearizer:
@@ -65,11 +97,8 @@ class LocalLinearizer:
             factor = graph.at(index)
             local = gtsam.Values()
             for key in factor.keys():
-                if new_values.exists(key):
-                    value = (new_values.atPose3(key) if is_pose_key(key)
-                             else new_values.atVector(key))
-                else:
-                    value = self._current(key, solver)
+                value = (value_at(new_values, key) if new_values.exists(key)
+                         else self._current(key, solver))
                 local.insert(key, value)
             out.add(gtsam.LinearContainerFactor(factor.linearize(local), local))
         return out
@@ -79,6 +108,4 @@ class LocalLinearizer:
             return self.latest[key]
         if solver is None:
             raise KeyError(f"no estimate of {gtsam.DefaultKeyFormatter(key)} to linearize at")
-        value = (solver.calculateEstimatePose3(key) if is_pose_key(key)
-                 else solver.calculateEstimateVector(key))
-        return value
+        return estimate_of(solver, key)

@@ -3,8 +3,9 @@
 Per trial an office circle log (``power_w``, 50 Hz, ``duration_s``) with an IMU stream
 (:func:`~qada_gtsam.imu.simulation.simulate_imu`, the IMU file's densities and extrinsic) and a
 blackout (every RSS message of ``blackout_s`` holds no LED), smoothed with the constant-velocity
-prior and with the IMU. Per estimator: the position RMSE in the blackout and elsewhere, and the
-NEES of the poses (mean, and the fraction inside the chi-square(6) 95% band).
+prior and with the IMU, and tracked online by ISAM2 with each. Per estimator: the position RMSE
+in the blackout and elsewhere, the NEES of the poses (mean, and the fraction inside the
+chi-square(6) 95% band), and for ISAM2 the median update time.
 """
 
 from __future__ import annotations
@@ -15,7 +16,8 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from qada_gtsam.estimation.inertial import smooth_inertial
+from qada_gtsam.estimation.inertial import smooth_inertial, track_online_inertial
+from qada_gtsam.estimation.online import track_online
 from qada_gtsam.estimation.trajectory import smooth_trajectory
 from qada_gtsam.evaluation import nees_in_band, pose_errors, pose_nees
 from qada_gtsam.imu.spec import ImuSpec
@@ -57,19 +59,27 @@ def imu_trial(study: ImuStudy, trial: int) -> dict:
     index = np.searchsorted(truth.stamps_ns, data.stamps_ns)
     rotations, positions = truth.world_R_rx[index], truth.world_t_rx[index]
     row = {}
-    for name, solve in (("cv", lambda: smooth_trajectory(epochs, data.stamps_ns,
-                                                         simulated.receiver,
-                                                         pose_covariances=True)),
-                        ("imu", lambda: smooth_inertial(epochs, data.stamps_ns,
-                                                        simulated.receiver, simulated.log.imu,
-                                                        study.imu))):
+    stamps, receiver, imu = data.stamps_ns, simulated.receiver, simulated.log.imu
+    solvers = {
+        "cv": lambda: smooth_trajectory(epochs, stamps, receiver, pose_covariances=True),
+        "imu": lambda: smooth_inertial(epochs, stamps, receiver, imu, study.imu),
+        "isam2_cv": lambda: track_online(epochs, stamps, receiver, mode="isam2",
+                                         covariances=True),
+        "isam2_imu": lambda: track_online_inertial(epochs, stamps, receiver, imu, study.imu,
+                                                   mode="isam2", covariances=True)}
+    for name, solve in solvers.items():
         start = time.perf_counter()
         result = solve()
         row[f"{name}_s"] = time.perf_counter() - start
-        error, _ = pose_errors(list(result.poses), rotations, positions)
-        nees = pose_nees(list(result.poses), list(result.pose_covariances), rotations, positions)
-        row[f"{name}_blackout_rmse"] = float(np.sqrt(np.mean(error[dark] ** 2)))
-        row[f"{name}_elsewhere_rmse"] = float(np.sqrt(np.mean(error[~dark] ** 2)))
+        poses = list(getattr(result, "poses", None) or result.online_poses)
+        pose_covariances = list(getattr(result, "pose_covariances", None)
+                                or result.online_covariances)
+        if hasattr(result, "ms_per_epoch"):
+            row[f"{name}_median_ms"] = float(np.nanmedian(result.ms_per_epoch))
+        error, _ = pose_errors(poses, rotations, positions)
+        nees = pose_nees(poses, pose_covariances, rotations, positions)
+        row[f"{name}_blackout_rmse"] = float(np.sqrt(np.nanmean(error[dark] ** 2)))
+        row[f"{name}_elsewhere_rmse"] = float(np.sqrt(np.nanmean(error[~dark] ** 2)))
         row[f"{name}_nees_mean"] = float(np.nanmean(nees))
         row[f"{name}_nees_in_band"] = nees_in_band(nees)
     return row
@@ -88,10 +98,12 @@ def run_imu_study(study: ImuStudy, progress: Callable[[int], None] | None = None
         values = np.array([t[key] for t in trials])
         summary[key] = (float(np.sqrt(np.mean(values**2))) if key.endswith("rmse")
                         else float(np.mean(values)))
-    for where in ("blackout", "elsewhere"):
-        summary[f"{where}_ratio"] = summary[f"imu_{where}_rmse"] / summary[f"cv_{where}_rmse"]
-    summary["worst_trial_elsewhere_ratio"] = float(max(t["imu_elsewhere_rmse"]
-                                                       / t["cv_elsewhere_rmse"] for t in trials))
+    for prefix in ("", "isam2_"):
+        for where in ("blackout", "elsewhere"):
+            summary[f"{prefix}{where}_ratio"] = (summary[f"{prefix}imu_{where}_rmse"]
+                                                 / summary[f"{prefix}cv_{where}_rmse"])
+        summary[f"{prefix}worst_trial_elsewhere_ratio"] = float(max(
+            t[f"{prefix}imu_elsewhere_rmse"] / t[f"{prefix}cv_elsewhere_rmse"] for t in trials))
     settings = asdict(study)
     settings["imu"] = study.imu.to_dict()
     return {"settings": settings, "summary": summary, "trials": trials}
