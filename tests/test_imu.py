@@ -208,3 +208,61 @@ def test_bad_imu_samples_are_skipped_and_counted():
     assert checked.gaps == 1 and checked.gap_seconds == pytest.approx(0.025)
     assert np.all(np.diff(checked.track.stamps_ns) > 0) and len(checked.track.stamps_ns) == 14
     assert "1 duplicate" in checked.summary() and "1 gap(s)" in checked.summary()
+
+
+def test_isam2_with_the_imu_carries_a_blackout_across_its_restarts():
+    """14 s: ISAM2 restarts from its anchor's marginal (bias included) at 10 s."""
+    from qada_gtsam.estimation.inertial import track_online_inertial
+    from qada_gtsam.estimation.online import track_online
+    from qada_gtsam.evaluation import pose_errors
+    from qada_gtsam.rss_log import log_epochs
+    from qada_gtsam.simulated_logs import office_circle_log
+
+    spec = _spec()
+    simulated = office_circle_log(np.random.default_rng(7), duration_s=14.0, imu=spec)
+    data = log_epochs(simulated.log, simulated.led_map, simulated.receiver)
+    seconds = (data.stamps_ns - data.stamps_ns[0]) * 1e-9
+    dark = (seconds >= 11.0) & (seconds < 13.0)
+    epochs = [e.subset(np.arange(0)) if d else e for e, d in zip(data.epochs, dark, strict=True)]
+    truth = simulated.log.ground_truth
+    index = np.searchsorted(truth.stamps_ns, data.stamps_ns)
+    errors = {}
+    for name, result in (
+            ("cv", track_online(epochs, data.stamps_ns, simulated.receiver, mode="isam2")),
+            ("imu", track_online_inertial(epochs, data.stamps_ns, simulated.receiver,
+                                          simulated.log.imu, spec, mode="isam2")),
+            ("lag", track_online_inertial(epochs, data.stamps_ns, simulated.receiver,
+                                          simulated.log.imu, spec, mode="fixed-lag"))):
+        errors[name], _ = pose_errors(result.online_poses, truth.world_R_rx[index],
+                                      truth.world_t_rx[index])
+        assert result.restarts == 0
+    rms = {name: np.sqrt(np.nanmean(error[dark] ** 2)) for name, error in errors.items()}
+    assert rms["imu"] < 0.2 * rms["cv"] and rms["lag"] < 0.2 * rms["cv"]
+    assert np.nanmax(errors["imu"][seconds > 2.0]) < 0.03
+
+
+def test_the_inertial_ekf_carries_a_blackout_and_is_consistent():
+    from qada_gtsam.estimation.ekf import run_ekf
+    from qada_gtsam.estimation.inertial_ekf import run_inertial_ekf
+    from qada_gtsam.evaluation import nees_in_band, pose_errors, pose_nees
+    from qada_gtsam.rss_log import log_epochs
+    from qada_gtsam.simulated_logs import office_circle_log
+
+    spec = _spec()
+    simulated = office_circle_log(np.random.default_rng(9), duration_s=8.0, imu=spec)
+    data = log_epochs(simulated.log, simulated.led_map, simulated.receiver)
+    seconds = (data.stamps_ns - data.stamps_ns[0]) * 1e-9
+    dark = (seconds >= 4.0) & (seconds < 6.0)
+    epochs = [e.subset(np.arange(0)) if d else e for e, d in zip(data.epochs, dark, strict=True)]
+    truth = simulated.log.ground_truth
+    index = np.searchsorted(truth.stamps_ns, data.stamps_ns)
+    rotations, positions = truth.world_R_rx[index], truth.world_t_rx[index]
+    plain = run_ekf(epochs, data.stamps_ns, simulated.receiver)
+    inertial = run_inertial_ekf(epochs, data.stamps_ns, simulated.receiver, simulated.log.imu,
+                                spec)
+    plain_error, _ = pose_errors(plain.poses, rotations, positions)
+    error, _ = pose_errors(inertial.poses, rotations, positions)
+    assert np.sqrt(np.mean(error[dark] ** 2)) < 0.2 * np.sqrt(np.mean(plain_error[dark] ** 2))
+    nees = pose_nees(inertial.poses, inertial.covariances, rotations, positions)
+    assert nees_in_band(nees) > 0.8
+    np.testing.assert_allclose(inertial.biases[-1, 3:], simulated.imu.biases[-1, :3], atol=3e-3)
