@@ -419,28 +419,58 @@ def track_log(data: LogEpochs, receiver: ReceiverSpec, *, mode: str = "smooth",
 
 
 def track_log_inertial(data: LogEpochs, imu: ImuTrack, receiver: ReceiverSpec, spec: ImuSpec, *,
+                       mode: str = "smooth", lag_s: float = 1.0,
                        intrinsics: Intrinsics | None = None) -> LogTrack:
-    """``qada track --mode smooth --imu``: the batch smoother with GTSAM's preintegrated IMU
-    factors (:func:`~qada_gtsam.estimation.inertial.smooth_inertial`), and the fit test. Intervals
-    the IMU stream does not cover get the constant-velocity prior, and a warning says how many."""
-    from qada_gtsam.estimation.inertial import smooth_inertial
+    """``qada track --imu``: the IMU replaces the motion prior. ``smooth``: the batch smoother
+    with GTSAM's preintegrated IMU factors
+    (:func:`~qada_gtsam.estimation.inertial.smooth_inertial`); ``isam2`` and ``fixed-lag``: the
+    same graph tracked online; ``ekf``: the inertial error-state EKF. Then the fit test.
+    Intervals the IMU stream does not cover get the constant-velocity prior (the EKF holds its
+    state there), and a warning says how many; skipped IMU samples are counted in another."""
+    from qada_gtsam.estimation.inertial import (
+        MAX_IMU_GAP_SAMPLES,
+        imu_intervals,
+        smooth_inertial,
+        track_online_inertial,
+    )
+    from qada_gtsam.estimation.inertial_ekf import run_inertial_ekf
+    from qada_gtsam.imu.validation import validate_imu
 
+    if mode not in ("smooth", "isam2", "fixed-lag", "ekf"):
+        raise ValueError(f"--imu serves smooth, isam2, fixed-lag and ekf, not {mode!r}")
     data = with_log_noise_level(data)
+    validation = validate_imu(imu, spec.update_rate, MAX_IMU_GAP_SAMPLES)
+    uncovered = imu_intervals(validation.track, spec, data.stamps_ns).uncovered
     start = time.perf_counter()
-    result = smooth_inertial(data.epochs, data.stamps_ns, receiver, imu, spec,
-                             intrinsics=intrinsics)
+    latency = None
+    if mode == "smooth":
+        result = smooth_inertial(data.epochs, data.stamps_ns, receiver, imu, spec,
+                                 intrinsics=intrinsics)
+        poses, covariances = list(result.poses), list(result.pose_covariances)
+        stopped = None if result.converged else result.reason
+    elif mode == "ekf":
+        result = run_inertial_ekf(data.epochs, data.stamps_ns, receiver, imu, spec,
+                                  intrinsics=intrinsics)
+        poses, covariances, stopped = list(result.poses), list(result.covariances), None
+        latency = Latency.of(data.stamps_ns, result.ms_per_epoch)
+    else:
+        result = track_online_inertial(data.epochs, data.stamps_ns, receiver, imu, spec,
+                                       mode=mode, lag_s=lag_s, intrinsics=intrinsics,
+                                       covariances=True)
+        poses, covariances = list(result.online_poses), list(result.online_covariances)
+        stopped = None
+        latency = Latency.of(data.stamps_ns, result.ms_per_epoch)
     seconds = time.perf_counter() - start
-    warnings = [line for line in [result.imu.summary()] if line]
-    if result.uncovered_intervals:
-        warnings.append(f"the IMU stream does not cover {result.uncovered_intervals} of "
+    warnings = [line for line in [validation.summary()] if line]
+    if uncovered:
+        warnings.append(f"the IMU stream does not cover {uncovered} of "
                         f"{len(data.epochs) - 1} intervals between epochs (a gap or the stream "
                         "stopped): they use the constant-velocity prior")
-    if not result.converged:
-        warnings.append(f"the inertial smoother stopped: {result.reason}")
-    poses, covariances = list(result.poses), list(result.pose_covariances)
+    if stopped:
+        warnings.append(f"the inertial smoother stopped: {stopped}")
     fit = residual_fit(data.epochs, poses, covariances, intrinsics or receiver.intrinsics, [],
                        receiver.aperture_radius, receiver.noise_correlation, data.noise_level,
                        parameter_covariance=None if intrinsics is not None
                        else receiver.parameter_covariance)
-    return LogTrack("smooth", data.stamps_ns, poses, covariances, seconds, fit,
+    return LogTrack(mode, data.stamps_ns, poses, covariances, seconds, fit, latency,
                     warnings=tuple(warnings))

@@ -291,11 +291,11 @@ def track(
     check_measurement(measurement, mode)
     check_solver(solver, mode, robust, measurement)
     refined_path = output.with_name(output.stem + ".refined-leds.yaml")
-    if imu is not None and (mode != "smooth" or refine_map or robust != "none"
+    if imu is not None and (mode == "epoch" or refine_map or robust != "none"
                             or measurement != "normdiff"):
-        raise ValueError("--imu serves --mode smooth (GTSAM's preintegrated IMU factors in the "
-                         "batch smoother) with the normalized differences, without --robust or "
-                         "--refine-map; the online trackers do not take the IMU yet")
+        raise ValueError("--imu serves --mode smooth, isam2, fixed-lag (GTSAM's preintegrated "
+                         "IMU factors) and ekf (the inertial EKF) with the normalized "
+                         "differences, without --robust or --refine-map")
     if refine_map:
         _check_refine_map(mode, motion, weighting, robust, measurement, solver)
     for target in (output, covariance_path(output), *([refined_path] if refine_map else [])):
@@ -311,7 +311,8 @@ def track(
             if log.imu is None:
                 raise ValueError(f"{bag} has no IMU messages on {imu_topic}: give the topic with "
                                  "--imu-topic, or track without --imu")
-            result = track_log_inertial(data, log.imu, spec, load_imu(imu))
+            result = track_log_inertial(data, log.imu, spec, load_imu(imu), mode=mode,
+                                        lag_s=lag_s)
         elif refine_map:
             from qada_gtsam.config import write_yaml
             from qada_gtsam.survey_pipeline import refined_map_document, track_refining_map
