@@ -137,4 +137,6 @@ def test_quick_bench_reports_every_key_and_target(capsys):
         for mode in ("isam2", "fixed-lag", "ekf"):
             assert row[mode]["latency_ms"]["median"] > 0
     assert long["cut_off"]["fraction_read"] >= 0.4 and long["cut_off"]["unreadable_counted"] > 0
-    assert len(data["targets"]) == 17
+    assert data["inertial"]["isam2_imu_ms_median"] > 0
+    assert data["inertial"]["ekf_imu_real_time_factor"] > 0
+    assert len(data["targets"]) == 20

@@ -269,3 +269,43 @@ def test_the_inertial_ekf_carries_a_blackout_and_is_consistent():
     nees = pose_nees(inertial.poses, inertial.covariances, rotations, positions)
     assert nees_in_band(nees) > 0.8
     np.testing.assert_allclose(inertial.biases[-1, 3:], simulated.imu.biases[-1, :3], atol=3e-3)
+
+
+def test_the_extrinsic_factor_jacobians_match_central_differences():
+    from qada_gtsam.factors.normdiff import NormDiffModel, extrinsic_factor
+    from qada_gtsam.rss_log import log_epochs
+    from qada_gtsam.simulated_logs import office_circle_log
+
+    simulated = office_circle_log(np.random.default_rng(4), duration_s=1.0)
+    data = log_epochs(simulated.log, simulated.led_map, simulated.receiver)
+    receiver = simulated.receiver
+    model = NormDiffModel(data.epochs[5], receiver.aperture_radius, receiver.noise_correlation)
+    imu_T_rx = gtsam.Pose3(_spec().rx_T_imu).inverse()
+    keys = [gtsam.symbol("x", 0), gtsam.symbol("v", 0), gtsam.symbol("e", 0),
+            gtsam.symbol("d", 0)]
+    factor = extrinsic_factor(*keys, model, receiver.intrinsics.model_vector(),
+                              np.array([0.1, -0.2, 0.3]))
+    truth = simulated.log.ground_truth
+    world_T_rx = gtsam.Pose3(gtsam.Rot3(truth.world_R_rx[5]), truth.world_t_rx[5])
+    values = gtsam.Values()
+    values.insert(keys[0], world_T_rx.compose(imu_T_rx.inverse()))
+    values.insert(keys[1], np.array([0.4, -0.2, 0.05]))
+    values.insert(keys[2], imu_T_rx)
+    values.insert(keys[3], np.array([0.004]))
+    jacobian, _ = factor.linearize(values).jacobian()
+    columns = 0
+    for key, dim, step in ((keys[0], 6, 1e-7), (keys[1], 3, 1e-6), (keys[2], 6, 1e-7),
+                           (keys[3], 1, 1e-7)):
+        def moved(delta, key=key):
+            shifted = gtsam.Values(values)
+            if key in (keys[0], keys[2]):
+                shifted.update(key, values.atPose3(key).retract(delta))
+            else:
+                shifted.update(key, values.atVector(key) + delta)
+            return factor.whitenedError(shifted)
+
+        numeric = central_difference(moved, dim, step)
+        tolerance = 1e-6
+        np.testing.assert_allclose(jacobian[:, columns:columns + dim], numeric,
+                                   atol=tolerance * max(np.abs(numeric).max(), 1e-9))
+        columns += dim

@@ -193,12 +193,20 @@ def calibrate(
     model: receiver_cli.ModelOption = "paper",
     prior: receiver_cli.ParameterPriorOption = None,
     rss_topic: RssTopicOption = "/qada/rss",
+    imu: ImuOption = None,
+    estimate_extrinsic: Annotated[bool, typer.Option(
+        "--estimate-extrinsic", help="With --imu, on a moving log: estimate T_rx_imu and "
+        "time_offset (started from the IMU file's) with their covariance, and write an IMU file "
+        "to -o; warns about what the motion does not excite.")] = False,
+    imu_topic: ImuTopicOption = "/imu",
     force: ForceOption = False,
     as_json: JsonOption = False,
 ) -> None:
     """Estimate the intrinsics (um, vm, h in m) of the receiver that recorded BAG, with no pose
     knowledge: from a bench log or from a moving log; --model as-built also its quadrant gains
-    and dead cross. The receiver file gives the design values the estimate starts from; the
+    and dead cross. With --imu IMU.yaml --estimate-extrinsic, instead the receiver-IMU extrinsic
+    and time offset from a moving log (the receiver file's intrinsics held). The receiver file
+    gives the design values the estimate starts from; the
     output is a receiver file for `qada track` (every parameter with its covariance), with the
     whitened residuals in <output>.residuals.csv. The fit test says whether the model explains
     the log at its noise level. --measurement rss also estimates every LED's gain (Rp Pt, in the
@@ -207,6 +215,9 @@ def calibrate(
     from qada_gtsam.tools.bags import Topics
     from qada_gtsam.tools.calibration_files import residuals_path, save_calibration
 
+    if estimate_extrinsic or imu is not None:
+        return _calibrate_extrinsic(bag, leds, receiver, output, imu, estimate_extrinsic,
+                                    rss_topic, imu_topic, force, as_json)
     check_measurement(measurement)
     rss = measurement_cli.rss_options(lambertian_order, power_sigma, gain_prior)
     parameter_prior = receiver_cli.parameter_prior(prior)
@@ -241,6 +252,48 @@ def calibrate(
                           f"{', '.join(result.observability.poorly_observable)} (the log lacks "
                           "orientation change); do not rely on these values")
     console.print(f"wrote {written[0]} and {written[1]}")
+
+
+def _calibrate_extrinsic(bag: Path, leds: Path, receiver: Path, output: Path, imu: Path | None,
+                        estimate: bool, rss_topic: str, imu_topic: str, force: bool,
+                        as_json: bool) -> None:
+    """``qada calibrate BAG --imu IMU.yaml --estimate-extrinsic``: the receiver-IMU extrinsic and
+    time offset, written as an IMU file with their covariance."""
+    import numpy as np
+
+    from qada_gtsam.config import write_yaml
+    from qada_gtsam.estimation.imu_calibration import calibrate_extrinsic
+    from qada_gtsam.imu.spec import load_imu
+    from qada_gtsam.tools.bags import Topics
+
+    if imu is None or not estimate:
+        raise ValueError("the IMU calibration takes both --imu IMU.yaml (the starting values and "
+                         "the noise model) and --estimate-extrinsic")
+    if output.exists() and not force:
+        raise FileExistsError(f"{output} exists; choose another output or pass --force")
+    spec_imu = load_imu(imu)
+    data, (log, spec) = load_log(bag, leds, receiver, Topics(rss=rss_topic, imu=imu_topic))
+    if log.imu is None:
+        raise ValueError(f"{bag} has no IMU messages on {imu_topic}: give the topic with "
+                         "--imu-topic")
+    with console.status("calibrating the IMU extrinsic ...", spinner="dots"):
+        result = calibrate_extrinsic(data.epochs, data.stamps_ns, spec, log.imu, spec_imu)
+    write_yaml({**result.spec.to_dict(), "calibration": {
+        "source": str(bag), **{key: value for key, value in result.to_dict().items()
+                               if key not in ("T_rx_imu", "time_offset")}}},
+        output, overwrite=force)
+    if as_json:
+        print(json.dumps(result.to_dict(), indent=2))
+        return
+    rotation, lever = result.rotation_std_deg, result.lever_arm_std_m
+    console.print(f"T_rx_imu: lever arm {np.round(result.spec.rx_t_imu * 100, 2).tolist()} cm "
+                  f"(std {np.round(lever * 100, 2).tolist()} cm), rotation std "
+                  f"{np.round(rotation, 3).tolist()} deg; time offset "
+                  f"{result.spec.time_offset * 1e3:.2f} ms (std "
+                  f"{result.time_offset_std_s * 1e3:.2f} ms); {result.iterations} iterations")
+    for warning in result.warnings:
+        err_console.print(f"[yellow]warning:[/] {warning}")
+    console.print(f"wrote {output}")
 
 
 def track(

@@ -756,3 +756,36 @@ def montecarlo_imu(
                       f"{summary[f'{prefix}blackout_ratio']:.3f}",
                       f"{summary[f'{prefix}elsewhere_ratio']:.3f}", "", "", "")
     console.print(table)
+
+
+@montecarlo_app.command("extrinsic")
+def montecarlo_extrinsic(
+    imu: Annotated[Path, typer.Option("--imu", help="IMU YAML: the true extrinsic, offset and "
+                                      "densities.")],
+    trials: TrialsOption = 10,
+    seed: SeedOption = 0,
+    duration_s: Annotated[float, typer.Option(help="Log duration, s (office circle, 50 Hz).")] = 60.0,
+    power_w: Annotated[float, typer.Option(help="LED power Pt, W (> 0).")] = 5.0,
+    wobble_deg: Annotated[float, typer.Option(help="Roll/pitch wobble amplitude, degrees.")] = 10.0,
+    as_json: JsonOption = False,
+) -> None:
+    """qada calibrate --estimate-extrinsic on simulated office logs, from a guess 3 deg and 2 cm
+    off with the time offset taken as 0: the errors against the reported std, 3-sigma coverage
+    and the observability warnings."""
+    from qada_gtsam.experiments.imu_study import ExtrinsicStudy, run_extrinsic_study
+    from qada_gtsam.imu.spec import load_imu
+
+    study = ExtrinsicStudy(load_imu(imu), trials=trials, seed=seed, duration_s=duration_s,
+                           power_w=power_w, wobble_deg=wobble_deg)
+    result = run_with_progress("extrinsic trials", trials,
+                               lambda tick: run_extrinsic_study(study, tick))
+    if as_json:
+        print(json.dumps(result, indent=2))
+        return
+    summary = result["summary"]
+    table = Table(title=f"IMU extrinsic from {trials} office logs of {duration_s:g} s")
+    table.add_column("")
+    table.add_column("value", justify="right")
+    for key, value in summary.items():
+        table.add_row(key, f"{value:.5g}" if isinstance(value, float) else str(value))
+    console.print(table)

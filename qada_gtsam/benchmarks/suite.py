@@ -11,13 +11,14 @@ import numpy as np
 
 from qada_gtsam.benchmarks.as_built_calibration import as_built_calibration
 from qada_gtsam.benchmarks.calibration_scaling import calibration_scaling
+from qada_gtsam.benchmarks.inertial import inertial
 from qada_gtsam.benchmarks.long_logs import CUT_LOG_S, LONG_LOG_DURATIONS, long_logs
 from qada_gtsam.benchmarks.montecarlo import montecarlo
 from qada_gtsam.benchmarks.pose_throughput import pose_throughput
 from qada_gtsam.benchmarks.streaming import streaming
 
-#: (section, key, comparison, threshold) of issues 8, 15 and 16 (the long-log ones are for the
-#: full run's hour; a shorter --long-durations run states them for its longest log).
+#: (section, key, comparison, threshold) of issues 8, 15, 16 and 18 (the long-log ones are for
+#: the full run's hour; a shorter --long-durations run states them for its longest log).
 TARGETS = (("calibration_scaling", "speedup_at_max_nt", ">=", 100.0),
            ("calibration_scaling", "exponent_ours", "<=", 1.2),
            ("pose_throughput", "batched_over_sqpnp", ">=", 1.0),
@@ -34,7 +35,10 @@ TARGETS = (("calibration_scaling", "speedup_at_max_nt", ">=", 100.0),
            ("long_logs", "longest_import_s", "<=", 15.0),
            ("long_logs", "longest_smooth_command_s", "<=", 300.0),
            ("long_logs", "longest_smooth_peak_mb", "<=", 4096.0),
-           ("long_logs", "cut_off_fraction_read", ">=", 0.4))
+           ("long_logs", "cut_off_fraction_read", ">=", 0.4),
+           ("inertial", "isam2_imu_ms_median", "<=", 10.0),
+           ("inertial", "isam2_imu_last_over_first", "<=", 1.3),
+           ("inertial", "ekf_imu_real_time_factor", ">=", 1.0))
 
 
 def machine() -> dict:
@@ -70,6 +74,8 @@ def run_benchmarks(quick: bool = False, *, dense_max_nt: int | None = None, seed
     result["long_logs"] = long_logs(long_durations or ((4.0, 8.0) if quick else LONG_LOG_DURATIONS),
                                     seed=seed, cut_log_s=120.0 if quick else CUT_LOG_S,
                                     status=status)
+    status("inertial")
+    result["inertial"] = (inertial(20.0, 5.0, seed=seed) if quick else inertial(seed=seed))
     result["targets"] = [
         {"section": section, "key": key, "target": f"{op} {threshold:g}",
          "value": result[section][key],

@@ -144,7 +144,53 @@ class InertialTrack:
     imu: ImuValidation | None = None
 
 
-def _start_values(epochs, stamps_ns, receiver, intrinsics, rx_T_imu: gtsam.Pose3,
+def inertial_factors(intervals: ImuIntervals, spec: ImuSpec, stamps: NDArray[np.int64],
+                     motion: ConstantVelocityPrior) -> gtsam.NonlinearFactorGraph:
+    """The IMU's part of the graph: the first velocity's and bias's priors, and per interval the
+    ``CombinedImuFactor``, or where the stream does not cover it the constant-velocity prior and
+    a bias random walk."""
+    params = preintegration_parameters(spec)
+    graph = gtsam.NonlinearFactorGraph()
+    graph.add(gtsam.PriorFactorVector(velocity_key(0), np.zeros(3),
+                                      gtsam.noiseModel.Isotropic.Sigma(3, INITIAL_SPEED_STD)))
+    bias_sigmas = np.concatenate([np.full(3, spec.accelerometer_bias_std),
+                                  np.full(3, spec.gyroscope_bias_std)])
+    graph.add(gtsam.PriorFactorConstantBias(bias_key(0), gtsam.imuBias.ConstantBias(),
+                                            gtsam.noiseModel.Diagonal.Sigmas(bias_sigmas)))
+    for index, interval in enumerate(intervals.samples):
+        if interval is None:
+            dt = (stamps[index + 1] - stamps[index]) * 1e-9
+            graph.push_back(motion.factors(index + 1, dt))
+            walk = np.sqrt(dt) * np.concatenate([np.full(3, spec.accelerometer_random_walk),
+                                                 np.full(3, spec.gyroscope_random_walk)])
+            graph.add(gtsam.BetweenFactorConstantBias(
+                bias_key(index), bias_key(index + 1), gtsam.imuBias.ConstantBias(),
+                gtsam.noiseModel.Diagonal.Sigmas(np.maximum(walk, 1e-9))))
+            continue
+        measurements = intervals.preintegrate(index, params, gtsam.imuBias.ConstantBias())
+        graph.add(gtsam.CombinedImuFactor(pose_key(index), velocity_key(index),
+                                          pose_key(index + 1), velocity_key(index + 1),
+                                          bias_key(index), bias_key(index + 1), measurements))
+    return graph
+
+
+def optimize(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values, max_iterations: int
+             ) -> tuple[gtsam.Values, int, bool, str]:
+    """GTSAM's Levenberg-Marquardt (the graph holds its own value types): the estimate, the
+    iterations, whether it converged and why not."""
+    parameters = gtsam.LevenbergMarquardtParams()
+    parameters.setMaxIterations(max_iterations)
+    parameters.setRelativeErrorTol(1e-10)
+    parameters.setAbsoluteErrorTol(1e-12)
+    optimizer = gtsam.LevenbergMarquardtOptimizer(graph, values, parameters)
+    result = optimizer.optimize()
+    iterations = int(optimizer.iterations())
+    converged = iterations < max_iterations
+    return (result, iterations, converged,
+            "converged" if converged else f"no convergence in {max_iterations} iterations")
+
+
+def start_values(epochs, stamps_ns, receiver, intrinsics, rx_T_imu: gtsam.Pose3,
                   count: int) -> gtsam.Values:
     starts = batch_start(epochs, receiver, intrinsics)
     bodies = [pose.compose(rx_T_imu) for pose in starts]
@@ -195,7 +241,6 @@ def smooth_inertial(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.in
     motion = motion or ConstantVelocityPrior()
     rx_T_imu = gtsam.Pose3(spec.rx_T_imu)
     imu_T_rx = rx_T_imu.inverse()
-    params = preintegration_parameters(spec)
     validation = validate_imu(imu, spec.update_rate, MAX_IMU_GAP_SAMPLES)
     imu = validation.track
     intervals = imu_intervals(imu, spec, stamps)
@@ -204,36 +249,9 @@ def smooth_inertial(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.in
         if len(epoch):
             model = NormDiffModel(epoch, receiver.aperture_radius, receiver.noise_correlation)
             graph.add(body_pose_factor(pose_key(index), model, k, imu_T_rx))
-    graph.add(gtsam.PriorFactorVector(velocity_key(0), np.zeros(3),
-                                      gtsam.noiseModel.Isotropic.Sigma(3, INITIAL_SPEED_STD)))
-    bias_sigmas = np.concatenate([np.full(3, spec.accelerometer_bias_std),
-                                  np.full(3, spec.gyroscope_bias_std)])
-    graph.add(gtsam.PriorFactorConstantBias(bias_key(0), gtsam.imuBias.ConstantBias(),
-                                            gtsam.noiseModel.Diagonal.Sigmas(bias_sigmas)))
-    for index, interval in enumerate(intervals.samples):
-        if interval is None:
-            dt = (stamps[index + 1] - stamps[index]) * 1e-9
-            graph.push_back(motion.factors(index + 1, dt))
-            walk = np.sqrt(dt) * np.concatenate([np.full(3, spec.accelerometer_random_walk),
-                                                 np.full(3, spec.gyroscope_random_walk)])
-            graph.add(gtsam.BetweenFactorConstantBias(
-                bias_key(index), bias_key(index + 1), gtsam.imuBias.ConstantBias(),
-                gtsam.noiseModel.Diagonal.Sigmas(np.maximum(walk, 1e-9))))
-            continue
-        measurements = intervals.preintegrate(index, params, gtsam.imuBias.ConstantBias())
-        graph.add(gtsam.CombinedImuFactor(pose_key(index), velocity_key(index),
-                                          pose_key(index + 1), velocity_key(index + 1),
-                                          bias_key(index), bias_key(index + 1), measurements))
-    values = _start_values(epochs, stamps, receiver, intrinsics, rx_T_imu, len(epochs))
-    parameters = gtsam.LevenbergMarquardtParams()
-    parameters.setMaxIterations(max_iterations)
-    parameters.setRelativeErrorTol(1e-10)
-    parameters.setAbsoluteErrorTol(1e-12)
-    optimizer = gtsam.LevenbergMarquardtOptimizer(graph, values, parameters)
-    result = optimizer.optimize()
-    iterations = int(optimizer.iterations())
-    converged = iterations < max_iterations
-    reason = ("converged" if converged else f"no convergence in {max_iterations} iterations")
+    graph.push_back(inertial_factors(intervals, spec, stamps, motion))
+    values = start_values(epochs, stamps, receiver, intrinsics, rx_T_imu, len(epochs))
+    result, iterations, converged, reason = optimize(graph, values, max_iterations)
     poses = [result.atPose3(pose_key(i)).compose(imu_T_rx) for i in range(len(epochs))]
     covariances = None
     if pose_covariances:

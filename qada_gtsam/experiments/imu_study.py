@@ -107,3 +107,96 @@ def run_imu_study(study: ImuStudy, progress: Callable[[int], None] | None = None
     settings = asdict(study)
     settings["imu"] = study.imu.to_dict()
     return {"settings": settings, "summary": summary, "trials": trials}
+
+
+@dataclass(frozen=True)
+class ExtrinsicStudy:
+    """``qada montecarlo extrinsic``: per trial an office log with the IMU of ``imu`` (the truth),
+    calibrated from a guess off by ``rotation_error_deg`` about a random axis, ``lever_error_m``
+    along a random direction and the time offset taken as 0."""
+
+    imu: ImuSpec
+    trials: int = 10
+    seed: int = 0
+    duration_s: float = 60.0
+    power_w: float = 5.0
+    wobble_deg: float = 10.0
+    rotation_error_deg: float = 3.0
+    lever_error_m: float = 0.02
+
+    def __post_init__(self) -> None:
+        if self.trials < 1 or not self.duration_s > 0 or not self.power_w > 0:
+            raise ValueError("need trials >= 1, duration_s > 0 and power_w > 0")
+
+
+def extrinsic_trial(study: ExtrinsicStudy, trial: int) -> dict:
+    """One calibration's errors and reported stds (deg, m, s) and its warnings."""
+    from dataclasses import replace
+
+    from qada_gtsam.estimation.imu_calibration import calibrate_extrinsic
+    from qada_gtsam.model import so3
+
+    rng = np.random.default_rng([study.seed, trial])
+    simulated = office_circle_log(rng, power_w=study.power_w, duration_s=study.duration_s,
+                                  wobble_deg=study.wobble_deg, imu=study.imu)
+    data = log_epochs(simulated.log, simulated.led_map, simulated.receiver)
+    draw = np.random.default_rng([study.seed, trial, 1])
+    axis, direction = draw.normal(size=3), draw.normal(size=3)
+    guess = study.imu.rx_T_imu.copy()
+    guess[:3, :3] = guess[:3, :3] @ so3.exp(
+        (np.radians(study.rotation_error_deg) * axis / np.linalg.norm(axis))[None])[0]
+    guess[:3, 3] += study.lever_error_m * direction / np.linalg.norm(direction)
+    start = time.perf_counter()
+    result = calibrate_extrinsic(data.epochs, data.stamps_ns, simulated.receiver,
+                                 simulated.log.imu, replace(study.imu, rx_T_imu=guess,
+                                                            time_offset=0.0))
+    rotation_error = so3.log((result.spec.rx_R_imu.T @ study.imu.rx_R_imu)[None])[0]
+    # the rotation error in the estimate's frame, as the covariance's right perturbation
+    return {"seconds": time.perf_counter() - start,
+            "rotation_error_deg": np.degrees(rotation_error).tolist(),
+            "rotation_std_deg": result.rotation_std_deg.tolist(),
+            "lever_arm_error_m": (result.spec.rx_t_imu - study.imu.rx_t_imu).tolist(),
+            "lever_arm_std_m": result.lever_arm_std_m.tolist(),
+            "time_offset_error_s": result.spec.time_offset - study.imu.time_offset,
+            "time_offset_std_s": result.time_offset_std_s,
+            "nees": float(_extrinsic_nees(result, rotation_error, study.imu)),
+            "warnings": result.warnings, "converged": result.converged}
+
+
+def _extrinsic_nees(result, rotation_error, truth: ImuSpec) -> float:
+    error = np.concatenate([-rotation_error, result.spec.rx_t_imu - truth.rx_t_imu,
+                            [result.spec.time_offset - truth.time_offset]])
+    return float(error @ np.linalg.solve(result.covariance, error))
+
+
+def run_extrinsic_study(study: ExtrinsicStudy,
+                        progress: Callable[[int], None] | None = None) -> dict:
+    """Every trial; the summary: largest rotation error (deg), RMS time-offset error (s), RMS
+    lever-arm error per axis (m), the fraction of components within 3 sigma, the mean NEES (7
+    degrees of freedom) and the warnings' count."""
+    trials = []
+    for trial in range(study.trials):
+        trials.append(extrinsic_trial(study, trial))
+        if progress is not None:
+            progress(trial + 1)
+    rotation = np.array([t["rotation_error_deg"] for t in trials])
+    rotation_std = np.array([t["rotation_std_deg"] for t in trials])
+    lever = np.array([t["lever_arm_error_m"] for t in trials])
+    lever_std = np.array([t["lever_arm_std_m"] for t in trials])
+    offset = np.array([t["time_offset_error_s"] for t in trials])
+    offset_std = np.array([t["time_offset_std_s"] for t in trials])
+    within = np.concatenate([(np.abs(rotation) <= 3 * rotation_std).ravel(),
+                             (np.abs(lever) <= 3 * lever_std).ravel(),
+                             np.abs(offset) <= 3 * offset_std])
+    summary = {"max_rotation_error_deg": float(np.max(np.linalg.norm(rotation, axis=1))),
+               "rms_time_offset_error_s": float(np.sqrt(np.mean(offset**2))),
+               "max_time_offset_error_s": float(np.max(np.abs(offset))),
+               "rms_lever_arm_error_m": np.sqrt(np.mean(lever**2, axis=0)).tolist(),
+               "mean_lever_arm_std_m": lever_std.mean(axis=0).tolist(),
+               "within_3_sigma": float(np.mean(within)),
+               "mean_nees_7": float(np.mean([t["nees"] for t in trials])),
+               "trials_with_warnings": int(sum(bool(t["warnings"]) for t in trials)),
+               "mean_seconds": float(np.mean([t["seconds"] for t in trials]))}
+    settings = asdict(study)
+    settings["imu"] = study.imu.to_dict()
+    return {"settings": settings, "summary": summary, "trials": trials}

@@ -1,0 +1,215 @@
+"""The receiver-IMU extrinsic and time offset from a moving log (Kalibr's camera-IMU job, for a
+QADA): ``qada calibrate BAG --imu IMU.yaml --estimate-extrinsic``.
+
+The inertial smoother's graph (:mod:`~qada_gtsam.estimation.inertial`) with two more variables:
+the extrinsic ``imu_T_rx`` (a ``Pose3``) and the change ``delta`` of the time offset from the
+file's (s). The IMU intervals are integrated at the file's offset; an epoch's receiver pose is
+then the IMU pose at its node moved back along the body's twist by ``delta``
+(``X Exp(-delta [omega, R^T v]) imu_T_rx``, :func:`~qada_gtsam.factors.normdiff.extrinsic_factor`;
+``omega`` the gyro at the epoch), which holds to first order in ``delta`` times the motion over it
+(a few milliseconds). When the estimate moves the offset by more than :data:`REINTEGRATE_S`, the
+intervals are integrated again at the new offset and the graph is solved once more.
+
+Weak priors keep the solve defined where the motion does not excite a direction (the file's
+extrinsic, :data:`EXTRINSIC_PRIOR_STD`; the file's offset, :data:`OFFSET_PRIOR_STD`); the
+marginal covariance says what the log determined. Each component whose 3-sigma exceeds what the
+tracking needs (:data:`OBSERVABILITY_LIMITS`) is named in a warning, with the motion's
+excitation: the RMS rotation rate about each receiver axis and the RMS of the specific force's
+variation.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, replace
+
+import gtsam
+import numpy as np
+from numpy.typing import NDArray
+
+from qada_gtsam.config import ReceiverSpec
+from qada_gtsam.epoch import EpochObservation
+from qada_gtsam.estimation.inertial import (
+    MAX_IMU_GAP_SAMPLES,
+    imu_intervals,
+    inertial_factors,
+    optimize,
+    start_values,
+)
+from qada_gtsam.estimation.noise_level import absolute_epochs
+from qada_gtsam.factors.motion import ConstantVelocityPrior, pose_key, velocity_key
+from qada_gtsam.factors.normdiff import NormDiffModel, extrinsic_factor
+from qada_gtsam.imu.spec import ImuSpec
+from qada_gtsam.imu.validation import validate_imu
+from qada_gtsam.intrinsics import Intrinsics
+from qada_gtsam.rss_log import ImuTrack
+
+EXTRINSIC_KEY = gtsam.symbol("e", 0)
+OFFSET_KEY = gtsam.symbol("d", 0)
+#: Std of the weak prior at the file's extrinsic: rotation (rad), translation (m).
+EXTRINSIC_PRIOR_STD = (0.2, 0.2)
+#: Std of the weak prior at the file's time offset, s.
+OFFSET_PRIOR_STD = 0.05
+#: Re-integrate the IMU when the offset moved by more than this, s.
+REINTEGRATE_S = 1e-3
+#: 3-sigma beyond which a component is reported poorly observable: rotation (deg), lever arm
+#: (m), time offset (s).
+OBSERVABILITY_LIMITS = (0.5, 0.01, 0.002)
+
+
+@dataclass(frozen=True)
+class ExtrinsicCalibration:
+    """The estimate and its uncertainty.
+
+    Attributes
+    ----------
+    spec : ImuSpec
+        The IMU file with the estimated ``T_rx_imu`` and ``time_offset``.
+    covariance : ndarray, shape (7, 7)
+        Over ``[rotation (rad, 3), lever arm (m, 3, receiver frame), time offset (s)]``: the
+        rotation as a right perturbation of ``rx_T_imu``.
+    rotation_std_deg, lever_arm_std_m : ndarray, shape (3,)
+    time_offset_std_s : float
+    excitation : dict
+        RMS rotation rate about the receiver's x, y, z (rad/s) and RMS specific-force variation
+        (m/s^2).
+    warnings : list of str
+        The poorly observable components, one line each.
+    iterations : int
+    converged : bool
+    """
+
+    spec: ImuSpec
+    covariance: NDArray[np.float64]
+    rotation_std_deg: NDArray[np.float64]
+    lever_arm_std_m: NDArray[np.float64]
+    time_offset_std_s: float
+    excitation: dict
+    warnings: list[str]
+    iterations: int
+    converged: bool
+
+    def to_dict(self) -> dict:
+        return {"T_rx_imu": self.spec.rx_T_imu.tolist(), "time_offset": self.spec.time_offset,
+                "rotation_std_deg": self.rotation_std_deg.tolist(),
+                "lever_arm_std_m": self.lever_arm_std_m.tolist(),
+                "time_offset_std_s": self.time_offset_std_s,
+                "covariance": self.covariance.tolist(), "excitation": self.excitation,
+                "warnings": self.warnings, "iterations": self.iterations,
+                "converged": self.converged}
+
+
+def _gyro_at(imu: ImuTrack, times_ns: NDArray[np.int64],
+             stamps: NDArray[np.int64]) -> NDArray[np.float64]:
+    """The gyro interpolated at ``stamps`` (receiver clock), (K, 3)."""
+    return np.column_stack([np.interp(stamps, times_ns, imu.angular_velocity[:, axis])
+                            for axis in range(3)])
+
+
+def _solve(epochs, stamps, receiver, imu, spec, k, intrinsics, motion, max_iterations,
+           start: gtsam.Values | None, prior: ImuSpec):
+    """The graph at ``spec``'s offset (``delta`` relative to it), its priors at ``prior``'s
+    (the file's) values, solved from ``start`` (default: the smoother's start)."""
+    times = imu.stamps_ns + round(spec.time_offset * 1e9)
+    intervals = imu_intervals(imu, spec, stamps)
+    imu_T_rx = gtsam.Pose3(spec.rx_T_imu).inverse()
+    omegas = _gyro_at(imu, times, stamps)
+    graph = gtsam.NonlinearFactorGraph()
+    for index, epoch in enumerate(epochs):
+        if len(epoch):
+            model = NormDiffModel(epoch, receiver.aperture_radius, receiver.noise_correlation)
+            graph.add(extrinsic_factor(pose_key(index), velocity_key(index), EXTRINSIC_KEY,
+                                       OFFSET_KEY, model, k, omegas[index]))
+    graph.push_back(inertial_factors(intervals, spec, stamps, motion))
+    sigmas = np.repeat(EXTRINSIC_PRIOR_STD, 3)
+    graph.add(gtsam.PriorFactorPose3(EXTRINSIC_KEY, gtsam.Pose3(prior.rx_T_imu).inverse(),
+                                     gtsam.noiseModel.Diagonal.Sigmas(sigmas)))
+    graph.add(gtsam.PriorFactorVector(OFFSET_KEY, np.array([prior.time_offset - spec.time_offset]),
+                                      gtsam.noiseModel.Isotropic.Sigma(1, OFFSET_PRIOR_STD)))
+    if start is None:
+        values = start_values(epochs, stamps, receiver, intrinsics, imu_T_rx.inverse(),
+                              len(epochs))
+        values.insert(EXTRINSIC_KEY, imu_T_rx)
+        values.insert(OFFSET_KEY, np.zeros(1))
+    else:  # the last solve's estimate, its offset now in ``spec``
+        values = gtsam.Values(start)
+        values.update(OFFSET_KEY, np.zeros(1))
+    return graph, *optimize(graph, values, max_iterations)
+
+
+def calibrate_extrinsic(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64],
+                        receiver: ReceiverSpec, imu: ImuTrack, spec: ImuSpec, *,
+                        intrinsics: Intrinsics | None = None,
+                        motion: ConstantVelocityPrior | None = None,
+                        max_iterations: int = 50) -> ExtrinsicCalibration:
+    """Estimate ``T_rx_imu`` and ``time_offset`` from a moving log (module docstring); ``spec``
+    gives their starting values and the noise model."""
+    stamps = np.asarray(stamps_ns, dtype=np.int64)
+    if stamps.size != len(epochs) or stamps.size < 2 or np.any(np.diff(stamps) <= 0):
+        raise ValueError("need at least two epochs with strictly increasing timestamps")
+    intrinsics = intrinsics or receiver.intrinsics
+    k = intrinsics.model_vector()
+    epochs = absolute_epochs(epochs, receiver, k)
+    motion = motion or ConstantVelocityPrior()
+    imu = validate_imu(imu, spec.update_rate, MAX_IMU_GAP_SAMPLES).track
+    current, start, iterations = spec, None, 0
+    for _ in range(3):  # re-integrate while the offset moves
+        graph, result, used, converged, _ = _solve(epochs, stamps, receiver, imu, current, k,
+                                                   intrinsics, motion, max_iterations, start,
+                                                   spec)
+        iterations += used
+        delta = float(result.atVector(OFFSET_KEY)[0])
+        imu_T_rx = result.atPose3(EXTRINSIC_KEY)
+        current = replace(current, rx_T_imu=imu_T_rx.inverse().matrix(),
+                          time_offset=current.time_offset + delta)
+        start = result
+        if abs(delta) <= REINTEGRATE_S:
+            break
+    marginals = gtsam.Marginals(graph, result)
+    joint = marginals.jointMarginalCovariance([EXTRINSIC_KEY, OFFSET_KEY]).fullMatrix()
+    # imu_T_rx = C; rx_T_imu = C^-1: (C Exp(xi))^-1 = C^-1 Exp(-Ad_C xi)
+    to_rx_T_imu = np.zeros((7, 7))
+    to_rx_T_imu[:6, :6] = -imu_T_rx.AdjointMap()
+    to_rx_T_imu[6, 6] = 1.0
+    tangent = to_rx_T_imu @ joint @ to_rx_T_imu.T  # right perturbation of rx_T_imu
+    rotation = current.rx_R_imu
+    to_receiver = np.eye(7)
+    to_receiver[3:6, 3:6] = rotation  # its translation part is in the IMU frame
+    covariance = to_receiver @ tangent @ to_receiver.T
+    std = np.sqrt(np.diag(covariance))
+    excitation = _excitation(imu, current)
+    calibration = ExtrinsicCalibration(current, covariance, np.degrees(std[:3]), std[3:6],
+                                       float(std[6]), excitation, [], iterations, converged)
+    return replace(calibration, warnings=_observability_warnings(calibration))
+
+
+def _excitation(imu: ImuTrack, spec: ImuSpec) -> dict:
+    """RMS rotation rate about the receiver's axes and RMS specific-force variation."""
+    rates = np.asarray(imu.angular_velocity) @ spec.rx_R_imu.T  # in the receiver frame
+    force = np.asarray(imu.linear_acceleration)
+    return {"rotation_rate_rms_rad_s": np.sqrt(np.mean(rates**2, axis=0)).tolist(),
+            "specific_force_variation_rms_m_s2": float(np.sqrt(np.mean(
+                np.sum((force - force.mean(axis=0)) ** 2, axis=1))))}
+
+
+def _observability_warnings(calibration: ExtrinsicCalibration) -> list[str]:
+    """One line per component whose 3-sigma exceeds :data:`OBSERVABILITY_LIMITS`."""
+    rotation_limit, lever_limit, offset_limit = OBSERVABILITY_LIMITS
+    rates = calibration.excitation["rotation_rate_rms_rad_s"]
+    motion = ("rotation rate RMS about the receiver's x, y, z: "
+              + ", ".join(f"{rate:.3f}" for rate in rates) + " rad/s; specific-force variation "
+              f"{calibration.excitation['specific_force_variation_rms_m_s2']:.3f} m/s^2")
+    warnings = []
+    for axis, name in enumerate("xyz"):
+        if 3 * calibration.lever_arm_std_m[axis] > lever_limit:
+            warnings.append(f"the lever arm along the receiver's {name} is poorly observable "
+                            f"(std {calibration.lever_arm_std_m[axis] * 100:.2f} cm): the motion "
+                            f"does not excite it ({motion}); rotate about the other axes")
+    if 3 * np.max(calibration.rotation_std_deg) > rotation_limit:
+        warnings.append(f"the IMU's rotation is poorly observable (std up to "
+                        f"{np.max(calibration.rotation_std_deg):.2f} deg; {motion})")
+    if 3 * calibration.time_offset_std_s > offset_limit:
+        warnings.append(f"the time offset is poorly observable (std "
+                        f"{calibration.time_offset_std_s * 1e3:.2f} ms): move faster or turn "
+                        f"more ({motion})")
+    return warnings
