@@ -309,3 +309,33 @@ def test_the_extrinsic_factor_jacobians_match_central_differences():
         np.testing.assert_allclose(jacobian[:, columns:columns + dim], numeric,
                                    atol=tolerance * max(np.abs(numeric).max(), 1e-9))
         columns += dim
+
+
+def test_the_extrinsic_and_time_offset_are_recovered_from_a_moving_log():
+    from qada_gtsam.experiments.imu_study import ExtrinsicStudy, extrinsic_trial
+
+    trial = extrinsic_trial(ExtrinsicStudy(_spec(offset=0.004), trials=1, duration_s=12.0), 0)
+    assert trial["converged"]
+    assert np.linalg.norm(trial["rotation_error_deg"]) < 0.5  # from a guess 3 deg off
+    assert abs(trial["time_offset_error_s"]) < 4 * trial["time_offset_std_s"] + 1e-4
+    assert np.all(np.abs(trial["lever_arm_error_m"]) < 4 * np.asarray(trial["lever_arm_std_m"]))
+
+
+def test_qada_calibrate_estimates_the_extrinsic(tmp_path, capsys):
+    from pathlib import Path
+
+    from qada_gtsam.imu.spec import load_imu
+    from tests.helpers import qada
+
+    imu_file = Path(__file__).resolve().parents[1] / "datasets" / "imu" / "mems_200hz.yaml"
+    bag = tmp_path / "office"
+    assert qada("simulate", "paper_office", "-o", bag, "--duration-s", "6", "--seed", "4",
+                "--imu", imu_file) == 0
+    common = ["--leds", tmp_path / "office.leds.yaml", "--receiver",
+              tmp_path / "office.receiver.yaml"]
+    assert qada("calibrate", bag, *common, "--imu", imu_file, "-o", tmp_path / "x.yaml") == 2
+    assert qada("calibrate", bag, *common, "--imu", imu_file, "--estimate-extrinsic", "-o",
+                tmp_path / "imu.yaml") == 0
+    estimated = load_imu(tmp_path / "imu.yaml")
+    assert abs(estimated.time_offset - load_imu(imu_file).time_offset) < 0.005
+    assert "warning" in capsys.readouterr().err  # 6 s of a slow circle excite little
