@@ -339,3 +339,17 @@ def test_qada_calibrate_estimates_the_extrinsic(tmp_path, capsys):
     estimated = load_imu(tmp_path / "imu.yaml")
     assert abs(estimated.time_offset - load_imu(imu_file).time_offset) < 0.005
     assert "warning" in capsys.readouterr().err  # 6 s of a slow circle excite little
+
+
+@pytest.mark.parametrize("storage", ["ros1", "sqlite3", "mcap"])
+def test_the_imu_stream_round_trips_through_every_bag_format(tmp_path, storage):
+    from qada_gtsam.simulated_logs import office_circle_log
+    from qada_gtsam.tools.bags import Topics, read_bag, write_bag
+
+    simulated = office_circle_log(np.random.default_rng(2), duration_s=1.0, imu=_spec())
+    path = tmp_path / ("log.bag" if storage == "ros1" else "log")
+    write_bag(path, simulated.log, storage=storage)
+    imu = read_bag(path, Topics()).imu
+    np.testing.assert_array_equal(imu.stamps_ns, simulated.log.imu.stamps_ns)
+    np.testing.assert_allclose(imu.angular_velocity, simulated.log.imu.angular_velocity)
+    np.testing.assert_allclose(imu.linear_acceleration, simulated.log.imu.linear_acceleration)
