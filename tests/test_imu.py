@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from qada_gtsam.config import ConfigError
+from qada_gtsam.experiments.imu_study import blackout_log
 from qada_gtsam.imu.simulation import imu_poses, simulate_imu, true_imu_measurements
 from qada_gtsam.imu.spec import ImuSpec, load_imu
 from qada_gtsam.model import so3
@@ -117,21 +118,14 @@ def test_the_body_factor_jacobian_matches_central_differences():
 def test_the_inertial_smoother_carries_a_blackout_and_finds_the_biases():
     from qada_gtsam.estimation.inertial import smooth_inertial
     from qada_gtsam.estimation.trajectory import smooth_trajectory
-    from qada_gtsam.rss_log import log_epochs
-    from qada_gtsam.simulated_logs import office_circle_log
+    from qada_gtsam.evaluation import pose_errors
 
     spec = _spec()
-    simulated = office_circle_log(np.random.default_rng(5), duration_s=8.0, imu=spec)
-    data = log_epochs(simulated.log, simulated.led_map, simulated.receiver)
-    seconds = (data.stamps_ns - data.stamps_ns[0]) * 1e-9
-    dark = (seconds >= 4.0) & (seconds < 5.5)
-    epochs = [e.subset(np.arange(0)) if d else e for e, d in zip(data.epochs, dark, strict=True)]
-    truth = simulated.log.ground_truth
-    index = np.searchsorted(truth.stamps_ns, data.stamps_ns)
+    log = blackout_log(np.random.default_rng(5), spec, 8.0, (4.0, 5.5))
+    simulated, data, epochs, dark = log.simulated, log.data, log.epochs, log.dark
 
     def errors(poses):
-        positions = np.array([np.asarray(pose.translation()) for pose in poses])
-        return np.linalg.norm(positions - truth.world_t_rx[index], axis=1)
+        return pose_errors(list(poses), log.rotations, log.positions)[0]
 
     plain = errors(smooth_trajectory(epochs, data.stamps_ns, simulated.receiver).poses)
     inertial = smooth_inertial(epochs, data.stamps_ns, simulated.receiver, simulated.log.imu,
@@ -218,17 +212,11 @@ def test_isam2_with_the_imu_carries_a_blackout_across_its_restarts():
     from qada_gtsam.estimation.inertial import track_online_inertial
     from qada_gtsam.estimation.online import track_online
     from qada_gtsam.evaluation import pose_errors
-    from qada_gtsam.rss_log import log_epochs
-    from qada_gtsam.simulated_logs import office_circle_log
 
     spec = _spec()
-    simulated = office_circle_log(np.random.default_rng(7), duration_s=14.0, imu=spec)
-    data = log_epochs(simulated.log, simulated.led_map, simulated.receiver)
+    log = blackout_log(np.random.default_rng(7), spec, 14.0, (11.0, 13.0))
+    simulated, data, epochs, dark = log.simulated, log.data, log.epochs, log.dark
     seconds = (data.stamps_ns - data.stamps_ns[0]) * 1e-9
-    dark = (seconds >= 11.0) & (seconds < 13.0)
-    epochs = [e.subset(np.arange(0)) if d else e for e, d in zip(data.epochs, dark, strict=True)]
-    truth = simulated.log.ground_truth
-    index = np.searchsorted(truth.stamps_ns, data.stamps_ns)
     errors = {}
     for name, result in (
             ("cv", track_online(epochs, data.stamps_ns, simulated.receiver, mode="isam2")),
@@ -236,8 +224,7 @@ def test_isam2_with_the_imu_carries_a_blackout_across_its_restarts():
                                           simulated.log.imu, spec, mode="isam2")),
             ("lag", track_online_inertial(epochs, data.stamps_ns, simulated.receiver,
                                           simulated.log.imu, spec, mode="fixed-lag"))):
-        errors[name], _ = pose_errors(result.online_poses, truth.world_R_rx[index],
-                                      truth.world_t_rx[index])
+        errors[name], _ = pose_errors(result.online_poses, log.rotations, log.positions)
         assert result.restarts == 0
     rms = {name: np.sqrt(np.nanmean(error[dark] ** 2)) for name, error in errors.items()}
     assert rms["imu"] < 0.2 * rms["cv"] and rms["lag"] < 0.2 * rms["cv"]
@@ -248,18 +235,11 @@ def test_the_inertial_ekf_carries_a_blackout_and_is_consistent():
     from qada_gtsam.estimation.ekf import run_ekf
     from qada_gtsam.estimation.inertial_ekf import run_inertial_ekf
     from qada_gtsam.evaluation import nees_in_band, pose_errors, pose_nees
-    from qada_gtsam.rss_log import log_epochs
-    from qada_gtsam.simulated_logs import office_circle_log
 
     spec = _spec()
-    simulated = office_circle_log(np.random.default_rng(9), duration_s=8.0, imu=spec)
-    data = log_epochs(simulated.log, simulated.led_map, simulated.receiver)
-    seconds = (data.stamps_ns - data.stamps_ns[0]) * 1e-9
-    dark = (seconds >= 4.0) & (seconds < 6.0)
-    epochs = [e.subset(np.arange(0)) if d else e for e, d in zip(data.epochs, dark, strict=True)]
-    truth = simulated.log.ground_truth
-    index = np.searchsorted(truth.stamps_ns, data.stamps_ns)
-    rotations, positions = truth.world_R_rx[index], truth.world_t_rx[index]
+    log = blackout_log(np.random.default_rng(9), spec, 8.0, (4.0, 6.0))
+    simulated, data, epochs, dark = log.simulated, log.data, log.epochs, log.dark
+    rotations, positions = log.rotations, log.positions
     plain = run_ekf(epochs, data.stamps_ns, simulated.receiver)
     inertial = run_inertial_ekf(epochs, data.stamps_ns, simulated.receiver, simulated.log.imu,
                                 spec)

@@ -34,9 +34,9 @@ from qada_gtsam.estimation.inertial import (
     imu_intervals,
     inertial_factors,
     optimize,
+    prepared,
     start_values,
 )
-from qada_gtsam.estimation.noise_level import absolute_epochs
 from qada_gtsam.factors.motion import ConstantVelocityPrior, pose_key, velocity_key
 from qada_gtsam.factors.normdiff import NormDiffModel, extrinsic_factor
 from qada_gtsam.imu.spec import ImuSpec
@@ -144,13 +144,8 @@ def calibrate_extrinsic(epochs: Sequence[EpochObservation], stamps_ns: NDArray[n
                         max_iterations: int = 50) -> ExtrinsicCalibration:
     """Estimate ``T_rx_imu`` and ``time_offset`` from a moving log (module docstring); ``spec``
     gives their starting values and the noise model."""
-    stamps = np.asarray(stamps_ns, dtype=np.int64)
-    if stamps.size != len(epochs) or stamps.size < 2 or np.any(np.diff(stamps) <= 0):
-        raise ValueError("need at least two epochs with strictly increasing timestamps")
-    intrinsics = intrinsics or receiver.intrinsics
-    k = intrinsics.model_vector()
-    epochs = absolute_epochs(epochs, receiver, k)
-    motion = motion or ConstantVelocityPrior()
+    stamps, intrinsics, k, epochs, motion = prepared(epochs, stamps_ns, receiver, intrinsics,
+                                                     motion)
     imu = validate_imu(imu, spec.update_rate, MAX_IMU_GAP_SAMPLES).track
     current, start, iterations = spec, None, 0
     for _ in range(3):  # re-integrate while the offset moves

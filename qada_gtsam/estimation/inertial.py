@@ -144,6 +144,20 @@ class InertialTrack:
     imu: ImuValidation | None = None
 
 
+def prepared(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64],
+             receiver: ReceiverSpec, intrinsics: Intrinsics | None,
+             motion: ConstantVelocityPrior | None):
+    """The checked stamps, the intrinsics and their model vector, the epochs at an absolute
+    noise level and the motion prior, as the batch solvers with the IMU take them."""
+    stamps = np.asarray(stamps_ns, dtype=np.int64)
+    if stamps.size != len(epochs) or stamps.size < 2 or np.any(np.diff(stamps) <= 0):
+        raise ValueError("need at least two epochs with strictly increasing timestamps")
+    intrinsics = intrinsics or receiver.intrinsics
+    k = intrinsics.model_vector()
+    return (stamps, intrinsics, k, absolute_epochs(epochs, receiver, k),
+            motion or ConstantVelocityPrior())
+
+
 def inertial_factors(intervals: ImuIntervals, spec: ImuSpec, stamps: NDArray[np.int64],
                      motion: ConstantVelocityPrior) -> gtsam.NonlinearFactorGraph:
     """The IMU's part of the graph: the first velocity's and bias's priors, and per interval the
@@ -232,13 +246,8 @@ def smooth_inertial(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.in
     -------
     InertialTrack
     """
-    stamps = np.asarray(stamps_ns, dtype=np.int64)
-    if stamps.size != len(epochs) or stamps.size < 2 or np.any(np.diff(stamps) <= 0):
-        raise ValueError("need at least two epochs with strictly increasing timestamps")
-    intrinsics = intrinsics or receiver.intrinsics
-    k = intrinsics.model_vector()
-    epochs = absolute_epochs(epochs, receiver, k)
-    motion = motion or ConstantVelocityPrior()
+    stamps, intrinsics, k, epochs, motion = prepared(epochs, stamps_ns, receiver, intrinsics,
+                                                     motion)
     rx_T_imu = gtsam.Pose3(spec.rx_T_imu)
     imu_T_rx = rx_T_imu.inverse()
     validation = validate_imu(imu, spec.update_rate, MAX_IMU_GAP_SAMPLES)

@@ -45,19 +45,40 @@ class ImuStudy:
                              f"{self.duration_s}, got {self.blackout_s}")
 
 
-def imu_trial(study: ImuStudy, trial: int) -> dict:
-    """One trial's errors (m) and NEES for both smoothers."""
-    simulated = office_circle_log(np.random.default_rng([study.seed, trial]),
-                                  power_w=study.power_w, duration_s=study.duration_s,
-                                  imu=study.imu)
+@dataclass(frozen=True)
+class BlackoutLog:
+    """A simulated office log with an IMU whose RSS holds no LED in a stretch: the simulation,
+    its epochs (``dark`` (K,) marks the blackout) and the true poses at the epochs."""
+
+    simulated: object
+    data: object
+    epochs: list
+    dark: np.ndarray
+    rotations: np.ndarray
+    positions: np.ndarray
+
+
+def blackout_log(rng: np.random.Generator, imu: ImuSpec, duration_s: float,
+                 blackout_s: tuple[float, float], power_w: float = 5.0) -> BlackoutLog:
+    """:class:`BlackoutLog` of ``duration_s`` with the blackout ``[start, end)`` (s)."""
+    simulated = office_circle_log(rng, power_w=power_w, duration_s=duration_s, imu=imu)
     data = log_epochs(simulated.log, simulated.led_map, simulated.receiver)
     seconds = (data.stamps_ns - data.stamps_ns[0]) * 1e-9
-    dark = (seconds >= study.blackout_s[0]) & (seconds < study.blackout_s[1])
+    dark = (seconds >= blackout_s[0]) & (seconds < blackout_s[1])
     epochs = [epoch.subset(np.arange(0)) if blind else epoch
               for epoch, blind in zip(data.epochs, dark, strict=True)]
     truth = simulated.log.ground_truth
     index = np.searchsorted(truth.stamps_ns, data.stamps_ns)
-    rotations, positions = truth.world_R_rx[index], truth.world_t_rx[index]
+    return BlackoutLog(simulated, data, epochs, dark, truth.world_R_rx[index],
+                       truth.world_t_rx[index])
+
+
+def imu_trial(study: ImuStudy, trial: int) -> dict:
+    """One trial's errors (m) and NEES for both smoothers."""
+    log = blackout_log(np.random.default_rng([study.seed, trial]), study.imu, study.duration_s,
+                       study.blackout_s, study.power_w)
+    simulated, data, epochs, dark = log.simulated, log.data, log.epochs, log.dark
+    rotations, positions = log.rotations, log.positions
     row = {}
     stamps, receiver, imu = data.stamps_ns, simulated.receiver, simulated.log.imu
     solvers = {
