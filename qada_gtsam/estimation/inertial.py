@@ -32,7 +32,6 @@ from numpy.typing import NDArray
 
 from qada_gtsam.config import ReceiverSpec
 from qada_gtsam.epoch import EpochObservation
-from qada_gtsam.estimation.batch_smoother import batch_start
 from qada_gtsam.estimation.incremental import ISAM2_HORIZON_S, AnchoredIsam2, FixedLag
 from qada_gtsam.estimation.noise_level import absolute_epochs
 from qada_gtsam.estimation.online import ONLINE_MODES, OnlineEstimate
@@ -51,6 +50,8 @@ MAX_IMU_GAP_SAMPLES = 3.0
 #: office circle, a noise-free stream drifted 6-9 mm in 2 s, an error above the MEMS noise that
 #: made the trackers overconfident; linear interpolation and 4 steps cut it fourfold.
 SUBSTEPS = 4
+#: Warm-up window of the online trackers with the IMU, s.
+WARMUP_S = 2.0
 #: Std of the first epoch's velocity prior, m/s (weak: the data fix it).
 INITIAL_SPEED_STD = 1.0
 
@@ -159,32 +160,50 @@ def prepared(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64],
 
 
 def inertial_factors(intervals: ImuIntervals, spec: ImuSpec, stamps: NDArray[np.int64],
-                     motion: ConstantVelocityPrior) -> gtsam.NonlinearFactorGraph:
+                     motion: ConstantVelocityPrior, offset: int = 0) -> gtsam.NonlinearFactorGraph:
     """The IMU's part of the graph: the first velocity's and bias's priors, and per interval the
     ``CombinedImuFactor``, or where the stream does not cover it the constant-velocity prior and
-    a bias random walk."""
+    a bias random walk; the epochs' keys start at index ``offset``."""
     params = preintegration_parameters(spec)
     graph = gtsam.NonlinearFactorGraph()
-    graph.add(gtsam.PriorFactorVector(velocity_key(0), np.zeros(3),
+    graph.add(gtsam.PriorFactorVector(velocity_key(offset), np.zeros(3),
                                       gtsam.noiseModel.Isotropic.Sigma(3, INITIAL_SPEED_STD)))
     bias_sigmas = np.concatenate([np.full(3, spec.accelerometer_bias_std),
                                   np.full(3, spec.gyroscope_bias_std)])
-    graph.add(gtsam.PriorFactorConstantBias(bias_key(0), gtsam.imuBias.ConstantBias(),
+    graph.add(gtsam.PriorFactorConstantBias(bias_key(offset), gtsam.imuBias.ConstantBias(),
                                             gtsam.noiseModel.Diagonal.Sigmas(bias_sigmas)))
-    for index, interval in enumerate(intervals.samples):
+    for local, interval in enumerate(intervals.samples):
+        index = offset + local
         if interval is None:
-            dt = (stamps[index + 1] - stamps[index]) * 1e-9
+            dt = (stamps[local + 1] - stamps[local]) * 1e-9
             graph.push_back(motion.factors(index + 1, dt))
-            walk = np.sqrt(dt) * np.concatenate([np.full(3, spec.accelerometer_random_walk),
-                                                 np.full(3, spec.gyroscope_random_walk)])
-            graph.add(gtsam.BetweenFactorConstantBias(
-                bias_key(index), bias_key(index + 1), gtsam.imuBias.ConstantBias(),
-                gtsam.noiseModel.Diagonal.Sigmas(np.maximum(walk, 1e-9))))
+            graph.add(_bias_walk(spec, index, dt))
             continue
-        measurements = intervals.preintegrate(index, params, gtsam.imuBias.ConstantBias())
+        measurements = intervals.preintegrate(local, params, gtsam.imuBias.ConstantBias())
         graph.add(gtsam.CombinedImuFactor(pose_key(index), velocity_key(index),
                                           pose_key(index + 1), velocity_key(index + 1),
                                           bias_key(index), bias_key(index + 1), measurements))
+    return graph
+
+
+def _bias_walk(spec: ImuSpec, index: int, dt: float) -> gtsam.BetweenFactorConstantBias:
+    """The bias random walk from epoch ``index`` to the next over ``dt`` s (where no IMU factor
+    joins them)."""
+    walk = np.sqrt(dt) * np.concatenate([np.full(3, spec.accelerometer_random_walk),
+                                         np.full(3, spec.gyroscope_random_walk)])
+    return gtsam.BetweenFactorConstantBias(bias_key(index), bias_key(index + 1),
+                                           gtsam.imuBias.ConstantBias(),
+                                           gtsam.noiseModel.Diagonal.Sigmas(np.maximum(walk, 1e-9)))
+
+
+def _qada_factors(epochs, receiver: ReceiverSpec, k, imu_T_rx: gtsam.Pose3,
+                  offset: int = 0) -> gtsam.NonlinearFactorGraph:
+    """The QADA factors on the IMU poses of ``epochs`` (keys from index ``offset``)."""
+    graph = gtsam.NonlinearFactorGraph()
+    for local, epoch in enumerate(epochs):
+        if len(epoch):
+            model = NormDiffModel(epoch, receiver.aperture_radius, receiver.noise_correlation)
+            graph.add(body_pose_factor(pose_key(offset + local), model, k, imu_T_rx))
     return graph
 
 
@@ -206,11 +225,17 @@ def optimize(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values, max_iterat
 
 def start_values(epochs, stamps_ns, receiver, intrinsics, rx_T_imu: gtsam.Pose3,
                   count: int) -> gtsam.Values:
-    starts = batch_start(epochs, receiver, intrinsics)
-    bodies = [pose.compose(rx_T_imu) for pose in starts]
-    positions = np.array([np.asarray(body.translation()) for body in bodies])
-    seconds = (np.asarray(stamps_ns) - stamps_ns[0]) * 1e-9
-    velocities = np.gradient(positions, seconds, axis=0) if count > 1 else np.zeros((1, 3))
+    """Where the inertial graph starts: the constant-velocity smoother's poses and velocities
+    (the IMU's at the lever arm, to first order the receiver's), zero biases. From the per-epoch
+    poses instead, 2 of 10 logs at 1 W converged to a wrong solution (the epochs' closed forms are
+    off by decimetres there, and a blackout holds them)."""
+    from qada_gtsam.estimation.trajectory import smooth_trajectory
+
+    smoothed = smooth_trajectory(epochs, stamps_ns, receiver, intrinsics=intrinsics,
+                                 pose_covariances=False)
+    bodies = [pose.compose(rx_T_imu) for pose in smoothed.poses]
+    velocities = (np.asarray(smoothed.velocities) if smoothed.velocities is not None
+                  else np.zeros((count, 3)))
     values = gtsam.Values()
     for index, body in enumerate(bodies):
         values.insert(pose_key(index), body)
@@ -253,11 +278,7 @@ def smooth_inertial(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.in
     validation = validate_imu(imu, spec.update_rate, MAX_IMU_GAP_SAMPLES)
     imu = validation.track
     intervals = imu_intervals(imu, spec, stamps)
-    graph = gtsam.NonlinearFactorGraph()
-    for index, epoch in enumerate(epochs):
-        if len(epoch):
-            model = NormDiffModel(epoch, receiver.aperture_radius, receiver.noise_correlation)
-            graph.add(body_pose_factor(pose_key(index), model, k, imu_T_rx))
+    graph = _qada_factors(epochs, receiver, k, imu_T_rx)
     graph.push_back(inertial_factors(intervals, spec, stamps, motion))
     values = start_values(epochs, stamps, receiver, intrinsics, rx_T_imu, len(epochs))
     result, iterations, converged, reason = optimize(graph, values, max_iterations)
@@ -274,6 +295,35 @@ def smooth_inertial(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.in
                          intervals.uncovered, validation)
 
 
+def _warm_up(solver, epochs, stamps, first: int, last: int, receiver: ReceiverSpec, k, imu,
+             spec: ImuSpec, motion: ConstantVelocityPrior, imu_T_rx: gtsam.Pose3,
+             intrinsics: Intrinsics):
+    """Start an online solver with the batch solution of epochs ``first..last``: the window's
+    graph, every factor linearized at that solution; the last epoch's state."""
+    window = list(epochs[first:last + 1])
+    window_stamps = stamps[first:last + 1]
+    intervals = imu_intervals(imu, spec, window_stamps)
+    graph = _qada_factors(window, receiver, k, imu_T_rx, first)
+    graph.push_back(inertial_factors(intervals, spec, window_stamps, motion, first))
+    local = start_values(window, window_stamps, receiver, intrinsics, imu_T_rx.inverse(),
+                         len(window))
+    values = gtsam.Values()
+    for offset in range(len(window)):
+        values.insert(pose_key(first + offset), local.atPose3(pose_key(offset)))
+        values.insert(velocity_key(first + offset), local.atVector(velocity_key(offset)))
+        values.insert(bias_key(first + offset), local.atConstantBias(bias_key(offset)))
+    solution, *_ = optimize(graph, values, 50)
+    own = [key for index in range(first, last + 1)
+           for key in (pose_key(index), velocity_key(index), bias_key(index))]
+    solver.update(graph, solution, last, stamps[last] * 1e-9, own)
+    solver.window.pop()  # one entry per epoch of the window, each with its own keys
+    for index in range(first, last + 1):
+        solver.window.append((index, stamps[index] * 1e-9,
+                              [pose_key(index), velocity_key(index), bias_key(index)]))
+    return (solution.atPose3(pose_key(last)), solution.atVector(velocity_key(last)),
+            solution.atConstantBias(bias_key(last)))
+
+
 def track_online_inertial(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64],
                           receiver: ReceiverSpec, imu: ImuTrack, spec: ImuSpec, *,
                           mode: str = "isam2", lag_s: float = 1.0,
@@ -287,7 +337,11 @@ def track_online_inertial(epochs: Sequence[EpochObservation], stamps_ns: NDArray
     Each epoch adds its QADA factor, the ``CombinedImuFactor`` from the previous epoch and its
     navigation state and bias, started from the previous estimate propagated by the IMU
     (``PreintegratedCombinedMeasurements.predict``); every factor is linearized once, there.
-    Tracking starts at the first epoch with a closed-form pose from 4 or more LEDs.
+    Tracking starts at the first epoch with a closed-form pose from 4 or more LEDs, after a
+    warm-up of :data:`WARMUP_S`: the batch solution of that window (relinearized to convergence,
+    which the online update cannot do) starts the solver, and the window's epochs get their poses
+    at its end. From a single closed-form start the tracker kept the start's attitude error in
+    its linearization: at 1 W its online error was 3.4 x the constant-velocity tracker's.
     """
     if mode not in ONLINE_MODES:
         raise ValueError(f"mode must be one of {ONLINE_MODES}, got {mode!r}")
@@ -304,8 +358,6 @@ def track_online_inertial(epochs: Sequence[EpochObservation], stamps_ns: NDArray
     params = preintegration_parameters(spec)
     imu = validate_imu(imu, spec.update_rate, MAX_IMU_GAP_SAMPLES).track
     intervals = imu_intervals(imu, spec, stamps)
-    bias_sigmas = np.concatenate([np.full(3, spec.accelerometer_bias_std),
-                                  np.full(3, spec.gyroscope_bias_std)])
 
     def new_solver():
         return AnchoredIsam2(ISAM2_HORIZON_S) if mode == "isam2" else FixedLag(lag_s)
@@ -314,34 +366,41 @@ def track_online_inertial(epochs: Sequence[EpochObservation], stamps_ns: NDArray
     online: list[gtsam.Pose3 | None] = [None] * len(epochs)
     online_cov: list[NDArray[np.float64] | None] = [None] * len(epochs)
     elapsed = np.full(len(epochs), np.nan)
-    started, restarts = None, 0
+    started, restarts, warm_from = None, 0, None
     state = None  # (world_T_imu, velocity, bias) of the previous epoch
     for index, epoch in enumerate(epochs):
         clock = time.perf_counter()
         graph, values = gtsam.NonlinearFactorGraph(), gtsam.Values()
         keys = [pose_key(index), velocity_key(index), bias_key(index)]
         if started is None:
-            start_rx = tracking_start(epoch, receiver, k)
-            if start_rx is None:
+            if warm_from is None:
+                if tracking_start(epoch, receiver, k) is None:
+                    continue
+                warm_from = index
+            if (stamps[index] - stamps[warm_from]) * 1e-9 < WARMUP_S and index < len(epochs) - 1:
+                continue  # collecting the warm-up window
+            try:
+                state = _warm_up(solver, epochs, stamps, warm_from, index, receiver, k, imu,
+                                 spec, motion, imu_T_rx, intrinsics)
+            except (RuntimeError, ValueError):  # no start in the window: try the next one
+                solver, warm_from, restarts = new_solver(), None, restarts + 1
                 continue
-            body, velocity = start_rx.compose(rx_T_imu), np.zeros(3)
-            bias = gtsam.imuBias.ConstantBias()
-            graph.add(gtsam.PriorFactorVector(keys[1], velocity, gtsam.noiseModel.Isotropic.Sigma(
-                3, INITIAL_SPEED_STD)))
-            graph.add(gtsam.PriorFactorConstantBias(keys[2], bias,
-                                                    gtsam.noiseModel.Diagonal.Sigmas(bias_sigmas)))
+            for key, value in zip(keys, state, strict=True):
+                solver.linearizer.remember(key, value)
+            for back in range(warm_from, index + 1):
+                online[back] = solver.pose(pose_key(back)).compose(imu_T_rx)
             started = index
+            elapsed[index] = (time.perf_counter() - clock) * 1e3
+            if covariances:
+                online_cov[index] = adjoint @ solver.covariance(keys[0]) @ adjoint.T
+            continue
         else:
             last_body, last_velocity, last_bias = state
             interval = intervals.samples[index - 1]
             dt = (stamps[index] - stamps[index - 1]) * 1e-9
             if interval is None:
                 graph.push_back(motion.factors(index, dt))
-                walk = np.sqrt(dt) * np.concatenate([np.full(3, spec.accelerometer_random_walk),
-                                                     np.full(3, spec.gyroscope_random_walk)])
-                graph.add(gtsam.BetweenFactorConstantBias(
-                    bias_key(index - 1), keys[2], gtsam.imuBias.ConstantBias(),
-                    gtsam.noiseModel.Diagonal.Sigmas(np.maximum(walk, 1e-9))))
+                graph.add(_bias_walk(spec, index - 1, dt))
                 body = gtsam.Pose3(last_body.rotation(),
                                    np.asarray(last_body.translation()) + last_velocity * dt)
                 velocity = last_velocity
@@ -363,7 +422,8 @@ def track_online_inertial(epochs: Sequence[EpochObservation], stamps_ns: NDArray
         try:
             solver.update(graph, values, index, stamps[index] * 1e-9, keys)
         except RuntimeError:  # indeterminate: start afresh at the next epoch with a start pose
-            solver, started, state, restarts = new_solver(), None, None, restarts + 1
+            solver, started, state, warm_from = new_solver(), None, None, None
+            restarts += 1
             continue
         state = (solver.pose(keys[0]), solver.vector(keys[1]), solver.bias(keys[2]))
         for key, value in zip(keys, state, strict=True):
