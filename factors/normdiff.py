@@ -24,6 +24,7 @@ from qada_gtsam.epoch import EpochObservation
 from qada_gtsam.intrinsics import ParameterSelection
 from qada_gtsam.model.measurement import d_mu_d_led_positions, predict_mu
 from qada_gtsam.model.observation import normdiff_whitener
+from qada_gtsam.model.so3 import skew
 
 #: Residual of an LED that is behind the receiver in the current estimate (mu saturates at +-1).
 _BEHIND_RESIDUAL = 2.0
@@ -247,6 +248,55 @@ class _BodyResidual(_Residual):
         if jacobians is not None:
             jacobians[0] = d_pose @ self.adjoint
         return error
+
+
+class _ExtrinsicResidual(_Residual):
+    """The residual of ``world_T_rx = X Exp(-delta xi) C``: an IMU body pose ``X`` (key 0), its
+    world velocity (key 1), the extrinsic ``C = imu_T_rx`` (key 2) and the time offset's change
+    ``delta`` (s, key 3; a 1-vector), with ``xi = [omega, R^T v]`` the body's twist (``omega``
+    measured, rad/s)."""
+
+    def __init__(self, model: NormDiffModel, intrinsics: NDArray[np.float64],
+                 omega: NDArray[np.float64]) -> None:
+        super().__init__(model, intrinsics)
+        self.omega = np.asarray(omega, dtype=np.float64)
+
+    def residual(self, factor: gtsam.CustomFactor, values: gtsam.Values,
+                 jacobians: list[NDArray[np.float64]] | None) -> NDArray[np.float64]:
+        keys = factor.keys()
+        body, velocity = values.atPose3(keys[0]), values.atVector(keys[1])
+        extrinsic, delta = values.atPose3(keys[2]), float(values.atVector(keys[3])[0])
+        rotation = body.rotation().matrix()
+        twist = np.concatenate([self.omega, rotation.T @ velocity])
+        shift = gtsam.Pose3.Expmap(-delta * twist)
+        world_T_rx = body.compose(shift).compose(extrinsic)
+        error, d_rx, _ = self.evaluate(world_T_rx, self.fixed_intrinsics, jacobians is not None)
+        if jacobians is not None:
+            to_rx = extrinsic.inverse().AdjointMap()
+            # through the twist: Exp(-delta (xi + d)) = Exp(-delta xi) Exp(-delta J_r d), and its
+            # body velocity R^T v turns with the attitude, d(R^T v)/d theta = [R^T v]x
+            through_twist = -delta * d_rx @ to_rx @ gtsam.Pose3.ExpmapDerivative(-delta * twist)
+            turn = np.zeros((6, 6))
+            turn[3:, :3] = skew(twist[None, 3:])[0]
+            jacobians[0] = (d_rx @ shift.compose(extrinsic).inverse().AdjointMap()
+                            + through_twist @ turn)
+            lift = np.zeros((6, 3))
+            lift[3:] = rotation.T
+            jacobians[1] = through_twist @ lift
+            jacobians[2] = d_rx
+            jacobians[3] = -(d_rx @ to_rx @ twist)[:, None]
+        return error
+
+
+def extrinsic_factor(body_key: int, velocity_key: int, extrinsic_key: int, offset_key: int,
+                     model: NormDiffModel, intrinsics: NDArray[np.float64],
+                     omega: NDArray[np.float64]) -> gtsam.CustomFactor:
+    """The QADA factor of an epoch for the IMU-receiver calibration
+    (:class:`_ExtrinsicResidual`): body pose, velocity, ``imu_T_rx`` and the time offset."""
+    residual = _ExtrinsicResidual(model, np.asarray(intrinsics, dtype=np.float64), omega)
+    noise = gtsam.noiseModel.Unit.Create(2 * len(model.epoch))
+    return gtsam.CustomFactor(noise, [body_key, velocity_key, extrinsic_key, offset_key],
+                              residual.residual)
 
 
 def body_pose_factor(body_key: int, model: NormDiffModel, intrinsics: NDArray[np.float64],
