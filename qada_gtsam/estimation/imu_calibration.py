@@ -50,6 +50,10 @@ OFFSET_KEY = gtsam.symbol("d", 0)
 EXTRINSIC_PRIOR_STD = (0.2, 0.2)
 #: Std of the weak prior at the file's time offset, s.
 OFFSET_PRIOR_STD = 0.05
+#: Integration steps per IMU sample period here: GTSAM's first-order steps lag the motion by a
+#: fraction of a step, which the time offset absorbs (4 steps at 200 Hz: +1.10 ms on a 30 s log
+#: whose offset std is 0.52 ms; 16 steps: +0.34 ms).
+CALIBRATION_SUBSTEPS = 16
 #: Re-integrate the IMU when the offset moved by more than this, s.
 REINTEGRATE_S = 1e-3
 #: 3-sigma beyond which a component is reported poorly observable: rotation (deg), lever arm
@@ -111,7 +115,7 @@ def _solve(epochs, stamps, receiver, imu, spec, k, intrinsics, motion, max_itera
     """The graph at ``spec``'s offset (``delta`` relative to it), its priors at ``prior``'s
     (the file's) values, solved from ``start`` (default: the smoother's start)."""
     times = imu.stamps_ns + round(spec.time_offset * 1e9)
-    intervals = imu_intervals(imu, spec, stamps)
+    intervals = imu_intervals(imu, spec, stamps, CALIBRATION_SUBSTEPS)
     imu_T_rx = gtsam.Pose3(spec.rx_T_imu).inverse()
     omegas = _gyro_at(imu, times, stamps)
     graph = gtsam.NonlinearFactorGraph()
