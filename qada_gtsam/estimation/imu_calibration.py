@@ -164,8 +164,11 @@ def calibrate_extrinsic(epochs: Sequence[EpochObservation], stamps_ns: NDArray[n
         start = result
         if abs(delta) <= REINTEGRATE_S:
             break
-    marginals = gtsam.Marginals(graph, result)
-    joint = marginals.jointMarginalCovariance([EXTRINSIC_KEY, OFFSET_KEY]).fullMatrix()
+    try:
+        marginals = gtsam.Marginals(graph, result)
+        joint = marginals.jointMarginalCovariance([EXTRINSIC_KEY, OFFSET_KEY]).fullMatrix()
+    except RuntimeError:  # indeterminate: some direction only the weak priors hold, to 1e-11
+        joint = np.full((7, 7), np.nan)
     # imu_T_rx = C; rx_T_imu = C^-1: (C Exp(xi))^-1 = C^-1 Exp(-Ad_C xi)
     to_rx_T_imu = np.zeros((7, 7))
     to_rx_T_imu[:6, :6] = -imu_T_rx.AdjointMap()
@@ -192,12 +195,17 @@ def _excitation(imu: ImuTrack, spec: ImuSpec) -> dict:
 
 
 def _observability_warnings(calibration: ExtrinsicCalibration) -> list[str]:
-    """One line per component whose 3-sigma exceeds :data:`OBSERVABILITY_LIMITS`."""
+    """One line per component whose 3-sigma exceeds :data:`OBSERVABILITY_LIMITS`; one line for
+    all when GTSAM found the system indeterminate (the covariance is NaN)."""
     rotation_limit, lever_limit, offset_limit = OBSERVABILITY_LIMITS
     rates = calibration.excitation["rotation_rate_rms_rad_s"]
     motion = ("rotation rate RMS about the receiver's x, y, z: "
               + ", ".join(f"{rate:.3f}" for rate in rates) + " rad/s; specific-force variation "
               f"{calibration.excitation['specific_force_variation_rms_m_s2']:.3f} m/s^2")
+    if not np.all(np.isfinite(calibration.covariance)):
+        return [f"the extrinsic and time offset are not determined by this log: GTSAM found the "
+                f"system indeterminate, so no covariance is reported ({motion}); record a log "
+                f"that rotates about every axis"]
     warnings = []
     for axis, name in enumerate("xyz"):
         if 3 * calibration.lever_arm_std_m[axis] > lever_limit:
