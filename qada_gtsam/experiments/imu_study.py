@@ -187,6 +187,8 @@ def extrinsic_trial(study: ExtrinsicStudy, trial: int) -> dict:
 def _extrinsic_nees(result, rotation_error, truth: ImuSpec) -> float:
     error = np.concatenate([-rotation_error, result.spec.rx_t_imu - truth.rx_t_imu,
                             [result.spec.time_offset - truth.time_offset]])
+    if not np.all(np.isfinite(result.covariance)):  # indeterminate: no covariance reported
+        return float("nan")
     return float(error @ np.linalg.solve(result.covariance, error))
 
 
@@ -215,7 +217,7 @@ def run_extrinsic_study(study: ExtrinsicStudy,
                "rms_lever_arm_error_m": np.sqrt(np.mean(lever**2, axis=0)).tolist(),
                "mean_lever_arm_std_m": lever_std.mean(axis=0).tolist(),
                "within_3_sigma": float(np.mean(within)),
-               "mean_nees_7": float(np.mean([t["nees"] for t in trials])),
+               "mean_nees_7": float(np.nanmean([t["nees"] for t in trials])),
                "trials_with_warnings": int(sum(bool(t["warnings"]) for t in trials)),
                "mean_seconds": float(np.mean([t["seconds"] for t in trials]))}
     settings = asdict(study)
