@@ -8,16 +8,17 @@ that fail the outlier test have their subsets of one LED fewer
 fewer. At the first level where an epoch's subsets pass, the one with the smallest sum of
 ``d^2`` wins, unless another passing subset's pose lies outside its 99.9% covariance ellipsoid.
 
-Differences from ``estimate_pose``: every solve starts from the batch's closed form (the planar
-homography of its LEDs; ``estimate_pose`` starts the all-LED solve from RANSAC PnP), and no
-iteration cap per epoch beyond the batch's. Point sources only (as the batched estimator).
+Starts: all LEDs from the batch's planar homography, and again from the robust closed form
+(RANSAC PnP, as ``estimate_pose`` starts) where that fails the test; subsets of at most
+:data:`SMALL_SUBSET` LEDs from the per-epoch closed form as ``estimate_pose``'s subsets, larger
+ones from the homography (on the 20 s office log with 10% reflections the two agree on 997 of
+1 001 epochs' outcome). Point sources only (as the batched estimator).
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
-from functools import cache
 
 import gtsam
 import numpy as np
@@ -27,7 +28,7 @@ from scipy.stats import chi2
 from qada_gtsam.config import ReceiverSpec
 from qada_gtsam.epoch import EpochObservation
 from qada_gtsam.estimation.batched_pose import estimate_poses_batched
-from qada_gtsam.estimation.initialization import initial_pose, normalized_image_points
+from qada_gtsam.estimation.initialization import initial_pose
 from qada_gtsam.estimation.outliers import OutlierTest, scale_unknown_noise
 from qada_gtsam.estimation.pose import (
     AMBIGUOUS,
@@ -67,17 +68,15 @@ class _Trials:
 
 def _solve(epochs: Sequence[EpochObservation], owners: NDArray[np.int64],
            rows: list[NDArray[np.int64]], receiver: ReceiverSpec, intrinsics: Intrinsics | None,
-           weighting: Weighting, robust: Robust, test: OutlierTest, images, initial=None,
+           weighting: Weighting, robust: Robust, test: OutlierTest, initial=None,
            small_from_closed_form: bool = True) -> _Trials:
     subsets = [epochs[owner] if len(subset_rows) == len(epochs[owner])
                else epochs[owner].subset(subset_rows)
                for owner, subset_rows in zip(owners, rows, strict=True)]
-    if initial is None and small_from_closed_form:
-        initial = _closed_form_starts(subsets, [images(owner)[subset_rows] for owner, subset_rows
-                                                in zip(owners, rows, strict=True)],
-                                      receiver, intrinsics)
     batch = estimate_poses_batched(subsets, receiver, intrinsics=intrinsics, weighting=weighting,
-                                   robust=robust, covariances=True, initial=initial)
+                                   robust=robust, covariances=True, initial=initial,
+                                   closed_form_below=SMALL_SUBSET + 1 if small_from_closed_form
+                                   else 4)
     known = np.array([subset.noise_known for subset in subsets], dtype=bool)
     distances = scale_unknown_noise(batch.squared_distances, known)
     passes = batch.ok & test.passes(distances, known)
@@ -85,28 +84,8 @@ def _solve(epochs: Sequence[EpochObservation], owners: NDArray[np.int64],
                    distances, passes, batch.ok)
 
 
-def _closed_form_starts(subsets: Sequence[EpochObservation],
-                        images: list[NDArray[np.float64]], receiver: ReceiverSpec,
-                        intrinsics: Intrinsics | None):
-    """Starts for :func:`estimate_poses_batched`: its batched homography, except for subsets of
-    at most :data:`SMALL_SUBSET` LEDs, which start from ``estimate_pose``'s closed form (the
-    best of the PnP candidates): a homography of 4 or 5 noisy points is a poor start. ``None``
-    when every subset is large."""
-    small = [i for i, subset in enumerate(subsets) if len(subset) <= SMALL_SUBSET]
-    if not small:
-        return None
-    k = (intrinsics or receiver.intrinsics).model_vector()
-    guess = estimate_poses_batched(subsets, receiver, intrinsics=intrinsics, max_iterations=0)
-    rotation, translation = guess.world_R_rx.copy(), guess.world_t_rx.copy()
-    for i in small:
-        start = initial_pose(subsets[i], k, receiver.aperture_radius, image=images[i])[0]
-        if start is not None:
-            rotation[i], translation[i] = start.rotation().matrix(), np.asarray(start.translation())
-    return rotation, translation
-
-
 def _all_leds(solve, epochs, solved: NDArray[np.int64], sizes: NDArray[np.int64],
-              receiver: ReceiverSpec, intrinsics: Intrinsics | None, images
+              receiver: ReceiverSpec, intrinsics: Intrinsics | None
               ) -> tuple[_Trials, dict[int, str]]:
     """Every epoch's LEDs solved with the loss; those that fail the test from the batch's start
     solved again from the robust closed form (RANSAC PnP), as ``estimate_pose`` starts: an
@@ -118,8 +97,8 @@ def _all_leds(solve, epochs, solved: NDArray[np.int64], sizes: NDArray[np.int64]
                        small_from_closed_form=False)
     again = np.flatnonzero(~everything.passes & (sizes[solved] > MIN_LEDS_FOR_POSE))
     k = (intrinsics or receiver.intrinsics).model_vector()
-    starts = [initial_pose(epochs[solved[i]], k, receiver.aperture_radius, robust=True,
-                           image=images(solved[i])) for i in again]
+    starts = [initial_pose(epochs[solved[i]], k, receiver.aperture_radius, robust=True)
+              for i in again]
     given_up = {int(solved[i]): f"initialization failed: {reason}"
                 for i, (start, reason) in zip(again, starts, strict=True) if start is None}
     kept = [(i, start) for i, (start, _) in zip(again, starts, strict=True) if start is not None]
@@ -183,17 +162,12 @@ def estimate_poses_robust(epochs: Sequence[EpochObservation], receiver: Receiver
     test = outlier_test or OutlierTest()
     sizes = np.array([len(epoch) for epoch in epochs], dtype=np.int64)
     solved = np.flatnonzero(sizes >= MIN_LEDS_FOR_POSE)
-    k = (intrinsics or receiver.intrinsics).model_vector()
-
-    @cache
-    def images(epoch: int) -> NDArray[np.float64]:  # an epoch's normalized image points
-        return normalized_image_points(epochs[epoch], k, receiver.aperture_radius)
 
     def solve(owners, rows, initial=None, small_from_closed_form=True):
-        return _solve(epochs, owners, rows, receiver, intrinsics, weighting, robust, test, images,
+        return _solve(epochs, owners, rows, receiver, intrinsics, weighting, robust, test,
                       initial, small_from_closed_form)
 
-    everything, given_up = _all_leds(solve, epochs, solved, sizes, receiver, intrinsics, images)
+    everything, given_up = _all_leds(solve, epochs, solved, sizes, receiver, intrinsics)
     chosen: dict[int, tuple[_Trials, int]] = {}  # epoch -> (its trials, the chosen one)
     first = {int(epoch): (everything, trial) for trial, epoch in enumerate(solved)}
     flags = {int(epoch): UNVERIFIABLE for epoch in solved if sizes[epoch] == MIN_LEDS_FOR_POSE}

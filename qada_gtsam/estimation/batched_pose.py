@@ -242,7 +242,8 @@ def estimate_poses_batched(epochs: Sequence[EpochObservation], receiver: Receive
                            weighting: Weighting | str = Weighting.SIGMA,
                            robust: Robust | str = Robust.NONE, covariances: bool = False,
                            initial: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None,
-                           max_iterations: int = 50, relative_tolerance: float = 1e-10,
+                           closed_form_below: int = 4, max_iterations: int = 50,
+                           relative_tolerance: float = 1e-10,
                            step_tolerance: float = 1e-13) -> BatchedPoses:
     """Estimate the pose of every epoch (module docstring); the batch's arrays are (B, ...).
 
@@ -256,7 +257,10 @@ def estimate_poses_batched(epochs: Sequence[EpochObservation], receiver: Receive
     (:func:`~qada_gtsam.estimation.batched_exclusion.estimate_poses_robust` adds them):
     :attr:`BatchedPoses.squared_distances` let a caller run that test. ``covariances`` also
     returns :attr:`BatchedPoses.covariances` (the sandwich for ``unweighted``). ``initial``
-    (``world_R_rx`` (B, 3, 3), ``world_t_rx`` (B, 3)) replaces the batched closed form.
+    (``world_R_rx`` (B, 3, 3), ``world_t_rx`` (B, 3)) replaces the batched closed form; without
+    it, epochs of fewer than ``closed_form_below`` LEDs start from the per-epoch closed form
+    (:func:`~qada_gtsam.estimation.initialization.initial_pose`, on the image points the padding
+    already computed), keeping the homography where that finds none.
     """
     robust = Robust(robust)
     covariances_wanted = covariances
@@ -272,6 +276,7 @@ def estimate_poses_batched(epochs: Sequence[EpochObservation], receiver: Receive
     translation = np.zeros((count, 3))
     started = sizes >= 3
     planar_rows = np.flatnonzero(sizes >= 4) if initial is None else np.zeros(0, np.int64)
+    homography = np.zeros(count, dtype=bool)  # rows with a determined homography start
     all_leds = np.concatenate([e.led_positions for e in epochs if len(e)]) if any(
         len(e) for e in epochs) else np.zeros((0, 3))
     if planar_rows.size and all_leds.shape[0] >= 4 and is_coplanar(all_leds,
@@ -284,16 +289,18 @@ def estimate_poses_batched(epochs: Sequence[EpochObservation], receiver: Receive
         subset = _take(padded, planar_rows, count)
         rotation[planar_rows], translation[planar_rows], determined = homography_poses(
             subset, (plane_R, centroid))
-        fallback = np.union1d(np.flatnonzero(started & (sizes < 4)), planar_rows[~determined])
+        homography[planar_rows[determined]] = True
+        fallback = np.flatnonzero(started & ((sizes < closed_form_below) | ~homography))
     elif initial is None:
         fallback = np.flatnonzero(started)
     else:
         rotation, translation = np.array(initial[0], dtype=float), np.array(initial[1], dtype=float)
         fallback = np.zeros(0, np.int64)
     for row in fallback:
-        pose, _ = initial_pose(epochs[row], k, receiver.aperture_radius)
+        pose, _ = initial_pose(epochs[row], k, receiver.aperture_radius,
+                               image=padded.image[row, :sizes[row]])
         if pose is None:
-            started[row] = False
+            started[row] = bool(homography[row])
             continue
         rotation[row], translation[row] = pose.rotation().matrix(), np.asarray(pose.translation())
     # points must be in front of the initial pose for the measurement function
