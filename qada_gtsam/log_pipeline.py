@@ -425,8 +425,9 @@ def track_log_inertial(data: LogEpochs, imu: ImuTrack, receiver: ReceiverSpec, s
     with GTSAM's preintegrated IMU factors
     (:func:`~qada_gtsam.estimation.inertial.smooth_inertial`); ``isam2`` and ``fixed-lag``: the
     same graph tracked online; ``ekf``: the inertial error-state EKF. Then the fit test.
-    Intervals the IMU stream does not cover get the constant-velocity prior (the EKF holds its
-    state there), and a warning says how many; skipped IMU samples are counted in another."""
+    The stream is validated and its integration intervals planned once, here. Intervals it does
+    not cover get the constant-velocity prior (the EKF holds its state there; its gaps are in the
+    validation's line), and a warning says how many; skipped IMU samples are counted in another."""
     from qada_gtsam.estimation.inertial import (
         MAX_IMU_GAP_SAMPLES,
         imu_intervals,
@@ -440,23 +441,25 @@ def track_log_inertial(data: LogEpochs, imu: ImuTrack, receiver: ReceiverSpec, s
         raise ValueError(f"--imu serves smooth, isam2, fixed-lag and ekf, not {mode!r}")
     data = with_log_noise_level(data)
     validation = validate_imu(imu, spec.update_rate, MAX_IMU_GAP_SAMPLES)
-    uncovered = imu_intervals(validation.track, spec, data.stamps_ns).uncovered
+    intervals = (None if mode == "ekf"  # the EKF holds its state over a gap: no intervals
+                 else imu_intervals(validation.track, spec, data.stamps_ns))
+    uncovered = 0 if intervals is None else intervals.uncovered
     start = time.perf_counter()
     latency = None
     if mode == "smooth":
-        result = smooth_inertial(data.epochs, data.stamps_ns, receiver, imu, spec,
-                                 intrinsics=intrinsics)
+        result = smooth_inertial(data.epochs, data.stamps_ns, receiver, validation.track, spec,
+                                 intrinsics=intrinsics, intervals=intervals)
         poses, covariances = list(result.poses), list(result.pose_covariances)
         stopped = None if result.converged else result.reason
     elif mode == "ekf":
-        result = run_inertial_ekf(data.epochs, data.stamps_ns, receiver, imu, spec,
+        result = run_inertial_ekf(data.epochs, data.stamps_ns, receiver, validation.track, spec,
                                   intrinsics=intrinsics)
         poses, covariances, stopped = list(result.poses), list(result.covariances), None
         latency = Latency.of(data.stamps_ns, result.ms_per_epoch)
     else:
-        result = track_online_inertial(data.epochs, data.stamps_ns, receiver, imu, spec,
-                                       mode=mode, lag_s=lag_s, intrinsics=intrinsics,
-                                       covariances=True)
+        result = track_online_inertial(data.epochs, data.stamps_ns, receiver, validation.track,
+                                       spec, mode=mode, lag_s=lag_s, intrinsics=intrinsics,
+                                       covariances=True, intervals=intervals)
         poses, covariances = list(result.online_poses), list(result.online_covariances)
         stopped = None
         latency = Latency.of(data.stamps_ns, result.ms_per_epoch)

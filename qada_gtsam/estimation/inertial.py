@@ -248,7 +248,8 @@ def smooth_inertial(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.in
                     receiver: ReceiverSpec, imu: ImuTrack, spec: ImuSpec, *,
                     intrinsics: Intrinsics | None = None,
                     motion: ConstantVelocityPrior | None = None, max_iterations: int = 50,
-                    pose_covariances: bool = True) -> InertialTrack:
+                    pose_covariances: bool = True,
+                    intervals: ImuIntervals | None = None) -> InertialTrack:
     """Smooth a log with its IMU (module docstring).
 
     Parameters
@@ -266,6 +267,9 @@ def smooth_inertial(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.in
         For intervals the IMU does not cover.
     max_iterations : int
     pose_covariances : bool
+    intervals : ImuIntervals, optional
+        :func:`imu_intervals` of the validated stream at ``stamps_ns``, when the caller has them
+        (they then replace the validation and its counts).
 
     Returns
     -------
@@ -275,9 +279,10 @@ def smooth_inertial(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.in
                                                      motion)
     rx_T_imu = gtsam.Pose3(spec.rx_T_imu)
     imu_T_rx = rx_T_imu.inverse()
-    validation = validate_imu(imu, spec.update_rate, MAX_IMU_GAP_SAMPLES)
-    imu = validation.track
-    intervals = imu_intervals(imu, spec, stamps)
+    validation = None
+    if intervals is None:
+        validation = validate_imu(imu, spec.update_rate, MAX_IMU_GAP_SAMPLES)
+        intervals = imu_intervals(validation.track, spec, stamps)
     graph = _qada_factors(epochs, receiver, k, imu_T_rx)
     graph.push_back(inertial_factors(intervals, spec, stamps, motion))
     values = start_values(epochs, stamps, receiver, intrinsics, rx_T_imu, len(epochs))
@@ -295,14 +300,14 @@ def smooth_inertial(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.in
                          intervals.uncovered, validation)
 
 
-def _warm_up(solver, epochs, stamps, first: int, last: int, receiver: ReceiverSpec, k, imu,
-             spec: ImuSpec, motion: ConstantVelocityPrior, imu_T_rx: gtsam.Pose3,
-             intrinsics: Intrinsics):
+def _warm_up(solver, epochs, stamps, first: int, last: int, receiver: ReceiverSpec, k,
+             all_intervals: ImuIntervals, spec: ImuSpec, motion: ConstantVelocityPrior,
+             imu_T_rx: gtsam.Pose3, intrinsics: Intrinsics):
     """Start an online solver with the batch solution of epochs ``first..last``: the window's
     graph, every factor linearized at that solution; the last epoch's state."""
     window = list(epochs[first:last + 1])
     window_stamps = stamps[first:last + 1]
-    intervals = imu_intervals(imu, spec, window_stamps)
+    intervals = ImuIntervals(all_intervals.samples[first:last])
     graph = _qada_factors(window, receiver, k, imu_T_rx, first)
     graph.push_back(inertial_factors(intervals, spec, window_stamps, motion, first))
     local = start_values(window, window_stamps, receiver, intrinsics, imu_T_rx.inverse(),
@@ -329,7 +334,8 @@ def track_online_inertial(epochs: Sequence[EpochObservation], stamps_ns: NDArray
                           mode: str = "isam2", lag_s: float = 1.0,
                           intrinsics: Intrinsics | None = None,
                           motion: ConstantVelocityPrior | None = None,
-                          covariances: bool = False) -> OnlineEstimate:
+                          covariances: bool = False,
+                          intervals: ImuIntervals | None = None) -> OnlineEstimate:
     """Track a log epoch by epoch with its IMU: ISAM2 (restarted from an exact anchor, as
     :func:`~qada_gtsam.estimation.online.track_online`) or the fixed-lag smoother, on the graph of
     :func:`smooth_inertial`.
@@ -342,6 +348,7 @@ def track_online_inertial(epochs: Sequence[EpochObservation], stamps_ns: NDArray
     which the online update cannot do) starts the solver, and the window's epochs get their poses
     at its end. From a single closed-form start the tracker kept the start's attitude error in
     its linearization: at 1 W its online error was 3.4 x the constant-velocity tracker's.
+    ``intervals`` as for :func:`smooth_inertial`.
     """
     if mode not in ONLINE_MODES:
         raise ValueError(f"mode must be one of {ONLINE_MODES}, got {mode!r}")
@@ -356,8 +363,9 @@ def track_online_inertial(epochs: Sequence[EpochObservation], stamps_ns: NDArray
     imu_T_rx = rx_T_imu.inverse()
     adjoint = rx_T_imu.AdjointMap()
     params = preintegration_parameters(spec)
-    imu = validate_imu(imu, spec.update_rate, MAX_IMU_GAP_SAMPLES).track
-    intervals = imu_intervals(imu, spec, stamps)
+    if intervals is None:
+        intervals = imu_intervals(validate_imu(imu, spec.update_rate, MAX_IMU_GAP_SAMPLES).track,
+                                  spec, stamps)
 
     def new_solver():
         return AnchoredIsam2(ISAM2_HORIZON_S) if mode == "isam2" else FixedLag(lag_s)
@@ -380,8 +388,8 @@ def track_online_inertial(epochs: Sequence[EpochObservation], stamps_ns: NDArray
             if (stamps[index] - stamps[warm_from]) * 1e-9 < WARMUP_S and index < len(epochs) - 1:
                 continue  # collecting the warm-up window
             try:
-                state = _warm_up(solver, epochs, stamps, warm_from, index, receiver, k, imu,
-                                 spec, motion, imu_T_rx, intrinsics)
+                state = _warm_up(solver, epochs, stamps, warm_from, index, receiver, k,
+                                 intervals, spec, motion, imu_T_rx, intrinsics)
             except (RuntimeError, ValueError):  # no start in the window: try the next one
                 solver, warm_from, restarts = new_solver(), None, restarts + 1
                 continue
