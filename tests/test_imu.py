@@ -179,8 +179,10 @@ def test_qada_simulate_and_track_with_an_imu(tmp_path, capsys):
     for mode in ("isam2", "fixed-lag", "ekf"):
         assert qada("track", bag, *common, "--imu", imu_file, "--mode", mode, "-o",
                     tmp_path / f"{mode}.tum") == 0
-    assert qada("track", bag, *common, "--imu", imu_file, "--mode", "epoch", "-o",
-                tmp_path / "e.tum") == 2
+    for refused in (["--mode", "epoch"], ["--motion", "random-walk"], ["--solver", "graph"],
+                    ["--robust", "huber"]):
+        assert qada("track", bag, *common, "--imu", imu_file, *refused, "-o",
+                    tmp_path / "e.tum") == 2
     assert qada("simulate", "paper_office", "-o", tmp_path / "plain", "--duration-s", "2") == 0
     assert qada("track", tmp_path / "plain", "--leds", tmp_path / "plain.leds.yaml",
                 "--receiver", tmp_path / "plain.receiver.yaml", "--imu", imu_file, "-o",

@@ -345,10 +345,12 @@ def track(
     check_solver(solver, mode, robust, measurement)
     refined_path = output.with_name(output.stem + ".refined-leds.yaml")
     if imu is not None and (mode == "epoch" or refine_map or robust != "none"
-                            or measurement != "normdiff"):
+                            or measurement != "normdiff" or solver != "auto"
+                            or motion != "constant-velocity" or weighting != "sigma"):
         raise ValueError("--imu serves --mode smooth, isam2, fixed-lag (GTSAM's preintegrated "
                          "IMU factors) and ekf (the inertial EKF) with the normalized "
-                         "differences, without --robust or --refine-map")
+                         "differences and sigma weighting, without --robust, --refine-map, "
+                         "--solver or --motion (the IMU replaces the motion prior)")
     if refine_map:
         _check_refine_map(mode, motion, weighting, robust, measurement, solver)
     for target in (output, covariance_path(output), *([refined_path] if refine_map else [])):
