@@ -360,7 +360,9 @@ def survey_map(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64],
     SurveyResult
     """
     if any(epoch.luminaires is not None for epoch in epochs):
-        raise ValueError("the survey models point sources; the map gives luminaire radii")
+        raise ValueError("the survey models point sources and the map gives luminaire radii: "
+                         "survey with a copy of the map without the radius keys (the discs' "
+                         "centres are what it refines), then put the radii back")
     prior = prior or ConstantVelocityPrior()
     intrinsics = intrinsics or receiver.intrinsics
     k = intrinsics.model_vector()
