@@ -52,7 +52,17 @@ ROBUST_THRESHOLDS = {Robust.HUBER: 2.4477, Robust.CAUCHY: 2.4477}
 
 @dataclass(frozen=True)
 class NormDiffModel:
-    """What a factor needs besides its keys: the epoch, the aperture and the weighting."""
+    """What a factor needs besides its keys: the epoch, the aperture and the weighting.
+
+    ``Sigma`` (eq. 20) is evaluated at the measured ``t`` (the paper's weighting), or at
+    ``weights_mu`` when given: a prediction that does not depend on this epoch's noise (an online
+    tracker's, or a previous solve's). Weights from the measured ``t`` move with its noise: the
+    residuals whose ``t`` came out smaller weigh more, and a solve that averages many epochs is
+    pulled toward spots nearer the centre (on 30 s office logs at 1 W, a pose offset held
+    constant over the log came out 4.7 mm low along the boresight, 5.4 of its std, against 1.4 mm
+    with the weights at the true ``mu``). With the measured RSS sum for the SNR the whitened
+    residual ``(D - mu S) / sigma_S`` is then exactly linear in the noise.
+    """
 
     epoch: EpochObservation
     aperture_radius: float
@@ -60,12 +70,14 @@ class NormDiffModel:
     weighting: Weighting = Weighting.SIGMA
     robust: Robust = Robust.NONE
     robust_threshold: float | None = None
+    weights_mu: NDArray[np.float64] | None = None
 
     def whiteners(self) -> NDArray[np.float64]:
         """``W_j`` of every LED, shape (N, 2, 2)."""
         if self.weighting is Weighting.UNWEIGHTED:
             return np.broadcast_to(np.eye(2), (len(self.epoch), 2, 2))
-        return normdiff_whitener(self.epoch.t, self.epoch.snr, self.noise_correlation)
+        at = self.epoch.t if self.weights_mu is None else self.weights_mu
+        return normdiff_whitener(at, self.epoch.snr, self.noise_correlation)
 
     def robust_estimator(self) -> gtsam.noiseModel.mEstimator.Base | None:
         """GTSAM's m-estimator for the chosen loss, or ``None``."""

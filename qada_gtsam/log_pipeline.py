@@ -222,25 +222,33 @@ class Latency:
     first_minute_median, last_minute_median : float
         Over the epochs of the log's first and last 60 s (they overlap on a log shorter than
         2 minutes).
+    cpu : Latency, optional
+        The same of the updates' CPU time (:mod:`~qada_gtsam.estimation.update_clock`): the
+        tracker's own cost, which another job on the machine does not lengthen.
     """
 
     median: float
     p99: float
     first_minute_median: float
     last_minute_median: float
+    cpu: Latency | None = None
 
     @classmethod
-    def of(cls, stamps_ns: NDArray[np.int64], ms_per_epoch: NDArray[np.float64]) -> Latency | None:
-        """From update times aligned with ``stamps_ns`` (NaN where an epoch had no update)."""
+    def of(cls, stamps_ns: NDArray[np.int64], ms_per_epoch: NDArray[np.float64],
+           cpu_ms_per_epoch: NDArray[np.float64] | None = None) -> Latency | None:
+        """From update times aligned with ``stamps_ns`` (NaN where an epoch had no update),
+        wall and, when given, CPU."""
         tracked = np.isfinite(ms_per_epoch)
         if not tracked.any():
             return None
         seconds = (stamps_ns - stamps_ns[0]) * 1e-9
         first = tracked & (seconds <= LATENCY_WINDOW_S)
         last = tracked & (seconds >= seconds[-1] - LATENCY_WINDOW_S)
+        cpu = None if cpu_ms_per_epoch is None else cls.of(stamps_ns, cpu_ms_per_epoch)
         return cls(float(np.median(ms_per_epoch[tracked])),
                    float(np.percentile(ms_per_epoch[tracked], 99)),
-                   float(np.median(ms_per_epoch[first])), float(np.median(ms_per_epoch[last])))
+                   float(np.median(ms_per_epoch[first])), float(np.median(ms_per_epoch[last])),
+                   cpu)
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -271,6 +279,9 @@ class LogTrack:
         Per-epoch update times of the streaming modes (isam2, fixed-lag, ekf).
     warnings : tuple of str
         What the user should know about the run (one line each).
+    dark_rule_dropped : int
+        LED observations the trackers with an IMU left out as too close to the importer's dark
+        rule (:mod:`~qada_gtsam.estimation.dark_rule`).
     """
 
     mode: str
@@ -281,6 +292,7 @@ class LogTrack:
     fit: FitTest | None = None
     latency: Latency | None = None
     warnings: tuple[str, ...] = ()
+    dark_rule_dropped: int = 0
 
     @property
     def coverage(self) -> float:
@@ -403,13 +415,13 @@ def track_log(data: LogEpochs, receiver: ReceiverSpec, *, mode: str = "smooth",
         result = run_ekf(data.epochs, stamps, receiver, intrinsics=intrinsics,
                          gate_alpha=GATE_ALPHA if robust != "none" else None)
         poses, covariances = list(result.poses), list(result.covariances)
-        latency = Latency.of(stamps, result.ms_per_epoch)
+        latency = Latency.of(stamps, result.ms_per_epoch, result.cpu_ms_per_epoch)
     else:
         result = track_online(data.epochs, stamps, receiver, mode=mode, lag_s=lag_s,
                               intrinsics=intrinsics, prior=prior, weighting=weighting,
                               robust=robust, covariances=True, **measured)
         poses, covariances = list(result.online_poses), list(result.online_covariances)
-        latency = Latency.of(stamps, result.ms_per_epoch)
+        latency = Latency.of(stamps, result.ms_per_epoch, result.cpu_ms_per_epoch)
     seconds = time.perf_counter() - start
     fit = residual_fit(data.epochs, poses, covariances, intrinsics or receiver.intrinsics, [],
                        receiver.aperture_radius, receiver.noise_correlation, data.noise_level,
@@ -455,14 +467,14 @@ def track_log_inertial(data: LogEpochs, imu: ImuTrack, receiver: ReceiverSpec, s
         result = run_inertial_ekf(data.epochs, data.stamps_ns, receiver, validation.track, spec,
                                   intrinsics=intrinsics)
         poses, covariances, stopped = list(result.poses), list(result.covariances), None
-        latency = Latency.of(data.stamps_ns, result.ms_per_epoch)
+        latency = Latency.of(data.stamps_ns, result.ms_per_epoch, result.cpu_ms_per_epoch)
     else:
         result = track_online_inertial(data.epochs, data.stamps_ns, receiver, validation.track,
                                        spec, mode=mode, lag_s=lag_s, intrinsics=intrinsics,
                                        covariances=True, intervals=intervals)
         poses, covariances = list(result.online_poses), list(result.online_covariances)
         stopped = None
-        latency = Latency.of(data.stamps_ns, result.ms_per_epoch)
+        latency = Latency.of(data.stamps_ns, result.ms_per_epoch, result.cpu_ms_per_epoch)
     seconds = time.perf_counter() - start
     warnings = [line for line in [validation.summary()] if line]
     if uncovered:
@@ -476,4 +488,4 @@ def track_log_inertial(data: LogEpochs, imu: ImuTrack, receiver: ReceiverSpec, s
                        parameter_covariance=None if intrinsics is not None
                        else receiver.parameter_covariance)
     return LogTrack(mode, data.stamps_ns, poses, covariances, seconds, fit, latency,
-                    warnings=tuple(warnings))
+                    warnings=tuple(warnings), dark_rule_dropped=result.dark_rule_dropped)

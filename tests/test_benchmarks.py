@@ -136,6 +136,9 @@ def test_quick_bench_reports_every_key_and_target(capsys):
         assert row["smooth_graph"]["difference"]["max_rotation_rad"] < 1e-6
         for mode in ("isam2", "fixed-lag", "ekf"):
             assert row[mode]["latency_ms"]["median"] > 0
+            # CPU time of the update: at most the wall time on each of the 2 cores
+            cpu = row[mode]["latency_ms"]["cpu"]
+            assert 0 < cpu["median"] <= 2.05 * row[mode]["latency_ms"]["median"]
     assert long["cut_off"]["fraction_read"] >= 0.4 and long["cut_off"]["unreadable_counted"] > 0
     assert data["inertial"]["isam2_imu_ms_median"] > 0
     assert data["inertial"]["ekf_imu_real_time_factor"] > 0

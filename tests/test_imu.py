@@ -233,6 +233,22 @@ def test_isam2_with_the_imu_carries_a_blackout_across_its_restarts():
     assert np.nanmax(errors["imu"][seconds > 2.0]) < 0.03
 
 
+def test_isam2_with_the_imu_is_consistent_at_1_w():
+    """At 1 W the dark rule's selection biased the LEDs near it: NEES in band on 10% of this
+    log's epochs (mean 25) when they were used; left out at the prediction, 92% (mean 9.6)."""
+    from qada_gtsam.estimation.inertial import track_online_inertial
+    from qada_gtsam.evaluation import nees_in_band, pose_nees
+
+    spec = _spec()
+    log = blackout_log(np.random.default_rng(2), spec, 14.0, (8.0, 9.0), power_w=1.0)
+    result = track_online_inertial(log.epochs, log.data.stamps_ns, log.simulated.receiver,
+                                   log.simulated.log.imu, spec, mode="isam2", covariances=True)
+    nees = pose_nees(result.online_poses, result.online_covariances, log.rotations,
+                     log.positions)
+    assert result.dark_rule_dropped > 0
+    assert nees_in_band(nees) > 0.8 and np.nanmean(nees) < 15.0
+
+
 def test_the_inertial_ekf_carries_a_blackout_and_is_consistent():
     from qada_gtsam.estimation.ekf import run_ekf
     from qada_gtsam.estimation.inertial_ekf import run_inertial_ekf

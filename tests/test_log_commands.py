@@ -40,6 +40,10 @@ def test_simulate_calibrate_track_evaluate_report(workspace, capsys):
                     w / "calibrated.yaml", "--mode", mode, "-o", w / f"{mode}.tum", "--json") == 0
         summary = json.loads(capsys.readouterr().out)
         assert summary["coverage"] == 1.0
+        if mode == "ekf":  # a streaming mode: its update times, wall and CPU
+            latency = summary["latency_ms"]
+            assert 0 < latency["cpu"]["median"] <= 2.05 * latency["median"]
+            assert set(latency["cpu"]) == set(latency) and latency["cpu"]["cpu"] is None
         assert qada("evaluate", w / f"{mode}.tum", "--ground-truth", w / "office.bag",
                     "--json") == 0
         evaluation = json.loads(capsys.readouterr().out)

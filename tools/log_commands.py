@@ -390,6 +390,7 @@ def track(
                "skipped": data.skipped, "unusable": data.unusable,
                "fit": None if result.fit is None else result.fit.to_dict(),
                "latency_ms": None if result.latency is None else result.latency.to_dict(),
+               "dark_rule_dropped": result.dark_rule_dropped,
                "warnings": list(result.warnings),
                "written": [str(path) for path in written]
                + ([str(refined_path)] if refine_map else [])}
@@ -405,13 +406,22 @@ def track(
     for warning in result.warnings:
         err_console.print(f"[yellow]warning:[/] {warning}")
     _print_fit(result.fit)
+    if result.dark_rule_dropped:
+        from qada_gtsam.estimation.dark_rule import DARK_RULE_MARGIN_STDS
+
+        console.print(f"{result.dark_rule_dropped} LED observations left out: their weakest "
+                      f"quadrant was expected within {DARK_RULE_MARGIN_STDS:g} noise std of the "
+                      "importer's dark rule, whose selection biases them")
     latency = result.latency
     console.print(f"{mode}: {summary['epochs']} epochs, coverage {result.coverage:.3f}, "
                   f"{result.seconds:.1f} s ({summary['ms_per_epoch']:.2f} ms/epoch"
                   + ("" if latency is None else
                      f"; update median {latency.median:.2f} ms, p99 {latency.p99:.2f} ms, "
                      f"first minute {latency.first_minute_median:.2f}, last minute "
-                     f"{latency.last_minute_median:.2f}")
+                     f"{latency.last_minute_median:.2f}"
+                     + ("" if latency.cpu is None else
+                        f"; CPU {latency.cpu.first_minute_median:.2f} / "
+                        f"{latency.cpu.last_minute_median:.2f}"))
                   + "); wrote " + ", ".join(summary["written"]))
 
 

@@ -32,7 +32,7 @@ def inertial(duration_s: float = 300.0, ekf_duration_s: float = 30.0, *, seed: i
     data = log_epochs(simulated.log, simulated.led_map, simulated.receiver)
     tracked = track_online_inertial(data.epochs, data.stamps_ns, simulated.receiver,
                                     simulated.log.imu, spec, mode="isam2")
-    latency = Latency.of(data.stamps_ns, tracked.ms_per_epoch)
+    latency = Latency.of(data.stamps_ns, tracked.ms_per_epoch, tracked.cpu_ms_per_epoch)
     short = data.stamps_ns <= data.stamps_ns[0] + int(ekf_duration_s * 1e9)
     filtered = run_inertial_ekf([e for e, keep in zip(data.epochs, short, strict=True) if keep],
                                 data.stamps_ns[short], simulated.receiver, simulated.log.imu,

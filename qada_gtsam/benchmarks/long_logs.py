@@ -3,10 +3,10 @@ commands, each in its own process (so that its peak resident memory is its own).
 
 Per log: the import (``read_bag`` and ``log_epochs``, with every skip count), then ``qada track``
 in each mode (wall time of the command, its estimation time, the per-epoch latency of the
-streaming modes at the start and the end, peak memory), the GTSAM-graph smoother on the logs up
-to :data:`GRAPH_MAX_S` (same answer, and the speed-up), and the exponent of each mode's time
-against the log length. Also a cut-off recording: a :data:`CUT_LOG_S` log's mcap cut at half its
-size.
+streaming modes at the start and the end, wall and CPU, peak memory), the GTSAM-graph smoother
+on the logs up to :data:`GRAPH_MAX_S` (same answer, and the speed-up), and the exponent of each
+mode's time against the log length. Also a cut-off recording: a :data:`CUT_LOG_S` log's mcap
+cut at half its size.
 """
 
 from __future__ import annotations
@@ -114,9 +114,10 @@ def long_logs(durations: Sequence[float] = LONG_LOG_DURATIONS, *, seed: int = 0,
         exponents["smooth_estimation"] = power_law_exponent(
             epochs, [row["smooth"]["seconds"] for row in rows])
         exponents["import"] = power_law_exponent(epochs, [row["import"]["seconds"] for row in rows])
-    latency_ratios = {mode: max(row[mode]["latency_ms"]["last_minute_median"]
-                                / row[mode]["latency_ms"]["first_minute_median"] for row in rows)
+    latency_ratios = {mode: max(_last_over_first(row[mode]["latency_ms"]) for row in rows)
                       for mode in ("isam2", "fixed-lag", "ekf")}
+    cpu_ratios = {mode: max(_last_over_first(row[mode]["latency_ms"]["cpu"]) for row in rows)
+                  for mode in ("isam2", "fixed-lag", "ekf")}
     longest = rows[-1]
     return {"rows": rows, "exponents": exponents,
             "cut_off": {"duration_s": cut_log_s, "epochs_in_log": cut_epochs,
@@ -130,11 +131,17 @@ def long_logs(durations: Sequence[float] = LONG_LOG_DURATIONS, *, seed: int = 0,
                                      if "smooth_graph" in row),
             "cut_off_fraction_read": recovered["epochs"] / cut_epochs,
             "latency_last_over_first": latency_ratios,
+            "cpu_last_over_first": cpu_ratios,
             "longest_import_s": longest["import"]["seconds"],
             "longest_smooth_command_s": longest["smooth"]["command_s"],
             "longest_smooth_peak_mb": longest["smooth"]["peak_mb"],
             "longest_isam2_median_ms": longest["isam2"]["latency_ms"]["median"],
             "longest_fixed_lag_median_ms": longest["fixed-lag"]["latency_ms"]["median"]}
+
+
+def _last_over_first(latency: dict) -> float:
+    """Last-minute median update time over the first minute's."""
+    return latency["last_minute_median"] / latency["first_minute_median"]
 
 
 def _peak_mb() -> float:

@@ -33,7 +33,6 @@ good).
 
 from __future__ import annotations
 
-import time
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -48,6 +47,7 @@ from qada_gtsam.epoch import EpochObservation
 from qada_gtsam.estimation.noise_level import absolute_epochs
 from qada_gtsam.estimation.outliers import DivergenceMonitor
 from qada_gtsam.estimation.pose import tracking_start
+from qada_gtsam.estimation.update_clock import UpdateClock
 from qada_gtsam.factors.motion import ConstantVelocityPrior
 from qada_gtsam.intrinsics import Intrinsics, ParameterSelection
 from qada_gtsam.model.measurement import predict_mu
@@ -62,8 +62,9 @@ GATE_ALPHA = 1e-3
 
 @dataclass(frozen=True)
 class EkfEstimate:
-    """Per-epoch filtered poses, their 6x6 covariances (``[theta, rho]``), update times (ms) and
-    the intrinsics at the end (estimated along when they were uncertain)."""
+    """Per-epoch filtered poses, their 6x6 covariances (``[theta, rho]``), update times (wall,
+    ms; ``cpu_ms_per_epoch`` their CPU time) and the intrinsics at the end (estimated along when
+    they were uncertain)."""
 
     stamps_ns: NDArray[np.int64]
     poses: list[gtsam.Pose3 | None]
@@ -72,6 +73,7 @@ class EkfEstimate:
     intrinsics: Intrinsics | None = None
     gated_leds: int = 0
     restarts: int = 0
+    cpu_ms_per_epoch: NDArray[np.float64] | None = None
 
     @property
     def coverage(self) -> float:
@@ -122,12 +124,12 @@ def run_ekf(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64],
     pose, velocity = None, np.zeros(3)
     poses: list[gtsam.Pose3 | None] = [None] * len(epochs)
     covariances: list[NDArray[np.float64] | None] = [None] * len(epochs)
-    elapsed = np.full(len(epochs), np.nan)
+    clock = UpdateClock(len(epochs))
     gate = None if gate_alpha is None else float(chi2.ppf(1.0 - gate_alpha, 2))
     monitor = DivergenceMonitor()
     gated, restarts = 0, 0
     for index, epoch in enumerate(epochs):
-        start = time.perf_counter()
+        clock.start()
         if pose is None:
             pose = tracking_start(epoch, receiver, k, "none" if gate is None else "huber")
             if pose is None:
@@ -185,9 +187,9 @@ def run_ekf(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64],
             ekf.x = np.zeros((dim, 1))
         poses[index] = pose
         covariances[index] = ekf.P[:6, :6].copy()
-        elapsed[index] = (time.perf_counter() - start) * 1e3
-    return EkfEstimate(stamps, poses, covariances, elapsed, Intrinsics.from_vector(k), gated,
-                       restarts)
+        clock.stop(index)
+    return EkfEstimate(stamps, poses, covariances, clock.wall_ms, Intrinsics.from_vector(k), gated,
+                       restarts, cpu_ms_per_epoch=clock.cpu_ms)
 
 
 def _innovation_gate(innovation: NDArray[np.float64], jacobian: NDArray[np.float64],

@@ -50,6 +50,7 @@ from scipy.stats import chi2 as chi2_distribution
 from scipy.stats import f as f_distribution
 
 from qada_gtsam.epoch import EpochObservation, NoiseLevel
+from qada_gtsam.estimation.dark_rule import expected_weakest_quadrant
 from qada_gtsam.intrinsics import PARAMETER_NAMES, Intrinsics
 from qada_gtsam.model.observation import normdiff_whitener
 from qada_gtsam.model.spot_model import differences_of_areas, predict_areas
@@ -478,6 +479,5 @@ class _Rows:
         without raw RSS or level."""
         if level is None:
             return np.ones(self.t.shape[0], dtype=bool)
-        shares = self.areas / self.areas.sum(axis=1, keepdims=True)
-        weakest = np.min(shares * self.rss_sums[:, None], axis=1)
+        weakest = expected_weakest_quadrant(self.areas, self.rss_sums)
         return np.isnan(self.rss_sums) | (weakest >= FIT_MIN_QUADRANT_NOISE_STDS * level.std)

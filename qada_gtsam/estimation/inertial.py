@@ -21,7 +21,6 @@ walk instead, and is counted.
 
 from __future__ import annotations
 
-import time
 from collections.abc import Sequence
 from dataclasses import dataclass
 from itertools import pairwise
@@ -32,15 +31,18 @@ from numpy.typing import NDArray
 
 from qada_gtsam.config import ReceiverSpec
 from qada_gtsam.epoch import EpochObservation
+from qada_gtsam.estimation.dark_rule import DarkRuleGuard, clear_epochs
 from qada_gtsam.estimation.incremental import ISAM2_HORIZON_S, AnchoredIsam2, FixedLag
 from qada_gtsam.estimation.noise_level import absolute_epochs
 from qada_gtsam.estimation.online import ONLINE_MODES, OnlineEstimate
 from qada_gtsam.estimation.pose import tracking_start
+from qada_gtsam.estimation.update_clock import UpdateClock
 from qada_gtsam.factors.motion import ConstantVelocityPrior, pose_key, velocity_key
 from qada_gtsam.factors.normdiff import NormDiffModel, body_pose_factor
 from qada_gtsam.imu.spec import ImuSpec
 from qada_gtsam.imu.validation import ImuValidation, validate_imu
 from qada_gtsam.intrinsics import Intrinsics
+from qada_gtsam.model.measurement import predict_mu
 from qada_gtsam.rss_log import ImuTrack
 
 #: An interval whose IMU samples are further apart than this many sample periods is not covered.
@@ -52,6 +54,11 @@ MAX_IMU_GAP_SAMPLES = 3.0
 SUBSTEPS = 4
 #: Warm-up window of the online trackers with the IMU, s.
 WARMUP_S = 2.0
+#: Solves of the inertial smoother, each on the LEDs clear of the dark rule
+#: (:mod:`~qada_gtsam.estimation.dark_rule`) with ``Sigma`` at the ``mu`` of the last one's
+#: poses (the first at the constant-velocity smoother's, centimetres off at 1 W): weights and
+#: selection from the measured ``t`` would move with its noise (:class:`NormDiffModel`).
+SOLVES = 2
 #: Std of the first epoch's velocity prior, m/s (weak: the data fix it).
 INITIAL_SPEED_STD = 1.0
 
@@ -132,7 +139,8 @@ class InertialTrack:
     """Outcome of :func:`smooth_inertial`: receiver poses ``world_T_rx`` and their covariances
     (6x6, tangent ``[omega, v]``), the IMU's world velocities (K, 3) and biases (K, 6:
     accelerometer then gyroscope, m/s^2 and rad/s), the intervals without IMU, and what the IMU
-    validation skipped (:mod:`~qada_gtsam.imu.validation`)."""
+    validation skipped (:mod:`~qada_gtsam.imu.validation`), and the LED observations left out
+    as too close to the importer's dark rule (:mod:`~qada_gtsam.estimation.dark_rule`)."""
 
     poses: list[gtsam.Pose3]
     pose_covariances: list[NDArray[np.float64]] | None
@@ -143,6 +151,7 @@ class InertialTrack:
     reason: str
     uncovered_intervals: int
     imu: ImuValidation | None = None
+    dark_rule_dropped: int = 0
 
 
 def prepared(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64],
@@ -197,14 +206,32 @@ def _bias_walk(spec: ImuSpec, index: int, dt: float) -> gtsam.BetweenFactorConst
 
 
 def _qada_factors(epochs, receiver: ReceiverSpec, k, imu_T_rx: gtsam.Pose3,
-                  offset: int = 0) -> gtsam.NonlinearFactorGraph:
-    """The QADA factors on the IMU poses of ``epochs`` (keys from index ``offset``)."""
+                  offset: int = 0, weights_at: Sequence[gtsam.Pose3] | None = None
+                  ) -> gtsam.NonlinearFactorGraph:
+    """The QADA factors on the IMU poses of ``epochs`` (keys from index ``offset``), weighted
+    at the receiver poses ``weights_at`` (:func:`predicted_model`; default: at the measured
+    ``t``)."""
     graph = gtsam.NonlinearFactorGraph()
     for local, epoch in enumerate(epochs):
         if len(epoch):
-            model = NormDiffModel(epoch, receiver.aperture_radius, receiver.noise_correlation)
+            model = predicted_model(epoch, receiver, k,
+                                    None if weights_at is None else weights_at[local])
             graph.add(body_pose_factor(pose_key(offset + local), model, k, imu_T_rx))
     return graph
+
+
+def predicted_model(epoch: EpochObservation, receiver: ReceiverSpec, k,
+                    world_T_rx: gtsam.Pose3 | None) -> NormDiffModel:
+    """The epoch's factor model with ``Sigma`` at the ``mu`` predicted at ``world_T_rx``, a
+    pose that does not depend on this epoch's noise (``None``: at the measured ``t``; see
+    :class:`~qada_gtsam.factors.normdiff.NormDiffModel`)."""
+    weights_mu = None
+    if world_T_rx is not None:
+        weights_mu = predict_mu(world_T_rx.rotation().matrix(),
+                                np.asarray(world_T_rx.translation()), epoch.led_positions, k,
+                                receiver.aperture_radius, luminaires=epoch.luminaires).mu
+    return NormDiffModel(epoch, receiver.aperture_radius, receiver.noise_correlation,
+                         weights_mu=weights_mu)
 
 
 def optimize(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values, max_iterations: int
@@ -283,10 +310,16 @@ def smooth_inertial(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.in
     if intervals is None:
         validation = validate_imu(imu, spec.update_rate, MAX_IMU_GAP_SAMPLES)
         intervals = imu_intervals(validation.track, spec, stamps)
-    graph = _qada_factors(epochs, receiver, k, imu_T_rx)
-    graph.push_back(inertial_factors(intervals, spec, stamps, motion))
-    values = start_values(epochs, stamps, receiver, intrinsics, rx_T_imu, len(epochs))
-    result, iterations, converged, reason = optimize(graph, values, max_iterations)
+    result = start_values(epochs, stamps, receiver, intrinsics, rx_T_imu, len(epochs))
+    imu_graph = inertial_factors(intervals, spec, stamps, motion)
+    iterations = 0
+    for _ in range(SOLVES):  # LEDs and weights at the last solution (or the start)
+        at = [result.atPose3(pose_key(i)).compose(imu_T_rx) for i in range(len(epochs))]
+        clear, dark_dropped = clear_epochs(epochs, stamps, at, k, receiver.aperture_radius)
+        graph = _qada_factors(clear, receiver, k, imu_T_rx, weights_at=at)
+        graph.push_back(imu_graph)
+        result, passed, converged, reason = optimize(graph, result, max_iterations)
+        iterations += passed
     poses = [result.atPose3(pose_key(i)).compose(imu_T_rx) for i in range(len(epochs))]
     covariances = None
     if pose_covariances:
@@ -297,14 +330,15 @@ def smooth_inertial(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.in
     velocities = np.array([result.atVector(velocity_key(i)) for i in range(len(epochs))])
     biases = np.array([result.atConstantBias(bias_key(i)).vector() for i in range(len(epochs))])
     return InertialTrack(poses, covariances, velocities, biases, iterations, converged, reason,
-                         intervals.uncovered, validation)
+                         intervals.uncovered, validation, dark_dropped)
 
 
 def _warm_up(solver, epochs, stamps, first: int, last: int, receiver: ReceiverSpec, k,
              all_intervals: ImuIntervals, spec: ImuSpec, motion: ConstantVelocityPrior,
-             imu_T_rx: gtsam.Pose3, intrinsics: Intrinsics):
+             imu_T_rx: gtsam.Pose3, intrinsics: Intrinsics, guard: DarkRuleGuard):
     """Start an online solver with the batch solution of epochs ``first..last``: the window's
-    graph, every factor linearized at that solution; the last epoch's state."""
+    graph, every factor linearized at that solution, solved again on the LEDs that ``guard``
+    finds clear of the dark rule there; the last epoch's state."""
     window = list(epochs[first:last + 1])
     window_stamps = stamps[first:last + 1]
     intervals = ImuIntervals(all_intervals.samples[first:last])
@@ -318,6 +352,13 @@ def _warm_up(solver, epochs, stamps, first: int, last: int, receiver: ReceiverSp
         values.insert(velocity_key(first + offset), local.atVector(velocity_key(offset)))
         values.insert(bias_key(first + offset), local.atConstantBias(bias_key(offset)))
     solution, *_ = optimize(graph, values, 50)
+    at = [solution.atPose3(pose_key(first + offset)).compose(imu_T_rx)
+          for offset in range(len(window))]
+    window = [guard.clear(epoch, stamp * 1e-9, pose)
+              for epoch, stamp, pose in zip(window, window_stamps, at, strict=True)]
+    graph = _qada_factors(window, receiver, k, imu_T_rx, first, weights_at=at)  # there again
+    graph.push_back(inertial_factors(intervals, spec, window_stamps, motion, first))
+    solution, *_ = optimize(graph, solution, 50)
     own = [key for index in range(first, last + 1)
            for key in (pose_key(index), velocity_key(index), bias_key(index))]
     solver.update(graph, solution, last, stamps[last] * 1e-9, own)
@@ -373,11 +414,12 @@ def track_online_inertial(epochs: Sequence[EpochObservation], stamps_ns: NDArray
     solver = new_solver()
     online: list[gtsam.Pose3 | None] = [None] * len(epochs)
     online_cov: list[NDArray[np.float64] | None] = [None] * len(epochs)
-    elapsed = np.full(len(epochs), np.nan)
+    clock = UpdateClock(len(epochs))
     started, restarts, warm_from = None, 0, None
+    guard = DarkRuleGuard(k, receiver.aperture_radius)
     state = None  # (world_T_imu, velocity, bias) of the previous epoch
     for index, epoch in enumerate(epochs):
-        clock = time.perf_counter()
+        clock.start()
         graph, values = gtsam.NonlinearFactorGraph(), gtsam.Values()
         keys = [pose_key(index), velocity_key(index), bias_key(index)]
         if started is None:
@@ -389,7 +431,7 @@ def track_online_inertial(epochs: Sequence[EpochObservation], stamps_ns: NDArray
                 continue  # collecting the warm-up window
             try:
                 state = _warm_up(solver, epochs, stamps, warm_from, index, receiver, k,
-                                 intervals, spec, motion, imu_T_rx, intrinsics)
+                                 intervals, spec, motion, imu_T_rx, intrinsics, guard)
             except (RuntimeError, ValueError):  # no start in the window: try the next one
                 solver, warm_from, restarts = new_solver(), None, restarts + 1
                 continue
@@ -398,7 +440,7 @@ def track_online_inertial(epochs: Sequence[EpochObservation], stamps_ns: NDArray
             for back in range(warm_from, index + 1):
                 online[back] = solver.pose(pose_key(back)).compose(imu_T_rx)
             started = index
-            elapsed[index] = (time.perf_counter() - clock) * 1e3
+            clock.stop(index)
             if covariances:
                 online_cov[index] = adjoint @ solver.covariance(keys[0]) @ adjoint.T
             continue
@@ -421,8 +463,10 @@ def track_online_inertial(epochs: Sequence[EpochObservation], stamps_ns: NDArray
                                                   keys[0], keys[1], bias_key(index - 1),
                                                   keys[2], measurements))
             bias = last_bias
+        predicted_rx = body.compose(imu_T_rx)  # LEDs and weights at the prediction
+        epoch = guard.clear(epoch, stamps[index] * 1e-9, predicted_rx)
         if len(epoch):
-            model = NormDiffModel(epoch, receiver.aperture_radius, receiver.noise_correlation)
+            model = predicted_model(epoch, receiver, k, predicted_rx)
             graph.add(body_pose_factor(keys[0], model, k, imu_T_rx))
         values.insert(keys[0], body)
         values.insert(keys[1], np.asarray(velocity, dtype=float))
@@ -440,7 +484,7 @@ def track_online_inertial(epochs: Sequence[EpochObservation], stamps_ns: NDArray
             solver.linearizer.forget([pose_key(index - 1), velocity_key(index - 1),
                                       bias_key(index - 1)])
         online[index] = state[0].compose(imu_T_rx)
-        elapsed[index] = (time.perf_counter() - clock) * 1e3
+        clock.stop(index)
         if covariances:  # not timed, as for the other trackers
             try:
                 online_cov[index] = adjoint @ solver.covariance(keys[0]) @ adjoint.T
@@ -451,4 +495,6 @@ def track_online_inertial(epochs: Sequence[EpochObservation], stamps_ns: NDArray
         smoothed = solver.smoothed_poses()
         final = [smoothed[i].compose(imu_T_rx) if i in smoothed else None
                  for i in range(len(epochs))]
-    return OnlineEstimate(mode, stamps, online, online_cov, final, elapsed, None, 0, restarts)
+    return OnlineEstimate(mode, stamps, online, online_cov, final, clock.wall_ms, None, 0,
+                          restarts, dark_rule_dropped=guard.dropped,
+                          cpu_ms_per_epoch=clock.cpu_ms)

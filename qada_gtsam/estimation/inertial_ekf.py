@@ -34,10 +34,12 @@ from numpy.typing import NDArray
 
 from qada_gtsam.config import ReceiverSpec
 from qada_gtsam.epoch import EpochObservation
+from qada_gtsam.estimation.dark_rule import DarkRuleGuard
 from qada_gtsam.estimation.ekf import EkfEstimate
 from qada_gtsam.estimation.inertial import INITIAL_SPEED_STD, SUBSTEPS
 from qada_gtsam.estimation.noise_level import absolute_epochs
 from qada_gtsam.estimation.pose import tracking_start
+from qada_gtsam.estimation.update_clock import UpdateClock
 from qada_gtsam.imu.spec import ImuSpec
 from qada_gtsam.imu.validation import validate_imu
 from qada_gtsam.intrinsics import Intrinsics
@@ -53,10 +55,13 @@ _INITIAL_STD = (0.05, 0.05)
 @dataclass(frozen=True)
 class InertialEkfEstimate(EkfEstimate):
     """:class:`~qada_gtsam.estimation.ekf.EkfEstimate` with the IMU biases at each epoch
-    (K, 6: accelerometer, gyroscope; NaN before the start) and the mean time per IMU step (us)."""
+    (K, 6: accelerometer, gyroscope; NaN before the start), the mean time per IMU step (us) and
+    the LED observations left out as too close to the importer's dark rule at the prediction
+    (:mod:`~qada_gtsam.estimation.dark_rule`)."""
 
     biases: NDArray[np.float64] | None = None
     us_per_imu_step: float = float("nan")
+    dark_rule_dropped: int = 0
 
 
 class _Filter:
@@ -135,11 +140,12 @@ def run_inertial_ekf(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.i
     poses: list[gtsam.Pose3 | None] = [None] * len(epochs)
     covariances: list[NDArray[np.float64] | None] = [None] * len(epochs)
     biases = np.full((len(epochs), 6), np.nan)
-    elapsed = np.full(len(epochs), np.nan)
+    clock = UpdateClock(len(epochs))
     steps, step_seconds = 0, 0.0
+    guard = DarkRuleGuard(k, receiver.aperture_radius)
     state: _Filter | None = None
     for index, epoch in enumerate(epochs):
-        clock = time.perf_counter()
+        clock.start()
         if state is None:
             start = tracking_start(epoch, receiver, k)
             if start is None:
@@ -151,9 +157,9 @@ def run_inertial_ekf(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.i
             step_clock = time.perf_counter()
             steps += _propagate(state, times, forces, rates, stamps[index - 1], stamps[index])
             step_seconds += time.perf_counter() - step_clock
+        world_T_rx = gtsam.Pose3(gtsam.Rot3(state.rotation), state.position).compose(imu_T_rx)
+        epoch = guard.clear(epoch, stamps[index] * 1e-9, world_T_rx)  # at the prediction
         if len(epoch):
-            world_T_imu = gtsam.Pose3(gtsam.Rot3(state.rotation), state.position)
-            world_T_rx = world_T_imu.compose(imu_T_rx)
             prediction = predict_mu(world_T_rx.rotation().matrix(),
                                     np.asarray(world_T_rx.translation()), epoch.led_positions,
                                     k, receiver.aperture_radius, jacobians=True,
@@ -162,7 +168,8 @@ def run_inertial_ekf(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.i
             to_receiver[:, 3:6] = adjoint[:, 3:6] @ state.rotation.T  # d p world -> body
             jacobian = np.zeros((2 * len(epoch), 15))
             jacobian[:, :6] = prediction.d_mu_d_pose.reshape(-1, 6) @ to_receiver
-            blocks = normdiff_covariance(epoch.t, epoch.snr, receiver.noise_correlation)
+            blocks = normdiff_covariance(prediction.mu, epoch.snr,  # at the prediction
+                                         receiver.noise_correlation)
             noise = np.zeros((2 * len(epoch), 2 * len(epoch)))
             for row, block in enumerate(blocks):
                 noise[2 * row:2 * row + 2, 2 * row:2 * row + 2] = block
@@ -175,10 +182,12 @@ def run_inertial_ekf(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.i
         to_receiver[:, 3:6] = adjoint[:, 3:6] @ state.rotation.T
         covariances[index] = to_receiver @ state.ekf.P[:6, :6] @ to_receiver.T
         biases[index] = state.biases
-        elapsed[index] = (time.perf_counter() - clock) * 1e3
-    return InertialEkfEstimate(stamps, poses, covariances, elapsed, Intrinsics.from_vector(k),
+        clock.stop(index)
+    return InertialEkfEstimate(stamps, poses, covariances, clock.wall_ms, Intrinsics.from_vector(k),
                                biases=biases,
-                               us_per_imu_step=1e6 * step_seconds / max(steps, 1))
+                               us_per_imu_step=1e6 * step_seconds / max(steps, 1),
+                               dark_rule_dropped=guard.dropped,
+                               cpu_ms_per_epoch=clock.cpu_ms)
 
 
 def _propagate(state: _Filter, times, forces, rates, start_ns: int, stop_ns: int) -> int:

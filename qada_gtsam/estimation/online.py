@@ -27,7 +27,6 @@ again: a diverged tracker never reports a pose as good.
 
 from __future__ import annotations
 
-import time
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -43,6 +42,7 @@ from qada_gtsam.estimation.outliers import DivergenceMonitor, OutlierTest, led_d
 from qada_gtsam.estimation.pose import tracking_start
 from qada_gtsam.estimation.rss_graph import Measurement, RssSettings, RssVariables
 from qada_gtsam.estimation.trajectory import INTRINSICS_KEY, EpochFactors
+from qada_gtsam.estimation.update_clock import UpdateClock
 from qada_gtsam.factors.motion import (
     ConstantVelocityPrior,
     MotionPrior,
@@ -74,6 +74,8 @@ class OnlineEstimate:
         ISAM2's smoothed trajectory after the last update (None for fixed-lag).
     ms_per_epoch : ndarray, shape (K,)
         Wall time of each update, ms (NaN before tracking started), without the covariance query.
+    cpu_ms_per_epoch : ndarray, shape (K,), optional
+        The same updates' CPU time (:mod:`~qada_gtsam.estimation.update_clock`), ms.
     intrinsics : Intrinsics, optional
         The final estimate of uncertain intrinsics (None when they were fixed).
     flagged_epochs : int
@@ -81,6 +83,9 @@ class OnlineEstimate:
     restarts : int
         Times GTSAM found the system indeterminate (a tracker lost on bad data): the solver is
         started afresh at the next epoch with a start pose, the failed epoch has none.
+    dark_rule_dropped : int
+        LED observations left out as too close to the importer's dark rule at the prediction
+        (:mod:`~qada_gtsam.estimation.dark_rule`; the trackers with an IMU).
     """
 
     mode: str
@@ -92,6 +97,8 @@ class OnlineEstimate:
     intrinsics: Intrinsics | None = None
     flagged_epochs: int = 0
     restarts: int = 0
+    dark_rule_dropped: int = 0
+    cpu_ms_per_epoch: NDArray[np.float64] | None = None
 
     @property
     def coverage(self) -> float:
@@ -155,12 +162,12 @@ def track_online(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64
     solver = new_solver()
     online: list[gtsam.Pose3 | None] = [None] * len(epochs)
     online_cov: list[NDArray[np.float64] | None] = [None] * len(epochs)
-    elapsed = np.full(len(epochs), np.nan)
+    clock = UpdateClock(len(epochs))
     started, last, velocity = None, None, None
     watch = Robust(robust) is not Robust.NONE
     monitor, threshold, flagged, restarts = DivergenceMonitor(), OutlierTest().led_threshold, 0, 0
     for index, epoch in enumerate(epochs):
-        start = time.perf_counter()
+        clock.start()
         if started is None:
             start_pose = tracking_start(epoch, receiver, k, robust)
             if start_pose is None:
@@ -202,7 +209,7 @@ def track_online(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64
         if watch and len(epoch) and _diverged(monitor, epoch, last, k, receiver, threshold):
             online[index] = None
             flagged += 1
-        elapsed[index] = (time.perf_counter() - start) * 1e3
+        clock.stop(index)
         if covariances:  # not timed: a robot that wants them pays this on top
             try:
                 online_cov[index] = solver.covariance(pose_key(index))
@@ -217,8 +224,8 @@ def track_online(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64
         vector = solver.vector(INTRINSICS_KEY)
         estimated = (selection.intrinsics(vector) if variables is None
                      else Intrinsics.from_vector(vector))
-    return OnlineEstimate(mode, stamps, online, online_cov, final, elapsed, estimated, flagged,
-                          restarts)
+    return OnlineEstimate(mode, stamps, online, online_cov, final, clock.wall_ms, estimated,
+                          flagged, restarts, cpu_ms_per_epoch=clock.cpu_ms)
 
 
 def _diverged(monitor: DivergenceMonitor, epoch: EpochObservation, pose: gtsam.Pose3,
