@@ -1,5 +1,7 @@
-"""The importer's dark rule biases what it keeps; the estimators' selection does not (issue 18:
-the IMU trackers' NEES at 1 W)."""
+"""Two ways the noise selected itself, and what the IMU trackers do instead (issue 18: their NEES
+at 1 W): the importer's dark rule biases the LEDs it keeps, and weights from the measured ``t``
+bias the estimating equation; the selection at a predicted pose and ``Sigma`` at the predicted
+``mu`` do not."""
 
 from __future__ import annotations
 
@@ -7,6 +9,7 @@ import gtsam
 import numpy as np
 
 from qada_gtsam.estimation.dark_rule import DARK_RULE_MARGIN_STDS, clear_of_dark_rule
+from qada_gtsam.factors.normdiff import NormDiffModel
 from qada_gtsam.model.measurement import predict_mu
 from qada_gtsam.model.observation import normdiff_whitener
 from qada_gtsam.model.usability import DARK_QUADRANT_NOISE_STDS, Usability
@@ -32,17 +35,24 @@ def _pose_with_a_nearly_dark_led(simulated):
     return index, np.flatnonzero(near[index]), np.flatnonzero(clear[index])
 
 
-def test_the_dark_rule_biases_a_nearly_dark_led_and_the_selection_at_the_pose_leaves_it_out():
+def _repeated_epochs(draws: int, seed: int):
+    """``draws`` epochs of the office log at 1 W at one pose (:func:`_pose_with_a_nearly_dark_led`),
+    imported: the simulation, the pose, the LEDs near and clear of the rule, the epochs."""
     simulated = office_circle_log(np.random.default_rng(3), power_w=1.0, duration_s=20.0)
     index, near, clear = _pose_with_a_nearly_dark_led(simulated)
     truth, receiver, led_map = simulated.log.ground_truth, simulated.receiver, simulated.led_map
     rotation, position = truth.world_R_rx[index], truth.world_t_rx[index]
-    stamps = truth.stamps_ns[0] + np.arange(DRAWS, dtype=np.int64) * 20_000_000
-    log = rss_log_from_poses(stamps, np.repeat(rotation[None], DRAWS, 0),
-                             np.repeat(position[None], DRAWS, 0), led_map, receiver,
+    stamps = truth.stamps_ns[0] + np.arange(draws, dtype=np.int64) * 20_000_000
+    log = rss_log_from_poses(stamps, np.repeat(rotation[None], draws, 0),
+                             np.repeat(position[None], draws, 0), led_map, receiver,
                              simulated.true_intrinsics, receiver.noise_std,
-                             np.random.default_rng(11))
-    data = log_epochs(log, led_map, receiver)
+                             np.random.default_rng(seed))
+    return simulated, (rotation, position), near, clear, log_epochs(log, led_map, receiver)
+
+
+def test_the_dark_rule_biases_a_nearly_dark_led_and_the_selection_at_the_pose_leaves_it_out():
+    simulated, (rotation, position), near, clear, data = _repeated_epochs(DRAWS, 11)
+    receiver, led_map = simulated.receiver, simulated.led_map
     pose = gtsam.Pose3(gtsam.Rot3(rotation), position)
     k = simulated.true_intrinsics.model_vector()
     scores, kept_by_guard = {}, {}
@@ -79,3 +89,30 @@ def test_without_a_noise_level_every_led_is_kept():
     pose = gtsam.Pose3(gtsam.Rot3(truth.world_R_rx[0]), truth.world_t_rx[0])
     assert clear_of_dark_rule(epoch, pose, simulated.true_intrinsics.model_vector(),
                               receiver.aperture_radius).all()
+
+
+def test_weights_at_the_prediction_leave_the_estimating_equation_unbiased():
+    """The score of one LED, ``W^T W (t - mu)`` at the true pose, over many draws: zero mean
+    with ``Sigma`` at the true ``mu``; biased with ``Sigma`` at the measured ``t``, whose noise
+    then sets the weights (residuals whose ``t`` came out small weigh more)."""
+    simulated, (rotation, position), _, clear, data = _repeated_epochs(10 * DRAWS, 12)
+    receiver, led_map = simulated.receiver, simulated.led_map
+    k = simulated.true_intrinsics.model_vector()
+    first = data.epochs[0].subset(np.isin(data.epochs[0].led_ids, led_map.ids[clear]))
+    led = first.led_ids[np.argmin(first.snr)]  # the clear LED of least SNR: the largest effect
+    epochs = [epoch.subset(np.flatnonzero(epoch.led_ids == led)) for epoch in data.epochs]
+    mu = predict_mu(rotation, position, epochs[0].led_positions, k, receiver.aperture_radius).mu
+    t = np.concatenate([epoch.t for epoch in epochs])
+    snr = np.concatenate([epoch.snr for epoch in epochs])
+    z = {}
+    for name, weights_at in (("measured t", t), ("predicted mu", np.repeat(mu, len(t), 0))):
+        whitener = normdiff_whitener(weights_at, snr, receiver.noise_correlation)
+        score = np.einsum("nji,njk,nk->ni", whitener, whitener, t - mu)
+        z[name] = np.abs(score.mean(axis=0)) / (score.std(axis=0) / np.sqrt(len(score)))
+    assert z["predicted mu"].max() < 4.0
+    assert z["measured t"].max() > 5.0
+    # the factor's model takes the prediction's weights as given
+    model = NormDiffModel(epochs[0], receiver.aperture_radius, receiver.noise_correlation,
+                          weights_mu=mu)
+    np.testing.assert_allclose(model.whiteners(), normdiff_whitener(
+        mu, epochs[0].snr, receiver.noise_correlation))

@@ -176,9 +176,11 @@ def test_qada_simulate_and_track_with_an_imu(tmp_path, capsys):
                 "--json") == 0
     summary = json.loads(capsys.readouterr().out)
     assert summary["coverage"] == 1.0 and summary["warnings"] == []
+    assert summary["dark_rule_dropped"] > 0  # the office at 5 W has LEDs near the rule
     for mode in ("isam2", "fixed-lag", "ekf"):
         assert qada("track", bag, *common, "--imu", imu_file, "--mode", mode, "-o",
                     tmp_path / f"{mode}.tum") == 0
+        assert "LED observations left out" in capsys.readouterr().out
     for refused in (["--mode", "epoch"], ["--motion", "random-walk"], ["--solver", "graph"],
                     ["--robust", "huber"]):
         assert qada("track", bag, *common, "--imu", imu_file, *refused, "-o",
@@ -234,8 +236,8 @@ def test_isam2_with_the_imu_carries_a_blackout_across_its_restarts():
 
 
 def test_isam2_with_the_imu_is_consistent_at_1_w():
-    """At 1 W the dark rule's selection biased the LEDs near it: NEES in band on 10% of this
-    log's epochs (mean 25) when they were used; left out at the prediction, 92% (mean 9.6)."""
+    """At 1 W the dark rule's selection biased the LEDs near it: NEES in band on 15% of this
+    log's epochs (mean 21) when they were used; left out at the prediction, 93% (mean 9.2)."""
     from qada_gtsam.estimation.inertial import track_online_inertial
     from qada_gtsam.evaluation import nees_in_band, pose_nees
 

@@ -44,6 +44,9 @@ def inertial(duration_s: float = 300.0, ekf_duration_s: float = 30.0, *, seed: i
             "isam2_imu_last_minute_ms": latency.last_minute_median,
             "isam2_imu_last_over_first": (latency.last_minute_median
                                           / latency.first_minute_median),
+            "isam2_imu_cpu_last_over_first": (latency.cpu.last_minute_median
+                                              / latency.cpu.first_minute_median),
+            "isam2_imu_dark_rule_dropped": tracked.dark_rule_dropped,
             "ekf_imu_ms_per_sample": ms_per_sample,
             "ekf_imu_ms_per_epoch_median": float(np.nanmedian(filtered.ms_per_epoch)),
             "ekf_imu_real_time_factor": 1e3 / spec.update_rate / ms_per_sample}

@@ -227,9 +227,11 @@ def predicted_model(epoch: EpochObservation, receiver: ReceiverSpec, k,
     :class:`~qada_gtsam.factors.normdiff.NormDiffModel`)."""
     weights_mu = None
     if world_T_rx is not None:
-        weights_mu = predict_mu(world_T_rx.rotation().matrix(),
-                                np.asarray(world_T_rx.translation()), epoch.led_positions, k,
-                                receiver.aperture_radius, luminaires=epoch.luminaires).mu
+        rotation, position = world_T_rx.rotation().matrix(), np.asarray(world_T_rx.translation())
+        mu = predict_mu(rotation, position, epoch.led_positions, k, receiver.aperture_radius,
+                        luminaires=epoch.luminaires).mu
+        in_front = (epoch.led_positions - position) @ rotation[:, 2] > 0.0
+        weights_mu = np.where(in_front[:, None], mu, epoch.t)  # behind it: no prediction
     return NormDiffModel(epoch, receiver.aperture_radius, receiver.noise_correlation,
                          weights_mu=weights_mu)
 
