@@ -142,4 +142,24 @@ def test_quick_bench_reports_every_key_and_target(capsys):
     assert long["cut_off"]["fraction_read"] >= 0.4 and long["cut_off"]["unreadable_counted"] > 0
     assert data["inertial"]["isam2_imu_ms_median"] > 0
     assert data["inertial"]["ekf_imu_real_time_factor"] > 0
-    assert len(data["targets"]) == 20
+    assert len(data["targets"]) == 21
+    for row in long["rows"]:
+        for mode in ("isam2", "fixed-lag"):
+            drift = row["drift"][mode]
+            assert drift["yardstick_ms"]["median"] > 0
+            assert drift["drift_corrected_last_over_first"] == pytest.approx(
+                drift["update_last_over_first"] / drift["yardstick_last_over_first"])
+
+
+def test_the_update_clock_times_its_yardstick_between_updates():
+    from qada_gtsam.estimation.update_clock import UpdateClock
+
+    calls = []
+    clock = UpdateClock(5, yardstick=lambda: calls.append(sum(range(10_000))), every=2)
+    for index in range(5):
+        clock.start()
+        sum(range(10_000))
+        clock.stop(index)
+    assert len(calls) == 3
+    np.testing.assert_array_equal(np.isfinite(clock.yardstick_ms), [1, 0, 1, 0, 1])
+    assert np.all(clock.wall_ms > 0) and np.all(clock.cpu_ms >= 0)

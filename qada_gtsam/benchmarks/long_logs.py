@@ -5,8 +5,12 @@ Per log: the import (``read_bag`` and ``log_epochs``, with every skip count), th
 in each mode (wall time of the command, its estimation time, the per-epoch latency of the
 streaming modes at the start and the end, wall and CPU, peak memory), the GTSAM-graph smoother
 on the logs up to :data:`GRAPH_MAX_S` (same answer, and the speed-up), and the exponent of each
-mode's time against the log length. Also a cut-off recording: a :data:`CUT_LOG_S` log's mcap
-cut at half its size.
+mode's time against the log length. ISAM2 and the fixed-lag smoother run once more with an
+SQPnP yardstick timed between their updates (:func:`sqpnp_yardstick`): the last minute over the
+first of the update, divided by the yardstick's, is their growth with the machine's drift taken
+out (on a shared machine the first minute's median alone took 0.72 to 0.98 ms in runs of the
+same hour-long log). Also a cut-off recording: a :data:`CUT_LOG_S` log's mcap cut at half its
+size.
 """
 
 from __future__ import annotations
@@ -92,6 +96,11 @@ def long_logs(durations: Sequence[float] = LONG_LOG_DURATIONS, *, seed: int = 0,
                 answer, wall = _child(["track", str(bag), str(leds), str(receiver), mode, solver,
                                        str(output)])
                 row[name] = {"command_s": wall, **answer}
+            row["drift"] = {}
+            for mode in ("isam2", "fixed-lag"):  # against the yardstick in the same minutes
+                status(f"long logs: {mode} with the SQPnP yardstick on {duration:g} s")
+                row["drift"][mode], _ = _child(["drift", str(bag), str(leds), str(receiver),
+                                                mode])
             if "smooth_graph" in row:
                 row["smooth_graph"]["speedup_batched"] = (row["smooth_graph"]["seconds"]
                                                           / row["smooth"]["seconds"])
@@ -118,6 +127,8 @@ def long_logs(durations: Sequence[float] = LONG_LOG_DURATIONS, *, seed: int = 0,
                       for mode in ("isam2", "fixed-lag", "ekf")}
     cpu_ratios = {mode: max(_last_over_first(row[mode]["latency_ms"]["cpu"]) for row in rows)
                   for mode in ("isam2", "fixed-lag", "ekf")}
+    corrected = {mode: max(row["drift"][mode]["drift_corrected_last_over_first"]
+                           for row in rows) for mode in ("isam2", "fixed-lag")}
     longest = rows[-1]
     return {"rows": rows, "exponents": exponents,
             "cut_off": {"duration_s": cut_log_s, "epochs_in_log": cut_epochs,
@@ -132,6 +143,8 @@ def long_logs(durations: Sequence[float] = LONG_LOG_DURATIONS, *, seed: int = 0,
             "cut_off_fraction_read": recovered["epochs"] / cut_epochs,
             "latency_last_over_first": latency_ratios,
             "cpu_last_over_first": cpu_ratios,
+            "drift_corrected_last_over_first": corrected,
+            "drift_corrected_last_over_first_max": max(corrected.values()),
             "longest_import_s": longest["import"]["seconds"],
             "longest_smooth_command_s": longest["smooth"]["command_s"],
             "longest_smooth_peak_mb": longest["smooth"]["peak_mb"],
@@ -173,6 +186,46 @@ def _import_job(bag: str, leds: str, receiver: str) -> dict:
             "peak_mb": _peak_mb()}
 
 
+def sqpnp_yardstick(problems: int = 20, seed: int = 0) -> Callable[[], object]:
+    """A fixed workload to time the machine with: OpenCV's SQPnP on ``problems`` office epochs
+    (the rate BENCHMARKS.md states beside every absolute time)."""
+    import cv2
+
+    from qada_gtsam.benchmarks.pose_throughput import office_path_epochs
+    from qada_gtsam.estimation.initialization import normalized_image_points
+
+    epochs, receiver = office_path_epochs(2 * problems, seed)
+    k = receiver.intrinsics.as_vector()
+    prepared = [(np.ascontiguousarray(e.led_positions),
+                 np.ascontiguousarray(normalized_image_points(e, k, receiver.aperture_radius)))
+                for e in epochs[:problems]]
+    return lambda: [cv2.solvePnP(o, i, np.eye(3), None, flags=cv2.SOLVEPNP_SQPNP)
+                    for o, i in prepared]
+
+
+def _drift_job(bag: str, leds: str, receiver: str, mode: str) -> dict:
+    """``mode`` (isam2 or fixed-lag) on a log as ``qada track`` runs it, with the SQPnP yardstick
+    timed after every 50th update: the last minute over the first of the update and of the
+    yardstick, and their quotient (the tracker's growth with the machine's drift taken out)."""
+    from qada_gtsam.config import load_led_map, load_receiver
+    from qada_gtsam.estimation.online import track_online
+    from qada_gtsam.estimation.update_clock import UpdateClock
+    from qada_gtsam.log_pipeline import Latency, with_log_noise_level
+    from qada_gtsam.rss_log import log_epochs
+    from qada_gtsam.tools.bags import read_bag
+
+    spec = load_receiver(receiver)
+    data = with_log_noise_level(log_epochs(read_bag(bag), load_led_map(leds), spec))
+    clock = UpdateClock(len(data.epochs), sqpnp_yardstick())
+    track_online(data.epochs, data.stamps_ns, spec, mode=mode, covariances=True, clock=clock)
+    update = Latency.of(data.stamps_ns, clock.wall_ms, clock.cpu_ms)
+    yardstick = Latency.of(data.stamps_ns, clock.yardstick_ms)
+    growth, drift = _last_over_first(update.to_dict()), _last_over_first(yardstick.to_dict())
+    return {"mode": mode, "update_ms": update.to_dict(), "yardstick_ms": yardstick.to_dict(),
+            "update_last_over_first": growth, "yardstick_last_over_first": drift,
+            "drift_corrected_last_over_first": growth / drift}
+
+
 def _track_job(bag: str, leds: str, receiver: str, mode: str, solver: str, output: str) -> dict:
     """``qada track`` itself, in this process; its JSON summary and the peak memory."""
     import contextlib
@@ -191,5 +244,6 @@ def _track_job(bag: str, leds: str, receiver: str, mode: str, solver: str, outpu
 
 if __name__ == "__main__":
     job, *arguments = sys.argv[1:]
-    answer = _import_job(*arguments) if job == "import" else _track_job(*arguments)
+    jobs = {"import": _import_job, "track": _track_job, "drift": _drift_job}
+    answer = jobs[job](*arguments)
     print(json.dumps(answer))

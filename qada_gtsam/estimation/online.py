@@ -123,7 +123,8 @@ def track_online(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64
                  intrinsics_covariance: NDArray[np.float64] | None = None,
                  measurement: Measurement | str = Measurement.NORMDIFF,
                  rss: RssSettings | None = None, led_map: LedMap | None = None,
-                 horizon_s: float | None = ISAM2_HORIZON_S) -> OnlineEstimate:
+                 horizon_s: float | None = ISAM2_HORIZON_S,
+                 clock: UpdateClock | None = None) -> OnlineEstimate:
     """Track a log epoch by epoch with ISAM2 or the fixed-lag smoother (module docstring).
 
     With ``intrinsics_covariance`` (3x3 over ``[um, vm, h]`` in m^2, e.g. a calibration's, or
@@ -135,7 +136,8 @@ def track_online(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64
     marginalized by the fixed-lag smoother. An unknown noise level is estimated from the first
     epochs (:func:`~qada_gtsam.estimation.noise_level.absolute_epochs`, a warm-up).
     ``horizon_s`` is the history ISAM2 holds (``None``: the whole log, at a cost per epoch that
-    grows with it).
+    grows with it). ``clock`` (of ``len(epochs)``) records the update times: a benchmark's, with
+    a yardstick.
     """
     if mode not in ONLINE_MODES:
         raise ValueError(f"mode must be one of {ONLINE_MODES}, got {mode!r}")
@@ -162,7 +164,7 @@ def track_online(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64
     solver = new_solver()
     online: list[gtsam.Pose3 | None] = [None] * len(epochs)
     online_cov: list[NDArray[np.float64] | None] = [None] * len(epochs)
-    clock = UpdateClock(len(epochs))
+    clock = clock or UpdateClock(len(epochs))
     started, last, velocity = None, None, None
     watch = Robust(robust) is not Robust.NONE
     monitor, threshold, flagged, restarts = DivergenceMonitor(), OutlierTest().led_threshold, 0, 0
