@@ -13,10 +13,17 @@ solved by GTSAM's ``LevenbergMarquardtOptimizer``.
 
 IMU samples are put on the receiver's clock by the file's ``time_offset`` (``t_rx = t_imu +
 offset``) and interpolated linearly between samples, integrated in :data:`SUBSTEPS` steps per
-sample period. An interval between
-two epochs that the IMU stream does not cover (a gap longer than :data:`MAX_IMU_GAP_SAMPLES`
-sample periods, or after the stream stopped) gets the constant-velocity prior and a bias random
-walk instead, and is counted.
+sample period. An interval between two epochs that the IMU stream does not cover (a gap longer
+than :data:`MAX_IMU_GAP_SAMPLES` sample periods, or after the stream stopped) gets the
+constant-velocity prior and a bias random walk instead, and is counted.
+
+These trackers average an LED over hundreds of epochs, where two ways in which the noise selects
+itself stop averaging out. So they use an LED only when it is clear of the importer's dark rule
+at a pose that does not depend on the epoch's noise (:mod:`~qada_gtsam.estimation.dark_rule`),
+and they evaluate ``Sigma`` at the ``mu`` predicted there, not at the measured ``t``
+(:class:`~qada_gtsam.factors.normdiff.NormDiffModel`): online at the IMU's prediction, in the
+smoother at the previous solve's poses (:data:`SOLVES`). At 1 W their NEES went from 20-41 to
+5.6-6.4 on 6 dof (REPRODUCTION.md).
 """
 
 from __future__ import annotations
