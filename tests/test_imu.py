@@ -159,18 +159,28 @@ def test_an_imu_stream_that_stops_falls_back_to_the_motion_prior():
     assert np.sqrt(np.mean(np.sum((positions - truth.world_t_rx[index]) ** 2, axis=1))) < 0.02
 
 
-def test_qada_simulate_and_track_with_an_imu(tmp_path, capsys):
-    import json
+def _simulated_office_with_imu(tmp_path, duration_s: str, seed: str):
+    """``qada simulate paper_office --imu`` with the shipped IMU file: the bag, the map and
+    receiver options, the IMU file."""
     from pathlib import Path
 
     from tests.helpers import qada
 
     imu_file = Path(__file__).resolve().parents[1] / "datasets" / "imu" / "mems_200hz.yaml"
     bag = tmp_path / "office"
-    assert qada("simulate", "paper_office", "-o", bag, "--duration-s", "4", "--seed", "3",
-                "--imu", imu_file) == 0
+    assert qada("simulate", "paper_office", "-o", bag, "--duration-s", duration_s, "--seed",
+                seed, "--imu", imu_file) == 0
     common = ["--leds", tmp_path / "office.leds.yaml", "--receiver",
               tmp_path / "office.receiver.yaml"]
+    return bag, common, imu_file
+
+
+def test_qada_simulate_and_track_with_an_imu(tmp_path, capsys):
+    import json
+
+    from tests.helpers import qada
+
+    bag, common, imu_file = _simulated_office_with_imu(tmp_path, "4", "3")
     capsys.readouterr()
     assert qada("track", bag, *common, "--imu", imu_file, "-o", tmp_path / "t.tum",
                 "--json") == 0
@@ -322,17 +332,10 @@ def test_the_extrinsic_and_time_offset_are_recovered_from_a_moving_log():
 
 
 def test_qada_calibrate_estimates_the_extrinsic(tmp_path, capsys):
-    from pathlib import Path
-
     from qada_gtsam.imu.spec import load_imu
     from tests.helpers import qada
 
-    imu_file = Path(__file__).resolve().parents[1] / "datasets" / "imu" / "mems_200hz.yaml"
-    bag = tmp_path / "office"
-    assert qada("simulate", "paper_office", "-o", bag, "--duration-s", "6", "--seed", "4",
-                "--imu", imu_file) == 0
-    common = ["--leds", tmp_path / "office.leds.yaml", "--receiver",
-              tmp_path / "office.receiver.yaml"]
+    bag, common, imu_file = _simulated_office_with_imu(tmp_path, "6", "4")
     assert qada("calibrate", bag, *common, "--imu", imu_file, "-o", tmp_path / "x.yaml") == 2
     assert qada("calibrate", bag, *common, "--imu", imu_file, "--estimate-extrinsic", "-o",
                 tmp_path / "imu.yaml") == 0
