@@ -94,7 +94,7 @@ def office_circle_log(rng: np.random.Generator, *, power_w: float = 5.0, duratio
                       faults: FaultSettings | None = None,
                       fault_rng: np.random.Generator | None = None,
                       as_built: AsBuiltTruth | None = None,
-                      imu: ImuSpec | None = None) -> SimulatedLog:
+                      imu: ImuSpec | None = None, lap_phase_rad: float = 0.0) -> SimulatedLog:
     """The office circle (:func:`~qada_gtsam.scenarios.trajectory.office_circle_trajectory`) as a
     log; with ``imu``, with an IMU stream (:func:`~qada_gtsam.imu.simulation.simulate_imu`, its
     noise from a generator drawn from ``rng`` after the RSS, which the IMU leaves unchanged).
@@ -114,7 +114,8 @@ def office_circle_log(rng: np.random.Generator, *, power_w: float = 5.0, duratio
         receiver = replace(receiver, noise_std=office.noise_std())
     truth = as_built.receiver_intrinsics(true_intrinsics or receiver.intrinsics)
     trajectory, circle = office_circle(speed_m_s=speed_m_s, rate_hz=rate_hz,
-                                       duration_s=duration_s, wobble_deg=wobble_deg, rng=rng)
+                                       duration_s=duration_s, wobble_deg=wobble_deg, rng=rng,
+                                       lap_phase_rad=lap_phase_rad)
     log = rss_log_from_poses(trajectory.stamps_ns + start_ns, trajectory.world_R_rx,
                              trajectory.world_t_rx, leds, receiver, truth, receiver.noise_std, rng,
                              power_sigma=power_sigma, faults=faults, fault_rng=fault_rng)

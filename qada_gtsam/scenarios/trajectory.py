@@ -38,7 +38,8 @@ class Trajectory:
 @dataclass(frozen=True)
 class OfficeCircle:
     """The office circle as a function of time (:func:`office_circle_trajectory` samples it; the
-    IMU simulator differentiates it). ``phases`` are the wobble's (rad)."""
+    IMU simulator differentiates it). ``phases`` are the wobble's (rad); ``lap_phase_rad`` is
+    where on the circle the path starts (0: at +x of the centre)."""
 
     speed_m_s: float = 0.5
     wobble_deg: float = 10.0
@@ -47,11 +48,12 @@ class OfficeCircle:
     z_amplitude_m: float = 0.2
     z_periods: int = 3
     phases: tuple[float, float] = (0.0, 0.0)
+    lap_phase_rad: float = 0.0
 
     def poses(self, seconds: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """``world_R_rx`` (K, 3, 3) and ``world_t_rx`` (K, 3), m, at ``seconds`` (K,)."""
         seconds = np.asarray(seconds, dtype=np.float64)
-        angle = self.speed_m_s * seconds / self.radius_m
+        angle = self.speed_m_s * seconds / self.radius_m + self.lap_phase_rad
         centre = np.asarray(self.centre_m, dtype=np.float64)
         world_t_rx = np.column_stack([centre[0] + self.radius_m * np.cos(angle),
                                       centre[1] + self.radius_m * np.sin(angle),
@@ -85,15 +87,17 @@ def office_circle(*, speed_m_s: float = 0.5, rate_hz: float = 50.0, duration_s: 
                   wobble_deg: float = 10.0,
                   centre_m: tuple[float, float, float] = (2.5, 2.5, 1.2), radius_m: float = 1.5,
                   z_amplitude_m: float = 0.2, z_periods: int = 3,
-                  rng: np.random.Generator | None = None) -> tuple[Trajectory, OfficeCircle]:
-    """:func:`office_circle_trajectory` and the continuous circle it samples."""
+                  rng: np.random.Generator | None = None,
+                  lap_phase_rad: float = 0.0) -> tuple[Trajectory, OfficeCircle]:
+    """:func:`office_circle_trajectory` and the continuous circle it samples, starting at
+    ``lap_phase_rad`` on the circle."""
     if not (speed_m_s > 0 and rate_hz > 0 and duration_s > 0):
         raise ValueError("speed, rate and duration must be positive")
     count = int(np.floor(duration_s * rate_hz)) + 1
     seconds = np.arange(count) / rate_hz
     phases = (0.0, 0.0) if rng is None else tuple(float(p) for p in rng.uniform(0.0, 2 * np.pi, 2))
     circle = OfficeCircle(speed_m_s, wobble_deg, centre_m, radius_m, z_amplitude_m, z_periods,
-                          phases)
+                          phases, lap_phase_rad)
     world_R_rx, world_t_rx = circle.poses(seconds)
     stamps = np.round(seconds * 1e9).astype(np.int64)
     return Trajectory(stamps, world_R_rx, world_t_rx), circle
