@@ -47,17 +47,23 @@ class RawRss:
         Their Lambertian orders (the map's, i.e. the assumed ones).
     noise_std : float or None
         Per-quadrant noise std ``sigma_eta`` in the RSS unit, ``None`` when unknown.
+    dark_rule_stds : float
+        The selection these rows passed: every quadrant read above this many ``noise_std``
+        (the bag importer's dark rule, :data:`~qada_gtsam.model.usability.DARK_QUADRANT_NOISE_STDS`;
+        0 for a reading at or below zero, the simulator's rule). The estimators keep clear of
+        it (:mod:`~qada_gtsam.estimation.dark_rule`).
     """
 
     rss: NDArray[np.float64]
     normals: NDArray[np.float64]
     lambertian_orders: NDArray[np.float64]
     noise_std: float | None
+    dark_rule_stds: float = 0.0
 
     def subset(self, rows: NDArray[np.int64] | NDArray[np.bool_]) -> RawRss:
         """The LEDs at ``rows``."""
         return RawRss(self.rss[rows], self.normals[rows], self.lambertian_orders[rows],
-                      self.noise_std)
+                      self.noise_std, self.dark_rule_stds)
 
 
 @dataclass(frozen=True)
@@ -110,7 +116,8 @@ class EpochObservation:
         if self.noise_known:
             return self
         raw = None if self.raw is None else RawRss(self.raw.rss, self.raw.normals,
-                                                   self.raw.lambertian_orders, noise_std)
+                                                   self.raw.lambertian_orders, noise_std,
+                                                   self.raw.dark_rule_stds)
         return EpochObservation(self.led_ids, self.led_positions, self.t,
                                 self.snr / noise_std**2, True, raw, self.luminaires)
 
@@ -162,9 +169,10 @@ def epoch_from_rss(led_map: LedMap, rss: NDArray[np.float64], receiver: Receiver
 def epochs_from_rss(led_map: LedMap, rss: NDArray[np.float64], receiver: ReceiverSpec,
                     led_rows: NDArray[np.int64], bounds: NDArray[np.int64], *,
                     extra_reasons: NDArray[np.int8] | None = None,
-                    noise_std: float | None = None
+                    noise_std: float | None = None, dark_rule_stds: float = 0.0
                     ) -> tuple[list[EpochObservation], NDArray[np.int8]]:
-    """:func:`epoch_from_rss` for many epochs at once, their rows stacked.
+    """:func:`epoch_from_rss` for many epochs at once, their rows stacked; ``dark_rule_stds``
+    states the dark rule ``extra_reasons`` applied (:class:`RawRss`).
 
     Parameters
     ----------
@@ -198,6 +206,7 @@ def epochs_from_rss(led_map: LedMap, rss: NDArray[np.float64], receiver: Receive
     luminaires = ([None] * len(spans) if led_map.luminaires is None
                   else [led_map.luminaires.subset(rows[a:b]) for a, b in spans])
     epochs = [EpochObservation(ids[a:b], positions[a:b], t[a:b], snr[a:b], sigma is not None,
-                               RawRss(y[a:b], normals[a:b], orders[a:b], sigma), luminaire)
+                               RawRss(y[a:b], normals[a:b], orders[a:b], sigma,
+                                      dark_rule_stds), luminaire)
               for (a, b), luminaire in zip(spans, luminaires, strict=True)]
     return epochs, reasons

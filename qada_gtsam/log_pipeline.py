@@ -25,6 +25,7 @@ from qada_gtsam.estimation.batched_exclusion import estimate_poses_robust
 from qada_gtsam.estimation.batched_pose import estimate_poses_batched
 from qada_gtsam.estimation.calibration import Observability, calibrate
 from qada_gtsam.estimation.ekf import GATE_ALPHA, run_ekf
+from qada_gtsam.estimation.epoch_gate import gated_epoch_poses
 from qada_gtsam.estimation.fit_test import FitTest, residual_fit
 from qada_gtsam.estimation.online import track_online
 from qada_gtsam.estimation.parameter_prior import ParameterPrior
@@ -280,8 +281,16 @@ class LogTrack:
     warnings : tuple of str
         What the user should know about the run (one line each).
     dark_rule_dropped : int
-        LED observations the trackers with an IMU left out as too close to the importer's dark
-        rule (:mod:`~qada_gtsam.estimation.dark_rule`).
+        LED observations left out as too close to the importer's dark rule at a reference pose
+        (:mod:`~qada_gtsam.estimation.dark_rule`).
+    withheld : int
+        Epochs whose pose was not reported because it failed a consistency test (the per-epoch
+        estimator, :mod:`~qada_gtsam.estimation.epoch_gate`) or the tracker had diverged.
+    ambiguous : int
+        Per-epoch poses with a second minimum, reported with a covariance covering it.
+    start_waited : int
+        Epochs an online tracker did not start at because their pose could not be trusted
+        (:mod:`~qada_gtsam.estimation.start_gate`).
     """
 
     mode: str
@@ -293,6 +302,9 @@ class LogTrack:
     latency: Latency | None = None
     warnings: tuple[str, ...] = ()
     dark_rule_dropped: int = 0
+    withheld: int = 0
+    ambiguous: int = 0
+    start_waited: int = 0
 
     @property
     def coverage(self) -> float:
@@ -382,7 +394,8 @@ def track_log(data: LogEpochs, receiver: ReceiverSpec, *, mode: str = "smooth",
               intrinsics: Intrinsics | None = None, weighting: str = "sigma",
               prior: MotionPrior | None = None, lag_s: float = 1.0,
               robust: str = "none", measurement: Measurement | str = Measurement.NORMDIFF,
-              rss: RssSettings | None = None, solver: str = "auto") -> LogTrack:
+              rss: RssSettings | None = None, solver: str = "auto",
+              fit: bool = True) -> LogTrack:
     """Poses of every epoch of a log with ``mode`` (one of :data:`TRACK_MODES`).
 
     ``robust`` (``huber`` or ``cauchy``) is the per-LED loss of the factors and of the per-epoch
@@ -390,7 +403,8 @@ def track_log(data: LogEpochs, receiver: ReceiverSpec, *, mode: str = "smooth",
     innovation gating (:data:`~qada_gtsam.estimation.ekf.GATE_ALPHA`). ``measurement="rss"``
     uses the raw RSS with LED gain variables (shared by the whole log in smooth, isam2 and
     fixed-lag; per epoch in epoch mode); the EKF has no gains in its state and refuses it.
-    ``solver`` chooses the smoother of ``smooth`` (:func:`smooth_trajectory`).
+    ``solver`` chooses the smoother of ``smooth`` (:func:`smooth_trajectory`). ``fit=False``
+    skips the fit test (a study that compares with the truth).
     """
     measurement = check_measurement(measurement, mode)
     rss = replace(rss or RssSettings(), robust=robust) if robust != "none" else rss
@@ -398,8 +412,14 @@ def track_log(data: LogEpochs, receiver: ReceiverSpec, *, mode: str = "smooth",
     data = with_log_noise_level(data)
     stamps = data.stamps_ns
     start = time.perf_counter()
-    latency = None
-    if mode == "epoch" and per_epoch_batchable(data.epochs, weighting, robust, measurement):
+    latency, counts = None, {}
+    if (mode == "epoch" and robust == "none"
+            and per_epoch_batchable(data.epochs, weighting, robust, measurement)):
+        gated = gated_epoch_poses(data.epochs, stamps, receiver, intrinsics)
+        poses, covariances = gated.poses, gated.covariances
+        counts = {"withheld": gated.withheld, "ambiguous": gated.ambiguous,
+                  "dark_rule_dropped": gated.dark_rule_dropped}
+    elif mode == "epoch" and per_epoch_batchable(data.epochs, weighting, robust, measurement):
         poses, covariances = _batched_epoch_poses(data.epochs, receiver, intrinsics, robust)
     elif mode == "epoch":
         results = [estimate_pose(epoch, receiver, intrinsics=intrinsics, weighting=weighting,
@@ -411,23 +431,29 @@ def track_log(data: LogEpochs, receiver: ReceiverSpec, *, mode: str = "smooth",
                                    prior=prior, weighting=weighting, robust=robust,
                                    pose_covariances=True, solver=solver, **measured)
         poses, covariances = list(result.poses), list(result.pose_covariances)
+        counts = {"dark_rule_dropped": result.dark_rule_dropped}
     elif mode == "ekf":
         result = run_ekf(data.epochs, stamps, receiver, intrinsics=intrinsics,
                          gate_alpha=GATE_ALPHA if robust != "none" else None)
         poses, covariances = list(result.poses), list(result.covariances)
         latency = Latency.of(stamps, result.ms_per_epoch, result.cpu_ms_per_epoch)
+        counts = {"dark_rule_dropped": result.dark_rule_dropped,
+                  "start_waited": result.start_waited}
     else:
         result = track_online(data.epochs, stamps, receiver, mode=mode, lag_s=lag_s,
                               intrinsics=intrinsics, prior=prior, weighting=weighting,
                               robust=robust, covariances=True, **measured)
         poses, covariances = list(result.online_poses), list(result.online_covariances)
         latency = Latency.of(stamps, result.ms_per_epoch, result.cpu_ms_per_epoch)
+        counts = {"dark_rule_dropped": result.dark_rule_dropped,
+                  "withheld": result.flagged_epochs, "start_waited": result.start_waited}
     seconds = time.perf_counter() - start
-    fit = residual_fit(data.epochs, poses, covariances, intrinsics or receiver.intrinsics, [],
-                       receiver.aperture_radius, receiver.noise_correlation, data.noise_level,
-                       parameter_covariance=None if intrinsics is not None
-                       else receiver.parameter_covariance)
-    return LogTrack(mode, stamps, poses, covariances, seconds, fit, latency)
+    if fit:
+        fit = residual_fit(data.epochs, poses, covariances, intrinsics or receiver.intrinsics,
+                           [], receiver.aperture_radius, receiver.noise_correlation,
+                           data.noise_level, parameter_covariance=None if intrinsics is not None
+                           else receiver.parameter_covariance)
+    return LogTrack(mode, stamps, poses, covariances, seconds, fit or None, latency, **counts)
 
 
 def track_log_inertial(data: LogEpochs, imu: ImuTrack, receiver: ReceiverSpec, spec: ImuSpec, *,

@@ -212,7 +212,9 @@ def log_epochs(log: RssLog, led_map: LedMap, receiver: ReceiverSpec) -> LogEpoch
     dark = np.where(np.any(accepted_rss < DARK_QUADRANT_NOISE_STDS * noise_std, axis=-1),
                     Usability.DARK_QUADRANT, Usability.USABLE).astype(np.int8)
     epochs, reasons = epochs_from_rss(led_map, accepted_rss, receiver, map_rows[accepted], bounds,
-                                      extra_reasons=dark)
+                                      extra_reasons=dark,
+                                      dark_rule_stds=DARK_QUADRANT_NOISE_STDS
+                                      if level is not None else 0.0)
     unusable = _nonzero(count_reasons(reasons))
     unusable.pop("usable", None)
     unknown = sorted({int(led_id) for led_id in np.unique(ids[~known])})

@@ -8,7 +8,12 @@ from __future__ import annotations
 import gtsam
 import numpy as np
 
-from qada_gtsam.estimation.dark_rule import DARK_RULE_MARGIN_STDS, clear_of_dark_rule
+from qada_gtsam.estimation.dark_rule import (
+    DARK_RULE_MARGIN_STDS,
+    DarkRuleGuard,
+    at_reference,
+    clear_of_dark_rule,
+)
 from qada_gtsam.factors.normdiff import NormDiffModel
 from qada_gtsam.model.measurement import predict_mu
 from qada_gtsam.model.observation import normdiff_whitener
@@ -116,3 +121,60 @@ def test_weights_at_the_prediction_leave_the_estimating_equation_unbiased():
                           weights_mu=mu)
     np.testing.assert_allclose(model.whiteners(), normdiff_whitener(
         mu, epochs[0].snr, receiver.noise_correlation))
+
+
+def _pose_with_a_marginal_led(simulated, low: float, high: float):
+    """A pose of the office log where one LED's weakest quadrant is expected ``low``-``high``
+    noise std above zero: kept by the corrected guard, read high by the rule."""
+    truth, receiver = simulated.log.ground_truth, simulated.receiver
+    observations = simulate_observations(truth.world_R_rx, truth.world_t_rx, simulated.led_map,
+                                         receiver, simulated.true_intrinsics, 1e-30,
+                                         np.random.default_rng(0))
+    weakest = observations.mean_rss.min(axis=-1) / receiver.noise_std
+    marginal = (observations.reasons == Usability.USABLE) & (weakest > low) & (weakest < high)
+    index = int(np.flatnonzero(marginal.any(axis=1))[0])
+    return index, np.flatnonzero(marginal[index])
+
+
+def test_the_corrected_guard_takes_the_rules_selection_out_of_the_leds_it_keeps():
+    """An LED whose weakest quadrant is expected 4-4.5 std above zero (1-1.5 above the rule):
+    the rule lifts its kept readings, the mean whitened residual at the true pose is many
+    standard errors off; :func:`truncation_corrected` (the corrected guard) brings it back."""
+    simulated = office_circle_log(np.random.default_rng(3), power_w=1.0, duration_s=20.0)
+    index, marginal = _pose_with_a_marginal_led(simulated, 4.0, 4.5)
+    truth, receiver, led_map = simulated.log.ground_truth, simulated.receiver, simulated.led_map
+    rotation, position = truth.world_R_rx[index], truth.world_t_rx[index]
+    draws = 4 * DRAWS
+    stamps = truth.stamps_ns[0] + np.arange(draws, dtype=np.int64) * 20_000_000
+    log = rss_log_from_poses(stamps, np.repeat(rotation[None], draws, 0),
+                             np.repeat(position[None], draws, 0), led_map, receiver,
+                             simulated.true_intrinsics, receiver.noise_std,
+                             np.random.default_rng(21))
+    data = log_epochs(log, led_map, receiver)
+    pose = gtsam.Pose3(gtsam.Rot3(rotation), position)
+    k = simulated.true_intrinsics.model_vector()
+    poses = [pose] * len(data.epochs)
+    corrected, _, dropped = at_reference(data.epochs, data.stamps_ns, poses, k,
+                                         receiver.aperture_radius, receiver.noise_correlation)
+    led = int(led_map.ids[marginal[0]])
+    scores = {}
+    for name, epochs in (("as read", data.epochs), ("corrected", corrected)):
+        rows = [epoch.subset(np.flatnonzero(epoch.led_ids == led)) for epoch in epochs]
+        rows = [row for row in rows if len(row)]
+        mu = predict_mu(rotation, position, rows[0].led_positions, k,
+                        receiver.aperture_radius).mu
+        t = np.concatenate([row.t for row in rows])
+        snr = np.concatenate([row.snr for row in rows])
+        whitened = np.einsum("nij,nj->ni", normdiff_whitener(np.repeat(mu, len(t), 0), snr,
+                                                             receiver.noise_correlation), t - mu)
+        scores[name] = np.abs(whitened.mean(axis=0)) * np.sqrt(len(whitened))
+    assert scores["as read"].max() > 6.0
+    assert scores["corrected"].max() < 3.5
+    # the vectorized selection is the guard's, epoch by epoch in time order
+    guard = DarkRuleGuard.corrected(k, receiver.aperture_radius, receiver.noise_correlation)
+    sequential = [guard.clear(epoch, stamp * 1e-9, pose)
+                  for epoch, stamp in zip(data.epochs, data.stamps_ns, strict=True)]
+    assert guard.dropped == dropped
+    for one, other in zip(sequential, corrected, strict=True):
+        np.testing.assert_array_equal(one.led_ids, other.led_ids)
+        np.testing.assert_allclose(one.t, other.t, atol=1e-14)

@@ -166,8 +166,10 @@ def test_ekf_gating_rejects_reflections():
         result = run_ekf(epochs, trajectory.stamps_ns, receiver, gate_alpha=alpha)
         position, _ = pose_errors(result.poses, trajectory.world_R_rx, trajectory.world_t_rx)
         errors[label] = float(np.sqrt(np.nanmean(position**2)))
-        if alpha:
-            assert result.gated_leds >= 0.8 * sim.faults.outliers[sim.usable].sum()
+        if alpha:  # of the reflections the dark-rule guard kept (it drops by the prediction,
+            # not by the reading: the same share of reflections as of all LEDs)
+            kept = 1.0 - result.dark_rule_dropped / sim.usable.sum()
+            assert result.gated_leds >= 0.8 * kept * sim.faults.outliers[sim.usable].sum()
     assert errors["gated"] < 0.5 * errors["plain"]
 
 

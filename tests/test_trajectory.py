@@ -124,12 +124,15 @@ def test_an_intrinsics_prior_needs_a_covariance():
 @pytest.mark.parametrize("mode", ["isam2", "fixed-lag"])
 def test_online_trackers_agree_with_the_batch_solution_at_the_final_epoch(mode):
     from qada_gtsam.estimation.online import track_online
+    from qada_gtsam.estimation.start_gate import AGREEING_EPOCHS
 
     office, trajectory, epochs = simulate(1.0, 4.0, seed=5)
     batch = smooth_trajectory(epochs, trajectory.stamps_ns, office.receiver)
     online = track_online(epochs, trajectory.stamps_ns, office.receiver, mode=mode,
                           lag_s=0.5, covariances=True)
-    assert online.coverage == 1.0
+    # the start gate waits for AGREEING_EPOCHS consecutive per-epoch poses that agree
+    assert online.start_waited == AGREEING_EPOCHS - 1
+    assert online.coverage == 1.0 - online.start_waited / len(epochs)
     last = len(epochs) - 1
     difference = batch.poses[last].localCoordinates(online.online_poses[last])
     assert np.all(np.abs(difference) <= 3 * np.sqrt(np.diag(online.online_covariances[last])))
@@ -137,12 +140,13 @@ def test_online_trackers_agree_with_the_batch_solution_at_the_final_epoch(mode):
     per_epoch = [estimate_pose(epoch, office.receiver) for epoch in epochs]
     single, _ = pose_errors([e.world_T_rx if e.ok else None for e in per_epoch],
                             trajectory.world_R_rx, trajectory.world_t_rx)
-    assert np.sqrt(np.mean(causal**2)) < np.sqrt(np.nanmean(single**2))
+    assert np.sqrt(np.nanmean(causal**2)) < np.sqrt(np.nanmean(single**2))
     if mode == "isam2":
         final, _ = pose_errors(online.final_poses, trajectory.world_R_rx, trajectory.world_t_rx)
         batch_error, _ = pose_errors(batch.poses, trajectory.world_R_rx, trajectory.world_t_rx)
-        np.testing.assert_allclose(np.sqrt(np.mean(final**2)), np.sqrt(np.mean(batch_error**2)),
-                                   rtol=0.05)
+        smoothed = np.isfinite(final)  # from the start on
+        np.testing.assert_allclose(np.sqrt(np.mean(final[smoothed]**2)),
+                                   np.sqrt(np.mean(batch_error[smoothed]**2)), rtol=0.05)
 
 
 @pytest.mark.parametrize("intrinsics_std", [None, 2e-5])
@@ -159,6 +163,9 @@ def test_a_bounded_isam2_horizon_gives_the_whole_history_online_estimates(intrin
     whole, bounded = runs
     for a, b, ca, cb in zip(whole.online_poses, bounded.online_poses, whole.online_covariances,
                             bounded.online_covariances, strict=True):
+        if a is None:  # before the start gate accepted a start: neither has a pose
+            assert b is None
+            continue
         np.testing.assert_allclose(a.localCoordinates(b), 0.0, atol=1e-9)
         np.testing.assert_allclose(cb, ca, rtol=1e-6, atol=1e-14)
     # the smoothed trajectory: poses that left the horizon keep their last estimate, within a
@@ -271,7 +278,7 @@ def test_ekf_is_consistent_by_nees_and_beats_per_epoch_estimation():
 
     office, trajectory, epochs = simulate(5.0, 10.0, seed=6)
     result = run_ekf(epochs, trajectory.stamps_ns, office.receiver)
-    assert result.coverage == 1.0
+    assert result.coverage == 1.0 - result.start_waited / len(epochs)  # the start gate's wait
     nees = pose_nees(result.poses, result.covariances, trajectory.world_R_rx,
                      trajectory.world_t_rx)
     nees = nees[25:]  # after the initial transient
@@ -285,6 +292,7 @@ def test_ekf_is_consistent_by_nees_and_beats_per_epoch_estimation():
 
 
 def test_trajectory_study_reports_every_mode_and_self_calibration():
+    from qada_gtsam.estimation.start_gate import AGREEING_EPOCHS
     from qada_gtsam.experiments.trajectory_study import MODES, TrajectoryStudy, run_trajectory_study
 
     result = run_trajectory_study(TrajectoryStudy(trials=1, duration_s=3.0, power_w=5.0,
@@ -292,7 +300,8 @@ def test_trajectory_study_reports_every_mode_and_self_calibration():
     for mode in MODES:
         keys = {"position", "orientation", "coverage", "ms_per_epoch", "measurement"}
         assert set(result[mode]) == (keys if mode == "epoch" else keys | {"consistency"})
-        assert result[mode]["coverage"] == 1.0
+        # the online trackers wait for a start they can trust (AGREEING_EPOCHS agreeing poses)
+        assert result[mode]["coverage"] >= 1.0 - (AGREEING_EPOCHS - 1) / 151
         assert result[mode]["position"]["rmse"] < 0.2
     assert result["smooth"]["position"]["rmse"] < result["epoch"]["position"]["rmse"]
     assert {"km", "h"} <= set(result["intrinsics"])
@@ -312,7 +321,8 @@ def test_ekf_covariance_grows_honestly_through_a_blackout():
     blind = np.flatnonzero((seconds >= 4.0) & (seconds < 5.0))
     assert all(len(epochs[index]) < 3 for index in blind)
     result = run_ekf(epochs, trajectory.stamps_ns, office.receiver)
-    assert result.coverage == 1.0  # epochs with fewer than 3 LEDs still get poses
+    # epochs with fewer than 3 LEDs still get poses; none but the start gate's wait goes without
+    assert result.coverage == 1.0 - result.start_waited / len(epochs)
     before = np.trace(result.covariances[blind[0] - 1])
     during = np.trace(result.covariances[blind[-1]])
     assert during > 10 * before

@@ -29,6 +29,7 @@ import gtsam
 import numpy as np
 import scipy.linalg
 from numpy.typing import NDArray
+from scipy.stats import chi2
 
 from qada_gtsam.config import ReceiverSpec
 from qada_gtsam.epoch import EpochObservation
@@ -85,10 +86,11 @@ class BatchProblem:
 
     def __init__(self, epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64],
                  receiver: ReceiverSpec, k: NDArray[np.float64], prior: ConstantVelocityPrior,
-                 weighting: Weighting) -> None:
+                 weighting: Weighting,
+                 weights_mu: Sequence[NDArray[np.float64] | None] | None = None) -> None:
         self.k = k
         self.aperture_radius = receiver.aperture_radius
-        self.padded: PaddedEpochs = pad_epochs(epochs, k, receiver, weighting)
+        self.padded: PaddedEpochs = pad_epochs(epochs, k, receiver, weighting, weights_mu)
         self.dt = np.diff(np.asarray(stamps_ns, dtype=np.int64)) * 1e-9
         covariances = np.array([prior.covariance(dt) for dt in self.dt]).reshape(-1, 9, 9)
         # whitening L^-1 with L L^T the step covariance: e' = L^-1 e
@@ -225,13 +227,51 @@ class BatchSolution:
     pose_covariances: list[NDArray[np.float64]] | None
 
 
+#: Probability of the chi-square(6) quantile within which a start pose must agree with the
+#: per-epoch pose of an adjacent epoch to be used (:func:`batch_start`).
+START_AGREEMENT_PROBABILITY = 0.999
+#: Speed (m/s) and rotation rate (rad/s) the agreement of adjacent start poses allows for.
+START_MOTION = (2.0, 2.0)
+
+
+def _agrees_with_a_neighbour(estimate, usable: NDArray[np.bool_],
+                             stamps_ns: NDArray[np.int64]) -> NDArray[np.bool_]:
+    """Whether each usable per-epoch pose agrees, within its and its neighbour's covariance
+    and :data:`START_MOTION` over the interval, with the usable pose of the epoch before or
+    after it. A pose in a wrong minimum (4 LEDs at 0.5 W explain a mirror pose) seldom agrees
+    with the next epoch's; from such starts the smoother converged 1e7 m away on one 20 s log."""
+    rows = np.flatnonzero(usable)
+    agrees = np.zeros(usable.size, dtype=bool)
+    if rows.size < 2:
+        return usable.copy()
+    rotation, position = estimate.world_R_rx[rows], estimate.world_t_rx[rows]
+    angle = so3.log(np.swapaxes(rotation[:-1], 1, 2) @ rotation[1:])
+    offset = np.einsum("bji,bj->bi", rotation[:-1], position[1:] - position[:-1])
+    difference = np.concatenate([angle, offset], axis=1)
+    dt = np.diff(stamps_ns[rows]) * 1e-9
+    total = estimate.covariances[rows[:-1]] + estimate.covariances[rows[1:]]
+    total[:, :3, :3] += (START_MOTION[1] * dt)[:, None, None] ** 2 * np.eye(3)
+    total[:, 3:, 3:] += (START_MOTION[0] * dt)[:, None, None] ** 2 * np.eye(3)
+    distance = np.einsum("bi,bi->b", difference,
+                         np.linalg.solve(total, difference[..., None])[..., 0])
+    pair = distance <= chi2.ppf(START_AGREEMENT_PROBABILITY, 6)
+    agrees[rows[:-1][pair]] = True
+    agrees[rows[1:][pair]] = True
+    return agrees if agrees.any() else usable.copy()
+
+
 def batch_start(epochs: Sequence[EpochObservation], receiver: ReceiverSpec,
-                intrinsics: Intrinsics) -> list[gtsam.Pose3]:
+                intrinsics: Intrinsics,
+                stamps_ns: NDArray[np.int64] | None = None) -> list[gtsam.Pose3]:
     """Start poses: the batched per-epoch estimate of every epoch with more than
     :data:`~qada_gtsam.estimation.pose.MIN_LEDS_FOR_POSE` LEDs (as the graph smoother's closed
-    form, whose fewer-LED epochs are ambiguous), held from the nearest earlier (or later) one."""
-    estimate = estimate_poses_batched(epochs, receiver, intrinsics=intrinsics)
+    form, whose fewer-LED epochs are ambiguous) that agrees with an adjacent epoch's
+    (:func:`_agrees_with_a_neighbour`; with ``stamps_ns``), held from the nearest earlier (or
+    later) one."""
+    estimate = estimate_poses_batched(epochs, receiver, intrinsics=intrinsics, covariances=True)
     usable = estimate.ok & (np.array([len(e) for e in epochs]) > MIN_LEDS_FOR_POSE)
+    if stamps_ns is not None:
+        usable &= _agrees_with_a_neighbour(estimate, usable, np.asarray(stamps_ns))
     if not usable.any():
         raise ValueError("no epoch of the log has a closed-form pose (3 or more usable LEDs): "
                          "nothing to start the smoother from")

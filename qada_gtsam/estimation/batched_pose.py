@@ -87,7 +87,12 @@ class PaddedEpochs:
 
 
 def pad_epochs(epochs: Sequence[EpochObservation], k: NDArray[np.float64], receiver: ReceiverSpec,
-         weighting: Weighting) -> PaddedEpochs:
+               weighting: Weighting,
+               weights_mu: Sequence[NDArray[np.float64] | None] | None = None) -> PaddedEpochs:
+    """The epochs padded to one LED count, with their whiteners: eq. 20's ``Sigma`` at the
+    measured ``t``, or at ``weights_mu`` where given (one (N_i, 2) array or ``None`` per epoch:
+    a reference that does not depend on the epoch's noise,
+    :func:`~qada_gtsam.estimation.dark_rule.weights_mu_at`)."""
     count = len(epochs)
     sizes = np.array([len(e) for e in epochs], dtype=np.int64)
     width = max(1, int(sizes.max(initial=0)))
@@ -103,7 +108,11 @@ def pad_epochs(epochs: Sequence[EpochObservation], k: NDArray[np.float64], recei
         positions[mask] = np.concatenate([e.led_positions for e in kept])
         t[mask] = flat_t
         image[mask] = (k[:2] - spot_from_differences(flat_t, k, receiver.aperture_radius)) / k[2]
-        sigma_whiteners[mask] = normdiff_whitener(flat_t, np.concatenate([e.snr for e in kept]),
+        at = flat_t
+        if weights_mu is not None:
+            at = np.concatenate([e.t if mu is None else mu
+                                 for e, mu in zip(epochs, weights_mu, strict=True) if len(e)])
+        sigma_whiteners[mask] = normdiff_whitener(at, np.concatenate([e.snr for e in kept]),
                                                   receiver.noise_correlation)
         whiteners[mask] = sigma_whiteners[mask] if weighting is Weighting.SIGMA else np.eye(2)
         padding = ~mask & (sizes[:, None] > 0)  # a copy of the epoch's first LED, weight 0
@@ -244,7 +253,9 @@ def estimate_poses_batched(epochs: Sequence[EpochObservation], receiver: Receive
                            initial: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None,
                            closed_form_below: int = 4, max_iterations: int = 50,
                            relative_tolerance: float = 1e-10,
-                           step_tolerance: float = 1e-13) -> BatchedPoses:
+                           step_tolerance: float = 1e-13,
+                           weights_mu: Sequence[NDArray[np.float64] | None] | None = None
+                           ) -> BatchedPoses:
     """Estimate the pose of every epoch (module docstring); the batch's arrays are (B, ...).
 
     An epoch has converged when an accepted step decreases its cost by less than
@@ -260,7 +271,8 @@ def estimate_poses_batched(epochs: Sequence[EpochObservation], receiver: Receive
     (``world_R_rx`` (B, 3, 3), ``world_t_rx`` (B, 3)) replaces the batched closed form; without
     it, epochs of fewer than ``closed_form_below`` LEDs start from the per-epoch closed form
     (:func:`~qada_gtsam.estimation.initialization.initial_pose`, on the image points the padding
-    already computed), keeping the homography where that finds none.
+    already computed), keeping the homography where that finds none. ``weights_mu`` (per
+    epoch (N_i, 2) or ``None``) is where ``Sigma`` is evaluated (:func:`pad_epochs`).
     """
     robust = Robust(robust)
     covariances_wanted = covariances
@@ -269,7 +281,7 @@ def estimate_poses_batched(epochs: Sequence[EpochObservation], receiver: Receive
                          "radii: estimate these epochs with estimate_pose")
     weighting = Weighting(weighting)
     k = (intrinsics or receiver.intrinsics).model_vector()
-    padded = pad_epochs(epochs, k, receiver, weighting)
+    padded = pad_epochs(epochs, k, receiver, weighting, weights_mu)
     count = len(epochs)
     sizes = padded.mask.sum(axis=1)
     rotation = np.tile(np.eye(3), (count, 1, 1))

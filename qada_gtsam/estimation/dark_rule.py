@@ -22,23 +22,38 @@ fell with them.
 
 Without a noise level (a log clipped at zero and no ``noise_std``) there is no rule to keep
 clear of, and every LED is kept.
+
+The same reference pose serves the weights: ``Sigma`` of eq. 20 evaluated at the ``mu``
+predicted there (:func:`weights_mu_at`) rather than at the measured ``t``
+(:class:`~qada_gtsam.factors.normdiff.NormDiffModel`). :func:`at_reference` does both for a
+log. Every estimator uses them (issue 24): the online trackers and the EKF at the motion
+model's prediction, the smoothers at their previous solve, the per-epoch estimator at its
+previous iterate.
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
+from dataclasses import replace
 
 import gtsam
 import numpy as np
 from numpy.typing import NDArray
+from scipy.special import log_ndtr
 
 from qada_gtsam.epoch import EpochObservation
+from qada_gtsam.model.measurement import predict_mu
+from qada_gtsam.model.observation import normalized_differences
 from qada_gtsam.model.spot_model import predict_areas
-from qada_gtsam.model.usability import DARK_QUADRANT_NOISE_STDS
 
 #: Noise std above the importer's dark rule at which an LED's weakest quadrant must be expected
 #: for the LED to be used (module docstring).
 DARK_RULE_MARGIN_STDS = 3.0
+#: The same margin where the guard also takes the rule's selection out of the LEDs it keeps
+#: (:func:`truncation_corrected`): on 20 s office logs at 1 W (3 logs, ISAM2 / smoother) dropping
+#: below 3 std left a boresight bias of -0.02 / -0.06 of its std at 7.6 / 3.3 cm RMSE; below 1
+#: std with the correction, -0.09 / -0.11 at 6.3 / 2.8 cm (every LED kept: -0.29 std at 6.2 cm).
+CORRECTED_MARGIN_STDS = 1.0
 #: Oldest earlier RSS sum of an LED that :class:`DarkRuleGuard` scales with, s (5 epochs at
 #: 50 Hz; an LED's sum changes by a few percent in that time on the office circle).
 EARLIER_SUM_MAX_AGE_S = 0.1
@@ -63,6 +78,50 @@ def expected_weakest_quadrant(areas: NDArray[np.float64],
     """
     shares = areas / areas.sum(axis=1, keepdims=True)
     return np.min(shares * rss_sums[:, None], axis=1)
+
+
+def expected_quadrants(epoch: EpochObservation, world_T_rx: gtsam.Pose3,
+                       theta: NDArray[np.float64], aperture_radius: float,
+                       rss_sums: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Expected quadrant RSS of each LED at ``world_T_rx``: the predicted spot's shares times
+    ``rss_sums``, shape (N, 4), in the log's unit; NaN for an LED behind the pose."""
+    expected = np.full((len(epoch), 4), np.nan)
+    rotation = world_T_rx.rotation().matrix()
+    position = np.asarray(world_T_rx.translation())
+    in_front = (epoch.led_positions - position) @ rotation[:, 2] > 0.0
+    if in_front.any():
+        areas = predict_areas(rotation, position, epoch.led_positions[in_front], theta,
+                              aperture_radius, luminaires=None if epoch.luminaires is None
+                              else epoch.luminaires.subset(np.flatnonzero(in_front))).areas
+        shares = areas / areas.sum(axis=1, keepdims=True)
+        expected[in_front] = shares * np.asarray(rss_sums, float)[in_front, None]
+    return expected
+
+
+def truncation_corrected(epoch: EpochObservation, expected: NDArray[np.float64],
+                         noise_correlation: float) -> EpochObservation:
+    """``epoch`` with the importer's dark-rule selection taken out of its RSS, to first order.
+
+    The rule keeps an LED only when every quadrant reads at least ``c`` noise std (the
+    epoch's :attr:`~qada_gtsam.epoch.RawRss.dark_rule_stds`: the importer's
+    :data:`DARK_QUADRANT_NOISE_STDS`, or 0). A quadrant expected at ``m`` (``expected``)
+    then reads high on average by ``sigma lambda((c - m) / sigma)`` (``lambda`` the inverse
+    Mills ratio of the normal), and through the noise correlation ``rho`` between quadrants the
+    other three by ``rho`` times that: both are subtracted (each quadrant's truncation taken on
+    its own) and ``t`` moves by the change this makes to the normalized differences.
+    """
+    if not len(epoch) or epoch.raw is None or epoch.raw.noise_std is None:
+        return epoch
+    sigma = epoch.raw.noise_std
+    alpha = (epoch.raw.dark_rule_stds * sigma - np.nan_to_num(expected, nan=-np.inf)) / sigma
+    shift = np.zeros_like(alpha)
+    finite = np.isfinite(alpha)
+    a = alpha[finite]  # E[y - m | y > c] = sigma phi(a) / (1 - Phi(a))
+    shift[finite] = sigma * np.exp(-0.5 * a * a - 0.5 * np.log(2 * np.pi) - log_ndtr(-a))
+    others = shift.sum(axis=1, keepdims=True) - shift
+    rss = epoch.raw.rss - shift - noise_correlation * others
+    t = epoch.t + normalized_differences(rss) - normalized_differences(epoch.raw.rss)
+    return replace(epoch, t=t, raw=replace(epoch.raw, rss=rss))
 
 
 def clear_of_dark_rule(epoch: EpochObservation, world_T_rx: gtsam.Pose3,
@@ -104,7 +163,7 @@ def clear_of_dark_rule(epoch: EpochObservation, world_T_rx: gtsam.Pose3,
                           else epoch.luminaires.subset(np.flatnonzero(in_front))).areas
     sums = epoch.raw.rss.sum(axis=1) if rss_sums is None else np.asarray(rss_sums, float)
     weakest = expected_weakest_quadrant(areas, sums[in_front])
-    level = (DARK_QUADRANT_NOISE_STDS + margin_stds) * epoch.raw.noise_std
+    level = (epoch.raw.dark_rule_stds + margin_stds) * epoch.raw.noise_std
     keep[in_front] = weakest >= level
     return keep
 
@@ -120,9 +179,20 @@ class DarkRuleGuard:
         LED observations left out so far.
     """
 
+    @classmethod
+    def corrected(cls, theta: NDArray[np.float64], aperture_radius: float,
+                  noise_correlation: float) -> DarkRuleGuard:
+        """A guard that drops LEDs within :data:`CORRECTED_MARGIN_STDS` of the rule and corrects
+        the kept ones for its selection (:func:`truncation_corrected`): the constant-velocity
+        trackers, smoothers and the per-epoch estimator. The IMU trackers keep the 3-std drop
+        without correction that their study measured (REPRODUCTION.md)."""
+        return cls(theta, aperture_radius, CORRECTED_MARGIN_STDS, noise_correlation)
+
     def __init__(self, theta: NDArray[np.float64], aperture_radius: float,
-                 margin_stds: float = DARK_RULE_MARGIN_STDS) -> None:
+                 margin_stds: float = DARK_RULE_MARGIN_STDS,
+                 noise_correlation: float | None = None) -> None:
         self.theta, self.aperture_radius, self.margin_stds = theta, aperture_radius, margin_stds
+        self.noise_correlation = noise_correlation
         self.dropped = 0
         self._earlier: dict[int, tuple[float, float]] = {}  # LED id -> (stamp s, RSS sum)
 
@@ -138,17 +208,22 @@ class DarkRuleGuard:
             if earlier is not None and stamp_s - earlier[0] <= EARLIER_SUM_MAX_AGE_S:
                 sums[row] = earlier[1]
             self._earlier[led] = (stamp_s, float(current[row]))
-        if world_T_rx is None:
+        if world_T_rx is None or epoch.raw.noise_std is None:
             return epoch
-        mask = clear_of_dark_rule(epoch, world_T_rx, self.theta, self.aperture_radius,
-                                  self.margin_stds, sums)
+        expected = expected_quadrants(epoch, world_T_rx, self.theta, self.aperture_radius, sums)
+        level = (epoch.raw.dark_rule_stds + self.margin_stds) * epoch.raw.noise_std
+        with np.errstate(invalid="ignore"):
+            mask = ~(np.nanmin(np.where(np.isnan(expected), np.inf, expected), axis=1) < level)
         self.dropped += int(np.count_nonzero(~mask))
+        if self.noise_correlation is not None:
+            epoch = truncation_corrected(epoch, expected, self.noise_correlation)
         return epoch if mask.all() else epoch.subset(np.flatnonzero(mask))
 
 
 def clear_epochs(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64],
                  poses: Sequence[gtsam.Pose3 | None], theta: NDArray[np.float64],
-                 aperture_radius: float, margin_stds: float = DARK_RULE_MARGIN_STDS
+                 aperture_radius: float, margin_stds: float = DARK_RULE_MARGIN_STDS,
+                 noise_correlation: float | None = None
                  ) -> tuple[list[EpochObservation], int]:
     """Every epoch with only its LEDs clear of the dark rule at its pose (``None``: all kept),
     by a :class:`DarkRuleGuard` in time order.
@@ -159,7 +234,136 @@ def clear_epochs(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64
     dropped : int
         LED observations left out.
     """
-    guard = DarkRuleGuard(theta, aperture_radius, margin_stds)
+    guard = DarkRuleGuard(theta, aperture_radius, margin_stds, noise_correlation)
     kept = [guard.clear(epoch, stamp * 1e-9, pose)
             for epoch, stamp, pose in zip(epochs, np.asarray(stamps_ns), poses, strict=True)]
     return kept, guard.dropped
+
+
+def weights_mu_at(epoch: EpochObservation, world_T_rx: gtsam.Pose3 | None,
+                  theta: NDArray[np.float64], aperture_radius: float
+                  ) -> NDArray[np.float64] | None:
+    """The ``mu`` at which to evaluate an epoch's weights ``Sigma``: predicted at ``world_T_rx``,
+    a pose that does not depend on this epoch's noise (module docstring), and the measured ``t``
+    for an LED behind that pose (no prediction). ``None`` without a pose or LEDs.
+
+    Returns
+    -------
+    ndarray, shape (N, 2), or None
+    """
+    if world_T_rx is None or not len(epoch):
+        return None
+    rotation, position = world_T_rx.rotation().matrix(), np.asarray(world_T_rx.translation())
+    mu = predict_mu(rotation, position, epoch.led_positions, theta, aperture_radius,
+                    luminaires=epoch.luminaires).mu
+    in_front = (epoch.led_positions - position) @ rotation[:, 2] > 0.0
+    return np.where(in_front[:, None], mu, epoch.t)
+
+
+def at_reference(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64],
+                 poses: Sequence[gtsam.Pose3 | None], theta: NDArray[np.float64],
+                 aperture_radius: float, noise_correlation: float
+                 ) -> tuple[list[EpochObservation], list[NDArray[np.float64] | None], int]:
+    """Every epoch with its LEDs clear of the dark rule at its reference pose and corrected for
+    the rule's selection (:meth:`DarkRuleGuard.corrected`), and the ``mu`` of its weights there
+    (:func:`weights_mu_at`).
+
+    Returns
+    -------
+    epochs : list of EpochObservation
+    weights_mu : list of ndarray (N_i, 2) or None
+        Aligned with the returned epochs' LEDs.
+    dropped : int
+        LED observations left out.
+    """
+    if all(epoch.luminaires is None for epoch in epochs):
+        return _at_reference_batched(epochs, stamps_ns, poses, theta, aperture_radius,
+                                     noise_correlation)
+    kept, dropped = clear_epochs(epochs, stamps_ns, poses, theta, aperture_radius,
+                                 CORRECTED_MARGIN_STDS, noise_correlation)
+    weights = [weights_mu_at(epoch, pose, theta, aperture_radius)
+               for epoch, pose in zip(kept, poses, strict=True)]
+    return kept, weights, dropped
+
+
+def _at_reference_batched(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64],
+                          poses: Sequence[gtsam.Pose3 | None], theta: NDArray[np.float64],
+                          aperture_radius: float, noise_correlation: float
+                          ) -> tuple[list[EpochObservation], list[NDArray[np.float64] | None],
+                                     int]:
+    """:func:`at_reference` for point sources, vectorized over the log's (epoch, LED) rows: the
+    same selection, correction and weights as the :class:`DarkRuleGuard` in time order."""
+    sizes = np.array([len(epoch) for epoch in epochs])
+    has_pose = np.array([pose is not None for pose in poses]) & (sizes > 0)
+    raw = [epoch.raw is not None and epoch.raw.noise_std is not None for epoch in epochs]
+    if not sizes.sum():
+        return list(epochs), [None] * len(epochs), 0
+    rows = np.repeat(np.arange(len(epochs)), sizes)
+    ids = np.concatenate([epoch.led_ids for epoch in epochs])
+    positions = np.concatenate([epoch.led_positions for epoch in epochs])
+    t = np.concatenate([epoch.t for epoch in epochs])
+    seconds = np.asarray(stamps_ns, dtype=np.int64)[rows] * 1e-9
+    rotations = np.tile(np.eye(3), (len(epochs), 1, 1))
+    translations = np.zeros((len(epochs), 3))
+    for index in np.flatnonzero(has_pose):
+        rotations[index] = poses[index].rotation().matrix()
+        translations[index] = np.asarray(poses[index].translation())
+    rotation, translation = rotations[rows], translations[rows]
+    mu = predict_mu(rotation, translation, positions[:, None, :], theta, aperture_radius).mu[:, 0]
+    in_front = np.einsum("mi,mi->m", positions - translation, rotation[:, :, 2]) > 0.0
+    posed = has_pose[rows] & in_front
+    weights_flat = np.where(posed[:, None], mu, t)
+    keep = np.ones(rows.size, dtype=bool)
+    corrected_t = t.copy()
+    corrected_rss = None
+    with_rss = np.array(raw)[rows]
+    if with_rss.any():
+        rss = np.concatenate([epoch.raw.rss if epoch.raw is not None else np.full((len(epoch), 4),
+                                                                                   np.nan)
+                              for epoch in epochs])
+        current = rss.sum(axis=1)
+        order = np.lexsort((seconds, ids))  # by LED, then time: the previous row of each LED
+        previous = np.full(rows.size, -1)
+        same = ids[order][1:] == ids[order][:-1]
+        previous[order[1:][same]] = order[:-1][same]
+        recent = (previous >= 0) & (seconds - seconds[np.maximum(previous, 0)]
+                                    <= EARLIER_SUM_MAX_AGE_S)
+        sums = np.where(recent, current[np.maximum(previous, 0)], current)
+        areas = predict_areas(rotation, translation, positions[:, None, :], theta,
+                              aperture_radius).areas[:, 0]
+        expected = areas / areas.sum(axis=1, keepdims=True) * sums[:, None]
+        expected[~posed] = np.nan
+        sigma = np.array([np.nan if epoch.raw is None or epoch.raw.noise_std is None
+                          else epoch.raw.noise_std for epoch in epochs])[rows]
+        rule = np.array([0.0 if epoch.raw is None else epoch.raw.dark_rule_stds
+                         for epoch in epochs])[rows]
+        level = (rule + CORRECTED_MARGIN_STDS) * sigma
+        weakest = np.min(np.where(np.isnan(expected), np.inf, expected), axis=1)
+        keep = ~(with_rss & posed & (weakest < level))
+        alpha = ((rule * sigma)[:, None]
+                 - np.where(np.isnan(expected), -np.inf, expected)) / sigma[:, None]
+        shift = np.zeros_like(alpha)
+        finite = np.isfinite(alpha)
+        a = alpha[finite]
+        shift[finite] = (np.broadcast_to(sigma[:, None], alpha.shape)[finite]
+                         * np.exp(-0.5 * a * a - 0.5 * np.log(2 * np.pi) - log_ndtr(-a)))
+        others = shift.sum(axis=1, keepdims=True) - shift
+        corrected_rss = np.where(with_rss[:, None], rss - shift - noise_correlation * others, rss)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            change = normalized_differences(corrected_rss) - normalized_differences(rss)
+        corrected_t = np.where(with_rss[:, None], t + change, t)
+    bounds = np.concatenate([[0], np.cumsum(sizes)])
+    kept, weights = [], []
+    for index, epoch in enumerate(epochs):
+        start, end = bounds[index], bounds[index + 1]
+        if end == start:
+            kept.append(epoch)
+            weights.append(None)
+            continue
+        mask = keep[start:end]
+        if epoch.raw is not None and raw[index]:
+            epoch = replace(epoch, t=corrected_t[start:end],
+                            raw=replace(epoch.raw, rss=corrected_rss[start:end]))
+        kept.append(epoch if mask.all() else epoch.subset(np.flatnonzero(mask)))
+        weights.append(weights_flat[start:end][mask] if has_pose[index] else None)
+    return kept, weights, int(np.count_nonzero(~keep))

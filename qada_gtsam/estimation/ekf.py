@@ -13,7 +13,9 @@ rows expressed in the receiver frame (``Q = G Q_world G^T``, ``G = blockdiag(I, 
 
 Measurement: the epoch's stacked ``t`` with ``h = mu(k, T)`` and ``H = [d mu / d xi, 0]``: the same
 :func:`~qada_gtsam.model.measurement.predict_mu` and Jacobians as the factors; ``R`` is eq. 20
-evaluated from the observation. After each update the error is retracted into the nominal state,
+evaluated at the predicted ``mu``, on the LEDs clear of the importer's dark rule at the
+prediction (:mod:`~qada_gtsam.estimation.dark_rule`: weights or LEDs chosen by the measured
+``t`` select its noise). After each update the error is retracted into the nominal state,
 reset to zero, and the covariance transported by ``G = blockdiag(I - [theta/2]x, I, I)`` (the
 first-order reset Jacobian of a right-perturbed rotation).
 
@@ -44,18 +46,16 @@ from scipy.stats import chi2
 
 from qada_gtsam.config import ReceiverSpec
 from qada_gtsam.epoch import EpochObservation
+from qada_gtsam.estimation.dark_rule import DarkRuleGuard
 from qada_gtsam.estimation.noise_level import absolute_epochs
 from qada_gtsam.estimation.outliers import DivergenceMonitor
-from qada_gtsam.estimation.pose import tracking_start
+from qada_gtsam.estimation.start_gate import StartGate
 from qada_gtsam.estimation.update_clock import UpdateClock
 from qada_gtsam.factors.motion import ConstantVelocityPrior
 from qada_gtsam.intrinsics import Intrinsics, ParameterSelection
 from qada_gtsam.model.measurement import predict_mu
 from qada_gtsam.model.observation import normdiff_covariance
 
-#: Initial standard deviations of the attitude and position errors: rad, m (the velocity's is the
-#: motion prior's ``initial_speed_std``).
-_INITIAL_STD = (0.05, 0.05)
 #: False-alarm probability of the innovation gate in robust tracking.
 GATE_ALPHA = 1e-3
 
@@ -74,6 +74,8 @@ class EkfEstimate:
     gated_leds: int = 0
     restarts: int = 0
     cpu_ms_per_epoch: NDArray[np.float64] | None = None
+    dark_rule_dropped: int = 0
+    start_waited: int = 0
 
     @property
     def coverage(self) -> float:
@@ -103,8 +105,9 @@ def run_ekf(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64],
             motion: ConstantVelocityPrior | None = None,
             intrinsics_covariance: NDArray[np.float64] | None = None,
             gate_alpha: float | None = None) -> EkfEstimate:
-    """Filter a log epoch by epoch; it starts at the first epoch with a start pose
-    (:func:`~qada_gtsam.estimation.pose.tracking_start`: 4 or more LEDs).
+    """Filter a log epoch by epoch; it starts where the start gate accepts a pose
+    (:class:`~qada_gtsam.estimation.start_gate.StartGate`), with that per-epoch estimate's
+    covariance.
 
     ``motion`` holds the noise densities (default: those of :class:`ConstantVelocityPrior`);
     ``intrinsics_covariance`` (3x3 over ``[um, vm, h]``, m^2, or 7x7 over the as-built ``theta``)
@@ -128,16 +131,20 @@ def run_ekf(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64],
     gate = None if gate_alpha is None else float(chi2.ppf(1.0 - gate_alpha, 2))
     monitor = DivergenceMonitor()
     gated, restarts = 0, 0
+    guard = DarkRuleGuard.corrected(k, receiver.aperture_radius, receiver.noise_correlation)
+    start_gate = StartGate(receiver, k, "none" if gate is None else "huber", motion)
     for index, epoch in enumerate(epochs):
         clock.start()
         if pose is None:
-            pose = tracking_start(epoch, receiver, k, "none" if gate is None else "huber")
-            if pose is None:
+            start = start_gate.offer(epoch, int(stamps[index]))
+            if start is None:
+                guard.clear(epoch, stamps[index] * 1e-9, None)  # its RSS sums for later
                 continue
+            pose = start.pose
             ekf.x = np.zeros((dim, 1))
             ekf.P = np.zeros((dim, dim))
-            ekf.P[:9, :9] = np.diag(np.repeat(np.square([*_INITIAL_STD,
-                                                         motion.initial_speed_std]), 3))
+            ekf.P[:6, :6] = start.covariance  # the per-epoch estimate's, which it passed
+            ekf.P[6:9, 6:9] = motion.initial_speed_std**2 * np.eye(3)
             if estimated:
                 ekf.P[9:, 9:] = intrinsics_covariance
         else:
@@ -147,6 +154,7 @@ def run_ekf(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64],
             ekf.predict()
             pose = gtsam.Pose3(pose.rotation(), gtsam.Point3(*(np.asarray(pose.translation())
                                                                + velocity * dt)))
+        epoch = guard.clear(epoch, stamps[index] * 1e-9, pose)  # at the prediction
         if len(epoch) > 0:
             prediction = predict_mu(pose.rotation().matrix(), np.asarray(pose.translation()),
                                     epoch.led_positions, k, receiver.aperture_radius,
@@ -156,7 +164,9 @@ def run_ekf(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64],
             if estimated:
                 jacobian[:, 9:] = selection.columns(prediction.d_mu_d_intrinsics).reshape(
                     -1, estimated)
-            blocks = normdiff_covariance(epoch.t, epoch.snr, receiver.noise_correlation)
+            in_front = prediction.p_rx[:, 2] > 0.0
+            blocks = normdiff_covariance(np.where(in_front[:, None], prediction.mu, epoch.t),
+                                         epoch.snr, receiver.noise_correlation)
             if gate is not None:
                 keep = _innovation_gate(epoch.t - prediction.mu, jacobian, ekf.P, blocks, gate)
                 gated += int(np.count_nonzero(~keep))
@@ -189,7 +199,8 @@ def run_ekf(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64],
         covariances[index] = ekf.P[:6, :6].copy()
         clock.stop(index)
     return EkfEstimate(stamps, poses, covariances, clock.wall_ms, Intrinsics.from_vector(k), gated,
-                       restarts, cpu_ms_per_epoch=clock.cpu_ms)
+                       restarts, cpu_ms_per_epoch=clock.cpu_ms, dark_rule_dropped=guard.dropped,
+                       start_waited=start_gate.waited)
 
 
 def _innovation_gate(innovation: NDArray[np.float64], jacobian: NDArray[np.float64],

@@ -38,7 +38,7 @@ from numpy.typing import NDArray
 
 from qada_gtsam.config import ReceiverSpec
 from qada_gtsam.epoch import EpochObservation
-from qada_gtsam.estimation.dark_rule import DarkRuleGuard, clear_epochs
+from qada_gtsam.estimation.dark_rule import DarkRuleGuard, clear_epochs, weights_mu_at
 from qada_gtsam.estimation.incremental import ISAM2_HORIZON_S, AnchoredIsam2, FixedLag
 from qada_gtsam.estimation.noise_level import absolute_epochs
 from qada_gtsam.estimation.online import ONLINE_MODES, OnlineEstimate
@@ -49,7 +49,6 @@ from qada_gtsam.factors.normdiff import NormDiffModel, body_pose_factor
 from qada_gtsam.imu.spec import ImuSpec
 from qada_gtsam.imu.validation import ImuValidation, validate_imu
 from qada_gtsam.intrinsics import Intrinsics
-from qada_gtsam.model.measurement import predict_mu
 from qada_gtsam.rss_log import ImuTrack
 
 #: An interval whose IMU samples are further apart than this many sample periods is not covered.
@@ -232,15 +231,8 @@ def predicted_model(epoch: EpochObservation, receiver: ReceiverSpec, k,
     """The epoch's factor model with ``Sigma`` at the ``mu`` predicted at ``world_T_rx``, a
     pose that does not depend on this epoch's noise (``None``: at the measured ``t``; see
     :class:`~qada_gtsam.factors.normdiff.NormDiffModel`)."""
-    weights_mu = None
-    if world_T_rx is not None:
-        rotation, position = world_T_rx.rotation().matrix(), np.asarray(world_T_rx.translation())
-        mu = predict_mu(rotation, position, epoch.led_positions, k, receiver.aperture_radius,
-                        luminaires=epoch.luminaires).mu
-        in_front = (epoch.led_positions - position) @ rotation[:, 2] > 0.0
-        weights_mu = np.where(in_front[:, None], mu, epoch.t)  # behind it: no prediction
     return NormDiffModel(epoch, receiver.aperture_radius, receiver.noise_correlation,
-                         weights_mu=weights_mu)
+                         weights_mu=weights_mu_at(epoch, world_T_rx, k, receiver.aperture_radius))
 
 
 def optimize(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values, max_iterations: int

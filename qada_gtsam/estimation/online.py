@@ -5,11 +5,14 @@ has why, and why it changes no online estimate). Every factor reaches the solver
 the prediction, once, at a cost per epoch that stays flat over an hour.
 
 Both use the factors of :class:`~qada_gtsam.estimation.trajectory.EpochFactors` (QADA factor and
-motion prior: constant velocity with a velocity variable per epoch, or a random walk). The pose
+motion prior: constant velocity with a velocity variable per epoch, or a random walk), on the
+LEDs clear of the importer's dark rule at the prediction and with ``Sigma`` evaluated there
+(:mod:`~qada_gtsam.estimation.dark_rule`). The pose
 reported for epoch ``k`` is the estimate right after its update (what a robot would use); ISAM2
 also gives the final smoothed trajectory. Tracking starts at the first epoch with a closed-form
-pose from 4 or more LEDs; earlier epochs have none (counted in ``coverage``). With a robust loss,
-the start is the robust per-epoch estimate (:func:`~qada_gtsam.estimation.pose.tracking_start`).
+pose it can trust (:class:`~qada_gtsam.estimation.start_gate.StartGate`: consecutive per-epoch
+estimates that pass their tests and agree); earlier epochs have none (counted in ``coverage``
+and ``start_waited``). With a robust loss the candidates are the robust per-epoch estimates.
 
 The first pose starts from its closed-form solution, each later one from the previous estimate
 (moved by its velocity under the constant-velocity prior), and a new velocity from the previous
@@ -36,11 +39,12 @@ from numpy.typing import NDArray
 
 from qada_gtsam.config import LedMap, ReceiverSpec
 from qada_gtsam.epoch import EpochObservation
+from qada_gtsam.estimation.dark_rule import DarkRuleGuard, weights_mu_at
 from qada_gtsam.estimation.incremental import ISAM2_HORIZON_S, AnchoredIsam2, FixedLag
 from qada_gtsam.estimation.noise_level import absolute_epochs
 from qada_gtsam.estimation.outliers import DivergenceMonitor, OutlierTest, led_distances
-from qada_gtsam.estimation.pose import tracking_start
 from qada_gtsam.estimation.rss_graph import Measurement, RssSettings, RssVariables
+from qada_gtsam.estimation.start_gate import StartGate
 from qada_gtsam.estimation.trajectory import INTRINSICS_KEY, EpochFactors
 from qada_gtsam.estimation.update_clock import UpdateClock
 from qada_gtsam.factors.motion import (
@@ -85,7 +89,10 @@ class OnlineEstimate:
         started afresh at the next epoch with a start pose, the failed epoch has none.
     dark_rule_dropped : int
         LED observations left out as too close to the importer's dark rule at the prediction
-        (:mod:`~qada_gtsam.estimation.dark_rule`; the trackers with an IMU).
+        (:mod:`~qada_gtsam.estimation.dark_rule`).
+    start_waited : int
+        Epochs at which the tracker did not start (or restart) because no trusted start pose
+        was found there (:mod:`~qada_gtsam.estimation.start_gate`).
     """
 
     mode: str
@@ -99,6 +106,7 @@ class OnlineEstimate:
     restarts: int = 0
     dark_rule_dropped: int = 0
     cpu_ms_per_epoch: NDArray[np.float64] | None = None
+    start_waited: int = 0
 
     @property
     def coverage(self) -> float:
@@ -168,20 +176,29 @@ def track_online(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64
     started, last, velocity = None, None, None
     watch = Robust(robust) is not Robust.NONE
     monitor, threshold, flagged, restarts = DivergenceMonitor(), OutlierTest().led_threshold, 0, 0
+    guard = DarkRuleGuard.corrected(k, receiver.aperture_radius, receiver.noise_correlation)
+    gate = StartGate(receiver, k, robust, factory.prior if isinstance(
+        factory.prior, ConstantVelocityPrior) else None)
+    weighted = Weighting(weighting) is Weighting.SIGMA and variables is None
     for index, epoch in enumerate(epochs):
         clock.start()
         if started is None:
-            start_pose = tracking_start(epoch, receiver, k, robust)
-            if start_pose is None:
+            start = gate.offer(epoch, int(stamps[index]))
+            if start is None:
+                guard.clear(epoch, stamps[index] * 1e-9, None)  # its RSS sums for later
                 continue
-            started, dt = index, None
+            started, dt, start_pose = index, None, start.pose
         else:
             dt = (stamps[index] - stamps[index - 1]) * 1e-9
             start_pose = _predicted(last, velocity, dt)
         values = factory.initial_values(index, start_pose)
         if velocity is not None:  # constant velocity: start from the last estimate
             values.update(velocity_key(index), velocity)
-        graph = factory.factors(index, epoch, dt)
+        # the LEDs and the weights at the prediction (at the start: its closed form)
+        used = guard.clear(epoch, stamps[index] * 1e-9, start_pose)
+        graph = factory.factors(index, used, dt,
+                                weights_mu_at(used, start_pose, k, receiver.aperture_radius)
+                                if weighted else None)
         if variable and dt is None:
             start_vector = selection.start() if variables is None else k
             values.insert(INTRINSICS_KEY, start_vector)
@@ -189,7 +206,7 @@ def track_online(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64
                                               gtsam.noiseModel.Gaussian.Covariance(
                 np.asarray(intrinsics_covariance, dtype=np.float64))))
         if variables is not None:
-            new_shared, gain_priors = variables.new_variables([epoch], [start_pose], k, shared)
+            new_shared, gain_priors = variables.new_variables([used], [start_pose], k, shared)
             values.insert(new_shared)
             graph.push_back(gain_priors)
             shared |= {int(key) for key in new_shared.keys()}
@@ -227,7 +244,8 @@ def track_online(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64
         estimated = (selection.intrinsics(vector) if variables is None
                      else Intrinsics.from_vector(vector))
     return OnlineEstimate(mode, stamps, online, online_cov, final, clock.wall_ms, estimated,
-                          flagged, restarts, cpu_ms_per_epoch=clock.cpu_ms)
+                          flagged, restarts, dark_rule_dropped=guard.dropped,
+                          cpu_ms_per_epoch=clock.cpu_ms, start_waited=gate.waited)
 
 
 def _diverged(monitor: DivergenceMonitor, epoch: EpochObservation, pose: gtsam.Pose3,

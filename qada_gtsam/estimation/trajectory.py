@@ -23,6 +23,7 @@ from numpy.typing import NDArray
 from qada_gtsam.config import LedMap, ReceiverSpec
 from qada_gtsam.epoch import EpochObservation
 from qada_gtsam.estimation.calibration import Observability, observability_of
+from qada_gtsam.estimation.dark_rule import at_reference
 from qada_gtsam.estimation.noise_level import absolute_epochs
 from qada_gtsam.estimation.pose import tracking_start
 from qada_gtsam.estimation.rss_graph import GainEstimate, Measurement, RssSettings, RssVariables
@@ -83,6 +84,9 @@ class TrajectoryEstimate:
         their estimate, for the fit test's leverage.
     model : str
         ``paper`` or ``as-built``: which parameters an intrinsics variable held.
+    dark_rule_dropped : int
+        LED observations the last solve left out as too close to the importer's dark rule at
+        the previous solve (:data:`REFERENCE_SOLVES`).
     """
 
     stamps_ns: NDArray[np.int64]
@@ -100,6 +104,15 @@ class TrajectoryEstimate:
     gains: GainEstimate | None = None
     model: str = ReceiverModel.PAPER.value
     conditional_pose_covariances: list[NDArray[np.float64] | None] | None = None
+    dark_rule_dropped: int = 0
+
+
+#: Solves of :func:`smooth_trajectory` on normalized differences with ``Sigma`` weights: the
+#: first with every LED the importer kept and the weights at the measured ``t``, each later one
+#: with the LEDs clear of the dark rule and the weights at the previous solve
+#: (:mod:`~qada_gtsam.estimation.dark_rule`). On 20 s office logs at 1 W the first solve's
+#: boresight error averaged -11.9 mm (1.5 of its std, t = -23 across 8 logs).
+REFERENCE_SOLVES = 2
 
 
 #: Motion prior of self-calibration: loose densities, so that the prior's pull on the poses does not
@@ -127,10 +140,12 @@ class EpochFactors:
     rss: RssVariables | None = None
     selection: ParameterSelection | None = None
 
-    def factors(self, index: int, epoch: EpochObservation,
-                dt_s: float | None) -> gtsam.NonlinearFactorGraph:
+    def factors(self, index: int, epoch: EpochObservation, dt_s: float | None,
+                weights_mu: NDArray[np.float64] | None = None) -> gtsam.NonlinearFactorGraph:
         """Factors of epoch ``index``; ``dt_s`` since the previous epoch (None for the first).
-        With :attr:`rss` the QADA factor is the RSS one on the shared gain variables."""
+        With :attr:`rss` the QADA factor is the RSS one on the shared gain variables.
+        ``weights_mu`` (N, 2): where the normalized-difference factor evaluates ``Sigma``
+        (default: at the measured ``t``; :class:`~qada_gtsam.factors.normdiff.NormDiffModel`)."""
         graph = gtsam.NonlinearFactorGraph()
         if len(epoch) > 0 and self.rss is not None:
             graph.add(self.rss.factor(
@@ -139,7 +154,8 @@ class EpochFactors:
                 intrinsics=None if self.intrinsics_variable else self.intrinsics))
         elif len(epoch) > 0:
             model = NormDiffModel(epoch, self.receiver.aperture_radius,
-                                  self.receiver.noise_correlation, self.weighting, self.robust)
+                                  self.receiver.noise_correlation, self.weighting, self.robust,
+                                  weights_mu=weights_mu)
             graph.add(pose_intrinsics_factor(pose_key(index), INTRINSICS_KEY, model,
                                              self.selection)
                       if self.intrinsics_variable
@@ -173,6 +189,39 @@ def _initial_poses(epochs: Sequence[EpochObservation], k: NDArray[np.float64],
 
 def smooth_trajectory(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64],
                       receiver: ReceiverSpec, *, intrinsics: Intrinsics | None = None,
+                      reference_solves: int = REFERENCE_SOLVES, **options) -> TrajectoryEstimate:
+    """Jointly estimate every epoch's pose of a log (:func:`smooth_once`, whose parameters
+    ``options`` are), in ``reference_solves`` solves when the factors weigh normalized
+    differences by ``Sigma``: each after the first starts from the previous solution, uses the
+    LEDs clear of the importer's dark rule there and evaluates the weights there
+    (:data:`REFERENCE_SOLVES`, :func:`~qada_gtsam.estimation.dark_rule.at_reference`)."""
+    result = smooth_once(epochs, stamps_ns, receiver, intrinsics=intrinsics, **options)
+    weighted = (Weighting(options.get("weighting", Weighting.SIGMA)) is Weighting.SIGMA
+                and Measurement(options.get("measurement", Measurement.NORMDIFF))
+                is Measurement.NORMDIFF)
+    if not weighted or reference_solves < 2:
+        return result
+    options.pop("initial_poses", None)
+    free = options.get("intrinsics_mode", "fixed") != "fixed"
+    model = ReceiverModel(options.get("model", ReceiverModel.PAPER))
+    start = ParameterSelection.of(intrinsics or receiver.intrinsics, model).fixed
+    absolute = absolute_epochs(epochs, receiver, start)
+    iterations = result.iterations
+    for _ in range(reference_solves - 1):
+        theta = ParameterSelection.of(result.intrinsics, model).fixed if free else start
+        cleared, weights_mu, dropped = at_reference(absolute, stamps_ns, result.poses, theta,
+                                                    receiver.aperture_radius,
+                                                    receiver.noise_correlation)
+        result = smooth_once(cleared, stamps_ns, receiver,
+                             intrinsics=result.intrinsics if free else intrinsics,
+                             initial_poses=result.poses, weights_mu=weights_mu, **options)
+        iterations += result.iterations
+        result = replace(result, dark_rule_dropped=dropped)
+    return replace(result, iterations=iterations)
+
+
+def smooth_once(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64],
+                receiver: ReceiverSpec, *, intrinsics: Intrinsics | None = None,
                       prior: MotionPrior | None = None,
                       weighting: Weighting | str = Weighting.SIGMA,
                       robust: Robust | str = Robust.NONE, intrinsics_mode: str = "fixed",
@@ -183,8 +232,10 @@ def smooth_trajectory(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.
                       model: ReceiverModel | str = ReceiverModel.PAPER,
                       initial_poses: Sequence[gtsam.Pose3] | None = None,
                       conditional_covariances: bool = False,
-                      solver: str = "auto") -> TrajectoryEstimate:
-    """Jointly estimate every epoch's pose of a log with known intrinsics.
+                      solver: str = "auto",
+                      weights_mu: Sequence[NDArray[np.float64] | None] | None = None
+                      ) -> TrajectoryEstimate:
+    """One solve of every epoch's pose of a log (:func:`smooth_trajectory` repeats it).
 
     Parameters
     ----------
@@ -224,20 +275,23 @@ def smooth_trajectory(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.
         ``graph`` solves the GTSAM factor graph; ``batched`` the same problem linearized in numpy
         batches (:mod:`~qada_gtsam.estimation.batch_smoother`, linear in the log, for the cases
         :func:`batchable` accepts); ``auto`` takes it wherever it applies.
+    weights_mu : sequence of ndarray (N_i, 2) or None, optional
+        Per epoch, where the factors evaluate ``Sigma`` (default: at the measured ``t``).
     """
     model = ReceiverModel(model)
     if (intrinsics_mode == "free" and model is ReceiverModel.AS_BUILT and initial_poses is None
             and Measurement(measurement) is Measurement.NORMDIFF):
         # the paper's solution first, as in calibrate(): from the ideal start LM creeps
-        paper = smooth_trajectory(epochs, stamps_ns, receiver, intrinsics=intrinsics, prior=prior,
-                                  weighting=weighting, robust=robust, intrinsics_mode="free",
-                                  max_iterations=max_iterations)
-        refined = smooth_trajectory(epochs, stamps_ns, receiver, intrinsics=paper.intrinsics,
-                                    prior=prior, weighting=weighting, robust=robust,
-                                    intrinsics_mode="free", max_iterations=max_iterations,
-                                    pose_covariances=pose_covariances, model=model,
-                                    initial_poses=paper.poses,
-                                    conditional_covariances=conditional_covariances)
+        paper = smooth_once(epochs, stamps_ns, receiver, intrinsics=intrinsics, prior=prior,
+                            weighting=weighting, robust=robust, intrinsics_mode="free",
+                            max_iterations=max_iterations, weights_mu=weights_mu)
+        refined = smooth_once(epochs, stamps_ns, receiver, intrinsics=paper.intrinsics,
+                              prior=prior, weighting=weighting, robust=robust,
+                              intrinsics_mode="free", max_iterations=max_iterations,
+                              pose_covariances=pose_covariances, model=model,
+                              initial_poses=paper.poses,
+                              conditional_covariances=conditional_covariances,
+                              weights_mu=weights_mu)
         return replace(refined, iterations=paper.iterations + refined.iterations)
     if intrinsics_mode not in INTRINSICS_MODES:
         raise ValueError(f"intrinsics_mode must be one of {INTRINSICS_MODES}, got {intrinsics_mode!r}")
@@ -285,13 +339,15 @@ def smooth_trajectory(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.
                          "sources: use the graph smoother (--solver graph or auto)")
     if use_batch and solver != "graph":
         return _smooth_batched(epochs, stamps, receiver, k, prior, Weighting(weighting),
-                               initial_poses, max_iterations, pose_covariances, measured)
+                               initial_poses, max_iterations, pose_covariances, measured,
+                               weights_mu)
     starts = (list(initial_poses) if initial_poses is not None
               else _initial_poses(epochs, k, receiver, Robust(robust)))
     for index, (epoch, pose) in enumerate(zip(epochs, starts, strict=True)):
         values.insert(factory.initial_values(index, pose))
         dt = (stamps[index] - stamps[index - 1]) * 1e-9 if index > 0 else None
-        graph.push_back(factory.factors(index, epoch, dt))
+        graph.push_back(factory.factors(index, epoch, dt,
+                                        None if weights_mu is None else weights_mu[index]))
     if variables is not None:
         new_values, priors = variables.new_variables(epochs, starts, k, values)
         values.insert(new_values)
@@ -354,13 +410,16 @@ def _smooth_batched(epochs: list[EpochObservation], stamps: NDArray[np.int64],
                     receiver: ReceiverSpec, k: NDArray[np.float64], prior: ConstantVelocityPrior,
                     weighting: Weighting, initial_poses: Sequence[gtsam.Pose3] | None,
                     max_iterations: int, pose_covariances: bool,
-                    measured: NDArray[np.bool_]) -> TrajectoryEstimate:
+                    measured: NDArray[np.bool_],
+                    weights_mu: Sequence[NDArray[np.float64] | None] | None = None
+                    ) -> TrajectoryEstimate:
     from qada_gtsam.estimation.batch_smoother import BatchProblem, batch_start, solve_batched
 
     intrinsics = Intrinsics.from_vector(k)
     starts = (list(initial_poses) if initial_poses is not None
-              else batch_start(epochs, receiver, intrinsics))
-    solution = solve_batched(BatchProblem(epochs, stamps, receiver, k, prior, weighting), starts,
+              else batch_start(epochs, receiver, intrinsics, stamps))
+    solution = solve_batched(BatchProblem(epochs, stamps, receiver, k, prior, weighting,
+                                          weights_mu), starts,
                              max_iterations=max_iterations, covariances=pose_covariances)
     return TrajectoryEstimate(stamps, solution.poses, measured, solution.iterations,
                               solution.final_cost, solution.converged, solution.reason,

@@ -1,0 +1,245 @@
+"""The per-epoch estimator as ``qada track --mode epoch`` reports it: reweighted at its own
+estimate, and gated so that no pose is reported outside the covariance that comes with it.
+
+1. **No self-selected noise.** The batched estimator
+   (:func:`~qada_gtsam.estimation.batched_pose.estimate_poses_batched`) solves every epoch with
+   the importer's LEDs and ``Sigma`` at the measured ``t``; then :data:`REWEIGHTED_SOLVES` more
+   solves, each from the previous estimate, on the LEDs clear of the dark rule there and with
+   ``Sigma`` at the ``mu`` predicted there (:func:`~qada_gtsam.estimation.dark_rule.at_reference`).
+2. **The consistency test.** An epoch whose sum of squared whitened residuals at the estimate
+   exceeds the chi-square quantile ``1 - consistency_alpha`` with ``2 N - 6`` degrees of freedom
+   (:class:`~qada_gtsam.estimation.outliers.OutlierTest`) is withheld (``None``), counted. It
+   needs an absolute noise level (the receiver file's ``noise_std`` or the log's dark quadrants);
+   without one no epoch is tested.
+3. **A second minimum.** LEDs on one plane (a ceiling) admit a second pose that explains them
+   (the planar flip; OpenCV's IPPE returns both). Each epoch is solved again from every
+   closed-form candidate that lies beyond the estimate's 99.9% ellipsoid; where one converges
+   there, passes the consistency test and stays beyond the ellipsoid, the epoch is ambiguous:
+   the pose with the smaller cost is reported with a covariance that covers the other
+   (``C + d d^T``, ``d`` their difference in the tangent), counted.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import cv2
+import gtsam
+import numpy as np
+from numpy.typing import NDArray
+from scipy.stats import chi2
+
+from qada_gtsam.config import ReceiverSpec
+from qada_gtsam.epoch import EpochObservation
+from qada_gtsam.estimation.batched_pose import BatchedPoses, estimate_poses_batched
+from qada_gtsam.estimation.dark_rule import at_reference, weights_mu_at
+from qada_gtsam.estimation.initialization import (
+    is_coplanar,
+    normalized_image_points,
+    solve_pnp_candidates,
+)
+from qada_gtsam.estimation.outliers import OutlierTest
+from qada_gtsam.intrinsics import Intrinsics
+from qada_gtsam.model.measurement import predict_mu
+from qada_gtsam.model.observation import normdiff_whitener
+
+#: Solves after the first, each with the LEDs and weights at the previous estimate. On 20 s
+#: office logs at 1 W (8 logs) the first solve's boresight error averaged (see REPRODUCTION.md,
+#: "Honest covariances").
+REWEIGHTED_SOLVES = 2
+#: Fewest LEDs of a reported pose: 3 LEDs fit up to four poses exactly (P3P) and leave nothing
+#: to test.
+MIN_TESTED_LEDS = 4
+#: Probability of the ellipsoid beyond which a second minimum counts as another pose.
+SECOND_MINIMUM_PROBABILITY = 0.999
+
+
+@dataclass(frozen=True)
+class GatedPoses:
+    """Result of :func:`gated_epoch_poses`, aligned with the epochs.
+
+    Attributes
+    ----------
+    poses : list of gtsam.Pose3 or None
+    covariances : list of ndarray (6, 6) or None
+        GTSAM's tangent ``[omega, v]`` at each pose.
+    withheld : int
+        Epochs with a converged estimate that failed the consistency test.
+    ambiguous : int
+        Epochs with a second minimum, reported with a covariance that covers it.
+    dark_rule_dropped : int
+        LED observations the last solve left out as too close to the dark rule.
+    """
+
+    poses: list[gtsam.Pose3 | None]
+    covariances: list[NDArray[np.float64] | None]
+    withheld: int = 0
+    ambiguous: int = 0
+    dark_rule_dropped: int = 0
+
+
+def _pose(batch: BatchedPoses, row: int) -> gtsam.Pose3:
+    return gtsam.Pose3(gtsam.Rot3(batch.world_R_rx[row]), batch.world_t_rx[row])
+
+
+def _statistics(epochs: Sequence[EpochObservation], batch: BatchedPoses,
+                k: NDArray[np.float64], receiver: ReceiverSpec) -> NDArray[np.float64]:
+    """Sum of squared residuals whitened by ``Sigma`` at each estimate's ``mu``, shape (B,)
+    (NaN without an estimate)."""
+    statistic = np.full(len(epochs), np.nan)
+    for row, epoch in enumerate(epochs):
+        if not batch.ok[row] or not len(epoch):
+            continue
+        mu = predict_mu(batch.world_R_rx[row], batch.world_t_rx[row], epoch.led_positions, k,
+                        receiver.aperture_radius).mu
+        whitened = np.einsum("nij,nj->ni", normdiff_whitener(mu, epoch.snr,
+                                                             receiver.noise_correlation),
+                             epoch.t - mu)
+        statistic[row] = float(np.sum(whitened**2))
+    return statistic
+
+
+def consistency_limits(sizes: NDArray[np.int64],
+                       test: OutlierTest | None = None) -> NDArray[np.float64]:
+    """The chi-square quantile ``1 - consistency_alpha`` with ``2 N - 6`` degrees of freedom
+    per epoch of ``sizes`` LEDs (inf where there is no redundancy)."""
+    test = test or OutlierTest()
+    degrees = 2 * np.asarray(sizes) - 6
+    limits = np.full(degrees.shape, np.inf)
+    tested = degrees > 0
+    limits[tested] = chi2.ppf(1.0 - test.consistency_alpha, degrees[tested])
+    return limits
+
+
+def _candidates(epoch: EpochObservation, image: NDArray[np.float64]) -> list[gtsam.Pose3]:
+    """Every closed-form pose of the epoch from its normalized image points (N, 2): SQPnP's
+    and, for coplanar LEDs, both of IPPE's."""
+    found = solve_pnp_candidates(epoch.led_positions, image, cv2.SOLVEPNP_SQPNP)
+    if len(epoch) >= 4 and is_coplanar(epoch.led_positions):
+        found += solve_pnp_candidates(epoch.led_positions, image, cv2.SOLVEPNP_IPPE)
+    return found
+
+
+def normalized_image_points_of(epochs: Sequence[EpochObservation], k: NDArray[np.float64],
+                               aperture_radius: float) -> NDArray[np.float64]:
+    """:func:`~qada_gtsam.estimation.initialization.normalized_image_points` of every LED of
+    ``epochs``, stacked, shape (sum N_i, 2): one vectorized inversion."""
+    stacked = np.concatenate([epoch.t for epoch in epochs])
+    return normalized_image_points(EpochObservation(np.zeros(len(stacked), np.int64),
+                                                    np.zeros((len(stacked), 3)), stacked,
+                                                    np.ones(len(stacked)), False), k,
+                                   aperture_radius)
+
+
+def gated_epoch_poses(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64],
+                      receiver: ReceiverSpec, intrinsics: Intrinsics | None = None, *,
+                      solves: int = REWEIGHTED_SOLVES,
+                      test: OutlierTest | None = None) -> GatedPoses:
+    """Poses and covariances of every epoch (module docstring).
+
+    Parameters
+    ----------
+    epochs : sequence of EpochObservation
+        In time order (the dark-rule guard scales by each LED's earlier RSS sum).
+    stamps_ns : ndarray of int64, shape (K,)
+    receiver : ReceiverSpec
+    intrinsics : Intrinsics, optional
+        Default: the receiver's.
+    solves : int
+        Reweighted solves after the first (:data:`REWEIGHTED_SOLVES`).
+    test : OutlierTest, optional
+        Its ``consistency_alpha`` (default :class:`OutlierTest()`).
+
+    Returns
+    -------
+    GatedPoses
+    """
+    intrinsics = intrinsics or receiver.intrinsics
+    k = intrinsics.model_vector()
+    count = len(epochs)
+    batch = estimate_poses_batched(epochs, receiver, intrinsics=intrinsics)
+    used, dropped = list(epochs), 0
+    sizes = np.array([len(epoch) for epoch in epochs])
+    for _ in range(solves):
+        reference = [_pose(batch, row) if batch.ok[row] and sizes[row] >= MIN_TESTED_LEDS
+                     else None for row in range(count)]
+        used, weights_mu, dropped = at_reference(epochs, stamps_ns, reference, k,
+                                                 receiver.aperture_radius,
+                                                 receiver.noise_correlation)
+        started = np.array([pose is not None for pose in reference])
+        previous = batch
+        batch = estimate_poses_batched(used, receiver, intrinsics=intrinsics,
+                                       initial=(previous.world_R_rx, previous.world_t_rx),
+                                       weights_mu=weights_mu)
+        batch = BatchedPoses(batch.world_R_rx, batch.world_t_rx, batch.ok & started,
+                             batch.iterations)
+        sizes = np.array([len(epoch) for epoch in used])
+    reference = [_pose(batch, row) if batch.ok[row] else None for row in range(count)]
+    weights_mu = [weights_mu_at(epoch, pose, k, receiver.aperture_radius)
+                  for epoch, pose in zip(used, reference, strict=True)]
+    final = estimate_poses_batched(used, receiver, intrinsics=intrinsics, covariances=True,
+                                   initial=(batch.world_R_rx, batch.world_t_rx),
+                                   weights_mu=weights_mu, max_iterations=0)
+    ok = batch.ok & (sizes >= MIN_TESTED_LEDS)
+    statistic = _statistics(used, batch, k, receiver)
+    noise_known = np.array([epoch.noise_known for epoch in used], dtype=bool)
+    limits = consistency_limits(sizes, test)
+    inconsistent = ok & noise_known & ~(statistic <= limits)
+    poses: list[gtsam.Pose3 | None] = [None] * count
+    covariances: list[NDArray[np.float64] | None] = [None] * count
+    for row in np.flatnonzero(ok & ~inconsistent):
+        poses[row], covariances[row] = _pose(batch, row), final.covariances[row]
+    ambiguous = _second_minima(used, weights_mu, poses, covariances, statistic, limits,
+                               noise_known, k, receiver, intrinsics)
+    return GatedPoses(poses, covariances, int(np.count_nonzero(inconsistent)), ambiguous,
+                      dropped)
+
+
+def _second_minima(epochs, weights_mu, poses, covariances, statistic, limits, noise_known, k,
+                   receiver: ReceiverSpec, intrinsics: Intrinsics) -> int:
+    """Look for a second minimum of every reported epoch; where one is found, report the better
+    of the two with a covariance covering the other (module docstring). Updates ``poses`` and
+    ``covariances`` in place; the number of ambiguous epochs."""
+    limit = chi2.ppf(SECOND_MINIMUM_PROBABILITY, 6)
+    rows, starts = [], []
+    reported = [row for row, pose in enumerate(poses) if pose is not None]
+    if not reported:
+        return 0
+    images = np.split(normalized_image_points_of([epochs[row] for row in reported], k,
+                                                 receiver.aperture_radius),
+                      np.cumsum([len(epochs[row]) for row in reported])[:-1])
+    for row, image in zip(reported, images, strict=True):
+        pose = poses[row]
+        information = np.linalg.inv(covariances[row])
+        for candidate in _candidates(epochs[row], image):
+            difference = pose.localCoordinates(candidate)
+            if difference @ information @ difference > limit:
+                rows.append(row)
+                starts.append(candidate)
+    if not rows:
+        return 0
+    subset = [epochs[row] for row in rows]
+    others = estimate_poses_batched(
+        subset, receiver, intrinsics=intrinsics, covariances=True,
+        initial=(np.array([p.rotation().matrix() for p in starts]),
+                 np.array([np.asarray(p.translation()) for p in starts])),
+        weights_mu=[weights_mu[row] for row in rows])
+    other_statistic = _statistics(subset, others, k, receiver)
+    ambiguous: set[int] = set()
+    for position, row in enumerate(rows):
+        if not others.ok[position] or row in ambiguous:
+            continue
+        if noise_known[row] and not other_statistic[position] <= limits[row]:
+            continue
+        other = _pose(others, position)
+        difference = poses[row].localCoordinates(other)
+        if difference @ np.linalg.solve(covariances[row], difference) <= limit:
+            continue  # the same minimum
+        ambiguous.add(row)
+        if other_statistic[position] < statistic[row]:  # report the better one
+            first = poses[row]
+            poses[row], covariances[row] = other, others.covariances[position]
+            difference = other.localCoordinates(first)
+        covariances[row] = covariances[row] + np.outer(difference, difference)
+    return len(ambiguous)

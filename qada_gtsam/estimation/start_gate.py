@@ -1,0 +1,112 @@
+"""Where an online tracker may start: a pose it can trust, or it waits.
+
+A tracker started from a wrong pose with a confident covariance reports wrong poses as good for
+as long as it takes to recover (seen on a 5 W office log: ISAM2 and the EKF started 0.82 m off
+with a position std of 28 mm, NEES 30 000 at the second epoch). The gate accepts a start only
+when the per-epoch estimate of :data:`AGREEING_EPOCHS` consecutive epochs each passes the
+per-epoch gate (:func:`~qada_gtsam.estimation.epoch_gate.gated_epoch_poses`: the consistency
+test and no second minimum; with a robust loss the robust estimate's own outlier test) and each
+agrees with the one before it (each from one solve on every LED): the tangent difference
+within the chi-square(6) quantile :data:`AGREEMENT_PROBABILITY` of the two covariances plus
+the motion the prior allows between
+them (the prior's initial speed std over the interval, and its rotation density). Until then the
+tracker waits; every epoch it waits at is counted.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import gtsam
+import numpy as np
+from numpy.typing import NDArray
+from scipy.stats import chi2
+
+from qada_gtsam.config import ReceiverSpec
+from qada_gtsam.epoch import EpochObservation
+from qada_gtsam.estimation.epoch_gate import MIN_TESTED_LEDS, gated_epoch_poses
+from qada_gtsam.estimation.pose import estimate_pose
+from qada_gtsam.factors.motion import ConstantVelocityPrior
+from qada_gtsam.factors.normdiff import Robust
+from qada_gtsam.intrinsics import Intrinsics
+
+#: Consecutive epochs whose per-epoch poses must pass and agree (0.06 s at 50 Hz).
+AGREEING_EPOCHS = 3
+#: Probability of the chi-square(6) quantile within which consecutive poses agree.
+AGREEMENT_PROBABILITY = 0.999
+
+
+@dataclass(frozen=True)
+class StartCandidate:
+    """A per-epoch pose that passed: its stamp (s), pose and covariance (``[omega, v]``)."""
+
+    stamp_s: float
+    pose: gtsam.Pose3
+    covariance: NDArray[np.float64]
+
+
+class StartGate:
+    """Offered the epochs before a tracker starts, in time order; gives the start (module
+    docstring).
+
+    Attributes
+    ----------
+    waited : int
+        Epochs offered that did not start the tracker.
+    """
+
+    def __init__(self, receiver: ReceiverSpec, k: NDArray[np.float64],
+                 robust: Robust | str = Robust.NONE,
+                 motion: ConstantVelocityPrior | None = None,
+                 agreeing: int = AGREEING_EPOCHS) -> None:
+        self.receiver, self.k, self.robust = receiver, k, Robust(robust)
+        self.motion = motion or ConstantVelocityPrior()
+        self.agreeing = agreeing
+        self.limit = float(chi2.ppf(AGREEMENT_PROBABILITY, 6))
+        self.run: list[StartCandidate] = []
+        self.waited = 0
+
+    def _estimate(self, epoch: EpochObservation, stamp_ns: int) -> StartCandidate | None:
+        if len(epoch) < MIN_TESTED_LEDS:
+            return None
+        intrinsics = Intrinsics.from_vector(self.k)
+        if self.robust is not Robust.NONE:  # its outlier test and consistency check
+            result = estimate_pose(epoch, self.receiver, intrinsics=intrinsics,
+                                   robust=self.robust)
+            if not result.ok or result.covariance is None:
+                return None
+            return StartCandidate(stamp_ns * 1e-9, result.world_T_rx, result.covariance)
+        # one solve with every LED: a start needs the right basin and an honest covariance,
+        # not the reweighted solves' freedom from bias (which drop LEDs near the dark rule)
+        gated = gated_epoch_poses([epoch], np.array([stamp_ns]), self.receiver, intrinsics,
+                                  solves=0)
+        if gated.poses[0] is None or gated.ambiguous:
+            return None
+        return StartCandidate(stamp_ns * 1e-9, gated.poses[0], gated.covariances[0])
+
+    def agree(self, earlier: StartCandidate, later: StartCandidate) -> bool:
+        """Whether two consecutive candidates are one pose within their covariances and the
+        motion allowed between them."""
+        dt = max(later.stamp_s - earlier.stamp_s, 0.0)
+        motion = np.zeros((6, 6))
+        motion[:3, :3] = self.motion.rotation_density**2 * dt * np.eye(3)
+        motion[3:, 3:] = (self.motion.initial_speed_std * dt) ** 2 * np.eye(3)
+        difference = earlier.pose.localCoordinates(later.pose)
+        total = earlier.covariance + later.covariance + motion
+        return float(difference @ np.linalg.solve(total, difference)) <= self.limit
+
+    def offer(self, epoch: EpochObservation, stamp_ns: int) -> StartCandidate | None:
+        """The start when this epoch completes a run of agreeing candidates, else ``None``
+        (counted in :attr:`waited`)."""
+        candidate = self._estimate(epoch, stamp_ns)
+        if candidate is None:
+            self.run.clear()
+        else:
+            if self.run and not self.agree(self.run[-1], candidate):
+                self.run.clear()
+            self.run.append(candidate)
+            if len(self.run) >= self.agreeing:
+                self.run.clear()
+                return candidate
+        self.waited += 1
+        return None

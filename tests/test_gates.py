@@ -1,0 +1,76 @@
+"""No confident wrong answer (issue 24): the per-epoch estimator withholds what fails its
+consistency test, online trackers start only from poses that pass and agree, and the smoother
+starts only from per-epoch poses that agree with a neighbour."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import gtsam
+import numpy as np
+
+from qada_gtsam.estimation.epoch_gate import gated_epoch_poses
+from qada_gtsam.estimation.outliers import OutlierTest
+from qada_gtsam.estimation.start_gate import AGREEING_EPOCHS, StartCandidate, StartGate
+from qada_gtsam.evaluation import pose_errors
+from tests.test_trajectory import simulate
+
+
+def test_the_per_epoch_estimator_recovers_a_noise_free_log_and_withholds_little_of_a_noisy_one():
+    office, trajectory, epochs = simulate(5.0, 1.0, noise_free=True)
+    # without noise the rounding alone fails a chi-square test at an infinite SNR: off here
+    gated = gated_epoch_poses(epochs, trajectory.stamps_ns, office.receiver,
+                              test=OutlierTest(consistency_alpha=1e-300))
+    position, orientation = pose_errors(gated.poses, trajectory.world_R_rx, trajectory.world_t_rx)
+    assert np.nanmax(position) < 1e-6 and np.nanmax(orientation) < 1e-6
+    assert np.mean(np.isfinite(position)) == 1.0
+    office, trajectory, epochs = simulate(5.0, 2.0, seed=8)
+    gated = gated_epoch_poses(epochs, trajectory.stamps_ns, office.receiver)
+    assert gated.withheld <= 1 and gated.ambiguous == 0  # a false alarm rate of 1e-4
+    assert np.mean([pose is not None for pose in gated.poses]) > 0.99
+
+
+def _corrupted(epoch, rows, offset=0.3):
+    """``epoch`` with the normalized differences of ``rows`` moved by ``offset`` (a reflection's
+    spot), within the lit range."""
+    t = epoch.t.copy()
+    t[rows] = np.clip(t[rows] + offset, -0.95, 0.95)
+    return replace(epoch, t=t)
+
+
+def test_an_epoch_that_fails_its_consistency_test_is_withheld_not_reported():
+    office, trajectory, epochs = simulate(5.0, 0.2, seed=3)
+    bad = [_corrupted(epoch, [0, 1]) if index % 2 else epoch
+           for index, epoch in enumerate(epochs)]
+    gated = gated_epoch_poses(bad, trajectory.stamps_ns, office.receiver)
+    odd = np.arange(len(bad)) % 2 == 1
+    assert gated.withheld == int(odd.sum())
+    assert all(gated.poses[i] is None for i in np.flatnonzero(odd))
+    assert all(gated.poses[i] is not None for i in np.flatnonzero(~odd))
+
+
+def test_an_online_tracker_waits_for_poses_that_pass_and_agree():
+    from qada_gtsam.estimation.ekf import run_ekf
+    from qada_gtsam.estimation.online import track_online
+
+    office, trajectory, epochs = simulate(5.0, 2.0, seed=4)
+    broken = 10  # the first epochs hold reflections: no start there
+    bad = [_corrupted(epoch, [0, 1, 2]) if index < broken else epoch
+           for index, epoch in enumerate(epochs)]
+    for result in (track_online(bad, trajectory.stamps_ns, office.receiver, covariances=True),
+                   run_ekf(bad, trajectory.stamps_ns, office.receiver)):
+        poses = getattr(result, "online_poses", None) or result.poses
+        first = next(i for i, pose in enumerate(poses) if pose is not None)
+        assert first == broken + AGREEING_EPOCHS - 1
+        assert result.start_waited == first
+
+
+def test_a_start_far_from_its_neighbour_does_not_agree():
+    office, _, _ = simulate(5.0, 0.1)
+    gate = StartGate(office.receiver, office.receiver.intrinsics.model_vector())
+    covariance = np.diag([1e-4] * 3 + [0.028**2] * 3)
+    here = StartCandidate(0.0, gtsam.Pose3(gtsam.Rot3(), np.array([2.5, 2.5, 1.2])), covariance)
+    near = StartCandidate(0.02, gtsam.Pose3(gtsam.Rot3(), np.array([2.51, 2.5, 1.2])), covariance)
+    far = StartCandidate(0.02, gtsam.Pose3(gtsam.Rot3(), np.array([3.32, 2.5, 1.2])), covariance)
+    assert gate.agree(here, near)
+    assert not gate.agree(here, far)
