@@ -172,7 +172,7 @@ def test_a_bounded_isam2_horizon_gives_the_whole_history_online_estimates(intrin
     # fraction of their (filtered) standard deviation of the whole-history smoothing
     ratios = [np.max(np.abs(a.localCoordinates(b)) / np.sqrt(np.diag(c)))
               for a, b, c in zip(whole.final_poses, bounded.final_poses,
-                                 whole.online_covariances, strict=True)]
+                                 whole.online_covariances, strict=True) if a is not None]
     assert max(ratios) < 0.5  # measured 0.12 (fixed) and 0.27 (shared intrinsics) at 1 W
 
 
@@ -288,7 +288,7 @@ def test_ekf_is_consistent_by_nees_and_beats_per_epoch_estimation():
     per_epoch = [estimate_pose(epoch, office.receiver) for epoch in epochs]
     single, _ = pose_errors([e.world_T_rx if e.ok else None for e in per_epoch],
                             trajectory.world_R_rx, trajectory.world_t_rx)
-    assert np.sqrt(np.mean(filtered**2)) < 0.7 * np.sqrt(np.nanmean(single**2))
+    assert np.sqrt(np.nanmean(filtered**2)) < 0.7 * np.sqrt(np.nanmean(single**2))
 
 
 def test_trajectory_study_reports_every_mode_and_self_calibration():

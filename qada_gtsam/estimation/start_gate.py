@@ -24,7 +24,11 @@ from scipy.stats import chi2
 
 from qada_gtsam.config import ReceiverSpec
 from qada_gtsam.epoch import EpochObservation
-from qada_gtsam.estimation.epoch_gate import MIN_TESTED_LEDS, gated_epoch_poses
+from qada_gtsam.estimation.epoch_gate import (
+    MIN_TESTED_LEDS,
+    consistency_limits,
+    gated_epoch_poses,
+)
 from qada_gtsam.estimation.pose import estimate_pose
 from qada_gtsam.factors.motion import ConstantVelocityPrior
 from qada_gtsam.factors.normdiff import Robust
@@ -70,10 +74,15 @@ class StartGate:
         if len(epoch) < MIN_TESTED_LEDS:
             return None
         intrinsics = Intrinsics.from_vector(self.k)
-        if self.robust is not Robust.NONE:  # its outlier test and consistency check
+        if self.robust is not Robust.NONE or epoch.luminaires is not None:
+            # the robust estimate runs its own outlier test and consistency check; luminaires
+            # are not batched: the sequential estimate and its chi-square test
             result = estimate_pose(epoch, self.receiver, intrinsics=intrinsics,
                                    robust=self.robust)
             if not result.ok or result.covariance is None:
+                return None
+            if (self.robust is Robust.NONE and epoch.noise_known
+                    and not 2.0 * result.final_cost <= consistency_limits([len(epoch)])[0]):
                 return None
             return StartCandidate(stamp_ns * 1e-9, result.world_T_rx, result.covariance)
         # one solve with every LED: a start needs the right basin and an honest covariance,
