@@ -22,7 +22,12 @@ at their file's values (the quadrant gains and the dead cross, with km and h as 
 score (Lagrange-multiplier) test ``S = g^T N^-1 g`` of the gradient ``g`` and information ``N``
 of those parameters at the solution, every epoch's pose eliminated (:func:`score_test`), against
 a chi-square with as many degrees of freedom as parameters tested. It needs no second solve and
-is the asymptotic equivalent of the likelihood ratio against ``--model as-built``. Parameters
+is the asymptotic equivalent of the likelihood ratio against ``--model as-built``. A log that
+does not determine every parameter (a few epochs of 4 LEDs, say) makes ``N`` singular: the
+nuisance parameters are then eliminated through a generalized inverse and the tested ones are
+tested along the directions the log determines, with as many degrees of freedom as their rank
+(:data:`SCORE_RANK_TOLERANCE`; the summary states the rank); with none the test is not
+computable and says so. Parameters
 that a calibration gave with a covariance ``P`` are tested against it: their error moves the
 score by ``N delta``, so ``S = g^T (N + N P N)^-1 g`` (a long log resolves a bench calibration's
 0.1% gain error, which is no misfit).
@@ -64,6 +69,10 @@ MEDIAN_SCALE_EFFICIENCY = 0.37
 #: drops an LED with a quadrant below 3 noise std (``DARK_QUADRANT_NOISE_STDS``), which biases
 #: the kept readings of a nearly dark quadrant; 5 std above that rule the bias is gone.
 FIT_MIN_QUADRANT_NOISE_STDS = DARK_QUADRANT_NOISE_STDS + 5.0
+#: Eigenvalues below this fraction of the largest, of an information matrix scaled to a unit
+#: diagonal (the parameters' units differ by orders of magnitude), count as zero in the score
+#: test's ranks.
+SCORE_RANK_TOLERANCE = 1e-10
 #: What to try when the fit fails, in one line.
 FIT_ADVICE = ("try --model as-built (quadrant gains, dead cross), refining the LED map's "
               "positions (qada survey, or --refine-map), its LED radius, or --robust huber "
@@ -79,7 +88,10 @@ class ModelTest:
     parameters : list of str
         The parameters tested (the set's names).
     statistic : float
+        NaN when the log carries no information on them (``dof`` 0).
     dof : int
+        The rank of their information with the nuisance eliminated: ``len(parameters)``
+        unless the log leaves directions of them undetermined.
     p_value : float
     """
 
@@ -88,9 +100,24 @@ class ModelTest:
     dof: int
     p_value: float
 
+    @property
+    def computable(self) -> bool:
+        """Whether the log determines any direction of the tested parameters."""
+        return self.dof > 0
+
     def to_dict(self) -> dict:
         return {"parameters": list(self.parameters), "statistic": self.statistic,
                 "dof": self.dof, "p_value": self.p_value}
+
+    def summary(self) -> str:
+        """``gain_2, ... as fixed: score S on d dof, p = ...``, with the rank when deficient."""
+        held = f"{', '.join(self.parameters)} as fixed"
+        if not self.computable:
+            return f"{held}: score test not computable (the log carries no information on them)"
+        rank = (f" (rank {self.dof} of {len(self.parameters)})"
+                if self.dof < len(self.parameters) else "")
+        return (f"{held}: score {self.statistic:.1f} on {self.dof} dof{rank}, "
+                f"p = {self.p_value:.2g}")
 
 
 @dataclass(frozen=True)
@@ -135,9 +162,7 @@ class FitTest:
         line = (f"fit test: chi2/dof = {self.chi2_per_dof:.3f} ({self.chi2:.0f} / {self.dof:.0f}, "
                 f"noise from the {self.noise_source}), p = {self.p_value:.2g}")
         if self.model_test is not None:
-            test = self.model_test
-            line += (f"; {', '.join(test.parameters)} as fixed: score {test.statistic:.1f} on "
-                     f"{test.dof} dof, p = {test.p_value:.2g}")
+            line += f"; {self.model_test.summary()}"
         if self.flagged:
             return (f"WARNING: the model does not explain the data ({line}): the covariance is "
                     f"too optimistic; {FIT_ADVICE}")
@@ -282,27 +307,52 @@ def score_statistic(information: NDArray[np.float64], gradient: NDArray[np.float
                     tested: Sequence[int], names: Sequence[str], level: NoiseLevel,
                     covariance: NDArray[np.float64] | None = None,
                     noise_correlation: float = 0.0) -> ModelTest | None:
-    """The score test from :func:`score_sums` (its docstring: :func:`score_test`)."""
+    """The score test from :func:`score_sums` (its docstring: :func:`score_test`).
+
+    A singular information (module docstring) is handled through generalized inverses: the
+    statistic is then that of the directions the log determines, on their number of degrees of
+    freedom; none gives a result with ``dof`` 0 and a NaN statistic, which is not flagged.
+    """
     size = information.shape[0]
     tested = list(tested)
     nuisance = [column for column in range(size) if column not in tested]
+    if not (np.all(np.isfinite(information)) and np.all(np.isfinite(gradient))):
+        return ModelTest(list(names), float("nan"), 0, float("nan"))
     if nuisance:
-        link = np.linalg.solve(information[np.ix_(nuisance, nuisance)],
-                               np.column_stack([information[np.ix_(nuisance, tested)],
-                                                gradient[nuisance]]))
-        reduced = (information[np.ix_(tested, tested)]
-                   - information[np.ix_(tested, nuisance)] @ link[:, :len(tested)])
-        score = gradient[tested] - information[np.ix_(tested, nuisance)] @ link[:, len(tested)]
+        inverse, _ = _generalized_inverse(information[np.ix_(nuisance, nuisance)])
+        cross = information[np.ix_(tested, nuisance)]
+        reduced = information[np.ix_(tested, tested)] - cross @ inverse @ cross.T
+        score = gradient[tested] - cross @ inverse @ gradient[nuisance]
     else:
         reduced, score = information, gradient
     if covariance is not None:
         reduced = reduced + reduced @ covariance @ reduced
-    try:
-        statistic = float(score @ np.linalg.solve(reduced, score))
-    except np.linalg.LinAlgError:
-        return None
-    return ModelTest(list(names), statistic, len(tested),
-                     _p_value(statistic, len(tested), level, noise_correlation))
+    inverse, rank = _generalized_inverse(reduced)
+    if rank == 0:
+        return ModelTest(list(names), float("nan"), 0, float("nan"))
+    statistic = float(score @ inverse @ score)
+    return ModelTest(list(names), statistic, rank,
+                     _p_value(statistic, rank, level, noise_correlation))
+
+
+def _generalized_inverse(matrix: NDArray[np.float64]) -> tuple[NDArray[np.float64], int]:
+    """A generalized inverse ``G`` (``M G M = M``) of a symmetric positive semi-definite
+    ``matrix`` and its rank: the pseudo-inverse of ``M`` scaled to a unit diagonal, scaled
+    back (the inverse itself when ``M`` is regular). Directions with eigenvalues below
+    :data:`SCORE_RANK_TOLERANCE` of the largest, and parameters with no information at all,
+    are left out."""
+    diagonal = np.diag(matrix)
+    scale = np.zeros_like(diagonal)
+    informed = diagonal > 0.0
+    scale[informed] = 1.0 / np.sqrt(diagonal[informed])
+    scaled = matrix * np.outer(scale, scale)
+    values, vectors = np.linalg.eigh(0.5 * (scaled + scaled.T))
+    largest = values.max(initial=0.0)
+    kept = values > SCORE_RANK_TOLERANCE * largest
+    if largest <= 0.0 or not np.any(kept):
+        return np.zeros_like(matrix), 0
+    inverse = (vectors[:, kept] / values[kept]) @ vectors[:, kept].T
+    return inverse * np.outer(scale, scale), int(kept.sum())
 
 
 def residual_fit(epochs: Sequence[EpochObservation], poses: Sequence[gtsam.Pose3 | None],
