@@ -8,7 +8,9 @@ the intrinsics (:func:`~qada_gtsam.estimation.calibration.calibrate`, the paper'
 ``auto`` picks ``moving`` for a log of at least :data:`MOVING_MIN_EPOCHS` epochs sampled faster
 than 1 Hz, else ``bench``. ``model="as-built"`` estimates the quadrant gains and the dead cross
 too (:class:`~qada_gtsam.intrinsics.ReceiverModel`). Both commands report the fit test
-(:mod:`~qada_gtsam.estimation.fit_test`) at the log's noise level.
+(:mod:`~qada_gtsam.estimation.fit_test`) at the log's noise level: :func:`calibration_fit` and
+:func:`track_fit`, a step of its own after the estimate (``with_fit=False`` leaves it out), so
+that a command writes its outputs before any diagnostic runs.
 """
 
 from __future__ import annotations
@@ -100,7 +102,12 @@ def calibration_residuals(data: LogEpochs, indices: list[int], poses: list[gtsam
 
 @dataclass(frozen=True)
 class LogCalibration:
-    """Intrinsics estimated from a log, with their covariance and diagnostic."""
+    """Intrinsics estimated from a log, with their covariance and diagnostic.
+
+    ``poses``, ``used_epochs`` and ``fit_covariances`` are what :func:`calibration_fit` needs
+    (not serialised): the solution's poses, the log's epochs they belong to, and for a moving
+    log their covariances with the shared parameters held fixed.
+    """
 
     kind: str
     intrinsics: Intrinsics
@@ -115,6 +122,9 @@ class LogCalibration:
     gains: GainEstimate | None = None
     model: str = ReceiverModel.PAPER.value
     fit: FitTest | None = None
+    poses: tuple[gtsam.Pose3, ...] = ()
+    used_epochs: tuple[int, ...] = ()
+    fit_covariances: tuple[NDArray[np.float64] | None, ...] | None = None
 
     def to_dict(self) -> dict:
         return {"kind": self.kind, "measurement": self.measurement, "model": self.model,
@@ -161,11 +171,13 @@ def calibrate_log(data: LogEpochs, receiver: ReceiverSpec, *, kind: str = "auto"
                   weighting: str = "sigma", measurement: Measurement | str = Measurement.NORMDIFF,
                   rss: RssSettings | None = None,
                   model: ReceiverModel | str = ReceiverModel.PAPER,
-                  parameter_prior: ParameterPrior | None = None) -> LogCalibration:
+                  parameter_prior: ParameterPrior | None = None,
+                  with_fit: bool = True) -> LogCalibration:
     """Estimate the intrinsics from a log; ``receiver`` holds the design values they start from.
 
     ``model`` chooses the parameters (``as-built``: the quadrant gains and the dead cross too,
-    with an optional ``parameter_prior``); the result carries the fit test.
+    with an optional ``parameter_prior``); the result carries the fit test unless
+    ``with_fit=False`` (then :func:`calibration_fit` computes it, after the outputs are written).
 
     ``measurement="rss"`` estimates one gain per LED with them (``rss`` its options); the result
     then holds the gains, and the residuals stay the normalized differences' (a diagnostic).
@@ -176,19 +188,18 @@ def calibrate_log(data: LogEpochs, receiver: ReceiverSpec, *, kind: str = "auto"
     if kind == "bench":
         result = calibrate(data.epochs, receiver, weighting=weighting, measurement=measurement,
                            rss=rss, led_map=data.led_map, model=model,
-                           parameter_prior=parameter_prior, fit_noise=data.noise_level)
+                           parameter_prior=parameter_prior, fit_noise=data.noise_level,
+                           fit_test=False)
         residuals = calibration_residuals(data, result.used_epochs, result.poses,
                                           result.intrinsics, receiver)
-        fit = result.fit
-        if measurement is Measurement.RSS:  # the RSS solution's normalized-difference fit
-            fit = residual_fit([data.epochs[i] for i in result.used_epochs], result.poses, None,
-                               result.intrinsics, result.observability.names,
-                               receiver.aperture_radius, receiver.noise_correlation,
-                               data.noise_level, parameters=6 * len(result.poses) + 3)
-        return LogCalibration(kind, result.intrinsics, result.covariance, result.observability,
-                              result.converged, result.reason, result.iterations,
-                              len(result.used_epochs), residuals, measurement.value,
-                              result.gains, model.value, fit)
+        calibration = LogCalibration(kind, result.intrinsics, result.covariance,
+                                     result.observability, result.converged, result.reason,
+                                     result.iterations, len(result.used_epochs), residuals,
+                                     measurement.value, result.gains, model.value,
+                                     poses=tuple(result.poses),
+                                     used_epochs=tuple(result.used_epochs))
+        return (replace(calibration, fit=_calibration_fit(data, receiver, calibration))
+                if with_fit else calibration)
     if parameter_prior is not None:
         raise ValueError("parameter priors serve the bench calibration (--kind bench)")
     data = with_log_noise_level(data)
@@ -198,17 +209,60 @@ def calibrate_log(data: LogEpochs, receiver: ReceiverSpec, *, kind: str = "auto"
                                model=model, conditional_covariances=True)
     residuals = calibration_residuals(data, list(range(len(data.epochs))), result.poses,
                                       result.intrinsics, receiver)
+    covariances = result.conditional_pose_covariances
+    calibration = LogCalibration(kind, result.intrinsics, result.intrinsics_covariance,
+                                 result.observability, result.converged, result.reason,
+                                 result.iterations, int(result.measured.sum()), residuals,
+                                 measurement.value, result.gains, result.model,
+                                 poses=tuple(result.poses),
+                                 used_epochs=tuple(range(len(data.epochs))),
+                                 fit_covariances=None if covariances is None
+                                 else tuple(covariances))
+    return (replace(calibration, fit=_calibration_fit(data, receiver, calibration))
+            if with_fit else calibration)
+
+
+def calibration_fit(data: LogEpochs, receiver: ReceiverSpec,
+                    calibration: LogCalibration) -> FitTest:
+    """The fit test of a calibration of ``data`` (:func:`calibrate_log` with the same log and
+    receiver file), computed on its own: the commands run it after writing the receiver file.
+
+    Parameters
+    ----------
+    data : LogEpochs
+        The log the calibration was estimated from.
+    receiver : ReceiverSpec
+        The receiver file it started from.
+    calibration : LogCalibration
+
+    Returns
+    -------
+    FitTest
+    """
+    if calibration.kind == "moving":
+        data = with_log_noise_level(data)
+    return _calibration_fit(data, receiver, calibration)
+
+
+def _calibration_fit(data: LogEpochs, receiver: ReceiverSpec,
+                     calibration: LogCalibration) -> FitTest:
+    """:func:`calibration_fit` on the epochs the estimate used (a moving log's already at its
+    noise level)."""
+    names = calibration.observability.names
+    epochs = [data.epochs[index] for index in calibration.used_epochs]
+    if calibration.kind == "bench":  # every pose and every estimated parameter fitted
+        return residual_fit(epochs, list(calibration.poses), None, calibration.intrinsics,
+                            names, receiver.aperture_radius, receiver.noise_correlation,
+                            data.noise_level,
+                            parameters=6 * len(calibration.poses) + len(names))
     # The leverage with the intrinsics held fixed, plus one per shared parameter: freeing them
     # adds their number to the trace of the hat matrix (the poses' own marginals carry the shared
     # parameters' uncertainty and would count them once per epoch).
-    fit = residual_fit(data.epochs, result.poses, result.conditional_pose_covariances,
-                       result.intrinsics, result.observability.names, receiver.aperture_radius,
-                       receiver.noise_correlation, data.noise_level,
-                       parameters=len(result.observability.names))
-    return LogCalibration(kind, result.intrinsics, result.intrinsics_covariance,
-                          result.observability, result.converged, result.reason,
-                          result.iterations, int(result.measured.sum()), residuals,
-                          measurement.value, result.gains, result.model, fit)
+    return residual_fit(epochs, list(calibration.poses),
+                        None if calibration.fit_covariances is None
+                        else list(calibration.fit_covariances),
+                        calibration.intrinsics, names, receiver.aperture_radius,
+                        receiver.noise_correlation, data.noise_level, parameters=len(names))
 
 
 @dataclass(frozen=True)
@@ -382,7 +436,8 @@ def track_log(data: LogEpochs, receiver: ReceiverSpec, *, mode: str = "smooth",
               intrinsics: Intrinsics | None = None, weighting: str = "sigma",
               prior: MotionPrior | None = None, lag_s: float = 1.0,
               robust: str = "none", measurement: Measurement | str = Measurement.NORMDIFF,
-              rss: RssSettings | None = None, solver: str = "auto") -> LogTrack:
+              rss: RssSettings | None = None, solver: str = "auto",
+              with_fit: bool = True) -> LogTrack:
     """Poses of every epoch of a log with ``mode`` (one of :data:`TRACK_MODES`).
 
     ``robust`` (``huber`` or ``cauchy``) is the per-LED loss of the factors and of the per-epoch
@@ -390,7 +445,8 @@ def track_log(data: LogEpochs, receiver: ReceiverSpec, *, mode: str = "smooth",
     innovation gating (:data:`~qada_gtsam.estimation.ekf.GATE_ALPHA`). ``measurement="rss"``
     uses the raw RSS with LED gain variables (shared by the whole log in smooth, isam2 and
     fixed-lag; per epoch in epoch mode); the EKF has no gains in its state and refuses it.
-    ``solver`` chooses the smoother of ``smooth`` (:func:`smooth_trajectory`).
+    ``solver`` chooses the smoother of ``smooth`` (:func:`smooth_trajectory`). The result
+    carries the fit test unless ``with_fit=False`` (then :func:`track_fit` computes it).
     """
     measurement = check_measurement(measurement, mode)
     rss = replace(rss or RssSettings(), robust=robust) if robust != "none" else rss
@@ -423,23 +479,55 @@ def track_log(data: LogEpochs, receiver: ReceiverSpec, *, mode: str = "smooth",
         poses, covariances = list(result.online_poses), list(result.online_covariances)
         latency = Latency.of(stamps, result.ms_per_epoch, result.cpu_ms_per_epoch)
     seconds = time.perf_counter() - start
-    fit = residual_fit(data.epochs, poses, covariances, intrinsics or receiver.intrinsics, [],
-                       receiver.aperture_radius, receiver.noise_correlation, data.noise_level,
-                       parameter_covariance=None if intrinsics is not None
-                       else receiver.parameter_covariance)
+    fit = _pose_fit(data, receiver, poses, covariances, intrinsics) if with_fit else None
     return LogTrack(mode, stamps, poses, covariances, seconds, fit, latency)
+
+
+def track_fit(data: LogEpochs, receiver: ReceiverSpec, track: LogTrack, *,
+              intrinsics: Intrinsics | None = None) -> FitTest:
+    """The fit test of a tracked log (:func:`track_log` or :func:`track_log_inertial` with the
+    same log, receiver file and ``intrinsics``), computed on its own: the commands run it after
+    writing the trajectory.
+
+    Parameters
+    ----------
+    data : LogEpochs
+        The log that was tracked.
+    receiver : ReceiverSpec
+    track : LogTrack
+        Its poses and covariances.
+    intrinsics : Intrinsics, optional
+        Those the tracker used instead of the receiver file's.
+
+    Returns
+    -------
+    FitTest
+    """
+    return _pose_fit(with_log_noise_level(data), receiver, track.poses, track.covariances,
+                     intrinsics)
+
+
+def _pose_fit(data: LogEpochs, receiver: ReceiverSpec, poses: list[gtsam.Pose3 | None],
+              covariances: list[NDArray[np.float64] | None],
+              intrinsics: Intrinsics | None) -> FitTest:
+    """:func:`track_fit` of a log already at its noise level."""
+    return residual_fit(data.epochs, poses, covariances, intrinsics or receiver.intrinsics, [],
+                        receiver.aperture_radius, receiver.noise_correlation, data.noise_level,
+                        parameter_covariance=None if intrinsics is not None
+                        else receiver.parameter_covariance)
 
 
 def track_log_inertial(data: LogEpochs, imu: ImuTrack, receiver: ReceiverSpec, spec: ImuSpec, *,
                        mode: str = "smooth", lag_s: float = 1.0,
-                       intrinsics: Intrinsics | None = None) -> LogTrack:
+                       intrinsics: Intrinsics | None = None, with_fit: bool = True) -> LogTrack:
     """``qada track --imu``: the IMU replaces the motion prior. ``smooth``: the batch smoother
     with GTSAM's preintegrated IMU factors
     (:func:`~qada_gtsam.estimation.inertial.smooth_inertial`); ``isam2`` and ``fixed-lag``: the
-    same graph tracked online; ``ekf``: the inertial error-state EKF. Then the fit test.
-    The stream is validated and its integration intervals planned once, here. Intervals it does
-    not cover get the constant-velocity prior (the EKF holds its state there; its gaps are in the
-    validation's line), and a warning says how many; skipped IMU samples are counted in another."""
+    same graph tracked online; ``ekf``: the inertial error-state EKF. Then the fit test (unless
+    ``with_fit=False``). The stream is validated and its integration intervals planned once,
+    here. Intervals it does not cover get the constant-velocity prior (the EKF holds its state
+    there; its gaps are in the validation's line), and a warning says how many; skipped IMU
+    samples are counted in another."""
     from qada_gtsam.estimation.inertial import (
         MAX_IMU_GAP_SAMPLES,
         imu_intervals,
@@ -483,9 +571,6 @@ def track_log_inertial(data: LogEpochs, imu: ImuTrack, receiver: ReceiverSpec, s
                         "stopped): they use the constant-velocity prior")
     if stopped:
         warnings.append(f"the inertial smoother stopped: {stopped}")
-    fit = residual_fit(data.epochs, poses, covariances, intrinsics or receiver.intrinsics, [],
-                       receiver.aperture_radius, receiver.noise_correlation, data.noise_level,
-                       parameter_covariance=None if intrinsics is not None
-                       else receiver.parameter_covariance)
+    fit = _pose_fit(data, receiver, poses, covariances, intrinsics) if with_fit else None
     return LogTrack(mode, data.stamps_ns, poses, covariances, seconds, fit, latency,
                     warnings=tuple(warnings), dark_rule_dropped=result.dark_rule_dropped)

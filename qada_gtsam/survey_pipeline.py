@@ -9,7 +9,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from qada_gtsam.config import LedMap, ReceiverSpec
-from qada_gtsam.estimation.fit_test import residual_fit
+from qada_gtsam.estimation.fit_test import FitTest, residual_fit
 from qada_gtsam.estimation.map_survey import MIN_EPOCHS_SEEN, SurveyResult, survey_map
 from qada_gtsam.log_pipeline import LogTrack, with_log_noise_level
 from qada_gtsam.rss_log import LogEpochs, RssLog, log_epochs
@@ -88,22 +88,46 @@ def refined_map_document(result: SurveyResult, surveyed: LedMap) -> dict:
 
 
 def track_refining_map(data: LogEpochs, log: RssLog, receiver: ReceiverSpec, led_map: LedMap, *,
-                       position_std: float | None = None) -> tuple[LogTrack, SurveyResult]:
+                       position_std: float | None = None,
+                       with_fit: bool = True) -> tuple[LogTrack, SurveyResult]:
     """``qada track --mode smooth --refine-map``: the log smoothed jointly with its LED positions.
 
-    The poses' covariances include the map's uncertainty; the fit test runs on the epochs rebuilt
-    with the refined map, with the LED variables counted as fitted parameters.
+    The poses' covariances include the map's uncertainty; the track carries the fit test
+    (:func:`refined_map_fit`) unless ``with_fit=False``.
     """
     data = with_log_noise_level(data)
     start = time.perf_counter()
     result = survey_logs([data], receiver, led_map, position_std=position_std)
     seconds = time.perf_counter() - start
-    refined = with_log_noise_level(log_epochs(log, result.led_map, receiver))
-    variables = 3 * sum(led.epochs_seen > 0 for led in result.leds)
-    fit = residual_fit(refined.epochs, result.poses, result.conditional_pose_covariances,
-                       receiver.intrinsics, [], receiver.aperture_radius,
-                       receiver.noise_correlation, data.noise_level, parameters=variables,
-                       parameter_covariance=receiver.parameter_covariance)
+    fit = refined_map_fit(data, log, receiver, result) if with_fit else None
     track = LogTrack("smooth", data.stamps_ns, list(result.poses),
                      list(result.pose_covariances), seconds, fit)
     return track, result
+
+
+def refined_map_fit(data: LogEpochs, log: RssLog, receiver: ReceiverSpec,
+                    survey: SurveyResult) -> FitTest:
+    """The fit test of :func:`track_refining_map`'s solution ``survey``, on its own (the command
+    runs it after writing): on the epochs rebuilt with the refined map, with the LED variables
+    counted as fitted parameters.
+
+    Parameters
+    ----------
+    data : LogEpochs
+        The log that was tracked (with the surveyed map).
+    log : RssLog
+        The same log as read from the bag.
+    receiver : ReceiverSpec
+    survey : SurveyResult
+
+    Returns
+    -------
+    FitTest
+    """
+    refined = with_log_noise_level(log_epochs(log, survey.led_map, receiver))
+    variables = 3 * sum(led.epochs_seen > 0 for led in survey.leds)
+    return residual_fit(refined.epochs, survey.poses, survey.conditional_pose_covariances,
+                        receiver.intrinsics, [], receiver.aperture_radius,
+                        receiver.noise_correlation, data.noise_level,
+                        parameters=variables,
+                        parameter_covariance=receiver.parameter_covariance)

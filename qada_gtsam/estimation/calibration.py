@@ -193,7 +193,7 @@ def calibrate(epochs: Sequence[EpochObservation], receiver: ReceiverSpec, *,
               rss: RssSettings | None = None, led_map: LedMap | None = None,
               model: ReceiverModel | str = ReceiverModel.PAPER,
               parameter_prior: ParameterPrior | None = None,
-              fit_noise: NoiseLevel | None = None) -> CalibrationResult:
+              fit_noise: NoiseLevel | None = None, fit_test: bool = True) -> CalibrationResult:
     """Jointly estimate the intrinsics and every epoch's pose from normalized differences, or
     from the raw RSS with the LED gains.
 
@@ -230,6 +230,9 @@ def calibrate(epochs: Sequence[EpochObservation], receiver: ReceiverSpec, *,
     fit_noise : NoiseLevel, optional
         The noise level of the fit test when the epochs' SNRs are relative (a log's dark
         quadrants); default: the epochs' own level, if absolute.
+    fit_test : bool
+        Compute the fit test (``False``: the result's ``fit`` is ``None``, for a caller that
+        runs it after writing its outputs).
 
     Raises
     ------
@@ -272,9 +275,10 @@ def calibrate(epochs: Sequence[EpochObservation], receiver: ReceiverSpec, *,
     if implausible:
         converged, reason = False, implausible
     intrinsics = selection.intrinsics(estimated)
-    fit = residual_fit([epochs[index] for index in used], poses, None, intrinsics, selection.names,
-                       receiver.aperture_radius, receiver.noise_correlation, fit_noise,
-                       parameters=6 * len(used) + len(selection.estimated))
+    fit = None if not fit_test else residual_fit(
+        [epochs[index] for index in used], poses, None, intrinsics, selection.names,
+        receiver.aperture_radius, receiver.noise_correlation, fit_noise,
+        parameters=6 * len(used) + len(selection.estimated))
     result = CalibrationResult(intrinsics, covariance, poses, used,
                                iterations + report.iterations, report.final_cost, converged,
                                reason, rms, factor,
