@@ -87,8 +87,10 @@ def test_outputs_are_never_replaced_without_force(workspace, capsys):
 @pytest.mark.parametrize("args, message", [
     (("--rss-topic", "/nothing"), "its topics are: /ground_truth/pose"),
     (("--leds", "missing.yaml"), "no such file"),
-    (("--robust", "tukey"), "--robust must be one of none, huber, cauchy"),
-    (("--solver", "dense"), "--solver must be one of auto, batched, graph"),
+    (("--robust", "tukey"), "'--robust': Value error, 'tukey' is not one of 'none', 'huber', "
+                            "'cauchy'"),
+    (("--solver", "dense"), "'--solver': Value error, 'dense' is not one of 'auto', 'batched', "
+                            "'graph'"),
     (("--solver", "graph", "--mode", "ekf"), "--solver chooses the smoother of --mode smooth"),
     (("--solver", "batched", "--robust", "huber"), "--solver batched takes neither"),
 ])

@@ -5,6 +5,7 @@ predicted spot centre ``s_x,s_y`` (m) and the per-quadrant share residuals ``q1.
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import numpy as np
@@ -29,19 +30,7 @@ def save_calibration(design: ReceiverSpec, calibration: LogCalibration, path: st
     for target in targets:
         if target.exists() and not overwrite:
             raise FileExistsError(f"{target} exists; choose another output or pass --force")
-    info = {"bag": source, "kind": calibration.kind, "converged": calibration.converged,
-            "iterations": calibration.iterations, "epochs_used": calibration.epochs_used,
-            "observability": calibration.observability.to_dict(),
-            "measurement": calibration.measurement, "model": calibration.model,
-            "fit": None if calibration.fit is None else calibration.fit.to_dict()}
-    if calibration.gains is not None:
-        info["led_gains"] = calibration.gains.to_dict()
-    full = (None if calibration.model == "paper"
-            else full_covariance(calibration.observability.names, calibration.covariance))
-    calibrated = (design.with_intrinsics(calibration.intrinsics, calibration.covariance)
-                  if full is None else
-                  design.with_intrinsics(calibration.intrinsics, parameter_covariance=full))
-    save_receiver(calibrated, path, overwrite=overwrite, extra={"calibration": info})
+    _save_receiver_file(design, calibration, path, source, overwrite=overwrite)
     residuals = calibration.residuals
     count = residuals.stamps_ns.size
     spots = residuals.spots if residuals.spots is not None else np.full((count, 2), np.nan)
@@ -53,3 +42,37 @@ def save_calibration(design: ReceiverSpec, calibration: LogCalibration, path: st
                                           residuals.whitened, spots, shares, strict=True)]
     targets[1].write_text("\n".join(rows) + "\n")
     return targets
+
+
+def record_fit(design: ReceiverSpec, calibration: LogCalibration, path: str | Path, source: str,
+               fit: dict | None = None) -> Path:
+    """Rewrite the receiver file that :func:`save_calibration` wrote with the fit test, computed
+    after it (``calibration.fit``, or ``fit``: ``{"error": ...}`` when it could not be).
+
+    The file is replaced at once (written beside it, then renamed): an interruption leaves the
+    earlier file, never a part of one.
+    """
+    path = Path(path)
+    partial = path.with_name(path.name + ".partial")
+    _save_receiver_file(design, calibration, partial, source, overwrite=True, fit=fit)
+    os.replace(partial, path)
+    return path
+
+
+def _save_receiver_file(design: ReceiverSpec, calibration: LogCalibration, path: Path,
+                        source: str, *, overwrite: bool, fit: dict | None = None) -> None:
+    """The receiver YAML of a calibration, with its ``calibration:`` block."""
+    if fit is None and calibration.fit is not None:
+        fit = calibration.fit.to_dict()
+    info = {"bag": source, "kind": calibration.kind, "converged": calibration.converged,
+            "iterations": calibration.iterations, "epochs_used": calibration.epochs_used,
+            "observability": calibration.observability.to_dict(),
+            "measurement": calibration.measurement, "model": calibration.model, "fit": fit}
+    if calibration.gains is not None:
+        info["led_gains"] = calibration.gains.to_dict()
+    full = (None if calibration.model == "paper"
+            else full_covariance(calibration.observability.names, calibration.covariance))
+    calibrated = (design.with_intrinsics(calibration.intrinsics, calibration.covariance)
+                  if full is None else
+                  design.with_intrinsics(calibration.intrinsics, parameter_covariance=full))
+    save_receiver(calibrated, path, overwrite=overwrite, extra={"calibration": info})

@@ -8,24 +8,53 @@ from pathlib import Path
 from typing import Annotated
 
 import typer
-from rich.console import Console
-from rich.table import Table
+from typer.core import TyperGroup
 
-from qada_gtsam.tools import log_commands, survey_commands
-from qada_gtsam.tools.bags.common import BagError
+from qada_gtsam.tools import console, log_commands, survey_commands
+from qada_gtsam.tools.console import Table
+from qada_gtsam.tools.failures import (
+    bug_message,
+    debug_requested,
+    is_bad_input,
+    one_line,
+    set_debug,
+    traceback_text,
+)
 from qada_gtsam.tools.study_commands import bound_app, compare, montecarlo_app, reproduce
 
-app = typer.Typer(add_completion=False, no_args_is_help=True,
-                  help="Pose estimation and self-calibration of QADA visible-light receivers.")
-console = Console()
+
+class Interrupted(Exception):
+    """Ctrl-C during a command (click would end it silently with exit code 130)."""
+
+
+class _RootGroup(TyperGroup):
+    """The ``qada`` group: an interrupt leaves a command as :class:`Interrupted`, for
+    :func:`main` to say so."""
+
+    def invoke(self, ctx: typer.Context):
+        try:
+            return super().invoke(ctx)
+        except KeyboardInterrupt as interrupt:
+            raise Interrupted() from interrupt
+
+
+app = typer.Typer(add_completion=False, no_args_is_help=True, cls=_RootGroup,
+                  help="Pose estimation and self-calibration of QADA visible-light receivers.\n\n"
+                  "Exit codes: 0 done, 1 an internal error (a bug in qada-gtsam), 2 bad input, "
+                  "130 interrupted.")
 
 
 @app.callback()
-def _root() -> None:
+def _root(
+    debug: Annotated[bool, typer.Option(
+        "--debug", help="On an error, print the traceback too (as QADA_DEBUG=1 does).")] = False,
+) -> None:
     """Pose estimation and self-calibration of QADA visible-light receivers (metres, radians)."""
+    set_debug(debug)
 
 
-@app.command()
+@app.command(short_help="Calibrate, track, evaluate and report on the sample bags in "
+                        "datasets/bags.")
 def demo(
     out: Annotated[Path, typer.Option("--out", help="Folder for the outputs.")] = Path("qada-demo"),
     force: Annotated[bool, typer.Option("--force", help="Replace earlier demo outputs.")] = False,
@@ -36,8 +65,8 @@ def demo(
     against ground truth (evo's APE/RPE, m and rad) and write a report."""
     from qada_gtsam.tools.demo import run_demo
 
-    with console.status("demo ...", spinner="dots") as status:
-        outcome = run_demo(out, overwrite=force, status=lambda text: status.update(text + " ..."))
+    with console.status("demo ...") as update:
+        outcome = run_demo(out, overwrite=force, status=lambda text: update(text + " ..."))
     if as_json:
         print(json.dumps(outcome.to_dict(), indent=2))
         return
@@ -48,8 +77,8 @@ def demo(
     for label, values in (("true", cal["true"]), ("estimate", cal["estimate"])):
         table.add_row(label, *(f"{values[key] * 1e3:.4f}" for key in ("um", "vm", "h")))
     table.add_row("1-sigma", *(f"{value * 1e3:.4f}" for value in cal["std_m"]))
-    console.print(table)
-    console.print(f"km error {cal['km_error_m'] * 1e6:.2f} um, h error {cal['h_error_m'] * 1e6:.2f} um"
+    console.show(table)
+    console.out(f"km error {cal['km_error_m'] * 1e6:.2f} um, h error {cal['h_error_m'] * 1e6:.2f} um"
                   f"; fit test {_fit_cell(cal['fit'])}")
     track = Table(title="Office log against ground truth: APE (position, orientation) and RPE "
                         "(position, consecutive poses), RMSE")
@@ -61,11 +90,11 @@ def demo(
                       f"{row['ape']['orientation_rad']['rmse']:.4f}",
                       f"{row['rpe']['position_m']['rmse']:.4f}", f"{row['coverage']:.3f}",
                       f"{row['seconds']:.1f}")
-    console.print(track)
-    console.print("fit test (chi2/dof): " + "; ".join(
+    console.show(track)
+    console.out("fit test (chi2/dof): " + "; ".join(
         f"{row['mode']} {row['intrinsics']} {_fit_cell(row['fit'])}"
         for row in outcome.tracking.values()))
-    console.print(f"wrote {len(outcome.written)} files to {out} (report: {out / 'report' / 'report.md'}) "
+    console.out(f"wrote {len(outcome.written)} files to {out} (report: {out / 'report' / 'report.md'}) "
                   f"in {outcome.seconds:.1f} s")
 
 
@@ -76,7 +105,8 @@ def _fit_cell(fit: dict) -> str:
     return f"{fit['chi2_per_dof']:.2f} {'FAILS' if fit['flagged'] else 'passes'}"
 
 
-@app.command()
+@app.command(short_help="Speed and scale: calibration, poses/s, streaming latency, Monte "
+                        "Carlo, long logs.")
 def bench(
     quick: Annotated[bool, typer.Option("--quick", help="Seconds instead of minutes (NT up to 64, "
                                         "short logs, few trials).")] = False,
@@ -102,10 +132,10 @@ def bench(
         except ValueError:
             raise ValueError(f"--long-durations takes seconds separated by commas, got "
                              f"{long_durations!r}") from None
-    with console.status("benchmarks ...", spinner="dots") as status:
+    with console.status("benchmarks ...") as update:
         result = run_benchmarks(quick, dense_max_nt=dense_max_nt, seed=seed,
                                 long_durations=durations,
-                                status=lambda text: status.update(text + " ..."))
+                                status=lambda text: update(text + " ..."))
     if as_json:
         print(json.dumps(result, indent=2))
         return
@@ -118,16 +148,16 @@ def bench(
                         "-" if dense is None else f"{dense:.3f}",
                         "-" if dense is None else f"{dense / row['ours_s']:.1f}",
                         "-" if dense is None else f"{row['max_intrinsics_difference_m']:.1e}")
-    console.print(scaling)
+    console.show(scaling)
     targets = Table(title="Targets (issue 8)")
     for column in ("quantity", "value", "target", "met"):
         targets.add_column(column, justify="right")
     for target in result["targets"]:
         targets.add_row(f"{target['section']}.{target['key']}", f"{target['value']:.3g}",
                         target["target"], "yes" if target["met"] else "NO")
-    console.print(targets)
+    console.show(targets)
     pose = result["pose_throughput"]
-    console.print(f"poses/s: ours {pose['ours_per_s']:.0f}, batched {pose['batched_per_s']:.0f}, "
+    console.out(f"poses/s: ours {pose['ours_per_s']:.0f}, batched {pose['batched_per_s']:.0f}, "
                   f"SQPnP {pose['sqpnp_per_s']:.0f}, ITERATIVE {pose['iterative_per_s']:.0f}")
     long = Table(title="Long logs (50 Hz office, 5 W): qada track wall time (s), update median "
                        "first/last minute (ms), peak memory (MB)")
@@ -144,23 +174,28 @@ def bench(
         long.add_row(f"{row['duration_s']:g} s", f"{row['import']['seconds']:.1f}", *cells,
                      "-" if graph is None else f"{graph['command_s']:.1f} "
                      f"({graph['speedup_batched']:.0f}x slower)")
-    console.print(long)
+    console.show(long)
     built = result["as_built_calibration"]
-    console.print(f"bench calibration, {built['poses']} poses (min of {built['repeats']}): paper "
+    console.out(f"bench calibration, {built['poses']} poses (min of {built['repeats']}): paper "
                   f"{built['paper_s']:.2f} s, as-built {built['as_built_s']:.2f} s "
                   f"({built['time_ratio']:.2f}x)")
 
 
-app.command()(log_commands.simulate)
-app.command()(log_commands.calibrate)
-app.command()(log_commands.track)
-app.command()(log_commands.evaluate)
-app.command()(log_commands.report)
-app.command()(survey_commands.survey)
+app.command(short_help="Simulate a scenario into a bag with ground truth, optionally faulty "
+                        "or as built.")(log_commands.simulate)
+app.command(short_help="Estimate the receiver's parameters from a bench or a moving log, poses "
+                        "unknown.")(log_commands.calibrate)
+app.command(short_help="Estimate the receiver's poses over a bag and write a TUM trajectory."
+            )(log_commands.track)
+app.command(short_help="APE and RPE of a trajectory against ground truth, as evo computes them."
+            )(log_commands.evaluate)
+app.command(short_help="Plots and a Markdown summary of a tracking run.")(log_commands.report)
+app.command(short_help="Refine a surveyed LED map from moving logs.")(survey_commands.survey)
 app.add_typer(bound_app, name="bound")
 app.add_typer(montecarlo_app, name="montecarlo")
-app.command()(compare)
-app.command()(reproduce)
+app.command(short_help="The proposed estimators against PnP and BAS (Fig. 5a and Fig. 7)."
+            )(compare)
+app.command(short_help="Regenerate a figure of the paper's section 4 (CSV, PNG, JSON).")(reproduce)
 
 
 #: BLAS threads of a command unless the environment sets them: the work is batches of small
@@ -169,17 +204,49 @@ app.command()(reproduce)
 BLAS_THREADS = "1"
 
 
-def main() -> None:
-    """Entry point: bad input ends with a one-line message and exit code 2, not a traceback."""
+def _usage_error(exc: typer.TyperException) -> str:
+    """A click error (an unknown option, a value outside its choices) as one line."""
+    context = getattr(exc, "ctx", None)
+    message = one_line(exc.format_message())
+    return message if context is None else f"{message} (see {context.command_path} --help)"
+
+
+def main(args: list[str] | None = None) -> None:
+    """Entry point: runs a command and ends with its exit code.
+
+    0 done; 2 bad input, said in one line (an option, a file, a log:
+    :func:`~qada_gtsam.tools.failures.is_bad_input`); 1 an internal error, one line saying it is
+    a bug and where; 130 interrupted, one line, the files written before it kept. ``--debug``
+    or ``QADA_DEBUG=1`` print the traceback of an error as well.
+    """
     import os
 
     for variable in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
         os.environ.setdefault(variable, BLAS_THREADS)  # before numpy is imported by a command
+    set_debug(False)
     try:
-        app()
-    except (BagError, FileExistsError, FileNotFoundError, ValueError) as exc:  # ConfigError too
-        Console(stderr=True).print(f"[bold red]error:[/] {exc}")
-        sys.exit(2)
+        code = app(args=args, prog_name="qada", standalone_mode=False)
+    except typer.TyperException as exc:  # typer's: an unknown option, a value not among choices
+        if type(exc).__name__ != "NoArgsIsHelpError":  # that one printed the help already
+            console.error(_usage_error(exc))
+        sys.exit(exc.exit_code)
+    except typer.Abort:
+        console.error("aborted")
+        sys.exit(1)
+    except Interrupted as exc:
+        if debug_requested():
+            sys.stderr.write(traceback_text(exc.__cause__ or exc))
+        console.note("interrupted: the files written before it are kept")
+        sys.exit(130)
+    except Exception as exc:
+        if debug_requested():
+            sys.stderr.write(traceback_text(exc))
+        if is_bad_input(exc):
+            console.error(str(exc))
+            sys.exit(2)
+        console.error(bug_message(exc))
+        sys.exit(1)
+    sys.exit(code if isinstance(code, int) else 0)
 
 
 if __name__ == "__main__":

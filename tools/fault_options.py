@@ -7,6 +7,8 @@ from typing import TYPE_CHECKING, Annotated
 
 import typer
 
+from qada_gtsam.tools.choices import Robust
+
 if TYPE_CHECKING:
     from qada_gtsam.faults import FaultSettings
 
@@ -26,8 +28,8 @@ StampJitterOption = Annotated[float, typer.Option(
     help="Std of the white noise on the logged timestamps, ms.")]
 GapsOption = Annotated[int, typer.Option(min=0, help="Gaps (no messages at all) in the log.")]
 GapLengthOption = Annotated[float, typer.Option(help="Length of each gap, s.")]
-RobustOption = Annotated[str, typer.Option(
-    help="Per-LED robust loss: none, huber or cauchy. With one, the per-epoch estimator runs the "
+RobustOption = Annotated[Robust, typer.Option(
+    help="Per-LED robust loss. With one, the per-epoch estimator runs the "
          "outlier test and flags epochs it cannot clear (see ROBUSTNESS.md); the EKF gates LEDs "
          "by their innovation.")]
 

@@ -7,25 +7,38 @@ Each parses its options, reads files, calls the library (:mod:`qada_gtsam.log_pi
 from __future__ import annotations
 
 import json
-from contextlib import contextmanager
+from collections.abc import Callable
 from pathlib import Path
-from typing import TYPE_CHECKING, Annotated
+from typing import TYPE_CHECKING, Annotated, TypeVar
 
 import typer
-from rich.console import Console
-from rich.table import Table
 
+from qada_gtsam.tools import console
 from qada_gtsam.tools import fault_options as faults_cli
 from qada_gtsam.tools import measurement_options as measurement_cli
 from qada_gtsam.tools import receiver_options as receiver_cli
-from qada_gtsam.tools.bags import BAG_FORMATS
+from qada_gtsam.tools.choices import (
+    BagFormat,
+    CalibrationKind,
+    LambertianOrder,
+    Measurement,
+    Model,
+    Motion,
+    Robust,
+    Scenario,
+    Solver,
+    TrackMode,
+    Weighting,
+    plain,
+)
+from qada_gtsam.tools.console import Table
+from qada_gtsam.tools.failures import debug_requested, describe, traceback_text
 
 if TYPE_CHECKING:  # the library is imported by each command, so that --help stays fast
     from qada_gtsam.rss_log import LogEpochs, PoseTrack
     from qada_gtsam.tools.bags import Topics
 
-console = Console()
-err_console = Console(stderr=True)
+Result = TypeVar("Result")
 
 BagArgument = Annotated[Path, typer.Argument(help="A ROS 1 .bag, a ROS 2 bag folder, or a .db3 / "
                                              ".mcap file.")]
@@ -50,15 +63,22 @@ def sidecar(bag: Path, kind: str) -> Path:
     return bag.parent / f"{stem}.{kind}.yaml"
 
 
-@contextmanager
-def _progress(label: str):
-    """A progress bar on stderr; yields ``callback(done, total)``."""
-    from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
+def diagnostic(name: str, compute: Callable[[], Result]) -> tuple[Result | None, dict | None]:
+    """Run a diagnostic (the fit test, an evaluation) after the outputs are written.
 
-    with Progress(TextColumn(label), BarColumn(), TextColumn("{task.completed}/{task.total}"),
-                  TimeRemainingColumn(), console=err_console, transient=True) as bar:
-        task = bar.add_task(label, total=None)
-        yield lambda done, total: bar.update(task, completed=done, total=total)
+    A diagnostic never loses a run: if it cannot be computed, one line on stderr says so
+    (``<name> not computed: <error> (raised in ...)``, with the traceback under ``--debug``)
+    and the command goes on. Returns the result and ``None``, or ``None`` and
+    ``{"error": ...}`` for ``--json``.
+    """
+    try:
+        return compute(), None
+    except Exception as exc:  # any failure of a diagnostic: say it, keep the run
+        if debug_requested():
+            console.note(traceback_text(exc).rstrip("\n"))
+        reason = describe(exc)
+        console.warning(f"{name} not computed: {reason}; the outputs are written")
+        return None, {"error": reason}
 
 
 def load_log(bag: Path, leds: Path, receiver: Path, topics: Topics) -> tuple[LogEpochs, object]:
@@ -67,22 +87,21 @@ def load_log(bag: Path, leds: Path, receiver: Path, topics: Topics) -> tuple[Log
     from qada_gtsam.rss_log import log_epochs
     from qada_gtsam.tools.bags import read_bag
     led_map, spec = load_led_map(leds), load_receiver(receiver)
-    with _progress(f"reading {bag.name}") as tick:
+    with console.progress(f"reading {bag.name}") as tick:
         log = read_bag(bag, topics, progress=tick)
     data = log_epochs(log, led_map, spec)
-    err_console.print(f"{bag}: {data.summary()}")
+    console.note(f"{bag}: {data.summary()}")
     if log.broken_off:
-        err_console.print(f"[yellow]warning:[/] {bag}: {log.broken_off}; the epochs before it are "
-                          "used")
+        console.warning(f"{bag}: {log.broken_off}; the epochs before it are used")
     return data, (log, spec)
 
 
 def simulate(
-    scenario: Annotated[str, typer.Argument(help="paper_office (the office circle) or paper_bench "
-                                            "(a bench calibration log).")],
+    scenario: Annotated[Scenario, typer.Argument(help="paper_office (the office circle) or "
+                                                 "paper_bench (a bench calibration log).")],
     output: Annotated[Path, typer.Option("-o", "--output", help="Bag to write (a folder for mcap "
                                          "and sqlite3, a .bag file for ros1).")],
-    storage: Annotated[str, typer.Option("--format", help=f"One of {', '.join(BAG_FORMATS)}.")] = "mcap",
+    storage: Annotated[BagFormat, typer.Option("--format", help="Bag storage.")] = BagFormat.MCAP,
     power_w: Annotated[float, typer.Option(help="Office LED power Pt, W.")] = 5.0,
     duration_s: Annotated[float, typer.Option(help="Office log duration, s.")] = 60.0,
     speed: Annotated[float, typer.Option(help="Speed along the circle, m/s.")] = 0.5,
@@ -131,6 +150,7 @@ def simulate(
     from qada_gtsam.simulated_logs import bench_log, office_circle_log
     from qada_gtsam.tools.bags import write_bag
 
+    scenario, storage = plain(scenario, storage)
     rng = np.random.default_rng(seed)
     as_built = receiver_cli.as_built_truth(quadrant_gains, quadrant_gap, led_radius)
     faults = {"as_built": as_built, "power_sigma": power_sigma, "fault_rng": fault_generator(seed, 0),
@@ -158,7 +178,7 @@ def simulate(
                               **faults)
     else:
         raise ValueError(f"unknown scenario {scenario!r}: use paper_office or paper_bench")
-    with _progress(f"writing {output.name}") as tick:
+    with console.progress(f"writing {output.name}") as tick:
         write_bag(output, simulated.log, storage=storage, per_led=per_led, overwrite=force,
                   progress=tick)
     save_led_map(simulated.led_map, targets[1], overwrite=force)
@@ -171,8 +191,8 @@ def simulate(
                     "start": simulated.imu.biases[0].tolist(),
                     "end": simulated.imu.biases[-1].tolist()}}),
                 "scenario": scenario, "seed": seed}, targets[3], overwrite=force)
-    console.print(f"wrote {output} ({len(simulated.log)} epochs, {storage}) and "
-                  f"{', '.join(str(t) for t in targets[1:])}")
+    console.out(f"wrote {output} ({len(simulated.log)} epochs, {storage}) and "
+                f"{', '.join(str(t) for t in targets[1:])}")
 
 
 def calibrate(
@@ -181,16 +201,16 @@ def calibrate(
     receiver: ReceiverOption,
     output: Annotated[Path, typer.Option("-o", "--output", help="Receiver YAML to write with the "
                                          "calibrated intrinsics and their covariance.")],
-    kind: Annotated[str, typer.Option(help="bench (static poses, each epoch its own unknown "
-                                      "pose), moving (a trajectory, with a motion prior) or auto."
-                                      )] = "auto",
-    weighting: Annotated[str, typer.Option(help="sigma (eq. 20) or unweighted (the paper's "
-                                           "eq. 26).")] = "sigma",
-    measurement: measurement_cli.MeasurementOption = "normdiff",
-    lambertian_order: measurement_cli.LambertianOrderOption = "fixed",
+    kind: Annotated[CalibrationKind, typer.Option(
+        help="bench (static poses, each epoch its own unknown pose), moving (a trajectory, with "
+        "a motion prior) or auto.")] = CalibrationKind.AUTO,
+    weighting: Annotated[Weighting, typer.Option(help="sigma (eq. 20) or unweighted (the paper's "
+                                                 "eq. 26).")] = Weighting.SIGMA,
+    measurement: measurement_cli.MeasurementOption = Measurement.NORMDIFF,
+    lambertian_order: measurement_cli.LambertianOrderOption = LambertianOrder.FIXED,
     power_sigma: measurement_cli.ModelPowerSigmaOption = 0.0,
     gain_prior: measurement_cli.GainPriorOption = None,
-    model: receiver_cli.ModelOption = "paper",
+    model: receiver_cli.ModelOption = Model.PAPER,
     prior: receiver_cli.ParameterPriorOption = None,
     rss_topic: RssTopicOption = "/qada/rss",
     imu: ImuOption = None,
@@ -210,11 +230,15 @@ def calibrate(
     output is a receiver file for `qada track` (every parameter with its covariance), with the
     whitened residuals in <output>.residuals.csv. The fit test says whether the model explains
     the log at its noise level. --measurement rss also estimates every LED's gain (Rp Pt, in the
-    RSS unit), written with the calibration."""
-    from qada_gtsam.log_pipeline import calibrate_log, check_measurement
-    from qada_gtsam.tools.bags import Topics
-    from qada_gtsam.tools.calibration_files import residuals_path, save_calibration
+    RSS unit), written with the calibration. The fit test runs once the files are written."""
+    from dataclasses import replace
 
+    from qada_gtsam.log_pipeline import calibrate_log, calibration_fit, check_measurement
+    from qada_gtsam.tools.bags import Topics
+    from qada_gtsam.tools.calibration_files import record_fit, residuals_path, save_calibration
+
+    kind, weighting, measurement, lambertian_order, model = plain(
+        kind, weighting, measurement, lambertian_order, model)
     if estimate_extrinsic or imu is not None:
         return _calibrate_extrinsic(bag, leds, receiver, output, imu, estimate_extrinsic,
                                     rss_topic, imu_topic, force, as_json)
@@ -226,32 +250,34 @@ def calibrate(
         if target.exists() and not force:
             raise FileExistsError(f"{target} exists; choose another output or pass --force")
     data, (_, spec) = load_log(bag, leds, receiver, Topics(rss=rss_topic))
-    with console.status("calibrating ...", spinner="dots"):
+    with console.status("calibrating ..."):
         result = calibrate_log(data, spec, kind=kind, weighting=weighting,
                                measurement=measurement, rss=rss, model=model,
-                               parameter_prior=parameter_prior)
-    summary = {**result.to_dict(), "bag": str(bag), "skipped": data.skipped,
-               "unusable": data.unusable}
+                               parameter_prior=parameter_prior, with_fit=False)
     if not result.converged:
         raise typer.Exit(_fail(f"calibration did not converge ({result.reason}); nothing written"))
     written = save_calibration(spec, result, output, str(bag), overwrite=force)
+    fit, fit_error = diagnostic("fit test", lambda: calibration_fit(data, spec, result))
+    result = replace(result, fit=fit)
+    record_fit(spec, result, output, str(bag), fit=fit_error)
+    summary = {**result.to_dict(), "bag": str(bag), "skipped": data.skipped,
+               "unusable": data.unusable, **({"fit": fit_error} if fit_error else {})}
     if as_json:
         print(json.dumps(summary, indent=2))
         return
-    console.print(_parameter_table(result, f"Receiver parameters from {bag.name} ({result.kind}, "
-                                           f"{result.model} model, {result.epochs_used} epochs)"))
+    console.show(_parameter_table(result, f"Receiver parameters from {bag.name} ({result.kind}, "
+                                          f"{result.model} model, {result.epochs_used} epochs)"))
     if result.model == "paper":
-        console.print("aperture radius, quadrant gains and dead cross held at the receiver "
-                      "file's values (--model as-built estimates the gains and the dead cross)")
+        console.out("aperture radius, quadrant gains and dead cross held at the receiver "
+                    "file's values (--model as-built estimates the gains and the dead cross)")
     else:
-        console.print("aperture radius held at its design value (it cannot be told apart "
-                      "from h and the dead cross)")
+        console.out("aperture radius held at its design value (it cannot be told apart "
+                    "from h and the dead cross)")
     _print_fit(result.fit)
     if result.observability.poorly_observable:
-        err_console.print(f"[yellow]warning:[/] poorly observable: "
-                          f"{', '.join(result.observability.poorly_observable)} (the log lacks "
-                          "orientation change); do not rely on these values")
-    console.print(f"wrote {written[0]} and {written[1]}")
+        console.warning(f"poorly observable: {', '.join(result.observability.poorly_observable)} "
+                        "(the log lacks orientation change); do not rely on these values")
+    console.out(f"wrote {written[0]} and {written[1]}")
 
 
 def _calibrate_extrinsic(bag: Path, leds: Path, receiver: Path, output: Path, imu: Path | None,
@@ -276,7 +302,7 @@ def _calibrate_extrinsic(bag: Path, leds: Path, receiver: Path, output: Path, im
     if log.imu is None:
         raise ValueError(f"{bag} has no IMU messages on {imu_topic}: give the topic with "
                          "--imu-topic")
-    with console.status("calibrating the IMU extrinsic ...", spinner="dots"):
+    with console.status("calibrating the IMU extrinsic ..."):
         result = calibrate_extrinsic(data.epochs, data.stamps_ns, spec, log.imu, spec_imu)
     write_yaml({**result.spec.to_dict(), "calibration": {
         "source": str(bag), **{key: value for key, value in result.to_dict().items()
@@ -286,14 +312,14 @@ def _calibrate_extrinsic(bag: Path, leds: Path, receiver: Path, output: Path, im
         print(json.dumps(result.to_dict(), indent=2))
         return
     rotation, lever = result.rotation_std_deg, result.lever_arm_std_m
-    console.print(f"T_rx_imu: lever arm {np.round(result.spec.rx_t_imu * 100, 2).tolist()} cm "
-                  f"(std {np.round(lever * 100, 2).tolist()} cm), rotation std "
-                  f"{np.round(rotation, 3).tolist()} deg; time offset "
-                  f"{result.spec.time_offset * 1e3:.2f} ms (std "
-                  f"{result.time_offset_std_s * 1e3:.2f} ms); {result.iterations} iterations")
+    console.out(f"T_rx_imu: lever arm {np.round(result.spec.rx_t_imu * 100, 2).tolist()} cm "
+                f"(std {np.round(lever * 100, 2).tolist()} cm), rotation std "
+                f"{np.round(rotation, 3).tolist()} deg; time offset "
+                f"{result.spec.time_offset * 1e3:.2f} ms (std "
+                f"{result.time_offset_std_s * 1e3:.2f} ms); {result.iterations} iterations")
     for warning in result.warnings:
-        err_console.print(f"[yellow]warning:[/] {warning}")
-    console.print(f"wrote {output}")
+        console.warning(warning)
+    console.out(f"wrote {output}")
 
 
 def track(
@@ -302,20 +328,24 @@ def track(
     receiver: ReceiverOption,
     output: Annotated[Path, typer.Option("-o", "--output", help="TUM trajectory to write (t x y z "
                                          "qx qy qz qw; s, m); covariances go to <name>.cov.csv.")],
-    mode: Annotated[str, typer.Option(help="epoch, smooth, isam2, fixed-lag or ekf.")] = "smooth",
-    motion: Annotated[str, typer.Option(help="Motion prior of smooth, isam2, fixed-lag: "
-                                        "constant-velocity or random-walk.")] = "constant-velocity",
+    mode: Annotated[TrackMode, typer.Option(help="Tracking mode: per epoch, batch smoothing, "
+                                            "ISAM2, fixed-lag smoothing or the EKF.")
+                    ] = TrackMode.SMOOTH,
+    motion: Annotated[Motion, typer.Option(help="Motion prior of smooth, isam2, fixed-lag."
+                                           )] = Motion.CONSTANT_VELOCITY,
     lag_s: Annotated[float, typer.Option("--lag", help="Fixed-lag window, s.")] = 1.0,
-    weighting: Annotated[str, typer.Option(help="sigma or unweighted.")] = "sigma",
-    robust: faults_cli.RobustOption = "none",
-    measurement: measurement_cli.MeasurementOption = "normdiff",
-    lambertian_order: measurement_cli.LambertianOrderOption = "fixed",
+    weighting: Annotated[Weighting, typer.Option(help="Weighting of the normalized differences."
+                                                 )] = Weighting.SIGMA,
+    robust: faults_cli.RobustOption = Robust.NONE,
+    measurement: measurement_cli.MeasurementOption = Measurement.NORMDIFF,
+    lambertian_order: measurement_cli.LambertianOrderOption = LambertianOrder.FIXED,
     power_sigma: measurement_cli.ModelPowerSigmaOption = 0.0,
     gain_prior: measurement_cli.GainPriorOption = None,
     rss_topic: RssTopicOption = "/qada/rss",
-    solver: Annotated[str, typer.Option(
+    solver: Annotated[Solver, typer.Option(
         help="Smoother of --mode smooth: auto (the batched one wherever it applies), batched, "
-             "or graph (the GTSAM factor graph, the reference; 10 ms per epoch and more).")] = "auto",
+             "or graph (the GTSAM factor graph, the reference; 10 ms per epoch and more).")
+    ] = Solver.AUTO,
     refine_map: Annotated[bool, typer.Option(
         "--refine-map", help="With --mode smooth: estimate the LED positions along (as qada "
         "survey) and write the refined map to <output>.refined-leds.yaml; the poses' "
@@ -332,13 +362,17 @@ def track(
     """Estimate the receiver's poses (world_T_rx) over BAG and write them in the TUM format,
     with every parameter of the receiver file (quadrant gains and dead cross included) and the
     LED map's luminaire radii; ends with the fit test (the model against the log at its noise
-    level). --measurement rss keeps the RSS sums and estimates every LED's gain along (not with
-    --mode ekf)."""
+    level), run once the files are written. --measurement rss keeps the RSS sums and estimates
+    every LED's gain along (not with --mode ekf)."""
+    from dataclasses import replace
+
     from qada_gtsam.factors.motion import motion_prior
-    from qada_gtsam.log_pipeline import check_measurement, check_solver, track_log
+    from qada_gtsam.log_pipeline import check_measurement, check_solver, track_fit, track_log
     from qada_gtsam.tools.bags import Topics
     from qada_gtsam.tools.trajectory_files import covariance_path, write_tum
 
+    mode, motion, weighting, robust, measurement, lambertian_order, solver = plain(
+        mode, motion, weighting, robust, measurement, lambertian_order, solver)
     faults_cli.check_robust(robust)
     rss = measurement_cli.rss_options(lambertian_order, power_sigma, gain_prior)
     check_measurement(measurement, mode)
@@ -358,7 +392,7 @@ def track(
             raise FileExistsError(f"{target} exists; choose another output or pass --force")
     data, (log, spec) = load_log(bag, leds, receiver, Topics(rss=rss_topic, imu=imu_topic))
     survey = None
-    with console.status(f"tracking ({mode}) ...", spinner="dots"):
+    with console.status(f"tracking ({mode}) ..."):
         if imu is not None:
             from qada_gtsam.imu.spec import load_imu
             from qada_gtsam.log_pipeline import track_log_inertial
@@ -367,28 +401,35 @@ def track(
                 raise ValueError(f"{bag} has no IMU messages on {imu_topic}: give the topic with "
                                  "--imu-topic, or track without --imu")
             result = track_log_inertial(data, log.imu, spec, load_imu(imu), mode=mode,
-                                        lag_s=lag_s)
+                                        lag_s=lag_s, with_fit=False)
         elif refine_map:
             from qada_gtsam.config import write_yaml
             from qada_gtsam.survey_pipeline import refined_map_document, track_refining_map
 
             data.led_map.survey_covariances(position_std)  # the stds, before the work
             result, survey = track_refining_map(data, log, spec, data.led_map,
-                                                position_std=position_std)
+                                                position_std=position_std, with_fit=False)
             write_yaml(refined_map_document(survey, data.led_map), refined_path, overwrite=force)
         else:
             result = track_log(data, spec, mode=mode, weighting=weighting,
                                prior=motion_prior(motion), lag_s=lag_s, robust=robust,
-                               measurement=measurement, rss=rss, solver=solver)
+                               measurement=measurement, rss=rss, solver=solver, with_fit=False)
     if result.coverage == 0:
         raise typer.Exit(_fail("no epoch got a pose (fewer than 3 usable LEDs everywhere?): "
                                "nothing written"))
     written = write_tum(output, result.track(), covariances=result.kept_covariances(),
                         overwrite=force)
+    if survey is not None:
+        from qada_gtsam.survey_pipeline import refined_map_fit
+
+        fit, fit_error = diagnostic("fit test", lambda: refined_map_fit(data, log, spec, survey))
+    else:
+        fit, fit_error = diagnostic("fit test", lambda: track_fit(data, spec, result))
+    result = replace(result, fit=fit)
     summary = {"mode": mode, "epochs": int(data.stamps_ns.size), "coverage": result.coverage,
                "seconds": result.seconds, "ms_per_epoch": 1e3 * result.seconds / data.stamps_ns.size,
                "skipped": data.skipped, "unusable": data.unusable,
-               "fit": None if result.fit is None else result.fit.to_dict(),
+               "fit": fit_error if fit is None else fit.to_dict(),
                "latency_ms": None if result.latency is None else result.latency.to_dict(),
                "dark_rule_dropped": result.dark_rule_dropped,
                "warnings": list(result.warnings),
@@ -404,25 +445,25 @@ def track(
 
         print_survey(survey, False)
     for warning in result.warnings:
-        err_console.print(f"[yellow]warning:[/] {warning}")
+        console.warning(warning)
     _print_fit(result.fit)
     if result.dark_rule_dropped:
         from qada_gtsam.estimation.dark_rule import DARK_RULE_MARGIN_STDS
 
-        console.print(f"{result.dark_rule_dropped} LED observations left out: their weakest "
-                      f"quadrant was expected within {DARK_RULE_MARGIN_STDS:g} noise std of the "
-                      "importer's dark rule, whose selection biases them")
+        console.out(f"{result.dark_rule_dropped} LED observations left out: their weakest "
+                    f"quadrant was expected within {DARK_RULE_MARGIN_STDS:g} noise std of the "
+                    "importer's dark rule, whose selection biases them")
     latency = result.latency
-    console.print(f"{mode}: {summary['epochs']} epochs, coverage {result.coverage:.3f}, "
-                  f"{result.seconds:.1f} s ({summary['ms_per_epoch']:.2f} ms/epoch"
-                  + ("" if latency is None else
-                     f"; update median {latency.median:.2f} ms, p99 {latency.p99:.2f} ms, "
-                     f"first minute {latency.first_minute_median:.2f}, last minute "
-                     f"{latency.last_minute_median:.2f}"
-                     + ("" if latency.cpu is None else
-                        f"; CPU {latency.cpu.first_minute_median:.2f} / "
-                        f"{latency.cpu.last_minute_median:.2f}"))
-                  + "); wrote " + ", ".join(summary["written"]))
+    console.out(f"{mode}: {summary['epochs']} epochs, coverage {result.coverage:.3f}, "
+                f"{result.seconds:.1f} s ({summary['ms_per_epoch']:.2f} ms/epoch"
+                + ("" if latency is None else
+                   f"; update median {latency.median:.2f} ms, p99 {latency.p99:.2f} ms, "
+                   f"first minute {latency.first_minute_median:.2f}, last minute "
+                   f"{latency.last_minute_median:.2f}"
+                   + ("" if latency.cpu is None else
+                      f"; CPU {latency.cpu.first_minute_median:.2f} / "
+                      f"{latency.cpu.last_minute_median:.2f}"))
+                + "); wrote " + ", ".join(summary["written"]))
 
 
 def _check_refine_map(mode: str, motion: str, weighting: str, robust: str, measurement: str,
@@ -462,9 +503,9 @@ def _print_fit(fit) -> None:
     if fit is None:
         return
     if fit.flagged:
-        err_console.print(f"[yellow]{fit.summary()}[/]")
+        console.note(fit.summary(), style="yellow")
     else:
-        console.print(fit.summary())
+        console.out(fit.summary())
 
 
 def ground_truth_of(source: Path, truth_topic: str = "/ground_truth/pose") -> PoseTrack:
@@ -512,10 +553,10 @@ def evaluate(
                          ("RPE orientation (rad)", result.rpe_orientation)):
         table.add_row(label, *(f"{getattr(stats, key):.5f}"
                                for key in ("rmse", "mean", "median", "std", "max")))
-    console.print(table)
+    console.show(table)
     if result.unmatched:
-        err_console.print(f"{result.unmatched} estimated poses had no ground truth within "
-                          f"{max_diff_s} s and were not evaluated")
+        console.note(f"{result.unmatched} estimated poses had no ground truth within "
+                     f"{max_diff_s} s and were not evaluated")
 
 
 def report(
@@ -550,9 +591,10 @@ def report(
     paths = write_report(output, trajectory, log, data, load_led_map(leds), spec,
                          calibration=calibration_data, map_document=read_yaml(leds),
                          overwrite=force)
-    console.print(f"wrote {len(paths)} files to {output}: " + ", ".join(p.name for p in paths))
+    console.out(f"wrote {len(paths)} files to {output}: " + ", ".join(p.name for p in paths))
 
 
 def _fail(message: str) -> int:
-    err_console.print(f"[bold red]error:[/] {message}")
-    return 1
+    """Say why the log gives no result (``error: ...``); its exit code, 2: the input's."""
+    console.error(message)
+    return 2

@@ -8,10 +8,12 @@ from typing import Annotated
 
 import typer
 
-MeasurementOption = Annotated[str, typer.Option(
+from qada_gtsam.tools.choices import LambertianOrder, Measurement
+
+MeasurementOption = Annotated[Measurement, typer.Option(
     help="normdiff (the paper's normalized differences) or rss (the raw quad-tuples with one "
          "gain variable per LED: keeps the RSS sum, needs the Lambertian shape).")]
-LambertianOrderOption = Annotated[str, typer.Option(
+LambertianOrderOption = Annotated[LambertianOrder, typer.Option(
     help="With --measurement rss: fixed (the map's orders), shared (one estimated order) or "
          "per-led (one estimated order per LED).")]
 TrueOrderOption = Annotated[float | None, typer.Option(
@@ -35,7 +37,7 @@ def rss_options(lambertian_order: str, power_sigma: float, gain_prior: float | N
     one)."""
     from qada_gtsam.estimation.rss_graph import RssSettings
 
-    return RssSettings(power_sigma=power_sigma, lambertian_order=lambertian_order,
+    return RssSettings(power_sigma=power_sigma, lambertian_order=str(lambertian_order),
                        gain_prior=gain_prior)
 
 
@@ -44,6 +46,6 @@ def measurement_fields(measurement: str, lambertian_order: str,
                        rss_power_sigma: float | None = None,
                        gain_prior: float | None = None) -> dict:
     """The options as :class:`~qada_gtsam.experiments.measurement.MeasurementSettings` fields."""
-    return {"measurement": measurement, "lambertian_order": lambertian_order,
+    return {"measurement": str(measurement), "lambertian_order": str(lambertian_order),
             "true_lambertian_order": true_lambertian_order, "rss_power_sigma": rss_power_sigma,
             "gain_prior": gain_prior}

@@ -7,6 +7,8 @@ from typing import Annotated
 
 import typer
 
+from qada_gtsam.tools.choices import Model
+
 QuadrantGainsOption = Annotated[tuple[float, float, float, float] | None, typer.Option(
     help="Simulate a receiver with these relative quadrant gains G1 G2 G3 G4 (real channels "
          "differ by about 1%, up to 2%); the written receiver file keeps equal gains.")]
@@ -16,7 +18,7 @@ QuadrantGapOption = Annotated[float, typer.Option(
 LedRadiusOption = Annotated[float, typer.Option(
     help="Simulate luminaires as emitting discs of this radius, m (ceiling panels: a few cm); "
          "the written LED map states it (key radius).")]
-ModelOption = Annotated[str, typer.Option(
+ModelOption = Annotated[Model, typer.Option(
     "--model", help="paper (estimate um, vm, h) or as-built (also the gains of quadrants 2-4 "
     "relative to quadrant 1 and the dead cross). The aperture radius stays at its design value: "
     "from normalized differences it cannot be told apart from h and the dead cross.")]
@@ -62,7 +64,7 @@ def build_fields(quadrant_gains: tuple[float, float, float, float] | None, quadr
     """The receiver fields of a study
     (:class:`~qada_gtsam.experiments.receiver_build.ReceiverBuildSettings`)."""
     return {"quadrant_gains": quadrant_gains, "quadrant_gap": quadrant_gap,
-            "led_radius": led_radius, "model": model}
+            "led_radius": led_radius, "model": str(model)}
 
 
 def check_model(model: str) -> None:

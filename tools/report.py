@@ -247,7 +247,9 @@ def _calibration_lines(receiver_yaml: dict) -> list[str]:
         lines += [f"Quadrant gains {body['quadrant_gains']}, dead cross "
                   f"{float(body.get('quadrant_gap', 0.0)) * 1e6:.1f} um.", ""]
     fit = info.get("fit")
-    if fit and fit.get("noise_source") != "unknown":
+    if fit and "error" in fit:
+        lines += [f"Fit test not computed: {fit['error']}.", ""]
+    elif fit and fit.get("noise_source") != "unknown":
         verdict = "**fails**" if fit.get("flagged") else "passes"
         lines += [f"Fit test {verdict}: chi2/dof = {fit['chi2_per_dof']:.3f} over "
                   f"{fit['dof']:.0f} degrees of freedom, p = {fit['p_value']:.2g} (noise level "

@@ -10,14 +10,25 @@ from pathlib import Path
 from typing import Annotated
 
 import typer
-from rich.console import Console
-from rich.table import Table
 
+from qada_gtsam.tools import console
 from qada_gtsam.tools import fault_options as faults_cli
 from qada_gtsam.tools import measurement_options as measurement_cli
 from qada_gtsam.tools import receiver_options as receiver_cli
-
-console = Console()
+from qada_gtsam.tools.choices import (
+    CompareFigures,
+    LambertianOrder,
+    Measurement,
+    Model,
+    Motion,
+    PnpSolver,
+    Robust,
+    StudyIntrinsics,
+    StudyMethod,
+    TrajectoryMethod,
+    plain,
+)
+from qada_gtsam.tools.console import Table
 
 bound_app = typer.Typer(no_args_is_help=True, help="Lower bounds (CRB, MCRB) on random draws.")
 montecarlo_app = typer.Typer(no_args_is_help=True,
@@ -29,11 +40,10 @@ PosesOption = Annotated[int, typer.Option(min=2, help="Calibration poses NT.")]
 TiltOption = Annotated[float, typer.Option(min=0.0, max=89.9, help="Tilt theta_beta, degrees.")]
 TrialsOption = Annotated[int, typer.Option(min=1, help="Monte Carlo trials (random draws).")]
 SeedOption = Annotated[int, typer.Option(help="Seed; every trial has its own stream.")]
-MethodOption = Annotated[str, typer.Option(
+MethodOption = Annotated[StudyMethod, typer.Option(
     help="lsm (the paper's unweighted least squares), lsm-weighted (Sigma of eq. 20), or a "
          "baseline: bas (Zhang calibration / iterative camera pose), pnp (pose only).")]
-PnpSolverOption = Annotated[str, typer.Option(help="OpenCV solver of --method pnp: sqpnp, ippe, "
-                                              "epnp or iterative.")]
+PnpSolverOption = Annotated[PnpSolver, typer.Option(help="OpenCV solver of --method pnp.")]
 JsonOption = Annotated[bool, typer.Option("--json", help="Print the results as JSON.")]
 DrawsOption = Annotated[int, typer.Option(min=100, help="Noise draws per observation for the "
                                           "Monte Carlo moments of the exact MCRB.")]
@@ -51,12 +61,8 @@ NoiseFreeOption = Annotated[bool, typer.Option("--noise-free", help="Noiseless o
 
 def run_with_progress(label: str, total: int, job):
     """Run ``job(progress_callback)`` under a progress bar with ETA (on stderr)."""
-    from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
-
-    with Progress(TextColumn(label), BarColumn(), TextColumn("{task.completed}/{task.total}"),
-                  TimeRemainingColumn(), console=Console(stderr=True), transient=True) as bar:
-        task = bar.add_task(label, total=total)
-        return job(lambda done: bar.update(task, completed=done))
+    with console.progress(label, total) as advance:
+        return job(lambda done: advance(done))
 
 
 _STATISTICS = {"rmse": "RMSE (estimator)", "rmcrb": "rMCRB, lsm-weighted (eq. 30-34)",
@@ -74,25 +80,26 @@ def _print_study(title: str, result: dict, quantities: dict[str, str]) -> None:
     for key, label in _STATISTICS.items():
         if key in result[next(iter(quantities))]:
             table.add_row(label, *(f"{result[quantity][key]:.4g}" for quantity in quantities))
-    console.print(table)
+    console.show(table)
     failures = result["failures"]
     snr = result["mean_received_snr_db"]
-    console.print(f"trials: {result['trials']}, failures: {failures['count']} {failures['reasons']}"
-                  + (f", mean received SNR: {snr:.2f} dB" if snr is not None else ""))
+    console.out(f"trials: {result['trials']}, failures: {failures['count']} {failures['reasons']}"
+                + (f", mean received SNR: {snr:.2f} dB" if snr is not None else ""))
     if result.get("poorly_observable_trials"):
-        console.print(f"converged but flagged poorly observable: {result['poorly_observable_trials']} "
-                      "trial(s) (averaged in)")
+        console.out(f"converged but flagged poorly observable: {result['poorly_observable_trials']} "
+                    "trial(s) (averaged in)")
     if result["settings"]["noise_free"]:
         for key, label in (("max_relative_error", "largest relative error of the intrinsics"),
                            ("max_abs_tangent_error", "largest pose tangent error (rad, m)")):
             if result.get(key) is not None:
-                console.print(f"noise-free: {label}: {result[key]:.3g}")
+                console.out(f"noise-free: {label}: {result[key]:.3g}")
 
 
 def _calibration(snr_db, leds_per_side, poses, tilt_deg, trials, seed, method, draws, noise_free,
                  as_json, estimate, power_sigma=0.0, measurement=None, receiver=None):
     from qada_gtsam.experiments.calibration_study import CalibrationStudy, run_calibration_study
 
+    (method,) = plain(method)
     study = CalibrationStudy(snr_db=snr_db, leds_per_side=leds_per_side, poses=poses,
                              tilt_deg=tilt_deg, trials=trials, seed=seed, method=method,
                              moment_draws=draws, noise_free=noise_free, power_sigma=power_sigma,
@@ -145,14 +152,14 @@ def bound_calibration(snr_db: SnrOption = 55.0, leds_per_side: LedsOption = 5,
                       poses: PosesOption = 4, tilt_deg: TiltOption = 20.0,
                       trials: TrialsOption = 100, seed: SeedOption = 0,
                       draws: DrawsOption = 4000,
-                      measurement: measurement_cli.MeasurementOption = "normdiff",
-                      lambertian_order: measurement_cli.LambertianOrderOption = "fixed",
+                      measurement: measurement_cli.MeasurementOption = Measurement.NORMDIFF,
+                      lambertian_order: measurement_cli.LambertianOrderOption = LambertianOrder.FIXED,
                       true_lambertian_order: measurement_cli.TrueOrderOption = None,
                       power_sigma: faults_cli.PowerSigmaOption = 0.0,
                       quadrant_gains: receiver_cli.QuadrantGainsOption = None,
                       quadrant_gap: receiver_cli.QuadrantGapOption = 0.0,
                       led_radius: receiver_cli.LedRadiusOption = 0.0,
-                      model: receiver_cli.ModelOption = "paper",
+                      model: receiver_cli.ModelOption = Model.PAPER,
                       as_json: JsonOption = False) -> None:
     """Bounds on the intrinsics (m) over random bench pose draws: rCRB (raw RSS, known powers,
     eq. 36), rCRB_rss (raw RSS, LED gains unknown: nuisance), rMCRB (exact, eq. 30-34, for
@@ -173,17 +180,18 @@ def bound_calibration(snr_db: SnrOption = 55.0, leds_per_side: LedsOption = 5,
 def montecarlo_calibration(snr_db: SnrOption = 55.0, leds_per_side: LedsOption = 5,
                            poses: PosesOption = 4, tilt_deg: TiltOption = 20.0,
                            trials: TrialsOption = 100, seed: SeedOption = 0,
-                           method: MethodOption = "lsm-weighted", draws: DrawsOption = 4000,
-                           noise_free: NoiseFreeOption = False,
-                           measurement: measurement_cli.MeasurementOption = "normdiff",
-                           lambertian_order: measurement_cli.LambertianOrderOption = "fixed",
+                           method: MethodOption = StudyMethod.LSM_WEIGHTED,
+                           draws: DrawsOption = 4000, noise_free: NoiseFreeOption = False,
+                           measurement: measurement_cli.MeasurementOption = Measurement.NORMDIFF,
+                           lambertian_order: measurement_cli.LambertianOrderOption = (
+                               LambertianOrder.FIXED),
                            true_lambertian_order: measurement_cli.TrueOrderOption = None,
                            power_sigma: faults_cli.PowerSigmaOption = 0.0,
                            rss_power_sigma: measurement_cli.RssPowerSigmaOption = None,
                            quadrant_gains: receiver_cli.QuadrantGainsOption = None,
                            quadrant_gap: receiver_cli.QuadrantGapOption = 0.0,
                            led_radius: receiver_cli.LedRadiusOption = 0.0,
-                           model: receiver_cli.ModelOption = "paper",
+                           model: receiver_cli.ModelOption = Model.PAPER,
                            as_json: JsonOption = False) -> None:
     """Self-calibrate on --trials noisy bench draws (no pose knowledge) and report the RMSE of
     the intrinsics (m) beside the bounds for the same draws; failures are counted by reason.
@@ -205,6 +213,7 @@ def _pose(power_w, tilt_max_deg, samples, trials, seed, intrinsics, method, draw
     from qada_gtsam.experiments.pose_study import PoseStudy, run_pose_study
     from qada_gtsam.faults import FaultSettings
 
+    intrinsics, method, pnp_solver, robust = plain(intrinsics, method, pnp_solver, robust)
     study = PoseStudy(power_w=power_w, tilt_max_deg=tilt_max_deg, samples=samples, trials=trials,
                       seed=seed, intrinsics=intrinsics, method=method, moment_draws=draws,
                       noise_free=noise_free, pnp_solver=pnp_solver, power_sigma=power_sigma,
@@ -224,14 +233,14 @@ def _pose(power_w, tilt_max_deg, samples, trials, seed, intrinsics, method, draw
                  {"position": "m", "orientation": "rad"})
     if "clean" in result:
         clean = result["clean"]
-        console.print(f"clean reference (same draws, no faults, plain estimator): position RMSE "
-                      f"{clean['position']['rmse']:.4g} m, orientation {clean['orientation']['rmse']:.4g}"
-                      f" rad; degradation x{result['degradation']['position']:.3f} (position), "
-                      f"x{result['degradation']['orientation']:.3f} (orientation)")
+        console.out(f"clean reference (same draws, no faults, plain estimator): position RMSE "
+                    f"{clean['position']['rmse']:.4g} m, orientation {clean['orientation']['rmse']:.4g}"
+                    f" rad; degradation x{result['degradation']['position']:.3f} (position), "
+                    f"x{result['degradation']['orientation']:.3f} (orientation)")
     if "outlier_test" in result:
         test = result["outlier_test"]
-        console.print(f"outlier test: {test['reflections_excluded']} of {test['reflections']} "
-                      f"reflections excluded, {test['clean_leds_excluded']} clean LEDs excluded")
+        console.out(f"outlier test: {test['reflections_excluded']} of {test['reflections']} "
+                    f"reflections excluded, {test['clean_leds_excluded']} clean LEDs excluded")
 
 
 @montecarlo_app.command("measurements")
@@ -272,17 +281,17 @@ def montecarlo_measurements(
                                            f"{cell[q]['bound'] * 1e6:.2f}{marks[q]}"
                                            for q in ("km", "h")),
                           cell["bound_name"], str(cell["failures"]))
-    Console(width=max(console.width, 110)).print(table)
-    console.print("* lowest RMSE of its setting; the sigma_kappa-ignoring estimator is set "
-                  "against the bound of the model it ignores")
+    console.show(table, min_width=110)
+    console.out("* lowest RMSE of its setting; the sigma_kappa-ignoring estimator is set "
+                "against the bound of the model it ignores")
 
 
 @bound_app.command("pose")
 def bound_pose(power_w: PowerOption = 5.0, tilt_max_deg: TiltMaxOption = 0.0,
                samples: SamplesOption = 100, trials: TrialsOption = 20, seed: SeedOption = 0,
                draws: DrawsOption = 2000,
-               measurement: measurement_cli.MeasurementOption = "normdiff",
-               lambertian_order: measurement_cli.LambertianOrderOption = "fixed",
+               measurement: measurement_cli.MeasurementOption = Measurement.NORMDIFF,
+               lambertian_order: measurement_cli.LambertianOrderOption = LambertianOrder.FIXED,
                true_lambertian_order: measurement_cli.TrueOrderOption = None,
                gain_prior: measurement_cli.GainPriorOption = None,
                power_sigma: faults_cli.PowerSigmaOption = 0.0,
@@ -304,18 +313,20 @@ def bound_pose(power_w: PowerOption = 5.0, tilt_max_deg: TiltMaxOption = 0.0,
 @montecarlo_app.command("pose")
 def montecarlo_pose(power_w: PowerOption = 5.0, tilt_max_deg: TiltMaxOption = 0.0,
                     samples: SamplesOption = 100, trials: TrialsOption = 20, seed: SeedOption = 0,
-                    intrinsics: Annotated[str, typer.Option(
-                        help="exact (LSM-K), calibrated (LSM) or design (LSM-X).")] = "exact",
-                    method: MethodOption = "lsm-weighted", pnp_solver: PnpSolverOption = "sqpnp",
+                    intrinsics: Annotated[StudyIntrinsics, typer.Option(
+                        help="exact (LSM-K), calibrated (LSM) or design (LSM-X).")
+                    ] = StudyIntrinsics.EXACT,
+                    method: MethodOption = StudyMethod.LSM_WEIGHTED,
+                    pnp_solver: PnpSolverOption = PnpSolver.SQPNP,
                     draws: DrawsOption = 2000, noise_free: NoiseFreeOption = False,
                     power_sigma: faults_cli.PowerSigmaOption = 0.0,
-                    robust: faults_cli.RobustOption = "none",
+                    robust: faults_cli.RobustOption = Robust.NONE,
                     outlier_fraction: faults_cli.OutlierFractionOption = 0.0,
                     outage: faults_cli.OutageOption = 0.0,
                     outage_start: faults_cli.OutageStartOption = 0.5,
                     aperture_block: faults_cli.ApertureBlockOption = 0.0,
-                    measurement: measurement_cli.MeasurementOption = "normdiff",
-                    lambertian_order: measurement_cli.LambertianOrderOption = "fixed",
+                    measurement: measurement_cli.MeasurementOption = Measurement.NORMDIFF,
+                    lambertian_order: measurement_cli.LambertianOrderOption = LambertianOrder.FIXED,
                     true_lambertian_order: measurement_cli.TrueOrderOption = None,
                     rss_power_sigma: measurement_cli.RssPowerSigmaOption = None,
                     gain_prior: measurement_cli.GainPriorOption = None,
@@ -338,7 +349,7 @@ def montecarlo_pose(power_w: PowerOption = 5.0, tilt_max_deg: TiltMaxOption = 0.
           receiver=receiver_cli.build_fields(quadrant_gains, quadrant_gap, led_radius))
 
 
-def _print_comparison(result: dict, quantities: dict[str, str], wide: Console) -> None:
+def _print_comparison(result: dict, quantities: dict[str, str], width: int) -> None:
     rows = result["rows"]
     first = next(iter(rows.values()))
     methods = list(first["methods"])
@@ -357,7 +368,7 @@ def _print_comparison(result: dict, quantities: dict[str, str], wide: Console) -
                      f"({row['methods'][m]['failures']['count']})" for m in methods]
             cells += [f"{row['bounds'][quantity][name]:.3g}" for name in bound_names]
             table.add_row(key, *cells, f"{row['common_draws']}/{row['draws']}")
-        wide.print(table)
+        console.show(table, min_width=width)
     ratios = Table(title=f"{result['setting']}: RMSE ratios proposed / baseline (below 1: proposed "
                          "better), common draws")
     ratios.add_column(result["row_key"], justify="right")
@@ -367,7 +378,7 @@ def _print_comparison(result: dict, quantities: dict[str, str], wide: Console) -
             ratios.add_column(f"{pair} {quantity}", justify="right")
     for key, row in rows.items():
         ratios.add_row(key, *(f"{row['ratios'][pair][q]:.3f}" for pair in pairs for q in quantities))
-    wide.print(ratios)
+    console.show(ratios, min_width=width)
 
 
 def compare(
@@ -375,7 +386,8 @@ def compare(
     path_trials: Annotated[int, typer.Option(min=1, help="Path draws per power (Fig. 7).")] = 5,
     samples: SamplesOption = 100,
     seed: SeedOption = 0,
-    only: Annotated[str, typer.Option(help="fig5a, fig7 or both.")] = "both",
+    only: Annotated[CompareFigures, typer.Option(help="Which figure's settings.")
+                    ] = CompareFigures.BOTH,
     quick: Annotated[bool, typer.Option("--quick", help="Few draws (10, 1 x 30 samples).")] = False,
     jobs: JobsOption = 1,
     scheduler: SchedulerOption = None,
@@ -395,30 +407,28 @@ def compare(
         compare_pose,
     )
 
-    if only not in ("fig5a", "fig7", "both"):
-        raise typer.BadParameter("only must be fig5a, fig7 or both", param_hint="--only")
+    (only,) = plain(only)
     if quick:
         trials, path_trials, samples = 10, 1, 30
     results = {}
-    jobs = []
+    work = []
     if only in ("fig5a", "both"):
-        jobs.append(("fig5a", len(FIG5A_SNR_DB) * trials,
+        work.append(("fig5a", len(FIG5A_SNR_DB) * trials,
                      lambda tick: compare_calibration(trials=trials, seed=seed, progress=tick,
                                                       jobs=jobs, scheduler=scheduler)))
     if only in ("fig7", "both"):
-        jobs.append(("fig7", len(FIG7_POWERS_W) * path_trials,
+        work.append(("fig7", len(FIG7_POWERS_W) * path_trials,
                      lambda tick: compare_pose(trials=path_trials, samples=samples, seed=seed,
                                                progress=tick, jobs=jobs, scheduler=scheduler)))
-    for name, total, job in jobs:
+    for name, total, job in work:
         results[name] = run_with_progress(name, total, job)
     if as_json:
         print(json.dumps(results, indent=2))
         return
-    wide = Console(width=max(console.width, 150))
     if "fig5a" in results:
-        _print_comparison(results["fig5a"], {"km": "m", "h": "m"}, wide)
+        _print_comparison(results["fig5a"], {"km": "m", "h": "m"}, 150)
     if "fig7" in results:
-        _print_comparison(results["fig7"], {"position": "m", "orientation": "rad"}, wide)
+        _print_comparison(results["fig7"], {"position": "m", "orientation": "rad"}, 150)
 
 
 def reproduce(
@@ -464,11 +474,11 @@ def reproduce(
                 scheduler=scheduler))
             paths = write_figure(data, out_dir)
             written.append(name)
-            console.print(f"{name}: {time.perf_counter() - start:.1f} s -> "
-                          + ", ".join(str(p) for p in paths.values()))
+            console.out(f"{name}: {time.perf_counter() - start:.1f} s -> "
+                        + ", ".join(str(p) for p in paths.values()))
     except KeyboardInterrupt:
         kept = ", ".join(written) or "none"
-        Console(stderr=True).print(f"interrupted: figures written before it are kept ({kept})")
+        console.note(f"interrupted: figures written before it are kept ({kept})")
         raise typer.Exit(130) from None
 
 
@@ -487,11 +497,13 @@ def montecarlo_trajectory(
                                            "random, in [0, 1).")] = 0.0,
     blackout: Annotated[tuple[float, float] | None, typer.Option(
         help="START END (s): a stretch in which at most 2 LEDs are seen.")] = None,
-    motion: Annotated[str, typer.Option(help="Motion prior of smooth, isam2 and fixed-lag: "
-                                        "constant-velocity or random-walk.")] = "constant-velocity",
+    motion: Annotated[Motion, typer.Option(help="Motion prior of smooth, isam2 and fixed-lag."
+                                           )] = Motion.CONSTANT_VELOCITY,
     seed: SeedOption = 0,
-    method: Annotated[str, typer.Option(help="lsm or lsm-weighted (factor weighting).")] = "lsm-weighted",
-    robust: faults_cli.RobustOption = "none",
+    method: Annotated[TrajectoryMethod, typer.Option(help="Factor weighting: lsm (none) or "
+                                                     "lsm-weighted (Sigma).")
+                      ] = TrajectoryMethod.LSM_WEIGHTED,
+    robust: faults_cli.RobustOption = Robust.NONE,
     power_sigma: faults_cli.PowerSigmaOption = 0.0,
     outlier_fraction: faults_cli.OutlierFractionOption = 0.0,
     outage: faults_cli.OutageOption = 0.0,
@@ -500,15 +512,15 @@ def montecarlo_trajectory(
     stamp_jitter_ms: faults_cli.StampJitterOption = 0.0,
     gaps: faults_cli.GapsOption = 0,
     gap_s: faults_cli.GapLengthOption = 1.0,
-    measurement: measurement_cli.MeasurementOption = "normdiff",
-    lambertian_order: measurement_cli.LambertianOrderOption = "fixed",
+    measurement: measurement_cli.MeasurementOption = Measurement.NORMDIFF,
+    lambertian_order: measurement_cli.LambertianOrderOption = LambertianOrder.FIXED,
     true_lambertian_order: measurement_cli.TrueOrderOption = None,
     rss_power_sigma: measurement_cli.RssPowerSigmaOption = None,
     gain_prior: measurement_cli.GainPriorOption = None,
     quadrant_gains: receiver_cli.QuadrantGainsOption = None,
     quadrant_gap: receiver_cli.QuadrantGapOption = 0.0,
     led_radius: receiver_cli.LedRadiusOption = 0.0,
-    model: receiver_cli.ModelOption = "paper",
+    model: receiver_cli.ModelOption = Model.PAPER,
     as_json: JsonOption = False,
 ) -> None:
     """Track simulated logs of the office circle with every mode: per-epoch (epoch), batch
@@ -519,6 +531,7 @@ def montecarlo_trajectory(
     self-calibrated with --model)."""
     from qada_gtsam.experiments.trajectory_study import MODES, TrajectoryStudy, run_trajectory_study
 
+    motion, method, robust = plain(motion, method, robust)
     study = TrajectoryStudy(power_w=power_w, speed_m_s=speed, rate_hz=rate_hz,
                             wobble_deg=wobble_deg, duration_s=duration_s, lag_s=lag_s,
                             trials=trials, calibrate=calibrate, seed=seed, method=method,
@@ -551,23 +564,23 @@ def montecarlo_trajectory(
                       f"{row['coverage']:.3f}", f"{row['ms_per_epoch']:.2f}",
                       f"{consistency.get('nees_in_band', float('nan')):.3f}",
                       f"{consistency.get('nees_in_band_sparse', float('nan')):.3f}")
-    console.print(table)
+    console.show(table)
     lost = result["removed_observations"]
     if lost["dropout"] or lost["blackout"]:
-        console.print(f"observations removed: {lost['dropout']} by dropout, {lost['blackout']} "
-                      "in the blackout")
+        console.out(f"observations removed: {lost['dropout']} by dropout, {lost['blackout']} "
+                    "in the blackout")
     log = result["log"]
     if len(log) > 2 or log["not_in_log"]:
-        console.print("faults: " + ", ".join(f"{key} {value}" for key, value in log.items()))
+        console.out("faults: " + ", ".join(f"{key} {value}" for key, value in log.items()))
     if "gating" in result["ekf"]:
         gating = result["ekf"]["gating"]
-        console.print(f"EKF gating: {gating['gated_leds']} LED observations left out, "
-                      f"{gating['restarts']} restart(s)")
+        console.out(f"EKF gating: {gating['gated_leds']} LED observations left out, "
+                    f"{gating['restarts']} restart(s)")
     if calibrate:
         cal = result["intrinsics"]
-        console.print(f"self-calibration: km RMSE {cal['km']['rmse'] * 1e6:.2f} um, h RMSE "
-                      f"{cal['h']['rmse'] * 1e6:.2f} um, poorly observable in "
-                      f"{cal['poorly_observable_trials']} trial(s)")
+        console.out(f"self-calibration: km RMSE {cal['km']['rmse'] * 1e6:.2f} um, h RMSE "
+                    f"{cal['h']['rmse'] * 1e6:.2f} um, poorly observable in "
+                    f"{cal['poorly_observable_trials']} trial(s)")
 
 
 @montecarlo_app.command("as-built")
@@ -627,8 +640,8 @@ def _print_as_built(result: dict) -> None:
             for name, row in rows.items():
                 table.add_row(name, f"{row['rmse']:.4g}", f"{row['reported_std']:.4g}",
                               f"{row['std_over_rmse']:.3f}", f"{row['within_3_sigma']:.3f}")
-            console.print(table)
-        console.print("fit test on the bench logs: " + ", ".join(
+            console.show(table)
+        console.out("fit test on the bench logs: " + ", ".join(
             f"{model} model {row['flagged']} of {row['logs']} flagged"
             for model, row in built["fit_bench"].items()))
     if built and "office_ape_rmse_m" in built:
@@ -643,26 +656,26 @@ def _print_as_built(result: dict) -> None:
             table.add_row(name, f"{ape:.5f}", "" if ratio is None else f"{ratio:.3f}",
                           "" if bench is None else f"{bench['flagged']}/{bench['logs']}",
                           "" if office is None else f"{office['flagged']}/{office['logs']}")
-        console.print(table)
+        console.show(table)
     if built:
-        console.print(f"bench calibration time (median): paper {built['bench_seconds']['paper']:.2f}"
-                      f" s, as-built {built['bench_seconds']['as-built']:.2f} s")
+        console.out(f"bench calibration time (median): paper {built['bench_seconds']['paper']:.2f}"
+                    f" s, as-built {built['bench_seconds']['as-built']:.2f} s")
     ideal = result.get("ideal")
     if ideal:
         for key, label in (("false_alarms_receiver_file", "noise_std of the receiver file"),
                            ("false_alarms_dark_quadrants", "dark-quadrant noise level")):
             row = ideal[key]
-            console.print(f"ideal receivers, paper model, {label}: {row['flagged']} of "
-                          f"{row['logs']} logs flagged (tested: {row['tested']})")
+            console.out(f"ideal receivers, paper model, {label}: {row['flagged']} of "
+                        f"{row['logs']} logs flagged (tested: {row['tested']})")
         price = ideal.get("price")
         if price:
             for model, row in price["office_false_alarms"].items():
-                console.print(f"ideal receivers, office track with the {model} calibration: "
-                              f"{row['flagged']} of {row['logs']} flagged")
+                console.out(f"ideal receivers, office track with the {model} calibration: "
+                            f"{row['flagged']} of {row['logs']} flagged")
             row = price["office_false_alarms_dark_quadrants"]
-            console.print(f"ideal receivers, office track, dark-quadrant noise level: "
-                          f"{row['flagged']} of {row['logs']} flagged (tested: {row['tested']})")
-            console.print(
+            console.out(f"ideal receivers, office track, dark-quadrant noise level: "
+                        f"{row['flagged']} of {row['logs']} flagged (tested: {row['tested']})")
+            console.out(
                 f"price on {price['logs']} ideal receivers (paper / as-built): km RMSE "
                 f"{price['km_rmse_m']['paper'] * 1e6:.2f} / {price['km_rmse_m']['as-built'] * 1e6:.2f}"
                 f" um, h RMSE {price['h_rmse_m']['paper'] * 1e6:.2f} / "
@@ -712,7 +725,7 @@ def montecarlo_survey(
                               ("actual_over_reported", "LED actual / reported", 1),
                               ("survey_over_smooth_time", "survey time / smooth time", 1)):
         table.add_row(label, f"{summary[key] * scale:.3g}")
-    console.print(table)
+    console.show(table)
 
 
 @montecarlo_app.command("imu")
@@ -755,7 +768,7 @@ def montecarlo_imu(
         table.add_row(f"{label}: IMU / constant velocity",
                       f"{summary[f'{prefix}blackout_ratio']:.3f}",
                       f"{summary[f'{prefix}elsewhere_ratio']:.3f}", "", "", "")
-    console.print(table)
+    console.show(table)
 
 
 @montecarlo_app.command("extrinsic")
@@ -788,4 +801,4 @@ def montecarlo_extrinsic(
     table.add_column("value", justify="right")
     for key, value in summary.items():
         table.add_row(key, f"{value:.5g}" if isinstance(value, float) else str(value))
-    console.print(table)
+    console.show(table)

@@ -7,8 +7,9 @@ from pathlib import Path
 from typing import Annotated
 
 import typer
-from rich.table import Table
 
+from qada_gtsam.tools import console
+from qada_gtsam.tools.console import Table
 from qada_gtsam.tools.log_commands import (
     ForceOption,
     JsonOption,
@@ -16,8 +17,6 @@ from qada_gtsam.tools.log_commands import (
     ReceiverOption,
     RssTopicOption,
     TruthTopicOption,
-    console,
-    err_console,
     load_log,
 )
 
@@ -38,27 +37,27 @@ def print_survey(result, as_json: bool) -> None:
         table.add_row(str(led.led_id), *(f"{v * 1e3:.2f}" for v in led.correction),
                       *(f"{v * 1e3:.2f}" for v in led.std), str(led.epochs_seen),
                       "" if led.refined else "kept")
-    console.print(table)
+    console.show(table)
     if result.kept_led_ids:
-        err_console.print(f"[yellow]kept at their surveyed positions (seen in too few epochs):[/] "
-                          f"LEDs {result.kept_led_ids}")
+        console.warning(f"kept at their surveyed positions (seen in too few epochs): "
+                        f"LEDs {result.kept_led_ids}")
     if result.intrinsics is not None:
         import numpy as np
 
         values, std = result.intrinsics.as_vector(), np.sqrt(np.diag(result.intrinsics_covariance))
-        console.print("receiver, estimated along (mm): " + ", ".join(
+        console.out("receiver, estimated along (mm): " + ", ".join(
             f"{name} {value * 1e3:.4f} +- {sigma * 1e3:.4f}"
             for name, value, sigma in zip(("um", "vm", "h"), values, std, strict=True)))
     held = [mode.name for mode in result.gauge if mode.held_by_priors]
     if result.gauge:
-        console.print("gauge (bearings fix the map up to a similarity): "
-                      + ", ".join(f"{mode.name} {mode.posterior_std * 1e3:.2f} mm (priors "
-                                  f"{mode.prior_std * 1e3:.2f})" for mode in result.gauge))
+        console.out("gauge (bearings fix the map up to a similarity): "
+                    + ", ".join(f"{mode.name} {mode.posterior_std * 1e3:.2f} mm (priors "
+                                f"{mode.prior_std * 1e3:.2f})" for mode in result.gauge))
     if held:
-        console.print(f"{len(held)} of {len(result.gauge)} similarity directions are held by the "
-                      "survey's priors alone: the refined map is as good as the survey there "
-                      "(add ground truth with --use-ground-truth, or control points with a "
-                      "tighter position_std)")
+        console.out(f"{len(held)} of {len(result.gauge)} similarity directions are held by the "
+                    "survey's priors alone: the refined map is as good as the survey there "
+                    "(add ground truth with --use-ground-truth, or control points with a "
+                    "tighter position_std)")
 
 
 def survey(
@@ -105,11 +104,11 @@ def survey(
                              "or give the topic with --gt-topic")
         logs.append(data)
         truths.append(log.ground_truth)
-    with console.status("surveying ...", spinner="dots"):
+    with console.status("surveying ..."):
         result = survey_logs(logs, spec, surveyed, position_std=position_std,
                              ground_truths=truths if use_ground_truth else None,
                              ground_truth_std=ground_truth_std, calibrate=calibrate)
     write_yaml(refined_map_document(result, surveyed), output, overwrite=force)
     print_survey(result, as_json)
     if not as_json:
-        console.print(f"wrote {output}")
+        console.out(f"wrote {output}")
