@@ -27,7 +27,8 @@ does not determine every parameter (a few epochs of 4 LEDs, say) makes ``N`` sin
 nuisance parameters are then eliminated through a generalized inverse and the tested ones are
 tested along the directions the log determines, with as many degrees of freedom as their rank
 (:data:`SCORE_RANK_TOLERANCE`; the summary states the rank); with none the test is not
-computable and says so. Parameters
+computable and says so. The old ``numpy.linalg.solve`` raised ``Singular matrix`` there (an
+office log at 1 W, with one epoch of four LEDs clear of the dark rule). Parameters
 that a calibration gave with a covariance ``P`` are tested against it: their error moves the
 score by ``N delta``, so ``S = g^T (N + N P N)^-1 g`` (a long log resolves a bench calibration's
 0.1% gain error, which is no misfit).
@@ -69,9 +70,10 @@ MEDIAN_SCALE_EFFICIENCY = 0.37
 #: drops an LED with a quadrant below 3 noise std (``DARK_QUADRANT_NOISE_STDS``), which biases
 #: the kept readings of a nearly dark quadrant; 5 std above that rule the bias is gone.
 FIT_MIN_QUADRANT_NOISE_STDS = DARK_QUADRANT_NOISE_STDS + 5.0
-#: Eigenvalues below this fraction of the largest, of an information matrix scaled to a unit
-#: diagonal (the parameters' units differ by orders of magnitude), count as zero in the score
-#: test's ranks.
+#: A direction of the parameters counts as undetermined in the score test when, the poses (and
+#: the nuisance parameters) eliminated, it keeps less than this fraction of its information (the
+#: rows' sum of squares before elimination; scaled so, parameters of any unit compare). The
+#: rounding of the elimination is about 1e-14 of it.
 SCORE_RANK_TOLERANCE = 1e-10
 #: What to try when the fit fails, in one line.
 FIT_ADVICE = ("try --model as-built (quadrant gains, dead cross), refining the LED map's "
@@ -270,14 +272,17 @@ def score_test(pose_rows: NDArray[np.float64], parameter_rows: NDArray[np.float6
     sums = score_sums(pose_rows, parameter_rows, residual_rows, bounds)
     if sums is None:
         return None
-    return score_statistic(*sums, tested, names, level, covariance, noise_correlation)
+    information, gradient, reference = sums
+    return score_statistic(information, gradient, tested, names, level, covariance,
+                           noise_correlation, reference=reference)
 
 
 def score_sums(pose_rows: NDArray[np.float64], parameter_rows: NDArray[np.float64],
                residual_rows: NDArray[np.float64], bounds: NDArray[np.int64]
-               ) -> tuple[NDArray[np.float64], NDArray[np.float64]] | None:
+               ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]] | None:
     """The information (P, P) and gradient (P,) of the parameters with each epoch's pose
-    eliminated (:func:`score_test`'s arguments); sums over epochs, so chunks of a log add up."""
+    eliminated (:func:`score_test`'s arguments), and the information's diagonal before the
+    elimination (P,), the scale of its ranks; sums over epochs, so chunks of a log add up."""
     sizes = np.diff(bounds)
     if not np.any(sizes > 6):
         return None
@@ -295,31 +300,38 @@ def score_sums(pose_rows: NDArray[np.float64], parameter_rows: NDArray[np.float6
     information = (outer[:size, :size]
                    - np.einsum("eip,eiq->pq", cross[..., :size], projection[..., :size]))
     gradient = outer[:size, size] - np.einsum("eip,ei->p", cross[..., :size], projection[..., size])
+    reference = np.diag(outer)[:size].copy()
     if singular.any():  # those epochs carry nothing: take their direct terms out again
         rows = np.isin(np.repeat(np.arange(starts.size), np.diff(np.r_[starts, len(pose)])),
                        np.flatnonzero(singular))
         information -= combined[rows, :size].T @ combined[rows, :size]
         gradient -= combined[rows, :size].T @ combined[rows, size]
-    return information, gradient
+        reference -= np.sum(combined[rows, :size] ** 2, axis=0)
+    return information, gradient, reference
 
 
 def score_statistic(information: NDArray[np.float64], gradient: NDArray[np.float64],
                     tested: Sequence[int], names: Sequence[str], level: NoiseLevel,
                     covariance: NDArray[np.float64] | None = None,
-                    noise_correlation: float = 0.0) -> ModelTest | None:
+                    noise_correlation: float = 0.0, *,
+                    reference: NDArray[np.float64] | None = None) -> ModelTest:
     """The score test from :func:`score_sums` (its docstring: :func:`score_test`).
 
     A singular information (module docstring) is handled through generalized inverses: the
     statistic is then that of the directions the log determines, on their number of degrees of
     freedom; none gives a result with ``dof`` 0 and a NaN statistic, which is not flagged.
+    ``reference`` is :func:`score_sums`'s diagonal before elimination, the scale of the ranks
+    (default: the information's own diagonal, the largest eigenvalue the reference).
     """
     size = information.shape[0]
     tested = list(tested)
     nuisance = [column for column in range(size) if column not in tested]
     if not (np.all(np.isfinite(information)) and np.all(np.isfinite(gradient))):
         return ModelTest(list(names), float("nan"), 0, float("nan"))
+    scale = None if reference is None else np.asarray(reference, dtype=np.float64)
     if nuisance:
-        inverse, _ = _generalized_inverse(information[np.ix_(nuisance, nuisance)])
+        inverse, _ = _generalized_inverse(information[np.ix_(nuisance, nuisance)],
+                                          None if scale is None else scale[nuisance])
         cross = information[np.ix_(tested, nuisance)]
         reduced = information[np.ix_(tested, tested)] - cross @ inverse @ cross.T
         score = gradient[tested] - cross @ inverse @ gradient[nuisance]
@@ -327,7 +339,7 @@ def score_statistic(information: NDArray[np.float64], gradient: NDArray[np.float
         reduced, score = information, gradient
     if covariance is not None:
         reduced = reduced + reduced @ covariance @ reduced
-    inverse, rank = _generalized_inverse(reduced)
+    inverse, rank = _generalized_inverse(reduced, None if scale is None else scale[tested])
     if rank == 0:
         return ModelTest(list(names), float("nan"), 0, float("nan"))
     statistic = float(score @ inverse @ score)
@@ -335,20 +347,23 @@ def score_statistic(information: NDArray[np.float64], gradient: NDArray[np.float
                      _p_value(statistic, rank, level, noise_correlation))
 
 
-def _generalized_inverse(matrix: NDArray[np.float64]) -> tuple[NDArray[np.float64], int]:
+def _generalized_inverse(matrix: NDArray[np.float64],
+                         reference: NDArray[np.float64] | None = None
+                         ) -> tuple[NDArray[np.float64], int]:
     """A generalized inverse ``G`` (``M G M = M``) of a symmetric positive semi-definite
-    ``matrix`` and its rank: the pseudo-inverse of ``M`` scaled to a unit diagonal, scaled
-    back (the inverse itself when ``M`` is regular). Directions with eigenvalues below
-    :data:`SCORE_RANK_TOLERANCE` of the largest, and parameters with no information at all,
-    are left out."""
-    diagonal = np.diag(matrix)
-    scale = np.zeros_like(diagonal)
+    ``matrix`` and its rank: the pseudo-inverse of ``M`` scaled by ``reference`` (a diagonal:
+    each parameter's information before elimination) to unit scale, scaled back (the inverse
+    itself when ``M`` is regular). Directions whose eigenvalue is below
+    :data:`SCORE_RANK_TOLERANCE` (of the largest, without a reference: ``M``'s own diagonal
+    scales it then), and parameters with no information, are left out."""
+    diagonal = np.diag(matrix) if reference is None else np.asarray(reference)
+    scale = np.zeros(matrix.shape[0])
     informed = diagonal > 0.0
     scale[informed] = 1.0 / np.sqrt(diagonal[informed])
     scaled = matrix * np.outer(scale, scale)
     values, vectors = np.linalg.eigh(0.5 * (scaled + scaled.T))
     largest = values.max(initial=0.0)
-    kept = values > SCORE_RANK_TOLERANCE * largest
+    kept = values > SCORE_RANK_TOLERANCE * (largest if reference is None else 1.0)
     if largest <= 0.0 or not np.any(kept):
         return np.zeros_like(matrix), 0
     inverse = (vectors[:, kept] / values[kept]) @ vectors[:, kept].T
@@ -404,7 +419,7 @@ def residual_fit(epochs: Sequence[EpochObservation], poses: Sequence[gtsam.Pose3
     chosen = [index for index, (epoch, pose) in enumerate(zip(epochs, poses, strict=True))
               if pose is not None and len(epoch) > 0]
     sum_squares, size, leverage = 0.0, 0, float(parameters)
-    information, gradient = np.zeros((7, 7)), np.zeros(7)
+    information, gradient, reference = np.zeros((7, 7)), np.zeros(7), np.zeros(7)
     for start in range(0, len(chosen), FIT_CHUNK_EPOCHS):
         part = chosen[start:start + FIT_CHUNK_EPOCHS]
         chunk = _chunk_terms([epochs[i] for i in part], [poses[i] for i in part],
@@ -416,12 +431,13 @@ def residual_fit(epochs: Sequence[EpochObservation], poses: Sequence[gtsam.Pose3
         if chunk.score is not None:
             information += chunk.score[0]
             gradient += chunk.score[1]
+            reference += chunk.score[2]
     model = (None if level is None or not tested or size == 0 else
              score_statistic(information, gradient, tested,
                              [PARAMETER_NAMES[index] for index in tested], level,
                              None if parameter_covariance is None
                              else np.asarray(parameter_covariance)[np.ix_(tested, tested)],
-                             noise_correlation))
+                             noise_correlation, reference=reference))
     return fit_from_sums(sum_squares, size, leverage, level,
                          None if level is None else level.std, model, noise_correlation)
 
@@ -434,12 +450,13 @@ FIT_CHUNK_EPOCHS = 8192
 @dataclass(frozen=True)
 class _ChunkTerms:
     """What a chunk of epochs adds to the fit test: the residuals' sum of squares and number,
-    the leverage, and the score test's sums (None when no epoch has more than 3 LEDs)."""
+    the leverage, and the score test's sums (:func:`score_sums`; None when no epoch has more
+    than 3 LEDs)."""
 
     sum_squares: float
     size: int
     leverage: float
-    score: tuple[NDArray[np.float64], NDArray[np.float64]] | None
+    score: tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]] | None
 
 
 def _chunk_terms(epochs: Sequence[EpochObservation], poses: Sequence[gtsam.Pose3],
