@@ -122,6 +122,9 @@ def stderr_console() -> Console:
 def status(message: str) -> Iterator[Callable[[str], None]]:
     """A spinner on stderr while a step runs (only on a terminal); yields ``update(message)``."""
     console = stderr_console()
+    if not console.is_terminal:  # rich would still end the line it never drew
+        yield lambda text: None
+        return
     with console.status(Text(message), spinner="dots") as spinner:
         yield lambda text: spinner.update(Text(text))
 
@@ -130,13 +133,18 @@ def status(message: str) -> Iterator[Callable[[str], None]]:
 def progress(label: str, total: int | None = None) -> Iterator[Callable[..., None]]:
     """A progress bar with ETA on stderr; yields ``advance(done, total=None)``.
 
-    ``label`` is shown as written (it may hold a user's file name).
+    ``label`` is shown as written (it may hold a user's file name). Without a terminal there is
+    no bar, and nothing is printed.
     """
     from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
 
+    console = stderr_console()
+    if not console.is_terminal:
+        yield lambda done, total=None: None
+        return
     with Progress(TextColumn("{task.description}", markup=False), BarColumn(),
                   TextColumn("{task.completed}/{task.total}", markup=False),
-                  TimeRemainingColumn(), console=stderr_console(), transient=True) as bar:
+                  TimeRemainingColumn(), console=console, transient=True) as bar:
         task = bar.add_task(label, total=total)
 
         def advance(done: int, total: int | None = None) -> None:
