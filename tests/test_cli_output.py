@@ -403,3 +403,18 @@ def test_a_calibration_whose_fit_test_fails_is_written_and_says_so(logs, monkeyp
                logs["bench_receiver"], "-o", output, "--force")[0] == 0
     recorded = yaml.safe_load(output.read_text())["calibration"]["fit"]
     assert {"chi2", "dof", "flagged", "model_test"} <= set(recorded)  # the fit, after the file
+
+
+def test_compare_passes_its_job_count_on(monkeypatch, capsys):
+    """``--jobs`` reached the sweeps as the list of figures to run (a TypeError in run_chunks)."""
+    from qada_gtsam.experiments import comparison
+
+    seen = {}
+
+    def calibration(*, jobs, progress, **options):
+        seen["jobs"] = jobs
+        return {"rows": {}}
+
+    monkeypatch.setattr(comparison, "compare_calibration", calibration)
+    assert qada("compare", "--only", "fig5a", "--quick", "--jobs", "2", "--json") == 0
+    assert seen == {"jobs": 2} and json.loads(capsys.readouterr().out) == {"fig5a": {"rows": {}}}
