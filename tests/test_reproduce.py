@@ -6,11 +6,10 @@ import csv
 import json
 
 import pytest
-from typer.testing import CliRunner
 
 from qada_gtsam.experiments.figures import FIGURES, SPECS, compute_figure
-from qada_gtsam.tools.cli import app
 from qada_gtsam.tools.figure_output import write_figure
+from tests.helpers import qada
 
 EXPECTED_CURVES = {
     "fig5a": {"CAL", "CAL-W", "BAS", "rMCRB", "rCRB"},
@@ -42,13 +41,13 @@ def test_results_do_not_depend_on_the_number_of_processes():
     assert json.dumps(one.curves) == json.dumps(two.curves)
 
 
-def test_reproduce_refuses_unknown_figures_and_existing_outputs(tmp_path):
-    runner = CliRunner()
-    result = runner.invoke(app, ["reproduce", "fig6", "--out", str(tmp_path)])
-    assert result.exit_code == 2 and "unknown figure" in result.output
+def test_reproduce_refuses_unknown_figures_and_existing_outputs(tmp_path, capsys):
+    assert qada("reproduce", "fig6", "--out", tmp_path) == 2  # the entry point: one line
+    error = capsys.readouterr().err
+    assert "unknown figure 'fig6'" in error and len(error.splitlines()) == 1
     (tmp_path / "fig8.csv").write_text("keep me")
-    result = runner.invoke(app, ["reproduce", "fig8", "--quick", "--out", str(tmp_path)])
-    assert result.exit_code != 0
+    assert qada("reproduce", "fig8", "--quick", "--out", tmp_path) == 2
+    assert f"{tmp_path / 'fig8.csv'} exist" in capsys.readouterr().err
     assert (tmp_path / "fig8.csv").read_text() == "keep me"
 
 
