@@ -230,9 +230,9 @@ def main(args: list[str] | None = None) -> None:
         if type(exc).__name__ != "NoArgsIsHelpError":  # that one printed the help already
             console.error(_usage_error(exc))
         sys.exit(exc.exit_code)
-    except typer.Abort:
-        console.error("aborted")
-        sys.exit(1)
+    except typer.Abort:  # typer's own interrupt (Ctrl-C or end of input at a prompt)
+        console.note("interrupted: the files written before it are kept")
+        sys.exit(130)
     except Interrupted as exc:
         if debug_requested():
             sys.stderr.write(traceback_text(exc.__cause__ or exc))
