@@ -104,7 +104,7 @@ def consistency_trial(study: ConsistencyStudy, power_w: float, trial: int) -> di
     for mode in study.modes:
         start = time.perf_counter()
         try:
-            track = track_log(data, receiver, mode=mode, fit=False)
+            track = track_log(data, receiver, mode=mode, with_fit=False)
         except Exception as error:
             row[mode] = {"failed": f"{type(error).__name__}: {error}"}
             continue
