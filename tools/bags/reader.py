@@ -38,12 +38,25 @@ from qada_gtsam.tools.bags.topics import (
     typestore,
 )
 
+try:
+    from compression import zstd  # Python 3.14
+except ImportError:
+    from backports import zstd  # what rosbags decompresses zstd with before 3.14
+
+#: What the decompressors of a bag's chunks, messages or files raise on damaged data: zstd's
+#: ``ZstdError`` (mcap chunks, rosbag2 message and file compression), lz4.frame's
+#: ``RuntimeError`` (mcap and ROS 1 chunks), bz2's ``OSError`` (invalid data) and
+#: ``ValueError`` (data ending early; ROS 1 chunks), and ``MemoryError`` when a damaged frame
+#: header declares an absurd size.
+DECOMPRESSION_ERRORS = (zstd.ZstdError, RuntimeError, OSError, ValueError, MemoryError)
+
 #: What a truncated or corrupt bag raises inside rosbags and its storage back-ends (apsw is the
 #: SQLite binding of rosbags' sqlite3 storage; ``ValueError``, ``OverflowError`` and
-#: ``MemoryError`` come from garbage lengths in a bit-flipped record).
+#: ``MemoryError`` come from garbage lengths in a bit-flipped record). Caught only around calls
+#: into rosbags, so that the broad types cannot hide an error of this module.
 _READ_ERRORS = (AnyReaderError, Ros1ReaderError, Ros2ReaderError, TypesysError, SerdeError,
-                sqlite3.Error, apsw.Error, struct.error, EOFError, KeyError, IndexError, AssertionError,
-                UnicodeDecodeError, ValueError, OverflowError, MemoryError, OSError)
+                sqlite3.Error, apsw.Error, struct.error, EOFError, KeyError, IndexError,
+                AssertionError, UnicodeDecodeError, OverflowError, *DECOMPRESSION_ERRORS)
 
 
 def read_bag(path: str | Path, topics: Topics = DEFAULT_TOPICS,
@@ -71,20 +84,41 @@ def read_bag(path: str | Path, topics: Topics = DEFAULT_TOPICS,
     if not path.exists():
         raise FileNotFoundError(f"no bag at {path}")
     ros_version = 1 if path.suffix == ".bag" else 2
+    expected: int | None = None
+    partial: RssLog | None = None
+    reader = AnyReader([path], default_typestore=typestore(ros_version))
     try:
-        with AnyReader([path], default_typestore=typestore(ros_version)) as reader:
-            _register_missing_types(reader, ros_version)
-            return _read(reader, path, topics, progress)
-    except BagError:
-        raise
-    except _READ_ERRORS as error:
-        recovered = _read_cut_mcap(path, topics)
-        if recovered is not None:
-            return recovered
-        raise BagError(f"cannot read the bag {path}: {error or type(error).__name__}. It may be "
-                       "truncated or corrupt (a recording that was cut off): repair it "
-                       "(`rosbag reindex` for ROS 1, `mcap recover` for mcap) or re-record it, "
-                       "or check that it is a ROS 1 .bag, a ROS 2 folder, .db3 or .mcap") from None
+        reader.open()
+    except _READ_ERRORS as failure:  # no index, or a damaged one: nothing read yet
+        error: Exception | None = failure
+    else:
+        try:
+            try:
+                _register_missing_types(reader, ros_version)
+            except _READ_ERRORS as failure:  # embedded definitions that do not register
+                error = failure
+            else:
+                expected, partial, error = _read(reader, path, topics, progress)
+        finally:
+            reader.close()
+    if error is None and partial is not None and partial.epochs:
+        return partial
+    # rosbags stopped at damage, could not open the file, or found no epoch (a damaged index can
+    # hide them): read mcap and ROS 1 files chunk by chunk, past their damaged chunks
+    from qada_gtsam.tools.bags.salvage import read_mcap_chunks, read_ros1_chunks
+
+    salvage = (read_ros1_chunks if ros_version == 1 else read_mcap_chunks)(path, topics, expected)
+    if salvage is not None and salvage.log is not None and (
+            partial is None or len(salvage.log) >= len(partial)):
+        return salvage.log
+    if partial is not None:
+        return partial
+    damage = (f" Read chunk by chunk: {salvage.damage}; no RSS epoch in what could be read."
+              if salvage is not None else "")
+    raise BagError(f"cannot read the bag {path}: {error or type(error).__name__}.{damage} It may "
+                   "be truncated or corrupt (a recording that was cut off, a damaged file): "
+                   "repair it (`rosbag reindex` for ROS 1, `mcap recover` for mcap) or re-record "
+                   "it, or check that it is a ROS 1 .bag, a ROS 2 folder, .db3 or .mcap") from None
 
 
 def _register_missing_types(reader: AnyReader, ros_version: int) -> None:
@@ -96,7 +130,11 @@ def _register_missing_types(reader: AnyReader, ros_version: int) -> None:
 
 
 def _read(reader: AnyReader, path: Path, topics: Topics,
-          progress: Callable[[int, int], None] | None) -> RssLog:
+          progress: Callable[[int, int], None] | None
+          ) -> tuple[int, RssLog | None, Exception | None]:
+    """The messages of the three topics in the bag's index, the log read, and the error reading
+    broke off with (``None`` when it read to the end; the log is ``None`` when it broke off before
+    the first epoch, else the epochs before the break with the rest counted as unreadable)."""
     by_topic: dict[str, Connection] = {}
     for connection in reader.connections:
         by_topic.setdefault(connection.topic, connection)
@@ -121,19 +159,37 @@ def _read(reader: AnyReader, path: Path, topics: Topics,
     collector = _Collector()
     count = 0
     fast = _fast_decoders(reader.is2, topics, rss_type)
-    try:
-        for count, (connection, _, raw) in enumerate(reader.messages(connections=selected), 1):
-            _collect(collector, reader.deserialize, topics, connection.topic, connection.msgtype,
-                     raw, fast)
-            if progress and (count % 500 == 0 or count == total):
-                progress(count, total)
-    except _READ_ERRORS as error:
-        if not collector.epochs:
-            raise
-        collector.unreadable = max(total - count, 1)  # a partial log: the rest is counted
-        collector.break_reason = (f"reading broke off ({str(error) or type(error).__name__}): "
-                                  f"{collector.unreadable} messages after it not read")
-    return collector.log()
+    messages = reader.messages(connections=selected)
+    while True:
+        try:  # only rosbags' reading: an error of the decoding below is no damaged bag
+            item = next(messages, None)
+        except _READ_ERRORS as error:
+            if not collector.epochs:
+                return total, None, error
+            collector.unreadable = max(total - count, 1)  # a partial log: the rest is counted
+            collector.break_reason = (f"reading broke off ({str(error) or type(error).__name__}): "
+                                      f"{collector.unreadable} messages after it not read")
+            return total, collector.log(), error
+        if item is None:
+            if count >= total:
+                return total, collector.log(), None
+            # fewer than the index lists, without an error: a damaged index (a chunk's time
+            # range, say) made the reader pass messages over; they are counted as unreadable
+            error = BagError(f"its index lists {total} messages of the topics read, "
+                             f"{count} could be read")
+            if not collector.epochs:
+                return total, None, error
+            collector.unreadable = total - count
+            collector.break_reason = (f"the bag's index lists {total} messages of these topics "
+                                      f"but {count} could be read (a damaged index or data): "
+                                      f"{collector.unreadable} not read")
+            return total, collector.log(), error
+        connection, _, raw = item
+        count += 1
+        _collect(collector, reader.deserialize, topics, connection.topic, connection.msgtype,
+                 raw, fast)
+        if progress and (count % 500 == 0 or count == total):
+            progress(count, total)
 
 
 def _fast_decoders(ros2: bool, topics: Topics, rss_type: str
@@ -165,70 +221,6 @@ def _fast_decoders(ros2: bool, topics: Topics, rss_type: str
     if rss_type == RSS_ARRAY_TYPE:
         decoders[topics.rss] = rss
     return decoders
-
-
-def _mcap_file(path: Path) -> Path | None:
-    """The one ``.mcap`` file of ``path`` (a file, or a ROS 2 bag folder holding one)."""
-    if path.is_file():
-        return path if path.suffix == ".mcap" else None
-    files = sorted(path.glob("*.mcap"))
-    return files[0] if len(files) == 1 else None
-
-
-def _read_cut_mcap(path: Path, topics: Topics) -> RssLog | None:
-    """What a cut-off mcap (no summary or footer: a recording that ended with a battery or a
-    crash) holds before the cut, read with the ``mcap`` package's streaming reader, or ``None``
-    when it is no mcap or nothing can be read.
-
-    The messages of the chunk at the cut are lost; without the file's index their number is
-    estimated from the complete chunks' (their message indexes) and counted as
-    ``unreadable_messages``.
-    """
-    from mcap.exceptions import McapError
-    from mcap.records import Channel, Message, MessageIndex, Schema
-    from mcap.stream_reader import StreamReader
-
-    file = _mcap_file(path)
-    if file is None:
-        return None
-    schemas: dict[int, str] = {}
-    channels: dict[int, tuple[str, str]] = {}
-    collector, chunk_sizes, in_index = _Collector(), [], False
-    store = typestore(2)
-    wanted = {topics.rss, topics.ground_truth, topics.imu}
-    decoders: dict[str, Callable[[_Collector, bytes], bool]] = {}
-    cut = False
-    try:
-        with open(file, "rb") as stream:
-            for record in StreamReader(stream).records:
-                if isinstance(record, MessageIndex):
-                    if not in_index:
-                        chunk_sizes.append(0)
-                    chunk_sizes[-1] += len(record.records)
-                    in_index = True
-                    continue
-                in_index = False
-                if isinstance(record, Schema):
-                    schemas[record.id] = record.name
-                elif isinstance(record, Channel):
-                    channels[record.id] = (record.topic, schemas.get(record.schema_id, ""))
-                    if record.topic == topics.rss:
-                        decoders = _fast_decoders(True, topics, channels[record.id][1])
-                elif isinstance(record, Message) and record.channel_id in channels:
-                    topic, msgtype = channels[record.channel_id]
-                    if topic in wanted:
-                        _collect(collector, store.deserialize_cdr, topics, topic, msgtype,
-                                 record.data, decoders)
-    except (McapError, *_READ_ERRORS):
-        cut = True
-    if not cut or not collector.epochs:
-        return None
-    lost = round(float(np.mean(chunk_sizes))) if chunk_sizes else 1
-    collector.unreadable = max(lost, 1)
-    collector.break_reason = (f"the file ends inside a chunk (cut off): read up to the cut, about "
-                              f"{collector.unreadable} messages of the chunk at the cut lost "
-                              "(estimated from the complete chunks: a cut file has no index)")
-    return collector.log()
 
 
 def _collect(collector: _Collector, deserialize: Callable[[bytes, str], object], topics: Topics,
