@@ -59,6 +59,14 @@ _READ_ERRORS = (AnyReaderError, Ros1ReaderError, Ros2ReaderError, TypesysError, 
                 AssertionError, UnicodeDecodeError, OverflowError, *DECOMPRESSION_ERRORS)
 
 
+def one_line(error: BaseException | str, limit: int = 200) -> str:
+    """An error's text on one line (whitespace runs collapsed), at most ``limit`` characters,
+    or its type's name when it has no text: quoted in a one-line message."""
+    text = " ".join(str(error).split()) or (
+        type(error).__name__ if isinstance(error, BaseException) else "")
+    return text if len(text) <= limit else text[:limit - 3] + "..."
+
+
 def read_bag(path: str | Path, topics: Topics = DEFAULT_TOPICS,
              progress: Callable[[int, int], None] | None = None) -> RssLog:
     """Read the RSS (and ground truth and IMU, when present) of a bag.
@@ -115,7 +123,7 @@ def read_bag(path: str | Path, topics: Topics = DEFAULT_TOPICS,
         return partial
     damage = (f" Read chunk by chunk: {salvage.damage}; no RSS epoch in what could be read."
               if salvage is not None else "")
-    raise BagError(f"cannot read the bag {path}: {error or type(error).__name__}.{damage} It may "
+    raise BagError(f"cannot read the bag {path}: {one_line(error)}.{damage} It may "
                    "be truncated or corrupt (a recording that was cut off, a damaged file): "
                    "repair it (`rosbag reindex` for ROS 1, `mcap recover` for mcap) or re-record "
                    "it, or check that it is a ROS 1 .bag, a ROS 2 folder, .db3 or .mcap") from None
@@ -167,7 +175,7 @@ def _read(reader: AnyReader, path: Path, topics: Topics,
             if not collector.epochs:
                 return total, None, error
             collector.unreadable = max(total - count, 1)  # a partial log: the rest is counted
-            collector.break_reason = (f"reading broke off ({str(error) or type(error).__name__}): "
+            collector.break_reason = (f"reading broke off ({one_line(error)}): "
                                       f"{collector.unreadable} messages after it not read")
             return total, collector.log(), error
         if item is None:

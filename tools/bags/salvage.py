@@ -43,6 +43,7 @@ from qada_gtsam.tools.bags.reader import (
     _collect,
     _Collector,
     _fast_decoders,
+    one_line,
     zstd,
 )
 from qada_gtsam.tools.bags.topics import Topics, typestore
@@ -76,8 +77,7 @@ def _checked(compression: str, decompress: Callable[[bytes], bytes], data: bytes
     try:
         raw = decompress(data)
     except DECOMPRESSION_ERRORS as error:
-        raise DamagedData(f"{compression} data corrupt ({error or type(error).__name__})"
-                          ) from None
+        raise DamagedData(f"{compression} data corrupt ({one_line(error)})") from None
     if len(raw) != size:
         raise DamagedData(f"{len(raw)} bytes where the chunk declares {size}")
     if crc and zlib.crc32(raw) != crc:
@@ -302,7 +302,7 @@ def _mcap_parse(opcode: int, body: bytes) -> McapRecord | None:
         return None if read is None else read(stream)
     except MCAP_RECORD_ERRORS as error:
         name = Opcode(opcode).name.lower().replace("_", " ")
-        raise DamagedData(f"a garbled {name} record ({error or type(error).__name__})") from None
+        raise DamagedData(f"a garbled {name} record ({one_line(error)})") from None
 
 
 def _mcap_inflate(chunk: Chunk) -> bytes:
@@ -657,7 +657,7 @@ def _decompress_prefix(source: Path, target: Path) -> tuple[int, str]:
                 try:
                     output.write(decompressor.decompress(block))
                 except DECOMPRESSION_ERRORS as error:
-                    return consumed, str(error) or type(error).__name__
+                    return consumed, one_line(error)
                 if decompressor.eof:  # a frame ended: the rest of the block starts the next
                     rest = decompressor.unused_data
                     consumed += len(block) - len(rest)
