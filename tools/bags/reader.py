@@ -123,7 +123,7 @@ def read_bag(path: str | Path, topics: Topics = DEFAULT_TOPICS,
         return partial
     damage = (f" Read chunk by chunk: {salvage.damage}; no RSS epoch in what could be read."
               if salvage is not None else "")
-    raise BagError(f"cannot read the bag {path}: {one_line(error)}.{damage} It may "
+    raise BagError(f"cannot read the bag {path}: {one_line(error).rstrip('.')}.{damage} It may "
                    "be truncated or corrupt (a recording that was cut off, a damaged file): "
                    "repair it (`rosbag reindex` for ROS 1, `mcap recover` for mcap) or re-record "
                    "it, or check that it is a ROS 1 .bag, a ROS 2 folder, .db3 or .mcap") from None

@@ -46,7 +46,14 @@ from qada_gtsam.tools.bags.reader import (
     one_line,
     zstd,
 )
-from qada_gtsam.tools.bags.topics import Topics, typestore
+from qada_gtsam.tools.bags.topics import (
+    IMU_TYPE,
+    POSE_TYPE,
+    RSS_ARRAY_TYPE,
+    RSS_SINGLE_TYPE,
+    Topics,
+    typestore,
+)
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 ROS1_MAGIC = b"#ROSBAG V2.0\n"
@@ -108,6 +115,9 @@ class _ChunkWalk:
     def __init__(self, data: mmap.mmap, topics: Topics, ros2: bool) -> None:
         self.data, self.size, self.topics, self.ros2 = data, len(data), topics, ros2
         self.wanted = {topics.rss, topics.ground_truth, topics.imu}
+        self.types = {topics.ground_truth: (POSE_TYPE,), topics.imu: (IMU_TYPE,),
+                      topics.rss: (RSS_ARRAY_TYPE, RSS_SINGLE_TYPE)}  # what each topic carries
+        self.wrong_types: dict[str, str] = {}
         store = typestore(2 if ros2 else 1)
         self.deserialize = store.deserialize_cdr if ros2 else store.deserialize_ros1
         self.per_message = False  # each message zstd-compressed (a rosbag2 compression mode)
@@ -219,6 +229,10 @@ class _ChunkWalk:
         self.taken += 1
         if self.state is not None:
             self.state.taken += 1
+        if msgtype not in self.types[topic]:  # a wrong topic, or a garbled definition
+            self.wrong_types[topic] = msgtype
+            self.collector.undecodable += 1
+            return
         if self.per_message:
             try:
                 raw = zstd.decompress(raw)
@@ -259,6 +273,9 @@ class _ChunkWalk:
                          + (", read on from the next chunk" if resumed else ""))
         if self.orphans:
             parts.append(f"{self.orphans} messages of channels whose definition was lost")
+        for topic, msgtype in sorted(self.wrong_types.items()):
+            parts.append(f"topic {topic!r} carries {msgtype or 'an unknown type'}, not "
+                         f"{' or '.join(self.types[topic])}")
         if self.stopped and not self.complete:
             parts.append("what was recorded after the cut is not in the file")
         return max(lost, 0), estimated, "; ".join(parts)
