@@ -8,6 +8,7 @@ import struct
 
 import numpy as np
 import pytest
+from rosbags.rosbag1 import Reader, ReaderError
 
 from qada_gtsam.rss_log import RssLog, Skip
 from qada_gtsam.simulated_logs import office_circle_log
@@ -83,6 +84,15 @@ def test_a_ros1_bag_whose_index_renumbers_a_connection_is_read_from_its_chunks(t
     bag.write_bytes(bytes(data))
     log = read_bag(bag)
     assert len(log) == len(simulated.log) and _prefix_of(log, simulated.log)
+    for position, fields in _ros1_records(bytes(data), index, len(data)):
+        if fields["op"][1] == b"\x06":  # a chunk info's header length: rosbags cannot open it
+            data[position + 3] ^= 0x10
+            break
+    bag.write_bytes(bytes(data))
+    with pytest.raises(ReaderError, match="index looks damaged"):
+        Reader(bag).open()
+    log = read_bag(bag)  # the data end where the bag's header says the index begins: all read
+    assert len(log) == len(simulated.log) and not log.skipped and not log.broken_off
 
 
 def test_a_damaged_record_header_is_skipped_to_the_next_chunk_the_summary_lists(tmp_path,

@@ -6,6 +6,10 @@ before Iron) is decoded with the standard types plus ``qada_msgs``; so is a bag 
 types are embedded. ``QuadRssArray`` messages are one epoch each; single-LED ``QuadRss`` messages
 are grouped into epochs by header stamp. Epochs keep the bag's order, so that the validation in
 :func:`~qada_gtsam.rss_log.log_epochs` sees (and counts) duplicate or non-monotonic stamps.
+
+Where rosbags stops at damage, cannot open a file (no index: a recording cut off) or reads no
+epoch, an mcap or ROS 1 file is read chunk by chunk instead (:mod:`~qada_gtsam.tools.bags.salvage`):
+past its damaged chunks, their messages counted.
 """
 
 from __future__ import annotations
@@ -86,7 +90,13 @@ def read_bag(path: str | Path, topics: Topics = DEFAULT_TOPICS,
         If ``path`` does not exist.
     BagError
         A missing RSS topic (the message lists the bag's topics), a topic of the wrong type, or a
-        truncated or corrupt bag.
+        truncated or corrupt bag of which no epoch can be read (one line: what was damaged).
+
+    Notes
+    -----
+    A damaged bag gives the epochs that could be read: its ``skipped`` counts the messages lost
+    (``unreadable_messages``; exact where an index or the metadata lists them, else estimated and
+    said so) and ``broken_off`` says what was damaged.
     """
     path = Path(path)
     if not path.exists():

@@ -536,11 +536,11 @@ class _Ros1Walk(_ChunkWalk):
         self.chunk_counts: dict[int, dict[int, int]] = {}
         try:
             op, fields, _, self.start = _ros1_split(data, len(ROS1_MAGIC), self.size)
-            index = fields.integer("index_pos", 8) if op == ROS1_BAG_HEADER else 0
+            self.index_pos = fields.integer("index_pos", 8) if op == ROS1_BAG_HEADER else 0
         except DamagedData:
-            index = 0
-        if self.start < index < self.size and self._read_index(index):
-            self.complete, self.end = True, index
+            self.index_pos = 0  # 0 is also what a recording that did not close has
+        if self.start < self.index_pos < self.size and self._read_index(self.index_pos):
+            self.complete, self.end = True, self.index_pos
         self.index_chunks = sorted(self.chunk_counts)
 
     def _read_index(self, position: int) -> bool:
@@ -574,6 +574,9 @@ class _Ros1Walk(_ChunkWalk):
 
     def _scan(self, position: int) -> tuple[int, str] | None:
         while position < self.end:
+            if position == self.index_pos:  # a record ends where the header says the index
+                self.complete = True  # begins: the data are complete, the index is damaged
+                return None
             try:
                 op, fields, start, end = _ros1_split(self.data, position, self.end)
             except DamagedData as damage:
