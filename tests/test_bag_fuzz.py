@@ -215,7 +215,8 @@ def test_corrupt_bags_give_a_bag_error_or_a_counted_partial_log(tmp_path, bags, 
             assert np.all(np.diff(data.stamps_ns) > 0)
     for kind, counts in outcomes.items():  # the table of ROBUSTNESS.md (pytest -s shows it)
         print(f"| {case} | {kind} | {counts['BagError']} | {counts['partial log']} | "
-              f"{counts['complete']} ({counts['values changed']}) | {counts['no usable epoch']} |")
+              f"{counts['complete']} | {counts['values changed']} | "
+              f"{counts['no usable epoch']} |")
         assert counts["BagError"] + counts["partial log"] + counts["complete"] == MUTATIONS
 
 

@@ -104,6 +104,15 @@ def read_bag(path: str | Path, topics: Topics = DEFAULT_TOPICS,
     ros_version = 1 if path.suffix == ".bag" else 2
     expected: int | None = None
     partial: RssLog | None = None
+    from qada_gtsam.tools.bags.salvage import (
+        read_mcap_chunks,
+        read_ros1_chunks,
+        ros1_listed_messages,
+    )
+
+    # rosbags counts a ROS 1 bag's messages by the index records after each chunk; the chunk
+    # infos of its index count them on their own, and a damaged index record shows as fewer
+    listed = ros1_listed_messages(path, topics) if ros_version == 1 else None
     reader = AnyReader([path], default_typestore=typestore(ros_version))
     try:
         reader.open()
@@ -116,15 +125,14 @@ def read_bag(path: str | Path, topics: Topics = DEFAULT_TOPICS,
             except _READ_ERRORS as failure:  # embedded definitions that do not register
                 error = failure
             else:
-                expected, partial, error = _read(reader, path, topics, progress)
+                expected, partial, error = _read(reader, path, topics, progress, listed)
         finally:
             reader.close()
     if error is None and partial is not None and partial.epochs:
         return partial
-    # rosbags stopped at damage, could not open the file, or found no epoch (a damaged index can
-    # hide them): read mcap and ROS 1 files chunk by chunk, past their damaged chunks
-    from qada_gtsam.tools.bags.salvage import read_mcap_chunks, read_ros1_chunks
-
+    # rosbags stopped at damage, could not open the file, read fewer messages than the index
+    # lists, or found no epoch (a damaged index can hide them): read mcap and ROS 1 files
+    # chunk by chunk, past their damaged chunks
     salvage = (read_ros1_chunks if ros_version == 1 else read_mcap_chunks)(path, topics, expected)
     if salvage is not None and salvage.log is not None and (
             partial is None or len(salvage.log) >= len(partial)):
@@ -148,11 +156,12 @@ def _register_missing_types(reader: AnyReader, ros_version: int) -> None:
 
 
 def _read(reader: AnyReader, path: Path, topics: Topics,
-          progress: Callable[[int, int], None] | None
+          progress: Callable[[int, int], None] | None, listed: int | None = None
           ) -> tuple[int, RssLog | None, Exception | None]:
-    """The messages of the three topics in the bag's index, the log read, and the error reading
-    broke off with (``None`` when it read to the end; the log is ``None`` when it broke off before
-    the first epoch, else the epochs before the break with the rest counted as unreadable)."""
+    """The messages of the three topics in the bag's index (at least ``listed``, another count
+    of them), the log read, and the error reading broke off with (``None`` when it read them
+    all; the log is ``None`` when it broke off before the first epoch, else the epochs before the
+    break with the rest counted as unreadable)."""
     by_topic: dict[str, Connection] = {}
     for connection in reader.connections:
         by_topic.setdefault(connection.topic, connection)
@@ -173,7 +182,7 @@ def _read(reader: AnyReader, path: Path, topics: Topics,
         unknown = sorted({c.msgtype for c in selected} - set(reader.typestore.fielddefs))
         raise BagError(f"the bag {path} has no definition of {unknown} and they are not standard "
                        "types: record with message definitions")
-    total = sum(c.msgcount for c in selected)
+    total = max(sum(c.msgcount for c in selected), listed or 0)
     collector = _Collector()
     count = 0
     fast = _fast_decoders(reader.is2, topics, rss_type)

@@ -707,7 +707,7 @@ def _salvage(walk: _ChunkWalk, expected: int | None, prefix: str = "") -> Salvag
     collector.unreadable = lost
     if lost or damage:
         amount = (f"about {lost} messages lost (estimated from the intact chunks)" if estimated
-                  else f"{lost} messages lost")
+                  else f"{lost} messages lost" if lost else "no message lost")
         collector.break_reason = f"{damage or 'messages missing'}: {amount}"
     return Salvage(collector.log(), damage)
 
@@ -762,6 +762,21 @@ def read_mcap_chunks(path: Path, topics: Topics, expected: int | None = None) ->
         prefix = (f"the zstd-compressed file is damaged after {consumed} of its "
                   f"{file.stat().st_size} bytes ({error}), read up to there") if error else ""
         return _mapped(inflated, MCAP_MAGIC, walk, expected, prefix)
+
+
+def ros1_listed_messages(path: Path, topics: Topics) -> int | None:
+    """The messages of the three topics a ROS 1 bag's chunk infos list (``None`` when its index
+    cannot be read): independent of the index records after each chunk that rosbags counts."""
+    if not path.is_file() or path.suffix != ".bag" or path.stat().st_size < len(ROS1_MAGIC):
+        return None
+    with path.open("rb") as handle, mmap.mmap(handle.fileno(), 0, access=mmap.ACCESS_READ) as data:
+        if data[:len(ROS1_MAGIC)] != ROS1_MAGIC:
+            return None
+        walk = _Ros1Walk(data, topics)
+    if not walk.complete:
+        return None
+    return sum(count for counts in walk.chunk_counts.values() for conn, count in counts.items()
+               if conn in walk.channels and walk.channels[conn][0] in walk.wanted)
 
 
 def read_ros1_chunks(path: Path, topics: Topics, expected: int | None = None) -> Salvage | None:
