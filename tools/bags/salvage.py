@@ -24,6 +24,7 @@ import bz2
 import mmap
 import struct
 import zlib
+from abc import ABC, abstractmethod
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from io import BytesIO
@@ -103,7 +104,7 @@ class _ChunkState:
     index_damaged: bool = False  # one of its index records is garbled: its count is unknown
 
 
-class _ChunkWalk:
+class _ChunkWalk(ABC):
     """The walk over a chunked file's records and its bookkeeping; a format's subclass sets
     ``start``, ``end``, ``complete`` and ``index_chunks`` and implements :meth:`_scan` and
     :meth:`_listed`."""
@@ -163,15 +164,15 @@ class _ChunkWalk:
                 self.state = _ChunkState(offset, damaged=True, indexed=self._listed(offset))
                 self._close_chunk()
 
+    @abstractmethod
     def _scan(self, position: int) -> tuple[int, str] | None:
         """Read records from ``position`` to ``end``: where and why reading broke off, or
         ``None`` when it reached the end."""
-        raise NotImplementedError
 
+    @abstractmethod
     def _listed(self, offset: int) -> int | None:
         """The messages of wanted (or unknown) channels the index lists in the chunk at
         ``offset`` (``None`` when it cannot tell)."""
-        raise NotImplementedError
 
     def _begin_chunk(self, offset: int) -> None:
         self._close_chunk()
@@ -765,8 +766,20 @@ def read_mcap_chunks(path: Path, topics: Topics, expected: int | None = None) ->
 
 
 def ros1_listed_messages(path: Path, topics: Topics) -> int | None:
-    """The messages of the three topics a ROS 1 bag's chunk infos list (``None`` when its index
-    cannot be read): independent of the index records after each chunk that rosbags counts."""
+    """The messages of the three topics a ROS 1 bag's chunk infos list.
+
+    Parameters
+    ----------
+    path : Path
+        A ``.bag`` file (format 2.0).
+    topics : Topics
+
+    Returns
+    -------
+    int or None
+        The count (independent of the index records after each chunk, which rosbags counts), or
+        ``None`` when the file is no ROS 1 bag or its index cannot be read.
+    """
     if not path.is_file() or path.suffix != ".bag" or path.stat().st_size < len(ROS1_MAGIC):
         return None
     with path.open("rb") as handle, mmap.mmap(handle.fileno(), 0, access=mmap.ACCESS_READ) as data:
