@@ -2,19 +2,27 @@
 
 The residual is ``W_j (mu_j(k, world_T_rx) - t_j)`` stacked over the LEDs ``j`` of the epoch, with
 ``W_j`` the weighting (identity for the paper's least squares, eq. 26; ``Sigma_j^-1/2`` of eq. 20
-evaluated from the observation for ``sigma``) and optional per-LED robust weights (Huber, Cauchy).
-The robust weight of an LED is GTSAM's m-estimator weight of its Mahalanobis distance
-``|Sigma_j^-1/2 (mu_j - t_j)|`` (whatever the weighting, so one threshold serves both), held fixed
-within a linearization (iteratively reweighted least squares). With an unknown noise level the SNR
-is relative (``sigma_eta = 1`` RSS unit) and so is that distance: state ``noise_std`` in the
-receiver file or set the threshold accordingly. The factors' own noise model is unit: whitening
-happens inside.
+evaluated from the observation for ``sigma``) and an optional per-LED robust loss (Huber, Cauchy).
+The loss of an LED is GTSAM's m-estimator ``rho(d)`` of its Mahalanobis distance
+``d = |Sigma_j^-1/2 (mu_j - t_j)|`` (whatever the weighting, so one threshold serves both), put in
+the factor as the square-rooted residual of Triggs et al., "Bundle Adjustment: a Modern
+Synthesis", section 4.3: the LED's whitened 2-vector ``e`` is replaced by
+``r = sqrt(2 rho(d)) e / d`` (:func:`robust_residuals`), so that the factor's error is
+``sum rho(d_j)`` for the ``sigma`` weighting (``d = |e|``), and its Jacobian is the exact
+derivative of ``r``, ``d``'s dependence on the state included: Gauss-Newton on it has the exact
+gradient of that cost. (Until issue 24 the residual was ``sqrt(w(d)) e`` with ``w`` held within a
+linearization: an error ``0.5 w(d) d^2`` whose linearization carried Huber's gradient, a cost
+concave at the threshold on which Levenberg-Marquardt stopped on either side of it.) With an
+unknown noise level the SNR is relative (``sigma_eta = 1`` RSS unit) and so is that distance:
+state ``noise_std`` in the receiver file or set the threshold accordingly. The factors' own noise
+model is unit: whitening happens inside.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 from enum import StrEnum
+from typing import NamedTuple
 
 import gtsam
 import numpy as np
@@ -93,12 +101,17 @@ def whitened_residuals(world_R_rx: NDArray[np.float64], world_t_rx: NDArray[np.f
                        led_positions: NDArray[np.float64], t: NDArray[np.float64],
                        whiteners: NDArray[np.float64], k: NDArray[np.float64],
                        aperture_radius: float, *, jacobians: bool = False,
-                       luminaires=None) -> tuple[NDArray[np.float64], ...]:
+                       luminaires=None, robust: Robust = Robust.NONE,
+                       robust_threshold: float | None = None,
+                       distance_whiteners: NDArray[np.float64] | None = None
+                       ) -> tuple[NDArray[np.float64], ...]:
     """The factors' whitened residuals ``W_j (mu_j - t_j)`` of one epoch or a batch of them.
 
     Poses (..., 3, 3) and (..., 3); LEDs (..., N, 3); observations ``t`` (..., N, 2) and
     whiteners (..., N, 2, 2). An LED behind the receiver gets the constant residual
-    :data:`_BEHIND_RESIDUAL` and zero Jacobians.
+    :data:`_BEHIND_RESIDUAL` (0 with a robust loss) and zero Jacobians. With ``robust`` the
+    residuals are the square-rooted ones of :func:`robust_residuals` (distances under
+    ``distance_whiteners``, default ``whiteners``) with their exact Jacobians.
 
     Returns
     -------
@@ -106,22 +119,24 @@ def whitened_residuals(world_R_rx: NDArray[np.float64], world_t_rx: NDArray[np.f
     d_pose, d_k : ndarray, shape (..., N, 2, 6) and (..., N, 2, P)
         With ``jacobians`` (right perturbations ``[omega, v]``; the model vector).
     difference : ndarray, shape (..., N, 2)
-        ``mu - t`` (for robust weights).
+        ``mu - t``.
     behind : ndarray of bool, shape (..., N)
     """
     prediction = predict_mu(world_R_rx, world_t_rx, led_positions, k, aperture_radius,
                             jacobians=jacobians, luminaires=luminaires)
     behind = prediction.p_rx[..., 2] <= 0.0
     difference = prediction.mu - t
-    error = np.einsum("...ij,...j->...i", whiteners, difference)
-    error[behind] = _BEHIND_RESIDUAL
+    rooted = robust_residuals(difference, whiteners, robust, robust_threshold,
+                              distance_whiteners=distance_whiteners, behind=behind)
     if not jacobians:
-        return error, None, None, difference, behind
-    d_pose = whiteners @ prediction.d_mu_d_pose
-    d_k = whiteners @ prediction.d_mu_d_intrinsics
-    d_pose[behind] = 0.0
-    d_k[behind] = 0.0
-    return error, d_pose, d_k, difference, behind
+        return rooted.error, None, None, difference, behind
+    d_pose = rooted.chain @ prediction.d_mu_d_pose
+    d_k = rooted.chain @ prediction.d_mu_d_intrinsics
+    return rooted.error, d_pose, d_k, difference, behind
+
+
+def _threshold(robust: Robust, threshold: float | None) -> float:
+    return float(threshold or ROBUST_THRESHOLDS[robust])
 
 
 def robust_weights(distance: NDArray[np.float64], robust: Robust,
@@ -133,11 +148,159 @@ def robust_weights(distance: NDArray[np.float64], robust: Robust,
     distance = np.abs(np.asarray(distance, dtype=np.float64))
     if robust is Robust.NONE:
         return np.ones_like(distance)
-    k = threshold or ROBUST_THRESHOLDS[robust]
+    k = _threshold(robust, threshold)
     if robust is Robust.HUBER:
         with np.errstate(divide="ignore"):
             return np.where(distance <= k, 1.0, k / distance)
     return 1.0 / (1.0 + (distance / k) ** 2)
+
+
+def robust_loss(distance: NDArray[np.float64], robust: Robust,
+                threshold: float | None = None) -> NDArray[np.float64]:
+    """The m-estimator's ``rho(d)`` of distances ``d`` (any shape, dimensionless): GTSAM's
+    ``mEstimator.Huber.loss`` (``d^2 / 2`` up to the threshold ``k``, then ``k d - k^2 / 2``) and
+    ``Cauchy.loss`` (``k^2 / 2 ln(1 + (d / k)^2)``); ``d^2 / 2`` without a loss."""
+    distance = np.abs(np.asarray(distance, dtype=np.float64))
+    if robust is Robust.NONE:
+        return 0.5 * distance**2
+    k = _threshold(robust, threshold)
+    if robust is Robust.HUBER:
+        return np.where(distance <= k, 0.5 * distance**2, k * distance - 0.5 * k * k)
+    return 0.5 * k * k * np.log1p((distance / k) ** 2)
+
+
+#: Below this ``u = (d / k)^2`` the Cauchy scale and slope come from their Taylor series (the
+#: closed forms lose digits to cancellation near ``d = 0`` and are 0/0 at it).
+_CAUCHY_SERIES_BELOW = 1e-3
+
+
+def robust_root_scale(distance: NDArray[np.float64], robust: Robust,
+                      threshold: float | None = None
+                      ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """The square-rooted residual's scale ``s(d) = sqrt(2 rho(d)) / d`` and ``s'(d) / d``.
+
+    ``r = s(d) e`` has ``|r|^2 / 2 = rho(d)`` when ``|e| = d``. Both are finite for every
+    ``d >= 0`` (``s(0) = 1``); ``d = inf`` (an LED behind the receiver) gives 0 and 0.
+
+    Huber: ``s = 1`` and ``s'/d = 0`` up to ``k``; beyond, ``s = sqrt(k (2 d - k)) / d`` and
+    ``s'/d = -k (d - k) / (d^3 sqrt(k (2 d - k)))`` (continuous at ``k``: ``s`` is C1).
+    Cauchy, with ``u = (d / k)^2`` and ``q(u) = ln(1 + u) / u``: ``s = sqrt(q)``,
+    ``s'/d = q'(u) / (k^2 sqrt(q))``, ``q'(u) = (u / (1 + u) - ln(1 + u)) / u^2``, by their series
+    below :data:`_CAUCHY_SERIES_BELOW`.
+
+    Parameters
+    ----------
+    distance : ndarray
+        Mahalanobis distances ``d`` (any shape, >= 0).
+    robust : Robust
+    threshold : float, optional
+        ``k`` (default :data:`ROBUST_THRESHOLDS`).
+
+    Returns
+    -------
+    scale, slope : ndarray
+        ``s(d)`` and ``s'(d) / d`` (the shape of ``distance``).
+    """
+    distance = np.abs(np.asarray(distance, dtype=np.float64))
+    if robust is Robust.NONE:
+        return np.ones_like(distance), np.zeros_like(distance)
+    k = _threshold(robust, threshold)
+    finite = np.isfinite(distance)
+    d = np.where(finite, distance, 1.0)
+    if robust is Robust.HUBER:
+        beyond = finite & (d > k)
+        outer = np.where(beyond, d, 2.0 * k)  # a value beyond k where the closed form is unused
+        root = np.sqrt(2.0 * k) * np.sqrt(outer - 0.5 * k)  # sqrt(2 rho), without overflow
+        scale = np.where(beyond, root / outer, 1.0)
+        slope = np.where(beyond, -(k / outer) * (1.0 - k / outer) / outer / root, 0.0)
+    else:
+        # beyond 1e150 k, u overflows: there s is below 1e-148 and s'/d below 1e-296
+        u = np.minimum(d / k, 1e150) ** 2
+        series = u < _CAUCHY_SERIES_BELOW
+        small, big = np.where(series, u, 0.0), np.where(series, 1.0, u)
+        log = np.log1p(big)
+        q = np.where(series, 1.0 - small / 2.0 + small**2 / 3.0 - small**3 / 4.0
+                     + small**4 / 5.0, log / big)
+        q_prime = np.where(series, -0.5 + 2.0 * small / 3.0 - 0.75 * small**2 + 0.8 * small**3
+                           - 5.0 * small**4 / 6.0, (1.0 / big) / (1.0 + big) - (log / big) / big)
+        scale = np.sqrt(q)
+        slope = q_prime / (k * k * scale)
+    scale = np.where(finite, scale, 0.0)
+    slope = np.where(finite, slope, 0.0)
+    return scale, slope
+
+
+class RobustResiduals(NamedTuple):
+    """Per-LED residuals of a robust loss and the map from ``mu - t``'s Jacobian to theirs.
+
+    Attributes
+    ----------
+    error : ndarray, shape (..., N, m)
+        ``r_j``.
+    chain : ndarray, shape (..., N, m, m)
+        ``M_j`` with ``d r_j / d x = M_j d (mu_j - t_j) / d x`` for any variable ``x``.
+    distance : ndarray, shape (..., N)
+        ``d_j`` (``inf`` behind the receiver).
+    """
+
+    error: NDArray[np.float64]
+    chain: NDArray[np.float64]
+    distance: NDArray[np.float64]
+
+
+def robust_residuals(difference: NDArray[np.float64], whiteners: NDArray[np.float64],
+                     robust: Robust, threshold: float | None = None, *,
+                     distance_whiteners: NDArray[np.float64] | None = None,
+                     behind: NDArray[np.bool_] | None = None) -> RobustResiduals:
+    """The square-rooted robust residuals of Triggs et al. (2000), section 4.3, per LED.
+
+    With ``e = W (mu - t)`` (the weighting) and ``D = W_d (mu - t)`` (``distance_whiteners``;
+    ``D = e`` without them), ``d = |D|``: ``r = s(d) e`` with ``s(d) = sqrt(2 rho(d)) / d``
+    (:func:`robust_root_scale`), so ``|r|^2 / 2 = rho(d) |e|^2 / d^2``, which is ``rho(d)``
+    when both whiteners agree (``sigma`` weighting). Its exact Jacobian, ``d``'s dependence on
+    the state included, is ``M d(mu - t)/dx`` with
+    ``M = s W + (s'(d) / d) e (W_d^T D)^T`` (since ``dd/dx = D^T W_d d(mu - t)/dx / d``).
+    Without a loss ``r = e`` and ``M = W``. The whiteners are constants of the state.
+
+    An LED ``behind`` the receiver keeps its handling: the residual
+    :data:`_BEHIND_RESIDUAL` (times ``s(inf) = 0`` with a loss) and ``M = 0``.
+
+    Parameters
+    ----------
+    difference : ndarray, shape (..., N, m)
+        ``mu - t`` (or any residual before whitening; m = 2 here, 4 for the RSS factor).
+    whiteners : ndarray, shape (..., N, m, m)
+    robust : Robust
+    threshold : float, optional
+        ``k`` (default :data:`ROBUST_THRESHOLDS`).
+    distance_whiteners : ndarray, shape (..., N, m, m), optional
+    behind : ndarray of bool, shape (..., N), optional
+
+    Returns
+    -------
+    RobustResiduals
+    """
+    whiteners = np.asarray(whiteners, dtype=np.float64)
+    error = np.einsum("...ij,...j->...i", whiteners, difference)
+    same = distance_whiteners is None or distance_whiteners is whiteners
+    measure = error if same else np.einsum("...ij,...j->...i", distance_whiteners, difference)
+    distance = np.linalg.norm(measure, axis=-1)
+    if behind is not None:
+        distance = np.where(behind, np.inf, distance)
+    if robust is Robust.NONE:
+        chain = whiteners
+    else:
+        scale, slope = robust_root_scale(distance, robust, threshold)
+        gradient = np.einsum("...ji,...j->...i", whiteners if same else distance_whiteners,
+                             measure)  # W_d^T D
+        chain = (scale[..., None, None] * whiteners
+                 + slope[..., None, None] * error[..., :, None] * gradient[..., None, :])
+        error = scale[..., None] * error
+    if behind is not None and np.any(behind):
+        error[behind] = _BEHIND_RESIDUAL if robust is Robust.NONE else 0.0
+        chain = np.array(np.broadcast_to(chain, error.shape + error.shape[-1:]))
+        chain[behind] = 0.0
+    return RobustResiduals(error, chain, distance)
 
 
 class _Residual:
@@ -149,10 +312,10 @@ class _Residual:
         self.fixed_intrinsics = intrinsics
         self.selection = selection
         self.whiteners = np.ascontiguousarray(model.whiteners())
-        self.estimator = model.robust_estimator()
+        # the Mahalanobis distance of the robust loss is under eq. 20 at t, whatever the weighting
         self.distance_whiteners = (normdiff_whitener(model.epoch.t, model.epoch.snr,
                                                      model.noise_correlation)
-                                   if self.estimator is not None else None)
+                                   if model.robust is not Robust.NONE else None)
 
     def evaluate(self, pose: gtsam.Pose3, k: NDArray[np.float64], want_jacobians: bool,
                  led_positions: NDArray[np.float64] | None = None
@@ -161,28 +324,16 @@ class _Residual:
         """Whitened residual (2N,) and, when asked, Jacobians (2N, 6) and (2N, P) for the model
         vector ``k`` (P = 3 or 7); ``led_positions`` (N, 3) replace the epoch's."""
         epoch = self.model.epoch
-        error, d_pose, d_k, difference, behind = whitened_residuals(
+        error, d_pose, d_k, _, _ = whitened_residuals(
             pose.rotation().matrix(), np.asarray(pose.translation()),
             epoch.led_positions if led_positions is None else led_positions,
             epoch.t, self.whiteners, k, self.model.aperture_radius, jacobians=want_jacobians,
-            luminaires=epoch.luminaires)
-        scale = self._robust_scale(difference, behind)
-        error *= scale[:, None]
+            luminaires=epoch.luminaires, robust=self.model.robust,
+            robust_threshold=self.model.robust_threshold,
+            distance_whiteners=self.distance_whiteners)
         if not want_jacobians:
             return error.reshape(-1), None, None
-        d_pose *= scale[:, None, None]
-        d_k *= scale[:, None, None]
         return error.reshape(-1), d_pose.reshape(-1, 6), d_k.reshape(-1, d_k.shape[-1])
-
-    def _robust_scale(self, difference: NDArray[np.float64],
-                      behind: NDArray[np.bool_]) -> NDArray[np.float64]:
-        """``sqrt(w(d_j))`` per LED for the Mahalanobis distance ``d_j``, shape (N,)."""
-        if self.estimator is None:
-            return np.ones(difference.shape[0])
-        distance = np.linalg.norm(np.einsum("nij,nj->ni", self.distance_whiteners, difference),
-                                  axis=1)
-        distance[behind] = np.inf
-        return np.sqrt(robust_weights(distance, self.model.robust, self.model.robust_threshold))
 
     def pose_only(self, factor: gtsam.CustomFactor, values: gtsam.Values,
                   jacobians: list[NDArray[np.float64]] | None) -> NDArray[np.float64]:

@@ -29,7 +29,7 @@ from numpy.typing import NDArray
 
 from qada_gtsam.config import LedMap, ReceiverSpec
 from qada_gtsam.epoch import EpochObservation
-from qada_gtsam.factors.normdiff import Robust
+from qada_gtsam.factors.normdiff import Robust, robust_residuals
 from qada_gtsam.model.channel import channel_gain_jacobians, rss_covariance
 
 #: Robust thresholds on the 4-D Mahalanobis distance of a quad-tuple: the 95% radius of a
@@ -62,7 +62,9 @@ class RssModel:
         needs the noise level.
     robust : Robust
         Per-LED m-estimator on the whitened 4-vector residual (threshold
-        :data:`RSS_ROBUST_THRESHOLD` unless given).
+        :data:`RSS_ROBUST_THRESHOLD` unless given), as the square-rooted residual of
+        :func:`~qada_gtsam.factors.normdiff.robust_residuals`: the factor's error is
+        ``sum rho(d_j)``, ``d_j`` the whitened residual's norm.
     robust_threshold : float, optional
     """
 
@@ -151,12 +153,7 @@ class _RssResidual:
         self.keys = keys
         self.whiteners = model.whiteners()
         self.rss = model.epoch.raw.rss
-        self.estimator = None
-        if model.robust is not Robust.NONE:
-            threshold = model.robust_threshold or RSS_ROBUST_THRESHOLD
-            create = (gtsam.noiseModel.mEstimator.Huber if model.robust is Robust.HUBER
-                      else gtsam.noiseModel.mEstimator.Cauchy).Create
-            self.estimator = create(threshold)
+        self.threshold = model.robust_threshold or RSS_ROBUST_THRESHOLD
         self.order_keys = list(dict.fromkeys(keys.orders)) if keys.orders is not None else []
         self.key_list = [keys.pose]
         if keys.intrinsics is not None:
@@ -179,12 +176,11 @@ class _RssResidual:
             orders = np.array([by_key[key] for key in keys.orders])
         channel = self.model.predict(pose, k, orders)
         difference = gains[:, None] * channel.h - self.rss
-        error = np.einsum("nij,nj->ni", self.whiteners, difference)
-        scale = self._robust_scale(error)
-        error *= scale[:, None]
+        error, chain, _ = robust_residuals(difference, self.whiteners, self.model.robust,
+                                           self.threshold)
         if jacobians is None:
             return error.reshape(-1)
-        rows = self.whiteners * (scale * gains)[:, None, None]  # W_j kappa_j per LED
+        rows = chain * gains[:, None, None]  # M_j kappa_j per LED (M_j = W_j without a loss)
         count = len(gains)
         slot = 0
         jacobians[slot] = (rows @ channel.d_h_d_pose).reshape(-1, 6)
@@ -206,13 +202,6 @@ class _RssResidual:
                 mine = np.array([led_key == key for led_key in keys.orders])
                 jacobians[slot] = np.where(mine[:, None], d_order, 0.0).reshape(-1, 1)
         return error.reshape(-1)
-
-    def _robust_scale(self, error: NDArray[np.float64]) -> NDArray[np.float64]:
-        """``sqrt(w(d_j))`` per LED for the whitened distance ``d_j``, shape (N,)."""
-        if self.estimator is None:
-            return np.ones(error.shape[0])
-        distance = np.linalg.norm(error, axis=1)
-        return np.sqrt([self.estimator.weight(float(value)) for value in distance])
 
 
 def rss_factor(model: RssModel, keys: RssKeys) -> gtsam.CustomFactor:

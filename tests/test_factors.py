@@ -49,31 +49,26 @@ def numerical_jacobians(factor, values, keys):
 @pytest.mark.parametrize("robust", list(Robust))
 def test_pose_intrinsics_factor_jacobians(weighting, robust):
     epochs, rotation, translation = bench_epochs(seed=3, snr_db=45.0)
-    model = NormDiffModel(epochs[0], L, RHO, weighting, robust)
     pose_key, k_key = gtsam.symbol("x", 0), gtsam.symbol("k", 0)
-    factor = pose_intrinsics_factor(pose_key, k_key, model)
     values = gtsam.Values()
     values.insert(pose_key, perturbed_pose(rotation[0], translation[0], 1))
     values.insert(k_key, K + 2e-5)
+    # the Mahalanobis distances at this estimate; a robust threshold at their median puts LEDs
+    # on both sides of it
+    mahalanobis = pose_intrinsics_factor(pose_key, k_key, NormDiffModel(epochs[0], L, RHO))
+    norms = np.linalg.norm(mahalanobis.unwhitenedError(values).reshape(-1, 2), axis=1)
+    threshold = float(np.median(norms))
+    model = NormDiffModel(epochs[0], L, RHO, weighting, robust, threshold)
+    factor = pose_intrinsics_factor(pose_key, k_key, model)
     linear = factor.linearize(values)
     analytic, _ = linear.jacobian()
     numeric = numerical_jacobians(factor, values, [pose_key, k_key])
     rows = 2 * len(epochs[0])
     assert analytic.shape == (rows, 9)
     expected = np.hstack([numeric[pose_key], numeric[k_key]])
-    if robust is Robust.NONE:
-        np.testing.assert_allclose(analytic, expected, atol=1e-5 * np.abs(expected).max())
-    else:
-        # IRLS: the robust rows are the plain rows scaled by sqrt(w(|e_j|)), weights held fixed
-        plain = pose_intrinsics_factor(pose_key, k_key, NormDiffModel(epochs[0], L, RHO, weighting))
-        plain_rows, _ = plain.linearize(values).jacobian()
-        mahalanobis = pose_intrinsics_factor(pose_key, k_key, NormDiffModel(epochs[0], L, RHO))
-        norms = np.linalg.norm(mahalanobis.unwhitenedError(values).reshape(-1, 2), axis=1)
-        estimator = model.robust_estimator()
-        scale = np.sqrt([estimator.weight(float(n)) for n in norms])
-        assert scale.min() < 1.0  # the perturbation makes some LEDs robust-weighted
-        np.testing.assert_allclose(analytic, np.repeat(scale, 2)[:, None] * plain_rows,
-                                   rtol=1e-12, atol=1e-12 * np.abs(plain_rows).max())
+    # the robust rows are the exact derivative of the square-rooted residual (normdiff.py)
+    np.testing.assert_allclose(analytic, expected, atol=1e-5 * np.abs(expected).max())
+    assert np.sum(norms < threshold) >= 3 and np.sum(norms > threshold) >= 3
 
 
 @pytest.mark.parametrize("weighting", list(Weighting))
@@ -107,8 +102,10 @@ def test_huber_weight_caps_an_outlier_led_and_leaves_clean_ones(weighting):
     weighted = huber.unwhitenedError(values).reshape(-1, 2)
     threshold = ROBUST_THRESHOLDS[Robust.HUBER]
     assert distance[0] > 100 * threshold
+    # the square-rooted residual: |r| = sqrt(2 rho(d)) |e| / d, rho(d) = k d - k^2 / 2
+    rho = threshold * distance[0] - 0.5 * threshold**2
     np.testing.assert_allclose(np.linalg.norm(weighted[0]),
-                               np.sqrt(threshold / distance[0]) * np.linalg.norm(plain[:2]))
+                               np.sqrt(2.0 * rho) / distance[0] * np.linalg.norm(plain[:2]))
     clean = distance <= threshold
     assert clean.mean() > 0.8
     np.testing.assert_allclose(weighted[clean], plain.reshape(-1, 2)[clean])

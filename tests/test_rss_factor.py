@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from qada_gtsam.factors import Robust
-from qada_gtsam.factors.rss import RSS_ROBUST_THRESHOLD, RssKeys, RssModel, gain_key, order_key, rss_factor
+from qada_gtsam.factors.rss import RssKeys, RssModel, gain_key, order_key, rss_factor
 from qada_gtsam.model.channel import channel_gain_jacobians, led_gains
 from qada_gtsam.scenarios import load_scenario
 from tests.helpers import bench_epochs, central_difference
@@ -63,27 +63,30 @@ def _numerical(factor, values, key):
 
 @pytest.mark.parametrize("orders", ["fixed", "shared", "per-led"])
 @pytest.mark.parametrize("power_sigma", [0.0, 0.05])
-@pytest.mark.parametrize("robust", [Robust.NONE, Robust.HUBER])
+@pytest.mark.parametrize("robust", list(Robust))
 def test_rss_factor_jacobians_match_central_differences(orders, power_sigma, robust):
     epochs, rotation, translation = bench_epochs(seed=3, snr_db=45.0)
     bench = load_scenario("paper_bench")
-    model = RssModel(epochs[0], bench.receiver, power_sigma, robust)
     values, keys = _values(epochs[0], rotation[0], translation[0], orders)
+    plain = rss_factor(RssModel(epochs[0], bench.receiver, power_sigma), keys)
+    norms = np.linalg.norm(plain.unwhitenedError(values).reshape(-1, 4), axis=1)
+    threshold = float(np.median(norms))  # LEDs on both sides of the robust threshold
+    assert np.sum(norms < threshold) >= 3 and np.sum(norms > threshold) >= 3
+    model = RssModel(epochs[0], bench.receiver, power_sigma, robust, threshold)
     factor = rss_factor(model, keys)
     analytic, _ = factor.linearize(values).jacobian()
-    plain = rss_factor(RssModel(epochs[0], bench.receiver, power_sigma), keys)
-    expected_rows = analytic
     if robust is not Robust.NONE:
-        # IRLS: the robust rows are the plain rows scaled by sqrt(w(|e_j|)), weights held fixed
-        norms = np.linalg.norm(plain.unwhitenedError(values).reshape(-1, 4), axis=1)
-        estimator = gtsam.noiseModel.mEstimator.Huber.Create(RSS_ROBUST_THRESHOLD)
-        scale = np.sqrt([estimator.weight(float(n)) for n in norms])
-        assert scale.min() < 1.0  # the perturbation makes some LEDs robust-weighted
-        expected_rows = analytic / np.repeat(scale, 4)[:, None]
+        # the factor's error is sum rho(d_j), GTSAM's loss of the whitened 4-vectors' norms
+        create = (gtsam.noiseModel.mEstimator.Huber if robust is Robust.HUBER
+                  else gtsam.noiseModel.mEstimator.Cauchy).Create
+        estimator = create(threshold)
+        assert factor.error(values) == pytest.approx(
+            sum(estimator.loss(float(n)) for n in norms), rel=1e-12)
+    # the square-rooted residual's exact Jacobian (normdiff.robust_residuals)
     offset = 0
-    for key in plain.keys():
-        numeric = _numerical(plain, values, key)
-        block = expected_rows[:, offset:offset + numeric.shape[1]]
+    for key in factor.keys():
+        numeric = _numerical(factor, values, key)
+        block = analytic[:, offset:offset + numeric.shape[1]]
         offset += numeric.shape[1]
         scale = np.max(np.abs(numeric)) + 1e-300
         assert np.max(np.abs(block - numeric)) < 2e-5 * scale, gtsam.DefaultKeyFormatter(key)

@@ -21,7 +21,7 @@ from numpy.typing import NDArray
 from qada_gtsam.config import ReceiverSpec
 from qada_gtsam.epoch import EpochObservation
 from qada_gtsam.estimation.initialization import initial_pose, is_coplanar
-from qada_gtsam.factors.normdiff import Robust, Weighting, robust_weights
+from qada_gtsam.factors.normdiff import Robust, Weighting, robust_residuals
 from qada_gtsam.intrinsics import Intrinsics
 from qada_gtsam.model import so3
 from qada_gtsam.model.measurement import predict_mu
@@ -202,18 +202,16 @@ def _whiten(w: NDArray[np.float64], x: NDArray[np.float64]) -> NDArray[np.float6
 def _cost_and_system(padded: PaddedEpochs, rotation, translation, k, aperture_radius, jacobians,
                      robust: Robust = Robust.NONE, blocks: bool = False):
     """Cost, normal matrix (B, 6, 6) and gradient (B, 6); with ``blocks`` also the factors'
-    per-LED Jacobian blocks (B, N, 2, 6), robust weights included."""
+    per-LED Jacobian blocks (B, N, 2, 6), the robust loss included."""
     prediction = predict_mu(rotation, translation, padded.led_positions, k, aperture_radius,
                             jacobians=jacobians)
     w = padded.whiteners
     difference = prediction.mu - padded.t
-    residual = _whiten(w, difference)
-    if robust is not Robust.NONE:  # the factor's per-LED weights at this estimate (IRLS)
-        distance = (np.linalg.norm(residual, axis=-1) if w is padded.sigma_whiteners
-                    else np.linalg.norm(_whiten(padded.sigma_whiteners, difference), axis=-1))
-        scale = np.sqrt(robust_weights(distance, robust))
-        residual = residual * scale[..., None]
-        w = w * scale[..., None, None]
+    if robust is Robust.NONE:
+        residual = _whiten(w, difference)
+    else:  # the factor's square-rooted residuals and their exact chain (normdiff.py)
+        residual, w, _ = robust_residuals(difference, w, robust,
+                                          distance_whiteners=padded.sigma_whiteners)
     cost = 0.5 * np.sum(residual**2, axis=(1, 2))
     if not jacobians:
         return cost, None, None
