@@ -9,10 +9,13 @@ fewer. At the first level where an epoch's subsets pass, the one with the smalle
 ``d^2`` wins, unless another passing subset's pose lies outside its 99.9% covariance ellipsoid.
 
 Starts: all LEDs from the batch's planar homography, and again from the robust closed form
-(RANSAC PnP, as ``estimate_pose`` starts) where that fails the test; subsets of at most
-:data:`SMALL_SUBSET` LEDs from the per-epoch closed form as ``estimate_pose``'s subsets, larger
-ones from the homography (on the 20 s office log with 10% reflections the two agree on 997 of
-1 001 epochs' outcome). Point sources only (as the batched estimator).
+(RANSAC PnP, as ``estimate_pose`` starts) where that fails the test, whose solve then stands for
+the epoch's as ``estimate_pose``'s does; every subset from its own closed form, or the epoch's
+robust one where it has none, as ``estimate_pose``'s subsets. (Until issue 24 a retry was kept
+only when it passed or had the smaller sum of ``d^2``, and subsets of more than 6 LEDs started
+from the homography: on the office path with 10% reflections the two estimators then took
+different exclusions on 1-3 of 100 epochs, from different starts.) Point sources only (as the
+batched estimator).
 """
 
 from __future__ import annotations
@@ -42,8 +45,6 @@ from qada_gtsam.estimation.pose import (
 from qada_gtsam.factors.normdiff import Robust, Weighting
 from qada_gtsam.intrinsics import Intrinsics
 
-#: Subsets of at most this many LEDs start from the per-epoch closed form.
-SMALL_SUBSET = 6
 #: Probability of the covariance ellipsoid outside which two passing subsets disagree.
 DISAGREEMENT_PROBABILITY = 0.999
 
@@ -69,14 +70,21 @@ class _Trials:
 def _solve(epochs: Sequence[EpochObservation], owners: NDArray[np.int64],
            rows: list[NDArray[np.int64]], receiver: ReceiverSpec, intrinsics: Intrinsics | None,
            weighting: Weighting, robust: Robust, test: OutlierTest, initial=None,
-           small_from_closed_form: bool = True) -> _Trials:
+           fallback: dict[int, gtsam.Pose3] | None = None) -> _Trials:
+    """Solve the subsets ``rows`` of the epochs ``owners``: from ``initial`` (rotations, positions),
+    or with ``fallback`` (epoch -> its robust start) each from its own closed form as
+    ``estimate_pose``'s subsets (the epoch's start where it has none), else from the batch's."""
     subsets = [epochs[owner] if len(subset_rows) == len(epochs[owner])
                else epochs[owner].subset(subset_rows)
                for owner, subset_rows in zip(owners, rows, strict=True)]
+    if fallback is not None:
+        k = (intrinsics or receiver.intrinsics).model_vector()
+        starts = [initial_pose(subset, k, receiver.aperture_radius)[0] or fallback[int(owner)]
+                  for subset, owner in zip(subsets, owners, strict=True)]
+        initial = (np.array([start.rotation().matrix() for start in starts]),
+                   np.array([np.asarray(start.translation()) for start in starts]))
     batch = estimate_poses_batched(subsets, receiver, intrinsics=intrinsics, weighting=weighting,
-                                   robust=robust, covariances=True, initial=initial,
-                                   closed_form_below=SMALL_SUBSET + 1 if small_from_closed_form
-                                   else 4)
+                                   robust=robust, covariances=True, initial=initial)
     known = np.array([subset.noise_known for subset in subsets], dtype=bool)
     distances = scale_unknown_noise(batch.squared_distances, known)
     passes = batch.ok & test.passes(distances, known)
@@ -86,15 +94,15 @@ def _solve(epochs: Sequence[EpochObservation], owners: NDArray[np.int64],
 
 def _all_leds(solve, epochs, solved: NDArray[np.int64], sizes: NDArray[np.int64],
               receiver: ReceiverSpec, intrinsics: Intrinsics | None
-              ) -> tuple[_Trials, dict[int, str]]:
+              ) -> tuple[_Trials, dict[int, str], dict[int, gtsam.Pose3]]:
     """Every epoch's LEDs solved with the loss; those that fail the test from the batch's start
-    solved again from the robust closed form (RANSAC PnP), as ``estimate_pose`` starts: an
-    outlier can pull the homography of all LEDs into a basin the loss does not leave. An epoch
-    that fails and has no robust closed form is given up, as ``estimate_pose`` gives it up (its
-    subsets of 4 LEDs were seen to fit a wrong pose 1.7 m off): epoch -> why, in the second
-    return."""
-    everything = solve(solved, [np.arange(sizes[i]) for i in solved],
-                       small_from_closed_form=False)
+    solved again from the robust closed form (RANSAC PnP), as ``estimate_pose`` starts, and that
+    solve kept: an outlier can pull the homography of all LEDs into a basin the loss does not
+    leave, and the exclusion search then follows ``estimate_pose``'s. An epoch that fails and has
+    no robust closed form is given up, as ``estimate_pose`` gives it up (its subsets of 4 LEDs
+    were seen to fit a wrong pose 1.7 m off): epoch -> why, in the second return; the third
+    holds the robust starts (epoch -> pose) of the epochs solved again."""
+    everything = solve(solved, [np.arange(sizes[i]) for i in solved])
     again = np.flatnonzero(~everything.passes & (sizes[solved] > MIN_LEDS_FOR_POSE))
     k = (intrinsics or receiver.intrinsics).model_vector()
     starts = [initial_pose(epochs[solved[i]], k, receiver.aperture_radius, robust=True)
@@ -102,19 +110,19 @@ def _all_leds(solve, epochs, solved: NDArray[np.int64], sizes: NDArray[np.int64]
     given_up = {int(solved[i]): f"initialization failed: {reason}"
                 for i, (start, reason) in zip(again, starts, strict=True) if start is None}
     kept = [(i, start) for i, (start, _) in zip(again, starts, strict=True) if start is not None]
+    robust_starts = {int(solved[i]): start for i, start in kept}
     if not kept:
-        return everything, given_up
+        return everything, given_up, robust_starts
     again = np.array([i for i, _ in kept], dtype=np.int64)
     retry = solve(solved[again], [everything.rows[i] for i in again],
                   (np.array([start.rotation().matrix() for _, start in kept]),
                    np.array([start.translation() for _, start in kept])))
-    better = retry.passes | (retry.converged & (retry.statistic < everything.statistic[again]))
     for name in ("world_R_rx", "world_t_rx", "covariances", "passes", "converged"):
-        getattr(everything, name)[again[better]] = getattr(retry, name)[better]
+        getattr(everything, name)[again] = getattr(retry, name)
     width = retry.distances.shape[1]
-    everything.distances[again[better], :width] = retry.distances[better]
-    everything.distances[again[better], width:] = np.nan
-    return everything, given_up
+    everything.distances[again, :width] = retry.distances
+    everything.distances[again, width:] = np.nan
+    return everything, given_up, robust_starts
 
 
 def _disagree(trials: _Trials, best: int, others: NDArray[np.int64]) -> bool:
@@ -163,11 +171,12 @@ def estimate_poses_robust(epochs: Sequence[EpochObservation], receiver: Receiver
     sizes = np.array([len(epoch) for epoch in epochs], dtype=np.int64)
     solved = np.flatnonzero(sizes >= MIN_LEDS_FOR_POSE)
 
-    def solve(owners, rows, initial=None, small_from_closed_form=True):
+    def solve(owners, rows, initial=None, fallback=None):
         return _solve(epochs, owners, rows, receiver, intrinsics, weighting, robust, test,
-                      initial, small_from_closed_form)
+                      initial, fallback)
 
-    everything, given_up = _all_leds(solve, epochs, solved, sizes, receiver, intrinsics)
+    everything, given_up, robust_starts = _all_leds(solve, epochs, solved, sizes, receiver,
+                                                    intrinsics)
     chosen: dict[int, tuple[_Trials, int]] = {}  # epoch -> (its trials, the chosen one)
     first = {int(epoch): (everything, trial) for trial, epoch in enumerate(solved)}
     flags = {int(epoch): UNVERIFIABLE for epoch in solved if sizes[epoch] == MIN_LEDS_FOR_POSE}
@@ -188,7 +197,7 @@ def estimate_poses_robust(epochs: Sequence[EpochObservation], receiver: Receiver
                                             trials.distances[index][:len(trials.rows[index])]):
                 owners.append(epoch)
                 rows.append(subset)
-        level = solve(np.array(owners, dtype=np.int64), rows)
+        level = solve(np.array(owners, dtype=np.int64), rows, fallback=robust_starts)
         statistic = level.statistic
         for epoch in searching:
             mine = np.flatnonzero(level.epoch == epoch)
