@@ -116,21 +116,38 @@ def test_exclusion_subsets_are_exhaustive_among_few_leds_and_pruned_among_many()
     assert dropped == [{13}, {11}, {16}]  # the largest d^2 first
 
 
-def test_the_batched_exclusion_agrees_with_estimate_pose(office_path):
-    """Same flags and exclusions on the faulty office path; the poses agree where both hold one
-    (up to the two minima of the robust cost, see the batch test below)."""
+def _pose_distance(a, b) -> float:
+    """``sqrt(diff^T C^-1 diff)``: the Mahalanobis distance between two poses under ``b``'s
+    6x6 covariance ``C``, ``diff = b.localCoordinates(a)`` in GTSAM's tangent ``[omega, v]`` (rad,
+    m). 0.05 means the two estimates differ by 0.05 of the pose's standard deviation in the
+    direction in which they differ."""
+    difference = b.world_T_rx.localCoordinates(a.world_T_rx)
+    return float(np.sqrt(difference @ np.linalg.solve(b.covariance, difference)))
+
+
+@pytest.mark.parametrize("robust", ["huber", "cauchy"])
+def test_the_batched_exclusion_agrees_with_estimate_pose(robust):
+    """On every epoch of an office path with 10% reflections the batched search and
+    estimate_pose give the same outcome (a pose or not, the flag, the excluded LEDs) and poses
+    within 0.05 of the pose's standard deviation (:func:`_pose_distance`): one robust cost,
+    sum rho(d_j), minimized from the same starts."""
     from qada_gtsam.estimation.batched_exclusion import estimate_poses_robust
 
-    receiver, _, _, _, faulty, _, _ = office_path
-    batched = estimate_poses_robust(faulty, receiver, robust="huber")
-    single = [estimate_pose(epoch, receiver, robust="huber") for epoch in faulty]
-    same = [a.ok == b.ok and a.excluded_led_ids == b.excluded_led_ids
-            for a, b in zip(batched, single, strict=True)]
-    assert np.mean(same) >= 0.95
+    office = load_scenario("paper_office")
+    leds, receiver, noise = office.led_map(5.0), office.receiver, office.noise_std()
+    _, rotation, translation = office.path_poses(60, 0.0, np.random.default_rng(7))
+    sim = simulate_observations(rotation, translation, leds, receiver, receiver.intrinsics,
+                                noise, np.random.default_rng(8),
+                                faults=FaultSettings(outlier_fraction=0.1),
+                                fault_rng=fault_generator(7, 0))
+    faulty = simulated_epochs(sim, leds, receiver, noise)
+    batched = estimate_poses_robust(faulty, receiver, robust=robust)
+    single = [estimate_pose(epoch, receiver, robust=robust) for epoch in faulty]
     for a, b in zip(batched, single, strict=True):
-        if a.ok and b.ok and a.excluded_led_ids == b.excluded_led_ids:
-            difference = b.world_T_rx.localCoordinates(a.world_T_rx)
-            assert difference @ np.linalg.solve(b.covariance, difference) < 1.5**2
+        assert (a.ok, a.flag, a.excluded_led_ids) == (b.ok, b.flag, b.excluded_led_ids)
+    posed = [(a, b) for a, b in zip(batched, single, strict=True) if b.ok]
+    assert len(posed) >= 50 and sum(len(b.excluded_led_ids) > 0 for _, b in posed) >= 10
+    assert max(_pose_distance(a, b) for a, b in posed) <= 0.05
 
 
 def test_the_led_statistic_is_calibrated_on_clean_data(office_path):
@@ -211,14 +228,11 @@ def test_a_kidnapped_receiver_is_flagged_by_the_trackers_never_reported_as_good(
     assert np.nanmax(position[-50:]) < 0.1  # re-acquired after the restart
 
 
-@pytest.mark.parametrize("outliers", [0.0, 0.1])
-def test_robust_per_epoch_tracking_in_a_batch_agrees_with_estimate_pose(outliers):
+@pytest.mark.parametrize(("outliers", "robust"), [(0.0, "huber"), (0.1, "huber"), (0.1, "cauchy")])
+def test_robust_per_epoch_tracking_in_a_batch_agrees_with_estimate_pose(outliers, robust):
     """--mode epoch --robust runs the batched fault detection and exclusion. The same epochs get
-    a pose as from estimate_pose, and the poses agree except where the robust cost has two
-    minima from the two starts (a handful of epochs; BENCHMARKS states the measured counts): the
-    factor's error is 0.5 w(d) d^2, which beyond the Huber threshold k is k d / 2 while its
-    linearization carries Huber's gradient (k per unit d), so Levenberg-Marquardt can stop at the
-    kink d = k at points that differ by up to about one standard deviation."""
+    a pose as from estimate_pose, and every pose is within 0.05 of its standard deviation
+    (sqrt(diff^T C^-1 diff) <= 0.05, C estimate_pose's covariance)."""
     from qada_gtsam.log_pipeline import track_log, with_log_noise_level
     from qada_gtsam.rss_log import log_epochs
     from qada_gtsam.simulated_logs import office_circle_log
@@ -227,11 +241,13 @@ def test_robust_per_epoch_tracking_in_a_batch_agrees_with_estimate_pose(outliers
     simulated = office_circle_log(np.random.default_rng(5), duration_s=3.0, faults=faults,
                                   fault_rng=np.random.default_rng(6))
     data = log_epochs(simulated.log, simulated.led_map, simulated.receiver)
-    fast = track_log(data, simulated.receiver, mode="epoch", robust="huber")
-    reference = [estimate_pose(epoch, simulated.receiver, robust="huber")
+    fast = track_log(data, simulated.receiver, mode="epoch", robust=robust)
+    reference = [estimate_pose(epoch, simulated.receiver, robust=robust)
                  for epoch in with_log_noise_level(data).epochs]
     assert [pose is not None for pose in fast.poses] == [r.ok for r in reference]
-    ratios = [np.max(np.abs(pose.localCoordinates(r.world_T_rx)) / np.sqrt(np.diag(r.covariance)))
-              for pose, r in zip(fast.poses, reference, strict=True) if pose is not None and r.ok]
-    assert np.median(ratios) < 1e-4 and np.mean(np.asarray(ratios) > 0.1) < 0.02
-    assert max(ratios) < 1.5
+    distances = []
+    for pose, r in zip(fast.poses, reference, strict=True):
+        if pose is not None:
+            difference = r.world_T_rx.localCoordinates(pose)
+            distances.append(np.sqrt(difference @ np.linalg.solve(r.covariance, difference)))
+    assert len(distances) >= 100 and max(distances) <= 0.05
