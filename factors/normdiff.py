@@ -132,6 +132,8 @@ def whitened_residuals(world_R_rx: NDArray[np.float64], world_t_rx: NDArray[np.f
         return rooted.error, None, None, difference, behind
     d_pose = rooted.chain @ prediction.d_mu_d_pose
     d_k = rooted.chain @ prediction.d_mu_d_intrinsics
+    d_pose[behind] = 0.0  # also where the model's Jacobian is not finite (z = 0)
+    d_k[behind] = 0.0
     return rooted.error, d_pose, d_k, difference, behind
 
 

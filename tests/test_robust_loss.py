@@ -188,9 +188,10 @@ def test_the_factors_error_is_the_sum_of_rho(robust):
     key = gtsam.symbol("x", 0)
     values = gtsam.Values()
     values.insert(key, pose)
-    estimator = _estimator(robust, ROBUST_THRESHOLDS[robust])
+    model = NormDiffModel(epoch, L, RHO, Weighting.SIGMA, robust)
+    estimator = model.robust_estimator()  # GTSAM's, at the default threshold
     rho = np.array([estimator.loss(float(d)) for d in distances])
-    sigma = pose_factor(key, NormDiffModel(epoch, L, RHO, Weighting.SIGMA, robust), k)
+    sigma = pose_factor(key, model, k)
     assert sigma.error(values) == pytest.approx(rho.sum(), rel=1e-12)
     # unweighted: e = mu - t and d under eq. 20, so the error is sum rho(d) |e|^2 / d^2
     unweighted = pose_factor(key, NormDiffModel(epoch, L, RHO, Weighting.UNWEIGHTED, robust), k)
@@ -205,11 +206,11 @@ def test_the_factors_error_is_the_sum_of_rho(robust):
 @pytest.mark.parametrize("weighting", list(Weighting))
 def test_the_batched_estimator_has_the_factors_cost_and_jacobian(robust, weighting):
     """One implementation: the batched Gauss-Newton's cost and per-LED blocks are the factor's
-    error and Jacobian."""
+    error and Jacobian, an LED behind the receiver included."""
     bench = load_scenario("paper_bench")
     epoch, pose, k, _ = _epoch_with_chosen_distances()
-    epoch = epoch.subset(np.arange(len(epoch) - 1))
     perturbed = pose.retract(np.r_[1e-3, -2e-3, 1e-3, 2e-4, -1e-4, 3e-4])
+    assert perturbed.transformTo(epoch.led_positions[-1])[2] < 0.0  # the last LED is behind
     padded = pad_epochs([epoch], k, bench.receiver, weighting)
     cost, hessian, gradient, blocks = _cost_and_system(
         padded, perturbed.rotation().matrix()[None], np.asarray(perturbed.translation())[None],
@@ -228,3 +229,24 @@ def test_the_batched_estimator_has_the_factors_cost_and_jacobian(robust, weighti
                                atol=1e-12 * np.abs(gradient).max())
     np.testing.assert_allclose(hessian[0], jacobian.T @ jacobian, rtol=1e-10,
                                atol=1e-12 * np.abs(hessian).max())
+
+
+def test_the_batched_steps_are_estimate_poses():
+    """The batch retracts as ``Pose3.retract`` (GTSAM's exponential map) and damps as the graph's
+    Levenberg-Marquardt: on a robust cost from a far start another path can end in another
+    minimum."""
+    from qada_gtsam.estimation import batched_pose, solver
+    from qada_gtsam.estimation.batched_pose import _retract
+
+    assert (batched_pose._LAMBDA_START, batched_pose._LAMBDA_MAX) == (solver._LAMBDA_START,
+                                                                      solver._LAMBDA_MAX)
+    rng = np.random.default_rng(12)
+    for angle in (0.0, 1e-9, 1e-4, 0.0999, 0.1001, 0.5, 3.0):
+        pose = gtsam.Pose3(gtsam.Rot3.Expmap(rng.normal(size=3)), gtsam.Point3(*rng.normal(size=3)))
+        omega = rng.normal(size=3)
+        step = np.r_[angle * omega / np.linalg.norm(omega), rng.normal(size=3)]
+        moved = pose.retract(step)
+        rotation, translation = _retract(pose.rotation().matrix()[None],
+                                         np.asarray(pose.translation())[None], step[None])
+        np.testing.assert_allclose(rotation[0], moved.rotation().matrix(), atol=1e-14)
+        np.testing.assert_allclose(translation[0], np.asarray(moved.translation()), atol=1e-14)

@@ -45,6 +45,9 @@ from qada_gtsam.estimation.pose import (
 from qada_gtsam.factors.normdiff import Robust, Weighting
 from qada_gtsam.intrinsics import Intrinsics
 
+#: ``estimate_pose``'s relative tolerance (:func:`~qada_gtsam.estimation.solver.levenberg_marquardt`'s
+#: default): the batch stops where it stops.
+SOLVER_RELATIVE_TOLERANCE = 1e-12
 #: Probability of the covariance ellipsoid outside which two passing subsets disagree.
 DISAGREEMENT_PROBABILITY = 0.999
 
@@ -84,7 +87,8 @@ def _solve(epochs: Sequence[EpochObservation], owners: NDArray[np.int64],
         initial = (np.array([start.rotation().matrix() for start in starts]),
                    np.array([np.asarray(start.translation()) for start in starts]))
     batch = estimate_poses_batched(subsets, receiver, intrinsics=intrinsics, weighting=weighting,
-                                   robust=robust, covariances=True, initial=initial)
+                                   robust=robust, covariances=True, initial=initial,
+                                   relative_tolerance=SOLVER_RELATIVE_TOLERANCE)
     known = np.array([subset.noise_known for subset in subsets], dtype=bool)
     distances = scale_unknown_noise(batch.squared_distances, known)
     passes = batch.ok & test.passes(distances, known)

@@ -34,10 +34,12 @@ from qada_gtsam.model.spot_model import spot_from_differences
 #: (Levenberg-Marquardt then solves the exact positions). Before, such a map sent every epoch
 #: to the per-epoch closed form: 4.6 s of a 60 s log's 8.8 s smooth.
 NEARLY_COPLANAR = 0.02
-#: Damping beyond which no step decreases an epoch's cost: it has converged (as
-#: :func:`~qada_gtsam.estimation.solver.damped_loop`, whose limit is higher: one batch iteration
-#: tries one damping per epoch).
-_LAMBDA_MAX = 1e8
+#: The Marquardt damping an epoch starts from, and beyond which no step decreases its cost (it
+#: has converged): those of :func:`~qada_gtsam.estimation.solver.damped_loop`, so that the batch
+#: takes ``estimate_pose``'s steps (on a robust cost from a far start, another damping sequence
+#: can end in another minimum).
+_LAMBDA_START = 1e-4
+_LAMBDA_MAX = 1e12
 
 
 @dataclass(frozen=True)
@@ -51,7 +53,7 @@ class BatchedPoses:
     ok : ndarray of bool, shape (B,)
         Converged (epochs with fewer than 3 LEDs, or no initial pose, are not).
     iterations : int
-        Iterations of the batch (the slowest epoch's).
+        Iterations of the batch: the candidates, accepted or not, of the slowest epoch.
     squared_distances : ndarray, shape (B, N), optional
         With a robust loss: each LED's squared Mahalanobis distance ``d_j^2`` at the estimate
         (NaN on padding), for the per-LED outlier test.
@@ -199,6 +201,25 @@ def _whiten(w: NDArray[np.float64], x: NDArray[np.float64]) -> NDArray[np.float6
                     axis=-2)
 
 
+def _retract(rotation: NDArray[np.float64], translation: NDArray[np.float64],
+             step: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """``T * Exp([omega, v])`` for stacks (B, 3, 3), (B, 3) and steps (B, 6) (rad, m): GTSAM's
+    ``Pose3.retract``, whose translation is ``R V(omega) v`` with ``V`` the left Jacobian of
+    SO(3), so that the batch takes ``estimate_pose``'s steps."""
+    omega, v = step[:, :3], step[:, 3:]
+    angle = np.linalg.norm(omega, axis=1)
+    small = angle < 0.1  # (angle - sin) / angle^3 by its series: the closed form cancels
+    safe = np.where(angle > 0.0, angle, 1.0)
+    first = 2.0 * (np.sin(0.5 * safe) / safe) ** 2  # (1 - cos) / angle^2
+    square = angle**2
+    second = np.where(small, 1.0 / 6.0 - square / 120.0 + square**2 / 5040.0
+                      - square**3 / 362880.0 + square**4 / 39916800.0,
+                      (safe - np.sin(safe)) / safe**3)
+    cross = np.cross(omega, v)
+    moved = v + first[:, None] * cross + second[:, None] * np.cross(omega, cross)
+    return rotation @ so3.exp(omega), translation + (rotation @ moved[..., None])[..., 0]
+
+
 def _cost_and_system(padded: PaddedEpochs, rotation, translation, k, aperture_radius, jacobians,
                      robust: Robust = Robust.NONE, blocks: bool = False):
     """Cost, normal matrix (B, 6, 6) and gradient (B, 6); with ``blocks`` also the factors'
@@ -207,15 +228,18 @@ def _cost_and_system(padded: PaddedEpochs, rotation, translation, k, aperture_ra
                             jacobians=jacobians)
     w = padded.whiteners
     difference = prediction.mu - padded.t
-    if robust is Robust.NONE:
+    behind = (prediction.p_rx[..., 2] <= 0.0) & padded.mask
+    if robust is Robust.NONE and not behind.any():
         residual = _whiten(w, difference)
-    else:  # the factor's square-rooted residuals and their exact chain (normdiff.py)
-        residual, w, _ = robust_residuals(difference, w, robust,
-                                          distance_whiteners=padded.sigma_whiteners)
+    else:  # the factor's residuals and their exact chain (normdiff.py), LEDs behind included
+        residual, w, _ = robust_residuals(
+            difference, w, robust, behind=behind,
+            distance_whiteners=None if robust is Robust.NONE else padded.sigma_whiteners)
     cost = 0.5 * np.sum(residual**2, axis=(1, 2))
     if not jacobians:
         return cost, None, None
     whitened = _whiten(w, prediction.d_mu_d_pose)
+    whitened[behind] = 0.0
     flat_j = whitened.reshape(residual.shape[0], -1, 6)
     flat_jt = np.swapaxes(flat_j, 1, 2)
     system = (cost, flat_jt @ flat_j,
@@ -242,14 +266,21 @@ def estimate_poses_batched(epochs: Sequence[EpochObservation], receiver: Receive
                            initial: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None,
                            closed_form_below: int = 4, max_iterations: int = 50,
                            relative_tolerance: float = 1e-10,
-                           step_tolerance: float = 1e-13) -> BatchedPoses:
+                           step_tolerance: float = 1e-13,
+                           absolute_tolerance: float = 1e-28) -> BatchedPoses:
     """Estimate the pose of every epoch (module docstring); the batch's arrays are (B, ...).
 
-    An epoch has converged when an accepted step decreases its cost by less than
-    ``relative_tolerance`` (relative) or is smaller than ``step_tolerance`` (rad, m): the stopping
-    rules of :func:`~qada_gtsam.estimation.solver.levenberg_marquardt`, whose relative tolerance is
-    1e-12. At 1e-10 the estimates differ from ``estimate_pose``'s by at most 7e-7 (rad, m) on the
-    office path at 5 W, a thousandth of their standard deviation, for 6% fewer iterations.
+    Levenberg-Marquardt per epoch by the rules of
+    :func:`~qada_gtsam.estimation.solver.damped_loop` (its damping, a candidate accepted when its
+    cost does not increase, at most ``max_iterations`` accepted steps): an epoch has converged
+    when an accepted step decreases its cost by less than ``relative_tolerance`` (relative) or is
+    smaller than ``step_tolerance`` (rad, m), when its cost is at most ``absolute_tolerance``, or
+    when no step decreases it at the largest damping. ``estimate_pose``'s relative tolerance is
+    1e-12 (the robust search passes it); at 1e-10 the estimates differ from ``estimate_pose``'s
+    by at most 7e-7 (rad, m) on the office path at 5 W, a thousandth of their standard deviation,
+    for 6% fewer iterations. A candidate with an LED behind the receiver is costed as the factor
+    costs it (:func:`~qada_gtsam.factors.normdiff.robust_residuals`), and an estimate with one has
+    not converged (``estimate_pose``'s "diverged").
     Extended luminaires are not batched: such epochs raise (use ``estimate_pose``). ``robust``
     is the factors' per-LED loss, without the outlier test and exclusion of ``estimate_pose``
     (:func:`~qada_gtsam.estimation.batched_exclusion.estimate_poses_robust` adds them):
@@ -305,11 +336,13 @@ def estimate_poses_batched(epochs: Sequence[EpochObservation], receiver: Receive
     p_z = ((padded.led_positions - translation[:, None]) @ rotation)[..., 2]
     started &= np.all((p_z > 0) | ~padded.mask, axis=1)
     rotation[~started], translation[~started] = np.eye(3), np.array([0.0, 0.0, -1e3])
-    # Levenberg-Marquardt with one linearization per iteration: the candidate's cost and normal
-    # equations are computed together and kept if the candidate is accepted
-    damping = np.full(count, 1e-6)
+    # Levenberg-Marquardt with one linearization per accepted step: the candidate's cost and
+    # normal equations are computed together and kept if the candidate is accepted; a rejected
+    # candidate is damped_loop's inner retry with ten times the damping
+    damping = np.full(count, _LAMBDA_START)
     active = started.copy()
     converged = np.zeros(count, dtype=bool)
+    steps = np.zeros(count, dtype=np.int64)  # accepted steps (damped_loop's iterations)
     cost, hessian, gradient = np.zeros(count), np.zeros((count, 6, 6)), np.zeros((count, 6))
     rows = np.flatnonzero(active)
     if rows.size:
@@ -317,25 +350,22 @@ def estimate_poses_batched(epochs: Sequence[EpochObservation], receiver: Receive
             _take(padded, rows, count), rotation[rows], translation[rows], k,
             receiver.aperture_radius, True, robust)
     iterations = 0
-    while iterations < max_iterations and active.any():
-        iterations += 1
+    while True:
+        zero = active & (cost <= absolute_tolerance)  # as damped_loop: a cost at zero
+        converged[zero], active[zero] = True, False
         rows = np.flatnonzero(active)
+        if not rows.size:
+            break
+        iterations += 1
         sub = _take(padded, rows, count)
         diagonal = np.einsum("bii->bi", hessian[rows])
         damped = hessian[rows] + (damping[rows][:, None]
                                   * np.maximum(diagonal, 1e-12))[..., None] * np.eye(6)
         step = -np.linalg.solve(damped, gradient[rows][..., None])[..., 0]
-        new_rotation = rotation[rows] @ so3.exp(step[:, :3])
-        new_translation = translation[rows] + (rotation[rows] @ step[:, 3:, None])[..., 0]
-        p_z = ((sub.led_positions - new_translation[:, None]) @ new_rotation)[..., 2]
-        valid = np.all((p_z > 0) | ~sub.mask, axis=1)
-        new_cost = np.full(rows.size, np.inf)
-        new_hessian, new_gradient = np.zeros((rows.size, 6, 6)), np.zeros((rows.size, 6))
-        if valid.any():
-            new_cost[valid], new_hessian[valid], new_gradient[valid] = _cost_and_system(
-                _take(sub, np.flatnonzero(valid), rows.size), new_rotation[valid],
-                new_translation[valid], k, receiver.aperture_radius, True, robust)
-        accept = new_cost <= cost[rows]
+        new_rotation, new_translation = _retract(rotation[rows], translation[rows], step)
+        new_cost, new_hessian, new_gradient = _cost_and_system(
+            sub, new_rotation, new_translation, k, receiver.aperture_radius, True, robust)
+        accept = np.isfinite(new_cost) & (new_cost <= cost[rows])
         decrease = cost[rows] - new_cost
         done = accept & ((decrease <= relative_tolerance * np.maximum(cost[rows], 1e-300))
                          | (np.max(np.abs(step), axis=1) <= step_tolerance))
@@ -343,12 +373,17 @@ def estimate_poses_batched(epochs: Sequence[EpochObservation], receiver: Receive
         rotation[accepted], translation[accepted] = new_rotation[accept], new_translation[accept]
         cost[accepted], hessian[accepted] = new_cost[accept], new_hessian[accept]
         gradient[accepted] = new_gradient[accept]
+        steps[accepted] += 1
         damping[accepted] = np.maximum(damping[accepted] / 10.0, 1e-12)
         damping[rows[~accept]] *= 10.0
         # as damped_loop: no step decreasing the cost at the largest damping is convergence
         stuck = damping[rows] > _LAMBDA_MAX
         converged[rows[done | stuck]] = True
-        active[rows[done | stuck]] = False
+        exhausted = accept & (steps[rows] >= max_iterations)  # not converged, unless done
+        active[rows[done | stuck | exhausted]] = False
+    # as estimate_pose: an LED behind the receiver at the estimate is a diverged solve
+    p_z = ((padded.led_positions - translation[:, None]) @ rotation)[..., 2]
+    converged &= np.all((p_z > 0) | ~padded.mask, axis=1)
     covariances = squared = None
     if robust is not Robust.NONE or covariances_wanted:  # d_j^2 at the estimate
         prediction = predict_mu(rotation, translation, padded.led_positions, k,
