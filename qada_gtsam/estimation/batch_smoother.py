@@ -274,3 +274,34 @@ def solve_batched(problem: BatchProblem, starts: Sequence[gtsam.Pose3], *,
                      for block in marginal_blocks(problem.linearize(state))]
     return BatchSolution(poses, state.velocities, outcome.iterations, outcome.cost,
                          outcome.converged, outcome.reason, marginals)
+
+
+def parameter_sensitivities(problem: BatchProblem, poses: Sequence[gtsam.Pose3],
+                            velocities: NDArray[np.float64],
+                            columns: Sequence[int]) -> NDArray[np.float64]:
+    """``S = -H_xx^-1 H_x,theta``: how the smoothed poses move with the entries ``columns`` of
+    the model vector ``problem.k`` (held fixed by the smoother), at the solution ``poses``,
+    ``velocities`` (K, 3). The same banded normal matrix as the solve, undamped, with one
+    right-hand side per entry (:mod:`~qada_gtsam.estimation.consider`); linear in the epochs.
+
+    Returns
+    -------
+    ndarray, shape (K, 6, len(columns))
+        Per pose, in its tangent ``[omega, v]`` per unit of each entry.
+    """
+    columns = list(columns)
+    state = _State(np.array([pose.rotation().matrix() for pose in poses]),
+                   np.array([np.asarray(pose.translation()) for pose in poses]),
+                   np.asarray(velocities, dtype=np.float64).reshape(-1, 3))
+    coupling = np.zeros((problem.count, _BLOCK, len(columns)))
+
+    def collect(rows: slice, error, d_pose, d_k) -> None:
+        pose_rows = d_pose.reshape(d_pose.shape[0], -1, 6)
+        parameter_rows = d_k[..., columns].reshape(d_k.shape[0], -1, len(columns))
+        coupling[rows, :6] += np.einsum("bri,brj->bij", pose_rows, parameter_rows)
+
+    system = problem.linearize(state, on_chunk=collect)
+    solved = scipy.linalg.solveh_banded(_banded(system, 0.0),
+                                        -coupling.reshape(-1, len(columns)), lower=False,
+                                        check_finite=False)
+    return solved.reshape(problem.count, _BLOCK, len(columns))[:, :6].copy()

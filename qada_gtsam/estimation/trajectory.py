@@ -23,6 +23,7 @@ from numpy.typing import NDArray
 from qada_gtsam.config import LedMap, ReceiverSpec
 from qada_gtsam.epoch import EpochObservation
 from qada_gtsam.estimation.calibration import Observability, observability_of
+from qada_gtsam.estimation.consider import ParameterUncertainty, graph_sensitivities, with_consider
 from qada_gtsam.estimation.noise_level import absolute_epochs
 from qada_gtsam.estimation.pose import tracking_start
 from qada_gtsam.estimation.rss_graph import GainEstimate, Measurement, RssSettings, RssVariables
@@ -83,6 +84,9 @@ class TrajectoryEstimate:
         their estimate, for the fit test's leverage.
     model : str
         ``paper`` or ``as-built``: which parameters an intrinsics variable held.
+    parameter_sensitivities : ndarray, shape (K, 6, E), optional
+        With ``consider``: ``S = d(pose) / d(theta)`` of every pose for the uncertain
+        parameters (:mod:`~qada_gtsam.estimation.consider`).
     """
 
     stamps_ns: NDArray[np.int64]
@@ -100,6 +104,7 @@ class TrajectoryEstimate:
     gains: GainEstimate | None = None
     model: str = ReceiverModel.PAPER.value
     conditional_pose_covariances: list[NDArray[np.float64] | None] | None = None
+    parameter_sensitivities: NDArray[np.float64] | None = None
 
 
 #: Motion prior of self-calibration: loose densities, so that the prior's pull on the poses does not
@@ -183,7 +188,8 @@ def smooth_trajectory(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.
                       model: ReceiverModel | str = ReceiverModel.PAPER,
                       initial_poses: Sequence[gtsam.Pose3] | None = None,
                       conditional_covariances: bool = False,
-                      solver: str = "auto") -> TrajectoryEstimate:
+                      solver: str = "auto",
+                      consider: ParameterUncertainty | None = None) -> TrajectoryEstimate:
     """Jointly estimate every epoch's pose of a log with known intrinsics.
 
     Parameters
@@ -224,6 +230,11 @@ def smooth_trajectory(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.
         ``graph`` solves the GTSAM factor graph; ``batched`` the same problem linearized in numpy
         batches (:mod:`~qada_gtsam.estimation.batch_smoother`, linear in the log, for the cases
         :func:`batchable` accepts); ``auto`` takes it wherever it applies.
+    consider : ParameterUncertainty, optional
+        With fixed intrinsics and ``pose_covariances``: the receiver file's parameter
+        covariance, carried into the poses' covariances as a nuisance parameter (the consider
+        form, :mod:`~qada_gtsam.estimation.consider`): ``pose_covariances`` are ``C + S P S^T``,
+        ``conditional_pose_covariances`` the ``C``, and ``parameter_sensitivities`` the ``S``.
     """
     model = ReceiverModel(model)
     if (intrinsics_mode == "free" and model is ReceiverModel.AS_BUILT and initial_poses is None
@@ -241,6 +252,9 @@ def smooth_trajectory(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.
         return replace(refined, iterations=paper.iterations + refined.iterations)
     if intrinsics_mode not in INTRINSICS_MODES:
         raise ValueError(f"intrinsics_mode must be one of {INTRINSICS_MODES}, got {intrinsics_mode!r}")
+    if consider is not None and intrinsics_mode != "fixed":
+        raise ValueError("consider serves fixed intrinsics (a variable already carries its "
+                         "uncertainty)")
     if intrinsics_mode == "prior" and receiver.intrinsics_covariance is None:
         raise ValueError("intrinsics_mode 'prior' needs an intrinsics_covariance in the receiver "
                          "file (a calibration result); use 'free' to self-calibrate")
@@ -284,8 +298,16 @@ def smooth_trajectory(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.
                          "intrinsics, the constant-velocity prior, no robust loss and point "
                          "sources: use the graph smoother (--solver graph or auto)")
     if use_batch and solver != "graph":
-        return _smooth_batched(epochs, stamps, receiver, k, prior, Weighting(weighting),
-                               initial_poses, max_iterations, pose_covariances, measured)
+        batched = _smooth_batched(epochs, stamps, receiver, k, prior, Weighting(weighting),
+                                  initial_poses, max_iterations, pose_covariances, measured)
+        if consider is None or not pose_covariances:
+            return batched
+        from qada_gtsam.estimation.batch_smoother import BatchProblem, parameter_sensitivities
+
+        problem = BatchProblem(epochs, stamps, receiver, consider.selection.fixed, prior,
+                               Weighting(weighting))
+        return _with_consider(batched, consider, parameter_sensitivities(
+            problem, batched.poses, batched.velocities, consider.selection.estimated))
     starts = (list(initial_poses) if initial_poses is not None
               else _initial_poses(epochs, k, receiver, Robust(robust)))
     for index, (epoch, pose) in enumerate(zip(epochs, starts, strict=True)):
@@ -313,10 +335,17 @@ def smooth_trajectory(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.
         covariances = [None if marginals is None else marginals.marginalCovariance(pose_key(index))
                        for index in range(len(epochs))]
     if not variable:
-        return TrajectoryEstimate(stamps, poses, measured, report.iterations, report.final_cost,
-                                  report.converged, report.reason, Intrinsics.from_vector(k),
-                                  velocities=velocities, pose_covariances=covariances,
-                                  gains=gains)
+        fixed = TrajectoryEstimate(stamps, poses, measured, report.iterations, report.final_cost,
+                                   report.converged, report.reason, Intrinsics.from_vector(k),
+                                   velocities=velocities, pose_covariances=covariances,
+                                   gains=gains)
+        if consider is None or covariances is None:
+            return fixed
+        considered = EpochFactors(receiver, consider.selection.fixed, prior, Weighting(weighting),
+                                  Robust(robust), True, variables,
+                                  consider.selection if variables is None else None)
+        return _with_consider(fixed, consider, _graph_sensitivities(
+            considered, epochs, stamps, graph, report.values, consider, variables is not None))
     vector = report.values.atVector(INTRINSICS_KEY)
     converged, reason = report.converged, report.reason
     if vector[2] <= 0:
@@ -340,6 +369,44 @@ def smooth_trajectory(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.
 
 
 SOLVERS = ("auto", "batched", "graph")
+
+
+def _with_consider(estimate: TrajectoryEstimate, consider: ParameterUncertainty,
+                   sensitivities: NDArray[np.float64]) -> TrajectoryEstimate:
+    """``estimate`` with its pose covariances ``C + S P S^T`` (the ``C`` kept as the
+    conditional ones) and the sensitivities ``S``."""
+    return replace(estimate,
+                   pose_covariances=with_consider(estimate.pose_covariances, sensitivities,
+                                                  consider.covariance),
+                   conditional_pose_covariances=list(estimate.pose_covariances),
+                   parameter_sensitivities=sensitivities)
+
+
+def _graph_sensitivities(factory: EpochFactors, epochs: Sequence[EpochObservation],
+                         stamps: NDArray[np.int64], graph: gtsam.NonlinearFactorGraph,
+                         values: gtsam.Values, consider: ParameterUncertainty,
+                         rss: bool) -> NDArray[np.float64]:
+    """``S`` of the graph smoother's poses: its graph rebuilt with the uncertain parameters as
+    a variable (``factory``), the other factors (gain priors) kept, linearized at the solution
+    and eliminated with the parameters last (:func:`~qada_gtsam.estimation.consider.
+    graph_sensitivities`)."""
+    if rss and (consider.selection.fixed.size != 3
+                or tuple(consider.selection.estimated) != (0, 1, 2)):
+        raise ValueError("the RSS smoother carries a 3x3 intrinsics covariance of um, vm, h "
+                         "with all three uncertain")
+    rebuilt = gtsam.NonlinearFactorGraph()
+    for index, epoch in enumerate(epochs):
+        dt = (stamps[index] - stamps[index - 1]) * 1e-9 if index > 0 else None
+        rebuilt.push_back(factory.factors(index, epoch, dt))
+    # the solved graph's first factors are the same ones with the parameters fixed, in order
+    for index in range(rebuilt.size(), graph.size()):  # gain priors and the like
+        rebuilt.add(graph.at(index))
+    at = gtsam.Values(values)
+    at.insert(INTRINSICS_KEY, consider.selection.start() if not rss
+              else consider.selection.fixed)
+    return graph_sensitivities(rebuilt.linearize(at), INTRINSICS_KEY,
+                               [pose_key(index) for index in range(len(epochs))],
+                               consider.size)
 
 
 def batchable(epochs: Sequence[EpochObservation], intrinsics_mode: str, prior: MotionPrior,
