@@ -24,6 +24,12 @@ from qada_gtsam.config import ReceiverSpec
 from qada_gtsam.estimation.batched_exclusion import estimate_poses_robust
 from qada_gtsam.estimation.batched_pose import estimate_poses_batched
 from qada_gtsam.estimation.calibration import Observability, calibrate
+from qada_gtsam.estimation.consider import (
+    ParameterUncertainty,
+    conditional_covariances,
+    epoch_sensitivities,
+    with_consider,
+)
 from qada_gtsam.estimation.ekf import GATE_ALPHA, run_ekf
 from qada_gtsam.estimation.fit_test import FitTest, residual_fit
 from qada_gtsam.estimation.online import track_online
@@ -282,6 +288,10 @@ class LogTrack:
     dark_rule_dropped : int
         LED observations the trackers with an IMU left out as too close to the importer's dark
         rule (:mod:`~qada_gtsam.estimation.dark_rule`).
+    considered : tuple of str
+        The receiver file's parameters whose covariance the poses' covariances carry (the
+        consider form, :mod:`~qada_gtsam.estimation.consider`); empty when it states none or
+        the parameters were given as exact.
     """
 
     mode: str
@@ -293,6 +303,7 @@ class LogTrack:
     latency: Latency | None = None
     warnings: tuple[str, ...] = ()
     dark_rule_dropped: int = 0
+    considered: tuple[str, ...] = ()
 
     @property
     def coverage(self) -> float:
@@ -391,14 +402,27 @@ def track_log(data: LogEpochs, receiver: ReceiverSpec, *, mode: str = "smooth",
     uses the raw RSS with LED gain variables (shared by the whole log in smooth, isam2 and
     fixed-lag; per epoch in epoch mode); the EKF has no gains in its state and refuses it.
     ``solver`` chooses the smoother of ``smooth`` (:func:`smooth_trajectory`).
+
+    Unless ``intrinsics`` are given (then taken as exact), the receiver file's parameter
+    covariance (``parameter_covariance``, else ``intrinsics_covariance``) enters every pose's
+    covariance as a nuisance parameter held at the file's values: ``C + S P S^T`` with
+    ``S = d(pose) / d(theta)`` (:mod:`~qada_gtsam.estimation.consider`; the Schmidt-Kalman
+    filter in ``ekf``). The fit test's leverage takes the ``C``.
     """
     measurement = check_measurement(measurement, mode)
     rss = replace(rss or RssSettings(), robust=robust) if robust != "none" else rss
     measured = {"measurement": measurement, "rss": rss, "led_map": data.led_map}
     data = with_log_noise_level(data)
     stamps = data.stamps_ns
+    uncertainty = None if intrinsics is not None else ParameterUncertainty.of(receiver)
+    warnings: list[str] = []
+    if (uncertainty is not None and mode == "epoch"
+            and measurement is Measurement.RSS):  # its per-epoch LED gains: no S here
+        warnings.append("--mode epoch with --measurement rss: the poses' covariances do not "
+                        "carry the receiver file's parameter covariance (the other modes do)")
+        uncertainty = None
     start = time.perf_counter()
-    latency = None
+    latency, sensitivities, conditional = None, None, None
     if mode == "epoch" and per_epoch_batchable(data.epochs, weighting, robust, measurement):
         poses, covariances = _batched_epoch_poses(data.epochs, receiver, intrinsics, robust)
     elif mode == "epoch":
@@ -409,25 +433,40 @@ def track_log(data: LogEpochs, receiver: ReceiverSpec, *, mode: str = "smooth",
     elif mode == "smooth":
         result = smooth_trajectory(data.epochs, stamps, receiver, intrinsics=intrinsics,
                                    prior=prior, weighting=weighting, robust=robust,
-                                   pose_covariances=True, solver=solver, **measured)
+                                   pose_covariances=True, solver=solver, consider=uncertainty,
+                                   **measured)
         poses, covariances = list(result.poses), list(result.pose_covariances)
+        conditional = result.conditional_pose_covariances
     elif mode == "ekf":
         result = run_ekf(data.epochs, stamps, receiver, intrinsics=intrinsics,
-                         gate_alpha=GATE_ALPHA if robust != "none" else None)
+                         gate_alpha=GATE_ALPHA if robust != "none" else None,
+                         consider=uncertainty)
         poses, covariances = list(result.poses), list(result.covariances)
+        sensitivities = result.parameter_sensitivities
         latency = Latency.of(stamps, result.ms_per_epoch, result.cpu_ms_per_epoch)
     else:
         result = track_online(data.epochs, stamps, receiver, mode=mode, lag_s=lag_s,
                               intrinsics=intrinsics, prior=prior, weighting=weighting,
-                              robust=robust, covariances=True, **measured)
+                              robust=robust, covariances=True, consider=uncertainty,
+                              **measured)
         poses, covariances = list(result.online_poses), list(result.online_covariances)
+        sensitivities = result.parameter_sensitivities
         latency = Latency.of(stamps, result.ms_per_epoch, result.cpu_ms_per_epoch)
+    if mode == "epoch" and uncertainty is not None:  # per epoch: C + S P S^T
+        conditional = covariances
+        covariances = with_consider(covariances, epoch_sensitivities(
+            data.epochs, poses, uncertainty, receiver, weighting, robust), uncertainty.covariance)
     seconds = time.perf_counter() - start
-    fit = residual_fit(data.epochs, poses, covariances, intrinsics or receiver.intrinsics, [],
+    if conditional is None:
+        conditional = conditional_covariances(
+            covariances, sensitivities, None if uncertainty is None else uncertainty.covariance)
+    fit = residual_fit(data.epochs, poses, conditional, intrinsics or receiver.intrinsics, [],
                        receiver.aperture_radius, receiver.noise_correlation, data.noise_level,
                        parameter_covariance=None if intrinsics is not None
                        else receiver.parameter_covariance)
-    return LogTrack(mode, stamps, poses, covariances, seconds, fit, latency)
+    return LogTrack(mode, stamps, poses, covariances, seconds, fit, latency,
+                    warnings=tuple(warnings),
+                    considered=() if uncertainty is None else tuple(uncertainty.names))
 
 
 def track_log_inertial(data: LogEpochs, imu: ImuTrack, receiver: ReceiverSpec, spec: ImuSpec, *,

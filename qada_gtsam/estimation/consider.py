@@ -47,7 +47,7 @@ from qada_gtsam.model.measurement import predict_mu
 from qada_gtsam.model.observation import normdiff_whitener
 
 #: Standard deviation of the pin on ``theta`` in the online solvers, relative to the file's.
-PIN_RELATIVE_STD = 1e-3
+PIN_RELATIVE_STD = 1e-5
 
 
 @dataclass(frozen=True)
@@ -246,3 +246,47 @@ def graph_sensitivities(linear: gtsam.GaussianFactorGraph, theta_key: int,
         for row, key in enumerate(pose_keys):
             out[row, :, column] = moved.at(key) - base.at(key)
     return out
+
+
+def schmidt_update(covariance: NDArray[np.float64], jacobian: NDArray[np.float64],
+                   noise: NDArray[np.float64], innovation: NDArray[np.float64],
+                   considered_from: int) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """One Schmidt-Kalman update: the error state's entries from ``considered_from`` on are
+    considered parameters, kept at their values (zero gain) while their covariance and their
+    cross-covariance with the rest shape the other entries' gain and covariance.
+
+    ``K = P H^T (H P H^T + R)^-1`` with its considered rows zeroed; Joseph's form
+    ``P' = (I - K H) P (I - K H)^T + K R K^T`` (the covariance of that suboptimal gain's error).
+    For the estimated entries ``K``, ``P'_xx`` and ``P'_x,theta`` equal the augmented EKF's;
+    ``P'_theta,theta = P_theta,theta``.
+
+    Parameters
+    ----------
+    covariance : ndarray, shape (n, n)
+    jacobian : ndarray, shape (m, n)
+    noise : ndarray, shape (m, m)
+    innovation : ndarray, shape (m,)
+        ``z - h(x)``.
+    considered_from : int
+
+    Returns
+    -------
+    delta : ndarray, shape (n,)
+        The error-state update (zero in the considered entries).
+    covariance : ndarray, shape (n, n)
+    """
+    cross = covariance @ jacobian.T
+    gain = np.linalg.solve(jacobian @ cross + noise, cross.T).T
+    gain[considered_from:] = 0.0
+    reduction = np.eye(covariance.shape[0]) - gain @ jacobian
+    updated = reduction @ covariance @ reduction.T + gain @ noise @ gain.T
+    return gain @ innovation, 0.5 * (updated + updated.T)
+
+
+def state_sensitivity(covariance: NDArray[np.float64], considered_from: int,
+                      rows: slice = slice(0, 6)) -> NDArray[np.float64]:
+    """``S = P_x,theta P_theta,theta^-1`` of a Schmidt filter's ``rows`` (default the pose's),
+    shape (rows, E): the estimate's error is ``S`` times the parameters' error plus a part
+    uncorrelated with it."""
+    considered = covariance[considered_from:, considered_from:]
+    return np.linalg.solve(considered, covariance[rows, considered_from:].T).T

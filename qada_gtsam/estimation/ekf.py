@@ -44,6 +44,7 @@ from scipy.stats import chi2
 
 from qada_gtsam.config import ReceiverSpec
 from qada_gtsam.epoch import EpochObservation
+from qada_gtsam.estimation.consider import ParameterUncertainty, schmidt_update, state_sensitivity
 from qada_gtsam.estimation.noise_level import absolute_epochs
 from qada_gtsam.estimation.outliers import DivergenceMonitor
 from qada_gtsam.estimation.pose import tracking_start
@@ -64,7 +65,8 @@ GATE_ALPHA = 1e-3
 class EkfEstimate:
     """Per-epoch filtered poses, their 6x6 covariances (``[theta, rho]``), update times (wall,
     ms; ``cpu_ms_per_epoch`` their CPU time) and the intrinsics at the end (estimated along when
-    they were uncertain)."""
+    they were uncertain); with considered parameters (the Schmidt filter) the sensitivities
+    ``S = P_x,theta P_theta,theta^-1`` of each pose, (K, 6, E), NaN before the start."""
 
     stamps_ns: NDArray[np.int64]
     poses: list[gtsam.Pose3 | None]
@@ -74,6 +76,7 @@ class EkfEstimate:
     gated_leds: int = 0
     restarts: int = 0
     cpu_ms_per_epoch: NDArray[np.float64] | None = None
+    parameter_sensitivities: NDArray[np.float64] | None = None
 
     @property
     def coverage(self) -> float:
@@ -102,22 +105,33 @@ def run_ekf(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64],
             receiver: ReceiverSpec, *, intrinsics: Intrinsics | None = None,
             motion: ConstantVelocityPrior | None = None,
             intrinsics_covariance: NDArray[np.float64] | None = None,
-            gate_alpha: float | None = None) -> EkfEstimate:
+            gate_alpha: float | None = None,
+            consider: ParameterUncertainty | None = None) -> EkfEstimate:
     """Filter a log epoch by epoch; it starts at the first epoch with a start pose
     (:func:`~qada_gtsam.estimation.pose.tracking_start`: 4 or more LEDs).
 
     ``motion`` holds the noise densities (default: those of :class:`ConstantVelocityPrior`);
     ``intrinsics_covariance`` (3x3 over ``[um, vm, h]``, m^2, or 7x7 over the as-built ``theta``)
     makes the receiver's parameters uncertain and estimated along; ``gate_alpha`` turns on
-    innovation gating and restarts (module docstring).
+    innovation gating and restarts (module docstring). ``consider`` (the receiver file's
+    parameters and covariance) makes it the Schmidt-Kalman filter: the parameters in the error
+    state under that covariance with zero gain, held at the file's values, so that the poses'
+    covariances carry their uncertainty (:func:`~qada_gtsam.estimation.consider.schmidt_update`).
     """
     stamps = np.asarray(stamps_ns, dtype=np.int64)
     if stamps.size != len(epochs) or np.any(np.diff(stamps) <= 0):
         raise ValueError("need one strictly increasing timestamp per epoch")
     motion = motion or ConstantVelocityPrior()
+    if consider is not None and intrinsics_covariance is not None:
+        raise ValueError("give either intrinsics_covariance (estimated along) or consider "
+                         "(held at the file's values), not both")
     selection = ParameterSelection.for_covariance(intrinsics or receiver.intrinsics,
                                                   intrinsics_covariance)
+    if consider is not None:
+        selection, intrinsics_covariance = consider.selection, consider.covariance
     k, estimated = selection.fixed, len(selection.estimated)
+    sensitivities = (None if consider is None
+                     else np.full((len(epochs), 6, estimated), np.nan))
     epochs = absolute_epochs(epochs, receiver, k, causal=True)  # the motion model has units
     dim = 9 + estimated
     ekf = ExtendedKalmanFilter(dim_x=dim, dim_z=2)
@@ -173,14 +187,18 @@ def run_ekf(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64],
             noise = np.zeros((2 * len(epoch), 2 * len(epoch)))
             for row, block in enumerate(blocks):
                 noise[2 * row:2 * row + 2, 2 * row:2 * row + 2] = block
-            ekf.update(epoch.t.reshape(-1, 1), lambda _x, H=jacobian: H,
-                       lambda _x, mu=prediction_mu: mu.reshape(-1, 1), R=noise)
-            delta = ekf.x.ravel()
+            if consider is None:
+                ekf.update(epoch.t.reshape(-1, 1), lambda _x, H=jacobian: H,
+                           lambda _x, mu=prediction_mu: mu.reshape(-1, 1), R=noise)
+                delta = ekf.x.ravel()
+            else:  # the Schmidt-Kalman filter: no gain for the considered parameters
+                delta, ekf.P = schmidt_update(ekf.P, jacobian, noise,
+                                              (epoch.t - prediction_mu).reshape(-1), 9)
             pose = pose.retract(delta[:6])
             velocity = velocity + delta[6:9]
-            if estimated:
+            if estimated and consider is None:
                 k = k.copy()
-                k[:estimated] += delta[9:]
+                k[list(selection.estimated)] += delta[9:]
             reset = np.eye(dim)
             reset[0:3, 0:3] -= 0.5 * _skew(delta[:3])
             ekf.P = reset @ ekf.P @ reset.T
@@ -188,8 +206,11 @@ def run_ekf(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64],
         poses[index] = pose
         covariances[index] = ekf.P[:6, :6].copy()
         clock.stop(index)
+        if sensitivities is not None:
+            sensitivities[index] = state_sensitivity(ekf.P, 9)
     return EkfEstimate(stamps, poses, covariances, clock.wall_ms, Intrinsics.from_vector(k), gated,
-                       restarts, cpu_ms_per_epoch=clock.cpu_ms)
+                       restarts, cpu_ms_per_epoch=clock.cpu_ms,
+                       parameter_sensitivities=sensitivities)
 
 
 def _innovation_gate(innovation: NDArray[np.float64], jacobian: NDArray[np.float64],

@@ -95,6 +95,13 @@ class _Solver:
         """Marginal covariance of ``key``."""
         return self.solver.marginalCovariance(key)
 
+    def joint_covariance(self, keys: list[int]) -> NDArray[np.float64]:
+        """Joint marginal covariance of ``keys``, blocks in their order."""
+        isam = (self.solver.getISAM2() if isinstance(self.solver, gtsam.IncrementalFixedLagSmoother)
+                else self.solver)
+        marginal = isam.jointMarginalCovariance(keys)
+        return np.block([[marginal.at(a, b) for b in keys] for a in keys])
+
     def smoothed_poses(self) -> dict[int, gtsam.Pose3]:
         """Every pose's latest estimate by epoch index: those still held, smoothed by all the
         data, and the older ones as they were let go."""

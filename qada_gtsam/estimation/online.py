@@ -36,6 +36,7 @@ from numpy.typing import NDArray
 
 from qada_gtsam.config import LedMap, ReceiverSpec
 from qada_gtsam.epoch import EpochObservation
+from qada_gtsam.estimation.consider import ParameterUncertainty, consider_covariance, split_joint
 from qada_gtsam.estimation.incremental import ISAM2_HORIZON_S, AnchoredIsam2, FixedLag
 from qada_gtsam.estimation.noise_level import absolute_epochs
 from qada_gtsam.estimation.outliers import DivergenceMonitor, OutlierTest, led_distances
@@ -76,6 +77,9 @@ class OnlineEstimate:
         Wall time of each update, ms (NaN before tracking started), without the covariance query.
     cpu_ms_per_epoch : ndarray, shape (K,), optional
         The same updates' CPU time (:mod:`~qada_gtsam.estimation.update_clock`), ms.
+    parameter_sensitivities : ndarray, shape (K, 6, E), optional
+        With ``consider`` and covariances: ``S`` of each online pose for the uncertain
+        parameters (NaN where none); ``online_covariances`` then hold ``C + S P S^T``.
     intrinsics : Intrinsics, optional
         The final estimate of uncertain intrinsics (None when they were fixed).
     flagged_epochs : int
@@ -99,6 +103,7 @@ class OnlineEstimate:
     restarts: int = 0
     dark_rule_dropped: int = 0
     cpu_ms_per_epoch: NDArray[np.float64] | None = None
+    parameter_sensitivities: NDArray[np.float64] | None = None
 
     @property
     def coverage(self) -> float:
@@ -124,7 +129,8 @@ def track_online(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64
                  measurement: Measurement | str = Measurement.NORMDIFF,
                  rss: RssSettings | None = None, led_map: LedMap | None = None,
                  horizon_s: float | None = ISAM2_HORIZON_S,
-                 clock: UpdateClock | None = None) -> OnlineEstimate:
+                 clock: UpdateClock | None = None,
+                 consider: ParameterUncertainty | None = None) -> OnlineEstimate:
     """Track a log epoch by epoch with ISAM2 or the fixed-lag smoother (module docstring).
 
     With ``intrinsics_covariance`` (3x3 over ``[um, vm, h]`` in m^2, e.g. a calibration's, or
@@ -138,6 +144,11 @@ def track_online(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64
     ``horizon_s`` is the history ISAM2 holds (``None``: the whole log, at a cost per epoch that
     grows with it). ``clock`` (of ``len(epochs)``) records the update times: a benchmark's, with
     a yardstick.
+
+    ``consider`` (the receiver file's parameters and covariance) holds the parameters at the
+    file's values and carries their covariance into the poses' as a nuisance (the consider form
+    of :mod:`~qada_gtsam.estimation.consider`): the parameters are a variable pinned there, and
+    each pose's covariance is ``C + S P S^T`` from its joint marginal with them.
     """
     if mode not in ONLINE_MODES:
         raise ValueError(f"mode must be one of {ONLINE_MODES}, got {mode!r}")
@@ -146,10 +157,17 @@ def track_online(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64
         raise ValueError("need one strictly increasing timestamp per epoch")
     if mode == "fixed-lag" and not lag_s > 0:
         raise ValueError(f"the lag must be positive, got {lag_s} s")
+    if consider is not None and intrinsics_covariance is not None:
+        raise ValueError("give either intrinsics_covariance (estimated along) or consider "
+                         "(held at the file's values), not both")
     selection = ParameterSelection.for_covariance(intrinsics or receiver.intrinsics,
                                                   intrinsics_covariance)
+    if consider is not None:
+        selection, intrinsics_covariance = consider.selection, consider.pinned_covariance()
     k = selection.fixed
     variable = intrinsics_covariance is not None
+    sensitivities = (np.full((len(epochs), 6, consider.size), np.nan)
+                     if consider is not None and covariances else None)
     epochs = absolute_epochs(epochs, receiver, k, causal=True)
     variables = (RssVariables(rss or RssSettings(), receiver, led_map=led_map)
                  if Measurement(measurement) is Measurement.RSS else None)
@@ -214,7 +232,11 @@ def track_online(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64
         clock.stop(index)
         if covariances:  # not timed: a robot that wants them pays this on top
             try:
-                online_cov[index] = solver.covariance(pose_key(index))
+                if sensitivities is None:
+                    online_cov[index] = solver.covariance(pose_key(index))
+                else:
+                    online_cov[index], sensitivities[index] = considered(
+                        solver.joint_covariance([pose_key(index), INTRINSICS_KEY]), consider)
             except RuntimeError:  # indeterminate: e.g. h unobservable under a loose prior
                 online_cov[index] = None
     final = None
@@ -222,12 +244,21 @@ def track_online(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64
         smoothed = solver.smoothed_poses()
         final = [smoothed.get(i) if i >= started else None for i in range(len(epochs))]
     estimated = None
-    if variable and started is not None:
+    if variable and started is not None and consider is None:
         vector = solver.vector(INTRINSICS_KEY)
         estimated = (selection.intrinsics(vector) if variables is None
                      else Intrinsics.from_vector(vector))
     return OnlineEstimate(mode, stamps, online, online_cov, final, clock.wall_ms, estimated,
-                          flagged, restarts, cpu_ms_per_epoch=clock.cpu_ms)
+                          flagged, restarts, cpu_ms_per_epoch=clock.cpu_ms,
+                          parameter_sensitivities=sensitivities)
+
+
+def considered(joint: NDArray[np.float64], consider: ParameterUncertainty
+               ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """A pose's consider covariance ``C + S P S^T`` and its ``S`` from its joint marginal with
+    the pinned parameters (:func:`~qada_gtsam.estimation.consider.split_joint`)."""
+    conditional, sensitivity = split_joint(joint)
+    return consider_covariance(conditional, sensitivity, consider.covariance), sensitivity
 
 
 def _diverged(monitor: DivergenceMonitor, epoch: EpochObservation, pose: gtsam.Pose3,

@@ -1,0 +1,226 @@
+"""The receiver file's parameter covariance in the tracked poses: the consider form (issue 24).
+
+Each estimator's sensitivity ``S = d(pose) / d(theta)`` is checked against finite differences
+(the estimator re-run with ``theta`` moved), the Schmidt update against the augmented Kalman
+update's algebra, and ``C + S P S^T`` against the estimator's own covariance.
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+from filterpy.kalman import ExtendedKalmanFilter
+
+from qada_gtsam.estimation.consider import (
+    ParameterUncertainty,
+    conditional_covariances,
+    consider_covariance,
+    epoch_sensitivities,
+    schmidt_update,
+    split_joint,
+)
+from qada_gtsam.estimation.ekf import run_ekf
+from qada_gtsam.estimation.online import track_online
+from qada_gtsam.estimation.pose import estimate_pose
+from qada_gtsam.estimation.trajectory import smooth_trajectory
+from qada_gtsam.intrinsics import Intrinsics
+from qada_gtsam.log_pipeline import with_log_noise_level
+from qada_gtsam.rss_log import log_epochs
+from qada_gtsam.scenarios import load_scenario
+from qada_gtsam.simulated_logs import office_circle_log
+
+K0 = Intrinsics(1e-4, -5e-5, 3.0e-3)
+P3 = np.diag([1e-5, 1e-5, 2e-5]) ** 2
+#: Steps of the finite differences, m (the model is smooth on this scale).
+STEP_M = 1e-6
+
+
+def office(duration_s: float, noise_std: float | None = None, seed: int = 3):
+    """A receiver file with ``K0`` and ``P3`` and an office log of it (``noise_std`` A)."""
+    receiver = load_scenario("paper_office").receiver.with_intrinsics(K0, P3)
+    simulated = office_circle_log(np.random.default_rng(seed), power_w=5.0,
+                                  duration_s=duration_s,
+                                  receiver=replace(receiver, noise_std=noise_std))
+    data = with_log_noise_level(log_epochs(simulated.log, simulated.led_map, simulated.receiver))
+    return receiver, data
+
+
+def moved(column: int, sign: float) -> Intrinsics:
+    vector = K0.as_vector()
+    vector[column] += sign * STEP_M
+    return Intrinsics.from_vector(vector)
+
+
+def finite_difference(solve, column: int) -> np.ndarray:
+    """Central difference of the poses ``solve(intrinsics)`` returns, (K, 6) per metre."""
+    minus, plus = solve(moved(column, -1.0)), solve(moved(column, 1.0))
+    return np.array([a.localCoordinates(b) for a, b in zip(minus, plus, strict=True)]) / (
+        2 * STEP_M)
+
+
+def test_uncertainty_reads_the_receiver_file_and_drops_exact_entries():
+    receiver = load_scenario("paper_office").receiver
+    assert ParameterUncertainty.of(receiver) is None
+    uncertainty = ParameterUncertainty.of(receiver.with_intrinsics(K0, P3))
+    assert uncertainty.names == ["um", "vm", "h"] and uncertainty.selection.fixed.size == 3
+    full = np.zeros((7, 7))
+    full[:3, :3], full[3, 3] = P3, 1e-6
+    built = ParameterUncertainty.of(receiver.with_intrinsics(K0, parameter_covariance=full))
+    assert built.names == ["um", "vm", "h", "gain_2"] and built.selection.fixed.size == 7
+    np.testing.assert_array_equal(built.covariance, full[:4, :4])
+
+
+def test_consider_algebra_round_trips():
+    rng = np.random.default_rng(0)
+    root = rng.normal(size=(9, 9))
+    joint = root @ root.T
+    conditional, sensitivity = split_joint(joint)
+    np.testing.assert_allclose(consider_covariance(conditional, sensitivity, joint[6:, 6:]),
+                               joint[:6, :6], rtol=1e-12, atol=1e-12)
+    back = conditional_covariances([joint[:6, :6]], sensitivity[None], joint[6:, 6:])[0]
+    np.testing.assert_allclose(back, conditional, rtol=1e-10, atol=1e-10)
+
+
+@pytest.mark.parametrize("solver", ["batched", "graph"])
+def test_smoother_sensitivity_is_the_derivative_of_the_solution(solver):
+    """Noise-free, the Gauss-Newton sensitivity is the exact derivative of the re-solved
+    smoother (measured: 7e-5 of the largest entry, the differences' own error)."""
+    receiver, data = office(3.0, noise_std=4e-12)
+    consider = ParameterUncertainty.of(receiver)
+    result = smooth_trajectory(data.epochs, data.stamps_ns, receiver, pose_covariances=True,
+                               consider=consider, solver=solver, max_iterations=100)
+
+    def solve(intrinsics):
+        return smooth_trajectory(data.epochs, data.stamps_ns, receiver, intrinsics=intrinsics,
+                                 solver=solver, initial_poses=result.poses,
+                                 max_iterations=100).poses
+
+    for column in range(3):
+        expected = finite_difference(solve, column)
+        error = np.abs(result.parameter_sensitivities[:, :, column] - expected).max()
+        assert error < 1e-3 * np.abs(expected).max()
+    for total, held, sensitivity in zip(result.pose_covariances,
+                                        result.conditional_pose_covariances,
+                                        result.parameter_sensitivities, strict=True):
+        np.testing.assert_allclose(total, held + sensitivity @ P3 @ sensitivity.T, rtol=1e-9)
+
+
+def test_batched_and_graph_smoothers_give_the_same_sensitivities():
+    receiver, data = office(2.0)
+    consider = ParameterUncertainty.of(receiver)
+    batched, graph = (smooth_trajectory(data.epochs, data.stamps_ns, receiver,
+                                        pose_covariances=True, consider=consider, solver=solver)
+                      for solver in ("batched", "graph"))
+    scale = np.abs(batched.parameter_sensitivities).max()
+    np.testing.assert_allclose(batched.parameter_sensitivities, graph.parameter_sensitivities,
+                               atol=1e-6 * scale)
+
+
+@pytest.mark.parametrize("mode", ["isam2", "fixed-lag"])
+def test_online_sensitivity_follows_the_re_run_tracker(mode):
+    """The pin holds the estimate at the file's values (the poses of the tracker with the
+    parameters fixed) and the regression on it is the tracker's sensitivity. Noise-free the
+    finite differences agree to 1.0% of the largest entry (measured; the rest is the tracker's
+    linearization at a prediction that itself moves with ``theta``). The pin is checked at the
+    office's noise: noise-free data would hold ``theta`` a million times tighter than ``P``
+    and pull it against the pin."""
+    receiver, data = office(3.0)
+    consider = ParameterUncertainty.of(receiver)
+    result = track_online(data.epochs, data.stamps_ns, receiver, mode=mode, covariances=True,
+                          consider=consider)
+    fixed = track_online(data.epochs, data.stamps_ns, receiver, mode=mode, covariances=True)
+    for pose, reference, covariance in zip(result.online_poses, fixed.online_poses,
+                                           fixed.online_covariances, strict=True):
+        error = pose.localCoordinates(reference)
+        assert error @ np.linalg.solve(covariance, error) < 1e-3**2
+    held = conditional_covariances(result.online_covariances, result.parameter_sensitivities,
+                                   P3)
+    for covariance, reference in zip(held, fixed.online_covariances, strict=True):
+        np.testing.assert_allclose(covariance, reference, rtol=1e-5, atol=1e-8 * np.abs(
+            reference).max())
+
+    receiver, data = office(3.0, noise_std=4e-12)
+    result = track_online(data.epochs, data.stamps_ns, receiver, mode=mode, covariances=True,
+                          consider=consider)
+
+    def solve(intrinsics):
+        return track_online(data.epochs, data.stamps_ns, receiver, mode=mode,
+                            intrinsics=intrinsics).online_poses
+
+    for column in range(3):
+        expected = finite_difference(solve, column)
+        error = np.abs(result.parameter_sensitivities[:, :, column] - expected).max()
+        assert error < 0.02 * np.abs(expected).max()
+
+def test_schmidt_update_is_the_augmented_update_without_the_parameters_gain():
+    rng = np.random.default_rng(4)
+    size, considered, rows = 12, 9, 10
+    root = rng.normal(size=(size, size))
+    covariance = root @ root.T + np.eye(size)
+    jacobian = rng.normal(size=(rows, size))
+    noise_root = rng.normal(size=(rows, rows))
+    noise = noise_root @ noise_root.T + np.eye(rows)
+    innovation = rng.normal(size=rows)
+    delta, updated = schmidt_update(covariance, jacobian, noise, innovation, considered)
+
+    augmented = ExtendedKalmanFilter(dim_x=size, dim_z=rows)
+    augmented.x, augmented.P = np.zeros((size, 1)), covariance.copy()
+    augmented.update(innovation.reshape(-1, 1), lambda _x: jacobian,
+                     lambda _x: np.zeros((rows, 1)), R=noise)
+    np.testing.assert_allclose(delta[:considered], augmented.x.ravel()[:considered], rtol=1e-10)
+    np.testing.assert_array_equal(delta[considered:], 0.0)
+    np.testing.assert_allclose(updated[:considered], augmented.P[:considered], rtol=1e-9,
+                               atol=1e-12)
+    np.testing.assert_allclose(updated[considered:, considered:],
+                               covariance[considered:, considered:], rtol=1e-12)
+    # the augmented filter learns the parameters; the Schmidt filter does not
+    assert np.trace(augmented.P[considered:, considered:]) < np.trace(
+        covariance[considered:, considered:])
+
+
+def test_schmidt_ekf_sensitivity_follows_the_re_run_filter():
+    """``P_x,theta P_theta,theta^-1`` is the filter's sensitivity to the considered values, to
+    6.2% of the largest entry after the first second on this log (measured: the filter's gain
+    moves with its linearization point, a term the covariance algebra leaves out; the start
+    pose's own dependence on the values, through the closed form, decays within that second).
+    Noise-free data are no test here: the pose covariance is then all ``S P S^T``, rank 3, and
+    the update loses its precision."""
+    receiver, data = office(5.0)
+    consider = ParameterUncertainty.of(receiver)
+    result = run_ekf(data.epochs, data.stamps_ns, receiver, consider=consider)
+    plain = run_ekf(data.epochs, data.stamps_ns, receiver)
+
+    def solve(intrinsics):
+        return run_ekf(data.epochs, data.stamps_ns, receiver.with_intrinsics(intrinsics, P3),
+                       consider=ParameterUncertainty.of(receiver.with_intrinsics(intrinsics,
+                                                                                 P3))).poses
+
+    later = slice(50, None)
+    for column in range(3):
+        expected = finite_difference(solve, column)[later]
+        error = np.abs(result.parameter_sensitivities[later, :, column] - expected).max()
+        assert error < 0.08 * np.abs(expected).max()
+    # the consider covariance exceeds the filter's with the parameters exact, most along z
+    ratio = result.covariances[-1][5, 5] / plain.covariances[-1][5, 5]
+    assert ratio > 2.0
+
+
+def test_epoch_sensitivity_is_the_derivative_of_the_per_epoch_solution():
+    receiver, data = office(4.0, noise_std=4e-12)
+    epochs = [epoch for epoch in data.epochs[::40] if len(epoch) >= 5]
+    assert len(epochs) >= 3
+    consider = ParameterUncertainty.of(receiver)
+    poses = [estimate_pose(epoch, receiver).world_T_rx for epoch in epochs]
+    sensitivities = epoch_sensitivities(epochs, poses, consider, receiver)
+
+    def solve(intrinsics):
+        return [estimate_pose(epoch, receiver, intrinsics=intrinsics).world_T_rx
+                for epoch in epochs]
+
+    for column in range(3):
+        expected = finite_difference(solve, column)
+        np.testing.assert_allclose(sensitivities[:, :, column], expected,
+                                   atol=1e-3 * np.abs(expected).max())
+
