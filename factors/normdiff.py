@@ -339,3 +339,36 @@ def pose_intrinsics_factor(pose_key: int, intrinsics_key: int, model: NormDiffMo
     residual = _Residual(model, None, selection)
     noise = gtsam.noiseModel.Unit.Create(2 * len(model.epoch))
     return gtsam.CustomFactor(noise, [pose_key, intrinsics_key], residual.pose_and_intrinsics)
+
+
+class _BodyIntrinsicsResidual(_BodyResidual):
+    """:class:`_BodyResidual` with the receiver's parameters a variable (key 1): the entries of
+    ``selection`` estimated, the rest fixed."""
+
+    def __init__(self, model: NormDiffModel, body_T_rx: gtsam.Pose3,
+                 selection: ParameterSelection) -> None:
+        super().__init__(model, selection.fixed, body_T_rx)
+        self.selection = selection
+
+    def body_pose_and_intrinsics(self, factor: gtsam.CustomFactor, values: gtsam.Values,
+                                 jacobians: list[NDArray[np.float64]] | None
+                                 ) -> NDArray[np.float64]:
+        keys = factor.keys()
+        world_T_rx = values.atPose3(keys[0]).compose(self.body_T_rx)
+        k = self.selection.full(values.atVector(keys[1]))
+        error, d_pose, d_k = self.evaluate(world_T_rx, k, jacobians is not None)
+        if jacobians is not None:
+            jacobians[0] = d_pose @ self.adjoint
+            jacobians[1] = self.selection.columns(d_k)
+        return error
+
+
+def body_pose_intrinsics_factor(body_key: int, intrinsics_key: int, model: NormDiffModel,
+                                body_T_rx: gtsam.Pose3,
+                                selection: ParameterSelection) -> gtsam.CustomFactor:
+    """:func:`body_pose_factor` with the receiver's parameters a variable: the estimated entries
+    of ``selection`` (the others fixed at its values)."""
+    residual = _BodyIntrinsicsResidual(model, body_T_rx, selection)
+    noise = gtsam.noiseModel.Unit.Create(2 * len(model.epoch))
+    return gtsam.CustomFactor(noise, [body_key, intrinsics_key],
+                              residual.body_pose_and_intrinsics)

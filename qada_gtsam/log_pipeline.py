@@ -39,7 +39,7 @@ from qada_gtsam.estimation.rss_graph import GainEstimate, Measurement, RssSettin
 from qada_gtsam.estimation.trajectory import SELF_CALIBRATION_PRIOR, SOLVERS, smooth_trajectory
 from qada_gtsam.factors.motion import MotionPrior
 from qada_gtsam.imu.spec import ImuSpec
-from qada_gtsam.intrinsics import Intrinsics, ReceiverModel
+from qada_gtsam.intrinsics import Intrinsics, ReceiverModel, full_covariance
 from qada_gtsam.model.observation import normdiff_whitener
 from qada_gtsam.model.spot_model import differences_of_areas, predict_areas
 from qada_gtsam.rss_log import ImuTrack, LogEpochs, PoseTrack
@@ -136,6 +136,16 @@ class LogCalibration:
                 "epochs_used": self.epochs_used,
                 "whitened_residual_rms": float(np.sqrt(np.mean(self.residuals.whitened**2)))
                 if self.residuals.whitened.size else None}
+
+
+def calibrated_receiver(design: ReceiverSpec, calibration: LogCalibration) -> ReceiverSpec:
+    """The receiver file ``qada calibrate`` writes: ``design`` with the estimate and its
+    covariance (3x3 ``intrinsics_covariance`` for the paper's model; for the as-built one the
+    7x7 ``parameter_covariance``, zero rows for what it held)."""
+    if calibration.model == ReceiverModel.PAPER.value:
+        return design.with_intrinsics(calibration.intrinsics, calibration.covariance)
+    return design.with_intrinsics(calibration.intrinsics, parameter_covariance=full_covariance(
+        calibration.observability.names, calibration.covariance))
 
 
 def with_log_noise_level(data: LogEpochs) -> LogEpochs:
@@ -476,6 +486,7 @@ def track_log_inertial(data: LogEpochs, imu: ImuTrack, receiver: ReceiverSpec, s
     with GTSAM's preintegrated IMU factors
     (:func:`~qada_gtsam.estimation.inertial.smooth_inertial`); ``isam2`` and ``fixed-lag``: the
     same graph tracked online; ``ekf``: the inertial error-state EKF. Then the fit test.
+    The receiver file's parameter covariance enters the poses' as in :func:`track_log`.
     The stream is validated and its integration intervals planned once, here. Intervals it does
     not cover get the constant-velocity prior (the EKF holds its state there; its gaps are in the
     validation's line), and a warning says how many; skipped IMU samples are counted in another."""
@@ -491,6 +502,7 @@ def track_log_inertial(data: LogEpochs, imu: ImuTrack, receiver: ReceiverSpec, s
     if mode not in ("smooth", "isam2", "fixed-lag", "ekf"):
         raise ValueError(f"--imu serves smooth, isam2, fixed-lag and ekf, not {mode!r}")
     data = with_log_noise_level(data)
+    uncertainty = None if intrinsics is not None else ParameterUncertainty.of(receiver)
     validation = validate_imu(imu, spec.update_rate, MAX_IMU_GAP_SAMPLES)
     intervals = (None if mode == "ekf"  # the EKF holds its state over a gap: no intervals
                  else imu_intervals(validation.track, spec, data.stamps_ns))
@@ -499,22 +511,27 @@ def track_log_inertial(data: LogEpochs, imu: ImuTrack, receiver: ReceiverSpec, s
     latency = None
     if mode == "smooth":
         result = smooth_inertial(data.epochs, data.stamps_ns, receiver, validation.track, spec,
-                                 intrinsics=intrinsics, intervals=intervals)
+                                 intrinsics=intrinsics, intervals=intervals,
+                                 consider=uncertainty)
         poses, covariances = list(result.poses), list(result.pose_covariances)
         stopped = None if result.converged else result.reason
     elif mode == "ekf":
         result = run_inertial_ekf(data.epochs, data.stamps_ns, receiver, validation.track, spec,
-                                  intrinsics=intrinsics)
+                                  intrinsics=intrinsics, consider=uncertainty)
         poses, covariances, stopped = list(result.poses), list(result.covariances), None
         latency = Latency.of(data.stamps_ns, result.ms_per_epoch, result.cpu_ms_per_epoch)
     else:
         result = track_online_inertial(data.epochs, data.stamps_ns, receiver, validation.track,
                                        spec, mode=mode, lag_s=lag_s, intrinsics=intrinsics,
-                                       covariances=True, intervals=intervals)
+                                       covariances=True, intervals=intervals,
+                                       consider=uncertainty)
         poses, covariances = list(result.online_poses), list(result.online_covariances)
         stopped = None
         latency = Latency.of(data.stamps_ns, result.ms_per_epoch, result.cpu_ms_per_epoch)
     seconds = time.perf_counter() - start
+    conditional = conditional_covariances(
+        covariances, result.parameter_sensitivities,
+        None if uncertainty is None else uncertainty.covariance)
     warnings = [line for line in [validation.summary()] if line]
     if uncovered:
         warnings.append(f"the IMU stream does not cover {uncovered} of "
@@ -522,9 +539,10 @@ def track_log_inertial(data: LogEpochs, imu: ImuTrack, receiver: ReceiverSpec, s
                         "stopped): they use the constant-velocity prior")
     if stopped:
         warnings.append(f"the inertial smoother stopped: {stopped}")
-    fit = residual_fit(data.epochs, poses, covariances, intrinsics or receiver.intrinsics, [],
+    fit = residual_fit(data.epochs, poses, conditional, intrinsics or receiver.intrinsics, [],
                        receiver.aperture_radius, receiver.noise_correlation, data.noise_level,
                        parameter_covariance=None if intrinsics is not None
                        else receiver.parameter_covariance)
     return LogTrack(mode, data.stamps_ns, poses, covariances, seconds, fit, latency,
-                    warnings=tuple(warnings), dark_rule_dropped=result.dark_rule_dropped)
+                    warnings=tuple(warnings), dark_rule_dropped=result.dark_rule_dropped,
+                    considered=() if uncertainty is None else tuple(uncertainty.names))

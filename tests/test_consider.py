@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from dataclasses import replace
 
+import gtsam
 import numpy as np
 import pytest
 from filterpy.kalman import ExtendedKalmanFilter
@@ -224,3 +225,106 @@ def test_epoch_sensitivity_is_the_derivative_of_the_per_epoch_solution():
         np.testing.assert_allclose(sensitivities[:, :, column], expected,
                                    atol=1e-3 * np.abs(expected).max())
 
+
+
+def test_body_pose_intrinsics_factor_jacobians():
+    from qada_gtsam.factors.motion import pose_key
+    from qada_gtsam.factors.normdiff import NormDiffModel, body_pose_intrinsics_factor
+    from tests.test_imu import _spec
+
+    receiver, data = office(0.2)
+    consider = ParameterUncertainty.of(receiver)
+    model = NormDiffModel(data.epochs[3], receiver.aperture_radius, receiver.noise_correlation)
+    imu_T_rx = gtsam.Pose3(_spec().rx_T_imu).inverse()
+    key, k_key = pose_key(0), gtsam.symbol("k", 0)
+    factor = body_pose_intrinsics_factor(key, k_key, model, imu_T_rx, consider.selection)
+    pose = office_truth_pose(receiver, 3).compose(imu_T_rx.inverse())
+    values = gtsam.Values()
+    values.insert(key, pose)
+    values.insert(k_key, consider.selection.start() + 1e-6)
+    analytic, _ = factor.linearize(values).jacobian()
+    numeric = []
+    for axis in range(9):
+        errors = []
+        for sign in (1.0, -1.0):
+            moved = gtsam.Values()
+            delta = np.zeros(9)
+            delta[axis] = sign * (1e-7 if axis < 6 else 1e-10)
+            moved.insert(key, pose.retract(delta[:6]))
+            moved.insert(k_key, values.atVector(k_key) + delta[6:])
+            errors.append(factor.whitenedError(moved))
+        numeric.append((errors[0] - errors[1]) / (2 * (1e-7 if axis < 6 else 1e-10)))
+    numeric = np.column_stack(numeric)
+    np.testing.assert_allclose(analytic[:, :6], numeric[:, :6], atol=1e-6 * np.abs(
+        numeric[:, :6]).max())
+    np.testing.assert_allclose(analytic[:, 6:], numeric[:, 6:], atol=1e-5 * np.abs(
+        numeric[:, 6:]).max())
+
+
+def office_truth_pose(receiver, index: int) -> gtsam.Pose3:
+    """The true pose of epoch ``index`` of :func:`office`'s log (same seed)."""
+    simulated = office_circle_log(np.random.default_rng(3), power_w=5.0, duration_s=0.2,
+                                  receiver=receiver)
+    truth = simulated.log.ground_truth
+    return gtsam.Pose3(gtsam.Rot3(truth.world_R_rx[index]), truth.world_t_rx[index])
+
+
+def imu_office(duration_s: float):
+    """A receiver file with ``K0`` and ``P3``, an office log with an IMU, the IMU's file."""
+    from tests.test_imu import _spec
+
+    spec = _spec()
+    receiver = load_scenario("paper_office").receiver.with_intrinsics(K0, P3)
+    simulated = office_circle_log(np.random.default_rng(3), power_w=5.0,
+                                  duration_s=duration_s, receiver=replace(receiver,
+                                                                          noise_std=None),
+                                  imu=spec)
+    data = with_log_noise_level(log_epochs(simulated.log, simulated.led_map, simulated.receiver))
+    return receiver, data, simulated.log.imu, spec
+
+
+@pytest.mark.parametrize("tracker", ["smooth", "isam2", "ekf"])
+def test_inertial_trackers_carry_the_parameters(tracker):
+    """With an IMU: the graph smoother's and ISAM2's ``S`` follow the re-run tracker to 0.2%
+    and 0.5% of the largest entry (measured on this log), the Schmidt filter's to 1.2% after
+    the first second; with the parameters held the poses and ``C`` are the plain tracker's."""
+    from qada_gtsam.estimation.inertial import smooth_inertial, track_online_inertial
+    from qada_gtsam.estimation.inertial_ekf import run_inertial_ekf
+
+    receiver, data, imu, spec = imu_office(3.0)
+    consider = ParameterUncertainty.of(receiver)
+
+    def run(intrinsics=None, uncertain=None):
+        if tracker == "smooth":
+            result = smooth_inertial(data.epochs, data.stamps_ns, receiver, imu, spec,
+                                     intrinsics=intrinsics, consider=uncertain)
+            return result, result.poses, result.pose_covariances
+        if tracker == "isam2":
+            result = track_online_inertial(data.epochs, data.stamps_ns, receiver, imu, spec,
+                                           intrinsics=intrinsics, covariances=True,
+                                           consider=uncertain)
+            return result, result.online_poses, result.online_covariances
+        moved = receiver.with_intrinsics(intrinsics or K0, P3)
+        result = run_inertial_ekf(data.epochs, data.stamps_ns, moved, imu, spec,
+                                  consider=uncertain and ParameterUncertainty.of(moved))
+        return result, result.poses, result.covariances
+
+    result, poses, covariances = run(uncertain=consider)
+    _, plain_poses, plain_covariances = run()
+    kept = [i for i, c in enumerate(plain_covariances) if c is not None and poses[i] is not None]
+    if tracker != "ekf":  # the Schmidt gain differs from the plain filter's by design
+        held = conditional_covariances(covariances, result.parameter_sensitivities, P3)
+        for i in kept:
+            error = poses[i].localCoordinates(plain_poses[i])
+            assert error @ np.linalg.solve(plain_covariances[i], error) < 1e-3**2
+            np.testing.assert_allclose(held[i], plain_covariances[i], rtol=1e-5,
+                                       atol=1e-8 * np.abs(plain_covariances[i]).max())
+    later = [i for i in kept if i >= (50 if tracker == "ekf" else 0)]
+    tolerance = {"smooth": 0.005, "isam2": 0.01, "ekf": 0.03}[tracker]
+    for column in (0, 2) if tracker == "smooth" else (2,):
+        expected = finite_difference(lambda intrinsics: run(
+            intrinsics, consider if tracker == "ekf" else None)[1], column)
+        error = np.abs(result.parameter_sensitivities[later, :, column] - expected[later]).max()
+        assert error < tolerance * np.abs(expected[later]).max()
+    ratio = covariances[kept[-1]][5, 5] / plain_covariances[kept[-1]][5, 5]
+    assert ratio > 2.0

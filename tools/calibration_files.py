@@ -10,8 +10,7 @@ from pathlib import Path
 import numpy as np
 
 from qada_gtsam.config import ReceiverSpec, save_receiver
-from qada_gtsam.intrinsics import full_covariance
-from qada_gtsam.log_pipeline import LogCalibration
+from qada_gtsam.log_pipeline import LogCalibration, calibrated_receiver
 
 
 def residuals_path(receiver_path: str | Path) -> Path:
@@ -36,12 +35,8 @@ def save_calibration(design: ReceiverSpec, calibration: LogCalibration, path: st
             "fit": None if calibration.fit is None else calibration.fit.to_dict()}
     if calibration.gains is not None:
         info["led_gains"] = calibration.gains.to_dict()
-    full = (None if calibration.model == "paper"
-            else full_covariance(calibration.observability.names, calibration.covariance))
-    calibrated = (design.with_intrinsics(calibration.intrinsics, calibration.covariance)
-                  if full is None else
-                  design.with_intrinsics(calibration.intrinsics, parameter_covariance=full))
-    save_receiver(calibrated, path, overwrite=overwrite, extra={"calibration": info})
+    save_receiver(calibrated_receiver(design, calibration), path, overwrite=overwrite,
+                  extra={"calibration": info})
     residuals = calibration.residuals
     count = residuals.stamps_ns.size
     spots = residuals.spots if residuals.spots is not None else np.full((count, 2), np.nan)

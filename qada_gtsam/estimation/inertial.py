@@ -38,6 +38,12 @@ from numpy.typing import NDArray
 
 from qada_gtsam.config import ReceiverSpec
 from qada_gtsam.epoch import EpochObservation
+from qada_gtsam.estimation.consider import (
+    ParameterUncertainty,
+    graph_sensitivities,
+    split_joint,
+    with_consider,
+)
 from qada_gtsam.estimation.dark_rule import DarkRuleGuard, clear_epochs
 from qada_gtsam.estimation.incremental import ISAM2_HORIZON_S, AnchoredIsam2, FixedLag
 from qada_gtsam.estimation.noise_level import absolute_epochs
@@ -45,13 +51,19 @@ from qada_gtsam.estimation.online import ONLINE_MODES, OnlineEstimate
 from qada_gtsam.estimation.pose import tracking_start
 from qada_gtsam.estimation.update_clock import UpdateClock
 from qada_gtsam.factors.motion import ConstantVelocityPrior, pose_key, velocity_key
-from qada_gtsam.factors.normdiff import NormDiffModel, body_pose_factor
+from qada_gtsam.factors.normdiff import (
+    NormDiffModel,
+    body_pose_factor,
+    body_pose_intrinsics_factor,
+)
 from qada_gtsam.imu.spec import ImuSpec
 from qada_gtsam.imu.validation import ImuValidation, validate_imu
 from qada_gtsam.intrinsics import Intrinsics
 from qada_gtsam.model.measurement import predict_mu
 from qada_gtsam.rss_log import ImuTrack
 
+#: Key of the considered receiver parameters' variable (:mod:`~qada_gtsam.estimation.consider`).
+INTRINSICS_KEY = gtsam.symbol("k", 0)
 #: An interval whose IMU samples are further apart than this many sample periods is not covered.
 MAX_IMU_GAP_SAMPLES = 3.0
 #: Integration steps per stretch between two IMU samples. GTSAM integrates each step to first
@@ -147,7 +159,9 @@ class InertialTrack:
     (6x6, tangent ``[omega, v]``), the IMU's world velocities (K, 3) and biases (K, 6:
     accelerometer then gyroscope, m/s^2 and rad/s), the intervals without IMU, and what the IMU
     validation skipped (:mod:`~qada_gtsam.imu.validation`), and the LED observations left out
-    as too close to the importer's dark rule (:mod:`~qada_gtsam.estimation.dark_rule`)."""
+    as too close to the importer's dark rule (:mod:`~qada_gtsam.estimation.dark_rule`). With
+    considered parameters the pose covariances are ``C + S P S^T``, with the ``C`` and the
+    sensitivities ``S`` (K, 6, E) beside them (:mod:`~qada_gtsam.estimation.consider`)."""
 
     poses: list[gtsam.Pose3]
     pose_covariances: list[NDArray[np.float64]] | None
@@ -159,6 +173,8 @@ class InertialTrack:
     uncovered_intervals: int
     imu: ImuValidation | None = None
     dark_rule_dropped: int = 0
+    conditional_pose_covariances: list[NDArray[np.float64]] | None = None
+    parameter_sensitivities: NDArray[np.float64] | None = None
 
 
 def prepared(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64],
@@ -213,17 +229,20 @@ def _bias_walk(spec: ImuSpec, index: int, dt: float) -> gtsam.BetweenFactorConst
 
 
 def _qada_factors(epochs, receiver: ReceiverSpec, k, imu_T_rx: gtsam.Pose3,
-                  offset: int = 0, weights_at: Sequence[gtsam.Pose3] | None = None
-                  ) -> gtsam.NonlinearFactorGraph:
+                  offset: int = 0, weights_at: Sequence[gtsam.Pose3] | None = None,
+                  consider: ParameterUncertainty | None = None) -> gtsam.NonlinearFactorGraph:
     """The QADA factors on the IMU poses of ``epochs`` (keys from index ``offset``), weighted
     at the receiver poses ``weights_at`` (:func:`predicted_model`; default: at the measured
-    ``t``)."""
+    ``t``); with ``consider`` on the parameters' variable too (:data:`INTRINSICS_KEY`)."""
     graph = gtsam.NonlinearFactorGraph()
     for local, epoch in enumerate(epochs):
         if len(epoch):
             model = predicted_model(epoch, receiver, k,
                                     None if weights_at is None else weights_at[local])
-            graph.add(body_pose_factor(pose_key(offset + local), model, k, imu_T_rx))
+            graph.add(body_pose_factor(pose_key(offset + local), model, k, imu_T_rx)
+                      if consider is None else
+                      body_pose_intrinsics_factor(pose_key(offset + local), INTRINSICS_KEY,
+                                                  model, imu_T_rx, consider.selection))
     return graph
 
 
@@ -285,7 +304,8 @@ def smooth_inertial(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.in
                     intrinsics: Intrinsics | None = None,
                     motion: ConstantVelocityPrior | None = None, max_iterations: int = 50,
                     pose_covariances: bool = True,
-                    intervals: ImuIntervals | None = None) -> InertialTrack:
+                    intervals: ImuIntervals | None = None,
+                    consider: ParameterUncertainty | None = None) -> InertialTrack:
     """Smooth a log with its IMU (module docstring).
 
     Parameters
@@ -306,6 +326,10 @@ def smooth_inertial(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.in
     intervals : ImuIntervals, optional
         :func:`imu_intervals` of the validated stream at ``stamps_ns``, when the caller has them
         (they then replace the validation and its counts).
+    consider : ParameterUncertainty, optional
+        The receiver file's parameter covariance, carried into the poses' covariances with the
+        parameters held at the file's values (``C + S P S^T``, ``S`` from the graph linearized
+        with them as a variable: :func:`~qada_gtsam.estimation.consider.graph_sensitivities`).
 
     Returns
     -------
@@ -313,6 +337,8 @@ def smooth_inertial(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.in
     """
     stamps, intrinsics, k, epochs, motion = prepared(epochs, stamps_ns, receiver, intrinsics,
                                                      motion)
+    if consider is not None:
+        k = consider.selection.fixed
     rx_T_imu = gtsam.Pose3(spec.rx_T_imu)
     imu_T_rx = rx_T_imu.inverse()
     validation = None
@@ -330,29 +356,49 @@ def smooth_inertial(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.in
         result, passed, converged, reason = optimize(graph, result, max_iterations)
         iterations += passed
     poses = [result.atPose3(pose_key(i)).compose(imu_T_rx) for i in range(len(epochs))]
-    covariances = None
+    covariances, conditional, sensitivities = None, None, None
     if pose_covariances:
         marginals = gtsam.Marginals(graph, result)
         adjoint = rx_T_imu.AdjointMap()  # xi_rx = Ad_{rx_T_imu} xi_imu
         covariances = [adjoint @ marginals.marginalCovariance(pose_key(i)) @ adjoint.T
                        for i in range(len(epochs))]
+        if consider is not None:  # the same graph with the parameters a variable, linearized
+            with_parameters = _qada_factors(clear, receiver, k, imu_T_rx, weights_at=at,
+                                            consider=consider)
+            with_parameters.push_back(imu_graph)
+            at_solution = gtsam.Values(result)
+            at_solution.insert(INTRINSICS_KEY, consider.selection.start())
+            sensitivities = adjoint @ graph_sensitivities(
+                with_parameters.linearize(at_solution), INTRINSICS_KEY,
+                [pose_key(i) for i in range(len(epochs))], consider.size)
+            conditional = covariances
+            covariances = with_consider(conditional, sensitivities, consider.covariance)
     velocities = np.array([result.atVector(velocity_key(i)) for i in range(len(epochs))])
     biases = np.array([result.atConstantBias(bias_key(i)).vector() for i in range(len(epochs))])
     return InertialTrack(poses, covariances, velocities, biases, iterations, converged, reason,
-                         intervals.uncovered, validation, dark_dropped)
+                         intervals.uncovered, validation, dark_dropped, conditional,
+                         sensitivities)
 
 
 def _warm_up(solver, epochs, stamps, first: int, last: int, receiver: ReceiverSpec, k,
              all_intervals: ImuIntervals, spec: ImuSpec, motion: ConstantVelocityPrior,
-             imu_T_rx: gtsam.Pose3, intrinsics: Intrinsics, guard: DarkRuleGuard):
+             imu_T_rx: gtsam.Pose3, intrinsics: Intrinsics, guard: DarkRuleGuard,
+             consider: ParameterUncertainty | None = None):
     """Start an online solver with the batch solution of epochs ``first..last``: the window's
     graph, every factor linearized at that solution, solved again on the LEDs that ``guard``
-    finds clear of the dark rule there; the last epoch's state."""
+    finds clear of the dark rule there; the last epoch's state. With ``consider`` the graph
+    holds the parameters as a variable pinned at the file's values (the consider form)."""
     window = list(epochs[first:last + 1])
     window_stamps = stamps[first:last + 1]
     intervals = ImuIntervals(all_intervals.samples[first:last])
-    graph = _qada_factors(window, receiver, k, imu_T_rx, first)
+    pin = gtsam.NonlinearFactorGraph()
+    if consider is not None:
+        pin.add(gtsam.PriorFactorVector(INTRINSICS_KEY, consider.selection.start(),
+                                        gtsam.noiseModel.Gaussian.Covariance(
+                                            consider.pinned_covariance())))
+    graph = _qada_factors(window, receiver, k, imu_T_rx, first, consider=consider)
     graph.push_back(inertial_factors(intervals, spec, window_stamps, motion, first))
+    graph.push_back(pin)
     local = start_values(window, window_stamps, receiver, intrinsics, imu_T_rx.inverse(),
                          len(window))
     values = gtsam.Values()
@@ -360,13 +406,17 @@ def _warm_up(solver, epochs, stamps, first: int, last: int, receiver: ReceiverSp
         values.insert(pose_key(first + offset), local.atPose3(pose_key(offset)))
         values.insert(velocity_key(first + offset), local.atVector(velocity_key(offset)))
         values.insert(bias_key(first + offset), local.atConstantBias(bias_key(offset)))
+    if consider is not None:
+        values.insert(INTRINSICS_KEY, consider.selection.start())
     solution, *_ = optimize(graph, values, 50)
     at = [solution.atPose3(pose_key(first + offset)).compose(imu_T_rx)
           for offset in range(len(window))]
     window = [guard.clear(epoch, stamp * 1e-9, pose)
               for epoch, stamp, pose in zip(window, window_stamps, at, strict=True)]
-    graph = _qada_factors(window, receiver, k, imu_T_rx, first, weights_at=at)  # there again
+    graph = _qada_factors(window, receiver, k, imu_T_rx, first, weights_at=at,  # there again
+                          consider=consider)
     graph.push_back(inertial_factors(intervals, spec, window_stamps, motion, first))
+    graph.push_back(pin)
     solution, *_ = optimize(graph, solution, 50)
     own = [key for index in range(first, last + 1)
            for key in (pose_key(index), velocity_key(index), bias_key(index))]
@@ -385,7 +435,8 @@ def track_online_inertial(epochs: Sequence[EpochObservation], stamps_ns: NDArray
                           intrinsics: Intrinsics | None = None,
                           motion: ConstantVelocityPrior | None = None,
                           covariances: bool = False,
-                          intervals: ImuIntervals | None = None) -> OnlineEstimate:
+                          intervals: ImuIntervals | None = None,
+                          consider: ParameterUncertainty | None = None) -> OnlineEstimate:
     """Track a log epoch by epoch with its IMU: ISAM2 (restarted from an exact anchor, as
     :func:`~qada_gtsam.estimation.online.track_online`) or the fixed-lag smoother, on the graph of
     :func:`smooth_inertial`.
@@ -398,7 +449,9 @@ def track_online_inertial(epochs: Sequence[EpochObservation], stamps_ns: NDArray
     which the online update cannot do) starts the solver, and the window's epochs get their poses
     at its end. From a single closed-form start the tracker kept the start's attitude error in
     its linearization: at 1 W its online error was 3.4 x the constant-velocity tracker's.
-    ``intervals`` as for :func:`smooth_inertial`.
+    ``intervals`` as for :func:`smooth_inertial`. ``consider`` carries the receiver file's
+    parameter covariance into the poses' as :func:`~qada_gtsam.estimation.online.track_online`
+    does (the parameters a variable pinned at the file's values).
     """
     if mode not in ONLINE_MODES:
         raise ValueError(f"mode must be one of {ONLINE_MODES}, got {mode!r}")
@@ -406,13 +459,25 @@ def track_online_inertial(epochs: Sequence[EpochObservation], stamps_ns: NDArray
     if stamps.size != len(epochs) or np.any(np.diff(stamps) <= 0):
         raise ValueError("need one strictly increasing timestamp per epoch")
     intrinsics = intrinsics or receiver.intrinsics
-    k = intrinsics.model_vector()
+    k = intrinsics.model_vector() if consider is None else consider.selection.fixed
     epochs = absolute_epochs(epochs, receiver, k, causal=True)
     motion = motion or ConstantVelocityPrior()
     rx_T_imu = gtsam.Pose3(spec.rx_T_imu)
     imu_T_rx = rx_T_imu.inverse()
     adjoint = rx_T_imu.AdjointMap()
     params = preintegration_parameters(spec)
+    sensitivities = (np.full((len(epochs), 6, consider.size), np.nan)
+                     if consider is not None and covariances else None)
+
+    def covariance_of(key: int, index: int) -> NDArray[np.float64]:
+        """The receiver pose's covariance (the consider form with ``consider``)."""
+        if sensitivities is None:
+            return adjoint @ solver.covariance(key) @ adjoint.T
+        conditional, sensitivity = split_joint(solver.joint_covariance([key, INTRINSICS_KEY]))
+        sensitivities[index] = adjoint @ sensitivity
+        return with_consider([adjoint @ conditional @ adjoint.T], sensitivities[index][None],
+                             consider.covariance)[0]
+
     if intervals is None:
         intervals = imu_intervals(validate_imu(imu, spec.update_rate, MAX_IMU_GAP_SAMPLES).track,
                                   spec, stamps)
@@ -440,7 +505,8 @@ def track_online_inertial(epochs: Sequence[EpochObservation], stamps_ns: NDArray
                 continue  # collecting the warm-up window
             try:
                 state = _warm_up(solver, epochs, stamps, warm_from, index, receiver, k,
-                                 intervals, spec, motion, imu_T_rx, intrinsics, guard)
+                                 intervals, spec, motion, imu_T_rx, intrinsics, guard,
+                                 consider)
             except (RuntimeError, ValueError):  # no start in the window: try the next one
                 solver, warm_from, restarts = new_solver(), None, restarts + 1
                 continue
@@ -451,7 +517,7 @@ def track_online_inertial(epochs: Sequence[EpochObservation], stamps_ns: NDArray
             started = index
             clock.stop(index)
             if covariances:
-                online_cov[index] = adjoint @ solver.covariance(keys[0]) @ adjoint.T
+                online_cov[index] = covariance_of(keys[0], index)
             continue
         else:
             last_body, last_velocity, last_bias = state
@@ -476,7 +542,9 @@ def track_online_inertial(epochs: Sequence[EpochObservation], stamps_ns: NDArray
         epoch = guard.clear(epoch, stamps[index] * 1e-9, predicted_rx)
         if len(epoch):
             model = predicted_model(epoch, receiver, k, predicted_rx)
-            graph.add(body_pose_factor(keys[0], model, k, imu_T_rx))
+            graph.add(body_pose_factor(keys[0], model, k, imu_T_rx) if consider is None else
+                      body_pose_intrinsics_factor(keys[0], INTRINSICS_KEY, model, imu_T_rx,
+                                                  consider.selection))
         values.insert(keys[0], body)
         values.insert(keys[1], np.asarray(velocity, dtype=float))
         values.insert(keys[2], bias)
@@ -496,7 +564,7 @@ def track_online_inertial(epochs: Sequence[EpochObservation], stamps_ns: NDArray
         clock.stop(index)
         if covariances:  # not timed, as for the other trackers
             try:
-                online_cov[index] = adjoint @ solver.covariance(keys[0]) @ adjoint.T
+                online_cov[index] = covariance_of(keys[0], index)
             except RuntimeError:
                 online_cov[index] = None
     final = None
@@ -506,4 +574,4 @@ def track_online_inertial(epochs: Sequence[EpochObservation], stamps_ns: NDArray
                  for i in range(len(epochs))]
     return OnlineEstimate(mode, stamps, online, online_cov, final, clock.wall_ms, None, 0,
                           restarts, dark_rule_dropped=guard.dropped,
-                          cpu_ms_per_epoch=clock.cpu_ms)
+                          cpu_ms_per_epoch=clock.cpu_ms, parameter_sensitivities=sensitivities)

@@ -34,6 +34,7 @@ from numpy.typing import NDArray
 
 from qada_gtsam.config import ReceiverSpec
 from qada_gtsam.epoch import EpochObservation
+from qada_gtsam.estimation.consider import ParameterUncertainty, schmidt_update, state_sensitivity
 from qada_gtsam.estimation.dark_rule import DarkRuleGuard
 from qada_gtsam.estimation.ekf import EkfEstimate
 from qada_gtsam.estimation.inertial import INITIAL_SPEED_STD, SUBSTEPS
@@ -67,17 +68,23 @@ class InertialEkfEstimate(EkfEstimate):
 class _Filter:
     """The nominal state, filterpy's filter for the error state, and the propagation."""
 
-    def __init__(self, spec: ImuSpec, world_R_imu, position, bias_std) -> None:
+    def __init__(self, spec: ImuSpec, world_R_imu, position, bias_std,
+                 considered: NDArray[np.float64] | None = None) -> None:
         self.spec = spec
         self.rotation, self.position = world_R_imu, position
         self.velocity = np.zeros(3)
         self.biases = np.zeros(6)  # accelerometer, gyroscope
-        self.ekf = ExtendedKalmanFilter(dim_x=15, dim_z=2)
-        self.ekf.x = np.zeros((15, 1))
-        self.ekf.P = np.diag(np.concatenate([np.full(3, _INITIAL_STD[0]**2),
-                                             np.full(3, _INITIAL_STD[1]**2),
-                                             np.full(3, INITIAL_SPEED_STD**2),
-                                             np.square(bias_std)]))
+        extra = 0 if considered is None else considered.shape[0]
+        self.dim = 15 + extra  # the considered parameters after the 15 (Schmidt)
+        self.ekf = ExtendedKalmanFilter(dim_x=self.dim, dim_z=2)
+        self.ekf.x = np.zeros((self.dim, 1))
+        self.ekf.P = np.zeros((self.dim, self.dim))
+        self.ekf.P[:15, :15] = np.diag(np.concatenate([np.full(3, _INITIAL_STD[0]**2),
+                                                       np.full(3, _INITIAL_STD[1]**2),
+                                                       np.full(3, INITIAL_SPEED_STD**2),
+                                                       np.square(bias_std)]))
+        if considered is not None:
+            self.ekf.P[15:, 15:] = considered
         self.gravity = np.array([0.0, 0.0, -spec.gravity])
         self.white = np.diag(np.concatenate([np.full(3, spec.accelerometer_noise_density**2),
                                              np.full(3, spec.gyroscope_noise_density**2),
@@ -103,8 +110,10 @@ class _Filter:
         G[0:3, 3:6] = -np.eye(3)
         G[9:12, 6:9] = np.eye(3)
         G[12:15, 9:12] = np.eye(3)
-        self.ekf.F = np.eye(15) + A * dt
-        self.ekf.Q = G @ self.white @ G.T * dt
+        self.ekf.F = np.eye(self.dim)
+        self.ekf.F[:15, :15] += A * dt
+        self.ekf.Q = np.zeros((self.dim, self.dim))
+        self.ekf.Q[:15, :15] = G @ self.white @ G.T * dt
         self.ekf.predict()
 
     def retract(self) -> None:
@@ -113,22 +122,29 @@ class _Filter:
         self.position = self.position + delta[3:6]
         self.velocity = self.velocity + delta[6:9]
         self.biases = self.biases + delta[9:15]
-        reset = np.eye(15)
+        reset = np.eye(self.dim)
         reset[0:3, 0:3] -= 0.5 * so3.skew(delta[None, 0:3])[0]
         self.ekf.P = reset @ self.ekf.P @ reset.T
-        self.ekf.x = np.zeros((15, 1))
+        self.ekf.x = np.zeros((self.dim, 1))
 
 
 def run_inertial_ekf(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64],
                      receiver: ReceiverSpec, imu: ImuTrack, spec: ImuSpec, *,
-                     intrinsics: Intrinsics | None = None) -> InertialEkfEstimate:
+                     intrinsics: Intrinsics | None = None,
+                     consider: ParameterUncertainty | None = None) -> InertialEkfEstimate:
     """Filter a log with its IMU (module docstring); poses and covariances are the receiver's
-    (``world_T_rx``, 6x6 in its tangent ``[omega, v]``)."""
+    (``world_T_rx``, 6x6 in its tangent ``[omega, v]``). ``consider`` (the receiver file's
+    parameters and covariance) makes it a Schmidt-Kalman filter: the parameters in the error
+    state after the 15, with zero gain (:func:`~qada_gtsam.estimation.consider.schmidt_update`),
+    so that the poses' covariances carry their uncertainty."""
     stamps = np.asarray(stamps_ns, dtype=np.int64)
     if stamps.size != len(epochs) or np.any(np.diff(stamps) <= 0):
         raise ValueError("need one strictly increasing timestamp per epoch")
-    k = (intrinsics or receiver.intrinsics).model_vector()
+    k = ((intrinsics or receiver.intrinsics).model_vector() if consider is None
+         else consider.selection.fixed)
     epochs = absolute_epochs(epochs, receiver, k, causal=True)
+    sensitivities = None if consider is None else np.full((len(epochs), 6, consider.size),
+                                                          np.nan)
     imu = validate_imu(imu, spec.update_rate).track
     times = imu.stamps_ns + round(spec.time_offset * 1e9)
     forces, rates = np.asarray(imu.linear_acceleration), np.asarray(imu.angular_velocity)
@@ -152,7 +168,7 @@ def run_inertial_ekf(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.i
                 continue
             body = start.compose(rx_T_imu)
             state = _Filter(spec, body.rotation().matrix(), np.asarray(body.translation()),
-                            bias_std)
+                            bias_std, None if consider is None else consider.covariance)
         else:
             step_clock = time.perf_counter()
             steps += _propagate(state, times, forces, rates, stamps[index - 1], stamps[index])
@@ -166,15 +182,23 @@ def run_inertial_ekf(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.i
                                     luminaires=epoch.luminaires)
             to_receiver = adjoint.copy()
             to_receiver[:, 3:6] = adjoint[:, 3:6] @ state.rotation.T  # d p world -> body
-            jacobian = np.zeros((2 * len(epoch), 15))
+            jacobian = np.zeros((2 * len(epoch), state.dim))
             jacobian[:, :6] = prediction.d_mu_d_pose.reshape(-1, 6) @ to_receiver
+            if consider is not None:
+                jacobian[:, 15:] = consider.selection.columns(
+                    prediction.d_mu_d_intrinsics).reshape(-1, consider.size)
             blocks = normdiff_covariance(prediction.mu, epoch.snr,  # at the prediction
                                          receiver.noise_correlation)
             noise = np.zeros((2 * len(epoch), 2 * len(epoch)))
             for row, block in enumerate(blocks):
                 noise[2 * row:2 * row + 2, 2 * row:2 * row + 2] = block
-            state.ekf.update(epoch.t.reshape(-1, 1), lambda _x, H=jacobian: H,
-                             lambda _x, mu=prediction.mu: mu.reshape(-1, 1), R=noise)
+            if consider is None:
+                state.ekf.update(epoch.t.reshape(-1, 1), lambda _x, H=jacobian: H,
+                                 lambda _x, mu=prediction.mu: mu.reshape(-1, 1), R=noise)
+            else:  # Schmidt: the parameters keep the file's values
+                delta, state.ekf.P = schmidt_update(state.ekf.P, jacobian, noise,
+                                                    (epoch.t - prediction.mu).reshape(-1), 15)
+                state.ekf.x = delta.reshape(-1, 1)
             state.retract()
         world_T_imu = gtsam.Pose3(gtsam.Rot3(state.rotation), state.position)
         poses[index] = world_T_imu.compose(imu_T_rx)
@@ -183,11 +207,14 @@ def run_inertial_ekf(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.i
         covariances[index] = to_receiver @ state.ekf.P[:6, :6] @ to_receiver.T
         biases[index] = state.biases
         clock.stop(index)
+        if sensitivities is not None:
+            sensitivities[index] = to_receiver @ state_sensitivity(state.ekf.P, 15)
     return InertialEkfEstimate(stamps, poses, covariances, clock.wall_ms, Intrinsics.from_vector(k),
                                biases=biases,
                                us_per_imu_step=1e6 * step_seconds / max(steps, 1),
                                dark_rule_dropped=guard.dropped,
-                               cpu_ms_per_epoch=clock.cpu_ms)
+                               cpu_ms_per_epoch=clock.cpu_ms,
+                               parameter_sensitivities=sensitivities)
 
 
 def _propagate(state: _Filter, times, forces, rates, start_ns: int, stop_ns: int) -> int:
