@@ -247,10 +247,8 @@ def calibrate(
         console.print("aperture radius held at its design value (it cannot be told apart "
                       "from h and the dead cross)")
     _print_fit(result.fit)
-    if result.observability.poorly_observable:
-        err_console.print(f"[yellow]warning:[/] poorly observable: "
-                          f"{', '.join(result.observability.poorly_observable)} (the log lacks "
-                          "orientation change); do not rely on these values")
+    if result.observability.warning():
+        err_console.print(f"[yellow]warning:[/] {result.observability.warning()}")
     console.print(f"wrote {written[0]} and {written[1]}")
 
 

@@ -22,7 +22,11 @@ from numpy.typing import NDArray
 
 from qada_gtsam.config import LedMap, ReceiverSpec
 from qada_gtsam.epoch import EpochObservation
-from qada_gtsam.estimation.calibration import Observability, observability_of
+from qada_gtsam.estimation.calibration import (
+    Observability,
+    height_distance_trade,
+    observability_of,
+)
 from qada_gtsam.estimation.consider import ParameterUncertainty, graph_sensitivities, with_consider
 from qada_gtsam.estimation.noise_level import absolute_epochs
 from qada_gtsam.estimation.pose import tracking_start
@@ -361,10 +365,16 @@ def smooth_trajectory(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.
                           sigmas=_HELD_FIXED_RELATIVE_STD * np.sqrt(np.diag(covariance)))
         conditional = [None if held is None else held.marginalCovariance(pose_key(index))
                        for index in range(len(epochs))]
+    trade = None
+    if intrinsics_mode == "free" and "h" in names and marginals is not None:
+        trade = height_distance_trade(epochs, poses, graph_sensitivities(
+            graph.linearize(report.values), INTRINSICS_KEY,
+            [pose_key(index) for index in range(len(epochs))], vector.size
+        )[:, :, names.index("h")], estimate.h)
     return TrajectoryEstimate(stamps, poses, measured, report.iterations, report.final_cost,
                               converged, reason, estimate, covariance,
                               observability_of(covariance, estimate, receiver.aperture_radius,
-                                               names),
+                                               names, height_distance=trade),
                               velocities, covariances, gains, model.value, conditional)
 
 

@@ -29,7 +29,7 @@ from dataclasses import asdict, dataclass
 import numpy as np
 
 from qada_gtsam.config import ReceiverSpec
-from qada_gtsam.evaluation import nees_in_band, pose_nees
+from qada_gtsam.evaluation import nees_in_band, pose_errors, pose_nees
 from qada_gtsam.intrinsics import PARAMETER_NAMES, Intrinsics, ReceiverModel
 from qada_gtsam.log_pipeline import TRACK_MODES, calibrate_log, calibrated_receiver, track_log
 from qada_gtsam.rss_log import log_epochs
@@ -41,6 +41,9 @@ from qada_gtsam.trajectory_metrics import evaluate_trajectory
 #: The acceptance of issue 24: mean NEES band (6 dof), and |h error| / std bound.
 NEES_BAND = (4.5, 8.0)
 H_SIGMAS = 3.0
+#: An epoch whose attitude is off by more than this (rad) is a gross failure (a wrong minimum,
+#: e.g. a mirrored pose), counted apart: its NEES is no measure of the covariance's scale.
+GROSS_ROTATION_RAD = 0.5
 
 
 @dataclass(frozen=True)
@@ -100,11 +103,18 @@ def _nees(track, truth, stamps: np.ndarray) -> tuple[np.ndarray, int]:
 
 
 def _mode_row(track, truth, stamps: np.ndarray) -> dict:
-    """NEES (mean, median, in band), APE of one track against the truth."""
+    """NEES (mean, median, in band), APE of one track against the truth, and the gross
+    failures (:data:`GROSS_ROTATION_RAD`) with the mean NEES without them."""
     nees, singular = _nees(track, truth, stamps)
     finite = nees[np.isfinite(nees)]
     evaluation = evaluate_trajectory(track.track(), truth)
+    index = np.searchsorted(truth.stamps_ns, stamps)
+    _, rotation_error = pose_errors(track.poses, truth.world_R_rx[index], truth.world_t_rx[index])
+    gross = np.isfinite(nees) & (rotation_error > GROSS_ROTATION_RAD)
+    kept = nees[np.isfinite(nees) & ~gross]
     return {"nees_mean": float(np.mean(finite)) if finite.size else float("nan"),
+            "gross_epochs": int(gross.sum()),
+            "nees_mean_without_gross": float(np.mean(kept)) if kept.size else float("nan"),
             "nees_median": float(np.median(finite)) if finite.size else float("nan"),
             "nees_in_band": nees_in_band(nees), "nees_epochs": int(finite.size),
             "singular_covariances": singular,
@@ -176,6 +186,10 @@ def summarize(study: SelfCalibrationStudy, trials: list[dict]) -> dict:
                 "nees_in_band": float(np.nansum(bands * epochs) / epochs.sum()),
                 "ape_rms_m": float(np.sqrt(np.mean([r["ape_m"] ** 2 for r in rows]))),
                 "worst_log_nees_mean": float(np.nanmax(means)),
+                "gross_epochs": int(sum(r["gross_epochs"] for r in rows)),
+                "nees_mean_without_gross": float(np.nansum(
+                    [r["nees_mean_without_gross"] * (r["nees_epochs"] - r["gross_epochs"])
+                     for r in rows]) / (epochs.sum() - sum(r["gross_epochs"] for r in rows))),
             }
             if key == "modes":
                 summary[key][mode]["nees_mean_in_band"] = bool(
