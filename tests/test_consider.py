@@ -328,3 +328,24 @@ def test_inertial_trackers_carry_the_parameters(tracker):
         assert error < tolerance * np.abs(expected[later]).max()
     ratio = covariances[kept[-1]][5, 5] / plain_covariances[kept[-1]][5, 5]
     assert ratio > 2.0
+
+
+def test_the_self_calibrating_smoother_reports_the_joint_marginals():
+    """With free intrinsics the poses' marginals include the shared parameters: they equal the
+    consider covariance ``C + S P S^T`` of the smoother with the parameters fixed at the
+    estimate and ``P`` their marginal (a Schur-complement identity)."""
+    from qada_gtsam.estimation.trajectory import SELF_CALIBRATION_PRIOR
+
+    receiver, data = office(3.0)
+    free = smooth_trajectory(data.epochs, data.stamps_ns, receiver, intrinsics_mode="free",
+                             prior=SELF_CALIBRATION_PRIOR, pose_covariances=True,
+                             conditional_covariances=True)
+    held = smooth_trajectory(data.epochs, data.stamps_ns, receiver, intrinsics=free.intrinsics,
+                             prior=SELF_CALIBRATION_PRIOR, pose_covariances=True,
+                             initial_poses=free.poses, solver="graph",
+                             consider=ParameterUncertainty.from_covariance(
+                                 free.intrinsics, free.intrinsics_covariance))
+    for joint, considered, conditional in zip(free.pose_covariances, held.pose_covariances,
+                                              free.conditional_pose_covariances, strict=True):
+        np.testing.assert_allclose(considered, joint, rtol=1e-3, atol=1e-6 * np.abs(joint).max())
+        assert np.trace(joint) > 1.2 * np.trace(conditional)  # the parameters' share is real

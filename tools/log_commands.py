@@ -389,6 +389,7 @@ def track(
                "fit": None if result.fit is None else result.fit.to_dict(),
                "latency_ms": None if result.latency is None else result.latency.to_dict(),
                "dark_rule_dropped": result.dark_rule_dropped,
+               "considered_parameters": list(result.considered),
                "warnings": list(result.warnings),
                "written": [str(path) for path in written]
                + ([str(refined_path)] if refine_map else [])}
