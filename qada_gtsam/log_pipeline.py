@@ -26,6 +26,12 @@ from qada_gtsam.config import ReceiverSpec
 from qada_gtsam.estimation.batched_exclusion import estimate_poses_robust
 from qada_gtsam.estimation.batched_pose import estimate_poses_batched
 from qada_gtsam.estimation.calibration import Observability, calibrate
+from qada_gtsam.estimation.consider import (
+    ParameterUncertainty,
+    conditional_covariances,
+    epoch_sensitivities,
+    with_consider,
+)
 from qada_gtsam.estimation.ekf import GATE_ALPHA, run_ekf
 from qada_gtsam.estimation.epoch_gate import gated_epoch_poses
 from qada_gtsam.estimation.fit_test import FitTest, residual_fit
@@ -36,7 +42,7 @@ from qada_gtsam.estimation.rss_graph import GainEstimate, Measurement, RssSettin
 from qada_gtsam.estimation.trajectory import SELF_CALIBRATION_PRIOR, SOLVERS, smooth_trajectory
 from qada_gtsam.factors.motion import MotionPrior
 from qada_gtsam.imu.spec import ImuSpec
-from qada_gtsam.intrinsics import Intrinsics, ReceiverModel
+from qada_gtsam.intrinsics import Intrinsics, ReceiverModel, full_covariance
 from qada_gtsam.model.observation import normdiff_whitener
 from qada_gtsam.model.spot_model import differences_of_areas, predict_areas
 from qada_gtsam.rss_log import ImuTrack, LogEpochs, PoseTrack
@@ -141,6 +147,16 @@ class LogCalibration:
                 "epochs_used": self.epochs_used,
                 "whitened_residual_rms": float(np.sqrt(np.mean(self.residuals.whitened**2)))
                 if self.residuals.whitened.size else None}
+
+
+def calibrated_receiver(design: ReceiverSpec, calibration: LogCalibration) -> ReceiverSpec:
+    """The receiver file ``qada calibrate`` writes: ``design`` with the estimate and its
+    covariance (3x3 ``intrinsics_covariance`` for the paper's model; for the as-built one the
+    7x7 ``parameter_covariance``, zero rows for what it held)."""
+    if calibration.model == ReceiverModel.PAPER.value:
+        return design.with_intrinsics(calibration.intrinsics, calibration.covariance)
+    return design.with_intrinsics(calibration.intrinsics, parameter_covariance=full_covariance(
+        calibration.observability.names, calibration.covariance))
 
 
 def with_log_noise_level(data: LogEpochs) -> LogEpochs:
@@ -345,6 +361,13 @@ class LogTrack:
     start_waited : int
         Epochs an online tracker did not start at because their pose could not be trusted
         (:mod:`~qada_gtsam.estimation.start_gate`).
+    considered : tuple of str
+        The receiver file's parameters whose covariance the poses' covariances carry (the
+        consider form, :mod:`~qada_gtsam.estimation.consider`); empty when it states none or
+        the parameters were given as exact.
+    conditional_covariances : list of ndarray (6, 6) or None, optional
+        The poses' covariances with the parameters held exact (the ``C`` of ``C + S P S^T``):
+        the fit test's leverage. ``None`` when they equal :attr:`covariances`.
     """
 
     mode: str
@@ -359,6 +382,8 @@ class LogTrack:
     withheld: int = 0
     ambiguous: int = 0
     start_waited: int = 0
+    considered: tuple[str, ...] = ()
+    conditional_covariances: list[NDArray[np.float64] | None] | None = None
 
     @property
     def coverage(self) -> float:
@@ -459,14 +484,27 @@ def track_log(data: LogEpochs, receiver: ReceiverSpec, *, mode: str = "smooth",
     fixed-lag; per epoch in epoch mode); the EKF has no gains in its state and refuses it.
     ``solver`` chooses the smoother of ``smooth`` (:func:`smooth_trajectory`). The result
     carries the fit test unless ``with_fit=False`` (then :func:`track_fit` computes it).
+
+    Unless ``intrinsics`` are given (then taken as exact), the receiver file's parameter
+    covariance (``parameter_covariance``, else ``intrinsics_covariance``) enters every pose's
+    covariance as a nuisance parameter held at the file's values: ``C + S P S^T`` with
+    ``S = d(pose) / d(theta)`` (:mod:`~qada_gtsam.estimation.consider`; the Schmidt-Kalman
+    filter in ``ekf``). The fit test's leverage takes the ``C``.
     """
     measurement = check_measurement(measurement, mode)
     rss = replace(rss or RssSettings(), robust=robust) if robust != "none" else rss
     measured = {"measurement": measurement, "rss": rss, "led_map": data.led_map}
     data = with_log_noise_level(data)
     stamps = data.stamps_ns
+    uncertainty = None if intrinsics is not None else ParameterUncertainty.of(receiver)
+    warnings: list[str] = []
+    if (uncertainty is not None and mode == "epoch"
+            and measurement is Measurement.RSS):  # its per-epoch LED gains: no S here
+        warnings.append("--mode epoch with --measurement rss: the poses' covariances do not "
+                        "carry the receiver file's parameter covariance (the other modes do)")
+        uncertainty = None
     start = time.perf_counter()
-    latency, counts = None, {}
+    latency, counts, sensitivities, conditional = None, {}, None, None
     if (mode == "epoch" and robust == "none"
             and per_epoch_batchable(data.epochs, weighting, robust, measurement)):
         gated = gated_epoch_poses(data.epochs, stamps, receiver, intrinsics)
@@ -483,27 +521,43 @@ def track_log(data: LogEpochs, receiver: ReceiverSpec, *, mode: str = "smooth",
     elif mode == "smooth":
         result = smooth_trajectory(data.epochs, stamps, receiver, intrinsics=intrinsics,
                                    prior=prior, weighting=weighting, robust=robust,
-                                   pose_covariances=True, solver=solver, **measured)
+                                   pose_covariances=True, solver=solver, consider=uncertainty,
+                                   **measured)
         poses, covariances = list(result.poses), list(result.pose_covariances)
         counts = {"dark_rule_dropped": result.dark_rule_dropped}
+        conditional = result.conditional_pose_covariances
     elif mode == "ekf":
         result = run_ekf(data.epochs, stamps, receiver, intrinsics=intrinsics,
-                         gate_alpha=GATE_ALPHA if robust != "none" else None)
+                         gate_alpha=GATE_ALPHA if robust != "none" else None,
+                         consider=uncertainty)
         poses, covariances = list(result.poses), list(result.covariances)
+        sensitivities = result.parameter_sensitivities
         latency = Latency.of(stamps, result.ms_per_epoch, result.cpu_ms_per_epoch)
         counts = {"dark_rule_dropped": result.dark_rule_dropped,
                   "start_waited": result.start_waited}
     else:
         result = track_online(data.epochs, stamps, receiver, mode=mode, lag_s=lag_s,
                               intrinsics=intrinsics, prior=prior, weighting=weighting,
-                              robust=robust, covariances=True, **measured)
+                              robust=robust, covariances=True, consider=uncertainty,
+                              **measured)
         poses, covariances = list(result.online_poses), list(result.online_covariances)
+        sensitivities = result.parameter_sensitivities
         latency = Latency.of(stamps, result.ms_per_epoch, result.cpu_ms_per_epoch)
         counts = {"dark_rule_dropped": result.dark_rule_dropped,
                   "withheld": result.flagged_epochs, "start_waited": result.start_waited}
+    if mode == "epoch" and uncertainty is not None:  # per epoch: C + S P S^T
+        conditional = covariances
+        covariances = with_consider(covariances, epoch_sensitivities(
+            data.epochs, poses, uncertainty, receiver, weighting, robust), uncertainty.covariance)
     seconds = time.perf_counter() - start
-    fit = _pose_fit(data, receiver, poses, covariances, intrinsics) if with_fit else None
-    return LogTrack(mode, stamps, poses, covariances, seconds, fit, latency, **counts)
+    if conditional is None:
+        conditional = conditional_covariances(
+            covariances, sensitivities, None if uncertainty is None else uncertainty.covariance)
+    fit = _pose_fit(data, receiver, poses, conditional, intrinsics) if with_fit else None
+    return LogTrack(mode, stamps, poses, covariances, seconds, fit, latency,
+                    warnings=tuple(warnings),
+                    considered=() if uncertainty is None else tuple(uncertainty.names),
+                    conditional_covariances=conditional, **counts)
 
 
 def track_fit(data: LogEpochs, receiver: ReceiverSpec, track: LogTrack, *,
@@ -526,8 +580,8 @@ def track_fit(data: LogEpochs, receiver: ReceiverSpec, track: LogTrack, *,
     -------
     FitTest
     """
-    return _pose_fit(with_log_noise_level(data), receiver, track.poses, track.covariances,
-                     intrinsics)
+    return _pose_fit(with_log_noise_level(data), receiver, track.poses,
+                     track.conditional_covariances or track.covariances, intrinsics)
 
 
 def _pose_fit(data: LogEpochs, receiver: ReceiverSpec, poses: list[gtsam.Pose3 | None],
@@ -547,7 +601,8 @@ def track_log_inertial(data: LogEpochs, imu: ImuTrack, receiver: ReceiverSpec, s
     with GTSAM's preintegrated IMU factors
     (:func:`~qada_gtsam.estimation.inertial.smooth_inertial`); ``isam2`` and ``fixed-lag``: the
     same graph tracked online; ``ekf``: the inertial error-state EKF. Then the fit test (unless
-    ``with_fit=False``). The stream is validated and its integration intervals planned once,
+    ``with_fit=False``). The receiver file's parameter covariance enters the poses' as in
+    :func:`track_log`. The stream is validated and its integration intervals planned once,
     here. Intervals it does not cover get the constant-velocity prior (the EKF holds its state
     there; its gaps are in the validation's line), and a warning says how many; skipped IMU
     samples are counted in another."""
@@ -563,6 +618,7 @@ def track_log_inertial(data: LogEpochs, imu: ImuTrack, receiver: ReceiverSpec, s
     if mode not in ("smooth", "isam2", "fixed-lag", "ekf"):
         raise ValueError(f"--imu serves smooth, isam2, fixed-lag and ekf, not {mode!r}")
     data = with_log_noise_level(data)
+    uncertainty = None if intrinsics is not None else ParameterUncertainty.of(receiver)
     validation = validate_imu(imu, spec.update_rate, MAX_IMU_GAP_SAMPLES)
     intervals = (None if mode == "ekf"  # the EKF holds its state over a gap: no intervals
                  else imu_intervals(validation.track, spec, data.stamps_ns))
@@ -571,22 +627,27 @@ def track_log_inertial(data: LogEpochs, imu: ImuTrack, receiver: ReceiverSpec, s
     latency = None
     if mode == "smooth":
         result = smooth_inertial(data.epochs, data.stamps_ns, receiver, validation.track, spec,
-                                 intrinsics=intrinsics, intervals=intervals)
+                                 intrinsics=intrinsics, intervals=intervals,
+                                 consider=uncertainty)
         poses, covariances = list(result.poses), list(result.pose_covariances)
         stopped = None if result.converged else result.reason
     elif mode == "ekf":
         result = run_inertial_ekf(data.epochs, data.stamps_ns, receiver, validation.track, spec,
-                                  intrinsics=intrinsics)
+                                  intrinsics=intrinsics, consider=uncertainty)
         poses, covariances, stopped = list(result.poses), list(result.covariances), None
         latency = Latency.of(data.stamps_ns, result.ms_per_epoch, result.cpu_ms_per_epoch)
     else:
         result = track_online_inertial(data.epochs, data.stamps_ns, receiver, validation.track,
                                        spec, mode=mode, lag_s=lag_s, intrinsics=intrinsics,
-                                       covariances=True, intervals=intervals)
+                                       covariances=True, intervals=intervals,
+                                       consider=uncertainty)
         poses, covariances = list(result.online_poses), list(result.online_covariances)
         stopped = None
         latency = Latency.of(data.stamps_ns, result.ms_per_epoch, result.cpu_ms_per_epoch)
     seconds = time.perf_counter() - start
+    conditional = conditional_covariances(
+        covariances, result.parameter_sensitivities,
+        None if uncertainty is None else uncertainty.covariance)
     warnings = [line for line in [validation.summary()] if line]
     if uncovered:
         warnings.append(f"the IMU stream does not cover {uncovered} of "
@@ -594,6 +655,7 @@ def track_log_inertial(data: LogEpochs, imu: ImuTrack, receiver: ReceiverSpec, s
                         "stopped): they use the constant-velocity prior")
     if stopped:
         warnings.append(f"the inertial smoother stopped: {stopped}")
-    fit = _pose_fit(data, receiver, poses, covariances, intrinsics) if with_fit else None
+    fit = _pose_fit(data, receiver, poses, conditional, intrinsics) if with_fit else None
     return LogTrack(mode, data.stamps_ns, poses, covariances, seconds, fit, latency,
-                    warnings=tuple(warnings), dark_rule_dropped=result.dark_rule_dropped)
+                    warnings=tuple(warnings), dark_rule_dropped=result.dark_rule_dropped,
+                    considered=() if uncertainty is None else tuple(uncertainty.names))

@@ -11,8 +11,7 @@ from pathlib import Path
 import numpy as np
 
 from qada_gtsam.config import ReceiverSpec, save_receiver
-from qada_gtsam.intrinsics import full_covariance
-from qada_gtsam.log_pipeline import LogCalibration
+from qada_gtsam.log_pipeline import LogCalibration, calibrated_receiver
 
 
 def residuals_path(receiver_path: str | Path) -> Path:
@@ -70,9 +69,5 @@ def _save_receiver_file(design: ReceiverSpec, calibration: LogCalibration, path:
             "measurement": calibration.measurement, "model": calibration.model, "fit": fit}
     if calibration.gains is not None:
         info["led_gains"] = calibration.gains.to_dict()
-    full = (None if calibration.model == "paper"
-            else full_covariance(calibration.observability.names, calibration.covariance))
-    calibrated = (design.with_intrinsics(calibration.intrinsics, calibration.covariance)
-                  if full is None else
-                  design.with_intrinsics(calibration.intrinsics, parameter_covariance=full))
-    save_receiver(calibrated, path, overwrite=overwrite, extra={"calibration": info})
+    save_receiver(calibrated_receiver(design, calibration), path, overwrite=overwrite,
+                  extra={"calibration": info})

@@ -274,9 +274,8 @@ def calibrate(
         console.out("aperture radius held at its design value (it cannot be told apart "
                     "from h and the dead cross)")
     _print_fit(result.fit)
-    if result.observability.poorly_observable:
-        console.warning(f"poorly observable: {', '.join(result.observability.poorly_observable)} "
-                        "(the log lacks orientation change); do not rely on these values")
+    if result.observability.warning():
+        console.warning(result.observability.warning())
     console.out(f"wrote {written[0]} and {written[1]}")
 
 
@@ -433,6 +432,7 @@ def track(
                "latency_ms": None if result.latency is None else result.latency.to_dict(),
                "dark_rule_dropped": result.dark_rule_dropped, "withheld": result.withheld,
                "ambiguous": result.ambiguous, "start_waited": result.start_waited,
+               "considered_parameters": list(result.considered),
                "warnings": list(result.warnings),
                "written": [str(path) for path in written]
                + ([str(refined_path)] if refine_map else [])}

@@ -22,7 +22,12 @@ from numpy.typing import NDArray
 
 from qada_gtsam.config import LedMap, ReceiverSpec
 from qada_gtsam.epoch import EpochObservation
-from qada_gtsam.estimation.calibration import Observability, observability_of
+from qada_gtsam.estimation.calibration import (
+    Observability,
+    height_distance_trade,
+    observability_of,
+)
+from qada_gtsam.estimation.consider import ParameterUncertainty, graph_sensitivities, with_consider
 from qada_gtsam.estimation.dark_rule import at_reference
 from qada_gtsam.estimation.noise_level import absolute_epochs
 from qada_gtsam.estimation.pose import tracking_start
@@ -87,6 +92,9 @@ class TrajectoryEstimate:
     dark_rule_dropped : int
         LED observations the last solve left out as too close to the importer's dark rule at
         the previous solve (:data:`REFERENCE_SOLVES`).
+    parameter_sensitivities : ndarray, shape (K, 6, E), optional
+        With ``consider``: ``S = d(pose) / d(theta)`` of every pose for the uncertain
+        parameters (:mod:`~qada_gtsam.estimation.consider`).
     """
 
     stamps_ns: NDArray[np.int64]
@@ -104,6 +112,7 @@ class TrajectoryEstimate:
     gains: GainEstimate | None = None
     model: str = ReceiverModel.PAPER.value
     conditional_pose_covariances: list[NDArray[np.float64] | None] | None = None
+    parameter_sensitivities: NDArray[np.float64] | None = None
     dark_rule_dropped: int = 0
 
 
@@ -233,8 +242,8 @@ def smooth_once(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64]
                       initial_poses: Sequence[gtsam.Pose3] | None = None,
                       conditional_covariances: bool = False,
                       solver: str = "auto",
-                      weights_mu: Sequence[NDArray[np.float64] | None] | None = None
-                      ) -> TrajectoryEstimate:
+                      weights_mu: Sequence[NDArray[np.float64] | None] | None = None,
+                      consider: ParameterUncertainty | None = None) -> TrajectoryEstimate:
     """One solve of every epoch's pose of a log (:func:`smooth_trajectory` repeats it).
 
     Parameters
@@ -277,6 +286,11 @@ def smooth_once(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64]
         :func:`batchable` accepts); ``auto`` takes it wherever it applies.
     weights_mu : sequence of ndarray (N_i, 2) or None, optional
         Per epoch, where the factors evaluate ``Sigma`` (default: at the measured ``t``).
+    consider : ParameterUncertainty, optional
+        With fixed intrinsics and ``pose_covariances``: the receiver file's parameter
+        covariance, carried into the poses' covariances as a nuisance parameter (the consider
+        form, :mod:`~qada_gtsam.estimation.consider`): ``pose_covariances`` are ``C + S P S^T``,
+        ``conditional_pose_covariances`` the ``C``, and ``parameter_sensitivities`` the ``S``.
     """
     model = ReceiverModel(model)
     if (intrinsics_mode == "free" and model is ReceiverModel.AS_BUILT and initial_poses is None
@@ -295,6 +309,9 @@ def smooth_once(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64]
         return replace(refined, iterations=paper.iterations + refined.iterations)
     if intrinsics_mode not in INTRINSICS_MODES:
         raise ValueError(f"intrinsics_mode must be one of {INTRINSICS_MODES}, got {intrinsics_mode!r}")
+    if consider is not None and intrinsics_mode != "fixed":
+        raise ValueError("consider serves fixed intrinsics (a variable already carries its "
+                         "uncertainty)")
     if intrinsics_mode == "prior" and receiver.intrinsics_covariance is None:
         raise ValueError("intrinsics_mode 'prior' needs an intrinsics_covariance in the receiver "
                          "file (a calibration result); use 'free' to self-calibrate")
@@ -338,9 +355,17 @@ def smooth_once(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64]
                          "intrinsics, the constant-velocity prior, no robust loss and point "
                          "sources: use the graph smoother (--solver graph or auto)")
     if use_batch and solver != "graph":
-        return _smooth_batched(epochs, stamps, receiver, k, prior, Weighting(weighting),
-                               initial_poses, max_iterations, pose_covariances, measured,
-                               weights_mu)
+        batched = _smooth_batched(epochs, stamps, receiver, k, prior, Weighting(weighting),
+                                  initial_poses, max_iterations, pose_covariances, measured,
+                                  weights_mu)
+        if consider is None or not pose_covariances:
+            return batched
+        from qada_gtsam.estimation.batch_smoother import BatchProblem, parameter_sensitivities
+
+        problem = BatchProblem(epochs, stamps, receiver, consider.selection.fixed, prior,
+                               Weighting(weighting), weights_mu)
+        return _with_consider(batched, consider, parameter_sensitivities(
+            problem, batched.poses, batched.velocities, consider.selection.estimated))
     starts = (list(initial_poses) if initial_poses is not None
               else _initial_poses(epochs, k, receiver, Robust(robust)))
     for index, (epoch, pose) in enumerate(zip(epochs, starts, strict=True)):
@@ -369,10 +394,17 @@ def smooth_once(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64]
         covariances = [None if marginals is None else marginals.marginalCovariance(pose_key(index))
                        for index in range(len(epochs))]
     if not variable:
-        return TrajectoryEstimate(stamps, poses, measured, report.iterations, report.final_cost,
-                                  report.converged, report.reason, Intrinsics.from_vector(k),
-                                  velocities=velocities, pose_covariances=covariances,
-                                  gains=gains)
+        fixed = TrajectoryEstimate(stamps, poses, measured, report.iterations, report.final_cost,
+                                   report.converged, report.reason, Intrinsics.from_vector(k),
+                                   velocities=velocities, pose_covariances=covariances,
+                                   gains=gains)
+        if consider is None or covariances is None:
+            return fixed
+        considered = EpochFactors(receiver, consider.selection.fixed, prior, Weighting(weighting),
+                                  Robust(robust), True, variables,
+                                  consider.selection if variables is None else None)
+        return _with_consider(fixed, consider, _graph_sensitivities(
+            considered, epochs, stamps, graph, report.values, consider, variables is not None))
     vector = report.values.atVector(INTRINSICS_KEY)
     converged, reason = report.converged, report.reason
     if vector[2] <= 0:
@@ -388,14 +420,58 @@ def smooth_once(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64]
                           sigmas=_HELD_FIXED_RELATIVE_STD * np.sqrt(np.diag(covariance)))
         conditional = [None if held is None else held.marginalCovariance(pose_key(index))
                        for index in range(len(epochs))]
+    trade = None
+    if intrinsics_mode == "free" and "h" in names and marginals is not None:
+        trade = height_distance_trade(epochs, poses, graph_sensitivities(
+            graph.linearize(report.values), INTRINSICS_KEY,
+            [pose_key(index) for index in range(len(epochs))], vector.size
+        )[:, :, names.index("h")], estimate.h)
     return TrajectoryEstimate(stamps, poses, measured, report.iterations, report.final_cost,
                               converged, reason, estimate, covariance,
                               observability_of(covariance, estimate, receiver.aperture_radius,
-                                               names),
+                                               names, height_distance=trade),
                               velocities, covariances, gains, model.value, conditional)
 
 
 SOLVERS = ("auto", "batched", "graph")
+
+
+def _with_consider(estimate: TrajectoryEstimate, consider: ParameterUncertainty,
+                   sensitivities: NDArray[np.float64]) -> TrajectoryEstimate:
+    """``estimate`` with its pose covariances ``C + S P S^T`` (the ``C`` kept as the
+    conditional ones) and the sensitivities ``S``."""
+    return replace(estimate,
+                   pose_covariances=with_consider(estimate.pose_covariances, sensitivities,
+                                                  consider.covariance),
+                   conditional_pose_covariances=list(estimate.pose_covariances),
+                   parameter_sensitivities=sensitivities)
+
+
+def _graph_sensitivities(factory: EpochFactors, epochs: Sequence[EpochObservation],
+                         stamps: NDArray[np.int64], graph: gtsam.NonlinearFactorGraph,
+                         values: gtsam.Values, consider: ParameterUncertainty,
+                         rss: bool) -> NDArray[np.float64]:
+    """``S`` of the graph smoother's poses: its graph rebuilt with the uncertain parameters as
+    a variable (``factory``), the other factors (gain priors) kept, linearized at the solution
+    and eliminated with the parameters last (:func:`~qada_gtsam.estimation.consider.
+    graph_sensitivities`)."""
+    if rss and (consider.selection.fixed.size != 3
+                or tuple(consider.selection.estimated) != (0, 1, 2)):
+        raise ValueError("the RSS smoother carries a 3x3 intrinsics covariance of um, vm, h "
+                         "with all three uncertain")
+    rebuilt = gtsam.NonlinearFactorGraph()
+    for index, epoch in enumerate(epochs):
+        dt = (stamps[index] - stamps[index - 1]) * 1e-9 if index > 0 else None
+        rebuilt.push_back(factory.factors(index, epoch, dt))
+    # the solved graph's first factors are the same ones with the parameters fixed, in order
+    for index in range(rebuilt.size(), graph.size()):  # gain priors and the like
+        rebuilt.add(graph.at(index))
+    at = gtsam.Values(values)
+    at.insert(INTRINSICS_KEY, consider.selection.start() if not rss
+              else consider.selection.fixed)
+    return graph_sensitivities(rebuilt.linearize(at), INTRINSICS_KEY,
+                               [pose_key(index) for index in range(len(epochs))],
+                               consider.size)
 
 
 def batchable(epochs: Sequence[EpochObservation], intrinsics_mode: str, prior: MotionPrior,
