@@ -57,7 +57,7 @@ class Skip(StrEnum):
     NON_MONOTONIC = "non_monotonic_stamp"  # an epoch older than the one before (skipped)
     MALFORMED = "malformed_message"  # rss length is not 4 x the LED count (message skipped)
     UNDECODABLE = "undecodable_message"  # a corrupt message the bag's type cannot decode
-    UNREADABLE = "unreadable_messages"  # messages after the point where a corrupt bag broke off
+    UNREADABLE = "unreadable_messages"  # messages lost to damage (a damaged chunk, a cut)
 
 
 @dataclass(frozen=True)

@@ -111,8 +111,11 @@ def test_smoother_sensitivity_is_the_derivative_of_the_solution(solver):
 def test_batched_and_graph_smoothers_give_the_same_sensitivities():
     receiver, data = office(2.0)
     consider = ParameterUncertainty.of(receiver)
+    # one solve: the reference solves choose LEDs at each solver's own first solution, which
+    # the two reach to their own tolerances (a 0.3% difference in S through the drops)
     batched, graph = (smooth_trajectory(data.epochs, data.stamps_ns, receiver,
-                                        pose_covariances=True, consider=consider, solver=solver)
+                                        pose_covariances=True, consider=consider, solver=solver,
+                                        reference_solves=1)
                       for solver in ("batched", "graph"))
     scale = np.abs(batched.parameter_sensitivities).max()
     np.testing.assert_allclose(batched.parameter_sensitivities, graph.parameter_sensitivities,

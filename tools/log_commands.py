@@ -92,7 +92,8 @@ def load_log(bag: Path, leds: Path, receiver: Path, topics: Topics) -> tuple[Log
     data = log_epochs(log, led_map, spec)
     console.note(f"{bag}: {data.summary()}")
     if log.broken_off:
-        console.warning(f"{bag}: {log.broken_off}; the epochs before it are used")
+        console.warning(f"{bag}: {log.broken_off}; the epochs read around the damage are used, "
+                        "the lost messages counted")
     return data, (log, spec)
 
 
