@@ -98,6 +98,23 @@ def expected_quadrants(epoch: EpochObservation, world_T_rx: gtsam.Pose3,
     return expected
 
 
+def truncation_shift(expected: NDArray[np.float64], rule_stds: NDArray[np.float64],
+                     sigma: NDArray[np.float64]) -> NDArray[np.float64]:
+    """How much higher than ``expected`` (R, 4) the quadrants read on average among the rows a
+    rule ``y > rule_stds * sigma`` (R,) kept: ``sigma phi(a) / (1 - Phi(a))`` with
+    ``a = (rule_stds sigma - expected) / sigma``, the truncated normal's mean shift; 0 where
+    ``expected`` is NaN (no prediction)."""
+    sigma = np.asarray(sigma, float)[:, None]
+    alpha = (np.asarray(rule_stds, float)[:, None] * sigma
+             - np.where(np.isnan(expected), -np.inf, expected)) / sigma
+    shift = np.zeros_like(alpha)
+    finite = np.isfinite(alpha)
+    a = alpha[finite]
+    shift[finite] = (np.broadcast_to(sigma, alpha.shape)[finite]
+                     * np.exp(-0.5 * a * a - 0.5 * np.log(2 * np.pi) - log_ndtr(-a)))
+    return shift
+
+
 def truncation_corrected(epoch: EpochObservation, expected: NDArray[np.float64],
                          noise_correlation: float) -> EpochObservation:
     """``epoch`` with the importer's dark-rule selection taken out of its RSS, to first order.
@@ -113,11 +130,8 @@ def truncation_corrected(epoch: EpochObservation, expected: NDArray[np.float64],
     if not len(epoch) or epoch.raw is None or epoch.raw.noise_std is None:
         return epoch
     sigma = epoch.raw.noise_std
-    alpha = (epoch.raw.dark_rule_stds * sigma - np.nan_to_num(expected, nan=-np.inf)) / sigma
-    shift = np.zeros_like(alpha)
-    finite = np.isfinite(alpha)
-    a = alpha[finite]  # E[y - m | y > c] = sigma phi(a) / (1 - Phi(a))
-    shift[finite] = sigma * np.exp(-0.5 * a * a - 0.5 * np.log(2 * np.pi) - log_ndtr(-a))
+    shift = truncation_shift(expected, np.full(len(epoch), epoch.raw.dark_rule_stds),
+                             np.full(len(epoch), sigma))
     others = shift.sum(axis=1, keepdims=True) - shift
     rss = epoch.raw.rss - shift - noise_correlation * others
     t = epoch.t + normalized_differences(rss) - normalized_differences(epoch.raw.rss)
@@ -340,13 +354,7 @@ def _at_reference_batched(epochs: Sequence[EpochObservation], stamps_ns: NDArray
         level = (rule + CORRECTED_MARGIN_STDS) * sigma
         weakest = np.min(np.where(np.isnan(expected), np.inf, expected), axis=1)
         keep = ~(with_rss & posed & (weakest < level))
-        alpha = ((rule * sigma)[:, None]
-                 - np.where(np.isnan(expected), -np.inf, expected)) / sigma[:, None]
-        shift = np.zeros_like(alpha)
-        finite = np.isfinite(alpha)
-        a = alpha[finite]
-        shift[finite] = (np.broadcast_to(sigma[:, None], alpha.shape)[finite]
-                         * np.exp(-0.5 * a * a - 0.5 * np.log(2 * np.pi) - log_ndtr(-a)))
+        shift = truncation_shift(expected, rule, sigma)
         others = shift.sum(axis=1, keepdims=True) - shift
         corrected_rss = np.where(with_rss[:, None], rss - shift - noise_correlation * others, rss)
         with np.errstate(invalid="ignore", divide="ignore"):
