@@ -374,7 +374,7 @@ def test_a_fit_test_that_fails_loses_nothing(logs, monkeypatch):
     assert reason.startswith("numpy.linalg.LinAlgError: Singular matrix (raised in numpy.linalg.")
     assert [line for line in err.splitlines() if "fit test" in line] == [
         f"warning: fit test not computed: {reason}; the outputs are written"]
-    assert len(read_tum(tum)) == summary["epochs"]
+    assert len(read_tum(tum)) == round(summary["coverage"] * summary["epochs"])
     code, out, err = run(*args, "--force")
     assert code == 0 and "fit test not computed" in err and "wrote" in out
 

@@ -39,7 +39,8 @@ def test_simulate_calibrate_track_evaluate_report(workspace, capsys):
         assert qada("track", w / "office.bag", "--leds", w / "office.leds.yaml", "--receiver",
                     w / "calibrated.yaml", "--mode", mode, "-o", w / f"{mode}.tum", "--json") == 0
         summary = json.loads(capsys.readouterr().out)
-        assert summary["coverage"] == 1.0
+        # the EKF waits for a start it can trust (start_waited epochs without a pose)
+        assert summary["coverage"] == 1.0 - summary["start_waited"] / summary["epochs"]
         if mode == "ekf":  # a streaming mode: its update times, wall and CPU
             latency = summary["latency_ms"]
             assert 0 < latency["cpu"]["median"] <= 2.05 * latency["median"]
@@ -48,7 +49,7 @@ def test_simulate_calibrate_track_evaluate_report(workspace, capsys):
                     "--json") == 0
         evaluation = json.loads(capsys.readouterr().out)
         assert evaluation["ape"]["position_m"]["rmse"] < 0.02
-        assert evaluation["associated_poses"] == summary["epochs"]
+        assert evaluation["associated_poses"] == round(summary["coverage"] * summary["epochs"])
     assert len(read_covariances(w / "smooth.cov.csv")) == len(read_tum(w / "smooth.tum"))
     assert qada("report", w / "smooth.tum", "--bag", w / "office.bag", "--leds",
                 w / "office.leds.yaml", "--receiver", w / "calibrated.yaml", "--calibration",

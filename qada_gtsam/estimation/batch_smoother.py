@@ -284,12 +284,15 @@ def batch_start(epochs: Sequence[EpochObservation], receiver: ReceiverSpec,
 def solve_batched(problem: BatchProblem, starts: Sequence[gtsam.Pose3], *,
                   max_iterations: int = 50, relative_tolerance: float = 1e-12,
                   absolute_tolerance: float = 1e-28, step_tolerance: float = 1e-13,
-                  covariances: bool = False) -> BatchSolution:
-    """Levenberg-Marquardt on the batched problem from ``starts`` (velocities from rest), with
-    the stopping rules of :func:`~qada_gtsam.estimation.solver.levenberg_marquardt`."""
+                  covariances: bool = False,
+                  velocities: NDArray[np.float64] | None = None) -> BatchSolution:
+    """Levenberg-Marquardt on the batched problem from ``starts`` (and ``velocities``, (K, 3)
+    m/s; default from rest), with the stopping rules of
+    :func:`~qada_gtsam.estimation.solver.levenberg_marquardt`."""
     state = _State(np.array([pose.rotation().matrix() for pose in starts]),
                    np.array([np.asarray(pose.translation()) for pose in starts]),
-                   np.zeros((len(starts), 3)))
+                   np.zeros((len(starts), 3)) if velocities is None
+                   else np.array(velocities, dtype=float).reshape(len(starts), 3))
 
     def solve(system: _System, damping: float) -> NDArray[np.float64] | None:
         try:

@@ -57,6 +57,10 @@ from qada_gtsam.intrinsics import Intrinsics, ParameterSelection
 from qada_gtsam.model.measurement import predict_mu
 from qada_gtsam.model.observation import normdiff_covariance
 
+#: Standard deviations (rad, m) added to the start's attitude and position covariance when the
+#: receiver's parameters are uncertain: the per-epoch start holds them exact (the EKF's former
+#: initial covariance).
+UNCERTAIN_START_STD = (0.05, 0.05)
 #: False-alarm probability of the innovation gate in robust tracking.
 GATE_ALPHA = 1e-3
 
@@ -158,6 +162,8 @@ def run_ekf(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64],
             ekf.x = np.zeros((dim, 1))
             ekf.P = np.zeros((dim, dim))
             ekf.P[:6, :6] = start.covariance  # the per-epoch estimate's, which it passed
+            if estimated and consider is None:  # estimated along: the start held them exact
+                ekf.P[:6, :6] += np.diag(np.repeat(np.square(UNCERTAIN_START_STD), 3))
             ekf.P[6:9, 6:9] = motion.initial_speed_std**2 * np.eye(3)
             if estimated:
                 ekf.P[9:, 9:] = intrinsics_covariance

@@ -51,6 +51,9 @@ REWEIGHTED_SOLVES = 2
 #: Fewest LEDs of a reported pose: 3 LEDs fit up to four poses exactly (P3P) and leave nothing
 #: to test.
 MIN_TESTED_LEDS = 4
+#: Residual in ``t`` (unitless) below which an epoch is explained to rounding whatever its SNR:
+#: a (nearly) noise-free log would otherwise fail the chi-square test on rounding alone.
+ROUNDING_RESIDUAL = 1e-9
 #: Probability of the ellipsoid beyond which a second minimum counts as another pose.
 SECOND_MINIMUM_PROBABILITY = 0.999
 
@@ -93,9 +96,13 @@ def _statistics(epochs: Sequence[EpochObservation], batch: BatchedPoses,
             continue
         mu = predict_mu(batch.world_R_rx[row], batch.world_t_rx[row], epoch.led_positions, k,
                         receiver.aperture_radius).mu
+        residual = epoch.t - mu
+        if np.max(np.abs(residual)) <= ROUNDING_RESIDUAL:  # explained to rounding: consistent
+            statistic[row] = 0.0
+            continue
         whitened = np.einsum("nij,nj->ni", normdiff_whitener(mu, epoch.snr,
                                                              receiver.noise_correlation),
-                             epoch.t - mu)
+                             residual)
         statistic[row] = float(np.sum(whitened**2))
     return statistic
 

@@ -29,6 +29,7 @@ from qada_gtsam.estimation.epoch_gate import (
     consistency_limits,
     gated_epoch_poses,
 )
+from qada_gtsam.estimation.outliers import OutlierTest
 from qada_gtsam.estimation.pose import estimate_pose
 from qada_gtsam.factors.motion import ConstantVelocityPrior
 from qada_gtsam.factors.normdiff import Robust
@@ -36,6 +37,9 @@ from qada_gtsam.intrinsics import Intrinsics
 
 #: Consecutive epochs whose per-epoch poses must pass and agree (0.06 s at 50 Hz).
 AGREEING_EPOCHS = 3
+#: Epochs waited after which consecutive agreeing poses start the tracker without the
+#: consistency test (1 s at 50 Hz; :meth:`StartGate._test`).
+MISFIT_FALLBACK_EPOCHS = 50
 #: Probability of the chi-square(6) quantile within which consecutive poses agree.
 AGREEMENT_PROBABILITY = 0.999
 
@@ -88,10 +92,18 @@ class StartGate:
         # one solve with every LED: a start needs the right basin and an honest covariance,
         # not the reweighted solves' freedom from bias (which drop LEDs near the dark rule)
         gated = gated_epoch_poses([epoch], np.array([stamp_ns]), self.receiver, intrinsics,
-                                  solves=0)
+                                  solves=0, test=self._test())
         if gated.poses[0] is None or gated.ambiguous:
             return None
         return StartCandidate(stamp_ns * 1e-9, gated.poses[0], gated.covariances[0])
+
+    def _test(self) -> OutlierTest | None:
+        """The consistency test, or none after :data:`MISFIT_FALLBACK_EPOCHS` epochs without a
+        start: a receiver whose parameters misfit every epoch (an uncalibrated one) fails the
+        test everywhere, and the fit test, not the start, is where that is reported."""
+        if self.waited < MISFIT_FALLBACK_EPOCHS:
+            return None
+        return OutlierTest(consistency_alpha=1e-300)
 
     def agree(self, earlier: StartCandidate, later: StartCandidate) -> bool:
         """Whether two consecutive candidates are one pose within their covariances and the

@@ -223,7 +223,8 @@ def smooth_trajectory(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.
                                                     receiver.noise_correlation)
         result = smooth_once(cleared, stamps_ns, receiver,
                              intrinsics=result.intrinsics if free else intrinsics,
-                             initial_poses=result.poses, weights_mu=weights_mu, **options)
+                             initial_poses=result.poses, initial_velocities=result.velocities,
+                             weights_mu=weights_mu, **options)
         iterations += result.iterations
         result = replace(result, dark_rule_dropped=dropped)
     return replace(result, iterations=iterations)
@@ -243,7 +244,9 @@ def smooth_once(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64]
                       conditional_covariances: bool = False,
                       solver: str = "auto",
                       weights_mu: Sequence[NDArray[np.float64] | None] | None = None,
-                      consider: ParameterUncertainty | None = None) -> TrajectoryEstimate:
+                      consider: ParameterUncertainty | None = None,
+                      initial_velocities: NDArray[np.float64] | None = None
+                      ) -> TrajectoryEstimate:
     """One solve of every epoch's pose of a log (:func:`smooth_trajectory` repeats it).
 
     Parameters
@@ -286,6 +289,10 @@ def smooth_once(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64]
         :func:`batchable` accepts); ``auto`` takes it wherever it applies.
     weights_mu : sequence of ndarray (N_i, 2) or None, optional
         Per epoch, where the factors evaluate ``Sigma`` (default: at the measured ``t``).
+    initial_velocities : ndarray, shape (K, 3), optional
+        With ``initial_poses`` and the constant-velocity prior: where the velocities start
+        (default: at rest). A noise-free log's second solve stopped with its velocities near
+        rest, the observations' cost already at rounding level.
     consider : ParameterUncertainty, optional
         With fixed intrinsics and ``pose_covariances``: the receiver file's parameter
         covariance, carried into the poses' covariances as a nuisance parameter (the consider
@@ -357,7 +364,7 @@ def smooth_once(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64]
     if use_batch and solver != "graph":
         batched = _smooth_batched(epochs, stamps, receiver, k, prior, Weighting(weighting),
                                   initial_poses, max_iterations, pose_covariances, measured,
-                                  weights_mu)
+                                  weights_mu, initial_velocities)
         if consider is None or not pose_covariances:
             return batched
         from qada_gtsam.estimation.batch_smoother import BatchProblem, parameter_sensitivities
@@ -370,6 +377,8 @@ def smooth_once(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64]
               else _initial_poses(epochs, k, receiver, Robust(robust)))
     for index, (epoch, pose) in enumerate(zip(epochs, starts, strict=True)):
         values.insert(factory.initial_values(index, pose))
+        if initial_velocities is not None and isinstance(prior, ConstantVelocityPrior):
+            values.update(velocity_key(index), np.asarray(initial_velocities[index], float))
         dt = (stamps[index] - stamps[index - 1]) * 1e-9 if index > 0 else None
         graph.push_back(factory.factors(index, epoch, dt,
                                         None if weights_mu is None else weights_mu[index]))
@@ -487,7 +496,8 @@ def _smooth_batched(epochs: list[EpochObservation], stamps: NDArray[np.int64],
                     weighting: Weighting, initial_poses: Sequence[gtsam.Pose3] | None,
                     max_iterations: int, pose_covariances: bool,
                     measured: NDArray[np.bool_],
-                    weights_mu: Sequence[NDArray[np.float64] | None] | None = None
+                    weights_mu: Sequence[NDArray[np.float64] | None] | None = None,
+                    initial_velocities: NDArray[np.float64] | None = None
                     ) -> TrajectoryEstimate:
     from qada_gtsam.estimation.batch_smoother import BatchProblem, batch_start, solve_batched
 
@@ -496,7 +506,8 @@ def _smooth_batched(epochs: list[EpochObservation], stamps: NDArray[np.int64],
               else batch_start(epochs, receiver, intrinsics, stamps))
     solution = solve_batched(BatchProblem(epochs, stamps, receiver, k, prior, weighting,
                                           weights_mu), starts,
-                             max_iterations=max_iterations, covariances=pose_covariances)
+                             max_iterations=max_iterations, covariances=pose_covariances,
+                             velocities=initial_velocities)
     return TrajectoryEstimate(stamps, solution.poses, measured, solution.iterations,
                               solution.final_cost, solution.converged, solution.reason,
                               intrinsics, velocities=solution.velocities,
