@@ -51,9 +51,13 @@ REWEIGHTED_SOLVES = 2
 #: Fewest LEDs of a reported pose: 3 LEDs fit up to four poses exactly (P3P) and leave nothing
 #: to test.
 MIN_TESTED_LEDS = 4
-#: Residual in ``t`` (unitless) below which an epoch is explained to rounding whatever its SNR:
+#: Residual in ``t`` (unitless) below which an epoch is explained to rounding and convergence
+#: tolerance whatever its SNR (a 60 dB LED reads ``t`` to 1e-3):
 #: a (nearly) noise-free log would otherwise fail the chi-square test on rounding alone.
-ROUNDING_RESIDUAL = 1e-9
+ROUNDING_RESIDUAL = 1e-7
+#: Largest tangent difference (rad, m) of two solves that reach one minimum to their
+#: tolerances: at an SNR without noise their ellipsoid would tell them apart.
+SAME_MINIMUM_TANGENT = 1e-6
 #: Probability of the ellipsoid beyond which a second minimum counts as another pose.
 SECOND_MINIMUM_PROBABILITY = 0.999
 
@@ -221,7 +225,8 @@ def _second_minima(epochs, weights_mu, poses, covariances, statistic, limits, no
         information = np.linalg.inv(covariances[row])
         for candidate in _candidates(epochs[row], image):
             difference = pose.localCoordinates(candidate)
-            if difference @ information @ difference > limit:
+            if (difference @ information @ difference > limit
+                    and np.max(np.abs(difference)) > SAME_MINIMUM_TANGENT):
                 rows.append(row)
                 starts.append(candidate)
     if not rows:
@@ -241,7 +246,8 @@ def _second_minima(epochs, weights_mu, poses, covariances, statistic, limits, no
             continue
         other = _pose(others, position)
         difference = poses[row].localCoordinates(other)
-        if difference @ np.linalg.solve(covariances[row], difference) <= limit:
+        if (difference @ np.linalg.solve(covariances[row], difference) <= limit
+                or np.max(np.abs(difference)) <= SAME_MINIMUM_TANGENT):
             continue  # the same minimum
         ambiguous.add(row)
         if other_statistic[position] < statistic[row]:  # report the better one
