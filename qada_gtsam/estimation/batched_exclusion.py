@@ -44,6 +44,7 @@ from qada_gtsam.estimation.pose import (
 )
 from qada_gtsam.factors.normdiff import Robust, Weighting
 from qada_gtsam.intrinsics import Intrinsics
+from qada_gtsam.model.spot_model import spot_from_differences
 
 #: ``estimate_pose``'s relative tolerance (:func:`~qada_gtsam.estimation.solver.levenberg_marquardt`'s
 #: default): the batch stops where it stops.
@@ -82,8 +83,13 @@ def _solve(epochs: Sequence[EpochObservation], owners: NDArray[np.int64],
                for owner, subset_rows in zip(owners, rows, strict=True)]
     if fallback is not None:
         k = (intrinsics or receiver.intrinsics).model_vector()
-        starts = [initial_pose(subset, k, receiver.aperture_radius)[0] or fallback[int(owner)]
-                  for subset, owner in zip(subsets, owners, strict=True)]
+        # the image points of eq. 29, elementwise: batched over every subset at once
+        flat = np.concatenate([subset.t for subset in subsets])
+        image = np.split((k[:2] - spot_from_differences(flat, k, receiver.aperture_radius))
+                         / k[2], np.cumsum([len(subset) for subset in subsets])[:-1])
+        starts = [initial_pose(subset, k, receiver.aperture_radius, image=points)[0]
+                  or fallback[int(owner)]
+                  for subset, owner, points in zip(subsets, owners, image, strict=True)]
         initial = (np.array([start.rotation().matrix() for start in starts]),
                    np.array([np.asarray(start.translation()) for start in starts]))
     batch = estimate_poses_batched(subsets, receiver, intrinsics=intrinsics, weighting=weighting,
