@@ -24,6 +24,7 @@ from qada_gtsam.config import ReceiverSpec
 from qada_gtsam.estimation.batched_exclusion import estimate_poses_robust
 from qada_gtsam.estimation.batched_pose import estimate_poses_batched
 from qada_gtsam.estimation.calibration import Observability, calibrate
+from qada_gtsam.estimation.calibration_bias import self_calibration_bias
 from qada_gtsam.estimation.consider import (
     ParameterUncertainty,
     conditional_covariances,
@@ -39,7 +40,7 @@ from qada_gtsam.estimation.rss_graph import GainEstimate, Measurement, RssSettin
 from qada_gtsam.estimation.trajectory import SELF_CALIBRATION_PRIOR, SOLVERS, smooth_trajectory
 from qada_gtsam.factors.motion import MotionPrior
 from qada_gtsam.imu.spec import ImuSpec
-from qada_gtsam.intrinsics import Intrinsics, ReceiverModel, full_covariance
+from qada_gtsam.intrinsics import Intrinsics, ParameterSelection, ReceiverModel, full_covariance
 from qada_gtsam.model.observation import normdiff_whitener
 from qada_gtsam.model.spot_model import differences_of_areas, predict_areas
 from qada_gtsam.rss_log import ImuTrack, LogEpochs, PoseTrack
@@ -106,7 +107,9 @@ def calibration_residuals(data: LogEpochs, indices: list[int], poses: list[gtsam
 
 @dataclass(frozen=True)
 class LogCalibration:
-    """Intrinsics estimated from a log, with their covariance and diagnostic."""
+    """Intrinsics estimated from a log, with their covariance and diagnostic; for a moving log
+    ``bias_correction`` is what was added to the estimate to remove its nonlinearity bias (by
+    name, in the parameters' units; :mod:`~qada_gtsam.estimation.calibration_bias`)."""
 
     kind: str
     intrinsics: Intrinsics
@@ -121,9 +124,11 @@ class LogCalibration:
     gains: GainEstimate | None = None
     model: str = ReceiverModel.PAPER.value
     fit: FitTest | None = None
+    bias_correction: dict[str, float] | None = None
 
     def to_dict(self) -> dict:
         return {"kind": self.kind, "measurement": self.measurement, "model": self.model,
+                "bias_correction": self.bias_correction,
                 "gains": None if self.gains is None else self.gains.to_dict(),
                 "intrinsics": self.intrinsics.to_dict(),
                 "parameters": self.intrinsics.parameters_dict(),
@@ -221,10 +226,18 @@ def calibrate_log(data: LogEpochs, receiver: ReceiverSpec, *, kind: str = "auto"
                        result.intrinsics, result.observability.names, receiver.aperture_radius,
                        receiver.noise_correlation, data.noise_level,
                        parameters=len(result.observability.names))
-    return LogCalibration(kind, result.intrinsics, result.intrinsics_covariance,
+    intrinsics, correction = result.intrinsics, None
+    if (measurement is Measurement.NORMDIFF and result.converged
+            and not result.observability.poorly_observable):
+        bias = self_calibration_bias(data.epochs, data.stamps_ns, receiver, result,
+                                     SELF_CALIBRATION_PRIOR, weighting=weighting, model=model)
+        selection = ParameterSelection.of(result.intrinsics, model)
+        intrinsics = selection.intrinsics(selection.start() - bias)
+        correction = dict(zip(result.observability.names, (-bias).tolist(), strict=True))
+    return LogCalibration(kind, intrinsics, result.intrinsics_covariance,
                           result.observability, result.converged, result.reason,
                           result.iterations, int(result.measured.sum()), residuals,
-                          measurement.value, result.gains, result.model, fit)
+                          measurement.value, result.gains, result.model, fit, correction)
 
 
 @dataclass(frozen=True)

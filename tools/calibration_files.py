@@ -32,7 +32,8 @@ def save_calibration(design: ReceiverSpec, calibration: LogCalibration, path: st
             "iterations": calibration.iterations, "epochs_used": calibration.epochs_used,
             "observability": calibration.observability.to_dict(),
             "measurement": calibration.measurement, "model": calibration.model,
-            "fit": None if calibration.fit is None else calibration.fit.to_dict()}
+            "fit": None if calibration.fit is None else calibration.fit.to_dict(),
+            "bias_correction": calibration.bias_correction}
     if calibration.gains is not None:
         info["led_gains"] = calibration.gains.to_dict()
     save_receiver(calibrated_receiver(design, calibration), path, overwrite=overwrite,
