@@ -23,7 +23,7 @@ from numpy.typing import NDArray
 from qada_gtsam.config import ReceiverSpec
 from qada_gtsam.estimation.batched_exclusion import estimate_poses_robust
 from qada_gtsam.estimation.batched_pose import estimate_poses_batched
-from qada_gtsam.estimation.calibration import Observability, calibrate
+from qada_gtsam.estimation.calibration import Observability, calibrate, implausible_intrinsics
 from qada_gtsam.estimation.calibration_bias import self_calibration_bias
 from qada_gtsam.estimation.consider import (
     ParameterUncertainty,
@@ -226,6 +226,10 @@ def calibrate_log(data: LogEpochs, receiver: ReceiverSpec, *, kind: str = "auto"
                        result.intrinsics, result.observability.names, receiver.aperture_radius,
                        receiver.noise_correlation, data.noise_level,
                        parameters=len(result.observability.names))
+    implausible = implausible_intrinsics(result.intrinsics.as_vector(), receiver,
+                                         receiver.intrinsics)
+    if result.converged and implausible is not None:  # ran off along the weak direction
+        result = replace(result, converged=False, reason=implausible)
     intrinsics, correction = result.intrinsics, None
     if (measurement is Measurement.NORMDIFF and result.converged
             and not result.observability.poorly_observable):

@@ -7,15 +7,18 @@ parameters then gathers a bias from every pose's own uncertainty (the incidental
 problem of Neyman and Scott, Econometrica 16, 1948): of the order of the noise variance per
 epoch and summed over the epochs, so that it is deterministic (the law of large numbers), a fixed
 share of ``h``'s std on a log of a given length, and that share grows as the root of the length.
-Measured on the office circle at 5 W (20 s, 10 degrees of wobble, one trajectory, 12 noise draws,
-simulated RSS or Gaussian ``t`` alike): the converged ``h`` sat 0.65-0.79 of its std below the
-Gauss-Newton step from the truth on every draw, with a spread of 0.04 std.
+Measured on the office circle at 5 W (20 s, 10 degrees of wobble, one trajectory, 12 noise draws:
+8 of simulated RSS, 4 of Gaussian ``t`` at the same SNR): the converged ``h`` sat 0.65-0.79 of its
+std below the Gauss-Newton step from the truth on every draw (mean 0.71, sd 0.045), while those
+steps scattered as a standard normal (30 draws: mean -0.27, sd 1.09).
 
 The estimate: at the solution, the log's normalized differences are simulated (the model's ``mu``
 at the solution plus Gaussian noise of eq. 20's ``Sigma`` at each LED's SNR, one seeded draw); on
 them the converged self-calibration, started at the solution, less the Gauss-Newton step from
 the solution is the bias, with the draw's own noise cancelled (both see it to first order). It is
-subtracted from the estimate; the covariance stays (the correction is a constant to 0.04 std).
+subtracted from the estimate; the covariance stays (the correction is a near-constant). On three
+of the draws above it added 0.45-0.56 std to ``h``: two thirds to three quarters of the bias (the
+bias at the biased solution and its noisy poses is smaller than at the truth).
 """
 
 from __future__ import annotations
