@@ -349,3 +349,33 @@ def test_the_self_calibrating_smoother_reports_the_joint_marginals():
                                               free.conditional_pose_covariances, strict=True):
         np.testing.assert_allclose(considered, joint, rtol=1e-3, atol=1e-6 * np.abs(joint).max())
         assert np.trace(joint) > 1.2 * np.trace(conditional)  # the parameters' share is real
+
+
+def test_the_observability_warning_names_h_with_the_distance():
+    from qada_gtsam.estimation.calibration import height_distance_trade, observability_of
+
+    # a receiver under a plane of LEDs, moved away from them in proportion to h: ratio 1
+    receiver, data = office(0.2)
+    epochs = [epoch for epoch in data.epochs if len(epoch)]
+    poses = [office_truth_pose(receiver, index) for index in range(len(epochs))]
+    derivatives = []
+    for epoch, pose in zip(epochs, poses, strict=True):
+        offset = np.asarray(pose.translation()) - epoch.led_positions.mean(axis=0)
+        world = offset / K0.h  # d(position)/dh for a pure scaling of the distance
+        derivatives.append(np.concatenate([np.zeros(3), pose.rotation().matrix().T @ world]))
+    ratio, distance = height_distance_trade(epochs, poses, np.array(derivatives), K0.h)
+    assert ratio == pytest.approx(1.0, rel=1e-12) and 1.0 < distance < 3.0
+    weak = observability_of(np.diag([1e-12, 1e-12, (0.1 * K0.h) ** 2]), K0, 2.5e-3,
+                            height_distance=(ratio, distance))
+    assert weak.poorly_observable == ["h"]
+    assert weak.weak_direction == "h with the distance to the LEDs"
+    assert "h with the distance to the LEDs" in weak.warning()
+    assert weak.to_dict()["weak_direction"] == weak.weak_direction
+    # the same std without the trade (a bench), or with km the weaker: not named
+    bench = observability_of(np.diag([1e-12, 1e-12, (0.1 * K0.h) ** 2]), K0, 2.5e-3)
+    assert bench.weak_direction is None and "distance" not in bench.warning()
+    misaligned = observability_of(np.diag([(0.5 * 2.5e-3) ** 2, 1e-12, (0.1 * K0.h) ** 2]), K0,
+                                  2.5e-3, height_distance=(ratio, distance))
+    assert misaligned.weak_direction is None
+    assert observability_of(np.diag([1e-14, 1e-14, 1e-14]), K0, 2.5e-3,
+                            height_distance=(ratio, distance)).warning() is None

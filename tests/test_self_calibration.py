@@ -37,7 +37,7 @@ def test_calibrate_moving_then_track_carries_the_calibration(tmp_path, capsys):
     covariance dominates its own 3): 11.5 on this log, whose calibrated h is 2.5 std off
     (measured, median NEES over the epochs with and without the covariance: smooth 12.2 and
     193, isam2 10.2 and 71.0, ekf 10.2 and 71.1).
-    The median, not the mean: the smoother starts 6 epochs of this log (0.1 s) at a mirrored
+    The median, not the mean: the smoother starts 5 epochs of this log (0.1 s) at a mirrored
     pose and stays there (attitude off by 2.4 rad, its neighbours pulled along; with or without
     the file's covariance: its start, not this part of the issue), which puts its mean NEES at
     3e4; such epochs are counted (under 2% of the log)."""
