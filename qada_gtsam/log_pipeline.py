@@ -448,6 +448,12 @@ def track_log(data: LogEpochs, receiver: ReceiverSpec, *, mode: str = "smooth",
         warnings.append("--mode epoch with --measurement rss: the poses' covariances do not "
                         "carry the receiver file's parameter covariance (the other modes do)")
         uncertainty = None
+    if (uncertainty is not None and measurement is Measurement.RSS
+            and (uncertainty.selection.fixed.size != 3
+                 or tuple(uncertainty.selection.estimated) != (0, 1, 2))):
+        warnings.append("--measurement rss carries a 3x3 covariance of um, vm, h only: the "
+                        "poses' covariances do not carry this receiver file's")
+        uncertainty = None
     start = time.perf_counter()
     latency, sensitivities, conditional = None, None, None
     if mode == "epoch" and per_epoch_batchable(data.epochs, weighting, robust, measurement):

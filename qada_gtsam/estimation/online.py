@@ -164,6 +164,10 @@ def track_online(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64
                                                   intrinsics_covariance)
     if consider is not None:
         selection, intrinsics_covariance = consider.selection, consider.pinned_covariance()
+        if (Measurement(measurement) is Measurement.RSS
+                and (selection.fixed.size != 3 or tuple(selection.estimated) != (0, 1, 2))):
+            raise ValueError("the RSS trackers carry a 3x3 intrinsics covariance of um, vm, h "
+                             "with all three uncertain")
     k = selection.fixed
     variable = intrinsics_covariance is not None
     sensitivities = (np.full((len(epochs), 6, consider.size), np.nan)
