@@ -379,3 +379,35 @@ def test_the_observability_warning_names_h_with_the_distance():
     assert misaligned.weak_direction is None
     assert observability_of(np.diag([1e-14, 1e-14, 1e-14]), K0, 2.5e-3,
                             height_distance=(ratio, distance)).warning() is None
+
+
+def test_rss_trackers_carry_the_parameters():
+    """With the raw RSS and LED gain variables: the graph smoother's ``S`` (the gains
+    re-estimated with the poses) follows the re-solved smoother, and ISAM2's pinned parameters
+    leave its poses and ``C`` those of the plain tracker."""
+    receiver, data = office(2.0, noise_std=4e-12)
+    consider = ParameterUncertainty.of(receiver)
+    result = smooth_trajectory(data.epochs, data.stamps_ns, receiver, pose_covariances=True,
+                               consider=consider, measurement="rss", max_iterations=100)
+
+    def solve(intrinsics):
+        return smooth_trajectory(data.epochs, data.stamps_ns, receiver, intrinsics=intrinsics,
+                                 measurement="rss", initial_poses=result.poses,
+                                 max_iterations=100).poses
+
+    expected = finite_difference(solve, 2)
+    error = np.abs(result.parameter_sensitivities[:, :, 2] - expected).max()
+    assert error < 1e-3 * np.abs(expected).max()
+    receiver, data = office(2.0)
+    online = track_online(data.epochs, data.stamps_ns, receiver, covariances=True,
+                          consider=consider, measurement="rss")
+    plain = track_online(data.epochs, data.stamps_ns, receiver, covariances=True,
+                         measurement="rss")
+    held = conditional_covariances(online.online_covariances, online.parameter_sensitivities,
+                                   P3)
+    for pose, reference, covariance, conditional in zip(
+            online.online_poses, plain.online_poses, plain.online_covariances, held, strict=True):
+        error = pose.localCoordinates(reference)
+        assert error @ np.linalg.solve(covariance, error) < 1e-3**2
+        np.testing.assert_allclose(conditional, covariance, rtol=1e-4,
+                                   atol=1e-8 * np.abs(covariance).max())
