@@ -31,6 +31,7 @@ from qada_gtsam.log_pipeline import with_log_noise_level
 from qada_gtsam.rss_log import log_epochs
 from qada_gtsam.scenarios import load_scenario
 from qada_gtsam.simulated_logs import office_circle_log
+from qada_gtsam.simulation import AsBuiltTruth
 
 K0 = Intrinsics(1e-4, -5e-5, 3.0e-3)
 P3 = np.diag([1e-5, 1e-5, 2e-5]) ** 2
@@ -411,3 +412,36 @@ def test_rss_trackers_carry_the_parameters():
         assert error @ np.linalg.solve(covariance, error) < 1e-3**2
         np.testing.assert_allclose(conditional, covariance, rtol=1e-4,
                                    atol=1e-8 * np.abs(covariance).max())
+
+
+def test_an_as_built_file_carries_all_seven_parameters():
+    """A 7x7 ``parameter_covariance`` (an as-built calibration's): the batched smoother's ``S``
+    for a gain and the dead cross follows the re-solved smoother, and the EKF carries them."""
+    theta = Intrinsics(1e-4, -5e-5, 3.0e-3, (1.0, 1.01, 0.99, 1.005), 30e-6)
+    covariance = np.diag([1e-5, 1e-5, 2e-5, 2e-3, 2e-3, 2e-3, 1e-5]) ** 2
+    receiver = load_scenario("paper_office").receiver.with_intrinsics(
+        theta, parameter_covariance=covariance)
+    simulated = office_circle_log(np.random.default_rng(3), power_w=5.0, duration_s=2.0,
+                                  receiver=replace(receiver, noise_std=4e-12),
+                                  as_built=AsBuiltTruth(theta.quadrant_gains, theta.quadrant_gap))
+    data = with_log_noise_level(log_epochs(simulated.log, simulated.led_map, simulated.receiver))
+    consider = ParameterUncertainty.of(receiver)
+    assert consider.names == ["um", "vm", "h", "gain_2", "gain_3", "gain_4", "gap"]
+    result = smooth_trajectory(data.epochs, data.stamps_ns, receiver, pose_covariances=True,
+                               consider=consider, max_iterations=100)
+    for column, step in ((3, 1e-4), (6, 1e-6)):
+        solutions = []
+        for sign in (-1.0, 1.0):
+            vector = theta.parameter_vector()
+            vector[column] += sign * step
+            solutions.append(smooth_trajectory(
+                data.epochs, data.stamps_ns, receiver, intrinsics=Intrinsics.from_vector(vector),
+                initial_poses=result.poses, max_iterations=100).poses)
+        expected = np.array([a.localCoordinates(b) for a, b in zip(*solutions, strict=True)]) / (
+            2 * step)
+        error = np.abs(result.parameter_sensitivities[:, :, column] - expected).max()
+        assert error < 1e-3 * np.abs(expected).max()
+    filtered = run_ekf(data.epochs, data.stamps_ns, receiver, consider=consider)
+    assert filtered.parameter_sensitivities.shape == (len(data.epochs), 6, 7)
+    plain = run_ekf(data.epochs, data.stamps_ns, receiver)
+    assert np.trace(filtered.covariances[-1]) > np.trace(plain.covariances[-1])

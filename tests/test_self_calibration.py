@@ -82,20 +82,21 @@ def test_calibrate_moving_then_track_carries_the_calibration(tmp_path, capsys):
 
 
 def test_quick_self_calibration_study(capsys):
-    """``qada montecarlo self-calibration`` on one short log per model (the REPRODUCTION.md table
-    runs 10 logs of 20 s and 60 s)."""
-    for model in ("paper", "as-built"):
+    """``qada montecarlo self-calibration`` on one short log (the REPRODUCTION.md table runs 10
+    logs of 20 s and 60 s per model; the as-built model's seven parameters are carried in
+    ``tests/test_consider.py``, and its calibration takes minutes on a short log)."""
+    for model, duration, modes in (("paper", "6", ("smooth", "ekf")),):
         capsys.readouterr()
-        assert qada("montecarlo", "self-calibration", "--trials", "1", "--duration-s", "6",
-                    "--model", model, "--modes", "smooth,ekf", "--no-exact", "--seed", "5",
+        assert qada("montecarlo", "self-calibration", "--trials", "1", "--duration-s", duration,
+                    "--model", model, "--modes", ",".join(modes), "--no-exact", "--seed", "5",
                     "--json") == 0
         result = json.loads(capsys.readouterr().out)
         trial = result["trials"][0]
         assert trial["calibration"]["converged"]
         assert abs(trial["calibration"]["h_error_over_std"]) < 4.0
-        for mode in ("smooth", "ekf"):
+        for mode in modes:
             row = trial["modes"][mode]
             assert row["considered"][:3] == ["um", "vm", "h"]
             assert row["coverage"] == 1.0 and row["gross_epochs"] == 0
             assert 2.0 < row["nees_mean"] < 12.0, (model, mode, row)
-        assert len(trial["modes"]["smooth"]["considered"]) == (3 if model == "paper" else 7)
+        assert len(trial["modes"][modes[0]]["considered"]) == (3 if model == "paper" else 7)
