@@ -25,7 +25,8 @@ from numpy.typing import NDArray
 from qada_gtsam.config import ReceiverSpec
 from qada_gtsam.estimation.batched_exclusion import estimate_poses_robust
 from qada_gtsam.estimation.batched_pose import estimate_poses_batched
-from qada_gtsam.estimation.calibration import Observability, calibrate
+from qada_gtsam.estimation.calibration import Observability, calibrate, implausible_intrinsics
+from qada_gtsam.estimation.calibration_bias import self_calibration_bias
 from qada_gtsam.estimation.consider import (
     ParameterUncertainty,
     conditional_covariances,
@@ -42,7 +43,7 @@ from qada_gtsam.estimation.rss_graph import GainEstimate, Measurement, RssSettin
 from qada_gtsam.estimation.trajectory import SELF_CALIBRATION_PRIOR, SOLVERS, smooth_trajectory
 from qada_gtsam.factors.motion import MotionPrior
 from qada_gtsam.imu.spec import ImuSpec
-from qada_gtsam.intrinsics import Intrinsics, ReceiverModel, full_covariance
+from qada_gtsam.intrinsics import Intrinsics, ParameterSelection, ReceiverModel, full_covariance
 from qada_gtsam.model.observation import normdiff_whitener
 from qada_gtsam.model.spot_model import differences_of_areas, predict_areas
 from qada_gtsam.rss_log import ImuTrack, LogEpochs, PoseTrack
@@ -111,9 +112,12 @@ def calibration_residuals(data: LogEpochs, indices: list[int], poses: list[gtsam
 class LogCalibration:
     """Intrinsics estimated from a log, with their covariance and diagnostic.
 
-    ``poses``, ``used_epochs`` and ``fit_covariances`` are what :func:`calibration_fit` needs
-    (not serialised): the solution's poses, the log's epochs they belong to, and for a moving
-    log their covariances with the shared parameters held fixed.
+    ``poses``, ``used_epochs``, ``fit_covariances`` and ``fitted_intrinsics`` are what
+    :func:`calibration_fit` needs (not serialised): the solution's poses, the log's epochs they
+    belong to, for a moving log their covariances with the shared parameters held fixed, and the
+    intrinsics they were solved with when ``intrinsics`` differs from them. For a moving log
+    ``bias_correction`` is what was added to the estimate to remove its nonlinearity bias (by
+    name, in the parameters' units; :mod:`~qada_gtsam.estimation.calibration_bias`).
     """
 
     kind: str
@@ -132,9 +136,12 @@ class LogCalibration:
     poses: tuple[gtsam.Pose3, ...] = ()
     used_epochs: tuple[int, ...] = ()
     fit_covariances: tuple[NDArray[np.float64] | None, ...] | None = None
+    bias_correction: dict[str, float] | None = None
+    fitted_intrinsics: Intrinsics | None = None
 
     def to_dict(self) -> dict:
         return {"kind": self.kind, "measurement": self.measurement, "model": self.model,
+                "bias_correction": self.bias_correction,
                 "gains": None if self.gains is None else self.gains.to_dict(),
                 "intrinsics": self.intrinsics.to_dict(),
                 "parameters": self.intrinsics.parameters_dict(),
@@ -227,14 +234,28 @@ def calibrate_log(data: LogEpochs, receiver: ReceiverSpec, *, kind: str = "auto"
     residuals = calibration_residuals(data, list(range(len(data.epochs))), result.poses,
                                       result.intrinsics, receiver)
     covariances = result.conditional_pose_covariances
-    calibration = LogCalibration(kind, result.intrinsics, result.intrinsics_covariance,
+    implausible = implausible_intrinsics(result.intrinsics.as_vector(), receiver,
+                                         receiver.intrinsics)
+    if result.converged and implausible is not None:  # ran off along the weak direction
+        result = replace(result, converged=False, reason=implausible)
+    intrinsics, correction = result.intrinsics, None
+    if (measurement is Measurement.NORMDIFF and result.converged
+            and not result.observability.poorly_observable):
+        bias = self_calibration_bias(data.epochs, data.stamps_ns, receiver, result,
+                                     SELF_CALIBRATION_PRIOR, weighting=weighting, model=model)
+        selection = ParameterSelection.of(result.intrinsics, model)
+        intrinsics = selection.intrinsics(selection.start() - bias)
+        correction = dict(zip(result.observability.names, (-bias).tolist(), strict=True))
+    calibration = LogCalibration(kind, intrinsics, result.intrinsics_covariance,
                                  result.observability, result.converged, result.reason,
                                  result.iterations, int(result.measured.sum()), residuals,
                                  measurement.value, result.gains, result.model,
                                  poses=tuple(result.poses),
                                  used_epochs=tuple(range(len(data.epochs))),
                                  fit_covariances=None if covariances is None
-                                 else tuple(covariances))
+                                 else tuple(covariances),
+                                 bias_correction=correction,
+                                 fitted_intrinsics=result.intrinsics)
     return (replace(calibration, fit=_calibration_fit(data, receiver, calibration))
             if with_fit else calibration)
 
@@ -278,8 +299,8 @@ def _calibration_fit(data: LogEpochs, receiver: ReceiverSpec,
     return residual_fit(epochs, list(calibration.poses),
                         None if calibration.fit_covariances is None
                         else list(calibration.fit_covariances),
-                        calibration.intrinsics, names, receiver.aperture_radius,
-                        receiver.noise_correlation, data.noise_level, parameters=len(names))
+                        calibration.fitted_intrinsics or calibration.intrinsics, names,
+                        receiver.aperture_radius, receiver.noise_correlation, data.noise_level, parameters=len(names))
 
 
 @dataclass(frozen=True)
@@ -502,6 +523,12 @@ def track_log(data: LogEpochs, receiver: ReceiverSpec, *, mode: str = "smooth",
             and measurement is Measurement.RSS):  # its per-epoch LED gains: no S here
         warnings.append("--mode epoch with --measurement rss: the poses' covariances do not "
                         "carry the receiver file's parameter covariance (the other modes do)")
+        uncertainty = None
+    if (uncertainty is not None and measurement is Measurement.RSS
+            and (uncertainty.selection.fixed.size != 3
+                 or tuple(uncertainty.selection.estimated) != (0, 1, 2))):
+        warnings.append("--measurement rss carries a 3x3 covariance of um, vm, h only: the "
+                        "poses' covariances do not carry this receiver file's")
         uncertainty = None
     start = time.perf_counter()
     latency, counts, sensitivities, conditional = None, {}, None, None

@@ -31,6 +31,7 @@ from qada_gtsam.log_pipeline import with_log_noise_level
 from qada_gtsam.rss_log import log_epochs
 from qada_gtsam.scenarios import load_scenario
 from qada_gtsam.simulated_logs import office_circle_log
+from qada_gtsam.simulation import AsBuiltTruth
 
 K0 = Intrinsics(1e-4, -5e-5, 3.0e-3)
 P3 = np.diag([1e-5, 1e-5, 2e-5]) ** 2
@@ -366,3 +367,98 @@ def test_the_self_calibrating_smoother_reports_the_joint_marginals():
                                               free.conditional_pose_covariances, strict=True):
         np.testing.assert_allclose(considered, joint, rtol=1e-3, atol=1e-6 * np.abs(joint).max())
         assert np.trace(joint) > 1.2 * np.trace(conditional)  # the parameters' share is real
+
+
+def test_the_observability_warning_names_h_with_the_distance():
+    from qada_gtsam.estimation.calibration import height_distance_trade, observability_of
+
+    # a receiver under a plane of LEDs, moved away from them in proportion to h: ratio 1
+    receiver, data = office(0.2)
+    epochs = [epoch for epoch in data.epochs if len(epoch)]
+    poses = [office_truth_pose(receiver, index) for index in range(len(epochs))]
+    derivatives = []
+    for epoch, pose in zip(epochs, poses, strict=True):
+        offset = np.asarray(pose.translation()) - epoch.led_positions.mean(axis=0)
+        world = offset / K0.h  # d(position)/dh for a pure scaling of the distance
+        derivatives.append(np.concatenate([np.zeros(3), pose.rotation().matrix().T @ world]))
+    ratio, distance = height_distance_trade(epochs, poses, np.array(derivatives), K0.h)
+    assert ratio == pytest.approx(1.0, rel=1e-12) and 1.0 < distance < 3.0
+    weak = observability_of(np.diag([1e-12, 1e-12, (0.1 * K0.h) ** 2]), K0, 2.5e-3,
+                            height_distance=(ratio, distance))
+    assert weak.poorly_observable == ["h"]
+    assert weak.weak_direction == "h with the distance to the LEDs"
+    assert "h with the distance to the LEDs" in weak.warning()
+    assert weak.to_dict()["weak_direction"] == weak.weak_direction
+    # the same std without the trade (a bench), or with km the weaker: not named
+    bench = observability_of(np.diag([1e-12, 1e-12, (0.1 * K0.h) ** 2]), K0, 2.5e-3)
+    assert bench.weak_direction is None and "distance" not in bench.warning()
+    misaligned = observability_of(np.diag([(0.5 * 2.5e-3) ** 2, 1e-12, (0.1 * K0.h) ** 2]), K0,
+                                  2.5e-3, height_distance=(ratio, distance))
+    assert misaligned.weak_direction is None
+    assert observability_of(np.diag([1e-14, 1e-14, 1e-14]), K0, 2.5e-3,
+                            height_distance=(ratio, distance)).warning() is None
+
+
+def test_rss_trackers_carry_the_parameters():
+    """With the raw RSS and LED gain variables: the graph smoother's ``S`` (the gains
+    re-estimated with the poses) follows the re-solved smoother, and ISAM2's pinned parameters
+    leave its poses and ``C`` those of the plain tracker."""
+    receiver, data = office(2.0, noise_std=4e-12)
+    consider = ParameterUncertainty.of(receiver)
+    result = smooth_trajectory(data.epochs, data.stamps_ns, receiver, pose_covariances=True,
+                               consider=consider, measurement="rss", max_iterations=100)
+
+    def solve(intrinsics):
+        return smooth_trajectory(data.epochs, data.stamps_ns, receiver, intrinsics=intrinsics,
+                                 measurement="rss", initial_poses=result.poses,
+                                 max_iterations=100).poses
+
+    expected = finite_difference(solve, 2)
+    error = np.abs(result.parameter_sensitivities[:, :, 2] - expected).max()
+    assert error < 1e-3 * np.abs(expected).max()
+    receiver, data = office(2.0)
+    online = track_online(data.epochs, data.stamps_ns, receiver, covariances=True,
+                          consider=consider, measurement="rss")
+    plain = track_online(data.epochs, data.stamps_ns, receiver, covariances=True,
+                         measurement="rss")
+    held = conditional_covariances(online.online_covariances, online.parameter_sensitivities,
+                                   P3)
+    for pose, reference, covariance, conditional in zip(
+            online.online_poses, plain.online_poses, plain.online_covariances, held, strict=True):
+        error = pose.localCoordinates(reference)
+        assert error @ np.linalg.solve(covariance, error) < 1e-3**2
+        np.testing.assert_allclose(conditional, covariance, rtol=1e-4,
+                                   atol=1e-8 * np.abs(covariance).max())
+
+
+def test_an_as_built_file_carries_all_seven_parameters():
+    """A 7x7 ``parameter_covariance`` (an as-built calibration's): the batched smoother's ``S``
+    for a gain and the dead cross follows the re-solved smoother, and the EKF carries them."""
+    theta = Intrinsics(1e-4, -5e-5, 3.0e-3, (1.0, 1.01, 0.99, 1.005), 30e-6)
+    covariance = np.diag([1e-5, 1e-5, 2e-5, 2e-3, 2e-3, 2e-3, 1e-5]) ** 2
+    receiver = load_scenario("paper_office").receiver.with_intrinsics(
+        theta, parameter_covariance=covariance)
+    simulated = office_circle_log(np.random.default_rng(3), power_w=5.0, duration_s=2.0,
+                                  receiver=replace(receiver, noise_std=4e-12),
+                                  as_built=AsBuiltTruth(theta.quadrant_gains, theta.quadrant_gap))
+    data = with_log_noise_level(log_epochs(simulated.log, simulated.led_map, simulated.receiver))
+    consider = ParameterUncertainty.of(receiver)
+    assert consider.names == ["um", "vm", "h", "gain_2", "gain_3", "gain_4", "gap"]
+    result = smooth_trajectory(data.epochs, data.stamps_ns, receiver, pose_covariances=True,
+                               consider=consider, max_iterations=100)
+    for column, step in ((3, 1e-4), (6, 1e-6)):
+        solutions = []
+        for sign in (-1.0, 1.0):
+            vector = theta.parameter_vector()
+            vector[column] += sign * step
+            solutions.append(smooth_trajectory(
+                data.epochs, data.stamps_ns, receiver, intrinsics=Intrinsics.from_vector(vector),
+                initial_poses=result.poses, max_iterations=100).poses)
+        expected = np.array([a.localCoordinates(b) for a, b in zip(*solutions, strict=True)]) / (
+            2 * step)
+        error = np.abs(result.parameter_sensitivities[:, :, column] - expected).max()
+        assert error < 1e-3 * np.abs(expected).max()
+    filtered = run_ekf(data.epochs, data.stamps_ns, receiver, consider=consider)
+    assert filtered.parameter_sensitivities.shape == (len(data.epochs), 6, 7)
+    plain = run_ekf(data.epochs, data.stamps_ns, receiver)
+    assert np.trace(filtered.covariances[-1]) > np.trace(plain.covariances[-1])

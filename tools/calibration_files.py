@@ -66,7 +66,8 @@ def _save_receiver_file(design: ReceiverSpec, calibration: LogCalibration, path:
     info = {"bag": source, "kind": calibration.kind, "converged": calibration.converged,
             "iterations": calibration.iterations, "epochs_used": calibration.epochs_used,
             "observability": calibration.observability.to_dict(),
-            "measurement": calibration.measurement, "model": calibration.model, "fit": fit}
+            "measurement": calibration.measurement, "model": calibration.model, "fit": fit,
+            "bias_correction": calibration.bias_correction}
     if calibration.gains is not None:
         info["led_gains"] = calibration.gains.to_dict()
     save_receiver(calibrated_receiver(design, calibration), path, overwrite=overwrite,
