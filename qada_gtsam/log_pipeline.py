@@ -300,7 +300,8 @@ def _calibration_fit(data: LogEpochs, receiver: ReceiverSpec,
                         None if calibration.fit_covariances is None
                         else list(calibration.fit_covariances),
                         calibration.fitted_intrinsics or calibration.intrinsics, names,
-                        receiver.aperture_radius, receiver.noise_correlation, data.noise_level, parameters=len(names))
+                        receiver.aperture_radius, receiver.noise_correlation, data.noise_level,
+                        parameters=len(names))
 
 
 @dataclass(frozen=True)
