@@ -14,7 +14,7 @@ variable ``v_k`` (m/s). The position follows white-noise acceleration of density
 
 is zero-mean Gaussian with covariance ``blockdiag(q_rot^2 dt I3, q_acc^2 [[dt^3/3, dt^2/2],
 [dt^2/2, dt]] (x) I3)``: the exact discretization of the continuous model (the EKF's motion model,
-:mod:`qada_gtsam.estimation.ekf`). The first velocity gets a weak prior (``initial_speed_std``)
+:mod:`qada_gtsam.online.ekf`). The first velocity gets a weak prior (``initial_speed_std``)
 so that a short or unmeasured start stays well posed.
 
 Both bridge epochs with fewer than 3 usable LEDs (or none): those still get poses, with the

@@ -13,7 +13,7 @@ one 1-vector per LED holding ``ln(kappa_j)`` (log gains: positive, and a prior o
 relative one) or the gains fixed; optionally Lambertian-order 1-vectors ``gamma`` (one shared by
 all LEDs, or one per LED), else the map's orders. With an unknown noise level ``sigma_eta = 1``
 in the RSS unit (right for a graph of RSS factors alone; the estimators give epochs of unknown
-level an estimated one first, :func:`~qada_gtsam.estimation.noise_level.absolute_epochs`), and
+level an estimated one first, :func:`~qada_gtsam.per_epoch.noise_level.absolute_epochs`), and
 covariances take the a-posteriori variance factor.
 """
 

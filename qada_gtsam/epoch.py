@@ -51,7 +51,7 @@ class RawRss:
         The selection these rows passed: every quadrant read above this many ``noise_std``
         (the bag importer's dark rule, :data:`~qada_gtsam.model.usability.DARK_QUADRANT_NOISE_STDS`;
         0 for a reading at or below zero, the simulator's rule). The estimators keep clear of
-        it (:mod:`~qada_gtsam.estimation.dark_rule`).
+        it (:mod:`~qada_gtsam.assessment.dark_rule`).
     """
 
     rss: NDArray[np.float64]

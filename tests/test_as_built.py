@@ -7,10 +7,10 @@ import gtsam
 import numpy as np
 import pytest
 
+from qada_gtsam.assessment.fit_test import fit_test
+from qada_gtsam.calibration.bench import calibrate
 from qada_gtsam.config import LedMap, ReceiverSpec, load_led_map, load_receiver, save_led_map, save_receiver
 from qada_gtsam.epoch import NoiseLevel
-from qada_gtsam.estimation.calibration import calibrate
-from qada_gtsam.estimation.fit_test import fit_test
 from qada_gtsam.factors.normdiff import NormDiffModel, pose_intrinsics_factor
 from qada_gtsam.intrinsics import Intrinsics, ParameterSelection
 from qada_gtsam.model.aperture import overlap_areas
@@ -242,8 +242,8 @@ def test_as_built_receiver_and_luminaire_map_files_round_trip(tmp_path):
 
 
 def test_trackers_use_the_as_built_parameters_of_a_receiver_file():
-    from qada_gtsam.estimation.ekf import run_ekf
-    from qada_gtsam.estimation.online import track_online
+    from qada_gtsam.online.ekf import run_ekf
+    from qada_gtsam.online.graph_tracker import track_online
     from qada_gtsam.rss_log import log_epochs
     from qada_gtsam.simulated_logs import office_circle_log
 
@@ -378,7 +378,7 @@ def test_the_camera_baseline_uses_the_as_built_inverse():
 
 
 def test_a_moving_log_calibrates_the_as_built_model_and_the_fit_test_tells_the_models_apart():
-    from qada_gtsam.log_pipeline import calibrate_log
+    from qada_gtsam.pipelines.log_pipeline import calibrate_log
     from qada_gtsam.rss_log import log_epochs
     from qada_gtsam.simulated_logs import office_circle_log
 
@@ -417,7 +417,7 @@ def test_the_track_fit_test_is_quiet_on_an_ideal_receiver_and_fires_on_one_as_bu
     trackers, chi2/dof read 0.82."""
     from dataclasses import replace
 
-    from qada_gtsam.log_pipeline import track_log
+    from qada_gtsam.pipelines.log_pipeline import track_log
     from qada_gtsam.rss_log import log_epochs
     from qada_gtsam.simulated_logs import office_circle_log
 

@@ -8,14 +8,14 @@ import gtsam
 import numpy as np
 import pytest
 
+from qada_gtsam.assessment.covariance import estimator_covariance
 from qada_gtsam.baselines.dense_gauss_newton import dense_gauss_newton_calibration
 from qada_gtsam.benchmarks.calibration_scaling import bench_draw
 from qada_gtsam.benchmarks.pose_throughput import office_path_epochs
-from qada_gtsam.estimation.batched_pose import estimate_poses_batched
-from qada_gtsam.estimation.calibration import calibrate, pose_key
-from qada_gtsam.estimation.covariance import estimator_covariance
-from qada_gtsam.estimation.pose import estimate_pose
+from qada_gtsam.calibration.bench import calibrate, pose_key
 from qada_gtsam.model.measurement import predict_mu
+from qada_gtsam.per_epoch.batched_pose import estimate_poses_batched
+from qada_gtsam.per_epoch.pose import estimate_pose
 
 
 def test_the_dense_reference_reaches_our_calibration():
@@ -34,7 +34,7 @@ def test_the_linear_time_intrinsics_covariance_equals_the_dense_one(weighting):
     epochs, design = bench_draw(8, seed=4)
     result = calibrate(epochs, design, weighting=weighting)
     graph, values = gtsam.NonlinearFactorGraph(), gtsam.Values()
-    from qada_gtsam.estimation.calibration import INTRINSICS_KEY
+    from qada_gtsam.calibration.bench import INTRINSICS_KEY
     from qada_gtsam.factors.normdiff import pose_intrinsics_factor
 
     values.insert(INTRINSICS_KEY, result.intrinsics.as_vector())
@@ -79,15 +79,15 @@ def test_batched_covariances_equal_the_per_epoch_ones(weighting):
 def test_a_singular_homography_falls_back_to_the_closed_form():
     """4 LEDs of which two coincide (with their observations) leave the plane-to-image
     homography undetermined (a singular system raised LinAlgError before)."""
-    from qada_gtsam.estimation.batched_pose import PaddedEpochs, homography_poses
+    from qada_gtsam.per_epoch.batched_pose import PaddedEpochs, homography_poses
 
     epochs, receiver = office_path_epochs(1, seed=2)
     epoch = epochs[0].subset(np.arange(4))
     positions, t = epoch.led_positions.copy(), epoch.t.copy()
     positions[3], t[3] = positions[0], t[0]
     degenerate = type(epoch)(epoch.led_ids, positions, t, epoch.snr, epoch.noise_known)
-    from qada_gtsam.estimation.batched_pose import pad_epochs
     from qada_gtsam.factors.normdiff import Weighting
+    from qada_gtsam.per_epoch.batched_pose import pad_epochs
 
     padded: PaddedEpochs = pad_epochs([degenerate], receiver.intrinsics.model_vector(), receiver,
                                       Weighting.SIGMA)
@@ -152,7 +152,7 @@ def test_quick_bench_reports_every_key_and_target(capsys):
 
 
 def test_the_update_clock_times_its_yardstick_between_updates():
-    from qada_gtsam.estimation.update_clock import UpdateClock
+    from qada_gtsam.online.update_clock import UpdateClock
 
     calls = []
     clock = UpdateClock(5, yardstick=lambda: calls.append(sum(range(10_000))), every=2)

@@ -221,16 +221,16 @@ def test_every_choice_option_refuses_what_it_does_not_list(capsys, command, opti
 
 def test_the_enums_hold_the_choices_the_library_accepts():
     from qada_gtsam.baselines.pnp import PNP_SOLVERS
-    from qada_gtsam.estimation.rss_graph import Measurement, OrderMode
-    from qada_gtsam.estimation.trajectory import SOLVERS
     from qada_gtsam.experiments.calibration_study import CalibrationStudy
     from qada_gtsam.experiments.pose_study import INTRINSICS_MODES, PoseStudy
     from qada_gtsam.experiments.trajectory_study import TrajectoryStudy
     from qada_gtsam.factors.motion import MOTION_MODELS
     from qada_gtsam.factors.normdiff import Robust, Weighting
+    from qada_gtsam.graphs.rss_graph import Measurement, OrderMode
     from qada_gtsam.intrinsics import ReceiverModel
-    from qada_gtsam.log_pipeline import CALIBRATION_KINDS, TRACK_MODES
+    from qada_gtsam.pipelines.log_pipeline import CALIBRATION_KINDS, TRACK_MODES
     from qada_gtsam.scenarios import load_scenario
+    from qada_gtsam.smoothing.trajectory import SOLVERS
     from qada_gtsam.tools import choices
     from qada_gtsam.tools.bags import BAG_FORMATS
 

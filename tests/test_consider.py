@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 from filterpy.kalman import ExtendedKalmanFilter
 
-from qada_gtsam.estimation.consider import (
+from qada_gtsam.assessment.consider import (
     ParameterUncertainty,
     conditional_covariances,
     consider_covariance,
@@ -22,16 +22,16 @@ from qada_gtsam.estimation.consider import (
     schmidt_update,
     split_joint,
 )
-from qada_gtsam.estimation.ekf import run_ekf
-from qada_gtsam.estimation.online import track_online
-from qada_gtsam.estimation.pose import estimate_pose
-from qada_gtsam.estimation.trajectory import smooth_trajectory
 from qada_gtsam.intrinsics import Intrinsics
-from qada_gtsam.log_pipeline import with_log_noise_level
+from qada_gtsam.online.ekf import run_ekf
+from qada_gtsam.online.graph_tracker import track_online
+from qada_gtsam.per_epoch.pose import estimate_pose
+from qada_gtsam.pipelines.log_pipeline import with_log_noise_level
 from qada_gtsam.rss_log import log_epochs
 from qada_gtsam.scenarios import load_scenario
 from qada_gtsam.simulated_logs import office_circle_log
 from qada_gtsam.simulation import AsBuiltTruth
+from qada_gtsam.smoothing.trajectory import smooth_trajectory
 
 K0 = Intrinsics(1e-4, -5e-5, 3.0e-3)
 P3 = np.diag([1e-5, 1e-5, 2e-5]) ** 2
@@ -304,8 +304,8 @@ def test_inertial_trackers_carry_the_parameters(tracker):
     """With an IMU: the graph smoother's and ISAM2's ``S`` follow the re-run tracker to 0.2%
     and 0.5% of the largest entry (measured on this log), the Schmidt filter's to 1.2% after
     the first second; with the parameters held the poses and ``C`` are the plain tracker's."""
-    from qada_gtsam.estimation.inertial import smooth_inertial, track_online_inertial
-    from qada_gtsam.estimation.inertial_ekf import run_inertial_ekf
+    from qada_gtsam.inertial.ekf import run_inertial_ekf
+    from qada_gtsam.inertial.graph import smooth_inertial, track_online_inertial
 
     receiver, data, imu, spec = imu_office(3.0)
     consider = ParameterUncertainty.of(receiver)
@@ -350,7 +350,7 @@ def test_the_self_calibrating_smoother_reports_the_joint_marginals():
     """With free intrinsics the poses' marginals include the shared parameters: they equal the
     consider covariance ``C + S P S^T`` of the smoother with the parameters fixed at the
     estimate and ``P`` their marginal (a Schur-complement identity)."""
-    from qada_gtsam.estimation.trajectory import SELF_CALIBRATION_PRIOR
+    from qada_gtsam.smoothing.trajectory import SELF_CALIBRATION_PRIOR
 
     receiver, data = office(3.0)
     # one solve each: the same LEDs and weights in both graphs (the reference solves would
@@ -370,7 +370,7 @@ def test_the_self_calibrating_smoother_reports_the_joint_marginals():
 
 
 def test_the_observability_warning_names_h_with_the_distance():
-    from qada_gtsam.estimation.calibration import height_distance_trade, observability_of
+    from qada_gtsam.calibration.bench import height_distance_trade, observability_of
 
     # a receiver under a plane of LEDs, moved away from them in proportion to h: ratio 1
     receiver, data = office(0.2)

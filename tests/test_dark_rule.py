@@ -8,7 +8,7 @@ from __future__ import annotations
 import gtsam
 import numpy as np
 
-from qada_gtsam.estimation.dark_rule import (
+from qada_gtsam.assessment.dark_rule import (
     DARK_RULE_MARGIN_STDS,
     DarkRuleGuard,
     at_reference,

@@ -8,9 +8,9 @@ import gtsam
 import numpy as np
 import pytest
 
-from qada_gtsam.estimation.calibration import calibrate
-from qada_gtsam.estimation.pose import estimate_pose
+from qada_gtsam.calibration.bench import calibrate
 from qada_gtsam.evaluation import pose_nees
+from qada_gtsam.per_epoch.pose import estimate_pose
 from qada_gtsam.scenarios import load_scenario
 from qada_gtsam.simulation import simulate_observations, simulated_epochs
 from tests.helpers import bench_epochs, office_epochs
@@ -125,7 +125,7 @@ def test_ippe_candidates_are_right_for_ceiling_leds_off_the_z0_plane():
     """OpenCV's IPPE assumes object points at z = 0; the office ceiling is at z = 3 m."""
     import cv2
 
-    from qada_gtsam.estimation.initialization import normalized_image_points, solve_pnp_candidates
+    from qada_gtsam.per_epoch.start import normalized_image_points, solve_pnp_candidates
 
     office, epochs, rotation, translation = office_epochs(30, noise_free=True)
     k = office.receiver.intrinsics.as_vector()

@@ -9,10 +9,10 @@ from dataclasses import replace
 import gtsam
 import numpy as np
 
-from qada_gtsam.estimation.epoch_gate import gated_epoch_poses
-from qada_gtsam.estimation.outliers import OutlierTest
-from qada_gtsam.estimation.start_gate import AGREEING_EPOCHS, StartCandidate, StartGate
+from qada_gtsam.assessment.outliers import OutlierTest
 from qada_gtsam.evaluation import pose_errors
+from qada_gtsam.per_epoch.epoch_gate import gated_epoch_poses
+from qada_gtsam.per_epoch.start_gate import AGREEING_EPOCHS, StartCandidate, StartGate
 from tests.test_trajectory import simulate
 
 
@@ -50,8 +50,8 @@ def test_an_epoch_that_fails_its_consistency_test_is_withheld_not_reported():
 
 
 def test_an_online_tracker_waits_for_poses_that_pass_and_agree():
-    from qada_gtsam.estimation.ekf import run_ekf
-    from qada_gtsam.estimation.online import track_online
+    from qada_gtsam.online.ekf import run_ekf
+    from qada_gtsam.online.graph_tracker import track_online
 
     office, trajectory, epochs = simulate(5.0, 2.0, seed=4)
     broken = 10  # the first epochs hold reflections: no start there

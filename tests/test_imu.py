@@ -116,9 +116,9 @@ def test_the_body_factor_jacobian_matches_central_differences():
 
 
 def test_the_inertial_smoother_carries_a_blackout_and_finds_the_biases():
-    from qada_gtsam.estimation.inertial import smooth_inertial
-    from qada_gtsam.estimation.trajectory import smooth_trajectory
     from qada_gtsam.evaluation import pose_errors
+    from qada_gtsam.inertial.graph import smooth_inertial
+    from qada_gtsam.smoothing.trajectory import smooth_trajectory
 
     spec = _spec()
     log = blackout_log(np.random.default_rng(5), spec, 8.0, (4.0, 5.5))
@@ -141,7 +141,7 @@ def test_the_inertial_smoother_carries_a_blackout_and_finds_the_biases():
 def test_an_imu_stream_that_stops_falls_back_to_the_motion_prior():
     from dataclasses import replace
 
-    from qada_gtsam.estimation.inertial import smooth_inertial
+    from qada_gtsam.inertial.graph import smooth_inertial
     from qada_gtsam.rss_log import ImuTrack, log_epochs
     from qada_gtsam.simulated_logs import office_circle_log
 
@@ -223,9 +223,9 @@ def test_bad_imu_samples_are_skipped_and_counted():
 
 def test_isam2_with_the_imu_carries_a_blackout_across_its_restarts():
     """14 s: ISAM2 restarts from its anchor's marginal (bias included) at 10 s."""
-    from qada_gtsam.estimation.inertial import track_online_inertial
-    from qada_gtsam.estimation.online import track_online
     from qada_gtsam.evaluation import pose_errors
+    from qada_gtsam.inertial.graph import track_online_inertial
+    from qada_gtsam.online.graph_tracker import track_online
 
     spec = _spec()
     log = blackout_log(np.random.default_rng(7), spec, 14.0, (11.0, 13.0))
@@ -248,8 +248,8 @@ def test_isam2_with_the_imu_carries_a_blackout_across_its_restarts():
 def test_isam2_with_the_imu_is_consistent_at_1_w():
     """At 1 W the dark rule's selection biased the LEDs near it: NEES in band on 15% of this
     log's epochs (mean 21) when they were used; left out at the prediction, 93% (mean 9.2)."""
-    from qada_gtsam.estimation.inertial import track_online_inertial
     from qada_gtsam.evaluation import nees_in_band, pose_nees
+    from qada_gtsam.inertial.graph import track_online_inertial
 
     spec = _spec()
     log = blackout_log(np.random.default_rng(2), spec, 14.0, (8.0, 9.0), power_w=1.0)
@@ -262,9 +262,9 @@ def test_isam2_with_the_imu_is_consistent_at_1_w():
 
 
 def test_the_inertial_ekf_carries_a_blackout_and_is_consistent():
-    from qada_gtsam.estimation.ekf import run_ekf
-    from qada_gtsam.estimation.inertial_ekf import run_inertial_ekf
     from qada_gtsam.evaluation import nees_in_band, pose_errors, pose_nees
+    from qada_gtsam.inertial.ekf import run_inertial_ekf
+    from qada_gtsam.online.ekf import run_ekf
 
     spec = _spec()
     log = blackout_log(np.random.default_rng(9), spec, 8.0, (4.0, 6.0))

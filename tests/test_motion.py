@@ -7,9 +7,6 @@ import gtsam
 import numpy as np
 import pytest
 
-from qada_gtsam.estimation.ekf import run_ekf
-from qada_gtsam.estimation.online import track_online
-from qada_gtsam.estimation.trajectory import smooth_trajectory
 from qada_gtsam.evaluation import nees_in_band, pose_errors, pose_nees
 from qada_gtsam.factors.motion import (
     ConstantVelocityPrior,
@@ -19,7 +16,10 @@ from qada_gtsam.factors.motion import (
     pose_key,
     velocity_key,
 )
+from qada_gtsam.online.ekf import run_ekf
+from qada_gtsam.online.graph_tracker import track_online
 from qada_gtsam.simulation import apply_outages
+from qada_gtsam.smoothing.trajectory import smooth_trajectory
 from tests.helpers import central_difference
 from tests.test_trajectory import simulate
 

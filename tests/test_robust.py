@@ -6,14 +6,14 @@ import gtsam
 import numpy as np
 import pytest
 
+from qada_gtsam.assessment.outliers import OutlierTest, led_distances
 from qada_gtsam.epoch import EpochObservation
-from qada_gtsam.estimation.ekf import run_ekf
-from qada_gtsam.estimation.outliers import OutlierTest, led_distances
-from qada_gtsam.estimation.pose import AMBIGUOUS, INCONSISTENT, estimate_pose
 from qada_gtsam.evaluation import pose_errors
 from qada_gtsam.experiments.pose_study import PoseStudy, run_pose_study
 from qada_gtsam.experiments.trajectory_study import TrajectoryStudy, run_trajectory_study
 from qada_gtsam.faults import FaultSettings, fault_generator
+from qada_gtsam.online.ekf import run_ekf
+from qada_gtsam.per_epoch.pose import AMBIGUOUS, INCONSISTENT, estimate_pose
 from qada_gtsam.scenarios import load_scenario
 from qada_gtsam.scenarios.trajectory import office_circle_trajectory
 from qada_gtsam.simulation import simulate_observations, simulated_epochs
@@ -104,7 +104,7 @@ def test_the_batched_pass_rule_is_the_scalar_one():
 
 
 def test_exclusion_subsets_are_exhaustive_among_few_leds_and_pruned_among_many():
-    from qada_gtsam.estimation.pose import EXCLUSION_CANDIDATES, exclusion_subsets
+    from qada_gtsam.per_epoch.pose import EXCLUSION_CANDIDATES, exclusion_subsets
 
     assert len(exclusion_subsets(6, 1, np.arange(6), np.zeros(6))) == 6  # 5 LEDs left: all
     assert len(exclusion_subsets(7, 2, np.arange(6), np.zeros(6))) == 21
@@ -131,7 +131,7 @@ def test_the_batched_exclusion_agrees_with_estimate_pose(robust):
     estimate_pose give the same outcome (a pose or not, the flag, the excluded LEDs) and poses
     within 0.05 of the pose's standard deviation (:func:`_pose_distance`): one robust cost,
     sum rho(d_j), minimized from the same starts."""
-    from qada_gtsam.estimation.batched_exclusion import estimate_poses_robust
+    from qada_gtsam.per_epoch.exclusion import estimate_poses_robust
 
     office = load_scenario("paper_office")
     leds, receiver, noise = office.led_map(5.0), office.receiver, office.noise_std()
@@ -212,7 +212,7 @@ def test_quick_fault_studies_report_the_clean_reference():
 def test_a_kidnapped_receiver_is_flagged_by_the_trackers_never_reported_as_good():
     """After 3 s the observations come from a path 1.5 m away (a kidnapped robot): the robust
     trackers cannot follow under their motion prior; they must say so."""
-    from qada_gtsam.estimation.online import track_online
+    from qada_gtsam.online.graph_tracker import track_online
 
     office = load_scenario("paper_office")
     leds, receiver, noise = office.led_map(5.0), office.receiver, office.noise_std()
@@ -235,7 +235,7 @@ def test_robust_per_epoch_tracking_in_a_batch_agrees_with_estimate_pose(outliers
     """--mode epoch --robust runs the batched fault detection and exclusion. The same epochs get
     a pose as from estimate_pose, and every pose is within 0.05 of its standard deviation
     (sqrt(diff^T C^-1 diff) <= 0.05, C estimate_pose's covariance)."""
-    from qada_gtsam.log_pipeline import track_log, with_log_noise_level
+    from qada_gtsam.pipelines.log_pipeline import track_log, with_log_noise_level
     from qada_gtsam.rss_log import log_epochs
     from qada_gtsam.simulated_logs import office_circle_log
 

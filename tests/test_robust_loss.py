@@ -11,7 +11,6 @@ import numpy as np
 import pytest
 
 from qada_gtsam.epoch import EpochObservation
-from qada_gtsam.estimation.batched_pose import _cost_and_system, pad_epochs
 from qada_gtsam.factors import NormDiffModel, Robust, Weighting, pose_factor, pose_intrinsics_factor
 from qada_gtsam.factors.normdiff import (
     _CAUCHY_SERIES_BELOW,
@@ -23,6 +22,7 @@ from qada_gtsam.factors.normdiff import (
 from qada_gtsam.intrinsics import Intrinsics
 from qada_gtsam.model.measurement import predict_mu
 from qada_gtsam.model.observation import normdiff_whitener
+from qada_gtsam.per_epoch.batched_pose import _cost_and_system, pad_epochs
 from qada_gtsam.scenarios import load_scenario
 from tests.helpers import bench_epochs, central_difference
 from tests.test_factors import numerical_jacobians
@@ -235,8 +235,9 @@ def test_the_batched_steps_are_estimate_poses():
     """The batch retracts as ``Pose3.retract`` (GTSAM's exponential map) and damps as the graph's
     Levenberg-Marquardt: on a robust cost from a far start another path can end in another
     minimum."""
-    from qada_gtsam.estimation import batched_pose, solver
-    from qada_gtsam.estimation.batched_pose import _retract
+    from qada_gtsam.graphs import solver
+    from qada_gtsam.per_epoch import batched_pose
+    from qada_gtsam.per_epoch.batched_pose import _retract
 
     assert (batched_pose._LAMBDA_START, batched_pose._LAMBDA_MAX) == (solver._LAMBDA_START,
                                                                       solver._LAMBDA_MAX)

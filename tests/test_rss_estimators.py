@@ -9,18 +9,18 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from qada_gtsam.estimation.calibration import calibrate
-from qada_gtsam.estimation.online import track_online
-from qada_gtsam.estimation.pose import estimate_pose
-from qada_gtsam.estimation.rss_graph import RssSettings
-from qada_gtsam.estimation.trajectory import smooth_trajectory
+from qada_gtsam.calibration.bench import calibrate
 from qada_gtsam.evaluation import pose_errors
 from qada_gtsam.experiments.calibration_study import CalibrationStudy, run_calibration_study
 from qada_gtsam.experiments.measurement import true_led_map
+from qada_gtsam.graphs.rss_graph import RssSettings
 from qada_gtsam.model.channel import led_gains
+from qada_gtsam.online.graph_tracker import track_online
+from qada_gtsam.per_epoch.pose import estimate_pose
 from qada_gtsam.scenarios import load_scenario
 from qada_gtsam.scenarios.trajectory import office_circle_trajectory
 from qada_gtsam.simulation import simulate_observations, simulated_epochs
+from qada_gtsam.smoothing.trajectory import smooth_trajectory
 from tests.helpers import office_log_with_and_without_noise_level, qada
 
 NOISE_FREE = 1e-30

@@ -7,11 +7,11 @@ import numpy as np
 import pytest
 
 from qada_gtsam.config import ConfigError, LedMap
-from qada_gtsam.estimation.map_survey import survey_map
 from qada_gtsam.factors.motion import ConstantVelocityPrior, pose_key, velocity_key
 from qada_gtsam.factors.normdiff import NormDiffModel, pose_led_factor
 from qada_gtsam.rss_log import log_epochs
 from qada_gtsam.simulated_logs import office_circle_log
+from qada_gtsam.smoothing.map_survey import survey_map
 from tests.helpers import central_difference
 
 
@@ -59,7 +59,7 @@ def test_the_arrow_solver_equals_the_gtsam_graph():
     """The survey's banded + Schur solve against GTSAM's own elimination of the same graph
     (QADA factors with Point3 LEDs, constant-velocity steps, LED priors): poses, LEDs and the
     LEDs' marginal covariances."""
-    from qada_gtsam.estimation.solver import levenberg_marquardt
+    from qada_gtsam.graphs.solver import levenberg_marquardt
 
     simulated, surveyed, data = _surveyed_log(2, 1.0, 0.01)
     receiver = simulated.receiver
@@ -201,7 +201,7 @@ def test_qada_survey_track_refine_map_and_report(tmp_path, capsys):
 
 
 def test_the_fit_test_catches_a_bad_map_and_names_the_survey():
-    from qada_gtsam.log_pipeline import track_log
+    from qada_gtsam.pipelines.log_pipeline import track_log
 
     simulated, _, data = _surveyed_log(6, 6.0, 0.01)
     tracked = track_log(data, simulated.receiver, mode="smooth")

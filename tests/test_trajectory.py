@@ -7,12 +7,12 @@ import numpy as np
 import pytest
 
 from qada_gtsam.epoch import EpochObservation
-from qada_gtsam.estimation.pose import estimate_pose
-from qada_gtsam.estimation.trajectory import smooth_trajectory
 from qada_gtsam.evaluation import pose_errors, pose_nees
+from qada_gtsam.per_epoch.pose import estimate_pose
 from qada_gtsam.scenarios import load_scenario
 from qada_gtsam.scenarios.trajectory import office_circle_trajectory
 from qada_gtsam.simulation import simulate_observations, simulated_epochs
+from qada_gtsam.smoothing.trajectory import smooth_trajectory
 
 
 def simulate(power_w: float, duration_s: float, seed: int = 0, noise_free: bool = False):
@@ -123,8 +123,8 @@ def test_an_intrinsics_prior_needs_a_covariance():
 
 @pytest.mark.parametrize("mode", ["isam2", "fixed-lag"])
 def test_online_trackers_agree_with_the_batch_solution_at_the_final_epoch(mode):
-    from qada_gtsam.estimation.online import track_online
-    from qada_gtsam.estimation.start_gate import AGREEING_EPOCHS
+    from qada_gtsam.online.graph_tracker import track_online
+    from qada_gtsam.per_epoch.start_gate import AGREEING_EPOCHS
 
     office, trajectory, epochs = simulate(1.0, 4.0, seed=5)
     batch = smooth_trajectory(epochs, trajectory.stamps_ns, office.receiver)
@@ -153,7 +153,7 @@ def test_online_trackers_agree_with_the_batch_solution_at_the_final_epoch(mode):
 def test_a_bounded_isam2_horizon_gives_the_whole_history_online_estimates(intrinsics_std):
     """Linearized once, the problem is linear: marginalizing the past beyond the horizon changes
     no online estimate or covariance (also with a shared intrinsics variable)."""
-    from qada_gtsam.estimation.online import track_online
+    from qada_gtsam.online.graph_tracker import track_online
 
     office, trajectory, epochs = simulate(1.0, 3.0, seed=7)
     covariance = None if intrinsics_std is None else np.diag(np.full(3, intrinsics_std**2))
@@ -177,9 +177,9 @@ def test_a_bounded_isam2_horizon_gives_the_whole_history_online_estimates(intrin
 
 
 def test_a_factor_linearized_at_its_own_variables_matches_the_full_linearization():
-    from qada_gtsam.estimation.linearized import LocalLinearizer
-    from qada_gtsam.estimation.trajectory import EpochFactors
     from qada_gtsam.factors.motion import ConstantVelocityPrior, pose_key, velocity_key
+    from qada_gtsam.online.linearized import LocalLinearizer
+    from qada_gtsam.smoothing.trajectory import EpochFactors
 
     office, trajectory, epochs = simulate(5.0, 1.0, seed=2)
     factory = EpochFactors(office.receiver, office.receiver.intrinsics.as_vector(),
@@ -239,7 +239,7 @@ def test_the_batched_smoother_gives_the_graph_smoother_answer(case):
 
 
 def test_the_block_tridiagonal_marginals_are_the_inverse_diagonal_blocks():
-    from qada_gtsam.estimation.batch_smoother import _System, marginal_blocks
+    from qada_gtsam.smoothing.batch_smoother import _System, marginal_blocks
 
     rng = np.random.default_rng(3)
     count, size = 6, 9
@@ -262,7 +262,7 @@ def test_the_block_tridiagonal_marginals_are_the_inverse_diagonal_blocks():
 
 
 def test_online_tracking_rejects_bad_settings():
-    from qada_gtsam.estimation.online import track_online
+    from qada_gtsam.online.graph_tracker import track_online
 
     office, trajectory, epochs = simulate(5.0, 1.0)
     with pytest.raises(ValueError, match="mode"):
@@ -274,7 +274,7 @@ def test_online_tracking_rejects_bad_settings():
 def test_ekf_is_consistent_by_nees_and_beats_per_epoch_estimation():
     from scipy.stats import chi2
 
-    from qada_gtsam.estimation.ekf import run_ekf
+    from qada_gtsam.online.ekf import run_ekf
 
     office, trajectory, epochs = simulate(5.0, 10.0, seed=6)
     result = run_ekf(epochs, trajectory.stamps_ns, office.receiver)
@@ -292,8 +292,8 @@ def test_ekf_is_consistent_by_nees_and_beats_per_epoch_estimation():
 
 
 def test_trajectory_study_reports_every_mode_and_self_calibration():
-    from qada_gtsam.estimation.start_gate import AGREEING_EPOCHS
     from qada_gtsam.experiments.trajectory_study import MODES, TrajectoryStudy, run_trajectory_study
+    from qada_gtsam.per_epoch.start_gate import AGREEING_EPOCHS
 
     result = run_trajectory_study(TrajectoryStudy(trials=1, duration_s=3.0, power_w=5.0,
                                                   calibrate=True))
@@ -310,7 +310,7 @@ def test_trajectory_study_reports_every_mode_and_self_calibration():
 def test_ekf_covariance_grows_honestly_through_a_blackout():
     from scipy.stats import chi2
 
-    from qada_gtsam.estimation.ekf import run_ekf
+    from qada_gtsam.online.ekf import run_ekf
     from qada_gtsam.simulation import apply_outages
 
     office, trajectory, epochs = simulate(5.0, 10.0, seed=7)
@@ -338,8 +338,8 @@ def test_ekf_covariance_grows_honestly_through_a_blackout():
 def test_a_log_without_noise_std_is_tracked_as_well_as_one_with_it():
     """The motion prior has units: without an estimated noise level the trackers followed it
     (30 cm against 3.3 cm for the smoother); with it they match the run that knows sigma_eta."""
-    from qada_gtsam.estimation.ekf import run_ekf
-    from qada_gtsam.estimation.online import track_online
+    from qada_gtsam.online.ekf import run_ekf
+    from qada_gtsam.online.graph_tracker import track_online
     from tests.helpers import office_log_with_and_without_noise_level
 
     office, trajectory, known, unknown = office_log_with_and_without_noise_level()
@@ -359,7 +359,7 @@ def test_a_logged_receiver_without_noise_std_is_read_and_tracked_as_with_it():
     so its dark-quadrant rule works without noise_std; the trackers then match."""
     from dataclasses import replace
 
-    from qada_gtsam.estimation.online import track_online
+    from qada_gtsam.online.graph_tracker import track_online
     from qada_gtsam.rss_log import RssLog, dark_quadrant_noise_std, log_epochs
     from qada_gtsam.simulated_logs import office_circle_log
 

@@ -13,7 +13,7 @@ from enum import StrEnum
 
 
 class TrackMode(StrEnum):
-    """``qada track --mode`` (:data:`qada_gtsam.log_pipeline.TRACK_MODES`)."""
+    """``qada track --mode`` (:data:`qada_gtsam.pipelines.log_pipeline.TRACK_MODES`)."""
 
     EPOCH = "epoch"
     SMOOTH = "smooth"
@@ -45,14 +45,14 @@ class Robust(StrEnum):
 
 
 class Measurement(StrEnum):
-    """Measurement (:class:`qada_gtsam.estimation.rss_graph.Measurement`)."""
+    """Measurement (:class:`qada_gtsam.graphs.rss_graph.Measurement`)."""
 
     NORMDIFF = "normdiff"
     RSS = "rss"
 
 
 class LambertianOrder(StrEnum):
-    """Lambertian orders of ``--measurement rss`` (:class:`~qada_gtsam.estimation.rss_graph.OrderMode`)."""
+    """Lambertian orders of ``--measurement rss`` (:class:`~qada_gtsam.graphs.rss_graph.OrderMode`)."""
 
     FIXED = "fixed"
     SHARED = "shared"
@@ -60,7 +60,7 @@ class LambertianOrder(StrEnum):
 
 
 class Solver(StrEnum):
-    """Smoother of ``--mode smooth`` (:data:`qada_gtsam.estimation.trajectory.SOLVERS`)."""
+    """Smoother of ``--mode smooth`` (:data:`qada_gtsam.smoothing.trajectory.SOLVERS`)."""
 
     AUTO = "auto"
     BATCHED = "batched"
@@ -68,7 +68,7 @@ class Solver(StrEnum):
 
 
 class CalibrationKind(StrEnum):
-    """``qada calibrate --kind`` (:data:`qada_gtsam.log_pipeline.CALIBRATION_KINDS`)."""
+    """``qada calibrate --kind`` (:data:`qada_gtsam.pipelines.log_pipeline.CALIBRATION_KINDS`)."""
 
     AUTO = "auto"
     BENCH = "bench"

@@ -1,6 +1,6 @@
 """Commands on logged data: ``qada simulate``, ``calibrate``, ``track``, ``evaluate``, ``report``.
 
-Each parses its options, reads files, calls the library (:mod:`qada_gtsam.log_pipeline`,
+Each parses its options, reads files, calls the library (:mod:`qada_gtsam.pipelines.log_pipeline`,
 :mod:`qada_gtsam.trajectory_metrics`) and writes; none overwrites a file without ``--force``.
 """
 
@@ -234,7 +234,7 @@ def calibrate(
     RSS unit), written with the calibration. The fit test runs once the files are written."""
     from dataclasses import replace
 
-    from qada_gtsam.log_pipeline import calibrate_log, calibration_fit, check_measurement
+    from qada_gtsam.pipelines.log_pipeline import calibrate_log, calibration_fit, check_measurement
     from qada_gtsam.tools.bags import Topics
     from qada_gtsam.tools.calibration_files import record_fit, residuals_path, save_calibration
 
@@ -288,8 +288,8 @@ def _calibrate_extrinsic(bag: Path, leds: Path, receiver: Path, output: Path, im
     import numpy as np
 
     from qada_gtsam.config import write_yaml
-    from qada_gtsam.estimation.imu_calibration import calibrate_extrinsic
     from qada_gtsam.imu.spec import load_imu
+    from qada_gtsam.inertial.extrinsic_calibration import calibrate_extrinsic
     from qada_gtsam.tools.bags import Topics
 
     if imu is None or not estimate:
@@ -367,7 +367,7 @@ def track(
     from dataclasses import replace
 
     from qada_gtsam.factors.motion import motion_prior
-    from qada_gtsam.log_pipeline import check_measurement, check_solver, track_fit, track_log
+    from qada_gtsam.pipelines.log_pipeline import check_measurement, check_solver, track_fit, track_log
     from qada_gtsam.tools.bags import Topics
     from qada_gtsam.tools.trajectory_files import covariance_path, write_tum
 
@@ -395,7 +395,7 @@ def track(
     with console.status(f"tracking ({mode}) ..."):
         if imu is not None:
             from qada_gtsam.imu.spec import load_imu
-            from qada_gtsam.log_pipeline import track_log_inertial
+            from qada_gtsam.pipelines.log_pipeline import track_log_inertial
 
             if log.imu is None:
                 raise ValueError(f"{bag} has no IMU messages on {imu_topic}: give the topic with "
@@ -404,7 +404,7 @@ def track(
                                         lag_s=lag_s, with_fit=False)
         elif refine_map:
             from qada_gtsam.config import write_yaml
-            from qada_gtsam.survey_pipeline import refined_map_document, track_refining_map
+            from qada_gtsam.pipelines.survey import refined_map_document, track_refining_map
 
             data.led_map.survey_covariances(position_std)  # the stds, before the work
             result, survey = track_refining_map(data, log, spec, data.led_map,
@@ -420,7 +420,7 @@ def track(
     written = write_tum(output, result.track(), covariances=result.kept_covariances(),
                         overwrite=force)
     if survey is not None:
-        from qada_gtsam.survey_pipeline import refined_map_fit
+        from qada_gtsam.pipelines.survey import refined_map_fit
 
         fit, fit_error = diagnostic("fit test", lambda: refined_map_fit(data, log, spec, survey))
     else:

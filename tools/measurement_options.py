@@ -35,7 +35,7 @@ ModelPowerSigmaOption = Annotated[float, typer.Option(
 def rss_options(lambertian_order: str, power_sigma: float, gain_prior: float | None):
     """The RSS options of ``qada calibrate`` and ``qada track`` (a ``ValueError`` names a bad
     one)."""
-    from qada_gtsam.estimation.rss_graph import RssSettings
+    from qada_gtsam.graphs.rss_graph import RssSettings
 
     return RssSettings(power_sigma=power_sigma, lambertian_order=str(lambertian_order),
                        gain_prior=gain_prior)

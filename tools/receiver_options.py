@@ -37,9 +37,9 @@ def as_built_truth(quadrant_gains: tuple[float, float, float, float] | None,
 
 
 def parameter_prior(entries: list[str] | None):
-    """``--prior`` entries as a :class:`~qada_gtsam.estimation.parameter_prior.ParameterPrior`
+    """``--prior`` entries as a :class:`~qada_gtsam.calibration.parameter_prior.ParameterPrior`
     (``None`` without any)."""
-    from qada_gtsam.estimation.parameter_prior import ParameterPrior
+    from qada_gtsam.calibration.parameter_prior import ParameterPrior
 
     if not entries:
         return None
@@ -69,7 +69,7 @@ def build_fields(quadrant_gains: tuple[float, float, float, float] | None, quadr
 
 def check_model(model: str) -> None:
     """``--model``, refused with its choices when unknown."""
-    from qada_gtsam.estimation.rss_graph import parse_choice
+    from qada_gtsam.graphs.rss_graph import parse_choice
     from qada_gtsam.intrinsics import ReceiverModel
 
     parse_choice(ReceiverModel, model, "--model")

@@ -86,7 +86,7 @@ def survey(
     their surveyed positions and are named. Without ground truth the bearings fix the map only up
     to a similarity: the priors hold it, and the command says how much."""
     from qada_gtsam.config import load_led_map, write_yaml
-    from qada_gtsam.survey_pipeline import refined_map_document, survey_logs
+    from qada_gtsam.pipelines.survey import refined_map_document, survey_logs
     from qada_gtsam.tools.bags import Topics
 
     if output.exists() and not force:

@@ -22,12 +22,12 @@ from qada_gtsam.baselines.camera import (
     spots_to_image,
 )
 from qada_gtsam.baselines.pnp import MAX_REPROJECTION_RMS_OF_RADIUS
+from qada_gtsam.calibration.bench import implausible_intrinsics
 from qada_gtsam.config import ReceiverSpec
 from qada_gtsam.epoch import EpochObservation
-from qada_gtsam.estimation.calibration import implausible_intrinsics
-from qada_gtsam.estimation.initialization import is_coplanar, plane_frame, pose_from_camera
 from qada_gtsam.intrinsics import Intrinsics
 from qada_gtsam.model.spot_model import spot_from_differences
+from qada_gtsam.per_epoch.start import is_coplanar, plane_frame, pose_from_camera
 
 CALIBRATION_FLAGS = (cv2.CALIB_USE_INTRINSIC_GUESS | cv2.CALIB_FIX_ASPECT_RATIO
                      | cv2.CALIB_ZERO_TANGENT_DIST | cv2.CALIB_FIX_K1 | cv2.CALIB_FIX_K2
@@ -68,7 +68,7 @@ def bas_calibrate(epochs: Sequence[EpochObservation], receiver: ReceiverSpec, *,
     Epochs with fewer than 4 usable LEDs are skipped; the LEDs of all epochs must be coplanar.
     Failures (OpenCV errors, a reprojection RMS above ``max_reprojection_rms``, default ``0.2 l``,
     a non-positive focal length, intrinsics outside the plausible region of
-    :func:`~qada_gtsam.estimation.calibration.implausible_intrinsics`, the same check as for the
+    :func:`~qada_gtsam.calibration.bench.implausible_intrinsics`, the same check as for the
     proposed calibration) are returned with ``ok`` False and the reason.
     """
     start = initial_intrinsics or receiver.intrinsics

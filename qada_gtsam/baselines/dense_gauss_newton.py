@@ -4,7 +4,7 @@ pseudo-inverse over all parameters (eq. 27).
 ``theta = [k, xi_1, ..., xi_NT]`` (3 + 6 NT parameters); each iteration stacks the unweighted
 residuals ``t - mu(theta)`` of every pose and LED and the dense Jacobian ``J`` (2 sum N_i rows),
 and steps ``theta += pinv(J) (t - mu)`` (poses by ``T * Exp(xi)``). The cost is the paper's
-eq. 26, the same as :func:`~qada_gtsam.estimation.calibration.calibrate` with
+eq. 26, the same as :func:`~qada_gtsam.calibration.bench.calibrate` with
 ``weighting="unweighted"``, so both reach the same minimum; the difference is the linear algebra:
 the pseudo-inverse of the dense ``J`` costs ``O(NT^3)`` per iteration where GTSAM's sparse
 elimination costs ``O(NT)``. It is the benchmark's reference, and a correctness cross-check.
@@ -20,9 +20,9 @@ import numpy as np
 
 from qada_gtsam.config import ReceiverSpec
 from qada_gtsam.epoch import EpochObservation
-from qada_gtsam.estimation.initialization import initial_pose
 from qada_gtsam.intrinsics import Intrinsics
 from qada_gtsam.model.measurement import predict_mu
+from qada_gtsam.per_epoch.start import initial_pose
 
 
 @dataclass(frozen=True)

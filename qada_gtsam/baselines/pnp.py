@@ -21,12 +21,12 @@ from numpy.typing import NDArray
 
 from qada_gtsam.baselines.camera import IMAGE_UNIT_M, camera_matrix, spots_to_image
 from qada_gtsam.epoch import EpochObservation
-from qada_gtsam.estimation.initialization import pose_from_camera, solve_pnp_candidates
 from qada_gtsam.intrinsics import Intrinsics
 from qada_gtsam.model.aperture import mu_of_spot, mu_to_spot
 from qada_gtsam.model.observation import normdiff_covariance
 from qada_gtsam.model.projection import points_in_receiver
 from qada_gtsam.model.spot_model import spot_from_differences
+from qada_gtsam.per_epoch.start import pose_from_camera, solve_pnp_candidates
 
 PNP_SOLVERS = {"sqpnp": cv2.SOLVEPNP_SQPNP, "ippe": cv2.SOLVEPNP_IPPE, "epnp": cv2.SOLVEPNP_EPNP,
                "iterative": cv2.SOLVEPNP_ITERATIVE}

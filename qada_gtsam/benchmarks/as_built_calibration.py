@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 
 from qada_gtsam.benchmarks.timing import timed
-from qada_gtsam.estimation.calibration import calibrate
+from qada_gtsam.calibration.bench import calibrate
 from qada_gtsam.scenarios import load_scenario
 from qada_gtsam.simulation import AsBuiltTruth, simulate_observations, simulated_epochs
 

@@ -10,8 +10,8 @@ import numpy as np
 
 from qada_gtsam.baselines.dense_gauss_newton import dense_gauss_newton_calibration
 from qada_gtsam.benchmarks.timing import extrapolate, power_law_exponent, timed_min
-from qada_gtsam.estimation.calibration import calibrate
-from qada_gtsam.estimation.initialization import initial_pose
+from qada_gtsam.calibration.bench import calibrate
+from qada_gtsam.per_epoch.start import initial_pose
 from qada_gtsam.scenarios import load_scenario
 from qada_gtsam.simulation import simulate_observations, simulated_epochs
 

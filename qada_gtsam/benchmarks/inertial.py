@@ -6,10 +6,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from qada_gtsam.estimation.inertial import SUBSTEPS, track_online_inertial
-from qada_gtsam.estimation.inertial_ekf import run_inertial_ekf
 from qada_gtsam.imu.spec import ImuSpec
-from qada_gtsam.log_pipeline import Latency
+from qada_gtsam.inertial.ekf import run_inertial_ekf
+from qada_gtsam.inertial.graph import SUBSTEPS, track_online_inertial
+from qada_gtsam.pipelines.log_pipeline import Latency
 from qada_gtsam.rss_log import log_epochs
 from qada_gtsam.simulated_logs import office_circle_log
 

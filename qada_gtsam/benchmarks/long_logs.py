@@ -192,7 +192,7 @@ def sqpnp_yardstick(problems: int = 20, seed: int = 0) -> Callable[[], object]:
     import cv2
 
     from qada_gtsam.benchmarks.pose_throughput import office_path_epochs
-    from qada_gtsam.estimation.initialization import normalized_image_points
+    from qada_gtsam.per_epoch.start import normalized_image_points
 
     epochs, receiver = office_path_epochs(2 * problems, seed)
     k = receiver.intrinsics.as_vector()
@@ -208,9 +208,9 @@ def _drift_job(bag: str, leds: str, receiver: str, mode: str) -> dict:
     timed after every 50th update: the last minute over the first of the update and of the
     yardstick, and their quotient (the tracker's growth with the machine's drift taken out)."""
     from qada_gtsam.config import load_led_map, load_receiver
-    from qada_gtsam.estimation.online import track_online
-    from qada_gtsam.estimation.update_clock import UpdateClock
-    from qada_gtsam.log_pipeline import Latency, with_log_noise_level
+    from qada_gtsam.online.graph_tracker import track_online
+    from qada_gtsam.online.update_clock import UpdateClock
+    from qada_gtsam.pipelines.log_pipeline import Latency, with_log_noise_level
     from qada_gtsam.rss_log import log_epochs
     from qada_gtsam.tools.bags import read_bag
 

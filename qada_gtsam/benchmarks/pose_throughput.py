@@ -11,9 +11,9 @@ import numpy as np
 
 from qada_gtsam.baselines.pnp import camera_pose
 from qada_gtsam.benchmarks.timing import timed
-from qada_gtsam.estimation.batched_pose import estimate_poses_batched
-from qada_gtsam.estimation.initialization import normalized_image_points
-from qada_gtsam.estimation.pose import estimate_pose
+from qada_gtsam.per_epoch.batched_pose import estimate_poses_batched
+from qada_gtsam.per_epoch.pose import estimate_pose
+from qada_gtsam.per_epoch.start import normalized_image_points
 from qada_gtsam.scenarios import load_scenario
 from qada_gtsam.simulation import simulate_observations, simulated_epochs
 

@@ -6,8 +6,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from qada_gtsam.estimation.ekf import run_ekf
-from qada_gtsam.estimation.online import track_online
+from qada_gtsam.online.ekf import run_ekf
+from qada_gtsam.online.graph_tracker import track_online
 from qada_gtsam.scenarios import load_scenario
 from qada_gtsam.scenarios.trajectory import office_circle_trajectory
 from qada_gtsam.simulation import simulate_observations, simulated_epochs

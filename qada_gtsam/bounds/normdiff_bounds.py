@@ -121,8 +121,8 @@ def _pseudo_true(problem: BoundProblem, moments: Moments, snr: NDArray[np.float6
                  weighting: str) -> BoundProblem:
     """Parameters minimizing the KLD of eq. 31 for a Gaussian assumed PDF: the estimator run on
     ``E[t]`` from the true parameters (it converges in a few steps: the offset is small)."""
-    from qada_gtsam.estimation.calibration import calibrate
-    from qada_gtsam.estimation.pose import estimate_pose
+    from qada_gtsam.calibration.bench import calibrate
+    from qada_gtsam.per_epoch.pose import estimate_pose
 
     pose_index, led_index = np.nonzero(problem.usable)
     epochs, poses = [], []

@@ -18,7 +18,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from qada_gtsam.bounds.problem import BoundProblem
-from qada_gtsam.estimation.rss_graph import OrderMode
+from qada_gtsam.graphs.rss_graph import OrderMode
 from qada_gtsam.model.channel import channel_gain_jacobians, led_gains, rss_covariance
 
 

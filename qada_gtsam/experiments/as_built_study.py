@@ -21,10 +21,10 @@ from dataclasses import asdict, dataclass, replace
 
 import numpy as np
 
-from qada_gtsam.estimation.fit_test import FIT_ALPHA
+from qada_gtsam.assessment.fit_test import FIT_ALPHA
 from qada_gtsam.experiments.parallel import run_chunks, trial_chunks
 from qada_gtsam.intrinsics import PARAMETER_NAMES, full_covariance
-from qada_gtsam.log_pipeline import calibrate_log, track_log
+from qada_gtsam.pipelines.log_pipeline import calibrate_log, track_log
 from qada_gtsam.rss_log import log_epochs
 from qada_gtsam.scenarios import load_scenario
 from qada_gtsam.simulated_logs import bench_log, office_circle_log

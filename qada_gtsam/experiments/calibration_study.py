@@ -15,10 +15,9 @@ from qada_gtsam.baselines.bas_calibration import bas_calibrate
 from qada_gtsam.bounds import BoundProblem, Bounds, compute_bounds
 from qada_gtsam.bounds.normdiff_bounds import tangent_offset
 from qada_gtsam.bounds.rss_bounds import rss_crb
+from qada_gtsam.calibration.bench import MIN_LEDS_PER_POSE, calibrate
 from qada_gtsam.config import LedMap, ReceiverSpec
 from qada_gtsam.epoch import EpochObservation, epoch_from_rss
-from qada_gtsam.estimation.calibration import MIN_LEDS_PER_POSE, calibrate
-from qada_gtsam.estimation.rss_graph import Measurement, OrderMode
 from qada_gtsam.experiments.measurement import (
     MeasurementSettings,
     check_measurement_settings,
@@ -27,6 +26,7 @@ from qada_gtsam.experiments.measurement import (
 )
 from qada_gtsam.experiments.receiver_build import ReceiverBuildSettings, check_receiver_build
 from qada_gtsam.experiments.summary import METHODS, ErrorAndBounds, Failures, StudySettings
+from qada_gtsam.graphs.rss_graph import Measurement, OrderMode
 from qada_gtsam.intrinsics import Intrinsics
 from qada_gtsam.model.observation import snr_db
 from qada_gtsam.model.usability import Usability

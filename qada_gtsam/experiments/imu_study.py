@@ -16,13 +16,13 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from qada_gtsam.estimation.inertial import smooth_inertial, track_online_inertial
-from qada_gtsam.estimation.online import track_online
-from qada_gtsam.estimation.trajectory import smooth_trajectory
 from qada_gtsam.evaluation import nees_in_band, pose_errors, pose_nees
 from qada_gtsam.imu.spec import ImuSpec
+from qada_gtsam.inertial.graph import smooth_inertial, track_online_inertial
+from qada_gtsam.online.graph_tracker import track_online
 from qada_gtsam.rss_log import log_epochs
 from qada_gtsam.simulated_logs import office_circle_log
+from qada_gtsam.smoothing.trajectory import smooth_trajectory
 
 
 @dataclass(frozen=True)
@@ -154,7 +154,7 @@ def extrinsic_trial(study: ExtrinsicStudy, trial: int) -> dict:
     """One calibration's errors and reported stds (deg, m, s) and its warnings."""
     from dataclasses import replace
 
-    from qada_gtsam.estimation.imu_calibration import calibrate_extrinsic
+    from qada_gtsam.inertial.extrinsic_calibration import calibrate_extrinsic
     from qada_gtsam.model import so3
 
     rng = np.random.default_rng([study.seed, trial])

@@ -8,7 +8,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from qada_gtsam.config import LedMap
-from qada_gtsam.estimation.rss_graph import Measurement, RssSettings, parse_choice
+from qada_gtsam.graphs.rss_graph import Measurement, RssSettings, parse_choice
 
 
 @dataclass(frozen=True)

@@ -16,8 +16,6 @@ from qada_gtsam.bounds import BoundProblem, Bounds, compute_bounds
 from qada_gtsam.bounds.rss_bounds import rss_crb
 from qada_gtsam.config import LedMap, ReceiverSpec
 from qada_gtsam.epoch import EpochObservation
-from qada_gtsam.estimation.batched_exclusion import estimate_poses_robust
-from qada_gtsam.estimation.pose import MIN_LEDS_FOR_POSE, estimate_pose
 from qada_gtsam.experiments.calibration_study import NOISE_FREE_STD, trial_generators
 from qada_gtsam.experiments.measurement import (
     MeasurementSettings,
@@ -31,6 +29,8 @@ from qada_gtsam.factors.normdiff import Robust
 from qada_gtsam.faults import FaultSettings, fault_generator
 from qada_gtsam.intrinsics import Intrinsics
 from qada_gtsam.model.observation import snr_db
+from qada_gtsam.per_epoch.exclusion import estimate_poses_robust
+from qada_gtsam.per_epoch.pose import MIN_LEDS_FOR_POSE, estimate_pose
 from qada_gtsam.scenarios import load_scenario
 from qada_gtsam.scenarios.office import office_grid
 from qada_gtsam.simulation import simulate_observations, simulated_epochs
@@ -52,7 +52,7 @@ class PoseStudy(StudySettings, MeasurementSettings, ReceiverBuildSettings):
     ``Rz(a) Rx(b) Rz(g)`` with ``b ~ U[0, tilt_max]``; ``samples`` is then ignored).
     ``faults`` are injected into the RSS (:mod:`qada_gtsam.faults`; outages start at a fraction
     of the path); ``robust`` is the per-LED loss of lsm and lsm-weighted, which brings the outlier
-    test and the consistency check (:mod:`qada_gtsam.estimation.outliers`). The measurement
+    test and the consistency check (:mod:`qada_gtsam.assessment.outliers`). The measurement
     fields are :class:`~qada_gtsam.experiments.measurement.MeasurementSettings`'s; the receiver
     fields (:class:`~qada_gtsam.experiments.receiver_build.ReceiverBuildSettings`) build the
     simulated receiver and luminaires: ``exact`` and ``calibrated`` then know its gains and dead
@@ -139,7 +139,7 @@ def _estimate(method: str, solver: str, epoch: EpochObservation, receiver: Recei
 
 def _robust_batchable(study: PoseStudy, method: str, epochs: list[EpochObservation]) -> bool:
     """Whether a method's robust estimates can come from the batched fault detection and
-    exclusion (:func:`~qada_gtsam.estimation.batched_exclusion.estimate_poses_robust`): a robust
+    exclusion (:func:`~qada_gtsam.per_epoch.exclusion.estimate_poses_robust`): a robust
     loss, the normalized differences, point sources."""
     return (study.robust != "none" and method in METHODS and study.measurement == "normdiff"
             and all(epoch.luminaires is None for epoch in epochs))

@@ -6,7 +6,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from qada_gtsam.estimation.rss_graph import parse_choice
+from qada_gtsam.graphs.rss_graph import parse_choice
 from qada_gtsam.intrinsics import ReceiverModel
 from qada_gtsam.simulation import AsBuiltTruth
 

@@ -3,7 +3,7 @@
 Per trial an office circle log at ``power_w`` (no ground truth used unless asked), a survey drawn
 around the true map with ``map_std`` per axis and stated as each LED's ``position_std``, and:
 the smoother's APE with the exact, the surveyed and the refined map; the refined LEDs' 3-D RMS
-error (LEDs seen in at least :data:`~qada_gtsam.estimation.map_survey.MIN_EPOCHS_SEEN` epochs)
+error (LEDs seen in at least :data:`~qada_gtsam.smoothing.map_survey.MIN_EPOCHS_SEEN` epochs)
 against the survey's, and the ratio of their actual error to their reported std.
 """
 
@@ -15,10 +15,10 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from qada_gtsam.log_pipeline import track_log
+from qada_gtsam.pipelines.log_pipeline import track_log
+from qada_gtsam.pipelines.survey import survey_logs
 from qada_gtsam.rss_log import log_epochs
 from qada_gtsam.simulated_logs import office_circle_log
-from qada_gtsam.survey_pipeline import survey_logs
 from qada_gtsam.trajectory_metrics import umeyama_alignment
 
 #: Std of the survey stated for an exact map (``map_std = 0``), m.

@@ -8,10 +8,6 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
-from qada_gtsam.estimation.ekf import GATE_ALPHA, run_ekf
-from qada_gtsam.estimation.online import track_online
-from qada_gtsam.estimation.pose import estimate_pose
-from qada_gtsam.estimation.trajectory import SELF_CALIBRATION_PRIOR, smooth_trajectory
 from qada_gtsam.evaluation import nees_in_band, pose_errors, pose_nees
 from qada_gtsam.experiments.calibration_study import trial_generators
 from qada_gtsam.experiments.measurement import (
@@ -26,9 +22,13 @@ from qada_gtsam.factors.motion import MOTION_MODELS, motion_prior
 from qada_gtsam.factors.normdiff import Robust
 from qada_gtsam.faults import FaultSettings, fault_generator, logged_stamps
 from qada_gtsam.intrinsics import Intrinsics
+from qada_gtsam.online.ekf import GATE_ALPHA, run_ekf
+from qada_gtsam.online.graph_tracker import track_online
+from qada_gtsam.per_epoch.pose import estimate_pose
 from qada_gtsam.scenarios import load_scenario
 from qada_gtsam.scenarios.trajectory import office_circle_trajectory
 from qada_gtsam.simulation import apply_outages, simulate_observations, simulated_epochs
+from qada_gtsam.smoothing.trajectory import SELF_CALIBRATION_PRIOR, smooth_trajectory
 
 MODES = ("epoch", "smooth", "isam2", "fixed-lag", "ekf")
 #: The misaligned receiver of ``--calibrate`` (the design is km = 0, h = 2.8 mm).

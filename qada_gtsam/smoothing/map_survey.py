@@ -1,6 +1,6 @@
 """The LED map as installed: LED positions refined jointly with the trajectory (bundle adjustment).
 
-The batch smoother's problem (:class:`~qada_gtsam.estimation.batch_smoother.BatchProblem`: a pose
+The batch smoother's problem (:class:`~qada_gtsam.smoothing.batch_smoother.BatchProblem`: a pose
 and a velocity per epoch, the QADA factors, the constant-velocity prior) gains one world position
 per LED seen in the log, with a Gaussian prior at its surveyed position (the map's
 ``position_std`` or ``position_covariance``, or ``--position-std``); those seen in fewer than
@@ -32,7 +32,13 @@ from numpy.typing import NDArray
 
 from qada_gtsam.config import LedMap, ReceiverSpec
 from qada_gtsam.epoch import EpochObservation
-from qada_gtsam.estimation.batch_smoother import (
+from qada_gtsam.factors.motion import ConstantVelocityPrior
+from qada_gtsam.factors.normdiff import Weighting
+from qada_gtsam.graphs.solver import DIAGONAL_FLOOR, damped_loop
+from qada_gtsam.intrinsics import Intrinsics
+from qada_gtsam.model.measurement import d_mu_d_led_positions
+from qada_gtsam.per_epoch.noise_level import absolute_epochs
+from qada_gtsam.smoothing.batch_smoother import (
     _BLOCK,
     BatchProblem,
     _banded,
@@ -41,12 +47,6 @@ from qada_gtsam.estimation.batch_smoother import (
     batch_start,
     marginal_blocks,
 )
-from qada_gtsam.estimation.noise_level import absolute_epochs
-from qada_gtsam.estimation.solver import DIAGONAL_FLOOR, damped_loop
-from qada_gtsam.factors.motion import ConstantVelocityPrior
-from qada_gtsam.factors.normdiff import Weighting
-from qada_gtsam.intrinsics import Intrinsics
-from qada_gtsam.model.measurement import d_mu_d_led_positions
 
 #: An LED seen in fewer epochs keeps its surveyed position (and is named in the report).
 MIN_EPOCHS_SEEN = 50

@@ -18,7 +18,7 @@ How each estimator gets ``S`` (the Gauss-Newton sensitivity of its solution, at 
 - per epoch: ``S = -(A^T A)^-1 A^T B`` with ``A``, ``B`` the epoch's whitened Jacobians for the
   pose and for ``theta`` (:func:`epoch_sensitivities`);
 - the batch smoother: ``S = -H_xx^-1 H_x,theta`` from the same normal system, banded
-  (:func:`~qada_gtsam.estimation.batch_smoother.parameter_sensitivities`) or GTSAM's graph,
+  (:func:`~qada_gtsam.smoothing.batch_smoother.parameter_sensitivities`) or GTSAM's graph,
   eliminated with ``theta`` last and back-substituted (:func:`graph_sensitivities`);
 - ISAM2 and the fixed-lag smoother: ``theta`` is a solver variable pinned at the file's values by
   a prior of covariance ``PIN_RELATIVE_STD^2 P``, and ``S`` is the regression of a pose on

@@ -2,13 +2,13 @@
 estimate, and gated so that no pose is reported outside the covariance that comes with it.
 
 1. **No self-selected noise.** The batched estimator
-   (:func:`~qada_gtsam.estimation.batched_pose.estimate_poses_batched`) solves every epoch with
+   (:func:`~qada_gtsam.per_epoch.batched_pose.estimate_poses_batched`) solves every epoch with
    the importer's LEDs and ``Sigma`` at the measured ``t``; then :data:`REWEIGHTED_SOLVES` more
    solves, each from the previous estimate, on the LEDs clear of the dark rule there and with
-   ``Sigma`` at the ``mu`` predicted there (:func:`~qada_gtsam.estimation.dark_rule.at_reference`).
+   ``Sigma`` at the ``mu`` predicted there (:func:`~qada_gtsam.assessment.dark_rule.at_reference`).
 2. **The consistency test.** An epoch whose sum of squared whitened residuals at the estimate
    exceeds the chi-square quantile ``1 - consistency_alpha`` with ``2 N - 6`` degrees of freedom
-   (:class:`~qada_gtsam.estimation.outliers.OutlierTest`) is withheld (``None``), counted. It
+   (:class:`~qada_gtsam.assessment.outliers.OutlierTest`) is withheld (``None``), counted. It
    needs an absolute noise level (the receiver file's ``noise_std`` or the log's dark quadrants);
    without one no epoch is tested.
 3. **A second minimum.** LEDs on one plane (a ceiling) admit a second pose that explains them
@@ -30,19 +30,19 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.stats import chi2
 
+from qada_gtsam.assessment.dark_rule import at_reference, weights_mu_at
+from qada_gtsam.assessment.outliers import OutlierTest
 from qada_gtsam.config import ReceiverSpec
 from qada_gtsam.epoch import EpochObservation
-from qada_gtsam.estimation.batched_pose import BatchedPoses, estimate_poses_batched
-from qada_gtsam.estimation.dark_rule import at_reference, weights_mu_at
-from qada_gtsam.estimation.initialization import (
+from qada_gtsam.intrinsics import Intrinsics
+from qada_gtsam.model.measurement import predict_mu
+from qada_gtsam.model.observation import normdiff_whitener
+from qada_gtsam.per_epoch.batched_pose import BatchedPoses, estimate_poses_batched
+from qada_gtsam.per_epoch.start import (
     is_coplanar,
     normalized_image_points,
     solve_pnp_candidates,
 )
-from qada_gtsam.estimation.outliers import OutlierTest
-from qada_gtsam.intrinsics import Intrinsics
-from qada_gtsam.model.measurement import predict_mu
-from qada_gtsam.model.observation import normdiff_whitener
 
 #: Solves after the first, each with the LEDs and weights at the previous estimate. On 20 s
 #: office logs at 1 W (8 logs) the first solve's boresight error averaged (see REPRODUCTION.md,
@@ -134,7 +134,7 @@ def _candidates(epoch: EpochObservation, image: NDArray[np.float64]) -> list[gts
 
 def normalized_image_points_of(epochs: Sequence[EpochObservation], k: NDArray[np.float64],
                                aperture_radius: float) -> NDArray[np.float64]:
-    """:func:`~qada_gtsam.estimation.initialization.normalized_image_points` of every LED of
+    """:func:`~qada_gtsam.per_epoch.start.normalized_image_points` of every LED of
     ``epochs``, stacked, shape (sum N_i, 2): one vectorized inversion."""
     stacked = np.concatenate([epoch.t for epoch in epochs])
     return normalized_image_points(EpochObservation(np.zeros(len(stacked), np.int64),

@@ -3,7 +3,7 @@
 Two things made ISAM2 slower with every epoch tracked, and both are removed here:
 
 - GTSAM linearizes a Python ``CustomFactor`` with a copy of all of its variables. Every factor
-  now reaches the solver already linearized (:mod:`~qada_gtsam.estimation.linearized`), and
+  now reaches the solver already linearized (:mod:`~qada_gtsam.online.linearized`), and
   relinearization is off: it could no longer change a factor.
 - ISAM2 of the gtsam 4.3.0 wheel itself costs more per update as its Bayes tree deepens, and a
   chain of poses makes a tree as deep as the log is long: on C++ factors only (a ``Pose3`` chain
@@ -40,13 +40,13 @@ import gtsam
 import numpy as np
 from numpy.typing import NDArray
 
-from qada_gtsam.estimation.linearized import (
+from qada_gtsam.factors.motion import pose_key
+from qada_gtsam.online.linearized import (
     LocalLinearizer,
     dimension_of,
     estimate_of,
     value_at,
 )
-from qada_gtsam.factors.motion import pose_key
 
 #: Seconds between the anchored ISAM2's restarts (module docstring).
 ISAM2_HORIZON_S = 10.0

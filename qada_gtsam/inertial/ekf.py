@@ -1,6 +1,6 @@
 """Streaming inertial error-state EKF: propagated by every IMU sample, updated by every QADA epoch.
 
-On filterpy's ``ExtendedKalmanFilter``, as :mod:`~qada_gtsam.estimation.ekf`. Nominal state: the
+On filterpy's ``ExtendedKalmanFilter``, as :mod:`~qada_gtsam.online.ekf`. Nominal state: the
 IMU's attitude ``world_R_imu``, position ``p`` and velocity ``v`` (world, m, m/s) and its biases
 ``b_a`` (m/s^2) and ``b_g`` (rad/s). Error state (15): ``[theta, dp, dv, db_a, db_g]`` with
 ``R_true = R Exp(theta)`` (right perturbation) and the others additive.
@@ -32,21 +32,21 @@ import numpy as np
 from filterpy.kalman import ExtendedKalmanFilter
 from numpy.typing import NDArray
 
+from qada_gtsam.assessment.consider import ParameterUncertainty, schmidt_update, state_sensitivity
+from qada_gtsam.assessment.dark_rule import DarkRuleGuard
 from qada_gtsam.config import ReceiverSpec
 from qada_gtsam.epoch import EpochObservation
-from qada_gtsam.estimation.consider import ParameterUncertainty, schmidt_update, state_sensitivity
-from qada_gtsam.estimation.dark_rule import DarkRuleGuard
-from qada_gtsam.estimation.ekf import EkfEstimate
-from qada_gtsam.estimation.inertial import INITIAL_SPEED_STD, SUBSTEPS
-from qada_gtsam.estimation.noise_level import absolute_epochs
-from qada_gtsam.estimation.pose import tracking_start
-from qada_gtsam.estimation.update_clock import UpdateClock
 from qada_gtsam.imu.spec import ImuSpec
 from qada_gtsam.imu.validation import validate_imu
+from qada_gtsam.inertial.graph import INITIAL_SPEED_STD, SUBSTEPS
 from qada_gtsam.intrinsics import Intrinsics
 from qada_gtsam.model import so3
 from qada_gtsam.model.measurement import predict_mu
 from qada_gtsam.model.observation import normdiff_covariance
+from qada_gtsam.online.ekf import EkfEstimate
+from qada_gtsam.online.update_clock import UpdateClock
+from qada_gtsam.per_epoch.noise_level import absolute_epochs
+from qada_gtsam.per_epoch.pose import tracking_start
 from qada_gtsam.rss_log import ImuTrack
 
 #: Initial standard deviations of the attitude and position errors: rad, m.
@@ -55,10 +55,10 @@ _INITIAL_STD = (0.05, 0.05)
 
 @dataclass(frozen=True)
 class InertialEkfEstimate(EkfEstimate):
-    """:class:`~qada_gtsam.estimation.ekf.EkfEstimate` with the IMU biases at each epoch
+    """:class:`~qada_gtsam.online.ekf.EkfEstimate` with the IMU biases at each epoch
     (K, 6: accelerometer, gyroscope; NaN before the start), the mean time per IMU step (us) and
     the LED observations left out as too close to the importer's dark rule at the prediction
-    (:mod:`~qada_gtsam.estimation.dark_rule`)."""
+    (:mod:`~qada_gtsam.assessment.dark_rule`)."""
 
     biases: NDArray[np.float64] | None = None
     us_per_imu_step: float = float("nan")
@@ -135,7 +135,7 @@ def run_inertial_ekf(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.i
     """Filter a log with its IMU (module docstring); poses and covariances are the receiver's
     (``world_T_rx``, 6x6 in its tangent ``[omega, v]``). ``consider`` (the receiver file's
     parameters and covariance) makes it a Schmidt-Kalman filter: the parameters in the error
-    state after the 15, with zero gain (:func:`~qada_gtsam.estimation.consider.schmidt_update`),
+    state after the 15, with zero gain (:func:`~qada_gtsam.assessment.consider.schmidt_update`),
     so that the poses' covariances carry their uncertainty."""
     stamps = np.asarray(stamps_ns, dtype=np.int64)
     if stamps.size != len(epochs) or np.any(np.diff(stamps) <= 0):
@@ -219,7 +219,7 @@ def run_inertial_ekf(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.i
 
 def _propagate(state: _Filter, times, forces, rates, start_ns: int, stop_ns: int) -> int:
     """Propagate from ``start_ns`` to ``stop_ns`` (receiver clock) by the samples between, each
-    stretch in :data:`~qada_gtsam.estimation.inertial.SUBSTEPS` interpolated steps; returns the
+    stretch in :data:`~qada_gtsam.inertial.graph.SUBSTEPS` interpolated steps; returns the
     steps taken (none where the stream has no samples: the state is held)."""
     first = int(np.searchsorted(times, start_ns, side="right")) - 1
     last = int(np.searchsorted(times, stop_ns, side="left"))

@@ -1,7 +1,7 @@
 """Per-epoch pose estimation for many epochs at once (Monte Carlo, offline logs): numpy batched
 over epochs, no Python loop per epoch.
 
-Same estimate as :func:`~qada_gtsam.estimation.pose.estimate_pose` (the same cost, weighting and
+Same estimate as :func:`~qada_gtsam.per_epoch.pose.estimate_pose` (the same cost, weighting and
 measurement function), reached by a batched Levenberg-Marquardt on the 6-vector of each pose.
 Initialization is batched as well, for LEDs on or near one plane (a ceiling, a bench: within
 :data:`NEARLY_COPLANAR`): the normalized image
@@ -20,13 +20,13 @@ from numpy.typing import NDArray
 
 from qada_gtsam.config import ReceiverSpec
 from qada_gtsam.epoch import EpochObservation
-from qada_gtsam.estimation.initialization import initial_pose, is_coplanar
 from qada_gtsam.factors.normdiff import Robust, Weighting, robust_residuals
 from qada_gtsam.intrinsics import Intrinsics
 from qada_gtsam.model import so3
 from qada_gtsam.model.measurement import predict_mu
 from qada_gtsam.model.observation import normdiff_whitener
 from qada_gtsam.model.spot_model import spot_from_differences
+from qada_gtsam.per_epoch.start import initial_pose, is_coplanar
 
 #: LEDs this close to a plane (smallest / largest singular value of the centred positions) start
 #: from the batched homography of their best-fit plane: a surveyed ceiling is never exactly
@@ -35,7 +35,7 @@ from qada_gtsam.model.spot_model import spot_from_differences
 #: to the per-epoch closed form: 4.6 s of a 60 s log's 8.8 s smooth.
 NEARLY_COPLANAR = 0.02
 #: The Marquardt damping an epoch starts from, and beyond which no step decreases its cost (it
-#: has converged): those of :func:`~qada_gtsam.estimation.solver.damped_loop`, so that the batch
+#: has converged): those of :func:`~qada_gtsam.graphs.solver.damped_loop`, so that the batch
 #: takes ``estimate_pose``'s steps (on a robust cost from a far start, another damping sequence
 #: can end in another minimum).
 _LAMBDA_START = 1e-4
@@ -60,7 +60,7 @@ class BatchedPoses:
     covariances : ndarray, shape (B, 6, 6), optional
         ``(J^T J)^-1`` at each estimate in GTSAM's tangent ``[omega, v]``, scaled by the
         a-posteriori variance factor where the noise level is unknown: what
-        :func:`~qada_gtsam.estimation.pose.estimate_pose` reports (when asked for).
+        :func:`~qada_gtsam.per_epoch.pose.estimate_pose` reports (when asked for).
     """
 
     world_R_rx: NDArray[np.float64]
@@ -94,7 +94,7 @@ def pad_epochs(epochs: Sequence[EpochObservation], k: NDArray[np.float64], recei
     """The epochs padded to one LED count, with their whiteners: eq. 20's ``Sigma`` at the
     measured ``t``, or at ``weights_mu`` where given (one (N_i, 2) array or ``None`` per epoch:
     a reference that does not depend on the epoch's noise,
-    :func:`~qada_gtsam.estimation.dark_rule.weights_mu_at`)."""
+    :func:`~qada_gtsam.assessment.dark_rule.weights_mu_at`)."""
     count = len(epochs)
     sizes = np.array([len(e) for e in epochs], dtype=np.int64)
     width = max(1, int(sizes.max(initial=0)))
@@ -259,7 +259,7 @@ def _cost_and_system(padded: PaddedEpochs, rotation, translation, k, aperture_ra
 def _sandwich(information: NDArray[np.float64], blocks: NDArray[np.float64],
               sigma_whiteners: NDArray[np.float64], mask: NDArray[np.bool_]) -> NDArray[np.float64]:
     """``(J^T J)^-1 J^T Sigma J (J^T J)^-1`` per epoch from the unweighted blocks (B, N, 2, 6)
-    (:func:`~qada_gtsam.estimation.covariance.sandwich`, batched)."""
+    (:func:`~qada_gtsam.assessment.covariance.sandwich`, batched)."""
     bread = np.linalg.pinv(information, hermitian=True)
     inverse = np.zeros_like(sigma_whiteners)
     inverse[mask] = np.linalg.inv(sigma_whiteners[mask])  # Sigma_j = W_j^-1 W_j^-T
@@ -282,7 +282,7 @@ def estimate_poses_batched(epochs: Sequence[EpochObservation], receiver: Receive
     """Estimate the pose of every epoch (module docstring); the batch's arrays are (B, ...).
 
     Levenberg-Marquardt per epoch by the rules of
-    :func:`~qada_gtsam.estimation.solver.damped_loop` (its damping, a candidate accepted when its
+    :func:`~qada_gtsam.graphs.solver.damped_loop` (its damping, a candidate accepted when its
     cost does not increase, at most ``max_iterations`` accepted steps): an epoch has converged
     when an accepted step decreases its cost by less than ``relative_tolerance`` (relative) or is
     smaller than ``step_tolerance`` (rad, m), when its cost is at most ``absolute_tolerance``, or
@@ -294,12 +294,12 @@ def estimate_poses_batched(epochs: Sequence[EpochObservation], receiver: Receive
     not converged (``estimate_pose``'s "diverged").
     Extended luminaires are not batched: such epochs raise (use ``estimate_pose``). ``robust``
     is the factors' per-LED loss, without the outlier test and exclusion of ``estimate_pose``
-    (:func:`~qada_gtsam.estimation.batched_exclusion.estimate_poses_robust` adds them):
+    (:func:`~qada_gtsam.per_epoch.exclusion.estimate_poses_robust` adds them):
     :attr:`BatchedPoses.squared_distances` let a caller run that test. ``covariances`` also
     returns :attr:`BatchedPoses.covariances` (the sandwich for ``unweighted``). ``initial``
     (``world_R_rx`` (B, 3, 3), ``world_t_rx`` (B, 3)) replaces the batched closed form; without
     it, epochs of fewer than ``closed_form_below`` LEDs start from the per-epoch closed form
-    (:func:`~qada_gtsam.estimation.initialization.initial_pose`, on the image points the padding
+    (:func:`~qada_gtsam.per_epoch.start.initial_pose`, on the image points the padding
     already computed), keeping the homography where that finds none. ``weights_mu`` (per
     epoch (N_i, 2) or ``None``) is where ``Sigma`` is evaluated (:func:`pad_epochs`).
     """

@@ -1,6 +1,6 @@
 """The batch smoother linearized in numpy batches: time and memory linear in the log.
 
-The trajectory graph of :func:`~qada_gtsam.estimation.trajectory.smooth_trajectory` (one
+The trajectory graph of :func:`~qada_gtsam.smoothing.trajectory.smooth_trajectory` (one
 ``Pose3`` and one velocity per epoch, the QADA factors and the constant-velocity prior) makes a
 block-tridiagonal normal system: 9 unknowns per epoch (the pose's tangent ``[omega, v]`` and the
 velocity), coupled only to the neighbouring epochs. Through GTSAM, every linearization calls a
@@ -10,7 +10,7 @@ Here the same factors are evaluated for all epochs at once by the functions the 
 :func:`~qada_gtsam.factors.motion.constant_velocity_errors` and its Jacobians), the normal
 equations are assembled in LAPACK's banded storage and solved by ``scipy.linalg.solveh_banded``
 (a banded Cholesky: linear in the epochs). The Levenberg-Marquardt loop is the graph's own
-(:func:`~qada_gtsam.estimation.solver.damped_loop`: Marquardt damping, the same stopping rules),
+(:func:`~qada_gtsam.graphs.solver.damped_loop`: Marquardt damping, the same stopping rules),
 and the poses' marginal covariances are the diagonal blocks of the inverse, from the
 forward Schur complements and a backward pass (the Rauch-Tung-Striebel recursion), also linear.
 
@@ -33,17 +33,17 @@ from scipy.stats import chi2
 
 from qada_gtsam.config import ReceiverSpec
 from qada_gtsam.epoch import EpochObservation
-from qada_gtsam.estimation.batched_pose import PaddedEpochs, estimate_poses_batched, pad_epochs
-from qada_gtsam.estimation.pose import MIN_LEDS_FOR_POSE
-from qada_gtsam.estimation.solver import DIAGONAL_FLOOR, damped_loop
 from qada_gtsam.factors.motion import (
     ConstantVelocityPrior,
     constant_velocity_errors,
     constant_velocity_jacobians,
 )
 from qada_gtsam.factors.normdiff import Weighting, whitened_residuals
+from qada_gtsam.graphs.solver import DIAGONAL_FLOOR, damped_loop
 from qada_gtsam.intrinsics import Intrinsics
 from qada_gtsam.model import so3
+from qada_gtsam.per_epoch.batched_pose import PaddedEpochs, estimate_poses_batched, pad_epochs
+from qada_gtsam.per_epoch.pose import MIN_LEDS_FOR_POSE
 
 #: Epochs linearized per numpy batch (bounds the memory of the Jacobians: about 25 MB per 1000
 #: epochs of 25 LEDs).
@@ -264,7 +264,7 @@ def batch_start(epochs: Sequence[EpochObservation], receiver: ReceiverSpec,
                 intrinsics: Intrinsics,
                 stamps_ns: NDArray[np.int64] | None = None) -> list[gtsam.Pose3]:
     """Start poses: the batched per-epoch estimate of every epoch with more than
-    :data:`~qada_gtsam.estimation.pose.MIN_LEDS_FOR_POSE` LEDs (as the graph smoother's closed
+    :data:`~qada_gtsam.per_epoch.pose.MIN_LEDS_FOR_POSE` LEDs (as the graph smoother's closed
     form, whose fewer-LED epochs are ambiguous) that agrees with an adjacent epoch's
     (:func:`_agrees_with_a_neighbour`; with ``stamps_ns``), held from the nearest earlier (or
     later) one."""
@@ -288,7 +288,7 @@ def solve_batched(problem: BatchProblem, starts: Sequence[gtsam.Pose3], *,
                   velocities: NDArray[np.float64] | None = None) -> BatchSolution:
     """Levenberg-Marquardt on the batched problem from ``starts`` (and ``velocities``, (K, 3)
     m/s; default from rest), with the stopping rules of
-    :func:`~qada_gtsam.estimation.solver.levenberg_marquardt`."""
+    :func:`~qada_gtsam.graphs.solver.levenberg_marquardt`."""
     state = _State(np.array([pose.rotation().matrix() for pose in starts]),
                    np.array([np.asarray(pose.translation()) for pose in starts]),
                    np.zeros((len(starts), 3)) if velocities is None
@@ -325,7 +325,7 @@ def parameter_sensitivities(problem: BatchProblem, poses: Sequence[gtsam.Pose3],
     """``S = -H_xx^-1 H_x,theta``: how the smoothed poses move with the entries ``columns`` of
     the model vector ``problem.k`` (held fixed by the smoother), at the solution ``poses``,
     ``velocities`` (K, 3). The same banded normal matrix as the solve, undamped, with one
-    right-hand side per entry (:mod:`~qada_gtsam.estimation.consider`); linear in the epochs.
+    right-hand side per entry (:mod:`~qada_gtsam.assessment.consider`); linear in the epochs.
 
     Returns
     -------

@@ -4,7 +4,7 @@ A tracker started from a wrong pose with a confident covariance reports wrong po
 as long as it takes to recover (seen on a 5 W office log: ISAM2 and the EKF started 0.82 m off
 with a position std of 28 mm, NEES 30 000 at the second epoch). The gate accepts a start only
 when the per-epoch estimate of :data:`AGREEING_EPOCHS` consecutive epochs each passes the
-per-epoch gate (:func:`~qada_gtsam.estimation.epoch_gate.gated_epoch_poses`: the consistency
+per-epoch gate (:func:`~qada_gtsam.per_epoch.epoch_gate.gated_epoch_poses`: the consistency
 test and no second minimum; with a robust loss the robust estimate's own outlier test) and each
 agrees with the one before it (each from one solve on every LED): the tangent difference
 within the chi-square(6) quantile :data:`AGREEMENT_PROBABILITY` of the two covariances plus
@@ -22,18 +22,18 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.stats import chi2
 
+from qada_gtsam.assessment.outliers import OutlierTest
 from qada_gtsam.config import ReceiverSpec
 from qada_gtsam.epoch import EpochObservation
-from qada_gtsam.estimation.epoch_gate import (
+from qada_gtsam.factors.motion import ConstantVelocityPrior
+from qada_gtsam.factors.normdiff import Robust
+from qada_gtsam.intrinsics import Intrinsics
+from qada_gtsam.per_epoch.epoch_gate import (
     MIN_TESTED_LEDS,
     consistency_limits,
     gated_epoch_poses,
 )
-from qada_gtsam.estimation.outliers import OutlierTest
-from qada_gtsam.estimation.pose import estimate_pose
-from qada_gtsam.factors.motion import ConstantVelocityPrior
-from qada_gtsam.factors.normdiff import Robust
-from qada_gtsam.intrinsics import Intrinsics
+from qada_gtsam.per_epoch.pose import estimate_pose
 
 #: Consecutive epochs whose per-epoch poses must pass and agree (0.06 s at 50 Hz).
 AGREEING_EPOCHS = 3

@@ -7,7 +7,7 @@ covariances take the a-posteriori variance factor), but a motion prior has physi
 smoother, the online trackers and the EKF would follow it and all but ignore the light (seen:
 30 cm against 3.3 cm on the office circle at 1 W). They first give such epochs an estimated level,
 the median variance factor of per-epoch normalized-difference fits
-(:func:`~qada_gtsam.estimation.rss_graph.noise_std_estimate`).
+(:func:`~qada_gtsam.graphs.rss_graph.noise_std_estimate`).
 """
 
 from __future__ import annotations
@@ -19,9 +19,9 @@ from numpy.typing import NDArray
 
 from qada_gtsam.config import ReceiverSpec
 from qada_gtsam.epoch import EpochObservation
-from qada_gtsam.estimation.pose import estimate_pose
-from qada_gtsam.estimation.rss_graph import noise_std_estimate
+from qada_gtsam.graphs.rss_graph import noise_std_estimate
 from qada_gtsam.intrinsics import Intrinsics
+from qada_gtsam.per_epoch.pose import estimate_pose
 
 #: Epochs whose per-epoch fits estimate the level.
 NOISE_SAMPLE_EPOCHS = 40

@@ -1,16 +1,16 @@
 """Online tracking of a log, one update per epoch: ISAM2 holding the last
-:data:`~qada_gtsam.estimation.incremental.ISAM2_HORIZON_S` seconds, or the fixed-lag smoother
-holding ``lag_s`` seconds (older poses are marginalized; :mod:`~qada_gtsam.estimation.incremental`
+:data:`~qada_gtsam.online.incremental.ISAM2_HORIZON_S` seconds, or the fixed-lag smoother
+holding ``lag_s`` seconds (older poses are marginalized; :mod:`~qada_gtsam.online.incremental`
 has why, and why it changes no online estimate). Every factor reaches the solver linearized at
 the prediction, once, at a cost per epoch that stays flat over an hour.
 
-Both use the factors of :class:`~qada_gtsam.estimation.trajectory.EpochFactors` (QADA factor and
+Both use the factors of :class:`~qada_gtsam.smoothing.trajectory.EpochFactors` (QADA factor and
 motion prior: constant velocity with a velocity variable per epoch, or a random walk), on the
 LEDs clear of the importer's dark rule at the prediction and with ``Sigma`` evaluated there
-(:mod:`~qada_gtsam.estimation.dark_rule`). The pose
+(:mod:`~qada_gtsam.assessment.dark_rule`). The pose
 reported for epoch ``k`` is the estimate right after its update (what a robot would use); ISAM2
 also gives the final smoothed trajectory. Tracking starts at the first epoch with a closed-form
-pose it can trust (:class:`~qada_gtsam.estimation.start_gate.StartGate`: consecutive per-epoch
+pose it can trust (:class:`~qada_gtsam.per_epoch.start_gate.StartGate`: consecutive per-epoch
 estimates that pass their tests and agree); earlier epochs have none (counted in ``coverage``
 and ``start_waited``). With a robust loss the candidates are the robust per-epoch estimates.
 
@@ -22,7 +22,7 @@ recover from it (online position RMSE 18 cm against 9 cm from the prediction, ra
 10 s log with a blackout).
 
 With a robust loss the tracker watches itself: when in
-:data:`~qada_gtsam.estimation.outliers.DIVERGENCE_EPOCHS` consecutive epochs of 3 or more LEDs no
+:data:`~qada_gtsam.assessment.outliers.DIVERGENCE_EPOCHS` consecutive epochs of 3 or more LEDs no
 LED passes the per-LED outlier test at the updated estimate, it has lost the receiver, and from
 then on its poses are withheld (``None``, counted in ``flagged_epochs``) until an epoch agrees
 again: a diverged tracker never reports a pose as good.
@@ -37,17 +37,11 @@ import gtsam
 import numpy as np
 from numpy.typing import NDArray
 
+from qada_gtsam.assessment.consider import ParameterUncertainty, consider_covariance, split_joint
+from qada_gtsam.assessment.dark_rule import DarkRuleGuard, weights_mu_at
+from qada_gtsam.assessment.outliers import DivergenceMonitor, OutlierTest, led_distances
 from qada_gtsam.config import LedMap, ReceiverSpec
 from qada_gtsam.epoch import EpochObservation
-from qada_gtsam.estimation.consider import ParameterUncertainty, consider_covariance, split_joint
-from qada_gtsam.estimation.dark_rule import DarkRuleGuard, weights_mu_at
-from qada_gtsam.estimation.incremental import ISAM2_HORIZON_S, AnchoredIsam2, FixedLag
-from qada_gtsam.estimation.noise_level import absolute_epochs
-from qada_gtsam.estimation.outliers import DivergenceMonitor, OutlierTest, led_distances
-from qada_gtsam.estimation.rss_graph import Measurement, RssSettings, RssVariables
-from qada_gtsam.estimation.start_gate import StartGate
-from qada_gtsam.estimation.trajectory import INTRINSICS_KEY, EpochFactors
-from qada_gtsam.estimation.update_clock import UpdateClock
 from qada_gtsam.factors.motion import (
     ConstantVelocityPrior,
     MotionPrior,
@@ -55,8 +49,14 @@ from qada_gtsam.factors.motion import (
     velocity_key,
 )
 from qada_gtsam.factors.normdiff import Robust, Weighting
+from qada_gtsam.graphs.rss_graph import Measurement, RssSettings, RssVariables
 from qada_gtsam.intrinsics import Intrinsics, ParameterSelection
 from qada_gtsam.model.measurement import predict_mu
+from qada_gtsam.online.incremental import ISAM2_HORIZON_S, AnchoredIsam2, FixedLag
+from qada_gtsam.online.update_clock import UpdateClock
+from qada_gtsam.per_epoch.noise_level import absolute_epochs
+from qada_gtsam.per_epoch.start_gate import StartGate
+from qada_gtsam.smoothing.trajectory import INTRINSICS_KEY, EpochFactors
 
 ONLINE_MODES = ("isam2", "fixed-lag")
 
@@ -80,7 +80,7 @@ class OnlineEstimate:
     ms_per_epoch : ndarray, shape (K,)
         Wall time of each update, ms (NaN before tracking started), without the covariance query.
     cpu_ms_per_epoch : ndarray, shape (K,), optional
-        The same updates' CPU time (:mod:`~qada_gtsam.estimation.update_clock`), ms.
+        The same updates' CPU time (:mod:`~qada_gtsam.online.update_clock`), ms.
     parameter_sensitivities : ndarray, shape (K, 6, E), optional
         With ``consider`` and covariances: ``S`` of each online pose for the uncertain
         parameters (NaN where none); ``online_covariances`` then hold ``C + S P S^T``.
@@ -93,10 +93,10 @@ class OnlineEstimate:
         started afresh at the next epoch with a start pose, the failed epoch has none.
     dark_rule_dropped : int
         LED observations left out as too close to the importer's dark rule at the prediction
-        (:mod:`~qada_gtsam.estimation.dark_rule`).
+        (:mod:`~qada_gtsam.assessment.dark_rule`).
     start_waited : int
         Epochs at which the tracker did not start (or restart) because no trusted start pose
-        was found there (:mod:`~qada_gtsam.estimation.start_gate`).
+        was found there (:mod:`~qada_gtsam.per_epoch.start_gate`).
     """
 
     mode: str
@@ -148,14 +148,14 @@ def track_online(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64
     With ``measurement="rss"`` the RSS factors share one gain variable per LED, inserted when the
     LED is first seen (started from that epoch's fit) and, like the intrinsics, never
     marginalized by the fixed-lag smoother. An unknown noise level is estimated from the first
-    epochs (:func:`~qada_gtsam.estimation.noise_level.absolute_epochs`, a warm-up).
+    epochs (:func:`~qada_gtsam.per_epoch.noise_level.absolute_epochs`, a warm-up).
     ``horizon_s`` is the history ISAM2 holds (``None``: the whole log, at a cost per epoch that
     grows with it). ``clock`` (of ``len(epochs)``) records the update times: a benchmark's, with
     a yardstick.
 
     ``consider`` (the receiver file's parameters and covariance) holds the parameters at the
     file's values and carries their covariance into the poses' as a nuisance (the consider form
-    of :mod:`~qada_gtsam.estimation.consider`): the parameters are a variable pinned there, and
+    of :mod:`~qada_gtsam.assessment.consider`): the parameters are a variable pinned there, and
     each pose's covariance is ``C + S P S^T`` from its joint marginal with them.
     """
     if mode not in ONLINE_MODES:
@@ -278,7 +278,7 @@ def track_online(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64
 def considered(joint: NDArray[np.float64], consider: ParameterUncertainty
                ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """A pose's consider covariance ``C + S P S^T`` and its ``S`` from its joint marginal with
-    the pinned parameters (:func:`~qada_gtsam.estimation.consider.split_joint`)."""
+    the pinned parameters (:func:`~qada_gtsam.assessment.consider.split_joint`)."""
     conditional, sensitivity = split_joint(joint)
     return consider_covariance(conditional, sensitivity, consider.covariance), sensitivity
 

@@ -20,19 +20,15 @@ import gtsam
 import numpy as np
 from numpy.typing import NDArray
 
-from qada_gtsam.config import LedMap, ReceiverSpec
-from qada_gtsam.epoch import EpochObservation
-from qada_gtsam.estimation.calibration import (
+from qada_gtsam.assessment.consider import ParameterUncertainty, graph_sensitivities, with_consider
+from qada_gtsam.assessment.dark_rule import at_reference
+from qada_gtsam.calibration.bench import (
     Observability,
     height_distance_trade,
     observability_of,
 )
-from qada_gtsam.estimation.consider import ParameterUncertainty, graph_sensitivities, with_consider
-from qada_gtsam.estimation.dark_rule import at_reference
-from qada_gtsam.estimation.noise_level import absolute_epochs
-from qada_gtsam.estimation.pose import tracking_start
-from qada_gtsam.estimation.rss_graph import GainEstimate, Measurement, RssSettings, RssVariables
-from qada_gtsam.estimation.solver import levenberg_marquardt
+from qada_gtsam.config import LedMap, ReceiverSpec
+from qada_gtsam.epoch import EpochObservation
 from qada_gtsam.factors.motion import (
     ConstantVelocityPrior,
     MotionPrior,
@@ -46,6 +42,8 @@ from qada_gtsam.factors.normdiff import (
     pose_factor,
     pose_intrinsics_factor,
 )
+from qada_gtsam.graphs.rss_graph import GainEstimate, Measurement, RssSettings, RssVariables
+from qada_gtsam.graphs.solver import levenberg_marquardt
 from qada_gtsam.intrinsics import (
     PARAMETER_NAMES,
     PARAMETERS_BY_NAME,
@@ -53,6 +51,8 @@ from qada_gtsam.intrinsics import (
     ParameterSelection,
     ReceiverModel,
 )
+from qada_gtsam.per_epoch.noise_level import absolute_epochs
+from qada_gtsam.per_epoch.pose import tracking_start
 
 
 @dataclass(frozen=True)
@@ -94,7 +94,7 @@ class TrajectoryEstimate:
         the previous solve (:data:`REFERENCE_SOLVES`).
     parameter_sensitivities : ndarray, shape (K, 6, E), optional
         With ``consider``: ``S = d(pose) / d(theta)`` of every pose for the uncertain
-        parameters (:mod:`~qada_gtsam.estimation.consider`).
+        parameters (:mod:`~qada_gtsam.assessment.consider`).
     """
 
     stamps_ns: NDArray[np.int64]
@@ -119,7 +119,7 @@ class TrajectoryEstimate:
 #: Solves of :func:`smooth_trajectory` on normalized differences with ``Sigma`` weights: the
 #: first with every LED the importer kept and the weights at the measured ``t``, each later one
 #: with the LEDs clear of the dark rule and the weights at the previous solve
-#: (:mod:`~qada_gtsam.estimation.dark_rule`). On 20 s office logs at 1 W the first solve's
+#: (:mod:`~qada_gtsam.assessment.dark_rule`). On 20 s office logs at 1 W the first solve's
 #: boresight error averaged -11.9 mm (1.5 of its std, t = -23 across 8 logs).
 REFERENCE_SOLVES = 2
 
@@ -182,7 +182,7 @@ class EpochFactors:
 
 def _initial_poses(epochs: Sequence[EpochObservation], k: NDArray[np.float64],
                    receiver: ReceiverSpec, robust: Robust) -> list[gtsam.Pose3]:
-    """Start poses (:func:`~qada_gtsam.estimation.pose.tracking_start`) where an epoch allows
+    """Start poses (:func:`~qada_gtsam.per_epoch.pose.tracking_start`) where an epoch allows
     one, held from the nearest earlier (or later) one elsewhere."""
     found = [tracking_start(epoch, receiver, k, robust) for epoch in epochs]
     if all(pose is None for pose in found):
@@ -203,7 +203,7 @@ def smooth_trajectory(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.
     ``options`` are), in ``reference_solves`` solves when the factors weigh normalized
     differences by ``Sigma``: each after the first starts from the previous solution, uses the
     LEDs clear of the importer's dark rule there and evaluates the weights there
-    (:data:`REFERENCE_SOLVES`, :func:`~qada_gtsam.estimation.dark_rule.at_reference`)."""
+    (:data:`REFERENCE_SOLVES`, :func:`~qada_gtsam.assessment.dark_rule.at_reference`)."""
     result = smooth_once(epochs, stamps_ns, receiver, intrinsics=intrinsics, **options)
     weighted = (Weighting(options.get("weighting", Weighting.SIGMA)) is Weighting.SIGMA
                 and Measurement(options.get("measurement", Measurement.NORMDIFF))
@@ -261,7 +261,7 @@ def smooth_once(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64]
     prior : RandomWalkPrior or ConstantVelocityPrior, optional
         Motion prior (default: constant velocity with its default densities).
     weighting, robust
-        As for :func:`~qada_gtsam.estimation.pose.estimate_pose`.
+        As for :func:`~qada_gtsam.per_epoch.pose.estimate_pose`.
     intrinsics_mode : {"fixed", "prior", "free"}
         See the module docstring; ``prior`` needs ``receiver.intrinsics_covariance``.
     max_iterations : int
@@ -285,7 +285,7 @@ def smooth_once(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64]
         GTSAM's ``jointMarginalCovariance``, half the time of a 20 s log's calibration).
     solver : {"auto", "batched", "graph"}
         ``graph`` solves the GTSAM factor graph; ``batched`` the same problem linearized in numpy
-        batches (:mod:`~qada_gtsam.estimation.batch_smoother`, linear in the log, for the cases
+        batches (:mod:`~qada_gtsam.smoothing.batch_smoother`, linear in the log, for the cases
         :func:`batchable` accepts); ``auto`` takes it wherever it applies.
     weights_mu : sequence of ndarray (N_i, 2) or None, optional
         Per epoch, where the factors evaluate ``Sigma`` (default: at the measured ``t``).
@@ -296,7 +296,7 @@ def smooth_once(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64]
     consider : ParameterUncertainty, optional
         With fixed intrinsics and ``pose_covariances``: the receiver file's parameter
         covariance, carried into the poses' covariances as a nuisance parameter (the consider
-        form, :mod:`~qada_gtsam.estimation.consider`): ``pose_covariances`` are ``C + S P S^T``,
+        form, :mod:`~qada_gtsam.assessment.consider`): ``pose_covariances`` are ``C + S P S^T``,
         ``conditional_pose_covariances`` the ``C``, and ``parameter_sensitivities`` the ``S``.
     """
     model = ReceiverModel(model)
@@ -367,7 +367,7 @@ def smooth_once(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64]
                                   weights_mu, initial_velocities)
         if consider is None or not pose_covariances:
             return batched
-        from qada_gtsam.estimation.batch_smoother import BatchProblem, parameter_sensitivities
+        from qada_gtsam.smoothing.batch_smoother import BatchProblem, parameter_sensitivities
 
         problem = BatchProblem(epochs, stamps, receiver, consider.selection.fixed, prior,
                                Weighting(weighting), weights_mu)
@@ -462,7 +462,7 @@ def _graph_sensitivities(factory: EpochFactors, epochs: Sequence[EpochObservatio
                          rss: bool) -> NDArray[np.float64]:
     """``S`` of the graph smoother's poses: its graph rebuilt with the uncertain parameters as
     a variable (``factory``), the other factors (gain priors) kept, linearized at the solution
-    and eliminated with the parameters last (:func:`~qada_gtsam.estimation.consider.
+    and eliminated with the parameters last (:func:`~qada_gtsam.assessment.consider.
     graph_sensitivities`)."""
     if rss and (consider.selection.fixed.size != 3
                 or tuple(consider.selection.estimated) != (0, 1, 2)):
@@ -499,7 +499,7 @@ def _smooth_batched(epochs: list[EpochObservation], stamps: NDArray[np.int64],
                     weights_mu: Sequence[NDArray[np.float64] | None] | None = None,
                     initial_velocities: NDArray[np.float64] | None = None
                     ) -> TrajectoryEstimate:
-    from qada_gtsam.estimation.batch_smoother import BatchProblem, batch_start, solve_batched
+    from qada_gtsam.smoothing.batch_smoother import BatchProblem, batch_start, solve_batched
 
     intrinsics = Intrinsics.from_vector(k)
     starts = (list(initial_poses) if initial_poses is not None

@@ -19,7 +19,7 @@ constant-velocity prior and a bias random walk instead, and is counted.
 
 These trackers average an LED over hundreds of epochs, where two ways in which the noise selects
 itself stop averaging out. So they use an LED only when it is clear of the importer's dark rule
-at a pose that does not depend on the epoch's noise (:mod:`~qada_gtsam.estimation.dark_rule`),
+at a pose that does not depend on the epoch's noise (:mod:`~qada_gtsam.assessment.dark_rule`),
 and they evaluate ``Sigma`` at the ``mu`` predicted there, not at the measured ``t``
 (:class:`~qada_gtsam.factors.normdiff.NormDiffModel`): online at the IMU's prediction, in the
 smoother at the previous solve's poses (:data:`SOLVES`). At 1 W their NEES went from 20-41 to
@@ -36,20 +36,15 @@ import gtsam
 import numpy as np
 from numpy.typing import NDArray
 
-from qada_gtsam.config import ReceiverSpec
-from qada_gtsam.epoch import EpochObservation
-from qada_gtsam.estimation.consider import (
+from qada_gtsam.assessment.consider import (
     ParameterUncertainty,
     graph_sensitivities,
     split_joint,
     with_consider,
 )
-from qada_gtsam.estimation.dark_rule import DarkRuleGuard, clear_epochs, weights_mu_at
-from qada_gtsam.estimation.incremental import ISAM2_HORIZON_S, AnchoredIsam2, FixedLag
-from qada_gtsam.estimation.noise_level import absolute_epochs
-from qada_gtsam.estimation.online import ONLINE_MODES, OnlineEstimate
-from qada_gtsam.estimation.pose import tracking_start
-from qada_gtsam.estimation.update_clock import UpdateClock
+from qada_gtsam.assessment.dark_rule import DarkRuleGuard, clear_epochs, weights_mu_at
+from qada_gtsam.config import ReceiverSpec
+from qada_gtsam.epoch import EpochObservation
 from qada_gtsam.factors.motion import ConstantVelocityPrior, pose_key, velocity_key
 from qada_gtsam.factors.normdiff import (
     NormDiffModel,
@@ -59,9 +54,14 @@ from qada_gtsam.factors.normdiff import (
 from qada_gtsam.imu.spec import ImuSpec
 from qada_gtsam.imu.validation import ImuValidation, validate_imu
 from qada_gtsam.intrinsics import Intrinsics
+from qada_gtsam.online.graph_tracker import ONLINE_MODES, OnlineEstimate
+from qada_gtsam.online.incremental import ISAM2_HORIZON_S, AnchoredIsam2, FixedLag
+from qada_gtsam.online.update_clock import UpdateClock
+from qada_gtsam.per_epoch.noise_level import absolute_epochs
+from qada_gtsam.per_epoch.pose import tracking_start
 from qada_gtsam.rss_log import ImuTrack
 
-#: Key of the considered receiver parameters' variable (:mod:`~qada_gtsam.estimation.consider`).
+#: Key of the considered receiver parameters' variable (:mod:`~qada_gtsam.assessment.consider`).
 INTRINSICS_KEY = gtsam.symbol("k", 0)
 #: An interval whose IMU samples are further apart than this many sample periods is not covered.
 MAX_IMU_GAP_SAMPLES = 3.0
@@ -73,7 +73,7 @@ SUBSTEPS = 4
 #: Warm-up window of the online trackers with the IMU, s.
 WARMUP_S = 2.0
 #: Solves of the inertial smoother, each on the LEDs clear of the dark rule
-#: (:mod:`~qada_gtsam.estimation.dark_rule`) with ``Sigma`` at the ``mu`` of the last one's
+#: (:mod:`~qada_gtsam.assessment.dark_rule`) with ``Sigma`` at the ``mu`` of the last one's
 #: poses (the first at the constant-velocity smoother's, centimetres off at 1 W): weights and
 #: selection from the measured ``t`` would move with its noise (:class:`NormDiffModel`).
 SOLVES = 2
@@ -158,9 +158,9 @@ class InertialTrack:
     (6x6, tangent ``[omega, v]``), the IMU's world velocities (K, 3) and biases (K, 6:
     accelerometer then gyroscope, m/s^2 and rad/s), the intervals without IMU, and what the IMU
     validation skipped (:mod:`~qada_gtsam.imu.validation`), and the LED observations left out
-    as too close to the importer's dark rule (:mod:`~qada_gtsam.estimation.dark_rule`). With
+    as too close to the importer's dark rule (:mod:`~qada_gtsam.assessment.dark_rule`). With
     considered parameters the pose covariances are ``C + S P S^T``, with the ``C`` and the
-    sensitivities ``S`` (K, 6, E) beside them (:mod:`~qada_gtsam.estimation.consider`)."""
+    sensitivities ``S`` (K, 6, E) beside them (:mod:`~qada_gtsam.assessment.consider`)."""
 
     poses: list[gtsam.Pose3]
     pose_covariances: list[NDArray[np.float64]] | None
@@ -276,7 +276,7 @@ def start_values(epochs, stamps_ns, receiver, intrinsics, rx_T_imu: gtsam.Pose3,
     (the IMU's at the lever arm, to first order the receiver's), zero biases. From the per-epoch
     poses instead, 2 of 10 logs at 1 W converged to a wrong solution (the epochs' closed forms are
     off by decimetres there, and a blackout holds them)."""
-    from qada_gtsam.estimation.trajectory import smooth_trajectory
+    from qada_gtsam.smoothing.trajectory import smooth_trajectory
 
     smoothed = smooth_trajectory(epochs, stamps_ns, receiver, intrinsics=intrinsics,
                                  pose_covariances=False)
@@ -321,7 +321,7 @@ def smooth_inertial(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.in
     consider : ParameterUncertainty, optional
         The receiver file's parameter covariance, carried into the poses' covariances with the
         parameters held at the file's values (``C + S P S^T``, ``S`` from the graph linearized
-        with them as a variable: :func:`~qada_gtsam.estimation.consider.graph_sensitivities`).
+        with them as a variable: :func:`~qada_gtsam.assessment.consider.graph_sensitivities`).
 
     Returns
     -------
@@ -430,7 +430,7 @@ def track_online_inertial(epochs: Sequence[EpochObservation], stamps_ns: NDArray
                           intervals: ImuIntervals | None = None,
                           consider: ParameterUncertainty | None = None) -> OnlineEstimate:
     """Track a log epoch by epoch with its IMU: ISAM2 (restarted from an exact anchor, as
-    :func:`~qada_gtsam.estimation.online.track_online`) or the fixed-lag smoother, on the graph of
+    :func:`~qada_gtsam.online.graph_tracker.track_online`) or the fixed-lag smoother, on the graph of
     :func:`smooth_inertial`.
 
     Each epoch adds its QADA factor, the ``CombinedImuFactor`` from the previous epoch and its
@@ -442,7 +442,7 @@ def track_online_inertial(epochs: Sequence[EpochObservation], stamps_ns: NDArray
     at its end. From a single closed-form start the tracker kept the start's attitude error in
     its linearization: at 1 W its online error was 3.4 x the constant-velocity tracker's.
     ``intervals`` as for :func:`smooth_inertial`. ``consider`` carries the receiver file's
-    parameter covariance into the poses' as :func:`~qada_gtsam.estimation.online.track_online`
+    parameter covariance into the poses' as :func:`~qada_gtsam.online.graph_tracker.track_online`
     does (the parameters a variable pinned at the file's values).
     """
     if mode not in ONLINE_MODES:

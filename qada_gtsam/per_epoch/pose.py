@@ -11,22 +11,22 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.stats import chi2
 
+from qada_gtsam.assessment.covariance import estimator_covariance
+from qada_gtsam.assessment.outliers import OutlierTest, led_distances
 from qada_gtsam.config import LedMap, ReceiverSpec
 from qada_gtsam.epoch import EpochObservation
-from qada_gtsam.estimation.covariance import estimator_covariance
-from qada_gtsam.estimation.initialization import initial_pose
-from qada_gtsam.estimation.outliers import OutlierTest, led_distances
-from qada_gtsam.estimation.rss_graph import (
+from qada_gtsam.factors.normdiff import NormDiffModel, Robust, Weighting, pose_factor
+from qada_gtsam.graphs.rss_graph import (
     Measurement,
     RssSettings,
     RssVariables,
     noise_std_estimate,
     solve_rss_graph,
 )
-from qada_gtsam.estimation.solver import levenberg_marquardt
-from qada_gtsam.factors.normdiff import NormDiffModel, Robust, Weighting, pose_factor
+from qada_gtsam.graphs.solver import levenberg_marquardt
 from qada_gtsam.intrinsics import Intrinsics
 from qada_gtsam.model.measurement import predict_mu
+from qada_gtsam.per_epoch.start import initial_pose
 
 POSE_KEY = gtsam.symbol("x", 0)
 MIN_LEDS_FOR_POSE = 3
@@ -77,7 +77,7 @@ class PoseEstimate:
     flag : str
         Why a converged estimate is still not a good pose (empty when it is): 3 LEDs and a
         closed-form start (:data:`AMBIGUOUS`), or, with a robust loss, no subset of the LEDs
-        passed the outlier test (:data:`INCONSISTENT`, :mod:`~qada_gtsam.estimation.outliers`).
+        passed the outlier test (:data:`INCONSISTENT`, :mod:`~qada_gtsam.assessment.outliers`).
     """
 
     world_T_rx: gtsam.Pose3 | None
@@ -145,7 +145,7 @@ def estimate_pose(epoch: EpochObservation, receiver: ReceiverSpec, *,
         ``sigma`` whitens each LED by eq. 20; ``unweighted`` is the paper's least squares.
     robust : {"none", "huber", "cauchy"}
         Per-LED robust loss; with one, the outlier test and the consistency check run too
-        (:mod:`~qada_gtsam.estimation.outliers`).
+        (:mod:`~qada_gtsam.assessment.outliers`).
     outlier_test : OutlierTest, optional
         Its probabilities (default :class:`OutlierTest()`); used only with ``robust``.
     initial : gtsam.Pose3, optional
@@ -304,7 +304,7 @@ def exclusion_subsets(leds: int, excluded_count: int, best_rows: NDArray[np.int6
 
 def _exclude_outliers(solve: _Solve, epoch: EpochObservation, initial: gtsam.Pose3,
                       test: OutlierTest):
-    """Fault detection and exclusion (:mod:`~qada_gtsam.estimation.outliers`).
+    """Fault detection and exclusion (:mod:`~qada_gtsam.assessment.outliers`).
 
     All LEDs are solved from ``initial``; while they fail the test (and 4 LEDs would remain, up to
     ``test.max_excluded`` LEDs), subsets leaving out one more LED are solved, each from its own

@@ -1,7 +1,7 @@
 """The receiver-IMU extrinsic and time offset from a moving log (Kalibr's camera-IMU job, for a
 QADA): ``qada calibrate BAG --imu IMU.yaml --estimate-extrinsic``.
 
-The inertial smoother's graph (:mod:`~qada_gtsam.estimation.inertial`) with two more variables:
+The inertial smoother's graph (:mod:`~qada_gtsam.inertial.graph`) with two more variables:
 the extrinsic ``imu_T_rx`` (a ``Pose3``) and the change ``delta`` of the time offset from the
 file's (s). The IMU intervals are integrated at the file's offset; an epoch's receiver pose is
 then the IMU pose at its node moved back along the body's twist by ``delta``
@@ -29,7 +29,11 @@ from numpy.typing import NDArray
 
 from qada_gtsam.config import ReceiverSpec
 from qada_gtsam.epoch import EpochObservation
-from qada_gtsam.estimation.inertial import (
+from qada_gtsam.factors.motion import ConstantVelocityPrior, pose_key, velocity_key
+from qada_gtsam.factors.normdiff import NormDiffModel, extrinsic_factor
+from qada_gtsam.imu.spec import ImuSpec
+from qada_gtsam.imu.validation import validate_imu
+from qada_gtsam.inertial.graph import (
     MAX_IMU_GAP_SAMPLES,
     imu_intervals,
     inertial_factors,
@@ -37,10 +41,6 @@ from qada_gtsam.estimation.inertial import (
     prepared,
     start_values,
 )
-from qada_gtsam.factors.motion import ConstantVelocityPrior, pose_key, velocity_key
-from qada_gtsam.factors.normdiff import NormDiffModel, extrinsic_factor
-from qada_gtsam.imu.spec import ImuSpec
-from qada_gtsam.imu.validation import validate_imu
 from qada_gtsam.intrinsics import Intrinsics
 from qada_gtsam.rss_log import ImuTrack
 

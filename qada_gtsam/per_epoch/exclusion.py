@@ -1,10 +1,10 @@
 """The robust per-epoch estimator for many epochs at once: fault detection and exclusion batched.
 
-The same search as :func:`~qada_gtsam.estimation.pose.estimate_pose` with a robust loss
-(:mod:`~qada_gtsam.estimation.outliers`), level by level over all epochs: every epoch is solved
-with the loss by :func:`~qada_gtsam.estimation.batched_pose.estimate_poses_batched`; the epochs
+The same search as :func:`~qada_gtsam.per_epoch.pose.estimate_pose` with a robust loss
+(:mod:`~qada_gtsam.assessment.outliers`), level by level over all epochs: every epoch is solved
+with the loss by :func:`~qada_gtsam.per_epoch.batched_pose.estimate_poses_batched`; the epochs
 that fail the outlier test have their subsets of one LED fewer
-(:func:`~qada_gtsam.estimation.pose.exclusion_subsets`) solved in one more batch, then those of two
+(:func:`~qada_gtsam.per_epoch.pose.exclusion_subsets`) solved in one more batch, then those of two
 fewer. At the first level where an epoch's subsets pass, the one with the smallest sum of
 ``d^2`` wins, unless another passing subset's pose lies outside its 99.9% covariance ellipsoid.
 
@@ -28,12 +28,14 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.stats import chi2
 
+from qada_gtsam.assessment.outliers import OutlierTest, scale_unknown_noise
 from qada_gtsam.config import ReceiverSpec
 from qada_gtsam.epoch import EpochObservation
-from qada_gtsam.estimation.batched_pose import estimate_poses_batched
-from qada_gtsam.estimation.initialization import initial_pose
-from qada_gtsam.estimation.outliers import OutlierTest, scale_unknown_noise
-from qada_gtsam.estimation.pose import (
+from qada_gtsam.factors.normdiff import Robust, Weighting
+from qada_gtsam.intrinsics import Intrinsics
+from qada_gtsam.model.spot_model import spot_from_differences
+from qada_gtsam.per_epoch.batched_pose import estimate_poses_batched
+from qada_gtsam.per_epoch.pose import (
     AMBIGUOUS,
     AMBIGUOUS_SUBSETS,
     INCONSISTENT,
@@ -42,11 +44,9 @@ from qada_gtsam.estimation.pose import (
     PoseEstimate,
     exclusion_subsets,
 )
-from qada_gtsam.factors.normdiff import Robust, Weighting
-from qada_gtsam.intrinsics import Intrinsics
-from qada_gtsam.model.spot_model import spot_from_differences
+from qada_gtsam.per_epoch.start import initial_pose
 
-#: ``estimate_pose``'s relative tolerance (:func:`~qada_gtsam.estimation.solver.levenberg_marquardt`'s
+#: ``estimate_pose``'s relative tolerance (:func:`~qada_gtsam.graphs.solver.levenberg_marquardt`'s
 #: default): the batch stops where it stops.
 SOLVER_RELATIVE_TOLERANCE = 1e-12
 #: Probability of the covariance ellipsoid outside which two passing subsets disagree.
@@ -170,7 +170,7 @@ def estimate_poses_robust(epochs: Sequence[EpochObservation], receiver: Receiver
     Returns
     -------
     list of PoseEstimate
-        One per epoch, as :func:`~qada_gtsam.estimation.pose.estimate_pose` reports it (the
+        One per epoch, as :func:`~qada_gtsam.per_epoch.pose.estimate_pose` reports it (the
         flags, the excluded LEDs, the covariance); ``iterations`` and ``final_cost`` are not
         tracked per epoch (0 and NaN), ``initializer`` is ``"batched"``.
     """

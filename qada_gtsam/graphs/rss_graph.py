@@ -19,9 +19,9 @@ from numpy.typing import NDArray
 
 from qada_gtsam.config import LedMap, ReceiverSpec
 from qada_gtsam.epoch import EpochObservation
-from qada_gtsam.estimation.solver import SolveReport, levenberg_marquardt
 from qada_gtsam.factors.normdiff import Robust
 from qada_gtsam.factors.rss import RssKeys, RssModel, gain_key, order_key, rss_factor
+from qada_gtsam.graphs.solver import SolveReport, levenberg_marquardt
 from qada_gtsam.model.channel import channel_gain_jacobians, led_gains
 
 

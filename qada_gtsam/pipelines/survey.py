@@ -8,11 +8,11 @@ from collections.abc import Sequence
 import numpy as np
 from numpy.typing import NDArray
 
+from qada_gtsam.assessment.fit_test import FitTest, residual_fit
 from qada_gtsam.config import LedMap, ReceiverSpec
-from qada_gtsam.estimation.fit_test import FitTest, residual_fit
-from qada_gtsam.estimation.map_survey import MIN_EPOCHS_SEEN, SurveyResult, survey_map
-from qada_gtsam.log_pipeline import LogTrack, with_log_noise_level
+from qada_gtsam.pipelines.log_pipeline import LogTrack, with_log_noise_level
 from qada_gtsam.rss_log import LogEpochs, RssLog, log_epochs
+from qada_gtsam.smoothing.map_survey import MIN_EPOCHS_SEEN, SurveyResult, survey_map
 from qada_gtsam.trajectory_metrics import PoseTrack
 
 #: Gap inserted between the logs of one survey, s: the constant-velocity prior's information

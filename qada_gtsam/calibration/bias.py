@@ -1,7 +1,7 @@
 """The bias of a moving-log self-calibration, estimated on a simulated copy of the log and removed.
 
 A moving log determines ``h`` only along its weak direction (``h`` with the receiver's distance
-to the LEDs: :class:`~qada_gtsam.estimation.calibration.Observability`), through thousands of
+to the LEDs: :class:`~qada_gtsam.calibration.bench.Observability`), through thousands of
 poses that each enter the model nonlinearly. The maximum-likelihood estimate of the shared
 parameters then gathers a bias from every pose's own uncertainty (the incidental-parameter
 problem of Neyman and Scott, Econometrica 16, 1948): of the order of the noise variance per
@@ -32,17 +32,17 @@ from numpy.typing import NDArray
 
 from qada_gtsam.config import ReceiverSpec
 from qada_gtsam.epoch import EpochObservation
-from qada_gtsam.estimation.trajectory import (
-    INTRINSICS_KEY,
-    EpochFactors,
-    TrajectoryEstimate,
-    smooth_trajectory,
-)
 from qada_gtsam.factors.motion import MotionPrior, pose_key, velocity_key
 from qada_gtsam.factors.normdiff import Robust, Weighting
 from qada_gtsam.intrinsics import PARAMETERS_BY_NAME, ParameterSelection, ReceiverModel
 from qada_gtsam.model.measurement import predict_mu
 from qada_gtsam.model.observation import normdiff_covariance
+from qada_gtsam.smoothing.trajectory import (
+    INTRINSICS_KEY,
+    EpochFactors,
+    TrajectoryEstimate,
+    smooth_trajectory,
+)
 
 #: Seed of the simulated copy (the correction is deterministic for a given log).
 BIAS_SEED = 24

@@ -17,13 +17,13 @@ import gtsam
 import numpy as np
 from numpy.typing import NDArray
 
+from qada_gtsam.assessment.covariance import shared_parameter_covariance
+from qada_gtsam.assessment.fit_test import FitTest, residual_fit
+from qada_gtsam.calibration.parameter_prior import ParameterPrior
 from qada_gtsam.config import LedMap, ReceiverSpec
 from qada_gtsam.epoch import EpochObservation, NoiseLevel
-from qada_gtsam.estimation.covariance import shared_parameter_covariance
-from qada_gtsam.estimation.fit_test import FitTest, residual_fit
-from qada_gtsam.estimation.initialization import initial_pose
-from qada_gtsam.estimation.parameter_prior import ParameterPrior
-from qada_gtsam.estimation.rss_graph import (
+from qada_gtsam.factors.normdiff import NormDiffModel, Robust, Weighting, pose_intrinsics_factor
+from qada_gtsam.graphs.rss_graph import (
     GainEstimate,
     Measurement,
     RssSettings,
@@ -31,8 +31,7 @@ from qada_gtsam.estimation.rss_graph import (
     noise_std_estimate,
     solve_rss_graph,
 )
-from qada_gtsam.estimation.solver import SolveReport, levenberg_marquardt
-from qada_gtsam.factors.normdiff import NormDiffModel, Robust, Weighting, pose_intrinsics_factor
+from qada_gtsam.graphs.solver import SolveReport, levenberg_marquardt
 from qada_gtsam.intrinsics import (
     PARAMETER_NAMES,
     PARAMETERS_BY_NAME,
@@ -42,6 +41,7 @@ from qada_gtsam.intrinsics import (
     full_covariance,
 )
 from qada_gtsam.model.measurement import predict_mu
+from qada_gtsam.per_epoch.start import initial_pose
 
 INTRINSICS_KEY = gtsam.symbol("k", 0)
 MIN_POSES = 2
@@ -191,7 +191,7 @@ class CalibrationResult:
     model : str
         ``paper`` or ``as-built``.
     fit : FitTest, optional
-        Goodness of fit of the normalized differences (:mod:`~qada_gtsam.estimation.fit_test`).
+        Goodness of fit of the normalized differences (:mod:`~qada_gtsam.assessment.fit_test`).
     """
 
     intrinsics: Intrinsics
@@ -268,7 +268,7 @@ def calibrate(epochs: Sequence[EpochObservation], receiver: ReceiverSpec, *,
         their flat direction: 100 iterations were seen not to suffice on the paper's bench at 45 dB.
     measurement : {"normdiff", "rss"}
         ``rss``: the raw quad-tuples with one gain variable per LED
-        (:mod:`~qada_gtsam.estimation.rss_graph`), started from the normalized-difference
+        (:mod:`~qada_gtsam.graphs.rss_graph`), started from the normalized-difference
         calibration; ``weighting`` then concerns that start only.
     rss : RssSettings, optional
         Options of the RSS measurement.

@@ -2,13 +2,13 @@
 ``qada track`` (the commands only read files, call these and write).
 
 Calibration of a log: ``bench`` treats every epoch as an unknown pose and estimates them with
-the intrinsics (:func:`~qada_gtsam.estimation.calibration.calibrate`, the paper's method, weighted);
+the intrinsics (:func:`~qada_gtsam.calibration.bench.calibrate`, the paper's method, weighted);
 ``moving`` smooths the whole log with a shared intrinsics variable and a motion prior
-(:func:`~qada_gtsam.estimation.trajectory.smooth_trajectory`, ``intrinsics_mode="free"``).
+(:func:`~qada_gtsam.smoothing.trajectory.smooth_trajectory`, ``intrinsics_mode="free"``).
 ``auto`` picks ``moving`` for a log of at least :data:`MOVING_MIN_EPOCHS` epochs sampled faster
 than 1 Hz, else ``bench``. ``model="as-built"`` estimates the quadrant gains and the dead cross
 too (:class:`~qada_gtsam.intrinsics.ReceiverModel`). Both commands report the fit test
-(:mod:`~qada_gtsam.estimation.fit_test`) at the log's noise level: :func:`calibration_fit` and
+(:mod:`~qada_gtsam.assessment.fit_test`) at the log's noise level: :func:`calibration_fit` and
 :func:`track_fit`, a step of its own after the estimate (``with_fit=False`` leaves it out), so
 that a command writes its outputs before any diagnostic runs.
 """
@@ -22,31 +22,31 @@ import gtsam
 import numpy as np
 from numpy.typing import NDArray
 
-from qada_gtsam.config import ReceiverSpec
-from qada_gtsam.estimation.batched_exclusion import estimate_poses_robust
-from qada_gtsam.estimation.batched_pose import estimate_poses_batched
-from qada_gtsam.estimation.calibration import Observability, calibrate, implausible_intrinsics
-from qada_gtsam.estimation.calibration_bias import self_calibration_bias
-from qada_gtsam.estimation.consider import (
+from qada_gtsam.assessment.consider import (
     ParameterUncertainty,
     conditional_covariances,
     epoch_sensitivities,
     with_consider,
 )
-from qada_gtsam.estimation.ekf import GATE_ALPHA, run_ekf
-from qada_gtsam.estimation.epoch_gate import gated_epoch_poses
-from qada_gtsam.estimation.fit_test import FitTest, residual_fit
-from qada_gtsam.estimation.online import track_online
-from qada_gtsam.estimation.parameter_prior import ParameterPrior
-from qada_gtsam.estimation.pose import MIN_LEDS_FOR_POSE, estimate_pose
-from qada_gtsam.estimation.rss_graph import GainEstimate, Measurement, RssSettings, parse_choice
-from qada_gtsam.estimation.trajectory import SELF_CALIBRATION_PRIOR, SOLVERS, smooth_trajectory
+from qada_gtsam.assessment.fit_test import FitTest, residual_fit
+from qada_gtsam.calibration.bench import Observability, calibrate, implausible_intrinsics
+from qada_gtsam.calibration.bias import self_calibration_bias
+from qada_gtsam.calibration.parameter_prior import ParameterPrior
+from qada_gtsam.config import ReceiverSpec
 from qada_gtsam.factors.motion import MotionPrior
+from qada_gtsam.graphs.rss_graph import GainEstimate, Measurement, RssSettings, parse_choice
 from qada_gtsam.imu.spec import ImuSpec
 from qada_gtsam.intrinsics import Intrinsics, ParameterSelection, ReceiverModel, full_covariance
 from qada_gtsam.model.observation import normdiff_whitener
 from qada_gtsam.model.spot_model import differences_of_areas, predict_areas
+from qada_gtsam.online.ekf import GATE_ALPHA, run_ekf
+from qada_gtsam.online.graph_tracker import track_online
+from qada_gtsam.per_epoch.batched_pose import estimate_poses_batched
+from qada_gtsam.per_epoch.epoch_gate import gated_epoch_poses
+from qada_gtsam.per_epoch.exclusion import estimate_poses_robust
+from qada_gtsam.per_epoch.pose import MIN_LEDS_FOR_POSE, estimate_pose
 from qada_gtsam.rss_log import ImuTrack, LogEpochs, PoseTrack
+from qada_gtsam.smoothing.trajectory import SELF_CALIBRATION_PRIOR, SOLVERS, smooth_trajectory
 
 TRACK_MODES = ("epoch", "smooth", "isam2", "fixed-lag", "ekf")
 CALIBRATION_KINDS = ("auto", "bench", "moving")
@@ -117,7 +117,7 @@ class LogCalibration:
     belong to, for a moving log their covariances with the shared parameters held fixed, and the
     intrinsics they were solved with when ``intrinsics`` differs from them. For a moving log
     ``bias_correction`` is what was added to the estimate to remove its nonlinearity bias (by
-    name, in the parameters' units; :mod:`~qada_gtsam.estimation.calibration_bias`).
+    name, in the parameters' units; :mod:`~qada_gtsam.calibration.bias`).
     """
 
     kind: str
@@ -316,7 +316,7 @@ class Latency:
         Over the epochs of the log's first and last 60 s (they overlap on a log shorter than
         2 minutes).
     cpu : Latency, optional
-        The same of the updates' CPU time (:mod:`~qada_gtsam.estimation.update_clock`): the
+        The same of the updates' CPU time (:mod:`~qada_gtsam.online.update_clock`): the
         tracker's own cost, which another job on the machine does not lengthen.
     """
 
@@ -374,18 +374,18 @@ class LogTrack:
         What the user should know about the run (one line each).
     dark_rule_dropped : int
         LED observations left out as too close to the importer's dark rule at a reference pose
-        (:mod:`~qada_gtsam.estimation.dark_rule`).
+        (:mod:`~qada_gtsam.assessment.dark_rule`).
     withheld : int
         Epochs whose pose was not reported because it failed a consistency test (the per-epoch
-        estimator, :mod:`~qada_gtsam.estimation.epoch_gate`) or the tracker had diverged.
+        estimator, :mod:`~qada_gtsam.per_epoch.epoch_gate`) or the tracker had diverged.
     ambiguous : int
         Per-epoch poses with a second minimum, reported with a covariance covering it.
     start_waited : int
         Epochs an online tracker did not start at because their pose could not be trusted
-        (:mod:`~qada_gtsam.estimation.start_gate`).
+        (:mod:`~qada_gtsam.per_epoch.start_gate`).
     considered : tuple of str
         The receiver file's parameters whose covariance the poses' covariances carry (the
-        consider form, :mod:`~qada_gtsam.estimation.consider`); empty when it states none or
+        consider form, :mod:`~qada_gtsam.assessment.consider`); empty when it states none or
         the parameters were given as exact.
     conditional_covariances : list of ndarray (6, 6) or None, optional
         The poses' covariances with the parameters held exact (the ``C`` of ``C + S P S^T``):
@@ -437,7 +437,7 @@ def check_measurement(measurement: str, mode: str | None = None) -> Measurement:
 
 def check_solver(solver: str, mode: str, robust: str = "none",
                  measurement: str = "normdiff") -> str:
-    """``solver`` if it names a smoother (:data:`~qada_gtsam.estimation.trajectory.SOLVERS`)
+    """``solver`` if it names a smoother (:data:`~qada_gtsam.smoothing.trajectory.SOLVERS`)
     that can run with these options, else a ``ValueError`` saying so (before any work)."""
     if solver not in SOLVERS:
         raise ValueError(f"--solver must be one of {', '.join(SOLVERS)}, got {solver!r}")
@@ -452,7 +452,7 @@ def check_solver(solver: str, mode: str, robust: str = "none",
 def per_epoch_batchable(epochs, weighting: str, robust: str,
                         measurement: Measurement) -> bool:
     """Whether ``--mode epoch`` can use the batched estimator (the same estimate and covariance
-    as :func:`~qada_gtsam.estimation.pose.estimate_pose`): sigma weighting, normalized
+    as :func:`~qada_gtsam.per_epoch.pose.estimate_pose`): sigma weighting, normalized
     differences, point sources."""
     return (weighting == "sigma" and measurement is Measurement.NORMDIFF
             and all(epoch.luminaires is None for epoch in epochs))
@@ -466,7 +466,7 @@ def _batched_epoch_poses(epochs, receiver: ReceiverSpec, intrinsics: Intrinsics 
     (its planar start failed: 1 in 3000 on an office log) gets ``estimate_pose``'s answer.
 
     With a robust loss, the batched fault detection and exclusion
-    (:func:`~qada_gtsam.estimation.batched_exclusion.estimate_poses_robust`); its good poses.
+    (:func:`~qada_gtsam.per_epoch.exclusion.estimate_poses_robust`); its good poses.
     """
     poses: list[gtsam.Pose3 | None] = [None] * len(epochs)
     covariances: list[NDArray[np.float64] | None] = [None] * len(epochs)
@@ -501,7 +501,7 @@ def track_log(data: LogEpochs, receiver: ReceiverSpec, *, mode: str = "smooth",
 
     ``robust`` (``huber`` or ``cauchy``) is the per-LED loss of the factors and of the per-epoch
     estimator, which then runs its outlier test and drops flagged epochs; for the EKF it turns on
-    innovation gating (:data:`~qada_gtsam.estimation.ekf.GATE_ALPHA`). ``measurement="rss"``
+    innovation gating (:data:`~qada_gtsam.online.ekf.GATE_ALPHA`). ``measurement="rss"``
     uses the raw RSS with LED gain variables (shared by the whole log in smooth, isam2 and
     fixed-lag; per epoch in epoch mode); the EKF has no gains in its state and refuses it.
     ``solver`` chooses the smoother of ``smooth`` (:func:`smooth_trajectory`). The result
@@ -510,7 +510,7 @@ def track_log(data: LogEpochs, receiver: ReceiverSpec, *, mode: str = "smooth",
     Unless ``intrinsics`` are given (then taken as exact), the receiver file's parameter
     covariance (``parameter_covariance``, else ``intrinsics_covariance``) enters every pose's
     covariance as a nuisance parameter held at the file's values: ``C + S P S^T`` with
-    ``S = d(pose) / d(theta)`` (:mod:`~qada_gtsam.estimation.consider`; the Schmidt-Kalman
+    ``S = d(pose) / d(theta)`` (:mod:`~qada_gtsam.assessment.consider`; the Schmidt-Kalman
     filter in ``ekf``). The fit test's leverage takes the ``C``.
     """
     measurement = check_measurement(measurement, mode)
@@ -627,21 +627,21 @@ def track_log_inertial(data: LogEpochs, imu: ImuTrack, receiver: ReceiverSpec, s
                        intrinsics: Intrinsics | None = None, with_fit: bool = True) -> LogTrack:
     """``qada track --imu``: the IMU replaces the motion prior. ``smooth``: the batch smoother
     with GTSAM's preintegrated IMU factors
-    (:func:`~qada_gtsam.estimation.inertial.smooth_inertial`); ``isam2`` and ``fixed-lag``: the
+    (:func:`~qada_gtsam.inertial.graph.smooth_inertial`); ``isam2`` and ``fixed-lag``: the
     same graph tracked online; ``ekf``: the inertial error-state EKF. Then the fit test (unless
     ``with_fit=False``). The receiver file's parameter covariance enters the poses' as in
     :func:`track_log`. The stream is validated and its integration intervals planned once,
     here. Intervals it does not cover get the constant-velocity prior (the EKF holds its state
     there; its gaps are in the validation's line), and a warning says how many; skipped IMU
     samples are counted in another."""
-    from qada_gtsam.estimation.inertial import (
+    from qada_gtsam.imu.validation import validate_imu
+    from qada_gtsam.inertial.ekf import run_inertial_ekf
+    from qada_gtsam.inertial.graph import (
         MAX_IMU_GAP_SAMPLES,
         imu_intervals,
         smooth_inertial,
         track_online_inertial,
     )
-    from qada_gtsam.estimation.inertial_ekf import run_inertial_ekf
-    from qada_gtsam.imu.validation import validate_imu
 
     if mode not in ("smooth", "isam2", "fixed-lag", "ekf"):
         raise ValueError(f"--imu serves smooth, isam2, fixed-lag and ekf, not {mode!r}")

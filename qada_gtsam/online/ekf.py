@@ -14,7 +14,7 @@ rows expressed in the receiver frame (``Q = G Q_world G^T``, ``G = blockdiag(I, 
 Measurement: the epoch's stacked ``t`` with ``h = mu(k, T)`` and ``H = [d mu / d xi, 0]``: the same
 :func:`~qada_gtsam.model.measurement.predict_mu` and Jacobians as the factors; ``R`` is eq. 20
 evaluated at the predicted ``mu``, on the LEDs clear of the importer's dark rule at the
-prediction (:mod:`~qada_gtsam.estimation.dark_rule`: weights or LEDs chosen by the measured
+prediction (:mod:`~qada_gtsam.assessment.dark_rule`: weights or LEDs chosen by the measured
 ``t`` select its noise). After each update the error is retracted into the nominal state,
 reset to zero, and the covariance transported by ``G = blockdiag(I - [theta/2]x, I, I)`` (the
 first-order reset Jacobian of a right-perturbed rotation).
@@ -27,7 +27,7 @@ uncertainty enters the pose covariance. Without it the intrinsics are taken as e
 Innovation gating (``gate_alpha``, robust tracking): an LED whose normalized innovation squared
 ``r_j^T S_j^-1 r_j`` (``S_j = H_j P H_j^T + R_j``, 2 degrees of freedom) exceeds the chi-square
 quantile ``1 - gate_alpha`` is left out of the update and counted. When every LED of
-:data:`~qada_gtsam.estimation.outliers.DIVERGENCE_EPOCHS` consecutive epochs with 3 or more LEDs
+:data:`~qada_gtsam.assessment.outliers.DIVERGENCE_EPOCHS` consecutive epochs with 3 or more LEDs
 is gated the filter has lost track: it is restarted from the next robust per-epoch pose, the
 restart is counted, and the epoch's pose is ``None`` (a diverged filter never reports a pose as
 good).
@@ -44,18 +44,18 @@ from filterpy.kalman import ExtendedKalmanFilter
 from numpy.typing import NDArray
 from scipy.stats import chi2
 
+from qada_gtsam.assessment.consider import ParameterUncertainty, schmidt_update, state_sensitivity
+from qada_gtsam.assessment.dark_rule import DarkRuleGuard
+from qada_gtsam.assessment.outliers import DivergenceMonitor
 from qada_gtsam.config import ReceiverSpec
 from qada_gtsam.epoch import EpochObservation
-from qada_gtsam.estimation.consider import ParameterUncertainty, schmidt_update, state_sensitivity
-from qada_gtsam.estimation.dark_rule import DarkRuleGuard
-from qada_gtsam.estimation.noise_level import absolute_epochs
-from qada_gtsam.estimation.outliers import DivergenceMonitor
-from qada_gtsam.estimation.start_gate import StartGate
-from qada_gtsam.estimation.update_clock import UpdateClock
 from qada_gtsam.factors.motion import ConstantVelocityPrior
 from qada_gtsam.intrinsics import Intrinsics, ParameterSelection
 from qada_gtsam.model.measurement import predict_mu
 from qada_gtsam.model.observation import normdiff_covariance
+from qada_gtsam.online.update_clock import UpdateClock
+from qada_gtsam.per_epoch.noise_level import absolute_epochs
+from qada_gtsam.per_epoch.start_gate import StartGate
 
 #: Standard deviations (rad, m) added to the start's attitude and position covariance when the
 #: receiver's parameters are uncertain: the per-epoch start holds them exact (the EKF's former
@@ -114,7 +114,7 @@ def run_ekf(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64],
             gate_alpha: float | None = None,
             consider: ParameterUncertainty | None = None) -> EkfEstimate:
     """Filter a log epoch by epoch; it starts where the start gate accepts a pose
-    (:class:`~qada_gtsam.estimation.start_gate.StartGate`), with that per-epoch estimate's
+    (:class:`~qada_gtsam.per_epoch.start_gate.StartGate`), with that per-epoch estimate's
     covariance.
 
     ``motion`` holds the noise densities (default: those of :class:`ConstantVelocityPrior`);
@@ -123,7 +123,7 @@ def run_ekf(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64],
     innovation gating and restarts (module docstring). ``consider`` (the receiver file's
     parameters and covariance) makes it the Schmidt-Kalman filter: the parameters in the error
     state under that covariance with zero gain, held at the file's values, so that the poses'
-    covariances carry their uncertainty (:func:`~qada_gtsam.estimation.consider.schmidt_update`).
+    covariances carry their uncertainty (:func:`~qada_gtsam.assessment.consider.schmidt_update`).
     """
     stamps = np.asarray(stamps_ns, dtype=np.int64)
     if stamps.size != len(epochs) or np.any(np.diff(stamps) <= 0):

@@ -55,8 +55,8 @@ from numpy.typing import NDArray
 from scipy.stats import chi2 as chi2_distribution
 from scipy.stats import f as f_distribution
 
+from qada_gtsam.assessment.dark_rule import expected_weakest_quadrant
 from qada_gtsam.epoch import EpochObservation, NoiseLevel
-from qada_gtsam.estimation.dark_rule import expected_weakest_quadrant
 from qada_gtsam.intrinsics import PARAMETER_NAMES, Intrinsics
 from qada_gtsam.model.observation import normdiff_whitener
 from qada_gtsam.model.spot_model import differences_of_areas, predict_areas

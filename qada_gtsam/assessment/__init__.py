@@ -1,0 +1,1 @@
+"""assessment (docstring: see the architecture commit)."""

@@ -1,0 +1,1 @@
+"""calibration (docstring: see the architecture commit)."""

@@ -1,1 +1,0 @@
-"""Estimators on the QADA factors: single pose, self-calibration."""

@@ -1,0 +1,1 @@
+"""graphs (docstring: see the architecture commit)."""

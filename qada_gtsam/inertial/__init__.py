@@ -1,0 +1,1 @@
+"""inertial (docstring: see the architecture commit)."""

@@ -1,0 +1,1 @@
+"""online (docstring: see the architecture commit)."""

@@ -1,0 +1,1 @@
+"""per_epoch (docstring: see the architecture commit)."""

@@ -1,0 +1,1 @@
+"""pipelines (docstring: see the architecture commit)."""

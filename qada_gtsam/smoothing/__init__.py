@@ -1,0 +1,1 @@
+"""smoothing (docstring: see the architecture commit)."""
