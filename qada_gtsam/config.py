@@ -15,9 +15,9 @@ import numpy as np
 import yaml
 from numpy.typing import NDArray
 
-from qada_gtsam._validation import as_finite_array, check_positive
 from qada_gtsam.intrinsics import AS_BUILT_SIZE, PARAMETER_NAMES, Intrinsics
 from qada_gtsam.model.spot_model import Luminaires, luminaires_or_none
+from qada_gtsam.model.validation import as_finite_array, check_positive
 
 FORMAT_VERSION = 1
 

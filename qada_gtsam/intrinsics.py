@@ -19,7 +19,7 @@ from enum import StrEnum
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from qada_gtsam._validation import as_finite_array, check_positive
+from qada_gtsam.model.validation import as_finite_array, check_positive
 
 
 @dataclass(frozen=True)

@@ -9,7 +9,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from qada_gtsam._validation import as_finite_array, check_positive
+from qada_gtsam.model.validation import as_finite_array, check_positive
 
 _MAX_INVERSION_STEPS = 60
 

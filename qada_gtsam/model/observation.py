@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from qada_gtsam._validation import as_finite_array, check_positive
+from qada_gtsam.model.validation import as_finite_array, check_positive
 
 #: ``My`` of eq. 17: rows give ``m1 = (y1+y4)-(y2+y3)``, ``m2 = (y1+y2)-(y3+y4)``, ``m3 = sum(y)``.
 DIFFERENCE_MATRIX = np.array([[1.0, -1.0, -1.0, 1.0],

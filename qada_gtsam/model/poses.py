@@ -8,7 +8,7 @@ import gtsam
 import numpy as np
 from numpy.typing import NDArray
 
-from qada_gtsam._validation import as_finite_array
+from qada_gtsam.model.validation import as_finite_array
 
 PoseInput = gtsam.Pose3 | Sequence[gtsam.Pose3] | tuple[NDArray[np.float64], NDArray[np.float64]]
 

@@ -12,9 +12,9 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from qada_gtsam._validation import as_finite_array
 from qada_gtsam.intrinsics import Intrinsics
 from qada_gtsam.model.poses import PoseInput, pose_arrays
+from qada_gtsam.model.validation import as_finite_array
 
 
 def points_in_receiver(world_R_rx: NDArray[np.float64], world_t_rx: NDArray[np.float64],
