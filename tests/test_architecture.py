@@ -122,7 +122,7 @@ def test_imports_go_downward_only():
 def test_no_private_name_is_imported_from_another_module():
     """A helper two modules share is public (in the lower of the two)."""
     wrong = []
-    for module, path in sorted(product_modules().items()):
+    for path in sorted(product_modules().values()):
         for imported, names, line in imports_of(path):
             for target, name in resolved(imported, names):
                 private_module = any(part.startswith("_") for part in target.split("."))

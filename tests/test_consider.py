@@ -370,7 +370,7 @@ def test_the_self_calibrating_smoother_reports_the_joint_marginals():
 
 
 def test_the_observability_warning_names_h_with_the_distance():
-    from qada_gtsam.calibration.bench import height_distance_trade, observability_of
+    from qada_gtsam.assessment.observability import height_distance_trade, observability_of
 
     # a receiver under a plane of LEDs, moved away from them in proportion to h: ratio 1
     receiver, data = office(0.2)

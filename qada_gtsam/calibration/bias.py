@@ -1,7 +1,7 @@
 """The bias of a moving-log self-calibration, estimated on a simulated copy of the log and removed.
 
 A moving log determines ``h`` only along its weak direction (``h`` with the receiver's distance
-to the LEDs: :class:`~qada_gtsam.calibration.bench.Observability`), through thousands of
+to the LEDs: :class:`~qada_gtsam.assessment.observability.Observability`), through thousands of
 poses that each enter the model nonlinearly. The maximum-likelihood estimate of the shared
 parameters then gathers a bias from every pose's own uncertainty (the incidental-parameter
 problem of Neyman and Scott, Econometrica 16, 1948): of the order of the noise variance per

@@ -29,7 +29,8 @@ from qada_gtsam.assessment.consider import (
     with_consider,
 )
 from qada_gtsam.assessment.fit_test import FitTest, residual_fit
-from qada_gtsam.calibration.bench import Observability, calibrate, implausible_intrinsics
+from qada_gtsam.assessment.observability import Observability
+from qada_gtsam.calibration.bench import calibrate, implausible_intrinsics
 from qada_gtsam.calibration.bias import self_calibration_bias
 from qada_gtsam.calibration.parameter_prior import ParameterPrior
 from qada_gtsam.config import ReceiverSpec

@@ -22,7 +22,7 @@ from numpy.typing import NDArray
 
 from qada_gtsam.assessment.consider import ParameterUncertainty, graph_sensitivities, with_consider
 from qada_gtsam.assessment.dark_rule import at_reference
-from qada_gtsam.calibration.bench import (
+from qada_gtsam.assessment.observability import (
     Observability,
     height_distance_trade,
     observability_of,
