@@ -178,8 +178,8 @@ def test_a_bounded_isam2_horizon_gives_the_whole_history_online_estimates(intrin
 
 def test_a_factor_linearized_at_its_own_variables_matches_the_full_linearization():
     from qada_gtsam.factors.motion import ConstantVelocityPrior, pose_key, velocity_key
+    from qada_gtsam.graphs.epoch_factors import EpochFactors
     from qada_gtsam.online.linearized import LocalLinearizer
-    from qada_gtsam.smoothing.trajectory import EpochFactors
 
     office, trajectory, epochs = simulate(5.0, 1.0, seed=2)
     factory = EpochFactors(office.receiver, office.receiver.intrinsics.as_vector(),

@@ -34,15 +34,11 @@ from qada_gtsam.config import ReceiverSpec
 from qada_gtsam.epoch import EpochObservation
 from qada_gtsam.factors.motion import MotionPrior, pose_key, velocity_key
 from qada_gtsam.factors.normdiff import Robust, Weighting
+from qada_gtsam.graphs.epoch_factors import INTRINSICS_KEY, EpochFactors
 from qada_gtsam.intrinsics import PARAMETERS_BY_NAME, ParameterSelection, ReceiverModel
 from qada_gtsam.model.measurement import predict_mu
 from qada_gtsam.model.observation import normdiff_covariance
-from qada_gtsam.smoothing.trajectory import (
-    INTRINSICS_KEY,
-    EpochFactors,
-    TrajectoryEstimate,
-    smooth_trajectory,
-)
+from qada_gtsam.smoothing.trajectory import TrajectoryEstimate, smooth_trajectory
 
 #: Seed of the simulated copy (the correction is deterministic for a given log).
 BIAS_SEED = 24

@@ -49,6 +49,7 @@ from qada_gtsam.factors.motion import (
     velocity_key,
 )
 from qada_gtsam.factors.normdiff import Robust, Weighting
+from qada_gtsam.graphs.epoch_factors import INTRINSICS_KEY, EpochFactors
 from qada_gtsam.graphs.rss_graph import Measurement, RssSettings, RssVariables
 from qada_gtsam.intrinsics import Intrinsics, ParameterSelection
 from qada_gtsam.model.measurement import predict_mu
@@ -56,7 +57,6 @@ from qada_gtsam.online.incremental import ISAM2_HORIZON_S, AnchoredIsam2, FixedL
 from qada_gtsam.online.update_clock import UpdateClock
 from qada_gtsam.per_epoch.noise_level import absolute_epochs
 from qada_gtsam.per_epoch.start_gate import StartGate
-from qada_gtsam.smoothing.trajectory import INTRINSICS_KEY, EpochFactors
 
 ONLINE_MODES = ("isam2", "fixed-lag")
 
