@@ -27,7 +27,7 @@ from dataclasses import asdict, dataclass, replace
 import numpy as np
 from numpy.typing import NDArray
 
-from qada_gtsam.model.aperture import _segment_area, overlap_areas
+from qada_gtsam.model.aperture import overlap_areas, segment_area
 
 #: Reflected spots are drawn inside ``|s_x|, |s_y| < REFLECTION_EXTENT * l``.
 REFLECTION_EXTENT = 0.8
@@ -101,7 +101,7 @@ def blocking_offset(fraction: float, aperture_radius: float) -> float:
     from scipy.optimize import brentq  # here: scipy.optimize alone costs 0.3 s to import
 
     area = fraction * np.pi * aperture_radius**2
-    return float(brentq(lambda b: _segment_area(np.array(b), aperture_radius) - area,
+    return float(brentq(lambda b: segment_area(np.array(b), aperture_radius) - area,
                         -aperture_radius, aperture_radius, xtol=1e-15))
 
 

@@ -190,7 +190,7 @@ def test_the_direct_cdr_decoders_read_what_rosbags_deserializes(tmp_path, office
 
     path = write_bag(_bag_path(tmp_path, storage), office.log, storage=storage)
     fast = read_bag(path)
-    monkeypatch.setattr(reader, "_fast_decoders", lambda *args: {})
+    monkeypatch.setattr(reader, "fast_decoders", lambda *args: {})
     generic = read_bag(path)
     assert _same_rss(fast, generic) and fast.skipped == generic.skipped
     np.testing.assert_array_equal(fast.ground_truth.world_t_rx, generic.ground_truth.world_t_rx)

@@ -13,7 +13,7 @@ from qada_gtsam.faults import (
     inject_rss_faults,
     logged_stamps,
 )
-from qada_gtsam.model.aperture import _segment_area, overlap_areas
+from qada_gtsam.model.aperture import overlap_areas, segment_area
 from qada_gtsam.model.usability import Usability
 from qada_gtsam.scenarios import load_scenario
 from qada_gtsam.simulation import simulate_observations
@@ -36,7 +36,7 @@ def _grid_areas(spot, fraction, direction, points=1200):
 def test_blocking_offset_cuts_the_asked_fraction():
     for fraction in (0.01, 0.1, 0.3, 0.5):
         offset = blocking_offset(fraction, RADIUS)
-        assert _segment_area(np.array(offset), RADIUS) == pytest.approx(
+        assert segment_area(np.array(offset), RADIUS) == pytest.approx(
             fraction * np.pi * RADIUS**2, rel=1e-10)
 
 

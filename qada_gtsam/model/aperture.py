@@ -14,7 +14,7 @@ from qada_gtsam.model.validation import as_finite_array, check_positive
 _MAX_INVERSION_STEPS = 60
 
 
-def _segment_area(offset: NDArray[np.float64], radius: float) -> NDArray[np.float64]:
+def segment_area(offset: NDArray[np.float64], radius: float) -> NDArray[np.float64]:
     """Area of the part ``u > offset`` of a disc of ``radius`` centred at 0 (m^2)."""
     c = np.minimum(np.maximum(offset / radius, -1.0), 1.0)  # np.clip is slow on small arrays
     return radius**2 * (np.arccos(c) - c * np.sqrt(1.0 - c * c))
@@ -36,9 +36,9 @@ def _corner_area(a: NDArray[np.float64], b: NDArray[np.float64],
     corner_in = 0.5 * r2 * (theta_top - theta_right) + a * b - 0.5 * (b * x_b + a * y_a)
     corner_out = np.where(
         (a > 0) & (b > 0), 0.0,
-        np.where(a > 0, _segment_area(a, radius),
-                 np.where(b > 0, _segment_area(b, radius),
-                          np.pi * r2 - _segment_area(-a, radius) - _segment_area(-b, radius))))
+        np.where(a > 0, segment_area(a, radius),
+                 np.where(b > 0, segment_area(b, radius),
+                          np.pi * r2 - segment_area(-a, radius) - segment_area(-b, radius))))
     return np.where(inside, corner_in, corner_out)
 
 

@@ -49,29 +49,29 @@ from qada_gtsam.per_epoch.pose import MIN_LEDS_FOR_POSE
 #: epochs of 25 LEDs).
 CHUNK_EPOCHS = 8192
 #: Unknowns per epoch: the pose's tangent ``[omega, v]`` and the world velocity.
-_BLOCK = 9
+BLOCK = 9
 #: Upper bandwidth of the normal matrix (a block and its neighbour).
-_BANDWIDTH = 2 * _BLOCK - 1
+_BANDWIDTH = 2 * BLOCK - 1
 
 
 @dataclass
-class _State:
+class BatchState:
     """Poses ``world_T_rx`` and velocities of every epoch: (K, 3, 3), (K, 3) m, (K, 3) m/s."""
 
     rotations: NDArray[np.float64]
     positions: NDArray[np.float64]
     velocities: NDArray[np.float64]
 
-    def retract(self, step: NDArray[np.float64]) -> _State:
+    def retract(self, step: NDArray[np.float64]) -> BatchState:
         """``T * Exp([omega, v])`` (first order in ``v``, as the factors' Jacobians) and
         ``velocity + delta`` for a step of shape (K, 9)."""
-        return _State(self.rotations @ so3.exp(step[:, :3]),
+        return BatchState(self.rotations @ so3.exp(step[:, :3]),
                       self.positions + (self.rotations @ step[:, 3:6, None])[..., 0],
                       self.velocities + step[:, 6:9])
 
 
 @dataclass(frozen=True)
-class _System:
+class BatchSystem:
     """The normal equations: diagonal blocks (K, 9, 9), blocks to the next epoch (K-1, 9, 9),
     gradient (K, 9), and the cost."""
 
@@ -98,16 +98,16 @@ class BatchProblem:
         self.speed_information = 1.0 / prior.initial_speed_std**2
         self.count = len(epochs)
 
-    def led_positions(self, state: _State, rows: slice) -> NDArray[np.float64]:
+    def led_positions(self, state: BatchState, rows: slice) -> NDArray[np.float64]:
         """The LEDs' world positions in the epochs ``rows``, (B, N, 3) (the map's; a survey
         makes them variables)."""
         return self.padded.led_positions[rows]
 
-    def model_vector(self, state: _State) -> NDArray[np.float64]:
+    def model_vector(self, state: BatchState) -> NDArray[np.float64]:
         """The receiver's model vector (fixed here; a self-calibrating survey estimates it)."""
         return self.k
 
-    def _measurements(self, state: _State, rows: slice, jacobians: bool):
+    def _measurements(self, state: BatchState, rows: slice, jacobians: bool):
         padded = self.padded
         error, d_pose, d_k, _, _ = whitened_residuals(
             state.rotations[rows], state.positions[rows], self.led_positions(state, rows),
@@ -120,7 +120,7 @@ class BatchProblem:
             d_k[~mask] = 0.0
         return error, d_pose, d_k
 
-    def _steps(self, state: _State, jacobians: bool):
+    def _steps(self, state: BatchState, jacobians: bool):
         previous, current = slice(0, -1), slice(1, None)
         errors = constant_velocity_errors(
             state.rotations[previous], state.positions[previous], state.velocities[previous],
@@ -135,7 +135,7 @@ class BatchProblem:
         after = self.step_whiteners @ np.concatenate(blocks[2:], axis=-1)
         return whitened, before, after
 
-    def cost(self, state: _State) -> float:
+    def cost(self, state: BatchState) -> float:
         """``0.5 * sum of squared whitened residuals``, as ``graph.error``."""
         total = 0.0
         for start in range(0, self.count, CHUNK_EPOCHS):
@@ -146,12 +146,12 @@ class BatchProblem:
         total += self.speed_information * float(np.sum(state.velocities[0] ** 2))
         return 0.5 * total
 
-    def linearize(self, state: _State, on_chunk=None) -> _System:
+    def linearize(self, state: BatchState, on_chunk=None) -> BatchSystem:
         """The normal equations at ``state``; ``on_chunk(rows, error, d_pose, d_k)`` sees each
         chunk's whitened measurement residuals (B, N, 2) and their Jacobians for the poses
         (B, N, 2, 6) and the model vector (B, N, 2, P)."""
-        diagonal = np.zeros((self.count, _BLOCK, _BLOCK))
-        gradient = np.zeros((self.count, _BLOCK))
+        diagonal = np.zeros((self.count, BLOCK, BLOCK))
+        gradient = np.zeros((self.count, BLOCK))
         total = 0.0
         for start in range(0, self.count, CHUNK_EPOCHS):
             rows = slice(start, start + CHUNK_EPOCHS)
@@ -173,25 +173,25 @@ class BatchProblem:
         diagonal[0, 6:, 6:] += self.speed_information * np.eye(3)
         gradient[0, 6:] += self.speed_information * state.velocities[0]
         total += self.speed_information * float(np.sum(state.velocities[0] ** 2))
-        return _System(diagonal, upper, gradient, 0.5 * total)
+        return BatchSystem(diagonal, upper, gradient, 0.5 * total)
 
 
-def _banded(system: _System, damping: float) -> NDArray[np.float64]:
+def banded_matrix(system: BatchSystem, damping: float) -> NDArray[np.float64]:
     """The damped normal matrix in LAPACK's upper banded storage, shape (18, 9K)."""
     count = system.diagonal.shape[0]
-    band = np.zeros((_BANDWIDTH + 1, _BLOCK * count))
-    offsets = _BLOCK * np.arange(count)
-    for a in range(_BLOCK):
-        for b in range(a, _BLOCK):
+    band = np.zeros((_BANDWIDTH + 1, BLOCK * count))
+    offsets = BLOCK * np.arange(count)
+    for a in range(BLOCK):
+        for b in range(a, BLOCK):
             band[_BANDWIDTH + a - b, offsets + b] = system.diagonal[:, a, b]
-        for b in range(_BLOCK):
-            band[_BANDWIDTH - (_BLOCK + b - a), offsets[1:] + b] = system.upper[:, a, b]
+        for b in range(BLOCK):
+            band[_BANDWIDTH - (BLOCK + b - a), offsets[1:] + b] = system.upper[:, a, b]
     diagonal = band[_BANDWIDTH].copy()
     band[_BANDWIDTH] = diagonal + damping * np.maximum(diagonal, DIAGONAL_FLOOR)
     return band
 
 
-def marginal_blocks(system: _System) -> NDArray[np.float64]:
+def marginal_blocks(system: BatchSystem) -> NDArray[np.float64]:
     """Diagonal blocks of the inverse of the (undamped) normal matrix, shape (K, 9, 9).
 
     Forward Schur complements ``S_0 = D_0``, ``S_{k+1} = D_{k+1} - C_k^T S_k^-1 C_k``, then
@@ -289,16 +289,16 @@ def solve_batched(problem: BatchProblem, starts: Sequence[gtsam.Pose3], *,
     """Levenberg-Marquardt on the batched problem from ``starts`` (and ``velocities``, (K, 3)
     m/s; default from rest), with the stopping rules of
     :func:`~qada_gtsam.graphs.solver.levenberg_marquardt`."""
-    state = _State(np.array([pose.rotation().matrix() for pose in starts]),
+    state = BatchState(np.array([pose.rotation().matrix() for pose in starts]),
                    np.array([np.asarray(pose.translation()) for pose in starts]),
                    np.zeros((len(starts), 3)) if velocities is None
                    else np.array(velocities, dtype=float).reshape(len(starts), 3))
 
-    def solve(system: _System, damping: float) -> NDArray[np.float64] | None:
+    def solve(system: BatchSystem, damping: float) -> NDArray[np.float64] | None:
         try:
-            return scipy.linalg.solveh_banded(_banded(system, damping),
+            return scipy.linalg.solveh_banded(banded_matrix(system, damping),
                                               -system.gradient.reshape(-1), lower=False,
-                                              check_finite=False).reshape(-1, _BLOCK)
+                                              check_finite=False).reshape(-1, BLOCK)
         except np.linalg.LinAlgError:  # not positive definite: damp more
             return None
 
@@ -333,10 +333,10 @@ def parameter_sensitivities(problem: BatchProblem, poses: Sequence[gtsam.Pose3],
         Per pose, in its tangent ``[omega, v]`` per unit of each entry.
     """
     columns = list(columns)
-    state = _State(np.array([pose.rotation().matrix() for pose in poses]),
+    state = BatchState(np.array([pose.rotation().matrix() for pose in poses]),
                    np.array([np.asarray(pose.translation()) for pose in poses]),
                    np.asarray(velocities, dtype=np.float64).reshape(-1, 3))
-    coupling = np.zeros((problem.count, _BLOCK, len(columns)))
+    coupling = np.zeros((problem.count, BLOCK, len(columns)))
 
     def collect(rows: slice, error, d_pose, d_k) -> None:
         pose_rows = d_pose.reshape(d_pose.shape[0], -1, 6)
@@ -344,7 +344,7 @@ def parameter_sensitivities(problem: BatchProblem, poses: Sequence[gtsam.Pose3],
         coupling[rows, :6] += np.einsum("bri,brj->bij", pose_rows, parameter_rows)
 
     system = problem.linearize(state, on_chunk=collect)
-    solved = scipy.linalg.solveh_banded(_banded(system, 0.0),
+    solved = scipy.linalg.solveh_banded(banded_matrix(system, 0.0),
                                         -coupling.reshape(-1, len(columns)), lower=False,
                                         check_finite=False)
-    return solved.reshape(problem.count, _BLOCK, len(columns))[:, :6].copy()
+    return solved.reshape(problem.count, BLOCK, len(columns))[:, :6].copy()

@@ -39,11 +39,11 @@ from qada_gtsam.intrinsics import Intrinsics
 from qada_gtsam.model.measurement import d_mu_d_led_positions
 from qada_gtsam.per_epoch.noise_level import absolute_epochs
 from qada_gtsam.smoothing.batch_smoother import (
-    _BLOCK,
+    BLOCK,
     BatchProblem,
-    _banded,
-    _State,
-    _System,
+    BatchState,
+    BatchSystem,
+    banded_matrix,
     batch_start,
     marginal_blocks,
 )
@@ -53,7 +53,7 @@ MIN_EPOCHS_SEEN = 50
 
 
 @dataclass
-class _SurveyState(_State):
+class _SurveyState(BatchState):
     """The trajectory, the LEDs' world positions (M, 3), m, and the receiver's model vector
     ``k`` (estimated with ``--calibrate``)."""
 
@@ -63,7 +63,7 @@ class _SurveyState(_State):
     def retract(self, step) -> _SurveyState:
         """``step`` = (pose step (K, 9), shared step (3M [+ 3],))."""
         pose_step, shared_step = step
-        moved = _State.retract(self, pose_step)
+        moved = BatchState.retract(self, pose_step)
         count = self.leds.size
         k = self.k + shared_step[count:] if shared_step.size > count else self.k
         return _SurveyState(moved.rotations, moved.positions, moved.velocities,
@@ -211,13 +211,13 @@ class SurveyProblem(BatchProblem):
         return BatchProblem.cost(self, state) + 0.5 * self._prior_terms(state)
 
     def linearize_survey(self, state: _SurveyState):
-        """The arrow system: the epochs' :class:`_System` (priors included), their coupling
+        """The arrow system: the epochs' :class:`BatchSystem` (priors included), their coupling
         ``B`` (9K, S) to the shared variables (the LEDs' 3M coordinates, then with ``calibrate``
         the model vector's 3), the shared block ``C`` (S, S) and its gradient (S,)."""
         count, leds = self.count, state.leds.shape[0]
         parameters = 3 if self.calibrate else 0
-        coupling_leds = np.zeros((count, _BLOCK, leds, 3))
-        coupling_k = np.zeros((count, _BLOCK, parameters))
+        coupling_leds = np.zeros((count, BLOCK, leds, 3))
+        coupling_k = np.zeros((count, BLOCK, parameters))
         led_blocks = np.array(self.prior_information, dtype=float, copy=True)
         cross = np.zeros((leds, 3, parameters))
         k_block, k_gradient = np.zeros((parameters, parameters)), np.zeros(parameters)
@@ -262,9 +262,9 @@ class SurveyProblem(BatchProblem):
             shared[:3 * leds, 3 * leds:] = cross.reshape(3 * leds, parameters)
             shared[3 * leds:, :3 * leds] = shared[:3 * leds, 3 * leds:].T
             shared[3 * leds:, 3 * leds:] = k_block
-        coupling = np.concatenate([coupling_leds.reshape(count * _BLOCK, 3 * leds),
-                                   coupling_k.reshape(count * _BLOCK, parameters)], axis=1)
-        return (_System(diagonal, system.upper, gradient, cost), coupling, shared,
+        coupling = np.concatenate([coupling_leds.reshape(count * BLOCK, 3 * leds),
+                                   coupling_k.reshape(count * BLOCK, parameters)], axis=1)
+        return (BatchSystem(diagonal, system.upper, gradient, cost), coupling, shared,
                 np.concatenate([led_gradient.reshape(-1), k_gradient]))
 
 
@@ -273,7 +273,7 @@ def _arrow_solve(system, damping: float):
     with it ``(X = A^-1 B, S)`` for the marginals."""
     poses, coupling, shared, shared_gradient = system
     try:
-        factor = scipy.linalg.cholesky_banded(_banded(poses, damping), lower=False,
+        factor = scipy.linalg.cholesky_banded(banded_matrix(poses, damping), lower=False,
                                               check_finite=False)
     except np.linalg.LinAlgError:
         return None
@@ -290,7 +290,7 @@ def _arrow_solve(system, damping: float):
     except (np.linalg.LinAlgError, scipy.linalg.LinAlgWarning):
         return None
     pose_step = -y - x @ shared_step
-    return (pose_step.reshape(-1, _BLOCK), shared_step), (x, schur)
+    return (pose_step.reshape(-1, BLOCK), shared_step), (x, schur)
 
 
 def _gauge_modes(centred: NDArray[np.float64], posterior: NDArray[np.float64],
@@ -419,7 +419,7 @@ def survey_map(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64],
         s_inv_xt = shared_covariance @ x.T
         pose_covariances, conditional = [], []
         for index, block in enumerate(blocks):
-            rows = slice(_BLOCK * index, _BLOCK * index + 6)
+            rows = slice(BLOCK * index, BLOCK * index + 6)
             conditional.append(block[:6, :6].copy())
             pose_covariances.append(block[:6, :6] + x[rows] @ s_inv_xt[:, rows])
     refined_positions = led_map.positions.copy()

@@ -183,9 +183,9 @@ def _read(reader: AnyReader, path: Path, topics: Topics,
         raise BagError(f"the bag {path} has no definition of {unknown} and they are not standard "
                        "types: record with message definitions")
     total = max(sum(c.msgcount for c in selected), listed or 0)
-    collector = _Collector()
+    collector = Collector()
     count = 0
-    fast = _fast_decoders(reader.is2, topics, rss_type)
+    fast = fast_decoders(reader.is2, topics, rss_type)
     messages = reader.messages(connections=selected)
     while True:
         try:  # only rosbags' reading: an error of the decoding below is no damaged bag
@@ -213,32 +213,32 @@ def _read(reader: AnyReader, path: Path, topics: Topics,
             return total, collector.log(), error
         connection, _, raw = item
         count += 1
-        _collect(collector, reader.deserialize, topics, connection.topic, connection.msgtype,
+        collect_messages(collector, reader.deserialize, topics, connection.topic, connection.msgtype,
                  raw, fast)
         if progress and (count % 500 == 0 or count == total):
             progress(count, total)
 
 
-def _fast_decoders(ros2: bool, topics: Topics, rss_type: str
-                   ) -> dict[str, Callable[[_Collector, bytes], bool]]:
+def fast_decoders(ros2: bool, topics: Topics, rss_type: str
+                   ) -> dict[str, Callable[[Collector, bytes], bool]]:
     """Direct CDR decoders by topic for a ROS 2 bag (:mod:`~qada_gtsam.tools.bags.cdr`); each
     returns whether it decoded the message (else the reader deserializes it generically)."""
     if not ros2:
         return {}
 
-    def rss(collector: _Collector, raw: bytes) -> bool:
+    def rss(collector: Collector, raw: bytes) -> bool:
         parsed = cdr.quad_rss_array(raw)
         if parsed is not None:
             collector.add_rss_values(*parsed)
         return parsed is not None
 
-    def pose(collector: _Collector, raw: bytes) -> bool:
+    def pose(collector: Collector, raw: bytes) -> bool:
         parsed = cdr.pose_stamped(raw)
         if parsed is not None:
             collector.poses.append((parsed[0], parsed[1][:3], parsed[1][3:]))
         return parsed is not None
 
-    def imu(collector: _Collector, raw: bytes) -> bool:
+    def imu(collector: Collector, raw: bytes) -> bool:
         parsed = cdr.imu(raw)
         if parsed is not None:
             collector.imu.append(parsed)
@@ -250,9 +250,9 @@ def _fast_decoders(ros2: bool, topics: Topics, rss_type: str
     return decoders
 
 
-def _collect(collector: _Collector, deserialize: Callable[[bytes, str], object], topics: Topics,
+def collect_messages(collector: Collector, deserialize: Callable[[bytes, str], object], topics: Topics,
              topic: str, msgtype: str, raw: bytes,
-             decoders: dict[str, Callable[[_Collector, bytes], bool]]) -> None:
+             decoders: dict[str, Callable[[Collector, bytes], bool]]) -> None:
     """Decode one message into ``collector``: directly, else with ``deserialize`` (rosbags')."""
     decoded = decoders.get(topic)
     if decoded is not None and decoded(collector, raw):
@@ -275,7 +275,7 @@ def _stamp_ns(message) -> int:
     return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
 
 
-class _Collector:
+class Collector:
     """Accumulates decoded messages into the arrays of an :class:`RssLog`."""
 
     def __init__(self) -> None:

@@ -41,9 +41,9 @@ from rosbags.typesys.msg import normalize_msgtype
 from qada_gtsam.rss_log import RssLog
 from qada_gtsam.tools.bags.reader import (
     DECOMPRESSION_ERRORS,
-    _collect,
-    _Collector,
-    _fast_decoders,
+    Collector,
+    collect_messages,
+    fast_decoders,
     one_line,
     zstd,
 )
@@ -123,8 +123,8 @@ class _ChunkWalk(ABC):
         self.deserialize = store.deserialize_cdr if ros2 else store.deserialize_ros1
         self.per_message = False  # each message zstd-compressed (a rosbag2 compression mode)
         self.channels: dict[int, tuple[str, str]] = {}
-        self.collector = _Collector()
-        self.decoders: dict[str, Callable[[_Collector, bytes], bool]] = {}
+        self.collector = Collector()
+        self.decoders: dict[str, Callable[[Collector, bytes], bool]] = {}
         self.state: _ChunkState | None = None
         self.visited: set[int] = set()
         self.good_chunks: list[int] = []  # wanted messages per intact chunk (for estimates)
@@ -217,7 +217,7 @@ class _ChunkWalk(ABC):
     def _channel(self, channel_id: int, topic: str, msgtype: str) -> None:
         self.channels[channel_id] = (topic, msgtype)
         if topic == self.topics.rss:
-            self.decoders = _fast_decoders(self.ros2, self.topics, msgtype)
+            self.decoders = fast_decoders(self.ros2, self.topics, msgtype)
 
     def _message(self, channel_id: int, raw: bytes) -> None:
         channel = self.channels.get(channel_id)
@@ -240,7 +240,7 @@ class _ChunkWalk(ABC):
             except DECOMPRESSION_ERRORS:
                 self.collector.undecodable += 1
                 return
-        _collect(self.collector, self.deserialize, self.topics, topic, msgtype, raw,
+        collect_messages(self.collector, self.deserialize, self.topics, topic, msgtype, raw,
                  self.decoders)
 
     def report(self, expected: int | None) -> tuple[int, bool, str]:
