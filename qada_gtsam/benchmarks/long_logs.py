@@ -1,5 +1,6 @@
 """Long logs: office logs of a minute to an hour at 50 Hz, imported and tracked by the real
-commands, each in its own process (so that its peak resident memory is its own).
+commands, each in its own process (so that its peak resident memory is its own; the jobs are
+:mod:`qada_gtsam.tools.long_log_jobs`, beside the commands).
 
 Per log: the import (``read_bag`` and ``log_epochs``, with every skip count), then ``qada track``
 in each mode (wall time of the command, its estimation time, the per-epoch latency of the
@@ -38,9 +39,10 @@ GRAPH_MAX_S = 300.0
 
 
 def _child(arguments: Sequence[str]) -> tuple[dict, float]:
-    """Run this module in a child process; its JSON answer and the wall time, s."""
+    """Run a job of :mod:`qada_gtsam.tools.long_log_jobs` (the commands themselves, each in
+    its own process); its JSON answer and the wall time, s."""
     start = time.perf_counter()
-    done = subprocess.run([sys.executable, "-m", "qada_gtsam.benchmarks.long_logs", *arguments],
+    done = subprocess.run([sys.executable, "-m", "qada_gtsam.tools.long_log_jobs", *arguments],
                           capture_output=True, text=True, check=False)
     wall = time.perf_counter() - start
     if done.returncode != 0:
@@ -48,28 +50,12 @@ def _child(arguments: Sequence[str]) -> tuple[dict, float]:
     return json.loads(done.stdout.strip().splitlines()[-1]), wall
 
 
+
+
 def _write_log(folder: Path, duration_s: float, seed: int) -> tuple[Path, Path, Path, int]:
-    from qada_gtsam.config import save_led_map, save_receiver
-    from qada_gtsam.simulated_logs import office_circle_log
-    from qada_gtsam.tools.bags import write_bag
-
-    simulated = office_circle_log(np.random.default_rng([seed, int(duration_s)]),
-                                  duration_s=duration_s)
-    bag = write_bag(folder / f"office_{int(duration_s)}", simulated.log, storage="mcap")
-    leds, receiver = folder / f"office_{int(duration_s)}.leds.yaml", folder / "receiver.yaml"
-    save_led_map(simulated.led_map, leds, overwrite=True)
-    save_receiver(simulated.receiver, receiver, overwrite=True)
-    return bag, leds, receiver, len(simulated.log)
-
-
-def _poses_difference(first: Path, second: Path) -> dict:
-    from qada_gtsam.tools.trajectory_files import read_tum
-
-    a, b = read_tum(first), read_tum(second)
-    rotation = np.einsum("kji,kjl->kil", a.world_R_rx, b.world_R_rx)
-    angle = np.arccos(np.clip((np.trace(rotation, axis1=1, axis2=2) - 1.0) / 2.0, -1.0, 1.0))
-    return {"max_position_m": float(np.max(np.linalg.norm(a.world_t_rx - b.world_t_rx, axis=1))),
-            "max_rotation_rad": float(np.max(angle))}
+    written, _ = _child(["write", str(folder), str(duration_s), str(seed)])
+    return (Path(written["bag"]), Path(written["leds"]), Path(written["receiver"]),
+            written["epochs"])
 
 
 def long_logs(durations: Sequence[float] = LONG_LOG_DURATIONS, *, seed: int = 0,
@@ -104,9 +90,9 @@ def long_logs(durations: Sequence[float] = LONG_LOG_DURATIONS, *, seed: int = 0,
             if "smooth_graph" in row:
                 row["smooth_graph"]["speedup_batched"] = (row["smooth_graph"]["seconds"]
                                                           / row["smooth"]["seconds"])
-                row["smooth_graph"]["difference"] = _poses_difference(
-                    folder / f"smooth_{int(duration)}.tum",
-                    folder / f"smooth_graph_{int(duration)}.tum")
+                row["smooth_graph"]["difference"], _ = _child([
+                    "difference", str(folder / f"smooth_{int(duration)}.tum"),
+                    str(folder / f"smooth_graph_{int(duration)}.tum")])
             rows.append(row)
         status("long logs: a cut-off recording")
         (folder / "cut").mkdir()
@@ -123,11 +109,11 @@ def long_logs(durations: Sequence[float] = LONG_LOG_DURATIONS, *, seed: int = 0,
         exponents["smooth_estimation"] = power_law_exponent(
             epochs, [row["smooth"]["seconds"] for row in rows])
         exponents["import"] = power_law_exponent(epochs, [row["import"]["seconds"] for row in rows])
-    latency_ratios = {mode: max(_last_over_first(row[mode]["latency_ms"]) for row in rows)
+    latency_ratios = {mode: max(last_over_first(row[mode]["latency_ms"]) for row in rows)
                       for mode in ("isam2", "fixed-lag", "ekf")}
-    cpu_ratios = {mode: max(_last_over_first(row[mode]["latency_ms"]["cpu"]) for row in rows)
+    cpu_ratios = {mode: max(last_over_first(row[mode]["latency_ms"]["cpu"]) for row in rows)
                   for mode in ("isam2", "fixed-lag", "ekf")}
-    corrected = {mode: max(row["drift"][mode]["drift_corrected_last_over_first"]
+    corrected = {mode: max(row["drift"][mode]["drift_correctedlast_over_first"]
                            for row in rows) for mode in ("isam2", "fixed-lag")}
     longest = rows[-1]
     return {"rows": rows, "exponents": exponents,
@@ -137,14 +123,14 @@ def long_logs(durations: Sequence[float] = LONG_LOG_DURATIONS, *, seed: int = 0,
                         "unreadable_counted": recovered["skipped"].get("unreadable_messages", 0),
                         "note": recovered["broken_off"]},
             "smooth_exponent": exponents.get("smooth", float("nan")),
-            "latency_last_over_first_max": max(latency_ratios.values()),
+            "latencylast_over_first_max": max(latency_ratios.values()),
             "graph_speedup_min": min(row["smooth_graph"]["speedup_batched"] for row in rows
                                      if "smooth_graph" in row),
             "cut_off_fraction_read": recovered["epochs"] / cut_epochs,
-            "latency_last_over_first": latency_ratios,
-            "cpu_last_over_first": cpu_ratios,
-            "drift_corrected_last_over_first": corrected,
-            "drift_corrected_last_over_first_max": max(corrected.values()),
+            "latencylast_over_first": latency_ratios,
+            "cpulast_over_first": cpu_ratios,
+            "drift_correctedlast_over_first": corrected,
+            "drift_correctedlast_over_first_max": max(corrected.values()),
             "longest_import_s": longest["import"]["seconds"],
             "longest_smooth_command_s": longest["smooth"]["command_s"],
             "longest_smooth_peak_mb": longest["smooth"]["peak_mb"],
@@ -152,38 +138,11 @@ def long_logs(durations: Sequence[float] = LONG_LOG_DURATIONS, *, seed: int = 0,
             "longest_fixed_lag_median_ms": longest["fixed-lag"]["latency_ms"]["median"]}
 
 
-def _last_over_first(latency: dict) -> float:
+def last_over_first(latency: dict) -> float:
     """Last-minute median update time over the first minute's."""
     return latency["last_minute_median"] / latency["first_minute_median"]
 
 
-def _peak_mb() -> float:
-    """This process's peak resident memory, MB: Linux's ``VmHWM`` (``ru_maxrss`` survives
-    ``exec`` and would report the parent's peak when it was larger)."""
-    try:
-        for line in Path("/proc/self/status").read_text().splitlines():
-            if line.startswith("VmHWM:"):
-                return float(line.split()[1]) / 1024.0
-    except OSError:
-        pass
-    import resource
-
-    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
-
-
-def _import_job(bag: str, leds: str, receiver: str) -> dict:
-    from qada_gtsam.config import load_led_map, load_receiver
-    from qada_gtsam.rss_log import log_epochs
-    from qada_gtsam.tools.bags import read_bag
-
-    led_map, spec = load_led_map(leds), load_receiver(receiver)
-    start = time.perf_counter()
-    log = read_bag(bag)
-    read_s = time.perf_counter() - start
-    data = log_epochs(log, led_map, spec)
-    return {"seconds": time.perf_counter() - start, "read_s": read_s, "epochs": len(data.epochs),
-            "skipped": data.skipped, "unusable": data.unusable, "broken_off": log.broken_off,
-            "peak_mb": _peak_mb()}
 
 
 def sqpnp_yardstick(problems: int = 20, seed: int = 0) -> Callable[[], object]:
@@ -203,47 +162,3 @@ def sqpnp_yardstick(problems: int = 20, seed: int = 0) -> Callable[[], object]:
                     for o, i in prepared]
 
 
-def _drift_job(bag: str, leds: str, receiver: str, mode: str) -> dict:
-    """``mode`` (isam2 or fixed-lag) on a log as ``qada track`` runs it, with the SQPnP yardstick
-    timed after every 50th update: the last minute over the first of the update and of the
-    yardstick, and their quotient (the tracker's growth with the machine's drift taken out)."""
-    from qada_gtsam.config import load_led_map, load_receiver
-    from qada_gtsam.online.graph_tracker import track_online
-    from qada_gtsam.online.update_clock import UpdateClock
-    from qada_gtsam.pipelines.log_pipeline import Latency, with_log_noise_level
-    from qada_gtsam.rss_log import log_epochs
-    from qada_gtsam.tools.bags import read_bag
-
-    spec = load_receiver(receiver)
-    data = with_log_noise_level(log_epochs(read_bag(bag), load_led_map(leds), spec))
-    clock = UpdateClock(len(data.epochs), sqpnp_yardstick())
-    track_online(data.epochs, data.stamps_ns, spec, mode=mode, covariances=True, clock=clock)
-    update = Latency.of(data.stamps_ns, clock.wall_ms, clock.cpu_ms)
-    yardstick = Latency.of(data.stamps_ns, clock.yardstick_ms)
-    growth, drift = _last_over_first(update.to_dict()), _last_over_first(yardstick.to_dict())
-    return {"mode": mode, "update_ms": update.to_dict(), "yardstick_ms": yardstick.to_dict(),
-            "update_last_over_first": growth, "yardstick_last_over_first": drift,
-            "drift_corrected_last_over_first": growth / drift}
-
-
-def _track_job(bag: str, leds: str, receiver: str, mode: str, solver: str, output: str) -> dict:
-    """``qada track`` itself, in this process; its JSON summary and the peak memory."""
-    import contextlib
-    import io
-
-    from qada_gtsam.tools.cli import app
-
-    captured = io.StringIO()
-    with contextlib.redirect_stdout(captured), contextlib.suppress(SystemExit):
-        app(["track", bag, "--leds", leds, "--receiver", receiver, "-o", output, "--mode", mode,
-             "--solver", solver, "--force", "--json"], standalone_mode=False)
-    summary = json.loads(captured.getvalue())
-    return {"seconds": summary["seconds"], "ms_per_epoch": summary["ms_per_epoch"],
-            "latency_ms": summary["latency_ms"], "peak_mb": _peak_mb()}
-
-
-if __name__ == "__main__":
-    job, *arguments = sys.argv[1:]
-    jobs = {"import": _import_job, "track": _track_job, "drift": _drift_job}
-    answer = jobs[job](*arguments)
-    print(json.dumps(answer))
