@@ -33,13 +33,13 @@ DISC_WEIGHTS = np.array([0.25] + [0.125] * 6)
 
 @dataclass(frozen=True)
 class Luminaires:
-    """Emitting discs of the LEDs of one epoch (or map).
+    """Emitting discs of the LEDs of one epoch (or map), or of a batch of epochs.
 
     Attributes
     ----------
-    radii : ndarray, shape (N,)
+    radii : ndarray, shape (..., N)
         Disc radius, m (0: a point source).
-    normals : ndarray, shape (N, 3)
+    normals : ndarray, shape (..., N, 3)
         Unit emission directions: each disc lies in the plane normal to its LED's.
     """
 
@@ -50,16 +50,17 @@ class Luminaires:
         return Luminaires(self.radii[rows], self.normals[rows])
 
     def points(self, led_positions: NDArray[np.float64]) -> NDArray[np.float64]:
-        """Quadrature points of every disc in the world frame, shape (N, 7, 3), m."""
+        """Quadrature points of every disc in the world frame, shape (..., N, 7, 3), m, for
+        ``led_positions`` (..., N, 3)."""
         normals = self.normals
-        helper = np.where(np.abs(normals[:, :1]) < 0.9, np.array([[1.0, 0.0, 0.0]]),
-                          np.array([[0.0, 1.0, 0.0]]))
+        helper = np.where(np.abs(normals[..., :1]) < 0.9, np.array([1.0, 0.0, 0.0]),
+                          np.array([0.0, 1.0, 0.0]))
         first = np.cross(normals, helper)
-        first /= np.linalg.norm(first, axis=1, keepdims=True)
+        first /= np.linalg.norm(first, axis=-1, keepdims=True)
         second = np.cross(normals, first)
-        offsets = (DISC_POINTS[None, :, :1] * first[:, None, :]
-                   + DISC_POINTS[None, :, 1:] * second[:, None, :])
-        return led_positions[:, None, :] + self.radii[:, None, None] * offsets
+        offsets = (DISC_POINTS[:, :1] * first[..., None, :]
+                   + DISC_POINTS[:, 1:] * second[..., None, :])
+        return led_positions[..., None, :] + self.radii[..., None, None] * offsets
 
 
 def luminaires_or_none(radii: NDArray[np.float64] | None,
@@ -115,14 +116,14 @@ def predict_areas(world_R_rx: NDArray[np.float64], world_t_rx: NDArray[np.float6
     world_R_rx : ndarray, shape (..., 3, 3)
     world_t_rx : ndarray, shape (..., 3)
         Pose(s), m.
-    led_positions : ndarray, shape (N, 3)
-        LED centres in the world frame, m.
+    led_positions : ndarray, shape (N, 3) or (..., N, 3)
+        LED centres in the world frame, m (with the poses' leading shape: one map per pose).
     params : ndarray, shape (3,) or (7,)
         The model vector (:mod:`qada_gtsam.intrinsics`).
     aperture_radius : float
         ``l``, m.
     luminaires : Luminaires, optional
-        Emitting discs (``None``: point sources).
+        Emitting discs (``None``: point sources), shaped as ``led_positions``.
     jacobians : bool
 
     Returns
@@ -136,9 +137,10 @@ def predict_areas(world_R_rx: NDArray[np.float64], world_t_rx: NDArray[np.float6
     if luminaires is None:
         points, weights = centres[..., None, :], np.ones(1)
     else:
-        world_points = luminaires.points(led_positions)  # (N, Q, 3)
-        count, per_led = world_points.shape[:2]
-        points = points_in_receiver(world_R_rx, world_t_rx, world_points.reshape(-1, 3))
+        world_points = luminaires.points(led_positions)  # (..., N, Q, 3)
+        count, per_led = world_points.shape[-3:-1]
+        points = points_in_receiver(world_R_rx, world_t_rx,
+                                    world_points.reshape(*world_points.shape[:-3], -1, 3))
         points = points.reshape(*points.shape[:-2], count, per_led, 3)
         weights = DISC_WEIGHTS
     safe = np.where(points[..., 2:3] > 0.0, points, np.array([0.0, 0.0, 1.0]))
