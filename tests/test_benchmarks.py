@@ -15,7 +15,7 @@ from qada_gtsam.benchmarks.pose_throughput import office_path_epochs
 from qada_gtsam.calibration.bench import calibrate, pose_key
 from qada_gtsam.model.measurement import predict_mu
 from qada_gtsam.per_epoch.batched_pose import estimate_poses_batched
-from qada_gtsam.per_epoch.pose import estimate_pose
+from qada_gtsam.per_epoch.reference_graph import reference_pose_graph
 
 
 def test_the_dense_reference_reaches_our_calibration():
@@ -54,24 +54,24 @@ def test_the_linear_time_intrinsics_covariance_equals_the_dense_one(weighting):
                                atol=1e-6 * np.max(np.diag(dense[:3, :3])))
 
 
-def test_batched_poses_equal_the_per_epoch_estimates():
+def test_batched_poses_equal_the_reference_graphs():
     epochs, receiver = office_path_epochs(60, seed=2)
     batched = estimate_poses_batched(epochs, receiver)
     assert batched.ok.all()
     for index, epoch in enumerate(epochs):
-        single = estimate_pose(epoch, receiver)
+        single = reference_pose_graph(epoch, receiver)
         other = gtsam.Pose3(gtsam.Rot3(batched.world_R_rx[index]),
                             gtsam.Point3(*batched.world_t_rx[index]))
         assert np.max(np.abs(single.world_T_rx.localCoordinates(other))) < 1e-5
 
 
 @pytest.mark.parametrize("weighting", ["sigma", "unweighted"])
-def test_batched_covariances_equal_the_per_epoch_ones(weighting):
+def test_batched_covariances_equal_the_reference_graphs(weighting):
     """The information inverse (sigma) and the sandwich (unweighted, eq. 20's Sigma)."""
     epochs, receiver = office_path_epochs(12, seed=5)
     batched = estimate_poses_batched(epochs, receiver, weighting=weighting, covariances=True)
     for index, epoch in enumerate(epochs):
-        single = estimate_pose(epoch, receiver, weighting=weighting)
+        single = reference_pose_graph(epoch, receiver, weighting=weighting)
         np.testing.assert_allclose(batched.covariances[index], single.covariance, rtol=1e-4,
                                    atol=1e-8 * np.max(np.diag(single.covariance)))
 

@@ -10,7 +10,7 @@ import pytest
 
 from qada_gtsam.calibration.bench import calibrate
 from qada_gtsam.evaluation import pose_nees
-from qada_gtsam.per_epoch.pose import estimate_pose
+from qada_gtsam.per_epoch.estimate import estimate_pose
 from qada_gtsam.scenarios import load_scenario
 from qada_gtsam.simulation import simulate_observations, simulated_epochs
 from tests.helpers import bench_epochs, office_epochs

@@ -13,7 +13,8 @@ from qada_gtsam.experiments.pose_study import PoseStudy, run_pose_study
 from qada_gtsam.experiments.trajectory_study import TrajectoryStudy, run_trajectory_study
 from qada_gtsam.faults import FaultSettings, fault_generator
 from qada_gtsam.online.ekf import run_ekf
-from qada_gtsam.per_epoch.pose import AMBIGUOUS, INCONSISTENT, estimate_pose
+from qada_gtsam.per_epoch.estimate import estimate_pose
+from qada_gtsam.per_epoch.result import AMBIGUOUS, INCONSISTENT
 from qada_gtsam.scenarios import load_scenario
 from qada_gtsam.scenarios.trajectory import office_circle_trajectory
 from qada_gtsam.simulation import simulate_observations, simulated_epochs
@@ -104,7 +105,7 @@ def test_the_batched_pass_rule_is_the_scalar_one():
 
 
 def test_exclusion_subsets_are_exhaustive_among_few_leds_and_pruned_among_many():
-    from qada_gtsam.per_epoch.pose import EXCLUSION_CANDIDATES, exclusion_subsets
+    from qada_gtsam.per_epoch.exclusion import EXCLUSION_CANDIDATES, exclusion_subsets
 
     assert len(exclusion_subsets(6, 1, np.arange(6), np.zeros(6))) == 6  # 5 LEDs left: all
     assert len(exclusion_subsets(7, 2, np.arange(6), np.zeros(6))) == 21
@@ -126,12 +127,14 @@ def _pose_distance(a, b) -> float:
 
 
 @pytest.mark.parametrize("robust", ["huber", "cauchy"])
-def test_the_batched_exclusion_agrees_with_estimate_pose(robust):
-    """On every epoch of an office path with 10% reflections the batched search and
-    estimate_pose give the same outcome (a pose or not, the flag, the excluded LEDs) and poses
-    within 0.05 of the pose's standard deviation (:func:`_pose_distance`): one robust cost,
-    sum rho(d_j), minimized from the same starts."""
+def test_the_exclusion_solves_as_the_reference_graph_and_per_epoch(robust):
+    """On every epoch of an office path with 10% reflections: each kept subset's robust solve is
+    the GTSAM graph's (:func:`reference_pose_graph` from the estimate, within 1e-6 rad or m), and
+    an epoch estimated alone gets the outcome it gets in the batch (a pose or not, the flag, the
+    excluded LEDs) with a pose within 0.05 of its standard deviation (:func:`_pose_distance`).
+    (Until issue 25 this held the batched search against a sequential one.)"""
     from qada_gtsam.per_epoch.exclusion import estimate_poses_robust
+    from qada_gtsam.per_epoch.reference_graph import reference_pose_graph
 
     office = load_scenario("paper_office")
     leds, receiver, noise = office.led_map(5.0), office.receiver, office.noise_std()
@@ -148,6 +151,13 @@ def test_the_batched_exclusion_agrees_with_estimate_pose(robust):
     posed = [(a, b) for a, b in zip(batched, single, strict=True) if b.ok]
     assert len(posed) >= 50 and sum(len(b.excluded_led_ids) > 0 for _, b in posed) >= 10
     assert max(_pose_distance(a, b) for a, b in posed) <= 0.05
+    for estimate, epoch in zip(batched, faulty, strict=True):
+        if not estimate.ok:
+            continue
+        kept = epoch.subset(np.flatnonzero(~np.isin(epoch.led_ids, estimate.excluded_led_ids)))
+        reference = reference_pose_graph(kept, receiver, robust=robust,
+                                         initial=estimate.world_T_rx)
+        assert np.max(np.abs(reference.world_T_rx.localCoordinates(estimate.world_T_rx))) < 1e-6
 
 
 def test_the_led_statistic_is_calibrated_on_clean_data(office_path):
@@ -232,9 +242,10 @@ def test_a_kidnapped_receiver_is_flagged_by_the_trackers_never_reported_as_good(
 
 @pytest.mark.parametrize(("outliers", "robust"), [(0.0, "huber"), (0.1, "huber"), (0.1, "cauchy")])
 def test_robust_per_epoch_tracking_in_a_batch_agrees_with_estimate_pose(outliers, robust):
-    """--mode epoch --robust runs the batched fault detection and exclusion. The same epochs get
-    a pose as from estimate_pose, and every pose is within 0.05 of its standard deviation
-    (sqrt(diff^T C^-1 diff) <= 0.05, C estimate_pose's covariance)."""
+    """--mode epoch --robust runs the fault detection and exclusion on the whole log at once. The
+    same epochs get a pose as estimated one at a time (estimate_pose, a batch of one), and every
+    pose is within 0.05 of its standard deviation (sqrt(diff^T C^-1 diff) <= 0.05, C that
+    estimate's covariance)."""
     from qada_gtsam.pipelines.log_pipeline import track_log, with_log_noise_level
     from qada_gtsam.rss_log import log_epochs
     from qada_gtsam.simulated_logs import office_circle_log

@@ -16,7 +16,7 @@ from qada_gtsam.experiments.measurement import true_led_map
 from qada_gtsam.graphs.rss_graph import RssSettings
 from qada_gtsam.model.channel import led_gains
 from qada_gtsam.online.graph_tracker import track_online
-from qada_gtsam.per_epoch.pose import estimate_pose
+from qada_gtsam.per_epoch.estimate import estimate_pose
 from qada_gtsam.scenarios import load_scenario
 from qada_gtsam.scenarios.trajectory import office_circle_trajectory
 from qada_gtsam.simulation import simulate_observations, simulated_epochs

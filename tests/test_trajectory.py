@@ -8,7 +8,7 @@ import pytest
 
 from qada_gtsam.epoch import EpochObservation
 from qada_gtsam.evaluation import pose_errors, pose_nees
-from qada_gtsam.per_epoch.pose import estimate_pose
+from qada_gtsam.per_epoch.estimate import estimate_pose
 from qada_gtsam.scenarios import load_scenario
 from qada_gtsam.scenarios.trajectory import office_circle_trajectory
 from qada_gtsam.simulation import simulate_observations, simulated_epochs

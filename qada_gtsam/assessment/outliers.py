@@ -8,7 +8,7 @@ the pose absorbs 6 of the ``2N`` residual dimensions), and their sum over the ep
 chi-square(2) quantile ``1 - alpha`` and the sum below the chi-square(``2N - 6``) quantile
 ``1 - consistency_alpha``.
 
-The robust pose estimator (:func:`~qada_gtsam.per_epoch.pose.estimate_pose` with ``robust``) is a
+The robust pose estimator (:func:`~qada_gtsam.per_epoch.estimate.estimate_poses` with ``robust``) is a
 fault detection and exclusion in the manner of RAIM:
 
 1. it starts from a robust closed-form pose (RANSAC PnP, truncated ranking);

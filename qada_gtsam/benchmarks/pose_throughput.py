@@ -1,7 +1,9 @@
-"""Pose throughput: our per-epoch estimator, the batched path, and OpenCV's SQPnP and ITERATIVE,
-on the same epochs of the office path (5 W, about 7 usable LEDs per epoch). OpenCV is timed on
-``cv2.solvePnP`` alone, given the normalized image points of eq. 29 (its conversion not counted:
-the hardest bar), and as our complete camera baseline (:func:`~qada_gtsam.baselines.pnp.camera_pose`)."""
+"""Pose throughput: the per-epoch estimator's reference (one GTSAM graph per epoch,
+:func:`~qada_gtsam.per_epoch.reference_graph.reference_pose_graph`, reported as ``ours``), the
+batched estimator, and OpenCV's SQPnP and ITERATIVE, on the same epochs of the office path (5 W,
+about 7 usable LEDs per epoch). OpenCV is timed on ``cv2.solvePnP`` alone, given the normalized
+image points of eq. 29 (its conversion not counted: the hardest bar), and as our complete camera
+baseline (:func:`~qada_gtsam.baselines.pnp.camera_pose`)."""
 
 from __future__ import annotations
 
@@ -12,7 +14,7 @@ import numpy as np
 from qada_gtsam.baselines.pnp import camera_pose
 from qada_gtsam.benchmarks.timing import timed
 from qada_gtsam.per_epoch.batched_pose import estimate_poses_batched
-from qada_gtsam.per_epoch.pose import estimate_pose
+from qada_gtsam.per_epoch.reference_graph import reference_pose_graph
 from qada_gtsam.per_epoch.start import normalized_image_points
 from qada_gtsam.scenarios import load_scenario
 from qada_gtsam.simulation import simulate_observations, simulated_epochs
@@ -31,12 +33,12 @@ def office_path_epochs(samples: int, seed: int, power_w: float = 5.0):
 
 
 def pose_throughput(samples: int = 4000, per_epoch_samples: int = 500, *, seed: int = 0) -> dict:
-    """Poses per second of each method, and the largest difference between the batched and the
-    per-epoch estimates (rad or m)."""
+    """Poses per second of each method, and the largest difference between the batched estimates
+    and the reference graph's (rad or m)."""
     epochs, receiver = office_path_epochs(samples, seed)
     k = receiver.intrinsics.as_vector()
     subset = epochs[:per_epoch_samples]
-    ours, ours_s = timed(lambda: [estimate_pose(e, receiver) for e in subset])
+    ours, ours_s = timed(lambda: [reference_pose_graph(e, receiver) for e in subset])
     batched, batched_s = timed(lambda: estimate_poses_batched(epochs, receiver))
     prepared = [(np.ascontiguousarray(e.led_positions),
                  np.ascontiguousarray(normalized_image_points(e, k, receiver.aperture_radius)))

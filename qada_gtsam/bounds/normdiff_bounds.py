@@ -122,7 +122,7 @@ def _pseudo_true(problem: BoundProblem, moments: Moments, snr: NDArray[np.float6
     """Parameters minimizing the KLD of eq. 31 for a Gaussian assumed PDF: the estimator run on
     ``E[t]`` from the true parameters (it converges in a few steps: the offset is small)."""
     from qada_gtsam.calibration.bench import calibrate
-    from qada_gtsam.per_epoch.pose import estimate_pose
+    from qada_gtsam.per_epoch.estimate import estimate_poses
 
     pose_index, led_index = np.nonzero(problem.usable)
     epochs, poses = [], []
@@ -150,9 +150,8 @@ def _pseudo_true(problem: BoundProblem, moments: Moments, snr: NDArray[np.float6
         solved_k = (result.intrinsics.parameter_vector() if as_built
                     else result.intrinsics.as_vector())
     else:
-        solved_poses = [estimate_pose(epoch, receiver, intrinsics=k, weighting=weighting,
-                                      initial=pose).world_T_rx
-                        for epoch, pose in zip(epochs, poses, strict=True)]
+        solved_poses = [estimate.world_T_rx for estimate in estimate_poses(
+            epochs, receiver, intrinsics=k, weighting=weighting, initial=poses)]
         solved_k = problem.intrinsics
     return BoundProblem(np.stack([p.rotation().matrix() for p in solved_poses]),
                         np.stack([np.asarray(p.translation()) for p in solved_poses]),

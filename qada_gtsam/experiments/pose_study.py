@@ -14,7 +14,7 @@ from numpy.typing import NDArray
 from qada_gtsam.baselines.pnp import PNP_SOLVERS, camera_pose
 from qada_gtsam.bounds import BoundProblem, Bounds, compute_bounds
 from qada_gtsam.bounds.rss_bounds import rss_crb
-from qada_gtsam.config import LedMap, ReceiverSpec
+from qada_gtsam.config import ReceiverSpec
 from qada_gtsam.epoch import EpochObservation
 from qada_gtsam.experiments.calibration_study import NOISE_FREE_STD, trial_generators
 from qada_gtsam.experiments.measurement import (
@@ -29,8 +29,8 @@ from qada_gtsam.factors.normdiff import Robust
 from qada_gtsam.faults import FaultSettings, fault_generator
 from qada_gtsam.intrinsics import Intrinsics
 from qada_gtsam.model.observation import snr_db
-from qada_gtsam.per_epoch.exclusion import estimate_poses_robust
-from qada_gtsam.per_epoch.pose import MIN_LEDS_FOR_POSE, estimate_pose
+from qada_gtsam.per_epoch.estimate import estimate_poses
+from qada_gtsam.per_epoch.result import MIN_LEDS_FOR_POSE
 from qada_gtsam.scenarios import load_scenario
 from qada_gtsam.scenarios.office import office_grid
 from qada_gtsam.simulation import simulate_observations, simulated_epochs
@@ -125,24 +125,13 @@ class PoseSample:
     detections: dict[str, tuple[int, int, int]] = field(default_factory=dict)
 
 
-def _estimate(method: str, solver: str, epoch: EpochObservation, receiver: ReceiverSpec,
-              intrinsics: Intrinsics, study: PoseStudy, leds: LedMap):
-    """One epoch's pose; the result has ``ok``, ``reason`` and ``world_T_rx``."""
+def _camera_estimate(method: str, solver: str, epoch: EpochObservation,
+                     receiver: ReceiverSpec, intrinsics: Intrinsics):
+    """One epoch's pose by a camera baseline (``pnp`` or ``bas``); the result has ``ok``,
+    ``reason`` and ``world_T_rx``."""
     if method == "pnp":
         return camera_pose(epoch, intrinsics, receiver.aperture_radius, solver=solver)
-    if method == "bas":
-        return camera_pose(epoch, intrinsics, receiver.aperture_radius, solver="sqpnp", refine=True)
-    return estimate_pose(epoch, receiver, intrinsics=intrinsics, weighting=METHODS[method],
-                         robust=study.robust, measurement=study.measurement,
-                         rss=rss_settings(study), led_map=leds)
-
-
-def _robust_batchable(study: PoseStudy, method: str, epochs: list[EpochObservation]) -> bool:
-    """Whether a method's robust estimates can come from the batched fault detection and
-    exclusion (:func:`~qada_gtsam.per_epoch.exclusion.estimate_poses_robust`): a robust
-    loss, the normalized differences, point sources."""
-    return (study.robust != "none" and method in METHODS and study.measurement == "normdiff"
-            and all(epoch.luminaires is None for epoch in epochs))
+    return camera_pose(epoch, intrinsics, receiver.aperture_radius, solver="sqpnp", refine=True)
 
 
 def _detections(result, reflected_ids: NDArray[np.int64]) -> tuple[int, int, int] | None:
@@ -190,10 +179,12 @@ def pose_trials(study: PoseStudy, variants: dict[str, Variant], *, estimate: boo
         samples, estimate_seconds, bound_seconds = [], 0.0, 0.0
         epochs = list(simulated_epochs(sim, leds, receiver, noise))
         start = time.perf_counter()
-        batched = {label: estimate_poses_robust(epochs, receiver, intrinsics=intrinsics[mode],
-                                                weighting=METHODS[method], robust=study.robust)
+        batched = {label: estimate_poses(epochs, receiver, intrinsics=intrinsics[mode],
+                                         weighting=METHODS[method], robust=study.robust,
+                                         measurement=study.measurement,
+                                         rss=rss_settings(study), led_map=leds)
                    for label, (method, mode, _) in variants.items()
-                   if estimate and _robust_batchable(study, method, epochs)}
+                   if estimate and method in METHODS}
         estimate_seconds += time.perf_counter() - start
         for index, epoch in enumerate(epochs):
             reflected = (leds.ids[sim.faults.outliers[index] & sim.usable[index]]
@@ -207,7 +198,7 @@ def pose_trials(study: PoseStudy, variants: dict[str, Variant], *, estimate: boo
             start = time.perf_counter()
             for label, (method, mode, solver) in variants.items() if estimate else ():
                 result = (batched[label][index] if label in batched else
-                          _estimate(method, solver, epoch, receiver, intrinsics[mode], study, leds))
+                          _camera_estimate(method, solver, epoch, receiver, intrinsics[mode]))
                 errors[label] = (true_pose.localCoordinates(result.world_T_rx) if result.ok
                                  else getattr(result, "flag", "") or result.reason)
                 if study.robust != "none" and (found := _detections(result, reflected)):

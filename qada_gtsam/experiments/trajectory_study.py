@@ -24,7 +24,7 @@ from qada_gtsam.faults import FaultSettings, fault_generator, logged_stamps
 from qada_gtsam.intrinsics import Intrinsics
 from qada_gtsam.online.ekf import GATE_ALPHA, run_ekf
 from qada_gtsam.online.graph_tracker import track_online
-from qada_gtsam.per_epoch.pose import estimate_pose
+from qada_gtsam.per_epoch.estimate import estimate_poses
 from qada_gtsam.scenarios import load_scenario
 from qada_gtsam.scenarios.trajectory import office_circle_trajectory
 from qada_gtsam.simulation import apply_outages, simulate_observations, simulated_epochs
@@ -156,8 +156,8 @@ def run_trajectory_study(study: TrajectoryStudy,
             weak += bool(calibration.observability.poorly_observable)
         estimates, covariances = {}, {}
         start = _now()
-        per_epoch = [estimate_pose(e, receiver, intrinsics=used, weighting=weighting,
-                                   robust=robust, **measured) for e in epochs]
+        per_epoch = estimate_poses(epochs, receiver, intrinsics=used, weighting=weighting,
+                                   robust=robust, **measured)
         estimates["epoch"] = ([e.world_T_rx if e.ok else None for e in per_epoch],
                               (_now() - start) / len(epochs))
         if calibration is not None:  # the self-calibrating smoother is the batch solution

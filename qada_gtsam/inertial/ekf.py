@@ -45,8 +45,8 @@ from qada_gtsam.model.measurement import predict_mu
 from qada_gtsam.model.observation import normdiff_covariance
 from qada_gtsam.online.ekf import EkfEstimate
 from qada_gtsam.online.update_clock import UpdateClock
+from qada_gtsam.per_epoch.estimate import tracking_start
 from qada_gtsam.per_epoch.noise_level import absolute_epochs
-from qada_gtsam.per_epoch.pose import tracking_start
 from qada_gtsam.rss_log import ImuTrack
 
 #: Initial standard deviations of the attitude and position errors: rad, m.

@@ -57,8 +57,8 @@ from qada_gtsam.intrinsics import Intrinsics
 from qada_gtsam.online.graph_tracker import ONLINE_MODES, OnlineEstimate
 from qada_gtsam.online.incremental import ISAM2_HORIZON_S, AnchoredIsam2, FixedLag
 from qada_gtsam.online.update_clock import UpdateClock
+from qada_gtsam.per_epoch.estimate import tracking_start
 from qada_gtsam.per_epoch.noise_level import absolute_epochs
-from qada_gtsam.per_epoch.pose import tracking_start
 from qada_gtsam.rss_log import ImuTrack
 
 #: Key of the considered receiver parameters' variable (:mod:`~qada_gtsam.assessment.consider`).

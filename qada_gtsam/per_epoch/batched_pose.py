@@ -1,8 +1,11 @@
-"""Per-epoch pose estimation for many epochs at once (Monte Carlo, offline logs): numpy batched
-over epochs, no Python loop per epoch.
+"""The per-epoch estimator's solve: the Levenberg-Marquardt of many epochs at once, numpy batched
+over epochs, no Python loop per epoch (the one per-epoch LM; the front is
+:mod:`~qada_gtsam.per_epoch.estimate`).
 
-Same estimate as :func:`~qada_gtsam.per_epoch.pose.estimate_pose` (the same cost, weighting and
-measurement function), reached by a batched Levenberg-Marquardt on the 6-vector of each pose.
+The cost, weighting and measurement function of the normalized-difference factor
+(:mod:`~qada_gtsam.factors.normdiff`), minimized on the 6-vector of each pose with the damping
+rules of :func:`~qada_gtsam.graphs.solver.damped_loop`: the GTSAM graph of one epoch
+(:mod:`~qada_gtsam.per_epoch.reference_graph`) is its reference.
 Initialization is batched as well, for LEDs on or near one plane (a ceiling, a bench: within
 :data:`NEARLY_COPLANAR`): the normalized image
 points of eq. 29 give each epoch's plane-to-image homography by a normalized DLT (Hartley
@@ -25,7 +28,7 @@ from qada_gtsam.intrinsics import Intrinsics
 from qada_gtsam.model import so3
 from qada_gtsam.model.measurement import predict_mu
 from qada_gtsam.model.observation import normdiff_whitener
-from qada_gtsam.model.spot_model import spot_from_differences
+from qada_gtsam.model.spot_model import Luminaires, spot_from_differences
 from qada_gtsam.per_epoch.start import initial_pose, is_coplanar
 
 #: LEDs this close to a plane (smallest / largest singular value of the centred positions) start
@@ -36,7 +39,7 @@ from qada_gtsam.per_epoch.start import initial_pose, is_coplanar
 NEARLY_COPLANAR = 0.02
 #: The Marquardt damping an epoch starts from, and beyond which no step decreases its cost (it
 #: has converged): those of :func:`~qada_gtsam.graphs.solver.damped_loop`, so that the batch
-#: takes ``estimate_pose``'s steps (on a robust cost from a far start, another damping sequence
+#: takes the reference graph's steps (on a robust cost from a far start, another damping sequence
 #: can end in another minimum).
 _LAMBDA_START = 1e-4
 _LAMBDA_MAX = 1e12
@@ -58,9 +61,24 @@ class BatchedPoses:
         With a robust loss: each LED's squared Mahalanobis distance ``d_j^2`` at the estimate
         (NaN on padding), for the per-LED outlier test.
     covariances : ndarray, shape (B, 6, 6), optional
-        ``(J^T J)^-1`` at each estimate in GTSAM's tangent ``[omega, v]``, scaled by the
-        a-posteriori variance factor where the noise level is unknown: what
-        :func:`~qada_gtsam.per_epoch.pose.estimate_pose` reports (when asked for).
+        ``(J^T J)^-1`` at each estimate in GTSAM's tangent ``[omega, v]`` (the sandwich for
+        ``unweighted``), scaled by the a-posteriori variance factor where the noise level is
+        unknown (when asked for).
+    costs : ndarray, shape (B,), optional
+        ``0.5 * sum of squared whitened residuals`` at each estimate (the factor's cost, the
+        robust loss included; NaN where an epoch did not start).
+    steps : ndarray of int, shape (B,), optional
+        Accepted steps of each epoch.
+    variance_factors : ndarray, shape (B,), optional
+        The factor applied to ``covariances`` (1 where the noise level is known; with
+        ``covariances``).
+    saturated : ndarray of int, shape (B,), optional
+        LEDs whose predicted spot leaves ``|s_j| < l`` at the estimate (with ``covariances``).
+    initializers : tuple of str, optional
+        Where each epoch started: ``given``, ``homography`` or the closed form's name.
+    reasons : tuple of str, optional
+        Why each epoch stopped or failed (:func:`~qada_gtsam.graphs.solver.damped_loop`'s
+        reasons, or why it did not start).
     """
 
     world_R_rx: NDArray[np.float64]
@@ -69,6 +87,12 @@ class BatchedPoses:
     iterations: int
     covariances: NDArray[np.float64] | None = None
     squared_distances: NDArray[np.float64] | None = None
+    costs: NDArray[np.float64] | None = None
+    steps: NDArray[np.int64] | None = None
+    variance_factors: NDArray[np.float64] | None = None
+    saturated: NDArray[np.int64] | None = None
+    initializers: tuple[str, ...] | None = None
+    reasons: tuple[str, ...] | None = None
 
 
 @dataclass(frozen=True)
@@ -81,6 +105,7 @@ class PaddedEpochs:
     image: NDArray[np.float64]  # (B, N, 2) normalized image points
     mask: NDArray[np.bool_]  # (B, N)
     sigma_whiteners: NDArray[np.float64]  # (B, N, 2, 2), eq. 20's W_j whatever the weighting
+    luminaires: Luminaires | None = None  # (B, N) discs (radius 0 on padding), or point sources
 
     @property
     def sizes(self) -> NDArray[np.int64]:
@@ -119,7 +144,24 @@ def pad_epochs(epochs: Sequence[EpochObservation], k: NDArray[np.float64], recei
         whiteners[mask] = sigma_whiteners[mask] if weighting is Weighting.SIGMA else np.eye(2)
         padding = ~mask & (sizes[:, None] > 0)  # a copy of the epoch's first LED, weight 0
         positions[padding] = np.broadcast_to(positions[:, :1], positions.shape)[padding]
-    return PaddedEpochs(positions, t, whiteners, image, mask, sigma_whiteners)
+    return PaddedEpochs(positions, t, whiteners, image, mask, sigma_whiteners,
+                        _padded_luminaires(epochs, mask))
+
+
+def _padded_luminaires(epochs: Sequence[EpochObservation],
+                       mask: NDArray[np.bool_]) -> Luminaires | None:
+    """The epochs' emitting discs padded as their LEDs (point sources where an epoch has none,
+    and on padding), or ``None`` when every epoch has point sources."""
+    if all(epoch.luminaires is None for epoch in epochs):
+        return None
+    radii = np.zeros(mask.shape)
+    normals = np.zeros((*mask.shape, 3))
+    normals[..., 2] = -1.0
+    for row, epoch in enumerate(epochs):
+        if epoch.luminaires is not None:
+            radii[row, :len(epoch)] = epoch.luminaires.radii
+            normals[row, :len(epoch)] = epoch.luminaires.normals
+    return Luminaires(radii, normals)
 
 
 def _take(padded: PaddedEpochs, rows: NDArray[np.int64], count: int) -> PaddedEpochs:
@@ -127,7 +169,8 @@ def _take(padded: PaddedEpochs, rows: NDArray[np.int64], count: int) -> PaddedEp
     if rows.size == count:
         return padded
     return PaddedEpochs(*(getattr(padded, name)[rows] for name in
-                     ("led_positions", "t", "whiteners", "image", "mask", "sigma_whiteners")))
+                          ("led_positions", "t", "whiteners", "image", "mask", "sigma_whiteners")),
+                        None if padded.luminaires is None else padded.luminaires.subset(rows))
 
 
 def _polar(matrices: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -214,7 +257,7 @@ def _retract(rotation: NDArray[np.float64], translation: NDArray[np.float64],
              step: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """``T * Exp([omega, v])`` for stacks (B, 3, 3), (B, 3) and steps (B, 6) (rad, m): GTSAM's
     ``Pose3.retract``, whose translation is ``R V(omega) v`` with ``V`` the left Jacobian of
-    SO(3), so that the batch takes ``estimate_pose``'s steps."""
+    SO(3), so that the batch takes the reference graph's steps."""
     omega, v = step[:, :3], step[:, 3:]
     angle = np.linalg.norm(omega, axis=1)
     small = angle < 0.1  # (angle - sin) / angle^3 by its series: the closed form cancels
@@ -234,7 +277,7 @@ def _cost_and_system(padded: PaddedEpochs, rotation, translation, k, aperture_ra
     """Cost, normal matrix (B, 6, 6) and gradient (B, 6); with ``blocks`` also the factors'
     per-LED Jacobian blocks (B, N, 2, 6), the robust loss included."""
     prediction = predict_mu(rotation, translation, padded.led_positions, k, aperture_radius,
-                            jacobians=jacobians)
+                            jacobians=jacobians, luminaires=padded.luminaires)
     w = padded.whiteners
     difference = prediction.mu - padded.t
     behind = (prediction.p_rx[..., 2] <= 0.0) & padded.mask
@@ -286,14 +329,16 @@ def estimate_poses_batched(epochs: Sequence[EpochObservation], receiver: Receive
     cost does not increase, at most ``max_iterations`` accepted steps): an epoch has converged
     when an accepted step decreases its cost by less than ``relative_tolerance`` (relative) or is
     smaller than ``step_tolerance`` (rad, m), when its cost is at most ``absolute_tolerance``, or
-    when no step decreases it at the largest damping. ``estimate_pose``'s relative tolerance is
-    1e-12 (the robust search passes it); at 1e-10 the estimates differ from ``estimate_pose``'s
-    by at most 7e-7 (rad, m) on the office path at 5 W, a thousandth of their standard deviation,
-    for 6% fewer iterations. A candidate with an LED behind the receiver is costed as the factor
-    costs it (:func:`~qada_gtsam.factors.normdiff.robust_residuals`), and an estimate with one has
-    not converged (``estimate_pose``'s "diverged").
-    Extended luminaires are not batched: such epochs raise (use ``estimate_pose``). ``robust``
-    is the factors' per-LED loss, without the outlier test and exclusion of ``estimate_pose``
+    when no step decreases it at the largest damping. The per-epoch estimate
+    (:func:`~qada_gtsam.per_epoch.estimate.estimate_poses`) and the robust search pass a
+    relative tolerance of 1e-12 (the GTSAM graph's, :func:`~qada_gtsam.graphs.solver.
+    levenberg_marquardt`); at 1e-10 the estimates differ from those by at most 7e-7 (rad, m) on
+    the office path at 5 W, a thousandth of their standard deviation, for 6% fewer iterations.
+    A candidate with an LED behind the receiver is costed as the factor costs it
+    (:func:`~qada_gtsam.factors.normdiff.robust_residuals`), and an estimate with one has not
+    converged ("diverged"). Extended luminaires (the epochs' ``luminaires``) are averaged over
+    their discs as the factors average them. ``robust`` is the factors' per-LED loss, without
+    the outlier test and exclusion
     (:func:`~qada_gtsam.per_epoch.exclusion.estimate_poses_robust` adds them):
     :attr:`BatchedPoses.squared_distances` let a caller run that test. ``covariances`` also
     returns :attr:`BatchedPoses.covariances` (the sandwich for ``unweighted``). ``initial``
@@ -305,9 +350,6 @@ def estimate_poses_batched(epochs: Sequence[EpochObservation], receiver: Receive
     """
     robust = Robust(robust)
     covariances_wanted = covariances
-    if any(epoch.luminaires is not None for epoch in epochs):
-        raise ValueError("the batched estimator models point sources; the map gives luminaire "
-                         "radii: estimate these epochs with estimate_pose")
     weighting = Weighting(weighting)
     k = (intrinsics or receiver.intrinsics).model_vector()
     padded = pad_epochs(epochs, k, receiver, weighting, weights_mu)
@@ -316,6 +358,9 @@ def estimate_poses_batched(epochs: Sequence[EpochObservation], receiver: Receive
     rotation = np.tile(np.eye(3), (count, 1, 1))
     translation = np.zeros((count, 3))
     started = sizes >= 3
+    reason = np.where(started, _CONVERGED, _TOO_FEW)
+    initializers = np.full(count, "homography" if initial is None else "given", dtype=object)
+    starts: dict[int, str] = {}  # row -> why its closed form failed
     planar_rows = np.flatnonzero(sizes >= 4) if initial is None else np.zeros(0, np.int64)
     homography = np.zeros(count, dtype=bool)  # rows with a determined homography start
     all_leds = np.concatenate([e.led_positions for e in epochs if len(e)]) if any(
@@ -338,15 +383,19 @@ def estimate_poses_batched(epochs: Sequence[EpochObservation], receiver: Receive
         rotation, translation = np.array(initial[0], dtype=float), np.array(initial[1], dtype=float)
         fallback = np.zeros(0, np.int64)
     for row in fallback:
-        pose, _ = initial_pose(epochs[row], k, receiver.aperture_radius,
-                               image=padded.image[row, :sizes[row]])
+        pose, source = initial_pose(epochs[row], k, receiver.aperture_radius,
+                                    image=padded.image[row, :sizes[row]])
         if pose is None:
             started[row] = bool(homography[row])
+            starts[int(row)] = source
             continue
         rotation[row], translation[row] = pose.rotation().matrix(), np.asarray(pose.translation())
+        initializers[row] = source
+    reason[~started & (sizes >= 3)] = _NO_START
     # points must be in front of the initial pose for the measurement function
     p_z = ((padded.led_positions - translation[:, None]) @ rotation)[..., 2]
-    started &= np.all((p_z > 0) | ~padded.mask, axis=1)
+    behind_start = started & ~np.all((p_z > 0) | ~padded.mask, axis=1)
+    reason[behind_start], started[behind_start] = _BEHIND_START, False
     rotation[~started], translation[~started] = np.eye(3), np.array([0.0, 0.0, -1e3])
     # Levenberg-Marquardt with one linearization per accepted step: the candidate's cost and
     # normal equations are computed together and kept if the candidate is accepted; a rejected
@@ -364,7 +413,7 @@ def estimate_poses_batched(epochs: Sequence[EpochObservation], receiver: Receive
     iterations = 0
     while True:
         zero = active & (cost <= absolute_tolerance)  # as damped_loop: a cost at zero
-        converged[zero], active[zero] = True, False
+        converged[zero], active[zero], reason[zero] = True, False, _ZERO_COST
         rows = np.flatnonzero(active)
         if not rows.size:
             break
@@ -379,8 +428,9 @@ def estimate_poses_batched(epochs: Sequence[EpochObservation], receiver: Receive
             sub, new_rotation, new_translation, k, receiver.aperture_radius, True, robust)
         accept = np.isfinite(new_cost) & (new_cost <= cost[rows])
         decrease = cost[rows] - new_cost
-        done = accept & ((decrease <= relative_tolerance * np.maximum(cost[rows], 1e-300))
-                         | (np.max(np.abs(step), axis=1) <= step_tolerance))
+        relative = decrease <= relative_tolerance * np.maximum(cost[rows], 1e-300)
+        done = accept & (relative | (np.max(np.abs(step), axis=1) <= step_tolerance))
+        reason[rows[done]] = np.where(relative[done], _CONVERGED, _SMALL_STEP)
         accepted = rows[accept]
         rotation[accepted], translation[accepted] = new_rotation[accept], new_translation[accept]
         cost[accepted], hessian[accepted] = new_cost[accept], new_hessian[accept]
@@ -391,17 +441,23 @@ def estimate_poses_batched(epochs: Sequence[EpochObservation], receiver: Receive
         # as damped_loop: no step decreasing the cost at the largest damping is convergence
         stuck = damping[rows] > _LAMBDA_MAX
         converged[rows[done | stuck]] = True
+        reason[rows[stuck & ~done]] = _STUCK
         exhausted = accept & (steps[rows] >= max_iterations)  # not converged, unless done
+        reason[rows[exhausted & ~done]] = _EXHAUSTED
         active[rows[done | stuck | exhausted]] = False
-    # as estimate_pose: an LED behind the receiver at the estimate is a diverged solve
+    # an LED behind the receiver at the estimate is a diverged solve
     p_z = ((padded.led_positions - translation[:, None]) @ rotation)[..., 2]
-    converged &= np.all((p_z > 0) | ~padded.mask, axis=1)
-    covariances = squared = None
+    diverged = started & ~np.all((p_z > 0) | ~padded.mask, axis=1)
+    converged &= ~diverged
+    reason[diverged] = _DIVERGED
+    covariances = squared = factors = saturated = None
     if robust is not Robust.NONE or covariances_wanted:  # d_j^2 at the estimate
         prediction = predict_mu(rotation, translation, padded.led_positions, k,
-                                receiver.aperture_radius)
+                                receiver.aperture_radius, luminaires=padded.luminaires)
         whitened = _whiten(padded.sigma_whiteners, prediction.mu - padded.t)
         squared = np.where(padded.mask, np.sum(whitened**2, axis=-1), np.nan)
+        saturated = np.count_nonzero(np.any(np.abs(prediction.spots) >= receiver.aperture_radius,
+                                            axis=-1) & padded.mask, axis=1)
     if covariances_wanted:
         if weighting is Weighting.SIGMA:
             covariances = np.linalg.pinv(hessian, hermitian=True)
@@ -411,11 +467,29 @@ def estimate_poses_batched(epochs: Sequence[EpochObservation], receiver: Receive
             covariances = _sandwich(hessian, blocks, padded.sigma_whiteners, padded.mask)
         unknown = np.array([not epoch.noise_known for epoch in epochs], dtype=bool)
         redundancy = 2 * sizes - 6
+        factors = np.ones(count)
         if unknown.any():  # variance_factor(): |r|^2 / (m - n) of the sigma-whitened residual
             residual_norm = np.nansum(squared, axis=1)
             factor = np.where(redundancy > 0, residual_norm / np.maximum(redundancy, 1), 1.0)
             covariances[unknown] *= factor[unknown, None, None]
+            factors[unknown] = factor[unknown]
     if robust is Robust.NONE:
         squared = None
+    reasons = tuple(f"initialization failed: {starts[row]}" if code == _NO_START and row in starts
+                    else _REASONS[code].format(leds=int(sizes[row]), max_iterations=max_iterations)
+                    for row, code in enumerate(reason.tolist()))
+    initializers[~started] = ""
     return BatchedPoses(rotation, translation, converged & started, iterations, covariances,
-                        squared)
+                        squared, np.where(started, cost, np.nan), steps, factors, saturated,
+                        tuple(initializers.tolist()), reasons)
+
+
+#: Why an epoch stopped or failed (:attr:`BatchedPoses.reasons`): damped_loop's reasons.
+_CONVERGED, _SMALL_STEP, _ZERO_COST, _STUCK, _EXHAUSTED = 0, 1, 2, 3, 4
+_DIVERGED, _TOO_FEW, _NO_START, _BEHIND_START = 5, 6, 7, 8
+_REASONS = ("relative decrease below tolerance", "step below tolerance", "cost at zero",
+            "no step decreases the cost further", "no convergence in {max_iterations} iterations",
+            "diverged: an LED is behind the receiver at the estimate",
+            "{leds} usable LED(s); a pose needs at least 3",
+            "initialization failed: no closed-form pose",
+            "initialization failed: an LED is behind the receiver at the start")

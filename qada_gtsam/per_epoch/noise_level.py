@@ -21,7 +21,7 @@ from qada_gtsam.config import ReceiverSpec
 from qada_gtsam.epoch import EpochObservation
 from qada_gtsam.graphs.rss_graph import noise_std_estimate
 from qada_gtsam.intrinsics import Intrinsics
-from qada_gtsam.per_epoch.pose import estimate_pose
+from qada_gtsam.per_epoch.estimate import estimate_poses
 
 #: Epochs whose per-epoch fits estimate the level.
 NOISE_SAMPLE_EPOCHS = 40
@@ -39,8 +39,8 @@ def absolute_epochs(epochs: Sequence[EpochObservation], receiver: ReceiverSpec,
         return list(epochs)
     rich = [epoch for epoch in epochs if len(epoch) >= MIN_SAMPLE_LEDS]
     step = 1 if causal else max(1, len(rich) // NOISE_SAMPLE_EPOCHS)
-    fits = [estimate_pose(epoch, receiver, intrinsics=Intrinsics.from_vector(k))
-            for epoch in rich[::step][:NOISE_SAMPLE_EPOCHS]]
+    fits = estimate_poses(rich[::step][:NOISE_SAMPLE_EPOCHS], receiver,
+                          intrinsics=Intrinsics.from_vector(k))
     factors = [fit.variance_factor for fit in fits if fit.ok]
     noise_std = noise_std_estimate(epochs, float(np.median(factors)) if factors else np.nan)
     return [epoch.with_noise_std(noise_std) for epoch in epochs]

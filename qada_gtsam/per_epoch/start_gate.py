@@ -33,7 +33,7 @@ from qada_gtsam.per_epoch.epoch_gate import (
     consistency_limits,
     gated_epoch_poses,
 )
-from qada_gtsam.per_epoch.pose import estimate_pose
+from qada_gtsam.per_epoch.estimate import estimate_pose
 
 #: Consecutive epochs whose per-epoch poses must pass and agree (0.06 s at 50 Hz).
 AGREEING_EPOCHS = 3
@@ -79,8 +79,9 @@ class StartGate:
             return None
         intrinsics = Intrinsics.from_vector(self.k)
         if self.robust is not Robust.NONE or epoch.luminaires is not None:
-            # the robust estimate runs its own outlier test and consistency check; luminaires
-            # are not batched: the sequential estimate and its chi-square test
+            # the robust estimate runs its own outlier test and consistency check; luminaires:
+            # the per-epoch estimate and its chi-square test (the epoch gate's statistic and
+            # second minima model point sources)
             result = estimate_pose(epoch, self.receiver, intrinsics=intrinsics,
                                    robust=self.robust)
             if not result.ok or result.covariance is None:

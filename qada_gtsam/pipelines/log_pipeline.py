@@ -42,10 +42,8 @@ from qada_gtsam.model.observation import normdiff_whitener
 from qada_gtsam.model.spot_model import differences_of_areas, predict_areas
 from qada_gtsam.online.ekf import GATE_ALPHA, run_ekf
 from qada_gtsam.online.graph_tracker import track_online
-from qada_gtsam.per_epoch.batched_pose import estimate_poses_batched
 from qada_gtsam.per_epoch.epoch_gate import gated_epoch_poses
-from qada_gtsam.per_epoch.exclusion import estimate_poses_robust
-from qada_gtsam.per_epoch.pose import MIN_LEDS_FOR_POSE, estimate_pose
+from qada_gtsam.per_epoch.estimate import estimate_poses
 from qada_gtsam.rss_log import ImuTrack, LogEpochs, PoseTrack
 from qada_gtsam.smoothing.trajectory import SELF_CALIBRATION_PRIOR, SOLVERS, smooth_trajectory
 
@@ -450,46 +448,14 @@ def check_solver(solver: str, mode: str, robust: str = "none",
     return solver
 
 
-def per_epoch_batchable(epochs, weighting: str, robust: str,
-                        measurement: Measurement) -> bool:
-    """Whether ``--mode epoch`` can use the batched estimator (the same estimate and covariance
-    as :func:`~qada_gtsam.per_epoch.pose.estimate_pose`): sigma weighting, normalized
-    differences, point sources."""
-    return (weighting == "sigma" and measurement is Measurement.NORMDIFF
+def epoch_gate_applies(epochs, weighting: str, robust: str, measurement: Measurement) -> bool:
+    """Whether ``--mode epoch`` reports the gated estimate
+    (:func:`~qada_gtsam.per_epoch.epoch_gate.gated_epoch_poses`: reweighted, tested, second
+    minima covered): sigma weighting, normalized differences, no robust loss (whose exclusion
+    runs its own test), point sources. Elsewhere it reports the per-epoch estimate
+    (:func:`~qada_gtsam.per_epoch.estimate.estimate_poses`) where it is a good pose."""
+    return (weighting == "sigma" and measurement is Measurement.NORMDIFF and robust == "none"
             and all(epoch.luminaires is None for epoch in epochs))
-
-
-def _batched_epoch_poses(epochs, receiver: ReceiverSpec, intrinsics: Intrinsics | None,
-                         robust: str = "none"
-                         ) -> tuple[list[gtsam.Pose3 | None], list[NDArray[np.float64] | None]]:
-    """Per-epoch poses of :func:`estimate_poses_batched`; epochs of 3 LEDs get none, as
-    ``estimate_pose`` flags them ambiguous, and an epoch of more that the batch did not solve
-    (its planar start failed: 1 in 3000 on an office log) gets ``estimate_pose``'s answer.
-
-    With a robust loss, the batched fault detection and exclusion
-    (:func:`~qada_gtsam.per_epoch.exclusion.estimate_poses_robust`); its good poses.
-    """
-    poses: list[gtsam.Pose3 | None] = [None] * len(epochs)
-    covariances: list[NDArray[np.float64] | None] = [None] * len(epochs)
-    if robust != "none":
-        for index, result in enumerate(estimate_poses_robust(epochs, receiver,
-                                                             intrinsics=intrinsics,
-                                                             robust=robust)):
-            if result.ok:
-                poses[index], covariances[index] = result.world_T_rx, result.covariance
-        return poses, covariances
-    batch = estimate_poses_batched(epochs, receiver, intrinsics=intrinsics, covariances=True)
-    sizes = np.array([len(epoch) for epoch in epochs])
-    for index in np.flatnonzero(sizes > MIN_LEDS_FOR_POSE):
-        if batch.ok[index]:
-            poses[index] = gtsam.Pose3(gtsam.Rot3(batch.world_R_rx[index]),
-                                       batch.world_t_rx[index])
-            covariances[index] = batch.covariances[index]
-            continue
-        single = estimate_pose(epochs[index], receiver, intrinsics=intrinsics)
-        if single.ok:
-            poses[index], covariances[index] = single.world_T_rx, single.covariance
-    return poses, covariances
 
 
 def track_log(data: LogEpochs, receiver: ReceiverSpec, *, mode: str = "smooth",
@@ -534,17 +500,14 @@ def track_log(data: LogEpochs, receiver: ReceiverSpec, *, mode: str = "smooth",
         uncertainty = None
     start = time.perf_counter()
     latency, counts, sensitivities, conditional = None, {}, None, None
-    if (mode == "epoch" and robust == "none"
-            and per_epoch_batchable(data.epochs, weighting, robust, measurement)):
+    if mode == "epoch" and epoch_gate_applies(data.epochs, weighting, robust, measurement):
         gated = gated_epoch_poses(data.epochs, stamps, receiver, intrinsics)
         poses, covariances = gated.poses, gated.covariances
         counts = {"withheld": gated.withheld, "ambiguous": gated.ambiguous,
                   "dark_rule_dropped": gated.dark_rule_dropped}
-    elif mode == "epoch" and per_epoch_batchable(data.epochs, weighting, robust, measurement):
-        poses, covariances = _batched_epoch_poses(data.epochs, receiver, intrinsics, robust)
     elif mode == "epoch":
-        results = [estimate_pose(epoch, receiver, intrinsics=intrinsics, weighting=weighting,
-                                 robust=robust, **measured) for epoch in data.epochs]
+        results = estimate_poses(data.epochs, receiver, intrinsics=intrinsics,
+                                 weighting=weighting, robust=robust, **measured)
         poses = [r.world_T_rx if r.ok else None for r in results]
         covariances = [r.covariance if r.ok else None for r in results]
     elif mode == "smooth":

@@ -43,7 +43,7 @@ from qada_gtsam.graphs.solver import DIAGONAL_FLOOR, damped_loop
 from qada_gtsam.intrinsics import Intrinsics
 from qada_gtsam.model import so3
 from qada_gtsam.per_epoch.batched_pose import PaddedEpochs, estimate_poses_batched, pad_epochs
-from qada_gtsam.per_epoch.pose import MIN_LEDS_FOR_POSE
+from qada_gtsam.per_epoch.result import MIN_LEDS_FOR_POSE
 
 #: Epochs linearized per numpy batch (bounds the memory of the Jacobians: about 25 MB per 1000
 #: epochs of 25 LEDs).
@@ -264,7 +264,7 @@ def batch_start(epochs: Sequence[EpochObservation], receiver: ReceiverSpec,
                 intrinsics: Intrinsics,
                 stamps_ns: NDArray[np.int64] | None = None) -> list[gtsam.Pose3]:
     """Start poses: the batched per-epoch estimate of every epoch with more than
-    :data:`~qada_gtsam.per_epoch.pose.MIN_LEDS_FOR_POSE` LEDs (as the graph smoother's closed
+    :data:`~qada_gtsam.per_epoch.result.MIN_LEDS_FOR_POSE` LEDs (as the graph smoother's closed
     form, whose fewer-LED epochs are ambiguous) that agrees with an adjacent epoch's
     (:func:`_agrees_with_a_neighbour`; with ``stamps_ns``), held from the nearest earlier (or
     later) one."""

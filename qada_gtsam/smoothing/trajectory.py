@@ -46,8 +46,8 @@ from qada_gtsam.intrinsics import (
     ParameterSelection,
     ReceiverModel,
 )
+from qada_gtsam.per_epoch.estimate import tracking_starts
 from qada_gtsam.per_epoch.noise_level import absolute_epochs
-from qada_gtsam.per_epoch.pose import tracking_start
 
 
 @dataclass(frozen=True)
@@ -130,9 +130,9 @@ INTRINSICS_MODES = ("fixed", "prior", "free")
 
 def _initial_poses(epochs: Sequence[EpochObservation], k: NDArray[np.float64],
                    receiver: ReceiverSpec, robust: Robust) -> list[gtsam.Pose3]:
-    """Start poses (:func:`~qada_gtsam.per_epoch.pose.tracking_start`) where an epoch allows
+    """Start poses (:func:`~qada_gtsam.per_epoch.estimate.tracking_start`) where an epoch allows
     one, held from the nearest earlier (or later) one elsewhere."""
-    found = [tracking_start(epoch, receiver, k, robust) for epoch in epochs]
+    found = tracking_starts(epochs, receiver, k, robust)
     if all(pose is None for pose in found):
         raise ValueError("no epoch of the log has a closed-form pose (3 or more usable LEDs): "
                          "nothing to start the smoother from")
@@ -209,7 +209,7 @@ def smooth_once(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64]
     prior : RandomWalkPrior or ConstantVelocityPrior, optional
         Motion prior (default: constant velocity with its default densities).
     weighting, robust
-        As for :func:`~qada_gtsam.per_epoch.pose.estimate_pose`.
+        As for :func:`~qada_gtsam.per_epoch.estimate.estimate_poses`.
     intrinsics_mode : {"fixed", "prior", "free"}
         See the module docstring; ``prior`` needs ``receiver.intrinsics_covariance``.
     max_iterations : int
