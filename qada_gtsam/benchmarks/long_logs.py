@@ -113,7 +113,7 @@ def long_logs(durations: Sequence[float] = LONG_LOG_DURATIONS, *, seed: int = 0,
                       for mode in ("isam2", "fixed-lag", "ekf")}
     cpu_ratios = {mode: max(last_over_first(row[mode]["latency_ms"]["cpu"]) for row in rows)
                   for mode in ("isam2", "fixed-lag", "ekf")}
-    corrected = {mode: max(row["drift"][mode]["drift_correctedlast_over_first"]
+    corrected = {mode: max(row["drift"][mode]["drift_corrected_last_over_first"]
                            for row in rows) for mode in ("isam2", "fixed-lag")}
     longest = rows[-1]
     return {"rows": rows, "exponents": exponents,
@@ -123,14 +123,14 @@ def long_logs(durations: Sequence[float] = LONG_LOG_DURATIONS, *, seed: int = 0,
                         "unreadable_counted": recovered["skipped"].get("unreadable_messages", 0),
                         "note": recovered["broken_off"]},
             "smooth_exponent": exponents.get("smooth", float("nan")),
-            "latencylast_over_first_max": max(latency_ratios.values()),
+            "latency_last_over_first_max": max(latency_ratios.values()),
             "graph_speedup_min": min(row["smooth_graph"]["speedup_batched"] for row in rows
                                      if "smooth_graph" in row),
             "cut_off_fraction_read": recovered["epochs"] / cut_epochs,
-            "latencylast_over_first": latency_ratios,
-            "cpulast_over_first": cpu_ratios,
-            "drift_correctedlast_over_first": corrected,
-            "drift_correctedlast_over_first_max": max(corrected.values()),
+            "latency_last_over_first": latency_ratios,
+            "cpu_last_over_first": cpu_ratios,
+            "drift_corrected_last_over_first": corrected,
+            "drift_corrected_last_over_first_max": max(corrected.values()),
             "longest_import_s": longest["import"]["seconds"],
             "longest_smooth_command_s": longest["smooth"]["command_s"],
             "longest_smooth_peak_mb": longest["smooth"]["peak_mb"],
