@@ -280,7 +280,7 @@ def _boom(*args, **kwargs):
 ])
 def test_an_internal_error_is_one_line_saying_it_is_a_bug(logs, monkeypatch, function, command,
                                                           expected):
-    from qada_gtsam import log_pipeline
+    from qada_gtsam.pipelines import log_pipeline
 
     fake = {"Singular": _singular, "Invalid": _invalid_norm, "boom": _boom}
     monkeypatch.setattr(log_pipeline, function,
@@ -337,8 +337,8 @@ def test_the_rule_between_bad_input_and_a_bug():
 
 
 def test_an_interrupt_is_one_line_and_keeps_what_was_written(logs, monkeypatch, tmp_path):
-    from qada_gtsam import log_pipeline
     from qada_gtsam.config import load_receiver
+    from qada_gtsam.pipelines import log_pipeline
     from qada_gtsam.tools.calibration_files import residuals_path
 
     def interrupt(*args, **kwargs):
@@ -361,7 +361,7 @@ def test_an_interrupt_is_one_line_and_keeps_what_was_written(logs, monkeypatch, 
 
 
 def test_a_fit_test_that_fails_loses_nothing(logs, monkeypatch):
-    from qada_gtsam import log_pipeline
+    from qada_gtsam.pipelines import log_pipeline
 
     monkeypatch.setattr(log_pipeline, "track_fit", _singular)
     tum = logs["folder"] / "unfitted [red]t[bold].tum"
@@ -382,8 +382,8 @@ def test_a_fit_test_that_fails_loses_nothing(logs, monkeypatch):
 def test_a_calibration_whose_fit_test_fails_is_written_and_says_so(logs, monkeypatch, tmp_path):
     import yaml
 
-    from qada_gtsam import log_pipeline
     from qada_gtsam.config import load_receiver
+    from qada_gtsam.pipelines import log_pipeline
     from qada_gtsam.tools.calibration_files import residuals_path
 
     monkeypatch.setattr(log_pipeline, "calibration_fit", _singular)

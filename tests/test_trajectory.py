@@ -239,7 +239,7 @@ def test_the_batched_smoother_gives_the_graph_smoother_answer(case):
 
 
 def test_the_block_tridiagonal_marginals_are_the_inverse_diagonal_blocks():
-    from qada_gtsam.smoothing.batch_smoother import _System, marginal_blocks
+    from qada_gtsam.smoothing.batch_smoother import BatchSystem, marginal_blocks
 
     rng = np.random.default_rng(3)
     count, size = 6, 9
@@ -251,7 +251,7 @@ def test_the_block_tridiagonal_marginals_are_the_inverse_diagonal_blocks():
         factors[row, ~keep] = 0.0
     dense = factors.T @ factors + np.eye(count * size)
     blocks = [dense[i * size:(i + 1) * size] for i in range(count)]
-    system = _System(np.array([b[:, i * size:(i + 1) * size] for i, b in enumerate(blocks)]),
+    system = BatchSystem(np.array([b[:, i * size:(i + 1) * size] for i, b in enumerate(blocks)]),
                      np.array([b[:, (i + 1) * size:(i + 2) * size]
                                for i, b in enumerate(blocks[:-1])]),
                      np.zeros((count, size)), 0.0)
