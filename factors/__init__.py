@@ -2,13 +2,8 @@
 normalized differences (:mod:`~qada_gtsam.factors.normdiff`), raw RSS with LED gain variables
 (:mod:`~qada_gtsam.factors.rss`) and motion priors (:mod:`~qada_gtsam.factors.motion`)."""
 
-from qada_gtsam.factors.normdiff import (
-    NormDiffModel,
-    Robust,
-    Weighting,
-    pose_factor,
-    pose_intrinsics_factor,
-)
+from qada_gtsam.factors.normdiff import NormDiffModel, Robust, Weighting
+from qada_gtsam.factors.normdiff_factors import pose_factor, pose_intrinsics_factor
 from qada_gtsam.factors.rss import RssKeys, RssModel, gain_key, order_key, rss_factor
 
 __all__ = ["NormDiffModel", "Robust", "RssKeys", "RssModel", "Weighting", "gain_key", "order_key",

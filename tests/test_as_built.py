@@ -11,7 +11,8 @@ from qada_gtsam.assessment.fit_test import fit_test
 from qada_gtsam.calibration.bench import calibrate
 from qada_gtsam.config import LedMap, ReceiverSpec, load_led_map, load_receiver, save_led_map, save_receiver
 from qada_gtsam.epoch import NoiseLevel
-from qada_gtsam.factors.normdiff import NormDiffModel, pose_intrinsics_factor
+from qada_gtsam.factors.normdiff import NormDiffModel
+from qada_gtsam.factors.normdiff_factors import pose_intrinsics_factor
 from qada_gtsam.intrinsics import Intrinsics, ParameterSelection
 from qada_gtsam.model.aperture import overlap_areas
 from qada_gtsam.model.channel import channel_gain_jacobians

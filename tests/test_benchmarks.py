@@ -35,7 +35,7 @@ def test_the_linear_time_intrinsics_covariance_equals_the_dense_one(weighting):
     result = calibrate(epochs, design, weighting=weighting)
     graph, values = gtsam.NonlinearFactorGraph(), gtsam.Values()
     from qada_gtsam.calibration.bench import INTRINSICS_KEY
-    from qada_gtsam.factors.normdiff import pose_intrinsics_factor
+    from qada_gtsam.factors.normdiff_factors import pose_intrinsics_factor
 
     values.insert(INTRINSICS_KEY, result.intrinsics.as_vector())
     models = []

@@ -245,7 +245,8 @@ def test_epoch_sensitivity_is_the_derivative_of_the_per_epoch_solution():
 
 def test_body_pose_intrinsics_factor_jacobians():
     from qada_gtsam.factors.motion import pose_key
-    from qada_gtsam.factors.normdiff import NormDiffModel, body_pose_intrinsics_factor
+    from qada_gtsam.factors.normdiff import NormDiffModel
+    from qada_gtsam.factors.normdiff_factors import body_pose_intrinsics_factor
     from tests.test_imu import _spec
 
     receiver, data = office(0.2)

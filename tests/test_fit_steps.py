@@ -7,7 +7,8 @@ import gtsam
 import numpy as np
 import pytest
 
-from qada_gtsam.assessment.fit_test import residual_fit, score_statistic
+from qada_gtsam.assessment.fit_test import residual_fit
+from qada_gtsam.assessment.score_test import score_statistic
 from qada_gtsam.epoch import NoiseLevel
 from qada_gtsam.intrinsics import PARAMETER_NAMES
 

@@ -90,7 +90,8 @@ def test_the_simulated_noise_has_the_files_densities():
 
 def test_the_body_factor_jacobian_matches_central_differences():
     from qada_gtsam.factors.motion import pose_key
-    from qada_gtsam.factors.normdiff import NormDiffModel, body_pose_factor
+    from qada_gtsam.factors.normdiff import NormDiffModel
+    from qada_gtsam.factors.normdiff_factors import body_pose_factor
     from qada_gtsam.rss_log import log_epochs
     from qada_gtsam.simulated_logs import office_circle_log
 
@@ -282,7 +283,8 @@ def test_the_inertial_ekf_carries_a_blackout_and_is_consistent():
 
 
 def test_the_extrinsic_factor_jacobians_match_central_differences():
-    from qada_gtsam.factors.normdiff import NormDiffModel, extrinsic_factor
+    from qada_gtsam.factors.normdiff import NormDiffModel
+    from qada_gtsam.factors.normdiff_factors import extrinsic_factor
     from qada_gtsam.rss_log import log_epochs
     from qada_gtsam.simulated_logs import office_circle_log
 

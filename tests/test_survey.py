@@ -8,7 +8,8 @@ import pytest
 
 from qada_gtsam.config import ConfigError, LedMap
 from qada_gtsam.factors.motion import ConstantVelocityPrior, pose_key, velocity_key
-from qada_gtsam.factors.normdiff import NormDiffModel, pose_led_factor
+from qada_gtsam.factors.normdiff import NormDiffModel
+from qada_gtsam.factors.normdiff_factors import pose_led_factor
 from qada_gtsam.rss_log import log_epochs
 from qada_gtsam.simulated_logs import office_circle_log
 from qada_gtsam.smoothing.map_survey import survey_map

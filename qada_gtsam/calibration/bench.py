@@ -23,7 +23,8 @@ from qada_gtsam.assessment.observability import Observability, observability_of
 from qada_gtsam.calibration.parameter_prior import ParameterPrior
 from qada_gtsam.config import LedMap, ReceiverSpec
 from qada_gtsam.epoch import EpochObservation, NoiseLevel
-from qada_gtsam.factors.normdiff import NormDiffModel, Robust, Weighting, pose_intrinsics_factor
+from qada_gtsam.factors.normdiff import NormDiffModel, Robust, Weighting
+from qada_gtsam.factors.normdiff_factors import pose_intrinsics_factor
 from qada_gtsam.graphs.rss_graph import (
     GainEstimate,
     Measurement,

@@ -15,13 +15,8 @@ from numpy.typing import NDArray
 from qada_gtsam.config import ReceiverSpec
 from qada_gtsam.epoch import EpochObservation
 from qada_gtsam.factors.motion import MotionPrior, pose_key
-from qada_gtsam.factors.normdiff import (
-    NormDiffModel,
-    Robust,
-    Weighting,
-    pose_factor,
-    pose_intrinsics_factor,
-)
+from qada_gtsam.factors.normdiff import NormDiffModel, Robust, Weighting
+from qada_gtsam.factors.normdiff_factors import pose_factor, pose_intrinsics_factor
 from qada_gtsam.graphs.rss_graph import RssVariables
 from qada_gtsam.intrinsics import ParameterSelection
 

@@ -38,7 +38,7 @@ from qada_gtsam.config import ReceiverSpec
 from qada_gtsam.epoch import EpochObservation
 from qada_gtsam.imu.spec import ImuSpec
 from qada_gtsam.imu.validation import validate_imu
-from qada_gtsam.inertial.graph import INITIAL_SPEED_STD, SUBSTEPS
+from qada_gtsam.inertial.preintegration import INITIAL_SPEED_STD, SUBSTEPS
 from qada_gtsam.intrinsics import Intrinsics
 from qada_gtsam.model import so3
 from qada_gtsam.model.measurement import predict_mu
@@ -219,7 +219,7 @@ def run_inertial_ekf(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.i
 
 def _propagate(state: _Filter, times, forces, rates, start_ns: int, stop_ns: int) -> int:
     """Propagate from ``start_ns`` to ``stop_ns`` (receiver clock) by the samples between, each
-    stretch in :data:`~qada_gtsam.inertial.graph.SUBSTEPS` interpolated steps; returns the
+    stretch in :data:`~qada_gtsam.inertial.preintegration.SUBSTEPS` interpolated steps; returns the
     steps taken (none where the stream has no samples: the state is held)."""
     first = int(np.searchsorted(times, start_ns, side="right")) - 1
     last = int(np.searchsorted(times, stop_ns, side="left"))

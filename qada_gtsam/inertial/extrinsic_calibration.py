@@ -30,16 +30,15 @@ from numpy.typing import NDArray
 from qada_gtsam.config import ReceiverSpec
 from qada_gtsam.epoch import EpochObservation
 from qada_gtsam.factors.motion import ConstantVelocityPrior, pose_key, velocity_key
-from qada_gtsam.factors.normdiff import NormDiffModel, extrinsic_factor
+from qada_gtsam.factors.normdiff import NormDiffModel
+from qada_gtsam.factors.normdiff_factors import extrinsic_factor
 from qada_gtsam.imu.spec import ImuSpec
 from qada_gtsam.imu.validation import validate_imu
-from qada_gtsam.inertial.graph import (
+from qada_gtsam.inertial.graph import optimize, prepared, start_values
+from qada_gtsam.inertial.preintegration import (
     MAX_IMU_GAP_SAMPLES,
     imu_intervals,
     inertial_factors,
-    optimize,
-    prepared,
-    start_values,
 )
 from qada_gtsam.intrinsics import Intrinsics
 from qada_gtsam.rss_log import ImuTrack

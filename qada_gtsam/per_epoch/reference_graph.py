@@ -18,7 +18,8 @@ from numpy.typing import NDArray
 from qada_gtsam.assessment.covariance import estimator_covariance
 from qada_gtsam.config import ReceiverSpec
 from qada_gtsam.epoch import EpochObservation
-from qada_gtsam.factors.normdiff import NormDiffModel, Robust, Weighting, pose_factor
+from qada_gtsam.factors.normdiff import NormDiffModel, Robust, Weighting
+from qada_gtsam.factors.normdiff_factors import pose_factor
 from qada_gtsam.graphs.solver import levenberg_marquardt
 from qada_gtsam.intrinsics import Intrinsics
 from qada_gtsam.model.measurement import predict_mu

@@ -600,12 +600,8 @@ def track_log_inertial(data: LogEpochs, imu: ImuTrack, receiver: ReceiverSpec, s
     samples are counted in another."""
     from qada_gtsam.imu.validation import validate_imu
     from qada_gtsam.inertial.ekf import run_inertial_ekf
-    from qada_gtsam.inertial.graph import (
-        MAX_IMU_GAP_SAMPLES,
-        imu_intervals,
-        smooth_inertial,
-        track_online_inertial,
-    )
+    from qada_gtsam.inertial.graph import smooth_inertial, track_online_inertial
+    from qada_gtsam.inertial.preintegration import MAX_IMU_GAP_SAMPLES, imu_intervals
 
     if mode not in ("smooth", "isam2", "fixed-lag", "ekf"):
         raise ValueError(f"--imu serves smooth, isam2, fixed-lag and ekf, not {mode!r}")

@@ -1,0 +1,140 @@
+"""The IMU's part of the inertial graphs: GTSAM's preintegrated ``CombinedImuFactor`` between
+consecutive QADA epochs, over the IMU samples between them.
+
+IMU samples are put on the receiver's clock by the file's ``time_offset`` (``t_rx = t_imu +
+offset``) and interpolated linearly between samples, integrated in :data:`SUBSTEPS` steps per
+sample period. An interval between two epochs that the IMU stream does not cover (a gap longer
+than :data:`MAX_IMU_GAP_SAMPLES` sample periods, or after the stream stopped) gets the
+constant-velocity prior and a bias random walk instead, and is counted.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from itertools import pairwise
+
+import gtsam
+import numpy as np
+from numpy.typing import NDArray
+
+from qada_gtsam.factors.motion import ConstantVelocityPrior, pose_key, velocity_key
+from qada_gtsam.imu.spec import ImuSpec
+from qada_gtsam.rss_log import ImuTrack
+
+#: An interval whose IMU samples are further apart than this many sample periods is not covered.
+MAX_IMU_GAP_SAMPLES = 3.0
+#: Integration steps per stretch between two IMU samples. GTSAM integrates each step to first
+#: order (the specific force rotated by the attitude at the step's start): at 200 Hz, on the
+#: office circle, a noise-free stream drifted 6-9 mm in 2 s, an error above the MEMS noise that
+#: made the trackers overconfident; linear interpolation and 4 steps cut it fourfold.
+SUBSTEPS = 4
+#: Std of the first epoch's velocity prior, m/s (weak: the data fix it).
+INITIAL_SPEED_STD = 1.0
+
+
+def bias_key(index: int) -> int:
+    """Key of epoch ``index``'s IMU bias."""
+    return gtsam.symbol("b", index)
+
+
+def preintegration_parameters(spec: ImuSpec) -> gtsam.PreintegrationCombinedParams:
+    """GTSAM's parameters for the file: gravity along -z, continuous-time noise densities."""
+    params = gtsam.PreintegrationCombinedParams.MakeSharedU(spec.gravity)
+    params.setGyroscopeCovariance(spec.gyroscope_noise_density**2 * np.eye(3))
+    params.setAccelerometerCovariance(spec.accelerometer_noise_density**2 * np.eye(3))
+    params.setIntegrationCovariance(1e-10 * np.eye(3))
+    params.setBiasOmegaCovariance(spec.gyroscope_random_walk**2 * np.eye(3))
+    params.setBiasAccCovariance(spec.accelerometer_random_walk**2 * np.eye(3))
+    return params
+
+
+@dataclass(frozen=True)
+class ImuIntervals:
+    """The IMU samples of every interval between consecutive epochs: per interval the steps to
+    integrate, as (specific forces (S, 3), angular rates (S, 3), durations (S,) s), or ``None``
+    where the stream does not cover it."""
+
+    samples: list[tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]] | None]
+
+    @property
+    def uncovered(self) -> int:
+        return sum(interval is None for interval in self.samples)
+
+    def preintegrate(self, interval: int, params: gtsam.PreintegrationCombinedParams,
+                     bias: gtsam.imuBias.ConstantBias) -> gtsam.PreintegratedCombinedMeasurements:
+        """GTSAM's preintegration of one interval's steps (which must be covered)."""
+        measurements = gtsam.PreintegratedCombinedMeasurements(params, bias)
+        forces, rates, durations = self.samples[interval]
+        for force, rate, duration in zip(forces, rates, durations, strict=True):
+            measurements.integrateMeasurement(force, rate, float(duration))
+        return measurements
+
+
+def imu_intervals(imu: ImuTrack, spec: ImuSpec, stamps_ns: NDArray[np.int64],
+                  substeps: int = SUBSTEPS) -> ImuIntervals:
+    """The integration steps of each interval ``[t_i, t_i+1)`` of the epochs (receiver clock;
+    module docstring): every stretch between two samples (or an epoch) in ``substeps`` equal
+    steps, each at the measurement interpolated linearly to its middle."""
+    times = imu.stamps_ns + round(spec.time_offset * 1e9)
+    period_ns = 1e9 / spec.update_rate
+    limit = MAX_IMU_GAP_SAMPLES * period_ns
+    forces, rates = np.asarray(imu.linear_acceleration), np.asarray(imu.angular_velocity)
+    intervals = []
+    for start, stop in pairwise(stamps_ns):
+        first = int(np.searchsorted(times, start, side="right")) - 1
+        last = int(np.searchsorted(times, stop, side="left"))  # first sample at or after stop
+        if first < 0 or last >= times.size:
+            intervals.append(None)
+            continue
+        rows = np.arange(first, last)
+        if np.any(times[rows + 1] - times[rows] > limit):
+            intervals.append(None)
+            continue
+        begin = np.maximum(times[rows], start)
+        end = np.minimum(times[rows + 1], stop)
+        fractions = (np.arange(substeps) + 0.5) / substeps
+        middles = begin[:, None] + (end - begin)[:, None] * fractions  # (R, substeps) ns
+        weight = ((middles - times[rows][:, None])
+                  / (times[rows + 1] - times[rows])[:, None]).reshape(-1, 1)
+        rows = np.repeat(rows, substeps)
+        intervals.append((forces[rows] + weight * (forces[rows + 1] - forces[rows]),
+                          rates[rows] + weight * (rates[rows + 1] - rates[rows]),
+                          np.repeat((end - begin) * 1e-9 / substeps, substeps)))
+    return ImuIntervals(intervals)
+
+
+def inertial_factors(intervals: ImuIntervals, spec: ImuSpec, stamps: NDArray[np.int64],
+                     motion: ConstantVelocityPrior, offset: int = 0) -> gtsam.NonlinearFactorGraph:
+    """The IMU's part of the graph: the first velocity's and bias's priors, and per interval the
+    ``CombinedImuFactor``, or where the stream does not cover it the constant-velocity prior and
+    a bias random walk; the epochs' keys start at index ``offset``."""
+    params = preintegration_parameters(spec)
+    graph = gtsam.NonlinearFactorGraph()
+    graph.add(gtsam.PriorFactorVector(velocity_key(offset), np.zeros(3),
+                                      gtsam.noiseModel.Isotropic.Sigma(3, INITIAL_SPEED_STD)))
+    bias_sigmas = np.concatenate([np.full(3, spec.accelerometer_bias_std),
+                                  np.full(3, spec.gyroscope_bias_std)])
+    graph.add(gtsam.PriorFactorConstantBias(bias_key(offset), gtsam.imuBias.ConstantBias(),
+                                            gtsam.noiseModel.Diagonal.Sigmas(bias_sigmas)))
+    for local, interval in enumerate(intervals.samples):
+        index = offset + local
+        if interval is None:
+            dt = (stamps[local + 1] - stamps[local]) * 1e-9
+            graph.push_back(motion.factors(index + 1, dt))
+            graph.add(bias_walk(spec, index, dt))
+            continue
+        measurements = intervals.preintegrate(local, params, gtsam.imuBias.ConstantBias())
+        graph.add(gtsam.CombinedImuFactor(pose_key(index), velocity_key(index),
+                                          pose_key(index + 1), velocity_key(index + 1),
+                                          bias_key(index), bias_key(index + 1), measurements))
+    return graph
+
+
+def bias_walk(spec: ImuSpec, index: int, dt: float) -> gtsam.BetweenFactorConstantBias:
+    """The bias random walk from epoch ``index`` to the next over ``dt`` s (where no IMU factor
+    joins them)."""
+    walk = np.sqrt(dt) * np.concatenate([np.full(3, spec.accelerometer_random_walk),
+                                         np.full(3, spec.gyroscope_random_walk)])
+    return gtsam.BetweenFactorConstantBias(bias_key(index), bias_key(index + 1),
+                                           gtsam.imuBias.ConstantBias(),
+                                           gtsam.noiseModel.Diagonal.Sigmas(np.maximum(walk, 1e-9)))
