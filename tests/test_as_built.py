@@ -379,7 +379,7 @@ def test_the_camera_baseline_uses_the_as_built_inverse():
 
 
 def test_a_moving_log_calibrates_the_as_built_model_and_the_fit_test_tells_the_models_apart():
-    from qada_gtsam.pipelines.log_pipeline import calibrate_log
+    from qada_gtsam.pipelines.calibrate import calibrate_log
     from qada_gtsam.rss_log import log_epochs
     from qada_gtsam.simulated_logs import office_circle_log
 
@@ -418,7 +418,7 @@ def test_the_track_fit_test_is_quiet_on_an_ideal_receiver_and_fires_on_one_as_bu
     trackers, chi2/dof read 0.82."""
     from dataclasses import replace
 
-    from qada_gtsam.pipelines.log_pipeline import track_log
+    from qada_gtsam.pipelines.track import track_log
     from qada_gtsam.rss_log import log_epochs
     from qada_gtsam.simulated_logs import office_circle_log
 

@@ -228,7 +228,8 @@ def test_the_enums_hold_the_choices_the_library_accepts():
     from qada_gtsam.factors.normdiff import Robust, Weighting
     from qada_gtsam.graphs.rss_graph import Measurement, OrderMode
     from qada_gtsam.intrinsics import ReceiverModel
-    from qada_gtsam.pipelines.log_pipeline import CALIBRATION_KINDS, TRACK_MODES
+    from qada_gtsam.pipelines.calibrate import CALIBRATION_KINDS
+    from qada_gtsam.pipelines.common import TRACK_MODES
     from qada_gtsam.scenarios import load_scenario
     from qada_gtsam.smoothing.trajectory import SOLVERS
     from qada_gtsam.tools import choices
@@ -280,10 +281,10 @@ def _boom(*args, **kwargs):
 ])
 def test_an_internal_error_is_one_line_saying_it_is_a_bug(logs, monkeypatch, function, command,
                                                           expected):
-    from qada_gtsam.pipelines import log_pipeline
+    from qada_gtsam.pipelines import calibrate, track
 
     fake = {"Singular": _singular, "Invalid": _invalid_norm, "boom": _boom}
-    monkeypatch.setattr(log_pipeline, function,
+    monkeypatch.setattr(track if command == "track" else calibrate, function,
                         next(f for key, f in fake.items() if key in expected))
     name = "office" if command == "track" else "bench"
     output = logs["folder"] / f"never [red]{command}[bold].out"
@@ -338,15 +339,15 @@ def test_the_rule_between_bad_input_and_a_bug():
 
 def test_an_interrupt_is_one_line_and_keeps_what_was_written(logs, monkeypatch, tmp_path):
     from qada_gtsam.config import load_receiver
-    from qada_gtsam.pipelines import log_pipeline
+    from qada_gtsam.pipelines import calibrate, track
     from qada_gtsam.tools.calibration_files import residuals_path
 
     def interrupt(*args, **kwargs):
         raise KeyboardInterrupt
 
     # in the fit test, which runs once the outputs are written
-    monkeypatch.setattr(log_pipeline, "track_fit", interrupt)
-    monkeypatch.setattr(log_pipeline, "calibration_fit", interrupt)
+    monkeypatch.setattr(track, "track_fit", interrupt)
+    monkeypatch.setattr(calibrate, "calibration_fit", interrupt)
     tum = tmp_path / "interrupted [red]t[bold].tum"
     code, _, err = run("track", logs["office"], "--leds", logs["office_leds"], "--receiver",
                        logs["office_receiver"], "-o", tum, "--mode", "ekf")
@@ -361,9 +362,9 @@ def test_an_interrupt_is_one_line_and_keeps_what_was_written(logs, monkeypatch, 
 
 
 def test_a_fit_test_that_fails_loses_nothing(logs, monkeypatch):
-    from qada_gtsam.pipelines import log_pipeline
+    from qada_gtsam.pipelines import track
 
-    monkeypatch.setattr(log_pipeline, "track_fit", _singular)
+    monkeypatch.setattr(track, "track_fit", _singular)
     tum = logs["folder"] / "unfitted [red]t[bold].tum"
     args = ["track", logs["office"], "--leds", logs["office_leds"], "--receiver",
             logs["office_receiver"], "-o", tum, "--mode", "ekf"]
@@ -383,10 +384,10 @@ def test_a_calibration_whose_fit_test_fails_is_written_and_says_so(logs, monkeyp
     import yaml
 
     from qada_gtsam.config import load_receiver
-    from qada_gtsam.pipelines import log_pipeline
+    from qada_gtsam.pipelines import calibrate
     from qada_gtsam.tools.calibration_files import residuals_path
 
-    monkeypatch.setattr(log_pipeline, "calibration_fit", _singular)
+    monkeypatch.setattr(calibrate, "calibration_fit", _singular)
     output = tmp_path / "cal [red]x[bold].yaml"
     code, out, err = run("calibrate", logs["bench"], "--leds", logs["bench_leds"], "--receiver",
                          logs["bench_receiver"], "-o", output)

@@ -26,7 +26,7 @@ from qada_gtsam.intrinsics import Intrinsics
 from qada_gtsam.online.ekf import run_ekf
 from qada_gtsam.online.graph_tracker import track_online
 from qada_gtsam.per_epoch.estimate import estimate_pose
-from qada_gtsam.pipelines.log_pipeline import with_log_noise_level
+from qada_gtsam.pipelines.common import with_log_noise_level
 from qada_gtsam.rss_log import log_epochs
 from qada_gtsam.scenarios import load_scenario
 from qada_gtsam.simulated_logs import office_circle_log

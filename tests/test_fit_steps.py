@@ -134,7 +134,7 @@ def _same_fit(one, other) -> None:
 @pytest.mark.parametrize("mode, noise_stated", [("smooth", True), ("ekf", True),
                                                 ("smooth", False)])
 def test_the_tracking_fit_as_its_own_step_equals_the_one_with_the_estimate(mode, noise_stated):
-    from qada_gtsam.pipelines.log_pipeline import track_fit, track_log
+    from qada_gtsam.pipelines.track import track_fit, track_log
 
     receiver, data = _office(noise_stated)
     assert all(epoch.noise_known for epoch in data.epochs) == noise_stated
@@ -145,7 +145,7 @@ def test_the_tracking_fit_as_its_own_step_equals_the_one_with_the_estimate(mode,
 
 def test_the_calibration_fit_as_its_own_step_equals_the_one_with_the_estimate():
     from qada_gtsam.calibration.bench import calibrate
-    from qada_gtsam.pipelines.log_pipeline import calibrate_log, calibration_fit
+    from qada_gtsam.pipelines.calibrate import calibrate_log, calibration_fit
     from qada_gtsam.rss_log import log_epochs
     from qada_gtsam.simulated_logs import bench_log
 

@@ -246,7 +246,8 @@ def test_robust_per_epoch_tracking_in_a_batch_agrees_with_estimate_pose(outliers
     same epochs get a pose as estimated one at a time (estimate_pose, a batch of one), and every
     pose is within 0.05 of its standard deviation (sqrt(diff^T C^-1 diff) <= 0.05, C that
     estimate's covariance)."""
-    from qada_gtsam.pipelines.log_pipeline import track_log, with_log_noise_level
+    from qada_gtsam.pipelines.common import with_log_noise_level
+    from qada_gtsam.pipelines.track import track_log
     from qada_gtsam.rss_log import log_epochs
     from qada_gtsam.simulated_logs import office_circle_log
 

@@ -202,7 +202,7 @@ def test_qada_survey_track_refine_map_and_report(tmp_path, capsys):
 
 
 def test_the_fit_test_catches_a_bad_map_and_names_the_survey():
-    from qada_gtsam.pipelines.log_pipeline import track_log
+    from qada_gtsam.pipelines.track import track_log
 
     simulated, _, data = _surveyed_log(6, 6.0, 0.01)
     tracked = track_log(data, simulated.receiver, mode="smooth")

@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 
 from qada_gtsam.config import ReceiverSpec, save_receiver
-from qada_gtsam.pipelines.log_pipeline import LogCalibration, calibrated_receiver
+from qada_gtsam.pipelines.calibrate import LogCalibration, calibrated_receiver
 
 
 def residuals_path(receiver_path: str | Path) -> Path:

@@ -13,7 +13,7 @@ from enum import StrEnum
 
 
 class TrackMode(StrEnum):
-    """``qada track --mode`` (:data:`qada_gtsam.pipelines.log_pipeline.TRACK_MODES`)."""
+    """``qada track --mode`` (:data:`qada_gtsam.pipelines.common.TRACK_MODES`)."""
 
     EPOCH = "epoch"
     SMOOTH = "smooth"
@@ -68,7 +68,7 @@ class Solver(StrEnum):
 
 
 class CalibrationKind(StrEnum):
-    """``qada calibrate --kind`` (:data:`qada_gtsam.pipelines.log_pipeline.CALIBRATION_KINDS`)."""
+    """``qada calibrate --kind`` (:data:`qada_gtsam.pipelines.calibrate.CALIBRATION_KINDS`)."""
 
     AUTO = "auto"
     BENCH = "bench"

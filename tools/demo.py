@@ -19,7 +19,8 @@ import numpy as np
 
 from qada_gtsam.config import load_led_map, load_receiver, read_yaml
 from qada_gtsam.intrinsics import Intrinsics
-from qada_gtsam.pipelines.log_pipeline import calibrate_log, track_log
+from qada_gtsam.pipelines.calibrate import calibrate_log
+from qada_gtsam.pipelines.track import track_log
 from qada_gtsam.rss_log import log_epochs
 from qada_gtsam.scenarios.catalog import datasets_dir
 from qada_gtsam.tools.bags import read_bag

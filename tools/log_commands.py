@@ -1,6 +1,6 @@
 """Commands on logged data: ``qada simulate``, ``calibrate``, ``track``, ``evaluate``, ``report``.
 
-Each parses its options, reads files, calls the library (:mod:`qada_gtsam.pipelines.log_pipeline`,
+Each parses its options, reads files, calls the library (:mod:`qada_gtsam.pipelines`,
 :mod:`qada_gtsam.trajectory_metrics`) and writes; none overwrites a file without ``--force``.
 """
 
@@ -234,7 +234,8 @@ def calibrate(
     RSS unit), written with the calibration. The fit test runs once the files are written."""
     from dataclasses import replace
 
-    from qada_gtsam.pipelines.log_pipeline import calibrate_log, calibration_fit, check_measurement
+    from qada_gtsam.pipelines.calibrate import calibrate_log, calibration_fit
+    from qada_gtsam.pipelines.common import check_measurement
     from qada_gtsam.tools.bags import Topics
     from qada_gtsam.tools.calibration_files import record_fit, residuals_path, save_calibration
 
@@ -367,7 +368,8 @@ def track(
     from dataclasses import replace
 
     from qada_gtsam.factors.motion import motion_prior
-    from qada_gtsam.pipelines.log_pipeline import check_measurement, check_solver, track_fit, track_log
+    from qada_gtsam.pipelines.common import check_measurement
+    from qada_gtsam.pipelines.track import check_solver, track_fit, track_log
     from qada_gtsam.tools.bags import Topics
     from qada_gtsam.tools.trajectory_files import covariance_path, write_tum
 
@@ -395,7 +397,7 @@ def track(
     with console.status(f"tracking ({mode}) ..."):
         if imu is not None:
             from qada_gtsam.imu.spec import load_imu
-            from qada_gtsam.pipelines.log_pipeline import track_log_inertial
+            from qada_gtsam.pipelines.track import track_log_inertial
 
             if log.imu is None:
                 raise ValueError(f"{bag} has no IMU messages on {imu_topic}: give the topic with "

@@ -82,7 +82,8 @@ def drift_job(bag: str, leds: str, receiver: str, mode: str) -> dict:
     from qada_gtsam.config import load_led_map, load_receiver
     from qada_gtsam.online.graph_tracker import track_online
     from qada_gtsam.online.update_clock import UpdateClock
-    from qada_gtsam.pipelines.log_pipeline import Latency, with_log_noise_level
+    from qada_gtsam.pipelines.common import with_log_noise_level
+    from qada_gtsam.pipelines.track import Latency
     from qada_gtsam.rss_log import log_epochs
     from qada_gtsam.tools.bags import read_bag
 

@@ -24,7 +24,8 @@ import numpy as np
 from qada_gtsam.assessment.fit_test import FIT_ALPHA
 from qada_gtsam.experiments.parallel import run_chunks, trial_chunks
 from qada_gtsam.intrinsics import PARAMETER_NAMES, full_covariance
-from qada_gtsam.pipelines.log_pipeline import calibrate_log, track_log
+from qada_gtsam.pipelines.calibrate import calibrate_log
+from qada_gtsam.pipelines.track import track_log
 from qada_gtsam.rss_log import log_epochs
 from qada_gtsam.scenarios import load_scenario
 from qada_gtsam.simulated_logs import bench_log, office_circle_log

@@ -3,7 +3,7 @@
 Per power and trial an office-circle log (:func:`~qada_gtsam.simulated_logs.office_circle_log`:
 50 Hz, the paper's 25 LEDs, wobble, a random start on the circle and random wobble phases),
 imported as a bag would be (:func:`~qada_gtsam.rss_log.log_epochs`, with its dark rule), then
-tracked by :func:`~qada_gtsam.pipelines.log_pipeline.track_log` in every mode, as ``qada track`` does.
+tracked by :func:`~qada_gtsam.pipelines.track.track_log` in every mode, as ``qada track`` does.
 Against the truth, per mode:
 
 - the error along the boresight (the estimate's z axis, estimate minus truth, m) beside the
@@ -25,7 +25,8 @@ from dataclasses import asdict, dataclass, replace
 import numpy as np
 
 from qada_gtsam.evaluation import nees_in_band
-from qada_gtsam.pipelines.log_pipeline import TRACK_MODES, track_log
+from qada_gtsam.pipelines.common import TRACK_MODES
+from qada_gtsam.pipelines.track import track_log
 from qada_gtsam.rss_log import log_epochs
 from qada_gtsam.simulated_logs import office_circle_log
 

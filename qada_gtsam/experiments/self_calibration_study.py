@@ -7,9 +7,9 @@ its design value (``true_h_m`` against ``design_h_m``) and whose misalignment is
 gains drawn within ``+-gain_spread``, a dead cross of ``quadrant_gap`` and luminaires of
 ``led_radius`` (an :class:`~qada_gtsam.simulation.AsBuiltTruth`, as ``qada montecarlo
 as-built`` draws them). The log is calibrated as ``qada calibrate --kind moving`` does
-(:func:`~qada_gtsam.pipelines.log_pipeline.calibrate_log`), the receiver file it would write is built and
-read back (:func:`~qada_gtsam.pipelines.log_pipeline.calibrated_receiver`), and the same log is tracked
-with it in each mode as ``qada track`` does (:func:`~qada_gtsam.pipelines.log_pipeline.track_log`): the
+(:func:`~qada_gtsam.pipelines.calibrate.calibrate_log`), the receiver file it would write is built and
+read back (:func:`~qada_gtsam.pipelines.calibrate.calibrated_receiver`), and the same log is tracked
+with it in each mode as ``qada track`` does (:func:`~qada_gtsam.pipelines.track.track_log`): the
 poses' covariances carry the file's parameter covariance (the consider form). With
 ``compare_exact`` each mode also tracks with the file's parameters taken as exact (what ``qada
 track`` reported before), and ``smooth`` with the true parameters (the APE of a perfect
@@ -31,7 +31,9 @@ import numpy as np
 from qada_gtsam.config import ReceiverSpec
 from qada_gtsam.evaluation import nees_in_band, pose_errors, pose_nees
 from qada_gtsam.intrinsics import PARAMETER_NAMES, Intrinsics, ReceiverModel
-from qada_gtsam.pipelines.log_pipeline import TRACK_MODES, calibrate_log, calibrated_receiver, track_log
+from qada_gtsam.pipelines.calibrate import calibrate_log, calibrated_receiver
+from qada_gtsam.pipelines.common import TRACK_MODES
+from qada_gtsam.pipelines.track import track_log
 from qada_gtsam.rss_log import log_epochs
 from qada_gtsam.scenarios import load_scenario
 from qada_gtsam.simulated_logs import office_circle_log

@@ -15,8 +15,8 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from qada_gtsam.pipelines.log_pipeline import track_log
 from qada_gtsam.pipelines.survey import survey_logs
+from qada_gtsam.pipelines.track import track_log
 from qada_gtsam.rss_log import log_epochs
 from qada_gtsam.simulated_logs import office_circle_log
 from qada_gtsam.trajectory_metrics import umeyama_alignment

@@ -10,7 +10,8 @@ from numpy.typing import NDArray
 
 from qada_gtsam.assessment.fit_test import FitTest, residual_fit
 from qada_gtsam.config import LedMap, ReceiverSpec
-from qada_gtsam.pipelines.log_pipeline import LogTrack, with_log_noise_level
+from qada_gtsam.pipelines.common import with_log_noise_level
+from qada_gtsam.pipelines.track import LogTrack
 from qada_gtsam.rss_log import LogEpochs, RssLog, log_epochs
 from qada_gtsam.smoothing.map_survey import MIN_EPOCHS_SEEN, SurveyResult, survey_map
 from qada_gtsam.trajectory_metrics import PoseTrack
