@@ -10,7 +10,7 @@ from typing import Annotated
 import typer
 from typer.core import TyperGroup
 
-from qada_gtsam.tools import consistency_commands, console, log_commands, survey_commands
+from qada_gtsam.tools import console, log_commands, survey_commands
 from qada_gtsam.tools.console import Table
 from qada_gtsam.tools.failures import (
     bug_message,
@@ -20,7 +20,20 @@ from qada_gtsam.tools.failures import (
     set_debug,
     traceback_text,
 )
-from qada_gtsam.tools.study_commands import bound_app, compare, montecarlo_app, reproduce
+from qada_gtsam.tools.studies import (
+    as_built,
+    calibration,
+    comparison,
+    consistency,
+    figures,
+    imu,
+    measurements,
+    pose,
+    self_calibration,
+    survey,
+    trajectory,
+)
+from qada_gtsam.tools.studies.common import bound_app, montecarlo_app
 
 
 class Interrupted(Exception):
@@ -191,12 +204,24 @@ app.command(short_help="APE and RPE of a trajectory against ground truth, as evo
             )(log_commands.evaluate)
 app.command(short_help="Plots and a Markdown summary of a tracking run.")(log_commands.report)
 app.command(short_help="Refine a surveyed LED map from moving logs.")(survey_commands.survey)
+bound_app.command("calibration")(calibration.bound_calibration)
+montecarlo_app.command("calibration")(calibration.montecarlo_calibration)
+montecarlo_app.command("measurements")(measurements.montecarlo_measurements)
+bound_app.command("pose")(pose.bound_pose)
+montecarlo_app.command("pose")(pose.montecarlo_pose)
+montecarlo_app.command("trajectory")(trajectory.montecarlo_trajectory)
+montecarlo_app.command("as-built")(as_built.montecarlo_as_built)
+montecarlo_app.command("survey")(survey.montecarlo_survey)
+montecarlo_app.command("imu")(imu.montecarlo_imu)
+montecarlo_app.command("extrinsic")(imu.montecarlo_extrinsic)
+montecarlo_app.command("self-calibration")(self_calibration.montecarlo_self_calibration)
+montecarlo_app.command("consistency")(consistency.montecarlo_consistency)
 app.add_typer(bound_app, name="bound")
-montecarlo_app.command("consistency")(consistency_commands.montecarlo_consistency)
 app.add_typer(montecarlo_app, name="montecarlo")
 app.command(short_help="The proposed estimators against PnP and BAS (Fig. 5a and Fig. 7)."
-            )(compare)
-app.command(short_help="Regenerate a figure of the paper's section 4 (CSV, PNG, JSON).")(reproduce)
+            )(comparison.compare)
+app.command(short_help="Regenerate a figure of the paper's section 4 (CSV, PNG, JSON)."
+            )(figures.reproduce)
 
 
 #: BLAS threads of a command unless the environment sets them: the work is batches of small

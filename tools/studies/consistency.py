@@ -9,7 +9,7 @@ from typing import Annotated
 import typer
 
 from qada_gtsam.tools import console
-from qada_gtsam.tools.study_commands import JsonOption, SeedOption, TrialsOption, run_with_progress
+from qada_gtsam.tools.studies.common import JsonOption, SeedOption, TrialsOption, run_with_progress
 
 
 def montecarlo_consistency(

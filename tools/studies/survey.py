@@ -1,0 +1,64 @@
+"""``qada montecarlo survey``: refining a surveyed LED map from simulated logs
+(:func:`~qada_gtsam.experiments.survey_study.run_survey_study`).
+
+Each command parses its options, calls the study and prints its tables or JSON.
+"""
+
+from __future__ import annotations
+
+import json
+from typing import Annotated
+
+import typer
+
+from qada_gtsam.tools import console
+from qada_gtsam.tools.console import Table
+from qada_gtsam.tools.studies.common import (
+    JsonOption,
+    SeedOption,
+    TrialsOption,
+    run_with_progress,
+)
+
+
+def montecarlo_survey(
+    trials: TrialsOption = 20,
+    seed: SeedOption = 0,
+    duration_s: Annotated[float, typer.Option(help="Log duration, s (office circle, 50 Hz).")] = 20.0,
+    power_w: Annotated[float, typer.Option(help="LED power Pt, W (> 0).")] = 5.0,
+    map_std: Annotated[float, typer.Option(help="Survey error per axis, m (0: the exact map, "
+                                           "stated as 5 mm).")] = 0.005,
+    use_ground_truth: Annotated[bool, typer.Option(
+        "--use-ground-truth", help="The logs' poses as position priors (motion capture).")] = False,
+    ground_truth_std: Annotated[float, typer.Option(help="Their std, m.")] = 0.001,
+    as_json: JsonOption = False,
+) -> None:
+    """Refine a surveyed LED map from simulated office logs (qada survey's job) over --trials
+    seeds: the refined LEDs' error against the survey's, their reported std against their
+    actual error, and the smoother's APE with the exact, surveyed and refined maps."""
+    from qada_gtsam.experiments.survey_study import SurveyStudy, run_survey_study
+
+    study = SurveyStudy(trials=trials, seed=seed, duration_s=duration_s, power_w=power_w,
+                        map_std=map_std, use_ground_truth=use_ground_truth,
+                        ground_truth_std=ground_truth_std)
+    result = run_with_progress("survey trials", trials, lambda tick: run_survey_study(study, tick))
+    if as_json:
+        print(json.dumps(result, indent=2))
+        return
+    summary = result["summary"]
+    table = Table(title=f"LED map survey: {trials} trials of {duration_s:g} s, survey error "
+                        f"{map_std * 1e3:g} mm per axis")
+    table.add_column("")
+    table.add_column("value", justify="right")
+    for key, label, scale in (("ape_exact", "APE, exact map (cm)", 100),
+                              ("ape_surveyed", "APE, surveyed map (cm)", 100),
+                              ("ape_refined", "APE, refined map (cm)", 100),
+                              ("led_rms_before", "LED 3-D RMS error, survey (mm)", 1e3),
+                              ("led_rms_after", "LED 3-D RMS error, refined (mm)", 1e3),
+                              ("led_rms_reported", "LED 3-D RMS reported std (mm)", 1e3),
+                              ("led_error_ratio", "refined / survey LED error", 1),
+                              ("ape_ratio_to_exact", "APE refined / exact", 1),
+                              ("actual_over_reported", "LED actual / reported", 1),
+                              ("survey_over_smooth_time", "survey time / smooth time", 1)):
+        table.add_row(label, f"{summary[key] * scale:.3g}")
+    console.show(table)
