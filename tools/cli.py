@@ -10,7 +10,13 @@ from typing import Annotated
 import typer
 from typer.core import TyperGroup
 
-from qada_gtsam.tools import console, log_commands, survey_commands
+from qada_gtsam.tools import (
+    console,
+    evaluate_commands,
+    log_commands,
+    simulate_command,
+    survey_commands,
+)
 from qada_gtsam.tools.console import Table
 from qada_gtsam.tools.failures import (
     bug_message,
@@ -195,14 +201,14 @@ def bench(
 
 
 app.command(short_help="Simulate a scenario into a bag with ground truth, optionally faulty "
-                        "or as built.")(log_commands.simulate)
+                        "or as built.")(simulate_command.simulate)
 app.command(short_help="Estimate the receiver's parameters from a bench or a moving log, poses "
                         "unknown.")(log_commands.calibrate)
 app.command(short_help="Estimate the receiver's poses over a bag and write a TUM trajectory."
             )(log_commands.track)
 app.command(short_help="APE and RPE of a trajectory against ground truth, as evo computes them."
-            )(log_commands.evaluate)
-app.command(short_help="Plots and a Markdown summary of a tracking run.")(log_commands.report)
+            )(evaluate_commands.evaluate)
+app.command(short_help="Plots and a Markdown summary of a tracking run.")(evaluate_commands.report)
 app.command(short_help="Refine a surveyed LED map from moving logs.")(survey_commands.survey)
 bound_app.command("calibration")(calibration.bound_calibration)
 montecarlo_app.command("calibration")(calibration.montecarlo_calibration)

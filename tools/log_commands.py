@@ -1,7 +1,10 @@
-"""Commands on logged data: ``qada simulate``, ``calibrate``, ``track``, ``evaluate``, ``report``.
+"""Commands on logged data: ``qada calibrate`` and ``track``, and what the commands on logs share
+(their options, reading a log, running a diagnostic after the outputs are written);
+``qada simulate`` is :mod:`~qada_gtsam.tools.simulate_command`, ``evaluate`` and ``report``
+:mod:`~qada_gtsam.tools.evaluate_commands`.
 
-Each parses its options, reads files, calls the library (:mod:`qada_gtsam.pipelines`,
-:mod:`qada_gtsam.trajectory_metrics`) and writes; none overwrites a file without ``--force``.
+Each parses its options, reads files, calls the library (:mod:`qada_gtsam.pipelines`) and
+writes; none overwrites a file without ``--force``.
 """
 
 from __future__ import annotations
@@ -18,14 +21,12 @@ from qada_gtsam.tools import fault_options as faults_cli
 from qada_gtsam.tools import measurement_options as measurement_cli
 from qada_gtsam.tools import receiver_options as receiver_cli
 from qada_gtsam.tools.choices import (
-    BagFormat,
     CalibrationKind,
     LambertianOrder,
     Measurement,
     Model,
     Motion,
     Robust,
-    Scenario,
     Solver,
     TrackMode,
     Weighting,
@@ -35,7 +36,7 @@ from qada_gtsam.tools.console import Table
 from qada_gtsam.tools.failures import debug_requested, describe, traceback_text
 
 if TYPE_CHECKING:  # the library is imported by each command, so that --help stays fast
-    from qada_gtsam.rss_log import LogEpochs, PoseTrack
+    from qada_gtsam.rss_log import LogEpochs
     from qada_gtsam.tools.bags import Topics
 
 Result = TypeVar("Result")
@@ -95,105 +96,6 @@ def load_log(bag: Path, leds: Path, receiver: Path, topics: Topics) -> tuple[Log
         console.warning(f"{bag}: {log.broken_off}; the epochs read around the damage are used, "
                         "the lost messages counted")
     return data, (log, spec)
-
-
-def simulate(
-    scenario: Annotated[Scenario, typer.Argument(help="paper_office (the office circle) or "
-                                                 "paper_bench (a bench calibration log).")],
-    output: Annotated[Path, typer.Option("-o", "--output", help="Bag to write (a folder for mcap "
-                                         "and sqlite3, a .bag file for ros1).")],
-    storage: Annotated[BagFormat, typer.Option("--format", help="Bag storage.")] = BagFormat.MCAP,
-    power_w: Annotated[float, typer.Option(help="Office LED power Pt, W.")] = 5.0,
-    duration_s: Annotated[float, typer.Option(help="Office log duration, s.")] = 60.0,
-    speed: Annotated[float, typer.Option(help="Speed along the circle, m/s.")] = 0.5,
-    rate_hz: Annotated[float, typer.Option(help="Office sample rate, Hz.")] = 50.0,
-    wobble_deg: Annotated[float, typer.Option(help="Roll/pitch wobble amplitude, degrees.")] = 10.0,
-    receiver: Annotated[Path | None, typer.Option(
-        "--receiver", help="Office: the receiver as its user knows it (design intrinsics); "
-        "default the scenario's.")] = None,
-    true_intrinsics: Annotated[tuple[float, float, float] | None, typer.Option(
-        help="Office: UM VM H (m) of the simulated receiver; default the receiver's.")] = None,
-    poses: Annotated[int, typer.Option(min=2, help="Bench: receiver poses.")] = 8,
-    epochs_per_pose: Annotated[int, typer.Option(min=1, help="Bench: samples per pose.")] = 5,
-    snr_db: Annotated[float, typer.Option(help="Bench: effective SNR, dB.")] = 55.0,
-    per_led: Annotated[bool, typer.Option("--per-led", help="One qada_msgs/QuadRss per LED "
-                                          "instead of one QuadRssArray per epoch.")] = False,
-    seed: Annotated[int, typer.Option(help="Seed of the random generator.")] = 0,
-    power_sigma: faults_cli.PowerSigmaOption = 0.0,
-    outlier_fraction: faults_cli.OutlierFractionOption = 0.0,
-    outage: faults_cli.OutageOption = 0.0,
-    outage_start: faults_cli.OutageStartOption = 0.5,
-    aperture_block: faults_cli.ApertureBlockOption = 0.0,
-    stamp_jitter_ms: faults_cli.StampJitterOption = 0.0,
-    gaps: faults_cli.GapsOption = 0,
-    gap_s: faults_cli.GapLengthOption = 1.0,
-    quadrant_gains: receiver_cli.QuadrantGainsOption = None,
-    quadrant_gap: receiver_cli.QuadrantGapOption = 0.0,
-    led_radius: receiver_cli.LedRadiusOption = 0.0,
-    imu: ImuOption = None,
-    force: ForceOption = False,
-) -> None:
-    """Simulate a scenario into a bag with ground truth (/ground_truth/pose); the fault options
-    make a faulty log (see ROBUSTNESS.md), the as-built options a real receiver (unequal
-    quadrant gains, a dead cross) under extended luminaires.
-
-    Next to the bag it writes <name>.leds.yaml (the LED map), <name>.receiver.yaml (the receiver
-    as its user knows it: design intrinsics, ideal quadrants, noise level) and <name>.truth.yaml
-    (the simulated receiver's true parameters, m; with --imu also the IMU's true biases at the
-    start and the end). --imu (office) adds an IMU stream on /imu (its frame, its clock, lever
-    arm, noise and bias random walk at the file's densities, initial biases drawn).
-    """
-    import numpy as np
-
-    from qada_gtsam.config import load_receiver, save_led_map, save_receiver, write_yaml
-    from qada_gtsam.faults import fault_generator
-    from qada_gtsam.intrinsics import Intrinsics
-    from qada_gtsam.simulated_logs import bench_log, office_circle_log
-    from qada_gtsam.tools.bags import write_bag
-
-    scenario, storage = plain(scenario, storage)
-    rng = np.random.default_rng(seed)
-    as_built = receiver_cli.as_built_truth(quadrant_gains, quadrant_gap, led_radius)
-    faults = {"as_built": as_built, "power_sigma": power_sigma, "fault_rng": fault_generator(seed, 0),
-              "faults": faults_cli.fault_settings(outage, outage_start, outlier_fraction,
-                                                  aperture_block, stamp_jitter_ms, gaps, gap_s)}
-    targets = [output] + [sidecar(output, kind) for kind in ("leds", "receiver", "truth")]
-    existing = [str(t) for t in targets if t.exists()]
-    if existing and not force:
-        raise FileExistsError(f"{', '.join(existing)} exist(s); choose another output or pass --force")
-    imu_spec = None
-    if imu is not None:
-        from qada_gtsam.imu.spec import load_imu
-
-        if scenario != "paper_office":
-            raise ValueError("--imu simulates a moving receiver: use it with paper_office")
-        imu_spec = load_imu(imu)
-    if scenario == "paper_office":
-        simulated = office_circle_log(
-            rng, power_w=power_w, duration_s=duration_s, speed_m_s=speed, rate_hz=rate_hz,
-            wobble_deg=wobble_deg, receiver=load_receiver(receiver) if receiver else None,
-            true_intrinsics=Intrinsics(*true_intrinsics) if true_intrinsics else None,
-            imu=imu_spec, **faults)
-    elif scenario == "paper_bench":
-        simulated = bench_log(rng, poses=poses, epochs_per_pose=epochs_per_pose, snr_db=snr_db,
-                              **faults)
-    else:
-        raise ValueError(f"unknown scenario {scenario!r}: use paper_office or paper_bench")
-    with console.progress(f"writing {output.name}") as tick:
-        write_bag(output, simulated.log, storage=storage, per_led=per_led, overwrite=force,
-                  progress=tick)
-    save_led_map(simulated.led_map, targets[1], overwrite=force)
-    save_receiver(simulated.receiver, targets[2], overwrite=force)
-    write_yaml({"version": 1, "true_intrinsics": simulated.true_intrinsics.to_dict(),
-                "true_parameters": simulated.true_intrinsics.parameters_dict(),
-                "as_built": simulated.as_built.to_dict(),
-                **({} if simulated.imu is None else {"imu_biases": {
-                    "order": "gyroscope xyz (rad/s), accelerometer xyz (m/s^2)",
-                    "start": simulated.imu.biases[0].tolist(),
-                    "end": simulated.imu.biases[-1].tolist()}}),
-                "scenario": scenario, "seed": seed}, targets[3], overwrite=force)
-    console.out(f"wrote {output} ({len(simulated.log)} epochs, {storage}) and "
-                f"{', '.join(str(t) for t in targets[1:])}")
 
 
 def calibrate(
@@ -515,92 +417,6 @@ def _print_fit(fit) -> None:
         console.note(fit.summary(), style="yellow")
     else:
         console.out(fit.summary())
-
-
-def ground_truth_of(source: Path, truth_topic: str = "/ground_truth/pose") -> PoseTrack:
-    """Ground truth from a TUM file or from a bag's PoseStamped topic."""
-    from qada_gtsam.tools.bags import Topics, read_bag
-    from qada_gtsam.tools.trajectory_files import read_tum
-
-    if source.is_file() and source.suffix in (".tum", ".txt"):
-        return read_tum(source)
-    log = read_bag(source, Topics(ground_truth=truth_topic))
-    if log.ground_truth is None:
-        raise ValueError(f"{source} has no ground truth on {truth_topic!r} (name it with "
-                         "--gt-topic)")
-    return log.ground_truth
-
-
-def evaluate(
-    trajectory: Annotated[Path, typer.Argument(help="Estimated trajectory, TUM.")],
-    ground_truth: Annotated[Path, typer.Option("--ground-truth", help="A bag with ground truth, or "
-                                               "a TUM file.")],
-    align: Annotated[bool, typer.Option("--align", help="Umeyama SE(3) alignment first (evo's "
-                                        "--align).")] = False,
-    max_diff_s: Annotated[float, typer.Option("--max-diff", help="Largest stamp difference to "
-                                              "associate poses, s.")] = 0.01,
-    gt_topic: TruthTopicOption = "/ground_truth/pose",
-    as_json: JsonOption = False,
-) -> None:
-    """APE and RPE of a trajectory against ground truth, as evo computes them (positions in m,
-    angles in rad; RPE between consecutive poses)."""
-    from qada_gtsam.tools.trajectory_files import read_tum
-    from qada_gtsam.trajectory_metrics import evaluate_trajectory
-
-    result = evaluate_trajectory(read_tum(trajectory), ground_truth_of(ground_truth, gt_topic),
-                                 align=align, max_difference_s=max_diff_s)
-    if as_json:
-        print(json.dumps(result.to_dict(), indent=2))
-        return
-    table = Table(title=f"{trajectory.name} against {ground_truth.name} ({result.associated} poses"
-                        f"{', aligned' if align else ''})")
-    for column in ("", "rmse", "mean", "median", "std", "max"):
-        table.add_column(column, justify="right")
-    for label, stats in (("APE position (m)", result.ape_position),
-                         ("APE orientation (rad)", result.ape_orientation),
-                         ("RPE position (m)", result.rpe_position),
-                         ("RPE orientation (rad)", result.rpe_orientation)):
-        table.add_row(label, *(f"{getattr(stats, key):.5f}"
-                               for key in ("rmse", "mean", "median", "std", "max")))
-    console.show(table)
-    if result.unmatched:
-        console.note(f"{result.unmatched} estimated poses had no ground truth within "
-                     f"{max_diff_s} s and were not evaluated")
-
-
-def report(
-    trajectory: Annotated[Path, typer.Argument(help="Estimated trajectory, TUM.")],
-    bag: Annotated[Path, typer.Option("--bag", help="The bag it was estimated from (RSS, and ground "
-                                      "truth when present).")],
-    leds: LedsOption,
-    receiver: ReceiverOption,
-    output: Annotated[Path, typer.Option("-o", "--output", help="Folder for the PNG plots and "
-                                         "report.md.")],
-    calibration: Annotated[Path | None, typer.Option(
-        help="Calibrated receiver YAML written by `qada calibrate` (its residual CSV is read "
-        "from beside it).")] = None,
-    rss_topic: RssTopicOption = "/qada/rss",
-    gt_topic: TruthTopicOption = "/ground_truth/pose",
-    force: ForceOption = False,
-) -> None:
-    """Plots (trajectory against ground truth, errors over time, RSS and SNR per LED, calibration
-    residuals; with a map refined by qada survey, the surveyed against the refined LED
-    positions) and a Markdown summary of a tracking run."""
-    from qada_gtsam.config import load_led_map, read_yaml
-    from qada_gtsam.tools.bags import Topics
-    from qada_gtsam.tools.report import write_report
-
-    data, (log, spec) = load_log(bag, leds, receiver, Topics(rss=rss_topic, ground_truth=gt_topic))
-    from qada_gtsam.tools.calibration_files import residuals_path
-
-    calibration_data = None
-    if calibration is not None:
-        residual_csv = residuals_path(calibration)
-        calibration_data = (read_yaml(calibration), residual_csv if residual_csv.exists() else None)
-    paths = write_report(output, trajectory, log, data, load_led_map(leds), spec,
-                         calibration=calibration_data, map_document=read_yaml(leds),
-                         overwrite=force)
-    console.out(f"wrote {len(paths)} files to {output}: " + ", ".join(p.name for p in paths))
 
 
 def _fail(message: str) -> int:
