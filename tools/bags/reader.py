@@ -104,11 +104,8 @@ def read_bag(path: str | Path, topics: Topics = DEFAULT_TOPICS,
     ros_version = 1 if path.suffix == ".bag" else 2
     expected: int | None = None
     partial: RssLog | None = None
-    from qada_gtsam.tools.bags.salvage import (
-        read_mcap_chunks,
-        read_ros1_chunks,
-        ros1_listed_messages,
-    )
+    from qada_gtsam.tools.bags.salvage import read_mcap_chunks
+    from qada_gtsam.tools.bags.salvage_ros1 import read_ros1_chunks, ros1_listed_messages
 
     # rosbags counts a ROS 1 bag's messages by the index records after each chunk; the chunk
     # infos of its index count them on their own, and a damaged index record shows as fewer
