@@ -1,4 +1,7 @@
-"""CRB and MCRB of the QADA estimators (paper section 3.2)."""
+"""CRB and MCRB of the QADA estimators (paper section 3.2): the problem (``problem.py``), the
+normalized differences' bounds (``normdiff_bounds.py``) and the raw RSS's (``rss_bounds.py``).
+It imports the model, the graphs' RSS variables, and the per-epoch estimator and the calibration
+for the pseudo-true parameters (the estimator's solve on the expected data)."""
 
 from qada_gtsam.bounds.normdiff_bounds import Bounds, compute_bounds
 from qada_gtsam.bounds.problem import BoundProblem

@@ -1,4 +1,5 @@
-"""Scenarios of the paper (bench, office) as data and generators."""
+"""Scenarios of the paper (bench, office) as data and generators. It imports the model layer
+only."""
 
 from qada_gtsam.scenarios.catalog import BenchScenario, OfficeScenario, datasets_dir, load_scenario
 
