@@ -9,11 +9,13 @@ factor's module. The sequence of current modules, with repeats merged, is a list
 
 - ``moves``: changes of the current module (stays - 1);
 - ``returns``: moves into a module already left earlier in the run;
-- ``modules``: distinct product modules entered.
+- ``modules``: distinct product modules entered;
+- ``distinct_moves``: distinct (from, to) module pairs among the moves, every loop counted once.
 
 Loops count once per pass: a smoother iteration that calls into three modules per epoch adds six
-moves per epoch. The counts are deterministic for a given code and log (no clock decides a path
-in ``--mode smooth``), so two versions of the code can be compared on the same files.
+moves per epoch (``distinct_moves`` counts each pair once). The counts are deterministic for a
+given code and log (no clock decides a path in ``--mode smooth``), so two versions of the code
+can be compared on the same files.
 """
 
 from __future__ import annotations
@@ -93,7 +95,7 @@ class ModuleTrace:
                 returns_to[module] += 1
         pairs = Counter(zip(self.stays, self.stays[1:], strict=False))
         return {"calls": self.calls, "stays": len(self.stays), "moves": max(len(self.stays) - 1, 0),
-                "returns": returns, "modules": len(set(self.stays)),
+                "returns": returns, "modules": len(set(self.stays)), "distinct_moves": len(pairs),
                 "returns_to": dict(returns_to.most_common(top)),
                 "moves_between": {f"{a} -> {b}": count for (a, b), count in pairs.most_common(top)}}
 
@@ -147,7 +149,8 @@ def main() -> None:
         return
     print(result["command"])
     print(f"product calls {result['calls']}, moves between modules {result['moves']}, "
-          f"returns to a module already left {result['returns']}, modules {result['modules']}")
+          f"returns to a module already left {result['returns']}, modules {result['modules']}, "
+          f"distinct moves {result['distinct_moves']}")
     print("most returns to:", ", ".join(f"{k} {v}" for k, v in result["returns_to"].items()))
 
 

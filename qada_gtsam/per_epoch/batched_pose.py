@@ -113,6 +113,12 @@ class PaddedEpochs:
         return self.mask.sum(axis=1)
 
 
+def led_counts(epochs: Sequence[EpochObservation]) -> NDArray[np.int64]:
+    """LEDs of each epoch, shape (B,), read from the epochs' arrays once."""
+    return np.fromiter((epoch.led_ids.size for epoch in epochs), dtype=np.int64,
+                       count=len(epochs))
+
+
 def pad_epochs(epochs: Sequence[EpochObservation], k: NDArray[np.float64], receiver: ReceiverSpec,
                weighting: Weighting,
                weights_mu: Sequence[NDArray[np.float64] | None] | None = None) -> PaddedEpochs:
@@ -121,7 +127,7 @@ def pad_epochs(epochs: Sequence[EpochObservation], k: NDArray[np.float64], recei
     a reference that does not depend on the epoch's noise,
     :func:`~qada_gtsam.assessment.dark_rule.weights_mu_at`)."""
     count = len(epochs)
-    sizes = np.array([len(e) for e in epochs], dtype=np.int64)
+    sizes = led_counts(epochs)
     width = max(1, int(sizes.max(initial=0)))
     mask = np.arange(width) < sizes[:, None]
     positions = np.zeros((count, width, 3))
@@ -130,7 +136,7 @@ def pad_epochs(epochs: Sequence[EpochObservation], k: NDArray[np.float64], recei
     whiteners = np.zeros((count, width, 2, 2))
     sigma_whiteners = np.zeros((count, width, 2, 2))
     if sizes.sum():
-        kept = [e for e in epochs if len(e)]
+        kept = [e for e, size in zip(epochs, sizes, strict=True) if size]
         flat_t = np.concatenate([e.t for e in kept])
         positions[mask] = np.concatenate([e.led_positions for e in kept])
         t[mask] = flat_t
@@ -138,7 +144,8 @@ def pad_epochs(epochs: Sequence[EpochObservation], k: NDArray[np.float64], recei
         at = flat_t
         if weights_mu is not None:
             at = np.concatenate([e.t if mu is None else mu
-                                 for e, mu in zip(epochs, weights_mu, strict=True) if len(e)])
+                                 for e, mu, size in zip(epochs, weights_mu, sizes, strict=True)
+                                 if size])
         sigma_whiteners[mask] = normdiff_whitener(at, np.concatenate([e.snr for e in kept]),
                                                   receiver.noise_correlation)
         whiteners[mask] = sigma_whiteners[mask] if weighting is Weighting.SIGMA else np.eye(2)
@@ -363,8 +370,7 @@ def estimate_poses_batched(epochs: Sequence[EpochObservation], receiver: Receive
     starts: dict[int, str] = {}  # row -> why its closed form failed
     planar_rows = np.flatnonzero(sizes >= 4) if initial is None else np.zeros(0, np.int64)
     homography = np.zeros(count, dtype=bool)  # rows with a determined homography start
-    all_leds = np.concatenate([e.led_positions for e in epochs if len(e)]) if any(
-        len(e) for e in epochs) else np.zeros((0, 3))
+    all_leds = (padded.led_positions[padded.mask] if padded.mask.any() else np.zeros((0, 3)))
     if planar_rows.size and all_leds.shape[0] >= 4 and is_coplanar(all_leds,
                                                                     NEARLY_COPLANAR):
         centroid = all_leds.mean(axis=0)
