@@ -79,7 +79,8 @@ def test_batched_covariances_equal_the_reference_graphs(weighting):
 def test_a_singular_homography_falls_back_to_the_closed_form():
     """4 LEDs of which two coincide (with their observations) leave the plane-to-image
     homography undetermined (a singular system raised LinAlgError before)."""
-    from qada_gtsam.per_epoch.batched_pose import PaddedEpochs, homography_poses
+    from qada_gtsam.per_epoch.batched_pose import homography_poses
+    from qada_gtsam.per_epoch.padding import PaddedEpochs
 
     epochs, receiver = office_path_epochs(1, seed=2)
     epoch = epochs[0].subset(np.arange(4))
@@ -87,7 +88,7 @@ def test_a_singular_homography_falls_back_to_the_closed_form():
     positions[3], t[3] = positions[0], t[0]
     degenerate = type(epoch)(epoch.led_ids, positions, t, epoch.snr, epoch.noise_known)
     from qada_gtsam.factors.normdiff import Weighting
-    from qada_gtsam.per_epoch.batched_pose import pad_epochs
+    from qada_gtsam.per_epoch.padding import pad_epochs
 
     padded: PaddedEpochs = pad_epochs([degenerate], receiver.intrinsics.model_vector(), receiver,
                                       Weighting.SIGMA)

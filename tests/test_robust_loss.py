@@ -22,7 +22,8 @@ from qada_gtsam.factors.normdiff import (
 from qada_gtsam.intrinsics import Intrinsics
 from qada_gtsam.model.measurement import predict_mu
 from qada_gtsam.model.observation import normdiff_whitener
-from qada_gtsam.per_epoch.batched_pose import _cost_and_system, pad_epochs
+from qada_gtsam.per_epoch.batched_pose import _cost_and_system
+from qada_gtsam.per_epoch.padding import pad_epochs
 from qada_gtsam.scenarios import load_scenario
 from tests.helpers import bench_epochs, central_difference
 from tests.test_factors import numerical_jacobians

@@ -42,7 +42,8 @@ from qada_gtsam.factors.normdiff import Weighting, whitened_residuals
 from qada_gtsam.graphs.solver import DIAGONAL_FLOOR, damped_loop
 from qada_gtsam.intrinsics import Intrinsics
 from qada_gtsam.model import so3
-from qada_gtsam.per_epoch.batched_pose import PaddedEpochs, estimate_poses_batched, pad_epochs
+from qada_gtsam.per_epoch.batched_pose import estimate_poses_batched
+from qada_gtsam.per_epoch.padding import PaddedEpochs, pad_epochs
 from qada_gtsam.per_epoch.result import MIN_LEDS_FOR_POSE
 
 #: Epochs linearized per numpy batch (bounds the memory of the Jacobians: about 25 MB per 1000
