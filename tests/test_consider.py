@@ -425,6 +425,9 @@ def test_rss_trackers_carry_the_parameters():
                                    P3)
     for pose, reference, covariance, conditional in zip(
             online.online_poses, plain.online_poses, plain.online_covariances, held, strict=True):
+        assert (pose is None) == (reference is None)  # the same start gate's wait
+        if pose is None:
+            continue
         error = pose.localCoordinates(reference)
         assert error @ np.linalg.solve(covariance, error) < 1e-3**2
         np.testing.assert_allclose(conditional, covariance, rtol=1e-4,

@@ -74,3 +74,28 @@ def test_a_start_far_from_its_neighbour_does_not_agree():
     far = StartCandidate(0.02, gtsam.Pose3(gtsam.Rot3(), np.array([3.32, 2.5, 1.2])), covariance)
     assert gate.agree(here, near)
     assert not gate.agree(here, far)
+
+
+def test_an_online_start_at_low_power_does_not_settle_in_a_second_minimum():
+    """0.5 W, an independently seeded log (the consistency study's seed 2027, log 7, its first
+    4 s): the start's per-epoch estimate is 0.8 m off with a std of a metre, and the start epoch
+    keeps 3 LEDs clear of the dark rule. Its own factor's Gauss-Newton step once took ISAM2 and
+    the fixed-lag smoother into a second minimum (2.3 m off with a 10 cm std: mean NEES 904 over
+    these 4 s). With the start as its per-epoch estimate and the first second solved to
+    convergence, both stay in the right basin and their NEES stays that of chi-square(6)."""
+    from qada_gtsam.experiments.consistency_study import (
+        ConsistencyStudy,
+        consistency_log,
+        track_errors,
+    )
+    from qada_gtsam.log_pipeline import track_log
+
+    study = ConsistencyStudy(powers_w=(0.5,), trials=8, seed=2027, duration_s=4.0)
+    data, receiver, rotations, positions = consistency_log(study, 0.5, 7)
+    for mode in ("isam2", "fixed-lag"):
+        track = track_log(data, receiver, mode=mode, with_fit=False)
+        errors = track_errors(track.poses, track.covariances, rotations, positions)
+        nees = errors["nees"][np.isfinite(errors["nees"])]
+        assert track.start_waited < 20 and nees.size > 150
+        assert np.nanmax(errors["position"]) < 1.0
+        assert 3.0 < np.mean(nees) < 8.0 and np.max(nees) < 40.0

@@ -97,6 +97,8 @@ def test_quick_self_calibration_study(capsys):
         for mode in modes:
             row = trial["modes"][mode]
             assert row["considered"][:3] == ["um", "vm", "h"]
-            assert row["coverage"] == 1.0 and row["gross_epochs"] == 0
+            # the online trackers wait at the start gate (a few epochs; start_waited)
+            assert row["coverage"] >= (1.0 if mode == "smooth" else 0.95)
+            assert row["gross_epochs"] == 0
             assert 2.0 < row["nees_mean"] < 12.0, (model, mode, row)
         assert len(trial["modes"][modes[0]]["considered"]) == (3 if model == "paper" else 7)

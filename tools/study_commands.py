@@ -852,7 +852,7 @@ def montecarlo_self_calibration(
                         f"{duration_s:g} s at {power_w:g} W, {model} model, true h "
                         f"{true_h * 1e3:g} mm (design {design_h * 1e3:g})")
     for column in ("mode", "mean NEES (6)", "in 95% band", "median NEES", "APE (cm)",
-                   "worst log's NEES", "gross epochs", "NEES without them",
+                   "worst log's NEES", "gross epochs", "NEES without them", "failed logs",
                    *(("NEES, parameters exact",) if exact else ())):
         table.add_column(column, justify="right")
     for mode, row in summary["modes"].items():
@@ -860,7 +860,7 @@ def montecarlo_self_calibration(
         table.add_row(mode, f"{row['nees_mean']:.2f}", f"{row['nees_in_band']:.3f}",
                       f"{row['nees_median_of_log_medians']:.2f}", f"{row['ape_rms_m'] * 100:.3g}",
                       f"{row['worst_log_nees_mean']:.3g}", str(row["gross_epochs"]),
-                      f"{row['nees_mean_without_gross']:.2f}",
+                      f"{row['nees_mean_without_gross']:.2f}", str(row["failed_logs"]),
                       *((f"{exact_row['nees_mean']:.3g}",) if exact_row else ()))
     console.show(table)
     h = summary["h"]

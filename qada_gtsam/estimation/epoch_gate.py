@@ -10,7 +10,8 @@ estimate, and gated so that no pose is reported outside the covariance that come
    exceeds the chi-square quantile ``1 - consistency_alpha`` with ``2 N - 6`` degrees of freedom
    (:class:`~qada_gtsam.estimation.outliers.OutlierTest`) is withheld (``None``), counted. It
    needs an absolute noise level (the receiver file's ``noise_std`` or the log's dark quadrants);
-   without one no epoch is tested.
+   without one no epoch is tested. An epoch whose covariance is singular (a rank-deficient
+   information) is withheld too, counted with them.
 3. **A second minimum.** LEDs on one plane (a ceiling) admit a second pose that explains them
    (the planar flip; OpenCV's IPPE returns both). Each epoch is solved again from every
    closed-form candidate that lies beyond the estimate's 99.9% ellipsoid; where one converges
@@ -72,7 +73,8 @@ class GatedPoses:
     covariances : list of ndarray (6, 6) or None
         GTSAM's tangent ``[omega, v]`` at each pose.
     withheld : int
-        Epochs with a converged estimate that failed the consistency test.
+        Epochs with a converged estimate that failed the consistency test, or whose covariance
+        is singular (a rank-deficient information: no claim of zero uncertainty is reported).
     ambiguous : int
         Epochs with a second minimum, reported with a covariance that covers it.
     dark_rule_dropped : int
@@ -199,12 +201,27 @@ def gated_epoch_poses(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.
     inconsistent = ok & noise_known & ~(statistic <= limits)
     poses: list[gtsam.Pose3 | None] = [None] * count
     covariances: list[NDArray[np.float64] | None] = [None] * count
+    withheld = int(np.count_nonzero(inconsistent))
     for row in np.flatnonzero(ok & ~inconsistent):
+        if not _positive_definite(final.covariances[row]):  # a claim of no uncertainty
+            withheld += 1
+            continue
         poses[row], covariances[row] = _pose(batch, row), final.covariances[row]
     ambiguous = _second_minima(used, weights_mu, poses, covariances, statistic, limits,
                                noise_known, k, receiver, intrinsics)
-    return GatedPoses(poses, covariances, int(np.count_nonzero(inconsistent)), ambiguous,
-                      dropped)
+    return GatedPoses(poses, covariances, withheld, ambiguous, dropped)
+
+
+def _positive_definite(covariance: NDArray[np.float64]) -> bool:
+    """Whether a 6x6 covariance is finite and positive definite (a rank-deficient Fisher
+    information, e.g. from a degenerate geometry, gives a singular pseudo-inverse)."""
+    if not np.all(np.isfinite(covariance)):
+        return False
+    try:
+        np.linalg.cholesky(covariance)
+    except np.linalg.LinAlgError:
+        return False
+    return True
 
 
 def _second_minima(epochs, weights_mu, poses, covariances, statistic, limits, noise_known, k,

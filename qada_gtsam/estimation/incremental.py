@@ -33,7 +33,7 @@ The shared variables (intrinsics, LED gains) are never marginalized.
 from __future__ import annotations
 
 from collections import deque
-from collections.abc import Iterable
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 
 import gtsam
@@ -78,6 +78,17 @@ class _Solver:
                     own: list[int]) -> gtsam.NonlinearFactorGraph:
         self.shared |= {int(key) for key in values.keys()} - set(own)
         return self.linearizer.linearized(graph, values, self.solver)
+
+    def seed(self, graph: gtsam.NonlinearFactorGraph, solution: gtsam.Values,
+             entries: Sequence[tuple[int, float, list[int]]]) -> None:
+        """Start this fresh solver with ``graph`` linearized at ``solution``: the factors of the
+        epochs ``entries`` (epoch index, stamp s, its own keys; oldest first) in one update,
+        held as if each epoch had been added in turn. Raises as :meth:`FixedLag.update`."""
+        last_index, last_stamp, _ = entries[-1]
+        self.update(graph, solution, last_index, last_stamp,
+                    [key for _, _, keys in entries for key in keys])
+        self.window.pop()
+        self.window.extend(entries)
 
     def pose(self, key: int) -> gtsam.Pose3:
         """Current estimate of the pose ``key``."""

@@ -410,13 +410,9 @@ def _warm_up(solver, epochs, stamps, first: int, last: int, receiver: ReceiverSp
     graph.push_back(inertial_factors(intervals, spec, window_stamps, motion, first))
     graph.push_back(pin)
     solution, *_ = optimize(graph, solution, 50)
-    own = [key for index in range(first, last + 1)
-           for key in (pose_key(index), velocity_key(index), bias_key(index))]
-    solver.update(graph, solution, last, stamps[last] * 1e-9, own)
-    solver.window.pop()  # one entry per epoch of the window, each with its own keys
-    for index in range(first, last + 1):
-        solver.window.append((index, stamps[index] * 1e-9,
-                              [pose_key(index), velocity_key(index), bias_key(index)]))
+    solver.seed(graph, solution, [(index, stamps[index] * 1e-9,
+                                   [pose_key(index), velocity_key(index), bias_key(index)])
+                                  for index in range(first, last + 1)])
     return (solution.atPose3(pose_key(last)), solution.atVector(velocity_key(last)),
             solution.atConstantBias(bias_key(last)))
 

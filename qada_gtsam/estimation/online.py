@@ -14,6 +14,14 @@ pose it can trust (:class:`~qada_gtsam.estimation.start_gate.StartGate`: consecu
 estimates that pass their tests and agree); earlier epochs have none (counted in ``coverage``
 and ``start_waited``). With a robust loss the candidates are the robust per-epoch estimates.
 
+The start epoch's factor holds the LEDs the start gate's per-epoch estimate used, not those
+clear of the dark rule at it: with fewer (3 at 0.5 W), the first update's single Gauss-Newton step
+left a 0.8 m start 1.2 m off, in a second minimum (a receiver 0.9 m higher and tilted by 55
+degrees) that held ISAM2 and the fixed-lag smoother there with a 10 cm std for 3 s (seed 2027's
+0.5 W log 7 of the consistency study: mean NEES 181). For the first
+:data:`~qada_gtsam.estimation.settle.SETTLE_S` seconds every update is also solved to
+convergence (:mod:`~qada_gtsam.estimation.settle`).
+
 The first pose starts from its closed-form solution, each later one from the previous estimate
 (moved by its velocity under the constant-velocity prior), and a new velocity from the previous
 one. Starting from the prediction rather than the epoch's own closed-form pose matters: at 1 W a
@@ -45,6 +53,7 @@ from qada_gtsam.estimation.incremental import ISAM2_HORIZON_S, AnchoredIsam2, Fi
 from qada_gtsam.estimation.noise_level import absolute_epochs
 from qada_gtsam.estimation.outliers import DivergenceMonitor, OutlierTest, led_distances
 from qada_gtsam.estimation.rss_graph import Measurement, RssSettings, RssVariables
+from qada_gtsam.estimation.settle import Settling
 from qada_gtsam.estimation.start_gate import StartGate
 from qada_gtsam.estimation.trajectory import INTRINSICS_KEY, EpochFactors
 from qada_gtsam.estimation.update_clock import UpdateClock
@@ -195,7 +204,7 @@ def track_online(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64
     online: list[gtsam.Pose3 | None] = [None] * len(epochs)
     online_cov: list[NDArray[np.float64] | None] = [None] * len(epochs)
     clock = clock or UpdateClock(len(epochs))
-    started, last, velocity = None, None, None
+    started, last, velocity, settling = None, None, None, None
     watch = Robust(robust) is not Robust.NONE
     monitor, threshold, flagged, restarts = DivergenceMonitor(), OutlierTest().led_threshold, 0, 0
     guard = DarkRuleGuard.corrected(k, receiver.aperture_radius, receiver.noise_correlation)
@@ -210,6 +219,7 @@ def track_online(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64
                 guard.clear(epoch, stamps[index] * 1e-9, None)  # its RSS sums for later
                 continue
             started, dt, start_pose = index, None, start.pose
+            settling = Settling(stamps[index] * 1e-9)
         else:
             dt = (stamps[index] - stamps[index - 1]) * 1e-9
             start_pose = _predicted(last, velocity, dt)
@@ -217,7 +227,11 @@ def track_online(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64
         if velocity is not None:  # constant velocity: start from the last estimate
             values.update(velocity_key(index), velocity)
         # the LEDs and the weights at the prediction (at the start: its closed form)
-        used = guard.clear(epoch, stamps[index] * 1e-9, start_pose)
+        if dt is None:  # the start: the LEDs its per-epoch estimate used (module docstring)
+            guard.clear(epoch, stamps[index] * 1e-9, None)  # its RSS sums for later
+            used = epoch
+        else:
+            used = guard.clear(epoch, stamps[index] * 1e-9, start_pose)
         graph = factory.factors(index, used, dt,
                                 weights_mu_at(used, start_pose, k, receiver.aperture_radius)
                                 if weighted else None)
@@ -232,12 +246,20 @@ def track_online(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64
             values.insert(new_shared)
             graph.push_back(gain_priors)
             shared |= {int(key) for key in new_shared.keys()}
+        stamp_s, own = stamps[index] * 1e-9, factory.prior.keys(index)
         try:
-            solver.update(graph, values, index, stamps[index] * 1e-9, factory.prior.keys(index))
+            if settling is not None and settling.done(stamp_s):
+                settling = None
+            settled = (None if settling is None else
+                       settling.settled(graph, values, index, stamp_s, own, new_solver))
+            if settled is None:
+                solver.update(graph, values, index, stamp_s, own)
+            else:
+                solver = settled
         except RuntimeError:  # GTSAM found the system indeterminate: the tracker has lost it
             solver, started, velocity, restarts = new_solver(), None, None, restarts + 1
             monitor.lost = 0
-            shared = set()
+            shared, settling = set(), None
             continue
         last = solver.pose(pose_key(index))
         solver.linearizer.remember(pose_key(index), last)

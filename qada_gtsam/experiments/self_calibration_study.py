@@ -122,6 +122,16 @@ def _mode_row(track, truth, stamps: np.ndarray) -> dict:
             "seconds": track.seconds, "considered": list(track.considered)}
 
 
+def _tracked_row(data, receiver: ReceiverSpec, mode: str, truth, **options) -> dict:
+    """:func:`_mode_row` of ``qada track`` in ``mode``, or the failure (counted in the summary,
+    never the end of the study)."""
+    try:
+        track = track_log(data, receiver, mode=mode, **options)
+    except Exception as error:  # a failure is a result of the study
+        return {"failed": f"{type(error).__name__}: {error}"}
+    return _mode_row(track, truth, data.stamps_ns)
+
+
 def self_calibration_trial(study: SelfCalibrationStudy, trial: int) -> dict:
     """One log: the calibration's errors and stds, and every mode's row."""
     office = load_scenario("paper_office")
@@ -153,12 +163,10 @@ def self_calibration_trial(study: SelfCalibrationStudy, trial: int) -> dict:
                            "seconds": calibration_s},
            "modes": {}, "exact": {}}
     for mode in study.modes:
-        out["modes"][mode] = _mode_row(track_log(tracked, receiver, mode=mode), truth,
-                                       tracked.stamps_ns)
+        out["modes"][mode] = _tracked_row(tracked, receiver, mode, truth)
         if study.compare_exact:
-            out["exact"][mode] = _mode_row(track_log(tracked, receiver, mode=mode,
-                                                     intrinsics=receiver.intrinsics),
-                                           truth, tracked.stamps_ns)
+            out["exact"][mode] = _tracked_row(tracked, receiver, mode, truth,
+                                              intrinsics=receiver.intrinsics)
     if study.compare_exact:
         out["true_parameters_smooth_ape_m"] = _mode_row(
             track_log(tracked, receiver, mode="smooth", intrinsics=simulated.true_intrinsics),
@@ -172,7 +180,8 @@ def summarize(study: SelfCalibrationStudy, trials: list[dict]) -> dict:
     summary: dict = {"modes": {}, "exact": {}}
     for key in ("modes", "exact"):
         for mode in study.modes:
-            rows = [trial[key][mode] for trial in trials if mode in trial[key]]
+            everything = [trial[key][mode] for trial in trials if mode in trial[key]]
+            rows = [row for row in everything if not row.get("failed")]
             if not rows:
                 continue
             epochs = np.array([row["nees_epochs"] for row in rows])
@@ -186,6 +195,8 @@ def summarize(study: SelfCalibrationStudy, trials: list[dict]) -> dict:
                 "nees_in_band": float(np.nansum(bands * epochs) / epochs.sum()),
                 "ape_rms_m": float(np.sqrt(np.mean([r["ape_m"] ** 2 for r in rows]))),
                 "worst_log_nees_mean": float(np.nanmax(means)),
+                "failed_logs": len(everything) - len(rows),
+                "failures": [row["failed"] for row in everything if row.get("failed")],
                 "gross_epochs": int(sum(r["gross_epochs"] for r in rows)),
                 "nees_mean_without_gross": float(np.nansum(
                     [r["nees_mean_without_gross"] * (r["nees_epochs"] - r["gross_epochs"])
