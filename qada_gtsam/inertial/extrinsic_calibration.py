@@ -5,7 +5,7 @@ The inertial smoother's graph (:mod:`~qada_gtsam.inertial.graph`) with two more 
 the extrinsic ``imu_T_rx`` (a ``Pose3``) and the change ``delta`` of the time offset from the
 file's (s). The IMU intervals are integrated at the file's offset; an epoch's receiver pose is
 then the IMU pose at its node moved back along the body's twist by ``delta``
-(``X Exp(-delta [omega, R^T v]) imu_T_rx``, :func:`~qada_gtsam.factors.normdiff.extrinsic_factor`;
+(``X Exp(-delta [omega, R^T v]) imu_T_rx``, :func:`~qada_gtsam.factors.normdiff_factors.extrinsic_factor`;
 ``omega`` the gyro at the epoch), which holds to first order in ``delta`` times the motion over it
 (a few milliseconds). When the estimate moves the offset by more than :data:`REINTEGRATE_S`, the
 intervals are integrated again at the new offset and the graph is solved once more.

@@ -5,7 +5,7 @@ its world velocity ``v_i``) and the IMU's bias ``b_i`` (accelerometer, gyroscope
 epochs are joined by GTSAM's ``CombinedImuFactor`` over the IMU samples between them
 (``PreintegratedCombinedMeasurements``, gravity along world -z, the IMU file's noise densities and
 bias random walks): it replaces the motion prior. The QADA factors act on the receiver pose
-``world_T_imu * imu_T_rx`` (:func:`~qada_gtsam.factors.normdiff.body_pose_factor`). The biases
+``world_T_imu * imu_T_rx`` (:func:`~qada_gtsam.factors.normdiff_factors.body_pose_factor`). The biases
 start at zero under a prior of the file's initial-bias std; the velocities start from the
 per-epoch poses' differences; no static start is assumed, and epochs without LEDs still get a
 pose from the IMU. The graph holds GTSAM's own value types (``imuBias.ConstantBias``), so it is
@@ -295,13 +295,9 @@ def _warm_up(solver, epochs, stamps, first: int, last: int, receiver: ReceiverSp
     graph.push_back(inertial_factors(intervals, spec, window_stamps, motion, first))
     graph.push_back(pin)
     solution, *_ = optimize(graph, solution, 50)
-    own = [key for index in range(first, last + 1)
-           for key in (pose_key(index), velocity_key(index), bias_key(index))]
-    solver.update(graph, solution, last, stamps[last] * 1e-9, own)
-    solver.window.pop()  # one entry per epoch of the window, each with its own keys
-    for index in range(first, last + 1):
-        solver.window.append((index, stamps[index] * 1e-9,
-                              [pose_key(index), velocity_key(index), bias_key(index)]))
+    solver.seed(graph, solution, [(index, stamps[index] * 1e-9,
+                                   [pose_key(index), velocity_key(index), bias_key(index)])
+                                  for index in range(first, last + 1)])
     return (solution.atPose3(pose_key(last)), solution.atVector(velocity_key(last)),
             solution.atConstantBias(bias_key(last)))
 

@@ -4,7 +4,7 @@ holding ``lag_s`` seconds (older poses are marginalized; :mod:`~qada_gtsam.onlin
 has why, and why it changes no online estimate). Every factor reaches the solver linearized at
 the prediction, once, at a cost per epoch that stays flat over an hour.
 
-Both use the factors of :class:`~qada_gtsam.smoothing.trajectory.EpochFactors` (QADA factor and
+Both use the factors of :class:`~qada_gtsam.graphs.epoch_factors.EpochFactors` (QADA factor and
 motion prior: constant velocity with a velocity variable per epoch, or a random walk), on the
 LEDs clear of the importer's dark rule at the prediction and with ``Sigma`` evaluated there
 (:mod:`~qada_gtsam.assessment.dark_rule`). The pose
@@ -13,6 +13,14 @@ also gives the final smoothed trajectory. Tracking starts at the first epoch wit
 pose it can trust (:class:`~qada_gtsam.per_epoch.start_gate.StartGate`: consecutive per-epoch
 estimates that pass their tests and agree); earlier epochs have none (counted in ``coverage``
 and ``start_waited``). With a robust loss the candidates are the robust per-epoch estimates.
+
+The start epoch's factor holds the LEDs the start gate's per-epoch estimate used, not those
+clear of the dark rule at it: with fewer (3 at 0.5 W), the first update's single Gauss-Newton step
+left a 0.8 m start 1.2 m off, in a second minimum (a receiver 0.9 m higher and tilted by 55
+degrees) that held ISAM2 and the fixed-lag smoother there with a 10 cm std for 3 s (seed 2027's
+0.5 W log 7 of the consistency study: mean NEES 181). For the first
+:data:`~qada_gtsam.online.settle.SETTLE_S` seconds every update is also solved to
+convergence (:mod:`~qada_gtsam.online.settle`).
 
 The first pose starts from its closed-form solution, each later one from the previous estimate
 (moved by its velocity under the constant-velocity prior), and a new velocity from the previous
@@ -54,6 +62,7 @@ from qada_gtsam.graphs.rss_graph import Measurement, RssSettings, RssVariables
 from qada_gtsam.intrinsics import Intrinsics, ParameterSelection
 from qada_gtsam.model.measurement import predict_mu
 from qada_gtsam.online.incremental import ISAM2_HORIZON_S, AnchoredIsam2, FixedLag
+from qada_gtsam.online.settle import Settling
 from qada_gtsam.online.update_clock import UpdateClock
 from qada_gtsam.per_epoch.noise_level import absolute_epochs
 from qada_gtsam.per_epoch.start_gate import StartGate
@@ -195,7 +204,7 @@ def track_online(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64
     online: list[gtsam.Pose3 | None] = [None] * len(epochs)
     online_cov: list[NDArray[np.float64] | None] = [None] * len(epochs)
     clock = clock or UpdateClock(len(epochs))
-    started, last, velocity = None, None, None
+    started, last, velocity, settling = None, None, None, None
     watch = Robust(robust) is not Robust.NONE
     monitor, threshold, flagged, restarts = DivergenceMonitor(), OutlierTest().led_threshold, 0, 0
     guard = DarkRuleGuard.corrected(k, receiver.aperture_radius, receiver.noise_correlation)
@@ -210,6 +219,7 @@ def track_online(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64
                 guard.clear(epoch, stamps[index] * 1e-9, None)  # its RSS sums for later
                 continue
             started, dt, start_pose = index, None, start.pose
+            settling = Settling(stamps[index] * 1e-9)
         else:
             dt = (stamps[index] - stamps[index - 1]) * 1e-9
             start_pose = _predicted(last, velocity, dt)
@@ -217,7 +227,11 @@ def track_online(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64
         if velocity is not None:  # constant velocity: start from the last estimate
             values.update(velocity_key(index), velocity)
         # the LEDs and the weights at the prediction (at the start: its closed form)
-        used = guard.clear(epoch, stamps[index] * 1e-9, start_pose)
+        if dt is None:  # the start: the LEDs its per-epoch estimate used (module docstring)
+            guard.clear(epoch, stamps[index] * 1e-9, None)  # its RSS sums for later
+            used = epoch
+        else:
+            used = guard.clear(epoch, stamps[index] * 1e-9, start_pose)
         graph = factory.factors(index, used, dt,
                                 weights_mu_at(used, start_pose, k, receiver.aperture_radius)
                                 if weighted else None)
@@ -232,12 +246,20 @@ def track_online(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64
             values.insert(new_shared)
             graph.push_back(gain_priors)
             shared |= {int(key) for key in new_shared.keys()}
+        stamp_s, own = stamps[index] * 1e-9, factory.prior.keys(index)
         try:
-            solver.update(graph, values, index, stamps[index] * 1e-9, factory.prior.keys(index))
+            if settling is not None and settling.done(stamp_s):
+                settling = None
+            settled = (None if settling is None else
+                       settling.settled(graph, values, index, stamp_s, own, new_solver))
+            if settled is None:
+                solver.update(graph, values, index, stamp_s, own)
+            else:
+                solver = settled
         except RuntimeError:  # GTSAM found the system indeterminate: the tracker has lost it
             solver, started, velocity, restarts = new_solver(), None, None, restarts + 1
             monitor.lost = 0
-            shared = set()
+            shared, settling = set(), None
             continue
         last = solver.pose(pose_key(index))
         solver.linearizer.remember(pose_key(index), last)
