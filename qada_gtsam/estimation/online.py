@@ -248,10 +248,10 @@ def track_online(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64
             shared |= {int(key) for key in new_shared.keys()}
         stamp_s, own = stamps[index] * 1e-9, factory.prior.keys(index)
         try:
-            if settling is not None and settling.done(stamp_s):
-                settling = None
             settled = (None if settling is None else
                        settling.settled(graph, values, index, stamp_s, own, new_solver))
+            if settling is not None and settling.done(stamp_s):
+                settling = None
             if settled is None:
                 solver.update(graph, values, index, stamp_s, own)
             else:

@@ -8,11 +8,14 @@ and a factor linearized there keeps its error for good. Measured on an independe
 stayed 1.4-1.7 m from the truth with a reported std of 8-15 cm (mean NEES 181), while the EKF
 from the same start converged.
 
-So for :data:`SETTLE_S` seconds after a start, every update also solves the factors since the
-start as a batch (Levenberg-Marquardt from the previous such solution and the new epoch's
-prediction) and starts the solver afresh there, every factor linearized at that solution: the
-pose reported for each of these epochs is the causal maximum a posteriori estimate, not its
-one-step linearization. The cost is one short batch solve per epoch for that second; after it
+So for :data:`SETTLE_S` seconds after a start, the 1st, 2nd, 3rd, 5th, 9th, 17th, 33rd epoch
+since it and the first one past that second also solve the factors since the start as a batch
+(Levenberg-Marquardt from the previous such solution and the predictions since) and start the
+solver afresh there, every factor linearized at that solution: the pose reported at these
+epochs is the causal maximum a posteriori estimate, not its one-step linearization, and the
+epochs between are linearized next to it. On seed 100's 0.5 W log 2 this took ISAM2's mean NEES
+from 10.5 to 6.2 (RMSE 25.1 -> 20.8 cm). Solving at every epoch of that second cost 34 s on a
+4 s log at 1 W (1.5 s without); the doubling schedule costs about twice its last solve. After it
 the tracker runs as before, at a flat cost per epoch. The inertial trackers do the same once, at
 the end of their warm-up window (:mod:`~qada_gtsam.estimation.inertial`).
 """
@@ -31,7 +34,10 @@ from qada_gtsam.estimation.solver import levenberg_marquardt
 #: Seconds after a start during which the online trackers relinearize (module docstring).
 SETTLE_S = 1.0
 #: Levenberg-Marquardt steps per settling solve (each starts next to its solution).
-SETTLE_ITERATIONS = 20
+SETTLE_ITERATIONS = 10
+#: Relative decrease of the cost below which a settling solve stops (a warm start converges in
+#: a few steps; the default 1e-12 of the batch solves took 9 per epoch here).
+SETTLE_TOLERANCE = 1e-6
 
 
 class Settling:
@@ -57,9 +63,12 @@ class Settling:
                 stamp_s: float, own_keys: list[int],
                 new_solver: Callable[[], AnchoredIsam2 | FixedLag]
                 ) -> AnchoredIsam2 | FixedLag | None:
-        """Add epoch ``index``'s factors and new variables (as given to the solver's update),
-        solve everything since the start, and return a fresh solver seeded there (``None``
-        when the solve does not reach a finite cost: keep the one-step update).
+        """Add epoch ``index``'s factors and new variables (as given to the solver's update);
+        on the 1st, 2nd, 3rd, 5th, 9th, 17th, ... epoch since the start and on the first past
+        :data:`SETTLE_S`, solve everything since the start and return a fresh solver seeded
+        there. ``None`` otherwise, or when the solve does not reach a finite cost: the caller
+        makes its one-step update. A solve costs the epochs since the start, so all of them
+        together cost about twice the last.
 
         Raises
         ------
@@ -71,7 +80,11 @@ class Settling:
             if not self.values.exists(key):
                 self.values.insert(key, value_at(values, key))
         self.entries.append((index, stamp_s, [int(key) for key in own_keys]))
-        report = levenberg_marquardt(self.graph, self.values, max_iterations=SETTLE_ITERATIONS)
+        solved = len(self.entries) - 1
+        if not ((solved & (solved - 1)) == 0 or self.done(stamp_s)):
+            return None
+        report = levenberg_marquardt(self.graph, self.values, max_iterations=SETTLE_ITERATIONS,
+                                     relative_tolerance=SETTLE_TOLERANCE)
         if not np.isfinite(report.final_cost):
             return None
         self.values = report.values

@@ -28,9 +28,31 @@ def exp(omega: NDArray[np.float64]) -> NDArray[np.float64]:
     return np.eye(3) + s * w + c * w @ w
 
 
+#: Beyond this angle (rad) the log goes through scipy's quaternion (its skew part vanishes at pi).
+_NEAR_PI = np.pi - 1e-3
+
+
 def log(rotations: NDArray[np.float64]) -> NDArray[np.float64]:
-    """Rotation vectors of a stack of rotation matrices (B, 3, 3), shape (B, 3), rad."""
-    return Rotation.from_matrix(rotations).as_rotvec()
+    """Rotation vectors of a stack of rotation matrices (B, 3, 3), shape (B, 3), rad.
+
+    ``theta / (2 sin theta)`` times the skew part's vector, with the angle from ``atan2`` of
+    its norm and the trace (accurate at small angles); near pi, scipy's ``Rotation`` (which
+    costs about 50x more per call: the motion factors call this once per linearization).
+    """
+    rotations = np.asarray(rotations, dtype=np.float64)
+    vee = np.stack([rotations[..., 2, 1] - rotations[..., 1, 2],
+                    rotations[..., 0, 2] - rotations[..., 2, 0],
+                    rotations[..., 1, 0] - rotations[..., 0, 1]], axis=-1)
+    sine = 0.5 * np.linalg.norm(vee, axis=-1)
+    cosine = 0.5 * (np.trace(rotations, axis1=-2, axis2=-1) - 1.0)
+    angle = np.arctan2(sine, cosine)
+    small = angle < _SMALL_ANGLE
+    factor = np.where(small, 0.5 + angle**2 / 12.0, angle / (2.0 * np.where(small, 1.0, sine)))
+    omega = factor[..., None] * vee
+    near_pi = angle > _NEAR_PI
+    if np.any(near_pi):
+        omega[near_pi] = Rotation.from_matrix(rotations[near_pi]).as_rotvec()
+    return omega
 
 
 def log_derivative(omega: NDArray[np.float64]) -> NDArray[np.float64]:

@@ -1,0 +1,36 @@
+"""The batched SO(3) maps against GTSAM's ``Rot3`` (one rotation at a time)."""
+
+from __future__ import annotations
+
+import gtsam
+import numpy as np
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from qada_gtsam.model import so3
+
+_axis = st.tuples(*(st.floats(-1.0, 1.0) for _ in range(3))).filter(
+    lambda v: np.linalg.norm(v) > 1e-3)
+_angle = st.one_of(st.floats(0.0, 1e-6), st.floats(1e-6, 1.0), st.floats(1.0, np.pi - 1e-2),
+                   st.floats(np.pi - 1e-2, np.pi))
+
+
+@settings(max_examples=300, deadline=None)
+@given(_axis, _angle)
+def test_log_is_gtsams_logmap_at_every_angle(axis, angle):
+    """Tiny, ordinary and near-pi angles (where the skew part vanishes) alike, to 1e-9 rad."""
+    omega = np.asarray(axis) / np.linalg.norm(axis) * angle
+    rotation = gtsam.Rot3.Expmap(omega).matrix()
+    expected = gtsam.Rot3.Logmap(gtsam.Rot3(rotation))
+    got = so3.log(rotation[None])[0]
+    if angle > np.pi - 1e-6:  # omega and -omega are the same rotation at pi
+        assert np.allclose(got, expected, atol=1e-6) or np.allclose(got, -expected, atol=1e-6)
+    else:
+        np.testing.assert_allclose(got, expected, atol=1e-9)
+    np.testing.assert_allclose(so3.exp(got[None])[0], rotation, atol=1e-9)
+
+
+def test_log_keeps_a_stacks_shape():
+    rotations = np.stack([gtsam.Rot3.Expmap(np.array([0.1 * i, -0.2, 0.3])).matrix()
+                          for i in range(6)]).reshape(2, 3, 3, 3)
+    assert so3.log(rotations).shape == (2, 3, 3)
