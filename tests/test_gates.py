@@ -99,3 +99,17 @@ def test_an_online_start_at_low_power_does_not_settle_in_a_second_minimum():
         assert track.start_waited < 20 and nees.size > 150
         assert np.nanmax(errors["position"]) < 1.0
         assert 3.0 < np.mean(nees) < 8.0 and np.max(nees) < 40.0
+
+
+def test_a_rank_deficient_covariance_is_not_reported():
+    """The per-epoch gate withholds a pose whose covariance is the pseudo-inverse of a
+    rank-deficient information (seen on a 5 W epoch of a self-calibration study: smallest
+    eigenvalue -5.6e-22 against 1.1e-5, which Cholesky passed and inversion did not)."""
+    from qada_gtsam.estimation.epoch_gate import _positive_definite
+
+    rng = np.random.default_rng(3)
+    jacobian = rng.normal(size=(8, 6))
+    assert _positive_definite(np.linalg.inv(jacobian.T @ jacobian))
+    jacobian[:, 5] = jacobian[:, 4]  # one direction unobserved
+    assert not _positive_definite(np.linalg.pinv(jacobian.T @ jacobian, hermitian=True))
+    assert not _positive_definite(np.full((6, 6), np.nan))

@@ -212,16 +212,19 @@ def gated_epoch_poses(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.
     return GatedPoses(poses, covariances, withheld, ambiguous, dropped)
 
 
+#: Smallest ratio of a reported covariance's eigenvalues to its largest (a condition number of
+#: 1e12; a rank-deficient information gives about 1e-16).
+MIN_EIGENVALUE_RATIO = 1e-12
+
+
 def _positive_definite(covariance: NDArray[np.float64]) -> bool:
-    """Whether a 6x6 covariance is finite and positive definite (a rank-deficient Fisher
-    information, e.g. from a degenerate geometry, gives a singular pseudo-inverse)."""
+    """Whether a 6x6 covariance is finite and positive definite to round-off. A rank-deficient
+    Fisher information gives a singular pseudo-inverse, whose smallest eigenvalue is zero to
+    round-off (-5.6e-22 against 1.1e-5 on one 5 W epoch: Cholesky passed it, inversion failed)."""
     if not np.all(np.isfinite(covariance)):
         return False
-    try:
-        np.linalg.cholesky(covariance)
-    except np.linalg.LinAlgError:
-        return False
-    return True
+    eigenvalues = np.linalg.eigvalsh(0.5 * (covariance + covariance.T))
+    return bool(eigenvalues[0] > MIN_EIGENVALUE_RATIO * eigenvalues[-1] > 0.0)
 
 
 def _second_minima(epochs, weights_mu, poses, covariances, statistic, limits, noise_known, k,
