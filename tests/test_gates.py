@@ -105,7 +105,7 @@ def test_a_rank_deficient_covariance_is_not_reported():
     """The per-epoch gate withholds a pose whose covariance is the pseudo-inverse of a
     rank-deficient information (seen on a 5 W epoch of a self-calibration study: smallest
     eigenvalue -5.6e-22 against 1.1e-5, which Cholesky passed and inversion did not)."""
-    from qada_gtsam.estimation.epoch_gate import _positive_definite
+    from qada_gtsam.per_epoch.epoch_gate import _positive_definite
 
     rng = np.random.default_rng(3)
     jacobian = rng.normal(size=(8, 6))
