@@ -125,7 +125,7 @@ def consistency_limits(sizes: NDArray[np.int64],
     return limits
 
 
-def _candidates(epoch: EpochObservation, image: NDArray[np.float64]) -> list[gtsam.Pose3]:
+def closed_form_candidates(epoch: EpochObservation, image: NDArray[np.float64]) -> list[gtsam.Pose3]:
     """Every closed-form pose of the epoch from its normalized image points (N, 2): SQPnP's
     and, for coplanar LEDs, both of IPPE's."""
     found = solve_pnp_candidates(epoch.led_positions, image, cv2.SOLVEPNP_SQPNP)
@@ -243,7 +243,7 @@ def _second_minima(epochs, weights_mu, poses, covariances, statistic, limits, no
     for row, image in zip(reported, images, strict=True):
         pose = poses[row]
         information = np.linalg.inv(covariances[row])
-        for candidate in _candidates(epochs[row], image):
+        for candidate in closed_form_candidates(epochs[row], image):
             difference = pose.localCoordinates(candidate)
             if (difference @ information @ difference > limit
                     and np.max(np.abs(difference)) > SAME_MINIMUM_TANGENT):

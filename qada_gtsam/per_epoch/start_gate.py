@@ -30,8 +30,12 @@ from qada_gtsam.factors.normdiff import Robust
 from qada_gtsam.intrinsics import Intrinsics
 from qada_gtsam.per_epoch.epoch_gate import (
     MIN_TESTED_LEDS,
+    SAME_MINIMUM_TANGENT,
+    SECOND_MINIMUM_PROBABILITY,
+    closed_form_candidates,
     consistency_limits,
     gated_epoch_poses,
+    normalized_image_points_of,
 )
 from qada_gtsam.per_epoch.estimate import estimate_pose
 
@@ -86,8 +90,11 @@ class StartGate:
                                    robust=self.robust)
             if not result.ok or result.covariance is None:
                 return None
+            limit = consistency_limits([len(epoch)])[0]
             if (self.robust is Robust.NONE and epoch.noise_known
-                    and not 2.0 * result.final_cost <= consistency_limits([len(epoch)])[0]):
+                    and not 2.0 * result.final_cost <= limit):
+                return None
+            if self.robust is Robust.NONE and self._second_minimum(epoch, result, limit):
                 return None
             return StartCandidate(stamp_ns * 1e-9, result.world_T_rx, result.covariance)
         # one solve with every LED: a start needs the right basin and an honest covariance,
@@ -97,6 +104,32 @@ class StartGate:
         if gated.poses[0] is None or gated.ambiguous:
             return None
         return StartCandidate(stamp_ns * 1e-9, gated.poses[0], gated.covariances[0])
+
+    def _second_minimum(self, epoch: EpochObservation, result, limit: float) -> bool:
+        """Whether a closed-form candidate beyond the estimate's 99.9% ellipsoid converges to a
+        second minimum that passes the consistency test and stays beyond it: the epoch gate's
+        check, for the epochs it does not batch (luminaires). Without it an as-built receiver's
+        tracker started in a planar flip, consistent with the next epochs too (a self-calibration
+        study's log: 26 epochs with the attitude off by more than 0.5 rad, mean NEES 282)."""
+        information = np.linalg.inv(result.covariance)
+        ellipsoid = chi2.ppf(SECOND_MINIMUM_PROBABILITY, 6)
+
+        def beyond(pose: gtsam.Pose3) -> bool:
+            difference = result.world_T_rx.localCoordinates(pose)
+            return bool(difference @ information @ difference > ellipsoid
+                        and np.max(np.abs(difference)) > SAME_MINIMUM_TANGENT)
+
+        image = normalized_image_points_of([epoch], self.k, self.receiver.aperture_radius)
+        intrinsics = Intrinsics.from_vector(self.k)
+        for candidate in closed_form_candidates(epoch, image):
+            if not beyond(candidate):
+                continue
+            other = estimate_pose(epoch, self.receiver, intrinsics=intrinsics, initial=candidate)
+            if not other.ok or (epoch.noise_known and not 2.0 * other.final_cost <= limit):
+                continue
+            if beyond(other.world_T_rx):
+                return True
+        return False
 
     def _test(self) -> OutlierTest | None:
         """The consistency test, or none after :data:`MISFIT_FALLBACK_EPOCHS` epochs without a
