@@ -227,12 +227,21 @@ def _positive_definite(covariance: NDArray[np.float64]) -> bool:
     return bool(eigenvalues[0] > MIN_EIGENVALUE_RATIO * eigenvalues[-1] > 0.0)
 
 
+def distinct_minimum(pose: gtsam.Pose3, information: NDArray[np.float64],
+                     other: gtsam.Pose3) -> bool:
+    """Whether ``other`` lies beyond ``pose``'s :data:`SECOND_MINIMUM_PROBABILITY` ellipsoid
+    (``information`` its inverse covariance, tangent ``[omega, v]``) and is not the same
+    minimum to the solver's tolerance (:data:`SAME_MINIMUM_TANGENT`)."""
+    difference = pose.localCoordinates(other)
+    return bool(difference @ information @ difference > chi2.ppf(SECOND_MINIMUM_PROBABILITY, 6)
+                and np.max(np.abs(difference)) > SAME_MINIMUM_TANGENT)
+
+
 def _second_minima(epochs, weights_mu, poses, covariances, statistic, limits, noise_known, k,
                    receiver: ReceiverSpec, intrinsics: Intrinsics) -> int:
     """Look for a second minimum of every reported epoch; where one is found, report the better
     of the two with a covariance covering the other (module docstring). Updates ``poses`` and
     ``covariances`` in place; the number of ambiguous epochs."""
-    limit = chi2.ppf(SECOND_MINIMUM_PROBABILITY, 6)
     rows, starts = [], []
     reported = [row for row, pose in enumerate(poses) if pose is not None]
     if not reported:
@@ -240,13 +249,10 @@ def _second_minima(epochs, weights_mu, poses, covariances, statistic, limits, no
     images = np.split(normalized_image_points_of([epochs[row] for row in reported], k,
                                                  receiver.aperture_radius),
                       np.cumsum([len(epochs[row]) for row in reported])[:-1])
+    informations = {row: np.linalg.inv(covariances[row]) for row in reported}
     for row, image in zip(reported, images, strict=True):
-        pose = poses[row]
-        information = np.linalg.inv(covariances[row])
         for candidate in closed_form_candidates(epochs[row], image):
-            difference = pose.localCoordinates(candidate)
-            if (difference @ information @ difference > limit
-                    and np.max(np.abs(difference)) > SAME_MINIMUM_TANGENT):
+            if distinct_minimum(poses[row], informations[row], candidate):
                 rows.append(row)
                 starts.append(candidate)
     if not rows:
@@ -265,9 +271,7 @@ def _second_minima(epochs, weights_mu, poses, covariances, statistic, limits, no
         if noise_known[row] and not other_statistic[position] <= limits[row]:
             continue
         other = _pose(others, position)
-        difference = poses[row].localCoordinates(other)
-        if (difference @ np.linalg.solve(covariances[row], difference) <= limit
-                or np.max(np.abs(difference)) <= SAME_MINIMUM_TANGENT):
+        if not distinct_minimum(poses[row], informations[row], other):
             continue  # the same minimum
         ambiguous.add(row)
         if other_statistic[position] < statistic[row]:  # report the better one

@@ -30,10 +30,9 @@ from qada_gtsam.factors.normdiff import Robust
 from qada_gtsam.intrinsics import Intrinsics
 from qada_gtsam.per_epoch.epoch_gate import (
     MIN_TESTED_LEDS,
-    SAME_MINIMUM_TANGENT,
-    SECOND_MINIMUM_PROBABILITY,
     closed_form_candidates,
     consistency_limits,
+    distinct_minimum,
     gated_epoch_poses,
     normalized_image_points_of,
 )
@@ -112,12 +111,9 @@ class StartGate:
         tracker started in a planar flip, consistent with the next epochs too (a self-calibration
         study's log: 26 epochs with the attitude off by more than 0.5 rad, mean NEES 282)."""
         information = np.linalg.inv(result.covariance)
-        ellipsoid = chi2.ppf(SECOND_MINIMUM_PROBABILITY, 6)
 
         def beyond(pose: gtsam.Pose3) -> bool:
-            difference = result.world_T_rx.localCoordinates(pose)
-            return bool(difference @ information @ difference > ellipsoid
-                        and np.max(np.abs(difference)) > SAME_MINIMUM_TANGENT)
+            return distinct_minimum(result.world_T_rx, information, pose)
 
         image = normalized_image_points_of([epoch], self.k, self.receiver.aperture_radius)
         intrinsics = Intrinsics.from_vector(self.k)
