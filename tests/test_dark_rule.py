@@ -178,3 +178,37 @@ def test_the_corrected_guard_takes_the_rules_selection_out_of_the_leds_it_keeps(
     for one, other in zip(sequential, corrected, strict=True):
         np.testing.assert_array_equal(one.led_ids, other.led_ids)
         np.testing.assert_allclose(one.t, other.t, atol=1e-14)
+
+
+def test_an_led_whose_corrected_sum_is_not_positive_is_dropped_not_an_error():
+    """0.1 W, each epoch cut to its 5 strongest LEDs: at some reference poses an LED is expected
+    so far below the rule that its truncation correction takes its whole RSS sum. That LED is
+    dark there and dropped (counted), in the batched path and the guard's alike; the per-epoch
+    gate had ended in 'non-positive sum' (a regression)."""
+    from qada_gtsam.assessment.dark_rule import (
+        CORRECTED_MARGIN_STDS,
+        at_reference,
+        clear_epochs,
+    )
+    from qada_gtsam.per_epoch.epoch_gate import gated_epoch_poses
+    from tests.test_trajectory import simulate
+
+    office, trajectory, epochs = simulate(0.1, 2.0, seed=11)
+    strongest = [epoch.subset(np.argsort(-epoch.snr)[:5]) if len(epoch) > 5 else epoch
+                 for epoch in epochs]
+    gated = gated_epoch_poses(strongest, trajectory.stamps_ns, office.receiver)
+    assert gated.dark_rule_dropped > 0
+    receiver, k = office.receiver, office.receiver.intrinsics.model_vector()
+    # both paths at a reference far from the truth (1 m up): many LEDs expected dark
+    lifted = [gtsam.Pose3(gtsam.Rot3(rotation), position + np.array([0.0, 0.0, 1.0]))
+              for rotation, position in zip(trajectory.world_R_rx, trajectory.world_t_rx,
+                                            strict=True)]
+    batched, _, dropped = at_reference(strongest, trajectory.stamps_ns, lifted, k,
+                                       receiver.aperture_radius, receiver.noise_correlation)
+    guarded, guard_dropped = clear_epochs(strongest, trajectory.stamps_ns, lifted, k,
+                                          receiver.aperture_radius, CORRECTED_MARGIN_STDS,
+                                          receiver.noise_correlation)
+    assert dropped == guard_dropped > 0
+    for a, b in zip(batched, guarded, strict=True):
+        np.testing.assert_array_equal(a.led_ids, b.led_ids)
+        assert np.all(a.raw.rss.sum(axis=1) > 0)

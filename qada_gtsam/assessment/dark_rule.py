@@ -116,7 +116,7 @@ def truncation_shift(expected: NDArray[np.float64], rule_stds: NDArray[np.float6
 
 
 def truncation_corrected(epoch: EpochObservation, expected: NDArray[np.float64],
-                         noise_correlation: float) -> EpochObservation:
+                         noise_correlation: float) -> tuple[EpochObservation, NDArray[np.bool_]]:
     """``epoch`` with the importer's dark-rule selection taken out of its RSS, to first order.
 
     The rule keeps an LED only when every quadrant reads at least ``c`` noise std (the
@@ -126,16 +126,37 @@ def truncation_corrected(epoch: EpochObservation, expected: NDArray[np.float64],
     Mills ratio of the normal), and through the noise correlation ``rho`` between quadrants the
     other three by ``rho`` times that: both are subtracted (each quadrant's truncation taken on
     its own) and ``t`` moves by the change this makes to the normalized differences.
+
+    Returns
+    -------
+    epoch : EpochObservation
+    lit : ndarray of bool, shape (N,)
+        False for an LED whose corrected RSS sum is not positive (expected far below the rule:
+        dark at this pose); its RSS and ``t`` are left as read, and it is for the caller to drop.
     """
     if not len(epoch) or epoch.raw is None or epoch.raw.noise_std is None:
-        return epoch
+        return epoch, np.ones(len(epoch), dtype=bool)
     sigma = epoch.raw.noise_std
     shift = truncation_shift(expected, np.full(len(epoch), epoch.raw.dark_rule_stds),
                              np.full(len(epoch), sigma))
-    others = shift.sum(axis=1, keepdims=True) - shift
-    rss = epoch.raw.rss - shift - noise_correlation * others
-    t = epoch.t + normalized_differences(rss) - normalized_differences(epoch.raw.rss)
-    return replace(epoch, t=t, raw=replace(epoch.raw, rss=rss))
+    rss, t, lit = _corrected_rss(epoch.raw.rss, epoch.t, shift, noise_correlation)
+    return replace(epoch, t=t, raw=replace(epoch.raw, rss=rss)), lit
+
+
+def _corrected_rss(rss: NDArray[np.float64], t: NDArray[np.float64], shift: NDArray[np.float64],
+                   noise_correlation: float
+                   ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.bool_]]:
+    """RSS (R, 4) less their truncation ``shift`` (R, 4) and ``rho`` times the other quadrants',
+    ``t`` (R, 2) moved by the change, and which rows stay lit (a positive corrected sum); rows
+    not lit, or with non-finite RSS, are returned as read."""
+    corrected = rss - shift - noise_correlation * (shift.sum(axis=1, keepdims=True) - shift)
+    with np.errstate(invalid="ignore"):
+        lit = np.all(np.isfinite(rss), axis=1) & (corrected.sum(axis=1) > 0.0)
+    corrected = np.where(lit[:, None], corrected, rss)
+    moved = t.copy()
+    if lit.any():
+        moved[lit] += normalized_differences(corrected[lit]) - normalized_differences(rss[lit])
+    return corrected, moved, lit
 
 
 def clear_of_dark_rule(epoch: EpochObservation, world_T_rx: gtsam.Pose3,
@@ -228,9 +249,10 @@ class DarkRuleGuard:
         level = (epoch.raw.dark_rule_stds + self.margin_stds) * epoch.raw.noise_std
         with np.errstate(invalid="ignore"):
             mask = ~(np.nanmin(np.where(np.isnan(expected), np.inf, expected), axis=1) < level)
-        self.dropped += int(np.count_nonzero(~mask))
         if self.noise_correlation is not None:
-            epoch = truncation_corrected(epoch, expected, self.noise_correlation)
+            epoch, lit = truncation_corrected(epoch, expected, self.noise_correlation)
+            mask &= lit
+        self.dropped += int(np.count_nonzero(~mask))
         return epoch if mask.all() else epoch.subset(np.flatnonzero(mask))
 
 
@@ -353,13 +375,9 @@ def _at_reference_batched(epochs: Sequence[EpochObservation], stamps_ns: NDArray
                          for epoch in epochs])[rows]
         level = (rule + CORRECTED_MARGIN_STDS) * sigma
         weakest = np.min(np.where(np.isnan(expected), np.inf, expected), axis=1)
-        keep = ~(with_rss & posed & (weakest < level))
         shift = truncation_shift(expected, rule, sigma)
-        others = shift.sum(axis=1, keepdims=True) - shift
-        corrected_rss = np.where(with_rss[:, None], rss - shift - noise_correlation * others, rss)
-        with np.errstate(invalid="ignore", divide="ignore"):
-            change = normalized_differences(corrected_rss) - normalized_differences(rss)
-        corrected_t = np.where(with_rss[:, None], t + change, t)
+        corrected_rss, corrected_t, lit = _corrected_rss(rss, t, shift, noise_correlation)
+        keep = ~(with_rss & posed & ((weakest < level) | ~lit))
     bounds = np.concatenate([[0], np.cumsum(sizes)])
     kept, weights = [], []
     for index, epoch in enumerate(epochs):
