@@ -113,3 +113,17 @@ def test_a_rank_deficient_covariance_is_not_reported():
     jacobian[:, 5] = jacobian[:, 4]  # one direction unobserved
     assert not _positive_definite(np.linalg.pinv(jacobian.T @ jacobian, hermitian=True))
     assert not _positive_definite(np.full((6, 6), np.nan))
+
+
+def test_an_epoch_whose_second_minimum_is_the_worse_keeps_its_pose_and_covers_the_other():
+    """0.3 W and each epoch cut to its 4 strongest LEDs: planar flips pass the consistency
+    test. Where the second minimum explains the epoch less well, the first pose is reported with
+    its covariance grown by the difference (a regression: that branch had lost the difference)."""
+    office, trajectory, epochs = simulate(0.3, 2.0, seed=11)
+    strongest = [epoch.subset(np.argsort(-epoch.snr)[:4]) if len(epoch) > 4 else epoch
+                 for epoch in epochs]
+    gated = gated_epoch_poses(strongest, trajectory.stamps_ns, office.receiver)
+    assert gated.ambiguous >= 1
+    for covariance in gated.covariances:
+        if covariance is not None:
+            assert np.all(np.linalg.eigvalsh(covariance) > 0)

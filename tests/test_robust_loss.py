@@ -238,7 +238,7 @@ def test_the_batched_steps_are_estimate_poses():
     minimum."""
     from qada_gtsam.graphs import solver
     from qada_gtsam.per_epoch import batched_pose
-    from qada_gtsam.per_epoch.batched_pose import _retract
+    from qada_gtsam.per_epoch.batched_pose import retract_poses
 
     assert (batched_pose._LAMBDA_START, batched_pose._LAMBDA_MAX) == (solver._LAMBDA_START,
                                                                       solver._LAMBDA_MAX)
@@ -248,7 +248,7 @@ def test_the_batched_steps_are_estimate_poses():
         omega = rng.normal(size=3)
         step = np.r_[angle * omega / np.linalg.norm(omega), rng.normal(size=3)]
         moved = pose.retract(step)
-        rotation, translation = _retract(pose.rotation().matrix()[None],
+        rotation, translation = retract_poses(pose.rotation().matrix()[None],
                                          np.asarray(pose.translation())[None], step[None])
         np.testing.assert_allclose(rotation[0], moved.rotation().matrix(), atol=1e-14)
         np.testing.assert_allclose(translation[0], np.asarray(moved.translation()), atol=1e-14)

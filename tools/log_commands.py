@@ -336,7 +336,8 @@ def track(
                "fit": fit_error if fit is None else fit.to_dict(),
                "latency_ms": None if result.latency is None else result.latency.to_dict(),
                "dark_rule_dropped": result.dark_rule_dropped, "withheld": result.withheld,
-               "ambiguous": result.ambiguous, "start_waited": result.start_waited,
+               "ambiguous": result.ambiguous, "curved": result.curved,
+               "start_waited": result.start_waited,
                "considered_parameters": list(result.considered),
                "warnings": list(result.warnings),
                "written": [str(path) for path in written]

@@ -122,7 +122,7 @@ def consistency_trial(study: ConsistencyStudy, power_w: float, trial: int) -> di
             "position_sq_sum_m2": float(np.nansum(errors["position"] ** 2)),
             "nees": [float(v) for v in nees[np.isfinite(nees)]],
             "singular_covariances": int(np.count_nonzero(np.isinf(nees))),
-            "withheld": track.withheld, "ambiguous": track.ambiguous,
+            "withheld": track.withheld, "ambiguous": track.ambiguous, "curved": track.curved,
             "start_waited": track.start_waited, "dark_rule_dropped": track.dark_rule_dropped,
             "warnings": list(track.warnings)}
     return row
@@ -164,7 +164,7 @@ def summarize(trials: list[dict], modes: Sequence[str]) -> dict:
                 "position_rmse_cm": 100 * float(np.sqrt(
                     sum(run["position_sq_sum_m2"] for run in good) / posed)),
                 **{key: sum(run[key] for run in good) for key in
-                   ("withheld", "ambiguous", "start_waited", "dark_rule_dropped")},
+                   ("withheld", "ambiguous", "curved", "start_waited", "dark_rule_dropped")},
                 "seconds_per_log": float(np.mean([run["seconds"] for run in good]))}
         summary[f"{power:g}"] = per_power
     return summary

@@ -174,7 +174,7 @@ def _whiten(w: NDArray[np.float64], x: NDArray[np.float64]) -> NDArray[np.float6
                     axis=-2)
 
 
-def _retract(rotation: NDArray[np.float64], translation: NDArray[np.float64],
+def retract_poses(rotation: NDArray[np.float64], translation: NDArray[np.float64],
              step: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """``T * Exp([omega, v])`` for stacks (B, 3, 3), (B, 3) and steps (B, 6) (rad, m): GTSAM's
     ``Pose3.retract``, whose translation is ``R V(omega) v`` with ``V`` the left Jacobian of
@@ -218,6 +218,17 @@ def _cost_and_system(padded: PaddedEpochs, rotation, translation, k, aperture_ra
     system = (cost, flat_jt @ flat_j,
               (flat_jt @ residual.reshape(residual.shape[0], -1, 1))[..., 0])
     return (*system, whitened) if blocks else system
+
+
+def whitened_jacobians(padded: PaddedEpochs, world_R_rx: NDArray[np.float64],
+                       world_t_rx: NDArray[np.float64], k: NDArray[np.float64],
+                       aperture_radius: float) -> NDArray[np.float64]:
+    """The whitened residuals' Jacobians per LED, shape (B, N, 2, 6), in GTSAM's tangent
+    ``[omega, v]`` at each pose (zero on padding and for LEDs behind the receiver): the blocks of
+    the factor's linearization, without a robust loss."""
+    *_, blocks = _cost_and_system(padded, world_R_rx, world_t_rx, k, aperture_radius, True,
+                                  blocks=True)
+    return np.where(padded.mask[..., None, None], blocks, 0.0)
 
 
 def _sandwich(information: NDArray[np.float64], blocks: NDArray[np.float64],
@@ -344,7 +355,7 @@ def estimate_poses_batched(epochs: Sequence[EpochObservation], receiver: Receive
         damped = hessian[rows] + (damping[rows][:, None]
                                   * np.maximum(diagonal, 1e-12))[..., None] * np.eye(6)
         step = -np.linalg.solve(damped, gradient[rows][..., None])[..., 0]
-        new_rotation, new_translation = _retract(rotation[rows], translation[rows], step)
+        new_rotation, new_translation = retract_poses(rotation[rows], translation[rows], step)
         new_cost, new_hessian, new_gradient = _cost_and_system(
             sub, new_rotation, new_translation, k, receiver.aperture_radius, True, robust)
         accept = np.isfinite(new_cost) & (new_cost <= cost[rows])

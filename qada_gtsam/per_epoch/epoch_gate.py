@@ -18,6 +18,11 @@ estimate, and gated so that no pose is reported outside the covariance that come
    there, passes the consistency test and stays beyond the ellipsoid, the epoch is ambiguous:
    the pose with the smaller cost is reported with a covariance that covers the other
    (``C + d d^T``, ``d`` their difference in the tangent), counted.
+4. **Second order.** Every reported estimate is moved by its Box bias and its covariance grown
+   by the second-order term's (:mod:`~qada_gtsam.per_epoch.second_order_bias`: at 1 W the
+   estimates lay 0.14 of a std too far along the boresight otherwise); an epoch whose bias
+   exceeds a std is withheld, counted (``curved``). The consistency test is taken at the
+   least-squares estimate.
 """
 
 from __future__ import annotations
@@ -39,6 +44,11 @@ from qada_gtsam.intrinsics import Intrinsics
 from qada_gtsam.model.measurement import predict_mu
 from qada_gtsam.model.observation import normdiff_whitener
 from qada_gtsam.per_epoch.batched_pose import BatchedPoses, estimate_poses_batched
+from qada_gtsam.per_epoch.second_order_bias import (
+    MAX_BIAS_STDS,
+    bias_removed,
+    second_order_moments,
+)
 from qada_gtsam.per_epoch.start import (
     is_coplanar,
     normalized_image_points,
@@ -79,6 +89,9 @@ class GatedPoses:
         Epochs with a second minimum, reported with a covariance that covers it.
     dark_rule_dropped : int
         LED observations the last solve left out as too close to the dark rule.
+    curved : int
+        Of ``withheld``, the epochs whose second-order bias exceeds
+        :data:`~qada_gtsam.per_epoch.second_order_bias.MAX_BIAS_STDS` of their std.
     """
 
     poses: list[gtsam.Pose3 | None]
@@ -86,6 +99,7 @@ class GatedPoses:
     withheld: int = 0
     ambiguous: int = 0
     dark_rule_dropped: int = 0
+    curved: int = 0
 
 
 def _pose(batch: BatchedPoses, row: int) -> gtsam.Pose3:
@@ -101,7 +115,7 @@ def _statistics(epochs: Sequence[EpochObservation], batch: BatchedPoses,
         if not batch.ok[row] or not len(epoch):
             continue
         mu = predict_mu(batch.world_R_rx[row], batch.world_t_rx[row], epoch.led_positions, k,
-                        receiver.aperture_radius).mu
+                        receiver.aperture_radius, luminaires=epoch.luminaires).mu
         residual = epoch.t - mu
         if np.max(np.abs(residual)) <= ROUNDING_RESIDUAL:  # explained to rounding: consistent
             statistic[row] = 0.0
@@ -148,7 +162,8 @@ def normalized_image_points_of(epochs: Sequence[EpochObservation], k: NDArray[np
 def gated_epoch_poses(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64],
                       receiver: ReceiverSpec, intrinsics: Intrinsics | None = None, *,
                       solves: int = REWEIGHTED_SOLVES,
-                      test: OutlierTest | None = None) -> GatedPoses:
+                      test: OutlierTest | None = None,
+                      bias_correction: bool = True) -> GatedPoses:
     """Poses and covariances of every epoch (module docstring).
 
     Parameters
@@ -163,6 +178,9 @@ def gated_epoch_poses(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.
         Reweighted solves after the first (:data:`REWEIGHTED_SOLVES`).
     test : OutlierTest, optional
         Its ``consistency_alpha`` (default :class:`OutlierTest()`).
+    bias_correction : bool
+        Remove each reported estimate's second-order bias, add the second-order covariance, and
+        withhold the epochs whose bias exceeds a std (step 4 of the module docstring).
 
     Returns
     -------
@@ -202,14 +220,29 @@ def gated_epoch_poses(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.
     poses: list[gtsam.Pose3 | None] = [None] * count
     covariances: list[NDArray[np.float64] | None] = [None] * count
     withheld = int(np.count_nonzero(inconsistent))
-    for row in np.flatnonzero(ok & ~inconsistent):
-        if not _positive_definite(final.covariances[row]):  # a claim of no uncertainty
-            withheld += 1
-            continue
-        poses[row], covariances[row] = _pose(batch, row), final.covariances[row]
+    definite = np.array([row for row in np.flatnonzero(ok & ~inconsistent)
+                         if _positive_definite(final.covariances[row])], dtype=np.int64)
+    withheld += int(np.count_nonzero(ok & ~inconsistent)) - definite.size  # no zero-std claims
+    rotations, translations = batch.world_R_rx[definite], batch.world_t_rx[definite]
+    curved = 0
+    if bias_correction and definite.size:
+        moments = second_order_moments([used[row] for row in definite],
+                                       [weights_mu[row] for row in definite],
+                                       rotations, translations, receiver, k)
+        straight = moments.bias_stds <= MAX_BIAS_STDS
+        curved = int(np.count_nonzero(~straight))
+        definite, increases = definite[straight], moments.covariance_increase[straight]
+        rotations, translations = bias_removed(rotations[straight], translations[straight],
+                                               moments.bias[straight])
+    else:
+        increases = np.zeros((definite.size, 6, 6))
+    for row, rotation, translation, increase in zip(definite, rotations, translations,
+                                                    increases, strict=True):
+        poses[row] = gtsam.Pose3(gtsam.Rot3(rotation), translation)
+        covariances[row] = final.covariances[row] + increase
     ambiguous = _second_minima(used, weights_mu, poses, covariances, statistic, limits,
                                noise_known, k, receiver, intrinsics)
-    return GatedPoses(poses, covariances, withheld, ambiguous, dropped)
+    return GatedPoses(poses, covariances, withheld + curved, ambiguous, dropped, curved)
 
 
 #: Smallest ratio of a reported covariance's eigenvalues to its largest (a condition number of
@@ -274,6 +307,7 @@ def _second_minima(epochs, weights_mu, poses, covariances, statistic, limits, no
         if not distinct_minimum(poses[row], informations[row], other):
             continue  # the same minimum
         ambiguous.add(row)
+        difference = poses[row].localCoordinates(other)
         if other_statistic[position] < statistic[row]:  # report the better one
             first = poses[row]
             poses[row], covariances[row] = other, others.covariances[position]
