@@ -210,18 +210,35 @@ app.command(short_help="APE and RPE of a trajectory against ground truth, as evo
             )(evaluate_commands.evaluate)
 app.command(short_help="Plots and a Markdown summary of a tracking run.")(evaluate_commands.report)
 app.command(short_help="Refine a surveyed LED map from moving logs.")(survey_commands.survey)
-bound_app.command("calibration")(calibration.bound_calibration)
-montecarlo_app.command("calibration")(calibration.montecarlo_calibration)
-montecarlo_app.command("measurements")(measurements.montecarlo_measurements)
-bound_app.command("pose")(pose.bound_pose)
-montecarlo_app.command("pose")(pose.montecarlo_pose)
-montecarlo_app.command("trajectory")(trajectory.montecarlo_trajectory)
-montecarlo_app.command("as-built")(as_built.montecarlo_as_built)
-montecarlo_app.command("survey")(survey.montecarlo_survey)
-montecarlo_app.command("imu")(imu.montecarlo_imu)
-montecarlo_app.command("extrinsic")(imu.montecarlo_extrinsic)
-montecarlo_app.command("self-calibration")(self_calibration.montecarlo_self_calibration)
-montecarlo_app.command("consistency")(consistency.montecarlo_consistency)
+#: The study commands: (group, name, one line for the group's --help, the command).
+_STUDY_COMMANDS = (
+    (bound_app, "calibration", "Bounds on the intrinsics over random bench pose draws (rCRB, rMCRB).",
+     calibration.bound_calibration),
+    (montecarlo_app, "calibration", "Bench self-calibration RMSE beside its bounds.",
+     calibration.montecarlo_calibration),
+    (montecarlo_app, "measurements", "Normalized differences against raw RSS on the same bench draws.",
+     measurements.montecarlo_measurements),
+    (bound_app, "pose", "Bounds on the pose along the office path, intrinsics known.",
+     pose.bound_pose),
+    (montecarlo_app, "pose", "Per-epoch pose RMSE on the office path beside its bounds.",
+     pose.montecarlo_pose),
+    (montecarlo_app, "trajectory", "Every tracking mode on simulated office logs: RMSE, coverage, ms/epoch.",
+     trajectory.montecarlo_trajectory),
+    (montecarlo_app, "as-built", "Receivers as built: the paper's model against the as-built one.",
+     as_built.montecarlo_as_built),
+    (montecarlo_app, "survey", "LED map refinement from simulated logs against its survey.",
+     survey.montecarlo_survey),
+    (montecarlo_app, "imu", "The constant-velocity smoother against the inertial one, with a blackout.",
+     imu.montecarlo_imu),
+    (montecarlo_app, "extrinsic", "Receiver-IMU extrinsic calibration: errors against reported std.",
+     imu.montecarlo_extrinsic),
+    (montecarlo_app, "self-calibration", "Calibrate from a moving log, then track: NEES per mode, h error.",
+     self_calibration.montecarlo_self_calibration),
+    (montecarlo_app, "consistency", "Boresight bias, NEES and RMSE of every mode per power.",
+     consistency.montecarlo_consistency),
+)
+for _group, _name, _short_help, _command in _STUDY_COMMANDS:
+    _group.command(_name, short_help=_short_help)(_command)
 app.add_typer(bound_app, name="bound")
 app.add_typer(montecarlo_app, name="montecarlo")
 app.command(short_help="The proposed estimators against PnP and BAS (Fig. 5a and Fig. 7)."
