@@ -48,6 +48,8 @@ from qada_gtsam.intrinsics import (
 )
 from qada_gtsam.per_epoch.estimate import tracking_starts
 from qada_gtsam.per_epoch.noise_level import absolute_epochs
+from qada_gtsam.smoothing.graph_consider import graph_smoother_sensitivities
+from qada_gtsam.smoothing.leave_one_out import leave_one_out_poses
 
 
 @dataclass(frozen=True)
@@ -115,8 +117,10 @@ class TrajectoryEstimate:
 #: first with every LED the importer kept and the weights at the measured ``t``, each later one
 #: with the LEDs clear of the dark rule and the weights at the previous solve
 #: (:mod:`~qada_gtsam.assessment.dark_rule`). On 20 s office logs at 1 W the first solve's
-#: boresight error averaged -11.9 mm (1.5 of its std, t = -23 across 8 logs).
-REFERENCE_SOLVES = 2
+#: boresight error averaged -11.9 mm (1.5 of its std, t = -23 across 8 logs). Three: the second
+#: solve's leave-one-out poses are a better reference than the first's (at 0.5 W, 8 logs:
+#: -0.11 of the std with two solves at a leave-one-out reference, -0.07 with three).
+REFERENCE_SOLVES = 3
 
 
 #: Motion prior of self-calibration: loose densities, so that the prior's pull on the poses does not
@@ -150,29 +154,44 @@ def smooth_trajectory(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.
     """Jointly estimate every epoch's pose of a log (:func:`smooth_once`, whose parameters
     ``options`` are), in ``reference_solves`` solves when the factors weigh normalized
     differences by ``Sigma``: each after the first starts from the previous solution, uses the
-    LEDs clear of the importer's dark rule there and evaluates the weights there
-    (:data:`REFERENCE_SOLVES`, :func:`~qada_gtsam.assessment.dark_rule.at_reference`)."""
-    result = smooth_once(epochs, stamps_ns, receiver, intrinsics=intrinsics, **options)
+    LEDs clear of the importer's dark rule at a reference pose and evaluates the weights there
+    (:data:`REFERENCE_SOLVES`, :func:`~qada_gtsam.assessment.dark_rule.at_reference`). The
+    reference is each pose of the previous solve without its own epoch's measurement
+    (:mod:`~qada_gtsam.smoothing.leave_one_out`) when the intrinsics are fixed and the loss is
+    plain; else the previous solve's pose."""
     weighted = (Weighting(options.get("weighting", Weighting.SIGMA)) is Weighting.SIGMA
                 and Measurement(options.get("measurement", Measurement.NORMDIFF))
                 is Measurement.NORMDIFF)
+    free = options.get("intrinsics_mode", "fixed") != "fixed"
+    held_out = (weighted and reference_solves >= 2 and not free
+                and Robust(options.get("robust", Robust.NONE)) is Robust.NONE)
+    # the solves before the last give the reference: their own covariances (C, no consider)
+    before_last = {**options, "consider": None, "conditional_covariances": False,
+                   "pose_covariances": True} if held_out else options
+    result = smooth_once(epochs, stamps_ns, receiver, intrinsics=intrinsics,
+                         **(before_last if weighted and reference_solves >= 2 else options))
     if not weighted or reference_solves < 2:
         return result
     options.pop("initial_poses", None)
-    free = options.get("intrinsics_mode", "fixed") != "fixed"
+    before_last.pop("initial_poses", None)
     model = ReceiverModel(options.get("model", ReceiverModel.PAPER))
     start = ParameterSelection.of(intrinsics or receiver.intrinsics, model).fixed
     absolute = absolute_epochs(epochs, receiver, start)
     iterations = result.iterations
-    for _ in range(reference_solves - 1):
+    used, used_weights = absolute, None
+    for solve in range(1, reference_solves):
         theta = ParameterSelection.of(result.intrinsics, model).fixed if free else start
-        cleared, weights_mu, dropped = at_reference(absolute, stamps_ns, result.poses, theta,
-                                                    receiver.aperture_radius,
-                                                    receiver.noise_correlation)
-        result = smooth_once(cleared, stamps_ns, receiver,
+        reference = (leave_one_out_poses(used, used_weights, result.poses,
+                                         result.pose_covariances, receiver, theta)
+                     if held_out else result.poses)
+        used, used_weights, dropped = at_reference(absolute, stamps_ns, reference, theta,
+                                                   receiver.aperture_radius,
+                                                   receiver.noise_correlation)
+        result = smooth_once(used, stamps_ns, receiver,
                              intrinsics=result.intrinsics if free else intrinsics,
                              initial_poses=result.poses, initial_velocities=result.velocities,
-                             weights_mu=weights_mu, **options)
+                             weights_mu=used_weights,
+                             **(options if solve == reference_solves - 1 else before_last))
         iterations += result.iterations
         result = replace(result, dark_rule_dropped=dropped)
     return replace(result, iterations=iterations)
@@ -360,7 +379,7 @@ def smooth_once(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64]
         considered = EpochFactors(receiver, consider.selection.fixed, prior, Weighting(weighting),
                                   Robust(robust), True, variables,
                                   consider.selection if variables is None else None)
-        return _with_consider(fixed, consider, _graph_sensitivities(
+        return _with_consider(fixed, consider, graph_smoother_sensitivities(
             considered, epochs, stamps, graph, report.values, consider, variables is not None))
     vector = report.values.atVector(INTRINSICS_KEY)
     converged, reason = report.converged, report.reason
@@ -402,33 +421,6 @@ def _with_consider(estimate: TrajectoryEstimate, consider: ParameterUncertainty,
                                                   consider.covariance),
                    conditional_pose_covariances=list(estimate.pose_covariances),
                    parameter_sensitivities=sensitivities)
-
-
-def _graph_sensitivities(factory: EpochFactors, epochs: Sequence[EpochObservation],
-                         stamps: NDArray[np.int64], graph: gtsam.NonlinearFactorGraph,
-                         values: gtsam.Values, consider: ParameterUncertainty,
-                         rss: bool) -> NDArray[np.float64]:
-    """``S`` of the graph smoother's poses: its graph rebuilt with the uncertain parameters as
-    a variable (``factory``), the other factors (gain priors) kept, linearized at the solution
-    and eliminated with the parameters last (:func:`~qada_gtsam.assessment.consider.
-    graph_sensitivities`)."""
-    if rss and (consider.selection.fixed.size != 3
-                or tuple(consider.selection.estimated) != (0, 1, 2)):
-        raise ValueError("the RSS smoother carries a 3x3 intrinsics covariance of um, vm, h "
-                         "with all three uncertain")
-    rebuilt = gtsam.NonlinearFactorGraph()
-    for index, epoch in enumerate(epochs):
-        dt = (stamps[index] - stamps[index - 1]) * 1e-9 if index > 0 else None
-        rebuilt.push_back(factory.factors(index, epoch, dt))
-    # the solved graph's first factors are the same ones with the parameters fixed, in order
-    for index in range(rebuilt.size(), graph.size()):  # gain priors and the like
-        rebuilt.add(graph.at(index))
-    at = gtsam.Values(values)
-    at.insert(INTRINSICS_KEY, consider.selection.start() if not rss
-              else consider.selection.fixed)
-    return graph_sensitivities(rebuilt.linearize(at), INTRINSICS_KEY,
-                               [pose_key(index) for index in range(len(epochs))],
-                               consider.size)
 
 
 def batchable(epochs: Sequence[EpochObservation], intrinsics_mode: str, prior: MotionPrior,

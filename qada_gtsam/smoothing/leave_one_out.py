@@ -1,0 +1,94 @@
+"""Each epoch's pose as the smoother would have it without that epoch's own measurement.
+
+The smoother chooses every epoch's LEDs and evaluates its weights ``Sigma`` at a reference pose
+(:mod:`~qada_gtsam.assessment.dark_rule`), which must not depend on that epoch's noise. The
+previous solve does: it holds the epoch's own measurement. Its leave-one-out pose does not. A
+measurement touches one pose only, so removing it from the solve changes that pose's marginal
+information from ``P^-1`` to ``P^-1 - J^T J`` (``J`` its whitened Jacobian at the estimate,
+``P`` the pose's marginal covariance) and, to first order, moves the pose by
+
+    delta = -(P^-1 - J^T J)^-1 J^T r
+
+with ``r`` the whitened residual ``W (t - mu)`` at the estimate (Gauss-Newton's deletion
+formula; e.g. Cook and Weisberg, *Residuals and Influence in Regression*, 1982, section 3.4).
+
+On 8 office logs of 20 s at 0.5 W (development seed 3001) the smoother's boresight bias was
+-0.27 of its std (t = -6.6 across the logs) with the previous solve as the reference, -0.12
+(t = -2.4) with the truth as the reference, and -0.07 (t = -1.3) with the leave-one-out pose
+of the two previous solves, at the same RMSE (6.53 and 6.55 cm).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import gtsam
+import numpy as np
+from numpy.typing import NDArray
+
+from qada_gtsam.config import ReceiverSpec
+from qada_gtsam.epoch import EpochObservation
+from qada_gtsam.factors.normdiff import Weighting
+from qada_gtsam.model.measurement import predict_mu
+from qada_gtsam.per_epoch.batched_pose import whitened_jacobians
+from qada_gtsam.per_epoch.padding import pad_epochs
+
+#: Smallest eigenvalue of the information left without the epoch, relative to the largest of
+#: the pose's whole information, at which the deletion is taken: below, the neighbours alone do
+#: not hold the pose to more digits than the subtraction loses (a log's only epoch, or an epoch
+#: of a nearly noise-free log, whose own information is 1e18 times the motion prior's), and the
+#: estimate itself is the reference.
+MIN_REMAINING_INFORMATION = 1e-6
+
+
+def leave_one_out_poses(epochs: Sequence[EpochObservation],
+                        weights_mu: Sequence[NDArray[np.float64] | None] | None,
+                        poses: Sequence[gtsam.Pose3],
+                        covariances: Sequence[NDArray[np.float64] | None],
+                        receiver: ReceiverSpec, theta: NDArray[np.float64]
+                        ) -> list[gtsam.Pose3]:
+    """Every epoch's pose without its own measurement (module docstring).
+
+    Parameters
+    ----------
+    epochs : sequence of EpochObservation
+        The LEDs the solve used, with an absolute noise level.
+    weights_mu : sequence of ndarray (N_i, 2) or None, optional
+        Where the solve evaluated each epoch's ``Sigma`` (``None``: at the measured ``t``).
+    poses : sequence of gtsam.Pose3
+        The solve's ``world_T_rx``.
+    covariances : sequence of ndarray (6, 6) or None
+        The solve's pose marginals (tangent ``[omega, v]``, rad and m); ``None`` keeps the pose.
+    receiver : ReceiverSpec
+    theta : ndarray, shape (3,) or (7,)
+        The receiver parameters the solve held.
+
+    Returns
+    -------
+    list of gtsam.Pose3
+    """
+    count = len(poses)
+    rotations = np.array([pose.rotation().matrix() for pose in poses]).reshape(count, 3, 3)
+    translations = np.array([np.asarray(pose.translation()) for pose in poses]).reshape(count, 3)
+    padded = pad_epochs(epochs, theta, receiver, Weighting.SIGMA, weights_mu)
+    jacobians = whitened_jacobians(padded, rotations, translations, theta,
+                                   receiver.aperture_radius).reshape(count, -1, 6)
+    mu = predict_mu(rotations, translations, padded.led_positions, theta,
+                    receiver.aperture_radius, luminaires=padded.luminaires).mu
+    residuals = np.einsum("bnij,bnj->bni", padded.whiteners, padded.t - mu)
+    residuals = np.where(padded.mask[..., None], residuals, 0.0).reshape(count, -1)
+    moved = []
+    for pose, covariance, jacobian, residual in zip(poses, covariances, jacobians, residuals,
+                                                    strict=True):
+        if covariance is None or not np.any(jacobian):
+            moved.append(pose)
+            continue
+        information = np.linalg.inv(covariance)
+        remaining = information - jacobian.T @ jacobian
+        remaining = 0.5 * (remaining + remaining.T)
+        largest = np.linalg.eigvalsh(0.5 * (information + information.T))[-1]
+        if not np.linalg.eigvalsh(remaining)[0] > MIN_REMAINING_INFORMATION * largest:
+            moved.append(pose)
+            continue
+        moved.append(pose.retract(-np.linalg.solve(remaining, jacobian.T @ residual)))
+    return moved
