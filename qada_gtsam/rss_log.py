@@ -181,8 +181,28 @@ def log_epochs(log: RssLog, led_map: LedMap, receiver: ReceiverSpec) -> LogEpoch
     ValueError
         If no epoch survives, or none of the logged LED ids is in the map.
     """
+    data = epochs_at_level(log, led_map, receiver, log_noise_level(log, receiver))
+    logged = np.concatenate([epoch.led_ids for epoch in log.epochs]).astype(np.int64)
+    if not np.any(np.isin(logged, led_map.ids)):
+        logged = np.unique(logged).tolist()
+        raise ValueError(f"none of the logged LED ids {logged[:10]} is in the LED map "
+                         f"(ids {led_map.ids.tolist()[:10]}...): check --leds")
+    return data
+
+
+def epochs_at_level(log: RssLog, led_map: LedMap, receiver: ReceiverSpec,
+                    level: NoiseLevel | None) -> LogEpochs:
+    """:func:`log_epochs` at a given noise ``level`` (``None``: unknown, the rules of a log
+    without negative readings), whichever LED ids the log holds: a streaming tracker's epoch of
+    one message (:class:`~qada_gtsam.online.streaming.StreamingTracker`) is built here, by the
+    importer's rules.
+
+    Raises
+    ------
+    ValueError
+        If the log has no epochs.
+    """
     skipped: Counter[str] = Counter(log.skipped)
-    level = log_noise_level(log, receiver)
     noise_std = level.std if level is not None else 0.0
     flat = _flatten(log)
     if flat.stamps.size == 0:
@@ -218,10 +238,6 @@ def log_epochs(log: RssLog, led_map: LedMap, receiver: ReceiverSpec) -> LogEpoch
     unusable = _nonzero(count_reasons(reasons))
     unusable.pop("usable", None)
     unknown = sorted({int(led_id) for led_id in np.unique(ids[~known])})
-    if not np.any(np.isin(flat.led_ids, led_map.ids)):
-        logged = np.unique(flat.led_ids).tolist()
-        raise ValueError(f"none of the logged LED ids {logged[:10]} is in the LED map "
-                         f"(ids {led_map.ids.tolist()[:10]}...): check --leds")
     counted = {**log.skipped, **_nonzero(dict(skipped))}
     return LogEpochs(epochs, flat.stamps[kept], counted, unusable, unknown, led_map, level)
 

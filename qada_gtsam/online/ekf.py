@@ -31,6 +31,10 @@ quantile ``1 - gate_alpha`` is left out of the update and counted. When every LE
 is gated the filter has lost track: it is restarted from the next robust per-epoch pose, the
 restart is counted, and the epoch's pose is ``None`` (a diverged filter never reports a pose as
 good).
+
+:func:`run_ekf` is a loop over the streaming tracker
+(:class:`~qada_gtsam.online.streaming.StreamingTracker`), fed the log's epochs in order; the
+filter between epochs is :class:`~qada_gtsam.online.ekf_engine.EkfEngine`.
 """
 
 from __future__ import annotations
@@ -40,29 +44,18 @@ from dataclasses import dataclass
 
 import gtsam
 import numpy as np
-from filterpy.kalman import ExtendedKalmanFilter
 from numpy.typing import NDArray
-from scipy.stats import chi2
 
-from qada_gtsam.assessment.consider import ParameterUncertainty, schmidt_update, state_sensitivity
-from qada_gtsam.assessment.dark_rule import DarkRuleGuard
-from qada_gtsam.assessment.outliers import DivergenceMonitor
+from qada_gtsam.assessment.consider import ParameterUncertainty
 from qada_gtsam.config import ReceiverSpec
 from qada_gtsam.epoch import EpochObservation
 from qada_gtsam.factors.motion import ConstantVelocityPrior
-from qada_gtsam.intrinsics import Intrinsics, ParameterSelection
-from qada_gtsam.model.measurement import predict_mu
-from qada_gtsam.model.observation import normdiff_covariance
+from qada_gtsam.intrinsics import Intrinsics
+from qada_gtsam.online.ekf_engine import GATE_ALPHA, UNCERTAIN_START_STD, EkfOptions
+from qada_gtsam.online.streaming import StreamingTracker
 from qada_gtsam.online.update_clock import UpdateClock
-from qada_gtsam.per_epoch.noise_level import absolute_epochs
-from qada_gtsam.per_epoch.start_gate import StartGate
 
-#: Standard deviations (rad, m) added to the start's attitude and position covariance when the
-#: receiver's parameters are uncertain: the per-epoch start holds them exact (the EKF's former
-#: initial covariance).
-UNCERTAIN_START_STD = (0.05, 0.05)
-#: False-alarm probability of the innovation gate in robust tracking.
-GATE_ALPHA = 1e-3
+__all__ = ["GATE_ALPHA", "UNCERTAIN_START_STD", "EkfEstimate", "run_ekf"]
 
 
 @dataclass(frozen=True)
@@ -90,23 +83,6 @@ class EkfEstimate:
         return float(np.mean([pose is not None for pose in self.poses]))
 
 
-def _skew(vector: NDArray[np.float64]) -> NDArray[np.float64]:
-    x, y, z = vector
-    return np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
-
-
-def _process(rotation: NDArray[np.float64], dt: float, motion: ConstantVelocityPrior,
-             dim: int) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """``F`` and ``Q`` of one prediction over ``dt`` seconds (``dim`` x ``dim``, 9 or 12)."""
-    transition = np.eye(dim)
-    transition[3:6, 6:9] = rotation.T * dt
-    to_error_state = np.eye(9)
-    to_error_state[3:6, 3:6] = rotation.T
-    noise = np.zeros((dim, dim))
-    noise[:9, :9] = to_error_state @ motion.covariance(dt) @ to_error_state.T
-    return transition, noise
-
-
 def run_ekf(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64],
             receiver: ReceiverSpec, *, intrinsics: Intrinsics | None = None,
             motion: ConstantVelocityPrior | None = None,
@@ -128,112 +104,22 @@ def run_ekf(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64],
     stamps = np.asarray(stamps_ns, dtype=np.int64)
     if stamps.size != len(epochs) or np.any(np.diff(stamps) <= 0):
         raise ValueError("need one strictly increasing timestamp per epoch")
-    motion = motion or ConstantVelocityPrior()
-    if consider is not None and intrinsics_covariance is not None:
-        raise ValueError("give either intrinsics_covariance (estimated along) or consider "
-                         "(held at the file's values), not both")
-    selection = ParameterSelection.for_covariance(intrinsics or receiver.intrinsics,
-                                                  intrinsics_covariance)
-    if consider is not None:
-        selection, intrinsics_covariance = consider.selection, consider.covariance
-    k, estimated = selection.fixed, len(selection.estimated)
-    sensitivities = (None if consider is None
-                     else np.full((len(epochs), 6, estimated), np.nan))
-    epochs = absolute_epochs(epochs, receiver, k, causal=True)  # the motion model has units
-    dim = 9 + estimated
-    ekf = ExtendedKalmanFilter(dim_x=dim, dim_z=2)
-    pose, velocity = None, np.zeros(3)
-    poses: list[gtsam.Pose3 | None] = [None] * len(epochs)
-    covariances: list[NDArray[np.float64] | None] = [None] * len(epochs)
+    options = EkfOptions(intrinsics, motion, intrinsics_covariance, gate_alpha, consider)
     clock = UpdateClock(len(epochs))
-    gate = None if gate_alpha is None else float(chi2.ppf(1.0 - gate_alpha, 2))
-    monitor = DivergenceMonitor()
-    gated, restarts = 0, 0
-    guard = DarkRuleGuard.corrected(k, receiver.aperture_radius, receiver.noise_correlation)
-    start_gate = StartGate(receiver, k, "none" if gate is None else "huber", motion)
-    for index, epoch in enumerate(epochs):
-        clock.start()
-        if pose is None:
-            start = start_gate.offer(epoch, int(stamps[index]))
-            if start is None:
-                guard.clear(epoch, stamps[index] * 1e-9, None)  # its RSS sums for later
-                continue
-            pose = start.pose
-            ekf.x = np.zeros((dim, 1))
-            ekf.P = np.zeros((dim, dim))
-            ekf.P[:6, :6] = start.covariance  # the per-epoch estimate's, which it passed
-            if estimated and consider is None:  # estimated along: the start held them exact
-                ekf.P[:6, :6] += np.diag(np.repeat(np.square(UNCERTAIN_START_STD), 3))
-            ekf.P[6:9, 6:9] = motion.initial_speed_std**2 * np.eye(3)
-            if estimated:
-                ekf.P[9:, 9:] = intrinsics_covariance
-        else:
-            dt = (stamps[index] - stamps[index - 1]) * 1e-9
-            rotation = pose.rotation().matrix()
-            ekf.F, ekf.Q = _process(rotation, dt, motion, dim)
-            ekf.predict()
-            pose = gtsam.Pose3(pose.rotation(), gtsam.Point3(*(np.asarray(pose.translation())
-                                                               + velocity * dt)))
-        epoch = guard.clear(epoch, stamps[index] * 1e-9, pose)  # at the prediction
-        if len(epoch) > 0:
-            prediction = predict_mu(pose.rotation().matrix(), np.asarray(pose.translation()),
-                                    epoch.led_positions, k, receiver.aperture_radius,
-                                    jacobians=True, luminaires=epoch.luminaires)
-            jacobian = np.zeros((2 * len(epoch), dim))
-            jacobian[:, :6] = prediction.d_mu_d_pose.reshape(-1, 6)
-            if estimated:
-                jacobian[:, 9:] = selection.columns(prediction.d_mu_d_intrinsics).reshape(
-                    -1, estimated)
-            in_front = prediction.p_rx[:, 2] > 0.0
-            blocks = normdiff_covariance(np.where(in_front[:, None], prediction.mu, epoch.t),
-                                         epoch.snr, receiver.noise_correlation)
-            if gate is not None:
-                keep = _innovation_gate(epoch.t - prediction.mu, jacobian, ekf.P, blocks, gate)
-                gated += int(np.count_nonzero(~keep))
-                if monitor.update(int(keep.sum()), len(epoch)):
-                    pose, velocity, restarts = None, np.zeros(3), restarts + 1
-                    monitor.lost = 0
-                    continue
-                epoch, blocks = epoch.subset(keep), blocks[keep]
-                jacobian = jacobian.reshape(-1, 2, dim)[keep].reshape(-1, dim)
-                prediction_mu = prediction.mu[keep]
-            else:
-                prediction_mu = prediction.mu
-        if len(epoch) > 0:
-            noise = np.zeros((2 * len(epoch), 2 * len(epoch)))
-            for row, block in enumerate(blocks):
-                noise[2 * row:2 * row + 2, 2 * row:2 * row + 2] = block
-            if consider is None:
-                ekf.update(epoch.t.reshape(-1, 1), lambda _x, H=jacobian: H,
-                           lambda _x, mu=prediction_mu: mu.reshape(-1, 1), R=noise)
-                delta = ekf.x.ravel()
-            else:  # the Schmidt-Kalman filter: no gain for the considered parameters
-                delta, ekf.P = schmidt_update(ekf.P, jacobian, noise,
-                                              (epoch.t - prediction_mu).reshape(-1), 9)
-            pose = pose.retract(delta[:6])
-            velocity = velocity + delta[6:9]
-            if estimated and consider is None:
-                k = k.copy()
-                k[list(selection.estimated)] += delta[9:]
-            reset = np.eye(dim)
-            reset[0:3, 0:3] -= 0.5 * _skew(delta[:3])
-            ekf.P = reset @ ekf.P @ reset.T
-            ekf.x = np.zeros((dim, 1))
-        poses[index] = pose
-        covariances[index] = ekf.P[:6, :6].copy()
-        clock.stop(index)
-        if sensitivities is not None:
-            sensitivities[index] = state_sensitivity(ekf.P, 9)
-    return EkfEstimate(stamps, poses, covariances, clock.wall_ms, Intrinsics.from_vector(k), gated,
-                       restarts, cpu_ms_per_epoch=clock.cpu_ms, dark_rule_dropped=guard.dropped,
-                       start_waited=start_gate.waited, parameter_sensitivities=sensitivities)
-
-
-def _innovation_gate(innovation: NDArray[np.float64], jacobian: NDArray[np.float64],
-                     covariance: NDArray[np.float64], blocks: NDArray[np.float64],
-                     threshold: float) -> NDArray[np.bool_]:
-    """LEDs whose normalized innovation squared is within ``threshold``, shape (N,)."""
-    rows = jacobian.reshape(len(blocks), 2, -1)
-    innovation_covariance = rows @ covariance @ rows.transpose(0, 2, 1) + blocks
-    solved = np.linalg.solve(innovation_covariance, innovation[..., None])[..., 0]
-    return np.einsum("ni,ni->n", innovation, solved) <= threshold
+    tracker = StreamingTracker(None, receiver, "ekf", options=options, clock=clock)
+    results = []
+    for stamp, epoch in zip(stamps.tolist(), epochs, strict=True):
+        results += tracker.push_epoch(stamp, epoch)
+    results += tracker.finish()
+    sensitivities = None
+    if consider is not None:
+        sensitivities = np.full((len(epochs), 6, consider.size), np.nan)
+        for result in results:
+            if result.parameter_sensitivity is not None:
+                sensitivities[result.index] = result.parameter_sensitivity
+    counts = tracker.counts
+    return EkfEstimate(stamps, [result.world_T_rx for result in results],
+                       [result.covariance for result in results], clock.wall_ms,
+                       tracker.intrinsics(), counts.leds_excluded, counts.restarts,
+                       cpu_ms_per_epoch=clock.cpu_ms, dark_rule_dropped=counts.dark_rule_dropped,
+                       start_waited=counts.start_waited, parameter_sensitivities=sensitivities)

@@ -34,6 +34,11 @@ With a robust loss the tracker watches itself: when in
 LED passes the per-LED outlier test at the updated estimate, it has lost the receiver, and from
 then on its poses are withheld (``None``, counted in ``flagged_epochs``) until an epoch agrees
 again: a diverged tracker never reports a pose as good.
+
+:func:`track_online` is a loop over the streaming tracker
+(:class:`~qada_gtsam.online.streaming.StreamingTracker`, which holds the start gate's wait and
+the warm-up), fed the log's epochs in order; each epoch's update is
+:class:`~qada_gtsam.online.graph_engine.GraphEngine`'s.
 """
 
 from __future__ import annotations
@@ -45,29 +50,19 @@ import gtsam
 import numpy as np
 from numpy.typing import NDArray
 
-from qada_gtsam.assessment.consider import ParameterUncertainty, consider_covariance, split_joint
-from qada_gtsam.assessment.dark_rule import DarkRuleGuard, weights_mu_at
-from qada_gtsam.assessment.outliers import DivergenceMonitor, OutlierTest, led_distances
+from qada_gtsam.assessment.consider import ParameterUncertainty
 from qada_gtsam.config import LedMap, ReceiverSpec
 from qada_gtsam.epoch import EpochObservation
-from qada_gtsam.factors.motion import (
-    ConstantVelocityPrior,
-    MotionPrior,
-    pose_key,
-    velocity_key,
-)
+from qada_gtsam.factors.motion import MotionPrior
 from qada_gtsam.factors.normdiff import Robust, Weighting
-from qada_gtsam.graphs.epoch_factors import INTRINSICS_KEY, EpochFactors
-from qada_gtsam.graphs.rss_graph import Measurement, RssSettings, RssVariables
-from qada_gtsam.intrinsics import Intrinsics, ParameterSelection
-from qada_gtsam.model.measurement import predict_mu
-from qada_gtsam.online.incremental import ISAM2_HORIZON_S, AnchoredIsam2, FixedLag
-from qada_gtsam.online.settle import Settling
+from qada_gtsam.graphs.rss_graph import Measurement, RssSettings
+from qada_gtsam.intrinsics import Intrinsics
+from qada_gtsam.online.graph_engine import ONLINE_MODES, GraphOptions
+from qada_gtsam.online.incremental import ISAM2_HORIZON_S
+from qada_gtsam.online.streaming import StreamingTracker
 from qada_gtsam.online.update_clock import UpdateClock
-from qada_gtsam.per_epoch.noise_level import absolute_epochs
-from qada_gtsam.per_epoch.start_gate import StartGate
 
-ONLINE_MODES = ("isam2", "fixed-lag")
+__all__ = ["ONLINE_MODES", "OnlineEstimate", "track_online"]
 
 
 @dataclass(frozen=True)
@@ -128,15 +123,6 @@ class OnlineEstimate:
         return float(np.mean([pose is not None for pose in self.online_poses]))
 
 
-def _predicted(pose: gtsam.Pose3, velocity: NDArray[np.float64] | None,
-               dt_s: float) -> gtsam.Pose3:
-    """``pose`` moved by ``velocity`` (world frame, m/s) over ``dt_s``; unmoved without one."""
-    if velocity is None:
-        return pose
-    return gtsam.Pose3(pose.rotation(),
-                       gtsam.Point3(*(np.asarray(pose.translation()) + velocity * dt_s)))
-
-
 def track_online(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64],
                  receiver: ReceiverSpec, *, mode: str = "isam2", lag_s: float = 1.0,
                  intrinsics: Intrinsics | None = None, prior: MotionPrior | None = None,
@@ -172,145 +158,26 @@ def track_online(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64
     stamps = np.asarray(stamps_ns, dtype=np.int64)
     if stamps.size != len(epochs) or stamps.size < 1 or np.any(np.diff(stamps) <= 0):
         raise ValueError("need one strictly increasing timestamp per epoch")
-    if mode == "fixed-lag" and not lag_s > 0:
-        raise ValueError(f"the lag must be positive, got {lag_s} s")
-    if consider is not None and intrinsics_covariance is not None:
-        raise ValueError("give either intrinsics_covariance (estimated along) or consider "
-                         "(held at the file's values), not both")
-    selection = ParameterSelection.for_covariance(intrinsics or receiver.intrinsics,
-                                                  intrinsics_covariance)
-    if consider is not None:
-        selection, intrinsics_covariance = consider.selection, consider.pinned_covariance()
-        if (Measurement(measurement) is Measurement.RSS
-                and (selection.fixed.size != 3 or tuple(selection.estimated) != (0, 1, 2))):
-            raise ValueError("the RSS trackers carry a 3x3 intrinsics covariance of um, vm, h "
-                             "with all three uncertain")
-    k = selection.fixed
-    variable = intrinsics_covariance is not None
+    options = GraphOptions(lag_s, intrinsics, prior, weighting, robust, intrinsics_covariance,
+                           measurement, rss, horizon_s, consider)
+    clock = clock or UpdateClock(len(epochs))
+    tracker = StreamingTracker(led_map, receiver, mode, options=options,
+                               covariances=covariances, keep_history=mode == "isam2",
+                               clock=clock)
+    results = []
+    for stamp, epoch in zip(stamps.tolist(), epochs, strict=True):
+        results += tracker.push_epoch(stamp, epoch)
+    results += tracker.finish()
     sensitivities = (np.full((len(epochs), 6, consider.size), np.nan)
                      if consider is not None and covariances else None)
-    epochs = absolute_epochs(epochs, receiver, k, causal=True)
-    variables = (RssVariables(rss or RssSettings(), receiver, led_map=led_map)
-                 if Measurement(measurement) is Measurement.RSS else None)
-    factory = EpochFactors(receiver, k, prior or ConstantVelocityPrior(), Weighting(weighting),
-                           Robust(robust), intrinsics_variable=variable, rss=variables,
-                           selection=selection if variable and variables is None else None)
-    shared: set[int] = set()  # gain and order keys in the solver
-
-    def new_solver() -> AnchoredIsam2 | FixedLag:
-        return AnchoredIsam2(horizon_s) if mode == "isam2" else FixedLag(lag_s)
-
-    solver = new_solver()
-    online: list[gtsam.Pose3 | None] = [None] * len(epochs)
-    online_cov: list[NDArray[np.float64] | None] = [None] * len(epochs)
-    clock = clock or UpdateClock(len(epochs))
-    started, last, velocity, settling = None, None, None, None
-    watch = Robust(robust) is not Robust.NONE
-    monitor, threshold, flagged, restarts = DivergenceMonitor(), OutlierTest().led_threshold, 0, 0
-    guard = DarkRuleGuard.corrected(k, receiver.aperture_radius, receiver.noise_correlation)
-    gate = StartGate(receiver, k, robust, factory.prior if isinstance(
-        factory.prior, ConstantVelocityPrior) else None)
-    weighted = Weighting(weighting) is Weighting.SIGMA and variables is None
-    for index, epoch in enumerate(epochs):
-        clock.start()
-        if started is None:
-            start = gate.offer(epoch, int(stamps[index]))
-            if start is None:
-                guard.clear(epoch, stamps[index] * 1e-9, None)  # its RSS sums for later
-                continue
-            started, dt, start_pose = index, None, start.pose
-            settling = Settling(stamps[index] * 1e-9)
-        else:
-            dt = (stamps[index] - stamps[index - 1]) * 1e-9
-            start_pose = _predicted(last, velocity, dt)
-        values = factory.initial_values(index, start_pose)
-        if velocity is not None:  # constant velocity: start from the last estimate
-            values.update(velocity_key(index), velocity)
-        # the LEDs and the weights at the prediction (at the start: its closed form)
-        if dt is None:  # the start: the LEDs its per-epoch estimate used (module docstring)
-            guard.clear(epoch, stamps[index] * 1e-9, None)  # its RSS sums for later
-            used = epoch
-        else:
-            used = guard.clear(epoch, stamps[index] * 1e-9, start_pose)
-        graph = factory.factors(index, used, dt,
-                                weights_mu_at(used, start_pose, k, receiver.aperture_radius)
-                                if weighted else None)
-        if variable and dt is None:
-            start_vector = selection.start() if variables is None else k
-            values.insert(INTRINSICS_KEY, start_vector)
-            graph.add(gtsam.PriorFactorVector(INTRINSICS_KEY, start_vector,
-                                              gtsam.noiseModel.Gaussian.Covariance(
-                np.asarray(intrinsics_covariance, dtype=np.float64))))
-        if variables is not None:
-            new_shared, gain_priors = variables.new_variables([used], [start_pose], k, shared)
-            values.insert(new_shared)
-            graph.push_back(gain_priors)
-            shared |= {int(key) for key in new_shared.keys()}
-        stamp_s, own = stamps[index] * 1e-9, factory.prior.keys(index)
-        try:
-            settled = (None if settling is None else
-                       settling.settled(graph, values, index, stamp_s, own, new_solver))
-            if settling is not None and settling.done(stamp_s):
-                settling = None
-            if settled is None:
-                solver.update(graph, values, index, stamp_s, own)
-            else:
-                solver = settled
-        except RuntimeError:  # GTSAM found the system indeterminate: the tracker has lost it
-            solver, started, velocity, restarts = new_solver(), None, None, restarts + 1
-            monitor.lost = 0
-            shared, settling = set(), None
-            continue
-        last = solver.pose(pose_key(index))
-        solver.linearizer.remember(pose_key(index), last)
-        if isinstance(factory.prior, ConstantVelocityPrior):
-            velocity = solver.vector(velocity_key(index))
-            solver.linearizer.remember(velocity_key(index), velocity)
-        if index > started:  # no later factor touches the previous epoch's variables
-            solver.linearizer.forget(factory.prior.keys(index - 1))
-        online[index] = last
-        if watch and len(epoch) and _diverged(monitor, epoch, last, k, receiver, threshold):
-            online[index] = None
-            flagged += 1
-        clock.stop(index)
-        if covariances:  # not timed: a robot that wants them pays this on top
-            try:
-                if sensitivities is None:
-                    online_cov[index] = solver.covariance(pose_key(index))
-                else:
-                    online_cov[index], sensitivities[index] = considered(
-                        solver.joint_covariance([pose_key(index), INTRINSICS_KEY]), consider)
-            except RuntimeError:  # indeterminate: e.g. h unobservable under a loose prior
-                online_cov[index] = None
-    final = None
-    if mode == "isam2" and started is not None:
-        smoothed = solver.smoothed_poses()
-        final = [smoothed.get(i) if i >= started else None for i in range(len(epochs))]
-    estimated = None
-    if variable and started is not None and consider is None:
-        vector = solver.vector(INTRINSICS_KEY)
-        estimated = (selection.intrinsics(vector) if variables is None
-                     else Intrinsics.from_vector(vector))
-    return OnlineEstimate(mode, stamps, online, online_cov, final, clock.wall_ms, estimated,
-                          flagged, restarts, dark_rule_dropped=guard.dropped,
-                          cpu_ms_per_epoch=clock.cpu_ms, start_waited=gate.waited,
+    if sensitivities is not None:
+        for result in results:
+            if result.parameter_sensitivity is not None:
+                sensitivities[result.index] = result.parameter_sensitivity
+    counts = tracker.counts
+    return OnlineEstimate(mode, stamps, [result.world_T_rx for result in results],
+                          [result.covariance for result in results], tracker.final_poses(),
+                          clock.wall_ms, tracker.intrinsics(), counts.diverged, counts.restarts,
+                          dark_rule_dropped=counts.dark_rule_dropped,
+                          cpu_ms_per_epoch=clock.cpu_ms, start_waited=counts.start_waited,
                           parameter_sensitivities=sensitivities)
-
-
-def considered(joint: NDArray[np.float64], consider: ParameterUncertainty
-               ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """A pose's consider covariance ``C + S P S^T`` and its ``S`` from its joint marginal with
-    the pinned parameters (:func:`~qada_gtsam.assessment.consider.split_joint`)."""
-    conditional, sensitivity = split_joint(joint)
-    return consider_covariance(conditional, sensitivity, consider.covariance), sensitivity
-
-
-def _diverged(monitor: DivergenceMonitor, epoch: EpochObservation, pose: gtsam.Pose3,
-              k: NDArray[np.float64], receiver: ReceiverSpec, threshold: float) -> bool:
-    """Count the epoch's LEDs that agree with ``pose``; whether the tracker has diverged."""
-    mu = predict_mu(pose.rotation().matrix(), np.asarray(pose.translation()),
-                    epoch.led_positions, k, receiver.aperture_radius,
-                    luminaires=epoch.luminaires).mu
-    agreeing = int(np.count_nonzero(led_distances(epoch, mu, receiver.noise_correlation)
-                                    <= threshold))
-    return monitor.update(agreeing, len(epoch))

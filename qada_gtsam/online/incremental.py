@@ -66,11 +66,12 @@ def isam2_parameters() -> gtsam.ISAM2Params:
 class _Solver:
     """What both online solvers share: the linearizer, the shared keys, the held epochs."""
 
-    def __init__(self) -> None:
+    def __init__(self, keep_history: bool = True) -> None:
         self.linearizer = LocalLinearizer()
         # (epoch index, stamp s, its own keys) of the epochs held, oldest first
         self.window: deque[tuple[int, float, list[int]]] = deque()
         self.left: dict[int, gtsam.Pose3] = {}  # last estimates of the poses let go
+        self.keep_history = keep_history  # whether to fill `left` (grows with the stream)
         self.shared: set[int] = set()  # keys of no epoch (intrinsics, LED gains)
         self.solver: gtsam.ISAM2 | gtsam.IncrementalFixedLagSmoother
 
@@ -115,17 +116,18 @@ class _Solver:
 
     def smoothed_poses(self) -> dict[int, gtsam.Pose3]:
         """Every pose's latest estimate by epoch index: those still held, smoothed by all the
-        data, and the older ones as they were let go."""
+        data, and the older ones as they were let go (with ``keep_history``)."""
         estimate = self.solver.calculateEstimate()
         held = {index: estimate.atPose3(pose_key(index)) for index, _, _ in self.window}
         return {**self.left, **held}
 
 
 class FixedLag(_Solver):
-    """GTSAM's ``IncrementalFixedLagSmoother`` holding ``lag_s`` seconds (module docstring)."""
+    """GTSAM's ``IncrementalFixedLagSmoother`` holding ``lag_s`` seconds (module docstring);
+    ``keep_history=False`` keeps no pose it let go (a stream's memory stays bounded)."""
 
-    def __init__(self, lag_s: float) -> None:
-        super().__init__()
+    def __init__(self, lag_s: float, keep_history: bool = True) -> None:
+        super().__init__(keep_history)
         self.lag_s = lag_s
         self.solver = gtsam.IncrementalFixedLagSmoother(lag_s, isam2_parameters())
 
@@ -143,7 +145,8 @@ class FixedLag(_Solver):
         linear = self._linearized(graph, values, own)
         while self.window and self.window[0][1] < stamp_s - self.lag_s + 1e-9:
             old, _, keys = self.window.popleft()  # marginalized by this update: keep its pose
-            self.left[old] = self.solver.calculateEstimatePose3(pose_key(old))
+            if self.keep_history:
+                self.left[old] = self.solver.calculateEstimatePose3(pose_key(old))
             self.linearizer.forget(keys)
         self.solver.update(linear, values, {key: stamp_s for key in [*own, *self.shared]})
         self.window.append((index, stamp_s, own))
@@ -163,10 +166,11 @@ class _Anchor:
 
 class AnchoredIsam2(_Solver):
     """ISAM2, restarted from the exact marginal of an anchor every ``horizon_s`` seconds
-    (``None``: never) (module docstring)."""
+    (``None``: never) (module docstring); ``keep_history`` as :class:`FixedLag`'s."""
 
-    def __init__(self, horizon_s: float | None, overlap_s: float = ISAM2_OVERLAP_S) -> None:
-        super().__init__()
+    def __init__(self, horizon_s: float | None, overlap_s: float = ISAM2_OVERLAP_S,
+                 keep_history: bool = True) -> None:
+        super().__init__(keep_history)
         if horizon_s is not None and not horizon_s > 0:
             raise ValueError(f"the horizon must be positive, got {horizon_s} s")
         self.horizon_s = horizon_s
@@ -209,7 +213,8 @@ class AnchoredIsam2(_Solver):
         estimate = self.solver.calculateEstimate()
         while self.window and self.window[0][0] < anchor.index:
             old, _, _ = self.window.popleft()
-            self.left[old] = estimate.atPose3(pose_key(old))
+            if self.keep_history:
+                self.left[old] = estimate.atPose3(pose_key(old))
         graph = gtsam.NonlinearFactorGraph()
         graph.add(gtsam.LinearContainerFactor(_gaussian_prior(anchor), anchor.values))
         values = gtsam.Values(anchor.values)

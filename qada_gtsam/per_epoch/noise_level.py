@@ -37,10 +37,26 @@ def absolute_epochs(epochs: Sequence[EpochObservation], receiver: ReceiverSpec,
     streaming tracker's warm-up)."""
     if all(epoch.noise_known for epoch in epochs):
         return list(epochs)
+    noise_std = estimated_noise_std(epochs, receiver, k, causal=causal)
+    return [epoch.with_noise_std(noise_std) for epoch in epochs]
+
+
+def estimated_noise_std(epochs: Sequence[EpochObservation], receiver: ReceiverSpec,
+                        k: NDArray[np.float64], *, causal: bool = False) -> float | None:
+    """The level :func:`absolute_epochs` gives epochs of unknown level: ``sigma_eta`` in the
+    RSS unit (``None`` when every epoch's level is known). A streaming tracker calls it once
+    :data:`NOISE_SAMPLE_EPOCHS` epochs with :data:`MIN_SAMPLE_LEDS` LEDs have arrived, with
+    ``causal`` (the first ones).
+
+    Raises
+    ------
+    ValueError
+        When no per-epoch fit gives a variance factor
+        (:func:`~qada_gtsam.graphs.rss_graph.noise_std_estimate`).
+    """
     rich = [epoch for epoch in epochs if len(epoch) >= MIN_SAMPLE_LEDS]
     step = 1 if causal else max(1, len(rich) // NOISE_SAMPLE_EPOCHS)
     fits = estimate_poses(rich[::step][:NOISE_SAMPLE_EPOCHS], receiver,
                           intrinsics=Intrinsics.from_vector(k))
     factors = [fit.variance_factor for fit in fits if fit.ok]
-    noise_std = noise_std_estimate(epochs, float(np.median(factors)) if factors else np.nan)
-    return [epoch.with_noise_std(noise_std) for epoch in epochs]
+    return noise_std_estimate(epochs, float(np.median(factors)) if factors else np.nan)

@@ -1,0 +1,81 @@
+"""What a streaming tracker (:class:`~qada_gtsam.online.streaming.StreamingTracker`) asks of
+the estimator it drives, epoch after epoch: ISAM2 and the fixed-lag smoother
+(:class:`~qada_gtsam.online.graph_engine.GraphEngine`) and the EKF
+(:class:`~qada_gtsam.online.ekf_engine.EkfEngine`)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Protocol
+
+import gtsam
+import numpy as np
+from numpy.typing import NDArray
+
+from qada_gtsam.assessment.dark_rule import DarkRuleGuard
+from qada_gtsam.epoch import EpochObservation
+from qada_gtsam.intrinsics import Intrinsics
+from qada_gtsam.per_epoch.start_gate import StartCandidate, StartGate
+
+
+@dataclass(frozen=True)
+class EngineUpdate:
+    """What one epoch's update gave a tracker (ISAM2, the fixed-lag smoother or the EKF).
+
+    Attributes
+    ----------
+    world_T_rx : gtsam.Pose3 or None
+        The pose to report (``None``: withheld or lost).
+    velocity : ndarray, shape (3,), or None
+        World velocity, m/s (``None`` without a velocity in the state).
+    timed : bool
+        Whether the update ran to an estimate (its time is the epoch's latency).
+    diverged : bool
+        The divergence monitor fired at this epoch (the pose is withheld).
+    restarted : bool
+        The tracker lost the receiver and starts afresh at a later epoch.
+    leds_excluded : int
+        LEDs left out of this update by the innovation gate (the EKF's robust tracking).
+    """
+
+    world_T_rx: gtsam.Pose3 | None = None
+    velocity: NDArray[np.float64] | None = None
+    timed: bool = False
+    diverged: bool = False
+    restarted: bool = False
+    leds_excluded: int = 0
+
+
+
+class Engine(Protocol):
+    """An online estimator between epochs.
+
+    Attributes
+    ----------
+    gate : StartGate
+        Offered each epoch while the estimator holds no start.
+    guard : DarkRuleGuard
+        Its dark-rule selection (it sees every epoch, tracked or not, in time order).
+    k : ndarray
+        The receiver's parameter vector the estimator starts from.
+    """
+
+    gate: StartGate
+    guard: DarkRuleGuard
+    k: NDArray[np.float64]
+
+    @property
+    def tracking(self) -> bool:
+        """Whether it holds a start."""
+
+    def update(self, index: int, stamp_ns: int, dt_s: float | None, epoch: EpochObservation,
+               start: StartCandidate | None) -> EngineUpdate:
+        """Epoch ``index`` at ``stamp_ns``, ``dt_s`` after the one before; from ``start`` when
+        the start gate has just given one."""
+
+    def covariance(self, index: int
+                   ) -> tuple[NDArray[np.float64] | None, NDArray[np.float64] | None]:
+        """The last update's pose covariance (6x6) and its parameter sensitivity (6xE)."""
+
+    def intrinsics(self) -> Intrinsics | None:
+        """The receiver's parameters at the end, when estimated along."""
