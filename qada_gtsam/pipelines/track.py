@@ -9,7 +9,7 @@ diagnostic runs.
 from __future__ import annotations
 
 import time
-from dataclasses import asdict, dataclass, replace
+from dataclasses import asdict, dataclass, fields, replace
 
 import gtsam
 import numpy as np
@@ -22,13 +22,17 @@ from qada_gtsam.assessment.consider import (
     with_consider,
 )
 from qada_gtsam.assessment.fit_test import FitTest, residual_fit
-from qada_gtsam.config import ReceiverSpec
+from qada_gtsam.config import LedMap, ReceiverSpec
+from qada_gtsam.epoch import NoiseLevel
 from qada_gtsam.factors.motion import MotionPrior
 from qada_gtsam.graphs.rss_graph import Measurement, RssSettings
 from qada_gtsam.imu.spec import ImuSpec
 from qada_gtsam.intrinsics import Intrinsics
 from qada_gtsam.online.ekf import GATE_ALPHA, run_ekf
+from qada_gtsam.online.ekf_engine import EkfOptions
+from qada_gtsam.online.graph_engine import GraphOptions
 from qada_gtsam.online.graph_tracker import track_online
+from qada_gtsam.online.streaming import STREAM_MODES, StreamingTracker
 from qada_gtsam.per_epoch.epoch_gate import gated_epoch_poses
 from qada_gtsam.per_epoch.estimate import estimate_poses
 from qada_gtsam.pipelines.common import check_measurement, with_log_noise_level
@@ -212,19 +216,7 @@ def track_log(data: LogEpochs, receiver: ReceiverSpec, *, mode: str = "smooth",
     measured = {"measurement": measurement, "rss": rss, "led_map": data.led_map}
     data = with_log_noise_level(data)
     stamps = data.stamps_ns
-    uncertainty = None if intrinsics is not None else ParameterUncertainty.of(receiver)
-    warnings: list[str] = []
-    if (uncertainty is not None and mode == "epoch"
-            and measurement is Measurement.RSS):  # its per-epoch LED gains: no S here
-        warnings.append("--mode epoch with --measurement rss: the poses' covariances do not "
-                        "carry the receiver file's parameter covariance (the other modes do)")
-        uncertainty = None
-    if (uncertainty is not None and measurement is Measurement.RSS
-            and (uncertainty.selection.fixed.size != 3
-                 or tuple(uncertainty.selection.estimated) != (0, 1, 2))):
-        warnings.append("--measurement rss carries a 3x3 covariance of um, vm, h only: the "
-                        "poses' covariances do not carry this receiver file's")
-        uncertainty = None
+    uncertainty, warnings = _parameter_uncertainty(receiver, intrinsics, mode, measurement)
     start = time.perf_counter()
     latency, counts, sensitivities, conditional = None, {}, None, None
     if mode == "epoch" and epoch_gate_applies(data.epochs, weighting, robust, measurement):
@@ -246,19 +238,18 @@ def track_log(data: LogEpochs, receiver: ReceiverSpec, *, mode: str = "smooth",
         counts = {"dark_rule_dropped": result.dark_rule_dropped}
         conditional = result.conditional_pose_covariances
     elif mode == "ekf":
-        result = run_ekf(data.epochs, stamps, receiver, intrinsics=intrinsics,
-                         gate_alpha=GATE_ALPHA if robust != "none" else None,
-                         consider=uncertainty)
+        result = run_ekf(data.epochs, stamps, receiver, **_fields(_stream_options(
+            mode, uncertainty, intrinsics, weighting, prior, lag_s, robust, measurement, rss)))
         poses, covariances = list(result.poses), list(result.covariances)
         sensitivities = result.parameter_sensitivities
         latency = Latency.of(stamps, result.ms_per_epoch, result.cpu_ms_per_epoch)
         counts = {"dark_rule_dropped": result.dark_rule_dropped,
                   "start_waited": result.start_waited}
     else:
-        result = track_online(data.epochs, stamps, receiver, mode=mode, lag_s=lag_s,
-                              intrinsics=intrinsics, prior=prior, weighting=weighting,
-                              robust=robust, covariances=True, consider=uncertainty,
-                              **measured)
+        result = track_online(data.epochs, stamps, receiver, mode=mode, covariances=True,
+                              led_map=data.led_map, **_fields(_stream_options(
+                                  mode, uncertainty, intrinsics, weighting, prior, lag_s, robust,
+                                  measurement, rss)))
         poses, covariances = list(result.online_poses), list(result.online_covariances)
         sensitivities = result.parameter_sensitivities
         latency = Latency.of(stamps, result.ms_per_epoch, result.cpu_ms_per_epoch)
@@ -277,6 +268,75 @@ def track_log(data: LogEpochs, receiver: ReceiverSpec, *, mode: str = "smooth",
                     warnings=tuple(warnings),
                     considered=() if uncertainty is None else tuple(uncertainty.names),
                     conditional_covariances=conditional, **counts)
+
+
+def streaming_tracker(led_map: LedMap, receiver: ReceiverSpec, *, mode: str = "isam2",
+                      intrinsics: Intrinsics | None = None, weighting: str = "sigma",
+                      prior: MotionPrior | None = None, lag_s: float = 1.0,
+                      robust: str = "none", measurement: Measurement | str = Measurement.NORMDIFF,
+                      rss: RssSettings | None = None, reorder_window_ns: int = 0,
+                      noise_level: NoiseLevel | float | None = None) -> StreamingTracker:
+    """The streaming tracker of ``qada track --mode MODE`` (``isam2``, ``fixed-lag``, ``ekf``)
+    with :func:`track_log`'s options: the receiver file's parameter covariance considered
+    unless ``intrinsics`` are given, innovation gating for the EKF with a robust loss. Fed a
+    log's messages in order (``push_rss``), with the log's ``noise_level`` when the receiver
+    file states none (:attr:`~qada_gtsam.rss_log.LogEpochs.noise_level`), it gives the poses
+    and covariances of :func:`track_log` (they are one code path); ``reorder_window_ns`` and
+    the rest as :class:`~qada_gtsam.online.streaming.StreamingTracker`'s.
+
+    Raises
+    ------
+    ValueError
+        For a mode that does not stream or options it cannot take.
+    """
+    if mode not in STREAM_MODES:
+        raise ValueError(f"--mode must be one of {', '.join(STREAM_MODES)} to stream, "
+                         f"got {mode!r}")
+    measurement = check_measurement(measurement, mode)
+    rss = replace(rss or RssSettings(), robust=robust) if robust != "none" else rss
+    uncertainty, _ = _parameter_uncertainty(receiver, intrinsics, mode, measurement)
+    return StreamingTracker(led_map, receiver, mode, options=_stream_options(
+        mode, uncertainty, intrinsics, weighting, prior, lag_s, robust, measurement, rss),
+        reorder_window_ns=reorder_window_ns, noise_level=noise_level)
+
+
+def _parameter_uncertainty(receiver: ReceiverSpec, intrinsics: Intrinsics | None, mode: str,
+                           measurement: Measurement
+                           ) -> tuple[ParameterUncertainty | None, list[str]]:
+    """The receiver file's parameter covariance the poses consider (``None``: none, or given
+    ``intrinsics``, or one the mode cannot carry) and the warnings about it."""
+    uncertainty = None if intrinsics is not None else ParameterUncertainty.of(receiver)
+    warnings: list[str] = []
+    if (uncertainty is not None and mode == "epoch"
+            and measurement is Measurement.RSS):  # its per-epoch LED gains: no S here
+        warnings.append("--mode epoch with --measurement rss: the poses' covariances do not "
+                        "carry the receiver file's parameter covariance (the other modes do)")
+        uncertainty = None
+    if (uncertainty is not None and measurement is Measurement.RSS
+            and (uncertainty.selection.fixed.size != 3
+                 or tuple(uncertainty.selection.estimated) != (0, 1, 2))):
+        warnings.append("--measurement rss carries a 3x3 covariance of um, vm, h only: the "
+                        "poses' covariances do not carry this receiver file's")
+        uncertainty = None
+    return uncertainty, warnings
+
+
+def _stream_options(mode: str, uncertainty: ParameterUncertainty | None,
+                    intrinsics: Intrinsics | None, weighting: str, prior: MotionPrior | None,
+                    lag_s: float, robust: str, measurement: Measurement,
+                    rss: RssSettings | None) -> GraphOptions | EkfOptions:
+    """The options ``qada track`` gives a streaming mode's estimator."""
+    if mode == "ekf":
+        return EkfOptions(intrinsics=intrinsics,
+                          gate_alpha=GATE_ALPHA if robust != "none" else None,
+                          consider=uncertainty)
+    return GraphOptions(lag_s=lag_s, intrinsics=intrinsics, prior=prior, weighting=weighting,
+                        robust=robust, measurement=measurement, rss=rss, consider=uncertainty)
+
+
+def _fields(options: GraphOptions | EkfOptions) -> dict:
+    """The options as keyword arguments of :func:`track_online` or :func:`run_ekf`."""
+    return {item.name: getattr(options, item.name) for item in fields(options)}
 
 
 def track_fit(data: LogEpochs, receiver: ReceiverSpec, track: LogTrack, *,
