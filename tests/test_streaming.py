@@ -99,6 +99,19 @@ def test_the_stream_carries_the_receiver_files_covariance_as_qada_track_does(mod
     assert any(r.parameter_sensitivity is not None for r in results)
 
 
+@pytest.mark.parametrize(("mode", "options"), [("isam2", {"measurement": "rss"}),
+                                               ("fixed-lag", {"robust": "huber"}),
+                                               ("ekf", {"robust": "huber"})])
+def test_the_stream_takes_qada_tracks_options(mode, options):
+    """The raw RSS with LED gains, a robust loss, the EKF's innovation gate: still one path."""
+    simulated = office(3.0, seed=13)
+    data = log_epochs(simulated.log, simulated.led_map, simulated.receiver)
+    track = track_log(data, simulated.receiver, mode=mode, with_fit=False, **options)
+    tracker = streaming_tracker(simulated.led_map, simulated.receiver, mode=mode, **options)
+    results = streamed(tracker, messages_of(simulated.log))
+    assert max(largest_difference(results, track.poses, track.covariances)) <= SAME
+
+
 def test_with_the_logs_noise_level_the_stream_gives_qada_tracks_poses():
     """A receiver file without ``noise_std``: ``qada track`` takes the level from the whole
     log's dark quadrants, which a stream has not seen; given that level, the stream agrees."""
