@@ -273,6 +273,12 @@ class StreamingTracker:
         list of StreamEstimate
             The estimates this message made computable (oldest first; often one, none while
             it is held, several when it releases held ones).
+
+        Raises
+        ------
+        ValueError
+            If the tracker was built without an LED map (a bad message never raises), or as
+            :meth:`_end_warmup`.
         """
         if self.led_map is None:
             raise ValueError("this tracker was built without an LED map: push epochs")
