@@ -14,8 +14,9 @@ formula; e.g. Cook and Weisberg, *Residuals and Influence in Regression*, 1982, 
 
 On 8 office logs of 20 s at 0.5 W (development seed 3001) the smoother's boresight bias was
 -0.27 of its std (t = -6.6 across the logs) with the previous solve as the reference, -0.12
-(t = -2.4) with the truth as the reference, and -0.07 (t = -1.3) with the leave-one-out pose
-of the two previous solves, at the same RMSE (6.53 and 6.55 cm).
+(t = -2.4) with the truth as the reference, and -0.095 (t = -2.1) in three solves each at the
+leave-one-out poses of the one before (the smoother's :data:`~qada_gtsam.smoothing.trajectory.
+REFERENCE_SOLVES`), at 6.57 against 6.53 cm RMSE.
 """
 
 from __future__ import annotations

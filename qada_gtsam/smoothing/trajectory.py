@@ -118,8 +118,8 @@ class TrajectoryEstimate:
 #: with the LEDs clear of the dark rule and the weights at the previous solve
 #: (:mod:`~qada_gtsam.assessment.dark_rule`). On 20 s office logs at 1 W the first solve's
 #: boresight error averaged -11.9 mm (1.5 of its std, t = -23 across 8 logs). Three: the second
-#: solve's leave-one-out poses are a better reference than the first's (at 0.5 W, 8 logs:
-#: -0.11 of the std with two solves at a leave-one-out reference, -0.07 with three).
+#: solve's leave-one-out poses are a better reference than the first's (at 0.5 W, 8 logs of
+#: seed 3001: -0.18 of the std with two solves, -0.095 with three).
 REFERENCE_SOLVES = 3
 
 
