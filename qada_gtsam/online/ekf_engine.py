@@ -21,10 +21,10 @@ from qada_gtsam.assessment.outliers import DivergenceMonitor
 from qada_gtsam.config import ReceiverSpec
 from qada_gtsam.epoch import EpochObservation
 from qada_gtsam.factors.motion import ConstantVelocityPrior
-from qada_gtsam.intrinsics import Intrinsics, ParameterSelection
+from qada_gtsam.intrinsics import Intrinsics
 from qada_gtsam.model.measurement import predict_mu
 from qada_gtsam.model.observation import normdiff_covariance
-from qada_gtsam.online.engine import EngineUpdate
+from qada_gtsam.online.engine import EngineUpdate, held_parameters
 from qada_gtsam.per_epoch.start_gate import StartCandidate, StartGate
 
 #: Standard deviations (rad, m) added to the start's attitude and position covariance when the
@@ -94,13 +94,9 @@ class EkfEngine:
     def __init__(self, receiver: ReceiverSpec, options: EkfOptions) -> None:
         self.motion = options.motion or ConstantVelocityPrior()
         consider, covariance = options.consider, options.intrinsics_covariance
-        if consider is not None and covariance is not None:
-            raise ValueError("give either intrinsics_covariance (estimated along) or consider "
-                             "(held at the file's values), not both")
-        selection = ParameterSelection.for_covariance(options.intrinsics or receiver.intrinsics,
-                                                      covariance)
+        selection = held_parameters(receiver, options.intrinsics, covariance, consider)
         if consider is not None:
-            selection, covariance = consider.selection, consider.covariance
+            covariance = consider.covariance
         self.receiver, self.consider = receiver, consider
         self.selection, self.intrinsics_covariance = selection, covariance
         self.k, self.estimated = selection.fixed, len(selection.estimated)

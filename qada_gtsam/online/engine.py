@@ -12,9 +12,11 @@ import gtsam
 import numpy as np
 from numpy.typing import NDArray
 
+from qada_gtsam.assessment.consider import ParameterUncertainty
 from qada_gtsam.assessment.dark_rule import DarkRuleGuard
+from qada_gtsam.config import ReceiverSpec
 from qada_gtsam.epoch import EpochObservation
-from qada_gtsam.intrinsics import Intrinsics
+from qada_gtsam.intrinsics import Intrinsics, ParameterSelection
 from qada_gtsam.per_epoch.start_gate import StartCandidate, StartGate
 
 
@@ -79,3 +81,23 @@ class Engine(Protocol):
 
     def intrinsics(self) -> Intrinsics | None:
         """The receiver's parameters at the end, when estimated along."""
+
+
+def held_parameters(receiver: ReceiverSpec, intrinsics: Intrinsics | None,
+                    intrinsics_covariance: NDArray[np.float64] | None,
+                    consider: ParameterUncertainty | None) -> ParameterSelection:
+    """The receiver parameters a tracker holds: the consider form's (``consider``, held at the
+    file's values) or those ``intrinsics_covariance`` makes a variable estimated along.
+
+    Raises
+    ------
+    ValueError
+        With both ``intrinsics_covariance`` and ``consider``.
+    """
+    if consider is not None and intrinsics_covariance is not None:
+        raise ValueError("give either intrinsics_covariance (estimated along) or consider "
+                         "(held at the file's values), not both")
+    if consider is not None:
+        return consider.selection
+    return ParameterSelection.for_covariance(intrinsics or receiver.intrinsics,
+                                             intrinsics_covariance)

@@ -27,9 +27,9 @@ from qada_gtsam.factors.motion import (
 from qada_gtsam.factors.normdiff import Robust, Weighting
 from qada_gtsam.graphs.epoch_factors import INTRINSICS_KEY, EpochFactors
 from qada_gtsam.graphs.rss_graph import Measurement, RssSettings, RssVariables
-from qada_gtsam.intrinsics import Intrinsics, ParameterSelection
+from qada_gtsam.intrinsics import Intrinsics
 from qada_gtsam.model.measurement import predict_mu
-from qada_gtsam.online.engine import EngineUpdate
+from qada_gtsam.online.engine import EngineUpdate, held_parameters
 from qada_gtsam.online.incremental import ISAM2_HORIZON_S, AnchoredIsam2, FixedLag
 from qada_gtsam.online.settle import Settling
 from qada_gtsam.per_epoch.start_gate import StartCandidate, StartGate
@@ -111,13 +111,9 @@ class GraphEngine:
         if mode == "fixed-lag" and not options.lag_s > 0:
             raise ValueError(f"the lag must be positive, got {options.lag_s} s")
         consider, covariance = options.consider, options.intrinsics_covariance
-        if consider is not None and covariance is not None:
-            raise ValueError("give either intrinsics_covariance (estimated along) or consider "
-                             "(held at the file's values), not both")
-        selection = ParameterSelection.for_covariance(options.intrinsics or receiver.intrinsics,
-                                                      covariance)
+        selection = held_parameters(receiver, options.intrinsics, covariance, consider)
         if consider is not None:
-            selection, covariance = consider.selection, consider.pinned_covariance()
+            covariance = consider.pinned_covariance()
             if (Measurement(options.measurement) is Measurement.RSS
                     and (selection.fixed.size != 3 or tuple(selection.estimated) != (0, 1, 2))):
                 raise ValueError("the RSS trackers carry a 3x3 intrinsics covariance of um, vm, "
