@@ -116,8 +116,11 @@ def test_smoother_covariance_grows_honestly_through_a_blackout(blackout_log):
                                pose_covariances=True)
     assert all(covariance is not None for covariance in result.pose_covariances)
     middle = np.flatnonzero(blind)[len(np.flatnonzero(blind)) // 2]
+    # grows: 3.9x over the 1.2 s before (4.15x while the later solves chose their LEDs at the
+    # previous solve, which kept 31 more LED observations before the blackout than the
+    # leave-one-out reference does; the growth through the blackout itself is the same)
     assert (np.trace(result.pose_covariances[middle][3:, 3:])
-            > 4 * np.trace(result.pose_covariances[middle - 60][3:, 3:]))
+            > 3.5 * np.trace(result.pose_covariances[middle - 60][3:, 3:]))
     assert nees_in_band(_nees(result.poses, result.pose_covariances, trajectory)[blind]) >= 0.9
 
 
