@@ -65,7 +65,7 @@ MCAP_RECORD_ERRORS = (McapError, struct.error, UnicodeDecodeError, ValueError, O
 _MCAP_OPCODES = frozenset(Opcode)
 
 
-def _mcap_split(data: bytes | mmap.mmap, position: int, end: int) -> tuple[int, int, int]:
+def mcap_split(data: bytes | mmap.mmap, position: int, end: int) -> tuple[int, int, int]:
     """Opcode, body start and body end of the mcap record at ``position``.
 
     Raises
@@ -83,7 +83,7 @@ def _mcap_split(data: bytes | mmap.mmap, position: int, end: int) -> tuple[int, 
     return opcode, body, body + length
 
 
-def _mcap_parse(opcode: int, body: bytes) -> McapRecord | None:
+def mcap_parse(opcode: int, body: bytes) -> McapRecord | None:
     """The mcap record of ``opcode`` read from ``body`` (``None`` for types not needed here).
 
     Raises
@@ -106,7 +106,7 @@ def _mcap_parse(opcode: int, body: bytes) -> McapRecord | None:
         raise DamagedData(f"a garbled {name} record ({one_line(error)})") from None
 
 
-def _mcap_inflate(chunk: Chunk) -> bytes:
+def mcap_inflate(chunk: Chunk) -> bytes:
     """The records of an mcap chunk, decompressed and checked against its size and CRC."""
     decompress = {"": bytes, "zstd": zstd.decompress, "lz4": lz4.frame.decompress}.get(
         chunk.compression)
@@ -116,14 +116,14 @@ def _mcap_inflate(chunk: Chunk) -> bytes:
                     chunk.uncompressed_crc)
 
 
-def _mcap_chunk_records(raw: bytes) -> Iterator[McapRecord]:
+def mcap_chunk_records(raw: bytes) -> Iterator[McapRecord]:
     """The schema, channel and message records of an mcap chunk's decompressed bytes; raises
     :class:`DamagedData` at the first that does not parse (those before it are yielded)."""
     position = 0
     while position < len(raw):
-        opcode, body, position = _mcap_split(raw, position, len(raw))
+        opcode, body, position = mcap_split(raw, position, len(raw))
         if opcode in (Opcode.SCHEMA, Opcode.CHANNEL, Opcode.MESSAGE):
-            yield _mcap_parse(opcode, raw[body:position])
+            yield mcap_parse(opcode, raw[body:position])
 
 
 @dataclass
@@ -148,8 +148,8 @@ def _mcap_summary(data: mmap.mmap) -> _McapSummary | None:
     position = start
     try:
         while position < footer:
-            opcode, body, position = _mcap_split(data, position, footer)
-            record = _mcap_parse(opcode, data[body:position])
+            opcode, body, position = mcap_split(data, position, footer)
+            record = mcap_parse(opcode, data[body:position])
             if isinstance(record, Schema):
                 summary.schemas[record.id] = record.name
             elif isinstance(record, Channel):
@@ -183,7 +183,7 @@ class _McapWalk(ChunkWalk):
     def _scan(self, position: int) -> tuple[int, str] | None:
         while position < self.end:
             try:
-                opcode, body, end = _mcap_split(self.data, position, self.end)
+                opcode, body, end = mcap_split(self.data, position, self.end)
             except DamagedData as damage:
                 return position, str(damage) + ("" if self.complete else ": the file is cut off")
             if opcode in (Opcode.DATA_END, Opcode.FOOTER):
@@ -193,7 +193,7 @@ class _McapWalk(ChunkWalk):
             if opcode not in _MCAP_OPCODES and opcode < 0x80:  # 0x80 and up: private records
                 return position, f"an unknown record type (opcode {opcode:#04x})"
             try:
-                record = _mcap_parse(opcode, self.data[body:end])
+                record = mcap_parse(opcode, self.data[body:end])
             except DamagedData as damage:
                 if opcode == Opcode.CHUNK:
                     self._damaged(position, str(damage))
@@ -217,7 +217,7 @@ class _McapWalk(ChunkWalk):
     def _chunk(self, offset: int, chunk: Chunk) -> None:
         self._begin_chunk(offset)
         try:
-            for record in _mcap_chunk_records(_mcap_inflate(chunk)):
+            for record in mcap_chunk_records(mcap_inflate(chunk)):
                 self._record(record)
         except DamagedData as damage:
             self._damaged(offset, str(damage))
@@ -238,8 +238,8 @@ class _McapWalk(ChunkWalk):
         try:
             for channel_id, position in indexes.items():
                 if self._counted(channel_id):
-                    opcode, body, end = _mcap_split(self.data, position, self.end)
-                    index = _mcap_parse(opcode, self.data[body:end])
+                    opcode, body, end = mcap_split(self.data, position, self.end)
+                    index = mcap_parse(opcode, self.data[body:end])
                     if not isinstance(index, MessageIndex) or index.channel_id != channel_id:
                         return None
                     count += len(index.records)
