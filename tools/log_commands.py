@@ -259,6 +259,13 @@ def track(
         "entry states none.")] = None,
     imu: ImuOption = None,
     imu_topic: ImuTopicOption = "/imu",
+    follow: Annotated[bool, typer.Option(
+        "--follow", help="BAG is an .mcap still being written: track each message as it "
+        "becomes readable and write each pose at once (isam2, fixed-lag, ekf; no --imu); ends "
+        "at the recording's end, after --idle-timeout without new data, or at Ctrl-C.")] = False,
+    idle_timeout_s: Annotated[float | None, typer.Option(
+        "--idle-timeout", help="With --follow: end after this many seconds without new data "
+        "[default: 5].")] = None,
     force: ForceOption = False,
     as_json: JsonOption = False,
 ) -> None:
@@ -281,6 +288,11 @@ def track(
     rss = measurement_cli.rss_options(lambertian_order, power_sigma, gain_prior)
     check_measurement(measurement, mode)
     check_solver(solver, mode, robust, measurement)
+    if follow or idle_timeout_s is not None:
+        return _track_following(bag, leds, receiver, output, follow, idle_timeout_s, rss_topic,
+                                force, as_json, imu=imu, refine_map=refine_map, solver=solver,
+                                mode=mode, motion=motion, lag_s=lag_s, weighting=weighting,
+                                robust=robust, measurement=measurement, rss=rss)
     refined_path = output.with_name(output.stem + ".refined-leds.yaml")
     if imu is not None and (mode == "epoch" or refine_map or robust != "none"
                             or measurement != "normdiff" or solver != "auto"
@@ -376,6 +388,28 @@ def track(
                       f"; CPU {latency.cpu.first_minute_median:.2f} / "
                       f"{latency.cpu.last_minute_median:.2f}"))
                 + "); wrote " + ", ".join(summary["written"]))
+
+
+def _track_following(bag: Path, leds: Path, receiver: Path, output: Path, follow: bool,
+                     idle_timeout_s: float | None, rss_topic: str, force: bool, as_json: bool,
+                     *, imu: Path | None, refine_map: bool, solver: str, mode: str,
+                     **options) -> None:
+    """``qada track --follow`` (:mod:`~qada_gtsam.tools.follow_command`), its options checked."""
+    from qada_gtsam.factors.motion import motion_prior
+    from qada_gtsam.tools.follow_command import FollowSettings, follow_track
+
+    if not follow:
+        raise ValueError("--idle-timeout goes with --follow")
+    if imu is not None:
+        raise ValueError("--follow tracks without an IMU for now (the IMU stream is not built "
+                         "yet): drop --imu, or track the finished recording with --imu")
+    if mode not in ("isam2", "fixed-lag", "ekf") or refine_map or solver != "auto":
+        raise ValueError(f"--follow runs the online trackers (--mode isam2, fixed-lag or ekf), "
+                         f"not --mode {mode}, without --refine-map or --solver")
+    options["prior"] = motion_prior(options.pop("motion"))
+    follow_track(bag, leds, receiver, output, FollowSettings(
+        5.0 if idle_timeout_s is None else idle_timeout_s, rss_topic), {"mode": mode, **options},
+        force=force, as_json=as_json)
 
 
 def _check_refine_map(mode: str, motion: str, weighting: str, robust: str, measurement: str,

@@ -42,19 +42,72 @@ def write_tum(path: str | Path, track: PoseTrack, *,
         if target.exists() and not overwrite:
             raise FileExistsError(f"{target} exists; choose another output or pass --force")
     quaternions = Rotation.from_matrix(track.world_R_rx).as_quat()  # x, y, z, w
-    lines = ["# t x y z qx qy qz qw (s, m; world_T_rx)"]
-    lines += [f"{stamp} " + " ".join(f"{value:.9f}" for value in (*position, *quaternion))
+    lines = [_TUM_HEADER]
+    lines += [_tum_line(stamp, position, quaternion)
               for stamp, position, quaternion in zip(_stamps_text(track.stamps_ns),
                                                      track.world_t_rx, quaternions, strict=True)]
     path.write_text("\n".join(lines) + "\n")
     if covariances is not None:
         rows = [_COVARIANCE_HEADER]
-        for stamp, covariance in zip(_stamps_text(track.stamps_ns), covariances, strict=True):
-            values = (np.full(21, np.nan) if covariance is None
-                      else np.asarray(covariance)[_UPPER])
-            rows.append(stamp + "," + ",".join(f"{value:.9e}" for value in values))
+        rows += [_covariance_row(stamp, covariance) for stamp, covariance in
+                 zip(_stamps_text(track.stamps_ns), covariances, strict=True)]
         covariance_path(path).write_text("\n".join(rows) + "\n")
     return targets
+
+
+_TUM_HEADER = "# t x y z qx qy qz qw (s, m; world_T_rx)"
+
+
+def _tum_line(stamp: str, position: NDArray[np.float64], quaternion: NDArray[np.float64]) -> str:
+    return f"{stamp} " + " ".join(f"{value:.9f}" for value in (*position, *quaternion))
+
+
+def _covariance_row(stamp: str, covariance: NDArray[np.float64] | None) -> str:
+    values = np.full(21, np.nan) if covariance is None else np.asarray(covariance)[_UPPER]
+    return stamp + "," + ",".join(f"{value:.9e}" for value in values)
+
+
+class TumStream:
+    """A TUM file (and its covariance sidecar) written one pose at a time, each line handed to
+    the operating system whole as soon as it is written (``qada track --follow``): a reader,
+    or the file after the process is killed, sees whole lines only. The sidecar's row is
+    written before the pose's line, so that every pose in the TUM has its covariance.
+
+    Parameters
+    ----------
+    path : str or Path
+        The TUM file; the sidecar is :func:`covariance_path`.
+    overwrite : bool
+        Replace existing files (else ``FileExistsError`` before anything is written).
+    """
+
+    def __init__(self, path: str | Path, *, overwrite: bool = False) -> None:
+        self.path = Path(path)
+        self.paths = [self.path, covariance_path(self.path)]
+        for target in self.paths:
+            if target.exists() and not overwrite:
+                raise FileExistsError(f"{target} exists; choose another output or pass --force")
+        self._cov = self.paths[1].open("wb", buffering=0)
+        self._tum = self.path.open("wb", buffering=0)
+        self._cov.write((_COVARIANCE_HEADER + "\n").encode())
+        self._tum.write((_TUM_HEADER + "\n").encode())
+        self.poses = 0
+
+    def write(self, stamp_ns: int, world_R_rx: NDArray[np.float64],
+              world_t_rx: NDArray[np.float64],
+              covariance: NDArray[np.float64] | None = None) -> None:
+        """One pose: rotation (3, 3), translation (3,) m, covariance (6, 6) in ``[omega, v]``
+        or ``None`` (a row of NaN); one ``write`` call per line."""
+        stamp = _stamps_text(np.array([stamp_ns], dtype=np.int64))[0]
+        quaternion = Rotation.from_matrix(np.asarray(world_R_rx)[None]).as_quat()[0]
+        self._cov.write((_covariance_row(stamp, covariance) + "\n").encode())
+        self._tum.write((_tum_line(stamp, np.asarray(world_t_rx), quaternion) + "\n").encode())
+        self.poses += 1
+
+    def close(self) -> None:
+        """Close both files."""
+        self._tum.close()
+        self._cov.close()
 
 
 def read_tum(path: str | Path) -> PoseTrack:
