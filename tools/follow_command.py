@@ -153,9 +153,10 @@ def follow_track(recording: Path, leds: Path, receiver: Path, output: Path, sett
     finally:
         tum.close()
         follower.close()
-    if tum.poses == 0:  # as qada track: no pose, no output
-        for target in tum.paths:
-            target.unlink(missing_ok=True)
+        if tum.poses == 0:  # as qada track: no pose, no output (nor after an error)
+            for target in tum.paths:
+                target.unlink(missing_ok=True)
+    if tum.poses == 0:
         read = tracker.counts.summary() if path.exists() else "no recording appeared there"
         raise ValueError(f"no pose from {path} ({read}; ended at {ended}): nothing written")
     _report(path, mode, tracker.counts, follower.counts.summary(), ended,

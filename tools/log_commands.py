@@ -404,8 +404,8 @@ def _track_following(bag: Path, leds: Path, receiver: Path, output: Path, follow
         raise ValueError("--follow tracks without an IMU for now (the IMU stream is not built "
                          "yet): drop --imu, or track the finished recording with --imu")
     if mode not in ("isam2", "fixed-lag", "ekf") or refine_map or solver != "auto":
-        raise ValueError(f"--follow runs the online trackers (--mode isam2, fixed-lag or ekf), "
-                         f"not --mode {mode}, without --refine-map or --solver")
+        raise ValueError(f"--follow runs the online trackers: give --mode isam2, fixed-lag "
+                         f"or ekf (not {mode}), without --refine-map or --solver")
     options["prior"] = motion_prior(options.pop("motion"))
     follow_track(bag, leds, receiver, output, FollowSettings(
         5.0 if idle_timeout_s is None else idle_timeout_s, rss_topic), {"mode": mode, **options},

@@ -1,0 +1,198 @@
+"""``qada track --follow`` (issue 26, part 2): a recording read while it is written gives the
+poses of the offline ``qada track`` of the finished file, each pose written whole at once; the
+end at the idle timeout, at SIGTERM and after ``kill -9`` leaves whole lines; bad input is one
+line. The latency is measured by ``python -m qada_gtsam.tools.follow_latency``, not here."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from functools import cache
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from qada_gtsam.config import save_led_map, save_receiver
+from qada_gtsam.simulated_logs import office_circle_log
+from qada_gtsam.tools.bags import write_bag
+from qada_gtsam.tools.bags.follow import McapFollower
+from qada_gtsam.tools.bags.live_writer import write_live
+from qada_gtsam.tools.trajectory_files import read_covariances, read_tum
+from tests.helpers import qada
+
+#: The follower's poses and the offline run's agree to this (m, and quaternion components).
+SAME = 1e-9
+
+
+@cache
+def office(duration_s: float = 4.0):
+    return office_circle_log(np.random.default_rng(11), duration_s=duration_s)
+
+
+@pytest.fixture
+def files(tmp_path):
+    simulated = office()
+    save_led_map(simulated.led_map, tmp_path / "office.leds.yaml")
+    save_receiver(simulated.receiver, tmp_path / "office.receiver.yaml")
+    return tmp_path
+
+
+def track(files: Path, recording: Path, output: str, *extra) -> int:
+    return qada("track", recording, "--leds", files / "office.leds.yaml", "--receiver",
+                files / "office.receiver.yaml", "-o", files / output, *extra)
+
+
+def assert_same_track(files: Path, live: str, offline: str) -> None:
+    """The two TUM files (and sidecars) hold the same stamps and agree to :data:`SAME`."""
+    a, b = read_tum(files / live), read_tum(files / offline)
+    assert a.stamps_ns.tolist() == b.stamps_ns.tolist()
+    assert np.abs(a.world_t_rx - b.world_t_rx).max() <= SAME
+    assert np.abs(a.world_R_rx - b.world_R_rx).max() <= 10 * SAME  # via 9-decimal quaternions
+    ca = np.array(read_covariances(files / live.replace(".tum", ".cov.csv")))
+    cb = np.array(read_covariances(files / offline.replace(".tum", ".cov.csv")))
+    assert ca.shape == cb.shape and np.allclose(ca, cb, rtol=1e-8, atol=0)
+
+
+@pytest.mark.parametrize(("mode", "chunk_size"), [("isam2", None), ("fixed-lag", 3000),
+                                                  ("ekf", None)])
+def test_follow_while_written_gives_the_offline_poses(files, mode, chunk_size):
+    """A thread writes a 4 s office log at 8x its pace (no chunks, or chunks of 3 kB) while
+    ``--follow`` runs; then the offline run of the finished file: the same poses."""
+    recording = files / "live.mcap"
+    writer = threading.Thread(target=write_live, args=(recording, office().log), kwargs={
+        "speed": 8.0, "chunk_size": chunk_size, "start_delay_s": 0.3})
+    writer.start()
+    try:
+        assert track(files, recording, "live.tum", "--mode", mode, "--follow",
+                     "--idle-timeout", "3") == 0
+    finally:
+        writer.join()
+    assert track(files, recording, "offline.tum", "--mode", mode) == 0
+    assert_same_track(files, "live.tum", "offline.tum")
+
+
+def test_follow_reads_a_rosbags_recording_and_ends_at_the_idle_timeout(files, capsys):
+    """rosbags' mcap writer (``write_bag``), the folder given: read whole; a file cut after its
+    last chunk (no data end) ends at the idle timeout with the same poses."""
+    bag = write_bag(files / "office", office().log, storage="mcap")
+    assert track(files, bag, "folder.tum", "--mode", "isam2", "--follow", "--idle-timeout",
+                 "0.5") == 0
+    assert "ended at the recording's end" in capsys.readouterr().out
+    assert track(files, bag, "offline.tum", "--mode", "isam2") == 0
+    assert_same_track(files, "folder.tum", "offline.tum")
+    cut = files / "cut.mcap"
+    write_live(cut, office().log, speed=None, finish=False)
+    assert track(files, cut, "cut.tum", "--mode", "isam2", "--follow", "--idle-timeout",
+                 "0.5") == 0
+    assert "0.5 s without new data" in capsys.readouterr().out
+    assert_same_track(files, "cut.tum", "offline.tum")
+
+
+def test_a_record_is_read_once_it_is_whole(files):
+    """The file grown a few bytes at a time: each message is returned once its record is whole,
+    never a part of one, and none twice."""
+    whole = files / "whole.mcap"
+    write_live(whole, office(1.0).log, speed=None)
+    data = whole.read_bytes()
+    growing = files / "growing.mcap"
+    follower = McapFollower(growing)
+    assert follower.poll() == []  # no file yet
+    read = []
+    with growing.open("wb") as stream:
+        for start in range(0, len(data), 97):
+            stream.write(data[start:start + 97])
+            stream.flush()
+            read += follower.poll()
+    assert follower.ended
+    assert [m.stamp_ns for m in read] == [e.stamp_ns for e in office(1.0).log.epochs]
+    assert all(np.array_equal(m.rss.reshape(-1, 4), e.rss)
+               for m, e in zip(read, office(1.0).log.epochs, strict=True))
+
+
+def _follower(files: Path, recording: Path) -> subprocess.Popen:
+    """``qada track --follow`` in its own process."""
+    environment = {**os.environ, "OPENBLAS_NUM_THREADS": "1"}
+    return subprocess.Popen(
+        [sys.executable, "-m", "qada_gtsam.tools.cli", "track", str(recording), "--leds",
+         str(files / "office.leds.yaml"), "--receiver", str(files / "office.receiver.yaml"),
+         "--mode", "ekf", "-o", str(files / "live.tum"), "--follow", "--idle-timeout", "20"],
+        env=environment, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+
+def _wait_for_lines(path: Path, lines: int, timeout_s: float = 20.0) -> None:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if path.exists() and path.read_bytes().count(b"\n") > lines:
+            return
+        time.sleep(0.05)
+    raise AssertionError(f"{path} did not reach {lines} lines")
+
+
+def _whole_lines(files: Path) -> int:
+    """The TUM and its sidecar hold whole lines only, each pose with its covariance row."""
+    text = (files / "live.tum").read_bytes()
+    assert text.endswith(b"\n")
+    poses = read_tum(files / "live.tum")
+    covariances = (files / "live.cov.csv").read_bytes()
+    assert covariances.endswith(b"\n") and covariances.count(b"\n") - 1 >= len(poses.stamps_ns)
+    return len(poses.stamps_ns)
+
+
+@pytest.mark.parametrize("stop", [signal.SIGKILL, signal.SIGTERM])
+def test_killed_or_stopped_the_files_hold_whole_lines(files, stop):
+    """A 12 s recording written at twice its pace; the follower killed (``kill -9``) or
+    stopped (SIGTERM, then exit 0 with its summary) once 60 poses are out."""
+    recording = files / "slow.mcap"
+    writer = threading.Thread(target=write_live, args=(recording, office(12.0).log),
+                              kwargs={"speed": 2.0})
+    writer.start()
+    process = _follower(files, recording)
+    try:
+        _wait_for_lines(files / "live.tum", 60)
+        process.send_signal(stop)
+        stdout, stderr = process.communicate(timeout=20)
+    finally:
+        process.kill()
+        writer.join()
+    if stop == signal.SIGTERM:
+        assert process.returncode == 0, stderr
+        assert "ended at stopped by SIGTERM" in stdout
+    else:
+        assert process.returncode == -signal.SIGKILL
+    assert _whole_lines(files) >= 60
+
+
+def test_bad_input_is_one_line(files, capsys):
+    recording = files / "done.mcap"
+    write_live(recording, office(1.0).log, speed=None)
+    capsys.readouterr()
+    cases = [
+        (("--follow", "--imu", files / "office.leds.yaml"), "--follow tracks without an IMU"),
+        (("--follow", "--mode", "smooth"), "--follow runs the online trackers: give --mode"),
+        (("--idle-timeout", "2"), "--idle-timeout goes with --follow"),
+        (("--follow", "--idle-timeout", "0"), "--idle-timeout must be > 0 s"),
+    ]
+    for extra, message in cases:
+        if "smooth" not in extra:
+            extra = ("--mode", "isam2", *extra)
+        assert track(files, recording, "bad.tum", *extra) == 2
+        err = capsys.readouterr().err
+        assert message in err and err.count("\n") == 1 and "Traceback" not in err
+    (files / "x.db3").write_bytes(b"")
+    assert track(files, files / "x.db3", "bad.tum", "--mode", "ekf", "--follow") == 2
+    assert "not followed" in capsys.readouterr().err
+    (files / "not.mcap").write_bytes(b"hello, world, not an mcap")
+    assert track(files, files / "not.mcap", "bad.tum", "--mode", "ekf", "--follow",
+                 "--idle-timeout", "1") == 2
+    err = capsys.readouterr().err
+    assert "is not an mcap file" in err and err.count("error:") == 1
+    assert not (files / "bad.tum").exists()
+    (files / "taken.tum").write_text("mine\n")
+    assert track(files, recording, "taken.tum", "--mode", "ekf", "--follow") == 2
+    assert "exists; choose another output or pass --force" in capsys.readouterr().err
+    assert (files / "taken.tum").read_text() == "mine\n"
