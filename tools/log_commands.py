@@ -260,12 +260,12 @@ def track(
     imu: ImuOption = None,
     imu_topic: ImuTopicOption = "/imu",
     follow: Annotated[bool, typer.Option(
-        "--follow", help="BAG is an .mcap still being written: track each message as it "
-        "becomes readable and write each pose at once (isam2, fixed-lag, ekf; no --imu); ends "
-        "at the recording's end, after --idle-timeout without new data, or at Ctrl-C.")] = False,
+        "--follow", help="BAG is an .mcap being written: track each message once readable, "
+        "each pose written at once (isam2, fixed-lag, ekf; no --imu); ends at its end, after "
+        "--idle-timeout or at Ctrl-C.")] = False,
     idle_timeout_s: Annotated[float | None, typer.Option(
         "--idle-timeout", help="With --follow: end after this many seconds without new data "
-        "[default: 5].")] = None,
+        "(5 unless given).")] = None,
     force: ForceOption = False,
     as_json: JsonOption = False,
 ) -> None:
