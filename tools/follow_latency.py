@@ -34,6 +34,9 @@ from pathlib import Path
 
 import numpy as np
 
+#: The start-up left out of the second latency figure, s of log after the first pose.
+STARTUP_S = 1.0
+
 
 def sqpnp_rate(seconds: float = 1.0) -> float:
     """OpenCV SQPnP solves per second on the yardstick's office epochs (``seconds`` of work)."""
@@ -130,15 +133,25 @@ def measure(duration_s: float = 10.0, mode: str = "ekf", chunk_size: int | None 
     same = a.stamps_ns.tolist() == b.stamps_ns.tolist()
     gap = float(max(np.abs(a.world_t_rx - b.world_t_rx).max(),
                     np.abs(a.world_R_rx - b.world_R_rx).max())) if same else float("nan")
-    latency = np.array([1e3 * (seen[stamp] - written[stamp]) for stamp in seen])
+    stamps = np.array(sorted(seen), dtype=np.int64)
+    latency = np.array([1e3 * (seen[stamp] - written[stamp]) for stamp in stamps])
+    after = (stamps - stamps[0]) * 1e-9 >= STARTUP_S
+    worst = np.argsort(latency)[-5:][::-1]
     return {"mode": mode, "duration_s": duration_s, "chunk_size": chunk_size,
             "epochs_written": len(written), "poses": len(seen),
-            "latency_ms": {"median": float(np.median(latency)),
-                           "p99": float(np.percentile(latency, 99)),
-                           "max": float(latency.max())},
+            "latency_ms": _spread(latency),
+            "latency_after_startup_ms": _spread(latency[after]),
+            "worst_ms_at_s": [(round(float(latency[i]), 1),
+                               round(float((stamps[i] - stamps[0]) * 1e-9), 2)) for i in worst],
             "follower_update_ms": summary.get("update_ms"),
             "same_stamps_as_offline": same, "largest_difference_to_offline": gap,
             "sqpnp_per_s": {"before": rate_before, "after": rate_after}}
+
+
+def _spread(latency: np.ndarray) -> dict:
+    """Median, p99 and largest of latencies (ms)."""
+    return {"median": float(np.median(latency)), "p99": float(np.percentile(latency, 99)),
+            "max": float(latency.max())}
 
 
 def main(argv: list[str] | None = None) -> None:
