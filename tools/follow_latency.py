@@ -14,7 +14,8 @@ line in the TUM file, measured end to end with three actors.
 
 The latency of an epoch is the second time minus the first (both ``time.time()`` on one
 machine; the 1 ms polling adds at most 1 ms). Printed: the median and p99 over the epochs with a
-pose, the epochs without one, and OpenCV's SQPnP rate timed before and after in the same sitting
+pose (all, and after the trackers' start-up, :data:`STARTUP_S`), the five slowest, and
+OpenCV's SQPnP rate timed before and after in the same sitting
 (:func:`~qada_gtsam.benchmarks.long_logs.sqpnp_yardstick`), so that the times can be compared
 across machines. Afterwards the offline ``qada track`` of the finished file is run and its poses
 compared with the live ones.
@@ -34,8 +35,11 @@ from pathlib import Path
 
 import numpy as np
 
-#: The start-up left out of the second latency figure, s of log after the first pose.
-STARTUP_S = 1.0
+#: The start-up left out of the second latency figure, s of log after the first pose: ISAM2
+#: and the fixed-lag smoother re-solve the factors since their start at doubling intervals
+#: for their first second (:mod:`~qada_gtsam.online.settle`), the last solve about 0.2 s, and
+#: the epochs that queue behind it drain within the next 0.1 s; the EKF has no such start.
+STARTUP_S = 1.5
 
 
 def sqpnp_rate(seconds: float = 1.0) -> float:
