@@ -120,7 +120,8 @@ def _follower(files: Path, recording: Path) -> subprocess.Popen:
     return subprocess.Popen(
         [sys.executable, "-m", "qada_gtsam.tools.cli", "track", str(recording), "--leds",
          str(files / "office.leds.yaml"), "--receiver", str(files / "office.receiver.yaml"),
-         "--mode", "ekf", "-o", str(files / "live.tum"), "--follow", "--idle-timeout", "20"],
+         "--mode", "ekf", "-o", str(files / "live.tum"), "--out-bag", str(files / "poses.mcap"),
+         "--follow", "--idle-timeout", "20"],
         env=environment, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
 
@@ -143,10 +144,39 @@ def _whole_lines(files: Path) -> int:
     return len(poses.stamps_ns)
 
 
+def _pose_messages(files: Path) -> tuple[list[int], list[int] | None]:
+    """The stamps of the pose bag's messages as the mcap library reads them record by record,
+    and as rosbags reads them (``None`` when the file lacks its end: a kill inside a write)."""
+    from mcap.exceptions import EndOfFile
+    from mcap.reader import NonSeekingReader
+    from rosbags.highlevel import AnyReader
+
+    from qada_gtsam.tools.bags.topics import typestore
+
+    path = files / "poses.mcap"
+    scanned = []
+    with path.open("rb") as stream:
+        try:
+            for _, _, message in NonSeekingReader(stream).iter_messages(log_time_order=False):
+                scanned.append(message.log_time)
+        except EndOfFile:
+            pass
+    if not path.read_bytes().endswith(b"\x89MCAP0\r\n"):
+        return scanned, None
+    with AnyReader([path], default_typestore=typestore(2)) as reader:
+        stamps = []
+        for connection, _, raw in reader.messages():
+            header = reader.deserialize(raw, connection.msgtype).header
+            stamps.append(header.stamp.sec * 1_000_000_000 + header.stamp.nanosec)
+    return scanned, stamps
+
+
 @pytest.mark.parametrize("stop", [signal.SIGKILL, signal.SIGTERM])
 def test_killed_or_stopped_the_files_hold_whole_lines(files, stop):
     """A 12 s recording written at twice its pace; the follower killed (``kill -9``) or
-    stopped (SIGTERM, then exit 0 with its summary) once 60 poses are out."""
+    stopped (SIGTERM, then exit 0 with its summary) once 60 poses are out: the TUM holds whole
+    lines, the pose bag every pose of the TUM (it is written first), read by the mcap library
+    and by rosbags."""
     recording = files / "slow.mcap"
     writer = threading.Thread(target=write_live, args=(recording, office(12.0).log),
                               kwargs={"speed": 2.0})
@@ -164,7 +194,12 @@ def test_killed_or_stopped_the_files_hold_whole_lines(files, stop):
         assert "ended at stopped by SIGTERM" in stdout
     else:
         assert process.returncode == -signal.SIGKILL
-    assert _whole_lines(files) >= 60
+    poses = _whole_lines(files)
+    assert poses >= 60
+    tum = read_tum(files / "live.tum").stamps_ns.tolist()
+    scanned, stamps = _pose_messages(files)
+    assert scanned[:poses] == tum and len(scanned) - poses in (0, 1)
+    assert stamps == scanned or (stop == signal.SIGKILL and stamps is None)
 
 
 def test_bad_input_is_one_line(files, capsys):
@@ -174,7 +209,7 @@ def test_bad_input_is_one_line(files, capsys):
     cases = [
         (("--follow", "--imu", files / "office.leds.yaml"), "--follow tracks without an IMU"),
         (("--follow", "--mode", "smooth"), "--follow runs the online trackers: give --mode"),
-        (("--idle-timeout", "2"), "--idle-timeout goes with --follow"),
+        (("--idle-timeout", "2"), "--idle-timeout and --out-bag go with --follow"),
         (("--follow", "--idle-timeout", "0"), "--idle-timeout must be > 0 s"),
     ]
     for extra, message in cases:
@@ -196,3 +231,49 @@ def test_bad_input_is_one_line(files, capsys):
     assert track(files, recording, "taken.tum", "--mode", "ekf", "--follow") == 2
     assert "exists; choose another output or pass --force" in capsys.readouterr().err
     assert (files / "taken.tum").read_text() == "mine\n"
+
+
+def test_the_pose_bag_holds_the_tum_poses_and_ros_covariances(files):
+    """``--out-bag``: rosbags reads one PoseWithCovarianceStamped per TUM line, the same pose,
+    frame ``world``, the covariance ``J C J^T`` of the sidecar's; ``J`` maps GTSAM's right
+    perturbation to the world-frame position and rotation errors (checked by perturbing)."""
+    import gtsam
+    from rosbags.highlevel import AnyReader
+    from scipy.spatial.transform import Rotation
+
+    from qada_gtsam.tools.bags.pose_bag import ros_covariance
+    from qada_gtsam.tools.bags.topics import typestore
+
+    recording = files / "done.mcap"
+    write_live(recording, office(2.0).log, speed=None)
+    assert track(files, recording, "live.tum", "--mode", "isam2", "--follow", "--out-bag",
+                 files / "poses.mcap", "--idle-timeout", "1") == 0
+    tum = read_tum(files / "live.tum")
+    covariances = read_covariances(files / "live.cov.csv")
+    with AnyReader([files / "poses.mcap"], default_typestore=typestore(2)) as reader:
+        assert [c.topic for c in reader.connections] == ["/qada/pose"]
+        messages = [reader.deserialize(raw, c.msgtype) for c, _, raw in reader.messages()]
+    assert len(messages) == len(tum.stamps_ns)
+    for message, stamp, rotation, position, covariance in zip(
+            messages, tum.stamps_ns, tum.world_R_rx, tum.world_t_rx, covariances, strict=True):
+        assert message.header.frame_id == "world"
+        assert message.header.stamp.sec * 1_000_000_000 + message.header.stamp.nanosec == stamp
+        pose = message.pose.pose
+        assert np.allclose([pose.position.x, pose.position.y, pose.position.z], position,
+                           atol=SAME)
+        quaternion = [pose.orientation.x, pose.orientation.y, pose.orientation.z,
+                      pose.orientation.w]
+        assert np.allclose(Rotation.from_quat(quaternion).as_matrix(), rotation, atol=1e-8)
+        expected = ros_covariance(rotation, covariance)  # from the files' 9 digits
+        assert np.allclose(message.pose.covariance, expected, rtol=0,
+                           atol=1e-7 * np.abs(expected).max())
+    pose = gtsam.Pose3(gtsam.Rot3(tum.world_R_rx[0]), gtsam.Point3(*tum.world_t_rx[0]))
+    xi = np.array([1e-6, -2e-6, 3e-6, 4e-6, -5e-6, 6e-6])
+    moved = pose.retract(xi)
+    error = np.concatenate([np.asarray(moved.translation()) - np.asarray(pose.translation()),
+                            Rotation.from_matrix(moved.rotation().matrix()
+                                                 @ pose.rotation().matrix().T).as_rotvec()])
+    jacobian = ros_covariance(pose.rotation().matrix(), np.eye(6))  # J J^T: J is orthogonal
+    assert np.allclose(jacobian.reshape(6, 6), np.eye(6))
+    rotation = pose.rotation().matrix()
+    assert np.allclose(error, np.concatenate([rotation @ xi[3:], rotation @ xi[:3]]), atol=1e-10)

@@ -37,10 +37,14 @@ class FollowSettings:
     idle_timeout_s : float
         End after this long without the file growing, s (> 0).
     rss_topic : str
+    out_bag : Path, optional
+        The poses also as ``geometry_msgs/PoseWithCovarianceStamped`` on ``/qada/pose`` in
+        this mcap (:class:`~qada_gtsam.tools.bags.pose_bag.PoseBag`), written as they come.
     """
 
     idle_timeout_s: float
     rss_topic: str = "/qada/rss"
+    out_bag: Path | None = None
 
 
 def recording_file(recording: Path) -> Path:
@@ -124,7 +128,10 @@ def follow_track(recording: Path, leds: Path, receiver: Path, output: Path, sett
     if not settings.idle_timeout_s > 0:
         raise ValueError(f"--idle-timeout must be > 0 s, got {settings.idle_timeout_s}")
     path = recording_file(recording)
-    for target in (output, covariance_path(output)):
+    if settings.out_bag is not None and settings.out_bag.suffix != ".mcap":
+        raise ValueError(f"--out-bag writes an .mcap file, not {settings.out_bag}")
+    for target in (output, covariance_path(output),
+                   *([settings.out_bag] if settings.out_bag is not None else [])):
         if target.exists() and not force:
             raise FileExistsError(f"{target} exists; choose another output or pass --force")
     tracker = streaming_tracker(load_led_map(leds), load_receiver(receiver), **tracker_options)
@@ -134,6 +141,12 @@ def follow_track(recording: Path, leds: Path, receiver: Path, output: Path, sett
                  f"recording's end, after {settings.idle_timeout_s:g} s without new data, or "
                  "at Ctrl-C")
     tum = TumStream(output, overwrite=force)
+    bag = None
+    if settings.out_bag is not None:
+        from qada_gtsam.tools.bags.pose_bag import PoseBag
+
+        bag = PoseBag(settings.out_bag, overwrite=force)
+        tum.paths.append(settings.out_bag)
     updates: list[float] = []
 
     def emit(estimates) -> None:
@@ -142,8 +155,10 @@ def follow_track(recording: Path, leds: Path, receiver: Path, output: Path, sett
                 updates.append(estimate.latency_s * 1e3)
             pose = estimate.world_T_rx
             if pose is not None:
-                tum.write(estimate.stamp_ns, pose.rotation().matrix(),
-                          np.asarray(pose.translation()), estimate.covariance)
+                rotation, translation = pose.rotation().matrix(), np.asarray(pose.translation())
+                if bag is not None:
+                    bag.write(estimate.stamp_ns, rotation, translation, estimate.covariance)
+                tum.write(estimate.stamp_ns, rotation, translation, estimate.covariance)
 
     ended, start = "", time.monotonic()
     try:
@@ -153,6 +168,8 @@ def follow_track(recording: Path, leds: Path, receiver: Path, output: Path, sett
     finally:
         tum.close()
         follower.close()
+        if bag is not None:
+            bag.close()
         if tum.poses == 0:  # as qada track: no pose, no output (nor after an error)
             for target in tum.paths:
                 target.unlink(missing_ok=True)

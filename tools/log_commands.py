@@ -266,6 +266,9 @@ def track(
     idle_timeout_s: Annotated[float | None, typer.Option(
         "--idle-timeout", help="With --follow: end after this many seconds without new data "
         "(5 unless given).")] = None,
+    out_bag: Annotated[Path | None, typer.Option(
+        "--out-bag", help="With --follow: the poses also as PoseWithCovarianceStamped on "
+        "/qada/pose in this .mcap, written as they come.")] = None,
     force: ForceOption = False,
     as_json: JsonOption = False,
 ) -> None:
@@ -288,11 +291,12 @@ def track(
     rss = measurement_cli.rss_options(lambertian_order, power_sigma, gain_prior)
     check_measurement(measurement, mode)
     check_solver(solver, mode, robust, measurement)
-    if follow or idle_timeout_s is not None:
+    if follow or idle_timeout_s is not None or out_bag is not None:
         return _track_following(bag, leds, receiver, output, follow, idle_timeout_s, rss_topic,
-                                force, as_json, imu=imu, refine_map=refine_map, solver=solver,
-                                mode=mode, motion=motion, lag_s=lag_s, weighting=weighting,
-                                robust=robust, measurement=measurement, rss=rss)
+                                force, as_json, out_bag=out_bag, imu=imu,
+                                refine_map=refine_map, solver=solver, mode=mode, motion=motion,
+                                lag_s=lag_s, weighting=weighting, robust=robust,
+                                measurement=measurement, rss=rss)
     refined_path = output.with_name(output.stem + ".refined-leds.yaml")
     if imu is not None and (mode == "epoch" or refine_map or robust != "none"
                             or measurement != "normdiff" or solver != "auto"
@@ -392,14 +396,14 @@ def track(
 
 def _track_following(bag: Path, leds: Path, receiver: Path, output: Path, follow: bool,
                      idle_timeout_s: float | None, rss_topic: str, force: bool, as_json: bool,
-                     *, imu: Path | None, refine_map: bool, solver: str, mode: str,
+                     *, out_bag: Path | None, imu: Path | None, refine_map: bool, solver: str, mode: str,
                      **options) -> None:
     """``qada track --follow`` (:mod:`~qada_gtsam.tools.follow_command`), its options checked."""
     from qada_gtsam.factors.motion import motion_prior
     from qada_gtsam.tools.follow_command import FollowSettings, follow_track
 
     if not follow:
-        raise ValueError("--idle-timeout goes with --follow")
+        raise ValueError("--idle-timeout and --out-bag go with --follow")
     if imu is not None:
         raise ValueError("--follow tracks without an IMU for now (the IMU stream is not built "
                          "yet): drop --imu, or track the finished recording with --imu")
@@ -408,7 +412,8 @@ def _track_following(bag: Path, leds: Path, receiver: Path, output: Path, follow
                          f"or ekf (not {mode}), without --refine-map or --solver")
     options["prior"] = motion_prior(options.pop("motion"))
     follow_track(bag, leds, receiver, output, FollowSettings(
-        5.0 if idle_timeout_s is None else idle_timeout_s, rss_topic), {"mode": mode, **options},
+        5.0 if idle_timeout_s is None else idle_timeout_s, rss_topic, out_bag),
+        {"mode": mode, **options},
         force=force, as_json=as_json)
 
 
