@@ -99,6 +99,23 @@ def test_track_prints_the_paths_as_given(logs):
     assert err.splitlines()[-1] == f"error: {tum} exists; choose another output or pass --force"
 
 
+def test_track_follow_prints_the_paths_as_given(logs):
+    """``--follow`` on the ROS 2 folder: the mcap in it, the outputs and the refusal verbatim."""
+    folder, bag = logs["folder"], logs["office"]
+    files = ["--leds", logs["office_leds"], "--receiver", logs["office_receiver"]]
+    tum = folder / "follow [red]one[bold] x.tum"
+    follow = ["--mode", "ekf", "--follow", "--idle-timeout", "1"]
+    code, out, err = run("track", bag, *files, "-o", tum, *follow)
+    _clean(out, err)
+    assert code == 0, err
+    recording = next(bag.glob("*.mcap"))
+    assert err.splitlines()[0].startswith(f"following {recording} (ekf): ")
+    assert err.splitlines()[1].startswith(f"{recording}: ")
+    assert out.splitlines()[-1].endswith(f"; wrote {tum}, {covariance_path(tum)}")
+    code, out, err = run("track", bag, *files, "-o", tum, *follow)
+    assert (code, err) == (2, f"error: {tum} exists; choose another output or pass --force\n")
+
+
 def test_calibrate_prints_the_paths_as_given(logs):
     from qada_gtsam.tools.calibration_files import residuals_path
 
