@@ -276,7 +276,8 @@ def track(
     with every parameter of the receiver file (quadrant gains and dead cross included) and the
     LED map's luminaire radii; ends with the fit test (the model against the log at its noise
     level), run once the files are written. --measurement rss keeps the RSS sums and estimates
-    every LED's gain along (not with --mode ekf)."""
+    every LED's gain along (not with --mode ekf). With --follow, BAG is a recording still
+    being written, tracked as it grows (README, "Tracking live")."""
     from dataclasses import replace
 
     from qada_gtsam.factors.motion import motion_prior
