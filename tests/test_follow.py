@@ -93,11 +93,12 @@ def test_follow_reads_a_rosbags_recording_and_ends_at_the_idle_timeout(files, ca
     assert_same_track(files, "cut.tum", "offline.tum")
 
 
-def test_a_record_is_read_once_it_is_whole(files):
-    """The file grown a few bytes at a time: each message is returned once its record is whole,
-    never a part of one, and none twice."""
+@pytest.mark.parametrize("chunk_size", [None, 2000])
+def test_a_record_is_read_once_it_is_whole(files, chunk_size):
+    """The file grown a few bytes at a time: each message is returned once its record (or its
+    chunk's) is whole, never a part of one, and none twice."""
     whole = files / "whole.mcap"
-    write_live(whole, office(1.0).log, speed=None)
+    write_live(whole, office(1.0).log, speed=None, chunk_size=chunk_size)
     data = whole.read_bytes()
     growing = files / "growing.mcap"
     follower = McapFollower(growing)
@@ -277,3 +278,30 @@ def test_the_pose_bag_holds_the_tum_poses_and_ros_covariances(files):
     assert np.allclose(jacobian.reshape(6, 6), np.eye(6))
     rotation = pose.rotation().matrix()
     assert np.allclose(error, np.concatenate([rotation @ xi[3:], rotation @ xi[:3]]), atol=1e-10)
+
+
+def test_a_damaged_chunk_is_counted_and_passed_over(files, capsys):
+    """One chunk's compressed bytes garbled: the follower counts it, reads the other chunks, and
+    ``--follow`` says so in one line and writes the poses of the rest."""
+    from mcap.reader import make_reader
+
+    recording = files / "damaged.mcap"
+    write_live(recording, office(2.0).log, speed=None, chunk_size=3000)
+    with recording.open("rb") as stream:
+        chunks = [index for index in make_reader(stream).get_summary().chunk_indexes]
+    data = bytearray(recording.read_bytes())
+    middle = chunks[len(chunks) // 2]
+    start = middle.chunk_start_offset + middle.chunk_length - middle.compressed_size
+    data[start:start + 16] = b"\xff" * 16
+    recording.write_bytes(bytes(data))
+    follower = McapFollower(recording)
+    read = []
+    while batch := follower.poll():
+        read += batch
+    assert follower.counts.damaged_chunks == 1 and follower.ended
+    assert 0 < len(read) < len(office(2.0).log.epochs)
+    capsys.readouterr()
+    assert track(files, recording, "damaged.tum", "--mode", "ekf", "--follow") == 0
+    err = capsys.readouterr().err
+    assert f"warning: {recording}: 1 damaged chunks" in err and "Traceback" not in err
+    assert len(read_tum(files / "damaged.tum").stamps_ns) > 0
