@@ -305,3 +305,14 @@ def test_a_damaged_chunk_is_counted_and_passed_over(files, capsys):
     err = capsys.readouterr().err
     assert f"warning: {recording}: 1 damaged chunks" in err and "Traceback" not in err
     assert len(read_tum(files / "damaged.tum").stamps_ns) > 0
+
+
+def test_single_led_messages_are_grouped_into_epochs(files):
+    """``QuadRss`` messages, one per LED (rosbags' writer, ``per_led``): grouped by stamp, each
+    epoch out when the next stamp's first message arrives, the last at the end; the offline
+    poses."""
+    bag = write_bag(files / "per_led", office(2.0).log, storage="mcap", per_led=True)
+    assert track(files, bag, "per_led.tum", "--mode", "ekf", "--follow", "--idle-timeout",
+                 "0.5") == 0
+    assert track(files, bag, "offline.tum", "--mode", "ekf") == 0
+    assert_same_track(files, "per_led.tum", "offline.tum")
