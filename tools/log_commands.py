@@ -259,6 +259,16 @@ def track(
         "entry states none.")] = None,
     imu: ImuOption = None,
     imu_topic: ImuTopicOption = "/imu",
+    follow: Annotated[bool, typer.Option(
+        "--follow", help="BAG is an .mcap being written: track each message once readable, "
+        "each pose written at once (isam2, fixed-lag, ekf; no --imu); ends at its end, after "
+        "--idle-timeout or at Ctrl-C.")] = False,
+    idle_timeout_s: Annotated[float | None, typer.Option(
+        "--idle-timeout", help="With --follow: end after this many seconds without new data "
+        "(5 unless given).")] = None,
+    out_bag: Annotated[Path | None, typer.Option(
+        "--out-bag", help="With --follow: the poses also as PoseWithCovarianceStamped on "
+        "/qada/pose in this .mcap, written as they come.")] = None,
     force: ForceOption = False,
     as_json: JsonOption = False,
 ) -> None:
@@ -266,7 +276,8 @@ def track(
     with every parameter of the receiver file (quadrant gains and dead cross included) and the
     LED map's luminaire radii; ends with the fit test (the model against the log at its noise
     level), run once the files are written. --measurement rss keeps the RSS sums and estimates
-    every LED's gain along (not with --mode ekf)."""
+    every LED's gain along (not with --mode ekf). With --follow, BAG is a recording still
+    being written, tracked as it grows (README, "Tracking live")."""
     from dataclasses import replace
 
     from qada_gtsam.factors.motion import motion_prior
@@ -281,6 +292,12 @@ def track(
     rss = measurement_cli.rss_options(lambertian_order, power_sigma, gain_prior)
     check_measurement(measurement, mode)
     check_solver(solver, mode, robust, measurement)
+    if follow or idle_timeout_s is not None or out_bag is not None:
+        return _track_following(bag, leds, receiver, output, follow, idle_timeout_s, rss_topic,
+                                force, as_json, out_bag=out_bag, imu=imu,
+                                refine_map=refine_map, solver=solver, mode=mode, motion=motion,
+                                lag_s=lag_s, weighting=weighting, robust=robust,
+                                measurement=measurement, rss=rss)
     refined_path = output.with_name(output.stem + ".refined-leds.yaml")
     if imu is not None and (mode == "epoch" or refine_map or robust != "none"
                             or measurement != "normdiff" or solver != "auto"
@@ -376,6 +393,29 @@ def track(
                       f"; CPU {latency.cpu.first_minute_median:.2f} / "
                       f"{latency.cpu.last_minute_median:.2f}"))
                 + "); wrote " + ", ".join(summary["written"]))
+
+
+def _track_following(bag: Path, leds: Path, receiver: Path, output: Path, follow: bool,
+                     idle_timeout_s: float | None, rss_topic: str, force: bool, as_json: bool,
+                     *, out_bag: Path | None, imu: Path | None, refine_map: bool, solver: str, mode: str,
+                     **options) -> None:
+    """``qada track --follow`` (:mod:`~qada_gtsam.tools.follow_command`), its options checked."""
+    from qada_gtsam.factors.motion import motion_prior
+    from qada_gtsam.tools.follow_command import FollowSettings, follow_track
+
+    if not follow:
+        raise ValueError("--idle-timeout and --out-bag go with --follow")
+    if imu is not None:
+        raise ValueError("--follow tracks without an IMU for now (the IMU stream is not built "
+                         "yet): drop --imu, or track the finished recording with --imu")
+    if mode not in ("isam2", "fixed-lag", "ekf") or refine_map or solver != "auto":
+        raise ValueError(f"--follow runs the online trackers: give --mode isam2, fixed-lag "
+                         f"or ekf (not {mode}), without --refine-map or --solver")
+    options["prior"] = motion_prior(options.pop("motion"))
+    follow_track(bag, leds, receiver, output, FollowSettings(
+        5.0 if idle_timeout_s is None else idle_timeout_s, rss_topic, out_bag),
+        {"mode": mode, **options},
+        force=force, as_json=as_json)
 
 
 def _check_refine_map(mode: str, motion: str, weighting: str, robust: str, measurement: str,
