@@ -40,11 +40,15 @@ class FollowSettings:
     out_bag : Path, optional
         The poses also as ``geometry_msgs/PoseWithCovarianceStamped`` on ``/qada/pose`` in
         this mcap (:class:`~qada_gtsam.tools.bags.pose_bag.PoseBag`), written as they come.
+    foxglove : str, optional
+        ``[HOST:]PORT`` of a Foxglove WebSocket server publishing each estimate
+        (:mod:`~qada_gtsam.tools.live_view`).
     """
 
     idle_timeout_s: float
     rss_topic: str = "/qada/rss"
     out_bag: Path | None = None
+    foxglove: str | None = None
 
 
 def recording_file(recording: Path) -> Path:
@@ -130,11 +134,24 @@ def follow_track(recording: Path, leds: Path, receiver: Path, output: Path, sett
     path = recording_file(recording)
     if settings.out_bag is not None and settings.out_bag.suffix != ".mcap":
         raise ValueError(f"--out-bag writes an .mcap file, not {settings.out_bag}")
+    address = None
+    if settings.foxglove is not None:
+        from qada_gtsam.tools.live_view import parse_address
+
+        address = parse_address(settings.foxglove)
     for target in (output, covariance_path(output),
                    *([settings.out_bag] if settings.out_bag is not None else [])):
         if target.exists() and not force:
             raise FileExistsError(f"{target} exists; choose another output or pass --force")
-    tracker = streaming_tracker(load_led_map(leds), load_receiver(receiver), **tracker_options)
+    led_map = load_led_map(leds)
+    tracker = streaming_tracker(led_map, load_receiver(receiver), **tracker_options)
+    view = None
+    if address is not None:  # before any output exists: a port in use leaves nothing behind
+        from qada_gtsam.tools.live_view import LiveView
+
+        view = LiveView(address, led_map.ids, led_map.positions, frame=led_map.frame)
+        console.note(f"Foxglove live view at {view.url} (open it in Foxglove: Open "
+                     "connection, Foxglove WebSocket)")
     follower = McapFollower(path, settings.rss_topic)
     mode = tracker_options.get("mode", "isam2")
     console.note(f"following {path} ({mode}): each pose written at once; ends at the "
@@ -159,6 +176,8 @@ def follow_track(recording: Path, leds: Path, receiver: Path, output: Path, sett
                 if bag is not None:
                     bag.write(estimate.stamp_ns, rotation, translation, estimate.covariance)
                 tum.write(estimate.stamp_ns, rotation, translation, estimate.covariance)
+            if view is not None:  # after the files: the TUM line is out first
+                view.publish(estimate)
 
     ended, start = "", time.monotonic()
     try:
@@ -170,6 +189,8 @@ def follow_track(recording: Path, leds: Path, receiver: Path, output: Path, sett
         follower.close()
         if bag is not None:
             bag.close()
+        if view is not None:
+            view.close()
         if tum.poses == 0:  # as qada track: no pose, no output (nor after an error)
             for target in tum.paths:
                 target.unlink(missing_ok=True)

@@ -269,6 +269,11 @@ def track(
     out_bag: Annotated[Path | None, typer.Option(
         "--out-bag", help="With --follow: the poses also as PoseWithCovarianceStamped on "
         "/qada/pose in this .mcap, written as they come.")] = None,
+    foxglove: Annotated[str | None, typer.Option(
+        "--foxglove", metavar="[HOST:]PORT", help="With --follow: a Foxglove WebSocket server "
+        "there (host 127.0.0.1 unless given; port 0: a free one) publishing the pose, its "
+        "covariance, the path and the LED map as the run goes (README, \"Tracking live\").")
+    ] = None,
     force: ForceOption = False,
     as_json: JsonOption = False,
 ) -> None:
@@ -292,9 +297,9 @@ def track(
     rss = measurement_cli.rss_options(lambertian_order, power_sigma, gain_prior)
     check_measurement(measurement, mode)
     check_solver(solver, mode, robust, measurement)
-    if follow or idle_timeout_s is not None or out_bag is not None:
+    if follow or idle_timeout_s is not None or out_bag is not None or foxglove is not None:
         return _track_following(bag, leds, receiver, output, follow, idle_timeout_s, rss_topic,
-                                force, as_json, out_bag=out_bag, imu=imu,
+                                force, as_json, out_bag=out_bag, foxglove=foxglove, imu=imu,
                                 refine_map=refine_map, solver=solver, mode=mode, motion=motion,
                                 lag_s=lag_s, weighting=weighting, robust=robust,
                                 measurement=measurement, rss=rss)
@@ -398,13 +403,13 @@ def track(
 def _track_following(bag: Path, leds: Path, receiver: Path, output: Path, follow: bool,
                      idle_timeout_s: float | None, rss_topic: str, force: bool, as_json: bool,
                      *, out_bag: Path | None, imu: Path | None, refine_map: bool, solver: str, mode: str,
-                     **options) -> None:
+                     foxglove: str | None = None, **options) -> None:
     """``qada track --follow`` (:mod:`~qada_gtsam.tools.follow_command`), its options checked."""
     from qada_gtsam.factors.motion import motion_prior
     from qada_gtsam.tools.follow_command import FollowSettings, follow_track
 
     if not follow:
-        raise ValueError("--idle-timeout and --out-bag go with --follow")
+        raise ValueError("--idle-timeout, --out-bag and --foxglove go with --follow")
     if imu is not None:
         raise ValueError("--follow tracks without an IMU for now (the IMU stream is not built "
                          "yet): drop --imu, or track the finished recording with --imu")
@@ -413,7 +418,7 @@ def _track_following(bag: Path, leds: Path, receiver: Path, output: Path, follow
                          f"or ekf (not {mode}), without --refine-map or --solver")
     options["prior"] = motion_prior(options.pop("motion"))
     follow_track(bag, leds, receiver, output, FollowSettings(
-        5.0 if idle_timeout_s is None else idle_timeout_s, rss_topic, out_bag),
+        5.0 if idle_timeout_s is None else idle_timeout_s, rss_topic, out_bag, foxglove),
         {"mode": mode, **options},
         force=force, as_json=as_json)
 
