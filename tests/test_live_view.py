@@ -22,7 +22,7 @@ import pytest
 from qada_gtsam.config import save_led_map, save_receiver
 from qada_gtsam.simulated_logs import office_circle_log
 from qada_gtsam.tools.bags.live_writer import write_live
-from qada_gtsam.tools.live_view import PATH_POSES, parse_address
+from qada_gtsam.tools.live_view import PATH_EVERY, PATH_POSES, parse_address
 from qada_gtsam.tools.trajectory_files import read_covariances, read_tum
 from tests.helpers import qada
 
@@ -187,9 +187,10 @@ def test_a_websocket_client_receives_the_tum_poses(files, office):
     assert len(status) == len(office.log.epochs)  # every epoch, a pose or not
     assert len(poses) > 100
     paths = [_fields(payload).get(3, []) for _, payload in received["/qada/path"]]
-    assert [len(path) for path in paths] == [min(n + 1, PATH_POSES) for n in range(len(poses))]
+    sent = range(0, len(poses), PATH_EVERY)
+    assert [len(path) for path in paths] == [min(n + 1, PATH_POSES) for n in sent]
     assert _pose_in_frame(b"\x1a" + bytes([len(paths[-1][-1])]) + paths[-1][-1])[2] == (
-        pytest.approx(values[-1], abs=0))  # the newest pose last
+        pytest.approx(values[sent[-1]], abs=0))  # the newest pose last
     leds = _fields(received["/qada/leds"][0][1])[2]  # SceneUpdate.entities
     assert len(_fields(leds[0])[9]) == len(office.led_map.ids)  # SceneEntity.spheres
 

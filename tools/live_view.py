@@ -9,7 +9,8 @@ epoch (log time = the epoch's stamp, ns). The topics, all in the LED map's frame
     ``world_T_rx`` of every epoch with a pose: position (m) and orientation (quaternion), the
     values of the TUM line written for the same epoch.
 ``/qada/path`` (``foxglove.PosesInFrame``)
-    The last :data:`PATH_POSES` poses (a bounded window: 10 s at 50 Hz), after each pose.
+    The last :data:`PATH_POSES` poses (a bounded window: 10 s at 50 Hz), after every
+    :data:`PATH_EVERY`-th pose.
 ``/qada/uncertainty`` (``foxglove.SceneUpdate``)
     The position's 3-sigma ellipsoid at the pose (world frame; from the covariance's ``v``
     block, ``R C_vv R^T``).
@@ -45,6 +46,9 @@ from scipy.spatial.transform import Rotation
 DEFAULT_HOST = "127.0.0.1"
 #: Poses kept for ``/qada/path`` (the newest; 10 s at 50 Hz).
 PATH_POSES = 500
+#: ``/qada/path`` goes out with every this many poses (the 1st, the 6th, ...; 10 Hz at 50 Hz):
+#: a path of 500 poses costs about 1 ms to build and send.
+PATH_EVERY = 5
 #: Diameter of an LED's sphere in the scene, m.
 LED_SPHERE_M = 0.05
 #: The ellipsoid's half-axes, in standard deviations.
@@ -125,12 +129,12 @@ class LiveView:
         import foxglove
         from foxglove import Channel, Context
         from foxglove.channels import PoseInFrameChannel, PosesInFrameChannel, SceneUpdateChannel
+        from foxglove.websocket import ServerListener
 
         self.frame = frame
         self._leds = (np.asarray(led_ids, dtype=np.int64),
                       np.asarray(led_positions, dtype=float).reshape(-1, 3))
-        self._path: deque[tuple[NDArray[np.float64], NDArray[np.float64]]] = deque(
-            maxlen=PATH_POSES)
+        self._path: deque = deque(maxlen=PATH_POSES)  # foxglove Poses, built once each
         self.published = 0
         # a context of its own: the channels reach this server only
         self._context = context = Context()
@@ -142,7 +146,7 @@ class LiveView:
         self._led_channel = SceneUpdateChannel("/qada/leds", context=context)
         view = self
 
-        class _Listener:
+        class _Listener(ServerListener):  # the LED map again for each new subscriber
             def on_subscribe(self, client, channel) -> None:
                 if channel.topic == "/qada/leds":
                     view._publish_leds(sink_id=None)
@@ -210,14 +214,16 @@ class LiveView:
             return
         rotation, translation = pose.rotation().matrix(), np.asarray(pose.translation(), float)
         quaternion = _quaternion(rotation)
-        self._pose.log(PoseInFrame(timestamp=timestamp, frame_id=self.frame,
-                                   pose=_pose(translation, quaternion)), log_time=stamp)
-        self._path.append((translation, quaternion))
-        self._path_channel.log(PosesInFrame(timestamp=timestamp, frame_id=self.frame, poses=[
-            _pose(position, orientation) for position, orientation in self._path]),
-            log_time=stamp)
+        message = _pose(translation, quaternion)
+        self._pose.log(PoseInFrame(timestamp=timestamp, frame_id=self.frame, pose=message),
+                       log_time=stamp)
+        self._path.append(message)
+        if self.published % PATH_EVERY == 0 and self._path_channel.has_sinks():
+            self._path_channel.log(PosesInFrame(timestamp=timestamp, frame_id=self.frame,
+                                                poses=list(self._path)), log_time=stamp)
         covariance = estimate.covariance
-        if covariance is not None and np.all(np.isfinite(covariance)):
+        if covariance is not None and np.all(np.isfinite(covariance)) and (
+                self._covariance.has_sinks() or self._uncertainty.has_sinks()):
             self._covariance.log(_covariance(stamp, rotation, np.asarray(covariance)),
                                  log_time=stamp)
             self._uncertainty.log(self._ellipsoid(timestamp, rotation, translation,

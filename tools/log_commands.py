@@ -409,7 +409,9 @@ def _track_following(bag: Path, leds: Path, receiver: Path, output: Path, follow
     from qada_gtsam.tools.follow_command import FollowSettings, follow_track
 
     if not follow:
-        raise ValueError("--idle-timeout, --out-bag and --foxglove go with --follow")
+        raise ValueError("--idle-timeout and --out-bag go with --follow" if foxglove is None
+                         else "--foxglove goes with --follow (a live view of a recording "
+                         "being tracked)")
     if imu is not None:
         raise ValueError("--follow tracks without an IMU for now (the IMU stream is not built "
                          "yet): drop --imu, or track the finished recording with --imu")
