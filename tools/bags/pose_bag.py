@@ -53,6 +53,27 @@ def ros_covariance(world_R_rx: NDArray[np.float64],
     return (jacobian @ np.asarray(covariance) @ jacobian.T).ravel()
 
 
+def pose_cdr(stamp_ns: int, world_R_rx: NDArray[np.float64], world_t_rx: NDArray[np.float64],
+             covariance: NDArray[np.float64] | None = None) -> bytes:
+    """One pose as the CDR bytes (with their 4-byte encapsulation header) of a
+    ``geometry_msgs/PoseWithCovarianceStamped``, frame ``world``, stamped ``stamp_ns``, by
+    rosbags' serializer: rotation (3, 3), translation (3,) m, covariance (6, 6) in
+    ``[omega, v]`` or ``None`` (:func:`ros_covariance`)."""
+    store = typestore(2)
+    types = store.types
+    quaternion = Rotation.from_matrix(np.asarray(world_R_rx)[None]).as_quat()[0]
+    stamp = types["builtin_interfaces/msg/Time"](sec=int(stamp_ns // 1_000_000_000),
+                                                 nanosec=int(stamp_ns % 1_000_000_000))
+    pose = types["geometry_msgs/msg/Pose"](
+        position=types["geometry_msgs/msg/Point"](*map(float, world_t_rx)),
+        orientation=types["geometry_msgs/msg/Quaternion"](*map(float, quaternion)))
+    message = types[POSE_COVARIANCE_TYPE](
+        header=types["std_msgs/msg/Header"](stamp=stamp, frame_id=WORLD_FRAME),
+        pose=types["geometry_msgs/msg/PoseWithCovariance"](
+            pose=pose, covariance=ros_covariance(np.asarray(world_R_rx), covariance)))
+    return bytes(store.serialize_cdr(message, POSE_COVARIANCE_TYPE))
+
+
 class PoseBag:
     """The live pose mcap (module docstring).
 
@@ -70,9 +91,7 @@ class PoseBag:
         self.path = Path(path)
         if self.path.exists() and not overwrite:
             raise FileExistsError(f"{self.path} exists; choose another output or pass --force")
-        store = typestore(2)
-        self._store = store
-        text, _ = store.generate_msgdef(POSE_COVARIANCE_TYPE, ros_version=2)
+        text, _ = typestore(2).generate_msgdef(POSE_COVARIANCE_TYPE, ros_version=2)
         builder = RecordBuilder()
         Header(profile="ros2", library="qada-gtsam").write(builder)
         Schema(id=1, name=POSE_COVARIANCE_TYPE, encoding="ros2msg",
@@ -97,21 +116,10 @@ class PoseBag:
               covariance: NDArray[np.float64] | None = None) -> None:
         """One pose: rotation (3, 3), translation (3,) m, covariance (6, 6) in ``[omega, v]``
         (or ``None``), stamped ``stamp_ns`` (also the message's log time)."""
-        types = self._store.types
-        quaternion = Rotation.from_matrix(np.asarray(world_R_rx)[None]).as_quat()[0]
-        stamp = types["builtin_interfaces/msg/Time"](sec=int(stamp_ns // 1_000_000_000),
-                                                     nanosec=int(stamp_ns % 1_000_000_000))
-        pose = types["geometry_msgs/msg/Pose"](
-            position=types["geometry_msgs/msg/Point"](*map(float, world_t_rx)),
-            orientation=types["geometry_msgs/msg/Quaternion"](*map(float, quaternion)))
-        message = types[POSE_COVARIANCE_TYPE](
-            header=types["std_msgs/msg/Header"](stamp=stamp, frame_id=WORLD_FRAME),
-            pose=types["geometry_msgs/msg/PoseWithCovariance"](
-                pose=pose, covariance=ros_covariance(np.asarray(world_R_rx), covariance)))
         builder = RecordBuilder()
         Message(channel_id=1, log_time=int(stamp_ns), publish_time=int(stamp_ns),
-                sequence=self.poses, data=bytes(self._store.serialize_cdr(
-                    message, POSE_COVARIANCE_TYPE))).write(builder)
+                sequence=self.poses, data=pose_cdr(stamp_ns, world_R_rx, world_t_rx,
+                                                   covariance)).write(builder)
         self._put(builder.end())
         self.poses += 1
 
