@@ -14,6 +14,7 @@ from qada_gtsam.tools import (
     console,
     evaluate_commands,
     log_commands,
+    serve_command,
     simulate_command,
     survey_commands,
 )
@@ -206,6 +207,8 @@ app.command(short_help="Estimate the receiver's parameters from a bench or a mov
                         "unknown.")(log_commands.calibrate)
 app.command(short_help="Estimate the receiver's poses over a bag and write a TUM trajectory."
             )(log_commands.track)
+app.command(short_help="Track a live Zenoh RSS stream, publish poses as ROS 2 CDR "
+                        "(zenoh-bridge-ros2dds).")(serve_command.serve)
 app.command(short_help="APE and RPE of a trajectory against ground truth, as evo computes them."
             )(evaluate_commands.evaluate)
 app.command(short_help="Plots and a Markdown summary of a tracking run.")(evaluate_commands.report)
