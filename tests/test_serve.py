@@ -201,3 +201,28 @@ def test_serve_refuses_the_imu_and_bad_names_in_one_line(tmp_path, capsys):
         assert qada(*base, *extra) == 2
         err = capsys.readouterr().err
         assert message in err and err.count("\n") == 1 and "Traceback" not in err
+
+
+def test_sigterm_ends_an_idle_serve_with_its_summary(tmp_path):
+    """No data at all: SIGTERM still ends the run with exit 0 and the one-line summary."""
+    simulated = office()
+    save_led_map(simulated.led_map, tmp_path / "office.leds.yaml")
+    save_receiver(simulated.receiver, tmp_path / "office.receiver.yaml")
+    port = _free_port()
+    server = subprocess.Popen(
+        [sys.executable, "-m", "qada_gtsam.tools.cli", "serve", "--leds",
+         str(tmp_path / "office.leds.yaml"), "--receiver", str(tmp_path / "office.receiver.yaml"),
+         "--mode", "ekf", "--listen", f"tcp/127.0.0.1:{port}", "--no-scouting"],
+        env={**os.environ, "OPENBLAS_NUM_THREADS": "1"}, stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE, text=True)
+    try:
+        _wait(lambda: _listening(port) or server.poll() is not None, 20.0, "the server")
+        server.send_signal(signal.SIGTERM)
+        out, err = server.communicate(timeout=20.0)
+    finally:
+        if server.poll() is None:
+            server.kill()
+            server.communicate()
+    assert server.returncode == 0, err
+    assert "Traceback" not in err and "serving ekf" in err and "no RSS message received" in err
+    assert out.startswith("ekf serve: stopped by SIGTERM") and "0 poses published" in out

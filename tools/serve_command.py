@@ -179,10 +179,10 @@ def run_serve(leds: Path, receiver: Path, settings, keys: tuple[str, str], track
                 link.publish(estimate.stamp_ns, pose.rotation().matrix(),
                              np.asarray(pose.translation()), estimate.covariance)
 
-    link = ZenohLink(settings, *keys)
     start = time.monotonic()
-    try:
-        with _stop_on_signals() as stop:
+    with _stop_on_signals() as stop:  # before the session opens: a signal then ends the run
+        link = ZenohLink(settings, *keys)
+        try:
             console.note(f"serving {mode}: RSS from key {keys[0]!r}, poses to key {keys[1]!r}; "
                          "ends at Ctrl-C or SIGTERM")
             while not stop["signal"]:
@@ -193,8 +193,8 @@ def run_serve(leds: Path, receiver: Path, settings, keys: tuple[str, str], track
             for payload in link.pending():
                 track(payload)
             emit(tracker.finish())
-    finally:
-        link.close()
+        finally:
+            link.close()
     _report(mode, keys, tracker.counts, undecodable, link, f"stopped by {stop['signal']}",
             time.monotonic() - start, updates, as_json)
 
@@ -222,7 +222,10 @@ def _report(mode: str, keys: tuple[str, str], counts, undecodable: int, link, en
     if damage:
         console.warning(f"{keys[0]}: {damage}")
     console.note(f"{keys[0]}: {counts.summary()}")
-    console.out(f"{mode} serve: ended {ended} after {seconds:.1f} s; {counts.messages} "
+    if counts.messages == 0 and undecodable == 0:
+        console.warning(f"no RSS message received on key {keys[0]} (is the publisher "
+                        "reachable, on that topic and namespace?)")
+    console.out(f"{mode} serve: {ended} after {seconds:.1f} s; {counts.messages} "
                 f"messages, {undecodable} undecodable, {counts.epochs} epochs, "
                 f"{link.published} poses published on {keys[1]}"
                 + ("" if latency is None else
