@@ -18,6 +18,7 @@ from functools import cache
 
 import numpy as np
 import pytest
+import zenoh
 from scipy.spatial.transform import Rotation
 
 from qada_gtsam.config import save_led_map, save_receiver
@@ -28,8 +29,6 @@ from qada_gtsam.tools.bags.topics import RSS_ARRAY_TYPE, typestore
 from qada_gtsam.tools.trajectory_files import read_covariances, read_tum
 from qada_gtsam.tools.zenoh_transport import decode_rss, key_expression
 from tests.helpers import qada
-
-zenoh = pytest.importorskip("zenoh")
 
 #: Positions agree to this (m); rotations to twice it (rad), the TUM's 9-decimal quaternions.
 SAME = 1e-9
