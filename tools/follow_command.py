@@ -14,15 +14,14 @@ exits 0. The fit test of ``qada track`` needs the whole log and is not run.
 from __future__ import annotations
 
 import json
-import signal
 import time
-from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from qada_gtsam.tools import console
+from qada_gtsam.tools.live_signals import stop_on_signals
 
 #: How often the recording is looked at when nothing new was read, s.
 POLL_S = 0.002
@@ -74,28 +73,6 @@ def recording_file(recording: Path) -> Path:
         raise ValueError(f"--follow reads an .mcap recording (a file, or a ROS 2 bag folder "
                          f"holding one), not {recording}")
     return recording
-
-
-@contextmanager
-def _stop_on_signals():
-    """SIGINT and SIGTERM set a flag that the loop reads between messages (a pose being
-    computed is finished and written); the handlers are restored afterwards."""
-    stop = {"signal": None}
-
-    def handler(number, _frame):
-        stop["signal"] = signal.Signals(number).name
-
-    previous = {}
-    for number in (signal.SIGINT, signal.SIGTERM):
-        try:
-            previous[number] = signal.signal(number, handler)
-        except ValueError:  # not the main thread: Ctrl-C raises as usual
-            pass
-    try:
-        yield stop
-    finally:
-        for number, old in previous.items():
-            signal.signal(number, old)
 
 
 def follow_track(recording: Path, leds: Path, receiver: Path, output: Path, settings:
@@ -181,7 +158,7 @@ def follow_track(recording: Path, leds: Path, receiver: Path, output: Path, sett
 
     ended, start = "", time.monotonic()
     try:
-        with _stop_on_signals() as stop:
+        with stop_on_signals() as stop:
             ended = _follow(follower, tracker, emit, settings.idle_timeout_s, stop)
         emit(_flushed(follower, tracker))
     finally:

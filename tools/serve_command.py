@@ -18,9 +18,7 @@ counts.
 from __future__ import annotations
 
 import json
-import signal
 import time
-from contextlib import contextmanager
 from pathlib import Path
 from typing import Annotated
 
@@ -39,32 +37,11 @@ from qada_gtsam.tools.choices import (
     Weighting,
     plain,
 )
+from qada_gtsam.tools.live_signals import stop_on_signals
 from qada_gtsam.tools.log_commands import ImuOption, JsonOption, LedsOption, ReceiverOption
 
 #: How long the loop waits for a payload before it looks at the signals again, s.
 POLL_S = 0.05
-
-
-@contextmanager
-def _stop_on_signals():
-    """SIGINT and SIGTERM set a flag that the loop reads between payloads (a pose being
-    computed is finished and published); the handlers are restored afterwards."""
-    stop = {"signal": None}
-
-    def handler(number, _frame):
-        stop["signal"] = signal.Signals(number).name
-
-    previous = {}
-    for number in (signal.SIGINT, signal.SIGTERM):
-        try:
-            previous[number] = signal.signal(number, handler)
-        except ValueError:  # not the main thread: Ctrl-C raises as usual
-            pass
-    try:
-        yield stop
-    finally:
-        for number, old in previous.items():
-            signal.signal(number, old)
 
 
 def serve(
@@ -180,7 +157,7 @@ def run_serve(leds: Path, receiver: Path, settings, keys: tuple[str, str], track
                              np.asarray(pose.translation()), estimate.covariance)
 
     start = time.monotonic()
-    with _stop_on_signals() as stop:  # before the session opens: a signal then ends the run
+    with stop_on_signals() as stop:  # before the session opens: a signal then ends the run
         link = ZenohLink(settings, *keys)
         try:
             console.note(f"serving {mode}: RSS from key {keys[0]!r}, poses to key {keys[1]!r}; "
