@@ -22,7 +22,6 @@ import time
 from pathlib import Path
 from typing import Annotated
 
-import numpy as np
 import typer
 
 from qada_gtsam.tools import console
@@ -131,6 +130,8 @@ def run_serve(leds: Path, receiver: Path, settings, keys: tuple[str, str], track
     ValueError
         Bad options, or a Zenoh session that cannot be opened.
     """
+    import numpy as np
+
     from qada_gtsam.config import load_led_map, load_receiver
     from qada_gtsam.pipelines.track import streaming_tracker
     from qada_gtsam.tools.zenoh_transport import ZenohLink, decode_rss
@@ -179,6 +180,8 @@ def run_serve(leds: Path, receiver: Path, settings, keys: tuple[str, str], track
 def _report(mode: str, keys: tuple[str, str], counts, undecodable: int, link, ended: str,
             seconds: float, updates: list[float], as_json: bool) -> None:
     """The run's lines (or its JSON)."""
+    import numpy as np
+
     latency = ({"median": float(np.median(updates)), "p99": float(np.percentile(updates, 99))}
                if updates else None)
     if as_json:
