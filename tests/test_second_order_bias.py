@@ -135,3 +135,20 @@ def test_the_second_order_moments_are_those_of_the_expansion():
     np.testing.assert_allclose(np.cov(second.T), moments.covariance_increase[0],
                                atol=0.03 * scale.max() ** 2)
     assert np.all(np.linalg.eigvalsh(moments.covariance_increase[0]) > -1e-18)
+
+
+def test_the_moments_in_chunks_are_those_of_one_batch(monkeypatch):
+    """Bounded memory on long logs: the batch is cut into chunks with the same moments."""
+    import qada_gtsam.per_epoch.second_order_bias as module
+
+    office, truth, epochs = _four_led_draws(40, power_w=2.5, seed=4)
+    receiver, k = office.receiver, office.receiver.intrinsics.model_vector()
+    weights_mu = [weights_mu_at(epoch, truth, k, receiver.aperture_radius) for epoch in epochs]
+    rotation = np.repeat(truth.rotation().matrix()[None], len(epochs), axis=0)
+    translation = np.repeat(np.asarray(truth.translation())[None], len(epochs), axis=0)
+    whole = module.second_order_moments(epochs, weights_mu, rotation, translation, receiver, k)
+    monkeypatch.setattr(module, "CHUNK_EPOCHS", 7)
+    chunked = module.second_order_moments(epochs, weights_mu, rotation, translation, receiver, k)
+    np.testing.assert_allclose(chunked.bias, whole.bias, rtol=1e-12, atol=1e-18)
+    np.testing.assert_allclose(chunked.covariance_increase, whole.covariance_increase,
+                               rtol=1e-12, atol=1e-18)

@@ -35,6 +35,9 @@ from qada_gtsam.per_epoch.padding import pad_epochs
 #: Central-difference step of the Jacobian blocks (rad, m): the Hessians' truncation error is
 #: then 1e-10 of their scale, their rounding error 1e-8.
 HESSIAN_STEP = 1e-5
+#: Epochs per batch of the moments: their quadratic forms take 6 (2N)^2 floats an epoch (120 kB
+#: with 25 LEDs), so an hour at 50 Hz in one batch would take 20 GB; 256 take 31 MB.
+CHUNK_EPOCHS = 256
 #: Largest predicted bias, in Mahalanobis units of the epoch's covariance, at which the
 #: correction is applied: beyond one std the second-order expansion is not small, and the
 #: Gaussian covariance around it is not a claim to make.
@@ -107,6 +110,14 @@ def second_order_moments(epochs: Sequence[EpochObservation],
     count = len(epochs)
     if not count:
         return SecondOrderMoments(np.zeros((0, 6)), np.zeros(0), np.zeros((0, 6, 6)))
+    if count > CHUNK_EPOCHS:  # the quadratic forms are (B, 6, 2N, 2N): bounded memory
+        parts = [second_order_moments(epochs[start:start + CHUNK_EPOCHS],
+                                      weights_mu[start:start + CHUNK_EPOCHS],
+                                      world_R_rx[start:start + CHUNK_EPOCHS],
+                                      world_t_rx[start:start + CHUNK_EPOCHS], receiver, k)
+                 for start in range(0, count, CHUNK_EPOCHS)]
+        return SecondOrderMoments(*(np.concatenate([getattr(part, name) for part in parts])
+                                    for name in ("bias", "bias_stds", "covariance_increase")))
     padded = pad_epochs(epochs, k, receiver, Weighting.SIGMA, weights_mu)
     jacobian = whitened_jacobians(padded, world_R_rx, world_t_rx, k, receiver.aperture_radius)
     hessian = np.zeros((*jacobian.shape, 6))
