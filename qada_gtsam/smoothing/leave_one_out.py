@@ -78,18 +78,20 @@ def leave_one_out_poses(epochs: Sequence[EpochObservation],
                     receiver.aperture_radius, luminaires=padded.luminaires).mu
     residuals = np.einsum("bnij,bnj->bni", padded.whiteners, padded.t - mu)
     residuals = np.where(padded.mask[..., None], residuals, 0.0).reshape(count, -1)
-    moved = []
-    for pose, covariance, jacobian, residual in zip(poses, covariances, jacobians, residuals,
-                                                    strict=True):
-        if covariance is None or not np.any(jacobian):
-            moved.append(pose)
-            continue
-        information = np.linalg.inv(covariance)
-        remaining = information - jacobian.T @ jacobian
-        remaining = 0.5 * (remaining + remaining.T)
-        largest = np.linalg.eigvalsh(0.5 * (information + information.T))[-1]
-        if not np.linalg.eigvalsh(remaining)[0] > MIN_REMAINING_INFORMATION * largest:
-            moved.append(pose)
-            continue
-        moved.append(pose.retract(-np.linalg.solve(remaining, jacobian.T @ residual)))
+    known = np.array([covariance is not None for covariance in covariances], dtype=bool)
+    stacked = np.array([np.eye(6) if covariance is None else covariance
+                        for covariance in covariances]).reshape(count, 6, 6)
+    information = np.linalg.inv(stacked)
+    information = 0.5 * (information + np.swapaxes(information, 1, 2))
+    remaining = information - np.swapaxes(jacobians, 1, 2) @ jacobians
+    remaining = 0.5 * (remaining + np.swapaxes(remaining, 1, 2))
+    held = (known & np.any(jacobians != 0.0, axis=(1, 2))
+            & (np.linalg.eigvalsh(remaining)[:, 0]
+               > MIN_REMAINING_INFORMATION * np.linalg.eigvalsh(information)[:, -1]))
+    steps = np.zeros((count, 6))
+    if held.any():
+        gradient = np.einsum("bni,bn->bi", jacobians[held], residuals[held])
+        steps[held] = -np.linalg.solve(remaining[held], gradient[..., None])[..., 0]
+    moved = [pose.retract(step) if keep else pose
+             for pose, step, keep in zip(poses, steps, held, strict=True)]
     return moved
