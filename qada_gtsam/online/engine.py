@@ -17,7 +17,7 @@ from qada_gtsam.assessment.dark_rule import DarkRuleGuard
 from qada_gtsam.config import ReceiverSpec
 from qada_gtsam.epoch import EpochObservation
 from qada_gtsam.intrinsics import Intrinsics, ParameterSelection
-from qada_gtsam.per_epoch.start_gate import StartCandidate, StartGate
+from qada_gtsam.per_epoch.start_gate import StartCandidate
 
 
 @dataclass(frozen=True)
@@ -38,6 +38,9 @@ class EngineUpdate:
         The tracker lost the receiver and starts afresh at a later epoch.
     leds_excluded : int
         LEDs left out of this update by the innovation gate (the EKF's robust tracking).
+    imu_biases : ndarray, shape (6,), or None
+        The IMU's accelerometer (m/s^2) and gyroscope (rad/s) biases after the update (an
+        estimator with an IMU).
     """
 
     world_T_rx: gtsam.Pose3 | None = None
@@ -46,7 +49,15 @@ class EngineUpdate:
     diverged: bool = False
     restarted: bool = False
     leds_excluded: int = 0
+    imu_biases: NDArray[np.float64] | None = None
 
+
+
+class Starter(Protocol):
+    """Gives an estimator its start (:class:`~qada_gtsam.per_epoch.start_gate.StartGate`)."""
+
+    def offer(self, epoch: EpochObservation, stamp_ns: int) -> StartCandidate | None:
+        """The start at this epoch, or ``None`` to wait."""
 
 
 class Engine(Protocol):
@@ -54,15 +65,16 @@ class Engine(Protocol):
 
     Attributes
     ----------
-    gate : StartGate
-        Offered each epoch while the estimator holds no start.
+    gate : Starter
+        Offered each epoch while the estimator holds no start (a
+        :class:`~qada_gtsam.per_epoch.start_gate.StartGate`).
     guard : DarkRuleGuard
         Its dark-rule selection (it sees every epoch, tracked or not, in time order).
     k : ndarray
         The receiver's parameter vector the estimator starts from.
     """
 
-    gate: StartGate
+    gate: Starter
     guard: DarkRuleGuard
     k: NDArray[np.float64]
 
@@ -81,6 +93,23 @@ class Engine(Protocol):
 
     def intrinsics(self) -> Intrinsics | None:
         """The receiver's parameters at the end, when estimated along."""
+
+
+class ImuEngine(Engine, Protocol):
+    """An online estimator that also takes IMU samples (the inertial EKF,
+    :class:`~qada_gtsam.inertial.ekf_engine.InertialEkfEngine`).
+
+    Attributes
+    ----------
+    imu_newest_ns : int or None
+        The newest sample kept, in the receiver clock (ns); ``None`` before the first.
+    """
+
+    imu_newest_ns: int | None
+
+    def push_imu(self, stamp_ns: int, angular_velocity: NDArray[np.float64],
+                 linear_acceleration: NDArray[np.float64]) -> str | None:
+        """Keep one sample (IMU clock, rad/s, m/s^2), or return why it is skipped."""
 
 
 def held_parameters(receiver: ReceiverSpec, intrinsics: Intrinsics | None,

@@ -30,7 +30,17 @@ quadrant RSS, the ``QuadRssArray`` of DESIGN section 4) or an epoch already buil
    are held), whose per-epoch fits give the level
    (:func:`~qada_gtsam.per_epoch.noise_level.absolute_epochs` with ``causal=True``, the offline
    trackers' warm-up); then they are tracked, at that level.
-5. **Tracking**: while the estimator holds no start, each epoch is offered to its start gate
+5. **IMU** (an estimator that takes one: :meth:`StreamingTracker.push_imu`, built with
+   ``engine``, e.g. the inertial EKF of :func:`~qada_gtsam.pipelines.track.streaming_tracker`):
+   samples are kept by :func:`~qada_gtsam.imu.validation.validate_imu`'s rule (later than
+   every kept one, finite; else counted as ``imu_duplicate``, ``imu_out_of_order``,
+   ``imu_non_finite``, or ``imu_malformed``), and an epoch leaves the window only once a sample
+   at or after its stamp (receiver clock) has arrived, as OpenVINS's ``VioManager`` waits for
+   an IMU sample newer than a camera frame; so that the interval's samples are those of the
+   finished log. When the IMU is silent for :data:`IMU_WAIT_NS` of RSS time the epoch goes on
+   without them (counted ``imu_waits_exceeded``: the filter holds its state over the gap,
+   where a finished log would interpolate across it if the IMU resumed).
+6. **Tracking**: while the estimator holds no start, each epoch is offered to its start gate
    (:class:`~qada_gtsam.per_epoch.start_gate.StartGate`) and waits (counted) until it gives
    one; then ISAM2, the fixed-lag smoother (:class:`~qada_gtsam.online.graph_engine.
    GraphEngine`) or the EKF (:class:`~qada_gtsam.online.ekf_engine.EkfEngine`) updates.
@@ -46,7 +56,6 @@ import heapq
 import itertools
 import time
 from collections import Counter
-from dataclasses import dataclass, field
 
 import gtsam
 import numpy as np
@@ -56,8 +65,10 @@ from qada_gtsam.config import LedMap, ReceiverSpec
 from qada_gtsam.epoch import EpochObservation, NoiseLevel
 from qada_gtsam.intrinsics import Intrinsics
 from qada_gtsam.online.ekf_engine import EkfEngine, EkfOptions
-from qada_gtsam.online.engine import Engine
+from qada_gtsam.online.engine import Engine, ImuEngine
 from qada_gtsam.online.graph_engine import ONLINE_MODES, GraphEngine, GraphOptions
+from qada_gtsam.online.stream_messages import is_integer, parsed_imu, parsed_rss
+from qada_gtsam.online.stream_results import MAX_UNKNOWN_IDS, StreamCounts, StreamEstimate
 from qada_gtsam.online.update_clock import UpdateClock
 from qada_gtsam.per_epoch.noise_level import (
     MIN_SAMPLE_LEDS,
@@ -71,114 +82,9 @@ STREAM_MODES = (*ONLINE_MODES, "ekf")
 #: Most epochs of unknown noise level held for the warm-up (60 s at 50 Hz): past it the level
 #: is estimated from the epochs with enough LEDs among them.
 MAX_WARMUP_EPOCHS = 3000
-#: Distinct unknown LED ids remembered for the summary.
-MAX_UNKNOWN_IDS = 100
-
-
-@dataclass(frozen=True)
-class StreamEstimate:
-    """One epoch's result, returned as soon as it is computed.
-
-    Attributes
-    ----------
-    stamp_ns : int
-        The epoch's stamp, ns.
-    index : int
-        Its position among the epochs tracked (0, 1, ...).
-    world_T_rx : gtsam.Pose3 or None
-        The estimate right after the epoch's update; ``None`` while the tracker waits for a
-        start, when it has diverged (the pose is withheld) or lost the receiver.
-    covariance : ndarray, shape (6, 6), or None
-        Its covariance in GTSAM's tangent ``[omega, v]`` (rad, m), with considered parameters
-        ``C + S P S^T`` (``None`` without an update, without ``covariances`` or where GTSAM
-        finds it indeterminate; a withheld pose keeps the covariance of the estimate, as the
-        offline trackers do).
-    velocity : ndarray, shape (3,), or None
-        World velocity, m/s (``None`` under a random-walk prior or without an update).
-    parameter_sensitivity : ndarray, shape (6, E), or None
-        ``S = d(pose) / d(theta)`` of the considered parameters.
-    start_waited : bool
-        The start gate did not start the tracker at this epoch.
-    diverged : bool
-        The divergence monitor fired (robust tracking): the pose is withheld.
-    restarted : bool
-        The tracker lost the receiver here and waits for a new start.
-    leds_excluded : int
-        LEDs the EKF's innovation gate left out of this update.
-    dark_rule_dropped : int
-        LEDs left out as too close to the importer's dark rule at the prediction.
-    latency_s : float
-        Wall time of the update from the epoch's release to its pose, s (NaN without an
-        update); the covariance query is not in it. Time held in the reordering window or the
-        warm-up is not in it either.
-    cpu_s : float
-        The same update's CPU time (all threads), s.
-    """
-
-    stamp_ns: int
-    index: int
-    world_T_rx: gtsam.Pose3 | None = None
-    covariance: NDArray[np.float64] | None = None
-    velocity: NDArray[np.float64] | None = None
-    parameter_sensitivity: NDArray[np.float64] | None = None
-    start_waited: bool = False
-    diverged: bool = False
-    restarted: bool = False
-    leds_excluded: int = 0
-    dark_rule_dropped: int = 0
-    latency_s: float = float("nan")
-    cpu_s: float = float("nan")
-
-
-@dataclass(frozen=True)
-class StreamCounts:
-    """What a streaming tracker has done with its messages so far.
-
-    Attributes
-    ----------
-    messages : int
-        Messages pushed.
-    epochs : int
-        Epochs tracked (each gave one :class:`StreamEstimate`).
-    poses : int
-        Of them, those with a pose.
-    pending : int
-        Epochs held (reordering window and warm-up).
-    skipped : dict of str to int
-        Messages and rows dropped, by :class:`~qada_gtsam.rss_log.Skip` reason.
-    unusable : dict of str to int
-        LED observations the usability rules left out, by reason.
-    unknown_led_ids : tuple of int
-        Up to :data:`MAX_UNKNOWN_IDS` distinct LED ids not in the map.
-    start_waited, diverged, restarts, leds_excluded, dark_rule_dropped : int
-        Sums of the estimates' flags and counts.
-    """
-
-    messages: int = 0
-    epochs: int = 0
-    poses: int = 0
-    pending: int = 0
-    skipped: dict[str, int] = field(default_factory=dict)
-    unusable: dict[str, int] = field(default_factory=dict)
-    unknown_led_ids: tuple[int, ...] = ()
-    start_waited: int = 0
-    diverged: int = 0
-    restarts: int = 0
-    leds_excluded: int = 0
-    dark_rule_dropped: int = 0
-
-    def summary(self) -> str:
-        """One line: messages, epochs, poses and every count that is not zero."""
-        parts = [f"{self.messages} messages", f"{self.epochs} epochs", f"{self.poses} poses"]
-        named = {**self.skipped, **self.unusable, "pending": self.pending,
-                 "start_waited": self.start_waited, "diverged": self.diverged,
-                 "restarts": self.restarts, "leds_excluded": self.leds_excluded,
-                 "dark_rule_dropped": self.dark_rule_dropped}
-        parts += [f"{count} {name.replace('_', ' ')}" for name, count in sorted(named.items())
-                  if count]
-        if self.unknown_led_ids:
-            parts.append(f"unknown LED ids {list(self.unknown_led_ids[:10])}")
-        return ", ".join(parts)
+#: RSS time an epoch waits for an IMU sample at or after it, ns (module docstring, step 5):
+#: longer than any gap the bag importer bridges at 200 Hz, and a second of latency at most.
+IMU_WAIT_NS = 1_000_000_000
 
 
 class StreamingTracker:
@@ -205,6 +111,10 @@ class StreamingTracker:
         Keep ISAM2's smoothed poses for :meth:`final_poses` (memory grows with the stream).
     clock : UpdateClock, optional
         Also records each update's times by epoch index (a benchmark's, with a yardstick).
+    engine : Engine, optional
+        The estimator, built by the caller (one from a higher layer, such as the inertial EKF,
+        :class:`~qada_gtsam.inertial.ekf_engine.InertialEkfEngine`); ``mode`` and ``options``
+        are then only its name and ignored.
 
     Raises
     ------
@@ -215,10 +125,13 @@ class StreamingTracker:
     def __init__(self, led_map: LedMap | None, receiver: ReceiverSpec, mode: str = "isam2", *,
                  options: GraphOptions | EkfOptions | None = None, reorder_window_ns: int = 0,
                  noise_level: NoiseLevel | float | None = None, covariances: bool = True,
-                 keep_history: bool = False, clock: UpdateClock | None = None) -> None:
+                 keep_history: bool = False, clock: UpdateClock | None = None,
+                 engine: Engine | None = None) -> None:
         if mode not in STREAM_MODES:
             raise ValueError(f"mode must be one of {STREAM_MODES}, got {mode!r}")
-        if mode == "ekf":
+        if engine is not None:
+            self.engine = engine
+        elif mode == "ekf":
             if not isinstance(options or EkfOptions(), EkfOptions):
                 raise ValueError("the EKF takes EkfOptions")
             self.engine: Engine = EkfEngine(receiver, options or EkfOptions())
@@ -283,7 +196,7 @@ class StreamingTracker:
         if self.led_map is None:
             raise ValueError("this tracker was built without an LED map: push epochs")
         self._totals["messages"] += 1
-        message = _parsed(stamp_ns, led_ids, quadrant_rss)
+        message = parsed_rss(stamp_ns, led_ids, quadrant_rss)
         if message is None:
             self._skipped[Skip.MALFORMED] += 1
             return []
@@ -306,13 +219,45 @@ class StreamingTracker:
         """One epoch already built (e.g. by :func:`~qada_gtsam.rss_log.log_epochs`); as
         :meth:`push_rss` from step 2 of the module docstring on."""
         self._totals["messages"] += 1
-        if not _is_integer(stamp_ns):
+        if not is_integer(stamp_ns):
             self._skipped[Skip.MALFORMED] += 1
             return []
         stamp = int(stamp_ns)
         if not self._admissible(stamp):
             return []
         return self._hold(stamp, epoch)
+
+    def push_imu(self, stamp_ns: int, angular_velocity: NDArray[np.float64],
+                 linear_acceleration: NDArray[np.float64]) -> list[StreamEstimate]:
+        """One IMU sample: stamp (IMU clock, ns), gyroscope (3, rad/s), accelerometer (3,
+        m/s^2).
+
+        Returns
+        -------
+        list of StreamEstimate
+            The estimates of the held epochs it releases (module docstring, step 5).
+
+        Raises
+        ------
+        ValueError
+            If the tracker's estimator takes no IMU (a bad sample never raises).
+        """
+        if not hasattr(self.engine, "push_imu"):
+            raise ValueError(f"the {self.mode} tracker takes no IMU: build it with an IMU "
+                             "engine (streaming_tracker(..., imu=SPEC))")
+        engine: ImuEngine = self.engine  # type: ignore[assignment]
+        self._totals["imu_messages"] += 1
+        sample = parsed_imu(stamp_ns, angular_velocity, linear_acceleration)
+        if sample is None:
+            self._skipped["imu_malformed"] += 1
+            return []
+        skipped = engine.push_imu(*sample)
+        if skipped is not None:
+            self._skipped["imu_" + skipped.replace(" ", "_").replace("-", "_")] += 1
+            return []
+        if self._newest_ns is None:
+            return []
+        return self._release(self._newest_ns - self.reorder_window_ns)
 
     def finish(self) -> list[StreamEstimate]:
         """The end of the stream: every epoch still held, tracked (the warm-up ends with the
@@ -339,14 +284,29 @@ class StreamingTracker:
         return self._release(self._newest_ns - self.reorder_window_ns)
 
     def _release(self, until_ns: int | None) -> list[StreamEstimate]:
-        """Process the held epochs up to ``until_ns`` (``None``: all), oldest first."""
+        """Process the held epochs up to ``until_ns`` (``None``: all), oldest first, each once
+        the IMU covers it (module docstring, step 5)."""
         out: list[StreamEstimate] = []
-        while self._held and (until_ns is None or self._held[0][0] <= until_ns):
+        while self._held and (until_ns is None or (self._held[0][0] <= until_ns
+                                                   and self._imu_ready(self._held[0][0]))):
             stamp, _, epoch = heapq.heappop(self._held)
             self._held_stamps.discard(stamp)
             self._released_ns = stamp
             out += self._leveled(stamp, epoch)
         return out
+
+    def _imu_ready(self, stamp: int) -> bool:
+        """Whether an epoch at ``stamp`` may be tracked now: its estimator takes no IMU, a
+        sample at or after it has arrived, or it has waited :data:`IMU_WAIT_NS` (counted)."""
+        if not hasattr(self.engine, "push_imu"):
+            return True
+        newest = self.engine.imu_newest_ns  # type: ignore[attr-defined]
+        if newest is not None and newest >= stamp:
+            return True
+        if self._newest_ns is not None and self._newest_ns - stamp >= IMU_WAIT_NS:
+            self._totals["imu_waits_exceeded"] += 1
+            return True
+        return False
 
     def _leveled(self, stamp: int, epoch: EpochObservation) -> list[StreamEstimate]:
         """The warm-up (module docstring, step 4), then tracking."""
@@ -410,7 +370,7 @@ class StreamingTracker:
             stamp, index, update.world_T_rx, covariance, velocity, sensitivity,
             diverged=update.diverged, restarted=update.restarted,
             leds_excluded=update.leds_excluded, dark_rule_dropped=engine.guard.dropped - dropped,
-            latency_s=latency_s, cpu_s=cpu_s))
+            imu_biases=update.imu_biases, latency_s=latency_s, cpu_s=cpu_s))
 
     def _counted(self, estimate: StreamEstimate) -> StreamEstimate:
         totals = self._totals
@@ -434,7 +394,8 @@ class StreamingTracker:
             len(self._held) + len(self._warmup), {k: v for k, v in self._skipped.items() if v},
             {k: v for k, v in self._unusable.items() if v}, tuple(sorted(self._unknown)),
             totals["start_waited"], totals["diverged"], totals["restarts"],
-            totals["leds_excluded"], totals["dark_rule_dropped"])
+            totals["leds_excluded"], totals["dark_rule_dropped"], totals["imu_messages"],
+            totals["imu_waits_exceeded"])
 
     def final_poses(self) -> list[gtsam.Pose3 | None] | None:
         """ISAM2's smoothed trajectory by epoch index (``keep_history``; ``None`` for the
@@ -447,29 +408,3 @@ class StreamingTracker:
         """The receiver's parameters at the end when they were estimated along (the EKF: its
         parameters whichever they were)."""
         return self.engine.intrinsics()
-
-
-def _is_integer(value: object) -> bool:
-    """Whether ``value`` is an integer stamp that fits in int64 (not a bool)."""
-    return (isinstance(value, int | np.integer) and not isinstance(value, bool | np.bool_)
-            and -2**63 <= int(value) < 2**63)
-
-
-def _parsed(stamp_ns: object, led_ids: object, quadrant_rss: object
-            ) -> tuple[int, NDArray[np.int64], NDArray[np.float64]] | None:
-    """A message's stamp, LED ids (N,) and RSS (N, 4), or ``None`` when malformed."""
-    if not _is_integer(stamp_ns):
-        return None
-    try:
-        ids = np.asarray(led_ids)
-        rss = np.asarray(quadrant_rss, dtype=np.float64)
-    except (TypeError, ValueError):
-        return None
-    if ids.ndim == 0:
-        ids = ids.reshape(1)
-    if ids.ndim != 1 or not (np.issubdtype(ids.dtype, np.integer) or ids.size == 0):
-        return None
-    if rss.size != 4 * ids.size or rss.ndim not in (1, 2) or (
-            rss.ndim == 2 and rss.shape[1] != 4):
-        return None
-    return int(stamp_ns), ids.astype(np.int64), rss.reshape(-1, 4)

@@ -275,20 +275,34 @@ def streaming_tracker(led_map: LedMap, receiver: ReceiverSpec, *, mode: str = "i
                       prior: MotionPrior | None = None, lag_s: float = 1.0,
                       robust: str = "none", measurement: Measurement | str = Measurement.NORMDIFF,
                       rss: RssSettings | None = None, reorder_window_ns: int = 0,
-                      noise_level: NoiseLevel | float | None = None) -> StreamingTracker:
+                      noise_level: NoiseLevel | float | None = None,
+                      imu: ImuSpec | None = None) -> StreamingTracker:
     """The streaming tracker of ``qada track --mode MODE`` (``isam2``, ``fixed-lag``, ``ekf``)
     with :func:`track_log`'s options: the receiver file's parameter covariance considered
     unless ``intrinsics`` are given, innovation gating for the EKF with a robust loss. Fed a
     log's messages in order (``push_rss``), with the log's ``noise_level`` when the receiver
     file states none (:attr:`~qada_gtsam.rss_log.LogEpochs.noise_level`), it gives the poses
     and covariances of :func:`track_log` (they are one code path); ``reorder_window_ns`` and
-    the rest as :class:`~qada_gtsam.online.streaming.StreamingTracker`'s.
+    the rest as :class:`~qada_gtsam.online.streaming.StreamingTracker`'s. With ``imu`` (the IMU
+    file), ``qada track --imu --mode ekf``: the inertial EKF
+    (:class:`~qada_gtsam.inertial.ekf_engine.InertialEkfEngine`), fed IMU samples by
+    ``push_imu`` between the RSS messages; its poses are :func:`track_log_inertial`'s.
 
     Raises
     ------
     ValueError
         For a mode that does not stream or options it cannot take.
     """
+    if imu is not None:
+        from qada_gtsam.inertial.ekf_engine import InertialEkfEngine
+
+        if mode != "ekf":
+            raise ValueError(f"with an IMU the stream runs --mode ekf (the inertial EKF); the "
+                             f"inertial {mode} runs on finished logs only, got --mode {mode}")
+        uncertainty = None if intrinsics is not None else ParameterUncertainty.of(receiver)
+        engine = InertialEkfEngine(receiver, imu, intrinsics=intrinsics, consider=uncertainty)
+        return StreamingTracker(led_map, receiver, mode, reorder_window_ns=reorder_window_ns,
+                                noise_level=noise_level, engine=engine)
     if mode not in STREAM_MODES:
         raise ValueError(f"--mode must be one of {', '.join(STREAM_MODES)} to stream, "
                          f"got {mode!r}")
