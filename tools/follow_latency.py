@@ -35,23 +35,13 @@ from pathlib import Path
 
 import numpy as np
 
+from qada_gtsam.benchmarks.timing import sqpnp_rate
+
 #: The start-up left out of the second latency figure, s of log after the first pose: ISAM2
 #: and the fixed-lag smoother re-solve the factors since their start at doubling intervals
 #: for their first second (:mod:`~qada_gtsam.online.settle`), the last solve about 0.2 s, and
 #: the epochs that queue behind it drain within the next 0.1 s; the EKF has no such start.
 STARTUP_S = 1.5
-
-
-def sqpnp_rate(seconds: float = 1.0) -> float:
-    """OpenCV SQPnP solves per second on the yardstick's office epochs (``seconds`` of work)."""
-    from qada_gtsam.benchmarks.long_logs import sqpnp_yardstick
-
-    work, problems, runs = sqpnp_yardstick(), 20, 0
-    start = time.perf_counter()
-    while time.perf_counter() - start < seconds:
-        work()
-        runs += 1
-    return problems * runs / (time.perf_counter() - start)
 
 
 def _stamp_ns(text: str) -> int:

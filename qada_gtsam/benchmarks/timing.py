@@ -37,3 +37,15 @@ def extrapolate(sizes, seconds, size: float) -> float:
     slope, intercept = np.polyfit(np.log(np.asarray(sizes, float)),
                                   np.log(np.asarray(seconds, float)), 1)
     return float(np.exp(intercept + slope * np.log(size)))
+
+
+def sqpnp_rate(seconds: float = 1.0) -> float:
+    """OpenCV SQPnP solves per second on the yardstick's office epochs (``seconds`` of work)."""
+    from qada_gtsam.benchmarks.long_logs import sqpnp_yardstick
+
+    work, problems, runs = sqpnp_yardstick(), 20, 0
+    start = time.perf_counter()
+    while time.perf_counter() - start < seconds:
+        work()
+        runs += 1
+    return problems * runs / (time.perf_counter() - start)

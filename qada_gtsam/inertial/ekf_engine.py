@@ -47,6 +47,21 @@ _INITIAL_STD = (0.05, 0.05)
 MAX_IMU_BUFFER_S = 600.0
 
 
+_EYE3 = np.eye(3)
+
+
+def _skew(v: NDArray[np.float64]) -> NDArray[np.float64]:
+    """``[v]x`` of one 3-vector (:func:`~qada_gtsam.model.so3.skew` without the batch)."""
+    return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
+
+
+def _exp(omega: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Rodrigues' formula for one rotation vector, as :func:`~qada_gtsam.model.so3.exp`."""
+    angle = float(np.linalg.norm(omega))
+    w = _skew(omega / max(angle, 1e-300))
+    return _EYE3 + np.sin(angle) * w + (1.0 - np.cos(angle)) * w @ w
+
+
 class _Filter:
     """The nominal state, filterpy's filter for the error state, and the propagation."""
 
@@ -68,10 +83,15 @@ class _Filter:
         if considered is not None:
             self.ekf.P[15:, 15:] = considered
         self.gravity = np.array([0.0, 0.0, -spec.gravity])
-        self.white = np.diag(np.concatenate([np.full(3, spec.accelerometer_noise_density**2),
-                                             np.full(3, spec.gyroscope_noise_density**2),
-                                             np.full(3, spec.accelerometer_random_walk**2),
-                                             np.full(3, spec.gyroscope_random_walk**2)]))
+        self._white_diagonal = np.concatenate([np.full(3, spec.accelerometer_noise_density**2),
+                                               np.full(3, spec.gyroscope_noise_density**2),
+                                               np.full(3, spec.accelerometer_random_walk**2),
+                                               np.full(3, spec.gyroscope_random_walk**2)])
+        self._identity = np.eye(self.dim)
+        self._constant_noise = np.zeros((self.dim, self.dim))  # Q / dt but the rotated block
+        for row, column in ((0, 3), (9, 6), (12, 9)):
+            self._constant_noise[row:row + 3, row:row + 3] = np.diag(
+                self._white_diagonal[column:column + 3])
 
     def propagate(self, force: NDArray[np.float64], rate: NDArray[np.float64], dt: float) -> None:
         a = force - self.biases[:3]
@@ -80,22 +100,17 @@ class _Filter:
         world_a = R @ a + self.gravity
         self.position = self.position + self.velocity * dt + 0.5 * world_a * dt**2
         self.velocity = self.velocity + world_a * dt
-        self.rotation = R @ so3.exp(w[None] * dt)[0]
-        A = np.zeros((15, 15))
-        A[0:3, 0:3] = -so3.skew(w[None])[0]
-        A[0:3, 12:15] = -np.eye(3)
-        A[3:6, 6:9] = np.eye(3)
-        A[6:9, 0:3] = -R @ so3.skew(a[None])[0]
-        A[6:9, 9:12] = -R
-        G = np.zeros((15, 12))
-        G[6:9, 0:3] = -R
-        G[0:3, 3:6] = -np.eye(3)
-        G[9:12, 6:9] = np.eye(3)
-        G[12:15, 9:12] = np.eye(3)
-        self.ekf.F = np.eye(self.dim)
-        self.ekf.F[:15, :15] += A * dt
-        self.ekf.Q = np.zeros((self.dim, self.dim))
-        self.ekf.Q[:15, :15] = G @ self.white @ G.T * dt
+        self.rotation = R @ _exp(w * dt)
+        # F = I + A dt and Q = G Q_c G^T dt written by blocks (this runs 800 times a second)
+        F = self._identity.copy()
+        F[0:3, 0:3] -= _skew(w) * dt
+        F[0:3, 12:15] = -_EYE3 * dt
+        F[3:6, 6:9] = _EYE3 * dt
+        F[6:9, 0:3] = -R @ _skew(a) * dt
+        F[6:9, 9:12] = -R * dt
+        Q = self._constant_noise * dt
+        Q[6:9, 6:9] = (R * self._white_diagonal[0:3]) @ R.T * dt
+        self.ekf.F, self.ekf.Q = F, Q
         self.ekf.predict()
 
     def retract(self) -> None:
