@@ -208,7 +208,8 @@ def test_bad_input_is_one_line(files, capsys):
     write_live(recording, office(1.0).log, speed=None)
     capsys.readouterr()
     cases = [
-        (("--follow", "--imu", files / "office.leds.yaml"), "--follow tracks without an IMU"),
+        (("--follow", "--imu", files / "office.leds.yaml"),
+         "--follow --imu runs the inertial EKF: give --mode ekf"),
         (("--follow", "--mode", "smooth"), "--follow runs the online trackers: give --mode"),
         (("--idle-timeout", "2"), "--idle-timeout and --out-bag go with --follow"),
         (("--follow", "--idle-timeout", "0"), "--idle-timeout must be > 0 s"),
@@ -316,3 +317,35 @@ def test_single_led_messages_are_grouped_into_epochs(files):
                  "0.5") == 0
     assert track(files, bag, "offline.tum", "--mode", "ekf") == 0
     assert_same_track(files, "per_led.tum", "offline.tum")
+
+
+@cache
+def office_with_imu(duration_s: float = 4.0):
+    from qada_gtsam.benchmarks.inertial import sample_imu
+
+    return office_circle_log(np.random.default_rng(11), duration_s=duration_s,
+                             imu=sample_imu())
+
+
+def test_follow_with_the_imu_gives_the_offline_inertial_ekf(tmp_path):
+    """RSS and IMU written into one mcap at 8x the log's pace while ``--follow --imu --mode ekf``
+    runs: the poses of the offline ``qada track --imu --mode ekf`` of the finished file, every
+    epoch posed."""
+    from importlib.resources import files as package_files
+
+    simulated = office_with_imu()
+    save_led_map(simulated.led_map, tmp_path / "office.leds.yaml")
+    save_receiver(simulated.receiver, tmp_path / "office.receiver.yaml")
+    imu_file = package_files("qada_gtsam.datasets") / "imu" / "mems_200hz.yaml"
+    recording = tmp_path / "live.mcap"
+    writer = threading.Thread(target=write_live, args=(recording, simulated.log), kwargs={
+        "speed": 8.0, "start_delay_s": 0.3})
+    writer.start()
+    try:
+        assert track(tmp_path, recording, "live.tum", "--mode", "ekf", "--imu", imu_file,
+                     "--follow", "--idle-timeout", "3") == 0
+    finally:
+        writer.join()
+    assert track(tmp_path, recording, "offline.tum", "--mode", "ekf", "--imu", imu_file) == 0
+    assert_same_track(tmp_path, "live.tum", "offline.tum")
+    assert len(read_tum(tmp_path / "live.tum").stamps_ns) == len(simulated.log.epochs)

@@ -3,7 +3,8 @@
 The loop around the streaming tracker (:class:`~qada_gtsam.online.streaming.StreamingTracker`,
 built by :func:`~qada_gtsam.pipelines.track.streaming_tracker` with ``qada track``'s options):
 every :data:`POLL_S` the recording is read on (:class:`~qada_gtsam.tools.bags.follow.
-McapFollower`: every record that has become whole), each RSS message is pushed, and each pose
+McapFollower`: every record that has become whole), each RSS message is pushed (and with
+``--imu``, each IMU sample of ``--imu-topic``, to the inertial EKF), and each pose
 goes to the TUM file and its covariance sidecar at once (:class:`~qada_gtsam.tools.
 trajectory_files.TumStream`, one whole line per write). It ends when the recording's data end
 record is read, after ``--idle-timeout`` seconds in which the file did not grow, or at Ctrl-C
@@ -21,6 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from qada_gtsam.tools import console
+from qada_gtsam.tools.bags.follow import ImuMessage
 from qada_gtsam.tools.live_signals import stop_on_signals
 
 #: How often the recording is looked at when nothing new was read, s.
@@ -42,12 +44,15 @@ class FollowSettings:
     foxglove : str, optional
         ``[HOST:]PORT`` of a Foxglove WebSocket server publishing each estimate
         (:mod:`~qada_gtsam.tools.live_view`).
+    imu_topic : str
+        The ``sensor_msgs/Imu`` topic, read when the tracker takes an IMU (``--imu``).
     """
 
     idle_timeout_s: float
     rss_topic: str = "/qada/rss"
     out_bag: Path | None = None
     foxglove: str | None = None
+    imu_topic: str = "/imu"
 
 
 def recording_file(recording: Path) -> Path:
@@ -129,7 +134,8 @@ def follow_track(recording: Path, leds: Path, receiver: Path, output: Path, sett
         view = LiveView(address, led_map.ids, led_map.positions, frame=led_map.frame)
         console.note(f"Foxglove live view at {view.url} (open it in Foxglove: Open "
                      "connection, Foxglove WebSocket)")
-    follower = McapFollower(path, settings.rss_topic)
+    follower = McapFollower(path, settings.rss_topic,
+                            settings.imu_topic if tracker_options.get("imu") else None)
     mode = tracker_options.get("mode", "isam2")
     console.note(f"following {path} ({mode}): each pose written at once; ends at the "
                  f"recording's end, after {settings.idle_timeout_s:g} s without new data, or "
@@ -189,7 +195,11 @@ def _follow(follower, tracker, emit, idle_timeout_s: float, stop: dict) -> str:
         except KeyboardInterrupt:
             return "interrupted"
         for message in messages:
-            emit(tracker.push_rss(message.stamp_ns, message.led_ids, message.rss))
+            if isinstance(message, ImuMessage):
+                emit(tracker.push_imu(message.stamp_ns, message.angular_velocity,
+                                      message.linear_acceleration))
+            else:
+                emit(tracker.push_rss(message.stamp_ns, message.led_ids, message.rss))
             if stop["signal"]:
                 return f"stopped by {stop['signal']}"
         if follower.ended:

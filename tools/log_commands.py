@@ -261,7 +261,7 @@ def track(
     imu_topic: ImuTopicOption = "/imu",
     follow: Annotated[bool, typer.Option(
         "--follow", help="BAG is an .mcap being written: track each message once readable, "
-        "each pose written at once (isam2, fixed-lag, ekf; no --imu); ends at its end, after "
+        "each pose written at once (isam2, fixed-lag, ekf; with --imu: ekf); ends at its end, after "
         "--idle-timeout or at Ctrl-C.")] = False,
     idle_timeout_s: Annotated[float | None, typer.Option(
         "--idle-timeout", help="With --follow: end after this many seconds without new data "
@@ -300,6 +300,7 @@ def track(
     if follow or idle_timeout_s is not None or out_bag is not None or foxglove is not None:
         return _track_following(bag, leds, receiver, output, follow, idle_timeout_s, rss_topic,
                                 force, as_json, out_bag=out_bag, foxglove=foxglove, imu=imu,
+                                imu_topic=imu_topic,
                                 refine_map=refine_map, solver=solver, mode=mode, motion=motion,
                                 lag_s=lag_s, weighting=weighting, robust=robust,
                                 measurement=measurement, rss=rss)
@@ -402,8 +403,9 @@ def track(
 
 def _track_following(bag: Path, leds: Path, receiver: Path, output: Path, follow: bool,
                      idle_timeout_s: float | None, rss_topic: str, force: bool, as_json: bool,
-                     *, out_bag: Path | None, imu: Path | None, refine_map: bool, solver: str, mode: str,
-                     foxglove: str | None = None, **options) -> None:
+                     *, out_bag: Path | None, imu: Path | None, refine_map: bool, solver: str,
+                     mode: str, foxglove: str | None = None, imu_topic: str = "/imu",
+                     **options) -> None:
     """``qada track --follow`` (:mod:`~qada_gtsam.tools.follow_command`), its options checked."""
     from qada_gtsam.factors.motion import motion_prior
     from qada_gtsam.tools.follow_command import FollowSettings, follow_track
@@ -412,16 +414,23 @@ def _track_following(bag: Path, leds: Path, receiver: Path, output: Path, follow
         raise ValueError("--idle-timeout and --out-bag go with --follow" if foxglove is None
                          else "--foxglove goes with --follow (a live view of a recording "
                          "being tracked)")
-    if imu is not None:
-        raise ValueError("--follow tracks without an IMU for now (the IMU stream is not built "
-                         "yet): drop --imu, or track the finished recording with --imu")
+    if imu is not None and (mode != "ekf" or options["robust"] != "none"
+                            or options["measurement"] != "normdiff"
+                            or options["weighting"] != "sigma"):
+        raise ValueError("--follow --imu runs the inertial EKF: give --mode ekf, without "
+                         "--robust, --measurement or --weighting (ISAM2 and the fixed-lag "
+                         "smoother with the IMU track finished recordings)")
     if mode not in ("isam2", "fixed-lag", "ekf") or refine_map or solver != "auto":
         raise ValueError(f"--follow runs the online trackers: give --mode isam2, fixed-lag "
                          f"or ekf (not {mode}), without --refine-map or --solver")
     options["prior"] = motion_prior(options.pop("motion"))
+    if imu is not None:
+        from qada_gtsam.imu.spec import load_imu
+
+        options = {"imu": load_imu(imu)}  # the inertial EKF takes none of the others
     follow_track(bag, leds, receiver, output, FollowSettings(
-        5.0 if idle_timeout_s is None else idle_timeout_s, rss_topic, out_bag, foxglove),
-        {"mode": mode, **options},
+        5.0 if idle_timeout_s is None else idle_timeout_s, rss_topic, out_bag, foxglove,
+        imu_topic), {"mode": mode, **options},
         force=force, as_json=as_json)
 
 

@@ -37,7 +37,7 @@ from qada_gtsam.tools.bags.salvage import (
     mcap_inflate,
     mcap_parse,
 )
-from qada_gtsam.tools.bags.topics import RSS_ARRAY_TYPE, RSS_SINGLE_TYPE, typestore
+from qada_gtsam.tools.bags.topics import IMU_TYPE, RSS_ARRAY_TYPE, RSS_SINGLE_TYPE, typestore
 
 #: Most messages one poll returns (a recording already long is caught up in steps).
 MAX_MESSAGES_PER_POLL = 1000
@@ -62,6 +62,16 @@ class RssMessage:
     rss: NDArray[np.float64]
 
 
+@dataclass(frozen=True)
+class ImuMessage:
+    """One IMU sample as read from the recording: header stamp (ns), angular velocity (3,
+    rad/s) and linear acceleration (3, m/s^2)."""
+
+    stamp_ns: int
+    angular_velocity: NDArray[np.float64]
+    linear_acceleration: NDArray[np.float64]
+
+
 @dataclass
 class FollowCounts:
     """What the follower passed over (all zero for a healthy recording)."""
@@ -69,15 +79,15 @@ class FollowCounts:
     damaged_chunks: int = 0
     undecodable: int = 0
     other_topics: int = 0
-    wrong_type: dict[str, str] = field(default_factory=dict)
+    wrong_type: dict[str, tuple[str, str]] = field(default_factory=dict)  # topic: found, wanted
 
     def summary(self) -> str:
         """The counts that are not zero, one clause (empty when all are)."""
         parts = [f"{count} {name.replace('_', ' ')}" for name, count in
                  (("damaged_chunks", self.damaged_chunks), ("undecodable", self.undecodable))
                  if count]
-        parts += [f"topic {topic!r} carries {msgtype}, not {RSS_ARRAY_TYPE} or {RSS_SINGLE_TYPE}"
-                  for topic, msgtype in sorted(self.wrong_type.items())]
+        parts += [f"topic {topic!r} carries {msgtype}, not {expected}"
+                  for topic, (msgtype, expected) in sorted(self.wrong_type.items())]
         return ", ".join(parts)
 
 
@@ -92,15 +102,18 @@ class McapFollower:
         The ``qada_msgs/QuadRssArray`` or ``QuadRss`` topic. Single-LED ``QuadRss`` messages
         are grouped by stamp: an epoch is complete when a message of a later stamp arrives (or
         at :meth:`flush`), one message's delay.
+    imu_topic : str, optional
+        A ``sensor_msgs/Imu`` topic to read as well (:class:`ImuMessage`).
     """
 
-    def __init__(self, path: Path, rss_topic: str = "/qada/rss") -> None:
-        self.path, self.rss_topic = Path(path), rss_topic
+    def __init__(self, path: Path, rss_topic: str = "/qada/rss",
+                 imu_topic: str | None = None) -> None:
+        self.path, self.rss_topic, self.imu_topic = Path(path), rss_topic, imu_topic
         self.offset = 0  # of the first record not read (0: the magic not checked yet)
         self.ended = False  # the data end record was read
         self.counts = FollowCounts()
         self._schemas: dict[int, str] = {}
-        self._channels: dict[int, str | None] = {}  # id: the RSS type, or None for other topics
+        self._channels: dict[int, str | None] = {}  # id: the RSS or IMU type, None: not read
         self._handle = None
         self._single: tuple[int, list[int], list[NDArray[np.float64]]] | None = None
         self._deserialize = typestore(2).deserialize_cdr
@@ -118,8 +131,9 @@ class McapFollower:
         except FileNotFoundError:
             return 0
 
-    def poll(self) -> list[RssMessage]:
-        """The RSS messages whose records became whole since the last poll, in file order.
+    def poll(self) -> list[RssMessage | ImuMessage]:
+        """The RSS (and IMU) messages whose records became whole since the last poll, in file
+        order.
 
         Raises
         ------
@@ -138,7 +152,7 @@ class McapFollower:
                 raise BagError(f"{self.path} is not an mcap file (its first bytes are not the "
                                "mcap magic): --follow reads .mcap recordings")
             self.offset = len(MCAP_MAGIC)
-        out: list[RssMessage] = []
+        out: list[RssMessage | ImuMessage] = []
         while not self.ended:
             head = self._read(self.offset, MCAP_RECORD_HEADER)
             if len(head) < MCAP_RECORD_HEADER:
@@ -169,7 +183,7 @@ class McapFollower:
         self._handle.seek(offset)
         return self._handle.read(size)
 
-    def _record(self, opcode: int, body: bytes) -> list[RssMessage]:
+    def _record(self, opcode: int, body: bytes) -> list[RssMessage | ImuMessage]:
         if opcode in (Opcode.DATA_END, Opcode.FOOTER):
             self.ended = True
             return []
@@ -185,7 +199,8 @@ class McapFollower:
             return []
         return list(self._records(iter([record])))
 
-    def _records(self, records: Iterator[McapRecord | None]) -> Iterator[RssMessage]:
+    def _records(self, records: Iterator[McapRecord | None]
+                 ) -> Iterator[RssMessage | ImuMessage]:
         for record in records:
             if isinstance(record, Schema):
                 self._schemas[record.id] = record.name
@@ -195,20 +210,32 @@ class McapFollower:
                 yield from self._message(record)
 
     def _channel(self, channel: Channel) -> None:
-        if channel.topic != self.rss_topic:
+        if channel.topic == self.rss_topic:
+            wanted = (RSS_ARRAY_TYPE, RSS_SINGLE_TYPE)
+        elif self.imu_topic is not None and channel.topic == self.imu_topic:
+            wanted = (IMU_TYPE,)
+        else:
             self._channels[channel.id] = None
             return
         msgtype = self._schemas.get(channel.schema_id, "")
-        if msgtype not in (RSS_ARRAY_TYPE, RSS_SINGLE_TYPE):
-            self.counts.wrong_type[channel.topic] = msgtype or "no known type"
+        if msgtype not in wanted:
+            self.counts.wrong_type[channel.topic] = (msgtype or "no known type",
+                                                     " or ".join(wanted))
             self._channels[channel.id] = None
             return
         self._channels[channel.id] = msgtype
 
-    def _message(self, message: Message) -> Iterator[RssMessage]:
+    def _message(self, message: Message) -> Iterator[RssMessage | ImuMessage]:
         msgtype = self._channels.get(message.channel_id)
         if msgtype is None:
             self.counts.other_topics += 1
+            return
+        if msgtype == IMU_TYPE:
+            sample = cdr.imu(message.data)
+            if sample is None:
+                self.counts.undecodable += 1
+                return
+            yield ImuMessage(*sample)
             return
         if msgtype == RSS_ARRAY_TYPE and (parsed := cdr.quad_rss_array(message.data)):
             yield RssMessage(*parsed)

@@ -17,7 +17,7 @@ import numpy as np
 from mcap.writer import CompressionType, Writer
 
 from qada_gtsam.rss_log import RssLog
-from qada_gtsam.tools.bags.topics import RSS_ARRAY_TYPE, typestore
+from qada_gtsam.tools.bags.topics import IMU_TYPE, RSS_ARRAY_TYPE, typestore
 from qada_gtsam.tools.bags.writer import RECEIVER_FRAME
 
 
@@ -40,11 +40,33 @@ def rss_payload(stamp_ns: int, led_ids: np.ndarray, rss: np.ndarray) -> bytes:
     return bytes(store.serialize_cdr(message, RSS_ARRAY_TYPE))
 
 
+def imu_payload(stamp_ns: int, angular_velocity: np.ndarray,
+                linear_acceleration: np.ndarray) -> bytes:
+    """One ``sensor_msgs/Imu`` in CDR (orientation unknown: its covariance's first entry -1)."""
+    store = typestore(2)
+    Time = store.types["builtin_interfaces/msg/Time"]
+    Header = store.types["std_msgs/msg/Header"]
+    Vector3 = store.types["geometry_msgs/msg/Vector3"]
+    Quaternion = store.types["geometry_msgs/msg/Quaternion"]
+    unknown = np.zeros(9)
+    unknown[0] = -1.0
+    message = store.types[IMU_TYPE](
+        header=Header(stamp=Time(sec=int(stamp_ns // 1_000_000_000),
+                                 nanosec=int(stamp_ns % 1_000_000_000)), frame_id="imu"),
+        orientation=Quaternion(x=0.0, y=0.0, z=0.0, w=1.0), orientation_covariance=unknown,
+        angular_velocity=Vector3(*map(float, angular_velocity)),
+        angular_velocity_covariance=np.zeros(9),
+        linear_acceleration=Vector3(*map(float, linear_acceleration)),
+        linear_acceleration_covariance=np.zeros(9))
+    return bytes(store.serialize_cdr(message, IMU_TYPE))
+
+
 def write_live(path: str | Path, log: RssLog, *, speed: float | None = 1.0,
                chunk_size: int | None = None, topic: str = "/qada/rss",
                finish: bool = True, on_write: Callable[[int, int, float], None] | None = None,
-               start_delay_s: float = 0.0) -> Path:
-    """Write ``log``'s RSS into a new mcap at the log's own pace.
+               start_delay_s: float = 0.0, imu_topic: str = "/imu") -> Path:
+    """Write ``log``'s RSS (and its IMU samples, if it has them) into a new mcap at the log's
+    own pace, the two streams interleaved by stamp.
 
     Parameters
     ----------
@@ -64,6 +86,8 @@ def write_live(path: str | Path, log: RssLog, *, speed: float | None = 1.0,
         (``time.time()``), for latency measurements.
     start_delay_s : float
         Wait before the first message, s (the header is written at once).
+    imu_topic : str
+        Where the log's IMU samples go (``sensor_msgs/Imu``).
 
     Returns
     -------
@@ -76,21 +100,37 @@ def write_live(path: str | Path, log: RssLog, *, speed: float | None = 1.0,
                         else CompressionType.ZSTD)
         writer.start(profile="ros2", library="qada-gtsam live_writer")
         channel = writer.register_channel(topic, "cdr", ros2_schema(writer, RSS_ARRAY_TYPE))
+        imu = log.imu
+        imu_channel = (None if imu is None else
+                       writer.register_channel(imu_topic, "cdr", ros2_schema(writer, IMU_TYPE)))
         stream.flush()
         time.sleep(start_delay_s)
-        begin, first_ns = time.perf_counter(), None
-        for index, epoch in enumerate(log.epochs):
-            first_ns = epoch.stamp_ns if first_ns is None else first_ns
+        rss_stamps = np.array([epoch.stamp_ns for epoch in log.epochs], dtype=np.int64)
+        imu_stamps = (np.zeros(0, np.int64) if imu is None
+                      else np.asarray(imu.stamps_ns, dtype=np.int64))
+        kinds = np.concatenate([np.zeros(imu_stamps.size, int), np.ones(rss_stamps.size, int)])
+        rows = np.concatenate([np.arange(imu_stamps.size), np.arange(rss_stamps.size)])
+        order = np.lexsort((kinds, np.concatenate([imu_stamps, rss_stamps])))
+        begin = time.perf_counter()
+        first_ns = int(min(rss_stamps.min(initial=2**62), imu_stamps.min(initial=2**62)))
+        for sequence, (kind, row) in enumerate(zip(kinds[order], rows[order], strict=True)):
+            stamp = int(imu_stamps[row] if kind == 0 else rss_stamps[row])
             if speed is not None:
-                wait = (epoch.stamp_ns - first_ns) * 1e-9 / speed - (time.perf_counter() - begin)
+                wait = (stamp - first_ns) * 1e-9 / speed - (time.perf_counter() - begin)
                 if wait > 0:
                     time.sleep(wait)
-            writer.add_message(channel, epoch.stamp_ns,
-                               rss_payload(epoch.stamp_ns, epoch.led_ids, epoch.rss),
-                               epoch.stamp_ns, index)
+            if kind == 0:
+                writer.add_message(imu_channel, stamp, imu_payload(
+                    stamp, imu.angular_velocity[row], imu.linear_acceleration[row]), stamp,
+                    sequence)
+                stream.flush()
+                continue
+            epoch = log.epochs[row]
+            writer.add_message(channel, stamp, rss_payload(stamp, epoch.led_ids, epoch.rss),
+                               stamp, sequence)
             stream.flush()
             if on_write is not None:
-                on_write(index, epoch.stamp_ns, time.time())
+                on_write(int(row), stamp, time.time())
         if finish:
             writer.finish()
     return path
