@@ -1,7 +1,8 @@
 """The latency of ``qada track --follow``: from a message's write into a recording to its pose's
 line in the TUM file, measured end to end with three actors.
 
-``python -m qada_gtsam.tools.follow_latency [--duration-s 10] [--mode ekf] [--chunk-size B]``
+``python -m qada_gtsam.tools.follow_latency [--duration-s 10] [--mode ekf] [--chunk-size B]
+[--imu]``
 
 1. ``qada track rec.mcap --follow --idle-timeout 3`` is started in its own process, before the
    recording exists;
@@ -50,7 +51,7 @@ def _stamp_ns(text: str) -> int:
 
 
 def measure(duration_s: float = 10.0, mode: str = "ekf", chunk_size: int | None = None,
-            seed: int = 3, folder: Path | None = None) -> dict:
+            seed: int = 3, folder: Path | None = None, imu: bool = False) -> dict:
     """Run the three actors (module docstring) and return the latencies (ms) and the check.
 
     Parameters
@@ -65,6 +66,9 @@ def measure(duration_s: float = 10.0, mode: str = "ekf", chunk_size: int | None 
         Seed of the simulation's generator.
     folder : Path, optional
         Where the files go (default: a temporary folder, removed afterwards).
+    imu : bool
+        Record the shipped 200 Hz MEMS IMU's samples beside the RSS and follow with ``--imu``
+        (the inertial EKF: ``mode`` must be ``ekf``).
     """
     from qada_gtsam.config import save_led_map, save_receiver
     from qada_gtsam.simulated_logs import office_circle_log
@@ -73,8 +77,11 @@ def measure(duration_s: float = 10.0, mode: str = "ekf", chunk_size: int | None 
 
     if folder is None:
         with tempfile.TemporaryDirectory() as scratch:
-            return measure(duration_s, mode, chunk_size, seed, Path(scratch))
-    simulated = office_circle_log(np.random.default_rng(seed), duration_s=duration_s)
+            return measure(duration_s, mode, chunk_size, seed, Path(scratch), imu)
+    from qada_gtsam.benchmarks.inertial import sample_imu
+
+    simulated = office_circle_log(np.random.default_rng(seed), duration_s=duration_s,
+                                  imu=sample_imu() if imu else None)
     leds, receiver = folder / "office.leds.yaml", folder / "office.receiver.yaml"
     save_led_map(simulated.led_map, leds, overwrite=True)
     save_receiver(simulated.receiver, receiver, overwrite=True)
@@ -85,6 +92,11 @@ def measure(duration_s: float = 10.0, mode: str = "ekf", chunk_size: int | None 
     command = [sys.executable, "-m", "qada_gtsam.tools.cli", "track", str(recording), "--leds",
                str(leds), "--receiver", str(receiver), "--mode", mode, "-o", str(live),
                "--follow", "--idle-timeout", "3", "--json"]
+    if imu:
+        from importlib.resources import files
+
+        command[command.index("-o"):command.index("-o")] = [
+            "--imu", str(files("qada_gtsam.datasets") / "imu" / "mems_200hz.yaml")]
     follower = subprocess.Popen(command, env={**os.environ, "OPENBLAS_NUM_THREADS": "1"},
                                 stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     follower.stderr.readline()  # "following ...": the follower is up
@@ -131,7 +143,8 @@ def measure(duration_s: float = 10.0, mode: str = "ekf", chunk_size: int | None 
     latency = np.array([1e3 * (seen[stamp] - written[stamp]) for stamp in stamps])
     after = (stamps - stamps[0]) * 1e-9 >= STARTUP_S
     worst = np.argsort(latency)[-5:][::-1]
-    return {"mode": mode, "duration_s": duration_s, "chunk_size": chunk_size,
+    return {"mode": mode + (" --imu" if imu else ""), "duration_s": duration_s,
+            "chunk_size": chunk_size,
             "epochs_written": len(written), "poses": len(seen),
             "latency_ms": _spread(latency),
             "latency_after_startup_ms": _spread(latency[after]),
@@ -155,8 +168,10 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--mode", default="ekf", choices=["isam2", "fixed-lag", "ekf"])
     parser.add_argument("--chunk-size", type=int, default=None)
     parser.add_argument("--seed", type=int, default=3)
+    parser.add_argument("--imu", action="store_true",
+                        help="record the shipped IMU too and follow with --imu (--mode ekf)")
     args = parser.parse_args(argv)
-    result = measure(args.duration_s, args.mode, args.chunk_size, args.seed)
+    result = measure(args.duration_s, args.mode, args.chunk_size, args.seed, imu=args.imu)
     print(json.dumps(result, indent=2))
 
 

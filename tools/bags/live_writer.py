@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 from mcap.writer import CompressionType, Writer
 
+from qada_gtsam.inertial.ekf import IMU_MESSAGE, time_ordered
 from qada_gtsam.rss_log import RssLog
 from qada_gtsam.tools.bags.topics import IMU_TYPE, RSS_ARRAY_TYPE, typestore
 from qada_gtsam.tools.bags.writer import RECEIVER_FRAME
@@ -108,18 +109,15 @@ def write_live(path: str | Path, log: RssLog, *, speed: float | None = 1.0,
         rss_stamps = np.array([epoch.stamp_ns for epoch in log.epochs], dtype=np.int64)
         imu_stamps = (np.zeros(0, np.int64) if imu is None
                       else np.asarray(imu.stamps_ns, dtype=np.int64))
-        kinds = np.concatenate([np.zeros(imu_stamps.size, int), np.ones(rss_stamps.size, int)])
-        rows = np.concatenate([np.arange(imu_stamps.size), np.arange(rss_stamps.size)])
-        order = np.lexsort((kinds, np.concatenate([imu_stamps, rss_stamps])))
         begin = time.perf_counter()
         first_ns = int(min(rss_stamps.min(initial=2**62), imu_stamps.min(initial=2**62)))
-        for sequence, (kind, row) in enumerate(zip(kinds[order], rows[order], strict=True)):
-            stamp = int(imu_stamps[row] if kind == 0 else rss_stamps[row])
+        for sequence, (kind, row) in enumerate(time_ordered(rss_stamps, imu_stamps)):
+            stamp = int(imu_stamps[row] if kind == IMU_MESSAGE else rss_stamps[row])
             if speed is not None:
                 wait = (stamp - first_ns) * 1e-9 / speed - (time.perf_counter() - begin)
                 if wait > 0:
                     time.sleep(wait)
-            if kind == 0:
+            if kind == IMU_MESSAGE:
                 writer.add_message(imu_channel, stamp, imu_payload(
                     stamp, imu.angular_velocity[row], imu.linear_acceleration[row]), stamp,
                     sequence)
