@@ -133,7 +133,7 @@ def test_a_websocket_client_receives_the_tum_poses(files, office):
             info = json.loads(client.recv(timeout=10))
             assert info["op"] == "serverInfo"
             channels: dict[str, dict] = {}
-            while len(channels) < 6:
+            while len(channels) < 7:
                 message = json.loads(client.recv(timeout=10))
                 if message["op"] == "advertise":
                     channels.update({c["topic"]: c for c in message["channels"]})
@@ -141,7 +141,7 @@ def test_a_websocket_client_receives_the_tum_poses(files, office):
             assert channels["/qada/leds"]["schemaName"] == "foxglove.SceneUpdate"
             assert channels["/qada/covariance"]["encoding"] == "json"
             topics = ["/qada/pose", "/qada/covariance", "/qada/status", "/qada/leds",
-                      "/qada/path"]
+                      "/qada/path", "/qada/residuals"]
             client.send(json.dumps({"op": "subscribe", "subscriptions": [
                 {"id": index, "channelId": channels[topic]["id"]}
                 for index, topic in enumerate(topics)]}))
@@ -191,6 +191,14 @@ def test_a_websocket_client_receives_the_tum_poses(files, office):
     assert [len(path) for path in paths] == [min(n + 1, PATH_POSES) for n in sent]
     assert _pose_in_frame(b"\x1a" + bytes([len(paths[-1][-1])]) + paths[-1][-1])[2] == (
         pytest.approx(values[sent[-1]], abs=0))  # the newest pose last
+    residuals = [json.loads(payload) for _, payload in received["/qada/residuals"]]
+    assert [message["stamp_ns"] for message in residuals] == tum.stamps_ns.tolist()
+    squared = np.array([value for message in residuals for value in message["squared"]
+                        if value is not None])
+    # post-fit residuals: below chi-square(2)'s mean of 2 (the pose is fitted to them), and
+    # near it (the model explains the simulated LEDs)
+    assert 0.8 < squared.mean() < 2.0
+    assert all(len(m["led_ids"]) == len(m["whitened"]) for m in residuals)
     leds = _fields(received["/qada/leds"][0][1])[2]  # SceneUpdate.entities
     assert len(_fields(leds[0])[9]) == len(office.led_map.ids)  # SceneEntity.spheres
 

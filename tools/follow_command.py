@@ -126,7 +126,8 @@ def follow_track(recording: Path, leds: Path, receiver: Path, output: Path, sett
         if target.exists() and not force:
             raise FileExistsError(f"{target} exists; choose another output or pass --force")
     led_map = load_led_map(leds)
-    tracker = streaming_tracker(led_map, load_receiver(receiver), **tracker_options)
+    tracker = streaming_tracker(led_map, load_receiver(receiver), **tracker_options,
+                                residuals=address is not None)
     view = None
     if address is not None:  # before any output exists: a port in use leaves nothing behind
         from qada_gtsam.tools.live_view import LiveView

@@ -26,10 +26,12 @@ epoch (log time = the epoch's stamp, ns). The topics, all in the LED map's frame
 ``/qada/leds`` (``foxglove.SceneUpdate``)
     The LED map: a sphere and a label per LED; published at the start and again to every
     client that subscribes to it.
-
-The per-LED whitened residuals are not published: the streaming tracker does not return them
-(:class:`~qada_gtsam.online.streaming.StreamEstimate` holds the pose, its covariance and the
-counts, not the epoch's residual vector).
+``/qada/residuals`` (JSON)
+    Every epoch with a pose: each LED's id, its whitened residual ``W (t - mu)`` at the pose
+    (2 values, unitless, post-fit,
+    :attr:`~qada_gtsam.online.stream_results.StreamEstimate.whitened_residuals`) and its squared
+    norm beside the chi-square(2) 99% quantile (an LED above it is flagged): a plot of
+    ``.squared[:]`` or ``.flagged`` shows a reflection or a faulty LED as it happens.
 """
 
 from __future__ import annotations
@@ -56,7 +58,10 @@ ELLIPSOID_SIGMAS = 3.0
 #: Topic -> schema name (JSON for the channels without one).
 TOPICS = {"/qada/pose": "foxglove.PoseInFrame", "/qada/path": "foxglove.PosesInFrame",
           "/qada/uncertainty": "foxglove.SceneUpdate", "/qada/covariance": "json",
-          "/qada/status": "json", "/qada/leds": "foxglove.SceneUpdate"}
+          "/qada/status": "json", "/qada/leds": "foxglove.SceneUpdate",
+          "/qada/residuals": "json"}
+#: The chi-square(2) 99% quantile, above which ``/qada/residuals`` flags an LED.
+RESIDUAL_FLAG = 9.2103
 
 
 @dataclass(frozen=True)
@@ -144,6 +149,7 @@ class LiveView:
         self._covariance = Channel("/qada/covariance", message_encoding="json", context=context)
         self._status = Channel("/qada/status", message_encoding="json", context=context)
         self._led_channel = SceneUpdateChannel("/qada/leds", context=context)
+        self._residuals = Channel("/qada/residuals", message_encoding="json", context=context)
         view = self
 
         class _Listener(ServerListener):  # the LED map again for each new subscriber
@@ -218,6 +224,8 @@ class LiveView:
         self._pose.log(PoseInFrame(timestamp=timestamp, frame_id=self.frame, pose=message),
                        log_time=stamp)
         self._path.append(message)
+        if estimate.whitened_residuals is not None and self._residuals.has_sinks():
+            self._residuals.log(_residuals(estimate), log_time=stamp)
         if self.published % PATH_EVERY == 0 and self._path_channel.has_sinks():
             self._path_channel.log(PosesInFrame(timestamp=timestamp, frame_id=self.frame,
                                                 poses=list(self._path)), log_time=stamp)
@@ -273,6 +281,23 @@ def _status(estimate) -> dict:
             "dark_rule_dropped": int(estimate.dark_rule_dropped),
             "latency_ms": None if not math.isfinite(latency) else latency * 1e3,
             "velocity_mps": None if velocity is None else [float(v) for v in velocity]}
+
+
+def _residuals(estimate) -> dict:
+    """``/qada/residuals``'s message for one estimate (module docstring)."""
+    whitened = np.asarray(estimate.whitened_residuals, dtype=float)
+    squared = np.sum(whitened**2, axis=1)
+    finite = np.isfinite(squared)
+    return {"stamp_ns": int(estimate.stamp_ns),
+            "led_ids": [int(led) for led in estimate.led_ids],
+            "whitened": [[float(a), float(b)] if ok else None
+                         for (a, b), ok in zip(whitened, finite, strict=True)],
+            "squared": [float(value) if ok else None
+                        for value, ok in zip(squared, finite, strict=True)],
+            "flag_above": RESIDUAL_FLAG,
+            "flagged": [int(led) for led, value, ok in zip(estimate.led_ids, squared, finite,
+                                                            strict=True)
+                        if ok and value > RESIDUAL_FLAG]}
 
 
 def _covariance(stamp_ns: int, rotation: NDArray[np.float64],

@@ -45,6 +45,13 @@ class StreamEstimate:
         LEDs the EKF's innovation gate left out of this update.
     dark_rule_dropped : int
         LEDs left out as too close to the importer's dark rule at the prediction.
+    led_ids : ndarray of int64, shape (N,), or None
+    whitened_residuals : ndarray, shape (N, 2), or None
+        With ``residuals``: each of the epoch's LEDs (also those the dark rule left out of the
+        update) and its residual ``W (t - mu)`` at the reported pose, whitened by eq. 20's
+        ``Sigma`` at that ``mu``. Post-fit residuals: where the model explains the LEDs their
+        squared norms average somewhat below chi-square(2)'s 2 (the pose is fitted to them; 1.3
+        on the follow test's 5 W log); an LED far above its 99% quantile is one it does not.
     imu_biases : ndarray, shape (6,), or None
         The IMU's accelerometer (m/s^2) and gyroscope (rad/s) biases (an estimator with an
         IMU). Its ``velocity`` is then the IMU's, not the receiver's (they differ by the
@@ -69,6 +76,8 @@ class StreamEstimate:
     leds_excluded: int = 0
     dark_rule_dropped: int = 0
     imu_biases: NDArray[np.float64] | None = None
+    led_ids: NDArray[np.int64] | None = None
+    whitened_residuals: NDArray[np.float64] | None = None
     latency_s: float = float("nan")
     cpu_s: float = float("nan")
 

@@ -64,6 +64,8 @@ from numpy.typing import NDArray
 from qada_gtsam.config import LedMap, ReceiverSpec
 from qada_gtsam.epoch import EpochObservation, NoiseLevel
 from qada_gtsam.intrinsics import Intrinsics
+from qada_gtsam.model.measurement import predict_mu
+from qada_gtsam.model.observation import normdiff_whitener
 from qada_gtsam.online.ekf_engine import EkfEngine, EkfOptions
 from qada_gtsam.online.engine import Engine, ImuEngine
 from qada_gtsam.online.graph_engine import ONLINE_MODES, GraphEngine, GraphOptions
@@ -111,6 +113,9 @@ class StreamingTracker:
         Keep ISAM2's smoothed poses for :meth:`final_poses` (memory grows with the stream).
     clock : UpdateClock, optional
         Also records each update's times by epoch index (a benchmark's, with a yardstick).
+    residuals : bool
+        Also return each posed epoch's per-LED whitened residuals at its pose
+        (:attr:`StreamEstimate.whitened_residuals`; not in the latency).
     engine : Engine, optional
         The estimator, built by the caller (one from a higher layer, such as the inertial EKF,
         :class:`~qada_gtsam.inertial.ekf_engine.InertialEkfEngine`); ``mode`` and ``options``
@@ -126,7 +131,7 @@ class StreamingTracker:
                  options: GraphOptions | EkfOptions | None = None, reorder_window_ns: int = 0,
                  noise_level: NoiseLevel | float | None = None, covariances: bool = True,
                  keep_history: bool = False, clock: UpdateClock | None = None,
-                 engine: Engine | None = None) -> None:
+                 engine: Engine | None = None, residuals: bool = False) -> None:
         if mode not in STREAM_MODES:
             raise ValueError(f"mode must be one of {STREAM_MODES}, got {mode!r}")
         if engine is not None:
@@ -144,7 +149,7 @@ class StreamingTracker:
             raise ValueError(f"the reordering window must be >= 0 ns, got {reorder_window_ns}")
         self.led_map, self.receiver, self.mode = led_map, receiver, mode
         self.reorder_window_ns = int(reorder_window_ns)
-        self.covariances, self.clock = covariances, clock
+        self.covariances, self.clock, self.residuals = covariances, clock, residuals
         if receiver.noise_std is not None:
             noise_level = NoiseLevel(float(receiver.noise_std), "receiver file")
         elif noise_level is not None and not isinstance(noise_level, NoiseLevel):
@@ -366,11 +371,17 @@ class StreamingTracker:
             if self.covariances:
                 covariance, sensitivity = engine.covariance(index)
         velocity = None if update.velocity is None else np.array(update.velocity, dtype=float)
+        whitened = None
+        if self.residuals and update.world_T_rx is not None and len(epoch):
+            whitened = whitened_residuals(epoch, update.world_T_rx, engine.k,
+                                          self.receiver)
         return self._counted(StreamEstimate(
             stamp, index, update.world_T_rx, covariance, velocity, sensitivity,
             diverged=update.diverged, restarted=update.restarted,
             leds_excluded=update.leds_excluded, dark_rule_dropped=engine.guard.dropped - dropped,
-            imu_biases=update.imu_biases, latency_s=latency_s, cpu_s=cpu_s))
+            imu_biases=update.imu_biases,
+            led_ids=None if whitened is None else epoch.led_ids.copy(),
+            whitened_residuals=whitened, latency_s=latency_s, cpu_s=cpu_s))
 
     def _counted(self, estimate: StreamEstimate) -> StreamEstimate:
         totals = self._totals
@@ -408,3 +419,20 @@ class StreamingTracker:
         """The receiver's parameters at the end when they were estimated along (the EKF: its
         parameters whichever they were)."""
         return self.engine.intrinsics()
+
+
+def whitened_residuals(epoch: EpochObservation, world_T_rx: gtsam.Pose3, k: NDArray[np.float64],
+                       receiver: ReceiverSpec) -> NDArray[np.float64]:
+    """``W_j (t_j - mu_j)`` of every LED of ``epoch`` at ``world_T_rx`` (N, 2), ``Sigma`` of eq.
+    20 at that ``mu``; NaN for an LED behind the receiver there."""
+    rotation, position = world_T_rx.rotation().matrix(), np.asarray(world_T_rx.translation())
+    in_front = (epoch.led_positions - position) @ rotation[:, 2] > 0.0
+    out = np.full((len(epoch), 2), np.nan)
+    if not in_front.any():
+        return out
+    seen = epoch if in_front.all() else epoch.subset(np.flatnonzero(in_front))
+    mu = predict_mu(rotation, position, seen.led_positions, k, receiver.aperture_radius,
+                    luminaires=seen.luminaires).mu
+    whitener = normdiff_whitener(mu, seen.snr, receiver.noise_correlation)
+    out[in_front] = np.einsum("nij,nj->ni", whitener, seen.t - mu)
+    return out

@@ -276,7 +276,7 @@ def streaming_tracker(led_map: LedMap, receiver: ReceiverSpec, *, mode: str = "i
                       robust: str = "none", measurement: Measurement | str = Measurement.NORMDIFF,
                       rss: RssSettings | None = None, reorder_window_ns: int = 0,
                       noise_level: NoiseLevel | float | None = None,
-                      imu: ImuSpec | None = None) -> StreamingTracker:
+                      imu: ImuSpec | None = None, residuals: bool = False) -> StreamingTracker:
     """The streaming tracker of ``qada track --mode MODE`` (``isam2``, ``fixed-lag``, ``ekf``)
     with :func:`track_log`'s options: the receiver file's parameter covariance considered
     unless ``intrinsics`` are given, innovation gating for the EKF with a robust loss. Fed a
@@ -287,6 +287,7 @@ def streaming_tracker(led_map: LedMap, receiver: ReceiverSpec, *, mode: str = "i
     file), ``qada track --imu --mode ekf``: the inertial EKF
     (:class:`~qada_gtsam.inertial.ekf_engine.InertialEkfEngine`), fed IMU samples by
     ``push_imu`` between the RSS messages; its poses are :func:`track_log_inertial`'s.
+    ``residuals`` adds each pose's per-LED whitened residuals to its estimate (a live view's).
 
     Raises
     ------
@@ -302,7 +303,7 @@ def streaming_tracker(led_map: LedMap, receiver: ReceiverSpec, *, mode: str = "i
         uncertainty = None if intrinsics is not None else ParameterUncertainty.of(receiver)
         engine = InertialEkfEngine(receiver, imu, intrinsics=intrinsics, consider=uncertainty)
         return StreamingTracker(led_map, receiver, mode, reorder_window_ns=reorder_window_ns,
-                                noise_level=noise_level, engine=engine)
+                                noise_level=noise_level, engine=engine, residuals=residuals)
     if mode not in STREAM_MODES:
         raise ValueError(f"--mode must be one of {', '.join(STREAM_MODES)} to stream, "
                          f"got {mode!r}")
@@ -311,7 +312,7 @@ def streaming_tracker(led_map: LedMap, receiver: ReceiverSpec, *, mode: str = "i
     uncertainty, _ = _parameter_uncertainty(receiver, intrinsics, mode, measurement)
     return StreamingTracker(led_map, receiver, mode, options=_stream_options(
         mode, uncertainty, intrinsics, weighting, prior, lag_s, robust, measurement, rss),
-        reorder_window_ns=reorder_window_ns, noise_level=noise_level)
+        reorder_window_ns=reorder_window_ns, noise_level=noise_level, residuals=residuals)
 
 
 def _parameter_uncertainty(receiver: ReceiverSpec, intrinsics: Intrinsics | None, mode: str,
