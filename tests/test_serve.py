@@ -45,20 +45,22 @@ def _free_port() -> int:
         return probe.getsockname()[1]
 
 
-def _rss_payloads() -> list[bytes]:
-    """The log's ``QuadRssArray`` messages as CDR, serialized as ``write_bag`` does."""
+def _rss_payload(epoch) -> bytes:
+    """One epoch's ``QuadRssArray`` as CDR, serialized as ``write_bag`` does."""
     store = typestore(2)
     types = store.types
-    out = []
-    for epoch in office().log.epochs:
-        stamp = types["builtin_interfaces/msg/Time"](sec=epoch.stamp_ns // 1_000_000_000,
-                                                     nanosec=epoch.stamp_ns % 1_000_000_000)
-        message = types[RSS_ARRAY_TYPE](
-            header=types["std_msgs/msg/Header"](stamp=stamp, frame_id="qada_rx"),
-            led_ids=np.asarray(epoch.led_ids, dtype=np.uint32),
-            rss=np.asarray(epoch.rss, dtype=np.float64).ravel())
-        out.append(bytes(store.serialize_cdr(message, RSS_ARRAY_TYPE)))
-    return out
+    stamp = types["builtin_interfaces/msg/Time"](sec=epoch.stamp_ns // 1_000_000_000,
+                                                 nanosec=epoch.stamp_ns % 1_000_000_000)
+    message = types[RSS_ARRAY_TYPE](
+        header=types["std_msgs/msg/Header"](stamp=stamp, frame_id="qada_rx"),
+        led_ids=np.asarray(epoch.led_ids, dtype=np.uint32),
+        rss=np.asarray(epoch.rss, dtype=np.float64).ravel())
+    return bytes(store.serialize_cdr(message, RSS_ARRAY_TYPE))
+
+
+def _rss_payloads() -> list[bytes]:
+    """The log's ``QuadRssArray`` messages as CDR."""
+    return [_rss_payload(epoch) for epoch in office().log.epochs]
 
 
 def test_key_expressions_are_the_bridges():
@@ -80,13 +82,13 @@ def test_rss_payloads_decode_and_garbage_does_not():
         assert decode_rss(garbage) is None
 
 
-def _serve(tmp_path, port: int) -> subprocess.Popen:
+def _serve(tmp_path, port: int, *extra: str) -> subprocess.Popen:
     environment = {**os.environ, "OPENBLAS_NUM_THREADS": "1"}
     return subprocess.Popen(
         [sys.executable, "-m", "qada_gtsam.tools.cli", "serve", "--leds",
          str(tmp_path / "office.leds.yaml"), "--receiver", str(tmp_path / "office.receiver.yaml"),
-         "--mode", "isam2", "--listen", f"tcp/127.0.0.1:{port}", "--no-scouting",
-         "--namespace", "/bot1", "--json"],
+         "--listen", f"tcp/127.0.0.1:{port}", "--no-scouting", "--namespace", "/bot1", "--json",
+         *(extra or ("--mode", "isam2"))],
         env=environment, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
 
@@ -186,13 +188,85 @@ def _listening(port: int) -> bool:
         return probe.connect_ex(("127.0.0.1", port)) == 0
 
 
+def test_serve_with_the_imu_publishes_the_offline_inertial_ekf_poses(tmp_path):
+    """RSS and IMU published on their keys in time order (the IMU at 200 Hz, a malformed IMU
+    payload among them): the poses of ``qada track --imu --mode ekf`` on the same log."""
+    from importlib.resources import files
+
+    from qada_gtsam.benchmarks.inertial import sample_imu
+    from qada_gtsam.inertial.ekf import IMU_MESSAGE, time_ordered
+    from qada_gtsam.tools.bags.live_writer import imu_payload
+
+    simulated = office_circle_log(np.random.default_rng(11), duration_s=3.0, imu=sample_imu())
+    imu_file = files("qada_gtsam.datasets") / "imu" / "mems_200hz.yaml"
+    save_led_map(simulated.led_map, tmp_path / "office.leds.yaml")
+    save_receiver(simulated.receiver, tmp_path / "office.receiver.yaml")
+    bag = write_bag(tmp_path / "office", simulated.log, storage="mcap")
+    assert qada("track", bag, "--leds", tmp_path / "office.leds.yaml", "--receiver",
+                tmp_path / "office.receiver.yaml", "--mode", "ekf", "--imu", imu_file, "-o",
+                tmp_path / "offline.tum") == 0
+    offline = read_tum(tmp_path / "offline.tum")
+    port = _free_port()
+    server = _serve(tmp_path, port, "--mode", "ekf", "--imu", str(imu_file))
+    received: list[bytes] = []
+    config = zenoh.Config()
+    config.insert_json5("mode", '"peer"')
+    config.insert_json5("connect/endpoints", json.dumps([f"tcp/127.0.0.1:{port}"]))
+    config.insert_json5("scouting/multicast/enabled", "false")
+    session = None
+    imu = simulated.log.imu
+    try:
+        _wait(lambda: _listening(port) or server.poll() is not None, 20.0, "the server")
+        assert server.poll() is None, server.communicate()
+        session = zenoh.open(config)
+        subscriber = session.declare_subscriber("bot1/qada/pose",
+                                                lambda sample: received.append(
+                                                    sample.payload.to_bytes()))
+        reliable = {"congestion_control": zenoh.CongestionControl.BLOCK,
+                    "reliability": zenoh.Reliability.RELIABLE}
+        rss_out = session.declare_publisher("bot1/qada/rss", **reliable)
+        imu_out = session.declare_publisher("bot1/imu", **reliable)
+        _wait(lambda: rss_out.matching_status.matching and imu_out.matching_status.matching,
+              20.0, "the server's subscribers")
+        payloads = [_rss_payload(epoch) for epoch in simulated.log.epochs]
+        stamps = np.array([epoch.stamp_ns for epoch in simulated.log.epochs])
+        for kind, row in time_ordered(stamps, np.asarray(imu.stamps_ns)):
+            if kind == IMU_MESSAGE:
+                imu_out.put(imu_payload(int(imu.stamps_ns[row]), imu.angular_velocity[row],
+                                        imu.linear_acceleration[row]))
+                if row == 40:
+                    imu_out.put(b"\x00\x01\x00\x00 not an Imu")
+            else:
+                rss_out.put(payloads[row])
+            time.sleep(0.0005)  # the two keys' samples arrive in the order they were sent
+        _wait(lambda: len(received) >= offline.stamps_ns.size, 30.0, "the poses")
+        server.send_signal(signal.SIGINT)
+        out, err = server.communicate(timeout=20.0)
+        subscriber.undeclare()
+    finally:
+        if session is not None:
+            session.close()
+        if server.poll() is None:
+            server.kill()
+            server.communicate()
+    assert server.returncode == 0, err
+    summary = json.loads(out)
+    assert summary["undecodable"] == 1 and summary["published"] == offline.stamps_ns.size
+    poses = [typestore(2).deserialize_cdr(raw, POSE_COVARIANCE_TYPE) for raw in received]
+    assert [int(p.header.stamp.sec) * 1_000_000_000 + int(p.header.stamp.nanosec)
+            for p in poses] == offline.stamps_ns.tolist()
+    position = np.array([[p.pose.pose.position.x, p.pose.pose.position.y,
+                          p.pose.pose.position.z] for p in poses])
+    assert np.abs(position - offline.world_t_rx).max() <= SAME
+
+
 def test_serve_refuses_the_imu_and_bad_names_in_one_line(tmp_path, capsys):
     simulated = office()
     save_led_map(simulated.led_map, tmp_path / "office.leds.yaml")
     save_receiver(simulated.receiver, tmp_path / "office.receiver.yaml")
     base = ("serve", "--leds", tmp_path / "office.leds.yaml", "--receiver",
             tmp_path / "office.receiver.yaml", "--no-scouting")
-    cases = [(("--imu", tmp_path / "office.leds.yaml"), "the IMU stream is not built yet"),
+    cases = [(("--imu", tmp_path / "office.leds.yaml"), "qada serve --imu runs the inertial EKF"),
              (("--namespace", "bot1"), "absolute ROS 2 name"),
              (("--mode", "smooth"), "--mode must be one of"),
              (("--listen", "bogus"), "Zenoh configuration refused")]

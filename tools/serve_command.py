@@ -82,6 +82,8 @@ def serve(
     pose_topic: Annotated[str, typer.Option(
         "--pose-topic", help="geometry_msgs/PoseWithCovarianceStamped topic of the poses.")
     ] = "/qada/pose",
+    imu_topic: Annotated[str, typer.Option(
+        "--imu-topic", help="With --imu: the sensor_msgs/Imu topic.")] = "/imu",
     as_json: JsonOption = False,
 ) -> None:
     """Track the RSS of a live Zenoh stream and publish each pose at once (ROS 2 through
@@ -91,26 +93,35 @@ def serve(
     from qada_gtsam.factors.motion import motion_prior
     from qada_gtsam.tools.zenoh_transport import ZenohSettings, key_expression
 
-    if imu is not None:
-        raise ValueError("qada serve tracks without an IMU for now (the IMU stream is not "
-                         "built yet): drop --imu")
     mode, motion, weighting, robust, measurement, lambertian_order = plain(
         mode, motion, weighting, robust, measurement, lambertian_order)
+    if imu is not None and (mode != "ekf" or robust != "none" or measurement != "normdiff"
+                            or weighting != "sigma"):
+        raise ValueError("qada serve --imu runs the inertial EKF: give --mode ekf, without "
+                         "--robust, --measurement or --weighting")
     faults_cli.check_robust(robust)
     if not reorder_window_s >= 0:
         raise ValueError(f"--reorder-window must be >= 0 s, got {reorder_window_s}")
-    keys = (key_expression(rss_topic, namespace), key_expression(pose_topic, namespace))
-    options = {"mode": mode, "prior": motion_prior(motion), "lag_s": lag_s,
-               "weighting": weighting, "robust": robust, "measurement": measurement,
-               "rss": measurement_cli.rss_options(lambertian_order, power_sigma, gain_prior),
-               "reorder_window_ns": round(reorder_window_s * 1e9)}
+    keys = (key_expression(rss_topic, namespace), key_expression(pose_topic, namespace),
+            None if imu is None else key_expression(imu_topic, namespace))
+    if imu is not None:
+        from qada_gtsam.imu.spec import load_imu
+
+        options = {"mode": mode, "imu": load_imu(imu),
+                   "reorder_window_ns": round(reorder_window_s * 1e9)}
+    else:
+        options = {"mode": mode, "prior": motion_prior(motion), "lag_s": lag_s,
+                   "weighting": weighting, "robust": robust, "measurement": measurement,
+                   "rss": measurement_cli.rss_options(lambertian_order, power_sigma,
+                                                      gain_prior),
+                   "reorder_window_ns": round(reorder_window_s * 1e9)}
     settings = ZenohSettings(tuple(connect or ()), tuple(listen or ()), not no_scouting,
                              zenoh_config, zenoh_mode)
     run_serve(leds, receiver, settings, keys, options, as_json=as_json)
 
 
-def run_serve(leds: Path, receiver: Path, settings, keys: tuple[str, str], tracker_options:
-              dict, *, as_json: bool = False) -> None:
+def run_serve(leds: Path, receiver: Path, settings, keys: tuple[str, str, str | None],
+              tracker_options: dict, *, as_json: bool = False) -> None:
     """Run ``qada serve`` (module docstring).
 
     Parameters
@@ -119,7 +130,7 @@ def run_serve(leds: Path, receiver: Path, settings, keys: tuple[str, str], track
         The LED map and receiver files.
     settings : ZenohSettings
     keys : tuple of str
-        The RSS and pose key expressions.
+        The RSS, pose and IMU key expressions (the IMU's ``None`` without ``--imu``).
     tracker_options : dict
         Keyword arguments of :func:`~qada_gtsam.pipelines.track.streaming_tracker`.
     as_json : bool
@@ -134,14 +145,22 @@ def run_serve(leds: Path, receiver: Path, settings, keys: tuple[str, str], track
 
     from qada_gtsam.config import load_led_map, load_receiver
     from qada_gtsam.pipelines.track import streaming_tracker
-    from qada_gtsam.tools.zenoh_transport import ZenohLink, decode_rss
+    from qada_gtsam.tools.bags import cdr
+    from qada_gtsam.tools.zenoh_transport import IMU, ZenohLink, decode_rss
 
     tracker = streaming_tracker(load_led_map(leds), load_receiver(receiver), **tracker_options)
     mode = tracker_options.get("mode", "isam2")
     undecodable, updates = 0, []
 
-    def track(payload: bytes) -> None:
+    def track(kind: str, payload: bytes) -> None:
         nonlocal undecodable
+        if kind == IMU:
+            sample = cdr.imu(payload)
+            if sample is None:
+                undecodable += 1
+                return
+            emit(tracker.push_imu(*sample))
+            return
         message = decode_rss(payload)
         if message is None:
             undecodable += 1
@@ -161,15 +180,16 @@ def run_serve(leds: Path, receiver: Path, settings, keys: tuple[str, str], track
     with stop_on_signals() as stop:  # before the session opens: a signal then ends the run
         link = ZenohLink(settings, *keys)
         try:
-            console.note(f"serving {mode}: RSS from key {keys[0]!r}, poses to key {keys[1]!r}; "
-                         "ends at Ctrl-C or SIGTERM")
+            imu_note = "" if keys[2] is None else f", IMU from key {keys[2]!r}"
+            console.note(f"serving {mode}: RSS from key {keys[0]!r}{imu_note}, poses to key "
+                         f"{keys[1]!r}; ends at Ctrl-C or SIGTERM")
             while not stop["signal"]:
-                payload = link.receive(POLL_S)
-                if payload is not None:
-                    track(payload)
+                received = link.receive(POLL_S)
+                if received is not None:
+                    track(*received)
             link.stop_receiving()
-            for payload in link.pending():
-                track(payload)
+            for received in link.pending():
+                track(*received)
             emit(tracker.finish())
         finally:
             link.close()

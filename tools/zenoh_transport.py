@@ -137,14 +137,21 @@ def zenoh_config(settings: ZenohSettings):
     return config
 
 
+#: The kinds of payload :meth:`ZenohLink.receive` returns.
+RSS, IMU = "rss", "imu"
+
+
 class ZenohLink:
-    """One Zenoh session: the RSS subscriber feeding a bounded queue, the pose publisher.
+    """One Zenoh session: the RSS (and IMU) subscribers feeding one bounded queue in the order
+    the samples arrive, the pose publisher.
 
     Parameters
     ----------
     settings : ZenohSettings
     rss_key, pose_key : str
         Key expressions (:func:`key_expression`).
+    imu_key : str, optional
+        The ``sensor_msgs/Imu`` key expression, subscribed as well.
 
     Raises
     ------
@@ -152,13 +159,14 @@ class ZenohLink:
         When the session cannot be opened (an endpoint that cannot be listened on or reached).
     """
 
-    def __init__(self, settings: ZenohSettings, rss_key: str, pose_key: str) -> None:
+    def __init__(self, settings: ZenohSettings, rss_key: str, pose_key: str,
+                 imu_key: str | None = None) -> None:
         import zenoh
 
-        self.rss_key, self.pose_key = rss_key, pose_key
+        self.rss_key, self.pose_key, self.imu_key = rss_key, pose_key, imu_key
         self.dropped = 0  # samples that found the queue full
         self.published = 0
-        self._queue: queue.Queue[bytes] = queue.Queue(QUEUE_SIZE)
+        self._queue: queue.Queue[tuple[str, bytes]] = queue.Queue(QUEUE_SIZE)
         try:
             self._session = zenoh.open(zenoh_config(settings))
         except zenoh.ZError as error:
@@ -168,23 +176,28 @@ class ZenohLink:
             pose_key, encoding=zenoh.Encoding.APPLICATION_CDR,
             congestion_control=zenoh.CongestionControl.BLOCK,
             reliability=zenoh.Reliability.RELIABLE)
-        self._subscriber = self._session.declare_subscriber(rss_key, self._received)
+        self._subscribers = [self._session.declare_subscriber(
+            rss_key, lambda sample: self._received(RSS, sample))]
+        if imu_key is not None:
+            self._subscribers.append(self._session.declare_subscriber(
+                imu_key, lambda sample: self._received(IMU, sample)))
 
-    def _received(self, sample) -> None:
+    def _received(self, kind: str, sample) -> None:
         """Zenoh's callback (its thread): the payload into the queue."""
         try:
-            self._queue.put_nowait(sample.payload.to_bytes())
+            self._queue.put_nowait((kind, sample.payload.to_bytes()))
         except queue.Full:
             self.dropped += 1
 
-    def receive(self, timeout_s: float) -> bytes | None:
-        """The next RSS payload, or ``None`` after ``timeout_s`` without one."""
+    def receive(self, timeout_s: float) -> tuple[str, bytes] | None:
+        """The next payload with its kind (:data:`RSS` or :data:`IMU`), or ``None`` after
+        ``timeout_s`` without one."""
         try:
             return self._queue.get(timeout=timeout_s)
         except queue.Empty:
             return None
 
-    def pending(self) -> list[bytes]:
+    def pending(self) -> list[tuple[str, bytes]]:
         """The payloads received and not yet taken (at the end of the stream)."""
         out = []
         while True:
@@ -200,8 +213,9 @@ class ZenohLink:
         self.published += 1
 
     def stop_receiving(self) -> None:
-        """No more RSS samples (the end of the stream); the publisher stays."""
-        self._subscriber.undeclare()
+        """No more samples (the end of the stream); the publisher stays."""
+        for subscriber in self._subscribers:
+            subscriber.undeclare()
 
     def close(self) -> None:
         """Close the session (it undeclares the rest)."""
