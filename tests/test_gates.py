@@ -119,12 +119,12 @@ def test_an_epoch_whose_second_minimum_is_the_worse_keeps_its_pose_and_covers_th
     """0.3 W and each epoch cut to its 4 strongest LEDs: planar flips pass the consistency
     test. Where the second minimum explains the epoch less well, the first pose is reported with
     its covariance grown by the difference (a regression: that branch had lost the difference).
-    Tested without the likelihood region: with it these epochs' covariances are larger and none
-    of their second minima is distinct from them (none ambiguous on this log)."""
+    With the likelihood region on: a flip is judged against the basin's own covariance, not the
+    region's (which had hidden every flip of this log inside its 99.9% ellipsoid)."""
     office, trajectory, epochs = simulate(0.3, 2.0, seed=11)
     strongest = [epoch.subset(np.argsort(-epoch.snr)[:4]) if len(epoch) > 4 else epoch
                  for epoch in epochs]
-    gated = gated_epoch_poses(strongest, trajectory.stamps_ns, office.receiver, region=False)
+    gated = gated_epoch_poses(strongest, trajectory.stamps_ns, office.receiver)
     assert gated.ambiguous >= 1
     for covariance in gated.covariances:
         if covariance is not None:

@@ -247,6 +247,7 @@ def gated_epoch_poses(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.
     else:
         increases = np.zeros((definite.size, 6, 6))
     reported = final.covariances[definite] + increases
+    local = dict(zip(definite.tolist(), reported, strict=True))  # the second minima's test
     if region and definite.size:
         covering = likelihood_region_covariances(
             [used[row] for row in definite], [weights_mu[row] for row in definite],
@@ -262,7 +263,7 @@ def gated_epoch_poses(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.
         poses[row] = gtsam.Pose3(gtsam.Rot3(rotation), translation)
         covariances[row] = covariance
     ambiguous = _second_minima(used, weights_mu, poses, covariances, statistic, limits,
-                               noise_known, k, receiver, intrinsics)
+                               noise_known, k, receiver, intrinsics, local)
     return GatedPoses(poses, covariances, withheld + curved, ambiguous, dropped, curved)
 
 
@@ -292,10 +293,16 @@ def distinct_minimum(pose: gtsam.Pose3, information: NDArray[np.float64],
 
 
 def _second_minima(epochs, weights_mu, poses, covariances, statistic, limits, noise_known, k,
-                   receiver: ReceiverSpec, intrinsics: Intrinsics) -> int:
+                   receiver: ReceiverSpec, intrinsics: Intrinsics,
+                   local_covariances: dict | None = None) -> int:
     """Look for a second minimum of every reported epoch; where one is found, report the better
     of the two with a covariance covering the other (module docstring). Updates ``poses`` and
-    ``covariances`` in place; the number of ambiguous epochs."""
+    ``covariances`` in place; the number of ambiguous epochs. Whether a minimum is another one
+    is judged by ``local_covariances`` (row: the covariance of the estimate's own basin, before
+    the likelihood region grew it), else by ``covariances``: the region covers the basin's
+    valley, not another basin beyond a ridge (a planar flip), and grown by it the 99.9%
+    ellipsoid would hide such a flip (as-built 20 s self-calibration, 860943b: 12 gross epochs
+    uncovered, one log's mean NEES 73)."""
     rows, starts = [], []
     reported = [row for row, pose in enumerate(poses) if pose is not None]
     if not reported:
@@ -303,7 +310,9 @@ def _second_minima(epochs, weights_mu, poses, covariances, statistic, limits, no
     images = np.split(normalized_image_points_of([epochs[row] for row in reported], k,
                                                  receiver.aperture_radius),
                       np.cumsum([len(epochs[row]) for row in reported])[:-1])
-    informations = {row: np.linalg.inv(covariances[row]) for row in reported}
+    local_covariances = local_covariances or {}
+    informations = {row: np.linalg.inv(local_covariances.get(row, covariances[row]))
+                    for row in reported}
     for row, image in zip(reported, images, strict=True):
         for candidate in closed_form_candidates(epochs[row], image):
             if distinct_minimum(poses[row], informations[row], candidate):
