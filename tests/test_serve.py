@@ -92,6 +92,32 @@ def _serve(tmp_path, port: int, *extra: str) -> subprocess.Popen:
         env=environment, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
 
+def _peer_config(port: int) -> zenoh.Config:
+    """A Zenoh peer that connects to the server's loopback port only."""
+    config = zenoh.Config()
+    config.insert_json5("mode", '"peer"')
+    config.insert_json5("connect/endpoints", json.dumps([f"tcp/127.0.0.1:{port}"]))
+    config.insert_json5("scouting/multicast/enabled", "false")
+    return config
+
+
+def _interrupted(server: subprocess.Popen, subscriber) -> tuple[str, str]:
+    """Ctrl-C to the server; its output once it has ended."""
+    server.send_signal(signal.SIGINT)
+    out, err = server.communicate(timeout=20.0)
+    subscriber.undeclare()
+    return out, err
+
+
+def _closed(session, server: subprocess.Popen) -> None:
+    """The test's session closed and the server gone, whatever happened."""
+    if session is not None:
+        session.close()
+    if server.poll() is None:
+        server.kill()
+        server.communicate()
+
+
 def _wait(condition, timeout_s: float, what: str) -> None:
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
@@ -121,10 +147,7 @@ def test_serve_publishes_the_offline_poses_and_counts_bad_input(tmp_path):
         with lock:
             received.append(sample.payload.to_bytes())
 
-    config = zenoh.Config()
-    config.insert_json5("mode", '"peer"')
-    config.insert_json5("connect/endpoints", json.dumps([f"tcp/127.0.0.1:{port}"]))
-    config.insert_json5("scouting/multicast/enabled", "false")
+    config = _peer_config(port)
     session = None
     try:
         _wait(lambda: _listening(port) or server.poll() is not None, 20.0, "the server")
@@ -143,15 +166,9 @@ def test_serve_publishes_the_offline_poses_and_counts_bad_input(tmp_path):
                 publisher.put(payloads[10])  # a duplicate
                 publisher.put(payloads[5])  # out of order beyond the window (0)
         _wait(lambda: len(received) >= offline.stamps_ns.size, 20.0, "the poses")
-        server.send_signal(signal.SIGINT)
-        out, err = server.communicate(timeout=20.0)
-        subscriber.undeclare()
+        out, err = _interrupted(server, subscriber)
     finally:
-        if session is not None:
-            session.close()
-        if server.poll() is None:
-            server.kill()
-            server.communicate()
+        _closed(session, server)
     assert server.returncode == 0, err
     assert "Traceback" not in err
     summary = json.loads(out)
@@ -209,10 +226,7 @@ def test_serve_with_the_imu_publishes_the_offline_inertial_ekf_poses(tmp_path):
     port = _free_port()
     server = _serve(tmp_path, port, "--mode", "ekf", "--imu", str(imu_file))
     received: list[bytes] = []
-    config = zenoh.Config()
-    config.insert_json5("mode", '"peer"')
-    config.insert_json5("connect/endpoints", json.dumps([f"tcp/127.0.0.1:{port}"]))
-    config.insert_json5("scouting/multicast/enabled", "false")
+    config = _peer_config(port)
     session = None
     imu = simulated.log.imu
     try:
@@ -240,15 +254,9 @@ def test_serve_with_the_imu_publishes_the_offline_inertial_ekf_poses(tmp_path):
                 rss_out.put(payloads[row])
             time.sleep(0.0005)  # the two keys' samples arrive in the order they were sent
         _wait(lambda: len(received) >= offline.stamps_ns.size, 30.0, "the poses")
-        server.send_signal(signal.SIGINT)
-        out, err = server.communicate(timeout=20.0)
-        subscriber.undeclare()
+        out, err = _interrupted(server, subscriber)
     finally:
-        if session is not None:
-            session.close()
-        if server.poll() is None:
-            server.kill()
-            server.communicate()
+        _closed(session, server)
     assert server.returncode == 0, err
     summary = json.loads(out)
     assert summary["undecodable"] == 1 and summary["published"] == offline.stamps_ns.size
