@@ -301,8 +301,7 @@ def _second_minima(epochs, weights_mu, poses, covariances, statistic, limits, no
     is judged by ``local_covariances`` (row: the covariance of the estimate's own basin, before
     the likelihood region grew it), else by ``covariances``: the region covers the basin's
     valley, not another basin beyond a ridge (a planar flip), and grown by it the 99.9%
-    ellipsoid would hide such a flip (as-built 20 s self-calibration, 860943b: 12 gross epochs
-    uncovered, one log's mean NEES 73)."""
+    ellipsoid hid such flips (seed 2027 at 1 W, 860943b: 9 epochs ambiguous, against 65)."""
     rows, starts = [], []
     reported = [row for row, pose in enumerate(poses) if pose is not None]
     if not reported:
