@@ -306,7 +306,8 @@ def test_inertial_trackers_carry_the_parameters(tracker):
     and 0.5% of the largest entry (measured on this log), the Schmidt filter's to 1.2% after
     the first second; with the parameters held the poses and ``C`` are the plain tracker's."""
     from qada_gtsam.inertial.ekf import run_inertial_ekf
-    from qada_gtsam.inertial.graph import smooth_inertial, track_online_inertial
+    from qada_gtsam.inertial.graph import smooth_inertial
+    from qada_gtsam.inertial.online import track_online_inertial
 
     receiver, data, imu, spec = imu_office(3.0)
     consider = ParameterUncertainty.of(receiver)

@@ -53,8 +53,10 @@ def assert_same_track(files: Path, live: str, offline: str) -> None:
     assert a.stamps_ns.tolist() == b.stamps_ns.tolist()
     assert np.abs(a.world_t_rx - b.world_t_rx).max() <= SAME
     assert np.abs(a.world_R_rx - b.world_R_rx).max() <= 10 * SAME  # via 9-decimal quaternions
-    ca = np.array(read_covariances(files / live.replace(".tum", ".cov.csv")))
-    cb = np.array(read_covariances(files / offline.replace(".tum", ".cov.csv")))
+    ca = read_covariances(files / live.replace(".tum", ".cov.csv"))
+    cb = read_covariances(files / offline.replace(".tum", ".cov.csv"))
+    assert [c is None for c in ca] == [c is None for c in cb]  # (ISAM2's warm-up: none)
+    ca, cb = (np.array([c for c in side if c is not None]) for side in (ca, cb))
     assert ca.shape == cb.shape and np.allclose(ca, cb, rtol=1e-8, atol=0)
 
 
@@ -208,8 +210,8 @@ def test_bad_input_is_one_line(files, capsys):
     write_live(recording, office(1.0).log, speed=None)
     capsys.readouterr()
     cases = [
-        (("--follow", "--imu", files / "office.leds.yaml"),
-         "--follow --imu runs the inertial EKF: give --mode ekf"),
+        (("--follow", "--imu", files / "office.leds.yaml", "--robust", "huber"),
+         "--follow --imu runs the inertial trackers"),
         (("--follow", "--mode", "smooth"), "--follow runs the online trackers: give --mode"),
         (("--idle-timeout", "2"), "--idle-timeout and --out-bag go with --follow"),
         (("--follow", "--idle-timeout", "0"), "--idle-timeout must be > 0 s"),
@@ -327,10 +329,11 @@ def office_with_imu(duration_s: float = 4.0):
                              imu=sample_imu())
 
 
-def test_follow_with_the_imu_gives_the_offline_inertial_ekf(tmp_path):
-    """RSS and IMU written into one mcap at 8x the log's pace while ``--follow --imu --mode ekf``
-    runs: the poses of the offline ``qada track --imu --mode ekf`` of the finished file, every
-    epoch posed."""
+@pytest.mark.parametrize("mode", ["ekf", "isam2"])
+def test_follow_with_the_imu_gives_the_offline_inertial_tracker(tmp_path, mode):
+    """RSS and IMU written into one mcap at 8x the log's pace while ``--follow --imu`` runs: the
+    poses of the offline ``qada track --imu`` of the finished file, every epoch posed (ISAM2's
+    warm-up window at its end)."""
     from importlib.resources import files as package_files
 
     simulated = office_with_imu()
@@ -342,10 +345,10 @@ def test_follow_with_the_imu_gives_the_offline_inertial_ekf(tmp_path):
         "speed": 8.0, "start_delay_s": 0.3})
     writer.start()
     try:
-        assert track(tmp_path, recording, "live.tum", "--mode", "ekf", "--imu", imu_file,
+        assert track(tmp_path, recording, "live.tum", "--mode", mode, "--imu", imu_file,
                      "--follow", "--idle-timeout", "3") == 0
     finally:
         writer.join()
-    assert track(tmp_path, recording, "offline.tum", "--mode", "ekf", "--imu", imu_file) == 0
+    assert track(tmp_path, recording, "offline.tum", "--mode", mode, "--imu", imu_file) == 0
     assert_same_track(tmp_path, "live.tum", "offline.tum")
     assert len(read_tum(tmp_path / "live.tum").stamps_ns) == len(simulated.log.epochs)

@@ -225,7 +225,7 @@ def test_bad_imu_samples_are_skipped_and_counted():
 def test_isam2_with_the_imu_carries_a_blackout_across_its_restarts():
     """14 s: ISAM2 restarts from its anchor's marginal (bias included) at 10 s."""
     from qada_gtsam.evaluation import pose_errors
-    from qada_gtsam.inertial.graph import track_online_inertial
+    from qada_gtsam.inertial.online import track_online_inertial
     from qada_gtsam.online.graph_tracker import track_online
 
     spec = _spec()
@@ -250,7 +250,7 @@ def test_isam2_with_the_imu_is_consistent_at_1_w():
     """At 1 W the dark rule's selection biased the LEDs near it: NEES in band on 15% of this
     log's epochs (mean 21) when they were used; left out at the prediction, 93% (mean 9.2)."""
     from qada_gtsam.evaluation import nees_in_band, pose_nees
-    from qada_gtsam.inertial.graph import track_online_inertial
+    from qada_gtsam.inertial.online import track_online_inertial
 
     spec = _spec()
     log = blackout_log(np.random.default_rng(2), spec, 14.0, (8.0, 9.0), power_w=1.0)

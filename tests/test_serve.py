@@ -205,9 +205,11 @@ def _listening(port: int) -> bool:
         return probe.connect_ex(("127.0.0.1", port)) == 0
 
 
-def test_serve_with_the_imu_publishes_the_offline_inertial_ekf_poses(tmp_path):
+@pytest.mark.parametrize("mode", ["ekf", "fixed-lag"])
+def test_serve_with_the_imu_publishes_the_offline_inertial_poses(tmp_path, mode):
     """RSS and IMU published on their keys in time order (the IMU at 200 Hz, a malformed IMU
-    payload among them): the poses of ``qada track --imu --mode ekf`` on the same log."""
+    payload among them): the poses of ``qada track --imu`` on the same log (the fixed-lag
+    smoother's warm-up window published at its end)."""
     from importlib.resources import files
 
     from qada_gtsam.benchmarks.inertial import sample_imu
@@ -220,11 +222,11 @@ def test_serve_with_the_imu_publishes_the_offline_inertial_ekf_poses(tmp_path):
     save_receiver(simulated.receiver, tmp_path / "office.receiver.yaml")
     bag = write_bag(tmp_path / "office", simulated.log, storage="mcap")
     assert qada("track", bag, "--leds", tmp_path / "office.leds.yaml", "--receiver",
-                tmp_path / "office.receiver.yaml", "--mode", "ekf", "--imu", imu_file, "-o",
+                tmp_path / "office.receiver.yaml", "--mode", mode, "--imu", imu_file, "-o",
                 tmp_path / "offline.tum") == 0
     offline = read_tum(tmp_path / "offline.tum")
     port = _free_port()
-    server = _serve(tmp_path, port, "--mode", "ekf", "--imu", str(imu_file))
+    server = _serve(tmp_path, port, "--mode", mode, "--imu", str(imu_file))
     received: list[bytes] = []
     config = _peer_config(port)
     session = None
@@ -274,7 +276,8 @@ def test_serve_refuses_the_imu_and_bad_names_in_one_line(tmp_path, capsys):
     save_receiver(simulated.receiver, tmp_path / "office.receiver.yaml")
     base = ("serve", "--leds", tmp_path / "office.leds.yaml", "--receiver",
             tmp_path / "office.receiver.yaml", "--no-scouting")
-    cases = [(("--imu", tmp_path / "office.leds.yaml"), "qada serve --imu runs the inertial EKF"),
+    cases = [(("--imu", tmp_path / "office.leds.yaml", "--robust", "huber"),
+              "qada serve --imu runs the inertial trackers"),
              (("--namespace", "bot1"), "absolute ROS 2 name"),
              (("--mode", "smooth"), "--mode must be one of"),
              (("--listen", "bogus"), "Zenoh configuration refused")]

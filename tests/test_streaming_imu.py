@@ -14,6 +14,7 @@ import pytest
 from qada_gtsam.imu.validation import validate_imu
 from qada_gtsam.inertial.ekf import IMU_MESSAGE, time_ordered
 from qada_gtsam.inertial.ekf_engine import ImuBuffer
+from qada_gtsam.inertial.graph import WARMUP_S
 from qada_gtsam.online.streaming import IMU_WAIT_NS
 from qada_gtsam.pipelines.track import streaming_tracker, track_log_inertial
 from qada_gtsam.rss_log import ImuTrack, log_epochs
@@ -58,20 +59,21 @@ def fed(tracker, messages) -> list:
     return results + tracker.finish()
 
 
-def offline(spec, simulated, data, imu: ImuTrack):
-    return track_log_inertial(data, imu, simulated.receiver, spec, mode="ekf", with_fit=False)
+def offline(spec, simulated, data, imu: ImuTrack, mode: str = "ekf"):
+    return track_log_inertial(data, imu, simulated.receiver, spec, mode=mode, with_fit=False)
 
 
-def test_the_stream_with_an_imu_gives_the_poses_of_qada_track():
+@pytest.mark.parametrize("mode", ["ekf", "isam2", "fixed-lag"])
+def test_the_stream_with_an_imu_gives_the_poses_of_qada_track(mode):
     """RSS messages up to 40 ms late, held by a 40 ms window: the same poses and covariances as
     the finished log, every epoch posed in stamp order, nothing pending."""
     spec, simulated, data = office_with_imu()
     window = 40_000_000
-    tracker = streaming_tracker(simulated.led_map, simulated.receiver, mode="ekf", imu=spec,
+    tracker = streaming_tracker(simulated.led_map, simulated.receiver, mode=mode, imu=spec,
                                 reorder_window_ns=window)
     results = fed(tracker, driver_messages(simulated, simulated.log.imu, spec, window,
                                            np.random.default_rng(3)))
-    track = offline(spec, simulated, data, simulated.log.imu)
+    track = offline(spec, simulated, data, simulated.log.imu, mode)
     pose_gap, covariance_gap = largest_difference(results, track.poses, track.covariances)
     assert pose_gap <= SAME and covariance_gap <= SAME
     assert [result.stamp_ns for result in results] == data.stamps_ns.tolist()
@@ -81,7 +83,8 @@ def test_the_stream_with_an_imu_gives_the_poses_of_qada_track():
     assert all(result.imu_biases is not None for result in results if result.world_T_rx)
 
 
-def test_bad_imu_samples_are_counted_as_the_importer_counts_them():
+@pytest.mark.parametrize("mode", ["ekf", "isam2"])
+def test_bad_imu_samples_are_counted_as_the_importer_counts_them(mode):
     """Duplicates, samples out of order, non-finite values: skipped and counted by
     ``validate_imu``'s reasons, and the poses are those of the log with them; a sample of the
     wrong shape is counted as malformed."""
@@ -96,7 +99,7 @@ def test_bad_imu_samples_are_counted_as_the_importer_counts_them():
         stamps = np.insert(stamps, row + 1, stamp)
         gyro, accel = np.insert(gyro, row + 1, rate, axis=0), np.insert(accel, row + 1, force, 0)
     damaged = ImuTrack(stamps, gyro, accel)
-    tracker = streaming_tracker(simulated.led_map, simulated.receiver, mode="ekf", imu=spec)
+    tracker = streaming_tracker(simulated.led_map, simulated.receiver, mode=mode, imu=spec)
     messages = driver_messages(simulated, damaged, spec)
     messages.insert(50, ("imu", int(stamps[60]), np.zeros(2), np.zeros(3)))  # malformed
     results = fed(tracker, messages)
@@ -106,12 +109,13 @@ def test_bad_imu_samples_are_counted_as_the_importer_counts_them():
                        "imu_out_of_order": expected["out of order"],
                        "imu_non_finite": expected["non-finite"], "imu_malformed": 1}
     assert expected == {"duplicate": 1, "out of order": 1, "non-finite": 1}
-    track = offline(spec, simulated, data, damaged)
+    track = offline(spec, simulated, data, damaged, mode)
     pose_gap, covariance_gap = largest_difference(results, track.poses, track.covariances)
     assert pose_gap <= SAME and covariance_gap <= SAME
 
 
-def test_an_imu_that_stops_holds_an_epoch_at_most_a_second_and_the_stream_goes_on():
+@pytest.mark.parametrize("mode", ["ekf", "isam2"])
+def test_an_imu_that_stops_holds_an_epoch_at_most_a_second_and_the_stream_goes_on(mode):
     """No IMU sample between 2 s and 4.5 s: the epochs there wait up to ``IMU_WAIT_NS`` of RSS
     time and are then tracked without propagation (counted); when the IMU resumes the stream
     keeps up again. No epoch is lost and none is returned more than a second late."""
@@ -121,7 +125,7 @@ def test_an_imu_that_stops_holds_an_epoch_at_most_a_second_and_the_stream_goes_o
     keep = (seconds < 2.0) | (seconds >= 4.5)
     gap = ImuTrack(np.asarray(imu.stamps_ns)[keep], np.asarray(imu.angular_velocity)[keep],
                    np.asarray(imu.linear_acceleration)[keep])
-    tracker = streaming_tracker(simulated.led_map, simulated.receiver, mode="ekf", imu=spec)
+    tracker = streaming_tracker(simulated.led_map, simulated.receiver, mode=mode, imu=spec)
     newest_rss, lateness, results = None, [], []
     for kind, stamp, first, second in driver_messages(simulated, gap, spec):
         if kind == "imu":
@@ -135,20 +139,31 @@ def test_an_imu_that_stops_holds_an_epoch_at_most_a_second_and_the_stream_goes_o
     counts = tracker.counts
     assert len(results) == len(data.epochs) and counts.pending == 0
     assert counts.imu_waits_exceeded > 0
-    assert max(lateness) <= IMU_WAIT_NS
+    if mode == "ekf":
+        assert max(lateness) <= IMU_WAIT_NS
+    else:  # the warm-up's window comes at its end, 2 s; then no more than the wait
+        assert max(lateness[len(lateness) // 2:]) <= IMU_WAIT_NS
+        assert tracker.engine.uncovered > 0
     assert all(result.world_T_rx is not None for result in results[-50:])
 
 
-def test_the_imu_buffer_stays_bounded():
-    """Over a stream the buffer keeps only the samples the next interval needs; an RSS stream
-    that stops while the IMU runs on fills it only to its limit, the rest counted."""
+@pytest.mark.parametrize("mode", ["ekf", "isam2"])
+def test_the_imu_buffer_stays_bounded(mode):
+    """Over a stream the buffer keeps only the samples the next interval needs (ISAM2: its
+    warm-up window's too, then those); an RSS stream that stops while the IMU runs on fills it
+    only to its limit, the rest counted."""
     spec, simulated, _ = office_with_imu()
-    tracker = streaming_tracker(simulated.led_map, simulated.receiver, mode="ekf", imu=spec)
-    largest = 0
+    tracker = streaming_tracker(simulated.led_map, simulated.receiver, mode=mode, imu=spec)
+    largest = largest_after_warm_up = 0
     for kind, stamp, first, second in driver_messages(simulated, simulated.log.imu, spec):
         (tracker.push_imu if kind == "imu" else tracker.push_rss)(stamp, first, second)
         largest = max(largest, len(tracker.engine.imu.arrays()[0]))
-    assert largest <= 2 * spec.update_rate / 50.0 + 2  # two RSS periods of samples at most
+        if tracker.counts.poses:
+            largest_after_warm_up = max(largest_after_warm_up,
+                                        len(tracker.engine.imu.arrays()[0]))
+    periods = 2 * spec.update_rate / 50.0 + 2  # two RSS periods of samples
+    assert largest_after_warm_up <= periods
+    assert largest <= (periods if mode == "ekf" else (WARMUP_S + 0.1) * spec.update_rate)
     buffer = ImuBuffer(spec)
     for step in range(buffer.limit + 10):
         assert buffer.push(step * 5_000_000, np.zeros(3), np.zeros(3)) is None
@@ -160,5 +175,26 @@ def test_an_imu_needs_a_tracker_that_takes_one():
     plain = streaming_tracker(simulated.led_map, simulated.receiver, mode="ekf")
     with pytest.raises(ValueError, match="takes no IMU"):
         plain.push_imu(0, np.zeros(3), np.zeros(3))
-    with pytest.raises(ValueError, match="with an IMU the stream runs --mode ekf"):
-        streaming_tracker(simulated.led_map, simulated.receiver, mode="isam2", imu=spec)
+    with pytest.raises(ValueError, match="--mode must be one of"):
+        streaming_tracker(simulated.led_map, simulated.receiver, mode="epoch", imu=spec)
+
+
+def test_the_inertial_graph_warm_up_publishes_its_window_at_once():
+    """ISAM2 with the IMU: nothing is returned for the first ``WARMUP_S`` of tracking; the
+    message that closes the window returns every epoch of it, in order, posed, the last with
+    its covariance and latency, the others without; then one estimate per epoch."""
+    spec, simulated, _ = office_with_imu()
+    tracker = streaming_tracker(simulated.led_map, simulated.receiver, mode="isam2", imu=spec)
+    batches = []
+    for kind, stamp, first, second in driver_messages(simulated, simulated.log.imu, spec):
+        out = (tracker.push_imu if kind == "imu" else tracker.push_rss)(stamp, first, second)
+        if out:
+            batches.append(out)
+    window = batches[0]
+    seconds = (window[-1].stamp_ns - window[0].stamp_ns) * 1e-9
+    assert WARMUP_S <= seconds < WARMUP_S + 0.05
+    assert [r.index for r in window] == list(range(len(window)))
+    assert all(r.world_T_rx is not None for r in window)
+    assert all(r.covariance is None and np.isnan(r.latency_s) for r in window[:-1])
+    assert window[-1].covariance is not None and np.isfinite(window[-1].latency_s)
+    assert all(len(batch) == 1 for batch in batches[1:])

@@ -261,7 +261,7 @@ def track(
     imu_topic: ImuTopicOption = "/imu",
     follow: Annotated[bool, typer.Option(
         "--follow", help="BAG is an .mcap being written: track each message once readable, "
-        "each pose written at once (isam2, fixed-lag, ekf; with --imu: ekf); ends at its end, after "
+        "each pose written at once (isam2, fixed-lag, ekf; with --imu too); ends at its end, after "
         "--idle-timeout or at Ctrl-C.")] = False,
     idle_timeout_s: Annotated[float | None, typer.Option(
         "--idle-timeout", help="With --follow: end after this many seconds without new data "
@@ -414,12 +414,11 @@ def _track_following(bag: Path, leds: Path, receiver: Path, output: Path, follow
         raise ValueError("--idle-timeout and --out-bag go with --follow" if foxglove is None
                          else "--foxglove goes with --follow (a live view of a recording "
                          "being tracked)")
-    if imu is not None and (mode != "ekf" or options["robust"] != "none"
-                            or options["measurement"] != "normdiff"
+    if imu is not None and (options["robust"] != "none" or options["measurement"] != "normdiff"
                             or options["weighting"] != "sigma"):
-        raise ValueError("--follow --imu runs the inertial EKF: give --mode ekf, without "
-                         "--robust, --measurement or --weighting (ISAM2 and the fixed-lag "
-                         "smoother with the IMU track finished recordings)")
+        raise ValueError("--follow --imu runs the inertial trackers (GTSAM's preintegrated IMU "
+                         "factors, the inertial EKF) with the normalized differences: give it "
+                         "without --robust, --measurement or --weighting")
     if mode not in ("isam2", "fixed-lag", "ekf") or refine_map or solver != "auto":
         raise ValueError(f"--follow runs the online trackers: give --mode isam2, fixed-lag "
                          f"or ekf (not {mode}), without --refine-map or --solver")
@@ -427,7 +426,7 @@ def _track_following(bag: Path, leds: Path, receiver: Path, output: Path, follow
     if imu is not None:
         from qada_gtsam.imu.spec import load_imu
 
-        options = {"imu": load_imu(imu)}  # the inertial EKF takes none of the others
+        options = {"imu": load_imu(imu), "lag_s": options["lag_s"]}  # none of the others
     follow_track(bag, leds, receiver, output, FollowSettings(
         5.0 if idle_timeout_s is None else idle_timeout_s, rss_topic, out_bag, foxglove,
         imu_topic), {"mode": mode, **options},

@@ -95,10 +95,10 @@ def serve(
 
     mode, motion, weighting, robust, measurement, lambertian_order = plain(
         mode, motion, weighting, robust, measurement, lambertian_order)
-    if imu is not None and (mode != "ekf" or robust != "none" or measurement != "normdiff"
+    if imu is not None and (robust != "none" or measurement != "normdiff"
                             or weighting != "sigma"):
-        raise ValueError("qada serve --imu runs the inertial EKF: give --mode ekf, without "
-                         "--robust, --measurement or --weighting")
+        raise ValueError("qada serve --imu runs the inertial trackers with the normalized "
+                         "differences: give it without --robust, --measurement or --weighting")
     faults_cli.check_robust(robust)
     if not reorder_window_s >= 0:
         raise ValueError(f"--reorder-window must be >= 0 s, got {reorder_window_s}")
@@ -107,7 +107,7 @@ def serve(
     if imu is not None:
         from qada_gtsam.imu.spec import load_imu
 
-        options = {"mode": mode, "imu": load_imu(imu),
+        options = {"mode": mode, "imu": load_imu(imu), "lag_s": lag_s,
                    "reorder_window_ns": round(reorder_window_s * 1e9)}
     else:
         options = {"mode": mode, "prior": motion_prior(motion), "lag_s": lag_s,

@@ -8,7 +8,7 @@ import numpy as np
 
 from qada_gtsam.imu.spec import ImuSpec
 from qada_gtsam.inertial.ekf import run_inertial_ekf
-from qada_gtsam.inertial.graph import track_online_inertial
+from qada_gtsam.inertial.online import track_online_inertial
 from qada_gtsam.inertial.preintegration import SUBSTEPS
 from qada_gtsam.pipelines.track import Latency
 from qada_gtsam.rss_log import log_epochs

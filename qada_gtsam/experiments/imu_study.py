@@ -18,7 +18,8 @@ import numpy as np
 
 from qada_gtsam.evaluation import nees_in_band, pose_errors, pose_nees
 from qada_gtsam.imu.spec import ImuSpec
-from qada_gtsam.inertial.graph import smooth_inertial, track_online_inertial
+from qada_gtsam.inertial.graph import smooth_inertial
+from qada_gtsam.inertial.online import track_online_inertial
 from qada_gtsam.online.graph_tracker import track_online
 from qada_gtsam.rss_log import log_epochs
 from qada_gtsam.simulated_logs import office_circle_log

@@ -35,10 +35,9 @@ from numpy.typing import NDArray
 from qada_gtsam.assessment.consider import (
     ParameterUncertainty,
     graph_sensitivities,
-    split_joint,
     with_consider,
 )
-from qada_gtsam.assessment.dark_rule import DarkRuleGuard, clear_epochs, weights_mu_at
+from qada_gtsam.assessment.dark_rule import clear_epochs, weights_mu_at
 from qada_gtsam.config import ReceiverSpec
 from qada_gtsam.epoch import EpochObservation
 from qada_gtsam.factors.motion import ConstantVelocityPrior, pose_key, velocity_key
@@ -50,16 +49,10 @@ from qada_gtsam.inertial.preintegration import (
     MAX_IMU_GAP_SAMPLES,
     ImuIntervals,
     bias_key,
-    bias_walk,
     imu_intervals,
     inertial_factors,
-    preintegration_parameters,
 )
 from qada_gtsam.intrinsics import Intrinsics
-from qada_gtsam.online.graph_tracker import ONLINE_MODES, OnlineEstimate
-from qada_gtsam.online.incremental import ISAM2_HORIZON_S, AnchoredIsam2, FixedLag
-from qada_gtsam.online.update_clock import UpdateClock
-from qada_gtsam.per_epoch.estimate import tracking_start
 from qada_gtsam.per_epoch.noise_level import absolute_epochs
 from qada_gtsam.rss_log import ImuTrack
 
@@ -255,196 +248,3 @@ def smooth_inertial(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.in
     return InertialTrack(poses, covariances, velocities, biases, iterations, converged, reason,
                          intervals.uncovered, validation, dark_dropped, conditional,
                          sensitivities)
-
-
-def _warm_up(solver, epochs, stamps, first: int, last: int, receiver: ReceiverSpec, k,
-             all_intervals: ImuIntervals, spec: ImuSpec, motion: ConstantVelocityPrior,
-             imu_T_rx: gtsam.Pose3, intrinsics: Intrinsics, guard: DarkRuleGuard,
-             consider: ParameterUncertainty | None = None):
-    """Start an online solver with the batch solution of epochs ``first..last``: the window's
-    graph, every factor linearized at that solution, solved again on the LEDs that ``guard``
-    finds clear of the dark rule there; the last epoch's state. With ``consider`` the graph
-    holds the parameters as a variable pinned at the file's values (the consider form)."""
-    window = list(epochs[first:last + 1])
-    window_stamps = stamps[first:last + 1]
-    intervals = ImuIntervals(all_intervals.samples[first:last])
-    pin = gtsam.NonlinearFactorGraph()
-    if consider is not None:
-        pin.add(gtsam.PriorFactorVector(INTRINSICS_KEY, consider.selection.start(),
-                                        gtsam.noiseModel.Gaussian.Covariance(
-                                            consider.pinned_covariance())))
-    graph = _qada_factors(window, receiver, k, imu_T_rx, first, consider=consider)
-    graph.push_back(inertial_factors(intervals, spec, window_stamps, motion, first))
-    graph.push_back(pin)
-    local = start_values(window, window_stamps, receiver, intrinsics, imu_T_rx.inverse(),
-                         len(window))
-    values = gtsam.Values()
-    for offset in range(len(window)):
-        values.insert(pose_key(first + offset), local.atPose3(pose_key(offset)))
-        values.insert(velocity_key(first + offset), local.atVector(velocity_key(offset)))
-        values.insert(bias_key(first + offset), local.atConstantBias(bias_key(offset)))
-    if consider is not None:
-        values.insert(INTRINSICS_KEY, consider.selection.start())
-    solution, *_ = optimize(graph, values, 50)
-    at = [solution.atPose3(pose_key(first + offset)).compose(imu_T_rx)
-          for offset in range(len(window))]
-    window = [guard.clear(epoch, stamp * 1e-9, pose)
-              for epoch, stamp, pose in zip(window, window_stamps, at, strict=True)]
-    graph = _qada_factors(window, receiver, k, imu_T_rx, first, weights_at=at,  # there again
-                          consider=consider)
-    graph.push_back(inertial_factors(intervals, spec, window_stamps, motion, first))
-    graph.push_back(pin)
-    solution, *_ = optimize(graph, solution, 50)
-    solver.seed(graph, solution, [(index, stamps[index] * 1e-9,
-                                   [pose_key(index), velocity_key(index), bias_key(index)])
-                                  for index in range(first, last + 1)])
-    return (solution.atPose3(pose_key(last)), solution.atVector(velocity_key(last)),
-            solution.atConstantBias(bias_key(last)))
-
-
-def track_online_inertial(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64],
-                          receiver: ReceiverSpec, imu: ImuTrack, spec: ImuSpec, *,
-                          mode: str = "isam2", lag_s: float = 1.0,
-                          intrinsics: Intrinsics | None = None,
-                          motion: ConstantVelocityPrior | None = None,
-                          covariances: bool = False,
-                          intervals: ImuIntervals | None = None,
-                          consider: ParameterUncertainty | None = None) -> OnlineEstimate:
-    """Track a log epoch by epoch with its IMU: ISAM2 (restarted from an exact anchor, as
-    :func:`~qada_gtsam.online.graph_tracker.track_online`) or the fixed-lag smoother, on the graph of
-    :func:`smooth_inertial`.
-
-    Each epoch adds its QADA factor, the ``CombinedImuFactor`` from the previous epoch and its
-    navigation state and bias, started from the previous estimate propagated by the IMU
-    (``PreintegratedCombinedMeasurements.predict``); every factor is linearized once, there.
-    Tracking starts at the first epoch with a closed-form pose from 4 or more LEDs, after a
-    warm-up of :data:`WARMUP_S`: the batch solution of that window (relinearized to convergence,
-    which the online update cannot do) starts the solver, and the window's epochs get their poses
-    at its end. From a single closed-form start the tracker kept the start's attitude error in
-    its linearization: at 1 W its online error was 3.4 x the constant-velocity tracker's.
-    ``intervals`` as for :func:`smooth_inertial`. ``consider`` carries the receiver file's
-    parameter covariance into the poses' as :func:`~qada_gtsam.online.graph_tracker.track_online`
-    does (the parameters a variable pinned at the file's values).
-    """
-    if mode not in ONLINE_MODES:
-        raise ValueError(f"mode must be one of {ONLINE_MODES}, got {mode!r}")
-    stamps = np.asarray(stamps_ns, dtype=np.int64)
-    if stamps.size != len(epochs) or np.any(np.diff(stamps) <= 0):
-        raise ValueError("need one strictly increasing timestamp per epoch")
-    intrinsics = intrinsics or receiver.intrinsics
-    k = intrinsics.model_vector() if consider is None else consider.selection.fixed
-    epochs = absolute_epochs(epochs, receiver, k, causal=True)
-    motion = motion or ConstantVelocityPrior()
-    rx_T_imu = gtsam.Pose3(spec.rx_T_imu)
-    imu_T_rx = rx_T_imu.inverse()
-    adjoint = rx_T_imu.AdjointMap()
-    params = preintegration_parameters(spec)
-    sensitivities = (np.full((len(epochs), 6, consider.size), np.nan)
-                     if consider is not None and covariances else None)
-
-    def covariance_of(key: int, index: int) -> NDArray[np.float64]:
-        """The receiver pose's covariance (the consider form with ``consider``)."""
-        if sensitivities is None:
-            return adjoint @ solver.covariance(key) @ adjoint.T
-        conditional, sensitivity = split_joint(solver.joint_covariance([key, INTRINSICS_KEY]))
-        sensitivities[index] = adjoint @ sensitivity
-        return with_consider([adjoint @ conditional @ adjoint.T], sensitivities[index][None],
-                             consider.covariance)[0]
-
-    if intervals is None:
-        intervals = imu_intervals(validate_imu(imu, spec.update_rate, MAX_IMU_GAP_SAMPLES).track,
-                                  spec, stamps)
-
-    def new_solver():
-        return AnchoredIsam2(ISAM2_HORIZON_S) if mode == "isam2" else FixedLag(lag_s)
-
-    solver = new_solver()
-    online: list[gtsam.Pose3 | None] = [None] * len(epochs)
-    online_cov: list[NDArray[np.float64] | None] = [None] * len(epochs)
-    clock = UpdateClock(len(epochs))
-    started, restarts, warm_from = None, 0, None
-    guard = DarkRuleGuard(k, receiver.aperture_radius)
-    state = None  # (world_T_imu, velocity, bias) of the previous epoch
-    for index, epoch in enumerate(epochs):
-        clock.start()
-        graph, values = gtsam.NonlinearFactorGraph(), gtsam.Values()
-        keys = [pose_key(index), velocity_key(index), bias_key(index)]
-        if started is None:
-            if warm_from is None:
-                if tracking_start(epoch, receiver, k) is None:
-                    continue
-                warm_from = index
-            if (stamps[index] - stamps[warm_from]) * 1e-9 < WARMUP_S and index < len(epochs) - 1:
-                continue  # collecting the warm-up window
-            try:
-                state = _warm_up(solver, epochs, stamps, warm_from, index, receiver, k,
-                                 intervals, spec, motion, imu_T_rx, intrinsics, guard,
-                                 consider)
-            except (RuntimeError, ValueError):  # no start in the window: try the next one
-                solver, warm_from, restarts = new_solver(), None, restarts + 1
-                continue
-            for key, value in zip(keys, state, strict=True):
-                solver.linearizer.remember(key, value)
-            for back in range(warm_from, index + 1):
-                online[back] = solver.pose(pose_key(back)).compose(imu_T_rx)
-            started = index
-            clock.stop(index)
-            if covariances:
-                online_cov[index] = covariance_of(keys[0], index)
-            continue
-        else:
-            last_body, last_velocity, last_bias = state
-            interval = intervals.samples[index - 1]
-            dt = (stamps[index] - stamps[index - 1]) * 1e-9
-            if interval is None:
-                graph.push_back(motion.factors(index, dt))
-                graph.add(bias_walk(spec, index - 1, dt))
-                body = gtsam.Pose3(last_body.rotation(),
-                                   np.asarray(last_body.translation()) + last_velocity * dt)
-                velocity = last_velocity
-            else:
-                measurements = intervals.preintegrate(index - 1, params, last_bias)
-                predicted = measurements.predict(gtsam.NavState(last_body, last_velocity),
-                                                 last_bias)
-                body, velocity = predicted.pose(), predicted.velocity()
-                graph.add(gtsam.CombinedImuFactor(pose_key(index - 1), velocity_key(index - 1),
-                                                  keys[0], keys[1], bias_key(index - 1),
-                                                  keys[2], measurements))
-            bias = last_bias
-        predicted_rx = body.compose(imu_T_rx)  # LEDs and weights at the prediction
-        epoch = guard.clear(epoch, stamps[index] * 1e-9, predicted_rx)
-        if len(epoch):
-            model = predicted_model(epoch, receiver, k, predicted_rx)
-            graph.add(body_pose_factor(keys[0], model, k, imu_T_rx) if consider is None else
-                      body_pose_intrinsics_factor(keys[0], INTRINSICS_KEY, model, imu_T_rx,
-                                                  consider.selection))
-        values.insert(keys[0], body)
-        values.insert(keys[1], np.asarray(velocity, dtype=float))
-        values.insert(keys[2], bias)
-        try:
-            solver.update(graph, values, index, stamps[index] * 1e-9, keys)
-        except RuntimeError:  # indeterminate: start afresh at the next epoch with a start pose
-            solver, started, state, warm_from = new_solver(), None, None, None
-            restarts += 1
-            continue
-        state = (solver.pose(keys[0]), solver.vector(keys[1]), solver.bias(keys[2]))
-        for key, value in zip(keys, state, strict=True):
-            solver.linearizer.remember(key, value)
-        if index > started:
-            solver.linearizer.forget([pose_key(index - 1), velocity_key(index - 1),
-                                      bias_key(index - 1)])
-        online[index] = state[0].compose(imu_T_rx)
-        clock.stop(index)
-        if covariances:  # not timed, as for the other trackers
-            try:
-                online_cov[index] = covariance_of(keys[0], index)
-            except RuntimeError:
-                online_cov[index] = None
-    final = None
-    if mode == "isam2" and started is not None:
-        smoothed = solver.smoothed_poses()
-        final = [smoothed[i].compose(imu_T_rx) if i in smoothed else None
-                 for i in range(len(epochs))]
-    return OnlineEstimate(mode, stamps, online, online_cov, final, clock.wall_ms, None, 0,
-                          restarts, dark_rule_dropped=guard.dropped,
-                          cpu_ms_per_epoch=clock.cpu_ms, parameter_sensitivities=sensitivities)

@@ -73,34 +73,41 @@ class ImuIntervals:
 def imu_intervals(imu: ImuTrack, spec: ImuSpec, stamps_ns: NDArray[np.int64],
                   substeps: int = SUBSTEPS) -> ImuIntervals:
     """The integration steps of each interval ``[t_i, t_i+1)`` of the epochs (receiver clock;
-    module docstring): every stretch between two samples (or an epoch) in ``substeps`` equal
-    steps, each at the measurement interpolated linearly to its middle."""
+    module docstring): :func:`interval_steps` of each."""
     times = imu.stamps_ns + round(spec.time_offset * 1e9)
-    period_ns = 1e9 / spec.update_rate
-    limit = MAX_IMU_GAP_SAMPLES * period_ns
     forces, rates = np.asarray(imu.linear_acceleration), np.asarray(imu.angular_velocity)
-    intervals = []
-    for start, stop in pairwise(stamps_ns):
-        first = int(np.searchsorted(times, start, side="right")) - 1
-        last = int(np.searchsorted(times, stop, side="left"))  # first sample at or after stop
-        if first < 0 or last >= times.size:
-            intervals.append(None)
-            continue
-        rows = np.arange(first, last)
-        if np.any(times[rows + 1] - times[rows] > limit):
-            intervals.append(None)
-            continue
-        begin = np.maximum(times[rows], start)
-        end = np.minimum(times[rows + 1], stop)
-        fractions = (np.arange(substeps) + 0.5) / substeps
-        middles = begin[:, None] + (end - begin)[:, None] * fractions  # (R, substeps) ns
-        weight = ((middles - times[rows][:, None])
-                  / (times[rows + 1] - times[rows])[:, None]).reshape(-1, 1)
-        rows = np.repeat(rows, substeps)
-        intervals.append((forces[rows] + weight * (forces[rows + 1] - forces[rows]),
-                          rates[rows] + weight * (rates[rows + 1] - rates[rows]),
-                          np.repeat((end - begin) * 1e-9 / substeps, substeps)))
-    return ImuIntervals(intervals)
+    return ImuIntervals([interval_steps(times, forces, rates, start, stop, spec, substeps)
+                         for start, stop in pairwise(stamps_ns)])
+
+
+def interval_steps(times: NDArray[np.int64], forces: NDArray[np.float64],
+                   rates: NDArray[np.float64], start_ns: int, stop_ns: int, spec: ImuSpec,
+                   substeps: int = SUBSTEPS
+                   ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]] | None:
+    """The integration steps of one interval ``[start_ns, stop_ns)`` (receiver clock) from
+    samples at ``times`` (S,) (receiver clock, ns; increasing) with specific forces and angular
+    rates (S, 3): every stretch between two samples (or an epoch) in ``substeps`` equal steps,
+    each at the measurement interpolated linearly to its middle; ``None`` where the samples do
+    not cover the interval (none at or before its start, none at or after its end, or two more
+    than :data:`MAX_IMU_GAP_SAMPLES` periods apart)."""
+    limit = MAX_IMU_GAP_SAMPLES * (1e9 / spec.update_rate)
+    first = int(np.searchsorted(times, start_ns, side="right")) - 1
+    last = int(np.searchsorted(times, stop_ns, side="left"))  # first sample at or after stop
+    if first < 0 or last >= times.size:
+        return None
+    rows = np.arange(first, last)
+    if np.any(times[rows + 1] - times[rows] > limit):
+        return None
+    begin = np.maximum(times[rows], start_ns)
+    end = np.minimum(times[rows + 1], stop_ns)
+    fractions = (np.arange(substeps) + 0.5) / substeps
+    middles = begin[:, None] + (end - begin)[:, None] * fractions  # (R, substeps) ns
+    weight = ((middles - times[rows][:, None])
+              / (times[rows + 1] - times[rows])[:, None]).reshape(-1, 1)
+    rows = np.repeat(rows, substeps)
+    return (forces[rows] + weight * (forces[rows + 1] - forces[rows]),
+            rates[rows] + weight * (rates[rows + 1] - rates[rows]),
+            np.repeat((end - begin) * 1e-9 / substeps, substeps))
 
 
 def inertial_factors(intervals: ImuIntervals, spec: ImuSpec, stamps: NDArray[np.int64],

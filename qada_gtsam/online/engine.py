@@ -41,6 +41,13 @@ class EngineUpdate:
     imu_biases : ndarray, shape (6,), or None
         The IMU's accelerometer (m/s^2) and gyroscope (rad/s) biases after the update (an
         estimator with an IMU).
+    held : bool
+        The estimator holds the epoch in a window (a warm-up): its pose comes with a later
+        update's ``released``.
+    released : tuple of (int, EngineUpdate)
+        Epochs held before, by index, with what is now computed for them (a pose, velocity and
+        biases, or nothing; no latency or covariance), oldest first; given with this epoch's
+        update.
     """
 
     world_T_rx: gtsam.Pose3 | None = None
@@ -50,7 +57,8 @@ class EngineUpdate:
     restarted: bool = False
     leds_excluded: int = 0
     imu_biases: NDArray[np.float64] | None = None
-
+    held: bool = False
+    released: tuple[tuple[int, EngineUpdate], ...] = ()
 
 
 class Starter(Protocol):
@@ -97,7 +105,9 @@ class Engine(Protocol):
 
 class ImuEngine(Engine, Protocol):
     """An online estimator that also takes IMU samples (the inertial EKF,
-    :class:`~qada_gtsam.inertial.ekf_engine.InertialEkfEngine`).
+    :class:`~qada_gtsam.inertial.ekf_engine.InertialEkfEngine`, and the inertial graph's ISAM2
+    and fixed-lag smoother, :class:`~qada_gtsam.inertial.graph_engine.InertialGraphEngine`,
+    which holds epochs for its warm-up and has a ``flush()`` for the end of the stream).
 
     Attributes
     ----------

@@ -67,7 +67,7 @@ from qada_gtsam.intrinsics import Intrinsics
 from qada_gtsam.model.measurement import predict_mu
 from qada_gtsam.model.observation import normdiff_whitener
 from qada_gtsam.online.ekf_engine import EkfEngine, EkfOptions
-from qada_gtsam.online.engine import Engine, ImuEngine
+from qada_gtsam.online.engine import Engine, EngineUpdate, ImuEngine
 from qada_gtsam.online.graph_engine import ONLINE_MODES, GraphEngine, GraphOptions
 from qada_gtsam.online.stream_messages import is_integer, parsed_imu, parsed_rss
 from qada_gtsam.online.stream_results import MAX_UNKNOWN_IDS, StreamCounts, StreamEstimate
@@ -161,6 +161,7 @@ class StreamingTracker:
         self._newest_ns: int | None = None
         self._released_ns: int | None = None  # stamp of the last epoch out of the window
         self._warmup: list[tuple[int, EpochObservation]] = []
+        self._engine_held: dict[int, tuple[int, EpochObservation]] = {}  # index: stamp, epoch
         self._warmup_rich = 0
         self._noise_std: float | None = None  # the warm-up's estimate
         self._warmed = False
@@ -270,6 +271,14 @@ class StreamingTracker:
         out = self._release(None)
         if self._warmup:
             out += self._end_warmup()
+        flush = getattr(self.engine, "flush", None)  # an estimator's window (its warm-up)
+        if flush is not None:
+            dropped, wall, cpu = self._update_started()
+            held = flush()
+            if held is not None:
+                index, update = held
+                stamp, epoch = self._engine_held.pop(index)
+                out += self._estimates(index, stamp, epoch, update, wall, cpu, dropped)
         return out
 
     def _admissible(self, stamp: int) -> bool:
@@ -324,7 +333,7 @@ class StreamingTracker:
             return []
         if self._noise_std is not None:
             epoch = epoch.with_noise_std(self._noise_std)
-        return [self._track(stamp, epoch)]
+        return self._track(stamp, epoch)
 
     def _end_warmup(self) -> list[StreamEstimate]:
         """The level from the warm-up's epochs; those epochs tracked at it.
@@ -338,30 +347,53 @@ class StreamingTracker:
         self._noise_std = estimated_noise_std([epoch for _, epoch in held], self.receiver,
                                               self.engine.k, causal=True)
         self._warmed = True
-        return [self._track(stamp, epoch if self._noise_std is None
-                            else epoch.with_noise_std(self._noise_std)) for stamp, epoch in held]
+        return [estimate for stamp, epoch in held
+                for estimate in self._track(stamp, epoch if self._noise_std is None
+                                            else epoch.with_noise_std(self._noise_std))]
 
     # -- tracking -------------------------------------------------------------------------------
 
-    def _track(self, stamp: int, epoch: EpochObservation) -> StreamEstimate:
-        """One epoch through the start gate or the estimator's update."""
+    def _update_started(self) -> tuple[int, float, float]:
+        """The dark-rule drops so far, the wall and CPU clocks at an update's start."""
+        if self.clock is not None:
+            self.clock.start()
+        return self.engine.guard.dropped, time.perf_counter(), time.process_time()
+
+    def _track(self, stamp: int, epoch: EpochObservation) -> list[StreamEstimate]:
+        """One epoch through the start gate or the estimator's update: its estimate, after
+        those of the epochs the estimator held and now releases (none while it holds this
+        one)."""
         engine, index = self.engine, self._index
         self._index += 1
         dt_s = None if self._previous_ns is None else (stamp - self._previous_ns) * 1e-9
         self._previous_ns = stamp
-        dropped = engine.guard.dropped
-        wall, cpu = time.perf_counter(), time.process_time()
-        if self.clock is not None:
-            self.clock.start()
+        dropped, wall, cpu = self._update_started()
         start = None
         if not engine.tracking:
             start = engine.gate.offer(epoch, stamp)
             if start is None:
                 engine.guard.clear(epoch, stamp * 1e-9, None)  # its RSS sums for later
-                return self._counted(StreamEstimate(stamp, index, start_waited=True,
-                                                    dark_rule_dropped=engine.guard.dropped
-                                                    - dropped))
+                return [self._counted(StreamEstimate(stamp, index, start_waited=True,
+                                                     dark_rule_dropped=engine.guard.dropped
+                                                     - dropped))]
         update = engine.update(index, stamp, dt_s, epoch, start)
+        if update.held:
+            self._engine_held[index] = (stamp, epoch)
+            return []
+        return self._estimates(index, stamp, epoch, update, wall, cpu, dropped)
+
+    def _estimates(self, index: int, stamp: int, epoch: EpochObservation, update: EngineUpdate,
+                   wall: float, cpu: float, dropped: int) -> list[StreamEstimate]:
+        """The released epochs' estimates (a pose, no covariance or latency: computed with
+        this update), then this epoch's."""
+        engine = self.engine
+        out = []
+        for earlier, released in update.released:
+            held_stamp, held_epoch = self._engine_held.pop(earlier)
+            out.append(self._counted(StreamEstimate(
+                held_stamp, earlier, released.world_T_rx, velocity=released.velocity,
+                imu_biases=released.imu_biases, restarted=released.restarted,
+                **self._residuals(held_epoch, released.world_T_rx))))
         latency_s = cpu_s = float("nan")
         covariance = sensitivity = None
         if update.timed:
@@ -371,17 +403,21 @@ class StreamingTracker:
             if self.covariances:
                 covariance, sensitivity = engine.covariance(index)
         velocity = None if update.velocity is None else np.array(update.velocity, dtype=float)
-        whitened = None
-        if self.residuals and update.world_T_rx is not None and len(epoch):
-            whitened = whitened_residuals(epoch, update.world_T_rx, engine.k,
-                                          self.receiver)
-        return self._counted(StreamEstimate(
+        out.append(self._counted(StreamEstimate(
             stamp, index, update.world_T_rx, covariance, velocity, sensitivity,
             diverged=update.diverged, restarted=update.restarted,
             leds_excluded=update.leds_excluded, dark_rule_dropped=engine.guard.dropped - dropped,
-            imu_biases=update.imu_biases,
-            led_ids=None if whitened is None else epoch.led_ids.copy(),
-            whitened_residuals=whitened, latency_s=latency_s, cpu_s=cpu_s))
+            imu_biases=update.imu_biases, latency_s=latency_s, cpu_s=cpu_s,
+            **self._residuals(epoch, update.world_T_rx))))
+        return out
+
+    def _residuals(self, epoch: EpochObservation, world_T_rx: gtsam.Pose3 | None) -> dict:
+        """``led_ids`` and ``whitened_residuals`` of a posed epoch when asked for."""
+        if not (self.residuals and world_T_rx is not None and len(epoch)):
+            return {}
+        return {"led_ids": epoch.led_ids.copy(),
+                "whitened_residuals": whitened_residuals(epoch, world_T_rx, self.engine.k,
+                                                         self.receiver)}
 
     def _counted(self, estimate: StreamEstimate) -> StreamEstimate:
         totals = self._totals
@@ -402,7 +438,8 @@ class StreamingTracker:
         totals = self._totals
         return StreamCounts(
             totals["messages"], totals["epochs"], totals["poses"],
-            len(self._held) + len(self._warmup), {k: v for k, v in self._skipped.items() if v},
+            len(self._held) + len(self._warmup) + len(self._engine_held),
+            {k: v for k, v in self._skipped.items() if v},
             {k: v for k, v in self._unusable.items() if v}, tuple(sorted(self._unknown)),
             totals["start_waited"], totals["diverged"], totals["restarts"],
             totals["leds_excluded"], totals["dark_rule_dropped"], totals["imu_messages"],
@@ -411,9 +448,8 @@ class StreamingTracker:
     def final_poses(self) -> list[gtsam.Pose3 | None] | None:
         """ISAM2's smoothed trajectory by epoch index (``keep_history``; ``None`` for the
         other modes or before a start)."""
-        if not isinstance(self.engine, GraphEngine):
-            return None
-        return self.engine.final_poses(self._index)
+        final_poses = getattr(self.engine, "final_poses", None)
+        return None if final_poses is None else final_poses(self._index)
 
     def intrinsics(self) -> Intrinsics | None:
         """The receiver's parameters at the end when they were estimated along (the EKF: its

@@ -284,9 +284,12 @@ def streaming_tracker(led_map: LedMap, receiver: ReceiverSpec, *, mode: str = "i
     file states none (:attr:`~qada_gtsam.rss_log.LogEpochs.noise_level`), it gives the poses
     and covariances of :func:`track_log` (they are one code path); ``reorder_window_ns`` and
     the rest as :class:`~qada_gtsam.online.streaming.StreamingTracker`'s. With ``imu`` (the IMU
-    file), ``qada track --imu --mode ekf``: the inertial EKF
-    (:class:`~qada_gtsam.inertial.ekf_engine.InertialEkfEngine`), fed IMU samples by
-    ``push_imu`` between the RSS messages; its poses are :func:`track_log_inertial`'s.
+    file), ``qada track --imu --mode MODE``: the inertial EKF
+    (:class:`~qada_gtsam.inertial.ekf_engine.InertialEkfEngine`) or ISAM2 and the fixed-lag
+    smoother on the inertial graph
+    (:class:`~qada_gtsam.inertial.graph_engine.InertialGraphEngine`, whose warm-up holds the
+    first 2 s of tracking), fed IMU samples by ``push_imu`` between the RSS messages; their
+    poses are :func:`track_log_inertial`'s.
     ``residuals`` adds each pose's per-LED whitened residuals to its estimate (a live view's).
 
     Raises
@@ -296,12 +299,16 @@ def streaming_tracker(led_map: LedMap, receiver: ReceiverSpec, *, mode: str = "i
     """
     if imu is not None:
         from qada_gtsam.inertial.ekf_engine import InertialEkfEngine
+        from qada_gtsam.inertial.graph_engine import InertialGraphEngine
 
-        if mode != "ekf":
-            raise ValueError(f"with an IMU the stream runs --mode ekf (the inertial EKF); the "
-                             f"inertial {mode} runs on finished logs only, got --mode {mode}")
+        if mode not in STREAM_MODES:
+            raise ValueError(f"--mode must be one of {', '.join(STREAM_MODES)} to stream, "
+                             f"got {mode!r}")
         uncertainty = None if intrinsics is not None else ParameterUncertainty.of(receiver)
-        engine = InertialEkfEngine(receiver, imu, intrinsics=intrinsics, consider=uncertainty)
+        engine = (InertialEkfEngine(receiver, imu, intrinsics=intrinsics, consider=uncertainty)
+                  if mode == "ekf" else
+                  InertialGraphEngine(receiver, imu, mode, lag_s=lag_s, intrinsics=intrinsics,
+                                      consider=uncertainty))
         return StreamingTracker(led_map, receiver, mode, reorder_window_ns=reorder_window_ns,
                                 noise_level=noise_level, engine=engine, residuals=residuals)
     if mode not in STREAM_MODES:
@@ -402,7 +409,8 @@ def track_log_inertial(data: LogEpochs, imu: ImuTrack, receiver: ReceiverSpec, s
     samples are counted in another."""
     from qada_gtsam.imu.validation import validate_imu
     from qada_gtsam.inertial.ekf import run_inertial_ekf
-    from qada_gtsam.inertial.graph import smooth_inertial, track_online_inertial
+    from qada_gtsam.inertial.graph import smooth_inertial
+    from qada_gtsam.inertial.online import track_online_inertial
     from qada_gtsam.inertial.preintegration import MAX_IMU_GAP_SAMPLES, imu_intervals
 
     if mode not in ("smooth", "isam2", "fixed-lag", "ekf"):
@@ -410,8 +418,8 @@ def track_log_inertial(data: LogEpochs, imu: ImuTrack, receiver: ReceiverSpec, s
     data = with_log_noise_level(data)
     uncertainty = None if intrinsics is not None else ParameterUncertainty.of(receiver)
     validation = validate_imu(imu, spec.update_rate, MAX_IMU_GAP_SAMPLES)
-    intervals = (None if mode == "ekf"  # the EKF holds its state over a gap: no intervals
-                 else imu_intervals(validation.track, spec, data.stamps_ns))
+    intervals = (imu_intervals(validation.track, spec, data.stamps_ns) if mode == "smooth"
+                 else None)  # the EKF holds its state over a gap; ISAM2 plans its own
     uncovered = 0 if intervals is None else intervals.uncovered
     start = time.perf_counter()
     latency = None
@@ -429,10 +437,9 @@ def track_log_inertial(data: LogEpochs, imu: ImuTrack, receiver: ReceiverSpec, s
     else:
         result = track_online_inertial(data.epochs, data.stamps_ns, receiver, validation.track,
                                        spec, mode=mode, lag_s=lag_s, intrinsics=intrinsics,
-                                       covariances=True, intervals=intervals,
-                                       consider=uncertainty)
+                                       covariances=True, consider=uncertainty)
         poses, covariances = list(result.online_poses), list(result.online_covariances)
-        stopped = None
+        stopped, uncovered = None, result.uncovered_intervals
         latency = Latency.of(data.stamps_ns, result.ms_per_epoch, result.cpu_ms_per_epoch)
     seconds = time.perf_counter() - start
     conditional = conditional_covariances(
