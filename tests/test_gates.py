@@ -129,3 +129,45 @@ def test_an_epoch_whose_second_minimum_is_the_worse_keeps_its_pose_and_covers_th
     for covariance in gated.covariances:
         if covariance is not None:
             assert np.all(np.linalg.eigvalsh(covariance) > 0)
+
+
+#: A 4-LED epoch of the as-built self-calibration study (seed 2031, log 6, epoch 110): LEDs 14,
+#: 18, 19, 20 of the office (three on one line), their normalized image points with the
+#: calibrated receiver, and the true pose. SQPnP converged to the planar flip, which explained
+#: the four LEDs better than the truth (whitened cost 0.12 against 0.87), and IPPE's homography
+#: is undetermined by a T of four points (OpenCV returns NaN): no candidate led to the truth, and
+#: the flip was reported with a 7 mm covariance (NEES 58 000).
+T_SHAPED_LEDS = np.array([[2.5, 3.5, 3.0], [3.5, 2.5, 3.0], [3.5, 3.5, 3.0], [3.5, 4.5, 3.0]])
+T_SHAPED_IMAGE = np.array([[3.770583466130135e-01, 3.419882763110810e-01],
+                           [-4.423891531008160e-01, 3.174610618909834e-01],
+                           [-9.664082089134480e-05, -7.915026452402013e-02],
+                           [4.695216409861546e-01, -4.997532867808054e-01]])
+T_SHAPED_TRUTH = np.array([[-0.66447745, -0.73631444, -0.12771358, 3.61442105],
+                           [0.74609489, -0.66337398, -0.05724831, 3.50402476],
+                           [-0.0425691, -0.13332666, 0.9901575, 1.36169928],
+                           [0.0, 0.0, 0.0, 1.0]])
+
+
+def test_four_leds_with_three_on_a_line_give_a_candidate_in_each_basin():
+    """The second-minimum search of a T of four LEDs: SQPnP gives the flip and IPPE nothing
+    finite, and the P3P solutions of its triples add candidates near the truth (0.03 of the
+    tangent norm measured) and near the flip."""
+    import cv2
+
+    from qada_gtsam.epoch import EpochObservation
+    from qada_gtsam.per_epoch.epoch_gate import closed_form_candidates
+    from qada_gtsam.per_epoch.start import solve_pnp_candidates
+
+    truth = gtsam.Pose3(T_SHAPED_TRUTH)
+
+    def off(pose):
+        return float(np.linalg.norm(truth.localCoordinates(pose)))
+
+    sqpnp = solve_pnp_candidates(T_SHAPED_LEDS, T_SHAPED_IMAGE, cv2.SOLVEPNP_SQPNP)
+    assert len(sqpnp) == 1 and off(sqpnp[0]) > 2.0
+    ippe = solve_pnp_candidates(T_SHAPED_LEDS, T_SHAPED_IMAGE, cv2.SOLVEPNP_IPPE)
+    assert not any(np.all(np.isfinite(pose.matrix())) for pose in ippe)
+    epoch = EpochObservation(np.array([14, 18, 19, 20]), T_SHAPED_LEDS, np.zeros((4, 2)),
+                             np.ones(4), True)
+    distances = sorted(off(pose) for pose in closed_form_candidates(epoch, T_SHAPED_IMAGE))
+    assert distances[0] < 0.1 and distances[-1] > 2.0

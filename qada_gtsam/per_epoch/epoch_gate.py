@@ -33,6 +33,7 @@ estimate, and gated so that no pose is reported outside the covariance that come
 
 from __future__ import annotations
 
+import itertools
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -78,6 +79,16 @@ ROUNDING_RESIDUAL = 1e-7
 SAME_MINIMUM_TANGENT = 1e-6
 #: Probability of the ellipsoid beyond which a second minimum counts as another pose.
 SECOND_MINIMUM_PROBABILITY = 0.999
+#: Most LEDs of an epoch whose second-minimum search also starts from the P3P solutions of every
+#: three LEDs. IPPE's two planar poses come from a homography, which four LEDs with three on one
+#: line (a T or an L of a ceiling grid) do not determine: OpenCV returns NaN, and a flipped pose
+#: that explained the four LEDs better than the true one was reported with a 7 mm covariance
+#: (self-calibration study, as-built, seed 2031, log 6: NEES 58 000 at one epoch). With four
+#: LEDs the consistency test has two degrees of freedom to see a flip with; from six on it has
+#: six.
+P3P_MAX_LEDS = 5
+#: Largest tangent difference (rad, m) of two P3P solutions taken as one candidate.
+SAME_CANDIDATE_TANGENT = 1e-3
 
 
 @dataclass(frozen=True)
@@ -148,11 +159,33 @@ def consistency_limits(sizes: NDArray[np.int64],
 
 
 def closed_form_candidates(epoch: EpochObservation, image: NDArray[np.float64]) -> list[gtsam.Pose3]:
-    """Every closed-form pose of the epoch from its normalized image points (N, 2): SQPnP's
-    and, for coplanar LEDs, both of IPPE's."""
+    """Every closed-form pose of the epoch from its normalized image points (N, 2): SQPnP's;
+    for coplanar LEDs both of IPPE's; and for at most :data:`P3P_MAX_LEDS` LEDs every P3P
+    solution of every three of them (:func:`p3p_candidates`)."""
     found = solve_pnp_candidates(epoch.led_positions, image, cv2.SOLVEPNP_SQPNP)
     if len(epoch) >= 4 and is_coplanar(epoch.led_positions):
         found += solve_pnp_candidates(epoch.led_positions, image, cv2.SOLVEPNP_IPPE)
+    if 4 <= len(epoch) <= P3P_MAX_LEDS:
+        found += p3p_candidates(epoch.led_positions, image)
+    return [pose for pose in found if np.all(np.isfinite(pose.matrix()))]
+
+
+def p3p_candidates(led_positions: NDArray[np.float64], image: NDArray[np.float64]
+                   ) -> list[gtsam.Pose3]:
+    """The P3P solutions (up to four) of every three LEDs (N, 3) with their normalized image
+    points (N, 2), OpenCV's ``SOLVEPNP_P3P`` (which takes a fourth point and returns the
+    first three's solutions), duplicates within :data:`SAME_CANDIDATE_TANGENT` dropped."""
+    count = len(led_positions)
+    found: list[gtsam.Pose3] = []
+    for triple in itertools.combinations(range(count), 3):
+        fourth = next(row for row in range(count) if row not in triple)
+        rows = [*triple, fourth]
+        for pose in solve_pnp_candidates(led_positions[rows], image[rows], cv2.SOLVEPNP_P3P):
+            if not np.all(np.isfinite(pose.matrix())):
+                continue
+            if all(np.max(np.abs(pose.localCoordinates(other))) > SAME_CANDIDATE_TANGENT
+                   for other in found):
+                found.append(pose)
     return found
 
 
