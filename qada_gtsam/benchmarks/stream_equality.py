@@ -5,7 +5,7 @@ One office log (:func:`~qada_gtsam.simulated_logs.office_circle_log`: 5 W, 50 Hz
 shipped 200 Hz MEMS IMU, a seeded generator), imported as a bag is
 (:func:`~qada_gtsam.rss_log.log_epochs`). Per mode, the offline run
 (:func:`~qada_gtsam.pipelines.track.track_log`, and
-:func:`~qada_gtsam.pipelines.track.track_log_inertial` for the EKF with the IMU) and the
+:func:`~qada_gtsam.pipelines.track.track_log_inertial` with the IMU) and the
 streaming object (:func:`~qada_gtsam.pipelines.track.streaming_tracker`) fed the log message by
 message (RSS only, or RSS and IMU interleaved in time order, as
 :func:`~qada_gtsam.inertial.ekf.time_ordered` orders them): the largest position difference (m),
@@ -54,21 +54,46 @@ def _differences(results, poses, covariances) -> dict:
             "largest_covariance_difference": covariance}
 
 
+#: Length of the blocks whose update time per second of log is stated apart (flat or not), s.
+BLOCK_S = 600.0
+
+
 def _update_time(results, stamps_ns: np.ndarray) -> dict:
-    """The stream's update time per second of log, and its first and last minute's medians."""
+    """The stream's update time per second of log, its first and last minute's medians, and
+    the update time per second of log of every :data:`BLOCK_S` block."""
     latency = np.array([result.latency_s for result in results])
     seconds = (stamps_ns - stamps_ns[0]) * 1e-9
     duration = float(seconds[-1] - seconds[0]) or 1.0
     first, last = seconds < 60.0, seconds >= seconds[-1] - 60.0
     timed = np.isfinite(latency)
+    block = (seconds // BLOCK_S).astype(int)
     return {"update_s_per_log_s": float(np.nansum(latency) / duration),
             "first_minute_median_ms": float(np.median(latency[first & timed]) * 1e3),
-            "last_minute_median_ms": float(np.median(latency[last & timed]) * 1e3)}
+            "last_minute_median_ms": float(np.median(latency[last & timed]) * 1e3),
+            "blocks_update_s_per_log_s": [
+                float(np.nansum(latency[block == b]) / max(np.ptp(seconds[block == b]), 1e-9))
+                for b in range(int(block.max()) + 1)]}
+
+
+def _resident_mb() -> float:
+    """This process's resident memory now, MB (Linux; NaN elsewhere)."""
+    try:
+        with open("/proc/self/status", encoding="ascii") as status:
+            for line in status:
+                if line.startswith("VmRSS:"):
+                    return int(line.split()[1]) / 1024.0
+    except OSError:
+        pass
+    return float("nan")
 
 
 def stream_equality(duration_s: float = 300.0, seed: int = 0,
-                    modes: tuple[str, ...] = ("isam2", "fixed-lag", "ekf")) -> dict:
-    """Every mode without the IMU and the EKF with it (module docstring)."""
+                    modes: tuple[str, ...] = ("isam2", "fixed-lag", "ekf"),
+                    imu_modes: tuple[str, ...] = ("isam2", "fixed-lag", "ekf"),
+                    offline: bool = True) -> dict:
+    """Every mode of ``modes`` without the IMU and of ``imu_modes`` with it (module
+    docstring); without ``offline`` only the stream runs (an hour's update time and memory:
+    the resident memory before and after each stream, MB)."""
     spec = sample_imu()
     simulated = office_circle_log(np.random.default_rng(seed), power_w=5.0,
                                   duration_s=duration_s, imu=spec)
@@ -77,33 +102,39 @@ def stream_equality(duration_s: float = 300.0, seed: int = 0,
     out: dict = {"duration_s": duration_s, "epochs": len(data.epochs), "seed": seed,
                  "sqpnp_per_s_before": sqpnp_rate()}
     for mode in modes:
-        track = track_log(data, receiver, mode=mode, with_fit=False)
         tracker = streaming_tracker(simulated.led_map, receiver, mode=mode,
                                     noise_level=data.noise_level)
-        results = []
+        results, before = [], _resident_mb()
         for message in rss:
             results += tracker.push_rss(message.stamp_ns, message.led_ids, message.rss)
         results += tracker.finish()
-        out[mode] = {**_differences(results, track.poses, track.covariances),
-                     **_update_time(results, data.stamps_ns)}
+        out[mode] = {**_update_time(results, data.stamps_ns),
+                     "resident_mb_before_after": [before, _resident_mb()]}
+        if offline:
+            track = track_log(data, receiver, mode=mode, with_fit=False)
+            out[mode].update(_differences(results, track.poses, track.covariances))
     imu = simulated.log.imu
-    track = track_log_inertial(data, imu, receiver, spec, mode="ekf", with_fit=False)
-    tracker = streaming_tracker(simulated.led_map, receiver, mode="ekf", imu=spec,
-                                noise_level=data.noise_level)
-    results = []
     rss_stamps = np.array([message.stamp_ns for message in rss], dtype=np.int64)
     offset = round(spec.time_offset * 1e9)
-    for kind, row in time_ordered(rss_stamps, np.asarray(imu.stamps_ns, np.int64) + offset):
-        if kind == IMU_MESSAGE:
-            results += tracker.push_imu(int(imu.stamps_ns[row]), imu.angular_velocity[row],
-                                        imu.linear_acceleration[row])
-        else:
-            results += tracker.push_rss(rss[row].stamp_ns, rss[row].led_ids, rss[row].rss)
-    results += tracker.finish()
-    out["ekf --imu"] = {**_differences(results, track.poses, track.covariances),
-                        **_update_time(results, data.stamps_ns),
-                        "imu_samples": len(imu.stamps_ns),
-                        "summary": tracker.counts.summary()}
+    order = time_ordered(rss_stamps, np.asarray(imu.stamps_ns, np.int64) + offset)
+    for mode in imu_modes:
+        tracker = streaming_tracker(simulated.led_map, receiver, mode=mode, imu=spec,
+                                    noise_level=data.noise_level)
+        results, before = [], _resident_mb()
+        for kind, row in order:
+            if kind == IMU_MESSAGE:
+                results += tracker.push_imu(int(imu.stamps_ns[row]), imu.angular_velocity[row],
+                                            imu.linear_acceleration[row])
+            else:
+                results += tracker.push_rss(rss[row].stamp_ns, rss[row].led_ids, rss[row].rss)
+        results += tracker.finish()
+        out[f"{mode} --imu"] = {**_update_time(results, data.stamps_ns),
+                                "resident_mb_before_after": [before, _resident_mb()],
+                                "imu_samples": len(imu.stamps_ns),
+                                "summary": tracker.counts.summary()}
+        if offline:
+            track = track_log_inertial(data, imu, receiver, spec, mode=mode, with_fit=False)
+            out[f"{mode} --imu"].update(_differences(results, track.poses, track.covariances))
     out["sqpnp_per_s_after"] = sqpnp_rate()
     return out
 
@@ -113,8 +144,19 @@ def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--duration-s", type=float, default=300.0)
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--modes", default="isam2,fixed-lag,ekf",
+                        help="modes without the IMU (comma-separated; empty: none)")
+    parser.add_argument("--imu-modes", default="isam2,fixed-lag,ekf",
+                        help="modes with the IMU (comma-separated; empty: none)")
+    parser.add_argument("--stream-only", action="store_true",
+                        help="run only the streams (an hour's update time and memory)")
     args = parser.parse_args(argv)
-    print(json.dumps(stream_equality(args.duration_s, args.seed), indent=2))
+    print(json.dumps(stream_equality(args.duration_s, args.seed, _modes(args.modes),
+                                     _modes(args.imu_modes), not args.stream_only), indent=2))
+
+
+def _modes(text: str) -> tuple[str, ...]:
+    return tuple(mode for mode in text.split(",") if mode)
 
 
 if __name__ == "__main__":
