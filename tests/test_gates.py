@@ -171,3 +171,27 @@ def test_four_leds_with_three_on_a_line_give_a_candidate_in_each_basin():
                              np.ones(4), True)
     distances = sorted(off(pose) for pose in closed_form_candidates(epoch, T_SHAPED_IMAGE))
     assert distances[0] < 0.1 and distances[-1] > 2.0
+
+
+def test_two_minima_share_the_covariance_by_their_laplace_masses():
+    """Equal costs and basins: ``C + d d^T / 2``; a far costlier other minimum: the reported
+    covariance alone; and the error of a pose reported at the wrong one of two equal minima has
+    a NEES of about 2 (inside the chi-square(6) band), where ``C + d d^T`` gave under 1."""
+    from scipy.stats import chi2
+
+    from qada_gtsam.per_epoch.epoch_gate import two_minima_covariance
+
+    rng = np.random.default_rng(8)
+    root = rng.normal(size=(6, 6))
+    covariance = root @ root.T * 1e-4 + np.eye(6) * 1e-5
+    difference = rng.normal(size=6)
+    even = two_minima_covariance(covariance, covariance, difference, (1.0, 1.0),
+                                 (covariance, covariance))
+    assert np.allclose(even, covariance + 0.5 * np.outer(difference, difference))
+    lopsided = two_minima_covariance(covariance, covariance, difference, (1.0, 80.0),
+                                     (covariance, covariance))
+    assert np.allclose(lopsided, covariance, rtol=1e-9, atol=0)
+    nees = difference @ np.linalg.solve(even, difference)
+    assert abs(nees - 2.0) < 0.01 and chi2.ppf(0.025, 6) < nees
+    bound = covariance + np.outer(difference, difference)
+    assert difference @ np.linalg.solve(bound, difference) < 1.0

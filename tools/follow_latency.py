@@ -15,7 +15,7 @@ line in the TUM file, measured end to end with three actors.
 
 The latency of an epoch is the second time minus the first (both ``time.time()`` on one
 machine; the 1 ms polling adds at most 1 ms). Printed: the median and p99 over the epochs with a
-pose (all, and after the trackers' start-up, :data:`STARTUP_S`), the five slowest, and
+pose (all, and after the trackers' start-up, :func:`startup_s`), the five slowest, and
 OpenCV's SQPnP rate timed before and after in the same sitting
 (:func:`~qada_gtsam.benchmarks.long_logs.sqpnp_yardstick`), so that the times can be compared
 across machines. Afterwards the offline ``qada track`` of the finished file is run and its poses
@@ -43,6 +43,20 @@ from qada_gtsam.benchmarks.timing import sqpnp_rate
 #: for their first second (:mod:`~qada_gtsam.online.settle`), the last solve about 0.2 s, and
 #: the epochs that queue behind it drain within the next 0.1 s; the EKF has no such start.
 STARTUP_S = 1.5
+#: With the IMU, ISAM2 and the fixed-lag smoother hold their first
+#: :data:`~qada_gtsam.inertial.graph.WARMUP_S` of epochs for the warm-up's batch solve and
+#: publish them at its end (:mod:`~qada_gtsam.inertial.graph_engine`); this much more is left
+#: for that solve and the epochs queued behind it.
+IMU_WARMUP_MARGIN_S = 0.5
+
+
+def startup_s(mode: str, imu: bool) -> float:
+    """The start-up left out of the second latency figure, s of log after the first pose."""
+    if imu and mode != "ekf":
+        from qada_gtsam.inertial.graph import WARMUP_S
+
+        return WARMUP_S + IMU_WARMUP_MARGIN_S
+    return STARTUP_S
 
 
 def _stamp_ns(text: str) -> int:
@@ -68,7 +82,7 @@ def measure(duration_s: float = 10.0, mode: str = "ekf", chunk_size: int | None 
         Where the files go (default: a temporary folder, removed afterwards).
     imu : bool
         Record the shipped 200 Hz MEMS IMU's samples beside the RSS and follow with ``--imu``
-        (the inertial EKF: ``mode`` must be ``ekf``).
+        (the inertial EKF, or ISAM2 and the fixed-lag smoother on the inertial graph).
     """
     from qada_gtsam.config import save_led_map, save_receiver
     from qada_gtsam.simulated_logs import office_circle_log
@@ -141,12 +155,13 @@ def measure(duration_s: float = 10.0, mode: str = "ekf", chunk_size: int | None 
                     np.abs(a.world_R_rx - b.world_R_rx).max())) if same else float("nan")
     stamps = np.array(sorted(seen), dtype=np.int64)
     latency = np.array([1e3 * (seen[stamp] - written[stamp]) for stamp in stamps])
-    after = (stamps - stamps[0]) * 1e-9 >= STARTUP_S
+    after = (stamps - stamps[0]) * 1e-9 >= startup_s(mode, imu)
     worst = np.argsort(latency)[-5:][::-1]
     return {"mode": mode + (" --imu" if imu else ""), "duration_s": duration_s,
             "chunk_size": chunk_size,
             "epochs_written": len(written), "poses": len(seen),
             "latency_ms": _spread(latency),
+            "startup_s": startup_s(mode, imu),
             "latency_after_startup_ms": _spread(latency[after]),
             "worst_ms_at_s": [(round(float(latency[i]), 1),
                                round(float((stamps[i] - stamps[0]) * 1e-9), 2)) for i in worst],
@@ -169,7 +184,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--chunk-size", type=int, default=None)
     parser.add_argument("--seed", type=int, default=3)
     parser.add_argument("--imu", action="store_true",
-                        help="record the shipped IMU too and follow with --imu (--mode ekf)")
+                        help="record the shipped IMU too and follow with --imu")
     args = parser.parse_args(argv)
     result = measure(args.duration_s, args.mode, args.chunk_size, args.seed, imu=args.imu)
     print(json.dumps(result, indent=2))

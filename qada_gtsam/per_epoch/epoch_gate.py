@@ -13,11 +13,13 @@ estimate, and gated so that no pose is reported outside the covariance that come
    without one no epoch is tested. An epoch whose covariance is singular (a rank-deficient
    information) is withheld too, counted with them.
 3. **A second minimum.** LEDs on one plane (a ceiling) admit a second pose that explains them
-   (the planar flip; OpenCV's IPPE returns both). Each epoch is solved again from every
-   closed-form candidate that lies beyond the estimate's 99.9% ellipsoid; where one converges
-   there, passes the consistency test and stays beyond the ellipsoid, the epoch is ambiguous:
-   the pose with the smaller cost is reported with a covariance that covers the other
-   (``C + d d^T``, ``d`` their difference in the tangent), counted.
+   (the planar flip; OpenCV's IPPE returns both, P3P's solutions of three LEDs where IPPE
+   cannot). Each epoch is solved again from every closed-form candidate that lies beyond the
+   estimate's 99.9% ellipsoid; where one converges there, passes the consistency test and stays
+   beyond the ellipsoid, the epoch is ambiguous, counted: the pose with the smaller cost is
+   reported, with the second moment of its error under the two minima's posterior
+   (:func:`two_minima_covariance`: ``p1 C1 + p2 (C2 + d d^T)``, each minimum's mass by Laplace's
+   approximation, ``d`` their difference in the tangent).
 4. **Second order.** Every reported estimate is moved by its Box bias and its covariance grown
    by the second-order term's (:mod:`~qada_gtsam.per_epoch.second_order_bias`: at 1 W the
    estimates lay 0.14 of a std too far along the boresight otherwise); an epoch whose bias
@@ -369,10 +371,45 @@ def _second_minima(epochs, weights_mu, poses, covariances, statistic, limits, no
         if not distinct_minimum(poses[row], informations[row], other):
             continue  # the same minimum
         ambiguous.add(row)
-        difference = poses[row].localCoordinates(other)
-        if other_statistic[position] < statistic[row]:  # report the better one
-            first = poses[row]
-            poses[row], covariances[row] = other, others.covariances[position]
-            difference = other.localCoordinates(first)
-        covariances[row] = covariances[row] + np.outer(difference, difference)
+        here = (poses[row], covariances[row], local_covariances.get(row, covariances[row]),
+                float(statistic[row]))
+        there = (other, others.covariances[position], others.covariances[position],
+                 float(other_statistic[position]))
+        if there[3] < here[3]:  # report the better one
+            here, there = there, here
+        poses[row] = here[0]
+        covariances[row] = two_minima_covariance(here[1], there[1],
+                                                 here[0].localCoordinates(there[0]),
+                                                 (here[3], there[3]), (here[2], there[2]))
     return len(ambiguous)
+
+
+def two_minima_covariance(reported: NDArray[np.float64], other: NDArray[np.float64],
+                          difference: NDArray[np.float64], costs: tuple[float, float],
+                          basins: tuple[NDArray[np.float64], NDArray[np.float64]]
+                          ) -> NDArray[np.float64]:
+    """The second moment about the reported minimum of a pose whose posterior has two minima:
+    ``p1 C1 + p2 (C2 + d d^T)``.
+
+    Each minimum's mass is Laplace's approximation, ``exp(-cost / 2) sqrt(det B)`` with its cost
+    (sum of squared whitened residuals) and its basin's covariance ``B``; ``C1`` and ``C2`` are
+    the covariances reported for each. ``C1 + d d^T`` (the bound when the other minimum is as
+    likely) put the error of an epoch reported at the wrong minimum at ``d^T (C + d d^T)^-1 d <
+    1``, below the chi-square band, and over-covered the others.
+
+    Parameters
+    ----------
+    reported, other : ndarray, shape (6, 6)
+        ``C1`` and ``C2`` (tangent ``[omega, v]``).
+    difference : ndarray, shape (6,)
+        ``d``: the other minimum in the reported one's tangent.
+    costs : tuple of float
+        The two minima's costs.
+    basins : tuple of ndarray (6, 6)
+        The covariances of their basins for the masses.
+    """
+    log_mass = np.array([-0.5 * cost + 0.5 * np.linalg.slogdet(basin)[1]
+                         for cost, basin in zip(costs, basins, strict=True)])
+    weight = np.exp(log_mass - log_mass.max())
+    weight /= weight.sum()
+    return weight[0] * reported + weight[1] * (other + np.outer(difference, difference))
