@@ -36,6 +36,7 @@ from qada_gtsam.imu.spec import ImuSpec
 from qada_gtsam.inertial.ekf_engine import InertialEkfEngine
 from qada_gtsam.intrinsics import Intrinsics
 from qada_gtsam.online.ekf import EkfEstimate
+from qada_gtsam.online.stream_results import StreamEstimate, gathered_sensitivities
 from qada_gtsam.online.streaming import StreamingTracker
 from qada_gtsam.online.update_clock import UpdateClock
 from qada_gtsam.per_epoch.noise_level import absolute_epochs
@@ -74,23 +75,13 @@ def run_inertial_ekf(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.i
     epochs = absolute_epochs(epochs, receiver, engine.k, causal=True)
     clock = UpdateClock(len(epochs))
     tracker = StreamingTracker(None, receiver, "ekf", clock=clock, engine=engine)
-    results = []
-    for kind, row in time_ordered(stamps, np.asarray(imu.stamps_ns, dtype=np.int64)
-                                  + engine.imu.offset_ns):
-        if kind == IMU_MESSAGE:
-            results += tracker.push_imu(int(imu.stamps_ns[row]), imu.angular_velocity[row],
-                                        imu.linear_acceleration[row])
-        else:
-            results += tracker.push_epoch(int(stamps[row]), epochs[row])
-    results += tracker.finish()
+    results = fed_in_time_order(tracker, epochs, stamps, imu, engine.imu.offset_ns)
     biases = np.full((len(epochs), 6), np.nan)
-    sensitivities = None if consider is None else np.full((len(epochs), 6, consider.size),
-                                                          np.nan)
     for result in results:
         if result.imu_biases is not None:
             biases[result.index] = result.imu_biases
-        if sensitivities is not None and result.parameter_sensitivity is not None:
-            sensitivities[result.index] = result.parameter_sensitivity
+    sensitivities = gathered_sensitivities(results, len(epochs),
+                                           None if consider is None else consider.size)
     return InertialEkfEstimate(stamps, [result.world_T_rx for result in results],
                                [result.covariance for result in results], clock.wall_ms,
                                engine.intrinsics(), biases=biases,
@@ -99,6 +90,23 @@ def run_inertial_ekf(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.i
                                cpu_ms_per_epoch=clock.cpu_ms,
                                parameter_sensitivities=sensitivities,
                                start_waited=tracker.counts.start_waited)
+
+
+def fed_in_time_order(tracker: StreamingTracker, epochs: Sequence[EpochObservation],
+                      stamps_ns: NDArray[np.int64], imu: ImuTrack, offset_ns: int
+                      ) -> list[StreamEstimate]:
+    """A finished log through a streaming tracker with an IMU engine: its epochs and IMU
+    samples pushed in the order a driver delivers them (:func:`time_ordered`, the IMU stamps
+    moved to the receiver clock by ``offset_ns``), then ``finish``; every estimate, in order."""
+    results = []
+    for kind, row in time_ordered(stamps_ns, np.asarray(imu.stamps_ns, dtype=np.int64)
+                                  + offset_ns):
+        if kind == IMU_MESSAGE:
+            results += tracker.push_imu(int(imu.stamps_ns[row]), imu.angular_velocity[row],
+                                        imu.linear_acceleration[row])
+        else:
+            results += tracker.push_epoch(int(stamps_ns[row]), epochs[row])
+    return results + tracker.finish()
 
 
 #: The kinds of :func:`time_ordered`'s messages.

@@ -186,6 +186,22 @@ class ImuBuffer:
         self._forces.popleft()
 
 
+class ImuIntake:
+    """An engine's IMU side: samples into its :class:`ImuBuffer` (``imu``)."""
+
+    imu: ImuBuffer
+
+    @property
+    def imu_newest_ns(self) -> int | None:
+        """The newest IMU sample in the receiver clock, ns."""
+        return self.imu.newest_ns
+
+    def push_imu(self, stamp_ns: int, angular_velocity: NDArray[np.float64],
+                 linear_acceleration: NDArray[np.float64]) -> str | None:
+        """One IMU sample (:meth:`ImuBuffer.push`)."""
+        return self.imu.push(stamp_ns, angular_velocity, linear_acceleration)
+
+
 class ClosedFormStart:
     """The inertial EKF's start: the first epoch with a closed-form pose from 4 or more LEDs
     (:func:`~qada_gtsam.per_epoch.estimate.tracking_start`), under the filter's initial
@@ -204,7 +220,7 @@ class ClosedFormStart:
             np.square(_INITIAL_STD), 3)))
 
 
-class InertialEkfEngine:
+class InertialEkfEngine(ImuIntake):
     """The inertial EKF of :mod:`~qada_gtsam.inertial.ekf` between epochs (module docstring).
 
     Parameters
@@ -238,16 +254,6 @@ class InertialEkfEngine:
     @property
     def tracking(self) -> bool:
         return self.state is not None
-
-    @property
-    def imu_newest_ns(self) -> int | None:
-        """The newest IMU sample in the receiver clock, ns."""
-        return self.imu.newest_ns
-
-    def push_imu(self, stamp_ns: int, angular_velocity: NDArray[np.float64],
-                 linear_acceleration: NDArray[np.float64]) -> str | None:
-        """One IMU sample (:meth:`ImuBuffer.push`)."""
-        return self.imu.push(stamp_ns, angular_velocity, linear_acceleration)
 
     def update(self, index: int, stamp_ns: int, dt_s: float | None, epoch: EpochObservation,
                start: StartCandidate | None) -> EngineUpdate:

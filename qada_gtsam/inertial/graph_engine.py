@@ -38,7 +38,7 @@ from qada_gtsam.epoch import EpochObservation
 from qada_gtsam.factors.motion import ConstantVelocityPrior, pose_key, velocity_key
 from qada_gtsam.factors.normdiff_factors import body_pose_factor, body_pose_intrinsics_factor
 from qada_gtsam.imu.spec import ImuSpec
-from qada_gtsam.inertial.ekf_engine import ClosedFormStart, ImuBuffer
+from qada_gtsam.inertial.ekf_engine import ClosedFormStart, ImuBuffer, ImuIntake
 from qada_gtsam.inertial.graph import (
     INTRINSICS_KEY,
     WARMUP_S,
@@ -62,7 +62,7 @@ from qada_gtsam.online.incremental import ISAM2_HORIZON_S, AnchoredIsam2, FixedL
 from qada_gtsam.per_epoch.start_gate import StartCandidate
 
 
-class InertialGraphEngine:
+class InertialGraphEngine(ImuIntake):
     """ISAM2 (``isam2``) or the fixed-lag smoother (``fixed-lag``) on the inertial graph between
     epochs (module docstring).
 
@@ -127,16 +127,6 @@ class InertialGraphEngine:
     def tracking(self) -> bool:
         """Whether it holds a start (a warm-up window or a started solver)."""
         return bool(self.window) or self.started is not None
-
-    @property
-    def imu_newest_ns(self) -> int | None:
-        """The newest IMU sample in the receiver clock, ns."""
-        return self.imu.newest_ns
-
-    def push_imu(self, stamp_ns: int, angular_velocity: NDArray[np.float64],
-                 linear_acceleration: NDArray[np.float64]) -> str | None:
-        """One IMU sample (:meth:`~qada_gtsam.inertial.ekf_engine.ImuBuffer.push`)."""
-        return self.imu.push(stamp_ns, angular_velocity, linear_acceleration)
 
     def _new_solver(self) -> AnchoredIsam2 | FixedLag:
         if self.mode == "isam2":

@@ -16,10 +16,11 @@ from qada_gtsam.config import ReceiverSpec
 from qada_gtsam.epoch import EpochObservation
 from qada_gtsam.factors.motion import ConstantVelocityPrior
 from qada_gtsam.imu.spec import ImuSpec
-from qada_gtsam.inertial.ekf import IMU_MESSAGE, time_ordered
+from qada_gtsam.inertial.ekf import fed_in_time_order
 from qada_gtsam.inertial.graph_engine import InertialGraphEngine
 from qada_gtsam.intrinsics import Intrinsics
 from qada_gtsam.online.graph_tracker import OnlineEstimate
+from qada_gtsam.online.stream_results import gathered_sensitivities
 from qada_gtsam.online.streaming import StreamingTracker
 from qada_gtsam.online.update_clock import UpdateClock
 from qada_gtsam.per_epoch.noise_level import absolute_epochs
@@ -74,21 +75,9 @@ def track_online_inertial(epochs: Sequence[EpochObservation], stamps_ns: NDArray
     clock = UpdateClock(len(epochs))
     tracker = StreamingTracker(None, receiver, mode, clock=clock, engine=engine,
                                covariances=covariances)
-    results = []
-    for kind, row in time_ordered(stamps, np.asarray(imu.stamps_ns, dtype=np.int64)
-                                  + engine.imu.offset_ns):
-        if kind == IMU_MESSAGE:
-            results += tracker.push_imu(int(imu.stamps_ns[row]), imu.angular_velocity[row],
-                                        imu.linear_acceleration[row])
-        else:
-            results += tracker.push_epoch(int(stamps[row]), epochs[row])
-    results += tracker.finish()
-    sensitivities = (np.full((len(epochs), 6, consider.size), np.nan)
-                     if consider is not None and covariances else None)
-    if sensitivities is not None:
-        for result in results:
-            if result.parameter_sensitivity is not None:
-                sensitivities[result.index] = result.parameter_sensitivity
+    results = fed_in_time_order(tracker, epochs, stamps, imu, engine.imu.offset_ns)
+    sensitivities = gathered_sensitivities(
+        results, len(epochs), consider.size if consider is not None and covariances else None)
     counts = tracker.counts
     return InertialOnlineEstimate(mode, stamps, [result.world_T_rx for result in results],
                                   [result.covariance for result in results],

@@ -52,6 +52,7 @@ from qada_gtsam.epoch import EpochObservation
 from qada_gtsam.factors.motion import ConstantVelocityPrior
 from qada_gtsam.intrinsics import Intrinsics
 from qada_gtsam.online.ekf_engine import GATE_ALPHA, UNCERTAIN_START_STD, EkfOptions
+from qada_gtsam.online.stream_results import gathered_sensitivities
 from qada_gtsam.online.streaming import StreamingTracker
 from qada_gtsam.online.update_clock import UpdateClock
 
@@ -111,12 +112,8 @@ def run_ekf(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64],
     for stamp, epoch in zip(stamps.tolist(), epochs, strict=True):
         results += tracker.push_epoch(stamp, epoch)
     results += tracker.finish()
-    sensitivities = None
-    if consider is not None:
-        sensitivities = np.full((len(epochs), 6, consider.size), np.nan)
-        for result in results:
-            if result.parameter_sensitivity is not None:
-                sensitivities[result.index] = result.parameter_sensitivity
+    sensitivities = gathered_sensitivities(results, len(epochs),
+                                           None if consider is None else consider.size)
     counts = tracker.counts
     return EkfEstimate(stamps, [result.world_T_rx for result in results],
                        [result.covariance for result in results], clock.wall_ms,

@@ -59,6 +59,7 @@ from qada_gtsam.graphs.rss_graph import Measurement, RssSettings
 from qada_gtsam.intrinsics import Intrinsics
 from qada_gtsam.online.graph_engine import ONLINE_MODES, GraphOptions
 from qada_gtsam.online.incremental import ISAM2_HORIZON_S
+from qada_gtsam.online.stream_results import gathered_sensitivities
 from qada_gtsam.online.streaming import StreamingTracker
 from qada_gtsam.online.update_clock import UpdateClock
 
@@ -168,12 +169,8 @@ def track_online(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64
     for stamp, epoch in zip(stamps.tolist(), epochs, strict=True):
         results += tracker.push_epoch(stamp, epoch)
     results += tracker.finish()
-    sensitivities = (np.full((len(epochs), 6, consider.size), np.nan)
-                     if consider is not None and covariances else None)
-    if sensitivities is not None:
-        for result in results:
-            if result.parameter_sensitivity is not None:
-                sensitivities[result.index] = result.parameter_sensitivity
+    sensitivities = gathered_sensitivities(
+        results, len(epochs), consider.size if consider is not None and covariances else None)
     counts = tracker.counts
     return OnlineEstimate(mode, stamps, [result.world_T_rx for result in results],
                           [result.covariance for result in results], tracker.final_poses(),

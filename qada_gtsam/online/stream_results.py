@@ -139,3 +139,17 @@ class StreamCounts:
         if self.unknown_led_ids:
             parts.append(f"unknown LED ids {list(self.unknown_led_ids[:10])}")
         return ", ".join(parts)
+
+
+def gathered_sensitivities(results: list[StreamEstimate], epochs: int, parameters: int | None
+                           ) -> NDArray[np.float64] | None:
+    """The parameter sensitivities of a finished log's estimates by epoch index, shape
+    (epochs, 6, parameters), NaN where an epoch has none; ``None`` without considered
+    parameters (``parameters`` is ``None``)."""
+    if parameters is None:
+        return None
+    sensitivities = np.full((epochs, 6, parameters), np.nan)
+    for result in results:
+        if result.parameter_sensitivity is not None:
+            sensitivities[result.index] = result.parameter_sensitivity
+    return sensitivities
