@@ -58,21 +58,44 @@ def _differences(results, poses, covariances) -> dict:
 BLOCK_S = 600.0
 
 
-def _update_time(results, stamps_ns: np.ndarray) -> dict:
-    """The stream's update time per second of log, its first and last minute's medians, and
-    the update time per second of log of every :data:`BLOCK_S` block."""
-    latency = np.array([result.latency_s for result in results])
+def _update_time(latency: np.ndarray, stamps_ns: np.ndarray) -> dict:
+    """The stream's update time per second of log (``latency`` (K,) s, NaN where untimed), its
+    first and last minute's medians, and the update time per second of log of every whole
+    :data:`BLOCK_S` block (the rest of the log joins the last)."""
     seconds = (stamps_ns - stamps_ns[0]) * 1e-9
     duration = float(seconds[-1] - seconds[0]) or 1.0
     first, last = seconds < 60.0, seconds >= seconds[-1] - 60.0
     timed = np.isfinite(latency)
-    block = (seconds // BLOCK_S).astype(int)
+    blocks = max(1, int(duration // BLOCK_S))
+    block = np.minimum(seconds // BLOCK_S, blocks - 1).astype(int)
     return {"update_s_per_log_s": float(np.nansum(latency) / duration),
             "first_minute_median_ms": float(np.median(latency[first & timed]) * 1e3),
             "last_minute_median_ms": float(np.median(latency[last & timed]) * 1e3),
             "blocks_update_s_per_log_s": [
                 float(np.nansum(latency[block == b]) / max(np.ptp(seconds[block == b]), 1e-9))
-                for b in range(int(block.max()) + 1)]}
+                for b in range(blocks)]}
+
+
+class _Kept:
+    """A stream's estimates (to compare with the offline run) or only their latencies (so
+    that the resident memory measures the tracker, not the results)."""
+
+    def __init__(self, estimates: bool) -> None:
+        self.results: list = []
+        self.latencies: list[float] = []
+        self.estimates = estimates
+
+    def add(self, estimates: list) -> None:
+        if self.estimates:
+            self.results += estimates
+        else:
+            self.latencies += [estimate.latency_s for estimate in estimates]
+
+    def latency(self) -> np.ndarray:
+        """Each epoch's update latency, s (NaN where untimed)."""
+        if self.estimates:
+            return np.array([estimate.latency_s for estimate in self.results])
+        return np.array(self.latencies)
 
 
 def _resident_mb() -> float:
@@ -104,11 +127,12 @@ def stream_equality(duration_s: float = 300.0, seed: int = 0,
     for mode in modes:
         tracker = streaming_tracker(simulated.led_map, receiver, mode=mode,
                                     noise_level=data.noise_level)
-        results, before = [], _resident_mb()
+        kept, before = _Kept(offline), _resident_mb()
         for message in rss:
-            results += tracker.push_rss(message.stamp_ns, message.led_ids, message.rss)
-        results += tracker.finish()
-        out[mode] = {**_update_time(results, data.stamps_ns),
+            kept.add(tracker.push_rss(message.stamp_ns, message.led_ids, message.rss))
+        kept.add(tracker.finish())
+        results = kept.results
+        out[mode] = {**_update_time(kept.latency(), data.stamps_ns),
                      "resident_mb_before_after": [before, _resident_mb()]}
         if offline:
             track = track_log(data, receiver, mode=mode, with_fit=False)
@@ -120,15 +144,16 @@ def stream_equality(duration_s: float = 300.0, seed: int = 0,
     for mode in imu_modes:
         tracker = streaming_tracker(simulated.led_map, receiver, mode=mode, imu=spec,
                                     noise_level=data.noise_level)
-        results, before = [], _resident_mb()
+        kept, before = _Kept(offline), _resident_mb()
         for kind, row in order:
             if kind == IMU_MESSAGE:
-                results += tracker.push_imu(int(imu.stamps_ns[row]), imu.angular_velocity[row],
-                                            imu.linear_acceleration[row])
+                kept.add(tracker.push_imu(int(imu.stamps_ns[row]), imu.angular_velocity[row],
+                                          imu.linear_acceleration[row]))
             else:
-                results += tracker.push_rss(rss[row].stamp_ns, rss[row].led_ids, rss[row].rss)
-        results += tracker.finish()
-        out[f"{mode} --imu"] = {**_update_time(results, data.stamps_ns),
+                kept.add(tracker.push_rss(rss[row].stamp_ns, rss[row].led_ids, rss[row].rss))
+        kept.add(tracker.finish())
+        results = kept.results
+        out[f"{mode} --imu"] = {**_update_time(kept.latency(), data.stamps_ns),
                                 "resident_mb_before_after": [before, _resident_mb()],
                                 "imu_samples": len(imu.stamps_ns),
                                 "summary": tracker.counts.summary()}
