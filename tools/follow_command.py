@@ -4,7 +4,7 @@ The loop around the streaming tracker (:class:`~qada_gtsam.online.streaming.Stre
 built by :func:`~qada_gtsam.pipelines.track.streaming_tracker` with ``qada track``'s options):
 every :data:`POLL_S` the recording is read on (:class:`~qada_gtsam.tools.bags.follow.
 McapFollower`: every record that has become whole), each RSS message is pushed (and with
-``--imu``, each IMU sample of ``--imu-topic``, to the inertial EKF), and each pose
+``--imu``, each IMU sample of ``--imu-topic``, to the inertial tracker), and each pose
 goes to the TUM file and its covariance sidecar at once (:class:`~qada_gtsam.tools.
 trajectory_files.TumStream`, one whole line per write). It ends when the recording's data end
 record is read, after ``--idle-timeout`` seconds in which the file did not grow, or at Ctrl-C
