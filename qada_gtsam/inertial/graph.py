@@ -105,9 +105,9 @@ def prepared(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64],
             motion or ConstantVelocityPrior())
 
 
-def _qada_factors(epochs, receiver: ReceiverSpec, k, imu_T_rx: gtsam.Pose3,
-                  offset: int = 0, weights_at: Sequence[gtsam.Pose3] | None = None,
-                  consider: ParameterUncertainty | None = None) -> gtsam.NonlinearFactorGraph:
+def qada_factors(epochs, receiver: ReceiverSpec, k, imu_T_rx: gtsam.Pose3,
+                 offset: int = 0, weights_at: Sequence[gtsam.Pose3] | None = None,
+                 consider: ParameterUncertainty | None = None) -> gtsam.NonlinearFactorGraph:
     """The QADA factors on the IMU poses of ``epochs`` (keys from index ``offset``), weighted
     at the receiver poses ``weights_at`` (:func:`predicted_model`; default: at the measured
     ``t``); with ``consider`` on the parameters' variable too (:data:`INTRINSICS_KEY`)."""
@@ -221,7 +221,7 @@ def smooth_inertial(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.in
     for _ in range(SOLVES):  # LEDs and weights at the last solution (or the start)
         at = [result.atPose3(pose_key(i)).compose(imu_T_rx) for i in range(len(epochs))]
         clear, dark_dropped = clear_epochs(epochs, stamps, at, k, receiver.aperture_radius)
-        graph = _qada_factors(clear, receiver, k, imu_T_rx, weights_at=at)
+        graph = qada_factors(clear, receiver, k, imu_T_rx, weights_at=at)
         graph.push_back(imu_graph)
         result, passed, converged, reason = optimize(graph, result, max_iterations)
         iterations += passed
@@ -233,7 +233,7 @@ def smooth_inertial(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.in
         covariances = [adjoint @ marginals.marginalCovariance(pose_key(i)) @ adjoint.T
                        for i in range(len(epochs))]
         if consider is not None:  # the same graph with the parameters a variable, linearized
-            with_parameters = _qada_factors(clear, receiver, k, imu_T_rx, weights_at=at,
+            with_parameters = qada_factors(clear, receiver, k, imu_T_rx, weights_at=at,
                                             consider=consider)
             with_parameters.push_back(imu_graph)
             at_solution = gtsam.Values(result)

@@ -42,9 +42,9 @@ from qada_gtsam.inertial.ekf_engine import ClosedFormStart, ImuBuffer, ImuIntake
 from qada_gtsam.inertial.graph import (
     INTRINSICS_KEY,
     WARMUP_S,
-    _qada_factors,
     optimize,
     predicted_model,
+    qada_factors,
     start_values,
 )
 from qada_gtsam.inertial.preintegration import (
@@ -303,7 +303,7 @@ def warm_up(solver, window: Sequence[EpochObservation], stamps: NDArray[np.int64
         pin.add(gtsam.PriorFactorVector(INTRINSICS_KEY, consider.selection.start(),
                                         gtsam.noiseModel.Gaussian.Covariance(
                                             consider.pinned_covariance())))
-    graph = _qada_factors(window, receiver, k, imu_T_rx, first, consider=consider)
+    graph = qada_factors(window, receiver, k, imu_T_rx, first, consider=consider)
     graph.push_back(inertial_factors(intervals, spec, stamps, motion, first))
     graph.push_back(pin)
     local = start_values(window, stamps, receiver, intrinsics, imu_T_rx.inverse(), len(window))
@@ -319,7 +319,7 @@ def warm_up(solver, window: Sequence[EpochObservation], stamps: NDArray[np.int64
           for offset in range(len(window))]
     window = [guard.clear(epoch, stamp * 1e-9, pose)
               for epoch, stamp, pose in zip(window, stamps, at, strict=True)]
-    graph = _qada_factors(window, receiver, k, imu_T_rx, first, weights_at=at,  # there again
+    graph = qada_factors(window, receiver, k, imu_T_rx, first, weights_at=at,  # there again
                           consider=consider)
     graph.push_back(inertial_factors(intervals, spec, stamps, motion, first))
     graph.push_back(pin)
