@@ -141,8 +141,12 @@ def test_an_imu_that_stops_holds_an_epoch_at_most_a_second_and_the_stream_goes_o
     assert counts.imu_waits_exceeded > 0
     if mode == "ekf":
         assert max(lateness) <= IMU_WAIT_NS
-    else:  # the warm-up's window comes at its end, 2 s; then no more than the wait
-        assert max(lateness[len(lateness) // 2:]) <= IMU_WAIT_NS
+    else:  # the warm-up's window comes at its end (up to WARMUP_S late); then the wait
+        window_end = results[0].stamp_ns + round(WARMUP_S * 1e9)
+        after = [late for late, result in zip(lateness, results[:len(lateness)], strict=True)
+                 if result.stamp_ns >= window_end]
+        assert len(after) > len(results) // 2 and max(after) <= IMU_WAIT_NS
+        assert max(lateness) <= round(WARMUP_S * 1e9) + IMU_WAIT_NS
         assert tracker.engine.uncovered > 0
     assert all(result.world_T_rx is not None for result in results[-50:])
 

@@ -25,6 +25,7 @@ import numpy as np
 from qada_gtsam.benchmarks.inertial import sample_imu
 from qada_gtsam.benchmarks.timing import sqpnp_rate
 from qada_gtsam.inertial.ekf import IMU_MESSAGE, time_ordered
+from qada_gtsam.online.streaming import STREAM_MODES
 from qada_gtsam.pipelines.track import streaming_tracker, track_log, track_log_inertial
 from qada_gtsam.rss_log import log_epochs
 from qada_gtsam.simulated_logs import office_circle_log
@@ -169,19 +170,25 @@ def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--duration-s", type=float, default=300.0)
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--modes", default="isam2,fixed-lag,ekf",
+    parser.add_argument("--modes", default="isam2,fixed-lag,ekf", type=_modes,
                         help="modes without the IMU (comma-separated; empty: none)")
-    parser.add_argument("--imu-modes", default="isam2,fixed-lag,ekf",
+    parser.add_argument("--imu-modes", default="isam2,fixed-lag,ekf", type=_modes,
                         help="modes with the IMU (comma-separated; empty: none)")
     parser.add_argument("--stream-only", action="store_true",
                         help="run only the streams (an hour's update time and memory)")
     args = parser.parse_args(argv)
-    print(json.dumps(stream_equality(args.duration_s, args.seed, _modes(args.modes),
-                                     _modes(args.imu_modes), not args.stream_only), indent=2))
+    print(json.dumps(stream_equality(args.duration_s, args.seed, args.modes, args.imu_modes,
+                                     not args.stream_only), indent=2))
 
 
 def _modes(text: str) -> tuple[str, ...]:
-    return tuple(mode for mode in text.split(",") if mode)
+    """Comma-separated streaming modes (empty: none)."""
+    modes = tuple(mode for mode in text.split(",") if mode)
+    unknown = sorted(set(modes) - set(STREAM_MODES))
+    if unknown:
+        raise argparse.ArgumentTypeError(f"unknown mode(s) {', '.join(unknown)}: give "
+                                         f"{', '.join(STREAM_MODES)}")
+    return modes
 
 
 if __name__ == "__main__":

@@ -166,7 +166,8 @@ class InertialGraphEngine(ImuIntake):
         window, self.window = self.window, []
         indices = [index for index, _, _ in window]
         stamps = np.array([stamp for _, stamp, _ in window], dtype=np.int64)
-        intervals = ImuIntervals([self._steps(a, b)
+        samples = self.imu.arrays()  # once for the window's intervals
+        intervals = ImuIntervals([interval_steps(*samples, a, b, self.spec)
                                   for a, b in pairwise(stamps.tolist())])
         self.uncovered += intervals.uncovered
         try:
