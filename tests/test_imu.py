@@ -192,8 +192,12 @@ def test_qada_simulate_and_track_with_an_imu(tmp_path, capsys):
         assert qada("track", bag, *common, "--imu", imu_file, "--mode", mode, "-o",
                     tmp_path / f"{mode}.tum") == 0
         assert "LED observations left out" in capsys.readouterr().out
-    for refused in (["--mode", "epoch"], ["--motion", "random-walk"], ["--solver", "graph"],
-                    ["--robust", "huber"]):
+    assert qada("track", bag, *common, "--imu", imu_file, "--solver", "graph", "-o",
+                tmp_path / "graph.tum") == 0  # GTSAM's graph, the reference: the same poses
+    batched, graph = (np.loadtxt(tmp_path / name) for name in ("t.tum", "graph.tum"))
+    np.testing.assert_allclose(batched[:, 1:4], graph[:, 1:4], atol=1e-6)
+    for refused in (["--mode", "epoch"], ["--motion", "random-walk"],
+                    ["--mode", "isam2", "--solver", "graph"], ["--robust", "huber"]):
         assert qada("track", bag, *common, "--imu", imu_file, *refused, "-o",
                     tmp_path / "e.tum") == 2
     assert qada("simulate", "paper_office", "-o", tmp_path / "plain", "--duration-s", "2") == 0

@@ -34,3 +34,13 @@ def test_log_keeps_a_stacks_shape():
     rotations = np.stack([gtsam.Rot3.Expmap(np.array([0.1 * i, -0.2, 0.3])).matrix()
                           for i in range(6)]).reshape(2, 3, 3, 3)
     assert so3.log(rotations).shape == (2, 3, 3)
+
+
+@settings(max_examples=200, deadline=None)
+@given(_axis, st.one_of(st.floats(0.0, 1e-6), st.floats(1e-6, 1e-3), st.floats(1e-3, 3.0)))
+def test_exp_derivative_is_gtsams_and_inverts_the_log_derivative(axis, angle):
+    """``J_r`` as ``Rot3.ExpmapDerivative``, and ``J_r J_r^-1 = I``, at tiny and large angles."""
+    omega = np.asarray(axis) / np.linalg.norm(axis) * angle
+    got = so3.exp_derivative(omega[None])[0]
+    np.testing.assert_allclose(got, gtsam.Rot3.ExpmapDerivative(omega), atol=1e-12)
+    np.testing.assert_allclose(got @ so3.log_derivative(omega[None])[0], np.eye(3), atol=1e-10)

@@ -246,8 +246,9 @@ def track(
     gain_prior: measurement_cli.GainPriorOption = None,
     rss_topic: RssTopicOption = "/qada/rss",
     solver: Annotated[Solver, typer.Option(
-        help="Smoother of --mode smooth: auto (the batched one wherever it applies), batched, "
-             "or graph (the GTSAM factor graph, the reference; 10 ms per epoch and more).")
+        help="Smoother of --mode smooth (with --imu too): auto (the batched one wherever it "
+             "applies), batched, or graph (the GTSAM factor graph, the reference; 10 ms per "
+             "epoch and more).")
     ] = Solver.AUTO,
     refine_map: Annotated[bool, typer.Option(
         "--refine-map", help="With --mode smooth: estimate the LED positions along (as qada "
@@ -306,12 +307,12 @@ def track(
                                 measurement=measurement, rss=rss)
     refined_path = output.with_name(output.stem + ".refined-leds.yaml")
     if imu is not None and (mode == "epoch" or refine_map or robust != "none"
-                            or measurement != "normdiff" or solver != "auto"
+                            or measurement != "normdiff"
                             or motion != "constant-velocity" or weighting != "sigma"):
         raise ValueError("--imu serves --mode smooth, isam2, fixed-lag (GTSAM's preintegrated "
                          "IMU factors) and ekf (the inertial EKF) with the normalized "
-                         "differences and sigma weighting, without --robust, --refine-map, "
-                         "--solver or --motion (the IMU replaces the motion prior)")
+                         "differences and sigma weighting, without --robust, --refine-map "
+                         "or --motion (the IMU replaces the motion prior)")
     if refine_map:
         _check_refine_map(mode, motion, weighting, robust, measurement, solver)
     for target in (output, covariance_path(output), *([refined_path] if refine_map else [])):
@@ -328,7 +329,7 @@ def track(
                 raise ValueError(f"{bag} has no IMU messages on {imu_topic}: give the topic with "
                                  "--imu-topic, or track without --imu")
             result = track_log_inertial(data, log.imu, spec, load_imu(imu), mode=mode,
-                                        lag_s=lag_s, with_fit=False)
+                                        lag_s=lag_s, with_fit=False, solver=solver)
         elif refine_map:
             from qada_gtsam.config import write_yaml
             from qada_gtsam.pipelines.survey import refined_map_document, track_refining_map

@@ -298,11 +298,14 @@ def weights_mu_at(epoch: EpochObservation, world_T_rx: gtsam.Pose3 | None,
 
 def at_reference(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64],
                  poses: Sequence[gtsam.Pose3 | None], theta: NDArray[np.float64],
-                 aperture_radius: float, noise_correlation: float
+                 aperture_radius: float, noise_correlation: float | None,
+                 margin_stds: float = CORRECTED_MARGIN_STDS
                  ) -> tuple[list[EpochObservation], list[NDArray[np.float64] | None], int]:
     """Every epoch with its LEDs clear of the dark rule at its reference pose and corrected for
     the rule's selection (:meth:`DarkRuleGuard.corrected`), and the ``mu`` of its weights there
-    (:func:`weights_mu_at`).
+    (:func:`weights_mu_at`). With ``noise_correlation`` ``None``, uncorrected, as a
+    :class:`DarkRuleGuard` without one (the IMU trackers', with ``margin_stds``
+    :data:`DARK_RULE_MARGIN_STDS`: :func:`clear_epochs` and :func:`weights_mu_at`).
 
     Returns
     -------
@@ -314,9 +317,9 @@ def at_reference(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64
     """
     if all(epoch.luminaires is None for epoch in epochs):
         return _at_reference_batched(epochs, stamps_ns, poses, theta, aperture_radius,
-                                     noise_correlation)
+                                     noise_correlation, margin_stds)
     kept, dropped = clear_epochs(epochs, stamps_ns, poses, theta, aperture_radius,
-                                 CORRECTED_MARGIN_STDS, noise_correlation)
+                                 margin_stds, noise_correlation)
     weights = [weights_mu_at(epoch, pose, theta, aperture_radius)
                for epoch, pose in zip(kept, poses, strict=True)]
     return kept, weights, dropped
@@ -324,7 +327,8 @@ def at_reference(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64
 
 def _at_reference_batched(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64],
                           poses: Sequence[gtsam.Pose3 | None], theta: NDArray[np.float64],
-                          aperture_radius: float, noise_correlation: float
+                          aperture_radius: float, noise_correlation: float | None,
+                          margin_stds: float
                           ) -> tuple[list[EpochObservation], list[NDArray[np.float64] | None],
                                      int]:
     """:func:`at_reference` for point sources, vectorized over the log's (epoch, LED) rows: the
@@ -373,10 +377,12 @@ def _at_reference_batched(epochs: Sequence[EpochObservation], stamps_ns: NDArray
                           else epoch.raw.noise_std for epoch in epochs])[rows]
         rule = np.array([0.0 if epoch.raw is None else epoch.raw.dark_rule_stds
                          for epoch in epochs])[rows]
-        level = (rule + CORRECTED_MARGIN_STDS) * sigma
+        level = (rule + margin_stds) * sigma
         weakest = np.min(np.where(np.isnan(expected), np.inf, expected), axis=1)
-        shift = truncation_shift(expected, rule, sigma)
-        corrected_rss, corrected_t, lit = _corrected_rss(rss, t, shift, noise_correlation)
+        lit = np.ones(rows.size, dtype=bool)
+        if noise_correlation is not None:
+            shift = truncation_shift(expected, rule, sigma)
+            corrected_rss, corrected_t, lit = _corrected_rss(rss, t, shift, noise_correlation)
         keep = ~(with_rss & posed & ((weakest < level) | ~lit))
     bounds = np.concatenate([[0], np.cumsum(sizes)])
     kept, weights = [], []
@@ -387,7 +393,7 @@ def _at_reference_batched(epochs: Sequence[EpochObservation], stamps_ns: NDArray
             weights.append(None)
             continue
         mask = keep[start:end]
-        if epoch.raw is not None and raw[index]:
+        if corrected_rss is not None and epoch.raw is not None and raw[index]:
             epoch = replace(epoch, t=corrected_t[start:end],
                             raw=replace(epoch.raw, rss=corrected_rss[start:end]))
         kept.append(epoch if mask.all() else epoch.subset(np.flatnonzero(mask)))

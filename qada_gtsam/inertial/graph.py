@@ -65,6 +65,8 @@ WARMUP_S = 2.0
 #: poses (the first at the constant-velocity smoother's, centimetres off at 1 W): weights and
 #: selection from the measured ``t`` would move with its noise (:class:`NormDiffModel`).
 SOLVES = 2
+#: The inertial smoother's solvers (:func:`smooth_inertial`).
+SOLVERS = ("auto", "batched", "graph")
 
 
 @dataclass(frozen=True)
@@ -148,12 +150,20 @@ def optimize(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values, max_iterat
             "converged" if converged else f"no convergence in {max_iterations} iterations")
 
 
-def start_values(epochs, stamps_ns, receiver, intrinsics, rx_T_imu: gtsam.Pose3,
-                  count: int) -> gtsam.Values:
-    """Where the inertial graph starts: the constant-velocity smoother's poses and velocities
-    (the IMU's at the lever arm, to first order the receiver's), zero biases. From the per-epoch
+def start_states(epochs, stamps_ns, receiver, intrinsics, rx_T_imu: gtsam.Pose3,
+                 count: int) -> tuple[list[gtsam.Pose3], NDArray[np.float64]]:
+    """Where the inertial smoothers start: the constant-velocity smoother's poses and velocities
+    (the IMU's at the lever arm, to first order the receiver's; biases zero). From the per-epoch
     poses instead, 2 of 10 logs at 1 W converged to a wrong solution (the epochs' closed forms are
-    off by decimetres there, and a blackout holds them)."""
+    off by decimetres there, and a blackout holds them).
+
+    Returns
+    -------
+    bodies : list of gtsam.Pose3
+        ``world_T_imu`` per epoch.
+    velocities : ndarray, shape (K, 3)
+        m/s.
+    """
     from qada_gtsam.smoothing.trajectory import smooth_trajectory
 
     smoothed = smooth_trajectory(epochs, stamps_ns, receiver, intrinsics=intrinsics,
@@ -161,6 +171,13 @@ def start_values(epochs, stamps_ns, receiver, intrinsics, rx_T_imu: gtsam.Pose3,
     bodies = [pose.compose(rx_T_imu) for pose in smoothed.poses]
     velocities = (np.asarray(smoothed.velocities) if smoothed.velocities is not None
                   else np.zeros((count, 3)))
+    return bodies, velocities
+
+
+def start_values(epochs, stamps_ns, receiver, intrinsics, rx_T_imu: gtsam.Pose3,
+                 count: int) -> gtsam.Values:
+    """:func:`start_states` as the graph's values, with zero biases."""
+    bodies, velocities = start_states(epochs, stamps_ns, receiver, intrinsics, rx_T_imu, count)
     values = gtsam.Values()
     for index, body in enumerate(bodies):
         values.insert(pose_key(index), body)
@@ -175,7 +192,8 @@ def smooth_inertial(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.in
                     motion: ConstantVelocityPrior | None = None, max_iterations: int = 50,
                     pose_covariances: bool = True,
                     intervals: ImuIntervals | None = None,
-                    consider: ParameterUncertainty | None = None) -> InertialTrack:
+                    consider: ParameterUncertainty | None = None,
+                    solver: str = "auto") -> InertialTrack:
     """Smooth a log with its IMU (module docstring).
 
     Parameters
@@ -200,6 +218,10 @@ def smooth_inertial(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.in
         The receiver file's parameter covariance, carried into the poses' covariances with the
         parameters held at the file's values (``C + S P S^T``, ``S`` from the graph linearized
         with them as a variable: :func:`~qada_gtsam.assessment.consider.graph_sensitivities`).
+    solver : {"auto", "batched", "graph"}
+        ``batched``: the same problem solved in numpy batches with a banded Cholesky, linear in
+        the log (:mod:`~qada_gtsam.inertial.banded`; point sources only); ``graph``: GTSAM's
+        graph and optimizer, the reference; ``auto``: batched wherever it applies.
 
     Returns
     -------
@@ -215,6 +237,20 @@ def smooth_inertial(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.in
     if intervals is None:
         validation = validate_imu(imu, spec.update_rate, MAX_IMU_GAP_SAMPLES)
         intervals = imu_intervals(validation.track, spec, stamps)
+    if solver not in SOLVERS:
+        raise ValueError(f"solver must be one of {', '.join(SOLVERS)}, got {solver!r}")
+    point_sources = all(epoch.luminaires is None for epoch in epochs)
+    if solver == "batched" and not point_sources:
+        raise ValueError("the banded inertial smoother models point sources and the map gives "
+                         "luminaire radii: use --solver graph (or auto)")
+    if solver != "graph" and point_sources:
+        from qada_gtsam.inertial.banded import smooth_banded
+
+        return smooth_banded(epochs, stamps, receiver, k, intervals, spec, motion,
+                             start_states(epochs, stamps, receiver, intrinsics, rx_T_imu,
+                                          len(epochs)),
+                             max_iterations=max_iterations, pose_covariances=pose_covariances,
+                             consider=consider, validation=validation)
     result = start_values(epochs, stamps, receiver, intrinsics, rx_T_imu, len(epochs))
     imu_graph = inertial_factors(intervals, spec, stamps, motion)
     iterations = 0

@@ -28,6 +28,14 @@ MAX_IMU_GAP_SAMPLES = 3.0
 #: office circle, a noise-free stream drifted 6-9 mm in 2 s, an error above the MEMS noise that
 #: made the trackers overconfident; linear interpolation and 4 steps cut it fourfold.
 SUBSTEPS = 4
+#: The ``CombinedImuFactor``'s error: rotation, position and velocity each in the frame of the
+#: later state (Forster et al.'s residual, GTSAM's before 4.3), not GTSAM 4.3's default, the
+#: logarithm of the relative extended pose, which couples position and velocity errors to the
+#: rotation's at second order. The two agree to first order; the component-wise error has the
+#: closed-form Jacobians of :mod:`~qada_gtsam.inertial.preintegrated`, which the banded smoother
+#: evaluates for every interval at once (tested against GTSAM's factor in this mode). Prediction
+#: and covariance do not depend on it.
+ERROR_MODE = gtsam.ImuFactorErrorMode.ComponentWise
 #: Std of the first epoch's velocity prior, m/s (weak: the data fix it).
 INITIAL_SPEED_STD = 1.0
 
@@ -38,8 +46,10 @@ def bias_key(index: int) -> int:
 
 
 def preintegration_parameters(spec: ImuSpec) -> gtsam.PreintegrationCombinedParams:
-    """GTSAM's parameters for the file: gravity along -z, continuous-time noise densities."""
+    """GTSAM's parameters for the file: gravity along -z, continuous-time noise densities, and
+    the factor's error component-wise (:data:`ERROR_MODE`)."""
     params = gtsam.PreintegrationCombinedParams.MakeSharedU(spec.gravity)
+    params.setImuFactorErrorMode(ERROR_MODE)
     params.setGyroscopeCovariance(spec.gyroscope_noise_density**2 * np.eye(3))
     params.setAccelerometerCovariance(spec.accelerometer_noise_density**2 * np.eye(3))
     params.setIntegrationCovariance(1e-10 * np.eye(3))

@@ -65,3 +65,15 @@ def log_derivative(omega: NDArray[np.float64]) -> NDArray[np.float64]:
     coefficient = np.where(small, 1.0 / 12.0 + angle**2 / 720.0,
                            1.0 / safe**2 - (1.0 + np.cos(safe)) / (2.0 * safe * np.sin(safe)))
     return np.eye(3) + 0.5 * w + coefficient[..., None, None] * (w @ w)
+
+
+def exp_derivative(omega: NDArray[np.float64]) -> NDArray[np.float64]:
+    """The right Jacobian ``J_r(omega)`` of the exponential (GTSAM's ``Rot3.ExpmapDerivative``):
+    ``Exp(omega + d) = Exp(omega) Exp(J_r d)`` to first order, shape (B, 3, 3)."""
+    angle = np.linalg.norm(omega, axis=-1)
+    w = skew(omega)
+    small = angle < _SMALL_ANGLE
+    safe = np.where(small, 1.0, angle)
+    first = np.where(small, 0.5 - angle**2 / 24.0, (1.0 - np.cos(safe)) / safe**2)
+    second = np.where(small, 1.0 / 6.0 - angle**2 / 120.0, (safe - np.sin(safe)) / safe**3)
+    return np.eye(3) - first[..., None, None] * w + second[..., None, None] * (w @ w)

@@ -397,10 +397,11 @@ def _pose_fit(data: LogEpochs, receiver: ReceiverSpec, poses: list[gtsam.Pose3 |
 
 def track_log_inertial(data: LogEpochs, imu: ImuTrack, receiver: ReceiverSpec, spec: ImuSpec, *,
                        mode: str = "smooth", lag_s: float = 1.0,
-                       intrinsics: Intrinsics | None = None, with_fit: bool = True) -> LogTrack:
+                       intrinsics: Intrinsics | None = None, with_fit: bool = True,
+                       solver: str = "auto") -> LogTrack:
     """``qada track --imu``: the IMU replaces the motion prior. ``smooth``: the batch smoother
     with GTSAM's preintegrated IMU factors
-    (:func:`~qada_gtsam.inertial.graph.smooth_inertial`); ``isam2`` and ``fixed-lag``: the
+    (:func:`~qada_gtsam.inertial.graph.smooth_inertial`, its ``solver``); ``isam2`` and ``fixed-lag``: the
     same graph tracked online; ``ekf``: the inertial error-state EKF. Then the fit test (unless
     ``with_fit=False``). The receiver file's parameter covariance enters the poses' as in
     :func:`track_log`. The stream is validated and its integration intervals planned once,
@@ -426,7 +427,7 @@ def track_log_inertial(data: LogEpochs, imu: ImuTrack, receiver: ReceiverSpec, s
     if mode == "smooth":
         result = smooth_inertial(data.epochs, data.stamps_ns, receiver, validation.track, spec,
                                  intrinsics=intrinsics, intervals=intervals,
-                                 consider=uncertainty)
+                                 consider=uncertainty, solver=solver)
         poses, covariances = list(result.poses), list(result.pose_covariances)
         stopped = None if result.converged else result.reason
     elif mode == "ekf":

@@ -51,8 +51,6 @@ from qada_gtsam.per_epoch.result import MIN_LEDS_FOR_POSE
 CHUNK_EPOCHS = 8192
 #: Unknowns per epoch: the pose's tangent ``[omega, v]`` and the world velocity.
 BLOCK = 9
-#: Upper bandwidth of the normal matrix (a block and its neighbour).
-_BANDWIDTH = 2 * BLOCK - 1
 
 
 @dataclass
@@ -127,7 +125,7 @@ class BatchProblem:
             state.rotations[previous], state.positions[previous], state.velocities[previous],
             state.rotations[current], state.positions[current], state.velocities[current],
             self.dt)
-        whitened = np.einsum("kij,kj->ki", self.step_whiteners, errors)
+        whitened = (self.step_whiteners @ errors[..., None])[..., 0]
         if not jacobians:
             return whitened, None, None
         blocks = constant_velocity_jacobians(state.rotations[previous], state.rotations[current],
@@ -161,15 +159,17 @@ class BatchProblem:
                 on_chunk(rows, error, d_pose, d_k)
             flat_j = d_pose.reshape(d_pose.shape[0], -1, 6)
             flat_e = error.reshape(error.shape[0], -1)
-            diagonal[rows, :6, :6] += np.einsum("bri,brj->bij", flat_j, flat_j)
-            gradient[rows, :6] += np.einsum("bri,br->bi", flat_j, flat_e)
+            flat_t = np.swapaxes(flat_j, 1, 2)
+            diagonal[rows, :6, :6] += flat_t @ flat_j
+            gradient[rows, :6] += (flat_t @ flat_e[..., None])[..., 0]
             total += float(np.sum(flat_e**2))
         steps, before, after = self._steps(state, True)
-        diagonal[:-1] += np.einsum("kri,krj->kij", before, before)
-        diagonal[1:] += np.einsum("kri,krj->kij", after, after)
-        upper = np.einsum("kri,krj->kij", before, after)
-        gradient[:-1] += np.einsum("kri,kr->ki", before, steps)
-        gradient[1:] += np.einsum("kri,kr->ki", after, steps)
+        before_t, after_t = np.swapaxes(before, 1, 2), np.swapaxes(after, 1, 2)
+        diagonal[:-1] += before_t @ before
+        diagonal[1:] += after_t @ after
+        upper = before_t @ after
+        gradient[:-1] += (before_t @ steps[..., None])[..., 0]
+        gradient[1:] += (after_t @ steps[..., None])[..., 0]
         total += float(np.sum(steps**2))
         diagonal[0, 6:, 6:] += self.speed_information * np.eye(3)
         gradient[0, 6:] += self.speed_information * state.velocities[0]
@@ -178,40 +178,49 @@ class BatchProblem:
 
 
 def banded_matrix(system: BatchSystem, damping: float) -> NDArray[np.float64]:
-    """The damped normal matrix in LAPACK's upper banded storage, shape (18, 9K)."""
-    count = system.diagonal.shape[0]
-    band = np.zeros((_BANDWIDTH + 1, BLOCK * count))
-    offsets = BLOCK * np.arange(count)
-    for a in range(BLOCK):
-        for b in range(a, BLOCK):
-            band[_BANDWIDTH + a - b, offsets + b] = system.diagonal[:, a, b]
-        for b in range(BLOCK):
-            band[_BANDWIDTH - (BLOCK + b - a), offsets[1:] + b] = system.upper[:, a, b]
-    diagonal = band[_BANDWIDTH].copy()
-    band[_BANDWIDTH] = diagonal + damping * np.maximum(diagonal, DIAGONAL_FLOOR)
+    """The damped normal matrix of a block-tridiagonal system (blocks of any size ``b``) in
+    LAPACK's upper banded storage, shape (2b, bK)."""
+    count, block = system.diagonal.shape[:2]
+    bandwidth = 2 * block - 1
+    band = np.zeros((bandwidth + 1, block * count))
+    by_epoch = band.reshape(bandwidth + 1, count, block)  # [row, epoch, column in its block]
+    for offset in range(block):  # entry (a, a + offset) of a diagonal block
+        by_epoch[bandwidth - offset, :, offset:] = np.diagonal(system.diagonal, offset, 1, 2)
+    for offset in range(1 - block, block):  # entry (a, a + offset) of a block to the next epoch
+        columns = slice(max(offset, 0), block + min(offset, 0))
+        by_epoch[bandwidth - block - offset, 1:, columns] = np.diagonal(system.upper, offset, 1, 2)
+    diagonal = band[bandwidth].copy()
+    band[bandwidth] = diagonal + damping * np.maximum(diagonal, DIAGONAL_FLOOR)
     return band
 
 
-def marginal_blocks(system: BatchSystem) -> NDArray[np.float64]:
-    """Diagonal blocks of the inverse of the (undamped) normal matrix, shape (K, 9, 9).
+def marginal_blocks(system: BatchSystem, keep: int | None = None,
+                    overwrite: bool = False) -> NDArray[np.float64]:
+    """Diagonal blocks of the inverse of the (undamped) normal matrix, shape (K, b, b), or their
+    leading ``keep`` x ``keep`` parts.
 
     Forward Schur complements ``S_0 = D_0``, ``S_{k+1} = D_{k+1} - C_k^T S_k^-1 C_k``, then
     backward ``Sigma_K = S_K^-1``, ``Sigma_k = S_k^-1 + G_k Sigma_{k+1} G_k^T`` with
-    ``G_k = S_k^-1 C_k`` (the Rauch-Tung-Striebel recursion).
+    ``G_k = S_k^-1 C_k`` (the Rauch-Tung-Striebel recursion). With ``overwrite`` the forward
+    pass keeps ``S_k^-1`` and ``G_k`` in the system's own arrays (no copies of the log's size).
     """
-    count = system.diagonal.shape[0]
-    inverses = np.empty_like(system.diagonal)
-    gains = np.empty_like(system.upper)
-    schur = system.diagonal[0]
+    count, block = system.diagonal.shape[:2]
+    keep = block if keep is None else keep
+    inverses = system.diagonal if overwrite else np.empty_like(system.diagonal)
+    gains = system.upper if overwrite else np.empty_like(system.upper)
+    schur = system.diagonal[0].copy()
     for index in range(count - 1):
-        inverses[index] = np.linalg.inv(schur)
-        gains[index] = inverses[index] @ system.upper[index]
-        schur = system.diagonal[index + 1] - system.upper[index].T @ gains[index]
+        inverse = np.linalg.inv(schur)
+        gain = inverse @ system.upper[index]
+        schur = system.diagonal[index + 1] - system.upper[index].T @ gain
+        inverses[index], gains[index] = inverse, gain
     inverses[-1] = np.linalg.inv(schur)
-    marginals = np.empty_like(system.diagonal)
-    marginals[-1] = inverses[-1]
+    marginals = np.empty((count, keep, keep))
+    following = inverses[-1]
+    marginals[-1] = following[:keep, :keep]
     for index in range(count - 2, -1, -1):
-        marginals[index] = inverses[index] + gains[index] @ marginals[index + 1] @ gains[index].T
+        following = inverses[index] + gains[index] @ following @ gains[index].T
+        marginals[index] = following[:keep, :keep]
     return marginals
 
 
@@ -314,8 +323,7 @@ def solve_batched(problem: BatchProblem, starts: Sequence[gtsam.Pose3], *,
              for rotation, position in zip(state.rotations, state.positions, strict=True)]
     marginals = None
     if covariances:
-        marginals = [block[:6, :6].copy()
-                     for block in marginal_blocks(problem.linearize(state))]
+        marginals = list(marginal_blocks(problem.linearize(state), keep=6, overwrite=True))
     return BatchSolution(poses, state.velocities, outcome.iterations, outcome.cost,
                          outcome.converged, outcome.reason, marginals)
 

@@ -1,0 +1,216 @@
+"""The banded inertial smoother (issue 27): GTSAM's IMU factor error and Jacobians in numpy,
+the block-tridiagonal algebra, and the same answer as GTSAM's graph."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import gtsam
+import numpy as np
+import pytest
+
+from qada_gtsam.assessment.consider import ParameterUncertainty
+from qada_gtsam.assessment.dark_rule import (
+    DARK_RULE_MARGIN_STDS,
+    at_reference,
+    clear_epochs,
+    weights_mu_at,
+)
+from qada_gtsam.imu.spec import ImuSpec
+from qada_gtsam.imu.validation import validate_imu
+from qada_gtsam.inertial.graph import smooth_inertial
+from qada_gtsam.inertial.preintegrated import (
+    NavigationStates,
+    imu_errors,
+    preintegrated_intervals,
+)
+from qada_gtsam.inertial.preintegration import (
+    MAX_IMU_GAP_SAMPLES,
+    imu_intervals,
+    preintegration_parameters,
+)
+from qada_gtsam.intrinsics import Intrinsics
+from qada_gtsam.model import so3
+from qada_gtsam.rss_log import ImuTrack, log_epochs
+from qada_gtsam.simulated_logs import office_circle_log
+from qada_gtsam.smoothing.batch_smoother import BatchSystem, marginal_blocks
+from tests.helpers import central_difference
+
+
+def _spec() -> ImuSpec:
+    rx_T_imu = np.eye(4)
+    rx_T_imu[:3, :3] = so3.exp(np.array([[0.05, -0.1, 1.2]]))[0]
+    rx_T_imu[:3, 3] = [0.03, -0.02, 0.04]
+    return ImuSpec(200.0, 2e-4, 2e-3, 2e-5, 3e-4, rx_T_imu, 0.003, gyroscope_bias_std=0.005,
+                   accelerometer_bias_std=0.05)
+
+
+@pytest.fixture(scope="module")
+def intervals():
+    """A 3 s office log's IMU intervals, GTSAM's and as arrays."""
+    spec = _spec()
+    simulated = office_circle_log(np.random.default_rng(2), duration_s=3.0, imu=spec)
+    stamps = np.array([epoch.stamp_ns for epoch in simulated.log.epochs])
+    steps = imu_intervals(validate_imu(simulated.log.imu, spec.update_rate,
+                                       MAX_IMU_GAP_SAMPLES).track, spec, stamps)
+    return spec, steps, preintegrated_intervals(steps, spec)
+
+
+def _random_states(rng: np.random.Generator, count: int) -> NavigationStates:
+    return NavigationStates(so3.exp(rng.normal(size=(count, 3))), rng.normal(size=(count, 3)),
+                            rng.normal(size=(count, 3)), 0.05 * rng.normal(size=(count, 6)))
+
+
+def test_the_imu_error_and_jacobians_are_gtsams_factor(intervals):
+    """At random states and biases (far from the measurement: every term of the error
+    matters), for intervals across the log, to 1e-9 of the largest entry."""
+    spec, steps, preintegrated = intervals
+    params = preintegration_parameters(spec)
+    rng = np.random.default_rng(0)
+    for index in (0, 40, 149):
+        measurements = steps.preintegrate(index, params, gtsam.imuBias.ConstantBias())
+        factor = gtsam.CombinedImuFactor(0, 1, 2, 3, 4, 5, measurements)
+        before, after = _random_states(rng, 1), _random_states(rng, 1)
+        poses = [gtsam.Pose3(gtsam.Rot3(s.rotations[0]), s.positions[0]) for s in (before, after)]
+        biases = [gtsam.imuBias.ConstantBias(s.biases[0, :3], s.biases[0, 3:])
+                  for s in (before, after)]
+        blocks = [np.zeros((15, size), order="F") for size in (6, 3, 6, 3, 6, 6)]
+        expected = factor.evaluateError(poses[0], before.velocities[0], poses[1],
+                                        after.velocities[0], biases[0], biases[1], *blocks)
+        rows = slice(index, index + 1)
+        error, d_before, d_after = imu_errors(before, after, preintegrated.zeta[rows],
+                                              preintegrated.zeta_d_bias[rows],
+                                              preintegrated.dt[rows], preintegrated.gravity,
+                                              jacobians=True)
+        np.testing.assert_allclose(error[0], expected, atol=1e-12 * np.abs(expected).max())
+        for got, want in ((d_before[0], np.hstack([blocks[0], blocks[1], blocks[4]])),
+                          (d_after[0], np.hstack([blocks[2], blocks[3], blocks[5]]))):
+            np.testing.assert_allclose(got, want, atol=1e-9 * np.abs(want).max())
+        np.testing.assert_allclose(preintegrated.whiteners[index], factor.noiseModel().R())
+
+
+def test_the_imu_jacobians_match_central_differences(intervals):
+    """For the smoother's own chart (:meth:`NavigationStates.retract`)."""
+    _, _, preintegrated = intervals
+    rng = np.random.default_rng(1)
+    before, after = _random_states(rng, 1), _random_states(rng, 1)
+    rows = slice(7, 8)
+    arguments = (preintegrated.zeta[rows], preintegrated.zeta_d_bias[rows],
+                 preintegrated.dt[rows], preintegrated.gravity)
+    _, d_before, d_after = imu_errors(before, after, *arguments, jacobians=True)
+    numeric_before = central_difference(
+        lambda step: imu_errors(before.retract(step[None]), after, *arguments)[0], 15, 1e-6)
+    numeric_after = central_difference(
+        lambda step: imu_errors(before, after.retract(step[None]), *arguments)[0], 15, 1e-6)
+    np.testing.assert_allclose(d_before[0], numeric_before, atol=1e-6)
+    np.testing.assert_allclose(d_after[0], numeric_after, atol=1e-6)
+
+
+def test_marginal_blocks_keep_and_overwrite_give_the_inverse():
+    rng = np.random.default_rng(4)
+    count, block = 6, 15
+    diagonal = rng.normal(size=(count, block, block))
+    diagonal = diagonal @ np.swapaxes(diagonal, 1, 2) + block * np.eye(block)
+    upper = 0.3 * rng.normal(size=(count - 1, block, block))
+    full = np.zeros((count * block, count * block))
+    for index in range(count):
+        rows = slice(index * block, (index + 1) * block)
+        full[rows, rows] = diagonal[index]
+        if index < count - 1:
+            columns = slice((index + 1) * block, (index + 2) * block)
+            full[rows, columns], full[columns, rows] = upper[index], upper[index].T
+    inverse = np.linalg.inv(full)
+    system = BatchSystem(diagonal.copy(), upper.copy(), np.zeros((count, block)), 0.0)
+    kept = marginal_blocks(system, keep=6, overwrite=True)
+    for index in range(count):
+        start = index * block
+        np.testing.assert_allclose(kept[index], inverse[start:start + 6, start:start + 6],
+                                   atol=1e-12)
+
+
+def test_the_batched_dark_rule_is_the_guard_in_time_order():
+    """At 1 W, where the rule drops LEDs: the same epochs, LEDs and weights as
+    :func:`clear_epochs` and :func:`weights_mu_at`."""
+    simulated = office_circle_log(np.random.default_rng(8), duration_s=4.0, power_w=1.0)
+    data = log_epochs(simulated.log, simulated.led_map, simulated.receiver)
+    truth = simulated.log.ground_truth
+    poses = [gtsam.Pose3(gtsam.Rot3(rotation), position) if index % 7 else None
+             for index, (rotation, position) in enumerate(zip(truth.world_R_rx,
+                                                              truth.world_t_rx, strict=True))]
+    k, aperture = simulated.receiver.intrinsics.model_vector(), simulated.receiver.aperture_radius
+    kept, dropped = clear_epochs(data.epochs, data.stamps_ns, poses, k, aperture)
+    batched, weights, batched_dropped = at_reference(data.epochs, data.stamps_ns, poses, k,
+                                                     aperture, None, DARK_RULE_MARGIN_STDS)
+    assert dropped > 0 and batched_dropped == dropped
+    for one, other, weight, pose in zip(kept, batched, weights, poses, strict=True):
+        np.testing.assert_array_equal(one.led_ids, other.led_ids)
+        np.testing.assert_array_equal(one.t, other.t)
+        expected = weights_mu_at(one, pose, k, aperture)
+        assert (weight is None) == (expected is None)
+        if expected is not None:
+            np.testing.assert_allclose(weight, expected, atol=1e-14)
+
+
+def _stopping_log(power_w: float, seed: int):
+    """A 6 s office log whose IMU stream stops after 4 s (about 100 uncovered intervals)."""
+    spec = _spec()
+    simulated = office_circle_log(np.random.default_rng(seed), duration_s=6.0, imu=spec,
+                                  power_w=power_w)
+    imu = simulated.log.imu
+    keep = imu.stamps_ns < imu.stamps_ns[0] + 4_000_000_000
+    cut = ImuTrack(imu.stamps_ns[keep], imu.angular_velocity[keep], imu.linear_acceleration[keep])
+    data = log_epochs(replace(simulated.log, imu=cut), simulated.led_map, simulated.receiver)
+    return spec, simulated, data, cut
+
+
+def _assert_same(banded, graph, covariance_tolerance: float):
+    positions = max(np.linalg.norm(np.asarray(a.translation()) - np.asarray(b.translation()))
+                    for a, b in zip(banded.poses, graph.poses, strict=True))
+    rotations = max(np.linalg.norm(gtsam.Rot3.Logmap(a.rotation().between(b.rotation())))
+                    for a, b in zip(banded.poses, graph.poses, strict=True))
+    assert positions < 1e-6 and rotations < 1e-6
+    np.testing.assert_allclose(banded.velocities, graph.velocities, atol=1e-6)
+    np.testing.assert_allclose(banded.biases, graph.biases, atol=1e-6)
+    for a, b in zip(banded.pose_covariances, graph.pose_covariances, strict=True):
+        np.testing.assert_allclose(a, b, atol=covariance_tolerance * np.abs(b).max())
+
+
+@pytest.mark.parametrize("power_w", [5.0, 1.0])
+def test_the_banded_smoother_is_the_graph(power_w):
+    """Same poses to 1e-6 m and rad, velocities and biases, and covariances, on a log with
+    the dark rule at work (1 W) and an IMU that stops (the motion prior's intervals)."""
+    spec, simulated, data, cut = _stopping_log(power_w, seed=6)
+    banded = smooth_inertial(data.epochs, data.stamps_ns, simulated.receiver, cut, spec,
+                             solver="batched")
+    graph = smooth_inertial(data.epochs, data.stamps_ns, simulated.receiver, cut, spec,
+                            solver="graph")
+    assert banded.converged and graph.converged
+    assert banded.uncovered_intervals == graph.uncovered_intervals >= 90
+    assert banded.dark_rule_dropped == graph.dark_rule_dropped
+    _assert_same(banded, graph, 1e-4)
+
+
+def test_the_banded_sensitivities_are_the_graphs():
+    """With the receiver file's parameter covariance considered: ``S`` and ``C + S P S^T``."""
+    spec, simulated, data, cut = _stopping_log(5.0, seed=9)
+    receiver = simulated.receiver.with_intrinsics(Intrinsics(1e-4, -5e-5, 3.0e-3),
+                                                  np.diag([1e-5, 1e-5, 2e-5]) ** 2)
+    consider = ParameterUncertainty.of(receiver)
+    banded, graph = (smooth_inertial(data.epochs, data.stamps_ns, receiver, cut, spec,
+                                     consider=consider, solver=solver)
+                     for solver in ("batched", "graph"))
+    _assert_same(banded, graph, 1e-4)
+    np.testing.assert_allclose(banded.parameter_sensitivities, graph.parameter_sensitivities,
+                               atol=1e-4 * np.abs(graph.parameter_sensitivities).max())
+
+
+def test_the_banded_solver_refuses_luminaires():
+    spec, simulated, data, cut = _stopping_log(5.0, seed=3)
+
+    class Disc:  # stands for the discs of a map with radii: only its presence is read
+        def subset(self, rows):
+            return self
+
+    epochs = [replace(epoch, luminaires=Disc()) for epoch in data.epochs]
+    with pytest.raises(ValueError, match="--solver graph"):
+        smooth_inertial(epochs, data.stamps_ns, simulated.receiver, cut, spec, solver="batched")
