@@ -214,3 +214,29 @@ def test_the_banded_solver_refuses_luminaires():
     epochs = [replace(epoch, luminaires=Disc()) for epoch in data.epochs]
     with pytest.raises(ValueError, match="--solver graph"):
         smooth_inertial(epochs, data.stamps_ns, simulated.receiver, cut, spec, solver="batched")
+
+
+def test_the_log_s_intervals_are_the_streaming_engines_bit_for_bit():
+    """:func:`imu_intervals` (all at once) against :func:`interval_steps` (one at a time, as
+    the streaming engine plans them), with gaps, a stream that starts late and stops early."""
+    from itertools import pairwise
+
+    from qada_gtsam.inertial.preintegration import interval_steps
+
+    spec = _spec()
+    simulated = office_circle_log(np.random.default_rng(1), duration_s=6.0, imu=spec)
+    imu = simulated.log.imu
+    keep = np.ones(imu.stamps_ns.size, dtype=bool)
+    keep[500:520] = keep[800:803] = keep[-300:] = False
+    cut = ImuTrack(imu.stamps_ns[keep], imu.angular_velocity[keep], imu.linear_acceleration[keep])
+    stamps = np.array([epoch.stamp_ns for epoch in simulated.log.epochs]) - 3_000_000
+    planned = imu_intervals(cut, spec, stamps)
+    times = cut.stamps_ns + round(spec.time_offset * 1e9)
+    one_by_one = [interval_steps(times, cut.linear_acceleration, cut.angular_velocity, a, b, spec)
+                  for a, b in pairwise(stamps)]
+    assert planned.uncovered == sum(steps is None for steps in one_by_one) > 60
+    for steps, expected in zip(planned.samples, one_by_one, strict=True):
+        assert (steps is None) == (expected is None)
+        if expected is not None:
+            for got, want in zip(steps, expected, strict=True):
+                np.testing.assert_array_equal(got, want)

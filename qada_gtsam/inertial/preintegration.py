@@ -11,7 +11,6 @@ constant-velocity prior and a bias random walk instead, and is counted.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from itertools import pairwise
 
 import gtsam
 import numpy as np
@@ -83,11 +82,37 @@ class ImuIntervals:
 def imu_intervals(imu: ImuTrack, spec: ImuSpec, stamps_ns: NDArray[np.int64],
                   substeps: int = SUBSTEPS) -> ImuIntervals:
     """The integration steps of each interval ``[t_i, t_i+1)`` of the epochs (receiver clock;
-    module docstring): :func:`interval_steps` of each."""
+    module docstring): :func:`interval_steps` of each, computed for all intervals at once (the
+    same elementwise arithmetic, so the same bits: the streaming engine plans its intervals one
+    at a time with :func:`interval_steps`)."""
     times = imu.stamps_ns + round(spec.time_offset * 1e9)
     forces, rates = np.asarray(imu.linear_acceleration), np.asarray(imu.angular_velocity)
-    return ImuIntervals([interval_steps(times, forces, rates, start, stop, spec, substeps)
-                         for start, stop in pairwise(stamps_ns)])
+    stamps = np.asarray(stamps_ns, dtype=np.int64)
+    starts, stops = stamps[:-1], stamps[1:]
+    first = np.searchsorted(times, starts, side="right") - 1
+    last = np.searchsorted(times, stops, side="left")  # first sample at or after each stop
+    covered = (first >= 0) & (last < times.size)
+    gaps = np.concatenate([[0], np.cumsum(np.diff(times) > MAX_IMU_GAP_SAMPLES
+                                          * (1e9 / spec.update_rate))])
+    first, last = np.clip(first, 0, None), np.minimum(last, times.size - 1)
+    covered &= gaps[last] == gaps[first]  # no stretch between them longer than the limit
+    counts = np.where(covered, last - first, 0)
+    interval = np.repeat(np.arange(starts.size), counts)
+    rows = first[interval] + (np.arange(interval.size)
+                              - np.repeat(np.cumsum(counts) - counts, counts))
+    begin = np.maximum(times[rows], starts[interval])
+    end = np.minimum(times[rows + 1], stops[interval])
+    fractions = (np.arange(substeps) + 0.5) / substeps
+    middles = begin[:, None] + (end - begin)[:, None] * fractions
+    weight = ((middles - times[rows][:, None])
+              / (times[rows + 1] - times[rows])[:, None]).reshape(-1, 1)
+    steps = np.repeat(rows, substeps)
+    all_forces = forces[steps] + weight * (forces[steps + 1] - forces[steps])
+    all_rates = rates[steps] + weight * (rates[steps + 1] - rates[steps])
+    all_durations = np.repeat((end - begin) * 1e-9 / substeps, substeps)
+    bounds = np.concatenate([[0], np.cumsum(counts * substeps)])
+    return ImuIntervals([(all_forces[a:b], all_rates[a:b], all_durations[a:b]) if ok else None
+                         for a, b, ok in zip(bounds[:-1], bounds[1:], covered, strict=True)])
 
 
 def interval_steps(times: NDArray[np.int64], forces: NDArray[np.float64],
