@@ -92,16 +92,18 @@ def damped_loop(state: Any, cost: float, *, linearize: Callable[[Any], Any],
                 solve: Callable[[Any, float], Any | None], retract: Callable[[Any, Any], Any],
                 evaluate: Callable[[Any], float], largest_step: Callable[[Any], float],
                 max_iterations: int = 100, relative_tolerance: float = 1e-12,
-                absolute_tolerance: float = 1e-28, step_tolerance: float = 1e-13) -> LoopOutcome:
+                absolute_tolerance: float = 1e-28, step_tolerance: float = 1e-13,
+                initial_damping: float = _LAMBDA_START) -> LoopOutcome:
     """Levenberg-Marquardt's loop on any problem representation (module docstring's rules).
 
     ``linearize(state)`` gives the system at ``state``; ``solve(system, damping)`` the damped
     step, or ``None`` when the damped system cannot be solved (more damping);
     ``retract(state, step)`` the candidate; ``evaluate(state)`` its cost; ``largest_step(step)``
     its largest tangent component (rad, m). A candidate is accepted when its cost does not
-    increase; damping then falls tenfold, else rises tenfold up to :data:`_LAMBDA_MAX`.
+    increase; damping (from ``initial_damping``) then falls tenfold, else rises tenfold up to
+    :data:`_LAMBDA_MAX`.
     """
-    damping = _LAMBDA_START
+    damping = initial_damping
     for iteration in range(1, max_iterations + 1):
         if cost <= absolute_tolerance:
             return LoopOutcome(state, iteration - 1, cost, True, "cost at zero")

@@ -60,6 +60,12 @@ from qada_gtsam.smoothing.batch_smoother import (
     marginal_blocks,
 )
 
+#: Levenberg-Marquardt's first damping (Marquardt's, relative to the diagonal). The graphs'
+#: 1e-4 held back the directions the IMU's biases and the log's yaw share (weak against their
+#: diagonal) for 7-8 steps of a 20 s office log's second solve; from 1e-8, 4-6 steps at 5, 1 and
+#: 0.5 W to the same cost. (From 1e-10, steps near the minimum were refused in a row.)
+INITIAL_DAMPING = 1e-8
+
 
 def receiver_poses(state: NavigationStates, imu_T_rx: gtsam.Pose3
                    ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
@@ -258,7 +264,7 @@ def solve_banded(problem: InertialBatchProblem, start: NavigationStates, *,
                        evaluate=problem.cost,
                        largest_step=lambda step: float(np.max(np.abs(step))),
                        max_iterations=max_iterations, relative_tolerance=1e-10,
-                       absolute_tolerance=1e-12)
+                       absolute_tolerance=1e-12, initial_damping=INITIAL_DAMPING)
 
 
 def banded_pose_covariances(problem: InertialBatchProblem, state: NavigationStates
