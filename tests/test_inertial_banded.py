@@ -86,7 +86,7 @@ def test_the_imu_error_and_jacobians_are_gtsams_factor(intervals):
         for got, want in ((d_before[0], np.hstack([blocks[0], blocks[1], blocks[4]])),
                           (d_after[0], np.hstack([blocks[2], blocks[3], blocks[5]]))):
             np.testing.assert_allclose(got, want, atol=1e-9 * np.abs(want).max())
-        np.testing.assert_allclose(preintegrated.whiteners[index], factor.noiseModel().R())
+        np.testing.assert_allclose(preintegrated.whitener(index), factor.noiseModel().R())
 
 
 def test_the_imu_jacobians_match_central_differences(intervals):
@@ -240,3 +240,18 @@ def test_the_log_s_intervals_are_the_streaming_engines_bit_for_bit():
         if expected is not None:
             for got, want in zip(steps, expected, strict=True):
                 np.testing.assert_array_equal(got, want)
+
+
+def test_full_and_diagonal_whiteners_whiten_alike(intervals):
+    """GTSAM 4.3 gives the IMU factor a diagonal model (kept as its diagonal); a full ``R``
+    (another GTSAM) takes the matrix branch, which must agree where both apply."""
+    _, _, preintegrated = intervals
+    assert preintegrated.whiteners.ndim == 2
+    full = replace(preintegrated, whiteners=preintegrated.whiteners[:, :, None] * np.eye(15))
+    rng = np.random.default_rng(5)
+    rows = slice(3, 9)
+    errors, jacobian = rng.normal(size=(6, 15)), rng.normal(size=(6, 15, 15))
+    for got, want in zip(full.whiten(rows, errors, (jacobian,)),
+                         preintegrated.whiten(rows, errors, (jacobian,)), strict=True):
+        np.testing.assert_allclose(got, want, rtol=1e-15)
+    np.testing.assert_array_equal(full.whitener(4), preintegrated.whitener(4))

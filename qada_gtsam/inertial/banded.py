@@ -158,10 +158,10 @@ class InertialBatchProblem:
         solved = imu_errors(before, after, intervals.zeta[rows], intervals.zeta_d_bias[rows],
                             intervals.dt[rows], intervals.gravity, jacobians)
         errors, d_before, d_after = solved if jacobians else (solved, None, None)
-        whitener = intervals.whiteners[rows]
-        errors = (whitener @ errors[..., None])[..., 0]
         if jacobians:
-            d_before, d_after = whitener @ d_before, whitener @ d_after
+            errors, d_before, d_after = intervals.whiten(rows, errors, (d_before, d_after))
+        else:
+            errors = intervals.whiten(rows, errors)[0]
         lo, hi = np.searchsorted(self.uncovered, [indices[0], indices[-1] + 1]) \
             if indices.size else (0, 0)
         if hi > lo:

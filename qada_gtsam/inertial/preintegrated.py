@@ -27,6 +27,7 @@ GTSAM's factor and to numerical differentiation.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import gtsam
@@ -57,8 +58,10 @@ class PreintegratedIntervals:
         GTSAM's tangent preintegration ``[theta (rad), p (m), v (m/s)]`` at zero bias.
     zeta_d_bias : ndarray, shape (M, 9, 6)
         Its derivative with respect to the bias (accelerometer m/s^2, then gyroscope rad/s).
-    whiteners : ndarray, shape (M, 15, 15)
-        The factor's whitening matrix ``R`` (``R^T R`` its information).
+    whiteners : ndarray, shape (M, 15, 15) or (M, 15)
+        The factor's whitening matrix ``R`` (``R^T R`` its information), or its diagonal when
+        every factor's noise model is diagonal (GTSAM 4.3 builds the ``CombinedImuFactor``'s
+        from the diagonal of the preintegrated covariance).
     gravity : ndarray, shape (3,)
         World gravity, m/s^2.
     """
@@ -69,6 +72,22 @@ class PreintegratedIntervals:
     zeta_d_bias: NDArray[np.float64]
     whiteners: NDArray[np.float64]
     gravity: NDArray[np.float64]
+
+    def whiten(self, rows: slice, errors: NDArray[np.float64],
+               jacobians: Sequence[NDArray[np.float64]] = ()):
+        """``R e`` of the intervals ``rows`` (B, 15), and ``R J`` of each of ``jacobians``
+        (B, 15, n)."""
+        whiteners = self.whiteners[rows]
+        if whiteners.ndim == 2:
+            return (whiteners * errors,
+                    *(whiteners[:, :, None] * jacobian for jacobian in jacobians))
+        return ((whiteners @ errors[..., None])[..., 0],
+                *(whiteners @ jacobian for jacobian in jacobians))
+
+    def whitener(self, index: int) -> NDArray[np.float64]:
+        """Interval ``index``'s whitening matrix ``R``, (15, 15)."""
+        whitener = self.whiteners[index]
+        return np.diag(whitener) if whitener.ndim == 1 else whitener
 
     @property
     def nbytes(self) -> int:
@@ -87,7 +106,7 @@ def preintegrated_intervals(intervals: ImuIntervals, spec: ImuSpec) -> Preintegr
     covered = np.array([interval is not None for interval in intervals.samples], dtype=bool)
     dt, zeta = np.zeros(count), np.zeros((count, NAV))
     zeta_d_bias = np.zeros((count, NAV, BIAS))
-    whiteners = np.zeros((count, STATE, STATE))
+    whiteners = np.zeros((count, STATE))  # the diagonal, until a factor's model is not
     origin = gtsam.NavState(gtsam.Rot3(), np.zeros(3), np.zeros(3))
     unit_biases = [gtsam.imuBias.ConstantBias(unit[:3], unit[3:]) for unit in np.eye(BIAS)]
     zero_bias = gtsam.imuBias.ConstantBias()
@@ -103,8 +122,13 @@ def preintegrated_intervals(intervals: ImuIntervals, spec: ImuSpec) -> Preintegr
                 gtsam.Rot3.Logmap(state.attitude()),
                 state.position() - 0.5 * length**2 * gravity,
                 state.velocity() - length * gravity]) - zeta[index]
-        factor = gtsam.CombinedImuFactor(0, 1, 2, 3, 4, 5, measurements)
-        whiteners[index] = factor.noiseModel().R()
+        model = gtsam.CombinedImuFactor(0, 1, 2, 3, 4, 5, measurements).noiseModel()
+        if isinstance(model, gtsam.noiseModel.Diagonal) and whiteners.ndim == 2:
+            whiteners[index] = model.invsigmas()
+            continue
+        if whiteners.ndim == 2:
+            whiteners = whiteners[:, :, None] * np.eye(STATE)
+        whiteners[index] = model.R()
     return PreintegratedIntervals(covered, dt, zeta, zeta_d_bias, whiteners, gravity)
 
 
