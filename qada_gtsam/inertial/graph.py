@@ -65,6 +65,12 @@ WARMUP_S = 2.0
 #: poses (the first at the constant-velocity smoother's, centimetres off at 1 W): weights and
 #: selection from the measured ``t`` would move with its noise (:class:`NormDiffModel`).
 SOLVES = 2
+#: Solves of the constant-velocity smoother the inertial smoother starts from: one (weights at
+#: the measured ``t``, every LED), since the smoother's own :data:`SOLVES` re-select and re-weigh;
+#: the constant-velocity smoother's three took half of the inertial smoother's time on a 300 s
+#: log. On 20 s office logs the final poses moved by 1e-8 m (5 W), 7e-7 m (1 W) and up to
+#: 0.56 mm (0.5 W, where the first solve's LED selection at the start differs).
+START_SOLVES = 1
 #: The inertial smoother's solvers (:func:`smooth_inertial`).
 SOLVERS = ("auto", "batched", "graph")
 
@@ -151,11 +157,13 @@ def optimize(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values, max_iterat
 
 
 def start_states(epochs, stamps_ns, receiver, intrinsics, rx_T_imu: gtsam.Pose3,
-                 count: int) -> tuple[list[gtsam.Pose3], NDArray[np.float64]]:
-    """Where the inertial smoothers start: the constant-velocity smoother's poses and velocities
-    (the IMU's at the lever arm, to first order the receiver's; biases zero). From the per-epoch
-    poses instead, 2 of 10 logs at 1 W converged to a wrong solution (the epochs' closed forms are
-    off by decimetres there, and a blackout holds them).
+                 count: int, reference_solves: int | None = None
+                 ) -> tuple[list[gtsam.Pose3], NDArray[np.float64]]:
+    """Where the inertial trackers start: the constant-velocity smoother's poses and velocities
+    (the IMU's at the lever arm, to first order the receiver's; biases zero), in
+    ``reference_solves`` solves (default its own). From the per-epoch poses instead, 2 of 10
+    logs at 1 W converged to a wrong solution (the epochs' closed forms are off by decimetres
+    there, and a blackout holds them).
 
     Returns
     -------
@@ -166,8 +174,9 @@ def start_states(epochs, stamps_ns, receiver, intrinsics, rx_T_imu: gtsam.Pose3,
     """
     from qada_gtsam.smoothing.trajectory import smooth_trajectory
 
+    options = {} if reference_solves is None else {"reference_solves": reference_solves}
     smoothed = smooth_trajectory(epochs, stamps_ns, receiver, intrinsics=intrinsics,
-                                 pose_covariances=False)
+                                 pose_covariances=False, **options)
     bodies = [pose.compose(rx_T_imu) for pose in smoothed.poses]
     velocities = (np.asarray(smoothed.velocities) if smoothed.velocities is not None
                   else np.zeros((count, 3)))
@@ -175,9 +184,10 @@ def start_states(epochs, stamps_ns, receiver, intrinsics, rx_T_imu: gtsam.Pose3,
 
 
 def start_values(epochs, stamps_ns, receiver, intrinsics, rx_T_imu: gtsam.Pose3,
-                 count: int) -> gtsam.Values:
+                 count: int, reference_solves: int | None = None) -> gtsam.Values:
     """:func:`start_states` as the graph's values, with zero biases."""
-    bodies, velocities = start_states(epochs, stamps_ns, receiver, intrinsics, rx_T_imu, count)
+    bodies, velocities = start_states(epochs, stamps_ns, receiver, intrinsics, rx_T_imu, count,
+                                      reference_solves)
     values = gtsam.Values()
     for index, body in enumerate(bodies):
         values.insert(pose_key(index), body)
@@ -248,10 +258,11 @@ def smooth_inertial(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.in
 
         return smooth_banded(epochs, stamps, receiver, k, intervals, spec, motion,
                              start_states(epochs, stamps, receiver, intrinsics, rx_T_imu,
-                                          len(epochs)),
+                                          len(epochs), START_SOLVES),
                              max_iterations=max_iterations, pose_covariances=pose_covariances,
                              consider=consider, validation=validation)
-    result = start_values(epochs, stamps, receiver, intrinsics, rx_T_imu, len(epochs))
+    result = start_values(epochs, stamps, receiver, intrinsics, rx_T_imu, len(epochs),
+                          START_SOLVES)
     imu_graph = inertial_factors(intervals, spec, stamps, motion)
     iterations = 0
     for _ in range(SOLVES):  # LEDs and weights at the last solution (or the start)
