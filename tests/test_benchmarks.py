@@ -143,7 +143,14 @@ def test_quick_bench_reports_every_key_and_target(capsys):
     assert long["cut_off"]["fraction_read"] >= 0.4 and long["cut_off"]["unreadable_counted"] > 0
     assert data["inertial"]["isam2_imu_ms_median"] > 0
     assert data["inertial"]["ekf_imu_real_time_factor"] > 0
-    assert len(data["targets"]) == 21
+    scale = data["imu_scale"]  # issue 27: the banded inertial smoother is the graph's answer
+    assert scale["inertial_graph_max_position_m"] < 1e-6
+    assert scale["inertial_graph_max_rotation_rad"] < 1e-6
+    assert scale["sqpnp_per_s_before"] > 0 and scale["sqpnp_per_s_after"] > 0
+    for row in scale["rows"]:
+        for name in ("inertial", "smooth"):
+            assert row[name]["seconds"] > 0 and row[name]["peak_mb"] > 0
+    assert len(data["targets"]) == 29
     for row in long["rows"]:
         for mode in ("isam2", "fixed-lag"):
             drift = row["drift"][mode]

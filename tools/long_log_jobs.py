@@ -16,22 +16,26 @@ from pathlib import Path
 import numpy as np
 
 
-def write_job(folder: str, duration: str, seed: str) -> dict:
+def write_job(folder: str, duration: str, seed: str, with_imu: str = "") -> dict:
     """A simulated office log of ``duration`` s (50 Hz, 5 W) as an mcap bag in ``folder``, with
-    its LED map and receiver file."""
+    its LED map and receiver file; with ``with_imu`` (any text) also the shipped 200 Hz MEMS
+    IMU's stream on /imu, and the IMU file's path in the answer."""
+    from qada_gtsam.benchmarks.inertial import sample_imu, sample_imu_path
     from qada_gtsam.config import save_led_map, save_receiver
     from qada_gtsam.simulated_logs import office_circle_log
     from qada_gtsam.tools.bags import write_bag
 
     duration_s, where = float(duration), Path(folder)
     simulated = office_circle_log(np.random.default_rng([int(seed), int(duration_s)]),
-                                  duration_s=duration_s)
-    bag = write_bag(where / f"office_{int(duration_s)}", simulated.log, storage="mcap")
-    leds, receiver = where / f"office_{int(duration_s)}.leds.yaml", where / "receiver.yaml"
+                                  duration_s=duration_s,
+                                  imu=sample_imu() if with_imu else None)
+    name = f"office_{int(duration_s)}" + ("_imu" if with_imu else "")
+    bag = write_bag(where / name, simulated.log, storage="mcap")
+    leds, receiver = where / f"{name}.leds.yaml", where / "receiver.yaml"
     save_led_map(simulated.led_map, leds, overwrite=True)
     save_receiver(simulated.receiver, receiver, overwrite=True)
     return {"bag": str(bag), "leds": str(leds), "receiver": str(receiver),
-            "epochs": len(simulated.log)}
+            "epochs": len(simulated.log), "imu": str(sample_imu_path()) if with_imu else None}
 
 
 def difference_job(first: str, second: str) -> dict:
@@ -99,8 +103,10 @@ def drift_job(bag: str, leds: str, receiver: str, mode: str) -> dict:
             "drift_corrected_last_over_first": growth / drift}
 
 
-def track_job(bag: str, leds: str, receiver: str, mode: str, solver: str, output: str) -> dict:
-    """``qada track`` itself, in this process; its JSON summary and the peak memory."""
+def track_job(bag: str, leds: str, receiver: str, mode: str, solver: str, output: str,
+              imu: str = "") -> dict:
+    """``qada track`` itself (with ``--imu imu`` when given), in this process; its JSON summary
+    and the peak memory."""
     import contextlib
     import io
 
@@ -109,7 +115,8 @@ def track_job(bag: str, leds: str, receiver: str, mode: str, solver: str, output
     captured = io.StringIO()
     with contextlib.redirect_stdout(captured), contextlib.suppress(SystemExit):
         app(["track", bag, "--leds", leds, "--receiver", receiver, "-o", output, "--mode", mode,
-             "--solver", solver, "--force", "--json"], standalone_mode=False)
+             "--solver", solver, "--force", "--json", *(["--imu", imu] if imu else [])],
+            standalone_mode=False)
     summary = json.loads(captured.getvalue())
     return {"seconds": summary["seconds"], "ms_per_epoch": summary["ms_per_epoch"],
             "latency_ms": summary["latency_ms"], "peak_mb": peak_mb()}

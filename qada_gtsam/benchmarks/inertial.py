@@ -15,13 +15,18 @@ from qada_gtsam.rss_log import log_epochs
 from qada_gtsam.simulated_logs import office_circle_log
 
 
-def sample_imu() -> ImuSpec:
-    """The shipped MEMS IMU file (``datasets/imu/mems_200hz.yaml``)."""
+def sample_imu_path():
+    """Where the shipped MEMS IMU file is (``datasets/imu/mems_200hz.yaml``)."""
     from importlib.resources import files
 
+    return files("qada_gtsam.datasets") / "imu" / "mems_200hz.yaml"
+
+
+def sample_imu() -> ImuSpec:
+    """The shipped MEMS IMU file (``datasets/imu/mems_200hz.yaml``)."""
     from qada_gtsam.imu.spec import load_imu
 
-    return load_imu(files("qada_gtsam.datasets") / "imu" / "mems_200hz.yaml")
+    return load_imu(sample_imu_path())
 
 
 def inertial(duration_s: float = 300.0, ekf_duration_s: float = 30.0, *, seed: int = 0) -> dict:

@@ -38,7 +38,7 @@ CUT_LOG_S = 300.0
 GRAPH_MAX_S = 300.0
 
 
-def _child(arguments: Sequence[str]) -> tuple[dict, float]:
+def run_job(arguments: Sequence[str]) -> tuple[dict, float]:
     """Run a job of :mod:`qada_gtsam.tools.long_log_jobs` (the commands themselves, each in
     its own process); its JSON answer and the wall time, s."""
     start = time.perf_counter()
@@ -53,7 +53,7 @@ def _child(arguments: Sequence[str]) -> tuple[dict, float]:
 
 
 def _write_log(folder: Path, duration_s: float, seed: int) -> tuple[Path, Path, Path, int]:
-    written, _ = _child(["write", str(folder), str(duration_s), str(seed)])
+    written, _ = run_job(["write", str(folder), str(duration_s), str(seed)])
     return (Path(written["bag"]), Path(written["leds"]), Path(written["receiver"]),
             written["epochs"])
 
@@ -71,7 +71,7 @@ def long_logs(durations: Sequence[float] = LONG_LOG_DURATIONS, *, seed: int = 0,
             row: dict = {"duration_s": duration, "epochs": epochs,
                          "bag_mb": sum(f.stat().st_size for f in bag.iterdir()) / 1e6}
             status(f"long logs: importing {duration:g} s")
-            row["import"], _ = _child(["import", str(bag), str(leds), str(receiver)])
+            row["import"], _ = run_job(["import", str(bag), str(leds), str(receiver)])
             solvers = [(mode, "auto") for mode in MODES]
             if duration <= GRAPH_MAX_S:
                 solvers.append(("smooth", "graph"))
@@ -79,18 +79,18 @@ def long_logs(durations: Sequence[float] = LONG_LOG_DURATIONS, *, seed: int = 0,
                 name = mode if solver == "auto" else "smooth_graph"
                 status(f"long logs: {name} on {duration:g} s")
                 output = folder / f"{name}_{int(duration)}.tum"
-                answer, wall = _child(["track", str(bag), str(leds), str(receiver), mode, solver,
+                answer, wall = run_job(["track", str(bag), str(leds), str(receiver), mode, solver,
                                        str(output)])
                 row[name] = {"command_s": wall, **answer}
             row["drift"] = {}
             for mode in ("isam2", "fixed-lag"):  # against the yardstick in the same minutes
                 status(f"long logs: {mode} with the SQPnP yardstick on {duration:g} s")
-                row["drift"][mode], _ = _child(["drift", str(bag), str(leds), str(receiver),
+                row["drift"][mode], _ = run_job(["drift", str(bag), str(leds), str(receiver),
                                                 mode])
             if "smooth_graph" in row:
                 row["smooth_graph"]["speedup_batched"] = (row["smooth_graph"]["seconds"]
                                                           / row["smooth"]["seconds"])
-                row["smooth_graph"]["difference"], _ = _child([
+                row["smooth_graph"]["difference"], _ = run_job([
                     "difference", str(folder / f"smooth_{int(duration)}.tum"),
                     str(folder / f"smooth_graph_{int(duration)}.tum")])
             rows.append(row)
@@ -100,7 +100,7 @@ def long_logs(durations: Sequence[float] = LONG_LOG_DURATIONS, *, seed: int = 0,
         data = next(bag.glob("*.mcap")).read_bytes()
         cut = folder / "cut.mcap"
         cut.write_bytes(data[:len(data) // 2])
-        recovered, _ = _child(["import", str(cut), str(leds), str(receiver)])
+        recovered, _ = run_job(["import", str(cut), str(leds), str(receiver)])
     epochs = [row["epochs"] for row in rows]
     exponents = {}
     if len(rows) >= 2:

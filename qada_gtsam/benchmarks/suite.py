@@ -11,14 +11,16 @@ import numpy as np
 
 from qada_gtsam.benchmarks.as_built_calibration import as_built_calibration
 from qada_gtsam.benchmarks.calibration_scaling import calibration_scaling
+from qada_gtsam.benchmarks.imu_scale import IMU_SCALE_DURATIONS, imu_scale
 from qada_gtsam.benchmarks.inertial import inertial
 from qada_gtsam.benchmarks.long_logs import CUT_LOG_S, LONG_LOG_DURATIONS, long_logs
 from qada_gtsam.benchmarks.montecarlo import montecarlo
 from qada_gtsam.benchmarks.pose_throughput import pose_throughput
 from qada_gtsam.benchmarks.streaming import streaming
 
-#: (section, key, comparison, threshold) of issues 8, 15, 16 and 18 (the long-log ones are for
-#: the full run's hour; a shorter --long-durations run states them for its longest log).
+#: (section, key, comparison, threshold) of issues 8, 15, 16, 18 and 27 (the long-log and IMU-scale
+#: ones are for the full run's hour; a shorter --long-durations run states them for its longest
+#: log).
 TARGETS = (("calibration_scaling", "speedup_at_max_nt", ">=", 100.0),
            ("calibration_scaling", "exponent_ours", "<=", 1.2),
            ("pose_throughput", "batched_over_sqpnp", ">=", 1.0),
@@ -39,7 +41,15 @@ TARGETS = (("calibration_scaling", "speedup_at_max_nt", ">=", 100.0),
            ("long_logs", "cut_off_fraction_read", ">=", 0.4),
            ("inertial", "isam2_imu_ms_median", "<=", 10.0),
            ("inertial", "isam2_imu_last_over_first", "<=", 1.3),
-           ("inertial", "ekf_imu_real_time_factor", ">=", 1.0))
+           ("inertial", "ekf_imu_real_time_factor", ">=", 1.0),
+           ("imu_scale", "inertial_graph_max_position_m", "<=", 1e-6),
+           ("imu_scale", "inertial_graph_max_rotation_rad", "<=", 1e-6),
+           ("imu_scale", "inertial_exponent", "<=", 1.1),
+           ("imu_scale", "inertial_300s_command_s", "<=", 15.0),
+           ("imu_scale", "inertial_longest_command_s", "<=", 180.0),
+           ("imu_scale", "inertial_longest_peak_mb", "<=", 2048.0),
+           ("imu_scale", "smooth_longest_command_s", "<=", 45.0),
+           ("imu_scale", "smooth_longest_peak_mb", "<=", 1024.0))
 
 
 def machine() -> dict:
@@ -77,6 +87,10 @@ def run_benchmarks(quick: bool = False, *, dense_max_nt: int | None = None, seed
                                     status=status)
     status("inertial")
     result["inertial"] = (inertial(20.0, 5.0, seed=seed) if quick else inertial(seed=seed))
+    result["imu_scale"] = imu_scale(long_durations or ((4.0, 8.0) if quick
+                                                       else IMU_SCALE_DURATIONS),
+                                    seed=seed, graph_max_s=4.0 if quick else 60.0,
+                                    status=status)
     result["targets"] = [
         {"section": section, "key": key, "target": f"{op} {threshold:g}",
          "value": result[section][key],
