@@ -255,3 +255,26 @@ def test_full_and_diagonal_whiteners_whiten_alike(intervals):
                          preintegrated.whiten(rows, errors, (jacobian,)), strict=True):
         np.testing.assert_allclose(got, want, rtol=1e-15)
     np.testing.assert_array_equal(full.whitener(4), preintegrated.whitener(4))
+
+
+@pytest.mark.parametrize("noise_correlation", [None, 0.1])
+def test_the_batched_dark_rule_does_not_depend_on_its_chunks(monkeypatch, noise_correlation):
+    """Rows predicted in chunks (here 97, across epochs and LEDs) as all at once."""
+    import qada_gtsam.assessment.dark_rule as dark_rule
+
+    simulated = office_circle_log(np.random.default_rng(8), duration_s=2.0, power_w=1.0)
+    data = log_epochs(simulated.log, simulated.led_map, simulated.receiver)
+    truth = simulated.log.ground_truth
+    poses = [gtsam.Pose3(gtsam.Rot3(rotation), position)
+             for rotation, position in zip(truth.world_R_rx, truth.world_t_rx, strict=True)]
+    arguments = (data.epochs, data.stamps_ns, poses, simulated.receiver.intrinsics.model_vector(),
+                 simulated.receiver.aperture_radius, noise_correlation, 1.0)
+    whole = at_reference(*arguments)
+    monkeypatch.setattr(dark_rule, "CHUNK_ROWS", 97)
+    chunked = at_reference(*arguments)
+    assert whole[2] == chunked[2] > 0
+    for one, other in zip(whole[0], chunked[0], strict=True):
+        np.testing.assert_array_equal(one.t, other.t)
+        np.testing.assert_array_equal(one.raw.rss, other.raw.rss)
+    for one, other in zip(whole[1], chunked[1], strict=True):
+        np.testing.assert_array_equal(one, other)

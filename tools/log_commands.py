@@ -319,16 +319,19 @@ def track(
         if target.exists() and not force:
             raise FileExistsError(f"{target} exists; choose another output or pass --force")
     data, (log, spec) = load_log(bag, leds, receiver, Topics(rss=rss_topic, imu=imu_topic))
+    imu_track = log.imu
+    if not refine_map:  # the raw messages: the epochs hold what the trackers need
+        log = None  # (2.4 KB per epoch of an hour-long log)
     survey = None
     with console.status(f"tracking ({mode}) ..."):
         if imu is not None:
             from qada_gtsam.imu.spec import load_imu
             from qada_gtsam.pipelines.track import track_log_inertial
 
-            if log.imu is None:
+            if imu_track is None:
                 raise ValueError(f"{bag} has no IMU messages on {imu_topic}: give the topic with "
                                  "--imu-topic, or track without --imu")
-            result = track_log_inertial(data, log.imu, spec, load_imu(imu), mode=mode,
+            result = track_log_inertial(data, imu_track, spec, load_imu(imu), mode=mode,
                                         lag_s=lag_s, with_fit=False, solver=solver)
         elif refine_map:
             from qada_gtsam.config import write_yaml

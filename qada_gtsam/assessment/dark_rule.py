@@ -57,6 +57,8 @@ CORRECTED_MARGIN_STDS = 1.0
 #: Oldest earlier RSS sum of an LED that :class:`DarkRuleGuard` scales with, s (5 epochs at
 #: 50 Hz; an LED's sum changes by a few percent in that time on the office circle).
 EARLIER_SUM_MAX_AGE_S = 0.1
+#: (Epoch, LED) rows predicted at once by :func:`at_reference` (bounds its memory).
+CHUNK_ROWS = 1 << 17
 
 
 def expected_weakest_quadrant(areas: NDArray[np.float64],
@@ -348,15 +350,10 @@ def _at_reference_batched(epochs: Sequence[EpochObservation], stamps_ns: NDArray
     for index in np.flatnonzero(has_pose):
         rotations[index] = poses[index].rotation().matrix()
         translations[index] = np.asarray(poses[index].translation())
-    rotation, translation = rotations[rows], translations[rows]
-    mu = predict_mu(rotation, translation, positions[:, None, :], theta, aperture_radius).mu[:, 0]
-    in_front = np.einsum("mi,mi->m", positions - translation, rotation[:, :, 2]) > 0.0
-    posed = has_pose[rows] & in_front
-    weights_flat = np.where(posed[:, None], mu, t)
     keep = np.ones(rows.size, dtype=bool)
-    corrected_t = t.copy()
-    corrected_rss = None
+    weights_flat, corrected_t, corrected_rss = t.copy(), t.copy(), None
     with_rss = np.array(raw)[rows]
+    sums = sigma = rule = rss = None
     if with_rss.any():
         rss = np.concatenate([epoch.raw.rss if epoch.raw is not None else np.full((len(epoch), 4),
                                                                                    np.nan)
@@ -369,21 +366,34 @@ def _at_reference_batched(epochs: Sequence[EpochObservation], stamps_ns: NDArray
         recent = (previous >= 0) & (seconds - seconds[np.maximum(previous, 0)]
                                     <= EARLIER_SUM_MAX_AGE_S)
         sums = np.where(recent, current[np.maximum(previous, 0)], current)
-        areas = predict_areas(rotation, translation, positions[:, None, :], theta,
-                              aperture_radius).areas[:, 0]
-        expected = areas / areas.sum(axis=1, keepdims=True) * sums[:, None]
-        expected[~posed] = np.nan
         sigma = np.array([np.nan if epoch.raw is None or epoch.raw.noise_std is None
                           else epoch.raw.noise_std for epoch in epochs])[rows]
         rule = np.array([0.0 if epoch.raw is None else epoch.raw.dark_rule_stds
                          for epoch in epochs])[rows]
-        level = (rule + margin_stds) * sigma
-        weakest = np.min(np.where(np.isnan(expected), np.inf, expected), axis=1)
-        lit = np.ones(rows.size, dtype=bool)
         if noise_correlation is not None:
-            shift = truncation_shift(expected, rule, sigma)
-            corrected_rss, corrected_t, lit = _corrected_rss(rss, t, shift, noise_correlation)
-        keep = ~(with_rss & posed & ((weakest < level) | ~lit))
+            corrected_rss = rss.copy()
+    for begin in range(0, rows.size, CHUNK_ROWS):  # the predictions, in bounded memory
+        part = slice(begin, begin + CHUNK_ROWS)
+        rotation, translation = rotations[rows[part]], translations[rows[part]]
+        mu = predict_mu(rotation, translation, positions[part, None, :], theta,
+                        aperture_radius).mu[:, 0]
+        in_front = np.einsum("mi,mi->m", positions[part] - translation, rotation[:, :, 2]) > 0.0
+        posed = has_pose[rows[part]] & in_front
+        weights_flat[part] = np.where(posed[:, None], mu, t[part])
+        if sums is None:
+            continue
+        areas = predict_areas(rotation, translation, positions[part, None, :], theta,
+                              aperture_radius).areas[:, 0]
+        expected = areas / areas.sum(axis=1, keepdims=True) * sums[part, None]
+        expected[~posed] = np.nan
+        level = (rule[part] + margin_stds) * sigma[part]
+        weakest = np.min(np.where(np.isnan(expected), np.inf, expected), axis=1)
+        lit = np.ones(expected.shape[0], dtype=bool)
+        if noise_correlation is not None:
+            shift = truncation_shift(expected, rule[part], sigma[part])
+            corrected_rss[part], corrected_t[part], lit = _corrected_rss(rss[part], t[part], shift,
+                                                                         noise_correlation)
+        keep[part] = ~(with_rss[part] & posed & ((weakest < level) | ~lit))
     bounds = np.concatenate([[0], np.cumsum(sizes)])
     kept, weights = [], []
     for index, epoch in enumerate(epochs):

@@ -314,8 +314,9 @@ def smooth_banded(epochs: Sequence[EpochObservation], stamps: NDArray[np.int64],
                              np.array([np.asarray(body.translation()) for body in bodies]),
                              np.asarray(velocities, dtype=np.float64).reshape(-1, 3).copy(),
                              np.zeros((len(bodies), 6)))
-    iterations = 0
+    iterations, problem = 0, None
     for _ in range(SOLVES):  # LEDs and weights at the last solution (or the start)
+        problem = None  # the last solve's arrays, before the next one's
         rotations, positions = receiver_poses(state, imu_T_rx)
         at = [gtsam.Pose3(gtsam.Rot3(rotation), position)
               for rotation, position in zip(rotations, positions, strict=True)]

@@ -71,7 +71,10 @@ def pad_epochs(epochs: Sequence[EpochObservation], k: NDArray[np.float64], recei
                                  if size])
         sigma_whiteners[mask] = normdiff_whitener(at, np.concatenate([e.snr for e in kept]),
                                                   receiver.noise_correlation)
-        whiteners[mask] = sigma_whiteners[mask] if weighting is Weighting.SIGMA else np.eye(2)
+        if weighting is Weighting.SIGMA:  # one array (no copy: nothing writes into them)
+            whiteners = sigma_whiteners
+        else:
+            whiteners[mask] = np.eye(2)
         padding = ~mask & (sizes[:, None] > 0)  # a copy of the epoch's first LED, weight 0
         positions[padding] = np.broadcast_to(positions[:, :1], positions.shape)[padding]
     return PaddedEpochs(positions, t, whiteners, image, mask, sigma_whiteners,

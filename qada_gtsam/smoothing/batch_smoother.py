@@ -42,7 +42,7 @@ from qada_gtsam.factors.normdiff import Weighting, whitened_residuals
 from qada_gtsam.graphs.solver import DIAGONAL_FLOOR, damped_loop
 from qada_gtsam.intrinsics import Intrinsics
 from qada_gtsam.model import so3
-from qada_gtsam.per_epoch.batched_pose import estimate_poses_batched
+from qada_gtsam.per_epoch.batched_pose import BatchedPoses, estimate_poses_batched
 from qada_gtsam.per_epoch.padding import PaddedEpochs, pad_epochs
 from qada_gtsam.per_epoch.result import MIN_LEDS_FOR_POSE
 
@@ -51,6 +51,26 @@ from qada_gtsam.per_epoch.result import MIN_LEDS_FOR_POSE
 CHUNK_EPOCHS = 8192
 #: Unknowns per epoch: the pose's tangent ``[omega, v]`` and the world velocity.
 BLOCK = 9
+
+
+@dataclass(frozen=True)
+class StepWhiteners:
+    """The motion prior's whitening ``L^-1`` (``L L^T`` the step covariance) of every step, kept
+    once per distinct step length: ``unique`` (U, 9, 9) and each step's row in it (K - 1,)."""
+
+    unique: NDArray[np.float64]
+    index: NDArray[np.int64]
+
+    @classmethod
+    def of(cls, prior: ConstantVelocityPrior, dt: NDArray[np.float64]) -> StepWhiteners:
+        """For steps of ``dt`` (K - 1,) s."""
+        lengths, index = np.unique(dt, return_inverse=True)
+        covariances = np.array([prior.covariance(length) for length in lengths]).reshape(-1, 9, 9)
+        return cls(np.linalg.inv(np.linalg.cholesky(covariances)), index.reshape(-1))
+
+    def of_steps(self, rows) -> NDArray[np.float64]:
+        """The whiteners of the steps ``rows``, (B, 9, 9)."""
+        return self.unique[self.index[rows]]
 
 
 @dataclass
@@ -91,9 +111,7 @@ class BatchProblem:
         self.aperture_radius = receiver.aperture_radius
         self.padded: PaddedEpochs = pad_epochs(epochs, k, receiver, weighting, weights_mu)
         self.dt = np.diff(np.asarray(stamps_ns, dtype=np.int64)) * 1e-9
-        covariances = np.array([prior.covariance(dt) for dt in self.dt]).reshape(-1, 9, 9)
-        # whitening L^-1 with L L^T the step covariance: e' = L^-1 e
-        self.step_whiteners = np.linalg.inv(np.linalg.cholesky(covariances))
+        self.step_whiteners = StepWhiteners.of(prior, self.dt)
         self.speed_information = 1.0 / prior.initial_speed_std**2
         self.count = len(epochs)
 
@@ -119,20 +137,31 @@ class BatchProblem:
             d_k[~mask] = 0.0
         return error, d_pose, d_k
 
-    def _steps(self, state: BatchState, jacobians: bool):
-        previous, current = slice(0, -1), slice(1, None)
+    def _steps(self, state: BatchState, rows: slice, jacobians: bool):
+        """The motion prior's whitened errors of the steps ``rows`` (from epoch i to i + 1),
+        (B, 9), and with ``jacobians`` their derivatives for the states before and after,
+        (B, 9, 9) each."""
+        previous = slice(rows.start, rows.stop)
+        current = slice(rows.start + 1, rows.stop + 1)
+        dt = self.dt[rows]
         errors = constant_velocity_errors(
             state.rotations[previous], state.positions[previous], state.velocities[previous],
-            state.rotations[current], state.positions[current], state.velocities[current],
-            self.dt)
-        whitened = (self.step_whiteners @ errors[..., None])[..., 0]
+            state.rotations[current], state.positions[current], state.velocities[current], dt)
+        whiteners = self.step_whiteners.of_steps(rows)
+        whitened = (whiteners @ errors[..., None])[..., 0]
         if not jacobians:
             return whitened, None, None
         blocks = constant_velocity_jacobians(state.rotations[previous], state.rotations[current],
-                                             errors, self.dt)
-        before = self.step_whiteners @ np.concatenate(blocks[:2], axis=-1)
-        after = self.step_whiteners @ np.concatenate(blocks[2:], axis=-1)
+                                             errors, dt)
+        before = whiteners @ np.concatenate(blocks[:2], axis=-1)
+        after = whiteners @ np.concatenate(blocks[2:], axis=-1)
         return whitened, before, after
+
+    def step_chunks(self):
+        """The steps in chunks of :data:`CHUNK_EPOCHS`, as slices."""
+        steps = self.count - 1
+        return [slice(start, min(start + CHUNK_EPOCHS, steps))
+                for start in range(0, steps, CHUNK_EPOCHS)]
 
     def cost(self, state: BatchState) -> float:
         """``0.5 * sum of squared whitened residuals``, as ``graph.error``."""
@@ -140,8 +169,9 @@ class BatchProblem:
         for start in range(0, self.count, CHUNK_EPOCHS):
             error, _, _ = self._measurements(state, slice(start, start + CHUNK_EPOCHS), False)
             total += float(np.sum(error**2))
-        steps, _, _ = self._steps(state, False)
-        total += float(np.sum(steps**2))
+        for rows in self.step_chunks():
+            steps, _, _ = self._steps(state, rows, False)
+            total += float(np.sum(steps**2))
         total += self.speed_information * float(np.sum(state.velocities[0] ** 2))
         return 0.5 * total
 
@@ -163,14 +193,17 @@ class BatchProblem:
             diagonal[rows, :6, :6] += flat_t @ flat_j
             gradient[rows, :6] += (flat_t @ flat_e[..., None])[..., 0]
             total += float(np.sum(flat_e**2))
-        steps, before, after = self._steps(state, True)
-        before_t, after_t = np.swapaxes(before, 1, 2), np.swapaxes(after, 1, 2)
-        diagonal[:-1] += before_t @ before
-        diagonal[1:] += after_t @ after
-        upper = before_t @ after
-        gradient[:-1] += (before_t @ steps[..., None])[..., 0]
-        gradient[1:] += (after_t @ steps[..., None])[..., 0]
-        total += float(np.sum(steps**2))
+        upper = np.zeros((max(self.count - 1, 0), BLOCK, BLOCK))
+        for rows in self.step_chunks():
+            following = slice(rows.start + 1, rows.stop + 1)
+            steps, before, after = self._steps(state, rows, True)
+            before_t, after_t = np.swapaxes(before, 1, 2), np.swapaxes(after, 1, 2)
+            diagonal[rows] += before_t @ before
+            diagonal[following] += after_t @ after
+            upper[rows] = before_t @ after
+            gradient[rows] += (before_t @ steps[..., None])[..., 0]
+            gradient[following] += (after_t @ steps[..., None])[..., 0]
+            total += float(np.sum(steps**2))
         diagonal[0, 6:, 6:] += self.speed_information * np.eye(3)
         gradient[0, 6:] += self.speed_information * state.velocities[0]
         total += self.speed_information * float(np.sum(state.velocities[0] ** 2))
@@ -270,6 +303,20 @@ def _agrees_with_a_neighbour(estimate, usable: NDArray[np.bool_],
     return agrees if agrees.any() else usable.copy()
 
 
+def _chunked_estimates(epochs: Sequence[EpochObservation], receiver: ReceiverSpec,
+                       intrinsics: Intrinsics) -> BatchedPoses:
+    """The batched per-epoch estimates with covariances, :data:`CHUNK_EPOCHS` epochs at a time
+    (the epochs are independent; at once, the batch's arrays took 9 KB per epoch of an hour)."""
+    parts = [estimate_poses_batched(epochs[start:start + CHUNK_EPOCHS], receiver,
+                                    intrinsics=intrinsics, covariances=True)
+             for start in range(0, len(epochs), CHUNK_EPOCHS)]
+    return BatchedPoses(np.concatenate([part.world_R_rx for part in parts]),
+                        np.concatenate([part.world_t_rx for part in parts]),
+                        np.concatenate([part.ok for part in parts]),
+                        max(part.iterations for part in parts),
+                        covariances=np.concatenate([part.covariances for part in parts]))
+
+
 def batch_start(epochs: Sequence[EpochObservation], receiver: ReceiverSpec,
                 intrinsics: Intrinsics,
                 stamps_ns: NDArray[np.int64] | None = None) -> list[gtsam.Pose3]:
@@ -278,7 +325,7 @@ def batch_start(epochs: Sequence[EpochObservation], receiver: ReceiverSpec,
     form, whose fewer-LED epochs are ambiguous) that agrees with an adjacent epoch's
     (:func:`_agrees_with_a_neighbour`; with ``stamps_ns``), held from the nearest earlier (or
     later) one."""
-    estimate = estimate_poses_batched(epochs, receiver, intrinsics=intrinsics, covariances=True)
+    estimate = _chunked_estimates(epochs, receiver, intrinsics)
     usable = estimate.ok & (np.array([len(e) for e in epochs]) > MIN_LEDS_FOR_POSE)
     if stamps_ns is not None:
         usable &= _agrees_with_a_neighbour(estimate, usable, np.asarray(stamps_ns))
@@ -308,6 +355,7 @@ def solve_batched(problem: BatchProblem, starts: Sequence[gtsam.Pose3], *,
         try:
             return scipy.linalg.solveh_banded(banded_matrix(system, damping),
                                               -system.gradient.reshape(-1), lower=False,
+                                              overwrite_ab=True,
                                               check_finite=False).reshape(-1, BLOCK)
         except np.linalg.LinAlgError:  # not positive definite: damp more
             return None

@@ -34,6 +34,9 @@ from qada_gtsam.model.measurement import predict_mu
 from qada_gtsam.per_epoch.batched_pose import whitened_jacobians
 from qada_gtsam.per_epoch.padding import pad_epochs
 
+#: Epochs per chunk (each epoch's deletion is its own).
+CHUNK_EPOCHS = 8192
+
 #: Smallest eigenvalue of the information left without the epoch, relative to the largest of
 #: the pose's whole information, at which the deletion is taken: below, the neighbours alone do
 #: not hold the pose to more digits than the subtraction loses (a log's only epoch, or an epoch
@@ -68,6 +71,18 @@ def leave_one_out_poses(epochs: Sequence[EpochObservation],
     -------
     list of gtsam.Pose3
     """
+    moved: list[gtsam.Pose3] = []
+    for start in range(0, len(poses), CHUNK_EPOCHS):  # independent epochs: bounded memory
+        rows = slice(start, start + CHUNK_EPOCHS)
+        moved += _leave_one_out_chunk(epochs[rows], None if weights_mu is None
+                                      else weights_mu[rows], poses[rows], covariances[rows],
+                                      receiver, theta)
+    return moved
+
+
+def _leave_one_out_chunk(epochs, weights_mu, poses, covariances, receiver: ReceiverSpec,
+                         theta: NDArray[np.float64]) -> list[gtsam.Pose3]:
+    """:func:`leave_one_out_poses` of a chunk of epochs."""
     count = len(poses)
     rotations = np.array([pose.rotation().matrix() for pose in poses]).reshape(count, 3, 3)
     translations = np.array([np.asarray(pose.translation()) for pose in poses]).reshape(count, 3)
