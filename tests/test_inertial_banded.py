@@ -106,9 +106,11 @@ def test_the_imu_jacobians_match_central_differences(intervals):
     np.testing.assert_allclose(d_after[0], numeric_after, atol=1e-6)
 
 
-def test_marginal_blocks_keep_and_overwrite_give_the_inverse():
+def test_marginal_blocks_give_the_inverse_in_chunks(monkeypatch):
+    from qada_gtsam.smoothing import batch_smoother
+
     rng = np.random.default_rng(4)
-    count, block = 6, 15
+    count, block = 11, 15
     diagonal = rng.normal(size=(count, block, block))
     diagonal = diagonal @ np.swapaxes(diagonal, 1, 2) + block * np.eye(block)
     upper = 0.3 * rng.normal(size=(count - 1, block, block))
@@ -121,11 +123,14 @@ def test_marginal_blocks_keep_and_overwrite_give_the_inverse():
             full[rows, columns], full[columns, rows] = upper[index], upper[index].T
     inverse = np.linalg.inv(full)
     system = BatchSystem(diagonal.copy(), upper.copy(), np.zeros((count, block)), 0.0)
-    kept = marginal_blocks(system, keep=6, overwrite=True)
+    kept = marginal_blocks(system, keep=6)
+    monkeypatch.setattr(batch_smoother, "CHUNK_EPOCHS", 4)  # chunks across the recursion
+    chunked = marginal_blocks(system, keep=6)
     for index in range(count):
         start = index * block
         np.testing.assert_allclose(kept[index], inverse[start:start + 6, start:start + 6],
                                    atol=1e-12)
+    np.testing.assert_allclose(chunked, kept, atol=1e-14)
 
 
 def test_the_batched_dark_rule_is_the_guard_in_time_order():

@@ -271,7 +271,7 @@ def banded_pose_covariances(problem: InertialBatchProblem, state: NavigationStat
                             ) -> NDArray[np.float64]:
     """The receiver poses' marginal covariances (K, 6, 6) (tangent ``[omega, v]``) at
     ``state``, from the IMU poses' by the extrinsic's adjoint."""
-    blocks = marginal_blocks(problem.linearize(state), keep=6, overwrite=True)
+    blocks = marginal_blocks(problem.linearize(state), keep=6)
     return problem.adjoint @ blocks @ problem.adjoint.T
 
 

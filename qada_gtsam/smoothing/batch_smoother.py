@@ -227,33 +227,50 @@ def banded_matrix(system: BatchSystem, damping: float) -> NDArray[np.float64]:
     return band
 
 
-def marginal_blocks(system: BatchSystem, keep: int | None = None,
-                    overwrite: bool = False) -> NDArray[np.float64]:
+def marginal_blocks(system: BatchSystem, keep: int | None = None) -> NDArray[np.float64]:
     """Diagonal blocks of the inverse of the (undamped) normal matrix, shape (K, b, b), or their
     leading ``keep`` x ``keep`` parts.
 
-    Forward Schur complements ``S_0 = D_0``, ``S_{k+1} = D_{k+1} - C_k^T S_k^-1 C_k``, then
-    backward ``Sigma_K = S_K^-1``, ``Sigma_k = S_k^-1 + G_k Sigma_{k+1} G_k^T`` with
-    ``G_k = S_k^-1 C_k`` (the Rauch-Tung-Striebel recursion). With ``overwrite`` the forward
-    pass keeps ``S_k^-1`` and ``G_k`` in the system's own arrays (no copies of the log's size).
+    LAPACK's banded Cholesky ``A = U^T U`` gives ``U`` block upper bidiagonal (blocks ``U_kk``
+    and ``U_k,k+1``); then backward ``Sigma_K = U_KK^-1 U_KK^-T`` and ``Sigma_k = U_kk^-1
+    U_kk^-T + G_k Sigma_k+1 G_k^T`` with ``G_k = U_kk^-1 U_k,k+1`` (the Rauch-Tung-Striebel
+    recursion). The blocks' inverses are taken for :data:`CHUNK_EPOCHS` epochs at a time; only
+    the recursion is a loop over the epochs.
     """
     count, block = system.diagonal.shape[:2]
     keep = block if keep is None else keep
-    inverses = system.diagonal if overwrite else np.empty_like(system.diagonal)
-    gains = system.upper if overwrite else np.empty_like(system.upper)
-    schur = system.diagonal[0].copy()
-    for index in range(count - 1):
-        inverse = np.linalg.inv(schur)
-        gain = inverse @ system.upper[index]
-        schur = system.diagonal[index + 1] - system.upper[index].T @ gain
-        inverses[index], gains[index] = inverse, gain
-    inverses[-1] = np.linalg.inv(schur)
+    bandwidth = 2 * block - 1
+    factor = scipy.linalg.cholesky_banded(banded_matrix(system, 0.0), lower=False,
+                                          overwrite_ab=True, check_finite=False)
+    by_epoch = factor.reshape(bandwidth + 1, count, block)
     marginals = np.empty((count, keep, keep))
-    following = inverses[-1]
-    marginals[-1] = following[:keep, :keep]
-    for index in range(count - 2, -1, -1):
-        following = inverses[index] + gains[index] @ following @ gains[index].T
-        marginals[index] = following[:keep, :keep]
+    following = None
+    for stop in range(count, 0, -CHUNK_EPOCHS):  # from the end, a chunk of epochs at a time
+        rows = slice(max(stop - CHUNK_EPOCHS, 0), stop)
+        diagonal = np.zeros((rows.stop - rows.start, block, block))
+        for offset in range(block):  # entry (a, a + offset) of U_kk
+            index = np.arange(block - offset)
+            diagonal[:, index, index + offset] = by_epoch[bandwidth - offset, rows, offset:]
+        inverse = np.linalg.inv(diagonal)
+        own = inverse @ np.swapaxes(inverse, 1, 2)
+        gains = None
+        if rows.stop - rows.start > 1 or rows.stop < count:
+            upper = np.zeros((rows.stop - rows.start, block, block))
+            coupled = slice(rows.start + 1, min(rows.stop + 1, count))
+            width = coupled.stop - coupled.start
+            for offset in range(1 - block, block):  # entry (a, a + offset) of U_k,k+1
+                columns = np.arange(max(offset, 0), block + min(offset, 0))
+                upper[:width, columns - offset, columns] = \
+                    by_epoch[bandwidth - block - offset, coupled, columns[0]:columns[-1] + 1]
+            gains = inverse @ upper
+        for local in range(rows.stop - rows.start - 1, -1, -1):
+            index = rows.start + local
+            if following is None:
+                following = own[local]
+            else:
+                gain = gains[local]
+                following = own[local] + gain @ following @ gain.T
+            marginals[index] = following[:keep, :keep]
     return marginals
 
 
@@ -371,7 +388,7 @@ def solve_batched(problem: BatchProblem, starts: Sequence[gtsam.Pose3], *,
              for rotation, position in zip(state.rotations, state.positions, strict=True)]
     marginals = None
     if covariances:
-        marginals = list(marginal_blocks(problem.linearize(state), keep=6, overwrite=True))
+        marginals = list(marginal_blocks(problem.linearize(state), keep=6))
     return BatchSolution(poses, state.velocities, outcome.iterations, outcome.cost,
                          outcome.converged, outcome.reason, marginals)
 
