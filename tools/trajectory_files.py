@@ -42,29 +42,33 @@ def write_tum(path: str | Path, track: PoseTrack, *,
         if target.exists() and not overwrite:
             raise FileExistsError(f"{target} exists; choose another output or pass --force")
     quaternions = Rotation.from_matrix(track.world_R_rx).as_quat()  # x, y, z, w
-    lines = [_TUM_HEADER]
-    lines += [_tum_line(stamp, position, quaternion)
-              for stamp, position, quaternion in zip(_stamps_text(track.stamps_ns),
-                                                     track.world_t_rx, quaternions, strict=True)]
+    stamps = _stamps_text(track.stamps_ns)
+    values = np.column_stack([track.world_t_rx, quaternions]).tolist()
+    lines = [_TUM_HEADER]  # one format per line (as _tum_line's, without a call per line)
+    lines += [_TUM_FORMAT % (stamp, *row) for stamp, row in zip(stamps, values, strict=True)]
     path.write_text("\n".join(lines) + "\n")
     if covariances is not None:
+        upper = np.array([np.full(21, np.nan) if covariance is None
+                          else np.asarray(covariance)[_UPPER] for covariance in covariances])
         rows = [_COVARIANCE_HEADER]
-        rows += [_covariance_row(stamp, covariance) for stamp, covariance in
-                 zip(_stamps_text(track.stamps_ns), covariances, strict=True)]
+        rows += [_COVARIANCE_FORMAT % (stamp, *row)
+                 for stamp, row in zip(stamps, upper.reshape(-1, 21).tolist(), strict=True)]
         covariance_path(path).write_text("\n".join(rows) + "\n")
     return targets
 
 
 _TUM_HEADER = "# t x y z qx qy qz qw (s, m; world_T_rx)"
+_TUM_FORMAT = "%s " + " ".join(["%.9f"] * 7)
+_COVARIANCE_FORMAT = "%s," + ",".join(["%.9e"] * 21)
 
 
 def _tum_line(stamp: str, position: NDArray[np.float64], quaternion: NDArray[np.float64]) -> str:
-    return f"{stamp} " + " ".join(f"{value:.9f}" for value in (*position, *quaternion))
+    return _TUM_FORMAT % (stamp, *np.concatenate([position, quaternion]).tolist())
 
 
 def _covariance_row(stamp: str, covariance: NDArray[np.float64] | None) -> str:
     values = np.full(21, np.nan) if covariance is None else np.asarray(covariance)[_UPPER]
-    return stamp + "," + ",".join(f"{value:.9e}" for value in values)
+    return _COVARIANCE_FORMAT % (stamp, *values.tolist())
 
 
 class TumStream:
