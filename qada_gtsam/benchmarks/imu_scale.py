@@ -12,6 +12,9 @@ OpenCV SQPnP rate before and after states how fast the machine was.
 
 from __future__ import annotations
 
+import argparse
+import json
+import sys
 import tempfile
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -81,3 +84,23 @@ def imu_scale(durations: Sequence[float] = IMU_SCALE_DURATIONS, *, seed: int = 0
         "smooth_longest_command_s": longest["smooth"]["command_s"],
         "smooth_longest_peak_mb": longest["smooth"]["peak_mb"]})
     return result
+
+
+def main(argv: list[str] | None = None) -> None:
+    """The command line: ``python -m qada_gtsam.benchmarks.imu_scale --durations 60,300,3600``
+    prints the study's JSON (``qada bench`` runs it too)."""
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--durations", default=",".join(f"{d:g}" for d in IMU_SCALE_DURATIONS),
+                        type=lambda text: [float(value) for value in text.split(",") if value],
+                        help="log lengths, s (comma-separated)")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--graph-max-s", type=float, default=GRAPH_MAX_S,
+                        help="longest log the GTSAM-graph inertial smoother runs on, s")
+    args = parser.parse_args(argv)
+    print(json.dumps(imu_scale(args.durations, seed=args.seed, graph_max_s=args.graph_max_s,
+                               status=lambda text: print(text, file=sys.stderr, flush=True)),
+                     indent=2))
+
+
+if __name__ == "__main__":
+    main()

@@ -55,16 +55,11 @@ from qada_gtsam.inertial.preintegration import INITIAL_SPEED_STD, ImuIntervals
 from qada_gtsam.per_epoch.padding import pad_epochs
 from qada_gtsam.smoothing.batch_smoother import (
     CHUNK_EPOCHS,
+    INITIAL_DAMPING,
     BatchSystem,
     banded_matrix,
     marginal_blocks,
 )
-
-#: Levenberg-Marquardt's first damping (Marquardt's, relative to the diagonal). The graphs'
-#: 1e-4 held back the directions the IMU's biases and the log's yaw share (weak against their
-#: diagonal) for 7-8 steps of a 20 s office log's second solve; from 1e-8, 4-6 steps at 5, 1 and
-#: 0.5 W to the same cost. (From 1e-10, steps near the minimum were refused in a row.)
-INITIAL_DAMPING = 1e-8
 
 
 def receiver_poses(state: NavigationStates, imu_T_rx: gtsam.Pose3

@@ -49,6 +49,14 @@ from qada_gtsam.per_epoch.result import MIN_LEDS_FOR_POSE
 #: Epochs linearized per numpy batch (bounds the memory of the Jacobians: about 25 MB per 1000
 #: epochs of 25 LEDs).
 CHUNK_EPOCHS = 8192
+#: Levenberg-Marquardt's first damping on the banded paths (Marquardt's, relative to the
+#: diagonal; the graphs' loop starts at 1e-4). The directions a log holds weakly against their
+#: diagonal (an IMU's biases with the yaw; a blackout's poses) took several steps of tenfold
+#: falling damping before a Gauss-Newton step: from 1e-8, a 60 s office log took 12 steps
+#: instead of 17 at 5 W (poses within 3e-9 m) and 36 instead of 44 at 0.5 W (within 3e-6 m,
+#: 7e-5 of their std); the inertial smoother 4-6 instead of 7-8 per solve. From 1e-10, steps
+#: near the minimum were refused in a row.
+INITIAL_DAMPING = 1e-8
 #: Unknowns per epoch: the pose's tangent ``[omega, v]`` and the world velocity.
 BLOCK = 9
 
@@ -382,7 +390,8 @@ def solve_batched(problem: BatchProblem, starts: Sequence[gtsam.Pose3], *,
                           evaluate=problem.cost,
                           largest_step=lambda step: float(np.max(np.abs(step))),
                           max_iterations=max_iterations, relative_tolerance=relative_tolerance,
-                          absolute_tolerance=absolute_tolerance, step_tolerance=step_tolerance)
+                          absolute_tolerance=absolute_tolerance, step_tolerance=step_tolerance,
+                          initial_damping=INITIAL_DAMPING)
     state = outcome.state
     poses = [gtsam.Pose3(gtsam.Rot3(rotation), position)
              for rotation, position in zip(state.rotations, state.positions, strict=True)]
