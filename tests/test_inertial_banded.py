@@ -16,6 +16,7 @@ from qada_gtsam.assessment.dark_rule import (
     clear_epochs,
     weights_mu_at,
 )
+from qada_gtsam.factors.motion import ConstantVelocityPrior
 from qada_gtsam.imu.spec import ImuSpec
 from qada_gtsam.imu.validation import validate_imu
 from qada_gtsam.inertial.graph import smooth_inertial
@@ -283,3 +284,70 @@ def test_the_batched_dark_rule_does_not_depend_on_its_chunks(monkeypatch, noise_
         np.testing.assert_array_equal(one.raw.rss, other.raw.rss)
     for one, other in zip(whole[1], chunked[1], strict=True):
         np.testing.assert_array_equal(one, other)
+
+
+def _extrinsic_log(duration_s: float, seed: int):
+    from qada_gtsam.benchmarks.inertial import sample_imu
+
+    spec = sample_imu()
+    simulated = office_circle_log(np.random.default_rng(seed), duration_s=duration_s,
+                                  wobble_deg=10.0, imu=spec)
+    guess = spec.rx_T_imu.copy()
+    guess[:3, :3] = guess[:3, :3] @ so3.exp(np.radians(3.0) * np.array([[0.6, 0.0, 0.8]]))[0]
+    guess[:3, 3] += [0.012, -0.01, 0.011]
+    return simulated, log_epochs(simulated.log, simulated.led_map, simulated.receiver), \
+        replace(spec, rx_T_imu=guess, time_offset=0.0)
+
+
+def test_the_extrinsic_factor_jacobians_in_batches_match_central_differences():
+    """The banded calibration's QADA Jacobians (pose, velocity, extrinsic, offset), for its
+    own chart, at a state away from the solution (a 4 ms offset change)."""
+    from qada_gtsam.inertial.banded_extrinsic import ExtrinsicBatchProblem, ExtrinsicState
+    from qada_gtsam.inertial.extrinsic_calibration import _priors as priors
+
+    simulated, data, spec = _extrinsic_log(1.0, 4)
+    steps = imu_intervals(simulated.log.imu, spec, data.stamps_ns)
+    k = simulated.receiver.intrinsics.model_vector()
+    omegas = np.random.default_rng(2).normal(size=(len(data.epochs), 3))
+    problem = ExtrinsicBatchProblem(data.epochs, data.stamps_ns, simulated.receiver, k,
+                                    preintegrated_intervals(steps, spec), spec,
+                                    ConstantVelocityPrior(), omegas, *priors(spec, spec))
+    truth = simulated.log.ground_truth
+    imu_T_rx = gtsam.Pose3(spec.rx_T_imu).inverse()
+    rotations = truth.world_R_rx @ spec.rx_T_imu[:3, :3]
+    positions = truth.world_t_rx + truth.world_R_rx @ spec.rx_T_imu[:3, 3]
+    state = ExtrinsicState(rotations, positions, np.random.default_rng(3).normal(size=(
+        len(rotations), 3)), np.zeros((len(rotations), 6)), imu_T_rx, 0.004)
+    rows = slice(10, 11)
+    _, d_state, d_shared = problem.measurements(state, rows, True)
+
+    def moved(epoch_step, shared_step):
+        step = np.zeros((len(rotations), 15))
+        step[10, :9] = epoch_step
+        return problem.measurements(state.retract((step, shared_step)), rows, False)[0][0]
+
+    numeric_state = central_difference(lambda d: moved(d, np.zeros(7)), 9, 1e-6)
+    numeric_shared = central_difference(lambda d: moved(np.zeros(9), d), 7, 1e-6)
+    scale = max(np.abs(numeric_state).max(), np.abs(numeric_shared).max())
+    # the differences' own error: 3e-6 of an entry at this step (measured)
+    np.testing.assert_allclose(d_state[0], numeric_state, rtol=1e-5, atol=1e-6 * scale)
+    np.testing.assert_allclose(d_shared[0], numeric_shared, rtol=1e-5, atol=1e-6 * scale)
+
+
+def test_the_banded_extrinsic_calibration_is_the_graphs():
+    """The same extrinsic and offset, to 1e-3 of their std, and the same covariance, from a
+    guess 3 deg and 2 cm off and an offset of 0 (the truth 3 ms)."""
+    from qada_gtsam.inertial.extrinsic_calibration import calibrate_extrinsic
+
+    simulated, data, guess = _extrinsic_log(8.0, 4)
+    batched, graph = (calibrate_extrinsic(data.epochs, data.stamps_ns, simulated.receiver,
+                                          simulated.log.imu, guess, solver=solver)
+                      for solver in ("batched", "graph"))
+    assert batched.converged and graph.converged
+    rotation = so3.log((batched.spec.rx_R_imu.T @ graph.spec.rx_R_imu)[None])[0]
+    difference = np.concatenate([rotation, batched.spec.rx_t_imu - graph.spec.rx_t_imu,
+                                 [batched.spec.time_offset - graph.spec.time_offset]])
+    assert np.all(np.abs(difference) < 1e-3 * np.sqrt(np.diag(graph.covariance)))
+    np.testing.assert_allclose(batched.covariance, graph.covariance,
+                               atol=1e-4 * np.abs(graph.covariance).max())
+    assert batched.warnings == graph.warnings

@@ -44,3 +44,20 @@ def test_exp_derivative_is_gtsams_and_inverts_the_log_derivative(axis, angle):
     got = so3.exp_derivative(omega[None])[0]
     np.testing.assert_allclose(got, gtsam.Rot3.ExpmapDerivative(omega), atol=1e-12)
     np.testing.assert_allclose(got @ so3.log_derivative(omega[None])[0], np.eye(3), atol=1e-10)
+
+
+@settings(max_examples=150, deadline=None)
+@given(_axis, st.one_of(st.floats(0.0, 1e-6), st.floats(1e-6, 0.05), st.floats(0.05, 3.0)),
+       st.tuples(*(st.floats(-2.0, 2.0) for _ in range(3))))
+def test_se3_exp_and_its_right_jacobian_are_gtsams(axis, angle, v):
+    """``Pose3.Expmap`` and ``Pose3.ExpmapDerivative`` at tiny, small (the series' range) and
+    large angles."""
+    from qada_gtsam.model import se3
+
+    xi = np.concatenate([np.asarray(axis) / np.linalg.norm(axis) * angle, v])
+    rotation, translation = se3.exp(xi[None])
+    expected = gtsam.Pose3.Expmap(xi)
+    np.testing.assert_allclose(rotation[0], expected.rotation().matrix(), atol=1e-12)
+    np.testing.assert_allclose(translation[0], expected.translation(), atol=1e-12)
+    np.testing.assert_allclose(se3.exp_derivative(xi[None])[0],
+                               gtsam.Pose3.ExpmapDerivative(xi), atol=1e-10)

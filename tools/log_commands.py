@@ -122,6 +122,9 @@ def calibrate(
         "time_offset (started from the IMU file's) with their covariance, and write an IMU file "
         "to -o; warns about what the motion does not excite.")] = False,
     imu_topic: ImuTopicOption = "/imu",
+    solver: Annotated[Solver, typer.Option(
+        help="Solver of --estimate-extrinsic: auto (the batched one wherever it applies), "
+             "batched, or graph (the GTSAM factor graph, the reference).")] = Solver.AUTO,
     force: ForceOption = False,
     as_json: JsonOption = False,
 ) -> None:
@@ -141,11 +144,14 @@ def calibrate(
     from qada_gtsam.tools.bags import Topics
     from qada_gtsam.tools.calibration_files import record_fit, residuals_path, save_calibration
 
-    kind, weighting, measurement, lambertian_order, model = plain(
-        kind, weighting, measurement, lambertian_order, model)
+    kind, weighting, measurement, lambertian_order, model, solver = plain(
+        kind, weighting, measurement, lambertian_order, model, solver)
     if estimate_extrinsic or imu is not None:
         return _calibrate_extrinsic(bag, leds, receiver, output, imu, estimate_extrinsic,
-                                    rss_topic, imu_topic, force, as_json)
+                                    rss_topic, imu_topic, force, as_json, solver)
+    if solver != "auto":
+        raise ValueError("--solver chooses the solver of --imu ... --estimate-extrinsic; the "
+                         "receiver's calibration has its own")
     check_measurement(measurement)
     rss = measurement_cli.rss_options(lambertian_order, power_sigma, gain_prior)
     parameter_prior = receiver_cli.parameter_prior(prior)
@@ -185,7 +191,7 @@ def calibrate(
 
 def _calibrate_extrinsic(bag: Path, leds: Path, receiver: Path, output: Path, imu: Path | None,
                         estimate: bool, rss_topic: str, imu_topic: str, force: bool,
-                        as_json: bool) -> None:
+                        as_json: bool, solver: str = "auto") -> None:
     """``qada calibrate BAG --imu IMU.yaml --estimate-extrinsic``: the receiver-IMU extrinsic and
     time offset, written as an IMU file with their covariance."""
     import numpy as np
@@ -206,7 +212,8 @@ def _calibrate_extrinsic(bag: Path, leds: Path, receiver: Path, output: Path, im
         raise ValueError(f"{bag} has no IMU messages on {imu_topic}: give the topic with "
                          "--imu-topic")
     with console.status("calibrating the IMU extrinsic ..."):
-        result = calibrate_extrinsic(data.epochs, data.stamps_ns, spec, log.imu, spec_imu)
+        result = calibrate_extrinsic(data.epochs, data.stamps_ns, spec, log.imu, spec_imu,
+                                     solver=solver)
     write_yaml({**result.spec.to_dict(), "calibration": {
         "source": str(bag), **{key: value for key, value in result.to_dict().items()
                                if key not in ("T_rx_imu", "time_offset")}}},

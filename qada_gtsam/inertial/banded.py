@@ -201,7 +201,9 @@ class InertialBatchProblem:
 
     def linearize(self, state: NavigationStates, on_chunk=None) -> BatchSystem:
         """The normal equations at ``state``: blocks (K, 15, 15), (K - 1, 15, 15), gradient
-        (K, 15); ``on_chunk(rows, error, d_pose, d_k)`` sees each chunk of QADA residuals."""
+        (K, 15); ``on_chunk(rows, error, d_pose, d_k)`` sees each chunk of QADA residuals
+        (:meth:`measurements`: their Jacobians for the first 6, or 9, unknowns of each epoch,
+        and for the other variables)."""
         count = self.count
         diagonal = np.zeros((count, STATE, STATE))
         upper = np.zeros((count - 1, STATE, STATE))
@@ -212,11 +214,12 @@ class InertialBatchProblem:
             error, d_pose, d_k = self.measurements(state, rows, True)
             if on_chunk is not None:
                 on_chunk(rows, error, d_pose, d_k)
-            flat_j = d_pose.reshape(d_pose.shape[0], -1, 6)
+            width = d_pose.shape[-1]  # the pose's 6, or with the velocity 9
+            flat_j = d_pose.reshape(d_pose.shape[0], -1, width)
             flat_e = error.reshape(error.shape[0], -1)
             flat_t = np.swapaxes(flat_j, 1, 2)
-            diagonal[rows, :6, :6] += flat_t @ flat_j
-            gradient[rows, :6] += (flat_t @ flat_e[..., None])[..., 0]
+            diagonal[rows, :width, :width] += flat_t @ flat_j
+            gradient[rows, :width] += (flat_t @ flat_e[..., None])[..., 0]
             total += float(np.sum(flat_e**2))
         for start in range(0, count - 1, CHUNK_EPOCHS):
             stop = min(start + CHUNK_EPOCHS, count - 1)

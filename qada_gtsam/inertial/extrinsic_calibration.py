@@ -109,6 +109,49 @@ def _gyro_at(imu: ImuTrack, times_ns: NDArray[np.int64],
                             for axis in range(3)])
 
 
+def _priors(spec: ImuSpec, prior: ImuSpec) -> tuple[gtsam.PriorFactorPose3,
+                                                     gtsam.PriorFactorVector]:
+    """The weak priors at the file's (``prior``'s) extrinsic and offset, the offset's relative
+    to ``spec``'s."""
+    sigmas = np.repeat(EXTRINSIC_PRIOR_STD, 3)
+    return (gtsam.PriorFactorPose3(EXTRINSIC_KEY, gtsam.Pose3(prior.rx_T_imu).inverse(),
+                                   gtsam.noiseModel.Diagonal.Sigmas(sigmas)),
+            gtsam.PriorFactorVector(OFFSET_KEY, np.array([prior.time_offset - spec.time_offset]),
+                                    gtsam.noiseModel.Isotropic.Sigma(1, OFFSET_PRIOR_STD)))
+
+
+def _solve_batched(epochs, stamps, receiver, imu, spec, k, intrinsics, motion, max_iterations,
+                   start, prior: ImuSpec):
+    """:func:`_solve` on the banded path (:mod:`~qada_gtsam.inertial.banded_extrinsic`): the
+    state (an :class:`~qada_gtsam.inertial.banded_extrinsic.ExtrinsicState`), the shared
+    unknowns' joint covariance, the iterations and whether it converged."""
+    from qada_gtsam.inertial.banded_extrinsic import (
+        ExtrinsicBatchProblem,
+        ExtrinsicState,
+        solve_extrinsic_banded,
+    )
+    from qada_gtsam.inertial.graph import start_states
+    from qada_gtsam.inertial.preintegrated import preintegrated_intervals
+
+    times = imu.stamps_ns + round(spec.time_offset * 1e9)
+    intervals = preintegrated_intervals(imu_intervals(imu, spec, stamps, CALIBRATION_SUBSTEPS),
+                                        spec)
+    imu_T_rx = gtsam.Pose3(spec.rx_T_imu).inverse()
+    problem = ExtrinsicBatchProblem(epochs, stamps, receiver, k, intervals, spec, motion,
+                                    _gyro_at(imu, times, stamps), *_priors(spec, prior))
+    if start is None:
+        bodies, velocities = start_states(epochs, stamps, receiver, intrinsics,
+                                          imu_T_rx.inverse(), len(epochs))
+        start = ExtrinsicState(np.array([body.rotation().matrix() for body in bodies]),
+                               np.array([np.asarray(body.translation()) for body in bodies]),
+                               np.asarray(velocities, dtype=np.float64).reshape(-1, 3),
+                               np.zeros((len(bodies), 6)), imu_T_rx, 0.0)
+    else:  # the last solve's estimate, its offset now in ``spec``
+        start = replace(start, delta=0.0)
+    outcome, covariance = solve_extrinsic_banded(problem, start, max_iterations=max_iterations)
+    return outcome.state, covariance, outcome.iterations, outcome.converged
+
+
 def _solve(epochs, stamps, receiver, imu, spec, k, intrinsics, motion, max_iterations,
            start: gtsam.Values | None, prior: ImuSpec):
     """The graph at ``spec``'s offset (``delta`` relative to it), its priors at ``prior``'s
@@ -124,11 +167,8 @@ def _solve(epochs, stamps, receiver, imu, spec, k, intrinsics, motion, max_itera
             graph.add(extrinsic_factor(pose_key(index), velocity_key(index), EXTRINSIC_KEY,
                                        OFFSET_KEY, model, k, omegas[index]))
     graph.push_back(inertial_factors(intervals, spec, stamps, motion))
-    sigmas = np.repeat(EXTRINSIC_PRIOR_STD, 3)
-    graph.add(gtsam.PriorFactorPose3(EXTRINSIC_KEY, gtsam.Pose3(prior.rx_T_imu).inverse(),
-                                     gtsam.noiseModel.Diagonal.Sigmas(sigmas)))
-    graph.add(gtsam.PriorFactorVector(OFFSET_KEY, np.array([prior.time_offset - spec.time_offset]),
-                                      gtsam.noiseModel.Isotropic.Sigma(1, OFFSET_PRIOR_STD)))
+    for factor in _priors(spec, prior):
+        graph.add(factor)
     if start is None:
         values = start_values(epochs, stamps, receiver, intrinsics, imu_T_rx.inverse(),
                               len(epochs))
@@ -144,30 +184,47 @@ def calibrate_extrinsic(epochs: Sequence[EpochObservation], stamps_ns: NDArray[n
                         receiver: ReceiverSpec, imu: ImuTrack, spec: ImuSpec, *,
                         intrinsics: Intrinsics | None = None,
                         motion: ConstantVelocityPrior | None = None,
-                        max_iterations: int = 50) -> ExtrinsicCalibration:
+                        max_iterations: int = 50, solver: str = "auto") -> ExtrinsicCalibration:
     """Estimate ``T_rx_imu`` and ``time_offset`` from a moving log (module docstring); ``spec``
-    gives their starting values and the noise model."""
+    gives their starting values and the noise model. ``solver``: ``batched`` (the banded path,
+    :mod:`~qada_gtsam.inertial.banded_extrinsic`; point sources), ``graph`` (GTSAM's graph, the
+    reference) or ``auto`` (batched wherever it applies)."""
+    from qada_gtsam.inertial.graph import SOLVERS
+
+    if solver not in SOLVERS:
+        raise ValueError(f"solver must be one of {', '.join(SOLVERS)}, got {solver!r}")
     stamps, intrinsics, k, epochs, motion = prepared(epochs, stamps_ns, receiver, intrinsics,
                                                      motion)
+    point_sources = all(epoch.luminaires is None for epoch in epochs)
+    if solver == "batched" and not point_sources:
+        raise ValueError("the banded calibration models point sources and the map gives "
+                         "luminaire radii: use --solver graph (or auto)")
+    batched = solver != "graph" and point_sources
     imu = validate_imu(imu, spec.update_rate, MAX_IMU_GAP_SAMPLES).track
     current, start, iterations = spec, None, 0
     for _ in range(3):  # re-integrate while the offset moves
-        graph, result, used, converged, _ = _solve(epochs, stamps, receiver, imu, current, k,
-                                                   intrinsics, motion, max_iterations, start,
-                                                   spec)
+        if batched:
+            start, joint, used, converged = _solve_batched(
+                epochs, stamps, receiver, imu, current, k, intrinsics, motion, max_iterations,
+                start, spec)
+            delta, imu_T_rx = start.delta, start.extrinsic
+        else:
+            graph, start, used, converged, _ = _solve(epochs, stamps, receiver, imu, current, k,
+                                                      intrinsics, motion, max_iterations, start,
+                                                      spec)
+            delta = float(start.atVector(OFFSET_KEY)[0])
+            imu_T_rx = start.atPose3(EXTRINSIC_KEY)
         iterations += used
-        delta = float(result.atVector(OFFSET_KEY)[0])
-        imu_T_rx = result.atPose3(EXTRINSIC_KEY)
         current = replace(current, rx_T_imu=imu_T_rx.inverse().matrix(),
                           time_offset=current.time_offset + delta)
-        start = result
         if abs(delta) <= REINTEGRATE_S:
             break
-    try:
-        marginals = gtsam.Marginals(graph, result)
-        joint = marginals.jointMarginalCovariance([EXTRINSIC_KEY, OFFSET_KEY]).fullMatrix()
-    except RuntimeError:  # indeterminate: some direction only the weak priors hold, to 1e-11
-        joint = np.full((7, 7), np.nan)
+    if not batched:
+        try:
+            marginals = gtsam.Marginals(graph, start)
+            joint = marginals.jointMarginalCovariance([EXTRINSIC_KEY, OFFSET_KEY]).fullMatrix()
+        except RuntimeError:  # indeterminate: some direction only the weak priors hold
+            joint = np.full((7, 7), np.nan)
     # imu_T_rx = C; rx_T_imu = C^-1: (C Exp(xi))^-1 = C^-1 Exp(-Ad_C xi)
     to_rx_T_imu = np.zeros((7, 7))
     to_rx_T_imu[:6, :6] = -imu_T_rx.AdjointMap()

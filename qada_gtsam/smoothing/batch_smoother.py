@@ -282,6 +282,37 @@ def marginal_blocks(system: BatchSystem, keep: int | None = None) -> NDArray[np.
     return marginals
 
 
+def arrow_step(system, damping: float):
+    """The damped step of a block-arrow system ``(A, B, C, g_C)``: ``A`` the epochs'
+    block-tridiagonal :class:`BatchSystem`, ``B`` (bK, S) their coupling to S shared variables,
+    ``C`` (S, S) the shared block and ``g_C`` its gradient. The banded Cholesky of ``A`` solves
+    for ``B`` and the gradient, the shared variables' Schur complement ``C - B^T A^-1 B`` (dense)
+    for their step, and the epochs' step follows: linear in the epochs. ``None`` if not positive
+    definite; else the step ``(epochs (K, b), shared (S,))`` and ``(X = A^-1 B, Schur
+    complement)`` for the marginals."""
+    poses, coupling, shared, shared_gradient = system
+    block = poses.diagonal.shape[1]
+    try:
+        factor = scipy.linalg.cholesky_banded(banded_matrix(poses, damping), lower=False,
+                                              overwrite_ab=True, check_finite=False)
+    except np.linalg.LinAlgError:
+        return None
+    right = np.column_stack([poses.gradient.reshape(-1), coupling])
+    solved = scipy.linalg.cho_solve_banded((factor, False), right, check_finite=False)
+    y, x = solved[:, 0], solved[:, 1:]
+    c = shared.copy()
+    diagonal = np.diag(c).copy()
+    c[np.diag_indices_from(c)] = diagonal + damping * np.maximum(diagonal, DIAGONAL_FLOOR)
+    schur = c - coupling.T @ x
+    try:
+        shared_step = (scipy.linalg.solve(schur, -shared_gradient + coupling.T @ y,
+                                          assume_a="pos") if c.size else np.zeros(0))
+    except (np.linalg.LinAlgError, scipy.linalg.LinAlgWarning):
+        return None
+    pose_step = -y - x @ shared_step
+    return (pose_step.reshape(-1, block), shared_step), (x, schur)
+
+
 @dataclass(frozen=True)
 class BatchSolution:
     """Outcome of :func:`solve_batched` (what :class:`TrajectoryEstimate` needs)."""

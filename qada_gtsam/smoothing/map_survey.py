@@ -34,7 +34,7 @@ from qada_gtsam.config import LedMap, ReceiverSpec
 from qada_gtsam.epoch import EpochObservation
 from qada_gtsam.factors.motion import ConstantVelocityPrior
 from qada_gtsam.factors.normdiff import Weighting
-from qada_gtsam.graphs.solver import DIAGONAL_FLOOR, damped_loop
+from qada_gtsam.graphs.solver import damped_loop
 from qada_gtsam.intrinsics import Intrinsics
 from qada_gtsam.model.measurement import d_mu_d_led_positions
 from qada_gtsam.per_epoch.noise_level import absolute_epochs
@@ -43,7 +43,7 @@ from qada_gtsam.smoothing.batch_smoother import (
     BatchProblem,
     BatchState,
     BatchSystem,
-    banded_matrix,
+    arrow_step,
     batch_start,
     marginal_blocks,
 )
@@ -268,31 +268,6 @@ class SurveyProblem(BatchProblem):
                 np.concatenate([led_gradient.reshape(-1), k_gradient]))
 
 
-def _arrow_solve(system, damping: float):
-    """The damped step of the arrow system (module docstring), or None if not positive definite;
-    with it ``(X = A^-1 B, S)`` for the marginals."""
-    poses, coupling, shared, shared_gradient = system
-    try:
-        factor = scipy.linalg.cholesky_banded(banded_matrix(poses, damping), lower=False,
-                                              check_finite=False)
-    except np.linalg.LinAlgError:
-        return None
-    right = np.column_stack([poses.gradient.reshape(-1), coupling])
-    solved = scipy.linalg.cho_solve_banded((factor, False), right, check_finite=False)
-    y, x = solved[:, 0], solved[:, 1:]
-    c = shared.copy()
-    diagonal = np.diag(c).copy()
-    c[np.diag_indices_from(c)] = diagonal + damping * np.maximum(diagonal, DIAGONAL_FLOOR)
-    schur = c - coupling.T @ x
-    try:
-        shared_step = (scipy.linalg.solve(schur, -shared_gradient + coupling.T @ y,
-                                          assume_a="pos") if c.size else np.zeros(0))
-    except (np.linalg.LinAlgError, scipy.linalg.LinAlgWarning):
-        return None
-    pose_step = -y - x @ shared_step
-    return (pose_step.reshape(-1, BLOCK), shared_step), (x, schur)
-
-
 def _gauge_modes(centred: NDArray[np.float64], posterior: NDArray[np.float64],
                  prior: NDArray[np.float64]) -> list[GaugeMode]:
     """Posterior and prior std along the seven similarity directions of LEDs ``centred``
@@ -398,7 +373,7 @@ def survey_map(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64],
                          np.zeros((len(starts), 3)), start_leds[free].copy(), k.copy())
 
     def solve(system, damping):
-        solved = _arrow_solve(system, damping)
+        solved = arrow_step(system, damping)
         return None if solved is None else solved[0]
 
     outcome = damped_loop(state, problem.cost(state), linearize=problem.linearize_survey,
@@ -410,7 +385,7 @@ def survey_map(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64],
                           max_iterations=max_iterations)
     state = outcome.state
     system = problem.linearize_survey(state)
-    _, (x, schur) = _arrow_solve(system, 0.0)
+    _, (x, schur) = arrow_step(system, 0.0)
     shared_covariance = np.linalg.inv(schur)
     led_covariance = shared_covariance[:3 * free.size, :3 * free.size]
     pose_covariances = conditional = None
