@@ -303,7 +303,7 @@ def test_the_extrinsic_factor_jacobians_in_batches_match_central_differences():
     """The banded calibration's QADA Jacobians (pose, velocity, extrinsic, offset), for its
     own chart, at a state away from the solution (a 4 ms offset change)."""
     from qada_gtsam.inertial.banded_extrinsic import ExtrinsicBatchProblem, ExtrinsicState
-    from qada_gtsam.inertial.extrinsic_calibration import _priors as priors
+    from qada_gtsam.inertial.extrinsic_calibration import extrinsic_priors
 
     simulated, data, spec = _extrinsic_log(1.0, 4)
     steps = imu_intervals(simulated.log.imu, spec, data.stamps_ns)
@@ -311,7 +311,8 @@ def test_the_extrinsic_factor_jacobians_in_batches_match_central_differences():
     omegas = np.random.default_rng(2).normal(size=(len(data.epochs), 3))
     problem = ExtrinsicBatchProblem(data.epochs, data.stamps_ns, simulated.receiver, k,
                                     preintegrated_intervals(steps, spec), spec,
-                                    ConstantVelocityPrior(), omegas, *priors(spec, spec))
+                                    ConstantVelocityPrior(), omegas,
+                                    *extrinsic_priors(spec, spec))
     truth = simulated.log.ground_truth
     imu_T_rx = gtsam.Pose3(spec.rx_T_imu).inverse()
     rotations = truth.world_R_rx @ spec.rx_T_imu[:3, :3]

@@ -109,8 +109,8 @@ def _gyro_at(imu: ImuTrack, times_ns: NDArray[np.int64],
                             for axis in range(3)])
 
 
-def _priors(spec: ImuSpec, prior: ImuSpec) -> tuple[gtsam.PriorFactorPose3,
-                                                     gtsam.PriorFactorVector]:
+def extrinsic_priors(spec: ImuSpec, prior: ImuSpec
+                     ) -> tuple[gtsam.PriorFactorPose3, gtsam.PriorFactorVector]:
     """The weak priors at the file's (``prior``'s) extrinsic and offset, the offset's relative
     to ``spec``'s."""
     sigmas = np.repeat(EXTRINSIC_PRIOR_STD, 3)
@@ -138,7 +138,8 @@ def _solve_batched(epochs, stamps, receiver, imu, spec, k, intrinsics, motion, m
                                         spec)
     imu_T_rx = gtsam.Pose3(spec.rx_T_imu).inverse()
     problem = ExtrinsicBatchProblem(epochs, stamps, receiver, k, intervals, spec, motion,
-                                    _gyro_at(imu, times, stamps), *_priors(spec, prior))
+                                    _gyro_at(imu, times, stamps),
+                                    *extrinsic_priors(spec, prior))
     if start is None:
         bodies, velocities = start_states(epochs, stamps, receiver, intrinsics,
                                           imu_T_rx.inverse(), len(epochs))
@@ -167,7 +168,7 @@ def _solve(epochs, stamps, receiver, imu, spec, k, intrinsics, motion, max_itera
             graph.add(extrinsic_factor(pose_key(index), velocity_key(index), EXTRINSIC_KEY,
                                        OFFSET_KEY, model, k, omegas[index]))
     graph.push_back(inertial_factors(intervals, spec, stamps, motion))
-    for factor in _priors(spec, prior):
+    for factor in extrinsic_priors(spec, prior):
         graph.add(factor)
     if start is None:
         values = start_values(epochs, stamps, receiver, intrinsics, imu_T_rx.inverse(),
