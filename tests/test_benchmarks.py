@@ -150,7 +150,8 @@ def test_quick_bench_reports_every_key_and_target(capsys):
     for row in scale["rows"]:
         for name in ("inertial", "smooth"):
             assert row[name]["seconds"] > 0 and row[name]["peak_mb"] > 0
-    assert len(data["targets"]) == 29
+    assert scale["extrinsic_difference_in_std_max"] < 0.01
+    assert len(data["targets"]) == 32
     for row in long["rows"]:
         for mode in ("isam2", "fixed-lag"):
             drift = row["drift"][mode]

@@ -123,8 +123,40 @@ def track_job(bag: str, leds: str, receiver: str, mode: str, solver: str, output
 
 
 
+def extrinsic_job(bag: str, leds: str, receiver: str, imu: str, solver: str,
+                  output: str) -> dict:
+    """``qada calibrate --imu --estimate-extrinsic`` itself, in this process, from the IMU file
+    ``imu`` moved 3 deg and 2 cm off, with a time offset of 0 (written beside ``output``):
+    its estimate, its time and the peak memory."""
+    import contextlib
+    import io
+    from dataclasses import replace
+
+    from qada_gtsam.config import write_yaml
+    from qada_gtsam.imu.spec import load_imu
+    from qada_gtsam.model import so3
+    from qada_gtsam.tools.cli import app
+
+    spec = load_imu(imu)
+    guess = spec.rx_T_imu.copy()
+    guess[:3, :3] = guess[:3, :3] @ so3.exp(np.radians(3.0) * np.array([[0.6, 0.0, 0.8]]))[0]
+    guess[:3, 3] += 0.02 * np.array([0.6, -0.48, 0.64])
+    start_file = Path(output).with_suffix(".start.yaml")
+    write_yaml(replace(spec, rx_T_imu=guess, time_offset=0.0).to_dict(), start_file,
+               overwrite=True)
+    captured = io.StringIO()
+    start = time.perf_counter()
+    with contextlib.redirect_stdout(captured), contextlib.suppress(SystemExit):
+        app(["calibrate", bag, "--leds", leds, "--receiver", receiver, "--imu", str(start_file),
+             "--estimate-extrinsic", "--solver", solver, "-o", output, "--force", "--json"],
+            standalone_mode=False)
+    seconds = time.perf_counter() - start
+    return {"seconds": seconds, "estimate": json.loads(captured.getvalue()), "peak_mb": peak_mb()}
+
+
 if __name__ == "__main__":
     job, *arguments = sys.argv[1:]
     jobs = {"write": write_job, "import": import_job, "track": track_job, "drift": drift_job,
+            "extrinsic": extrinsic_job,
             "difference": difference_job}
     print(json.dumps(jobs[job](*arguments)))

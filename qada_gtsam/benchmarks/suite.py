@@ -11,7 +11,7 @@ import numpy as np
 
 from qada_gtsam.benchmarks.as_built_calibration import as_built_calibration
 from qada_gtsam.benchmarks.calibration_scaling import calibration_scaling
-from qada_gtsam.benchmarks.imu_scale import IMU_SCALE_DURATIONS, imu_scale
+from qada_gtsam.benchmarks.imu_scale import EXTRINSIC_DURATIONS, IMU_SCALE_DURATIONS, imu_scale
 from qada_gtsam.benchmarks.inertial import inertial
 from qada_gtsam.benchmarks.long_logs import CUT_LOG_S, LONG_LOG_DURATIONS, long_logs
 from qada_gtsam.benchmarks.montecarlo import montecarlo
@@ -49,7 +49,10 @@ TARGETS = (("calibration_scaling", "speedup_at_max_nt", ">=", 100.0),
            ("imu_scale", "inertial_longest_command_s", "<=", 180.0),
            ("imu_scale", "inertial_longest_peak_mb", "<=", 2048.0),
            ("imu_scale", "smooth_longest_command_s", "<=", 45.0),
-           ("imu_scale", "smooth_longest_peak_mb", "<=", 1024.0))
+           ("imu_scale", "smooth_longest_peak_mb", "<=", 1024.0),
+           ("imu_scale", "extrinsic_difference_in_std_max", "<=", 0.01),
+           ("imu_scale", "extrinsic_60s_command_s", "<=", 20.0),
+           ("imu_scale", "extrinsic_exponent", "<=", 1.1))
 
 
 def machine() -> dict:
@@ -90,7 +93,8 @@ def run_benchmarks(quick: bool = False, *, dense_max_nt: int | None = None, seed
     result["imu_scale"] = imu_scale(long_durations or ((4.0, 8.0) if quick
                                                        else IMU_SCALE_DURATIONS),
                                     seed=seed, graph_max_s=4.0 if quick else 60.0,
-                                    status=status)
+                                    extrinsic_durations=(4.0, 8.0) if quick
+                                    else EXTRINSIC_DURATIONS, status=status)
     result["targets"] = [
         {"section": section, "key": key, "target": f"{op} {threshold:g}",
          "value": result[section][key],
