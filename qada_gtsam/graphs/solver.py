@@ -119,6 +119,9 @@ def damped_loop(state: Any, cost: float, *, linearize: Callable[[Any], Any],
             if damping > _LAMBDA_MAX:
                 return LoopOutcome(state, iteration, cost, True,
                                    "no step decreases the cost further")
+        # released before the next linearization: two systems of an hour-long log at once were
+        # the banded smoothers' peak memory
+        system = None
         decrease = cost - new_cost
         state, cost = candidate, new_cost
         damping = max(damping / 10.0, 1e-12)
