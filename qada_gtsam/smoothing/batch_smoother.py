@@ -46,9 +46,9 @@ from qada_gtsam.per_epoch.batched_pose import BatchedPoses, estimate_poses_batch
 from qada_gtsam.per_epoch.padding import PaddedEpochs, pad_epochs
 from qada_gtsam.per_epoch.result import MIN_LEDS_FOR_POSE
 
-#: Epochs linearized per numpy batch (bounds the memory of the Jacobians: about 25 MB per 1000
-#: epochs of 25 LEDs).
-CHUNK_EPOCHS = 8192
+#: Epochs linearized per numpy batch (bounds the memory of the Jacobians and the measurement
+#: model's temporaries: at 8192, about 600 MB above the system on an hour's inertial smoother).
+CHUNK_EPOCHS = 2048
 #: Levenberg-Marquardt's first damping on the banded paths (Marquardt's, relative to the
 #: diagonal; the graphs' loop starts at 1e-4). The directions a log holds weakly against their
 #: diagonal (an IMU's biases with the yaw; a blackout's poses) took several steps of tenfold
