@@ -218,18 +218,28 @@ class BatchProblem:
         return BatchSystem(diagonal, upper, gradient, 0.5 * total)
 
 
+def band_by_epoch(band: NDArray[np.float64], block: int) -> NDArray[np.float64]:
+    """A Fortran-ordered band (2b, bK) viewed as [band row, column in its block, epoch]."""
+    view = band.reshape((band.shape[0], block, band.shape[1] // block), order="F")
+    if not np.shares_memory(view, band):
+        raise AssertionError("internal error: the band is not in Fortran order")
+    return view
+
+
 def banded_matrix(system: BatchSystem, damping: float) -> NDArray[np.float64]:
     """The damped normal matrix of a block-tridiagonal system (blocks of any size ``b``) in
-    LAPACK's upper banded storage, shape (2b, bK)."""
+    LAPACK's upper banded storage, shape (2b, bK), in Fortran order (LAPACK's: a C-ordered band
+    is copied on its way in, 650 MB for an hour's inertial smoother)."""
     count, block = system.diagonal.shape[:2]
     bandwidth = 2 * block - 1
-    band = np.zeros((bandwidth + 1, block * count))
-    by_epoch = band.reshape(bandwidth + 1, count, block)  # [row, epoch, column in its block]
+    band = np.zeros((bandwidth + 1, block * count), order="F")
+    by_epoch = band_by_epoch(band, block)
     for offset in range(block):  # entry (a, a + offset) of a diagonal block
-        by_epoch[bandwidth - offset, :, offset:] = np.diagonal(system.diagonal, offset, 1, 2)
+        by_epoch[bandwidth - offset, offset:] = np.diagonal(system.diagonal, offset, 1, 2).T
     for offset in range(1 - block, block):  # entry (a, a + offset) of a block to the next epoch
         columns = slice(max(offset, 0), block + min(offset, 0))
-        by_epoch[bandwidth - block - offset, 1:, columns] = np.diagonal(system.upper, offset, 1, 2)
+        by_epoch[bandwidth - block - offset, columns, 1:] = np.diagonal(system.upper, offset,
+                                                                        1, 2).T
     diagonal = band[bandwidth].copy()
     band[bandwidth] = diagonal + damping * np.maximum(diagonal, DIAGONAL_FLOOR)
     return band
@@ -250,7 +260,7 @@ def marginal_blocks(system: BatchSystem, keep: int | None = None) -> NDArray[np.
     bandwidth = 2 * block - 1
     factor = scipy.linalg.cholesky_banded(banded_matrix(system, 0.0), lower=False,
                                           overwrite_ab=True, check_finite=False)
-    by_epoch = factor.reshape(bandwidth + 1, count, block)
+    by_epoch = band_by_epoch(factor, block)
     marginals = np.empty((count, keep, keep))
     following = None
     for stop in range(count, 0, -CHUNK_EPOCHS):  # from the end, a chunk of epochs at a time
@@ -258,7 +268,7 @@ def marginal_blocks(system: BatchSystem, keep: int | None = None) -> NDArray[np.
         diagonal = np.zeros((rows.stop - rows.start, block, block))
         for offset in range(block):  # entry (a, a + offset) of U_kk
             index = np.arange(block - offset)
-            diagonal[:, index, index + offset] = by_epoch[bandwidth - offset, rows, offset:]
+            diagonal[:, index, index + offset] = by_epoch[bandwidth - offset, offset:, rows].T
         inverse = np.linalg.inv(diagonal)
         own = inverse @ np.swapaxes(inverse, 1, 2)
         gains = None
@@ -269,7 +279,7 @@ def marginal_blocks(system: BatchSystem, keep: int | None = None) -> NDArray[np.
             for offset in range(1 - block, block):  # entry (a, a + offset) of U_k,k+1
                 columns = np.arange(max(offset, 0), block + min(offset, 0))
                 upper[:width, columns - offset, columns] = \
-                    by_epoch[bandwidth - block - offset, coupled, columns[0]:columns[-1] + 1]
+                    by_epoch[bandwidth - block - offset, columns[0]:columns[-1] + 1, coupled].T
             gains = inverse @ upper
         for local in range(rows.stop - rows.start - 1, -1, -1):
             index = rows.start + local
