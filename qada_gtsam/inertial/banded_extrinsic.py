@@ -182,7 +182,7 @@ def solve_extrinsic_banded(problem: ExtrinsicBatchProblem, start: ExtrinsicState
     solved = arrow_step(problem.linearize_arrow(outcome.state), 0.0)
     covariance = np.full((SHARED, SHARED), np.nan)
     if solved is not None:
-        schur = solved[1][1]
+        schur = solved[1]
         eigenvalues = np.linalg.eigvalsh(schur)
         if eigenvalues[0] > 1e-11 * eigenvalues[-1]:  # as GTSAM's indeterminate test, roughly
             covariance = np.linalg.inv(schur)

@@ -28,6 +28,7 @@ from dataclasses import dataclass
 import gtsam
 import numpy as np
 import scipy.linalg
+import scipy.sparse
 from numpy.typing import NDArray
 from scipy.stats import chi2
 
@@ -292,14 +293,30 @@ def marginal_blocks(system: BatchSystem, keep: int | None = None) -> NDArray[np.
     return marginals
 
 
+#: Columns of the coupling ``B`` solved at once by :func:`arrow_step`.
+ARROW_COLUMNS = 16
+
+
+def _column_chunks(columns: int):
+    return [slice(start, min(start + ARROW_COLUMNS, columns))
+            for start in range(0, columns, ARROW_COLUMNS)]
+
+
+def _dense_columns(coupling, columns: slice) -> NDArray[np.float64]:
+    """Columns of ``B`` (dense or sparse) as a dense array (bK, c)."""
+    part = coupling[:, columns]
+    return part.toarray() if scipy.sparse.issparse(part) else np.asarray(part)
+
+
 def arrow_step(system, damping: float):
     """The damped step of a block-arrow system ``(A, B, C, g_C)``: ``A`` the epochs'
-    block-tridiagonal :class:`BatchSystem`, ``B`` (bK, S) their coupling to S shared variables,
-    ``C`` (S, S) the shared block and ``g_C`` its gradient. The banded Cholesky of ``A`` solves
-    for ``B`` and the gradient, the shared variables' Schur complement ``C - B^T A^-1 B`` (dense)
-    for their step, and the epochs' step follows: linear in the epochs. ``None`` if not positive
-    definite; else the step ``(epochs (K, b), shared (S,))`` and ``(X = A^-1 B, Schur
-    complement)`` for the marginals."""
+    block-tridiagonal :class:`BatchSystem`, ``B`` (bK, S) their coupling to S shared variables
+    (dense, or a scipy sparse matrix), ``C`` (S, S) the shared block and ``g_C`` its gradient.
+    The banded Cholesky of ``A`` solves for the gradient and for ``B`` (:data:`ARROW_COLUMNS`
+    columns at a time), the shared variables' Schur complement ``C - B^T A^-1 B`` (dense) for
+    their step, and the epochs' step follows by one more solve: linear in the epochs, with no
+    array of bK x S. ``None`` if not positive definite; else the step ``(epochs (K, b), shared
+    (S,))`` and the Schur complement (the shared variables' information)."""
     poses, coupling, shared, shared_gradient = system
     block = poses.diagonal.shape[1]
     try:
@@ -307,20 +324,47 @@ def arrow_step(system, damping: float):
                                               overwrite_ab=True, check_finite=False)
     except np.linalg.LinAlgError:
         return None
-    right = np.column_stack([poses.gradient.reshape(-1), coupling])
-    solved = scipy.linalg.cho_solve_banded((factor, False), right, check_finite=False)
-    y, x = solved[:, 0], solved[:, 1:]
+
+    def solve(right: NDArray[np.float64]) -> NDArray[np.float64]:
+        return scipy.linalg.cho_solve_banded((factor, False), right, check_finite=False)
+
+    y = solve(poses.gradient.reshape(-1))
     c = shared.copy()
     diagonal = np.diag(c).copy()
     c[np.diag_indices_from(c)] = diagonal + damping * np.maximum(diagonal, DIAGONAL_FLOOR)
-    schur = c - coupling.T @ x
+    schur = c.copy()
+    for columns in _column_chunks(c.shape[0]):
+        schur[:, columns] -= coupling.T @ solve(_dense_columns(coupling, columns))
+    schur = 0.5 * (schur + schur.T)
     try:
         shared_step = (scipy.linalg.solve(schur, -shared_gradient + coupling.T @ y,
                                           assume_a="pos") if c.size else np.zeros(0))
     except (np.linalg.LinAlgError, scipy.linalg.LinAlgWarning):
         return None
-    pose_step = -y - x @ shared_step
-    return (pose_step.reshape(-1, block), shared_step), (x, schur)
+    pose_step = -y - (solve(coupling @ shared_step) if c.size else 0.0)
+    return (np.asarray(pose_step).reshape(-1, block), shared_step), schur
+
+
+def arrow_shared_part(system, shared_covariance: NDArray[np.float64],
+                      keep: int) -> NDArray[np.float64]:
+    """The shared variables' part of the epochs' marginal covariances: the leading ``keep``
+    x ``keep`` of each epoch's diagonal block of ``X P X^T`` (``X = A^-1 B``, ``P`` the shared
+    covariance (S, S)), shape (K, keep, keep), from ``Y = A^-1 (B L)`` with ``L L^T = P``,
+    :data:`ARROW_COLUMNS` columns at a time."""
+    poses, coupling, _, _ = system
+    count, block = poses.diagonal.shape[:2]
+    added = np.zeros((count, keep, keep))
+    if not shared_covariance.size:
+        return added
+    factor = scipy.linalg.cholesky_banded(banded_matrix(poses, 0.0), lower=False,
+                                          overwrite_ab=True, check_finite=False)
+    root = np.linalg.cholesky(shared_covariance)
+    for columns in _column_chunks(root.shape[1]):
+        solved = scipy.linalg.cho_solve_banded((factor, False), coupling @ root[:, columns],
+                                               check_finite=False)
+        rows = solved.reshape(count, block, -1)[:, :keep]
+        added += rows @ np.swapaxes(rows, 1, 2)
+    return added
 
 
 @dataclass(frozen=True)

@@ -10,11 +10,13 @@ factors' Jacobian with respect to an LED's position comes from the measurement m
 poses (a motion-capture ground truth) enter per epoch.
 
 The normal matrix is block-arrow: the epochs' banded part ``A`` (9 unknowns each, bandwidth 17),
-the LEDs' block-diagonal part ``C`` (3 per LED) and their coupling ``B``. Each damped step
-eliminates the epochs (banded Cholesky of ``A``, solved for ``B`` and the gradient), solves the
-LEDs' Schur complement ``C - B^T A^-1 B`` (dense, 3 per LED), and substitutes back: linear in the
-epochs. The LEDs' covariance is the inverse of that Schur complement; a pose's marginal is its
-block of ``A^-1`` (the RTS recursion) plus ``X_k S^-1 X_k^T``.
+the LEDs' block-diagonal part ``C`` (3 per LED) and their coupling ``B``, stored sparse (each
+epoch's rows hold the LEDs it saw). Each damped step eliminates the epochs (banded Cholesky of
+``A``, solved for the gradient and for ``B`` a few columns at a time), solves the LEDs' Schur
+complement ``C - B^T A^-1 B`` (dense, 3 per LED), and substitutes back: linear in the epochs,
+and no array of the log's length times the LEDs'. The LEDs' covariance is the inverse of that
+Schur complement; a pose's marginal is its block of ``A^-1`` (the RTS recursion) plus that of
+``X S^-1 X^T`` (``X = A^-1 B``), also a few columns at a time.
 
 Bearings fix a map only up to a similarity (translation, rotation, scale): without pose priors
 the LED priors hold that gauge, and :class:`GaugeMode` reports how much of it they hold.
@@ -28,6 +30,7 @@ from dataclasses import dataclass, field
 import gtsam
 import numpy as np
 import scipy.linalg
+import scipy.sparse
 from numpy.typing import NDArray
 
 from qada_gtsam.config import LedMap, ReceiverSpec
@@ -43,6 +46,7 @@ from qada_gtsam.smoothing.batch_smoother import (
     BatchProblem,
     BatchState,
     BatchSystem,
+    arrow_shared_part,
     arrow_step,
     batch_start,
     marginal_blocks,
@@ -213,16 +217,17 @@ class SurveyProblem(BatchProblem):
     def linearize_survey(self, state: _SurveyState):
         """The arrow system: the epochs' :class:`BatchSystem` (priors included), their coupling
         ``B`` (9K, S) to the shared variables (the LEDs' 3M coordinates, then with ``calibrate``
-        the model vector's 3), the shared block ``C`` (S, S) and its gradient (S,)."""
+        the model vector's 3) as a sparse matrix (each epoch's rows hold only the LEDs it saw),
+        the shared block ``C`` (S, S) and its gradient (S,)."""
         count, leds = self.count, state.leds.shape[0]
         parameters = 3 if self.calibrate else 0
-        coupling_leds = np.zeros((count, BLOCK, leds, 3))
         coupling_k = np.zeros((count, BLOCK, parameters))
         led_blocks = np.array(self.prior_information, dtype=float, copy=True)
         cross = np.zeros((leds, 3, parameters))
         k_block, k_gradient = np.zeros((parameters, parameters)), np.zeros(parameters)
         offset = state.leds - self.surveyed
         led_gradient = np.einsum("mij,mj->mi", self.prior_information, offset)
+        observations: list[tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.float64]]] = []
 
         def on_chunk(rows: slice, error, d_pose, d_k):
             nonlocal k_block, k_gradient
@@ -234,7 +239,7 @@ class SurveyProblem(BatchProblem):
             b_index, n_index = np.nonzero(free)
             slots = variable[b_index, n_index]
             pose_led = np.einsum("kri,krj->kij", d_pose[b_index, n_index], d_led[b_index, n_index])
-            np.add.at(coupling_leds, (epochs[b_index], slice(0, 6), slots), pose_led)
+            observations.append((epochs[b_index], slots, pose_led))
             np.add.at(led_blocks, slots,
                       np.einsum("kri,krj->kij", d_led[b_index, n_index], d_led[b_index, n_index]))
             np.add.at(led_gradient, slots,
@@ -262,10 +267,36 @@ class SurveyProblem(BatchProblem):
             shared[:3 * leds, 3 * leds:] = cross.reshape(3 * leds, parameters)
             shared[3 * leds:, :3 * leds] = shared[:3 * leds, 3 * leds:].T
             shared[3 * leds:, 3 * leds:] = k_block
-        coupling = np.concatenate([coupling_leds.reshape(count * BLOCK, 3 * leds),
-                                   coupling_k.reshape(count * BLOCK, parameters)], axis=1)
+        coupling = _sparse_coupling(observations, coupling_k, count, leds)
         return (BatchSystem(diagonal, system.upper, gradient, cost), coupling, shared,
                 np.concatenate([led_gradient.reshape(-1), k_gradient]))
+
+
+def _sparse_coupling(observations, coupling_k: NDArray[np.float64], count: int,
+                     leds: int) -> scipy.sparse.csc_matrix:
+    """``B`` (9K, 3M + P) from each observation's (epoch, LED slot, pose-LED block (6, 3)) and
+    the dense model-vector columns ``coupling_k`` (K, 9, P)."""
+    parameters = coupling_k.shape[2]
+    pose_rows, led_columns = np.arange(6), np.arange(3)
+    parts_rows, parts_columns, parts_data = [], [], []
+    for epochs, slots, blocks in observations:
+        parts_rows.append((BLOCK * epochs[:, None, None] + pose_rows[None, :, None])
+                          .repeat(3, axis=2).reshape(-1))
+        parts_columns.append((3 * slots[:, None, None] + led_columns[None, None, :])
+                             .repeat(6, axis=1).reshape(-1))
+        parts_data.append(blocks.reshape(-1))
+    if parameters:
+        epochs = np.arange(count)
+        parts_rows.append((BLOCK * epochs[:, None, None] + np.arange(BLOCK)[None, :, None])
+                          .repeat(parameters, axis=2).reshape(-1))
+        parts_columns.append(np.broadcast_to(3 * leds + np.arange(parameters),
+                                             (count, BLOCK, parameters)).reshape(-1))
+        parts_data.append(coupling_k.reshape(-1))
+    rows = np.concatenate(parts_rows) if parts_rows else np.zeros(0, dtype=np.int64)
+    columns = np.concatenate(parts_columns) if parts_columns else np.zeros(0, dtype=np.int64)
+    data = np.concatenate(parts_data) if parts_data else np.zeros(0)
+    return scipy.sparse.csc_matrix((data, (rows, columns)),
+                                   shape=(BLOCK * count, 3 * leds + parameters))
 
 
 def _gauge_modes(centred: NDArray[np.float64], posterior: NDArray[np.float64],
@@ -385,18 +416,15 @@ def survey_map(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64],
                           max_iterations=max_iterations)
     state = outcome.state
     system = problem.linearize_survey(state)
-    _, (x, schur) = arrow_step(system, 0.0)
+    _, schur = arrow_step(system, 0.0)
     shared_covariance = np.linalg.inv(schur)
     led_covariance = shared_covariance[:3 * free.size, :3 * free.size]
     pose_covariances = conditional = None
     if covariances:
-        blocks = marginal_blocks(system[0])
-        s_inv_xt = shared_covariance @ x.T
-        pose_covariances, conditional = [], []
-        for index, block in enumerate(blocks):
-            rows = slice(BLOCK * index, BLOCK * index + 6)
-            conditional.append(block[:6, :6].copy())
-            pose_covariances.append(block[:6, :6] + x[rows] @ s_inv_xt[:, rows])
+        conditional = list(marginal_blocks(system[0], keep=6))
+        added = arrow_shared_part(system, shared_covariance, keep=6)
+        pose_covariances = [block + extra for block, extra in
+                            zip(conditional, added, strict=True)]
     refined_positions = led_map.positions.copy()
     refined_covariances = survey_covariances.copy()
     for slot, row in enumerate(free):
