@@ -151,7 +151,8 @@ def test_quick_bench_reports_every_key_and_target(capsys):
         for name in ("inertial", "smooth"):
             assert row[name]["seconds"] > 0 and row[name]["peak_mb"] > 0
     assert scale["extrinsic_difference_in_std_max"] < 0.01
-    assert len(data["targets"]) == 32
+    assert all(row["survey"]["refined_rms_error_m"] > 0 for row in scale["rows"])
+    assert len(data["targets"]) == 34
     for row in long["rows"]:
         for mode in ("isam2", "fixed-lag"):
             drift = row["drift"][mode]

@@ -154,9 +154,39 @@ def extrinsic_job(bag: str, leds: str, receiver: str, imu: str, solver: str,
     return {"seconds": seconds, "estimate": json.loads(captured.getvalue()), "peak_mb": peak_mb()}
 
 
+def survey_job(bag: str, leds: str, receiver: str, output: str) -> dict:
+    """``qada survey`` itself, in this process, on the map ``leds`` moved by 1 cm per axis
+    (seeded) and stated at ``--position-std 0.01``: its time, the peak memory and the refined
+    LEDs' RMS error against the map it was given."""
+    import contextlib
+    import io
+
+    from qada_gtsam.config import load_led_map, save_led_map
+
+    exact = load_led_map(leds)
+    moved = exact.with_positions(exact.positions + np.random.default_rng(27).normal(
+        scale=0.01, size=exact.positions.shape))
+    surveyed = Path(output).with_suffix(".surveyed.yaml")
+    save_led_map(moved, surveyed, overwrite=True)
+    from qada_gtsam.tools.cli import app
+
+    captured = io.StringIO()
+    start = time.perf_counter()
+    with contextlib.redirect_stdout(captured), contextlib.suppress(SystemExit):
+        app(["survey", bag, "--leds", str(surveyed), "--receiver", receiver, "-o", output,
+             "--position-std", "0.01", "--force", "--json"], standalone_mode=False)
+    seconds = time.perf_counter() - start
+    refined = load_led_map(output)
+    return {"seconds": seconds, "peak_mb": peak_mb(),
+            "refined_rms_error_m": float(np.sqrt(np.mean(np.sum(
+                (refined.positions - exact.positions) ** 2, axis=1)))),
+            "surveyed_rms_error_m": float(np.sqrt(np.mean(np.sum(
+                (moved.positions - exact.positions) ** 2, axis=1))))}
+
+
 if __name__ == "__main__":
     job, *arguments = sys.argv[1:]
     jobs = {"write": write_job, "import": import_job, "track": track_job, "drift": drift_job,
-            "extrinsic": extrinsic_job,
+            "extrinsic": extrinsic_job, "survey": survey_job,
             "difference": difference_job}
     print(json.dumps(jobs[job](*arguments)))

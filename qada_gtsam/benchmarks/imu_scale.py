@@ -6,7 +6,8 @@ run in its own process (its time and peak resident memory its own; the jobs are
 Per log: ``qada track --imu --mode smooth`` (the banded inertial smoother), on the logs up to
 :data:`GRAPH_MAX_S` also with ``--solver graph`` (GTSAM's graph, the reference: the largest
 position and rotation difference between the two), and the constant-velocity ``--mode smooth``
-on the same log; peak memory per epoch; the exponents of the wall times against the epochs.
+on the same log, and ``qada survey`` (the map moved by 1 cm per axis, stated at 1 cm) against it;
+peak memory per epoch; the exponents of the wall times against the epochs.
 On the logs of :data:`EXTRINSIC_DURATIONS`, ``qada calibrate --imu --estimate-extrinsic`` from a
 guess 3 deg and 2 cm off with an offset of 0 (banded; on the logs up to ``graph_max_s`` also
 GTSAM's graph, and the two estimates' difference in the graph's std). The OpenCV SQPnP rate
@@ -103,6 +104,12 @@ def imu_scale(durations: Sequence[float] = IMU_SCALE_DURATIONS, *, seed: int = 0
                     row["inertial_graph"]["seconds"] / row["inertial"]["seconds"])
             status(f"IMU at scale: the constant-velocity smoother on {duration:g} s")
             row["smooth"] = _smooth(folder, written, f"smooth_{int(duration)}", "auto", False)
+            status(f"IMU at scale: the survey on {duration:g} s")
+            answer, wall = run_job(["survey", written["bag"], written["leds"],
+                                    written["receiver"], str(folder / f"s_{int(duration)}.yaml")])
+            row["survey"] = {"command_s": wall, **answer,
+                             "time_over_smooth": wall / row["smooth"]["command_s"],
+                             "peak_over_smooth": answer["peak_mb"] / row["smooth"]["peak_mb"]}
             rows.append(row)
     result["sqpnp_per_s_after"] = sqpnp_rate()
     epochs = [row["epochs"] for row in rows]
@@ -135,6 +142,8 @@ def imu_scale(durations: Sequence[float] = IMU_SCALE_DURATIONS, *, seed: int = 0
                                          if r["duration_s"] == 300.0), float("nan")),
         "inertial_longest_command_s": longest["inertial"]["command_s"],
         "inertial_longest_peak_mb": longest["inertial"]["peak_mb"],
+        "survey_longest_time_over_smooth": longest["survey"]["time_over_smooth"],
+        "survey_longest_peak_over_smooth": longest["survey"]["peak_over_smooth"],
         "smooth_longest_command_s": longest["smooth"]["command_s"],
         "smooth_longest_peak_mb": longest["smooth"]["peak_mb"]})
     return result

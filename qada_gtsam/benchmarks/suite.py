@@ -52,7 +52,9 @@ TARGETS = (("calibration_scaling", "speedup_at_max_nt", ">=", 100.0),
            ("imu_scale", "smooth_longest_peak_mb", "<=", 1024.0),
            ("imu_scale", "extrinsic_difference_in_std_max", "<=", 0.01),
            ("imu_scale", "extrinsic_60s_command_s", "<=", 20.0),
-           ("imu_scale", "extrinsic_exponent", "<=", 1.1))
+           ("imu_scale", "extrinsic_exponent", "<=", 1.1),
+           ("imu_scale", "survey_longest_time_over_smooth", "<=", 2.0),
+           ("imu_scale", "survey_longest_peak_over_smooth", "<=", 1.5))
 
 
 def machine() -> dict:
