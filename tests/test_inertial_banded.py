@@ -352,3 +352,20 @@ def test_the_banded_extrinsic_calibration_is_the_graphs():
     np.testing.assert_allclose(batched.covariance, graph.covariance,
                                atol=1e-4 * np.abs(graph.covariance).max())
     assert batched.warnings == graph.warnings
+
+
+def test_a_log_that_does_not_excite_the_extrinsic_says_so_without_a_covariance():
+    """Without the wobble (the receiver turns about the vertical only) the weak priors hold the
+    lever arm: no covariance is claimed, one line says why and what to record."""
+    from qada_gtsam.benchmarks.inertial import sample_imu
+    from qada_gtsam.inertial.extrinsic_calibration import calibrate_extrinsic
+
+    spec = sample_imu()
+    simulated = office_circle_log(np.random.default_rng(5), duration_s=8.0, wobble_deg=0.0,
+                                  imu=spec)
+    data = log_epochs(simulated.log, simulated.led_map, simulated.receiver)
+    result = calibrate_extrinsic(data.epochs, data.stamps_ns, simulated.receiver,
+                                 simulated.log.imu, replace(spec, time_offset=0.0))
+    assert np.all(np.isnan(result.covariance))
+    assert len(result.warnings) == 1 and "not determined by this log" in result.warnings[0]
+    assert "rotates about every axis" in result.warnings[0]

@@ -55,6 +55,12 @@ OFFSET_PRIOR_STD = 0.05
 CALIBRATION_SUBSTEPS = 16
 #: Re-integrate the IMU when the offset moved by more than this, s.
 REINTEGRATE_S = 1e-3
+#: A component whose posterior std exceeds this fraction of its prior's alone is held by the
+#: weak priors, not by the log (the log adds less than 3 times their information): the log does
+#: not determine the calibration, and no covariance is reported. (The graph's marginals found
+#: such systems indeterminate numerically; on the banded path, 2 logs without the wobble gave
+#: the lever arm 17.5 of the prior's 20 cm, the rotation about the vertical 7 of its 11.5 deg.)
+PRIOR_HELD_FRACTION = 0.5
 #: 3-sigma beyond which a component is reported poorly observable: rotation (deg), lever arm
 #: (m), time offset (s).
 OBSERVABILITY_LIMITS = (0.5, 0.01, 0.002)
@@ -230,12 +236,16 @@ def calibrate_extrinsic(epochs: Sequence[EpochObservation], stamps_ns: NDArray[n
     to_rx_T_imu = np.zeros((7, 7))
     to_rx_T_imu[:6, :6] = -imu_T_rx.AdjointMap()
     to_rx_T_imu[6, 6] = 1.0
-    tangent = to_rx_T_imu @ joint @ to_rx_T_imu.T  # right perturbation of rx_T_imu
-    rotation = current.rx_R_imu
     to_receiver = np.eye(7)
-    to_receiver[3:6, 3:6] = rotation  # its translation part is in the IMU frame
-    covariance = to_receiver @ tangent @ to_receiver.T
+    to_receiver[3:6, 3:6] = current.rx_R_imu  # its translation part is in the IMU frame
+    transform = to_receiver @ to_rx_T_imu  # to the right perturbation of rx_T_imu
+    covariance = transform @ joint @ transform.T
+    priors_alone = transform @ np.diag(np.concatenate([np.repeat(EXTRINSIC_PRIOR_STD, 3),
+                                                       [OFFSET_PRIOR_STD]]) ** 2) @ transform.T
     std = np.sqrt(np.diag(covariance))
+    if np.any(std > PRIOR_HELD_FRACTION * np.sqrt(np.diag(priors_alone))):
+        covariance = np.full((7, 7), np.nan)  # the weak priors, not the log, hold it
+        std = np.full(7, np.nan)
     excitation = _excitation(imu, current)
     calibration = ExtrinsicCalibration(current, covariance, np.degrees(std[:3]), std[3:6],
                                        float(std[6]), excitation, [], iterations, converged)
@@ -260,8 +270,9 @@ def _observability_warnings(calibration: ExtrinsicCalibration) -> list[str]:
               + ", ".join(f"{rate:.3f}" for rate in rates) + " rad/s; specific-force variation "
               f"{calibration.excitation['specific_force_variation_rms_m_s2']:.3f} m/s^2")
     if not np.all(np.isfinite(calibration.covariance)):
-        return [f"the extrinsic and time offset are not determined by this log: GTSAM found the "
-                f"system indeterminate, so no covariance is reported ({motion}); record a log "
+        return [f"the extrinsic and time offset are not determined by this log: the weak priors "
+                f"hold some of it (a component's std above half the prior's, or GTSAM found the "
+                f"system indeterminate), so no covariance is reported ({motion}); record a log "
                 f"that rotates about every axis"]
     warnings = []
     for axis, name in enumerate("xyz"):
