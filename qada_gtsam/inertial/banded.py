@@ -58,6 +58,7 @@ from qada_gtsam.smoothing.batch_smoother import (
     INITIAL_DAMPING,
     BatchSystem,
     banded_matrix,
+    linearized_sensitivities,
     marginal_blocks,
 )
 
@@ -122,6 +123,7 @@ class InertialBatchProblem:
         self.uncovered_dt = uncovered_dt
         self.walk_whiteners = 1.0 / bias_walk_sigmas(spec, uncovered_dt)
         self.speed_information = 1.0 / INITIAL_SPEED_STD**2
+        self.block = STATE
         self.bias_information = 1.0 / np.concatenate(
             [np.full(3, spec.accelerometer_bias_std), np.full(3, spec.gyroscope_bias_std)]) ** 2
 
@@ -277,19 +279,7 @@ def banded_sensitivities(problem: InertialBatchProblem, state: NavigationStates,
                          columns: Sequence[int]) -> NDArray[np.float64]:
     """``S = -H_xx^-1 H_x,theta``: how the receiver poses move with the entries ``columns`` of
     the model vector held fixed (:mod:`~qada_gtsam.assessment.consider`), (K, 6, E)."""
-    columns = list(columns)
-    coupling = np.zeros((problem.count, STATE, len(columns)))
-
-    def collect(rows: slice, error, d_pose, d_k) -> None:
-        pose_rows = d_pose.reshape(d_pose.shape[0], -1, 6)
-        parameter_rows = d_k[..., columns].reshape(d_k.shape[0], -1, len(columns))
-        coupling[rows, :6] += np.einsum("bri,brj->bij", pose_rows, parameter_rows)
-
-    system = problem.linearize(state, on_chunk=collect)
-    solved = scipy.linalg.solveh_banded(banded_matrix(system, 0.0),
-                                        -coupling.reshape(-1, len(columns)), lower=False,
-                                        overwrite_ab=True, check_finite=False)
-    return problem.adjoint @ solved.reshape(problem.count, STATE, len(columns))[:, :6]
+    return problem.adjoint @ linearized_sensitivities(problem, state, columns)
 
 
 def smooth_banded(epochs: Sequence[EpochObservation], stamps: NDArray[np.int64],

@@ -27,12 +27,12 @@ from qada_gtsam.config import ReceiverSpec
 from qada_gtsam.epoch import EpochObservation
 from qada_gtsam.factors.motion import ConstantVelocityPrior
 from qada_gtsam.factors.normdiff import whitened_residuals
-from qada_gtsam.graphs.solver import LoopOutcome, damped_loop
+from qada_gtsam.graphs.solver import LoopOutcome
 from qada_gtsam.imu.spec import ImuSpec
 from qada_gtsam.inertial.banded import InertialBatchProblem
 from qada_gtsam.inertial.preintegrated import STATE, NavigationStates, PreintegratedIntervals
 from qada_gtsam.model import se3, so3
-from qada_gtsam.smoothing.batch_smoother import INITIAL_DAMPING, arrow_step
+from qada_gtsam.smoothing.batch_smoother import INITIAL_DAMPING, arrow_loop, arrow_step
 
 #: Shared unknowns: the extrinsic's tangent (rotation, translation) and the offset's change.
 SHARED = 7
@@ -168,17 +168,9 @@ def solve_extrinsic_banded(problem: ExtrinsicBatchProblem, start: ExtrinsicState
     the shared unknowns' joint covariance (7, 7) at the solution (NaN when the log leaves the
     system indefinite)."""
 
-    def solve(system, damping: float):
-        solved = arrow_step(system, damping)
-        return None if solved is None else solved[0]
-
-    outcome = damped_loop(start, problem.cost(start), linearize=problem.linearize_arrow,
-                          solve=solve, retract=lambda current, step: current.retract(step),
-                          evaluate=problem.cost,
-                          largest_step=lambda step: float(max(np.max(np.abs(step[0])),
-                                                              np.max(np.abs(step[1])))),
-                          max_iterations=max_iterations, relative_tolerance=1e-10,
-                          absolute_tolerance=1e-12, initial_damping=INITIAL_DAMPING)
+    outcome = arrow_loop(start, problem.cost(start), problem.linearize_arrow, problem.cost,
+                         max_iterations=max_iterations, relative_tolerance=1e-10,
+                         absolute_tolerance=1e-12, initial_damping=INITIAL_DAMPING)
     solved = arrow_step(problem.linearize_arrow(outcome.state), 0.0)
     covariance = np.full((SHARED, SHARED), np.nan)
     if solved is not None:

@@ -40,7 +40,7 @@ from qada_gtsam.factors.motion import (
     constant_velocity_jacobians,
 )
 from qada_gtsam.factors.normdiff import Weighting, whitened_residuals
-from qada_gtsam.graphs.solver import DIAGONAL_FLOOR, damped_loop
+from qada_gtsam.graphs.solver import DIAGONAL_FLOOR, LoopOutcome, damped_loop
 from qada_gtsam.intrinsics import Intrinsics
 from qada_gtsam.model import so3
 from qada_gtsam.per_epoch.batched_pose import BatchedPoses, estimate_poses_batched
@@ -111,6 +111,9 @@ class BatchSystem:
 
 class BatchProblem:
     """The trajectory problem of one log (module docstring)."""
+
+    #: Unknowns per epoch.
+    block = BLOCK
 
     def __init__(self, epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64],
                  receiver: ReceiverSpec, k: NDArray[np.float64], prior: ConstantVelocityPrior,
@@ -345,6 +348,23 @@ def arrow_step(system, damping: float):
     return (np.asarray(pose_step).reshape(-1, block), shared_step), schur
 
 
+def arrow_loop(start, cost: float, linearize, evaluate, **options) -> LoopOutcome:
+    """Levenberg-Marquardt (:func:`~qada_gtsam.graphs.solver.damped_loop`, its ``options``) on
+    a block-arrow problem: ``linearize(state)`` gives :func:`arrow_step`'s system, a state's
+    ``retract`` takes ``(epochs' step, shared step)``."""
+
+    def solve(system, damping: float):
+        solved = arrow_step(system, damping)
+        return None if solved is None else solved[0]
+
+    return damped_loop(start, cost, linearize=linearize, solve=solve,
+                       retract=lambda current, step: current.retract(step), evaluate=evaluate,
+                       largest_step=lambda step: float(max(np.max(np.abs(step[0])),
+                                                           np.max(np.abs(step[1]),
+                                                                  initial=0.0))),
+                       **options)
+
+
 def arrow_shared_part(system, shared_covariance: NDArray[np.float64],
                       keep: int) -> NDArray[np.float64]:
     """The shared variables' part of the epochs' marginal covariances: the leading ``keep``
@@ -500,11 +520,19 @@ def parameter_sensitivities(problem: BatchProblem, poses: Sequence[gtsam.Pose3],
     ndarray, shape (K, 6, len(columns))
         Per pose, in its tangent ``[omega, v]`` per unit of each entry.
     """
-    columns = list(columns)
     state = BatchState(np.array([pose.rotation().matrix() for pose in poses]),
                    np.array([np.asarray(pose.translation()) for pose in poses]),
                    np.asarray(velocities, dtype=np.float64).reshape(-1, 3))
-    coupling = np.zeros((problem.count, BLOCK, len(columns)))
+    return linearized_sensitivities(problem, state, columns)
+
+
+def linearized_sensitivities(problem, state, columns: Sequence[int]) -> NDArray[np.float64]:
+    """``S = -H_xx^-1 H_x,theta`` of a banded problem (``problem.count`` epochs of
+    ``problem.block`` unknowns, ``problem.linearize(state, on_chunk)``) at ``state``, for the
+    model vector's entries ``columns``: the first 6 unknowns of each epoch (its pose's tangent)
+    per unit of each entry, (K, 6, E)."""
+    columns = list(columns)
+    coupling = np.zeros((problem.count, problem.block, len(columns)))
 
     def collect(rows: slice, error, d_pose, d_k) -> None:
         pose_rows = d_pose.reshape(d_pose.shape[0], -1, 6)
@@ -514,5 +542,5 @@ def parameter_sensitivities(problem: BatchProblem, poses: Sequence[gtsam.Pose3],
     system = problem.linearize(state, on_chunk=collect)
     solved = scipy.linalg.solveh_banded(banded_matrix(system, 0.0),
                                         -coupling.reshape(-1, len(columns)), lower=False,
-                                        check_finite=False)
-    return solved.reshape(problem.count, BLOCK, len(columns))[:, :6].copy()
+                                        overwrite_ab=True, check_finite=False)
+    return solved.reshape(problem.count, problem.block, len(columns))[:, :6].copy()

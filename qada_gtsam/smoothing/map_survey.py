@@ -37,7 +37,6 @@ from qada_gtsam.config import LedMap, ReceiverSpec
 from qada_gtsam.epoch import EpochObservation
 from qada_gtsam.factors.motion import ConstantVelocityPrior
 from qada_gtsam.factors.normdiff import Weighting
-from qada_gtsam.graphs.solver import damped_loop
 from qada_gtsam.intrinsics import Intrinsics
 from qada_gtsam.model.measurement import d_mu_d_led_positions
 from qada_gtsam.per_epoch.noise_level import absolute_epochs
@@ -46,6 +45,7 @@ from qada_gtsam.smoothing.batch_smoother import (
     BatchProblem,
     BatchState,
     BatchSystem,
+    arrow_loop,
     arrow_shared_part,
     arrow_step,
     batch_start,
@@ -403,17 +403,8 @@ def survey_map(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64],
                          np.array([np.asarray(pose.translation()) for pose in starts]),
                          np.zeros((len(starts), 3)), start_leds[free].copy(), k.copy())
 
-    def solve(system, damping):
-        solved = arrow_step(system, damping)
-        return None if solved is None else solved[0]
-
-    outcome = damped_loop(state, problem.cost(state), linearize=problem.linearize_survey,
-                          solve=solve, retract=lambda current, step: current.retract(step),
-                          evaluate=problem.cost,
-                          largest_step=lambda step: float(max(np.max(np.abs(step[0])),
-                                                              np.max(np.abs(step[1]),
-                                                                     initial=0.0))),
-                          max_iterations=max_iterations)
+    outcome = arrow_loop(state, problem.cost(state), problem.linearize_survey, problem.cost,
+                         max_iterations=max_iterations)
     state = outcome.state
     system = problem.linearize_survey(state)
     _, schur = arrow_step(system, 0.0)
