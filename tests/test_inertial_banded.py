@@ -369,3 +369,46 @@ def test_a_log_that_does_not_excite_the_extrinsic_says_so_without_a_covariance()
     assert np.all(np.isnan(result.covariance))
     assert len(result.warnings) == 1 and "not determined by this log" in result.warnings[0]
     assert "rotates about every axis" in result.warnings[0]
+
+
+def test_the_arrow_step_is_the_same_with_a_sparse_and_a_dense_coupling(monkeypatch):
+    """The survey's sparse coupling (solved a few columns at a time) against the same matrix
+    dense, and the poses' shared covariance part against ``X P X^T`` formed whole."""
+    import scipy.sparse
+
+    from qada_gtsam.smoothing import batch_smoother
+
+    rng = np.random.default_rng(11)
+    count, block, shared_size = 9, 9, 21
+    diagonal = rng.normal(size=(count, block, block))
+    diagonal = diagonal @ np.swapaxes(diagonal, 1, 2) + 3 * block * np.eye(block)
+    upper = 0.3 * rng.normal(size=(count - 1, block, block))
+    dense = rng.normal(size=(count * block, shared_size)) * (rng.random(
+        (count * block, shared_size)) < 0.2)
+    shared = dense.T @ dense + 50.0 * np.eye(shared_size)
+    system = BatchSystem(diagonal, upper, rng.normal(size=(count, block)), 0.0)
+    gradient = rng.normal(size=shared_size)
+    monkeypatch.setattr(batch_smoother, "ARROW_COLUMNS", 4)  # chunks across the columns
+    (steps_d, shared_d), schur_d = batch_smoother.arrow_step((system, dense, shared, gradient),
+                                                             1e-3)
+    (steps_s, shared_s), schur_s = batch_smoother.arrow_step(
+        (system, scipy.sparse.csc_matrix(dense), shared, gradient), 1e-3)
+    np.testing.assert_allclose(steps_s, steps_d, atol=1e-12)
+    np.testing.assert_allclose(shared_s, shared_d, atol=1e-12)
+    np.testing.assert_allclose(schur_s, schur_d, atol=1e-10)
+    full = np.zeros((count * block, count * block))
+    for index in range(count):
+        rows = slice(index * block, (index + 1) * block)
+        full[rows, rows] = diagonal[index]
+        if index < count - 1:
+            columns = slice((index + 1) * block, (index + 2) * block)
+            full[rows, columns], full[columns, rows] = upper[index], upper[index].T
+    covariance = np.linalg.inv(schur_d)
+    x = np.linalg.solve(full, dense)
+    whole = x @ covariance @ x.T
+    part = batch_smoother.arrow_shared_part((system, scipy.sparse.csc_matrix(dense), shared,
+                                             gradient), covariance, keep=6)
+    for index in range(count):
+        start = index * block
+        np.testing.assert_allclose(part[index], whole[start:start + 6, start:start + 6],
+                                   atol=1e-12)
