@@ -34,7 +34,7 @@ from qada_gtsam.intrinsics import Intrinsics
 from qada_gtsam.model import so3
 from qada_gtsam.rss_log import ImuTrack, log_epochs
 from qada_gtsam.simulated_logs import office_circle_log
-from qada_gtsam.smoothing.batch_smoother import BatchSystem, marginal_blocks
+from qada_gtsam.smoothing.banded_algebra import BatchSystem, marginal_blocks
 from tests.helpers import central_difference
 
 
@@ -108,7 +108,7 @@ def test_the_imu_jacobians_match_central_differences(intervals):
 
 
 def test_marginal_blocks_give_the_inverse_in_chunks(monkeypatch):
-    from qada_gtsam.smoothing import batch_smoother
+    from qada_gtsam.smoothing import banded_algebra
 
     rng = np.random.default_rng(4)
     count, block = 11, 15
@@ -125,7 +125,7 @@ def test_marginal_blocks_give_the_inverse_in_chunks(monkeypatch):
     inverse = np.linalg.inv(full)
     system = BatchSystem(diagonal.copy(), upper.copy(), np.zeros((count, block)), 0.0)
     kept = marginal_blocks(system, keep=6)
-    monkeypatch.setattr(batch_smoother, "CHUNK_EPOCHS", 4)  # chunks across the recursion
+    monkeypatch.setattr(banded_algebra, "CHUNK_EPOCHS", 4)  # chunks across the recursion
     chunked = marginal_blocks(system, keep=6)
     for index in range(count):
         start = index * block
@@ -376,7 +376,7 @@ def test_the_arrow_step_is_the_same_with_a_sparse_and_a_dense_coupling(monkeypat
     dense, and the poses' shared covariance part against ``X P X^T`` formed whole."""
     import scipy.sparse
 
-    from qada_gtsam.smoothing import batch_smoother
+    from qada_gtsam.smoothing import banded_algebra
 
     rng = np.random.default_rng(11)
     count, block, shared_size = 9, 9, 21
@@ -388,10 +388,10 @@ def test_the_arrow_step_is_the_same_with_a_sparse_and_a_dense_coupling(monkeypat
     shared = dense.T @ dense + 50.0 * np.eye(shared_size)
     system = BatchSystem(diagonal, upper, rng.normal(size=(count, block)), 0.0)
     gradient = rng.normal(size=shared_size)
-    monkeypatch.setattr(batch_smoother, "ARROW_COLUMNS", 4)  # chunks across the columns
-    (steps_d, shared_d), schur_d = batch_smoother.arrow_step((system, dense, shared, gradient),
+    monkeypatch.setattr(banded_algebra, "ARROW_COLUMNS", 4)  # chunks across the columns
+    (steps_d, shared_d), schur_d = banded_algebra.arrow_step((system, dense, shared, gradient),
                                                              1e-3)
-    (steps_s, shared_s), schur_s = batch_smoother.arrow_step(
+    (steps_s, shared_s), schur_s = banded_algebra.arrow_step(
         (system, scipy.sparse.csc_matrix(dense), shared, gradient), 1e-3)
     np.testing.assert_allclose(steps_s, steps_d, atol=1e-12)
     np.testing.assert_allclose(shared_s, shared_d, atol=1e-12)
@@ -406,7 +406,7 @@ def test_the_arrow_step_is_the_same_with_a_sparse_and_a_dense_coupling(monkeypat
     covariance = np.linalg.inv(schur_d)
     x = np.linalg.solve(full, dense)
     whole = x @ covariance @ x.T
-    part = batch_smoother.arrow_shared_part((system, scipy.sparse.csc_matrix(dense), shared,
+    part = banded_algebra.arrow_shared_part((system, scipy.sparse.csc_matrix(dense), shared,
                                              gradient), covariance, keep=6)
     for index in range(count):
         start = index * block

@@ -239,7 +239,7 @@ def test_the_batched_smoother_gives_the_graph_smoother_answer(case):
 
 
 def test_the_block_tridiagonal_marginals_are_the_inverse_diagonal_blocks():
-    from qada_gtsam.smoothing.batch_smoother import BatchSystem, marginal_blocks
+    from qada_gtsam.smoothing.banded_algebra import BatchSystem, marginal_blocks
 
     rng = np.random.default_rng(3)
     count, size = 6, 9

@@ -13,7 +13,7 @@ error with exact Jacobians, on GTSAM's preintegration), the motion prior by
 a banded Cholesky (``scipy.linalg.solveh_banded``) inside the graphs' Levenberg-Marquardt loop
 (:func:`~qada_gtsam.graphs.solver.damped_loop`), and the poses' marginals are the diagonal
 blocks of the inverse by the Rauch-Tung-Striebel recursion
-(:func:`~qada_gtsam.smoothing.batch_smoother.marginal_blocks`).
+(:func:`~qada_gtsam.smoothing.banded_algebra.marginal_blocks`).
 
 GTSAM's graph stays the reference (``solver="graph"``); the tests hold the two to the same
 poses. This path serves point sources (no luminaire radii); :func:`smooth_inertial` takes the
@@ -53,14 +53,14 @@ from qada_gtsam.inertial.preintegrated import (
 )
 from qada_gtsam.inertial.preintegration import INITIAL_SPEED_STD, ImuIntervals
 from qada_gtsam.per_epoch.padding import pad_epochs
-from qada_gtsam.smoothing.batch_smoother import (
+from qada_gtsam.smoothing.banded_algebra import (
     CHUNK_EPOCHS,
     INITIAL_DAMPING,
     BatchSystem,
     banded_matrix,
-    linearized_sensitivities,
     marginal_blocks,
 )
+from qada_gtsam.smoothing.batch_smoother import linearized_sensitivities
 
 
 def receiver_poses(state: NavigationStates, imu_T_rx: gtsam.Pose3

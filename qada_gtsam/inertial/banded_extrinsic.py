@@ -9,7 +9,7 @@ epoch and the IMU's velocity), as
 :func:`~qada_gtsam.factors.normdiff_factors.extrinsic_factor` has it: its QADA factor touches
 the epoch's pose and velocity and the two shared variables. The normal matrix is block-arrow:
 the epochs' block-tridiagonal part, the 7 shared unknowns as its border, eliminated by
-:func:`~qada_gtsam.smoothing.batch_smoother.arrow_step`; their joint covariance is the inverse
+:func:`~qada_gtsam.smoothing.banded_algebra.arrow_step`; their joint covariance is the inverse
 of the Schur complement. The priors on the two are GTSAM's own factors, evaluated once per
 linearization.
 """
@@ -32,7 +32,7 @@ from qada_gtsam.imu.spec import ImuSpec
 from qada_gtsam.inertial.banded import InertialBatchProblem
 from qada_gtsam.inertial.preintegrated import STATE, NavigationStates, PreintegratedIntervals
 from qada_gtsam.model import se3, so3
-from qada_gtsam.smoothing.batch_smoother import INITIAL_DAMPING, arrow_loop, arrow_step
+from qada_gtsam.smoothing.banded_algebra import INITIAL_DAMPING, arrow_loop, arrow_step
 
 #: Shared unknowns: the extrinsic's tangent (rotation, translation) and the offset's change.
 SHARED = 7

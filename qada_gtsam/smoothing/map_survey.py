@@ -40,17 +40,14 @@ from qada_gtsam.factors.normdiff import Weighting
 from qada_gtsam.intrinsics import Intrinsics
 from qada_gtsam.model.measurement import d_mu_d_led_positions
 from qada_gtsam.per_epoch.noise_level import absolute_epochs
-from qada_gtsam.smoothing.batch_smoother import (
-    BLOCK,
-    BatchProblem,
-    BatchState,
+from qada_gtsam.smoothing.banded_algebra import (
     BatchSystem,
     arrow_loop,
     arrow_shared_part,
     arrow_step,
-    batch_start,
     marginal_blocks,
 )
+from qada_gtsam.smoothing.batch_smoother import BLOCK, BatchProblem, BatchState, batch_start
 
 #: An LED seen in fewer epochs keeps its surveyed position (and is named in the report).
 MIN_EPOCHS_SEEN = 50
