@@ -272,28 +272,38 @@ class SurveyProblem(BatchProblem):
 def _sparse_coupling(observations, coupling_k: NDArray[np.float64], count: int,
                      leds: int) -> scipy.sparse.csc_matrix:
     """``B`` (9K, 3M + P) from each observation's (epoch, LED slot, pose-LED block (6, 3)) and
-    the dense model-vector columns ``coupling_k`` (K, 9, P)."""
+    the dense model-vector columns ``coupling_k`` (K, 9, P), built column by column in
+    compressed form (32-bit indices; no coordinate list of the log's length)."""
     parameters = coupling_k.shape[2]
-    pose_rows, led_columns = np.arange(6), np.arange(3)
-    parts_rows, parts_columns, parts_data = [], [], []
-    for epochs, slots, blocks in observations:
-        parts_rows.append((BLOCK * epochs[:, None, None] + pose_rows[None, :, None])
-                          .repeat(3, axis=2).reshape(-1))
-        parts_columns.append((3 * slots[:, None, None] + led_columns[None, None, :])
-                             .repeat(6, axis=1).reshape(-1))
-        parts_data.append(blocks.reshape(-1))
-    if parameters:
-        epochs = np.arange(count)
-        parts_rows.append((BLOCK * epochs[:, None, None] + np.arange(BLOCK)[None, :, None])
-                          .repeat(parameters, axis=2).reshape(-1))
-        parts_columns.append(np.broadcast_to(3 * leds + np.arange(parameters),
-                                             (count, BLOCK, parameters)).reshape(-1))
-        parts_data.append(coupling_k.reshape(-1))
-    rows = np.concatenate(parts_rows) if parts_rows else np.zeros(0, dtype=np.int64)
-    columns = np.concatenate(parts_columns) if parts_columns else np.zeros(0, dtype=np.int64)
-    data = np.concatenate(parts_data) if parts_data else np.zeros(0)
-    return scipy.sparse.csc_matrix((data, (rows, columns)),
-                                   shape=(BLOCK * count, 3 * leds + parameters))
+    if observations:
+        epochs = np.concatenate([part[0] for part in observations])
+        slots = np.concatenate([part[1] for part in observations])
+        blocks = np.concatenate([part[2] for part in observations])
+    else:
+        epochs, slots, blocks = (np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64),
+                                 np.zeros((0, 6, 3)))
+    order = np.argsort(slots, kind="stable")  # by LED, each in time order
+    bounds = np.searchsorted(slots[order], np.arange(leds + 1))
+    data, indices, lengths = [], [], []
+    pose_rows = np.arange(6, dtype=np.int32)
+    for slot in range(leds):
+        seen = order[bounds[slot]:bounds[slot + 1]]
+        rows = (BLOCK * epochs[seen, None] + pose_rows).astype(np.int32).reshape(-1)
+        for column in range(3):  # rows ascending: epochs in time order, then the pose's 6
+            data.append(blocks[seen, :, column].reshape(-1))
+            indices.append(rows)
+            lengths.append(rows.size)
+    all_rows = np.arange(BLOCK * count, dtype=np.int32)
+    for column in range(parameters):
+        data.append(coupling_k[:, :, column].reshape(-1))
+        indices.append(all_rows)
+        lengths.append(all_rows.size)
+    indptr = np.concatenate([[0], np.cumsum(lengths, dtype=np.int64)]).astype(np.int32) \
+        if sum(lengths) < 2**31 else np.concatenate([[0], np.cumsum(lengths)])
+    return scipy.sparse.csc_matrix(
+        (np.concatenate(data) if data else np.zeros(0),
+         np.concatenate(indices) if indices else np.zeros(0, dtype=np.int32), indptr),
+        shape=(BLOCK * count, 3 * leds + parameters))
 
 
 def _gauge_modes(centred: NDArray[np.float64], posterior: NDArray[np.float64],
