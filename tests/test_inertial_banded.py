@@ -107,6 +107,19 @@ def test_the_imu_jacobians_match_central_differences(intervals):
     np.testing.assert_allclose(d_after[0], numeric_after, atol=1e-6)
 
 
+def _dense_tridiagonal(diagonal: np.ndarray, upper: np.ndarray) -> np.ndarray:
+    """The symmetric block-tridiagonal matrix of blocks (K, b, b) and (K - 1, b, b), dense."""
+    count, block = diagonal.shape[:2]
+    full = np.zeros((count * block, count * block))
+    for index in range(count):
+        rows = slice(index * block, (index + 1) * block)
+        full[rows, rows] = diagonal[index]
+        if index < count - 1:
+            columns = slice((index + 1) * block, (index + 2) * block)
+            full[rows, columns], full[columns, rows] = upper[index], upper[index].T
+    return full
+
+
 def test_marginal_blocks_give_the_inverse_in_chunks(monkeypatch):
     from qada_gtsam.smoothing import banded_algebra
 
@@ -115,14 +128,7 @@ def test_marginal_blocks_give_the_inverse_in_chunks(monkeypatch):
     diagonal = rng.normal(size=(count, block, block))
     diagonal = diagonal @ np.swapaxes(diagonal, 1, 2) + block * np.eye(block)
     upper = 0.3 * rng.normal(size=(count - 1, block, block))
-    full = np.zeros((count * block, count * block))
-    for index in range(count):
-        rows = slice(index * block, (index + 1) * block)
-        full[rows, rows] = diagonal[index]
-        if index < count - 1:
-            columns = slice((index + 1) * block, (index + 2) * block)
-            full[rows, columns], full[columns, rows] = upper[index], upper[index].T
-    inverse = np.linalg.inv(full)
+    inverse = np.linalg.inv(_dense_tridiagonal(diagonal, upper))
     system = BatchSystem(diagonal.copy(), upper.copy(), np.zeros((count, block)), 0.0)
     kept = marginal_blocks(system, keep=6)
     monkeypatch.setattr(banded_algebra, "CHUNK_EPOCHS", 4)  # chunks across the recursion
@@ -396,15 +402,8 @@ def test_the_arrow_step_is_the_same_with_a_sparse_and_a_dense_coupling(monkeypat
     np.testing.assert_allclose(steps_s, steps_d, atol=1e-12)
     np.testing.assert_allclose(shared_s, shared_d, atol=1e-12)
     np.testing.assert_allclose(schur_s, schur_d, atol=1e-10)
-    full = np.zeros((count * block, count * block))
-    for index in range(count):
-        rows = slice(index * block, (index + 1) * block)
-        full[rows, rows] = diagonal[index]
-        if index < count - 1:
-            columns = slice((index + 1) * block, (index + 2) * block)
-            full[rows, columns], full[columns, rows] = upper[index], upper[index].T
     covariance = np.linalg.inv(schur_d)
-    x = np.linalg.solve(full, dense)
+    x = np.linalg.solve(_dense_tridiagonal(diagonal, upper), dense)
     whole = x @ covariance @ x.T
     part = banded_algebra.arrow_shared_part((system, scipy.sparse.csc_matrix(dense), shared,
                                              gradient), covariance, keep=6)
