@@ -49,9 +49,8 @@ from qada_gtsam.inertial.preintegrated import (
     NavigationStates,
     PreintegratedIntervals,
     imu_errors,
-    preintegrated_intervals,
 )
-from qada_gtsam.inertial.preintegration import INITIAL_SPEED_STD, ImuIntervals
+from qada_gtsam.inertial.preintegration import INITIAL_SPEED_STD
 from qada_gtsam.per_epoch.padding import pad_epochs
 from qada_gtsam.smoothing.banded_algebra import (
     CHUNK_EPOCHS,
@@ -283,8 +282,9 @@ def banded_sensitivities(problem: InertialBatchProblem, state: NavigationStates,
 
 
 def smooth_banded(epochs: Sequence[EpochObservation], stamps: NDArray[np.int64],
-                  receiver: ReceiverSpec, k: NDArray[np.float64], intervals: ImuIntervals,
-                  spec: ImuSpec, motion: ConstantVelocityPrior,
+                  receiver: ReceiverSpec, k: NDArray[np.float64],
+                  preintegrated: PreintegratedIntervals, spec: ImuSpec,
+                  motion: ConstantVelocityPrior,
                   start: tuple[Sequence[gtsam.Pose3], NDArray[np.float64]], *,
                   max_iterations: int = 50, pose_covariances: bool = True,
                   consider: ParameterUncertainty | None = None,
@@ -296,7 +296,6 @@ def smooth_banded(epochs: Sequence[EpochObservation], stamps: NDArray[np.int64],
     level, ``k`` the model vector held fixed."""
     rx_T_imu = gtsam.Pose3(spec.rx_T_imu)
     imu_T_rx = rx_T_imu.inverse()
-    preintegrated = preintegrated_intervals(intervals, spec)
     bodies, velocities = start
     state = NavigationStates(np.array([body.rotation().matrix() for body in bodies]),
                              np.array([np.asarray(body.translation()) for body in bodies]),
@@ -327,5 +326,6 @@ def smooth_banded(epochs: Sequence[EpochObservation], stamps: NDArray[np.int64],
             conditional = covariances
             covariances = with_consider(conditional, sensitivities, consider.covariance)
     return InertialTrack(poses, covariances, state.velocities, state.biases, iterations,
-                         outcome.converged, outcome.reason, intervals.uncovered, validation,
+                         outcome.converged, outcome.reason,
+                         int(np.count_nonzero(~preintegrated.covered)), validation,
                          dark_dropped, conditional, sensitivities)

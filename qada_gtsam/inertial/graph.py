@@ -255,8 +255,11 @@ def smooth_inertial(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.in
                          "luminaire radii: use --solver graph (or auto)")
     if solver != "graph" and point_sources:
         from qada_gtsam.inertial.banded import smooth_banded
+        from qada_gtsam.inertial.preintegrated import preintegrated_intervals
 
-        return smooth_banded(epochs, stamps, receiver, k, intervals, spec, motion,
+        preintegrated = preintegrated_intervals(intervals, spec)
+        intervals = None  # their steps, 280 MB for an hour: what the factors use is kept above
+        return smooth_banded(epochs, stamps, receiver, k, preintegrated, spec, motion,
                              start_states(epochs, stamps, receiver, intrinsics, rx_T_imu,
                                           len(epochs), START_SOLVES),
                              max_iterations=max_iterations, pose_covariances=pose_covariances,

@@ -401,35 +401,34 @@ def track_log_inertial(data: LogEpochs, imu: ImuTrack, receiver: ReceiverSpec, s
                        solver: str = "auto") -> LogTrack:
     """``qada track --imu``: the IMU replaces the motion prior. ``smooth``: the batch smoother
     with GTSAM's preintegrated IMU factors
-    (:func:`~qada_gtsam.inertial.graph.smooth_inertial`, its ``solver``); ``isam2`` and ``fixed-lag``: the
-    same graph tracked online; ``ekf``: the inertial error-state EKF. Then the fit test (unless
-    ``with_fit=False``). The receiver file's parameter covariance enters the poses' as in
-    :func:`track_log`. The stream is validated and its integration intervals planned once,
-    here. Intervals it does not cover get the constant-velocity prior (the EKF holds its state
-    there; its gaps are in the validation's line), and a warning says how many; skipped IMU
-    samples are counted in another."""
+    (:func:`~qada_gtsam.inertial.graph.smooth_inertial`, its ``solver``); ``isam2`` and
+    ``fixed-lag``: the same graph tracked online; ``ekf``: the inertial error-state EKF. Then
+    the fit test (unless ``with_fit=False``). The receiver file's parameter covariance enters
+    the poses' as in :func:`track_log`. The stream is validated once, here; the trackers plan
+    its integration intervals (the smoother drops their steps once integrated). Intervals it
+    does not cover get the constant-velocity prior (the EKF holds its state there; its gaps are
+    in the validation's line), and a warning says how many; skipped IMU samples are counted in
+    another."""
     from qada_gtsam.imu.validation import validate_imu
     from qada_gtsam.inertial.ekf import run_inertial_ekf
     from qada_gtsam.inertial.graph import smooth_inertial
     from qada_gtsam.inertial.online import track_online_inertial
-    from qada_gtsam.inertial.preintegration import MAX_IMU_GAP_SAMPLES, imu_intervals
+    from qada_gtsam.inertial.preintegration import MAX_IMU_GAP_SAMPLES
 
     if mode not in ("smooth", "isam2", "fixed-lag", "ekf"):
         raise ValueError(f"--imu serves smooth, isam2, fixed-lag and ekf, not {mode!r}")
     data = with_log_noise_level(data)
     uncertainty = None if intrinsics is not None else ParameterUncertainty.of(receiver)
     validation = validate_imu(imu, spec.update_rate, MAX_IMU_GAP_SAMPLES)
-    intervals = (imu_intervals(validation.track, spec, data.stamps_ns) if mode == "smooth"
-                 else None)  # the EKF holds its state over a gap; ISAM2 plans its own
-    uncovered = 0 if intervals is None else intervals.uncovered
+    uncovered = 0  # the EKF holds its state over a gap; the graphs plan their own intervals
     start = time.perf_counter()
     latency = None
-    if mode == "smooth":
+    if mode == "smooth":  # on the validated stream (its skips are counted once, here)
         result = smooth_inertial(data.epochs, data.stamps_ns, receiver, validation.track, spec,
-                                 intrinsics=intrinsics, intervals=intervals,
-                                 consider=uncertainty, solver=solver)
+                                 intrinsics=intrinsics, consider=uncertainty, solver=solver)
         poses, covariances = list(result.poses), list(result.pose_covariances)
         stopped = None if result.converged else result.reason
+        uncovered = result.uncovered_intervals
     elif mode == "ekf":
         result = run_inertial_ekf(data.epochs, data.stamps_ns, receiver, validation.track, spec,
                                   intrinsics=intrinsics, consider=uncertainty)
