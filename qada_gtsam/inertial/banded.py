@@ -59,7 +59,7 @@ from qada_gtsam.smoothing.banded_algebra import (
     banded_matrix,
     marginal_blocks,
 )
-from qada_gtsam.smoothing.batch_smoother import linearized_sensitivities
+from qada_gtsam.smoothing.batch_smoother import StepWhiteners, linearized_sensitivities
 
 
 def receiver_poses(state: NavigationStates, imu_T_rx: gtsam.Pose3
@@ -117,8 +117,7 @@ class InertialBatchProblem:
         dt = np.diff(np.asarray(stamps_ns, dtype=np.int64)) * 1e-9
         self.uncovered = np.flatnonzero(~intervals.covered)
         uncovered_dt = dt[self.uncovered]
-        covariances = np.array([motion.covariance(step) for step in uncovered_dt]).reshape(-1, 9, 9)
-        self.step_whiteners = np.linalg.inv(np.linalg.cholesky(covariances))
+        self.step_whiteners = StepWhiteners.of(motion, uncovered_dt)
         self.uncovered_dt = uncovered_dt
         self.walk_whiteners = 1.0 / bias_walk_sigmas(spec, uncovered_dt)
         self.speed_information = 1.0 / INITIAL_SPEED_STD**2
@@ -126,22 +125,30 @@ class InertialBatchProblem:
         self.bias_information = 1.0 / np.concatenate(
             [np.full(3, spec.accelerometer_bias_std), np.full(3, spec.gyroscope_bias_std)]) ** 2
 
-    def measurements(self, state: NavigationStates, rows: slice, jacobians: bool):
-        """The QADA factors' whitened residuals of epochs ``rows`` (B, N, 2), and with
-        ``jacobians`` their derivatives for the IMU poses (B, N, 2, 6) and the model vector
-        (B, N, 2, P); padding and LEDs behind the receiver give zeros."""
-        rotations, positions = receiver_poses(state.rows(rows), self.imu_T_rx)
+    def receiver_residuals(self, world_R_rx: NDArray[np.float64],
+                           world_t_rx: NDArray[np.float64], rows: slice, jacobians: bool):
+        """The QADA factors' whitened residuals of epochs ``rows`` at the receiver poses given
+        (B, 3, 3) and (B, 3) m, (B, N, 2), and with ``jacobians`` their derivatives for those
+        poses (B, N, 2, 6) and the model vector (B, N, 2, P); padding gives zeros (an LED behind
+        the receiver, the factors' constant residual)."""
         padded = self.padded
-        error, d_pose, d_k, _, _ = whitened_residuals(
-            rotations, positions, padded.led_positions[rows], padded.t[rows],
+        error, d_rx, d_k, _, _ = whitened_residuals(
+            world_R_rx, world_t_rx, padded.led_positions[rows], padded.t[rows],
             padded.whiteners[rows], self.k, self.aperture_radius, jacobians=jacobians)
         mask = padded.mask[rows]
         error[~mask] = 0.0
-        if d_pose is not None:
-            d_pose = d_pose @ self.adjoint
-            d_pose[~mask] = 0.0
+        if d_rx is not None:
+            d_rx[~mask] = 0.0
             d_k[~mask] = 0.0
-        return error, d_pose, d_k
+        return error, d_rx, d_k
+
+    def measurements(self, state: NavigationStates, rows: slice, jacobians: bool):
+        """The QADA factors' whitened residuals of epochs ``rows`` (B, N, 2), and with
+        ``jacobians`` their derivatives for the IMU poses (B, N, 2, 6) and the model vector
+        (B, N, 2, P) (:meth:`receiver_residuals` at ``world_T_imu imu_T_rx``)."""
+        rotations, positions = receiver_poses(state.rows(rows), self.imu_T_rx)
+        error, d_rx, d_k = self.receiver_residuals(rotations, positions, rows, jacobians)
+        return error, None if d_rx is None else d_rx @ self.adjoint, d_k
 
     def steps(self, state: NavigationStates, rows: slice, jacobians: bool):
         """The whitened errors of the intervals ``rows`` (from epoch i to i + 1), (B, 15), and
@@ -171,7 +178,7 @@ class InertialBatchProblem:
         local = index - first
         before, after = state.rows(index), state.rows(index + 1)
         dt = self.uncovered_dt[which]
-        whitener, walk = self.step_whiteners[which], self.walk_whiteners[which]
+        whitener, walk = self.step_whiteners.of_steps(which), self.walk_whiteners[which]
         motion = constant_velocity_errors(before.rotations, before.positions, before.velocities,
                                           after.rotations, after.positions, after.velocities, dt)
         errors[local, :NAV] = np.einsum("kij,kj->ki", whitener, motion)

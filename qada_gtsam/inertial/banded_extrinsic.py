@@ -26,7 +26,6 @@ from numpy.typing import NDArray
 from qada_gtsam.config import ReceiverSpec
 from qada_gtsam.epoch import EpochObservation
 from qada_gtsam.factors.motion import ConstantVelocityPrior
-from qada_gtsam.factors.normdiff import whitened_residuals
 from qada_gtsam.graphs.solver import LoopOutcome
 from qada_gtsam.imu.spec import ImuSpec
 from qada_gtsam.inertial.banded import InertialBatchProblem
@@ -97,15 +96,9 @@ class ExtrinsicBatchProblem(InertialBatchProblem):
         moved_t = shift_t + shift_r @ extrinsic_t
         world_r = rotation @ moved_r
         world_t = position + (rotation @ moved_t[..., None])[..., 0]
-        padded = self.padded
-        error, d_rx, _, _, _ = whitened_residuals(
-            world_r, world_t, padded.led_positions[rows], padded.t[rows],
-            padded.whiteners[rows], self.k, self.aperture_radius, jacobians=jacobians)
-        mask = padded.mask[rows]
-        error[~mask] = 0.0
+        error, d_rx, _ = self.receiver_residuals(world_r, world_t, rows, jacobians)
         if not jacobians:
             return error, None, None
-        d_rx[~mask] = 0.0
         to_rx = state.extrinsic.inverse().AdjointMap()
         # through the twist: Exp(-delta (xi + d)) = Exp(-delta xi) Exp(-delta J_r d); its body
         # velocity R^T v turns with the attitude, d(R^T v)/d theta = [R^T v]x

@@ -196,17 +196,11 @@ def calibrate_extrinsic(epochs: Sequence[EpochObservation], stamps_ns: NDArray[n
     gives their starting values and the noise model. ``solver``: ``batched`` (the banded path,
     :mod:`~qada_gtsam.inertial.banded_extrinsic`; point sources), ``graph`` (GTSAM's graph, the
     reference) or ``auto`` (batched wherever it applies)."""
-    from qada_gtsam.inertial.graph import SOLVERS
+    from qada_gtsam.inertial.graph import batched_path
 
-    if solver not in SOLVERS:
-        raise ValueError(f"solver must be one of {', '.join(SOLVERS)}, got {solver!r}")
     stamps, intrinsics, k, epochs, motion = prepared(epochs, stamps_ns, receiver, intrinsics,
                                                      motion)
-    point_sources = all(epoch.luminaires is None for epoch in epochs)
-    if solver == "batched" and not point_sources:
-        raise ValueError("the banded calibration models point sources and the map gives "
-                         "luminaire radii: use --solver graph (or auto)")
-    batched = solver != "graph" and point_sources
+    batched = batched_path(solver, epochs, "calibration")
     imu = validate_imu(imu, spec.update_rate, MAX_IMU_GAP_SAMPLES).track
     current, start, iterations = spec, None, 0
     for _ in range(3):  # re-integrate while the offset moves

@@ -156,6 +156,19 @@ def optimize(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values, max_iterat
             "converged" if converged else f"no convergence in {max_iterations} iterations")
 
 
+def batched_path(solver: str, epochs: Sequence[EpochObservation], what: str) -> bool:
+    """Whether ``solver`` (:data:`SOLVERS`) takes the banded batch path for ``epochs``: it models
+    point sources, so ``auto`` takes GTSAM's graph for a map with luminaire radii and
+    ``batched`` refuses it (``what`` names the job in the message)."""
+    if solver not in SOLVERS:
+        raise ValueError(f"solver must be one of {', '.join(SOLVERS)}, got {solver!r}")
+    point_sources = all(epoch.luminaires is None for epoch in epochs)
+    if solver == "batched" and not point_sources:
+        raise ValueError(f"the banded {what} models point sources and the map gives luminaire "
+                         "radii: use --solver graph (or auto)")
+    return solver != "graph" and point_sources
+
+
 def start_states(epochs, stamps_ns, receiver, intrinsics, rx_T_imu: gtsam.Pose3,
                  count: int, reference_solves: int | None = None
                  ) -> tuple[list[gtsam.Pose3], NDArray[np.float64]]:
@@ -247,13 +260,7 @@ def smooth_inertial(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.in
     if intervals is None:
         validation = validate_imu(imu, spec.update_rate, MAX_IMU_GAP_SAMPLES)
         intervals = imu_intervals(validation.track, spec, stamps)
-    if solver not in SOLVERS:
-        raise ValueError(f"solver must be one of {', '.join(SOLVERS)}, got {solver!r}")
-    point_sources = all(epoch.luminaires is None for epoch in epochs)
-    if solver == "batched" and not point_sources:
-        raise ValueError("the banded inertial smoother models point sources and the map gives "
-                         "luminaire radii: use --solver graph (or auto)")
-    if solver != "graph" and point_sources:
+    if batched_path(solver, epochs, "inertial smoother"):
         from qada_gtsam.inertial.banded import smooth_banded
         from qada_gtsam.inertial.preintegrated import preintegrated_intervals
 
