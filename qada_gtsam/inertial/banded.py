@@ -38,7 +38,7 @@ from qada_gtsam.factors.motion import (
     constant_velocity_errors,
     constant_velocity_jacobians,
 )
-from qada_gtsam.factors.normdiff import Weighting, whitened_residuals
+from qada_gtsam.factors.normdiff import Weighting
 from qada_gtsam.graphs.solver import LoopOutcome, damped_loop
 from qada_gtsam.imu.spec import ImuSpec
 from qada_gtsam.imu.validation import ImuValidation
@@ -59,7 +59,11 @@ from qada_gtsam.smoothing.banded_algebra import (
     banded_matrix,
     marginal_blocks,
 )
-from qada_gtsam.smoothing.batch_smoother import StepWhiteners, linearized_sensitivities
+from qada_gtsam.smoothing.batch_smoother import (
+    StepWhiteners,
+    linearized_sensitivities,
+    padded_residuals,
+)
 
 
 def receiver_poses(state: NavigationStates, imu_T_rx: gtsam.Pose3
@@ -127,20 +131,11 @@ class InertialBatchProblem:
 
     def receiver_residuals(self, world_R_rx: NDArray[np.float64],
                            world_t_rx: NDArray[np.float64], rows: slice, jacobians: bool):
-        """The QADA factors' whitened residuals of epochs ``rows`` at the receiver poses given
-        (B, 3, 3) and (B, 3) m, (B, N, 2), and with ``jacobians`` their derivatives for those
-        poses (B, N, 2, 6) and the model vector (B, N, 2, P); padding gives zeros (an LED behind
-        the receiver, the factors' constant residual)."""
-        padded = self.padded
-        error, d_rx, d_k, _, _ = whitened_residuals(
-            world_R_rx, world_t_rx, padded.led_positions[rows], padded.t[rows],
-            padded.whiteners[rows], self.k, self.aperture_radius, jacobians=jacobians)
-        mask = padded.mask[rows]
-        error[~mask] = 0.0
-        if d_rx is not None:
-            d_rx[~mask] = 0.0
-            d_k[~mask] = 0.0
-        return error, d_rx, d_k
+        """:func:`~qada_gtsam.smoothing.batch_smoother.padded_residuals` of epochs ``rows`` at
+        the receiver poses given."""
+        return padded_residuals(self.padded, rows, world_R_rx, world_t_rx,
+                                self.padded.led_positions[rows], self.k, self.aperture_radius,
+                                jacobians)
 
     def measurements(self, state: NavigationStates, rows: slice, jacobians: bool):
         """The QADA factors' whitened residuals of epochs ``rows`` (B, N, 2), and with

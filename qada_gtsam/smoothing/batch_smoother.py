@@ -58,6 +58,25 @@ from qada_gtsam.smoothing.banded_algebra import (
 BLOCK = 9
 
 
+def padded_residuals(padded: PaddedEpochs, rows: slice, world_R_rx: NDArray[np.float64],
+                     world_t_rx: NDArray[np.float64], led_positions: NDArray[np.float64],
+                     k: NDArray[np.float64], aperture_radius: float, jacobians: bool):
+    """The QADA factors' whitened residuals of the padded epochs ``rows`` at the receiver poses
+    given (B, 3, 3) and (B, 3) m, with the LEDs at ``led_positions`` (B, N, 3): (B, N, 2), and
+    with ``jacobians`` their derivatives for the poses (B, N, 2, 6) and the model vector
+    (B, N, 2, P); padding gives zeros (an LED behind the receiver, the factors' constant
+    residual)."""
+    error, d_pose, d_k, _, _ = whitened_residuals(
+        world_R_rx, world_t_rx, led_positions, padded.t[rows], padded.whiteners[rows], k,
+        aperture_radius, jacobians=jacobians)
+    mask = padded.mask[rows]
+    error[~mask] = 0.0
+    if d_pose is not None:
+        d_pose[~mask] = 0.0
+        d_k[~mask] = 0.0
+    return error, d_pose, d_k
+
+
 @dataclass(frozen=True)
 class StepWhiteners:
     """The motion prior's whitening ``L^-1`` (``L L^T`` the step covariance) of every step, kept
@@ -122,17 +141,9 @@ class BatchProblem:
         return self.k
 
     def _measurements(self, state: BatchState, rows: slice, jacobians: bool):
-        padded = self.padded
-        error, d_pose, d_k, _, _ = whitened_residuals(
-            state.rotations[rows], state.positions[rows], self.led_positions(state, rows),
-            padded.t[rows], padded.whiteners[rows], self.model_vector(state),
-            self.aperture_radius, jacobians=jacobians)
-        mask = padded.mask[rows]
-        error[~mask] = 0.0
-        if d_pose is not None:
-            d_pose[~mask] = 0.0
-            d_k[~mask] = 0.0
-        return error, d_pose, d_k
+        return padded_residuals(self.padded, rows, state.rotations[rows], state.positions[rows],
+                                self.led_positions(state, rows), self.model_vector(state),
+                                self.aperture_radius, jacobians)
 
     def _steps(self, state: BatchState, rows: slice, jacobians: bool):
         """The motion prior's whitened errors of the steps ``rows`` (from epoch i to i + 1),
