@@ -8,10 +8,8 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from qada_gtsam.config import LedMap, ReceiverSpec
-from qada_gtsam.model.observation import DIFFERENCE_MATRIX, rss_sum_noise_variance
+from qada_gtsam.config import LedMap
 from qada_gtsam.model.spot_model import Luminaires
-from qada_gtsam.model.usability import Usability, combine, rss_usability
 
 
 @dataclass(frozen=True)
@@ -127,86 +125,3 @@ class EpochObservation:
                                 self.snr[rows], self.noise_known,
                                 None if self.raw is None else self.raw.subset(rows),
                                 None if self.luminaires is None else self.luminaires.subset(rows))
-
-
-def epoch_from_rss(led_map: LedMap, rss: NDArray[np.float64], receiver: ReceiverSpec, *,
-                   led_rows: NDArray[np.int64] | None = None,
-                   extra_reasons: NDArray[np.int8] | None = None,
-                   noise_std: float | None = None) -> tuple[EpochObservation, NDArray[np.int8]]:
-    """Build an :class:`EpochObservation` from the RSS of one epoch.
-
-    Parameters
-    ----------
-    led_map : LedMap
-        The LEDs.
-    rss : ndarray, shape (N, 4)
-        Quadrant RSS of the LEDs at ``led_rows`` (default: every LED of the map, in order).
-    receiver : ReceiverSpec
-        Noise correlation, thresholds, and ``noise_std`` when the receiver file states it.
-    led_rows : ndarray of int, shape (N,), optional
-        Rows of ``led_map`` the RSS belong to.
-    extra_reasons : ndarray of int8, shape (N,), optional
-        Reasons found elsewhere (e.g. a simulator's geometry); merged before the RSS rules.
-    noise_std : float, optional
-        Per-quadrant noise std (RSS unit); overrides the receiver's.
-
-    Returns
-    -------
-    epoch : EpochObservation
-        The usable observations.
-    reasons : ndarray of int8, shape (N,)
-        :class:`~qada_gtsam.model.usability.Usability` code of every input row.
-    """
-    rss = np.asarray(rss, dtype=np.float64)
-    rows = np.arange(len(led_map)) if led_rows is None else np.asarray(led_rows, np.int64)
-    if rss.shape != (rows.size, 4):
-        raise ValueError(f"rss must have shape ({rows.size}, 4), got {rss.shape}")
-    epochs, reasons = epochs_from_rss(led_map, rss, receiver, rows, np.array([0, rows.size]),
-                                      extra_reasons=extra_reasons, noise_std=noise_std)
-    return epochs[0], reasons
-
-
-def epochs_from_rss(led_map: LedMap, rss: NDArray[np.float64], receiver: ReceiverSpec,
-                    led_rows: NDArray[np.int64], bounds: NDArray[np.int64], *,
-                    extra_reasons: NDArray[np.int8] | None = None,
-                    noise_std: float | None = None, dark_rule_stds: float = 0.0
-                    ) -> tuple[list[EpochObservation], NDArray[np.int8]]:
-    """:func:`epoch_from_rss` for many epochs at once, their rows stacked; ``dark_rule_stds``
-    states the dark rule ``extra_reasons`` applied (:class:`RawRss`).
-
-    Parameters
-    ----------
-    rss : ndarray, shape (R, 4)
-        Quadrant RSS of every epoch's LEDs, epoch after epoch.
-    led_rows : ndarray of int, shape (R,)
-        Their rows in ``led_map``.
-    bounds : ndarray of int, shape (E + 1,)
-        Epoch ``e`` holds the rows ``bounds[e]:bounds[e + 1]``.
-    extra_reasons, noise_std
-        As for :func:`epoch_from_rss`.
-
-    Returns
-    -------
-    epochs : list of EpochObservation, length E
-    reasons : ndarray of int8, shape (R,)
-    """
-    reasons = rss_usability(rss, receiver, bounds)
-    if extra_reasons is not None:
-        reasons = combine(np.asarray(extra_reasons, np.int8), reasons)
-    usable = reasons == Usability.USABLE
-    kept_bounds = np.concatenate([[0], np.cumsum(usable)])[bounds]
-    y = rss[usable]
-    rows = led_rows[usable]
-    m = y @ DIFFERENCE_MATRIX.T
-    sigma = noise_std if noise_std is not None else receiver.noise_std
-    variance = rss_sum_noise_variance(1.0 if sigma is None else sigma, receiver.noise_correlation)
-    ids, positions, t = led_map.ids[rows], led_map.positions[rows], m[:, :2] / m[:, 2:3]
-    snr, normals, orders = m[:, 2] ** 2 / variance, led_map.normals[rows], led_map.lambertian_orders[rows]
-    spans = list(zip(kept_bounds[:-1].tolist(), kept_bounds[1:].tolist(), strict=True))
-    luminaires = ([None] * len(spans) if led_map.luminaires is None
-                  else [led_map.luminaires.subset(rows[a:b]) for a, b in spans])
-    epochs = [EpochObservation(ids[a:b], positions[a:b], t[a:b], snr[a:b], sigma is not None,
-                               RawRss(y[a:b], normals[a:b], orders[a:b], sigma,
-                                      dark_rule_stds), luminaire)
-              for (a, b), luminaire in zip(spans, luminaires, strict=True)]
-    return epochs, reasons

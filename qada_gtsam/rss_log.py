@@ -1,8 +1,9 @@
 """Logged quadrant RSS, as a bag holds it, and its conversion into estimator epochs.
 
-A log is a time-ordered list of :class:`RssEpoch` (stamp, LED ids, RSS quad-tuples) with optional
-ground truth and IMU. :func:`log_epochs` validates it against an LED map and turns it into
-:class:`~qada_gtsam.epoch.EpochObservation` objects. Nothing is dropped silently: every skipped
+A log is a time-ordered sequence of :class:`RssEpoch` (stamp, LED ids, RSS quad-tuples), stored
+stacked (:class:`RssEpochs`), with optional ground truth and IMU. :func:`log_epochs` validates it
+against an LED map and turns it into an :class:`~qada_gtsam.epoch_table.EpochTable` of
+:class:`~qada_gtsam.epoch.EpochObservation`. Nothing is dropped silently: every skipped
 epoch or LED row is counted under a :class:`Skip` reason, and the usability rules of the receiver
 (a dark quadrant, too weak) are counted as well.
 
@@ -20,7 +21,9 @@ the receiver's ``rss_threshold``) is then dark, and any negative reading is a fa
 
 from __future__ import annotations
 
+import operator
 from collections import Counter
+from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass, field
 from enum import StrEnum
 
@@ -28,7 +31,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from qada_gtsam.config import LedMap, ReceiverSpec
-from qada_gtsam.epoch import EpochObservation, NoiseLevel, epochs_from_rss
+from qada_gtsam.epoch import NoiseLevel
+from qada_gtsam.epoch_table import EpochTable, epochs_from_rss
 from qada_gtsam.model.usability import DARK_QUADRANT_NOISE_STDS, Usability, count_reasons
 
 #: A quadrant reading below ``-NEGATIVE_NOISE_STDS`` noise std is a fault, not noise on a dark
@@ -113,15 +117,90 @@ class ImuTrack:
     linear_acceleration: NDArray[np.float64]
 
 
+@dataclass(frozen=True, eq=False)
+class RssEpochs(Sequence[RssEpoch]):
+    """A log's RSS epochs stacked: one row per (epoch, LED) in flat arrays, an :class:`RssEpoch`
+    built on demand (an hour at 50 Hz is 180 000 epochs; as objects with two arrays each they
+    cost more than their 4.5 million rows).
+
+    Attributes
+    ----------
+    stamps_ns : ndarray of int64, shape (E,)
+        In the bag's order (not validated).
+    bounds : ndarray of int64, shape (E + 1,)
+        Epoch ``e`` is rows ``bounds[e]:bounds[e + 1]``.
+    led_ids : ndarray of int64, shape (R,)
+    rss : ndarray, shape (R, 4)
+    """
+
+    stamps_ns: NDArray[np.int64]
+    bounds: NDArray[np.int64]
+    led_ids: NDArray[np.int64]
+    rss: NDArray[np.float64]
+
+    @classmethod
+    def of(cls, epochs: Iterable[RssEpoch]) -> RssEpochs:
+        """Stack ``epochs``."""
+        epochs = list(epochs)
+        stamps = np.fromiter((e.stamp_ns for e in epochs), dtype=np.int64, count=len(epochs))
+        counts = np.fromiter((np.asarray(e.led_ids).size for e in epochs), dtype=np.int64,
+                             count=len(epochs))
+        bounds = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
+        if not counts.sum():
+            return cls(stamps, bounds, np.zeros(0, np.int64), np.zeros((0, 4)))
+        return cls(stamps, bounds,
+                   np.concatenate([np.asarray(e.led_ids) for e in epochs]).astype(np.int64),
+                   np.concatenate([np.asarray(e.rss, dtype=np.float64).reshape(-1, 4)
+                                   for e in epochs]))
+
+    def __len__(self) -> int:
+        return int(self.stamps_ns.size)
+
+    def __getitem__(self, index):
+        """An epoch (views of the rows); a slice of step 1 is an ``RssEpochs`` sharing them."""
+        if isinstance(index, slice):
+            start, stop, step = index.indices(len(self))
+            if step != 1:
+                return [self[position] for position in range(start, stop, step)]
+            stop = max(start, stop)
+            rows = slice(int(self.bounds[start]), int(self.bounds[stop]))
+            return RssEpochs(self.stamps_ns[start:stop], self.bounds[start:stop + 1] - rows.start,
+                             self.led_ids[rows], self.rss[rows])
+        position = operator.index(index)
+        if position < 0:
+            position += len(self)
+        if not 0 <= position < len(self):
+            raise IndexError(f"epoch {index} of {len(self)}")
+        rows = slice(int(self.bounds[position]), int(self.bounds[position + 1]))
+        return RssEpoch(int(self.stamps_ns[position]), self.led_ids[rows], self.rss[rows])
+
+    def __iter__(self) -> Iterator[RssEpoch]:
+        edges, stamps = self.bounds.tolist(), self.stamps_ns.tolist()
+        for stamp, start, end in zip(stamps, edges[:-1], edges[1:], strict=True):
+            yield RssEpoch(stamp, self.led_ids[start:end], self.rss[start:end])
+
+    def sizes(self) -> NDArray[np.int64]:
+        """Rows per epoch, shape (E,)."""
+        return np.diff(self.bounds)
+
+
 @dataclass(frozen=True)
 class RssLog:
-    """A log: RSS epochs in time order, optional ground truth and IMU, and what reading skipped."""
+    """A log: RSS epochs in time order, optional ground truth and IMU, and what reading skipped.
 
-    epochs: list[RssEpoch]
+    ``epochs`` may be given as a list of :class:`RssEpoch`; it is stored stacked
+    (:class:`RssEpochs`).
+    """
+
+    epochs: RssEpochs
     ground_truth: PoseTrack | None = None
     imu: ImuTrack | None = None
     skipped: dict[str, int] = field(default_factory=dict)
     broken_off: str = ""  # why reading stopped early ("" when the bag was read to its end)
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.epochs, RssEpochs):
+            object.__setattr__(self, "epochs", RssEpochs.of(self.epochs))
 
     def __len__(self) -> int:
         return len(self.epochs)
@@ -133,8 +212,9 @@ class LogEpochs:
 
     Attributes
     ----------
-    epochs : list of EpochObservation
-        Usable observations per kept epoch (possibly empty).
+    epochs : EpochTable
+        Usable observations per kept epoch (possibly empty), a sequence of
+        :class:`~qada_gtsam.epoch.EpochObservation`.
     stamps_ns : ndarray of int64, shape (K,)
         Their strictly increasing stamps.
     skipped : dict
@@ -150,7 +230,7 @@ class LogEpochs:
         log's dark-quadrant estimate (``None`` when neither exists).
     """
 
-    epochs: list[EpochObservation]
+    epochs: EpochTable
     stamps_ns: NDArray[np.int64]
     skipped: dict[str, int]
     unusable: dict[str, int]
@@ -182,7 +262,7 @@ def log_epochs(log: RssLog, led_map: LedMap, receiver: ReceiverSpec) -> LogEpoch
         If no epoch survives, or none of the logged LED ids is in the map.
     """
     data = epochs_at_level(log, led_map, receiver, log_noise_level(log, receiver))
-    logged = np.concatenate([epoch.led_ids for epoch in log.epochs]).astype(np.int64)
+    logged = log.epochs.led_ids
     if not np.any(np.isin(logged, led_map.ids)):
         logged = np.unique(logged).tolist()
         raise ValueError(f"none of the logged LED ids {logged[:10]} is in the LED map "
@@ -204,17 +284,18 @@ def epochs_at_level(log: RssLog, led_map: LedMap, receiver: ReceiverSpec,
     """
     skipped: Counter[str] = Counter(log.skipped)
     noise_std = level.std if level is not None else 0.0
-    flat = _flatten(log)
-    if flat.stamps.size == 0:
+    flat = log.epochs
+    if flat.stamps_ns.size == 0:
         raise ValueError("the log has no RSS epochs to use")
-    latest = np.maximum.accumulate(flat.stamps)
+    latest = np.maximum.accumulate(flat.stamps_ns)
     before = np.concatenate([[np.iinfo(np.int64).min], latest[:-1]])
-    kept = flat.stamps > before
-    skipped[Skip.DUPLICATE_STAMP] += int(np.count_nonzero(flat.stamps == before))
-    skipped[Skip.NON_MONOTONIC] += int(np.count_nonzero(flat.stamps < before))
-    in_kept = np.repeat(kept, flat.counts)
-    epoch_of_row = np.repeat(np.arange(flat.stamps.size), flat.counts)[in_kept]
-    ids, rss = flat.led_ids[in_kept], flat.rss[in_kept]
+    kept = flat.stamps_ns > before
+    skipped[Skip.DUPLICATE_STAMP] += int(np.count_nonzero(flat.stamps_ns == before))
+    skipped[Skip.NON_MONOTONIC] += int(np.count_nonzero(flat.stamps_ns < before))
+    in_kept = np.repeat(kept, flat.sizes())
+    epoch_of_row = np.repeat(np.arange(flat.stamps_ns.size), flat.sizes())[in_kept]
+    ids, rss = ((flat.led_ids, flat.rss) if kept.all()  # no copy of an hour's rows
+                else (flat.led_ids[in_kept], flat.rss[in_kept]))
     map_rows, known = _map_rows(ids, led_map.ids)
     finite = np.all(np.abs(rss) <= MAX_ABS_RSS, axis=1)  # NaN fails this too
     positive = ~np.any(rss < -NEGATIVE_NOISE_STDS * noise_std, axis=1)
@@ -239,28 +320,7 @@ def epochs_at_level(log: RssLog, led_map: LedMap, receiver: ReceiverSpec,
     unusable.pop("usable", None)
     unknown = sorted({int(led_id) for led_id in np.unique(ids[~known])})
     counted = {**log.skipped, **_nonzero(dict(skipped))}
-    return LogEpochs(epochs, flat.stamps[kept], counted, unusable, unknown, led_map, level)
-
-
-@dataclass(frozen=True)
-class _FlatLog:
-    """A log's epochs stacked: ``counts[e]`` rows of ``led_ids``/``rss`` per epoch ``e``."""
-
-    stamps: NDArray[np.int64]
-    counts: NDArray[np.int64]
-    led_ids: NDArray[np.int64]
-    rss: NDArray[np.float64]
-
-
-def _flatten(log: RssLog) -> _FlatLog:
-    epochs = log.epochs
-    stamps = np.fromiter((e.stamp_ns for e in epochs), dtype=np.int64, count=len(epochs))
-    counts = np.fromiter((e.led_ids.size for e in epochs), dtype=np.int64, count=len(epochs))
-    if not epochs or counts.sum() == 0:
-        return _FlatLog(stamps, counts, np.zeros(0, np.int64), np.zeros((0, 4)))
-    return _FlatLog(stamps, counts, np.concatenate([e.led_ids for e in epochs]).astype(np.int64),
-                    np.concatenate([np.asarray(e.rss, dtype=np.float64).reshape(-1, 4)
-                                    for e in epochs]))
+    return LogEpochs(epochs, flat.stamps_ns[kept], counted, unusable, unknown, led_map, level)
 
 
 def _map_rows(ids: NDArray[np.int64], map_ids: NDArray[np.int64]
@@ -298,8 +358,7 @@ def log_noise_level(log: RssLog, receiver: ReceiverSpec) -> NoiseLevel | None:
 def _dark_quadrant_level(log: RssLog) -> NoiseLevel | None:
     """``sigma_eta`` from the log's negative readings with their count (module docstring), or
     ``None`` with fewer than :data:`MIN_NEGATIVE_READINGS` of them."""
-    readings = np.concatenate([np.asarray(epoch.rss, dtype=np.float64).reshape(-1)
-                               for epoch in log.epochs]) if log.epochs else np.zeros(0)
+    readings = log.epochs.rss.reshape(-1)
     negative = readings[np.isfinite(readings) & (readings < 0.0)]
     if negative.size < MIN_NEGATIVE_READINGS:
         return None

@@ -8,7 +8,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from qada_gtsam.config import LedMap, ReceiverSpec
-from qada_gtsam.epoch import EpochObservation, epoch_from_rss
+from qada_gtsam.epoch import EpochObservation
+from qada_gtsam.epoch_table import epoch_from_rss
 from qada_gtsam.faults import FaultSettings, InjectedFaults, inject_rss_faults
 from qada_gtsam.intrinsics import Intrinsics
 from qada_gtsam.model.channel import add_rss_noise, channel_gains, channel_geometry, expected_rss

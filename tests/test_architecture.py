@@ -25,7 +25,7 @@ LAYERS: tuple[tuple[tuple[str, ...], ...], ...] = (
     # parameters, the LED map and the receiver file)
     (("qada_gtsam.model", "qada_gtsam.intrinsics", "qada_gtsam.config"),),
     # observations: an epoch, a logged or simulated log, the IMU beside the receiver
-    (("qada_gtsam.epoch",),),
+    (("qada_gtsam.epoch", "qada_gtsam.epoch_table"),),
     (("qada_gtsam.rss_log",),),
     (("qada_gtsam.imu",), ("qada_gtsam.faults",), ("qada_gtsam.evaluation",),
      ("qada_gtsam.trajectory_metrics",)),

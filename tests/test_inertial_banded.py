@@ -120,6 +120,25 @@ def _dense_tridiagonal(diagonal: np.ndarray, upper: np.ndarray) -> np.ndarray:
     return full
 
 
+def test_the_band_holds_the_block_tridiagonal_matrix_and_a_damped_factor_consumes_it():
+    rng = np.random.default_rng(8)
+    count, block = 7, 9
+    diagonal = rng.normal(size=(count, block, block))
+    diagonal = diagonal @ np.swapaxes(diagonal, 1, 2) + block * np.eye(block)
+    upper = 0.3 * rng.normal(size=(count - 1, block, block))
+    dense = _dense_tridiagonal(diagonal, upper)
+    right = rng.normal(size=(count * block, 3))
+    system = BatchSystem.of_blocks(diagonal, upper, np.zeros((count, block)), 0.0)
+    np.testing.assert_allclose(system.solve(right), np.linalg.solve(dense, right), atol=1e-12)
+    assert system.factor(0.0) is system.factor(0.0)  # the undamped factor is kept
+    damped = BatchSystem.of_blocks(diagonal, upper, np.zeros((count, block)), 0.0)
+    marquardt = dense + 1e-2 * np.diag(np.diag(dense))
+    np.testing.assert_allclose(damped.solve(right, 1e-2), np.linalg.solve(marquardt, right),
+                               atol=1e-12)
+    with pytest.raises(AssertionError, match="already factored"):
+        damped.solve(right, 1e-1)  # in place: a retry needs a new linearization
+
+
 def test_marginal_blocks_give_the_inverse_in_chunks(monkeypatch):
     from qada_gtsam.smoothing import banded_algebra
 
@@ -129,10 +148,13 @@ def test_marginal_blocks_give_the_inverse_in_chunks(monkeypatch):
     diagonal = diagonal @ np.swapaxes(diagonal, 1, 2) + block * np.eye(block)
     upper = 0.3 * rng.normal(size=(count - 1, block, block))
     inverse = np.linalg.inv(_dense_tridiagonal(diagonal, upper))
-    system = BatchSystem(diagonal.copy(), upper.copy(), np.zeros((count, block)), 0.0)
+    system = BatchSystem.of_blocks(diagonal, upper, np.zeros((count, block)), 0.0)
     kept = marginal_blocks(system, keep=6)
     monkeypatch.setattr(banded_algebra, "CHUNK_EPOCHS", 4)  # chunks across the recursion
-    chunked = marginal_blocks(system, keep=6)
+    chunked = marginal_blocks(system, keep=6)  # the undamped factor, kept
+    np.testing.assert_array_equal(
+        marginal_blocks(BatchSystem.of_blocks(diagonal, upper, np.zeros((count, block)), 0.0),
+                        keep=6), chunked)
     for index in range(count):
         start = index * block
         np.testing.assert_allclose(kept[index], inverse[start:start + 6, start:start + 6],
@@ -392,20 +414,24 @@ def test_the_arrow_step_is_the_same_with_a_sparse_and_a_dense_coupling(monkeypat
     dense = rng.normal(size=(count * block, shared_size)) * (rng.random(
         (count * block, shared_size)) < 0.2)
     shared = dense.T @ dense + 50.0 * np.eye(shared_size)
-    system = BatchSystem(diagonal, upper, rng.normal(size=(count, block)), 0.0)
+    pose_gradient = rng.normal(size=(count, block))
+
+    def system():  # a damped step factors the band in place
+        return BatchSystem.of_blocks(diagonal, upper, pose_gradient, 0.0)
+
     gradient = rng.normal(size=shared_size)
     monkeypatch.setattr(banded_algebra, "ARROW_COLUMNS", 4)  # chunks across the columns
-    (steps_d, shared_d), schur_d = banded_algebra.arrow_step((system, dense, shared, gradient),
+    (steps_d, shared_d), schur_d = banded_algebra.arrow_step((system(), dense, shared, gradient),
                                                              1e-3)
     (steps_s, shared_s), schur_s = banded_algebra.arrow_step(
-        (system, scipy.sparse.csc_matrix(dense), shared, gradient), 1e-3)
+        (system(), scipy.sparse.csc_matrix(dense), shared, gradient), 1e-3)
     np.testing.assert_allclose(steps_s, steps_d, atol=1e-12)
     np.testing.assert_allclose(shared_s, shared_d, atol=1e-12)
     np.testing.assert_allclose(schur_s, schur_d, atol=1e-10)
     covariance = np.linalg.inv(schur_d)
     x = np.linalg.solve(_dense_tridiagonal(diagonal, upper), dense)
     whole = x @ covariance @ x.T
-    part = banded_algebra.arrow_shared_part((system, scipy.sparse.csc_matrix(dense), shared,
+    part = banded_algebra.arrow_shared_part((system(), scipy.sparse.csc_matrix(dense), shared,
                                              gradient), covariance, keep=6)
     for index in range(count):
         start = index * block

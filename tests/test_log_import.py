@@ -8,7 +8,7 @@ import numpy as np
 from hypothesis import given
 from hypothesis import strategies as st
 
-from qada_gtsam.epoch import epoch_from_rss
+from qada_gtsam.epoch_table import epoch_from_rss
 from qada_gtsam.model.usability import DARK_QUADRANT_NOISE_STDS, Usability, count_reasons
 from qada_gtsam.rss_log import MAX_ABS_RSS, NEGATIVE_NOISE_STDS, RssEpoch, RssLog, Skip, log_epochs
 from qada_gtsam.scenarios import load_scenario

@@ -251,10 +251,10 @@ def test_the_block_tridiagonal_marginals_are_the_inverse_diagonal_blocks():
         factors[row, ~keep] = 0.0
     dense = factors.T @ factors + np.eye(count * size)
     blocks = [dense[i * size:(i + 1) * size] for i in range(count)]
-    system = BatchSystem(np.array([b[:, i * size:(i + 1) * size] for i, b in enumerate(blocks)]),
-                     np.array([b[:, (i + 1) * size:(i + 2) * size]
-                               for i, b in enumerate(blocks[:-1])]),
-                     np.zeros((count, size)), 0.0)
+    system = BatchSystem.of_blocks(
+        np.array([b[:, i * size:(i + 1) * size] for i, b in enumerate(blocks)]),
+        np.array([b[:, (i + 1) * size:(i + 2) * size] for i, b in enumerate(blocks[:-1])]),
+        np.zeros((count, size)), 0.0)
     inverse = np.linalg.inv(dense)
     for index, block in enumerate(marginal_blocks(system)):
         np.testing.assert_allclose(block, inverse[index * size:(index + 1) * size,

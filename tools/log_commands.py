@@ -326,7 +326,7 @@ def track(
         if target.exists() and not force:
             raise FileExistsError(f"{target} exists; choose another output or pass --force")
     data, (log, spec) = load_log(bag, leds, receiver, Topics(rss=rss_topic, imu=imu_topic))
-    imu_track = log.imu
+    imu_track = log.imu if imu is not None else None  # (40 MB of an hour at 200 Hz)
     if not refine_map:  # the raw messages: the epochs hold what the trackers need
         log = None  # (2.4 KB per epoch of an hour-long log)
     survey = None

@@ -42,6 +42,7 @@ from numpy.typing import NDArray
 from scipy.special import log_ndtr
 
 from qada_gtsam.epoch import EpochObservation
+from qada_gtsam.epoch_table import EpochTable, RaggedRows, stacked
 from qada_gtsam.model.measurement import predict_mu
 from qada_gtsam.model.observation import normalized_differences
 from qada_gtsam.model.spot_model import predict_areas
@@ -302,7 +303,7 @@ def at_reference(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64
                  poses: Sequence[gtsam.Pose3 | None], theta: NDArray[np.float64],
                  aperture_radius: float, noise_correlation: float | None,
                  margin_stds: float = CORRECTED_MARGIN_STDS
-                 ) -> tuple[list[EpochObservation], list[NDArray[np.float64] | None], int]:
+                 ) -> tuple[Sequence[EpochObservation], Sequence[NDArray[np.float64] | None], int]:
     """Every epoch with its LEDs clear of the dark rule at its reference pose and corrected for
     the rule's selection (:meth:`DarkRuleGuard.corrected`), and the ``mu`` of its weights there
     (:func:`weights_mu_at`). With ``noise_correlation`` ``None``, uncorrected, as a
@@ -311,14 +312,17 @@ def at_reference(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64
 
     Returns
     -------
-    epochs : list of EpochObservation
-    weights_mu : list of ndarray (N_i, 2) or None
-        Aligned with the returned epochs' LEDs.
+    epochs : sequence of EpochObservation
+        An :class:`~qada_gtsam.epoch_table.EpochTable` for point sources of one noise level.
+    weights_mu : sequence of ndarray (N_i, 2) or None
+        Aligned with the returned epochs' LEDs (a :class:`~qada_gtsam.epoch_table.RaggedRows`
+        with a table).
     dropped : int
         LED observations left out.
     """
-    if all(epoch.luminaires is None for epoch in epochs):
-        return _at_reference_batched(epochs, stamps_ns, poses, theta, aperture_radius,
+    table = stacked(epochs)
+    if table is not None and table.luminaires is None:
+        return _at_reference_batched(table, stamps_ns, poses, theta, aperture_radius,
                                      noise_correlation, margin_stds)
     kept, dropped = clear_epochs(epochs, stamps_ns, poses, theta, aperture_radius,
                                  margin_stds, noise_correlation)
@@ -327,37 +331,31 @@ def at_reference(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64
     return kept, weights, dropped
 
 
-def _at_reference_batched(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64],
+def _at_reference_batched(table: EpochTable, stamps_ns: NDArray[np.int64],
                           poses: Sequence[gtsam.Pose3 | None], theta: NDArray[np.float64],
                           aperture_radius: float, noise_correlation: float | None,
-                          margin_stds: float
-                          ) -> tuple[list[EpochObservation], list[NDArray[np.float64] | None],
-                                     int]:
-    """:func:`at_reference` for point sources, vectorized over the log's (epoch, LED) rows: the
-    same selection, correction and weights as the :class:`DarkRuleGuard` in time order."""
-    sizes = np.array([len(epoch) for epoch in epochs])
-    has_pose = np.array([pose is not None for pose in poses]) & (sizes > 0)
-    raw = [epoch.raw is not None and epoch.raw.noise_std is not None for epoch in epochs]
+                          margin_stds: float) -> tuple[EpochTable, RaggedRows, int]:
+    """:func:`at_reference` for point sources, vectorized over the table's (epoch, LED) rows:
+    the same selection, correction and weights as the :class:`DarkRuleGuard` in time order."""
+    sizes = table.sizes()
+    has_pose = np.array([pose is not None for pose in poses], dtype=bool) & (sizes > 0)
+    t = table.column("t")
     if not sizes.sum():
-        return list(epochs), [None] * len(epochs), 0
-    rows = np.repeat(np.arange(len(epochs)), sizes)
-    ids = np.concatenate([epoch.led_ids for epoch in epochs])
-    positions = np.concatenate([epoch.led_positions for epoch in epochs])
-    t = np.concatenate([epoch.t for epoch in epochs])
+        return table, RaggedRows(t, table.bounds - table.rows.start, has_pose), 0
+    rows = np.repeat(np.arange(len(table)), sizes)
+    ids, positions = table.column("led_ids"), table.column("led_positions")
     seconds = np.asarray(stamps_ns, dtype=np.int64)[rows] * 1e-9
-    rotations = np.tile(np.eye(3), (len(epochs), 1, 1))
-    translations = np.zeros((len(epochs), 3))
+    rotations = np.tile(np.eye(3), (len(table), 1, 1))
+    translations = np.zeros((len(table), 3))
     for index in np.flatnonzero(has_pose):
         rotations[index] = poses[index].rotation().matrix()
         translations[index] = np.asarray(poses[index].translation())
     keep = np.ones(rows.size, dtype=bool)
     weights_flat, corrected_t, corrected_rss = t.copy(), t.copy(), None
-    with_rss = np.array(raw)[rows]
+    with_rss = table.rss is not None and table.noise_std is not None
     sums = sigma = rule = rss = None
-    if with_rss.any():
-        rss = np.concatenate([epoch.raw.rss if epoch.raw is not None else np.full((len(epoch), 4),
-                                                                                   np.nan)
-                              for epoch in epochs])
+    if with_rss:
+        rss = table.column("rss")
         current = rss.sum(axis=1)
         order = np.lexsort((seconds, ids))  # by LED, then time: the previous row of each LED
         previous = np.full(rows.size, -1)
@@ -366,10 +364,8 @@ def _at_reference_batched(epochs: Sequence[EpochObservation], stamps_ns: NDArray
         recent = (previous >= 0) & (seconds - seconds[np.maximum(previous, 0)]
                                     <= EARLIER_SUM_MAX_AGE_S)
         sums = np.where(recent, current[np.maximum(previous, 0)], current)
-        sigma = np.array([np.nan if epoch.raw is None or epoch.raw.noise_std is None
-                          else epoch.raw.noise_std for epoch in epochs])[rows]
-        rule = np.array([0.0 if epoch.raw is None else epoch.raw.dark_rule_stds
-                         for epoch in epochs])[rows]
+        sigma = np.full(rows.size, float(table.noise_std))
+        rule = np.full(rows.size, float(table.dark_rule_stds))
         if noise_correlation is not None:
             corrected_rss = rss.copy()
     for begin in range(0, rows.size, CHUNK_ROWS):  # the predictions, in bounded memory
@@ -393,19 +389,8 @@ def _at_reference_batched(epochs: Sequence[EpochObservation], stamps_ns: NDArray
             shift = truncation_shift(expected, rule[part], sigma[part])
             corrected_rss[part], corrected_t[part], lit = _corrected_rss(rss[part], t[part], shift,
                                                                          noise_correlation)
-        keep[part] = ~(with_rss[part] & posed & ((weakest < level) | ~lit))
-    bounds = np.concatenate([[0], np.cumsum(sizes)])
-    kept, weights = [], []
-    for index, epoch in enumerate(epochs):
-        start, end = bounds[index], bounds[index + 1]
-        if end == start:
-            kept.append(epoch)
-            weights.append(None)
-            continue
-        mask = keep[start:end]
-        if corrected_rss is not None and epoch.raw is not None and raw[index]:
-            epoch = replace(epoch, t=corrected_t[start:end],
-                            raw=replace(epoch.raw, rss=corrected_rss[start:end]))
-        kept.append(epoch if mask.all() else epoch.subset(np.flatnonzero(mask)))
-        weights.append(weights_flat[start:end][mask] if has_pose[index] else None)
-    return kept, weights, int(np.count_nonzero(~keep))
+        keep[part] = ~(posed & ((weakest < level) | ~lit))
+    kept = table.kept(keep, t=corrected_t if corrected_rss is not None else None,
+                      rss=corrected_rss)
+    return kept, RaggedRows(weights_flat[keep], kept.bounds, has_pose), int(
+        np.count_nonzero(~keep))

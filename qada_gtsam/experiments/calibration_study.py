@@ -17,7 +17,8 @@ from qada_gtsam.bounds.normdiff_bounds import tangent_offset
 from qada_gtsam.bounds.rss_bounds import rss_crb
 from qada_gtsam.calibration.bench import MIN_LEDS_PER_POSE, calibrate
 from qada_gtsam.config import LedMap, ReceiverSpec
-from qada_gtsam.epoch import EpochObservation, epoch_from_rss
+from qada_gtsam.epoch import EpochObservation
+from qada_gtsam.epoch_table import epoch_from_rss
 from qada_gtsam.experiments.measurement import (
     MeasurementSettings,
     check_measurement_settings,

@@ -93,7 +93,8 @@ def damped_loop(state: Any, cost: float, *, linearize: Callable[[Any], Any],
                 evaluate: Callable[[Any], float], largest_step: Callable[[Any], float],
                 max_iterations: int = 100, relative_tolerance: float = 1e-12,
                 absolute_tolerance: float = 1e-28, step_tolerance: float = 1e-13,
-                initial_damping: float = _LAMBDA_START) -> LoopOutcome:
+                initial_damping: float = _LAMBDA_START,
+                consumes_system: bool = False) -> LoopOutcome:
     """Levenberg-Marquardt's loop on any problem representation (module docstring's rules).
 
     ``linearize(state)`` gives the system at ``state``; ``solve(system, damping)`` the damped
@@ -101,7 +102,8 @@ def damped_loop(state: Any, cost: float, *, linearize: Callable[[Any], Any],
     ``retract(state, step)`` the candidate; ``evaluate(state)`` its cost; ``largest_step(step)``
     its largest tangent component (rad, m). A candidate is accepted when its cost does not
     increase; damping (from ``initial_damping``) then falls tenfold, else rises tenfold up to
-    :data:`_LAMBDA_MAX`.
+    :data:`_LAMBDA_MAX`. With ``consumes_system`` a solve uses the system up (a factorization
+    in place), and every retry with more damping linearizes again.
     """
     damping = initial_damping
     for iteration in range(1, max_iterations + 1):
@@ -119,6 +121,9 @@ def damped_loop(state: Any, cost: float, *, linearize: Callable[[Any], Any],
             if damping > _LAMBDA_MAX:
                 return LoopOutcome(state, iteration, cost, True,
                                    "no step decreases the cost further")
+            if consumes_system:
+                system = None
+                system = linearize(state)
         # released before the next linearization: two systems of an hour-long log at once were
         # the banded smoothers' peak memory
         system = None

@@ -10,9 +10,9 @@ factors by :func:`~qada_gtsam.factors.normdiff.whitened_residuals` (the function
 factors call), the IMU's by :func:`~qada_gtsam.inertial.preintegrated.imu_errors` (GTSAM's
 error with exact Jacobians, on GTSAM's preintegration), the motion prior by
 :func:`~qada_gtsam.factors.motion.constant_velocity_errors`. The normal equations are solved by
-a banded Cholesky (``scipy.linalg.solveh_banded``) inside the graphs' Levenberg-Marquardt loop
-(:func:`~qada_gtsam.graphs.solver.damped_loop`), and the poses' marginals are the diagonal
-blocks of the inverse by the Rauch-Tung-Striebel recursion
+a banded Cholesky in place (:class:`~qada_gtsam.smoothing.banded_algebra.BatchSystem`) inside
+the graphs' Levenberg-Marquardt loop (:func:`~qada_gtsam.graphs.solver.damped_loop`), and the
+poses' marginals are the diagonal blocks of the inverse by the Rauch-Tung-Striebel recursion
 (:func:`~qada_gtsam.smoothing.banded_algebra.marginal_blocks`).
 
 GTSAM's graph stays the reference (``solver="graph"``); the tests hold the two to the same
@@ -26,7 +26,6 @@ from collections.abc import Sequence
 
 import gtsam
 import numpy as np
-import scipy.linalg
 from numpy.typing import NDArray
 
 from qada_gtsam.assessment.consider import ParameterUncertainty, with_consider
@@ -56,7 +55,6 @@ from qada_gtsam.smoothing.banded_algebra import (
     CHUNK_EPOCHS,
     INITIAL_DAMPING,
     BatchSystem,
-    banded_matrix,
     marginal_blocks,
 )
 from qada_gtsam.smoothing.batch_smoother import (
@@ -114,7 +112,8 @@ class InertialBatchProblem:
         self.count = len(epochs)
         self.k = k
         self.aperture_radius = receiver.aperture_radius
-        self.padded = pad_epochs(epochs, k, receiver, Weighting.SIGMA, weights_mu)
+        self.padded = pad_epochs(epochs, k, receiver, Weighting.SIGMA, weights_mu,
+                                 image_points=False)
         self.imu_T_rx = imu_T_rx
         self.adjoint = imu_T_rx.inverse().AdjointMap()  # xi_rx = Ad_{rx_T_imu} xi_imu
         self.intervals = intervals
@@ -208,12 +207,11 @@ class InertialBatchProblem:
         (:meth:`measurements`: their Jacobians for the first 6, or 9, unknowns of each epoch,
         and for the other variables)."""
         count = self.count
-        diagonal = np.zeros((count, STATE, STATE))
-        upper = np.zeros((count - 1, STATE, STATE))
-        gradient = np.zeros((count, STATE))
+        system = BatchSystem(count, STATE)
+        gradient = system.gradient
         total = self._priors(state)
         for start in range(0, count, CHUNK_EPOCHS):
-            rows = slice(start, start + CHUNK_EPOCHS)
+            rows = slice(start, min(start + CHUNK_EPOCHS, count))
             error, d_pose, d_k = self.measurements(state, rows, True)
             if on_chunk is not None:
                 on_chunk(rows, error, d_pose, d_k)
@@ -221,7 +219,7 @@ class InertialBatchProblem:
             flat_j = d_pose.reshape(d_pose.shape[0], -1, width)
             flat_e = error.reshape(error.shape[0], -1)
             flat_t = np.swapaxes(flat_j, 1, 2)
-            diagonal[rows, :width, :width] += flat_t @ flat_j
+            system.add_diagonal_blocks(rows, flat_t @ flat_j)
             gradient[rows, :width] += (flat_t @ flat_e[..., None])[..., 0]
             total += float(np.sum(flat_e**2))
         for start in range(0, count - 1, CHUNK_EPOCHS):
@@ -229,29 +227,19 @@ class InertialBatchProblem:
             rows, following = slice(start, stop), slice(start + 1, stop + 1)
             errors, before, after = self.steps(state, rows, True)
             before_t, after_t = np.swapaxes(before, 1, 2), np.swapaxes(after, 1, 2)
-            diagonal[rows] += before_t @ before
-            diagonal[following] += after_t @ after
-            upper[rows] = before_t @ after
+            system.add_diagonal_blocks(rows, before_t @ before)
+            system.add_diagonal_blocks(following, after_t @ after)
+            system.set_upper_blocks(rows, before_t @ after)
             gradient[rows] += (before_t @ errors[..., None])[..., 0]
             gradient[following] += (after_t @ errors[..., None])[..., 0]
             total += float(np.sum(errors**2))
-        diagonal[0, 6:9, 6:9] += self.speed_information * np.eye(3)
+        first = system.main_diagonal()[0]
+        first[6:9] += self.speed_information
         gradient[0, 6:9] += self.speed_information * state.velocities[0]
-        diagonal[0, 9:, 9:] += np.diag(self.bias_information)
+        first[9:] += self.bias_information
         gradient[0, 9:] += self.bias_information * state.biases[0]
-        return BatchSystem(diagonal, upper, gradient, 0.5 * total)
-
-
-def _banded_step(system: BatchSystem, damping: float) -> NDArray[np.float64] | None:
-    """The damped Gauss-Newton step (K, 15), or ``None`` when the damped matrix is not
-    positive definite (more damping)."""
-    try:
-        return scipy.linalg.solveh_banded(banded_matrix(system, damping),
-                                          -system.gradient.reshape(-1), lower=False,
-                                          overwrite_ab=True,
-                                          check_finite=False).reshape(-1, STATE)
-    except np.linalg.LinAlgError:
-        return None
+        system.cost = 0.5 * total
+        return system
 
 
 def solve_banded(problem: InertialBatchProblem, start: NavigationStates, *,
@@ -260,7 +248,7 @@ def solve_banded(problem: InertialBatchProblem, start: NavigationStates, *,
     GTSAM's optimizer in :func:`~qada_gtsam.inertial.graph.optimize` (relative decrease 1e-10,
     absolute error 1e-12)."""
     return damped_loop(start, problem.cost(start), linearize=problem.linearize,
-                       solve=_banded_step,
+                       solve=BatchSystem.step, consumes_system=True,
                        retract=lambda current, step: current.retract(step),
                        evaluate=problem.cost,
                        largest_step=lambda step: float(np.max(np.abs(step))),

@@ -149,8 +149,7 @@ class ExtrinsicBatchProblem(InertialBatchProblem):
         errors, derivative = self._shared_priors(state, True)
         shared += derivative.T @ derivative
         shared_gradient += derivative.T @ errors
-        system = type(system)(system.diagonal, system.upper, system.gradient,
-                              system.cost + 0.5 * float(errors @ errors))
+        system.cost += 0.5 * float(errors @ errors)
         return system, coupling.reshape(-1, SHARED), shared, shared_gradient
 
 

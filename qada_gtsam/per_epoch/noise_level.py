@@ -19,6 +19,7 @@ from numpy.typing import NDArray
 
 from qada_gtsam.config import ReceiverSpec
 from qada_gtsam.epoch import EpochObservation
+from qada_gtsam.epoch_table import EpochTable
 from qada_gtsam.graphs.rss_graph import noise_std_estimate
 from qada_gtsam.intrinsics import Intrinsics
 from qada_gtsam.per_epoch.estimate import estimate_poses
@@ -30,11 +31,15 @@ MIN_SAMPLE_LEDS = 5
 
 
 def absolute_epochs(epochs: Sequence[EpochObservation], receiver: ReceiverSpec,
-                    k: NDArray[np.float64], *, causal: bool = False) -> list[EpochObservation]:
+                    k: NDArray[np.float64], *, causal: bool = False) -> Sequence[EpochObservation]:
     """The epochs with an absolute noise level: unchanged when they have one, else rescaled by
     the level estimated from up to :data:`NOISE_SAMPLE_EPOCHS` epochs with at least
     :data:`MIN_SAMPLE_LEDS` LEDs, spread over the log, or with ``causal`` the first ones (a
     streaming tracker's warm-up)."""
+    if isinstance(epochs, EpochTable):
+        if epochs.noise_known:
+            return epochs
+        return epochs.with_noise_std(estimated_noise_std(epochs, receiver, k, causal=causal))
     if all(epoch.noise_known for epoch in epochs):
         return list(epochs)
     noise_std = estimated_noise_std(epochs, receiver, k, causal=causal)

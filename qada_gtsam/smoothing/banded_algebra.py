@@ -3,16 +3,14 @@ algebra of the banded smoothers (:mod:`~qada_gtsam.smoothing.batch_smoother`, th
 :mod:`~qada_gtsam.smoothing.map_survey`, the inertial smoother and calibration in
 :mod:`~qada_gtsam.inertial.banded` and :mod:`~qada_gtsam.inertial.banded_extrinsic`).
 
-A system holds per epoch a diagonal block and the block to the next epoch (any block size
-``b``); the banded matrix is built in Fortran order for LAPACK (a banded Cholesky, linear in the
-epochs); the marginals are the diagonal blocks of the inverse by the Rauch-Tung-Striebel
-recursion; a block-arrow system adds shared variables as a border, eliminated by their Schur
-complement, with the coupling dense or sparse.
+A system (:class:`BatchSystem`) holds per epoch a diagonal block and the block to the next epoch
+(any block size ``b``), written straight into the banded matrix in Fortran order for LAPACK (a
+banded Cholesky in place, linear in the epochs); the marginals are the diagonal blocks of the
+inverse by the Rauch-Tung-Striebel recursion; a block-arrow system adds shared variables as a
+border, eliminated by their Schur complement, with the coupling dense or sparse.
 """
 
 from __future__ import annotations
-
-from dataclasses import dataclass
 
 import numpy as np
 import scipy.linalg
@@ -36,15 +34,107 @@ CHUNK_EPOCHS = 2048
 INITIAL_DAMPING = 1e-8
 
 
-@dataclass(frozen=True)
 class BatchSystem:
-    """The normal equations: diagonal blocks (K, b, b), blocks to the next epoch (K-1, b, b),
-    gradient (K, b), and the cost."""
+    """Block-tridiagonal normal equations (K epochs of ``b`` unknowns) held in LAPACK's upper
+    banded storage from the start, shape (2b, bK) in Fortran order, with the gradient (K, b) and
+    the cost.
 
-    diagonal: NDArray[np.float64]
-    upper: NDArray[np.float64]
-    gradient: NDArray[np.float64]
-    cost: float
+    A linearization adds its blocks into the band (:meth:`add_diagonal_blocks`,
+    :meth:`set_upper_blocks`), and a solve factors the band in place (:meth:`factor`): no second
+    copy of an hour's system exists (two took 1.3 GB on an hour's inertial smoother). A damped
+    factorization consumes the band, so that Levenberg-Marquardt linearizes again to retry with
+    more damping (:func:`~qada_gtsam.graphs.solver.damped_loop`'s ``consumes_system``); the
+    undamped factor is kept for every later use (marginals, sensitivities, the survey's
+    Schur complement).
+    """
+
+    def __init__(self, count: int, block: int) -> None:
+        self.count, self.block = count, block
+        self.bandwidth = 2 * block - 1
+        self.band: NDArray[np.float64] | None = np.zeros((2 * block, block * count), order="F")
+        self.gradient = np.zeros((count, block))
+        self.cost = 0.0
+        self._factor: NDArray[np.float64] | None = None  # the undamped Cholesky factor
+
+    @classmethod
+    def of_blocks(cls, diagonal: NDArray[np.float64], upper: NDArray[np.float64],
+                  gradient: NDArray[np.float64], cost: float) -> BatchSystem:
+        """From diagonal blocks (K, b, b), blocks to the next epoch (K - 1, b, b), the gradient
+        (K, b) and the cost."""
+        count, block = diagonal.shape[:2]
+        system = cls(count, block)
+        system.add_diagonal_blocks(slice(0, count), diagonal)
+        if count > 1:
+            system.set_upper_blocks(slice(0, count - 1), upper)
+        system.gradient[:] = gradient
+        system.cost = float(cost)
+        return system
+
+    def _by_epoch(self) -> NDArray[np.float64]:
+        if self.band is None:
+            raise AssertionError("internal error: the banded system was already factored")
+        return band_by_epoch(self.band, self.block)
+
+    def add_diagonal_blocks(self, rows: slice, blocks: NDArray[np.float64],
+                            at: int = 0) -> None:
+        """Add symmetric ``blocks`` (B, w, w) to the epochs ``rows``' diagonal blocks, at their
+        unknowns ``at:at + w``."""
+        by_epoch, width = self._by_epoch(), blocks.shape[-1]
+        for offset in range(width):  # entry (a, a + offset)
+            by_epoch[self.bandwidth - offset, at + offset:at + width, rows] += np.diagonal(
+                blocks, offset, 1, 2).T
+
+    def set_upper_blocks(self, rows: slice, blocks: NDArray[np.float64]) -> None:
+        """Set the blocks (B, b, b) from the epochs ``rows`` to the next ones."""
+        by_epoch, block = self._by_epoch(), self.block
+        following = slice(rows.start + 1, rows.stop + 1)
+        for offset in range(1 - block, block):  # entry (a, a + offset) of the next epoch's
+            columns = slice(max(offset, 0), block + min(offset, 0))
+            by_epoch[self.bandwidth - block - offset, columns, following] = np.diagonal(
+                blocks, offset, 1, 2).T
+
+    def main_diagonal(self) -> NDArray[np.float64]:
+        """The matrix's diagonal, (K, b), a view to add to."""
+        self._by_epoch()
+        view = self.band[self.bandwidth].reshape(self.count, self.block)
+        if not np.shares_memory(view, self.band):
+            raise AssertionError("internal error: the band's diagonal is not a view")
+        return view
+
+    def factor(self, damping: float = 0.0) -> NDArray[np.float64] | None:
+        """The upper Cholesky factor of the matrix plus Marquardt's ``damping * diag`` (floored
+        at :data:`~qada_gtsam.graphs.solver.DIAGONAL_FLOOR`), computed in the band's memory;
+        ``None`` when it is not positive definite. With ``damping`` 0 the factor is kept for
+        later calls; any other damping consumes the band."""
+        if self._factor is not None and damping == 0.0:
+            return self._factor
+        if self.band is None:
+            raise AssertionError("internal error: the banded system was already factored")
+        band, self.band = self.band, None
+        if damping:
+            diagonal = band[self.bandwidth]
+            band[self.bandwidth] = diagonal + damping * np.maximum(diagonal, DIAGONAL_FLOOR)
+        try:
+            factor = scipy.linalg.cholesky_banded(band, lower=False, overwrite_ab=True,
+                                                  check_finite=False)
+        except np.linalg.LinAlgError:
+            return None
+        if damping == 0.0:
+            self._factor = factor
+        return factor
+
+    def solve(self, right: NDArray[np.float64], damping: float = 0.0
+              ) -> NDArray[np.float64] | None:
+        """``(A + damping diag A)^-1 right`` for ``right`` (bK,) or (bK, c) (:meth:`factor`)."""
+        factor = self.factor(damping)
+        if factor is None:
+            return None
+        return scipy.linalg.cho_solve_banded((factor, False), right, check_finite=False)
+
+    def step(self, damping: float) -> NDArray[np.float64] | None:
+        """The damped Gauss-Newton step (K, b), or ``None`` (not positive definite)."""
+        solved = self.solve(-self.gradient.reshape(-1), damping)
+        return None if solved is None else solved.reshape(self.count, self.block)
 
 
 def band_by_epoch(band: NDArray[np.float64], block: int) -> NDArray[np.float64]:
@@ -53,25 +143,6 @@ def band_by_epoch(band: NDArray[np.float64], block: int) -> NDArray[np.float64]:
     if not np.shares_memory(view, band):
         raise AssertionError("internal error: the band is not in Fortran order")
     return view
-
-
-def banded_matrix(system: BatchSystem, damping: float) -> NDArray[np.float64]:
-    """The damped normal matrix of a block-tridiagonal system (blocks of any size ``b``) in
-    LAPACK's upper banded storage, shape (2b, bK), in Fortran order (LAPACK's: a C-ordered band
-    is copied on its way in, 650 MB for an hour's inertial smoother)."""
-    count, block = system.diagonal.shape[:2]
-    bandwidth = 2 * block - 1
-    band = np.zeros((bandwidth + 1, block * count), order="F")
-    by_epoch = band_by_epoch(band, block)
-    for offset in range(block):  # entry (a, a + offset) of a diagonal block
-        by_epoch[bandwidth - offset, offset:] = np.diagonal(system.diagonal, offset, 1, 2).T
-    for offset in range(1 - block, block):  # entry (a, a + offset) of a block to the next epoch
-        columns = slice(max(offset, 0), block + min(offset, 0))
-        by_epoch[bandwidth - block - offset, columns, 1:] = np.diagonal(system.upper, offset,
-                                                                        1, 2).T
-    diagonal = band[bandwidth].copy()
-    band[bandwidth] = diagonal + damping * np.maximum(diagonal, DIAGONAL_FLOOR)
-    return band
 
 
 def marginal_blocks(system: BatchSystem, keep: int | None = None) -> NDArray[np.float64]:
@@ -84,11 +155,12 @@ def marginal_blocks(system: BatchSystem, keep: int | None = None) -> NDArray[np.
     recursion). The blocks' inverses are taken for :data:`CHUNK_EPOCHS` epochs at a time; only
     the recursion is a loop over the epochs.
     """
-    count, block = system.diagonal.shape[:2]
+    count, block = system.count, system.block
     keep = block if keep is None else keep
-    bandwidth = 2 * block - 1
-    factor = scipy.linalg.cholesky_banded(banded_matrix(system, 0.0), lower=False,
-                                          overwrite_ab=True, check_finite=False)
+    bandwidth = system.bandwidth
+    factor = system.factor(0.0)
+    if factor is None:
+        raise np.linalg.LinAlgError("the normal matrix is not positive definite")
     by_epoch = band_by_epoch(factor, block)
     marginals = np.empty((count, keep, keep))
     following = None
@@ -146,11 +218,9 @@ def arrow_step(system, damping: float):
     array of bK x S. ``None`` if not positive definite; else the step ``(epochs (K, b), shared
     (S,))`` and the Schur complement (the shared variables' information)."""
     poses, coupling, shared, shared_gradient = system
-    block = poses.diagonal.shape[1]
-    try:
-        factor = scipy.linalg.cholesky_banded(banded_matrix(poses, damping), lower=False,
-                                              overwrite_ab=True, check_finite=False)
-    except np.linalg.LinAlgError:
+    block = poses.block
+    factor = poses.factor(damping)
+    if factor is None:
         return None
 
     def solve(right: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -182,7 +252,7 @@ def arrow_loop(start, cost: float, linearize, evaluate, **options) -> LoopOutcom
         solved = arrow_step(system, damping)
         return None if solved is None else solved[0]
 
-    return damped_loop(start, cost, linearize=linearize, solve=solve,
+    return damped_loop(start, cost, linearize=linearize, solve=solve, consumes_system=True,
                        retract=lambda current, step: current.retract(step), evaluate=evaluate,
                        largest_step=lambda step: float(max(np.max(np.abs(step[0])),
                                                            np.max(np.abs(step[1]),
@@ -197,12 +267,13 @@ def arrow_shared_part(system, shared_covariance: NDArray[np.float64],
     covariance (S, S)), shape (K, keep, keep), from ``Y = A^-1 (B L)`` with ``L L^T = P``,
     :data:`ARROW_COLUMNS` columns at a time."""
     poses, coupling, _, _ = system
-    count, block = poses.diagonal.shape[:2]
+    count, block = poses.count, poses.block
     added = np.zeros((count, keep, keep))
     if not shared_covariance.size:
         return added
-    factor = scipy.linalg.cholesky_banded(banded_matrix(poses, 0.0), lower=False,
-                                          overwrite_ab=True, check_finite=False)
+    factor = poses.factor(0.0)
+    if factor is None:
+        raise np.linalg.LinAlgError("the normal matrix is not positive definite")
     root = np.linalg.cholesky(shared_covariance)
     for columns in _column_chunks(root.shape[1]):
         solved = scipy.linalg.cho_solve_banded((factor, False), coupling @ root[:, columns],

@@ -8,9 +8,10 @@ Python factor twice per epoch, and that dominates (9 ms per epoch for a 60 s off
 Here the same factors are evaluated for all epochs at once by the functions the GTSAM factors call
 (:func:`~qada_gtsam.factors.normdiff.whitened_residuals`,
 :func:`~qada_gtsam.factors.motion.constant_velocity_errors` and its Jacobians), the normal
-equations are assembled in LAPACK's banded storage and solved by ``scipy.linalg.solveh_banded``
-(a banded Cholesky: linear in the epochs). The Levenberg-Marquardt loop is the graph's own
-(:func:`~qada_gtsam.graphs.solver.damped_loop`: Marquardt damping, the same stopping rules),
+equations are assembled in LAPACK's banded storage and solved by a banded Cholesky in place
+(:class:`~qada_gtsam.smoothing.banded_algebra.BatchSystem`: linear in the epochs). The
+Levenberg-Marquardt loop is the graph's own (:func:`~qada_gtsam.graphs.solver.damped_loop`:
+Marquardt damping, the same stopping rules),
 and the poses' marginal covariances are the diagonal blocks of the inverse, from the
 forward Schur complements and a backward pass (the Rauch-Tung-Striebel recursion), also linear.
 
@@ -27,8 +28,6 @@ from dataclasses import dataclass
 
 import gtsam
 import numpy as np
-import scipy.linalg
-import scipy.sparse
 from numpy.typing import NDArray
 from scipy.stats import chi2
 
@@ -50,7 +49,6 @@ from qada_gtsam.smoothing.banded_algebra import (
     CHUNK_EPOCHS,
     INITIAL_DAMPING,
     BatchSystem,
-    banded_matrix,
     marginal_blocks,
 )
 
@@ -125,7 +123,8 @@ class BatchProblem:
                  weights_mu: Sequence[NDArray[np.float64] | None] | None = None) -> None:
         self.k = k
         self.aperture_radius = receiver.aperture_radius
-        self.padded: PaddedEpochs = pad_epochs(epochs, k, receiver, weighting, weights_mu)
+        self.padded: PaddedEpochs = pad_epochs(epochs, k, receiver, weighting, weights_mu,
+                                                image_points=False)
         self.dt = np.diff(np.asarray(stamps_ns, dtype=np.int64)) * 1e-9
         self.step_whiteners = StepWhiteners.of(prior, self.dt)
         self.speed_information = 1.0 / prior.initial_speed_std**2
@@ -187,35 +186,35 @@ class BatchProblem:
         """The normal equations at ``state``; ``on_chunk(rows, error, d_pose, d_k)`` sees each
         chunk's whitened measurement residuals (B, N, 2) and their Jacobians for the poses
         (B, N, 2, 6) and the model vector (B, N, 2, P)."""
-        diagonal = np.zeros((self.count, BLOCK, BLOCK))
-        gradient = np.zeros((self.count, BLOCK))
+        system = BatchSystem(self.count, BLOCK)
+        gradient = system.gradient
         total = 0.0
         for start in range(0, self.count, CHUNK_EPOCHS):
-            rows = slice(start, start + CHUNK_EPOCHS)
+            rows = slice(start, min(start + CHUNK_EPOCHS, self.count))
             error, d_pose, d_k = self._measurements(state, rows, True)
             if on_chunk is not None:
                 on_chunk(rows, error, d_pose, d_k)
             flat_j = d_pose.reshape(d_pose.shape[0], -1, 6)
             flat_e = error.reshape(error.shape[0], -1)
             flat_t = np.swapaxes(flat_j, 1, 2)
-            diagonal[rows, :6, :6] += flat_t @ flat_j
+            system.add_diagonal_blocks(rows, flat_t @ flat_j)
             gradient[rows, :6] += (flat_t @ flat_e[..., None])[..., 0]
             total += float(np.sum(flat_e**2))
-        upper = np.zeros((max(self.count - 1, 0), BLOCK, BLOCK))
         for rows in self.step_chunks():
             following = slice(rows.start + 1, rows.stop + 1)
             steps, before, after = self._steps(state, rows, True)
             before_t, after_t = np.swapaxes(before, 1, 2), np.swapaxes(after, 1, 2)
-            diagonal[rows] += before_t @ before
-            diagonal[following] += after_t @ after
-            upper[rows] = before_t @ after
+            system.add_diagonal_blocks(rows, before_t @ before)
+            system.add_diagonal_blocks(following, after_t @ after)
+            system.set_upper_blocks(rows, before_t @ after)
             gradient[rows] += (before_t @ steps[..., None])[..., 0]
             gradient[following] += (after_t @ steps[..., None])[..., 0]
             total += float(np.sum(steps**2))
-        diagonal[0, 6:, 6:] += self.speed_information * np.eye(3)
+        system.main_diagonal()[0, 6:] += self.speed_information
         gradient[0, 6:] += self.speed_information * state.velocities[0]
         total += self.speed_information * float(np.sum(state.velocities[0] ** 2))
-        return BatchSystem(diagonal, upper, gradient, 0.5 * total)
+        system.cost = 0.5 * total
+        return system
 
 
 @dataclass(frozen=True)
@@ -312,16 +311,8 @@ def solve_batched(problem: BatchProblem, starts: Sequence[gtsam.Pose3], *,
                    np.zeros((len(starts), 3)) if velocities is None
                    else np.array(velocities, dtype=float).reshape(len(starts), 3))
 
-    def solve(system: BatchSystem, damping: float) -> NDArray[np.float64] | None:
-        try:
-            return scipy.linalg.solveh_banded(banded_matrix(system, damping),
-                                              -system.gradient.reshape(-1), lower=False,
-                                              overwrite_ab=True,
-                                              check_finite=False).reshape(-1, BLOCK)
-        except np.linalg.LinAlgError:  # not positive definite: damp more
-            return None
-
-    outcome = damped_loop(state, problem.cost(state), linearize=problem.linearize, solve=solve,
+    outcome = damped_loop(state, problem.cost(state), linearize=problem.linearize,
+                          solve=BatchSystem.step, consumes_system=True,
                           retract=lambda current, step: current.retract(step),
                           evaluate=problem.cost,
                           largest_step=lambda step: float(np.max(np.abs(step))),
@@ -371,7 +362,7 @@ def linearized_sensitivities(problem, state, columns: Sequence[int]) -> NDArray[
         coupling[rows, :6] += np.einsum("bri,brj->bij", pose_rows, parameter_rows)
 
     system = problem.linearize(state, on_chunk=collect)
-    solved = scipy.linalg.solveh_banded(banded_matrix(system, 0.0),
-                                        -coupling.reshape(-1, len(columns)), lower=False,
-                                        overwrite_ab=True, check_finite=False)
+    solved = system.solve(-coupling.reshape(-1, len(columns)))
+    if solved is None:
+        raise np.linalg.LinAlgError("the normal matrix is not positive definite")
     return solved.reshape(problem.count, problem.block, len(columns))[:, :6].copy()

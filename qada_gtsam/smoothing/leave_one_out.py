@@ -86,7 +86,8 @@ def _leave_one_out_chunk(epochs, weights_mu, poses, covariances, receiver: Recei
     count = len(poses)
     rotations = np.array([pose.rotation().matrix() for pose in poses]).reshape(count, 3, 3)
     translations = np.array([np.asarray(pose.translation()) for pose in poses]).reshape(count, 3)
-    padded = pad_epochs(epochs, theta, receiver, Weighting.SIGMA, weights_mu)
+    padded = pad_epochs(epochs, theta, receiver, Weighting.SIGMA, weights_mu,
+                        image_points=False)
     jacobians = whitened_jacobians(padded, rotations, translations, theta,
                                    receiver.aperture_radius).reshape(count, -1, 6)
     mu = predict_mu(rotations, translations, padded.led_positions, theta,

@@ -41,7 +41,6 @@ from qada_gtsam.intrinsics import Intrinsics
 from qada_gtsam.model.measurement import d_mu_d_led_positions
 from qada_gtsam.per_epoch.noise_level import absolute_epochs
 from qada_gtsam.smoothing.banded_algebra import (
-    BatchSystem,
     arrow_loop,
     arrow_shared_part,
     arrow_step,
@@ -250,14 +249,13 @@ class SurveyProblem(BatchProblem):
                                                   d_k[b_index, n_index]))
 
         system = BatchProblem.linearize(self, state, on_chunk)
-        diagonal, gradient = system.diagonal.copy(), system.gradient.copy()
         if self.position_priors is not None:  # information * |t - target|^2, d t / d v = R
             target, information = self.position_priors
             rotation_t = np.swapaxes(state.rotations, 1, 2)
-            diagonal[:, 3:6, 3:6] += information[:, None, None] * np.eye(3)
-            gradient[:, 3:6] += information[:, None] * np.einsum(
+            system.main_diagonal()[:, 3:6] += information[:, None]
+            system.gradient[:, 3:6] += information[:, None] * np.einsum(
                 "kij,kj->ki", rotation_t, state.positions - target)
-        cost = system.cost + 0.5 * self._prior_terms(state)
+        system.cost += 0.5 * self._prior_terms(state)
         shared = np.zeros((3 * leds + parameters, 3 * leds + parameters))
         shared[:3 * leds, :3 * leds] = scipy.linalg.block_diag(*led_blocks) if leds else 0.0
         if parameters:
@@ -265,7 +263,7 @@ class SurveyProblem(BatchProblem):
             shared[3 * leds:, :3 * leds] = shared[:3 * leds, 3 * leds:].T
             shared[3 * leds:, 3 * leds:] = k_block
         coupling = _sparse_coupling(observations, coupling_k, count, leds)
-        return (BatchSystem(diagonal, system.upper, gradient, cost), coupling, shared,
+        return (system, coupling, shared,
                 np.concatenate([led_gradient.reshape(-1), k_gradient]))
 
 

@@ -184,6 +184,10 @@ def smooth_trajectory(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.
         reference = (leave_one_out_poses(used, used_weights, result.poses,
                                          result.pose_covariances, receiver, theta)
                      if held_out else result.poses)
+        # what the held-out reference needed, released before the next solve (an hour's
+        # covariances and selected epochs are 70 and 150 MB)
+        result = replace(result, pose_covariances=None)
+        used = used_weights = None
         used, used_weights, dropped = at_reference(absolute, stamps_ns, reference, theta,
                                                    receiver.aperture_radius,
                                                    receiver.noise_correlation)

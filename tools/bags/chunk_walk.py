@@ -259,7 +259,7 @@ def salvage_walk(walk: ChunkWalk, expected: int | None, prefix: str = "") -> Sal
     lost, estimated, damage = walk.report(expected)
     damage = "; ".join(part for part in (prefix, damage) if part)
     collector = walk.collector
-    if not collector.epochs:
+    if not collector.epoch_count:
         return Salvage(None, damage or "no damage found")
     collector.unreadable = lost
     if lost or damage:

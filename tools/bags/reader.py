@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import sqlite3
 import struct
+from array import array
 from collections.abc import Callable
 from pathlib import Path
 
@@ -29,7 +30,7 @@ from rosbags.serde import SerdeError
 from rosbags.typesys import TypesysError
 from scipy.spatial.transform import Rotation
 
-from qada_gtsam.rss_log import ImuTrack, PoseTrack, RssEpoch, RssLog, Skip
+from qada_gtsam.rss_log import ImuTrack, PoseTrack, RssEpoch, RssEpochs, RssLog, Skip
 from qada_gtsam.tools.bags import cdr
 from qada_gtsam.tools.bags.common import BagError
 from qada_gtsam.tools.bags.topics import (
@@ -188,7 +189,7 @@ def _read(reader: AnyReader, path: Path, topics: Topics,
         try:  # only rosbags' reading: an error of the decoding below is no damaged bag
             item = next(messages, None)
         except _READ_ERRORS as error:
-            if not collector.epochs:
+            if not collector.epoch_count:
                 return total, None, error
             collector.unreadable = max(total - count, 1)  # a partial log: the rest is counted
             collector.break_reason = (f"reading broke off ({one_line(error)}): "
@@ -201,7 +202,7 @@ def _read(reader: AnyReader, path: Path, topics: Topics,
             # range, say) made the reader pass messages over; they are counted as unreadable
             error = BagError(f"its index lists {total} messages of the topics read, "
                              f"{count} could be read")
-            if not collector.epochs:
+            if not collector.epoch_count:
                 return total, None, error
             collector.unreadable = total - count
             collector.break_reason = (f"the bag's index lists {total} messages of these topics "
@@ -232,13 +233,13 @@ def fast_decoders(ros2: bool, topics: Topics, rss_type: str
     def pose(collector: Collector, raw: bytes) -> bool:
         parsed = cdr.pose_stamped(raw)
         if parsed is not None:
-            collector.poses.append((parsed[0], parsed[1][:3], parsed[1][3:]))
+            collector.add_pose_values(parsed[0], parsed[1][:3], parsed[1][3:])
         return parsed is not None
 
     def imu(collector: Collector, raw: bytes) -> bool:
         parsed = cdr.imu(raw)
         if parsed is not None:
-            collector.imu.append(parsed)
+            collector.add_imu_values(*parsed)
         return parsed is not None
 
     decoders = {topics.ground_truth: pose, topics.imu: imu}
@@ -273,18 +274,30 @@ def _stamp_ns(message) -> int:
 
 
 class Collector:
-    """Accumulates decoded messages into the arrays of an :class:`RssLog`."""
+    """Accumulates decoded messages into the arrays of an :class:`RssLog`.
+
+    Rows go into growing flat buffers (``array.array``), never an object per message: an hour
+    with its IMU is 180 000 RSS, 180 000 pose and 720 000 IMU messages.
+    """
 
     def __init__(self) -> None:
-        self.epochs: list[tuple[int, list[int], list[np.ndarray]] | None] = []
-        self.arrays: list[tuple[int, int, np.ndarray, np.ndarray]] = []  # (slot, stamp, ids, rss)
-        self.single_index: dict[int, int] = {}
+        self.stamps = array("q")  # per QuadRssArray epoch
+        self.counts = array("q")
+        self.ids = array("q")  # their rows
+        self.values = array("d")  # 4 per row
+        # single-LED QuadRss messages grouped by stamp: stamp -> (epoch slot, ids, quad-tuples)
+        self.singles: dict[int, tuple[int, list[int], list[np.ndarray]]] = {}
         self.malformed = 0
         self.undecodable = 0
         self.unreadable = 0
         self.break_reason = ""
-        self.poses: list[tuple[int, np.ndarray, np.ndarray]] = []
-        self.imu: list[tuple[int, np.ndarray, np.ndarray]] = []
+        self.pose_stamps, self.pose_values = array("q"), array("d")  # x y z qx qy qz qw
+        self.imu_stamps, self.imu_values = array("q"), array("d")  # rate xyz, acceleration xyz
+
+    @property
+    def epoch_count(self) -> int:
+        """Epochs collected so far."""
+        return len(self.stamps) + len(self.singles)
 
     def add_rss(self, message, single: bool) -> None:
         stamp = _stamp_ns(message)
@@ -293,10 +306,9 @@ class Collector:
             if values.size != 4:
                 self.malformed += 1
                 return
-            if stamp not in self.single_index:
-                self.single_index[stamp] = len(self.epochs)
-                self.epochs.append((stamp, [], []))
-            _, ids, rss = self.epochs[self.single_index[stamp]]
+            if stamp not in self.singles:
+                self.singles[stamp] = (self.epoch_count, [], [])
+            _, ids, rss = self.singles[stamp]
             ids.append(int(message.led_id))
             rss.append(values)
             return
@@ -308,39 +320,68 @@ class Collector:
         if values.size != 4 * ids.size:
             self.malformed += 1
             return
-        self.arrays.append((len(self.epochs), stamp, ids, values.reshape(-1, 4)))
-        self.epochs.append(None)
+        self.stamps.append(stamp)
+        self.counts.append(ids.size)
+        self.ids.frombytes(np.ascontiguousarray(ids, dtype=np.int64).tobytes())
+        self.values.frombytes(np.ascontiguousarray(values, dtype=np.float64).tobytes())
+
+    def add_pose_values(self, stamp: int, position: np.ndarray, quaternion: np.ndarray) -> None:
+        """One pose: position (3,), m, and quaternion ``[x y z w]`` (4,)."""
+        self.pose_stamps.append(stamp)
+        self.pose_values.frombytes(np.concatenate([position, quaternion]).astype(np.float64)
+                                   .tobytes())
+
+    def add_imu_values(self, stamp: int, rate: np.ndarray, acceleration: np.ndarray) -> None:
+        """One IMU sample: angular velocity (3,), rad/s, and linear acceleration (3,), m/s^2."""
+        self.imu_stamps.append(stamp)
+        self.imu_values.frombytes(np.concatenate([rate, acceleration]).astype(np.float64)
+                                  .tobytes())
 
     def add_pose(self, message) -> None:
         position, orientation = message.pose.position, message.pose.orientation
-        self.poses.append((_stamp_ns(message), np.array([position.x, position.y, position.z]),
-                           np.array([orientation.x, orientation.y, orientation.z, orientation.w])))
+        self.add_pose_values(_stamp_ns(message), np.array([position.x, position.y, position.z]),
+                             np.array([orientation.x, orientation.y, orientation.z,
+                                       orientation.w]))
 
     def add_imu(self, message) -> None:
         rate, accel = message.angular_velocity, message.linear_acceleration
-        self.imu.append((_stamp_ns(message), np.array([rate.x, rate.y, rate.z]),
-                         np.array([accel.x, accel.y, accel.z])))
+        self.add_imu_values(_stamp_ns(message), np.array([rate.x, rate.y, rate.z]),
+                            np.array([accel.x, accel.y, accel.z]))
+
+    def _epochs(self) -> RssEpochs:
+        arrays = RssEpochs(np.frombuffer(self.stamps, np.int64),
+                           np.concatenate([[0], np.cumsum(np.frombuffer(self.counts, np.int64))]
+                                          ).astype(np.int64),
+                           np.frombuffer(self.ids, np.int64),
+                           np.frombuffer(self.values, np.float64).reshape(-1, 4))
+        if not self.singles:
+            return arrays
+        # grouped single-LED epochs at their slots, QuadRssArray epochs in the others
+        merged: list[RssEpoch | None] = [None] * self.epoch_count
+        for stamp, (slot, ids, rss) in self.singles.items():
+            merged[slot] = RssEpoch(stamp, np.asarray(ids, dtype=np.int64),
+                                    np.asarray(rss, dtype=np.float64).reshape(-1, 4))
+        free = (slot for slot, entry in enumerate(merged) if entry is None)
+        for epoch, slot in zip(arrays, free, strict=False):
+            merged[slot] = epoch
+        return RssEpochs.of(merged)
 
     def log(self) -> RssLog:
-        epochs = [None if entry is None else
-                  RssEpoch(entry[0], np.asarray(entry[1], dtype=np.int64),
-                           np.asarray(entry[2], dtype=np.float64).reshape(-1, 4))
-                  for entry in self.epochs]
-        for slot, stamp, ids, rss in self.arrays:
-            epochs[slot] = RssEpoch(stamp, ids, rss)
+        """The log collected: its RSS columns are the buffers' memory (no copy), so this is the
+        collection's last call."""
         truth = None
-        if self.poses:
-            stamps, positions, quaternions = zip(*sorted(self.poses, key=lambda p: p[0]),
-                                                 strict=True)
-            truth = PoseTrack(np.asarray(stamps, dtype=np.int64),
-                              Rotation.from_quat(np.asarray(quaternions)).as_matrix(),
-                              np.asarray(positions))
+        if self.pose_stamps:
+            stamps = np.frombuffer(self.pose_stamps, np.int64)
+            order = np.argsort(stamps, kind="stable")
+            values = np.frombuffer(self.pose_values, np.float64).reshape(-1, 7)[order]
+            truth = PoseTrack(stamps[order], Rotation.from_quat(values[:, 3:]).as_matrix(),
+                              values[:, :3].copy())
         imu = None
-        if self.imu:  # in the bag's order: the IMU validation counts what is out of order
-            stamps, rates, accels = zip(*self.imu, strict=True)
-            imu = ImuTrack(np.asarray(stamps, dtype=np.int64), np.asarray(rates),
-                           np.asarray(accels))
+        if self.imu_stamps:  # in the bag's order: the IMU validation counts what is out of order
+            values = np.frombuffer(self.imu_values, np.float64).reshape(-1, 6)
+            imu = ImuTrack(np.frombuffer(self.imu_stamps, np.int64).copy(), values[:, :3].copy(),
+                           values[:, 3:].copy())
         counts = {Skip.MALFORMED: self.malformed, Skip.UNDECODABLE: self.undecodable,
                   Skip.UNREADABLE: self.unreadable}
         skipped = {reason.value: count for reason, count in counts.items() if count}
-        return RssLog(epochs, truth, imu, skipped, self.break_reason)
+        return RssLog(self._epochs(), truth, imu, skipped, self.break_reason)
