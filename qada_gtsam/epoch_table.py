@@ -70,6 +70,31 @@ class EpochTable(Sequence[EpochObservation]):
     dark_rule_stds: float = 0.0
     luminaires: Luminaires | None = None
 
+    @classmethod
+    def concatenate(cls, tables: Sequence[EpochTable]) -> EpochTable:
+        """The epochs of ``tables`` one after the other (of one noise level and raw content:
+        :func:`concatenated` takes any)."""
+        first = tables[0]
+        if not all(_same_kind(table, first) for table in tables):
+            raise AssertionError("internal error: tables of different noise levels or content "
+                                 "concatenated")
+        if len(tables) == 1:
+            return first.compact()
+        sizes = np.concatenate([table.sizes() for table in tables])
+
+        def joined(name: str):
+            columns = [table.column(name) for table in tables]
+            return None if columns[0] is None else np.concatenate(columns)
+
+        luminaires = None if first.luminaires is None else Luminaires(
+            np.concatenate([t.luminaires.radii[t.rows] for t in tables]),
+            np.concatenate([t.luminaires.normals[t.rows] for t in tables]))
+        return replace(first, bounds=np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64),
+                       led_ids=joined("led_ids"), led_positions=joined("led_positions"),
+                       t=joined("t"), snr=joined("snr"), rss=joined("rss"),
+                       normals=joined("normals"), lambertian_orders=joined("lambertian_orders"),
+                       luminaires=luminaires)
+
     def __len__(self) -> int:
         return int(self.bounds.size - 1)
 
@@ -193,6 +218,22 @@ class RaggedRows(Sequence[NDArray[np.float64] | None]):
         if not self.present[position]:
             return None
         return self.values[self.bounds[position]:self.bounds[position + 1]]
+
+
+def _same_kind(table: EpochTable, other: EpochTable) -> bool:
+    """Whether two tables' epochs share the noise level, the dark rule and what they carry."""
+    return (table.noise_known == other.noise_known and table.noise_std == other.noise_std
+            and table.dark_rule_stds == other.dark_rule_stds
+            and (table.rss is None) == (other.rss is None)
+            and (table.luminaires is None) == (other.luminaires is None))
+
+
+def concatenated(logs: Sequence[Sequence[EpochObservation]]) -> Sequence[EpochObservation]:
+    """The epochs of several logs one after the other: one table when they are tables of one
+    kind (:meth:`EpochTable.concatenate`), else a list."""
+    if logs and all(isinstance(log, EpochTable) and _same_kind(log, logs[0]) for log in logs):
+        return EpochTable.concatenate(list(logs))
+    return [epoch for log in logs for epoch in log]
 
 
 def stacked(epochs: Sequence[EpochObservation]) -> EpochTable | None:

@@ -49,6 +49,10 @@ _HALF_NORMAL_MEDIAN = 0.6744897501960817
 #: square, the SNR, would overflow.
 MAX_ABS_RSS = 1e100
 
+#: Logged epochs validated at once (the rows' rules on an hour's 4.5 million rows at once took
+#: 560 MB of temporaries).
+IMPORT_CHUNK_EPOCHS = 16384
+
 
 class Skip(StrEnum):
     """Why a logged sample was not used (counted, never dropped silently)."""
@@ -283,7 +287,6 @@ def epochs_at_level(log: RssLog, led_map: LedMap, receiver: ReceiverSpec,
         If the log has no epochs.
     """
     skipped: Counter[str] = Counter(log.skipped)
-    noise_std = level.std if level is not None else 0.0
     flat = log.epochs
     if flat.stamps_ns.size == 0:
         raise ValueError("the log has no RSS epochs to use")
@@ -292,9 +295,31 @@ def epochs_at_level(log: RssLog, led_map: LedMap, receiver: ReceiverSpec,
     kept = flat.stamps_ns > before
     skipped[Skip.DUPLICATE_STAMP] += int(np.count_nonzero(flat.stamps_ns == before))
     skipped[Skip.NON_MONOTONIC] += int(np.count_nonzero(flat.stamps_ns < before))
+    parts, reasons, unknown = [], Counter(), set()
+    for start in range(0, len(flat), IMPORT_CHUNK_EPOCHS):  # the rows' rules in bounded memory
+        part = slice(start, start + IMPORT_CHUNK_EPOCHS)
+        table, part_reasons, part_unknown = _usable_rows(flat[part], kept[part], led_map,
+                                                         receiver, level, skipped)
+        parts.append(table)
+        reasons.update(count_reasons(part_reasons))
+        unknown |= part_unknown
+    epochs = EpochTable.concatenate(parts)
+    unusable = _nonzero(dict(reasons))
+    unusable.pop("usable", None)
+    counted = {**log.skipped, **_nonzero(dict(skipped))}
+    return LogEpochs(epochs, flat.stamps_ns[kept], counted, unusable, sorted(unknown), led_map,
+                     level)
+
+
+def _usable_rows(flat: RssEpochs, kept: NDArray[np.bool_], led_map: LedMap,
+                 receiver: ReceiverSpec, level: NoiseLevel | None, skipped: Counter[str]
+                 ) -> tuple[EpochTable, NDArray[np.int8], set[int]]:
+    """:func:`epochs_at_level`'s rules for the rows of ``flat``'s ``kept`` epochs: their table,
+    every accepted row's usability reason and the unknown LED ids; ``skipped`` counts the rest."""
+    noise_std = level.std if level is not None else 0.0
     in_kept = np.repeat(kept, flat.sizes())
-    epoch_of_row = np.repeat(np.arange(flat.stamps_ns.size), flat.sizes())[in_kept]
-    ids, rss = ((flat.led_ids, flat.rss) if kept.all()  # no copy of an hour's rows
+    epoch_of_row = np.repeat(np.arange(len(flat)), flat.sizes())[in_kept]
+    ids, rss = ((flat.led_ids, flat.rss) if kept.all()
                 else (flat.led_ids[in_kept], flat.rss[in_kept]))
     map_rows, known = _map_rows(ids, led_map.ids)
     finite = np.all(np.abs(rss) <= MAX_ABS_RSS, axis=1)  # NaN fails this too
@@ -312,15 +337,11 @@ def epochs_at_level(log: RssLog, led_map: LedMap, receiver: ReceiverSpec,
     accepted_rss = rss[accepted]
     dark = np.where(np.any(accepted_rss < DARK_QUADRANT_NOISE_STDS * noise_std, axis=-1),
                     Usability.DARK_QUADRANT, Usability.USABLE).astype(np.int8)
-    epochs, reasons = epochs_from_rss(led_map, accepted_rss, receiver, map_rows[accepted], bounds,
-                                      extra_reasons=dark,
-                                      dark_rule_stds=DARK_QUADRANT_NOISE_STDS
-                                      if level is not None else 0.0)
-    unusable = _nonzero(count_reasons(reasons))
-    unusable.pop("usable", None)
-    unknown = sorted({int(led_id) for led_id in np.unique(ids[~known])})
-    counted = {**log.skipped, **_nonzero(dict(skipped))}
-    return LogEpochs(epochs, flat.stamps_ns[kept], counted, unusable, unknown, led_map, level)
+    table, reasons = epochs_from_rss(led_map, accepted_rss, receiver, map_rows[accepted], bounds,
+                                     extra_reasons=dark,
+                                     dark_rule_stds=DARK_QUADRANT_NOISE_STDS
+                                     if level is not None else 0.0)
+    return table, reasons, {int(led_id) for led_id in np.unique(ids[~known])}
 
 
 def _map_rows(ids: NDArray[np.int64], map_ids: NDArray[np.int64]

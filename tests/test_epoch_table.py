@@ -125,3 +125,25 @@ def test_a_log_is_stored_as_columns_and_reads_as_its_epochs():
     assert isinstance(tail, RssEpochs) and [e.stamp_ns for e in tail] == [20, 30]
     np.testing.assert_array_equal(tail[1].rss, np.ones((1, 4)))
     assert log.epochs[-1].stamp_ns == 30
+
+
+def test_the_import_in_chunks_gives_the_log_read_at_once(office, monkeypatch):
+    import qada_gtsam.rss_log as rss_log
+
+    simulated, whole = office
+    epochs = list(simulated.log.epochs)
+    epochs[5] = RssEpoch(epochs[4].stamp_ns, epochs[5].led_ids, epochs[5].rss)  # a repeated stamp
+    epochs[9] = RssEpoch(epochs[9].stamp_ns, np.append(epochs[9].led_ids, 999),
+                         np.vstack([epochs[9].rss, np.ones((1, 4))]))  # an unknown LED
+    log = RssLog(epochs)
+    once = log_epochs(log, simulated.led_map, simulated.receiver)
+    monkeypatch.setattr(rss_log, "IMPORT_CHUNK_EPOCHS", 7)
+    chunked = log_epochs(log, simulated.led_map, simulated.receiver)
+    assert (chunked.skipped, chunked.unusable, chunked.unknown_led_ids) == (
+        once.skipped, once.unusable, once.unknown_led_ids)
+    assert once.skipped["duplicate_stamp"] == 1 and once.unknown_led_ids == [999]
+    np.testing.assert_array_equal(chunked.stamps_ns, once.stamps_ns)
+    np.testing.assert_array_equal(chunked.epochs.bounds, once.epochs.bounds)
+    for name in ("led_ids", "led_positions", "t", "snr", "rss", "normals", "lambertian_orders"):
+        np.testing.assert_array_equal(chunked.epochs.column(name), once.epochs.column(name))
+    assert len(whole.epochs) == len(once.epochs) + 1

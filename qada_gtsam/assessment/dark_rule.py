@@ -302,13 +302,15 @@ def weights_mu_at(epoch: EpochObservation, world_T_rx: gtsam.Pose3 | None,
 def at_reference(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64],
                  poses: Sequence[gtsam.Pose3 | None], theta: NDArray[np.float64],
                  aperture_radius: float, noise_correlation: float | None,
-                 margin_stds: float = CORRECTED_MARGIN_STDS
+                 margin_stds: float = CORRECTED_MARGIN_STDS, *, raw: bool = True
                  ) -> tuple[Sequence[EpochObservation], Sequence[NDArray[np.float64] | None], int]:
     """Every epoch with its LEDs clear of the dark rule at its reference pose and corrected for
     the rule's selection (:meth:`DarkRuleGuard.corrected`), and the ``mu`` of its weights there
     (:func:`weights_mu_at`). With ``noise_correlation`` ``None``, uncorrected, as a
     :class:`DarkRuleGuard` without one (the IMU trackers', with ``margin_stds``
-    :data:`DARK_RULE_MARGIN_STDS`: :func:`clear_epochs` and :func:`weights_mu_at`).
+    :data:`DARK_RULE_MARGIN_STDS`: :func:`clear_epochs` and :func:`weights_mu_at`). With ``raw``
+    ``False`` the epochs returned carry no raw RSS (a smoother reads their ``t`` and the weights:
+    70 MB of an hour's columns).
 
     Returns
     -------
@@ -322,12 +324,18 @@ def at_reference(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64
     """
     table = stacked(epochs)
     if table is not None and table.luminaires is None:
-        return _at_reference_batched(table, stamps_ns, poses, theta, aperture_radius,
-                                     noise_correlation, margin_stds)
+        kept, weights, dropped = _at_reference_batched(table, stamps_ns, poses, theta,
+                                                       aperture_radius, noise_correlation,
+                                                       margin_stds)
+        if not raw:
+            kept = replace(kept, rss=None, normals=None, lambertian_orders=None)
+        return kept, weights, dropped
     kept, dropped = clear_epochs(epochs, stamps_ns, poses, theta, aperture_radius,
                                  margin_stds, noise_correlation)
     weights = [weights_mu_at(epoch, pose, theta, aperture_radius)
                for epoch, pose in zip(kept, poses, strict=True)]
+    if not raw:
+        kept = [replace(epoch, raw=None) for epoch in kept]
     return kept, weights, dropped
 
 

@@ -10,6 +10,7 @@ from numpy.typing import NDArray
 
 from qada_gtsam.assessment.fit_test import FitTest, residual_fit
 from qada_gtsam.config import LedMap, ReceiverSpec
+from qada_gtsam.epoch_table import concatenated
 from qada_gtsam.pipelines.common import with_log_noise_level
 from qada_gtsam.pipelines.track import LogTrack
 from qada_gtsam.rss_log import LogEpochs, RssLog, log_epochs
@@ -49,11 +50,10 @@ def survey_logs(logs: Sequence[LogEpochs], receiver: ReceiverSpec, led_map: LedM
     """
     if not logs:
         raise ValueError("no log to survey from")
-    epochs, stamps, truths = [], [], []
+    stamps, truths = [], []
     offset = 0
     for index, data in enumerate(logs):
         shifted = data.stamps_ns - data.stamps_ns[0] + offset
-        epochs.extend(data.epochs)
         stamps.append(shifted)
         offset = int(shifted[-1] + LOG_GAP_S * 1e9)
         if ground_truths is not None:
@@ -65,6 +65,7 @@ def survey_logs(logs: Sequence[LogEpochs], receiver: ReceiverSpec, led_map: LedM
     ground_truth = None
     if ground_truths is not None:
         ground_truth = (np.concatenate(truths), ground_truth_std)
+    epochs = concatenated([data.epochs for data in logs])  # a table, not 180 000 objects an hour
     return survey_map(epochs, np.concatenate(stamps), receiver, led_map,
                       position_std=position_std, ground_truth=ground_truth,
                       min_epochs_seen=min_epochs_seen, calibrate=calibrate)

@@ -12,6 +12,10 @@ border, eliminated by their Schur complement, with the coupling dense or sparse.
 
 from __future__ import annotations
 
+import ctypes
+from collections.abc import Callable
+from functools import cache
+
 import numpy as np
 import scipy.linalg
 import scipy.sparse
@@ -49,6 +53,7 @@ class BatchSystem:
     """
 
     def __init__(self, count: int, block: int) -> None:
+        release_freed_memory()  # before the largest array of a linearization
         self.count, self.block = count, block
         self.bandwidth = 2 * block - 1
         self.band: NDArray[np.float64] | None = np.zeros((2 * block, block * count), order="F")
@@ -137,6 +142,25 @@ class BatchSystem:
         return None if solved is None else solved.reshape(self.count, self.block)
 
 
+@cache
+def _malloc_trim() -> Callable[[int], int] | None:
+    try:
+        return ctypes.CDLL(None).malloc_trim
+    except (OSError, AttributeError):  # not glibc
+        return None
+
+
+def release_freed_memory() -> None:
+    """Hand the pages the allocator holds free back to the system (glibc's ``malloc_trim``;
+    nothing elsewhere). Between the linearizations of an hour-long log the small arrays of a
+    chunk sit among freed large ones, and glibc keeps the freed pages: the constant-velocity
+    smoother's peak on an hour was 1.14-1.23 GB without this, 1.05 GB with it, at no
+    measurable cost in time."""
+    trim = _malloc_trim()
+    if trim is not None:
+        trim(0)
+
+
 def band_by_epoch(band: NDArray[np.float64], block: int) -> NDArray[np.float64]:
     """A Fortran-ordered band (2b, bK) viewed as [band row, column in its block, epoch]."""
     view = band.reshape((band.shape[0], block, band.shape[1] // block), order="F")
@@ -194,7 +218,7 @@ def marginal_blocks(system: BatchSystem, keep: int | None = None) -> NDArray[np.
 
 
 #: Columns of the coupling ``B`` solved at once by :func:`arrow_step`.
-ARROW_COLUMNS = 16
+ARROW_COLUMNS = 4
 
 
 def _column_chunks(columns: int):

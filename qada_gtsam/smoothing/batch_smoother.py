@@ -227,7 +227,7 @@ class BatchSolution:
     final_cost: float
     converged: bool
     reason: str
-    pose_covariances: list[NDArray[np.float64]] | None
+    pose_covariances: NDArray[np.float64] | None  # (K, 6, 6)
 
 
 #: Probability of the chi-square(6) quantile within which a start pose must agree with the
@@ -324,7 +324,7 @@ def solve_batched(problem: BatchProblem, starts: Sequence[gtsam.Pose3], *,
              for rotation, position in zip(state.rotations, state.positions, strict=True)]
     marginals = None
     if covariances:
-        marginals = list(marginal_blocks(problem.linearize(state), keep=6))
+        marginals = marginal_blocks(problem.linearize(state), keep=6)  # (K, 6, 6), no list
     return BatchSolution(poses, state.velocities, outcome.iterations, outcome.cost,
                          outcome.converged, outcome.reason, marginals)
 

@@ -35,11 +35,13 @@ from numpy.typing import NDArray
 
 from qada_gtsam.config import LedMap, ReceiverSpec
 from qada_gtsam.epoch import EpochObservation
+from qada_gtsam.epoch_table import EpochTable
 from qada_gtsam.factors.motion import ConstantVelocityPrior
 from qada_gtsam.factors.normdiff import Weighting
 from qada_gtsam.intrinsics import Intrinsics
 from qada_gtsam.model.measurement import d_mu_d_led_positions
 from qada_gtsam.per_epoch.noise_level import absolute_epochs
+from qada_gtsam.per_epoch.padding import led_counts
 from qada_gtsam.smoothing.banded_algebra import (
     arrow_loop,
     arrow_shared_part,
@@ -119,9 +121,9 @@ class SurveyResult:
     gauge : list of GaugeMode
         The seven similarity directions (empty with pose priors, which fix them).
     poses : list of gtsam.Pose3
-    pose_covariances : list of ndarray (6, 6), optional
+    pose_covariances : ndarray, shape (K, 6, 6), optional
         Marginals (the LEDs' uncertainty included).
-    conditional_pose_covariances : list of ndarray (6, 6), optional
+    conditional_pose_covariances : ndarray, shape (K, 6, 6), optional
         With the LEDs held at the estimate (for the fit test's leverage).
     intrinsics, intrinsics_covariance : optional
         With ``calibrate``: the estimated ``[um, vm, h]`` and their covariance (3, 3), m^2.
@@ -135,13 +137,13 @@ class SurveyResult:
     leds: list[LedCorrection]
     gauge: list[GaugeMode]
     poses: list[gtsam.Pose3]
-    pose_covariances: list[NDArray[np.float64]] | None
+    pose_covariances: NDArray[np.float64] | None
     iterations: int
     final_cost: float
     converged: bool
     reason: str
     led_covariance: NDArray[np.float64]
-    conditional_pose_covariances: list[NDArray[np.float64]] | None = None
+    conditional_pose_covariances: NDArray[np.float64] | None = None
     intrinsics: Intrinsics | None = None
     intrinsics_covariance: NDArray[np.float64] | None = None
 
@@ -183,6 +185,7 @@ class SurveyProblem(BatchProblem):
         variable = np.full(int(led_rows.max(initial=-1)) + 2, -1, dtype=np.int64)
         variable[free] = np.arange(free.size)
         self.variable_of = np.where(self.padded.mask, variable[led_rows], -1)  # (K, N)
+        self.pattern = CouplingPattern.of(self.variable_of, free.size, 3 if calibrate else 0)
         self.surveyed = surveyed
         self.prior_information = prior_information
         self.position_priors = position_priors
@@ -223,19 +226,20 @@ class SurveyProblem(BatchProblem):
         k_block, k_gradient = np.zeros((parameters, parameters)), np.zeros(parameters)
         offset = state.leds - self.surveyed
         led_gradient = np.einsum("mij,mj->mi", self.prior_information, offset)
-        observations: list[tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.float64]]] = []
+        data = np.empty(self.pattern.indices.size)  # B's entries, in the pattern's order
+        observed = 0  # observations of free LEDs before the chunk (row-major, as the pattern)
 
         def on_chunk(rows: slice, error, d_pose, d_k):
-            nonlocal k_block, k_gradient
+            nonlocal k_block, k_gradient, observed
             variable = self.variable_of[rows]
             d_led = d_mu_d_led_positions(d_pose, state.rotations[rows])  # (B, N, 2, 3)
             free = variable >= 0
             d_led[~free] = 0.0
-            epochs = np.arange(rows.start, rows.start + variable.shape[0])
             b_index, n_index = np.nonzero(free)
             slots = variable[b_index, n_index]
             pose_led = np.einsum("kri,krj->kij", d_pose[b_index, n_index], d_led[b_index, n_index])
-            observations.append((epochs[b_index], slots, pose_led))
+            data[self.pattern.positions(slice(observed, observed + slots.size))] = pose_led
+            observed += slots.size
             np.add.at(led_blocks, slots,
                       np.einsum("kri,krj->kij", d_led[b_index, n_index], d_led[b_index, n_index]))
             np.add.at(led_gradient, slots,
@@ -262,46 +266,84 @@ class SurveyProblem(BatchProblem):
             shared[:3 * leds, 3 * leds:] = cross.reshape(3 * leds, parameters)
             shared[3 * leds:, :3 * leds] = shared[:3 * leds, 3 * leds:].T
             shared[3 * leds:, 3 * leds:] = k_block
-        coupling = _sparse_coupling(observations, coupling_k, count, leds)
+        coupling = self.pattern.matrix(data, coupling_k)
         return (system, coupling, shared,
                 np.concatenate([led_gradient.reshape(-1), k_gradient]))
 
 
-def _sparse_coupling(observations, coupling_k: NDArray[np.float64], count: int,
-                     leds: int) -> scipy.sparse.csc_matrix:
-    """``B`` (9K, 3M + P) from each observation's (epoch, LED slot, pose-LED block (6, 3)) and
-    the dense model-vector columns ``coupling_k`` (K, 9, P), built column by column in
-    compressed form (32-bit indices; no coordinate list of the log's length)."""
-    parameters = coupling_k.shape[2]
-    if observations:
-        epochs = np.concatenate([part[0] for part in observations])
-        slots = np.concatenate([part[1] for part in observations])
-        blocks = np.concatenate([part[2] for part in observations])
-    else:
-        epochs, slots, blocks = (np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64),
-                                 np.zeros((0, 6, 3)))
-    order = np.argsort(slots, kind="stable")  # by LED, each in time order
-    bounds = np.searchsorted(slots[order], np.arange(leds + 1))
-    data, indices, lengths = [], [], []
-    pose_rows = np.arange(6, dtype=np.int32)
-    for slot in range(leds):
-        seen = order[bounds[slot]:bounds[slot + 1]]
-        rows = (BLOCK * epochs[seen, None] + pose_rows).astype(np.int32).reshape(-1)
-        for column in range(3):  # rows ascending: epochs in time order, then the pose's 6
-            data.append(blocks[seen, :, column].reshape(-1))
-            indices.append(rows)
-            lengths.append(rows.size)
-    all_rows = np.arange(BLOCK * count, dtype=np.int32)
-    for column in range(parameters):
-        data.append(coupling_k[:, :, column].reshape(-1))
-        indices.append(all_rows)
-        lengths.append(all_rows.size)
-    indptr = np.concatenate([[0], np.cumsum(lengths, dtype=np.int64)]).astype(np.int32) \
-        if sum(lengths) < 2**31 else np.concatenate([[0], np.cumsum(lengths)])
-    return scipy.sparse.csc_matrix(
-        (np.concatenate(data) if data else np.zeros(0),
-         np.concatenate(indices) if indices else np.zeros(0, dtype=np.int32), indptr),
-        shape=(BLOCK * count, 3 * leds + parameters))
+@dataclass(frozen=True)
+class CouplingPattern:
+    """Where the entries of the coupling ``B`` (9K, 3M + P) between the epochs and the shared
+    variables lie, fixed by which epochs saw which free LEDs: built once per survey, so that a
+    linearization only fills ``B``'s entries, chunk by chunk, into its compressed columns
+    (32-bit row indices). Column ``3 s + c`` of free LED ``s`` holds, for each of its
+    observations in time order, the 6 pose rows of that epoch; the model vector's ``P``
+    columns are dense.
+
+    Attributes
+    ----------
+    indices, indptr : ndarray
+        ``B``'s compressed-column structure.
+    first : ndarray of int64, shape (O,)
+        Per observation of a free LED (in row-major order of ``variable_of``), the position of
+        its entry (pose row 0, LED coordinate 0).
+    column_stride : ndarray of int64, shape (O,)
+        The distance between its entries of successive LED coordinates.
+    rows, columns : int
+        ``B``'s shape.
+    """
+
+    indices: NDArray[np.int32]
+    indptr: NDArray[np.int64]
+    first: NDArray[np.int64]
+    column_stride: NDArray[np.int64]
+    rows: int
+    columns: int
+
+    @classmethod
+    def of(cls, variable_of: NDArray[np.int64], leds: int, parameters: int) -> CouplingPattern:
+        """From each padded observation's free-LED slot (K, N) (-1: none)."""
+        count = variable_of.shape[0]
+        epochs, slot_of = np.nonzero(variable_of >= 0)
+        slots = variable_of[epochs, slot_of]
+        per_led = np.bincount(slots, minlength=leds)
+        starts = np.concatenate([[0], np.cumsum(per_led)])
+        order = np.argsort(slots, kind="stable")  # by LED, each in time order
+        rank = np.empty(slots.size, dtype=np.int64)
+        rank[order] = np.arange(slots.size) - starts[slots[order]]
+        first = 18 * starts[slots] + 6 * rank
+        column_stride = 6 * per_led[slots]
+        pose_rows = np.arange(6, dtype=np.int64)
+        led_rows = (BLOCK * epochs[order, None] + pose_rows).reshape(-1)  # every LED's, in turn
+        parts, lengths = [], []
+        for slot in range(leds):
+            rows = led_rows[6 * starts[slot]:6 * starts[slot + 1]]
+            parts += [rows] * 3
+            lengths += [rows.size] * 3
+        all_rows = np.arange(BLOCK * count, dtype=np.int64)
+        parts += [all_rows] * parameters
+        lengths += [all_rows.size] * parameters
+        indices = (np.concatenate(parts) if parts else np.zeros(0, np.int64)).astype(np.int32)
+        indptr = np.concatenate([[0], np.cumsum(lengths, dtype=np.int64)]).astype(np.int64)
+        if indptr[-1] < 2**31:
+            indptr = indptr.astype(np.int32)
+        return cls(indices, indptr, first, column_stride, BLOCK * count, 3 * leds + parameters)
+
+    def positions(self, observations: slice) -> NDArray[np.int64]:
+        """Where the pose-LED blocks (O_c, 6, 3) of ``observations`` go in the data."""
+        first, stride = self.first[observations], self.column_stride[observations]
+        return (first[:, None, None] + np.arange(6)[None, :, None]
+                + np.arange(3)[None, None, :] * stride[:, None, None])
+
+    def matrix(self, data: NDArray[np.float64],
+               coupling_k: NDArray[np.float64]) -> scipy.sparse.csc_matrix:
+        """``B`` from the LEDs' entries ``data`` (filled at :meth:`positions`) and the model
+        vector's dense columns ``coupling_k`` (K, 9, P)."""
+        parameters = coupling_k.shape[2]
+        led_entries = self.indices.size - parameters * self.rows
+        data[led_entries:] = np.moveaxis(coupling_k, 2, 0).reshape(-1)
+        return scipy.sparse.csc_matrix((data, self.indices, self.indptr),
+                                       shape=(self.rows, self.columns), copy=False)
 
 
 def _gauge_modes(centred: NDArray[np.float64], posterior: NDArray[np.float64],
@@ -370,7 +412,8 @@ def survey_map(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64],
     -------
     SurveyResult
     """
-    if any(epoch.luminaires is not None for epoch in epochs):
+    if (epochs.luminaires is not None if isinstance(epochs, EpochTable)
+            else any(epoch.luminaires is not None for epoch in epochs)):
         raise ValueError("the survey models point sources and the map gives luminaire radii: "
                          "survey with a copy of the map without the radius keys (the discs' "
                          "centres are what it refines), then put the radii back")
@@ -379,12 +422,14 @@ def survey_map(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64],
     k = intrinsics.model_vector()
     survey_covariances = led_map.survey_covariances(position_std)
     epochs = absolute_epochs(epochs, receiver, k)
-    sizes = np.array([len(epoch) for epoch in epochs])
+    sizes = led_counts(epochs)
     width = max(1, int(sizes.max(initial=0)))
     led_rows = np.full((len(epochs), width), -1, dtype=np.int64)
     mask = np.arange(width) < sizes[:, None]
     if sizes.sum():
-        led_rows[mask] = led_map.indices_of(np.concatenate([e.led_ids for e in epochs if len(e)]))
+        led_rows[mask] = led_map.indices_of(
+            epochs.column("led_ids") if isinstance(epochs, EpochTable)
+            else np.concatenate([e.led_ids for e in epochs if len(e)]))
     seen = np.bincount(led_rows[mask], minlength=len(led_map))
     # every LED seen at all is a variable: an LED held at its surveyed position would anchor the
     # gauge at its survey error as if it were exact (on a 10 s log the refined LEDs' error was
@@ -417,10 +462,8 @@ def survey_map(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64],
     led_covariance = shared_covariance[:3 * free.size, :3 * free.size]
     pose_covariances = conditional = None
     if covariances:
-        conditional = list(marginal_blocks(system[0], keep=6))
-        added = arrow_shared_part(system, shared_covariance, keep=6)
-        pose_covariances = [block + extra for block, extra in
-                            zip(conditional, added, strict=True)]
+        conditional = marginal_blocks(system[0], keep=6)  # (K, 6, 6) arrays, not lists
+        pose_covariances = conditional + arrow_shared_part(system, shared_covariance, keep=6)
     refined_positions = led_map.positions.copy()
     refined_covariances = survey_covariances.copy()
     for slot, row in enumerate(free):

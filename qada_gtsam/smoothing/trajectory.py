@@ -190,7 +190,8 @@ def smooth_trajectory(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.
         used = used_weights = None
         used, used_weights, dropped = at_reference(absolute, stamps_ns, reference, theta,
                                                    receiver.aperture_radius,
-                                                   receiver.noise_correlation)
+                                                   receiver.noise_correlation, raw=False)
+        reference = None
         result = smooth_once(used, stamps_ns, receiver,
                              intrinsics=result.intrinsics if free else intrinsics,
                              initial_poses=result.poses, initial_velocities=result.velocities,
