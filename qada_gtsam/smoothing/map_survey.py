@@ -121,9 +121,9 @@ class SurveyResult:
     gauge : list of GaugeMode
         The seven similarity directions (empty with pose priors, which fix them).
     poses : list of gtsam.Pose3
-    pose_covariances : ndarray, shape (K, 6, 6), optional
+    pose_covariances : list of ndarray (6, 6), optional
         Marginals (the LEDs' uncertainty included).
-    conditional_pose_covariances : ndarray, shape (K, 6, 6), optional
+    conditional_pose_covariances : list of ndarray (6, 6), optional
         With the LEDs held at the estimate (for the fit test's leverage).
     intrinsics, intrinsics_covariance : optional
         With ``calibrate``: the estimated ``[um, vm, h]`` and their covariance (3, 3), m^2.
@@ -137,13 +137,13 @@ class SurveyResult:
     leds: list[LedCorrection]
     gauge: list[GaugeMode]
     poses: list[gtsam.Pose3]
-    pose_covariances: NDArray[np.float64] | None
+    pose_covariances: list[NDArray[np.float64]] | None
     iterations: int
     final_cost: float
     converged: bool
     reason: str
     led_covariance: NDArray[np.float64]
-    conditional_pose_covariances: NDArray[np.float64] | None = None
+    conditional_pose_covariances: list[NDArray[np.float64]] | None = None
     intrinsics: Intrinsics | None = None
     intrinsics_covariance: NDArray[np.float64] | None = None
 
@@ -462,8 +462,9 @@ def survey_map(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64],
     led_covariance = shared_covariance[:3 * free.size, :3 * free.size]
     pose_covariances = conditional = None
     if covariances:
-        conditional = marginal_blocks(system[0], keep=6)  # (K, 6, 6) arrays, not lists
-        pose_covariances = conditional + arrow_shared_part(system, shared_covariance, keep=6)
+        blocks = marginal_blocks(system[0], keep=6)  # (K, 6, 6); the lists hold views
+        conditional = list(blocks)
+        pose_covariances = list(blocks + arrow_shared_part(system, shared_covariance, keep=6))
     refined_positions = led_map.positions.copy()
     refined_covariances = survey_covariances.copy()
     for slot, row in enumerate(free):

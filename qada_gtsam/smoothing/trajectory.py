@@ -456,7 +456,8 @@ def _smooth_batched(epochs: list[EpochObservation], stamps: NDArray[np.int64],
     return TrajectoryEstimate(stamps, solution.poses, measured, solution.iterations,
                               solution.final_cost, solution.converged, solution.reason,
                               intrinsics, velocities=solution.velocities,
-                              pose_covariances=solution.pose_covariances)
+                              pose_covariances=None if solution.pose_covariances is None
+                              else list(solution.pose_covariances))  # views of one array
 
 
 #: Standard deviation (m) of the weak prior that keeps the marginal of an unobservable intrinsic
