@@ -147,3 +147,14 @@ def test_the_import_in_chunks_gives_the_log_read_at_once(office, monkeypatch):
     for name in ("led_ids", "led_positions", "t", "snr", "rss", "normals", "lambertian_orders"):
         np.testing.assert_array_equal(chunked.epochs.column(name), once.epochs.column(name))
     assert len(whole.epochs) == len(once.epochs) + 1
+
+
+def test_the_smoother_on_a_table_returns_its_covariances_as_a_list(office):
+    from qada_gtsam.smoothing.trajectory import smooth_trajectory
+
+    simulated, data = office
+    result = smooth_trajectory(data.epochs, data.stamps_ns, simulated.receiver,
+                               pose_covariances=True)
+    assert isinstance(result.pose_covariances, list)  # the studies test it for truth
+    assert len(result.pose_covariances or []) == len(data.epochs)
+    assert result.pose_covariances[0].shape == (6, 6)
