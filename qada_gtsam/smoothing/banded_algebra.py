@@ -217,8 +217,11 @@ def marginal_blocks(system: BatchSystem, keep: int | None = None) -> NDArray[np.
     return marginals
 
 
-#: Columns of the coupling ``B`` solved at once by :func:`arrow_step`.
-ARROW_COLUMNS = 4
+#: Columns of the coupling ``B`` solved at once by :func:`arrow_step` and
+#: :func:`arrow_shared_part`: each chunk is two dense (bK, c) arrays, and each solve streams the
+#: factor once. On an hour's survey 16 columns took 0.4 GB more than 4, 4 0.07 GB more than 2;
+#: the survey took 161 s at 4 and 185 s at 2 (the same map).
+ARROW_COLUMNS = 2
 
 
 def _column_chunks(columns: int):
@@ -299,9 +302,10 @@ def arrow_shared_part(system, shared_covariance: NDArray[np.float64],
     if factor is None:
         raise np.linalg.LinAlgError("the normal matrix is not positive definite")
     root = np.linalg.cholesky(shared_covariance)
+    outer = np.empty_like(added)  # one buffer for every chunk's product
     for columns in _column_chunks(root.shape[1]):
         solved = scipy.linalg.cho_solve_banded((factor, False), coupling @ root[:, columns],
                                                check_finite=False)
         rows = solved.reshape(count, block, -1)[:, :keep]
-        added += rows @ np.swapaxes(rows, 1, 2)
+        added += np.matmul(rows, np.swapaxes(rows, 1, 2), out=outer)
     return added

@@ -457,6 +457,7 @@ def survey_map(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64],
                          max_iterations=max_iterations)
     state = outcome.state
     system = problem.linearize_survey(state)
+    problem = None  # its padded epochs and coupling pattern (0.2 GB of an hour), not needed now
     _, schur = arrow_step(system, 0.0)
     shared_covariance = np.linalg.inv(schur)
     led_covariance = shared_covariance[:3 * free.size, :3 * free.size]
@@ -464,7 +465,9 @@ def survey_map(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64],
     if covariances:
         blocks = marginal_blocks(system[0], keep=6)  # (K, 6, 6); the lists hold views
         conditional = list(blocks)
-        pose_covariances = list(blocks + arrow_shared_part(system, shared_covariance, keep=6))
+        added = arrow_shared_part(system, shared_covariance, keep=6)
+        added += blocks
+        pose_covariances = list(added)
     refined_positions = led_map.positions.copy()
     refined_covariances = survey_covariances.copy()
     for slot, row in enumerate(free):
