@@ -3,6 +3,8 @@ smoother."""
 
 from __future__ import annotations
 
+import re
+
 import gtsam
 import numpy as np
 import pytest
@@ -36,7 +38,7 @@ def test_the_imu_file_reads_kalibr_keys_and_refuses_bad_ones(tmp_path):
     for bad in ({"update_rate": -1}, {"T_rx_imu": np.diag([1.0, 1.0, -1.0, 1.0]).tolist()},
                 {"time_offset": 5.0}, {"gyroscope_noise_density": float("nan")}):
         path.write_text(yaml.safe_dump({**spec.to_dict(), **bad}))
-        with pytest.raises(ConfigError, match=str(path)):
+        with pytest.raises(ConfigError, match=re.escape(str(path))):  # a path is no regex
             load_imu(path)
     path.write_text(yaml.safe_dump({"update_rate": 200.0}))
     with pytest.raises(ConfigError, match="missing"):
