@@ -62,6 +62,27 @@ def test_imu_round_trips(tmp_path, office):
     np.testing.assert_allclose(back.linear_acceleration, imu.linear_acceleration)
 
 
+@pytest.mark.parametrize("storage", BAG_FORMATS)
+def test_a_topic_given_as_none_is_not_read(tmp_path, office, storage):
+    from dataclasses import replace
+
+    from qada_gtsam.rss_log import ImuTrack
+    from qada_gtsam.tools.bags.salvage import read_mcap_chunks
+
+    stamps = office.log.ground_truth.stamps_ns
+    imu = ImuTrack(stamps, np.zeros((stamps.size, 3)), np.ones((stamps.size, 3)))
+    path = write_bag(_bag_path(tmp_path, storage), replace(office.log, imu=imu), storage=storage)
+    rss_only = Topics(ground_truth=None, imu=None)
+    back = read_bag(path, rss_only)
+    assert _same_rss(office.log, back) and back.imu is None and back.ground_truth is None
+    assert not back.skipped  # the messages left unread are neither lost nor unreadable
+    assert read_bag(path, Topics(ground_truth=None)).imu is not None
+    if storage == "mcap":  # the chunk-by-chunk reader leaves them out too
+        salvaged = read_mcap_chunks(path, rss_only, None).log
+        assert _same_rss(office.log, salvaged) and salvaged.imu is None
+        assert salvaged.ground_truth is None
+
+
 def _msgdef_with_dependencies(name: str) -> str:
     """A ROS 2 concatenated message definition, built from the .msg text alone."""
     separator = "=" * 80

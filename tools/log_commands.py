@@ -159,7 +159,8 @@ def calibrate(
     for target in (output, residuals_path(output)):
         if target.exists() and not force:
             raise FileExistsError(f"{target} exists; choose another output or pass --force")
-    data, (_, spec) = load_log(bag, leds, receiver, Topics(rss=rss_topic))
+    data, (_, spec) = load_log(bag, leds, receiver, Topics(rss=rss_topic, ground_truth=None,
+                                                           imu=None))
     with console.status("calibrating ..."):
         result = calibrate_log(data, spec, kind=kind, weighting=weighting,
                                measurement=measurement, rss=rss, model=model,
@@ -207,7 +208,8 @@ def _calibrate_extrinsic(bag: Path, leds: Path, receiver: Path, output: Path, im
     if output.exists() and not force:
         raise FileExistsError(f"{output} exists; choose another output or pass --force")
     spec_imu = load_imu(imu)
-    data, (log, spec) = load_log(bag, leds, receiver, Topics(rss=rss_topic, imu=imu_topic))
+    data, (log, spec) = load_log(bag, leds, receiver, Topics(rss=rss_topic, ground_truth=None,
+                                                              imu=imu_topic))
     if log.imu is None:
         raise ValueError(f"{bag} has no IMU messages on {imu_topic}: give the topic with "
                          "--imu-topic")
@@ -325,8 +327,10 @@ def track(
     for target in (output, covariance_path(output), *([refined_path] if refine_map else [])):
         if target.exists() and not force:
             raise FileExistsError(f"{target} exists; choose another output or pass --force")
-    data, (log, spec) = load_log(bag, leds, receiver, Topics(rss=rss_topic, imu=imu_topic))
-    imu_track = log.imu if imu is not None else None  # (40 MB of an hour at 200 Hz)
+    # the topics it uses: an hour's IMU and ground truth were 8 of the 11 s of reading it
+    data, (log, spec) = load_log(bag, leds, receiver, Topics(
+        rss=rss_topic, ground_truth=None, imu=imu_topic if imu is not None else None))
+    imu_track = log.imu  # (40 MB of an hour at 200 Hz)
     if not refine_map:  # the raw messages: the epochs hold what the trackers need
         log = None  # (2.4 KB per epoch of an hour-long log)
     survey = None

@@ -97,8 +97,8 @@ def survey(
     surveyed.survey_covariances(position_std)  # fail before reading when no std is stated
     logs, truths, spec = [], [], None
     for bag in bags:
-        data, (log, spec) = load_log(bag, leds, receiver, Topics(rss=rss_topic,
-                                                                  ground_truth=gt_topic))
+        data, (log, spec) = load_log(bag, leds, receiver, Topics(
+            rss=rss_topic, ground_truth=gt_topic if use_ground_truth else None, imu=None))
         if use_ground_truth and log.ground_truth is None:
             raise ValueError(f"{bag} has no ground truth on {gt_topic}: drop --use-ground-truth "
                              "or give the topic with --gt-topic")

@@ -77,7 +77,7 @@ class ChunkWalk(ABC):
 
     def __init__(self, data: mmap.mmap, topics: Topics, ros2: bool) -> None:
         self.data, self.size, self.topics, self.ros2 = data, len(data), topics, ros2
-        self.wanted = {topics.rss, topics.ground_truth, topics.imu}
+        self.wanted = topics.read()
         self.types = {topics.ground_truth: (POSE_TYPE,), topics.imu: (IMU_TYPE,),
                       topics.rss: (RSS_ARRAY_TYPE, RSS_SINGLE_TYPE)}  # what each topic carries
         self.wrong_types: dict[str, str] = {}

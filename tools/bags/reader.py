@@ -81,7 +81,8 @@ def read_bag(path: str | Path, topics: Topics = DEFAULT_TOPICS,
     path : str or Path
         A ROS 1 ``.bag`` file, a ROS 2 bag folder, or a single ``.db3`` / ``.mcap`` file.
     topics : Topics
-        Topic names (defaults ``/qada/rss``, ``/ground_truth/pose``, ``/imu``).
+        Topic names (defaults ``/qada/rss``, ``/ground_truth/pose``, ``/imu``); a ``None``
+        ground-truth or IMU topic is not read.
     progress : callable, optional
         Called as ``progress(messages_read, messages_total)``.
 
@@ -174,8 +175,7 @@ def _read(reader: AnyReader, path: Path, topics: Topics,
     for topic, wanted in ((topics.ground_truth, POSE_TYPE), (topics.imu, IMU_TYPE)):
         if topic in by_topic and by_topic[topic].msgtype != wanted:
             raise BagError(f"topic {topic!r} carries {by_topic[topic].msgtype}, not {wanted}")
-    selected = [c for c in reader.connections
-                if c.topic in (topics.rss, topics.ground_truth, topics.imu)]
+    selected = [c for c in reader.connections if c.topic in topics.read()]
     if any(c.msgtype not in reader.typestore.fielddefs for c in selected):
         unknown = sorted({c.msgtype for c in selected} - set(reader.typestore.fielddefs))
         raise BagError(f"the bag {path} has no definition of {unknown} and they are not standard "
@@ -242,7 +242,8 @@ def fast_decoders(ros2: bool, topics: Topics, rss_type: str
             collector.add_imu_values(*parsed)
         return parsed is not None
 
-    decoders = {topics.ground_truth: pose, topics.imu: imu}
+    decoders = {topic: decoder for topic, decoder in ((topics.ground_truth, pose), (topics.imu, imu))
+                if topic is not None}
     if rss_type == RSS_ARRAY_TYPE:
         decoders[topics.rss] = rss
     return decoders

@@ -264,7 +264,7 @@ def _bag_metadata(path: Path) -> dict:
 
 def _expected_messages(info: dict, topics: Topics) -> int | None:
     """The messages of the three topics a ROS 2 bag's metadata counts (``None`` if it cannot)."""
-    wanted = {topics.rss, topics.ground_truth, topics.imu}
+    wanted = topics.read()
     try:
         return sum(int(entry["message_count"]) for entry in info["topics_with_message_count"]
                    if entry["topic_metadata"]["name"] in wanted)

@@ -19,11 +19,17 @@ IMU_TYPE = "sensor_msgs/msg/Imu"
 
 @dataclass(frozen=True)
 class Topics:
-    """Topic names; the defaults are DESIGN section 4's."""
+    """Topic names; the defaults are DESIGN section 4's. ``None`` for the ground truth or the IMU
+    leaves that topic unread: a command that does not use it skips its messages (an hour's 720 000
+    IMU and 180 000 pose messages were 8 of the 11 s of reading it)."""
 
     rss: str = "/qada/rss"
-    ground_truth: str = "/ground_truth/pose"
-    imu: str = "/imu"
+    ground_truth: str | None = "/ground_truth/pose"
+    imu: str | None = "/imu"
+
+    def read(self) -> set[str]:
+        """The topics a reader takes (the RSS, and the others not ``None``)."""
+        return {topic for topic in (self.rss, self.ground_truth, self.imu) if topic is not None}
 
 
 DEFAULT_TOPICS = Topics()
