@@ -178,6 +178,14 @@ class EpochTable(Sequence[EpochObservation]):
             changes["rss"] = np.ascontiguousarray(rss[keep])
         return replace(table, **changes) if changes else table
 
+    def epochs_at(self, positions: Sequence[int] | NDArray[np.int64]) -> EpochTable:
+        """The epochs at ``positions`` (increasing), as a table on their own rows."""
+        positions = np.asarray(positions, dtype=np.int64)
+        starts, sizes = self.bounds[positions], self.sizes()[positions]
+        offsets = np.concatenate([[0], np.cumsum(sizes)])
+        rows = np.repeat(starts - offsets[:-1], sizes) + np.arange(offsets[-1])
+        return self._with_rows(rows, offsets)
+
     def _with_rows(self, rows: NDArray[np.int64], bounds: NDArray[np.int64]) -> EpochTable:
         def take(values):
             return None if values is None else values[rows]
@@ -236,6 +244,28 @@ def concatenated(logs: Sequence[Sequence[EpochObservation]]) -> Sequence[EpochOb
     return [epoch for log in logs for epoch in log]
 
 
+def epoch_sizes(epochs: Sequence[EpochObservation]) -> NDArray[np.int64]:
+    """LEDs per epoch, shape (E,): a table's bounds, or each epoch's length (a table's epochs
+    are not built for it: over an hour, each pass that built them took 0.4 s)."""
+    if isinstance(epochs, EpochTable):
+        return epochs.sizes()
+    return np.fromiter((len(epoch) for epoch in epochs), np.int64, count=len(epochs))
+
+
+def noise_known_flags(epochs: Sequence[EpochObservation]) -> NDArray[np.bool_]:
+    """Whether each epoch's SNR is absolute, shape (E,)."""
+    if isinstance(epochs, EpochTable):
+        return np.full(len(epochs), epochs.noise_known)
+    return np.fromiter((epoch.noise_known for epoch in epochs), bool, count=len(epochs))
+
+
+def any_luminaires(epochs: Sequence[EpochObservation]) -> bool:
+    """Whether any epoch has extended luminaires."""
+    if isinstance(epochs, EpochTable):
+        return epochs.luminaires is not None
+    return any(epoch.luminaires is not None for epoch in epochs)
+
+
 def stacked(epochs: Sequence[EpochObservation]) -> EpochTable | None:
     """``epochs`` as a table: itself if it is one, else its epochs' arrays stacked when they
     agree on the noise level and raw RSS (``None`` where they do not: a hand-built mixture)."""
@@ -257,7 +287,7 @@ def stacked(epochs: Sequence[EpochObservation]) -> EpochTable | None:
 
     if not all(same(epoch) for epoch in epochs):
         return None
-    sizes = np.fromiter((len(epoch) for epoch in epochs), np.int64, count=len(epochs))
+    sizes = epoch_sizes(epochs)
 
     def joined(arrays, width: tuple[int, ...] = ()):
         arrays = list(arrays)

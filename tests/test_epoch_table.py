@@ -158,3 +158,24 @@ def test_the_smoother_on_a_table_returns_its_covariances_as_a_list(office):
     assert isinstance(result.pose_covariances, list)  # the studies test it for truth
     assert len(result.pose_covariances or []) == len(data.epochs)
     assert result.pose_covariances[0].shape == (6, 6)
+
+
+def test_epochs_at_and_the_fit_test_read_the_columns_as_the_list(office):
+    from qada_gtsam.assessment.fit_test import residual_fit
+    from qada_gtsam.epoch_table import epoch_sizes, noise_known_flags
+
+    simulated, data = office
+    table, epochs = data.epochs, list(data.epochs)
+    positions = [0, 3, 4, 9, len(table) - 1]
+    for a, b in zip(table.epochs_at(positions), [epochs[i] for i in positions], strict=True):
+        _same_epoch(a, b)
+    np.testing.assert_array_equal(epoch_sizes(table), epoch_sizes(epochs))
+    np.testing.assert_array_equal(noise_known_flags(table), noise_known_flags(epochs))
+    truth = simulated.log.ground_truth  # the log's stamps are the truth's
+    poses = [gtsam.Pose3(gtsam.Rot3(r), t) if index % 5 else None for index, (r, t) in
+             enumerate(zip(truth.world_R_rx, truth.world_t_rx, strict=True))]
+    receiver = simulated.receiver
+    fits = [residual_fit(epochs_, poses, None, receiver.intrinsics, [], receiver.aperture_radius,
+                         receiver.noise_correlation, None) for epochs_ in (table, epochs)]
+    assert fits[0].to_dict() == fits[1].to_dict()
+    assert fits[0].model_test is not None and fits[0].model_test.computable

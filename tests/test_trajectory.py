@@ -12,7 +12,7 @@ from qada_gtsam.per_epoch.estimate import estimate_pose
 from qada_gtsam.scenarios import load_scenario
 from qada_gtsam.scenarios.trajectory import office_circle_trajectory
 from qada_gtsam.simulation import simulate_observations, simulated_epochs
-from qada_gtsam.smoothing.trajectory import smooth_trajectory
+from qada_gtsam.smoothing.trajectory import REFERENCE_RELATIVE_TOLERANCE, smooth_trajectory
 
 
 def simulate(power_w: float, duration_s: float, seed: int = 0, noise_free: bool = False):
@@ -222,8 +222,10 @@ def test_the_batched_smoother_gives_the_graph_smoother_answer(case):
     if case == "blackout":
         epochs = [epoch.subset(np.zeros(0, dtype=np.int64)) if 40 <= index < 60 else epoch
                   for index, epoch in enumerate(epochs)]
+    # every solve to the graph's tolerance: the reference solves' looser one stops each path
+    # anywhere within it (test_the_reference_solves_stop_within_a_small_part_of_the_std)
     runs = [smooth_trajectory(epochs, trajectory.stamps_ns, receiver, weighting=weighting,
-                              pose_covariances=True, solver=solver)
+                              pose_covariances=True, solver=solver, reference_tolerance=1e-12)
             for solver in ("batched", "graph")]
     batched, graph = runs
     assert batched.converged and graph.converged
@@ -236,6 +238,19 @@ def test_the_batched_smoother_gives_the_graph_smoother_answer(case):
         assert np.all(np.abs(a.localCoordinates(b)) <= tolerance)
         np.testing.assert_allclose(ca, cb, rtol=1e-4, atol=1e-6 * np.abs(cb).max())
     np.testing.assert_allclose(batched.velocities, graph.velocities, atol=1e-6)
+
+
+@pytest.mark.parametrize("power_w, seed", [(5.0, 11), (0.5, 6)])
+def test_the_reference_solves_stop_within_a_small_part_of_the_std(power_w, seed):
+    """The solves before the last stop at REFERENCE_RELATIVE_TOLERANCE: the smoother's answer
+    stays within a hundredth of its std of the one with every solve converged to 1e-12."""
+    office, trajectory, epochs = simulate(power_w, 4.0, seed=seed)
+    loose, tight = (smooth_trajectory(epochs, trajectory.stamps_ns, office.receiver,
+                                      pose_covariances=True, reference_tolerance=tolerance)
+                    for tolerance in (REFERENCE_RELATIVE_TOLERANCE, 1e-12))
+    assert loose.iterations <= tight.iterations
+    for a, b, covariance in zip(loose.poses, tight.poses, tight.pose_covariances, strict=True):
+        assert np.all(np.abs(a.localCoordinates(b)) <= 1e-2 * np.sqrt(np.diag(covariance)))
 
 
 def test_the_block_tridiagonal_marginals_are_the_inverse_diagonal_blocks():

@@ -58,6 +58,7 @@ from numpy.typing import NDArray
 from qada_gtsam.assessment.dark_rule import expected_weakest_quadrant
 from qada_gtsam.assessment.score_test import ModelTest, score_statistic, score_sums, upper_tail
 from qada_gtsam.epoch import EpochObservation, NoiseLevel
+from qada_gtsam.epoch_table import EpochTable, any_luminaires, epoch_sizes, stacked
 from qada_gtsam.intrinsics import PARAMETER_NAMES, Intrinsics
 from qada_gtsam.model.observation import normdiff_whitener
 from qada_gtsam.model.spot_model import differences_of_areas, predict_areas
@@ -233,13 +234,16 @@ def residual_fit(epochs: Sequence[EpochObservation], poses: Sequence[gtsam.Pose3
     tested = [index for index, name in enumerate(PARAMETER_NAMES)
               if index >= 3 and name not in estimated]
     covariances = covariances if covariances is not None else [None] * len(epochs)
-    chosen = [index for index, (epoch, pose) in enumerate(zip(epochs, poses, strict=True))
-              if pose is not None and len(epoch) > 0]
+    if len(poses) != len(epochs):
+        raise ValueError(f"{len(poses)} poses for {len(epochs)} epochs")
+    sizes = epoch_sizes(epochs)
+    chosen = [index for index, pose in enumerate(poses) if pose is not None and sizes[index] > 0]
     sum_squares, size, leverage = 0.0, 0, float(parameters)
     information, gradient, reference = np.zeros((7, 7)), np.zeros(7), np.zeros(7)
     for start in range(0, len(chosen), FIT_CHUNK_EPOCHS):
         part = chosen[start:start + FIT_CHUNK_EPOCHS]
-        chunk = _chunk_terms([epochs[i] for i in part], [poses[i] for i in part],
+        chunk = _chunk_terms(epochs.epochs_at(part) if isinstance(epochs, EpochTable)
+                             else [epochs[i] for i in part], [poses[i] for i in part],
                              [covariances[i] for i in part], theta, aperture_radius,
                              noise_correlation, level, scale)
         sum_squares += chunk.sum_squares
@@ -331,17 +335,20 @@ class _Rows:
            theta: NDArray[np.float64], aperture_radius: float) -> _Rows | None:
         if not epochs:
             return None
-        sizes = np.array([len(epoch) for epoch in epochs])
+        table = stacked(epochs)  # the columns, without an epoch object each
+        sizes = epoch_sizes(epochs)
         rotations = np.repeat(np.array([p.rotation().matrix() for p in poses]), sizes, axis=0)
         positions = np.repeat(np.array([np.asarray(p.translation()) for p in poses]), sizes,
                               axis=0)
-        leds = np.concatenate([epoch.led_positions for epoch in epochs])
+        leds = (table.column("led_positions") if table is not None
+                else np.concatenate([epoch.led_positions for epoch in epochs]))
         areas = predict_areas(rotations, positions, leds[:, None, :], theta, aperture_radius,
                               jacobians=True)
         columns = [areas.areas[:, 0], areas.d_areas_d_pose[:, 0], areas.d_areas_d_params[:, 0],
                    areas.p_rx[:, 0, 2]]
         bounds = np.concatenate([[0], np.cumsum(sizes)])
-        for index, epoch in enumerate(epochs):
+        for index in range(len(epochs)) if any_luminaires(epochs) else ():
+            epoch = epochs[index]
             if epoch.luminaires is None:
                 continue
             pose = poses[index]
@@ -353,6 +360,10 @@ class _Rows:
                                                extended.d_areas_d_params, extended.p_rx[:, 2]),
                                      strict=True):
                 column[rows] = value
+        if table is not None:
+            rss = table.column("rss")
+            sums = rss.sum(axis=1) if rss is not None else np.full(bounds[-1], np.nan)
+            return cls(bounds, table.column("t"), table.column("snr"), sums, *columns)
         sums = np.concatenate([epoch.raw.rss.sum(axis=1) if epoch.raw is not None
                                else np.full(len(epoch), np.nan) for epoch in epochs])
         return cls(bounds, np.concatenate([e.t for e in epochs]),

@@ -23,6 +23,7 @@ from numpy.typing import NDArray
 
 from qada_gtsam.config import ReceiverSpec
 from qada_gtsam.epoch import EpochObservation
+from qada_gtsam.epoch_table import noise_known_flags
 from qada_gtsam.factors.normdiff import Robust, Weighting, robust_residuals
 from qada_gtsam.intrinsics import Intrinsics
 from qada_gtsam.model import so3
@@ -397,7 +398,7 @@ def estimate_poses_batched(epochs: Sequence[EpochObservation], receiver: Receive
             *_, blocks = _cost_and_system(padded, rotation, translation, k,
                                           receiver.aperture_radius, True, robust, blocks=True)
             covariances = _sandwich(hessian, blocks, padded.sigma_whiteners, padded.mask)
-        unknown = np.array([not epoch.noise_known for epoch in epochs], dtype=bool)
+        unknown = ~noise_known_flags(epochs)
         redundancy = 2 * sizes - 6
         factors = np.ones(count)
         if unknown.any():  # variance_factor(): |r|^2 / (m - n) of the sigma-whitened residual

@@ -29,6 +29,7 @@ from qada_gtsam.assessment.observability import (
 )
 from qada_gtsam.config import LedMap, ReceiverSpec
 from qada_gtsam.epoch import EpochObservation
+from qada_gtsam.epoch_table import any_luminaires, epoch_sizes
 from qada_gtsam.factors.motion import (
     ConstantVelocityPrior,
     MotionPrior,
@@ -122,6 +123,13 @@ class TrajectoryEstimate:
 #: seed 3001: -0.18 of the std with two solves, -0.095 with three).
 REFERENCE_SOLVES = 3
 
+#: Levenberg-Marquardt's relative tolerance in the solves before the last. Their poses are only
+#: the reference at which the next solve chooses its LEDs and evaluates its weights. At this
+#: tolerance the first solve of a 300 s office log (5 W) stopped after 6 steps instead of 8, its
+#: poses within 1.8e-3 of their std of the converged ones (the worst of 15 001); the last solve
+#: keeps the graph's 1e-12 (:func:`~qada_gtsam.graphs.solver.levenberg_marquardt`).
+REFERENCE_RELATIVE_TOLERANCE = 1e-6
+
 
 #: Motion prior of self-calibration: loose densities, so that the prior's pull on the poses does not
 #: bias h (measured on a noise-free 10 s log at 5 W: 0.08 um with these, 1.1 um with the default
@@ -150,7 +158,9 @@ def _initial_poses(epochs: Sequence[EpochObservation], k: NDArray[np.float64],
 
 def smooth_trajectory(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64],
                       receiver: ReceiverSpec, *, intrinsics: Intrinsics | None = None,
-                      reference_solves: int = REFERENCE_SOLVES, **options) -> TrajectoryEstimate:
+                      reference_solves: int = REFERENCE_SOLVES,
+                      reference_tolerance: float = REFERENCE_RELATIVE_TOLERANCE,
+                      **options) -> TrajectoryEstimate:
     """Jointly estimate every epoch's pose of a log (:func:`smooth_once`, whose parameters
     ``options`` are), in ``reference_solves`` solves when the factors weigh normalized
     differences by ``Sigma``: each after the first starts from the previous solution, uses the
@@ -158,7 +168,8 @@ def smooth_trajectory(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.
     (:data:`REFERENCE_SOLVES`, :func:`~qada_gtsam.assessment.dark_rule.at_reference`). The
     reference is each pose of the previous solve without its own epoch's measurement
     (:mod:`~qada_gtsam.smoothing.leave_one_out`) when the intrinsics are fixed and the loss is
-    plain; else the previous solve's pose."""
+    plain; else the previous solve's pose. The solves before the last stop at
+    ``reference_tolerance`` (:data:`REFERENCE_RELATIVE_TOLERANCE`)."""
     weighted = (Weighting(options.get("weighting", Weighting.SIGMA)) is Weighting.SIGMA
                 and Measurement(options.get("measurement", Measurement.NORMDIFF))
                 is Measurement.NORMDIFF)
@@ -167,7 +178,8 @@ def smooth_trajectory(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.
                 and Robust(options.get("robust", Robust.NONE)) is Robust.NONE)
     # the solves before the last give the reference: their own covariances (C, no consider)
     before_last = {**options, "consider": None, "conditional_covariances": False,
-                   "pose_covariances": True} if held_out else options
+                   "pose_covariances": True} if held_out else dict(options)
+    before_last["relative_tolerance"] = reference_tolerance
     result = smooth_once(epochs, stamps_ns, receiver, intrinsics=intrinsics,
                          **(before_last if weighted and reference_solves >= 2 else options))
     if not weighted or reference_solves < 2:
@@ -208,6 +220,7 @@ def smooth_once(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64]
                       weighting: Weighting | str = Weighting.SIGMA,
                       robust: Robust | str = Robust.NONE, intrinsics_mode: str = "fixed",
                       max_iterations: int = 50, pose_covariances: bool = False,
+                      relative_tolerance: float = 1e-12,
                       measurement: Measurement | str = Measurement.NORMDIFF,
                       rss: RssSettings | None = None,
                       led_map: LedMap | None = None,
@@ -237,6 +250,9 @@ def smooth_once(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64]
     intrinsics_mode : {"fixed", "prior", "free"}
         See the module docstring; ``prior`` needs ``receiver.intrinsics_covariance``.
     max_iterations : int
+    relative_tolerance : float
+        Levenberg-Marquardt stops when a step decreases the cost by less than this fraction
+        (:func:`~qada_gtsam.graphs.solver.levenberg_marquardt`).
     pose_covariances : bool
         Also return every pose's marginal covariance (6x6, GTSAM's tangent ``[omega, v]``).
     measurement : {"normdiff", "rss"}
@@ -325,7 +341,7 @@ def smooth_once(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64]
         graph.add(gtsam.PriorFactorVector(
             INTRINSICS_KEY, ParameterSelection.of(receiver.intrinsics, model).start(),
             gtsam.noiseModel.Gaussian.Covariance(covariance)))
-    measured = np.array([len(epoch) > 0 for epoch in epochs], dtype=bool)
+    measured = epoch_sizes(epochs) > 0
     use_batch = batchable(epochs, intrinsics_mode, prior, robust, measurement)
     if solver not in SOLVERS:
         raise ValueError(f"solver must be one of {SOLVERS}, got {solver!r}")
@@ -335,8 +351,8 @@ def smooth_once(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64]
                          "sources: use the graph smoother (--solver graph or auto)")
     if use_batch and solver != "graph":
         batched = _smooth_batched(epochs, stamps, receiver, k, prior, Weighting(weighting),
-                                  initial_poses, max_iterations, pose_covariances, measured,
-                                  weights_mu, initial_velocities)
+                                  initial_poses, max_iterations, pose_covariances,
+                                  relative_tolerance, measured, weights_mu, initial_velocities)
         if consider is None or not pose_covariances:
             return batched
         from qada_gtsam.smoothing.batch_smoother import BatchProblem, parameter_sensitivities
@@ -358,7 +374,8 @@ def smooth_once(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64]
         new_values, priors = variables.new_variables(epochs, starts, k, values)
         values.insert(new_values)
         graph.push_back(priors)
-    report = levenberg_marquardt(graph, values, max_iterations=max_iterations)
+    report = levenberg_marquardt(graph, values, max_iterations=max_iterations,
+                                 relative_tolerance=relative_tolerance)
     poses = [report.values.atPose3(pose_key(index)) for index in range(len(epochs))]
     velocities = None
     if isinstance(prior, ConstantVelocityPrior):
@@ -433,14 +450,14 @@ def batchable(epochs: Sequence[EpochObservation], intrinsics_mode: str, prior: M
     """Whether the batched smoother solves this problem (its module docstring)."""
     return (intrinsics_mode == "fixed" and isinstance(prior, ConstantVelocityPrior)
             and Robust(robust) is Robust.NONE and Measurement(measurement) is Measurement.NORMDIFF
-            and all(epoch.luminaires is None for epoch in epochs))
+            and not any_luminaires(epochs))
 
 
 def _smooth_batched(epochs: list[EpochObservation], stamps: NDArray[np.int64],
                     receiver: ReceiverSpec, k: NDArray[np.float64], prior: ConstantVelocityPrior,
                     weighting: Weighting, initial_poses: Sequence[gtsam.Pose3] | None,
                     max_iterations: int, pose_covariances: bool,
-                    measured: NDArray[np.bool_],
+                    relative_tolerance: float, measured: NDArray[np.bool_],
                     weights_mu: Sequence[NDArray[np.float64] | None] | None = None,
                     initial_velocities: NDArray[np.float64] | None = None
                     ) -> TrajectoryEstimate:
@@ -452,6 +469,7 @@ def _smooth_batched(epochs: list[EpochObservation], stamps: NDArray[np.int64],
     solution = solve_batched(BatchProblem(epochs, stamps, receiver, k, prior, weighting,
                                           weights_mu), starts,
                              max_iterations=max_iterations, covariances=pose_covariances,
+                             relative_tolerance=relative_tolerance,
                              velocities=initial_velocities)
     return TrajectoryEstimate(stamps, solution.poses, measured, solution.iterations,
                               solution.final_cost, solution.converged, solution.reason,
