@@ -238,23 +238,12 @@ START_AGREEMENT_PROBABILITY = 0.999
 START_MOTION = (2.0, 2.0)
 
 
-#: LEDs from which an epoch's per-epoch pose counts as corroborating its chain of agreeing start
-#: poses (:func:`_agrees_with_a_neighbour`): one more than the fewest that give a pose. Four LEDs
-#: at low power explain a mirror pose, and consecutive mirror poses agree with each other (on a
-#: 300 s office log at 5 W, 15 such starts cost the first solve 3 of its 8 iterations).
-CORROBORATING_LEDS = MIN_LEDS_FOR_POSE + 2
-
-
 def _agrees_with_a_neighbour(estimate, usable: NDArray[np.bool_],
-                             stamps_ns: NDArray[np.int64],
-                             sizes: NDArray[np.int64]) -> NDArray[np.bool_]:
+                             stamps_ns: NDArray[np.int64]) -> NDArray[np.bool_]:
     """Whether each usable per-epoch pose agrees, within its and its neighbour's covariance
     and :data:`START_MOTION` over the interval, with the usable pose of the epoch before or
-    after it, in a chain of such agreeing poses that holds an epoch of
-    :data:`CORROBORATING_LEDS` or more LEDs (``sizes``, per epoch) where any chain does. A pose
-    in a wrong minimum (4 LEDs at 0.5 W explain a mirror pose) seldom agrees with the next
-    epoch's; from such starts the smoother converged 1e7 m away on one 20 s log. A run of
-    mirror poses agrees with itself, and seldom holds an epoch of more LEDs."""
+    after it. A pose in a wrong minimum (4 LEDs at 0.5 W explain a mirror pose) seldom agrees
+    with the next epoch's; from such starts the smoother converged 1e7 m away on one 20 s log."""
     rows = np.flatnonzero(usable)
     agrees = np.zeros(usable.size, dtype=bool)
     if rows.size < 2:
@@ -270,11 +259,8 @@ def _agrees_with_a_neighbour(estimate, usable: NDArray[np.bool_],
     distance = np.einsum("bi,bi->b", difference,
                          np.linalg.solve(total, difference[..., None])[..., 0])
     pair = distance <= chi2.ppf(START_AGREEMENT_PROBABILITY, 6)
-    chain = np.concatenate([[0], np.cumsum(~pair)])  # each row's chain of agreeing neighbours
-    linked = np.bincount(chain)[chain] >= 2
-    corroborated = np.bincount(chain, weights=sizes[rows] >= CORROBORATING_LEDS)[chain] > 0
-    kept = linked & corroborated if np.any(linked & corroborated) else linked
-    agrees[rows[kept]] = True
+    agrees[rows[:-1][pair]] = True
+    agrees[rows[1:][pair]] = True
     return agrees if agrees.any() else usable.copy()
 
 
@@ -297,14 +283,13 @@ def batch_start(epochs: Sequence[EpochObservation], receiver: ReceiverSpec,
                 stamps_ns: NDArray[np.int64] | None = None) -> list[gtsam.Pose3]:
     """Start poses: the batched per-epoch estimate of every epoch with more than
     :data:`~qada_gtsam.per_epoch.result.MIN_LEDS_FOR_POSE` LEDs (as the graph smoother's closed
-    form, whose fewer-LED epochs are ambiguous) that agrees with an adjacent epoch's in a
-    corroborated chain (:func:`_agrees_with_a_neighbour`; with ``stamps_ns``), held from the
-    nearest earlier (or later) one."""
+    form, whose fewer-LED epochs are ambiguous) that agrees with an adjacent epoch's
+    (:func:`_agrees_with_a_neighbour`; with ``stamps_ns``), held from the nearest earlier (or
+    later) one."""
     estimate = _chunked_estimates(epochs, receiver, intrinsics)
-    sizes = epoch_sizes(epochs)
-    usable = estimate.ok & (sizes > MIN_LEDS_FOR_POSE)
+    usable = estimate.ok & (epoch_sizes(epochs) > MIN_LEDS_FOR_POSE)
     if stamps_ns is not None:
-        usable &= _agrees_with_a_neighbour(estimate, usable, np.asarray(stamps_ns), sizes)
+        usable &= _agrees_with_a_neighbour(estimate, usable, np.asarray(stamps_ns))
     if not usable.any():
         raise ValueError("no epoch of the log has a closed-form pose (3 or more usable LEDs): "
                          "nothing to start the smoother from")
