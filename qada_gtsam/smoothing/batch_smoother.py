@@ -52,6 +52,7 @@ from qada_gtsam.smoothing.banded_algebra import (
     BatchSystem,
     marginal_blocks,
 )
+from qada_gtsam.smoothing.leave_one_out import held_out_poses
 
 #: Unknowns per epoch: the pose's tangent ``[omega, v]`` and the world velocity.
 BLOCK = 9
@@ -183,10 +184,12 @@ class BatchProblem:
         total += self.speed_information * float(np.sum(state.velocities[0] ** 2))
         return 0.5 * total
 
-    def linearize(self, state: BatchState, on_chunk=None) -> BatchSystem:
+    def linearize(self, state: BatchState, on_chunk=None, on_blocks=None) -> BatchSystem:
         """The normal equations at ``state``; ``on_chunk(rows, error, d_pose, d_k)`` sees each
         chunk's whitened measurement residuals (B, N, 2) and their Jacobians for the poses
-        (B, N, 2, 6) and the model vector (B, N, 2, P)."""
+        (B, N, 2, 6) and the model vector (B, N, 2, P), ``on_blocks(rows, information,
+        gradient)`` the epochs' own measurement terms ``J^T J`` (B, 6, 6) and ``J^T e``
+        (B, 6)."""
         system = BatchSystem(self.count, BLOCK)
         gradient = system.gradient
         total = 0.0
@@ -198,8 +201,11 @@ class BatchProblem:
             flat_j = d_pose.reshape(d_pose.shape[0], -1, 6)
             flat_e = error.reshape(error.shape[0], -1)
             flat_t = np.swapaxes(flat_j, 1, 2)
-            system.add_diagonal_blocks(rows, flat_t @ flat_j)
-            gradient[rows, :6] += (flat_t @ flat_e[..., None])[..., 0]
+            information, own_gradient = flat_t @ flat_j, (flat_t @ flat_e[..., None])[..., 0]
+            if on_blocks is not None:
+                on_blocks(rows, information, own_gradient)
+            system.add_diagonal_blocks(rows, information)
+            gradient[rows, :6] += own_gradient
             total += float(np.sum(flat_e**2))
         for rows in self.step_chunks():
             following = slice(rows.start + 1, rows.stop + 1)
@@ -229,6 +235,7 @@ class BatchSolution:
     converged: bool
     reason: str
     pose_covariances: NDArray[np.float64] | None  # (K, 6, 6)
+    held_out_poses: list[gtsam.Pose3] | None = None  # each without its own measurement
 
 
 #: Probability of the chi-square(6) quantile within which a start pose must agree with the
@@ -303,10 +310,14 @@ def solve_batched(problem: BatchProblem, starts: Sequence[gtsam.Pose3], *,
                   max_iterations: int = 50, relative_tolerance: float = 1e-12,
                   absolute_tolerance: float = 1e-28, step_tolerance: float = 1e-13,
                   covariances: bool = False,
-                  velocities: NDArray[np.float64] | None = None) -> BatchSolution:
+                  velocities: NDArray[np.float64] | None = None,
+                  held_out: bool = False) -> BatchSolution:
     """Levenberg-Marquardt on the batched problem from ``starts`` (and ``velocities``, (K, 3)
     m/s; default from rest), with the stopping rules of
-    :func:`~qada_gtsam.graphs.solver.levenberg_marquardt`."""
+    :func:`~qada_gtsam.graphs.solver.levenberg_marquardt`. With ``covariances`` the poses'
+    marginals, and with ``held_out`` also each pose without its own epoch's measurement
+    (:func:`~qada_gtsam.smoothing.leave_one_out.held_out_poses`), from the terms of the
+    marginals' linearization."""
     state = BatchState(np.array([pose.rotation().matrix() for pose in starts]),
                    np.array([np.asarray(pose.translation()) for pose in starts]),
                    np.zeros((len(starts), 3)) if velocities is None
@@ -323,11 +334,24 @@ def solve_batched(problem: BatchProblem, starts: Sequence[gtsam.Pose3], *,
     state = outcome.state
     poses = [gtsam.Pose3(gtsam.Rot3(rotation), position)
              for rotation, position in zip(state.rotations, state.positions, strict=True)]
-    marginals = None
+    marginals = held = None
     if covariances:
-        marginals = marginal_blocks(problem.linearize(state), keep=6)  # (K, 6, 6), no list
+        own = (np.zeros((len(poses), 6, 6)), np.zeros((len(poses), 6))) if held_out else None
+
+        def keep_own(rows, information, gradient):
+            own[0][rows], own[1][rows] = information, gradient
+
+        system = problem.linearize(state, on_blocks=keep_own if held_out else None)
+        marginals = marginal_blocks(system, keep=6)  # (K, 6, 6), no list
+        system = None
+        if held_out:  # the deletion's r = W (t - mu) is -e
+            held = [pose for start in range(0, len(poses), CHUNK_EPOCHS)
+                    for pose in held_out_poses(poses[start:start + CHUNK_EPOCHS],
+                                               marginals[start:start + CHUNK_EPOCHS],
+                                               own[0][start:start + CHUNK_EPOCHS],
+                                               -own[1][start:start + CHUNK_EPOCHS])]
     return BatchSolution(poses, state.velocities, outcome.iterations, outcome.cost,
-                         outcome.converged, outcome.reason, marginals)
+                         outcome.converged, outcome.reason, marginals, held)
 
 
 def parameter_sensitivities(problem: BatchProblem, poses: Sequence[gtsam.Pose3],

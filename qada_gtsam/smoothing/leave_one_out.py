@@ -94,20 +94,51 @@ def _leave_one_out_chunk(epochs, weights_mu, poses, covariances, receiver: Recei
                     receiver.aperture_radius, luminaires=padded.luminaires).mu
     residuals = np.einsum("bnij,bnj->bni", padded.whiteners, padded.t - mu)
     residuals = np.where(padded.mask[..., None], residuals, 0.0).reshape(count, -1)
-    known = np.array([covariance is not None for covariance in covariances], dtype=bool)
-    stacked = np.array([np.eye(6) if covariance is None else covariance
-                        for covariance in covariances]).reshape(count, 6, 6)
+    jacobians_t = np.swapaxes(jacobians, 1, 2)
+    return held_out_poses(poses, covariances, jacobians_t @ jacobians,
+                          (jacobians_t @ residuals[..., None])[..., 0])
+
+
+def held_out_poses(poses: Sequence[gtsam.Pose3],
+                   covariances: Sequence[NDArray[np.float64] | None] | NDArray[np.float64],
+                   measurement_information: NDArray[np.float64],
+                   measurement_gradient: NDArray[np.float64]) -> list[gtsam.Pose3]:
+    """The deletion formula (module docstring) from each epoch's own measurement terms.
+
+    Parameters
+    ----------
+    poses : sequence of gtsam.Pose3
+        The solve's ``world_T_rx``, K of them.
+    covariances : sequence of ndarray (6, 6) or None, or ndarray (K, 6, 6)
+        Their marginals; ``None`` keeps the pose.
+    measurement_information : ndarray, shape (K, 6, 6)
+        ``J^T J`` of each epoch's own QADA factors at the pose (whitened, tangent
+        ``[omega, v]``); zero for an epoch without them.
+    measurement_gradient : ndarray, shape (K, 6)
+        ``J^T r`` with ``r = W (t - mu)`` the whitened residuals there.
+
+    Returns
+    -------
+    list of gtsam.Pose3
+    """
+    count = len(poses)
+    if isinstance(covariances, np.ndarray):
+        known = np.ones(count, dtype=bool)
+        stacked = covariances.reshape(count, 6, 6)
+    else:
+        known = np.array([covariance is not None for covariance in covariances], dtype=bool)
+        stacked = np.array([np.eye(6) if covariance is None else covariance
+                            for covariance in covariances]).reshape(count, 6, 6)
     information = np.linalg.inv(stacked)
     information = 0.5 * (information + np.swapaxes(information, 1, 2))
-    remaining = information - np.swapaxes(jacobians, 1, 2) @ jacobians
+    remaining = information - measurement_information
     remaining = 0.5 * (remaining + np.swapaxes(remaining, 1, 2))
-    held = (known & np.any(jacobians != 0.0, axis=(1, 2))
+    held = (known & np.any(measurement_information != 0.0, axis=(1, 2))
             & (np.linalg.eigvalsh(remaining)[:, 0]
                > MIN_REMAINING_INFORMATION * np.linalg.eigvalsh(information)[:, -1]))
     steps = np.zeros((count, 6))
     if held.any():
-        gradient = np.einsum("bni,bn->bi", jacobians[held], residuals[held])
-        steps[held] = -np.linalg.solve(remaining[held], gradient[..., None])[..., 0]
-    moved = [pose.retract(step) if keep else pose
-             for pose, step, keep in zip(poses, steps, held, strict=True)]
-    return moved
+        steps[held] = -np.linalg.solve(remaining[held],
+                                       measurement_gradient[held][..., None])[..., 0]
+    return [pose.retract(step) if keep else pose
+            for pose, step, keep in zip(poses, steps, held, strict=True)]

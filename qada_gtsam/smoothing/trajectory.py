@@ -93,6 +93,9 @@ class TrajectoryEstimate:
     parameter_sensitivities : ndarray, shape (K, 6, E), optional
         With ``consider``: ``S = d(pose) / d(theta)`` of every pose for the uncertain
         parameters (:mod:`~qada_gtsam.assessment.consider`).
+    held_out_poses : list of gtsam.Pose3, optional
+        When asked of the batched smoother: each pose without its own epoch's measurement
+        (:mod:`~qada_gtsam.smoothing.leave_one_out`), from the marginals' linearization.
     """
 
     stamps_ns: NDArray[np.int64]
@@ -112,6 +115,7 @@ class TrajectoryEstimate:
     conditional_pose_covariances: list[NDArray[np.float64] | None] | None = None
     parameter_sensitivities: NDArray[np.float64] | None = None
     dark_rule_dropped: int = 0
+    held_out_poses: list[gtsam.Pose3] | None = None
 
 
 #: Solves of :func:`smooth_trajectory` on normalized differences with ``Sigma`` weights: the
@@ -178,7 +182,7 @@ def smooth_trajectory(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.
                 and Robust(options.get("robust", Robust.NONE)) is Robust.NONE)
     # the solves before the last give the reference: their own covariances (C, no consider)
     before_last = {**options, "consider": None, "conditional_covariances": False,
-                   "pose_covariances": True} if held_out else dict(options)
+                   "pose_covariances": True, "held_out_poses": True} if held_out else dict(options)
     before_last["relative_tolerance"] = reference_tolerance
     result = smooth_once(epochs, stamps_ns, receiver, intrinsics=intrinsics,
                          **(before_last if weighted and reference_solves >= 2 else options))
@@ -193,12 +197,16 @@ def smooth_trajectory(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.
     used, used_weights = absolute, None
     for solve in range(1, reference_solves):
         theta = ParameterSelection.of(result.intrinsics, model).fixed if free else start
-        reference = (leave_one_out_poses(used, used_weights, result.poses,
-                                         result.pose_covariances, receiver, theta)
-                     if held_out else result.poses)
+        if not held_out:
+            reference = result.poses
+        elif result.held_out_poses is not None and (solve > 1 or absolute is epochs):
+            reference = result.held_out_poses  # the batched solve's, on the epochs it used
+        else:
+            reference = leave_one_out_poses(used, used_weights, result.poses,
+                                            result.pose_covariances, receiver, theta)
         # what the held-out reference needed, released before the next solve (an hour's
         # covariances and selected epochs are 70 and 150 MB)
-        result = replace(result, pose_covariances=None)
+        result = replace(result, pose_covariances=None, held_out_poses=None)
         used = used_weights = None
         used, used_weights, dropped = at_reference(absolute, stamps_ns, reference, theta,
                                                    receiver.aperture_radius,
@@ -220,7 +228,7 @@ def smooth_once(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64]
                       weighting: Weighting | str = Weighting.SIGMA,
                       robust: Robust | str = Robust.NONE, intrinsics_mode: str = "fixed",
                       max_iterations: int = 50, pose_covariances: bool = False,
-                      relative_tolerance: float = 1e-12,
+                      relative_tolerance: float = 1e-12, held_out_poses: bool = False,
                       measurement: Measurement | str = Measurement.NORMDIFF,
                       rss: RssSettings | None = None,
                       led_map: LedMap | None = None,
@@ -253,6 +261,9 @@ def smooth_once(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64]
     relative_tolerance : float
         Levenberg-Marquardt stops when a step decreases the cost by less than this fraction
         (:func:`~qada_gtsam.graphs.solver.levenberg_marquardt`).
+    held_out_poses : bool
+        With ``pose_covariances``, the batched smoother also returns each pose without its own
+        epoch's measurement (:attr:`TrajectoryEstimate.held_out_poses`; the graph does not).
     pose_covariances : bool
         Also return every pose's marginal covariance (6x6, GTSAM's tangent ``[omega, v]``).
     measurement : {"normdiff", "rss"}
@@ -352,7 +363,8 @@ def smooth_once(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64]
     if use_batch and solver != "graph":
         batched = _smooth_batched(epochs, stamps, receiver, k, prior, Weighting(weighting),
                                   initial_poses, max_iterations, pose_covariances,
-                                  relative_tolerance, measured, weights_mu, initial_velocities)
+                                  relative_tolerance, measured, weights_mu, initial_velocities,
+                                  held_out_poses)
         if consider is None or not pose_covariances:
             return batched
         from qada_gtsam.smoothing.batch_smoother import BatchProblem, parameter_sensitivities
@@ -459,8 +471,8 @@ def _smooth_batched(epochs: list[EpochObservation], stamps: NDArray[np.int64],
                     max_iterations: int, pose_covariances: bool,
                     relative_tolerance: float, measured: NDArray[np.bool_],
                     weights_mu: Sequence[NDArray[np.float64] | None] | None = None,
-                    initial_velocities: NDArray[np.float64] | None = None
-                    ) -> TrajectoryEstimate:
+                    initial_velocities: NDArray[np.float64] | None = None,
+                    held_out: bool = False) -> TrajectoryEstimate:
     from qada_gtsam.smoothing.batch_smoother import BatchProblem, batch_start, solve_batched
 
     intrinsics = Intrinsics.from_vector(k)
@@ -470,12 +482,13 @@ def _smooth_batched(epochs: list[EpochObservation], stamps: NDArray[np.int64],
                                           weights_mu), starts,
                              max_iterations=max_iterations, covariances=pose_covariances,
                              relative_tolerance=relative_tolerance,
-                             velocities=initial_velocities)
+                             velocities=initial_velocities, held_out=held_out)
     return TrajectoryEstimate(stamps, solution.poses, measured, solution.iterations,
                               solution.final_cost, solution.converged, solution.reason,
                               intrinsics, velocities=solution.velocities,
                               pose_covariances=None if solution.pose_covariances is None
-                              else list(solution.pose_covariances))  # views of one array
+                              else list(solution.pose_covariances),  # views of one array
+                              held_out_poses=solution.held_out_poses)
 
 
 #: Standard deviation (m) of the weak prior that keeps the marginal of an unobservable intrinsic
