@@ -43,18 +43,30 @@ def write_tum(path: str | Path, track: PoseTrack, *,
             raise FileExistsError(f"{target} exists; choose another output or pass --force")
     quaternions = Rotation.from_matrix(track.world_R_rx).as_quat()  # x, y, z, w
     stamps = _stamps_text(track.stamps_ns)
-    values = np.column_stack([track.world_t_rx, quaternions]).tolist()
-    lines = [_TUM_HEADER]  # one format per line (as _tum_line's, without a call per line)
-    lines += [_TUM_FORMAT % (stamp, *row) for stamp, row in zip(stamps, values, strict=True)]
-    path.write_text("\n".join(lines) + "\n")
+    values = np.column_stack([track.world_t_rx, quaternions])
+    with path.open("w") as handle:  # a chunk of lines at a time (an hour's text is 85 MB)
+        handle.write(_TUM_HEADER + "\n")
+        for rows in _write_chunks(len(stamps)):
+            handle.writelines(_TUM_FORMAT % (stamp, *row) + "\n" for stamp, row in
+                              zip(stamps[rows], values[rows].tolist(), strict=True))
     if covariances is not None:
-        upper = np.array([np.full(21, np.nan) if covariance is None
-                          else np.asarray(covariance)[_UPPER] for covariance in covariances])
-        rows = [_COVARIANCE_HEADER]
-        rows += [_COVARIANCE_FORMAT % (stamp, *row)
-                 for stamp, row in zip(stamps, upper.reshape(-1, 21).tolist(), strict=True)]
-        covariance_path(path).write_text("\n".join(rows) + "\n")
+        with covariance_path(path).open("w") as handle:
+            handle.write(_COVARIANCE_HEADER + "\n")
+            for rows in _write_chunks(len(stamps)):
+                upper = np.array([np.full(21, np.nan) if covariance is None
+                                  else np.asarray(covariance)[_UPPER]
+                                  for covariance in covariances[rows]]).reshape(-1, 21)
+                handle.writelines(_COVARIANCE_FORMAT % (stamp, *row) + "\n" for stamp, row in
+                                  zip(stamps[rows], upper.tolist(), strict=True))
     return targets
+
+
+#: Poses whose lines :func:`write_tum` formats at once.
+WRITE_CHUNK_LINES = 16384
+
+
+def _write_chunks(count: int) -> list[slice]:
+    return [slice(start, start + WRITE_CHUNK_LINES) for start in range(0, count, WRITE_CHUNK_LINES)]
 
 
 _TUM_HEADER = "# t x y z qx qy qz qw (s, m; world_T_rx)"

@@ -184,12 +184,17 @@ class BatchProblem:
         total += self.speed_information * float(np.sum(state.velocities[0] ** 2))
         return 0.5 * total
 
-    def linearize(self, state: BatchState, on_chunk=None, on_blocks=None) -> BatchSystem:
+    def own_terms(self, state: BatchState, rows: slice
+                  ) -> tuple[NDArray[np.float64], NDArray[np.float64], float]:
+        """The QADA factors' terms of the epochs ``rows`` at ``state``: ``J^T J`` (B, 6, 6) and
+        ``J^T e`` (B, 6) for the poses, and ``|e|^2``."""
+        error, d_pose, _ = self._measurements(state, rows, True)
+        return _own_terms(error, d_pose)
+
+    def linearize(self, state: BatchState, on_chunk=None) -> BatchSystem:
         """The normal equations at ``state``; ``on_chunk(rows, error, d_pose, d_k)`` sees each
         chunk's whitened measurement residuals (B, N, 2) and their Jacobians for the poses
-        (B, N, 2, 6) and the model vector (B, N, 2, P), ``on_blocks(rows, information,
-        gradient)`` the epochs' own measurement terms ``J^T J`` (B, 6, 6) and ``J^T e``
-        (B, 6)."""
+        (B, N, 2, 6) and the model vector (B, N, 2, P)."""
         system = BatchSystem(self.count, BLOCK)
         gradient = system.gradient
         total = 0.0
@@ -198,15 +203,10 @@ class BatchProblem:
             error, d_pose, d_k = self._measurements(state, rows, True)
             if on_chunk is not None:
                 on_chunk(rows, error, d_pose, d_k)
-            flat_j = d_pose.reshape(d_pose.shape[0], -1, 6)
-            flat_e = error.reshape(error.shape[0], -1)
-            flat_t = np.swapaxes(flat_j, 1, 2)
-            information, own_gradient = flat_t @ flat_j, (flat_t @ flat_e[..., None])[..., 0]
-            if on_blocks is not None:
-                on_blocks(rows, information, own_gradient)
+            information, own_gradient, squares = _own_terms(error, d_pose)
             system.add_diagonal_blocks(rows, information)
             gradient[rows, :6] += own_gradient
-            total += float(np.sum(flat_e**2))
+            total += squares
         for rows in self.step_chunks():
             following = slice(rows.start + 1, rows.stop + 1)
             steps, before, after = self._steps(state, rows, True)
@@ -222,6 +222,16 @@ class BatchProblem:
         total += self.speed_information * float(np.sum(state.velocities[0] ** 2))
         system.cost = 0.5 * total
         return system
+
+
+def _own_terms(error: NDArray[np.float64], d_pose: NDArray[np.float64]
+               ) -> tuple[NDArray[np.float64], NDArray[np.float64], float]:
+    """``J^T J`` (B, 6, 6), ``J^T e`` (B, 6) and ``|e|^2`` of whitened residuals (B, N, 2) and
+    their pose Jacobians (B, N, 2, 6)."""
+    flat_j = d_pose.reshape(d_pose.shape[0], -1, 6)
+    flat_e = error.reshape(error.shape[0], -1)
+    flat_t = np.swapaxes(flat_j, 1, 2)
+    return flat_t @ flat_j, (flat_t @ flat_e[..., None])[..., 0], float(np.sum(flat_e**2))
 
 
 @dataclass(frozen=True)
@@ -336,20 +346,14 @@ def solve_batched(problem: BatchProblem, starts: Sequence[gtsam.Pose3], *,
              for rotation, position in zip(state.rotations, state.positions, strict=True)]
     marginals = held = None
     if covariances:
-        own = (np.zeros((len(poses), 6, 6)), np.zeros((len(poses), 6))) if held_out else None
-
-        def keep_own(rows, information, gradient):
-            own[0][rows], own[1][rows] = information, gradient
-
-        system = problem.linearize(state, on_blocks=keep_own if held_out else None)
-        marginals = marginal_blocks(system, keep=6)  # (K, 6, 6), no list
-        system = None
-        if held_out:  # the deletion's r = W (t - mu) is -e
-            held = [pose for start in range(0, len(poses), CHUNK_EPOCHS)
-                    for pose in held_out_poses(poses[start:start + CHUNK_EPOCHS],
-                                               marginals[start:start + CHUNK_EPOCHS],
-                                               own[0][start:start + CHUNK_EPOCHS],
-                                               -own[1][start:start + CHUNK_EPOCHS])]
+        marginals = marginal_blocks(problem.linearize(state), keep=6)  # (K, 6, 6), no list
+    if held_out and marginals is not None:  # each chunk's own terms after the band is gone
+        held = []
+        for start in range(0, len(poses), CHUNK_EPOCHS):
+            rows = slice(start, min(start + CHUNK_EPOCHS, len(poses)))
+            information, gradient, _ = problem.own_terms(state, rows)
+            # the deletion's r = W (t - mu) is -e
+            held += held_out_poses(poses[rows], marginals[rows], information, -gradient)
     return BatchSolution(poses, state.velocities, outcome.iterations, outcome.cost,
                          outcome.converged, outcome.reason, marginals, held)
 
