@@ -103,8 +103,8 @@ def whitened_residuals(world_R_rx: NDArray[np.float64], world_t_rx: NDArray[np.f
                        aperture_radius: float, *, jacobians: bool = False,
                        luminaires=None, robust: Robust = Robust.NONE,
                        robust_threshold: float | None = None,
-                       distance_whiteners: NDArray[np.float64] | None = None
-                       ) -> tuple[NDArray[np.float64], ...]:
+                       distance_whiteners: NDArray[np.float64] | None = None,
+                       model_jacobian: bool = True) -> tuple[NDArray[np.float64], ...]:
     """The factors' whitened residuals ``W_j (mu_j - t_j)`` of one epoch or a batch of them.
 
     Poses (..., 3, 3) and (..., 3); LEDs (..., N, 3); observations ``t`` (..., N, 2) and
@@ -117,7 +117,8 @@ def whitened_residuals(world_R_rx: NDArray[np.float64], world_t_rx: NDArray[np.f
     -------
     error : ndarray, shape (..., N, 2)
     d_pose, d_k : ndarray, shape (..., N, 2, 6) and (..., N, 2, P)
-        With ``jacobians`` (right perturbations ``[omega, v]``; the model vector).
+        With ``jacobians`` (right perturbations ``[omega, v]``; the model vector, ``None``
+        without ``model_jacobian``: a smoother of fixed intrinsics).
     difference : ndarray, shape (..., N, 2)
         ``mu - t``.
     behind : ndarray of bool, shape (..., N)
@@ -131,9 +132,10 @@ def whitened_residuals(world_R_rx: NDArray[np.float64], world_t_rx: NDArray[np.f
     if not jacobians:
         return rooted.error, None, None, difference, behind
     d_pose = rooted.chain @ prediction.d_mu_d_pose
-    d_k = rooted.chain @ prediction.d_mu_d_intrinsics
+    d_k = rooted.chain @ prediction.d_mu_d_intrinsics if model_jacobian else None
     d_pose[behind] = 0.0  # also where the model's Jacobian is not finite (z = 0)
-    d_k[behind] = 0.0
+    if d_k is not None:
+        d_k[behind] = 0.0
     return rooted.error, d_pose, d_k, difference, behind
 
 

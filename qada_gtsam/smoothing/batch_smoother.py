@@ -60,19 +60,21 @@ BLOCK = 9
 
 def padded_residuals(padded: PaddedEpochs, rows: slice, world_R_rx: NDArray[np.float64],
                      world_t_rx: NDArray[np.float64], led_positions: NDArray[np.float64],
-                     k: NDArray[np.float64], aperture_radius: float, jacobians: bool):
+                     k: NDArray[np.float64], aperture_radius: float, jacobians: bool,
+                     model_jacobian: bool = True):
     """The QADA factors' whitened residuals of the padded epochs ``rows`` at the receiver poses
     given (B, 3, 3) and (B, 3) m, with the LEDs at ``led_positions`` (B, N, 3): (B, N, 2), and
     with ``jacobians`` their derivatives for the poses (B, N, 2, 6) and the model vector
-    (B, N, 2, P); padding gives zeros (an LED behind the receiver, the factors' constant
-    residual)."""
+    (B, N, 2, P; ``None`` without ``model_jacobian``); padding gives zeros (an LED behind the
+    receiver, the factors' constant residual)."""
     error, d_pose, d_k, _, _ = whitened_residuals(
         world_R_rx, world_t_rx, led_positions, padded.t[rows], padded.whiteners[rows], k,
-        aperture_radius, jacobians=jacobians)
+        aperture_radius, jacobians=jacobians, model_jacobian=model_jacobian)
     mask = padded.mask[rows]
     error[~mask] = 0.0
     if d_pose is not None:
         d_pose[~mask] = 0.0
+    if d_k is not None:
         d_k[~mask] = 0.0
     return error, d_pose, d_k
 
@@ -141,10 +143,11 @@ class BatchProblem:
         """The receiver's model vector (fixed here; a self-calibrating survey estimates it)."""
         return self.k
 
-    def _measurements(self, state: BatchState, rows: slice, jacobians: bool):
+    def _measurements(self, state: BatchState, rows: slice, jacobians: bool,
+                      model_jacobian: bool = True):
         return padded_residuals(self.padded, rows, state.rotations[rows], state.positions[rows],
                                 self.led_positions(state, rows), self.model_vector(state),
-                                self.aperture_radius, jacobians)
+                                self.aperture_radius, jacobians, model_jacobian)
 
     def _steps(self, state: BatchState, rows: slice, jacobians: bool):
         """The motion prior's whitened errors of the steps ``rows`` (from epoch i to i + 1),
@@ -188,7 +191,7 @@ class BatchProblem:
                   ) -> tuple[NDArray[np.float64], NDArray[np.float64], float]:
         """The QADA factors' terms of the epochs ``rows`` at ``state``: ``J^T J`` (B, 6, 6) and
         ``J^T e`` (B, 6) for the poses, and ``|e|^2``."""
-        error, d_pose, _ = self._measurements(state, rows, True)
+        error, d_pose, _ = self._measurements(state, rows, True, model_jacobian=False)
         return _own_terms(error, d_pose)
 
     def linearize(self, state: BatchState, on_chunk=None) -> BatchSystem:
@@ -200,7 +203,9 @@ class BatchProblem:
         total = 0.0
         for start in range(0, self.count, CHUNK_EPOCHS):
             rows = slice(start, min(start + CHUNK_EPOCHS, self.count))
-            error, d_pose, d_k = self._measurements(state, rows, True)
+            # the model's Jacobian only for a caller that sees it (a survey's calibration)
+            error, d_pose, d_k = self._measurements(state, rows, True,
+                                                    model_jacobian=on_chunk is not None)
             if on_chunk is not None:
                 on_chunk(rows, error, d_pose, d_k)
             information, own_gradient, squares = _own_terms(error, d_pose)
