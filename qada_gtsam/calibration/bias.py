@@ -38,7 +38,8 @@ from qada_gtsam.graphs.epoch_factors import INTRINSICS_KEY, EpochFactors
 from qada_gtsam.intrinsics import PARAMETERS_BY_NAME, ParameterSelection, ReceiverModel
 from qada_gtsam.model.measurement import predict_mu
 from qada_gtsam.model.observation import normdiff_covariance
-from qada_gtsam.smoothing.trajectory import TrajectoryEstimate, smooth_trajectory
+from qada_gtsam.smoothing.trajectory import smooth_trajectory
+from qada_gtsam.smoothing.trajectory_estimate import TrajectoryEstimate
 
 #: Seed of the simulated copy (the correction is deterministic for a given log).
 BIAS_SEED = 24

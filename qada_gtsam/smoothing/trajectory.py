@@ -14,7 +14,7 @@ diagnostic (h is poorly observable without orientation change, and the diagnosti
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass, replace
+from dataclasses import replace
 
 import gtsam
 import numpy as np
@@ -23,7 +23,6 @@ from numpy.typing import NDArray
 from qada_gtsam.assessment.consider import ParameterUncertainty, graph_sensitivities, with_consider
 from qada_gtsam.assessment.dark_rule import at_reference
 from qada_gtsam.assessment.observability import (
-    Observability,
     height_distance_trade,
     observability_of,
 )
@@ -38,7 +37,7 @@ from qada_gtsam.factors.motion import (
 )
 from qada_gtsam.factors.normdiff import Robust, Weighting
 from qada_gtsam.graphs.epoch_factors import INTRINSICS_KEY, EpochFactors
-from qada_gtsam.graphs.rss_graph import GainEstimate, Measurement, RssSettings, RssVariables
+from qada_gtsam.graphs.rss_graph import Measurement, RssSettings, RssVariables
 from qada_gtsam.graphs.solver import levenberg_marquardt
 from qada_gtsam.intrinsics import (
     PARAMETER_NAMES,
@@ -51,72 +50,7 @@ from qada_gtsam.per_epoch.estimate import tracking_starts
 from qada_gtsam.per_epoch.noise_level import absolute_epochs
 from qada_gtsam.smoothing.graph_consider import graph_smoother_sensitivities
 from qada_gtsam.smoothing.leave_one_out import leave_one_out_poses
-
-
-@dataclass(frozen=True)
-class TrajectoryEstimate:
-    """Result of :func:`smooth_trajectory`.
-
-    Attributes
-    ----------
-    stamps_ns : ndarray of int64, shape (K,)
-    poses : list of gtsam.Pose3
-        ``world_T_rx`` of every epoch (also those without usable LEDs).
-    measured : ndarray of bool, shape (K,)
-        Epochs with at least one usable LED (a QADA factor).
-    iterations : int
-    final_cost : float
-    converged : bool
-    reason : str
-    intrinsics : Intrinsics
-        The fixed, or the estimated, intrinsics.
-    intrinsics_covariance : ndarray, shape (E, E), optional
-        Marginal covariance of the estimated parameters (``observability.names``; None when
-        fixed).
-    observability : Observability, optional
-        Diagnostic of the estimated intrinsics (None when fixed).
-    velocities : ndarray, shape (K, 3), optional
-        World-frame velocities, m/s (constant-velocity prior only).
-    pose_covariances : list of ndarray (6, 6), optional
-        Marginal covariances of the poses, when asked for (None entries if GTSAM could not
-        compute them).
-    gains : GainEstimate, optional
-        The LED gains (and orders) of an RSS smoother, estimated along the trajectory.
-    conditional_pose_covariances : list of ndarray (6, 6), optional
-        With free intrinsics and when asked: each pose's marginal with the intrinsics held at
-        their estimate, for the fit test's leverage.
-    model : str
-        ``paper`` or ``as-built``: which parameters an intrinsics variable held.
-    dark_rule_dropped : int
-        LED observations the last solve left out as too close to the importer's dark rule at
-        the previous solve (:data:`REFERENCE_SOLVES`).
-    parameter_sensitivities : ndarray, shape (K, 6, E), optional
-        With ``consider``: ``S = d(pose) / d(theta)`` of every pose for the uncertain
-        parameters (:mod:`~qada_gtsam.assessment.consider`).
-    held_out_poses : list of gtsam.Pose3, optional
-        When asked of the batched smoother: each pose without its own epoch's measurement
-        (:mod:`~qada_gtsam.smoothing.leave_one_out`), from the marginals' linearization.
-    """
-
-    stamps_ns: NDArray[np.int64]
-    poses: list[gtsam.Pose3]
-    measured: NDArray[np.bool_]
-    iterations: int
-    final_cost: float
-    converged: bool
-    reason: str
-    intrinsics: Intrinsics
-    intrinsics_covariance: NDArray[np.float64] | None = None
-    observability: Observability | None = None
-    velocities: NDArray[np.float64] | None = None
-    pose_covariances: list[NDArray[np.float64] | None] | None = None
-    gains: GainEstimate | None = None
-    model: str = ReceiverModel.PAPER.value
-    conditional_pose_covariances: list[NDArray[np.float64] | None] | None = None
-    parameter_sensitivities: NDArray[np.float64] | None = None
-    dark_rule_dropped: int = 0
-    held_out_poses: list[gtsam.Pose3] | None = None
-
+from qada_gtsam.smoothing.trajectory_estimate import TrajectoryEstimate
 
 #: Solves of :func:`smooth_trajectory` on normalized differences with ``Sigma`` weights: the
 #: first with every LED the importer kept and the weights at the measured ``t``, each later one
