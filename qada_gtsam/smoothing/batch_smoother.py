@@ -321,22 +321,25 @@ def batch_start(epochs: Sequence[EpochObservation], receiver: ReceiverSpec,
     return [gtsam.Pose3(gtsam.Rot3(estimate.world_R_rx[i]), estimate.world_t_rx[i]) for i in held]
 
 
-def solve_batched(problem: BatchProblem, starts: Sequence[gtsam.Pose3], *,
+def solve_batched(problem: BatchProblem, starts: Sequence[gtsam.Pose3] | BatchState, *,
                   max_iterations: int = 50, relative_tolerance: float = 1e-12,
                   absolute_tolerance: float = 1e-28, step_tolerance: float = 1e-13,
                   covariances: bool = False,
                   velocities: NDArray[np.float64] | None = None,
                   held_out: bool = False) -> BatchSolution:
-    """Levenberg-Marquardt on the batched problem from ``starts`` (and ``velocities``, (K, 3)
-    m/s; default from rest), with the stopping rules of
+    """Levenberg-Marquardt on the batched problem from ``starts`` (poses and ``velocities``,
+    (K, 3) m/s, default from rest; or a whole :class:`BatchState`), with the stopping rules of
     :func:`~qada_gtsam.graphs.solver.levenberg_marquardt`. With ``covariances`` the poses'
     marginals, and with ``held_out`` also each pose without its own epoch's measurement
     (:func:`~qada_gtsam.smoothing.leave_one_out.held_out_poses`), from the terms of the
     marginals' linearization."""
-    state = BatchState(np.array([pose.rotation().matrix() for pose in starts]),
-                   np.array([np.asarray(pose.translation()) for pose in starts]),
-                   np.zeros((len(starts), 3)) if velocities is None
-                   else np.array(velocities, dtype=float).reshape(len(starts), 3))
+    if isinstance(starts, BatchState):
+        state = starts
+    else:
+        state = BatchState(np.array([pose.rotation().matrix() for pose in starts]),
+                           np.array([np.asarray(pose.translation()) for pose in starts]),
+                           np.zeros((len(starts), 3)) if velocities is None
+                           else np.array(velocities, dtype=float).reshape(len(starts), 3))
 
     outcome = damped_loop(state, problem.cost(state), linearize=problem.linearize,
                           solve=BatchSystem.step, consumes_system=True,

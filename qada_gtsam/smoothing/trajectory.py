@@ -48,6 +48,7 @@ from qada_gtsam.intrinsics import (
 )
 from qada_gtsam.per_epoch.estimate import tracking_starts
 from qada_gtsam.per_epoch.noise_level import absolute_epochs
+from qada_gtsam.smoothing.coarse_start import COARSE_START_EPOCHS, coarse_start
 from qada_gtsam.smoothing.graph_consider import graph_smoother_sensitivities
 from qada_gtsam.smoothing.leave_one_out import leave_one_out_poses
 from qada_gtsam.smoothing.trajectory_estimate import TrajectoryEstimate
@@ -410,8 +411,12 @@ def _smooth_batched(epochs: list[EpochObservation], stamps: NDArray[np.int64],
     from qada_gtsam.smoothing.batch_smoother import BatchProblem, batch_start, solve_batched
 
     intrinsics = Intrinsics.from_vector(k)
-    starts = (list(initial_poses) if initial_poses is not None
-              else batch_start(epochs, receiver, intrinsics, stamps))
+    if initial_poses is not None:
+        starts = list(initial_poses)
+    elif len(epochs) >= COARSE_START_EPOCHS:  # the velocities come with the states
+        starts = coarse_start(epochs, stamps, receiver, intrinsics, prior, weighting)
+    else:
+        starts = batch_start(epochs, receiver, intrinsics, stamps)
     solution = solve_batched(BatchProblem(epochs, stamps, receiver, k, prior, weighting,
                                           weights_mu), starts,
                              max_iterations=max_iterations, covariances=pose_covariances,
