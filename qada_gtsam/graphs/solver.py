@@ -79,13 +79,16 @@ def _damped(linear: gtsam.GaussianFactorGraph, diagonal: dict[int, np.ndarray],
 
 @dataclass(frozen=True)
 class LoopOutcome:
-    """Where :func:`damped_loop` stopped: the state, steps taken, cost, and why."""
+    """Where :func:`damped_loop` stopped: the state, steps taken, cost, and why; with
+    ``linearizes_on_evaluate``, the system linearized at that state when the loop has it (else
+    ``None``)."""
 
     state: Any
     iterations: int
     cost: float
     converged: bool
     reason: str
+    system: Any = None
 
 
 def damped_loop(state: Any, cost: float, *, linearize: Callable[[Any], Any],
@@ -94,7 +97,8 @@ def damped_loop(state: Any, cost: float, *, linearize: Callable[[Any], Any],
                 max_iterations: int = 100, relative_tolerance: float = 1e-12,
                 absolute_tolerance: float = 1e-28, step_tolerance: float = 1e-13,
                 initial_damping: float = _LAMBDA_START,
-                consumes_system: bool = False) -> LoopOutcome:
+                consumes_system: bool = False,
+                linearizes_on_evaluate: bool = False) -> LoopOutcome:
     """Levenberg-Marquardt's loop on any problem representation (module docstring's rules).
 
     ``linearize(state)`` gives the system at ``state``; ``solve(system, damping)`` the damped
@@ -103,39 +107,52 @@ def damped_loop(state: Any, cost: float, *, linearize: Callable[[Any], Any],
     its largest tangent component (rad, m). A candidate is accepted when its cost does not
     increase; damping (from ``initial_damping``) then falls tenfold, else rises tenfold up to
     :data:`_LAMBDA_MAX`. With ``consumes_system`` a solve uses the system up (a factorization
-    in place), and every retry with more damping linearizes again.
+    in place), and every retry with more damping linearizes again. With
+    ``linearizes_on_evaluate``, ``evaluate`` gives ``(cost, system)``: the candidate's
+    linearization, which an accepted candidate's next step uses (one linearization per accepted
+    step instead of a linearization and a cost), and which the outcome carries at the end (the
+    marginals' system, no further linearization).
     """
     damping = initial_damping
+    system = None  # the linearization at state, when its evaluation made it
     for iteration in range(1, max_iterations + 1):
         if cost <= absolute_tolerance:
-            return LoopOutcome(state, iteration - 1, cost, True, "cost at zero")
-        system = linearize(state)
+            return LoopOutcome(state, iteration - 1, cost, True, "cost at zero", system)
+        if system is None:
+            system = linearize(state)
         while True:
             step = solve(system, damping)
+            if consumes_system:  # used up: released before the candidate's linearization
+                system = None
+            candidate_system = None
             if step is not None:
                 candidate = retract(state, step)
                 new_cost = evaluate(candidate)
+                if linearizes_on_evaluate:
+                    new_cost, candidate_system = new_cost
                 if np.isfinite(new_cost) and new_cost <= cost:
                     break
+            candidate_system = None
             damping *= 10.0
             if damping > _LAMBDA_MAX:
                 return LoopOutcome(state, iteration, cost, True,
                                    "no step decreases the cost further")
             if consumes_system:
-                system = None
                 system = linearize(state)
-        # released before the next linearization: two systems of an hour-long log at once were
-        # the banded smoothers' peak memory
-        system = None
+        # the consumed system released before the next linearization: two systems of an
+        # hour-long log at once were the banded smoothers' peak memory
+        system = candidate_system
+        candidate_system = None
         decrease = cost - new_cost
         state, cost = candidate, new_cost
         damping = max(damping / 10.0, 1e-12)
         if decrease <= relative_tolerance * max(cost + decrease, 1e-300):
-            return LoopOutcome(state, iteration, cost, True, "relative decrease below tolerance")
+            return LoopOutcome(state, iteration, cost, True, "relative decrease below tolerance",
+                               system)
         if largest_step(step) <= step_tolerance:
-            return LoopOutcome(state, iteration, cost, True, "step below tolerance")
+            return LoopOutcome(state, iteration, cost, True, "step below tolerance", system)
     return LoopOutcome(state, max_iterations, cost, False,
-                       f"no convergence in {max_iterations} iterations")
+                       f"no convergence in {max_iterations} iterations", system)
 
 
 def levenberg_marquardt(graph: gtsam.NonlinearFactorGraph, initial: gtsam.Values, *,

@@ -341,20 +341,29 @@ def solve_batched(problem: BatchProblem, starts: Sequence[gtsam.Pose3] | BatchSt
                            np.zeros((len(starts), 3)) if velocities is None
                            else np.array(velocities, dtype=float).reshape(len(starts), 3))
 
+    def evaluate(candidate: BatchState) -> tuple[float, BatchSystem]:
+        system = problem.linearize(candidate)  # the next step's system, if it is accepted
+        return system.cost, system
+
     outcome = damped_loop(state, problem.cost(state), linearize=problem.linearize,
                           solve=BatchSystem.step, consumes_system=True,
+                          linearizes_on_evaluate=True,
                           retract=lambda current, step: current.retract(step),
-                          evaluate=problem.cost,
+                          evaluate=evaluate,
                           largest_step=lambda step: float(np.max(np.abs(step))),
                           max_iterations=max_iterations, relative_tolerance=relative_tolerance,
                           absolute_tolerance=absolute_tolerance, step_tolerance=step_tolerance,
                           initial_damping=INITIAL_DAMPING)
-    state = outcome.state
+    state, system = outcome.state, outcome.system
+    report = (outcome.iterations, outcome.cost, outcome.converged, outcome.reason)
+    outcome = None
     poses = [gtsam.Pose3(gtsam.Rot3(rotation), position)
              for rotation, position in zip(state.rotations, state.positions, strict=True)]
     marginals = held = None
-    if covariances:
-        marginals = marginal_blocks(problem.linearize(state), keep=6)  # (K, 6, 6), no list
+    if covariances:  # the loop's last linearization is at the solution
+        marginals = marginal_blocks(system if system is not None else problem.linearize(state),
+                                    keep=6)  # (K, 6, 6), no list
+    system = None
     if held_out and marginals is not None:  # each chunk's own terms after the band is gone
         held = []
         for start in range(0, len(poses), CHUNK_EPOCHS):
@@ -362,8 +371,7 @@ def solve_batched(problem: BatchProblem, starts: Sequence[gtsam.Pose3] | BatchSt
             information, gradient, _ = problem.own_terms(state, rows)
             # the deletion's r = W (t - mu) is -e
             held += held_out_poses(poses[rows], marginals[rows], information, -gradient)
-    return BatchSolution(poses, state.velocities, outcome.iterations, outcome.cost,
-                         outcome.converged, outcome.reason, marginals, held)
+    return BatchSolution(poses, state.velocities, *report, marginals, held)
 
 
 def parameter_sensitivities(problem: BatchProblem, poses: Sequence[gtsam.Pose3],

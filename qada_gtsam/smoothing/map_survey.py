@@ -49,6 +49,7 @@ from qada_gtsam.smoothing.banded_algebra import (
     marginal_blocks,
 )
 from qada_gtsam.smoothing.batch_smoother import BLOCK, BatchProblem, BatchState, batch_start
+from qada_gtsam.smoothing.coarse_start import COARSE_START_EPOCHS, coarse_start
 
 #: An LED seen in fewer epochs keeps its surveyed position (and is named in the report).
 MIN_EPOCHS_SEEN = 50
@@ -406,7 +407,8 @@ def survey_map(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64],
         Also estimate the receiver's ``[um, vm, h]`` (free, from ``intrinsics``; the paper's
         model: an as-built receiver's other parameters stay fixed).
     initial : (poses, LED positions (N_map, 3)), optional
-        Where to start (default: the batched per-epoch poses and the surveyed positions).
+        Where to start (default: the batched per-epoch poses, coarse to fine on a long log
+        (:mod:`~qada_gtsam.smoothing.coarse_start`), and the surveyed positions).
 
     Returns
     -------
@@ -447,16 +449,26 @@ def survey_map(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64],
                          "receiver file is as built: calibrate it with qada calibrate")
     problem = SurveyProblem(epochs, stamps_ns, receiver, k, prior, led_rows, free,
                             led_map.positions[free], information, priors, calibrate)
-    starts = batch_start(epochs, receiver, intrinsics) if initial is None else initial[0]
     start_leds = led_map.positions if initial is None else np.asarray(initial[1], dtype=float)
-    state = _SurveyState(np.array([pose.rotation().matrix() for pose in starts]),
-                         np.array([np.asarray(pose.translation()) for pose in starts]),
-                         np.zeros((len(starts), 3)), start_leds[free].copy(), k.copy())
+    if initial is None and len(epochs) >= COARSE_START_EPOCHS:  # with the surveyed map
+        start = coarse_start(epochs, stamps_ns, receiver, intrinsics, prior, Weighting.SIGMA)
+        rotations, positions, velocities = start.rotations, start.positions, start.velocities
+    else:
+        starts = batch_start(epochs, receiver, intrinsics) if initial is None else initial[0]
+        rotations = np.array([pose.rotation().matrix() for pose in starts])
+        positions = np.array([np.asarray(pose.translation()) for pose in starts])
+        velocities = np.zeros((len(starts), 3))
+    state = _SurveyState(rotations, positions, velocities, start_leds[free].copy(), k.copy())
 
-    outcome = arrow_loop(state, problem.cost(state), problem.linearize_survey, problem.cost,
-                         max_iterations=max_iterations)
-    state = outcome.state
-    system = problem.linearize_survey(state)
+    def evaluate(candidate: _SurveyState):
+        system = problem.linearize_survey(candidate)  # the next step's, if it is accepted
+        return system[0].cost, system
+
+    outcome = arrow_loop(state, problem.cost(state), problem.linearize_survey, evaluate,
+                         max_iterations=max_iterations, linearizes_on_evaluate=True)
+    state, system = outcome.state, outcome.system
+    if system is None:
+        system = problem.linearize_survey(state)
     problem = None  # its padded epochs and coupling pattern (0.2 GB of an hour), not needed now
     _, schur = arrow_step(system, 0.0)
     shared_covariance = np.linalg.inv(schur)
