@@ -49,7 +49,6 @@ from qada_gtsam.smoothing.banded_algebra import (
     marginal_blocks,
 )
 from qada_gtsam.smoothing.batch_smoother import BLOCK, BatchProblem, BatchState, batch_start
-from qada_gtsam.smoothing.coarse_start import COARSE_START_EPOCHS, coarse_start
 
 #: An LED seen in fewer epochs keeps its surveyed position (and is named in the report).
 MIN_EPOCHS_SEEN = 50
@@ -407,8 +406,7 @@ def survey_map(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64],
         Also estimate the receiver's ``[um, vm, h]`` (free, from ``intrinsics``; the paper's
         model: an as-built receiver's other parameters stay fixed).
     initial : (poses, LED positions (N_map, 3)), optional
-        Where to start (default: the batched per-epoch poses, coarse to fine on a long log
-        (:mod:`~qada_gtsam.smoothing.coarse_start`), and the surveyed positions).
+        Where to start (default: the batched per-epoch poses and the surveyed positions).
 
     Returns
     -------
@@ -450,15 +448,12 @@ def survey_map(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64],
     problem = SurveyProblem(epochs, stamps_ns, receiver, k, prior, led_rows, free,
                             led_map.positions[free], information, priors, calibrate)
     start_leds = led_map.positions if initial is None else np.asarray(initial[1], dtype=float)
-    if initial is None and len(epochs) >= COARSE_START_EPOCHS:  # with the surveyed map
-        start = coarse_start(epochs, stamps_ns, receiver, intrinsics, prior, Weighting.SIGMA)
-        rotations, positions, velocities = start.rotations, start.positions, start.velocities
-    else:
-        starts = batch_start(epochs, receiver, intrinsics) if initial is None else initial[0]
-        rotations = np.array([pose.rotation().matrix() for pose in starts])
-        positions = np.array([np.asarray(pose.translation()) for pose in starts])
-        velocities = np.zeros((len(starts), 3))
-    state = _SurveyState(rotations, positions, velocities, start_leds[free].copy(), k.copy())
+    # per-epoch starts: from the coarse-to-fine start (the trajectory fitted to the surveyed
+    # map, :mod:`~qada_gtsam.smoothing.coarse_start`) the hour's survey took 13 steps, not 10
+    starts = batch_start(epochs, receiver, intrinsics) if initial is None else initial[0]
+    state = _SurveyState(np.array([pose.rotation().matrix() for pose in starts]),
+                         np.array([np.asarray(pose.translation()) for pose in starts]),
+                         np.zeros((len(starts), 3)), start_leds[free].copy(), k.copy())
 
     def evaluate(candidate: _SurveyState):
         system = problem.linearize_survey(candidate)  # the next step's, if it is accepted
