@@ -194,18 +194,21 @@ class BatchProblem:
         error, d_pose, _ = self._measurements(state, rows, True, model_jacobian=False)
         return _own_terms(error, d_pose)
 
-    def linearize(self, state: BatchState, on_chunk=None) -> BatchSystem:
+    def linearize(self, state: BatchState, on_chunk=None,
+                  model_jacobian: bool | None = None) -> BatchSystem:
         """The normal equations at ``state``; ``on_chunk(rows, error, d_pose, d_k)`` sees each
         chunk's whitened measurement residuals (B, N, 2) and their Jacobians for the poses
-        (B, N, 2, 6) and the model vector (B, N, 2, P)."""
+        (B, N, 2, 6) and the model vector (B, N, 2, P; with ``model_jacobian``, by default when
+        there is an ``on_chunk``, else ``None``)."""
+        if model_jacobian is None:
+            model_jacobian = on_chunk is not None
         system = BatchSystem(self.count, BLOCK)
         gradient = system.gradient
         total = 0.0
         for start in range(0, self.count, CHUNK_EPOCHS):
             rows = slice(start, min(start + CHUNK_EPOCHS, self.count))
-            # the model's Jacobian only for a caller that sees it (a survey's calibration)
-            error, d_pose, d_k = self._measurements(state, rows, True,
-                                                    model_jacobian=on_chunk is not None)
+            # the model's Jacobian only for a caller that uses it (a survey's calibration)
+            error, d_pose, d_k = self._measurements(state, rows, True, model_jacobian)
             if on_chunk is not None:
                 on_chunk(rows, error, d_pose, d_k)
             information, own_gradient, squares = _own_terms(error, d_pose)

@@ -232,27 +232,25 @@ class SurveyProblem(BatchProblem):
         def on_chunk(rows: slice, error, d_pose, d_k):
             nonlocal k_block, k_gradient, observed
             variable = self.variable_of[rows]
-            d_led = d_mu_d_led_positions(d_pose, state.rotations[rows])  # (B, N, 2, 3)
-            free = variable >= 0
-            d_led[~free] = 0.0
-            b_index, n_index = np.nonzero(free)
+            b_index, n_index = np.nonzero(variable >= 0)  # the free LEDs' observations, (O_c,)
             slots = variable[b_index, n_index]
-            pose_led = np.einsum("kri,krj->kij", d_pose[b_index, n_index], d_led[b_index, n_index])
-            data[self.pattern.positions(slice(observed, observed + slots.size))] = pose_led
+            d_obs = d_pose[b_index, n_index]  # (O_c, 2, 6)
+            d_led = d_mu_d_led_positions(d_obs[:, None], state.rotations[rows][b_index])[:, 0]
+            d_led_t = np.swapaxes(d_led, 1, 2)  # (O_c, 3, 2)
+            data[self.pattern.positions(slice(observed, observed + slots.size))] = (
+                np.swapaxes(d_obs, 1, 2) @ d_led)
             observed += slots.size
-            np.add.at(led_blocks, slots,
-                      np.einsum("kri,krj->kij", d_led[b_index, n_index], d_led[b_index, n_index]))
-            np.add.at(led_gradient, slots,
-                      np.einsum("kri,kr->ki", d_led[b_index, n_index], error[b_index, n_index]))
+            led_blocks[...] += _summed_by(slots, d_led_t @ d_led, leds)
+            led_gradient[...] += _summed_by(slots, (d_led_t @ error[b_index, n_index, :, None])
+                                            [..., 0], leds)
             if parameters:
                 d_k = d_k[..., :parameters]
                 coupling_k[rows, :6] += np.einsum("bnri,bnrj->bij", d_pose, d_k)
                 k_block = k_block + np.einsum("bnri,bnrj->ij", d_k, d_k)
                 k_gradient = k_gradient + np.einsum("bnri,bnr->i", d_k, error)
-                np.add.at(cross, slots, np.einsum("kri,krj->kij", d_led[b_index, n_index],
-                                                  d_k[b_index, n_index]))
+                cross[...] += _summed_by(slots, d_led_t @ d_k[b_index, n_index], leds)
 
-        system = BatchProblem.linearize(self, state, on_chunk)
+        system = BatchProblem.linearize(self, state, on_chunk, model_jacobian=self.calibrate)
         if self.position_priors is not None:  # information * |t - target|^2, d t / d v = R
             target, information = self.position_priors
             rotation_t = np.swapaxes(state.rotations, 1, 2)
@@ -269,6 +267,16 @@ class SurveyProblem(BatchProblem):
         coupling = self.pattern.matrix(data, coupling_k)
         return (system, coupling, shared,
                 np.concatenate([led_gradient.reshape(-1), k_gradient]))
+
+
+def _summed_by(slots: NDArray[np.int64], values: NDArray[np.float64],
+               count: int) -> NDArray[np.float64]:
+    """``values`` (O, ...) summed per slot (O,) into (count, ...): ``np.add.at`` without its
+    per-element cost."""
+    flat = values.reshape(values.shape[0], -1)
+    sums = np.stack([np.bincount(slots, weights=flat[:, column], minlength=count)
+                     for column in range(flat.shape[1])], axis=-1)
+    return sums.reshape((count, *values.shape[1:]))
 
 
 @dataclass(frozen=True)
