@@ -218,10 +218,12 @@ def marginal_blocks(system: BatchSystem, keep: int | None = None) -> NDArray[np.
 
 
 #: Columns of the coupling ``B`` solved at once by :func:`arrow_step` and
-#: :func:`arrow_shared_part`: each chunk is two dense (bK, c) arrays, and each solve streams the
-#: factor once. On an hour's survey 16 columns took 0.4 GB more than 4, 4 0.07 GB more than 2;
-#: the survey took 161 s at 4 and 185 s at 2 (the same map).
-ARROW_COLUMNS = 2
+#: :func:`arrow_shared_part`: each chunk is a dense (bK, c) array in Fortran order, solved in
+#: place, and a C-ordered copy for the sparse product, which streams ``B`` once per chunk. On
+#: an hour's survey 16 columns took 0.4 GB more than 4, 4 0.07 GB more than 2; the survey took
+#: 161 s at 4 and 185 s at 2 (the same map), when each chunk was three arrays. Three are an
+#: LED's coordinates.
+ARROW_COLUMNS = 3
 
 
 def _column_chunks(columns: int):
@@ -230,9 +232,19 @@ def _column_chunks(columns: int):
 
 
 def _dense_columns(coupling, columns: slice) -> NDArray[np.float64]:
-    """Columns of ``B`` (dense or sparse) as a dense array (bK, c)."""
+    """Columns of ``B`` (dense or sparse) as a dense array (bK, c) in Fortran order (what
+    LAPACK solves in place)."""
     part = coupling[:, columns]
-    return part.toarray() if scipy.sparse.issparse(part) else np.asarray(part)
+    return (part.toarray(order="F") if scipy.sparse.issparse(part)
+            else np.array(part, dtype=np.float64, order="F"))
+
+
+def _solved_in_place(factor: NDArray[np.float64], right: NDArray[np.float64]
+                     ) -> NDArray[np.float64]:
+    """``A^-1 right`` from the band's upper Cholesky ``factor``, in ``right``'s memory when it
+    is a Fortran-ordered float array."""
+    return scipy.linalg.cho_solve_banded((factor, False), right, overwrite_b=True,
+                                         check_finite=False)
 
 
 def arrow_step(system, damping: float):
@@ -259,7 +271,8 @@ def arrow_step(system, damping: float):
     c[np.diag_indices_from(c)] = diagonal + damping * np.maximum(diagonal, DIAGONAL_FLOOR)
     schur = c.copy()
     for columns in _column_chunks(c.shape[0]):
-        schur[:, columns] -= coupling.T @ solve(_dense_columns(coupling, columns))
+        schur[:, columns] -= coupling.T @ np.ascontiguousarray(
+            _solved_in_place(factor, _dense_columns(coupling, columns)))
     schur = 0.5 * (schur + schur.T)
     try:
         shared_step = (scipy.linalg.solve(schur, -shared_gradient + coupling.T @ y,
@@ -304,8 +317,7 @@ def arrow_shared_part(system, shared_covariance: NDArray[np.float64],
     root = np.linalg.cholesky(shared_covariance)
     outer = np.empty_like(added)  # one buffer for every chunk's product
     for columns in _column_chunks(root.shape[1]):
-        solved = scipy.linalg.cho_solve_banded((factor, False), coupling @ root[:, columns],
-                                               check_finite=False)
+        solved = _solved_in_place(factor, np.asfortranarray(coupling @ root[:, columns]))
         rows = solved.reshape(count, block, -1)[:, :keep]
         added += np.matmul(rows, np.swapaxes(rows, 1, 2), out=outer)
     return added
