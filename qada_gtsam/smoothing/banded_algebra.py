@@ -315,9 +315,16 @@ def arrow_shared_part(system, shared_covariance: NDArray[np.float64],
     if factor is None:
         raise np.linalg.LinAlgError("the normal matrix is not positive definite")
     root = np.linalg.cholesky(shared_covariance)
-    outer = np.empty_like(added)  # one buffer for every chunk's product
+    # column by column into one Fortran-ordered chunk, and each solved column's outer products
+    # added a chunk of epochs at a time: the survey's peak memory was this step's copies
     for columns in _column_chunks(root.shape[1]):
-        solved = _solved_in_place(factor, np.asfortranarray(coupling @ root[:, columns]))
-        rows = solved.reshape(count, block, -1)[:, :keep]
-        added += np.matmul(rows, np.swapaxes(rows, 1, 2), out=outer)
+        right = np.empty((count * block, columns.stop - columns.start), order="F")
+        for index, column in enumerate(range(columns.start, columns.stop)):
+            right[:, index] = coupling @ root[:, column]
+        solved = _solved_in_place(factor, right)
+        for index in range(solved.shape[1]):
+            rows = solved[:, index].reshape(count, block)[:, :keep]
+            for start in range(0, count, CHUNK_EPOCHS):
+                part = rows[start:start + CHUNK_EPOCHS]
+                added[start:start + CHUNK_EPOCHS] += part[:, :, None] * part[:, None, :]
     return added

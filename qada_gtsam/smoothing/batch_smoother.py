@@ -290,17 +290,19 @@ def _agrees_with_a_neighbour(estimate, usable: NDArray[np.bool_],
 
 
 def _chunked_estimates(epochs: Sequence[EpochObservation], receiver: ReceiverSpec,
-                       intrinsics: Intrinsics) -> BatchedPoses:
-    """The batched per-epoch estimates with covariances, :data:`CHUNK_EPOCHS` epochs at a time
-    (the epochs are independent; at once, the batch's arrays took 9 KB per epoch of an hour)."""
+                       intrinsics: Intrinsics, covariances: bool = True) -> BatchedPoses:
+    """The batched per-epoch estimates (with covariances), :data:`CHUNK_EPOCHS` epochs at a
+    time (the epochs are independent; at once, the batch's arrays took 9 KB per epoch of an
+    hour)."""
     parts = [estimate_poses_batched(epochs[start:start + CHUNK_EPOCHS], receiver,
-                                    intrinsics=intrinsics, covariances=True)
+                                    intrinsics=intrinsics, covariances=covariances)
              for start in range(0, len(epochs), CHUNK_EPOCHS)]
     return BatchedPoses(np.concatenate([part.world_R_rx for part in parts]),
                         np.concatenate([part.world_t_rx for part in parts]),
                         np.concatenate([part.ok for part in parts]),
                         max(part.iterations for part in parts),
-                        covariances=np.concatenate([part.covariances for part in parts]))
+                        covariances=np.concatenate([part.covariances for part in parts])
+                        if covariances else None)
 
 
 def batch_start(epochs: Sequence[EpochObservation], receiver: ReceiverSpec,
@@ -311,7 +313,8 @@ def batch_start(epochs: Sequence[EpochObservation], receiver: ReceiverSpec,
     form, whose fewer-LED epochs are ambiguous) that agrees with an adjacent epoch's
     (:func:`_agrees_with_a_neighbour`; with ``stamps_ns``), held from the nearest earlier (or
     later) one."""
-    estimate = _chunked_estimates(epochs, receiver, intrinsics)
+    # the covariances serve the agreement test only
+    estimate = _chunked_estimates(epochs, receiver, intrinsics, covariances=stamps_ns is not None)
     usable = estimate.ok & (epoch_sizes(epochs) > MIN_LEDS_FOR_POSE)
     if stamps_ns is not None:
         usable &= _agrees_with_a_neighbour(estimate, usable, np.asarray(stamps_ns))

@@ -52,6 +52,12 @@ from qada_gtsam.smoothing.batch_smoother import BLOCK, BatchProblem, BatchState,
 
 #: An LED seen in fewer epochs keeps its surveyed position (and is named in the report).
 MIN_EPOCHS_SEEN = 50
+#: Levenberg-Marquardt stops when a step decreases the cost by less than this fraction. The
+#: survey's last steps shrink slowly along the directions its priors hold: on an hour-long
+#: office log the three before the last decreased the cost (8.0e5) by 7e-4, 6e-6 and 1e-6; this
+#: tolerance stops one step earlier than the smoothers' 1e-12, the map within 5.5e-7 m (2e-4 of
+#: the LEDs' std) of its; on a 60 s log the same map to 4e-16 m.
+SURVEY_RELATIVE_TOLERANCE = 1e-10
 
 
 @dataclass
@@ -387,6 +393,7 @@ def survey_map(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64],
                prior: ConstantVelocityPrior | None = None, position_std: float | None = None,
                ground_truth: tuple[NDArray[np.float64], float] | None = None,
                min_epochs_seen: int = MIN_EPOCHS_SEEN, max_iterations: int = 50,
+               relative_tolerance: float = SURVEY_RELATIVE_TOLERANCE,
                covariances: bool = True, calibrate: bool = False,
                initial: tuple[Sequence[gtsam.Pose3], NDArray[np.float64]] | None = None
                ) -> SurveyResult:
@@ -408,6 +415,8 @@ def survey_map(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64],
         Position priors on every epoch's pose (m; NaN rows: none), e.g. motion capture.
     min_epochs_seen : int
     max_iterations : int
+    relative_tolerance : float
+        Levenberg-Marquardt's (:data:`SURVEY_RELATIVE_TOLERANCE`).
     covariances : bool
         Also the poses' marginals.
     calibrate : bool
@@ -468,7 +477,8 @@ def survey_map(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64],
         return system[0].cost, system
 
     outcome = arrow_loop(state, problem.cost(state), problem.linearize_survey, evaluate,
-                         max_iterations=max_iterations, linearizes_on_evaluate=True)
+                         max_iterations=max_iterations, relative_tolerance=relative_tolerance,
+                         linearizes_on_evaluate=True)
     state, system = outcome.state, outcome.system
     if system is None:
         system = problem.linearize_survey(state)
