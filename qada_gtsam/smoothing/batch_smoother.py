@@ -290,12 +290,14 @@ def _agrees_with_a_neighbour(estimate, usable: NDArray[np.bool_],
 
 
 def _chunked_estimates(epochs: Sequence[EpochObservation], receiver: ReceiverSpec,
-                       intrinsics: Intrinsics, covariances: bool = True) -> BatchedPoses:
+                       intrinsics: Intrinsics, covariances: bool = True,
+                       relative_tolerance: float = 1e-10) -> BatchedPoses:
     """The batched per-epoch estimates (with covariances), :data:`CHUNK_EPOCHS` epochs at a
     time (the epochs are independent; at once, the batch's arrays took 9 KB per epoch of an
     hour)."""
     parts = [estimate_poses_batched(epochs[start:start + CHUNK_EPOCHS], receiver,
-                                    intrinsics=intrinsics, covariances=covariances)
+                                    intrinsics=intrinsics, covariances=covariances,
+                                    relative_tolerance=relative_tolerance)
              for start in range(0, len(epochs), CHUNK_EPOCHS)]
     return BatchedPoses(np.concatenate([part.world_R_rx for part in parts]),
                         np.concatenate([part.world_t_rx for part in parts]),
@@ -307,14 +309,17 @@ def _chunked_estimates(epochs: Sequence[EpochObservation], receiver: ReceiverSpe
 
 def batch_start(epochs: Sequence[EpochObservation], receiver: ReceiverSpec,
                 intrinsics: Intrinsics,
-                stamps_ns: NDArray[np.int64] | None = None) -> list[gtsam.Pose3]:
+                stamps_ns: NDArray[np.int64] | None = None,
+                relative_tolerance: float = 1e-10) -> list[gtsam.Pose3]:
     """Start poses: the batched per-epoch estimate of every epoch with more than
     :data:`~qada_gtsam.per_epoch.result.MIN_LEDS_FOR_POSE` LEDs (as the graph smoother's closed
     form, whose fewer-LED epochs are ambiguous) that agrees with an adjacent epoch's
     (:func:`_agrees_with_a_neighbour`; with ``stamps_ns``), held from the nearest earlier (or
-    later) one."""
+    later) one. ``relative_tolerance`` is the per-epoch solves'
+    (:func:`~qada_gtsam.per_epoch.batched_pose.estimate_poses_batched`)."""
     # the covariances serve the agreement test only
-    estimate = _chunked_estimates(epochs, receiver, intrinsics, covariances=stamps_ns is not None)
+    estimate = _chunked_estimates(epochs, receiver, intrinsics, covariances=stamps_ns is not None,
+                                  relative_tolerance=relative_tolerance)
     usable = estimate.ok & (epoch_sizes(epochs) > MIN_LEDS_FOR_POSE)
     if stamps_ns is not None:
         usable &= _agrees_with_a_neighbour(estimate, usable, np.asarray(stamps_ns))

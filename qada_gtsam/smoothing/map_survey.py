@@ -58,6 +58,9 @@ MIN_EPOCHS_SEEN = 50
 #: tolerance stops one step earlier than the smoothers' 1e-12, the map within 5.5e-7 m (2e-4 of
 #: the LEDs' std) of its; on a 60 s log the same map to 4e-16 m.
 SURVEY_RELATIVE_TOLERANCE = 1e-10
+#: The per-epoch starts' relative tolerance: a start, which the survey's first step moves by
+#: far more than this leaves (the hour's 180 001 starts in 9.0 s instead of 10.5 s at 1e-10).
+START_TOLERANCE = 1e-6
 
 
 @dataclass
@@ -467,7 +470,8 @@ def survey_map(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64],
     start_leds = led_map.positions if initial is None else np.asarray(initial[1], dtype=float)
     # per-epoch starts: from the coarse-to-fine start (the trajectory fitted to the surveyed
     # map, :mod:`~qada_gtsam.smoothing.coarse_start`) the hour's survey took 13 steps, not 10
-    starts = batch_start(epochs, receiver, intrinsics) if initial is None else initial[0]
+    starts = (batch_start(epochs, receiver, intrinsics, relative_tolerance=START_TOLERANCE)
+              if initial is None else initial[0])
     state = _SurveyState(np.array([pose.rotation().matrix() for pose in starts]),
                          np.array([np.asarray(pose.translation()) for pose in starts]),
                          np.zeros((len(starts), 3)), start_leds[free].copy(), k.copy())
