@@ -51,3 +51,24 @@ def test_the_solve_from_the_coarse_start_is_the_solve_from_the_per_epoch_starts(
     assert coarse.final_cost == pytest.approx(fine.final_cost, rel=1e-10)
     for a, b, covariance in zip(coarse.poses, fine.poses, fine.pose_covariances, strict=True):
         assert np.all(np.abs(a.localCoordinates(b)) <= 1e-4 * np.sqrt(np.diag(covariance)))
+
+
+def test_a_log_whose_kept_epochs_have_no_pose_starts_from_every_epoch(monkeypatch):
+    """Every 8th epoch with 3 LEDs (no per-epoch pose) and the rest with theirs: the coarse start
+    has nothing to start from and says so; the smoother then starts from every epoch's."""
+    import qada_gtsam.smoothing.trajectory as trajectory
+    from qada_gtsam.smoothing.coarse_start import COARSE_STRIDE
+    from qada_gtsam.smoothing.trajectory import smooth_once
+
+    office, truth, epochs = simulate(5.0, 4.0, seed=4)
+    receiver, stamps = office.receiver, truth.stamps_ns
+    sparse = [epoch.subset(np.arange(min(len(epoch), 3))) if index % COARSE_STRIDE == 0
+              else epoch for index, epoch in enumerate(epochs)]
+    assert coarse_start(sparse, stamps, receiver, receiver.intrinsics, ConstantVelocityPrior(),
+                        Weighting.SIGMA) is None
+    monkeypatch.setattr(trajectory, "COARSE_START_EPOCHS", 10)
+    result = smooth_once(sparse, stamps, receiver)
+    assert result.converged
+    errors = [np.linalg.norm(np.asarray(pose.translation()) - position)
+              for pose, position in zip(result.poses, truth.world_t_rx, strict=True)]
+    assert np.sqrt(np.mean(np.square(errors))) < 0.02

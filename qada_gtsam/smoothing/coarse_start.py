@@ -43,8 +43,9 @@ COARSE_RELATIVE_TOLERANCE = 1e-6
 
 def coarse_start(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64],
                  receiver: ReceiverSpec, intrinsics: Intrinsics, prior: ConstantVelocityPrior,
-                 weighting: Weighting, stride: int = COARSE_STRIDE) -> BatchState:
-    """Start poses and velocities of every epoch (module docstring).
+                 weighting: Weighting, stride: int = COARSE_STRIDE) -> BatchState | None:
+    """Start poses and velocities of every epoch (module docstring), or ``None`` when no kept
+    epoch has a per-epoch pose (the caller starts from every epoch's instead).
 
     Parameters
     ----------
@@ -59,7 +60,7 @@ def coarse_start(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64
 
     Returns
     -------
-    BatchState
+    BatchState or None
         ``world_T_rx`` (K, 3, 3) and (K, 3) m, and world velocities (K, 3) m/s.
     """
     if stride < 1:
@@ -71,8 +72,11 @@ def coarse_start(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64
               else [epochs[index] for index in kept])
     problem = BatchProblem(coarse, stamps_ns[kept], receiver, intrinsics.model_vector(), prior,
                            weighting)
-    solution = solve_batched(problem, batch_start(coarse, receiver, intrinsics, stamps_ns[kept]),
-                             relative_tolerance=COARSE_RELATIVE_TOLERANCE)
+    try:
+        starts = batch_start(coarse, receiver, intrinsics, stamps_ns[kept])
+    except ValueError:  # no kept epoch has a per-epoch pose: they lie between the kept ones
+        return None
+    solution = solve_batched(problem, starts, relative_tolerance=COARSE_RELATIVE_TOLERANCE)
     rotations = np.array([pose.rotation().matrix() for pose in solution.poses])
     positions = np.array([np.asarray(pose.translation()) for pose in solution.poses])
     return interpolated(stamps_ns, stamps_ns[kept], rotations, positions, solution.velocities)

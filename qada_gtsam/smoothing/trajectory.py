@@ -411,11 +411,12 @@ def _smooth_batched(epochs: list[EpochObservation], stamps: NDArray[np.int64],
     from qada_gtsam.smoothing.batch_smoother import BatchProblem, batch_start, solve_batched
 
     intrinsics = Intrinsics.from_vector(k)
+    starts = None
     if initial_poses is not None:
         starts = list(initial_poses)
     elif len(epochs) >= COARSE_START_EPOCHS:  # the velocities come with the states
         starts = coarse_start(epochs, stamps, receiver, intrinsics, prior, weighting)
-    else:
+    if starts is None:
         starts = batch_start(epochs, receiver, intrinsics, stamps)
     solution = solve_batched(BatchProblem(epochs, stamps, receiver, k, prior, weighting,
                                           weights_mu), starts,
