@@ -223,6 +223,8 @@ _STUDY_COMMANDS = (
      measurements.montecarlo_measurements),
     (bound_app, "pose", "Bounds on the pose along the office path, intrinsics known.",
      pose.bound_pose),
+    (bound_app, "survey", "The Cramer-Rao bound of surveying the LED map from a log.",
+     survey_commands.bound_survey),
     (montecarlo_app, "pose", "Per-epoch pose RMSE on the office path beside its bounds.",
      pose.montecarlo_pose),
     (montecarlo_app, "trajectory", "Every tracking mode on simulated office logs: RMSE, coverage, ms/epoch.",

@@ -112,3 +112,43 @@ def survey(
     print_survey(result, as_json)
     if not as_json:
         console.out(f"wrote {output}")
+
+
+def bound_survey(
+    bag: Annotated[Path, typer.Argument(help="A bag (ROS 1 .bag, ROS 2 folder, .db3 or .mcap).")],
+    leds: LedsOption,
+    receiver: ReceiverOption,
+    position_std: PositionStdOption = None,
+    rss_topic: RssTopicOption = "/qada/rss",
+    as_json: JsonOption = False,
+) -> None:
+    """The Cramer-Rao bound of surveying the map from this log: the LEDs' 3-D RMS error and the
+    trajectory's position RMS an unbiased survey cannot beat (the log's information, the motion
+    prior and the map's survey priors), at the survey's estimate, and the similarity directions
+    of the map the log leaves to the priors."""
+    import numpy as np
+
+    from qada_gtsam.config import load_led_map
+    from qada_gtsam.pipelines.survey import survey_with_bound
+    from qada_gtsam.tools.bags import Topics
+
+    surveyed = load_led_map(leds)
+    covariances = surveyed.survey_covariances(position_std)  # before reading: a std is stated
+    data, (_, spec) = load_log(bag, leds, receiver, Topics(rss=rss_topic, ground_truth=None,
+                                                           imu=None))
+    with console.status("surveying and bounding ..."):
+        result, bound = survey_with_bound(data, spec, surveyed, position_std=position_std)
+    seen = [row for row, led in enumerate(result.leds) if led.epochs_seen > 0]
+    prior_rms = float(np.sqrt(np.mean([np.trace(covariances[row]) for row in seen])))
+    if as_json:
+        print(json.dumps({"bound": bound.to_dict(), "prior_led_rms_m": prior_rms,
+                          "survey": result.to_dict()}, indent=2))
+        return
+    console.out(f"{bag}: the survey's Cramer-Rao bound at its estimate: the {len(bound.led_ids)} "
+                f"seen LEDs' 3-D RMS error {bound.led_rms_m * 1e3:.2f} mm (their survey's "
+                f"{prior_rms * 1e3:.2f} mm), the trajectory's position RMS "
+                f"{bound.position_rms_m * 1e3:.2f} mm")
+    held = [mode for mode in bound.gauge if mode.held_by_priors]
+    if held:
+        console.out("left to the priors (posterior std at the prior's): " + ", ".join(
+            f"{mode.name} {mode.posterior_std * 1e3:.2f} mm" for mode in held))

@@ -9,6 +9,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from qada_gtsam.assessment.fit_test import FitTest, residual_fit
+from qada_gtsam.bounds.survey_bound import SurveyBound, survey_bound
 from qada_gtsam.config import LedMap, ReceiverSpec
 from qada_gtsam.epoch_table import concatenated
 from qada_gtsam.pipelines.common import with_log_noise_level
@@ -69,6 +70,20 @@ def survey_logs(logs: Sequence[LogEpochs], receiver: ReceiverSpec, led_map: LedM
     return survey_map(epochs, np.concatenate(stamps), receiver, led_map,
                       position_std=position_std, ground_truth=ground_truth,
                       min_epochs_seen=min_epochs_seen, calibrate=calibrate)
+
+
+def survey_with_bound(data: LogEpochs, receiver: ReceiverSpec, led_map: LedMap, *,
+                      position_std: float | None = None) -> tuple[SurveyResult, SurveyBound]:
+    """``qada bound survey``: the survey of one log and its Cramer-Rao bound
+    (:func:`~qada_gtsam.bounds.survey_bound.survey_bound`) at the survey's estimate (its
+    trajectory and refined positions, with the map's survey priors)."""
+    result = survey_logs([data], receiver, led_map, position_std=position_std)
+    stated = led_map.with_positions(result.led_map.positions,
+                                    led_map.survey_covariances(position_std))
+    bound = survey_bound(data.epochs, data.stamps_ns, receiver, stated,
+                         np.array([pose.rotation().matrix() for pose in result.poses]),
+                         np.array([np.asarray(pose.translation()) for pose in result.poses]))
+    return result, bound
 
 
 def refined_map_document(result: SurveyResult, surveyed: LedMap) -> dict:

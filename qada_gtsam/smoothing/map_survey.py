@@ -65,20 +65,20 @@ START_TOLERANCE = 1e-6
 
 
 @dataclass
-class _SurveyState(BatchState):
+class SurveyState(BatchState):
     """The trajectory, the LEDs' world positions (M, 3), m, and the receiver's model vector
     ``k`` (estimated with ``--calibrate``)."""
 
     leds: NDArray[np.float64] = field(default_factory=lambda: np.zeros((0, 3)))
     k: NDArray[np.float64] = field(default_factory=lambda: np.zeros(3))
 
-    def retract(self, step) -> _SurveyState:
+    def retract(self, step) -> SurveyState:
         """``step`` = (pose step (K, 9), shared step (3M [+ 3],))."""
         pose_step, shared_step = step
         moved = BatchState.retract(self, pose_step)
         count = self.leds.size
         k = self.k + shared_step[count:] if shared_step.size > count else self.k
-        return _SurveyState(moved.rotations, moved.positions, moved.velocities,
+        return SurveyState(moved.rotations, moved.positions, moved.velocities,
                             self.leds + shared_step[:count].reshape(-1, 3), k)
 
 
@@ -181,7 +181,8 @@ class SurveyProblem(BatchProblem):
     ``free`` the map rows refined, with their prior information ``(M, 3, 3)`` around
     ``surveyed``; ``position_priors`` optional ``(world_t_rx (K, 3), information (K,))`` per
     epoch (0 information: no prior); ``calibrate`` makes the model vector ``[um, vm, h]`` a
-    variable too (free: no prior).
+    variable too (free: no prior); ``weights_mu`` is where ``Sigma`` is evaluated (default: at
+    the measured ``t``; a bound evaluates it at the predicted ``mu``).
     """
 
     def __init__(self, epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64],
@@ -189,8 +190,8 @@ class SurveyProblem(BatchProblem):
                  led_rows: NDArray[np.int64], free: NDArray[np.int64],
                  surveyed: NDArray[np.float64], prior_information: NDArray[np.float64],
                  position_priors: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None,
-                 calibrate: bool = False) -> None:
-        super().__init__(epochs, stamps_ns, receiver, k, prior, Weighting.SIGMA)
+                 calibrate: bool = False, weights_mu=None) -> None:
+        super().__init__(epochs, stamps_ns, receiver, k, prior, Weighting.SIGMA, weights_mu)
         self.calibrate = calibrate
         variable = np.full(int(led_rows.max(initial=-1)) + 2, -1, dtype=np.int64)
         variable[free] = np.arange(free.size)
@@ -200,17 +201,17 @@ class SurveyProblem(BatchProblem):
         self.prior_information = prior_information
         self.position_priors = position_priors
 
-    def model_vector(self, state: _SurveyState) -> NDArray[np.float64]:
+    def model_vector(self, state: SurveyState) -> NDArray[np.float64]:
         return state.k if self.calibrate else self.k
 
-    def led_positions(self, state: _SurveyState, rows: slice) -> NDArray[np.float64]:
+    def led_positions(self, state: SurveyState, rows: slice) -> NDArray[np.float64]:
         positions = self.padded.led_positions[rows].copy()
         variable = self.variable_of[rows]
         free = variable >= 0
         positions[free] = state.leds[variable[free]]
         return positions
 
-    def _prior_terms(self, state: _SurveyState):
+    def _prior_terms(self, state: SurveyState):
         """LED priors: whitened residuals (M, 3) via the information's Cholesky; pose priors."""
         offset = state.leds - self.surveyed
         led_cost = float(np.einsum("mi,mij,mj->", offset, self.prior_information, offset))
@@ -220,10 +221,10 @@ class SurveyProblem(BatchProblem):
             pose_cost = float(np.sum(information * np.sum((state.positions - target) ** 2, axis=1)))
         return led_cost + pose_cost
 
-    def cost(self, state: _SurveyState) -> float:
+    def cost(self, state: SurveyState) -> float:
         return BatchProblem.cost(self, state) + 0.5 * self._prior_terms(state)
 
-    def linearize_survey(self, state: _SurveyState):
+    def linearize_survey(self, state: SurveyState):
         """The arrow system: the epochs' :class:`BatchSystem` (priors included), their coupling
         ``B`` (9K, S) to the shared variables (the LEDs' 3M coordinates, then with ``calibrate``
         the model vector's 3) as a sparse matrix (each epoch's rows hold only the LEDs it saw),
@@ -279,7 +280,7 @@ class SurveyProblem(BatchProblem):
                 np.concatenate([led_gradient.reshape(-1), k_gradient]))
 
 
-def _gauge_modes(centred: NDArray[np.float64], posterior: NDArray[np.float64],
+def gauge_modes(centred: NDArray[np.float64], posterior: NDArray[np.float64],
                  prior: NDArray[np.float64]) -> list[GaugeMode]:
     """Posterior and prior std along the seven similarity directions of LEDs ``centred``
     (M, 3, about their centroid), normalized to an RMS displacement of 1 m per LED."""
@@ -304,6 +305,70 @@ def _gauge_modes(centred: NDArray[np.float64], posterior: NDArray[np.float64],
         result.append(GaugeMode(name, float(np.sqrt(g @ posterior @ g) / count),
                                 float(np.sqrt(g @ prior @ g) / count)))
     return result
+
+
+@dataclass(frozen=True)
+class SurveySetup:
+    """A log's survey problem (:func:`survey_setup`): the epochs at their absolute noise level,
+    the problem, the map rows that are variables (``free``, every LED seen), the epochs each map
+    row was seen in, and the map's survey covariances (N_map, 3, 3)."""
+
+    epochs: Sequence[EpochObservation]
+    problem: SurveyProblem
+    free: NDArray[np.int64]
+    seen: NDArray[np.int64]
+    survey_covariances: NDArray[np.float64]
+
+
+def survey_setup(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64],
+                 receiver: ReceiverSpec, led_map: LedMap, k: NDArray[np.float64],
+                 prior: ConstantVelocityPrior, position_std: float | None = None,
+                 ground_truth: tuple[NDArray[np.float64], float] | None = None,
+                 calibrate: bool = False, weights_mu=None) -> SurveySetup:
+    """The survey problem of :func:`survey_map` (its parameters), with ``Sigma`` evaluated at
+    ``weights_mu`` where given (per epoch, :func:`~qada_gtsam.per_epoch.padding.pad_epochs`)."""
+    survey_covariances = led_map.survey_covariances(position_std)
+    epochs = absolute_epochs(epochs, receiver, k)
+    sizes = led_counts(epochs)
+    width = max(1, int(sizes.max(initial=0)))
+    led_rows = np.full((len(epochs), width), -1, dtype=np.int64)
+    mask = np.arange(width) < sizes[:, None]
+    if sizes.sum():
+        led_rows[mask] = led_map.indices_of(
+            epochs.column("led_ids") if isinstance(epochs, EpochTable)
+            else np.concatenate([e.led_ids for e in epochs if len(e)]))
+    seen = np.bincount(led_rows[mask], minlength=len(led_map))
+    # every LED seen at all is a variable: an LED held at its surveyed position would anchor the
+    # gauge at its survey error as if it were exact (on a 10 s log the refined LEDs' error was
+    # then 2.5 x their reported std); those seen too little are reported at their survey
+    free = np.flatnonzero(seen > 0)
+    information = np.linalg.inv(survey_covariances[free])
+    priors = None
+    if ground_truth is not None:
+        target, std = ground_truth
+        known = np.all(np.isfinite(target), axis=1)
+        priors = (np.where(known[:, None], target, 0.0), np.where(known, 1.0 / std**2, 0.0))
+    if calibrate and k.size != 3:
+        raise ValueError("--calibrate in the survey estimates the paper's [um, vm, h]; the "
+                         "receiver file is as built: calibrate it with qada calibrate")
+    problem = SurveyProblem(epochs, stamps_ns, receiver, k, prior, led_rows, free,
+                            led_map.positions[free], information, priors, calibrate,
+                            weights_mu)
+    return SurveySetup(epochs, problem, free, seen, survey_covariances)
+
+
+def arrow_covariances(system, poses: bool = True):
+    """From an arrow system linearized at a solution (:meth:`SurveyProblem.linearize_survey`):
+    the shared variables' covariance (S, S), and with ``poses`` each pose's marginal with the
+    shared variables held (K, 6, 6) and with their uncertainty added (K, 6, 6) (else ``None``)."""
+    _, schur = arrow_step(system, 0.0)
+    shared_covariance = np.linalg.inv(schur)
+    if not poses:
+        return shared_covariance, None, None
+    blocks = marginal_blocks(system[0], keep=6)
+    added = arrow_shared_part(system, shared_covariance, keep=6)
+    added += blocks
+    return shared_covariance, blocks, added
 
 
 def survey_map(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64],
@@ -356,43 +421,21 @@ def survey_map(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64],
     prior = prior or ConstantVelocityPrior()
     intrinsics = intrinsics or receiver.intrinsics
     k = intrinsics.model_vector()
-    survey_covariances = led_map.survey_covariances(position_std)
-    epochs = absolute_epochs(epochs, receiver, k)
-    sizes = led_counts(epochs)
-    width = max(1, int(sizes.max(initial=0)))
-    led_rows = np.full((len(epochs), width), -1, dtype=np.int64)
-    mask = np.arange(width) < sizes[:, None]
-    if sizes.sum():
-        led_rows[mask] = led_map.indices_of(
-            epochs.column("led_ids") if isinstance(epochs, EpochTable)
-            else np.concatenate([e.led_ids for e in epochs if len(e)]))
-    seen = np.bincount(led_rows[mask], minlength=len(led_map))
-    # every LED seen at all is a variable: an LED held at its surveyed position would anchor the
-    # gauge at its survey error as if it were exact (on a 10 s log the refined LEDs' error was
-    # then 2.5 x their reported std); those seen too little are reported at their survey
-    free = np.flatnonzero(seen > 0)
+    setup = survey_setup(epochs, stamps_ns, receiver, led_map, k, prior, position_std,
+                         ground_truth, calibrate)
+    epochs, problem, free = setup.epochs, setup.problem, setup.free
+    survey_covariances, seen = setup.survey_covariances, setup.seen
     reported = seen >= min_epochs_seen
-    information = np.linalg.inv(survey_covariances[free])
-    priors = None
-    if ground_truth is not None:
-        target, std = ground_truth
-        known = np.all(np.isfinite(target), axis=1)
-        priors = (np.where(known[:, None], target, 0.0), np.where(known, 1.0 / std**2, 0.0))
-    if calibrate and k.size != 3:
-        raise ValueError("--calibrate in the survey estimates the paper's [um, vm, h]; the "
-                         "receiver file is as built: calibrate it with qada calibrate")
-    problem = SurveyProblem(epochs, stamps_ns, receiver, k, prior, led_rows, free,
-                            led_map.positions[free], information, priors, calibrate)
     start_leds = led_map.positions if initial is None else np.asarray(initial[1], dtype=float)
     # per-epoch starts: from the coarse-to-fine start (the trajectory fitted to the surveyed
     # map, :mod:`~qada_gtsam.smoothing.coarse_start`) the hour's survey took 13 steps, not 10
     starts = (batch_start(epochs, receiver, intrinsics, relative_tolerance=START_TOLERANCE)
               if initial is None else initial[0])
-    state = _SurveyState(np.array([pose.rotation().matrix() for pose in starts]),
+    state = SurveyState(np.array([pose.rotation().matrix() for pose in starts]),
                          np.array([np.asarray(pose.translation()) for pose in starts]),
                          np.zeros((len(starts), 3)), start_leds[free].copy(), k.copy())
 
-    def evaluate(candidate: _SurveyState):
+    def evaluate(candidate: SurveyState):
         system = problem.linearize_survey(candidate)  # the next step's, if it is accepted
         return system[0].cost, system
 
@@ -402,17 +445,12 @@ def survey_map(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64],
     state, system = outcome.state, outcome.system
     if system is None:
         system = problem.linearize_survey(state)
-    problem = None  # its padded epochs and coupling pattern (0.2 GB of an hour), not needed now
-    _, schur = arrow_step(system, 0.0)
-    shared_covariance = np.linalg.inv(schur)
+    problem = setup = None  # its padded epochs and coupling pattern (0.2 GB of an hour)
+    shared_covariance, blocks, added = arrow_covariances(system, covariances)
     led_covariance = shared_covariance[:3 * free.size, :3 * free.size]
     pose_covariances = conditional = None
     if covariances:
-        blocks = marginal_blocks(system[0], keep=6)  # (K, 6, 6); the lists hold views
-        conditional = list(blocks)
-        added = arrow_shared_part(system, shared_covariance, keep=6)
-        added += blocks
-        pose_covariances = list(added)
+        conditional, pose_covariances = list(blocks), list(added)  # the lists hold views
     refined_positions = led_map.positions.copy()
     refined_covariances = survey_covariances.copy()
     for slot, row in enumerate(free):
@@ -428,7 +466,7 @@ def survey_map(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64],
     gauge = []
     if ground_truth is None and free.size >= 3:
         centred = state.leds - state.leds.mean(axis=0)
-        gauge = _gauge_modes(centred, led_covariance,
+        gauge = gauge_modes(centred, led_covariance,
                              scipy.linalg.block_diag(*survey_covariances[free]))
     poses = [gtsam.Pose3(gtsam.Rot3(rotation), position)
              for rotation, position in zip(state.rotations, state.positions, strict=True)]

@@ -1,0 +1,121 @@
+"""The Cramer-Rao bound of a map survey (issue 28): LED positions and trajectory estimated
+jointly from one log, with the map's priors (:mod:`~qada_gtsam.smoothing.map_survey`).
+
+The survey's unknowns are every epoch's pose and velocity and every seen LED's position; its
+information is that of the normalized differences (eq. 20's ``Sigma``, evaluated at the
+predicted ``mu``), of the constant-velocity prior and of the LEDs' survey priors. The bound is the
+inverse of that information at the given trajectory and map (the truth in a simulation), from the
+survey's own linearization (:meth:`~qada_gtsam.smoothing.map_survey.SurveyProblem.
+linearize_survey`, the model's Jacobians): the LEDs' block by the Schur complement of the banded
+trajectory, each pose's marginal with the LEDs' uncertainty added. An unbiased survey from this
+log and these priors has no smaller covariance; the LEDs' directions the log does not determine
+show as posterior stds at their prior's (:func:`~qada_gtsam.smoothing.map_survey.gauge_modes`).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from qada_gtsam.config import LedMap, ReceiverSpec
+from qada_gtsam.epoch import EpochObservation
+from qada_gtsam.epoch_table import EpochTable, RaggedRows
+from qada_gtsam.factors.motion import ConstantVelocityPrior
+from qada_gtsam.intrinsics import Intrinsics
+from qada_gtsam.model.measurement import predict_mu
+from qada_gtsam.smoothing.map_survey import (
+    GaugeMode,
+    SurveyState,
+    arrow_covariances,
+    gauge_modes,
+    survey_setup,
+)
+
+
+@dataclass(frozen=True)
+class SurveyBound:
+    """:func:`survey_bound`'s result.
+
+    Attributes
+    ----------
+    led_rms_m : float
+        ``sqrt(trace(P_LEDs) / M)``: the bound on the seen LEDs' 3-D RMS error, m.
+    position_rms_m : float
+        ``sqrt(mean_k trace(P_position,k))``: the bound on the trajectory's position RMS, m.
+    led_ids : list of int
+        The M LEDs the log saw, in the map's order.
+    led_covariance : ndarray, shape (3M, 3M)
+        Their joint bound, m^2.
+    gauge : list of GaugeMode
+        How much of each similarity direction of the map the priors hold.
+    """
+
+    led_rms_m: float
+    position_rms_m: float
+    led_ids: list[int]
+    led_covariance: NDArray[np.float64]
+    gauge: list[GaugeMode]
+
+    def to_dict(self) -> dict:
+        """The numbers (not the covariance), for YAML/JSON."""
+        return {"led_rms_m": self.led_rms_m, "position_rms_m": self.position_rms_m,
+                "led_ids": list(self.led_ids), "gauge": [mode.to_dict() for mode in self.gauge]}
+
+
+def _predicted_mu(epochs: Sequence[EpochObservation], world_R_rx: NDArray[np.float64],
+                  world_t_rx: NDArray[np.float64], k: NDArray[np.float64],
+                  aperture_radius: float) -> RaggedRows | list[NDArray[np.float64]]:
+    """Each observation's ``mu`` at its epoch's pose: where the bound evaluates ``Sigma``."""
+    if isinstance(epochs, EpochTable):
+        sizes = epochs.sizes()
+        rotations = np.repeat(world_R_rx, sizes, axis=0)
+        positions = np.repeat(world_t_rx, sizes, axis=0)
+        mu = predict_mu(rotations, positions, epochs.column("led_positions")[:, None, :], k,
+                        aperture_radius).mu[:, 0]
+        return RaggedRows(mu, np.concatenate([[0], np.cumsum(sizes)]), np.ones(sizes.size, bool))
+    return [predict_mu(world_R_rx[index], world_t_rx[index], epoch.led_positions, k,
+                       aperture_radius).mu for index, epoch in enumerate(epochs)]
+
+
+def survey_bound(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64],
+                 receiver: ReceiverSpec, led_map: LedMap, world_R_rx: NDArray[np.float64],
+                 world_t_rx: NDArray[np.float64], *,
+                 velocities: NDArray[np.float64] | None = None,
+                 intrinsics: Intrinsics | None = None,
+                 prior: ConstantVelocityPrior | None = None,
+                 position_std: float | None = None) -> SurveyBound:
+    """The bound of the module docstring at the trajectory ``world_R_rx`` (K, 3, 3),
+    ``world_t_rx`` (K, 3) m and ``velocities`` (K, 3) m/s (default: the positions' finite
+    differences) and at the map ``led_map`` (its positions and survey covariances, or
+    ``position_std`` for LEDs that state none), for the LEDs ``epochs`` hold (one per stamp of
+    ``stamps_ns`` (K,), the receiver ``intrinsics`` fixed, the motion ``prior`` the survey's).
+    """
+    prior = prior or ConstantVelocityPrior()
+    k = (intrinsics or receiver.intrinsics).model_vector()
+    world_R_rx = np.asarray(world_R_rx, dtype=np.float64)
+    world_t_rx = np.asarray(world_t_rx, dtype=np.float64)
+    if velocities is None:
+        velocities = np.gradient(world_t_rx, np.asarray(stamps_ns) * 1e-9, axis=0)
+    weights = _predicted_mu(epochs, world_R_rx, world_t_rx, k, receiver.aperture_radius)
+    setup = survey_setup(epochs, stamps_ns, receiver, led_map, k, prior, position_std,
+                         weights_mu=weights)
+    free = setup.free
+    state = SurveyState(world_R_rx, world_t_rx, np.asarray(velocities, dtype=np.float64),
+                        led_map.positions[free].copy(), k.copy())
+    system = setup.problem.linearize_survey(state)
+    shared, _, poses = arrow_covariances(system)
+    led_covariance = shared[:3 * free.size, :3 * free.size]
+    gauge = []
+    if free.size >= 3:
+        centred = led_map.positions[free] - led_map.positions[free].mean(axis=0)
+        prior_covariance = np.zeros_like(led_covariance)
+        for slot, row in enumerate(free):
+            prior_covariance[3 * slot:3 * slot + 3, 3 * slot:3 * slot + 3] = \
+                setup.survey_covariances[row]
+        gauge = gauge_modes(centred, led_covariance, prior_covariance)
+    return SurveyBound(float(np.sqrt(np.trace(led_covariance) / max(free.size, 1))),
+                       float(np.sqrt(np.mean(np.trace(poses[:, 3:6, 3:6], axis1=1, axis2=2)))),
+                       [int(led_map.ids[row]) for row in free], led_covariance, gauge)

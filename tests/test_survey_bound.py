@@ -1,0 +1,97 @@
+"""The survey's Cramer-Rao bound (issue 28, :mod:`qada_gtsam.bounds.survey_bound`): the
+survey's own covariance where it converges to the truth, and the spread of its refined maps over
+independent logs and surveys."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from qada_gtsam.bounds.survey_bound import survey_bound
+from qada_gtsam.rss_log import log_epochs
+from qada_gtsam.simulated_logs import office_circle_log
+from qada_gtsam.smoothing.map_survey import survey_map
+
+MAP_STD = 0.01
+
+
+def _log(seed: int, duration_s: float):
+    simulated = office_circle_log(np.random.default_rng(seed), duration_s=duration_s)
+    true_map = simulated.led_map
+    stated = true_map.with_positions(true_map.positions,
+                                     np.tile(MAP_STD**2 * np.eye(3), (len(true_map), 1, 1)))
+    return simulated, stated
+
+
+def test_the_bound_at_the_truth_is_the_survey_covariance_of_a_noise_free_log():
+    """Exact differences (no noise drawn) weighted as at the office's noise: the survey
+    converges to the truth, and its covariance there is the bound."""
+    from qada_gtsam.scenarios import load_scenario
+    from qada_gtsam.scenarios.trajectory import office_circle_trajectory
+    from qada_gtsam.simulation import simulate_observations, simulated_epochs
+
+    office = load_scenario("paper_office")
+    rng = np.random.default_rng(4)
+    truth = office_circle_trajectory(duration_s=4.0, rng=rng)
+    leds = office.led_map(5.0)
+    exact_rss = simulate_observations(truth.world_R_rx, truth.world_t_rx, leds, office.receiver,
+                                      office.receiver.intrinsics, 1e-30, rng)
+    epochs = simulated_epochs(exact_rss, leds, office.receiver, office.noise_std())
+    exact = leds.with_positions(leds.positions, np.tile(MAP_STD**2 * np.eye(3), (len(leds), 1, 1)))
+    result = survey_map(epochs, truth.stamps_ns, office.receiver, exact)
+    bound = survey_bound(epochs, truth.stamps_ns, office.receiver, exact, truth.world_R_rx,
+                         truth.world_t_rx)
+    # the constant-velocity prior holds the wobbling circle 6e-5 m (a fiftieth of a std) off
+    np.testing.assert_allclose(result.led_map.positions, exact.positions, atol=1e-4)
+    scale = np.sqrt(np.outer(np.diag(result.led_covariance), np.diag(result.led_covariance)))
+    positions = np.mean([np.trace(c[3:6, 3:6]) for c in result.pose_covariances])
+    assert np.max(np.abs(bound.led_covariance - result.led_covariance) / scale) < 1e-3
+    assert np.isclose(bound.position_rms_m**2, positions, rtol=1e-3)
+    assert len(bound.gauge) == 7 and bound.led_rms_m < MAP_STD * np.sqrt(3)
+
+
+def test_the_refined_maps_spread_as_the_bound_says():
+    """12 logs of 4 s, each with its own survey error: the refined LEDs' 3-D RMS error over
+    them against the bound at the truth (the same logs)."""
+    squared, bounds = [], []
+    for seed in range(12):
+        simulated, stated = _log(40 + seed, 4.0)
+        true_positions = stated.positions
+        offsets = np.random.default_rng(500 + seed).normal(0.0, MAP_STD, true_positions.shape)
+        surveyed = stated.with_positions(true_positions + offsets, stated.position_covariances)
+        data = log_epochs(simulated.log, surveyed, simulated.receiver)
+        result = survey_map(data.epochs, data.stamps_ns, simulated.receiver, surveyed,
+                            min_epochs_seen=1)
+        truth = simulated.log.ground_truth
+        exact_data = log_epochs(simulated.log, stated, simulated.receiver)
+        bound = survey_bound(exact_data.epochs, exact_data.stamps_ns, simulated.receiver,
+                             stated, truth.world_R_rx, truth.world_t_rx)
+        rows = [row for row, led in enumerate(result.leds) if led.refined]
+        error = result.led_map.positions[rows] - true_positions[rows]
+        squared.append(np.mean(np.sum(error**2, axis=1)))
+        bounds.append(bound.led_rms_m**2)
+    ratio = np.sqrt(np.mean(squared) / np.mean(bounds))
+    print(f"refined LEDs' RMS error over the bound: {ratio:.3f}")
+    assert 0.7 < ratio < 1.35, ratio
+
+
+def test_qada_bound_survey_prints_the_bound_at_the_estimate(tmp_path, capsys):
+    import json
+
+    from tests.helpers import qada
+
+    assert qada("simulate", "paper_office", "-o", tmp_path / "office", "--duration-s", "4",
+                "--seed", "6") == 0
+    common = ["--leds", tmp_path / "office.leds.yaml", "--receiver",
+              tmp_path / "office.receiver.yaml"]
+    assert qada("bound", "survey", tmp_path / "office", *common) == 2  # no survey std stated
+    assert "--position-std" in capsys.readouterr().err
+    assert qada("bound", "survey", tmp_path / "office", *common, "--position-std", "0.01",
+                "--json") == 0
+    answer = json.loads(capsys.readouterr().out)
+    bound = answer["bound"]
+    assert np.isclose(answer["prior_led_rms_m"], np.sqrt(3) * 0.01)
+    assert 0.0 < bound["led_rms_m"] < answer["prior_led_rms_m"]
+    assert 0.0 < bound["position_rms_m"] and len(bound["gauge"]) == 7
+    assert len(answer["survey"]["leds"]) == 25
+    assert qada("bound", "survey", tmp_path / "office", *common, "--position-std", "0.01") == 0
+    assert "Cramer-Rao bound at its estimate" in capsys.readouterr().out
