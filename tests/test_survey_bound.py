@@ -95,3 +95,14 @@ def test_qada_bound_survey_prints_the_bound_at_the_estimate(tmp_path, capsys):
     assert len(answer["survey"]["leds"]) == 25
     assert qada("bound", "survey", tmp_path / "office", *common, "--position-std", "0.01") == 0
     assert "Cramer-Rao bound at its estimate" in capsys.readouterr().out
+
+
+def test_the_survey_study_reports_each_error_beside_its_bound():
+    from qada_gtsam.experiments.survey_study import SurveyStudy, run_survey_study
+
+    summary = run_survey_study(SurveyStudy(trials=2, duration_s=4.0, map_std=0.01))["summary"]
+    assert 0.0 < summary["led_rms_bound"] < summary["led_rms_before"]
+    # the survey's covariance at its estimate is the bound at the truth, to first order
+    assert abs(summary["led_rms_reported"] / summary["led_rms_bound"] - 1.0) < 0.05
+    assert summary["led_error_over_bound"] == summary["led_rms_after"] / summary["led_rms_bound"]
+    assert summary["position_rms_bound"] > 0.0 and summary["ape_refined_over_bound"] > 0.0

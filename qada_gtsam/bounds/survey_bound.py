@@ -59,6 +59,14 @@ class SurveyBound:
     led_covariance: NDArray[np.float64]
     gauge: list[GaugeMode]
 
+    def led_rms_over(self, led_ids: Sequence[int]) -> float:
+        """The bound on the 3-D RMS error of the LEDs ``led_ids`` (some of :attr:`led_ids`:
+        those the survey refines, say), m."""
+        slots = [self.led_ids.index(int(led_id)) for led_id in led_ids]
+        return float(np.sqrt(np.mean([np.trace(self.led_covariance[3 * slot:3 * slot + 3,
+                                                                   3 * slot:3 * slot + 3])
+                                      for slot in slots])))
+
     def to_dict(self) -> dict:
         """The numbers (not the covariance), for YAML/JSON."""
         return {"led_rms_m": self.led_rms_m, "position_rms_m": self.position_rms_m,
@@ -86,12 +94,15 @@ def survey_bound(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64
                  velocities: NDArray[np.float64] | None = None,
                  intrinsics: Intrinsics | None = None,
                  prior: ConstantVelocityPrior | None = None,
-                 position_std: float | None = None) -> SurveyBound:
+                 position_std: float | None = None,
+                 ground_truth: tuple[NDArray[np.float64], float] | None = None) -> SurveyBound:
     """The bound of the module docstring at the trajectory ``world_R_rx`` (K, 3, 3),
     ``world_t_rx`` (K, 3) m and ``velocities`` (K, 3) m/s (default: the positions' finite
     differences) and at the map ``led_map`` (its positions and survey covariances, or
     ``position_std`` for LEDs that state none), for the LEDs ``epochs`` hold (one per stamp of
-    ``stamps_ns`` (K,), the receiver ``intrinsics`` fixed, the motion ``prior`` the survey's).
+    ``stamps_ns`` (K,), the receiver ``intrinsics`` fixed, the motion ``prior`` the survey's);
+    ``ground_truth`` (positions (K, 3) m, NaN rows for none, and their std) adds the survey's
+    position priors of ``--use-ground-truth``.
     """
     prior = prior or ConstantVelocityPrior()
     k = (intrinsics or receiver.intrinsics).model_vector()
@@ -101,7 +112,7 @@ def survey_bound(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64
         velocities = np.gradient(world_t_rx, np.asarray(stamps_ns) * 1e-9, axis=0)
     weights = _predicted_mu(epochs, world_R_rx, world_t_rx, k, receiver.aperture_radius)
     setup = survey_setup(epochs, stamps_ns, receiver, led_map, k, prior, position_std,
-                         weights_mu=weights)
+                         ground_truth, weights_mu=weights)
     free = setup.free
     state = SurveyState(world_R_rx, world_t_rx, np.asarray(velocities, dtype=np.float64),
                         led_map.positions[free].copy(), k.copy())
@@ -109,7 +120,7 @@ def survey_bound(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64
     shared, _, poses = arrow_covariances(system)
     led_covariance = shared[:3 * free.size, :3 * free.size]
     gauge = []
-    if free.size >= 3:
+    if free.size >= 3 and ground_truth is None:  # the gauge survey_map reports
         centred = led_map.positions[free] - led_map.positions[free].mean(axis=0)
         prior_covariance = np.zeros_like(led_covariance)
         for slot, row in enumerate(free):

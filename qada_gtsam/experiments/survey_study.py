@@ -4,7 +4,9 @@ Per trial an office circle log at ``power_w`` (no ground truth used unless asked
 around the true map with ``map_std`` per axis and stated as each LED's ``position_std``, and:
 the smoother's APE with the exact, the surveyed and the refined map; the refined LEDs' 3-D RMS
 error (LEDs seen in at least :data:`~qada_gtsam.smoothing.map_survey.MIN_EPOCHS_SEEN` epochs)
-against the survey's, and the ratio of their actual error to their reported std.
+against the survey's, and the ratio of their actual error to their reported std; each beside
+the survey's Cramer-Rao bound at the truth (:func:`~qada_gtsam.bounds.survey_bound.survey_bound`:
+the LEDs' 3-D RMS and the trajectory's position RMS).
 """
 
 from __future__ import annotations
@@ -15,6 +17,7 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
+from qada_gtsam.bounds.survey_bound import survey_bound
 from qada_gtsam.pipelines.survey import survey_logs
 from qada_gtsam.pipelines.track import track_log
 from qada_gtsam.rss_log import log_epochs
@@ -90,6 +93,13 @@ def survey_trial(study: SurveyStudy, trial: int) -> dict:
     for name, led_map in (("exact", true_map), ("surveyed", surveyed),
                           ("refined", result.led_map)):
         epochs = log_epochs(simulated.log, led_map, simulated.receiver)
+        if name == "exact":  # the bound at the truth: the true map, its stated priors
+            bound = survey_bound(epochs.epochs, epochs.stamps_ns, simulated.receiver,
+                                 true_map.with_positions(true_map.positions,
+                                                         surveyed.position_covariances),
+                                 truth.world_R_rx, truth.world_t_rx,
+                                 ground_truth=(truth.world_t_rx, study.ground_truth_std)
+                                 if study.use_ground_truth else None)
         tracked = track_log(epochs, simulated.receiver, mode="smooth")
         if name == "surveyed":
             smooth_s = tracked.seconds
@@ -106,6 +116,9 @@ def survey_trial(study: SurveyStudy, trial: int) -> dict:
             "led_rms_after": float(np.sqrt(np.mean(np.sum(after**2, axis=1)))),
             "led_rms_reported": float(np.sqrt(np.mean(reported**2))),
             "led_rms_after_similarity": float(np.sqrt(np.mean(np.sum(gauge_part**2, axis=1)))),
+            "led_rms_bound": bound.led_rms_over([led.led_id for led in result.leds
+                                                 if led.refined]),
+            "position_rms_bound": bound.position_rms_m,
             "refined_leds": int(refined.sum()), "survey_s": survey_s, "smooth_s": smooth_s,
             "gauge_held_by_priors": sum(mode.held_by_priors for mode in result.gauge), **flagged}
 
@@ -128,7 +141,11 @@ def run_survey_study(study: SurveyStudy,
                                          "ape_exact_aligned", "ape_surveyed_aligned",
                                          "ape_refined_aligned", "led_rms_before",
                                          "led_rms_after", "led_rms_reported",
-                                         "led_rms_after_similarity")}
+                                         "led_rms_after_similarity", "led_rms_bound",
+                                         "position_rms_bound")}
+    # each error beside its Cramer-Rao bound at the truth (issue 28)
+    summary["led_error_over_bound"] = summary["led_rms_after"] / summary["led_rms_bound"]
+    summary["ape_refined_over_bound"] = summary["ape_refined"] / summary["position_rms_bound"]
     summary["led_error_ratio"] = summary["led_rms_after"] / max(summary["led_rms_before"], 1e-300)
     summary["ape_ratio_to_exact"] = summary["ape_refined"] / summary["ape_exact"]
     summary["ape_ratio_surveyed_to_exact"] = summary["ape_surveyed"] / summary["ape_exact"]
