@@ -339,6 +339,30 @@ def at_reference(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64
     return kept, weights, dropped
 
 
+def weights_mu_of_rows(table: EpochTable, world_R_rx: NDArray[np.float64],
+                       world_t_rx: NDArray[np.float64], has_pose: NDArray[np.bool_],
+                       theta: NDArray[np.float64], aperture_radius: float
+                       ) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
+    """:func:`weights_mu_at` for every (epoch, LED) row of a table of point sources at once:
+    each row's ``mu`` predicted at its epoch's pose (``world_R_rx`` (E, 3, 3), ``world_t_rx``
+    (E, 3) m; ``has_pose`` (E,) where there is one), the measured ``t`` where the epoch has no
+    pose or the LED is behind it; and where it was predicted, (R,). :data:`CHUNK_ROWS` rows at
+    a time."""
+    t = table.column("t")
+    rows = np.repeat(np.arange(len(table)), table.sizes())
+    positions = table.column("led_positions")
+    weights, posed = t.copy(), np.zeros(rows.size, dtype=bool)
+    for begin in range(0, rows.size, CHUNK_ROWS):
+        part = slice(begin, begin + CHUNK_ROWS)
+        rotation, translation = world_R_rx[rows[part]], world_t_rx[rows[part]]
+        mu = predict_mu(rotation, translation, positions[part, None, :], theta,
+                        aperture_radius).mu[:, 0]
+        in_front = np.einsum("mi,mi->m", positions[part] - translation, rotation[:, :, 2]) > 0.0
+        posed[part] = has_pose[rows[part]] & in_front
+        weights[part] = np.where(posed[part, None], mu, t[part])
+    return weights, posed
+
+
 def _at_reference_batched(table: EpochTable, stamps_ns: NDArray[np.int64],
                           poses: Sequence[gtsam.Pose3 | None], theta: NDArray[np.float64],
                           aperture_radius: float, noise_correlation: float | None,
@@ -359,7 +383,7 @@ def _at_reference_batched(table: EpochTable, stamps_ns: NDArray[np.int64],
         rotations[index] = poses[index].rotation().matrix()
         translations[index] = np.asarray(poses[index].translation())
     keep = np.ones(rows.size, dtype=bool)
-    weights_flat, corrected_t, corrected_rss = t.copy(), t.copy(), None
+    corrected_t, corrected_rss = t.copy(), None
     with_rss = table.rss is not None and table.noise_std is not None
     sums = sigma = rule = rss = None
     if with_rss:
@@ -376,28 +400,25 @@ def _at_reference_batched(table: EpochTable, stamps_ns: NDArray[np.int64],
         rule = np.full(rows.size, float(table.dark_rule_stds))
         if noise_correlation is not None:
             corrected_rss = rss.copy()
-    for begin in range(0, rows.size, CHUNK_ROWS):  # the predictions, in bounded memory
-        part = slice(begin, begin + CHUNK_ROWS)
-        rotation, translation = rotations[rows[part]], translations[rows[part]]
-        mu = predict_mu(rotation, translation, positions[part, None, :], theta,
-                        aperture_radius).mu[:, 0]
-        in_front = np.einsum("mi,mi->m", positions[part] - translation, rotation[:, :, 2]) > 0.0
-        posed = has_pose[rows[part]] & in_front
-        weights_flat[part] = np.where(posed[:, None], mu, t[part])
-        if sums is None:
-            continue
-        areas = predict_areas(rotation, translation, positions[part, None, :], theta,
-                              aperture_radius).areas[:, 0]
-        expected = areas / areas.sum(axis=1, keepdims=True) * sums[part, None]
-        expected[~posed] = np.nan
-        level = (rule[part] + margin_stds) * sigma[part]
-        weakest = np.min(np.where(np.isnan(expected), np.inf, expected), axis=1)
-        lit = np.ones(expected.shape[0], dtype=bool)
-        if noise_correlation is not None:
-            shift = truncation_shift(expected, rule[part], sigma[part])
-            corrected_rss[part], corrected_t[part], lit = _corrected_rss(rss[part], t[part], shift,
-                                                                         noise_correlation)
-        keep[part] = ~(posed & ((weakest < level) | ~lit))
+    weights_flat, posed_rows = weights_mu_of_rows(table, rotations, translations, has_pose, theta,
+                                                  aperture_radius)
+    if sums is not None:  # the rule's test and correction, in bounded memory
+        for begin in range(0, rows.size, CHUNK_ROWS):
+            part = slice(begin, begin + CHUNK_ROWS)
+            rotation, translation = rotations[rows[part]], translations[rows[part]]
+            posed = posed_rows[part]
+            areas = predict_areas(rotation, translation, positions[part, None, :], theta,
+                                  aperture_radius).areas[:, 0]
+            expected = areas / areas.sum(axis=1, keepdims=True) * sums[part, None]
+            expected[~posed] = np.nan
+            level = (rule[part] + margin_stds) * sigma[part]
+            weakest = np.min(np.where(np.isnan(expected), np.inf, expected), axis=1)
+            lit = np.ones(expected.shape[0], dtype=bool)
+            if noise_correlation is not None:
+                shift = truncation_shift(expected, rule[part], sigma[part])
+                corrected_rss[part], corrected_t[part], lit = _corrected_rss(rss[part], t[part], shift,
+                                                                             noise_correlation)
+            keep[part] = ~(posed & ((weakest < level) | ~lit))
     kept = table.kept(keep, t=corrected_t if corrected_rss is not None else None,
                       rss=corrected_rss)
     return kept, RaggedRows(weights_flat[keep], kept.bounds, has_pose), int(

@@ -17,15 +17,16 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import dataclass
 
+import gtsam
 import numpy as np
 from numpy.typing import NDArray
 
+from qada_gtsam.assessment.dark_rule import weights_mu_at, weights_mu_of_rows
 from qada_gtsam.config import LedMap, ReceiverSpec
 from qada_gtsam.epoch import EpochObservation
 from qada_gtsam.epoch_table import EpochTable, RaggedRows
 from qada_gtsam.factors.motion import ConstantVelocityPrior
 from qada_gtsam.intrinsics import Intrinsics
-from qada_gtsam.model.measurement import predict_mu
 from qada_gtsam.smoothing.map_survey import (
     GaugeMode,
     SurveyState,
@@ -75,17 +76,16 @@ class SurveyBound:
 
 def _predicted_mu(epochs: Sequence[EpochObservation], world_R_rx: NDArray[np.float64],
                   world_t_rx: NDArray[np.float64], k: NDArray[np.float64],
-                  aperture_radius: float) -> RaggedRows | list[NDArray[np.float64]]:
-    """Each observation's ``mu`` at its epoch's pose: where the bound evaluates ``Sigma``."""
+                  aperture_radius: float) -> RaggedRows | list[NDArray[np.float64] | None]:
+    """Each observation's ``mu`` at its epoch's pose: where the bound evaluates ``Sigma``
+    (:func:`~qada_gtsam.assessment.dark_rule.weights_mu_at`, for a table all rows at once)."""
     if isinstance(epochs, EpochTable):
-        sizes = epochs.sizes()
-        rotations = np.repeat(world_R_rx, sizes, axis=0)
-        positions = np.repeat(world_t_rx, sizes, axis=0)
-        mu = predict_mu(rotations, positions, epochs.column("led_positions")[:, None, :], k,
-                        aperture_radius).mu[:, 0]
-        return RaggedRows(mu, np.concatenate([[0], np.cumsum(sizes)]), np.ones(sizes.size, bool))
-    return [predict_mu(world_R_rx[index], world_t_rx[index], epoch.led_positions, k,
-                       aperture_radius).mu for index, epoch in enumerate(epochs)]
+        present = epochs.sizes() > 0
+        weights, _ = weights_mu_of_rows(epochs, world_R_rx, world_t_rx, present, k,
+                                        aperture_radius)
+        return RaggedRows(weights, epochs.bounds - epochs.rows.start, present)
+    return [weights_mu_at(epoch, gtsam.Pose3(gtsam.Rot3(world_R_rx[index]), world_t_rx[index]),
+                          k, aperture_radius) for index, epoch in enumerate(epochs)]
 
 
 def survey_bound(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64],
