@@ -342,8 +342,9 @@ def solve_batched(problem: BatchProblem, starts: Sequence[gtsam.Pose3] | BatchSt
     (K, 3) m/s, default from rest; or a whole :class:`BatchState`), with the stopping rules of
     :func:`~qada_gtsam.graphs.solver.levenberg_marquardt`. With ``covariances`` the poses'
     marginals, and with ``held_out`` also each pose without its own epoch's measurement
-    (:func:`~qada_gtsam.smoothing.leave_one_out.held_out_poses`), from the terms of the
-    marginals' linearization."""
+    (:func:`~qada_gtsam.smoothing.leave_one_out.held_out_poses`), from each epoch's own terms at
+    the solution, computed again chunk by chunk once the band is released (kept from the last
+    linearization, they were 60 MB more at an hour's peak)."""
     if isinstance(starts, BatchState):
         state = starts
     else:

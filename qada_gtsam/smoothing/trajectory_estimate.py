@@ -56,7 +56,8 @@ class TrajectoryEstimate:
         parameters (:mod:`~qada_gtsam.assessment.consider`).
     held_out_poses : list of gtsam.Pose3, optional
         When asked of the batched smoother: each pose without its own epoch's measurement
-        (:mod:`~qada_gtsam.smoothing.leave_one_out`), from the marginals' linearization.
+        (:mod:`~qada_gtsam.smoothing.leave_one_out`), from the marginals and each epoch's own
+        terms at the solution.
     """
 
     stamps_ns: NDArray[np.int64]
