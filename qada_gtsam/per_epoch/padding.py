@@ -13,7 +13,7 @@ from numpy.typing import NDArray
 
 from qada_gtsam.config import ReceiverSpec
 from qada_gtsam.epoch import EpochObservation
-from qada_gtsam.epoch_table import EpochTable, RaggedRows
+from qada_gtsam.epoch_table import EpochTable, RaggedRows, epoch_sizes
 from qada_gtsam.factors.normdiff import Weighting
 from qada_gtsam.model.observation import normdiff_whitener
 from qada_gtsam.model.spot_model import Luminaires, spot_from_differences
@@ -37,14 +37,6 @@ class PaddedEpochs:
         return self.mask.sum(axis=1)
 
 
-def led_counts(epochs: Sequence[EpochObservation]) -> NDArray[np.int64]:
-    """LEDs of each epoch, shape (B,), read from the epochs' arrays once."""
-    if isinstance(epochs, EpochTable):
-        return epochs.sizes()
-    return np.fromiter((epoch.led_ids.size for epoch in epochs), dtype=np.int64,
-                       count=len(epochs))
-
-
 def pad_epochs(epochs: Sequence[EpochObservation], k: NDArray[np.float64], receiver: ReceiverSpec,
                weighting: Weighting,
                weights_mu: Sequence[NDArray[np.float64] | None] | None = None, *,
@@ -57,7 +49,7 @@ def pad_epochs(epochs: Sequence[EpochObservation], k: NDArray[np.float64], recei
     :class:`~qada_gtsam.epoch_table.EpochTable`'s rows). ``image_points`` ``False`` leaves the
     image points out (the closed-form starts need them, the smoothers do not: 26 MB an hour)."""
     count = len(epochs)
-    sizes = led_counts(epochs)
+    sizes = epoch_sizes(epochs)
     width = max(1, int(sizes.max(initial=0)))
     mask = np.arange(width) < sizes[:, None]
     positions = np.zeros((count, width, 3))

@@ -35,13 +35,12 @@ from numpy.typing import NDArray
 
 from qada_gtsam.config import LedMap, ReceiverSpec
 from qada_gtsam.epoch import EpochObservation
-from qada_gtsam.epoch_table import EpochTable
+from qada_gtsam.epoch_table import EpochTable, epoch_sizes
 from qada_gtsam.factors.motion import ConstantVelocityPrior
 from qada_gtsam.factors.normdiff import Weighting
 from qada_gtsam.intrinsics import Intrinsics
 from qada_gtsam.model.measurement import d_mu_d_led_positions
 from qada_gtsam.per_epoch.noise_level import absolute_epochs
-from qada_gtsam.per_epoch.padding import led_counts
 from qada_gtsam.smoothing.banded_algebra import (
     arrow_loop,
     arrow_shared_part,
@@ -329,7 +328,7 @@ def survey_setup(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64
     ``weights_mu`` where given (per epoch, :func:`~qada_gtsam.per_epoch.padding.pad_epochs`)."""
     survey_covariances = led_map.survey_covariances(position_std)
     epochs = absolute_epochs(epochs, receiver, k)
-    sizes = led_counts(epochs)
+    sizes = epoch_sizes(epochs)
     width = max(1, int(sizes.max(initial=0)))
     led_rows = np.full((len(epochs), width), -1, dtype=np.int64)
     mask = np.arange(width) < sizes[:, None]
