@@ -23,6 +23,7 @@ from qada_gtsam.intrinsics import Intrinsics
 from qada_gtsam.model.usability import Usability
 from qada_gtsam.rss_log import PoseTrack, RssEpoch, RssLog
 from qada_gtsam.scenarios import load_scenario
+from qada_gtsam.scenarios.ground_robot import ground_robot
 from qada_gtsam.scenarios.trajectory import office_circle
 from qada_gtsam.simulation import AsBuiltTruth, simulate_observations
 
@@ -30,6 +31,10 @@ from qada_gtsam.simulation import AsBuiltTruth, simulate_observations
 _NOT_DETECTED = (Usability.BEHIND, Usability.OUTSIDE_FOV)
 #: Received SNR (eq. 20, dB) below which the simulated receiver does not detect an LED.
 DETECTION_SNR_DB = 14.0
+#: The office logs' paths (:func:`office_circle_log`).
+OFFICE_PATHS = ("circle", "ground-robot")
+#: The ground robot's roll and pitch amplitude, degrees (its tilt under 2 degrees).
+GROUND_ROBOT_TILT_DEG = 1.4
 
 
 @dataclass(frozen=True)
@@ -87,14 +92,16 @@ def rss_log_from_poses(stamps_ns: NDArray[np.int64], world_R_rx: NDArray[np.floa
 
 
 def office_circle_log(rng: np.random.Generator, *, power_w: float = 5.0, duration_s: float = 60.0,
-                      speed_m_s: float = 0.5, rate_hz: float = 50.0, wobble_deg: float = 10.0,
+                      speed_m_s: float = 0.5, rate_hz: float = 50.0,
+                      wobble_deg: float | None = None,
                       receiver: ReceiverSpec | None = None,
                       true_intrinsics: Intrinsics | None = None,
                       start_ns: int = 1_700_000_000_000_000_000, power_sigma: float = 0.0,
                       faults: FaultSettings | None = None,
                       fault_rng: np.random.Generator | None = None,
                       as_built: AsBuiltTruth | None = None,
-                      imu: ImuSpec | None = None, lap_phase_rad: float = 0.0) -> SimulatedLog:
+                      imu: ImuSpec | None = None, lap_phase_rad: float = 0.0,
+                      path: str = "circle") -> SimulatedLog:
     """The office circle (:func:`~qada_gtsam.scenarios.trajectory.office_circle_trajectory`) as a
     log; with ``imu``, with an IMU stream (:func:`~qada_gtsam.imu.simulation.simulate_imu`, its
     noise from a generator drawn from ``rng`` after the RSS, which the IMU leaves unchanged).
@@ -105,7 +112,12 @@ def office_circle_log(rng: np.random.Generator, *, power_w: float = 5.0, duratio
     and ``fault_rng`` as in :func:`rss_log_from_poses`. ``as_built`` gives the simulated receiver
     quadrant gains and a dead cross and the luminaires a radius; the returned map states that
     radius (a luminaire's size is measured, not calibrated), the receiver keeps its design values.
+    ``path`` is one of :data:`OFFICE_PATHS`: ``circle``, or ``ground-robot``, a figure eight at
+    0.30 m over a level floor (:mod:`~qada_gtsam.scenarios.ground_robot`; ``wobble_deg`` is then
+    its roll and pitch, default 1.4 degrees).
     """
+    if path not in OFFICE_PATHS:
+        raise ValueError(f"path must be one of {', '.join(OFFICE_PATHS)}, got {path!r}")
     as_built = as_built or AsBuiltTruth()
     office = load_scenario("paper_office")
     leds = as_built.luminaires(office.led_map(power_w))
@@ -113,9 +125,16 @@ def office_circle_log(rng: np.random.Generator, *, power_w: float = 5.0, duratio
     if receiver.noise_std is None:
         receiver = replace(receiver, noise_std=office.noise_std())
     truth = as_built.receiver_intrinsics(true_intrinsics or receiver.intrinsics)
-    trajectory, circle = office_circle(speed_m_s=speed_m_s, rate_hz=rate_hz,
-                                       duration_s=duration_s, wobble_deg=wobble_deg, rng=rng,
-                                       lap_phase_rad=lap_phase_rad)
+    if path == "ground-robot":
+        trajectory, circle = ground_robot(speed_m_s=speed_m_s, rate_hz=rate_hz,
+                                          duration_s=duration_s, rng=rng,
+                                          tilt_deg=GROUND_ROBOT_TILT_DEG if wobble_deg is None
+                                          else wobble_deg, lap_phase_rad=lap_phase_rad)
+    else:
+        trajectory, circle = office_circle(speed_m_s=speed_m_s, rate_hz=rate_hz,
+                                           duration_s=duration_s, rng=rng,
+                                           wobble_deg=10.0 if wobble_deg is None else wobble_deg,
+                                           lap_phase_rad=lap_phase_rad)
     log = rss_log_from_poses(trajectory.stamps_ns + start_ns, trajectory.world_R_rx,
                              trajectory.world_t_rx, leds, receiver, truth, receiver.noise_std, rng,
                              power_sigma=power_sigma, faults=faults, fault_rng=fault_rng)

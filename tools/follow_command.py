@@ -249,3 +249,35 @@ def _report(path: Path, mode: str, counts, damage: str, ended: str, seconds: flo
                 + ("" if latency is None else
                    f" (update median {latency['median']:.2f} ms, p99 {latency['p99']:.2f} ms)")
                 + "; wrote " + ", ".join(written))
+
+
+def track_following(bag: Path, leds: Path, receiver: Path, output: Path, follow: bool,
+                    idle_timeout_s: float | None, rss_topic: str, force: bool, as_json: bool,
+                    *, out_bag: Path | None, imu: Path | None, refine_map: bool, solver: str,
+                    mode: str, foxglove: str | None = None, imu_topic: str = "/imu",
+                    **options) -> None:
+    """``qada track --follow`` (:mod:`~qada_gtsam.tools.follow_command`), its options checked."""
+    from qada_gtsam.factors.motion import motion_prior
+
+    if not follow:
+        raise ValueError("--idle-timeout and --out-bag go with --follow" if foxglove is None
+                         else "--foxglove goes with --follow (a live view of a recording "
+                         "being tracked)")
+    if imu is not None and (options["robust"] != "none" or options["measurement"] != "normdiff"
+                            or options["weighting"] != "sigma"):
+        raise ValueError("--follow --imu runs the inertial trackers (GTSAM's preintegrated IMU "
+                         "factors, the inertial EKF) with the normalized differences: give it "
+                         "without --robust, --measurement or --weighting")
+    if mode not in ("isam2", "fixed-lag", "ekf") or refine_map or solver != "auto":
+        raise ValueError(f"--follow runs the online trackers: give --mode isam2, fixed-lag "
+                         f"or ekf (not {mode}), without --refine-map or --solver")
+    options["prior"] = motion_prior(options.pop("motion"))
+    if imu is not None:
+        from qada_gtsam.imu.spec import load_imu
+
+        options = {"imu": load_imu(imu), "lag_s": options["lag_s"],  # none of the others
+                   "level_floor": options.get("level_floor")}  # (refused with the IMU)
+    follow_track(bag, leds, receiver, output, FollowSettings(
+        5.0 if idle_timeout_s is None else idle_timeout_s, rss_topic, out_bag, foxglove,
+        imu_topic), {"mode": mode, **options},
+        force=force, as_json=as_json)

@@ -34,6 +34,7 @@ from qada_gtsam.tools.choices import (
 )
 from qada_gtsam.tools.console import Table
 from qada_gtsam.tools.failures import debug_requested, describe, traceback_text
+from qada_gtsam.tools.floor_options import HeightOption, TiltMaxOption, level_floor_of
 
 if TYPE_CHECKING:  # the library is imported by each command, so that --help stays fast
     from qada_gtsam.rss_log import LogEpochs
@@ -284,6 +285,8 @@ def track(
         "there (host 127.0.0.1 unless given; port 0: a free one) publishing the pose, its "
         "covariance, the path and the LED map as the run goes (README, \"Tracking live\").")
     ] = None,
+    height: HeightOption = None,
+    tilt_max: TiltMaxOption = None,
     force: ForceOption = False,
     as_json: JsonOption = False,
 ) -> None:
@@ -297,7 +300,7 @@ def track(
 
     from qada_gtsam.factors.motion import motion_prior
     from qada_gtsam.pipelines.common import check_measurement
-    from qada_gtsam.pipelines.track import check_solver, track_fit, track_log
+    from qada_gtsam.pipelines.track import check_level_floor, check_solver, track_fit, track_log
     from qada_gtsam.tools.bags import Topics
     from qada_gtsam.tools.trajectory_files import covariance_path, write_tum
 
@@ -307,21 +310,25 @@ def track(
     rss = measurement_cli.rss_options(lambertian_order, power_sigma, gain_prior)
     check_measurement(measurement, mode)
     check_solver(solver, mode, robust, measurement)
+    level_floor = level_floor_of(height, tilt_max)
+    check_level_floor(level_floor, mode)
     if follow or idle_timeout_s is not None or out_bag is not None or foxglove is not None:
-        return _track_following(bag, leds, receiver, output, follow, idle_timeout_s, rss_topic,
+        from qada_gtsam.tools.follow_command import track_following
+
+        return track_following(bag, leds, receiver, output, follow, idle_timeout_s, rss_topic,
                                 force, as_json, out_bag=out_bag, foxglove=foxglove, imu=imu,
                                 imu_topic=imu_topic,
                                 refine_map=refine_map, solver=solver, mode=mode, motion=motion,
                                 lag_s=lag_s, weighting=weighting, robust=robust,
-                                measurement=measurement, rss=rss)
+                                measurement=measurement, rss=rss, level_floor=level_floor)
     refined_path = output.with_name(output.stem + ".refined-leds.yaml")
     if imu is not None and (mode == "epoch" or refine_map or robust != "none"
-                            or measurement != "normdiff"
+                            or measurement != "normdiff" or level_floor is not None
                             or motion != "constant-velocity" or weighting != "sigma"):
         raise ValueError("--imu serves --mode smooth, isam2, fixed-lag (GTSAM's preintegrated "
                          "IMU factors) and ekf (the inertial EKF) with the normalized "
-                         "differences and sigma weighting, without --robust, --refine-map "
-                         "or --motion (the IMU replaces the motion prior)")
+                         "differences and sigma weighting, without --robust, --refine-map, "
+                         "--height or --motion (the IMU replaces the motion prior)")
     if refine_map:
         _check_refine_map(mode, motion, weighting, robust, measurement, solver)
     for target in (output, covariance_path(output), *([refined_path] if refine_map else [])):
@@ -350,12 +357,14 @@ def track(
 
             data.led_map.survey_covariances(position_std)  # the stds, before the work
             result, survey = track_refining_map(data, log, spec, data.led_map,
-                                                position_std=position_std, with_fit=False)
+                                                position_std=position_std, with_fit=False,
+                                                level_floor=level_floor)
             write_yaml(refined_map_document(survey, data.led_map), refined_path, overwrite=force)
         else:
             result = track_log(data, spec, mode=mode, weighting=weighting,
                                prior=motion_prior(motion), lag_s=lag_s, robust=robust,
-                               measurement=measurement, rss=rss, solver=solver, with_fit=False)
+                               measurement=measurement, rss=rss, solver=solver, with_fit=False,
+                               level_floor=level_floor)
     if result.coverage == 0:
         raise typer.Exit(_fail("no epoch got a pose (fewer than 3 usable LEDs everywhere?): "
                                "nothing written"))
@@ -414,38 +423,6 @@ def track(
                       f"; CPU {latency.cpu.first_minute_median:.2f} / "
                       f"{latency.cpu.last_minute_median:.2f}"))
                 + "); wrote " + ", ".join(summary["written"]))
-
-
-def _track_following(bag: Path, leds: Path, receiver: Path, output: Path, follow: bool,
-                     idle_timeout_s: float | None, rss_topic: str, force: bool, as_json: bool,
-                     *, out_bag: Path | None, imu: Path | None, refine_map: bool, solver: str,
-                     mode: str, foxglove: str | None = None, imu_topic: str = "/imu",
-                     **options) -> None:
-    """``qada track --follow`` (:mod:`~qada_gtsam.tools.follow_command`), its options checked."""
-    from qada_gtsam.factors.motion import motion_prior
-    from qada_gtsam.tools.follow_command import FollowSettings, follow_track
-
-    if not follow:
-        raise ValueError("--idle-timeout and --out-bag go with --follow" if foxglove is None
-                         else "--foxglove goes with --follow (a live view of a recording "
-                         "being tracked)")
-    if imu is not None and (options["robust"] != "none" or options["measurement"] != "normdiff"
-                            or options["weighting"] != "sigma"):
-        raise ValueError("--follow --imu runs the inertial trackers (GTSAM's preintegrated IMU "
-                         "factors, the inertial EKF) with the normalized differences: give it "
-                         "without --robust, --measurement or --weighting")
-    if mode not in ("isam2", "fixed-lag", "ekf") or refine_map or solver != "auto":
-        raise ValueError(f"--follow runs the online trackers: give --mode isam2, fixed-lag "
-                         f"or ekf (not {mode}), without --refine-map or --solver")
-    options["prior"] = motion_prior(options.pop("motion"))
-    if imu is not None:
-        from qada_gtsam.imu.spec import load_imu
-
-        options = {"imu": load_imu(imu), "lag_s": options["lag_s"]}  # none of the others
-    follow_track(bag, leds, receiver, output, FollowSettings(
-        5.0 if idle_timeout_s is None else idle_timeout_s, rss_topic, out_bag, foxglove,
-        imu_topic), {"mode": mode, **options},
-        force=force, as_json=as_json)
 
 
 def _check_refine_map(mode: str, motion: str, weighting: str, robust: str, measurement: str,

@@ -26,9 +26,14 @@ def simulate(
     storage: Annotated[BagFormat, typer.Option("--format", help="Bag storage.")] = BagFormat.MCAP,
     power_w: Annotated[float, typer.Option(help="Office LED power Pt, W.")] = 5.0,
     duration_s: Annotated[float, typer.Option(help="Office log duration, s.")] = 60.0,
-    speed: Annotated[float, typer.Option(help="Speed along the circle, m/s.")] = 0.5,
+    path: Annotated[str, typer.Option(
+        help="Office: circle (the paper's, at 1.2 m +- 0.2 m) or ground-robot (a figure eight "
+        "at 0.30 m over a level floor, tilt under 2 degrees).")] = "circle",
+    speed: Annotated[float, typer.Option(help="Mean speed along the path, m/s.")] = 0.5,
     rate_hz: Annotated[float, typer.Option(help="Office sample rate, Hz.")] = 50.0,
-    wobble_deg: Annotated[float, typer.Option(help="Roll/pitch wobble amplitude, degrees.")] = 10.0,
+    wobble_deg: Annotated[float | None, typer.Option(
+        help="Roll/pitch wobble amplitude, degrees (default 10 on the circle, 1.4 on the ground "
+        "robot's path).")] = None,
     receiver: Annotated[Path | None, typer.Option(
         "--receiver", help="Office: the receiver as its user knows it (design intrinsics); "
         "default the scenario's.")] = None,
@@ -89,10 +94,13 @@ def simulate(
         if scenario != "paper_office":
             raise ValueError("--imu simulates a moving receiver: use it with paper_office")
         imu_spec = load_imu(imu)
+    if scenario != "paper_office" and path != "circle":
+        raise ValueError("--path chooses the office's path: use it with paper_office")
     if scenario == "paper_office":
         simulated = office_circle_log(
             rng, power_w=power_w, duration_s=duration_s, speed_m_s=speed, rate_hz=rate_hz,
             wobble_deg=wobble_deg, receiver=load_receiver(receiver) if receiver else None,
+            path=path,
             true_intrinsics=Intrinsics(*true_intrinsics) if true_intrinsics else None,
             imu=imu_spec, **faults)
     elif scenario == "paper_bench":

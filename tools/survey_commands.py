@@ -10,6 +10,7 @@ import typer
 
 from qada_gtsam.tools import console
 from qada_gtsam.tools.console import Table
+from qada_gtsam.tools.floor_options import HeightOption, TiltMaxOption, level_floor_of
 from qada_gtsam.tools.log_commands import (
     ForceOption,
     JsonOption,
@@ -52,12 +53,32 @@ def print_survey(result, as_json: bool) -> None:
     if result.gauge:
         console.out("gauge (bearings fix the map up to a similarity): "
                     + ", ".join(f"{mode.name} {mode.posterior_std * 1e3:.2f} mm (priors "
-                                f"{mode.prior_std * 1e3:.2f})" for mode in result.gauge))
+                                f"{mode.prior_std * 1e3:.2f}{_held_by(mode.holders)})"
+                                for mode in result.gauge))
+    print_weak_directions(result.weak_directions)
     if held:
         console.out(f"{len(held)} of {len(result.gauge)} similarity directions are held by the "
                     "survey's priors alone: the refined map is as good as the survey there "
-                    "(add ground truth with --use-ground-truth, or control points with a "
-                    "tighter position_std)")
+                    "(add ground truth with --use-ground-truth, --height for a ground robot, "
+                    "or control points with a tighter position_std)")
+
+
+def _held_by(holders) -> str:
+    """``, held by LEDs 1, 25 (90%)`` for a direction a few LEDs hold (else nothing)."""
+    if not holders:
+        return ""
+    return (", held by LEDs " + ", ".join(str(led_id) for led_id, _ in holders)
+            + f" ({100 * sum(share for _, share in holders):.0f}%)")
+
+
+def print_weak_directions(weak) -> None:
+    """One line: the directions of the map the log leaves to the priors."""
+    if weak:
+        console.out(f"the log leaves {len(weak)} directions of the map to the priors (it adds "
+                    "under 10% to their information), weakest first: " + ", ".join(
+                        f"{direction.posterior_rms_m * 1e3:.2f} mm RMS like "
+                        f"{direction.closest_mode} ({100 * direction.similarity_share:.0f}% a "
+                        f"similarity{_held_by(direction.holders)})" for direction in weak))
 
 
 def survey(
@@ -76,6 +97,8 @@ def survey(
         "on the poses: they fix the map's gauge.")] = False,
     ground_truth_std: Annotated[float, typer.Option(
         help="Std of the ground-truth positions, m.")] = 0.001,
+    height: HeightOption = None,
+    tilt_max: TiltMaxOption = None,
     rss_topic: RssTopicOption = "/qada/rss",
     gt_topic: TruthTopicOption = "/ground_truth/pose",
     force: ForceOption = False,
@@ -93,6 +116,7 @@ def survey(
         raise FileExistsError(f"{output} exists; choose another output or pass --force")
     if not ground_truth_std > 0:
         raise ValueError(f"--ground-truth-std must be > 0 m, got {ground_truth_std}")
+    level_floor = level_floor_of(height, tilt_max)
     surveyed = load_led_map(leds)
     surveyed.survey_covariances(position_std)  # fail before reading when no std is stated
     logs, truths, spec = [], [], None
@@ -107,7 +131,8 @@ def survey(
     with console.status("surveying ..."):
         result = survey_logs(logs, spec, surveyed, position_std=position_std,
                              ground_truths=truths if use_ground_truth else None,
-                             ground_truth_std=ground_truth_std, calibrate=calibrate)
+                             ground_truth_std=ground_truth_std, calibrate=calibrate,
+                             level_floor=level_floor)
     write_yaml(refined_map_document(result, surveyed), output, overwrite=force)
     print_survey(result, as_json)
     if not as_json:
@@ -119,6 +144,8 @@ def bound_survey(
     leds: LedsOption,
     receiver: ReceiverOption,
     position_std: PositionStdOption = None,
+    height: HeightOption = None,
+    tilt_max: TiltMaxOption = None,
     rss_topic: RssTopicOption = "/qada/rss",
     as_json: JsonOption = False,
 ) -> None:
@@ -132,12 +159,14 @@ def bound_survey(
     from qada_gtsam.pipelines.survey import survey_with_bound
     from qada_gtsam.tools.bags import Topics
 
+    level_floor = level_floor_of(height, tilt_max)
     surveyed = load_led_map(leds)
     covariances = surveyed.survey_covariances(position_std)  # before reading: a std is stated
     data, (_, spec) = load_log(bag, leds, receiver, Topics(rss=rss_topic, ground_truth=None,
                                                            imu=None))
     with console.status("surveying and bounding ..."):
-        result, bound = survey_with_bound(data, spec, surveyed, position_std=position_std)
+        result, bound = survey_with_bound(data, spec, surveyed, position_std=position_std,
+                                          level_floor=level_floor)
     seen = [row for row, led in enumerate(result.leds) if led.epochs_seen > 0]
     prior_rms = float(np.sqrt(np.mean([np.trace(covariances[row]) for row in seen])))
     if as_json:
@@ -148,7 +177,4 @@ def bound_survey(
                 f"seen LEDs' 3-D RMS error {bound.led_rms_m * 1e3:.2f} mm (their survey's "
                 f"{prior_rms * 1e3:.2f} mm), the trajectory's position RMS "
                 f"{bound.position_rms_m * 1e3:.2f} mm")
-    held = [mode for mode in bound.gauge if mode.held_by_priors]
-    if held:
-        console.out("left to the priors (posterior std at the prior's): " + ", ".join(
-            f"{mode.name} {mode.posterior_std * 1e3:.2f} mm" for mode in held))
+    print_weak_directions(bound.weak_directions)

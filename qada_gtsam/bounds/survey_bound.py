@@ -15,7 +15,7 @@ show as posterior stds at their prior's (:func:`~qada_gtsam.smoothing.map_survey
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import gtsam
 import numpy as np
@@ -25,15 +25,11 @@ from qada_gtsam.assessment.dark_rule import weights_mu_at, weights_mu_of_rows
 from qada_gtsam.config import LedMap, ReceiverSpec
 from qada_gtsam.epoch import EpochObservation
 from qada_gtsam.epoch_table import EpochTable, RaggedRows
+from qada_gtsam.factors.level_floor import LevelFloor
 from qada_gtsam.factors.motion import ConstantVelocityPrior
 from qada_gtsam.intrinsics import Intrinsics
-from qada_gtsam.smoothing.map_survey import (
-    GaugeMode,
-    SurveyState,
-    arrow_covariances,
-    gauge_modes,
-    survey_setup,
-)
+from qada_gtsam.smoothing.map_survey import SurveyState, arrow_covariances, survey_setup
+from qada_gtsam.smoothing.survey_gauge import GaugeMode, WeakDirection, gauge_report
 
 
 @dataclass(frozen=True)
@@ -52,6 +48,9 @@ class SurveyBound:
         Their joint bound, m^2.
     gauge : list of GaugeMode
         How much of each similarity direction of the map the priors hold.
+    weak_directions : list of WeakDirection
+        The eigen-directions of the map the log leaves to the priors, weakest first
+        (:func:`~qada_gtsam.smoothing.survey_gauge.weak_directions`).
     """
 
     led_rms_m: float
@@ -59,6 +58,7 @@ class SurveyBound:
     led_ids: list[int]
     led_covariance: NDArray[np.float64]
     gauge: list[GaugeMode]
+    weak_directions: list[WeakDirection] = field(default_factory=list)
 
     def led_rms_over(self, led_ids: Sequence[int]) -> float:
         """The bound on the 3-D RMS error of the LEDs ``led_ids`` (some of :attr:`led_ids`:
@@ -71,7 +71,8 @@ class SurveyBound:
     def to_dict(self) -> dict:
         """The numbers (not the covariance), for YAML/JSON."""
         return {"led_rms_m": self.led_rms_m, "position_rms_m": self.position_rms_m,
-                "led_ids": list(self.led_ids), "gauge": [mode.to_dict() for mode in self.gauge]}
+                "led_ids": list(self.led_ids), "gauge": [mode.to_dict() for mode in self.gauge],
+                "weak_directions": [weak.to_dict() for weak in self.weak_directions]}
 
 
 def _predicted_mu(epochs: Sequence[EpochObservation], world_R_rx: NDArray[np.float64],
@@ -95,14 +96,15 @@ def survey_bound(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64
                  intrinsics: Intrinsics | None = None,
                  prior: ConstantVelocityPrior | None = None,
                  position_std: float | None = None,
-                 ground_truth: tuple[NDArray[np.float64], float] | None = None) -> SurveyBound:
+                 ground_truth: tuple[NDArray[np.float64], float] | None = None,
+                 level_floor: LevelFloor | None = None) -> SurveyBound:
     """The bound of the module docstring at the trajectory ``world_R_rx`` (K, 3, 3),
     ``world_t_rx`` (K, 3) m and ``velocities`` (K, 3) m/s (default: the positions' finite
     differences) and at the map ``led_map`` (its positions and survey covariances, or
     ``position_std`` for LEDs that state none), for the LEDs ``epochs`` hold (one per stamp of
     ``stamps_ns`` (K,), the receiver ``intrinsics`` fixed, the motion ``prior`` the survey's);
     ``ground_truth`` (positions (K, 3) m, NaN rows for none, and their std) adds the survey's
-    position priors of ``--use-ground-truth``.
+    position priors of ``--use-ground-truth``, ``level_floor`` the survey's ``--height``.
     """
     prior = prior or ConstantVelocityPrior()
     k = (intrinsics or receiver.intrinsics).model_vector()
@@ -112,21 +114,16 @@ def survey_bound(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64
         velocities = np.gradient(world_t_rx, np.asarray(stamps_ns) * 1e-9, axis=0)
     weights = _predicted_mu(epochs, world_R_rx, world_t_rx, k, receiver.aperture_radius)
     setup = survey_setup(epochs, stamps_ns, receiver, led_map, k, prior, position_std,
-                         ground_truth, weights_mu=weights)
+                         ground_truth, weights_mu=weights, level_floor=level_floor)
     free = setup.free
     state = SurveyState(world_R_rx, world_t_rx, np.asarray(velocities, dtype=np.float64),
                         led_map.positions[free].copy(), k.copy())
     system = setup.problem.linearize_survey(state)
     shared, _, poses = arrow_covariances(system)
     led_covariance = shared[:3 * free.size, :3 * free.size]
-    gauge = []
-    if free.size >= 3 and ground_truth is None:  # the gauge survey_map reports
-        centred = led_map.positions[free] - led_map.positions[free].mean(axis=0)
-        prior_covariance = np.zeros_like(led_covariance)
-        for slot, row in enumerate(free):
-            prior_covariance[3 * slot:3 * slot + 3, 3 * slot:3 * slot + 3] = \
-                setup.survey_covariances[row]
-        gauge = gauge_modes(centred, led_covariance, prior_covariance)
+    gauge, weak = gauge_report(led_map.positions[free], led_covariance,
+                               setup.survey_covariances[free], led_map.ids[free],
+                               with_gauge=ground_truth is None)  # what survey_map reports
     return SurveyBound(float(np.sqrt(np.trace(led_covariance) / max(free.size, 1))),
                        float(np.sqrt(np.mean(np.trace(poses[:, 3:6, 3:6], axis1=1, axis2=2)))),
-                       [int(led_map.ids[row]) for row in free], led_covariance, gauge)
+                       [int(led_map.ids[row]) for row in free], led_covariance, gauge, weak)

@@ -18,21 +18,29 @@ from dataclasses import asdict, dataclass
 import numpy as np
 
 from qada_gtsam.bounds.survey_bound import survey_bound
+from qada_gtsam.factors.level_floor import LevelFloor
 from qada_gtsam.pipelines.survey import survey_logs
 from qada_gtsam.pipelines.track import track_log
 from qada_gtsam.rss_log import log_epochs
-from qada_gtsam.simulated_logs import office_circle_log
+from qada_gtsam.scenarios.ground_robot import GroundRobotPath
+from qada_gtsam.simulated_logs import OFFICE_PATHS, office_circle_log
 from qada_gtsam.trajectory_metrics import umeyama_alignment
 
 #: Std of the survey stated for an exact map (``map_std = 0``), m.
 EXACT_MAP_STATED_STD = 0.005
+#: The LEDs' prior std of the bound with the map known (the tracking's own), m.
+KNOWN_MAP_STD = 1e-7
 
 
 @dataclass(frozen=True)
 class SurveyStudy:
-    """Settings: ``trials`` seeds from ``seed``, logs of ``duration_s`` at ``power_w``, survey
-    errors of ``map_std`` (m per axis; 0: the exact map, stated as 5 mm), ground truth as pose
-    priors of ``ground_truth_std`` (m) when ``use_ground_truth``."""
+    """Settings: ``trials`` seeds from ``seed``, logs of ``duration_s`` at ``power_w`` along
+    ``path`` (:data:`~qada_gtsam.simulated_logs.OFFICE_PATHS`), survey errors of ``map_std``
+    (m per axis; 0: the exact map, stated as 5 mm), ground truth as pose priors of
+    ``ground_truth_std`` (m) when ``use_ground_truth``; with ``height_std`` (m, the ground
+    robot's path) the level floor of ``--height`` in the survey and the tracking; with
+    ``control_points`` that many LEDs (the farthest apart first) surveyed to ``control_std``
+    (m per axis) and stated so."""
 
     trials: int = 20
     seed: int = 0
@@ -41,12 +49,30 @@ class SurveyStudy:
     map_std: float = 0.005
     use_ground_truth: bool = False
     ground_truth_std: float = 0.001
+    path: str = "circle"
+    height_std: float | None = None
+    control_points: int = 0
+    control_std: float = 0.001
 
     def __post_init__(self) -> None:
         if self.trials < 1 or not self.duration_s > 0 or not self.power_w > 0:
             raise ValueError("need trials >= 1, duration_s > 0 and power_w > 0")
         if self.map_std < 0 or not self.ground_truth_std > 0:
             raise ValueError("map_std must be >= 0 m and ground_truth_std > 0 m")
+        if self.path not in OFFICE_PATHS:
+            raise ValueError(f"path must be one of {', '.join(OFFICE_PATHS)}, got {self.path!r}")
+        if self.height_std is not None and (self.path != "ground-robot"
+                                            or not self.height_std > 0):
+            raise ValueError("height_std (> 0 m) is the ground robot's level floor: give it "
+                             "with path ground-robot")
+        if self.control_points < 0 or not self.control_std > 0:
+            raise ValueError("control_points must be >= 0 and control_std > 0 m")
+
+    def level_floor(self) -> LevelFloor | None:
+        """The prior of ``qada survey --height`` at the ground robot's height, if any."""
+        if self.height_std is None:
+            return None
+        return LevelFloor(GroundRobotPath().height_m, self.height_std)
 
 
 def _similarity_part(errors: np.ndarray, positions: np.ndarray) -> np.ndarray:
@@ -72,35 +98,57 @@ def _ape(poses, truth, stamps_ns, align: bool = False) -> float:
     return float(np.sqrt(np.mean(np.sum((positions - target) ** 2, axis=1))))
 
 
+def control_point_rows(positions: np.ndarray, count: int) -> np.ndarray:
+    """``count`` map rows spread over the map: the two farthest apart, then each farthest from
+    those chosen."""
+    if count <= 0:
+        return np.zeros(0, dtype=np.int64)
+    distances = np.linalg.norm(positions[:, None] - positions[None], axis=-1)
+    first, second = np.unravel_index(int(np.argmax(distances)), distances.shape)
+    chosen = [int(first), int(second)][:count]
+    while len(chosen) < min(count, len(positions)):
+        chosen.append(int(np.argmax(distances[chosen].min(axis=0))))
+    return np.array(chosen, dtype=np.int64)
+
+
 def survey_trial(study: SurveyStudy, trial: int) -> dict:
     """One trial's numbers (module docstring), lengths in m."""
     rng = np.random.default_rng([study.seed, trial])
-    simulated = office_circle_log(rng, power_w=study.power_w, duration_s=study.duration_s)
+    simulated = office_circle_log(rng, power_w=study.power_w, duration_s=study.duration_s,
+                                  path=study.path)
     true_map = simulated.led_map
     stated = study.map_std if study.map_std > 0 else EXACT_MAP_STATED_STD
-    offsets = np.random.default_rng([study.seed, trial, 1]).normal(0.0, study.map_std,
-                                                                   true_map.positions.shape)
+    std = np.full(len(true_map), study.map_std)
+    stated_std = np.full(len(true_map), stated)
+    control = control_point_rows(true_map.positions, study.control_points)
+    std[control] = stated_std[control] = study.control_std
+    offsets = (np.random.default_rng([study.seed, trial, 1]).normal(0.0, 1.0,
+                                                                    true_map.positions.shape)
+               * std[:, None])
     surveyed = true_map.with_positions(true_map.positions + offsets,
-                                       np.tile(stated**2 * np.eye(3), (len(true_map), 1, 1)))
+                                       stated_std[:, None, None] ** 2 * np.eye(3))
     truth = simulated.log.ground_truth
+    floor = study.level_floor()
     data = log_epochs(simulated.log, surveyed, simulated.receiver)
     start = time.perf_counter()
     result = survey_logs([data], simulated.receiver, surveyed,
                          ground_truths=[truth] if study.use_ground_truth else None,
-                         ground_truth_std=study.ground_truth_std)
+                         ground_truth_std=study.ground_truth_std, level_floor=floor)
     survey_s = time.perf_counter() - start
     apes, flagged = {}, {}
     for name, led_map in (("exact", true_map), ("surveyed", surveyed),
                           ("refined", result.led_map)):
         epochs = log_epochs(simulated.log, led_map, simulated.receiver)
         if name == "exact":  # the bound at the truth: the true map, its stated priors
-            bound = survey_bound(epochs.epochs, epochs.stamps_ns, simulated.receiver,
-                                 true_map.with_positions(true_map.positions,
-                                                         surveyed.position_covariances),
-                                 truth.world_R_rx, truth.world_t_rx,
-                                 ground_truth=(truth.world_t_rx, study.ground_truth_std)
-                                 if study.use_ground_truth else None)
-        tracked = track_log(epochs, simulated.receiver, mode="smooth")
+            bound, known = (survey_bound(
+                epochs.epochs, epochs.stamps_ns, simulated.receiver,
+                true_map.with_positions(true_map.positions, covariances),
+                truth.world_R_rx, truth.world_t_rx,
+                ground_truth=(truth.world_t_rx, study.ground_truth_std)
+                if study.use_ground_truth else None, level_floor=floor)
+                for covariances in (surveyed.position_covariances,  # and with the map known
+                                    np.tile(KNOWN_MAP_STD**2 * np.eye(3), (len(true_map), 1, 1))))
+        tracked = track_log(epochs, simulated.receiver, mode="smooth", level_floor=floor)
         if name == "surveyed":
             smooth_s = tracked.seconds
         apes[name] = _ape(tracked.poses, truth, epochs.stamps_ns)
@@ -119,6 +167,8 @@ def survey_trial(study: SurveyStudy, trial: int) -> dict:
             "led_rms_bound": bound.led_rms_over([led.led_id for led in result.leds
                                                  if led.refined]),
             "position_rms_bound": bound.position_rms_m,
+            "position_rms_bound_known_map": known.position_rms_m,
+            "weak_directions": len(bound.weak_directions),
             "refined_leds": int(refined.sum()), "survey_s": survey_s, "smooth_s": smooth_s,
             "gauge_held_by_priors": sum(mode.held_by_priors for mode in result.gauge), **flagged}
 
@@ -142,10 +192,14 @@ def run_survey_study(study: SurveyStudy,
                                          "ape_refined_aligned", "led_rms_before",
                                          "led_rms_after", "led_rms_reported",
                                          "led_rms_after_similarity", "led_rms_bound",
-                                         "position_rms_bound")}
+                                         "position_rms_bound", "position_rms_bound_known_map")}
     # each error beside its Cramer-Rao bound at the truth (issue 28)
     summary["led_error_over_bound"] = summary["led_rms_after"] / summary["led_rms_bound"]
     summary["ape_refined_over_bound"] = summary["ape_refined"] / summary["position_rms_bound"]
+    # what refining the map costs (or gains) the trajectory, measured and as the bound predicts
+    summary["ape_change"] = summary["ape_refined"] - summary["ape_exact"]
+    summary["ape_change_bound"] = (summary["position_rms_bound"]
+                                   - summary["position_rms_bound_known_map"])
     summary["led_error_ratio"] = summary["led_rms_after"] / max(summary["led_rms_before"], 1e-300)
     summary["ape_ratio_to_exact"] = summary["ape_refined"] / summary["ape_exact"]
     summary["ape_ratio_surveyed_to_exact"] = summary["ape_surveyed"] / summary["ape_exact"]

@@ -18,6 +18,7 @@ from qada_gtsam.assessment.dark_rule import DarkRuleGuard, weights_mu_at
 from qada_gtsam.assessment.outliers import DivergenceMonitor, OutlierTest, led_distances
 from qada_gtsam.config import LedMap, ReceiverSpec
 from qada_gtsam.epoch import EpochObservation
+from qada_gtsam.factors.level_floor import LevelFloor
 from qada_gtsam.factors.motion import (
     ConstantVelocityPrior,
     MotionPrior,
@@ -60,6 +61,8 @@ class GraphOptions:
         History ISAM2 holds, s (``None``: all of it).
     consider : ParameterUncertainty, optional
         Parameters held at the file's values, their covariance carried into the poses'.
+    level_floor : LevelFloor, optional
+        A prior on every pose's height (and tilt): a receiver on a ground robot.
     """
 
     lag_s: float = 1.0
@@ -72,6 +75,7 @@ class GraphOptions:
     rss: RssSettings | None = None
     horizon_s: float | None = ISAM2_HORIZON_S
     consider: ParameterUncertainty | None = None
+    level_floor: LevelFloor | None = None
 
 
 def _predicted(pose: gtsam.Pose3, velocity: NDArray[np.float64] | None,
@@ -181,6 +185,8 @@ class GraphEngine:
         graph = factory.factors(index, used, dt,
                                 weights_mu_at(used, start_pose, k, receiver.aperture_radius)
                                 if self.weighted else None)
+        if self.options.level_floor is not None:
+            graph.add(self.options.level_floor.factor(pose_key(index)))
         if self.variable and dt is None:
             start_vector = self.selection.start() if self.variables is None else k
             values.insert(INTRINSICS_KEY, start_vector)

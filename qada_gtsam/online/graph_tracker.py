@@ -53,6 +53,7 @@ from numpy.typing import NDArray
 from qada_gtsam.assessment.consider import ParameterUncertainty
 from qada_gtsam.config import LedMap, ReceiverSpec
 from qada_gtsam.epoch import EpochObservation
+from qada_gtsam.factors.level_floor import LevelFloor
 from qada_gtsam.factors.motion import MotionPrior
 from qada_gtsam.factors.normdiff import Robust, Weighting
 from qada_gtsam.graphs.rss_graph import Measurement, RssSettings
@@ -134,7 +135,8 @@ def track_online(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64
                  rss: RssSettings | None = None, led_map: LedMap | None = None,
                  horizon_s: float | None = ISAM2_HORIZON_S,
                  clock: UpdateClock | None = None,
-                 consider: ParameterUncertainty | None = None) -> OnlineEstimate:
+                 consider: ParameterUncertainty | None = None,
+                 level_floor: LevelFloor | None = None) -> OnlineEstimate:
     """Track a log epoch by epoch with ISAM2 or the fixed-lag smoother (module docstring).
 
     With ``intrinsics_covariance`` (3x3 over ``[um, vm, h]`` in m^2, e.g. a calibration's, or
@@ -153,6 +155,7 @@ def track_online(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64
     file's values and carries their covariance into the poses' as a nuisance (the consider form
     of :mod:`~qada_gtsam.assessment.consider`): the parameters are a variable pinned there, and
     each pose's covariance is ``C + S P S^T`` from its joint marginal with them.
+    ``level_floor`` adds a prior on every pose's height and tilt (a ground robot's receiver).
     """
     if mode not in ONLINE_MODES:
         raise ValueError(f"mode must be one of {ONLINE_MODES}, got {mode!r}")
@@ -160,7 +163,7 @@ def track_online(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64
     if stamps.size != len(epochs) or stamps.size < 1 or np.any(np.diff(stamps) <= 0):
         raise ValueError("need one strictly increasing timestamp per epoch")
     options = GraphOptions(lag_s, intrinsics, prior, weighting, robust, intrinsics_covariance,
-                           measurement, rss, horizon_s, consider)
+                           measurement, rss, horizon_s, consider, level_floor)
     clock = clock or UpdateClock(len(epochs))
     tracker = StreamingTracker(led_map, receiver, mode, options=options,
                                covariances=covariances, keep_history=mode == "isam2",

@@ -12,6 +12,7 @@ from qada_gtsam.assessment.fit_test import FitTest, residual_fit
 from qada_gtsam.bounds.survey_bound import SurveyBound, survey_bound
 from qada_gtsam.config import LedMap, ReceiverSpec
 from qada_gtsam.epoch_table import concatenated
+from qada_gtsam.factors.level_floor import LevelFloor
 from qada_gtsam.pipelines.common import with_log_noise_level
 from qada_gtsam.pipelines.track import LogTrack
 from qada_gtsam.rss_log import LogEpochs, RssLog, log_epochs
@@ -41,13 +42,16 @@ def survey_logs(logs: Sequence[LogEpochs], receiver: ReceiverSpec, led_map: LedM
                 position_std: float | None = None,
                 ground_truths: Sequence[PoseTrack | None] | None = None,
                 ground_truth_std: float = 0.001, calibrate: bool = False,
-                min_epochs_seen: int = MIN_EPOCHS_SEEN) -> SurveyResult:
+                min_epochs_seen: int = MIN_EPOCHS_SEEN,
+                level_floor: LevelFloor | None = None) -> SurveyResult:
     """Refine ``led_map`` from one or more logs of one installation (their epochs built with it).
 
     The logs are smoothed jointly, one trajectory each, sharing the LED positions
     (:data:`LOG_GAP_S` apart). ``ground_truths`` (one per log, ``None`` for none) add position
     priors of ``ground_truth_std`` (m) on the epochs they cover; a log without ground truth in a
-    survey with it raises. ``calibrate`` also estimates the receiver's ``[um, vm, h]``.
+    survey with it raises. ``calibrate`` also estimates the receiver's ``[um, vm, h]``;
+    ``level_floor`` puts a prior on every pose's height and tilt (``--height``: the receiver of
+    every log on a ground robot).
     """
     if not logs:
         raise ValueError("no log to survey from")
@@ -69,20 +73,25 @@ def survey_logs(logs: Sequence[LogEpochs], receiver: ReceiverSpec, led_map: LedM
     epochs = concatenated([data.epochs for data in logs])  # a table, not 180 000 objects an hour
     return survey_map(epochs, np.concatenate(stamps), receiver, led_map,
                       position_std=position_std, ground_truth=ground_truth,
-                      min_epochs_seen=min_epochs_seen, calibrate=calibrate)
+                      min_epochs_seen=min_epochs_seen, calibrate=calibrate,
+                      level_floor=level_floor)
 
 
 def survey_with_bound(data: LogEpochs, receiver: ReceiverSpec, led_map: LedMap, *,
-                      position_std: float | None = None) -> tuple[SurveyResult, SurveyBound]:
+                      position_std: float | None = None,
+                      level_floor: LevelFloor | None = None
+                      ) -> tuple[SurveyResult, SurveyBound]:
     """``qada bound survey``: the survey of one log and its Cramer-Rao bound
     (:func:`~qada_gtsam.bounds.survey_bound.survey_bound`) at the survey's estimate (its
-    trajectory and refined positions, with the map's survey priors)."""
-    result = survey_logs([data], receiver, led_map, position_std=position_std)
+    trajectory and refined positions, with the map's survey priors and the ``level_floor``)."""
+    result = survey_logs([data], receiver, led_map, position_std=position_std,
+                         level_floor=level_floor)
     stated = led_map.with_positions(result.led_map.positions,
                                     led_map.survey_covariances(position_std))
     bound = survey_bound(data.epochs, data.stamps_ns, receiver, stated,
                          np.array([pose.rotation().matrix() for pose in result.poses]),
-                         np.array([np.asarray(pose.translation()) for pose in result.poses]))
+                         np.array([np.asarray(pose.translation()) for pose in result.poses]),
+                         level_floor=level_floor)
     return result, bound
 
 
@@ -105,8 +114,8 @@ def refined_map_document(result: SurveyResult, surveyed: LedMap) -> dict:
 
 
 def track_refining_map(data: LogEpochs, log: RssLog, receiver: ReceiverSpec, led_map: LedMap, *,
-                       position_std: float | None = None,
-                       with_fit: bool = True) -> tuple[LogTrack, SurveyResult]:
+                       position_std: float | None = None, with_fit: bool = True,
+                       level_floor: LevelFloor | None = None) -> tuple[LogTrack, SurveyResult]:
     """``qada track --mode smooth --refine-map``: the log smoothed jointly with its LED positions.
 
     The poses' covariances include the map's uncertainty; the track carries the fit test
@@ -114,7 +123,8 @@ def track_refining_map(data: LogEpochs, log: RssLog, receiver: ReceiverSpec, led
     """
     data = with_log_noise_level(data)
     start = time.perf_counter()
-    result = survey_logs([data], receiver, led_map, position_std=position_std)
+    result = survey_logs([data], receiver, led_map, position_std=position_std,
+                         level_floor=level_floor)
     seconds = time.perf_counter() - start
     fit = refined_map_fit(data, log, receiver, result) if with_fit else None
     track = LogTrack("smooth", data.stamps_ns, list(result.poses),

@@ -24,6 +24,7 @@ from qada_gtsam.assessment.consider import (
 from qada_gtsam.assessment.fit_test import FitTest, residual_fit
 from qada_gtsam.config import LedMap, ReceiverSpec
 from qada_gtsam.epoch import NoiseLevel
+from qada_gtsam.factors.level_floor import LevelFloor
 from qada_gtsam.factors.motion import MotionPrior
 from qada_gtsam.graphs.rss_graph import Measurement, RssSettings
 from qada_gtsam.imu.spec import ImuSpec
@@ -178,6 +179,17 @@ def check_solver(solver: str, mode: str, robust: str = "none",
     return solver
 
 
+#: The modes that take ``--height`` (a prior on the poses across epochs).
+FLOOR_MODES = ("smooth", "isam2", "fixed-lag")
+
+
+def check_level_floor(level_floor: LevelFloor | None, mode: str) -> None:
+    """Refuse ``--height`` where no estimator takes it (:data:`FLOOR_MODES`)."""
+    if level_floor is not None and mode not in FLOOR_MODES:
+        raise ValueError(f"--height is a prior of --mode {', '.join(FLOOR_MODES)}; --mode {mode} "
+                         "does not take it: track with one of those")
+
+
 def epoch_gate_applies(epochs, weighting: str, robust: str, measurement: Measurement) -> bool:
     """Whether ``--mode epoch`` reports the gated estimate
     (:func:`~qada_gtsam.per_epoch.epoch_gate.gated_epoch_poses`: reweighted, tested, second
@@ -194,7 +206,7 @@ def track_log(data: LogEpochs, receiver: ReceiverSpec, *, mode: str = "smooth",
               prior: MotionPrior | None = None, lag_s: float = 1.0,
               robust: str = "none", measurement: Measurement | str = Measurement.NORMDIFF,
               rss: RssSettings | None = None, solver: str = "auto",
-              with_fit: bool = True) -> LogTrack:
+              with_fit: bool = True, level_floor: LevelFloor | None = None) -> LogTrack:
     """Poses of every epoch of a log with ``mode`` (one of :data:`TRACK_MODES`).
 
     ``robust`` (``huber`` or ``cauchy``) is the per-LED loss of the factors and of the per-epoch
@@ -210,8 +222,12 @@ def track_log(data: LogEpochs, receiver: ReceiverSpec, *, mode: str = "smooth",
     covariance as a nuisance parameter held at the file's values: ``C + S P S^T`` with
     ``S = d(pose) / d(theta)`` (:mod:`~qada_gtsam.assessment.consider`; the Schmidt-Kalman
     filter in ``ekf``). The fit test's leverage takes the ``C``.
+
+    ``level_floor`` (``--height``) is a prior on every pose's height and tilt in ``smooth``,
+    ``isam2`` and ``fixed-lag`` (:mod:`~qada_gtsam.factors.level_floor`).
     """
     measurement = check_measurement(measurement, mode)
+    check_level_floor(level_floor, mode)
     rss = replace(rss or RssSettings(), robust=robust) if robust != "none" else rss
     measured = {"measurement": measurement, "rss": rss, "led_map": data.led_map}
     data = with_log_noise_level(data)
@@ -233,7 +249,7 @@ def track_log(data: LogEpochs, receiver: ReceiverSpec, *, mode: str = "smooth",
         result = smooth_trajectory(data.epochs, stamps, receiver, intrinsics=intrinsics,
                                    prior=prior, weighting=weighting, robust=robust,
                                    pose_covariances=True, solver=solver, consider=uncertainty,
-                                   **measured)
+                                   level_floor=level_floor, **measured)
         poses, covariances = list(result.poses), list(result.pose_covariances)
         counts = {"dark_rule_dropped": result.dark_rule_dropped}
         conditional = result.conditional_pose_covariances
@@ -249,7 +265,7 @@ def track_log(data: LogEpochs, receiver: ReceiverSpec, *, mode: str = "smooth",
         result = track_online(data.epochs, stamps, receiver, mode=mode, covariances=True,
                               led_map=data.led_map, **_fields(_stream_options(
                                   mode, uncertainty, intrinsics, weighting, prior, lag_s, robust,
-                                  measurement, rss)))
+                                  measurement, rss, level_floor)))
         poses, covariances = list(result.online_poses), list(result.online_covariances)
         sensitivities = result.parameter_sensitivities
         latency = Latency.of(stamps, result.ms_per_epoch, result.cpu_ms_per_epoch)
@@ -276,7 +292,8 @@ def streaming_tracker(led_map: LedMap, receiver: ReceiverSpec, *, mode: str = "i
                       robust: str = "none", measurement: Measurement | str = Measurement.NORMDIFF,
                       rss: RssSettings | None = None, reorder_window_ns: int = 0,
                       noise_level: NoiseLevel | float | None = None,
-                      imu: ImuSpec | None = None, residuals: bool = False) -> StreamingTracker:
+                      imu: ImuSpec | None = None, residuals: bool = False,
+                      level_floor: LevelFloor | None = None) -> StreamingTracker:
     """The streaming tracker of ``qada track --mode MODE`` (``isam2``, ``fixed-lag``, ``ekf``)
     with :func:`track_log`'s options: the receiver file's parameter covariance considered
     unless ``intrinsics`` are given, innovation gating for the EKF with a robust loss. Fed a
@@ -290,13 +307,17 @@ def streaming_tracker(led_map: LedMap, receiver: ReceiverSpec, *, mode: str = "i
     (:class:`~qada_gtsam.inertial.graph_engine.InertialGraphEngine`, whose warm-up holds the
     first 2 s of tracking), fed IMU samples by ``push_imu`` between the RSS messages; their
     poses are :func:`track_log_inertial`'s.
-    ``residuals`` adds each pose's per-LED whitened residuals to its estimate (a live view's).
+    ``residuals`` adds each pose's per-LED whitened residuals to its estimate (a live view's);
+    ``level_floor`` a prior on every pose's height and tilt (isam2 and fixed-lag, no IMU).
 
     Raises
     ------
     ValueError
         For a mode that does not stream or options it cannot take.
     """
+    check_level_floor(level_floor, mode)
+    if imu is not None and level_floor is not None:
+        raise ValueError("--height is not taken with --imu yet: track without one of them")
     if imu is not None:
         from qada_gtsam.inertial.ekf_engine import InertialEkfEngine
         from qada_gtsam.inertial.graph_engine import InertialGraphEngine
@@ -318,8 +339,8 @@ def streaming_tracker(led_map: LedMap, receiver: ReceiverSpec, *, mode: str = "i
     rss = replace(rss or RssSettings(), robust=robust) if robust != "none" else rss
     uncertainty, _ = _parameter_uncertainty(receiver, intrinsics, mode, measurement)
     return StreamingTracker(led_map, receiver, mode, options=_stream_options(
-        mode, uncertainty, intrinsics, weighting, prior, lag_s, robust, measurement, rss),
-        reorder_window_ns=reorder_window_ns, noise_level=noise_level, residuals=residuals)
+        mode, uncertainty, intrinsics, weighting, prior, lag_s, robust, measurement, rss,
+        level_floor), reorder_window_ns=reorder_window_ns, noise_level=noise_level, residuals=residuals)
 
 
 def _parameter_uncertainty(receiver: ReceiverSpec, intrinsics: Intrinsics | None, mode: str,
@@ -346,14 +367,16 @@ def _parameter_uncertainty(receiver: ReceiverSpec, intrinsics: Intrinsics | None
 def _stream_options(mode: str, uncertainty: ParameterUncertainty | None,
                     intrinsics: Intrinsics | None, weighting: str, prior: MotionPrior | None,
                     lag_s: float, robust: str, measurement: Measurement,
-                    rss: RssSettings | None) -> GraphOptions | EkfOptions:
+                    rss: RssSettings | None, level_floor: LevelFloor | None = None
+                    ) -> GraphOptions | EkfOptions:
     """The options ``qada track`` gives a streaming mode's estimator."""
     if mode == "ekf":
         return EkfOptions(intrinsics=intrinsics,
                           gate_alpha=GATE_ALPHA if robust != "none" else None,
                           consider=uncertainty)
     return GraphOptions(lag_s=lag_s, intrinsics=intrinsics, prior=prior, weighting=weighting,
-                        robust=robust, measurement=measurement, rss=rss, consider=uncertainty)
+                        robust=robust, measurement=measurement, rss=rss, consider=uncertainty,
+                        level_floor=level_floor)
 
 
 def _fields(options: GraphOptions | EkfOptions) -> dict:

@@ -34,6 +34,7 @@ from scipy.stats import chi2
 from qada_gtsam.config import ReceiverSpec
 from qada_gtsam.epoch import EpochObservation
 from qada_gtsam.epoch_table import epoch_sizes
+from qada_gtsam.factors.level_floor import LevelFloor
 from qada_gtsam.factors.motion import (
     ConstantVelocityPrior,
     constant_velocity_errors,
@@ -124,8 +125,10 @@ class BatchProblem:
     def __init__(self, epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64],
                  receiver: ReceiverSpec, k: NDArray[np.float64], prior: ConstantVelocityPrior,
                  weighting: Weighting,
-                 weights_mu: Sequence[NDArray[np.float64] | None] | None = None) -> None:
+                 weights_mu: Sequence[NDArray[np.float64] | None] | None = None,
+                 level_floor: LevelFloor | None = None) -> None:
         self.k = k
+        self.level_floor = level_floor
         self.aperture_radius = receiver.aperture_radius
         self.padded: PaddedEpochs = pad_epochs(epochs, k, receiver, weighting, weights_mu,
                                                 image_points=False)
@@ -181,6 +184,9 @@ class BatchProblem:
         for start in range(0, self.count, CHUNK_EPOCHS):
             error, _, _ = self._measurements(state, slice(start, start + CHUNK_EPOCHS), False)
             total += float(np.sum(error**2))
+        if self.level_floor is not None:
+            floor, _ = self.level_floor.errors(state.rotations, state.positions, False)
+            total += float(np.sum(floor**2))
         for rows in self.step_chunks():
             steps, _, _ = self._steps(state, rows, False)
             total += float(np.sum(steps**2))
@@ -215,6 +221,13 @@ class BatchProblem:
             system.add_diagonal_blocks(rows, information)
             gradient[rows, :6] += own_gradient
             total += squares
+            if self.level_floor is not None:  # not an epoch's own term (leave-one-out keeps it)
+                floor, d_floor = self.level_floor.errors(state.rotations[rows],
+                                                         state.positions[rows])
+                d_floor_t = np.swapaxes(d_floor, 1, 2)
+                system.add_diagonal_blocks(rows, d_floor_t @ d_floor)
+                gradient[rows, :6] += (d_floor_t @ floor[..., None])[..., 0]
+                total += float(np.sum(floor**2))
         for rows in self.step_chunks():
             following = slice(rows.start + 1, rows.stop + 1)
             steps, before, after = self._steps(state, rows, True)

@@ -22,6 +22,7 @@ from numpy.typing import NDArray
 from qada_gtsam.config import ReceiverSpec
 from qada_gtsam.epoch import EpochObservation
 from qada_gtsam.epoch_table import EpochTable
+from qada_gtsam.factors.level_floor import LevelFloor
 from qada_gtsam.factors.motion import ConstantVelocityPrior
 from qada_gtsam.factors.normdiff import Weighting
 from qada_gtsam.intrinsics import Intrinsics
@@ -43,7 +44,8 @@ COARSE_RELATIVE_TOLERANCE = 1e-6
 
 def coarse_start(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64],
                  receiver: ReceiverSpec, intrinsics: Intrinsics, prior: ConstantVelocityPrior,
-                 weighting: Weighting, stride: int = COARSE_STRIDE) -> BatchState | None:
+                 weighting: Weighting, stride: int = COARSE_STRIDE,
+                 level_floor: LevelFloor | None = None) -> BatchState | None:
     """Start poses and velocities of every epoch (module docstring), or ``None`` when no kept
     epoch has a per-epoch pose (the caller starts from every epoch's instead).
 
@@ -53,7 +55,7 @@ def coarse_start(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64
         The log's epochs, K of them (an :class:`~qada_gtsam.epoch_table.EpochTable` is read
         without an object per epoch).
     stamps_ns : ndarray of int64, shape (K,)
-    receiver, intrinsics, prior, weighting
+    receiver, intrinsics, prior, weighting, level_floor
         As the full solve's.
     stride : int
         Every how many epochs the coarse solve keeps (with the last one).
@@ -71,7 +73,7 @@ def coarse_start(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64
     coarse = (epochs.epochs_at(kept) if isinstance(epochs, EpochTable)
               else [epochs[index] for index in kept])
     problem = BatchProblem(coarse, stamps_ns[kept], receiver, intrinsics.model_vector(), prior,
-                           weighting)
+                           weighting, level_floor=level_floor)
     try:
         starts = batch_start(coarse, receiver, intrinsics, stamps_ns[kept])
     except ValueError:  # no kept epoch has a per-epoch pose: they lie between the kept ones

@@ -36,6 +36,7 @@ from numpy.typing import NDArray
 from qada_gtsam.config import LedMap, ReceiverSpec
 from qada_gtsam.epoch import EpochObservation
 from qada_gtsam.epoch_table import EpochTable, epoch_sizes
+from qada_gtsam.factors.level_floor import LevelFloor
 from qada_gtsam.factors.motion import ConstantVelocityPrior
 from qada_gtsam.factors.normdiff import Weighting
 from qada_gtsam.intrinsics import Intrinsics
@@ -49,6 +50,7 @@ from qada_gtsam.smoothing.banded_algebra import (
 )
 from qada_gtsam.smoothing.batch_smoother import BLOCK, BatchProblem, BatchState, batch_start
 from qada_gtsam.smoothing.survey_coupling import CouplingPattern, summed_by
+from qada_gtsam.smoothing.survey_gauge import GaugeMode, WeakDirection, gauge_report
 
 #: An LED seen in fewer epochs keeps its surveyed position (and is named in the report).
 MIN_EPOCHS_SEEN = 50
@@ -82,25 +84,6 @@ class SurveyState(BatchState):
 
 
 @dataclass(frozen=True)
-class GaugeMode:
-    """How well one similarity direction of the LED map is fixed: its posterior std against the
-    prior's alone (m; for rotation and scale, the RMS LED displacement of one std)."""
-
-    name: str
-    posterior_std: float
-    prior_std: float
-
-    @property
-    def held_by_priors(self) -> bool:
-        """The data add less than 10% to the priors' information in this direction."""
-        return self.posterior_std > 0.95 * self.prior_std
-
-    def to_dict(self) -> dict:
-        return {"name": self.name, "posterior_std_m": self.posterior_std,
-                "prior_std_m": self.prior_std, "held_by_priors": self.held_by_priors}
-
-
-@dataclass(frozen=True)
 class LedCorrection:
     """One LED's refinement: ``correction`` (refined - surveyed, m) and its ``std`` per axis (m),
     the epochs that saw it, and whether it was refined (False: seen too little, kept)."""
@@ -129,6 +112,8 @@ class SurveyResult:
     leds : list of LedCorrection
     gauge : list of GaugeMode
         The seven similarity directions (empty with pose priors, which fix them).
+    weak_directions : list of WeakDirection
+        The eigen-directions of the map the log leaves to the priors, weakest first.
     poses : list of gtsam.Pose3
     pose_covariances : list of ndarray (6, 6), optional
         Marginals (the LEDs' uncertainty included).
@@ -155,6 +140,7 @@ class SurveyResult:
     conditional_pose_covariances: list[NDArray[np.float64]] | None = None
     intrinsics: Intrinsics | None = None
     intrinsics_covariance: NDArray[np.float64] | None = None
+    weak_directions: list[WeakDirection] = field(default_factory=list)
 
     @property
     def kept_led_ids(self) -> list[int]:
@@ -168,6 +154,7 @@ class SurveyResult:
                            "std_m": np.sqrt(np.diag(self.intrinsics_covariance)).tolist()}
         return {"leds": [led.to_dict() for led in self.leds], "calibration": calibration,
                 "gauge": [mode.to_dict() for mode in self.gauge],
+                "weak_directions": [weak.to_dict() for weak in self.weak_directions],
                 "kept_led_ids": self.kept_led_ids, "iterations": self.iterations,
                 "final_cost": self.final_cost, "converged": self.converged,
                 "reason": self.reason}
@@ -181,7 +168,8 @@ class SurveyProblem(BatchProblem):
     ``surveyed``; ``position_priors`` optional ``(world_t_rx (K, 3), information (K,))`` per
     epoch (0 information: no prior); ``calibrate`` makes the model vector ``[um, vm, h]`` a
     variable too (free: no prior); ``weights_mu`` is where ``Sigma`` is evaluated (default: at
-    the measured ``t``; a bound evaluates it at the predicted ``mu``).
+    the measured ``t``; a bound evaluates it at the predicted ``mu``); ``level_floor`` a prior
+    on every pose's height and tilt (:mod:`~qada_gtsam.factors.level_floor`).
     """
 
     def __init__(self, epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64],
@@ -189,8 +177,10 @@ class SurveyProblem(BatchProblem):
                  led_rows: NDArray[np.int64], free: NDArray[np.int64],
                  surveyed: NDArray[np.float64], prior_information: NDArray[np.float64],
                  position_priors: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None,
-                 calibrate: bool = False, weights_mu=None) -> None:
-        super().__init__(epochs, stamps_ns, receiver, k, prior, Weighting.SIGMA, weights_mu)
+                 calibrate: bool = False, weights_mu=None,
+                 level_floor: LevelFloor | None = None) -> None:
+        super().__init__(epochs, stamps_ns, receiver, k, prior, Weighting.SIGMA, weights_mu,
+                         level_floor)
         self.calibrate = calibrate
         variable = np.full(int(led_rows.max(initial=-1)) + 2, -1, dtype=np.int64)
         variable[free] = np.arange(free.size)
@@ -279,33 +269,6 @@ class SurveyProblem(BatchProblem):
                 np.concatenate([led_gradient.reshape(-1), k_gradient]))
 
 
-def gauge_modes(centred: NDArray[np.float64], posterior: NDArray[np.float64],
-                 prior: NDArray[np.float64]) -> list[GaugeMode]:
-    """Posterior and prior std along the seven similarity directions of LEDs ``centred``
-    (M, 3, about their centroid), normalized to an RMS displacement of 1 m per LED."""
-    count = centred.shape[0]
-    modes = []
-    for axis, name in enumerate("xyz"):
-        direction = np.zeros((count, 3))
-        direction[:, axis] = 1.0
-        modes.append((f"translation {name}", direction))
-    for axis, name in enumerate("xyz"):
-        omega = np.zeros(3)
-        omega[axis] = 1.0
-        modes.append((f"rotation about {name}", np.cross(omega, centred)))
-    modes.append(("scale", centred.copy()))
-    result = []
-    for name, direction in modes:
-        g = direction.reshape(-1)
-        norm = np.linalg.norm(g)
-        if norm < 1e-12:
-            continue
-        g = g / norm * np.sqrt(count)  # one unit of the mode moves the LEDs by 1 m RMS
-        result.append(GaugeMode(name, float(np.sqrt(g @ posterior @ g) / count),
-                                float(np.sqrt(g @ prior @ g) / count)))
-    return result
-
-
 @dataclass(frozen=True)
 class SurveySetup:
     """A log's survey problem (:func:`survey_setup`): the epochs at their absolute noise level,
@@ -323,7 +286,8 @@ def survey_setup(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64
                  receiver: ReceiverSpec, led_map: LedMap, k: NDArray[np.float64],
                  prior: ConstantVelocityPrior, position_std: float | None = None,
                  ground_truth: tuple[NDArray[np.float64], float] | None = None,
-                 calibrate: bool = False, weights_mu=None) -> SurveySetup:
+                 calibrate: bool = False, weights_mu=None,
+                 level_floor: LevelFloor | None = None) -> SurveySetup:
     """The survey problem of :func:`survey_map` (its parameters), with ``Sigma`` evaluated at
     ``weights_mu`` where given (per epoch, :func:`~qada_gtsam.per_epoch.padding.pad_epochs`)."""
     survey_covariances = led_map.survey_covariances(position_std)
@@ -352,7 +316,7 @@ def survey_setup(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64
                          "receiver file is as built: calibrate it with qada calibrate")
     problem = SurveyProblem(epochs, stamps_ns, receiver, k, prior, led_rows, free,
                             led_map.positions[free], information, priors, calibrate,
-                            weights_mu)
+                            weights_mu, level_floor)
     return SurveySetup(epochs, problem, free, seen, survey_covariances)
 
 
@@ -378,8 +342,8 @@ def survey_map(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64],
                min_epochs_seen: int = MIN_EPOCHS_SEEN, max_iterations: int = 50,
                relative_tolerance: float = SURVEY_RELATIVE_TOLERANCE,
                covariances: bool = True, calibrate: bool = False,
-               initial: tuple[Sequence[gtsam.Pose3], NDArray[np.float64]] | None = None
-               ) -> SurveyResult:
+               initial: tuple[Sequence[gtsam.Pose3], NDArray[np.float64]] | None = None,
+               level_floor: LevelFloor | None = None) -> SurveyResult:
     """Refine the map's LED positions from a log (module docstring).
 
     Parameters
@@ -407,6 +371,8 @@ def survey_map(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64],
         model: an as-built receiver's other parameters stay fixed).
     initial : (poses, LED positions (N_map, 3)), optional
         Where to start (default: the batched per-epoch poses and the surveyed positions).
+    level_floor : LevelFloor, optional
+        A prior on every pose's height (and tilt): a receiver on a ground robot.
 
     Returns
     -------
@@ -421,7 +387,7 @@ def survey_map(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64],
     intrinsics = intrinsics or receiver.intrinsics
     k = intrinsics.model_vector()
     setup = survey_setup(epochs, stamps_ns, receiver, led_map, k, prior, position_std,
-                         ground_truth, calibrate)
+                         ground_truth, calibrate, level_floor=level_floor)
     epochs, problem, free = setup.epochs, setup.problem, setup.free
     survey_covariances, seen = setup.survey_covariances, setup.seen
     reported = seen >= min_epochs_seen
@@ -462,11 +428,8 @@ def survey_map(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64],
                                  np.sqrt(np.diag(refined_covariances[row])), int(seen[row]),
                                  bool(reported[row]))
                    for row in range(len(led_map))]
-    gauge = []
-    if ground_truth is None and free.size >= 3:
-        centred = state.leds - state.leds.mean(axis=0)
-        gauge = gauge_modes(centred, led_covariance,
-                             scipy.linalg.block_diag(*survey_covariances[free]))
+    gauge, weak = gauge_report(state.leds, led_covariance, survey_covariances[free],
+                               led_map.ids[free], with_gauge=ground_truth is None)
     poses = [gtsam.Pose3(gtsam.Rot3(rotation), position)
              for rotation, position in zip(state.rotations, state.positions, strict=True)]
     return SurveyResult(led_map.with_positions(refined_positions, refined_covariances),
@@ -474,5 +437,6 @@ def survey_map(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64],
                         outcome.cost, outcome.converged, outcome.reason, led_covariance,
                         conditional,
                         Intrinsics.from_vector(state.k) if calibrate else None,
-                        shared_covariance[3 * free.size:, 3 * free.size:] if calibrate else None)
+                        shared_covariance[3 * free.size:, 3 * free.size:] if calibrate else None,
+                        weak)
 

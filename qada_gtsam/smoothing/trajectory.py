@@ -29,6 +29,7 @@ from qada_gtsam.assessment.observability import (
 from qada_gtsam.config import LedMap, ReceiverSpec
 from qada_gtsam.epoch import EpochObservation
 from qada_gtsam.epoch_table import any_luminaires, epoch_sizes
+from qada_gtsam.factors.level_floor import LevelFloor
 from qada_gtsam.factors.motion import (
     ConstantVelocityPrior,
     MotionPrior,
@@ -173,7 +174,8 @@ def smooth_once(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64]
                       solver: str = "auto",
                       weights_mu: Sequence[NDArray[np.float64] | None] | None = None,
                       consider: ParameterUncertainty | None = None,
-                      initial_velocities: NDArray[np.float64] | None = None
+                      initial_velocities: NDArray[np.float64] | None = None,
+                      level_floor: LevelFloor | None = None
                       ) -> TrajectoryEstimate:
     """One solve of every epoch's pose of a log (:func:`smooth_trajectory` repeats it).
 
@@ -232,6 +234,9 @@ def smooth_once(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64]
         covariance, carried into the poses' covariances as a nuisance parameter (the consider
         form, :mod:`~qada_gtsam.assessment.consider`): ``pose_covariances`` are ``C + S P S^T``,
         ``conditional_pose_covariances`` the ``C``, and ``parameter_sensitivities`` the ``S``.
+    level_floor : LevelFloor, optional
+        A prior on every pose's height (and tilt): a receiver on a ground robot
+        (:mod:`~qada_gtsam.factors.level_floor`).
     """
     model = ReceiverModel(model)
     if (intrinsics_mode == "free" and model is ReceiverModel.AS_BUILT and initial_poses is None
@@ -239,14 +244,15 @@ def smooth_once(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64]
         # the paper's solution first, as in calibrate(): from the ideal start LM creeps
         paper = smooth_once(epochs, stamps_ns, receiver, intrinsics=intrinsics, prior=prior,
                             weighting=weighting, robust=robust, intrinsics_mode="free",
-                            max_iterations=max_iterations, weights_mu=weights_mu)
+                            max_iterations=max_iterations, weights_mu=weights_mu,
+                            level_floor=level_floor)
         refined = smooth_once(epochs, stamps_ns, receiver, intrinsics=paper.intrinsics,
                               prior=prior, weighting=weighting, robust=robust,
                               intrinsics_mode="free", max_iterations=max_iterations,
                               pose_covariances=pose_covariances, model=model,
                               initial_poses=paper.poses,
                               conditional_covariances=conditional_covariances,
-                              weights_mu=weights_mu)
+                              weights_mu=weights_mu, level_floor=level_floor)
         return replace(refined, iterations=paper.iterations + refined.iterations)
     if intrinsics_mode not in INTRINSICS_MODES:
         raise ValueError(f"intrinsics_mode must be one of {INTRINSICS_MODES}, got {intrinsics_mode!r}")
@@ -299,13 +305,13 @@ def smooth_once(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64]
         batched = _smooth_batched(epochs, stamps, receiver, k, prior, Weighting(weighting),
                                   initial_poses, max_iterations, pose_covariances,
                                   relative_tolerance, measured, weights_mu, initial_velocities,
-                                  held_out_poses)
+                                  held_out_poses, level_floor)
         if consider is None or not pose_covariances:
             return batched
         from qada_gtsam.smoothing.batch_smoother import BatchProblem, parameter_sensitivities
 
         problem = BatchProblem(epochs, stamps, receiver, consider.selection.fixed, prior,
-                               Weighting(weighting), weights_mu)
+                               Weighting(weighting), weights_mu, level_floor)
         return _with_consider(batched, consider, parameter_sensitivities(
             problem, batched.poses, batched.velocities, consider.selection.estimated))
     starts = (list(initial_poses) if initial_poses is not None
@@ -317,6 +323,8 @@ def smooth_once(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64]
         dt = (stamps[index] - stamps[index - 1]) * 1e-9 if index > 0 else None
         graph.push_back(factory.factors(index, epoch, dt,
                                         None if weights_mu is None else weights_mu[index]))
+        if level_floor is not None:
+            graph.add(level_floor.factor(pose_key(index)))
     if variables is not None:
         new_values, priors = variables.new_variables(epochs, starts, k, values)
         values.insert(new_values)
@@ -407,7 +415,8 @@ def _smooth_batched(epochs: list[EpochObservation], stamps: NDArray[np.int64],
                     relative_tolerance: float, measured: NDArray[np.bool_],
                     weights_mu: Sequence[NDArray[np.float64] | None] | None = None,
                     initial_velocities: NDArray[np.float64] | None = None,
-                    held_out: bool = False) -> TrajectoryEstimate:
+                    held_out: bool = False,
+                    level_floor: LevelFloor | None = None) -> TrajectoryEstimate:
     from qada_gtsam.smoothing.batch_smoother import BatchProblem, batch_start, solve_batched
 
     intrinsics = Intrinsics.from_vector(k)
@@ -415,11 +424,12 @@ def _smooth_batched(epochs: list[EpochObservation], stamps: NDArray[np.int64],
     if initial_poses is not None:
         starts = list(initial_poses)
     elif len(epochs) >= COARSE_START_EPOCHS:  # the velocities come with the states
-        starts = coarse_start(epochs, stamps, receiver, intrinsics, prior, weighting)
+        starts = coarse_start(epochs, stamps, receiver, intrinsics, prior, weighting,
+                              level_floor=level_floor)
     if starts is None:
         starts = batch_start(epochs, receiver, intrinsics, stamps)
     solution = solve_batched(BatchProblem(epochs, stamps, receiver, k, prior, weighting,
-                                          weights_mu), starts,
+                                          weights_mu, level_floor), starts,
                              max_iterations=max_iterations, covariances=pose_covariances,
                              relative_tolerance=relative_tolerance,
                              velocities=initial_velocities, held_out=held_out)

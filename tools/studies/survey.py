@@ -24,13 +24,22 @@ from qada_gtsam.tools.studies.common import (
 def montecarlo_survey(
     trials: TrialsOption = 20,
     seed: SeedOption = 0,
-    duration_s: Annotated[float, typer.Option(help="Log duration, s (office circle, 50 Hz).")] = 20.0,
+    duration_s: Annotated[float, typer.Option(help="Log duration, s (50 Hz).")] = 20.0,
     power_w: Annotated[float, typer.Option(help="LED power Pt, W (> 0).")] = 5.0,
     map_std: Annotated[float, typer.Option(help="Survey error per axis, m (0: the exact map, "
                                            "stated as 5 mm).")] = 0.005,
     use_ground_truth: Annotated[bool, typer.Option(
         "--use-ground-truth", help="The logs' poses as position priors (motion capture).")] = False,
     ground_truth_std: Annotated[float, typer.Option(help="Their std, m.")] = 0.001,
+    path: Annotated[str, typer.Option(
+        help="circle (the paper's office circle) or ground-robot (a figure eight at 0.30 m).")
+    ] = "circle",
+    height_std: Annotated[float | None, typer.Option(
+        help="With --path ground-robot: qada survey --height 0.30+-STD (m) in the survey and "
+        "the tracking.")] = None,
+    control_points: Annotated[int, typer.Option(
+        help="LEDs surveyed as control points (the farthest apart first).")] = 0,
+    control_std: Annotated[float, typer.Option(help="Their survey std per axis, m.")] = 0.001,
     as_json: JsonOption = False,
 ) -> None:
     """Refine a surveyed LED map from simulated office logs (qada survey's job) over --trials
@@ -40,7 +49,8 @@ def montecarlo_survey(
 
     study = SurveyStudy(trials=trials, seed=seed, duration_s=duration_s, power_w=power_w,
                         map_std=map_std, use_ground_truth=use_ground_truth,
-                        ground_truth_std=ground_truth_std)
+                        ground_truth_std=ground_truth_std, path=path, height_std=height_std,
+                        control_points=control_points, control_std=control_std)
     result = run_with_progress("survey trials", trials, lambda tick: run_survey_study(study, tick))
     if as_json:
         print(json.dumps(result, indent=2))
