@@ -106,3 +106,57 @@ def test_the_survey_study_reports_each_error_beside_its_bound():
     assert abs(summary["led_rms_reported"] / summary["led_rms_bound"] - 1.0) < 0.05
     assert summary["led_error_over_bound"] == summary["led_rms_after"] / summary["led_rms_bound"]
     assert summary["position_rms_bound"] > 0.0 and summary["ape_refined_over_bound"] > 0.0
+
+
+def _robot_bound(control_std: float | None, floor):
+    from qada_gtsam.experiments.survey_study import control_point_rows, seen_rows
+
+    simulated = office_circle_log(np.random.default_rng(9), duration_s=16.0, path="ground-robot")
+    true_map = simulated.led_map
+    covariances = np.tile(MAP_STD**2 * np.eye(3), (len(true_map), 1, 1))
+    control = control_point_rows(true_map.positions, 2 if control_std else 0,
+                                 seen_rows(log_epochs(simulated.log, true_map,
+                                                      simulated.receiver).epochs, true_map))
+    if control_std:
+        covariances[control] = control_std**2 * np.eye(3)
+    stated = true_map.with_positions(true_map.positions, covariances)
+    data = log_epochs(simulated.log, stated, simulated.receiver)
+    truth = simulated.log.ground_truth
+    bound = survey_bound(data.epochs, data.stamps_ns, simulated.receiver, stated,
+                         truth.world_R_rx, truth.world_t_rx, level_floor=floor)
+    return bound, [int(true_map.ids[row]) for row in control]
+
+
+def test_a_level_floor_takes_three_similarity_directions_from_the_priors():
+    """A known height over a level floor fixes the scene's height and its tilt (translation z,
+    rotation about x and y); translation x, y and rotation about z stay with the priors."""
+    from qada_gtsam.factors.level_floor import LevelFloor
+
+    free, _ = _robot_bound(None, None)
+    held, _ = _robot_bound(None, LevelFloor(0.30, 0.002))
+    assert all(mode.held_by_priors for mode in free.gauge)
+    by_name = {mode.name: mode for mode in held.gauge}
+    for name in ("translation z", "rotation about x", "rotation about y"):
+        assert not by_name[name].held_by_priors, name
+    for name in ("translation x", "translation y", "rotation about z"):
+        assert by_name[name].held_by_priors, name
+    # the log may leave more than the gauge (LEDs seen briefly); the floor takes 3
+    assert len(held.weak_directions) == len(free.weak_directions) - 3
+    assert held.led_rms_m < free.led_rms_m
+
+
+def test_two_control_points_hold_the_gauge_but_the_rotation_about_their_line():
+    bound, control = _robot_bound(0.001, None)
+    assert len(control) == 2
+    held = [weak for weak in bound.weak_directions
+            if {led_id for led_id, _ in weak.holders} == set(control)]
+    # 3 translations, scale and 2 rotations are held by the two points, at about their
+    # 1 mm / sqrt(2); the rotation about the line through them by the loosely surveyed LEDs
+    assert len(held) == 6 and all(weak.posterior_rms_m < 0.0008 for weak in held)
+    loose = [weak for weak in bound.weak_directions if weak.similarity_share > 0.99
+             and not set(control) & {led_id for led_id, _ in weak.holders}]
+    assert len(loose) == 1 and loose[0].posterior_rms_m > 0.0015
+    # the report's seven fixed axes: the points hold those the line's rotation is not part of
+    named = [mode.name for mode in bound.gauge if {i for i, _ in mode.holders} == set(control)]
+    assert len(named) >= 5 and {"translation x", "translation y", "translation z",
+                                "scale"} <= set(named)

@@ -18,12 +18,14 @@ from dataclasses import asdict, dataclass
 import numpy as np
 
 from qada_gtsam.bounds.survey_bound import survey_bound
+from qada_gtsam.epoch_table import EpochTable
 from qada_gtsam.factors.level_floor import LevelFloor
 from qada_gtsam.pipelines.survey import survey_logs
 from qada_gtsam.pipelines.track import track_log
 from qada_gtsam.rss_log import log_epochs
 from qada_gtsam.scenarios.ground_robot import GroundRobotPath
 from qada_gtsam.simulated_logs import OFFICE_PATHS, office_circle_log
+from qada_gtsam.smoothing.map_survey import MIN_EPOCHS_SEEN
 from qada_gtsam.trajectory_metrics import umeyama_alignment
 
 #: Std of the survey stated for an exact map (``map_std = 0``), m.
@@ -39,7 +41,8 @@ class SurveyStudy:
     (m per axis; 0: the exact map, stated as 5 mm), ground truth as pose priors of
     ``ground_truth_std`` (m) when ``use_ground_truth``; with ``height_std`` (m, the ground
     robot's path) the level floor of ``--height`` in the survey and the tracking; with
-    ``control_points`` that many LEDs (the farthest apart first) surveyed to ``control_std``
+    ``control_points`` that many LEDs the log sees (the farthest apart first) surveyed to
+    ``control_std``
     (m per axis) and stated so."""
 
     trials: int = 20
@@ -98,17 +101,28 @@ def _ape(poses, truth, stamps_ns, align: bool = False) -> float:
     return float(np.sqrt(np.mean(np.sum((positions - target) ** 2, axis=1))))
 
 
-def control_point_rows(positions: np.ndarray, count: int) -> np.ndarray:
-    """``count`` map rows spread over the map: the two farthest apart, then each farthest from
-    those chosen."""
-    if count <= 0:
+def control_point_rows(positions: np.ndarray, count: int,
+                       candidates: np.ndarray | None = None) -> np.ndarray:
+    """``count`` map rows spread over the map, among ``candidates`` (rows; default all): the
+    two farthest apart, then each farthest from those chosen."""
+    rows = np.arange(len(positions)) if candidates is None else np.asarray(candidates)
+    if count <= 0 or rows.size == 0:
         return np.zeros(0, dtype=np.int64)
-    distances = np.linalg.norm(positions[:, None] - positions[None], axis=-1)
+    distances = np.linalg.norm(positions[rows][:, None] - positions[rows][None], axis=-1)
     first, second = np.unravel_index(int(np.argmax(distances)), distances.shape)
     chosen = [int(first), int(second)][:count]
-    while len(chosen) < min(count, len(positions)):
+    while len(chosen) < min(count, rows.size):
         chosen.append(int(np.argmax(distances[chosen].min(axis=0))))
-    return np.array(chosen, dtype=np.int64)
+    return rows[chosen].astype(np.int64)
+
+
+def seen_rows(epochs, led_map, min_epochs: int = MIN_EPOCHS_SEEN) -> np.ndarray:
+    """The map rows that ``epochs`` (as the importer built them) use in at least ``min_epochs``
+    epochs: those a survey refines."""
+    ids = (epochs.column("led_ids") if isinstance(epochs, EpochTable)
+           else np.concatenate([epoch.led_ids for epoch in epochs if len(epoch)]))
+    counts = np.bincount(led_map.indices_of(ids), minlength=len(led_map))
+    return np.flatnonzero(counts >= min_epochs)
 
 
 def survey_trial(study: SurveyStudy, trial: int) -> dict:
@@ -120,7 +134,10 @@ def survey_trial(study: SurveyStudy, trial: int) -> dict:
     stated = study.map_std if study.map_std > 0 else EXACT_MAP_STATED_STD
     std = np.full(len(true_map), study.map_std)
     stated_std = np.full(len(true_map), stated)
-    control = control_point_rows(true_map.positions, study.control_points)
+    # control points among the LEDs the log sees (a point the log does not see holds nothing)
+    control = control_point_rows(true_map.positions, study.control_points,
+                                 seen_rows(log_epochs(simulated.log, true_map,
+                                                      simulated.receiver).epochs, true_map))
     std[control] = stated_std[control] = study.control_std
     offsets = (np.random.default_rng([study.seed, trial, 1]).normal(0.0, 1.0,
                                                                     true_map.positions.shape)

@@ -151,6 +151,7 @@ def weak_directions(centred: NDArray[np.float64], posterior: NDArray[np.float64]
     ratios, vectors = scipy.linalg.eigh(0.5 * (information + information.T),
                                         0.5 * (prior_information + prior_information.T))
     names, basis = _similarity_basis(centred)
+    orthonormal, _ = np.linalg.qr(basis)  # the similarities' subspace, for the share
     blocks = prior_information.reshape(count, 3, count, 3)[np.arange(count), :, np.arange(count)]
     weak = []
     for ratio, vector in zip(ratios, vectors.T, strict=True):
@@ -160,7 +161,7 @@ def weak_directions(centred: NDArray[np.float64], posterior: NDArray[np.float64]
         coefficients = basis.T @ unit
         weak.append(WeakDirection(float(ratio),
                                   float(np.linalg.norm(vector) / np.sqrt(count * ratio)),
-                                  float(np.sum(coefficients**2)),
+                                  float(np.sum((orthonormal.T @ unit) ** 2)),
                                   names[int(np.argmax(np.abs(coefficients)))],
                                   _holders(unit.reshape(count, 3), blocks, led_ids)))
     return weak
