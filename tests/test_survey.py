@@ -64,7 +64,10 @@ def test_the_arrow_solver_equals_the_gtsam_graph():
 
     simulated, surveyed, data = _surveyed_log(2, 1.0, 0.01)
     receiver = simulated.receiver
-    result = survey_map(data.epochs, data.stamps_ns, receiver, surveyed, min_epochs_seen=10)
+    # one solve, the weights at the measured t (the graph's own; the later solves' reference
+    # is the smoother's, tested there)
+    result = survey_map(data.epochs, data.stamps_ns, receiver, surveyed, min_epochs_seen=10,
+                        reference_solves=1)
     refined = {led.led_id for led in result.leds if led.epochs_seen > 0}  # the variables
     prior = ConstantVelocityPrior()
     graph, values = gtsam.NonlinearFactorGraph(), gtsam.Values()

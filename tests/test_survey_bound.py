@@ -37,7 +37,9 @@ def test_the_bound_at_the_truth_is_the_survey_covariance_of_a_noise_free_log():
                                       office.receiver.intrinsics, 1e-30, rng)
     epochs = simulated_epochs(exact_rss, leds, office.receiver, office.noise_std())
     exact = leds.with_positions(leds.positions, np.tile(MAP_STD**2 * np.eye(3), (len(leds), 1, 1)))
-    result = survey_map(epochs, truth.stamps_ns, office.receiver, exact)
+    # one solve: the dark-rule guard of the later ones corrects the differences for a selection
+    # by noise, which these exact ones did not undergo
+    result = survey_map(epochs, truth.stamps_ns, office.receiver, exact, reference_solves=1)
     bound = survey_bound(epochs, truth.stamps_ns, office.receiver, exact, truth.world_R_rx,
                          truth.world_t_rx)
     # the constant-velocity prior holds the wobbling circle 6e-5 m (a fiftieth of a std) off
@@ -160,3 +162,36 @@ def test_two_control_points_hold_the_gauge_but_the_rotation_about_their_line():
     named = [mode.name for mode in bound.gauge if {i for i, _ in mode.holders} == set(control)]
     assert len(named) >= 5 and {"translation x", "translation y", "translation z",
                                 "scale"} <= set(named)
+
+
+def test_the_dark_rule_reference_brings_a_ground_robot_survey_to_its_bound():
+    """At 0.30 m the robot sees LEDs far off its boresight, their spots near the aperture's
+    edge and a quadrant near the importer's dark rule: one solve, with every observation and the
+    weights at the measured t, is biased; the reference solves are not."""
+    squared = {1: [], 3: []}
+    bounds = []
+    for seed in range(4):
+        simulated = office_circle_log(np.random.default_rng([70, seed]), duration_s=16.0,
+                                      path="ground-robot")
+        true_map = simulated.led_map
+        stated = true_map.with_positions(true_map.positions,
+                                         np.tile(MAP_STD**2 * np.eye(3), (len(true_map), 1, 1)))
+        offsets = np.random.default_rng([71, seed]).normal(0.0, MAP_STD, true_map.positions.shape)
+        surveyed = stated.with_positions(true_map.positions + offsets,
+                                         stated.position_covariances)
+        data = log_epochs(simulated.log, surveyed, simulated.receiver)
+        truth = simulated.log.ground_truth
+        for solves in squared:
+            result = survey_map(data.epochs, data.stamps_ns, simulated.receiver, surveyed,
+                                reference_solves=solves)
+            rows = [row for row, led in enumerate(result.leds) if led.refined]
+            error = result.led_map.positions[rows] - true_map.positions[rows]
+            squared[solves].append(np.mean(np.sum(error**2, axis=1)))
+        exact = log_epochs(simulated.log, stated, simulated.receiver)
+        bound = survey_bound(exact.epochs, exact.stamps_ns, simulated.receiver, stated,
+                             truth.world_R_rx, truth.world_t_rx)
+        bounds.append(bound.led_rms_over([led.led_id for led in result.leds if led.refined])**2)
+    ratios = {solves: np.sqrt(np.mean(values) / np.mean(bounds))
+              for solves, values in squared.items()}
+    print(f"refined error over the bound: one solve {ratios[1]:.3f}, three {ratios[3]:.3f}")
+    assert ratios[3] < 1.25 < ratios[1]

@@ -5,11 +5,11 @@ The survey's unknowns are every epoch's pose and velocity and every seen LED's p
 information is that of the normalized differences (eq. 20's ``Sigma``, evaluated at the
 predicted ``mu``), of the constant-velocity prior and of the LEDs' survey priors. The bound is the
 inverse of that information at the given trajectory and map (the truth in a simulation), from the
-survey's own linearization (:meth:`~qada_gtsam.smoothing.map_survey.SurveyProblem.
+survey's own linearization (:meth:`~qada_gtsam.smoothing.survey_problem.SurveyProblem.
 linearize_survey`, the model's Jacobians): the LEDs' block by the Schur complement of the banded
 trajectory, each pose's marginal with the LEDs' uncertainty added. An unbiased survey from this
 log and these priors has no smaller covariance; the LEDs' directions the log does not determine
-show as posterior stds at their prior's (:func:`~qada_gtsam.smoothing.map_survey.gauge_modes`).
+show as posterior stds at their prior's (:func:`~qada_gtsam.smoothing.survey_gauge.gauge_modes`).
 """
 
 from __future__ import annotations
@@ -28,8 +28,8 @@ from qada_gtsam.epoch_table import EpochTable, RaggedRows
 from qada_gtsam.factors.level_floor import LevelFloor
 from qada_gtsam.factors.motion import ConstantVelocityPrior
 from qada_gtsam.intrinsics import Intrinsics
-from qada_gtsam.smoothing.map_survey import SurveyState, arrow_covariances, survey_setup
 from qada_gtsam.smoothing.survey_gauge import GaugeMode, WeakDirection, gauge_report
+from qada_gtsam.smoothing.survey_problem import SurveyState, arrow_covariances, survey_setup
 
 
 @dataclass(frozen=True)

@@ -18,39 +18,49 @@ and no array of the log's length times the LEDs'. The LEDs' covariance is the in
 Schur complement; a pose's marginal is its block of ``A^-1`` (the RTS recursion) plus that of
 ``X S^-1 X^T`` (``X = A^-1 B``), also a few columns at a time.
 
+As the smoother, the survey solves more than once (:data:`~qada_gtsam.smoothing.trajectory.
+REFERENCE_SOLVES`): each solve after the first leaves out the LED observations near the
+importer's dark rule at a reference (each pose of the solve before without its own epoch, the
+LEDs where it put them) and evaluates the weights there; the problem itself is
+:mod:`~qada_gtsam.smoothing.survey_problem`'s.
+
 Bearings fix a map only up to a similarity (translation, rotation, scale): without pose priors
-the LED priors hold that gauge, and :class:`GaugeMode` reports how much of it they hold.
+the LED priors hold that gauge, and :class:`~qada_gtsam.smoothing.survey_gauge.GaugeMode`
+reports how much of it they hold (:mod:`~qada_gtsam.smoothing.survey_gauge`, with the
+eigen-directions the log leaves to the priors).
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import gtsam
 import numpy as np
-import scipy.linalg
-import scipy.sparse
 from numpy.typing import NDArray
 
+from qada_gtsam.assessment.dark_rule import at_reference
 from qada_gtsam.config import LedMap, ReceiverSpec
 from qada_gtsam.epoch import EpochObservation
-from qada_gtsam.epoch_table import EpochTable, epoch_sizes
+from qada_gtsam.epoch_table import EpochTable, stacked
 from qada_gtsam.factors.level_floor import LevelFloor
 from qada_gtsam.factors.motion import ConstantVelocityPrior
-from qada_gtsam.factors.normdiff import Weighting
 from qada_gtsam.intrinsics import Intrinsics
-from qada_gtsam.model.measurement import d_mu_d_led_positions
-from qada_gtsam.per_epoch.noise_level import absolute_epochs
 from qada_gtsam.smoothing.banded_algebra import (
+    CHUNK_EPOCHS,
     arrow_loop,
-    arrow_shared_part,
-    arrow_step,
     marginal_blocks,
 )
-from qada_gtsam.smoothing.batch_smoother import BLOCK, BatchProblem, BatchState, batch_start
-from qada_gtsam.smoothing.survey_coupling import CouplingPattern, summed_by
+from qada_gtsam.smoothing.batch_smoother import batch_start
+from qada_gtsam.smoothing.leave_one_out import held_out_poses
 from qada_gtsam.smoothing.survey_gauge import GaugeMode, WeakDirection, gauge_report
+from qada_gtsam.smoothing.survey_problem import (
+    SurveyProblem,
+    SurveyState,
+    arrow_covariances,
+    survey_setup,
+)
+from qada_gtsam.smoothing.trajectory import REFERENCE_RELATIVE_TOLERANCE, REFERENCE_SOLVES
 
 #: An LED seen in fewer epochs keeps its surveyed position (and is named in the report).
 MIN_EPOCHS_SEEN = 50
@@ -63,24 +73,6 @@ SURVEY_RELATIVE_TOLERANCE = 1e-10
 #: The per-epoch starts' relative tolerance: a start, which the survey's first step moves by
 #: far more than this leaves (the hour's 180 001 starts in 9.0 s instead of 10.5 s at 1e-10).
 START_TOLERANCE = 1e-6
-
-
-@dataclass
-class SurveyState(BatchState):
-    """The trajectory, the LEDs' world positions (M, 3), m, and the receiver's model vector
-    ``k`` (estimated with ``--calibrate``)."""
-
-    leds: NDArray[np.float64] = field(default_factory=lambda: np.zeros((0, 3)))
-    k: NDArray[np.float64] = field(default_factory=lambda: np.zeros(3))
-
-    def retract(self, step) -> SurveyState:
-        """``step`` = (pose step (K, 9), shared step (3M [+ 3],))."""
-        pose_step, shared_step = step
-        moved = BatchState.retract(self, pose_step)
-        count = self.leds.size
-        k = self.k + shared_step[count:] if shared_step.size > count else self.k
-        return SurveyState(moved.rotations, moved.positions, moved.velocities,
-                            self.leds + shared_step[:count].reshape(-1, 3), k)
 
 
 @dataclass(frozen=True)
@@ -114,6 +106,8 @@ class SurveyResult:
         The seven similarity directions (empty with pose priors, which fix them).
     weak_directions : list of WeakDirection
         The eigen-directions of the map the log leaves to the priors, weakest first.
+    dark_rule_dropped : int
+        LED observations the last solve left out (the importer's dark rule at the reference).
     poses : list of gtsam.Pose3
     pose_covariances : list of ndarray (6, 6), optional
         Marginals (the LEDs' uncertainty included).
@@ -141,6 +135,7 @@ class SurveyResult:
     intrinsics: Intrinsics | None = None
     intrinsics_covariance: NDArray[np.float64] | None = None
     weak_directions: list[WeakDirection] = field(default_factory=list)
+    dark_rule_dropped: int = 0
 
     @property
     def kept_led_ids(self) -> list[int]:
@@ -156,182 +151,55 @@ class SurveyResult:
                 "gauge": [mode.to_dict() for mode in self.gauge],
                 "weak_directions": [weak.to_dict() for weak in self.weak_directions],
                 "kept_led_ids": self.kept_led_ids, "iterations": self.iterations,
+                "dark_rule_dropped": self.dark_rule_dropped,
                 "final_cost": self.final_cost, "converged": self.converged,
                 "reason": self.reason}
 
 
-class SurveyProblem(BatchProblem):
-    """The trajectory problem with the free LEDs' positions as variables (module docstring).
-
-    ``led_rows`` (K, N) is each padded observation's row in ``led_map`` (-1 on padding);
-    ``free`` the map rows refined, with their prior information ``(M, 3, 3)`` around
-    ``surveyed``; ``position_priors`` optional ``(world_t_rx (K, 3), information (K,))`` per
-    epoch (0 information: no prior); ``calibrate`` makes the model vector ``[um, vm, h]`` a
-    variable too (free: no prior); ``weights_mu`` is where ``Sigma`` is evaluated (default: at
-    the measured ``t``; a bound evaluates it at the predicted ``mu``); ``level_floor`` a prior
-    on every pose's height and tilt (:mod:`~qada_gtsam.factors.level_floor`).
-    """
-
-    def __init__(self, epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64],
-                 receiver: ReceiverSpec, k: NDArray[np.float64], prior: ConstantVelocityPrior,
-                 led_rows: NDArray[np.int64], free: NDArray[np.int64],
-                 surveyed: NDArray[np.float64], prior_information: NDArray[np.float64],
-                 position_priors: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None,
-                 calibrate: bool = False, weights_mu=None,
-                 level_floor: LevelFloor | None = None) -> None:
-        super().__init__(epochs, stamps_ns, receiver, k, prior, Weighting.SIGMA, weights_mu,
-                         level_floor)
-        self.calibrate = calibrate
-        variable = np.full(int(led_rows.max(initial=-1)) + 2, -1, dtype=np.int64)
-        variable[free] = np.arange(free.size)
-        self.variable_of = np.where(self.padded.mask, variable[led_rows], -1)  # (K, N)
-        self.pattern = CouplingPattern.of(self.variable_of, free.size, 3 if calibrate else 0)
-        self.surveyed = surveyed
-        self.prior_information = prior_information
-        self.position_priors = position_priors
-
-    def model_vector(self, state: SurveyState) -> NDArray[np.float64]:
-        return state.k if self.calibrate else self.k
-
-    def led_positions(self, state: SurveyState, rows: slice) -> NDArray[np.float64]:
-        positions = self.padded.led_positions[rows].copy()
-        variable = self.variable_of[rows]
-        free = variable >= 0
-        positions[free] = state.leds[variable[free]]
-        return positions
-
-    def _prior_terms(self, state: SurveyState):
-        """LED priors: whitened residuals (M, 3) via the information's Cholesky; pose priors."""
-        offset = state.leds - self.surveyed
-        led_cost = float(np.einsum("mi,mij,mj->", offset, self.prior_information, offset))
-        pose_cost = 0.0
-        if self.position_priors is not None:
-            target, information = self.position_priors
-            pose_cost = float(np.sum(information * np.sum((state.positions - target) ** 2, axis=1)))
-        return led_cost + pose_cost
-
-    def cost(self, state: SurveyState) -> float:
-        return BatchProblem.cost(self, state) + 0.5 * self._prior_terms(state)
-
-    def linearize_survey(self, state: SurveyState):
-        """The arrow system: the epochs' :class:`BatchSystem` (priors included), their coupling
-        ``B`` (9K, S) to the shared variables (the LEDs' 3M coordinates, then with ``calibrate``
-        the model vector's 3) as a sparse matrix (each epoch's rows hold only the LEDs it saw),
-        the shared block ``C`` (S, S) and its gradient (S,)."""
-        count, leds = self.count, state.leds.shape[0]
-        parameters = 3 if self.calibrate else 0
-        coupling_k = np.zeros((count, BLOCK, parameters))
-        led_blocks = np.array(self.prior_information, dtype=float, copy=True)
-        cross = np.zeros((leds, 3, parameters))
-        k_block, k_gradient = np.zeros((parameters, parameters)), np.zeros(parameters)
-        offset = state.leds - self.surveyed
-        led_gradient = np.einsum("mij,mj->mi", self.prior_information, offset)
-        data = np.empty(self.pattern.indices.size)  # B's entries, in the pattern's order
-        observed = 0  # observations of free LEDs before the chunk (row-major, as the pattern)
-
-        def on_chunk(rows: slice, error, d_pose, d_k):
-            nonlocal k_block, k_gradient, observed
-            variable = self.variable_of[rows]
-            b_index, n_index = np.nonzero(variable >= 0)  # the free LEDs' observations, (O_c,)
-            slots = variable[b_index, n_index]
-            d_obs = d_pose[b_index, n_index]  # (O_c, 2, 6)
-            d_led = d_mu_d_led_positions(d_obs[:, None], state.rotations[rows][b_index])[:, 0]
-            d_led_t = np.swapaxes(d_led, 1, 2)  # (O_c, 3, 2)
-            data[self.pattern.positions(slice(observed, observed + slots.size))] = (
-                np.swapaxes(d_obs, 1, 2) @ d_led)
-            observed += slots.size
-            led_blocks[...] += summed_by(slots, d_led_t @ d_led, leds)
-            led_gradient[...] += summed_by(slots, (d_led_t @ error[b_index, n_index, :, None])
-                                            [..., 0], leds)
-            if parameters:
-                d_k = d_k[..., :parameters]
-                coupling_k[rows, :6] += np.einsum("bnri,bnrj->bij", d_pose, d_k)
-                k_block = k_block + np.einsum("bnri,bnrj->ij", d_k, d_k)
-                k_gradient = k_gradient + np.einsum("bnri,bnr->i", d_k, error)
-                cross[...] += summed_by(slots, d_led_t @ d_k[b_index, n_index], leds)
-
-        system = BatchProblem.linearize(self, state, on_chunk, model_jacobian=self.calibrate)
-        if self.position_priors is not None:  # information * |t - target|^2, d t / d v = R
-            target, information = self.position_priors
-            rotation_t = np.swapaxes(state.rotations, 1, 2)
-            system.main_diagonal()[:, 3:6] += information[:, None]
-            system.gradient[:, 3:6] += information[:, None] * np.einsum(
-                "kij,kj->ki", rotation_t, state.positions - target)
-        system.cost += 0.5 * self._prior_terms(state)
-        shared = np.zeros((3 * leds + parameters, 3 * leds + parameters))
-        shared[:3 * leds, :3 * leds] = scipy.linalg.block_diag(*led_blocks) if leds else 0.0
-        if parameters:
-            shared[:3 * leds, 3 * leds:] = cross.reshape(3 * leds, parameters)
-            shared[3 * leds:, :3 * leds] = shared[:3 * leds, 3 * leds:].T
-            shared[3 * leds:, 3 * leds:] = k_block
-        coupling = self.pattern.matrix(data, coupling_k)
-        return (system, coupling, shared,
-                np.concatenate([led_gradient.reshape(-1), k_gradient]))
+def _state_of(poses: Sequence[gtsam.Pose3], leds: NDArray[np.float64],
+              k: NDArray[np.float64]) -> SurveyState:
+    """A survey state at rest from poses and every map row's LED position (N_map, 3)."""
+    return SurveyState(np.array([pose.rotation().matrix() for pose in poses]),
+                       np.array([np.asarray(pose.translation()) for pose in poses]),
+                       np.zeros((len(poses), 3)), leds.copy(), k.copy())
 
 
-@dataclass(frozen=True)
-class SurveySetup:
-    """A log's survey problem (:func:`survey_setup`): the epochs at their absolute noise level,
-    the problem, the map rows that are variables (``free``, every LED seen), the epochs each map
-    row was seen in, and the map's survey covariances (N_map, 3, 3)."""
+def _solve(problem: SurveyProblem, state: SurveyState, max_iterations: int,
+           relative_tolerance: float):
+    """Levenberg-Marquardt on the arrow system; each candidate's linearization is the next
+    step's."""
 
-    epochs: Sequence[EpochObservation]
-    problem: SurveyProblem
-    free: NDArray[np.int64]
-    seen: NDArray[np.int64]
-    survey_covariances: NDArray[np.float64]
+    def evaluate(candidate: SurveyState):
+        system = problem.linearize_survey(candidate)
+        return system[0].cost, system
 
-
-def survey_setup(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64],
-                 receiver: ReceiverSpec, led_map: LedMap, k: NDArray[np.float64],
-                 prior: ConstantVelocityPrior, position_std: float | None = None,
-                 ground_truth: tuple[NDArray[np.float64], float] | None = None,
-                 calibrate: bool = False, weights_mu=None,
-                 level_floor: LevelFloor | None = None) -> SurveySetup:
-    """The survey problem of :func:`survey_map` (its parameters), with ``Sigma`` evaluated at
-    ``weights_mu`` where given (per epoch, :func:`~qada_gtsam.per_epoch.padding.pad_epochs`)."""
-    survey_covariances = led_map.survey_covariances(position_std)
-    epochs = absolute_epochs(epochs, receiver, k)
-    sizes = epoch_sizes(epochs)
-    width = max(1, int(sizes.max(initial=0)))
-    led_rows = np.full((len(epochs), width), -1, dtype=np.int64)
-    mask = np.arange(width) < sizes[:, None]
-    if sizes.sum():
-        led_rows[mask] = led_map.indices_of(
-            epochs.column("led_ids") if isinstance(epochs, EpochTable)
-            else np.concatenate([e.led_ids for e in epochs if len(e)]))
-    seen = np.bincount(led_rows[mask], minlength=len(led_map))
-    # every LED seen at all is a variable: an LED held at its surveyed position would anchor the
-    # gauge at its survey error as if it were exact (on a 10 s log the refined LEDs' error was
-    # then 2.5 x their reported std); those seen too little are reported at their survey
-    free = np.flatnonzero(seen > 0)
-    information = np.linalg.inv(survey_covariances[free])
-    priors = None
-    if ground_truth is not None:
-        target, std = ground_truth
-        known = np.all(np.isfinite(target), axis=1)
-        priors = (np.where(known[:, None], target, 0.0), np.where(known, 1.0 / std**2, 0.0))
-    if calibrate and k.size != 3:
-        raise ValueError("--calibrate in the survey estimates the paper's [um, vm, h]; the "
-                         "receiver file is as built: calibrate it with qada calibrate")
-    problem = SurveyProblem(epochs, stamps_ns, receiver, k, prior, led_rows, free,
-                            led_map.positions[free], information, priors, calibrate,
-                            weights_mu, level_floor)
-    return SurveySetup(epochs, problem, free, seen, survey_covariances)
+    return arrow_loop(state, problem.cost(state), problem.linearize_survey, evaluate,
+                      max_iterations=max_iterations, relative_tolerance=relative_tolerance,
+                      linearizes_on_evaluate=True)
 
 
-def arrow_covariances(system, poses: bool = True):
-    """From an arrow system linearized at a solution (:meth:`SurveyProblem.linearize_survey`):
-    the shared variables' covariance (S, S), and with ``poses`` each pose's marginal with the
-    shared variables held (K, 6, 6) and with their uncertainty added (K, 6, 6) (else ``None``)."""
-    _, schur = arrow_step(system, 0.0)
-    shared_covariance = np.linalg.inv(schur)
-    if not poses:
-        return shared_covariance, None, None
-    blocks = marginal_blocks(system[0], keep=6)
-    added = arrow_shared_part(system, shared_covariance, keep=6)
-    added += blocks
-    return shared_covariance, blocks, added
+def _held_out(problem: SurveyProblem, state: SurveyState, system) -> list[gtsam.Pose3]:
+    """Each pose of a solved survey without its own epoch's measurement, the LEDs held
+    (:func:`~qada_gtsam.smoothing.leave_one_out.held_out_poses`)."""
+    marginals = marginal_blocks(system[0], keep=6)
+    poses = [gtsam.Pose3(gtsam.Rot3(rotation), position)
+             for rotation, position in zip(state.rotations, state.positions, strict=True)]
+    held = []
+    for start in range(0, len(poses), CHUNK_EPOCHS):
+        rows = slice(start, min(start + CHUNK_EPOCHS, len(poses)))
+        information, gradient, _ = problem.own_terms(state, rows)
+        held += held_out_poses(poses[rows], marginals[rows], information, -gradient)
+    return held
+
+
+def _with_led_positions(epochs: Sequence[EpochObservation], led_map: LedMap,
+                        positions: NDArray[np.float64]) -> Sequence[EpochObservation]:
+    """The epochs with each LED at ``positions`` (N_map, 3) of its map row."""
+    table = stacked(epochs)
+    if table is None:
+        return [replace(epoch, led_positions=positions[led_map.indices_of(epoch.led_ids)])
+                for epoch in epochs]
+    return replace(table, led_positions=positions[led_map.indices_of(table.led_ids)])
 
 
 def survey_map(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64],
@@ -343,7 +211,8 @@ def survey_map(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64],
                relative_tolerance: float = SURVEY_RELATIVE_TOLERANCE,
                covariances: bool = True, calibrate: bool = False,
                initial: tuple[Sequence[gtsam.Pose3], NDArray[np.float64]] | None = None,
-               level_floor: LevelFloor | None = None) -> SurveyResult:
+               level_floor: LevelFloor | None = None, weights_mu=None,
+               reference_solves: int = REFERENCE_SOLVES) -> SurveyResult:
     """Refine the map's LED positions from a log (module docstring).
 
     Parameters
@@ -373,6 +242,16 @@ def survey_map(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64],
         Where to start (default: the batched per-epoch poses and the surveyed positions).
     level_floor : LevelFloor, optional
         A prior on every pose's height (and tilt): a receiver on a ground robot.
+    weights_mu : sequence of ndarray (N_i, 2), optional
+        Where each epoch's ``Sigma`` is evaluated, in one solve (default: at the measured ``t``,
+        and ``reference_solves`` solves).
+    reference_solves : int
+        As the smoother's (:data:`~qada_gtsam.smoothing.trajectory.REFERENCE_SOLVES`): each
+        solve after the first uses the LEDs clear of the importer's dark rule at a reference
+        (each pose of the solve before without its own epoch's measurement, the LEDs at their
+        refined positions) and evaluates the weights there
+        (:func:`~qada_gtsam.assessment.dark_rule.at_reference`). The rule's selection biased
+        the single solve: on 20 s ground-robot logs at 5 W, refined LEDs 1.7 x their bound.
 
     Returns
     -------
@@ -386,31 +265,49 @@ def survey_map(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64],
     prior = prior or ConstantVelocityPrior()
     intrinsics = intrinsics or receiver.intrinsics
     k = intrinsics.model_vector()
-    setup = survey_setup(epochs, stamps_ns, receiver, led_map, k, prior, position_std,
-                         ground_truth, calibrate, level_floor=level_floor)
-    epochs, problem, free = setup.epochs, setup.problem, setup.free
-    survey_covariances, seen = setup.survey_covariances, setup.seen
+    options = {"position_std": position_std, "ground_truth": ground_truth,
+               "calibrate": calibrate, "level_floor": level_floor}
+    start = None
+    if initial is not None:
+        start = _state_of(initial[0], np.asarray(initial[1], dtype=float), k)
+    iterations, dropped = 0, 0
+    solves = 1 if weights_mu is not None else reference_solves
+    for solve in range(solves):
+        last = solve == solves - 1
+        setup = survey_setup(epochs, stamps_ns, receiver, led_map, k, prior,
+                             weights_mu=weights_mu, **options)
+        if start is None:  # per-epoch starts: from the coarse-to-fine start (the trajectory
+            # fitted to the surveyed map, :mod:`~qada_gtsam.smoothing.coarse_start`) the hour's
+            # survey took 13 steps, not 10
+            starts = batch_start(setup.epochs, receiver, intrinsics,
+                                 relative_tolerance=START_TOLERANCE)
+            start = _state_of(starts, led_map.positions, k)
+        state = SurveyState(start.rotations, start.positions, start.velocities,
+                            start.leds[setup.free] if start.leds.shape[0] == len(led_map)
+                            else start.leds, start.k)
+        outcome = _solve(setup.problem, state, max_iterations,
+                         relative_tolerance if last else REFERENCE_RELATIVE_TOLERANCE)
+        iterations += outcome.iterations
+        state, system = outcome.state, outcome.system
+        if system is None:
+            system = setup.problem.linearize_survey(state)
+        if last:
+            break
+        # the reference of the importer's dark rule (as the smoother's): each pose without its
+        # own epoch's measurement, the LEDs at their refined positions
+        reference = _held_out(setup.problem, state, system)
+        positions = led_map.positions.copy()
+        positions[setup.free] = state.leds
+        epochs = _with_led_positions(setup.epochs, led_map, positions)  # at the noise level
+        system = setup = None
+        epochs, weights_mu, dropped = at_reference(
+            epochs, stamps_ns, reference,
+            state.k if calibrate else k, receiver.aperture_radius, receiver.noise_correlation,
+            raw=False)
+        start = replace(state, leds=positions)
+    free, survey_covariances, seen = setup.free, setup.survey_covariances, setup.seen
     reported = seen >= min_epochs_seen
-    start_leds = led_map.positions if initial is None else np.asarray(initial[1], dtype=float)
-    # per-epoch starts: from the coarse-to-fine start (the trajectory fitted to the surveyed
-    # map, :mod:`~qada_gtsam.smoothing.coarse_start`) the hour's survey took 13 steps, not 10
-    starts = (batch_start(epochs, receiver, intrinsics, relative_tolerance=START_TOLERANCE)
-              if initial is None else initial[0])
-    state = SurveyState(np.array([pose.rotation().matrix() for pose in starts]),
-                         np.array([np.asarray(pose.translation()) for pose in starts]),
-                         np.zeros((len(starts), 3)), start_leds[free].copy(), k.copy())
-
-    def evaluate(candidate: SurveyState):
-        system = problem.linearize_survey(candidate)  # the next step's, if it is accepted
-        return system[0].cost, system
-
-    outcome = arrow_loop(state, problem.cost(state), problem.linearize_survey, evaluate,
-                         max_iterations=max_iterations, relative_tolerance=relative_tolerance,
-                         linearizes_on_evaluate=True)
-    state, system = outcome.state, outcome.system
-    if system is None:
-        system = problem.linearize_survey(state)
-    problem = setup = None  # its padded epochs and coupling pattern (0.2 GB of an hour)
+    setup = None  # its padded epochs and coupling pattern (0.2 GB of an hour)
     shared_covariance, blocks, added = arrow_covariances(system, covariances)
     led_covariance = shared_covariance[:3 * free.size, :3 * free.size]
     pose_covariances = conditional = None
@@ -433,10 +330,10 @@ def survey_map(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64],
     poses = [gtsam.Pose3(gtsam.Rot3(rotation), position)
              for rotation, position in zip(state.rotations, state.positions, strict=True)]
     return SurveyResult(led_map.with_positions(refined_positions, refined_covariances),
-                        corrections, gauge, poses, pose_covariances, outcome.iterations,
+                        corrections, gauge, poses, pose_covariances, iterations,
                         outcome.cost, outcome.converged, outcome.reason, led_covariance,
                         conditional,
                         Intrinsics.from_vector(state.k) if calibrate else None,
                         shared_covariance[3 * free.size:, 3 * free.size:] if calibrate else None,
-                        weak)
+                        weak, dropped)
 
