@@ -323,12 +323,12 @@ def track(
                                 measurement=measurement, rss=rss, level_floor=level_floor)
     refined_path = output.with_name(output.stem + ".refined-leds.yaml")
     if imu is not None and (mode == "epoch" or refine_map or robust != "none"
-                            or measurement != "normdiff" or level_floor is not None
+                            or measurement != "normdiff"
                             or motion != "constant-velocity" or weighting != "sigma"):
         raise ValueError("--imu serves --mode smooth, isam2, fixed-lag (GTSAM's preintegrated "
                          "IMU factors) and ekf (the inertial EKF) with the normalized "
-                         "differences and sigma weighting, without --robust, --refine-map, "
-                         "--height or --motion (the IMU replaces the motion prior)")
+                         "differences and sigma weighting, without --robust, --refine-map "
+                         "or --motion (the IMU replaces the motion prior)")
     if refine_map:
         _check_refine_map(mode, motion, weighting, robust, measurement, solver)
     for target in (output, covariance_path(output), *([refined_path] if refine_map else [])):
@@ -350,7 +350,8 @@ def track(
                 raise ValueError(f"{bag} has no IMU messages on {imu_topic}: give the topic with "
                                  "--imu-topic, or track without --imu")
             result = track_log_inertial(data, imu_track, spec, load_imu(imu), mode=mode,
-                                        lag_s=lag_s, with_fit=False, solver=solver)
+                                        lag_s=lag_s, with_fit=False, solver=solver,
+                                        level_floor=level_floor)
         elif refine_map:
             from qada_gtsam.config import write_yaml
             from qada_gtsam.pipelines.survey import refined_map_document, track_refining_map

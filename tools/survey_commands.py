@@ -13,6 +13,8 @@ from qada_gtsam.tools.console import Table
 from qada_gtsam.tools.floor_options import HeightOption, TiltMaxOption, level_floor_of
 from qada_gtsam.tools.log_commands import (
     ForceOption,
+    ImuOption,
+    ImuTopicOption,
     JsonOption,
     LedsOption,
     ReceiverOption,
@@ -99,6 +101,8 @@ def survey(
         help="Std of the ground-truth positions, m.")] = 0.001,
     height: HeightOption = None,
     tilt_max: TiltMaxOption = None,
+    imu: ImuOption = None,
+    imu_topic: ImuTopicOption = "/imu",
     rss_topic: RssTopicOption = "/qada/rss",
     gt_topic: TruthTopicOption = "/ground_truth/pose",
     force: ForceOption = False,
@@ -119,10 +123,22 @@ def survey(
     level_floor = level_floor_of(height, tilt_max)
     surveyed = load_led_map(leds)
     surveyed.survey_covariances(position_std)  # fail before reading when no std is stated
+    imu_spec = None
+    if imu is not None:
+        from qada_gtsam.imu.spec import load_imu
+
+        if len(bags) != 1 or use_ground_truth or calibrate:
+            raise ValueError("--imu surveys one bag at a time, without --use-ground-truth or "
+                             "--calibrate")
+        imu_spec = load_imu(imu)
     logs, truths, spec = [], [], None
     for bag in bags:
         data, (log, spec) = load_log(bag, leds, receiver, Topics(
-            rss=rss_topic, ground_truth=gt_topic if use_ground_truth else None, imu=None))
+            rss=rss_topic, ground_truth=gt_topic if use_ground_truth else None,
+            imu=imu_topic if imu is not None else None))
+        if imu is not None and log.imu is None:
+            raise ValueError(f"{bag} has no IMU messages on {imu_topic}: give the topic with "
+                             "--imu-topic, or survey without --imu")
         if use_ground_truth and log.ground_truth is None:
             raise ValueError(f"{bag} has no ground truth on {gt_topic}: drop --use-ground-truth "
                              "or give the topic with --gt-topic")
@@ -132,7 +148,8 @@ def survey(
         result = survey_logs(logs, spec, surveyed, position_std=position_std,
                              ground_truths=truths if use_ground_truth else None,
                              ground_truth_std=ground_truth_std, calibrate=calibrate,
-                             level_floor=level_floor)
+                             level_floor=level_floor,
+                             imu=None if imu is None else (log.imu, imu_spec))
     write_yaml(refined_map_document(result, surveyed), output, overwrite=force)
     print_survey(result, as_json)
     if not as_json:

@@ -97,7 +97,7 @@ def survey_bound(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64
                  prior: ConstantVelocityPrior | None = None,
                  position_std: float | None = None,
                  ground_truth: tuple[NDArray[np.float64], float] | None = None,
-                 level_floor: LevelFloor | None = None) -> SurveyBound:
+                 level_floor: LevelFloor | None = None, imu=None) -> SurveyBound:
     """The bound of the module docstring at the trajectory ``world_R_rx`` (K, 3, 3),
     ``world_t_rx`` (K, 3) m and ``velocities`` (K, 3) m/s (default: the positions' finite
     differences) and at the map ``led_map`` (its positions and survey covariances, or
@@ -105,21 +105,34 @@ def survey_bound(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64
     ``stamps_ns`` (K,), the receiver ``intrinsics`` fixed, the motion ``prior`` the survey's);
     ``ground_truth`` (positions (K, 3) m, NaN rows for none, and their std) adds the survey's
     position priors of ``--use-ground-truth``, ``level_floor`` the survey's ``--height``.
+    ``imu`` = ``(ImuTrack, ImuSpec, biases (K, 6))`` bounds ``qada survey --imu`` instead
+    (:mod:`~qada_gtsam.inertial.survey`), at the IMU's biases (accelerometer then gyroscope,
+    m/s^2 and rad/s) at each epoch.
     """
     prior = prior or ConstantVelocityPrior()
     k = (intrinsics or receiver.intrinsics).model_vector()
     world_R_rx = np.asarray(world_R_rx, dtype=np.float64)
     world_t_rx = np.asarray(world_t_rx, dtype=np.float64)
-    if velocities is None:
-        velocities = np.gradient(world_t_rx, np.asarray(stamps_ns) * 1e-9, axis=0)
     weights = _predicted_mu(epochs, world_R_rx, world_t_rx, k, receiver.aperture_radius)
-    setup = survey_setup(epochs, stamps_ns, receiver, led_map, k, prior, position_std,
-                         ground_truth, weights_mu=weights, level_floor=level_floor)
+    adjoint = None
+    if imu is None:
+        if velocities is None:
+            velocities = np.gradient(world_t_rx, np.asarray(stamps_ns) * 1e-9, axis=0)
+        setup = survey_setup(epochs, stamps_ns, receiver, led_map, k, prior, position_std,
+                             ground_truth, weights_mu=weights, level_floor=level_floor)
+        state = SurveyState(world_R_rx, world_t_rx, np.asarray(velocities, dtype=np.float64),
+                            led_map.positions[setup.free].copy(), k.copy())
+    else:
+        if ground_truth is not None:
+            raise ValueError("the inertial survey takes no ground-truth priors")
+        setup, state, adjoint = _inertial_setup(epochs, stamps_ns, receiver, led_map, k,
+                                                world_R_rx, world_t_rx, imu, position_std,
+                                                weights, level_floor)
     free = setup.free
-    state = SurveyState(world_R_rx, world_t_rx, np.asarray(velocities, dtype=np.float64),
-                        led_map.positions[free].copy(), k.copy())
     system = setup.problem.linearize_survey(state)
     shared, _, poses = arrow_covariances(system)
+    if adjoint is not None:  # the IMU poses' marginals as the receiver's
+        poses = adjoint @ poses @ adjoint.T
     led_covariance = shared[:3 * free.size, :3 * free.size]
     gauge, weak = gauge_report(led_map.positions[free], led_covariance,
                                setup.survey_covariances[free], led_map.ids[free],
@@ -127,3 +140,37 @@ def survey_bound(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64
     return SurveyBound(float(np.sqrt(np.trace(led_covariance) / max(free.size, 1))),
                        float(np.sqrt(np.mean(np.trace(poses[:, 3:6, 3:6], axis1=1, axis2=2)))),
                        [int(led_map.ids[row]) for row in free], led_covariance, gauge, weak)
+
+
+def _inertial_setup(epochs, stamps_ns, receiver: ReceiverSpec, led_map: LedMap, k, world_R_rx,
+                    world_t_rx, imu, position_std, weights, level_floor):
+    """The inertial survey's problem (:mod:`~qada_gtsam.inertial.survey`) and its state at the
+    truth: the IMU's poses and velocities from the receiver's, its biases given; and the
+    adjoint that maps the IMU poses' covariances to the receiver's."""
+    from qada_gtsam.imu.validation import validate_imu
+    from qada_gtsam.inertial.graph import MAX_IMU_GAP_SAMPLES
+    from qada_gtsam.inertial.preintegrated import preintegrated_intervals
+    from qada_gtsam.inertial.preintegration import imu_intervals
+    from qada_gtsam.inertial.survey import InertialSurveyProblem, InertialSurveyState
+
+    track, spec, biases = imu
+    stamps = np.asarray(stamps_ns, dtype=np.int64)
+    intervals = preintegrated_intervals(imu_intervals(
+        validate_imu(track, spec.update_rate, MAX_IMU_GAP_SAMPLES).track, spec, stamps), spec)
+    rx_T_imu = gtsam.Pose3(spec.rx_T_imu)
+    imu_T_rx = rx_T_imu.inverse()
+    world_R_imu = world_R_rx @ rx_T_imu.rotation().matrix()
+    world_t_imu = world_t_rx + world_R_rx @ np.asarray(rx_T_imu.translation())
+    velocities = np.gradient(world_t_imu, stamps * 1e-9, axis=0)
+    motion = ConstantVelocityPrior()
+
+    def problem_of(solved_epochs, leds, weights_mu):
+        return InertialSurveyProblem(solved_epochs, stamps, receiver, k, imu_T_rx, intervals,
+                                     spec, motion, leds, weights_mu, level_floor)
+
+    setup = survey_setup(epochs, stamps, receiver, led_map, k, motion, position_std,
+                         weights_mu=weights, problem_of=problem_of)
+    state = InertialSurveyState(world_R_imu, world_t_imu, velocities,
+                                np.asarray(biases, dtype=np.float64),
+                                led_map.positions[setup.free].copy())
+    return setup, state, imu_T_rx.inverse().AdjointMap()

@@ -20,8 +20,9 @@ import numpy as np
 from qada_gtsam.bounds.survey_bound import survey_bound
 from qada_gtsam.epoch_table import EpochTable
 from qada_gtsam.factors.level_floor import LevelFloor
+from qada_gtsam.imu.spec import load_imu
 from qada_gtsam.pipelines.survey import survey_logs
-from qada_gtsam.pipelines.track import track_log
+from qada_gtsam.pipelines.track import track_log, track_log_inertial
 from qada_gtsam.rss_log import log_epochs
 from qada_gtsam.scenarios.ground_robot import GroundRobotPath
 from qada_gtsam.simulated_logs import OFFICE_PATHS, office_circle_log
@@ -43,7 +44,8 @@ class SurveyStudy:
     robot's path) the level floor of ``--height`` in the survey and the tracking; with
     ``control_points`` that many LEDs the log sees (the farthest apart first) surveyed to
     ``control_std``
-    (m per axis) and stated so."""
+    (m per axis) and stated so; with ``imu`` (an IMU file) the logs carry its stream and the
+    survey, the bound and the tracking use it (``qada survey --imu``, ``qada track --imu``)."""
 
     trials: int = 20
     seed: int = 0
@@ -56,6 +58,7 @@ class SurveyStudy:
     height_std: float | None = None
     control_points: int = 0
     control_std: float = 0.001
+    imu: str | None = None
 
     def __post_init__(self) -> None:
         if self.trials < 1 or not self.duration_s > 0 or not self.power_w > 0:
@@ -70,6 +73,8 @@ class SurveyStudy:
                              "with path ground-robot")
         if self.control_points < 0 or not self.control_std > 0:
             raise ValueError("control_points must be >= 0 and control_std > 0 m")
+        if self.imu is not None and self.use_ground_truth:
+            raise ValueError("the inertial survey takes no ground truth")
 
     def level_floor(self) -> LevelFloor | None:
         """The prior of ``qada survey --height`` at the ground robot's height, if any."""
@@ -125,11 +130,21 @@ def seen_rows(epochs, led_map, min_epochs: int = MIN_EPOCHS_SEEN) -> np.ndarray:
     return np.flatnonzero(counts >= min_epochs)
 
 
+def epoch_biases(simulated_imu, stamps_ns: np.ndarray) -> np.ndarray:
+    """The simulated IMU's biases at each epoch (nearest sample), (K, 6) in the inertial
+    smoother's order (accelerometer, then gyroscope)."""
+    stamps = simulated_imu.track.stamps_ns
+    nearest = np.clip(np.searchsorted(stamps, stamps_ns), 0, stamps.size - 1)
+    biases = simulated_imu.biases[nearest]
+    return np.concatenate([biases[:, 3:], biases[:, :3]], axis=1)
+
+
 def survey_trial(study: SurveyStudy, trial: int) -> dict:
     """One trial's numbers (module docstring), lengths in m."""
     rng = np.random.default_rng([study.seed, trial])
+    spec = load_imu(study.imu) if study.imu is not None else None
     simulated = office_circle_log(rng, power_w=study.power_w, duration_s=study.duration_s,
-                                  path=study.path)
+                                  path=study.path, imu=spec)
     true_map = simulated.led_map
     stated = study.map_std if study.map_std > 0 else EXACT_MAP_STATED_STD
     std = np.full(len(true_map), study.map_std)
@@ -150,7 +165,8 @@ def survey_trial(study: SurveyStudy, trial: int) -> dict:
     start = time.perf_counter()
     result = survey_logs([data], simulated.receiver, surveyed,
                          ground_truths=[truth] if study.use_ground_truth else None,
-                         ground_truth_std=study.ground_truth_std, level_floor=floor)
+                         ground_truth_std=study.ground_truth_std, level_floor=floor,
+                         imu=None if spec is None else (simulated.log.imu, spec))
     survey_s = time.perf_counter() - start
     apes, flagged = {}, {}
     for name, led_map in (("exact", true_map), ("surveyed", surveyed),
@@ -162,10 +178,15 @@ def survey_trial(study: SurveyStudy, trial: int) -> dict:
                 true_map.with_positions(true_map.positions, covariances),
                 truth.world_R_rx, truth.world_t_rx,
                 ground_truth=(truth.world_t_rx, study.ground_truth_std)
-                if study.use_ground_truth else None, level_floor=floor)
+                if study.use_ground_truth else None, level_floor=floor,
+                imu=None if spec is None
+                else (simulated.log.imu, spec, epoch_biases(simulated.imu, epochs.stamps_ns)))
                 for covariances in (surveyed.position_covariances,  # and with the map known
                                     np.tile(KNOWN_MAP_STD**2 * np.eye(3), (len(true_map), 1, 1))))
-        tracked = track_log(epochs, simulated.receiver, mode="smooth", level_floor=floor)
+        tracked = (track_log(epochs, simulated.receiver, mode="smooth", level_floor=floor)
+                   if spec is None else
+                   track_log_inertial(epochs, simulated.log.imu, simulated.receiver, spec,
+                                      level_floor=floor))
         if name == "surveyed":
             smooth_s = tracked.seconds
         apes[name] = _ape(tracked.poses, truth, epochs.stamps_ns)

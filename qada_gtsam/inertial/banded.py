@@ -32,6 +32,7 @@ from qada_gtsam.assessment.consider import ParameterUncertainty, with_consider
 from qada_gtsam.assessment.dark_rule import DARK_RULE_MARGIN_STDS, at_reference
 from qada_gtsam.config import ReceiverSpec
 from qada_gtsam.epoch import EpochObservation
+from qada_gtsam.factors.level_floor import LevelFloor
 from qada_gtsam.factors.motion import (
     ConstantVelocityPrior,
     constant_velocity_errors,
@@ -102,14 +103,19 @@ class InertialBatchProblem:
         For the intervals the IMU does not cover.
     weights_mu : sequence of ndarray (N_i, 2) or None, optional
         Where each epoch's ``Sigma`` is evaluated (default: at the measured ``t``).
+    level_floor : LevelFloor, optional
+        A prior on every receiver pose's height (and tilt): a ground robot's
+        (:mod:`~qada_gtsam.factors.level_floor`).
     """
 
     def __init__(self, epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64],
                  receiver: ReceiverSpec, k: NDArray[np.float64], imu_T_rx: gtsam.Pose3,
                  intervals: PreintegratedIntervals, spec: ImuSpec,
                  motion: ConstantVelocityPrior,
-                 weights_mu: Sequence[NDArray[np.float64] | None] | None = None) -> None:
+                 weights_mu: Sequence[NDArray[np.float64] | None] | None = None,
+                 level_floor: LevelFloor | None = None) -> None:
         self.count = len(epochs)
+        self.level_floor = level_floor
         self.k = k
         self.aperture_radius = receiver.aperture_radius
         self.padded = pad_epochs(epochs, k, receiver, Weighting.SIGMA, weights_mu,
@@ -129,19 +135,36 @@ class InertialBatchProblem:
             [np.full(3, spec.accelerometer_bias_std), np.full(3, spec.gyroscope_bias_std)]) ** 2
 
     def receiver_residuals(self, world_R_rx: NDArray[np.float64],
-                           world_t_rx: NDArray[np.float64], rows: slice, jacobians: bool):
+                           world_t_rx: NDArray[np.float64], rows: slice, jacobians: bool,
+                           led_positions: NDArray[np.float64] | None = None):
         """:func:`~qada_gtsam.smoothing.batch_smoother.padded_residuals` of epochs ``rows`` at
-        the receiver poses given."""
+        the receiver poses given (and the LEDs at ``led_positions`` (B, N, 3), default the
+        map's)."""
         return padded_residuals(self.padded, rows, world_R_rx, world_t_rx,
-                                self.padded.led_positions[rows], self.k, self.aperture_radius,
-                                jacobians)
+                                self.padded.led_positions[rows] if led_positions is None
+                                else led_positions, self.k, self.aperture_radius, jacobians)
+
+    def led_positions(self, state: NavigationStates, rows: slice) -> NDArray[np.float64]:
+        """The LEDs' world positions in the epochs ``rows``, (B, N, 3) (the map's; a survey
+        makes them variables)."""
+        return self.padded.led_positions[rows]
+
+    def floor_terms(self, state: NavigationStates, rows: slice, jacobians: bool):
+        """The level floor's whitened errors of epochs ``rows`` at their receiver poses (B, r)
+        and their derivatives for the IMU poses (B, r, 6) (``None`` without a floor)."""
+        if self.level_floor is None:
+            return None, None
+        rotations, positions = receiver_poses(state.rows(rows), self.imu_T_rx)
+        errors, d_rx = self.level_floor.errors(rotations, positions, jacobians)
+        return errors, None if d_rx is None else d_rx @ self.adjoint
 
     def measurements(self, state: NavigationStates, rows: slice, jacobians: bool):
         """The QADA factors' whitened residuals of epochs ``rows`` (B, N, 2), and with
         ``jacobians`` their derivatives for the IMU poses (B, N, 2, 6) and the model vector
         (B, N, 2, P) (:meth:`receiver_residuals` at ``world_T_imu imu_T_rx``)."""
         rotations, positions = receiver_poses(state.rows(rows), self.imu_T_rx)
-        error, d_rx, d_k = self.receiver_residuals(rotations, positions, rows, jacobians)
+        error, d_rx, d_k = self.receiver_residuals(rotations, positions, rows, jacobians,
+                                                   self.led_positions(state, rows))
         return error, None if d_rx is None else d_rx @ self.adjoint, d_k
 
     def steps(self, state: NavigationStates, rows: slice, jacobians: bool):
@@ -194,8 +217,11 @@ class InertialBatchProblem:
         """``0.5 * sum of squared whitened residuals``, as ``graph.error``."""
         total = self._priors(state)
         for start in range(0, self.count, CHUNK_EPOCHS):
-            error, _, _ = self.measurements(state, slice(start, start + CHUNK_EPOCHS), False)
+            rows = slice(start, start + CHUNK_EPOCHS)
+            error, _, _ = self.measurements(state, rows, False)
             total += float(np.sum(error**2))
+            floor, _ = self.floor_terms(state, rows, False)
+            total += 0.0 if floor is None else float(np.sum(floor**2))
         for start in range(0, self.count - 1, CHUNK_EPOCHS):
             errors, _, _ = self.steps(state, slice(start, start + CHUNK_EPOCHS), False)
             total += float(np.sum(errors**2))
@@ -222,6 +248,12 @@ class InertialBatchProblem:
             system.add_diagonal_blocks(rows, flat_t @ flat_j)
             gradient[rows, :width] += (flat_t @ flat_e[..., None])[..., 0]
             total += float(np.sum(flat_e**2))
+            floor, d_floor = self.floor_terms(state, rows, True)
+            if floor is not None:  # not an epoch's own term
+                d_floor_t = np.swapaxes(d_floor, 1, 2)
+                system.add_diagonal_blocks(rows, d_floor_t @ d_floor)
+                gradient[rows, :6] += (d_floor_t @ floor[..., None])[..., 0]
+                total += float(np.sum(floor**2))
         for start in range(0, count - 1, CHUNK_EPOCHS):
             stop = min(start + CHUNK_EPOCHS, count - 1)
             rows, following = slice(start, stop), slice(start + 1, stop + 1)
@@ -278,12 +310,14 @@ def smooth_banded(epochs: Sequence[EpochObservation], stamps: NDArray[np.int64],
                   start: tuple[Sequence[gtsam.Pose3], NDArray[np.float64]], *,
                   max_iterations: int = 50, pose_covariances: bool = True,
                   consider: ParameterUncertainty | None = None,
-                  validation: ImuValidation | None = None) -> InertialTrack:
+                  validation: ImuValidation | None = None,
+                  level_floor: LevelFloor | None = None) -> InertialTrack:
     """:func:`~qada_gtsam.inertial.graph.smooth_inertial` on the banded path: the same
     :data:`~qada_gtsam.inertial.graph.SOLVES` solves, each on the LEDs clear of the dark rule
     with ``Sigma`` at the last solve's poses, from ``start`` (IMU poses and velocities, zero
     biases; :func:`~qada_gtsam.inertial.graph.start_states`). ``epochs`` at an absolute noise
-    level, ``k`` the model vector held fixed."""
+    level, ``k`` the model vector held fixed; ``level_floor`` a prior on every receiver pose's
+    height (and tilt)."""
     rx_T_imu = gtsam.Pose3(spec.rx_T_imu)
     imu_T_rx = rx_T_imu.inverse()
     bodies, velocities = start
@@ -301,7 +335,7 @@ def smooth_banded(epochs: Sequence[EpochObservation], stamps: NDArray[np.int64],
                                                     receiver.aperture_radius, None,
                                                     DARK_RULE_MARGIN_STDS)
         problem = InertialBatchProblem(clear, stamps, receiver, k, imu_T_rx, preintegrated,
-                                       spec, motion, weights)
+                                       spec, motion, weights, level_floor)
         outcome = solve_banded(problem, state, max_iterations=max_iterations)
         state, iterations = outcome.state, iterations + outcome.iterations
     rotations, positions = receiver_poses(state, imu_T_rx)

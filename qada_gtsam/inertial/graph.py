@@ -40,6 +40,7 @@ from qada_gtsam.assessment.consider import (
 from qada_gtsam.assessment.dark_rule import clear_epochs, weights_mu_at
 from qada_gtsam.config import ReceiverSpec
 from qada_gtsam.epoch import EpochObservation
+from qada_gtsam.factors.level_floor import LevelFloor
 from qada_gtsam.factors.motion import ConstantVelocityPrior, pose_key, velocity_key
 from qada_gtsam.factors.normdiff import NormDiffModel
 from qada_gtsam.factors.normdiff_factors import body_pose_factor, body_pose_intrinsics_factor
@@ -216,7 +217,7 @@ def smooth_inertial(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.in
                     pose_covariances: bool = True,
                     intervals: ImuIntervals | None = None,
                     consider: ParameterUncertainty | None = None,
-                    solver: str = "auto") -> InertialTrack:
+                    solver: str = "auto", level_floor: LevelFloor | None = None) -> InertialTrack:
     """Smooth a log with its IMU (module docstring).
 
     Parameters
@@ -245,6 +246,9 @@ def smooth_inertial(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.in
         ``batched``: the same problem solved in numpy batches with a banded Cholesky, linear in
         the log (:mod:`~qada_gtsam.inertial.banded`; point sources only); ``graph``: GTSAM's
         graph and optimizer, the reference; ``auto``: batched wherever it applies.
+    level_floor : LevelFloor, optional
+        A prior on every receiver pose's height (and tilt), on the batched path
+        (:mod:`~qada_gtsam.factors.level_floor`).
 
     Returns
     -------
@@ -270,7 +274,10 @@ def smooth_inertial(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.in
                              start_states(epochs, stamps, receiver, intrinsics, rx_T_imu,
                                           len(epochs), START_SOLVES),
                              max_iterations=max_iterations, pose_covariances=pose_covariances,
-                             consider=consider, validation=validation)
+                             consider=consider, validation=validation, level_floor=level_floor)
+    if level_floor is not None:
+        raise ValueError("--height with --imu is solved on the batched path (point sources): "
+                         "give --solver auto or batched")
     result = start_values(epochs, stamps, receiver, intrinsics, rx_T_imu, len(epochs),
                           START_SOLVES)
     imu_graph = inertial_factors(intervals, spec, stamps, motion)

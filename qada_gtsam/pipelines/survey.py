@@ -13,9 +13,10 @@ from qada_gtsam.bounds.survey_bound import SurveyBound, survey_bound
 from qada_gtsam.config import LedMap, ReceiverSpec
 from qada_gtsam.epoch_table import concatenated
 from qada_gtsam.factors.level_floor import LevelFloor
+from qada_gtsam.imu.spec import ImuSpec
 from qada_gtsam.pipelines.common import with_log_noise_level
 from qada_gtsam.pipelines.track import LogTrack
-from qada_gtsam.rss_log import LogEpochs, RssLog, log_epochs
+from qada_gtsam.rss_log import ImuTrack, LogEpochs, RssLog, log_epochs
 from qada_gtsam.smoothing.map_survey import MIN_EPOCHS_SEEN, SurveyResult, survey_map
 from qada_gtsam.trajectory_metrics import PoseTrack
 
@@ -43,7 +44,8 @@ def survey_logs(logs: Sequence[LogEpochs], receiver: ReceiverSpec, led_map: LedM
                 ground_truths: Sequence[PoseTrack | None] | None = None,
                 ground_truth_std: float = 0.001, calibrate: bool = False,
                 min_epochs_seen: int = MIN_EPOCHS_SEEN,
-                level_floor: LevelFloor | None = None) -> SurveyResult:
+                level_floor: LevelFloor | None = None,
+                imu: tuple[ImuTrack, ImuSpec] | None = None) -> SurveyResult:
     """Refine ``led_map`` from one or more logs of one installation (their epochs built with it).
 
     The logs are smoothed jointly, one trajectory each, sharing the LED positions
@@ -51,10 +53,21 @@ def survey_logs(logs: Sequence[LogEpochs], receiver: ReceiverSpec, led_map: LedM
     priors of ``ground_truth_std`` (m) on the epochs they cover; a log without ground truth in a
     survey with it raises. ``calibrate`` also estimates the receiver's ``[um, vm, h]``;
     ``level_floor`` puts a prior on every pose's height and tilt (``--height``: the receiver of
-    every log on a ground robot).
+    every log on a ground robot); ``imu`` (the log's IMU samples and the IMU file) surveys with
+    the inertial smoother (:func:`~qada_gtsam.inertial.survey.survey_map_inertial`; one log,
+    no ground truth, no calibration).
     """
     if not logs:
         raise ValueError("no log to survey from")
+    if imu is not None:
+        if len(logs) != 1 or ground_truths is not None or calibrate:
+            raise ValueError("--imu surveys one log at a time, without --use-ground-truth or "
+                             "--calibrate")
+        from qada_gtsam.inertial.survey import survey_map_inertial
+
+        return survey_map_inertial(logs[0].epochs, logs[0].stamps_ns, receiver, led_map, *imu,
+                                   position_std=position_std, level_floor=level_floor,
+                                   min_epochs_seen=min_epochs_seen)
     stamps, truths = [], []
     offset = 0
     for index, data in enumerate(logs):

@@ -317,7 +317,7 @@ def streaming_tracker(led_map: LedMap, receiver: ReceiverSpec, *, mode: str = "i
     """
     check_level_floor(level_floor, mode)
     if imu is not None and level_floor is not None:
-        raise ValueError("--height is not taken with --imu yet: track without one of them")
+        raise ValueError("--height with --imu serves --mode smooth: track with it")
     if imu is not None:
         from qada_gtsam.inertial.ekf_engine import InertialEkfEngine
         from qada_gtsam.inertial.graph_engine import InertialGraphEngine
@@ -421,7 +421,7 @@ def _pose_fit(data: LogEpochs, receiver: ReceiverSpec, poses: list[gtsam.Pose3 |
 def track_log_inertial(data: LogEpochs, imu: ImuTrack, receiver: ReceiverSpec, spec: ImuSpec, *,
                        mode: str = "smooth", lag_s: float = 1.0,
                        intrinsics: Intrinsics | None = None, with_fit: bool = True,
-                       solver: str = "auto") -> LogTrack:
+                       solver: str = "auto", level_floor: LevelFloor | None = None) -> LogTrack:
     """``qada track --imu``: the IMU replaces the motion prior. ``smooth``: the batch smoother
     with GTSAM's preintegrated IMU factors
     (:func:`~qada_gtsam.inertial.graph.smooth_inertial`, its ``solver``); ``isam2`` and
@@ -431,7 +431,7 @@ def track_log_inertial(data: LogEpochs, imu: ImuTrack, receiver: ReceiverSpec, s
     its integration intervals (the smoother drops their steps once integrated). Intervals it
     does not cover get the constant-velocity prior (the EKF holds its state there; its gaps are
     in the validation's line), and a warning says how many; skipped IMU samples are counted in
-    another."""
+    another. ``level_floor`` (``--height``) serves ``smooth`` on the banded path."""
     from qada_gtsam.imu.validation import validate_imu
     from qada_gtsam.inertial.ekf import run_inertial_ekf
     from qada_gtsam.inertial.graph import smooth_inertial
@@ -440,6 +440,8 @@ def track_log_inertial(data: LogEpochs, imu: ImuTrack, receiver: ReceiverSpec, s
 
     if mode not in ("smooth", "isam2", "fixed-lag", "ekf"):
         raise ValueError(f"--imu serves smooth, isam2, fixed-lag and ekf, not {mode!r}")
+    if level_floor is not None and mode != "smooth":
+        raise ValueError("--height with --imu serves --mode smooth: track with it")
     data = with_log_noise_level(data)
     uncertainty = None if intrinsics is not None else ParameterUncertainty.of(receiver)
     validation = validate_imu(imu, spec.update_rate, MAX_IMU_GAP_SAMPLES)
@@ -448,7 +450,8 @@ def track_log_inertial(data: LogEpochs, imu: ImuTrack, receiver: ReceiverSpec, s
     latency = None
     if mode == "smooth":  # on the validated stream (its skips are counted once, here)
         result = smooth_inertial(data.epochs, data.stamps_ns, receiver, validation.track, spec,
-                                 intrinsics=intrinsics, consider=uncertainty, solver=solver)
+                                 intrinsics=intrinsics, consider=uncertainty, solver=solver,
+                                 level_floor=level_floor)
         poses, covariances = list(result.poses), list(result.pose_covariances)
         stopped = None if result.converged else result.reason
         uncovered = result.uncovered_intervals

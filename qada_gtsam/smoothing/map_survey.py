@@ -164,7 +164,7 @@ def _state_of(poses: Sequence[gtsam.Pose3], leds: NDArray[np.float64],
                        np.zeros((len(poses), 3)), leds.copy(), k.copy())
 
 
-def _solve(problem: SurveyProblem, state: SurveyState, max_iterations: int,
+def solve_survey(problem, state, max_iterations: int,
            relative_tolerance: float):
     """Levenberg-Marquardt on the arrow system; each candidate's linearization is the next
     step's."""
@@ -192,7 +192,7 @@ def _held_out(problem: SurveyProblem, state: SurveyState, system) -> list[gtsam.
     return held
 
 
-def _with_led_positions(epochs: Sequence[EpochObservation], led_map: LedMap,
+def with_led_positions(epochs: Sequence[EpochObservation], led_map: LedMap,
                         positions: NDArray[np.float64]) -> Sequence[EpochObservation]:
     """The epochs with each LED at ``positions`` (N_map, 3) of its map row."""
     table = stacked(epochs)
@@ -285,7 +285,7 @@ def survey_map(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64],
         state = SurveyState(start.rotations, start.positions, start.velocities,
                             start.leds[setup.free] if start.leds.shape[0] == len(led_map)
                             else start.leds, start.k)
-        outcome = _solve(setup.problem, state, max_iterations,
+        outcome = solve_survey(setup.problem, state, max_iterations,
                          relative_tolerance if last else REFERENCE_RELATIVE_TOLERANCE)
         iterations += outcome.iterations
         state, system = outcome.state, outcome.system
@@ -298,26 +298,59 @@ def survey_map(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64],
         reference = _held_out(setup.problem, state, system)
         positions = led_map.positions.copy()
         positions[setup.free] = state.leds
-        epochs = _with_led_positions(setup.epochs, led_map, positions)  # at the noise level
+        epochs = with_led_positions(setup.epochs, led_map, positions)  # at the noise level
         system = setup = None
         epochs, weights_mu, dropped = at_reference(
             epochs, stamps_ns, reference,
             state.k if calibrate else k, receiver.aperture_radius, receiver.noise_correlation,
             raw=False)
         start = replace(state, leds=positions)
+    poses = [gtsam.Pose3(gtsam.Rot3(rotation), position)
+             for rotation, position in zip(state.rotations, state.positions, strict=True)]
+    return survey_result(led_map, setup, state.leds, system, poses, SolveReport(
+        iterations, outcome.cost, outcome.converged, outcome.reason, dropped),
+        min_epochs_seen, covariances=covariances, gauge=ground_truth is None,
+        k=state.k if calibrate else None)
+
+
+@dataclass(frozen=True)
+class SolveReport:
+    """What a survey's solves report: their steps, the last cost, whether and why they stopped,
+    and the observations the last left out (the dark rule at its reference)."""
+
+    iterations: int
+    cost: float
+    converged: bool
+    reason: str
+    dark_rule_dropped: int
+
+
+def survey_result(led_map: LedMap, setup, leds: NDArray[np.float64], system,
+                  poses: list[gtsam.Pose3], report: SolveReport, min_epochs_seen: int, *,
+                  covariances: bool, gauge: bool, k: NDArray[np.float64] | None = None,
+                  pose_adjoint: NDArray[np.float64] | None = None) -> SurveyResult:
+    """The :class:`SurveyResult` of a solved survey: ``setup`` its last
+    :class:`~qada_gtsam.smoothing.survey_problem.SurveySetup`, ``leds`` (M, 3) its free LEDs,
+    ``system`` its arrow system at the solution (released here), ``poses`` the receiver's; with
+    ``covariances`` the poses' marginals (their state's, mapped by ``pose_adjoint`` (6, 6) to
+    the receiver's), ``gauge`` the similarity report, ``k`` the estimated model vector."""
     free, survey_covariances, seen = setup.free, setup.survey_covariances, setup.seen
     reported = seen >= min_epochs_seen
     setup = None  # its padded epochs and coupling pattern (0.2 GB of an hour)
     shared_covariance, blocks, added = arrow_covariances(system, covariances)
+    system = None
     led_covariance = shared_covariance[:3 * free.size, :3 * free.size]
     pose_covariances = conditional = None
     if covariances:
+        if pose_adjoint is not None:
+            blocks, added = (pose_adjoint @ blocks @ pose_adjoint.T,
+                             pose_adjoint @ added @ pose_adjoint.T)
         conditional, pose_covariances = list(blocks), list(added)  # the lists hold views
     refined_positions = led_map.positions.copy()
     refined_covariances = survey_covariances.copy()
     for slot, row in enumerate(free):
         if reported[row]:
-            refined_positions[row] = state.leds[slot]
+            refined_positions[row] = leds[slot]
             refined_covariances[row] = led_covariance[3 * slot:3 * slot + 3,
                                                       3 * slot:3 * slot + 3]
     corrections = [LedCorrection(int(led_map.ids[row]),
@@ -325,15 +358,13 @@ def survey_map(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64],
                                  np.sqrt(np.diag(refined_covariances[row])), int(seen[row]),
                                  bool(reported[row]))
                    for row in range(len(led_map))]
-    gauge, weak = gauge_report(state.leds, led_covariance, survey_covariances[free],
-                               led_map.ids[free], with_gauge=ground_truth is None)
-    poses = [gtsam.Pose3(gtsam.Rot3(rotation), position)
-             for rotation, position in zip(state.rotations, state.positions, strict=True)]
+    modes, weak = gauge_report(leds, led_covariance, survey_covariances[free],
+                               led_map.ids[free], with_gauge=gauge)
     return SurveyResult(led_map.with_positions(refined_positions, refined_covariances),
-                        corrections, gauge, poses, pose_covariances, iterations,
-                        outcome.cost, outcome.converged, outcome.reason, led_covariance,
-                        conditional,
-                        Intrinsics.from_vector(state.k) if calibrate else None,
-                        shared_covariance[3 * free.size:, 3 * free.size:] if calibrate else None,
-                        weak, dropped)
+                        corrections, modes, poses, pose_covariances, report.iterations,
+                        report.cost, report.converged, report.reason, led_covariance,
+                        conditional, None if k is None else Intrinsics.from_vector(k),
+                        None if k is None
+                        else shared_covariance[3 * free.size:, 3 * free.size:],
+                        weak, report.dark_rule_dropped)
 

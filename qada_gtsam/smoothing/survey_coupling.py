@@ -24,7 +24,7 @@ def summed_by(slots: NDArray[np.int64], values: NDArray[np.float64],
 
 @dataclass(frozen=True)
 class CouplingPattern:
-    """Where the entries of the coupling ``B`` (9K, 3M + P) between the epochs and the shared
+    """Where the entries of the coupling ``B`` (bK, 3M + P) between the epochs and the shared
     variables lie, fixed by which epochs saw which free LEDs: built once per survey, so that a
     linearization only fills ``B``'s entries, chunk by chunk, into its compressed columns
     (32-bit row indices). Column ``3 s + c`` of free LED ``s`` holds, for each of its
@@ -52,8 +52,10 @@ class CouplingPattern:
     columns: int
 
     @classmethod
-    def of(cls, variable_of: NDArray[np.int64], leds: int, parameters: int) -> CouplingPattern:
-        """From each padded observation's free-LED slot (K, N) (-1: none)."""
+    def of(cls, variable_of: NDArray[np.int64], leds: int, parameters: int,
+           block: int = BLOCK) -> CouplingPattern:
+        """From each padded observation's free-LED slot (K, N) (-1: none), ``block`` unknowns
+        per epoch (the pose's 6 first)."""
         count = variable_of.shape[0]
         epochs, slot_of = np.nonzero(variable_of >= 0)
         slots = variable_of[epochs, slot_of]
@@ -65,20 +67,20 @@ class CouplingPattern:
         first = 18 * starts[slots] + 6 * rank
         column_stride = 6 * per_led[slots]
         pose_rows = np.arange(6, dtype=np.int64)
-        led_rows = (BLOCK * epochs[order, None] + pose_rows).reshape(-1)  # every LED's, in turn
+        led_rows = (block * epochs[order, None] + pose_rows).reshape(-1)  # every LED's, in turn
         parts, lengths = [], []
         for slot in range(leds):
             rows = led_rows[6 * starts[slot]:6 * starts[slot + 1]]
             parts += [rows] * 3
             lengths += [rows.size] * 3
-        all_rows = np.arange(BLOCK * count, dtype=np.int64)
+        all_rows = np.arange(block * count, dtype=np.int64)
         parts += [all_rows] * parameters
         lengths += [all_rows.size] * parameters
         indices = (np.concatenate(parts) if parts else np.zeros(0, np.int64)).astype(np.int32)
         indptr = np.concatenate([[0], np.cumsum(lengths, dtype=np.int64)]).astype(np.int64)
         if indptr[-1] < 2**31:
             indptr = indptr.astype(np.int32)
-        return cls(indices, indptr, first, column_stride, BLOCK * count, 3 * leds + parameters)
+        return cls(indices, indptr, first, column_stride, block * count, 3 * leds + parameters)
 
     def positions(self, observations: slice) -> NDArray[np.int64]:
         """Where the pose-LED blocks (O_c, 6, 3) of ``observations`` go in the data."""
@@ -89,7 +91,7 @@ class CouplingPattern:
     def matrix(self, data: NDArray[np.float64],
                coupling_k: NDArray[np.float64]) -> scipy.sparse.csc_matrix:
         """``B`` from the LEDs' entries ``data`` (filled at :meth:`positions`) and the model
-        vector's dense columns ``coupling_k`` (K, 9, P)."""
+        vector's dense columns ``coupling_k`` (K, b, P)."""
         parameters = coupling_k.shape[2]
         led_entries = self.indices.size - parameters * self.rows
         data[led_entries:] = np.moveaxis(coupling_k, 2, 0).reshape(-1)

@@ -32,7 +32,7 @@ from qada_gtsam.smoothing.banded_algebra import (
     arrow_step,
     marginal_blocks,
 )
-from qada_gtsam.smoothing.batch_smoother import BLOCK, BatchProblem, BatchState
+from qada_gtsam.smoothing.batch_smoother import BatchProblem, BatchState
 from qada_gtsam.smoothing.survey_coupling import CouplingPattern, summed_by
 
 
@@ -54,40 +54,45 @@ class SurveyState(BatchState):
                             self.leds + shared_step[:count].reshape(-1, 3), k)
 
 
-class SurveyProblem(BatchProblem):
-    """The trajectory problem with the free LEDs' positions as variables (module docstring).
+@dataclass(frozen=True)
+class LedVariables:
+    """The survey's LED variables on a trajectory problem.
 
-    ``led_rows`` (K, N) is each padded observation's row in ``led_map`` (-1 on padding);
-    ``free`` the map rows refined, with their prior information ``(M, 3, 3)`` around
-    ``surveyed``; ``position_priors`` optional ``(world_t_rx (K, 3), information (K,))`` per
-    epoch (0 information: no prior); ``calibrate`` makes the model vector ``[um, vm, h]`` a
-    variable too (free: no prior); ``weights_mu`` is where ``Sigma`` is evaluated (default: at
-    the measured ``t``; a bound evaluates it at the predicted ``mu``); ``level_floor`` a prior
-    on every pose's height and tilt (:mod:`~qada_gtsam.factors.level_floor`).
+    ``led_rows`` (K, N) is each padded observation's row in the map (-1 on padding); ``free``
+    the M map rows refined, with their prior information ``(M, 3, 3)`` around ``surveyed``
+    (M, 3), m; ``position_priors`` optional ``(world_t_rx (K, 3), information (K,))`` per epoch
+    (0 information: no prior); ``calibrate`` makes the model vector ``[um, vm, h]`` a variable
+    too (free: no prior).
     """
 
-    def __init__(self, epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64],
-                 receiver: ReceiverSpec, k: NDArray[np.float64], prior: ConstantVelocityPrior,
-                 led_rows: NDArray[np.int64], free: NDArray[np.int64],
-                 surveyed: NDArray[np.float64], prior_information: NDArray[np.float64],
-                 position_priors: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None,
-                 calibrate: bool = False, weights_mu=None,
-                 level_floor: LevelFloor | None = None) -> None:
-        super().__init__(epochs, stamps_ns, receiver, k, prior, Weighting.SIGMA, weights_mu,
-                         level_floor)
-        self.calibrate = calibrate
-        variable = np.full(int(led_rows.max(initial=-1)) + 2, -1, dtype=np.int64)
-        variable[free] = np.arange(free.size)
-        self.variable_of = np.where(self.padded.mask, variable[led_rows], -1)  # (K, N)
-        self.pattern = CouplingPattern.of(self.variable_of, free.size, 3 if calibrate else 0)
-        self.surveyed = surveyed
-        self.prior_information = prior_information
-        self.position_priors = position_priors
+    led_rows: NDArray[np.int64]
+    free: NDArray[np.int64]
+    surveyed: NDArray[np.float64]
+    prior_information: NDArray[np.float64]
+    position_priors: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None
+    calibrate: bool = False
 
-    def model_vector(self, state: SurveyState) -> NDArray[np.float64]:
-        return state.k if self.calibrate else self.k
 
-    def led_positions(self, state: SurveyState, rows: slice) -> NDArray[np.float64]:
+class SurveyTerms:
+    """The LED variables' terms on a banded trajectory problem (a mixin: the problem gives
+    ``count``, ``block`` (unknowns per epoch, the pose's 6 first), ``padded``, ``base_cost`` and
+    ``base_linearize(state, on_chunk)``, whose chunks' pose Jacobians are for the pose of
+    ``state.rotations``; its QADA factors read the LEDs from :meth:`led_positions`)."""
+
+    def _with_leds(self, leds: LedVariables) -> None:
+        self.calibrate = leds.calibrate
+        variable = np.full(int(leds.led_rows.max(initial=-1)) + 2, -1, dtype=np.int64)
+        variable[leds.free] = np.arange(leds.free.size)
+        self.variable_of = np.where(self.padded.mask, variable[leds.led_rows], -1)  # (K, N)
+        self.pattern = CouplingPattern.of(self.variable_of, leds.free.size,
+                                          3 if leds.calibrate else 0, self.block)
+        self.surveyed = leds.surveyed
+        self.prior_information = leds.prior_information
+        self.position_priors = leds.position_priors
+
+    def led_positions(self, state, rows: slice) -> NDArray[np.float64]:
+        """The LEDs' world positions in the epochs ``rows`` (B, N, 3): the free ones the
+        state's."""
         positions = self.padded.led_positions[rows].copy()
         variable = self.variable_of[rows]
         free = variable >= 0
@@ -104,17 +109,17 @@ class SurveyProblem(BatchProblem):
             pose_cost = float(np.sum(information * np.sum((state.positions - target) ** 2, axis=1)))
         return led_cost + pose_cost
 
-    def cost(self, state: SurveyState) -> float:
-        return BatchProblem.cost(self, state) + 0.5 * self._prior_terms(state)
+    def cost(self, state) -> float:
+        return self.base_cost(state) + 0.5 * self._prior_terms(state)
 
-    def linearize_survey(self, state: SurveyState):
+    def linearize_survey(self, state):
         """The arrow system: the epochs' :class:`BatchSystem` (priors included), their coupling
-        ``B`` (9K, S) to the shared variables (the LEDs' 3M coordinates, then with ``calibrate``
+        ``B`` (bK, S) to the shared variables (the LEDs' 3M coordinates, then with ``calibrate``
         the model vector's 3) as a sparse matrix (each epoch's rows hold only the LEDs it saw),
         the shared block ``C`` (S, S) and its gradient (S,)."""
         count, leds = self.count, state.leds.shape[0]
         parameters = 3 if self.calibrate else 0
-        coupling_k = np.zeros((count, BLOCK, parameters))
+        coupling_k = np.zeros((count, self.block, parameters))
         led_blocks = np.array(self.prior_information, dtype=float, copy=True)
         cross = np.zeros((leds, 3, parameters))
         k_block, k_gradient = np.zeros((parameters, parameters)), np.zeros(parameters)
@@ -144,7 +149,7 @@ class SurveyProblem(BatchProblem):
                 k_gradient = k_gradient + np.einsum("bnri,bnr->i", d_k, error)
                 cross[...] += summed_by(slots, d_led_t @ d_k[b_index, n_index], leds)
 
-        system = BatchProblem.linearize(self, state, on_chunk, model_jacobian=self.calibrate)
+        system = self.base_linearize(state, on_chunk)
         if self.position_priors is not None:  # information * |t - target|^2, d t / d v = R
             target, information = self.position_priors
             rotation_t = np.swapaxes(state.rotations, 1, 2)
@@ -161,6 +166,30 @@ class SurveyProblem(BatchProblem):
         coupling = self.pattern.matrix(data, coupling_k)
         return (system, coupling, shared,
                 np.concatenate([led_gradient.reshape(-1), k_gradient]))
+
+
+class SurveyProblem(SurveyTerms, BatchProblem):
+    """The batch smoother's problem with the free LEDs' positions as variables (``leds``);
+    ``weights_mu`` is where ``Sigma`` is evaluated (default: at the measured ``t``; a bound
+    evaluates it at the predicted ``mu``); ``level_floor`` a prior on every pose's height and
+    tilt (:mod:`~qada_gtsam.factors.level_floor`)."""
+
+    def __init__(self, epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64],
+                 receiver: ReceiverSpec, k: NDArray[np.float64], prior: ConstantVelocityPrior,
+                 leds: LedVariables, weights_mu=None,
+                 level_floor: LevelFloor | None = None) -> None:
+        BatchProblem.__init__(self, epochs, stamps_ns, receiver, k, prior, Weighting.SIGMA,
+                              weights_mu, level_floor)
+        self._with_leds(leds)
+
+    def model_vector(self, state: SurveyState) -> NDArray[np.float64]:
+        return state.k if self.calibrate else self.k
+
+    def base_cost(self, state: SurveyState) -> float:
+        return BatchProblem.cost(self, state)
+
+    def base_linearize(self, state: SurveyState, on_chunk):
+        return BatchProblem.linearize(self, state, on_chunk, model_jacobian=self.calibrate)
 
 
 @dataclass(frozen=True)
@@ -181,9 +210,11 @@ def survey_setup(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64
                  prior: ConstantVelocityPrior, position_std: float | None = None,
                  ground_truth: tuple[NDArray[np.float64], float] | None = None,
                  calibrate: bool = False, weights_mu=None,
-                 level_floor: LevelFloor | None = None) -> SurveySetup:
+                 level_floor: LevelFloor | None = None, problem_of=None) -> SurveySetup:
     """The survey problem of :func:`survey_map` (its parameters), with ``Sigma`` evaluated at
-    ``weights_mu`` where given (per epoch, :func:`~qada_gtsam.per_epoch.padding.pad_epochs`)."""
+    ``weights_mu`` where given (per epoch, :func:`~qada_gtsam.per_epoch.padding.pad_epochs`);
+    ``problem_of(epochs, leds, weights_mu)`` builds another problem on the same
+    :class:`LedVariables` (default: :class:`SurveyProblem` with ``prior`` and ``level_floor``)."""
     survey_covariances = led_map.survey_covariances(position_std)
     epochs = absolute_epochs(epochs, receiver, k)
     sizes = epoch_sizes(epochs)
@@ -208,9 +239,12 @@ def survey_setup(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64
     if calibrate and k.size != 3:
         raise ValueError("--calibrate in the survey estimates the paper's [um, vm, h]; the "
                          "receiver file is as built: calibrate it with qada calibrate")
-    problem = SurveyProblem(epochs, stamps_ns, receiver, k, prior, led_rows, free,
-                            led_map.positions[free], information, priors, calibrate,
-                            weights_mu, level_floor)
+    leds = LedVariables(led_rows, free, led_map.positions[free], information, priors, calibrate)
+    if problem_of is None:
+        problem = SurveyProblem(epochs, stamps_ns, receiver, k, prior, leds, weights_mu,
+                                level_floor)
+    else:
+        problem = problem_of(epochs, leds, weights_mu)
     return SurveySetup(epochs, problem, free, seen, survey_covariances)
 
 

@@ -40,6 +40,9 @@ def montecarlo_survey(
     control_points: Annotated[int, typer.Option(
         help="LEDs surveyed as control points (the farthest apart first).")] = 0,
     control_std: Annotated[float, typer.Option(help="Their survey std per axis, m.")] = 0.001,
+    imu: Annotated[str | None, typer.Option(
+        help="An IMU file (e.g. datasets/imu/mems_200hz.yaml): the logs carry its stream, and "
+        "the survey, the bound and the tracking use it.")] = None,
     as_json: JsonOption = False,
 ) -> None:
     """Refine a surveyed LED map from simulated office logs (qada survey's job) over --trials
@@ -50,7 +53,7 @@ def montecarlo_survey(
     study = SurveyStudy(trials=trials, seed=seed, duration_s=duration_s, power_w=power_w,
                         map_std=map_std, use_ground_truth=use_ground_truth,
                         ground_truth_std=ground_truth_std, path=path, height_std=height_std,
-                        control_points=control_points, control_std=control_std)
+                        control_points=control_points, control_std=control_std, imu=imu)
     result = run_with_progress("survey trials", trials, lambda tick: run_survey_study(study, tick))
     if as_json:
         print(json.dumps(result, indent=2))
