@@ -146,6 +146,44 @@ def office_circle_log(rng: np.random.Generator, *, power_w: float = 5.0, duratio
     return SimulatedLog(log, leds, receiver, truth, as_built, simulated_imu)
 
 
+def hall_log(log: int, *, logs: int = 20, duration_s: float = 120.0, power_w: float = 5.0,
+             rate_hz: float = 50.0, start_ns: int = 1_700_000_000_000_000_000) -> SimulatedLog:
+    """Log ``log`` of ``logs`` in the hall (:mod:`~qada_gtsam.scenarios.hall`): its lap, the
+    office's receiver and noise, its noise drawn from its own stream ``[28, log, 1]``."""
+    from qada_gtsam.scenarios.hall import hall_lap, hall_led_map
+
+    office = load_scenario("paper_office")
+    receiver = replace(office.receiver, noise_std=office.noise_std())
+    leds = hall_led_map(power_w)
+    lap = hall_lap(log, logs)
+    seconds = np.arange(int(np.floor(duration_s * rate_hz)) + 1) / rate_hz
+    world_R_rx, world_t_rx = lap.poses(seconds)
+    stamps = np.round(seconds * 1e9).astype(np.int64) + start_ns
+    rng = np.random.default_rng([28, log, 1])
+    rss = rss_log_from_poses(stamps, world_R_rx, world_t_rx, leds, receiver,
+                             receiver.intrinsics, receiver.noise_std, rng)
+    return SimulatedLog(rss, leds, receiver, receiver.intrinsics)
+
+
+@dataclass(frozen=True)
+class HallLogSource:
+    """Log ``log`` of ``logs`` in the hall as a distributed survey's part reads it: simulated
+    where the part is (:func:`hall_log`), so that no log travels."""
+
+    log: int
+    logs: int = 20
+    duration_s: float = 120.0
+    power_w: float = 5.0
+
+    def load(self, led_map: LedMap, receiver: ReceiverSpec):
+        """The log's epochs built with ``led_map`` (the surveyed map)."""
+        from qada_gtsam.rss_log import log_epochs
+
+        simulated = hall_log(self.log, logs=self.logs, duration_s=self.duration_s,
+                             power_w=self.power_w)
+        return log_epochs(simulated.log, led_map, receiver)
+
+
 def bench_log(rng: np.random.Generator, *, poses: int = 8, epochs_per_pose: int = 5,
               snr_db: float = 55.0, rate_hz: float = 10.0,
               start_ns: int = 1_700_000_000_000_000_000, power_sigma: float = 0.0,

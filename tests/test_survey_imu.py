@@ -34,7 +34,7 @@ def _surveyed(seed: int, duration_s: float, path: str = "circle"):
 
 
 def test_gravity_takes_the_tilt_of_the_scene_from_the_priors():
-    simulated, stated, surveyed, spec = _surveyed(0, 6.0)
+    simulated, stated, _, spec = _surveyed(0, 6.0)
     data = log_epochs(simulated.log, stated, simulated.receiver)
     truth = simulated.log.ground_truth
     biases = epoch_biases(simulated.imu, data.stamps_ns)

@@ -103,6 +103,12 @@ def survey(
     tilt_max: TiltMaxOption = None,
     imu: ImuOption = None,
     imu_topic: ImuTopicOption = "/imu",
+    jobs: Annotated[int, typer.Option(
+        "--jobs", min=1, help="Survey the bags on this many local worker processes (each bag's "
+        "trajectory on a worker, the LED system here); 1: in this process.")] = 1,
+    scheduler: Annotated[str | None, typer.Option(
+        "--scheduler", help="Survey on the Dask cluster whose scheduler listens here "
+        "(tcp://host:8786); its workers read the bags at the same paths.")] = None,
     rss_topic: RssTopicOption = "/qada/rss",
     gt_topic: TruthTopicOption = "/ground_truth/pose",
     force: ForceOption = False,
@@ -123,6 +129,18 @@ def survey(
     level_floor = level_floor_of(height, tilt_max)
     surveyed = load_led_map(leds)
     surveyed.survey_covariances(position_std)  # fail before reading when no std is stated
+    if jobs > 1 or scheduler is not None:
+        if calibrate or use_ground_truth or imu is not None:
+            raise ValueError("--jobs and --scheduler survey with the bearings, the motion prior "
+                             "and --height: give them without --calibrate, --use-ground-truth "
+                             "or --imu")
+        result = _survey_distributed(bags, surveyed, receiver, position_std, level_floor, jobs,
+                                     scheduler, rss_topic)
+        write_yaml(refined_map_document(result, surveyed), output, overwrite=force)
+        print_survey(result, as_json)
+        if not as_json:
+            console.out(f"wrote {output}")
+        return
     imu_spec = None
     if imu is not None:
         from qada_gtsam.imu.spec import load_imu
@@ -154,6 +172,38 @@ def survey(
     print_survey(result, as_json)
     if not as_json:
         console.out(f"wrote {output}")
+
+
+def _survey_distributed(bags, surveyed, receiver, position_std, level_floor, jobs: int,
+                        scheduler: str | None, rss_topic: str):
+    """``qada survey --jobs N`` / ``--scheduler ADDRESS``
+    (:mod:`~qada_gtsam.smoothing.distributed_survey`)."""
+    from dask.distributed import Client, LocalCluster
+
+    from qada_gtsam.config import load_receiver
+    from qada_gtsam.smoothing.distributed_survey import dask_parts, survey_distributed
+    from qada_gtsam.tools.bag_source import BagLogSource
+
+    for bag in bags:
+        if not bag.exists():
+            raise FileNotFoundError(f"{bag} does not exist")
+    spec = load_receiver(receiver)
+    sources = [BagLogSource(str(bag.resolve()), rss_topic) for bag in bags]
+    with console.status(f"surveying {len(bags)} bags on "
+                        + (scheduler if scheduler is not None else f"{jobs} local workers")
+                        + " ..."):
+        if scheduler is not None:
+            with Client(scheduler) as client:
+                return survey_distributed(dask_parts(client, sources, spec, surveyed,
+                                                     position_std=position_std,
+                                                     level_floor=level_floor), surveyed,
+                                          position_std=position_std)
+        with (LocalCluster(n_workers=jobs, threads_per_worker=1, processes=True,
+                           dashboard_address=None) as cluster, Client(cluster) as client):
+            return survey_distributed(dask_parts(client, sources, spec, surveyed,
+                                                 position_std=position_std,
+                                                 level_floor=level_floor), surveyed,
+                                      position_std=position_std)
 
 
 def bound_survey(

@@ -14,10 +14,18 @@ from qada_gtsam.config import LedMap, ReceiverSpec
 from qada_gtsam.epoch_table import concatenated
 from qada_gtsam.factors.level_floor import LevelFloor
 from qada_gtsam.imu.spec import ImuSpec
+from qada_gtsam.per_epoch.noise_level import absolute_epochs
 from qada_gtsam.pipelines.common import with_log_noise_level
 from qada_gtsam.pipelines.track import LogTrack
 from qada_gtsam.rss_log import ImuTrack, LogEpochs, RssLog, log_epochs
-from qada_gtsam.smoothing.map_survey import MIN_EPOCHS_SEEN, SurveyResult, survey_map
+from qada_gtsam.smoothing.batch_smoother import batch_start
+from qada_gtsam.smoothing.map_survey import (
+    MIN_EPOCHS_SEEN,
+    START_TOLERANCE,
+    SurveyResult,
+    survey_map,
+)
+from qada_gtsam.smoothing.trajectory import REFERENCE_SOLVES
 from qada_gtsam.trajectory_metrics import PoseTrack
 
 #: Gap inserted between the logs of one survey, s: the constant-velocity prior's information
@@ -45,7 +53,8 @@ def survey_logs(logs: Sequence[LogEpochs], receiver: ReceiverSpec, led_map: LedM
                 ground_truth_std: float = 0.001, calibrate: bool = False,
                 min_epochs_seen: int = MIN_EPOCHS_SEEN,
                 level_floor: LevelFloor | None = None,
-                imu: tuple[ImuTrack, ImuSpec] | None = None) -> SurveyResult:
+                imu: tuple[ImuTrack, ImuSpec] | None = None,
+                reference_solves: int = REFERENCE_SOLVES) -> SurveyResult:
     """Refine ``led_map`` from one or more logs of one installation (their epochs built with it).
 
     The logs are smoothed jointly, one trajectory each, sharing the LED positions
@@ -84,7 +93,17 @@ def survey_logs(logs: Sequence[LogEpochs], receiver: ReceiverSpec, led_map: LedM
     if ground_truths is not None:
         ground_truth = (np.concatenate(truths), ground_truth_std)
     epochs = concatenated([data.epochs for data in logs])  # a table, not 180 000 objects an hour
-    return survey_map(epochs, np.concatenate(stamps), receiver, led_map,
+    initial = None
+    if len(logs) > 1:  # each log's per-epoch starts its own (none held across a join)
+        k = receiver.intrinsics.model_vector()
+        starts = []
+        for data in logs:
+            starts += batch_start(absolute_epochs(data.epochs, receiver, k), receiver,
+                                  receiver.intrinsics, data.stamps_ns,
+                                  relative_tolerance=START_TOLERANCE)
+        initial = (starts, led_map.positions)
+    return survey_map(epochs, np.concatenate(stamps), receiver, led_map, initial=initial,
+                      reference_solves=reference_solves,
                       position_std=position_std, ground_truth=ground_truth,
                       min_epochs_seen=min_epochs_seen, calibrate=calibrate,
                       level_floor=level_floor)

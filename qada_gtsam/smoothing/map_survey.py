@@ -178,7 +178,7 @@ def solve_survey(problem, state, max_iterations: int,
                       linearizes_on_evaluate=True)
 
 
-def _held_out(problem: SurveyProblem, state: SurveyState, system) -> list[gtsam.Pose3]:
+def held_out_reference(problem: SurveyProblem, state: SurveyState, system) -> list[gtsam.Pose3]:
     """Each pose of a solved survey without its own epoch's measurement, the LEDs held
     (:func:`~qada_gtsam.smoothing.leave_one_out.held_out_poses`)."""
     marginals = marginal_blocks(system[0], keep=6)
@@ -279,7 +279,7 @@ def survey_map(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64],
         if start is None:  # per-epoch starts: from the coarse-to-fine start (the trajectory
             # fitted to the surveyed map, :mod:`~qada_gtsam.smoothing.coarse_start`) the hour's
             # survey took 13 steps, not 10
-            starts = batch_start(setup.epochs, receiver, intrinsics,
+            starts = batch_start(setup.epochs, receiver, intrinsics, stamps_ns,
                                  relative_tolerance=START_TOLERANCE)
             start = _state_of(starts, led_map.positions, k)
         state = SurveyState(start.rotations, start.positions, start.velocities,
@@ -295,7 +295,7 @@ def survey_map(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64],
             break
         # the reference of the importer's dark rule (as the smoother's): each pose without its
         # own epoch's measurement, the LEDs at their refined positions
-        reference = _held_out(setup.problem, state, system)
+        reference = held_out_reference(setup.problem, state, system)
         positions = led_map.positions.copy()
         positions[setup.free] = state.leds
         epochs = with_led_positions(setup.epochs, led_map, positions)  # at the noise level
