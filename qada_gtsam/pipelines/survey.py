@@ -22,10 +22,10 @@ from qada_gtsam.smoothing.batch_smoother import batch_start
 from qada_gtsam.smoothing.map_survey import (
     MIN_EPOCHS_SEEN,
     START_TOLERANCE,
+    SURVEY_REFERENCE_SOLVES,
     SurveyResult,
     survey_map,
 )
-from qada_gtsam.smoothing.trajectory import REFERENCE_SOLVES
 from qada_gtsam.trajectory_metrics import PoseTrack
 
 #: Gap inserted between the logs of one survey, s: the constant-velocity prior's information
@@ -54,7 +54,7 @@ def survey_logs(logs: Sequence[LogEpochs], receiver: ReceiverSpec, led_map: LedM
                 min_epochs_seen: int = MIN_EPOCHS_SEEN,
                 level_floor: LevelFloor | None = None,
                 imu: tuple[ImuTrack, ImuSpec] | None = None,
-                reference_solves: int = REFERENCE_SOLVES) -> SurveyResult:
+                reference_solves: int = SURVEY_REFERENCE_SOLVES) -> SurveyResult:
     """Refine ``led_map`` from one or more logs of one installation (their epochs built with it).
 
     The logs are smoothed jointly, one trajectory each, sharing the LED positions

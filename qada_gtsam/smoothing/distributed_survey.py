@@ -53,6 +53,7 @@ from qada_gtsam.smoothing.batch_smoother import batch_start
 from qada_gtsam.smoothing.map_survey import (
     MIN_EPOCHS_SEEN,
     START_TOLERANCE,
+    SURVEY_REFERENCE_SOLVES,
     SURVEY_RELATIVE_TOLERANCE,
     LedCorrection,
     SurveyResult,
@@ -61,7 +62,7 @@ from qada_gtsam.smoothing.map_survey import (
 )
 from qada_gtsam.smoothing.survey_gauge import gauge_report
 from qada_gtsam.smoothing.survey_problem import SurveyProblem, SurveyState, survey_setup
-from qada_gtsam.smoothing.trajectory import REFERENCE_RELATIVE_TOLERANCE, REFERENCE_SOLVES
+from qada_gtsam.smoothing.trajectory import REFERENCE_RELATIVE_TOLERANCE
 
 
 class LogSource(Protocol):
@@ -337,7 +338,7 @@ def survey_distributed(parts: Sequence[Any], led_map: LedMap, *,
                        position_std: float | None = None,
                        min_epochs_seen: int = MIN_EPOCHS_SEEN, max_iterations: int = 50,
                        relative_tolerance: float = SURVEY_RELATIVE_TOLERANCE,
-                       reference_solves: int = REFERENCE_SOLVES) -> SurveyResult:
+                       reference_solves: int = SURVEY_REFERENCE_SOLVES) -> SurveyResult:
     """The survey of the logs held by ``parts`` (:class:`LogPart` s, or their Dask actors; the
     first with ``first=True``), as :func:`~qada_gtsam.smoothing.map_survey.survey_map` solves
     them joined. The result has the refined map, the LEDs' joint covariance, gauge and weak

@@ -18,10 +18,10 @@ and no array of the log's length times the LEDs'. The LEDs' covariance is the in
 Schur complement; a pose's marginal is its block of ``A^-1`` (the RTS recursion) plus that of
 ``X S^-1 X^T`` (``X = A^-1 B``), also a few columns at a time.
 
-As the smoother, the survey solves more than once (:data:`~qada_gtsam.smoothing.trajectory.
-REFERENCE_SOLVES`): each solve after the first leaves out the LED observations near the
-importer's dark rule at a reference (each pose of the solve before without its own epoch, the
-LEDs where it put them) and evaluates the weights there; the problem itself is
+As the smoother, the survey solves more than once (:data:`SURVEY_REFERENCE_SOLVES`): each
+solve after the first leaves out the LED observations near the importer's dark rule at a
+reference (each pose of the solve before without its own epoch, the LEDs where it put them) and
+evaluates the weights there; the problem itself is
 :mod:`~qada_gtsam.smoothing.survey_problem`'s.
 
 Bearings fix a map only up to a similarity (translation, rotation, scale): without pose priors
@@ -60,7 +60,7 @@ from qada_gtsam.smoothing.survey_problem import (
     arrow_covariances,
     survey_setup,
 )
-from qada_gtsam.smoothing.trajectory import REFERENCE_RELATIVE_TOLERANCE, REFERENCE_SOLVES
+from qada_gtsam.smoothing.trajectory import REFERENCE_RELATIVE_TOLERANCE
 
 #: An LED seen in fewer epochs keeps its surveyed position (and is named in the report).
 MIN_EPOCHS_SEEN = 50
@@ -70,6 +70,11 @@ MIN_EPOCHS_SEEN = 50
 #: tolerance stops one step earlier than the smoothers' 1e-12, the map within 5.5e-7 m (2e-4 of
 #: the LEDs' std) of its; on a 60 s log the same map to 4e-16 m.
 SURVEY_RELATIVE_TOLERANCE = 1e-10
+#: Solves of a survey (as the smoother's :data:`~qada_gtsam.smoothing.trajectory.
+#: REFERENCE_SOLVES`, one fewer): each after the first at the dark rule's reference. On six
+#: 20 s ground-robot logs at 5 W the refined LEDs were 1.69 x their bound after one solve,
+#: 0.97394 x after two and 0.97393 x after three, which took 35% more time.
+SURVEY_REFERENCE_SOLVES = 2
 #: The per-epoch starts' relative tolerance: a start, which the survey's first step moves by
 #: far more than this leaves (the hour's 180 001 starts in 9.0 s instead of 10.5 s at 1e-10).
 START_TOLERANCE = 1e-6
@@ -212,7 +217,7 @@ def survey_map(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64],
                covariances: bool = True, calibrate: bool = False,
                initial: tuple[Sequence[gtsam.Pose3], NDArray[np.float64]] | None = None,
                level_floor: LevelFloor | None = None, weights_mu=None,
-               reference_solves: int = REFERENCE_SOLVES) -> SurveyResult:
+               reference_solves: int = SURVEY_REFERENCE_SOLVES) -> SurveyResult:
     """Refine the map's LED positions from a log (module docstring).
 
     Parameters
@@ -246,12 +251,12 @@ def survey_map(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64],
         Where each epoch's ``Sigma`` is evaluated, in one solve (default: at the measured ``t``,
         and ``reference_solves`` solves).
     reference_solves : int
-        As the smoother's (:data:`~qada_gtsam.smoothing.trajectory.REFERENCE_SOLVES`): each
-        solve after the first uses the LEDs clear of the importer's dark rule at a reference
-        (each pose of the solve before without its own epoch's measurement, the LEDs at their
-        refined positions) and evaluates the weights there
-        (:func:`~qada_gtsam.assessment.dark_rule.at_reference`). The rule's selection biased
-        the single solve: on 20 s ground-robot logs at 5 W, refined LEDs 1.7 x their bound.
+        :data:`SURVEY_REFERENCE_SOLVES`, as the smoother's: each solve after the first
+        uses the LEDs clear of the importer's dark rule at a reference (each pose of the solve
+        before without its own epoch's measurement, the LEDs at their refined positions) and
+        evaluates the weights there (:func:`~qada_gtsam.assessment.dark_rule.at_reference`).
+        The rule's selection biased the single solve: on 20 s ground-robot logs at 5 W,
+        refined LEDs 1.7 x their bound.
 
     Returns
     -------
