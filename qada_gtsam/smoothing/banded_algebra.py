@@ -247,6 +247,18 @@ def _solved_in_place(factor: NDArray[np.float64], right: NDArray[np.float64]
                                          check_finite=False)
 
 
+def schur_onto_shared(factor: NDArray[np.float64], coupling,
+                      shared: NDArray[np.float64]) -> NDArray[np.float64]:
+    """``shared - B^T A^-1 B`` (S, S), symmetrized, from the band's upper Cholesky ``factor`` and
+    the coupling ``B`` (bK, S; dense or sparse), :data:`ARROW_COLUMNS` columns of ``B`` at a
+    time (no array of bK x S)."""
+    schur = np.array(shared, dtype=np.float64, copy=True)
+    for columns in _column_chunks(schur.shape[0]):
+        schur[:, columns] -= coupling.T @ np.ascontiguousarray(
+            _solved_in_place(factor, _dense_columns(coupling, columns)))
+    return 0.5 * (schur + schur.T)
+
+
 def arrow_step(system, damping: float):
     """The damped step of a block-arrow system ``(A, B, C, g_C)``: ``A`` the epochs'
     block-tridiagonal :class:`BatchSystem`, ``B`` (bK, S) their coupling to S shared variables
@@ -269,11 +281,7 @@ def arrow_step(system, damping: float):
     c = shared.copy()
     diagonal = np.diag(c).copy()
     c[np.diag_indices_from(c)] = diagonal + damping * np.maximum(diagonal, DIAGONAL_FLOOR)
-    schur = c.copy()
-    for columns in _column_chunks(c.shape[0]):
-        schur[:, columns] -= coupling.T @ np.ascontiguousarray(
-            _solved_in_place(factor, _dense_columns(coupling, columns)))
-    schur = 0.5 * (schur + schur.T)
+    schur = schur_onto_shared(factor, coupling, c)
     try:
         shared_step = (scipy.linalg.solve(schur, -shared_gradient + coupling.T @ y,
                                           assume_a="pos") if c.size else np.zeros(0))

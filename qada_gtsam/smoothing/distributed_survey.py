@@ -43,12 +43,7 @@ from qada_gtsam.factors.motion import ConstantVelocityPrior
 from qada_gtsam.graphs.solver import DIAGONAL_FLOOR, damped_loop
 from qada_gtsam.per_epoch.noise_level import absolute_epochs
 from qada_gtsam.rss_log import LogEpochs
-from qada_gtsam.smoothing.banded_algebra import (
-    INITIAL_DAMPING,
-    _column_chunks,
-    _dense_columns,
-    _solved_in_place,
-)
+from qada_gtsam.smoothing.banded_algebra import INITIAL_DAMPING, schur_onto_shared
 from qada_gtsam.smoothing.batch_smoother import batch_start
 from qada_gtsam.smoothing.map_survey import (
     MIN_EPOCHS_SEEN,
@@ -167,12 +162,8 @@ class LogPart:
             return None
         y = scipy.linalg.cho_solve_banded((factor, False), poses.gradient.reshape(-1),
                                           check_finite=False)
-        schur = shared.copy()
-        for columns in _column_chunks(shared.shape[0]):
-            schur[:, columns] -= coupling.T @ np.ascontiguousarray(
-                _solved_in_place(factor, _dense_columns(coupling, columns)))
         self.solved = (factor, y, coupling)
-        return Reduced(self.setup.free, 0.5 * (schur + schur.T),
+        return Reduced(self.setup.free, schur_onto_shared(factor, coupling, shared),
                        shared_gradient - coupling.T @ y, np.diag(shared).copy())
 
     def evaluate(self, led_step: NDArray[np.float64]) -> tuple[float, float]:
