@@ -11,6 +11,7 @@ import numpy as np
 
 from qada_gtsam.benchmarks.as_built_calibration import as_built_calibration
 from qada_gtsam.benchmarks.calibration_scaling import calibration_scaling
+from qada_gtsam.benchmarks.hall_survey import HALL_DURATION_S, HALL_LOGS, hall_survey
 from qada_gtsam.benchmarks.imu_scale import EXTRINSIC_DURATIONS, IMU_SCALE_DURATIONS, imu_scale
 from qada_gtsam.benchmarks.inertial import inertial
 from qada_gtsam.benchmarks.long_logs import CUT_LOG_S, LONG_LOG_DURATIONS, long_logs
@@ -18,7 +19,7 @@ from qada_gtsam.benchmarks.montecarlo import montecarlo
 from qada_gtsam.benchmarks.pose_throughput import pose_throughput
 from qada_gtsam.benchmarks.streaming import streaming
 
-#: (section, key, comparison, threshold) of issues 8, 15, 16, 18 and 27 (the long-log and IMU-scale
+#: (section, key, comparison, threshold) of issues 8, 15, 16, 18, 27 and 28 (the long-log and IMU-scale
 #: ones are for the full run's hour; a shorter --long-durations run states them for its longest
 #: log).
 TARGETS = (("calibration_scaling", "speedup_at_max_nt", ">=", 100.0),
@@ -54,7 +55,9 @@ TARGETS = (("calibration_scaling", "speedup_at_max_nt", ">=", 100.0),
            ("imu_scale", "extrinsic_60s_command_s", "<=", 20.0),
            ("imu_scale", "extrinsic_exponent", "<=", 1.1),
            ("imu_scale", "survey_longest_time_over_smooth", "<=", 2.0),
-           ("imu_scale", "survey_longest_peak_over_smooth", "<=", 1.5))
+           ("imu_scale", "survey_longest_peak_over_smooth", "<=", 1.5),
+           ("hall_survey", "max_led_difference_m", "<=", 1e-6),
+           ("hall_survey", "speedup_2_workers", ">=", 1.7))
 
 
 def machine() -> dict:
@@ -97,6 +100,9 @@ def run_benchmarks(quick: bool = False, *, dense_max_nt: int | None = None, seed
                                     seed=seed, graph_max_s=4.0 if quick else 60.0,
                                     extrinsic_durations=(4.0, 8.0) if quick
                                     else EXTRINSIC_DURATIONS, status=status)
+    status("hall survey")
+    result["hall_survey"] = (hall_survey(2, 20.0, status=status) if quick
+                             else hall_survey(HALL_LOGS, HALL_DURATION_S, status=status))
     result["targets"] = [
         {"section": section, "key": key, "target": f"{op} {threshold:g}",
          "value": result[section][key],

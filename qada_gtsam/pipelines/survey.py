@@ -58,9 +58,10 @@ def survey_logs(logs: Sequence[LogEpochs], receiver: ReceiverSpec, led_map: LedM
     """Refine ``led_map`` from one or more logs of one installation (their epochs built with it).
 
     The logs are smoothed jointly, one trajectory each, sharing the LED positions
-    (:data:`LOG_GAP_S` apart). ``ground_truths`` (one per log, ``None`` for none) add position
-    priors of ``ground_truth_std`` (m) on the epochs they cover; a log without ground truth in a
-    survey with it raises. ``calibrate`` also estimates the receiver's ``[um, vm, h]``;
+    (:data:`LOG_GAP_S` apart; each log's first velocity with the motion prior's weak prior).
+    ``ground_truths`` (one per log, ``None`` for none) add position priors of
+    ``ground_truth_std`` (m) on the epochs they cover; a log without ground truth in a survey
+    with it raises. ``calibrate`` also estimates the receiver's ``[um, vm, h]``;
     ``level_floor`` puts a prior on every pose's height and tilt (``--height``: the receiver of
     every log on a ground robot); ``imu`` (the log's IMU samples and the IMU file) surveys with
     the inertial smoother (:func:`~qada_gtsam.inertial.survey.survey_map_inertial`; one log,
@@ -102,7 +103,9 @@ def survey_logs(logs: Sequence[LogEpochs], receiver: ReceiverSpec, led_map: LedM
                                   receiver.intrinsics, data.stamps_ns,
                                   relative_tolerance=START_TOLERANCE)
         initial = (starts, led_map.positions)
+    log_starts = np.cumsum([0] + [len(data.stamps_ns) for data in logs[:-1]])
     return survey_map(epochs, np.concatenate(stamps), receiver, led_map, initial=initial,
+                      log_starts=log_starts,
                       reference_solves=reference_solves,
                       position_std=position_std, ground_truth=ground_truth,
                       min_epochs_seen=min_epochs_seen, calibrate=calibrate,

@@ -135,6 +135,9 @@ class BatchProblem:
         self.dt = np.diff(np.asarray(stamps_ns, dtype=np.int64)) * 1e-9
         self.step_whiteners = StepWhiteners.of(prior, self.dt)
         self.speed_information = 1.0 / prior.initial_speed_std**2
+        #: The epochs whose velocity has the weak first-velocity prior: each log's first (a
+        #: survey of several logs joins them in one problem).
+        self.log_starts = np.zeros(1, dtype=np.int64)
         self.count = len(epochs)
 
     def led_positions(self, state: BatchState, rows: slice) -> NDArray[np.float64]:
@@ -190,7 +193,7 @@ class BatchProblem:
         for rows in self.step_chunks():
             steps, _, _ = self._steps(state, rows, False)
             total += float(np.sum(steps**2))
-        total += self.speed_information * float(np.sum(state.velocities[0] ** 2))
+        total += self.speed_information * float(np.sum(state.velocities[self.log_starts] ** 2))
         return 0.5 * total
 
     def own_terms(self, state: BatchState, rows: slice
@@ -238,9 +241,9 @@ class BatchProblem:
             gradient[rows] += (before_t @ steps[..., None])[..., 0]
             gradient[following] += (after_t @ steps[..., None])[..., 0]
             total += float(np.sum(steps**2))
-        system.main_diagonal()[0, 6:] += self.speed_information
-        gradient[0, 6:] += self.speed_information * state.velocities[0]
-        total += self.speed_information * float(np.sum(state.velocities[0] ** 2))
+        system.main_diagonal()[self.log_starts, 6:] += self.speed_information
+        gradient[self.log_starts, 6:] += self.speed_information * state.velocities[self.log_starts]
+        total += self.speed_information * float(np.sum(state.velocities[self.log_starts] ** 2))
         system.cost = 0.5 * total
         return system
 

@@ -17,8 +17,8 @@ survey's own (:func:`~qada_gtsam.graphs.solver.damped_loop`: the same acceptance
 stopping rules), and so are its solves: each after the first leaves out the observations near
 the importer's dark rule at each part's held-out reference, with the LEDs where the solve before
 put them. It is the single process's problem, the logs joined as
-:func:`~qada_gtsam.pipelines.survey.survey_logs` joins them (a first-velocity prior on the first
-log only; the motion prior across the joins carries no information): the same answer.
+:func:`~qada_gtsam.pipelines.survey.survey_logs` joins them (each log's first velocity with its
+weak prior; the motion prior across the joins carries no information): the same answer.
 
 The client holds the LED system (3M x 3M for M LEDs seen) and the parts' replies, not the logs;
 the trajectories stay with their parts (:meth:`LogPart.poses`).
@@ -88,19 +88,17 @@ class LogPart:
     receiver : ReceiverSpec
     led_map : LedMap
         The surveyed map (the epochs are built with it; its priors stay with the client).
-    first : bool
-        The first log keeps the first-velocity prior (module docstring).
     position_std : float, optional
         As the survey's.
     level_floor : LevelFloor, optional
     """
 
     def __init__(self, source: LogSource, receiver: ReceiverSpec, led_map: LedMap, *,
-                 first: bool, position_std: float | None = None,
+                 position_std: float | None = None,
                  level_floor: LevelFloor | None = None) -> None:
         threadpool_limits(limits=1)  # one BLAS thread per worker process
         data = source.load(led_map, receiver)
-        self.receiver, self.led_map, self.first = receiver, led_map, first
+        self.receiver, self.led_map = receiver, led_map
         self.position_std, self.level_floor = position_std, level_floor
         self.k = receiver.intrinsics.model_vector()
         self.stamps = data.stamps_ns
@@ -120,13 +118,10 @@ class LogPart:
         LEDs' priors (the client's)."""
 
         def problem_of(epochs, leds, weights):
-            problem = SurveyProblem(epochs, self.stamps, self.receiver, self.k,
-                                    ConstantVelocityPrior(),
-                                    replace(leds, prior_information=np.zeros_like(
-                                        leds.prior_information)), weights, self.level_floor)
-            if not self.first:
-                problem.speed_information = 0.0
-            return problem
+            return SurveyProblem(epochs, self.stamps, self.receiver, self.k,
+                                 ConstantVelocityPrior(),
+                                 replace(leds, prior_information=np.zeros_like(
+                                     leds.prior_information)), weights, self.level_floor)
 
         self.setup = survey_setup(self.epochs, self.stamps, self.receiver, self.led_map, self.k,
                                   ConstantVelocityPrior(), self.position_std,
@@ -329,17 +324,17 @@ def survey_distributed(parts: Sequence[Any], led_map: LedMap, *,
                        position_std: float | None = None,
                        min_epochs_seen: int = MIN_EPOCHS_SEEN, max_iterations: int = 50,
                        relative_tolerance: float = SURVEY_RELATIVE_TOLERANCE,
-                       reference_solves: int = SURVEY_REFERENCE_SOLVES) -> SurveyResult:
-    """The survey of the logs held by ``parts`` (:class:`LogPart` s, or their Dask actors; the
-    first with ``first=True``), as :func:`~qada_gtsam.smoothing.map_survey.survey_map` solves
-    them joined. The result has the refined map, the LEDs' joint covariance, gauge and weak
+                       reference_solves: int = SURVEY_REFERENCE_SOLVES,
+                       reference_tolerance: float = REFERENCE_RELATIVE_TOLERANCE) -> SurveyResult:
+    """The survey of the logs held by ``parts`` (:class:`LogPart` s, or their Dask actors), as
+    :func:`~qada_gtsam.smoothing.map_survey.survey_map` solves them joined. The result has the refined map, the LEDs' joint covariance, gauge and weak
     directions; the poses stay with the parts (its ``poses`` is empty)."""
     survey_covariances = led_map.survey_covariances(position_std)
     client = DistributedSurvey(parts, led_map, survey_covariances)
     iterations, dropped = 0, 0
     for solve in range(reference_solves):
         last = solve == reference_solves - 1
-        outcome = client.solve(relative_tolerance if last else REFERENCE_RELATIVE_TOLERANCE,
+        outcome = client.solve(relative_tolerance if last else reference_tolerance,
                                max_iterations)
         iterations += outcome.iterations
         if last:
@@ -374,7 +369,7 @@ def dask_parts(client, sources: Sequence[LogSource], receiver: ReceiverSpec, led
     workers = sorted(client.scheduler_info()["workers"])
     if not workers:
         raise ValueError("the Dask cluster has no workers")
-    futures = [client.submit(LogPart, source, receiver, led_map, first=index == 0,
+    futures = [client.submit(LogPart, source, receiver, led_map,
                              position_std=position_std, level_floor=level_floor, actor=True,
                              workers=[workers[index % len(workers)]], pure=False)
                for index, source in enumerate(sources)]
@@ -385,5 +380,5 @@ def local_parts(sources: Sequence[LogSource], receiver: ReceiverSpec, led_map: L
                 position_std: float | None = None,
                 level_floor: LevelFloor | None = None) -> list[LogPart]:
     """A :class:`LogPart` per source in this process."""
-    return [LogPart(source, receiver, led_map, first=index == 0, position_std=position_std,
-                    level_floor=level_floor) for index, source in enumerate(sources)]
+    return [LogPart(source, receiver, led_map, position_std=position_std,
+                    level_floor=level_floor) for source in sources]

@@ -217,7 +217,9 @@ def survey_map(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64],
                covariances: bool = True, calibrate: bool = False,
                initial: tuple[Sequence[gtsam.Pose3], NDArray[np.float64]] | None = None,
                level_floor: LevelFloor | None = None, weights_mu=None,
-               reference_solves: int = SURVEY_REFERENCE_SOLVES) -> SurveyResult:
+               reference_solves: int = SURVEY_REFERENCE_SOLVES,
+               reference_tolerance: float = REFERENCE_RELATIVE_TOLERANCE,
+               log_starts: Sequence[int] = (0,)) -> SurveyResult:
     """Refine the map's LED positions from a log (module docstring).
 
     Parameters
@@ -257,6 +259,11 @@ def survey_map(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64],
         evaluates the weights there (:func:`~qada_gtsam.assessment.dark_rule.at_reference`).
         The rule's selection biased the single solve: on 20 s ground-robot logs at 5 W,
         refined LEDs 1.7 x their bound.
+    reference_tolerance : float
+        Levenberg-Marquardt's relative tolerance in the solves before the last.
+    log_starts : sequence of int
+        The epochs that begin a log (logs joined in one survey): each log's first velocity has
+        the motion prior's weak prior.
 
     Returns
     -------
@@ -280,7 +287,7 @@ def survey_map(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64],
     for solve in range(solves):
         last = solve == solves - 1
         setup = survey_setup(epochs, stamps_ns, receiver, led_map, k, prior,
-                             weights_mu=weights_mu, **options)
+                             weights_mu=weights_mu, log_starts=log_starts, **options)
         if start is None:  # per-epoch starts: from the coarse-to-fine start (the trajectory
             # fitted to the surveyed map, :mod:`~qada_gtsam.smoothing.coarse_start`) the hour's
             # survey took 13 steps, not 10
@@ -291,7 +298,7 @@ def survey_map(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64],
                             start.leds[setup.free] if start.leds.shape[0] == len(led_map)
                             else start.leds, start.k)
         outcome = solve_survey(setup.problem, state, max_iterations,
-                         relative_tolerance if last else REFERENCE_RELATIVE_TOLERANCE)
+                         relative_tolerance if last else reference_tolerance)
         iterations += outcome.iterations
         state, system = outcome.state, outcome.system
         if system is None:

@@ -210,11 +210,13 @@ def survey_setup(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64
                  prior: ConstantVelocityPrior, position_std: float | None = None,
                  ground_truth: tuple[NDArray[np.float64], float] | None = None,
                  calibrate: bool = False, weights_mu=None,
-                 level_floor: LevelFloor | None = None, problem_of=None) -> SurveySetup:
+                 level_floor: LevelFloor | None = None, problem_of=None,
+                 log_starts: Sequence[int] = (0,)) -> SurveySetup:
     """The survey problem of :func:`survey_map` (its parameters), with ``Sigma`` evaluated at
     ``weights_mu`` where given (per epoch, :func:`~qada_gtsam.per_epoch.padding.pad_epochs`);
     ``problem_of(epochs, leds, weights_mu)`` builds another problem on the same
-    :class:`LedVariables` (default: :class:`SurveyProblem` with ``prior`` and ``level_floor``)."""
+    :class:`LedVariables` (default: :class:`SurveyProblem` with ``prior`` and ``level_floor``);
+    ``log_starts`` are the epochs that begin a log (each with the first-velocity prior)."""
     survey_covariances = led_map.survey_covariances(position_std)
     epochs = absolute_epochs(epochs, receiver, k)
     sizes = epoch_sizes(epochs)
@@ -245,6 +247,8 @@ def survey_setup(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64
                                 level_floor)
     else:
         problem = problem_of(epochs, leds, weights_mu)
+    if hasattr(problem, "log_starts"):
+        problem.log_starts = np.asarray(log_starts, dtype=np.int64)
     return SurveySetup(epochs, problem, free, seen, survey_covariances)
 
 
