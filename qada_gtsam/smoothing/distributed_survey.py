@@ -327,8 +327,9 @@ def survey_distributed(parts: Sequence[Any], led_map: LedMap, *,
                        reference_solves: int = SURVEY_REFERENCE_SOLVES,
                        reference_tolerance: float = REFERENCE_RELATIVE_TOLERANCE) -> SurveyResult:
     """The survey of the logs held by ``parts`` (:class:`LogPart` s, or their Dask actors), as
-    :func:`~qada_gtsam.smoothing.map_survey.survey_map` solves them joined. The result has the refined map, the LEDs' joint covariance, gauge and weak
-    directions; the poses stay with the parts (its ``poses`` is empty)."""
+    :func:`~qada_gtsam.smoothing.map_survey.survey_map` solves them joined. The result has the
+    refined map, the LEDs' joint covariance, gauge and weak directions; the poses stay with the
+    parts (its ``poses`` is empty)."""
     survey_covariances = led_map.survey_covariances(position_std)
     client = DistributedSurvey(parts, led_map, survey_covariances)
     iterations, dropped = 0, 0
