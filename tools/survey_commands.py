@@ -193,7 +193,12 @@ def _survey_distributed(bags, surveyed, receiver, position_std, level_floor, job
                         + (scheduler if scheduler is not None else f"{jobs} local workers")
                         + " ..."):
         if scheduler is not None:
-            with Client(scheduler) as client:
+            try:
+                client = Client(scheduler, timeout=30)
+            except (OSError, TimeoutError, ValueError) as exc:
+                raise ValueError(f"no Dask scheduler answered at {scheduler} ({exc}): start one "
+                                 "(dask scheduler) with workers, or survey with --jobs N") from exc
+            with client:
                 return survey_distributed(dask_parts(client, sources, spec, surveyed,
                                                      position_std=position_std,
                                                      level_floor=level_floor), surveyed,

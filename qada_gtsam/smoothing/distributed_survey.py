@@ -50,9 +50,9 @@ from qada_gtsam.smoothing.map_survey import (
     START_TOLERANCE,
     SURVEY_REFERENCE_SOLVES,
     SURVEY_RELATIVE_TOLERANCE,
-    LedCorrection,
     SurveyResult,
     held_out_reference,
+    refined_leds,
     with_led_positions,
 )
 from qada_gtsam.smoothing.survey_gauge import gauge_report
@@ -344,22 +344,15 @@ def survey_distributed(parts: Sequence[Any], led_map: LedMap, *,
         client.rows()
     schur, _ = client.system(client.positions[client.free], 0.0)  # at the solution
     led_covariance = np.linalg.inv(schur)
-    free, seen = client.free, client.seen
-    reported = seen >= min_epochs_seen
-    refined = led_map.positions.copy()
-    covariances = survey_covariances.copy()
-    for slot, row in enumerate(free):
-        if reported[row]:
-            refined[row] = client.positions[row]
-            covariances[row] = led_covariance[3 * slot:3 * slot + 3, 3 * slot:3 * slot + 3]
-    corrections = [LedCorrection(int(led_map.ids[row]), refined[row] - led_map.positions[row],
-                                 np.sqrt(np.diag(covariances[row])), int(seen[row]),
-                                 bool(reported[row])) for row in range(len(led_map))]
+    free = client.free
+    refined_map, corrections = refined_leds(led_map, free, client.seen, survey_covariances,
+                                            client.positions[free], led_covariance,
+                                            min_epochs_seen)
     gauge, weak = gauge_report(client.positions[free], led_covariance, survey_covariances[free],
                                led_map.ids[free])
-    return SurveyResult(led_map.with_positions(refined, covariances), corrections, gauge, [],
-                        None, iterations, outcome.cost, outcome.converged, outcome.reason,
-                        led_covariance, weak_directions=weak, dark_rule_dropped=dropped)
+    return SurveyResult(refined_map, corrections, gauge, [], None, iterations, outcome.cost,
+                        outcome.converged, outcome.reason, led_covariance,
+                        weak_directions=weak, dark_rule_dropped=dropped)
 
 
 def dask_parts(client, sources: Sequence[LogSource], receiver: ReceiverSpec, led_map: LedMap, *,

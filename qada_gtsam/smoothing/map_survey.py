@@ -337,6 +337,26 @@ class SolveReport:
     dark_rule_dropped: int
 
 
+def refined_leds(led_map: LedMap, free: NDArray[np.int64], seen: NDArray[np.int64],
+                 survey_covariances: NDArray[np.float64], leds: NDArray[np.float64],
+                 led_covariance: NDArray[np.float64], min_epochs_seen: int
+                 ) -> tuple[LedMap, list[LedCorrection]]:
+    """The refined map and each LED's correction: the ``free`` map rows' estimates ``leds``
+    (M, 3) with their blocks of ``led_covariance`` (3M, 3M) where ``seen`` (N_map,) reaches
+    ``min_epochs_seen``; the survey's positions and ``survey_covariances`` elsewhere."""
+    reported = seen >= min_epochs_seen
+    positions = led_map.positions.copy()
+    covariances = survey_covariances.copy()
+    for slot, row in enumerate(free):
+        if reported[row]:
+            positions[row] = leds[slot]
+            covariances[row] = led_covariance[3 * slot:3 * slot + 3, 3 * slot:3 * slot + 3]
+    corrections = [LedCorrection(int(led_map.ids[row]), positions[row] - led_map.positions[row],
+                                 np.sqrt(np.diag(covariances[row])), int(seen[row]),
+                                 bool(reported[row])) for row in range(len(led_map))]
+    return led_map.with_positions(positions, covariances), corrections
+
+
 def survey_result(led_map: LedMap, setup, leds: NDArray[np.float64], system,
                   poses: list[gtsam.Pose3], report: SolveReport, min_epochs_seen: int, *,
                   covariances: bool, gauge: bool, k: NDArray[np.float64] | None = None,
@@ -347,7 +367,6 @@ def survey_result(led_map: LedMap, setup, leds: NDArray[np.float64], system,
     ``covariances`` the poses' marginals (their state's, mapped by ``pose_adjoint`` (6, 6) to
     the receiver's), ``gauge`` the similarity report, ``k`` the estimated model vector."""
     free, survey_covariances, seen = setup.free, setup.survey_covariances, setup.seen
-    reported = seen >= min_epochs_seen
     setup = None  # its padded epochs and coupling pattern (0.2 GB of an hour)
     shared_covariance, blocks, added = arrow_covariances(system, covariances)
     system = None
@@ -358,22 +377,11 @@ def survey_result(led_map: LedMap, setup, leds: NDArray[np.float64], system,
             blocks, added = (pose_adjoint @ blocks @ pose_adjoint.T,
                              pose_adjoint @ added @ pose_adjoint.T)
         conditional, pose_covariances = list(blocks), list(added)  # the lists hold views
-    refined_positions = led_map.positions.copy()
-    refined_covariances = survey_covariances.copy()
-    for slot, row in enumerate(free):
-        if reported[row]:
-            refined_positions[row] = leds[slot]
-            refined_covariances[row] = led_covariance[3 * slot:3 * slot + 3,
-                                                      3 * slot:3 * slot + 3]
-    corrections = [LedCorrection(int(led_map.ids[row]),
-                                 refined_positions[row] - led_map.positions[row],
-                                 np.sqrt(np.diag(refined_covariances[row])), int(seen[row]),
-                                 bool(reported[row]))
-                   for row in range(len(led_map))]
+    refined_map, corrections = refined_leds(led_map, free, seen, survey_covariances, leds,
+                                            led_covariance, min_epochs_seen)
     modes, weak = gauge_report(leds, led_covariance, survey_covariances[free],
                                led_map.ids[free], with_gauge=gauge)
-    return SurveyResult(led_map.with_positions(refined_positions, refined_covariances),
-                        corrections, modes, poses, pose_covariances, report.iterations,
+    return SurveyResult(refined_map, corrections, modes, poses, pose_covariances, report.iterations,
                         report.cost, report.converged, report.reason, led_covariance,
                         conditional, None if k is None else Intrinsics.from_vector(k),
                         None if k is None
