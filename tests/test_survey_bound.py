@@ -5,6 +5,7 @@ independent logs and surveys."""
 from __future__ import annotations
 
 import numpy as np
+import scipy.linalg
 
 from qada_gtsam.bounds.survey_bound import survey_bound
 from qada_gtsam.rss_log import log_epochs
@@ -195,3 +196,47 @@ def test_the_dark_rule_reference_brings_a_ground_robot_survey_to_its_bound():
               for solves, values in squared.items()}
     print(f"refined error over the bound: one solve {ratios[1]:.3f}, three {ratios[3]:.3f}")
     assert ratios[3] < 1.25 < ratios[1]
+
+
+def test_the_exact_map_covariances_are_the_data_part_of_the_dense_posterior():
+    """``P - P Lambda P`` from the arrow system against the dense inverse of a 2 s survey's
+    whole information (the priors on the LED rows only)."""
+    from qada_gtsam.bounds.survey_bound import exact_map_covariances
+    from qada_gtsam.factors.motion import ConstantVelocityPrior
+    from qada_gtsam.smoothing.survey_problem import SurveyState, arrow_covariances, survey_setup
+
+    simulated, stated = _log(9, 2.0)
+    data = log_epochs(simulated.log, stated, simulated.receiver)
+    truth = simulated.log.ground_truth
+    k = simulated.receiver.intrinsics.model_vector()
+    setup = survey_setup(data.epochs, data.stamps_ns, simulated.receiver, stated, k,
+                         ConstantVelocityPrior())
+    velocities = np.gradient(truth.world_t_rx, data.stamps_ns * 1e-9, axis=0)
+    state = SurveyState(truth.world_R_rx, truth.world_t_rx, velocities,
+                        stated.positions[setup.free].copy(), k.copy())
+    system = setup.problem.linearize_survey(state)
+    poses, coupling, shared_block, _ = system
+    count, block = poses.count, poses.block
+    # the dense information: A from its inverse (the banded solve of the identity), B, C
+    band_inverse = poses.solve(np.eye(count * block))
+    information = np.block([[np.linalg.inv(band_inverse), coupling.toarray()],
+                            [coupling.toarray().T, shared_block]])
+    prior_information = np.linalg.inv(setup.survey_covariances[setup.free])
+    priors = np.zeros_like(information)
+    priors[count * block:, count * block:] = scipy.linalg.block_diag(*prior_information)
+    covariance = np.linalg.inv(information)
+    exact_dense = covariance - covariance @ priors @ covariance
+
+    shared, conditional, _ = arrow_covariances(system)
+    exact_shared, exact_poses = exact_map_covariances(system, shared, conditional,
+                                                      prior_information)
+    leds = slice(count * block, None)
+    scale = np.sqrt(np.outer(np.diag(shared), np.diag(shared)))
+    assert np.max(np.abs(exact_shared - exact_dense[leds, leds]) / scale) < 1e-6
+    dense_poses = np.array([exact_dense[block * i:block * i + 6, block * i:block * i + 6]
+                            for i in range(count)])
+    pose_scale = np.sqrt(np.einsum("kii,kjj->kij", dense_poses, dense_poses))
+    assert np.max(np.abs(exact_poses - dense_poses) / pose_scale) < 1e-6
+    # the data's part is below the posterior, and positive semi-definite (zero along the gauge)
+    assert np.trace(exact_shared) < np.trace(shared)
+    assert np.linalg.eigvalsh(exact_shared)[0] > -1e-12 * np.trace(shared)

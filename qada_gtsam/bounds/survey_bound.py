@@ -19,6 +19,7 @@ from dataclasses import dataclass, field
 
 import gtsam
 import numpy as np
+import scipy.linalg
 from numpy.typing import NDArray
 
 from qada_gtsam.assessment.dark_rule import weights_mu_at, weights_mu_of_rows
@@ -28,6 +29,7 @@ from qada_gtsam.epoch_table import EpochTable, RaggedRows
 from qada_gtsam.factors.level_floor import LevelFloor
 from qada_gtsam.factors.motion import ConstantVelocityPrior
 from qada_gtsam.intrinsics import Intrinsics
+from qada_gtsam.smoothing.banded_algebra import arrow_shared_part
 from qada_gtsam.smoothing.survey_gauge import GaugeMode, WeakDirection, gauge_report
 from qada_gtsam.smoothing.survey_problem import SurveyState, arrow_covariances, survey_setup
 
@@ -51,6 +53,14 @@ class SurveyBound:
     weak_directions : list of WeakDirection
         The eigen-directions of the map the log leaves to the priors, weakest first
         (:func:`~qada_gtsam.smoothing.survey_gauge.weak_directions`).
+    led_covariance_exact_map : ndarray, shape (3M, 3M); position_rms_exact_map_m : float
+        The LEDs' covariance and the position RMS when the map is exact and stated at its
+        covariances (the priors ``Lambda`` centred on the truth): the survey's error is then
+        only the data's part of the posterior ``P``, ``P - P Lambda P`` (``Lambda`` on the
+        LEDs only), and a pose's
+        ``A^-1 + X (S^-1 - S^-1 Lambda S^-1) X^T`` (``S^-1`` the LEDs' block of ``P``,
+        ``X = A^-1 B``): what refining an exact map costs the trajectory against
+        :attr:`position_rms_m` of the known map, m.
     """
 
     led_rms_m: float
@@ -59,18 +69,30 @@ class SurveyBound:
     led_covariance: NDArray[np.float64]
     gauge: list[GaugeMode]
     weak_directions: list[WeakDirection] = field(default_factory=list)
+    led_covariance_exact_map: NDArray[np.float64] | None = None
+    position_rms_exact_map_m: float = float("nan")
 
-    def led_rms_over(self, led_ids: Sequence[int]) -> float:
+    @property
+    def led_rms_exact_map_m(self) -> float:
+        """:attr:`led_rms_m` with the map exact (:attr:`led_covariance_exact_map`), m."""
+        return self.led_rms_over(self.led_ids, exact_map=True)
+
+    def led_rms_over(self, led_ids: Sequence[int], exact_map: bool = False) -> float:
         """The bound on the 3-D RMS error of the LEDs ``led_ids`` (some of :attr:`led_ids`:
-        those the survey refines, say), m."""
+        those the survey refines, say), m; with ``exact_map`` when the map is exact."""
+        covariance = self.led_covariance_exact_map if exact_map else self.led_covariance
         slots = [self.led_ids.index(int(led_id)) for led_id in led_ids]
-        return float(np.sqrt(np.mean([np.trace(self.led_covariance[3 * slot:3 * slot + 3,
-                                                                   3 * slot:3 * slot + 3])
+        if not slots:
+            return 0.0
+        return float(np.sqrt(np.mean([np.trace(covariance[3 * slot:3 * slot + 3,
+                                                          3 * slot:3 * slot + 3])
                                       for slot in slots])))
 
     def to_dict(self) -> dict:
         """The numbers (not the covariance), for YAML/JSON."""
         return {"led_rms_m": self.led_rms_m, "position_rms_m": self.position_rms_m,
+                "led_rms_exact_map_m": self.led_rms_exact_map_m,
+                "position_rms_exact_map_m": self.position_rms_exact_map_m,
                 "led_ids": list(self.led_ids), "gauge": [mode.to_dict() for mode in self.gauge],
                 "weak_directions": [weak.to_dict() for weak in self.weak_directions]}
 
@@ -130,16 +152,65 @@ def survey_bound(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64
                                                 weights, level_floor)
     free = setup.free
     system = setup.problem.linearize_survey(state)
-    shared, _, poses = arrow_covariances(system)
+    shared, conditional, poses = arrow_covariances(system)
+    led_covariance = shared[:3 * free.size, :3 * free.size]
+    exact_covariance, exact_poses = exact_map_covariances(
+        system, shared, conditional, np.linalg.inv(setup.survey_covariances[free]))
+    system = None
     if adjoint is not None:  # the IMU poses' marginals as the receiver's
         poses = adjoint @ poses @ adjoint.T
-    led_covariance = shared[:3 * free.size, :3 * free.size]
+        exact_poses = adjoint @ exact_poses @ adjoint.T
     gauge, weak = gauge_report(led_map.positions[free], led_covariance,
                                setup.survey_covariances[free], led_map.ids[free],
                                with_gauge=ground_truth is None)  # what survey_map reports
     return SurveyBound(float(np.sqrt(np.trace(led_covariance) / max(free.size, 1))),
-                       float(np.sqrt(np.mean(np.trace(poses[:, 3:6, 3:6], axis1=1, axis2=2)))),
-                       [int(led_map.ids[row]) for row in free], led_covariance, gauge, weak)
+                       _position_rms(poses), [int(led_map.ids[row]) for row in free],
+                       led_covariance, gauge, weak,
+                       exact_covariance[:3 * free.size, :3 * free.size],
+                       _position_rms(exact_poses))
+
+
+def exact_map_covariances(system, shared_covariance: NDArray[np.float64],
+                          conditional: NDArray[np.float64],
+                          prior_information: NDArray[np.float64]
+                          ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """The survey's error covariances when the map is exact and its priors centred on it.
+
+    The survey's estimate then errs only by the data's part of its posterior: with ``H`` the
+    whole information and ``Lambda`` the LED priors' (on the LED rows only), the error is
+    ``P g`` for the data's score ``g`` (covariance ``H - Lambda``), so its covariance is
+    ``P (H - Lambda) P = P - P Lambda P``. On the arrow system: the shared block
+    ``S^-1 - S^-1 Lambda S^-1`` and each pose's ``A^-1 + X (S^-1 - S^-1 Lambda S^-1) X^T``.
+
+    Parameters
+    ----------
+    system
+        The arrow system at the truth (:meth:`~qada_gtsam.smoothing.survey_problem.
+        SurveyProblem.linearize_survey`).
+    shared_covariance : ndarray, shape (S, S)
+        ``S^-1``, the shared variables' (the LEDs' 3M first).
+    conditional : ndarray, shape (K, 6, 6)
+        Each pose's block of ``A^-1`` (:func:`~qada_gtsam.smoothing.survey_problem.
+        arrow_covariances`).
+    prior_information : ndarray, shape (M, 3, 3)
+        The LED priors' information, m^-2.
+
+    Returns
+    -------
+    shared : ndarray, shape (S, S)
+    poses : ndarray, shape (K, 6, 6)
+    """
+    led_columns = shared_covariance[:, :3 * prior_information.shape[0]]
+    exact = shared_covariance - led_columns @ scipy.linalg.block_diag(*prior_information) \
+        @ led_columns.T
+    exact = 0.5 * (exact + exact.T)
+    return exact, conditional + arrow_shared_part(system, exact, keep=6)
+
+
+def _position_rms(pose_covariances: NDArray[np.float64]) -> float:
+    """``sqrt(mean_k trace(P_position,k))`` of pose covariances (K, 6, 6), tangent
+    ``[omega, v]``: a trajectory's 3-D position RMS, m."""
+    return float(np.sqrt(np.mean(np.trace(pose_covariances[:, 3:6, 3:6], axis1=1, axis2=2))))
 
 
 def _inertial_setup(epochs, stamps_ns, receiver: ReceiverSpec, led_map: LedMap, k, world_R_rx,

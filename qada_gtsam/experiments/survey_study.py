@@ -16,7 +16,6 @@ from collections.abc import Callable
 from dataclasses import asdict, dataclass
 
 import numpy as np
-import scipy.linalg
 
 from qada_gtsam.bounds.survey_bound import survey_bound
 from qada_gtsam.epoch_table import EpochTable
@@ -131,17 +130,6 @@ def seen_rows(epochs, led_map, min_epochs: int = MIN_EPOCHS_SEEN) -> np.ndarray:
     return np.flatnonzero(counts >= min_epochs)
 
 
-def _exact_map_share(bound, surveyed) -> float:
-    """The share of the bound's LED variance left when the map is exact: refining an exact map
-    under priors ``Lambda`` leaves the LEDs' error covariance ``P - P Lambda P`` (the data's part
-    of the posterior ``P``), not ``P``; ``trace(P - P Lambda P) / trace(P)``."""
-    rows = surveyed.indices_of(np.asarray(bound.led_ids))
-    information = scipy.linalg.block_diag(*np.linalg.inv(surveyed.position_covariances[rows]))
-    covariance = bound.led_covariance
-    return float(np.trace(covariance - covariance @ information @ covariance)
-                 / np.trace(covariance))
-
-
 def epoch_biases(simulated_imu, stamps_ns: np.ndarray) -> np.ndarray:
     """The simulated IMU's biases at each epoch (nearest sample), (K, 6) in the inertial
     smoother's order (accelerometer, then gyroscope)."""
@@ -218,7 +206,9 @@ def survey_trial(study: SurveyStudy, trial: int) -> dict:
                                                  if led.refined]),
             "position_rms_bound": bound.position_rms_m,
             "position_rms_bound_known_map": known.position_rms_m,
-            "led_share_exact_map": _exact_map_share(bound, surveyed),
+            "led_rms_bound_exact_map": bound.led_rms_over(
+                [led.led_id for led in result.leds if led.refined], exact_map=True),
+            "position_rms_bound_exact_map": bound.position_rms_exact_map_m,
             "weak_directions": len(bound.weak_directions),
             "refined_leds": int(refined.sum()), "survey_s": survey_s, "smooth_s": smooth_s,
             "gauge_held_by_priors": sum(mode.held_by_priors for mode in result.gauge), **flagged}
@@ -251,13 +241,17 @@ def run_survey_study(study: SurveyStudy,
     summary["ape_change"] = summary["ape_refined"] - summary["ape_exact"]
     summary["ape_change_bound"] = (summary["position_rms_bound"]
                                    - summary["position_rms_bound_known_map"])
-    # an exact map: the LEDs' part of the bound scaled by the share the data leave (the
-    # trajectory's LED-induced variance taken as proportional to the LEDs')
-    share = float(np.mean([t["led_share_exact_map"] for t in trials]))
-    known = summary["position_rms_bound_known_map"]
-    summary["led_rms_bound_exact_map"] = summary["led_rms_bound"] * np.sqrt(share)
-    summary["ape_change_bound_exact_map"] = float(np.sqrt(
-        known**2 + share * (summary["position_rms_bound"] ** 2 - known**2)) - known)
+    # an exact map stated at the survey's std: the bound's data part of the posterior (the
+    # priors centred on the truth), for the LEDs and through them for the trajectory
+    for key in ("led_rms_bound_exact_map", "position_rms_bound_exact_map"):
+        summary[key] = rms(key)
+    summary["ape_change_bound_exact_map"] = (summary["position_rms_bound_exact_map"]
+                                             - summary["position_rms_bound_known_map"])
+    # the same in mean squares: the excess variance refining adds, measured and bound
+    summary["ape_excess_variance"] = summary["ape_refined"] ** 2 - summary["ape_exact"] ** 2
+    summary["ape_excess_variance_bound_exact_map"] = (
+        summary["position_rms_bound_exact_map"] ** 2
+        - summary["position_rms_bound_known_map"] ** 2)
     summary["led_error_ratio"] = summary["led_rms_after"] / max(summary["led_rms_before"], 1e-300)
     summary["ape_ratio_to_exact"] = summary["ape_refined"] / summary["ape_exact"]
     summary["ape_ratio_surveyed_to_exact"] = summary["ape_surveyed"] / summary["ape_exact"]

@@ -61,6 +61,7 @@ from qada_gtsam.smoothing.banded_algebra import (
 from qada_gtsam.smoothing.batch_smoother import (
     StepWhiteners,
     linearized_sensitivities,
+    own_measurement_terms,
     padded_residuals,
 )
 
@@ -166,6 +167,14 @@ class InertialBatchProblem:
         error, d_rx, d_k = self.receiver_residuals(rotations, positions, rows, jacobians,
                                                    self.led_positions(state, rows))
         return error, None if d_rx is None else d_rx @ self.adjoint, d_k
+
+    def own_terms(self, state: NavigationStates, rows: slice
+                  ) -> tuple[NDArray[np.float64], NDArray[np.float64], float]:
+        """The QADA factors' terms of the epochs ``rows`` at ``state``: ``J^T J`` (B, 6, 6) and
+        ``J^T e`` (B, 6) for the IMU poses, and ``|e|^2`` (as the batch smoother's
+        :meth:`~qada_gtsam.smoothing.batch_smoother.BatchProblem.own_terms`)."""
+        error, d_pose, _ = self.measurements(state, rows, True)
+        return own_measurement_terms(error, d_pose)
 
     def steps(self, state: NavigationStates, rows: slice, jacobians: bool):
         """The whitened errors of the intervals ``rows`` (from epoch i to i + 1), (B, 15), and

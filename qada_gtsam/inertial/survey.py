@@ -13,8 +13,12 @@ An LED moved by ``delta`` moves in the receiver's frame as the IMU translated by
 (the receiver rides on the IMU at a fixed lever arm), so the LEDs' Jacobian is the pose
 Jacobian's translation part rotated by ``world_R_imu``, as with the receiver's own pose. As
 the inertial smoother, the survey solves :data:`~qada_gtsam.inertial.graph.SOLVES` times, each
-after the first on the LEDs clear of the importer's dark rule at the last solution (with the
-LEDs where it put them) and its weights there.
+after the first, as the plain survey's, on the LEDs clear of the importer's dark rule (its selection
+corrected) at the held-out poses of the solve before (each without its own epoch's measurement:
+:func:`~qada_gtsam.smoothing.map_survey.held_out_reference`; the LEDs where it put them) and its
+weights there. At the last solution itself (the inertial smoother's reference), with the
+uncorrected guard, the refined LEDs were 1.03-1.21 x their bound over 20-log rows, against
+0.96-1.08 x for the survey without the IMU.
 """
 
 from __future__ import annotations
@@ -26,7 +30,7 @@ import gtsam
 import numpy as np
 from numpy.typing import NDArray
 
-from qada_gtsam.assessment.dark_rule import DARK_RULE_MARGIN_STDS, at_reference
+from qada_gtsam.assessment.dark_rule import at_reference
 from qada_gtsam.config import LedMap, ReceiverSpec
 from qada_gtsam.epoch import EpochObservation
 from qada_gtsam.factors.level_floor import LevelFloor
@@ -48,6 +52,7 @@ from qada_gtsam.smoothing.map_survey import (
     SURVEY_RELATIVE_TOLERANCE,
     SolveReport,
     SurveyResult,
+    held_out_reference,
     solve_survey,
     survey_result,
     with_led_positions,
@@ -146,13 +151,6 @@ def survey_map_inertial(epochs: Sequence[EpochObservation], stamps_ns: NDArray[n
     positions = led_map.positions.copy()
     for solve in range(SOLVES):
         last = solve == SOLVES - 1
-        if solve:  # the dark rule at the last solution, the LEDs where it put them
-            rotations, translations = receiver_poses(state, imu_T_rx)
-            at = [gtsam.Pose3(gtsam.Rot3(rotation), translation)
-                  for rotation, translation in zip(rotations, translations, strict=True)]
-            used, weights, dropped = at_reference(
-                with_led_positions(epochs, led_map, positions), stamps, at, k,
-                receiver.aperture_radius, None, DARK_RULE_MARGIN_STDS)
         setup = survey_setup(used, stamps, receiver, led_map, k, motion, position_std,
                              weights_mu=weights, problem_of=problem_of)
         state = replace(state, leds=positions[setup.free])
@@ -161,12 +159,20 @@ def survey_map_inertial(epochs: Sequence[EpochObservation], stamps_ns: NDArray[n
                                else REFERENCE_RELATIVE_TOLERANCE)
         iterations += outcome.iterations
         state, system = outcome.state, outcome.system
+        if system is None:
+            system = setup.problem.linearize_survey(state)
         positions = positions.copy()
         positions[setup.free] = state.leds
-        if not last:
-            system = setup = None
-    if system is None:
-        system = setup.problem.linearize_survey(state)
+        if last:
+            break
+        # the dark rule's reference, as the plain survey's: each pose without its own epoch's
+        # measurement (the IMU's, composed to the receiver's), the LEDs where the solve put them
+        at = [pose.compose(imu_T_rx) for pose in held_out_reference(setup.problem, state, system)]
+        absolute = setup.epochs
+        system = setup = None
+        used, weights, dropped = at_reference(
+            with_led_positions(absolute, led_map, positions), stamps, at, k,
+            receiver.aperture_radius, receiver.noise_correlation, raw=False)
     rotations, translations = receiver_poses(state, imu_T_rx)
     poses = [gtsam.Pose3(gtsam.Rot3(rotation), translation)
              for rotation, translation in zip(rotations, translations, strict=True)]

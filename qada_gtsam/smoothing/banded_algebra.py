@@ -308,6 +308,16 @@ def arrow_loop(start, cost: float, linearize, evaluate, **options) -> LoopOutcom
                        **options)
 
 
+def _psd_root(covariance: NDArray[np.float64]) -> NDArray[np.float64]:
+    """``L`` with ``L L^T = covariance`` (S, S): its Cholesky factor, or for a singular one (the
+    data's part of a survey's posterior, zero along the gauge) from its eigen-decomposition."""
+    try:
+        return np.linalg.cholesky(covariance)
+    except np.linalg.LinAlgError:
+        values, vectors = np.linalg.eigh(0.5 * (covariance + covariance.T))
+        return vectors * np.sqrt(np.clip(values, 0.0, None))
+
+
 def arrow_shared_part(system, shared_covariance: NDArray[np.float64],
                       keep: int) -> NDArray[np.float64]:
     """The shared variables' part of the epochs' marginal covariances: the leading ``keep``
@@ -322,7 +332,7 @@ def arrow_shared_part(system, shared_covariance: NDArray[np.float64],
     factor = poses.factor(0.0)
     if factor is None:
         raise np.linalg.LinAlgError("the normal matrix is not positive definite")
-    root = np.linalg.cholesky(shared_covariance)
+    root = _psd_root(shared_covariance)
     # column by column into one Fortran-ordered chunk, and each solved column's outer products
     # added a chunk of epochs at a time: the survey's peak memory was this step's copies
     for columns in _column_chunks(root.shape[1]):

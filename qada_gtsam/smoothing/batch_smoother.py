@@ -201,7 +201,7 @@ class BatchProblem:
         """The QADA factors' terms of the epochs ``rows`` at ``state``: ``J^T J`` (B, 6, 6) and
         ``J^T e`` (B, 6) for the poses, and ``|e|^2``."""
         error, d_pose, _ = self._measurements(state, rows, True, model_jacobian=False)
-        return _own_terms(error, d_pose)
+        return own_measurement_terms(error, d_pose)
 
     def linearize(self, state: BatchState, on_chunk=None,
                   model_jacobian: bool | None = None) -> BatchSystem:
@@ -220,7 +220,7 @@ class BatchProblem:
             error, d_pose, d_k = self._measurements(state, rows, True, model_jacobian)
             if on_chunk is not None:
                 on_chunk(rows, error, d_pose, d_k)
-            information, own_gradient, squares = _own_terms(error, d_pose)
+            information, own_gradient, squares = own_measurement_terms(error, d_pose)
             system.add_diagonal_blocks(rows, information)
             gradient[rows, :6] += own_gradient
             total += squares
@@ -248,7 +248,7 @@ class BatchProblem:
         return system
 
 
-def _own_terms(error: NDArray[np.float64], d_pose: NDArray[np.float64]
+def own_measurement_terms(error: NDArray[np.float64], d_pose: NDArray[np.float64]
                ) -> tuple[NDArray[np.float64], NDArray[np.float64], float]:
     """``J^T J`` (B, 6, 6), ``J^T e`` (B, 6) and ``|e|^2`` of whitened residuals (B, N, 2) and
     their pose Jacobians (B, N, 2, 6)."""

@@ -185,9 +185,11 @@ def solve_survey(problem, state, max_iterations: int,
 
 def held_out_reference(problem: SurveyProblem, state: SurveyState, system) -> list[gtsam.Pose3]:
     """Each pose of a solved survey without its own epoch's measurement, the LEDs held
-    (:func:`~qada_gtsam.smoothing.leave_one_out.held_out_poses`)."""
+    (:func:`~qada_gtsam.smoothing.leave_one_out.held_out_poses`): the poses of the state's
+    ``rotations`` and ``positions`` (the receiver's; the IMU's in the inertial survey), whose
+    tangent the first six unknowns of each epoch of ``system`` and ``problem.own_terms`` are."""
     marginals = marginal_blocks(system[0], keep=6)
-    poses = [gtsam.Pose3(gtsam.Rot3(rotation), position)
+    poses = [gtsam.Pose3(gtsam.Rot3(rotation), np.asarray(position))
              for rotation, position in zip(state.rotations, state.positions, strict=True)]
     held = []
     for start in range(0, len(poses), CHUNK_EPOCHS):
