@@ -31,18 +31,48 @@ def hall():
     return _hall()
 
 
-def test_one_solve_is_the_single_process_solve(hall):
-    """The same observations and weights: the same minimum (the solves stop at 1e-10 of the
-    cost apart)."""
+def test_the_survey_in_parts_is_the_single_process_survey(hall):
+    """The same problem (no term joins two logs), the same loop: the same steps, the same
+    dark-rule selection at the same references, the same answer to rounding (7e-15 m; before
+    the joins carried a 1e-18 motion prior and the loops started at other dampings, 2.6e-7 m a
+    solve, and one observation at the rule's 0.1 s age flipped: 9e-4 m)."""
     _, surveyed, receiver, sources = hall
     data = [source.load(surveyed, receiver) for source in sources]
-    single = survey_logs(data, receiver, surveyed, reference_solves=1)
-    parted = survey_distributed(local_parts(sources, receiver, surveyed), surveyed,
-                                reference_solves=1)
-    assert np.max(np.abs(single.led_map.positions - parted.led_map.positions)) < 1e-6
+    single = survey_logs(data, receiver, surveyed)
+    parted = survey_distributed(local_parts(sources, receiver, surveyed), surveyed)
+    assert parted.iterations == single.iterations
+    assert parted.dark_rule_dropped == single.dark_rule_dropped > 0
+    assert np.max(np.abs(single.led_map.positions - parted.led_map.positions)) < 1e-9
     scale = np.abs(single.led_covariance).max()
-    assert np.max(np.abs(single.led_covariance - parted.led_covariance)) < 1e-4 * scale
+    assert np.max(np.abs(single.led_covariance - parted.led_covariance)) < 1e-9 * scale
     assert parted.poses == [] and len(parted.gauge) == 7
+
+
+def test_the_schur_complement_of_joined_logs_is_the_sum_of_theirs():
+    """Independent blocks of a band (:attr:`BatchSystem.segments`): each solved for the shared
+    variables it couples to, summed, against the whole band solved for every column."""
+    import scipy.sparse
+
+    from qada_gtsam.smoothing.banded_algebra import BatchSystem, schur_onto_shared
+
+    rng = np.random.default_rng(3)
+    count, block, shared = 30, 4, 12
+    roots = rng.normal(size=(count, block, block))
+    diagonal = roots @ np.swapaxes(roots, 1, 2) + 3.0 * np.eye(block)
+    upper = 0.3 * rng.normal(size=(count - 1, block, block))
+    starts = np.array([0, 11, 19])
+    upper[starts[1:] - 1] = 0.0  # nothing joins the blocks
+    system = BatchSystem.of_blocks(diagonal, upper, np.zeros((count, block)), 0.0)
+    coupling = np.zeros((count * block, shared))
+    for begin, end, columns in ((0, 11, [0, 1, 2, 5]), (11, 19, [3, 4, 5, 6]),
+                                (19, 30, [7, 8, 9, 10, 11, 0])):
+        coupling[begin * block:end * block, columns] = rng.normal(size=((end - begin) * block,
+                                                                        len(columns)))
+    factor = system.factor()
+    whole = schur_onto_shared(factor, coupling, 50.0 * np.eye(shared))
+    summed = schur_onto_shared(factor, scipy.sparse.csr_matrix(coupling), 50.0 * np.eye(shared),
+                               starts, block)
+    np.testing.assert_allclose(summed, whole, rtol=1e-12, atol=1e-12 * np.abs(whole).max())
 
 
 def test_the_survey_on_dask_is_the_survey_in_process(hall):

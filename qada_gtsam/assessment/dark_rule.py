@@ -58,6 +58,11 @@ CORRECTED_MARGIN_STDS = 1.0
 #: Oldest earlier RSS sum of an LED that :class:`DarkRuleGuard` scales with, s (5 epochs at
 #: 50 Hz; an LED's sum changes by a few percent in that time on the office circle).
 EARLIER_SUM_MAX_AGE_S = 0.1
+#: Slack on that age for the stamps' rounding: at 50 Hz the epoch five back is 0.1 s old, and
+#: receiver stamps of 1.7e9 s held in float seconds put it either side (a survey of logs joined
+#: at shifted stamps and its distributed parts at their own disagreed on one observation of
+#: 80 000, and moved its LED by 9e-4 m).
+STAMP_TOLERANCE_S = 1e-6
 #: (Epoch, LED) rows predicted at once by :func:`at_reference` (bounds its memory).
 CHUNK_ROWS = 1 << 17
 
@@ -243,7 +248,8 @@ class DarkRuleGuard:
         sums = current.copy()
         for row, led in enumerate(epoch.led_ids.tolist()):
             earlier = self._earlier.get(led)
-            if earlier is not None and stamp_s - earlier[0] <= EARLIER_SUM_MAX_AGE_S:
+            if (earlier is not None
+                    and stamp_s - earlier[0] <= EARLIER_SUM_MAX_AGE_S + STAMP_TOLERANCE_S):
                 sums[row] = earlier[1]
             self._earlier[led] = (stamp_s, float(current[row]))
         if world_T_rx is None or epoch.raw.noise_std is None:
@@ -376,7 +382,7 @@ def _at_reference_batched(table: EpochTable, stamps_ns: NDArray[np.int64],
         return table, RaggedRows(t, table.bounds - table.rows.start, has_pose), 0
     rows = np.repeat(np.arange(len(table)), sizes)
     ids, positions = table.column("led_ids"), table.column("led_positions")
-    seconds = np.asarray(stamps_ns, dtype=np.int64)[rows] * 1e-9
+    row_stamps_ns = np.asarray(stamps_ns, dtype=np.int64)[rows]
     rotations = np.tile(np.eye(3), (len(table), 1, 1))
     translations = np.zeros((len(table), 3))
     for index in np.flatnonzero(has_pose):
@@ -389,12 +395,12 @@ def _at_reference_batched(table: EpochTable, stamps_ns: NDArray[np.int64],
     if with_rss:
         rss = table.column("rss")
         current = rss.sum(axis=1)
-        order = np.lexsort((seconds, ids))  # by LED, then time: the previous row of each LED
+        order = np.lexsort((row_stamps_ns, ids))  # by LED, then time: each LED's previous row
         previous = np.full(rows.size, -1)
         same = ids[order][1:] == ids[order][:-1]
         previous[order[1:][same]] = order[:-1][same]
-        recent = (previous >= 0) & (seconds - seconds[np.maximum(previous, 0)]
-                                    <= EARLIER_SUM_MAX_AGE_S)
+        recent = (previous >= 0) & (row_stamps_ns - row_stamps_ns[np.maximum(previous, 0)]
+                                    <= round((EARLIER_SUM_MAX_AGE_S + STAMP_TOLERANCE_S) * 1e9))
         sums = np.where(recent, current[np.maximum(previous, 0)], current)
         sigma = np.full(rows.size, float(table.noise_std))
         rule = np.full(rows.size, float(table.dark_rule_stds))

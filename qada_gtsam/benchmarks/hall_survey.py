@@ -15,6 +15,7 @@ between the two. The OpenCV SQPnP rate before and after says how fast the machin
 from __future__ import annotations
 
 import argparse
+import importlib
 import json
 import resource
 import subprocess
@@ -74,6 +75,9 @@ def run_dask(logs: int, duration_s: float, workers: int) -> dict:
     sources = [HallLogSource(log, logs, duration_s) for log in range(logs)]
     with (LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
                        dashboard_address=None) as cluster, Client(cluster) as client):
+        # each worker's imports (gtsam, scipy, the package: 1.6 s) are its start, not the survey's
+        client.run(importlib.import_module, "qada_gtsam.simulated_logs")
+        client.run(importlib.import_module, "qada_gtsam.smoothing.distributed_survey")
         start = time.perf_counter()
         parts = dask_parts(client, sources, receiver, surveyed)
         loaded = time.perf_counter() - start
@@ -81,6 +85,7 @@ def run_dask(logs: int, duration_s: float, workers: int) -> dict:
         seconds = time.perf_counter() - start
     answer = _answer(result, true_map, surveyed, seconds, None)
     answer["load_s"] = loaded
+    answer["solve_s"] = seconds - loaded
     return answer
 
 
@@ -124,6 +129,7 @@ def hall_survey(logs: int = HALL_LOGS, duration_s: float = HALL_DURATION_S, *,
     result.update({
         "max_led_difference_m": max(rows[n]["max_led_difference_m"] for n in ("dask_1", "dask_2")),
         "speedup_2_workers": rows["dask_1"]["seconds"] / rows["dask_2"]["seconds"],
+        "speedup_2_workers_solve": rows["dask_1"]["solve_s"] / rows["dask_2"]["solve_s"],
         "client_peak_mb": rows["dask_2"]["peak_mb"],
         "single_peak_mb": rows["single"]["peak_mb"],
         "led_system_mb": rows["dask_2"]["led_system_mb"]})

@@ -13,6 +13,7 @@ border, eliminated by their Schur complement, with the coupling dense or sparse.
 from __future__ import annotations
 
 import ctypes
+import itertools
 from collections.abc import Callable
 from functools import cache
 
@@ -60,6 +61,11 @@ class BatchSystem:
         self.gradient = np.zeros((count, block))
         self.cost = 0.0
         self._factor: NDArray[np.float64] | None = None  # the undamped Cholesky factor
+        #: The first epochs of independent blocks (no term joins an epoch before one to one
+        #: after): logs joined in one survey. The factor is then block-diagonal as well, and
+        #: the Schur complement onto the shared variables a sum over the blocks
+        #: (:func:`schur_onto_shared`).
+        self.segments = np.zeros(1, dtype=np.int64)
 
     @classmethod
     def of_blocks(cls, diagonal: NDArray[np.float64], upper: NDArray[np.float64],
@@ -248,14 +254,37 @@ def _solved_in_place(factor: NDArray[np.float64], right: NDArray[np.float64]
 
 
 def schur_onto_shared(factor: NDArray[np.float64], coupling,
-                      shared: NDArray[np.float64]) -> NDArray[np.float64]:
+                      shared: NDArray[np.float64],
+                      segments: NDArray[np.int64] | None = None, block: int = 1
+                      ) -> NDArray[np.float64]:
     """``shared - B^T A^-1 B`` (S, S), symmetrized, from the band's upper Cholesky ``factor`` and
     the coupling ``B`` (bK, S; dense or sparse), :data:`ARROW_COLUMNS` columns of ``B`` at a
-    time (no array of bK x S)."""
+    time (no array of bK x S).
+
+    With ``segments`` (the first epochs of independent blocks of ``block`` unknowns per epoch:
+    :attr:`BatchSystem.segments`) ``A^-1`` is block-diagonal and the complement the sum of each
+    block's, each solved on its own epochs for only the shared variables it couples to: for
+    logs joined in one survey, each log's band for its own LEDs (what a distributed survey's
+    part computes, :mod:`~qada_gtsam.smoothing.distributed_survey`), not every LED's columns
+    over all the logs' epochs."""
     schur = np.array(shared, dtype=np.float64, copy=True)
-    for columns in _column_chunks(schur.shape[0]):
-        schur[:, columns] -= coupling.T @ np.ascontiguousarray(
-            _solved_in_place(factor, _dense_columns(coupling, columns)))
+    if segments is None or len(segments) < 2 or not scipy.sparse.issparse(coupling):
+        for columns in _column_chunks(schur.shape[0]):
+            schur[:, columns] -= coupling.T @ np.ascontiguousarray(
+                _solved_in_place(factor, _dense_columns(coupling, columns)))
+        return 0.5 * (schur + schur.T)
+    coupling = coupling.tocsr()
+    bounds = np.append(np.asarray(segments, dtype=np.int64) * block, coupling.shape[0])
+    for start, stop in itertools.pairwise(bounds.tolist()):
+        part = coupling[start:stop]
+        touched = np.unique(part.indices)
+        if not touched.size:
+            continue
+        part = part[:, touched].tocsc()
+        band = factor[:, start:stop]
+        for columns in _column_chunks(touched.size):
+            schur[np.ix_(touched, touched[columns])] -= part.T @ np.ascontiguousarray(
+                _solved_in_place(band, _dense_columns(part, columns)))
     return 0.5 * (schur + schur.T)
 
 
@@ -281,7 +310,7 @@ def arrow_step(system, damping: float):
     c = shared.copy()
     diagonal = np.diag(c).copy()
     c[np.diag_indices_from(c)] = diagonal + damping * np.maximum(diagonal, DIAGONAL_FLOOR)
-    schur = schur_onto_shared(factor, coupling, c)
+    schur = schur_onto_shared(factor, coupling, c, poses.segments, block)
     try:
         shared_step = (scipy.linalg.solve(schur, -shared_gradient + coupling.T @ y,
                                           assume_a="pos") if c.size else np.zeros(0))

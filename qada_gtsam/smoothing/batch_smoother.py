@@ -140,6 +140,21 @@ class BatchProblem:
         self.log_starts = np.zeros(1, dtype=np.int64)
         self.count = len(epochs)
 
+    def join_logs(self, log_starts: Sequence[int]) -> None:
+        """Make the epochs ``log_starts`` each begin a log of their own (logs joined in one
+        survey): each first velocity gets the weak first-velocity prior, and the steps into them
+        no motion prior at all, so that no term joins two logs (the band's blocks and its
+        factor's are then independent: :attr:`~qada_gtsam.smoothing.banded_algebra.BatchSystem.
+        segments`)."""
+        self.log_starts = np.asarray(log_starts, dtype=np.int64)
+        joins = self.log_starts[self.log_starts > 0] - 1
+        if joins.size:
+            whiteners = self.step_whiteners
+            index = whiteners.index.copy()
+            index[joins] = whiteners.unique.shape[0]
+            self.step_whiteners = StepWhiteners(
+                np.concatenate([whiteners.unique, np.zeros((1, 9, 9))]), index)
+
     def led_positions(self, state: BatchState, rows: slice) -> NDArray[np.float64]:
         """The LEDs' world positions in the epochs ``rows``, (B, N, 3) (the map's; a survey
         makes them variables)."""
@@ -245,6 +260,7 @@ class BatchProblem:
         gradient[self.log_starts, 6:] += self.speed_information * state.velocities[self.log_starts]
         total += self.speed_information * float(np.sum(state.velocities[self.log_starts] ** 2))
         system.cost = 0.5 * total
+        system.segments = self.log_starts.copy()
         return system
 
 

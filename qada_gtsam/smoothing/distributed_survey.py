@@ -43,7 +43,7 @@ from qada_gtsam.factors.motion import ConstantVelocityPrior
 from qada_gtsam.graphs.solver import DIAGONAL_FLOOR, damped_loop
 from qada_gtsam.per_epoch.noise_level import absolute_epochs
 from qada_gtsam.rss_log import LogEpochs
-from qada_gtsam.smoothing.banded_algebra import INITIAL_DAMPING, schur_onto_shared
+from qada_gtsam.smoothing.banded_algebra import schur_onto_shared
 from qada_gtsam.smoothing.batch_smoother import batch_start
 from qada_gtsam.smoothing.map_survey import (
     MIN_EPOCHS_SEEN,
@@ -310,7 +310,7 @@ class DistributedSurvey:
             largest_step=lambda step: float(max(step.largest_pose,
                                                 np.max(np.abs(step.leds), initial=0.0))),
             consumes_system=True, linearizes_on_evaluate=True, max_iterations=max_iterations,
-            relative_tolerance=relative_tolerance, initial_damping=INITIAL_DAMPING)
+            relative_tolerance=relative_tolerance)
         if outcome.state is held["pending"] and held["current"] is not held["pending"]:
             _gathered([part.accept() for part in self.parts])  # the last step was accepted
         else:  # a rejected candidate, or a consumed system: linearize at the solution

@@ -247,8 +247,8 @@ def survey_setup(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64
                                 level_floor)
     else:
         problem = problem_of(epochs, leds, weights_mu)
-    if hasattr(problem, "log_starts"):
-        problem.log_starts = np.asarray(log_starts, dtype=np.int64)
+    if hasattr(problem, "join_logs"):
+        problem.join_logs(log_starts)
     return SurveySetup(epochs, problem, free, seen, survey_covariances)
 
 
