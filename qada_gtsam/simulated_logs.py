@@ -10,6 +10,7 @@ simulator's, noise and all.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -147,9 +148,11 @@ def office_circle_log(rng: np.random.Generator, *, power_w: float = 5.0, duratio
 
 
 def hall_log(log: int, *, logs: int = 20, duration_s: float = 120.0, power_w: float = 5.0,
-             rate_hz: float = 50.0, start_ns: int = 1_700_000_000_000_000_000) -> SimulatedLog:
+             rate_hz: float = 50.0, start_ns: int = 1_700_000_000_000_000_000,
+             noise_seed: Sequence[int] = ()) -> SimulatedLog:
     """Log ``log`` of ``logs`` in the hall (:mod:`~qada_gtsam.scenarios.hall`): its lap, the
-    office's receiver and noise, its noise drawn from its own stream ``[28, log, 1]``."""
+    office's receiver and noise, its noise drawn from its own stream ``[28, log, 1,
+    *noise_seed]`` (a study's trial adds its seed)."""
     from qada_gtsam.scenarios.hall import hall_lap, hall_led_map
 
     office = load_scenario("paper_office")
@@ -159,7 +162,7 @@ def hall_log(log: int, *, logs: int = 20, duration_s: float = 120.0, power_w: fl
     seconds = np.arange(int(np.floor(duration_s * rate_hz)) + 1) / rate_hz
     world_R_rx, world_t_rx = lap.poses(seconds)
     stamps = np.round(seconds * 1e9).astype(np.int64) + start_ns
-    rng = np.random.default_rng([28, log, 1])
+    rng = np.random.default_rng([28, log, 1, *noise_seed])
     rss = rss_log_from_poses(stamps, world_R_rx, world_t_rx, leds, receiver,
                              receiver.intrinsics, receiver.noise_std, rng)
     return SimulatedLog(rss, leds, receiver, receiver.intrinsics)
@@ -174,13 +177,14 @@ class HallLogSource:
     logs: int = 20
     duration_s: float = 120.0
     power_w: float = 5.0
+    noise_seed: tuple[int, ...] = ()
 
     def load(self, led_map: LedMap, receiver: ReceiverSpec):
         """The log's epochs built with ``led_map`` (the surveyed map)."""
         from qada_gtsam.rss_log import log_epochs
 
         simulated = hall_log(self.log, logs=self.logs, duration_s=self.duration_s,
-                             power_w=self.power_w)
+                             power_w=self.power_w, noise_seed=self.noise_seed)
         return log_epochs(simulated.log, led_map, receiver)
 
 

@@ -14,6 +14,7 @@ show as posterior stds at their prior's (:func:`~qada_gtsam.smoothing.survey_gau
 
 from __future__ import annotations
 
+import itertools
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
@@ -119,7 +120,8 @@ def survey_bound(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64
                  prior: ConstantVelocityPrior | None = None,
                  position_std: float | None = None,
                  ground_truth: tuple[NDArray[np.float64], float] | None = None,
-                 level_floor: LevelFloor | None = None, imu=None) -> SurveyBound:
+                 level_floor: LevelFloor | None = None, imu=None,
+                 log_starts: Sequence[int] = (0,)) -> SurveyBound:
     """The bound of the module docstring at the trajectory ``world_R_rx`` (K, 3, 3),
     ``world_t_rx`` (K, 3) m and ``velocities`` (K, 3) m/s (default: the positions' finite
     differences) and at the map ``led_map`` (its positions and survey covariances, or
@@ -129,7 +131,9 @@ def survey_bound(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64
     position priors of ``--use-ground-truth``, ``level_floor`` the survey's ``--height``.
     ``imu`` = ``(ImuTrack, ImuSpec, biases (K, 6))`` bounds ``qada survey --imu`` instead
     (:mod:`~qada_gtsam.inertial.survey`), at the IMU's biases (accelerometer then gyroscope,
-    m/s^2 and rad/s) at each epoch.
+    m/s^2 and rad/s) at each epoch. ``log_starts`` are the first epochs of logs joined as
+    :func:`~qada_gtsam.pipelines.survey.survey_logs` joins them (the default velocities then
+    each log's own differences).
     """
     prior = prior or ConstantVelocityPrior()
     k = (intrinsics or receiver.intrinsics).model_vector()
@@ -139,9 +143,15 @@ def survey_bound(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64
     adjoint = None
     if imu is None:
         if velocities is None:
-            velocities = np.gradient(world_t_rx, np.asarray(stamps_ns) * 1e-9, axis=0)
+            bounds = [*(int(start) for start in log_starts), len(world_t_rx)]
+            seconds = np.asarray(stamps_ns, dtype=np.int64) * 1e-9
+            velocities = np.concatenate([
+                np.gradient(world_t_rx[start:stop], seconds[start:stop], axis=0)
+                if stop - start > 1 else np.zeros((stop - start, 3))
+                for start, stop in itertools.pairwise(bounds)])
         setup = survey_setup(epochs, stamps_ns, receiver, led_map, k, prior, position_std,
-                             ground_truth, weights_mu=weights, level_floor=level_floor)
+                             ground_truth, weights_mu=weights, level_floor=level_floor,
+                             log_starts=log_starts)
         state = SurveyState(world_R_rx, world_t_rx, np.asarray(velocities, dtype=np.float64),
                             led_map.positions[setup.free].copy(), k.copy())
     else:

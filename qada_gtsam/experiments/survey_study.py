@@ -95,7 +95,7 @@ def _similarity_part(errors: np.ndarray, positions: np.ndarray) -> np.ndarray:
     return (basis @ coefficients).reshape(-1, 3)
 
 
-def _ape(poses, truth, stamps_ns, align: bool = False) -> float:
+def position_ape(poses, truth, stamps_ns, align: bool = False) -> float:
     """Position APE (m); ``align``: after the rigid alignment of evo's ``--align``."""
     index = np.searchsorted(truth.stamps_ns, stamps_ns)
     positions = np.array([np.asarray(pose.translation()) for pose in poses])
@@ -189,8 +189,8 @@ def survey_trial(study: SurveyStudy, trial: int) -> dict:
                                       level_floor=floor))
         if name == "surveyed":
             smooth_s = tracked.seconds
-        apes[name] = _ape(tracked.poses, truth, epochs.stamps_ns)
-        apes[name + "_aligned"] = _ape(tracked.poses, truth, epochs.stamps_ns, align=True)
+        apes[name] = position_ape(tracked.poses, truth, epochs.stamps_ns)
+        apes[name + "_aligned"] = position_ape(tracked.poses, truth, epochs.stamps_ns, align=True)
         flagged[f"fit_flagged_{name}"] = bool(tracked.fit.flagged)
     refined = np.array([led.refined for led in result.leds])
     before = surveyed.positions[refined] - true_map.positions[refined]

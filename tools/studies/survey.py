@@ -43,13 +43,29 @@ def montecarlo_survey(
     imu: Annotated[str | None, typer.Option(
         help="An IMU file (e.g. datasets/imu/mems_200hz.yaml): the logs carry its stream, and "
         "the survey, the bound and the tracking use it.")] = None,
+    scenario: Annotated[str, typer.Option(
+        help="office (one office log per trial) or hall (--logs ground-robot logs of the "
+        "200-LED hall per trial, surveyed together; --path, --imu, --control-points and "
+        "--use-ground-truth are the office's).")] = "office",
+    logs: Annotated[int, typer.Option(help="With --scenario hall: logs per trial.")] = 4,
+    jobs: Annotated[int, typer.Option(
+        help="With --scenario hall: survey on a local Dask cluster of this many worker "
+        "processes (0: in this process).")] = 0,
     as_json: JsonOption = False,
 ) -> None:
     """Refine a surveyed LED map from simulated office logs (qada survey's job) over --trials
     seeds: the refined LEDs' error against the survey's, their reported std against their
-    actual error, and the smoother's APE with the exact, surveyed and refined maps."""
+    actual error, and the smoother's APE with the exact, surveyed and refined maps; each beside
+    the survey's Cramer-Rao bound. --scenario hall: the hall's map from several logs."""
     from qada_gtsam.experiments.survey_study import SurveyStudy, run_survey_study
 
+    if scenario == "hall":
+        _montecarlo_hall(trials, seed, logs, duration_s, power_w, map_std, height_std, jobs,
+                         as_json, office_only=(imu is not None or control_points > 0
+                                               or use_ground_truth or path != "circle"))
+        return
+    if scenario != "office":
+        raise ValueError(f"--scenario is office or hall, got {scenario!r}")
     study = SurveyStudy(trials=trials, seed=seed, duration_s=duration_s, power_w=power_w,
                         map_std=map_std, use_ground_truth=use_ground_truth,
                         ground_truth_std=ground_truth_std, path=path, height_std=height_std,
@@ -77,5 +93,41 @@ def montecarlo_survey(
                               ("ape_ratio_to_exact", "APE refined / exact", 1),
                               ("actual_over_reported", "LED actual / reported", 1),
                               ("survey_over_smooth_time", "survey time / smooth time", 1)):
+        table.add_row(label, f"{summary[key] * scale:.3g}")
+    console.show(table)
+
+
+def _montecarlo_hall(trials: int, seed: int, logs: int, duration_s: float, power_w: float,
+                     map_std: float, height_std: float | None, jobs: int, as_json: bool, *,
+                     office_only: bool) -> None:
+    """``--scenario hall`` (:func:`~qada_gtsam.experiments.hall_study.run_hall_study`)."""
+    from qada_gtsam.experiments.hall_study import HallStudy, run_hall_study
+
+    if office_only:
+        raise ValueError("--path, --imu, --control-points and --use-ground-truth are the office "
+                         "scenario's: leave them out with --scenario hall")
+    study = HallStudy(trials=trials, seed=seed, logs=logs, duration_s=duration_s,
+                      power_w=power_w, map_std=map_std, height_std=height_std, jobs=jobs)
+    result = run_with_progress("hall trials", trials, lambda tick: run_hall_study(study, tick))
+    if as_json:
+        print(json.dumps(result, indent=2))
+        return
+    summary = result["summary"]
+    table = Table(title=f"Hall survey: {trials} trials of {logs} logs x {duration_s:g} s, survey "
+                        f"error {map_std * 1e3:g} mm per axis")
+    table.add_column("")
+    table.add_column("value", justify="right")
+    for key, label, scale in (("ape_exact", "APE, exact map (cm)", 100),
+                              ("ape_refined", "APE, refined map (cm)", 100),
+                              ("led_rms_before", "LED 3-D RMS error, survey (mm)", 1e3),
+                              ("led_rms_after", "LED 3-D RMS error, refined (mm)", 1e3),
+                              ("led_rms_bound", "LED 3-D RMS, Cramer-Rao bound (mm)", 1e3),
+                              ("position_rms_bound", "position RMS, Cramer-Rao bound (cm)", 100),
+                              ("led_error_over_bound", "LED refined error / bound", 1),
+                              ("ape_refined_over_bound", "APE refined / position bound", 1),
+                              ("led_error_ratio", "refined / survey LED error", 1),
+                              ("ape_ratio_to_exact", "APE refined / exact", 1),
+                              ("refined_leds", "LEDs refined per trial", 1),
+                              ("survey_s", "survey time, median (s)", 1)):
         table.add_row(label, f"{summary[key] * scale:.3g}")
     console.show(table)
