@@ -20,6 +20,16 @@ from qada_gtsam.tools.studies.common import (
     run_with_progress,
 )
 
+#: The summary's rows beside the bound, in both scenarios' tables.
+_BOUND_ROWS = (
+        ("led_rms_bound", "LED 3-D RMS, Cramer-Rao bound (mm)", 1e3),
+        ("position_rms_bound", "position RMS, Cramer-Rao bound (cm)", 100),
+        ("led_error_over_bound", "LED refined error / bound", 1),
+        ("ape_refined_over_bound", "APE refined / position bound", 1),
+        ("led_error_ratio", "refined / survey LED error", 1),
+        ("ape_ratio_to_exact", "APE refined / exact", 1),
+)
+
 
 def montecarlo_survey(
     trials: TrialsOption = 20,
@@ -71,28 +81,29 @@ def montecarlo_survey(
                         ground_truth_std=ground_truth_std, path=path, height_std=height_std,
                         control_points=control_points, control_std=control_std, imu=imu)
     result = run_with_progress("survey trials", trials, lambda tick: run_survey_study(study, tick))
+    _show(result, as_json, f"LED map survey: {trials} trials of {duration_s:g} s, survey error "
+                           f"{map_std * 1e3:g} mm per axis", (
+        ("ape_exact", "APE, exact map (cm)", 100),
+        ("ape_surveyed", "APE, surveyed map (cm)", 100),
+        ("ape_refined", "APE, refined map (cm)", 100),
+        ("led_rms_before", "LED 3-D RMS error, survey (mm)", 1e3),
+        ("led_rms_after", "LED 3-D RMS error, refined (mm)", 1e3),
+        ("led_rms_reported", "LED 3-D RMS reported std (mm)", 1e3),
+        *_BOUND_ROWS,
+        ("actual_over_reported", "LED actual / reported", 1),
+        ("survey_over_smooth_time", "survey time / smooth time", 1)))
+
+
+def _show(result: dict, as_json: bool, title: str, rows) -> None:
+    """The study's JSON, or its summary's ``rows`` (key, label, scale) as a table."""
     if as_json:
         print(json.dumps(result, indent=2))
         return
     summary = result["summary"]
-    table = Table(title=f"LED map survey: {trials} trials of {duration_s:g} s, survey error "
-                        f"{map_std * 1e3:g} mm per axis")
+    table = Table(title=title)
     table.add_column("")
     table.add_column("value", justify="right")
-    for key, label, scale in (("ape_exact", "APE, exact map (cm)", 100),
-                              ("ape_surveyed", "APE, surveyed map (cm)", 100),
-                              ("ape_refined", "APE, refined map (cm)", 100),
-                              ("led_rms_before", "LED 3-D RMS error, survey (mm)", 1e3),
-                              ("led_rms_after", "LED 3-D RMS error, refined (mm)", 1e3),
-                              ("led_rms_reported", "LED 3-D RMS reported std (mm)", 1e3),
-                              ("led_rms_bound", "LED 3-D RMS, Cramer-Rao bound (mm)", 1e3),
-                              ("position_rms_bound", "position RMS, Cramer-Rao bound (cm)", 100),
-                              ("led_error_over_bound", "LED refined error / bound", 1),
-                              ("ape_refined_over_bound", "APE refined / position bound", 1),
-                              ("led_error_ratio", "refined / survey LED error", 1),
-                              ("ape_ratio_to_exact", "APE refined / exact", 1),
-                              ("actual_over_reported", "LED actual / reported", 1),
-                              ("survey_over_smooth_time", "survey time / smooth time", 1)):
+    for key, label, scale in rows:
         table.add_row(label, f"{summary[key] * scale:.3g}")
     console.show(table)
 
@@ -109,25 +120,12 @@ def _montecarlo_hall(trials: int, seed: int, logs: int, duration_s: float, power
     study = HallStudy(trials=trials, seed=seed, logs=logs, duration_s=duration_s,
                       power_w=power_w, map_std=map_std, height_std=height_std, jobs=jobs)
     result = run_with_progress("hall trials", trials, lambda tick: run_hall_study(study, tick))
-    if as_json:
-        print(json.dumps(result, indent=2))
-        return
-    summary = result["summary"]
-    table = Table(title=f"Hall survey: {trials} trials of {logs} logs x {duration_s:g} s, survey "
-                        f"error {map_std * 1e3:g} mm per axis")
-    table.add_column("")
-    table.add_column("value", justify="right")
-    for key, label, scale in (("ape_exact", "APE, exact map (cm)", 100),
-                              ("ape_refined", "APE, refined map (cm)", 100),
-                              ("led_rms_before", "LED 3-D RMS error, survey (mm)", 1e3),
-                              ("led_rms_after", "LED 3-D RMS error, refined (mm)", 1e3),
-                              ("led_rms_bound", "LED 3-D RMS, Cramer-Rao bound (mm)", 1e3),
-                              ("position_rms_bound", "position RMS, Cramer-Rao bound (cm)", 100),
-                              ("led_error_over_bound", "LED refined error / bound", 1),
-                              ("ape_refined_over_bound", "APE refined / position bound", 1),
-                              ("led_error_ratio", "refined / survey LED error", 1),
-                              ("ape_ratio_to_exact", "APE refined / exact", 1),
-                              ("refined_leds", "LEDs refined per trial", 1),
-                              ("survey_s", "survey time, median (s)", 1)):
-        table.add_row(label, f"{summary[key] * scale:.3g}")
-    console.show(table)
+    _show(result, as_json, f"Hall survey: {trials} trials of {logs} logs x {duration_s:g} s, "
+                           f"survey error {map_std * 1e3:g} mm per axis", (
+        ("ape_exact", "APE, exact map (cm)", 100),
+        ("ape_refined", "APE, refined map (cm)", 100),
+        ("led_rms_before", "LED 3-D RMS error, survey (mm)", 1e3),
+        ("led_rms_after", "LED 3-D RMS error, refined (mm)", 1e3),
+        *_BOUND_ROWS,
+        ("refined_leds", "LEDs refined per trial", 1),
+        ("survey_s", "survey time, median (s)", 1)))
