@@ -156,9 +156,8 @@ def test_quick_bench_reports_every_key_and_target(capsys):
     hall = data["hall_survey"]
     for name in ("single", "dask_1", "dask_2"):
         assert hall["rows"][name]["seconds"] > 0 and hall["rows"][name]["peak_mb"] > 0
-    # the same observations on both sides give the same map; one at the dark rule's threshold
-    # would flip and move an LED by up to a fifth of its std
-    assert hall["max_led_difference_m"] < 1e-3
+    # the same problem in parts and joined: the same map to rounding
+    assert hall["max_led_difference_m"] < 1e-9
     assert hall["led_system_mb"] > 0
     for row in long["rows"]:
         for mode in ("isam2", "fixed-lag"):

@@ -110,19 +110,34 @@ def _job(arguments: list[str]) -> dict:
 
 
 def hall_survey(logs: int = HALL_LOGS, duration_s: float = HALL_DURATION_S, *,
-                status=lambda text: None) -> dict:
-    """The benchmark of the module docstring."""
-    result = {"logs": logs, "duration_s": duration_s, "sqpnp_per_s_before": sqpnp_rate()}
-    rows = {}
-    for name, arguments in (("single", ["single"]), ("dask_1", ["dask", "1"]),
-                            ("dask_2", ["dask", "2"])):
+                interleaved: bool = True, status=lambda text: None) -> dict:
+    """The benchmark of the module docstring. The two cluster sizes run ``interleaved`` (1, 2,
+    2, 1 workers: ABBA), the OpenCV SQPnP rate measured between the jobs, and each size's time
+    is the mean of its two: the machine's speed drifts within a run (on 2026-12-18 SQPnP went
+    from 7 200/s to 14 400/s during one run, and 1 worker before 2 gave 2.1 x); without, one
+    job each."""
+    rates = [sqpnp_rate()]
+    result = {"logs": logs, "duration_s": duration_s, "sqpnp_per_s_before": rates[0]}
+    rows, runs = {}, {"dask_1": [], "dask_2": []}
+    order = ["dask_1", "dask_2", "dask_2", "dask_1"] if interleaved else ["dask_1", "dask_2"]
+    status("hall survey: single")
+    rows["single"] = _job(["single", str(logs), str(duration_s)])
+    for name in order:
         status(f"hall survey: {name}")
-        rows[name] = _job([*arguments, str(logs), str(duration_s)])
-    result["sqpnp_per_s_after"] = sqpnp_rate()
+        runs[name].append(_job(["dask", name[-1], str(logs), str(duration_s)]))
+        rates.append(sqpnp_rate())
+    result["sqpnp_per_s_after"] = rates[-1]
+    result["sqpnp_per_s_between_jobs"] = rates
+    for name, done in runs.items():
+        rows[name] = done[0]
+        for key in ("seconds", "load_s", "solve_s"):
+            rows[name][f"{key}_runs"] = [run[key] for run in done]
+            rows[name][key] = float(np.mean(rows[name][f"{key}_runs"]))
+        rows[name]["peak_mb"] = max(run["peak_mb"] for run in done)
     single = np.array(rows["single"]["positions"])
     for name in ("dask_1", "dask_2"):
-        rows[name]["max_led_difference_m"] = float(
-            np.max(np.abs(np.array(rows[name]["positions"]) - single)))
+        rows[name]["max_led_difference_m"] = float(max(
+            np.max(np.abs(np.array(run["positions"]) - single)) for run in runs[name]))
     for row in rows.values():
         row.pop("positions")
     result["rows"] = rows
@@ -142,6 +157,8 @@ def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--logs", type=int, default=HALL_LOGS)
     parser.add_argument("--duration", type=float, default=HALL_DURATION_S)
+    parser.add_argument("--once", action="store_true",
+                        help="each cluster size once (default: 1, 2, 2, 1 workers)")
     parser.add_argument("--job", nargs="+", help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
     if args.job:
@@ -152,7 +169,7 @@ def main(argv: list[str] | None = None) -> None:
             answer = run_dask(int(rest[1]), float(rest[2]), int(rest[0]))
         print(json.dumps(answer))
         return
-    print(json.dumps(hall_survey(args.logs, args.duration,
+    print(json.dumps(hall_survey(args.logs, args.duration, interleaved=not args.once,
                                  status=lambda text: print(text, file=sys.stderr, flush=True)),
                      indent=2))
 

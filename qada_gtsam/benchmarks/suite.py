@@ -101,7 +101,7 @@ def run_benchmarks(quick: bool = False, *, dense_max_nt: int | None = None, seed
                                     extrinsic_durations=(4.0, 8.0) if quick
                                     else EXTRINSIC_DURATIONS, status=status)
     status("hall survey")
-    result["hall_survey"] = (hall_survey(2, 20.0, status=status) if quick
+    result["hall_survey"] = (hall_survey(2, 20.0, interleaved=False, status=status) if quick
                              else hall_survey(HALL_LOGS, HALL_DURATION_S, status=status))
     result["targets"] = [
         {"section": section, "key": key, "target": f"{op} {threshold:g}",

@@ -17,8 +17,9 @@ after the first, as the plain survey's, on the LEDs clear of the importer's dark
 corrected) at the held-out poses of the solve before (each without its own epoch's measurement:
 :func:`~qada_gtsam.smoothing.map_survey.held_out_reference`; the LEDs where it put them) and its
 weights there. At the last solution itself (the inertial smoother's reference), with the
-uncorrected guard, the refined LEDs were 1.03-1.21 x their bound over 20-log rows, against
-0.96-1.08 x for the survey without the IMU.
+uncorrected guard, the refined LEDs were 1.03-1.21 x their bound over the eight 20 s rows of 20
+logs (issue 28's study), against 0.96-1.08 x for the survey without the IMU; at the held-out
+poses 0.98-1.12 x.
 """
 
 from __future__ import annotations
