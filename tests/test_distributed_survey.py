@@ -83,7 +83,8 @@ def test_the_survey_on_dask_is_the_survey_in_process(hall):
     with (LocalCluster(n_workers=2, threads_per_worker=1, processes=False,
                        dashboard_address=None) as cluster, Client(cluster) as client):
         there = survey_distributed(dask_parts(client, sources, receiver, surveyed), surveyed)
-    np.testing.assert_array_equal(here.led_map.positions, there.led_map.positions)
+    # the logs grouped otherwise (one group here, one per worker there): rounding apart
+    np.testing.assert_allclose(here.led_map.positions, there.led_map.positions, rtol=0, atol=1e-12)
     refined = [led.refined for led in here.leds]
     before = surveyed.positions[refined] - true_map.positions[refined]
     after = here.led_map.positions[refined] - true_map.positions[refined]

@@ -3,9 +3,10 @@ the client (``qada survey BAG... --jobs N`` or ``--scheduler ADDRESS``).
 
 A survey of many logs (:func:`~qada_gtsam.smoothing.map_survey.survey_map`) is block-arrow with
 one band per log: the logs share only the LEDs. Each log is a :class:`LogPart`, held by a worker
-(a Dask actor) or in this process: it reads its log, keeps its trajectory, linearizes it with
-its LEDs as border variables, and for a damping ``lambda`` eliminates its band, handing back its
-Schur complement onto the LEDs it saw and its reduced gradient,
+(a worker's logs in one :class:`LogParts`, its Dask actor) or in this process: it reads its
+log, keeps its trajectory, linearizes it with its LEDs as border variables, and for a damping
+``lambda`` eliminates its band, handing back its Schur complement onto the LEDs it saw and its
+reduced gradient,
 
     S_l = C_l - B_l^T (A_l + lambda D_l)^-1 B_l,    r_l = g_l - B_l^T (A_l + lambda D_l)^-1 g_A,l
 
@@ -195,9 +196,60 @@ class LogPart:
                 in zip(self.state.rotations, self.state.positions, strict=True)]
 
 
+class LogParts:
+    """The :class:`LogPart` s of one worker (one Dask actor for all of its logs): each method
+    is :class:`LogPart`'s for every log, in order, so that a round of the loop costs the client
+    one call per worker, not one per log (with a call per log the client's calls were the
+    serial part of the solve: 19 s of 83 on 20 hall logs, and 2 workers 1.65 x faster than 1).
+
+    Parameters
+    ----------
+    sources : sequence of LogSource
+    receiver, led_map, position_std, level_floor
+        As :class:`LogPart`'s.
+    """
+
+    def __init__(self, sources: Sequence[LogSource], receiver: ReceiverSpec, led_map: LedMap, *,
+                 position_std: float | None = None,
+                 level_floor: LevelFloor | None = None) -> None:
+        self.parts = [LogPart(source, receiver, led_map, position_std=position_std,
+                              level_floor=level_floor) for source in sources]
+
+    def rows(self) -> list[tuple[NDArray[np.int64], NDArray[np.int64]]]:
+        return [part.rows() for part in self.parts]
+
+    def cost(self) -> list[float]:
+        return [part.cost() for part in self.parts]
+
+    def linearize(self) -> None:
+        for part in self.parts:
+            part.linearize()
+
+    def accept(self) -> None:
+        for part in self.parts:
+            part.accept()
+
+    def reduce(self, damping: float) -> list[Reduced | None]:
+        return [part.reduce(damping) for part in self.parts]
+
+    def evaluate(self, led_steps: Sequence[NDArray[np.float64]]) -> list[tuple[float, float]]:
+        return [part.evaluate(step) for part, step in zip(self.parts, led_steps, strict=True)]
+
+    def next_solve(self, positions: NDArray[np.float64]) -> list[int]:
+        return [part.next_solve(positions) for part in self.parts]
+
+    def poses(self) -> list[list[gtsam.Pose3]]:
+        return [part.poses() for part in self.parts]
+
+
 def _gathered(replies: Sequence[Any]) -> list[Any]:
-    """The results of the parts' calls (a Dask actor's futures, or plain values)."""
+    """The results of the groups' calls (a Dask actor's futures, or plain values)."""
     return [reply.result() if hasattr(reply, "result") else reply for reply in replies]
+
+
+def _each_log(replies: Sequence[Any]) -> list[Any]:
+    """The groups' replies (a list per group) as one list, a reply per log."""
+    return [reply for group in _gathered(replies) for reply in group]
 
 
 @dataclass
@@ -223,8 +275,9 @@ _CURRENT, _CANDIDATE = "current", "candidate"
 
 
 class DistributedSurvey:
-    """The client's side of a distributed survey (module docstring) over ``parts`` (actors or
-    local :class:`LogPart` s) for ``led_map`` and its survey covariances (N_map, 3, 3)."""
+    """The client's side of a distributed survey (module docstring) over ``parts`` (a
+    :class:`LogParts` per worker: actors, or in this process) for ``led_map`` and its survey
+    covariances (N_map, 3, 3)."""
 
     def __init__(self, parts: Sequence[Any], led_map: LedMap,
                  survey_covariances: NDArray[np.float64]) -> None:
@@ -235,7 +288,9 @@ class DistributedSurvey:
 
     def rows(self) -> None:
         """The free LEDs (every LED a part sees) and each part's slots among them."""
-        replies = _gathered([part.rows() for part in self.parts])
+        groups = _gathered([part.rows() for part in self.parts])
+        self.group_sizes = [len(group) for group in groups]
+        replies = [reply for group in groups for reply in group]
         self.seen = np.sum([seen for _, seen in replies], axis=0)
         self.free = np.flatnonzero(self.seen > 0)
         slot_of = np.full(len(self.led_map), -1)
@@ -254,7 +309,7 @@ class DistributedSurvey:
         """The parts' eliminations summed with the priors at ``leds``: the LEDs' damped Schur
         complement (3M, 3M) and gradient (3M,), or ``None`` when a part's band is not positive
         definite at this damping."""
-        reduced = _gathered([part.reduce(damping) for part in self.parts])
+        reduced = _each_log([part.reduce(damping) for part in self.parts])
         if any(reply is None for reply in reduced):
             return None
         schur = (scipy.linalg.block_diag(*self.information) if self.free.size
@@ -273,7 +328,7 @@ class DistributedSurvey:
         parts linearized at the solution."""
         current = _State(self.positions[self.free].copy())
         held = {"current": current, "pending": None}
-        cost = sum(_gathered([part.cost() for part in self.parts])) + self._prior(
+        cost = sum(_each_log([part.cost() for part in self.parts])) + self._prior(
             current.leds)[0]
 
         def linearize(state: _State) -> str:
@@ -298,8 +353,10 @@ class DistributedSurvey:
         def evaluate(candidate: _State) -> tuple[float, str]:
             held["pending"] = candidate
             step = candidate.step
-            replies = _gathered([part.evaluate(step.leds[index]) for part, index
-                                 in zip(self.parts, self.part_coordinates, strict=True)])
+            steps = [step.leds[index] for index in self.part_coordinates]
+            bounds = np.cumsum([0, *self.group_sizes])
+            replies = _each_log([part.evaluate(steps[start:stop]) for part, start, stop
+                                 in zip(self.parts, bounds[:-1], bounds[1:], strict=True)])
             step.largest_pose = max((largest for _, largest in replies), default=0.0)
             return sum(cost for cost, _ in replies) + self._prior(candidate.leds)[0], _CANDIDATE
 
@@ -326,7 +383,7 @@ def survey_distributed(parts: Sequence[Any], led_map: LedMap, *,
                        relative_tolerance: float = SURVEY_RELATIVE_TOLERANCE,
                        reference_solves: int = SURVEY_REFERENCE_SOLVES,
                        reference_tolerance: float = REFERENCE_RELATIVE_TOLERANCE) -> SurveyResult:
-    """The survey of the logs held by ``parts`` (:class:`LogPart` s, or their Dask actors), as
+    """The survey of the logs held by ``parts`` (:class:`LogParts`, or their Dask actors), as
     :func:`~qada_gtsam.smoothing.map_survey.survey_map` solves them joined. The result has the
     refined map, the LEDs' joint covariance, gauge and weak directions; the poses stay with the
     parts (its ``poses`` is empty)."""
@@ -340,7 +397,7 @@ def survey_distributed(parts: Sequence[Any], led_map: LedMap, *,
         iterations += outcome.iterations
         if last:
             break
-        dropped = sum(_gathered([part.next_solve(client.positions) for part in client.parts]))
+        dropped = sum(_each_log([part.next_solve(client.positions) for part in client.parts]))
         client.rows()
     schur, _ = client.system(client.positions[client.free], 0.0)  # at the solution
     led_covariance = np.linalg.inv(schur)
@@ -358,21 +415,21 @@ def survey_distributed(parts: Sequence[Any], led_map: LedMap, *,
 def dask_parts(client, sources: Sequence[LogSource], receiver: ReceiverSpec, led_map: LedMap, *,
                position_std: float | None = None,
                level_floor: LevelFloor | None = None) -> list[Any]:
-    """A :class:`LogPart` per source as an actor on the workers of the Dask ``client``, spread
-    round-robin (each reads its log where it is)."""
+    """A :class:`LogParts` actor on each worker of the Dask ``client``, the sources dealt to
+    them round-robin (each log read where it is)."""
     workers = sorted(client.scheduler_info()["workers"])
     if not workers:
         raise ValueError("the Dask cluster has no workers")
-    futures = [client.submit(LogPart, source, receiver, led_map,
+    futures = [client.submit(LogParts, list(sources[index::len(workers)]), receiver, led_map,
                              position_std=position_std, level_floor=level_floor, actor=True,
-                             workers=[workers[index % len(workers)]], pure=False)
-               for index, source in enumerate(sources)]
+                             workers=[worker], pure=False)
+               for index, worker in enumerate(workers) if sources[index::len(workers)]]
     return [future.result() for future in futures]
 
 
 def local_parts(sources: Sequence[LogSource], receiver: ReceiverSpec, led_map: LedMap, *,
                 position_std: float | None = None,
-                level_floor: LevelFloor | None = None) -> list[LogPart]:
-    """A :class:`LogPart` per source in this process."""
-    return [LogPart(source, receiver, led_map, position_std=position_std,
-                    level_floor=level_floor) for source in sources]
+                level_floor: LevelFloor | None = None) -> list[LogParts]:
+    """The sources' :class:`LogParts` in this process (one group)."""
+    return [LogParts(sources, receiver, led_map, position_std=position_std,
+                     level_floor=level_floor)]
