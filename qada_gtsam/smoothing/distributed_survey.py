@@ -199,8 +199,8 @@ class LogPart:
 class LogParts:
     """The :class:`LogPart` s of one worker (one Dask actor for all of its logs): each method
     is :class:`LogPart`'s for every log, in order, so that a round of the loop costs the client
-    one call per worker, not one per log (with a call per log the client's calls were the
-    serial part of the solve: 19 s of 83 on 20 hall logs, and 2 workers 1.65 x faster than 1).
+    one call per worker, not one per log (on 20 hall logs of 30 s, 2 workers were 1.65 x faster
+    than 1 with a call per log, 1.78 x with one per worker: BENCHMARKS.md section 11).
 
     Parameters
     ----------
