@@ -71,17 +71,22 @@ class SurveyBound:
     gauge: list[GaugeMode]
     weak_directions: list[WeakDirection] = field(default_factory=list)
     led_covariance_exact_map: NDArray[np.float64] | None = None
-    position_rms_exact_map_m: float = float("nan")
+    position_rms_exact_map_m: float | None = None
 
     @property
-    def led_rms_exact_map_m(self) -> float:
-        """:attr:`led_rms_m` with the map exact (:attr:`led_covariance_exact_map`), m."""
+    def led_rms_exact_map_m(self) -> float | None:
+        """:attr:`led_rms_m` with the map exact (:attr:`led_covariance_exact_map`), m; ``None``
+        when not computed."""
+        if self.led_covariance_exact_map is None:
+            return None
         return self.led_rms_over(self.led_ids, exact_map=True)
 
     def led_rms_over(self, led_ids: Sequence[int], exact_map: bool = False) -> float:
         """The bound on the 3-D RMS error of the LEDs ``led_ids`` (some of :attr:`led_ids`:
         those the survey refines, say), m; with ``exact_map`` when the map is exact."""
         covariance = self.led_covariance_exact_map if exact_map else self.led_covariance
+        if covariance is None:
+            raise ValueError("this bound was computed without exact_map=True")
         slots = [self.led_ids.index(int(led_id)) for led_id in led_ids]
         if not slots:
             return 0.0
@@ -121,7 +126,7 @@ def survey_bound(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64
                  position_std: float | None = None,
                  ground_truth: tuple[NDArray[np.float64], float] | None = None,
                  level_floor: LevelFloor | None = None, imu=None,
-                 log_starts: Sequence[int] = (0,)) -> SurveyBound:
+                 log_starts: Sequence[int] = (0,), exact_map: bool = False) -> SurveyBound:
     """The bound of the module docstring at the trajectory ``world_R_rx`` (K, 3, 3),
     ``world_t_rx`` (K, 3) m and ``velocities`` (K, 3) m/s (default: the positions' finite
     differences) and at the map ``led_map`` (its positions and survey covariances, or
@@ -133,7 +138,9 @@ def survey_bound(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64
     (:mod:`~qada_gtsam.inertial.survey`), at the IMU's biases (accelerometer then gyroscope,
     m/s^2 and rad/s) at each epoch. ``log_starts`` are the first epochs of logs joined as
     :func:`~qada_gtsam.pipelines.survey.survey_logs` joins them (the default velocities then
-    each log's own differences).
+    each log's own differences). ``exact_map`` also computes the bound's covariances for an
+    exact map stated at the same priors (:func:`exact_map_covariances`: one more pass over the
+    epochs).
     """
     prior = prior or ConstantVelocityPrior()
     k = (intrinsics or receiver.intrinsics).model_vector()
@@ -164,20 +171,23 @@ def survey_bound(epochs: Sequence[EpochObservation], stamps_ns: NDArray[np.int64
     system = setup.problem.linearize_survey(state)
     shared, conditional, poses = arrow_covariances(system)
     led_covariance = shared[:3 * free.size, :3 * free.size]
-    exact_covariance, exact_poses = exact_map_covariances(
-        system, shared, conditional, np.linalg.inv(setup.survey_covariances[free]))
+    exact_leds = exact_position_rms = None
+    if exact_map:
+        exact_covariance, exact_poses = exact_map_covariances(
+            system, shared, conditional, np.linalg.inv(setup.survey_covariances[free]))
+        exact_leds = exact_covariance[:3 * free.size, :3 * free.size]
+        if adjoint is not None:
+            exact_poses = adjoint @ exact_poses @ adjoint.T
+        exact_position_rms = _position_rms(exact_poses)
     system = None
     if adjoint is not None:  # the IMU poses' marginals as the receiver's
         poses = adjoint @ poses @ adjoint.T
-        exact_poses = adjoint @ exact_poses @ adjoint.T
     gauge, weak = gauge_report(led_map.positions[free], led_covariance,
                                setup.survey_covariances[free], led_map.ids[free],
                                with_gauge=ground_truth is None)  # what survey_map reports
     return SurveyBound(float(np.sqrt(np.trace(led_covariance) / max(free.size, 1))),
                        _position_rms(poses), [int(led_map.ids[row]) for row in free],
-                       led_covariance, gauge, weak,
-                       exact_covariance[:3 * free.size, :3 * free.size],
-                       _position_rms(exact_poses))
+                       led_covariance, gauge, weak, exact_leds, exact_position_rms)
 
 
 def exact_map_covariances(system, shared_covariance: NDArray[np.float64],

@@ -25,7 +25,7 @@ from qada_gtsam.bounds.survey_bound import survey_bound
 from qada_gtsam.epoch_table import concatenated
 from qada_gtsam.experiments.survey_study import position_ape
 from qada_gtsam.factors.level_floor import LevelFloor
-from qada_gtsam.pipelines.survey import LOG_GAP_S, survey_logs
+from qada_gtsam.pipelines.survey import joined_stamps, survey_logs
 from qada_gtsam.pipelines.track import track_log
 from qada_gtsam.rss_log import log_epochs
 from qada_gtsam.scenarios.hall import hall_led_map
@@ -105,17 +105,13 @@ def hall_trial(study: HallStudy, trial: int) -> dict:
     # the bound at the truth, the logs joined as the survey joins them
     exact = [log_epochs(s.log, true_map, receiver) for s in simulated]
     truths = [s.log.ground_truth for s in simulated]
-    stamps, offset = [], 0
-    for log in exact:
-        stamps.append(log.stamps_ns - log.stamps_ns[0] + offset)
-        offset = int(stamps[-1][-1] + LOG_GAP_S * 1e9)
-    bound = survey_bound(concatenated([log.epochs for log in exact]), np.concatenate(stamps),
+    stamps, log_starts = joined_stamps([log.stamps_ns for log in exact])
+    bound = survey_bound(concatenated([log.epochs for log in exact]), stamps,
                          receiver, true_map.with_positions(true_map.positions,
                                                            surveyed.position_covariances),
                          np.concatenate([truth.world_R_rx for truth in truths]),
                          np.concatenate([truth.world_t_rx for truth in truths]),
-                         level_floor=floor,
-                         log_starts=np.cumsum([0] + [len(s) for s in stamps[:-1]]))
+                         level_floor=floor, log_starts=log_starts)
     squared = {}
     for name, led_map in (("exact", true_map), ("refined", result.led_map)):
         errors = []
@@ -124,7 +120,7 @@ def hall_trial(study: HallStudy, trial: int) -> dict:
             tracked = track_log(epochs, receiver, mode="smooth", level_floor=floor)
             errors.append(position_ape(tracked.poses, truth, epochs.stamps_ns) ** 2
                           * len(epochs.stamps_ns))
-        squared[name] = float(np.sqrt(np.sum(errors) / sum(len(s) for s in stamps)))
+        squared[name] = float(np.sqrt(np.sum(errors) / len(stamps)))
     refined = np.array([led.refined for led in result.leds])
     before = surveyed.positions[refined] - true_map.positions[refined]
     after = result.led_map.positions[refined] - true_map.positions[refined]
@@ -136,7 +132,7 @@ def hall_trial(study: HallStudy, trial: int) -> dict:
             "position_rms_bound": bound.position_rms_m,
             "refined_leds": int(refined.sum()), "iterations": result.iterations,
             "dark_rule_dropped": result.dark_rule_dropped, "survey_s": survey_s,
-            "epochs": int(sum(len(s) for s in stamps))}
+            "epochs": len(stamps)}
 
 
 def run_hall_study(study: HallStudy, progress: Callable[[int], None] | None = None) -> dict:

@@ -179,6 +179,7 @@ def survey_trial(study: SurveyStudy, trial: int) -> dict:
                 truth.world_R_rx, truth.world_t_rx,
                 ground_truth=(truth.world_t_rx, study.ground_truth_std)
                 if study.use_ground_truth else None, level_floor=floor,
+                exact_map=covariances is surveyed.position_covariances,
                 imu=None if spec is None
                 else (simulated.log.imu, spec, epoch_biases(simulated.imu, epochs.stamps_ns)))
                 for covariances in (surveyed.position_covariances,  # and with the map known

@@ -47,6 +47,17 @@ def _truth_positions(stamps_ns: NDArray[np.int64], truth: PoseTrack) -> NDArray[
     return positions
 
 
+def joined_stamps(stamps_ns: Sequence[NDArray[np.int64]]
+                  ) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+    """The stamps (ns) of logs joined in one survey: each log's own, shifted to follow the one
+    before by :data:`LOG_GAP_S` (K,), and the first epoch of each log (L,)."""
+    shifted, offset = [], 0
+    for stamps in stamps_ns:
+        shifted.append(np.asarray(stamps, dtype=np.int64) - stamps[0] + offset)
+        offset = int(shifted[-1][-1] + LOG_GAP_S * 1e9)
+    return np.concatenate(shifted), np.cumsum([0] + [len(s) for s in stamps_ns[:-1]])
+
+
 def survey_logs(logs: Sequence[LogEpochs], receiver: ReceiverSpec, led_map: LedMap, *,
                 position_std: float | None = None,
                 ground_truths: Sequence[PoseTrack | None] | None = None,
@@ -78,21 +89,16 @@ def survey_logs(logs: Sequence[LogEpochs], receiver: ReceiverSpec, led_map: LedM
         return survey_map_inertial(logs[0].epochs, logs[0].stamps_ns, receiver, led_map, *imu,
                                    position_std=position_std, level_floor=level_floor,
                                    min_epochs_seen=min_epochs_seen)
-    stamps, truths = [], []
-    offset = 0
-    for index, data in enumerate(logs):
-        shifted = data.stamps_ns - data.stamps_ns[0] + offset
-        stamps.append(shifted)
-        offset = int(shifted[-1] + LOG_GAP_S * 1e9)
-        if ground_truths is not None:
-            truth = ground_truths[index]
+    ground_truth = None
+    if ground_truths is not None:
+        truths = []
+        for index, (data, truth) in enumerate(zip(logs, ground_truths, strict=True)):
             if truth is None:
                 raise ValueError(f"log {index + 1} holds no ground truth (--use-ground-truth needs "
                                  "it in every bag)")
             truths.append(_truth_positions(data.stamps_ns, truth))
-    ground_truth = None
-    if ground_truths is not None:
         ground_truth = (np.concatenate(truths), ground_truth_std)
+    stamps, log_starts = joined_stamps([data.stamps_ns for data in logs])
     epochs = concatenated([data.epochs for data in logs])  # a table, not 180 000 objects an hour
     initial = None
     if len(logs) > 1:  # each log's per-epoch starts its own (none held across a join)
@@ -103,8 +109,7 @@ def survey_logs(logs: Sequence[LogEpochs], receiver: ReceiverSpec, led_map: LedM
                                   receiver.intrinsics, data.stamps_ns,
                                   relative_tolerance=START_TOLERANCE)
         initial = (starts, led_map.positions)
-    log_starts = np.cumsum([0] + [len(data.stamps_ns) for data in logs[:-1]])
-    return survey_map(epochs, np.concatenate(stamps), receiver, led_map, initial=initial,
+    return survey_map(epochs, stamps, receiver, led_map, initial=initial,
                       log_starts=log_starts,
                       reference_solves=reference_solves,
                       position_std=position_std, ground_truth=ground_truth,

@@ -138,6 +138,9 @@ class BatchProblem:
         #: The epochs whose velocity has the weak first-velocity prior: each log's first (a
         #: survey of several logs joins them in one problem).
         self.log_starts = np.zeros(1, dtype=np.int64)
+        #: The first epochs of independent blocks of the band (set with the joins' steps
+        #: removed, by :meth:`join_logs`).
+        self.segments = np.zeros(1, dtype=np.int64)
         self.count = len(epochs)
 
     def join_logs(self, log_starts: Sequence[int]) -> None:
@@ -154,6 +157,7 @@ class BatchProblem:
             index[joins] = whiteners.unique.shape[0]
             self.step_whiteners = StepWhiteners(
                 np.concatenate([whiteners.unique, np.zeros((1, 9, 9))]), index)
+        self.segments = self.log_starts.copy()
 
     def led_positions(self, state: BatchState, rows: slice) -> NDArray[np.float64]:
         """The LEDs' world positions in the epochs ``rows``, (B, N, 3) (the map's; a survey
@@ -260,7 +264,7 @@ class BatchProblem:
         gradient[self.log_starts, 6:] += self.speed_information * state.velocities[self.log_starts]
         total += self.speed_information * float(np.sum(state.velocities[self.log_starts] ** 2))
         system.cost = 0.5 * total
-        system.segments = self.log_starts.copy()
+        system.segments = self.segments
         return system
 
 
